@@ -1,0 +1,1 @@
+"""One library function per CLI command; the typer layer in cli.py stays thin."""

@@ -1,0 +1,314 @@
+"""Configuration records with their defaults, stated once.
+
+These frozen dataclasses are the parameters of the onboard stack and of the simulated world.
+They are pure data (no YAML, no I/O): `dvnfc_cli.scenario` loads and validates scenario files
+into them, and the core modules take them as arguments. Units are in the field names; angles
+are degrees only where a name says `_deg`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+
+class Variant(StrEnum):
+    """Formation controller cost variants (SPEC `controller.variant`)."""
+
+    DVNFC = "dvnfc"
+    PAPER = "paper"
+    RIGID = "rigid"
+
+
+class Optimizer(StrEnum):
+    """Resilient-propagation flavours behind one function (DESIGN 1.5)."""
+
+    IRPROP_PLUS = "irprop+"
+    IRPROP_MINUS = "irprop-"
+    RPROP_PLUS = "rprop+"
+    RPROP_MINUS = "rprop-"
+
+
+class FusionMode(StrEnum):
+    """`paper`: Algorithm 1 verbatim; `aged`: teammates predicted to now by their age (default)."""
+
+    PAPER = "paper"
+    AGED = "aged"
+
+
+@dataclass(frozen=True)
+class HsvRange:
+    """One OpenCV HSV box: H in [0, 180), S and V in [0, 255]. h_min > h_max wraps around red."""
+
+    h_min: int
+    h_max: int
+    s_min: int
+    s_max: int
+    v_min: int
+    v_max: int
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    width_px: int = 320
+    height_px: int = 240
+    vfov_deg: float = 60.0
+    rate_hz: float = 30.0
+    pitch_deg: float = 20.0
+    """Downward pitch of the forward camera."""
+    max_depth_m: float = 30.0
+    """Depth beyond this reads as invalid (0) like a real RGB-D sensor."""
+    pixel_sigma_px: float = 2.0
+    """Pixel noise of the blob centroid (detector covariance and geometric camera noise)."""
+    depth_sigma_a_m: float = 0.02
+    depth_sigma_b_per_m: float = 0.002
+    """Depth noise sigma_d = a + b * d^2 (stereo / ToF-like)."""
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    profile: str = "orange"
+    """orange | blue | gray | path to a YAML file with custom HSV ranges."""
+    min_area_px: int = 20
+    open_px: int = 3
+    """Kernel size of the opening that removes speckle (0 disables)."""
+    close_px: int = 7
+    """Kernel size of the closing that bridges the white reflective stripes (0 disables)."""
+    body_half_depth_m: float = 0.12
+    """Back-projected surface point is moved this far along the ray to the torso centre."""
+
+
+@dataclass(frozen=True)
+class KalmanConfig:
+    accel_sigma_mps2: float = 1.5
+    """White-noise acceleration of the worker's constant-velocity model."""
+    init_vel_sigma_mps: float = 1.0
+    max_gap_s: float = 2.0
+    """After this long without a detection the local filter re-initialises on the next one."""
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    enabled: bool = True
+    comm_rate_hz: float = 30.0
+    comm_latency_s: float = 0.0
+    comm_drop_prob: float = 0.0
+    mode: FusionMode = FusionMode.AGED
+    max_age_s: float = 0.5
+    """Teammates' messages older than this are dropped (aged mode)."""
+    process_pos_sigma_m: float = 0.05
+    process_vel_sigma_mps: float = 0.2
+    """The paper's R (identity) per step, as standard deviations per fusion step."""
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    variant: Variant = Variant.DVNFC
+    standoff_m: float = 5.0
+    lambda1: float = 0.5
+    lambda2: float = 0.5e-15
+    lambda3: float = 0.5e-4
+    imax_moving: int = 200
+    imax_stopped: int = 50
+    eta_plus: float = 1.2
+    eta_minus: float = 0.5
+    delta_max: float = 0.5
+    delta_min: float = 1.0e-6
+    delta_init: float = 0.1
+    eps: float = 0.0
+    """iRPROP+ stops early when J <= eps."""
+    window: int = 22
+    keep: int = 12
+    optimizer: Optimizer = Optimizer.IRPROP_PLUS
+    moving_speed_mps: float = 0.2
+    """The worker counts as moving above this estimated speed (Imax switch)."""
+    # dvnfc variant: safety and visibility terms
+    min_separation_m: float = 2.5
+    min_clearance_m: float = 1.5
+    min_altitude_m: float = 1.5
+    observation_weight: float = 1.0
+    """Weight of the log-det observation term in the dvnfc variant."""
+    safety_weight: float = 20.0
+    fov_margin_deg: float = 5.0
+    line_of_sight: bool = True
+    preferred_height_m: float = 2.0
+    """dvnfc variant: preferred height of the UAV above the worker's torso."""
+    height_weight: float = 0.05
+    rigid_offsets_m: tuple[tuple[float, float, float], ...] = ()
+    """rigid variant: offsets from the estimate per UAV index; empty = evenly spaced on the circle."""
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    rate_hz: float = 100.0
+    horizon_s: float = 2.0
+    horizon_steps: int = 20
+    max_speed_xy_mps: float = 4.0
+    max_accel_xy_mps2: float = 2.0
+    max_speed_z_mps: float = 2.0
+    max_accel_z_mps2: float = 1.0
+    max_jerk_mps3: float = 20.0
+    max_yaw_rate_radps: float = 1.5
+
+
+@dataclass(frozen=True)
+class UavModelConfig:
+    """Physical quadrotor (X frame) used by the SO(3) controller and the MuJoCo world."""
+
+    mass_kg: float = 1.6
+    inertia_kgm2: tuple[float, float, float] = (0.02, 0.02, 0.035)
+    arm_m: float = 0.25
+    yaw_moment_coeff_m: float = 0.016
+    """Rotor yaw torque per newton of thrust."""
+    max_rotor_thrust_n: float = 12.0
+    motor_time_constant_s: float = 0.03
+    drag_coeff_nspm: float = 0.3
+    collision_radius_m: float = 0.35
+    kx: float = 6.0
+    kv: float = 4.5
+    ki: float = 0.5
+    kr: float = 3.0
+    kw: float = 0.5
+
+
+@dataclass(frozen=True)
+class StackConfig:
+    """Everything one UAV's onboard stack needs."""
+
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    kalman: KalmanConfig = field(default_factory=KalmanConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    uav: UavModelConfig = field(default_factory=UavModelConfig)
+
+
+# ---------------------------------------------------------------------------------------------
+# The scenario: world, worker, team, faults, expectations (SPEC "Scenario files").
+# dvnfc_cli.scenario loads YAML into these records and validates them field by field.
+# ---------------------------------------------------------------------------------------------
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class TowerConfig:
+    """A tapering square lattice tower; `position_m` is the centre of its base."""
+
+    position_m: Vec3 = (10.0, 0.0, 0.0)
+    height_m: float = 12.0
+    base_half_width_m: float = 1.5
+    top_half_width_m: float = 0.5
+    platform_heights_m: tuple[float, ...] = (6.0,)
+    platform_overhang_m: float = 1.0
+
+
+@dataclass(frozen=True)
+class BoxConfig:
+    center_m: Vec3
+    half_size_m: Vec3
+
+
+@dataclass(frozen=True)
+class DistractorConfig:
+    center_m: Vec3
+    half_size_m: Vec3
+    color: str = "orange"
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    tower: TowerConfig | None = None
+    obstacles: tuple[BoxConfig, ...] = ()
+    distractors: tuple[DistractorConfig, ...] = ()
+
+
+@dataclass(frozen=True)
+class Keyframe:
+    t_s: float
+    position_m: Vec3
+    """Feet position of the worker (world)."""
+
+
+@dataclass(frozen=True)
+class HumanConfig:
+    uniform: str = "orange"
+    """orange | blue | gray."""
+    path: tuple[Keyframe, ...] = (Keyframe(0.0, (0.0, 0.0, 0.0)),)
+    torso_height_m: float = 1.0
+    """Torso centre above the feet."""
+
+
+@dataclass(frozen=True)
+class UavSpec:
+    id: str
+    start_m: Vec3
+    yaw_deg: float | None = None
+    """Default: face the worker's first keyframe."""
+
+
+class FaultKind(StrEnum):
+    CAMERA_DROPOUT = "camera_dropout"
+    COMM_LOSS = "comm_loss"
+    UAV_FAILURE = "uav_failure"
+    ODOM_NOISE = "odom_noise"
+
+
+@dataclass(frozen=True)
+class FaultConfig:
+    kind: FaultKind
+    uav: str | None = None
+    """None: every UAV."""
+    from_s: float | None = None
+    to_s: float | None = None
+    at_s: float | None = None
+    sigma_m: float | None = None
+    mode: str = "hold"
+    """uav_failure: hold (hover in place) | land."""
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    physics_hz: float = 500.0
+    odom_sigma_m: float = 0.02
+    odom_vel_sigma_mps: float = 0.05
+    takeoff_altitude_m: float = 3.0
+    """UAVs first climb to this height above their start and hold until `approach_s`."""
+    approach_s: float = 6.0
+    """The formation controller takes over at this time (paper: after 6 s of take-off)."""
+    clearance_rate_hz: float = 10.0
+    settle_tol_m: float = 0.5
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    uavs: tuple[UavSpec, ...]
+    human: HumanConfig = field(default_factory=HumanConfig)
+    description: str = ""
+    duration_s: float = 130.0
+    seed: int = 0
+    world: WorldConfig = field(default_factory=WorldConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    kalman: KalmanConfig = field(default_factory=KalmanConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    uav_model: UavModelConfig = field(default_factory=UavModelConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    faults: tuple[FaultConfig, ...] = ()
+    expect: dict[str, float] = field(default_factory=dict)
+    """`<metric>_min` / `<metric>_max` bounds checked into summary.json."""
+
+    def stack_config(self) -> StackConfig:
+        return StackConfig(
+            camera=self.camera,
+            detector=self.detector,
+            kalman=self.kalman,
+            fusion=self.fusion,
+            controller=self.controller,
+            tracker=self.tracker,
+            uav=self.uav_model,
+        )

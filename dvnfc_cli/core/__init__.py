@@ -1,0 +1,1 @@
+"""Pure math of the onboard stack: numpy, OpenCV and filterpy only; no file I/O, no clocks."""

@@ -1,0 +1,53 @@
+"""The one error hierarchy of dvnfc. The CLI catches DvnfcError once and exits with `exit_code`."""
+
+from __future__ import annotations
+
+
+class DvnfcError(Exception):
+    """Base of every error dvnfc raises on purpose. The message is one line for the user."""
+
+    exit_code: int = 2
+
+
+class InputError(DvnfcError):
+    """Bad input: a file that cannot be read, a bad option, a malformed record (exit 2)."""
+
+    def __init__(self, message: str, *, path: object | None = None) -> None:
+        self.path = None if path is None else str(path)
+        super().__init__(message if self.path is None else f"{self.path}: {message}")
+
+
+class ScenarioError(InputError):
+    """A scenario that does not validate. Formats as `scenario FILE: FIELD.PATH: message`."""
+
+    def __init__(self, message: str, *, file: object = "<scenario>", field: str = "") -> None:
+        self.file = str(file)
+        self.field = field
+        self.reason = message
+        text = f"scenario {self.file}: {field}: {message}" if field else f"scenario {self.file}: {message}"
+        DvnfcError.__init__(self, text)
+        self.path = self.file
+
+
+class BagError(InputError):
+    """A bag or log that cannot be read (corrupt, truncated, missing topic)."""
+
+
+class ImageError(InputError):
+    """An image that cannot be decoded or has an unusable shape or encoding."""
+
+
+class TrajectoryError(InputError):
+    """A trajectory file (TUM) that cannot be parsed or used."""
+
+
+class ExpectationFailed(DvnfcError):
+    """The run worked but failed its expectations or a regression check (exit 1)."""
+
+    exit_code = 1
+
+
+class Interrupted(DvnfcError):
+    """The user pressed Ctrl-C; output was finalised (exit 130)."""
+
+    exit_code = 130

@@ -1,0 +1,1 @@
+"""Sources and sinks on files: bag reading, image decoding, MCAP writing, TUM."""

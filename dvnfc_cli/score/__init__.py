@@ -1,0 +1,1 @@
+"""Metrics over runs, goldens and tolerances, plots."""

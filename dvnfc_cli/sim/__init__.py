@@ -1,0 +1,1 @@
+"""MuJoCo world, human motion, UAV model, renderer, faults and comms, closed loop."""

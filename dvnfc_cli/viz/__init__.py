@@ -1,0 +1,1 @@
+"""Visualisation sinks (rerun). Core code never logs to rerun."""

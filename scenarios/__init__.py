@@ -1,0 +1,1 @@
+"""The scenario corpus, packaged so `dvnfc simulate` finds it from any directory."""
