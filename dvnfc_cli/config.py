@@ -99,6 +99,10 @@ class FusionConfig:
     process_pos_sigma_m: float = 0.05
     process_vel_sigma_mps: float = 0.2
     """The paper's R (identity) per step, as standard deviations per fusion step."""
+    process_step_s: float = 1.0 / 30.0
+    """The step the two sigmas above refer to: R(dt) = dt / process_step_s * R (random walk)."""
+    lost_pos_sigma_m: float = 5.0
+    """The fused estimate is dropped (None) once its largest position sigma exceeds this (inf: never)."""
 
 
 @dataclass(frozen=True)

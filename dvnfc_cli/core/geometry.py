@@ -38,7 +38,8 @@ def rot_to_quat(R: FloatArray) -> FloatArray:
         s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
         q = np.array([(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s])
     q = q / np.linalg.norm(q)
-    return q if q[3] >= 0 else -q
+    out: FloatArray = q if q[3] >= 0 else -q
+    return out
 
 
 def rot_x(a: float) -> FloatArray:

@@ -1,0 +1,139 @@
+"""The typer layer: parses options, calls one library function per command, prints results.
+
+Every DvnfcError is caught once, in `DvnfcGroup.invoke`: one line on stderr, its exit code
+(2 for bad input, 1 for failed expectations, 130 for Ctrl-C). Heavy imports happen inside the
+commands so that `dvnfc --help` stays fast.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated, Any
+
+import click
+import typer
+from typer.core import TyperGroup
+
+from dvnfc_cli import __version__
+from dvnfc_cli.errors import DvnfcError
+
+
+class DvnfcGroup(TyperGroup):
+    """Root command group: the one place where dvnfc's errors become exit codes."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except DvnfcError as err:
+            typer.echo(f"dvnfc: error: {err}", err=True)
+            ctx.exit(err.exit_code)
+        except KeyboardInterrupt:
+            typer.echo("dvnfc: interrupted", err=True)
+            ctx.exit(130)
+
+
+def _version_callback(value: bool) -> None:
+    if value:
+        typer.echo(f"dvnfc {__version__}")
+        raise typer.Exit()
+
+
+app = typer.Typer(
+    cls=DvnfcGroup,
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    help="Replay, simulate and score multi-UAV vision-based formation control (DVNFC).",
+)
+scenarios_app = typer.Typer(no_args_is_help=True, help="List and validate scenario files.")
+app.add_typer(scenarios_app, name="scenarios")
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version_callback, is_eager=True, help="Print the version.")
+    ] = False,
+) -> None:
+    """dvnfc: log-first replay and evaluation toolkit for multi-UAV formation control."""
+
+
+def _print_json(obj: object) -> None:
+    typer.echo(json.dumps(obj, indent=2, sort_keys=True, allow_nan=False, default=str))
+
+
+class ProfileName(StrEnum):
+    orange = "orange"
+    blue = "blue"
+    gray = "gray"
+
+
+@app.command()
+def detect(
+    inputs: Annotated[list[Path], typer.Argument(help="Image files or directories of images.")],
+    profile: Annotated[
+        str, typer.Option(help="orange | blue | gray | FILE.yaml with custom HSV ranges.")
+    ] = "orange",
+    annotate: Annotated[
+        Path | None, typer.Option(help="Write annotated copies (contour, centroid) into this directory.")
+    ] = None,
+    min_area_px: Annotated[int | None, typer.Option(help="Smallest blob area in pixels.")] = None,
+    json_out: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
+) -> None:
+    """Run the worker detector on images: centroid, bounding box, area per image."""
+    from dvnfc_cli.commands.detect import detect_images, format_report
+
+    report = detect_images(inputs, profile=profile, min_area_px=min_area_px, annotate_dir=annotate)
+    if json_out:
+        _print_json(report.results)
+    else:
+        typer.echo(format_report(report))
+    for line in report.errors:
+        typer.echo(f"dvnfc: error: {line}", err=True)
+    if report.errors:
+        raise typer.Exit(2)
+
+
+@scenarios_app.command("list")
+def scenarios_list(
+    json_out: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
+) -> None:
+    """List the scenario corpus (packaged scenarios and ./scenarios)."""
+    from dvnfc_cli.commands.scenarios import list_corpus
+
+    rows = list_corpus()
+    if json_out:
+        _print_json(rows)
+        return
+    for row in rows:
+        typer.echo(f"{row['name']:<28} {row['path']}\n    {row.get('description', '')}")
+
+
+@scenarios_app.command("validate")
+def scenarios_validate(
+    files: Annotated[list[Path], typer.Argument(help="Scenario YAML files.")],
+) -> None:
+    """Validate scenario files; exit 2 naming the first bad field of each bad file."""
+    from dvnfc_cli.commands.scenarios import validate_files
+
+    bad = 0
+    for path, error in validate_files(files):
+        if error is None:
+            typer.echo(f"ok   {path}")
+        else:
+            bad += 1
+            typer.echo(f"dvnfc: error: {error}", err=True)
+    if bad:
+        raise typer.Exit(2)
+
+
+def main() -> None:
+    """Console entry point."""
+    sys.exit(app(standalone_mode=True))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,236 @@
+"""Multi-UAV sensor fusion (DESIGN 1.3, paper Algorithm 1): a modified Kalman filter.
+
+Each UAV i publishes its fused estimate (x_i, O_i). At a fusion step k, on UAV i:
+
+    prediction:  x_hat = A mean_j(x_j^{k-1}),  O_hat = A mean_j(O_j^{k-1}) A^T + R
+    correction:  K = O_hat C^T (C O_hat C^T + C Z C^T)^-1
+                 x = x_hat + K (z - C x_hat),  O = (I - K C) O_hat (I - K C)^T + K C Z C^T K^T
+
+j runs over this UAV's own previous fused estimate and the latest estimate received from
+each teammate; z = C x_local and Z = P_local come from the local KF (`core.kalman.LocalKF`);
+C = [I 0]; A = cv_F(Ts) with Ts the measured time since the previous fusion step.
+
+Process noise (our choice; the paper's R = I is far too much in metres): R is a random walk
+on position and velocity, `R(dt) = dt / cfg.process_step_s * blockdiag(pos_sigma^2 I,
+vel_sigma^2 I)` with the sigmas `cfg.process_pos_sigma_m`, `cfg.process_vel_sigma_mps`.
+At the nominal rate (Ts = process_step_s, 30 Hz by default) that is exactly "R per step";
+it scales linearly with the measured step, so a late step or an old message gets more.
+
+Modes (`cfg.mode`):
+- `paper`: the above verbatim, the teammates' latest estimates averaged as they are,
+  whatever their age.
+- `aged` (default): every estimate j (own previous one, teammates', and the local one if its
+  stamp is behind) is first predicted to t_ns by its own age a_j = t_ns - t_j:
+  x_j' = cv_F(a_j) x_j, O_j' = cv_F(a_j) O_j cv_F(a_j)^T + R(a_j); teammates older than
+  `cfg.max_age_s` are dropped (counted in `dropped_old`). Then A = I and the process noise is
+  the mean of the R(a_j), carried inside the averaged O_j'. When every a_j = Ts this is the
+  paper form exactly (mean_j(F O_j F^T + R(Ts)) = A mean_j(O_j) A^T + R).
+
+Rules: with no local estimate the correction is skipped (prediction only). Initialisation is
+from the teammates' estimates if there are any (so a UAV that never saw the worker follows its
+team), else from the first local estimate (x = x_local, O = P_local). Alone, it is its own
+filter. Once the largest position sigma of the output exceeds `cfg.lost_pos_sigma_m` the
+estimate is dropped (None, counted in `lost`) until new information arrives. With
+`cfg.enabled == False` the output is the local estimate itself.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dvnfc_cli.config import FusionConfig, FusionMode
+from dvnfc_cli.core.kalman import H_POS, NS_PER_S, cv_F, predict, update
+from dvnfc_cli.errors import InputError
+from dvnfc_cli.records import Estimate, FloatArray, TeammateMessage
+
+C: FloatArray = H_POS
+"""The paper's C = [I 0]."""
+
+
+def process_noise(dt_s: float, cfg: FusionConfig) -> FloatArray:
+    """The fusion's R over dt_s: dt / process_step_s * blockdiag(pos_sigma^2 I, vel_sigma^2 I)."""
+    scale = dt_s / cfg.process_step_s
+    diag = np.array([cfg.process_pos_sigma_m**2] * 3 + [cfg.process_vel_sigma_mps**2] * 3)
+    return np.diag(scale * diag)
+
+
+def _finite_estimate(est: Estimate) -> bool:
+    return bool(np.all(np.isfinite(est.x)) and np.all(np.isfinite(est.P)))
+
+
+def _check_shape(est: Estimate, what: str) -> None:
+    if np.shape(est.x) != (6,) or np.shape(est.P) != (6, 6):
+        raise InputError(
+            f"fusion: {what} from {est.uav_id} must have x (6,) and P (6, 6), "
+            f"got {np.shape(est.x)} and {np.shape(est.P)}"
+        )
+
+
+class Fusion:
+    """One UAV's multi-UAV fusion filter (see the module docstring for the algorithm)."""
+
+    def __init__(self, uav_id: str, cfg: FusionConfig) -> None:
+        self.uav_id = uav_id
+        self.cfg = cfg
+        self._team: dict[str, TeammateMessage] = {}
+        self._own: Estimate | None = None
+        self._estimate: Estimate | None = None
+        self._t_step_ns: int | None = None
+        # counters (summary / trace)
+        self.dropped_stale = 0
+        """Teammate messages not newer than the stored one from the same sender."""
+        self.dropped_nonfinite = 0
+        """Teammate messages with a non-finite state or covariance."""
+        self.dropped_old = 0
+        """Teammate estimates older than max_age_s at a step (aged mode), removed."""
+        self.dropped_old_local = 0
+        """Local estimates older than max_age_s at a step (aged mode), ignored."""
+        self.rejected_nonfinite = 0
+        """Non-finite local estimates, treated as no local estimate."""
+        self.stale_steps = 0
+        """Step calls whose stamp was not after the previous step's: dropped, returned None."""
+        self.used_teammates_last = 0
+        """Teammates averaged at the latest step."""
+        self.corrections = 0
+        self.predictions_only = 0
+        self.initialisations = 0
+        self.lost = 0
+
+    # -- inputs ---------------------------------------------------------------------------
+
+    def receive(self, msg: TeammateMessage) -> None:
+        """Keep the latest estimate of each teammate (own id ignored, older or non-finite dropped)."""
+        est = msg.estimate
+        if est.uav_id == self.uav_id:
+            return
+        _check_shape(est, "teammate estimate")
+        if not _finite_estimate(est):
+            self.dropped_nonfinite += 1
+            return
+        stored = self._team.get(est.uav_id)
+        if stored is not None and est.t_ns <= stored.estimate.t_ns:
+            self.dropped_stale += 1
+            return
+        self._team[est.uav_id] = msg
+
+    def step(self, t_ns: int, local: Estimate | None) -> Estimate | None:
+        """One fusion step at t_ns; `local` is the local KF's estimate or None (no detection)."""
+        t_ns = int(t_ns)
+        if self._t_step_ns is not None and t_ns <= self._t_step_ns:
+            self.stale_steps += 1
+            return None
+        ts_s = 0.0 if self._t_step_ns is None else (t_ns - self._t_step_ns) / NS_PER_S
+        self._t_step_ns = t_ns
+        if local is not None:
+            _check_shape(local, "local estimate")
+            if not _finite_estimate(local):
+                self.rejected_nonfinite += 1
+                local = None
+
+        if not self.cfg.enabled:
+            self.used_teammates_last = 0
+            self._estimate = local
+            return local
+
+        aged = self.cfg.mode == FusionMode.AGED
+        members = [] if self._own is None else [self._own]
+        teammates = (
+            self._fresh_teammates(t_ns) if aged else [self._team[k].estimate for k in sorted(self._team)]
+        )
+        members.extend(teammates)
+        self.used_teammates_last = len(teammates)
+
+        z_x: FloatArray | None = None
+        z_P: FloatArray | None = None
+        if local is not None:
+            if aged:
+                age_s = max(0.0, (t_ns - local.t_ns) / NS_PER_S)
+                if age_s > self.cfg.max_age_s:
+                    self.dropped_old_local += 1
+                else:
+                    z_x, z_P = predict(local.x, local.P, cv_F(age_s), process_noise(age_s, self.cfg))
+            else:
+                z_x, z_P = local.x, local.P
+
+        if not members:
+            if z_x is None or z_P is None:
+                self._estimate = None
+                return None
+            x, O = np.array(z_x, dtype=np.float64), np.array(z_P, dtype=np.float64)
+            self.initialisations += 1
+        else:
+            if aged:
+                x_hat, O_hat = self._predict_aged(t_ns, members)
+            else:
+                x_hat, O_hat = predict(
+                    np.mean(np.stack([m.x for m in members]), axis=0),
+                    np.mean(np.stack([m.P for m in members]), axis=0),
+                    cv_F(ts_s),
+                    process_noise(ts_s, self.cfg),
+                )
+            if z_x is not None and z_P is not None:
+                x, O = update(x_hat, O_hat, C @ z_x, C @ z_P @ C.T, C)
+                self.corrections += 1
+            else:
+                x, O = x_hat, O_hat
+                self.predictions_only += 1
+
+        if float(np.max(np.linalg.eigvalsh(O[0:3, 0:3]))) > self.cfg.lost_pos_sigma_m**2:
+            self.lost += 1
+            self._own = None
+            self._estimate = None
+            return None
+        self._own = Estimate(t_ns=t_ns, uav_id=self.uav_id, x=x, P=O)
+        self._estimate = self._own
+        return self._own
+
+    # -- outputs --------------------------------------------------------------------------
+
+    @property
+    def estimate(self) -> Estimate | None:
+        """The latest output of `step` (None before any information, after a loss, or on no local)."""
+        return self._estimate
+
+    def teammate_messages(self) -> dict[str, TeammateMessage]:
+        """The latest stored message of each teammate (a copy of the mapping)."""
+        return dict(self._team)
+
+    def counters(self) -> dict[str, int]:
+        return {
+            "dropped_stale": self.dropped_stale,
+            "dropped_nonfinite": self.dropped_nonfinite,
+            "dropped_old": self.dropped_old,
+            "dropped_old_local": self.dropped_old_local,
+            "rejected_nonfinite": self.rejected_nonfinite,
+            "stale_steps": self.stale_steps,
+            "used_teammates_last": self.used_teammates_last,
+            "corrections": self.corrections,
+            "predictions_only": self.predictions_only,
+            "initialisations": self.initialisations,
+            "lost": self.lost,
+        }
+
+    # -- internals ------------------------------------------------------------------------
+
+    def _fresh_teammates(self, t_ns: int) -> list[Estimate]:
+        """Teammates' latest estimates not older than max_age_s; older ones are removed and counted."""
+        max_age_ns = self.cfg.max_age_s * NS_PER_S
+        fresh: list[Estimate] = []
+        for sender in sorted(self._team):
+            est = self._team[sender].estimate
+            if t_ns - est.t_ns > max_age_ns:
+                del self._team[sender]
+                self.dropped_old += 1
+            else:
+                fresh.append(est)
+        return fresh
+
+    def _predict_aged(self, t_ns: int, members: list[Estimate]) -> tuple[FloatArray, FloatArray]:
+        xs: list[FloatArray] = []
+        Os: list[FloatArray] = []
+        for m in members:
+            age_s = max(0.0, (t_ns - m.t_ns) / NS_PER_S)
+            x_j, O_j = predict(m.x, m.P, cv_F(age_s), process_noise(age_s, self.cfg))
+            xs.append(x_j)
+            Os.append(O_j)
+        return np.mean(np.stack(xs), axis=0), np.mean(np.stack(Os), axis=0)

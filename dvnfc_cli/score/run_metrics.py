@@ -1,0 +1,138 @@
+"""SPEC summary.json metrics from a RunData (definitions in docs/metrics.md)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import numpy as np
+
+from dvnfc_cli.core.metrics import error_stats, rms_jerk, settling_time_s
+from dvnfc_cli.score.run_data import RunData
+
+FALSE_DETECTION_M = 1.0
+"""A detection farther than this from the worker's torso centre is a false detection."""
+SETTLE_HOLD_S = 2.0
+
+
+def _interp(t_q: np.ndarray, t: np.ndarray, p: np.ndarray) -> np.ndarray:
+    return np.stack([np.interp(t_q, t, p[:, k]) for k in range(p.shape[1])], axis=1)
+
+
+def _nan_to_none(value: float | None) -> float | None:
+    if value is None or not math.isfinite(value):
+        return None
+    return float(value)
+
+
+def compute_metrics(d: RunData) -> dict[str, float | int | None]:
+    """Every metric of SPEC 'summary.json: metric names' plus smoothness."""
+    m: dict[str, float | int | None] = {}
+    ht = np.asarray(d.human_t_s)
+    hp = np.asarray(d.human_p_m).reshape(-1, 3)
+
+    # visibility over camera ticks, grouped by tick time
+    cam_t = np.asarray(d.cam_t_s)
+    det = np.asarray(d.cam_detected, bool)
+    gtv = np.asarray(d.cam_gt_visible, bool)
+    if cam_t.size:
+        ticks, inv = np.unique(cam_t, return_inverse=True)
+        any_det = np.zeros(ticks.size, bool)
+        all_det = np.ones(ticks.size, bool)
+        any_gt = np.zeros(ticks.size, bool)
+        np.logical_or.at(any_det, inv, det)
+        np.logical_and.at(all_det, inv, det)
+        np.logical_or.at(any_gt, inv, gtv)
+        m["visibility_any"] = float(any_det.mean())
+        m["visibility_all"] = float(all_det.mean())
+        m["gt_visibility_any"] = float(any_gt.mean())
+    else:
+        m["visibility_any"] = m["visibility_all"] = m["gt_visibility_any"] = 0.0
+
+    # detections and false detections
+    det_p = np.asarray(d.cam_det_p_m).reshape(-1, 3)
+    found = np.all(np.isfinite(det_p), axis=1) if det_p.size else np.zeros(0, bool)
+    m["detections"] = int(found.sum())
+    if found.any() and ht.size:
+        truth = _interp(cam_t[found], ht, hp)
+        m["false_detections"] = int((np.linalg.norm(det_p[found] - truth, axis=1) > FALSE_DETECTION_M).sum())
+    else:
+        m["false_detections"] = 0
+
+    # fused estimate error
+    est_t = np.asarray(d.est_t_s)
+    if est_t.size and ht.size:
+        err = np.linalg.norm(np.asarray(d.est_p_m) - _interp(est_t, ht, hp), axis=1)
+        stats = error_stats(err)
+        m["human_rmse_m"] = float(stats.rmse)
+        m["human_error_max_m"] = float(stats.max)
+    else:
+        m["human_rmse_m"] = None
+        m["human_error_max_m"] = None
+
+    # formation geometry on the control clock
+    ct = np.asarray(d.ctrl_t_s)
+    if ct.size:
+        up = np.asarray(d.uav_p_m)  # (T, n, 3)
+        act = np.asarray(d.uav_active, bool)  # (T, n)
+        worker = _interp(ct, ht, hp) if ht.size else np.zeros((ct.size, 3))
+        dist = np.linalg.norm(up - worker[:, None, :], axis=2)
+        serr = np.abs(dist - d.standoff_m)
+        serr_act = np.where(act, serr, np.nan)
+        after = ct >= d.approach_s
+        vals = serr_act[after][np.isfinite(serr_act[after])]
+        m["standoff_error_rmse_m"] = float(np.sqrt(np.mean(vals**2))) if vals.size else None
+        t0 = d.first_motion_s if d.first_motion_s is not None else d.approach_s
+        m["settling_time_s"] = settling_time_s(ct, serr_act, d.settle_tol_m, SETTLE_HOLD_S, t0)
+        n = up.shape[1]
+        if n >= 2:
+            iu, ju = np.triu_indices(n, 1)
+            sep = np.linalg.norm(up[:, iu, :] - up[:, ju, :], axis=2)
+            m["min_uav_separation_m"] = float(sep.min())
+        else:
+            m["min_uav_separation_m"] = None
+        m["min_human_distance_m"] = float(dist.min())
+        lengths = [float(np.linalg.norm(np.diff(up[:, i, :], axis=0), axis=1).sum()) for i in range(n)]
+        m["path_length_m"] = float(np.mean(lengths))
+        jerks = [rms_jerk(ct, up[:, i, :]) for i in range(n)]
+        m["rms_jerk_mps3"] = float(np.mean(jerks))
+    else:
+        for key in (
+            "standoff_error_rmse_m",
+            "settling_time_s",
+            "min_uav_separation_m",
+            "min_human_distance_m",
+            "path_length_m",
+            "rms_jerk_mps3",
+        ):
+            m[key] = None
+
+    m["min_obstacle_clearance_m"] = _nan_to_none(d.clearance_min_m)
+    m["collisions"] = int(d.collisions)
+    m["realtime_factor"] = float(d.sim_s / d.wall_s) if d.wall_s > 0 else None
+    if d.controller_ms:
+        ms = np.asarray(d.controller_ms)
+        m["controller_step_ms_p50"] = float(np.percentile(ms, 50))
+        m["controller_step_ms_p99"] = float(np.percentile(ms, 99))
+    else:
+        m["controller_step_ms_p50"] = m["controller_step_ms_p99"] = None
+    return m
+
+
+def check_expectations(
+    metrics: Mapping[str, float | int | None], expect: Mapping[str, float]
+) -> list[dict[str, object]]:
+    """Failures of `<metric>_min` / `<metric>_max` bounds: metric, value, bound, excess."""
+    failures: list[dict[str, object]] = []
+    for key, bound in sorted(expect.items()):
+        name, _, kind = key.rpartition("_")
+        value = metrics.get(name)
+        if value is None:
+            failures.append({"metric": name, "value": None, "bound": f"{kind} {bound}", "excess": None})
+            continue
+        v = float(value)
+        if kind == "min" and v < bound:
+            failures.append({"metric": name, "value": v, "bound": f">= {bound}", "excess": bound - v})
+        elif kind == "max" and v > bound:
+            failures.append({"metric": name, "value": v, "bound": f"<= {bound}", "excess": v - bound})
+    return failures

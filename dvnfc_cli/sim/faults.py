@@ -1,0 +1,43 @@
+"""Fault schedule of a scenario (SPEC `faults`): who is affected when."""
+
+from __future__ import annotations
+
+from dvnfc_cli.config import FaultConfig, FaultKind
+
+
+class FaultSchedule:
+    def __init__(self, faults: tuple[FaultConfig, ...]) -> None:
+        self.faults = faults
+
+    def _window(self, kind: FaultKind, uav_id: str | None, t_s: float) -> bool:
+        for f in self.faults:
+            if f.kind is not kind or (f.uav is not None and uav_id is not None and f.uav != uav_id):
+                continue
+            lo = f.from_s if f.from_s is not None else float("-inf")
+            hi = f.to_s if f.to_s is not None else float("inf")
+            if lo <= t_s < hi:
+                return True
+        return False
+
+    def camera_dropped(self, uav_id: str, t_s: float) -> bool:
+        return self._window(FaultKind.CAMERA_DROPOUT, uav_id, t_s)
+
+    def comm_lost(self, uav_id: str, t_s: float) -> bool:
+        """A link touching `uav_id` is cut (comm_loss without `uav` cuts every link)."""
+        return self._window(FaultKind.COMM_LOSS, uav_id, t_s)
+
+    def failure(self, uav_id: str) -> FaultConfig | None:
+        for f in self.faults:
+            if f.kind is FaultKind.UAV_FAILURE and f.uav == uav_id:
+                return f
+        return None
+
+    def failed(self, uav_id: str, t_s: float) -> bool:
+        f = self.failure(uav_id)
+        return f is not None and f.at_s is not None and t_s >= f.at_s
+
+    def odom_sigma_m(self, uav_id: str, default_m: float) -> float:
+        for f in self.faults:
+            if f.kind is FaultKind.ODOM_NOISE and (f.uav is None or f.uav == uav_id) and f.sigma_m is not None:
+                return f.sigma_m
+        return default_m

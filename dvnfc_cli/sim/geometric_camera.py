@@ -1,0 +1,65 @@
+"""`--camera geometric`: the worker projected analytically instead of rendered and detected.
+
+The torso centre is projected from the true camera pose; pixel and depth noise are drawn from
+the same model the detector's covariance assumes; the result goes through the detector's own
+world-side conversion (with the noisy odometry), so everything after the detector is unchanged.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dvnfc_cli.config import CameraConfig, DetectorConfig
+from dvnfc_cli.core.camera import camera_pose_world, depth_sigma_m, project
+from dvnfc_cli.core.detector import detection_from_blob
+from dvnfc_cli.records import Blob, Detection, FloatArray, Intrinsics, Odometry
+
+
+class GeometricCamera:
+    def __init__(self, cam: CameraConfig, det: DetectorConfig, rng: np.random.Generator) -> None:
+        self.cam = cam
+        self.det = det
+        self.rng = rng
+
+    def observe(
+        self,
+        *,
+        t_ns: int,
+        uav_id: str,
+        K: Intrinsics,
+        p_true_m: FloatArray,
+        q_true_xyzw: FloatArray,
+        R_body_cam: FloatArray,
+        p_body_cam_m: FloatArray,
+        torso_world_m: FloatArray,
+        visible: bool,
+        odom: Odometry,
+    ) -> Detection:
+        # draw the noise whatever happens, so visibility does not shift the random stream
+        noise = self.rng.normal(0.0, 1.0, 3)
+        if not visible:
+            return Detection(t_ns, uav_id, None, None, None)
+        R_wc, p_wc = camera_pose_world(p_true_m, q_true_xyzw, R_body_cam, p_body_cam_m)
+        p_cam = R_wc.T @ (np.asarray(torso_world_m, float) - p_wc)
+        rng_m = float(np.linalg.norm(p_cam))
+        surface = p_cam * (1.0 - self.det.body_half_depth_m / rng_m)
+        u, v = (float(c) for c in project(p_cam, K))
+        d = float(surface[2])
+        u += self.cam.pixel_sigma_px * noise[0]
+        v += self.cam.pixel_sigma_px * noise[1]
+        d += float(depth_sigma_m(d, self.cam)) * noise[2]
+        if not (0.0 <= u <= K.width_px - 1 and 0.0 <= v <= K.height_px - 1) or d <= 0.0:
+            return Detection(t_ns, uav_id, None, None, None)
+        # apparent size of a 0.45 m x 0.7 m torso, for the record only
+        w_px = max(1, round(0.45 * K.fx_px / d))
+        h_px = max(1, round(0.7 * K.fy_px / d))
+        blob = Blob(
+            centroid_px=(u, v),
+            bbox_px=(round(u - w_px / 2), round(v - h_px / 2), w_px, h_px),
+            area_px=float(w_px * h_px),
+            contour=np.zeros((0, 1, 2), np.int32),
+            depth_m=d,
+        )
+        return detection_from_blob(
+            t_ns, uav_id, blob, K, odom, R_body_cam, p_body_cam_m, self.cam, self.det.body_half_depth_m
+        )

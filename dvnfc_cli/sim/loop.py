@@ -1,0 +1,274 @@
+"""The closed loop: world -> cameras -> onboard stacks -> comms -> flight controllers -> world.
+
+Rates (DESIGN 2): physics at `sim.physics_hz`, tracker and SO(3) at `tracker.rate_hz`, cameras
+and fusion at `camera.rate_hz` (on the control clock: a camera tick happens at the first control
+tick at or after its nominal time), broadcasts at `fusion.comm_rate_hz`.
+
+Within one tick each UAV's stack sees, in this order: its odometry, the teammates' messages
+delivered by then, then its camera frame. The log records exactly these inputs, so an open-loop
+replay in (stamp, kind) order feeds the stack the same sequence.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from dvnfc_cli.config import Scenario
+from dvnfc_cli.core.flight import FlightController
+from dvnfc_cli.core.geometry import quat_to_rot
+from dvnfc_cli.core.obstacles import world_geometry
+from dvnfc_cli.io.profiles import load_profile
+from dvnfc_cli.records import CameraFrame, Detection, FloatArray, Intrinsics
+from dvnfc_cli.sim.comms import CommsModel
+from dvnfc_cli.sim.faults import FaultSchedule
+from dvnfc_cli.sim.geometric_camera import GeometricCamera
+from dvnfc_cli.sim.odometry import OdometryNoise
+from dvnfc_cli.sim.sinks import CameraTick, SimSink, UavTick
+from dvnfc_cli.stack import OnboardStack
+
+ODOM_TAU_S = 2.0
+"""Correlation time of the odometry error (GPS/VIO-like drift)."""
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    camera: str = "rendered"
+    """rendered | geometric."""
+    duration_s: float | None = None
+    """None: the scenario's duration."""
+
+
+@dataclass(frozen=True)
+class SimProgress:
+    t_s: float
+    duration_s: float
+    wall_s: float
+    visible_now: bool
+
+
+def _seeds(seed: int, n: int) -> list[np.random.Generator]:
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n)]
+
+
+class Simulation:
+    """One closed-loop run of a scenario. `run()` drives it; sinks receive everything."""
+
+    def __init__(self, scenario: Scenario, options: SimOptions, sinks: Sequence[SimSink]) -> None:
+        from dvnfc_cli.sim.human import HumanMotion
+        from dvnfc_cli.sim.world import World
+
+        self.scenario = scenario
+        self.options = options
+        self.sinks = list(sinks)
+        self.duration_s = options.duration_s if options.duration_s is not None else scenario.duration_s
+        self.uav_ids = [u.id for u in scenario.uavs]
+        self.faults = FaultSchedule(scenario.faults)
+        cfg = scenario.stack_config()
+        self.cfg = cfg
+        rngs = _seeds(scenario.seed, 3 + 2 * len(self.uav_ids))
+        self.comms = CommsModel(scenario.fusion, self.faults, rngs[0])
+        self.geo_cam = GeometricCamera(scenario.camera, scenario.detector, rngs[1])
+        self.world = World(scenario)
+        self.world.reset()
+        self.human = HumanMotion(scenario.human, scenario.world.tower)
+        self.renderer = None
+        if options.camera == "rendered":
+            from dvnfc_cli.sim.render import Renderer
+
+            self.renderer = Renderer(self.world, scenario.camera.width_px, scenario.camera.height_px)
+        self.K = Intrinsics.from_vfov(
+            scenario.camera.width_px, scenario.camera.height_px, scenario.camera.vfov_deg
+        )
+        geometry = world_geometry(scenario.world)
+        ranges = load_profile(scenario.detector.profile)
+        n = len(self.uav_ids)
+        self.stacks = {
+            uid: OnboardStack(
+                uid,
+                index=i,
+                n_uavs=n,
+                cfg=cfg,
+                geometry=geometry,
+                hsv_ranges=ranges,
+                clock_s=time.perf_counter,
+            )
+            for i, uid in enumerate(self.uav_ids)
+        }
+        self.flight: dict[str, FlightController] = {}
+        self.odom_noise: dict[str, OdometryNoise] = {}
+        self.hold_goal: dict[str, tuple[FloatArray, float]] = {}
+        for i, spec in enumerate(scenario.uavs):
+            st = self.world.uav_state(spec.id)
+            yaw0 = float(np.arctan2(st.R_world_body[1, 0], st.R_world_body[0, 0]))
+            self.flight[spec.id] = FlightController(scenario.uav_model, scenario.tracker, st.p_world_m, yaw0)
+            takeoff = st.p_world_m + np.array([0.0, 0.0, scenario.sim.takeoff_altitude_m])
+            self.hold_goal[spec.id] = (takeoff, yaw0)
+            self.flight[spec.id].set_goal(takeoff, yaw0)
+            sigma = self.faults.odom_sigma_m(spec.id, scenario.sim.odom_sigma_m)
+            self.odom_noise[spec.id] = OdometryNoise(
+                sigma_m=sigma,
+                vel_sigma_mps=scenario.sim.odom_vel_sigma_mps,
+                tau_s=ODOM_TAU_S,
+                rng=rngs[3 + 2 * i],
+            )
+        self.failed: set[str] = set()
+        self.ctrl_dt_ns = round(1e9 / scenario.tracker.rate_hz)
+        self.phys_per_ctrl = max(1, round(scenario.sim.physics_hz / scenario.tracker.rate_hz))
+        self.cam_dt_ns = 1e9 / scenario.camera.rate_hz
+        self.comm_dt_ns = 1e9 / scenario.fusion.comm_rate_hz
+        self.clear_dt_ns = 1e9 / scenario.sim.clearance_rate_hz
+        self.stats = {"render_s": 0.0, "physics_s": 0.0, "stack_s": 0.0, "sinks_s": 0.0}
+
+    # -- one camera tick of one UAV ---------------------------------------------------------
+
+    def _camera(self, t_ns: int, uid: str, odom_p: UavTick) -> None:
+        t_s = t_ns * 1e-9
+        stack = self.stacks[uid]
+        mount_R, mount_p = self.world.camera_mount(uid)
+        dropped = self.faults.camera_dropped(uid, t_s)
+        gt_visible = bool(self.world.human_visible_geometric(uid)) and not dropped
+        rgb = depth_mm = None
+        t0 = time.perf_counter()
+        if dropped:
+            step = stack.on_detection(Detection(t_ns, uid, None, None, None))
+        elif self.renderer is not None:
+            rgb, depth_m = self.renderer.render(uid)
+            depth_mm = np.clip(np.rint(depth_m * 1000.0), 0, 65535).astype(np.uint16)
+            t1 = time.perf_counter()
+            self.stats["render_s"] += t1 - t0
+            t0 = t1
+            frame = CameraFrame(
+                t_ns=t_ns,
+                uav_id=uid,
+                image=rgb,
+                encoding="rgb8",
+                depth_m=depth_mm.astype(np.float32) * np.float32(0.001),
+                intrinsics=self.K,
+                R_body_cam=mount_R,
+                p_body_cam_m=mount_p,
+            )
+            step = stack.on_frame(frame)
+        else:
+            det = self.geo_cam.observe(
+                t_ns=t_ns,
+                uav_id=uid,
+                K=self.K,
+                p_true_m=odom_p.p_true_m,
+                q_true_xyzw=odom_p.q_true_xyzw,
+                R_body_cam=mount_R,
+                p_body_cam_m=mount_p,
+                torso_world_m=self.human.torso_center_m(t_s),
+                visible=gt_visible,
+                odom=odom_p.odom,
+            )
+            step = stack.on_detection(det)
+        self.stats["stack_s"] += time.perf_counter() - t0
+        if step.desired is not None and t_s >= self.scenario.sim.approach_s and uid not in self.failed:
+            self.flight[uid].set_goal(step.desired.p_world_m, step.desired.yaw_rad)
+        tick = CameraTick(t_ns, uid, rgb, depth_mm, self.K, mount_R, mount_p, step, gt_visible, dropped)
+        t0 = time.perf_counter()
+        for s in self.sinks:
+            s.on_camera(tick)
+        self.stats["sinks_s"] += time.perf_counter() - t0
+
+    def _fail(self, t_ns: int, uid: str, p_world_m: FloatArray, yaw_rad: float) -> None:
+        f = self.faults.failure(uid)
+        mode = f.mode if f is not None else "hold"
+        goal = p_world_m.copy()
+        if mode == "land":
+            goal[2] = 0.0
+        self.failed.add(uid)
+        self.flight[uid].set_goal(goal, yaw_rad)
+        for s in self.sinks:
+            s.on_event(t_ns, "uav_failure", {"uav": uid, "mode": mode, "p_world_m": goal.tolist()})
+
+    # -- the run ----------------------------------------------------------------------------
+
+    def run(self, progress: Callable[[SimProgress], None] | None = None) -> float:
+        """Run to the end (or until KeyboardInterrupt propagates). Returns the simulated seconds."""
+        n_ctrl = int(round(self.duration_s * 1e9 / self.ctrl_dt_ns))
+        next_cam = 0.0
+        next_comm = 0.0
+        next_clear = 0.0
+        wall0 = time.perf_counter()
+        visible_now = False
+        t_ns = 0
+        for k in range(n_ctrl + 1):
+            t_ns = k * self.ctrl_dt_ns
+            t_s = t_ns * 1e-9
+            self.world.set_human(t_s)
+            torso = self.human.torso_center_m(t_s)
+            t0 = time.perf_counter()
+            for s in self.sinks:
+                s.on_human(t_ns, torso, self.human.orientation_xyzw(t_s))
+            ticks: dict[str, UavTick] = {}
+            for uid in self.uav_ids:
+                st = self.world.uav_state(uid)
+                odom = self.odom_noise[uid].measure(
+                    t_ns, self.ctrl_dt_ns * 1e-9, st.p_world_m, st.q_xyzw, st.v_world_mps
+                )
+                if uid not in self.failed and self.faults.failed(uid, t_s):
+                    self._fail(t_ns, uid, st.p_world_m, float(np.arctan2(st.R_world_body[1, 0], st.R_world_body[0, 0])))
+                active = uid not in self.failed
+                tick = UavTick(t_ns, uid, odom, st.p_world_m, st.q_xyzw, active)
+                ticks[uid] = tick
+                if active:
+                    self.stacks[uid].on_odometry(odom)
+                for s in self.sinks:
+                    s.on_uav(tick)
+            self.stats["sinks_s"] += time.perf_counter() - t0
+
+            if t_ns >= next_cam:
+                next_cam += self.cam_dt_ns
+                for rid, msg in self.comms.deliver(t_ns):
+                    if rid in self.failed:
+                        continue
+                    self.stacks[rid].on_teammate(msg)
+                    for s in self.sinks:
+                        s.on_received(rid, msg)
+                for uid in self.uav_ids:
+                    if uid not in self.failed:
+                        self._camera(t_ns, uid, ticks[uid])
+                visible_now = any(
+                    self.stacks[u].kf.last_measurement_ns == t_ns for u in self.uav_ids if u not in self.failed
+                )
+            if t_ns >= next_comm:
+                next_comm += self.comm_dt_ns
+                active_ids = [u for u in self.uav_ids if u not in self.failed]
+                for uid in active_ids:
+                    est = self.stacks[uid].outgoing()
+                    if est is not None:
+                        self.comms.broadcast(t_ns, est, ticks[uid].odom.p_world_m, active_ids)
+
+            if k == n_ctrl:
+                break
+            # flight control at the control rate, physics in between
+            cmds = {}
+            for uid in self.uav_ids:
+                st = self.world.uav_state(uid)
+                odom = ticks[uid].odom
+                cmds[uid] = self.flight[uid].step(
+                    t_ns, odom.p_world_m, odom.v_world_mps, quat_to_rot(odom.q_xyzw), st.omega_body_radps
+                )
+            t0 = time.perf_counter()
+            for _ in range(self.phys_per_ctrl):
+                self.world.step(cmds)
+            self.stats["physics_s"] += time.perf_counter() - t0
+            collisions = self.world.collisions()
+            clearance: dict[str, float] = {}
+            if t_ns >= next_clear:
+                next_clear += self.clear_dt_ns
+                clearance = {u: float(self.world.min_clearance_m(u)) for u in self.uav_ids}
+            for s in self.sinks:
+                s.on_status(t_ns, clearance, collisions)
+            if progress is not None and k % 10 == 0:
+                progress(SimProgress(t_s, self.duration_s, time.perf_counter() - wall0, visible_now))
+        return t_ns * 1e-9
+
+    def close(self) -> None:
+        if self.renderer is not None:
+            self.renderer.close()

@@ -1,0 +1,108 @@
+"""One UAV's onboard pipeline (paper Fig. 3): detector -> local KF -> fusion -> formation controller.
+
+The same object runs in `simulate` (fed by the world) and in `replay` (fed by a bag). It holds
+only this UAV's own state and what reached it through the comms model: no object is shared
+between UAVs. No I/O and no clocks: a clock may be injected to time the controller step.
+The MPC tracker and SO(3) controller sit below it, in the flight controller (`flight.py`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from dvnfc_cli.config import StackConfig
+from dvnfc_cli.core.detector import Detector
+from dvnfc_cli.core.formation import FormationController
+from dvnfc_cli.core.fusion import Fusion
+from dvnfc_cli.core.kalman import LocalKF
+from dvnfc_cli.core.obstacles import WorldGeometry
+from dvnfc_cli.records import (
+    CameraFrame,
+    DesiredPose,
+    Detection,
+    Estimate,
+    FloatArray,
+    Odometry,
+    TeammateMessage,
+)
+from dvnfc_cli.config import HsvRange
+
+
+@dataclass(frozen=True, eq=False)
+class StackStep:
+    """What one camera tick of one UAV produced."""
+
+    t_ns: int
+    uav_id: str
+    detection: Detection
+    local: Estimate | None
+    fused: Estimate | None
+    desired: DesiredPose | None
+    controller_ms: float | None
+    """Wall time of the formation controller call when it fired and a clock was injected."""
+
+
+class OnboardStack:
+    """Detector, local KF, fusion and formation controller of one UAV."""
+
+    def __init__(
+        self,
+        uav_id: str,
+        *,
+        index: int,
+        n_uavs: int,
+        cfg: StackConfig,
+        geometry: WorldGeometry,
+        hsv_ranges: tuple[HsvRange, ...],
+        clock_s: Callable[[], float] | None = None,
+    ) -> None:
+        self.uav_id = uav_id
+        self.cfg = cfg
+        self.detector = Detector(hsv_ranges, cfg.detector)
+        self.kf = LocalKF(cfg.kalman, uav_id=uav_id)
+        self.fusion = Fusion(uav_id, cfg.fusion)
+        self.formation = FormationController(
+            uav_id, index, n_uavs, cfg.controller, cfg.camera, geometry
+        )
+        self._clock_s = clock_s
+        self.odom: Odometry | None = None
+        self.teammates_p_world_m: dict[str, FloatArray] = {}
+        self.last_fused: Estimate | None = None
+
+    def on_odometry(self, odom: Odometry) -> None:
+        self.odom = odom
+
+    def on_teammate(self, msg: TeammateMessage) -> None:
+        if msg.estimate.uav_id == self.uav_id:
+            return
+        self.fusion.receive(msg)
+        if np.all(np.isfinite(msg.sender_p_world_m)):
+            self.teammates_p_world_m[msg.estimate.uav_id] = np.asarray(msg.sender_p_world_m, float)
+
+    def on_frame(self, frame: CameraFrame) -> StackStep:
+        """Run the detector on a camera frame, then the rest of the stack."""
+        if self.odom is None:
+            return self.on_detection(Detection(frame.t_ns, self.uav_id, None, None, None))
+        return self.on_detection(self.detector.detect(frame, self.odom, self.cfg.camera))
+
+    def on_detection(self, det: Detection) -> StackStep:
+        """Everything after the detector: local KF, fusion, formation controller."""
+        local = self.kf.step(det.t_ns, det.p_world_m, det.cov_world_m2)
+        fused = self.fusion.step(det.t_ns, local if det.found else None)
+        if fused is not None:
+            self.last_fused = fused
+        desired: DesiredPose | None = None
+        controller_ms: float | None = None
+        if fused is not None and self.odom is not None:
+            t0 = self._clock_s() if self._clock_s is not None else 0.0
+            desired = self.formation.on_estimate(fused, self.odom, self.teammates_p_world_m)
+            if desired is not None and self._clock_s is not None:
+                controller_ms = (self._clock_s() - t0) * 1e3
+        return StackStep(det.t_ns, self.uav_id, det, local, fused, desired, controller_ms)
+
+    def outgoing(self) -> Estimate | None:
+        """The latest fused estimate, which this UAV broadcasts to its teammates."""
+        return self.last_fused
