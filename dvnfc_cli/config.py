@@ -140,6 +140,19 @@ class ControllerConfig:
     height_weight: float = 0.05
     rigid_offsets_m: tuple[tuple[float, float, float], ...] = ()
     """rigid variant: offsets from the estimate per UAV index; empty = evenly spaced on the circle."""
+    smoothness_scale_m: float = 5.0
+    """dvnfc variant: the smoothness term l1*||r - r_prev|| becomes the pseudo-Huber
+    l1*(sqrt(e^2 + s^2) - s), quadratic within s of r_prev (no dead zone that would freeze the bearings)."""
+    standoff_smoothing_m: float = 0.25
+    """dvnfc variant: the standoff term l1*|d - standoff| becomes l1*(sqrt(dev^2 + s^2) - s): a V-shaped
+    kink makes the per-coordinate sign steps of Rprop oscillate across it and stall along the circle."""
+    safety_buffer_m: float = 0.1
+    """dvnfc variant: separation, clearance and altitude penalties start this far before their limits,
+    so a UAV pushed against a limit by the other terms still honours it."""
+    los_margin_m: float = 0.2
+    """dvnfc variant: boxes grow by this much for the line-of-sight penalty."""
+    los_trim_m: float = 1.0
+    """dvnfc variant: the last metres of the ray next to the worker are not tested (he may touch the tower)."""
 
 
 @dataclass(frozen=True)
@@ -153,6 +166,7 @@ class TrackerConfig:
     max_accel_z_mps2: float = 1.0
     max_jerk_mps3: float = 20.0
     max_yaw_rate_radps: float = 1.5
+    max_yaw_accel_radps2: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -168,11 +182,14 @@ class UavModelConfig:
     motor_time_constant_s: float = 0.03
     drag_coeff_nspm: float = 0.3
     collision_radius_m: float = 0.35
-    kx: float = 6.0
-    kv: float = 4.5
-    ki: float = 0.5
+    kx: float = 10.0
+    kv: float = 6.0
+    ki: float = 3.0
     kr: float = 3.0
     kw: float = 0.5
+    max_tilt_deg: float = 35.0
+    max_int_accel_mps2: float = 2.0
+    """Anti-windup: |ki * integral of the position error| per axis (mass-normalised, m/s^2)."""
 
 
 @dataclass(frozen=True)

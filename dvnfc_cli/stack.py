@@ -91,7 +91,10 @@ class OnboardStack:
     def on_detection(self, det: Detection) -> StackStep:
         """Everything after the detector: local KF, fusion, formation controller."""
         local = self.kf.step(det.t_ns, det.p_world_m, det.cov_world_m2)
-        fused = self.fusion.step(det.t_ns, local if det.found else None)
+        # the fusion corrects only with a fresh detection; with fusion off the local filter's
+        # prediction is the UAV's estimate between detections
+        use_local = det.found or not self.cfg.fusion.enabled
+        fused = self.fusion.step(det.t_ns, local if use_local else None)
         if fused is not None:
             self.last_fused = fused
         desired: DesiredPose | None = None

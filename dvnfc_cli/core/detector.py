@@ -23,6 +23,7 @@ Documented rules:
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Sequence
 from typing import Any
 
@@ -104,6 +105,21 @@ def _rect_kernel(size_px: int, name: str) -> NDArray[np.uint8] | None:
     return np.asarray(cv2.getStructuringElement(cv2.MORPH_RECT, (size_px, size_px)), dtype=np.uint8)
 
 
+def mask_shape_of(image: NDArray[Any]) -> tuple[int, int]:
+    """(H, W) of an image array."""
+    return int(image.shape[0]), int(image.shape[1])
+
+
+def _median(values: NDArray[Any]) -> float:
+    """Median of a non-empty 1-D array (np.partition: cheaper than np.median on small arrays)."""
+    n = values.size
+    k = n // 2
+    if n % 2:
+        return float(np.partition(values, k)[k])
+    part = np.partition(values, (k - 1, k))
+    return 0.5 * (float(part[k - 1]) + float(part[k]))
+
+
 def _merge_rects(rects: list[list[int]]) -> list[list[int]]:
     """Merge overlapping [x0, y0, x1, y1) rectangles until none overlap."""
     merged = True
@@ -155,6 +171,16 @@ class Detector:
         # Output of open-then-close depends on the mask within 2 * (r_open + r_close) pixels.
         self._pad = 2 * (r_open + r_close) + 1
         self._min_side = self.cfg.open_px if self._open_k is not None else 1
+        # Dilation of the opening followed by the dilation of the closing: one rectangle of
+        # size k_open + k_close - 1 anchored at k_open // 2 + k_close // 2 (exact).
+        k_o = self.cfg.open_px if self._open_k is not None else 1
+        k_c = self.cfg.close_px if self._close_k is not None else 1
+        self._dilate_k = np.ones((k_o + k_c - 1, k_o + k_c - 1), dtype=np.uint8)
+        self._dilate_anchor = (k_o // 2 + k_c // 2, k_o // 2 + k_c // 2)
+        # Work arrays reused between frames (no allocation and page faults per frame); the lock
+        # makes one Detector safe to share between threads.
+        self._buffers: dict[str, _Mat] = {}
+        self._lock = threading.Lock()
 
     @classmethod
     def from_config(cls, cfg: DetectorConfig) -> Detector:
@@ -184,19 +210,31 @@ class Detector:
             )
         if image.shape[0] == 0 or image.shape[1] == 0:
             raise ImageError(f"image: empty image (shape {tuple(image.shape)})")
-        src: _Mat = image
         if channels == 1:
             if not self._mono_bounds:
                 return None
+            src: _Mat = image
             bounds = self._mono_bounds
         else:
-            for code in codes:
+            src = image
+            for code in codes[:-1]:
                 src = cv2.cvtColor(src, code)
+            src = cv2.cvtColor(src, codes[-1], dst=self._buffer("hsv", (*image.shape[:2], 3)))
             bounds = self._bounds
-        mask: _Mat = cv2.inRange(src, bounds[0][0], bounds[0][1])
-        for lo, hi in bounds[1:]:
-            mask = cv2.bitwise_or(mask, cv2.inRange(src, lo, hi))
+        mask: _Mat = cv2.inRange(src, bounds[0][0], bounds[0][1], dst=self._buffer("mask", image.shape[:2]))
+        if len(bounds) > 1:
+            tmp = self._buffer("tmp", image.shape[:2])
+            for lo, hi in bounds[1:]:
+                cv2.bitwise_or(mask, cv2.inRange(src, lo, hi, dst=tmp), dst=mask)
         return mask
+
+    def _buffer(self, name: str, shape: tuple[int, ...]) -> _Mat:
+        """A reused uint8 work array (HSV image and masks; frames of one camera share a size)."""
+        buf = self._buffers.get(name)
+        if buf is None or buf.shape != shape:
+            buf = np.empty(shape, dtype=np.uint8)
+            self._buffers[name] = buf
+        return buf
 
     def find_blob(
         self,
@@ -209,94 +247,129 @@ class Detector:
         `depth_m` (HxW or HxWx1 float metres, same size as the image) gives the blob's robust
         depth. Bad images or depth raise ImageError.
         """
-        mask = self._mask(image, encoding)
-        depth = None if depth_m is None else self._check_depth(depth_m, image.shape[0], image.shape[1])
-        if mask is None:
-            return None
+        with self._lock:
+            mask = self._mask(image, encoding)
+            depth = None if depth_m is None else self._check_depth(depth_m, mask_shape_of(image))
+            if mask is None:
+                return None
+            return self._blob_of_mask(mask, depth)
+
+    def _blob_of_mask(self, mask: _Mat, depth: NDArray[np.floating[Any]] | None) -> Blob | None:
         contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         if not contours:
             return None
-        height, width = mask.shape
-        best = self._largest_clean_contour(mask, contours, width, height)
-        if best is None:
+        picked = self._largest_clean_contour(mask, contours)
+        if picked is None:
             return None
-        x, y, w, h = cv2.boundingRect(best)
-        filled = np.zeros((h, w), dtype=np.uint8)
-        cv2.drawContours(filled, [best], -1, 255, thickness=cv2.FILLED, offset=(-x, -y))
+        # Work in the ROI's local frame, transposed when the ROI is taller than wide (OpenCV's
+        # filters cost per row): `local` is a contour of `roi` (or of roi.T when transposed).
+        local, x0, y0, transposed = picked
+        bx, by, bw, bh = cv2.boundingRect(local)
+        filled = np.zeros((bh, bw), dtype=np.uint8)
+        cv2.drawContours(filled, [local], -1, 1, thickness=cv2.FILLED, offset=(-bx, -by))
         m = cv2.moments(filled, binaryImage=True)
         area = float(m["m00"])
         if area < max(self.cfg.min_area_px, 1):
             return None
-        centroid = (x + m["m10"] / area, y + m["m01"] / area)
+        cx, cy = bx + m["m10"] / area, by + m["m01"] / area
+        if transposed:
+            centroid = (x0 + cy, y0 + cx)
+            x, y, w, h = x0 + by, y0 + bx, bh, bw
+            contour = np.ascontiguousarray(local[..., ::-1]) + np.array([x0, y0], dtype=np.int32)
+        else:
+            centroid = (x0 + cx, y0 + cy)
+            x, y, w, h = x0 + bx, y0 + by, bw, bh
+            contour = local + np.array([x0, y0], dtype=np.int32)
         blob_depth: float | None = None
         if depth is not None:
-            values = depth[y : y + h, x : x + w][filled > 0]
-            values = values[np.isfinite(values) & (values > 0.0)]
+            d_box = depth[y : y + h, x : x + w]
+            values = (d_box.T if transposed else d_box)[filled.view(np.bool_)]
+            values = values[(values > 0.0) & (values < np.inf)]  # NaN fails both comparisons
             if values.size:
-                blob_depth = float(np.median(values))
+                blob_depth = _median(values)
         return Blob(
             centroid_px=(float(centroid[0]), float(centroid[1])),
             bbox_px=(int(x), int(y), int(w), int(h)),
             area_px=area,
-            contour=np.asarray(best, dtype=np.int32),
+            contour=contour.astype(np.int32, copy=False),
             depth_m=blob_depth,
         )
 
     @staticmethod
-    def _check_depth(depth_m: object, height: int, width: int) -> NDArray[np.floating[Any]]:
+    def _check_depth(depth_m: object, shape: tuple[int, int]) -> NDArray[np.floating[Any]]:
         if not isinstance(depth_m, np.ndarray):
             raise ImageError(f"depth: expected a numpy array, got {type(depth_m).__name__}")
         d = depth_m[:, :, 0] if depth_m.ndim == 3 and depth_m.shape[2] == 1 else depth_m
-        if d.ndim != 2 or d.shape != (height, width):
+        if d.shape != shape:
             raise ImageError(
-                f"depth: shape {tuple(depth_m.shape)} does not match the image ({height}x{width}, HxW)"
+                f"depth: shape {tuple(depth_m.shape)} does not match the image ({shape[0]}x{shape[1]}, HxW)"
             )
         if not np.issubdtype(d.dtype, np.floating):
             raise ImageError(f"depth: expected float metres, got dtype {d.dtype}")
         return d
 
+    def _clean(self, roi: _Mat) -> _Mat:
+        """close(open(roi)) with rectangular kernels, as erode / one merged dilate / erode."""
+        out = roi
+        if self._open_k is not None:
+            out = cv2.erode(out, self._open_k)
+        out = cv2.dilate(out, self._dilate_k, anchor=self._dilate_anchor)
+        if self._close_k is not None:
+            out = cv2.erode(out, self._close_k)
+        return out
+
     def _largest_clean_contour(
-        self, mask: _Mat, contours: Sequence[_Mat], width: int, height: int
-    ) -> _Mat | None:
-        """Largest external contour of open(close(mask)), computed in ROIs around candidates."""
+        self, mask: _Mat, contours: Sequence[_Mat]
+    ) -> tuple[_Mat, int, int, bool] | None:
+        """Largest external contour of close(open(mask)), computed in ROIs around candidates.
+
+        Returns (contour in the ROI's local frame, ROI x0, ROI y0, transposed).
+        """
+        height, width = mask.shape
         if self._open_k is None and self._close_k is None:
-            return max(contours, key=cv2.contourArea)
+            return max(contours, key=cv2.contourArea), 0, 0, False
         pad, side = self._pad, self._min_side
         rects: list[list[int]] = []
+        area_sum = 0
         for c in contours:
-            x, y, w, h = cv2.boundingRect(c)
             # A component narrower than the opening kernel in x or y cannot hold a full kernel:
-            # the opening removes it entirely (exact for a rectangular kernel).
+            # the opening removes it entirely (exact for a rectangular kernel). Contours of one
+            # or two points (single pixels, 1-px lines: most speckle) are such components.
+            if len(c) <= 2 and side >= 2:
+                continue
+            x, y, w, h = cv2.boundingRect(c)
             if w >= side and h >= side:
-                rects.append(
-                    [max(x - pad, 0), max(y - pad, 0), min(x + w + pad, width), min(y + h + pad, height)]
-                )
+                rects.append([x - pad, y - pad, x + w + pad, y + h + pad])
+                area_sum += (w + 2 * pad) * (h + 2 * pad)
         if not rects:
             return None
-        if len(rects) > _MAX_CLUSTERS:
-            rects = [
-                [
-                    min(r[0] for r in rects),
-                    min(r[1] for r in rects),
-                    max(r[2] for r in rects),
-                    max(r[3] for r in rects),
-                ]
+        if len(rects) > 1:
+            union = [
+                min(r[0] for r in rects),
+                min(r[1] for r in rects),
+                max(r[2] for r in rects),
+                max(r[3] for r in rects),
             ]
-        elif len(rects) > 1:
-            rects = _merge_rects(rects)
-        best: _Mat | None = None
+            # One ROI over the union is exact too; split into clusters only when the union
+            # would cost much more than the candidates themselves.
+            if len(rects) > _MAX_CLUSTERS or (union[2] - union[0]) * (union[3] - union[1]) <= 2 * area_sum:
+                rects = [union]
+            else:
+                rects = _merge_rects(rects)
+        best: tuple[_Mat, int, int, bool] | None = None
         best_area = -1.0
-        for x0, y0, x1, y1 in rects:
-            sub: _Mat = mask[y0:y1, x0:x1]
-            if self._open_k is not None:
-                sub = cv2.morphologyEx(sub, cv2.MORPH_OPEN, self._open_k)
-            if self._close_k is not None:
-                sub = cv2.morphologyEx(sub, cv2.MORPH_CLOSE, self._close_k)
-            found, _ = cv2.findContours(sub, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE, offset=(x0, y0))
+        for r in rects:
+            x0, y0 = max(r[0], 0), max(r[1], 0)
+            x1, y1 = min(r[2], width), min(r[3], height)
+            roi: _Mat = mask[y0:y1, x0:x1]
+            transposed = (y1 - y0) > (x1 - x0)
+            if transposed:
+                roi = cv2.transpose(roi)
+            found, _ = cv2.findContours(self._clean(roi), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
             for c in found:
                 a = cv2.contourArea(c)
                 if a > best_area:
-                    best, best_area = c, a
+                    best, best_area = (c, x0, y0, transposed), a
         return best
 
     # -- world side -------------------------------------------------------------------------

@@ -113,33 +113,25 @@ def _match_sorted(x: FloatArray, s: FloatArray, max_diff: float) -> tuple[IntArr
     return idx_x, best[ok].astype(np.int64)
 
 
-def _match_unsorted_bruteforce(x: FloatArray, s: FloatArray, max_diff: float) -> tuple[IntArray, IntArray]:
-    """evo's linear branch literally: argmin of |s - x| per query (chunked)."""
-    out_x: list[IntArray] = []
-    out_s: list[IntArray] = []
-    chunk = max(1, 2_000_000 // max(1, s.shape[0]))
-    for start in range(0, x.shape[0], chunk):
-        xs = x[start : start + chunk]
-        d = np.abs(s[None, :] - xs[:, None])
-        j = np.argmin(d, axis=1)
-        ok = d[np.arange(xs.shape[0]), j] <= max_diff
-        out_x.append(np.flatnonzero(ok).astype(np.int64) + start)
-        out_s.append(j[ok].astype(np.int64))
-    if not out_x:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    return np.concatenate(out_x), np.concatenate(out_s)
-
-
 def _match_unsorted(x: FloatArray, s: FloatArray, max_diff: float) -> tuple[IntArray, IntArray]:
     """evo's linear branch (`argmin |s - x|`, first index wins ties), in O((N + M) log M).
 
     For finite stamps |s_j - x| is a valley in sorted order (rounding is monotonic), so the
     minimisers form one contiguous run of the sorted stamps, found by a vectorised bisection on
     the very differences evo compares; the smallest original index of that run wins, as in
-    `np.argmin`. Non-finite stamps take evo's literal O(N M) path.
+    `np.argmin`. Non-finite stamps behave as in evo: any NaN in `s` makes `argmin` pick it for
+    every query (no match at all); infinite entries of `s` never win; non-finite queries never
+    match.
     """
-    if not (np.all(np.isfinite(s)) and np.all(np.isfinite(x))):
-        return _match_unsorted_bruteforce(x, s, max_diff)
+    if np.any(np.isnan(s)):
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    fin_x = np.flatnonzero(np.isfinite(x))
+    fin_s = np.flatnonzero(np.isfinite(s))
+    if fin_x.size < x.shape[0] or fin_s.size < s.shape[0]:
+        if fin_x.size == 0 or fin_s.size == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        ix, js = _match_unsorted(x[fin_x], s[fin_s], max_diff)
+        return fin_x[ix].astype(np.int64), fin_s[js].astype(np.int64)
     m = s.shape[0]
     order = np.argsort(s, kind="stable").astype(np.int64)
     ss = s[order]
@@ -265,8 +257,9 @@ def umeyama(src_m: ArrayLike, dst_m: ArrayLike, *, with_scale: bool) -> tuple[Fl
     """Least-squares `(R, t, s)` with `dst ~ s * R @ src + t` (Umeyama 1991; evo's
     `geometry.umeyama_alignment(src.T, dst.T, with_scale)`); `s` is 1.0 without scale.
 
-    Raises TrajectoryError when the points are degenerate (fewer than 3, or collinear), where
-    evo raises its "Degenerate covariance rank" error.
+    Raises TrajectoryError when the points are degenerate (fewer than 3, or collinear) where
+    evo raises "Degenerate covariance rank", and also when they are collinear up to round-off
+    (singular values below 1e-12 of the largest), where evo returns an arbitrary rotation.
     """
     x = _as_points(src_m, "alignment source")
     y = _as_points(dst_m, "alignment target")
@@ -282,7 +275,9 @@ def umeyama(src_m: ArrayLike, dst_m: ArrayLike, *, with_scale: bool) -> tuple[Fl
     sigma_x = 1.0 / n * float(np.linalg.norm(xc)) ** 2
     cov_xy = np.multiply(1.0 / n, yc.T @ xc)
     u, d, v = np.linalg.svd(cov_xy)
-    if np.count_nonzero(d > np.finfo(d.dtype).eps) < 2:
+    # evo's rank test uses an absolute eps; the relative floor also catches numerically
+    # collinear points at any scale (evo returns an arbitrary rotation for those).
+    if np.count_nonzero(d > max(float(np.finfo(d.dtype).eps), 1e-12 * float(d[0]))) < 2:
         raise TrajectoryError(
             f"alignment is degenerate: the {n} matched positions are collinear or coincident"
         )

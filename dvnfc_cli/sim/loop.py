@@ -22,6 +22,7 @@ from dvnfc_cli.core.flight import FlightController
 from dvnfc_cli.core.geometry import quat_to_rot
 from dvnfc_cli.core.obstacles import world_geometry
 from dvnfc_cli.io.profiles import load_profile
+from dvnfc_cli.io.rosmsg import odometry_from_msg, odometry_msg
 from dvnfc_cli.records import CameraFrame, Detection, FloatArray, Intrinsics
 from dvnfc_cli.sim.comms import CommsModel
 from dvnfc_cli.sim.faults import FaultSchedule
@@ -122,6 +123,9 @@ class Simulation:
         self.comm_dt_ns = 1e9 / scenario.fusion.comm_rate_hz
         self.clear_dt_ns = 1e9 / scenario.sim.clearance_rate_hz
         self.stats = {"render_s": 0.0, "physics_s": 0.0, "stack_s": 0.0, "sinks_s": 0.0}
+        self.stop_requested = False
+        """Set from a signal handler: the run ends cleanly after the current tick."""
+        self.last_t_s = 0.0
 
     # -- one camera tick of one UAV ---------------------------------------------------------
 
@@ -198,8 +202,11 @@ class Simulation:
         visible_now = False
         t_ns = 0
         for k in range(n_ctrl + 1):
+            if self.stop_requested:
+                raise KeyboardInterrupt
             t_ns = k * self.ctrl_dt_ns
             t_s = t_ns * 1e-9
+            self.last_t_s = t_s
             self.world.set_human(t_s)
             torso = self.human.torso_center_m(t_s)
             t0 = time.perf_counter()
@@ -211,6 +218,8 @@ class Simulation:
                 odom = self.odom_noise[uid].measure(
                     t_ns, self.ctrl_dt_ns * 1e-9, st.p_world_m, st.q_xyzw, st.v_world_mps
                 )
+                # what the stack sees is exactly what the log holds (body-frame twist round trip)
+                odom = odometry_from_msg(odometry_msg(odom, uav_id=uid))
                 if uid not in self.failed and self.faults.failed(uid, t_s):
                     self._fail(t_ns, uid, st.p_world_m, float(np.arctan2(st.R_world_body[1, 0], st.R_world_body[0, 0])))
                 active = uid not in self.failed
@@ -268,6 +277,13 @@ class Simulation:
             if progress is not None and k % 10 == 0:
                 progress(SimProgress(t_s, self.duration_s, time.perf_counter() - wall0, visible_now))
         return t_ns * 1e-9
+
+    def counters(self) -> dict[str, dict[str, int]]:
+        out: dict[str, dict[str, int]] = {"comms": self.comms.counters()}
+        for uid, st in self.stacks.items():
+            out[f"{uid}/kalman"] = st.kf.counters()
+            out[f"{uid}/fusion"] = st.fusion.counters()
+        return out
 
     def close(self) -> None:
         if self.renderer is not None:

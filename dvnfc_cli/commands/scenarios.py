@@ -1,0 +1,89 @@
+"""`dvnfc scenarios list | validate FILE...`: library functions behind the thin CLI.
+
+`list_corpus()` and `validate_files()` return plain data (the `--json` documents); the
+`format_*` functions render them for a terminal. `validate` should exit 2 when any file fails.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from dvnfc_cli.errors import ScenarioError
+from dvnfc_cli.scenario import list_scenarios, load_scenario, resolve_scenario
+
+
+def list_corpus(dirs: Sequence[Path | str] | None = None) -> list[dict[str, object]]:
+    """One entry per scenario file of the corpus (./scenarios, then the packaged scenarios):
+    `{"name", "path", "description", "valid", "error"}` (`error` is the one-line message or None)."""
+    rows: list[dict[str, object]] = []
+    for info in list_scenarios(dirs):
+        error: str | None = None
+        try:
+            load_scenario(info.path)
+        except ScenarioError as err:
+            error = str(err)
+        rows.append(
+            {
+                "name": info.name,
+                "path": str(info.path),
+                "description": info.description,
+                "valid": error is None,
+                "error": error,
+            }
+        )
+    return rows
+
+
+def validate_files(
+    paths: Sequence[Path | str], *, overrides: Sequence[str] = ()
+) -> list[tuple[Path, ScenarioError | None]]:
+    """Validate each file (or bare corpus name); `(path, None)` when it is valid, else its error."""
+    results: list[tuple[Path, ScenarioError | None]] = []
+    for arg in paths:
+        try:
+            path = resolve_scenario(str(arg))
+        except ScenarioError as err:
+            results.append((Path(arg), err))
+            continue
+        try:
+            load_scenario(path, overrides)
+        except ScenarioError as err:
+            results.append((path, err))
+        else:
+            results.append((path, None))
+    return results
+
+
+def validation_to_json(results: Sequence[tuple[Path, ScenarioError | None]]) -> list[dict[str, object]]:
+    """`[{"path", "valid", "field", "error"}]` for `--json`."""
+    return [
+        {
+            "path": str(path),
+            "valid": err is None,
+            "field": None if err is None else err.field or None,
+            "error": None if err is None else str(err),
+        }
+        for path, err in results
+    ]
+
+
+def format_corpus(rows: Sequence[dict[str, object]]) -> str:
+    """A table: name, path, description; invalid files are marked and followed by their error."""
+    if not rows:
+        return "no scenarios found (looked in ./scenarios and the packaged corpus)"
+    width = max(len(str(r["name"])) for r in rows)
+    lines = []
+    for r in rows:
+        mark = "" if r["valid"] else "  [INVALID]"
+        lines.append(f"{r['name']!s:<{width}}  {r['path']}{mark}")
+        if r["description"]:
+            lines.append(f"{'':<{width}}  {r['description']}")
+        if r["error"]:
+            lines.append(f"{'':<{width}}  {r['error']}")
+    return "\n".join(lines)
+
+
+def format_validation(results: Sequence[tuple[Path, ScenarioError | None]]) -> str:
+    """`ok PATH` per valid file and the one-line error per invalid one."""
+    return "\n".join(f"ok {path}" if err is None else str(err) for path, err in results)

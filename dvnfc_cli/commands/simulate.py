@@ -1,0 +1,253 @@
+"""`dvnfc simulate`: one closed-loop run into a run directory (SPEC "A run directory")."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import shutil
+import signal
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dvnfc_cli import __version__
+from dvnfc_cli.config import Scenario
+from dvnfc_cli.errors import InputError
+from dvnfc_cli.records import FloatArray, TeammateMessage
+from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario, resolve_scenario, scenario_to_dict
+from dvnfc_cli.score.run_data import RunData, RunRecorder
+from dvnfc_cli.score.run_metrics import check_expectations, compute_metrics
+from dvnfc_cli.sim.sinks import CameraTick, SimSink, UavTick
+
+RUN_FILES = ("run.mcap", "summary.json", "scenario.yaml", "trajectories", "run.rrd")
+
+
+@dataclass(frozen=True)
+class SimulateRequest:
+    scenario: str | None = None
+    out_dir: Path | None = None
+    seed: int | None = None
+    duration_s: float | None = None
+    camera: str = "rendered"
+    images: str = "png"
+    rerun_path: Path | None = None
+    overrides: tuple[str, ...] = ()
+    force: bool = False
+    progress: bool = False
+
+
+class TumSink:
+    """Collects the TUM trajectories of a run (true poses, fused estimates)."""
+
+    def __init__(self, uav_ids: Sequence[str]) -> None:
+        self.tracks: dict[str, tuple[list[float], list[FloatArray], list[FloatArray]]] = {
+            "human_gt": ([], [], [])
+        }
+        for u in uav_ids:
+            self.tracks[u] = ([], [], [])
+            self.tracks[f"{u}_human_est"] = ([], [], [])
+
+    def _add(self, name: str, t_ns: int, p: FloatArray, q: FloatArray) -> None:
+        t, ps, qs = self.tracks[name]
+        t.append(t_ns * 1e-9)
+        ps.append(np.asarray(p, float))
+        qs.append(np.asarray(q, float))
+
+    def on_uav(self, tick: UavTick) -> None:
+        self._add(tick.uav_id, tick.t_ns, tick.p_true_m, tick.q_true_xyzw)
+
+    def on_human(self, t_ns: int, p_world_m: FloatArray, q_xyzw: FloatArray) -> None:
+        self._add("human_gt", t_ns, p_world_m, q_xyzw)
+
+    def on_received(self, uav_id: str, msg: TeammateMessage) -> None:
+        pass
+
+    def on_camera(self, tick: CameraTick) -> None:
+        fused = tick.step.fused
+        if fused is not None:
+            self._add(f"{tick.uav_id}_human_est", fused.t_ns, fused.x[:3], np.array([0.0, 0.0, 0.0, 1.0]))
+
+    def on_status(self, t_ns: int, clearance_m: dict[str, float], collisions: list[tuple[str, str]]) -> None:
+        pass
+
+    def on_event(self, t_ns: int, kind: str, data: dict[str, object]) -> None:
+        pass
+
+    def write(self, directory: Path) -> None:
+        from dvnfc_cli.io.tum import write_tum
+
+        directory.mkdir(parents=True, exist_ok=True)
+        for name, (t, p, q) in self.tracks.items():
+            if t:
+                write_tum(directory / f"{name}.tum", np.asarray(t), np.asarray(p), np.asarray(q))
+
+
+def prepare_run_dir(out_dir: Path, *, force: bool) -> None:
+    """Create the run directory; refuse to overwrite an existing run unless `force`."""
+    existing = [name for name in RUN_FILES if (out_dir / name).exists()]
+    if existing and not force:
+        raise InputError(
+            f"run directory already holds a run ({', '.join(existing)}); use --force to overwrite",
+            path=out_dir,
+        )
+    for name in existing:
+        target = out_dir / name
+        if target.is_dir():
+            shutil.rmtree(target)
+        else:
+            target.unlink()
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+
+def default_run_dir(name: str) -> Path:
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / f"{name}-{stamp}"
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def write_summary(path: Path, summary: dict[str, Any]) -> None:
+    path.write_text(json.dumps(_json_safe(summary), indent=2, sort_keys=True, allow_nan=False) + "\n")
+
+
+def _progress_printer(enabled: bool) -> tuple[Callable[[Any], None] | None, Callable[[], None]]:
+    if not enabled:
+        return None, lambda: None
+    from tqdm import tqdm
+
+    bar = tqdm(total=100, unit="%", file=sys.stderr, dynamic_ncols=True, leave=True, bar_format=(
+        "{l_bar}{bar}| {postfix}"))
+    last = [0]
+
+    def update(p: Any) -> None:
+        pct = int(100 * p.t_s / p.duration_s) if p.duration_s > 0 else 100
+        if pct > last[0]:
+            bar.update(pct - last[0])
+            last[0] = pct
+        rtf = p.t_s / p.wall_s if p.wall_s > 0 else 0.0
+        bar.set_postfix_str(
+            f"t={p.t_s:6.1f}/{p.duration_s:.0f}s  rtf={rtf:4.2f}x  worker {'seen' if p.visible_now else 'LOST'}",
+            refresh=False,
+        )
+
+    return update, bar.close
+
+
+def resolve_request(req: SimulateRequest) -> tuple[Path, Scenario]:
+    path = resolve_scenario(req.scenario)
+    overrides = list(req.overrides)
+    if req.seed is not None:
+        overrides.append(f"seed={req.seed}")
+    if req.duration_s is not None:
+        overrides.append(f"duration_s={req.duration_s}")
+    return path, load_scenario(path, overrides)
+
+
+def run_simulation(req: SimulateRequest) -> dict[str, Any]:
+    """Run one scenario in closed loop; returns the summary (with `run_dir`).
+
+    KeyboardInterrupt is finalised here (log closed and readable, summary `partial: true`)
+    and then re-raised for the CLI to exit 130.
+    """
+    from dvnfc_cli.io.run_log import McapRunSink
+    from dvnfc_cli.sim.loop import SimOptions, Simulation
+
+    if req.camera not in ("rendered", "geometric"):
+        raise InputError(f"--camera must be rendered or geometric, not {req.camera!r}")
+    if req.images not in ("png", "jpeg", "none"):
+        raise InputError(f"--images must be png, jpeg or none, not {req.images!r}")
+    path, sc = resolve_request(req)
+    out_dir = req.out_dir if req.out_dir is not None else default_run_dir(sc.name)
+    prepare_run_dir(out_dir, force=req.force)
+    resolved_yaml = dump_scenario_yaml(sc)
+    (out_dir / "scenario.yaml").write_text(resolved_yaml)
+
+    uav_ids = [u.id for u in sc.uavs]
+    sim = Simulation(sc, SimOptions(camera=req.camera), [])
+    data = RunData(
+        uav_ids=uav_ids,
+        standoff_m=sc.controller.standoff_m,
+        settle_tol_m=sc.sim.settle_tol_m,
+        first_motion_s=sim.human.first_motion_s(),
+        approach_s=sc.sim.approach_s,
+    )
+    mcap = McapRunSink(
+        out_dir / "run.mcap",
+        uav_ids=uav_ids,
+        metadata={
+            "scenario": {"yaml": resolved_yaml, "source": str(path), "name": sc.name},
+            "run": {"camera": req.camera, "images": req.images, "seed": str(sc.seed)},
+        },
+        images=req.images,
+    )
+    tum = TumSink(uav_ids)
+    sinks: list[SimSink] = [RunRecorder(data), mcap, tum]
+    rr = None
+    if req.rerun_path is not None:
+        from dvnfc_cli.viz.rerun_sink import RerunSink
+
+        rr = RerunSink(req.rerun_path, sc, uav_ids)
+        sinks.append(rr)
+    sim.sinks = sinks
+    progress, close_progress = _progress_printer(req.progress)
+    partial = False
+    wall0 = time.perf_counter()
+    sim_s = 0.0
+
+    def _on_sigint(signum: int, frame: object) -> None:
+        sim.stop_requested = True
+
+    previous = signal.signal(signal.SIGINT, _on_sigint)
+    try:
+        sim_s = sim.run(progress)
+    except KeyboardInterrupt:
+        partial = True
+        sim_s = sim.last_t_s
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        close_progress()
+        wall = time.perf_counter() - wall0
+        mcap.close()
+        sim.close()
+        if rr is not None:
+            rr.close()
+    data.sim_s = sim_s
+    data.wall_s = wall
+    tum.write(out_dir / "trajectories")
+    metrics = compute_metrics(data)
+    failures = check_expectations(metrics, sc.expect)
+    summary: dict[str, Any] = {
+        "scenario": sc.name,
+        "seed": sc.seed,
+        "dvnfc_version": __version__,
+        "camera": req.camera,
+        "images": req.images,
+        "duration_s": sim_s,
+        "wall_s": wall,
+        "realtime_factor": metrics["realtime_factor"],
+        "partial": partial,
+        "metrics": metrics,
+        "pass": not failures and not partial,
+        "failures": failures,
+        "timing_s": dict(sim.stats),
+        "counters": sim.counters(),
+    }
+    write_summary(out_dir / "summary.json", summary)
+    summary["run_dir"] = str(out_dir)
+    if partial:
+        raise KeyboardInterrupt
+    return summary

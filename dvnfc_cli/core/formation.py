@@ -1,0 +1,177 @@
+"""The windowed formation controller of one UAV (paper IV.D-E, DESIGN 1.6).
+
+Fused estimates are buffered; once `cfg.window` have accumulated, their mean (position,
+velocity, covariance) is the worker state of one optimisation, and the last `cfg.keep`
+estimates stay in the buffer for the next one. So the controller runs once every
+`window - keep` new estimates on the mean of the last `window` (22/12: on estimates 22, 32,
+42, ...); `window=1, keep=0` runs it on every estimate.
+
+Each run minimises the variant's cost (core.cost) with the configured Rprop flavour, warm-started
+from (and smoothed towards) the previous desired position, or the UAV's current position the
+first time, with Imax = `imax_moving` when the speed of the mean estimated velocity exceeds
+`moving_speed_mps`, else `imax_stopped` (Table I). RIGID places the UAV at a fixed offset from
+the mean estimate without optimising. The desired yaw faces the mean estimate.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from dvnfc_cli import config, records
+from dvnfc_cli.core.cost import FormationProblem, rigid_offset_m
+from dvnfc_cli.core.irprop import OptimResult, minimize_from_config
+from dvnfc_cli.core.obstacles import WorldGeometry
+from dvnfc_cli.errors import InputError
+from dvnfc_cli.records import FloatArray
+
+
+class _Objective:
+    """Cost and gradient of one problem, sharing one evaluation per point (the optimiser asks for
+    the cost and then the gradient at the same iterate)."""
+
+    def __init__(self, problem: FormationProblem) -> None:
+        self._pre = problem._pre
+        self._key: tuple[float, float, float] | None = None
+        self._grad = np.zeros(3)
+
+    def cost(self, r: FloatArray) -> float:
+        r0, r1, r2 = r.tolist()
+        J, g0, g1, g2 = self._pre.evaluate(r0, r1, r2, True)
+        self._key = (r0, r1, r2)
+        self._grad = np.array([g0, g1, g2])
+        return J
+
+    def gradient(self, r: FloatArray) -> FloatArray:
+        r0, r1, r2 = r.tolist()
+        if self._key != (r0, r1, r2):
+            self.cost(r)
+        return self._grad
+
+
+def solve(problem: FormationProblem, x0: ArrayLike, max_iter: int) -> OptimResult:
+    """Minimise the problem's cost from `x0` with the optimiser of `problem.cfg`."""
+    obj = _Objective(problem)
+    return minimize_from_config(obj.cost, obj.gradient, x0, problem.cfg, max_iter)
+
+
+def facing_yaw_rad(p_from_m: FloatArray, p_to_m: FloatArray) -> float:
+    """Yaw (ENU, from +x) that points the body x axis from one point to another in the xy plane."""
+    return float(math.atan2(float(p_to_m[1] - p_from_m[1]), float(p_to_m[0] - p_from_m[0])))
+
+
+class FormationController:
+    """Formation controller of the UAV `uav_id` (team member `index` of `n_uavs`)."""
+
+    def __init__(
+        self,
+        uav_id: str,
+        index: int,
+        n_uavs: int,
+        cfg: config.ControllerConfig,
+        camera: config.CameraConfig,
+        geometry: WorldGeometry,
+    ) -> None:
+        if cfg.window < 1:
+            raise InputError(f"controller.window: must be at least 1, got {cfg.window}")
+        if not 0 <= cfg.keep < cfg.window:
+            raise InputError(f"controller.keep: must be in [0, window={cfg.window}), got {cfg.keep}")
+        if cfg.imax_moving < 0 or cfg.imax_stopped < 0:
+            raise InputError("controller.imax_moving/imax_stopped: must not be negative")
+        self.uav_id = uav_id
+        self.index = index
+        self.n_uavs = n_uavs
+        self.cfg = cfg
+        self.camera = camera
+        self.geometry = geometry
+        self._buffer: list[records.Estimate] = []
+        self._prev_desired: FloatArray | None = None
+        self.last_result: OptimResult | None = None
+        """Optimiser result of the last run (None before the first or for RIGID)."""
+
+    @property
+    def previous_desired_m(self) -> FloatArray | None:
+        return None if self._prev_desired is None else self._prev_desired.copy()
+
+    def reset(self) -> None:
+        self._buffer.clear()
+        self._prev_desired = None
+        self.last_result = None
+
+    def on_estimate(
+        self,
+        est: records.Estimate,
+        odom: records.Odometry,
+        teammates_p_world_m: Mapping[str, ArrayLike],
+    ) -> records.DesiredPose | None:
+        """Buffer one fused estimate; return a desired pose when a window is complete, else None."""
+        self._buffer.append(est)
+        if len(self._buffer) < self.cfg.window:
+            return None
+        window = self._buffer[-self.cfg.window :]
+        self._buffer = window[len(window) - self.cfg.keep :] if self.cfg.keep > 0 else []
+        xs = np.array([np.asarray(e.x, dtype=float)[:6] for e in window])
+        Ps = np.array([np.asarray(e.P, dtype=float)[:3, :3] for e in window])
+        x_h = xs[:, :3].mean(axis=0)
+        v_h = xs[:, 3:6].mean(axis=0)
+        P_h = Ps.mean(axis=0)
+        return self._run(window[-1].t_ns, x_h, v_h, P_h, odom, teammates_p_world_m)
+
+    def _run(
+        self,
+        t_ns: int,
+        x_h: FloatArray,
+        v_h: FloatArray,
+        P_h: FloatArray,
+        odom: records.Odometry,
+        teammates_p_world_m: Mapping[str, ArrayLike],
+    ) -> records.DesiredPose:
+        cfg = self.cfg
+        if cfg.variant == config.Variant.RIGID:
+            desired = x_h + rigid_offset_m(cfg, self.index, self.n_uavs)
+            self._prev_desired = desired
+            self.last_result = None
+            return records.DesiredPose(
+                t_ns=t_ns,
+                uav_id=self.uav_id,
+                p_world_m=desired,
+                yaw_rad=facing_yaw_rad(desired, x_h),
+                cost=0.0,
+                iterations=0,
+            )
+        p_now = np.asarray(odom.p_world_m, dtype=float).reshape(3)
+        start = p_now if self._prev_desired is None else self._prev_desired
+        mates = [
+            np.asarray(p, dtype=float).reshape(3)
+            for k, p in sorted(teammates_p_world_m.items())
+            if k != self.uav_id
+        ]
+        problem = FormationProblem(
+            x_h_world_m=x_h,
+            cov_h_m2=P_h,
+            r_prev_world_m=start,
+            cov_r_m2=np.asarray(odom.cov_p_m2, dtype=float).reshape(3, 3),
+            teammates_p_world_m=np.array(mates).reshape(-1, 3),
+            geometry=self.geometry,
+            camera=self.camera,
+            cfg=cfg,
+            index=self.index,
+            n_uavs=self.n_uavs,
+        )
+        moving = float(np.linalg.norm(v_h)) > cfg.moving_speed_mps
+        imax = cfg.imax_moving if moving else cfg.imax_stopped
+        result = solve(problem, start, imax)
+        desired = result.x
+        self._prev_desired = desired
+        self.last_result = result
+        return records.DesiredPose(
+            t_ns=t_ns,
+            uav_id=self.uav_id,
+            p_world_m=desired.copy(),
+            yaw_rad=facing_yaw_rad(desired, x_h),
+            cost=float(result.cost),
+            iterations=result.iterations,
+        )

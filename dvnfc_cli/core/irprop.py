@@ -1,0 +1,147 @@
+"""The resilient-propagation family (Igel and Huesken 2000) behind one function (DESIGN 1.5).
+
+Per coordinate i, with g(t) the partial derivative at w(t) and Delta_i the step size:
+
+- Rprop+ (weight backtracking): same sign -> Delta *= eta+ (<= Delta_max), w -= sign(g) Delta;
+  sign flip -> Delta *= eta- (>= Delta_min), w -= Delta_w(t-1) (undo the last move), g := 0;
+  zero product -> w -= sign(g) Delta.
+- iRprop+ (the paper's Algorithm 2): as Rprop+, but the last move is undone on a flip only
+  if the cost went up, f(t) > f(t-1).
+- Rprop-: Delta adapts as above, and every iteration w -= sign(g) Delta (no backtracking).
+- iRprop-: as Rprop-, but on a flip g := 0, so that coordinate does not move this iteration
+  and does not adapt next iteration (torch.optim.Rprop).
+
+The stored gradient is the (possibly zeroed) g of the last iteration, so after a flip the
+next iteration takes the "zero product" branch. The loop is Algorithm 2's
+`while i < Imax and J > eps`: the cost is evaluated at every iterate, the result is the last
+iterate and its cost. Plain Python floats: for the 3-D formation problem that is several
+times faster than numpy's per-call overhead.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from dvnfc_cli import config
+from dvnfc_cli.records import FloatArray
+
+Objective = Callable[[FloatArray], float]
+Gradient = Callable[[FloatArray], FloatArray]
+
+
+@dataclass(frozen=True, eq=False)
+class OptimResult:
+    x: FloatArray
+    cost: float
+    """Cost at `x`."""
+    iterations: int
+    """Weight updates done (<= max_iter)."""
+    converged: bool
+    """True when the loop stopped because J <= eps."""
+
+
+def minimize(
+    fun: Objective,
+    grad: Gradient,
+    x0: ArrayLike,
+    *,
+    method: config.Optimizer,
+    eta_plus: float,
+    eta_minus: float,
+    delta_init: float,
+    delta_min: float,
+    delta_max: float,
+    max_iter: int,
+    eps: float,
+) -> OptimResult:
+    """Minimise `fun` from `x0` with the Rprop flavour `method` (see the module docstring).
+
+    `delta_init` is clamped to [delta_min, delta_max] (as torch does on its first step).
+    """
+    if not (0.0 < eta_minus < 1.0 < eta_plus):
+        raise ValueError(f"need 0 < eta_minus < 1 < eta_plus, got {eta_minus}, {eta_plus}")
+    if not (0.0 < delta_min <= delta_max):
+        raise ValueError(f"need 0 < delta_min <= delta_max, got {delta_min}, {delta_max}")
+    method = config.Optimizer(method)
+    w = [float(v) for v in np.asarray(x0, dtype=float).reshape(-1)]
+    n = len(w)
+    step0 = min(max(float(delta_init), delta_min), delta_max)
+    delta = [step0] * n
+    g_prev = [0.0] * n
+    dw_prev = [0.0] * n
+    backtrack = method in (config.Optimizer.RPROP_PLUS, config.Optimizer.IRPROP_PLUS)
+    improved_only = method == config.Optimizer.IRPROP_PLUS
+    zero_on_flip_minus = method == config.Optimizer.IRPROP_MINUS
+
+    f = float(fun(np.array(w)))
+    f_prev = math.inf
+    i = 0
+    while i < max_iter and f > eps:
+        g: list[float] = np.asarray(grad(np.array(w)), dtype=float).reshape(-1).tolist()
+        if backtrack:
+            worse = f > f_prev
+            for j in range(n):
+                gj = g[j]
+                p = g_prev[j] * gj
+                if p > 0.0:
+                    d = delta[j] * eta_plus
+                    if d > delta_max:
+                        d = delta_max
+                    delta[j] = d
+                    dw = -d if gj > 0.0 else d
+                elif p < 0.0:
+                    d = delta[j] * eta_minus
+                    delta[j] = d if d > delta_min else delta_min
+                    dw = -dw_prev[j] if (worse or not improved_only) else 0.0
+                    gj = 0.0
+                else:
+                    d = delta[j]
+                    dw = -d if gj > 0.0 else (d if gj < 0.0 else 0.0)
+                w[j] += dw
+                dw_prev[j] = dw
+                g_prev[j] = gj
+        else:
+            for j in range(n):
+                gj = g[j]
+                p = g_prev[j] * gj
+                if p > 0.0:
+                    d = delta[j] * eta_plus
+                    delta[j] = d if d < delta_max else delta_max
+                elif p < 0.0:
+                    d = delta[j] * eta_minus
+                    delta[j] = d if d > delta_min else delta_min
+                    if zero_on_flip_minus:
+                        gj = 0.0
+                if gj > 0.0:
+                    w[j] -= delta[j]
+                elif gj < 0.0:
+                    w[j] += delta[j]
+                g_prev[j] = gj
+        f_prev = f
+        f = float(fun(np.array(w)))
+        i += 1
+    return OptimResult(x=np.array(w), cost=f, iterations=i, converged=bool(f <= eps))
+
+
+def minimize_from_config(
+    fun: Objective, grad: Gradient, x0: ArrayLike, cfg: config.ControllerConfig, max_iter: int
+) -> OptimResult:
+    """`minimize` with the optimiser flavour and parameters of a controller configuration."""
+    return minimize(
+        fun,
+        grad,
+        x0,
+        method=cfg.optimizer,
+        eta_plus=cfg.eta_plus,
+        eta_minus=cfg.eta_minus,
+        delta_init=cfg.delta_init,
+        delta_min=cfg.delta_min,
+        delta_max=cfg.delta_max,
+        max_iter=max_iter,
+        eps=cfg.eps,
+    )

@@ -1,0 +1,359 @@
+"""MPC tracker (DESIGN 1.7, paper III): piecewise-constant goals -> a smooth, limited reference.
+
+Per axis the reference is a triple integrator, state (position error e, velocity v,
+acceleration a), input jerk j. Every control tick (`TrackerConfig.rate_hz`) a linear MPC over
+`horizon_steps` steps spanning `horizon_s` (jerk held over each step) minimises
+
+    sum_k  Q_POS e_k^2 + Q_VEL v_k^2 + Q_ACC a_k^2 + R_JERK j_k^2   (+ the LQR cost-to-go of the last state)
+
+subject to |j_k| <= J, |v_k| <= V, |a_k| <= A at every step of the horizon. The condensed QP
+(decision: the N jerks) has one Hessian for every axis; it is factorised once and solved for the
+three axes together by a fixed number of warm-started ADMM iterations (OSQP's splitting with
+over-relaxation, written in constraint space so an iteration is one 60x60 product and a clip).
+A fixed iteration count keeps `step` deterministic, which open-loop replay relies on.
+
+The first jerk of the plan is applied for one control period through a *safety filter* that makes
+the output limits hold strictly, whatever the QP iterate: the next acceleration is clipped so that
+|a| <= A and the velocity can still be brought to rest within V by braking at the jerk limit,
+`v + max(a, 0)^2 / (2 J) <= V` and its mirror. That set is invariant (braking at -J keeps it), so
+every output sample satisfies |v| <= V, |a| <= A and |j| <= J. (Between samples the velocity
+can exceed V by at most J dt^2 / 8 = 0.25 mm/s at the defaults.)
+
+Horizontal limits apply to the horizontal *norm*: x and y get the per-axis limits
+V s_x, A s_x, J s_x and V s_y, A s_y, J s_y with s_x^2 + s_y^2 = 1, where (s_x, s_y) is the
+direction to the goal, widened where an axis' current motion needs more room (a goal change
+in flight) and narrowed on the other axis to keep the sum of squares at one. Because the QP is
+positively homogeneous in (state, goal, limits), a step from rest flies a straight line. So
+|v_xy| <= max_speed_xy_mps, |a_xy| <= max_accel_xy_mps2 and |j_xy| <= max_jerk_mps3; z has its
+own speed and acceleration limits and the same jerk limit.
+
+Yaw is a separate rate- and acceleration-limited profile toward the goal yaw, the short way
+round. `step` returns the state *after* advancing one control period, i.e. the reference leads
+the vehicle by one tick, which offsets the one-tick actuation delay of a sampled controller.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.linalg
+
+from dvnfc_cli.config import TrackerConfig
+from dvnfc_cli.core.geometry import wrap_angle
+from dvnfc_cli.errors import InputError
+from dvnfc_cli.records import FloatArray, TrackerReference
+
+# MPC weights (per axis, SI units). Tuned for a well-damped final approach (closed-loop
+# bandwidth about 1.5 rad/s, no overshoot) while the limits shape the long moves.
+Q_POS = 1.0
+Q_VEL = 0.6
+Q_ACC = 0.05
+R_JERK = 0.002
+ADMM_RHO = 50.0
+ADMM_ALPHA = 1.6
+ADMM_ITERATIONS = 25
+_MARGIN = 1.0 - 1.0e-9
+"""The safety filter keeps the state a relative 1e-9 inside the limits (floating-point slack)."""
+
+
+def _triple_integrator(h: float) -> tuple[FloatArray, FloatArray]:
+    A = np.array([[1.0, h, h * h / 2.0], [0.0, 1.0, h], [0.0, 0.0, 1.0]])
+    B = np.array([h**3 / 6.0, h * h / 2.0, h])
+    return A, B
+
+
+class CondensedMpc:
+    """The condensed per-axis QP, shared by the axes, solved by warm-started ADMM.
+
+    `solve` takes the initial states of k axes as a 3 x k array (rows: position error, velocity,
+    acceleration) and per-axis limits, and returns the planned jerks (N x k).
+    """
+
+    def __init__(self, horizon_steps: int, horizon_s: float, *, v_ref: float, a_ref: float, j_ref: float):
+        n = int(horizon_steps)
+        h = float(horizon_s) / n
+        self.n = n
+        self.h = h
+        A, B = _triple_integrator(h)
+        # States x_1..x_N = T x0 + S u.
+        T = np.zeros((3 * n, 3))
+        S = np.zeros((3 * n, n))
+        Ak = np.eye(3)
+        for k in range(n):
+            Ak = A @ Ak
+            T[3 * k : 3 * k + 3] = Ak
+            for i in range(k + 1):
+                S[3 * k : 3 * k + 3, i] = np.linalg.matrix_power(A, k - i) @ B
+        Q = np.diag([Q_POS, Q_VEL, Q_ACC])
+        P_term = scipy.linalg.solve_discrete_are(A, B[:, None], Q, np.array([[R_JERK]]))
+        Qbar = np.kron(np.eye(n), Q)
+        Qbar[-3:, -3:] += P_term
+        H = S.T @ Qbar @ S + R_JERK * np.eye(n)
+        F = S.T @ Qbar @ T  # gradient q = F x0
+        self.Tv = T[1::3]
+        self.Ta = T[2::3]
+        Sv = S[1::3]
+        Sa = S[2::3]
+        # Constraint rows scaled to O(1): jerk, velocity, acceleration.
+        self.scale = np.concatenate(
+            [np.full(n, 1.0 / j_ref), np.full(n, 1.0 / v_ref), np.full(n, 1.0 / a_ref)]
+        )
+        C = self.scale[:, None] * np.vstack([np.eye(n), Sv, Sa])
+        M = np.linalg.inv(H + ADMM_RHO * C.T @ C)
+        self.Lu = -M @ F  # unconstrained-part of u per x0
+        self.Ku = ADMM_RHO * M @ C.T  # u = Lu x0 + Ku (z - w)
+        self.Lc = C @ self.Lu
+        self.Gc = C @ self.Ku
+        self._z: FloatArray | None = None
+        self._w: FloatArray | None = None
+
+    def reset(self) -> None:
+        self._z = None
+        self._w = None
+
+    def solve(
+        self,
+        x0: FloatArray,
+        v_lim: FloatArray,
+        a_lim: FloatArray,
+        j_lim: FloatArray,
+        *,
+        iterations: int = ADMM_ITERATIONS,
+    ) -> FloatArray:
+        n = self.n
+        k = x0.shape[1]
+        lo = np.empty((3 * n, k))
+        hi = np.empty((3 * n, k))
+        lo[:n] = -j_lim
+        hi[:n] = j_lim
+        tv = self.Tv @ x0
+        ta = self.Ta @ x0
+        hi[n : 2 * n] = v_lim - tv
+        lo[n : 2 * n] = -v_lim - tv
+        hi[2 * n :] = a_lim - ta
+        lo[2 * n :] = -a_lim - ta
+        lo *= self.scale[:, None]
+        hi *= self.scale[:, None]
+        c0 = self.Lc @ x0
+        if self._z is None or self._w is None or self._z.shape != (3 * n, k):
+            z = np.minimum(np.maximum(c0, lo), hi)
+            w = np.zeros_like(z)
+        else:
+            z, w = self._z, self._w
+        alpha = ADMM_ALPHA
+        ac0 = alpha * c0
+        aG = alpha * self.Gc
+        for _ in range(iterations):
+            zh = ac0 + aG @ (z - w) + (1.0 - alpha) * z
+            zn = np.minimum(np.maximum(zh + w, lo), hi)
+            w = w + zh - zn
+            z = zn
+        self._z, self._w = z, w
+        u: FloatArray = self.Lu @ x0 + self.Ku @ (z - w)
+        return u
+
+
+def safe_next_accel(v: float, a: float, j_cmd: float, V: float, A: float, J: float, dt: float) -> float:
+    """The acceleration after one period, as close to `a + j_cmd dt` as the limits allow.
+
+    Keeps |j| <= J, |a'| <= A and v' + max(a', 0)^2 / (2 J) <= V (and the mirror image), with
+    v' = v + (a + a') dt / 2. If the limits cannot all hold (an infeasible start), the jerk
+    limit wins, then the acceleration limit, then the velocity limit.
+    """
+    lo = a - J * dt
+    hi = a + J * dt
+    lo_acc = max(lo, -A)
+    hi_acc = min(hi, A)
+    if lo_acc <= hi_acc:
+        lo, hi = lo_acc, hi_acc
+    hi_v = _max_accel_for_speed(v, a, V, J, dt)
+    lo_v = -_max_accel_for_speed(-v, -a, V, J, dt)
+    if max(lo, lo_v) <= min(hi, hi_v):
+        lo, hi = max(lo, lo_v), min(hi, hi_v)
+    elif hi_v < lo:
+        hi = lo  # brake as hard as the jerk/acceleration limits let
+    elif lo_v > hi:
+        lo = hi
+    return min(max(a + j_cmd * dt, lo), hi)
+
+
+def _max_accel_for_speed(v: float, a: float, V: float, J: float, dt: float) -> float:
+    """Largest a' with v' + max(a', 0)^2 / (2 J) <= V, v' = v + (a + a') dt / 2."""
+    c = v + a * dt / 2.0 - V  # value at a' = 0, minus V
+    if c > 0.0:
+        return 2.0 * (V - v) / dt - a  # needs a' < 0: linear part
+    if J <= 0.0:
+        return 0.0
+    # a'^2 + J dt a' + 2 J c <= 0  -> positive root
+    disc = J * J * dt * dt - 8.0 * J * c
+    return 0.5 * (-J * dt + math.sqrt(disc))
+
+
+def _scale_needed(v: float, a: float, V: float, A: float, J: float) -> float:
+    """Smallest s such that (v, a) is inside the braking set of the limits (V s, A s, J s)."""
+    s = abs(a) / A if A > 0 else 0.0
+    for vv, aa in ((v, max(a, 0.0)), (-v, max(-a, 0.0))):
+        s_v = (vv + math.sqrt(vv * vv + 2.0 * V * aa * aa / J)) / (2.0 * V) if J > 0 else 0.0
+        s = max(s, s_v)
+    return s
+
+
+def _check_config(cfg: TrackerConfig) -> None:
+    for name in (
+        "rate_hz",
+        "horizon_s",
+        "max_speed_xy_mps",
+        "max_accel_xy_mps2",
+        "max_speed_z_mps",
+        "max_accel_z_mps2",
+        "max_jerk_mps3",
+        "max_yaw_rate_radps",
+        "max_yaw_accel_radps2",
+    ):
+        value = float(getattr(cfg, name))
+        if not (math.isfinite(value) and value > 0.0):
+            raise InputError(f"tracker.{name}: must be a positive number, got {value}")
+    if int(cfg.horizon_steps) < 1:
+        raise InputError(f"tracker.horizon_steps: must be at least 1, got {cfg.horizon_steps}")
+
+
+class MpcTracker:
+    """Receding-horizon MPC tracker; see the module docstring for the method and the limits."""
+
+    def __init__(self, cfg: TrackerConfig, p0_world_m: FloatArray, yaw0_rad: float) -> None:
+        _check_config(cfg)
+        self.cfg = cfg
+        self.dt_s = 1.0 / float(cfg.rate_hz)
+        self._mpc = CondensedMpc(
+            cfg.horizon_steps,
+            cfg.horizon_s,
+            v_ref=cfg.max_speed_xy_mps,
+            a_ref=cfg.max_accel_xy_mps2,
+            j_ref=cfg.max_jerk_mps3,
+        )
+        self.p_world_m = np.zeros(3)
+        self.v_world_mps = np.zeros(3)
+        self.a_world_mps2 = np.zeros(3)
+        self.yaw_rad = 0.0
+        self.yaw_rate_radps = 0.0
+        self.goal_p_world_m = np.zeros(3)
+        self.goal_yaw_rad = 0.0
+        self._s_xy = (math.sqrt(0.5), math.sqrt(0.5))
+        self.last_plan_jerk: FloatArray = np.zeros((cfg.horizon_steps, 3))
+        self._plan_origin: tuple[FloatArray, FloatArray, FloatArray] = (np.zeros(3), np.zeros(3), np.zeros(3))
+        self.reset(np.asarray(p0_world_m, dtype=float), np.zeros(3), yaw0_rad)
+
+    def reset(self, p_world_m: FloatArray, v_world_mps: FloatArray, yaw_rad: float) -> None:
+        """Restart from (p, v, yaw) at zero acceleration and hold there (goal = p, yaw).
+
+        A velocity beyond the limits is scaled down to them (horizontal norm, and z).
+        """
+        cfg = self.cfg
+        p = np.asarray(p_world_m, dtype=float).reshape(3)
+        v = np.asarray(v_world_mps, dtype=float).reshape(3).copy()
+        vxy = float(np.hypot(v[0], v[1]))
+        vmax_xy = cfg.max_speed_xy_mps * _MARGIN
+        if vxy > vmax_xy:
+            v[:2] *= vmax_xy / vxy
+        v[2] = min(max(v[2], -cfg.max_speed_z_mps * _MARGIN), cfg.max_speed_z_mps * _MARGIN)
+        self.p_world_m = p.copy()
+        self.v_world_mps = v
+        self.a_world_mps2 = np.zeros(3)
+        self.yaw_rad = wrap_angle(float(yaw_rad))
+        self.yaw_rate_radps = 0.0
+        self.goal_p_world_m = p.copy()
+        self.goal_yaw_rad = self.yaw_rad
+        self._s_xy = (math.sqrt(0.5), math.sqrt(0.5)) if vxy == 0.0 else (abs(v[0]) / vxy, abs(v[1]) / vxy)
+        self._mpc.reset()
+
+    def set_goal(self, p_world_m: FloatArray, yaw_rad: float) -> None:
+        self.goal_p_world_m = np.asarray(p_world_m, dtype=float).reshape(3).copy()
+        self.goal_yaw_rad = wrap_angle(float(yaw_rad))
+
+    def _xy_scales(self) -> tuple[float, float]:
+        cfg = self.cfg
+        V, A, J = cfg.max_speed_xy_mps, cfg.max_accel_xy_mps2, cfg.max_jerk_mps3
+        need = [
+            _scale_needed(float(self.v_world_mps[i]), float(self.a_world_mps2[i]), V, A, J) for i in (0, 1)
+        ]
+        d = self.goal_p_world_m[:2] - self.p_world_m[:2]
+        dn = float(np.hypot(d[0], d[1]))
+        want = [abs(float(d[0])) / dn, abs(float(d[1])) / dn] if dn > 1e-9 else list(self._s_xy)
+        if want[0] >= need[0] and want[1] >= need[1]:
+            s = want
+        elif want[0] < need[0]:
+            s = [need[0], math.sqrt(max(0.0, 1.0 - need[0] ** 2))]
+        else:
+            s = [math.sqrt(max(0.0, 1.0 - need[1] ** 2)), need[1]]
+        s = [max(s[0], need[0]), max(s[1], need[1])]
+        norm = math.hypot(s[0], s[1])
+        if norm > 1.0:  # only by rounding: the filter keeps the state inside the previous scales
+            s = [s[0] / norm, s[1] / norm]
+        return s[0], s[1]
+
+    def step(self, t_ns: int) -> TrackerReference:
+        """Advance one control period (1 / rate_hz) and return the reference at its end."""
+        cfg = self.cfg
+        dt = self.dt_s
+        sx, sy = self._xy_scales()
+        self._s_xy = (sx, sy)
+        J = cfg.max_jerk_mps3
+        v_lim = np.array([cfg.max_speed_xy_mps * sx, cfg.max_speed_xy_mps * sy, cfg.max_speed_z_mps])
+        a_lim = np.array([cfg.max_accel_xy_mps2 * sx, cfg.max_accel_xy_mps2 * sy, cfg.max_accel_z_mps2])
+        j_lim = np.array([J * sx, J * sy, J])
+        x0 = np.vstack([self.p_world_m - self.goal_p_world_m, self.v_world_mps, self.a_world_mps2])
+        u = self._mpc.solve(x0, v_lim, a_lim, j_lim)
+        self.last_plan_jerk = u
+        self._plan_origin = (self.p_world_m, self.v_world_mps, self.a_world_mps2)
+        p, v, a = self.p_world_m.copy(), self.v_world_mps.copy(), self.a_world_mps2.copy()
+        for i in range(3):
+            vi, ai = float(v[i]), float(a[i])
+            a_next = safe_next_accel(
+                vi,
+                ai,
+                float(u[0, i]),
+                float(v_lim[i]) * _MARGIN,
+                float(a_lim[i]) * _MARGIN,
+                float(j_lim[i]) * _MARGIN,
+                dt,
+            )
+            j = (a_next - ai) / dt
+            p[i] = p[i] + vi * dt + ai * dt * dt / 2.0 + j * dt**3 / 6.0
+            v[i] = vi + (ai + a_next) * dt / 2.0
+            a[i] = a_next
+        self.p_world_m, self.v_world_mps, self.a_world_mps2 = p, v, a
+        self._step_yaw(dt)
+        return TrackerReference(
+            t_ns=int(t_ns),
+            p_world_m=p.copy(),
+            v_world_mps=v.copy(),
+            a_world_mps2=a.copy(),
+            yaw_rad=self.yaw_rad,
+            yaw_rate_radps=self.yaw_rate_radps,
+        )
+
+    def _step_yaw(self, dt: float) -> None:
+        cfg = self.cfg
+        w_max = cfg.max_yaw_rate_radps
+        acc = cfg.max_yaw_accel_radps2
+        err = wrap_angle(self.goal_yaw_rad - self.yaw_rad)
+        mag = min(w_max, math.sqrt(2.0 * acc * abs(err)), abs(err) / dt)
+        want = math.copysign(mag, err)
+        rate = min(max(want, self.yaw_rate_radps - acc * dt), self.yaw_rate_radps + acc * dt)
+        rate = min(max(rate, -w_max), w_max)
+        self.yaw_rate_radps = rate
+        self.yaw_rad = wrap_angle(self.yaw_rad + rate * dt)
+
+    def predicted_p_world_m(self) -> FloatArray:
+        """The last plan's positions at its N steps (N x 3), before the safety filter; for visualisation."""
+        h = self._mpc.h
+        p, v, a = (x.copy() for x in self._plan_origin)
+        out = np.empty((self._mpc.n, 3))
+        for k in range(self._mpc.n):
+            j = self.last_plan_jerk[k]
+            p = p + v * h + a * h * h / 2.0 + j * h**3 / 6.0
+            v = v + a * h + j * h * h / 2.0
+            a = a + j * h
+            out[k] = p
+        return out

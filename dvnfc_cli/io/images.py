@@ -1,0 +1,514 @@
+"""Image codecs for sensor_msgs/Image and sensor_msgs/CompressedImage.
+
+Decoders take any object with the message's fields (rosbags messages of ROS 1 or ROS 2,
+mcap_ros2 decoded messages, or `ImageFields`) and return `(array, encoding)`:
+
+- colour and mono images come back in the message's own channel order as uint8
+  (`rgb8`, `bgr8`, `rgba8`, `bgra8`: H x W x C; `mono8`: H x W) or uint16 (`mono16`: H x W);
+- depth comes back as float32 metres, H x W, with 0 meaning invalid (never NaN or inf):
+  `16UC1` is millimetres (0 = invalid), `32FC1` is metres (NaN, inf and negatives -> 0).
+
+The returned `encoding` is the source encoding (for a CompressedImage, the original encoding
+named before the `;` of its format string when there is one, e.g. `rgb8; jpeg compressed bgr8`
+decodes to rgb8). Errors are `ImageError` with a one-line reason; the caller adds topic and stamp.
+
+Encoders are deterministic (fixed codec parameters, no metadata): the same array gives the
+same bytes on the same machine.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from typing import Any, Final, Protocol
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from dvnfc_cli.errors import ImageError
+
+DEPTH_ENCODINGS: Final = frozenset({"16UC1", "32FC1"})
+COLOR_ENCODINGS: Final = frozenset({"rgb8", "bgr8", "rgba8", "bgra8", "mono8", "mono16"})
+
+# encoding -> (numpy base dtype, channels)
+_LAYOUT: Final[dict[str, tuple[type[np.generic], int]]] = {
+    "rgb8": (np.uint8, 3),
+    "bgr8": (np.uint8, 3),
+    "rgba8": (np.uint8, 4),
+    "bgra8": (np.uint8, 4),
+    "mono8": (np.uint8, 1),
+    "mono16": (np.uint16, 1),
+    "16UC1": (np.uint16, 1),
+    "32FC1": (np.float32, 1),
+}
+SUPPORTED_ENCODINGS: Final = frozenset(_LAYOUT)
+
+PNG_LEVEL_DEFAULT: Final = 3
+JPEG_QUALITY_DEFAULT: Final = 90
+COMPRESSED_DEPTH_HEADER_BYTES: Final = 12
+"""compressed_depth_image_transport ConfigHeader: int32 format, float32 depthParam[2]."""
+_PNG_MAGIC: Final = b"\x89PNG\r\n\x1a\n"
+
+
+class ImageLike(Protocol):
+    """The fields of a sensor_msgs/Image that the decoder reads."""
+
+    @property
+    def height(self) -> int: ...
+    @property
+    def width(self) -> int: ...
+    @property
+    def encoding(self) -> str: ...
+    @property
+    def is_bigendian(self) -> int: ...
+    @property
+    def step(self) -> int: ...
+    @property
+    def data(self) -> Any: ...
+
+
+class CompressedLike(Protocol):
+    """The fields of a sensor_msgs/CompressedImage that the decoder reads."""
+
+    @property
+    def format(self) -> str: ...
+    @property
+    def data(self) -> Any: ...
+
+
+@dataclass(frozen=True, eq=False)
+class ImageFields:
+    """The payload fields of a sensor_msgs/Image (no header)."""
+
+    height: int
+    width: int
+    encoding: str
+    is_bigendian: int
+    step: int
+    data: NDArray[np.uint8]
+    """Flat uint8 buffer of height * step bytes."""
+
+
+def _as_bytes(data: Any) -> NDArray[np.uint8]:
+    """Message data (bytes, memoryview, uint8 array or list of ints) as a flat uint8 array."""
+    if isinstance(data, np.ndarray):
+        return np.ascontiguousarray(data, dtype=np.uint8).reshape(-1)
+    if isinstance(data, bytes | bytearray | memoryview):
+        return np.frombuffer(data, dtype=np.uint8)
+    try:
+        return np.asarray(data, dtype=np.uint8).reshape(-1)
+    except (TypeError, ValueError) as err:
+        raise ImageError(f"image data of type {type(data).__name__} is not a byte buffer") from err
+
+
+def _depth_to_m(raw: NDArray[Any], encoding: str) -> NDArray[np.float32]:
+    if encoding == "16UC1":
+        return (raw.astype(np.float32) / np.float32(1000.0)).astype(np.float32)
+    depth = raw.astype(np.float32, copy=True)
+    depth[~np.isfinite(depth) | (depth < 0)] = 0.0
+    return depth
+
+
+def decode_image_msg(msg: ImageLike) -> tuple[NDArray[Any], str]:
+    """sensor_msgs/Image -> (array, encoding); see the module docstring for dtypes and units."""
+    encoding = str(msg.encoding)
+    layout = _LAYOUT.get(encoding)
+    if layout is None:
+        raise ImageError(f"unsupported image encoding {encoding!r} (supported: {', '.join(sorted(_LAYOUT))})")
+    base, channels = layout
+    height, width, step = int(msg.height), int(msg.width), int(msg.step)
+    if height <= 0 or width <= 0:
+        raise ImageError(f"empty {encoding} image: {width}x{height}")
+    itemsize = np.dtype(base).itemsize
+    row_bytes = width * channels * itemsize
+    if step < row_bytes:
+        raise ImageError(
+            f"{encoding} image step {step} is smaller than width*{channels * itemsize} = {row_bytes}"
+        )
+    buf = _as_bytes(msg.data)
+    need = height * step
+    if buf.size < need:
+        raise ImageError(f"{encoding} image data has {buf.size} bytes, expected height*step = {need}")
+    rows = buf[:need].reshape(height, step)[:, :row_bytes]
+    dtype = np.dtype(base).newbyteorder(">" if msg.is_bigendian and itemsize > 1 else "<")
+    pixels = np.ascontiguousarray(rows).view(dtype).reshape((height, width, channels))
+    shape = (height, width) if channels == 1 else (height, width, channels)
+    native: NDArray[Any] = pixels.astype(np.dtype(base), copy=True).reshape(shape)  # native order, own memory
+    if encoding in DEPTH_ENCODINGS:
+        return _depth_to_m(native, encoding), encoding
+    return native, encoding
+
+
+def _mm_from_m(depth_m: NDArray[Any]) -> NDArray[np.uint16]:
+    d = np.asarray(depth_m, dtype=np.float64)
+    ok = np.isfinite(d) & (d > 0)
+    mm = np.zeros(d.shape, dtype=np.float64)
+    mm[ok] = np.rint(d[ok] * 1000.0)
+    mm[mm > 65535.0] = 0.0  # beyond the 16UC1 range reads as invalid, like a real sensor
+    return mm.astype(np.uint16)
+
+
+def _check_shape(array: NDArray[Any], encoding: str) -> tuple[int, int, int]:
+    channels = _LAYOUT[encoding][1]
+    a = np.asarray(array)
+    if channels == 1:
+        if a.ndim == 3 and a.shape[2] == 1:
+            a = a[:, :, 0]
+        if a.ndim != 2:
+            raise ImageError(f"{encoding} image must be H x W, got shape {a.shape}")
+    elif a.ndim != 3 or a.shape[2] != channels:
+        raise ImageError(f"{encoding} image must be H x W x {channels}, got shape {a.shape}")
+    if a.shape[0] == 0 or a.shape[1] == 0:
+        raise ImageError(f"empty {encoding} image: shape {a.shape}")
+    return int(a.shape[0]), int(a.shape[1]), channels
+
+
+def encode_image(array: NDArray[Any], encoding: str, *, is_bigendian: bool = False) -> ImageFields:
+    """Array -> Image fields, rows packed (step = width * bytes per pixel).
+
+    `16UC1` takes float metres (rounded to mm; 0, negative, non-finite or > 65.535 m -> 0) or
+    uint16 millimetres as they are; `32FC1` takes metres (cast to float32); the others take
+    uint8 (uint16 for mono16) arrays in that channel order.
+    """
+    if encoding not in _LAYOUT:
+        raise ImageError(f"unsupported image encoding {encoding!r} (supported: {', '.join(sorted(_LAYOUT))})")
+    height, width, channels = _check_shape(array, encoding)
+    base, _ = _LAYOUT[encoding]
+    a = np.asarray(array).reshape(height, width, channels)
+    if encoding == "16UC1":
+        if np.issubdtype(a.dtype, np.integer) and a.dtype != np.uint16:
+            raise ImageError(f"16UC1 depth must be uint16 millimetres or float metres, got {a.dtype}")
+        pix: NDArray[Any] = a if a.dtype == np.uint16 else _mm_from_m(a)
+    elif encoding == "32FC1":
+        if not np.issubdtype(a.dtype, np.floating):
+            raise ImageError(f"32FC1 depth must be a float array in metres, got {a.dtype}")
+        pix = a.astype(np.float32)
+    else:
+        if a.dtype != np.dtype(base):
+            raise ImageError(f"{encoding} image must be {np.dtype(base).name}, got {a.dtype}")
+        pix = a
+    itemsize = np.dtype(base).itemsize
+    big = bool(is_bigendian) and itemsize > 1
+    out = np.ascontiguousarray(pix, dtype=np.dtype(base).newbyteorder(">" if big else "<"))
+    data = out.reshape(-1).view(np.uint8).copy()
+    return ImageFields(height, width, encoding, int(big), width * channels * itemsize, data)
+
+
+# ---------------------------------------------------------------- CompressedImage
+
+
+def _parse_format(fmt: str) -> tuple[str | None, str]:
+    """`"rgb8; jpeg compressed bgr8"` -> ("rgb8", "jpeg compressed bgr8"); `"png"` -> (None, "png")."""
+    if ";" in fmt:
+        head, tail = fmt.split(";", 1)
+        return head.strip(), tail.strip().lower()
+    text = fmt.strip()
+    if text in _LAYOUT:
+        return text, ""
+    return None, text.lower()
+
+
+def _imdecode(data: NDArray[np.uint8], what: str) -> NDArray[Any]:
+    if data.size == 0:
+        raise ImageError(f"{what} data is empty")
+    try:
+        img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    except cv2.error as err:
+        raise ImageError(f"cannot decode {what} data ({data.size} bytes): {err}") from err
+    if img is None:
+        raise ImageError(f"cannot decode {what} data ({data.size} bytes): not a readable image")
+    return np.asarray(img)
+
+
+def _natural_encoding(img: NDArray[Any]) -> str:
+    if img.ndim == 2:
+        return "mono16" if img.dtype == np.uint16 else "mono8"
+    return {3: "bgr8", 4: "bgra8"}.get(int(img.shape[2]), "bgr8")
+
+
+_CVT: Final[dict[tuple[str, str], int]] = {
+    ("bgr8", "rgb8"): cv2.COLOR_BGR2RGB,
+    ("bgr8", "rgba8"): cv2.COLOR_BGR2RGBA,
+    ("bgr8", "bgra8"): cv2.COLOR_BGR2BGRA,
+    ("bgr8", "mono8"): cv2.COLOR_BGR2GRAY,
+    ("bgra8", "rgba8"): cv2.COLOR_BGRA2RGBA,
+    ("bgra8", "rgb8"): cv2.COLOR_BGRA2RGB,
+    ("bgra8", "bgr8"): cv2.COLOR_BGRA2BGR,
+    ("bgra8", "mono8"): cv2.COLOR_BGRA2GRAY,
+    ("mono8", "rgb8"): cv2.COLOR_GRAY2RGB,
+    ("mono8", "bgr8"): cv2.COLOR_GRAY2BGR,
+    ("mono8", "rgba8"): cv2.COLOR_GRAY2RGBA,
+    ("mono8", "bgra8"): cv2.COLOR_GRAY2BGRA,
+}
+
+
+def _to_encoding(img: NDArray[Any], have: str, want: str) -> NDArray[Any]:
+    if have == want:
+        return img
+    if want in DEPTH_ENCODINGS or "mono16" in (have, want):
+        raise ImageError(f"compressed image decodes to {have}, cannot convert it to {want}")
+    code = _CVT.get((have, want))
+    if code is None:
+        raise ImageError(f"compressed image decodes to {have}, cannot convert it to {want}")
+    return np.asarray(cv2.cvtColor(img, code))
+
+
+def decode_compressed_msg(msg: CompressedLike) -> tuple[NDArray[Any], str]:
+    """sensor_msgs/CompressedImage -> (array, encoding).
+
+    Formats: `jpeg`, `png` (or anything cv2 reads), image_transport's
+    `"<enc>; <jpeg|png> compressed <enc2>"`, and compressed_depth_image_transport's
+    `"16UC1; compressedDepth [png|rvl]"` / `"32FC1; compressedDepth [png|rvl]"`
+    (12-byte header, 32FC1 as quantised inverse depth with depthQuantA/B).
+    """
+    fmt = str(msg.format)
+    original, codec = _parse_format(fmt)
+    data = _as_bytes(msg.data)
+    if "compresseddepth" in codec or "compresseddepth" in fmt.lower():
+        return _decode_compressed_depth(data, original or "16UC1", codec, fmt)
+    if original is not None and original not in _LAYOUT:
+        raise ImageError(f"unsupported compressed image encoding {original!r} in format {fmt!r}")
+    img = _imdecode(data, f"compressed image (format {fmt!r})")
+    have = _natural_encoding(img)
+    if original in DEPTH_ENCODINGS:
+        if original != "16UC1" or img.ndim != 2 or img.dtype != np.uint16:
+            raise ImageError(f"format {fmt!r} says {original} but the data decodes to {have}")
+        return _depth_to_m(img, original), original
+    want = original or have
+    return np.ascontiguousarray(_to_encoding(img, have, want)), want
+
+
+def _decode_compressed_depth(
+    data: NDArray[np.uint8], encoding: str, codec: str, fmt: str
+) -> tuple[NDArray[np.float32], str]:
+    if encoding not in DEPTH_ENCODINGS:
+        raise ImageError(f"compressedDepth needs 16UC1 or 32FC1, format {fmt!r} says {encoding!r}")
+    method = "rvl" if "compresseddepth rvl" in codec else "png"
+    if "compresseddepth " in codec and method == "png" and "compresseddepth png" not in codec:
+        raise ImageError(f"unsupported compressedDepth method in format {fmt!r}")
+    raw = data.tobytes()
+    quant_a = quant_b = 0.0
+    if method == "png" and raw.startswith(_PNG_MAGIC):
+        payload = raw  # very old compressed_depth_image_transport: no ConfigHeader
+    else:
+        if len(raw) <= COMPRESSED_DEPTH_HEADER_BYTES:
+            raise ImageError(
+                f"compressedDepth data has {len(raw)} bytes, not more than its "
+                f"{COMPRESSED_DEPTH_HEADER_BYTES}-byte header"
+            )
+        _, quant_a, quant_b = struct.unpack_from("<iff", raw, 0)
+        payload = raw[COMPRESSED_DEPTH_HEADER_BYTES:]
+    if method == "rvl":
+        inv = _rvl_image(payload)
+    else:
+        img = _imdecode(np.frombuffer(payload, dtype=np.uint8), f"compressedDepth png (format {fmt!r})")
+        if img.ndim != 2 or img.dtype != np.uint16:
+            raise ImageError(
+                f"compressedDepth png holds a {img.dtype} image of shape {img.shape}, not 16-bit mono"
+            )
+        inv = img
+    if encoding == "16UC1":
+        return _depth_to_m(inv, "16UC1"), encoding
+    if not (np.isfinite(quant_a) and np.isfinite(quant_b)) or quant_a == 0.0:
+        raise ImageError(f"compressedDepth 32FC1 header has unusable depthQuantA/B = {quant_a}, {quant_b}")
+    q = inv.astype(np.float32)
+    depth = np.zeros(inv.shape, dtype=np.float32)
+    ok = inv != 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth[ok] = np.float32(quant_a) / (q[ok] - np.float32(quant_b))
+    depth[~np.isfinite(depth) | (depth < 0)] = 0.0
+    return depth, encoding
+
+
+def _rvl_image(payload: bytes) -> NDArray[np.uint16]:
+    if len(payload) < 8:
+        raise ImageError(f"compressedDepth rvl data has {len(payload)} bytes, too short for its size header")
+    cols, rows = struct.unpack_from("<II", payload, 0)
+    if rows == 0 or cols == 0 or rows * cols > 5 * len(payload) + 64:
+        raise ImageError(f"compressedDepth rvl data reports an implausible size {cols}x{rows}")
+    return rvl_decode(payload[8:], rows * cols).reshape(rows, cols)
+
+
+def rvl_decode(data: bytes, n_pixels: int) -> NDArray[np.uint16]:
+    """Decode RVL (Wilson 2017, as in compressed_depth_image_transport) into n_pixels uint16."""
+    usable = len(data) - len(data) % 4
+    words = np.frombuffer(data[:usable], dtype="<u4")
+    shifts = np.arange(28, -1, -4, dtype=np.uint32)
+    nibbles = ((words[:, None] >> shifts) & 0xF).reshape(-1).astype(np.int64)
+    ends = np.flatnonzero((nibbles & 0x8) == 0)
+    if ends.size == 0:
+        raise ImageError("compressedDepth rvl data holds no values")
+    starts = np.concatenate(([0], ends[:-1] + 1))
+    used = int(ends[-1]) + 1
+    pos = np.arange(used) - np.repeat(starts, ends - starts + 1)
+    if int(pos.max(initial=0)) > 10:
+        raise ImageError("compressedDepth rvl data is corrupt (overlong value)")
+    contrib = (nibbles[:used] & 0x7) << (3 * pos)
+    values = np.add.reduceat(contrib, starts)
+    out = np.zeros(n_pixels, dtype=np.uint16)
+    deltas: list[NDArray[np.int64]] = []
+    where: list[NDArray[np.int64]] = []
+    i, filled, n_values = 0, 0, values.size
+    while filled < n_pixels:
+        if i + 1 >= n_values:
+            raise ImageError(f"compressedDepth rvl data ends after {filled} of {n_pixels} pixels")
+        zeros, nonzeros = int(values[i]), int(values[i + 1])
+        i += 2
+        filled += zeros
+        if filled + nonzeros > n_pixels:
+            raise ImageError(f"compressedDepth rvl data overruns the image ({n_pixels} pixels)")
+        if i + nonzeros > n_values:
+            raise ImageError(f"compressedDepth rvl data ends after {filled} of {n_pixels} pixels")
+        deltas.append(values[i : i + nonzeros])
+        where.append(np.arange(filled, filled + nonzeros))
+        i += nonzeros
+        filled += nonzeros
+    if deltas:
+        zig = np.concatenate(deltas)
+        delta = (zig >> 1) ^ -(zig & 1)
+        out[np.concatenate(where)] = (np.cumsum(delta) & 0xFFFF).astype(np.uint16)
+    return out
+
+
+def rvl_encode(pixels: NDArray[np.uint16]) -> bytes:
+    """Encode uint16 pixels with RVL (reference implementation; slow, for tests and small images)."""
+    flat = [int(v) for v in np.asarray(pixels, dtype=np.uint16).reshape(-1)]
+    out = bytearray()
+    word, nibbles = 0, 0
+
+    def vle(value: int) -> None:
+        nonlocal word, nibbles
+        while True:
+            nibble = value & 0x7
+            value >>= 3
+            if value:
+                nibble |= 0x8
+            word = ((word << 4) | nibble) & 0xFFFFFFFF
+            nibbles += 1
+            if nibbles == 8:
+                out.extend(struct.pack("<I", word))
+                word, nibbles = 0, 0
+            if not value:
+                break
+
+    i, n, previous = 0, len(flat), 0
+    while i < n:
+        zeros = 0
+        while i < n and flat[i] == 0:
+            zeros += 1
+            i += 1
+        vle(zeros)
+        j = i
+        while j < n and flat[j] != 0:
+            j += 1
+        vle(j - i)
+        for k in range(i, j):
+            delta = flat[k] - previous
+            vle(delta << 1 if delta >= 0 else -2 * delta - 1)  # zigzag
+            previous = flat[k]
+        i = j
+    if nibbles:
+        out.extend(struct.pack("<I", (word << (4 * (8 - nibbles))) & 0xFFFFFFFF))
+    return bytes(out)
+
+
+def encode_compressed(
+    array: NDArray[Any],
+    fmt: str = "png",
+    *,
+    encoding: str = "rgb8",
+    quality: int = JPEG_QUALITY_DEFAULT,
+    png_level: int = PNG_LEVEL_DEFAULT,
+) -> tuple[str, bytes]:
+    """Colour/mono array -> (CompressedImage.format, data) as image_transport's compressed plugin.
+
+    `fmt` is `png` or `jpeg`; the format string is `"<encoding>; <fmt> compressed <bgr8|mono8|...>"`.
+    """
+    fmt = str(fmt)  # a str Enum member works too
+    if fmt not in ("png", "jpeg"):
+        raise ImageError(f"compressed format must be png or jpeg, got {fmt!r}")
+    if encoding not in COLOR_ENCODINGS:
+        raise ImageError(f"encode_compressed takes {', '.join(sorted(COLOR_ENCODINGS))}, got {encoding!r}")
+    height, width, _ = _check_shape(array, encoding)
+    base, _ = _LAYOUT[encoding]
+    a = np.asarray(array)
+    if a.dtype != np.dtype(base):
+        raise ImageError(f"{encoding} image must be {np.dtype(base).name}, got {a.dtype}")
+    if fmt == "jpeg" and encoding == "mono16":
+        raise ImageError("jpeg cannot hold mono16; use png")
+    if encoding in ("rgb8", "bgr8"):
+        target = "bgr8"
+        img = a[:, :, ::-1] if encoding == "rgb8" else a
+    elif encoding in ("rgba8", "bgra8"):
+        if fmt == "jpeg":
+            target = "bgr8"
+            img = cv2.cvtColor(
+                np.ascontiguousarray(a), cv2.COLOR_RGBA2BGR if encoding == "rgba8" else cv2.COLOR_BGRA2BGR
+            )
+        else:
+            target = "bgra8"
+            img = cv2.cvtColor(np.ascontiguousarray(a), cv2.COLOR_RGBA2BGRA) if encoding == "rgba8" else a
+    else:
+        target = encoding
+        img = a.reshape(height, width)
+    if fmt == "jpeg":
+        params = [int(cv2.IMWRITE_JPEG_QUALITY), int(quality), int(cv2.IMWRITE_JPEG_OPTIMIZE), 0]
+        ext = ".jpg"
+    else:
+        params = [int(cv2.IMWRITE_PNG_COMPRESSION), int(png_level)]
+        ext = ".png"
+    ok, buf = cv2.imencode(ext, np.ascontiguousarray(img), params)
+    if not ok:
+        raise ImageError(f"cv2 could not encode a {encoding} image of shape {a.shape} as {fmt}")
+    return f"{encoding}; {fmt} compressed {target}", bytes(np.asarray(buf).tobytes())
+
+
+def encode_compressed_depth(
+    depth_m: NDArray[Any],
+    *,
+    encoding: str = "16UC1",
+    method: str = "png",
+    depth_max_m: float = 10.0,
+    depth_quantization: float = 100.0,
+    png_level: int = PNG_LEVEL_DEFAULT,
+) -> tuple[str, bytes]:
+    """Depth in metres (0 = invalid) -> (format, data) as compressed_depth_image_transport.
+
+    `16UC1`: millimetres, values beyond `depth_max_m` -> 0. `32FC1`: inverse depth quantised
+    with depthQuantA = q (q + 1), depthQuantB = 1 - A / depth_max (q = `depth_quantization`).
+    """
+    method = str(method)
+    if encoding not in DEPTH_ENCODINGS:
+        raise ImageError(f"compressedDepth takes 16UC1 or 32FC1, got {encoding!r}")
+    if method not in ("png", "rvl"):
+        raise ImageError(f"compressedDepth method must be png or rvl, got {method!r}")
+    _check_shape(depth_m, encoding)
+    d = np.asarray(depth_m)
+    d = d.reshape(d.shape[0], d.shape[1])
+    quant_a = quant_b = 0.0
+    if encoding == "16UC1":
+        mm = d if d.dtype == np.uint16 else _mm_from_m(d)
+        inv = mm.copy()
+        inv[inv > np.uint16(min(65535, round(depth_max_m * 1000.0)))] = 0
+    else:
+        z0 = np.float32(depth_quantization)
+        qa = np.float32(z0 * (z0 + np.float32(1.0)))
+        qb = np.float32(np.float32(1.0) - qa / np.float32(depth_max_m))
+        f = d.astype(np.float32)
+        ok = np.isfinite(f) & (f > 0) & (f < np.float32(depth_max_m))
+        invf = np.zeros(f.shape, dtype=np.float32)
+        invf[ok] = qa / f[ok] + qb
+        inv = np.clip(np.trunc(invf), 0, 65535).astype(np.uint16)
+        quant_a, quant_b = float(qa), float(qb)
+    header = struct.pack("<iff", 0, quant_a, quant_b)
+    if method == "rvl":
+        payload = struct.pack("<II", inv.shape[1], inv.shape[0]) + rvl_encode(inv)
+    else:
+        ok_enc, buf = cv2.imencode(
+            ".png", np.ascontiguousarray(inv), [int(cv2.IMWRITE_PNG_COMPRESSION), int(png_level)]
+        )
+        if not ok_enc:
+            raise ImageError(f"cv2 could not encode a {inv.shape} depth image as png")
+        payload = bytes(np.asarray(buf).tobytes())
+    return f"{encoding}; compressedDepth {method}", header + payload

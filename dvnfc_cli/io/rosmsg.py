@@ -1,0 +1,582 @@
+"""ROS 2 messages of the run log: builders from dvnfc records, CDR (de)serialisation, inverses.
+
+Everything is standard ROS 2 Humble types from `rosbags.typesys` (so Foxglove, evo and rosbags
+read the log without custom definitions). Choices the SPEC leaves open:
+
+- Stamps: `header.stamp` = t_ns (sec = floor(t_ns / 1e9), nanosec = the rest); the MCAP log
+  time of a message is the same t_ns.
+- Frames: world quantities in `world` (ENU); a UAV's body `K/base_link`; its camera
+  `K/camera_optical_frame` (z forward, x right, y down).
+- `/K/odom` (nav_msgs/Odometry): pose in `world`, child `K/base_link`; the twist is in the
+  child (body) frame as REP-105 says (the world velocity is rotated by the pose's q^-1);
+  pose covariance = cov_p_m2 in the position block, zeros elsewhere (zeros = not provided).
+- `/K/detection` (geometry_msgs/PointStamped) + `/K/detection/covariance`
+  (geometry_msgs/PoseWithCovarianceStamped: same point, identity orientation, covariance =
+  cov_world_m2 in the position block, zeros elsewhere) so Foxglove draws the ellipsoid.
+  A frame without a detection publishes nothing on either topic.
+- `/K/human_estimate` (PoseWithCovarianceStamped): position x[:3], identity orientation,
+  P[:3,:3] in the position block. `/K/human_estimate/state` (std_msgs/Float64MultiArray) is
+  the lossless companion: a 7 x 6 row-major matrix, row 0 = x, rows 1..6 = P (layout dims
+  `row` 7 / stride 42 and `col` 6 / stride 6); it has no header: its stamp is the MCAP log
+  time, equal to the PoseWithCovarianceStamped's stamp on `/K/human_estimate`.
+- `/K/desired_pose`, `/K/ground_truth/pose`, `/human/ground_truth/pose`: PoseStamped in `world`.
+- dvnfc's internal streams are canonical JSON (sorted keys, lossless float repr) in
+  std_msgs/String: `/K/received` (a TeammateMessage as it reached K), `/dvnfc/events`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, Final
+
+import numpy as np
+from numpy.typing import NDArray
+from rosbags.serde import SerdeError
+from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys.stores import ros2_humble as _h
+
+from dvnfc_cli import records
+from dvnfc_cli.core.geometry import quat_to_rot, yaw_of
+from dvnfc_cli.errors import BagError, ImageError
+from dvnfc_cli.io import images
+
+FloatArray = NDArray[np.float64]
+
+Time = _h.builtin_interfaces__msg__Time
+Point = _h.geometry_msgs__msg__Point
+PointStamped = _h.geometry_msgs__msg__PointStamped
+Pose = _h.geometry_msgs__msg__Pose
+PoseStamped = _h.geometry_msgs__msg__PoseStamped
+PoseWithCovariance = _h.geometry_msgs__msg__PoseWithCovariance
+PoseWithCovarianceStamped = _h.geometry_msgs__msg__PoseWithCovarianceStamped
+Quaternion = _h.geometry_msgs__msg__Quaternion
+Twist = _h.geometry_msgs__msg__Twist
+TwistWithCovariance = _h.geometry_msgs__msg__TwistWithCovariance
+Vector3 = _h.geometry_msgs__msg__Vector3
+OdometryMsg = _h.nav_msgs__msg__Odometry
+CameraInfo = _h.sensor_msgs__msg__CameraInfo
+CompressedImage = _h.sensor_msgs__msg__CompressedImage
+Image = _h.sensor_msgs__msg__Image
+RegionOfInterest = _h.sensor_msgs__msg__RegionOfInterest
+Float64MultiArray = _h.std_msgs__msg__Float64MultiArray
+Header = _h.std_msgs__msg__Header
+MultiArrayDimension = _h.std_msgs__msg__MultiArrayDimension
+MultiArrayLayout = _h.std_msgs__msg__MultiArrayLayout
+String = _h.std_msgs__msg__String
+
+TYPESTORE: Final = get_typestore(Stores.ROS2_HUMBLE)
+"""The one typestore of the run log (ROS 2 Humble standard messages)."""
+
+WORLD_FRAME: Final = "world"
+HUMAN_GT_TOPIC: Final = "/human/ground_truth/pose"
+EVENTS_TOPIC: Final = "/dvnfc/events"
+
+ODOMETRY: Final = OdometryMsg.__msgtype__
+POSE_STAMPED: Final = PoseStamped.__msgtype__
+POINT_STAMPED: Final = PointStamped.__msgtype__
+POSE_COV_STAMPED: Final = PoseWithCovarianceStamped.__msgtype__
+FLOAT64_MULTI_ARRAY: Final = Float64MultiArray.__msgtype__
+CAMERA_INFO: Final = CameraInfo.__msgtype__
+IMAGE: Final = Image.__msgtype__
+COMPRESSED_IMAGE: Final = CompressedImage.__msgtype__
+STRING: Final = String.__msgtype__
+
+_ZERO_VEC: Final = np.zeros(3)
+
+
+@dataclass(frozen=True)
+class UavTopics:
+    """The topic names of one UAV `K` (SPEC "Topics in run.mcap")."""
+
+    uav_id: str
+
+    def _t(self, suffix: str) -> str:
+        return f"/{self.uav_id}/{suffix}"
+
+    @property
+    def image_raw(self) -> str:
+        return self._t("camera/image_raw")
+
+    @property
+    def image_compressed(self) -> str:
+        return self._t("camera/image_raw/compressed")
+
+    @property
+    def depth(self) -> str:
+        return self._t("camera/depth")
+
+    @property
+    def depth_compressed(self) -> str:
+        """image_transport's name for compressedDepth of `depth` (a CompressedImage)."""
+        return self._t("camera/depth/compressedDepth")
+
+    @property
+    def camera_info(self) -> str:
+        return self._t("camera/camera_info")
+
+    @property
+    def odom(self) -> str:
+        return self._t("odom")
+
+    @property
+    def ground_truth_pose(self) -> str:
+        return self._t("ground_truth/pose")
+
+    @property
+    def detection(self) -> str:
+        return self._t("detection")
+
+    @property
+    def detection_covariance(self) -> str:
+        return self._t("detection/covariance")
+
+    @property
+    def human_estimate(self) -> str:
+        return self._t("human_estimate")
+
+    @property
+    def human_estimate_state(self) -> str:
+        return self._t("human_estimate/state")
+
+    @property
+    def desired_pose(self) -> str:
+        return self._t("desired_pose")
+
+    @property
+    def received(self) -> str:
+        return self._t("received")
+
+    @property
+    def base_frame(self) -> str:
+        return f"{self.uav_id}/base_link"
+
+    @property
+    def camera_frame(self) -> str:
+        return f"{self.uav_id}/camera_optical_frame"
+
+
+# ------------------------------------------------------------------ serialisation
+
+
+def msgtype_of(msg: object) -> str:
+    """`sensor_msgs/msg/Image` etc. of a rosbags message object."""
+    name = getattr(msg, "__msgtype__", None)
+    if not isinstance(name, str):
+        raise TypeError(f"{type(msg).__name__} is not a rosbags message")
+    return name
+
+
+def serialize(msg: object) -> bytes:
+    """Message -> CDR bytes (little-endian, as rosbag2 writes)."""
+    return bytes(TYPESTORE.serialize_cdr(msg, msgtype_of(msg)))
+
+
+def deserialize(data: bytes | memoryview, msgtype: str) -> Any:
+    """CDR bytes -> message; BagError if the bytes do not hold a `msgtype`."""
+    try:
+        return TYPESTORE.deserialize_cdr(data, msgtype)
+    except (SerdeError, KeyError, ValueError, IndexError, AssertionError) as err:
+        raise BagError(f"cannot deserialize {msgtype} ({len(data)} bytes): {err}") from err
+
+
+def msgdef(msgtype: str) -> str:
+    """The ros2msg definition text (with its dependencies) that MCAP schemas carry."""
+    return TYPESTORE.generate_msgdef(msgtype, ros_version=2)[0]
+
+
+# ------------------------------------------------------------------ small pieces
+
+
+def stamp(t_ns: int) -> Time:
+    t = int(t_ns)
+    return Time(sec=t // 1_000_000_000, nanosec=t % 1_000_000_000)
+
+
+def t_ns_of(time: Any) -> int:
+    """builtin_interfaces/Time (or a header) -> integer nanoseconds."""
+    t = getattr(time, "stamp", time)
+    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+
+
+def header(t_ns: int, frame_id: str) -> Header:
+    return Header(stamp=stamp(t_ns), frame_id=frame_id)
+
+
+def _vec3(v: Any, what: str) -> FloatArray:
+    a = np.asarray(v, dtype=np.float64).reshape(-1)
+    if a.shape != (3,):
+        raise ValueError(f"{what} must have 3 elements, got shape {np.shape(v)}")
+    return a
+
+
+def _point(p: Any) -> Point:
+    x, y, z = (float(c) for c in _vec3(p, "position"))
+    return Point(x=x, y=y, z=z)
+
+
+def _quat(q: Any) -> Quaternion:
+    a = np.asarray(q, dtype=np.float64).reshape(-1)
+    if a.shape != (4,):
+        raise ValueError(f"quaternion must have 4 elements [x y z w], got shape {np.shape(q)}")
+    return Quaternion(x=float(a[0]), y=float(a[1]), z=float(a[2]), w=float(a[3]))
+
+
+def _identity() -> Quaternion:
+    return Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+
+
+def _p_of(point: Any) -> FloatArray:
+    return np.array([float(point.x), float(point.y), float(point.z)])
+
+
+def _q_of(q: Any) -> FloatArray:
+    return np.array([float(q.x), float(q.y), float(q.z), float(q.w)])
+
+
+def _cov6(cov3: Any, what: str) -> NDArray[np.float64]:
+    c = np.asarray(cov3, dtype=np.float64)
+    if c.shape != (3, 3):
+        raise ValueError(f"{what} must be 3x3, got shape {c.shape}")
+    out = np.zeros((6, 6))
+    out[:3, :3] = c
+    return out.reshape(36)
+
+
+def _cov3_of(cov36: Any) -> FloatArray:
+    return np.asarray(cov36, dtype=np.float64).reshape(6, 6)[:3, :3].copy()
+
+
+# ------------------------------------------------------------------ odometry and poses
+
+
+def odometry_msg(odom: records.Odometry, *, uav_id: str) -> OdometryMsg:
+    """records.Odometry -> nav_msgs/Odometry (twist in the body frame, REP-105)."""
+    topics = UavTopics(uav_id)
+    R_world_body = quat_to_rot(np.asarray(odom.q_xyzw, dtype=np.float64))
+    v_body = R_world_body.T @ _vec3(odom.v_world_mps, "v_world_mps")
+    return OdometryMsg(
+        header=header(odom.t_ns, WORLD_FRAME),
+        child_frame_id=topics.base_frame,
+        pose=PoseWithCovariance(
+            pose=Pose(position=_point(odom.p_world_m), orientation=_quat(odom.q_xyzw)),
+            covariance=_cov6(odom.cov_p_m2, "cov_p_m2"),
+        ),
+        twist=TwistWithCovariance(
+            twist=Twist(
+                linear=Vector3(x=float(v_body[0]), y=float(v_body[1]), z=float(v_body[2])),
+                angular=Vector3(x=0.0, y=0.0, z=0.0),
+            ),
+            covariance=np.zeros(36),
+        ),
+    )
+
+
+def odometry_from_msg(msg: Any) -> records.Odometry:
+    """nav_msgs/Odometry -> records.Odometry (twist rotated from the child frame to the world)."""
+    q = _q_of(msg.pose.pose.orientation)
+    if not np.all(np.isfinite(q)) or float(np.linalg.norm(q)) < 1e-9:
+        raise BagError(f"odometry at t={t_ns_of(msg.header)} ns has an unusable orientation {q.tolist()}")
+    lin = msg.twist.twist.linear
+    v_child = np.array([float(lin.x), float(lin.y), float(lin.z)])
+    return records.Odometry(
+        t_ns=t_ns_of(msg.header),
+        p_world_m=_p_of(msg.pose.pose.position),
+        q_xyzw=q,
+        v_world_mps=quat_to_rot(q) @ v_child,
+        cov_p_m2=_cov3_of(msg.pose.covariance),
+    )
+
+
+def pose_stamped_msg(t_ns: int, p_world_m: Any, q_xyzw: Any, *, frame_id: str = WORLD_FRAME) -> PoseStamped:
+    return PoseStamped(
+        header=header(t_ns, frame_id), pose=Pose(position=_point(p_world_m), orientation=_quat(q_xyzw))
+    )
+
+
+def pose_from_msg(msg: Any) -> tuple[int, FloatArray, FloatArray]:
+    """geometry_msgs/PoseStamped -> (t_ns, p_world_m, q_xyzw)."""
+    return t_ns_of(msg.header), _p_of(msg.pose.position), _q_of(msg.pose.orientation)
+
+
+def desired_pose_msg(desired: records.DesiredPose) -> PoseStamped:
+    """records.DesiredPose -> PoseStamped (yaw as a z rotation; cost and iterations go elsewhere)."""
+    half = 0.5 * float(desired.yaw_rad)
+    return pose_stamped_msg(desired.t_ns, desired.p_world_m, [0.0, 0.0, math.sin(half), math.cos(half)])
+
+
+def desired_pose_from_msg(msg: Any, *, uav_id: str) -> records.DesiredPose:
+    """PoseStamped -> records.DesiredPose; `cost` is NaN and `iterations` 0 (not in the message)."""
+    t_ns, p, q = pose_from_msg(msg)
+    return records.DesiredPose(
+        t_ns=t_ns, uav_id=uav_id, p_world_m=p, yaw_rad=yaw_of(quat_to_rot(q)), cost=math.nan, iterations=0
+    )
+
+
+# ------------------------------------------------------------------ detection and estimates
+
+
+def point_stamped_msg(t_ns: int, p_world_m: Any, *, frame_id: str = WORLD_FRAME) -> PointStamped:
+    return PointStamped(header=header(t_ns, frame_id), point=_point(p_world_m))
+
+
+def point_from_msg(msg: Any) -> tuple[int, FloatArray]:
+    return t_ns_of(msg.header), _p_of(msg.point)
+
+
+def pose_cov_msg(
+    t_ns: int, p_world_m: Any, cov_p_m2: Any, *, frame_id: str = WORLD_FRAME
+) -> PoseWithCovarianceStamped:
+    """Point with 3x3 covariance as PoseWithCovarianceStamped (identity orientation)."""
+    return PoseWithCovarianceStamped(
+        header=header(t_ns, frame_id),
+        pose=PoseWithCovariance(
+            pose=Pose(position=_point(p_world_m), orientation=_identity()),
+            covariance=_cov6(cov_p_m2, "covariance"),
+        ),
+    )
+
+
+def pose_cov_from_msg(msg: Any) -> tuple[int, FloatArray, FloatArray]:
+    """PoseWithCovarianceStamped -> (t_ns, p_world_m, 3x3 position covariance)."""
+    return t_ns_of(msg.header), _p_of(msg.pose.pose.position), _cov3_of(msg.pose.covariance)
+
+
+def detection_msgs(det: records.Detection) -> tuple[PointStamped, PoseWithCovarianceStamped] | None:
+    """Detection -> (`/K/detection`, `/K/detection/covariance`) messages; None when not found."""
+    if det.p_world_m is None:
+        return None
+    cov = det.cov_world_m2 if det.cov_world_m2 is not None else np.zeros((3, 3))
+    return point_stamped_msg(det.t_ns, det.p_world_m), pose_cov_msg(det.t_ns, det.p_world_m, cov)
+
+
+def detection_from_msgs(point: Any, covariance: Any | None, *, uav_id: str) -> records.Detection:
+    """The two detection messages (covariance may be missing) -> records.Detection without blob."""
+    t_ns, p = point_from_msg(point)
+    cov = None
+    if covariance is not None:
+        t_cov, _, cov = pose_cov_from_msg(covariance)
+        if t_cov != t_ns:
+            raise BagError(f"detection covariance stamp {t_cov} ns does not match the detection's {t_ns} ns")
+    return records.Detection(t_ns=t_ns, uav_id=uav_id, blob=None, p_world_m=p, cov_world_m2=cov)
+
+
+def _state_and_cov(est: records.Estimate) -> tuple[FloatArray, FloatArray]:
+    x = np.asarray(est.x, dtype=np.float64).reshape(-1)
+    P = np.asarray(est.P, dtype=np.float64)
+    if x.shape != (6,) or P.shape != (6, 6):
+        raise ValueError(f"estimate needs x (6,) and P (6, 6), got {x.shape} and {P.shape}")
+    return x, P
+
+
+def human_estimate_msg(est: records.Estimate) -> PoseWithCovarianceStamped:
+    """Estimate -> `/K/human_estimate`: position x[:3], covariance P[:3, :3]."""
+    x, P = _state_and_cov(est)
+    return pose_cov_msg(est.t_ns, x[:3], P[:3, :3])
+
+
+def human_estimate_state_msg(est: records.Estimate) -> Float64MultiArray:
+    """Estimate -> `/K/human_estimate/state`: 7x6 row-major [x; P] (lossless companion)."""
+    x, P = _state_and_cov(est)
+    return Float64MultiArray(
+        layout=MultiArrayLayout(
+            dim=[
+                MultiArrayDimension(label="row", size=7, stride=42),
+                MultiArrayDimension(label="col", size=6, stride=6),
+            ],
+            data_offset=0,
+        ),
+        data=np.concatenate([x, P.reshape(36)]),
+    )
+
+
+def estimate_from_msgs(pose_cov: Any, state: Any | None = None, *, uav_id: str) -> records.Estimate:
+    """`/K/human_estimate` (+ its `/state` companion) -> records.Estimate.
+
+    With the companion, x and P are exact. Without it (a foreign bag), velocity is 0 and P
+    holds only the position block (zeros elsewhere).
+    """
+    t_ns, p, cov = pose_cov_from_msg(pose_cov)
+    if state is None:
+        P = np.zeros((6, 6))
+        P[:3, :3] = cov
+        return records.Estimate(t_ns=t_ns, uav_id=uav_id, x=np.concatenate([p, _ZERO_VEC]), P=P)
+    data = np.asarray(state.data, dtype=np.float64).reshape(-1)
+    if data.size != 42:
+        raise BagError(f"human_estimate/state at t={t_ns} ns has {data.size} values, expected 42 (7x6)")
+    return records.Estimate(t_ns=t_ns, uav_id=uav_id, x=data[:6].copy(), P=data[6:].reshape(6, 6).copy())
+
+
+# ------------------------------------------------------------------ camera
+
+
+def camera_info_msg(t_ns: int, intrinsics: records.Intrinsics, *, frame_id: str) -> CameraInfo:
+    """Intrinsics -> CameraInfo (plumb_bob, zero distortion, R = I, P = [K | 0])."""
+    K = intrinsics.matrix()
+    P = np.zeros((3, 4))
+    P[:, :3] = K
+    return CameraInfo(
+        header=header(t_ns, frame_id),
+        height=int(intrinsics.height_px),
+        width=int(intrinsics.width_px),
+        distortion_model="plumb_bob",
+        d=np.zeros(5),
+        k=K.reshape(9),
+        r=np.eye(3).reshape(9),
+        p=P.reshape(12),
+        binning_x=0,
+        binning_y=0,
+        roi=RegionOfInterest(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
+    )
+
+
+def intrinsics_from_camera_info(msg: Any) -> records.Intrinsics:
+    """CameraInfo -> Intrinsics from K (ImageError if K is unset or the size is zero).
+
+    Distortion is not applied: dvnfc assumes rectified images; check `msg.d` if that matters.
+    """
+    K = np.asarray(getattr(msg, "k", getattr(msg, "K", None)), dtype=np.float64).reshape(-1)
+    width, height = int(msg.width), int(msg.height)
+    if K.size != 9 or K[0] <= 0 or K[4] <= 0 or not np.all(np.isfinite(K)):
+        raise ImageError(f"camera_info K {K.tolist()} is not a calibrated pinhole matrix")
+    if width <= 0 or height <= 0:
+        raise ImageError(f"camera_info size {width}x{height} is empty")
+    return records.Intrinsics(width, height, float(K[0]), float(K[4]), float(K[2]), float(K[5]))
+
+
+def image_msg(t_ns: int, array: Any, encoding: str, *, frame_id: str) -> Image:
+    """Array -> sensor_msgs/Image (see images.encode_image for dtypes; 16UC1 takes metres)."""
+    f = images.encode_image(array, encoding)
+    return Image(
+        header=header(t_ns, frame_id),
+        height=f.height,
+        width=f.width,
+        encoding=f.encoding,
+        is_bigendian=f.is_bigendian,
+        step=f.step,
+        data=f.data,
+    )
+
+
+def compressed_image_msg(
+    t_ns: int,
+    array: Any,
+    *,
+    frame_id: str,
+    fmt: str = "png",
+    encoding: str = "rgb8",
+    quality: int = images.JPEG_QUALITY_DEFAULT,
+) -> CompressedImage:
+    """Array -> sensor_msgs/CompressedImage (png or jpeg via cv2.imencode; deterministic)."""
+    format_str, data = images.encode_compressed(array, fmt, encoding=encoding, quality=quality)
+    return CompressedImage(
+        header=header(t_ns, frame_id), format=format_str, data=np.frombuffer(data, dtype=np.uint8).copy()
+    )
+
+
+def compressed_depth_msg(
+    t_ns: int,
+    depth: Any,
+    *,
+    frame_id: str,
+    encoding: str = "16UC1",
+    method: str = "png",
+    depth_max_m: float = 65.535,
+) -> CompressedImage:
+    """Depth (uint16 mm or float metres, 0 = invalid) -> CompressedImage in the
+    compressed_depth_image_transport format (`"16UC1; compressedDepth png"`, 12-byte header).
+
+    image_transport publishes it on `<depth topic>/compressedDepth` (UavTopics.depth_compressed);
+    16UC1 png is lossless for mm depth up to `depth_max_m` (beyond reads as 0).
+    """
+    format_str, data = images.encode_compressed_depth(
+        depth, encoding=encoding, method=method, depth_max_m=depth_max_m
+    )
+    return CompressedImage(
+        header=header(t_ns, frame_id), format=format_str, data=np.frombuffer(data, dtype=np.uint8).copy()
+    )
+
+
+def image_from_msg(msg: Any) -> tuple[int, NDArray[Any], str]:
+    """Image or CompressedImage -> (t_ns, array, encoding) via images.decode_*."""
+    if hasattr(msg, "format"):
+        array, encoding = images.decode_compressed_msg(msg)
+    else:
+        array, encoding = images.decode_image_msg(msg)
+    return t_ns_of(msg.header), array, encoding
+
+
+# ------------------------------------------------------------------ JSON streams
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Mapping):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    return obj
+
+
+def dumps_canonical(payload: Any) -> str:
+    """Canonical JSON: sorted keys, no spaces, floats as repr (lossless), NaN/inf refused."""
+    try:
+        return json.dumps(_jsonable(payload), sort_keys=True, separators=(",", ":"), allow_nan=False)
+    except ValueError as err:
+        raise ValueError(f"JSON payload has a non-finite number: {err}") from err
+
+
+def json_msg(payload: Any) -> String:
+    """Any JSON-able payload (numpy arrays allowed) -> std_msgs/String."""
+    return String(data=dumps_canonical(payload))
+
+
+def json_from_msg(msg: Any) -> Any:
+    try:
+        return json.loads(str(msg.data))
+    except json.JSONDecodeError as err:
+        raise BagError(f"std_msgs/String does not hold JSON: {err}") from err
+
+
+def received_msg(message: records.TeammateMessage) -> String:
+    """TeammateMessage as it reached this UAV -> `/K/received` (log it at `received_ns`)."""
+    est = message.estimate
+    x, P = _state_and_cov(est)
+    return json_msg(
+        {
+            "sender": est.uav_id,
+            "t_ns": int(est.t_ns),
+            "received_ns": int(message.received_ns),
+            "x": x,
+            "P": P,
+            "sender_p_world_m": _vec3(message.sender_p_world_m, "sender_p_world_m"),
+        }
+    )
+
+
+def teammate_message_from_msg(msg: Any) -> records.TeammateMessage:
+    """`/K/received` String -> TeammateMessage (exact: floats round-trip through repr)."""
+    d = json_from_msg(msg)
+    try:
+        x = np.asarray(d["x"], dtype=np.float64)
+        P = np.asarray(d["P"], dtype=np.float64)
+        sender_p = np.asarray(d["sender_p_world_m"], dtype=np.float64)
+        est = records.Estimate(t_ns=int(d["t_ns"]), uav_id=str(d["sender"]), x=x, P=P)
+        received = int(d["received_ns"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise BagError(f"received message is not a dvnfc teammate message: {err!r}") from err
+    if x.shape != (6,) or P.shape != (6, 6) or sender_p.shape != (3,):
+        raise BagError(f"received message has x {x.shape}, P {P.shape}, sender_p {sender_p.shape}")
+    return records.TeammateMessage(received_ns=received, estimate=est, sender_p_world_m=sender_p)
+
+
+def event_msg(t_ns: int, kind: str, **fields: Any) -> String:
+    """A dvnfc event (fault start/end, UAV failure, ...) -> `/dvnfc/events` JSON String."""
+    if "t_ns" in fields or "kind" in fields:
+        raise ValueError("event fields must not repeat t_ns or kind")
+    return json_msg({"t_ns": int(t_ns), "kind": str(kind), **fields})

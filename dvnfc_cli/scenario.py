@@ -1,0 +1,1300 @@
+"""Scenario files (SPEC "Scenario files"): safe YAML loading into `config.Scenario`, strict
+validation with field paths, `--set` overrides, the fully resolved dump, the scenario corpus
+and the generated key reference of docs/scenarios.md.
+
+The schema is the dataclasses of `dvnfc_cli.config` (introspected with `typing.get_type_hints`):
+every default is stated there once and nowhere here. Validation runs in two passes over the raw
+YAML data, each reporting the first error it finds as `ScenarioError(message, file=, field=)`:
+
+1. structure: unknown keys (with the closest known key), missing required keys, types (an int is
+   a valid float, a bool is never a number), finite numbers, vector lengths, enum values;
+2. semantics: names and ids, positive rates and sizes, strictly increasing keyframe times, UAV
+   starts outside the tower and obstacles, fault fields per kind, `expect` metric names.
+
+Regenerate the key table of docs/scenarios.md with `python -m dvnfc_cli.scenario --write-docs`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import copy
+import dataclasses
+import difflib
+import enum
+import inspect
+import math
+import re
+import sys
+import types
+import typing
+from collections.abc import Callable, Iterator, Sequence
+from functools import cache
+from importlib import resources
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import yaml
+
+from dvnfc_cli import config
+from dvnfc_cli.config import FaultKind, Scenario
+from dvnfc_cli.errors import ScenarioError
+
+__all__ = [
+    "METRIC_NAMES",
+    "KeyDoc",
+    "ScenarioInfo",
+    "default_scenario_path",
+    "dump_scenario_yaml",
+    "list_scenarios",
+    "load_scenario",
+    "parse_override",
+    "render_key_reference",
+    "render_scenario_docs",
+    "resolve_scenario",
+    "scenario_from_dict",
+    "scenario_key_table",
+    "scenario_to_dict",
+    "write_scenario_docs",
+]
+
+METRIC_NAMES: tuple[str, ...] = (
+    "visibility_any",
+    "visibility_all",
+    "gt_visibility_any",
+    "human_rmse_m",
+    "human_error_max_m",
+    "standoff_error_rmse_m",
+    "settling_time_s",
+    "min_uav_separation_m",
+    "min_obstacle_clearance_m",
+    "min_human_distance_m",
+    "collisions",
+    "detections",
+    "false_detections",
+    "realtime_factor",
+    "controller_step_ms_p50",
+    "controller_step_ms_p99",
+    "path_length_m",
+    "rms_jerk_mps3",
+)
+"""Metric names of summary.json that an `expect` bound may name (`<metric>_min` / `<metric>_max`)."""
+
+UNIFORMS: tuple[str, ...] = ("orange", "blue", "gray")
+FAILURE_MODES: tuple[str, ...] = ("hold", "land")
+_NAME_RE = re.compile(r"[a-z0-9_]+")
+_DEFAULT_SCENARIO = "tower_inspection"
+_FROM_SET = " (from --set)"
+_G_MPS2 = 9.81
+
+
+# ---------------------------------------------------------------------------------------------
+# YAML: a safe loader that reads YAML 1.2 floats (`1e-6`) and rejects duplicate keys
+# ---------------------------------------------------------------------------------------------
+
+
+class _Loader(yaml.SafeLoader):
+    """`yaml.SafeLoader` plus exponent floats without a dot (`1e-6`) and duplicate-key errors."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        seen: set[Any] = set()
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                continue
+            key = self.construct_object(key_node, deep=True)
+            try:
+                duplicate = key in seen
+                seen.add(key)
+            except TypeError:  # an unhashable key: the base constructor reports it
+                continue
+            if duplicate:
+                raise yaml.constructor.ConstructorError(
+                    "while constructing a mapping",
+                    node.start_mark,
+                    f"duplicate key {key!r}",
+                    key_node.start_mark,
+                )
+        return super().construct_mapping(node, deep=deep)
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9][0-9_]*)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."),
+)
+
+
+def _yaml_error_text(err: yaml.YAMLError) -> str:
+    if isinstance(err, yaml.MarkedYAMLError) and err.problem_mark is not None:
+        mark = err.problem_mark
+        return f"invalid YAML at line {mark.line + 1}, column {mark.column + 1}: {err.problem}"
+    return f"invalid YAML: {err}"
+
+
+class _FlowList(list[Any]):
+    pass
+
+
+class _FlowDict(dict[str, Any]):
+    pass
+
+
+class _Dumper(yaml.SafeDumper):
+    pass
+
+
+_Dumper.add_representer(
+    _FlowList, lambda d, v: d.represent_sequence("tag:yaml.org,2002:seq", v, flow_style=True)
+)
+_Dumper.add_representer(
+    _FlowDict, lambda d, v: d.represent_mapping("tag:yaml.org,2002:map", v.items(), flow_style=True)
+)
+
+
+# ---------------------------------------------------------------------------------------------
+# Structural validation: raw YAML data -> config dataclasses
+# ---------------------------------------------------------------------------------------------
+
+
+class _Invalid(Exception):
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(f"{field}: {message}")
+        self.field = field
+        self.message = message
+
+
+def _key(path: str, name: str) -> str:
+    return f"{path}.{name}" if path else name
+
+
+def _idx(path: str, i: int) -> str:
+    return f"{path}[{i}]"
+
+
+@cache
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls, vars(config))
+
+
+def _fields(cls: type) -> dict[str, dataclasses.Field[Any]]:
+    return {f.name: f for f in dataclasses.fields(cls)}
+
+
+def _required(f: dataclasses.Field[Any]) -> bool:
+    return f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+
+
+def _field_default(f: dataclasses.Field[Any]) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return dataclasses.MISSING
+
+
+def _optional_inner(tp: Any) -> Any | None:
+    """X for `X | None`, None for any other type."""
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(args) != 1 or len(args) == len(typing.get_args(tp)):
+            raise TypeError(f"unsupported union in the scenario schema: {tp!r}")
+        return args[0]
+    return None
+
+
+def _variable_tuple_item(tp: Any) -> Any | None:
+    """X for `tuple[X, ...]`, None for any other type."""
+    args = typing.get_args(tp)
+    if typing.get_origin(tp) is tuple and len(args) == 2 and args[1] is Ellipsis:
+        return args[0]
+    return None
+
+
+def _is_enum(tp: Any) -> bool:
+    return isinstance(tp, type) and issubclass(tp, enum.Enum)
+
+
+def _describe(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, str):
+        return f"string {value!r}"
+    if isinstance(value, list):
+        return "a list"
+    if isinstance(value, dict):
+        return "a mapping"
+    return type(value).__name__
+
+
+def _unknown_key(name: str, known: Sequence[str]) -> str:
+    close = difflib.get_close_matches(name, known, n=1, cutoff=0.6)
+    if close:
+        return f"unknown key {name!r} (did you mean {close[0]!r}?)"
+    return f"unknown key {name!r} (known keys: {', '.join(known)})"
+
+
+def _convert(value: Any, tp: Any, path: str) -> Any:
+    inner = _optional_inner(tp)
+    if inner is not None:
+        return None if value is None else _convert(value, inner, path)
+    if dataclasses.is_dataclass(tp) and isinstance(tp, type):
+        return _convert_dataclass(value, tp, path)
+    origin = typing.get_origin(tp)
+    if origin is tuple:
+        return _convert_tuple(value, tp, path)
+    if origin is dict:
+        return _convert_dict(value, tp, path)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise _Invalid(path, f"expected true or false, got {_describe(value)}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise _Invalid(path, f"expected an integer, got {_describe(value)}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise _Invalid(path, f"expected a number, got {_describe(value)}")
+        number = float(value)
+        if not math.isfinite(number):
+            raise _Invalid(path, f"must be a finite number, got {number!r}")
+        return number
+    if _is_enum(tp):
+        allowed = [m.value for m in tp]
+        if not isinstance(value, str) or value not in allowed:
+            raise _Invalid(path, f"{_describe(value)} is not one of: {', '.join(allowed)}")
+        return tp(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise _Invalid(path, f"expected a string, got {_describe(value)}")
+        return value
+    raise TypeError(f"unsupported type {tp!r} in the scenario schema at {path}")
+
+
+def _convert_dataclass(value: Any, cls: type, path: str) -> Any:
+    if not isinstance(value, dict):
+        where = "" if path else " at the top level"
+        raise _Invalid(path, f"expected a mapping{where}, got {_describe(value)}")
+    flds = _fields(cls)
+    for k in value:
+        if not isinstance(k, str) or k not in flds:
+            raise _Invalid(_key(path, str(k)), _unknown_key(str(k), list(flds)))
+    for name, f in flds.items():
+        if name not in value and _required(f):
+            raise _Invalid(_key(path, name), "missing required key")
+    hints = _hints(cls)
+    kwargs = {k: _convert(v, hints[k], _key(path, k)) for k, v in value.items()}
+    return cls(**kwargs)
+
+
+def _convert_tuple(value: Any, tp: Any, path: str) -> tuple[Any, ...]:
+    item = _variable_tuple_item(tp)
+    if item is not None:
+        if not isinstance(value, list):
+            raise _Invalid(path, f"expected a list, got {_describe(value)}")
+        return tuple(_convert(v, item, _idx(path, i)) for i, v in enumerate(value))
+    args = typing.get_args(tp)
+    if not isinstance(value, list) or len(value) != len(args):
+        got = f"{len(value)} values" if isinstance(value, list) else _describe(value)
+        shape = "[x, y, z]" if len(args) == 3 else f"{len(args)} values"
+        raise _Invalid(path, f"expected a list of {len(args)} numbers {shape}, got {got}")
+    return tuple(_convert(v, a, _idx(path, i)) for i, (v, a) in enumerate(zip(value, args, strict=True)))
+
+
+def _convert_dict(value: Any, tp: Any, path: str) -> dict[str, Any]:
+    key_tp, value_tp = typing.get_args(tp)
+    if key_tp is not str:
+        raise TypeError(f"unsupported mapping key type {key_tp!r} at {path}")
+    if not isinstance(value, dict):
+        raise _Invalid(path, f"expected a mapping, got {_describe(value)}")
+    out: dict[str, Any] = {}
+    for k, v in value.items():
+        if not isinstance(k, str):
+            raise _Invalid(_key(path, str(k)), f"keys must be strings, got {_describe(k)}")
+        out[k] = _convert(v, value_tp, _key(path, k))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Semantic validation of a structurally valid Scenario
+# ---------------------------------------------------------------------------------------------
+
+# (path, rule): "pos" > 0, "nonneg" >= 0, "ge1" >= 1. Tuple values are checked per element.
+_BOUNDS: tuple[tuple[str, str], ...] = (
+    ("duration_s", "pos"),
+    ("seed", "nonneg"),
+    ("human.torso_height_m", "pos"),
+    ("camera.width_px", "ge1"),
+    ("camera.height_px", "ge1"),
+    ("camera.rate_hz", "pos"),
+    ("camera.max_depth_m", "pos"),
+    ("camera.pixel_sigma_px", "nonneg"),
+    ("camera.depth_sigma_a_m", "nonneg"),
+    ("camera.depth_sigma_b_per_m", "nonneg"),
+    ("detector.min_area_px", "nonneg"),
+    ("detector.open_px", "nonneg"),
+    ("detector.close_px", "nonneg"),
+    ("detector.body_half_depth_m", "nonneg"),
+    ("kalman.accel_sigma_mps2", "pos"),
+    ("kalman.init_vel_sigma_mps", "pos"),
+    ("kalman.max_gap_s", "pos"),
+    ("fusion.comm_rate_hz", "pos"),
+    ("fusion.comm_latency_s", "nonneg"),
+    ("fusion.max_age_s", "pos"),
+    ("fusion.process_pos_sigma_m", "nonneg"),
+    ("fusion.process_vel_sigma_mps", "nonneg"),
+    ("controller.standoff_m", "pos"),
+    ("controller.lambda1", "nonneg"),
+    ("controller.lambda2", "nonneg"),
+    ("controller.lambda3", "nonneg"),
+    ("controller.imax_moving", "ge1"),
+    ("controller.imax_stopped", "ge1"),
+    ("controller.delta_min", "pos"),
+    ("controller.delta_max", "pos"),
+    ("controller.delta_init", "pos"),
+    ("controller.eps", "nonneg"),
+    ("controller.window", "ge1"),
+    ("controller.keep", "nonneg"),
+    ("controller.moving_speed_mps", "nonneg"),
+    ("controller.min_separation_m", "nonneg"),
+    ("controller.min_clearance_m", "nonneg"),
+    ("controller.min_altitude_m", "nonneg"),
+    ("controller.observation_weight", "nonneg"),
+    ("controller.safety_weight", "nonneg"),
+    ("controller.fov_margin_deg", "nonneg"),
+    ("controller.height_weight", "nonneg"),
+    ("tracker.rate_hz", "pos"),
+    ("tracker.horizon_s", "pos"),
+    ("tracker.horizon_steps", "ge1"),
+    ("tracker.max_speed_xy_mps", "pos"),
+    ("tracker.max_accel_xy_mps2", "pos"),
+    ("tracker.max_speed_z_mps", "pos"),
+    ("tracker.max_accel_z_mps2", "pos"),
+    ("tracker.max_jerk_mps3", "pos"),
+    ("tracker.max_yaw_rate_radps", "pos"),
+    ("uav_model.mass_kg", "pos"),
+    ("uav_model.inertia_kgm2", "pos"),
+    ("uav_model.arm_m", "pos"),
+    ("uav_model.yaw_moment_coeff_m", "pos"),
+    ("uav_model.max_rotor_thrust_n", "pos"),
+    ("uav_model.motor_time_constant_s", "nonneg"),
+    ("uav_model.drag_coeff_nspm", "nonneg"),
+    ("uav_model.collision_radius_m", "pos"),
+    ("uav_model.kx", "pos"),
+    ("uav_model.kv", "pos"),
+    ("uav_model.ki", "nonneg"),
+    ("uav_model.kr", "pos"),
+    ("uav_model.kw", "pos"),
+    ("sim.physics_hz", "pos"),
+    ("sim.odom_sigma_m", "nonneg"),
+    ("sim.odom_vel_sigma_mps", "nonneg"),
+    ("sim.takeoff_altitude_m", "nonneg"),
+    ("sim.approach_s", "nonneg"),
+    ("sim.clearance_rate_hz", "pos"),
+    ("sim.settle_tol_m", "pos"),
+)
+_RULES: dict[str, tuple[Callable[[float], bool], str]] = {
+    "pos": (lambda v: v > 0, "> 0"),
+    "nonneg": (lambda v: v >= 0, ">= 0"),
+    "ge1": (lambda v: v >= 1, ">= 1"),
+}
+
+
+def _get(obj: Any, path: str) -> Any:
+    for part in path.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def _check_bounds(sc: Scenario) -> None:
+    for path, rule in _BOUNDS:
+        ok, text = _RULES[rule]
+        value = _get(sc, path)
+        items = list(enumerate(value)) if isinstance(value, tuple) else [(None, value)]
+        for i, v in items:
+            if not ok(v):
+                raise _Invalid(path if i is None else _idx(path, i), f"must be {text}, got {v!r}")
+
+
+def _point_in_box(p: config.Vec3, center: config.Vec3, half: Sequence[float], inflate: float) -> bool:
+    return all(abs(p[k] - center[k]) < half[k] + inflate for k in range(3))
+
+
+def _check_world(sc: Scenario) -> None:
+    tower = sc.world.tower
+    if tower is not None:
+        base = "world.tower"
+        for name in ("height_m", "base_half_width_m", "top_half_width_m"):
+            if getattr(tower, name) <= 0:
+                raise _Invalid(f"{base}.{name}", f"must be > 0, got {getattr(tower, name)!r}")
+        if tower.top_half_width_m > tower.base_half_width_m:
+            raise _Invalid(
+                f"{base}.top_half_width_m",
+                f"must be <= base_half_width_m ({tower.base_half_width_m!r}): the tower tapers upwards",
+            )
+        if tower.platform_overhang_m < 0:
+            raise _Invalid(f"{base}.platform_overhang_m", f"must be >= 0, got {tower.platform_overhang_m!r}")
+        for i, h in enumerate(tower.platform_heights_m):
+            if not 0 < h <= tower.height_m:
+                raise _Invalid(
+                    _idx(f"{base}.platform_heights_m", i),
+                    f"must be in (0, height_m = {tower.height_m!r}], got {h!r}",
+                )
+    for group in ("obstacles", "distractors"):
+        for i, box in enumerate(getattr(sc.world, group)):
+            for k, h in enumerate(box.half_size_m):
+                if h <= 0:
+                    raise _Invalid(
+                        _idx(_idx(f"world.{group}", i) + ".half_size_m", k), f"must be > 0, got {h!r}"
+                    )
+    for i, d in enumerate(sc.world.distractors):
+        if not d.color:
+            raise _Invalid(_idx("world.distractors", i) + ".color", "must not be empty")
+
+
+def _check_human(sc: Scenario) -> None:
+    if sc.human.uniform not in UNIFORMS:
+        raise _Invalid("human.uniform", f"{sc.human.uniform!r} is not one of: {', '.join(UNIFORMS)}")
+    path = sc.human.path
+    if not path:
+        raise _Invalid("human.path", "must have at least one keyframe")
+    if path[0].t_s < 0:
+        raise _Invalid("human.path[0].t_s", f"must be >= 0, got {path[0].t_s!r}")
+    for i, kf in enumerate(path):
+        if i > 0 and kf.t_s <= path[i - 1].t_s:
+            raise _Invalid(_idx("human.path", i) + ".t_s", f"must be greater than {path[i - 1].t_s!r}")
+        if kf.position_m[2] < 0:
+            raise _Invalid(
+                _idx("human.path", i) + ".position_m",
+                f"z must be >= 0 (the ground), got {kf.position_m[2]!r}",
+            )
+
+
+def _check_uavs(sc: Scenario) -> None:
+    if not sc.uavs:
+        raise _Invalid("uavs", "must list at least one UAV")
+    radius = sc.uav_model.collision_radius_m
+    seen: dict[str, int] = {}
+    for i, uav in enumerate(sc.uavs):
+        base = _idx("uavs", i)
+        if not _NAME_RE.fullmatch(uav.id):
+            raise _Invalid(f"{base}.id", f"{uav.id!r} must match [a-z0-9_]+")
+        if uav.id in seen:
+            raise _Invalid(f"{base}.id", f"duplicate UAV id {uav.id!r} (also uavs[{seen[uav.id]}])")
+        seen[uav.id] = i
+        p = uav.start_m
+        if p[2] < 0:
+            raise _Invalid(f"{base}.start_m", f"z must be >= 0 (the ground), got {p[2]!r}")
+        tower = sc.world.tower
+        if tower is not None:
+            hw = tower.base_half_width_m
+            center = (tower.position_m[0], tower.position_m[1], tower.position_m[2] + tower.height_m / 2.0)
+            if _point_in_box(p, center, (hw, hw, tower.height_m / 2.0), radius):
+                raise _Invalid(
+                    f"{base}.start_m",
+                    f"{list(p)} is inside the tower's bounding volume (base half width {hw!r} m, "
+                    f"height {tower.height_m!r} m, plus the UAV collision radius {radius!r} m)",
+                )
+        for j, box in enumerate(sc.world.obstacles):
+            if _point_in_box(p, box.center_m, box.half_size_m, radius):
+                raise _Invalid(
+                    f"{base}.start_m",
+                    f"{list(p)} is inside world.obstacles[{j}] (plus the UAV collision radius {radius!r} m)",
+                )
+        for j in range(i):
+            other = sc.uavs[j].start_m
+            if math.dist(p, other) < 2.0 * radius:
+                raise _Invalid(
+                    f"{base}.start_m",
+                    f"{list(p)} is within {2.0 * radius!r} m (two collision radii) of uavs[{j}].start_m",
+                )
+
+
+def _check_controller(sc: Scenario) -> None:
+    c = sc.controller
+    if not 0 <= c.keep < c.window:
+        raise _Invalid("controller.keep", f"must satisfy 0 <= keep < window ({c.window}), got {c.keep}")
+    if c.eta_plus <= 1.0:
+        raise _Invalid("controller.eta_plus", f"must be > 1, got {c.eta_plus!r}")
+    if not 0.0 < c.eta_minus < 1.0:
+        raise _Invalid("controller.eta_minus", f"must be in (0, 1), got {c.eta_minus!r}")
+    if c.delta_min > c.delta_max:
+        raise _Invalid("controller.delta_min", f"must be <= delta_max ({c.delta_max!r}), got {c.delta_min!r}")
+    if c.fov_margin_deg >= sc.camera.vfov_deg / 2.0:
+        raise _Invalid(
+            "controller.fov_margin_deg", f"must be < half the camera vfov ({sc.camera.vfov_deg / 2.0!r} deg)"
+        )
+    if c.rigid_offsets_m and len(c.rigid_offsets_m) != len(sc.uavs):
+        raise _Invalid(
+            "controller.rigid_offsets_m",
+            f"must be empty or give one offset per UAV ({len(sc.uavs)}), got {len(c.rigid_offsets_m)}",
+        )
+
+
+def _check_camera_fusion_model(sc: Scenario) -> None:
+    if not 0.0 < sc.camera.vfov_deg < 180.0:
+        raise _Invalid("camera.vfov_deg", f"must be in (0, 180), got {sc.camera.vfov_deg!r}")
+    if not -90.0 <= sc.camera.pitch_deg <= 90.0:
+        raise _Invalid("camera.pitch_deg", f"must be in [-90, 90], got {sc.camera.pitch_deg!r}")
+    if not sc.detector.profile:
+        raise _Invalid("detector.profile", "must not be empty")
+    if not 0.0 <= sc.fusion.comm_drop_prob <= 1.0:
+        raise _Invalid("fusion.comm_drop_prob", f"must be in [0, 1], got {sc.fusion.comm_drop_prob!r}")
+    m = sc.uav_model
+    if 4.0 * m.max_rotor_thrust_n <= m.mass_kg * _G_MPS2:
+        raise _Invalid(
+            "uav_model.max_rotor_thrust_n",
+            f"4 rotors of {m.max_rotor_thrust_n!r} N cannot lift {m.mass_kg!r} kg",
+        )
+
+
+# The fields each fault kind needs; any other optional field must stay unset.
+_FAULT_NEEDS: dict[FaultKind, tuple[str, ...]] = {
+    FaultKind.CAMERA_DROPOUT: ("uav", "from_s", "to_s"),
+    FaultKind.COMM_LOSS: ("from_s", "to_s"),
+    FaultKind.UAV_FAILURE: ("uav", "at_s"),
+    FaultKind.ODOM_NOISE: ("sigma_m",),
+}
+_FAULT_MAY: dict[FaultKind, tuple[str, ...]] = {
+    FaultKind.CAMERA_DROPOUT: (),
+    FaultKind.COMM_LOSS: ("uav",),
+    FaultKind.UAV_FAILURE: ("mode",),
+    FaultKind.ODOM_NOISE: ("uav", "from_s", "to_s"),
+}
+
+
+def _check_faults(sc: Scenario) -> None:
+    ids = [u.id for u in sc.uavs]
+    mode_default = _fields(config.FaultConfig)["mode"].default
+    for i, f in enumerate(sc.faults):
+        base = _idx("faults", i)
+        for name in _FAULT_NEEDS[f.kind]:
+            if getattr(f, name) is None:
+                raise _Invalid(f"{base}.{name}", f"required for a {f.kind.value} fault")
+        allowed = set(_FAULT_NEEDS[f.kind]) | set(_FAULT_MAY[f.kind]) | {"kind"}
+        for name in _fields(config.FaultConfig):
+            unset = mode_default if name == "mode" else None
+            if name not in allowed and getattr(f, name) != unset:
+                raise _Invalid(f"{base}.{name}", f"not used by a {f.kind.value} fault")
+        if f.uav is not None and f.uav not in ids:
+            close = difflib.get_close_matches(f.uav, ids, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else f" (UAVs: {', '.join(ids)})"
+            raise _Invalid(f"{base}.uav", f"unknown UAV {f.uav!r}{hint}")
+        for name in ("from_s", "at_s"):
+            v = getattr(f, name)
+            if v is not None and v < 0:
+                raise _Invalid(f"{base}.{name}", f"must be >= 0, got {v!r}")
+        if (f.from_s is None) != (f.to_s is None):
+            missing = "to_s" if f.to_s is None else "from_s"
+            raise _Invalid(f"{base}.{missing}", "from_s and to_s go together")
+        if f.from_s is not None and f.to_s is not None and f.to_s <= f.from_s:
+            raise _Invalid(f"{base}.to_s", f"must be greater than from_s ({f.from_s!r})")
+        if f.sigma_m is not None and f.sigma_m < 0:
+            raise _Invalid(f"{base}.sigma_m", f"must be >= 0, got {f.sigma_m!r}")
+        if f.mode not in FAILURE_MODES:
+            raise _Invalid(f"{base}.mode", f"{f.mode!r} is not one of: {', '.join(FAILURE_MODES)}")
+
+
+def _check_expect(sc: Scenario) -> None:
+    for key in sc.expect:
+        field = f"expect.{key}"
+        metric, sep, bound = key.rpartition("_")
+        if not sep or bound not in ("min", "max"):
+            raise _Invalid(field, "must end in _min or _max (`<metric>_min` / `<metric>_max`)")
+        if metric not in METRIC_NAMES:
+            close = difflib.get_close_matches(metric, METRIC_NAMES, n=1)
+            hint = f" (did you mean '{close[0]}_{bound}'?)" if close else ""
+            raise _Invalid(field, f"unknown metric {metric!r}{hint}")
+
+
+def _validate(sc: Scenario) -> None:
+    if not _NAME_RE.fullmatch(sc.name):
+        raise _Invalid("name", f"{sc.name!r} must match [a-z0-9_]+")
+    _check_bounds(sc)
+    _check_camera_fusion_model(sc)
+    _check_world(sc)
+    _check_human(sc)
+    _check_uavs(sc)
+    _check_controller(sc)
+    _check_faults(sc)
+    _check_expect(sc)
+
+
+# ---------------------------------------------------------------------------------------------
+# Overrides (`--set key.path=value`)
+# ---------------------------------------------------------------------------------------------
+
+_PATH_PART_RE = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[[0-9]+\])*)")
+
+
+def _format_path(tokens: Sequence[str | int]) -> str:
+    out = ""
+    for t in tokens:
+        out = _idx(out, t) if isinstance(t, int) else _key(out, t)
+    return out
+
+
+def parse_override(text: str) -> tuple[tuple[str | int, ...], Any]:
+    """`"human.path[2].t_s=12"` -> `(("human", "path", 2, "t_s"), 12)`; the value is parsed as YAML."""
+    key, sep, value_text = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise _Invalid("", f"--set expects key.path=value, got {text!r}")
+    tokens: list[str | int] = []
+    for part in key.split("."):
+        m = _PATH_PART_RE.fullmatch(part)
+        if m is None:
+            raise _Invalid(
+                key, f"not a key path (expected e.g. controller.lambda1 or uavs[0].start_m){_FROM_SET}"
+            )
+        tokens.append(m.group(1))
+        tokens.extend(int(i) for i in re.findall(r"\[([0-9]+)\]", m.group(2)))
+    try:
+        value = yaml.load(value_text, Loader=_Loader)
+    except yaml.YAMLError as err:
+        raise _Invalid(_format_path(tokens), f"cannot parse value {value_text!r}{_FROM_SET}") from err
+    return tuple(tokens), value
+
+
+def _empty_container(tp: Any) -> Any:
+    inner = _optional_inner(tp)
+    tp = tp if inner is None else inner
+    return [] if typing.get_origin(tp) is tuple else {}
+
+
+def _apply_override(raw: dict[str, Any], tokens: Sequence[str | int], value: Any) -> None:
+    """Set `value` at `tokens` in the raw scenario data, walking the schema along the way."""
+    tp: Any = Scenario
+    node: Any = raw
+    path = ""
+    for n, tok in enumerate(tokens):
+        last = n == len(tokens) - 1
+        inner = _optional_inner(tp)
+        tp = tp if inner is None else inner
+        child_default: Any = dataclasses.MISSING
+        if isinstance(tok, str):
+            child_path = _key(path, tok)
+            if dataclasses.is_dataclass(tp) and isinstance(tp, type):
+                flds = _fields(tp)
+                if tok not in flds:
+                    raise _Invalid(child_path, _unknown_key(tok, list(flds)) + _FROM_SET)
+                child_tp = _hints(tp)[tok]
+                child_default = _field_default(flds[tok])
+            elif typing.get_origin(tp) is dict:
+                child_tp = typing.get_args(tp)[1]
+            else:
+                raise _Invalid(child_path, f"{path} is not a mapping, it has no key {tok!r}{_FROM_SET}")
+            if not isinstance(node, dict):
+                raise _Invalid(
+                    child_path, f"cannot set it: {path} in the scenario is {_describe(node)}{_FROM_SET}"
+                )
+        else:
+            child_path = _idx(path, tok)
+            if typing.get_origin(tp) is not tuple:
+                raise _Invalid(child_path, f"{path} is not a list, it cannot be indexed{_FROM_SET}")
+            item = _variable_tuple_item(tp)
+            if item is None:
+                fixed = typing.get_args(tp)
+                if tok >= len(fixed):
+                    raise _Invalid(
+                        child_path, f"index out of range: {path} has {len(fixed)} values{_FROM_SET}"
+                    )
+                item = fixed[tok]
+            child_tp = item
+            if not isinstance(node, list):
+                raise _Invalid(
+                    child_path, f"cannot set it: {path} in the scenario is {_describe(node)}{_FROM_SET}"
+                )
+            if tok > len(node):
+                raise _Invalid(
+                    child_path,
+                    f"index out of range: {path} has {len(node)} entries"
+                    f" (use [{len(node)}] to append){_FROM_SET}",
+                )
+            if tok == len(node):
+                node.append(None)
+        if last:
+            node[tok] = value
+            return
+        present = node[tok] if isinstance(tok, int) else node.get(tok)
+        if present is None:
+            default_raw = None if child_default is dataclasses.MISSING else _to_raw(child_default)
+            node[tok] = default_raw if default_raw is not None else _empty_container(child_tp)
+        node = node[tok]
+        tp = child_tp
+        path = child_path
+
+
+def _from_set(field: str, overridden: Sequence[str]) -> bool:
+    return any(field == p or field.startswith((p + ".", p + "[")) for p in overridden)
+
+
+def _build(raw: Any, *, file: str, overrides: Sequence[str]) -> Scenario:
+    overridden: list[str] = []
+    try:
+        if overrides:
+            if not isinstance(raw, dict):
+                raise _Invalid("", f"expected a mapping at the top level, got {_describe(raw)}")
+            for text in overrides:
+                tokens, value = parse_override(text)
+                _apply_override(raw, tokens, value)
+                overridden.append(_format_path(tokens))
+        sc = _convert_dataclass(raw, Scenario, "")
+        assert isinstance(sc, Scenario)
+        _validate(sc)
+    except _Invalid as err:
+        message = err.message
+        if _FROM_SET not in message and _from_set(err.field, overridden):
+            message += _FROM_SET
+        raise ScenarioError(message, file=file, field=err.field) from None
+    return sc
+
+
+def load_scenario(path: Path | str, overrides: Sequence[str] = ()) -> Scenario:
+    """Read, override (`key.path=value` strings, applied before validation) and validate a scenario file."""
+    file = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError("no such file", file=file) from None
+    except IsADirectoryError:
+        raise ScenarioError("is a directory, not a scenario file", file=file) from None
+    except UnicodeDecodeError as err:
+        raise ScenarioError(f"not UTF-8 text ({err.reason} at byte {err.start})", file=file) from err
+    except OSError as err:
+        raise ScenarioError(f"cannot read: {err.strerror or err}", file=file) from err
+    try:
+        raw = yaml.load(text, Loader=_Loader)
+    except yaml.YAMLError as err:
+        raise ScenarioError(_yaml_error_text(err), file=file) from err
+    if raw is None:
+        raise ScenarioError("empty file (a scenario needs at least `name` and `uavs`)", file=file)
+    return _build(raw, file=file, overrides=overrides)
+
+
+def scenario_from_dict(data: Any, *, source: str = "<dict>", overrides: Sequence[str] = ()) -> Scenario:
+    """Validate raw scenario data (e.g. the resolved scenario embedded in a log). `data` is not modified."""
+    return _build(copy.deepcopy(data), file=source, overrides=overrides)
+
+
+# ---------------------------------------------------------------------------------------------
+# The resolved dump
+# ---------------------------------------------------------------------------------------------
+
+_TOP_ORDER = (
+    "name",
+    "description",
+    "duration_s",
+    "seed",
+    "world",
+    "human",
+    "uavs",
+    "camera",
+    "detector",
+    "kalman",
+    "fusion",
+    "controller",
+    "tracker",
+    "uav_model",
+    "sim",
+    "faults",
+    "expect",
+)
+
+
+def _to_raw(value: Any) -> Any:
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _to_raw(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, enum.Enum):
+        return value.value
+    if isinstance(value, tuple | list):
+        return [_to_raw(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): _to_raw(v) for k, v in value.items()}
+    return value
+
+
+def scenario_to_dict(sc: Scenario) -> dict[str, Any]:
+    """Plain data with every default filled in: enums as strings, tuples as lists, SPEC key order."""
+    raw = _to_raw(sc)
+    assert isinstance(raw, dict)
+    order = {k: i for i, k in enumerate(_TOP_ORDER)}
+    return {k: raw[k] for k in sorted(raw, key=lambda k: (order.get(k, len(order)), k))}
+
+
+def _flowify(value: Any, *, in_list: bool = False) -> Any:
+    """Vectors and small list entries in flow style (`[x, y, z]`, `- {t_s: 0.0, ...}`) for readability."""
+    scalar = (str, int, float, bool, type(None))
+    if isinstance(value, list):
+        if all(isinstance(v, scalar) for v in value):
+            return _FlowList(value)
+        if all(isinstance(v, list) and all(isinstance(x, scalar) for x in v) for v in value):
+            return _FlowList([_FlowList(v) for v in value])
+        return [_flowify(v, in_list=True) for v in value]
+    if isinstance(value, dict):
+        simple = all(
+            isinstance(v, scalar) or (isinstance(v, list) and all(isinstance(x, scalar) for x in v))
+            for v in value.values()
+        )
+        if in_list and simple:
+            return _FlowDict({k: _flowify(v) for k, v in value.items()})
+        return {k: _flowify(v) for k, v in value.items()}
+    return value
+
+
+def dump_scenario_yaml(sc: Scenario) -> str:
+    """The fully resolved scenario as YAML (what a run directory's scenario.yaml holds)."""
+    text: str = yaml.dump(
+        _flowify(scenario_to_dict(sc)), Dumper=_Dumper, sort_keys=False, allow_unicode=True, width=110
+    )
+    return text
+
+
+# ---------------------------------------------------------------------------------------------
+# The corpus
+# ---------------------------------------------------------------------------------------------
+
+
+class ScenarioInfo(NamedTuple):
+    name: str
+    path: Path
+    description: str
+
+
+def packaged_scenario_dir() -> Path:
+    """The directory of the packaged scenario corpus (`scenarios/`, installed as `dvnfc_scenarios`)."""
+    return Path(str(resources.files("dvnfc_scenarios")))
+
+
+def default_scenario_path() -> Path:
+    """The paper's tower inspection scenario, packaged so it is found from any directory."""
+    return packaged_scenario_dir() / f"{_DEFAULT_SCENARIO}.yaml"
+
+
+def _corpus_dirs(dirs: Sequence[Path | str] | None) -> list[Path]:
+    if dirs is None:
+        return [Path("scenarios"), packaged_scenario_dir()]
+    return [Path(d) for d in dirs]
+
+
+def _scenario_files(dirs: Sequence[Path | str] | None) -> Iterator[Path]:
+    """YAML files of the corpus directories, first directory first, each file once."""
+    seen: set[Path] = set()
+    for d in _corpus_dirs(dirs):
+        if not d.is_dir():
+            continue
+        for p in sorted([*d.glob("*.yaml"), *d.glob("*.yml")]):
+            key = p.resolve()
+            if key not in seen and p.is_file():
+                seen.add(key)
+                yield p
+
+
+def _peek_info(path: Path) -> ScenarioInfo:
+    """Name and description without full validation (an invalid file still lists)."""
+    try:
+        raw = yaml.load(path.read_text(encoding="utf-8"), Loader=_Loader)
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return ScenarioInfo(path.stem, path, "(unreadable)")
+    if not isinstance(raw, dict):
+        return ScenarioInfo(path.stem, path, "")
+    name = raw.get("name")
+    desc = raw.get("description")
+    return ScenarioInfo(
+        name if isinstance(name, str) else path.stem,
+        path,
+        " ".join(desc.split()) if isinstance(desc, str) else "",
+    )
+
+
+def list_scenarios(dirs: Sequence[Path | str] | None = None) -> list[ScenarioInfo]:
+    """`(name, path, description)` of every scenario file in `dirs`.
+
+    Default: ./scenarios, then the packaged corpus; a file reached twice is listed once."""
+    return [_peek_info(p) for p in _scenario_files(dirs)]
+
+
+def resolve_scenario(arg: str | Path | None, *, dirs: Sequence[Path | str] | None = None) -> Path:
+    """None -> the default scenario; an existing path -> itself; a bare name -> that file of the corpus."""
+    if arg is None:
+        return default_scenario_path()
+    path = Path(arg)
+    if path.is_file():
+        return path
+    text = str(arg)
+    looks_like_path = "/" in text or "\\" in text or path.suffix in (".yaml", ".yml") or path.exists()
+    if looks_like_path:
+        if path.is_dir():
+            raise ScenarioError("is a directory, not a scenario file", file=text)
+        raise ScenarioError("no such file", file=text)
+    infos = list_scenarios(dirs)
+    for info in infos:
+        if info.path.stem == text:
+            return info.path
+    for info in infos:
+        if info.name == text:
+            return info.path
+    names = sorted({i.path.stem for i in infos})
+    close = difflib.get_close_matches(text, names, n=1)
+    hint = f"did you mean {close[0]!r}?" if close else f"known: {', '.join(names) or 'none'}"
+    raise ScenarioError(f"not a file and not a scenario of the corpus ({hint})", file=text)
+
+
+# ---------------------------------------------------------------------------------------------
+# The key reference (docs/scenarios.md)
+# ---------------------------------------------------------------------------------------------
+
+
+class KeyDoc(NamedTuple):
+    path: str
+    type: str
+    default: str
+    doc: str
+
+
+# Meanings of the keys whose config.py field has no attribute docstring. A docstring in
+# config.py wins; prefer adding one there when you add a field.
+_KEY_DOCS: dict[str, str] = {
+    "name": "Scenario name, used in run directory names and goldens.",
+    "description": "Free text shown by `dvnfc scenarios list`.",
+    "duration_s": "Simulated time of a run.",
+    "seed": "Seed of the one random generator of a run (overridden by `--seed`).",
+    "world": "Static world around the worker.",
+    "world.tower": "The power-line tower; null (the default) for open ground.",
+    "world.tower.position_m": "Centre of the tower's base (world frame).",
+    "world.tower.height_m": "Height of the tower.",
+    "world.tower.base_half_width_m": "Half width of the square footprint at the ground.",
+    "world.tower.top_half_width_m": "Half width of the square section at the top.",
+    "world.tower.platform_heights_m": "Walkways around the tower at these heights (their top surface).",
+    "world.tower.platform_overhang_m": "How far a walkway reaches out of the tower faces.",
+    "world.obstacles": "Static boxes the UAVs must keep clear of.",
+    "world.obstacles[i].center_m": "Centre of the box.",
+    "world.obstacles[i].half_size_m": "Half extents of the box along x, y, z.",
+    "world.distractors": "Coloured boxes that are not the worker (cones, tarps): they test the detector.",
+    "world.distractors[i].center_m": "Centre of the box.",
+    "world.distractors[i].half_size_m": "Half extents of the box along x, y, z.",
+    "world.distractors[i].color": "Colour name of the distractor (e.g. orange, the uniform's colour).",
+    "human": "The worker: uniform and motion.",
+    "human.path": "Piecewise-linear keyframes of the feet position; t_s strictly increasing, first t_s >= 0. "
+    "The worker holds the last keyframe after its time.",
+    "human.path[i].t_s": "Time of the keyframe.",
+    "uavs": "The team; at least one UAV.",
+    "uavs[i].id": "UAV id, [a-z0-9_]+, unique; names its topics (`/uav1/odom`).",
+    "uavs[i].start_m": "Take-off position (world); outside the tower and obstacles.",
+    "camera": "Each UAV's forward RGB-D camera.",
+    "camera.width_px": "Image width.",
+    "camera.height_px": "Image height.",
+    "camera.vfov_deg": "Vertical field of view.",
+    "camera.rate_hz": "Frame rate (the detector and the fusion run at this rate).",
+    "camera.depth_sigma_a_m": "Constant term a of the depth noise sigma_d = a + b * d^2.",
+    "detector": "The uniform's colour-blob detector.",
+    "detector.min_area_px": "Smallest blob area that counts as a detection.",
+    "kalman": "Each UAV's local Kalman filter (constant-velocity worker model).",
+    "kalman.init_vel_sigma_mps": "Initial velocity standard deviation of a new filter.",
+    "fusion": "Multi-UAV fusion of the team's estimates (paper Algorithm 1) and its comms model.",
+    "fusion.enabled": "false: each UAV uses only its own filter.",
+    "fusion.comm_rate_hz": "Rate at which each UAV publishes its fused estimate to its teammates.",
+    "fusion.comm_latency_s": "Delay of every message between UAVs.",
+    "fusion.comm_drop_prob": "Probability that a message between UAVs is lost, in [0, 1].",
+    "fusion.mode": "paper: Algorithm 1 verbatim; aged: teammates' estimates predicted to now by their age.",
+    "fusion.process_pos_sigma_m": "Process noise of the fused filter's position per fusion step "
+    "(the paper's R).",
+    "controller": "The formation controller: cost (paper eq. 5) minimised with iRPROP+.",
+    "controller.variant": "dvnfc: the paper's terms plus safety and visibility terms; "
+    "paper: the paper's three terms only; rigid: fixed offsets around the estimate.",
+    "controller.standoff_m": "Desired distance from each UAV to the worker.",
+    "controller.lambda1": "Weight of the distance and smoothness terms (paper Table I).",
+    "controller.lambda2": "Weight of the UAV's own state covariance term det(R_h) (paper Table I).",
+    "controller.lambda3": "Weight of the team's observation covariance term det(O_h) (paper Table I).",
+    "controller.imax_moving": "iRPROP+ iterations per control step while the worker moves.",
+    "controller.imax_stopped": "iRPROP+ iterations per control step while the worker stands.",
+    "controller.eta_plus": "Step growth factor when the gradient keeps its sign (> 1).",
+    "controller.eta_minus": "Step shrink factor when the gradient flips its sign (in (0, 1)).",
+    "controller.delta_max": "Largest step per coordinate.",
+    "controller.delta_min": "Smallest step per coordinate.",
+    "controller.delta_init": "Initial step per coordinate.",
+    "controller.window": "The controller runs on the mean of the last `window` fused estimates.",
+    "controller.keep": "Estimates kept for the next window: the controller runs every window - keep new "
+    "estimates (paper: 22 and 12).",
+    "controller.optimizer": "Resilient-propagation flavour (for ablations).",
+    "controller.min_separation_m": "dvnfc variant: minimum distance between two UAVs.",
+    "controller.min_clearance_m": "dvnfc variant: minimum distance from a UAV to the tower, walkways "
+    "and obstacles.",
+    "controller.min_altitude_m": "dvnfc variant: minimum flight height above the ground.",
+    "controller.safety_weight": "dvnfc variant: weight of the separation, clearance and altitude terms.",
+    "controller.fov_margin_deg": "dvnfc variant: keep the worker this far inside the camera's "
+    "vertical field of view.",
+    "controller.line_of_sight": "dvnfc variant: penalise views of the worker blocked by the tower.",
+    "controller.height_weight": "dvnfc variant: weight of the preferred-height term.",
+    "tracker": "The MPC trajectory tracker (triple integrator per axis, input jerk).",
+    "tracker.rate_hz": "Tracker and SO(3) controller rate.",
+    "tracker.horizon_s": "Prediction horizon.",
+    "tracker.horizon_steps": "Steps over the horizon.",
+    "tracker.max_speed_xy_mps": "Horizontal speed limit.",
+    "tracker.max_accel_xy_mps2": "Horizontal acceleration limit.",
+    "tracker.max_speed_z_mps": "Vertical speed limit.",
+    "tracker.max_accel_z_mps2": "Vertical acceleration limit.",
+    "tracker.max_jerk_mps3": "Jerk limit (the MPC input).",
+    "tracker.max_yaw_rate_radps": "Yaw rate limit.",
+    "tracker.max_yaw_accel_radps2": "Yaw acceleration limit.",
+    "uav_model": "The simulated quadrotor and its SO(3) controller gains.",
+    "uav_model.mass_kg": "Mass.",
+    "uav_model.inertia_kgm2": "Principal moments of inertia (body x, y, z).",
+    "uav_model.arm_m": "Distance from the centre to each rotor.",
+    "uav_model.max_rotor_thrust_n": "Thrust limit of one rotor (4 rotors must lift the mass).",
+    "uav_model.motor_time_constant_s": "First-order lag of the rotor thrust.",
+    "uav_model.drag_coeff_nspm": "Linear drag force per unit speed.",
+    "uav_model.collision_radius_m": "Radius of the UAV's collision sphere (collisions, clearance, "
+    "start checks).",
+    "uav_model.kx": "SO(3) controller position gain.",
+    "uav_model.kv": "SO(3) controller velocity gain.",
+    "uav_model.ki": "SO(3) controller integral gain.",
+    "uav_model.kr": "SO(3) controller attitude gain.",
+    "uav_model.kw": "SO(3) controller angular-rate gain.",
+    "uav_model.max_tilt_deg": "Largest tilt of the thrust axis the SO(3) controller commands.",
+    "sim": "Simulation rates, odometry noise, take-off and scoring settings.",
+    "sim.physics_hz": "Physics step rate.",
+    "sim.odom_sigma_m": "Position noise of the simulated odometry.",
+    "sim.odom_vel_sigma_mps": "Velocity noise of the simulated odometry.",
+    "sim.clearance_rate_hz": "Rate at which the clearance and separation metrics are sampled.",
+    "sim.settle_tol_m": "Standoff error below which the formation counts as settled (settling_time_s).",
+    "faults": "Injected faults; the fields each kind needs are listed below.",
+    "faults[i].kind": "camera_dropout | comm_loss | uav_failure | odom_noise.",
+    "faults[i].from_s": "Start of the fault (camera_dropout, comm_loss; odom_noise optional).",
+    "faults[i].to_s": "End of the fault, greater than from_s.",
+    "faults[i].at_s": "uav_failure: time of the failure.",
+    "faults[i].sigma_m": "odom_noise: extra position noise standard deviation, >= 0.",
+}
+
+
+@cache
+def _attribute_docstrings() -> dict[tuple[str, str], str]:
+    """`(class name, field name) -> docstring` from the string literals after fields in config.py."""
+    tree = ast.parse(inspect.getsource(config))
+    out: dict[tuple[str, str], str] = {}
+    for node in tree.body:
+        if not isinstance(node, ast.ClassDef):
+            continue
+        for stmt, nxt in zip(node.body, node.body[1:], strict=False):
+            if (
+                isinstance(stmt, ast.AnnAssign)
+                and isinstance(stmt.target, ast.Name)
+                and isinstance(nxt, ast.Expr)
+                and isinstance(nxt.value, ast.Constant)
+                and isinstance(nxt.value.value, str)
+            ):
+                out[(node.name, stmt.target.id)] = " ".join(nxt.value.value.split())
+    return out
+
+
+def _type_text(tp: Any) -> str:
+    inner = _optional_inner(tp)
+    if inner is not None:
+        return f"{_type_text(inner)} or null"
+    if dataclasses.is_dataclass(tp):
+        return "mapping"
+    if _is_enum(tp):
+        return "enum: " + ", ".join(m.value for m in tp)
+    origin = typing.get_origin(tp)
+    if origin is tuple:
+        item = _variable_tuple_item(tp)
+        if item is not None:
+            return "list of mappings" if dataclasses.is_dataclass(item) else f"list of {_type_text(item)}"
+        args = typing.get_args(tp)
+        if len(args) == 3 and all(a is float for a in args):
+            return "[x, y, z] float"
+        return f"list of {len(args)} {_type_text(args[0])}"
+    if origin is dict:
+        return f"mapping of {_type_text(typing.get_args(tp)[1])}"
+    return str(getattr(tp, "__name__", tp))
+
+
+def _flow_text(value: Any) -> str:
+    """A compact YAML flow rendering of a raw value."""
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float | int):
+        return repr(value)
+    if isinstance(value, str):
+        return value if value else '""'
+    if isinstance(value, list):
+        return "[" + ", ".join(_flow_text(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k}: {_flow_text(v)}" for k, v in value.items()) + "}"
+    return str(value)
+
+
+def _class_doc(cls: type) -> str:
+    doc = cls.__doc__ or ""
+    if doc.startswith(f"{cls.__name__}("):  # the dataclass-generated signature is no meaning
+        return ""
+    return " ".join(doc.split())
+
+
+def _walk(cls: type, prefix: str, instance: Any) -> Iterator[KeyDoc]:
+    hints = _hints(cls)
+    docs = _attribute_docstrings()
+    flds = list(dataclasses.fields(cls))
+    if cls is Scenario:
+        order = {k: i for i, k in enumerate(_TOP_ORDER)}
+        flds.sort(key=lambda f: order.get(f.name, len(order)))
+    for f in flds:
+        path = _key(prefix, f.name)
+        tp = hints[f.name]
+        default = getattr(instance, f.name) if instance is not None else _field_default(f)
+        inner = _optional_inner(tp) or tp
+        item = _variable_tuple_item(inner)
+        is_dc = dataclasses.is_dataclass(inner)
+        if default is dataclasses.MISSING:
+            default_text = "required"
+        elif is_dc and default is not None:
+            default_text = "(see keys below)"
+        else:
+            default_text = _flow_text(_to_raw(default))
+        doc = docs.get((cls.__name__, f.name)) or _KEY_DOCS.get(path, "")
+        if not doc and isinstance(inner, type) and dataclasses.is_dataclass(inner):
+            doc = _class_doc(inner)
+        if not doc and isinstance(item, type) and dataclasses.is_dataclass(item):
+            doc = _class_doc(item)
+        yield KeyDoc(path, _type_text(tp), default_text, doc)
+        if is_dc and isinstance(inner, type):
+            yield from _walk(inner, path, default if default not in (None, dataclasses.MISSING) else None)
+        elif item is not None and dataclasses.is_dataclass(item) and isinstance(item, type):
+            yield from _walk(item, f"{path}[i]", None)
+        elif typing.get_origin(inner) is dict:
+            value_type = _type_text(typing.get_args(inner)[1])
+            yield KeyDoc(
+                f"{path}.<metric>_min", value_type, "unset", "Lower bound on a metric of summary.json."
+            )
+            yield KeyDoc(
+                f"{path}.<metric>_max", value_type, "unset", "Upper bound on a metric of summary.json."
+            )
+
+
+def scenario_key_table() -> list[KeyDoc]:
+    """Every scenario key path with its type, default and meaning, from the dataclasses of config.py."""
+    return list(_walk(Scenario, "", None))
+
+
+_UNITS: tuple[tuple[str, str], ...] = (
+    ("_mps3", "m/s^3"),
+    ("_mps2", "m/s^2"),
+    ("_mps", "m/s"),
+    ("_radps", "rad/s"),
+    ("_kgm2", "kg m^2"),
+    ("_kg", "kg"),
+    ("_nspm", "N s/m"),
+    ("_per_m", "1/m"),
+    ("_hz", "Hz"),
+    ("_deg", "deg"),
+    ("_px", "px"),
+    ("_ms", "ms"),
+    ("_s", "s"),
+    ("_m", "m"),
+    ("_n", "N"),
+)
+
+
+def unit_of(path: str) -> str:
+    """The unit a key's name carries (`controller.standoff_m` -> `m`), or "" for unitless keys."""
+    last = re.sub(r"\[i\]$", "", path.rsplit(".", 1)[-1])
+    if last.startswith("<metric>"):
+        return "as the metric"
+    for suffix, unit in _UNITS:
+        if last.endswith(suffix):
+            return unit
+    return ""
+
+
+_BEGIN = "<!-- BEGIN GENERATED KEY REFERENCE: python -m dvnfc_cli.scenario --write-docs -->"
+_END = "<!-- END GENERATED KEY REFERENCE -->"
+_DOCS_PATH = Path(__file__).resolve().parent.parent / "docs" / "scenarios.md"
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def render_key_reference() -> str:
+    """The generated part of docs/scenarios.md: the key table and the metric names of `expect`."""
+    lines = [
+        _BEGIN,
+        "",
+        "| key | type | unit | default | meaning |",
+        "|---|---|---|---|---|",
+    ]
+    for row in scenario_key_table():
+        cells = (
+            f"`{row.path}`",
+            _cell(row.type),
+            unit_of(row.path),
+            f"`{_cell(row.default)}`",
+            _cell(row.doc),
+        )
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "Metric names an `expect` bound may use (`<metric>_min`, `<metric>_max`):",
+        ", ".join(f"`{m}`" for m in METRIC_NAMES) + ".",
+        "",
+        "Fields of each fault kind (other optional fields must stay unset):",
+        "",
+    ]
+    for kind, needs in _FAULT_NEEDS.items():
+        may = _FAULT_MAY[kind]
+        extra = f"; optional: {', '.join(f'`{n}`' for n in may)}" if may else ""
+        lines.append(f"- `{kind.value}`: {', '.join(f'`{n}`' for n in needs)}{extra}")
+    lines += ["", _END]
+    return "\n".join(lines)
+
+
+def render_scenario_docs(text: str | None = None) -> str:
+    """docs/scenarios.md (or `text`) with its generated key reference replaced by the current one."""
+    if text is None:
+        text = _DOCS_PATH.read_text(encoding="utf-8")
+    start = text.find(_BEGIN)
+    end = text.find(_END)
+    if start < 0 or end < start:
+        raise ValueError(f"the docs have no generated section ({_BEGIN} ... {_END})")
+    return text[:start] + render_key_reference() + text[end + len(_END) :]
+
+
+def write_scenario_docs(path: Path = _DOCS_PATH) -> bool:
+    """Refresh the generated section of `path`; True when the file changed."""
+    old = path.read_text(encoding="utf-8")
+    new = render_scenario_docs(old)
+    if new != old:
+        path.write_text(new, encoding="utf-8")
+    return new != old
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m dvnfc_cli.scenario", description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--write-docs", action="store_true", help="refresh the key table of docs/scenarios.md"
+    )
+    parser.add_argument("--check-docs", action="store_true", help="exit 1 if docs/scenarios.md is stale")
+    parser.add_argument("--docs", type=Path, default=_DOCS_PATH, help="the docs file (default: %(default)s)")
+    args = parser.parse_args(argv)
+    if args.write_docs:
+        changed = write_scenario_docs(args.docs)
+        print(f"{args.docs}: {'updated' if changed else 'up to date'}")
+        return 0
+    if args.check_docs:
+        text = args.docs.read_text(encoding="utf-8")
+        if render_scenario_docs(text) != text:
+            print(f"{args.docs} is stale: run python -m dvnfc_cli.scenario --write-docs", file=sys.stderr)
+            return 1
+        return 0
+    parser.print_help()
+    return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(_main())

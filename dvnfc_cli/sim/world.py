@@ -1,0 +1,809 @@
+"""The simulated world in MuJoCo (DESIGN 2): MJCF from a scenario, quadrotor physics, queries.
+
+`build_mjcf(scenario)` writes the model: a ground plane, a lattice tower inside the conservative
+frustum that `core.obstacles` assumes, walkways, obstacle and distractor boxes, the worker as
+kinematic (mocap) capsules and one free-flying quadrotor per UAV with four filtered `general`
+actuators (a `motor` with a first-order lag) and a forward camera. `World(scenario)` owns the
+MjModel/MjData and answers the questions the closed loop asks: UAV state, collisions, clearance,
+line of sight and geometric visibility of the worker.
+
+Geom groups (what the renderer and the rays see):
+  0 static world (ground, tower, walkways, obstacles, distractors)   rendered, blocks rays
+  1 worker (mocap, contype 0: no physics)                            rendered
+  2 UAV visuals (no physics)                                         rendered
+  3 UAV collision sphere and landing feet                            hidden
+  4 sites                                                            hidden
+Contact bits: static world contype 1 / conaffinity 2; ground 4 / 4; UAV sphere 2 / 3 (touches
+the static world and other UAVs, not the ground); UAV feet 4 / 0 (touch only the ground).
+So a UAV hitting the tower, a walkway, an obstacle or another UAV makes a real contact, while
+standing on the ground on its feet is not a collision (`on_ground`).
+
+Frames: world ENU, body FLU, camera optical (z forward, x right, y down). A MuJoCo camera looks
+along its -z with y up, so the MJCF camera is the optical frame turned by pi about x.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from xml.sax.saxutils import quoteattr
+
+import mujoco
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from dvnfc_cli import config
+from dvnfc_cli.core.geometry import R_body_cam, quat_to_rot, rot_to_quat, rot_z
+from dvnfc_cli.errors import InputError, ScenarioError
+from dvnfc_cli.records import FloatArray, Intrinsics
+from dvnfc_cli.sim.human import HumanMotion, HumanPose
+
+# -- appearance -------------------------------------------------------------------------------
+
+UNIFORM_RGB: dict[str, tuple[float, float, float]] = {
+    "orange": (1.0, 0.45, 0.05),
+    "blue": (0.1, 0.25, 0.8),
+    "gray": (0.5, 0.5, 0.52),
+}
+"""Uniform colours of the worker (linear RGB in [0, 1])."""
+
+NAMED_RGB: dict[str, tuple[float, float, float]] = {
+    **UNIFORM_RGB,
+    "grey": UNIFORM_RGB["gray"],
+    "red": (0.85, 0.08, 0.06),
+    "yellow": (1.0, 0.85, 0.1),
+    "green": (0.1, 0.6, 0.15),
+    "white": (0.95, 0.95, 0.95),
+    "black": (0.08, 0.08, 0.08),
+    "brown": (0.45, 0.3, 0.15),
+}
+"""Distractor colours: these names, or '#rrggbb'."""
+
+GROUND_RGB = (0.40, 0.47, 0.33)
+STEEL_RGB = (0.55, 0.56, 0.58)
+WALKWAY_RGB = (0.36, 0.36, 0.38)
+OBSTACLE_RGB = (0.5, 0.42, 0.34)
+STRIPE_RGB = (0.95, 0.95, 0.92)
+HELMET_RGB = (0.96, 0.96, 0.96)
+SKIN_RGB = (0.78, 0.64, 0.55)
+DARK_RGB = (0.12, 0.12, 0.12)
+UAV_RGB = (0.2, 0.2, 0.22)
+SKY_TOP_RGB = (0.62, 0.74, 0.88)
+SKY_HORIZON_RGB = (0.9, 0.92, 0.95)
+
+# -- dimensions -------------------------------------------------------------------------------
+
+TOWER_LEG_RADIUS_M = 0.07
+TOWER_BRACE_RADIUS_M = 0.035
+TOWER_PANEL_M = 3.0
+TOWER_MAX_PANELS = 6
+"""4 legs + 12 braces per panel: at most 76 lattice geoms."""
+WALKWAY_THICKNESS_M = 0.1
+
+ZNEAR_M = 0.05
+ZFAR_M = 300.0
+STAT_EXTENT_M = 10.0
+"""`<statistic extent>`: MuJoCo's znear/zfar are fractions of it."""
+
+CAMERA_MOUNT_M = (0.12, 0.0, -0.05)
+"""Camera optical centre in the body frame: at the front, under the rotor plane."""
+UAV_FOOT_Z_M = -0.18
+UAV_FOOT_RADIUS_M = 0.02
+"""Landing feet: a UAV resting on the ground has its body origin 0.2 m up."""
+
+
+@dataclass(frozen=True)
+class WorkerBody:
+    """The worker's proportions in metres for a torso height of 1.0 m (scaled with it).
+
+    Heights are above the feet. They are chosen so that the centroid of the uniform-coloured
+    silhouette (what the detector measures) lies close to the torso centre (1.0 m) from the
+    viewpoints the UAVs have: dark boots, a long jacket, legs close together (two separate thin
+    legs would vanish in the detector's opening at a distance), no dark gloves (a dark hand in
+    front of the hip would cut the side-view silhouette in two).
+    """
+
+    hip_z: float = 0.92
+    hip_y: float = 0.075
+    leg_r: float = 0.07
+    boot_top_z: float = 0.2
+    torso_bottom_z: float = 0.90
+    torso_top_z: float = 1.52
+    torso_half_depth: float = 0.12
+    torso_half_width: float = 0.17
+    shoulder_z: float = 1.47
+    shoulder_y: float = 0.225
+    arm_r: float = 0.05
+    arm_len: float = 0.55
+    head_z: float = 1.64
+    head_r: float = 0.1
+    stripe_halfheight: float = 0.025
+    leg_stripes_z: tuple[float, ...] = (0.45,)
+    arm_stripe_from_shoulder: float = 0.14
+    chest_stripes_z: tuple[float, ...] = (1.05, 1.33)
+
+
+WORKER_BODY = WorkerBody()
+
+
+# -- small helpers ----------------------------------------------------------------------------
+
+
+def _f(x: float) -> str:
+    return f"{x:.6g}"
+
+
+def _v(xs: Sequence[float] | FloatArray) -> str:
+    return " ".join(_f(float(x)) for x in xs)
+
+
+def _quat_wxyz_str(R: FloatArray) -> str:
+    q = rot_to_quat(R)
+    return _v([q[3], q[0], q[1], q[2]])
+
+
+def color_rgb(name: str, *, field: str) -> tuple[float, float, float]:
+    """A colour name of NAMED_RGB or '#rrggbb' as linear RGB in [0, 1]; ScenarioError otherwise."""
+    key = name.strip().lower()
+    if key in NAMED_RGB:
+        return NAMED_RGB[key]
+    if len(key) == 7 and key.startswith("#"):
+        try:
+            return (int(key[1:3], 16) / 255.0, int(key[3:5], 16) / 255.0, int(key[5:7], 16) / 255.0)
+        except ValueError:
+            pass
+    raise ScenarioError(f"unknown colour {name!r} (use {', '.join(NAMED_RGB)} or #rrggbb)", field=field)
+
+
+def _rotor_layout(uav: config.UavModelConfig) -> tuple[FloatArray, FloatArray]:
+    from dvnfc_cli.core.so3 import rotor_layout
+
+    pos, spin = rotor_layout(uav)
+    return np.asarray(pos, dtype=np.float64).reshape(4, 3), np.asarray(spin, dtype=np.float64).reshape(4)
+
+
+def initial_yaw_rad(scenario: config.Scenario, spec: config.UavSpec) -> float:
+    """`yaw_deg` if given, else facing the worker's first keyframe (0 when right above it)."""
+    if spec.yaw_deg is not None:
+        return math.radians(spec.yaw_deg)
+    target = scenario.human.path[0].position_m
+    dx, dy = target[0] - spec.start_m[0], target[1] - spec.start_m[1]
+    return math.atan2(dy, dx) if math.hypot(dx, dy) > 1e-9 else 0.0
+
+
+class _Materials:
+    """One specular-free material per colour (MuJoCo's default material is shiny)."""
+
+    def __init__(self) -> None:
+        self._names: dict[tuple[float, float, float, float], str] = {}
+
+    def __call__(self, rgb: Sequence[float], alpha: float = 1.0) -> str:
+        key = (round(rgb[0], 4), round(rgb[1], 4), round(rgb[2], 4), round(alpha, 4))
+        if key not in self._names:
+            self._names[key] = f"mat{len(self._names)}"
+        return self._names[key]
+
+    def xml(self) -> str:
+        return "\n".join(
+            f'    <material name="{n}" rgba="{_v(k)}" specular="0" shininess="0" reflectance="0"/>'
+            for k, n in self._names.items()
+        )
+
+
+# -- MJCF pieces ------------------------------------------------------------------------------
+
+_STATIC = 'group="0" contype="1" conaffinity="2"'
+_WORKER = 'group="1" contype="0" conaffinity="0"'
+_UAV_VIS = 'group="2" contype="0" conaffinity="0"'
+
+
+def _tower_xml(tower: config.TowerConfig, mat: _Materials) -> list[str]:
+    """Legs and X braces as capsules inside the frustum, walkways as boxes."""
+    px, py, pz = tower.position_m
+    h = tower.height_m
+    r_leg, r_br = TOWER_LEG_RADIUS_M, TOWER_BRACE_RADIUS_M
+    inset = r_leg * 1.01 + 1e-3
+    steel = mat(STEEL_RGB)
+    out: list[str] = []
+
+    def half_width(z: float) -> float:
+        s = min(max(z / h, 0.0), 1.0)
+        return tower.base_half_width_m + (tower.top_half_width_m - tower.base_half_width_m) * s
+
+    def corner(sx: int, sy: int, z: float) -> tuple[float, float, float]:
+        w = max(half_width(z) - inset, 0.0)
+        return (px + sx * w, py + sy * w, pz + z)
+
+    if h <= 2.0 * r_leg:
+        return out
+    corners = [(1, 1), (-1, 1), (-1, -1), (1, -1)]
+    z_lo, z_hi = r_leg, h - r_leg
+    for i, (sx, sy) in enumerate(corners):
+        out.append(
+            f'    <geom name="tower_leg_{i}" type="capsule" size="{_f(r_leg)}" '
+            f'fromto="{_v(corner(sx, sy, z_lo))} {_v(corner(sx, sy, z_hi))}" material="{steel}" {_STATIC}/>'
+        )
+    n_panels = int(min(max(round(h / TOWER_PANEL_M), 1), TOWER_MAX_PANELS))
+    levels = np.linspace(z_lo, z_hi, n_panels + 1)
+    k = 0
+    for j in range(n_panels):
+        z0, z1 = float(levels[j]), float(levels[j + 1])
+        for i in range(4):
+            a, b = corners[i], corners[(i + 1) % 4]
+            segs = [
+                (corner(*a, z1), corner(*b, z1)),  # horizontal at the panel top
+                (corner(*a, z0), corner(*b, z1)),  # the X
+                (corner(*b, z0), corner(*a, z1)),
+            ]
+            for p0, p1 in segs:
+                out.append(
+                    f'    <geom name="tower_brace_{k}" type="capsule" size="{_f(r_br)}" '
+                    f'fromto="{_v(p0)} {_v(p1)}" material="{steel}" {_STATIC}/>'
+                )
+                k += 1
+    walk = mat(WALKWAY_RGB)
+    for i, ph in enumerate(tower.platform_heights_m):
+        hw = half_width(ph) + tower.platform_overhang_m
+        c = (px, py, pz + ph - 0.5 * WALKWAY_THICKNESS_M)
+        out.append(
+            f'    <geom name="walkway_{i}" type="box" pos="{_v(c)}" '
+            f'size="{_f(hw)} {_f(hw)} {_f(0.5 * WALKWAY_THICKNESS_M)}" material="{walk}" {_STATIC}/>'
+        )
+    return out
+
+
+def _worker_xml(human: config.HumanConfig, mat: _Materials) -> list[str]:
+    """Five mocap bodies: torso (with head, helmet, chest stripes), two legs, two arms.
+
+    The torso body's origin is the torso centre; a limb body's origin is its hip or shoulder
+    joint, and the limb hangs along its -z (World.set_human turns it by the gait angles).
+    """
+    try:
+        uniform = UNIFORM_RGB[human.uniform.strip().lower()]
+    except KeyError:
+        raise ScenarioError(
+            f"unknown uniform {human.uniform!r} (use {', '.join(UNIFORM_RGB)})", field="human.uniform"
+        ) from None
+    b, s = WORKER_BODY, float(human.torso_height_m)
+    uni, stripe, dark = mat(uniform), mat(STRIPE_RGB), mat(DARK_RGB)
+    skin, helmet = mat(SKIN_RGB), mat(HELMET_RGB)
+    zc = 1.0  # torso centre in the unscaled body
+
+    def z(v: float) -> float:
+        return s * (v - zc)
+
+    out = ['    <body name="worker_torso" mocap="true">']
+    tz = 0.5 * (b.torso_bottom_z + b.torso_top_z)
+    th = 0.5 * (b.torso_top_z - b.torso_bottom_z)
+    out.append(
+        f'      <geom name="worker_torso" type="box" pos="0 0 {_f(z(tz))}" '
+        f'size="{_f(s * b.torso_half_depth)} {_f(s * b.torso_half_width)} {_f(s * th)}" '
+        f'material="{uni}" {_WORKER}/>'
+    )
+    for i, cz in enumerate(b.chest_stripes_z):
+        out.append(
+            f'      <geom name="worker_chest_stripe_{i}" type="box" pos="0 0 {_f(z(cz))}" '
+            f'size="{_f(s * b.torso_half_depth + 0.006)} {_f(s * b.torso_half_width + 0.006)} '
+            f'{_f(s * b.stripe_halfheight)}" material="{stripe}" {_WORKER}/>'
+        )
+    out.append(
+        f'      <geom name="worker_head" type="sphere" size="{_f(s * b.head_r)}" '
+        f'pos="0 0 {_f(z(b.head_z))}" material="{skin}" {_WORKER}/>'
+    )
+    out.append(
+        f'      <geom name="worker_helmet" type="ellipsoid" '
+        f'size="{_f(s * b.head_r * 1.18)} {_f(s * b.head_r * 1.12)} {_f(s * b.head_r * 0.8)}" '
+        f'pos="0 0 {_f(z(b.head_z + 0.045))}" material="{helmet}" {_WORKER}/>'
+    )
+    out.append("    </body>")
+    leg_len = s * (b.hip_z - b.leg_r)
+    for name in ("l", "r"):
+        out.append(f'    <body name="worker_leg_{name}" mocap="true">')
+        out.append(
+            f'      <geom name="worker_leg_{name}" type="capsule" size="{_f(s * b.leg_r)}" '
+            f'fromto="0 0 0 0 0 {_f(-leg_len)}" material="{uni}" {_WORKER}/>'
+        )
+        boot_from = -s * (b.hip_z - b.boot_top_z)
+        out.append(
+            f'      <geom name="worker_boot_{name}" type="capsule" size="{_f(s * b.leg_r + 0.008)}" '
+            f'fromto="0 0 {_f(boot_from)} 0 0 {_f(-leg_len)}" material="{dark}" {_WORKER}/>'
+        )
+        for i, zz in enumerate(b.leg_stripes_z):
+            out.append(
+                f'      <geom name="worker_leg_{name}_stripe_{i}" type="cylinder" '
+                f'size="{_f(s * b.leg_r + 0.006)} {_f(s * b.stripe_halfheight)}" '
+                f'pos="0 0 {_f(-s * (b.hip_z - zz))}" material="{stripe}" {_WORKER}/>'
+            )
+        out.append("    </body>")
+        out.append(f'    <body name="worker_arm_{name}" mocap="true">')
+        out.append(
+            f'      <geom name="worker_arm_{name}" type="capsule" size="{_f(s * b.arm_r)}" '
+            f'fromto="0 0 0 0 0 {_f(-s * b.arm_len)}" material="{uni}" {_WORKER}/>'
+        )
+        out.append(
+            f'      <geom name="worker_arm_{name}_stripe" type="cylinder" '
+            f'size="{_f(s * b.arm_r + 0.006)} {_f(s * b.stripe_halfheight)}" '
+            f'pos="0 0 {_f(-s * b.arm_stripe_from_shoulder)}" material="{stripe}" {_WORKER}/>'
+        )
+        out.append("    </body>")
+    return out
+
+
+def _uav_xml(scenario: config.Scenario, spec: config.UavSpec, mat: _Materials) -> tuple[list[str], list[str]]:
+    """The UAV body (free joint) and its four actuators."""
+    uav, cam = scenario.uav_model, scenario.camera
+    pos, spin = _rotor_layout(uav)
+    yaw = initial_yaw_rad(scenario, spec)
+    n = spec.id
+    frame, dark = mat(UAV_RGB), mat(DARK_RGB)
+    R_mj_cam = R_body_cam(math.radians(cam.pitch_deg)) @ np.diag([1.0, -1.0, -1.0])
+    body = [
+        f"    <body name={quoteattr(n)} pos={quoteattr(_v(spec.start_m))} "
+        f"quat={quoteattr(_quat_wxyz_str(rot_z(yaw)))}>",
+        f"      <freejoint name={quoteattr(n + '_joint')}/>",
+        f'      <inertial pos="0 0 0" mass="{_f(uav.mass_kg)}" diaginertia="{_v(uav.inertia_kgm2)}"/>',
+        f'      <geom name={quoteattr(n + "_frame")} type="box" size="0.08 0.08 0.03" '
+        f'material="{frame}" {_UAV_VIS}/>',
+        f'      <geom name={quoteattr(n)} type="sphere" size="{_f(uav.collision_radius_m)}" '
+        f'rgba="0.8 0.1 0.1 0.25" group="3" contype="2" conaffinity="3"/>',
+    ]
+    for i in range(4):
+        p = pos[i]
+        body.append(
+            f'      <geom name={quoteattr(f"{n}_arm{i}")} type="capsule" size="0.012" '
+            f'fromto="0 0 0 {_v(p)}" material="{frame}" {_UAV_VIS}/>'
+        )
+        body.append(
+            f'      <geom name={quoteattr(f"{n}_prop{i}")} type="cylinder" size="0.1 0.004" '
+            f'pos="{_v(p + np.array([0.0, 0.0, 0.035]))}" material="{dark}" {_UAV_VIS}/>'
+        )
+        body.append(f'      <site name={quoteattr(f"{n}_rotor{i}")} pos="{_v(p)}" size="0.01" group="4"/>')
+    for i, (sx, sy) in enumerate(((1, 1), (-1, 1), (-1, -1), (1, -1))):
+        body.append(
+            f'      <geom name={quoteattr(f"{n}_foot{i}")} type="sphere" size="{_f(UAV_FOOT_RADIUS_M)}" '
+            f'pos="{_f(0.12 * sx)} {_f(0.12 * sy)} {_f(UAV_FOOT_Z_M)}" rgba="0.1 0.1 0.1 1" '
+            f'group="3" contype="4" conaffinity="0"/>'
+        )
+    body.append(
+        f'      <camera name={quoteattr(n + "_cam")} pos="{_v(CAMERA_MOUNT_M)}" '
+        f'quat="{_quat_wxyz_str(R_mj_cam)}" fovy="{_f(cam.vfov_deg)}"/>'
+    )
+    body.append("    </body>")
+    tau = float(uav.motor_time_constant_s)
+    dyn = f'dyntype="filterexact" dynprm="{_f(tau)}"' if tau > 0.0 else 'dyntype="none"'
+    acts = [
+        f"    <general name={quoteattr(f'{n}_motor{i}')} site={quoteattr(f'{n}_rotor{i}')} "
+        f'gear="0 0 1 0 0 {_f(float(spin[i]) * uav.yaw_moment_coeff_m)}" ctrllimited="true" '
+        f'ctrlrange="0 {_f(uav.max_rotor_thrust_n)}" {dyn} gaintype="fixed" gainprm="1" biastype="none"/>'
+        for i in range(4)
+    ]
+    return body, acts
+
+
+def build_mjcf(scenario: config.Scenario) -> str:
+    """The MJCF text of a scenario's world (deterministic: same scenario, same text)."""
+    mat = _Materials()
+    world = scenario.world
+    geoms: list[str] = []
+    ground = mat(GROUND_RGB)
+    geoms.append(
+        f'    <geom name="ground" type="plane" size="200 200 25" material="{ground}" '
+        'group="0" contype="4" conaffinity="4"/>'
+    )
+    if world.tower is not None:
+        geoms.extend(_tower_xml(world.tower, mat))
+    obst = mat(OBSTACLE_RGB)
+    for i, o in enumerate(world.obstacles):
+        geoms.append(
+            f'    <geom name="obstacle_{i}" type="box" pos="{_v(o.center_m)}" size="{_v(o.half_size_m)}" '
+            f'material="{obst}" {_STATIC}/>'
+        )
+    for i, dcfg in enumerate(world.distractors):
+        rgb = color_rgb(dcfg.color, field=f"world.distractors[{i}].color")
+        geoms.append(
+            f'    <geom name="distractor_{i}" type="box" pos="{_v(dcfg.center_m)}" '
+            f'size="{_v(dcfg.half_size_m)}" material="{mat(rgb)}" {_STATIC}/>'
+        )
+    worker = _worker_xml(scenario.human, mat)
+    bodies: list[str] = []
+    actuators: list[str] = []
+    for spec in scenario.uavs:
+        b, a = _uav_xml(scenario, spec, mat)
+        bodies.extend(b)
+        actuators.extend(a)
+    cam = scenario.camera
+    dt = 1.0 / float(scenario.sim.physics_hz)
+    parts = [
+        f"<mujoco model={quoteattr('dvnfc_' + scenario.name)}>",
+        '  <compiler angle="radian" autolimits="true"/>',
+        f'  <option timestep="{_f(dt)}" gravity="0 0 -9.81"/>',
+        f'  <statistic extent="{_f(STAT_EXTENT_M)}" center="0 0 2" meansize="0.1"/>',
+        "  <visual>",
+        f'    <global offwidth="{cam.width_px}" offheight="{cam.height_px}" fovy="{_f(cam.vfov_deg)}"/>',
+        '    <quality shadowsize="0" offsamples="0" numslices="8" numstacks="4" numquads="1"/>',
+        f'    <map znear="{_f(ZNEAR_M / STAT_EXTENT_M)}" zfar="{_f(ZFAR_M / STAT_EXTENT_M)}" haze="0"/>',
+        '    <headlight ambient="0.38 0.38 0.38" diffuse="0.32 0.32 0.32" specular="0 0 0"/>',
+        "  </visual>",
+        "  <asset>",
+        f'    <texture name="sky" type="skybox" builtin="gradient" rgb1="{_v(SKY_TOP_RGB)}" '
+        f'rgb2="{_v(SKY_HORIZON_RGB)}" width="16" height="16"/>',
+        mat.xml(),
+        "  </asset>",
+        "  <worldbody>",
+        '    <light name="sun" directional="true" castshadow="false" pos="0 0 50" dir="0.3 0.2 -1" '
+        'diffuse="0.35 0.35 0.35" specular="0 0 0"/>',
+        *geoms,
+        *worker,
+        *bodies,
+        "  </worldbody>",
+        "  <actuator>",
+        *actuators,
+        "  </actuator>",
+        "</mujoco>",
+        "",
+    ]
+    return "\n".join(parts)
+
+
+# -- the world --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class UavState:
+    """True state of one UAV. Quaternion [x, y, z, w]; omega in the body frame."""
+
+    p_world_m: FloatArray
+    q_xyzw: FloatArray
+    v_world_mps: FloatArray
+    omega_body_radps: FloatArray
+    R_world_body: FloatArray
+    rotor_thrust_n: FloatArray
+    """Current (lagged) thrust of the four rotors."""
+
+
+@dataclass(frozen=True, eq=False)
+class UavHandle:
+    """Indices of one UAV in the MuJoCo model and its camera mount."""
+
+    id: str
+    body_id: int
+    qpos_adr: int
+    qvel_adr: int
+    actuator_ids: tuple[int, ...]
+    act_adr: tuple[int, ...]
+    camera_id: int
+    collision_geom_id: int
+    foot_geom_ids: tuple[int, ...]
+    R_body_cam: FloatArray
+    p_body_cam_m: FloatArray
+    start_m: FloatArray
+    yaw0_rad: float
+
+
+class World:
+    """MuJoCo model and data of one scenario, with the queries the closed loop needs.
+
+    The worker moves only when `set_human(t)` is called; `step` advances the UAV physics by one
+    physics step (`1 / sim.physics_hz`). Queries see the state as of the last call.
+    """
+
+    def __init__(self, scenario: config.Scenario) -> None:
+        self.scenario = scenario
+        self.mjcf = build_mjcf(scenario)
+        try:
+            self.model = mujoco.MjModel.from_xml_string(self.mjcf)
+        except ValueError as err:
+            msg = " ".join(str(err).split())
+            raise ScenarioError(f"the MuJoCo world could not be built: {msg}", field="world") from err
+        self.data = mujoco.MjData(self.model)
+        self.human = HumanMotion(scenario.human, scenario.world.tower)
+        self.intrinsics = Intrinsics.from_vfov(
+            scenario.camera.width_px, scenario.camera.height_px, scenario.camera.vfov_deg
+        )
+        m = self.model
+        self.uav_ids: tuple[str, ...] = tuple(u.id for u in scenario.uavs)
+        R_bc = R_body_cam(math.radians(scenario.camera.pitch_deg))
+        self.uavs: dict[str, UavHandle] = {}
+        for spec in scenario.uavs:
+            n = spec.id
+            jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n + "_joint")
+            acts = tuple(
+                mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"{n}_motor{i}") for i in range(4)
+            )
+            self.uavs[n] = UavHandle(
+                id=n,
+                body_id=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n),
+                qpos_adr=int(m.jnt_qposadr[jid]),
+                qvel_adr=int(m.jnt_dofadr[jid]),
+                actuator_ids=acts,
+                act_adr=tuple(int(m.actuator_actadr[a]) for a in acts),
+                camera_id=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, n + "_cam"),
+                collision_geom_id=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n),
+                foot_geom_ids=tuple(
+                    mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{n}_foot{i}") for i in range(4)
+                ),
+                R_body_cam=R_bc.copy(),
+                p_body_cam_m=np.array(CAMERA_MOUNT_M, dtype=np.float64),
+                start_m=np.array(spec.start_m, dtype=np.float64),
+                yaw0_rad=initial_yaw_rad(scenario, spec),
+            )
+        self._geom_uav = {h.collision_geom_id: h.id for h in self.uavs.values()}
+        self._foot_uav = {g: h.id for h in self.uavs.values() for g in h.foot_geom_ids}
+        self.ground_geom_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "ground")
+        # static obstacle geoms (everything of group 0 but the ground) for clearance queries
+        self.obstacle_geom_ids = np.array(
+            [g for g in range(m.ngeom) if m.geom_group[g] == 0 and g != self.ground_geom_id], dtype=np.int64
+        )
+        self._geom_names = [
+            mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}" for g in range(m.ngeom)
+        ]
+        self._mocap = {
+            name: int(m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"worker_{name}")])
+            for name in ("torso", "leg_l", "leg_r", "arm_l", "arm_r")
+        }
+        self._body_scale = float(scenario.human.torso_height_m)
+        self._static_group = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)
+        self._static_uav_group = np.array([1, 0, 1, 0, 0, 0], dtype=np.uint8)
+        self._geomid = np.zeros(1, dtype=np.int32)
+        self._dirty = True
+        self.human_pose: HumanPose = self.human.pose(0.0)
+        self.reset()
+        # static world AABBs (the static geoms never move)
+        self._obst_lo, self._obst_hi = self._world_aabbs(self.obstacle_geom_ids)
+
+    # -- set-up and stepping -----------------------------------------------------------------
+
+    def reset(self) -> None:
+        """UAVs at rest at their start with their initial yaw, rotors off, worker at t = 0."""
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        for h in self.uavs.values():
+            q = rot_to_quat(rot_z(h.yaw0_rad))
+            d.qpos[h.qpos_adr : h.qpos_adr + 3] = h.start_m
+            d.qpos[h.qpos_adr + 3 : h.qpos_adr + 7] = [q[3], q[0], q[1], q[2]]
+        self.set_human(0.0)
+        self._sync()
+
+    @property
+    def time_s(self) -> float:
+        return float(self.data.time)
+
+    @property
+    def timestep_s(self) -> float:
+        return float(self.model.opt.timestep)
+
+    def step(self, rotor_cmd_n: Mapping[str, ArrayLike], *, n_steps: int = 1) -> None:
+        """Hold the rotor thrust commands (N, clipped to [0, max]) for `n_steps` physics steps.
+
+        UAVs missing from `rotor_cmd_n` keep their previous command. Linear drag -c v acts at
+        the centre of mass; the rotors follow their commands with the first-order lag.
+        """
+        m, d = self.model, self.data
+        for uid, cmd in rotor_cmd_n.items():
+            h = self.uavs.get(uid)
+            if h is None:
+                raise InputError(f"rotor command for unknown UAV {uid!r} (known: {', '.join(self.uav_ids)})")
+            c = np.asarray(cmd, dtype=np.float64).reshape(-1)
+            if c.shape != (4,) or not np.all(np.isfinite(c)):
+                raise InputError(f"rotor command for {uid}: expected 4 finite thrusts in N, got {cmd!r}")
+            d.ctrl[list(h.actuator_ids)] = c
+        drag = float(self.scenario.uav_model.drag_coeff_nspm)
+        for _ in range(int(n_steps)):
+            for h in self.uavs.values():
+                d.xfrc_applied[h.body_id, :3] = -drag * d.qvel[h.qvel_adr : h.qvel_adr + 3]
+            mujoco.mj_step(m, d)
+        self._dirty = True
+
+    def set_uav_state(
+        self,
+        uav_id: str,
+        *,
+        p_world_m: ArrayLike,
+        q_xyzw: ArrayLike = (0.0, 0.0, 0.0, 1.0),
+        v_world_mps: ArrayLike = (0.0, 0.0, 0.0),
+        omega_body_radps: ArrayLike = (0.0, 0.0, 0.0),
+        rotor_thrust_n: ArrayLike | None = None,
+    ) -> None:
+        """Teleport a UAV (tests, scripted starts). `rotor_thrust_n` sets the lagged rotor state."""
+        h = self._handle(uav_id)
+        d = self.data
+        q = np.asarray(q_xyzw, dtype=np.float64)
+        q = q / np.linalg.norm(q)
+        d.qpos[h.qpos_adr : h.qpos_adr + 3] = np.asarray(p_world_m, dtype=np.float64)
+        d.qpos[h.qpos_adr + 3 : h.qpos_adr + 7] = [q[3], q[0], q[1], q[2]]
+        d.qvel[h.qvel_adr : h.qvel_adr + 3] = np.asarray(v_world_mps, dtype=np.float64)
+        d.qvel[h.qvel_adr + 3 : h.qvel_adr + 6] = np.asarray(omega_body_radps, dtype=np.float64)
+        if rotor_thrust_n is not None:
+            f = np.asarray(rotor_thrust_n, dtype=np.float64).reshape(4)
+            d.act[list(h.act_adr)] = f
+            d.ctrl[list(h.actuator_ids)] = f
+        self._dirty = True
+
+    def set_human(self, t_s: float) -> HumanPose:
+        """Pose the worker's mocap bodies for time t (keyframes, heading, gait)."""
+        pose = self.human.pose(t_s)
+        b, s = WORKER_BODY, self._body_scale
+        d = self.data
+        Rz = rot_z(pose.heading_rad)
+        c = pose.torso_center_m
+        q_torso = rot_to_quat(Rz)
+        d.mocap_pos[self._mocap["torso"]] = c
+        d.mocap_quat[self._mocap["torso"]] = [q_torso[3], q_torso[0], q_torso[1], q_torso[2]]
+        limbs = (
+            ("leg_l", b.hip_y, b.hip_z, pose.hip_pitch_rad[0]),
+            ("leg_r", -b.hip_y, b.hip_z, pose.hip_pitch_rad[1]),
+            ("arm_l", b.shoulder_y, b.shoulder_z, pose.shoulder_pitch_rad[0]),
+            ("arm_r", -b.shoulder_y, b.shoulder_z, pose.shoulder_pitch_rad[1]),
+        )
+        for name, y, zz, pitch in limbs:
+            # forward swing: the limb (along -z) turns towards +x, a rotation of -pitch about y
+            cp, sp = math.cos(-pitch), math.sin(-pitch)
+            R = Rz @ np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+            q = rot_to_quat(R)
+            d.mocap_pos[self._mocap[name]] = c + Rz @ np.array([0.0, s * y, s * (zz - 1.0)])
+            d.mocap_quat[self._mocap[name]] = [q[3], q[0], q[1], q[2]]
+        self.human_pose = pose
+        self._dirty = True
+        return pose
+
+    def sync(self) -> None:
+        """Bring derived quantities (geom poses, cameras, contacts) up to date with the state."""
+        self._sync()
+
+    def _sync(self) -> None:
+        if self._dirty:
+            mujoco.mj_forward(self.model, self.data)
+            self._dirty = False
+
+    def _handle(self, uav_id: str) -> UavHandle:
+        h = self.uavs.get(uav_id)
+        if h is None:
+            raise InputError(f"unknown UAV {uav_id!r} (known: {', '.join(self.uav_ids)})")
+        return h
+
+    # -- state -------------------------------------------------------------------------------
+
+    def uav_state(self, uav_id: str) -> UavState:
+        h = self._handle(uav_id)
+        d = self.data
+        qw, qx, qy, qz = (float(v) for v in d.qpos[h.qpos_adr + 3 : h.qpos_adr + 7])
+        q = np.array([qx, qy, qz, qw])
+        q = q / np.linalg.norm(q)
+        return UavState(
+            p_world_m=np.array(d.qpos[h.qpos_adr : h.qpos_adr + 3], dtype=np.float64),
+            q_xyzw=q,
+            v_world_mps=np.array(d.qvel[h.qvel_adr : h.qvel_adr + 3], dtype=np.float64),
+            omega_body_radps=np.array(d.qvel[h.qvel_adr + 3 : h.qvel_adr + 6], dtype=np.float64),
+            R_world_body=quat_to_rot(q),
+            rotor_thrust_n=np.array(d.act[list(h.act_adr)], dtype=np.float64)
+            if h.act_adr[0] >= 0
+            else np.array(d.ctrl[list(h.actuator_ids)], dtype=np.float64),
+        )
+
+    def camera_mount(self, uav_id: str) -> tuple[FloatArray, FloatArray]:
+        """(R_body_cam, p_body_cam_m): the optical frame of the UAV's camera in its body frame."""
+        h = self._handle(uav_id)
+        return h.R_body_cam.copy(), h.p_body_cam_m.copy()
+
+    def camera_pose(self, uav_id: str) -> tuple[FloatArray, FloatArray]:
+        """(R_world_cam, p_world_cam_m) of the optical frame from the true UAV pose."""
+        st = self.uav_state(uav_id)
+        h = self.uavs[uav_id]
+        return st.R_world_body @ h.R_body_cam, st.p_world_m + st.R_world_body @ h.p_body_cam_m
+
+    def camera_name(self, uav_id: str) -> str:
+        return f"{self._handle(uav_id).id}_cam"
+
+    # -- contacts and distances ---------------------------------------------------------------
+
+    def collisions(self) -> list[tuple[str, str]]:
+        """(uav_id, other) for every UAV collision-sphere contact (tower, walkways, obstacles,
+        distractors, other UAVs; names of the MJCF geoms, other UAVs by their id). Sorted, unique."""
+        self._sync()
+        d = self.data
+        out: set[tuple[str, str]] = set()
+        for i in range(d.ncon):
+            c = d.contact[i]
+            g1, g2 = int(c.geom1), int(c.geom2)
+            for a, b in ((g1, g2), (g2, g1)):
+                uid = self._geom_uav.get(a)
+                if uid is not None:
+                    other = self._geom_uav.get(b, self._geom_names[b])
+                    out.add((uid, other))
+        return sorted(out)
+
+    def on_ground(self, uav_id: str) -> bool:
+        """Does the UAV stand on the ground (a landing foot touches the ground plane)?"""
+        self._sync()
+        d = self.data
+        for i in range(d.ncon):
+            c = d.contact[i]
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if self.ground_geom_id in (g1, g2) and (
+                self._foot_uav.get(g1) == uav_id or self._foot_uav.get(g2) == uav_id
+            ):
+                return True
+        return False
+
+    def _world_aabbs(self, geom_ids: NDArray[np.int64]) -> tuple[FloatArray, FloatArray]:
+        m, d = self.model, self.data
+        if len(geom_ids) == 0:
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        aabb = m.geom_aabb[geom_ids]  # local centre (3) and half sizes (3)
+        R = d.geom_xmat[geom_ids].reshape(-1, 3, 3)
+        c = d.geom_xpos[geom_ids] + np.einsum("nij,nj->ni", R, aabb[:, :3])
+        half = np.einsum("nij,nj->ni", np.abs(R), aabb[:, 3:])
+        return c - half, c + half
+
+    def min_clearance_m(self, uav_id: str, distmax_m: float = 5.0) -> float:
+        """Smallest signed distance between the UAV's collision sphere and the static obstacles
+        (tower, walkways, obstacles, distractors; not the ground), capped at `distmax_m`.
+
+        Negative when penetrating. Only geoms whose world AABB is within `distmax_m` are asked.
+        """
+        self._sync()
+        h = self._handle(uav_id)
+        d = self.data
+        g = h.collision_geom_id
+        p = d.geom_xpos[g]
+        r = float(self.model.geom_size[g, 0])
+        if len(self.obstacle_geom_ids) == 0:
+            return float(distmax_m)
+        gap = np.maximum(np.maximum(self._obst_lo - p, p - self._obst_hi), 0.0)
+        near = np.nonzero(np.linalg.norm(gap, axis=1) - r < distmax_m)[0]
+        best = float(distmax_m)
+        for k in near:
+            dist = mujoco.mj_geomDistance(self.model, d, g, int(self.obstacle_geom_ids[k]), distmax_m, None)
+            best = min(best, float(dist))
+        return best
+
+    def line_of_sight(
+        self,
+        p_from_m: ArrayLike,
+        p_to_m: ArrayLike,
+        exclude_uav: str | None = None,
+        *,
+        include_uavs: bool = False,
+    ) -> bool:
+        """Is the segment from -> to free of static world geoms (ground, tower, walkways,
+        obstacles, distractors)? The worker never blocks. With `include_uavs`, the UAVs' visual
+        geoms block too, except those of `exclude_uav` (the observer)."""
+        self._sync()
+        a = np.asarray(p_from_m, dtype=np.float64).reshape(3)
+        b = np.asarray(p_to_m, dtype=np.float64).reshape(3)
+        v = b - a
+        length = float(np.linalg.norm(v))
+        if length < 1e-9:
+            return True
+        group = self._static_uav_group if include_uavs else self._static_group
+        exclude = self._handle(exclude_uav).body_id if exclude_uav is not None else -1
+        dist = mujoco.mj_ray(self.model, self.data, a, v / length, group, 1, exclude, self._geomid)
+        return not (0.0 <= dist < length - 1e-6)
+
+    def project_to_camera(self, uav_id: str, p_world_m: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """(p_cam_m, uv_px) of a world point in the UAV's optical frame and image (NaN if behind)."""
+        R_wc, p_wc = self.camera_pose(uav_id)
+        p_cam = R_wc.T @ (np.asarray(p_world_m, dtype=np.float64).reshape(3) - p_wc)
+        K = self.intrinsics
+        if p_cam[2] <= 0.0:
+            return p_cam, np.array([np.nan, np.nan])
+        uv = np.array([K.fx_px * p_cam[0] / p_cam[2] + K.cx_px, K.fy_px * p_cam[1] / p_cam[2] + K.cy_px])
+        return p_cam, uv
+
+    def human_visible_geometric(self, uav_id: str) -> bool:
+        """Worker's torso centre (as last posed) inside the camera frustum (image bounds, depth
+        in (znear, max_depth]) with a free line of sight past the static world."""
+        torso = self.human_pose.torso_center_m
+        p_cam, uv = self.project_to_camera(uav_id, torso)
+        K = self.intrinsics
+        if not (ZNEAR_M < p_cam[2] <= self.scenario.camera.max_depth_m):
+            return False
+        if not (-0.5 <= uv[0] <= K.width_px - 0.5 and -0.5 <= uv[1] <= K.height_px - 0.5):
+            return False
+        _, p_wc = self.camera_pose(uav_id)
+        return self.line_of_sight(p_wc, torso)

@@ -1,0 +1,252 @@
+"""The run log writer: read back by rosbags AND by mcap + mcap_ros2, interruption, determinism."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rosbags.highlevel import AnyReader
+
+from dvnfc_cli import records
+from dvnfc_cli.errors import BagError, InputError
+from dvnfc_cli.io import rosmsg as rm
+from dvnfc_cli.io.mcap_log import (
+    McapLogWriter,
+    ScanStatus,
+    iter_records_tolerant,
+    read_attachment,
+    read_metadata,
+    salvage_mcap,
+)
+
+META = {"dvnfc": {"version": "0.1.0", "seed": "3"}, "scenario": {"yaml": "name: demo\nduration_s: 1.0\n"}}
+ATTACH = b"name: demo\nduration_s: 1.0\n"
+
+
+def _messages(n_steps: int = 4) -> list[tuple[str, int, object]]:
+    """Every SPEC topic type of one UAV plus the worker's ground truth and dvnfc's JSON streams."""
+    rng = np.random.default_rng(5)
+    t = rm.UavTopics("uav1")
+    intr = records.Intrinsics.from_vfov(16, 12, 60.0)
+    out: list[tuple[str, int, object]] = []
+    for k in range(n_steps):
+        t_ns = 1_000_000_000 + k * 33_333_333
+        q = np.array([0.0, 0.0, np.sin(0.1 * k), np.cos(0.1 * k)])
+        odom = records.Odometry(t_ns, rng.normal(size=3), q, rng.normal(size=3), np.eye(3) * 0.01)
+        est = records.Estimate(t_ns, "uav1", rng.normal(size=6), np.eye(6) * (k + 1))
+        det = records.Detection(t_ns, "uav1", None, rng.normal(size=3), np.eye(3) * 0.2)
+        pair = rm.detection_msgs(det)
+        assert pair is not None
+        rgb = rng.integers(0, 256, (12, 16, 3), dtype=np.uint8)
+        depth = rng.uniform(0.5, 20.0, (12, 16)).astype(np.float32)
+        tm = records.TeammateMessage(
+            t_ns, records.Estimate(t_ns - 5, "uav2", np.zeros(6), np.eye(6)), np.ones(3)
+        )
+        out += [
+            (t.camera_info, t_ns, rm.camera_info_msg(t_ns, intr, frame_id=t.camera_frame)),
+            (t.image_raw, t_ns, rm.image_msg(t_ns, rgb, "rgb8", frame_id=t.camera_frame)),
+            (
+                t.image_compressed,
+                t_ns,
+                rm.compressed_image_msg(t_ns, rgb, frame_id=t.camera_frame, fmt="png"),
+            ),
+            (t.depth, t_ns, rm.image_msg(t_ns, depth, "32FC1", frame_id=t.camera_frame)),
+            ("/uav1/camera/depth_mm", t_ns, rm.image_msg(t_ns, depth, "16UC1", frame_id=t.camera_frame)),
+            (t.odom, t_ns, rm.odometry_msg(odom, uav_id="uav1")),
+            (t.ground_truth_pose, t_ns, rm.pose_stamped_msg(t_ns, odom.p_world_m, q)),
+            (t.detection, t_ns, pair[0]),
+            (t.detection_covariance, t_ns, pair[1]),
+            (t.human_estimate, t_ns, rm.human_estimate_msg(est)),
+            (t.human_estimate_state, t_ns, rm.human_estimate_state_msg(est)),
+            (
+                t.desired_pose,
+                t_ns,
+                rm.desired_pose_msg(records.DesiredPose(t_ns, "uav1", np.ones(3), 0.5, 1.0, 3)),
+            ),
+            (rm.HUMAN_GT_TOPIC, t_ns, rm.pose_stamped_msg(t_ns, np.zeros(3), [0, 0, 0, 1.0])),
+            (t.received, t_ns, rm.received_msg(tm)),
+            (rm.EVENTS_TOPIC, t_ns, rm.event_msg(t_ns, "comm_loss", active=k % 2 == 0)),
+        ]
+    return out
+
+
+def _write(path: Path, msgs: list[tuple[str, int, object]], **kw: Any) -> None:
+    with McapLogWriter(path, metadata=META, **kw) as w:
+        for topic, t_ns, msg in msgs:
+            w.write_msg(topic, t_ns, msg)
+        w.add_attachment("scenario.yaml", "application/yaml", ATTACH)
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_every_topic_type_reads_back_with_rosbags(tmp_path: Path, compression: str) -> None:
+    msgs = _messages()
+    path = tmp_path / "run.mcap"
+    _write(path, msgs, compression=compression, chunk_size=4096)
+    expected = [(topic, t, rm.msgtype_of(m), rm.serialize(m)) for topic, t, m in msgs]
+    with AnyReader([path]) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+        assert types == {topic: mt for topic, _, mt, _ in expected}
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        assert set(counts.values()) == {4}
+        got = []
+        for conn, t_ns, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)  # with the typestore built from our schemas
+            assert rm.serialize(msg) == bytes(raw)
+            got.append((conn.topic, t_ns, conn.msgtype, bytes(raw)))
+    assert sorted(got) == sorted(expected)
+    # and the inverse converters work on what rosbags hands back
+    with AnyReader([path]) as reader:
+        conns = [c for c in reader.connections if c.topic == "/uav1/odom"]
+        _, t_ns, raw = next(iter(reader.messages(connections=conns)))
+        odom = rm.odometry_from_msg(reader.deserialize(raw, conns[0].msgtype))
+        assert odom.t_ns == t_ns == msgs[5][1]
+
+
+def test_every_topic_type_decodes_with_mcap_ros2(tmp_path: Path) -> None:
+    msgs = _messages()
+    path = tmp_path / "run.mcap"
+    _write(path, msgs)
+    with path.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        header = reader.get_header()
+        assert header.profile == "ros2" and header.library.startswith("dvnfc/")
+        decoded = list(reader.iter_decoded_messages(log_time_order=False))
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        atts = list(reader.iter_attachments())
+    assert len(decoded) == len(msgs)
+    for (schema, channel, message, obj), (topic, t_ns, src) in zip(decoded, msgs, strict=True):
+        assert schema is not None
+        assert channel.topic == topic and message.log_time == t_ns == message.publish_time
+        assert schema.encoding == "ros2msg" and channel.message_encoding == "cdr"
+        assert schema.name == rm.msgtype_of(src)
+        if hasattr(src, "header"):
+            assert obj.header.stamp.sec * 10**9 + obj.header.stamp.nanosec == t_ns
+            assert obj.header.frame_id == src.header.frame_id
+    by_topic = {c.topic: o for _, c, _, o in decoded}  # the last of each
+    last = {topic: m for topic, _, m in msgs}
+    odom = last["/uav1/odom"]
+    assert by_topic["/uav1/odom"].pose.pose.position.x == odom.pose.pose.position.x  # type: ignore[attr-defined]
+    assert bytes(by_topic["/uav1/camera/image_raw"].data) == bytes(last["/uav1/camera/image_raw"].data)  # type: ignore[attr-defined]
+    assert list(by_topic["/uav1/camera/camera_info"].k) == list(last["/uav1/camera/camera_info"].k)  # type: ignore[attr-defined]
+    assert list(by_topic["/uav1/human_estimate/state"].data) == list(last["/uav1/human_estimate/state"].data)  # type: ignore[attr-defined]
+    assert by_topic["/dvnfc/events"].data == last["/dvnfc/events"].data  # type: ignore[attr-defined]
+    assert meta == META
+    assert [(a.name, a.media_type, a.data, a.log_time, a.create_time) for a in atts] == [
+        ("scenario.yaml", "application/yaml", ATTACH, 0, 0)
+    ]
+
+
+def test_two_identical_writes_are_byte_identical(tmp_path: Path) -> None:
+    msgs = _messages()
+    _write(tmp_path / "a.mcap", msgs, chunk_size=2048)
+    _write(tmp_path / "b.mcap", _messages(), chunk_size=2048)
+    assert (tmp_path / "a.mcap").read_bytes() == (tmp_path / "b.mcap").read_bytes()
+
+
+def test_interrupted_run_closed_by_the_with_block_is_a_complete_log(tmp_path: Path) -> None:
+    msgs = _messages()
+    path = tmp_path / "run.mcap"
+    with pytest.raises(KeyboardInterrupt), McapLogWriter(path, metadata=META, chunk_size=1024) as w:
+        for i, (topic, t_ns, msg) in enumerate(msgs):
+            if i == 23:
+                raise KeyboardInterrupt
+            w.write_msg(topic, t_ns, msg)
+    assert w.closed
+    with AnyReader([path]) as reader:
+        n = sum(1 for _ in reader.messages())
+    assert n == 23
+    with path.open("rb") as f:
+        reader2 = make_reader(f, decoder_factories=[DecoderFactory()])
+        assert sum(1 for _ in reader2.iter_decoded_messages()) == 23
+        assert {m.name for m in reader2.iter_metadata()} == set(META)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.mcap"]  # nothing left behind
+
+
+_KILLED_WRITER = textwrap.dedent(
+    """
+    import os, signal, sys
+    from pathlib import Path
+    from dvnfc_cli.io import rosmsg as rm
+    from dvnfc_cli.io.mcap_log import McapLogWriter
+    w = McapLogWriter(Path(sys.argv[1]), metadata={"dvnfc": {"seed": "1"}}, flush_interval_ns=1_000_000_000)
+    for i in range(25):
+        t = i * 100_000_000
+        w.write_msg("/uav1/ground_truth/pose", t, rm.pose_stamped_msg(t, [i, 0.0, 0.0], [0, 0, 0, 1.0]))
+    os.kill(os.getpid(), signal.SIGKILL)
+    """
+)
+
+
+def test_hard_killed_writer_leaves_every_flushed_chunk_readable(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    proc = subprocess.run([sys.executable, "-c", _KILLED_WRITER, str(path)], check=False, timeout=60)
+    assert proc.returncode == -signal.SIGKILL
+    # flushes after the messages at t = 1.0 s and 2.0 s: 21 messages are on disk, 4 were lost
+    status = ScanStatus()
+    recs = list(iter_records_tolerant(path, status))
+    assert not status.complete and status.error is not None
+    assert sum(type(r).__name__ == "Message" for r in recs) == 21
+    assert read_metadata(path) == {"dvnfc": {"seed": "1"}}  # no footer: found by scanning
+    fixed = tmp_path / "fixed.mcap"
+    report = salvage_mcap(path, fixed)
+    assert report.messages == 21 and not report.complete
+    with AnyReader([fixed]) as reader:
+        xs = [rm.pose_from_msg(reader.deserialize(raw, c.msgtype))[1][0] for c, _, raw in reader.messages()]
+    assert xs == [float(i) for i in range(21)]
+    with fixed.open("rb") as f:
+        assert {m.name for m in make_reader(f).iter_metadata()} == {"dvnfc"}
+
+
+def test_salvage_of_a_complete_log_keeps_everything(tmp_path: Path) -> None:
+    msgs = _messages(2)
+    _write(tmp_path / "a.mcap", msgs)
+    report = salvage_mcap(tmp_path / "a.mcap", tmp_path / "b.mcap")
+    assert report.complete and report.messages == len(msgs) and report.error is None
+    assert read_metadata(tmp_path / "b.mcap") == META
+    assert read_attachment(tmp_path / "b.mcap", "scenario.yaml") == ATTACH
+    assert read_attachment(tmp_path / "b.mcap", "other.yaml") is None
+    with (tmp_path / "b.mcap").open("rb") as f:
+        r = make_reader(f)
+        assert [a.name for a in r.iter_attachments()] == ["scenario.yaml"]
+        assert sum(1 for _ in r.iter_messages()) == len(msgs)
+
+
+def test_not_an_mcap_is_a_bag_error(tmp_path: Path) -> None:
+    bad = tmp_path / "x.mcap"
+    bad.write_bytes(b"hello world, not mcap")
+    with pytest.raises(BagError, match="not an MCAP file"):
+        list(iter_records_tolerant(bad))
+
+
+def test_topic_type_conflict_and_use_after_close(tmp_path: Path) -> None:
+    w = McapLogWriter(tmp_path / "run.mcap")
+    w.write_msg("/a", 0, rm.pose_stamped_msg(0, [0, 0, 0], [0, 0, 0, 1.0]))
+    with pytest.raises(ValueError, match="already carries geometry_msgs/msg/PoseStamped"):
+        w.write_msg("/a", 1, rm.point_stamped_msg(1, [0, 0, 0]))
+    w.close()
+    w.close()  # idempotent
+    with pytest.raises(ValueError, match="closed"):
+        w.write_msg("/a", 2, rm.pose_stamped_msg(2, [0, 0, 0], [0, 0, 0, 1.0]))
+
+
+def test_unwritable_path_is_an_input_error(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match="cannot write the log"):
+        McapLogWriter(tmp_path / "missing_dir" / "run.mcap")
+
+
+def test_metadata_values_must_be_strings(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    with pytest.raises(TypeError, match="must be str"):
+        McapLogWriter(path, metadata={"dvnfc": {"seed": 3}})  # type: ignore[dict-item]
+    with path.open("rb") as f:  # the writer closed what it had started
+        assert sum(1 for _ in make_reader(f).iter_messages()) == 0
+    assert os.path.getsize(path) > 0

@@ -1,0 +1,754 @@
+"""Scenario files: loading, strict validation with field paths, overrides, round trip, docs."""
+
+from __future__ import annotations
+
+import copy
+import itertools
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from dvnfc_cli import scenario as scn
+from dvnfc_cli.commands.scenarios import format_validation, list_corpus, validate_files, validation_to_json
+from dvnfc_cli.config import (
+    BoxConfig,
+    ControllerConfig,
+    DistractorConfig,
+    FaultConfig,
+    FaultKind,
+    HumanConfig,
+    Keyframe,
+    Scenario,
+    TowerConfig,
+    UavSpec,
+    Variant,
+    WorldConfig,
+)
+from dvnfc_cli.errors import InputError, ScenarioError
+from dvnfc_cli.scenario import (
+    default_scenario_path,
+    dump_scenario_yaml,
+    list_scenarios,
+    load_scenario,
+    render_scenario_docs,
+    resolve_scenario,
+    scenario_from_dict,
+    scenario_key_table,
+    scenario_to_dict,
+)
+
+BASE: dict[str, Any] = {
+    "name": "base",
+    "duration_s": 60.0,
+    "world": {
+        "tower": {"position_m": [10.0, 0.0, 0.0]},
+        "obstacles": [{"center_m": [0, 10, 1], "half_size_m": [1, 1, 1]}],
+    },
+    "human": {
+        "path": [
+            {"t_s": 0.0, "position_m": [0, 0, 0]},
+            {"t_s": 10.0, "position_m": [0, 0, 0]},
+            {"t_s": 58.0, "position_m": [8, 0, 0]},
+            {"t_s": 59.0, "position_m": [8, 0, 1]},
+        ]
+    },
+    "uavs": [
+        {"id": "uav1", "start_m": [-4.0, -3.0, 0.2]},
+        {"id": "uav2", "start_m": [-6.0, 4.0, 0.2]},
+        {"id": "uav3", "start_m": [3.0, 7.0, 0.2]},
+    ],
+    "faults": [{"kind": "camera_dropout", "uav": "uav2", "from_s": 30.0, "to_s": 40.0}],
+    "expect": {"visibility_any_min": 0.99, "collisions_max": 0},
+}
+
+
+def _write(tmp_path: Path, data: Any, name: str = "s.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(
+        data if isinstance(data, str) else yaml.safe_dump(data, sort_keys=False), encoding="utf-8"
+    )
+    return path
+
+
+def _edit(fn: Callable[[dict[str, Any]], None]) -> dict[str, Any]:
+    data = copy.deepcopy(BASE)
+    fn(data)
+    return data
+
+
+def _set(path: str, value: Any) -> Callable[[dict[str, Any]], None]:
+    """Set a dotted/indexed path in raw data (test helper, independent of the code under test)."""
+
+    def apply(data: dict[str, Any]) -> None:
+        node: Any = data
+        parts = path.replace("[", ".").replace("]", "").split(".")
+        for p in parts[:-1]:
+            node = node[int(p)] if p.isdigit() else node.setdefault(p, {})
+        last = parts[-1]
+        if last.isdigit():
+            node[int(last)] = value
+        else:
+            node[last] = value
+
+    return apply
+
+
+def _delete(path: str, key: str) -> Callable[[dict[str, Any]], None]:
+    def apply(data: dict[str, Any]) -> None:
+        node: Any = data
+        for p in path.replace("[", ".").replace("]", "").split("."):
+            if p:
+                node = node[int(p)] if p.isdigit() else node[p]
+        del node[key]
+
+    return apply
+
+
+# ---------------------------------------------------------------------------------------------
+# The default scenario
+# ---------------------------------------------------------------------------------------------
+
+
+def _feet_at(path: tuple[Keyframe, ...], t: float) -> tuple[float, float, float]:
+    if t <= path[0].t_s:
+        return path[0].position_m
+    for a, b in itertools.pairwise(path):
+        if t <= b.t_s:
+            w = (t - a.t_s) / (b.t_s - a.t_s)
+            return tuple(pa + w * (pb - pa) for pa, pb in zip(a.position_m, b.position_m, strict=True))  # type: ignore[return-value]
+    return path[-1].position_m
+
+
+def test_default_scenario_loads_and_follows_the_paper() -> None:
+    sc = load_scenario(default_scenario_path())
+    assert sc.name == "tower_inspection"
+    assert sc.duration_s == 130.0 and sc.seed == 0
+    tower = sc.world.tower
+    assert tower is not None
+    assert (
+        tower.position_m == (10.0, 0.0, 0.0) and tower.height_m == 12.0 and tower.platform_heights_m == (6.0,)
+    )
+    path = sc.human.path
+    assert sc.human.uniform == "orange"
+    # stands until 10 s, climbing from 59 s, on the walkway at 79 s, back on the ground at the start by 130 s
+    assert path[0].position_m == path[1].position_m == (0.0, 0.0, 0.0) and path[1].t_s == 10.0
+    z_at = {kf.t_s: kf.position_m[2] for kf in path}
+    assert z_at[59.0] == 0.0 and z_at[79.0] == pytest.approx(6.0) and z_at[90.0] == pytest.approx(6.0)
+    assert z_at[108.0] == pytest.approx(6.0) and z_at[120.0] == 0.0
+    assert path[-1].t_s == 130.0 and path[-1].position_m == (0.0, 0.0, 0.0)
+    sideways = math.dist(_feet_at(path, 79.5), _feet_at(path, 90.0))
+    assert 1.5 <= sideways <= 2.5
+
+    hw0, hw1, h = tower.base_half_width_m, tower.top_half_width_m, tower.height_m
+    cx, cy, _ = tower.position_m
+    prev = _feet_at(path, 0.0)
+    for k in range(1, 1301):
+        t = k * 0.1
+        x, y, z = _feet_at(path, t)
+        assert math.dist((x, y, z), prev) / 0.1 < 1.5, f"faster than a walk at t={t}"
+        prev = (x, y, z)
+        half = hw0 + (hw1 - hw0) * min(max(z, 0.0), h) / h
+        assert max(abs(x - cx), abs(y - cy)) > half + 0.3, f"feet inside the tower at t={t}"
+        if z >= 5.99:  # on the walkway: between the face and the walkway's outer edge
+            assert half < max(abs(x - cx), abs(y - cy)) < half + tower.platform_overhang_m
+    # three UAVs on the ground away from him; only uav1 looks at him at first
+    hfov_half = math.degrees(math.atan(math.tan(math.radians(sc.camera.vfov_deg / 2)) * 4 / 3))
+    facing = []
+    for uav in sc.uavs:
+        assert uav.start_m[2] == pytest.approx(0.2)
+        assert math.dist(uav.start_m[:2], (0.0, 0.0)) >= 4.0
+        bearing = math.degrees(math.atan2(-uav.start_m[1], -uav.start_m[0]))
+        assert uav.yaw_deg is not None
+        off = abs((bearing - uav.yaw_deg + 180.0) % 360.0 - 180.0)
+        facing.append(off < hfov_half)
+    assert [u.id for u in sc.uavs] == ["uav1", "uav2", "uav3"] and facing == [True, False, False]
+    assert sc.expect == {
+        "visibility_any_min": 0.99,
+        "collisions_max": 0.0,
+        "min_obstacle_clearance_m_min": 0.5,
+        "min_uav_separation_m_min": 1.0,
+        "min_human_distance_m_min": 2.0,
+        "settling_time_s_max": 6.0,
+        "human_rmse_m_max": 0.35,
+    }
+
+
+def test_base_loads_with_numbers_normalised(tmp_path: Path) -> None:
+    text = yaml.safe_dump(_edit(_set("duration_s", 100))) + "controller: {delta_min: 1e-6, lambda2: 5e-16}\n"
+    sc = load_scenario(_write(tmp_path, text))
+    assert isinstance(sc.duration_s, float) and sc.duration_s == 100.0
+    assert sc.controller.delta_min == 1e-6 and sc.controller.lambda2 == 5e-16
+    assert sc.expect["collisions_max"] == 0.0 and isinstance(sc.expect["collisions_max"], float)
+    assert sc.faults == (FaultConfig(FaultKind.CAMERA_DROPOUT, uav="uav2", from_s=30.0, to_s=40.0),)
+    assert sc.controller.standoff_m == ControllerConfig().standoff_m  # defaults come from config.py
+
+
+# ---------------------------------------------------------------------------------------------
+# Errors: one line, the exact field path
+# ---------------------------------------------------------------------------------------------
+
+ERROR_CASES: list[tuple[str, Any, str, str]] = [
+    (
+        "typo key",
+        _edit(_set("controller", {"standof_m": 5.0})),
+        "controller.standof_m",
+        "unknown key 'standof_m' (did you mean 'standoff_m'?)",
+    ),
+    ("typo top key", _edit(_set("duraton_s", 5.0)), "duraton_s", "did you mean 'duration_s'?"),
+    (
+        "typo nested list key",
+        _edit(_set("uavs[1].strt_m", [0, 0, 0])),
+        "uavs[1].strt_m",
+        "did you mean 'start_m'?",
+    ),
+    (
+        "wrong type str for int",
+        _edit(_set("camera.width_px", "big")),
+        "camera.width_px",
+        "expected an integer, got string 'big'",
+    ),
+    ("float for int", _edit(_set("seed", 1.5)), "seed", "expected an integer, got 1.5"),
+    (
+        "bool for float",
+        _edit(_set("controller.lambda1", True)),
+        "controller.lambda1",
+        "expected a number, got true",
+    ),
+    (
+        "bool for int",
+        _edit(_set("controller.window", False)),
+        "controller.window",
+        "expected an integer, got false",
+    ),
+    ("int for bool", _edit(_set("fusion.enabled", 1)), "fusion.enabled", "expected true or false, got 1"),
+    ("string for str list", _edit(_set("uavs", "uav1")), "uavs", "expected a list"),
+    ("mapping expected", _edit(_set("camera", [1, 2])), "camera", "expected a mapping, got a list"),
+    (
+        "NaN",
+        yaml.safe_dump(_edit(_delete("", "duration_s"))) + "duration_s: .nan\n",
+        "duration_s",
+        "must be a finite number, got nan",
+    ),
+    (
+        "inf in a vector",
+        yaml.safe_dump(_edit(_delete("", "uavs"))) + "uavs: [{id: uav1, start_m: [0.0, -.inf, 0.2]}]\n",
+        "uavs[0].start_m[1]",
+        "must be a finite number",
+    ),
+    (
+        "vector length",
+        _edit(_set("uavs[0].start_m", [1.0, 2.0])),
+        "uavs[0].start_m",
+        "expected a list of 3 numbers [x, y, z], got 2 values",
+    ),
+    (
+        "vector element",
+        _edit(_set("uavs[2].start_m", [1.0, "a", 0.0])),
+        "uavs[2].start_m[1]",
+        "expected a number",
+    ),
+    (
+        "bad enum",
+        _edit(_set("controller.variant", "fast")),
+        "controller.variant",
+        "string 'fast' is not one of: dvnfc, paper, rigid",
+    ),
+    (
+        "bad fault kind",
+        _edit(_set("faults[0].kind", "explosion")),
+        "faults[0].kind",
+        "is not one of: camera_dropout, comm_loss, uav_failure, odom_noise",
+    ),
+    ("missing required", _edit(_delete("", "uavs")), "uavs", "missing required key"),
+    (
+        "missing required nested",
+        _edit(_delete("human.path[2]", "t_s")),
+        "human.path[2].t_s",
+        "missing required key",
+    ),
+    (
+        "keyframe time not increasing",
+        _edit(_set("human.path[3].t_s", 58.0)),
+        "human.path[3].t_s",
+        "must be greater than 58.0",
+    ),
+    (
+        "keyframe time decreasing",
+        _edit(_set("human.path[2].t_s", 5)),
+        "human.path[2].t_s",
+        "must be greater than 10.0",
+    ),
+    ("first keyframe negative", _edit(_set("human.path[0].t_s", -1.0)), "human.path[0].t_s", "must be >= 0"),
+    (
+        "feet below ground",
+        _edit(_set("human.path[1].position_m", [0, 0, -1])),
+        "human.path[1].position_m",
+        "z must be",
+    ),
+    ("empty path", _edit(_set("human.path", [])), "human.path", "at least one keyframe"),
+    (
+        "bad uniform",
+        _edit(_set("human.uniform", "green")),
+        "human.uniform",
+        "is not one of: orange, blue, gray",
+    ),
+    (
+        "UAV inside tower",
+        _edit(_set("uavs[1].start_m", [10.0, 0.5, 0.2])),
+        "uavs[1].start_m",
+        "inside the tower",
+    ),
+    (
+        "UAV touching tower",
+        _edit(_set("uavs[2].start_m", [8.3, 0.0, 3.0])),
+        "uavs[2].start_m",
+        "inside the tower",
+    ),
+    (
+        "UAV inside obstacle",
+        _edit(_set("uavs[0].start_m", [0.5, 10.5, 0.2])),
+        "uavs[0].start_m",
+        "inside world.obstacles[0]",
+    ),
+    ("UAV below ground", _edit(_set("uavs[0].start_m", [0, -5, -0.1])), "uavs[0].start_m", "z must be >= 0"),
+    (
+        "UAVs on top of each other",
+        _edit(_set("uavs[2].start_m", [-4.0, -3.2, 0.2])),
+        "uavs[2].start_m",
+        "of uavs[0].start_m",
+    ),
+    ("duplicate UAV id", _edit(_set("uavs[2].id", "uav1")), "uavs[2].id", "duplicate UAV id 'uav1'"),
+    ("bad UAV id", _edit(_set("uavs[0].id", "UAV-1")), "uavs[0].id", "must match [a-z0-9_]+"),
+    ("bad name", _edit(_set("name", "Tower-1")), "name", "must match [a-z0-9_]+"),
+    ("duration zero", _edit(_set("duration_s", 0)), "duration_s", "must be > 0, got 0.0"),
+    ("rate zero", _edit(_set("camera.rate_hz", 0.0)), "camera.rate_hz", "must be > 0"),
+    ("comm rate negative", _edit(_set("fusion.comm_rate_hz", -30.0)), "fusion.comm_rate_hz", "must be > 0"),
+    ("camera size", _edit(_set("camera.height_px", 0)), "camera.height_px", "must be >= 1"),
+    ("drop prob", _edit(_set("fusion.comm_drop_prob", 1.5)), "fusion.comm_drop_prob", "must be in [0, 1]"),
+    ("window", _edit(_set("controller.window", 0)), "controller.window", "must be >= 1"),
+    ("keep", _edit(_set("controller.keep", 22)), "controller.keep", "0 <= keep < window (22)"),
+    ("imax", _edit(_set("controller.imax_stopped", 0)), "controller.imax_stopped", "must be >= 1"),
+    ("eta", _edit(_set("controller.eta_minus", 1.5)), "controller.eta_minus", "must be in (0, 1)"),
+    (
+        "inertia element",
+        _edit(_set("uav_model.inertia_kgm2", [0.02, 0.0, 0.03])),
+        "uav_model.inertia_kgm2[1]",
+        "must be > 0",
+    ),
+    ("cannot lift", _edit(_set("uav_model.mass_kg", 10.0)), "uav_model.max_rotor_thrust_n", "cannot lift"),
+    (
+        "tower taper",
+        _edit(_set("world.tower.top_half_width_m", 2.0)),
+        "world.tower.top_half_width_m",
+        "tapers",
+    ),
+    (
+        "platform above tower",
+        _edit(_set("world.tower.platform_heights_m", [6.0, 13.0])),
+        "world.tower.platform_heights_m[1]",
+        "must be in (0, height_m",
+    ),
+    (
+        "tower typo",
+        _edit(_set("world.tower.heigth_m", 5.0)),
+        "world.tower.heigth_m",
+        "did you mean 'height_m'?",
+    ),
+    (
+        "obstacle size",
+        _edit(_set("world.obstacles[0].half_size_m", [1, 0, 1])),
+        "world.obstacles[0].half_size_m[1]",
+        "must be > 0",
+    ),
+    ("unknown fault uav", _edit(_set("faults[0].uav", "uav9")), "faults[0].uav", "unknown UAV 'uav9'"),
+    (
+        "fault missing uav",
+        _edit(_delete("faults[0]", "uav")),
+        "faults[0].uav",
+        "required for a camera_dropout fault",
+    ),
+    ("fault missing to_s", _edit(_delete("faults[0]", "to_s")), "faults[0].to_s", "required"),
+    (
+        "fault interval",
+        _edit(_set("faults[0].to_s", 30.0)),
+        "faults[0].to_s",
+        "must be greater than from_s (30.0)",
+    ),
+    (
+        "fault foreign field",
+        _edit(_set("faults[0].at_s", 35.0)),
+        "faults[0].at_s",
+        "not used by a camera_dropout",
+    ),
+    (
+        "comm_loss interval",
+        _edit(_set("faults", [{"kind": "comm_loss", "from_s": 60.0, "to_s": 50.0}])),
+        "faults[0].to_s",
+        "must be greater than from_s",
+    ),
+    (
+        "uav_failure without at_s",
+        _edit(_set("faults", [{"kind": "uav_failure", "uav": "uav3"}])),
+        "faults[0].at_s",
+        "required for a uav_failure fault",
+    ),
+    (
+        "uav_failure without uav",
+        _edit(_set("faults", [{"kind": "uav_failure", "at_s": 70.0}])),
+        "faults[0].uav",
+        "required",
+    ),
+    (
+        "uav_failure mode",
+        _edit(_set("faults", [{"kind": "uav_failure", "uav": "uav3", "at_s": 7, "mode": "crash"}])),
+        "faults[0].mode",
+        "is not one of: hold, land",
+    ),
+    (
+        "odom noise sigma",
+        _edit(_set("faults", [{"kind": "odom_noise", "sigma_m": -0.1}])),
+        "faults[0].sigma_m",
+        "must be >= 0",
+    ),
+    ("odom noise no sigma", _edit(_set("faults", [{"kind": "odom_noise"}])), "faults[0].sigma_m", "required"),
+    ("expect suffix", _edit(_set("expect.collisions", 0)), "expect.collisions", "must end in _min or _max"),
+    (
+        "expect unknown metric",
+        _edit(_set("expect.visibilty_any_min", 0.9)),
+        "expect.visibilty_any_min",
+        "unknown metric 'visibilty_any' (did you mean 'visibility_any_min'?)",
+    ),
+    (
+        "expect value type",
+        _edit(_set("expect.collisions_max", "zero")),
+        "expect.collisions_max",
+        "expected a number",
+    ),
+    (
+        "rigid offsets count",
+        _edit(_set("controller.rigid_offsets_m", [[5, 0, 2]])),
+        "controller.rigid_offsets_m",
+        "one offset per UAV (3)",
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("data", "field", "message"), [c[1:] for c in ERROR_CASES], ids=[c[0] for c in ERROR_CASES]
+)
+def test_validation_error_names_the_field(tmp_path: Path, data: Any, field: str, message: str) -> None:
+    path = _write(tmp_path, data)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path)
+    err = info.value
+    assert err.field == field
+    assert message in err.reason
+    assert isinstance(err, InputError) and err.exit_code == 2
+    text = str(err)
+    assert text.startswith(f"scenario {path}: {field}: ") and "\n" not in text
+
+
+def test_exact_spec_message(tmp_path: Path) -> None:
+    path = _write(tmp_path, _edit(_set("human.path[3].t_s", 58.0)), "tower.yaml")
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path)
+    assert str(info.value) == f"scenario {path}: human.path[3].t_s: must be greater than 58.0"
+
+
+def test_first_error_is_reported(tmp_path: Path) -> None:
+    # an unknown key is reported before the missing key it probably replaces
+    data = _edit(_delete("uavs[0]", "start_m"))
+    data["uavs"][0]["strat_m"] = [0, 0, 0]
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(_write(tmp_path, data))
+    assert info.value.field == "uavs[0].strat_m"
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("name: a\nseed: 1\nseed: 2\nuavs: []\n", "line 3, column 1: duplicate key 'seed'"),
+        ("name: a\nuavs: [\n  {id: uav1\n", "invalid YAML at line"),
+        ("name: a\ncamera: {width_px: 1, width_px: 2}\n", "line 2, column 23: duplicate key 'width_px'"),
+        ("- just\n- a list\n", "expected a mapping at the top level, got a list"),
+        ("", "empty file"),
+    ],
+)
+def test_unparsable_files(tmp_path: Path, text: str, needle: str) -> None:
+    path = _write(tmp_path, text)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path)
+    assert needle in str(info.value) and str(info.value).startswith(f"scenario {path}: ")
+
+
+def test_unreadable_file(tmp_path: Path) -> None:
+    with pytest.raises(ScenarioError, match="no such file"):
+        load_scenario(tmp_path / "missing.yaml")
+    with pytest.raises(ScenarioError, match="directory"):
+        load_scenario(tmp_path)
+    bad = tmp_path / "latin1.yaml"
+    bad.write_bytes(b"name: caf\xe9\n")
+    with pytest.raises(ScenarioError, match="not UTF-8"):
+        load_scenario(bad)
+
+
+def test_yaml_tags_are_not_executed(tmp_path: Path) -> None:
+    path = _write(tmp_path, "name: !!python/object/apply:os.system ['echo hi']\nuavs: []\n")
+    with pytest.raises(ScenarioError, match="invalid YAML"):
+        load_scenario(path)
+
+
+# ---------------------------------------------------------------------------------------------
+# Overrides
+# ---------------------------------------------------------------------------------------------
+
+
+def test_overrides_apply(tmp_path: Path) -> None:
+    path = _write(tmp_path, BASE)
+    sc = load_scenario(
+        path,
+        [
+            "controller.lambda1=1.0",
+            "human.path[2].t_s=12",
+            "uavs[0].start_m=[1, 2, 3]",
+            "uavs[3]={id: uav4, start_m: [0, -8, 0.2], yaw_deg: 90}",
+            "controller.variant=rigid",
+            "expect.human_rmse_m_max=0.5",
+            "world.obstacles=[]",
+            "faults[0].to_s=45",
+            "description=two words",
+        ],
+    )
+    assert sc.controller.lambda1 == 1.0 and sc.controller.variant is Variant.RIGID
+    assert sc.human.path[2].t_s == 12.0 and sc.human.path[2].position_m == (8.0, 0.0, 0.0)
+    assert sc.uavs[0].start_m == (1.0, 2.0, 3.0)
+    assert sc.uavs[3] == UavSpec("uav4", (0.0, -8.0, 0.2), 90.0)
+    assert sc.expect == {"visibility_any_min": 0.99, "collisions_max": 0.0, "human_rmse_m_max": 0.5}
+    assert sc.world.obstacles == () and sc.faults[0].to_s == 45.0 and sc.description == "two words"
+    assert load_scenario(path, ["world.tower=null"]).world.tower is None
+    assert load_scenario(path, ["world.tower="]).world.tower is None
+
+
+def test_overrides_start_from_defaults(tmp_path: Path) -> None:
+    data = _edit(_delete("", "human"))
+    data["world"] = {}
+    path = _write(tmp_path, data)
+    sc = load_scenario(
+        path, ["world.tower.height_m=15", "human.path[0].position_m=[1, 0, 0]", "camera.rate_hz=15"]
+    )
+    assert sc.world.tower == TowerConfig(height_m=15.0)
+    assert sc.human.path == (Keyframe(HumanConfig().path[0].t_s, (1.0, 0.0, 0.0)),)
+    assert sc.camera.rate_hz == 15.0
+    # later overrides win
+    assert load_scenario(path, ["seed=3", "seed=4"]).seed == 4
+
+
+@pytest.mark.parametrize(
+    ("override", "field", "message"),
+    [
+        (
+            "controller.lamda1=1.0",
+            "controller.lamda1",
+            "unknown key 'lamda1' (did you mean 'lambda1'?) (from --set)",
+        ),
+        ("contoller.lambda1=1.0", "contoller", "did you mean 'controller'?"),
+        ("human.path[9].t_s=12", "human.path[9]", "index out of range: human.path has 4 entries"),
+        ("uavs[0].start_m[3]=1", "uavs[0].start_m[3]", "index out of range"),
+        ("seed.x=1", "seed.x", "seed is not a mapping"),
+        ("camera[0]=1", "camera[0]", "camera is not a list"),
+        ("controller.window=abc", "controller.window", "expected an integer, got string 'abc' (from --set)"),
+        ("controller.lambda1=true", "controller.lambda1", "expected a number, got true (from --set)"),
+        (
+            "uavs[0].start_m=[1, 2]",
+            "uavs[0].start_m",
+            "expected a list of 3 numbers [x, y, z], got 2 values (from --set)",
+        ),
+        ("uavs[1].start_m=[10, 0, 1]", "uavs[1].start_m", "inside the tower"),
+        ("human.path[3].t_s=1", "human.path[3].t_s", "must be greater than 58.0 (from --set)"),
+        ("camera={widht_px: 3}", "camera.widht_px", "(did you mean 'width_px'?) (from --set)"),
+        ("faults[0].uav=uav7", "faults[0].uav", "unknown UAV 'uav7'"),
+        ("controller.lambda1", "", "--set expects key.path=value"),
+        ("controller..lambda1=1", "controller..lambda1", "not a key path"),
+        ("seed=[1", "seed", "cannot parse value"),
+    ],
+)
+def test_bad_overrides(tmp_path: Path, override: str, field: str, message: str) -> None:
+    path = _write(tmp_path, BASE)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path, [override])
+    assert info.value.field == field
+    assert message in info.value.reason
+    if "--set expects" not in message:
+        assert "(from --set)" in str(info.value)
+    assert str(info.value).startswith(f"scenario {path}: ")
+
+
+def test_error_in_file_is_not_blamed_on_an_override(tmp_path: Path) -> None:
+    path = _write(tmp_path, _edit(_set("camera.rate_hz", 0)))
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path, ["controller.lambda1=1"])
+    assert info.value.field == "camera.rate_hz" and "from --set" not in str(info.value)
+
+
+def test_scenario_from_dict_does_not_mutate_its_input() -> None:
+    data = copy.deepcopy(BASE)
+    sc = scenario_from_dict(data, source="run.mcap", overrides=["seed=7", "uavs[0].id=lead"])
+    assert data == BASE and sc.seed == 7 and sc.uavs[0].id == "lead"
+    with pytest.raises(ScenarioError) as info:
+        scenario_from_dict({**BASE, "seed": "x"}, source="run.mcap")
+    assert str(info.value).startswith("scenario run.mcap: seed: ")
+
+
+# ---------------------------------------------------------------------------------------------
+# Round trip, resolved dump
+# ---------------------------------------------------------------------------------------------
+
+
+def _rich_scenario() -> Scenario:
+    return Scenario(
+        name="rich",
+        description="every kind of value: 'quotes', colons: yes, unicode \u00e9",
+        duration_s=42.5,
+        seed=123,
+        uavs=(UavSpec("uav1", (-4.0, -3.0, 0.2)), UavSpec("uav2", (-6.0, 4.0, 0.2), yaw_deg=-170.25)),
+        human=HumanConfig(
+            uniform="blue", path=(Keyframe(0.0, (0.0, 0.0, 0.0)), Keyframe(1e-3, (0.1, 1e-9, 2.0)))
+        ),
+        world=WorldConfig(
+            tower=TowerConfig(position_m=(20.0, 1.0, 0.0), platform_heights_m=(3.0, 6.0, 9.5)),
+            obstacles=(BoxConfig((0.0, 20.0, 1.0), (1.0, 2.0, 1.0)),),
+            distractors=(DistractorConfig((3.0, -3.0, 0.3), (0.2, 0.2, 0.3)),),
+        ),
+        controller=ControllerConfig(
+            variant=Variant.RIGID, lambda2=0.1 + 0.2, rigid_offsets_m=((5.0, 0.0, 2.0), (-5.0, 0.0, 2.0))
+        ),
+        faults=(
+            FaultConfig(FaultKind.COMM_LOSS, from_s=5.0, to_s=6.0),
+            FaultConfig(FaultKind.UAV_FAILURE, uav="uav2", at_s=7.0, mode="land"),
+            FaultConfig(FaultKind.ODOM_NOISE, sigma_m=0.05),
+        ),
+        expect={"visibility_any_min": 0.9, "collisions_max": 0.0},
+    )
+
+
+@pytest.mark.parametrize("which", ["default", "rich"])
+def test_round_trip(tmp_path: Path, which: str) -> None:
+    sc = load_scenario(default_scenario_path()) if which == "default" else _rich_scenario()
+    text = dump_scenario_yaml(sc)
+    again = load_scenario(_write(tmp_path, text))
+    assert again == sc
+    assert scenario_from_dict(scenario_to_dict(sc)) == sc
+    assert dump_scenario_yaml(again) == text  # deterministic, a fixed point
+
+
+def test_resolved_dict_has_every_key_and_plain_types() -> None:
+    d = scenario_to_dict(_rich_scenario())
+    assert list(d)[:4] == ["name", "description", "duration_s", "seed"]
+    assert d["controller"]["variant"] == "rigid" and type(d["controller"]["variant"]) is str
+    assert d["faults"][0]["kind"] == "comm_loss" and d["faults"][0]["uav"] is None
+    assert d["uavs"][0]["start_m"] == [-4.0, -3.0, 0.2] and d["uavs"][0]["yaw_deg"] is None
+
+    def leaves(node: Any, prefix: str) -> set[str]:
+        if isinstance(node, dict) and not prefix.endswith("expect"):
+            out = set()
+            for k, v in node.items():
+                out |= leaves(v, f"{prefix}.{k}" if prefix else k)
+            return out if prefix.endswith("[i]") else out | {prefix}
+        if isinstance(node, list) and node and isinstance(node[0], dict):
+            return set().union(*(leaves(v, f"{prefix}[i]") for v in node)) | {prefix}
+        return {prefix}
+
+    table = {row.path for row in scenario_key_table() if "<metric>" not in row.path}
+    assert leaves(d, "") - {""} == table
+
+
+# ---------------------------------------------------------------------------------------------
+# Corpus
+# ---------------------------------------------------------------------------------------------
+
+
+def test_resolve_scenario(tmp_path: Path) -> None:
+    default = default_scenario_path()
+    assert resolve_scenario(None) == default and default.is_file() and default.name == "tower_inspection.yaml"
+    assert resolve_scenario("tower_inspection").resolve() == default.resolve()
+    own = _write(tmp_path, BASE, "mine.yaml")
+    assert resolve_scenario(str(own)) == own
+    assert resolve_scenario("mine", dirs=[tmp_path]) == own
+    assert resolve_scenario("base", dirs=[tmp_path]) == own  # by the `name` key too
+    with pytest.raises(ScenarioError, match="did you mean 'tower_inspection'"):
+        resolve_scenario("tower_inspektion")
+    with pytest.raises(ScenarioError, match="no such file"):
+        resolve_scenario(str(tmp_path / "nope.yaml"))
+
+
+def test_list_and_validate(tmp_path: Path) -> None:
+    a = _write(tmp_path, _edit(_set("description", "first\n  one")), "a.yaml")
+    b = _write(tmp_path, _edit(_set("seed", -1)), "b.yaml")
+    _write(tmp_path, "not: [valid", "c.yml")
+    infos = list_scenarios([tmp_path, tmp_path])  # each file once
+    assert [(i.name, i.path.name, i.description) for i in infos] == [
+        ("base", "a.yaml", "first one"),
+        ("base", "b.yaml", ""),
+        ("c", "c.yml", "(unreadable)"),
+    ]
+    assert any(i.path.resolve() == default_scenario_path().resolve() for i in list_scenarios())
+    rows = list_corpus([tmp_path])
+    assert [r["valid"] for r in rows] == [True, False, False]
+    assert "seed: must be >= 0" in str(rows[1]["error"])
+    results = validate_files([a, b, "tower_inspection"])
+    assert [err is None for _, err in results] == [True, False, True]
+    assert results[1][1] is not None and results[1][1].field == "seed"
+    assert format_validation(results).splitlines()[0] == f"ok {a}"
+    assert validation_to_json(results)[1]["field"] == "seed"
+
+
+# ---------------------------------------------------------------------------------------------
+# Docs
+# ---------------------------------------------------------------------------------------------
+
+DOCS = Path(__file__).resolve().parent.parent / "docs" / "scenarios.md"
+
+
+def test_docs_in_step_with_the_schema() -> None:
+    text = DOCS.read_text(encoding="utf-8")
+    assert render_scenario_docs(text) == text, (
+        "docs/scenarios.md is stale: python -m dvnfc_cli.scenario --write-docs"
+    )
+    table = scenario_key_table()
+    for row in table:
+        assert f"| `{row.path}` |" in text
+    paths = [row.path for row in table]
+    assert len(paths) == len(set(paths))
+    assert {"controller.standoff_m", "human.path[i].t_s", "uavs[i].start_m", "world.tower.height_m"} <= set(
+        paths
+    )
+
+
+def test_every_key_has_a_meaning() -> None:
+    missing = [row.path for row in scenario_key_table() if not row.doc]
+    assert not missing, f"give these config.py fields an attribute docstring: {missing}"
+    stale = set(scn._KEY_DOCS) - {row.path for row in scenario_key_table()}
+    assert not stale
+
+
+def test_key_table_defaults_come_from_config() -> None:
+    rows = {row.path: row for row in scenario_key_table()}
+    assert rows["controller.standoff_m"].default == repr(ControllerConfig().standoff_m)
+    assert rows["name"].default == "required" and rows["world.tower"].default == "null"
+    assert rows["controller.variant"].type == "enum: dvnfc, paper, rigid"
+    assert rows["uavs[i].start_m"].type == "[x, y, z] float"
+    assert scn.unit_of("controller.standoff_m") == "m" and scn.unit_of("tracker.max_jerk_mps3") == "m/s^3"
+
+
+def test_default_scenario_found_from_any_directory(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert resolve_scenario("tower_inspection").resolve() == default_scenario_path().resolve()
+    assert [i.name for i in list_scenarios()].count("tower_inspection") == 1
+    local = tmp_path / "scenarios"
+    local.mkdir()
+    _write(local, BASE, "tower_inspection.yaml")  # a local file of the same name wins
+    assert resolve_scenario("tower_inspection") == Path("scenarios/tower_inspection.yaml")
