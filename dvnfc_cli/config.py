@@ -142,10 +142,12 @@ class ControllerConfig:
     """rigid variant: offsets from the estimate per UAV index; empty = evenly spaced on the circle."""
     smoothness_scale_m: float = 5.0
     """dvnfc variant: the smoothness term l1*||r - r_prev|| becomes the pseudo-Huber
-    l1*(sqrt(e^2 + s^2) - s), quadratic within s of r_prev (no dead zone that would freeze the bearings)."""
+    l1*(sqrt(e^2 + s^2) - s), quadratic within s of r_prev (no dead zone that would freeze the bearings).
+    0 gives the paper's plain norm."""
     standoff_smoothing_m: float = 0.25
     """dvnfc variant: the standoff term l1*|d - standoff| becomes l1*(sqrt(dev^2 + s^2) - s): a V-shaped
-    kink makes the per-coordinate sign steps of Rprop oscillate across it and stall along the circle."""
+    kink makes the per-coordinate sign steps of Rprop oscillate across it and stall along the circle.
+    0 gives the paper's V."""
     safety_buffer_m: float = 0.1
     """dvnfc variant: separation, clearance and altitude penalties start this far before their limits,
     so a UAV pushed against a limit by the other terms still honours it."""

@@ -32,15 +32,18 @@ human:
     - {t_s: 10.0, position_m: [0.0, 0.0, 0.0]}     # starts walking to the tower (0.27 m/s)
     - {t_s: 40.0, position_m: [8.05, 0.0, 0.0]}    # at the tower foot, prepares his gear
     - {t_s: 59.0, position_m: [8.05, 0.0, 0.0]}    # starts climbing the outside of the face
-    - {t_s: 65.7, position_m: [8.217, 0.0, 2.0]}
-    - {t_s: 72.3, position_m: [8.383, 0.0, 4.0]}
-    - {t_s: 79.0, position_m: [8.55, 0.0, 6.0]}    # reaches the walkway
-    - {t_s: 80.0, position_m: [8.4, 0.0, 6.0]}     # steps onto it
+    - {t_s: 65.0, position_m: [8.217, 0.0, 2.0]}
+    - {t_s: 71.0, position_m: [8.383, 0.0, 4.0]}
+    - {t_s: 73.0, position_m: [7.6, 0.0, 4.6]}     # leans out past the walkway's overhang
+    - {t_s: 78.0, position_m: [7.6, 0.0, 5.9]}
+    - {t_s: 79.0, position_m: [8.4, 0.0, 6.0]}     # reaches the walkway and steps onto it
     - {t_s: 90.0, position_m: [8.4, 1.8, 6.0]}     # moved sideways along the walkway
-    - {t_s: 107.0, position_m: [8.4, 0.0, 6.0]}    # came back
-    - {t_s: 108.0, position_m: [8.55, 0.0, 6.0]}   # starts descending
-    - {t_s: 112.0, position_m: [8.383, 0.0, 4.0]}
-    - {t_s: 116.0, position_m: [8.217, 0.0, 2.0]}
+    - {t_s: 106.0, position_m: [8.4, 0.0, 6.0]}    # came back
+    - {t_s: 108.0, position_m: [8.4, 0.0, 6.0]}    # starts descending
+    - {t_s: 109.0, position_m: [7.6, 0.0, 5.9]}    # steps off the walkway's edge
+    - {t_s: 111.5, position_m: [7.6, 0.0, 4.6]}
+    - {t_s: 113.0, position_m: [8.383, 0.0, 4.0]}
+    - {t_s: 116.5, position_m: [8.217, 0.0, 2.0]}
     - {t_s: 120.0, position_m: [8.05, 0.0, 0.0]}   # back on the ground, turns around
     - {t_s: 121.0, position_m: [8.05, 0.0, 0.0]}
     - {t_s: 130.0, position_m: [0.0, 0.0, 0.0]}    # walked back to the start

@@ -22,9 +22,11 @@ DT = 1.0 / CFG.rate_hz
 TOL = 1e-9  # relative slack for floating point
 
 
-def fly(tracker: MpcTracker, seconds: float, *, events: dict[int, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+def fly(
+    tracker: MpcTracker, seconds: float, *, events: dict[int, np.ndarray] | None = None
+) -> dict[str, np.ndarray]:
     """Step the tracker, returning every output sample (and the initial state as sample 0)."""
-    n = int(round(seconds / DT))
+    n = round(seconds / DT)
     P = [tracker.p_world_m.copy()]
     V = [tracker.v_world_mps.copy()]
     A = [tracker.a_world_mps2.copy()]
@@ -130,10 +132,10 @@ def test_goal_jitter_stays_smooth_and_limited() -> None:
     """The formation controller's goals jump a little every ~0.3 s: the reference stays limited."""
     rng = np.random.default_rng(3)
     tr = MpcTracker(CFG, np.zeros(3), 0.0)
-    events = {k: np.array([5.0, 0.0, 1.0]) + rng.normal(0.0, 0.3, 3) for k in range(0, 1500, 33)}
+    events = {k: np.array([5.0, 0.0, 1.0]) + rng.normal(0.0, 0.3, 3) for k in range(0, 1000, 33)}
     out = fly(tr, 15.0, events=events)
     assert_within_limits(out)
-    assert np.linalg.norm(out["p"][-1] - events[max(events)]) < 0.2
+    assert np.linalg.norm(out["p"][-1] - events[max(events)]) < 0.01
 
 
 def test_yaw_wraps_the_short_way_with_limited_rate() -> None:
@@ -177,7 +179,12 @@ def test_reset_clips_velocity_and_holds_position() -> None:
 
 def test_tighter_config_limits_are_honoured() -> None:
     cfg = dataclasses.replace(
-        CFG, max_speed_xy_mps=1.0, max_accel_xy_mps2=0.5, max_speed_z_mps=0.5, max_accel_z_mps2=0.3, max_jerk_mps3=2.0
+        CFG,
+        max_speed_xy_mps=1.0,
+        max_accel_xy_mps2=0.5,
+        max_speed_z_mps=0.5,
+        max_accel_z_mps2=0.3,
+        max_jerk_mps3=2.0,
     )
     tr = MpcTracker(cfg, np.zeros(3), 0.0)
     tr.set_goal(np.array([-4.0, 3.0, -2.0]), 0.0)
@@ -187,7 +194,7 @@ def test_tighter_config_limits_are_honoured() -> None:
 
 
 def test_bad_config_is_an_input_error() -> None:
-    with pytest.raises(InputError, match="tracker.max_jerk_mps3"):
+    with pytest.raises(InputError, match=r"tracker\.max_jerk_mps3"):
         MpcTracker(dataclasses.replace(CFG, max_jerk_mps3=0.0), np.zeros(3), 0.0)
 
 
@@ -230,26 +237,36 @@ def _reference_qp(x0: np.ndarray, V: float, A: float, J: float) -> np.ndarray:
     Q = np.diag([trk.Q_POS, trk.Q_VEL, trk.Q_ACC])
     P = scipy.linalg.solve_discrete_are(Ad, Bd[:, None], Q, np.array([[trk.R_JERK]]))
 
-    def rollout(u: np.ndarray) -> np.ndarray:
-        xs, x = [], x0.copy()
+    def rollout(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        xs = []
         for uk in u:
             x = Ad @ x + Bd * uk
             xs.append(x)
-        return np.array(xs)
+        return np.array(xs).ravel()
+
+    # The trajectory is affine in the jerks: X = X0 + S u, built column by column from rollouts.
+    X0 = rollout(x0, np.zeros(n))
+    S = np.stack([rollout(np.zeros(3), np.eye(n)[i]) for i in range(n)], axis=1)
+    W = np.kron(np.eye(n), Q)
+    W[-3:, -3:] += P
+    Hq = S.T @ W @ S + trk.R_JERK * np.eye(n)
+    g = S.T @ W @ X0
+    Sv, Sa = S[1::3], S[2::3]
+    G = np.vstack([-Sv, Sv, -Sa, Sa])
+    hb = np.concatenate([V - X0[1::3], V + X0[1::3], A - X0[2::3], A + X0[2::3]])
 
     def cost(u: np.ndarray) -> float:
-        xs = rollout(u)
-        return float(np.einsum("ki,ij,kj->", xs, Q, xs) + xs[-1] @ P @ xs[-1] + trk.R_JERK * u @ u)
+        return float(0.5 * u @ Hq @ u + g @ u)
 
     def slack(u: np.ndarray) -> np.ndarray:
-        xs = rollout(u)
-        return np.concatenate([V - xs[:, 1], V + xs[:, 1], A - xs[:, 2], A + xs[:, 2]])
+        return np.asarray(hb + G @ u)
 
     res = minimize(
         cost,
         np.zeros(n),
+        jac=lambda u: Hq @ u + g,
         bounds=[(-J, J)] * n,
-        constraints=[{"type": "ineq", "fun": slack}],
+        constraints=[{"type": "ineq", "fun": slack, "jac": lambda u: G}],
         method="SLSQP",
         options={"maxiter": 1000, "ftol": 1e-14},
     )
@@ -265,10 +282,12 @@ def _reference_qp(x0: np.ndarray, V: float, A: float, J: float) -> np.ndarray:
         ([-0.2, 0.1, 0.0], (4.0, 2.0, 20.0)),  # unconstrained
     ],
 )
-def test_condensed_qp_matches_an_independent_solution(x0: list[float], limits: tuple[float, float, float]) -> None:
+def test_condensed_qp_matches_an_independent_solution(
+    x0: list[float], limits: tuple[float, float, float]
+) -> None:
     V, A, J = limits
     mpc = CondensedMpc(CFG.horizon_steps, CFG.horizon_s, v_ref=4.0, a_ref=2.0, j_ref=20.0)
     x = np.array(x0)[:, None]
-    u = mpc.solve(x, np.array([V]), np.array([A]), np.array([J]), iterations=20000)[:, 0]
+    u = mpc.solve(x, np.array([V]), np.array([A]), np.array([J]), iterations=4000)[:, 0]
     u_ref = _reference_qp(np.array(x0), V, A, J)
-    np.testing.assert_allclose(u, u_ref, atol=2e-3 * J)
+    np.testing.assert_allclose(u, u_ref, atol=1e-4 * J)

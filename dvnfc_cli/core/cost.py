@@ -42,6 +42,7 @@ needs the cost and the gradient 200 times.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from functools import cached_property
@@ -54,7 +55,6 @@ from dvnfc_cli.core.obstacles import WorldGeometry
 from dvnfc_cli.records import FloatArray
 
 _TINY = 1e-12
-_Eval = tuple[float, float, float, float]
 _OBS_SPAN_FLOOR = 0.05
 """DVNFC: the observation term is normalised by its range over viewing directions, but by no less
 than this fraction of one view's log-anisotropy log(s_par^2 / s_perp^2) (no amplified noise when
@@ -197,12 +197,7 @@ class _Precomputed:
             self.boxes = pb.geometry.box_rows
             self.los = bool(cfg.line_of_sight) and len(self.boxes) > 0
             lm = float(cfg.los_margin_m)
-            self.los_boxes = _merged_extents(
-                [
-                    (cx - hx - lm, cx + hx + lm, cy - hy - lm, cy + hy + lm, cz - hz - lm, cz + hz + lm)
-                    for cx, cy, cz, hx, hy, hz in self.boxes
-                ]
-            )
+            self.los_boxes = _merged_extents(self.boxes, lm) if self.los else ()
             self.los_trim = float(cfg.los_trim_m)
             self.hw = float(cfg.height_weight)
             self.z_pref = self.x[2] + float(cfg.preferred_height_m)
@@ -239,7 +234,7 @@ class _Precomputed:
             s = self.smooth_s
             root = math.sqrt(ne2 + s * s)
             J = l1 * (root - s)
-            k = l1 / root
+            k = l1 / root if root > 0.0 else 0.0
         else:
             ne = math.sqrt(ne2)
             J = l1 * ne
@@ -252,7 +247,7 @@ class _Precomputed:
             s = self.standoff_s
             root = math.sqrt(dev * dev + s * s)
             J += l1 * (root - s)
-            k = l1 * dev / root / d if d > 0.0 else 0.0
+            k = l1 * dev / root / d if d > 0.0 and root > 0.0 else 0.0
         else:
             J += l1 * abs(dev)
             k = (l1 if dev > 0.0 else -l1) / d if d > 0.0 and dev != 0.0 else 0.0
@@ -423,7 +418,21 @@ class _Precomputed:
         if self.los and d > self.los_trim:
             t_end = 1.0 - self.los_trim / d
             s0, s1, s2 = -v0, -v1, -v2  # segment direction r -> x
+            # bounding box of the tested part of the ray, for a cheap reject per box
+            e0, e1, e2 = r0 + t_end * s0, r1 + t_end * s1, r2 + t_end * s2
+            mn0, mx0 = (r0, e0) if r0 < e0 else (e0, r0)
+            mn1, mx1 = (r1, e1) if r1 < e1 else (e1, r1)
+            mn2, mx2 = (r2, e2) if r2 < e2 else (e2, r2)
             for box in self.los_boxes:
+                if (
+                    mx0 <= box[0]
+                    or mn0 >= box[1]
+                    or mx1 <= box[2]
+                    or mn1 >= box[3]
+                    or mx2 <= box[4]
+                    or mn2 >= box[5]
+                ):
+                    continue
                 depth, c0, c1, c2 = _ray_depth(r0, r1, r2, s0, s1, s2, x0, x1, x2, t_end, box, want_grad)
                 if depth <= 0.0:
                     continue
@@ -444,14 +453,27 @@ _Box6 = tuple[float, float, float, float, float, float]
 _LosBox = tuple[float, float, float, float, float, float, float, float, float, float, float, float]
 
 
-def _merged_extents(boxes: list[_Box6]) -> tuple[_LosBox, ...]:
-    """Each box (lo0, hi0, lo1, hi1, lo2, hi2) followed by its merged extents: along axis i, a box
+@functools.lru_cache(maxsize=64)
+def _merged_extents(rows: tuple[_Box6, ...], margin_m: float) -> tuple[_LosBox, ...]:
+    """Each box (centre, half size) grown by `margin_m`, as (lo0, hi0, lo1, hi1, lo2, hi2), followed
+    by its merged extents: along axis i, a box
     whose interval touches this one's and whose cross-section (the other two axes) shares at least
     `_MERGE_FRACTION` of this one's continues it (transitively). The tower's stacked slabs thereby
     form one column from the ground to the top: sliding the ray up or down into the next slab does
     not count as clearing the tower, only sliding it sideways (or over the top) does; a walkway,
     much wider than the slabs, keeps its own thin vertical extent (the ray clears it above or below).
     """
+    boxes = [
+        (
+            cx - hx - margin_m,
+            cx + hx + margin_m,
+            cy - hy - margin_m,
+            cy + hy + margin_m,
+            cz - hz - margin_m,
+            cz + hz + margin_m,
+        )
+        for cx, cy, cz, hx, hy, hz in rows
+    ]
     tol = 1e-9
     out = []
     for k, bk in enumerate(boxes):

@@ -137,7 +137,7 @@ class FormationController:
             return records.DesiredPose(
                 t_ns=t_ns,
                 uav_id=self.uav_id,
-                p_world_m=desired,
+                p_world_m=desired.copy(),
                 yaw_rad=facing_yaw_rad(desired, x_h),
                 cost=0.0,
                 iterations=0,
@@ -164,7 +164,7 @@ class FormationController:
         moving = float(np.linalg.norm(v_h)) > cfg.moving_speed_mps
         imax = cfg.imax_moving if moving else cfg.imax_stopped
         result = solve(problem, start, imax)
-        desired = result.x
+        desired = result.x if bool(np.all(np.isfinite(result.x))) else start.copy()
         self._prev_desired = desired
         self.last_result = result
         return records.DesiredPose(

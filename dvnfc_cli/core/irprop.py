@@ -78,11 +78,12 @@ def minimize(
     improved_only = method == config.Optimizer.IRPROP_PLUS
     zero_on_flip_minus = method == config.Optimizer.IRPROP_MINUS
 
-    f = float(fun(np.array(w)))
+    xa = np.array(w)  # the current iterate as an array, shared by fun and grad (never mutated)
+    f = float(fun(xa))
     f_prev = math.inf
     i = 0
     while i < max_iter and f > eps:
-        g: list[float] = np.asarray(grad(np.array(w)), dtype=float).reshape(-1).tolist()
+        g: list[float] = np.asarray(grad(xa), dtype=float).reshape(-1).tolist()
         if backtrack:
             worse = f > f_prev
             for j in range(n):
@@ -123,9 +124,10 @@ def minimize(
                     w[j] += delta[j]
                 g_prev[j] = gj
         f_prev = f
-        f = float(fun(np.array(w)))
+        xa = np.array(w)
+        f = float(fun(xa))
         i += 1
-    return OptimResult(x=np.array(w), cost=f, iterations=i, converged=bool(f <= eps))
+    return OptimResult(x=xa.copy(), cost=f, iterations=i, converged=bool(f <= eps))
 
 
 def minimize_from_config(

@@ -18,7 +18,7 @@ import numpy as np
 
 from dvnfc_cli.config import UavModelConfig
 from dvnfc_cli.core.geometry import hat
-from dvnfc_cli.core.so3 import GRAVITY_MPS2, allocation_matrix
+from dvnfc_cli.core.so3 import GRAVITY_MPS2, allocation_matrix, cross3
 from dvnfc_cli.records import FloatArray
 
 
@@ -79,7 +79,7 @@ class RigidBodyQuad:
         if force_world_n is not None:
             force = force + np.asarray(force_world_n, dtype=float)
         W0 = self.W
-        Wdot = (M - np.cross(W0, self.J * W0)) / self.J
+        Wdot = (M - cross3(W0, self.J * W0)) / self.J
         W1 = W0 + dt * Wdot
         R = self.R @ so3_exp(0.5 * (W0 + W1) * dt)
         self.R = 1.5 * R - 0.5 * R @ R.T @ R

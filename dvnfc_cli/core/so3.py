@@ -27,6 +27,7 @@ rotor i adds a yaw torque spin_i * yaw_moment_coeff_m * thrust_i about body +z.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -34,6 +35,7 @@ import numpy as np
 
 from dvnfc_cli.config import UavModelConfig
 from dvnfc_cli.core.geometry import vee
+from dvnfc_cli.errors import InputError
 from dvnfc_cli.records import FloatArray, TrackerReference
 
 GRAVITY_MPS2 = 9.81
@@ -52,6 +54,13 @@ class Wrench:
     moment_body_nm: FloatArray
 
 
+def cross3(a: FloatArray, b: FloatArray) -> FloatArray:
+    """a x b for 3-vectors (np.cross costs ~10x more on 3-vectors)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def rotor_layout(uav: UavModelConfig) -> tuple[FloatArray, FloatArray]:
     """Rotor positions in the body frame (4 x 3, m) and spins (4,) of the X frame."""
     angles = np.deg2rad([45.0, 135.0, -135.0, -45.0])
@@ -66,6 +75,13 @@ def allocation_matrix(uav: UavModelConfig) -> FloatArray:
     return np.vstack([np.ones(4), pos[:, 1], -pos[:, 0], spin * uav.yaw_moment_coeff_m])
 
 
+@functools.lru_cache(maxsize=16)
+def _allocation_inverse(uav: UavModelConfig) -> FloatArray:
+    inv = np.asarray(np.linalg.inv(allocation_matrix(uav)), dtype=np.float64)
+    inv.setflags(write=False)
+    return inv
+
+
 def allocate(wrench: Wrench, uav: UavModelConfig) -> FloatArray:
     """Rotor thrusts (4,) in [0, max_rotor_thrust_n] realising the wrench, or the best compromise.
 
@@ -73,8 +89,7 @@ def allocate(wrench: Wrench, uav: UavModelConfig) -> FloatArray:
     do not fit), then the collective thrust (moved only as far as needed to make room for
     roll/pitch), then yaw (scaled down to what is left): thrust has priority over yaw.
     """
-    B = allocation_matrix(uav)
-    Binv = np.linalg.inv(B)
+    Binv = _allocation_inverse(uav)
     t_max = float(uav.max_rotor_thrust_n)
     m = np.asarray(wrench.moment_body_nm, dtype=float)
     full = Binv @ np.array([wrench.thrust_n, m[0], m[1], m[2]])
@@ -112,16 +127,35 @@ def desired_rotation(b3: FloatArray, yaw_rad: float) -> FloatArray:
     """Rd = [b1 b2 b3] with body z along b3 and body x as close as possible to the heading yaw."""
     b3 = np.asarray(b3, dtype=float) / float(np.linalg.norm(b3))
     b1c = np.array([math.cos(yaw_rad), math.sin(yaw_rad), 0.0])
-    b2 = np.cross(b3, b1c)
+    b2 = cross3(b3, b1c)
     b2 /= float(np.linalg.norm(b2))
-    b1 = np.cross(b2, b3)
+    b1 = cross3(b2, b3)
     return np.stack([b1, b2, b3], axis=1)
+
+
+def _check_model(uav: UavModelConfig) -> None:
+    positive = {
+        "mass_kg": uav.mass_kg,
+        "arm_m": uav.arm_m,
+        "max_rotor_thrust_n": uav.max_rotor_thrust_n,
+        "yaw_moment_coeff_m": uav.yaw_moment_coeff_m,
+        "inertia_kgm2": min(uav.inertia_kgm2),
+    }
+    for name, value in positive.items():
+        if not (math.isfinite(float(value)) and float(value) > 0.0):
+            raise InputError(f"uav_model.{name}: must be positive, got {value}")
+    if not 0.0 < uav.max_tilt_deg < 90.0:
+        raise InputError(f"uav_model.max_tilt_deg: must be in (0, 90), got {uav.max_tilt_deg}")
+    for name in ("kx", "kv", "ki", "kr", "kw", "max_int_accel_mps2"):
+        if not float(getattr(uav, name)) >= 0.0:
+            raise InputError(f"uav_model.{name}: must be >= 0, got {getattr(uav, name)}")
 
 
 class So3Controller:
     """Position and attitude control on SO(3); see the module docstring for the laws and units."""
 
     def __init__(self, uav: UavModelConfig) -> None:
+        _check_model(uav)
         self.uav = uav
         self.J = np.diag(np.asarray(uav.inertia_kgm2, dtype=float))
         self.int_ex = np.zeros(3)
@@ -162,6 +196,6 @@ class So3Controller:
         self.last_Rd = Rd
         Wd = Rd.T @ _E3 * ref.yaw_rate_radps
         eR, eW = attitude_errors(R, Rd, W, Wd)
-        M = -uav.kr * eR - uav.kw * eW + np.cross(W, self.J @ W)
+        M = -uav.kr * eR - uav.kw * eW + cross3(W, self.J @ W)
         thrust = max(float(F @ R[:, 2]), 0.0)
         return Wrench(thrust_n=thrust, moment_body_nm=M)

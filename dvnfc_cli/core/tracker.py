@@ -6,30 +6,37 @@ acceleration a), input jerk j. Every control tick (`TrackerConfig.rate_hz`) a li
 
     sum_k  Q_POS e_k^2 + Q_VEL v_k^2 + Q_ACC a_k^2 + R_JERK j_k^2   (+ the LQR cost-to-go of the last state)
 
-subject to |j_k| <= J, |v_k| <= V, |a_k| <= A at every step of the horizon. The condensed QP
-(decision: the N jerks) has one Hessian for every axis; it is factorised once and solved for the
-three axes together by a fixed number of warm-started ADMM iterations (OSQP's splitting with
-over-relaxation, written in constraint space so an iteration is one 60x60 product and a clip).
-A fixed iteration count keeps `step` deterministic, which open-loop replay relies on.
+subject to |j_k| <= J (hard) and |v_k| <= V, |a_k| <= A (soft: an exact L1 penalty, so a start
+outside the limits still has a plan) at every step of the horizon. The position error fed to it
+is capped per axis at V horizon_s + V^2/A + V A/J (beyond that the plan is "full speed ahead"
+anyway), which keeps the multipliers bounded. The condensed QP (decision: the N jerks) has one
+Hessian for every axis; it is factorised once and the three axes are solved together by a fixed
+number of warm-started ADMM iterations (OSQP's splitting with over-relaxation, written in
+constraint space: an iteration is one 3N x 3N product and two clips). A fixed iteration count
+keeps `step` deterministic, which open-loop replay relies on. The iterate matches the optimum
+closely in the final approach; while the limits saturate it is coarser, which only matters
+through the first jerk, and that goes through the filter below.
 
 The first jerk of the plan is applied for one control period through a *safety filter* that makes
 the output limits hold strictly, whatever the QP iterate: the next acceleration is clipped so that
-|a| <= A and the velocity can still be brought to rest within V by braking at the jerk limit,
-`v + max(a, 0)^2 / (2 J) <= V` and its mirror. That set is invariant (braking at -J keeps it), so
-every output sample satisfies |v| <= V, |a| <= A and |j| <= J. (Between samples the velocity
-can exceed V by at most J dt^2 / 8 = 0.25 mm/s at the defaults.)
+|a| <= A, |j| <= J and the velocity can still be brought to rest within V by braking at the jerk
+limit, `v + max(a, 0)^2 / (2 J) <= V` and its mirror. That set is invariant (braking at -J keeps
+it), so every output sample satisfies |v| <= V, |a| <= A and |j| <= J. (Between samples the
+velocity can exceed V by at most J dt^2 / 8 = 0.25 mm/s at the defaults.)
 
-Horizontal limits apply to the horizontal *norm*: x and y get the per-axis limits
-V s_x, A s_x, J s_x and V s_y, A s_y, J s_y with s_x^2 + s_y^2 = 1, where (s_x, s_y) is the
-direction to the goal, widened where an axis' current motion needs more room (a goal change
-in flight) and narrowed on the other axis to keep the sum of squares at one. Because the QP is
-positively homogeneous in (state, goal, limits), a step from rest flies a straight line. So
-|v_xy| <= max_speed_xy_mps, |a_xy| <= max_accel_xy_mps2 and |j_xy| <= max_jerk_mps3; z has its
-own speed and acceleration limits and the same jerk limit.
+Horizontal limits apply to the horizontal *norm*. x and y get per-axis limits V s_i, A s_i, J s_i
+with s_x^2 + s_y^2 <= 1, so |v_xy| <= max_speed_xy_mps, |a_xy| <= max_accel_xy_mps2 and
+|j_xy| <= max_jerk_mps3. The filter uses a *budget* s = the direction to the goal, except that an
+axis whose current motion needs more (a goal change in flight: the smallest s whose braking set
+holds its state) keeps what it needs and the other axis gets the rest. The plan uses
+min(budget, direction), so an axis moving the wrong way plans to brake and hands its budget
+over as it slows. Because the QP is positively homogeneous in (state, goal, limits), a move from
+rest flies a straight line. z has its own speed and acceleration limits and the same jerk limit.
 
-Yaw is a separate rate- and acceleration-limited profile toward the goal yaw, the short way
-round. `step` returns the state *after* advancing one control period, i.e. the reference leads
-the vehicle by one tick, which offsets the one-tick actuation delay of a sampled controller.
+Yaw is a separate rate- and acceleration-limited profile (`max_yaw_rate_radps`,
+`max_yaw_accel_radps2`) toward the goal yaw, the short way round, braking so that it lands on the
+goal without overshoot. `step` returns the state *after* advancing one control period: the
+reference leads the vehicle by one tick, which offsets the one-tick delay of a sampled controller.
 """
 
 from __future__ import annotations
@@ -44,8 +51,8 @@ from dvnfc_cli.core.geometry import wrap_angle
 from dvnfc_cli.errors import InputError
 from dvnfc_cli.records import FloatArray, TrackerReference
 
-# MPC weights (per axis, SI units). Tuned for a well-damped final approach (closed-loop
-# bandwidth about 1.5 rad/s, no overshoot) while the limits shape the long moves.
+# MPC weights (per axis, SI units), tuned for a final approach without overshoot, with margin:
+# at the default limits Q_VEL = 0.4 overshoots a 20 m step by 1.4 cm and 0.3 by 8 cm.
 Q_POS = 1.0
 Q_VEL = 0.6
 Q_ACC = 0.05
@@ -53,6 +60,10 @@ R_JERK = 0.002
 ADMM_RHO = 50.0
 ADMM_ALPHA = 1.6
 ADMM_ITERATIONS = 25
+SOFT_PENALTY = 1000.0
+"""Weight of the L1 penalty on velocity/acceleration violations in the plan; larger than the
+multipliers seen in feasible plans (~220 at the defaults, bounded by the capped position error),
+so the penalty is exact for them."""
 _MARGIN = 1.0 - 1.0e-9
 """The safety filter keeps the state a relative 1e-9 inside the limits (floating-point slack)."""
 
@@ -105,6 +116,11 @@ class CondensedMpc:
         self.Ku = ADMM_RHO * M @ C.T  # u = Lu x0 + Ku (z - w)
         self.Lc = C @ self.Lu
         self.Gc = C @ self.Ku
+        # Velocity and acceleration rows are soft (exact L1 penalty, so a start outside the limits
+        # still has a solution and the dual stays bounded); jerk rows are hard.
+        give = np.full(3 * n, SOFT_PENALTY / ADMM_RHO)
+        give[:n] = np.inf
+        self._give = give[:, None]
         self._z: FloatArray | None = None
         self._w: FloatArray | None = None
 
@@ -144,10 +160,14 @@ class CondensedMpc:
         alpha = ADMM_ALPHA
         ac0 = alpha * c0
         aG = alpha * self.Gc
+        give = self._give
         for _ in range(iterations):
             zh = ac0 + aG @ (z - w) + (1.0 - alpha) * z
-            zn = np.minimum(np.maximum(zh + w, lo), hi)
-            w = w + zh - zn
+            y = zh + w
+            # prox of the box indicator (jerk rows) or of SOFT_PENALTY * distance to the box (v, a rows)
+            d = y - np.minimum(np.maximum(y, lo), hi)
+            zn = y - np.minimum(np.maximum(d, -give), give)
+            w = y - zn
             z = zn
         self._z, self._w = z, w
         u: FloatArray = self.Lu @ x0 + self.Ku @ (z - w)
@@ -218,6 +238,24 @@ def _check_config(cfg: TrackerConfig) -> None:
         raise InputError(f"tracker.horizon_steps: must be at least 1, got {cfg.horizon_steps}")
 
 
+def _brake_rate(e: float, acc: float, dt: float) -> float:
+    """The rate w >= 0 for this period from which braking by acc*dt per period stops exactly e ahead.
+
+    With m full braking periods after this one, w dt + sum_{k=1..m} (w - k acc dt) dt = e, and
+    m acc dt <= w < (m + 1) acc dt; the distance is continuous and increasing in w.
+    """
+    q = acc * dt
+    w = acc * (-dt / 2.0 + math.sqrt(dt * dt / 4.0 + 2.0 * e / acc))  # continuous-time estimate
+    m0 = int(w // q)
+    for m in (m0, m0 - 1, m0 + 1, m0 - 2, m0 + 2):
+        if m < 0:
+            continue
+        wm = e / (dt * (m + 1)) + q * m / 2.0
+        if m * q <= wm <= (m + 1) * q:
+            return wm
+    return w
+
+
 class MpcTracker:
     """Receding-horizon MPC tracker; see the module docstring for the method and the limits."""
 
@@ -239,7 +277,7 @@ class MpcTracker:
         self.yaw_rate_radps = 0.0
         self.goal_p_world_m = np.zeros(3)
         self.goal_yaw_rad = 0.0
-        self._s_xy = (math.sqrt(0.5), math.sqrt(0.5))
+        self._want_xy = (math.sqrt(0.5), math.sqrt(0.5))
         self.last_plan_jerk: FloatArray = np.zeros((cfg.horizon_steps, 3))
         self._plan_origin: tuple[FloatArray, FloatArray, FloatArray] = (np.zeros(3), np.zeros(3), np.zeros(3))
         self.reset(np.asarray(p0_world_m, dtype=float), np.zeros(3), yaw0_rad)
@@ -264,14 +302,15 @@ class MpcTracker:
         self.yaw_rate_radps = 0.0
         self.goal_p_world_m = p.copy()
         self.goal_yaw_rad = self.yaw_rad
-        self._s_xy = (math.sqrt(0.5), math.sqrt(0.5)) if vxy == 0.0 else (abs(v[0]) / vxy, abs(v[1]) / vxy)
+        self._want_xy = (math.sqrt(0.5), math.sqrt(0.5)) if vxy == 0.0 else (abs(v[0]) / vxy, abs(v[1]) / vxy)
         self._mpc.reset()
 
     def set_goal(self, p_world_m: FloatArray, yaw_rad: float) -> None:
         self.goal_p_world_m = np.asarray(p_world_m, dtype=float).reshape(3).copy()
         self.goal_yaw_rad = wrap_angle(float(yaw_rad))
 
-    def _xy_scales(self) -> tuple[float, float]:
+    def _xy_scales(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """(budget, plan) scales of the x and y limits; see the module docstring."""
         cfg = self.cfg
         V, A, J = cfg.max_speed_xy_mps, cfg.max_accel_xy_mps2, cfg.max_jerk_mps3
         need = [
@@ -279,9 +318,10 @@ class MpcTracker:
         ]
         d = self.goal_p_world_m[:2] - self.p_world_m[:2]
         dn = float(np.hypot(d[0], d[1]))
-        want = [abs(float(d[0])) / dn, abs(float(d[1])) / dn] if dn > 1e-9 else list(self._s_xy)
+        want = (abs(float(d[0])) / dn, abs(float(d[1])) / dn) if dn > 1e-9 else self._want_xy
+        self._want_xy = want
         if want[0] >= need[0] and want[1] >= need[1]:
-            s = want
+            s = list(want)
         elif want[0] < need[0]:
             s = [need[0], math.sqrt(max(0.0, 1.0 - need[0] ** 2))]
         else:
@@ -290,22 +330,30 @@ class MpcTracker:
         norm = math.hypot(s[0], s[1])
         if norm > 1.0:  # only by rounding: the filter keeps the state inside the previous scales
             s = [s[0] / norm, s[1] / norm]
-        return s[0], s[1]
+        return (s[0], s[1]), (min(s[0], want[0]), min(s[1], want[1]))
 
     def step(self, t_ns: int) -> TrackerReference:
         """Advance one control period (1 / rate_hz) and return the reference at its end."""
         cfg = self.cfg
         dt = self.dt_s
-        sx, sy = self._xy_scales()
-        self._s_xy = (sx, sy)
-        J = cfg.max_jerk_mps3
-        v_lim = np.array([cfg.max_speed_xy_mps * sx, cfg.max_speed_xy_mps * sy, cfg.max_speed_z_mps])
-        a_lim = np.array([cfg.max_accel_xy_mps2 * sx, cfg.max_accel_xy_mps2 * sy, cfg.max_accel_z_mps2])
-        j_lim = np.array([J * sx, J * sy, J])
-        x0 = np.vstack([self.p_world_m - self.goal_p_world_m, self.v_world_mps, self.a_world_mps2])
-        u = self._mpc.solve(x0, v_lim, a_lim, j_lim)
+        (bx, by), (mx, my) = self._xy_scales()
+        Vxy, Axy, J = cfg.max_speed_xy_mps, cfg.max_accel_xy_mps2, cfg.max_jerk_mps3
+        Vz, Az = cfg.max_speed_z_mps, cfg.max_accel_z_mps2
+        # The plan's limits (toward the goal) and the filter's limits (the budget, which never
+        # cuts into the motion the state already has).
+        plan = np.array([mx, my, 1.0])
+        budget = np.array([bx, by, 1.0])
+        v_nom = np.array([Vxy, Vxy, Vz])
+        a_nom = np.array([Axy, Axy, Az])
+        carrot = plan * (v_nom * cfg.horizon_s + v_nom**2 / a_nom + v_nom * a_nom / J)
+        e = np.clip(self.p_world_m - self.goal_p_world_m, -carrot, carrot)
+        x0 = np.vstack([e, self.v_world_mps, self.a_world_mps2])
+        u = self._mpc.solve(x0, v_nom * plan, a_nom * plan, J * plan)
         self.last_plan_jerk = u
         self._plan_origin = (self.p_world_m, self.v_world_mps, self.a_world_mps2)
+        v_lim = v_nom * budget * _MARGIN
+        a_lim = a_nom * budget * _MARGIN
+        j_lim = J * budget * _MARGIN
         p, v, a = self.p_world_m.copy(), self.v_world_mps.copy(), self.a_world_mps2.copy()
         for i in range(3):
             vi, ai = float(v[i]), float(a[i])
@@ -313,9 +361,9 @@ class MpcTracker:
                 vi,
                 ai,
                 float(u[0, i]),
-                float(v_lim[i]) * _MARGIN,
-                float(a_lim[i]) * _MARGIN,
-                float(j_lim[i]) * _MARGIN,
+                float(v_lim[i]),
+                float(a_lim[i]),
+                float(j_lim[i]),
                 dt,
             )
             j = (a_next - ai) / dt
@@ -338,7 +386,7 @@ class MpcTracker:
         w_max = cfg.max_yaw_rate_radps
         acc = cfg.max_yaw_accel_radps2
         err = wrap_angle(self.goal_yaw_rad - self.yaw_rad)
-        mag = min(w_max, math.sqrt(2.0 * acc * abs(err)), abs(err) / dt)
+        mag = min(w_max, _brake_rate(abs(err), acc, dt))
         want = math.copysign(mag, err)
         rate = min(max(want, self.yaw_rate_radps - acc * dt), self.yaw_rate_radps + acc * dt)
         rate = min(max(rate, -w_max), w_max)

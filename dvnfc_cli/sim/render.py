@@ -30,6 +30,20 @@ from dvnfc_cli.sim.world import World
 ROUTES = ("context", "renderer")
 
 
+def _gl_context_class() -> Any:
+    """The GL context class for MUJOCO_GL, whatever it was when mujoco was first imported."""
+    backend = os.environ.get("MUJOCO_GL", "egl").strip().lower()
+    if backend == "egl":
+        from mujoco.egl import GLContext as EglContext
+
+        return EglContext
+    if backend == "osmesa":
+        from mujoco.osmesa import GLContext as OsmesaContext
+
+        return OsmesaContext
+    return mujoco.GLContext
+
+
 class Renderer:
     """Renders any UAV's camera of a World as (rgb uint8 HxWx3, depth_m float32 HxW)."""
 
@@ -57,7 +71,7 @@ class Renderer:
         self._depth = np.empty((self.height_px, self.width_px), dtype=np.float32)
         try:
             if route == "context":
-                self._gl = mujoco.GLContext(self.width_px, self.height_px)
+                self._gl = _gl_context_class()(self.width_px, self.height_px)
                 self._gl.make_current()
                 self._con = mujoco.MjrContext(m, mujoco.mjtFontScale.mjFONTSCALE_50)
                 mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._con)
@@ -69,7 +83,15 @@ class Renderer:
                 self._cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
                 self._rect = mujoco.MjrRect(0, 0, self.width_px, self.height_px)
             else:
+                if mujoco.GLContext is not _gl_context_class():
+                    raise InputError(
+                        "renderer route: mujoco was imported before MUJOCO_GL was set; "
+                        "import dvnfc_cli.sim first or set MUJOCO_GL=egl"
+                    )
                 self._mj_renderer = mujoco.Renderer(m, self.height_px, self.width_px, max_geom=m.ngeom + 16)
+        except InputError:
+            self.close()
+            raise
         except Exception as err:
             self.close()
             raise InputError(

@@ -135,7 +135,7 @@ WORKER_BODY = WorkerBody()
 
 
 def _f(x: float) -> str:
-    return f"{x:.6g}"
+    return f"{x:.10g}"
 
 
 def _v(xs: Sequence[float] | FloatArray) -> str:
@@ -535,13 +535,21 @@ class World:
         self._geom_uav = {h.collision_geom_id: h.id for h in self.uavs.values()}
         self._foot_uav = {g: h.id for h in self.uavs.values() for g in h.foot_geom_ids}
         self.ground_geom_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "ground")
-        # static obstacle geoms (everything of group 0 but the ground) for clearance queries
-        self.obstacle_geom_ids = np.array(
-            [g for g in range(m.ngeom) if m.geom_group[g] == 0 and g != self.ground_geom_id], dtype=np.int64
-        )
         self._geom_names = [
             mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}" for g in range(m.ngeom)
         ]
+        # clearance is measured to the tower, walkways and obstacles (SPEC), as in
+        # core.obstacles: not to the ground nor to the distractor props
+        self.obstacle_geom_ids = np.array(
+            [
+                g
+                for g in range(m.ngeom)
+                if m.geom_group[g] == 0
+                and g != self.ground_geom_id
+                and not self._geom_names[g].startswith("distractor_")
+            ],
+            dtype=np.int64,
+        )
         self._mocap = {
             name: int(m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"worker_{name}")])
             for name in ("torso", "leg_l", "leg_r", "arm_l", "arm_r")
@@ -620,7 +628,8 @@ class World:
         d.qvel[h.qvel_adr + 3 : h.qvel_adr + 6] = np.asarray(omega_body_radps, dtype=np.float64)
         if rotor_thrust_n is not None:
             f = np.asarray(rotor_thrust_n, dtype=np.float64).reshape(4)
-            d.act[list(h.act_adr)] = f
+            if h.act_adr[0] >= 0:  # no actuator state without a motor lag
+                d.act[list(h.act_adr)] = f
             d.ctrl[list(h.actuator_ids)] = f
         self._dirty = True
 
@@ -682,7 +691,7 @@ class World:
             R_world_body=quat_to_rot(q),
             rotor_thrust_n=np.array(d.act[list(h.act_adr)], dtype=np.float64)
             if h.act_adr[0] >= 0
-            else np.array(d.ctrl[list(h.actuator_ids)], dtype=np.float64),
+            else np.clip(d.ctrl[list(h.actuator_ids)], 0.0, self.scenario.uav_model.max_rotor_thrust_n),
         )
 
     def camera_mount(self, uav_id: str) -> tuple[FloatArray, FloatArray]:
@@ -741,8 +750,8 @@ class World:
         return c - half, c + half
 
     def min_clearance_m(self, uav_id: str, distmax_m: float = 5.0) -> float:
-        """Smallest signed distance between the UAV's collision sphere and the static obstacles
-        (tower, walkways, obstacles, distractors; not the ground), capped at `distmax_m`.
+        """Smallest signed distance between the UAV's collision sphere and the tower, walkways
+        and obstacle boxes (not the ground, not the distractor props), capped at `distmax_m`.
 
         Negative when penetrating. Only geoms whose world AABB is within `distmax_m` are asked.
         """
