@@ -70,6 +70,63 @@ class ProfileName(StrEnum):
     gray = "gray"
 
 
+class CameraMode(StrEnum):
+    rendered = "rendered"
+    geometric = "geometric"
+
+
+class ImageFormat(StrEnum):
+    png = "png"
+    jpeg = "jpeg"
+    none = "none"
+
+
+def _is_tty() -> bool:
+    return sys.stderr.isatty()
+
+
+@app.command()
+def simulate(
+    scenario: Annotated[
+        str | None, typer.Argument(help="Scenario file or corpus name (default: tower_inspection).")
+    ] = None,
+    out: Annotated[Path | None, typer.Option(help="Run directory (default runs/<scenario>-<time>).")] = None,
+    seed: Annotated[int | None, typer.Option(help="Override the scenario's seed.")] = None,
+    duration: Annotated[float | None, typer.Option(help="Override the duration in seconds.")] = None,
+    camera: Annotated[CameraMode, typer.Option(help="rendered (MuJoCo, EGL) or geometric.")] = CameraMode.rendered,
+    images: Annotated[ImageFormat, typer.Option(help="How camera images are logged.")] = ImageFormat.png,
+    rerun: Annotated[Path | None, typer.Option("--rerun", help="Also write a rerun recording (.rrd).")] = None,
+    set_: Annotated[
+        list[str] | None, typer.Option("--set", help="Override a scenario key: key.path=value (repeatable).")
+    ] = None,
+    force: Annotated[bool, typer.Option(help="Overwrite an existing run directory.")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print the summary as one JSON document.")] = False,
+) -> None:
+    """Run a scenario in closed loop in MuJoCo and write a run directory."""
+    from dvnfc_cli.commands.simulate import SimulateRequest, format_summary, run_simulation
+
+    summary = run_simulation(
+        SimulateRequest(
+            scenario=scenario,
+            out_dir=out,
+            seed=seed,
+            duration_s=duration,
+            camera=camera.value,
+            images=images.value,
+            rerun_path=rerun,
+            overrides=tuple(set_ or ()),
+            force=force,
+            progress=_is_tty() and not json_out,
+        )
+    )
+    if json_out:
+        _print_json(summary)
+    else:
+        typer.echo(format_summary(summary))
+    if not summary["pass"]:
+        raise typer.Exit(1)
+
+
 @app.command()
 def detect(
     inputs: Annotated[list[Path], typer.Argument(help="Image files or directories of images.")],

@@ -108,7 +108,10 @@ class TeammateMessage:
     received_ns: int
     estimate: Estimate
     sender_p_world_m: FloatArray
-    """The sender's own position when it sent (teammates' positions for separation and O_prior)."""
+    """The sender's own position when it sent."""
+    sender_desired_world_m: FloatArray | None = None
+    """The sender's latest desired position (its intent), None before its controller ran.
+    Teammates plan against it (separation, O_prior) where known, else against sender_p."""
 
 
 @dataclass(frozen=True, eq=False)

@@ -71,6 +71,7 @@ class OnboardStack:
         self.odom: Odometry | None = None
         self.teammates_p_world_m: dict[str, FloatArray] = {}
         self.last_fused: Estimate | None = None
+        self.last_desired: DesiredPose | None = None
 
     def on_odometry(self, odom: Odometry) -> None:
         self.odom = odom
@@ -79,8 +80,9 @@ class OnboardStack:
         if msg.estimate.uav_id == self.uav_id:
             return
         self.fusion.receive(msg)
-        if np.all(np.isfinite(msg.sender_p_world_m)):
-            self.teammates_p_world_m[msg.estimate.uav_id] = np.asarray(msg.sender_p_world_m, float)
+        p = msg.sender_desired_world_m if msg.sender_desired_world_m is not None else msg.sender_p_world_m
+        if np.all(np.isfinite(p)):
+            self.teammates_p_world_m[msg.estimate.uav_id] = np.asarray(p, float)
 
     def on_frame(self, frame: CameraFrame) -> StackStep:
         """Run the detector on a camera frame, then the rest of the stack."""
@@ -102,6 +104,8 @@ class OnboardStack:
         if fused is not None and self.odom is not None:
             t0 = self._clock_s() if self._clock_s is not None else 0.0
             desired = self.formation.on_estimate(fused, self.odom, self.teammates_p_world_m)
+            if desired is not None:
+                self.last_desired = desired
             if desired is not None and self._clock_s is not None:
                 controller_ms = (self._clock_s() - t0) * 1e3
         return StackStep(det.t_ns, self.uav_id, det, local, fused, desired, controller_ms)

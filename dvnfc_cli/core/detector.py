@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from dvnfc_cli.config import CameraConfig, DetectorConfig, HsvRange
 from dvnfc_cli.core.camera import back_project, camera_pose_world, measurement_covariance_world
 from dvnfc_cli.errors import ImageError, InputError
-from dvnfc_cli.records import Blob, CameraFrame, Detection, Odometry
+from dvnfc_cli.records import Blob, CameraFrame, Detection, FloatArray, Intrinsics, Odometry
 
 PROFILES: dict[str, tuple[HsvRange, ...]] = {
     # High-visibility orange: hue 10-44 deg, strongly saturated and lit. S >= 160 and V >= 100
@@ -345,7 +345,7 @@ class Detector:
         seeds, _ = cv2.findContours(eroded, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         if not seeds:
             return None
-        wins = _windows([cv2.boundingRect(c) for c in seeds], self._pad)
+        wins = _windows([cv2.boundingRect(c) for c in seeds], self._pad)  # type: ignore[misc]
         g = self._grow
         # Largest possible blob first: a blob lies inside its window's tight box grown by g.
         bounded = sorted(((r[6] - r[4] + 2 * g) * (r[7] - r[5] + 2 * g), r) for r in wins)
@@ -409,3 +409,27 @@ def _check_depth(depth_m: object, height: int, width: int) -> NDArray[np.floatin
     if d.dtype not in (np.float32, np.float64):
         d = d.astype(np.float32)
     return d
+
+
+def detection_from_blob(
+    t_ns: int,
+    uav_id: str,
+    blob: Blob,
+    K: Intrinsics,
+    odom: Odometry,
+    R_body_cam: FloatArray,
+    p_body_cam_m: FloatArray,
+    cam: CameraConfig,
+    body_half_depth_m: float,
+) -> Detection:
+    """The world side of a detection: blob centroid and depth -> torso centre and covariance."""
+    if blob.depth_m is None:
+        return Detection(t_ns, uav_id, blob, None, None)
+    u, v = blob.centroid_px
+    p_surface_cam = back_project(u, v, blob.depth_m, K)
+    ray = p_surface_cam / np.linalg.norm(p_surface_cam)
+    p_cam = p_surface_cam + body_half_depth_m * ray
+    R_world_cam, p_world_cam = camera_pose_world(odom.p_world_m, odom.q_xyzw, R_body_cam, p_body_cam_m)
+    p_world = R_world_cam @ p_cam + p_world_cam
+    cov = measurement_covariance_world(u, v, blob.depth_m, K, R_world_cam, cam)
+    return Detection(t_ns, uav_id, blob, p_world, cov)

@@ -25,6 +25,12 @@ class FlightController:
     def set_goal(self, p_world_m: FloatArray, yaw_rad: float) -> None:
         self.tracker.set_goal(np.asarray(p_world_m, float), yaw_rad)
 
+    def look_at(self, p_current_m: FloatArray, p_target_m: FloatArray) -> None:
+        """Yaw toward a target from where the UAV is now (keeps the worker in view in transit)."""
+        d = np.asarray(p_target_m, float)[:2] - np.asarray(p_current_m, float)[:2]
+        if float(np.hypot(d[0], d[1])) > 0.5:
+            self.tracker.set_goal(self.tracker.goal_p_world_m, float(np.arctan2(d[1], d[0])))
+
     def step(
         self,
         t_ns: int,

@@ -91,6 +91,12 @@ class FormationController:
         self._prev_desired: FloatArray | None = None
         self.last_result: OptimResult | None = None
         """Optimiser result of the last run (None before the first or for RIGID)."""
+        stride = cfg.window - cfg.keep
+        self._first_fill = cfg.window + (index * stride) // max(n_uavs, 1)
+        """The team's windows are staggered by index: UAV i first fires after window + i*stride/n
+        estimates, so teammates update one after another (best responses in turn converge where
+        simultaneous ones chase each other round the worker)."""
+        self._fired = False
 
     @property
     def previous_desired_m(self) -> FloatArray | None:
@@ -100,6 +106,7 @@ class FormationController:
         self._buffer.clear()
         self._prev_desired = None
         self.last_result = None
+        self._fired = False
 
     def on_estimate(
         self,
@@ -109,8 +116,9 @@ class FormationController:
     ) -> records.DesiredPose | None:
         """Buffer one fused estimate; return a desired pose when a window is complete, else None."""
         self._buffer.append(est)
-        if len(self._buffer) < self.cfg.window:
+        if len(self._buffer) < (self.cfg.window if self._fired else self._first_fill):
             return None
+        self._fired = True
         window = self._buffer[-self.cfg.window :]
         self._buffer = window[len(window) - self.cfg.keep :] if self.cfg.keep > 0 else []
         xs = np.array([np.asarray(e.x, dtype=float)[:6] for e in window])

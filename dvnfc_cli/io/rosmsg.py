@@ -555,6 +555,9 @@ def received_msg(message: records.TeammateMessage) -> String:
             "x": x,
             "P": P,
             "sender_p_world_m": _vec3(message.sender_p_world_m, "sender_p_world_m"),
+            "sender_desired_world_m": None
+            if message.sender_desired_world_m is None
+            else _vec3(message.sender_desired_world_m, "sender_desired_world_m"),
         }
     )
 
@@ -568,11 +571,17 @@ def teammate_message_from_msg(msg: Any) -> records.TeammateMessage:
         sender_p = np.asarray(d["sender_p_world_m"], dtype=np.float64)
         est = records.Estimate(t_ns=int(d["t_ns"]), uav_id=str(d["sender"]), x=x, P=P)
         received = int(d["received_ns"])
+        desired_raw = d.get("sender_desired_world_m")
+        desired = None if desired_raw is None else np.asarray(desired_raw, dtype=np.float64)
     except (KeyError, TypeError, ValueError) as err:
         raise BagError(f"received message is not a dvnfc teammate message: {err!r}") from err
     if x.shape != (6,) or P.shape != (6, 6) or sender_p.shape != (3,):
         raise BagError(f"received message has x {x.shape}, P {P.shape}, sender_p {sender_p.shape}")
-    return records.TeammateMessage(received_ns=received, estimate=est, sender_p_world_m=sender_p)
+    if desired is not None and desired.shape != (3,):
+        raise BagError(f"received message has sender_desired_world_m {desired.shape}")
+    return records.TeammateMessage(
+        received_ns=received, estimate=est, sender_p_world_m=sender_p, sender_desired_world_m=desired
+    )
 
 
 def event_msg(t_ns: int, kind: str, **fields: Any) -> String:

@@ -8,6 +8,9 @@ metadata, so the log alone is enough to replay or re-simulate the run.
 
 from __future__ import annotations
 
+import queue
+import threading
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -32,8 +35,50 @@ class ImageMode:
     NONE = "none"
 
 
+QUEUE_DEPTH = 64
+"""Camera ticks buffered for the writer thread (bounded: the loop waits rather than grow)."""
+
+
+class _WriterThread:
+    """Runs the log's encoding and writing jobs in order on one background thread.
+
+    Image encoding (cv2) and chunk compression (zstd) release the GIL, so on a multi-core
+    machine they overlap with rendering and physics. Jobs run strictly in submission order,
+    so the file is the same as if written inline.
+    """
+
+    def __init__(self) -> None:
+        self._q: queue.Queue[Callable[[], None] | None] = queue.Queue(maxsize=QUEUE_DEPTH)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="dvnfc-log-writer", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            job = self._q.get()
+            if job is None:
+                return
+            if self._error is None:
+                try:
+                    job()
+                except BaseException as err:  # re-raised on the main thread
+                    self._error = err
+
+    def submit(self, job: Callable[[], None]) -> None:
+        if self._error is not None:
+            raise self._error
+        self._q.put(job)
+
+    def finish(self) -> None:
+        """Drain every queued job, stop the thread, re-raise a job's error."""
+        self._q.put(None)
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+
+
 class McapRunSink:
-    """A SimSink writing the run log."""
+    """A SimSink writing the run log (camera ticks encoded and written on a writer thread)."""
 
     def __init__(
         self,
@@ -48,9 +93,11 @@ class McapRunSink:
         self.images = images
         self.topics = {u: UavTopics(u) for u in uav_ids}
         self._mounts_written: set[str] = set()
+        self._thread = _WriterThread()
+        self._closed = False
 
     def _w(self, topic: str, t_ns: int, msg: object) -> None:
-        self.writer.write_msg(topic, t_ns, msg)
+        self._thread.submit(lambda: self.writer.write_msg(topic, t_ns, msg))
 
     def on_uav(self, tick: UavTick) -> None:
         tp = self.topics[tick.uav_id]
@@ -68,6 +115,9 @@ class McapRunSink:
         self._w(self.topics[uav_id].received, msg.received_ns, rosmsg.received_msg(msg))
 
     def on_camera(self, tick: CameraTick) -> None:
+        self._thread.submit(lambda: self._write_camera(tick))
+
+    def _write_camera(self, tick: CameraTick) -> None:
         tp = self.topics[tick.uav_id]
         t = tick.t_ns
         if tick.uav_id not in self._mounts_written:
@@ -79,9 +129,11 @@ class McapRunSink:
                     "p_body_cam_m": rosmsg.dumps_canonical(tick.p_body_cam_m),
                 },
             )
-        self._w(tp.camera_info, t, rosmsg.camera_info_msg(t, tick.intrinsics, frame_id=tp.camera_frame))
+        self.writer.write_msg(
+            tp.camera_info, t, rosmsg.camera_info_msg(t, tick.intrinsics, frame_id=tp.camera_frame)
+        )
         if tick.rgb is not None and self.images != ImageMode.NONE:
-            self._w(
+            self.writer.write_msg(
                 tp.image_compressed,
                 t,
                 rosmsg.compressed_image_msg(t, tick.rgb, frame_id=tp.camera_frame, fmt=self.images),
@@ -89,7 +141,7 @@ class McapRunSink:
         if tick.depth_mm is not None and self.images != ImageMode.NONE:
             # lossless 16UC1 PNG (image_transport's compressedDepth): a raw depth Image on
             # /K/camera/depth would be 150 kB a frame, 1.8 GB for the default run
-            self._w(
+            self.writer.write_msg(
                 tp.depth_compressed,
                 t,
                 rosmsg.compressed_depth_msg(t, tick.depth_mm, frame_id=tp.camera_frame),
@@ -97,14 +149,14 @@ class McapRunSink:
         step = tick.step
         det_msgs = rosmsg.detection_msgs(step.detection)
         if det_msgs is not None:
-            self._w(tp.detection, t, det_msgs[0])
-            self._w(tp.detection_covariance, t, det_msgs[1])
+            self.writer.write_msg(tp.detection, t, det_msgs[0])
+            self.writer.write_msg(tp.detection_covariance, t, det_msgs[1])
         if step.fused is not None:
-            self._w(tp.human_estimate, t, rosmsg.human_estimate_msg(step.fused))
-            self._w(tp.human_estimate_state, t, rosmsg.human_estimate_state_msg(step.fused))
+            self.writer.write_msg(tp.human_estimate, t, rosmsg.human_estimate_msg(step.fused))
+            self.writer.write_msg(tp.human_estimate_state, t, rosmsg.human_estimate_state_msg(step.fused))
         if step.desired is not None:
-            self._w(tp.desired_pose, t, rosmsg.desired_pose_msg(step.desired))
-        self._w(
+            self.writer.write_msg(tp.desired_pose, t, rosmsg.desired_pose_msg(step.desired))
+        self.writer.write_msg(
             CAMERA_TICK_TOPIC,
             t,
             rosmsg.json_msg(
@@ -120,16 +172,16 @@ class McapRunSink:
             ),
         )
 
-    def on_status(
-        self, t_ns: int, clearance_m: dict[str, float], collisions: list[tuple[str, str]]
-    ) -> None:
+    def on_status(self, t_ns: int, clearance_m: dict[str, float], collisions: list[tuple[str, str]]) -> None:
         if clearance_m or collisions:
             self._w(
                 STATUS_TOPIC,
                 t_ns,
                 rosmsg.json_msg(
-                    {"clearance_m": {k: float(np.round(v, 6)) for k, v in clearance_m.items()},
-                     "collisions": [list(c) for c in collisions]}
+                    {
+                        "clearance_m": {k: float(np.round(v, 6)) for k, v in clearance_m.items()},
+                        "collisions": [list(c) for c in collisions],
+                    }
                 ),
             )
 
@@ -137,4 +189,11 @@ class McapRunSink:
         self._w(rosmsg.EVENTS_TOPIC, t_ns, rosmsg.event_msg(t_ns, kind, **data))
 
     def close(self) -> None:
-        self.writer.close()
+        """Write everything queued and finalise the file (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._thread.finish()
+        finally:
+            self.writer.close()

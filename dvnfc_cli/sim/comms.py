@@ -46,6 +46,7 @@ class CommsModel:
         estimate: Estimate,
         sender_p_world_m: FloatArray,
         recipients: list[str],
+        sender_desired_world_m: FloatArray | None = None,
     ) -> None:
         t_s = t_ns * 1e-9
         for rid in recipients:
@@ -61,7 +62,8 @@ class CommsModel:
                 self.dropped_random += 1
                 continue
             deliver = t_ns + self.latency_ns
-            msg = TeammateMessage(deliver, estimate, np.array(sender_p_world_m, dtype=float))
+            desired = None if sender_desired_world_m is None else np.array(sender_desired_world_m, dtype=float)
+            msg = TeammateMessage(deliver, estimate, np.array(sender_p_world_m, dtype=float), desired)
             heapq.heappush(self._queue, _InFlight(deliver, self._seq, rid, msg))
             self._seq += 1
 
@@ -71,7 +73,9 @@ class CommsModel:
         while self._queue and self._queue[0].deliver_ns <= t_ns:
             item = heapq.heappop(self._queue)
             m = item.message
-            out.append((item.recipient, TeammateMessage(t_ns, m.estimate, m.sender_p_world_m)))
+            out.append(
+                (item.recipient, TeammateMessage(t_ns, m.estimate, m.sender_p_world_m, m.sender_desired_world_m))
+            )
         self.delivered += len(out)
         return out
 

@@ -21,7 +21,6 @@ from dvnfc_cli.config import Scenario
 from dvnfc_cli.core.flight import FlightController
 from dvnfc_cli.core.geometry import quat_to_rot
 from dvnfc_cli.core.obstacles import world_geometry
-from dvnfc_cli.io.profiles import load_profile
 from dvnfc_cli.io.rosmsg import odometry_from_msg, odometry_msg
 from dvnfc_cli.records import CameraFrame, Detection, FloatArray, Intrinsics
 from dvnfc_cli.sim.comms import CommsModel
@@ -85,6 +84,8 @@ class Simulation:
             scenario.camera.width_px, scenario.camera.height_px, scenario.camera.vfov_deg
         )
         geometry = world_geometry(scenario.world)
+        from dvnfc_cli.io.profiles import load_profile
+
         ranges = load_profile(scenario.detector.profile)
         n = len(self.uav_ids)
         self.stacks = {
@@ -251,7 +252,14 @@ class Simulation:
                 for uid in active_ids:
                     est = self.stacks[uid].outgoing()
                     if est is not None:
-                        self.comms.broadcast(t_ns, est, ticks[uid].odom.p_world_m, active_ids)
+                        des = self.stacks[uid].last_desired
+                        self.comms.broadcast(
+                            t_ns,
+                            est,
+                            ticks[uid].odom.p_world_m,
+                            active_ids,
+                            None if des is None else des.p_world_m,
+                        )
 
             if k == n_ctrl:
                 break
@@ -260,6 +268,9 @@ class Simulation:
             for uid in self.uav_ids:
                 st = self.world.uav_state(uid)
                 odom = ticks[uid].odom
+                est = self.stacks[uid].last_fused
+                if est is not None and uid not in self.failed and t_s >= self.scenario.sim.approach_s:
+                    self.flight[uid].look_at(odom.p_world_m, est.x[:3])
                 cmds[uid] = self.flight[uid].step(
                     t_ns, odom.p_world_m, odom.v_world_mps, quat_to_rot(odom.q_xyzw), st.omega_body_radps
                 )

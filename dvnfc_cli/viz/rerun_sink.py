@@ -65,9 +65,7 @@ def uav_color(index: int) -> tuple[int, int, int]:
     return UAV_COLORS[index % len(UAV_COLORS)]
 
 
-def covariance_ellipsoid(
-    P_pos_m2: FloatArray, *, sigma_scale: float = 3.0
-) -> tuple[FloatArray, FloatArray]:
+def covariance_ellipsoid(P_pos_m2: FloatArray, *, sigma_scale: float = 3.0) -> tuple[FloatArray, FloatArray]:
     """Half sizes (3,) and orientation quaternion [x, y, z, w] of the `sigma_scale`-sigma ellipsoid
     of a 3x3 covariance: P = R diag((h / sigma_scale)^2) R^T with R a proper rotation."""
     S = np.asarray(P_pos_m2, dtype=np.float64)
@@ -146,7 +144,9 @@ class RerunSink:
         cams = [rrb.Spatial2DView(origin=f"world/{u}/camera", name=u) for u in self.uav_ids]
         return rrb.Blueprint(
             rrb.Horizontal(
-                rrb.Vertical(rrb.Spatial3DView(origin="world", name="world"), rrb.TextLogView(origin="events")),
+                rrb.Vertical(
+                    rrb.Spatial3DView(origin="world", name="world"), rrb.TextLogView(origin="events")
+                ),
                 rrb.Vertical(*cams) if cams else rrb.TextLogView(origin="events", name="events "),
                 rrb.Vertical(
                     rrb.TimeSeriesView(origin="plots/distance_m", name="distance to worker (m)"),
@@ -196,7 +196,11 @@ class RerunSink:
             )
         plan = [k.position_m for k in self.scenario.human.path]
         if len(plan) >= 2:
-            rec.log("world/human/plan", rr.LineStrips3D([plan], colors=[(255, 200, 150)], radii=[0.02]), static=True)
+            rec.log(
+                "world/human/plan",
+                rr.LineStrips3D([plan], colors=[(255, 200, 150)], radii=[0.02]),
+                static=True,
+            )
         for u in self.uav_ids:
             c = uav_color(self._index[u])
             rec.log(f"plots/distance_m/{u}", rr.SeriesLines(colors=[c], names=[u]), static=True)
@@ -217,7 +221,9 @@ class RerunSink:
             self._next_state_ns[key] = t_ns + self._state_dt_ns
         return True
 
-    def _append_path(self, key: str, entity: str, t_ns: int, p: FloatArray, color: tuple[int, int, int]) -> None:
+    def _append_path(
+        self, key: str, entity: str, t_ns: int, p: FloatArray, color: tuple[int, int, int]
+    ) -> None:
         pts = self._paths.setdefault(entity, [])
         pts.append(np.asarray(p, dtype=np.float64).copy())
         nxt = self._next_path_ns.get(key)
@@ -253,7 +259,9 @@ class RerunSink:
         p = np.asarray(tick.p_true_m, dtype=np.float64)
         label = u if tick.active else f"{u} (failed)"
         self.rec.log(f"world/{u}/position", rr.Points3D([p], colors=[color], radii=[0.25], labels=[label]))
-        self.rec.log(f"world/{u}/odom", rr.Points3D([tick.odom.p_world_m], colors=[(90, 90, 90)], radii=[0.08]))
+        self.rec.log(
+            f"world/{u}/odom", rr.Points3D([tick.odom.p_world_m], colors=[(90, 90, 90)], radii=[0.08])
+        )
         self._append_path(f"uav/{u}", f"world/{u}/path", tick.t_ns, p, color)
         if self._human_p_m is not None:
             self.rec.log(f"plots/distance_m/{u}", rr.Scalars([float(np.linalg.norm(p - self._human_p_m))]))
@@ -275,7 +283,9 @@ class RerunSink:
             rec.log(f"{base}/camera", self._pinhole(tick.intrinsics), static=True)
         last = self._last_uav.get(u)
         if last is not None:
-            R_wc, p_wc = camera_pose_world(last.p_true_m, last.q_true_xyzw, tick.R_body_cam, tick.p_body_cam_m)
+            R_wc, p_wc = camera_pose_world(
+                last.p_true_m, last.q_true_xyzw, tick.R_body_cam, tick.p_body_cam_m
+            )
             rec.log(f"{base}/camera", rr.Transform3D(translation=p_wc, mat3x3=R_wc))
         if tick.rgb is not None:
             rec.log(
@@ -357,9 +367,7 @@ class RerunSink:
             ),
         )
 
-    def on_status(
-        self, t_ns: int, clearance_m: dict[str, float], collisions: list[tuple[str, str]]
-    ) -> None:
+    def on_status(self, t_ns: int, clearance_m: dict[str, float], collisions: list[tuple[str, str]]) -> None:
         if clearance_m:
             self._time(t_ns)
             for u, c in clearance_m.items():
@@ -375,7 +383,11 @@ class RerunSink:
 
     def on_event(self, t_ns: int, kind: str, data: dict[str, object]) -> None:
         self._time(t_ns)
-        level = rr.TextLogLevel.WARN if kind in ("uav_failure", "camera_dropout", "comm_loss") else rr.TextLogLevel.INFO
+        level = (
+            rr.TextLogLevel.WARN
+            if kind in ("uav_failure", "camera_dropout", "comm_loss")
+            else rr.TextLogLevel.INFO
+        )
         text = f"{kind}: {json.dumps(data, sort_keys=True, default=str)}"
         self.rec.log("events", rr.TextLog(text, level=level))
 

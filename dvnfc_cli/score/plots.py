@@ -1,0 +1,359 @@
+"""Headless, deterministic matplotlib figures of a run and of a trajectory comparison.
+
+No pyplot and no global backend switch: figures are `matplotlib.figure.Figure` objects drawn
+by the Agg canvas, under matplotlib's default style (a user's matplotlibrc does not change the
+picture), saved at a fixed size and dpi without the `Software` metadata, so the same inputs
+give the same PNG bytes with the same matplotlib version.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+import matplotlib.style
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Polygon, Rectangle
+from numpy.typing import ArrayLike
+
+from dvnfc_cli import config
+from dvnfc_cli.errors import InputError, TrajectoryError
+from dvnfc_cli.records import FloatArray
+from dvnfc_cli.score.run_data import RunData
+
+DPI = 100
+RUN_FIGSIZE_IN = (15.0, 12.0)
+COMPARISON_FIGSIZE_IN = (15.0, 7.0)
+UAV_COLORS = ("#1f77b4", "#2ca02c", "#9467bd", "#d62728", "#17becf", "#8c564b", "#e377c2", "#bcbd22")
+"""The rerun sink's per-UAV colours (tab10 without orange, which is the worker's)."""
+HUMAN_COLOR = "#ff7f0e"
+TOWER_COLOR = "#7f7f7f"
+AXIS_COLORS = ("#d62728", "#2ca02c", "#1f77b4")
+"""x, y, z."""
+
+
+def uav_color(index: int) -> str:
+    return UAV_COLORS[index % len(UAV_COLORS)]
+
+
+# -- helpers ---------------------------------------------------------------------------------
+
+
+def _interp(t_q: FloatArray, t: FloatArray, p: FloatArray) -> FloatArray:
+    return np.stack([np.interp(t_q, t, p[:, k]) for k in range(3)], axis=1)
+
+
+def _runs(t_s: FloatArray, flag: np.ndarray, dt_s: float) -> list[tuple[float, float]]:
+    """(start, width) of the runs of True in `flag`, each sample covering [t, t + dt)."""
+    out: list[tuple[float, float]] = []
+    if t_s.size == 0:
+        return out
+    f = np.concatenate([[False], np.asarray(flag, bool), [False]])
+    edges = np.flatnonzero(np.diff(f.astype(np.int8)))
+    for a, b in zip(edges[::2], edges[1::2], strict=True):
+        out.append((float(t_s[a]), float(t_s[b - 1] - t_s[a] + dt_s)))
+    return out
+
+
+def _save(fig: Figure, out_png: Path) -> Path:
+    out = Path(out_png)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(out, dpi=DPI, format="png", metadata={"Software": None})
+    except OSError as err:
+        raise InputError(f"cannot write plot: {err.strerror or err}", path=out) from err
+    return out
+
+
+def _new_figure(figsize: tuple[float, float]) -> Figure:
+    fig = Figure(figsize=figsize, dpi=DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _draw_world(ax_top: Axes, ax_side: Axes, world: config.WorldConfig) -> None:
+    """Tower outline (tapering square, walkways), obstacles and distractors: top (x-y), side (x-z)."""
+    tw = world.tower
+    if tw is not None:
+        px, py, pz = tw.position_m
+        b, t, h = tw.base_half_width_m, tw.top_half_width_m, tw.height_m
+        ax_top.add_patch(
+            Rectangle(
+                (px - b, py - b), 2 * b, 2 * b, fill=True, fc="#d9d9d9", ec=TOWER_COLOR, lw=1.5, label="tower"
+            )
+        )
+        ax_top.add_patch(Rectangle((px - t, py - t), 2 * t, 2 * t, fill=False, ec=TOWER_COLOR, lw=1.0))
+        for corner in ((1, 1), (1, -1), (-1, -1), (-1, 1)):
+            ax_top.plot(
+                [px + corner[0] * b, px + corner[0] * t],
+                [py + corner[1] * b, py + corner[1] * t],
+                color=TOWER_COLOR,
+                lw=0.8,
+            )
+        ax_side.add_patch(
+            Polygon(
+                [(px - b, pz), (px + b, pz), (px + t, pz + h), (px - t, pz + h)],
+                closed=True,
+                fc="#d9d9d9",
+                ec=TOWER_COLOR,
+                lw=1.5,
+                label="tower",
+            )
+        )
+        for ph in tw.platform_heights_m:
+            s = min(max(ph / h, 0.0), 1.0) if h > 0 else 0.0
+            hw = b + (t - b) * s + tw.platform_overhang_m
+            ax_top.add_patch(
+                Rectangle((px - hw, py - hw), 2 * hw, 2 * hw, fill=False, ec=TOWER_COLOR, ls="--", lw=1.0)
+            )
+            ax_side.plot(
+                [px - hw, px + hw], [pz + ph, pz + ph], color=TOWER_COLOR, lw=3.0, solid_capstyle="butt"
+            )
+    for o in world.obstacles:
+        (cx, cy, cz), (hx, hy, hz) = o.center_m, o.half_size_m
+        ax_top.add_patch(Rectangle((cx - hx, cy - hy), 2 * hx, 2 * hy, fc="#bcbcd0", ec="#6e6e82"))
+        ax_side.add_patch(Rectangle((cx - hx, cz - hz), 2 * hx, 2 * hz, fc="#bcbcd0", ec="#6e6e82"))
+    for d in world.distractors:
+        (cx, cy, _), (hx, hy, _) = d.center_m, d.half_size_m
+        ax_top.add_patch(
+            Rectangle(
+                (cx - hx, cy - hy), 2 * hx, 2 * hy, fc=d.color if d.color != "gray" else "#808080", alpha=0.5
+            )
+        )
+
+
+def _as_traj(t: ArrayLike, p: ArrayLike, what: str) -> tuple[FloatArray, FloatArray]:
+    tt = np.asarray(t, dtype=np.float64).reshape(-1)
+    pp = np.asarray(p, dtype=np.float64)
+    if pp.size == 0:
+        pp = pp.reshape(0, 3)
+    if pp.ndim != 2 or pp.shape[1] != 3 or pp.shape[0] != tt.size:
+        raise TrajectoryError(f"{what}: expected t (N,) and positions (N, 3), got {tt.shape} and {pp.shape}")
+    return tt, pp
+
+
+def _no_data(ax: Axes) -> None:
+    ax.text(0.5, 0.5, "no data", transform=ax.transAxes, ha="center", va="center", color="0.5")
+
+
+# -- the run figure --------------------------------------------------------------------------
+
+
+def plot_run(data: RunData, scenario: config.Scenario, out_png: Path) -> Path:
+    """One figure of a run: top (x-y) and side (x-z) views of the worker's and UAVs' paths with
+    the tower (the paper's Fig. 6), distance to the worker per UAV with the standoff band
+    (Fig. 7-like), fused-estimate error per UAV, and a detected / gt-visible timeline per camera.
+    Returns the path written."""
+    with matplotlib.style.context("default"):
+        fig = _new_figure(RUN_FIGSIZE_IN)
+        gs = fig.add_gridspec(3, 2, height_ratios=[1.25, 1.0, 0.6])
+        ax_top = fig.add_subplot(gs[0, 0])
+        ax_side = fig.add_subplot(gs[0, 1])
+        ax_dist = fig.add_subplot(gs[1, 0])
+        ax_err = fig.add_subplot(gs[1, 1], sharex=ax_dist)
+        ax_vis = fig.add_subplot(gs[2, :], sharex=ax_dist)
+        _plot_paths(ax_top, ax_side, data, scenario)
+        _plot_distance(ax_dist, data)
+        _plot_estimate_error(ax_err, data)
+        _plot_visibility(ax_vis, data)
+        title = scenario.name if not scenario.description else f"{scenario.name}: {scenario.description}"
+        fig.suptitle(f"{title}  (seed {scenario.seed})", fontsize=12)
+        return _save(fig, out_png)
+
+
+def _plot_paths(ax_top: Axes, ax_side: Axes, d: RunData, sc: config.Scenario) -> None:
+    _draw_world(ax_top, ax_side, sc.world)
+    hp = np.asarray(d.human_p_m, dtype=np.float64).reshape(-1, 3)
+    up = np.asarray(d.uav_p_m, dtype=np.float64).reshape(-1, len(d.uav_ids), 3)
+    for ax, (i, j), (xl, yl) in ((ax_top, (0, 1), ("x (m)", "y (m)")), (ax_side, (0, 2), ("x (m)", "z (m)"))):
+        if hp.shape[0]:
+            ax.plot(hp[:, i], hp[:, j], color=HUMAN_COLOR, lw=2.0, label="worker")
+            ax.plot(hp[0, i], hp[0, j], "o", color=HUMAN_COLOR, ms=6)
+            ax.plot(hp[-1, i], hp[-1, j], "s", color=HUMAN_COLOR, ms=6)
+        for k, u in enumerate(d.uav_ids):
+            if up.shape[0] == 0:
+                break
+            c = uav_color(k)
+            ax.plot(up[:, k, i], up[:, k, j], color=c, lw=1.2, label=u)
+            ax.plot(up[0, k, i], up[0, k, j], "o", color=c, ms=5)
+            ax.plot(up[-1, k, i], up[-1, k, j], "s", color=c, ms=5)
+        ax.set_xlabel(xl)
+        ax.set_ylabel(yl)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(True, alpha=0.3)
+    ax_top.set_title("top view (o start, \u25a1 end)")
+    ax_side.set_title("side view")
+    _legend(ax_top)
+
+
+def _legend(ax: Axes, **kw: object) -> None:
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="best", fontsize=8, **kw)
+
+
+def _plot_distance(ax: Axes, d: RunData) -> None:
+    ct = np.asarray(d.ctrl_t_s, dtype=np.float64)
+    ht = np.asarray(d.human_t_s, dtype=np.float64)
+    ax.axhspan(
+        d.standoff_m - d.settle_tol_m,
+        d.standoff_m + d.settle_tol_m,
+        color="0.85",
+        label=f"standoff {d.standoff_m:g} \u00b1 {d.settle_tol_m:g} m",
+    )
+    ax.axhline(d.standoff_m, color="0.5", lw=0.8, ls="--")
+    if ct.size and ht.size:
+        up = np.asarray(d.uav_p_m, dtype=np.float64).reshape(ct.size, len(d.uav_ids), 3)
+        act = np.asarray(d.uav_active, bool).reshape(ct.size, len(d.uav_ids))
+        worker = _interp(ct, ht, np.asarray(d.human_p_m, dtype=np.float64).reshape(-1, 3))
+        dist = np.linalg.norm(up - worker[:, None, :], axis=2)
+        for k, u in enumerate(d.uav_ids):
+            shown = np.where(act[:, k], dist[:, k], np.nan)
+            ax.plot(ct, shown, color=uav_color(k), lw=1.2, label=u)
+            if not act[:, k].all():
+                ax.plot(ct, np.where(act[:, k], np.nan, dist[:, k]), color=uav_color(k), lw=0.8, ls=":")
+    else:
+        _no_data(ax)
+    _time_markers(ax, d)
+    ax.set_ylabel("distance to worker (m)")
+    ax.set_title("distance to worker")
+    ax.grid(True, alpha=0.3)
+    _legend(ax)
+
+
+def _time_markers(ax: Axes, d: RunData) -> None:
+    ax.axvline(d.approach_s, color="k", lw=0.8, ls=":")
+    if d.first_motion_s is not None:
+        ax.axvline(d.first_motion_s, color=HUMAN_COLOR, lw=0.8, ls=":")
+
+
+def _plot_estimate_error(ax: Axes, d: RunData) -> None:
+    et = np.asarray(d.est_t_s, dtype=np.float64)
+    ht = np.asarray(d.human_t_s, dtype=np.float64)
+    if et.size and ht.size:
+        eu = np.asarray(d.est_uav, dtype=np.int64)
+        ep = np.asarray(d.est_p_m, dtype=np.float64).reshape(-1, 3)
+        err = np.linalg.norm(
+            ep - _interp(et, ht, np.asarray(d.human_p_m, dtype=np.float64).reshape(-1, 3)), axis=1
+        )
+        for k, u in enumerate(d.uav_ids):
+            sel = eu == k
+            if sel.any():
+                rmse = float(np.sqrt(np.mean(err[sel] ** 2)))
+                ax.plot(et[sel], err[sel], ".", color=uav_color(k), ms=2.0, label=f"{u} (RMSE {rmse:.3f} m)")
+        ax.set_ylim(bottom=0.0)
+    else:
+        _no_data(ax)
+    _time_markers(ax, d)
+    ax.set_ylabel("fused estimate error (m)")
+    ax.set_title("fused estimate error")
+    ax.grid(True, alpha=0.3)
+    _legend(ax, markerscale=4)
+
+
+def _plot_visibility(ax: Axes, d: RunData) -> None:
+    t = np.asarray(d.cam_t_s, dtype=np.float64)
+    cu = np.asarray(d.cam_uav, dtype=np.int64)
+    det = np.asarray(d.cam_detected, bool)
+    gtv = np.asarray(d.cam_gt_visible, bool)
+    n = len(d.uav_ids)
+    labels = []
+    for k, u in enumerate(d.uav_ids):
+        sel = cu == k
+        tk = t[sel]
+        dt = float(np.median(np.diff(tk))) if tk.size > 1 else 0.0
+        y = n - 1 - k
+        ax.broken_barh(
+            _runs(tk, gtv[sel], dt), (y - 0.4, 0.8), facecolors="0.8", label="gt visible" if k == 0 else None
+        )
+        ax.broken_barh(
+            _runs(tk, det[sel], dt),
+            (y - 0.25, 0.5),
+            facecolors=uav_color(k),
+            label="detected" if k == 0 else None,
+        )
+        frac = f"{det[sel].mean():.0%}" if tk.size else "-"
+        labels.append(f"{u} ({frac})")
+    ax.set_yticks(list(range(n - 1, -1, -1)), labels)
+    ax.set_ylim(-0.6, n - 0.4)
+    if not t.size:
+        _no_data(ax)
+    _time_markers(ax, d)
+    ax.set_xlabel("time (s)")
+    ax.set_title("visibility per camera (bar: detected, grey: worker geometrically visible)")
+    ax.grid(True, axis="x", alpha=0.3)
+
+
+# -- trajectory comparison -------------------------------------------------------------------
+
+
+def plot_trajectory_comparison(
+    t_ref: ArrayLike,
+    p_ref: ArrayLike,
+    t_est: ArrayLike,
+    p_est: ArrayLike,
+    out_png: Path,
+    title: str = "",
+    *,
+    labels: Sequence[str] = ("reference", "estimate"),
+) -> Path:
+    """Reference vs estimate (seconds, (N, 3) metres): paths in top view, x/y/z against time for
+    both, and the error norm ||p_est - p_ref(t_est)|| against time (the reference linearly
+    interpolated at the estimate's stamps inside its time range). `labels` names the two
+    (e.g. `("expected", "actual")` for a golden check). Returns the path written."""
+    tr, pr = _as_traj(t_ref, p_ref, "reference trajectory")
+    te, pe = _as_traj(t_est, p_est, "estimated trajectory")
+    lr, le = labels[0], labels[1]
+    with matplotlib.style.context("default"):
+        fig = _new_figure(COMPARISON_FIGSIZE_IN)
+        gs = fig.add_gridspec(3, 3, width_ratios=[1.2, 1.0, 1.0])
+        ax_top = fig.add_subplot(gs[:, 0])
+        ax_axes = [fig.add_subplot(gs[0, 1])]
+        ax_axes += [fig.add_subplot(gs[i, 1], sharex=ax_axes[0]) for i in (1, 2)]
+        ax_err = fig.add_subplot(gs[:, 2], sharex=ax_axes[0])
+
+        if tr.size:
+            ax_top.plot(pr[:, 0], pr[:, 1], color="k", lw=1.5, label=lr)
+        if te.size:
+            ax_top.plot(pe[:, 0], pe[:, 1], color="#1f77b4", lw=1.2, ls="--", label=le)
+        if not tr.size and not te.size:
+            _no_data(ax_top)
+        ax_top.set_xlabel("x (m)")
+        ax_top.set_ylabel("y (m)")
+        ax_top.set_aspect("equal", adjustable="datalim")
+        ax_top.set_title("top view")
+        ax_top.grid(True, alpha=0.3)
+        _legend(ax_top)
+
+        for k, (ax, name) in enumerate(zip(ax_axes, "xyz", strict=True)):
+            if tr.size:
+                ax.plot(tr, pr[:, k], color=AXIS_COLORS[k], lw=1.5, label=lr)
+            if te.size:
+                ax.plot(te, pe[:, k], color="k", lw=1.0, ls="--", label=le)
+            ax.set_ylabel(f"{name} (m)")
+            ax.grid(True, alpha=0.3)
+        ax_axes[0].set_title("position per axis")
+        _legend(ax_axes[0])
+        ax_axes[2].set_xlabel("time (s)")
+
+        inside = (te >= tr[0]) & (te <= tr[-1]) if tr.size and te.size else np.zeros(te.size, bool)
+        if inside.any():
+            err = np.linalg.norm(pe[inside] - _interp(te[inside], tr, pr), axis=1)
+            rmse = float(np.sqrt(np.mean(err**2)))
+            ax_err.plot(
+                te[inside], err, color="#d62728", lw=1.2, label=f"RMSE {rmse:.4f} m, max {err.max():.4f} m"
+            )
+            ax_err.set_ylim(bottom=0.0)
+            _legend(ax_err)
+        else:
+            _no_data(ax_err)
+        ax_err.set_xlabel("time (s)")
+        ax_err.set_ylabel(f"||{le} - {lr}|| (m)")
+        ax_err.set_title("difference")
+        ax_err.grid(True, alpha=0.3)
+        if title:
+            fig.suptitle(title, fontsize=12)
+        return _save(fig, out_png)
