@@ -130,7 +130,7 @@ class ControllerConfig:
     min_separation_m: float = 2.5
     min_clearance_m: float = 1.5
     min_altitude_m: float = 1.5
-    observation_weight: float = 1.0
+    observation_weight: float = 5.0
     """Weight of the log-det observation term in the dvnfc variant."""
     safety_weight: float = 20.0
     fov_margin_deg: float = 5.0

@@ -135,31 +135,36 @@ def _dvnfc_obs_only(**over: Any) -> C.FormationProblem:
     )
 
 
-def test_dvnfc_observation_term_is_the_normalised_log_det() -> None:
-    """J(u) = w (log det O_s(u) - min) / (max - min) with every view at the standoff range."""
+def test_dvnfc_observation_term_is_the_log_det_scaled_by_the_largest_contrast() -> None:
+    """J(u) = w (log det O_s(u) - min) / C with every view at the standoff range, the prior made of
+    the teammates' views only, and C = |log(sigma_depth^2 / sigma_lateral^2)| the log-anisotropy of
+    one view at the standoff (a constant of the camera): the term fades as the team spreads."""
     pb = _dvnfc_obs_only()
     S = pb.cfg.standoff_m
-    # the log-det from numpy with views at the standoff range, over a dense sphere of directions
+    w = pb.cfg.observation_weight
     rng = np.random.default_rng(5)
     dirs = rng.normal(size=(20000, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     mate_pts = [X_H + S * (m - X_H) / np.linalg.norm(m - X_H) for m in pb.teammates_p_world_m]
-    prior = [pb.cov_h_m2, *[view_covariance_world(m, X_H, **NOISE) for m in mate_pts]]
+    prior = [view_covariance_world(m, X_H, **NOISE) for m in mate_pts]
 
-    def logdet(u: np.ndarray) -> float:
-        return float(
-            np.linalg.slogdet(fused_covariance([*prior, view_covariance_world(X_H + S * u, X_H, **NOISE)]))[1]
-        )
+    def logdet(u: np.ndarray, views: list[np.ndarray]) -> float:
+        fused = fused_covariance([*views, view_covariance_world(X_H + S * u, X_H, **NOISE)])
+        return float(np.linalg.slogdet(fused)[1])
 
-    ld = np.array([logdet(u) for u in dirs[:3000]])
-    lo, hi = ld.min(), ld.max()
+    eig = np.linalg.eigvalsh(view_covariance_world(X_H + np.array([S, 0.0, 0.0]), X_H, **NOISE))
+    contrast = abs(float(np.log(eig.max() / eig.min())))
+    ld = np.array([logdet(u, prior) for u in dirs[:3000]])
     J = np.array([C.cost(X_H + S * u, pb) for u in dirs[:3000]])
-    np.testing.assert_allclose(J, 2.0 * (ld - lo) / (hi - lo), atol=2e-3)
+    np.testing.assert_allclose(J - J.min(), w * (ld - ld.min()) / contrast, atol=2e-3 * w)
     # the cost depends on the direction only (range is the standoff term's business)
     u = dirs[0]
     assert C.cost(X_H + 3.0 * u, pb) == pytest.approx(C.cost(X_H + 9.0 * u, pb), rel=1e-12)
     all_J = C.costs(X_H + S * dirs, pb)
-    assert all_J.min() >= -1e-12 and all_J.min() < 1e-3 and all_J.max() == pytest.approx(2.0, abs=1e-3)
+    assert all_J.min() >= -1e-12 and all_J.min() < 1e-3
+    # the fused estimate's own covariance is not part of the prior (it holds this UAV's own view)
+    other = _dvnfc_obs_only(P=np.diag([4.0, 0.01, 0.01]))
+    assert C.cost(X_H + S * u, other) == pytest.approx(C.cost(X_H + S * u, pb), rel=1e-12)
 
 
 def test_dvnfc_observation_prefers_views_across_the_teammates_rays() -> None:

@@ -158,9 +158,11 @@ class _Precomputed:
         self.f2_sig2 = f * f / (cam.pixel_sigma_px**2)  # alpha = f^2 / (sigma^2 d^2)
         self.da, self.db = float(cam.depth_sigma_a_m), float(cam.depth_sigma_b_per_m)
 
-        info_p = _info_inverse(np.asarray(pb.cov_h_m2, dtype=float).reshape(3, 3))
         dvnfc = cfg.variant == config.Variant.DVNFC
-        A = info_p.copy()
+        # dvnfc: the prior is the teammates' views only (DESIGN 1.4). The fused estimate's own
+        # covariance holds this UAV's past view too, and planning against it makes every UAV
+        # slide sideways off its own ray for ever: the formation spins round the worker.
+        A = np.zeros((3, 3)) if dvnfc else _info_inverse(np.asarray(pb.cov_h_m2, dtype=float).reshape(3, 3))
         for m in mates:
             v = x - m
             d = max(float(np.linalg.norm(v)), MIN_RANGE_M)
@@ -178,9 +180,11 @@ class _Precomputed:
             lam = np.linalg.eigvalsh(0.5 * (M + M.T))
             logs = np.log(np.maximum(1.0 + beta * lam[[0, -1]], _TINY))
             self.obs_best = float(logs.max())
-            span = float(abs(logs[1] - logs[0]))
-            floor = _OBS_SPAN_FLOOR * abs(math.log(max(alpha + beta, _TINY) / alpha))
-            self.obs_scale = float(cfg.observation_weight) / max(span, floor, _TINY)
+            # Scaled by the largest contrast any view can have (a lone teammate looking along the
+            # same ray vs across it), a constant of the camera: the term fades as the team
+            # spreads, instead of pushing at full weight toward whatever direction is marginally best.
+            contrast = abs(math.log(max(alpha + beta, _TINY) / alpha))
+            self.obs_scale = float(cfg.observation_weight) / max(contrast, _TINY)
             self.smooth_s = float(cfg.smoothness_scale_m)
             self.standoff_s = float(cfg.standoff_smoothing_m)
             sw = float(cfg.safety_weight)
@@ -449,6 +453,10 @@ class _Precomputed:
 
 
 _MERGE_FRACTION = 0.5
+_ALONG_RAY = 0.7
+"""A box face across an axis whose direction cosine with the ray exceeds this is not a way out."""
+_GROUND_Z_M = 0.0
+"""A grown box whose bottom is at or below this stands on the ground: no way out underneath."""
 _Box6 = tuple[float, float, float, float, float, float]
 _LosBox = tuple[float, float, float, float, float, float, float, float, float, float, float, float]
 
@@ -544,15 +552,28 @@ def _ray_depth(
             return 0.0, 0.0, 0.0, 0.0
     t_mid = 0.5 * (t_in + t_out)
     # inside depth of the midpoint within the merged extents, active axis and side
+    # Faces the ray can slide out through: not across an axis the ray runs along (moving the
+    # chord's midpoint along the ray clears nothing), and not down through a box standing on the
+    # ground (the ray cannot pass under the tower).
+    s_norm = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
     best = math.inf
     axis_a = 0
     sign_a = 0.0  # depth = sign_a * p_a + const
-    for axis, o, sv, lo, hi in ((0, r0, s0, elo0, ehi0), (1, r1, s1, elo1, ehi1), (2, r2, s2, elo2, ehi2)):
-        pa = o + t_mid * sv
-        if pa - lo < best:
-            best, axis_a, sign_a = pa - lo, axis, 1.0
-        if hi - pa < best:
-            best, axis_a, sign_a = hi - pa, axis, -1.0
+    for pass_ in (0, 1):
+        for axis, o, sv, lo, hi in (
+            (0, r0, s0, elo0, ehi0),
+            (1, r1, s1, elo1, ehi1),
+            (2, r2, s2, elo2, ehi2),
+        ):
+            if pass_ == 0 and abs(sv) > _ALONG_RAY * s_norm:
+                continue
+            pa = o + t_mid * sv
+            if pa - lo < best and not (axis == 2 and lo <= _GROUND_Z_M):
+                best, axis_a, sign_a = pa - lo, axis, 1.0
+            if hi - pa < best:
+                best, axis_a, sign_a = hi - pa, axis, -1.0
+        if best < math.inf:
+            break
     if best <= 0.0:
         return 0.0, 0.0, 0.0, 0.0
     if not want_grad:

@@ -27,7 +27,6 @@ Documented rules:
 
 from __future__ import annotations
 
-import operator
 import threading
 from collections.abc import Sequence
 from typing import Any
@@ -79,8 +78,9 @@ _DEPTH_BOUNDS: dict[int, tuple[float, float]] = {
 }
 """Smallest positive and largest finite value per float size: inRange keeps 0 < d < inf."""
 
-_MAX_WINDOWS = 16
-"""Above this many surviving components the rest of the morphology runs over their union."""
+_ERODE_FIRST_FRACTION = 0.25
+"""When the windows over the raw mask cover more than this fraction of the frame (speckle all
+over), the opening's erosion runs over the full frame first and the windows are taken on it."""
 
 
 def resolve_builtin_profile(name: str) -> tuple[HsvRange, ...]:
@@ -121,48 +121,43 @@ def _median(values: NDArray[Any]) -> float:
     return float(s[k]) if n % 2 else 0.5 * (float(s[k - 1]) + float(s[k]))
 
 
-def _merge_windows(wins: list[list[int]]) -> list[list[int]]:
-    """Merge windows [x0, y0, x1, y1, tx0, ty0, tx1, ty1] whose padded parts (first four) overlap.
+def _runs(idx: NDArray[np.intp], gap: int) -> list[tuple[int, int]]:
+    """Split sorted indices into runs [first, last] wherever the next index is >= gap further."""
+    first, last = int(idx[0]), int(idx[-1])
+    if last - first + 1 == idx.size:  # one contiguous run (the common case)
+        return [(first, last)]
+    cut = np.flatnonzero(np.diff(idx) >= gap)
+    if cut.size == 0:
+        return [(first, last)]
+    starts = [first, *idx[cut + 1].tolist()]
+    ends = [*idx[cut].tolist(), last]
+    return list(zip(starts, ends, strict=True))
 
-    The last four are the tight bounding box of the components inside, merged alongside.
+
+def _windows(src: _Mat, pad: int) -> list[list[int]]:
+    """Windows around the content of a binary image: [x0, y0, x1, y1, tx0, ty0, tx1, ty1].
+
+    (tx0, ty0, tx1, ty1) is a tight box (exclusive ends) of a group of nonzero pixels, and
+    (x0, y0, x1, y1) the same grown by `pad` (not clipped). Groups are row bands separated by at
+    least 2 * pad empty rows, split into column runs separated by at least 2 * pad empty
+    columns, so windows never overlap and each holds all the pixels of its group. Cost: one
+    row reduction over the frame, then column maxima of the bands only.
     """
-    merged = True
-    while merged:
-        merged = False
-        out: list[list[int]] = []
-        for r in wins:
-            for o in out:
-                if r[0] < o[2] and o[0] < r[2] and r[1] < o[3] and o[1] < r[3]:
-                    for i in (0, 1, 4, 5):
-                        o[i] = min(o[i], r[i])
-                    for i in (2, 3, 6, 7):
-                        o[i] = max(o[i], r[i])
-                    merged = True
-                    break
-            else:
-                out.append(r)
-        wins = out
+    rows = np.flatnonzero(cv2.reduce(src, 1, cv2.REDUCE_MAX))
+    if rows.size == 0:
+        return []
+    gap = 2 * pad + 1
+    wins: list[list[int]] = []
+    for r0, r1 in _runs(rows, gap):
+        band = src[r0 : r1 + 1]
+        col_runs = _runs(np.flatnonzero(band.max(axis=0)), gap)
+        for c0, c1 in col_runs:
+            t0, t1 = r0, r1
+            if len(col_runs) > 1:
+                rr = np.flatnonzero(band[:, c0 : c1 + 1].max(axis=1))
+                t0, t1 = r0 + int(rr[0]), r0 + int(rr[-1])
+            wins.append([c0 - pad, t0 - pad, c1 + 1 + pad, t1 + 1 + pad, c0, t0, c1 + 1, t1 + 1])
     return wins
-
-
-def _windows(rects: list[tuple[int, int, int, int]], pad: int) -> list[list[int]]:
-    """Windows [x0, y0, x1, y1, tx0, ty0, tx1, ty1] (padded, then tight box) over component boxes.
-
-    One window over the union when that costs at most twice the separate windows or when there
-    are many components; otherwise clusters of overlapping padded boxes.
-    """
-    if len(rects) == 1:
-        x, y, w, h = rects[0]
-        return [[x - pad, y - pad, x + w + pad, y + h + pad, x, y, x + w, y + h]]
-    xs, ys, ws, hs = zip(*rects, strict=True)
-    tx0, ty0 = min(xs), min(ys)
-    tx1, ty1 = max(map(operator.add, xs, ws)), max(map(operator.add, ys, hs))
-    d = 2 * pad
-    separate = sum(map(operator.mul, ws, hs)) + d * (sum(ws) + sum(hs)) + len(rects) * d * d
-    if len(rects) > _MAX_WINDOWS or (tx1 - tx0 + d) * (ty1 - ty0 + d) <= 2 * separate:
-        return [[tx0 - pad, ty0 - pad, tx1 + pad, ty1 + pad, tx0, ty0, tx1, ty1]]
-    wins = [[x - pad, y - pad, x + w + pad, y + h + pad, x, y, x + w, y + h] for x, y, w, h in rects]
-    return _merge_windows(wins)
 
 
 class Detector:
@@ -202,9 +197,11 @@ class Detector:
         self._dilate_anchor = (k_o // 2 + k_c // 2, k_o // 2 + k_c // 2)
         self._erode_close = _square(k_c) if k_c > 1 else None
         r_o, r_c = k_o // 2, k_c // 2
-        # After the full-frame erosion the result depends on the eroded mask within
-        # r_o + 2 r_c pixels: windows padded by one more are exact.
-        self._pad = r_o + 2 * r_c + 1
+        # open-then-close depends on the mask within 2 (r_o + r_c) pixels, and after the
+        # opening's erosion on the eroded mask within r_o + 2 r_c: windows holding all the
+        # pixels of their group, padded by one more, give the full-frame result exactly.
+        self._pad_raw = 2 * (r_o + r_c) + 1
+        self._pad_eroded = r_o + 2 * r_c + 1
         self._grow = r_o + 1
         """A blob grows at most this far beyond its eroded component's bounding box (the + 1:
         OpenCV's closing with an even kernel shifts by one pixel)."""
@@ -334,21 +331,30 @@ class Detector:
         return _median(values) if values.size else None
 
     def _largest_contour(self, mask: _Mat) -> tuple[_Mat, int, int, bool] | None:
-        """Largest external contour of close(open(mask)): (contour, x0, y0, transposed)."""
+        """Largest external contour of close(open(mask)): (contour, x0, y0, transposed).
+
+        Exact: the same contour as open-then-close over the full frame, computed in windows.
+        """
         if not self._morph:
             found, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
             return (max(found, key=cv2.contourArea), 0, 0, False) if found else None
         height, width = mask.shape
-        eroded = mask
-        if self._erode_open is not None:
-            eroded = cv2.erode(mask, self._erode_open, dst=self._buffer("eroded", (height, width)))
-        seeds, _ = cv2.findContours(eroded, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-        if not seeds:
+        src, eroded, grow = mask, False, 1
+        wins = _windows(mask, self._pad_raw)
+        if not wins:
             return None
-        wins = _windows([cv2.boundingRect(c) for c in seeds], self._pad)  # type: ignore[misc]
-        g = self._grow
-        # Largest possible blob first: a blob lies inside its window's tight box grown by g.
-        bounded = sorted(((r[6] - r[4] + 2 * g) * (r[7] - r[5] + 2 * g), r) for r in wins)
+        if self._erode_open is not None:
+            covered = sum((r[2] - r[0]) * (r[3] - r[1]) for r in wins)
+            if covered > _ERODE_FIRST_FRACTION * height * width:
+                src = cv2.erode(mask, self._erode_open, dst=self._buffer("eroded", (height, width)))
+                eroded, grow = True, self._grow
+                wins = _windows(src, self._pad_eroded)
+                if not wins:
+                    return None
+        # Largest possible blob first: a blob lies inside its window's tight box grown by
+        # `grow` (raw windows: 1, the even-kernel shift), so windows that cannot beat the best
+        # blob so far are skipped.
+        bounded = sorted(((r[6] - r[4] + 2 * grow) * (r[7] - r[5] + 2 * grow), r) for r in wins)
         best: tuple[_Mat, int, int, bool] | None = None
         best_area = max(float(self.cfg.min_area_px), 0.0) - 1e-9
         for bound, r in reversed(bounded):
@@ -356,10 +362,12 @@ class Detector:
                 break
             x0, y0 = max(r[0], 0), max(r[1], 0)
             x1, y1 = min(r[2], width), min(r[3], height)
-            roi: _Mat = eroded[y0:y1, x0:x1]
+            roi: _Mat = src[y0:y1, x0:x1]
             transposed = (y1 - y0) > (x1 - x0)
             if transposed:
                 roi = cv2.transpose(roi)
+            if not eroded and self._erode_open is not None:
+                roi = cv2.erode(roi, self._erode_open)
             roi = cv2.dilate(roi, self._dilate, anchor=self._dilate_anchor)
             if self._erode_close is not None:
                 roi = cv2.erode(roi, self._erode_close)

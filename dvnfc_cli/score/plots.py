@@ -32,8 +32,9 @@ UAV_COLORS = ("#1f77b4", "#2ca02c", "#9467bd", "#d62728", "#17becf", "#8c564b", 
 """The rerun sink's per-UAV colours (tab10 without orange, which is the worker's)."""
 HUMAN_COLOR = "#ff7f0e"
 TOWER_COLOR = "#7f7f7f"
-AXIS_COLORS = ("#d62728", "#2ca02c", "#1f77b4")
-"""x, y, z."""
+EST_COLOR = "#1f77b4"
+"""Comparison figure: the reference is black, the estimate this colour, the difference DIFF_COLOR."""
+DIFF_COLOR = "#d62728"
 
 
 def uav_color(index: int) -> str:
@@ -318,7 +319,7 @@ def plot_trajectory_comparison(
         if tr.size:
             ax_top.plot(pr[:, 0], pr[:, 1], color="k", lw=1.5, label=lr)
         if te.size:
-            ax_top.plot(pe[:, 0], pe[:, 1], color="#1f77b4", lw=1.2, ls="--", label=le)
+            ax_top.plot(pe[:, 0], pe[:, 1], color=EST_COLOR, lw=1.2, ls="--", label=le)
         if not tr.size and not te.size:
             _no_data(ax_top)
         ax_top.set_xlabel("x (m)")
@@ -330,9 +331,9 @@ def plot_trajectory_comparison(
 
         for k, (ax, name) in enumerate(zip(ax_axes, "xyz", strict=True)):
             if tr.size:
-                ax.plot(tr, pr[:, k], color=AXIS_COLORS[k], lw=1.5, label=lr)
+                ax.plot(tr, pr[:, k], color="k", lw=1.5, label=lr)
             if te.size:
-                ax.plot(te, pe[:, k], color="k", lw=1.0, ls="--", label=le)
+                ax.plot(te, pe[:, k], color=EST_COLOR, lw=1.2, ls="--", label=le)
             ax.set_ylabel(f"{name} (m)")
             ax.grid(True, alpha=0.3)
         ax_axes[0].set_title("position per axis")
@@ -344,7 +345,7 @@ def plot_trajectory_comparison(
             err = np.linalg.norm(pe[inside] - _interp(te[inside], tr, pr), axis=1)
             rmse = float(np.sqrt(np.mean(err**2)))
             ax_err.plot(
-                te[inside], err, color="#d62728", lw=1.2, label=f"RMSE {rmse:.4f} m, max {err.max():.4f} m"
+                te[inside], err, color=DIFF_COLOR, lw=1.2, label=f"RMSE {rmse:.4f} m, max {err.max():.4f} m"
             )
             ax_err.set_ylim(bottom=0.0)
             _legend(ax_err)

@@ -1,0 +1,193 @@
+"""`dvnfc detect`: run the worker detector on image files (library side of the command).
+
+Directories expand to their image files (png, jpg, jpeg, bmp, tif, tiff; not recursive, sorted
+by name). A file that cannot be read or decoded is reported in `errors` (one line naming it)
+and the others are still processed. With `annotate_dir`, each image is written there under its
+own file name with the blob's contour (green), bounding box (blue) and centroid (red) drawn;
+two inputs with the same name get `name-2.ext`, `name-3.ext`, ... instead of overwriting.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from dvnfc_cli.config import DetectorConfig
+from dvnfc_cli.core.detector import Detector
+from dvnfc_cli.errors import ImageError
+from dvnfc_cli.io.profiles import load_profile
+from dvnfc_cli.records import Blob
+
+IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"})
+
+
+@dataclass(frozen=True)
+class DetectReport:
+    """Per-image results (SPEC `detect --json` objects) and one error line per unusable input."""
+
+    results: list[dict[str, Any]] = field(default_factory=list)
+    errors: list[str] = field(default_factory=list)
+
+
+def expand_inputs(inputs: Sequence[Path]) -> tuple[list[Path], list[str]]:
+    """Files to process (directories expanded, sorted) and error lines for missing inputs."""
+    files: list[Path] = []
+    errors: list[str] = []
+    for p in inputs:
+        path = Path(p)
+        if path.is_dir():
+            found = sorted(
+                (c for c in path.iterdir() if c.is_file() and c.suffix.lower() in IMAGE_SUFFIXES),
+                key=lambda c: c.name,
+            )
+            if not found:
+                errors.append(
+                    f"{path}: no image files ({', '.join(sorted(IMAGE_SUFFIXES))}) in this directory"
+                )
+            files.extend(found)
+        elif path.is_file():
+            files.append(path)
+        else:
+            errors.append(f"{path}: no such file or directory")
+    return files, errors
+
+
+def read_image_bgr(path: Path) -> NDArray[np.uint8]:
+    """Decode an image file to 8-bit BGR (OpenCV's order); ImageError naming the file."""
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except OSError as err:
+        raise ImageError(f"cannot read: {err.strerror or err}", path=path) from err
+    if data.size == 0:
+        raise ImageError("empty file", path=path)
+    try:
+        image = cv2.imdecode(data, cv2.IMREAD_COLOR)
+    except cv2.error as err:
+        raise ImageError("cannot decode image", path=path) from err
+    if image is None or image.size == 0:
+        raise ImageError("cannot decode image (not an image or a corrupt one)", path=path)
+    return np.asarray(image, dtype=np.uint8)
+
+
+def blob_result(file: str, blob: Blob | None) -> dict[str, Any]:
+    """The SPEC JSON object of one image."""
+    if blob is None:
+        return {"file": file, "found": False, "centroid_px": None, "bbox_px": None, "area_px": 0.0}
+    u, v = blob.centroid_px
+    return {
+        "file": file,
+        "found": True,
+        "centroid_px": [round(u, 3), round(v, 3)],
+        "bbox_px": [int(c) for c in blob.bbox_px],
+        "area_px": round(float(blob.area_px), 3),
+    }
+
+
+def annotate(image_bgr: NDArray[np.uint8], blob: Blob | None) -> NDArray[np.uint8]:
+    """A copy of the image with the blob's contour, bounding box and centroid drawn."""
+    out = image_bgr.copy()
+    h, w = out.shape[:2]
+    thick = max(1, round(min(h, w) / 240))
+    if blob is None:
+        cv2.putText(
+            out, "no blob", (5, 15 * thick), cv2.FONT_HERSHEY_SIMPLEX, 0.4 * thick, (0, 0, 255), thick
+        )
+        return out
+    x, y, bw, bh = blob.bbox_px
+    cv2.rectangle(out, (x, y), (x + bw - 1, y + bh - 1), (255, 0, 0), thick)
+    cv2.drawContours(out, [blob.contour], -1, (0, 255, 0), thick)
+    u, v = blob.centroid_px
+    cv2.drawMarker(out, (round(u), round(v)), (0, 0, 255), cv2.MARKER_CROSS, 6 * thick + 4, thick)
+    return out
+
+
+def detect_images(
+    inputs: Sequence[Path],
+    *,
+    profile: str = "orange",
+    min_area_px: int | None = None,
+    annotate_dir: Path | None = None,
+) -> DetectReport:
+    """Detect the worker blob in each image. Bad profile -> InputError; bad images -> `errors`."""
+    ranges = load_profile(profile)
+    cfg = DetectorConfig(profile=profile)
+    if min_area_px is not None:
+        cfg = replace(cfg, min_area_px=min_area_px)
+    detector = Detector(ranges, cfg)
+    files, errors = expand_inputs(inputs)
+    results: list[dict[str, Any]] = []
+    used_names: set[str] = set()
+    if annotate_dir is not None and files:
+        try:
+            annotate_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            errors.append(f"{annotate_dir}: cannot create the annotation directory: {err.strerror or err}")
+            annotate_dir = None
+    for path in files:
+        try:
+            image = read_image_bgr(path)
+        except ImageError as err:
+            errors.append(str(err))
+            continue
+        try:
+            blob = detector.find_blob(image, "bgr8")
+        except ImageError as err:
+            errors.append(f"{path}: {err}")
+            continue
+        results.append(blob_result(str(path), blob))
+        if annotate_dir is not None:
+            target = _unique_target(annotate_dir, path.name, used_names)
+            try:
+                ok = cv2.imwrite(str(target), annotate(image, blob))
+            except cv2.error:
+                ok = False
+            if not ok:
+                errors.append(f"{target}: cannot write the annotated image")
+    return DetectReport(results=results, errors=errors)
+
+
+def _unique_target(directory: Path, name: str, used: set[str]) -> Path:
+    candidate, n = name, 1
+    stem, suffix = Path(name).stem, Path(name).suffix
+    while candidate in used:
+        n += 1
+        candidate = f"{stem}-{n}{suffix}"
+    used.add(candidate)
+    return directory / candidate
+
+
+def format_report(report: DetectReport) -> str:
+    """A human table of the results (errors are not included: the CLI prints them on stderr)."""
+    header = ("file", "found", "u_px", "v_px", "bbox_px (x y w h)", "area_px")
+    rows = [header]
+    for r in report.results:
+        if r["found"]:
+            u, v = r["centroid_px"]
+            rows.append(
+                (
+                    r["file"],
+                    "yes",
+                    f"{u:.1f}",
+                    f"{v:.1f}",
+                    " ".join(str(c) for c in r["bbox_px"]),
+                    f"{r['area_px']:.0f}",
+                )
+            )
+        else:
+            rows.append((r["file"], "no", "-", "-", "-", "-"))
+    widths = [max(len(row[i]) for row in rows) for i in range(len(header))]
+    lines = [
+        "  ".join(cell.ljust(widths[i]) if i == 0 else cell.rjust(widths[i]) for i, cell in enumerate(row))
+        for row in rows
+    ]
+    found = sum(1 for r in report.results if r["found"])
+    summary = f"{len(report.results)} image(s), {found} with a blob"
+    if report.errors:
+        summary += f", {len(report.errors)} error(s)"
+    return "\n".join([*lines, summary])
