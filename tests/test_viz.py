@@ -170,6 +170,7 @@ def test_rrd_is_written_and_lists_the_entities(recording: tuple[Path, list[tuple
     assert path.read_bytes()[:4] == b"RRF2"
     entries = RrdReader(path).recordings()
     assert len(entries) == 1 and entries[0].application_id == "dvnfc"
+    assert len(RrdReader(path).blueprints()) == 1  # the default layout travels with the file
     paths = {c.entity_path for c in RrdReader(path).store().stream()}
     for u in UAVS:
         for e in (
@@ -185,7 +186,7 @@ def test_rrd_is_written_and_lists_the_entities(recording: tuple[Path, list[tuple
             assert f"/world/{u}/{e}" in paths, e
     assert "/world/uav1/camera/image" in paths
     assert "/world/uav1/camera/detection/contour" in paths
-    assert "/world/uav2/camera/image" in paths  # cleared (geometric camera has no image)
+    assert "/world/uav2/camera/image" not in paths  # geometric camera: no image
     for e in (
         "/world/tower",
         "/world/obstacles",
@@ -241,6 +242,21 @@ def test_rrd_camera_pose_is_uav_pose_times_mount(recording: tuple[Path, list[tup
     assert res == [[[K.width_px, K.height_px]]]  # logged once, static
     _, proj = _column(path, "/world/uav1/camera", "Pinhole:image_from_camera")
     np.testing.assert_allclose(np.array(proj[0][0]).reshape(3, 3).T, K.matrix(), rtol=1e-6)
+
+
+def test_rrd_detection_overlay_is_hidden_once_when_lost(
+    recording: tuple[Path, list[tuple[str, Any]]],
+) -> None:
+    path, _ = recording
+    times, halves = _column(path, "/world/uav2/camera/detection/bbox", "Boxes2D:half_sizes")
+    _, centers = _column(path, "/world/uav2/camera/detection/bbox", "Boxes2D:centers")
+    rows = list(zip(times, halves, centers, strict=True))
+    shown = [r for r in rows if r[1]]
+    hidden = [r for r in rows if not r[1]]
+    assert shown and all(t is not None and t < 1_000_000_000 for t, _, _ in shown)
+    np.testing.assert_allclose(shown[0][1], [[10.0, 10.0]])  # bbox (10, 10, 20, 20) as centre / half size
+    np.testing.assert_allclose(shown[0][2], [[20.0, 20.0]])
+    assert len(hidden) == 1 and hidden[0][0] is not None and hidden[0][0] >= 1_000_000_000
 
 
 def test_rrd_estimate_ellipsoid_is_three_sigma(recording: tuple[Path, list[tuple[str, Any]]]) -> None:
@@ -335,3 +351,32 @@ def test_plot_trajectory_comparison_rejects_bad_shapes(tmp_path: Path) -> None:
         plot_trajectory_comparison(t, np.zeros((4, 3)), t, np.zeros((5, 3)), tmp_path / "x.png", "")
     with pytest.raises(TrajectoryError, match="estimated"):
         plot_trajectory_comparison(t, np.zeros((5, 3)), t, np.zeros((5, 2)), tmp_path / "x.png", "")
+
+
+# -- in the closed loop ----------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_sinks_in_a_short_geometric_simulation(tmp_path: Path) -> None:
+    pytest.importorskip("dvnfc_cli.io.profiles")
+    from dvnfc_cli.scenario import default_scenario_path, load_scenario
+    from dvnfc_cli.sim.loop import SimOptions, Simulation
+
+    sc = load_scenario(default_scenario_path())
+    ids = [u.id for u in sc.uavs]
+    sim = Simulation(sc, SimOptions(camera="geometric", duration_s=8.0), [])
+    data = RunData(
+        ids, sc.controller.standoff_m, sc.sim.settle_tol_m, sim.human.first_motion_s(), sc.sim.approach_s
+    )
+    with RerunSink(tmp_path / "run.rrd", sc, ids) as sink:
+        sim.sinks = [RunRecorder(data), sink]
+        sim.run()
+    sim.close()
+    paths = {c.entity_path for c in RrdReader(tmp_path / "run.rrd").store().stream()}
+    for u in ids:
+        assert {f"/world/{u}/position", f"/world/{u}/camera", f"/world/{u}/estimate"} <= paths
+    times, _ = _column(tmp_path / "run.rrd", f"/world/{ids[0]}/position", "Points3D:positions")
+    assert len(times) == pytest.approx(8.0 * 10 + 1, abs=1)
+    img = _imread(plot_run(data, sc, tmp_path / "run.png"))
+    assert img.shape == (1200, 1500, 3)
+    assert all(_pixels_near(img, c) > 200 for c in ("#1f77b4", "#2ca02c", "#9467bd"))

@@ -6,12 +6,14 @@ largest one of at least `min_area_px` -> centroid from its moments (m10/m00, m01
 depth (median of the valid depth pixels inside the blob) -> back-projection to the world.
 
 Morphology is open(k_open) then close(k_close) with square (rectangular) kernels, and the
-result is identical to running both over the full frame, but cheaper: the opening's erosion
-runs over the full frame (it also removes the speckle before the contour search), the rest
-(one merged dilation of size k_open + k_close - 1, then the closing's erosion) runs only in
-padded windows around the surviving components, largest-possible first, skipping windows
-that cannot hold a bigger blob than the best so far. The depth median is taken inside the
-blob's bounding box only.
+result is identical to running both over the full frame (a test checks it), but cheaper: the
+opening's erosion runs over the band of rows that hold mask pixels (it removes the speckle);
+windows are cut around what survives (row bands, then column runs, separated by empty gaps
+wider than the morphology can bridge); the rest (one merged dilation of size
+k_open + k_close - 1, then the closing's erosion) and the contour search run only inside the
+windows, largest-possible first, skipping windows that cannot hold a bigger blob than the best
+so far. The depth median is taken inside the blob's bounding box only. No full-frame contour
+pass is needed, which is where the bare chain pays for speckle.
 
 Documented rules:
 - The blob is the external contour (holes filled) of the cleaned mask with the largest area.
@@ -21,7 +23,7 @@ Documented rules:
 - A frame entirely inside the profile is one full-frame blob: centroid ((W-1)/2, (H-1)/2),
   bbox (0, 0, W, H), area (W-1)*(H-1).
 - mono8 images have no colour: a pixel is (H, S, V) = (0, 0, gray), so only profiles admitting
-  S = 0 and H = 0 (gray) can find anything.
+  S = 0 and H = 0 (gray) can find anything. mono16 is scaled to 8 bits (top byte) first.
 - Depth: the median of the finite, > 0 depth pixels inside the filled blob; None when none is.
 """
 
@@ -64,7 +66,10 @@ _ENCODINGS: dict[str, tuple[int, tuple[int, ...]]] = {
     "8UC4": (4, (cv2.COLOR_BGRA2BGR, cv2.COLOR_BGR2HSV)),
     "mono8": (1, ()),
     "8UC1": (1, ()),
+    "mono16": (1, ()),
 }
+_UINT16_ENCODINGS = frozenset({"mono16"})
+"""uint16 encodings: scaled to 8 bits (the top byte) before thresholding."""
 
 ENCODINGS: tuple[str, ...] = tuple(_ENCODINGS)
 """Image encodings `find_blob` accepts (ROS sensor_msgs/Image names)."""
@@ -77,10 +82,6 @@ _DEPTH_BOUNDS: dict[int, tuple[float, float]] = {
     8: (float(np.nextafter(0.0, 1.0)), float(np.finfo(np.float64).max)),
 }
 """Smallest positive and largest finite value per float size: inRange keeps 0 < d < inf."""
-
-_ERODE_FIRST_FRACTION = 0.25
-"""When the windows over the raw mask cover more than this fraction of the frame (speckle all
-over), the opening's erosion runs over the full frame first and the windows are taken on it."""
 
 
 def resolve_builtin_profile(name: str) -> tuple[HsvRange, ...]:
@@ -124,9 +125,9 @@ def _median(values: NDArray[Any]) -> float:
 def _runs(idx: NDArray[np.intp], gap: int) -> list[tuple[int, int]]:
     """Split sorted indices into runs [first, last] wherever the next index is >= gap further."""
     first, last = int(idx[0]), int(idx[-1])
-    if last - first + 1 == idx.size:  # one contiguous run (the common case)
+    if last - first + 1 - idx.size < gap - 1:  # fewer holes than one gap needs: a single run
         return [(first, last)]
-    cut = np.flatnonzero(np.diff(idx) >= gap)
+    cut = (np.diff(idx) >= gap).nonzero()[0]
     if cut.size == 0:
         return [(first, last)]
     starts = [first, *idx[cut + 1].tolist()]
@@ -143,18 +144,18 @@ def _windows(src: _Mat, pad: int) -> list[list[int]]:
     columns, so windows never overlap and each holds all the pixels of its group. Cost: one
     row reduction over the frame, then column maxima of the bands only.
     """
-    rows = np.flatnonzero(cv2.reduce(src, 1, cv2.REDUCE_MAX))
+    rows = cv2.reduce(src, 1, cv2.REDUCE_MAX).ravel().nonzero()[0]
     if rows.size == 0:
         return []
     gap = 2 * pad + 1
     wins: list[list[int]] = []
     for r0, r1 in _runs(rows, gap):
         band = src[r0 : r1 + 1]
-        col_runs = _runs(np.flatnonzero(band.max(axis=0)), gap)
+        col_runs = _runs(band.max(axis=0).nonzero()[0], gap)
         for c0, c1 in col_runs:
             t0, t1 = r0, r1
             if len(col_runs) > 1:
-                rr = np.flatnonzero(band[:, c0 : c1 + 1].max(axis=1))
+                rr = band[:, c0 : c1 + 1].max(axis=1).nonzero()[0]
                 t0, t1 = r0 + int(rr[0]), r0 + int(rr[-1])
             wins.append([c0 - pad, t0 - pad, c1 + 1 + pad, t1 + 1 + pad, c0, t0, c1 + 1, t1 + 1])
     return wins
@@ -197,11 +198,11 @@ class Detector:
         self._dilate_anchor = (k_o // 2 + k_c // 2, k_o // 2 + k_c // 2)
         self._erode_close = _square(k_c) if k_c > 1 else None
         r_o, r_c = k_o // 2, k_c // 2
-        # open-then-close depends on the mask within 2 (r_o + r_c) pixels, and after the
-        # opening's erosion on the eroded mask within r_o + 2 r_c: windows holding all the
-        # pixels of their group, padded by one more, give the full-frame result exactly.
-        self._pad_raw = 2 * (r_o + r_c) + 1
-        self._pad_eroded = r_o + 2 * r_c + 1
+        # A window holds all the pixels of its group with an empty margin. The merged dilation
+        # reaches r_o + r_c beyond the group and the closing's erosion looks r_c further: a
+        # margin of r_o + 2 r_c makes every window's result equal to the full-frame one (the
+        # opening's erosion stays inside the group).
+        self._pad = r_o + 2 * r_c
         self._grow = r_o + 1
         """A blob grows at most this far beyond its eroded component's bounding box (the + 1:
         OpenCV's closing with an even kernel shifts by one pixel)."""
@@ -250,7 +251,11 @@ class Detector:
         if spec is None:
             raise ImageError(f"image: unsupported encoding {encoding!r} (supported: {', '.join(_ENCODINGS)})")
         channels, codes = spec
-        if image.dtype != np.uint8:
+        if encoding in _UINT16_ENCODINGS:
+            if image.dtype != np.uint16:
+                raise ImageError(f"image: encoding {encoding} needs dtype uint16, got {image.dtype}")
+            image = (image >> 8).astype(np.uint8)
+        elif image.dtype != np.uint8:
             raise ImageError(f"image: encoding {encoding} needs dtype uint8, got {image.dtype}")
         if image.ndim == 3 and image.shape[2] == 1:
             image = image[:, :, 0]
@@ -333,41 +338,47 @@ class Detector:
     def _largest_contour(self, mask: _Mat) -> tuple[_Mat, int, int, bool] | None:
         """Largest external contour of close(open(mask)): (contour, x0, y0, transposed).
 
-        Exact: the same contour as open-then-close over the full frame, computed in windows.
+        Exact: the same contour as open-then-close over the full frame. The opening's erosion
+        runs over the band of rows that hold mask pixels (it removes the speckle), the rest in
+        windows around what survives, largest possible blob first.
         """
         if not self._morph:
             found, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
             return (max(found, key=cv2.contourArea), 0, 0, False) if found else None
         height, width = mask.shape
-        src, eroded, grow = mask, False, 1
-        wins = _windows(mask, self._pad_raw)
+        rows = cv2.reduce(mask, 1, cv2.REDUCE_MAX).ravel().nonzero()[0]
+        if rows.size == 0:
+            return None
+        band_y0 = 0
+        src = mask
+        if self._erode_open is not None:
+            # The band: rows holding mask pixels plus `pad` empty rows each side (or up to the
+            # image edge), which is every row a window can reach. The erosion is exact on it
+            # (an empty row erodes to empty whatever lies beyond the band) and empty outside.
+            band_y0 = max(int(rows[0]) - self._pad, 0)
+            band_y1 = min(int(rows[-1]) + 1 + self._pad, height)
+            band = mask[band_y0:band_y1]
+            src = cv2.erode(band, self._erode_open, dst=self._buffer("eroded", band.shape))
+        wins = _windows(src, self._pad)
         if not wins:
             return None
-        if self._erode_open is not None:
-            covered = sum((r[2] - r[0]) * (r[3] - r[1]) for r in wins)
-            if covered > _ERODE_FIRST_FRACTION * height * width:
-                src = cv2.erode(mask, self._erode_open, dst=self._buffer("eroded", (height, width)))
-                eroded, grow = True, self._grow
-                wins = _windows(src, self._pad_eroded)
-                if not wins:
-                    return None
-        # Largest possible blob first: a blob lies inside its window's tight box grown by
-        # `grow` (raw windows: 1, the even-kernel shift), so windows that cannot beat the best
-        # blob so far are skipped.
-        bounded = sorted(((r[6] - r[4] + 2 * grow) * (r[7] - r[5] + 2 * grow), r) for r in wins)
+        grow = self._grow
+        if len(wins) > 1:
+            # A blob lies inside its window's tight box grown by `grow`: windows that cannot beat
+            # the best blob so far are skipped.
+            wins.sort(key=lambda r: (r[6] - r[4] + 2 * grow) * (r[7] - r[5] + 2 * grow), reverse=True)
         best: tuple[_Mat, int, int, bool] | None = None
         best_area = max(float(self.cfg.min_area_px), 0.0) - 1e-9
-        for bound, r in reversed(bounded):
-            if bound <= best_area:
+        src_h = src.shape[0]
+        for r in wins:
+            if (r[6] - r[4] + 2 * grow) * (r[7] - r[5] + 2 * grow) <= best_area:
                 break
             x0, y0 = max(r[0], 0), max(r[1], 0)
-            x1, y1 = min(r[2], width), min(r[3], height)
+            x1, y1 = min(r[2], width), min(r[3], src_h)
             roi: _Mat = src[y0:y1, x0:x1]
             transposed = (y1 - y0) > (x1 - x0)
             if transposed:
                 roi = cv2.transpose(roi)
-            if not eroded and self._erode_open is not None:
-                roi = cv2.erode(roi, self._erode_open)
             roi = cv2.dilate(roi, self._dilate, anchor=self._dilate_anchor)
             if self._erode_close is not None:
                 roi = cv2.erode(roi, self._erode_close)
@@ -375,7 +386,7 @@ class Detector:
             for c in found:
                 a = cv2.contourArea(c)
                 if a > best_area:
-                    best, best_area = (c, x0, y0, transposed), a
+                    best, best_area = (c, x0, y0 + band_y0, transposed), a
         return best
 
     # -- world side -------------------------------------------------------------------------
@@ -392,16 +403,17 @@ class Detector:
                 f"camera frame of {frame.uav_id}: image is {w_img}x{h_img} but the intrinsics are "
                 f"for {K.width_px}x{K.height_px}"
             )
-        u, v = blob.centroid_px
-        p_surface_cam = back_project(u, v, blob.depth_m, K)
-        ray = p_surface_cam / np.linalg.norm(p_surface_cam)
-        p_cam = p_surface_cam + self.cfg.body_half_depth_m * ray
-        R_world_cam, p_world_cam = camera_pose_world(
-            odom.p_world_m, odom.q_xyzw, frame.R_body_cam, frame.p_body_cam_m
+        return detection_from_blob(
+            frame.t_ns,
+            frame.uav_id,
+            blob,
+            K,
+            odom,
+            frame.R_body_cam,
+            frame.p_body_cam_m,
+            cam,
+            self.cfg.body_half_depth_m,
         )
-        p_world = R_world_cam @ p_cam + p_world_cam
-        cov = measurement_covariance_world(u, v, blob.depth_m, K, R_world_cam, cam)
-        return Detection(frame.t_ns, frame.uav_id, blob, p_world, cov)
 
 
 def _check_depth(depth_m: object, height: int, width: int) -> NDArray[np.floating[Any]]:
@@ -412,9 +424,10 @@ def _check_depth(depth_m: object, height: int, width: int) -> NDArray[np.floatin
         raise ImageError(
             f"depth: shape {tuple(depth_m.shape)} does not match the image ({height}x{width}, HxW)"
         )
-    if not np.issubdtype(d.dtype, np.floating):
+    kind, size = d.dtype.kind, d.dtype.itemsize
+    if kind != "f":
         raise ImageError(f"depth: expected float metres, got dtype {d.dtype}")
-    if d.dtype not in (np.float32, np.float64):
+    if size not in (4, 8):
         d = d.astype(np.float32)
     return d
 
@@ -430,7 +443,12 @@ def detection_from_blob(
     cam: CameraConfig,
     body_half_depth_m: float,
 ) -> Detection:
-    """The world side of a detection: blob centroid and depth -> torso centre and covariance."""
+    """The world side of a detection: blob centroid and depth -> torso centre and covariance.
+
+    The surface point back-projected at the blob's depth moves `body_half_depth_m` further along
+    the viewing ray (front of the body -> torso centre); the covariance is the pixel and depth
+    noise model of `measurement_covariance_world` (odometry uncertainty is not added).
+    """
     if blob.depth_m is None:
         return Detection(t_ns, uav_id, blob, None, None)
     u, v = blob.centroid_px

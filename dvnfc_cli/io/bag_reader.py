@@ -33,7 +33,6 @@ time); `start_ns` is inclusive and `stop_ns` exclusive. Header stamps are the ca
 from __future__ import annotations
 
 import bz2
-import heapq
 import io
 import os
 from collections import Counter
@@ -125,7 +124,9 @@ class _Backend(Protocol):
 
     def topics(self) -> list[TopicInfo]: ...
     def time_range(self) -> tuple[int, int] | None: ...
-    def iter_raw(self, topics: set[str] | None, start: int | None, stop: int | None) -> Iterator[RawMessage]: ...
+    def iter_raw(
+        self, topics: set[str] | None, start: int | None, stop: int | None
+    ) -> Iterator[RawMessage]: ...
     def deserialize(self, raw: RawMessage) -> Any: ...
     def metadata(self) -> dict[str, dict[str, str]]: ...
     def close(self) -> None: ...
@@ -182,7 +183,9 @@ class _AnyBackend:
         self._storage_files = list(storage_files)
         self._r = AnyReader([path], default_typestore=_default_store(fmt))
         self._r.open()
-        _add_missing_defaults(self._r.typestore, _default_store(fmt), {c.msgtype for c in self._r.connections})
+        _add_missing_defaults(
+            self._r.typestore, _default_store(fmt), {c.msgtype for c in self._r.connections}
+        )
 
     def topics(self) -> list[TopicInfo]:
         out = []
@@ -319,7 +322,9 @@ class _Ros1ScanBackend:
             pos = f.tell()
             if pos >= size:
                 if index_pos and pos < index_pos:
-                    self.damage = f"truncated at byte {pos}: the file ends before its index (at byte {index_pos})"
+                    self.damage = (
+                        f"truncated at byte {pos}: the file ends before its index (at byte {index_pos})"
+                    )
                 break
             if index_pos and pos >= index_pos:
                 break  # the index section; everything before it was read
@@ -361,7 +366,8 @@ class _Ros1ScanBackend:
             why = reason or "rosbags could not open it"
             if index_pos == 0:
                 self.notes.append(
-                    f"bag is not indexed (recording interrupted?); read {len(self.index)} messages by scanning"
+                    f"bag is not indexed (recording interrupted?); "
+                    f"read {len(self.index)} messages by scanning"
                 )
             else:
                 self.notes.append(f"read by scanning its records ({why})")
@@ -518,7 +524,9 @@ class _McapStreamBackend:
         if schema is not None and msgtype not in self._store.fielddefs and msgtype not in self._bad_types:
             enc = schema.encoding
             if enc in ("ros2msg", "ros2idl", "ros1msg"):
-                why = _register_definition(self._store, msgtype, enc, bytes(schema.data).decode(errors="replace"))
+                why = _register_definition(
+                    self._store, msgtype, enc, bytes(schema.data).decode(errors="replace")
+                )
             else:
                 why = f"schema encoding {enc!r} is not supported"
             if why is not None:
@@ -697,7 +705,9 @@ class LogReader:
             try:
                 value = self._b.deserialize(raw)
             except Exception as err:
-                text = f"cannot deserialize {raw.msgtype} ({len(raw.data)} bytes): {err or type(err).__name__}"
+                text = (
+                    f"cannot deserialize {raw.msgtype} ({len(raw.data)} bytes): {err or type(err).__name__}"
+                )
             if text is None and convert is not None:
                 try:
                     value = convert(raw.msgtype, value)
@@ -769,7 +779,9 @@ def detect_format(path: str | Path) -> tuple[LogFormat, Path]:
     if head.startswith(ROS1_MAGIC):
         return LogFormat.ROS1, p
     if head.startswith(b"#ROSBAG V"):
-        raise BagError(f"ROS bag version {head[7:12].decode(errors='replace').strip()} is not supported", path=p)
+        raise BagError(
+            f"ROS bag version {head[7:12].decode(errors='replace').strip()} is not supported", path=p
+        )
     if head.startswith(MCAP_MAGIC):
         return LogFormat.MCAP, p
     if head.startswith(SQLITE_MAGIC) and p.suffix == ".db3":
@@ -801,10 +813,7 @@ def open_log(path: str | Path) -> LogReader:
         except Exception as err:
             raise BagError(f"cannot read the ROS 2 sqlite3 bag: {_reason(err)}", path=given) from err
     else:
-        if target.is_dir():
-            files = _ros2_dir_info(target)[1]
-        else:
-            files = [target]
+        files = _ros2_dir_info(target)[1] if target.is_dir() else [target]
         try:
             if target.is_file() and target.suffix != ".mcap":
                 raise ValueError("not named .mcap")
@@ -849,10 +858,17 @@ def pose_sample_from_msg(msgtype: str, msg: Any, log_time_ns: int) -> PoseSample
     elif msgtype == rosmsg.POSE_STAMPED:
         pose = msg.pose
     else:
-        raise ValueError(f"{msgtype} is not a pose message (Odometry, PoseStamped, PoseWithCovarianceStamped)")
+        raise ValueError(
+            f"{msgtype} is not a pose message (Odometry, PoseStamped, PoseWithCovarianceStamped)"
+        )
     p = np.array([float(pose.position.x), float(pose.position.y), float(pose.position.z)])
     q = np.array(
-        [float(pose.orientation.x), float(pose.orientation.y), float(pose.orientation.z), float(pose.orientation.w)]
+        [
+            float(pose.orientation.x),
+            float(pose.orientation.y),
+            float(pose.orientation.z),
+            float(pose.orientation.w),
+        ]
     )
     norm = float(np.linalg.norm(q))
     if not (np.all(np.isfinite(p)) and np.isfinite(norm) and norm > 1e-9):

@@ -8,6 +8,7 @@ give the same PNG bytes with the same matplotlib version.
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -161,8 +162,10 @@ def plot_run(data: RunData, scenario: config.Scenario, out_png: Path) -> Path:
         _plot_distance(ax_dist, data)
         _plot_estimate_error(ax_err, data)
         _plot_visibility(ax_vis, data)
-        title = scenario.name if not scenario.description else f"{scenario.name}: {scenario.description}"
-        fig.suptitle(f"{title}  (seed {scenario.seed})", fontsize=12)
+        title = f"{scenario.name}  (seed {scenario.seed}, controller {scenario.controller.variant.value})"
+        if scenario.description:
+            title += "\n" + textwrap.shorten(" ".join(scenario.description.split()), width=180)
+        fig.suptitle(title, fontsize=11)
         return _save(fig, out_png)
 
 

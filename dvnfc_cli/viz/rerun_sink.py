@@ -24,8 +24,8 @@ every `image_every`-th camera tick, and the accumulated paths are re-logged at `
 
 from __future__ import annotations
 
+import datetime
 import json
-import uuid
 from pathlib import Path
 
 import cv2
@@ -38,11 +38,13 @@ from dvnfc_cli.core.camera import camera_pose_world
 from dvnfc_cli.core.geometry import rot_to_quat
 from dvnfc_cli.core.obstacles import platform_boxes, tower_boxes
 from dvnfc_cli.errors import InputError
-from dvnfc_cli.records import Estimate, FloatArray, Intrinsics, TeammateMessage
+from dvnfc_cli.records import FloatArray, Intrinsics, TeammateMessage
 from dvnfc_cli.sim.sinks import CameraTick, UavTick
 
 TIMELINE = "sim_time"
 APPLICATION_ID = "dvnfc"
+BATCH_BYTES = 2 << 20
+"""Rerun chunk batches are flushed every this many bytes (and at `close()`)."""
 
 UAV_COLORS: tuple[tuple[int, int, int], ...] = (
     (31, 119, 180),
@@ -59,6 +61,10 @@ HUMAN_COLOR = (255, 127, 14)
 TOWER_COLOR = (150, 150, 150)
 OBSTACLE_COLOR = (110, 110, 130)
 DISTRACTOR_COLORS = {"orange": (255, 140, 0), "blue": (30, 80, 220), "gray": (128, 128, 128)}
+
+
+_EMPTY2 = np.zeros((0, 2))
+_EMPTY3 = np.zeros((0, 3))
 
 
 def uav_color(index: int) -> tuple[int, int, int]:
@@ -115,9 +121,13 @@ class RerunSink:
         self._state_dt_ns = max(1, round(1e9 / state_rate_hz))
         self._path_dt_ns = max(1, round(1e9 / path_rate_hz))
         self._index = {u: i for i, u in enumerate(self.uav_ids)}
-        # recording id: a function of the resolved scenario, so the same run gives the same file id
-        rid = recording_id or str(uuid.uuid5(uuid.NAMESPACE_URL, f"dvnfc:{scenario!r}"))
-        self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=rid, send_properties=False)
+        # chunks are cut by size only, not by a wall-clock tick: fewer, larger (better compressed) chunks
+        batcher = rr.ChunkBatcherConfig(
+            flush_tick=datetime.timedelta(days=1), flush_num_bytes=BATCH_BYTES, flush_num_rows=1 << 40
+        )
+        self.rec = rr.RecordingStream(
+            APPLICATION_ID, recording_id=recording_id, send_properties=False, batcher_config=batcher
+        )
         self.rec.set_log_time_enabled(False)
         self.rec.set_log_tick_enabled(False)
         try:
@@ -136,26 +146,36 @@ class RerunSink:
         self._cam_count: dict[str, int] = {}
         self._pinhole_logged: set[str] = set()
         self._collisions: set[tuple[str, str]] = set()
+        self._shown: dict[str, bool] = {}
+        self._steps: dict[str, float] = {}
+        self._labels: dict[str, str] = {}
+        self._last_t_ns: int | None = None
         self._log_static()
 
     # -- static world ---------------------------------------------------------------------
 
     def _blueprint(self) -> rrb.Blueprint:
-        cams = [rrb.Spatial2DView(origin=f"world/{u}/camera", name=u) for u in self.uav_ids]
+        """3D world and events | one image view per camera | distance, estimate error, clearance."""
+        columns: list[rrb.Container | rrb.View] = [
+            rrb.Vertical(
+                rrb.Spatial3DView(origin="world", name="world"),
+                rrb.TextLogView(origin="events", name="events"),
+                row_shares=[4, 1],
+            )
+        ]
+        if self.uav_ids:
+            columns.append(
+                rrb.Vertical(*(rrb.Spatial2DView(origin=f"world/{u}/camera", name=u) for u in self.uav_ids))
+            )
+        columns.append(
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="plots/distance_m", name="distance to worker (m)"),
+                rrb.TimeSeriesView(origin="plots/estimate_error_m", name="estimate error (m)"),
+                rrb.TimeSeriesView(origin="plots/clearance_m", name="obstacle clearance (m)"),
+            )
+        )
         return rrb.Blueprint(
-            rrb.Horizontal(
-                rrb.Vertical(
-                    rrb.Spatial3DView(origin="world", name="world"), rrb.TextLogView(origin="events")
-                ),
-                rrb.Vertical(*cams) if cams else rrb.TextLogView(origin="events", name="events "),
-                rrb.Vertical(
-                    rrb.TimeSeriesView(origin="plots/distance_m", name="distance to worker (m)"),
-                    rrb.TimeSeriesView(origin="plots/estimate_error_m", name="estimate error (m)"),
-                    rrb.TimeSeriesView(origin="plots/clearance_m", name="obstacle clearance (m)"),
-                ),
-                column_shares=[3, 2, 2],
-            ),
-            collapse_panels=False,
+            rrb.Horizontal(*columns, column_shares=[3, 2, 2][: len(columns)]), collapse_panels=False
         )
 
     def _log_static(self) -> None:
@@ -201,11 +221,51 @@ class RerunSink:
                 rr.LineStrips3D([plan], colors=[(255, 200, 150)], radii=[0.02]),
                 static=True,
             )
+        # styles are static; the time-varying logs carry only the data (rerun partial updates),
+        # which makes each log call several times cheaper
+        rec.log(
+            "world/human/position",
+            rr.Points3D.from_fields(colors=[HUMAN_COLOR], radii=[0.2], labels=["worker"]),
+            static=True,
+        )
+        rec.log(
+            "world/human/path", rr.LineStrips3D.from_fields(colors=[HUMAN_COLOR], radii=[0.03]), static=True
+        )
+        step = rr.SeriesLines(interpolation_mode="StepAfter")
         for u in self.uav_ids:
             c = uav_color(self._index[u])
-            rec.log(f"plots/distance_m/{u}", rr.SeriesLines(colors=[c], names=[u]), static=True)
-            rec.log(f"plots/estimate_error_m/{u}", rr.SeriesLines(colors=[c], names=[u]), static=True)
-            rec.log(f"plots/clearance_m/{u}", rr.SeriesLines(colors=[c], names=[u]), static=True)
+            b = f"world/{u}"
+            rec.log(f"{b}/position", rr.Points3D.from_fields(colors=[c], radii=[0.25]), static=True)
+            rec.log(f"{b}/odom", rr.Points3D.from_fields(colors=[(90, 90, 90)], radii=[0.08]), static=True)
+            rec.log(f"{b}/path", rr.LineStrips3D.from_fields(colors=[c], radii=[0.03]), static=True)
+            rec.log(
+                f"{b}/detection", rr.Points3D.from_fields(colors=[(255, 0, 0)], radii=[0.08]), static=True
+            )
+            rec.log(
+                f"{b}/estimate",
+                rr.Ellipsoids3D.from_fields(colors=[c], line_radii=[0.01]),
+                static=True,
+            )
+            rec.log(
+                f"{b}/desired",
+                rr.Points3D.from_fields(colors=[c], radii=[0.12], labels=[f"{u} desired"]),
+                static=True,
+            )
+            rec.log(f"{b}/camera/detection/bbox", rr.Boxes2D.from_fields(colors=[(0, 255, 0)]), static=True)
+            rec.log(
+                f"{b}/camera/detection/centroid",
+                rr.Points2D.from_fields(colors=[(255, 0, 0)], radii=[2.0]),
+                static=True,
+            )
+            rec.log(
+                f"{b}/camera/detection/contour",
+                rr.LineStrips2D.from_fields(colors=[(255, 255, 0)]),
+                static=True,
+            )
+            for series in ("distance_m", "estimate_error_m", "clearance_m"):
+                rec.log(f"plots/{series}/{u}", rr.SeriesLines(colors=[c], names=[u]), static=True)
+            for series in ("detected", "gt_visible"):
+                rec.log(f"plots/{series}/{u}", step, rr.SeriesLines(colors=[c], names=[u]), static=True)
 
     # -- helpers --------------------------------------------------------------------------
 
@@ -213,58 +273,73 @@ class RerunSink:
         self.rec.set_time(TIMELINE, duration=np.timedelta64(int(t_ns), "ns"))
 
     def _due(self, key: str, t_ns: int) -> bool:
+        """True once per state period for `key` (phase kept, restarted after a gap)."""
         nxt = self._next_state_ns.get(key)
         if nxt is not None and t_ns < nxt:
             return False
-        self._next_state_ns[key] = (nxt if nxt is not None else t_ns) + self._state_dt_ns
-        if self._next_state_ns[key] <= t_ns:  # a gap longer than one period: restart the clock
-            self._next_state_ns[key] = t_ns + self._state_dt_ns
+        nxt = t_ns + self._state_dt_ns if nxt is None else nxt + self._state_dt_ns
+        self._next_state_ns[key] = nxt if nxt > t_ns else t_ns + self._state_dt_ns
         return True
 
-    def _append_path(
-        self, key: str, entity: str, t_ns: int, p: FloatArray, color: tuple[int, int, int]
-    ) -> None:
+    def _hide(self, entity: str, empty: rr.AsComponents) -> None:
+        """Log `empty` (no instances) once when an entity goes from shown to hidden."""
+        if self._shown.get(entity, False):
+            self.rec.log(entity, empty)
+            self._shown[entity] = False
+
+    def _show(self, entity: str, data: rr.AsComponents) -> None:
+        self.rec.log(entity, data)
+        self._shown[entity] = True
+
+    def _append_path(self, key: str, entity: str, t_ns: int, p: FloatArray) -> None:
         pts = self._paths.setdefault(entity, [])
         pts.append(np.asarray(p, dtype=np.float64).copy())
         nxt = self._next_path_ns.get(key)
         if nxt is None or t_ns >= nxt:
             self._next_path_ns[key] = t_ns + self._path_dt_ns
-            self._log_path(entity, color)
+            self._log_path(entity)
 
-    def _log_path(self, entity: str, color: tuple[int, int, int]) -> None:
+    def _log_path(self, entity: str) -> None:
         pts = self._paths.get(entity)
         if pts and len(pts) >= 2:
-            self.rec.log(entity, rr.LineStrips3D([np.array(pts)], colors=[color], radii=[0.03]))
+            self.rec.log(entity, rr.LineStrips3D.from_fields(strips=[np.array(pts)]))
+
+    def _step_scalar(self, entity: str, value: float) -> None:
+        """A step series: logged only when the value changes (the series is drawn StepAfter)."""
+        if self._steps.get(entity) != value:
+            self._steps[entity] = value
+            self.rec.log(entity, rr.Scalars(value))
 
     # -- SimSink ----------------------------------------------------------------------------
 
     def on_human(self, t_ns: int, p_world_m: FloatArray, q_xyzw: FloatArray) -> None:
         self._human_p_m = np.asarray(p_world_m, dtype=np.float64)
+        self._last_t_ns = t_ns
         if not self._due("human", t_ns):
             return
         self._time(t_ns)
-        self.rec.log(
-            "world/human/position",
-            rr.Points3D([self._human_p_m], colors=[HUMAN_COLOR], radii=[0.2], labels=["worker"]),
-        )
-        self._append_path("human", "world/human/path", t_ns, self._human_p_m, HUMAN_COLOR)
+        self.rec.log("world/human/position", rr.Points3D.from_fields(positions=self._human_p_m[None]))
+        self._append_path("human", "world/human/path", t_ns, self._human_p_m)
 
     def on_uav(self, tick: UavTick) -> None:
         u = tick.uav_id
         self._last_uav[u] = tick
+        self._last_t_ns = tick.t_ns
         if not self._due(f"uav/{u}", tick.t_ns):
             return
         self._time(tick.t_ns)
-        color = uav_color(self._index.get(u, 0))
+        rec = self.rec
         p = np.asarray(tick.p_true_m, dtype=np.float64)
         label = u if tick.active else f"{u} (failed)"
-        self.rec.log(f"world/{u}/position", rr.Points3D([p], colors=[color], radii=[0.25], labels=[label]))
-        self.rec.log(
-            f"world/{u}/odom", rr.Points3D([tick.odom.p_world_m], colors=[(90, 90, 90)], radii=[0.08])
-        )
-        self._append_path(f"uav/{u}", f"world/{u}/path", tick.t_ns, p, color)
+        if self._labels.get(u) != label:
+            self._labels[u] = label
+            rec.log(f"world/{u}/position", rr.Points3D.from_fields(positions=p[None], labels=[label]))
+        else:
+            rec.log(f"world/{u}/position", rr.Points3D.from_fields(positions=p[None]))
+        rec.log(f"world/{u}/odom", rr.Points3D.from_fields(positions=np.asarray(tick.odom.p_world_m)[None]))
+        self._append_path(f"uav/{u}", f"world/{u}/path", tick.t_ns, p)
         if self._human_p_m is not None:
-            self.rec.log(f"plots/distance_m/{u}", rr.Scalars([float(np.linalg.norm(p - self._human_p_m))]))
+            rec.log(f"plots/distance_m/{u}", rr.Scalars(float(np.linalg.norm(p - self._human_p_m))))
 
     def on_received(self, uav_id: str, msg: TeammateMessage) -> None:
         pass
@@ -286,33 +361,40 @@ class RerunSink:
             R_wc, p_wc = camera_pose_world(
                 last.p_true_m, last.q_true_xyzw, tick.R_body_cam, tick.p_body_cam_m
             )
-            rec.log(f"{base}/camera", rr.Transform3D(translation=p_wc, mat3x3=R_wc))
+            rec.log(f"{base}/camera", rr.Transform3D.from_fields(translation=p_wc, mat3x3=R_wc))
         if tick.rgb is not None:
-            rec.log(
+            self._show(
                 f"{base}/camera/image",
                 rr.EncodedImage(contents=_jpeg(tick.rgb, self.jpeg_quality), media_type="image/jpeg"),
             )
         else:
-            rec.log(f"{base}/camera/image", rr.Clear(recursive=False))
+            self._hide(f"{base}/camera/image", rr.Clear(recursive=False))
         if self.log_depth and tick.depth_mm is not None:
             rec.log(f"{base}/camera/depth", rr.DepthImage(tick.depth_mm, meter=1000.0))
         self._log_detection(base, tick)
         step = tick.step
-        color = uav_color(self._index.get(u, 0))
-        if step.fused is not None:
-            self._log_estimate(base, step.fused, color)
+        if step.fused is not None and np.all(np.isfinite(step.fused.P[:3, :3])):
+            half, q = covariance_ellipsoid(np.asarray(step.fused.P)[:3, :3], sigma_scale=self.sigma_scale)
+            self._show(
+                f"{base}/estimate",
+                rr.Ellipsoids3D.from_fields(
+                    centers=np.asarray(step.fused.x[:3])[None],
+                    half_sizes=half[None],
+                    quaternions=[rr.Quaternion(xyzw=q)],
+                ),
+            )
             if self._human_p_m is not None:
                 err = float(np.linalg.norm(np.asarray(step.fused.x[:3]) - self._human_p_m))
-                rec.log(f"plots/estimate_error_m/{u}", rr.Scalars([err]))
+                rec.log(f"plots/estimate_error_m/{u}", rr.Scalars(err))
         else:
-            rec.log(f"{base}/estimate", rr.Clear(recursive=False))
+            self._hide(f"{base}/estimate", rr.Ellipsoids3D.from_fields(centers=_EMPTY3, half_sizes=_EMPTY3))
         if step.desired is not None:
-            rec.log(
+            self._show(
                 f"{base}/desired",
-                rr.Points3D([step.desired.p_world_m], colors=[color], radii=[0.12], labels=[f"{u} desired"]),
+                rr.Points3D.from_fields(positions=np.asarray(step.desired.p_world_m)[None]),
             )
-        rec.log(f"plots/detected/{u}", rr.Scalars([1.0 if step.detection.found else 0.0]))
-        rec.log(f"plots/gt_visible/{u}", rr.Scalars([1.0 if tick.gt_visible else 0.0]))
+        self._step_scalar(f"plots/detected/{u}", 1.0 if step.detection.found else 0.0)
+        self._step_scalar(f"plots/gt_visible/{u}", 1.0 if tick.gt_visible else 0.0)
 
     def _pinhole(self, K: Intrinsics) -> rr.Pinhole:
         return rr.Pinhole(
@@ -323,56 +405,39 @@ class RerunSink:
         )
 
     def _log_detection(self, base: str, tick: CameraTick) -> None:
-        rec = self.rec
         det = tick.step.detection
         blob = det.blob
+        d = f"{base}/camera/detection"
         if blob is None:
-            rec.log(f"{base}/camera/detection", rr.Clear(recursive=True))
+            self._hide(f"{d}/bbox", rr.Boxes2D.from_fields(centers=_EMPTY2, half_sizes=_EMPTY2))
+            self._hide(f"{d}/centroid", rr.Points2D.from_fields(positions=_EMPTY2))
+            self._hide(f"{d}/contour", rr.LineStrips2D.from_fields(strips=[]))
         else:
-            x, y, w, h = blob.bbox_px
-            green = (0, 255, 0)
-            rec.log(
-                f"{base}/camera/detection/bbox",
-                rr.Boxes2D(array=[x, y, w, h], array_format=rr.Box2DFormat.XYWH, colors=[green]),
+            x, y, w, h = (float(v) for v in blob.bbox_px)
+            self._show(
+                f"{d}/bbox",
+                rr.Boxes2D.from_fields(centers=[[x + 0.5 * w, y + 0.5 * h]], half_sizes=[[0.5 * w, 0.5 * h]]),
             )
-            rec.log(
-                f"{base}/camera/detection/centroid",
-                rr.Points2D([blob.centroid_px], colors=[(255, 0, 0)], radii=[2.0]),
-            )
+            self._show(f"{d}/centroid", rr.Points2D.from_fields(positions=[blob.centroid_px]))
             contour = np.asarray(blob.contour).reshape(-1, 2)
             if len(contour) >= 2:
                 strip = np.vstack([contour, contour[:1]]).astype(np.float32)
-                rec.log(f"{base}/camera/detection/contour", rr.LineStrips2D([strip], colors=[(255, 255, 0)]))
+                self._show(f"{d}/contour", rr.LineStrips2D.from_fields(strips=[strip]))
             else:
-                rec.log(f"{base}/camera/detection/contour", rr.Clear(recursive=False))
+                self._hide(f"{d}/contour", rr.LineStrips2D.from_fields(strips=[]))
         if det.p_world_m is not None:
-            rec.log(f"{base}/detection", rr.Points3D([det.p_world_m], colors=[(255, 0, 0)], radii=[0.08]))
+            self._show(
+                f"{base}/detection", rr.Points3D.from_fields(positions=np.asarray(det.p_world_m)[None])
+            )
         else:
-            rec.log(f"{base}/detection", rr.Clear(recursive=False))
-
-    def _log_estimate(self, base: str, est: Estimate, color: tuple[int, int, int]) -> None:
-        P = np.asarray(est.P, dtype=np.float64)[:3, :3]
-        if not np.all(np.isfinite(P)):
-            self.rec.log(f"{base}/estimate", rr.Clear(recursive=False))
-            return
-        half, q = covariance_ellipsoid(P, sigma_scale=self.sigma_scale)
-        self.rec.log(
-            f"{base}/estimate",
-            rr.Ellipsoids3D(
-                centers=[est.x[:3]],
-                half_sizes=[half],
-                quaternions=[rr.Quaternion(xyzw=q)],
-                colors=[color],
-                line_radii=[0.01],
-            ),
-        )
+            self._hide(f"{base}/detection", rr.Points3D.from_fields(positions=_EMPTY3))
 
     def on_status(self, t_ns: int, clearance_m: dict[str, float], collisions: list[tuple[str, str]]) -> None:
         if clearance_m:
             self._time(t_ns)
             for u, c in clearance_m.items():
                 if np.isfinite(c):
-                    self.rec.log(f"plots/clearance_m/{u}", rr.Scalars([float(c)]))
+                    self.rec.log(f"plots/clearance_m/{u}", rr.Scalars(float(c)))
         now = set(collisions)
         new = sorted(now - self._collisions)
         self._collisions = now
@@ -383,13 +448,9 @@ class RerunSink:
 
     def on_event(self, t_ns: int, kind: str, data: dict[str, object]) -> None:
         self._time(t_ns)
-        level = (
-            rr.TextLogLevel.WARN
-            if kind in ("uav_failure", "camera_dropout", "comm_loss")
-            else rr.TextLogLevel.INFO
-        )
+        warn = kind in ("uav_failure", "camera_dropout", "comm_loss")
         text = f"{kind}: {json.dumps(data, sort_keys=True, default=str)}"
-        self.rec.log("events", rr.TextLog(text, level=level))
+        self.rec.log("events", rr.TextLog(text, level=rr.TextLogLevel.WARN if warn else rr.TextLogLevel.INFO))
 
     # -- end --------------------------------------------------------------------------------
 
@@ -398,12 +459,13 @@ class RerunSink:
         if self._closed:
             return
         self._closed = True
-        last_t = max((t.t_ns for t in self._last_uav.values()), default=None)
-        if last_t is not None:
-            self._time(last_t)
-            self._log_path("world/human/path", HUMAN_COLOR)
+        if self._last_t_ns is not None:
+            self._time(self._last_t_ns)
+            self._log_path("world/human/path")
             for u in self.uav_ids:
-                self._log_path(f"world/{u}/path", uav_color(self._index[u]))
+                self._log_path(f"world/{u}/path")
+            for entity, value in self._steps.items():  # extend the step series to the end
+                self.rec.log(entity, rr.Scalars(value))
         self.rec.flush()
         self.rec.disconnect()
 

@@ -1,0 +1,170 @@
+"""`dvnfc simulate` end to end: run directory, log contents, determinism, refusals, Ctrl-C."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from dvnfc_cli.cli import app
+from dvnfc_cli.scenario import METRIC_NAMES
+
+SPEC_METRICS = (
+    "visibility_any",
+    "visibility_all",
+    "gt_visibility_any",
+    "human_rmse_m",
+    "human_error_max_m",
+    "standoff_error_rmse_m",
+    "settling_time_s",
+    "min_uav_separation_m",
+    "min_obstacle_clearance_m",
+    "min_human_distance_m",
+    "collisions",
+    "detections",
+    "false_detections",
+    "realtime_factor",
+    "controller_step_ms_p50",
+    "controller_step_ms_p99",
+)
+
+runner = CliRunner()
+
+
+def _simulate(out: Path, *args: str) -> tuple[int, str, str]:
+    result = runner.invoke(app, ["simulate", "--out", str(out), *args])
+    return result.exit_code, result.stdout, result.stderr
+
+
+def _payloads(mcap_path: Path) -> dict[str, list[tuple[int, bytes]]]:
+    from mcap.reader import make_reader
+
+    out: dict[str, list[tuple[int, bytes]]] = {}
+    with mcap_path.open("rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
+            out.setdefault(channel.topic, []).append((message.log_time, bytes(message.data)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def geometric_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("sim") / "run"
+    code, stdout, stderr = _simulate(out, "--camera", "geometric", "--duration", "12", "--json")
+    assert code in (0, 1), stderr
+    return out
+
+
+def test_run_directory_holds_what_spec_lists(geometric_run: Path) -> None:
+    assert (geometric_run / "run.mcap").stat().st_size > 0
+    summary = json.loads((geometric_run / "summary.json").read_text())
+    for name in SPEC_METRICS:
+        assert name in summary["metrics"], name
+        assert name in METRIC_NAMES
+    assert summary["partial"] is False
+    assert summary["scenario"] == "tower_inspection" and summary["seed"] == 0
+    assert summary["duration_s"] == pytest.approx(12.0)
+    # the fused estimate tracks the worker (the geometric camera's noise model is small)
+    assert summary["metrics"]["human_rmse_m"] < 0.35
+    assert summary["metrics"]["collisions"] == 0
+    assert (geometric_run / "scenario.yaml").read_text().startswith("name: tower_inspection")
+    for name in ("human_gt", "uav1", "uav2", "uav3", "uav1_human_est"):
+        lines = (geometric_run / "trajectories" / f"{name}.tum").read_text().splitlines()
+        assert len([ln for ln in lines if not ln.startswith("#")]) > 10
+
+
+def test_log_is_ros2_mcap_with_spec_topics_and_scenario(geometric_run: Path) -> None:
+    from rosbags.highlevel import AnyReader
+
+    from dvnfc_cli.io.mcap_log import read_metadata
+
+    with AnyReader([geometric_run / "run.mcap"]) as reader:
+        topics = {c.topic: c.msgtype for c in reader.connections}
+        n = sum(1 for _ in reader.messages())
+    assert n > 1000
+    for k in ("uav1", "uav2", "uav3"):
+        assert topics[f"/{k}/odom"] == "nav_msgs/msg/Odometry"
+        assert topics[f"/{k}/ground_truth/pose"] == "geometry_msgs/msg/PoseStamped"
+        assert topics[f"/{k}/camera/camera_info"] == "sensor_msgs/msg/CameraInfo"
+        assert topics[f"/{k}/human_estimate"] == "geometry_msgs/msg/PoseWithCovarianceStamped"
+        assert topics[f"/{k}/desired_pose"] == "geometry_msgs/msg/PoseStamped"
+        assert topics[f"/{k}/detection"] == "geometry_msgs/msg/PointStamped"
+    assert topics["/human/ground_truth/pose"] == "geometry_msgs/msg/PoseStamped"
+    meta = read_metadata(geometric_run / "run.mcap")
+    assert "name: tower_inspection" in meta["scenario"]["yaml"]
+    assert meta["dvnfc"]["version"]
+
+
+def test_same_seed_gives_identical_payloads(geometric_run: Path, tmp_path: Path) -> None:
+    code, _, stderr = _simulate(tmp_path / "again", "--camera", "geometric", "--duration", "12")
+    assert code in (0, 1), stderr
+    a, b = _payloads(geometric_run / "run.mcap"), _payloads(tmp_path / "again" / "run.mcap")
+    assert a.keys() == b.keys()
+    for topic in a:
+        assert a[topic] == b[topic], topic
+
+
+def test_another_seed_changes_the_noise(tmp_path: Path) -> None:
+    code, _, stderr = _simulate(tmp_path / "s1", "--camera", "geometric", "--duration", "2", "--seed", "1")
+    assert code in (0, 1), stderr
+    code, _, stderr = _simulate(tmp_path / "s2", "--camera", "geometric", "--duration", "2", "--seed", "2")
+    assert code in (0, 1), stderr
+    a, b = _payloads(tmp_path / "s1" / "run.mcap"), _payloads(tmp_path / "s2" / "run.mcap")
+    assert a["/uav1/odom"] != b["/uav1/odom"]
+
+
+def test_refuses_to_overwrite_a_run_without_force(geometric_run: Path) -> None:
+    before = (geometric_run / "run.mcap").read_bytes()
+    code, _, stderr = _simulate(geometric_run, "--camera", "geometric", "--duration", "1")
+    assert code == 2
+    assert "--force" in stderr and len(stderr.strip().splitlines()) == 1
+    assert (geometric_run / "run.mcap").read_bytes() == before
+
+
+def test_bad_override_is_one_line_exit_2(tmp_path: Path) -> None:
+    code, _, stderr = _simulate(tmp_path / "r", "--set", "controller.standof_m=3")
+    assert code == 2
+    assert "controller.standof_m" in stderr and "standoff_m" in stderr
+    assert len(stderr.strip().splitlines()) == 1 and "Traceback" not in stderr
+    assert not (tmp_path / "r" / "run.mcap").exists()
+
+
+def test_rendered_run_detects_the_worker_from_images(tmp_path: Path) -> None:
+    code, stdout, stderr = _simulate(tmp_path / "r", "--duration", "2", "--json")
+    assert code in (0, 1), stderr
+    summary = json.loads(stdout)
+    assert summary["metrics"]["detections"] > 50  # uav1 sees him from the start
+    assert summary["metrics"]["false_detections"] == 0
+    topics = _payloads(tmp_path / "r" / "run.mcap")
+    assert "/uav1/camera/image_raw/compressed" in topics
+    assert "/uav1/camera/depth/compressedDepth" in topics
+
+
+def test_ctrl_c_finalises_the_log_and_exits_130(tmp_path: Path) -> None:
+    out = tmp_path / "int"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "dvnfc_cli.cli", "simulate", "--camera", "geometric", "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=env,
+    )
+    deadline = time.monotonic() + 60
+    while not (out / "run.mcap").exists() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(3.0)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr.decode()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["partial"] is True and summary["pass"] is False
+    assert 0 < summary["duration_s"] < 130
+    topics = _payloads(out / "run.mcap")
+    assert len(topics["/uav1/odom"]) > 50
+    assert sorted(p.name for p in out.iterdir()) == ["run.mcap", "scenario.yaml", "summary.json", "trajectories"]
