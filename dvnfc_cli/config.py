@@ -56,7 +56,7 @@ class CameraConfig:
     rate_hz: float = 30.0
     pitch_deg: float = 20.0
     """Downward pitch of the forward camera."""
-    max_depth_m: float = 30.0
+    max_depth_m: float = 20.0
     """Depth beyond this reads as invalid (0) like a real RGB-D sensor."""
     pixel_sigma_px: float = 2.0
     """Pixel noise of the blob centroid (detector covariance and geometric camera noise)."""

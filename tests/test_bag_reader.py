@@ -44,7 +44,9 @@ RGB = RNG.integers(0, 256, (6, 8, 3), dtype=np.uint8)
 MONO = RNG.integers(0, 256, (6, 8), dtype=np.uint8)
 DEPTH_MM = RNG.integers(1, 20000, (6, 8), dtype=np.uint16)
 DEPTH_M = RNG.uniform(0.3, 15.0, (6, 8)).astype(np.float32)
-SMOOTH = np.stack([*np.meshgrid(np.arange(8) * 20, np.arange(6) * 30), np.full((6, 8), 90)], -1).astype(np.uint8)
+SMOOTH = np.stack([*np.meshgrid(np.arange(8) * 20, np.arange(6) * 30), np.full((6, 8), 90)], -1).astype(
+    np.uint8
+)
 FRAME = "uav1/camera_optical_frame"
 
 
@@ -54,7 +56,13 @@ def _padded_image(t_ns: int) -> rm.Image:
     buf = np.full((6, step), 0xEE, dtype=np.uint8)
     buf[:, : 8 * 3] = RGB.reshape(6, 24)
     return rm.Image(
-        header=rm.header(t_ns, FRAME), height=6, width=8, encoding="rgb8", is_bigendian=0, step=step, data=buf.ravel()
+        header=rm.header(t_ns, FRAME),
+        height=6,
+        width=8,
+        encoding="rgb8",
+        is_bigendian=0,
+        step=step,
+        data=buf.ravel(),
     )
 
 
@@ -80,14 +88,20 @@ def _content() -> list[tuple[str, int, Any]]:
             ("/uav1/ground_truth/pose", t + 1, rm.pose_stamped_msg(t + 1, [k, 0.0, 1.0], [0, 0, 0, 1])),
         ]
     # images of every supported kind, one each
-    kinds = [
+    kinds: list[tuple[str, Any]] = [
         ("/uav1/camera/image_raw", rm.image_msg(T0 + 1000, RGB, "rgb8", frame_id=FRAME)),
         ("/uav1/camera/image_bgr", rm.image_msg(T0 + 2000, RGB, "bgr8", frame_id=FRAME)),
         ("/uav1/camera/image_mono", rm.image_msg(T0 + 3000, MONO, "mono8", frame_id=FRAME)),
-        ("/uav1/camera/depth", rm.image_msg(T0 + 4000, DEPTH_MM.astype(np.float32) / 1000.0, "16UC1", frame_id=FRAME)),
+        (
+            "/uav1/camera/depth",
+            rm.image_msg(T0 + 4000, DEPTH_MM.astype(np.float32) / 1000.0, "16UC1", frame_id=FRAME),
+        ),
         ("/uav1/camera/depth_f", rm.image_msg(T0 + 5000, DEPTH_M, "32FC1", frame_id=FRAME)),
         ("/uav1/camera/image_padded", _padded_image(T0 + 6000)),
-        ("/uav1/camera/image_raw/compressed", rm.compressed_image_msg(T0 + 7000, RGB, frame_id=FRAME, fmt="png")),
+        (
+            "/uav1/camera/image_raw/compressed",
+            rm.compressed_image_msg(T0 + 7000, RGB, frame_id=FRAME, fmt="png"),
+        ),
         ("/uav1/camera/image_jpeg", rm.compressed_image_msg(T0 + 8000, SMOOTH, frame_id=FRAME, fmt="jpeg")),
     ]
     out += [(topic, rm.t_ns_of(msg.header), msg) for topic, msg in kinds]
@@ -99,8 +113,8 @@ def _content() -> list[tuple[str, int, Any]]:
 
 
 def _to_ros1(msg: Any) -> Any:
-    """A ROS 2 message as the ROS 1 Noetic type of the same name (Header gets seq, K -> K)."""
-    cls = NOETIC.types[msg.__msgtype__]
+    """A ROS 2 message as the ROS 1 Noetic type of the same name (Header gets seq, k -> K)."""
+    cls: Any = NOETIC.types[msg.__msgtype__]
     kwargs: dict[str, Any] = {}
     for f in dataclasses.fields(cls):
         if f.name == "__msgtype__":
@@ -263,7 +277,12 @@ def test_filters_topics_and_time(tmp_path: Path, fmt: str) -> None:
     with open_log(path) as r:
         got = list(r.messages(["uav1/odom"], start_ns=T0 + DT, stop_ns=T0 + 3 * DT))  # no leading slash
         assert {m.topic for m in got} == {"/uav1/odom"}
-        assert [m.log_time_ns for m in got] == [T0 + DT, T0 + DT + DT // 2, T0 + 2 * DT, T0 + 2 * DT + DT // 2]
+        assert [m.log_time_ns for m in got] == [
+            T0 + DT,
+            T0 + DT + DT // 2,
+            T0 + 2 * DT,
+            T0 + 2 * DT + DT // 2,
+        ]
         with pytest.raises(BagError, match="no topic '/nope'"):
             list(r.messages(["/nope"]))
 
@@ -360,7 +379,10 @@ def test_decode_errors_become_warnings(tmp_path: Path) -> None:
     with open_log(path) as r:
         items = list(r.decoded(convert=standard_convert))
         warns = [i for i in items if isinstance(i, Warn)]
-        assert [(w.topic, w.t_ns) for w in warns] == [("/uav1/odom", T0 + 10), ("/uav1/camera/image_raw", T0 + 11)]
+        assert [(w.topic, w.t_ns) for w in warns] == [
+            ("/uav1/odom", T0 + 10),
+            ("/uav1/camera/image_raw", T0 + 11),
+        ]
         assert f"/uav1/odom at t={T0 + 10} ns: cannot deserialize" in warns[0].text
         assert "30 bytes" in warns[1].text
         assert [i.t_ns for i in items if isinstance(i, Decoded)] == [T0, T0 + 1, T0 + 2, T0 + 12]
@@ -377,7 +399,9 @@ def test_decode_errors_become_warnings(tmp_path: Path) -> None:
 
 
 def test_pose_samples_use_header_stamps(tmp_path: Path) -> None:
-    content = [("/uav1/pose", T0 + 5 * k, rm.pose_stamped_msg(T0 + k, [k, 0, 0], [0, 0, 0, 2.0])) for k in range(4)]
+    content = [
+        ("/uav1/pose", T0 + 5 * k, rm.pose_stamped_msg(T0 + k, [k, 0, 0], [0, 0, 0, 2.0])) for k in range(4)
+    ]
     with open_log(write_mcap(tmp_path / "p.mcap", content)) as r:
         samples, warnings = read_pose_samples(r, "/uav1/pose")
     assert not warnings

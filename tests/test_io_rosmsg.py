@@ -206,12 +206,27 @@ def test_compressed_image_round_trip_and_identical_bytes(fmt: str) -> None:
 
 def test_teammate_message_json_round_trip_is_bit_exact() -> None:
     est = records.Estimate(t_ns=3, uav_id="uav3", x=RNG.normal(size=6), P=_spd(6))
-    tm = records.TeammateMessage(received_ns=9, estimate=est, sender_p_world_m=RNG.normal(size=3))
+    tm = records.TeammateMessage(
+        received_ns=9,
+        estimate=est,
+        sender_p_world_m=RNG.normal(size=3),
+        sender_desired_world_m=RNG.normal(size=3),
+    )
     msg = rm.received_msg(tm)
     assert rm.msgtype_of(msg) == "std_msgs/msg/String"
     payload = json.loads(msg.data)
-    assert sorted(payload) == ["P", "received_ns", "sender", "sender_p_world_m", "t_ns", "x"]
+    assert sorted(payload) == [
+        "P",
+        "received_ns",
+        "sender",
+        "sender_desired_world_m",
+        "sender_p_world_m",
+        "t_ns",
+        "x",
+    ]
     back = rm.teammate_message_from_msg(_rt(msg))
+    assert back.sender_desired_world_m is not None
+    assert back.sender_desired_world_m.tobytes() == tm.sender_desired_world_m.tobytes()
     assert back.received_ns == 9 and back.estimate.t_ns == 3 and back.estimate.uav_id == "uav3"
     assert back.estimate.x.tobytes() == est.x.tobytes()
     assert back.estimate.P.tobytes() == est.P.tobytes()

@@ -71,9 +71,8 @@ def format_listing(d: Mapping[str, Any]) -> str:
     """A human-readable listing of `list_log`'s result."""
     lines = [f"{d['path']}  ({d['format']}, {d['message_count']} messages)"]
     if d.get("start_ns") is not None:
-        lines.append(
-            f"time: {d['start_ns'] / 1e9:.3f} .. {d['end_ns'] / 1e9:.3f} s  (duration {d['duration_s']:.3f} s)"
-        )
+        t0, t1 = d["start_ns"] / 1e9, d["end_ns"] / 1e9
+        lines.append(f"time: {t0:.3f} .. {t1:.3f} s  (duration {d['duration_s']:.3f} s)")
     if d.get("metadata"):
         ver = f", dvnfc {d['dvnfc_version']}" if d.get("dvnfc_version") else ""
         lines.append(f"metadata: {', '.join(d['metadata'])}{ver}")
@@ -84,7 +83,9 @@ def format_listing(d: Mapping[str, Any]) -> str:
         lines.append("")
         lines.append(f"{'topic':<{w_name}}  {'type':<{w_type}}  {'count':>7}  conns")
         for t in topics:
-            lines.append(f"{t['name']:<{w_name}}  {t['type']:<{w_type}}  {t['count']:>7}  {t['connections']:>5}")
+            lines.append(
+                f"{t['name']:<{w_name}}  {t['type']:<{w_type}}  {t['count']:>7}  {t['connections']:>5}"
+            )
     else:
         lines.append("no topics")
     lines.append("")
@@ -92,7 +93,9 @@ def format_listing(d: Mapping[str, Any]) -> str:
     for uid, m in d.get("camera_mounts", {}).items():
         p = ", ".join(f"{v:.3f}" for v in m["p_body_cam_m"])
         q = ", ".join(f"{v:.3f}" for v in m["q_xyzw"])
-        lines.append(f"  {uid} camera mount (tf {m['base_frame']} -> {m['camera_frame']}): p [{p}] m, q [{q}]")
+        lines.append(
+            f"  {uid} camera mount (tf {m['base_frame']} -> {m['camera_frame']}): p [{p}] m, q [{q}]"
+        )
     for w in d.get("warnings", []):
         if w not in d.get("mapping", {}).get("warnings", []):
             lines.append(f"warning: {w}")

@@ -44,7 +44,7 @@ _LAYOUT: Final[dict[str, tuple[type[np.generic], int]]] = {
 }
 SUPPORTED_ENCODINGS: Final = frozenset(_LAYOUT)
 
-PNG_LEVEL_DEFAULT: Final = 3
+PNG_LEVEL_DEFAULT: Final = 6
 JPEG_QUALITY_DEFAULT: Final = 90
 COMPRESSED_DEPTH_HEADER_BYTES: Final = 12
 """compressed_depth_image_transport ConfigHeader: int32 format, float32 depthParam[2]."""

@@ -72,7 +72,8 @@ def _save(fig: Figure, out_png: Path) -> Path:
 
 
 def _new_figure(figsize: tuple[float, float]) -> Figure:
-    fig = Figure(figsize=figsize, dpi=DPI, layout="constrained")
+    # fixed margins: matplotlib's constrained layout solver is not bit-reproducible from call to call
+    fig = Figure(figsize=figsize, dpi=DPI)
     FigureCanvasAgg(fig)
     return fig
 
@@ -152,7 +153,17 @@ def plot_run(data: RunData, scenario: config.Scenario, out_png: Path) -> Path:
     Returns the path written."""
     with matplotlib.style.context("default"):
         fig = _new_figure(RUN_FIGSIZE_IN)
-        gs = fig.add_gridspec(3, 2, height_ratios=[1.25, 1.0, 0.6])
+        gs = fig.add_gridspec(
+            3,
+            2,
+            height_ratios=[1.25, 1.0, 0.6],
+            left=0.06,
+            right=0.985,
+            bottom=0.05,
+            top=0.91,
+            wspace=0.16,
+            hspace=0.3,
+        )
         ax_top = fig.add_subplot(gs[0, 0])
         ax_side = fig.add_subplot(gs[0, 1])
         ax_dist = fig.add_subplot(gs[1, 0])
@@ -313,7 +324,17 @@ def plot_trajectory_comparison(
     lr, le = labels[0], labels[1]
     with matplotlib.style.context("default"):
         fig = _new_figure(COMPARISON_FIGSIZE_IN)
-        gs = fig.add_gridspec(3, 3, width_ratios=[1.2, 1.0, 1.0])
+        gs = fig.add_gridspec(
+            3,
+            3,
+            width_ratios=[1.2, 1.0, 1.0],
+            left=0.05,
+            right=0.985,
+            bottom=0.08,
+            top=0.9,
+            wspace=0.22,
+            hspace=0.25,
+        )
         ax_top = fig.add_subplot(gs[:, 0])
         ax_axes = [fig.add_subplot(gs[0, 1])]
         ax_axes += [fig.add_subplot(gs[i, 1], sharex=ax_axes[0]) for i in (1, 2)]
