@@ -49,6 +49,8 @@ app = typer.Typer(
 )
 scenarios_app = typer.Typer(no_args_is_help=True, help="List and validate scenario files.")
 app.add_typer(scenarios_app, name="scenarios")
+replay_app = typer.Typer(no_args_is_help=True, help="Replay recorded logs through the onboard stack.")
+app.add_typer(replay_app, name="replay")
 
 
 @app.callback()
@@ -93,9 +95,13 @@ def simulate(
     out: Annotated[Path | None, typer.Option(help="Run directory (default runs/<scenario>-<time>).")] = None,
     seed: Annotated[int | None, typer.Option(help="Override the scenario's seed.")] = None,
     duration: Annotated[float | None, typer.Option(help="Override the duration in seconds.")] = None,
-    camera: Annotated[CameraMode, typer.Option(help="rendered (MuJoCo, EGL) or geometric.")] = CameraMode.rendered,
+    camera: Annotated[
+        CameraMode, typer.Option(help="rendered (MuJoCo, EGL) or geometric.")
+    ] = CameraMode.rendered,
     images: Annotated[ImageFormat, typer.Option(help="How camera images are logged.")] = ImageFormat.png,
-    rerun: Annotated[Path | None, typer.Option("--rerun", help="Also write a rerun recording (.rrd).")] = None,
+    rerun: Annotated[
+        Path | None, typer.Option("--rerun", help="Also write a rerun recording (.rrd).")
+    ] = None,
     set_: Annotated[
         list[str] | None, typer.Option("--set", help="Override a scenario key: key.path=value (repeatable).")
     ] = None,
@@ -184,6 +190,30 @@ def scenarios_validate(
             typer.echo(f"dvnfc: error: {error}", err=True)
     if bad:
         raise typer.Exit(2)
+
+
+@replay_app.command("bag")
+def replay_bag(
+    bag: Annotated[Path, typer.Argument(help="ROS 1 .bag, ROS 2 bag directory, or .mcap file.")],
+    topics: Annotated[
+        Path | None, typer.Option("--topics", help="MAP.yaml: which topics feed which UAV.")
+    ] = None,
+    list_: Annotated[
+        bool, typer.Option("--list", help="Print topics, types, counts and the mapping; exit.")
+    ] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
+) -> None:
+    """Replay a recorded log through the onboard stack (this build: --list)."""
+    from dvnfc_cli.commands.replay_list import format_listing, list_log
+    from dvnfc_cli.errors import InputError
+
+    if not list_:
+        raise InputError("replay bag: open-loop replay is not implemented in this build yet; use --list")
+    listing = list_log(bag, topics)
+    if json_out:
+        _print_json(listing)
+    else:
+        typer.echo(format_listing(listing))
 
 
 def main() -> None:

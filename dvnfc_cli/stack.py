@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dvnfc_cli.config import StackConfig
+from dvnfc_cli.config import HsvRange, StackConfig
 from dvnfc_cli.core.detector import Detector
 from dvnfc_cli.core.formation import FormationController
 from dvnfc_cli.core.fusion import Fusion
@@ -28,7 +28,6 @@ from dvnfc_cli.records import (
     Odometry,
     TeammateMessage,
 )
-from dvnfc_cli.config import HsvRange
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,9 +63,7 @@ class OnboardStack:
         self.detector = Detector(hsv_ranges, cfg.detector)
         self.kf = LocalKF(cfg.kalman, uav_id=uav_id)
         self.fusion = Fusion(uav_id, cfg.fusion)
-        self.formation = FormationController(
-            uav_id, index, n_uavs, cfg.controller, cfg.camera, geometry
-        )
+        self.formation = FormationController(uav_id, index, n_uavs, cfg.controller, cfg.camera, geometry)
         self._clock_s = clock_s
         self.odom: Odometry | None = None
         self.teammates_p_world_m: dict[str, FloatArray] = {}

@@ -465,3 +465,21 @@ def test_corrupt_chunk_in_indexed_bag(tmp_path: Path) -> None:
         for _ in r.messages():
             got += 1
     assert 0 < got < n_full
+
+
+def test_equal_log_times_keep_the_file_order(tmp_path: Path) -> None:
+    """Replay of dvnfc's own log must see messages in the order they were written, also among
+    messages with the same log time spread over several chunks (intact and footer-less file)."""
+    order = [f"/uav{1 + (k * 7) % 3}/topic{k % 5}" for k in range(60)]
+    path = tmp_path / "ties.mcap"
+    with McapLogWriter(path, chunk_size=256) as w:
+        for k, topic in enumerate(order):
+            w.write_msg(topic, T0 + (k // 20) * DT, rm.json_msg({"k": k}))
+    cut = tmp_path / "ties_nofooter.mcap"
+    cut.write_bytes(path.read_bytes()[: _data_end(path.read_bytes())])
+    for p in (path, cut):
+        with open_log(p) as r:
+            items = list(r.decoded(tolerate_damage=True))
+            got = [rm.json_from_msg(d.msg)["k"] for d in items if isinstance(d, Decoded)]
+            assert (r.damage is None) == (p == path)
+        assert got == list(range(60))

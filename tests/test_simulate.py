@@ -167,4 +167,9 @@ def test_ctrl_c_finalises_the_log_and_exits_130(tmp_path: Path) -> None:
     assert 0 < summary["duration_s"] < 130
     topics = _payloads(out / "run.mcap")
     assert len(topics["/uav1/odom"]) > 50
-    assert sorted(p.name for p in out.iterdir()) == ["run.mcap", "scenario.yaml", "summary.json", "trajectories"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "run.mcap",
+        "scenario.yaml",
+        "summary.json",
+        "trajectories",
+    ]

@@ -20,7 +20,7 @@ from dvnfc_cli import __version__
 from dvnfc_cli.config import Scenario
 from dvnfc_cli.errors import InputError
 from dvnfc_cli.records import FloatArray, TeammateMessage
-from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario, resolve_scenario, scenario_to_dict
+from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario, resolve_scenario
 from dvnfc_cli.score.run_data import RunData, RunRecorder
 from dvnfc_cli.score.run_metrics import check_expectations, compute_metrics
 from dvnfc_cli.sim.sinks import CameraTick, SimSink, UavTick
@@ -129,8 +129,14 @@ def _progress_printer(enabled: bool) -> tuple[Callable[[Any], None] | None, Call
         return None, lambda: None
     from tqdm import tqdm
 
-    bar = tqdm(total=100, unit="%", file=sys.stderr, dynamic_ncols=True, leave=True, bar_format=(
-        "{l_bar}{bar}| {postfix}"))
+    bar = tqdm(
+        total=100,
+        unit="%",
+        file=sys.stderr,
+        dynamic_ncols=True,
+        leave=True,
+        bar_format=("{l_bar}{bar}| {postfix}"),
+    )
     last = [0]
 
     def update(p: Any) -> None:

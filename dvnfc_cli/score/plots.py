@@ -157,7 +157,7 @@ def plot_run(data: RunData, scenario: config.Scenario, out_png: Path) -> Path:
             3,
             2,
             height_ratios=[1.25, 1.0, 0.6],
-            left=0.06,
+            left=0.08,
             right=0.985,
             bottom=0.05,
             top=0.91,

@@ -99,9 +99,7 @@ class RunRecorder:
         if step.controller_ms is not None:
             d.controller_ms.append(step.controller_ms)
 
-    def on_status(
-        self, t_ns: int, clearance_m: dict[str, float], collisions: list[tuple[str, str]]
-    ) -> None:
+    def on_status(self, t_ns: int, clearance_m: dict[str, float], collisions: list[tuple[str, str]]) -> None:
         d = self.data
         if clearance_m:
             d.clearance_min_m = min(d.clearance_min_m, *clearance_m.values())

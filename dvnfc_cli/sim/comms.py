@@ -26,9 +26,7 @@ class _InFlight:
 class CommsModel:
     """Delivers each UAV's broadcasts to its teammates with latency and drops."""
 
-    def __init__(
-        self, cfg: FusionConfig, faults: FaultSchedule, rng: np.random.Generator
-    ) -> None:
+    def __init__(self, cfg: FusionConfig, faults: FaultSchedule, rng: np.random.Generator) -> None:
         self.cfg = cfg
         self.faults = faults
         self.rng = rng
@@ -62,7 +60,9 @@ class CommsModel:
                 self.dropped_random += 1
                 continue
             deliver = t_ns + self.latency_ns
-            desired = None if sender_desired_world_m is None else np.array(sender_desired_world_m, dtype=float)
+            desired = (
+                None if sender_desired_world_m is None else np.array(sender_desired_world_m, dtype=float)
+            )
             msg = TeammateMessage(deliver, estimate, np.array(sender_p_world_m, dtype=float), desired)
             heapq.heappush(self._queue, _InFlight(deliver, self._seq, rid, msg))
             self._seq += 1
@@ -74,7 +74,10 @@ class CommsModel:
             item = heapq.heappop(self._queue)
             m = item.message
             out.append(
-                (item.recipient, TeammateMessage(t_ns, m.estimate, m.sender_p_world_m, m.sender_desired_world_m))
+                (
+                    item.recipient,
+                    TeammateMessage(t_ns, m.estimate, m.sender_p_world_m, m.sender_desired_world_m),
+                )
             )
         self.delivered += len(out)
         return out

@@ -38,6 +38,10 @@ class FaultSchedule:
 
     def odom_sigma_m(self, uav_id: str, default_m: float) -> float:
         for f in self.faults:
-            if f.kind is FaultKind.ODOM_NOISE and (f.uav is None or f.uav == uav_id) and f.sigma_m is not None:
+            if (
+                f.kind is FaultKind.ODOM_NOISE
+                and (f.uav is None or f.uav == uav_id)
+                and f.sigma_m is not None
+            ):
                 return f.sigma_m
         return default_m

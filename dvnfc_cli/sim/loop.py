@@ -222,7 +222,12 @@ class Simulation:
                 # what the stack sees is exactly what the log holds (body-frame twist round trip)
                 odom = odometry_from_msg(odometry_msg(odom, uav_id=uid))
                 if uid not in self.failed and self.faults.failed(uid, t_s):
-                    self._fail(t_ns, uid, st.p_world_m, float(np.arctan2(st.R_world_body[1, 0], st.R_world_body[0, 0])))
+                    self._fail(
+                        t_ns,
+                        uid,
+                        st.p_world_m,
+                        float(np.arctan2(st.R_world_body[1, 0], st.R_world_body[0, 0])),
+                    )
                 active = uid not in self.failed
                 tick = UavTick(t_ns, uid, odom, st.p_world_m, st.q_xyzw, active)
                 ticks[uid] = tick
@@ -244,7 +249,9 @@ class Simulation:
                     if uid not in self.failed:
                         self._camera(t_ns, uid, ticks[uid])
                 visible_now = any(
-                    self.stacks[u].kf.last_measurement_ns == t_ns for u in self.uav_ids if u not in self.failed
+                    self.stacks[u].kf.last_measurement_ns == t_ns
+                    for u in self.uav_ids
+                    if u not in self.failed
                 )
             if t_ns >= next_comm:
                 next_comm += self.comm_dt_ns

@@ -1,0 +1,41 @@
+"""Simulate speed, measured in one run: real-time factor of the default scenario with rendered
+320x240 RGB-D at 30 Hz (three UAVs) and with `--camera geometric`, and where the time goes.
+
+    .venv/bin/python benchmarks/bench_simulate.py [--duration 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+from dvnfc_cli.commands.simulate import SimulateRequest, run_simulation
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--duration", type=float, default=30.0)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        for camera, images in (("rendered", "png"), ("rendered", "none"), ("geometric", "none")):
+            s = run_simulation(
+                SimulateRequest(
+                    out_dir=Path(tmp) / f"{camera}-{images}",
+                    duration_s=args.duration,
+                    camera=camera,
+                    images=images,
+                )
+            )
+            wall = s["wall_s"]
+            parts = ", ".join(f"{k[:-2]} {v / wall:.0%}" for k, v in s["timing_s"].items())
+            size = sum(p.stat().st_size for p in (Path(tmp) / f"{camera}-{images}").rglob("*") if p.is_file())
+            print(
+                f"{camera:9s} images={images:4s}: {args.duration:.0f} s simulated in {wall:.1f} s, "
+                f"real-time factor {s['realtime_factor']:.2f}x; main thread: {parts}, rest loop; "
+                f"run dir {size / 1e6:.1f} MB"
+            )
+
+
+if __name__ == "__main__":
+    main()
