@@ -61,15 +61,16 @@ def main() -> None:
     for w, h in ((320, 240), (640, 480)):
         img, depth = frame(w, h, rng)
 
-        def bare() -> None:
+        def bare(img: np.ndarray = img) -> None:
             hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)
             mask = cv2.inRange(hsv, lo, hi)
             cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
 
-        ours = median_ms(lambda: det.find_blob(img, "rgb8", depth), 300)
+        ours = median_ms(lambda img=img, depth=depth: det.find_blob(img, "rgb8", depth), 300)
         ref = median_ms(bare, 300)
         print(
-            f"detector {w}x{h}: ours {ours:.3f} ms, bare cvtColor+inRange+findContours {ref:.3f} ms, ratio {ours / ref:.2f}x"
+            f"detector {w}x{h}: ours {ours:.3f} ms, bare cvtColor+inRange+findContours "
+            f"{ref:.3f} ms, ratio {ours / ref:.2f}x"
         )
 
     # one full camera tick: detector + local KF + fusion with two teammates

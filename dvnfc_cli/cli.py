@@ -23,7 +23,7 @@ from dvnfc_cli.errors import DvnfcError
 class DvnfcGroup(TyperGroup):
     """Root command group: the one place where dvnfc's errors become exit codes."""
 
-    def invoke(self, ctx: typer.Context) -> Any:
+    def invoke(self, ctx: typer.Context) -> Any:  # type: ignore[override]
         try:
             return super().invoke(ctx)
         except DvnfcError as err:

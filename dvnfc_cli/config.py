@@ -154,7 +154,8 @@ class ControllerConfig:
     los_margin_m: float = 0.2
     """dvnfc variant: boxes grow by this much for the line-of-sight penalty."""
     los_trim_m: float = 1.0
-    """dvnfc variant: the last metres of the ray next to the worker are not tested (he may touch the tower)."""
+    """dvnfc variant: the last metres of the ray next to the worker are not tested (he may touch
+    the tower)."""
 
 
 @dataclass(frozen=True)

@@ -56,7 +56,7 @@ def _payloads(mcap_path: Path) -> dict[str, list[tuple[int, bytes]]]:
 @pytest.fixture(scope="module")
 def geometric_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("sim") / "run"
-    code, stdout, stderr = _simulate(out, "--camera", "geometric", "--duration", "12", "--json")
+    code, _, stderr = _simulate(out, "--camera", "geometric", "--duration", "12", "--json")
     assert code in (0, 1), stderr
     return out
 

@@ -146,7 +146,8 @@ def _progress_printer(enabled: bool) -> tuple[Callable[[Any], None] | None, Call
             last[0] = pct
         rtf = p.t_s / p.wall_s if p.wall_s > 0 else 0.0
         bar.set_postfix_str(
-            f"t={p.t_s:6.1f}/{p.duration_s:.0f}s  rtf={rtf:4.2f}x  worker {'seen' if p.visible_now else 'LOST'}",
+            f"t={p.t_s:6.1f}/{p.duration_s:.0f}s  rtf={rtf:4.2f}x  "
+            f"worker {'seen' if p.visible_now else 'LOST'}",
             refresh=False,
         )
 

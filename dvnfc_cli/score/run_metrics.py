@@ -94,8 +94,8 @@ def compute_metrics(d: RunData) -> dict[str, float | int | None]:
         m["min_human_distance_m"] = float(dist.min())
         lengths = [float(np.linalg.norm(np.diff(up[:, i, :], axis=0), axis=1).sum()) for i in range(n)]
         m["path_length_m"] = float(np.mean(lengths))
-        jerks = [rms_jerk(ct, up[:, i, :]) for i in range(n)]
-        m["rms_jerk_mps3"] = float(np.mean(jerks))
+        jerks = [j for j in (rms_jerk(ct, up[:, i, :]) for i in range(n)) if j is not None]
+        m["rms_jerk_mps3"] = float(np.mean(jerks)) if jerks else None
     else:
         for key in (
             "standoff_error_rmse_m",

@@ -195,7 +195,7 @@ class Simulation:
 
     def run(self, progress: Callable[[SimProgress], None] | None = None) -> float:
         """Run to the end (or until KeyboardInterrupt propagates). Returns the simulated seconds."""
-        n_ctrl = int(round(self.duration_s * 1e9 / self.ctrl_dt_ns))
+        n_ctrl = round(self.duration_s * 1e9 / self.ctrl_dt_ns)
         next_cam = 0.0
         next_comm = 0.0
         next_clear = 0.0
