@@ -201,19 +201,57 @@ def replay_bag(
     list_: Annotated[
         bool, typer.Option("--list", help="Print topics, types, counts and the mapping; exit.")
     ] = False,
+    out: Annotated[
+        Path | None, typer.Option(help="Run directory (default runs/replay-<name>-<time>).")
+    ] = None,
+    scenario: Annotated[
+        Path | None, typer.Option(help="Scenario for bags without one embedded (dvnfc logs carry theirs).")
+    ] = None,
+    from_: Annotated[
+        float | None, typer.Option("--from", help="Start, seconds from the log's start.")
+    ] = None,
+    to: Annotated[float | None, typer.Option("--to", help="End, seconds from the log's start.")] = None,
+    trace: Annotated[Path | None, typer.Option(help="Write one JSON line per stack step.")] = None,
+    set_: Annotated[
+        list[str] | None, typer.Option("--set", help="Override a scenario key (repeatable).")
+    ] = None,
+    force: Annotated[bool, typer.Option(help="Overwrite an existing run directory.")] = False,
     json_out: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:
-    """Replay a recorded log through the onboard stack (this build: --list)."""
-    from dvnfc_cli.commands.replay_list import format_listing, list_log
-    from dvnfc_cli.errors import InputError
+    """Replay a recorded log through the onboard stack, step by step (open loop)."""
+    if list_:
+        from dvnfc_cli.commands.replay_list import format_listing, list_log
 
-    if not list_:
-        raise InputError("replay bag: open-loop replay is not implemented in this build yet; use --list")
-    listing = list_log(bag, topics)
+        listing = list_log(bag, topics)
+        if json_out:
+            _print_json(listing)
+        else:
+            typer.echo(format_listing(listing))
+        return
+    from dvnfc_cli.commands.replay import ReplayRequest, run_replay
+
+    summary = run_replay(
+        ReplayRequest(
+            bag=bag,
+            out_dir=out,
+            topics_map=topics,
+            scenario=scenario,
+            overrides=tuple(set_ or ()),
+            from_s=from_,
+            to_s=to,
+            trace=trace,
+            force=force,
+        )
+    )
     if json_out:
-        _print_json(listing)
+        _print_json(summary)
     else:
-        typer.echo(format_listing(listing))
+        m = summary["metrics"]
+        rmse = f", human RMSE {m['human_rmse_m']:.3f} m" if "human_rmse_m" in m else ""
+        typer.echo(
+            f"replayed {summary['source']} -> {summary['run_dir']}: {m['steps']} stack steps, "
+            f"{m['frames']} frames, {m['detections']} detections{rmse}"
+        )
 
 
 def main() -> None:

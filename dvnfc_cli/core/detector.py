@@ -16,12 +16,13 @@ so far. The depth median is taken inside the blob's bounding box only. No full-f
 pass is needed, which is where the bare chain pays for speckle.
 
 Documented rules:
-- The blob is the external contour (holes filled) of the cleaned mask with the largest area.
-  `area_px` is the contour's polygon area (cv2.contourArea, the m00 of cv2.moments(contour);
-  the polygon runs through the boundary pixel centres), `centroid_px` its m10/m00, m01/m00,
-  `bbox_px` its cv2.boundingRect. Found iff area_px >= max(min_area_px, tiny) (> 0).
+- The blob is the external contour (holes filled) of the cleaned mask with the largest polygon
+  area (cv2.contourArea). `area_px` is its pixel count (the filled contour, holes included),
+  `centroid_px` the moments of those pixels (m10/m00, m01/m00), `bbox_px` cv2.boundingRect of
+  the contour (x, y, w, h) and `contour` the contour in image pixels (N x 1 x 2 int32, as
+  OpenCV draws it). Found iff area_px >= min_area_px (and > 0).
 - A frame entirely inside the profile is one full-frame blob: centroid ((W-1)/2, (H-1)/2),
-  bbox (0, 0, W, H), area (W-1)*(H-1).
+  bbox (0, 0, W, H), area W*H.
 - mono8 images have no colour: a pixel is (H, S, V) = (0, 0, gray), so only profiles admitting
   S = 0 and H = 0 (gray) can find anything. mono16 is scaled to 8 bits (top byte) first.
 - Depth: the median of the finite, > 0 depth pixels inside the filled blob; None when none is.
@@ -288,55 +289,29 @@ class Detector:
         return mask
 
     def _blob_of_mask(self, mask: _Mat, depth: NDArray[np.floating[Any]] | None) -> Blob | None:
-        picked = self._largest_contour(mask)
-        if picked is None:
+        contour = self._largest_contour(mask)
+        if contour is None:
             return None
-        # `local` is a contour of a window at (x0, y0), of its transpose when `transposed`
-        # (OpenCV's filters cost per row: tall windows are processed transposed).
-        local, x0, y0, transposed = picked
-        m = cv2.moments(local)
+        x, y, w, h = cv2.boundingRect(contour)
+        # Moments of the filled blob's pixels (the polygon's own moments would be biased by
+        # its half-pixel inset along slanted and concave edges).
+        filled = np.zeros((h, w), dtype=np.uint8)
+        cv2.drawContours(filled, [contour], -1, 1, thickness=cv2.FILLED, offset=(-x, -y))
+        m = cv2.moments(filled)  # values are 0 / 1: the binary moments, cheaper
         area = float(m["m00"])
         if area <= 0.0 or area < self.cfg.min_area_px:
             return None
-        cx, cy = m["m10"] / area, m["m01"] / area
-        bx, by, bw, bh = cv2.boundingRect(local)
-        if transposed:
-            centroid = (x0 + cy, y0 + cx)
-            x, y, w, h = x0 + by, y0 + bx, bh, bw
-            contour = np.ascontiguousarray(local[..., ::-1])
-        else:
-            centroid = (x0 + cx, y0 + cy)
-            x, y, w, h = x0 + bx, y0 + by, bw, bh
-            contour = local
-        if x0 or y0:
-            contour = contour + np.array([x0, y0], dtype=np.int32)
-        blob_depth: float | None = None
-        if depth is not None:
-            blob_depth = self._median_depth(depth, contour, x, y, w, h)
+        blob_depth = None if depth is None else _median_depth(depth[y : y + h, x : x + w], filled)
         return Blob(
-            centroid_px=(float(centroid[0]), float(centroid[1])),
+            centroid_px=(x + float(m["m10"]) / area, y + float(m["m01"]) / area),
             bbox_px=(int(x), int(y), int(w), int(h)),
             area_px=area,
             contour=np.asarray(contour, dtype=np.int32),
             depth_m=blob_depth,
         )
 
-    @staticmethod
-    def _median_depth(
-        depth: NDArray[np.floating[Any]], contour: _Mat, x: int, y: int, w: int, h: int
-    ) -> float | None:
-        """Median of the finite, > 0 depth pixels inside the filled contour (within its bbox)."""
-        filled = np.zeros((h, w), dtype=np.uint8)
-        cv2.drawContours(filled, [contour], -1, 1, thickness=cv2.FILLED, offset=(-x, -y))
-        d_box = depth[y : y + h, x : x + w]
-        lo, hi = _DEPTH_BOUNDS[d_box.dtype.itemsize]
-        valid: _Mat = cv2.inRange(d_box, lo, hi)  # 0 < d < inf; NaN is outside every range
-        cv2.bitwise_and(valid, filled, dst=valid)  # 0/1: a valid boolean mask
-        values = d_box[valid.view(np.bool_)]
-        return _median(values) if values.size else None
-
-    def _largest_contour(self, mask: _Mat) -> tuple[_Mat, int, int, bool] | None:
-        """Largest external contour of close(open(mask)): (contour, x0, y0, transposed).
+    def _largest_contour(self, mask: _Mat) -> _Mat | None:
+        """Largest external contour of close(open(mask)), in image pixels.
 
         Exact: the same contour as open-then-close over the full frame. The opening's erosion
         runs over the band of rows that hold mask pixels (it removes the speckle), the rest in
@@ -344,7 +319,7 @@ class Detector:
         """
         if not self._morph:
             found, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-            return (max(found, key=cv2.contourArea), 0, 0, False) if found else None
+            return max(found, key=cv2.contourArea) if found else None
         height, width = mask.shape
         rows = cv2.reduce(mask, 1, cv2.REDUCE_MAX).ravel().nonzero()[0]
         if rows.size == 0:
@@ -367,7 +342,7 @@ class Detector:
             # A blob lies inside its window's tight box grown by `grow`: windows that cannot beat
             # the best blob so far are skipped.
             wins.sort(key=lambda r: (r[6] - r[4] + 2 * grow) * (r[7] - r[5] + 2 * grow), reverse=True)
-        best: tuple[_Mat, int, int, bool] | None = None
+        best: tuple[_Mat, bool] | None = None
         best_area = max(float(self.cfg.min_area_px), 0.0) - 1e-9
         src_h = src.shape[0]
         for r in wins:
@@ -376,18 +351,24 @@ class Detector:
             x0, y0 = max(r[0], 0), max(r[1], 0)
             x1, y1 = min(r[2], width), min(r[3], src_h)
             roi: _Mat = src[y0:y1, x0:x1]
+            # OpenCV's filters cost per row: tall windows are processed transposed.
             transposed = (y1 - y0) > (x1 - x0)
             if transposed:
                 roi = cv2.transpose(roi)
             roi = cv2.dilate(roi, self._dilate, anchor=self._dilate_anchor)
             if self._erode_close is not None:
                 roi = cv2.erode(roi, self._erode_close)
-            found, _ = cv2.findContours(roi, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+            # Offsets put the points in image pixels (swapped back below when transposed).
+            offset = (y0 + band_y0, x0) if transposed else (x0, y0 + band_y0)
+            found, _ = cv2.findContours(roi, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE, offset=offset)
             for c in found:
                 a = cv2.contourArea(c)
                 if a > best_area:
-                    best, best_area = (c, x0, y0 + band_y0, transposed), a
-        return best
+                    best, best_area = (c, transposed), a
+        if best is None:
+            return None
+        contour, transposed = best
+        return np.ascontiguousarray(contour[..., ::-1]) if transposed else contour
 
     # -- world side -------------------------------------------------------------------------
 
@@ -414,6 +395,15 @@ class Detector:
             cam,
             self.cfg.body_half_depth_m,
         )
+
+
+def _median_depth(d_box: NDArray[np.floating[Any]], filled: _Mat) -> float | None:
+    """Median of the finite, > 0 depths where `filled` (0 / 1, same shape) is set; None if none."""
+    lo, hi = _DEPTH_BOUNDS[d_box.dtype.itemsize]
+    valid: _Mat = cv2.inRange(d_box, lo, hi)  # 0 < d < inf; NaN is outside every range
+    cv2.bitwise_and(valid, filled, dst=valid)  # 0 / 1: a valid boolean mask
+    values = d_box[valid.view(np.bool_)]
+    return _median(values) if values.size else None
 
 
 def _check_depth(depth_m: object, height: int, width: int) -> NDArray[np.floating[Any]]:

@@ -102,9 +102,15 @@ def _as_bytes(data: Any) -> NDArray[np.uint8]:
         raise ImageError(f"image data of type {type(data).__name__} is not a byte buffer") from err
 
 
+def depth_mm_to_m(raw_mm: NDArray[Any]) -> NDArray[np.float32]:
+    """16UC1 millimetres -> float32 metres (0 stays 0 = invalid). The one conversion: the
+    simulator feeds the stack exactly what a decoder of its log gives back."""
+    return (raw_mm.astype(np.float32) / np.float32(1000.0)).astype(np.float32)
+
+
 def _depth_to_m(raw: NDArray[Any], encoding: str) -> NDArray[np.float32]:
     if encoding == "16UC1":
-        return (raw.astype(np.float32) / np.float32(1000.0)).astype(np.float32)
+        return depth_mm_to_m(raw)
     depth = raw.astype(np.float32, copy=True)
     depth[~np.isfinite(depth) | (depth < 0)] = 0.0
     return depth

@@ -185,6 +185,10 @@ class McapRunSink:
                 ),
             )
 
+    def copy_msg(self, topic: str, t_ns: int, msg: object) -> None:
+        """Write a message read from another log (replay keeps its source's ground truth)."""
+        self._w(topic, t_ns, msg)
+
     def on_event(self, t_ns: int, kind: str, data: dict[str, object]) -> None:
         self._w(rosmsg.EVENTS_TOPIC, t_ns, rosmsg.event_msg(t_ns, kind, **data))
 

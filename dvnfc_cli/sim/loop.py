@@ -21,6 +21,7 @@ from dvnfc_cli.config import Scenario
 from dvnfc_cli.core.flight import FlightController
 from dvnfc_cli.core.geometry import quat_to_rot
 from dvnfc_cli.core.obstacles import world_geometry
+from dvnfc_cli.io.images import depth_mm_to_m
 from dvnfc_cli.io.rosmsg import odometry_from_msg, odometry_msg
 from dvnfc_cli.records import CameraFrame, Detection, FloatArray, Intrinsics
 from dvnfc_cli.sim.comms import CommsModel
@@ -151,7 +152,7 @@ class Simulation:
                 uav_id=uid,
                 image=rgb,
                 encoding="rgb8",
-                depth_m=depth_mm.astype(np.float32) * np.float32(0.001),
+                depth_m=depth_mm_to_m(depth_mm),
                 intrinsics=self.K,
                 R_body_cam=mount_R,
                 p_body_cam_m=mount_p,

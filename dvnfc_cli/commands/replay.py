@@ -1,0 +1,167 @@
+"""`dvnfc replay bag`: open-loop replay of a log into a new run directory."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dvnfc_cli import __version__
+from dvnfc_cli.commands.simulate import TumSink, prepare_run_dir, write_summary
+from dvnfc_cli.core.metrics import error_stats
+from dvnfc_cli.errors import BagError
+from dvnfc_cli.io import rosmsg
+from dvnfc_cli.replay import Replayer, replay_topics_for_copy, trace_record
+from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario
+from dvnfc_cli.sim.sinks import CameraTick
+
+
+@dataclass(frozen=True)
+class ReplayRequest:
+    bag: Path
+    out_dir: Path | None = None
+    topics_map: Path | None = None
+    scenario: Path | None = None
+    overrides: tuple[str, ...] = ()
+    from_s: float | None = None
+    to_s: float | None = None
+    trace: Path | None = None
+    force: bool = False
+
+
+def _interp(t_q: np.ndarray, t: np.ndarray, p: np.ndarray) -> np.ndarray:
+    return np.stack([np.interp(t_q, t, p[:, k]) for k in range(3)], axis=1)
+
+
+def run_replay(req: ReplayRequest) -> dict[str, Any]:
+    """Replay a log through the onboard stack; returns the summary (with `run_dir`)."""
+    from dvnfc_cli.io.run_log import McapRunSink
+
+    scenario = load_scenario(req.scenario, req.overrides) if req.scenario is not None else None
+    replayer = Replayer(
+        req.bag, scenario=scenario, topics_map=req.topics_map, from_s=req.from_s, to_s=req.to_s
+    )
+    if scenario is None and replayer.scenario is not None and req.overrides:
+        from dvnfc_cli.scenario import scenario_from_dict, scenario_to_dict
+
+        replayer.close()
+        scenario = scenario_from_dict(
+            scenario_to_dict(replayer.scenario), source=str(req.bag), overrides=req.overrides
+        )
+        replayer = Replayer(
+            req.bag, scenario=scenario, topics_map=req.topics_map, from_s=req.from_s, to_s=req.to_s
+        )
+    name = replayer.scenario.name if replayer.scenario is not None else Path(req.bag).stem
+    out_dir = (
+        req.out_dir
+        if req.out_dir is not None
+        else Path("runs") / f"replay-{name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    )
+    prepare_run_dir(out_dir, force=req.force)
+    if replayer.scenario is not None:
+        (out_dir / "scenario.yaml").write_text(dump_scenario_yaml(replayer.scenario))
+    meta: dict[str, dict[str, str]] = {"replay": {"source": str(req.bag), "mode": "open-loop"}}
+    if replayer.scenario is not None:
+        meta["scenario"] = {"yaml": dump_scenario_yaml(replayer.scenario), "name": name}
+    sink = McapRunSink(out_dir / "run.mcap", uav_ids=replayer.uav_ids, metadata=meta, images="none")
+    tum = TumSink(replayer.uav_ids)
+    human_t: list[float] = []
+    human_p: list[np.ndarray] = []
+
+    def passthrough(topic: str, t_ns: int, msg: object) -> None:
+        sink.copy_msg(topic, t_ns, msg)
+        if topic == rosmsg.HUMAN_GT_TOPIC:
+            _t, p, _q = rosmsg.pose_from_msg(msg)
+            human_t.append(t_ns * 1e-9)
+            human_p.append(p)
+            tum.on_human(t_ns, p, _q)
+
+    replayer.passthrough_topics = tuple(replay_topics_for_copy(replayer.reader))
+    replayer.on_passthrough = passthrough
+    trace_f = req.trace.open("w") if req.trace is not None else None
+    est_t: list[float] = []
+    est_p: list[np.ndarray] = []
+    steps = 0
+    wall0 = time.perf_counter()
+    error: BagError | None = None
+    partial = False
+    try:
+        for rs in replayer:
+            steps += 1
+            s = rs.step
+            tick = rs.tick or {}
+            K = replayer.intrinsics(s.uav_id)
+            mount_R, mount_p = replayer._mount(s.uav_id)
+            cam_tick = CameraTick(
+                s.t_ns,
+                s.uav_id,
+                None,
+                None,
+                K,
+                mount_R,
+                mount_p,
+                s,
+                bool(tick.get("gt_visible", False)),
+                bool(tick.get("dropped", False)),
+            )
+            sink.on_camera(cam_tick)
+            tum.on_camera(cam_tick)
+            if s.fused is not None:
+                est_t.append(s.fused.t_ns * 1e-9)
+                est_p.append(s.fused.x[:3].copy())
+            if trace_f is not None:
+                trace_f.write(json.dumps(trace_record(rs), allow_nan=False) + "\n")
+    except BagError as err:
+        error = err
+        partial = True
+    except KeyboardInterrupt:
+        partial = True
+        raise
+    finally:
+        if trace_f is not None:
+            trace_f.close()
+        sink.close()
+        replayer.close()
+        wall = time.perf_counter() - wall0
+        tum.write(out_dir / "trajectories")
+        metrics: dict[str, Any] = {
+            "frames": replayer.counters.frames,
+            "detections": replayer.counters.detections,
+            "steps": steps,
+        }
+        if est_t and human_t:
+            err = np.linalg.norm(
+                np.asarray(est_p) - _interp(np.asarray(est_t), np.asarray(human_t), np.asarray(human_p)),
+                axis=1,
+            )
+            st = error_stats(err)
+            metrics["human_rmse_m"] = float(st.rmse)
+            metrics["human_error_max_m"] = float(st.max)
+        summary: dict[str, Any] = {
+            "source": str(req.bag),
+            "scenario": name,
+            "mode": "open-loop",
+            "dvnfc_version": __version__,
+            "partial": partial,
+            "wall_s": wall,
+            "metrics": metrics,
+            "counters": {
+                "odometry": replayer.counters.odometry,
+                "received": replayer.counters.received,
+                "frames_without_depth": replayer.counters.frames_without_depth,
+                "frames_without_odometry": replayer.counters.frames_without_odometry,
+                "warnings": dict(replayer.counters.warnings),
+            },
+            "streams": replayer.streams.to_dict(),
+            "pass": not partial,
+            "failures": [],
+        }
+        write_summary(out_dir / "summary.json", summary)
+    summary["run_dir"] = str(out_dir)
+    if error is not None:
+        raise error
+    return summary

@@ -1,0 +1,365 @@
+"""Open-loop replay: a recorded log through the same onboard stack as `simulate`, step by step.
+
+`Replayer` is the Python API (a notebook can call `step()`); `dvnfc replay bag` drives it and
+writes a run directory. For dvnfc's own logs every input of every UAV's stack is in the log
+(odometry, teammates' messages as received, camera frames or detections, the camera mount in
+the metadata), in the order the stack consumed them, so replay reproduces the recorded
+detections, estimates and desired poses exactly. Other bags: images, depth and camera_info are
+associated per UAV by stamp, odometry is the latest pose before the frame.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dvnfc_cli.config import Scenario, StackConfig
+from dvnfc_cli.core.geometry import R_body_cam
+from dvnfc_cli.core.obstacles import world_geometry
+from dvnfc_cli.errors import BagError, DvnfcError, InputError
+from dvnfc_cli.io import rosmsg
+from dvnfc_cli.io.bag_reader import LogReader, open_log
+from dvnfc_cli.io.discovery import StreamMap, discover_streams
+from dvnfc_cli.records import CameraFrame, Detection, FloatArray, Intrinsics, Odometry
+from dvnfc_cli.scenario import scenario_from_dict
+from dvnfc_cli.stack import OnboardStack, StackStep
+
+CAMERA_TICK_TOPIC = "/dvnfc/camera_tick"
+DEPTH_TOL_NS = 20_000_000
+"""Image and depth of another bag belong together within this many nanoseconds."""
+
+
+@dataclass
+class _Pending:
+    """Parts of the current camera frame of one UAV as they arrive."""
+
+    K: Intrinsics | None = None
+    image: tuple[int, np.ndarray, str] | None = None
+    depth: tuple[int, np.ndarray] | None = None
+    point: tuple[int, FloatArray] | None = None
+    cov: tuple[int, FloatArray] | None = None
+
+
+@dataclass
+class ReplayCounters:
+    frames: int = 0
+    detections: int = 0
+    odometry: int = 0
+    received: int = 0
+    frames_without_depth: int = 0
+    frames_without_odometry: int = 0
+    warnings: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class ReplayStep:
+    """One stack step of one UAV, with the inputs it had."""
+
+    step: StackStep
+    odom: Odometry | None
+    tick: dict[str, Any] | None
+    """The log's camera-tick record (dvnfc logs): gt_visible, dropped."""
+
+
+def _scenario_from_log(reader: LogReader) -> Scenario | None:
+    meta = reader.metadata().get("scenario")
+    if not meta or "yaml" not in meta:
+        return None
+    import yaml
+
+    return scenario_from_dict(yaml.safe_load(meta["yaml"]), source=f"{reader.path} (embedded scenario)")
+
+
+def _mounts_from_log(reader: LogReader) -> dict[str, tuple[FloatArray, FloatArray]]:
+    out: dict[str, tuple[FloatArray, FloatArray]] = {}
+    for name, rec in reader.metadata().items():
+        if name.startswith("camera_mount/"):
+            uid = name.split("/", 1)[1]
+            R = np.asarray(json.loads(rec["R_body_cam"]), dtype=np.float64).reshape(3, 3)
+            p = np.asarray(json.loads(rec["p_body_cam_m"]), dtype=np.float64).reshape(3)
+            out[uid] = (R, p)
+    return out
+
+
+class Replayer:
+    """Feeds a log's inputs to one OnboardStack per UAV, in log order. Iterate or call `step()`."""
+
+    def __init__(
+        self,
+        log_path: Path,
+        *,
+        scenario: Scenario | None = None,
+        topics_map: Path | None = None,
+        from_s: float | None = None,
+        to_s: float | None = None,
+    ) -> None:
+        self.path = Path(log_path)
+        self.reader = open_log(self.path)
+        embedded = _scenario_from_log(self.reader)
+        self.scenario = scenario if scenario is not None else embedded
+        self.streams: StreamMap = discover_streams(
+            self.reader.topics(), None, map_file=topics_map, log_path=self.path
+        )
+        self.uav_ids = sorted(self.streams.uavs)
+        if not self.uav_ids:
+            raise BagError("no UAV streams found (images or odometry per UAV)", path=self.path)
+        self.mounts = _mounts_from_log(self.reader)
+        cfg = self.scenario.stack_config() if self.scenario is not None else StackConfig()
+        self.cfg = cfg
+        from dvnfc_cli.io.profiles import load_profile
+
+        ranges = load_profile(cfg.detector.profile)
+        geometry = (
+            world_geometry(self.scenario.world) if self.scenario is not None else world_geometry_empty()
+        )
+        ids = [u.id for u in self.scenario.uavs] if self.scenario is not None else self.uav_ids
+        self.stacks = {
+            uid: OnboardStack(
+                uid,
+                index=ids.index(uid) if uid in ids else i,
+                n_uavs=len(ids),
+                cfg=cfg,
+                geometry=geometry,
+                hsv_ranges=ranges,
+            )
+            for i, uid in enumerate(self.uav_ids)
+        }
+        self.counters = ReplayCounters()
+        self._pending = {u: _Pending() for u in self.uav_ids}
+        self._route = self._routing()
+        rng = self.reader.time_range_ns()
+        t0 = rng[0] if rng is not None else 0
+        # --from/--to are seconds from the start of the log (dvnfc logs start at 0)
+        self.start_ns = None if from_s is None else t0 + round(from_s * 1e9)
+        self.stop_ns = None if to_s is None else t0 + round(to_s * 1e9)
+        self._has_ticks = CAMERA_TICK_TOPIC in {t.name for t in self.reader.topics()}
+        self._iter: Iterator[ReplayStep] | None = None
+        self.passthrough_topics: tuple[str, ...] = ()
+        """Topics not consumed by the stack but handed to `on_passthrough` (ground truth)."""
+        self.on_passthrough: Any = None
+
+    # -- routing ------------------------------------------------------------------------------
+
+    def _routing(self) -> dict[str, tuple[str, str]]:
+        """topic -> (uav, kind) for the inputs of each UAV's stack."""
+        route: dict[str, tuple[str, str]] = {}
+        for uid, uav in self.streams.uavs.items():
+            for kind in (
+                "image",
+                "depth",
+                "camera_info",
+                "odom",
+                "received",
+                "detection",
+                "detection_covariance",
+            ):
+                topic = uav.topic(kind)
+                if topic is not None:
+                    route[topic] = (uid, kind)
+        return route
+
+    def _topics(self) -> list[str]:
+        topics = list(self._route)
+        if CAMERA_TICK_TOPIC in {t.name for t in self.reader.topics()}:
+            topics.append(CAMERA_TICK_TOPIC)
+        return topics + list(self.passthrough_topics)
+
+    # -- stepping -------------------------------------------------------------------------------
+
+    def __iter__(self) -> Iterator[ReplayStep]:
+        return self._steps()
+
+    def step(self) -> ReplayStep | None:
+        """The next stack step, None at the end of the log."""
+        if self._iter is None:
+            self._iter = self._steps()
+        return next(self._iter, None)
+
+    def _warn(self, topic: str, t_ns: int, text: str) -> None:
+        self.counters.warnings[topic] = self.counters.warnings.get(topic, 0) + 1
+        import sys
+
+        print(f"dvnfc: warning: {text}", file=sys.stderr)
+
+    def _steps(self) -> Iterator[ReplayStep]:
+        from dvnfc_cli.io.bag_reader import Warn
+
+        for item in self.reader.decoded(self._topics(), start_ns=self.start_ns, stop_ns=self.stop_ns):
+            if isinstance(item, Warn):
+                self._warn(item.topic, item.t_ns, item.text)
+                continue
+            topic, _msgtype, t_ns, msg = item
+            try:
+                out = self._consume(topic, t_ns, msg)
+            except DvnfcError as err:
+                self._warn(topic, t_ns, f"{topic} at t={t_ns} ns: {err}")
+                continue
+            if out is not None:
+                yield out
+
+    def intrinsics(self, uid: str) -> Intrinsics:
+        """The UAV's latest camera_info, or the configured camera's pinhole model."""
+        K = self._pending[uid].K
+        if K is not None:
+            return K
+        c = self.cfg.camera
+        return Intrinsics.from_vfov(c.width_px, c.height_px, c.vfov_deg)
+
+    def _mount(self, uid: str) -> tuple[FloatArray, FloatArray]:
+        if uid in self.mounts:
+            return self.mounts[uid]
+        pitch = np.deg2rad(self.cfg.camera.pitch_deg)
+        return R_body_cam(float(pitch)), np.zeros(3)
+
+    def _consume(self, topic: str, t_ns: int, msg: Any) -> ReplayStep | None:
+        if topic in self.passthrough_topics and topic not in self._route:
+            if self.on_passthrough is not None:
+                self.on_passthrough(topic, t_ns, msg)
+            return None
+        if topic == CAMERA_TICK_TOPIC:
+            tick = rosmsg.json_from_msg(msg)
+            uid = str(tick["uav"])
+            if uid not in self.stacks:
+                return None
+            return self._camera_tick(uid, t_ns, tick)
+        uid, kind = self._route[topic]
+        stack = self.stacks[uid]
+        pend = self._pending[uid]
+        if kind == "odom":
+            if hasattr(msg, "twist"):
+                odom = rosmsg.odometry_from_msg(msg)
+            else:
+                t, p, q = rosmsg.pose_from_msg(
+                    getattr(msg, "pose", msg) if not hasattr(msg, "header") else msg
+                )
+                odom = Odometry(t, p, q, np.zeros(3), np.eye(3) * 1e-4)
+            if not (np.all(np.isfinite(odom.p_world_m)) and np.all(np.isfinite(odom.q_xyzw))):
+                raise InputError("non-finite pose skipped")
+            stack.on_odometry(odom)
+            self.counters.odometry += 1
+        elif kind == "received":
+            stack.on_teammate(rosmsg.teammate_message_from_msg(msg))
+            self.counters.received += 1
+        elif kind == "camera_info":
+            pend.K = rosmsg.intrinsics_from_camera_info(msg)
+        elif kind == "image":
+            t_img, array, encoding = rosmsg.image_from_msg(msg)
+            pend.image = (t_ns, array, encoding)
+            if not self._has_ticks:
+                return self._generic_frame(uid)
+        elif kind == "depth":
+            _t, array, _enc = rosmsg.image_from_msg(msg)
+            pend.depth = (t_ns, np.asarray(array, dtype=np.float32))
+            if not self._has_ticks:
+                return self._generic_frame(uid)
+        elif kind == "detection":
+            pend.point = (t_ns, rosmsg.point_from_msg(msg)[1])
+        elif kind == "detection_covariance":
+            pend.cov = (t_ns, rosmsg.pose_cov_from_msg(msg)[2])
+        return None
+
+    def _frame(
+        self, uid: str, t_ns: int, image: np.ndarray, encoding: str, depth: np.ndarray | None
+    ) -> CameraFrame:
+        pend = self._pending[uid]
+        K = pend.K
+        if K is None or (K.width_px, K.height_px) != (image.shape[1], image.shape[0]):
+            K = Intrinsics.from_vfov(image.shape[1], image.shape[0], self.cfg.camera.vfov_deg)
+        R, p = self._mount(uid)
+        return CameraFrame(t_ns, uid, image, encoding, depth, K, R, p)
+
+    def _camera_tick(self, uid: str, t_ns: int, tick: dict[str, Any]) -> ReplayStep:
+        """A dvnfc log's camera tick: the frame (or detection) of this UAV at t_ns is complete."""
+        stack = self.stacks[uid]
+        pend = self._pending[uid]
+        self.counters.frames += 1
+        if tick.get("dropped"):
+            step = stack.on_detection(Detection(t_ns, uid, None, None, None))
+        elif pend.image is not None and pend.image[0] == t_ns:
+            depth = pend.depth[1] if pend.depth is not None and pend.depth[0] == t_ns else None
+            step = stack.on_frame(self._frame(uid, t_ns, pend.image[1], pend.image[2], depth))
+        elif (
+            pend.point is not None and pend.point[0] == t_ns and pend.cov is not None and pend.cov[0] == t_ns
+        ):
+            # a log without images (geometric camera, --images none): the recorded detection
+            step = stack.on_detection(Detection(t_ns, uid, None, pend.point[1], pend.cov[1]))
+        else:
+            step = stack.on_detection(Detection(t_ns, uid, None, None, None))
+        if step.detection.found:
+            self.counters.detections += 1
+        return ReplayStep(step, stack.odom, tick)
+
+    def _generic_frame(self, uid: str) -> ReplayStep | None:
+        """Another bag: process a frame once its image (and depth, if the UAV has a depth stream) is in."""
+        pend = self._pending[uid]
+        if pend.image is None:
+            return None
+        t_img, image, encoding = pend.image
+        has_depth_stream = self.streams.uavs[uid].topic("depth") is not None
+        depth = None
+        if has_depth_stream:
+            if pend.depth is None or abs(pend.depth[0] - t_img) > DEPTH_TOL_NS:
+                if pend.depth is not None and pend.depth[0] > t_img + DEPTH_TOL_NS:
+                    pend.image = None  # its depth never came
+                    self.counters.frames_without_depth += 1
+                return None
+            depth = pend.depth[1]
+            if depth.shape != image.shape[:2]:
+                depth = None
+        pend.image = None
+        stack = self.stacks[uid]
+        self.counters.frames += 1
+        if stack.odom is None:
+            self.counters.frames_without_odometry += 1
+        step = stack.on_frame(self._frame(uid, t_img, image, encoding, depth))
+        if step.detection.blob is not None:
+            self.counters.detections += 1
+        return ReplayStep(step, stack.odom, None)
+
+    def close(self) -> None:
+        self.reader.close()
+
+    def __enter__(self) -> Replayer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def world_geometry_empty() -> Any:
+    from dvnfc_cli.config import WorldConfig
+
+    return world_geometry(WorldConfig())
+
+
+def trace_record(rs: ReplayStep) -> dict[str, Any]:
+    """One line of `--trace`: inputs, estimate, covariance, cost, iterations, command."""
+    s = rs.step
+    det = s.detection
+    rec: dict[str, Any] = {
+        "t_ns": s.t_ns,
+        "uav": s.uav_id,
+        "odom_p_world_m": None if rs.odom is None else rs.odom.p_world_m.tolist(),
+        "blob_centroid_px": None if det.blob is None else list(det.blob.centroid_px),
+        "blob_depth_m": None if det.blob is None else det.blob.depth_m,
+        "detection_p_world_m": None if det.p_world_m is None else det.p_world_m.tolist(),
+        "estimate_x": None if s.fused is None else s.fused.x.tolist(),
+        "estimate_P": None if s.fused is None else s.fused.P.tolist(),
+        "desired_p_world_m": None if s.desired is None else s.desired.p_world_m.tolist(),
+        "desired_yaw_rad": None if s.desired is None else s.desired.yaw_rad,
+        "cost": None if s.desired is None else s.desired.cost,
+        "iterations": None if s.desired is None else s.desired.iterations,
+    }
+    return rec
+
+
+def replay_topics_for_copy(reader: LogReader) -> Sequence[str]:
+    """Ground-truth topics a replay run directory keeps from its source (for scoring)."""
+    names = {t.name for t in reader.topics()}
+    keep = [n for n in names if n.endswith("/ground_truth/pose") or n in ("/dvnfc/status", "/dvnfc/events")]
+    return sorted(keep)
