@@ -248,7 +248,7 @@ class Replayer:
         elif kind == "camera_info":
             pend.K = rosmsg.intrinsics_from_camera_info(msg)
         elif kind == "image":
-            t_img, array, encoding = rosmsg.image_from_msg(msg)
+            _t, array, encoding = rosmsg.image_from_msg(msg)
             pend.image = (t_ns, array, encoding)
             if not self._has_ticks:
                 return self._generic_frame(uid)

@@ -1,0 +1,151 @@
+"""`dvnfc replay bag`: the central invariant (open-loop replay of a simulate log reproduces the
+recorded detections, estimates and desired poses exactly), traces, time windows, bad input."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from dvnfc_cli.cli import app
+from dvnfc_cli.replay import Replayer
+
+runner = CliRunner()
+REALDATA = Path(__file__).resolve().parents[1].parent / "shared" / "realdata"
+STACK_OUTPUTS = (
+    "detection",
+    "detection/covariance",
+    "human_estimate",
+    "human_estimate/state",
+    "desired_pose",
+)
+
+
+def _payloads(mcap_path: Path) -> dict[str, list[tuple[int, bytes]]]:
+    from mcap.reader import make_reader
+
+    out: dict[str, list[tuple[int, bytes]]] = {}
+    with mcap_path.open("rb") as f:
+        for _s, channel, message in make_reader(f).iter_messages(log_time_order=True):
+            out.setdefault(channel.topic, []).append((message.log_time, bytes(message.data)))
+    return out
+
+
+def _sim(out: Path, *args: str) -> Path:
+    result = runner.invoke(app, ["simulate", "--out", str(out), *args])
+    assert result.exit_code in (0, 1), result.stderr
+    return out / "run.mcap"
+
+
+@pytest.fixture(scope="module")
+def rendered_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _sim(tmp_path_factory.mktemp("rlog") / "run", "--duration", "4")
+
+
+@pytest.fixture(scope="module")
+def geometric_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _sim(
+        tmp_path_factory.mktemp("glog") / "run",
+        "--duration",
+        "10",
+        "--camera",
+        "geometric",
+        "--images",
+        "none",
+    )
+
+
+@pytest.mark.parametrize("which", ["rendered_log", "geometric_log"])
+def test_open_loop_replay_reproduces_the_recorded_stack_outputs_exactly(
+    which: str, request: pytest.FixtureRequest, tmp_path: Path
+) -> None:
+    log: Path = request.getfixturevalue(which)
+    result = runner.invoke(app, ["replay", "bag", str(log), "--out", str(tmp_path / "rp"), "--json"])
+    assert result.exit_code == 0, result.stderr
+    a, b = _payloads(log), _payloads(tmp_path / "rp" / "run.mcap")
+    compared = 0
+    for k in ("uav1", "uav2", "uav3"):
+        for suffix in STACK_OUTPUTS:
+            topic = f"/{k}/{suffix}"
+            if topic in a:
+                assert b[topic] == a[topic], topic
+                compared += len(a[topic])
+    assert compared > 100
+    assert any(f"/{k}/desired_pose" in a for k in ("uav1", "uav2", "uav3"))
+    summary = json.loads(result.stdout)
+    assert summary["metrics"]["human_rmse_m"] < 0.35
+
+
+def test_replayer_steps_like_a_notebook_would(rendered_log: Path) -> None:
+    with Replayer(rendered_log) as rp:
+        first = rp.step()
+        assert first is not None and first.step.uav_id in rp.uav_ids
+        n = 1 + sum(1 for _ in iter(rp.step, None))
+    assert n == len(_payloads(rendered_log)["/dvnfc/camera_tick"])
+
+
+def test_trace_has_one_line_per_stack_step_and_window(geometric_log: Path, tmp_path: Path) -> None:
+    trace = tmp_path / "t.jsonl"
+    result = runner.invoke(
+        app,
+        [
+            "replay",
+            "bag",
+            str(geometric_log),
+            "--out",
+            str(tmp_path / "w"),
+            "--from",
+            "2",
+            "--to",
+            "5",
+            "--trace",
+            str(trace),
+        ],
+    )
+    assert result.exit_code == 0, result.stderr
+    lines = [json.loads(x) for x in trace.read_text().splitlines()]
+    assert len(lines) == 3 * 90  # three UAVs, 30 Hz, 3 s
+    assert all(2e9 <= r["t_ns"] < 5e9 for r in lines)
+    keys = {"t_ns", "uav", "estimate_x", "estimate_P", "cost", "iterations", "desired_p_world_m"}
+    assert keys <= set(lines[0])
+
+
+def test_truncated_log_keeps_what_was_written_and_exits_2(geometric_log: Path, tmp_path: Path) -> None:
+    cut = tmp_path / "cut.mcap"
+    data = geometric_log.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    result = runner.invoke(app, ["replay", "bag", str(cut), "--out", str(tmp_path / "c")])
+    assert result.exit_code == 2
+    assert "cut.mcap" in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    summary = json.loads((tmp_path / "c" / "summary.json").read_text())
+    assert summary["partial"] is True and summary["metrics"]["steps"] > 0
+    assert len(_payloads(tmp_path / "c" / "run.mcap")["/uav1/human_estimate"]) > 10
+
+
+def test_missing_file_is_exit_2(tmp_path: Path) -> None:
+    result = runner.invoke(app, ["replay", "bag", str(tmp_path / "nope.bag"), "--out", str(tmp_path / "o")])
+    assert result.exit_code == 2 and "nope.bag" in result.stderr
+
+
+@pytest.mark.skipif(not REALDATA.is_dir(), reason="../shared/realdata is absent on this machine")
+def test_real_jpeg_bag_goes_through_the_detector(tmp_path: Path) -> None:
+    bag = REALDATA / "fiducials_raspicam" / "aruco_images.bag"
+    result = runner.invoke(app, ["replay", "bag", str(bag), "--out", str(tmp_path / "a"), "--json"])
+    assert result.exit_code == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["metrics"]["frames"] == 1  # one real JPEG frame, decoded and run through the stack
+
+
+@pytest.mark.skipif(not REALDATA.is_dir(), reason="../shared/realdata is absent on this machine")
+def test_malformed_images_are_skipped_with_a_warning(tmp_path: Path) -> None:
+    src = REALDATA / "rosbags_rs_ros2_formats" / "test_bag_sqlite3"
+    bag = tmp_path / "bag"
+    shutil.copytree(src, bag)
+    result = runner.invoke(app, ["replay", "bag", str(bag), "--out", str(tmp_path / "m"), "--json"])
+    assert result.exit_code == 0, result.stderr
+    assert "warning" in result.stderr and "/test/sensor_msgs/image" in result.stderr
+    summary = json.loads(result.stdout)
+    assert sum(summary["counters"]["warnings"].values()) >= 1
