@@ -78,6 +78,13 @@ ENCODINGS: tuple[str, ...] = tuple(_ENCODINGS)
 _Mat = NDArray[Any]
 """Arrays that come back from OpenCV (typed loosely by its stubs)."""
 
+_RAW_ROWS_FRACTION = 0.6
+_RAW_WINDOWS_FRACTION = 0.15
+"""Morphology starts in windows on the raw mask when at most this fraction of the rows holds
+mask pixels and the windows cover at most this fraction of the frame; otherwise (speckle all
+over) the opening's erosion runs over the band of mask rows first, and the windows are cut
+around what survives."""
+
 _DEPTH_BOUNDS: dict[int, tuple[float, float]] = {
     4: (float(np.nextafter(np.float32(0), np.float32(1))), float(np.finfo(np.float32).max)),
     8: (float(np.nextafter(0.0, 1.0)), float(np.finfo(np.float64).max)),
@@ -136,16 +143,18 @@ def _runs(idx: NDArray[np.intp], gap: int) -> list[tuple[int, int]]:
     return list(zip(starts, ends, strict=True))
 
 
-def _windows(src: _Mat, pad: int) -> list[list[int]]:
+def _windows(src: _Mat, pad: int, rows: NDArray[np.intp] | None = None) -> list[list[int]]:
     """Windows around the content of a binary image: [x0, y0, x1, y1, tx0, ty0, tx1, ty1].
 
     (tx0, ty0, tx1, ty1) is a tight box (exclusive ends) of a group of nonzero pixels, and
     (x0, y0, x1, y1) the same grown by `pad` (not clipped). Groups are row bands separated by at
     least 2 * pad empty rows, split into column runs separated by at least 2 * pad empty
     columns, so windows never overlap and each holds all the pixels of its group. Cost: one
-    row reduction over the frame, then column maxima of the bands only.
+    row reduction over the frame (skipped when `rows`, the nonzero rows, are given), then column
+    maxima of the bands only.
     """
-    rows = cv2.reduce(src, 1, cv2.REDUCE_MAX).ravel().nonzero()[0]
+    if rows is None:
+        rows = cv2.reduce(src, 1, cv2.REDUCE_MAX).ravel().nonzero()[0]
     if rows.size == 0:
         return []
     gap = 2 * pad + 1
@@ -313,9 +322,9 @@ class Detector:
     def _largest_contour(self, mask: _Mat) -> _Mat | None:
         """Largest external contour of close(open(mask)), in image pixels.
 
-        Exact: the same contour as open-then-close over the full frame. The opening's erosion
-        runs over the band of rows that hold mask pixels (it removes the speckle), the rest in
-        windows around what survives, largest possible blob first.
+        Exact: the same contour as open-then-close over the full frame, computed in windows
+        (largest possible blob first): cut on the raw mask when it is sparse, else around what
+        survives the opening's erosion run over the band of mask rows (it removes the speckle).
         """
         if not self._morph:
             found, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
@@ -324,9 +333,17 @@ class Detector:
         rows = cv2.reduce(mask, 1, cv2.REDUCE_MAX).ravel().nonzero()[0]
         if rows.size == 0:
             return None
-        band_y0 = 0
-        src = mask
-        if self._erode_open is not None:
+        band_y0, src, grow = 0, mask, 1
+        wins: list[list[int]] = []
+        if self._erode_open is not None and rows.size <= _RAW_ROWS_FRACTION * height:
+            # Few mask rows (no speckle all over): windows on the raw mask, the opening's
+            # erosion inside them. A window holds its group with an empty margin, so the
+            # erosion is exact there too.
+            wins = _windows(mask, self._pad, rows)
+            if sum((r[2] - r[0]) * (r[3] - r[1]) for r in wins) > _RAW_WINDOWS_FRACTION * height * width:
+                wins = []
+        raw = bool(wins)
+        if not raw and self._erode_open is not None:
             # The band: rows holding mask pixels plus `pad` empty rows each side (or up to the
             # image edge), which is every row a window can reach. The erosion is exact on it
             # (an empty row erodes to empty whatever lies beyond the band) and empty outside.
@@ -334,10 +351,12 @@ class Detector:
             band_y1 = min(int(rows[-1]) + 1 + self._pad, height)
             band = mask[band_y0:band_y1]
             src = cv2.erode(band, self._erode_open, dst=self._buffer("eroded", band.shape))
-        wins = _windows(src, self._pad)
+            grow = self._grow
+            wins = _windows(src, self._pad)
+        elif not raw:
+            wins = _windows(mask, self._pad, rows)
         if not wins:
             return None
-        grow = self._grow
         if len(wins) > 1:
             # A blob lies inside its window's tight box grown by `grow`: windows that cannot beat
             # the best blob so far are skipped.
@@ -355,6 +374,8 @@ class Detector:
             transposed = (y1 - y0) > (x1 - x0)
             if transposed:
                 roi = cv2.transpose(roi)
+            if raw and self._erode_open is not None:
+                roi = cv2.erode(roi, self._erode_open)
             roi = cv2.dilate(roi, self._dilate, anchor=self._dilate_anchor)
             if self._erode_close is not None:
                 roi = cv2.erode(roi, self._erode_close)
