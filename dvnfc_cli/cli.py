@@ -212,6 +212,10 @@ def replay_bag(
     ] = None,
     to: Annotated[float | None, typer.Option("--to", help="End, seconds from the log's start.")] = None,
     trace: Annotated[Path | None, typer.Option(help="Write one JSON line per stack step.")] = None,
+    closed_loop: Annotated[
+        bool,
+        typer.Option("--closed-loop", help="Re-simulate the UAVs in the scenario world under the stack."),
+    ] = False,
     set_: Annotated[
         list[str] | None, typer.Option("--set", help="Override a scenario key (repeatable).")
     ] = None,
@@ -228,21 +232,29 @@ def replay_bag(
         else:
             typer.echo(format_listing(listing))
         return
-    from dvnfc_cli.commands.replay import ReplayRequest, run_replay
+    from dvnfc_cli.commands.replay import ReplayRequest, run_closed_loop, run_replay
 
-    summary = run_replay(
-        ReplayRequest(
-            bag=bag,
-            out_dir=out,
-            topics_map=topics,
-            scenario=scenario,
-            overrides=tuple(set_ or ()),
-            from_s=from_,
-            to_s=to,
-            trace=trace,
-            force=force,
-        )
+    request = ReplayRequest(
+        bag=bag,
+        out_dir=out,
+        topics_map=topics,
+        scenario=scenario,
+        overrides=tuple(set_ or ()),
+        from_s=from_,
+        to_s=to,
+        trace=trace,
+        force=force,
     )
+    if closed_loop:
+        summary = run_closed_loop(request, progress=_is_tty() and not json_out)
+        if json_out:
+            _print_json(summary)
+        else:
+            from dvnfc_cli.commands.simulate import format_summary
+
+            typer.echo(format_summary(summary))
+        return
+    summary = run_replay(request)
     if json_out:
         _print_json(summary)
     else:

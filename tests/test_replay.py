@@ -149,3 +149,52 @@ def test_malformed_images_are_skipped_with_a_warning(tmp_path: Path) -> None:
     assert "warning" in result.stderr and "/test/sensor_msgs/image" in result.stderr
     summary = json.loads(result.stdout)
     assert sum(summary["counters"]["warnings"].values()) >= 1
+
+
+def _tum(path: Path) -> "np.ndarray":
+    import numpy as np
+
+    return np.loadtxt(path, comments="#")
+
+
+def test_closed_loop_replay_without_changes_gives_the_runs_trajectories(
+    geometric_log: Path, tmp_path: Path
+) -> None:
+    import numpy as np
+
+    result = runner.invoke(
+        app, ["replay", "bag", str(geometric_log), "--closed-loop", "--out", str(tmp_path / "cl")]
+    )
+    assert result.exit_code in (0, 1), result.stderr
+    for k in ("uav1", "uav2", "uav3"):
+        a = _tum(geometric_log.parent / "trajectories" / f"{k}.tum")
+        b = _tum(tmp_path / "cl" / "trajectories" / f"{k}.tum")
+        assert a.shape == b.shape
+        assert np.abs(a[:, :4] - b[:, :4]).max() < 1e-3
+
+
+def test_closed_loop_replay_with_a_changed_standoff_moves_the_formation(
+    geometric_log: Path, tmp_path: Path
+) -> None:
+    import numpy as np
+
+    result = runner.invoke(
+        app,
+        [
+            "replay",
+            "bag",
+            str(geometric_log),
+            "--closed-loop",
+            "--set",
+            "controller.standoff_m=7",
+            "--out",
+            str(tmp_path / "far"),
+            "--json",
+        ],
+    )
+    assert result.exit_code in (0, 1), result.stderr
+    human = _tum(tmp_path / "far" / "trajectories" / "human_gt.tum")
+    uav = _tum(tmp_path / "far" / "trajectories" / "uav1.tum")
+    late = uav[:, 0] > 9.0
+    d = np.linalg.norm(uav[late, 1:4] - human[late, 1:4], axis=1)
+    assert abs(float(d.mean()) - 7.0) < 1.0

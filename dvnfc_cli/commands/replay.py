@@ -165,3 +165,54 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
     if error is not None:
         raise error
     return summary
+
+
+def run_closed_loop(req: ReplayRequest, *, progress: bool = False) -> dict[str, Any]:
+    """`--closed-loop`: re-simulate the UAVs in the log's scenario world under the stack's commands.
+
+    The scenario comes from the log's metadata (dvnfc logs) or `--scenario`, with `--set`
+    overrides applied; the camera mode and seed are the recorded run's, so with no change the
+    run's trajectories come back exactly. The worker follows the scenario's keyframes, which is
+    what produced the log's ground truth.
+    """
+    from dvnfc_cli.commands.simulate import SimulateRequest, simulate_scenario
+    from dvnfc_cli.io.bag_reader import open_log
+    from dvnfc_cli.replay import _scenario_from_log
+    from dvnfc_cli.scenario import scenario_from_dict, scenario_to_dict
+
+    with open_log(req.bag) as reader:
+        embedded = _scenario_from_log(reader)
+        run_meta = reader.metadata().get("run", {})
+    if req.scenario is not None:
+        sc = load_scenario(req.scenario, req.overrides)
+    elif embedded is not None:
+        sc = scenario_from_dict(
+            scenario_to_dict(embedded), source=f"{req.bag} (embedded)", overrides=req.overrides
+        )
+    else:
+        raise BagError(
+            "--closed-loop needs a scenario: the log has none embedded, pass --scenario FILE", path=req.bag
+        )
+    out_dir = (
+        req.out_dir
+        if req.out_dir is not None
+        else Path("runs") / f"closed-loop-{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    )
+    sim_req = SimulateRequest(
+        out_dir=out_dir,
+        camera=run_meta.get("camera", "rendered"),
+        images=run_meta.get("images", "png"),
+        force=req.force,
+        progress=progress,
+    )
+    summary = simulate_scenario(
+        sc,
+        sim_req,
+        source=f"closed-loop replay of {req.bag}",
+        extra_metadata={
+            "replay": {"source": str(req.bag), "mode": "closed-loop", "overrides": json.dumps(req.overrides)}
+        },
+    )
+    summary["mode"] = "closed-loop"
+    summary["source"] = str(req.bag)
+    return summary

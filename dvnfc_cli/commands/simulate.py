@@ -170,6 +170,18 @@ def run_simulation(req: SimulateRequest) -> dict[str, Any]:
     KeyboardInterrupt is finalised here (log closed and readable, summary `partial: true`)
     and then re-raised for the CLI to exit 130.
     """
+    path, sc = resolve_request(req)
+    return simulate_scenario(sc, req, source=str(path))
+
+
+def simulate_scenario(
+    sc: Scenario,
+    req: SimulateRequest,
+    *,
+    source: str,
+    extra_metadata: dict[str, dict[str, str]] | None = None,
+) -> dict[str, Any]:
+    """`run_simulation` for an already resolved scenario (closed-loop replay uses it directly)."""
     from dvnfc_cli.io.run_log import McapRunSink
     from dvnfc_cli.sim.loop import SimOptions, Simulation
 
@@ -177,7 +189,7 @@ def run_simulation(req: SimulateRequest) -> dict[str, Any]:
         raise InputError(f"--camera must be rendered or geometric, not {req.camera!r}")
     if req.images not in ("png", "jpeg", "none"):
         raise InputError(f"--images must be png, jpeg or none, not {req.images!r}")
-    path, sc = resolve_request(req)
+    path = source
     out_dir = req.out_dir if req.out_dir is not None else default_run_dir(sc.name)
     prepare_run_dir(out_dir, force=req.force)
     resolved_yaml = dump_scenario_yaml(sc)
@@ -198,6 +210,7 @@ def run_simulation(req: SimulateRequest) -> dict[str, Any]:
         metadata={
             "scenario": {"yaml": resolved_yaml, "source": str(path), "name": sc.name},
             "run": {"camera": req.camera, "images": req.images, "seed": str(sc.seed)},
+            **(extra_metadata or {}),
         },
         images=req.images,
     )

@@ -78,12 +78,6 @@ ENCODINGS: tuple[str, ...] = tuple(_ENCODINGS)
 _Mat = NDArray[Any]
 """Arrays that come back from OpenCV (typed loosely by its stubs)."""
 
-_RAW_ROWS_FRACTION = 0.6
-_RAW_WINDOWS_FRACTION = 0.15
-"""Morphology starts in windows on the raw mask when at most this fraction of the rows holds
-mask pixels and the windows cover at most this fraction of the frame; otherwise (speckle all
-over) the opening's erosion runs over the band of mask rows first, and the windows are cut
-around what survives."""
 
 _DEPTH_BOUNDS: dict[int, tuple[float, float]] = {
     4: (float(np.nextafter(np.float32(0), np.float32(1))), float(np.finfo(np.float32).max)),
@@ -322,9 +316,9 @@ class Detector:
     def _largest_contour(self, mask: _Mat) -> _Mat | None:
         """Largest external contour of close(open(mask)), in image pixels.
 
-        Exact: the same contour as open-then-close over the full frame, computed in windows
-        (largest possible blob first): cut on the raw mask when it is sparse, else around what
-        survives the opening's erosion run over the band of mask rows (it removes the speckle).
+        Exact: the same contour as open-then-close over the full frame. The opening's erosion
+        runs over the band of rows that hold mask pixels (it removes the speckle), the rest in
+        windows around what survives, largest possible blob first.
         """
         if not self._morph:
             found, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
@@ -334,16 +328,7 @@ class Detector:
         if rows.size == 0:
             return None
         band_y0, src, grow = 0, mask, 1
-        wins: list[list[int]] = []
-        if self._erode_open is not None and rows.size <= _RAW_ROWS_FRACTION * height:
-            # Few mask rows (no speckle all over): windows on the raw mask, the opening's
-            # erosion inside them. A window holds its group with an empty margin, so the
-            # erosion is exact there too.
-            wins = _windows(mask, self._pad, rows)
-            if sum((r[2] - r[0]) * (r[3] - r[1]) for r in wins) > _RAW_WINDOWS_FRACTION * height * width:
-                wins = []
-        raw = bool(wins)
-        if not raw and self._erode_open is not None:
+        if self._erode_open is not None:
             # The band: rows holding mask pixels plus `pad` empty rows each side (or up to the
             # image edge), which is every row a window can reach. The erosion is exact on it
             # (an empty row erodes to empty whatever lies beyond the band) and empty outside.
@@ -353,7 +338,7 @@ class Detector:
             src = cv2.erode(band, self._erode_open, dst=self._buffer("eroded", band.shape))
             grow = self._grow
             wins = _windows(src, self._pad)
-        elif not raw:
+        else:
             wins = _windows(mask, self._pad, rows)
         if not wins:
             return None
@@ -374,8 +359,6 @@ class Detector:
             transposed = (y1 - y0) > (x1 - x0)
             if transposed:
                 roi = cv2.transpose(roi)
-            if raw and self._erode_open is not None:
-                roi = cv2.erode(roi, self._erode_open)
             roi = cv2.dilate(roi, self._dilate, anchor=self._dilate_anchor)
             if self._erode_close is not None:
                 roi = cv2.erode(roi, self._erode_close)

@@ -1,0 +1,638 @@
+"""Golden directories (SPEC "Golden directories"): what a known-good version produced, and the check.
+
+`golden/<scenario>/` holds
+
+- `trajectories/<name>.csv`: the run resampled (linear interpolation) on a fixed 10 Hz clock
+  `t = k / 10` s: `human_gt` (worker torso centre), `<uav>` (true UAV positions) and
+  `<uav>_human_est` (that UAV's published fused estimate of the worker). Canonical CSV:
+  header `t_s,x_m,y_m,z_m`, one row per clock sample where the trajectory is defined (inside
+  its first and last sample), every float in Python's shortest round-trip repr, `\\n` endings;
+- `metrics.json`: the run's metrics (summary.json names), sorted keys, lossless floats;
+- `tolerance.yaml`: the bounds a check applies (written once with the defaults below, then
+  the user's to edit; `golden update` keeps an existing one);
+- `provenance.json`: dvnfc version, renderer string, camera mode, seed, duration, overrides,
+  platform, python, numpy, the command that made it, sha256 of the resolved scenario;
+- `scenario.yaml`: the resolved scenario that ran (for reference; a check re-runs the corpus
+  scenario by name, so editing a scenario file is a change that needs a `golden update`).
+
+A check (`compare_to_golden`) resamples the new run onto the golden clock exactly as the golden
+was made and reports every bound exceeded as `{"metric", "value", "bound", "excess"}` (plus
+`golden`, the golden's value, and `check: "golden"`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import platform
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Final
+
+import numpy as np
+import yaml
+
+from dvnfc_cli import __version__
+from dvnfc_cli.core.metrics import interp_positions
+from dvnfc_cli.errors import InputError
+from dvnfc_cli.records import FloatArray
+from dvnfc_cli.scenario import dump_scenario_yaml
+from dvnfc_cli.score.log_reader import LoadedRun, estimate_track, load_run
+from dvnfc_cli.score.run_data import RunData
+from dvnfc_cli.score.run_metrics import compute_metrics
+
+GOLDEN_CLOCK_HZ: Final = 10.0
+TRAJECTORY_DIR: Final = "trajectories"
+METRICS_FILE: Final = "metrics.json"
+TOLERANCE_FILE: Final = "tolerance.yaml"
+PROVENANCE_FILE: Final = "provenance.json"
+SCENARIO_FILE: Final = "scenario.yaml"
+CSV_HEADER: Final = "t_s,x_m,y_m,z_m"
+HUMAN_TRACK: Final = "human_gt"
+EST_SUFFIX: Final = "_human_est"
+
+# -- default tolerances (written into a new golden's tolerance.yaml) ----------------------------
+
+TRAJECTORY_TOLERANCE: Final[dict[str, dict[str, float]]] = {
+    # kind -> bounds on the deviation |p_new(t) - p_golden(t)| over the golden's clock samples
+    "human": {"rmse_m": 0.01, "max_m": 0.02, "missing_max": 0},
+    "uav": {"rmse_m": 0.10, "max_m": 0.30, "missing_max": 0},
+    "estimate": {"rmse_m": 0.10, "max_m": 0.30, "missing_max": 3},
+}
+"""The worker's path is scripted (it moves only when the scenario does); UAV paths and fused
+estimates may drift a little across platforms (BLAS, compilers) in the closed loop; an estimate
+may start or end a camera tick earlier or later (`missing_max` golden samples it may lack)."""
+
+METRIC_TOLERANCE: Final[dict[str, dict[str, float] | None]] = {
+    # allowed |new - golden| = max(abs, rel * |golden|); None: not compared (machine-dependent)
+    "visibility_any": {"abs": 0.02},
+    "visibility_all": {"abs": 0.05},
+    "gt_visibility_any": {"abs": 0.02},
+    "human_rmse_m": {"abs": 0.02, "rel": 0.1},
+    "human_error_max_m": {"abs": 0.05, "rel": 0.2},
+    "standoff_error_rmse_m": {"abs": 0.05, "rel": 0.1},
+    "settling_time_s": {"abs": 1.0},
+    "min_uav_separation_m": {"abs": 0.2},
+    "min_obstacle_clearance_m": {"abs": 0.2},
+    "min_human_distance_m": {"abs": 0.2},
+    "collisions": {"abs": 0.0},
+    "detections": {"rel": 0.02},
+    "false_detections": {"abs": 2.0},
+    "path_length_m": {"rel": 0.05},
+    "rms_jerk_mps3": {"rel": 0.2},
+    "realtime_factor": None,
+    "controller_step_ms_p50": None,
+    "controller_step_ms_p99": None,
+}
+DEFAULT_METRIC_TOLERANCE: Final[dict[str, float]] = {"abs": 0.0, "rel": 0.05}
+"""For a metric the table above does not name (one added after the golden was written)."""
+
+_TRAJ_KEYS: Final = ("rmse_m", "max_m", "missing_max")
+_METRIC_KEYS: Final = ("abs", "rel")
+
+
+# -- resampling ----------------------------------------------------------------------------------
+
+
+def golden_clock_s(end_s: float) -> FloatArray:
+    """`k / 10` s for k = 0 .. floor(end * 10) (a sample exactly at `end_s` is included)."""
+    n = math.floor(end_s * GOLDEN_CLOCK_HZ + 1e-6) if end_s >= 0 else -1
+    return np.arange(n + 1, dtype=np.float64) / GOLDEN_CLOCK_HZ
+
+
+def _dedupe(t: FloatArray, p: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Strictly increasing stamps: of equal stamps the last sample wins; out-of-order ones dropped."""
+    if t.size < 2:
+        return t, p
+    keep = np.ones(t.size, bool)
+    keep[:-1] = np.diff(t) != 0
+    t, p = t[keep], p[keep]
+    mono = np.concatenate([[True], np.diff(t) > 0])
+    return t[mono], p[mono]
+
+
+def run_tracks(d: RunData) -> dict[str, tuple[FloatArray, FloatArray]]:
+    """The raw trajectories of a run that a golden holds: name -> (t_s, p_world_m (N, 3))."""
+    out: dict[str, tuple[FloatArray, FloatArray]] = {}
+    ht = np.asarray(d.human_t_s, dtype=np.float64)
+    out[HUMAN_TRACK] = _dedupe(ht, np.asarray(d.human_p_m, dtype=np.float64).reshape(-1, 3))
+    ct = np.asarray(d.ctrl_t_s, dtype=np.float64)
+    up = np.asarray(d.uav_p_m, dtype=np.float64).reshape(ct.size, len(d.uav_ids), 3)
+    for k, uid in enumerate(d.uav_ids):
+        out[uid] = _dedupe(ct, up[:, k, :])
+    for uid in d.uav_ids:
+        t, p = estimate_track(d, uid)
+        out[f"{uid}{EST_SUFFIX}"] = _dedupe(t, p)
+    return out
+
+
+def resample(t_s: FloatArray, p_m: FloatArray, clock_s: FloatArray) -> FloatArray:
+    """Linear interpolation of a track at the clock stamps; NaN outside the track's time range."""
+    if t_s.size == 0:
+        return np.full((clock_s.size, 3), np.nan)
+    return interp_positions(clock_s, t_s, p_m)
+
+
+def trajectory_kind(name: str) -> str:
+    if name == HUMAN_TRACK:
+        return "human"
+    if name.endswith(EST_SUFFIX):
+        return "estimate"
+    return "uav"
+
+
+# -- canonical CSV ---------------------------------------------------------------------------------
+
+
+def write_csv(path: Path, t_s: FloatArray, p_m: FloatArray) -> None:
+    """`t_s,x_m,y_m,z_m` rows, floats in shortest round-trip repr (lossless), '\\n' line ends."""
+    lines = [CSV_HEADER]
+    lines.extend(
+        ",".join(repr(float(v)) for v in (ti, *pi)) for ti, pi in zip(t_s.tolist(), p_m.tolist(), strict=True)
+    )
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8", newline="\n")
+
+
+def read_csv(path: Path) -> tuple[FloatArray, FloatArray]:
+    """Read a golden trajectory CSV strictly; InputError naming the file and line."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(f"cannot read golden trajectory: {err}", path=path) from err
+    lines = text.splitlines()
+    if not lines or lines[0].strip() != CSV_HEADER:
+        raise InputError(f"line 1: expected the header {CSV_HEADER!r}", path=path)
+    rows: list[list[float]] = []
+    for n, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue
+        cells = line.split(",")
+        if len(cells) != 4:
+            raise InputError(f"line {n}: expected 4 columns, got {len(cells)}", path=path)
+        try:
+            row = [float(c) for c in cells]
+        except ValueError:
+            raise InputError(f"line {n}: not a number in {line!r}", path=path) from None
+        if not all(math.isfinite(v) for v in row):
+            raise InputError(f"line {n}: not finite", path=path)
+        if rows and row[0] <= rows[-1][0]:
+            raise InputError(f"line {n}: t_s {row[0]!r} is not after the previous row", path=path)
+        rows.append(row)
+    a = np.array(rows, dtype=np.float64).reshape(-1, 4)
+    return a[:, 0].copy(), a[:, 1:4].copy()
+
+
+# -- tolerances ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    """Parsed tolerance.yaml: per-trajectory and per-metric bounds (None: metric skipped)."""
+
+    trajectories: dict[str, dict[str, float]] = field(default_factory=dict)
+    metrics: dict[str, dict[str, float] | None] = field(default_factory=dict)
+    trajectory_default: dict[str, float] | None = None
+    metric_default: dict[str, float] | None = None
+
+    def for_trajectory(self, name: str) -> dict[str, float]:
+        base = dict(TRAJECTORY_TOLERANCE[trajectory_kind(name)])
+        if self.trajectory_default is not None:
+            base.update(self.trajectory_default)
+        base.update(self.trajectories.get(name, {}))
+        return base
+
+    def for_metric(self, name: str) -> dict[str, float] | None:
+        if name in self.metrics:
+            return self.metrics[name]
+        if name in METRIC_TOLERANCE:
+            return METRIC_TOLERANCE[name]
+        return self.metric_default if self.metric_default is not None else dict(DEFAULT_METRIC_TOLERANCE)
+
+
+def default_tolerance_yaml(trajectory_names: Sequence[str], metric_names: Sequence[str]) -> str:
+    """tolerance.yaml of a new golden: every trajectory and metric listed with its default bound."""
+    lines = [
+        "# Tolerances of this golden, applied by `dvnfc golden check` and `dvnfc score --golden`.",
+        "# Edit them on purpose; `dvnfc golden update` keeps this file.",
+        "#",
+        "# trajectories: deviation |p_new(t) - p_golden(t)| over the golden's 10 Hz clock samples, in",
+        "#   metres: rmse_m (RMS over the samples), max_m (largest), missing_max (golden samples the",
+        "#   new run may lack, e.g. an estimate that starts a camera tick later).",
+        "# metrics: allowed |new - golden| = max(abs, rel * |golden|); `skip` to not compare a metric.",
+        "#   `default:` under either section applies to names not listed.",
+        "trajectories:",
+    ]
+    for name in trajectory_names:
+        tol = TRAJECTORY_TOLERANCE[trajectory_kind(name)]
+        body = ", ".join(f"{k}: {_num(tol[k])}" for k in _TRAJ_KEYS)
+        lines.append(f"  {name}: {{{body}}}")
+    lines.append("metrics:")
+    for name in metric_names:
+        mt = METRIC_TOLERANCE.get(name, DEFAULT_METRIC_TOLERANCE)
+        if mt is None:
+            lines.append(f"  {name}: skip        # machine-dependent")
+        else:
+            lines.append(f"  {name}: {{{', '.join(f'{k}: {_num(v)}' for k, v in mt.items())}}}")
+    return "\n".join(lines) + "\n"
+
+
+def _num(v: float) -> str:
+    return str(int(v)) if float(v).is_integer() else repr(float(v))
+
+
+def _bounds(value: Any, keys: Sequence[str], where: str, path: Path) -> dict[str, float]:
+    if not isinstance(value, dict):
+        raise InputError(f"{where}: expected a mapping of {', '.join(keys)}", path=path)
+    out: dict[str, float] = {}
+    for k, v in value.items():
+        if k not in keys:
+            raise InputError(f"{where}.{k}: unknown key (known: {', '.join(keys)})", path=path)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+            raise InputError(f"{where}.{k}: must be a non-negative number, got {v!r}", path=path)
+        out[str(k)] = float(v)
+    return out
+
+
+def load_tolerance(path: Path) -> Tolerance:
+    """Parse tolerance.yaml strictly; a missing file means the built-in defaults."""
+    if not path.is_file():
+        return Tolerance()
+    try:
+        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
+        raise InputError(f"cannot read tolerances: {' '.join(str(err).split())}", path=path) from err
+    if raw is None:
+        return Tolerance()
+    if not isinstance(raw, dict):
+        raise InputError("expected a mapping with `trajectories` and `metrics`", path=path)
+    for key in raw:
+        if key not in ("trajectories", "metrics"):
+            raise InputError(f"{key}: unknown key (known: trajectories, metrics)", path=path)
+    trajs: dict[str, dict[str, float]] = {}
+    traj_default: dict[str, float] | None = None
+    for name, value in (raw.get("trajectories") or {}).items():
+        b = _bounds(value, _TRAJ_KEYS, f"trajectories.{name}", path)
+        if name == "default":
+            traj_default = b
+        else:
+            trajs[str(name)] = b
+    mets: dict[str, dict[str, float] | None] = {}
+    met_default: dict[str, float] | None = None
+    for name, value in (raw.get("metrics") or {}).items():
+        b2: dict[str, float] | None
+        if value == "skip" or value is None:
+            b2 = None
+        else:
+            b2 = _bounds(value, _METRIC_KEYS, f"metrics.{name}", path)
+        if name == "default":
+            met_default = b2
+        else:
+            mets[str(name)] = b2
+    return Tolerance(trajs, mets, traj_default, met_default)
+
+
+# -- provenance ------------------------------------------------------------------------------------
+
+
+def renderer_string(camera: str) -> str:
+    """'geometric', or the MuJoCo offscreen renderer: `mujoco <version> MUJOCO_GL=<backend>`."""
+    if camera == "geometric":
+        return "geometric"
+    try:
+        import mujoco
+
+        version = str(mujoco.__version__)
+    except ImportError:  # pragma: no cover - mujoco is a dependency
+        version = "?"
+    return f"mujoco {version} MUJOCO_GL={os.environ.get('MUJOCO_GL', '<unset>')}"
+
+
+def provenance(
+    run: LoadedRun, *, command: str, overrides: Sequence[str] = (), renderer: str | None = None
+) -> dict[str, Any]:
+    sc = run.scenario
+    camera = run.camera
+    return {
+        "scenario": sc.name,
+        "dvnfc_version": __version__,
+        "run_dvnfc_version": run.dvnfc_version or __version__,
+        "camera": camera,
+        "renderer": renderer if renderer is not None else renderer_string(camera),
+        "seed": sc.seed,
+        "duration_s": sc.duration_s,
+        "overrides": list(overrides),
+        "clock_hz": GOLDEN_CLOCK_HZ,
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "command": command,
+        "scenario_sha256": hashlib.sha256(dump_scenario_yaml(sc).encode("utf-8")).hexdigest(),
+    }
+
+
+# -- recording -------------------------------------------------------------------------------------
+
+
+def _json_text(obj: Any) -> str:
+    return json.dumps(obj, indent=2, sort_keys=True, allow_nan=False) + "\n"
+
+
+def _finite_or_none(metrics: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in metrics.items():
+        out[k] = None if isinstance(v, float) and not math.isfinite(v) else v
+    return out
+
+
+def _as_loaded(run: Path | LoadedRun) -> LoadedRun:
+    return run if isinstance(run, LoadedRun) else load_run(Path(run))
+
+
+def record_golden(
+    run: Path | LoadedRun,
+    out_dir: Path,
+    *,
+    command: str | None = None,
+    overrides: Sequence[str] = (),
+    renderer: str | None = None,
+) -> Path:
+    """Write the golden of a run (a run directory, its run.mcap, or a LoadedRun) into `out_dir`
+    (`golden/<scenario>/`). Trajectories, metrics, provenance and scenario.yaml are replaced;
+    an existing tolerance.yaml is kept (it is the user's). Returns `out_dir`."""
+    loaded = _as_loaded(run)
+    out = Path(out_dir)
+    clock = golden_clock_s(loaded.data.sim_s if loaded.data.sim_s > 0 else loaded.scenario.duration_s)
+    tracks = run_tracks(loaded.data)
+    traj_dir = out / TRAJECTORY_DIR
+    try:
+        traj_dir.mkdir(parents=True, exist_ok=True)
+        for old in traj_dir.glob("*.csv"):
+            if old.stem not in tracks:
+                old.unlink()
+        for name, (t, p) in tracks.items():
+            q = resample(t, p, clock)
+            ok = np.all(np.isfinite(q), axis=1)
+            write_csv(traj_dir / f"{name}.csv", clock[ok], q[ok])
+        metrics = _finite_or_none(compute_metrics(loaded.data))
+        (out / METRICS_FILE).write_text(_json_text(metrics), encoding="utf-8")
+        cmd = command if command is not None else f"record_golden({loaded.run_dir})"
+        prov = provenance(loaded, command=cmd, overrides=overrides, renderer=renderer)
+        (out / PROVENANCE_FILE).write_text(_json_text(prov), encoding="utf-8")
+        (out / SCENARIO_FILE).write_text(dump_scenario_yaml(loaded.scenario), encoding="utf-8")
+        tol = out / TOLERANCE_FILE
+        if not tol.exists():
+            tol.write_text(default_tolerance_yaml(list(tracks), sorted(metrics)), encoding="utf-8")
+    except OSError as err:
+        raise InputError(f"cannot write the golden: {err.strerror or err}", path=out) from err
+    return out
+
+
+# -- reading and checking --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Golden:
+    path: Path
+    trajectories: dict[str, tuple[FloatArray, FloatArray]]
+    metrics: dict[str, Any]
+    tolerance: Tolerance
+    provenance: dict[str, Any]
+
+    @property
+    def scenario(self) -> str:
+        return str(self.provenance.get("scenario", self.path.name))
+
+
+def is_golden_dir(path: Path) -> bool:
+    return (Path(path) / METRICS_FILE).is_file() and (Path(path) / TRAJECTORY_DIR).is_dir()
+
+
+def load_golden(path: Path) -> Golden:
+    """Read a golden directory; InputError naming the file for anything missing or malformed."""
+    g = Path(path)
+    if not g.is_dir():
+        raise InputError("no such golden directory", path=g)
+    if not is_golden_dir(g):
+        raise InputError(f"not a golden directory (needs {METRICS_FILE} and {TRAJECTORY_DIR}/)", path=g)
+
+    def _json(name: str) -> dict[str, Any]:
+        f = g / name
+        try:
+            doc = json.loads(f.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            return {}
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise InputError(f"cannot read: {err}", path=f) from err
+        if not isinstance(doc, dict):
+            raise InputError("expected a JSON object", path=f)
+        return doc
+
+    trajs = {f.stem: read_csv(f) for f in sorted((g / TRAJECTORY_DIR).glob("*.csv"))}
+    return Golden(
+        path=g,
+        trajectories=trajs,
+        metrics=_json(METRICS_FILE),
+        tolerance=load_tolerance(g / TOLERANCE_FILE),
+        provenance=_json(PROVENANCE_FILE),
+    )
+
+
+def find_golden_dir(path: Path, scenario: str) -> Path:
+    """`path` itself if it is a golden directory, else `path/<scenario>` (the golden root)."""
+    p = Path(path)
+    if is_golden_dir(p):
+        return p
+    if is_golden_dir(p / scenario):
+        return p / scenario
+    raise InputError(f"not a golden directory, and no golden for {scenario!r} in it", path=p)
+
+
+@dataclass
+class GoldenCheck:
+    golden: Golden
+    failures: list[dict[str, Any]]
+    deviations: dict[str, dict[str, float | int | None]]
+    """Per trajectory: rmse_m, max_m, missing (golden samples the new run lacks), samples."""
+    plots: list[Path] = field(default_factory=list)
+    scenario_changed: bool = False
+
+    @property
+    def passed(self) -> bool:
+        return not self.failures
+
+
+def _failure(metric: str, value: Any, bound: str, excess: float | None, golden: Any) -> dict[str, Any]:
+    return {"metric": metric, "value": value, "bound": bound, "excess": excess, "golden": golden, "check": "golden"}
+
+
+def _compare_metric(name: str, golden: Any, new: Any, tol: dict[str, float]) -> dict[str, Any] | None:
+    if golden is None or new is None:
+        if golden is None and new is None:
+            return None
+        return _failure(name, new, f"golden {golden!r}", None, golden)
+    g, v = float(golden), float(new)
+    allowed = max(tol.get("abs", 0.0), tol.get("rel", 0.0) * abs(g))
+    dev = abs(v - g)
+    if dev > allowed:
+        return _failure(name, new, f"{g:.6g} \u00b1 {allowed:.6g}", dev - allowed, golden)
+    return None
+
+
+def compare_to_golden(run: Path | LoadedRun, golden_dir: Path, *, plot_dir: Path | None = None) -> GoldenCheck:
+    """Check a run against a golden: every trajectory on the golden's clock and every metric.
+
+    With `plot_dir` and at least one failure, writes `golden-<trajectory>.png` (expected, actual
+    and their difference) there for each trajectory that failed, or for every trajectory when
+    only metrics failed.
+    """
+    loaded = _as_loaded(run)
+    golden = load_golden(golden_dir)
+    if golden.scenario != loaded.scenario.name:
+        raise InputError(
+            f"golden is for scenario {golden.scenario!r}, the run is {loaded.scenario.name!r}", path=golden.path
+        )
+    tracks = run_tracks(loaded.data)
+    failures: list[dict[str, Any]] = []
+    deviations: dict[str, dict[str, float | int | None]] = {}
+    failed_tracks: list[str] = []
+    for name, (tg, pg) in golden.trajectories.items():
+        tol = golden.tolerance.for_trajectory(name)
+        if name not in tracks:
+            failures.append(_failure(f"trajectory.{name}", None, "present in the run", None, len(tg)))
+            failed_tracks.append(name)
+            continue
+        t, p = tracks[name]
+        q = resample(t, p, tg)
+        have = np.all(np.isfinite(q), axis=1)
+        missing = int((~have).sum())
+        dev = np.linalg.norm(q[have] - pg[have], axis=1)
+        rmse = float(np.sqrt(np.mean(dev**2))) if dev.size else None
+        dmax = float(dev.max()) if dev.size else None
+        deviations[name] = {"rmse_m": rmse, "max_m": dmax, "missing": missing, "samples": int(tg.size)}
+        before = len(failures)
+        if missing > tol["missing_max"]:
+            failures.append(
+                _failure(
+                    f"trajectory.{name}.missing",
+                    missing,
+                    f"<= {int(tol['missing_max'])} of {tg.size} samples",
+                    float(missing - tol["missing_max"]),
+                    0,
+                )
+            )
+        if rmse is not None and rmse > tol["rmse_m"]:
+            failures.append(
+                _failure(f"trajectory.{name}.rmse_m", rmse, f"<= {tol['rmse_m']:g}", rmse - tol["rmse_m"], 0.0)
+            )
+        if dmax is not None and dmax > tol["max_m"]:
+            failures.append(
+                _failure(f"trajectory.{name}.max_m", dmax, f"<= {tol['max_m']:g}", dmax - tol["max_m"], 0.0)
+            )
+        if len(failures) > before:
+            failed_tracks.append(name)
+    metrics = compute_metrics(loaded.data)
+    for name in sorted(golden.metrics):
+        mtol = golden.tolerance.for_metric(name)
+        if mtol is None:
+            continue
+        if name not in metrics:
+            failures.append(_failure(name, None, "present in the run's metrics", None, golden.metrics[name]))
+            continue
+        f = _compare_metric(name, golden.metrics[name], metrics[name], mtol)
+        if f is not None:
+            failures.append(f)
+    sha = hashlib.sha256(dump_scenario_yaml(loaded.scenario).encode("utf-8")).hexdigest()
+    changed = bool(golden.provenance.get("scenario_sha256")) and golden.provenance["scenario_sha256"] != sha
+    check = GoldenCheck(golden, failures, deviations, scenario_changed=changed)
+    if failures and plot_dir is not None:
+        names = failed_tracks or [n for n in golden.trajectories if n in tracks]
+        check.plots = write_comparison_plots(golden, tracks, names, Path(plot_dir), loaded.data.sim_s)
+    return check
+
+
+def check_golden(run: Path | LoadedRun, golden_dir: Path, *, plot_dir: Path | None = None) -> list[dict[str, Any]]:
+    """Every bound of the golden the run exceeds (empty: the run matches its golden)."""
+    return compare_to_golden(run, golden_dir, plot_dir=plot_dir).failures
+
+
+def write_comparison_plots(
+    golden: Golden,
+    tracks: Mapping[str, tuple[FloatArray, FloatArray]],
+    names: Sequence[str],
+    out_dir: Path,
+    end_s: float,
+) -> list[Path]:
+    """`golden-<name>.png` per trajectory: golden (expected) vs the run on the golden clock (actual)."""
+    from dvnfc_cli.score.plots import plot_trajectory_comparison
+
+    clock = golden_clock_s(end_s)
+    written: list[Path] = []
+    for name in names:
+        tg, pg = golden.trajectories[name]
+        t, p = tracks.get(name, (np.zeros(0), np.zeros((0, 3))))
+        q = resample(t, p, clock)
+        ok = np.all(np.isfinite(q), axis=1)
+        written.append(
+            plot_trajectory_comparison(
+                tg,
+                pg,
+                clock[ok],
+                q[ok],
+                out_dir / f"golden-{name}.png",
+                title=f"{golden.scenario}: {name} against the golden ({golden.path})",
+                labels=("expected", "actual"),
+            )
+        )
+    return written
+
+
+def scenario_of_golden(golden_dir: Path) -> str:
+    """The scenario name a golden directory was recorded for."""
+    prov = Path(golden_dir) / PROVENANCE_FILE
+    if prov.is_file():
+        try:
+            doc = json.loads(prov.read_text(encoding="utf-8"))
+            if isinstance(doc, dict) and isinstance(doc.get("scenario"), str):
+                return str(doc["scenario"])
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise InputError(f"cannot read: {err}", path=prov) from err
+    return Path(golden_dir).name
+
+
+def list_goldens(root: Path) -> list[Path]:
+    """Golden directories under `root` (one level), sorted by name."""
+    r = Path(root)
+    if not r.is_dir():
+        return []
+    return sorted(p for p in r.iterdir() if p.is_dir() and is_golden_dir(p))
+
+
+def python_command() -> str:
+    """How this process was started (for provenance): `dvnfc ...` arguments as typed."""
+    argv = list(sys.argv)
+    if argv and Path(argv[0]).name in ("dvnfc", "__main__.py", "cli.py"):
+        argv[0] = "dvnfc"
+    return " ".join(argv)
+
+
+__all__ = [
+    "GOLDEN_CLOCK_HZ",
+    "Golden",
+    "GoldenCheck",
+    "Tolerance",
+    "check_golden",
+    "compare_to_golden",
+    "default_tolerance_yaml",
+    "find_golden_dir",
+    "golden_clock_s",
+    "list_goldens",
+    "load_golden",
+    "load_tolerance",
+    "record_golden",
+    "run_tracks",
+]

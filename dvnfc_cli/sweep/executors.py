@@ -1,0 +1,248 @@
+"""Where sweep jobs run: `local`, a process pool on this machine, or `ray`, Ray tasks on a local
+Ray or on an existing cluster. Both yield one `JobResult` per job as jobs finish.
+
+An executor is a context manager; `run(specs)` is a generator. An exception in the consumer, a
+Ctrl-C or a SIGTERM (turned into KeyboardInterrupt by the driver) ends the running jobs: the local
+pool's processes are terminated, Ray tasks are force-cancelled, so nothing keeps writing into the
+sweep's directory after the driver is gone.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+from collections import deque
+from collections.abc import Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from types import TracebackType
+from typing import Any, Protocol
+
+from dvnfc_cli.errors import InputError
+from dvnfc_cli.sweep.plan import JobSpec
+from dvnfc_cli.sweep.worker import JobResult, init_worker, run_job
+
+__all__ = ["EXECUTORS", "Executor", "LocalExecutor", "RayExecutor", "make_executor"]
+
+EXECUTORS = ("local", "ray")
+RAY_MISSING = "the ray executor needs Ray: pip install 'dvnfc[cluster]'"
+_CRASHED = "the worker process died while running this job (crashed or killed)"
+
+
+class Executor(Protocol):
+    def __enter__(self) -> Executor: ...
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None: ...
+
+    def describe(self) -> str: ...
+
+    def run(self, specs: Sequence[JobSpec]) -> Iterator[JobResult]: ...
+
+
+def _brief(err: BaseException) -> str:
+    lines = [ln.strip() for ln in str(err).splitlines() if ln.strip()]
+    text = lines[0] if lines else ""
+    text = text if len(text) <= 300 else text[:297] + "..."
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
+
+
+def _failed(spec: JobSpec, error: str) -> JobResult:
+    return JobResult(spec.key, None, False, error)
+
+
+def _abort_pool(pool: ProcessPoolExecutor) -> None:
+    """Terminate a pool's processes now (ProcessPoolExecutor has no public way before Python 3.14)."""
+    by_pid = getattr(pool, "_processes", None)
+    procs = list(by_pid.values()) if isinstance(by_pid, dict) else []
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        p.join(timeout=5.0)
+        if p.is_alive():
+            p.kill()
+            p.join(timeout=5.0)
+
+
+class LocalExecutor:
+    """A process pool of `workers` processes (default os.cpu_count()), started with 'spawn'.
+
+    MuJoCo's EGL contexts and fork do not mix, so workers are spawned, import dvnfc once, and run
+    jobs one after another. At most `workers` jobs are in flight, so when a worker process dies
+    (a crash in native code) the jobs it may have been running are known: each is re-run alone
+    in a fresh process, and recorded as failed if it brings that one down too.
+    """
+
+    def __init__(self, workers: int | None = None) -> None:
+        self.workers = workers if workers is not None else (os.cpu_count() or 1)
+
+    def __enter__(self) -> LocalExecutor:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        return None
+
+    def describe(self) -> str:
+        return f"local pool of {self.workers} process{'es' if self.workers != 1 else ''}"
+
+    @staticmethod
+    def _pool(n: int) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(
+            max_workers=n, mp_context=multiprocessing.get_context("spawn"), initializer=init_worker
+        )
+
+    def run(self, specs: Sequence[JobSpec]) -> Iterator[JobResult]:
+        n = max(1, min(self.workers, len(specs)))
+        queue: deque[JobSpec] = deque(specs)
+        while queue:
+            suspects = yield from self._run_pool(n, queue)
+            for spec in suspects:
+                yield from self._run_alone(spec)
+
+    def _run_pool(self, n: int, queue: deque[JobSpec]) -> Iterator[JobResult]:
+        """Run from `queue` until it is empty or the pool breaks; returns the jobs in flight at a break."""
+        pool = self._pool(n)
+        inflight: dict[Future[JobResult], JobSpec] = {}
+        suspects: list[JobSpec] = []
+        try:
+            while queue or inflight:
+                while queue and len(inflight) < n and not suspects:
+                    spec = queue.popleft()
+                    try:
+                        inflight[pool.submit(run_job, spec)] = spec
+                    except BrokenProcessPool:
+                        queue.appendleft(spec)
+                        break
+                if not inflight:
+                    break
+                done, _ = wait(inflight, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    spec = inflight.pop(fut)
+                    try:
+                        result = fut.result()
+                    except BrokenProcessPool:
+                        suspects.append(spec)
+                        continue
+                    except Exception as err:  # the job could not be sent or its result not received
+                        result = _failed(spec, _brief(err))
+                    yield result
+                if suspects:
+                    # Every job in flight when the pool broke may be the one that broke it.
+                    suspects.extend(inflight.values())
+                    inflight.clear()
+                    break
+        except BaseException:
+            _abort_pool(pool)
+            raise
+        pool.shutdown(wait=True)
+        return suspects
+
+    def _run_alone(self, spec: JobSpec) -> Iterator[JobResult]:
+        pool = self._pool(1)
+        try:
+            try:
+                result = pool.submit(run_job, spec).result()
+            except BrokenProcessPool:
+                result = _failed(spec, _CRASHED)
+            except Exception as err:
+                result = _failed(spec, _brief(err))
+        except BaseException:
+            _abort_pool(pool)
+            raise
+        pool.shutdown(wait=True)
+        yield result
+
+
+class RayExecutor:
+    """Ray tasks (one CPU each). Without an address, starts a local Ray with `workers` CPUs (default
+    os.cpu_count()) and shuts it down at the end; with one, connects to that cluster (`HOST:6379`,
+    `auto`, or a Ray Client `ray://HOST:10001`) and, if `workers` is given, keeps at most that many
+    jobs in flight. A Ray that is already initialised in this process is used as it is.
+    """
+
+    def __init__(self, workers: int | None = None, address: str | None = None) -> None:
+        self.workers = workers
+        self.address = address
+        self._ray: Any = None
+        self._owned = False
+
+    def __enter__(self) -> RayExecutor:
+        try:
+            import ray
+        except ImportError as err:
+            raise InputError(RAY_MISSING) from err
+        self._ray = ray
+        if ray.is_initialized():
+            return self
+        common: dict[str, Any] = {"logging_level": logging.WARNING, "log_to_driver": False}
+        try:
+            if self.address:
+                ray.init(address=self.address, **common)
+            else:
+                ray.init(num_cpus=self.workers or os.cpu_count() or 1, include_dashboard=False, **common)
+        except Exception as err:
+            where = f"--ray-address {self.address}" if self.address else "a local Ray"
+            raise InputError(f"cannot start {where}: {_brief(err)}") from err
+        self._owned = True
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        if self._owned and self._ray is not None:
+            self._ray.shutdown()
+            self._owned = False
+
+    def describe(self) -> str:
+        if self.address:
+            return f"Ray cluster at {self.address}"
+        cpus = self.workers or os.cpu_count() or 1
+        return f"local Ray with {cpus} CPU{'s' if cpus != 1 else ''}"
+
+    def run(self, specs: Sequence[JobSpec]) -> Iterator[JobResult]:
+        ray = self._ray
+        if ray is None:
+            raise RuntimeError("RayExecutor.run outside its `with` block")
+        task = ray.remote(num_cpus=1, max_retries=1)(run_job)
+        limit = self.workers if (self.address and self.workers) else max(1, len(specs))
+        queue: deque[JobSpec] = deque(specs)
+        inflight: dict[Any, JobSpec] = {}
+        try:
+            while queue or inflight:
+                while queue and len(inflight) < limit:
+                    spec = queue.popleft()
+                    inflight[task.remote(spec)] = spec
+                done, _ = ray.wait(list(inflight), num_returns=1)
+                for ref in done:
+                    spec = inflight.pop(ref)
+                    try:
+                        result = ray.get(ref)
+                    except Exception as err:  # the task's worker died, the node was lost, ...
+                        result = _failed(spec, f"ray: {_brief(err)}")
+                    yield result
+        except BaseException:
+            for ref in inflight:
+                try:
+                    ray.cancel(ref, force=True)
+                except Exception:  # noqa: S110 - best effort while stopping
+                    pass
+            raise
+
+
+def make_executor(name: str, *, workers: int | None = None, ray_address: str | None = None) -> Executor:
+    """`local` or `ray`; InputError for anything else or a --workers below 1."""
+    if workers is not None and workers < 1:
+        raise InputError(f"--workers must be >= 1, got {workers}")
+    if name == "local":
+        if ray_address:
+            raise InputError("--ray-address needs --executor ray")
+        return LocalExecutor(workers)
+    if name == "ray":
+        return RayExecutor(workers, ray_address)
+    raise InputError(f"--executor must be local or ray, not {name!r}")

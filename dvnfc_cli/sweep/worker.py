@@ -1,0 +1,168 @@
+"""One sweep job, run inside a worker process (a local pool process or a Ray worker).
+
+`run_job` never raises for a failing job: an exception, a timeout or an interrupt becomes a
+`JobResult` with `error` set (and the traceback in the run directory's `error.txt`), so the
+sweep goes on. A job is *done* when its run directory holds a `summary.json` with
+`"partial": false` and a `job.json` with the job's key; `job.json` is written last, after the
+summary, so an interrupted job is never mistaken for a finished one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import tempfile
+import threading
+import time
+import traceback
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from dvnfc_cli.sweep.plan import JobSpec
+
+__all__ = ["JOB_FILE", "JobResult", "JobTimeout", "init_worker", "load_done", "run_job"]
+
+JOB_FILE = "job.json"
+ERROR_FILE = "error.txt"
+
+
+@dataclass(frozen=True)
+class JobResult:
+    key: str
+    metrics: dict[str, Any] | None
+    """summary.json's `metrics` as written (non-finite values are null); None when the job failed."""
+    passed: bool
+    error: str | None
+    """One line: why the job failed (exception, timeout, interrupt); None when it ran."""
+    wall_s: float = 0.0
+    dvnfc_version: str = ""
+
+
+class JobTimeout(BaseException):  # noqa: N818 - a BaseException so no `except Exception` swallows it
+    """Raised inside a job by its --timeout-s alarm."""
+
+
+@contextlib.contextmanager
+def _deadline(timeout_s: float | None) -> Iterator[None]:
+    """Raise JobTimeout in this thread after `timeout_s` (SIGALRM; main thread only, as in both executors)."""
+    if timeout_s is None or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def _fire(signum: int, frame: object) -> None:
+        raise JobTimeout
+
+    previous = signal.signal(signal.SIGALRM, _fire)
+    signal.setitimer(signal.ITIMER_REAL, timeout_s)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def _one_line(err: BaseException) -> str:
+    text = " ".join(str(err).split())
+    from dvnfc_cli.errors import DvnfcError
+
+    if isinstance(err, DvnfcError):
+        return text or type(err).__name__
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
+
+
+def _write_json_atomic(path: Path, data: dict[str, Any]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, allow_nan=False) + "\n")
+    os.replace(tmp, path)
+
+
+def load_done(run_dir: Path, key: str) -> dict[str, Any] | None:
+    """The summary of a finished run of job `key` in `run_dir`, or None if it must (re)run."""
+    try:
+        job = json.loads((run_dir / JOB_FILE).read_text())
+        if job.get("key") != key:
+            return None
+        summary = json.loads((run_dir / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(summary, dict) or summary.get("partial", True) or not isinstance(
+        summary.get("metrics"), dict
+    ):
+        return None
+    return summary
+
+
+def run_job(spec: JobSpec) -> JobResult:
+    """Run one job: `run_simulation` into its run directory, progress off; never raises for a job."""
+    from dvnfc_cli import __version__
+
+    t0 = time.perf_counter()
+    run_dir = Path(spec.run_dir)
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        for name in (JOB_FILE, ERROR_FILE):
+            (run_dir / name).unlink(missing_ok=True)
+        with _deadline(spec.timeout_s):
+            summary = _simulate(spec, run_dir)
+        job = {**spec.meta, "key": spec.key, "dvnfc_version": __version__, "wall_s": summary.get("wall_s")}
+        _write_json_atomic(run_dir / JOB_FILE, job)
+        return JobResult(
+            key=spec.key,
+            metrics=summary["metrics"],
+            passed=bool(summary["pass"]),
+            error=None,
+            wall_s=time.perf_counter() - t0,
+            dvnfc_version=__version__,
+        )
+    except JobTimeout:
+        error, tb = f"timed out after {spec.timeout_s!r} s (--timeout-s)", traceback.format_exc()
+    except KeyboardInterrupt:
+        error, tb = "interrupted", traceback.format_exc()
+    except Exception as err:
+        error, tb = _one_line(err), traceback.format_exc()
+    with contextlib.suppress(OSError):
+        (run_dir / ERROR_FILE).write_text(f"{error}\n\n{tb}")
+    return JobResult(spec.key, None, False, error, time.perf_counter() - t0, __version__)
+
+
+def _simulate(spec: JobSpec, run_dir: Path) -> dict[str, Any]:
+    from dvnfc_cli.commands.simulate import SimulateRequest, run_simulation
+    from dvnfc_cli.scenario import load_scenario
+    from dvnfc_cli.sweep.plan import job_key
+
+    with tempfile.TemporaryDirectory(prefix="dvnfc-sweep-") as tmp:
+        path = Path(tmp) / f"{spec.meta.get('scenario', 'scenario')}.yaml"
+        path.write_text(spec.scenario_yaml, encoding="utf-8")
+        if job_key(load_scenario(path), spec.camera) != spec.key:
+            raise RuntimeError(
+                "this worker resolves the job's scenario differently from the driver "
+                "(a different dvnfc version on this node?)"
+            )
+        run_simulation(
+            SimulateRequest(
+                scenario=str(path),
+                out_dir=run_dir,
+                camera=spec.camera,
+                images=spec.images,
+                force=True,
+                progress=False,
+            )
+        )
+    # What the run wrote (non-finite metrics are null there), so a skipped job's row reads the same.
+    summary: dict[str, Any] = json.loads((run_dir / "summary.json").read_text())
+    return summary
+
+
+def init_worker() -> None:
+    """Local pool initializer: Ctrl-C is the driver's to handle, and a worker dies with the driver."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    with contextlib.suppress(Exception):  # Linux: SIGTERM when the parent dies (even by SIGKILL)
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        pr_set_pdeathsig = 1
+        libc.prctl(pr_set_pdeathsig, signal.SIGTERM)

@@ -1,0 +1,565 @@
+"""Colour-blob detector: centroid accuracy on synthetic workers, encodings, profiles, depth,
+bad input, equality with full-frame morphology, and the world-side detection."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from dvnfc_cli.config import CameraConfig, DetectorConfig, HsvRange
+from dvnfc_cli.core.camera import back_project, camera_pose_world, measurement_covariance_world
+from dvnfc_cli.core.detector import PROFILES, Detector, resolve_builtin_profile
+from dvnfc_cli.core.geometry import R_body_cam, yaw_to_quat
+from dvnfc_cli.errors import ImageError, InputError
+from dvnfc_cli.records import CameraFrame, Intrinsics, Odometry
+
+ORANGES = ((255, 100, 0), (230, 120, 20), (200, 80, 5))  # RGB, lit to shaded
+WHITE = (240, 240, 240)
+GREY_BAR = (120, 120, 120)
+
+Image = NDArray[np.uint8]
+
+
+def detector(**kw: int) -> Detector:
+    return Detector(PROFILES["orange"], DetectorConfig(**kw))
+
+
+def background(h: int, w: int, kind: str, rng: np.random.Generator) -> Image:
+    if kind == "grey":
+        return np.full((h, w, 3), 110, np.uint8)
+    if kind == "textured":  # colour field (vegetation, gravel) plus sensor noise
+        low = rng.normal(0.0, 1.0, (max(2, h // 40), max(2, w // 40), 3)).astype(np.float32)
+        field = cv2.resize(low, (w, h), interpolation=cv2.INTER_CUBIC)
+        img = np.array([95, 115, 85], np.float32) + 20.0 * field + rng.normal(0.0, 10.0, (h, w, 3))
+        return np.clip(img, 0, 255).astype(np.uint8)
+    if kind == "cardboard_skin":  # must not be taken for orange
+        img = np.full((h, w, 3), (165, 125, 85), np.uint8)  # brown cardboard
+        img[: h // 2] = (224, 172, 140)  # skin
+        img[: h // 4, : w // 2] = (150, 95, 60)  # darker brown (wood)
+        return img
+    if kind == "sky":
+        return np.full((h, w, 3), (150, 180, 215), np.uint8)
+    raise ValueError(kind)
+
+
+def true_centroid(mask: Image) -> tuple[float, float, float]:
+    m = cv2.moments(mask, binaryImage=True)
+    return m["m10"] / m["m00"], m["m01"] / m["m00"], m["m00"]
+
+
+def worker_scene(
+    rng: np.random.Generator,
+    *,
+    size: tuple[int, int],
+    kind: str,
+    shape: str,
+    occlude: bool,
+    orange: tuple[int, int, int],
+    stripe_px: int,
+) -> tuple[Image, Image]:
+    """An orange uniform with white stripes across it on a background, RGB; and the true
+    uniform mask (stripes included, minus what the grey bar hides)."""
+    w, h = size
+    s = w / 320.0
+    img = background(h, w, kind, rng)
+    mask = np.zeros((h, w), np.uint8)
+    cx, cy = rng.uniform(70 * s, w - 70 * s), rng.uniform(70 * s, h - 70 * s)
+    if shape == "ellipse":
+        axes = (round(rng.uniform(14, 30) * s), round(rng.uniform(35, 55) * s))
+        cv2.ellipse(mask, (round(cx), round(cy)), axes, rng.uniform(-15, 15), 0, 360, 255, -1)
+        half_h = axes[1]
+    elif shape == "hexagon":
+        ang = np.arange(6) * np.pi / 3 + rng.uniform(-0.2, 0.2, 6)
+        rad = rng.uniform(25, 35, 6) * s
+        pts = np.stack([cx + rad * np.cos(ang), cy + 1.5 * rad * np.sin(ang)], 1).round().astype(np.int32)
+        cv2.fillConvexPoly(mask, cv2.convexHull(pts), 255)
+        half_h = 30 * s
+    elif shape == "worker":  # torso and two legs, the gap between them wider than the closing
+        ww, half_h = rng.uniform(14, 22) * s, rng.uniform(35, 50) * s
+        g = 7 * s
+        pts = np.array(
+            [
+                [cx - ww, cy - half_h],
+                [cx + ww, cy - half_h],
+                [cx + ww, cy + half_h],
+                [cx + g, cy + half_h],
+                [cx + g, cy + 0.2 * half_h],
+                [cx - g, cy + 0.2 * half_h],
+                [cx - g, cy + half_h],
+                [cx - ww, cy + half_h],
+            ]
+        )
+        cv2.fillPoly(mask, [pts.round().astype(np.int32)], 255)
+    else:  # rotated rectangle
+        rect = ((cx, cy), (rng.uniform(25, 45) * s, rng.uniform(60, 100) * s), rng.uniform(-20, 20))
+        cv2.fillConvexPoly(mask, cv2.boxPoints(rect).round().astype(np.int32), 255)
+        half_h = 30 * s
+    img[mask > 0] = orange
+    stripes = np.zeros_like(mask)
+    for y in (round(cy - 0.5 * half_h), round(cy), round(cy + 0.4 * half_h)):
+        stripes[y : y + stripe_px] = 255
+    img[(stripes > 0) & (mask > 0)] = WHITE
+    truth = mask.copy()
+    if occlude:  # a grey bar hides the right part; what it leaves is wider than the opening
+        x0 = round(cx + 4 * s)
+        img[:, x0 : x0 + round(200 * s)] = GREY_BAR
+        truth[:, x0 : x0 + round(200 * s)] = 0
+    noisy = np.clip(img.astype(np.float32) + rng.normal(0.0, 6.0, img.shape), 0, 255).astype(np.uint8)
+    return noisy, truth
+
+
+SHAPES = ("ellipse", "hexagon", "worker", "rectangle")
+KINDS = ("grey", "textured", "cardboard_skin", "sky")
+
+
+@pytest.mark.parametrize("size", [(320, 240), (640, 480)])
+@pytest.mark.parametrize("shape", SHAPES)
+def test_centroid_within_half_pixel(size: tuple[int, int], shape: str) -> None:
+    """Stripes across the uniform, gaussian noise, four backgrounds, an occluding bar: the
+    centroid stays within 0.5 px of the moments of the true uniform mask (stripes included)."""
+    rng = np.random.default_rng(hash((size, shape)) % 2**32)
+    det = detector()
+    worst = 0.0
+    for i in range(16):
+        img, truth = worker_scene(
+            rng,
+            size=size,
+            kind=KINDS[i % 4],
+            shape=shape,
+            occlude=i % 4 == 3,
+            orange=ORANGES[i % 3],
+            stripe_px=2 + i % 3,
+        )
+        blob = det.find_blob(img, "rgb8")
+        assert blob is not None
+        tx, ty, area = true_centroid(truth)
+        err = math.hypot(blob.centroid_px[0] - tx, blob.centroid_px[1] - ty)
+        worst = max(worst, err)
+        # the stripes are bridged: the blob is the whole uniform, not its largest piece
+        assert blob.area_px == pytest.approx(area, rel=0.03)
+        x, y, bw, bh = cv2.boundingRect(truth)
+        assert abs(blob.bbox_px[0] - x) <= 2 and abs(blob.bbox_px[1] - y) <= 2
+        assert abs(blob.bbox_px[2] - bw) <= 3 and abs(blob.bbox_px[3] - bh) <= 3
+    assert worst < 0.5
+
+
+def test_without_closing_the_stripes_split_the_blob() -> None:
+    """Negative control: the same striped uniform without the closing gives its largest piece."""
+    rng = np.random.default_rng(3)
+    img, truth = worker_scene(
+        rng, size=(320, 240), kind="grey", shape="rectangle", occlude=False, orange=ORANGES[0], stripe_px=3
+    )
+    _, _, area = true_centroid(truth)
+    closed = detector().find_blob(img)
+    split = detector(close_px=0).find_blob(img)
+    assert closed is not None and split is not None
+    assert closed.area_px == pytest.approx(area, rel=0.03)
+    assert split.area_px < 0.6 * area
+
+
+def test_speckle_is_ignored() -> None:
+    rng = np.random.default_rng(4)
+    img, truth = worker_scene(
+        rng, size=(320, 240), kind="grey", shape="ellipse", occlude=False, orange=ORANGES[0], stripe_px=2
+    )
+    clean = detector().find_blob(img)
+    ys, xs = rng.integers(0, 240, 400), rng.integers(0, 320, 400)
+    speckled = img.copy()
+    speckled[ys, xs] = ORANGES[0]  # isolated orange pixels all over, some touching the blob
+    speckled[ys[:100], np.minimum(xs[:100] + 1, 319)] = ORANGES[0]  # and some 2-pixel ones
+    blob = detector().find_blob(speckled)
+    assert clean is not None and blob is not None
+    tx, ty, _ = true_centroid(truth)
+    assert math.hypot(blob.centroid_px[0] - tx, blob.centroid_px[1] - ty) < 0.5
+    assert blob.area_px == pytest.approx(clean.area_px, rel=0.01)
+
+
+def test_largest_blob_wins_after_bridging() -> None:
+    """Several blobs: the largest wins, and it is judged after the closing: a striped uniform
+    whose pieces are each smaller than a solid distractor still beats it."""
+    img = np.full((240, 320, 3), 100, np.uint8)
+    cv2.circle(img, (40, 40), 12, ORANGES[0], -1)  # ~450 px
+    cv2.rectangle(img, (250, 150), (289, 189), ORANGES[1], -1)  # solid 40 x 40 = 1600 px
+    worker = np.zeros((240, 320), np.uint8)
+    cv2.rectangle(worker, (140, 60), (169, 159), 255, -1)  # 30 x 100 = 3000 px
+    img[worker > 0] = ORANGES[2]
+    for y in range(75, 160, 20):  # cut into five pieces of at most 30 x 16 = 480 px
+        img[y : y + 4, 140:170] = WHITE
+    blob = detector().find_blob(img)
+    assert blob is not None
+    assert blob.centroid_px == pytest.approx((154.5, 109.5), abs=0.05)
+    assert blob.bbox_px == (140, 60, 30, 100)
+    assert blob.area_px == 3000.0
+    # with the worker gone, the distractor is the largest
+    img[worker > 0] = 100
+    blob = detector().find_blob(img)
+    assert blob is not None and blob.bbox_px == (250, 150, 40, 40)
+    assert blob.centroid_px == pytest.approx((269.5, 169.5), abs=1e-9)
+
+
+def test_min_area() -> None:
+    img = np.full((60, 80, 3), 100, np.uint8)
+    img[20:25, 30:35] = ORANGES[0]  # 25 px
+    assert detector(min_area_px=25).find_blob(img) is not None
+    assert detector(min_area_px=26).find_blob(img) is None
+
+
+@pytest.mark.parametrize("k_open, k_close", [(3, 7), (0, 7), (3, 0), (4, 6), (5, 5), (2, 9)])
+def test_equals_full_frame_morphology(k_open: int, k_close: int) -> None:
+    """The windowed morphology gives exactly the contour of open-then-close over the full frame
+    (reference: cv2.morphologyEx on the whole mask), also for blobs touching the image edge."""
+    rng = np.random.default_rng(k_open * 10 + k_close)
+    det = Detector(
+        (HsvRange(0, 179, 0, 255, 128, 255),), DetectorConfig(open_px=k_open, close_px=k_close, min_area_px=0)
+    )
+    checked = 0
+    for _ in range(60):
+        h, w = int(rng.integers(20, 120)), int(rng.integers(20, 160))
+        mask = np.zeros((h, w), np.uint8)
+        for _ in range(int(rng.integers(1, 6))):
+            c = (int(rng.integers(-5, w + 5)), int(rng.integers(-5, h + 5)))
+            axes = (int(rng.integers(1, 25)), int(rng.integers(1, 25)))
+            cv2.ellipse(mask, c, axes, float(rng.uniform(0, 180)), 0, 360, 255, -1)
+        for _ in range(int(rng.integers(0, 4))):  # stripes and gaps
+            y = int(rng.integers(0, h))
+            mask[y : y + int(rng.integers(1, 6))] = 0
+        speckle = rng.random((h, w)) < rng.uniform(0.0, 0.05)
+        mask[speckle] = 255
+        ref = mask
+        if k_open > 1:
+            ref = cv2.morphologyEx(ref, cv2.MORPH_OPEN, np.ones((k_open, k_open), np.uint8))
+        if k_close > 1:
+            ref = cv2.morphologyEx(ref, cv2.MORPH_CLOSE, np.ones((k_close, k_close), np.uint8))
+        found, _ = cv2.findContours(ref, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        blob = det.find_blob(mask, "mono8")
+        if not found:
+            assert blob is None
+            continue
+        areas = sorted((cv2.contourArea(c) for c in found), reverse=True)
+        best = max(found, key=cv2.contourArea)
+        filled = np.zeros_like(mask)
+        cv2.drawContours(filled, [best], -1, 255, -1)
+        if areas[0] == 0.0 or (len(areas) > 1 and areas[0] == areas[1]):
+            continue  # degenerate or tied: the winner is not unique
+        assert blob is not None
+        tx, ty, area = true_centroid(filled)
+        assert blob.area_px == area
+        assert blob.centroid_px == pytest.approx((tx, ty), abs=1e-9)
+        assert blob.bbox_px == cv2.boundingRect(best)
+        checked += 1
+    assert checked > 30
+
+
+def test_encodings_agree() -> None:
+    rng = np.random.default_rng(5)
+    rgb, _ = worker_scene(
+        rng, size=(320, 240), kind="textured", shape="worker", occlude=False, orange=ORANGES[0], stripe_px=2
+    )
+    det = detector()
+    ref = det.find_blob(rgb, "rgb8")
+    assert ref is not None
+    alpha = rng.integers(0, 256, (240, 320, 1), dtype=np.uint8)  # alpha is ignored
+    variants = {
+        "bgr8": np.ascontiguousarray(rgb[..., ::-1]),
+        "rgba8": np.concatenate([rgb, alpha], axis=2),
+        "bgra8": np.concatenate([rgb[..., ::-1], alpha], axis=2),
+        "8UC3": np.ascontiguousarray(rgb[..., ::-1]),
+    }
+    for enc, img in variants.items():
+        blob = det.find_blob(img, enc)
+        assert blob is not None, enc
+        assert blob.centroid_px == ref.centroid_px and blob.bbox_px == ref.bbox_px
+        assert blob.area_px == ref.area_px
+        assert np.array_equal(blob.contour, ref.contour)
+    # a non-contiguous view works the same
+    big = np.zeros((480, 640, 3), np.uint8)
+    big[::2, ::2] = rgb
+    view_blob = det.find_blob(big[::2, ::2], "rgb8")
+    assert view_blob is not None and view_blob.centroid_px == ref.centroid_px
+    # the wrong channel order loses the orange: RGB orange read as BGR is blue
+    assert det.find_blob(rgb, "bgr8") is None or det.find_blob(rgb, "bgr8").area_px < 0.1 * ref.area_px
+
+
+def test_mono_has_no_colour_but_gray_works() -> None:
+    img = np.full((120, 160), 20, np.uint8)  # dark background
+    cv2.rectangle(img, (50, 30), (89, 99), 128, -1)  # a mid-grey 40 x 70 blob
+    assert detector().find_blob(img, "mono8") is None  # orange needs colour
+    gray = Detector(PROFILES["gray"])
+    blob = gray.find_blob(img, "mono8")
+    assert blob is not None
+    assert blob.centroid_px == pytest.approx((69.5, 64.5)) and blob.area_px == 2800.0
+    # HxWx1, 8UC1, mono16 and the same image as RGB give the same blob
+    for img_x, enc in (
+        (img[:, :, None], "mono8"),
+        (img, "8UC1"),
+        (img.astype(np.uint16) * 257, "mono16"),
+        (np.repeat(img[:, :, None], 3, axis=2), "rgb8"),
+    ):
+        other = gray.find_blob(img_x, enc)
+        assert other is not None and other.centroid_px == blob.centroid_px and other.area_px == blob.area_px
+
+
+def hsv_patch_image(h_value: int) -> Image:
+    """An RGB image with a 30 x 30 patch of the given OpenCV hue (S = V = 220) on grey."""
+    img = np.full((80, 80, 3), 100, np.uint8)
+    colour = cv2.cvtColor(np.array([[[h_value, 220, 220]]], np.uint8), cv2.COLOR_HSV2RGB)[0, 0]
+    img[25:55, 25:55] = colour
+    return img
+
+
+def test_red_hue_wrap() -> None:
+    det = Detector((HsvRange(170, 8, 120, 255, 100, 255),))
+    for hue in (175, 179, 0, 3, 8):
+        blob = det.find_blob(hsv_patch_image(hue))
+        assert blob is not None, hue
+        assert blob.bbox_px == (25, 25, 30, 30)
+    for hue in (12, 90, 165):
+        assert det.find_blob(hsv_patch_image(hue)) is None, hue
+    # the built-in red profile wraps too; orange takes hue 12 but neither 175 nor 3
+    assert Detector(PROFILES["red"]).find_blob(hsv_patch_image(175)) is not None
+    assert Detector(PROFILES["red"]).find_blob(hsv_patch_image(3)) is not None
+    assert detector().find_blob(hsv_patch_image(12)) is not None
+    assert detector().find_blob(hsv_patch_image(175)) is None
+    assert detector().find_blob(hsv_patch_image(3)) is None
+
+
+def test_orange_profile_rejects_brown_and_skin() -> None:
+    rng = np.random.default_rng(6)
+    img = background(240, 320, "cardboard_skin", rng)
+    noisy = np.clip(img.astype(np.float32) + rng.normal(0, 6, img.shape), 0, 255).astype(np.uint8)
+    assert detector().find_blob(noisy) is None
+    # and a typical hi-vis orange, even shaded, is taken
+    for rgb in ORANGES + ((255, 140, 0), (180, 70, 10)):
+        patch = np.full((40, 40, 3), 100, np.uint8)
+        patch[10:30, 10:30] = rgb
+        assert detector().find_blob(patch) is not None, rgb
+
+
+def test_builtin_profiles() -> None:
+    assert set(PROFILES) >= {"orange", "blue", "gray"}
+    assert resolve_builtin_profile("ORANGE") == PROFILES["orange"]
+    with pytest.raises(InputError, match="unknown colour profile"):
+        resolve_builtin_profile("purple")
+    with pytest.raises(InputError, match=r"ranges\[0\]\.h"):
+        Detector((HsvRange(0, 180, 0, 255, 0, 255),))
+    with pytest.raises(InputError, match=r"ranges\[0\]\.s"):
+        Detector((HsvRange(0, 10, 200, 100, 0, 255),))
+    with pytest.raises(InputError):
+        Detector(())
+    blue = np.full((60, 60, 3), 100, np.uint8)
+    blue[10:40, 10:40] = (20, 60, 200)  # workwear blue
+    assert Detector(PROFILES["blue"]).find_blob(blue) is not None
+    assert detector().find_blob(blue) is None
+
+
+@pytest.mark.parametrize(
+    "image, encoding, match",
+    [
+        (np.zeros((0, 0, 3), np.uint8), "rgb8", "empty"),
+        (np.zeros((0, 10, 3), np.uint8), "rgb8", "empty"),
+        (np.zeros((10, 0), np.uint8), "mono8", "empty"),
+        (np.zeros((10, 10, 3), np.float32), "rgb8", "dtype"),
+        (np.zeros((10, 10, 3), np.uint16), "rgb8", "dtype"),
+        (np.zeros((10, 10), np.uint8), "mono16", "dtype"),
+        (np.zeros((10, 10, 2), np.uint8), "rgb8", "channel"),
+        (np.zeros((10, 10, 4), np.uint8), "rgb8", "channel"),
+        (np.zeros((10, 10, 3), np.uint8), "rgba8", "channel"),
+        (np.zeros((10, 10), np.uint8), "rgb8", "channel"),
+        (np.zeros((10, 10, 3), np.uint8), "mono8", "channel"),
+        (np.zeros((2, 10, 10, 3), np.uint8), "rgb8", "channel"),
+        (np.zeros(10, np.uint8), "mono8", "channel"),
+        (np.zeros((10, 10, 3), np.uint8), "yuv422", "encoding"),
+        ([[0, 0], [0, 0]], "mono8", "numpy array"),
+    ],
+)
+def test_bad_images_raise_image_error(image: object, encoding: str, match: str) -> None:
+    with pytest.raises(ImageError, match=match):
+        detector().find_blob(image, encoding)  # type: ignore[arg-type]
+
+
+def test_defined_results_for_degenerate_images() -> None:
+    det = detector()
+    assert det.find_blob(np.zeros((240, 320, 3), np.uint8)) is None  # all black
+    for h, w in ((240, 320), (7, 5), (31, 64)):
+        full = np.zeros((h, w, 3), np.uint8)
+        full[:] = ORANGES[0]
+        blob = det.find_blob(full)
+        assert blob is not None, (h, w)
+        assert blob.bbox_px == (0, 0, w, h)
+        assert blob.area_px == h * w
+        assert blob.centroid_px == pytest.approx(((w - 1) / 2, (h - 1) / 2))
+    for h, w in ((1, 1), (1, 7), (2, 3)):  # too small to hold anything: no crash, no blob
+        tiny = np.zeros((h, w, 3), np.uint8)
+        tiny[:] = ORANGES[0]
+        assert Detector(PROFILES["orange"], DetectorConfig(min_area_px=20)).find_blob(tiny) is None
+
+
+def test_depth_median_inside_the_blob() -> None:
+    """Depth is the median over the filled blob only: background pixels in its bounding box
+    (an L-shaped blob: most of the box), stripes read as 0, NaN and inf are not counted."""
+    img = np.full((200, 200, 3), 100, np.uint8)
+    blob_mask = np.zeros((200, 200), np.uint8)
+    blob_mask[40:160, 40:60] = 255  # vertical bar of the L
+    blob_mask[140:160, 40:160] = 255  # horizontal bar: bbox 120 x 120, blob 4400 px
+    img[blob_mask > 0] = ORANGES[0]
+    depth = np.full((200, 200), 30.0, np.float32)  # background, far
+    depth[blob_mask > 0] = 5.0
+    inside = np.argwhere(blob_mask > 0)
+    depth[tuple(inside[::7].T)] = 0.0
+    depth[tuple(inside[1::11].T)] = np.nan
+    depth[tuple(inside[2::13].T)] = np.inf
+    blob = detector().find_blob(img, "rgb8", depth)
+    assert blob is not None and blob.depth_m == 5.0
+    # median, not mean: half the blob at 4 m, half at 6 m plus a few wild values
+    depth[40:100, 40:60] = 4.0
+    depth[100:160, 40:60] = 6.0
+    depth[140:160, 60:160] = np.where(np.arange(100) % 2 == 0, 4.0, 6.0)[None, :]
+    depth[145, 100] = 1e6
+    blob = detector().find_blob(img, "rgb8", depth.astype(np.float64)[:, :, None])
+    assert blob is not None and blob.depth_m == pytest.approx(5.0)
+
+
+def test_depth_invalid_and_mismatched() -> None:
+    img = np.full((60, 80, 3), 100, np.uint8)
+    img[20:40, 30:50] = ORANGES[0]
+    nan_depth = np.full((60, 80), np.nan, np.float32)
+    blob = detector().find_blob(img, "rgb8", nan_depth)
+    assert blob is not None and blob.depth_m is None
+    zero_depth = np.zeros((60, 80), np.float32)
+    assert detector().find_blob(img, "rgb8", zero_depth).depth_m is None  # type: ignore[union-attr]
+    with pytest.raises(ImageError, match="depth.*does not match"):
+        detector().find_blob(img, "rgb8", np.ones((30, 40), np.float32))
+    with pytest.raises(ImageError, match="depth.*does not match"):
+        detector().find_blob(img, "rgb8", np.ones((80, 60), np.float32))
+    with pytest.raises(ImageError, match="depth.*float"):
+        detector().find_blob(img, "rgb8", np.ones((60, 80), np.uint16))
+    # checked even when no blob is found
+    with pytest.raises(ImageError, match="depth"):
+        detector().find_blob(np.zeros((60, 80, 3), np.uint8), "rgb8", np.ones((10, 10), np.float32))
+
+
+def frame_with_square(
+    depth_value: float, *, size: tuple[int, int] = (320, 240), pitch_deg: float = 0.0
+) -> CameraFrame:
+    """A 20 x 20 orange square centred on the principal point (centroid (159.5, 119.5))."""
+    w, h = size
+    img = np.full((h, w, 3), 100, np.uint8)
+    img[110:130, 150:170] = ORANGES[0]
+    depth = np.full((h, w), 40.0, np.float32)
+    depth[110:130, 150:170] = depth_value
+    return CameraFrame(
+        t_ns=123,
+        uav_id="uav1",
+        image=img,
+        encoding="rgb8",
+        depth_m=depth,
+        intrinsics=Intrinsics.from_vfov(320, 240, 60.0),
+        R_body_cam=R_body_cam(math.radians(pitch_deg)),
+        p_body_cam_m=np.array([0.1, 0.0, 0.0]),
+    )
+
+
+def odometry(p: tuple[float, float, float], yaw: float) -> Odometry:
+    return Odometry(
+        t_ns=100,
+        p_world_m=np.array(p),
+        q_xyzw=yaw_to_quat(yaw),
+        v_world_mps=np.zeros(3),
+        cov_p_m2=np.eye(3) * 1e-4,
+    )
+
+
+def test_detect_closed_form() -> None:
+    """UAV at (1, 2, 3) facing +y, camera 10 cm ahead of the body, the worker's front 5 m away
+    on the optical axis: the torso centre is 5 + 0.12 m further along +y."""
+    cam = CameraConfig()
+    det = detector()
+    det_out = det.detect(frame_with_square(5.0), odometry((1.0, 2.0, 3.0), math.pi / 2), cam)
+    assert det_out.found and det_out.t_ns == 123 and det_out.uav_id == "uav1"
+    assert det_out.blob is not None and det_out.blob.centroid_px == pytest.approx((159.5, 119.5))
+    assert det_out.p_world_m is not None
+    assert np.allclose(
+        det_out.p_world_m, [1.0, 2.1 + 5.0 + DetectorConfig().body_half_depth_m, 3.0], atol=1e-9
+    )
+    R_wc, _ = camera_pose_world(
+        np.array([1.0, 2.0, 3.0]), yaw_to_quat(math.pi / 2), R_body_cam(0.0), np.array([0.1, 0, 0])
+    )
+    K = Intrinsics.from_vfov(320, 240, 60.0)
+    assert np.allclose(det_out.cov_world_m2, measurement_covariance_world(159.5, 119.5, 5.0, K, R_wc, cam))
+    # the long (depth) axis of the covariance is the viewing direction, world +y
+    assert det_out.cov_world_m2 is not None
+    _, V = np.linalg.eigh(det_out.cov_world_m2)
+    assert abs(V[1, 2]) == pytest.approx(1.0, abs=1e-9)
+
+
+def test_detect_pitched_camera_moves_along_the_ray() -> None:
+    pitch = math.radians(20.0)
+    frame = frame_with_square(6.0, pitch_deg=20.0)
+    d = detector().detect(frame, odometry((0.0, 0.0, 4.0), 0.0), CameraConfig())
+    assert d.p_world_m is not None
+    axis = np.array([math.cos(pitch), 0.0, -math.sin(pitch)])
+    assert np.allclose(d.p_world_m, np.array([0.1, 0.0, 4.0]) + (6.0 + 0.12) * axis, atol=1e-9)
+    # off the axis: the surface point is at optical z = d, the torso 0.12 m further on the ray
+    frame.image[:] = 100
+    frame.image[30:50, 250:270] = ORANGES[0]
+    frame.depth_m[30:50, 250:270] = 6.0  # type: ignore[index]
+    d = detector().detect(frame, odometry((0.0, 0.0, 4.0), 0.0), CameraConfig())
+    assert d.blob is not None and d.p_world_m is not None
+    R_wc, p_wc = camera_pose_world(
+        np.array([0.0, 0.0, 4.0]), yaw_to_quat(0.0), R_body_cam(pitch), np.array([0.1, 0, 0])
+    )
+    surface = R_wc @ back_project(*d.blob.centroid_px, 6.0, frame.intrinsics) + p_wc
+    offset = d.p_world_m - surface
+    assert np.linalg.norm(offset) == pytest.approx(0.12)
+    assert np.allclose(np.cross(offset, surface - p_wc), 0.0, atol=1e-9)
+
+
+def test_detect_without_depth_or_blob() -> None:
+    cam = CameraConfig()
+    frame = frame_with_square(float("nan"))
+    d = detector().detect(frame, odometry((0, 0, 2), 0.0), cam)
+    assert d.blob is not None and d.p_world_m is None and d.cov_world_m2 is None and not d.found
+    frame.image[:] = 100
+    d = detector().detect(frame, odometry((0, 0, 2), 0.0), cam)
+    assert d.blob is None and not d.found
+    # intrinsics for another image size: a clear error, not a wrong point
+    bad = CameraFrame(
+        t_ns=1,
+        uav_id="uav2",
+        image=frame_with_square(5.0).image,
+        encoding="rgb8",
+        depth_m=frame_with_square(5.0).depth_m,
+        intrinsics=Intrinsics.from_vfov(640, 480, 60.0),
+        R_body_cam=R_body_cam(0.0),
+        p_body_cam_m=np.zeros(3),
+    )
+    with pytest.raises(ImageError, match="intrinsics"):
+        detector().detect(bad, odometry((0, 0, 2), 0.0), cam)
+
+
+REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "fiducials_raspicam"
+
+
+@pytest.mark.parametrize("bag", ["aruco_images.bag", "fiducial_board_611.bag", "aruco_marker.bag"])
+def test_real_frames_without_a_worker(bag: str) -> None:
+    """Real camera frames with brown cardboard, a wooden board, skin and a red cushion but no
+    orange worker: the orange profile finds nothing."""
+    path = REALDATA / bag
+    if not path.exists():
+        pytest.skip(f"{path} not available (../shared/realdata is not part of the project)")
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([path]) as reader:
+        conns = [c for c in reader.connections if c.msgtype.endswith("CompressedImage")]
+        frames = []
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            frames.append(cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_COLOR))
+    assert frames
+    for bgr in frames:
+        assert detector().find_blob(bgr, "bgr8") is None
