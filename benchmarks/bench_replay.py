@@ -36,14 +36,15 @@ def main() -> None:
         t0 = time.perf_counter()
         n = 0
         with open_log(log) as reader:
-            topics = [t.name for t in reader.topics() if t.name.endswith(("image_raw/compressed", "compressedDepth"))]
-            depth = None
+            suffixes = ("image_raw/compressed", "compressedDepth")
+            topics = [t.name for t in reader.topics() if t.name.endswith(suffixes)]
+            image, encoding = None, "rgb8"
             for item in reader.decoded(topics):
                 _t, array, enc = rosmsg.image_from_msg(item.msg)
                 if item.topic.endswith("compressedDepth"):
-                    depth = array
-                    det.find_blob(image, encoding, depth)
-                    n += 1
+                    if image is not None:  # the log writes a frame's image before its depth
+                        det.find_blob(image, encoding, array)
+                        n += 1
                 else:
                     image, encoding = array, enc
         bare_s = time.perf_counter() - t0

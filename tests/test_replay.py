@@ -7,6 +7,7 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -151,9 +152,7 @@ def test_malformed_images_are_skipped_with_a_warning(tmp_path: Path) -> None:
     assert sum(summary["counters"]["warnings"].values()) >= 1
 
 
-def _tum(path: Path) -> "np.ndarray":
-    import numpy as np
-
+def _tum(path: Path) -> np.ndarray:
     return np.loadtxt(path, comments="#")
 
 

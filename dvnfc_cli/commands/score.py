@@ -1,0 +1,307 @@
+"""`dvnfc score RUN`: metrics, expectations, golden tolerances, APE against a reference, plots, report.
+
+RUN is a run directory, a run's `run.mcap`, or a TUM file. A run is scored from its log (so a
+run scored later equals the live summary; see dvnfc_cli.score.log_reader); with a TUM file only
+`--against` (and `--plot`, which then draws the comparison) applies.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dvnfc_cli.core.metrics import DEFAULT_MAX_DIFF_S, AlignMode
+from dvnfc_cli.errors import InputError, TrajectoryError
+from dvnfc_cli.io.bag_reader import MCAP_MAGIC, ROS1_MAGIC, SQLITE_MAGIC
+from dvnfc_cli.records import FloatArray
+from dvnfc_cli.score.ape import ape_arrays, read_tum_fast
+from dvnfc_cli.score.log_reader import LoadedRun, estimate_track, load_run, per_uav_human_error
+from dvnfc_cli.score.run_metrics import check_expectations, compute_metrics
+
+
+@dataclass(frozen=True)
+class ScoreRequest:
+    run: Path
+    golden: Path | None = None
+    against: Path | None = None
+    align: str = "none"
+    uav: str | None = None
+    """Whose fused estimate `--against` compares (default: the run's first UAV)."""
+    max_diff_s: float = DEFAULT_MAX_DIFF_S
+    offset_s: float = 0.0
+    plot: Path | None = None
+    report: Path | None = None
+
+
+def input_kind(path: Path) -> str:
+    """'run' (a directory, an MCAP or another log) or 'tum' (anything else: a text trajectory)."""
+    p = Path(path)
+    if p.is_dir():
+        return "run"
+    if not p.exists():
+        raise InputError("no such file or directory", path=p)
+    try:
+        with p.open("rb") as f:
+            head = f.read(16)
+    except OSError as err:
+        raise InputError(f"cannot read: {err.strerror}", path=p) from err
+    if head.startswith((MCAP_MAGIC, ROS1_MAGIC, SQLITE_MAGIC)) or p.suffix in (".mcap", ".bag", ".db3"):
+        return "run"
+    return "tum"
+
+
+def _json_number(v: Any) -> Any:
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def _clean(metrics: Mapping[str, Any]) -> dict[str, Any]:
+    return {k: _json_number(v) for k, v in metrics.items()}
+
+
+def _reference(path: Path) -> tuple[FloatArray, FloatArray, str]:
+    """The reference of `--against`: a run's worker ground truth, or a TUM file."""
+    if input_kind(path) == "run":
+        ref = load_run(path)
+        t = np.asarray(ref.data.human_t_s, dtype=np.float64)
+        p = np.asarray(ref.data.human_p_m, dtype=np.float64).reshape(-1, 3)
+        if t.size == 0:
+            raise TrajectoryError(f"{ref.mcap_path}: no worker ground truth to compare against")
+        return t, p, f"{ref.mcap_path} /human/ground_truth/pose"
+    traj = read_tum_fast(path)
+    return traj.t_s, traj.p_world_m, str(path)
+
+
+def _estimate(run: LoadedRun, uav: str | None) -> tuple[FloatArray, FloatArray, str]:
+    uid = uav if uav is not None else run.data.uav_ids[0]
+    t, p = estimate_track(run.data, uid)
+    if t.size == 0:
+        raise TrajectoryError(f"{run.mcap_path}: {uid} published no fused estimate (/{uid}/human_estimate)")
+    return t, p, f"{run.mcap_path} /{uid}/human_estimate"
+
+
+def _ape(req: ScoreRequest, t_est: FloatArray, p_est: FloatArray, est_name: str) -> tuple[Any, dict[str, Any]]:
+    assert req.against is not None
+    t_ref, p_ref, ref_name = _reference(req.against)
+    res = ape_arrays(
+        t_ref,
+        p_ref,
+        t_est,
+        p_est,
+        align=req.align,
+        max_diff_s=req.max_diff_s,
+        offset_s=req.offset_s,
+        ref_name=ref_name,
+        est_name=est_name,
+    )
+    against = {
+        "reference": ref_name,
+        "estimate": est_name,
+        "align": str(AlignMode(req.align).value),
+        "t_max_diff_s": req.max_diff_s,
+        "t_offset_s": req.offset_s,
+    }
+    if res.alignment is not None:
+        against["alignment"] = {
+            "R": res.alignment.R.tolist(),
+            "t_m": res.alignment.t_m.tolist(),
+            "scale": res.alignment.scale,
+        }
+    return res, against
+
+
+def _check_options(req: ScoreRequest) -> None:
+    try:
+        AlignMode(req.align)
+    except ValueError:
+        raise InputError(f"--align must be none, se3 or sim3, not {req.align!r}") from None
+    if not (math.isfinite(req.max_diff_s) and req.max_diff_s >= 0):
+        raise InputError(f"--t-max-diff must be a non-negative number of seconds, not {req.max_diff_s!r}")
+    if not math.isfinite(req.offset_s):
+        raise InputError(f"--t-offset must be finite, not {req.offset_s!r}")
+
+
+def score_tum(req: ScoreRequest) -> dict[str, Any]:
+    """A TUM estimate against `--against` (a TUM file or a run's worker ground truth)."""
+    for given, name in ((req.golden, "--golden"), (req.report, "--report"), (req.uav, "--uav")):
+        if given is not None:
+            raise InputError(f"{name} needs a run (directory or run.mcap), not a TUM file", path=req.run)
+    if req.against is None:
+        raise InputError("a TUM file is scored against a reference: add --against REF_RUN_OR_TUM", path=req.run)
+    est = read_tum_fast(req.run)
+    res, against = _ape(req, est.t_s, est.p_world_m, str(req.run))
+    result: dict[str, Any] = {
+        "run": str(req.run),
+        "kind": "tum",
+        "metrics": {},
+        "pass": True,
+        "failures": [],
+        "ape": res.to_json(),
+        "against": against,
+    }
+    if req.plot is not None:
+        from dvnfc_cli.score.plots import plot_trajectory_comparison
+
+        t_ref, p_ref, _ = _reference(req.against)
+        plot_trajectory_comparison(
+            t_ref, p_ref, est.t_s, est.p_world_m, req.plot, title=f"{req.run} against {req.against}"
+        )
+        result["plot"] = str(req.plot)
+    return result
+
+
+def score_run(req: ScoreRequest) -> dict[str, Any]:
+    """Score a run directory or run.mcap (see the module docstring); returns the result document."""
+    _check_options(req)
+    if input_kind(req.run) == "tum":
+        return score_tum(req)
+    run = load_run(req.run)
+    sc = run.scenario
+    metrics = compute_metrics(run.data)
+    failures: list[dict[str, Any]] = [
+        {**f, "check": "expect"} for f in check_expectations(metrics, sc.expect)
+    ]
+    result: dict[str, Any] = {
+        "run": str(req.run),
+        "kind": "run",
+        "scenario": sc.name,
+        "seed": sc.seed,
+        "camera": run.camera,
+        "metrics": _clean(metrics),
+        "per_uav": per_uav_human_error(run.data),
+    }
+    plot_dir = req.report.parent if req.report is not None else run.run_dir
+    golden_plots: list[Path] = []
+    if req.golden is not None:
+        from dvnfc_cli.score.golden import compare_to_golden, find_golden_dir
+
+        gdir = find_golden_dir(req.golden, sc.name)
+        check = compare_to_golden(run, gdir, plot_dir=plot_dir)
+        failures.extend(check.failures)
+        golden_plots = check.plots
+        result["golden"] = {
+            "dir": str(gdir),
+            "pass": check.passed,
+            "trajectories": check.deviations,
+            "metrics": _clean(check.golden.metrics),
+            "scenario_changed": check.scenario_changed,
+            "plots": [str(p) for p in check.plots],
+        }
+    ape_res = None
+    if req.against is not None:
+        t_est, p_est, est_name = _estimate(run, req.uav)
+        ape_res, against = _ape(req, t_est, p_est, est_name)
+        result["ape"] = ape_res.to_json()
+        result["against"] = against
+    elif req.uav is not None:
+        raise InputError("--uav chooses the estimate that --against compares; add --against")
+    result["failures"] = [{k: _json_number(v) for k, v in f.items()} for f in failures]
+    result["pass"] = not failures
+
+    if req.plot is not None or req.report is not None:
+        from dvnfc_cli.score.plots import plot_run, plot_trajectory_comparison
+
+        with tempfile.TemporaryDirectory(prefix="dvnfc-score-") as tmp:
+            run_png = req.plot if req.plot is not None else Path(tmp) / "run.png"
+            plot_run(run.data, sc, run_png)
+            if req.plot is not None:
+                result["plot"] = str(req.plot)
+            if req.report is not None:
+                from dvnfc_cli.score.report import write_report
+
+                plots: list[tuple[str, Path]] = [
+                    ("Paths (top and side views), distance to the worker, estimate error, visibility", run_png)
+                ]
+                if ape_res is not None:
+                    t_ref, p_ref, _ = _reference(req.against)  # type: ignore[arg-type]
+                    t_est, p_est, _ = _estimate(run, req.uav)
+                    ape_png = plot_trajectory_comparison(
+                        t_ref,
+                        p_ref,
+                        t_est,
+                        p_est,
+                        Path(tmp) / "ape.png",
+                        title=f"{result['against']['estimate']} against {result['against']['reference']}",
+                    )
+                    plots.append(("Fused estimate against the reference", ape_png))
+                plots.extend((f"Golden comparison: {p.stem.removeprefix('golden-')}", p) for p in golden_plots)
+                write_report(req.report, result, scenario=sc, plots=plots)
+                result["report"] = str(req.report)
+    return result
+
+
+def _f(value: Any, width: int = 12) -> str:
+    if value is None:
+        text = "-"
+    elif isinstance(value, bool):
+        text = str(value).lower()
+    elif isinstance(value, float):
+        text = f"{value:.4g}"
+    else:
+        text = str(value)
+    return f"{text:>{width}}"
+
+
+def format_failure(f: Mapping[str, Any]) -> str:
+    excess = "" if f.get("excess") is None else f", excess {_f(f['excess'], 0)}"
+    return f"FAIL {f['metric']}: {_f(f.get('value'), 0)} (bound {f['bound']}{excess})"
+
+
+def format_score(result: Mapping[str, Any]) -> str:
+    """A readable table of a score result."""
+    lines: list[str] = []
+    if result.get("kind") == "run":
+        lines.append(
+            f"run {result['run']}  scenario {result['scenario']}  seed {result['seed']}  "
+            f"camera {result.get('camera', '?')}"
+        )
+        failed = {str(f["metric"]) for f in result["failures"]}
+        expect_bounds: dict[str, str] = {}
+        for f in result["failures"]:
+            expect_bounds.setdefault(str(f["metric"]), str(f["bound"]))
+        lines.append(f"  {'metric':<28} {'value':>12}")
+        for name, value in sorted(result["metrics"].items()):
+            mark = "  FAIL" if name in failed else ""
+            lines.append(f"  {name:<28} {_f(value)}{mark}")
+        per_uav = result.get("per_uav") or {}
+        if per_uav:
+            lines.append("  fused estimate per UAV:     rmse (m)      max (m)  estimates")
+            for uid, v in per_uav.items():
+                lines.append(
+                    f"    {uid:<24} {_f(v['human_rmse_m'])} {_f(v['human_error_max_m'])} {_f(v['estimates'], 10)}"
+                )
+    else:
+        lines.append(f"trajectory {result['run']}")
+    golden = result.get("golden")
+    if golden:
+        n_fail = sum(1 for f in result["failures"] if f.get("check") == "golden")
+        lines.append(f"golden {golden['dir']}: " + ("within tolerance" if golden["pass"] else f"{n_fail} bound(s) exceeded"))
+        lines.append(f"  {'trajectory':<26} {'rmse (m)':>12} {'max (m)':>12} {'missing':>8}")
+        for name, dev in golden["trajectories"].items():
+            lines.append(f"  {name:<26} {_f(dev['rmse_m'])} {_f(dev['max_m'])} {_f(dev['missing'], 8)}")
+        if golden.get("scenario_changed"):
+            lines.append("  note: the resolved scenario differs from the one the golden was recorded with")
+        for p in golden.get("plots", []):
+            lines.append(f"  plot {p}")
+    ape = result.get("ape")
+    if ape:
+        ag = result["against"]
+        lines.append(f"APE (translation, m) of {ag['estimate']}")
+        lines.append(f"  against {ag['reference']}  (align {ag['align']}, {ape['n_matched']} pairs matched)")
+        keys = ("rmse", "mean", "median", "std", "min", "max", "sse")
+        lines.append("  " + " ".join(f"{k:>10}" for k in keys))
+        lines.append("  " + " ".join(_f(ape[k], 10) for k in keys))
+    for f in result["failures"]:
+        lines.append(format_failure(f))
+    for key in ("plot", "report"):
+        if key in result:
+            lines.append(f"{key} {result[key]}")
+    lines.append("PASS" if result["pass"] else "FAIL")
+    return "\n".join(lines)

@@ -1,0 +1,244 @@
+"""`dvnfc sweep`: every scenario x configuration x seed as an independent, resumable job.
+
+Steps: parse --seeds / --grid, resolve and validate every job's scenario (nothing runs if one is
+bad), skip the jobs whose run directory already holds their finished run, run the rest on the
+executor with a progress bar, then write DIR/results.csv and DIR/summary.csv and rank the
+configurations. Ctrl-C or SIGTERM stops the workers, writes the CSVs of what finished and exits
+130; the same command again finishes only the missing jobs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import json
+import signal
+import sys
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from dvnfc_cli import __version__
+from dvnfc_cli.errors import InputError, Interrupted
+from dvnfc_cli.sweep.executors import make_executor
+from dvnfc_cli.sweep.plan import SweepJob, build_jobs, parse_grid, parse_seeds
+from dvnfc_cli.sweep.tables import (
+    Row,
+    aggregate,
+    metric_columns,
+    parse_rank_by,
+    rank,
+    write_results_csv,
+    write_summary_csv,
+)
+from dvnfc_cli.sweep.worker import load_done
+
+__all__ = ["SweepRequest", "default_sweep_dir", "format_report", "run_sweep"]
+
+RESULTS_FILE = "results.csv"
+SUMMARY_FILE = "summary.csv"
+MANIFEST_FILE = "sweep.json"
+
+
+@dataclass(frozen=True)
+class SweepRequest:
+    scenarios: tuple[str, ...]
+    out_dir: Path | None = None
+    seeds: str | None = None
+    """`A:B` (half-open), `N`, or a comma list of them; None: each scenario's own seed."""
+    grid: tuple[str, ...] = ()
+    """`key.path=v1,v2,...` per axis; the sweep runs their product."""
+    overrides: tuple[str, ...] = ()
+    camera: str = "rendered"
+    duration_s: float | None = None
+    images: str = "none"
+    executor: str = "local"
+    workers: int | None = None
+    ray_address: str | None = None
+    rank_by: str = "visibility_any"
+    timeout_s: float | None = None
+    top: int = 5
+    progress: bool = False
+
+
+def default_sweep_dir() -> Path:
+    return Path("runs") / f"sweep-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM stops the sweep like Ctrl-C (workers ended, CSVs of what finished written)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def _raise(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, _raise)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _check_options(req: SweepRequest) -> None:
+    if req.camera not in ("rendered", "geometric"):
+        raise InputError(f"--camera must be rendered or geometric, not {req.camera!r}")
+    if req.images not in ("png", "jpeg", "none"):
+        raise InputError(f"--images must be png, jpeg or none, not {req.images!r}")
+    if req.timeout_s is not None and not req.timeout_s > 0:
+        raise InputError(f"--timeout-s must be > 0, got {req.timeout_s!r}")
+    if req.duration_s is not None and not req.duration_s > 0:
+        raise InputError(f"--duration must be > 0, got {req.duration_s!r}")
+    if req.top < 1:
+        raise InputError(f"--top must be >= 1, got {req.top}")
+
+
+def _prepare_out(out_dir: Path) -> None:
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError("not a directory (--out)", path=out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise InputError(f"cannot create the sweep directory: {err.strerror or err}", path=out_dir) from err
+
+
+def _write_manifest(out_dir: Path, req: SweepRequest, seeds: tuple[int, ...] | None, n_jobs: int) -> None:
+    manifest = {
+        "dvnfc_version": __version__,
+        "scenarios": list(req.scenarios),
+        "seeds": None if seeds is None else list(seeds),
+        "grid": list(req.grid),
+        "set": list(req.overrides),
+        "camera": req.camera,
+        "images": req.images,
+        "duration_s": req.duration_s,
+        "timeout_s": req.timeout_s,
+        "jobs": n_jobs,
+    }
+    (out_dir / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2) + "\n")
+
+
+def _progress_bar(total: int, skipped: int, enabled: bool) -> Any:
+    from tqdm import tqdm
+
+    desc = f"sweep ({skipped} done before)" if skipped else "sweep"
+    return tqdm(
+        total=total, unit="job", desc=desc, file=sys.stderr, dynamic_ncols=True, disable=not enabled
+    )
+
+
+def run_sweep(req: SweepRequest) -> dict[str, Any]:
+    """Run (or resume) a sweep; returns the report (`--json`). Bad input raises before any job runs."""
+    _check_options(req)
+    metric, higher = parse_rank_by(req.rank_by)
+    executor = make_executor(req.executor, workers=req.workers, ray_address=req.ray_address)
+    seeds = parse_seeds(req.seeds) if req.seeds is not None else None
+    grid = parse_grid(req.grid, overrides=req.overrides)
+    out_dir = req.out_dir if req.out_dir is not None else default_sweep_dir()
+    jobs = build_jobs(
+        req.scenarios,
+        seeds=seeds,
+        grid=grid,
+        overrides=req.overrides,
+        camera=req.camera,
+        images=req.images,
+        duration_s=req.duration_s,
+        timeout_s=req.timeout_s,
+        out_dir=out_dir,
+    )
+    _prepare_out(out_dir)
+    _write_manifest(out_dir, req, seeds, len(jobs))
+
+    rows: dict[str, Row] = {}
+    todo: list[SweepJob] = []
+    for job in jobs:
+        done = load_done(out_dir / job.rel_dir, job.key)
+        if done is None:
+            todo.append(job)
+        else:
+            rows[job.key] = Row(job, done["metrics"], bool(done.get("pass")), None)
+    skipped = len(jobs) - len(todo)
+    by_key = {j.key: j for j in todo}
+    failed = 0
+    interrupted = False
+    bar = _progress_bar(len(todo), skipped, req.progress)
+    try:
+        with _sigterm_as_interrupt():
+            if todo:
+                with executor as ex:
+                    for result in ex.run([j.spec for j in todo]):
+                        job = by_key[result.key]
+                        rows[job.key] = Row(job, result.metrics, result.passed, result.error)
+                        failed += result.error is not None
+                        bar.update(1)
+                        if failed:
+                            bar.set_postfix_str(f"{failed} failed", refresh=False)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        bar.close()
+
+    ordered = [rows[j.key] for j in jobs if j.key in rows]
+    grid_keys = [a.key for a in grid]
+    metrics = metric_columns(r.metrics for r in ordered)
+    results_path = out_dir / RESULTS_FILE
+    summary_path = out_dir / SUMMARY_FILE
+    write_results_csv(results_path, ordered, grid_keys, metrics)
+    groups = aggregate(ordered, metrics)
+    write_summary_csv(summary_path, groups, grid_keys, metrics)
+    if interrupted:
+        raise Interrupted(
+            f"sweep interrupted: {len(ordered)} of {len(jobs)} jobs finished ({results_path}); "
+            "run the same command again to finish the rest"
+        )
+    return {
+        "results": str(results_path),
+        "summary": str(summary_path),
+        "out": str(out_dir),
+        "executor": executor.describe(),
+        "jobs": len(jobs),
+        "skipped": skipped,
+        "ran": len(todo),
+        "failed": failed,
+        "passed": sum(r.passed for r in ordered),
+        "rank_by": metric,
+        "higher_is_better": higher,
+        "best": rank(groups, metric, higher, top=req.top),
+    }
+
+
+def _shown(value: Any) -> str:
+    if value is None:
+        return "-"
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
+
+
+def format_report(report: dict[str, Any]) -> str:
+    """The human report: counts, the two CSVs, and the best configurations per scenario."""
+    lines = [
+        f"sweep {report['out']}: {report['jobs']} jobs ({report['skipped']} already done, "
+        f"{report['ran']} run on {report['executor']}, {report['failed']} failed), "
+        f"{report['passed']} passed their expectations",
+        f"  results  {report['results']}",
+        f"  summary  {report['summary']}",
+    ]
+    sign = "higher" if report["higher_is_better"] else "lower"
+    lines.append(f"best configurations by {report['rank_by']} (mean over seeds, {sign} is better):")
+    scenario = None
+    for b in report["best"]:
+        if b["scenario"] != scenario:
+            scenario = b["scenario"]
+            lines.append(f"  {scenario}")
+        grid = " ".join(f"{k}={_shown(v)}" for k, v in b["grid"].items()) or "(no grid)"
+        spread = f" ± {_shown(b['std'])}" if b["std"] is not None else ""
+        lines.append(
+            f"    {b['rank']}. {grid}  {b['metric']} {_shown(b['value'])}{spread}  "
+            f"pass {b['pass_rate']:.0%} of {b['runs']}"
+            + (f", {b['failed']} failed" if b["failed"] else "")
+            + f"  [{b['config']}]"
+        )
+    return "\n".join(lines)
