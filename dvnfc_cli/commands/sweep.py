@@ -169,8 +169,8 @@ def run_sweep(req: SweepRequest) -> dict[str, Any]:
     try:
         with _sigterm_as_interrupt():
             if todo:
-                with executor as ex:
-                    for result in ex.run([j.spec for j in todo]):
+                with executor as ex, contextlib.closing(ex.run([j.spec for j in todo])) as results:
+                    for result in results:
                         job = by_key[result.key]
                         rows[job.key] = Row(job, result.metrics, result.passed, result.error)
                         failed += result.error is not None

@@ -13,7 +13,7 @@ import logging
 import multiprocessing
 import os
 from collections import deque
-from collections.abc import Iterator, Sequence
+from collections.abc import Generator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from types import TracebackType
@@ -39,7 +39,7 @@ class Executor(Protocol):
 
     def describe(self) -> str: ...
 
-    def run(self, specs: Sequence[JobSpec]) -> Iterator[JobResult]: ...
+    def run(self, specs: Sequence[JobSpec]) -> Generator[JobResult, None, None]: ...
 
 
 def _brief(err: BaseException) -> str:
@@ -97,7 +97,7 @@ class LocalExecutor:
             max_workers=n, mp_context=multiprocessing.get_context("spawn"), initializer=init_worker
         )
 
-    def run(self, specs: Sequence[JobSpec]) -> Iterator[JobResult]:
+    def run(self, specs: Sequence[JobSpec]) -> Generator[JobResult, None, None]:
         n = max(1, min(self.workers, len(specs)))
         queue: deque[JobSpec] = deque(specs)
         while queue:
@@ -105,7 +105,7 @@ class LocalExecutor:
             for spec in suspects:
                 yield from self._run_alone(spec)
 
-    def _run_pool(self, n: int, queue: deque[JobSpec]) -> Iterator[JobResult]:
+    def _run_pool(self, n: int, queue: deque[JobSpec]) -> Generator[JobResult, None, list[JobSpec]]:
         """Run from `queue` until it is empty or the pool breaks; returns the jobs in flight at a break."""
         pool = self._pool(n)
         inflight: dict[Future[JobResult], JobSpec] = {}
@@ -143,7 +143,7 @@ class LocalExecutor:
         pool.shutdown(wait=True)
         return suspects
 
-    def _run_alone(self, spec: JobSpec) -> Iterator[JobResult]:
+    def _run_alone(self, spec: JobSpec) -> Generator[JobResult, None, None]:
         pool = self._pool(1)
         try:
             try:
@@ -205,7 +205,7 @@ class RayExecutor:
         cpus = self.workers or os.cpu_count() or 1
         return f"local Ray with {cpus} CPU{'s' if cpus != 1 else ''}"
 
-    def run(self, specs: Sequence[JobSpec]) -> Iterator[JobResult]:
+    def run(self, specs: Sequence[JobSpec]) -> Generator[JobResult, None, None]:
         ray = self._ray
         if ray is None:
             raise RuntimeError("RayExecutor.run outside its `with` block")
