@@ -170,6 +170,9 @@ class TrackerConfig:
     max_jerk_mps3: float = 20.0
     max_yaw_rate_radps: float = 1.5
     max_yaw_accel_radps2: float = 3.0
+    replan_hz: float = 20.0
+    """The MPC is re-solved at this rate (and whenever the goal moves); in between, the planned
+    jerk is applied through the limit filter at the control rate."""
 
 
 @dataclass(frozen=True)

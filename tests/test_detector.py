@@ -32,10 +32,15 @@ def detector(**kw: int) -> Detector:
 def background(h: int, w: int, kind: str, rng: np.random.Generator) -> Image:
     if kind == "grey":
         return np.full((h, w, 3), 110, np.uint8)
-    if kind == "textured":  # colour field (vegetation, gravel) plus sensor noise
-        low = rng.normal(0.0, 1.0, (max(2, h // 40), max(2, w // 40), 3)).astype(np.float32)
+    if kind == "textured":  # shading and colour field (vegetation, gravel) plus sensor noise
+        low = rng.normal(0.0, 1.0, (max(2, h // 40), max(2, w // 40), 4)).astype(np.float32)
         field = cv2.resize(low, (w, h), interpolation=cv2.INTER_CUBIC)
-        img = np.array([95, 115, 85], np.float32) + 20.0 * field + rng.normal(0.0, 10.0, (h, w, 3))
+        img = (
+            np.array([95, 115, 85], np.float32)
+            + 30.0 * field[..., :1]
+            + 8.0 * field[..., 1:]
+            + rng.normal(0.0, 10.0, (h, w, 3))
+        )
         return np.clip(img, 0, 255).astype(np.uint8)
     if kind == "cardboard_skin":  # must not be taken for orange
         img = np.full((h, w, 3), (165, 125, 85), np.uint8)  # brown cardboard
@@ -142,9 +147,11 @@ def test_centroid_within_half_pixel(size: tuple[int, int], shape: str) -> None:
         worst = max(worst, err)
         # the stripes are bridged: the blob is the whole uniform, not its largest piece
         assert blob.area_px == pytest.approx(area, rel=0.03)
+        # and its box holds the uniform (the opening may trim tips thinner than its kernel)
         x, y, bw, bh = cv2.boundingRect(truth)
-        # (the opening trims tips thinner than its kernel, e.g. where the bar cuts a slanted edge)
-        assert np.abs(np.subtract(blob.bbox_px, (x, y, bw, bh))).max() <= 4
+        bx, by, bbw, bbh = blob.bbox_px
+        assert bx >= x - 1 and by >= y - 1 and bx + bbw <= x + bw + 1 and by + bbh <= y + bh + 1
+        assert bbw >= 0.9 * bw and bbh >= 0.9 * bh
     assert worst < 0.5
 
 
@@ -188,7 +195,7 @@ def test_largest_blob_wins_after_bridging() -> None:
     worker = np.zeros((240, 320), np.uint8)
     cv2.rectangle(worker, (140, 60), (169, 159), 255, -1)  # 30 x 100 = 3000 px
     img[worker > 0] = ORANGES[2]
-    for y in range(75, 160, 20):  # cut into five pieces of at most 30 x 16 = 480 px
+    for y in range(70, 150, 20):  # cut into five pieces of at most 30 x 26 = 780 px
         img[y : y + 4, 140:170] = WHITE
     blob = detector().find_blob(img)
     assert blob is not None
@@ -200,6 +207,18 @@ def test_largest_blob_wins_after_bridging() -> None:
     blob = detector().find_blob(img)
     assert blob is not None and blob.bbox_px == (250, 150, 40, 40)
     assert blob.centroid_px == pytest.approx((269.5, 169.5), abs=1e-9)
+
+
+def test_window_skipping_keeps_a_winner() -> None:
+    """Windows are visited largest-bound first and skipped once they cannot beat the best blob:
+    an L whose box is large but whose area (polygon 345.5) is below a 20 x 20 square's (361)
+    must not hide the square, even though the square's eroded core box is only 18 x 18."""
+    img = np.full((120, 200, 3), 100, np.uint8)
+    img[10:48, 10:16] = ORANGES[0]  # L: 6 px arms, 38 px long
+    img[42:48, 10:48] = ORANGES[0]
+    img[60:80, 120:140] = ORANGES[0]  # square 20 x 20
+    blob = detector(min_area_px=0).find_blob(img)
+    assert blob is not None and blob.bbox_px == (120, 60, 20, 20)
 
 
 def test_min_area() -> None:
@@ -415,11 +434,11 @@ def test_depth_median_inside_the_blob() -> None:
     depth[tuple(inside[2::13].T)] = np.inf
     blob = detector().find_blob(img, "rgb8", depth)
     assert blob is not None and blob.depth_m == 5.0
-    # median, not mean: half the blob at 4 m, half at 6 m plus a few wild values
-    depth[40:100, 40:60] = 4.0
-    depth[100:160, 40:60] = 6.0
-    depth[140:160, 60:160] = np.where(np.arange(100) % 2 == 0, 4.0, 6.0)[None, :]
-    depth[145, 100] = 1e6
+    # median, not mean: half the blob at 4 m, half at 6 m, one pixel of each replaced by a
+    # wild value on its side (the median of an even count is the mean of the middle two)
+    depth[blob_mask > 0] = np.where(np.arange(4400) % 2 == 0, 4.0, 6.0)
+    depth[tuple(inside[0])] = 0.5
+    depth[tuple(inside[1])] = 1e6
     blob = detector().find_blob(img, "rgb8", depth.astype(np.float64)[:, :, None])
     assert blob is not None and blob.depth_m == pytest.approx(5.0)
 

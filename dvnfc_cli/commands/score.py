@@ -66,10 +66,11 @@ def _clean(metrics: Mapping[str, Any]) -> dict[str, Any]:
     return {k: _json_number(v) for k, v in metrics.items()}
 
 
-def _reference(path: Path) -> tuple[FloatArray, FloatArray, str]:
-    """The reference of `--against`: a run's worker ground truth, or a TUM file."""
+def _reference(path: Path, same: LoadedRun | None = None) -> tuple[FloatArray, FloatArray, str]:
+    """The reference of `--against`: a run's worker ground truth, or a TUM file. `same` is the
+    run being scored, reused when `path` is that very run."""
     if input_kind(path) == "run":
-        ref = load_run(path)
+        ref = same if same is not None and _same_run(path, same) else load_run(path)
         t = np.asarray(ref.data.human_t_s, dtype=np.float64)
         p = np.asarray(ref.data.human_p_m, dtype=np.float64).reshape(-1, 3)
         if t.size == 0:
@@ -77,6 +78,15 @@ def _reference(path: Path) -> tuple[FloatArray, FloatArray, str]:
         return t, p, f"{ref.mcap_path} /human/ground_truth/pose"
     traj = read_tum_fast(path)
     return traj.t_s, traj.p_world_m, str(path)
+
+
+def _same_run(path: Path, run: LoadedRun) -> bool:
+    p = Path(path)
+    target = p / "run.mcap" if p.is_dir() else p
+    try:
+        return target.resolve() == run.mcap_path.resolve()
+    except OSError:
+        return False
 
 
 def _estimate(run: LoadedRun, uav: str | None) -> tuple[FloatArray, FloatArray, str]:
@@ -87,9 +97,13 @@ def _estimate(run: LoadedRun, uav: str | None) -> tuple[FloatArray, FloatArray, 
     return t, p, f"{run.mcap_path} /{uid}/human_estimate"
 
 
-def _ape(req: ScoreRequest, t_est: FloatArray, p_est: FloatArray, est_name: str) -> tuple[Any, dict[str, Any]]:
-    assert req.against is not None
-    t_ref, p_ref, ref_name = _reference(req.against)
+def _ape(
+    req: ScoreRequest,
+    ref: tuple[FloatArray, FloatArray, str],
+    est: tuple[FloatArray, FloatArray, str],
+) -> tuple[Any, dict[str, Any]]:
+    t_ref, p_ref, ref_name = ref
+    t_est, p_est, est_name = est
     res = ape_arrays(
         t_ref,
         p_ref,
@@ -134,9 +148,12 @@ def score_tum(req: ScoreRequest) -> dict[str, Any]:
         if given is not None:
             raise InputError(f"{name} needs a run (directory or run.mcap), not a TUM file", path=req.run)
     if req.against is None:
-        raise InputError("a TUM file is scored against a reference: add --against REF_RUN_OR_TUM", path=req.run)
+        raise InputError(
+            "a TUM file is scored against a reference: add --against REF_RUN_OR_TUM", path=req.run
+        )
     est = read_tum_fast(req.run)
-    res, against = _ape(req, est.t_s, est.p_world_m, str(req.run))
+    ref = _reference(req.against)
+    res, against = _ape(req, ref, (est.t_s, est.p_world_m, str(req.run)))
     result: dict[str, Any] = {
         "run": str(req.run),
         "kind": "tum",
@@ -149,9 +166,8 @@ def score_tum(req: ScoreRequest) -> dict[str, Any]:
     if req.plot is not None:
         from dvnfc_cli.score.plots import plot_trajectory_comparison
 
-        t_ref, p_ref, _ = _reference(req.against)
         plot_trajectory_comparison(
-            t_ref, p_ref, est.t_s, est.p_world_m, req.plot, title=f"{req.run} against {req.against}"
+            ref[0], ref[1], est.t_s, est.p_world_m, req.plot, title=f"{req.run} against {req.against}"
         )
         result["plot"] = str(req.plot)
     return result
@@ -175,6 +191,7 @@ def score_run(req: ScoreRequest) -> dict[str, Any]:
         "seed": sc.seed,
         "camera": run.camera,
         "metrics": _clean(metrics),
+        "expect": dict(sc.expect),
         "per_uav": per_uav_human_error(run.data),
     }
     plot_dir = req.report.parent if req.report is not None else run.run_dir
@@ -195,9 +212,12 @@ def score_run(req: ScoreRequest) -> dict[str, Any]:
             "plots": [str(p) for p in check.plots],
         }
     ape_res = None
+    ref: tuple[FloatArray, FloatArray, str] | None = None
+    est: tuple[FloatArray, FloatArray, str] | None = None
     if req.against is not None:
-        t_est, p_est, est_name = _estimate(run, req.uav)
-        ape_res, against = _ape(req, t_est, p_est, est_name)
+        ref = _reference(req.against, run)
+        est = _estimate(run, req.uav)
+        ape_res, against = _ape(req, ref, est)
         result["ape"] = ape_res.to_json()
         result["against"] = against
     elif req.uav is not None:
@@ -217,21 +237,24 @@ def score_run(req: ScoreRequest) -> dict[str, Any]:
                 from dvnfc_cli.score.report import write_report
 
                 plots: list[tuple[str, Path]] = [
-                    ("Paths (top and side views), distance to the worker, estimate error, visibility", run_png)
+                    (
+                        "Paths (top and side views), distance to the worker, estimate error, visibility",
+                        run_png,
+                    )
                 ]
-                if ape_res is not None:
-                    t_ref, p_ref, _ = _reference(req.against)  # type: ignore[arg-type]
-                    t_est, p_est, _ = _estimate(run, req.uav)
+                if ref is not None and est is not None:
                     ape_png = plot_trajectory_comparison(
-                        t_ref,
-                        p_ref,
-                        t_est,
-                        p_est,
+                        ref[0],
+                        ref[1],
+                        est[0],
+                        est[1],
                         Path(tmp) / "ape.png",
                         title=f"{result['against']['estimate']} against {result['against']['reference']}",
                     )
                     plots.append(("Fused estimate against the reference", ape_png))
-                plots.extend((f"Golden comparison: {p.stem.removeprefix('golden-')}", p) for p in golden_plots)
+                plots.extend(
+                    (f"Golden comparison: {p.stem.removeprefix('golden-')}", p) for p in golden_plots
+                )
                 write_report(req.report, result, scenario=sc, plots=plots)
                 result["report"] = str(req.report)
     return result
@@ -263,26 +286,29 @@ def format_score(result: Mapping[str, Any]) -> str:
             f"camera {result.get('camera', '?')}"
         )
         failed = {str(f["metric"]) for f in result["failures"]}
-        expect_bounds: dict[str, str] = {}
-        for f in result["failures"]:
-            expect_bounds.setdefault(str(f["metric"]), str(f["bound"]))
-        lines.append(f"  {'metric':<28} {'value':>12}")
+        bounds: dict[str, list[str]] = {}
+        for key, bound in sorted((result.get("expect") or {}).items()):
+            name, _, kind = key.rpartition("_")
+            bounds.setdefault(name, []).append(f"{'>=' if kind == 'min' else '<='} {bound:g}")
+        lines.append(f"  {'metric':<28} {'value':>12}  {'expect':<16} status")
         for name, value in sorted(result["metrics"].items()):
-            mark = "  FAIL" if name in failed else ""
-            lines.append(f"  {name:<28} {_f(value)}{mark}")
+            status = "FAIL" if name in failed else ("ok" if name in bounds else "")
+            lines.append(f"  {name:<28} {_f(value)}  {', '.join(bounds.get(name, [])):<16} {status}".rstrip())
         per_uav = result.get("per_uav") or {}
         if per_uav:
             lines.append("  fused estimate per UAV:     rmse (m)      max (m)  estimates")
             for uid, v in per_uav.items():
-                lines.append(
-                    f"    {uid:<24} {_f(v['human_rmse_m'])} {_f(v['human_error_max_m'])} {_f(v['estimates'], 10)}"
-                )
+                rmse, emax, n = v["human_rmse_m"], v["human_error_max_m"], v["estimates"]
+                lines.append(f"    {uid:<24} {_f(rmse)} {_f(emax)} {_f(n, 10)}")
     else:
         lines.append(f"trajectory {result['run']}")
     golden = result.get("golden")
     if golden:
         n_fail = sum(1 for f in result["failures"] if f.get("check") == "golden")
-        lines.append(f"golden {golden['dir']}: " + ("within tolerance" if golden["pass"] else f"{n_fail} bound(s) exceeded"))
+        lines.append(
+            f"golden {golden['dir']}: "
+            + ("within tolerance" if golden["pass"] else f"{n_fail} bound(s) exceeded")
+        )
         lines.append(f"  {'trajectory':<26} {'rmse (m)':>12} {'max (m)':>12} {'missing':>8}")
         for name, dev in golden["trajectories"].items():
             lines.append(f"  {name:<26} {_f(dev['rmse_m'])} {_f(dev['max_m'])} {_f(dev['missing'], 8)}")

@@ -126,9 +126,7 @@ def _progress_bar(total: int, skipped: int, enabled: bool) -> Any:
     from tqdm import tqdm
 
     desc = f"sweep ({skipped} done before)" if skipped else "sweep"
-    return tqdm(
-        total=total, unit="job", desc=desc, file=sys.stderr, dynamic_ncols=True, disable=not enabled
-    )
+    return tqdm(total=total, unit="job", desc=desc, file=sys.stderr, dynamic_ncols=True, disable=not enabled)
 
 
 def run_sweep(req: SweepRequest) -> dict[str, Any]:

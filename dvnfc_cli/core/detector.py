@@ -347,10 +347,13 @@ class Detector:
             # the best blob so far are skipped.
             wins.sort(key=lambda r: (r[6] - r[4] + 2 * grow) * (r[7] - r[5] + 2 * grow), reverse=True)
         best: tuple[_Mat, bool] | None = None
-        best_area = max(float(self.cfg.min_area_px), 0.0) - 1e-9
+        best_area = -1.0  # polygon area of the best contour so far
+        min_area = self.cfg.min_area_px
         src_h = src.shape[0]
         for r in wins:
-            if (r[6] - r[4] + 2 * grow) * (r[7] - r[5] + 2 * grow) <= best_area:
+            # the bound counts pixels: >= the pixel count >= the polygon area of any blob inside
+            bound = (r[6] - r[4] + 2 * grow) * (r[7] - r[5] + 2 * grow)
+            if bound <= best_area or bound < min_area:
                 break
             x0, y0 = max(r[0], 0), max(r[1], 0)
             x1, y1 = min(r[2], width), min(r[3], src_h)

@@ -280,6 +280,9 @@ class MpcTracker:
         self._want_xy = (math.sqrt(0.5), math.sqrt(0.5))
         self.last_plan_jerk: FloatArray = np.zeros((cfg.horizon_steps, 3))
         self._plan_origin: tuple[FloatArray, FloatArray, FloatArray] = (np.zeros(3), np.zeros(3), np.zeros(3))
+        self._replan_ticks = max(1, round(float(cfg.rate_hz) / float(cfg.replan_hz)))
+        self._ticks_since_plan = self._replan_ticks
+        self._planned_goal: FloatArray | None = None
         self.reset(np.asarray(p0_world_m, dtype=float), np.zeros(3), yaw0_rad)
 
     def reset(self, p_world_m: FloatArray, v_world_mps: FloatArray, yaw_rad: float) -> None:
@@ -304,6 +307,7 @@ class MpcTracker:
         self.goal_yaw_rad = self.yaw_rad
         self._want_xy = (math.sqrt(0.5), math.sqrt(0.5)) if vxy == 0.0 else (abs(v[0]) / vxy, abs(v[1]) / vxy)
         self._mpc.reset()
+        self._planned_goal = None
 
     def set_goal(self, p_world_m: FloatArray, yaw_rad: float) -> None:
         self.goal_p_world_m = np.asarray(p_world_m, dtype=float).reshape(3).copy()
@@ -345,12 +349,21 @@ class MpcTracker:
         budget = np.array([bx, by, 1.0])
         v_nom = np.array([Vxy, Vxy, Vz])
         a_nom = np.array([Axy, Axy, Az])
-        carrot = plan * (v_nom * cfg.horizon_s + v_nom**2 / a_nom + v_nom * a_nom / J)
-        e = np.clip(self.p_world_m - self.goal_p_world_m, -carrot, carrot)
-        x0 = np.vstack([e, self.v_world_mps, self.a_world_mps2])
-        u = self._mpc.solve(x0, v_nom * plan, a_nom * plan, J * plan)
-        self.last_plan_jerk = u
-        self._plan_origin = (self.p_world_m, self.v_world_mps, self.a_world_mps2)
+        replan = (
+            self._ticks_since_plan >= self._replan_ticks
+            or self._planned_goal is None
+            or not np.array_equal(self._planned_goal, self.goal_p_world_m)
+        )
+        if replan:
+            carrot = plan * (v_nom * cfg.horizon_s + v_nom**2 / a_nom + v_nom * a_nom / J)
+            e = np.clip(self.p_world_m - self.goal_p_world_m, -carrot, carrot)
+            x0 = np.vstack([e, self.v_world_mps, self.a_world_mps2])
+            self.last_plan_jerk = self._mpc.solve(x0, v_nom * plan, a_nom * plan, J * plan)
+            self._plan_origin = (self.p_world_m, self.v_world_mps, self.a_world_mps2)
+            self._planned_goal = self.goal_p_world_m.copy()
+            self._ticks_since_plan = 0
+        self._ticks_since_plan += 1
+        u = self.last_plan_jerk
         v_lim = v_nom * budget * _MARGIN
         a_lim = a_nom * budget * _MARGIN
         j_lim = J * budget * _MARGIN

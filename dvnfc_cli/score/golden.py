@@ -312,12 +312,18 @@ def renderer_string(camera: str) -> str:
 
 
 def provenance(
-    run: LoadedRun, *, command: str, overrides: Sequence[str] = (), renderer: str | None = None
+    run: LoadedRun,
+    *,
+    command: str,
+    overrides: Sequence[str] = (),
+    renderer: str | None = None,
+    scenario_source: str | None = None,
 ) -> dict[str, Any]:
     sc = run.scenario
     camera = run.camera
     return {
         "scenario": sc.name,
+        "scenario_source": scenario_source if scenario_source is not None else sc.name,
         "dvnfc_version": __version__,
         "run_dvnfc_version": run.dvnfc_version or __version__,
         "camera": camera,
@@ -360,6 +366,7 @@ def record_golden(
     command: str | None = None,
     overrides: Sequence[str] = (),
     renderer: str | None = None,
+    scenario_source: str | None = None,
 ) -> Path:
     """Write the golden of a run (a run directory, its run.mcap, or a LoadedRun) into `out_dir`
     (`golden/<scenario>/`). Trajectories, metrics, provenance and scenario.yaml are replaced;
@@ -381,7 +388,9 @@ def record_golden(
         metrics = _finite_or_none(compute_metrics(loaded.data))
         (out / METRICS_FILE).write_text(_json_text(metrics), encoding="utf-8")
         cmd = command if command is not None else f"record_golden({loaded.run_dir})"
-        prov = provenance(loaded, command=cmd, overrides=overrides, renderer=renderer)
+        prov = provenance(
+            loaded, command=cmd, overrides=overrides, renderer=renderer, scenario_source=scenario_source
+        )
         (out / PROVENANCE_FILE).write_text(_json_text(prov), encoding="utf-8")
         (out / SCENARIO_FILE).write_text(dump_scenario_yaml(loaded.scenario), encoding="utf-8")
         tol = out / TOLERANCE_FILE
@@ -467,7 +476,14 @@ class GoldenCheck:
 
 
 def _failure(metric: str, value: Any, bound: str, excess: float | None, golden: Any) -> dict[str, Any]:
-    return {"metric": metric, "value": value, "bound": bound, "excess": excess, "golden": golden, "check": "golden"}
+    return {
+        "metric": metric,
+        "value": value,
+        "bound": bound,
+        "excess": excess,
+        "golden": golden,
+        "check": "golden",
+    }
 
 
 def _compare_metric(name: str, golden: Any, new: Any, tol: dict[str, float]) -> dict[str, Any] | None:
@@ -483,7 +499,9 @@ def _compare_metric(name: str, golden: Any, new: Any, tol: dict[str, float]) -> 
     return None
 
 
-def compare_to_golden(run: Path | LoadedRun, golden_dir: Path, *, plot_dir: Path | None = None) -> GoldenCheck:
+def compare_to_golden(
+    run: Path | LoadedRun, golden_dir: Path, *, plot_dir: Path | None = None
+) -> GoldenCheck:
     """Check a run against a golden: every trajectory on the golden's clock and every metric.
 
     With `plot_dir` and at least one failure, writes `golden-<trajectory>.png` (expected, actual
@@ -494,7 +512,8 @@ def compare_to_golden(run: Path | LoadedRun, golden_dir: Path, *, plot_dir: Path
     golden = load_golden(golden_dir)
     if golden.scenario != loaded.scenario.name:
         raise InputError(
-            f"golden is for scenario {golden.scenario!r}, the run is {loaded.scenario.name!r}", path=golden.path
+            f"golden is for scenario {golden.scenario!r}, the run is {loaded.scenario.name!r}",
+            path=golden.path,
         )
     tracks = run_tracks(loaded.data)
     failures: list[dict[str, Any]] = []
@@ -527,7 +546,9 @@ def compare_to_golden(run: Path | LoadedRun, golden_dir: Path, *, plot_dir: Path
             )
         if rmse is not None and rmse > tol["rmse_m"]:
             failures.append(
-                _failure(f"trajectory.{name}.rmse_m", rmse, f"<= {tol['rmse_m']:g}", rmse - tol["rmse_m"], 0.0)
+                _failure(
+                    f"trajectory.{name}.rmse_m", rmse, f"<= {tol['rmse_m']:g}", rmse - tol["rmse_m"], 0.0
+                )
             )
         if dmax is not None and dmax > tol["max_m"]:
             failures.append(
@@ -555,7 +576,9 @@ def compare_to_golden(run: Path | LoadedRun, golden_dir: Path, *, plot_dir: Path
     return check
 
 
-def check_golden(run: Path | LoadedRun, golden_dir: Path, *, plot_dir: Path | None = None) -> list[dict[str, Any]]:
+def check_golden(
+    run: Path | LoadedRun, golden_dir: Path, *, plot_dir: Path | None = None
+) -> list[dict[str, Any]]:
     """Every bound of the golden the run exceeds (empty: the run matches its golden)."""
     return compare_to_golden(run, golden_dir, plot_dir=plot_dir).failures
 

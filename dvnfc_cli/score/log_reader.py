@@ -131,7 +131,9 @@ def load_run(path: Path) -> LoadedRun:
         est_topics = {f"/{u}/human_estimate": u for u in uav_ids}
         present = {t.name for t in reader.topics()}
         if rosmsg.HUMAN_GT_TOPIC not in present:
-            raise BagError(f"no {rosmsg.HUMAN_GT_TOPIC} topic: cannot score without the worker's truth", path=log)
+            raise BagError(
+                f"no {rosmsg.HUMAN_GT_TOPIC} topic: cannot score without the worker's truth", path=log
+            )
         wanted = [
             t
             for t in (
@@ -225,7 +227,8 @@ def load_run(path: Path) -> LoadedRun:
     if summary is not None:
         metrics = summary.get("metrics", {}) if isinstance(summary.get("metrics"), dict) else {}
         d.controller_ms = controller_ms_from_percentiles(
-            _opt_float(metrics.get("controller_step_ms_p50")), _opt_float(metrics.get("controller_step_ms_p99"))
+            _opt_float(metrics.get("controller_step_ms_p50")),
+            _opt_float(metrics.get("controller_step_ms_p99")),
         )
         d.wall_s = _opt_float(summary.get("wall_s")) or 0.0
         d.sim_s = _opt_float(summary.get("duration_s")) or (d.ctrl_t_s[-1] if d.ctrl_t_s else 0.0)

@@ -28,7 +28,8 @@ th, td { border: 1px solid #ccc; padding: 0.25em 0.7em; text-align: left; }
 th { background: #f3f3f3; }
 td.num { text-align: right; font-variant-numeric: tabular-nums; font-family: monospace; }
 tr.fail td { background: #fde8e8; }
-.verdict { display: inline-block; padding: 0.15em 0.7em; border-radius: 0.3em; color: #fff; font-weight: bold; }
+.verdict { display: inline-block; padding: 0.15em 0.7em; border-radius: 0.3em; color: #fff;
+           font-weight: bold; }
 .pass { background: #2e7d32; } .fail { background: #c62828; }
 span.status-fail { color: #c62828; font-weight: bold; } span.status-pass { color: #2e7d32; }
 figure { margin: 1em 0; } figure img { max-width: 100%; border: 1px solid #ddd; }
@@ -66,7 +67,9 @@ def _table(headers: Sequence[str], rows: Sequence[tuple[Sequence[str], bool]], *
     for cells, failed in rows:
         cls = ' class="fail"' if failed else ""
         body.append(f"<tr{cls}>" + "".join(cells) + "</tr>")
-    return f'<table id="{table_id}"><thead><tr>{head}</tr></thead><tbody>' + "".join(body) + "</tbody></table>"
+    return (
+        f'<table id="{table_id}"><thead><tr>{head}</tr></thead><tbody>' + "".join(body) + "</tbody></table>"
+    )
 
 
 def _num_cell(value: Any) -> str:

@@ -36,6 +36,20 @@ class FaultSchedule:
         f = self.failure(uav_id)
         return f is not None and f.at_s is not None and t_s >= f.at_s
 
+    def transitions(self, t_prev_s: float, t_s: float) -> list[tuple[str, FaultConfig]]:
+        """Windowed faults that started or ended in (t_prev_s, t_s]: ("start" | "end", fault)."""
+        out: list[tuple[str, FaultConfig]] = []
+        for f in self.faults:
+            if f.kind is FaultKind.UAV_FAILURE:
+                continue
+            lo = f.from_s if f.from_s is not None else (0.0 if f.kind is FaultKind.ODOM_NOISE else None)
+            hi = f.to_s
+            if lo is not None and (t_prev_s < lo <= t_s or (lo <= 0.0 and t_prev_s < 0.0 <= t_s)):
+                out.append(("start", f))
+            if hi is not None and t_prev_s < hi <= t_s:
+                out.append(("end", f))
+        return out
+
     def odom_sigma_m(self, uav_id: str, default_m: float) -> float:
         for f in self.faults:
             if (

@@ -209,6 +209,12 @@ class Simulation:
             t_ns = k * self.ctrl_dt_ns
             t_s = t_ns * 1e-9
             self.last_t_s = t_s
+            for edge, f in self.faults.transitions(t_s - self.ctrl_dt_ns * 1e-9 if k else -1.0, t_s):
+                data: dict[str, object] = {"uav": f.uav, "edge": edge}
+                if f.sigma_m is not None:
+                    data["sigma_m"] = f.sigma_m
+                for s in self.sinks:
+                    s.on_event(t_ns, f.kind.value, data)
             self.world.set_human(t_s)
             torso = self.human.torso_center_m(t_s)
             t0 = time.perf_counter()

@@ -9,6 +9,7 @@ sweep's directory after the driver is gone.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing
 import os
@@ -228,10 +229,8 @@ class RayExecutor:
                     yield result
         except BaseException:
             for ref in inflight:
-                try:
+                with contextlib.suppress(Exception):  # best effort while stopping
                     ray.cancel(ref, force=True)
-                except Exception:  # noqa: S110 - best effort while stopping
-                    pass
             raise
 
 

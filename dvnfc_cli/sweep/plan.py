@@ -22,7 +22,13 @@ from typing import Any
 
 from dvnfc_cli.config import Scenario
 from dvnfc_cli.errors import InputError, ScenarioError
-from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario, parse_override, resolve_scenario, scenario_to_dict
+from dvnfc_cli.scenario import (
+    dump_scenario_yaml,
+    load_scenario,
+    parse_override,
+    resolve_scenario,
+    scenario_to_dict,
+)
 
 __all__ = [
     "GridAxis",
@@ -92,7 +98,8 @@ def parse_seeds(text: str) -> tuple[int, ...]:
         m = _SEEDS_ITEM_RE.fullmatch(item)
         if m is None:
             raise InputError(
-                f"--seeds: expected A:B (the half-open range A..B-1) or N, or a comma list of them, got {text!r}"
+                f"--seeds: expected A:B (the half-open range A..B-1) or N, or a comma list of them, "
+                f"got {text!r}"
             )
         lo = int(m.group(1))
         if m.group(2) is None:
@@ -100,7 +107,9 @@ def parse_seeds(text: str) -> tuple[int, ...]:
             continue
         hi = int(m.group(2))
         if hi <= lo:
-            raise InputError(f"--seeds: the range {item.strip()!r} is empty (A:B runs A..B-1, so B must be > A)")
+            raise InputError(
+                f"--seeds: the range {item.strip()!r} is empty (A:B runs A..B-1, so B must be > A)"
+            )
         seeds.extend(range(lo, hi))
     dup = sorted({s for s in seeds if seeds.count(s) > 1})
     if dup:
@@ -265,7 +274,7 @@ def build_jobs(
                 rel = f"runs/{sc.name}/{config}/seed-{seed}"
                 meta = {
                     "scenario": sc.name,
-                    "source": str(path),
+                    "source": str(path.resolve()),
                     "seed": seed,
                     "config": config,
                     "grid": {k: v for k, v in grid_values},

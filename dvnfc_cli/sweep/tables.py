@@ -130,7 +130,9 @@ def _write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence[str]])
     os.replace(tmp, path)
 
 
-def write_results_csv(path: Path, rows: Sequence[Row], grid_keys: Sequence[str], metrics: Sequence[str]) -> None:
+def write_results_csv(
+    path: Path, rows: Sequence[Row], grid_keys: Sequence[str], metrics: Sequence[str]
+) -> None:
     """results.csv, rows in the order given (the sweep's: scenario, configuration, seed)."""
 
     def cells(row: Row) -> list[str]:

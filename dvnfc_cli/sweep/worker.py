@@ -42,8 +42,8 @@ class JobResult:
     dvnfc_version: str = ""
 
 
-class JobTimeout(BaseException):  # noqa: N818 - a BaseException so no `except Exception` swallows it
-    """Raised inside a job by its --timeout-s alarm."""
+class JobTimeout(BaseException):
+    """Raised inside a job by its --timeout-s alarm (a BaseException: no `except Exception` swallows it)."""
 
 
 @contextlib.contextmanager
@@ -89,8 +89,10 @@ def load_done(run_dir: Path, key: str) -> dict[str, Any] | None:
         summary = json.loads((run_dir / "summary.json").read_text())
     except (OSError, ValueError):
         return None
-    if not isinstance(summary, dict) or summary.get("partial", True) or not isinstance(
-        summary.get("metrics"), dict
+    if (
+        not isinstance(summary, dict)
+        or summary.get("partial", True)
+        or not isinstance(summary.get("metrics"), dict)
     ):
         return None
     return summary

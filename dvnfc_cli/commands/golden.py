@@ -1,0 +1,273 @@
+"""`dvnfc golden update SCENARIO...` and `dvnfc golden check [SCENARIO...]`.
+
+`update` re-records goldens on purpose: it runs `simulate` with the golden's recorded settings
+(camera mode, seed, duration, `--set` overrides; options given on the command line win, and a
+new golden defaults to the scenario's seed and duration and the rendered camera), then writes
+`golden/<scenario>/` (keeping its tolerance.yaml). `check` never writes a golden: it re-runs
+every scenario that has one (or those named) with the recorded settings, compares the run with
+the golden (dvnfc_cli.score.golden) and, on failure, writes expected / actual / difference plots
+and `golden_check.json` into that scenario's run directory.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import shlex
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from dvnfc_cli.errors import InputError
+from dvnfc_cli.scenario import load_scenario, resolve_scenario
+from dvnfc_cli.score import golden as g
+
+DEFAULT_GOLDEN_ROOT = Path("golden")
+CHECK_REPORT = "golden_check.json"
+CAMERAS = ("rendered", "geometric")
+
+
+@dataclass(frozen=True)
+class GoldenSettings:
+    """How a golden's run is (re-)made."""
+
+    scenario: str
+    """A corpus name or a scenario file."""
+    camera: str
+    seed: int | None
+    duration_s: float | None
+    overrides: tuple[str, ...]
+
+    def command(self, name: str) -> str:
+        parts = ["dvnfc", "golden", "update", name, "--camera", self.camera]
+        if self.seed is not None:
+            parts += ["--seed", str(self.seed)]
+        if self.duration_s is not None:
+            parts += ["--duration", repr(float(self.duration_s))]
+        for o in self.overrides:
+            parts += ["--set", o]
+        return shlex.join(parts)
+
+
+def _recorded(golden_dir: Path) -> dict[str, Any]:
+    prov = golden_dir / g.PROVENANCE_FILE
+    if not prov.is_file():
+        return {}
+    try:
+        doc = json.loads(prov.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise InputError(f"cannot read: {err}", path=prov) from err
+    if not isinstance(doc, dict):
+        raise InputError("expected a JSON object", path=prov)
+    return doc
+
+
+def settings_for(
+    scenario: str,
+    golden_dir: Path,
+    *,
+    camera: str | None = None,
+    seed: int | None = None,
+    duration_s: float | None = None,
+    overrides: Sequence[str] | None = None,
+) -> GoldenSettings:
+    """Command-line options, else what the golden recorded, else the defaults."""
+    rec = _recorded(golden_dir)
+    cam = camera or str(rec.get("camera", "rendered"))
+    if cam not in CAMERAS:
+        raise InputError(f"camera must be rendered or geometric, not {cam!r}", path=golden_dir)
+    return GoldenSettings(
+        scenario=scenario,
+        camera=cam,
+        seed=seed if seed is not None else (int(rec["seed"]) if "seed" in rec else None),
+        duration_s=duration_s
+        if duration_s is not None
+        else (float(rec["duration_s"]) if "duration_s" in rec else None),
+        overrides=tuple(overrides)
+        if overrides is not None
+        else tuple(str(o) for o in rec.get("overrides", [])),
+    )
+
+
+def _stamp() -> str:
+    return _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+
+
+def _run(settings: GoldenSettings, run_dir: Path, extra: Sequence[str], progress: bool) -> dict[str, Any]:
+    from dvnfc_cli.commands.simulate import SimulateRequest, run_simulation
+
+    return run_simulation(
+        SimulateRequest(
+            scenario=settings.scenario,
+            out_dir=run_dir,
+            seed=settings.seed,
+            duration_s=settings.duration_s,
+            camera=settings.camera,
+            images="none",
+            overrides=(*settings.overrides, *extra),
+            force=True,
+            progress=progress,
+        )
+    )
+
+
+def _duration_of(run_dir: Path, fallback: float | None) -> float | None:
+    try:
+        return load_scenario(run_dir / "scenario.yaml").duration_s
+    except InputError:
+        return fallback
+
+
+def _scenario_name(arg: str) -> tuple[str, str]:
+    """(scenario name, what to pass to simulate) of a corpus name or a scenario file."""
+    path = resolve_scenario(arg)
+    sc = load_scenario(path)
+    return sc.name, arg
+
+
+def update_goldens(
+    scenarios: Sequence[str],
+    *,
+    golden_root: Path = DEFAULT_GOLDEN_ROOT,
+    out_root: Path | None = None,
+    camera: str | None = None,
+    seed: int | None = None,
+    duration_s: float | None = None,
+    overrides: Sequence[str] | None = None,
+    progress: bool = False,
+    echo: Callable[[str], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Re-record the goldens of `scenarios`; returns one `{scenario, golden, run_dir, command}` each."""
+    if not scenarios:
+        raise InputError(
+            "golden update needs at least one SCENARIO (goldens are never re-recorded implicitly)"
+        )
+    out_root = out_root if out_root is not None else Path("runs") / f"golden-update-{_stamp()}"
+    named = [_scenario_name(s) for s in scenarios]  # validate every name before the first long run
+    done: list[dict[str, Any]] = []
+    for name, arg in named:
+        gdir = golden_root / name
+        st = settings_for(arg, gdir, camera=camera, seed=seed, duration_s=duration_s, overrides=overrides)
+        run_dir = out_root / name
+        if echo is not None:
+            echo(f"recording {name}: {st.command(name)}")
+        summary = _run(st, run_dir, (), progress)
+        # the command as it can be re-typed: the seed and duration that actually ran
+        st = replace(st, seed=int(summary["seed"]), duration_s=_duration_of(run_dir, st.duration_s))
+        cmd = st.command(name)
+        g.record_golden(run_dir, gdir, command=cmd, overrides=st.overrides, scenario_source=arg)
+        done.append({"scenario": name, "golden": str(gdir), "run_dir": str(run_dir), "command": cmd})
+    return done
+
+
+def _goldens_to_check(scenarios: Sequence[str], golden_root: Path) -> list[Path]:
+    if scenarios:
+        dirs = []
+        for s in scenarios:
+            d = golden_root / s
+            if not g.is_golden_dir(d):
+                raise InputError(
+                    f"no golden for {s!r} under {golden_root} (record one: dvnfc golden update {s})"
+                )
+            dirs.append(d)
+        return dirs
+    dirs = g.list_goldens(golden_root)
+    if not dirs:
+        raise InputError(
+            f"no golden directories under {golden_root} (record one: dvnfc golden update SCENARIO)"
+        )
+    return dirs
+
+
+def check_goldens(
+    scenarios: Sequence[str] = (),
+    *,
+    golden_root: Path = DEFAULT_GOLDEN_ROOT,
+    out_root: Path | None = None,
+    extra_overrides: Sequence[str] = (),
+    progress: bool = False,
+    echo: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Re-run and compare; `{"checked": [...], "failed": [{"scenario", "failures", ...}], "runs": {...}}`.
+
+    `extra_overrides` (`--set`) are applied on top of the recorded ones: a way to ask "would this
+    change pass the goldens?" without editing a scenario.
+    """
+    dirs = _goldens_to_check(scenarios, golden_root)
+    out_root = out_root if out_root is not None else Path("runs") / f"golden-check-{_stamp()}"
+    checked: list[str] = []
+    failed: list[dict[str, Any]] = []
+    runs: dict[str, str] = {}
+    for gdir in dirs:
+        name = g.scenario_of_golden(gdir)
+        rec = _recorded(gdir)
+        source = name
+        try:
+            resolve_scenario(name)
+        except InputError:
+            if isinstance(rec.get("scenario_source"), str) and Path(rec["scenario_source"]).is_file():
+                source = str(rec["scenario_source"])
+            else:
+                raise
+        st = settings_for(source, gdir)
+        run_dir = out_root / gdir.name
+        if echo is not None:
+            echo(f"checking {name} against {gdir}")
+        _run(st, run_dir, tuple(extra_overrides), progress)
+        check = g.compare_to_golden(run_dir, gdir, plot_dir=run_dir)
+        report = {
+            "scenario": name,
+            "golden": str(gdir),
+            "run_dir": str(run_dir),
+            "pass": check.passed,
+            "failures": check.failures,
+            "trajectories": check.deviations,
+            "scenario_changed": check.scenario_changed,
+            "plots": [str(p) for p in check.plots],
+            "overrides": [*st.overrides, *extra_overrides],
+        }
+        (run_dir / CHECK_REPORT).write_text(
+            json.dumps(report, indent=2, sort_keys=True, allow_nan=False) + "\n"
+        )
+        checked.append(name)
+        runs[name] = str(run_dir)
+        if not check.passed:
+            failed.append(
+                {
+                    "scenario": name,
+                    "failures": check.failures,
+                    "run_dir": str(run_dir),
+                    "plots": report["plots"],
+                    "scenario_changed": check.scenario_changed,
+                }
+            )
+    return {"checked": checked, "failed": failed, "runs": runs}
+
+
+def format_check(result: dict[str, Any]) -> str:
+    from dvnfc_cli.commands.score import format_failure
+
+    bad = {f["scenario"]: f for f in result["failed"]}
+    lines = []
+    for name in result["checked"]:
+        run_dir = result["runs"].get(name, "")
+        if name not in bad:
+            lines.append(f"ok   {name}  (run {run_dir})")
+            continue
+        f = bad[name]
+        lines.append(f"FAIL {name}: {len(f['failures'])} bound(s) exceeded  (run {run_dir})")
+        lines.extend(f"  {format_failure(x)}" for x in f["failures"])
+        if f.get("scenario_changed"):
+            lines.append("  note: the resolved scenario differs from the one the golden was recorded with")
+        lines.extend(f"  plot {p}" for p in f["plots"])
+    n = len(result["checked"])
+    lines.append(
+        f"{n - len(bad)} of {n} golden(s) match"
+        + ("" if not bad else f"; regression in {', '.join(sorted(bad))}")
+    )
+    return "\n".join(lines)
+
+
+def format_update(done: list[dict[str, Any]]) -> str:
+    return "\n".join(f"wrote {d['golden']}  (from run {d['run_dir']})" for d in done)

@@ -1,0 +1,194 @@
+"""`dvnfc detect`: the library function over files and directories, profiles, and the CLI."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from dvnfc_cli.cli import app
+from dvnfc_cli.commands.detect import DetectReport, detect_images, format_report
+from dvnfc_cli.config import HsvRange
+from dvnfc_cli.core.detector import PROFILES
+from dvnfc_cli.errors import InputError
+from dvnfc_cli.io.profiles import load_profile
+
+ORANGE_BGR = (0, 100, 255)  # cv2.imwrite takes BGR
+
+
+def write_worker(path: Path, *, size: tuple[int, int] = (320, 240)) -> tuple[float, float]:
+    """A striped orange rectangle on grey; returns its true centroid (stripes included)."""
+    w, h = size
+    img = np.full((h, w, 3), 110, np.uint8)
+    img[60:160, 140:171] = ORANGE_BGR  # 31 x 100 px
+    for y in (80, 110, 135):
+        img[y : y + 3, 140:171] = (240, 240, 240)
+    assert cv2.imwrite(str(path), img)
+    return 155.0, 109.5
+
+
+def write_empty(path: Path) -> None:
+    assert cv2.imwrite(str(path), np.full((120, 160, 3), 90, np.uint8))
+
+
+def test_directory_with_good_corrupt_and_non_image_files(tmp_path: Path) -> None:
+    shots = tmp_path / "shots"
+    shots.mkdir()
+    u, v = write_worker(shots / "b_worker.png")
+    (shots / "a_corrupt.png").write_bytes(b"\x89PNG\r\n\x1a\n this is not a png")
+    (shots / "notes.txt").write_text("not an image, and not an image name: skipped")
+    report = detect_images([shots])
+    assert isinstance(report, DetectReport)
+    assert len(report.results) == 1
+    r = report.results[0]
+    assert set(r) == {"file", "found", "centroid_px", "bbox_px", "area_px"}
+    assert r["file"] == str(shots / "b_worker.png") and r["found"] is True
+    # read as BGR: the orange is found and its centroid is right
+    assert r["centroid_px"] == pytest.approx([u, v], abs=0.05)
+    assert r["bbox_px"] == [140, 60, 31, 100]
+    assert r["area_px"] == 3100.0
+    assert len(report.errors) == 1 and "a_corrupt.png" in report.errors[0]
+    json.dumps(report.results)  # the SPEC JSON is plain data
+
+
+def test_explicit_files_missing_and_empty_directories(tmp_path: Path) -> None:
+    write_worker(tmp_path / "w.jpg")
+    write_empty(tmp_path / "nothing.bmp")
+    (tmp_path / "notes.txt").write_text("hello")
+    (tmp_path / "empty").mkdir()
+    report = detect_images(
+        [tmp_path / "w.jpg", tmp_path / "nothing.bmp", tmp_path / "notes.txt", tmp_path / "gone.png", tmp_path / "empty"]
+    )
+    assert [r["found"] for r in report.results] == [True, False]
+    missed = report.results[1]
+    assert missed["centroid_px"] is None and missed["bbox_px"] is None and missed["area_px"] == 0.0
+    assert len(report.errors) == 3
+    assert any("notes.txt" in e and "decode" in e for e in report.errors)
+    assert any("gone.png" in e and "no such file" in e for e in report.errors)
+    assert any("empty" in e and "no image files" in e for e in report.errors)
+
+
+def test_directory_expansion_is_sorted_and_by_suffix(tmp_path: Path) -> None:
+    for name in ("c.PNG", "a.jpeg", "b.tif"):
+        write_worker(tmp_path / name)
+    (tmp_path / "z.gif").write_bytes(b"GIF89a")
+    (tmp_path / "sub").mkdir()
+    write_worker(tmp_path / "sub" / "deep.png")  # not recursive
+    report = detect_images([tmp_path])
+    assert [Path(r["file"]).name for r in report.results] == ["a.jpeg", "b.tif", "c.PNG"]
+    assert report.errors == []
+
+
+def test_annotate_writes_each_image_under_its_name(tmp_path: Path) -> None:
+    src = tmp_path / "in"
+    src.mkdir()
+    u, v = write_worker(src / "w.png")
+    write_empty(src / "e.png")
+    (src / "bad.png").write_bytes(b"junk")
+    other = tmp_path / "other"
+    other.mkdir()
+    write_worker(other / "w.png")  # same name from another directory: not overwritten
+    out = tmp_path / "annotated" / "deep"
+    report = detect_images([src, other / "w.png"], annotate_dir=out)
+    assert sorted(p.name for p in out.iterdir()) == ["e.png", "w-2.png", "w.png"]
+    original = cv2.imread(str(src / "w.png"))
+    drawn = cv2.imread(str(out / "w.png"))
+    assert drawn.shape == original.shape
+    changed = np.any(drawn != original, axis=2)
+    assert changed.any()
+    # the centroid marker (red) is drawn at the centroid, the contour (green) on the outline
+    assert tuple(drawn[round(v), round(u)]) == (0, 0, 255)
+    assert tuple(drawn[60, 150]) == (0, 255, 0) or tuple(drawn[60, 150]) == (255, 0, 0)
+    assert not changed[5:50, 5:120].any()  # far from the blob nothing is touched
+    assert len(report.errors) == 1 and "bad.png" in report.errors[0]
+
+
+def test_min_area_and_profile_options(tmp_path: Path) -> None:
+    write_worker(tmp_path / "w.png")
+    assert detect_images([tmp_path], min_area_px=3101).results[0]["found"] is False
+    assert detect_images([tmp_path], min_area_px=3100).results[0]["found"] is True
+    assert detect_images([tmp_path], profile="blue").results[0]["found"] is False
+    with pytest.raises(InputError, match="unknown profile"):
+        detect_images([tmp_path], profile="purple")
+
+
+def test_format_report(tmp_path: Path) -> None:
+    write_worker(tmp_path / "w.png")
+    write_empty(tmp_path / "e.png")
+    (tmp_path / "x.png").write_bytes(b"junk")
+    text = format_report(detect_images([tmp_path]))
+    lines = text.splitlines()
+    assert lines[0].split()[:2] == ["file", "found"]
+    assert any("w.png" in ln and "yes" in ln and "155.0" in ln and "109.5" in ln for ln in lines)
+    assert any("e.png" in ln and " no " in ln for ln in lines)
+    assert lines[-1] == "2 image(s), 1 with a blob, 1 error(s)"
+
+
+def test_load_profile_builtin_and_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    assert load_profile("orange") == PROFILES["orange"]
+    assert load_profile("Gray") == PROFILES["gray"]
+    monkeypatch.chdir(tmp_path)
+    Path("vest.yaml").write_text(
+        "name: red_vest\nranges:\n  - {h: [170, 8], s: [120, 255], v: [80, 255]}\n"
+        "  - {h: [9, 20], s: [160, 255], v: [100, 255]}\n"
+    )
+    assert load_profile("vest.yaml") == (HsvRange(170, 8, 120, 255, 80, 255), HsvRange(9, 20, 160, 255, 100, 255))
+    assert load_profile(tmp_path / "vest.yaml") == load_profile("vest.yaml")
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("ranges:\n  - {h: [0, 180], s: [0, 255], v: [0, 255]}\n", "ranges[0].h: expected two integers in [0, 180)"),
+        ("ranges:\n  - {h: [0, 10], s: [0, 256], v: [0, 255]}\n", "ranges[0].s: expected two integers in [0, 255]"),
+        ("ranges:\n  - {h: [0, 10], s: [0, 255], v: [0]}\n", "ranges[0].v: expected two integers"),
+        ("ranges:\n  - {h: [0, 10], s: [0, 255], v: [1.5, 255]}\n", "ranges[0].v: expected two integers"),
+        ("ranges:\n  - {h: [true, 10], s: [0, 255], v: [0, 255]}\n", "ranges[0].h: expected two integers"),
+        ("ranges:\n  - {h: [0, 10], s: [200, 100], v: [0, 255]}\n", "ranges[0].s: lower bound 200"),
+        ("ranges:\n  - {h: [0, 10], s: [0, 255], v: [0, 255]}\n  - {h: [5, 9], s: [0, 255]}\n", "ranges[1].v: missing"),
+        ("ranges:\n  - {h: [0, 10], s: [0, 255], v: [0, 255], x: 1}\n", "ranges[0].x: unknown key"),
+        ("ranges: []\n", "ranges: expected a non-empty list"),
+        ("colours: []\n", "colours: unknown key"),
+        ("- 1\n- 2\n", "expected a mapping"),
+        ("ranges: [\n", "not valid YAML at line"),
+    ],
+)
+def test_load_profile_errors_name_file_and_field(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, text: str, message: str
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    Path("custom.yaml").write_text(text)
+    with pytest.raises(InputError) as info:
+        load_profile("custom.yaml")
+    assert str(info.value).startswith("profile custom.yaml: ")
+    assert message in str(info.value)
+    assert "\n" not in str(info.value)
+
+
+def test_load_profile_missing(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match=r"profile .*nope\.yaml: no such file"):
+        load_profile(str(tmp_path / "nope.yaml"))
+    with pytest.raises(InputError, match="unknown profile 'purple'"):
+        load_profile("purple")
+
+
+def test_cli_detect_json_and_exit_codes(tmp_path: Path) -> None:
+    u, v = write_worker(tmp_path / "w.png")
+    runner = CliRunner()
+    ok = runner.invoke(app, ["detect", str(tmp_path / "w.png"), "--json"])
+    assert ok.exit_code == 0, ok.output
+    doc = json.loads(ok.stdout)
+    assert isinstance(doc, list) and doc[0]["found"] is True
+    assert doc[0]["centroid_px"] == pytest.approx([u, v], abs=0.05)
+    (tmp_path / "bad.png").write_bytes(b"junk")
+    bad = runner.invoke(app, ["detect", str(tmp_path), "--json"])
+    assert bad.exit_code == 2
+    assert len(json.loads(bad.stdout)) == 1  # the good image is still reported
+    assert "bad.png" in bad.stderr
+    missing_profile = runner.invoke(app, ["detect", str(tmp_path), "--profile", "nope.yaml"])
+    assert missing_profile.exit_code == 2
+    assert "nope.yaml" in missing_profile.stderr and "Traceback" not in missing_profile.output
