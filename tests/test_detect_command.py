@@ -61,7 +61,13 @@ def test_explicit_files_missing_and_empty_directories(tmp_path: Path) -> None:
     (tmp_path / "notes.txt").write_text("hello")
     (tmp_path / "empty").mkdir()
     report = detect_images(
-        [tmp_path / "w.jpg", tmp_path / "nothing.bmp", tmp_path / "notes.txt", tmp_path / "gone.png", tmp_path / "empty"]
+        [
+            tmp_path / "w.jpg",
+            tmp_path / "nothing.bmp",
+            tmp_path / "notes.txt",
+            tmp_path / "gone.png",
+            tmp_path / "empty",
+        ]
     )
     assert [r["found"] for r in report.results] == [True, False]
     missed = report.results[1]
@@ -136,20 +142,32 @@ def test_load_profile_builtin_and_file(tmp_path: Path, monkeypatch: pytest.Monke
         "name: red_vest\nranges:\n  - {h: [170, 8], s: [120, 255], v: [80, 255]}\n"
         "  - {h: [9, 20], s: [160, 255], v: [100, 255]}\n"
     )
-    assert load_profile("vest.yaml") == (HsvRange(170, 8, 120, 255, 80, 255), HsvRange(9, 20, 160, 255, 100, 255))
+    assert load_profile("vest.yaml") == (
+        HsvRange(170, 8, 120, 255, 80, 255),
+        HsvRange(9, 20, 160, 255, 100, 255),
+    )
     assert load_profile(tmp_path / "vest.yaml") == load_profile("vest.yaml")
 
 
 @pytest.mark.parametrize(
     "text, message",
     [
-        ("ranges:\n  - {h: [0, 180], s: [0, 255], v: [0, 255]}\n", "ranges[0].h: expected two integers in [0, 180)"),
-        ("ranges:\n  - {h: [0, 10], s: [0, 256], v: [0, 255]}\n", "ranges[0].s: expected two integers in [0, 255]"),
+        (
+            "ranges:\n  - {h: [0, 180], s: [0, 255], v: [0, 255]}\n",
+            "ranges[0].h: expected two integers in [0, 180)",
+        ),
+        (
+            "ranges:\n  - {h: [0, 10], s: [0, 256], v: [0, 255]}\n",
+            "ranges[0].s: expected two integers in [0, 255]",
+        ),
         ("ranges:\n  - {h: [0, 10], s: [0, 255], v: [0]}\n", "ranges[0].v: expected two integers"),
         ("ranges:\n  - {h: [0, 10], s: [0, 255], v: [1.5, 255]}\n", "ranges[0].v: expected two integers"),
         ("ranges:\n  - {h: [true, 10], s: [0, 255], v: [0, 255]}\n", "ranges[0].h: expected two integers"),
         ("ranges:\n  - {h: [0, 10], s: [200, 100], v: [0, 255]}\n", "ranges[0].s: lower bound 200"),
-        ("ranges:\n  - {h: [0, 10], s: [0, 255], v: [0, 255]}\n  - {h: [5, 9], s: [0, 255]}\n", "ranges[1].v: missing"),
+        (
+            "ranges:\n  - {h: [0, 10], s: [0, 255], v: [0, 255]}\n  - {h: [5, 9], s: [0, 255]}\n",
+            "ranges[1].v: missing",
+        ),
         ("ranges:\n  - {h: [0, 10], s: [0, 255], v: [0, 255], x: 1}\n", "ranges[0].x: unknown key"),
         ("ranges: []\n", "ranges: expected a non-empty list"),
         ("colours: []\n", "colours: unknown key"),

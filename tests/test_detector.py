@@ -370,6 +370,11 @@ def test_builtin_profiles() -> None:
         Detector((HsvRange(0, 10, 200, 100, 0, 255),))
     with pytest.raises(InputError):
         Detector(())
+    assert Detector.from_config(DetectorConfig(profile="blue")).ranges == PROFILES["blue"]
+    with pytest.raises(InputError, match="built-in"):
+        Detector.from_config(DetectorConfig(profile="custom.yaml"))
+    with pytest.raises(InputError, match="close_px"):
+        Detector(PROFILES["orange"], DetectorConfig(close_px=-1))
     blue = np.full((60, 60, 3), 100, np.uint8)
     blue[10:40, 10:40] = (20, 60, 200)  # workwear blue
     assert Detector(PROFILES["blue"]).find_blob(blue) is not None
