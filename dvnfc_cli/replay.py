@@ -11,6 +11,8 @@ associated per UAV by stamp, odometry is the latest pose before the frame.
 from __future__ import annotations
 
 import json
+import queue
+import threading
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +32,8 @@ from dvnfc_cli.scenario import scenario_from_dict
 from dvnfc_cli.stack import OnboardStack, StackStep
 
 CAMERA_TICK_TOPIC = "/dvnfc/camera_tick"
+PREFETCH_DEPTH = 64
+"""Log items decoded ahead of the stack by the reader thread."""
 DEPTH_TOL_NS = 20_000_000
 """Image and depth of another bag belong together within this many nanoseconds."""
 
@@ -186,16 +190,70 @@ class Replayer:
 
         print(f"dvnfc: warning: {text}", file=sys.stderr)
 
+    def _prefetched(self) -> Iterator[tuple[Any, Any]]:
+        """The log's items in order, images already decoded on a reader thread.
+
+        PNG/JPEG decoding releases the GIL, so it overlaps with the stack on another core.
+        Items are (Decoded | Warn, decoded image tuple | DvnfcError | None).
+        """
+        from dvnfc_cli.io.bag_reader import Warn
+
+        q: queue.Queue[tuple[Any, Any]] = queue.Queue(maxsize=PREFETCH_DEPTH)
+        stop = threading.Event()
+        done = object()
+        image_topics = {t for t, (_u, k) in self._route.items() if k in ("image", "depth")}
+
+        def put(entry: tuple[Any, Any]) -> bool:
+            while not stop.is_set():
+                try:
+                    q.put(entry, timeout=0.1)
+                    return True
+                except queue.Full:
+                    continue
+            return False
+
+        def produce() -> None:
+            try:
+                for item in self.reader.decoded(self._topics(), start_ns=self.start_ns, stop_ns=self.stop_ns):
+                    dec: Any = None
+                    if not isinstance(item, Warn) and item.topic in image_topics:
+                        try:
+                            dec = rosmsg.image_from_msg(item.msg)
+                        except DvnfcError as err:
+                            dec = err
+                    if not put((item, dec)):
+                        return
+            except BaseException as err:  # handed to the consumer, re-raised there
+                put((done, err))
+                return
+            put((done, None))
+
+        thread = threading.Thread(target=produce, name="dvnfc-replay-reader", daemon=True)
+        thread.start()
+        try:
+            while True:
+                item, dec = q.get()
+                if item is done:
+                    if dec is not None:
+                        raise dec
+                    return
+                yield item, dec
+        finally:
+            stop.set()
+            thread.join(timeout=5.0)
+
     def _steps(self) -> Iterator[ReplayStep]:
         from dvnfc_cli.io.bag_reader import Warn
 
-        for item in self.reader.decoded(self._topics(), start_ns=self.start_ns, stop_ns=self.stop_ns):
+        for item, decoded_image in self._prefetched():
             if isinstance(item, Warn):
                 self._warn(item.topic, item.t_ns, item.text)
                 continue
             topic, _msgtype, t_ns, msg = item
             try:
-                out = self._consume(topic, t_ns, msg)
+                if isinstance(decoded_image, DvnfcError):
+                    raise decoded_image
+                out = self._consume(topic, t_ns, msg, decoded_image)
             except DvnfcError as err:
                 self._warn(topic, t_ns, f"{topic} at t={t_ns} ns: {err}")
                 continue
@@ -216,7 +274,7 @@ class Replayer:
         pitch = np.deg2rad(self.cfg.camera.pitch_deg)
         return R_body_cam(float(pitch)), np.zeros(3)
 
-    def _consume(self, topic: str, t_ns: int, msg: Any) -> ReplayStep | None:
+    def _consume(self, topic: str, t_ns: int, msg: Any, decoded_image: Any = None) -> ReplayStep | None:
         if topic in self.passthrough_topics and topic not in self._route:
             if self.on_passthrough is not None:
                 self.on_passthrough(topic, t_ns, msg)
@@ -248,12 +306,12 @@ class Replayer:
         elif kind == "camera_info":
             pend.K = rosmsg.intrinsics_from_camera_info(msg)
         elif kind == "image":
-            _t, array, encoding = rosmsg.image_from_msg(msg)
+            _t, array, encoding = decoded_image if decoded_image is not None else rosmsg.image_from_msg(msg)
             pend.image = (t_ns, array, encoding)
             if not self._has_ticks:
                 return self._generic_frame(uid)
         elif kind == "depth":
-            _t, array, _enc = rosmsg.image_from_msg(msg)
+            _t, array, _enc = decoded_image if decoded_image is not None else rosmsg.image_from_msg(msg)
             pend.depth = (t_ns, np.asarray(array, dtype=np.float32))
             if not self._has_ticks:
                 return self._generic_frame(uid)
