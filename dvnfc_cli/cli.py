@@ -266,6 +266,16 @@ def replay_bag(
         )
 
 
+def _register_command_modules() -> None:
+    """Commands that live in their own modules (score, golden, sweep, compare)."""
+    from dvnfc_cli.cli_score import register as register_score
+
+    register_score(app)
+
+
+_register_command_modules()
+
+
 def main() -> None:
     """Console entry point."""
     sys.exit(app(standalone_mode=True))

@@ -150,6 +150,9 @@ def golden_update(
         list[str] | None,
         typer.Option("--set", help="Scenario overrides to record with (default: the golden's). Repeatable."),
     ] = None,
+    note: Annotated[
+        str | None, typer.Option(help="Free text for provenance.json (default: the golden's note).")
+    ] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the result as one JSON document.")] = False,
 ) -> None:
     """Re-record goldens on purpose: simulate with the golden's settings, write golden/<scenario>/."""
@@ -163,6 +166,7 @@ def golden_update(
         seed=seed,
         duration_s=duration,
         overrides=None if set_ is None else tuple(set_),
+        note=note,
         progress=_is_tty() and not json_out,
         echo=None if json_out else (lambda s: typer.echo(s, err=True)),
     )

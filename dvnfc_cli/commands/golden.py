@@ -135,10 +135,13 @@ def update_goldens(
     seed: int | None = None,
     duration_s: float | None = None,
     overrides: Sequence[str] | None = None,
+    note: str | None = None,
     progress: bool = False,
     echo: Callable[[str], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """Re-record the goldens of `scenarios`; returns one `{scenario, golden, run_dir, command}` each."""
+    """Re-record the goldens of `scenarios`; returns one `{scenario, golden, run_dir, command}` each.
+
+    `note` goes into provenance.json (default: the golden's existing note)."""
     if not scenarios:
         raise InputError(
             "golden update needs at least one SCENARIO (goldens are never re-recorded implicitly)"
@@ -151,12 +154,20 @@ def update_goldens(
         st = settings_for(arg, gdir, camera=camera, seed=seed, duration_s=duration_s, overrides=overrides)
         run_dir = out_root / name
         if echo is not None:
-            echo(f"recording {name}: {st.command(name)}")
+            echo(f"recording {name} (camera {st.camera}) into {run_dir}")
         summary = _run(st, run_dir, (), progress)
         # the command as it can be re-typed: the seed and duration that actually ran
         st = replace(st, seed=int(summary["seed"]), duration_s=_duration_of(run_dir, st.duration_s))
         cmd = st.command(name)
-        g.record_golden(run_dir, gdir, command=cmd, overrides=st.overrides, scenario_source=arg)
+        kept = str(_recorded(gdir).get("note", ""))
+        g.record_golden(
+            run_dir,
+            gdir,
+            command=cmd,
+            overrides=st.overrides,
+            scenario_source=arg,
+            note=note if note is not None else kept,
+        )
         done.append({"scenario": name, "golden": str(gdir), "run_dir": str(run_dir), "command": cmd})
     return done
 
@@ -270,4 +281,4 @@ def format_check(result: dict[str, Any]) -> str:
 
 
 def format_update(done: list[dict[str, Any]]) -> str:
-    return "\n".join(f"wrote {d['golden']}  (from run {d['run_dir']})" for d in done)
+    return "\n".join(f"wrote {d['golden']}  (from run {d['run_dir']}; {d['command']})" for d in done)

@@ -179,7 +179,7 @@ class McapRunSink:
                 t_ns,
                 rosmsg.json_msg(
                     {
-                        "clearance_m": {k: float(np.round(v, 6)) for k, v in clearance_m.items()},
+                        "clearance_m": {k: float(v) for k, v in clearance_m.items()},
                         "collisions": [list(c) for c in collisions],
                     }
                 ),

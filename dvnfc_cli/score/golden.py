@@ -7,11 +7,13 @@
   `<uav>_human_est` (that UAV's published fused estimate of the worker). Canonical CSV:
   header `t_s,x_m,y_m,z_m`, one row per clock sample where the trajectory is defined (inside
   its first and last sample), every float in Python's shortest round-trip repr, `\\n` endings;
-- `metrics.json`: the run's metrics (summary.json names), sorted keys, lossless floats;
+- `metrics.json`: the run's metrics (summary.json names) except the wall-clock timings
+  (`MACHINE_DEPENDENT_METRICS`), sorted keys, lossless floats;
 - `tolerance.yaml`: the bounds a check applies (written once with the defaults below, then
   the user's to edit; `golden update` keeps an existing one);
 - `provenance.json`: dvnfc version, renderer string, camera mode, seed, duration, overrides,
-  platform, python, numpy, the command that made it, sha256 of the resolved scenario;
+  platform, python, numpy, the command that made it, sha256 of the resolved scenario, and a
+  free-text `note` (why / how it was recorded);
 - `scenario.yaml`: the resolved scenario that ran (for reference; a check re-runs the corpus
   scenario by name, so editing a scenario file is a change that needs a `golden update`).
 
@@ -88,6 +90,10 @@ METRIC_TOLERANCE: Final[dict[str, dict[str, float] | None]] = {
     "controller_step_ms_p50": None,
     "controller_step_ms_p99": None,
 }
+MACHINE_DEPENDENT_METRICS: Final = ("realtime_factor", "controller_step_ms_p50", "controller_step_ms_p99")
+"""Wall-clock timings: not recorded in a golden's metrics.json (re-recording the same code on the
+same machine then gives the same golden, byte for byte) and never compared."""
+
 DEFAULT_METRIC_TOLERANCE: Final[dict[str, float]] = {"abs": 0.0, "rel": 0.05}
 """For a metric the table above does not name (one added after the golden was written)."""
 
@@ -318,6 +324,7 @@ def provenance(
     overrides: Sequence[str] = (),
     renderer: str | None = None,
     scenario_source: str | None = None,
+    note: str = "",
 ) -> dict[str, Any]:
     sc = run.scenario
     camera = run.camera
@@ -338,6 +345,7 @@ def provenance(
         "numpy": np.__version__,
         "command": command,
         "scenario_sha256": hashlib.sha256(dump_scenario_yaml(sc).encode("utf-8")).hexdigest(),
+        "note": note,
     }
 
 
@@ -367,6 +375,7 @@ def record_golden(
     overrides: Sequence[str] = (),
     renderer: str | None = None,
     scenario_source: str | None = None,
+    note: str = "",
 ) -> Path:
     """Write the golden of a run (a run directory, its run.mcap, or a LoadedRun) into `out_dir`
     (`golden/<scenario>/`). Trajectories, metrics, provenance and scenario.yaml are replaced;
@@ -385,11 +394,20 @@ def record_golden(
             q = resample(t, p, clock)
             ok = np.all(np.isfinite(q), axis=1)
             write_csv(traj_dir / f"{name}.csv", clock[ok], q[ok])
-        metrics = _finite_or_none(compute_metrics(loaded.data))
+        metrics = {
+            k: v
+            for k, v in _finite_or_none(compute_metrics(loaded.data)).items()
+            if k not in MACHINE_DEPENDENT_METRICS
+        }
         (out / METRICS_FILE).write_text(_json_text(metrics), encoding="utf-8")
         cmd = command if command is not None else f"record_golden({loaded.run_dir})"
         prov = provenance(
-            loaded, command=cmd, overrides=overrides, renderer=renderer, scenario_source=scenario_source
+            loaded,
+            command=cmd,
+            overrides=overrides,
+            renderer=renderer,
+            scenario_source=scenario_source,
+            note=note,
         )
         (out / PROVENANCE_FILE).write_text(_json_text(prov), encoding="utf-8")
         (out / SCENARIO_FILE).write_text(dump_scenario_yaml(loaded.scenario), encoding="utf-8")

@@ -13,6 +13,7 @@ import contextlib
 import logging
 import multiprocessing
 import os
+import socket
 from collections import deque
 from collections.abc import Generator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -160,6 +161,20 @@ class LocalExecutor:
         yield result
 
 
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """Fail fast on a HOST:PORT (or ray://HOST:PORT) nobody listens on: ray.init retries for minutes."""
+    text = address.removeprefix("ray://")
+    host, sep, port = text.rpartition(":")
+    if address == "auto" or not sep or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as err:
+        raise InputError(
+            f"--ray-address {address}: cannot reach a Ray cluster there ({err.strerror or err})"
+        ) from err
+
+
 class RayExecutor:
     """Ray tasks (one CPU each). Without an address, starts a local Ray with `workers` CPUs (default
     os.cpu_count()) and shuts it down at the end; with one, connects to that cluster (`HOST:6379`,
@@ -182,6 +197,8 @@ class RayExecutor:
         if ray.is_initialized():
             return self
         common: dict[str, Any] = {"logging_level": logging.WARNING, "log_to_driver": False}
+        if self.address:
+            _check_reachable(self.address)
         try:
             if self.address:
                 ray.init(address=self.address, **common)

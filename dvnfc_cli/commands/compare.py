@@ -1,0 +1,725 @@
+"""`dvnfc compare`: every scenario x variant x seed in closed loop, side by side.
+
+A *variant* is a controller variant of SPEC `controller.variant` (`dvnfc`, `paper`, `rigid`),
+optionally followed by ablations joined with `+` (`dvnfc+fusion_off`, `rigid+rprop-`); each
+ablation is a fixed list of `--set` overrides (`ABLATIONS`). `--ablations` adds the rows
+`DEFAULT_ABLATIONS` (fusion off, the paper's fusion, Rprop- and iRprop- instead of iRPROP+,
+all on the dvnfc variant).
+
+Each job's scenario is the file, then `--set`, then the variant's overrides, then the seed and
+`--duration` (so a row is what its name says). Every job's scenario is resolved and validated
+before anything runs. Runs go to `DIR/runs/<scenario>/<variant>/seed-<n>/` (summary.json and the
+resolved scenario.yaml; the log and trajectories only with `keep_logs`); a run directory that
+already holds the finished run of the same resolved scenario, camera and dvnfc version is
+reused, so the same command again only runs what is missing (`force` re-runs everything).
+
+Outputs (SPEC "Commands"):
+- `DIR/compare.csv`: one row per scenario, variant and seed: `scenario`, `variant`, `seed`, then
+  every metric name of summary.json (`METRIC_NAMES` order, then any other metric the runs
+  report, sorted). Floats with `repr`, null as an empty cell; a job that raised has empty metrics.
+- `DIR/compare.md`: per scenario and variant the mean ± population standard deviation over the
+  seeds of `TABLE_METRICS` and the pass rate of the scenario's `expect`; the variants' overrides;
+  and, when both `dvnfc` and `rigid` ran, the dvnfc-vs-rigid verdict on the scenarios with the
+  tower or an obstacle (`verdict`).
+- `DIR/compare.json`: the report (`--json` prints it), every row included (with `pass`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import datetime as _dt
+import json
+import math
+import multiprocessing
+import os
+import shlex
+import shutil
+import signal
+import sys
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from dvnfc_cli import __version__
+from dvnfc_cli.config import Scenario, Variant
+from dvnfc_cli.errors import InputError, Interrupted
+from dvnfc_cli.scenario import METRIC_NAMES, dump_scenario_yaml, load_scenario, resolve_scenario
+
+__all__ = [
+    "ABLATIONS",
+    "DEFAULT_ABLATIONS",
+    "TABLE_METRICS",
+    "CompareJob",
+    "CompareRequest",
+    "CompareRow",
+    "GroupStats",
+    "VariantSpec",
+    "aggregate",
+    "command_line",
+    "default_compare_dir",
+    "format_table",
+    "parse_variants",
+    "render_markdown",
+    "run_compare",
+    "verdict",
+]
+
+CSV_FILE = "compare.csv"
+MD_FILE = "compare.md"
+JSON_FILE = "compare.json"
+
+ABLATIONS: dict[str, tuple[tuple[str, ...], str]] = {
+    "fusion_off": (("fusion.enabled=false",), "no fusion: each UAV on its own filter"),
+    "fusion_paper": (("fusion.mode=paper",), "the paper's fusion (Algorithm 1 verbatim) instead of aged"),
+    "irprop+": (("controller.optimizer=irprop+",), "iRPROP+ (the default optimizer)"),
+    "irprop-": (("controller.optimizer=irprop-",), "iRprop- instead of iRPROP+"),
+    "rprop+": (("controller.optimizer=rprop+",), "Rprop+ instead of iRPROP+"),
+    "rprop-": (("controller.optimizer=rprop-",), "Rprop- instead of iRPROP+"),
+}
+"""Ablation name -> (the `--set` overrides it applies, what it means)."""
+
+DEFAULT_ABLATIONS: tuple[str, ...] = (
+    "dvnfc+fusion_off",
+    "dvnfc+fusion_paper",
+    "dvnfc+rprop-",
+    "dvnfc+irprop-",
+)
+"""The rows `--ablations` adds (after the `--variants`, skipping any already listed)."""
+
+TABLE_METRICS: tuple[tuple[str, str, int], ...] = (
+    ("visibility_any", "visibility_any", 3),
+    ("human_rmse_m", "human RMSE [m]", 3),
+    ("standoff_error_rmse_m", "standoff RMSE [m]", 2),
+    ("settling_time_s", "settling [s]", 1),
+    ("min_obstacle_clearance_m", "clearance [m]", 2),
+    ("min_uav_separation_m", "separation [m]", 2),
+    ("collisions", "collisions", 1),
+    ("controller_step_ms_p50", "step p50 [ms]", 2),
+)
+"""(metric, column title, decimals) of the printed and markdown tables."""
+
+VERDICT_DECIMALS = {"visibility_any": 3, "human_rmse_m": 3}
+"""The verdict compares the means rounded to these decimals (as the table shows them)."""
+
+
+@dataclass(frozen=True)
+class VariantSpec:
+    name: str
+    """As given: `dvnfc`, `rigid+fusion_off`, ..."""
+    overrides: tuple[str, ...]
+    """The `--set` overrides that make it (`controller.variant=...` first, then the ablations')."""
+
+
+@dataclass(frozen=True)
+class CompareRequest:
+    scenarios: tuple[str, ...]
+    variants: str = "dvnfc,paper,rigid"
+    seeds: str = "0:5"
+    """`A:B` is the half-open range A..B-1, `N` is seed N, or a comma list of them."""
+    camera: str = "geometric"
+    overrides: tuple[str, ...] = ()
+    duration_s: float | None = None
+    ablations: bool = False
+    out_dir: Path | None = None
+    workers: int = 2
+    """Parallel runs (a 'spawn' process pool); 1 runs them one after the other in this process."""
+    keep_logs: bool = False
+    """Keep each run's run.mcap and trajectories/ (by default only summary.json and scenario.yaml)."""
+    force: bool = False
+    """Re-run jobs whose finished run is already in DIR."""
+    progress: bool = False
+    command: str | None = None
+    """The command line quoted in compare.md (default: rebuilt from this request by `command_line`)."""
+
+
+@dataclass(frozen=True)
+class CompareJob:
+    scenario: str
+    """The scenario's `name`."""
+    variant: str
+    seed: int
+    run_dir: str
+    """Absolute run directory."""
+    source: str
+    """The scenario file."""
+    scenario_obj: Scenario
+    resolved_yaml: str
+    camera: str
+    keep_logs: bool
+
+
+@dataclass(frozen=True)
+class CompareRow:
+    scenario: str
+    variant: str
+    seed: int
+    metrics: dict[str, Any] | None
+    """summary.json's metrics as written (non-finite values are null); None when the job raised."""
+    passed: bool
+    error: str | None
+    run_dir: str
+
+
+@dataclass
+class GroupStats:
+    scenario: str
+    variant: str
+    runs: int = 0
+    passed: int = 0
+    errors: int = 0
+    stats: dict[str, tuple[float, float, int] | None] = field(default_factory=dict)
+    """metric -> (mean, population std, number of runs with a value), or None without any."""
+
+
+def command_line(req: CompareRequest, out_dir: Path | None = None) -> str:
+    """The `dvnfc compare ...` command that makes this comparison."""
+    parts = ["dvnfc", "compare", *req.scenarios, "--variants", req.variants, "--seeds", req.seeds]
+    parts += ["--camera", req.camera]
+    for o in req.overrides:
+        parts += ["--set", o]
+    if req.duration_s is not None:
+        parts += ["--duration", repr(float(req.duration_s))]
+    if req.ablations:
+        parts.append("--ablations")
+    if out_dir is not None:
+        parts += ["--out", str(out_dir)]
+    return shlex.join(parts)
+
+
+def default_compare_dir() -> Path:
+    return Path("runs") / f"compare-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
+
+
+# -- variants ----------------------------------------------------------------------------------
+
+
+def parse_variants(text: str, *, ablations: bool = False) -> tuple[VariantSpec, ...]:
+    """`"dvnfc,rigid+fusion_off"` -> VariantSpecs; `ablations` appends `DEFAULT_ABLATIONS`."""
+    names = [s.strip() for s in text.split(",") if s.strip()]
+    if not names:
+        raise InputError(f"--variants: expected a comma list of variants, got {text!r}")
+    if ablations:
+        names += [a for a in DEFAULT_ABLATIONS if a not in names]
+    bases = [v.value for v in Variant]
+    out: list[VariantSpec] = []
+    seen: set[str] = set()
+    for name in names:
+        if name in seen:
+            raise InputError(f"--variants: {name!r} is given twice")
+        seen.add(name)
+        base, *abls = name.split("+")
+        if base not in bases:
+            raise InputError(
+                f"--variants: {name!r}: the variant must start with one of {', '.join(bases)} "
+                f"(then +ablation...), got {base!r}"
+            )
+        overrides = [f"controller.variant={base}"]
+        for a in abls:
+            if a not in ABLATIONS:
+                raise InputError(
+                    f"--variants: {name!r}: unknown ablation {a!r} (known: {', '.join(ABLATIONS)})"
+                )
+            overrides += ABLATIONS[a][0]
+        out.append(VariantSpec(name, tuple(overrides)))
+    return tuple(out)
+
+
+def _parse_seeds(text: str) -> tuple[int, ...]:
+    from dvnfc_cli.sweep.plan import parse_seeds
+
+    return parse_seeds(text)
+
+
+# -- jobs --------------------------------------------------------------------------------------
+
+
+def build_jobs(
+    req: CompareRequest, variants: Sequence[VariantSpec], seeds: Sequence[int], out_dir: Path
+) -> list[CompareJob]:
+    """Every job's scenario resolved and validated (ScenarioError before anything runs)."""
+    jobs: list[CompareJob] = []
+    names: dict[str, str] = {}
+    for arg in req.scenarios:
+        path = resolve_scenario(arg)
+        for v in variants:
+            for seed in seeds:
+                overrides = [*req.overrides, *v.overrides, f"seed={seed}"]
+                if req.duration_s is not None:
+                    overrides.append(f"duration_s={req.duration_s!r}")
+                sc = load_scenario(path, overrides)
+                if names.setdefault(sc.name, str(path)) != str(path):
+                    raise InputError(
+                        f"two scenarios are both named {sc.name!r} ({names[sc.name]} and {path}); "
+                        "compare needs unique names"
+                    )
+                run_dir = (out_dir / "runs" / sc.name / v.name / f"seed-{seed}").resolve()
+                jobs.append(
+                    CompareJob(
+                        scenario=sc.name,
+                        variant=v.name,
+                        seed=seed,
+                        run_dir=str(run_dir),
+                        source=str(path),
+                        scenario_obj=sc,
+                        resolved_yaml=dump_scenario_yaml(sc),
+                        camera=req.camera,
+                        keep_logs=req.keep_logs,
+                    )
+                )
+    return jobs
+
+
+def load_done(job: CompareJob) -> dict[str, Any] | None:
+    """The summary of the finished run of exactly this job in its run directory, or None."""
+    run_dir = Path(job.run_dir)
+    try:
+        summary = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
+        resolved = (run_dir / "scenario.yaml").read_text(encoding="utf-8")
+    except (OSError, ValueError):
+        return None
+    if (
+        not isinstance(summary, dict)
+        or summary.get("partial", True)
+        or summary.get("camera") != job.camera
+        or summary.get("dvnfc_version") != __version__
+        or not isinstance(summary.get("metrics"), dict)
+        or resolved != job.resolved_yaml
+    ):
+        return None
+    return summary
+
+
+def _one_line(err: BaseException) -> str:
+    text = " ".join(str(err).split())
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
+
+
+def run_job(job: CompareJob) -> CompareRow:
+    """One closed-loop run (`simulate_scenario`, images off); never raises for a failing run."""
+    from dvnfc_cli.commands.simulate import SimulateRequest, simulate_scenario
+
+    run_dir = Path(job.run_dir)
+    try:
+        summary = simulate_scenario(
+            job.scenario_obj,
+            SimulateRequest(out_dir=run_dir, camera=job.camera, images="none", force=True),
+            source=job.source,
+        )
+        metrics = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))["metrics"]
+        if not job.keep_logs:
+            (run_dir / "run.mcap").unlink(missing_ok=True)
+            shutil.rmtree(run_dir / "trajectories", ignore_errors=True)
+        return CompareRow(
+            job.scenario, job.variant, job.seed, metrics, bool(summary["pass"]), None, job.run_dir
+        )
+    except KeyboardInterrupt:
+        raise
+    except Exception as err:
+        return CompareRow(job.scenario, job.variant, job.seed, None, False, _one_line(err), job.run_dir)
+
+
+def _init_worker() -> None:
+    """Pool initializer: Ctrl-C is the driver's to handle (it terminates the pool)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@contextlib.contextmanager
+def _results(jobs: Sequence[CompareJob], workers: int) -> Iterator[Iterator[CompareRow]]:
+    if workers <= 1 or len(jobs) <= 1:
+        yield (run_job(j) for j in jobs)
+        return
+    ctx = multiprocessing.get_context("spawn")
+    pool = ctx.Pool(processes=min(workers, len(jobs)), initializer=_init_worker)
+    try:
+        yield pool.imap_unordered(run_job, jobs)
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
+
+
+# -- tables ------------------------------------------------------------------------------------
+
+
+def metric_columns(rows: Sequence[CompareRow]) -> list[str]:
+    extra = sorted({k for r in rows if r.metrics for k in r.metrics} - set(METRIC_NAMES))
+    return [*METRIC_NAMES, *extra]
+
+
+def _cell(value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else ""
+    return str(value)
+
+
+def write_csv(path: Path, rows: Sequence[CompareRow], metrics: Sequence[str]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with tmp.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(["scenario", "variant", "seed", *metrics])
+        for r in rows:
+            m = r.metrics or {}
+            w.writerow([r.scenario, r.variant, r.seed, *(_cell(m.get(k)) for k in metrics)])
+    os.replace(tmp, path)
+
+
+def _number(value: Any) -> float | None:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    v = float(value)
+    return v if math.isfinite(v) else None
+
+
+def aggregate(rows: Sequence[CompareRow], metrics: Sequence[str]) -> list[GroupStats]:
+    """Per (scenario, variant), in first-seen order: runs, passes, errors, mean and spread."""
+    groups: dict[tuple[str, str], GroupStats] = {}
+    values: dict[tuple[str, str], dict[str, list[float]]] = {}
+    for r in rows:
+        key = (r.scenario, r.variant)
+        g = groups.setdefault(key, GroupStats(r.scenario, r.variant))
+        g.runs += 1
+        g.passed += r.passed
+        g.errors += r.error is not None
+        vals = values.setdefault(key, {m: [] for m in metrics})
+        for m in metrics:
+            v = _number((r.metrics or {}).get(m))
+            if v is not None:
+                vals[m].append(v)
+    for key, g in groups.items():
+        for m in metrics:
+            xs = values[key][m]
+            if not xs:
+                g.stats[m] = None
+                continue
+            mean = math.fsum(xs) / len(xs)
+            std = math.sqrt(math.fsum((x - mean) ** 2 for x in xs) / len(xs))
+            g.stats[m] = (mean, std, len(xs))
+    return list(groups.values())
+
+
+def _fmt_stat(g: GroupStats, metric: str, decimals: int) -> str:
+    s = g.stats.get(metric)
+    if s is None:
+        return "-"
+    mean, std, n = s
+    text = f"{mean:.{decimals}f} ± {std:.{decimals}f}" if g.runs > 1 else f"{mean:.{decimals}f}"
+    if n < g.runs:
+        text += f" [{n}/{g.runs}]"
+    return text
+
+
+def _table_rows(groups: Sequence[GroupStats]) -> tuple[list[str], list[list[str]]]:
+    header = ["scenario", "variant", "pass", *(title for _, title, _ in TABLE_METRICS)]
+    body = []
+    for g in groups:
+        passed = f"{g.passed}/{g.runs}" + (f" ({g.errors} err)" if g.errors else "")
+        body.append([g.scenario, g.variant, passed, *(_fmt_stat(g, m, d) for m, _, d in TABLE_METRICS)])
+    return header, body
+
+
+def format_table(groups: Sequence[GroupStats]) -> str:
+    """The comparison as aligned text (what the command prints)."""
+    header, body = _table_rows(groups)
+    widths = [max(len(r[i]) for r in [header, *body]) for i in range(len(header))]
+    lines = [
+        "  ".join(c.ljust(w) if i < 3 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True)))
+        for r in [header, *body]
+    ]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(line.rstrip() for line in lines)
+
+
+def _md_table(groups: Sequence[GroupStats]) -> list[str]:
+    header, body = _table_rows(groups)
+    out = [
+        "| " + " | ".join(header) + " |",
+        "|" + "|".join("---" if i < 2 else "--:" for i in range(len(header))) + "|",
+    ]
+    out += ["| " + " | ".join(c.replace("|", "\\|") for c in r) + " |" for r in body]
+    return out
+
+
+def _has_structure(sc: Scenario) -> bool:
+    return sc.world.tower is not None or bool(sc.world.obstacles)
+
+
+def verdict(
+    groups: Sequence[GroupStats], structured: dict[str, bool], *, ours: str = "dvnfc", baseline: str = "rigid"
+) -> dict[str, Any] | None:
+    """`ours` vs `baseline` on visibility_any (higher is better) and human_rmse_m (lower is better),
+    per scenario with the tower or an obstacle, on the means rounded as the table shows them.
+
+    At least as good: no worse on either metric; strictly better: at least as good and better on
+    one of them. None when either variant is missing."""
+    by = {(g.scenario, g.variant): g for g in groups}
+    scen = [s for s in dict.fromkeys(g.scenario for g in groups) if structured.get(s)]
+    rows: list[dict[str, Any]] = []
+    for s in scen:
+        a, b = by.get((s, ours)), by.get((s, baseline))
+        if a is None or b is None:
+            continue
+
+        def mean(g: GroupStats, m: str) -> float | None:
+            st = g.stats.get(m)
+            return None if st is None else round(st[0], VERDICT_DECIMALS[m])
+
+        va, vb = mean(a, "visibility_any"), mean(b, "visibility_any")
+        ra, rb = mean(a, "human_rmse_m"), mean(b, "human_rmse_m")
+        va_, vb_ = (va if va is not None else -math.inf), (vb if vb is not None else -math.inf)
+        ra_, rb_ = (ra if ra is not None else math.inf), (rb if rb is not None else math.inf)
+        at_least = va_ >= vb_ and ra_ <= rb_
+        strictly = at_least and (va_ > vb_ or ra_ < rb_)
+        rows.append(
+            {
+                "scenario": s,
+                "visibility_any": [va, vb],
+                "human_rmse_m": [ra, rb],
+                "at_least_as_good": at_least,
+                "strictly_better": strictly,
+            }
+        )
+    if not rows:
+        return None
+    n = len(rows)
+    n_ok = sum(bool(r["at_least_as_good"]) for r in rows)
+    n_strict = sum(bool(r["strictly_better"]) for r in rows)
+    return {
+        "ours": ours,
+        "baseline": baseline,
+        "scenarios": rows,
+        "at_least_as_good": n_ok,
+        "strictly_better": n_strict,
+        "of": n,
+        "claim_holds": n_ok == n and 2 * n_strict >= n,
+    }
+
+
+def render_markdown(
+    groups: Sequence[GroupStats],
+    variants: Sequence[VariantSpec],
+    *,
+    camera: str,
+    seeds: Sequence[int],
+    overrides: Sequence[str],
+    duration_s: float | None,
+    command: str | None,
+    ver: dict[str, Any] | None,
+) -> str:
+    seeds_text = ", ".join(str(s) for s in seeds)
+    lines = [
+        "# dvnfc compare",
+        "",
+        f"dvnfc {__version__}; camera `{camera}`; seeds {seeds_text}"
+        + (f"; duration {duration_s!r} s" if duration_s is not None else "")
+        + (f"; `--set {' '.join(overrides)}`" if overrides else "")
+        + ".",
+    ]
+    if command:
+        lines += ["", "```", command, "```"]
+    lines += [
+        "",
+        "Mean ± population standard deviation over the seeds; `[n/N]`: only n of N runs reported a "
+        "value (`settling_time_s` is null for a run that never settled, clearance without "
+        "obstacles). `pass`: runs that met the scenario's own `expect` block.",
+        "",
+        *_md_table(groups),
+        "",
+        "Variants:",
+        "",
+    ]
+    for v in variants:
+        lines.append(f"- `{v.name}`: " + ", ".join(f"`{o}`" for o in v.overrides))
+    if ver is not None:
+        lines += [
+            "",
+            f"## {ver['ours']} vs {ver['baseline']} (scenarios with the tower or an obstacle)",
+            "",
+            "Means rounded as in the table; at least as good: visibility_any no lower and human RMSE "
+            "no higher; strictly better: at least as good and better on one of the two.",
+            "",
+            f"| scenario | visibility_any {ver['ours']} / {ver['baseline']} | human RMSE [m] "
+            f"{ver['ours']} / {ver['baseline']} | at least as good | strictly better |",
+            "|---|--:|--:|:-:|:-:|",
+        ]
+
+        def pair(p: list[float | None], d: int) -> str:
+            return " / ".join("-" if x is None else f"{x:.{d}f}" for x in p)
+
+        for r in ver["scenarios"]:
+            lines.append(
+                f"| {r['scenario']} | {pair(r['visibility_any'], 3)} | {pair(r['human_rmse_m'], 3)} | "
+                f"{'yes' if r['at_least_as_good'] else 'no'} | {'yes' if r['strictly_better'] else 'no'} |"
+            )
+        lines += [
+            "",
+            f"{ver['ours']} is at least as good as {ver['baseline']} in {ver['at_least_as_good']} of "
+            f"{ver['of']} scenarios and strictly better in {ver['strictly_better']} of {ver['of']}.",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+# -- the command -------------------------------------------------------------------------------
+
+
+def _check(req: CompareRequest) -> None:
+    if not req.scenarios:
+        raise InputError("compare needs at least one scenario")
+    if req.camera not in ("rendered", "geometric"):
+        raise InputError(f"--camera must be rendered or geometric, not {req.camera!r}")
+    if req.workers < 1:
+        raise InputError(f"--workers must be >= 1, got {req.workers}")
+    if req.duration_s is not None and not (math.isfinite(req.duration_s) and req.duration_s > 0):
+        raise InputError(f"--duration must be > 0, got {req.duration_s!r}")
+
+
+def _bar(total: int, skipped: int, enabled: bool) -> Any:
+    from tqdm import tqdm
+
+    desc = f"compare ({skipped} done before)" if skipped else "compare"
+    return tqdm(total=total, unit="run", desc=desc, file=sys.stderr, dynamic_ncols=True, disable=not enabled)
+
+
+def run_compare(req: CompareRequest, *, on_row: Callable[[CompareRow], None] | None = None) -> dict[str, Any]:
+    """Run (or finish) a comparison and write its files; returns the report (`--json`).
+
+    Bad input raises InputError / ScenarioError before any run; Ctrl-C writes the tables of what
+    finished and raises Interrupted (the same command again runs only the rest)."""
+    _check(req)
+    variants = parse_variants(req.variants, ablations=req.ablations)
+    seeds = _parse_seeds(req.seeds)
+    out_dir = req.out_dir if req.out_dir is not None else default_compare_dir()
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError("not a directory (--out)", path=out_dir)
+    jobs = build_jobs(req, variants, seeds, out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise InputError(f"cannot create the output directory: {err.strerror or err}", path=out_dir) from err
+
+    done: dict[int, CompareRow] = {}
+    todo: list[int] = []
+    for i, job in enumerate(jobs):
+        summary = None if req.force else load_done(job)
+        if summary is None:
+            todo.append(i)
+        else:
+            done[i] = CompareRow(
+                job.scenario,
+                job.variant,
+                job.seed,
+                summary["metrics"],
+                bool(summary.get("pass")),
+                None,
+                job.run_dir,
+            )
+    skipped = len(done)
+    index = {jobs[i].run_dir: i for i in todo}
+    interrupted = False
+    bar = _bar(len(todo), skipped, req.progress)
+    try:
+        with _results([jobs[i] for i in todo], req.workers) as results:
+            for row in results:
+                done[index[row.run_dir]] = row
+                bar.update(1)
+                if on_row is not None:
+                    on_row(row)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        bar.close()
+
+    rows = [done[i] for i in range(len(jobs)) if i in done]
+    metrics = metric_columns(rows)
+    csv_path, md_path, json_path = out_dir / CSV_FILE, out_dir / MD_FILE, out_dir / JSON_FILE
+    write_csv(csv_path, rows, metrics)
+    groups = aggregate(rows, metrics)
+    structured = {j.scenario: _has_structure(j.scenario_obj) for j in jobs}
+    ver = verdict(groups, structured)
+    md_path.write_text(
+        render_markdown(
+            groups,
+            variants,
+            camera=req.camera,
+            seeds=seeds,
+            overrides=req.overrides,
+            duration_s=req.duration_s,
+            command=req.command or command_line(req, out_dir),
+            ver=ver,
+        ),
+        encoding="utf-8",
+    )
+    report: dict[str, Any] = {
+        "out": str(out_dir),
+        "csv": str(csv_path),
+        "markdown": str(md_path),
+        "json": str(json_path),
+        "dvnfc_version": __version__,
+        "camera": req.camera,
+        "seeds": list(seeds),
+        "variants": [{"name": v.name, "overrides": list(v.overrides)} for v in variants],
+        "jobs": len(jobs),
+        "skipped": skipped,
+        "ran": len(rows) - skipped,
+        "errors": sum(r.error is not None for r in rows),
+        "passed": sum(r.passed for r in rows),
+        "groups": [
+            {
+                "scenario": g.scenario,
+                "variant": g.variant,
+                "runs": g.runs,
+                "passed": g.passed,
+                "errors": g.errors,
+                "metrics": {
+                    m: None if s is None else {"mean": s[0], "std": s[1], "n": s[2]}
+                    for m, s in g.stats.items()
+                },
+            }
+            for g in groups
+        ],
+        "verdict": ver,
+        "rows": [
+            {
+                "scenario": r.scenario,
+                "variant": r.variant,
+                "seed": r.seed,
+                "pass": r.passed,
+                "error": r.error,
+                "run_dir": r.run_dir,
+                "metrics": r.metrics,
+            }
+            for r in rows
+        ],
+    }
+    json_path.write_text(
+        json.dumps(report, indent=2, sort_keys=True, allow_nan=False) + "\n", encoding="utf-8"
+    )
+    if interrupted:
+        raise Interrupted(
+            f"compare interrupted: {len(rows)} of {len(jobs)} runs finished ({csv_path}); "
+            "run the same command again to finish the rest"
+        )
+    report["table"] = format_table(groups)
+    return report
+
+
+def format_report(report: dict[str, Any]) -> str:
+    lines = [report["table"], ""]
+    ver = report.get("verdict")
+    if ver is not None:
+        lines.append(
+            f"{ver['ours']} vs {ver['baseline']} (tower / obstacle scenarios): at least as good in "
+            f"{ver['at_least_as_good']}/{ver['of']}, strictly better in {ver['strictly_better']}/{ver['of']}"
+        )
+    lines.append(
+        f"{report['jobs']} runs ({report['skipped']} done before, {report['errors']} errors, "
+        f"{report['passed']} passed their expect); {report['csv']}, {report['markdown']}"
+    )
+    return "\n".join(lines)

@@ -1,0 +1,39 @@
+# A worker in blue workwear, detected with the matching `blue` profile, walking to the tower.
+# The steel tower (grey) and the sky (pale, unsaturated blue) stay outside the blue profile.
+name: blue_uniform
+description: >-
+  The worker wears a blue uniform (detector profile blue); he walks 8 m to the tower foot at
+  0.5 m/s, stands there, and walks along the tower's west face.
+duration_s: 40.0
+seed: 0
+
+world:
+  tower:
+    position_m: [10.0, 0.0, 0.0]
+    height_m: 12.0
+    platform_heights_m: [6.0]
+
+human:
+  uniform: blue
+  path:
+    - {t_s: 0.0, position_m: [0.0, 0.0, 0.0]}
+    - {t_s: 10.0, position_m: [0.0, 0.0, 0.0]}     # walks to the tower (0.5 m/s)
+    - {t_s: 26.0, position_m: [8.0, 0.0, 0.0]}     # at the tower foot
+    - {t_s: 30.0, position_m: [8.0, 0.0, 0.0]}     # walks along the west face
+    - {t_s: 36.0, position_m: [8.0, -3.0, 0.0]}
+    - {t_s: 40.0, position_m: [8.0, -3.0, 0.0]}
+
+uavs:
+  - {id: uav1, start_m: [-4.0, -3.0, 0.2]}
+  - {id: uav2, start_m: [-4.0, 3.0, 0.2]}
+  - {id: uav3, start_m: [2.0, -5.0, 0.2]}
+
+detector: {profile: blue}
+
+expect:
+  visibility_any_min: 0.98
+  collisions_max: 0
+  min_uav_separation_m_min: 1.0
+  min_obstacle_clearance_m_min: 0.5
+  min_human_distance_m_min: 2.0
+  human_rmse_m_max: 0.3

@@ -1,0 +1,36 @@
+# Every link between the UAVs is cut for 10 s while the worker walks: each UAV runs on its own
+# filter and forgets where its teammates are; the formation must not collide and must re-form.
+name: comm_loss
+description: >-
+  All inter-UAV links are lost from 14 s to 24 s while the worker walks 9 m past a parked
+  truck; each UAV tracks him on its own detections until the links come back.
+duration_s: 40.0
+seed: 0
+
+world:
+  obstacles:
+    - {center_m: [5.0, -4.0, 1.2], half_size_m: [2.5, 1.1, 1.2]}   # a parked truck
+
+human:
+  uniform: orange
+  path:
+    - {t_s: 0.0, position_m: [0.0, 0.0, 0.0]}
+    - {t_s: 10.0, position_m: [0.0, 0.0, 0.0]}     # walks 9 m (0.5 m/s)
+    - {t_s: 28.0, position_m: [9.0, 0.0, 0.0]}
+    - {t_s: 40.0, position_m: [9.0, 0.0, 0.0]}
+
+uavs:
+  - {id: uav1, start_m: [-4.0, -3.0, 0.2]}
+  - {id: uav2, start_m: [-4.0, 3.0, 0.2]}
+  - {id: uav3, start_m: [2.0, 5.0, 0.2]}
+
+faults:
+  - {kind: comm_loss, from_s: 14.0, to_s: 24.0}
+
+expect:
+  visibility_any_min: 0.98
+  collisions_max: 0
+  min_uav_separation_m_min: 1.0
+  min_obstacle_clearance_m_min: 0.5
+  min_human_distance_m_min: 2.0
+  human_rmse_m_max: 0.3

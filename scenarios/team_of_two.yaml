@@ -1,0 +1,36 @@
+# Two UAVs instead of three: fewer views to fuse and triangulate, and each one covers a larger
+# share of the circle around the worker.
+name: team_of_two
+description: >-
+  A team of two UAVs follows the worker as he walks 8 m to the tower foot at 0.5 m/s and along
+  its west face.
+duration_s: 40.0
+seed: 0
+
+world:
+  tower:
+    position_m: [10.0, 0.0, 0.0]
+    height_m: 12.0
+    platform_heights_m: [6.0]
+
+human:
+  uniform: orange
+  path:
+    - {t_s: 0.0, position_m: [0.0, 0.0, 0.0]}
+    - {t_s: 10.0, position_m: [0.0, 0.0, 0.0]}
+    - {t_s: 26.0, position_m: [8.0, 0.0, 0.0]}
+    - {t_s: 30.0, position_m: [8.0, 0.0, 0.0]}
+    - {t_s: 36.0, position_m: [8.0, 3.0, 0.0]}
+    - {t_s: 40.0, position_m: [8.0, 3.0, 0.0]}
+
+uavs:
+  - {id: uav1, start_m: [-4.0, -3.0, 0.2]}
+  - {id: uav2, start_m: [-4.0, 3.0, 0.2]}
+
+expect:
+  visibility_any_min: 0.98
+  collisions_max: 0
+  min_uav_separation_m_min: 1.0
+  min_obstacle_clearance_m_min: 0.5
+  min_human_distance_m_min: 2.0
+  human_rmse_m_max: 0.3

@@ -1,0 +1,41 @@
+# One UAV fails mid-run and lands where it is; the other two re-form around the worker
+# (the failed UAV stops broadcasting, so its teammates drop it from their formation) and keep
+# him in view. `--set faults[0].mode=hold` makes it hover in place instead.
+name: uav_failure
+description: >-
+  uav3 fails at 18 s and lands in place while the worker walks 9 m towards the tower; uav1 and
+  uav2 go on alone, re-form and keep him in view.
+duration_s: 45.0
+seed: 0
+
+world:
+  tower:
+    position_m: [14.0, 0.0, 0.0]
+    height_m: 12.0
+    platform_heights_m: [6.0]
+
+human:
+  uniform: orange
+  path:
+    - {t_s: 0.0, position_m: [0.0, 0.0, 0.0]}
+    - {t_s: 10.0, position_m: [0.0, 0.0, 0.0]}     # walks 9 m (0.5 m/s)
+    - {t_s: 28.0, position_m: [9.0, 0.0, 0.0]}
+    - {t_s: 32.0, position_m: [9.0, 0.0, 0.0]}     # turns along the tower's west side
+    - {t_s: 38.0, position_m: [10.5, 3.0, 0.0]}
+    - {t_s: 45.0, position_m: [10.5, 3.0, 0.0]}
+
+uavs:
+  - {id: uav1, start_m: [-4.0, -3.0, 0.2]}
+  - {id: uav2, start_m: [-4.0, 3.0, 0.2]}
+  - {id: uav3, start_m: [2.0, -5.0, 0.2]}
+
+faults:
+  - {kind: uav_failure, uav: uav3, at_s: 18.0, mode: land}
+
+expect:
+  visibility_any_min: 0.95
+  collisions_max: 0
+  min_uav_separation_m_min: 1.0
+  min_obstacle_clearance_m_min: 0.5
+  min_human_distance_m_min: 2.0
+  human_rmse_m_max: 0.3

@@ -1,0 +1,183 @@
+"""Golden directories without a simulator: canonical CSV, the 10 Hz clock, tolerances, the check's
+arithmetic on a synthetic run whose deviations are known in closed form."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dvnfc_cli.errors import InputError
+from dvnfc_cli.scenario import default_scenario_path, load_scenario
+from dvnfc_cli.score.golden import (
+    compare_to_golden,
+    golden_clock_s,
+    load_tolerance,
+    read_csv,
+    record_golden,
+    write_csv,
+)
+from dvnfc_cli.score.log_reader import LoadedRun
+from dvnfc_cli.score.run_data import RunData
+
+
+def _synthetic(duration_s: float = 10.0) -> LoadedRun:
+    """Three UAVs circling a worker who walks along x; estimates 5 cm off, detections on him."""
+    sc = load_scenario(default_scenario_path())
+    ids = [u.id for u in sc.uavs]
+    d = RunData(uav_ids=ids, standoff_m=5.0, settle_tol_m=0.5, first_motion_s=1.0, approach_s=0.5)
+    n = round(duration_s * 100)
+    for k in range(n + 1):
+        t = k / 100
+        worker = np.array([0.3 * t, 0.0, 1.0])
+        d.ctrl_t_s.append(t)
+        d.human_t_s.append(t)
+        d.human_p_m.append(worker)
+        ang = 0.1 * t + np.array([0.0, 2.1, 4.2])
+        d.uav_p_m.append(worker + np.stack([5 * np.cos(ang), 5 * np.sin(ang), np.full(3, 2.0)], axis=1))
+        d.uav_active.append(np.ones(3, bool))
+        if k % 10 == 0 and t >= 1.0:
+            for i in range(3):
+                d.cam_t_s.append(t)
+                d.cam_uav.append(i)
+                d.cam_detected.append(True)
+                d.cam_gt_visible.append(True)
+                d.cam_det_p_m.append(worker + 0.01)
+                d.est_t_s.append(t)
+                d.est_uav.append(i)
+                d.est_p_m.append(worker + np.array([0.05, 0.0, 0.0]))
+    d.clearance_min_m = 2.0
+    d.sim_s = duration_s
+    return LoadedRun(
+        data=d,
+        scenario=sc,
+        mcap_path=Path("synthetic/run.mcap"),
+        run_dir=Path("synthetic"),
+        summary=None,
+        run_info={"camera": "geometric"},
+    )
+
+
+@pytest.fixture(scope="module")
+def golden(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return record_golden(_synthetic(), tmp_path_factory.mktemp("g") / "tower_inspection", command="test")
+
+
+def test_csv_is_lossless_and_canonical(tmp_path: Path) -> None:
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.uniform(1e-3, 1.0, 200))
+    p = rng.normal(0.0, 1.0, (200, 3)) * np.array([1e-12, 1.0, 1e9])
+    write_csv(tmp_path / "a.csv", t, p)
+    t2, p2 = read_csv(tmp_path / "a.csv")
+    assert np.array_equal(t, t2) and np.array_equal(p, p2)  # bit for bit
+    write_csv(tmp_path / "b.csv", t2, p2)
+    assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
+    assert (tmp_path / "a.csv").read_text().splitlines()[0] == "t_s,x_m,y_m,z_m"
+
+
+def test_csv_errors_name_file_and_line(tmp_path: Path) -> None:
+    f = tmp_path / "bad.csv"
+    f.write_text("t_s,x_m,y_m,z_m\n0.0,1,2,3\n0.1,1,2\n")
+    with pytest.raises(InputError, match=r"bad\.csv: line 3: expected 4 columns"):
+        read_csv(f)
+    f.write_text("t_s,x_m,y_m,z_m\n0.1,1,2,3\n0.1,1,2,3\n")
+    with pytest.raises(InputError, match=r"line 3: t_s 0.1 is not after"):
+        read_csv(f)
+
+
+def test_golden_clock_is_k_over_10_with_the_end_included() -> None:
+    c = golden_clock_s(9.0)
+    assert c.size == 91 and c[0] == 0.0 and c[-1] == 9.0 and c[3] == 0.3
+    assert golden_clock_s(9.05)[-1] == 9.0
+    assert golden_clock_s(15.000000000000002).size == 151  # a float duration just past 15 s
+
+
+def test_record_is_deterministic_and_matches_itself(golden: Path, tmp_path: Path) -> None:
+    again = record_golden(_synthetic(), tmp_path / "tower_inspection", command="test")
+    for name in (
+        "metrics.json",
+        "tolerance.yaml",
+        "trajectories/uav1.csv",
+        "trajectories/uav2_human_est.csv",
+    ):
+        assert (golden / name).read_bytes() == (again / name).read_bytes(), name
+    check = compare_to_golden(_synthetic(), golden)
+    assert check.failures == []
+    assert all(d["rmse_m"] == 0.0 and d["missing"] == 0 for d in check.deviations.values())
+    t, _ = read_csv(golden / "trajectories" / "uav1_human_est.csv")
+    assert t[0] == 1.0 and t[-1] == 10.0  # defined only where the estimate exists
+
+
+def _shifted(dx_m: float) -> LoadedRun:
+    run = _synthetic()
+    d = copy.deepcopy(run.data)
+    d.uav_p_m = [p + np.array([[dx_m, 0.0, 0.0], [0, 0, 0], [0, 0, 0]]) for p in d.uav_p_m]
+    run.data = d
+    return run
+
+
+def test_a_shifted_uav_fails_its_rmse_bound_by_the_exact_excess(golden: Path) -> None:
+    check = compare_to_golden(_shifted(0.2), golden)
+    traj = {f["metric"]: f for f in check.failures if f["metric"].startswith("trajectory.")}
+    assert list(traj) == ["trajectory.uav1.rmse_m"]  # 0.2 m is within max_m 0.3
+    f = traj["trajectory.uav1.rmse_m"]
+    assert f["value"] == pytest.approx(0.2, abs=1e-12) and f["excess"] == pytest.approx(0.1, abs=1e-12)
+    assert f["bound"] == "<= 0.1" and f["check"] == "golden"
+    assert check.deviations["uav1"]["max_m"] == pytest.approx(0.2, abs=1e-12)
+    assert check.deviations["uav2"]["max_m"] == 0.0
+
+
+def test_edited_tolerances_apply(golden: Path, tmp_path: Path) -> None:
+    import shutil
+
+    g = tmp_path / "tower_inspection"
+    shutil.copytree(golden, g)
+    text = (g / "tolerance.yaml").read_text()
+    text = text.replace("uav1: {rmse_m: 0.1,", "uav1: {rmse_m: 0.25,")
+    (g / "tolerance.yaml").write_text(text)
+    names = {f["metric"] for f in compare_to_golden(_shifted(0.2), g).failures}
+    assert not any(n.startswith("trajectory.") for n in names)
+    # a metric set to `skip` is not compared
+    failing = sorted(names)
+    for name in failing:
+        text = text.replace(f"  {name}: {{", f"  {name}: skip  # {{")
+    (g / "tolerance.yaml").write_text(text)
+    assert compare_to_golden(_shifted(0.2), g).failures == []
+
+
+def test_missing_estimate_samples_are_reported(golden: Path) -> None:
+    run = _synthetic()
+    d = copy.deepcopy(run.data)
+    keep = [k for k, (t, u) in enumerate(zip(d.est_t_s, d.est_uav, strict=True)) if not (u == 0 and t > 8.0)]
+    d.est_t_s = [d.est_t_s[k] for k in keep]
+    d.est_uav = [d.est_uav[k] for k in keep]
+    d.est_p_m = [d.est_p_m[k] for k in keep]
+    run.data = d
+    check = compare_to_golden(run, golden)
+    miss = [f for f in check.failures if f["metric"] == "trajectory.uav1_human_est.missing"]
+    assert len(miss) == 1 and miss[0]["value"] == 20  # 8.1 .. 10.0 s on the 10 Hz clock
+    assert miss[0]["excess"] == 20 - 3
+
+
+def test_bad_tolerance_file_names_the_field(tmp_path: Path) -> None:
+    f = tmp_path / "tolerance.yaml"
+    f.write_text("trajectories:\n  uav1: {rmse: 0.1}\n")
+    with pytest.raises(InputError, match=r"tolerance\.yaml: trajectories\.uav1\.rmse: unknown key"):
+        load_tolerance(f)
+    f.write_text("metrics:\n  human_rmse_m: {abs: -1}\n")
+    with pytest.raises(InputError, match=r"metrics\.human_rmse_m\.abs: must be a non-negative number"):
+        load_tolerance(f)
+    f.write_text("metric:\n  x: 1\n")
+    with pytest.raises(InputError, match=r"metric: unknown key"):
+        load_tolerance(f)
+
+
+def test_golden_of_another_scenario_is_refused(golden: Path) -> None:
+    import dataclasses
+
+    run = _synthetic()
+    run.scenario = dataclasses.replace(run.scenario, name="other")
+    with pytest.raises(InputError, match=r"golden is for scenario 'tower_inspection', the run is 'other'"):
+        compare_to_golden(run, golden)

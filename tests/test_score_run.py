@@ -1,0 +1,322 @@
+"""`dvnfc score` and `dvnfc golden` on a real (short, geometric-camera) closed-loop run.
+
+One module-scoped run, made by `dvnfc golden update` itself (so it is also the golden), is
+scored from its log and compared with its live summary, with evo reading the same run.mcap,
+against its golden, and re-run by `golden check` untouched (passes) and with one controller
+gain perturbed (fails, naming the metrics).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import logging
+import math
+import shutil
+from argparse import Namespace
+from html.parser import HTMLParser
+from pathlib import Path
+from typing import Any
+
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from dvnfc_cli import cli
+from dvnfc_cli.cli_score import register
+from dvnfc_cli.score.golden import load_golden
+from dvnfc_cli.score.log_reader import load_run, per_uav_human_error, run_data_from_log
+from dvnfc_cli.score.run_metrics import compute_metrics
+
+runner = CliRunner()
+DURATION_S = "9"
+EXPECT_OVERRIDE = "expect.visibility_all_min=0.99"
+"""Makes the run fail one expectation on purpose (all three cameras rarely see him at once)."""
+CLEARANCE_LOG_ROUNDING_M = 5e-7
+"""/dvnfc/status stores clearances rounded to 1e-6 m (dvnfc_cli.io.run_log)."""
+
+
+def _app() -> typer.Typer:
+    if not any(c.name == "score" for c in cli.app.registered_commands):
+        register(cli.app)
+    return cli.app
+
+
+def _invoke(*args: str) -> tuple[int, str, str]:
+    r = runner.invoke(_app(), list(args))
+    return r.exit_code, r.stdout, r.stderr
+
+
+class Recorded:
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.golden_root = root / "golden"
+        self.golden = self.golden_root / "tower_inspection"
+        self.run = root / "update" / "tower_inspection"
+
+
+@pytest.fixture(scope="module")
+def rec(tmp_path_factory: pytest.TempPathFactory) -> Recorded:
+    r = Recorded(tmp_path_factory.mktemp("score"))
+    code, out, err = _invoke(
+        "golden",
+        "update",
+        "tower_inspection",
+        "--camera",
+        "geometric",
+        "--duration",
+        DURATION_S,
+        "--set",
+        EXPECT_OVERRIDE,
+        "--golden-dir",
+        str(r.golden_root),
+        "--out",
+        str(r.root / "update"),
+        "--json",
+    )
+    assert code == 0, err
+    done = json.loads(out)
+    assert done[0]["golden"] == str(r.golden) and done[0]["run_dir"] == str(r.run)
+    return r
+
+
+def _summary(run: Path) -> dict[str, Any]:
+    return json.loads((run / "summary.json").read_text())
+
+
+def _assert_metrics_equal(ours: dict[str, Any], live: dict[str, Any], skip: tuple[str, ...]) -> None:
+    assert set(ours) == set(live)
+    for name, want in live.items():
+        if name in skip:
+            continue
+        got = ours[name]
+        if want is None or got is None:
+            assert got is None and want is None, name
+        elif isinstance(want, int) and not isinstance(want, bool):
+            assert got == want, name
+        else:
+            tol = CLEARANCE_LOG_ROUNDING_M if name == "min_obstacle_clearance_m" else 1e-9
+            assert math.isclose(got, want, rel_tol=0.0, abs_tol=tol), (name, got, want)
+
+
+# --------------------------------------------------------------------------- metrics from the log
+
+
+def test_metrics_from_log_equal_the_live_summary(rec: Recorded) -> None:
+    data, sc = run_data_from_log(rec.run / "run.mcap")
+    assert sc.name == "tower_inspection" and sc.duration_s == float(DURATION_S)
+    live = _summary(rec.run)["metrics"]
+    _assert_metrics_equal(compute_metrics(data), live, skip=("realtime_factor",))
+    # the live run had something to compare: estimates, detections, formation motion
+    assert live["detections"] > 100 and live["human_rmse_m"] is not None and live["path_length_m"] > 1.0
+
+
+def test_log_alone_scores_the_same_without_timings(rec: Recorded, tmp_path: Path) -> None:
+    shutil.copy(rec.run / "run.mcap", tmp_path / "run.mcap")
+    data, _ = run_data_from_log(tmp_path / "run.mcap")
+    ours = compute_metrics(data)
+    timing = ("realtime_factor", "controller_step_ms_p50", "controller_step_ms_p99")
+    assert all(ours[k] is None for k in timing)
+    _assert_metrics_equal(ours, _summary(rec.run)["metrics"], skip=timing)
+
+
+def test_score_json_reports_the_failed_expectation(rec: Recorded) -> None:
+    code, out, err = _invoke("score", str(rec.run), "--json")
+    assert code == 1, err
+    doc = json.loads(out)
+    assert doc["run"] == str(rec.run) and doc["pass"] is False
+    _assert_metrics_equal(doc["metrics"], _summary(rec.run)["metrics"], skip=("realtime_factor",))
+    # the same verdict as the live run (a 9 s run also misses the corpus' own expectations)
+    live = _summary(rec.run)["failures"]
+    assert [f["metric"] for f in doc["failures"]] == [f["metric"] for f in live]
+    assert all(f["check"] == "expect" for f in doc["failures"])
+    value = doc["metrics"]["visibility_all"]
+    ours = next(f for f in doc["failures"] if f["metric"] == "visibility_all")
+    assert ours == {
+        "metric": "visibility_all",
+        "value": value,
+        "bound": ">= 0.99",
+        "excess": 0.99 - value,
+        "check": "expect",
+    }
+
+
+def test_score_table_names_metric_value_bound_and_excess(rec: Recorded) -> None:
+    code, out, _ = _invoke("score", str(rec.run / "run.mcap"))
+    assert code == 1
+    line = next(ln for ln in out.splitlines() if ln.startswith("FAIL visibility_all"))
+    assert "bound >= 0.99" in line and "excess" in line
+    assert out.rstrip().endswith("FAIL")
+
+
+# --------------------------------------------------------------------------- evo on run.mcap
+
+
+def _evo_ape_mcap(mcap: Path, ref_topic: str, est_topic: str) -> dict[str, float]:
+    """What `evo_ape mcap RUN.mcap REF_TOPIC EST_TOPIC` computes, through evo's own CLI loader."""
+    pytest.importorskip("evo")
+    from evo import main_ape
+    from evo.cli.common_ape_rpe import load_trajectories
+    from evo.core import sync
+    from evo.core.metrics import PoseRelation
+
+    logging.getLogger("evo").setLevel(logging.ERROR)
+    args = Namespace(subcommand="mcap", bag=str(mcap), ref_topic=ref_topic, est_topic=est_topic)
+    traj_ref, traj_est = load_trajectories(args)
+    traj_ref, traj_est = sync.associate_trajectories(traj_ref, traj_est, max_diff=0.01)
+    res = main_ape.ape(copy.deepcopy(traj_ref), copy.deepcopy(traj_est), PoseRelation.translation_part)
+    return {**res.stats, "n_matched": traj_est.num_poses}
+
+
+@pytest.mark.parametrize("uav", ["uav1", "uav3"])
+def test_evo_on_run_mcap_agrees_with_our_per_uav_error(rec: Recorded, uav: str) -> None:
+    evo_stats = _evo_ape_mcap(rec.run / "run.mcap", "/human/ground_truth/pose", f"/{uav}/human_estimate")
+    per_uav = per_uav_human_error(load_run(rec.run).data)[uav]
+    assert per_uav["human_rmse_m"] == pytest.approx(evo_stats["rmse"], abs=1e-6)
+    assert per_uav["human_error_max_m"] == pytest.approx(evo_stats["max"], abs=1e-6)
+    assert per_uav["estimates"] == evo_stats["n_matched"]
+    code, out, err = _invoke("score", str(rec.run), "--against", str(rec.run), "--uav", uav, "--json")
+    assert code == 1, err  # the expectation still fails; the APE is reported regardless
+    ape = json.loads(out)["ape"]
+    for key in ("rmse", "mean", "median", "std", "min", "max", "sse", "n_matched"):
+        assert ape[key] == pytest.approx(evo_stats[key], abs=1e-6), key
+
+
+def test_against_the_runs_own_tum_files(rec: Recorded) -> None:
+    tum = rec.run / "trajectories"
+    code, out, err = _invoke(
+        "score", str(tum / "uav1_human_est.tum"), "--against", str(tum / "human_gt.tum"), "--json"
+    )
+    assert code == 0, err
+    from_tum = json.loads(out)["ape"]
+    _, out, _ = _invoke("score", str(rec.run), "--against", str(tum / "human_gt.tum"), "--json")
+    from_log = json.loads(out)["ape"]
+    assert from_tum["n_matched"] == from_log["n_matched"]
+    assert from_tum["rmse"] == pytest.approx(from_log["rmse"], abs=1e-6)  # TUM files hold 9 decimals
+
+
+def test_unknown_uav_is_exit_2(rec: Recorded) -> None:
+    code, _, err = _invoke("score", str(rec.run), "--against", str(rec.run), "--uav", "uav9")
+    assert code == 2 and "uav9" in err and len(err.strip().splitlines()) == 1
+
+
+# --------------------------------------------------------------------------- plots and report
+
+
+class _Tags(HTMLParser):
+    def __init__(self) -> None:
+        super().__init__()
+        self.tags: list[tuple[str, dict[str, str | None]]] = []
+
+    def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
+        self.tags.append((tag, dict(attrs)))
+
+
+def test_plot_and_self_contained_report(rec: Recorded, tmp_path: Path) -> None:
+    png, html = tmp_path / "run.png", tmp_path / "out" / "report.html"
+    code, _, err = _invoke(
+        "score", str(rec.run), "--plot", str(png), "--report", str(html), "--against", str(rec.run)
+    )
+    assert code == 1, err
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    text = html.read_text()
+    p = _Tags()
+    p.feed(text)
+    imgs = [a for t, a in p.tags if t == "img"]
+    assert len(imgs) == 2  # the run figure and the estimate-vs-reference comparison
+    assert all(str(a["src"]).startswith("data:image/png;base64,") for a in imgs)
+    assert not [a for t, a in p.tags if t in ("script", "link")]
+    assert "http://" not in text and "https://" not in text
+    assert 'id="metrics"' in text and 'id="scenario"' in text and 'id="ape"' in text
+    assert '<tr class="fail"><td>visibility_all</td>' in text
+
+
+# --------------------------------------------------------------------------- goldens
+
+
+def test_golden_directory_holds_what_spec_lists(rec: Recorded) -> None:
+    g = load_golden(rec.golden)
+    assert set(g.trajectories) == {
+        "human_gt",
+        "uav1",
+        "uav2",
+        "uav3",
+        "uav1_human_est",
+        "uav2_human_est",
+        "uav3_human_est",
+    }
+    t, _ = g.trajectories["uav1"]
+    assert t[0] == 0.0 and t[-1] == float(DURATION_S) and t.size == 10 * int(DURATION_S) + 1
+    prov = g.provenance
+    assert prov["camera"] == "geometric" and prov["renderer"] == "geometric" and prov["seed"] == 0
+    assert prov["duration_s"] == float(DURATION_S) and prov["overrides"] == [EXPECT_OVERRIDE]
+    assert prov["command"].startswith("dvnfc golden update tower_inspection --camera geometric --seed 0")
+    for key in ("dvnfc_version", "platform", "python", "numpy", "scenario_sha256"):
+        assert prov[key]
+    assert (rec.golden / "tolerance.yaml").read_text().startswith("# Tolerances")
+    metrics = json.loads((rec.golden / "metrics.json").read_text())
+    assert (
+        "realtime_factor" not in metrics
+        and metrics["detections"] == _summary(rec.run)["metrics"]["detections"]
+    )
+
+
+def test_score_against_its_golden_and_a_doctored_one(rec: Recorded, tmp_path: Path) -> None:
+    code, out, _ = _invoke("score", str(rec.run), "--golden", str(rec.golden_root), "--json")
+    doc = json.loads(out)
+    assert code == 1 and all(f["check"] == "expect" for f in doc["failures"])  # only expectations
+    assert doc["golden"]["pass"] is True
+    assert all(d["max_m"] == 0.0 for d in doc["golden"]["trajectories"].values())
+
+    doctored = tmp_path / "golden"
+    shutil.copytree(rec.golden, doctored)
+    m = json.loads((doctored / "metrics.json").read_text())
+    m["detections"] += 100  # allowed: 2 % of the golden's count
+    (doctored / "metrics.json").write_text(json.dumps(m))
+    code, out, _ = _invoke("score", str(rec.run), "--golden", str(doctored), "--json")
+    fails = {f["metric"]: f for f in json.loads(out)["failures"] if f["check"] == "golden"}
+    assert code == 1 and list(fails) == ["detections"]
+    f = fails["detections"]
+    assert f["golden"] == m["detections"] and f["value"] == m["detections"] - 100
+    assert f["excess"] == pytest.approx(100 - 0.02 * m["detections"])
+    assert (rec.run / "golden-uav1.png").is_file()  # plots next to the run on failure
+
+
+def test_golden_check_untouched_passes_and_a_perturbed_gain_fails(rec: Recorded) -> None:
+    code, out, err = _invoke(
+        "golden", "check", "--golden-dir", str(rec.golden_root), "--out", str(rec.root / "c0"), "--json"
+    )
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["checked"] == ["tower_inspection"] and doc["failed"] == []
+
+    code, out, err = _invoke(
+        "golden",
+        "check",
+        "tower_inspection",
+        "--golden-dir",
+        str(rec.golden_root),
+        "--out",
+        str(rec.root / "c1"),
+        "--set",
+        "controller.standoff_m=6",
+    )
+    assert code == 1, err
+    assert "FAIL tower_inspection" in out
+    assert "FAIL trajectory.uav1.rmse_m:" in out and "FAIL standoff_error_rmse_m:" in out
+    run_dir = rec.root / "c1" / "tower_inspection"
+    report = json.loads((run_dir / "golden_check.json").read_text())
+    names = {f["metric"] for f in report["failures"]}
+    assert {"trajectory.uav1.rmse_m", "trajectory.uav1.max_m", "standoff_error_rmse_m"} <= names
+    assert "trajectory.human_gt.rmse_m" not in names  # the worker's scripted path did not move
+    for f in report["failures"]:
+        assert f["excess"] is None or f["excess"] > 0
+    assert report["scenario_changed"] is True
+    assert (run_dir / "golden-uav1.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_golden_check_refuses_unknown_scenario_and_update_needs_a_name(rec: Recorded) -> None:
+    code, _, err = _invoke("golden", "check", "no_such", "--golden-dir", str(rec.golden_root))
+    assert code == 2 and "no golden for 'no_such'" in err
+    code, _, err = _invoke("golden", "check", "--golden-dir", str(rec.root / "empty"))
+    assert code == 2 and "no golden directories" in err
