@@ -269,8 +269,10 @@ def replay_bag(
 def _register_command_modules() -> None:
     """Commands that live in their own modules (score, golden, sweep, compare)."""
     from dvnfc_cli.cli_score import register as register_score
+    from dvnfc_cli.cli_sweep import register as register_sweep
 
     register_score(app)
+    register_sweep(app)
 
 
 _register_command_modules()

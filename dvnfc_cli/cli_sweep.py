@@ -63,7 +63,9 @@ def sweep(
     ] = SweepImages.none,
     executor: Annotated[
         SweepExecutor,
-        typer.Option(help="local: a process pool here; ray: Ray tasks (pip install 'dvnfc[cluster]')."),
+        typer.Option(
+            help="local: a process pool here; ray: Ray tasks (needs Ray: the 'cluster' extra of dvnfc)."
+        ),
     ] = SweepExecutor.local,
     workers: Annotated[
         int | None,
@@ -95,8 +97,9 @@ def sweep(
 ) -> None:
     """Run scenario x seed x parameter-grid sweeps, resumably, on a process pool or on Ray.
 
-    Writes DIR/results.csv (one row per run) and DIR/summary.csv (per scenario and configuration)
-    and prints the best configurations. Exit 1 when a job failed or a run missed its expectations.
+    Writes DIR/results.csv (one row per run) and DIR/summary.csv (per scenario and configuration).
+
+    Prints the best configurations; exit 1 when a job failed or a run missed its expectations.
     """
     from dvnfc_cli.commands.sweep import SweepRequest, format_report, run_sweep
 

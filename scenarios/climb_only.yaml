@@ -35,10 +35,16 @@ uavs:
   - {id: uav2, start_m: [3.0, 3.0, 0.2]}
   - {id: uav3, start_m: [6.0, -5.0, 0.2]}
 
+# What the method should achieve here (rendered or geometric camera): the worker in some
+# camera's view, no contact, the UAVs apart and clear of the tower, the fused estimate within
+# 0.3 m RMS (the silhouette against the tower biases the blob centroid more than on open
+# ground), and settled within 6 s of his first move (the paper's claim): climbing at 0.33 m/s
+# keeps the standoff error inside sim.settle_tol_m.
 expect:
   visibility_any_min: 0.98
   collisions_max: 0
   min_uav_separation_m_min: 1.0
-  min_obstacle_clearance_m_min: 0.5
+  min_obstacle_clearance_m_min: 0.75
   min_human_distance_m_min: 2.0
   human_rmse_m_max: 0.3
+  settling_time_s_max: 6.0

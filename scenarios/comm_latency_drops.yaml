@@ -30,10 +30,15 @@ uavs:
 
 fusion: {comm_latency_s: 0.1, comm_drop_prob: 0.2}
 
+# What the method should achieve here (rendered or geometric camera): the worker in some
+# camera's view, no contact, the UAVs apart and clear of structures, the fused estimate
+# within 0.15 m RMS, and settled within 3 s of his stop at the tower foot (26 s): while he walks the
+# standoff error exceeds sim.settle_tol_m (0.5 m), so the formation settles when he stops.
 expect:
   visibility_any_min: 0.98
   collisions_max: 0
   min_uav_separation_m_min: 1.0
-  min_obstacle_clearance_m_min: 0.5
+  min_obstacle_clearance_m_min: 0.75
   min_human_distance_m_min: 2.0
-  human_rmse_m_max: 0.3
+  human_rmse_m_max: 0.15
+  settling_time_s_max: 19.0

@@ -25,9 +25,14 @@ uavs:
   - {id: uav2, start_m: [-4.0, 3.0, 0.2]}
   - {id: uav3, start_m: [3.0, -4.0, 0.2]}
 
+# What the method should achieve here (rendered or geometric camera): the worker in some
+# camera's view, no contact, the UAVs apart and clear of structures, the fused estimate
+# within 0.25 m RMS, and settled within 3 s of his final stop (37 s): while he walks the
+# standoff error exceeds sim.settle_tol_m (0.5 m), so the formation settles when he stops.
 expect:
   visibility_any_min: 0.97
   collisions_max: 0
   min_uav_separation_m_min: 1.0
-  min_human_distance_m_min: 1.5
-  human_rmse_m_max: 0.5
+  min_human_distance_m_min: 2.0
+  human_rmse_m_max: 0.25
+  settling_time_s_max: 30.0

@@ -12,13 +12,14 @@ seed: 0
 
 world:
   distractors:
-    # traffic cones (0.3 x 0.3 x 0.7 m) 1.5 m to the left of his path
-    - {center_m: [2.0, 1.5, 0.35], half_size_m: [0.15, 0.15, 0.35], color: orange}
-    - {center_m: [4.5, 1.5, 0.35], half_size_m: [0.15, 0.15, 0.35], color: orange}
-    - {center_m: [7.0, 1.5, 0.35], half_size_m: [0.15, 0.15, 0.35], color: orange}
-    - {center_m: [9.5, 1.5, 0.35], half_size_m: [0.15, 0.15, 0.35], color: orange}
-    # a 2 x 1.5 m tarp on the ground 2.5 m to the right of his path
-    - {center_m: [8.0, -3.0, 0.02], half_size_m: [1.0, 0.75, 0.02], color: orange}
+    # traffic cones (0.25 x 0.25 x 0.5 m) marking the work zone, 4.5 m either side of his path
+    - {center_m: [2.0, 4.5, 0.25], half_size_m: [0.125, 0.125, 0.25], color: orange}
+    - {center_m: [6.0, 4.5, 0.25], half_size_m: [0.125, 0.125, 0.25], color: orange}
+    - {center_m: [10.0, 4.5, 0.25], half_size_m: [0.125, 0.125, 0.25], color: orange}
+    - {center_m: [4.0, -4.5, 0.25], half_size_m: [0.125, 0.125, 0.25], color: orange}
+    - {center_m: [8.0, -4.5, 0.25], half_size_m: [0.125, 0.125, 0.25], color: orange}
+    # a 1.5 x 1 m tarp on the ground 7 m to the right of his path
+    - {center_m: [8.0, -7.0, 0.02], half_size_m: [0.75, 0.5, 0.02], color: orange}
 
 human:
   uniform: orange
@@ -35,9 +36,14 @@ uavs:
   - {id: uav2, start_m: [-4.0, 3.0, 0.2]}
   - {id: uav3, start_m: [2.0, -5.0, 0.2]}
 
+# What the method should achieve here (rendered or geometric camera): the worker in some
+# camera's view, no contact, the UAVs apart and clear of structures, the fused estimate
+# within 0.15 m RMS, and settled within 3 s of his stop (26 s): while he walks the
+# standoff error exceeds sim.settle_tol_m (0.5 m), so the formation settles when he stops.
 expect:
-  visibility_any_min: 0.97
+  visibility_any_min: 0.98
   collisions_max: 0
   min_uav_separation_m_min: 1.0
   min_human_distance_m_min: 2.0
-  human_rmse_m_max: 0.4
+  human_rmse_m_max: 0.15
+  settling_time_s_max: 19.0

@@ -23,5 +23,5 @@ def test_ci_runs_exactly_the_readme_test_command() -> None:
 
 def test_pyproject_extras_named_in_the_readme_exist() -> None:
     text = (ROOT / "pyproject.toml").read_text()
-    for extra in ("test", "parity"):
+    for extra in ("test", "parity", "cluster"):
         assert re.search(rf"^{extra} = \[", text, flags=re.M), extra

@@ -116,7 +116,9 @@ def test_rank_orders_by_mean_with_the_metric_sign_and_puts_missing_values_last()
 
 def test_bad_grid_key_exits_2_naming_it_and_runs_nothing(tmp_path: Path) -> None:
     out = tmp_path / "sw"
-    code, _, err = invoke("tower_inspection", "--grid", "controller.lamda3=1e-5,1e-4", *FAST, "--out", str(out))
+    code, _, err = invoke(
+        "tower_inspection", "--grid", "controller.lamda3=1e-5,1e-4", *FAST, "--out", str(out)
+    )
     assert code == 2
     assert "controller.lamda3" in err and "from --grid" in err and "lambda3" in err
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
@@ -125,7 +127,9 @@ def test_bad_grid_key_exits_2_naming_it_and_runs_nothing(tmp_path: Path) -> None
 
 def test_one_bad_grid_value_stops_the_sweep_before_any_job(tmp_path: Path) -> None:
     out = tmp_path / "sw"
-    code, _, err = invoke("tower_inspection", "--grid", "controller.standoff_m=5,-1", *FAST, "--out", str(out))
+    code, _, err = invoke(
+        "tower_inspection", "--grid", "controller.standoff_m=5,-1", *FAST, "--out", str(out)
+    )
     assert code == 2 and "controller.standoff_m: must be > 0" in err
     assert not (out / "runs").exists()
 
@@ -146,7 +150,9 @@ def test_bad_options_exit_2(tmp_path: Path, args: tuple[str, ...], needle: str) 
     assert code == 2 and needle in err, err
 
 
-def test_ray_executor_without_ray_says_how_to_install(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_ray_executor_without_ray_says_how_to_install(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` raises ImportError
     code, _, err = invoke("tower_inspection", *FAST, "--executor", "ray", "--out", str(tmp_path / "sw"))
     assert code == 2
@@ -226,7 +232,9 @@ def sweep_dir(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str,
     ]
     (out / blocked.rel_dir).parent.mkdir(parents=True)
     (out / blocked.rel_dir).write_text("not a directory")
-    code, stdout, err = invoke("tower_inspection", "--seeds", "0:2", *GRID, *FAST, "--out", str(out), "--json")
+    code, stdout, err = invoke(
+        "tower_inspection", "--seeds", "0:2", *GRID, *FAST, "--out", str(out), "--json"
+    )
     assert code == 1, err  # a job failed
     return out, json.loads(stdout)
 
@@ -268,7 +276,12 @@ def test_summary_csv_aggregates_each_configuration(sweep_dir: tuple[Path, dict[s
     _, rows = read_csv(out / "results.csv")
     header, groups = read_csv(out / "summary.csv")
     assert header[:6] == ["scenario", "config", "controller.standoff_m", "runs", "failed", "pass_rate"]
-    assert header[6:10] == ["visibility_any_mean", "visibility_any_std", "visibility_any_min", "visibility_any_max"]
+    assert header[6:10] == [
+        "visibility_any_mean",
+        "visibility_any_std",
+        "visibility_any_min",
+        "visibility_any_max",
+    ]
     assert len(groups) == 2
     for g in groups:
         members = [r for r in rows if r["config"] == g["config"]]
@@ -286,6 +299,7 @@ def test_summary_csv_aggregates_each_configuration(sweep_dir: tuple[Path, dict[s
     assert best[0]["value"] == max(means.values()) == means[best[0]["config"]]
 
 
+@pytest.mark.slow
 def test_rerun_finishes_only_missing_and_failed_jobs(
     sweep_dir: tuple[Path, dict[str, Any]], tmp_path: Path
 ) -> None:
@@ -297,7 +311,9 @@ def test_rerun_finishes_only_missing_and_failed_jobs(
     blocked.unlink()
     done_before = {r["run_dir"]: (out / r["run_dir"] / "summary.json").stat().st_mtime_ns for r in first[:3]}
 
-    code, stdout, err = invoke("tower_inspection", "--seeds", "0:2", *GRID, *FAST, "--out", str(out), "--json")
+    code, stdout, err = invoke(
+        "tower_inspection", "--seeds", "0:2", *GRID, *FAST, "--out", str(out), "--json"
+    )
     assert code in (0, 1), err
     report = json.loads(stdout)
     assert (report["jobs"], report["skipped"], report["ran"], report["failed"]) == (4, 3, 1, 0)
@@ -307,7 +323,9 @@ def test_rerun_finishes_only_missing_and_failed_jobs(
     for run_dir, mtime in done_before.items():
         assert (out / run_dir / "summary.json").stat().st_mtime_ns == mtime  # not run again
 
-    code, stdout, err = invoke("tower_inspection", "--seeds", "0:3", *GRID, *FAST, "--out", str(out), "--json")
+    code, stdout, err = invoke(
+        "tower_inspection", "--seeds", "0:3", *GRID, *FAST, "--out", str(out), "--json"
+    )
     report = json.loads(stdout)
     assert (report["jobs"], report["skipped"], report["ran"]) == (6, 4, 2)
     _, third = read_csv(out / "results.csv")

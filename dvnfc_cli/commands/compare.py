@@ -37,6 +37,7 @@ import shlex
 import shutil
 import signal
 import sys
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -321,8 +322,31 @@ def run_job(job: CompareJob) -> CompareRow:
 
 
 def _init_worker() -> None:
-    """Pool initializer: Ctrl-C is the driver's to handle (it terminates the pool)."""
+    """Pool initializer: Ctrl-C is the driver's to handle (it terminates the pool), and a worker
+    dies with the driver (Linux: SIGTERM when the parent dies, even by SIGKILL)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM stops the comparison like Ctrl-C (pool terminated, tables of what finished written)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def _raise(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, _raise)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 @contextlib.contextmanager
@@ -625,7 +649,7 @@ def run_compare(req: CompareRequest, *, on_row: Callable[[CompareRow], None] | N
     interrupted = False
     bar = _bar(len(todo), skipped, req.progress)
     try:
-        with _results([jobs[i] for i in todo], req.workers) as results:
+        with _sigterm_as_interrupt(), _results([jobs[i] for i in todo], req.workers) as results:
             for row in results:
                 done[index[row.run_dir]] = row
                 bar.update(1)

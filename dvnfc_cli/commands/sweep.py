@@ -177,6 +177,10 @@ def run_sweep(req: SweepRequest) -> dict[str, Any]:
                             bar.set_postfix_str(f"{failed} failed", refresh=False)
     except KeyboardInterrupt:
         interrupted = True
+        # The workers are stopped now; a job may have finished without its result reaching us.
+        for job in todo:
+            if job.key not in rows and (done := load_done(out_dir / job.rel_dir, job.key)) is not None:
+                rows[job.key] = Row(job, done["metrics"], bool(done.get("pass")), None)
     finally:
         bar.close()
 

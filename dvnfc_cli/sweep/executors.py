@@ -13,9 +13,11 @@ import contextlib
 import logging
 import multiprocessing
 import os
+import signal
 import socket
+import threading
 from collections import deque
-from collections.abc import Generator, Sequence
+from collections.abc import Generator, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from types import TracebackType
@@ -53,6 +55,21 @@ def _brief(err: BaseException) -> str:
 
 def _failed(spec: JobSpec, error: str) -> JobResult:
     return JobResult(spec.key, None, False, error)
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """Spawn pool processes with SIGINT ignored (inherited through exec; Python keeps it so): a
+    Ctrl-C on the terminal, sent to the whole process group, is the driver's to handle, even
+    while a worker is still importing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _abort_pool(pool: ProcessPoolExecutor) -> None:
@@ -117,7 +134,8 @@ class LocalExecutor:
                 while queue and len(inflight) < n and not suspects:
                     spec = queue.popleft()
                     try:
-                        inflight[pool.submit(run_job, spec)] = spec
+                        with _sigint_ignored():  # submit may spawn a process
+                            inflight[pool.submit(run_job, spec)] = spec
                     except BrokenProcessPool:
                         queue.appendleft(spec)
                         break
@@ -149,7 +167,9 @@ class LocalExecutor:
         pool = self._pool(1)
         try:
             try:
-                result = pool.submit(run_job, spec).result()
+                with _sigint_ignored():
+                    future = pool.submit(run_job, spec)
+                result = future.result()
             except BrokenProcessPool:
                 result = _failed(spec, _CRASHED)
             except Exception as err:

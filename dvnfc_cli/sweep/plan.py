@@ -10,7 +10,6 @@ everything but the seed: its hash (12 hex digits) names the directory that holds
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import itertools
 import json
@@ -61,7 +60,9 @@ class JobSpec:
 
     key: str
     scenario_yaml: str
-    """The fully resolved scenario: workers need dvnfc, not the scenario files."""
+    """The configuration's fully resolved scenario (workers need dvnfc, not the scenario files)."""
+    seed: int
+    """The job's seed, applied on top of `scenario_yaml`."""
     run_dir: str
     """Absolute path of the job's run directory."""
     camera: str
@@ -177,7 +178,11 @@ def _digest(data: Any) -> str:
 
 def job_key(sc: Scenario, camera: str) -> str:
     """sha256 of the resolved scenario (seed and duration included) plus the camera mode and duration."""
-    return _digest({"scenario": scenario_to_dict(sc), "camera": camera, "duration_s": sc.duration_s})
+    return _key_of_raw(scenario_to_dict(sc), camera)
+
+
+def _key_of_raw(raw: dict[str, Any], camera: str) -> str:
+    return _digest({"scenario": raw, "camera": camera, "duration_s": raw["duration_s"]})
 
 
 def config_hash(sc: Scenario, camera: str) -> str:
@@ -260,10 +265,12 @@ def build_jobs(
             raw = scenario_to_dict(base)
             grid_values = tuple((a.key, _value_at(raw, parse_override(f"{a.key}=0")[0])) for a in grid)
             config = config_hash(base, camera)
+            base_yaml = dump_scenario_yaml(base)
             label = " ".join(f"{a.key}={v}" for a, v in zip(grid, combo, strict=True))
             for seed in seeds or (base.seed,):
-                sc = dataclasses.replace(base, seed=seed)  # seeds are validated ints >= 0
-                key = job_key(sc, camera)
+                # The seed is a top-level integer (validated >= 0 by parse_seeds): setting it in the
+                # resolved data is what load_scenario(..., ["seed=N"]) gives, which the worker checks.
+                key = _key_of_raw({**raw, "seed": seed}, camera)
                 what = f"{arg} seed {seed}" + (f" {label}" if label else "")
                 if key in seen:
                     raise InputError(
@@ -271,9 +278,9 @@ def build_jobs(
                         "(a scenario given twice, or two grid values that resolve to the same scenario)"
                     )
                 seen[key] = what
-                rel = f"runs/{sc.name}/{config}/seed-{seed}"
+                rel = f"runs/{base.name}/{config}/seed-{seed}"
                 meta = {
-                    "scenario": sc.name,
+                    "scenario": base.name,
                     "source": str(path.resolve()),
                     "seed": seed,
                     "config": config,
@@ -281,16 +288,17 @@ def build_jobs(
                     "overrides": [*overrides, *grid_over, *tail],
                     "camera": camera,
                     "images": images,
-                    "duration_s": sc.duration_s,
+                    "duration_s": base.duration_s,
                 }
                 spec = JobSpec(
                     key=key,
-                    scenario_yaml=dump_scenario_yaml(sc),
+                    scenario_yaml=base_yaml,
+                    seed=seed,
                     run_dir=str(out_abs / rel),
                     camera=camera,
                     images=images,
                     timeout_s=timeout_s,
                     meta=meta,
                 )
-                jobs.append(SweepJob(sc.name, config, index, seed, grid_values, rel, spec))
+                jobs.append(SweepJob(base.name, config, index, seed, grid_values, rel, spec))
     return jobs

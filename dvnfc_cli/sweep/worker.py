@@ -139,7 +139,7 @@ def _simulate(spec: JobSpec, run_dir: Path) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="dvnfc-sweep-") as tmp:
         path = Path(tmp) / f"{spec.meta.get('scenario', 'scenario')}.yaml"
         path.write_text(spec.scenario_yaml, encoding="utf-8")
-        if job_key(load_scenario(path), spec.camera) != spec.key:
+        if job_key(load_scenario(path, [f"seed={spec.seed}"]), spec.camera) != spec.key:
             raise RuntimeError(
                 "this worker resolves the job's scenario differently from the driver "
                 "(a different dvnfc version on this node?)"
@@ -148,6 +148,7 @@ def _simulate(spec: JobSpec, run_dir: Path) -> dict[str, Any]:
             SimulateRequest(
                 scenario=str(path),
                 out_dir=run_dir,
+                seed=spec.seed,
                 camera=spec.camera,
                 images=spec.images,
                 force=True,

@@ -1,0 +1,149 @@
+"""`dvnfc sweep` executors end to end: the same sweep through `local` and through `ray` gives the same
+results.csv (apart from the timing columns), and a sweep killed midway finishes only its missing jobs."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from dvnfc_cli.sweep.tables import TIMING_METRICS
+
+pytestmark = pytest.mark.slow
+
+runner = CliRunner()
+FAST = ("--camera", "geometric", "--duration", "3", "--images", "none", "--workers", "2")
+GRID = ("--set", "sim.approach_s=1.0", "--grid", "controller.standoff_m=4.0,6.0")
+
+
+def sweep_app() -> typer.Typer:
+    from dvnfc_cli.cli import app
+
+    names = {c.name or getattr(c.callback, "__name__", "") for c in app.registered_commands}
+    if "sweep" not in names:
+        from dvnfc_cli.cli_sweep import register
+
+        register(app)
+    return app
+
+
+def invoke(*args: str) -> tuple[int, str, str]:
+    result = runner.invoke(sweep_app(), ["sweep", *args])
+    return result.exit_code, result.stdout, result.stderr
+
+
+def read_csv(path: Path) -> tuple[list[str], list[dict[str, str]]]:
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        rows = list(reader)
+        return list(reader.fieldnames or []), rows
+
+
+# `python -c` has no main module file, so the spawned pool processes do not re-run this script.
+CLI = textwrap.dedent(
+    """
+    import sys
+    from dvnfc_cli.cli import app
+    names = {c.name or getattr(c.callback, "__name__", "") for c in app.registered_commands}
+    if "sweep" not in names:
+        from dvnfc_cli.cli_sweep import register
+        register(app)
+    sys.exit(app(["sweep", *sys.argv[1:]]))
+    """
+)
+
+
+def _without_timing(path: Path) -> list[dict[str, str]]:
+    _, rows = read_csv(path)
+    return [{k: v for k, v in r.items() if k not in TIMING_METRICS} for r in rows]
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray is not installed (dvnfc[cluster])")
+def test_local_and_ray_give_identical_results(tmp_path: Path) -> None:
+    args = ("tower_inspection", "--seeds", "0:2", *GRID, *FAST, "--json")
+    code, stdout, err = invoke(*args, "--out", str(tmp_path / "local"))
+    assert code in (0, 1), err
+    local = json.loads(stdout)
+    code, stdout, err = invoke(
+        *args, "--executor", "ray", "--out", str(tmp_path / "ray")
+    )  # --workers 2: 2 CPUs
+    assert code in (0, 1), err
+    ray_report = json.loads(stdout)
+    assert ray_report["executor"] == "local Ray with 2 CPUs"
+    assert (local["jobs"], local["failed"], ray_report["jobs"], ray_report["failed"]) == (4, 0, 4, 0)
+    a = _without_timing(tmp_path / "local" / "results.csv")
+    b = _without_timing(tmp_path / "ray" / "results.csv")
+    assert len(a) == 4 and a == b
+    # the timing columns are there, and only they may differ
+    header, _ = read_csv(tmp_path / "ray" / "results.csv")
+    assert set(TIMING_METRICS) <= set(header)
+    assert local["best"] == ray_report["best"]  # ranked by visibility_any, not a timing metric
+
+
+def _done(out: Path) -> dict[Path, int]:
+    """Finished jobs: run directories with a job.json, and their summary's mtime."""
+    return {p.parent: (p.parent / "summary.json").stat().st_mtime_ns for p in out.glob("runs/*/*/*/job.json")}
+
+
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
+def test_killed_sweep_reruns_only_the_missing_jobs(tmp_path: Path, how: str) -> None:
+    """ctrl-c: SIGINT to the whole process group, workers included, as a terminal sends it;
+    sigterm: SIGTERM to the driver only, as a batch system or `kill` sends it."""
+    out = tmp_path / "sw"
+    args = ["tower_inspection", "--seeds", "0:8", *FAST, "--out", str(out)]
+    proc = subprocess.Popen(
+        [sys.executable, "-c", CLI, *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        deadline = time.monotonic() + 240
+        while len(_done(out)) < 2:
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "no job finished in time"
+            time.sleep(0.1)
+        if how == "ctrl-c":
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            os.kill(proc.pid, signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert "sweep interrupted" in err and "Traceback" not in err
+    finished = _done(out)
+    assert 2 <= len(finished) < 8
+    time.sleep(2.0)
+    assert _done(out) == finished  # the workers are gone: nothing finished after the driver stopped
+    _, rows = read_csv(out / "results.csv")  # what finished is readable
+    assert len(rows) == len(finished) and all(r["error"] == "" for r in rows)
+
+    code, stdout, err2 = invoke(*args, "--json")
+    assert code in (0, 1), err2
+    report = json.loads(stdout)
+    assert (report["jobs"], report["skipped"], report["ran"], report["failed"]) == (
+        8,
+        len(finished),
+        8 - len(finished),
+        0,
+    )
+    after = _done(out)
+    assert len(after) == 8
+    assert all(after[d] == mtime for d, mtime in finished.items())  # finished runs were not run again
+    _, rows = read_csv(out / "results.csv")
+    assert [r["seed"] for r in rows] == [str(s) for s in range(8)]
