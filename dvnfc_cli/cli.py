@@ -7,7 +7,6 @@ commands so that `dvnfc --help` stays fast.
 
 from __future__ import annotations
 
-import json
 import sys
 from enum import StrEnum
 from pathlib import Path
@@ -17,6 +16,7 @@ import typer
 from typer.core import TyperGroup
 
 from dvnfc_cli import __version__
+from dvnfc_cli.cli_options import CameraMode, ImageFormat, is_tty, print_json
 from dvnfc_cli.errors import DvnfcError
 
 
@@ -62,29 +62,10 @@ def _root(
     """dvnfc: log-first replay and evaluation toolkit for multi-UAV formation control."""
 
 
-def _print_json(obj: object) -> None:
-    typer.echo(json.dumps(obj, indent=2, sort_keys=True, allow_nan=False, default=str))
-
-
 class ProfileName(StrEnum):
     orange = "orange"
     blue = "blue"
     gray = "gray"
-
-
-class CameraMode(StrEnum):
-    rendered = "rendered"
-    geometric = "geometric"
-
-
-class ImageFormat(StrEnum):
-    png = "png"
-    jpeg = "jpeg"
-    none = "none"
-
-
-def _is_tty() -> bool:
-    return sys.stderr.isatty()
 
 
 @app.command()
@@ -122,11 +103,11 @@ def simulate(
             rerun_path=rerun,
             overrides=tuple(set_ or ()),
             force=force,
-            progress=_is_tty() and not json_out,
+            progress=is_tty() and not json_out,
         )
     )
     if json_out:
-        _print_json(summary)
+        print_json(summary)
     else:
         typer.echo(format_summary(summary))
     if not summary["pass"]:
@@ -150,7 +131,7 @@ def detect(
 
     report = detect_images(inputs, profile=profile, min_area_px=min_area_px, annotate_dir=annotate)
     if json_out:
-        _print_json(report.results)
+        print_json(report.results)
     else:
         typer.echo(format_report(report))
     for line in report.errors:
@@ -168,7 +149,7 @@ def scenarios_list(
 
     rows = list_corpus()
     if json_out:
-        _print_json(rows)
+        print_json(rows)
         return
     for row in rows:
         typer.echo(f"{row['name']:<28} {row['path']}\n    {row.get('description', '')}")
@@ -228,7 +209,7 @@ def replay_bag(
 
         listing = list_log(bag, topics)
         if json_out:
-            _print_json(listing)
+            print_json(listing)
         else:
             typer.echo(format_listing(listing))
         return
@@ -246,9 +227,9 @@ def replay_bag(
         force=force,
     )
     if closed_loop:
-        summary = run_closed_loop(request, progress=_is_tty() and not json_out)
+        summary = run_closed_loop(request, progress=is_tty() and not json_out)
         if json_out:
-            _print_json(summary)
+            print_json(summary)
         else:
             from dvnfc_cli.commands.simulate import format_summary
 
@@ -256,7 +237,7 @@ def replay_bag(
         return
     summary = run_replay(request)
     if json_out:
-        _print_json(summary)
+        print_json(summary)
     else:
         m = summary["metrics"]
         rmse = f", human RMSE {m['human_rmse_m']:.3f} m" if "human_rmse_m" in m else ""
@@ -268,11 +249,13 @@ def replay_bag(
 
 def _register_command_modules() -> None:
     """Commands that live in their own modules (score, golden, sweep, compare)."""
+    from dvnfc_cli.cli_compare import register as register_compare
     from dvnfc_cli.cli_score import register as register_score
     from dvnfc_cli.cli_sweep import register as register_sweep
 
     register_score(app)
     register_sweep(app)
+    register_compare(app)
 
 
 _register_command_modules()

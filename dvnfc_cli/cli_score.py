@@ -7,32 +7,19 @@ and exits 1. Heavy imports happen inside the commands so that `dvnfc --help` sta
 
 from __future__ import annotations
 
-import json
-import sys
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
+from dvnfc_cli.cli_options import CameraMode, is_tty, print_json
+
 
 class AlignChoice(StrEnum):
     none = "none"
     se3 = "se3"
     sim3 = "sim3"
-
-
-class GoldenCamera(StrEnum):
-    rendered = "rendered"
-    geometric = "geometric"
-
-
-def _print_json(obj: object) -> None:
-    typer.echo(json.dumps(obj, indent=2, sort_keys=True, allow_nan=False, default=str))
-
-
-def _is_tty() -> bool:
-    return sys.stderr.isatty()
 
 
 def score(
@@ -84,7 +71,7 @@ def score(
         )
     )
     if json_out:
-        _print_json(result)
+        print_json(result)
     else:
         typer.echo(format_score(result))
     if not result["pass"]:
@@ -117,11 +104,11 @@ def golden_check(
         golden_root=golden_dir,
         out_root=out,
         extra_overrides=tuple(set_ or ()),
-        progress=_is_tty() and not json_out,
+        progress=is_tty() and not json_out,
         echo=None if json_out else (lambda s: typer.echo(s, err=True)),
     )
     if json_out:
-        _print_json(result)
+        print_json(result)
     else:
         typer.echo(format_check(result))
     if result["failed"]:
@@ -138,7 +125,7 @@ def golden_update(
         ),
     ] = None,
     camera: Annotated[
-        GoldenCamera | None, typer.Option(help="Camera mode (default: the golden's, else rendered).")
+        CameraMode | None, typer.Option(help="Camera mode (default: the golden's, else rendered).")
     ] = None,
     seed: Annotated[
         int | None, typer.Option(help="Seed (default: the golden's, else the scenario's).")
@@ -167,11 +154,11 @@ def golden_update(
         duration_s=duration,
         overrides=None if set_ is None else tuple(set_),
         note=note,
-        progress=_is_tty() and not json_out,
+        progress=is_tty() and not json_out,
         echo=None if json_out else (lambda s: typer.echo(s, err=True)),
     )
     if json_out:
-        _print_json(done)
+        print_json(done)
     else:
         typer.echo(format_update(done))
 

@@ -3,25 +3,15 @@
 from __future__ import annotations
 
 import json
-import sys
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
+from dvnfc_cli.cli_options import CameraMode, ImageFormat, is_tty
+
 __all__ = ["register"]
-
-
-class SweepCamera(StrEnum):
-    rendered = "rendered"
-    geometric = "geometric"
-
-
-class SweepImages(StrEnum):
-    png = "png"
-    jpeg = "jpeg"
-    none = "none"
 
 
 class SweepExecutor(StrEnum):
@@ -53,14 +43,14 @@ def sweep(
         list[str] | None, typer.Option("--set", help="Override a scenario key in every job: key.path=value.")
     ] = None,
     camera: Annotated[
-        SweepCamera, typer.Option(help="rendered (MuJoCo, EGL) or geometric (fast).")
-    ] = SweepCamera.rendered,
+        CameraMode, typer.Option(help="rendered (MuJoCo, EGL) or geometric (fast).")
+    ] = CameraMode.rendered,
     duration: Annotated[
         float | None, typer.Option(help="Override every scenario's duration in seconds.")
     ] = None,
     images: Annotated[
-        SweepImages, typer.Option(help="How camera images are logged (off by default in sweeps).")
-    ] = SweepImages.none,
+        ImageFormat, typer.Option(help="How camera images are logged (off by default in sweeps).")
+    ] = ImageFormat.none,
     executor: Annotated[
         SweepExecutor,
         typer.Option(
@@ -119,7 +109,7 @@ def sweep(
             rank_by=rank_by,
             timeout_s=timeout_s,
             top=top,
-            progress=sys.stderr.isatty() and not json_out,
+            progress=is_tty() and not json_out,
         )
     )
     if json_out:

@@ -134,11 +134,11 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
             "steps": steps,
         }
         if est_t and human_t:
-            err = np.linalg.norm(
+            errors_m = np.linalg.norm(
                 np.asarray(est_p) - _interp(np.asarray(est_t), np.asarray(human_t), np.asarray(human_p)),
                 axis=1,
             )
-            st = error_stats(err)
+            st = error_stats(errors_m)
             metrics["human_rmse_m"] = float(st.rmse)
             metrics["human_error_max_m"] = float(st.max)
         summary: dict[str, Any] = {
