@@ -91,6 +91,7 @@ DEFAULT_ABLATIONS: tuple[str, ...] = (
 
 TABLE_METRICS: tuple[tuple[str, str, int], ...] = (
     ("visibility_any", "visibility_any", 3),
+    ("visibility_all", "visibility_all", 3),
     ("human_rmse_m", "human RMSE [m]", 3),
     ("standoff_error_rmse_m", "standoff RMSE [m]", 2),
     ("settling_time_s", "settling [s]", 1),

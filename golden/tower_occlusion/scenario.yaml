@@ -1,0 +1,144 @@
+name: tower_occlusion
+description: The worker walks from the west side of the tower round its south side to its east side, stands right
+  behind it for 8 s (hidden from the west by the tower), and walks on round the north side; the UAVs start west
+  of the tower.
+duration_s: 50.0
+seed: 0
+world:
+  tower:
+    position_m: [10.0, 0.0, 0.0]
+    height_m: 12.0
+    base_half_width_m: 1.5
+    top_half_width_m: 0.5
+    platform_heights_m: [6.0]
+    platform_overhang_m: 1.0
+  obstacles: []
+  distractors: []
+human:
+  uniform: orange
+  path:
+  - {t_s: 0.0, position_m: [7.5, 0.0, 0.0]}
+  - {t_s: 10.0, position_m: [7.5, 0.0, 0.0]}
+  - {t_s: 13.8, position_m: [8.23, -1.77, 0.0]}
+  - {t_s: 17.6, position_m: [10.0, -2.5, 0.0]}
+  - {t_s: 21.4, position_m: [11.77, -1.77, 0.0]}
+  - {t_s: 25.2, position_m: [12.5, 0.0, 0.0]}
+  - {t_s: 33.2, position_m: [12.5, 0.0, 0.0]}
+  - {t_s: 37.0, position_m: [11.77, 1.77, 0.0]}
+  - {t_s: 40.8, position_m: [10.0, 2.5, 0.0]}
+  - {t_s: 44.6, position_m: [8.23, 1.77, 0.0]}
+  - {t_s: 50.0, position_m: [8.23, 1.77, 0.0]}
+  torso_height_m: 1.0
+uavs:
+- {id: uav1, start_m: [2.0, -3.0, 0.2], yaw_deg: null}
+- {id: uav2, start_m: [2.0, 3.0, 0.2], yaw_deg: null}
+- {id: uav3, start_m: [5.0, -5.0, 0.2], yaw_deg: null}
+camera:
+  width_px: 320
+  height_px: 240
+  vfov_deg: 60.0
+  rate_hz: 30.0
+  pitch_deg: 20.0
+  max_depth_m: 20.0
+  pixel_sigma_px: 2.0
+  depth_sigma_a_m: 0.02
+  depth_sigma_b_per_m: 0.002
+detector:
+  profile: orange
+  min_area_px: 20
+  open_px: 3
+  close_px: 7
+  body_half_depth_m: 0.12
+kalman:
+  accel_sigma_mps2: 1.5
+  init_vel_sigma_mps: 1.0
+  max_gap_s: 2.0
+fusion:
+  enabled: true
+  comm_rate_hz: 30.0
+  comm_latency_s: 0.0
+  comm_drop_prob: 0.0
+  mode: aged
+  max_age_s: 0.5
+  process_pos_sigma_m: 0.05
+  process_vel_sigma_mps: 0.2
+  process_step_s: 0.03333333333333333
+  lost_pos_sigma_m: 5.0
+controller:
+  variant: dvnfc
+  standoff_m: 5.0
+  lambda1: 0.5
+  lambda2: 5.0e-16
+  lambda3: 5.0e-05
+  imax_moving: 200
+  imax_stopped: 50
+  eta_plus: 1.2
+  eta_minus: 0.5
+  delta_max: 0.5
+  delta_min: 1.0e-06
+  delta_init: 0.1
+  eps: 0.0
+  window: 22
+  keep: 12
+  optimizer: irprop+
+  moving_speed_mps: 0.2
+  min_separation_m: 2.5
+  min_clearance_m: 1.5
+  min_altitude_m: 1.5
+  observation_weight: 5.0
+  safety_weight: 20.0
+  fov_margin_deg: 5.0
+  line_of_sight: true
+  preferred_height_m: 2.0
+  height_weight: 0.05
+  rigid_offsets_m: []
+  smoothness_scale_m: 5.0
+  standoff_smoothing_m: 0.25
+  safety_buffer_m: 0.1
+  los_margin_m: 0.2
+  los_trim_m: 1.0
+tracker:
+  rate_hz: 100.0
+  horizon_s: 2.0
+  horizon_steps: 20
+  max_speed_xy_mps: 4.0
+  max_accel_xy_mps2: 2.0
+  max_speed_z_mps: 2.0
+  max_accel_z_mps2: 1.0
+  max_jerk_mps3: 20.0
+  max_yaw_rate_radps: 1.5
+  max_yaw_accel_radps2: 3.0
+  replan_hz: 20.0
+uav_model:
+  mass_kg: 1.6
+  inertia_kgm2: [0.02, 0.02, 0.035]
+  arm_m: 0.25
+  yaw_moment_coeff_m: 0.016
+  max_rotor_thrust_n: 12.0
+  motor_time_constant_s: 0.03
+  drag_coeff_nspm: 0.3
+  collision_radius_m: 0.35
+  kx: 10.0
+  kv: 6.0
+  ki: 3.0
+  kr: 3.0
+  kw: 0.5
+  max_tilt_deg: 35.0
+  max_int_accel_mps2: 2.0
+sim:
+  physics_hz: 500.0
+  odom_sigma_m: 0.02
+  odom_vel_sigma_mps: 0.05
+  takeoff_altitude_m: 3.0
+  approach_s: 6.0
+  clearance_rate_hz: 10.0
+  settle_tol_m: 0.5
+faults: []
+expect:
+  visibility_any_min: 0.97
+  collisions_max: 0.0
+  min_uav_separation_m_min: 1.0
+  min_obstacle_clearance_m_min: 0.75
+  min_human_distance_m_min: 2.0
+  human_rmse_m_max: 0.15
+  settling_time_s_max: 20.0
