@@ -193,6 +193,9 @@ def replay_bag(
     ] = None,
     to: Annotated[float | None, typer.Option("--to", help="End, seconds from the log's start.")] = None,
     trace: Annotated[Path | None, typer.Option(help="Write one JSON line per stack step.")] = None,
+    rerun: Annotated[
+        Path | None, typer.Option("--rerun", help="Also write a rerun recording (.rrd) of the replay.")
+    ] = None,
     closed_loop: Annotated[
         bool,
         typer.Option("--closed-loop", help="Re-simulate the UAVs in the scenario world under the stack."),
@@ -224,6 +227,7 @@ def replay_bag(
         from_s=from_,
         to_s=to,
         trace=trace,
+        rerun_path=rerun,
         force=force,
     )
     if closed_loop:

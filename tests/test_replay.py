@@ -197,3 +197,12 @@ def test_closed_loop_replay_with_a_changed_standoff_moves_the_formation(
     late = uav[:, 0] > 9.0
     d = np.linalg.norm(uav[late, 1:4] - human[late, 1:4], axis=1)
     assert abs(float(d.mean()) - 7.0) < 1.0
+
+
+def test_replay_writes_a_rerun_recording(geometric_log: Path, tmp_path: Path) -> None:
+    rrd = tmp_path / "replay.rrd"
+    result = runner.invoke(
+        app, ["replay", "bag", str(geometric_log), "--out", str(tmp_path / "v"), "--to", "3", "--rerun", str(rrd)]
+    )
+    assert result.exit_code == 0, result.stderr
+    assert rrd.stat().st_size > 1000 and rrd.read_bytes()[:4] == b"RRF2"

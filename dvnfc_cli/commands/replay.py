@@ -30,6 +30,7 @@ class ReplayRequest:
     from_s: float | None = None
     to_s: float | None = None
     trace: Path | None = None
+    rerun_path: Path | None = None
     force: bool = False
 
 
@@ -69,6 +70,15 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
         meta["scenario"] = {"yaml": dump_scenario_yaml(replayer.scenario), "name": name}
     sink = McapRunSink(out_dir / "run.mcap", uav_ids=replayer.uav_ids, metadata=meta, images="none")
     tum = TumSink(replayer.uav_ids)
+    rr = None
+    if req.rerun_path is not None:
+        from dvnfc_cli.config import Scenario, UavSpec
+        from dvnfc_cli.viz.rerun_sink import RerunSink
+
+        rr_scenario = replayer.scenario or Scenario(
+            name="replay", uavs=tuple(UavSpec(u, (0.0, 0.0, 0.0)) for u in replayer.uav_ids)
+        )
+        rr = RerunSink(req.rerun_path, rr_scenario, replayer.uav_ids)
     human_t: list[float] = []
     human_p: list[np.ndarray] = []
 
@@ -110,6 +120,8 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
             )
             sink.on_camera(cam_tick)
             tum.on_camera(cam_tick)
+            if rr is not None:
+                rr.on_camera(cam_tick)
             if s.fused is not None:
                 est_t.append(s.fused.t_ns * 1e-9)
                 est_p.append(s.fused.x[:3].copy())
@@ -126,6 +138,8 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
             trace_f.close()
         sink.close()
         replayer.close()
+        if rr is not None:
+            rr.close()
         wall = time.perf_counter() - wall0
         tum.write(out_dir / "trajectories")
         metrics: dict[str, Any] = {
@@ -202,6 +216,7 @@ def run_closed_loop(req: ReplayRequest, *, progress: bool = False) -> dict[str, 
         out_dir=out_dir,
         camera=run_meta.get("camera", "rendered"),
         images=run_meta.get("images", "png"),
+        rerun_path=req.rerun_path,
         force=req.force,
         progress=progress,
     )
