@@ -202,7 +202,8 @@ def test_closed_loop_replay_with_a_changed_standoff_moves_the_formation(
 def test_replay_writes_a_rerun_recording(geometric_log: Path, tmp_path: Path) -> None:
     rrd = tmp_path / "replay.rrd"
     result = runner.invoke(
-        app, ["replay", "bag", str(geometric_log), "--out", str(tmp_path / "v"), "--to", "3", "--rerun", str(rrd)]
+        app,
+        ["replay", "bag", str(geometric_log), "--out", str(tmp_path / "v"), "--to", "3", "--rerun", str(rrd)],
     )
     assert result.exit_code == 0, result.stderr
     assert rrd.stat().st_size > 1000 and rrd.read_bytes()[:4] == b"RRF2"
