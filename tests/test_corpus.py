@@ -288,7 +288,7 @@ def test_distractors_in_view_false_detections_reported_estimate_within_bound(tmp
 @pytest.mark.xfail(
     strict=True,
     reason="known limitation: the detector keeps the largest blob and the local filter has no "
-    "innovation gate, so cones nearer to a camera than the worker win over him (docs/faults.md)",
+    "innovation gate, so cones nearer to a camera than the worker win over him (docs/compare.md)",
 )
 def test_distractors_near_the_path_known_limitation(tmp_path: Path) -> None:
     """Cones 1.5 m from his path: a UAV on that side sees them larger than the worker."""

@@ -13,8 +13,6 @@ import threading
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
-
 from dvnfc_cli import __version__
 from dvnfc_cli.io import rosmsg
 from dvnfc_cli.io.mcap_log import McapLogWriter
