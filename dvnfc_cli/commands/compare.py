@@ -37,7 +37,6 @@ import shlex
 import shutil
 import signal
 import sys
-import threading
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,6 +46,7 @@ from dvnfc_cli import __version__
 from dvnfc_cli.config import Scenario, Variant
 from dvnfc_cli.errors import InputError, Interrupted
 from dvnfc_cli.scenario import METRIC_NAMES, dump_scenario_yaml, load_scenario, resolve_scenario
+from dvnfc_cli.signals import sigterm_as_interrupt
 
 __all__ = [
     "ABLATIONS",
@@ -331,23 +331,6 @@ def _init_worker() -> None:
 
         pr_set_pdeathsig = 1
         ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
-
-
-@contextlib.contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM stops the comparison like Ctrl-C (pool terminated, tables of what finished written)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def _raise(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, _raise)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 @contextlib.contextmanager
@@ -650,7 +633,7 @@ def run_compare(req: CompareRequest, *, on_row: Callable[[CompareRow], None] | N
     interrupted = False
     bar = _bar(len(todo), skipped, req.progress)
     try:
-        with _sigterm_as_interrupt(), _results([jobs[i] for i in todo], req.workers) as results:
+        with sigterm_as_interrupt(), _results([jobs[i] for i in todo], req.workers) as results:
             for row in results:
                 done[index[row.run_dir]] = row
                 bar.update(1)

@@ -12,16 +12,14 @@ from __future__ import annotations
 import contextlib
 import datetime as _dt
 import json
-import signal
 import sys
-import threading
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from dvnfc_cli import __version__
 from dvnfc_cli.errors import InputError, Interrupted
+from dvnfc_cli.signals import sigterm_as_interrupt
 from dvnfc_cli.sweep.executors import make_executor
 from dvnfc_cli.sweep.plan import SweepJob, build_jobs, parse_grid, parse_seeds
 from dvnfc_cli.sweep.tables import (
@@ -65,23 +63,6 @@ class SweepRequest:
 
 def default_sweep_dir() -> Path:
     return Path("runs") / f"sweep-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
-
-
-@contextlib.contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM stops the sweep like Ctrl-C (workers ended, CSVs of what finished written)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def _raise(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, _raise)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def _check_options(req: SweepRequest) -> None:
@@ -165,7 +146,7 @@ def run_sweep(req: SweepRequest) -> dict[str, Any]:
     interrupted = False
     bar = _progress_bar(len(todo), skipped, req.progress)
     try:
-        with _sigterm_as_interrupt():
+        with sigterm_as_interrupt():
             if todo:
                 with executor as ex, contextlib.closing(ex.run([j.spec for j in todo])) as results:
                     for result in results:
