@@ -76,6 +76,8 @@ class DetectorConfig:
     """Kernel size of the closing that bridges the white reflective stripes (0 disables)."""
     body_half_depth_m: float = 0.12
     """Back-projected surface point is moved this far along the ray to the torso centre."""
+    max_candidates: int = 3
+    """Blobs (largest first) the onboard stack weighs against its prediction (1: the largest only)."""
 
 
 @dataclass(frozen=True)
@@ -85,6 +87,13 @@ class KalmanConfig:
     init_vel_sigma_mps: float = 1.0
     max_gap_s: float = 2.0
     """After this long without a detection the local filter re-initialises on the next one."""
+    gate_nis: float = 16.27
+    """Innovation gate: a detection whose NIS against the UAV's fused estimate (predicted to the
+    frame) exceeds this is not used (chi2, 3 dof, p = 0.999; inf disables the gate)."""
+    gate_floor_sigma_m: float = 0.3
+    """Position sigma added to the gate's innovation covariance (odometry error, model mismatch)."""
+    gate_timeout_s: float = 1.0
+    """After this long of gated-out detections in a row the gate opens: the largest blob re-acquires."""
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dvnfc_cli.config import HsvRange, StackConfig
+from dvnfc_cli.core import association
 from dvnfc_cli.core.detector import Detector
 from dvnfc_cli.core.formation import FormationController
 from dvnfc_cli.core.fusion import Fusion
@@ -42,6 +43,8 @@ class StackStep:
     desired: DesiredPose | None
     controller_ms: float | None
     """Wall time of the formation controller call when it fired and a clock was injected."""
+    gated: bool = False
+    """The detection had a world point but the innovation gate kept it from the filter."""
 
 
 class OnboardStack:
@@ -69,6 +72,10 @@ class OnboardStack:
         self.teammates_p_world_m: dict[str, FloatArray] = {}
         self.last_fused: Estimate | None = None
         self.last_desired: DesiredPose | None = None
+        self._gated_since_ns: int | None = None
+        """Stamp of the first gated-out detection since the last accepted one."""
+        self.gated = 0
+        self.reacquired = 0
 
     def on_odometry(self, odom: Odometry) -> None:
         self.odom = odom
@@ -81,18 +88,47 @@ class OnboardStack:
         if np.all(np.isfinite(p)):
             self.teammates_p_world_m[msg.estimate.uav_id] = np.asarray(p, float)
 
+    def counters(self) -> dict[str, int]:
+        """Association counts: detections gated out, and gate openings after a run of them."""
+        return {"gated": self.gated, "reacquired": self.reacquired}
+
+    def _gate_reference(self, t_ns: int) -> association.GateReference | None:
+        """The fused estimate predicted to `t_ns`; None (gate open) before it exists and once
+        detections have been gated out for `kalman.gate_timeout_s` in a row."""
+        since = self._gated_since_ns
+        if since is not None and (t_ns - since) * 1e-9 > self.cfg.kalman.gate_timeout_s:
+            return None
+        return association.gate_reference(self.last_fused, t_ns, self.cfg.kalman)
+
     def on_frame(self, frame: CameraFrame) -> StackStep:
         """Run the detector on a camera frame, then the rest of the stack."""
         if self.odom is None:
             return self.on_detection(Detection(frame.t_ns, self.uav_id, None, None, None))
-        return self.on_detection(self.detector.detect(frame, self.odom, self.cfg.camera))
+        candidates = self.detector.detect_candidates(
+            frame, self.odom, self.cfg.camera, self.cfg.detector.max_candidates
+        )
+        return self.on_detection(association.choose(candidates, self._gate_reference(frame.t_ns)))
 
     def on_detection(self, det: Detection) -> StackStep:
-        """Everything after the detector: local KF, fusion, formation controller."""
-        local = self.kf.step(det.t_ns, det.p_world_m, det.cov_world_m2)
+        """Everything after the detector: innovation gate, local KF, fusion, formation controller."""
+        z, R = det.p_world_m, det.cov_world_m2
+        gated = False
+        if det.found:
+            ref = self._gate_reference(det.t_ns)
+            if association.accepts(det, ref, self.cfg.kalman.gate_nis):
+                if ref is None and self._gated_since_ns is not None:
+                    self.reacquired += 1
+                self._gated_since_ns = None
+            else:
+                gated = True
+                self.gated += 1
+                if self._gated_since_ns is None:
+                    self._gated_since_ns = det.t_ns
+                z = R = None
+        local = self.kf.step(det.t_ns, z, R)
         # the fusion corrects only with a fresh detection; with fusion off the local filter's
         # prediction is the UAV's estimate between detections
-        use_local = det.found or not self.cfg.fusion.enabled
+        use_local = z is not None or not self.cfg.fusion.enabled
         fused = self.fusion.step(det.t_ns, local if use_local else None)
         if fused is not None:
             self.last_fused = fused
@@ -105,7 +141,7 @@ class OnboardStack:
                 self.last_desired = desired
             if desired is not None and self._clock_s is not None:
                 controller_ms = (self._clock_s() - t0) * 1e3
-        return StackStep(det.t_ns, self.uav_id, det, local, fused, desired, controller_ms)
+        return StackStep(det.t_ns, self.uav_id, det, local, fused, desired, controller_ms, gated)
 
     def outgoing(self) -> Estimate | None:
         """The latest fused estimate, which this UAV broadcasts to its teammates."""

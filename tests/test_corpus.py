@@ -285,14 +285,24 @@ def test_distractors_in_view_false_detections_reported_estimate_within_bound(tmp
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="known limitation: the detector keeps the largest blob and the local filter has no "
-    "innovation gate, so cones nearer to a camera than the worker win over him (docs/compare.md)",
-)
-def test_distractors_near_the_path_known_limitation(tmp_path: Path) -> None:
-    """Cones 1.5 m from his path: a UAV on that side sees them larger than the worker."""
+def test_distractors_near_the_path_need_the_association_step(tmp_path: Path) -> None:
+    """Cones 1.5 m from his path: a UAV on that side sees them larger than the worker. With the
+    paper's rule (largest blob, no gate) the cones win and the estimate leaves its bound; the
+    nearest-to-prediction choice with the innovation gate keeps the worker."""
+    bound = _by_name()["orange_distractors"].expect["human_rmse_m_max"]
     sets = [f"world.distractors[{i}].center_m[1]=1.5" for i in range(3)]
+    largest = _run(
+        "orange_distractors",
+        tmp_path / "largest",
+        *sets,
+        "detector.max_candidates=1",
+        "kalman.gate_nis=1e12",
+        camera="rendered",
+    )
+    assert largest["metrics"]["false_detections"] > 0
+    assert largest["metrics"]["human_rmse_m"] > bound
     summary = _run("orange_distractors", tmp_path / "run", *sets, camera="rendered")
-    assert summary["metrics"]["false_detections"] > 0
-    assert summary["metrics"]["human_rmse_m"] <= _by_name()["orange_distractors"].expect["human_rmse_m_max"]
+    m = summary["metrics"]
+    assert m["false_detections"] < largest["metrics"]["false_detections"]
+    assert m["human_rmse_m"] <= bound
+    assert m["visibility_any"] >= 0.95

@@ -232,12 +232,25 @@ class Detector:
         `depth_m` (HxW or HxWx1 float metres, same size as the image) gives the blob's robust
         depth. Bad images or depth raise ImageError.
         """
+        blobs = self.find_blobs(image, encoding, depth_m, 1)
+        return blobs[0] if blobs else None
+
+    def find_blobs(
+        self,
+        image: NDArray[np.uint8],
+        encoding: str = "rgb8",
+        depth_m: NDArray[np.floating[Any]] | None = None,
+        max_blobs: int = 1,
+    ) -> list[Blob]:
+        """The `max_blobs` largest blobs (by contour area, largest first) of at least `min_area_px`
+        pixels; the first is `find_blob`'s. Same inputs and errors as `find_blob`."""
         with self._lock:
             mask = self._mask(image, encoding)
             depth = None if depth_m is None else _check_depth(depth_m, image.shape[0], image.shape[1])
             if mask is None:
-                return None
-            return self._blob_of_mask(mask, depth)
+                return []
+            blobs = (self._blob_of_contour(c, depth) for c in self._largest_contours(mask, max(1, max_blobs)))
+            return [b for b in blobs if b is not None]
 
     def _buffer(self, name: str, shape: tuple[int, ...]) -> _Mat:
         """A reused uint8 work array (HSV image and masks; frames of one camera share a size)."""
@@ -291,10 +304,7 @@ class Detector:
                 cv2.bitwise_or(mask, cv2.inRange(src, lo, hi, dst=tmp), dst=mask)
         return mask
 
-    def _blob_of_mask(self, mask: _Mat, depth: NDArray[np.floating[Any]] | None) -> Blob | None:
-        contour = self._largest_contour(mask)
-        if contour is None:
-            return None
+    def _blob_of_contour(self, contour: _Mat, depth: NDArray[np.floating[Any]] | None) -> Blob | None:
         x, y, w, h = cv2.boundingRect(contour)
         # Moments of the filled blob's pixels (the polygon's own moments would be biased by
         # its half-pixel inset along slanted and concave edges).
@@ -313,20 +323,20 @@ class Detector:
             depth_m=blob_depth,
         )
 
-    def _largest_contour(self, mask: _Mat) -> _Mat | None:
-        """Largest external contour of close(open(mask)), in image pixels.
+    def _largest_contours(self, mask: _Mat, k: int) -> list[_Mat]:
+        """The `k` largest external contours of close(open(mask)), in image pixels, largest first.
 
-        Exact: the same contour as open-then-close over the full frame. The opening's erosion
+        Exact: the same contours as open-then-close over the full frame. The opening's erosion
         runs over the band of rows that hold mask pixels (it removes the speckle), the rest in
         windows around what survives, largest possible blob first.
         """
         if not self._morph:
             found, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-            return max(found, key=cv2.contourArea) if found else None
+            return sorted(found, key=cv2.contourArea, reverse=True)[:k]
         height, width = mask.shape
         rows = cv2.reduce(mask, 1, cv2.REDUCE_MAX).ravel().nonzero()[0]
         if rows.size == 0:
-            return None
+            return []
         band_y0, src, grow = 0, mask, 1
         if self._erode_open is not None:
             # The band: rows holding mask pixels plus `pad` empty rows each side (or up to the
@@ -341,19 +351,19 @@ class Detector:
         else:
             wins = _windows(mask, self._pad, rows)
         if not wins:
-            return None
+            return []
         if len(wins) > 1:
             # A blob lies inside its window's tight box grown by `grow`: windows that cannot beat
-            # the best blob so far are skipped.
+            # the k-th best blob so far are skipped.
             wins.sort(key=lambda r: (r[6] - r[4] + 2 * grow) * (r[7] - r[5] + 2 * grow), reverse=True)
-        best: tuple[_Mat, bool] | None = None
-        best_area = -1.0  # polygon area of the best contour so far
+        best: list[tuple[float, _Mat, bool]] = []  # (polygon area, contour, transposed), largest first
+        kth_area = -1.0  # polygon area of the k-th best contour so far
         min_area = self.cfg.min_area_px
         src_h = src.shape[0]
         for r in wins:
             # the bound counts pixels: >= the pixel count >= the polygon area of any blob inside
             bound = (r[6] - r[4] + 2 * grow) * (r[7] - r[5] + 2 * grow)
-            if bound <= best_area or bound < min_area:
+            if bound <= kth_area or bound < min_area:
                 break
             x0, y0 = max(r[0], 0), max(r[1], 0)
             x1, y1 = min(r[2], width), min(r[3], src_h)
@@ -370,20 +380,29 @@ class Detector:
             found, _ = cv2.findContours(roi, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE, offset=offset)
             for c in found:
                 a = cv2.contourArea(c)
-                if a > best_area:
-                    best, best_area = (c, transposed), a
-        if best is None:
-            return None
-        contour, transposed = best
-        return np.ascontiguousarray(contour[..., ::-1]) if transposed else contour
+                if a > kth_area:
+                    best.append((a, c, transposed))
+                    if len(best) > 1:
+                        best.sort(key=lambda e: e[0], reverse=True)
+                    if len(best) >= k:
+                        del best[k:]
+                        kth_area = best[-1][0]
+        return [np.ascontiguousarray(c[..., ::-1]) if tr else c for _, c, tr in best]
 
     # -- world side -------------------------------------------------------------------------
 
     def detect(self, frame: CameraFrame, odom: Odometry, cam: CameraConfig) -> Detection:
         """Blob -> torso centre in the world with its covariance; p_world_m None without depth."""
-        blob = self.find_blob(frame.image, frame.encoding, frame.depth_m)
-        if blob is None or blob.depth_m is None:
-            return Detection(frame.t_ns, frame.uav_id, blob, None, None)
+        return self.detect_candidates(frame, odom, cam, 1)[0]
+
+    def detect_candidates(
+        self, frame: CameraFrame, odom: Odometry, cam: CameraConfig, max_blobs: int
+    ) -> list[Detection]:
+        """One Detection per blob of the `max_blobs` largest (largest first); one without a blob
+        when nothing is found, so the list is never empty."""
+        blobs = self.find_blobs(frame.image, frame.encoding, frame.depth_m, max_blobs)
+        if not blobs:
+            return [Detection(frame.t_ns, frame.uav_id, None, None, None)]
         K = frame.intrinsics
         h_img, w_img = frame.image.shape[:2]
         if (K.width_px, K.height_px) != (w_img, h_img):
@@ -391,17 +410,20 @@ class Detector:
                 f"camera frame of {frame.uav_id}: image is {w_img}x{h_img} but the intrinsics are "
                 f"for {K.width_px}x{K.height_px}"
             )
-        return detection_from_blob(
-            frame.t_ns,
-            frame.uav_id,
-            blob,
-            K,
-            odom,
-            frame.R_body_cam,
-            frame.p_body_cam_m,
-            cam,
-            self.cfg.body_half_depth_m,
-        )
+        return [
+            detection_from_blob(
+                frame.t_ns,
+                frame.uav_id,
+                blob,
+                K,
+                odom,
+                frame.R_body_cam,
+                frame.p_body_cam_m,
+                cam,
+                self.cfg.body_half_depth_m,
+            )
+            for blob in blobs
+        ]
 
 
 def _median_depth(d_box: NDArray[np.floating[Any]], filled: _Mat) -> float | None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from dvnfc_cli.records import FloatArray
@@ -10,8 +12,17 @@ from dvnfc_cli.records import FloatArray
 R_BODY_OPT0: FloatArray = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
+def norm(v: FloatArray) -> float:
+    """Euclidean norm of a 1-D float array: the same number as np.linalg.norm (sqrt of v.dot(v)),
+    without its dispatch overhead (it is called in every control tick)."""
+    return math.sqrt(float(v.dot(v)))
+
+
 def quat_to_rot(q_xyzw: FloatArray) -> FloatArray:
-    x, y, z, w = (float(c) for c in np.asarray(q_xyzw, dtype=float) / np.linalg.norm(q_xyzw))
+    """Rotation matrix of a quaternion [x, y, z, w] (normalised here)."""
+    q = np.asarray(q_xyzw, dtype=float).reshape(4)
+    n = norm(q)
+    x, y, z, w = (q / n).tolist()
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
@@ -23,22 +34,23 @@ def quat_to_rot(q_xyzw: FloatArray) -> FloatArray:
 
 def rot_to_quat(R: FloatArray) -> FloatArray:
     """Rotation matrix to [x, y, z, w] with w >= 0 (Shepperd's method)."""
-    m = np.asarray(R, dtype=float)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(R, dtype=float).reshape(3, 3).tolist()
+    tr = m00 + m11 + m22
     if tr > 0:
-        s = 2.0 * np.sqrt(tr + 1.0)
-        q = np.array([(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s])
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = np.array([0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s])
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = np.array([(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s])
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = [(m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s]
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = [0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s]
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = [(m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s]
     else:
-        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = np.array([(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s])
-    q = q / np.linalg.norm(q)
-    out: FloatArray = q if q[3] >= 0 else -q
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = [(m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s]
+    qa = np.array(q)
+    qa = qa / norm(qa)
+    out: FloatArray = qa if qa[3] >= 0 else -qa
     return out
 
 

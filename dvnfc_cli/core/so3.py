@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dvnfc_cli.config import UavModelConfig
-from dvnfc_cli.core.geometry import vee
+from dvnfc_cli.core.geometry import norm, vee
 from dvnfc_cli.errors import InputError
 from dvnfc_cli.records import FloatArray, TrackerReference
 
@@ -125,10 +125,11 @@ def attitude_errors(
 
 def desired_rotation(b3: FloatArray, yaw_rad: float) -> FloatArray:
     """Rd = [b1 b2 b3] with body z along b3 and body x as close as possible to the heading yaw."""
-    b3 = np.asarray(b3, dtype=float) / float(np.linalg.norm(b3))
+    b3 = np.asarray(b3, dtype=float)
+    b3 = b3 / norm(b3)
     b1c = np.array([math.cos(yaw_rad), math.sin(yaw_rad), 0.0])
     b2 = cross3(b3, b1c)
-    b2 /= float(np.linalg.norm(b2))
+    b2 /= norm(b2)
     b1 = cross3(b2, b3)
     return np.stack([b1, b2, b3], axis=1)
 

@@ -44,7 +44,22 @@ _LAYOUT: Final[dict[str, tuple[type[np.generic], int]]] = {
 }
 SUPPORTED_ENCODINGS: Final = frozenset(_LAYOUT)
 
-PNG_LEVEL_DEFAULT: Final = 6
+PNG_LEVEL_DEFAULT: Final = 1
+"""zlib level of the PNGs we write. With the SUB row filter (below) level 1 encodes a rendered
+320x240 frame about 3x faster than OpenCV's default (level 3, adaptive filters) and level 6,
+for files about 1.4x those of level 6 (benchmarks/bench_simulate.py; lossless either way)."""
+
+
+def _png_params(level: int) -> list[int]:
+    """cv2.imencode parameters of our PNGs: zlib `level`, the SUB filter on every row."""
+    return [
+        int(cv2.IMWRITE_PNG_COMPRESSION),
+        int(level),
+        int(cv2.IMWRITE_PNG_FILTER),
+        int(cv2.IMWRITE_PNG_FILTER_SUB),
+    ]
+
+
 JPEG_QUALITY_DEFAULT: Final = 90
 COMPRESSED_DEPTH_HEADER_BYTES: Final = 12
 """compressed_depth_image_transport ConfigHeader: int32 format, float32 depthParam[2]."""
@@ -462,7 +477,7 @@ def encode_compressed(
         params = [int(cv2.IMWRITE_JPEG_QUALITY), int(quality), int(cv2.IMWRITE_JPEG_OPTIMIZE), 0]
         ext = ".jpg"
     else:
-        params = [int(cv2.IMWRITE_PNG_COMPRESSION), int(png_level)]
+        params = _png_params(png_level)
         ext = ".png"
     ok, buf = cv2.imencode(ext, np.ascontiguousarray(img), params)
     if not ok:
@@ -511,9 +526,7 @@ def encode_compressed_depth(
     if method == "rvl":
         payload = struct.pack("<II", inv.shape[1], inv.shape[0]) + rvl_encode(inv)
     else:
-        ok_enc, buf = cv2.imencode(
-            ".png", np.ascontiguousarray(inv), [int(cv2.IMWRITE_PNG_COMPRESSION), int(png_level)]
-        )
+        ok_enc, buf = cv2.imencode(".png", np.ascontiguousarray(inv), _png_params(png_level))
         if not ok_enc:
             raise ImageError(f"cv2 could not encode a {inv.shape} depth image as png")
         payload = bytes(np.asarray(buf).tobytes())

@@ -513,7 +513,7 @@ def image_from_msg(msg: Any) -> tuple[int, NDArray[Any], str]:
 
 def _jsonable(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
+        return obj.tolist()  # nested lists of Python scalars already
     if isinstance(obj, np.generic):
         return obj.item()
     if isinstance(obj, Mapping):

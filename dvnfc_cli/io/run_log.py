@@ -99,7 +99,10 @@ class McapRunSink:
 
     def on_uav(self, tick: UavTick) -> None:
         tp = self.topics[tick.uav_id]
-        self._w(tp.odom, tick.t_ns, rosmsg.odometry_msg(tick.odom, uav_id=tick.uav_id))
+        msg = (
+            tick.odom_msg if tick.odom_msg is not None else rosmsg.odometry_msg(tick.odom, uav_id=tick.uav_id)
+        )
+        self._w(tp.odom, tick.t_ns, msg)
         self._w(
             tp.ground_truth_pose,
             tick.t_ns,
@@ -162,6 +165,7 @@ class McapRunSink:
                     "uav": tick.uav_id,
                     "detected": step.detection.found,
                     "blob": step.detection.blob is not None,
+                    "gated": step.gated,
                     "gt_visible": tick.gt_visible,
                     "dropped": tick.dropped,
                     "iterations": None if step.desired is None else step.desired.iterations,

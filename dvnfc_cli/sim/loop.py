@@ -124,7 +124,7 @@ class Simulation:
         self.cam_dt_ns = 1e9 / scenario.camera.rate_hz
         self.comm_dt_ns = 1e9 / scenario.fusion.comm_rate_hz
         self.clear_dt_ns = 1e9 / scenario.sim.clearance_rate_hz
-        self.stats = {"render_s": 0.0, "physics_s": 0.0, "stack_s": 0.0, "sinks_s": 0.0}
+        self.stats = {"render_s": 0.0, "physics_s": 0.0, "stack_s": 0.0, "control_s": 0.0, "sinks_s": 0.0}
         self.stop_requested = False
         """Set from a signal handler: the run ends cleanly after the current tick."""
         self.last_t_s = 0.0
@@ -227,7 +227,8 @@ class Simulation:
                     t_ns, self.ctrl_dt_ns * 1e-9, st.p_world_m, st.q_xyzw, st.v_world_mps
                 )
                 # what the stack sees is exactly what the log holds (body-frame twist round trip)
-                odom = odometry_from_msg(odometry_msg(odom, uav_id=uid))
+                odom_msg = odometry_msg(odom, uav_id=uid)
+                odom = odometry_from_msg(odom_msg)
                 if uid not in self.failed and self.faults.failed(uid, t_s):
                     self._fail(
                         t_ns,
@@ -236,7 +237,7 @@ class Simulation:
                         float(np.arctan2(st.R_world_body[1, 0], st.R_world_body[0, 0])),
                     )
                 active = uid not in self.failed
-                tick = UavTick(t_ns, uid, odom, st.p_world_m, st.q_xyzw, active)
+                tick = UavTick(t_ns, uid, odom, st.p_world_m, st.q_xyzw, active, odom_msg)
                 ticks[uid] = tick
                 if active:
                     self.stacks[uid].on_odometry(odom)
@@ -278,6 +279,7 @@ class Simulation:
             if k == n_ctrl:
                 break
             # flight control at the control rate, physics in between
+            t0 = time.perf_counter()
             cmds = {}
             for uid in self.uav_ids:
                 st = self.world.uav_state(uid)
@@ -288,9 +290,10 @@ class Simulation:
                 cmds[uid] = self.flight[uid].step(
                     t_ns, odom.p_world_m, odom.v_world_mps, quat_to_rot(odom.q_xyzw), st.omega_body_radps
                 )
-            t0 = time.perf_counter()
-            for _ in range(self.phys_per_ctrl):
-                self.world.step(cmds)
+            t1 = time.perf_counter()
+            self.stats["control_s"] += t1 - t0
+            t0 = t1
+            self.world.step(cmds, n_steps=self.phys_per_ctrl)
             self.stats["physics_s"] += time.perf_counter() - t0
             collisions = self.world.collisions()
             clearance: dict[str, float] = {}
@@ -308,6 +311,7 @@ class Simulation:
         for uid, st in self.stacks.items():
             out[f"{uid}/kalman"] = st.kf.counters()
             out[f"{uid}/fusion"] = st.fusion.counters()
+            out[f"{uid}/association"] = st.counters()
         return out
 
     def close(self) -> None:

@@ -39,6 +39,8 @@ class UavTick:
     p_true_m: FloatArray
     q_true_xyzw: FloatArray
     active: bool
+    odom_msg: object | None = None
+    """`odom` as the nav_msgs/Odometry it was decoded from, when the loop built one (reused by the log)."""
 
 
 class SimSink(Protocol):

@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dvnfc_cli import config
-from dvnfc_cli.core.geometry import R_body_cam, quat_to_rot, rot_to_quat, rot_z
+from dvnfc_cli.core.geometry import R_body_cam, norm, quat_to_rot, rot_to_quat, rot_z
 from dvnfc_cli.errors import InputError, ScenarioError
 from dvnfc_cli.records import FloatArray, Intrinsics
 from dvnfc_cli.sim.human import HumanMotion, HumanPose
@@ -559,6 +559,13 @@ class World:
         self._static_uav_group = np.array([1, 0, 1, 0, 0, 0], dtype=np.uint8)
         self._geomid = np.zeros(1, dtype=np.int32)
         self._dirty = True
+        self._states: dict[str, UavState] = {}
+        """uav_state cache, cleared whenever the physics state changes."""
+        self._drag_index = (
+            np.array([h.body_id for h in self.uavs.values()], dtype=np.intp),
+            np.array([[h.qvel_adr + k for k in range(3)] for h in self.uavs.values()], dtype=np.intp),
+        )
+        """Body ids and linear velocity dofs (n x 3) of the UAVs, for the drag force."""
         self.human_pose: HumanPose = self.human.pose(0.0)
         self.reset()
         # static world AABBs (the static geoms never move)
@@ -570,6 +577,7 @@ class World:
         """UAVs at rest at their start with their initial yaw, rotors off, worker at t = 0."""
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
+        self._states.clear()
         for h in self.uavs.values():
             q = rot_to_quat(rot_z(h.yaw0_rad))
             d.qpos[h.qpos_adr : h.qpos_adr + 3] = h.start_m
@@ -601,11 +609,12 @@ class World:
                 raise InputError(f"rotor command for {uid}: expected 4 finite thrusts in N, got {cmd!r}")
             d.ctrl[list(h.actuator_ids)] = c
         drag = float(self.scenario.uav_model.drag_coeff_nspm)
+        body_ids, lin_dofs = self._drag_index
         for _ in range(int(n_steps)):
-            for h in self.uavs.values():
-                d.xfrc_applied[h.body_id, :3] = -drag * d.qvel[h.qvel_adr : h.qvel_adr + 3]
+            d.xfrc_applied[body_ids, :3] = -drag * d.qvel[lin_dofs]
             mujoco.mj_step(m, d)
         self._dirty = True
+        self._states.clear()
 
     def set_uav_state(
         self,
@@ -632,6 +641,7 @@ class World:
                 d.act[list(h.act_adr)] = f
             d.ctrl[list(h.actuator_ids)] = f
         self._dirty = True
+        self._states.clear()
 
     def set_human(self, t_s: float) -> HumanPose:
         """Pose the worker's mocap bodies for time t (keyframes, heading, gait)."""
@@ -678,21 +688,31 @@ class World:
     # -- state -------------------------------------------------------------------------------
 
     def uav_state(self, uav_id: str) -> UavState:
+        """The UAV's true state (read-only arrays; the same object until the state changes)."""
+        st = self._states.get(uav_id)
+        if st is None:
+            st = self._states[uav_id] = self._read_uav_state(uav_id)
+        return st
+
+    def _read_uav_state(self, uav_id: str) -> UavState:
         h = self._handle(uav_id)
         d = self.data
-        qw, qx, qy, qz = (float(v) for v in d.qpos[h.qpos_adr + 3 : h.qpos_adr + 7])
+        qw, qx, qy, qz = d.qpos[h.qpos_adr + 3 : h.qpos_adr + 7].tolist()
         q = np.array([qx, qy, qz, qw])
-        q = q / np.linalg.norm(q)
-        return UavState(
-            p_world_m=np.array(d.qpos[h.qpos_adr : h.qpos_adr + 3], dtype=np.float64),
-            q_xyzw=q,
-            v_world_mps=np.array(d.qvel[h.qvel_adr : h.qvel_adr + 3], dtype=np.float64),
-            omega_body_radps=np.array(d.qvel[h.qvel_adr + 3 : h.qvel_adr + 6], dtype=np.float64),
-            R_world_body=quat_to_rot(q),
-            rotor_thrust_n=np.array(d.act[list(h.act_adr)], dtype=np.float64)
+        q = q / norm(q)
+        arrays = (
+            np.array(d.qpos[h.qpos_adr : h.qpos_adr + 3], dtype=np.float64),
+            q,
+            np.array(d.qvel[h.qvel_adr : h.qvel_adr + 3], dtype=np.float64),
+            np.array(d.qvel[h.qvel_adr + 3 : h.qvel_adr + 6], dtype=np.float64),
+            quat_to_rot(q),
+            np.array(d.act[list(h.act_adr)], dtype=np.float64)
             if h.act_adr[0] >= 0
             else np.clip(d.ctrl[list(h.actuator_ids)], 0.0, self.scenario.uav_model.max_rotor_thrust_n),
         )
+        for a in arrays:
+            a.setflags(write=False)  # shared by every caller until the state changes
+        return UavState(*arrays)
 
     def camera_mount(self, uav_id: str) -> tuple[FloatArray, FloatArray]:
         """(R_body_cam, p_body_cam_m): the optical frame of the UAV's camera in its body frame."""

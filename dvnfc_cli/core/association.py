@@ -1,0 +1,75 @@
+"""Which detection a UAV's local filter takes: nearest-to-prediction choice and an innovation gate.
+
+The detector hands over up to `detector.max_candidates` blobs, largest first. The reference is
+the UAV's fused estimate (its own filter and its teammates'), predicted to the frame's stamp
+with the constant-velocity model of the local filter. Against it every candidate gets its
+normalised innovation squared
+
+    NIS = y^T S^-1 y,   y = z - p_pred,   S = P_pred,pos + R + floor^2 I,
+
+the candidate with the smallest NIS is the one used, and only if NIS <= `kalman.gate_nis`.
+Without a reference (before the first estimate, when lost) or once detections have been gated
+out for `kalman.gate_timeout_s` in a row, the gate is open: the largest blob is taken, as the
+paper's detector does (re-acquisition). An orange cone nearer to a camera than the worker is larger than him
+in the image, but far from where the team expects him: it is passed over, or gated out.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from dvnfc_cli.config import KalmanConfig
+from dvnfc_cli.core.kalman import NS_PER_S, cv_Q
+from dvnfc_cli.records import Detection, Estimate, FloatArray
+
+
+@dataclass(frozen=True, eq=False)
+class GateReference:
+    """The predicted worker position and its covariance at one stamp (world, m and m^2)."""
+
+    p_world_m: FloatArray
+    cov_world_m2: FloatArray
+
+
+def gate_reference(est: Estimate | None, t_ns: int, cfg: KalmanConfig) -> GateReference | None:
+    """`est` predicted to `t_ns` (position block only) plus the gate's floor; None without `est`."""
+    if est is None:
+        return None
+    dt_s = max(0.0, (t_ns - est.t_ns) / NS_PER_S)
+    x, P = est.x, est.P
+    p = x[0:3] + dt_s * x[3:6]
+    # position block of F P F^T + Q for F = [[I, dt I], [0, I]]
+    P_pos = P[0:3, 0:3] + dt_s * (P[0:3, 3:6] + P[3:6, 0:3]) + dt_s * dt_s * P[3:6, 3:6]
+    P_pos = P_pos + cv_Q(dt_s, cfg.accel_sigma_mps2)[0:3, 0:3]
+    P_pos = P_pos + (cfg.gate_floor_sigma_m**2) * np.eye(3)
+    return GateReference(p, P_pos)
+
+
+def nis(det: Detection, ref: GateReference) -> float:
+    """Normalised innovation squared of a detection with a world point against the reference."""
+    assert det.p_world_m is not None and det.cov_world_m2 is not None
+    y = det.p_world_m - ref.p_world_m
+    S = ref.cov_world_m2 + det.cov_world_m2
+    try:
+        return float(y @ np.linalg.solve(S, y))
+    except np.linalg.LinAlgError:
+        return float("inf")
+
+
+def choose(candidates: Sequence[Detection], ref: GateReference | None) -> Detection:
+    """The candidate to use: the smallest NIS among those with a world point, the first (the
+    largest blob) without a reference or when none has a world point. `candidates` is non-empty."""
+    if ref is None:
+        return candidates[0]
+    placed = [d for d in candidates if d.found]
+    if len(placed) <= 1:
+        return placed[0] if placed else candidates[0]
+    return min(placed, key=lambda d: nis(d, ref))
+
+
+def accepts(det: Detection, ref: GateReference | None, gate_nis: float) -> bool:
+    """Whether a detection with a world point passes the gate (always, without a reference)."""
+    return ref is None or not np.isfinite(gate_nis) or nis(det, ref) <= gate_nis

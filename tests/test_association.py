@@ -1,0 +1,159 @@
+"""Data association: nearest-to-prediction choice among blobs and the innovation gate."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from dvnfc_cli.config import CameraConfig, KalmanConfig, StackConfig, WorldConfig
+from dvnfc_cli.core import association
+from dvnfc_cli.core.geometry import R_body_cam, yaw_to_quat
+from dvnfc_cli.core.kalman import cv_F, cv_Q
+from dvnfc_cli.core.obstacles import world_geometry
+from dvnfc_cli.records import CameraFrame, Detection, Estimate, Intrinsics, Odometry
+from dvnfc_cli.stack import OnboardStack
+
+ORANGE_RGB = (255, 110, 10)
+
+
+def estimate(t_ns: int, p: list[float], v: list[float], sigma_m: float = 0.1) -> Estimate:
+    P = np.diag([sigma_m**2] * 3 + [0.05**2] * 3)
+    return Estimate(t_ns=t_ns, uav_id="uav1", x=np.array(p + v, float), P=P)
+
+
+def det_at(p: list[float], sigma_m: float = 0.1, t_ns: int = 1_000_000_000) -> Detection:
+    return Detection(t_ns, "uav1", None, np.array(p, float), np.eye(3) * sigma_m**2)
+
+
+def test_gate_default_is_the_chi2_quantile() -> None:
+    assert KalmanConfig().gate_nis == pytest.approx(chi2.ppf(0.999, 3), abs=0.01)
+
+
+def test_reference_is_the_constant_velocity_prediction_plus_the_floor() -> None:
+    cfg = KalmanConfig()
+    est = estimate(0, [1.0, 2.0, 1.0], [0.5, 0.0, 0.0])
+    dt = 0.4
+    ref = association.gate_reference(est, int(dt * 1e9), cfg)
+    assert ref is not None
+    F = cv_F(dt)
+    P = F @ est.P @ F.T + cv_Q(dt, cfg.accel_sigma_mps2)
+    np.testing.assert_allclose(ref.p_world_m, (F @ est.x)[:3], atol=1e-12)
+    np.testing.assert_allclose(
+        ref.cov_world_m2, P[:3, :3] + cfg.gate_floor_sigma_m**2 * np.eye(3), atol=1e-12
+    )
+    assert association.gate_reference(None, 0, cfg) is None
+
+
+def test_nis_closed_form_and_gate() -> None:
+    cfg = KalmanConfig(gate_floor_sigma_m=0.0)
+    est = estimate(1_000_000_000, [0.0, 0.0, 1.0], [0.0, 0.0, 0.0], sigma_m=0.3)
+    ref = association.gate_reference(est, 1_000_000_000, cfg)
+    assert ref is not None
+    # S = (0.3^2 + 0.4^2) I = 0.25 I: a 1.5 m offset has NIS 2.25 / 0.25 = 9
+    d = det_at([1.5, 0.0, 1.0], sigma_m=0.4)
+    assert association.nis(d, ref) == pytest.approx(9.0, rel=1e-12)
+    assert association.accepts(d, ref, 16.27)
+    assert not association.accepts(det_at([2.5, 0.0, 1.0], sigma_m=0.4), ref, 16.27)  # NIS 25
+    assert association.accepts(det_at([50.0, 0.0, 1.0]), ref, math.inf)  # gate disabled
+    assert association.accepts(det_at([50.0, 0.0, 1.0]), None, 16.27)  # no reference
+
+
+def test_choose_nearest_in_nis_not_in_size() -> None:
+    ref = association.gate_reference(estimate(0, [0.0, 0.0, 1.0], [0.0] * 3), 0, KalmanConfig())
+    big_far = det_at([3.0, 0.0, 1.0], sigma_m=0.05)
+    small_near = det_at([0.2, 0.0, 1.0], sigma_m=0.3)
+    no_depth = Detection(0, "uav1", None, None, None)
+    assert association.choose([big_far, small_near], ref) is small_near
+    assert association.choose([big_far, small_near], None) is big_far  # no reference: largest
+    assert association.choose([no_depth, small_near], ref) is small_near
+    assert association.choose([no_depth], ref) is no_depth
+
+
+# -- the stack on rendered-like frames: a larger orange cone beside the worker --------------------
+
+
+def _frame(t_ns: int, cone: bool) -> tuple[CameraFrame, Odometry]:
+    """A camera 5 m from the worker on the optical axis; optionally an orange box 3 m away
+    on the left that is larger in the image."""
+    w, h = 320, 240
+    img = np.full((h, w, 3), 100, np.uint8)
+    depth = np.full((h, w), 30.0, np.float32)
+    img[100:140, 150:170] = ORANGE_RGB  # worker: 20 x 40 px at 5 m
+    depth[100:140, 150:170] = 5.0
+    if cone:
+        img[90:150, 30:90] = ORANGE_RGB  # cone: 60 x 60 px at 3 m
+        depth[90:150, 30:90] = 3.0
+    frame = CameraFrame(
+        t_ns=t_ns,
+        uav_id="uav1",
+        image=img,
+        encoding="rgb8",
+        depth_m=depth,
+        intrinsics=Intrinsics.from_vfov(w, h, 60.0),
+        R_body_cam=R_body_cam(0.0),
+        p_body_cam_m=np.zeros(3),
+    )
+    odom = Odometry(t_ns, np.array([0.0, 0.0, 1.5]), yaw_to_quat(0.0), np.zeros(3), np.eye(3) * 1e-4)
+    return frame, odom
+
+
+def _stack(**kalman: float) -> OnboardStack:
+    cfg = StackConfig(camera=CameraConfig(), kalman=KalmanConfig(**kalman))
+    from dvnfc_cli.core.detector import PROFILES
+
+    return OnboardStack(
+        "uav1",
+        index=0,
+        n_uavs=1,
+        cfg=cfg,
+        geometry=world_geometry(WorldConfig()),
+        hsv_ranges=PROFILES["orange"],
+    )
+
+
+@pytest.mark.parametrize("gate", [True, False])
+def test_stack_keeps_the_worker_when_a_larger_cone_appears(gate: bool) -> None:
+    stack = _stack() if gate else _stack(gate_nis=math.inf)
+    dt_ns = 33_333_333
+    for k in range(1, 31):  # a second of the worker alone: the track is established
+        frame, odom = _frame(k * dt_ns, cone=False)
+        stack.on_odometry(odom)
+        stack.on_frame(frame)
+    worker_x = stack.last_fused.x[0] if stack.last_fused is not None else None
+    assert worker_x == pytest.approx(5.12, abs=0.05)
+    for k in range(31, 61):  # the cone comes into view, larger than the worker
+        frame, odom = _frame(k * dt_ns, cone=True)
+        stack.on_odometry(odom)
+        step = stack.on_frame(frame)
+        assert step.detection.p_world_m is not None
+        # the worker (x = 5.12 m on the axis) is chosen, not the cone (3 m ahead, 1.2 m left)
+        assert step.detection.p_world_m[0] == pytest.approx(5.12, abs=0.05)
+        assert not step.gated
+    assert stack.last_fused is not None and abs(stack.last_fused.x[1]) < 0.05
+
+
+def test_stack_gates_a_lone_distractor_then_reacquires_after_the_timeout() -> None:
+    """The worker leaves the view and only the cone is seen: the gate keeps it out for
+    `gate_timeout_s`, then opens and the cone is taken (re-acquisition)."""
+    stack = _stack(gate_timeout_s=0.5)
+    dt_ns = 33_333_333
+    for k in range(1, 31):
+        frame, odom = _frame(k * dt_ns, cone=False)
+        stack.on_odometry(odom)
+        stack.on_frame(frame)
+    gated_until = None
+    for k in range(31, 91):
+        frame, odom = _frame(k * dt_ns, cone=True)
+        frame.image[100:140, 150:170] = 100  # worker gone
+        stack.on_odometry(odom)
+        step = stack.on_frame(frame)
+        if not step.gated and gated_until is None:
+            gated_until = k
+    assert gated_until is not None
+    assert stack.counters()["gated"] == gated_until - 31
+    # gated for the timeout (0.5 s = 15 frames, +1 for the strict inequality), then re-acquired
+    assert 0.5 <= (gated_until - 31) * dt_ns * 1e-9 <= 0.5 + 2 * dt_ns * 1e-9
+    assert stack.counters()["reacquired"] == 1
