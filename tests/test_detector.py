@@ -274,6 +274,80 @@ def test_equals_full_frame_morphology(k_open: int, k_close: int) -> None:
     assert checked > 30
 
 
+def _random_colour_mask_image(rng: np.random.Generator, h: int, w: int, speckle_max: float) -> Image:
+    """Orange ellipses (some cut by the image edge), white stripes and orange speckle on gray."""
+    mask = np.zeros((h, w), np.uint8)
+    for _ in range(int(rng.integers(1, 7))):
+        c = (int(rng.integers(-5, w + 5)), int(rng.integers(-5, h + 5)))
+        axes = (int(rng.integers(1, 25)), int(rng.integers(1, 25)))
+        cv2.ellipse(mask, c, axes, float(rng.uniform(0, 180)), 0, 360, 255, -1)
+    for _ in range(int(rng.integers(0, 4))):
+        y = int(rng.integers(0, h))
+        mask[y : y + int(rng.integers(1, 6))] = 0
+    mask[rng.random((h, w)) < rng.uniform(0.0, speckle_max)] = 255
+    img = np.full((h, w, 3), 100, np.uint8)
+    img[mask > 0] = ORANGES[0]
+    return img
+
+
+@pytest.mark.parametrize("k_open, k_close", [(3, 7), (2, 9), (4, 6), (5, 5), (3, 0), (0, 7)])
+def test_one_window_and_split_windows_agree(
+    k_open: int, k_close: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A compact mask is processed as one window around all its pixels, a spread one split into
+    groups first: both must give the same k largest contours, point for point, on colour
+    frames with blobs cut by the image edge, stripes and speckle."""
+    import dvnfc_cli.core.detector as detector_module
+
+    rng = np.random.default_rng(100 + k_open * 10 + k_close)
+    det = detector(open_px=k_open, close_px=k_close, min_area_px=0)
+    compact = 0
+    for i in range(150):
+        h, w = int(rng.integers(8, 160)), int(rng.integers(8, 200))
+        if i % 2:
+            img = _random_colour_mask_image(rng, h, w, 0.003 if i % 3 else 0.05)
+        else:  # a worker-like striped blob, sometimes at the edge, in a larger frame
+            h, w = 2 * h + 40, 2 * w + 40
+            img = np.full((h, w, 3), 100, np.uint8)
+            cx, cy = int(rng.integers(0, w)), int(rng.integers(0, h))
+            ax = (int(rng.integers(2, 12)), int(rng.integers(2, 20)))
+            cv2.ellipse(img, (cx, cy), ax, float(rng.uniform(0, 180)), 0, 360, ORANGES[1], -1)
+            img[cy - 2 : cy, :] = WHITE
+        image, channels, codes = det._validated(img, "rgb8")
+        mask = det._mask(image, channels, codes)
+        assert mask is not None
+        got = det._largest_contours(mask.copy(), 3)
+        rows = np.nonzero(mask.max(axis=1))[0]
+        cols = np.nonzero(mask.max(axis=0))[0]
+        pad = det._pad
+        if rows.size and (rows[-1] - rows[0] + 1 + 2 * pad) * (cols[-1] - cols[0] + 1 + 2 * pad) * 8 <= h * w:
+            compact += 1
+        with monkeypatch.context() as m:
+            m.setattr(detector_module, "_COMPACT_FRACTION", 10**9)  # never one window
+            ref = det._largest_contours(mask.copy(), 3)
+        assert [cv2.contourArea(c) for c in got] == [cv2.contourArea(c) for c in ref]
+        if len({cv2.contourArea(c) for c in ref}) < len(ref):
+            continue  # tie: either order is right
+        for a, b in zip(got, ref, strict=True):  # the same regions (a transposed window may
+            fa, fb = np.zeros((h, w), np.uint8), np.zeros((h, w), np.uint8)  # start elsewhere)
+            cv2.drawContours(fa, [a], -1, 1, cv2.FILLED)
+            cv2.drawContours(fb, [b], -1, 1, cv2.FILLED)
+            assert np.array_equal(fa, fb)
+    assert compact > 20, compact
+
+
+def test_odd_sizes_and_rgba_agree_with_rgb() -> None:
+    rng = np.random.default_rng(11)
+    det = detector()
+    for h, w in ((239, 320), (240, 321), (241, 319), (240, 320)):
+        img = _random_colour_mask_image(rng, h, w, 0.003)
+        ref = det.find_blobs(img, "rgb8", None, 3)
+        rgba = np.dstack([img, np.full((h, w), 255, np.uint8)])
+        got = det.find_blobs(rgba, "rgba8", None, 3)
+        assert [b.bbox_px for b in got] == [b.bbox_px for b in ref]
+        assert [b.centroid_px for b in got] == [b.centroid_px for b in ref]
+
+
 def test_encodings_agree() -> None:
     rng = np.random.default_rng(5)
     rgb, _ = worker_scene(

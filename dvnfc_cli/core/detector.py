@@ -72,6 +72,10 @@ _ENCODINGS: dict[str, tuple[int, tuple[int, ...]]] = {
 _UINT16_ENCODINGS = frozenset({"mono16"})
 """uint16 encodings: scaled to 8 bits (the top byte) before thresholding."""
 
+_COMPACT_FRACTION = 8
+"""A mask whose pixels (with the morphology's margin) fit in 1/8 of the frame is processed as
+one window, without splitting it into groups first."""
+
 ENCODINGS: tuple[str, ...] = tuple(_ENCODINGS)
 """Image encodings `find_blob` accepts (ROS sensor_msgs/Image names)."""
 
@@ -245,11 +249,14 @@ class Detector:
         """The `max_blobs` largest blobs (by contour area, largest first) of at least `min_area_px`
         pixels; the first is `find_blob`'s. Same inputs and errors as `find_blob`."""
         with self._lock:
-            mask = self._mask(image, encoding)
+            image, channels, codes = self._validated(image, encoding)
             depth = None if depth_m is None else _check_depth(depth_m, image.shape[0], image.shape[1])
+            k = max(1, max_blobs)
+            mask = self._mask(image, channels, codes)
             if mask is None:
                 return []
-            blobs = (self._blob_of_contour(c, depth) for c in self._largest_contours(mask, max(1, max_blobs)))
+            contours = self._largest_contours(mask, k)
+            blobs = (self._blob_of_contour(c, depth) for c in contours)
             return [b for b in blobs if b is not None]
 
     def _buffer(self, name: str, shape: tuple[int, ...]) -> _Mat:
@@ -260,8 +267,8 @@ class Detector:
             self._buffers[name] = buf
         return buf
 
-    def _mask(self, image: NDArray[Any], encoding: str) -> _Mat | None:
-        """The raw colour mask (uint8 0/255), or None when nothing can match (mono, colour profile)."""
+    def _validated(self, image: NDArray[Any], encoding: str) -> tuple[_Mat, int, tuple[int, ...]]:
+        """(image as 8-bit HxW or HxWxC, channels, cvtColor codes to HSV); ImageError if unusable."""
         if not isinstance(image, np.ndarray):
             raise ImageError(f"image: expected a numpy array, got {type(image).__name__}")
         spec = _ENCODINGS.get(encoding)
@@ -285,6 +292,13 @@ class Detector:
             )
         if image.shape[0] == 0 or image.shape[1] == 0:
             raise ImageError(f"image: empty image (shape {tuple(image.shape)})")
+        return image, channels, codes
+
+    def _mask(
+        self, image: _Mat, channels: int, codes: tuple[int, ...], *, buffers: bool = True
+    ) -> _Mat | None:
+        """The raw colour mask (uint8 0/255) of a validated image, or None when nothing can match
+        (mono image, colour profile). `buffers`: write into the reused full-frame work arrays."""
         hw = (image.shape[0], image.shape[1])
         if channels == 1:
             if not self._mono_bounds:
@@ -297,7 +311,9 @@ class Detector:
                 src = cv2.cvtColor(src, code)
             src = cv2.cvtColor(src, codes[-1], dst=self._buffer("hsv", (*hw, 3)))
             bounds = self._bounds
-        mask: _Mat = cv2.inRange(src, bounds[0][0], bounds[0][1], dst=self._buffer("mask", hw))
+        mask: _Mat = cv2.inRange(
+            src, bounds[0][0], bounds[0][1], dst=self._buffer("mask", hw) if buffers else None
+        )
         if len(bounds) > 1:
             tmp = self._buffer("tmp", hw)
             for lo, hi in bounds[1:]:
@@ -337,6 +353,20 @@ class Detector:
         rows = cv2.reduce(mask, 1, cv2.REDUCE_MAX).ravel().nonzero()[0]
         if rows.size == 0:
             return []
+        pad = self._pad
+        r0, r1 = int(rows[0]), int(rows[-1]) + 1
+        c0, _, cw, _ = cv2.boundingRect(mask[r0:r1])  # (cv2.reduce along columns is slow)
+        c1 = c0 + cw
+        if (r1 - r0 + 2 * pad) * (c1 - c0 + 2 * pad) * _COMPACT_FRACTION <= height * width:
+            # One window around every mask pixel, `pad` beyond them: the result inside it is the
+            # full-frame one (the same argument as for the windows below).
+            x0, y0 = max(c0 - pad, 0), max(r0 - pad, 0)
+            x1, y1 = min(c1 + pad, width), min(r1 + pad, height)
+            roi: _Mat = mask[y0:y1, x0:x1]
+            if self._erode_open is not None:
+                roi = cv2.erode(roi, self._erode_open)
+            win = [0, 0, x1 - x0, y1 - y0, c0 - x0, r0 - y0, c1 - x0, r1 - y0]
+            return self._windows_contours(roi, [win], y0, self._grow, k, x0=x0)
         band_y0, src, grow = 0, mask, 1
         if self._erode_open is not None:
             # The band: rows holding mask pixels plus `pad` empty rows each side (or up to the
@@ -350,6 +380,14 @@ class Detector:
             wins = _windows(src, self._pad)
         else:
             wins = _windows(mask, self._pad, rows)
+        return self._windows_contours(src, wins, band_y0, grow, k)
+
+    def _windows_contours(
+        self, src: _Mat, wins: list[list[int]], band_y0: int, grow: int, k: int, *, x0: int = 0
+    ) -> list[_Mat]:
+        """Dilation, closing's erosion and contours in each window (in `src` pixels; `src` starts
+        at image row `band_y0` and column `x0`), largest possible first."""
+        src_x0 = x0
         if not wins:
             return []
         if len(wins) > 1:
@@ -359,7 +397,7 @@ class Detector:
         best: list[tuple[float, _Mat, bool]] = []  # (polygon area, contour, transposed), largest first
         kth_area = -1.0  # polygon area of the k-th best contour so far
         min_area = self.cfg.min_area_px
-        src_h = src.shape[0]
+        src_h, width = src.shape[0], src.shape[1]
         for r in wins:
             # the bound counts pixels: >= the pixel count >= the polygon area of any blob inside
             bound = (r[6] - r[4] + 2 * grow) * (r[7] - r[5] + 2 * grow)
@@ -376,7 +414,7 @@ class Detector:
             if self._erode_close is not None:
                 roi = cv2.erode(roi, self._erode_close)
             # Offsets put the points in image pixels (swapped back below when transposed).
-            offset = (y0 + band_y0, x0) if transposed else (x0, y0 + band_y0)
+            offset = (y0 + band_y0, x0 + src_x0) if transposed else (x0 + src_x0, y0 + band_y0)
             found, _ = cv2.findContours(roi, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE, offset=offset)
             for c in found:
                 a = cv2.contourArea(c)
