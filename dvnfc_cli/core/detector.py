@@ -355,8 +355,9 @@ class Detector:
             return []
         pad = self._pad
         r0, r1 = int(rows[0]), int(rows[-1]) + 1
-        c0, _, cw, _ = cv2.boundingRect(mask[r0:r1])  # (cv2.reduce along columns is slow)
-        c1 = c0 + cw
+        # a band taller than half the frame is rarely compact (speckle): skip the column scan
+        c0, _, cw, _ = cv2.boundingRect(mask[r0:r1]) if 2 * (r1 - r0) <= height else (0, 0, width, 0)
+        c1 = c0 + cw  # (cv2.reduce along columns is slow)
         if (r1 - r0 + 2 * pad) * (c1 - c0 + 2 * pad) * _COMPACT_FRACTION <= height * width:
             # One window around every mask pixel, `pad` beyond them: the result inside it is the
             # full-frame one (the same argument as for the windows below).
