@@ -50,12 +50,16 @@ class FaultSchedule:
                 out.append(("end", f))
         return out
 
-    def odom_sigma_m(self, uav_id: str, default_m: float) -> float:
+    def odom_sigma_m(self, uav_id: str, default_m: float, t_s: float = 0.0) -> float:
+        """The odometry noise level of `uav_id` at `t_s`: the `sigma_m` of the first `odom_noise`
+        entry for it whose window (`from_s` to `to_s`, open ends unbounded) holds `t_s`."""
         for f in self.faults:
-            if (
-                f.kind is FaultKind.ODOM_NOISE
-                and (f.uav is None or f.uav == uav_id)
-                and f.sigma_m is not None
-            ):
+            if f.kind is not FaultKind.ODOM_NOISE or f.sigma_m is None:
+                continue
+            if f.uav is not None and f.uav != uav_id:
+                continue
+            lo = f.from_s if f.from_s is not None else float("-inf")
+            hi = f.to_s if f.to_s is not None else float("inf")
+            if lo <= t_s < hi:
                 return f.sigma_m
         return default_m

@@ -223,6 +223,9 @@ class Simulation:
             ticks: dict[str, UavTick] = {}
             for uid in self.uav_ids:
                 st = self.world.uav_state(uid)
+                self.odom_noise[uid].set_sigma(
+                    self.faults.odom_sigma_m(uid, self.scenario.sim.odom_sigma_m, t_s)
+                )
                 odom = self.odom_noise[uid].measure(
                     t_ns, self.ctrl_dt_ns * 1e-9, st.p_world_m, st.q_xyzw, st.v_world_mps
                 )

@@ -22,6 +22,13 @@ class OdometryNoise:
         self.bias_m = rng.normal(0.0, sigma_m, 3) if sigma_m > 0 else np.zeros(3)
         self.cov_p_m2 = np.eye(3) * max(sigma_m, 1e-3) ** 2
 
+    def set_sigma(self, sigma_m: float) -> None:
+        """Change the error's stationary level (a fault window opens or closes): the reported
+        covariance follows at once, the drifting error itself within about `tau_s`."""
+        if sigma_m != self.sigma_m:
+            self.sigma_m = sigma_m
+            self.cov_p_m2 = np.eye(3) * max(sigma_m, 1e-3) ** 2
+
     def measure(
         self, t_ns: int, dt_s: float, p_world_m: FloatArray, q_xyzw: FloatArray, v_world_mps: FloatArray
     ) -> Odometry:
