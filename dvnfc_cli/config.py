@@ -78,6 +78,9 @@ class DetectorConfig:
     """Back-projected surface point is moved this far along the ray to the torso centre."""
     max_candidates: int = 3
     """Blobs (largest first) the onboard stack weighs against its prediction (1: the largest only)."""
+    same_object_m: float = 1.0
+    """Blobs whose world points lie within this distance of the one nearest the prediction are
+    fragments of the same object: of those, the largest is used."""
 
 
 @dataclass(frozen=True)

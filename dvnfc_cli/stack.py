@@ -107,7 +107,10 @@ class OnboardStack:
         candidates = self.detector.detect_candidates(
             frame, self.odom, self.cfg.camera, self.cfg.detector.max_candidates
         )
-        return self.on_detection(association.choose(candidates, self._gate_reference(frame.t_ns)))
+        chosen = association.choose(
+            candidates, self._gate_reference(frame.t_ns), self.cfg.detector.same_object_m
+        )
+        return self.on_detection(chosen)
 
     def on_detection(self, det: Detection) -> StackStep:
         """Everything after the detector: innovation gate, local KF, fusion, formation controller."""

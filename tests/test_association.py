@@ -66,10 +66,22 @@ def test_choose_nearest_in_nis_not_in_size() -> None:
     big_far = det_at([3.0, 0.0, 1.0], sigma_m=0.05)
     small_near = det_at([0.2, 0.0, 1.0], sigma_m=0.3)
     no_depth = Detection(0, "uav1", None, None, None)
-    assert association.choose([big_far, small_near], ref) is small_near
-    assert association.choose([big_far, small_near], None) is big_far  # no reference: largest
-    assert association.choose([no_depth, small_near], ref) is small_near
-    assert association.choose([no_depth], ref) is no_depth
+    assert association.choose([big_far, small_near], ref, 1.0) is small_near
+    assert association.choose([big_far, small_near], None, 1.0) is big_far  # no reference: largest
+    assert association.choose([no_depth, small_near], ref, 1.0) is small_near
+    assert association.choose([no_depth], ref, 1.0) is no_depth
+
+
+def test_fragments_of_the_nearest_object_give_its_largest_blob() -> None:
+    """A worker cut in two by a brace: the larger fragment is used even when the smaller one is
+    nearer the prediction; a separate object farther than same_object_m is not a fragment."""
+    ref = association.gate_reference(estimate(0, [0.0, 0.0, 1.0], [0.0] * 3), 0, KalmanConfig())
+    cone = det_at([2.5, 0.0, 1.0])
+    torso = det_at([0.4, 0.0, 1.0])  # larger fragment, 0.4 m off the prediction
+    arm = det_at([0.05, 0.0, 1.3])  # smaller fragment, nearer the prediction
+    assert association.choose([cone, torso, arm], ref, 1.0) is torso
+    assert association.choose([cone, torso, arm], ref, 0.2) is arm  # not fragments at 0.2 m
+    assert association.choose([torso, arm, cone], ref, 5.0) is torso
 
 
 # -- the stack on rendered-like frames: a larger orange cone beside the worker --------------------

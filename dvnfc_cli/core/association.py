@@ -7,7 +7,9 @@ normalised innovation squared
 
     NIS = y^T S^-1 y,   y = z - p_pred,   S = P_pred,pos + R + floor^2 I,
 
-the candidate with the smallest NIS is the one used, and only if NIS <= `kalman.gate_nis`.
+the candidate with the smallest NIS marks the object to follow; of the blobs within
+`detector.same_object_m` of it (fragments of that object) the largest is used, and only if its
+NIS <= `kalman.gate_nis`.
 Without a reference (before the first estimate, when lost) or once detections have been gated
 out for `kalman.gate_timeout_s` in a row, the gate is open: the largest blob is taken, as the
 paper's detector does (re-acquisition). An orange cone nearer to a camera than the worker is larger than him
@@ -59,15 +61,25 @@ def nis(det: Detection, ref: GateReference) -> float:
         return float("inf")
 
 
-def choose(candidates: Sequence[Detection], ref: GateReference | None) -> Detection:
-    """The candidate to use: the smallest NIS among those with a world point, the first (the
-    largest blob) without a reference or when none has a world point. `candidates` is non-empty."""
+def choose(candidates: Sequence[Detection], ref: GateReference | None, same_object_m: float) -> Detection:
+    """The candidate to use, from `candidates` ordered largest blob first (non-empty).
+
+    Without a reference, or when at most one has a world point: the first. Otherwise the object
+    nearest the reference is the candidate with the smallest NIS, and of the candidates within
+    `same_object_m` of it (fragments of one object, such as a worker cut in two by a tower brace)
+    the largest blob is used."""
     if ref is None:
         return candidates[0]
     placed = [d for d in candidates if d.found]
     if len(placed) <= 1:
         return placed[0] if placed else candidates[0]
-    return min(placed, key=lambda d: nis(d, ref))
+    nearest = min(placed, key=lambda d: nis(d, ref))
+    assert nearest.p_world_m is not None
+    for d in placed:
+        assert d.p_world_m is not None
+        if d is nearest or float(np.linalg.norm(d.p_world_m - nearest.p_world_m)) <= same_object_m:
+            return d
+    return nearest
 
 
 def accepts(det: Detection, ref: GateReference | None, gate_nis: float) -> bool:

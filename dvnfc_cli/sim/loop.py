@@ -13,9 +13,12 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future
+from concurrent.futures import wait as wait_futures
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from dvnfc_cli.config import Scenario
 from dvnfc_cli.core.flight import FlightController
@@ -30,6 +33,9 @@ from dvnfc_cli.sim.geometric_camera import GeometricCamera
 from dvnfc_cli.sim.odometry import OdometryNoise
 from dvnfc_cli.sim.sinks import CameraTick, SimSink, UavTick
 from dvnfc_cli.stack import OnboardStack
+
+RenderFuture = Future[tuple[NDArray[np.uint8], NDArray[np.float32]]]
+"""A camera frame (rgb, depth_m) being rendered."""
 
 ODOM_TAU_S = 2.0
 """Correlation time of the odometry error (GPS/VIO-like drift)."""
@@ -80,7 +86,9 @@ class Simulation:
         if options.camera == "rendered":
             from dvnfc_cli.sim.render import Renderer
 
-            self.renderer = Renderer(self.world, scenario.camera.width_px, scenario.camera.height_px)
+            self.renderer = Renderer(
+                self.world, scenario.camera.width_px, scenario.camera.height_px, threaded=True
+            )
         self.K = Intrinsics.from_vfov(
             scenario.camera.width_px, scenario.camera.height_px, scenario.camera.vfov_deg
         )
@@ -131,7 +139,9 @@ class Simulation:
 
     # -- one camera tick of one UAV ---------------------------------------------------------
 
-    def _camera(self, t_ns: int, uid: str, odom_p: UavTick) -> None:
+    def _camera(self, t_ns: int, uid: str, odom_p: UavTick, frame_future: RenderFuture | None) -> None:
+        """One UAV's camera tick; `frame_future` is its frame being rendered (rendered camera,
+        camera not dropped), None otherwise."""
         t_s = t_ns * 1e-9
         stack = self.stacks[uid]
         mount_R, mount_p = self.world.camera_mount(uid)
@@ -141,8 +151,8 @@ class Simulation:
         t0 = time.perf_counter()
         if dropped:
             step = stack.on_detection(Detection(t_ns, uid, None, None, None))
-        elif self.renderer is not None:
-            rgb, depth_m = self.renderer.render(uid)
+        elif frame_future is not None:
+            rgb, depth_m = frame_future.result()
             depth_mm = np.clip(np.rint(depth_m * 1000.0), 0, 65535).astype(np.uint16)
             t1 = time.perf_counter()
             self.stats["render_s"] += t1 - t0
@@ -256,9 +266,21 @@ class Simulation:
                     self.stacks[rid].on_teammate(msg)
                     for s in self.sinks:
                         s.on_received(rid, msg)
-                for uid in self.uav_ids:
-                    if uid not in self.failed:
-                        self._camera(t_ns, uid, ticks[uid])
+                cams = [u for u in self.uav_ids if u not in self.failed]
+                # every frame of this tick is queued on the render thread first, so one UAV's
+                # stack runs while the next camera renders (the world does not move meanwhile)
+                frames: dict[str, RenderFuture] = {}
+                if self.renderer is not None:
+                    for uid in cams:
+                        if not self.faults.camera_dropped(uid, t_s):
+                            frames[uid] = self.renderer.submit(uid)
+                try:
+                    for uid in cams:
+                        self._camera(t_ns, uid, ticks[uid], frames.get(uid))
+                finally:
+                    for fut in frames.values():  # never leave a render running past this tick
+                        if not fut.cancel():
+                            wait_futures([fut])
                 visible_now = any(
                     self.stacks[u].kf.last_measurement_ns == t_ns
                     for u in self.uav_ids

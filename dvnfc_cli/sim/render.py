@@ -8,6 +8,12 @@ Two routes give the same images:
 
 Depth is the optical z in metres (what an RGB-D sensor reports, not the range along the ray);
 pixels beyond `camera.max_depth_m` (and the sky) read 0, i.e. invalid.
+
+With `threaded=True` every GL call runs on one render thread of its own (MuJoCo releases the GIL
+while it renders and reads pixels): `submit` returns a future, so the closed loop runs one
+UAV's onboard stack while the next UAV's camera renders. Mesa's llvmpipe rasterises in the
+calling thread here (`LP_NUM_THREADS=0` unless set): on this 2-core machine its own worker
+threads were slower (2.0 vs 1.65 ms a frame) and would compete with the loop for the other core.
 """
 
 from __future__ import annotations
@@ -15,7 +21,9 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("LP_NUM_THREADS", "0")
 
+from concurrent.futures import Future, ThreadPoolExecutor
 from types import TracebackType
 from typing import Any
 
@@ -47,7 +55,9 @@ def _gl_context_class() -> Any:
 class Renderer:
     """Renders any UAV's camera of a World as (rgb uint8 HxWx3, depth_m float32 HxW)."""
 
-    def __init__(self, world: World, width_px: int, height_px: int, *, route: str = "context") -> None:
+    def __init__(
+        self, world: World, width_px: int, height_px: int, *, route: str = "context", threaded: bool = False
+    ) -> None:
         if route not in ROUTES:
             raise InputError(f"renderer route: {route!r} is not one of {', '.join(ROUTES)}")
         if width_px <= 0 or height_px <= 0:
@@ -69,6 +79,21 @@ class Renderer:
         self._mj_renderer: mujoco.Renderer | None = None
         self._rgb = np.empty((self.height_px, self.width_px, 3), dtype=np.uint8)
         self._depth = np.empty((self.height_px, self.width_px), dtype=np.float32)
+        self._pool: ThreadPoolExecutor | None = None
+        if threaded:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="dvnfc-render")
+            try:
+                self._pool.submit(self._init_gl).result()
+            except BaseException:
+                self.close()
+                raise
+        else:
+            self._init_gl()
+
+    def _init_gl(self) -> None:
+        """Create the GL context and MuJoCo's render context (on the thread that renders)."""
+        m = self.world.model
+        route = self.route
         try:
             if route == "context":
                 self._gl = _gl_context_class()(self.width_px, self.height_px)
@@ -90,10 +115,10 @@ class Renderer:
                     )
                 self._mj_renderer = mujoco.Renderer(m, self.height_px, self.width_px, max_geom=m.ngeom + 16)
         except InputError:
-            self.close()
+            self._free_gl()
             raise
         except Exception as err:
-            self.close()
+            self._free_gl()
             raise InputError(
                 f"offscreen rendering (MUJOCO_GL={os.environ.get('MUJOCO_GL')}) failed: {err}"
             ) from err
@@ -102,14 +127,30 @@ class Renderer:
 
     def render(self, uav_id: str) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
         """The UAV camera's image (HxWx3 RGB) and depth (HxW metres, 0 = invalid), new arrays."""
+        return self.submit(uav_id).result()
+
+    def submit(self, uav_id: str) -> Future[tuple[NDArray[np.uint8], NDArray[np.float32]]]:
+        """Start rendering the UAV's camera of the world as it is now; the caller must not change
+        the world's state until the future is done. Without a render thread it is done at once."""
         w = self.world
         h = w._handle(uav_id)
         w.sync()
+        if self._pool is not None:
+            return self._pool.submit(self._render, h.camera_id)
+        done: Future[tuple[NDArray[np.uint8], NDArray[np.float32]]] = Future()
+        try:
+            done.set_result(self._render(h.camera_id))
+        except BaseException as err:
+            done.set_exception(err)
+        return done
+
+    def _render(self, camera_id: int) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+        w = self.world
         if self.route == "context":
             if self._con is None:
                 raise RuntimeError("Renderer.render called after close()")
             self._gl.make_current()
-            self._cam.fixedcamid = h.camera_id
+            self._cam.fixedcamid = camera_id
             mujoco.mjv_updateScene(
                 w.model, w.data, self._opt, None, self._cam, mujoco.mjtCatBit.mjCAT_ALL, self._scn
             )
@@ -124,7 +165,7 @@ class Renderer:
             r = self._mj_renderer
             if r is None:
                 raise RuntimeError("Renderer.render called after close()")
-            r.update_scene(w.data, camera=h.camera_id)
+            r.update_scene(w.data, camera=camera_id)
             rgb = r.render().copy()
             r.enable_depth_rendering()
             depth = r.render().copy()
@@ -135,7 +176,17 @@ class Renderer:
     # -- resources ---------------------------------------------------------------------------
 
     def close(self) -> None:
-        """Free the GL resources (idempotent)."""
+        """Free the GL resources and stop the render thread (idempotent)."""
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            try:
+                pool.submit(self._free_gl).result()
+            finally:
+                pool.shutdown(wait=True)
+        else:
+            self._free_gl()
+
+    def _free_gl(self) -> None:
         if self._con is not None:
             self._con.free()
             self._con = None
