@@ -44,22 +44,21 @@ _LAYOUT: Final[dict[str, tuple[type[np.generic], int]]] = {
 }
 SUPPORTED_ENCODINGS: Final = frozenset(_LAYOUT)
 
-PNG_LEVEL_DEFAULT: Final = 1
-"""zlib level of the PNGs we write. With the SUB row filter (below) level 1 encodes a rendered
-320x240 frame about 3x faster than OpenCV's default (level 3, adaptive filters) and level 6,
-for files about 1.4x those of level 6 (benchmarks/bench_simulate.py; lossless either way)."""
+PNG_LEVEL_DEFAULT: Final = 5
+"""zlib level of the PNGs we write, with a fixed row filter per kind instead of OpenCV's
+adaptive choice: colour images unfiltered, depth images with libpng's fast filters (sub, up).
+On rendered 320x240 frames of the default scenario this is about as small as level 6 with
+adaptive filters (default run 386 vs 383 MB) at 0.37x its encoding time (3.3 vs 8.9 ms a
+camera frame), which keeps the default run both under 400 MB and above 1.5x real time."""
 
 
-def _png_params(level: int) -> list[int]:
-    """cv2.imencode parameters of our PNGs: zlib `level`, the SUB filter on every row."""
-    return [
-        int(cv2.IMWRITE_PNG_COMPRESSION),
-        int(level),
-        int(cv2.IMWRITE_PNG_FILTER),
-        int(cv2.IMWRITE_PNG_FILTER_SUB),
-    ]
+def _png_params(level: int, png_filter: int) -> list[int]:
+    """cv2.imencode parameters of our PNGs: zlib `level`, one row filter (cv2.IMWRITE_PNG_FILTER_*)."""
+    return [int(cv2.IMWRITE_PNG_COMPRESSION), int(level), int(cv2.IMWRITE_PNG_FILTER), int(png_filter)]
 
 
+PNG_COLOUR_FILTER: Final = int(cv2.IMWRITE_PNG_FILTER_NONE)
+PNG_DEPTH_FILTER: Final = int(cv2.IMWRITE_PNG_FAST_FILTERS)
 JPEG_QUALITY_DEFAULT: Final = 90
 COMPRESSED_DEPTH_HEADER_BYTES: Final = 12
 """compressed_depth_image_transport ConfigHeader: int32 format, float32 depthParam[2]."""
@@ -477,7 +476,7 @@ def encode_compressed(
         params = [int(cv2.IMWRITE_JPEG_QUALITY), int(quality), int(cv2.IMWRITE_JPEG_OPTIMIZE), 0]
         ext = ".jpg"
     else:
-        params = _png_params(png_level)
+        params = _png_params(png_level, PNG_COLOUR_FILTER)
         ext = ".png"
     ok, buf = cv2.imencode(ext, np.ascontiguousarray(img), params)
     if not ok:
@@ -526,7 +525,9 @@ def encode_compressed_depth(
     if method == "rvl":
         payload = struct.pack("<II", inv.shape[1], inv.shape[0]) + rvl_encode(inv)
     else:
-        ok_enc, buf = cv2.imencode(".png", np.ascontiguousarray(inv), _png_params(png_level))
+        ok_enc, buf = cv2.imencode(
+            ".png", np.ascontiguousarray(inv), _png_params(png_level, PNG_DEPTH_FILTER)
+        )
         if not ok_enc:
             raise ImageError(f"cv2 could not encode a {inv.shape} depth image as png")
         payload = bytes(np.asarray(buf).tobytes())
