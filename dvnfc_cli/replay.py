@@ -150,18 +150,15 @@ class Replayer:
     # -- routing ------------------------------------------------------------------------------
 
     def _routing(self) -> dict[str, tuple[str, str]]:
-        """topic -> (uav, kind) for the inputs of each UAV's stack."""
+        """topic -> (uav, kind) for the inputs of each UAV's stack. A UAV's recorded detections
+        are read only when it has no image stream (a log without images): with images the
+        detector recomputes them, and not decoding them keeps the reader thread ahead."""
         route: dict[str, tuple[str, str]] = {}
         for uid, uav in self.streams.uavs.items():
-            for kind in (
-                "image",
-                "depth",
-                "camera_info",
-                "odom",
-                "received",
-                "detection",
-                "detection_covariance",
-            ):
+            kinds = ["image", "depth", "camera_info", "odom", "received"]
+            if uav.topic("image") is None:
+                kinds += ["detection", "detection_covariance"]
+            for kind in kinds:
                 topic = uav.topic(kind)
                 if topic is not None:
                     route[topic] = (uid, kind)
