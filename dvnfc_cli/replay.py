@@ -24,6 +24,7 @@ from dvnfc_cli.config import Scenario, StackConfig
 from dvnfc_cli.core.geometry import R_body_cam
 from dvnfc_cli.core.obstacles import world_geometry
 from dvnfc_cli.errors import BagError, DvnfcError, InputError
+from dvnfc_cli.gil import short_switch_interval
 from dvnfc_cli.io import rosmsg
 from dvnfc_cli.io.bag_reader import LogReader, open_log
 from dvnfc_cli.io.discovery import StreamMap, discover_streams
@@ -228,13 +229,14 @@ class Replayer:
         thread = threading.Thread(target=produce, name="dvnfc-replay-reader", daemon=True)
         thread.start()
         try:
-            while True:
-                item, dec = q.get()
-                if item is done:
-                    if dec is not None:
-                        raise dec
-                    return
-                yield item, dec
+            with short_switch_interval():  # the reader hands decoded images back promptly
+                while True:
+                    item, dec = q.get()
+                    if item is done:
+                        if dec is not None:
+                            raise dec
+                        return
+                    yield item, dec
         finally:
             stop.set()
             thread.join(timeout=5.0)

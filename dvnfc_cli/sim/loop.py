@@ -24,6 +24,7 @@ from dvnfc_cli.config import Scenario
 from dvnfc_cli.core.flight import FlightController
 from dvnfc_cli.core.geometry import quat_to_rot
 from dvnfc_cli.core.obstacles import world_geometry
+from dvnfc_cli.gil import short_switch_interval
 from dvnfc_cli.io.images import depth_mm_to_m
 from dvnfc_cli.io.rosmsg import odometry_from_msg, odometry_msg
 from dvnfc_cli.records import CameraFrame, Detection, FloatArray, Intrinsics
@@ -206,6 +207,10 @@ class Simulation:
 
     def run(self, progress: Callable[[SimProgress], None] | None = None) -> float:
         """Run to the end (or until KeyboardInterrupt propagates). Returns the simulated seconds."""
+        with short_switch_interval():  # the render and log threads hand results back promptly
+            return self._run(progress)
+
+    def _run(self, progress: Callable[[SimProgress], None] | None) -> float:
         n_ctrl = round(self.duration_s * 1e9 / self.ctrl_dt_ns)
         next_cam = 0.0
         next_comm = 0.0
