@@ -12,8 +12,9 @@ pixels beyond `camera.max_depth_m` (and the sky) read 0, i.e. invalid.
 With `threaded=True` every GL call runs on one render thread of its own (MuJoCo releases the GIL
 while it renders and reads pixels): `submit` returns a future, so the closed loop runs one
 UAV's onboard stack while the next UAV's camera renders. Mesa's llvmpipe rasterises in the
-calling thread here (`LP_NUM_THREADS=0` unless set): on this 2-core machine its own worker
-threads were slower (2.0 vs 1.65 ms a frame) and would compete with the loop for the other core.
+calling thread here (`LP_NUM_THREADS=0` unless set): on this 2-core machine, busy as it is in
+the loop, its own worker threads were slower (2.0 vs 1.65 ms a frame) and compete with the loop
+for the other core.
 """
 
 from __future__ import annotations
