@@ -174,19 +174,22 @@ def test_scenario_without_golden_meets_its_expect(path: Path, tmp_path: Path) ->
     assert summary["pass"], summary["failures"]
 
 
-def _events(mcap_path: Path) -> list[dict[str, Any]]:
-    from mcap_ros2.reader import read_ros2_messages
+def _ros2_messages(mcap_path: Path, topic: str) -> list[tuple[int, Any]]:
+    """(log time ns, decoded message) of one topic, read with the mcap library."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
 
-    return [json.loads(m.ros_msg.data) for m in read_ros2_messages(str(mcap_path), topics=["/dvnfc/events"])]
+    with mcap_path.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        return [(m.log_time, msg) for _, _, m, msg in reader.iter_decoded_messages(topics=[topic])]
+
+
+def _events(mcap_path: Path) -> list[dict[str, Any]]:
+    return [json.loads(msg.data) for _, msg in _ros2_messages(mcap_path, "/dvnfc/events")]
 
 
 def _camera_ticks(mcap_path: Path) -> list[tuple[float, dict[str, Any]]]:
-    from mcap_ros2.reader import read_ros2_messages
-
-    return [
-        (m.log_time_ns * 1e-9, json.loads(m.ros_msg.data))
-        for m in read_ros2_messages(str(mcap_path), topics=["/dvnfc/camera_tick"])
-    ]
+    return [(t * 1e-9, json.loads(msg.data)) for t, msg in _ros2_messages(mcap_path, "/dvnfc/camera_tick")]
 
 
 @pytest.mark.slow
