@@ -107,17 +107,19 @@ class OnboardStack:
         candidates = self.detector.detect_candidates(
             frame, self.odom, self.cfg.camera, self.cfg.detector.max_candidates
         )
-        chosen = association.choose(
-            candidates, self._gate_reference(frame.t_ns), self.cfg.detector.same_object_m
-        )
-        return self.on_detection(chosen)
+        ref = self._gate_reference(frame.t_ns)
+        chosen = association.choose(candidates, ref, self.cfg.detector.same_object_m)
+        return self._after_detector(chosen, ref)
 
     def on_detection(self, det: Detection) -> StackStep:
         """Everything after the detector: innovation gate, local KF, fusion, formation controller."""
+        return self._after_detector(det, self._gate_reference(det.t_ns) if det.found else None)
+
+    def _after_detector(self, det: Detection, ref: association.GateReference | None) -> StackStep:
+        """`on_detection` with the gate's reference at `det.t_ns` already computed."""
         z, R = det.p_world_m, det.cov_world_m2
         gated = False
         if det.found:
-            ref = self._gate_reference(det.t_ns)
             if association.accepts(det, ref, self.cfg.kalman.gate_nis):
                 if ref is None and self._gated_since_ns is not None:
                     self.reacquired += 1

@@ -9,11 +9,11 @@ normalised innovation squared
 
 the candidate with the smallest NIS marks the object to follow; of the blobs within
 `detector.same_object_m` of it (fragments of that object) the largest is used, and only if its
-NIS <= `kalman.gate_nis`.
-Without a reference (before the first estimate, when lost) or once detections have been gated
-out for `kalman.gate_timeout_s` in a row, the gate is open: the largest blob is taken, as the
-paper's detector does (re-acquisition). An orange cone nearer to a camera than the worker is larger than him
-in the image, but far from where the team expects him: it is passed over, or gated out.
+NIS <= `kalman.gate_nis`. Without a reference (before the first estimate, when lost) or once
+detections have been gated out for `kalman.gate_timeout_s` in a row, the gate is open: the
+largest blob is taken, as the paper's detector does (re-acquisition). An orange cone nearer to a
+camera than the worker is larger than him in the image, but far from where the team expects
+him: it is passed over, or gated out.
 """
 
 from __future__ import annotations

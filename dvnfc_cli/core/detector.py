@@ -294,11 +294,9 @@ class Detector:
             raise ImageError(f"image: empty image (shape {tuple(image.shape)})")
         return image, channels, codes
 
-    def _mask(
-        self, image: _Mat, channels: int, codes: tuple[int, ...], *, buffers: bool = True
-    ) -> _Mat | None:
+    def _mask(self, image: _Mat, channels: int, codes: tuple[int, ...]) -> _Mat | None:
         """The raw colour mask (uint8 0/255) of a validated image, or None when nothing can match
-        (mono image, colour profile). `buffers`: write into the reused full-frame work arrays."""
+        (mono image, colour profile)."""
         hw = (image.shape[0], image.shape[1])
         if channels == 1:
             if not self._mono_bounds:
@@ -311,9 +309,7 @@ class Detector:
                 src = cv2.cvtColor(src, code)
             src = cv2.cvtColor(src, codes[-1], dst=self._buffer("hsv", (*hw, 3)))
             bounds = self._bounds
-        mask: _Mat = cv2.inRange(
-            src, bounds[0][0], bounds[0][1], dst=self._buffer("mask", hw) if buffers else None
-        )
+        mask: _Mat = cv2.inRange(src, bounds[0][0], bounds[0][1], dst=self._buffer("mask", hw))
         if len(bounds) > 1:
             tmp = self._buffer("tmp", hw)
             for lo, hi in bounds[1:]:
@@ -367,7 +363,7 @@ class Detector:
             if self._erode_open is not None:
                 roi = cv2.erode(roi, self._erode_open)
             win = [0, 0, x1 - x0, y1 - y0, c0 - x0, r0 - y0, c1 - x0, r1 - y0]
-            return self._windows_contours(roi, [win], y0, self._grow, k, x0=x0)
+            return self._windows_contours(roi, [win], y0, self._grow, k, src_x0=x0)
         band_y0, src, grow = 0, mask, 1
         if self._erode_open is not None:
             # The band: rows holding mask pixels plus `pad` empty rows each side (or up to the
@@ -384,11 +380,10 @@ class Detector:
         return self._windows_contours(src, wins, band_y0, grow, k)
 
     def _windows_contours(
-        self, src: _Mat, wins: list[list[int]], band_y0: int, grow: int, k: int, *, x0: int = 0
+        self, src: _Mat, wins: list[list[int]], band_y0: int, grow: int, k: int, *, src_x0: int = 0
     ) -> list[_Mat]:
         """Dilation, closing's erosion and contours in each window (in `src` pixels; `src` starts
-        at image row `band_y0` and column `x0`), largest possible first."""
-        src_x0 = x0
+        at image row `band_y0` and column `src_x0`), largest possible first."""
         if not wins:
             return []
         if len(wins) > 1:

@@ -9,15 +9,20 @@ class FaultSchedule:
     def __init__(self, faults: tuple[FaultConfig, ...]) -> None:
         self.faults = faults
 
-    def _window(self, kind: FaultKind, uav_id: str | None, t_s: float) -> bool:
+    def _active(self, kind: FaultKind, uav_id: str | None, t_s: float) -> FaultConfig | None:
+        """The first `kind` entry for `uav_id` (or for every UAV) whose window (`from_s` to
+        `to_s`, open ends unbounded) holds `t_s`."""
         for f in self.faults:
             if f.kind is not kind or (f.uav is not None and uav_id is not None and f.uav != uav_id):
                 continue
             lo = f.from_s if f.from_s is not None else float("-inf")
             hi = f.to_s if f.to_s is not None else float("inf")
             if lo <= t_s < hi:
-                return True
-        return False
+                return f
+        return None
+
+    def _window(self, kind: FaultKind, uav_id: str | None, t_s: float) -> bool:
+        return self._active(kind, uav_id, t_s) is not None
 
     def camera_dropped(self, uav_id: str, t_s: float) -> bool:
         return self._window(FaultKind.CAMERA_DROPOUT, uav_id, t_s)
@@ -52,14 +57,6 @@ class FaultSchedule:
 
     def odom_sigma_m(self, uav_id: str, default_m: float, t_s: float = 0.0) -> float:
         """The odometry noise level of `uav_id` at `t_s`: the `sigma_m` of the first `odom_noise`
-        entry for it whose window (`from_s` to `to_s`, open ends unbounded) holds `t_s`."""
-        for f in self.faults:
-            if f.kind is not FaultKind.ODOM_NOISE or f.sigma_m is None:
-                continue
-            if f.uav is not None and f.uav != uav_id:
-                continue
-            lo = f.from_s if f.from_s is not None else float("-inf")
-            hi = f.to_s if f.to_s is not None else float("inf")
-            if lo <= t_s < hi:
-                return f.sigma_m
-        return default_m
+        entry for it whose window holds `t_s`, else `default_m` (sigma_m is required by the schema)."""
+        f = self._active(FaultKind.ODOM_NOISE, uav_id, t_s)
+        return default_m if f is None or f.sigma_m is None else f.sigma_m

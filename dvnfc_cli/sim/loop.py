@@ -13,12 +13,11 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future
 from concurrent.futures import wait as wait_futures
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
 
 from dvnfc_cli.config import Scenario
 from dvnfc_cli.core.flight import FlightController
@@ -35,8 +34,8 @@ from dvnfc_cli.sim.odometry import OdometryNoise
 from dvnfc_cli.sim.sinks import CameraTick, SimSink, UavTick
 from dvnfc_cli.stack import OnboardStack
 
-RenderFuture = Future[tuple[NDArray[np.uint8], NDArray[np.float32]]]
-"""A camera frame (rgb, depth_m) being rendered."""
+if TYPE_CHECKING:  # render.py imports MuJoCo's GL bindings: only the rendered camera loads it
+    from dvnfc_cli.sim.render import RenderFuture
 
 ODOM_TAU_S = 2.0
 """Correlation time of the odometry error (GPS/VIO-like drift)."""

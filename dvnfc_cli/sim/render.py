@@ -38,6 +38,9 @@ from dvnfc_cli.sim.world import World
 
 ROUTES = ("context", "renderer")
 
+RenderFuture = Future[tuple[NDArray[np.uint8], NDArray[np.float32]]]
+"""A camera frame (rgb uint8 HxWx3, depth_m float32 HxW) being rendered."""
+
 
 def _gl_context_class() -> Any:
     """The GL context class for MUJOCO_GL, whatever it was when mujoco was first imported."""
@@ -130,7 +133,7 @@ class Renderer:
         """The UAV camera's image (HxWx3 RGB) and depth (HxW metres, 0 = invalid), new arrays."""
         return self.submit(uav_id).result()
 
-    def submit(self, uav_id: str) -> Future[tuple[NDArray[np.uint8], NDArray[np.float32]]]:
+    def submit(self, uav_id: str) -> RenderFuture:
         """Start rendering the UAV's camera of the world as it is now; the caller must not change
         the world's state until the future is done. Without a render thread it is done at once."""
         w = self.world
@@ -138,7 +141,7 @@ class Renderer:
         w.sync()
         if self._pool is not None:
             return self._pool.submit(self._render, h.camera_id)
-        done: Future[tuple[NDArray[np.uint8], NDArray[np.float32]]] = Future()
+        done: RenderFuture = Future()
         try:
             done.set_result(self._render(h.camera_id))
         except BaseException as err:
