@@ -314,38 +314,27 @@ def test_distractors_near_the_path_need_the_association_step(tmp_path: Path) -> 
 def test_odom_noise_window_switches_the_level_on_and_off(tmp_path: Path) -> None:
     """`odom_noise` with from_s / to_s: the reported covariance and the injected error follow the
     window on that UAV only, and the window's edges are in the log."""
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-
     sets = ["duration_s=14", "faults=[{kind: odom_noise, uav: uav1, sigma_m: 0.6, from_s: 3.0, to_s: 9.0}]"]
     _run("tower_inspection", tmp_path / "run", *sets)
     log = tmp_path / "run" / "run.mcap"
     edges = [(e["edge"], e["uav"], e["t_ns"] * 1e-9) for e in _events(log) if e["kind"] == "odom_noise"]
     assert [(a, b) for a, b, _ in edges] == [("start", "uav1"), ("end", "uav1")]
-    sigma: dict[str, list[tuple[float, float, float]]] = {"uav1": [], "uav2": []}
-    truth: dict[tuple[str, int], tuple[float, float, float]] = {}
-    topics = ["/uav1/odom", "/uav2/odom", "/uav1/ground_truth/pose"]
-    with log.open("rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _, channel, message, msg in reader.iter_decoded_messages(topics=topics):
-            t = message.log_time
-            if channel.topic == "/uav1/ground_truth/pose":
-                truth[("uav1", t)] = (msg.pose.position.x, msg.pose.position.y, msg.pose.position.z)
-                continue
-            uav = channel.topic.split("/")[1]
-            x = float(msg.pose.pose.position.x)
-            sigma[uav].append((t * 1e-9, float(msg.pose.covariance[0]) ** 0.5, x))
+    # per UAV: (t_s, reported position sigma, x) of every /K/odom message
+    sigma = {
+        uav: [
+            (t * 1e-9, float(m.pose.covariance[0]) ** 0.5, float(m.pose.pose.position.x))
+            for t, m in _ros2_messages(log, f"/{uav}/odom")
+        ]
+        for uav in ("uav1", "uav2")
+    }
+    truth_x = {t * 1e-9: float(m.pose.position.x) for t, m in _ros2_messages(log, "/uav1/ground_truth/pose")}
     inside = [s for t, s, _ in sigma["uav1"] if 3.05 < t < 8.95]
     outside = [s for t, s, _ in sigma["uav1"] if t < 2.95 or t > 9.05]
     assert inside and all(s == pytest.approx(0.6) for s in inside)
     assert outside and all(s == pytest.approx(0.02) for s in outside)
     assert all(s == pytest.approx(0.02) for _, s, _ in sigma["uav2"])  # the other UAV untouched
     # the injected error itself grows in the window (Gauss-Markov, 2 s correlation time)
-    err = {
-        t: abs(x - truth[("uav1", round(t * 1e9))][0])
-        for t, _, x in sigma["uav1"]
-        if ("uav1", round(t * 1e9)) in truth
-    }
+    err = {t: abs(x - truth_x[t]) for t, _, x in sigma["uav1"] if t in truth_x}
     late_inside = max(e for t, e in err.items() if 6.0 < t < 9.0)
     before = max(e for t, e in err.items() if t < 3.0)
     assert late_inside > 5 * before
