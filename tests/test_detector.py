@@ -228,6 +228,21 @@ def test_min_area() -> None:
     assert detector(min_area_px=26).find_blob(img) is None
 
 
+def _random_mask(rng: np.random.Generator, h: int, w: int, *, speckle_max: float, ellipses_max: int) -> Image:
+    """1 to `ellipses_max` filled ellipses (some cut by the image edge), 0 to 3 horizontal gaps
+    (stripes) and up to `speckle_max` of the pixels set at random (uint8 0/255)."""
+    mask = np.zeros((h, w), np.uint8)
+    for _ in range(int(rng.integers(1, ellipses_max + 1))):
+        c = (int(rng.integers(-5, w + 5)), int(rng.integers(-5, h + 5)))
+        axes = (int(rng.integers(1, 25)), int(rng.integers(1, 25)))
+        cv2.ellipse(mask, c, axes, float(rng.uniform(0, 180)), 0, 360, 255, -1)
+    for _ in range(int(rng.integers(0, 4))):  # stripes and gaps
+        y = int(rng.integers(0, h))
+        mask[y : y + int(rng.integers(1, 6))] = 0
+    mask[rng.random((h, w)) < rng.uniform(0.0, speckle_max)] = 255
+    return mask
+
+
 @pytest.mark.parametrize("k_open, k_close", [(3, 7), (0, 7), (3, 0), (4, 6), (5, 5), (2, 9)])
 def test_equals_full_frame_morphology(k_open: int, k_close: int) -> None:
     """The windowed morphology gives exactly the contour of open-then-close over the full frame
@@ -239,16 +254,7 @@ def test_equals_full_frame_morphology(k_open: int, k_close: int) -> None:
     checked = 0
     for _ in range(60):
         h, w = int(rng.integers(20, 120)), int(rng.integers(20, 160))
-        mask = np.zeros((h, w), np.uint8)
-        for _ in range(int(rng.integers(1, 6))):
-            c = (int(rng.integers(-5, w + 5)), int(rng.integers(-5, h + 5)))
-            axes = (int(rng.integers(1, 25)), int(rng.integers(1, 25)))
-            cv2.ellipse(mask, c, axes, float(rng.uniform(0, 180)), 0, 360, 255, -1)
-        for _ in range(int(rng.integers(0, 4))):  # stripes and gaps
-            y = int(rng.integers(0, h))
-            mask[y : y + int(rng.integers(1, 6))] = 0
-        speckle = rng.random((h, w)) < rng.uniform(0.0, 0.05)
-        mask[speckle] = 255
+        mask = _random_mask(rng, h, w, speckle_max=0.05, ellipses_max=5)
         ref = mask
         if k_open > 1:
             ref = cv2.morphologyEx(ref, cv2.MORPH_OPEN, np.ones((k_open, k_open), np.uint8))
@@ -275,16 +281,8 @@ def test_equals_full_frame_morphology(k_open: int, k_close: int) -> None:
 
 
 def _random_colour_mask_image(rng: np.random.Generator, h: int, w: int, speckle_max: float) -> Image:
-    """Orange ellipses (some cut by the image edge), white stripes and orange speckle on gray."""
-    mask = np.zeros((h, w), np.uint8)
-    for _ in range(int(rng.integers(1, 7))):
-        c = (int(rng.integers(-5, w + 5)), int(rng.integers(-5, h + 5)))
-        axes = (int(rng.integers(1, 25)), int(rng.integers(1, 25)))
-        cv2.ellipse(mask, c, axes, float(rng.uniform(0, 180)), 0, 360, 255, -1)
-    for _ in range(int(rng.integers(0, 4))):
-        y = int(rng.integers(0, h))
-        mask[y : y + int(rng.integers(1, 6))] = 0
-    mask[rng.random((h, w)) < rng.uniform(0.0, speckle_max)] = 255
+    """`_random_mask` painted orange on gray."""
+    mask = _random_mask(rng, h, w, speckle_max=speckle_max, ellipses_max=6)
     img = np.full((h, w, 3), 100, np.uint8)
     img[mask > 0] = ORANGES[0]
     return img
