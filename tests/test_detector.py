@@ -334,6 +334,31 @@ def test_one_window_and_split_windows_agree(
     assert compact > 20, compact
 
 
+def test_colour_mask_equals_opencv_inrange() -> None:
+    """The colour mask is the union of cv2.inRange over the profile's HSV boxes (one box, a
+    wrapping hue, several ranges; odd sizes)."""
+    rng = np.random.default_rng(3)
+    profiles = [
+        PROFILES["orange"],
+        PROFILES["red"],
+        (HsvRange(0, 179, 0, 255, 0, 255),),
+        (HsvRange(90, 90, 7, 7, 0, 0), HsvRange(20, 60, 0, 80, 30, 200), HsvRange(175, 3, 100, 255, 1, 254)),
+    ]
+    for ranges in profiles:
+        det = Detector(ranges, DetectorConfig())
+        for h, w in ((1, 1), (7, 13), (240, 320), (61, 333)):
+            img = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+            hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)
+            ref = np.zeros((h, w), np.uint8)
+            for r in ranges:
+                hues = [(r.h_min, r.h_max)] if r.h_min <= r.h_max else [(r.h_min, 179), (0, r.h_max)]
+                for h0, h1 in hues:
+                    ref |= cv2.inRange(hsv, (h0, r.s_min, r.v_min), (h1, r.s_max, r.v_max))
+            mask = det._mask(img, 3, (cv2.COLOR_RGB2HSV,))
+            assert mask is not None
+            assert np.array_equal(mask, ref), (ranges, h, w)
+
+
 def test_odd_sizes_and_rgba_agree_with_rgb() -> None:
     rng = np.random.default_rng(11)
     det = detector()

@@ -5,8 +5,10 @@ Image -> HSV (OpenCV: H in [0, 180)) -> colour mask of the uniform's profile -> 
 largest one of at least `min_area_px` -> centroid from its moments (m10/m00, m01/m00), robust
 depth (median of the valid depth pixels inside the blob) -> back-projection to the world.
 
-Morphology is open(k_open) then close(k_close) with square (rectangular) kernels, and the
-result is identical to running both over the full frame (a test checks it), but cheaper: the
+Morphology is open(k_open) then
+close(k_close) with square (rectangular) kernels, and the result is identical to running both
+over the full frame (a test checks it), but cheaper: a mask whose pixels fit in a small part of
+the frame is processed in one window around them (transposed when tall); otherwise the
 opening's erosion runs over the band of rows that hold mask pixels (it removes the speckle);
 windows are cut around what survives (row bands, then column runs, separated by empty gaps
 wider than the morphology can bridge); the rest (one merged dilation of size
@@ -83,13 +85,6 @@ _Mat = NDArray[Any]
 """Arrays that come back from OpenCV (typed loosely by its stubs)."""
 
 
-_DEPTH_BOUNDS: dict[int, tuple[float, float]] = {
-    4: (float(np.nextafter(np.float32(0), np.float32(1))), float(np.finfo(np.float32).max)),
-    8: (float(np.nextafter(0.0, 1.0)), float(np.finfo(np.float64).max)),
-}
-"""Smallest positive and largest finite value per float size: inRange keeps 0 < d < inf."""
-
-
 def resolve_builtin_profile(name: str) -> tuple[HsvRange, ...]:
     """The built-in HSV ranges called `name` (case-insensitive); InputError for another name."""
     key = name.strip().lower()
@@ -118,14 +113,6 @@ def validate_ranges(ranges: Sequence[HsvRange]) -> tuple[HsvRange, ...]:
 
 def _square(size_px: int) -> NDArray[np.uint8]:
     return np.ones((size_px, size_px), dtype=np.uint8)
-
-
-def _median(values: NDArray[Any]) -> float:
-    """Median of a non-empty 1-D array (np.sort: SIMD and robust, faster than np.median here)."""
-    s = np.sort(values)
-    n = s.size
-    k = n // 2
-    return float(s[k]) if n % 2 else 0.5 * (float(s[k - 1]) + float(s[k]))
 
 
 def _runs(idx: NDArray[np.intp], gap: int) -> list[tuple[int, int]]:
@@ -346,44 +333,50 @@ class Detector:
             found, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
             return sorted(found, key=cv2.contourArea, reverse=True)[:k]
         height, width = mask.shape
-        rows = cv2.reduce(mask, 1, cv2.REDUCE_MAX).ravel().nonzero()[0]
-        if rows.size == 0:
+        c0, r0, cw, rh = cv2.boundingRect(mask)  # of the nonzero pixels (one pass, no threads)
+        if cw == 0:
             return []
         pad = self._pad
-        r0, r1 = int(rows[0]), int(rows[-1]) + 1
-        # a band taller than half the frame is rarely compact (speckle): skip the column scan
-        c0, _, cw, _ = cv2.boundingRect(mask[r0:r1]) if 2 * (r1 - r0) <= height else (0, 0, width, 0)
-        c1 = c0 + cw  # (cv2.reduce along columns is slow)
-        if (r1 - r0 + 2 * pad) * (c1 - c0 + 2 * pad) * _COMPACT_FRACTION <= height * width:
+        if (rh + 2 * pad) * (cw + 2 * pad) * _COMPACT_FRACTION <= height * width:
             # One window around every mask pixel, `pad` beyond them: the result inside it is the
             # full-frame one (the same argument as for the windows below).
             x0, y0 = max(c0 - pad, 0), max(r0 - pad, 0)
-            x1, y1 = min(c1 + pad, width), min(r1 + pad, height)
-            roi: _Mat = mask[y0:y1, x0:x1]
-            if self._erode_open is not None:
-                roi = cv2.erode(roi, self._erode_open)
-            win = [0, 0, x1 - x0, y1 - y0, c0 - x0, r0 - y0, c1 - x0, r1 - y0]
-            return self._windows_contours(roi, [win], y0, self._grow, k, src_x0=x0)
+            x1, y1 = min(c0 + cw + pad, width), min(r0 + rh + pad, height)
+            found, transposed = self._morph_contours(mask[y0:y1, x0:x1], x0, y0, opening=True)
+            return _largest_k([(cv2.contourArea(c), c, transposed) for c in found], k)
         band_y0, src, grow = 0, mask, 1
         if self._erode_open is not None:
             # The band: rows holding mask pixels plus `pad` empty rows each side (or up to the
             # image edge), which is every row a window can reach. The erosion is exact on it
             # (an empty row erodes to empty whatever lies beyond the band) and empty outside.
-            band_y0 = max(int(rows[0]) - self._pad, 0)
-            band_y1 = min(int(rows[-1]) + 1 + self._pad, height)
-            band = mask[band_y0:band_y1]
+            band_y0 = max(r0 - pad, 0)
+            band = mask[band_y0 : min(r0 + rh + pad, height)]
             src = cv2.erode(band, self._erode_open, dst=self._buffer("eroded", band.shape))
             grow = self._grow
-            wins = _windows(src, self._pad)
-        else:
-            wins = _windows(mask, self._pad, rows)
-        return self._windows_contours(src, wins, band_y0, grow, k)
+        return self._windows_contours(src, _windows(src, pad), band_y0, grow, k)
+
+    def _morph_contours(self, roi: _Mat, x0: int, y0: int, *, opening: bool) -> tuple[Sequence[_Mat], bool]:
+        """External contours (in image pixels, x/y swapped when `transposed`) of a window whose
+        top-left pixel is image (x0, y0) after the morphology: the opening's erosion if
+        `opening`, then the merged dilation and the closing's erosion. OpenCV's filters cost per
+        row: a tall window is processed transposed."""
+        transposed = roi.shape[0] > roi.shape[1]
+        if transposed:
+            roi = cv2.transpose(roi)
+            x0, y0 = y0, x0
+        if opening and self._erode_open is not None:
+            roi = cv2.erode(roi, self._erode_open)
+        roi = cv2.dilate(roi, self._dilate, anchor=self._dilate_anchor)
+        if self._erode_close is not None:
+            roi = cv2.erode(roi, self._erode_close)
+        found, _ = cv2.findContours(roi, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE, offset=(x0, y0))
+        return found, transposed
 
     def _windows_contours(
-        self, src: _Mat, wins: list[list[int]], band_y0: int, grow: int, k: int, *, src_x0: int = 0
+        self, src: _Mat, wins: list[list[int]], band_y0: int, grow: int, k: int
     ) -> list[_Mat]:
         """Dilation, closing's erosion and contours in each window (in `src` pixels; `src` starts
-        at image row `band_y0` and column `src_x0`), largest possible first."""
+        at image row `band_y0`), largest possible first."""
         if not wins:
             return []
         if len(wins) > 1:
@@ -401,17 +394,7 @@ class Detector:
                 break
             x0, y0 = max(r[0], 0), max(r[1], 0)
             x1, y1 = min(r[2], width), min(r[3], src_h)
-            roi: _Mat = src[y0:y1, x0:x1]
-            # OpenCV's filters cost per row: tall windows are processed transposed.
-            transposed = (y1 - y0) > (x1 - x0)
-            if transposed:
-                roi = cv2.transpose(roi)
-            roi = cv2.dilate(roi, self._dilate, anchor=self._dilate_anchor)
-            if self._erode_close is not None:
-                roi = cv2.erode(roi, self._erode_close)
-            # Offsets put the points in image pixels (swapped back below when transposed).
-            offset = (y0 + band_y0, x0 + src_x0) if transposed else (x0 + src_x0, y0 + band_y0)
-            found, _ = cv2.findContours(roi, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE, offset=offset)
+            found, transposed = self._morph_contours(src[y0:y1, x0:x1], x0, y0 + band_y0, opening=False)
             for c in found:
                 a = cv2.contourArea(c)
                 if a > kth_area:
@@ -421,7 +404,7 @@ class Detector:
                     if len(best) >= k:
                         del best[k:]
                         kth_area = best[-1][0]
-        return [np.ascontiguousarray(c[..., ::-1]) if tr else c for _, c, tr in best]
+        return _largest_k(best, k)
 
     # -- world side -------------------------------------------------------------------------
 
@@ -460,13 +443,27 @@ class Detector:
         ]
 
 
+def _largest_k(found: list[tuple[float, _Mat, bool]], k: int) -> list[_Mat]:
+    """The contours of the `k` largest (polygon area, contour, transposed) entries, largest first
+    (ties in their order), in image pixels (x, y)."""
+    if len(found) > 1:
+        found = sorted(found, key=lambda e: e[0], reverse=True)
+    return [np.ascontiguousarray(c[..., ::-1]) if tr else c for _, c, tr in found[:k]]
+
+
 def _median_depth(d_box: NDArray[np.floating[Any]], filled: _Mat) -> float | None:
-    """Median of the finite, > 0 depths where `filled` (0 / 1, same shape) is set; None if none."""
-    lo, hi = _DEPTH_BOUNDS[d_box.dtype.itemsize]
-    valid: _Mat = cv2.inRange(d_box, lo, hi)  # 0 < d < inf; NaN is outside every range
-    cv2.bitwise_and(valid, filled, dst=valid)  # 0 / 1: a valid boolean mask
-    values = d_box[valid.view(np.bool_)]
-    return _median(values) if values.size else None
+    """Median of the finite, > 0 depths where `filled` (0 / 1, same shape) is set; None if none.
+
+    One sort of the blob's depths: the valid ones are the run after the last value <= 0 and
+    before the first +inf (NaN sorts after +inf)."""
+    s = np.sort(d_box[filled.view(np.bool_)])
+    i0 = int(np.searchsorted(s, 0.0, side="right"))
+    i1 = int(np.searchsorted(s, np.inf, side="left"))
+    n = i1 - i0
+    if n <= 0:
+        return None
+    k = i0 + n // 2
+    return float(s[k]) if n % 2 else 0.5 * (float(s[k - 1]) + float(s[k]))
 
 
 def _check_depth(depth_m: object, height: int, width: int) -> NDArray[np.floating[Any]]:
