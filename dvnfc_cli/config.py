@@ -168,6 +168,10 @@ class ControllerConfig:
     los_trim_m: float = 1.0
     """dvnfc variant: the last metres of the ray next to the worker are not tested (he may touch
     the tower)."""
+    viewer_timeout_s: float = 1.0
+    """A teammate's view of the worker enters the observation term while its last message is at
+    most this old; a silent teammate (comm loss, a failed UAV) stays only a separation obstacle
+    at its last known position, so the others re-form as if it were gone."""
 
 
 @dataclass(frozen=True)

@@ -367,6 +367,7 @@ _BOUNDS: tuple[tuple[str, str], ...] = (
     ("controller.safety_weight", "nonneg"),
     ("controller.fov_margin_deg", "nonneg"),
     ("controller.height_weight", "nonneg"),
+    ("controller.viewer_timeout_s", "nonneg"),
     ("tracker.rate_hz", "pos"),
     ("tracker.horizon_s", "pos"),
     ("tracker.horizon_steps", "ge1"),

@@ -70,6 +70,9 @@ class OnboardStack:
         self._clock_s = clock_s
         self.odom: Odometry | None = None
         self.teammates_p_world_m: dict[str, FloatArray] = {}
+        """Every teammate's last broadcast intent (or position): separation, however old."""
+        self.teammates_heard_ns: dict[str, int] = {}
+        """When each teammate's last message arrived: its view counts while it is recent."""
         self.last_fused: Estimate | None = None
         self.last_desired: DesiredPose | None = None
         self._gated_since_ns: int | None = None
@@ -87,6 +90,12 @@ class OnboardStack:
         p = msg.sender_desired_world_m if msg.sender_desired_world_m is not None else msg.sender_p_world_m
         if np.all(np.isfinite(p)):
             self.teammates_p_world_m[msg.estimate.uav_id] = np.asarray(p, float)
+            self.teammates_heard_ns[msg.estimate.uav_id] = int(msg.received_ns)
+
+    def viewers(self, t_ns: int) -> set[str]:
+        """Teammates heard within `controller.viewer_timeout_s` before `t_ns`."""
+        horizon_ns = self.cfg.controller.viewer_timeout_s * 1e9
+        return {k for k, t in self.teammates_heard_ns.items() if t_ns - t <= horizon_ns}
 
     def counters(self) -> dict[str, int]:
         """Association counts: detections gated out, and gate openings after a run of them."""
@@ -141,7 +150,9 @@ class OnboardStack:
         controller_ms: float | None = None
         if fused is not None and self.odom is not None:
             t0 = self._clock_s() if self._clock_s is not None else 0.0
-            desired = self.formation.on_estimate(fused, self.odom, self.teammates_p_world_m)
+            desired = self.formation.on_estimate(
+                fused, self.odom, self.teammates_p_world_m, self.viewers(det.t_ns)
+            )
             if desired is not None:
                 self.last_desired = desired
             if desired is not None and self._clock_s is not None:

@@ -13,7 +13,7 @@ from dvnfc_cli.core import association
 from dvnfc_cli.core.geometry import R_body_cam, yaw_to_quat
 from dvnfc_cli.core.kalman import cv_F, cv_Q
 from dvnfc_cli.core.obstacles import world_geometry
-from dvnfc_cli.records import CameraFrame, Detection, Estimate, Intrinsics, Odometry
+from dvnfc_cli.records import CameraFrame, Detection, Estimate, Intrinsics, Odometry, TeammateMessage
 from dvnfc_cli.stack import OnboardStack
 
 ORANGE_RGB = (255, 110, 10)
@@ -169,3 +169,15 @@ def test_stack_gates_a_lone_distractor_then_reacquires_after_the_timeout() -> No
     # gated for the timeout (0.5 s = 15 frames, +1 for the strict inequality), then re-acquired
     assert 0.5 <= (gated_until - 31) * dt_ns * 1e-9 <= 0.5 + 2 * dt_ns * 1e-9
     assert stack.counters()["reacquired"] == 1
+
+
+def test_stack_counts_only_recently_heard_teammates_as_viewers() -> None:
+    """A teammate silent for longer than controller.viewer_timeout_s stops being a viewer but
+    keeps its last intent for separation."""
+    stack = _stack()
+    est = Estimate(0, "uav2", np.zeros(6), np.eye(6))
+    stack.on_teammate(TeammateMessage(1_000_000_000, est, np.array([1.0, 2.0, 3.0])))
+    assert stack.viewers(1_900_000_000) == {"uav2"}
+    assert stack.viewers(2_000_000_000) == {"uav2"}  # exactly the timeout (1 s): still heard
+    assert stack.viewers(2_000_000_001) == set()
+    assert stack.teammates_p_world_m["uav2"].tolist() == [1.0, 2.0, 3.0]

@@ -291,3 +291,26 @@ def test_dvnfc_distance_terms_reduce_to_the_papers_with_zero_smoothing() -> None
         assert C.cost(r, pb) == pytest.approx(C.cost(r, paper), rel=1e-12)
     # at the kinks themselves the zero subgradient is used, no division by zero
     assert np.all(np.isfinite(C.gradient(pb.r_prev_world_m, pb)))
+
+
+def test_silent_teammates_keep_only_their_separation() -> None:
+    """`viewers_p_world_m`: a teammate outside it no longer shapes the observation term but is
+    still kept at the separation distance; None means every teammate views."""
+    mates = [(2.0, 4.0, 3.0), (2.5, -4.0, 2.5)]
+    both = _problem(mates=mates)
+    same = dataclasses.replace(both, viewers_p_world_m=np.array(mates))
+    rng = np.random.default_rng(8)
+    for r in rng.uniform(-6, 6, size=(10, 3)):
+        assert C.cost(r, same) == C.cost(r, both)
+    # the second teammate fell silent: the observation term is the one of a team of the first
+    # alone, wherever the separation term is zero
+    silent = dataclasses.replace(both, viewers_p_world_m=np.array(mates[:1]))
+    alone = _problem(mates=mates[:1])
+    far = [r for r in rng.uniform(-6, 6, size=(200, 3)) if np.linalg.norm(r - np.array(mates[1])) > 3.0]
+    assert len(far) > 50
+    for r in far[:20]:
+        assert C.cost(r, silent) == pytest.approx(C.cost(r, alone), rel=1e-12, abs=1e-12)
+    assert any(abs(C.cost(r, silent) - C.cost(r, both)) > 1e-3 for r in far[:20])
+    # ... and close to it the separation penalty is still there
+    near = np.array(mates[1]) + np.array([0.5, 0.0, 0.0])
+    assert C.cost(near, silent) > C.cost(near, alone) + 1.0

@@ -123,7 +123,10 @@ class FormationProblem:
     cov_r_m2: FloatArray
     """3x3 covariance of this UAV's own odometry position (R_h)."""
     teammates_p_world_m: FloatArray
-    """(k, 3) teammates' positions."""
+    """(k, 3) teammates' positions (separation)."""
+    viewers_p_world_m: FloatArray | None = None
+    """(k', 3) positions of the teammates whose views enter the observation term (prior);
+    None: every teammate's."""
     geometry: WorldGeometry
     camera: config.CameraConfig
     cfg: config.ControllerConfig
@@ -163,7 +166,10 @@ class _Precomputed:
         # covariance holds this UAV's past view too, and planning against it makes every UAV
         # slide sideways off its own ray for ever: the formation spins round the worker.
         A = np.zeros((3, 3)) if dvnfc else _info_inverse(np.asarray(pb.cov_h_m2, dtype=float).reshape(3, 3))
-        for m in mates:
+        viewers = mates
+        if pb.viewers_p_world_m is not None:
+            viewers = np.asarray(pb.viewers_p_world_m, dtype=float).reshape(-1, 3)
+        for m in viewers:
             v = x - m
             d = max(float(np.linalg.norm(v)), MIN_RANGE_M)
             u = v / d if float(np.linalg.norm(v)) > 0 else np.array([1.0, 0.0, 0.0])

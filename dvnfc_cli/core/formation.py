@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from collections.abc import Set as AbstractSet
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -113,8 +114,13 @@ class FormationController:
         est: records.Estimate,
         odom: records.Odometry,
         teammates_p_world_m: Mapping[str, ArrayLike],
+        viewers: AbstractSet[str] | None = None,
     ) -> records.DesiredPose | None:
-        """Buffer one fused estimate; return a desired pose when a window is complete, else None."""
+        """Buffer one fused estimate; return a desired pose when a window is complete, else None.
+
+        `teammates_p_world_m`: every known teammate's position or intent (separation);
+        `viewers`: the ids among them whose views of the worker count (observation term), None
+        for all of them."""
         self._buffer.append(est)
         if len(self._buffer) < (self.cfg.window if self._fired else self._first_fill):
             return None
@@ -126,7 +132,7 @@ class FormationController:
         x_h = xs[:, :3].mean(axis=0)
         v_h = xs[:, 3:6].mean(axis=0)
         P_h = Ps.mean(axis=0)
-        return self._run(window[-1].t_ns, x_h, v_h, P_h, odom, teammates_p_world_m)
+        return self._run(window[-1].t_ns, x_h, v_h, P_h, odom, teammates_p_world_m, viewers)
 
     def _run(
         self,
@@ -136,6 +142,7 @@ class FormationController:
         P_h: FloatArray,
         odom: records.Odometry,
         teammates_p_world_m: Mapping[str, ArrayLike],
+        viewers: AbstractSet[str] | None = None,
     ) -> records.DesiredPose:
         cfg = self.cfg
         if cfg.variant == config.Variant.RIGID:
@@ -152,17 +159,19 @@ class FormationController:
             )
         p_now = np.asarray(odom.p_world_m, dtype=float).reshape(3)
         start = p_now if self._prev_desired is None else self._prev_desired
-        mates = [
-            np.asarray(p, dtype=float).reshape(3)
-            for k, p in sorted(teammates_p_world_m.items())
-            if k != self.uav_id
+        known = [
+            (k, np.asarray(p, dtype=float).reshape(3))
+            for k, p in sorted(teammates_p_world_m.items(), key=lambda kv: kv[0])
         ]
+        mates = [p for k, p in known if k != self.uav_id]
+        seeing = None if viewers is None else [p for k, p in known if k != self.uav_id and k in viewers]
         problem = FormationProblem(
             x_h_world_m=x_h,
             cov_h_m2=P_h,
             r_prev_world_m=start,
             cov_r_m2=np.asarray(odom.cov_p_m2, dtype=float).reshape(3, 3),
             teammates_p_world_m=np.array(mates).reshape(-1, 3),
+            viewers_p_world_m=None if seeing is None else np.array(seeing).reshape(-1, 3),
             geometry=self.geometry,
             camera=self.camera,
             cfg=cfg,

@@ -43,10 +43,15 @@ detector:
   open_px: 3
   close_px: 7
   body_half_depth_m: 0.12
+  max_candidates: 3
+  same_object_m: 1.0
 kalman:
   accel_sigma_mps2: 1.5
   init_vel_sigma_mps: 1.0
   max_gap_s: 2.0
+  gate_nis: 16.27
+  gate_floor_sigma_m: 0.3
+  gate_timeout_s: 1.0
 fusion:
   enabled: true
   comm_rate_hz: 30.0
@@ -91,6 +96,7 @@ controller:
   safety_buffer_m: 0.1
   los_margin_m: 0.2
   los_trim_m: 1.0
+  viewer_timeout_s: 1.0
 tracker:
   rate_hz: 100.0
   horizon_s: 2.0
