@@ -1,6 +1,8 @@
-# One UAV fails mid-run and lands where it is; the other two go on around the worker and keep
-# him in view. The failed UAV stops broadcasting: its teammates keep planning their separation
-# against its last broadcast intent (they cannot tell a landing from a hovering failure). `--set faults[0].mode=hold` makes it hover in place instead.
+# One UAV fails mid-run and lands where it is; the other two re-form around the worker and keep
+# him in view. The failed UAV stops broadcasting: after controller.viewer_timeout_s (1 s) its
+# teammates stop counting its view and re-form as a team of two, and they keep clear of its
+# last broadcast intent (they cannot tell a landing from a hovering failure).
+# `--set faults[0].mode=hold` makes it hover in place instead.
 name: uav_failure
 description: >-
   uav3 fails at 18 s and lands in place while the worker walks 9 m towards the tower; uav1 and
