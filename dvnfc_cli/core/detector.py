@@ -5,17 +5,16 @@ Image -> HSV (OpenCV: H in [0, 180)) -> colour mask of the uniform's profile -> 
 largest one of at least `min_area_px` -> centroid from its moments (m10/m00, m01/m00), robust
 depth (median of the valid depth pixels inside the blob) -> back-projection to the world.
 
-Morphology is open(k_open) then
-close(k_close) with square (rectangular) kernels, and the result is identical to running both
-over the full frame (a test checks it), but cheaper: a mask whose pixels fit in a small part of
-the frame is processed in one window around them (transposed when tall); otherwise the
-opening's erosion runs over the band of rows that hold mask pixels (it removes the speckle);
-windows are cut around what survives (row bands, then column runs, separated by empty gaps
-wider than the morphology can bridge); the rest (one merged dilation of size
-k_open + k_close - 1, then the closing's erosion) and the contour search run only inside the
-windows, largest-possible first, skipping windows that cannot hold a bigger blob than the best
-so far. The depth median is taken inside the blob's bounding box only. No full-frame contour
-pass is needed, which is where the bare chain pays for speckle.
+Morphology is open(k_open) then close(k_close) with square (rectangular) kernels, and the
+result is identical to running both over the full frame (a test checks it), but cheaper: a mask
+whose pixels fit in a small part of the frame is processed in one window around them
+(transposed when tall); otherwise the opening's erosion runs over the band of rows that hold
+mask pixels (it removes the speckle), windows are cut around what survives (row bands, then
+column runs, separated by empty gaps wider than the morphology can bridge), and the rest (one
+merged dilation of size k_open + k_close - 1, then the closing's erosion) and the contour search
+run only inside the windows, largest-possible first, skipping windows that cannot hold a bigger
+blob than the best so far. The depth median is taken inside the blob's bounding box only. No
+full-frame contour pass is needed, which is where the bare chain pays for speckle.
 
 Documented rules:
 - The blob is the external contour (holes filled) of the cleaned mask with the largest polygon
@@ -128,18 +127,16 @@ def _runs(idx: NDArray[np.intp], gap: int) -> list[tuple[int, int]]:
     return list(zip(starts, ends, strict=True))
 
 
-def _windows(src: _Mat, pad: int, rows: NDArray[np.intp] | None = None) -> list[list[int]]:
+def _windows(src: _Mat, pad: int) -> list[list[int]]:
     """Windows around the content of a binary image: [x0, y0, x1, y1, tx0, ty0, tx1, ty1].
 
     (tx0, ty0, tx1, ty1) is a tight box (exclusive ends) of a group of nonzero pixels, and
     (x0, y0, x1, y1) the same grown by `pad` (not clipped). Groups are row bands separated by at
     least 2 * pad empty rows, split into column runs separated by at least 2 * pad empty
     columns, so windows never overlap and each holds all the pixels of its group. Cost: one
-    row reduction over the frame (skipped when `rows`, the nonzero rows, are given), then column
-    maxima of the bands only.
+    row reduction over `src`, then column maxima of the bands only.
     """
-    if rows is None:
-        rows = cv2.reduce(src, 1, cv2.REDUCE_MAX).ravel().nonzero()[0]
+    rows = cv2.reduce(src, 1, cv2.REDUCE_MAX).ravel().nonzero()[0]
     if rows.size == 0:
         return []
     gap = 2 * pad + 1
