@@ -168,10 +168,12 @@ class ControllerConfig:
     los_trim_m: float = 1.0
     """dvnfc variant: the last metres of the ray next to the worker are not tested (he may touch
     the tower)."""
-    viewer_timeout_s: float = 1.0
+    viewer_timeout_s: float | None = None
     """A teammate's view of the worker enters the observation term while its last message is at
-    most this old; a silent teammate (comm loss, a failed UAV) stays only a separation obstacle
-    at its last known position, so the others re-form as if it were gone."""
+    most this old; older, it stays only a separation obstacle at its last announced position and
+    the others re-form as if it were gone (right for a UAV that failed). None: a silent teammate
+    keeps counting as a viewer where it last announced itself (right for a lost link: it goes on
+    following the worker, and dropping it lets the others bunch up behind him)."""
 
 
 @dataclass(frozen=True)

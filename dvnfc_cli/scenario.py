@@ -415,6 +415,8 @@ def _check_bounds(sc: Scenario) -> None:
     for path, rule in _BOUNDS:
         ok, text = _RULES[rule]
         value = _get(sc, path)
+        if value is None:  # an optional key left unset
+            continue
         items = list(enumerate(value)) if isinstance(value, tuple) else [(None, value)]
         for i, v in items:
             if not ok(v):

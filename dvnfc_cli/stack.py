@@ -92,9 +92,12 @@ class OnboardStack:
             self.teammates_p_world_m[msg.estimate.uav_id] = np.asarray(p, float)
             self.teammates_heard_ns[msg.estimate.uav_id] = int(msg.received_ns)
 
-    def viewers(self, t_ns: int) -> set[str]:
-        """Teammates heard within `controller.viewer_timeout_s` before `t_ns`."""
-        horizon_ns = self.cfg.controller.viewer_timeout_s * 1e9
+    def viewers(self, t_ns: int) -> set[str] | None:
+        """Teammates heard within `controller.viewer_timeout_s` before `t_ns` (None: all)."""
+        timeout_s = self.cfg.controller.viewer_timeout_s
+        if timeout_s is None:
+            return None
+        horizon_ns = timeout_s * 1e9
         return {k for k, t in self.teammates_heard_ns.items() if t_ns - t <= horizon_ns}
 
     def counters(self) -> dict[str, int]:

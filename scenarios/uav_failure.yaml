@@ -1,7 +1,7 @@
 # One UAV fails mid-run and lands where it is; the other two re-form around the worker and keep
-# him in view. The failed UAV stops broadcasting: after controller.viewer_timeout_s (1 s) its
-# teammates stop counting its view and re-form as a team of two, and they keep clear of its
-# last broadcast intent (they cannot tell a landing from a hovering failure).
+# him in view. The failed UAV stops broadcasting: after controller.viewer_timeout_s (1 s, set
+# below) its teammates stop counting its view and re-form as a team of two, and they keep clear
+# of its last broadcast intent (they cannot tell a landing from a hovering failure).
 # `--set faults[0].mode=hold` makes it hover in place instead.
 name: uav_failure
 description: >-
@@ -33,6 +33,11 @@ uavs:
 
 faults:
   - {kind: uav_failure, uav: uav3, at_s: 18.0, mode: land}
+
+# Teammates silent for 1 s stop counting as viewers (the default keeps them, right for a lost
+# link): uav1 and uav2 then re-form as a team of two instead of leaving uav3's bearing empty.
+controller:
+  viewer_timeout_s: 1.0
 
 # What the method should achieve here (rendered or geometric camera): the worker in some
 # camera's view, no contact, the UAVs apart and clear of structures, the fused estimate

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from dvnfc_cli.config import CameraConfig, KalmanConfig, StackConfig, WorldConfig
+from dvnfc_cli.config import CameraConfig, ControllerConfig, KalmanConfig, StackConfig, WorldConfig
 from dvnfc_cli.core import association
 from dvnfc_cli.core.geometry import R_body_cam, yaw_to_quat
 from dvnfc_cli.core.kalman import cv_F, cv_Q
@@ -112,8 +112,12 @@ def _frame(t_ns: int, cone: bool) -> tuple[CameraFrame, Odometry]:
     return frame, odom
 
 
-def _stack(**kalman: float) -> OnboardStack:
-    cfg = StackConfig(camera=CameraConfig(), kalman=KalmanConfig(**kalman))
+def _stack(viewer_timeout_s: float | None = None, **kalman: float) -> OnboardStack:
+    cfg = StackConfig(
+        camera=CameraConfig(),
+        kalman=KalmanConfig(**kalman),
+        controller=ControllerConfig(viewer_timeout_s=viewer_timeout_s),
+    )
     from dvnfc_cli.core.detector import PROFILES
 
     return OnboardStack(
@@ -174,9 +178,13 @@ def test_stack_gates_a_lone_distractor_then_reacquires_after_the_timeout() -> No
 def test_stack_counts_only_recently_heard_teammates_as_viewers() -> None:
     """A teammate silent for longer than controller.viewer_timeout_s stops being a viewer but
     keeps its last intent for separation."""
-    stack = _stack()
     est = Estimate(0, "uav2", np.zeros(6), np.eye(6))
-    stack.on_teammate(TeammateMessage(1_000_000_000, est, np.array([1.0, 2.0, 3.0])))
+    msg = TeammateMessage(1_000_000_000, est, np.array([1.0, 2.0, 3.0]))
+    default = _stack()
+    default.on_teammate(msg)
+    assert default.viewers(10**12) is None  # the default: a silent teammate keeps viewing
+    stack = _stack(viewer_timeout_s=1.0)
+    stack.on_teammate(msg)
     assert stack.viewers(1_900_000_000) == {"uav2"}
     assert stack.viewers(2_000_000_000) == {"uav2"}  # exactly the timeout (1 s): still heard
     assert stack.viewers(2_000_000_001) == set()
