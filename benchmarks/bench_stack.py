@@ -1,5 +1,6 @@
-"""Onboard stack timings, measured in one run: detector vs the bare OpenCV chain, local KF +
-fusion step, one full per-UAV camera tick, and a formation controller step at Imax 200.
+"""Onboard stack timings, measured in one run: detector vs the bare OpenCV chain (timed in
+alternating blocks), local KF + fusion step, one full per-UAV camera tick, and a formation
+controller step at Imax 200.
 
     .venv/bin/python benchmarks/bench_stack.py
 """
@@ -8,6 +9,7 @@ from __future__ import annotations
 
 import statistics
 import time
+import timeit
 
 import cv2
 import numpy as np
@@ -51,6 +53,16 @@ def median_ms(fn, n: int) -> float:  # type: ignore[no-untyped-def]
     return statistics.median(ts) * 1e3
 
 
+def interleaved_ms(a, b, rounds: int = 15, number: int = 40) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+    """Medians (ms per call) of `a` and `b` timed in alternating blocks of `number` calls, so
+    that a load change on this shared machine hits both alike."""
+    ta, tb = [], []
+    for _ in range(rounds):
+        ta.append(timeit.timeit(a, number=number) / number)
+        tb.append(timeit.timeit(b, number=number) / number)
+    return statistics.median(ta) * 1e3, statistics.median(tb) * 1e3
+
+
 def main() -> None:
     rng = np.random.default_rng(0)
     ranges = resolve_builtin_profile("orange")
@@ -66,8 +78,7 @@ def main() -> None:
             mask = cv2.inRange(hsv, lo, hi)
             cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
 
-        ours = median_ms(lambda img=img, depth=depth: det.find_blob(img, "rgb8", depth), 300)
-        ref = median_ms(bare, 300)
+        ours, ref = interleaved_ms(lambda img=img, depth=depth: det.find_blob(img, "rgb8", depth), bare)
         print(
             f"detector {w}x{h}: ours {ours:.3f} ms, bare cvtColor+inRange+findContours "
             f"{ref:.3f} ms, ratio {ours / ref:.2f}x"
