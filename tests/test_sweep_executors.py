@@ -147,3 +147,29 @@ def test_killed_sweep_reruns_only_the_missing_jobs(tmp_path: Path, how: str) -> 
     assert all(after[d] == mtime for d, mtime in finished.items())  # finished runs were not run again
     _, rows = read_csv(out / "results.csv")
     assert [r["seed"] for r in rows] == [str(s) for s in range(8)]
+
+
+def test_a_ctrl_c_during_a_worker_spawn_is_not_lost() -> None:
+    """The window in which the driver spawns pool processes with SIGINT ignored: a Ctrl-C that
+    arrives then is delivered to the driver as soon as it ends (before: it was dropped and the
+    sweep ran to the end). In a fresh interpreter: other tests (Ray) change the handlers."""
+    code = textwrap.dedent(
+        """
+        import os, signal, time
+        from dvnfc_cli.sweep.executors import _sigint_ignored
+        try:
+            with _sigint_ignored():
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)  # ignored while inside: nothing raised here
+                print("inside survived", flush=True)
+            for _ in range(1000):  # the pending signal runs Python's handler at a bytecode boundary
+                time.sleep(0.001)
+            print("lost")
+        except KeyboardInterrupt:
+            ok = signal.getsignal(signal.SIGINT) is signal.default_int_handler
+            blocked = signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, set())
+            print("delivered", ok, blocked)
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.stdout.split("\n")[:2] == ["inside survived", "delivered True False"], out

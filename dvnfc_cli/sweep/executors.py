@@ -61,15 +61,21 @@ def _failed(spec: JobSpec, error: str) -> JobResult:
 def _sigint_ignored() -> Iterator[None]:
     """Spawn pool processes with SIGINT ignored (inherited through exec; Python keeps it so): a
     Ctrl-C on the terminal, sent to the whole process group, is the driver's to handle, even
-    while a worker is still importing."""
+    while a worker is still importing.
+
+    SIGINT is also blocked meanwhile, so a Ctrl-C that arrives during the spawn stays pending
+    (Linux never discards a blocked signal) and reaches the driver's own handler once the
+    handler is back: ignoring it alone lost it, and the sweep ran on to the end."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
 def _abort_pool(pool: ProcessPoolExecutor) -> None:
