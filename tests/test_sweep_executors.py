@@ -51,9 +51,12 @@ def read_csv(path: Path) -> tuple[list[str], list[dict[str, str]]]:
 
 
 # `python -c` has no main module file, so the spawned pool processes do not re-run this script.
+# SIGINT gets Python's default handler first, as in a shell's foreground job: a test run started
+# in the background by a non-interactive shell inherits SIGINT ignored (and Python keeps it so).
 CLI = textwrap.dedent(
     """
-    import sys
+    import signal, sys
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     from dvnfc_cli.cli import app
     names = {c.name or getattr(c.callback, "__name__", "") for c in app.registered_commands}
     if "sweep" not in names:
@@ -156,6 +159,7 @@ def test_a_ctrl_c_during_a_worker_spawn_is_not_lost() -> None:
     code = textwrap.dedent(
         """
         import os, signal, time
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a foreground job (see CLI)
         from dvnfc_cli.sweep.executors import _sigint_ignored
         try:
             with _sigint_ignored():
