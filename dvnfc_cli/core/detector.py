@@ -328,7 +328,7 @@ class Detector:
         """
         if not self._morph:
             found, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-            return sorted(found, key=cv2.contourArea, reverse=True)[:k]
+            return _largest_k([(cv2.contourArea(c), c, False) for c in found], k)
         height, width = mask.shape
         c0, r0, cw, rh = cv2.boundingRect(mask)  # of the nonzero pixels (one pass, no threads)
         if cw == 0:
