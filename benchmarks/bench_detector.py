@@ -3,10 +3,11 @@
 Usage: .venv/bin/python benchmarks/bench_detector.py [--repeats N] [--threads N]
 
 For each size (320x240, 640x480) it builds realistic synthetic frames (a worker-sized orange
-figure with white reflective stripes, shaded and noisy) on two backgrounds: `textured`
+figure with white reflective stripes, shaded and noisy) on three backgrounds: `textured`
 (colour field plus sensor noise, with a few orange-ish speckles as real cameras give, and a
-brown cardboard-like patch) and `flat` (a smooth, speckle-free background like a clean
-render). It times, interleaved in one run, the bare chain and find_blob without and with a
+brown cardboard-like patch), `flat` (a smooth, speckle-free background like a clean
+render) and `speckled` (textured with 1% of the pixels orange at random: more separate groups
+than the sampled pass takes, so the full-frame mask is used; its worst case). It times, interleaved in one run, the bare chain and find_blob without and with a
 depth image, and prints the median per call and the ratio find_blob / bare chain.
 The floor (work plan): ratio <= 1.3 on the textured frame at both sizes.
 """
@@ -25,9 +26,10 @@ from dvnfc_cli.core.detector import PROFILES, Detector
 
 
 def realistic_frame(
-    width_px: int, height_px: int, seed: int = 0, *, textured: bool = True
+    width_px: int, height_px: int, seed: int = 0, *, textured: bool = True, speckle: float = 0.0
 ) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
-    """RGB frame and depth (metres) of a worker about 5 m away (at 320x240)."""
+    """RGB frame and depth (metres) of a worker about 5 m away (at 320x240); `speckle`: that
+    fraction of the pixels turned orange at random (a worst case for the sampled pass)."""
     rng = np.random.default_rng(seed)
     s = width_px / 320.0
     low = rng.normal(0.0, 1.0, (6, 8, 3)).astype(np.float32)
@@ -61,6 +63,7 @@ def realistic_frame(
     img[(stripes > 0) & inside] = (235, 235, 235)
     if textured:
         img = np.clip(img.astype(np.float32) + rng.normal(0.0, 6.0, img.shape), 0, 255).astype(np.uint8)
+    img[rng.random((height_px, width_px)) < speckle] = (255, 110, 10)
     depth = np.full((height_px, width_px), 12.0, dtype=np.float32)
     depth[inside] = 5.0
     depth[:sky] = 0.0
@@ -84,8 +87,10 @@ def main() -> None:
     )
     print(f"{'frame':>18} {'bare':>8} {'find':>8} {'ratio':>6} {'+depth':>8} {'ratio':>6}  blob")
     for width, height in ((320, 240), (640, 480)):
-        for textured in (True, False):
-            img, depth = realistic_frame(width, height, textured=textured)
+        for kind in ("textured", "flat", "speckled"):
+            img, depth = realistic_frame(
+                width, height, textured=kind != "flat", speckle=0.01 if kind == "speckled" else 0.0
+            )
 
             def bare(img: NDArray[np.uint8] = img) -> object:
                 hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)
@@ -113,7 +118,7 @@ def main() -> None:
                 else f"u={blob.centroid_px[0]:.1f} v={blob.centroid_px[1]:.1f} "
                 f"area={blob.area_px:.0f} d={blob.depth_m}"
             )
-            label = f"{width}x{height} {'textured' if textured else 'flat'}"
+            label = f"{width}x{height} {kind}"
             print(
                 f"{label:>18} {med['bare']:8.1f} {med['find']:8.1f} {med['find'] / med['bare']:6.2f} "
                 f"{med['depth']:8.1f} {med['depth'] / med['bare']:6.2f}  {desc}"

@@ -243,6 +243,24 @@ def _random_mask(rng: np.random.Generator, h: int, w: int, *, speckle_max: float
     return mask
 
 
+def _full_frame_contours(mask: Image, k_open: int, k_close: int) -> list[NDArray[np.int32]]:
+    """Reference: open-then-close over the whole mask (cv2.morphologyEx), then the external
+    contours, largest polygon area first."""
+    ref = mask
+    if k_open > 1:
+        ref = cv2.morphologyEx(ref, cv2.MORPH_OPEN, np.ones((k_open, k_open), np.uint8))
+    if k_close > 1:
+        ref = cv2.morphologyEx(ref, cv2.MORPH_CLOSE, np.ones((k_close, k_close), np.uint8))
+    found, _ = cv2.findContours(ref, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    return sorted(found, key=cv2.contourArea, reverse=True)
+
+
+def _filled(contour: NDArray[np.int32], h: int, w: int) -> Image:
+    out = np.zeros((h, w), np.uint8)
+    cv2.drawContours(out, [contour], -1, 1, cv2.FILLED)
+    return out
+
+
 @pytest.mark.parametrize("k_open, k_close", [(3, 7), (0, 7), (3, 0), (4, 6), (5, 5), (2, 9)])
 def test_equals_full_frame_morphology(k_open: int, k_close: int) -> None:
     """The windowed morphology gives exactly the contour of open-then-close over the full frame
@@ -255,20 +273,14 @@ def test_equals_full_frame_morphology(k_open: int, k_close: int) -> None:
     for _ in range(60):
         h, w = int(rng.integers(20, 120)), int(rng.integers(20, 160))
         mask = _random_mask(rng, h, w, speckle_max=0.05, ellipses_max=5)
-        ref = mask
-        if k_open > 1:
-            ref = cv2.morphologyEx(ref, cv2.MORPH_OPEN, np.ones((k_open, k_open), np.uint8))
-        if k_close > 1:
-            ref = cv2.morphologyEx(ref, cv2.MORPH_CLOSE, np.ones((k_close, k_close), np.uint8))
-        found, _ = cv2.findContours(ref, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        found = _full_frame_contours(mask, k_open, k_close)
         blob = det.find_blob(mask, "mono8")
         if not found:
             assert blob is None
             continue
-        areas = sorted((cv2.contourArea(c) for c in found), reverse=True)
-        best = max(found, key=cv2.contourArea)
-        filled = np.zeros_like(mask)
-        cv2.drawContours(filled, [best], -1, 255, -1)
+        areas = [cv2.contourArea(c) for c in found]
+        filled = _filled(found[0], h, w)
+        best = found[0]
         if areas[0] == 0.0 or (len(areas) > 1 and areas[0] == areas[1]):
             continue  # degenerate or tied: the winner is not unique
         assert blob is not None
@@ -332,6 +344,80 @@ def test_one_window_and_split_windows_agree(
             cv2.drawContours(fb, [b], -1, 1, cv2.FILLED)
             assert np.array_equal(fa, fb)
     assert compact > 20, compact
+
+
+@pytest.mark.parametrize("k_open, k_close", [(3, 7), (3, 0), (4, 6), (5, 5), (4, 0), (6, 3), (7, 9)])
+def test_sampled_pass_equals_full_frame_morphology(
+    k_open: int, k_close: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The sampled pass (colour mask only in windows found on a coarse grid) gives the k largest
+    contours of open-then-close over the whole frame: random striped blobs, some cut by the
+    image edge, thin lines the opening removes, speckle, odd frame sizes."""
+    import dvnfc_cli.core.detector as detector_module
+
+    monkeypatch.setattr(detector_module, "_SAMPLED_MIN_PIXELS", 0)
+    monkeypatch.setattr(detector_module, "_SAMPLED_MAX_WINDOWS", 10**9)
+    rng = np.random.default_rng(200 + k_open * 10 + k_close)
+    det = detector(open_px=k_open, close_px=k_close, min_area_px=0)
+    sampled = compared = 0
+    for i in range(120):
+        h, w = int(rng.integers(6, 150)), int(rng.integers(6, 190))
+        img = _random_colour_mask_image(rng, h, w, 0.002 if i % 3 else 0.03)
+        for _ in range(int(rng.integers(0, 4))):  # thin orange lines (1-2 px): the opening's job
+            p0 = (int(rng.integers(-5, w + 5)), int(rng.integers(-5, h + 5)))
+            p1 = (int(rng.integers(-5, w + 5)), int(rng.integers(-5, h + 5)))
+            cv2.line(img, p0, p1, ORANGES[0], int(rng.integers(1, 3)))
+        image, channels, codes = det._validated(img, "rgb8")
+        got = det._sampled_contours(image, channels, codes, 3)
+        if got is None:
+            continue
+        sampled += 1
+        every = _full_frame_contours(det._mask(image, channels, codes), k_open, k_close)
+        ref = every[:3]
+        assert [cv2.contourArea(c) for c in got] == [cv2.contourArea(c) for c in ref], (i, h, w)
+        areas = [cv2.contourArea(c) for c in every]
+        if any(areas.count(cv2.contourArea(c)) > 1 for c in ref):
+            continue  # tie: either blob is right
+        for a, b in zip(got, ref, strict=True):
+            assert np.array_equal(_filled(a, h, w), _filled(b, h, w)), (i, h, w)
+        compared += 1
+    assert sampled == 120 and compared > 60, (sampled, compared)
+
+
+@pytest.mark.parametrize("k_open", [3, 4, 5, 6, 7])
+def test_sampling_grid_holds_a_point_of_every_opening_square(k_open: int) -> None:
+    """The grid is what cv2.resize(INTER_NEAREST_EXACT) samples, and every k x k window of rows
+    (columns), clipped as OpenCV's erosion clips it at the image edge, holds one of its rows."""
+    from dvnfc_cli.core.detector import _make_grid
+
+    rng = np.random.default_rng(k_open)
+    a = k_open // 2
+    for n_h, n_w in [(240, 320), (480, 640), (7, 9), (101, 33), *rng.integers(4, 400, (20, 2)).tolist()]:
+        grid = _make_grid(n_h, n_w, k_open, 7)
+        assert grid is not None
+        img = rng.integers(0, 256, (n_h, n_w, 3), dtype=np.uint8)
+        small = cv2.resize(img, (grid.cols.size, grid.rows.size), interpolation=cv2.INTER_NEAREST_EXACT)
+        assert np.array_equal(small, img[np.ix_(grid.rows, grid.cols)])
+        for n, idx in ((n_h, grid.rows), (n_w, grid.cols)):
+            on = np.zeros(n, bool)
+            on[idx] = True
+            for p in range(n):  # erosion square of pixel p: offsets -a .. k - 1 - a
+                assert on[max(p - a, 0) : min(p + k_open - a, n)].any(), (n, p)
+    assert _make_grid(240, 320, 2, 7) is None  # a 2 px opening: nothing to gain
+
+
+def test_groups_that_touch_after_the_opening_are_one_blob() -> None:
+    """Without a closing, two opened squares whose eroded cores are 3 px apart touch after the
+    opening's dilation: one contour, as over the full frame (the window pad must keep them in
+    one window)."""
+    img = np.full((40, 60, 3), 100, np.uint8)
+    img[10:13, 20:23] = ORANGES[0]  # rows 10-12, columns 20-22
+    img[11:14, 23:26] = ORANGES[0]  # rows 11-13, columns 23-25: touches the first
+    det = detector(open_px=3, close_px=0, min_area_px=0)
+    ref = _full_frame_contours(det._mask(img, 3, (cv2.COLOR_RGB2HSV,)), 3, 0)
+    assert len(ref) == 1
+    blobs = det.find_blobs(img, "rgb8", None, 3)
+    assert len(blobs) == 1 and blobs[0].area_px == 18.0
 
 
 def test_colour_mask_equals_opencv_inrange() -> None:

@@ -6,7 +6,14 @@ largest one of at least `min_area_px` -> centroid from its moments (m10/m00, m01
 depth (median of the valid depth pixels inside the blob) -> back-projection to the world.
 
 Morphology is open(k_open) then close(k_close) with square (rectangular) kernels, and the
-result is identical to running both over the full frame (a test checks it), but cheaper: a mask
+result is identical to running both over the full frame (tests check it), but cheaper.
+
+With an opening of 3 px or more the full-frame colour conversion is skipped (the sampled pass):
+every pixel the opening keeps lies in a k_open x k_open square of mask pixels, so a coarse grid
+(spacing <= k_open, one nearest-neighbour shrink of the image) hits every blob. The colour mask
+at the grid points shows where blobs can be; the mask, the morphology and the contours are then
+computed only in windows around those groups of hits. A frame with more groups than
+_SAMPLED_MAX_WINDOWS (heavy speckle) takes the full-frame mask instead, where a mask
 whose pixels fit in a small part of the frame is processed in one window around them
 (transposed when tall); otherwise the opening's erosion runs over the band of rows that hold
 mask pixels (it removes the speckle), windows are cut around what survives (row bands, then
@@ -32,7 +39,8 @@ Documented rules:
 from __future__ import annotations
 
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import cv2
@@ -76,6 +84,13 @@ _UINT16_ENCODINGS = frozenset({"mono16"})
 _COMPACT_FRACTION = 8
 """A mask whose pixels (with the morphology's margin) fit in 1/8 of the frame is processed as
 one window, without splitting it into groups first."""
+
+_SAMPLED_MAX_WINDOWS = 8
+"""The sampled pass (see `Detector._sampled_contours`) hands over to the full-frame mask when its
+coarse grid shows more separate groups than this (heavy speckle): a window costs about a tenth
+of the full-frame colour conversion."""
+_SAMPLED_MIN_PIXELS = 96 * 72
+"""Frames smaller than this skip the sampled pass (too little to save)."""
 
 ENCODINGS: tuple[str, ...] = tuple(_ENCODINGS)
 """Image encodings `find_blob` accepts (ROS sensor_msgs/Image names)."""
@@ -190,15 +205,19 @@ class Detector:
         self._dilate_anchor = (k_o // 2 + k_c // 2, k_o // 2 + k_c // 2)
         self._erode_close = _square(k_c) if k_c > 1 else None
         r_o, r_c = k_o // 2, k_c // 2
+        self._k_open = k_o
         # A window holds all the pixels of its group with an empty margin. The merged dilation
         # reaches r_o + r_c beyond the group and the closing's erosion looks r_c further: a
         # margin of r_o + 2 r_c makes every window's result equal to the full-frame one (the
-        # opening's erosion stays inside the group).
-        self._pad = r_o + 2 * r_c
+        # opening's erosion stays inside the group). Groups at least 2 pad + 1 apart must stay
+        # apart after the merged dilation (k_o + k_c - 2 of reach in all, then an empty pixel
+        # between): pad >= (k_o + k_c) // 2, which binds without a closing.
+        self._pad = max(r_o + 2 * r_c, (k_o + k_c) // 2)
         self._grow = r_o + 1
         """A blob grows at most this far beyond its eroded component's bounding box (the + 1:
         OpenCV's closing with an even kernel shifts by one pixel)."""
         self._buffers: dict[str, _Mat] = {}
+        self._grids: dict[tuple[int, int], _Grid | None] = {}
         self._lock = threading.Lock()
 
     @classmethod
@@ -236,10 +255,11 @@ class Detector:
             image, channels, codes = self._validated(image, encoding)
             depth = None if depth_m is None else _check_depth(depth_m, image.shape[0], image.shape[1])
             k = max(1, max_blobs)
-            mask = self._mask(image, channels, codes)
-            if mask is None:
-                return []
-            contours = self._largest_contours(mask, k)
+            if channels == 1 and not self._mono_bounds:
+                return []  # no colour, and the profile needs some
+            contours = self._sampled_contours(image, channels, codes, k)
+            if contours is None:
+                contours = self._largest_contours(self._mask(image, channels, codes), k)
             blobs = (self._blob_of_contour(c, depth) for c in contours)
             return [b for b in blobs if b is not None]
 
@@ -278,26 +298,27 @@ class Detector:
             raise ImageError(f"image: empty image (shape {tuple(image.shape)})")
         return image, channels, codes
 
-    def _mask(self, image: _Mat, channels: int, codes: tuple[int, ...]) -> _Mat | None:
-        """The raw colour mask (uint8 0/255) of a validated image, or None when nothing can match
-        (mono image, colour profile)."""
+    def _mask(self, image: _Mat, channels: int, codes: tuple[int, ...], *, reuse: bool = True) -> _Mat:
+        """The raw colour mask (uint8 0/255) of a validated image or a part of one (per pixel, so
+        a crop's mask is the crop of the frame's); empty for a mono image and a colour profile.
+        `reuse`: write into the detector's work arrays (frames; not for windows and samples)."""
         hw = (image.shape[0], image.shape[1])
         if channels == 1:
             if not self._mono_bounds:
-                return None
+                return np.zeros(hw, dtype=np.uint8)
             src: _Mat = image
             bounds = self._mono_bounds
         else:
             src = image
             for code in codes[:-1]:
                 src = cv2.cvtColor(src, code)
-            src = cv2.cvtColor(src, codes[-1], dst=self._buffer("hsv", (*hw, 3)))
+            src = cv2.cvtColor(src, codes[-1], dst=self._buffer("hsv", (*hw, 3)) if reuse else None)
             bounds = self._bounds
-        mask: _Mat = cv2.inRange(src, bounds[0][0], bounds[0][1], dst=self._buffer("mask", hw))
-        if len(bounds) > 1:
-            tmp = self._buffer("tmp", hw)
-            for lo, hi in bounds[1:]:
-                cv2.bitwise_or(mask, cv2.inRange(src, lo, hi, dst=tmp), dst=mask)
+        lo, hi = bounds[0]
+        mask: _Mat = cv2.inRange(src, lo, hi, dst=self._buffer("mask", hw) if reuse else None)
+        for lo, hi in bounds[1:]:
+            part = cv2.inRange(src, lo, hi, dst=self._buffer("tmp", hw) if reuse else None)
+            cv2.bitwise_or(mask, part, dst=mask)
         return mask
 
     def _blob_of_contour(self, contour: _Mat, depth: NDArray[np.floating[Any]] | None) -> Blob | None:
@@ -363,6 +384,8 @@ class Detector:
             x0, y0 = y0, x0
         if opening and self._erode_open is not None:
             roi = cv2.erode(roi, self._erode_open)
+            if not cv2.countNonZero(roi):
+                return (), transposed  # speckle only
         roi = cv2.dilate(roi, self._dilate, anchor=self._dilate_anchor)
         if self._erode_close is not None:
             roi = cv2.erode(roi, self._erode_close)
@@ -374,24 +397,39 @@ class Detector:
     ) -> list[_Mat]:
         """Dilation, closing's erosion and contours in each window (in `src` pixels; `src` starts
         at image row `band_y0`), largest possible first."""
+        src_h, width = src.shape[0], src.shape[1]
+
+        def contours_of(r: list[int]) -> tuple[Sequence[_Mat], bool]:
+            x0, y0 = max(r[0], 0), max(r[1], 0)
+            x1, y1 = min(r[2], width), min(r[3], src_h)
+            return self._morph_contours(src[y0:y1, x0:x1], x0, y0 + band_y0, opening=False)
+
+        return self._best_of_windows(wins, grow, k, contours_of)
+
+    def _best_of_windows(
+        self,
+        wins: list[list[int]],
+        grow: int,
+        k: int,
+        contours_of: Callable[[list[int]], tuple[Sequence[_Mat], bool]],
+    ) -> list[_Mat]:
+        """The k largest contours that `contours_of` finds in the windows, trying the window that
+        can hold the largest blob first: r[4:8] is a window's tight box (x0, y0, x1, y1), and a
+        blob lies inside it grown by `grow`, so windows that cannot beat the k-th best blob so
+        far are skipped."""
         if not wins:
             return []
         if len(wins) > 1:
-            # A blob lies inside its window's tight box grown by `grow`: windows that cannot beat
-            # the k-th best blob so far are skipped.
             wins.sort(key=lambda r: (r[6] - r[4] + 2 * grow) * (r[7] - r[5] + 2 * grow), reverse=True)
         best: list[tuple[float, _Mat, bool]] = []  # (polygon area, contour, transposed), largest first
         kth_area = -1.0  # polygon area of the k-th best contour so far
         min_area = self.cfg.min_area_px
-        src_h, width = src.shape[0], src.shape[1]
         for r in wins:
             # the bound counts pixels: >= the pixel count >= the polygon area of any blob inside
             bound = (r[6] - r[4] + 2 * grow) * (r[7] - r[5] + 2 * grow)
             if bound <= kth_area or bound < min_area:
                 break
-            x0, y0 = max(r[0], 0), max(r[1], 0)
-            x1, y1 = min(r[2], width), min(r[3], src_h)
-            found, transposed = self._morph_contours(src[y0:y1, x0:x1], x0, y0 + band_y0, opening=False)
+            found, transposed = contours_of(r)
             for c in found:
                 a = cv2.contourArea(c)
                 if a > kth_area:
@@ -402,6 +440,69 @@ class Detector:
                         del best[k:]
                         kth_area = best[-1][0]
         return _largest_k(best, k)
+
+    def _grid(self, height: int, width: int) -> _Grid | None:
+        """The coarse sampling grid of the sampled pass for this frame size (cached), or None."""
+        key = (height, width)
+        if key not in self._grids:
+            self._grids[key] = _make_grid(height, width, self._k_open, self._pad)
+        return self._grids[key]
+
+    def _sampled_contours(
+        self, image: _Mat, channels: int, codes: tuple[int, ...], k: int
+    ) -> list[_Mat] | None:
+        """`_largest_contours` of the frame's mask without the full-frame colour conversion, or
+        None where this does not apply (no opening, a small frame, heavy speckle).
+
+        The opening keeps only pixels of k_open x k_open squares lying wholly inside the mask
+        (clipped at the image edge), and every such square holds a point of the coarse grid
+        (spacing <= k_open, see `_make_grid`). So the mask at the grid points, from one
+        nearest-neighbour shrink of the image, shows where blobs can be: groups of grid hits,
+        far enough apart that their blobs cannot meet, give windows, and the colour mask, the
+        morphology and the contours run in those only. Exact: the same contours as the
+        full-frame path (a test checks it)."""
+        height, width = image.shape[0], image.shape[1]
+        if height * width < _SAMPLED_MIN_PIXELS:
+            return None
+        grid = self._grid(height, width)
+        if grid is None:
+            return None
+        small = cv2.resize(image, (grid.cols.size, grid.rows.size), interpolation=cv2.INTER_NEAREST_EXACT)
+        groups = _windows(self._mask(small, channels, codes, reuse=False), grid.pad)
+        if len(groups) > _SAMPLED_MAX_WINDOWS:
+            return None
+        rows, cols = grid.rows, grid.cols
+        k_o, a = self._k_open, self._k_open // 2
+        margin = max(self._pad, a + 1)
+        wins: list[list[int]] = []
+        for g in groups:
+            gx0, gy0, gx1, gy1 = int(cols[g[4]]), int(rows[g[5]]), int(cols[g[6] - 1]), int(rows[g[7] - 1])
+            # where opened pixels can be: a k_o square (offsets -a .. k_o - 1 - a) holds a hit
+            cx0, cy0 = max(gx0 - (k_o - 1 - a), 0), max(gy0 - (k_o - 1 - a), 0)
+            cx1, cy1 = min(gx1 + a + 1, width), min(gy1 + a + 1, height)
+            wins.append(
+                [
+                    max(cx0 - margin, 0), max(cy0 - margin, 0),
+                    min(cx1 + margin, width), min(cy1 + margin, height),
+                    cx0, cy0, cx1, cy1,
+                    # the pixels those squares cover: the only mask pixels the window needs
+                    max(gx0 - (k_o - 1), 0), max(gy0 - (k_o - 1), 0),
+                    min(gx1 + k_o, width), min(gy1 + k_o, height),
+                ]
+            )  # fmt: skip
+
+        def contours_of(r: list[int]) -> tuple[Sequence[_Mat], bool]:
+            # Zero beyond the covered pixels, `margin` (> a) of zeros around the opened ones: the
+            # erosion keeps exactly the frame's opened pixels (a square reaching past the window
+            # also covers zeros), and the closing has the margin it needs.
+            x0, y0 = r[0], r[1]
+            win = np.zeros((r[3] - y0, r[2] - x0), dtype=np.uint8)
+            win[r[9] - y0 : r[11] - y0, r[8] - x0 : r[10] - x0] = self._mask(
+                image[r[9] : r[11], r[8] : r[10]], channels, codes, reuse=False
+            )
+            return self._morph_contours(win, x0, y0, opening=True)
+
+        return self._best_of_windows(wins, self._grow, k, contours_of)
 
     # -- world side -------------------------------------------------------------------------
 
@@ -438,6 +539,48 @@ class Detector:
             )
             for blob in blobs
         ]
+
+
+@dataclass(frozen=True)
+class _Grid:
+    """The points `cv2.resize(..., INTER_NEAREST_EXACT)` samples when shrinking a frame."""
+
+    rows: NDArray[np.intp]
+    """Image row of each sample row (increasing)."""
+    cols: NDArray[np.intp]
+    pad: int
+    """`_windows` pad, in samples: the groups of hits it separates are >= 2 pad_px + k_open
+    pixels apart, so their blobs cannot meet."""
+
+
+def _sampled(n: int, m: int) -> NDArray[np.intp]:
+    """The indices out of `n` that a nearest-exact shrink to `m` keeps (read off a ramp)."""
+    ramp = np.arange(n, dtype=np.float32).reshape(1, n)  # exact below 2**24
+    kept = cv2.resize(ramp, (m, 1), interpolation=cv2.INTER_NEAREST_EXACT)
+    return kept.ravel().astype(np.intp)
+
+
+def _make_grid(height: int, width: int, k_open: int, pad_px: int) -> _Grid | None:
+    """A grid of spacing <= k_open that holds a point of every k_open x k_open square of the
+    frame, also of those the image edge clips (OpenCV's erosion counts outside pixels as set:
+    offsets -a .. k_open - 1 - a with a = k_open // 2 leave k_open - a rows at the top edge and
+    a + 1 at the bottom). None when the opening is too small to gain from it."""
+    step = k_open if k_open % 2 else k_open - 1  # an even kernel's top edge needs one less
+    if step < 2:
+        return None
+    a = k_open // 2
+    axes = []
+    for n in (height, width):
+        idx = _sampled(n, -(-n // step))
+        gaps = np.diff(idx) if idx.size > 1 else np.array([n])
+        if gaps.min() < 1 or gaps.max() > k_open or idx[0] > k_open - 1 - a or idx[-1] < n - 1 - a:
+            return None
+        axes.append((idx, int(gaps.min())))
+    (rows, g_r), (cols, g_c) = axes
+    # hits in different groups are >= 2 pad + 1 samples apart, >= (2 pad + 1) * min gap pixels
+    need = 2 * pad_px + k_open
+    pad = max(0, -(-need // min(g_r, g_c)) - 1)
+    return _Grid(rows, cols, -(-pad // 2))
 
 
 def _largest_k(found: list[tuple[float, _Mat, bool]], k: int) -> list[_Mat]:
