@@ -7,8 +7,9 @@ figure with white reflective stripes, shaded and noisy) on three backgrounds: `t
 (colour field plus sensor noise, with a few orange-ish speckles as real cameras give, and a
 brown cardboard-like patch), `flat` (a smooth, speckle-free background like a clean
 render) and `speckled` (textured with 1% of the pixels orange at random: more separate groups
-than the sampled pass takes, so the full-frame mask is used; its worst case). It times, interleaved in one run, the bare chain and find_blob without and with a
-depth image, and prints the median per call and the ratio find_blob / bare chain.
+than the sampled pass takes, so the full-frame mask is used; its worst case). It times,
+interleaved in one run, the bare chain and find_blob without and with a depth image, and
+prints the median per call and the ratio find_blob / bare chain.
 The floor (work plan): ratio <= 1.3 on the textured frame at both sizes.
 """
 

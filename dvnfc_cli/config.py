@@ -146,6 +146,13 @@ class ControllerConfig:
     """Weight of the log-det observation term in the dvnfc variant."""
     safety_weight: float = 20.0
     fov_margin_deg: float = 5.0
+    fov_body_below_m: float = 0.8
+    """dvnfc variant: the field-of-view term keeps the worker's body down to this far below the
+    tracked torso centre inside the image (the uniform's lowest part: the jacket and trousers
+    end at the boots, 0.8 m below a torso centre 1 m above the feet)."""
+    fov_body_above_m: float = 0.5
+    """dvnfc variant: the field-of-view term keeps the worker's body up to this far above the
+    tracked torso centre inside the image (the top of the jacket)."""
     line_of_sight: bool = True
     preferred_height_m: float = 2.0
     """dvnfc variant: preferred height of the UAV above the worker's torso."""
@@ -168,6 +175,11 @@ class ControllerConfig:
     los_trim_m: float = 1.0
     """dvnfc variant: the last metres of the ray next to the worker are not tested (he may touch
     the tower)."""
+    lead_s: float | None = 1.0
+    """dvnfc variant: the cost is built around the worker where the window's mean estimate puts
+    him at its newest stamp plus this much later (mean velocity times the window's mean age plus
+    lead_s), so the formation moves with a walking worker instead of behind him (the tracker
+    takes about a second to follow a new desired position). None: the paper's plain window mean."""
     viewer_timeout_s: float | None = None
     """A teammate's view of the worker enters the observation term while its last message is at
     most this old; older, it stays only a separation obstacle at its last announced position and

@@ -241,6 +241,33 @@ def test_gradient_of_each_safety_term(what: str, r: tuple[float, float, float], 
     np.testing.assert_allclose(g, _fd(pb, rr), rtol=1e-5, atol=1e-6 * (1 + np.abs(g).max()))
 
 
+@pytest.mark.parametrize(
+    ("offset", "sign"),
+    [((-3.0, -0.3, 2.7), 1.0), ((-3.0, 0.2, -0.1), -1.0)],
+    ids=["feet below the lower edge", "jacket top above the upper edge"],
+)
+def test_field_of_view_keeps_the_whole_body_in_the_image(
+    offset: tuple[float, float, float], sign: float
+) -> None:
+    """The torso centre is inside the vertical field of view (minus the margin) but the body's
+    lowest (highest) point is not: only the body-extent version of the term sees it, its
+    gradient matches finite differences, and it pushes the UAV down (up) and away."""
+    over: dict[str, Any] = dict(fov_body_below_m=0.0, fov_body_above_m=0.0)
+    body = _problem(mates=[], geometry=WorldGeometry(()))
+    torso = _problem(mates=[], geometry=WorldGeometry(()), **over)
+    r = X_H + np.array(offset)
+    h = float(np.hypot(*offset[:2]))
+    dep_torso = math.degrees(math.atan2(offset[2], h))
+    assert CAM.pitch_deg - CAM.vfov_deg / 2 + 5.0 < dep_torso < CAM.pitch_deg + CAM.vfov_deg / 2 - 5.0
+    extra = C.cost(r, body) - C.cost(r, torso)  # the torso-only term is inactive: all of it is the body's
+    assert extra > 1e-6
+    g_term = C.gradient(r, body) - C.gradient(r, torso)
+    np.testing.assert_allclose(C.gradient(r, body), _fd(body, r), rtol=1e-5, atol=1e-6)
+    assert sign * g_term[2] > 0  # the cost rises going up (down)
+    radial = (r - X_H)[:2] / h
+    assert float(g_term[:2] @ radial) < 0  # and falls going away
+
+
 def test_penalties_point_away_from_violations() -> None:
     pb = _problem(mates=[], geometry=BOXES)
     # below the minimum altitude, the cost falls going up

@@ -54,6 +54,37 @@ def test_window_keep_cadence_22_12() -> None:
     assert fired == [22, 32, 42, 52, 62]
 
 
+@pytest.mark.parametrize(
+    ("variant", "lead_s"),
+    [(config.Variant.DVNFC, 1.0), (config.Variant.DVNFC, 0.0), (config.Variant.DVNFC, None),
+     (config.Variant.PAPER, 1.0), (config.Variant.RIGID, 1.0)],
+)  # fmt: skip
+def test_dvnfc_leads_a_walking_worker(variant: config.Variant, lead_s: float | None) -> None:
+    """A worker walking at constant velocity: the window mean lies at the window's mean stamp;
+    dvnfc builds its cost around where he is at the newest stamp plus lead_s (exactly, for a
+    constant velocity), the paper and rigid variants (and lead_s None) around the plain mean."""
+    cfg = config.ControllerConfig(variant=variant, lead_s=lead_s, imax_moving=2, imax_stopped=2)
+    ctl = _controller(cfg)
+    v = np.array([0.8, -0.3, 0.1])
+    dt_ns = 33_333_333
+
+    def p(t_ns: int) -> np.ndarray:
+        return np.array([1.0, 2.0, 1.0]) + v * t_ns * 1e-9
+
+    out = None
+    for k in range(cfg.window):
+        out = ctl.on_estimate(_est(k * dt_ns, p(k * dt_ns), v), _odom(k * dt_ns, np.array([-5.0, 0, 3])), {})
+    assert out is not None
+    t_last = (cfg.window - 1) * dt_ns
+    mean = np.mean([p(k * dt_ns) for k in range(cfg.window)], axis=0)
+    if variant == config.Variant.DVNFC and lead_s is not None:
+        np.testing.assert_allclose(ctl.last_worker_m, p(t_last) + v * lead_s, atol=1e-9)
+    elif variant == config.Variant.RIGID:
+        np.testing.assert_allclose(out.p_world_m, mean + C.rigid_offset_m(cfg, 0, 3), atol=1e-9)
+    else:
+        np.testing.assert_allclose(ctl.last_worker_m, mean, atol=1e-9)
+
+
 def test_window_one_keep_zero_runs_on_every_estimate() -> None:
     ctl = _controller(config.ControllerConfig(window=1, keep=0, imax_stopped=2))
     outs = [ctl.on_estimate(_est(k, np.zeros(3)), _odom(k, np.array([-5.0, 0, 3])), {}) for k in range(5)]

@@ -57,10 +57,15 @@ detector:
   open_px: 3
   close_px: 7
   body_half_depth_m: 0.12
+  max_candidates: 3
+  same_object_m: 1.0
 kalman:
   accel_sigma_mps2: 1.5
   init_vel_sigma_mps: 1.0
   max_gap_s: 2.0
+  gate_nis: 16.27
+  gate_floor_sigma_m: 0.3
+  gate_timeout_s: 1.0
 fusion:
   enabled: true
   comm_rate_hz: 30.0
@@ -96,6 +101,8 @@ controller:
   observation_weight: 5.0
   safety_weight: 20.0
   fov_margin_deg: 5.0
+  fov_body_below_m: 0.8
+  fov_body_above_m: 0.5
   line_of_sight: true
   preferred_height_m: 2.0
   height_weight: 0.05
@@ -105,6 +112,8 @@ controller:
   safety_buffer_m: 0.1
   los_margin_m: 0.2
   los_trim_m: 1.0
+  lead_s: 1.0
+  viewer_timeout_s: null
 tracker:
   rate_hz: 100.0
   horizon_s: 2.0
@@ -116,6 +125,7 @@ tracker:
   max_jerk_mps3: 20.0
   max_yaw_rate_radps: 1.5
   max_yaw_accel_radps2: 3.0
+  replan_hz: 20.0
 uav_model:
   mass_kg: 1.6
   inertia_kgm2: [0.02, 0.02, 0.035]

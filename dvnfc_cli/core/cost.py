@@ -28,7 +28,9 @@ with hub_c(e) = sqrt(e^2 + c^2) - c (pseudo-Huber). Each change is deliberate:
   notice. The range is floored at `_OBS_SPAN_FLOOR` of one view's log-anisotropy, so a nearly
   isotropic team information (a lone UAV) is not amplified into a preference.
 - penalties are quadratic in the violation (metres; the field-of-view violation is the angle
-  times the standoff) and start `safety_buffer_m` before the separation, clearance and altitude
+  times the standoff, for the worker's whole body: its lowest point, `fov_body_below_m` under
+  the torso centre, inside the image's lower edge, its highest, `fov_body_above_m` over it,
+  inside the upper edge) and start `safety_buffer_m` before the separation, clearance and altitude
   limits, so a UAV pushed against a limit by the other terms still honours it.
 - line of sight: the squared length of the ray r -> x_h (without its last `los_trim_m`) inside
   each box grown by `los_margin_m`.
@@ -204,6 +206,11 @@ class _Precomputed:
             margin = math.radians(cfg.fov_margin_deg)
             self.dep_min = pitch - half_fov + margin
             self.dep_max = pitch + half_fov - margin
+            # (height offset of the body point from the torso centre, bound, lower edge?)
+            self.fov_checks = (
+                (float(cfg.fov_body_below_m), self.dep_max, True),
+                (-float(cfg.fov_body_above_m), self.dep_min, False),
+            )
             self.boxes = pb.geometry.box_rows
             self.los = bool(cfg.line_of_sight) and len(self.boxes) > 0
             lm = float(cfg.los_margin_m)
@@ -403,27 +410,29 @@ class _Precomputed:
             viol = self.min_alt - r2
             J += sw * viol * viol
             g2 -= 2.0 * sw * viol
-        # --- worker inside the vertical field of view: depression angle of the worker
-        h2 = v0 * v0 + v1 * v1
-        h = math.sqrt(h2)
-        dep = math.atan2(v2, h)
-        if dep > self.dep_max or dep < self.dep_min:
-            bound = self.dep_max if dep > self.dep_max else self.dep_min
-            s = self.standoff
-            viol = s * (dep - bound)  # signed
-            J += sw * viol * viol
-            if want_grad and d > 0.0:
-                d2 = d * d
-                if h > _TINY:
-                    k = -v2 / (h * d2)
-                    dd0, dd1 = k * v0, k * v1
-                else:
-                    dd0 = dd1 = 0.0
-                dd2 = h / d2
-                k = 2.0 * sw * viol * s
-                g0 += k * dd0
-                g1 += k * dd1
-                g2 += k * dd2
+        # --- the worker's body inside the vertical field of view: the depression angle of its
+        # lowest point below the image's lower edge, of its highest above the upper edge (a body
+        # cut by the image edge moves the blob's centroid off the torso)
+        h = math.sqrt(v0 * v0 + v1 * v1)
+        for dz, bound, below in self.fov_checks:
+            w2 = v2 + dz  # height of the UAV above that point of the body
+            dep = math.atan2(w2, h)
+            if (dep > bound) if below else (dep < bound):
+                s = self.standoff
+                viol = s * (dep - bound)  # signed
+                J += sw * viol * viol
+                dw2 = h * h + w2 * w2
+                if want_grad and dw2 > 0.0:
+                    if h > _TINY:
+                        k = -w2 / (h * dw2)
+                        dd0, dd1 = k * v0, k * v1
+                    else:
+                        dd0 = dd1 = 0.0
+                    dd2 = h / dw2
+                    k = 2.0 * sw * viol * s
+                    g0 += k * dd0
+                    g1 += k * dd1
+                    g2 += k * dd2
         # --- line of sight from r to the worker past the (grown) boxes: depth of the blocked part
         if self.los and d > self.los_trim:
             t_end = 1.0 - self.los_trim / d

@@ -6,6 +6,11 @@ estimates stay in the buffer for the next one. So the controller runs once every
 `window - keep` new estimates on the mean of the last `window` (22/12: on estimates 22, 32,
 42, ...); `window=1, keep=0` runs it on every estimate.
 
+DVNFC builds its cost around the worker where he is now and a little later: the window's mean
+position is moved by the mean velocity over the window's mean age (the mean sits at the mean
+stamp, about half a window back) plus `lead_s`, which the tracker needs to follow a new desired
+position. PAPER and RIGID act on the plain mean.
+
 Each run minimises the variant's cost (core.cost) with the configured Rprop flavour, warm-started
 from (and smoothed towards) the previous desired position, or the UAV's current position the
 first time, with Imax = `imax_moving` when the speed of the mean estimated velocity exceeds
@@ -92,6 +97,8 @@ class FormationController:
         self._prev_desired: FloatArray | None = None
         self.last_result: OptimResult | None = None
         """Optimiser result of the last run (None before the first or for RIGID)."""
+        self.last_worker_m: FloatArray | None = None
+        """The worker position the last run placed the formation around (window mean, led)."""
         stride = cfg.window - cfg.keep
         self._first_fill = cfg.window + (index * stride) // max(n_uavs, 1)
         """The team's windows are staggered by index: UAV i first fires after window + i*stride/n
@@ -107,6 +114,7 @@ class FormationController:
         self._buffer.clear()
         self._prev_desired = None
         self.last_result = None
+        self.last_worker_m = None
         self._fired = False
 
     def on_estimate(
@@ -132,6 +140,12 @@ class FormationController:
         x_h = xs[:, :3].mean(axis=0)
         v_h = xs[:, 3:6].mean(axis=0)
         P_h = Ps.mean(axis=0)
+        if self.cfg.variant == config.Variant.DVNFC and self.cfg.lead_s is not None:
+            # the window's mean lies at its mean stamp: bring it to the newest one, then lead_s on
+            t_last = window[-1].t_ns
+            age_s = sum(t_last - e.t_ns for e in window) / len(window) * 1e-9
+            x_h = x_h + v_h * (age_s + self.cfg.lead_s)
+        self.last_worker_m = x_h
         return self._run(window[-1].t_ns, x_h, v_h, P_h, odom, teammates_p_world_m, viewers)
 
     def _run(

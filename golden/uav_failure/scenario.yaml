@@ -87,6 +87,8 @@ controller:
   observation_weight: 5.0
   safety_weight: 20.0
   fov_margin_deg: 5.0
+  fov_body_below_m: 0.8
+  fov_body_above_m: 0.5
   line_of_sight: true
   preferred_height_m: 2.0
   height_weight: 0.05
@@ -96,6 +98,7 @@ controller:
   safety_buffer_m: 0.1
   los_margin_m: 0.2
   los_trim_m: 1.0
+  lead_s: 1.0
   viewer_timeout_s: 1.0
 tracker:
   rate_hz: 100.0
