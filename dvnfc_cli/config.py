@@ -175,11 +175,13 @@ class ControllerConfig:
     los_trim_m: float = 1.0
     """dvnfc variant: the last metres of the ray next to the worker are not tested (he may touch
     the tower)."""
-    lead_s: float | None = 1.0
-    """dvnfc variant: the cost is built around the worker where the window's mean estimate puts
-    him at its newest stamp plus this much later (mean velocity times the window's mean age plus
-    lead_s), so the formation moves with a walking worker instead of behind him (the tracker
-    takes about a second to follow a new desired position). None: the paper's plain window mean."""
+    lead_s: float | None = 0.5
+    """dvnfc variant: while the worker moves (mean estimated speed above moving_speed_mps), the
+    cost is built around where the window's mean estimate puts him at its newest stamp plus this
+    much later (mean velocity times the window's mean age plus lead_s), so the formation moves
+    with him instead of behind him. 0.5 s, not the tracker's full response time (~1 s): the lead
+    multiplies the velocity estimate's error, and with 1 s a 0.15 m odometry noise kept the
+    formation from settling (odom_noise, 2 of 3 seeds). None: the paper's plain window mean."""
     viewer_timeout_s: float | None = None
     """A teammate's view of the worker enters the observation term while its last message is at
     most this old; older, it stays only a separation obstacle at its last announced position and

@@ -55,17 +55,18 @@ def test_window_keep_cadence_22_12() -> None:
 
 
 @pytest.mark.parametrize(
-    ("variant", "lead_s"),
-    [(config.Variant.DVNFC, 1.0), (config.Variant.DVNFC, 0.0), (config.Variant.DVNFC, None),
-     (config.Variant.PAPER, 1.0), (config.Variant.RIGID, 1.0)],
+    ("variant", "lead_s", "speed"),
+    [(config.Variant.DVNFC, 1.0, 0.8), (config.Variant.DVNFC, 0.0, 0.8), (config.Variant.DVNFC, None, 0.8),
+     (config.Variant.DVNFC, 1.0, 0.15), (config.Variant.PAPER, 1.0, 0.8), (config.Variant.RIGID, 1.0, 0.8)],
 )  # fmt: skip
-def test_dvnfc_leads_a_walking_worker(variant: config.Variant, lead_s: float | None) -> None:
+def test_dvnfc_leads_a_walking_worker(variant: config.Variant, lead_s: float | None, speed: float) -> None:
     """A worker walking at constant velocity: the window mean lies at the window's mean stamp;
     dvnfc builds its cost around where he is at the newest stamp plus lead_s (exactly, for a
-    constant velocity), the paper and rigid variants (and lead_s None) around the plain mean."""
+    constant velocity); slower than moving_speed_mps (0.2), the paper and rigid variants and
+    lead_s None: around the plain mean."""
     cfg = config.ControllerConfig(variant=variant, lead_s=lead_s, imax_moving=2, imax_stopped=2)
     ctl = _controller(cfg)
-    v = np.array([0.8, -0.3, 0.1])
+    v = np.array([0.8, -0.3, 0.1]) * speed / 0.8
     dt_ns = 33_333_333
 
     def p(t_ns: int) -> np.ndarray:
@@ -77,7 +78,7 @@ def test_dvnfc_leads_a_walking_worker(variant: config.Variant, lead_s: float | N
     assert out is not None
     t_last = (cfg.window - 1) * dt_ns
     mean = np.mean([p(k * dt_ns) for k in range(cfg.window)], axis=0)
-    if variant == config.Variant.DVNFC and lead_s is not None:
+    if variant == config.Variant.DVNFC and lead_s is not None and np.linalg.norm(v) > cfg.moving_speed_mps:
         np.testing.assert_allclose(ctl.last_worker_m, p(t_last) + v * lead_s, atol=1e-9)
     elif variant == config.Variant.RIGID:
         np.testing.assert_allclose(out.p_world_m, mean + C.rigid_offset_m(cfg, 0, 3), atol=1e-9)

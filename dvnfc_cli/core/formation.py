@@ -6,10 +6,11 @@ estimates stay in the buffer for the next one. So the controller runs once every
 `window - keep` new estimates on the mean of the last `window` (22/12: on estimates 22, 32,
 42, ...); `window=1, keep=0` runs it on every estimate.
 
-DVNFC builds its cost around the worker where he is now and a little later: the window's mean
-position is moved by the mean velocity over the window's mean age (the mean sits at the mean
-stamp, about half a window back) plus `lead_s`, which the tracker needs to follow a new desired
-position. PAPER and RIGID act on the plain mean.
+DVNFC builds its cost around the worker where he is now and a little later while he moves
+(mean speed above `moving_speed_mps`): the window's mean position is moved by the mean velocity
+over the window's mean age (the mean sits at the mean stamp, about half a window back) plus
+`lead_s`, part of the time the tracker needs to follow a new desired position. A standing
+worker, PAPER and RIGID: the plain mean.
 
 Each run minimises the variant's cost (core.cost) with the configured Rprop flavour, warm-started
 from (and smoothed towards) the previous desired position, or the UAV's current position the
@@ -140,7 +141,11 @@ class FormationController:
         x_h = xs[:, :3].mean(axis=0)
         v_h = xs[:, 3:6].mean(axis=0)
         P_h = Ps.mean(axis=0)
-        if self.cfg.variant == config.Variant.DVNFC and self.cfg.lead_s is not None:
+        if (
+            self.cfg.variant == config.Variant.DVNFC
+            and self.cfg.lead_s is not None
+            and float(np.linalg.norm(v_h)) > self.cfg.moving_speed_mps
+        ):
             # the window's mean lies at its mean stamp: bring it to the newest one, then lead_s on
             t_last = window[-1].t_ns
             age_s = sum(t_last - e.t_ns for e in window) / len(window) * 1e-9

@@ -104,7 +104,7 @@ controller:
   safety_buffer_m: 0.1
   los_margin_m: 0.2
   los_trim_m: 1.0
-  lead_s: 1.0
+  lead_s: 0.5
   viewer_timeout_s: null
 tracker:
   rate_hz: 100.0
