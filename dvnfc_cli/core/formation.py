@@ -141,23 +141,20 @@ class FormationController:
         x_h = xs[:, :3].mean(axis=0)
         v_h = xs[:, 3:6].mean(axis=0)
         P_h = Ps.mean(axis=0)
-        if (
-            self.cfg.variant == config.Variant.DVNFC
-            and self.cfg.lead_s is not None
-            and float(np.linalg.norm(v_h)) > self.cfg.moving_speed_mps
-        ):
+        moving = float(np.linalg.norm(v_h)) > self.cfg.moving_speed_mps  # Imax switch, and the lead
+        if self.cfg.variant == config.Variant.DVNFC and self.cfg.lead_s is not None and moving:
             # the window's mean lies at its mean stamp: bring it to the newest one, then lead_s on
             t_last = window[-1].t_ns
             age_s = sum(t_last - e.t_ns for e in window) / len(window) * 1e-9
             x_h = x_h + v_h * (age_s + self.cfg.lead_s)
         self.last_worker_m = x_h
-        return self._run(window[-1].t_ns, x_h, v_h, P_h, odom, teammates_p_world_m, viewers)
+        return self._run(window[-1].t_ns, x_h, moving, P_h, odom, teammates_p_world_m, viewers)
 
     def _run(
         self,
         t_ns: int,
         x_h: FloatArray,
-        v_h: FloatArray,
+        moving: bool,
         P_h: FloatArray,
         odom: records.Odometry,
         teammates_p_world_m: Mapping[str, ArrayLike],
@@ -197,7 +194,6 @@ class FormationController:
             index=self.index,
             n_uavs=self.n_uavs,
         )
-        moving = float(np.linalg.norm(v_h)) > cfg.moving_speed_mps
         imax = cfg.imax_moving if moving else cfg.imax_stopped
         result = solve(problem, start, imax)
         desired = result.x if bool(np.all(np.isfinite(result.x))) else start.copy()
