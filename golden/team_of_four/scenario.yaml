@@ -55,8 +55,8 @@ fusion:
   comm_drop_prob: 0.0
   mode: aged
   max_age_s: 0.5
-  process_pos_sigma_m: 0.05
-  process_vel_sigma_mps: 0.2
+  process_pos_sigma_m: 0.005
+  process_vel_sigma_mps: 0.05
   process_step_s: 0.03333333333333333
   lost_pos_sigma_m: 5.0
 controller:
