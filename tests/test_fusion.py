@@ -294,29 +294,41 @@ def test_lost_when_position_sigma_exceeds_the_bound_then_reinitialises():
 # -- a team of three on one worker -------------------------------------------------------------
 
 
-def simulate_team(rng, *, n_steps, observing, share, cfg=INF_CFG):
-    """Three UAVs on a walking worker; UAV i sees from bearing 120 i deg (long depth axis)."""
+LONG_DEPTH_R_CAM = np.diag([0.6**2, 0.03**2, 0.03**2])
+"""Camera-frame measurement covariance (x forward here): depth along the viewing direction is worst."""
+
+
+def simulate_team(rng, *, n_steps, observing, share, cfg=INF_CFG, R_cam=LONG_DEPTH_R_CAM, central=False):
+    """Three UAVs on a walking worker; UAV i sees from bearing 120 i deg with covariance R_cam.
+
+    With `central`, hist["central"] also holds one KF fed every observing UAV's view of each frame
+    (their information-weighted combination): what a centralised filter would make of them."""
     ids = ["uav1", "uav2", "uav3"]
     kcfg = KalmanConfig()
     kfs = {u: LocalKF(kcfg, uav_id=u) for u in ids}
     fus = {u: Fusion(u, cfg) for u in ids}
-    R_cam = np.diag([0.6**2, 0.03**2, 0.03**2])  # depth along the viewing direction is worst
+    central_kf = LocalKF(kcfg, uav_id="central")
     Rs = {u: rot_z(np.deg2rad(120.0 * i)) @ R_cam @ rot_z(np.deg2rad(120.0 * i)).T for i, u in enumerate(ids)}
     v = np.array([0.7, 0.2, 0.0])
-    hist = {u: [] for u in ids}
+    hist = {u: [] for u in [*ids, "central"]}
     t_ns = 0
     for _ in range(n_steps):
         t_ns += 33_333_333
         truth = np.array([0.0, 0.0, 1.0]) + v * t_ns / NS
         outs = {}
+        zs = {}
         for u in ids:
             if u in observing:
-                z = truth + rng.multivariate_normal(np.zeros(3), Rs[u])
-                local = kfs[u].step(t_ns, z, Rs[u])
+                zs[u] = truth + rng.multivariate_normal(np.zeros(3), Rs[u])
+                local = kfs[u].step(t_ns, zs[u], Rs[u])
             else:
                 local = None
             outs[u] = fus[u].step(t_ns, local)
             hist[u].append((truth, outs[u]))
+        if central and zs:
+            R_c = np.linalg.inv(sum(np.linalg.inv(Rs[u]) for u in zs))
+            z_c = R_c @ sum(np.linalg.inv(Rs[u]) @ zs[u] for u in zs)
+            hist["central"].append((truth, central_kf.step(t_ns, z_c, R_c)))
         if share:
             for u, o in outs.items():
                 if o is not None:
@@ -361,50 +373,29 @@ def test_uav_without_detections_follows_the_team():
     assert np.max(gap) < 0.3
 
 
-def _team_vs_centralised(cfg: FusionConfig, seed: int, R_cam: np.ndarray, n_steps: int = 300):
-    """RMSE (after 100 steps) of the three UAVs' fused estimates and of one centralised KF that
-    gets all three views of each frame (their information-weighted combination) on a walking
-    worker, each UAV seeing from bearing 120 i deg."""
-    ids = ["uav1", "uav2", "uav3"]
-    kcfg = KalmanConfig()
-    kfs = {u: LocalKF(kcfg, uav_id=u) for u in ids}
-    fus = {u: Fusion(u, cfg) for u in ids}
-    central = LocalKF(kcfg, uav_id="central")
-    Rs = {u: rot_z(np.deg2rad(120.0 * i)) @ R_cam @ rot_z(np.deg2rad(120.0 * i)).T for i, u in enumerate(ids)}
-    v = np.array([0.7, 0.2, 0.0])
-    rng = np.random.default_rng(seed)
-    sq_fused: list[float] = []
-    sq_central: list[float] = []
-    t_ns = 0
-    for k in range(n_steps):
-        t_ns += 33_333_333
-        truth = np.array([0.0, 0.0, 1.0]) + v * t_ns / NS
-        zs = {u: truth + rng.multivariate_normal(np.zeros(3), Rs[u]) for u in ids}
-        outs = {u: fus[u].step(t_ns, kfs[u].step(t_ns, zs[u], Rs[u])) for u in ids}
-        info = sum(np.linalg.inv(Rs[u]) for u in ids)
-        R_c = np.linalg.inv(info)
-        c = central.step(t_ns, R_c @ sum(np.linalg.inv(Rs[u]) @ zs[u] for u in ids), R_c)
-        if k >= 100:
-            sq_fused.extend(float(np.sum((o.x[:3] - truth) ** 2)) for o in outs.values())
-            sq_central.append(float(np.sum((c.x[:3] - truth) ** 2)))
-        for u, o in outs.items():
-            for w in ids:
-                if w != u:
-                    fus[w].receive(msg(o, received_ns=t_ns))
-    return float(np.sqrt(np.mean(sq_fused))), float(np.sqrt(np.mean(sq_central)))
-
-
 @pytest.mark.parametrize(
     "R_cam",
-    [np.diag([0.07**2, 0.036**2, 0.036**2]), np.diag([0.6**2, 0.03**2, 0.03**2])],
+    [np.diag([0.07**2, 0.036**2, 0.036**2]), LONG_DEPTH_R_CAM],
     ids=["rgbd-at-5m", "long-depth-axis"],
 )
 def test_default_fusion_uses_the_teammates_views_as_well_as_a_centralised_filter(R_cam):
     """With the default process noise each UAV's fused estimate is about as good as one filter
     fed every UAV's view (within 20 %); with the pre-2026-12-18 default (0.05 m / 0.2 m/s per
     step) the fusion followed each UAV's own local estimate and was 1.5-2x worse."""
-    default = np.array([_team_vs_centralised(FusionConfig(), s, R_cam) for s in range(3)]).mean(axis=0)
+    ids = ["uav1", "uav2", "uav3"]
+
+    def fused_and_central_rmse(cfg: FusionConfig) -> np.ndarray:
+        out = []
+        for seed in range(3):
+            h = simulate_team(
+                np.random.default_rng(seed), n_steps=300, observing=set(ids), share=True,
+                cfg=cfg, R_cam=R_cam, central=True,
+            )  # fmt: skip
+            out.append((rmse([s for u in ids for s in h[u][100:]]), rmse(h["central"][100:])))
+        return np.mean(out, axis=0)
+
+    default = fused_and_central_rmse(FusionConfig())
     assert default[0] < 1.2 * default[1]
     old = dataclasses.replace(FusionConfig(), process_pos_sigma_m=0.05, process_vel_sigma_mps=0.2)
-    before = np.array([_team_vs_centralised(old, s, R_cam) for s in range(3)]).mean(axis=0)
+    before = fused_and_central_rmse(old)
     assert before[0] > 1.4 * before[1]
