@@ -108,12 +108,12 @@ class FusionConfig:
     mode: FusionMode = FusionMode.AGED
     max_age_s: float = 0.5
     """Teammates' messages older than this are dropped (aged mode)."""
-    # The paper's R (identity) per step, as standard deviations per fusion step. The velocity
-    # sigma is what a 1.5 m/s^2 acceleration (the local KF's kalman.accel_sigma_mps2) changes in
-    # one 30 Hz step; position noise beyond what the velocity carries is only model mismatch, so
-    # it is small. Larger values make each UAV's fused estimate follow its own local one and
-    # waste the teammates' views: 0.05 m / 0.2 m/s (until 2026-12-18) gave a ~25% larger human
-    # RMSE over the corpus and let a formation that merely stands closer win on it.
+    # The velocity sigma is what a 1.5 m/s^2 acceleration (the local KF's
+    # kalman.accel_sigma_mps2) changes in one 30 Hz step; position noise beyond what the
+    # velocity carries is only model mismatch, so it is small. Larger values make each UAV's
+    # fused estimate follow its own local one and waste the teammates' views: 0.05 m / 0.2 m/s
+    # (until 2026-12-18) gave a ~25% larger human RMSE over the corpus and let a formation that
+    # merely stands closer win on it.
     process_pos_sigma_m: float = 0.005
     process_vel_sigma_mps: float = 0.05
     """The paper's R (identity) per step, as standard deviations per fusion step."""
