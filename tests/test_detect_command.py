@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -210,3 +212,21 @@ def test_cli_detect_json_and_exit_codes(tmp_path: Path) -> None:
     missing_profile = runner.invoke(app, ["detect", str(tmp_path), "--profile", "nope.yaml"])
     assert missing_profile.exit_code == 2
     assert "nope.yaml" in missing_profile.stderr and "Traceback" not in missing_profile.output
+
+
+def test_corrupt_image_gives_exactly_one_stderr_line(tmp_path: Path) -> None:
+    """OpenCV's own decoder diagnostics (written to fd 2, past CliRunner) stay quiet: the user
+    sees the one line naming the file, and exit 2."""
+    bad = tmp_path / "bad.png"
+    bad.write_bytes(b"\x89PNG\r\n\x1a\nnot really a png")
+    proc = subprocess.run(
+        [sys.executable, "-m", "dvnfc_cli.cli", "detect", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert str(bad) in lines[0] and "cannot decode" in lines[0]

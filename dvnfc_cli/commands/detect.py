@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from dvnfc_cli.config import DetectorConfig
 from dvnfc_cli.core.detector import Detector
 from dvnfc_cli.errors import ImageError
+from dvnfc_cli.io.images import imdecode
 from dvnfc_cli.io.profiles import load_profile
 from dvnfc_cli.records import Blob
 
@@ -67,11 +68,9 @@ def read_image_bgr(path: Path) -> NDArray[np.uint8]:
     if data.size == 0:
         raise ImageError("empty file", path=path)
     try:
-        image = cv2.imdecode(data, cv2.IMREAD_COLOR)
-    except cv2.error as err:
-        raise ImageError("cannot decode image", path=path) from err
-    if image is None or image.size == 0:
-        raise ImageError("cannot decode image (not an image or a corrupt one)", path=path)
+        image = imdecode(data, "image", cv2.IMREAD_COLOR)
+    except ImageError as err:
+        raise ImageError("cannot decode image (not an image or a corrupt one)", path=path) from err
     return np.asarray(image, dtype=np.uint8)
 
 

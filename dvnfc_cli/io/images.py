@@ -28,6 +28,11 @@ from numpy.typing import NDArray
 
 from dvnfc_cli.errors import ImageError
 
+# OpenCV's decoders print their own diagnostics on stderr ("[ERROR:0@0.05] ... IHDR chunk shall
+# be first") before returning None; every decode failure is reported here instead, as one line
+# naming the file or topic, so OpenCV's logging is kept quiet.
+cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+
 DEPTH_ENCODINGS: Final = frozenset({"16UC1", "32FC1"})
 COLOR_ENCODINGS: Final = frozenset({"rgb8", "bgr8", "rgba8", "bgra8", "mono8", "mono16"})
 
@@ -229,11 +234,12 @@ def _parse_format(fmt: str) -> tuple[str | None, str]:
     return None, text.lower()
 
 
-def _imdecode(data: NDArray[np.uint8], what: str) -> NDArray[Any]:
+def imdecode(data: NDArray[np.uint8], what: str, flags: int = cv2.IMREAD_UNCHANGED) -> NDArray[Any]:
+    """cv2.imdecode of encoded bytes; ImageError with a one-line reason naming `what`."""
     if data.size == 0:
         raise ImageError(f"{what} data is empty")
     try:
-        img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+        img = cv2.imdecode(data, flags)
     except cv2.error as err:
         raise ImageError(f"cannot decode {what} data ({data.size} bytes): {err}") from err
     if img is None:
@@ -289,7 +295,7 @@ def decode_compressed_msg(msg: CompressedLike) -> tuple[NDArray[Any], str]:
         return _decode_compressed_depth(data, original or "16UC1", codec, fmt)
     if original is not None and original not in _LAYOUT:
         raise ImageError(f"unsupported compressed image encoding {original!r} in format {fmt!r}")
-    img = _imdecode(data, f"compressed image (format {fmt!r})")
+    img = imdecode(data, f"compressed image (format {fmt!r})")
     have = _natural_encoding(img)
     if original in DEPTH_ENCODINGS:
         if original != "16UC1" or img.ndim != 2 or img.dtype != np.uint16:
@@ -322,7 +328,7 @@ def _decode_compressed_depth(
     if method == "rvl":
         inv = _rvl_image(payload)
     else:
-        img = _imdecode(np.frombuffer(payload, dtype=np.uint8), f"compressedDepth png (format {fmt!r})")
+        img = imdecode(np.frombuffer(payload, dtype=np.uint8), f"compressedDepth png (format {fmt!r})")
         if img.ndim != 2 or img.dtype != np.uint16:
             raise ImageError(
                 f"compressedDepth png holds a {img.dtype} image of shape {img.shape}, not 16-bit mono"
