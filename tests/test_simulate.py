@@ -173,3 +173,56 @@ def test_ctrl_c_finalises_the_log_and_exits_130(tmp_path: Path) -> None:
         "summary.json",
         "trajectories",
     ]
+
+
+def _start_simulate(out: Path) -> subprocess.Popen[bytes]:
+    """`dvnfc simulate` in a process group of its own, once its log exists and has run a while."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "dvnfc_cli.cli", "simulate", "--camera", "geometric", "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        start_new_session=True,
+    )
+    deadline = time.monotonic() + 60
+    while not (out / "run.mcap").exists() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(3.0)
+    return proc
+
+
+def test_ctrl_c_on_the_whole_process_group_still_finalises_the_log(tmp_path: Path) -> None:
+    """A terminal's Ctrl-C signals every process of the foreground group: the log writer
+    process must not die of it before the parent has handed it everything."""
+    out = tmp_path / "grp"
+    proc = _start_simulate(out)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr.decode()
+    assert json.loads((out / "summary.json").read_text())["partial"] is True
+    topics = _payloads(out / "run.mcap")  # mcap's seeking reader: needs the summary section
+    assert len(topics["/uav1/odom"]) > 50
+    assert len(topics["/uav1/odom"]) == len(topics["/uav1/ground_truth/pose"])
+
+
+def test_a_killed_simulate_still_leaves_a_complete_log(tmp_path: Path) -> None:
+    """SIGKILL of the simulation: the writer process sees its input close and finalises the
+    MCAP with every batch it was sent (a complete file with summary and footer)."""
+    out = tmp_path / "kill"
+    proc = _start_simulate(out)
+    proc.kill()
+    proc.communicate(timeout=60)
+    from dvnfc_cli.io.mcap_log import ScanStatus, iter_records_tolerant
+
+    deadline = time.monotonic() + 60
+    status = ScanStatus()
+    while time.monotonic() < deadline:  # the orphaned writer finishes on its own
+        status = ScanStatus()
+        for _ in iter_records_tolerant(out / "run.mcap", status):
+            pass
+        if status.complete:
+            break
+        time.sleep(0.5)
+    assert status.complete, status.error  # footer and summary written
+    assert len(_payloads(out / "run.mcap")["/uav1/odom"]) > 50
+    assert not (out / "summary.json").exists()  # nothing pretends the run finished

@@ -213,6 +213,7 @@ def simulate_scenario(
             **(extra_metadata or {}),
         },
         images=req.images,
+        writer="process",
     )
     tum = TumSink(uav_ids)
     sinks: list[SimSink] = [RunRecorder(data), mcap, tum]
@@ -240,8 +241,8 @@ def simulate_scenario(
     finally:
         signal.signal(signal.SIGINT, previous)
         close_progress()
+        mcap.close()  # the log is part of the run: its last batches count in the wall time
         wall = time.perf_counter() - wall0
-        mcap.close()
         sim.close()
         if rr is not None:
             rr.close()

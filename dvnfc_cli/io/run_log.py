@@ -4,19 +4,27 @@ Rates: odometry and ground truth at the control rate, camera topics at the camer
 stack's outputs when they are produced, teammates' messages when they were received.
 The camera mount (exact 3x3 rotation and offset) and the resolved scenario go into the MCAP
 metadata, so the log alone is enough to replay or re-simulate the run.
+
+`RunLogEncoder` turns sink calls into messages, synchronously. `McapRunSink` is the SimSink in
+front of it: it hands every call, in order, to the encoder running either on a writer thread
+of this process (`writer="thread"`: replay, which copies arbitrary bag messages) or in a
+writer process of its own (`writer="process"`, simulate): message building, CDR encoding, image
+compression and MCAP chunking then run on the other core, clear of the loop's GIL. Either way
+the encoder sees the same calls in the same order, so the file is the same.
 """
 
 from __future__ import annotations
 
 import queue
 import threading
-from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from dvnfc_cli import __version__
 from dvnfc_cli.io import rosmsg
 from dvnfc_cli.io.mcap_log import McapLogWriter
 from dvnfc_cli.io.rosmsg import HUMAN_GT_TOPIC, UavTopics
+from dvnfc_cli.io.writer_process import WriterProcess, process_writer_available
 from dvnfc_cli.records import FloatArray, TeammateMessage
 from dvnfc_cli.sim.sinks import CameraTick, UavTick
 
@@ -34,91 +42,36 @@ class ImageMode:
 
 
 QUEUE_DEPTH = 64
-"""Camera ticks buffered for the writer thread (bounded: the loop waits rather than grow)."""
+"""Batches buffered for the writer thread (bounded: the loop waits rather than grow)."""
+BATCH_CALLS = 64
+"""Sink calls handed to the writer together: a control tick's calls (flushed at its status call)
+or this many, whichever comes first."""
 
 
-class _WriterThread:
-    """Runs the log's encoding and writing jobs in order on one background thread.
+class RunLogEncoder:
+    """Writes the run log from sink calls; runs wherever the writer is (thread or process)."""
 
-    Image encoding (cv2) and chunk compression (zstd) release the GIL, so on a multi-core
-    machine they overlap with rendering and physics. Jobs run strictly in submission order,
-    so the file is the same as if written inline.
-    """
-
-    def __init__(self) -> None:
-        self._q: queue.Queue[Callable[[], None] | None] = queue.Queue(maxsize=QUEUE_DEPTH)
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, name="dvnfc-log-writer", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while True:
-            job = self._q.get()
-            if job is None:
-                return
-            if self._error is None:
-                try:
-                    job()
-                except BaseException as err:  # re-raised on the main thread
-                    self._error = err
-
-    def submit(self, job: Callable[[], None]) -> None:
-        if self._error is not None:
-            raise self._error
-        self._q.put(job)
-
-    def finish(self) -> None:
-        """Drain every queued job, stop the thread, re-raise a job's error."""
-        self._q.put(None)
-        self._thread.join()
-        if self._error is not None:
-            raise self._error
-
-
-class McapRunSink:
-    """A SimSink writing the run log (camera ticks encoded and written on a writer thread)."""
-
-    def __init__(
-        self,
-        path: Path,
-        *,
-        uav_ids: list[str],
-        metadata: dict[str, dict[str, str]],
-        images: str = ImageMode.PNG,
-    ) -> None:
+    def __init__(self, path: Path, *, uav_ids: list[str], metadata: dict[str, dict[str, str]], images: str):
         meta = {"dvnfc": {"version": __version__}, **metadata}
         self.writer = McapLogWriter(path, metadata=meta)
         self.images = images
         self.topics = {u: UavTopics(u) for u in uav_ids}
         self._mounts_written: set[str] = set()
-        self._thread = _WriterThread()
-        self._closed = False
 
-    def _w(self, topic: str, t_ns: int, msg: object) -> None:
-        self._thread.submit(lambda: self.writer.write_msg(topic, t_ns, msg))
+    def odom(self, uav_id: str, t_ns: int, msgtype: str, payload: bytes) -> None:
+        """An Odometry already CDR-encoded (the loop built the message for its own round trip)."""
+        self.writer.write(self.topics[uav_id].odom, msgtype, t_ns, payload)
 
-    def on_uav(self, tick: UavTick) -> None:
-        tp = self.topics[tick.uav_id]
-        msg = (
-            tick.odom_msg if tick.odom_msg is not None else rosmsg.odometry_msg(tick.odom, uav_id=tick.uav_id)
-        )
-        self._w(tp.odom, tick.t_ns, msg)
-        self._w(
-            tp.ground_truth_pose,
-            tick.t_ns,
-            rosmsg.pose_stamped_msg(tick.t_ns, tick.p_true_m, tick.q_true_xyzw),
-        )
+    def pose(self, topic: str, t_ns: int, p_world_m: list[float], q_xyzw: list[float]) -> None:
+        self.writer.write_msg(topic, t_ns, rosmsg.pose_stamped_msg(t_ns, p_world_m, q_xyzw))
 
-    def on_human(self, t_ns: int, p_world_m: FloatArray, q_xyzw: FloatArray) -> None:
-        self._w(HUMAN_GT_TOPIC, t_ns, rosmsg.pose_stamped_msg(t_ns, p_world_m, q_xyzw))
+    def ground_truth(self, uav_id: str, t_ns: int, p_world_m: list[float], q_xyzw: list[float]) -> None:
+        self.pose(self.topics[uav_id].ground_truth_pose, t_ns, p_world_m, q_xyzw)
 
-    def on_received(self, uav_id: str, msg: TeammateMessage) -> None:
-        self._w(self.topics[uav_id].received, msg.received_ns, rosmsg.received_msg(msg))
+    def received(self, uav_id: str, msg: TeammateMessage) -> None:
+        self.writer.write_msg(self.topics[uav_id].received, msg.received_ns, rosmsg.received_msg(msg))
 
-    def on_camera(self, tick: CameraTick) -> None:
-        self._thread.submit(lambda: self._write_camera(tick))
-
-    def _write_camera(self, tick: CameraTick) -> None:
+    def camera(self, tick: CameraTick) -> None:
         tp = self.topics[tick.uav_id]
         t = tick.t_ns
         if tick.uav_id not in self._mounts_written:
@@ -174,25 +127,135 @@ class McapRunSink:
             ),
         )
 
+    def status(self, t_ns: int, clearance_m: dict[str, float], collisions: list[tuple[str, str]]) -> None:
+        self.writer.write_msg(
+            STATUS_TOPIC,
+            t_ns,
+            rosmsg.json_msg(
+                {
+                    "clearance_m": {k: float(v) for k, v in clearance_m.items()},
+                    "collisions": [list(c) for c in collisions],
+                }
+            ),
+        )
+
+    def copy(self, topic: str, t_ns: int, msg: object) -> None:
+        self.writer.write_msg(topic, t_ns, msg)
+
+    def event(self, t_ns: int, kind: str, data: dict[str, object]) -> None:
+        self.writer.write_msg(rosmsg.EVENTS_TOPIC, t_ns, rosmsg.event_msg(t_ns, kind, **data))
+
+    def run(self, calls: list[tuple[str, tuple[Any, ...]]]) -> None:
+        """Apply a batch of (method name, arguments) in order."""
+        for name, args in calls:
+            getattr(self, name)(*args)
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+class _WriterThread:
+    """Runs the encoder's batches in order on one background thread.
+
+    Image encoding (cv2) and chunk compression (zstd) release the GIL, so on a multi-core
+    machine they overlap with rendering and physics; building and CDR-encoding messages does not.
+    """
+
+    def __init__(self, encoder: RunLogEncoder) -> None:
+        self._encoder = encoder
+        self._q: queue.Queue[list[tuple[str, tuple[Any, ...]]] | None] = queue.Queue(maxsize=QUEUE_DEPTH)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="dvnfc-log-writer", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            batch = self._q.get()
+            if batch is None:
+                return
+            if self._error is None:
+                try:
+                    self._encoder.run(batch)
+                except BaseException as err:  # re-raised on the main thread
+                    self._error = err
+
+    def submit(self, batch: list[tuple[str, tuple[Any, ...]]]) -> None:
+        if self._error is not None:
+            raise self._error
+        self._q.put(batch)
+
+    def finish(self) -> None:
+        """Drain every queued batch, stop the thread, close the log, re-raise a batch's error."""
+        self._q.put(None)
+        self._thread.join()
+        self._encoder.close()
+        if self._error is not None:
+            raise self._error
+
+
+class McapRunSink:
+    """A SimSink writing the run log through a writer thread or a writer process."""
+
+    def __init__(
+        self,
+        path: Path,
+        *,
+        uav_ids: list[str],
+        metadata: dict[str, dict[str, str]],
+        images: str = ImageMode.PNG,
+        writer: str = "thread",
+    ) -> None:
+        args = (Path(path), list(uav_ids), dict(metadata), images)
+        self._backend: _WriterThread | WriterProcess
+        if writer == "process" and process_writer_available():
+            self._backend = WriterProcess(args)
+        elif writer in ("thread", "process"):
+            self._backend = _WriterThread(
+                RunLogEncoder(args[0], uav_ids=args[1], metadata=args[2], images=images)
+            )
+        else:
+            raise ValueError(f"writer must be thread or process, not {writer!r}")
+        self.topics = {u: UavTopics(u) for u in uav_ids}
+        self._pending: list[tuple[str, tuple[Any, ...]]] = []
+        self._closed = False
+
+    def _call(self, name: str, *args: Any) -> None:
+        self._pending.append((name, args))
+        if len(self._pending) >= BATCH_CALLS:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._pending:
+            batch, self._pending = self._pending, []
+            self._backend.submit(batch)
+
+    def on_uav(self, tick: UavTick) -> None:
+        msg = (
+            tick.odom_msg if tick.odom_msg is not None else rosmsg.odometry_msg(tick.odom, uav_id=tick.uav_id)
+        )
+        self._call("odom", tick.uav_id, tick.t_ns, rosmsg.msgtype_of(msg), rosmsg.serialize(msg))
+        self._call("ground_truth", tick.uav_id, tick.t_ns, tick.p_true_m.tolist(), tick.q_true_xyzw.tolist())
+
+    def on_human(self, t_ns: int, p_world_m: FloatArray, q_xyzw: FloatArray) -> None:
+        self._call("pose", HUMAN_GT_TOPIC, t_ns, p_world_m.tolist(), q_xyzw.tolist())
+
+    def on_received(self, uav_id: str, msg: TeammateMessage) -> None:
+        self._call("received", uav_id, msg)
+
+    def on_camera(self, tick: CameraTick) -> None:
+        self._call("camera", tick)
+
     def on_status(self, t_ns: int, clearance_m: dict[str, float], collisions: list[tuple[str, str]]) -> None:
         if clearance_m or collisions:
-            self._w(
-                STATUS_TOPIC,
-                t_ns,
-                rosmsg.json_msg(
-                    {
-                        "clearance_m": {k: float(v) for k, v in clearance_m.items()},
-                        "collisions": [list(c) for c in collisions],
-                    }
-                ),
-            )
+            self._call("status", t_ns, clearance_m, collisions)
+        self._flush()  # the end of a control tick
 
     def copy_msg(self, topic: str, t_ns: int, msg: object) -> None:
         """Write a message read from another log (replay keeps its source's ground truth)."""
-        self._w(topic, t_ns, msg)
+        self._call("copy", topic, t_ns, msg)
 
     def on_event(self, t_ns: int, kind: str, data: dict[str, object]) -> None:
-        self._w(rosmsg.EVENTS_TOPIC, t_ns, rosmsg.event_msg(t_ns, kind, **data))
+        self._call("event", t_ns, kind, data)
 
     def close(self) -> None:
         """Write everything queued and finalise the file (idempotent)."""
@@ -200,6 +263,6 @@ class McapRunSink:
             return
         self._closed = True
         try:
-            self._thread.finish()
+            self._flush()
         finally:
-            self.writer.close()
+            self._backend.finish()

@@ -1,0 +1,173 @@
+"""The run log's writer process: a `RunLogEncoder` in a child process fed batches through a pipe.
+
+Why a process: building ROS messages, CDR encoding and MCAP chunking are Python work that, on a
+writer *thread*, competes with the closed loop for the GIL; in a child they run on the other
+core. The child is `python -m dvnfc_cli.io.writer_process` (a fresh interpreter: nothing of the
+parent is forked, such as the render thread's EGL context, and the caller's `__main__` is not
+re-imported, so scripts need no main guard) in a session of its own, so a terminal's Ctrl-C
+reaches only the parent, which stops the loop, sends what is pending and the end marker; the
+child writes it all and finalises the file. If the parent dies (SIGKILL), the child sees its
+stdin close and finalises the file with everything it was sent.
+
+Protocol (pickles on the child's stdin and stdout): parent -> child the encoder's arguments,
+then batches `[(method, args), ...]`, then `None`; child -> parent `("ready", None)` once the
+log is open (or `("error", text)`), and at the end `("done", None)` or `("error", text)`. After
+an error the child keeps reading (and dropping) batches so that the parent never blocks on a
+full pipe; the parent raises the error at its next submit or at finish.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import pickle
+import select
+import subprocess
+import sys
+from pathlib import Path
+from typing import IO, Any
+
+from dvnfc_cli.errors import DvnfcError, InputError
+
+Batch = list[tuple[str, tuple[Any, ...]]]
+EncoderArgs = tuple[Path, list[str], dict[str, dict[str, str]], str]
+"""(path, uav_ids, metadata, images) of the RunLogEncoder the child builds."""
+
+
+class LogWriterError(DvnfcError):
+    """The writer process failed (its message names the cause); exit 2 like other I/O errors."""
+
+
+def process_writer_available() -> bool:
+    """False where no interpreter can be started (an embedded Python): use the writer thread."""
+    return bool(sys.executable)
+
+
+def _describe(err: BaseException, path: object) -> str:
+    """One line for the user: a dvnfc error as it is (it names its file), others with the log's path."""
+    if isinstance(err, DvnfcError):
+        return str(err)
+    return f"{path}: writing the log failed: {type(err).__name__}: {err}"
+
+
+def _send(stream: IO[bytes], obj: object) -> None:
+    pickle.dump(obj, stream, protocol=pickle.HIGHEST_PROTOCOL)
+    stream.flush()
+
+
+def child_main(inp: IO[bytes], out: IO[bytes]) -> None:
+    """The child's loop: build the encoder, apply batches until the end marker or EOF, close."""
+    from dvnfc_cli.io.run_log import RunLogEncoder
+
+    path: object = "run log"
+    try:
+        args: EncoderArgs = pickle.load(inp)
+        path = args[0]
+        encoder = RunLogEncoder(args[0], uav_ids=args[1], metadata=args[2], images=args[3])
+    except BaseException as err:
+        _send(out, ("error", _describe(err, path)))
+        return
+    _send(out, ("ready", None))
+    error: str | None = None
+    try:
+        while True:
+            try:
+                batch = pickle.load(inp)
+            except (EOFError, OSError, pickle.UnpicklingError):  # the parent is gone: keep what it sent
+                break
+            if batch is None:
+                break
+            if error is None:
+                try:
+                    encoder.run(batch)
+                except BaseException as err:
+                    error = _describe(err, path)
+                    _send(out, ("error", error))
+    finally:
+        try:
+            encoder.close()
+        except BaseException as err:
+            if error is None:
+                error = _describe(err, path)
+                _send(out, ("error", error))
+    if error is None:
+        _send(out, ("done", None))
+
+
+class WriterProcess:
+    """Parent side: `submit(batch)` in order, then `finish()` (waits for the file to be complete)."""
+
+    def __init__(self, args: EncoderArgs) -> None:
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", "dvnfc_cli.io.writer_process"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            start_new_session=True,  # no terminal signals: the parent decides when it ends
+        )
+        assert self._proc.stdin is not None and self._proc.stdout is not None
+        self._to_child: IO[bytes] = self._proc.stdin
+        self._from_child: IO[bytes] = self._proc.stdout
+        self._path = args[0]
+        self._error: str | None = None
+        self._finished = False
+        with contextlib.suppress(OSError):  # a child that died at once is reported just below
+            _send(self._to_child, args)
+        kind, text = self._receive()
+        if kind != "ready":
+            self._finished = True
+            self._proc.wait()
+            raise InputError(text or "cannot write the log")
+
+    def _receive(self) -> tuple[str, str | None]:
+        try:
+            kind, text = pickle.load(self._from_child)
+        except (EOFError, OSError, pickle.UnpicklingError, ValueError):
+            code = self._proc.poll()
+            return "error", f"{self._path}: the log writer process ended unexpectedly (exit code {code})"
+        return str(kind), text
+
+    def _check(self) -> None:
+        if self._error is None:
+            ready, _, _ = select.select([self._from_child], [], [], 0)
+            if ready:
+                kind, text = self._receive()
+                if kind == "error":
+                    self._error = text
+        if self._error is not None:
+            raise LogWriterError(self._error)
+
+    def submit(self, batch: Batch) -> None:
+        self._check()
+        try:
+            _send(self._to_child, batch)
+        except OSError:
+            self._error = self._error or self._receive()[1]
+            self._check()
+
+    def finish(self) -> None:
+        """Send the end marker, wait until the file is finalised, raise the writer's error."""
+        if self._finished:
+            return
+        self._finished = True
+        try:
+            _send(self._to_child, None)
+            self._to_child.close()
+        except OSError:
+            pass
+        while self._error is None:
+            kind, text = self._receive()
+            if kind == "done":
+                break
+            if kind == "error":
+                self._error = text
+        self._proc.wait()
+        self._from_child.close()
+        if self._error is not None:
+            raise LogWriterError(self._error)
+
+
+if __name__ == "__main__":
+    # the protocol owns the original stdout; anything else printed to fd 1 goes to stderr
+    _protocol_out = os.fdopen(os.dup(sys.stdout.fileno()), "wb")
+    os.dup2(sys.stderr.fileno(), sys.stdout.fileno())
+    child_main(sys.stdin.buffer, _protocol_out)

@@ -1,0 +1,74 @@
+"""The run log's two writers (thread, process) write the same file from the same sink calls, and
+the process writer reports its failures as one-line errors instead of hanging or losing them."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dvnfc_cli.errors import InputError
+from dvnfc_cli.io.rosmsg import odometry_msg
+from dvnfc_cli.io.run_log import McapRunSink
+from dvnfc_cli.io.writer_process import LogWriterError
+from dvnfc_cli.records import Estimate, Odometry, TeammateMessage
+from dvnfc_cli.sim.sinks import UavTick
+
+
+def _feed(sink: McapRunSink, n_ticks: int) -> None:
+    rng = np.random.default_rng(3)
+    for k in range(n_ticks):
+        t_ns = k * 10_000_000
+        for uid in ("uav1", "uav2"):
+            p = rng.normal(size=3)
+            q = rng.normal(size=4)
+            q /= np.linalg.norm(q)
+            odom = Odometry(t_ns, p, q, rng.normal(size=3), np.eye(3) * 0.01)
+            sink.on_uav(UavTick(t_ns, uid, odom, p + 0.01, q, True, odometry_msg(odom, uav_id=uid)))
+        sink.on_human(t_ns, rng.normal(size=3), np.array([0.0, 0.0, 0.0, 1.0]))
+        if k % 3 == 0:
+            est = Estimate(t_ns, "uav2", rng.normal(size=6), np.eye(6) * 0.1)
+            sink.on_received("uav1", TeammateMessage(t_ns + 5, est, rng.normal(size=3), None))
+        if k == 7:
+            sink.on_event(t_ns, "comm_loss", {"edge": "start"})
+        sink.on_status(t_ns, {"uav1": 1.25, "uav2": 2.5} if k % 10 == 0 else {}, [])
+
+
+@pytest.mark.parametrize("n_ticks", [1, 250])
+def test_thread_and_process_writers_write_byte_identical_logs(tmp_path: Path, n_ticks: int) -> None:
+    digests = {}
+    for writer in ("thread", "process"):
+        path = tmp_path / f"{writer}.mcap"
+        sink = McapRunSink(path, uav_ids=["uav1", "uav2"], metadata={"run": {"seed": "0"}}, writer=writer)
+        _feed(sink, n_ticks)
+        sink.close()
+        sink.close()  # idempotent
+        digests[writer] = hashlib.sha256(path.read_bytes()).hexdigest()
+    assert digests["thread"] == digests["process"]
+
+
+def test_process_writer_that_cannot_open_its_file_is_an_input_error(tmp_path: Path) -> None:
+    (tmp_path / "run.mcap").mkdir()  # a directory where the file should go
+    with pytest.raises(InputError, match=r"run\.mcap: cannot write the log: Is a directory$"):
+        McapRunSink(tmp_path / "run.mcap", uav_ids=["uav1"], metadata={}, writer="process")
+
+
+def test_process_writer_reports_a_failing_call_at_close(tmp_path: Path) -> None:
+    sink = McapRunSink(tmp_path / "run.mcap", uav_ids=["uav1"], metadata={}, writer="process")
+    sink.copy_msg(
+        "/x",
+        -5,
+        odometry_msg(
+            Odometry(0, np.zeros(3), np.array([0, 0, 0, 1.0]), np.zeros(3), np.eye(3)), uav_id="uav1"
+        ),
+    )
+    with pytest.raises(LogWriterError, match="log time must be >= 0"):
+        sink.close()
+    assert (tmp_path / "run.mcap").stat().st_size > 0  # finalised with what it had
+
+
+def test_unknown_writer_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="writer must be thread or process"):
+        McapRunSink(tmp_path / "run.mcap", uav_ids=["uav1"], metadata={}, writer="fibre")
