@@ -136,3 +136,19 @@ class TrackerReference:
     a_world_mps2: FloatArray
     yaw_rad: float
     yaw_rate_radps: float
+
+
+@dataclass(frozen=True, eq=False)
+class StackStep:
+    """What one camera tick of one UAV produced."""
+
+    t_ns: int
+    uav_id: str
+    detection: Detection
+    local: Estimate | None
+    fused: Estimate | None
+    desired: DesiredPose | None
+    controller_ms: float | None
+    """Wall time of the formation controller call when it fired and a clock was injected."""
+    gated: bool = False
+    """The detection had a world point but the innovation gate kept it from the filter."""

@@ -28,9 +28,9 @@ from dvnfc_cli.gil import short_switch_interval
 from dvnfc_cli.io import rosmsg
 from dvnfc_cli.io.bag_reader import LogReader, open_log
 from dvnfc_cli.io.discovery import StreamMap, discover_streams
-from dvnfc_cli.records import CameraFrame, Detection, FloatArray, Intrinsics, Odometry
+from dvnfc_cli.records import CameraFrame, Detection, FloatArray, Intrinsics, Odometry, StackStep
 from dvnfc_cli.scenario import scenario_from_dict
-from dvnfc_cli.stack import OnboardStack, StackStep
+from dvnfc_cli.stack import OnboardStack
 
 CAMERA_TICK_TOPIC = "/dvnfc/camera_tick"
 PREFETCH_DEPTH = 64

@@ -9,7 +9,6 @@ The MPC tracker and SO(3) controller sit below it, in the flight controller (`fl
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -27,24 +26,9 @@ from dvnfc_cli.records import (
     Estimate,
     FloatArray,
     Odometry,
+    StackStep,
     TeammateMessage,
 )
-
-
-@dataclass(frozen=True, eq=False)
-class StackStep:
-    """What one camera tick of one UAV produced."""
-
-    t_ns: int
-    uav_id: str
-    detection: Detection
-    local: Estimate | None
-    fused: Estimate | None
-    desired: DesiredPose | None
-    controller_ms: float | None
-    """Wall time of the formation controller call when it fired and a clock was injected."""
-    gated: bool = False
-    """The detection had a world point but the innovation gate kept it from the filter."""
 
 
 class OnboardStack:

@@ -51,8 +51,9 @@ def test_thread_and_process_writers_write_byte_identical_logs(tmp_path: Path, n_
 
 def test_process_writer_that_cannot_open_its_file_is_an_input_error(tmp_path: Path) -> None:
     (tmp_path / "run.mcap").mkdir()  # a directory where the file should go
+    sink = McapRunSink(tmp_path / "run.mcap", uav_ids=["uav1"], metadata={}, writer="process")
     with pytest.raises(InputError, match=r"run\.mcap: cannot write the log: Is a directory$"):
-        McapRunSink(tmp_path / "run.mcap", uav_ids=["uav1"], metadata={}, writer="process")
+        sink.close()  # the parent does not wait for the child to open it: the error comes here
 
 
 def test_process_writer_reports_a_failing_call_at_close(tmp_path: Path) -> None:

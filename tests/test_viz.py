@@ -17,11 +17,10 @@ from dvnfc_cli.core.camera import camera_pose_world
 from dvnfc_cli.core.geometry import R_body_cam, quat_to_rot, rot_x, rot_z, yaw_to_quat
 from dvnfc_cli.core.obstacles import platform_boxes, tower_boxes
 from dvnfc_cli.errors import InputError, TrajectoryError
-from dvnfc_cli.records import Blob, DesiredPose, Detection, Estimate, Intrinsics, Odometry
+from dvnfc_cli.records import Blob, DesiredPose, Detection, Estimate, Intrinsics, Odometry, StackStep
 from dvnfc_cli.score.plots import plot_run, plot_trajectory_comparison
 from dvnfc_cli.score.run_data import RunData, RunRecorder
 from dvnfc_cli.sim.sinks import CameraTick, UavTick
-from dvnfc_cli.stack import StackStep
 from dvnfc_cli.viz.rerun_sink import RerunSink, covariance_ellipsoid
 
 UAVS = ["uav1", "uav2"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import math
@@ -196,14 +197,7 @@ def simulate_scenario(
     (out_dir / "scenario.yaml").write_text(resolved_yaml)
 
     uav_ids = [u.id for u in sc.uavs]
-    sim = Simulation(sc, SimOptions(camera=req.camera), [])
-    data = RunData(
-        uav_ids=uav_ids,
-        standoff_m=sc.controller.standoff_m,
-        settle_tol_m=sc.sim.settle_tol_m,
-        first_motion_s=sim.human.first_motion_s(),
-        approach_s=sc.sim.approach_s,
-    )
+    # the log writer process starts first: its interpreter boots while the world is built
     mcap = McapRunSink(
         out_dir / "run.mcap",
         uav_ids=uav_ids,
@@ -214,6 +208,19 @@ def simulate_scenario(
         },
         images=req.images,
         writer="process",
+    )
+    try:
+        sim = Simulation(sc, SimOptions(camera=req.camera), [])
+    except BaseException:
+        with contextlib.suppress(Exception):  # the world's error is the one to report
+            mcap.close()
+        raise
+    data = RunData(
+        uav_ids=uav_ids,
+        standoff_m=sc.controller.standoff_m,
+        settle_tol_m=sc.sim.settle_tol_m,
+        first_motion_s=sim.human.first_motion_s(),
+        approach_s=sc.sim.approach_s,
     )
     tum = TumSink(uav_ids)
     sinks: list[SimSink] = [RunRecorder(data), mcap, tum]

@@ -9,9 +9,10 @@ reaches only the parent, which stops the loop, sends what is pending and the end
 child writes it all and finalises the file. If the parent dies (SIGKILL), the child sees its
 stdin close and finalises the file with everything it was sent.
 
-Protocol (pickles on the child's stdin and stdout): parent -> child the encoder's arguments,
+Protocol (length-prefixed pickles on the child's stdin and stdout): parent -> child the encoder's arguments,
 then batches `[(method, args), ...]`, then `None`; child -> parent `("ready", None)` once the
-log is open (or `("error", text)`), and at the end `("done", None)` or `("error", text)`. After
+log is open (or `("error", text)`; the parent does not wait for it, it reads what the child said
+at every submit without blocking), and at the end `("done", None)` or `("error", text)`. After
 an error the child keeps reading (and dropping) batches so that the parent never blocks on a
 full pipe; the parent raises the error at its next submit or at finish.
 """
@@ -22,10 +23,11 @@ import contextlib
 import os
 import pickle
 import select
+import struct
 import subprocess
 import sys
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 from dvnfc_cli.errors import DvnfcError, InputError
 
@@ -34,8 +36,8 @@ EncoderArgs = tuple[Path, list[str], dict[str, dict[str, str]], str]
 """(path, uav_ids, metadata, images) of the RunLogEncoder the child builds."""
 
 
-class LogWriterError(DvnfcError):
-    """The writer process failed (its message names the cause); exit 2 like other I/O errors."""
+class LogWriterError(InputError):
+    """The writer process failed (its one-line message names the file and cause); exit 2."""
 
 
 def process_writer_available() -> bool:
@@ -50,18 +52,40 @@ def _describe(err: BaseException, path: object) -> str:
     return f"{path}: writing the log failed: {type(err).__name__}: {err}"
 
 
-def _send(stream: IO[bytes], obj: object) -> None:
-    pickle.dump(obj, stream, protocol=pickle.HIGHEST_PROTOCOL)
-    stream.flush()
+_HEADER = struct.Struct("<Q")
+"""Each message is its pickle's length (8 bytes, little-endian) and the pickle."""
 
 
-def child_main(inp: IO[bytes], out: IO[bytes]) -> None:
+def _send(fd: int, obj: object) -> None:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    view = memoryview(_HEADER.pack(len(data)) + data)
+    while view:
+        view = view[os.write(fd, view) :]
+
+
+def _read_exactly(fd: int, n: int) -> bytes:
+    parts: list[bytes] = []
+    while n > 0:
+        chunk = os.read(fd, min(n, 1 << 20))
+        if not chunk:
+            raise EOFError("the pipe closed")
+        parts.append(chunk)
+        n -= len(chunk)
+    return b"".join(parts)
+
+
+def _recv(fd: int) -> Any:
+    (n,) = _HEADER.unpack(_read_exactly(fd, _HEADER.size))
+    return pickle.loads(_read_exactly(fd, n))
+
+
+def child_main(inp: int, out: int) -> None:
     """The child's loop: build the encoder, apply batches until the end marker or EOF, close."""
     from dvnfc_cli.io.run_log import RunLogEncoder
 
     path: object = "run log"
     try:
-        args: EncoderArgs = pickle.load(inp)
+        args: EncoderArgs = _recv(inp)
         path = args[0]
         encoder = RunLogEncoder(args[0], uav_ids=args[1], metadata=args[2], images=args[3])
     except BaseException as err:
@@ -72,7 +96,7 @@ def child_main(inp: IO[bytes], out: IO[bytes]) -> None:
     try:
         while True:
             try:
-                batch = pickle.load(inp)
+                batch = _recv(inp)
             except (EOFError, OSError, pickle.UnpicklingError):  # the parent is gone: keep what it sent
                 break
             if batch is None:
@@ -102,37 +126,34 @@ class WriterProcess:
             [sys.executable, "-m", "dvnfc_cli.io.writer_process"],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
+            bufsize=0,
             start_new_session=True,  # no terminal signals: the parent decides when it ends
         )
         assert self._proc.stdin is not None and self._proc.stdout is not None
-        self._to_child: IO[bytes] = self._proc.stdin
-        self._from_child: IO[bytes] = self._proc.stdout
+        self._to_child = self._proc.stdin.fileno()
+        self._from_child = self._proc.stdout.fileno()
         self._path = args[0]
         self._error: str | None = None
         self._finished = False
-        with contextlib.suppress(OSError):  # a child that died at once is reported just below
+        with contextlib.suppress(OSError):  # a child that died at once is reported at the next check
             _send(self._to_child, args)
-        kind, text = self._receive()
-        if kind != "ready":
-            self._finished = True
-            self._proc.wait()
-            raise InputError(text or "cannot write the log")
 
     def _receive(self) -> tuple[str, str | None]:
         try:
-            kind, text = pickle.load(self._from_child)
+            kind, text = _recv(self._from_child)
         except (EOFError, OSError, pickle.UnpicklingError, ValueError):
             code = self._proc.poll()
             return "error", f"{self._path}: the log writer process ended unexpectedly (exit code {code})"
         return str(kind), text
 
+    def _handle(self, kind: str, text: str | None) -> None:
+        if kind == "error":
+            self._error = text  # "ready" needs nothing: the child opened the log
+
     def _check(self) -> None:
-        if self._error is None:
-            ready, _, _ = select.select([self._from_child], [], [], 0)
-            if ready:
-                kind, text = self._receive()
-                if kind == "error":
-                    self._error = text
+        """Take in what the child has said so far (never waits); raise its error."""
+        while self._error is None and select.select([self._from_child], [], [], 0)[0]:
+            self._handle(*self._receive())
         if self._error is not None:
             raise LogWriterError(self._error)
 
@@ -151,23 +172,22 @@ class WriterProcess:
         self._finished = True
         try:
             _send(self._to_child, None)
-            self._to_child.close()
+            self._proc.stdin.close()  # type: ignore[union-attr]
         except OSError:
             pass
         while self._error is None:
             kind, text = self._receive()
             if kind == "done":
                 break
-            if kind == "error":
-                self._error = text
+            self._handle(kind, text)
         self._proc.wait()
-        self._from_child.close()
+        self._proc.stdout.close()  # type: ignore[union-attr]
         if self._error is not None:
             raise LogWriterError(self._error)
 
 
 if __name__ == "__main__":
     # the protocol owns the original stdout; anything else printed to fd 1 goes to stderr
-    _protocol_out = os.fdopen(os.dup(sys.stdout.fileno()), "wb")
+    _protocol_out = os.dup(sys.stdout.fileno())
     os.dup2(sys.stderr.fileno(), sys.stdout.fileno())
-    child_main(sys.stdin.buffer, _protocol_out)
+    child_main(sys.stdin.fileno(), _protocol_out)

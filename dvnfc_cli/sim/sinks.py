@@ -7,8 +7,7 @@ from typing import Protocol
 
 import numpy as np
 
-from dvnfc_cli.records import FloatArray, Intrinsics, Odometry, TeammateMessage
-from dvnfc_cli.stack import StackStep
+from dvnfc_cli.records import FloatArray, Intrinsics, Odometry, StackStep, TeammateMessage
 
 
 @dataclass(frozen=True, eq=False)
