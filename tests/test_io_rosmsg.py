@@ -279,3 +279,29 @@ def test_compressed_depth_message_is_lossless_for_mm_depth() -> None:
     assert t == 8 and enc == "16UC1"
     np.testing.assert_array_equal(out, mm.astype(np.float32) / np.float32(1000.0))
     assert rm.UavTopics("uav1").depth_compressed == "/uav1/camera/depth/compressedDepth"
+
+
+def test_odometry_as_logged_is_the_message_round_trip_bit_for_bit() -> None:
+    """The closed loop skips building the message: what it feeds the stack must still be exactly
+    what a replay of /K/odom decodes."""
+    rng = np.random.default_rng(11)
+    for k in range(200):
+        q = rng.normal(size=4) * (10.0 ** rng.uniform(-3, 3))  # unnormalised on purpose
+        odom = records.Odometry(
+            t_ns=int(rng.integers(0, 10**12)),
+            p_world_m=rng.normal(size=3) * 50.0,
+            q_xyzw=q,
+            v_world_mps=rng.normal(size=3) * 3.0,
+            cov_p_m2=np.diag(rng.uniform(1e-4, 1.0, 3)),
+        )
+        msg = rm.odometry_msg(odom, uav_id="uav1")
+        want = rm.odometry_from_msg(msg)
+        got, v_body = rm.odometry_as_logged(odom)
+        assert got.t_ns == want.t_ns
+        for name in ("p_world_m", "q_xyzw", "v_world_mps", "cov_p_m2"):
+            assert np.array_equal(getattr(got, name), getattr(want, name)), (k, name)
+        lin = msg.twist.twist.linear
+        assert v_body.tolist() == [lin.x, lin.y, lin.z]
+        # and the log's message built from the logged fields is the same bytes
+        again = rm.odometry_msg_body(got.t_ns, got.p_world_m, got.q_xyzw, v_body, got.cov_p_m2, uav_id="uav1")
+        assert rm.serialize(again) == rm.serialize(msg)

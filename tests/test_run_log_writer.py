@@ -26,7 +26,7 @@ def _feed(sink: McapRunSink, n_ticks: int) -> None:
             q = rng.normal(size=4)
             q /= np.linalg.norm(q)
             odom = Odometry(t_ns, p, q, rng.normal(size=3), np.eye(3) * 0.01)
-            sink.on_uav(UavTick(t_ns, uid, odom, p + 0.01, q, True, odometry_msg(odom, uav_id=uid)))
+            sink.on_uav(UavTick(t_ns, uid, odom, p + 0.01, q, True))
         sink.on_human(t_ns, rng.normal(size=3), np.array([0.0, 0.0, 0.0, 1.0]))
         if k % 3 == 0:
             est = Estimate(t_ns, "uav2", rng.normal(size=6), np.eye(6) * 0.1)

@@ -254,15 +254,22 @@ def _cov3_of(cov36: Any) -> FloatArray:
 
 def odometry_msg(odom: records.Odometry, *, uav_id: str) -> OdometryMsg:
     """records.Odometry -> nav_msgs/Odometry (twist in the body frame, REP-105)."""
-    topics = UavTopics(uav_id)
     R_world_body = quat_to_rot(np.asarray(odom.q_xyzw, dtype=np.float64))
     v_body = R_world_body.T @ _vec3(odom.v_world_mps, "v_world_mps")
+    return odometry_msg_body(odom.t_ns, odom.p_world_m, odom.q_xyzw, v_body, odom.cov_p_m2, uav_id=uav_id)
+
+
+def odometry_msg_body(
+    t_ns: int, p_world_m: Any, q_xyzw: Any, v_body_mps: Any, cov_p_m2: Any, *, uav_id: str
+) -> OdometryMsg:
+    """nav_msgs/Odometry from the fields it carries (the twist already in the body frame)."""
+    v_body = _vec3(v_body_mps, "v_body_mps")
     return OdometryMsg(
-        header=header(odom.t_ns, WORLD_FRAME),
-        child_frame_id=topics.base_frame,
+        header=header(t_ns, WORLD_FRAME),
+        child_frame_id=UavTopics(uav_id).base_frame,
         pose=PoseWithCovariance(
-            pose=Pose(position=_point(odom.p_world_m), orientation=_quat(odom.q_xyzw)),
-            covariance=_cov6(odom.cov_p_m2, "cov_p_m2"),
+            pose=Pose(position=_point(p_world_m), orientation=_quat(q_xyzw)),
+            covariance=_cov6(cov_p_m2, "cov_p_m2"),
         ),
         twist=TwistWithCovariance(
             twist=Twist(
@@ -272,6 +279,29 @@ def odometry_msg(odom: records.Odometry, *, uav_id: str) -> OdometryMsg:
             covariance=np.zeros(36),
         ),
     )
+
+
+def odometry_as_logged(odom: records.Odometry) -> tuple[records.Odometry, FloatArray]:
+    """`odometry_from_msg(odometry_msg(odom))` without building the message (the closed loop
+    calls it every control tick), and the body-frame velocity that message carries.
+
+    Bit for bit the same numbers: the same rotation of the same floats both ways (a test checks
+    it against the message round trip).
+    """
+    q = _q_of(_quat(odom.q_xyzw))
+    if not np.all(np.isfinite(q)) or float(np.linalg.norm(q)) < 1e-9:
+        raise BagError(f"odometry at t={odom.t_ns} ns has an unusable orientation {q.tolist()}")
+    R_world_body = quat_to_rot(q)
+    v_body = R_world_body.T @ _vec3(odom.v_world_mps, "v_world_mps")
+    v_child = np.array([float(v_body[0]), float(v_body[1]), float(v_body[2])])
+    logged = records.Odometry(
+        t_ns=int(odom.t_ns),
+        p_world_m=_p_of(_point(odom.p_world_m)),
+        q_xyzw=q,
+        v_world_mps=quat_to_rot(q) @ v_child,
+        cov_p_m2=_cov3_of(_cov6(odom.cov_p_m2, "cov_p_m2")),
+    )
+    return logged, v_child
 
 
 def odometry_from_msg(msg: Any) -> records.Odometry:

@@ -20,7 +20,10 @@ import threading
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from dvnfc_cli import __version__
+from dvnfc_cli.core.geometry import quat_to_rot
 from dvnfc_cli.io import rosmsg
 from dvnfc_cli.io.mcap_log import McapLogWriter
 from dvnfc_cli.io.rosmsg import HUMAN_GT_TOPIC, UavTopics
@@ -58,9 +61,17 @@ class RunLogEncoder:
         self.topics = {u: UavTopics(u) for u in uav_ids}
         self._mounts_written: set[str] = set()
 
-    def odom(self, uav_id: str, t_ns: int, msgtype: str, payload: bytes) -> None:
-        """An Odometry already CDR-encoded (the loop built the message for its own round trip)."""
-        self.writer.write(self.topics[uav_id].odom, msgtype, t_ns, payload)
+    def odom(
+        self,
+        uav_id: str,
+        t_ns: int,
+        p_world_m: list[float],
+        q_xyzw: list[float],
+        v_body_mps: list[float],
+        cov_p_m2: list[list[float]],
+    ) -> None:
+        msg = rosmsg.odometry_msg_body(t_ns, p_world_m, q_xyzw, v_body_mps, cov_p_m2, uav_id=uav_id)
+        self.writer.write_msg(self.topics[uav_id].odom, t_ns, msg)
 
     def pose(self, topic: str, t_ns: int, p_world_m: list[float], q_xyzw: list[float]) -> None:
         self.writer.write_msg(topic, t_ns, rosmsg.pose_stamped_msg(t_ns, p_world_m, q_xyzw))
@@ -230,10 +241,19 @@ class McapRunSink:
             self._backend.submit(batch)
 
     def on_uav(self, tick: UavTick) -> None:
-        msg = (
-            tick.odom_msg if tick.odom_msg is not None else rosmsg.odometry_msg(tick.odom, uav_id=tick.uav_id)
+        o = tick.odom
+        v_body = tick.v_body_mps
+        if v_body is None:
+            v_body = quat_to_rot(o.q_xyzw).T @ np.asarray(o.v_world_mps, dtype=np.float64)
+        self._call(
+            "odom",
+            tick.uav_id,
+            tick.t_ns,
+            o.p_world_m.tolist(),
+            o.q_xyzw.tolist(),
+            v_body.tolist(),
+            o.cov_p_m2.tolist(),
         )
-        self._call("odom", tick.uav_id, tick.t_ns, rosmsg.msgtype_of(msg), rosmsg.serialize(msg))
         self._call("ground_truth", tick.uav_id, tick.t_ns, tick.p_true_m.tolist(), tick.q_true_xyzw.tolist())
 
     def on_human(self, t_ns: int, p_world_m: FloatArray, q_xyzw: FloatArray) -> None:

@@ -25,7 +25,7 @@ from dvnfc_cli.core.geometry import quat_to_rot
 from dvnfc_cli.core.obstacles import world_geometry
 from dvnfc_cli.gil import short_switch_interval
 from dvnfc_cli.io.images import depth_mm_to_m
-from dvnfc_cli.io.rosmsg import odometry_from_msg, odometry_msg
+from dvnfc_cli.io.rosmsg import odometry_as_logged
 from dvnfc_cli.records import CameraFrame, Detection, FloatArray, Intrinsics
 from dvnfc_cli.sim.comms import CommsModel
 from dvnfc_cli.sim.faults import FaultSchedule
@@ -244,8 +244,7 @@ class Simulation:
                     t_ns, self.ctrl_dt_ns * 1e-9, st.p_world_m, st.q_xyzw, st.v_world_mps
                 )
                 # what the stack sees is exactly what the log holds (body-frame twist round trip)
-                odom_msg = odometry_msg(odom, uav_id=uid)
-                odom = odometry_from_msg(odom_msg)
+                odom, v_body = odometry_as_logged(odom)
                 if uid not in self.failed and self.faults.failed(uid, t_s):
                     self._fail(
                         t_ns,
@@ -254,7 +253,7 @@ class Simulation:
                         float(np.arctan2(st.R_world_body[1, 0], st.R_world_body[0, 0])),
                     )
                 active = uid not in self.failed
-                tick = UavTick(t_ns, uid, odom, st.p_world_m, st.q_xyzw, active, odom_msg)
+                tick = UavTick(t_ns, uid, odom, st.p_world_m, st.q_xyzw, active, v_body)
                 ticks[uid] = tick
                 if active:
                     self.stacks[uid].on_odometry(odom)

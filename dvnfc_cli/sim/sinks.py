@@ -38,8 +38,9 @@ class UavTick:
     p_true_m: FloatArray
     q_true_xyzw: FloatArray
     active: bool
-    odom_msg: object | None = None
-    """`odom` as the nav_msgs/Odometry it was decoded from, when the loop built one (reused by the log)."""
+    v_body_mps: FloatArray | None = None
+    """The body-frame velocity of the /K/odom message `odom` is the decoding of (None: the log
+    derives it from `odom`)."""
 
 
 class SimSink(Protocol):
