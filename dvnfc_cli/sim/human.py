@@ -58,6 +58,14 @@ class HumanPose:
     hip_pitch_rad: tuple[float, float]
     shoulder_pitch_rad: tuple[float, float]
 
+    def orientation_xyzw(self) -> FloatArray:
+        """The worker's orientation (yaw only) as a quaternion [x, y, z, w]."""
+        return _yaw_quat(self.heading_rad)
+
+
+def _yaw_quat(h: float) -> FloatArray:
+    return np.array([0.0, 0.0, math.sin(0.5 * h), math.cos(0.5 * h)])
+
 
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
@@ -94,6 +102,7 @@ class HumanMotion:
         self.min_turn_step_m = float(min_turn_step_m)
         self.t_key_s = t
         self.p_key_m = p
+        self._p_cols = [np.ascontiguousarray(p[:, i]) for i in range(3)]
         self.torso_offset_m = np.array([0.0, 0.0, float(human.torso_height_m)])
         n_seg = len(t) - 1
         d = np.diff(p, axis=0) if n_seg else np.zeros((0, 3))
@@ -155,8 +164,11 @@ class HumanMotion:
 
     def feet_m(self, t_s: float | ArrayLike) -> FloatArray:
         """Feet position (world): (3,) for a scalar time, (N, 3) for N times."""
+        if isinstance(t_s, float | int):  # the per-tick case, without np.stack's overhead
+            t0 = float(t_s)
+            return np.array([np.interp(t0, self.t_key_s, c) for c in self._p_cols], dtype=np.float64)
         t = np.asarray(t_s, dtype=np.float64)
-        out = np.stack([np.interp(t, self.t_key_s, self.p_key_m[:, i]) for i in range(3)], axis=-1)
+        out = np.stack([np.interp(t, self.t_key_s, c) for c in self._p_cols], axis=-1)
         return np.asarray(out, dtype=np.float64)
 
     def torso_center_m(self, t_s: float | ArrayLike) -> FloatArray:
@@ -216,8 +228,7 @@ class HumanMotion:
 
     def orientation_xyzw(self, t_s: float) -> FloatArray:
         """The worker's orientation (yaw only) as a quaternion [x, y, z, w]."""
-        h = self.heading_rad(t_s)
-        return np.array([0.0, 0.0, math.sin(0.5 * h), math.cos(0.5 * h)])
+        return _yaw_quat(self.heading_rad(t_s))
 
     def gait_phase_rad(self, t_s: float) -> float:
         """Gait phase in [0, 2 pi): advances with the distance travelled in the current mode."""

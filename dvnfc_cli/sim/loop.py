@@ -177,7 +177,7 @@ class Simulation:
                 q_true_xyzw=odom_p.q_true_xyzw,
                 R_body_cam=mount_R,
                 p_body_cam_m=mount_p,
-                torso_world_m=self.human.torso_center_m(t_s),
+                torso_world_m=self.world.human_pose.torso_center_m,
                 visible=gt_visible,
                 odom=odom_p.odom,
             )
@@ -229,11 +229,11 @@ class Simulation:
                     data["sigma_m"] = f.sigma_m
                 for s in self.sinks:
                     s.on_event(t_ns, f.kind.value, data)
-            self.world.set_human(t_s)
-            torso = self.human.torso_center_m(t_s)
+            pose = self.world.set_human(t_s)
+            torso = pose.torso_center_m
             t0 = time.perf_counter()
             for s in self.sinks:
-                s.on_human(t_ns, torso, self.human.orientation_xyzw(t_s))
+                s.on_human(t_ns, torso, pose.orientation_xyzw())
             ticks: dict[str, UavTick] = {}
             for uid in self.uav_ids:
                 st = self.world.uav_state(uid)
