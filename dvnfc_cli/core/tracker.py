@@ -160,15 +160,30 @@ class CondensedMpc:
         alpha = ADMM_ALPHA
         ac0 = alpha * c0
         aG = alpha * self.Gc
-        give = self._give
+        give = np.broadcast_to(self._give, z.shape)
+        neg_give = -give
+        beta = 1.0 - alpha
+        z = z.copy()
+        w = w.copy()
+        # the iteration below, written into preallocated buffers (same operations, same order):
+        #   zh = ac0 + aG @ (z - w) + (1 - alpha) z;  y = zh + w
+        #   prox of the box indicator (jerk rows) or of SOFT_PENALTY * distance to the box (v, a rows):
+        #   d = y - clip(y, lo, hi);  z' = y - clip(d, -give, give);  w' = y - z'
+        t1, t2, y, d = (np.empty_like(z) for _ in range(4))
         for _ in range(iterations):
-            zh = ac0 + aG @ (z - w) + (1.0 - alpha) * z
-            y = zh + w
-            # prox of the box indicator (jerk rows) or of SOFT_PENALTY * distance to the box (v, a rows)
-            d = y - np.minimum(np.maximum(y, lo), hi)
-            zn = y - np.minimum(np.maximum(d, -give), give)
-            w = y - zn
-            z = zn
+            np.subtract(z, w, out=t1)
+            np.matmul(aG, t1, out=t2)
+            np.add(ac0, t2, out=t2)
+            np.multiply(beta, z, out=t1)
+            np.add(t2, t1, out=y)
+            np.add(y, w, out=y)
+            np.maximum(y, lo, out=d)
+            np.minimum(d, hi, out=d)
+            np.subtract(y, d, out=d)
+            np.maximum(d, neg_give, out=d)
+            np.minimum(d, give, out=d)
+            np.subtract(y, d, out=z)
+            np.subtract(y, z, out=w)
         self._z, self._w = z, w
         u: FloatArray = self.Lu @ x0 + self.Ku @ (z - w)
         return u

@@ -288,18 +288,21 @@ def odometry_as_logged(odom: records.Odometry) -> tuple[records.Odometry, FloatA
     Bit for bit the same numbers: the same rotation of the same floats both ways (a test checks
     it against the message round trip).
     """
-    q = _q_of(_quat(odom.q_xyzw))
-    if not np.all(np.isfinite(q)) or float(np.linalg.norm(q)) < 1e-9:
+    q = np.array(odom.q_xyzw, dtype=np.float64).reshape(4)  # the floats the message holds
+    if not (math.isfinite(float(q.sum())) and float(q.dot(q)) >= 1e-18):
         raise BagError(f"odometry at t={odom.t_ns} ns has an unusable orientation {q.tolist()}")
     R_world_body = quat_to_rot(q)
     v_body = R_world_body.T @ _vec3(odom.v_world_mps, "v_world_mps")
-    v_child = np.array([float(v_body[0]), float(v_body[1]), float(v_body[2])])
+    v_child = np.array(v_body.tolist())
+    cov = np.array(odom.cov_p_m2, dtype=np.float64)
+    if cov.shape != (3, 3):
+        raise ValueError(f"cov_p_m2 must be 3x3, got shape {cov.shape}")
     logged = records.Odometry(
         t_ns=int(odom.t_ns),
-        p_world_m=_p_of(_point(odom.p_world_m)),
+        p_world_m=np.array(_vec3(odom.p_world_m, "position").tolist()),
         q_xyzw=q,
-        v_world_mps=quat_to_rot(q) @ v_child,
-        cov_p_m2=_cov3_of(_cov6(odom.cov_p_m2, "cov_p_m2")),
+        v_world_mps=R_world_body @ v_child,
+        cov_p_m2=cov,
     )
     return logged, v_child
 
