@@ -20,6 +20,7 @@ full pipe; the parent raises the error at its next submit or at finish.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
 import pickle
 import select
@@ -52,6 +53,10 @@ def _describe(err: BaseException, path: object) -> str:
     return f"{path}: writing the log failed: {type(err).__name__}: {err}"
 
 
+PIPE_BYTES = 1 << 20
+"""Pipe buffer asked for (Linux's default limit for unprivileged users): a rendered camera tick
+with its RGB and depth frames is about 400 kB, so the loop does not wait on the writer's PNG
+encoding of every frame."""
 _HEADER = struct.Struct("<Q")
 """Each message is its pickle's length (8 bytes, little-endian) and the pickle."""
 
@@ -132,6 +137,8 @@ class WriterProcess:
         assert self._proc.stdin is not None and self._proc.stdout is not None
         self._to_child = self._proc.stdin.fileno()
         self._from_child = self._proc.stdout.fileno()
+        with contextlib.suppress(OSError, AttributeError):  # Linux: room for a few camera frames
+            fcntl.fcntl(self._to_child, fcntl.F_SETPIPE_SZ, PIPE_BYTES)
         self._path = args[0]
         self._error: str | None = None
         self._finished = False
