@@ -211,7 +211,8 @@ def test_a_killed_simulate_still_leaves_a_complete_log(tmp_path: Path) -> None:
     out = tmp_path / "kill"
     proc = _start_simulate(out)
     proc.kill()
-    proc.communicate(timeout=60)
+    _, stderr = proc.communicate(timeout=60)  # the writer shares this stderr: waits for it too
+    assert b"Traceback" not in stderr, stderr.decode()  # it finishes quietly, parent gone or not
     from dvnfc_cli.io.mcap_log import ScanStatus, iter_records_tolerant
 
     deadline = time.monotonic() + 60

@@ -9,12 +9,13 @@ reaches only the parent, which stops the loop, sends what is pending and the end
 child writes it all and finalises the file. If the parent dies (SIGKILL), the child sees its
 stdin close and finalises the file with everything it was sent.
 
-Protocol (length-prefixed pickles on the child's stdin and stdout): parent -> child the encoder's arguments,
-then batches `[(method, args), ...]`, then `None`; child -> parent `("ready", None)` once the
-log is open (or `("error", text)`; the parent does not wait for it, it reads what the child said
-at every submit without blocking), and at the end `("done", None)` or `("error", text)`. After
-an error the child keeps reading (and dropping) batches so that the parent never blocks on a
-full pipe; the parent raises the error at its next submit or at finish.
+Protocol (length-prefixed pickles on the child's stdin and stdout): parent -> child the
+encoder's arguments, then batches `[(method, args), ...]`, then `None`; child -> parent
+`("ready", None)` once the log is open (or `("error", text)`; the parent does not wait for it,
+it reads what the child said at every submit without blocking), and at the end `("done", None)`
+or `("error", text)`. After an error the child keeps reading (and dropping) batches so that the
+parent never blocks on a full pipe; the parent raises the error at its next submit or at finish.
+A parent that is gone cannot be told anything: the child then finishes the file quietly.
 """
 
 from __future__ import annotations
@@ -84,6 +85,12 @@ def _recv(fd: int) -> Any:
     return pickle.loads(_read_exactly(fd, n))
 
 
+def _tell(fd: int, obj: object) -> None:
+    """Child -> parent; a parent that is gone (killed) is not an error of the child's."""
+    with contextlib.suppress(OSError):
+        _send(fd, obj)
+
+
 def child_main(inp: int, out: int) -> None:
     """The child's loop: build the encoder, apply batches until the end marker or EOF, close."""
     from dvnfc_cli.io.run_log import RunLogEncoder
@@ -94,9 +101,9 @@ def child_main(inp: int, out: int) -> None:
         path = args[0]
         encoder = RunLogEncoder(args[0], uav_ids=args[1], metadata=args[2], images=args[3])
     except BaseException as err:
-        _send(out, ("error", _describe(err, path)))
+        _tell(out, ("error", _describe(err, path)))
         return
-    _send(out, ("ready", None))
+    _tell(out, ("ready", None))
     error: str | None = None
     try:
         while True:
@@ -111,16 +118,16 @@ def child_main(inp: int, out: int) -> None:
                     encoder.run(batch)
                 except BaseException as err:
                     error = _describe(err, path)
-                    _send(out, ("error", error))
+                    _tell(out, ("error", error))
     finally:
         try:
             encoder.close()
         except BaseException as err:
             if error is None:
                 error = _describe(err, path)
-                _send(out, ("error", error))
+                _tell(out, ("error", error))
     if error is None:
-        _send(out, ("done", None))
+        _tell(out, ("done", None))
 
 
 class WriterProcess:
@@ -179,9 +186,11 @@ class WriterProcess:
         self._finished = True
         try:
             _send(self._to_child, None)
-            self._proc.stdin.close()  # type: ignore[union-attr]
         except OSError:
-            pass
+            pass  # the child is gone: the receive below says so
+        finally:
+            with contextlib.suppress(OSError):
+                self._proc.stdin.close()  # type: ignore[union-attr]
         while self._error is None:
             kind, text = self._receive()
             if kind == "done":
