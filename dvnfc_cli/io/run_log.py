@@ -226,7 +226,6 @@ class McapRunSink:
             )
         else:
             raise ValueError(f"writer must be thread or process, not {writer!r}")
-        self.topics = {u: UavTopics(u) for u in uav_ids}
         self._pending: list[tuple[str, tuple[Any, ...]]] = []
         self._closed = False
 
