@@ -123,13 +123,35 @@ def detect(
     annotate: Annotated[
         Path | None, typer.Option(help="Write annotated copies (contour, centroid) into this directory.")
     ] = None,
-    min_area_px: Annotated[int | None, typer.Option(help="Smallest blob area in pixels.")] = None,
+    min_area_px: Annotated[
+        int | None,
+        typer.Option(help="Smallest blob area in pixels (default: 20 at 240 rows, scaled by the area)."),
+    ] = None,
+    open_px: Annotated[
+        int | None,
+        typer.Option(help="Opening kernel in pixels (default: 3 at 240 rows, scaled with the image)."),
+    ] = None,
+    close_px: Annotated[
+        int | None,
+        typer.Option(help="Closing kernel in pixels (default: 7 at 240 rows, scaled with the image)."),
+    ] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:
-    """Run the worker detector on images: centroid, bounding box, area per image."""
+    """Run the worker detector on images: centroid, bounding box, area per image.
+
+    The detector's pixel sizes are stated for 320x240 camera frames and scale with each image's
+    short side (a 4000x3000 photo: opening 37 px, closing 87 px), so the white stripes of the
+    uniform are bridged at any resolution; give --open-px / --close-px / --min-area-px to fix them."""
     from dvnfc_cli.commands.detect import detect_images, format_report
 
-    report = detect_images(inputs, profile=profile, min_area_px=min_area_px, annotate_dir=annotate)
+    report = detect_images(
+        inputs,
+        profile=profile,
+        min_area_px=min_area_px,
+        open_px=open_px,
+        close_px=close_px,
+        annotate_dir=annotate,
+    )
     if json_out:
         print_json(report.results)
     else:

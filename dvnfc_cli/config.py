@@ -73,7 +73,8 @@ class DetectorConfig:
     open_px: int = 3
     """Kernel size of the opening that removes speckle (0 disables)."""
     close_px: int = 7
-    """Kernel size of the closing that bridges the white reflective stripes (0 disables)."""
+    """Kernel size of the closing that bridges the white reflective stripes (0 disables). Odd
+    sizes are centred; an even one shifts the blob by a pixel, as cv2.morphologyEx does."""
     body_half_depth_m: float = 0.12
     """Back-projected surface point is moved this far along the ray to the torso centre."""
     max_candidates: int = 3

@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 
 from dvnfc_cli.cli import app
 from dvnfc_cli.commands.detect import DetectReport, detect_images, format_report
-from dvnfc_cli.config import HsvRange
+from dvnfc_cli.config import DetectorConfig, HsvRange
 from dvnfc_cli.core.detector import PROFILES
 from dvnfc_cli.errors import InputError
 from dvnfc_cli.io.profiles import load_profile
@@ -230,3 +230,41 @@ def test_corrupt_image_gives_exactly_one_stderr_line(tmp_path: Path) -> None:
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1, proc.stderr
     assert str(bad) in lines[0] and "cannot decode" in lines[0]
+
+
+def test_pixel_sizes_scale_with_the_image_short_side() -> None:
+    from dvnfc_cli.commands.detect import scaled_detector_config
+
+    base = DetectorConfig()  # 3 / 7 px, 20 px^2, stated for 320x240 frames
+    assert scaled_detector_config(base, 240, 320) == base
+    assert scaled_detector_config(base, 120, 160) == base  # never below the stated sizes
+    big = scaled_detector_config(base, 480, 640)
+    assert (big.open_px, big.close_px, big.min_area_px) == (7, 15, 80)  # odd: no pixel shift
+    photo = scaled_detector_config(base, 3000, 4000)  # s = 12.5
+    assert (photo.open_px, photo.close_px, photo.min_area_px) == (37, 87, 3125)
+
+
+def test_a_photograph_sized_uniform_cut_by_wide_stripes_is_one_blob(tmp_path: Path) -> None:
+    """The white stripes of a 12-megapixel photo are tens of pixels wide: with the 240-row
+    closing (7 px) the uniform falls apart into its pieces, with the scaled one it is one blob
+    whose centroid is the uniform's centre."""
+    h, w = 3000, 4000
+    img = np.full((h, w, 3), 110, np.uint8)
+    x0, y0, bw, bh = 2300, 1200, 260, 700
+    img[y0 : y0 + bh, x0 : x0 + bw] = ORANGE_BGR
+    for y in (y0 + 250, y0 + 500):
+        img[y : y + 30, x0 : x0 + bw] = (240, 240, 240)
+    path = tmp_path / "photo.png"
+    assert cv2.imwrite(str(path), img)
+    whole = detect_images([path]).results[0]
+    assert whole["found"] is True
+    assert whole["bbox_px"] == [x0, y0, bw, bh]
+    assert whole["centroid_px"] == pytest.approx([x0 + (bw - 1) / 2, y0 + (bh - 1) / 2], abs=0.05)
+    assert whole["area_px"] == bw * bh  # stripes bridged, nothing eaten by the opening
+    piece = detect_images([path], open_px=3, close_px=7).results[0]
+    assert piece["bbox_px"] == [x0, y0, bw, 250]  # the largest piece: above the first stripe
+    cli = CliRunner().invoke(app, ["detect", str(path), "--close-px", "7", "--open-px", "3", "--json"])
+    assert cli.exit_code == 0, cli.output
+    assert json.loads(cli.stdout)[0]["bbox_px"] == [x0, y0, bw, 250]
+    bad = CliRunner().invoke(app, ["detect", str(path), "--close-px", "-1"])
+    assert bad.exit_code == 2 and "--close-px" in bad.stderr
