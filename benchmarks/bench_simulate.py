@@ -28,11 +28,16 @@ def main() -> None:
                 )
             )
             wall = s["wall_s"]
-            parts = ", ".join(f"{k[:-2]} {v / wall:.0%}" for k, v in s["timing_s"].items())
+            timing = dict(s["timing_s"])
+            writer_cpu = timing.pop("log_writer_cpu_s", None)
+            parts = ", ".join(f"{k[:-2]} {v / wall:.0%}" for k, v in timing.items())
+            parts += ", rest loop"
+            if writer_cpu is not None:
+                parts += f"; log writer process {writer_cpu:.1f} CPU s ({writer_cpu / wall:.0%} of a core)"
             size = sum(p.stat().st_size for p in (Path(tmp) / f"{camera}-{images}").rglob("*") if p.is_file())
             print(
                 f"{camera:9s} images={images:4s}: {args.duration:.0f} s simulated in {wall:.1f} s, "
-                f"real-time factor {s['realtime_factor']:.2f}x; main thread: {parts}, rest loop; "
+                f"real-time factor {s['realtime_factor']:.2f}x; main thread: {parts}; "
                 f"run dir {size / 1e6:.1f} MB"
             )
 

@@ -73,6 +73,8 @@ def test_run_directory_holds_what_spec_lists(geometric_run: Path) -> None:
     # the fused estimate tracks the worker (the geometric camera's noise model is small)
     assert summary["metrics"]["human_rmse_m"] < 0.35
     assert summary["metrics"]["collisions"] == 0
+    # the log was written by the writer process, which reports the CPU it used
+    assert 0.0 < summary["timing_s"]["log_writer_cpu_s"] < 60.0
     assert (geometric_run / "scenario.yaml").read_text().startswith("name: tower_inspection")
     for name in ("human_gt", "uav1", "uav2", "uav3", "uav1_human_est"):
         lines = (geometric_run / "trajectories" / f"{name}.tum").read_text().splitlines()

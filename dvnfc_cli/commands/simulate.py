@@ -271,7 +271,7 @@ def simulate_scenario(
         "metrics": metrics,
         "pass": not failures and not partial,
         "failures": failures,
-        "timing_s": dict(sim.stats),
+        "timing_s": {**sim.stats, "log_writer_cpu_s": mcap.writer_cpu_s},
         "counters": sim.counters(),
     }
     write_summary(out_dir / "summary.json", summary)

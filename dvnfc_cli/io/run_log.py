@@ -285,3 +285,8 @@ class McapRunSink:
             self._flush()
         finally:
             self._backend.finish()
+
+    @property
+    def writer_cpu_s(self) -> float | None:
+        """CPU seconds of the writer process once closed (None: a writer thread, not measured)."""
+        return self._backend.cpu_s if isinstance(self._backend, WriterProcess) else None

@@ -12,7 +12,7 @@ stdin close and finalises the file with everything it was sent.
 Protocol (length-prefixed pickles on the child's stdin and stdout): parent -> child the
 encoder's arguments, then batches `[(method, args), ...]`, then `None`; child -> parent
 `("ready", None)` once the log is open (or `("error", text)`; the parent does not wait for it,
-it reads what the child said at every submit without blocking), and at the end `("done", None)`
+it reads what the child said at every submit without blocking), and at the end `("done", cpu_s)`
 or `("error", text)`. After an error the child keeps reading (and dropping) batches so that the
 parent never blocks on a full pipe; the parent raises the error at its next submit or at finish.
 A parent that is gone cannot be told anything: the child then finishes the file quietly.
@@ -28,6 +28,7 @@ import select
 import struct
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -127,7 +128,7 @@ def child_main(inp: int, out: int) -> None:
                 error = _describe(err, path)
                 _tell(out, ("error", error))
     if error is None:
-        _tell(out, ("done", None))
+        _tell(out, ("done", f"{time.process_time():.6f}"))  # the writer's CPU seconds
 
 
 class WriterProcess:
@@ -147,6 +148,8 @@ class WriterProcess:
         with contextlib.suppress(OSError, AttributeError):  # Linux: room for a few camera frames
             fcntl.fcntl(self._to_child, fcntl.F_SETPIPE_SZ, PIPE_BYTES)
         self._path = args[0]
+        self.cpu_s: float | None = None
+        """CPU seconds the writer process used, once it has finished."""
         self._error: str | None = None
         self._finished = False
         with contextlib.suppress(OSError):  # a child that died at once is reported at the next check
@@ -194,6 +197,7 @@ class WriterProcess:
         while self._error is None:
             kind, text = self._receive()
             if kind == "done":
+                self.cpu_s = float(text) if text else None
                 break
             self._handle(kind, text)
         self._proc.wait()
