@@ -21,7 +21,6 @@ A parent that is gone cannot be told anything: the child then finishes the file 
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import os
 import pickle
 import select
@@ -32,7 +31,17 @@ import time
 from pathlib import Path
 from typing import Any
 
+import dvnfc_cli
 from dvnfc_cli.errors import DvnfcError, InputError
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: no pipe sizing, and no writer process (see below)
+    fcntl = None  # type: ignore[assignment]
+
+_PACKAGE_ROOT = str(Path(dvnfc_cli.__file__).resolve().parent.parent)
+"""Where this dvnfc_cli was imported from: the child imports the very same code (a source
+checkout on sys.path, a worktree, an editable install alike)."""
 
 Batch = list[tuple[str, tuple[Any, ...]]]
 EncoderArgs = tuple[Path, list[str], dict[str, dict[str, str]], str]
@@ -44,8 +53,9 @@ class LogWriterError(InputError):
 
 
 def process_writer_available() -> bool:
-    """False where no interpreter can be started (an embedded Python): use the writer thread."""
-    return bool(sys.executable)
+    """False where no interpreter can be started (an embedded Python) or pipes cannot be polled
+    (not POSIX): the writer thread is used there."""
+    return bool(sys.executable) and os.name == "posix" and fcntl is not None
 
 
 def _describe(err: BaseException, path: object) -> str:
@@ -135,11 +145,14 @@ class WriterProcess:
     """Parent side: `submit(batch)` in order, then `finish()` (waits for the file to be complete)."""
 
     def __init__(self, args: EncoderArgs) -> None:
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (_PACKAGE_ROOT, env.get("PYTHONPATH")) if p)
         self._proc = subprocess.Popen(
             [sys.executable, "-m", "dvnfc_cli.io.writer_process"],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             bufsize=0,
+            env=env,
             start_new_session=True,  # no terminal signals: the parent decides when it ends
         )
         assert self._proc.stdin is not None and self._proc.stdout is not None
