@@ -248,11 +248,13 @@ def simulate_scenario(
     finally:
         signal.signal(signal.SIGINT, previous)
         close_progress()
-        mcap.close()  # the log is part of the run: its last batches count in the wall time
-        wall = time.perf_counter() - wall0
-        sim.close()
-        if rr is not None:
-            rr.close()
+        try:
+            mcap.close()  # the log is part of the run: its last batches count in the wall time
+        finally:  # a log that failed is reported (exit 2) after the rest is closed too
+            wall = time.perf_counter() - wall0
+            sim.close()
+            if rr is not None:
+                rr.close()
     data.sim_s = sim_s
     data.wall_s = wall
     tum.write(out_dir / "trajectories")
