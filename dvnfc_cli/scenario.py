@@ -338,6 +338,7 @@ _BOUNDS: tuple[tuple[str, str], ...] = (
     ("detector.min_area_px", "nonneg"),
     ("detector.open_px", "nonneg"),
     ("detector.close_px", "nonneg"),
+    ("detector.reference_short_side_px", "ge1"),
     ("detector.body_half_depth_m", "nonneg"),
     ("kalman.accel_sigma_mps2", "pos"),
     ("kalman.init_vel_sigma_mps", "pos"),

@@ -233,15 +233,18 @@ def test_corrupt_image_gives_exactly_one_stderr_line(tmp_path: Path) -> None:
 
 
 def test_pixel_sizes_scale_with_the_image_short_side() -> None:
-    from dvnfc_cli.commands.detect import scaled_detector_config
+    from dvnfc_cli.core.detector import scaled_config as scaled_detector_config
 
     base = DetectorConfig()  # 3 / 7 px, 20 px^2, stated for 320x240 frames
     assert scaled_detector_config(base, 240, 320) == base
     assert scaled_detector_config(base, 120, 160) == base  # never below the stated sizes
     big = scaled_detector_config(base, 480, 640)
-    assert (big.open_px, big.close_px, big.min_area_px) == (7, 15, 80)  # odd: no pixel shift
+    assert (big.open_px, big.close_px, big.min_area_px) == (7, 15, 80)  # the nearest odd sizes
+    assert big.reference_short_side_px is None  # stated for this size now
     photo = scaled_detector_config(base, 3000, 4000)  # s = 12.5
     assert (photo.open_px, photo.close_px, photo.min_area_px) == (37, 87, 3125)
+    fixed = DetectorConfig(reference_short_side_px=None)
+    assert scaled_detector_config(fixed, 3000, 4000) is fixed
 
 
 def test_a_photograph_sized_uniform_cut_by_wide_stripes_is_one_blob(tmp_path: Path) -> None:

@@ -770,3 +770,25 @@ def test_real_frames_without_a_worker(bag: str) -> None:
     assert frames
     for bgr in frames:
         assert detector().find_blob(bgr, "bgr8") is None
+
+
+def test_a_frame_larger_than_the_reference_gets_scaled_pixel_sizes() -> None:
+    """A 1280x960 frame (4x the onboard camera): stripes 12 px wide are bridged as 3 px ones are
+    at 320x240, depth included; with the reference cleared the 7 px closing cannot."""
+    h, w = 960, 1280
+    img = np.full((h, w, 3), 110, np.uint8)
+    img[240:640, 560:684] = (255, 100, 0)  # RGB orange, 124 x 400 px
+    for y in (320, 440, 540):
+        img[y : y + 12, 560:684] = (240, 240, 240)
+    depth = np.full((h, w), 6.0, np.float32)
+    depth[240:640, 560:684] = 4.0
+    blob = Detector(PROFILES["orange"], DetectorConfig()).find_blob(img, "rgb8", depth)
+    assert blob is not None
+    assert blob.bbox_px == (560, 240, 124, 400)
+    assert blob.centroid_px == pytest.approx((560 + 61.5, 240 + 199.5), abs=1e-9)
+    assert blob.depth_m == pytest.approx(4.0)
+    fixed = Detector(PROFILES["orange"], DetectorConfig(reference_short_side_px=None)).find_blob(img, "rgb8")
+    assert fixed is not None and fixed.bbox_px[3] < 400  # a piece between two stripes
+    small = cv2.resize(img, (320, 240), interpolation=cv2.INTER_AREA)
+    at_ref = Detector(PROFILES["orange"], DetectorConfig()).find_blob(small, "rgb8")
+    assert at_ref is not None and at_ref.bbox_px[3] == 100  # the same whole uniform at 320x240

@@ -9,7 +9,6 @@ two inputs with the same name get `name-2.ext`, `name-3.ext`, ... instead of ove
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -107,34 +106,6 @@ def annotate(image_bgr: NDArray[np.uint8], blob: Blob | None) -> NDArray[np.uint
     return out
 
 
-REFERENCE_SHORT_SIDE_PX = 240
-"""The detector's pixel sizes (`detector.open_px`, `close_px`, `min_area_px`) are stated for the
-onboard camera's frames (320x240). A photograph is usually far larger: the white stripes that
-the 7 px closing bridges at 240 rows are tens of pixels wide in a 12-megapixel photo, and would
-cut the uniform into pieces. `detect` therefore scales them with the image's short side: the
-same detection as on the image shrunk to 240 rows, at full resolution (centroid, box and area
-in the photo's own pixels)."""
-
-
-def _odd_kernel(k: int, s: float) -> int:
-    """k scaled by s, odd (an even kernel shifts the blob by a pixel, as in cv2.morphologyEx);
-    0 and 1 (no filter) stay as they are."""
-    return k if k <= 1 else 2 * math.floor(k * s / 2.0) + 1
-
-
-def scaled_detector_config(cfg: DetectorConfig, height_px: int, width_px: int) -> DetectorConfig:
-    """`cfg` with its pixel sizes scaled to an image of this size (never below the stated ones)."""
-    s = min(height_px, width_px) / REFERENCE_SHORT_SIDE_PX
-    if s <= 1.0:
-        return cfg
-    return replace(
-        cfg,
-        open_px=_odd_kernel(cfg.open_px, s),
-        close_px=_odd_kernel(cfg.close_px, s),
-        min_area_px=round(cfg.min_area_px * s * s),
-    )
-
-
 def detect_images(
     inputs: Sequence[Path],
     *,
@@ -146,27 +117,22 @@ def detect_images(
 ) -> DetectReport:
     """Detect the worker blob in each image. Bad profile -> InputError; bad images -> `errors`.
 
-    Pixel sizes left as None scale with each image (`scaled_detector_config`); given ones are
-    used as they are."""
+    Pixel sizes left as None are the onboard ones, scaled with each image's short side
+    (`DetectorConfig.reference_short_side_px`); given ones are used as they are, at any size."""
     ranges = load_profile(profile)
-    base = DetectorConfig(profile=profile)
+    cfg = DetectorConfig(profile=profile)
     for name, value in (("min_area_px", min_area_px), ("open_px", open_px), ("close_px", close_px)):
         if value is not None and value < 0:
             raise InputError(f"--{name.replace('_', '-')}: must be >= 0, got {value}")
-    detectors: dict[DetectorConfig, Detector] = {}
-
-    def detector_for(image: NDArray[np.uint8]) -> Detector:
-        cfg = scaled_detector_config(base, image.shape[0], image.shape[1])
+    if min_area_px is not None or open_px is not None or close_px is not None:
         cfg = replace(
             cfg,
             min_area_px=cfg.min_area_px if min_area_px is None else min_area_px,
             open_px=cfg.open_px if open_px is None else open_px,
             close_px=cfg.close_px if close_px is None else close_px,
+            reference_short_side_px=None,
         )
-        if cfg not in detectors:
-            detectors[cfg] = Detector(ranges, cfg)
-        return detectors[cfg]
-
+    detector = Detector(ranges, cfg)
     files, errors = expand_inputs(inputs)
     results: list[dict[str, Any]] = []
     used_names: set[str] = set()
@@ -183,7 +149,7 @@ def detect_images(
             errors.append(str(err))
             continue
         try:
-            blob = detector_for(image).find_blob(image, "bgr8")
+            blob = detector.find_blob(image, "bgr8")
         except ImageError as err:
             errors.append(f"{path}: {err}")
             continue

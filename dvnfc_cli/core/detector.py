@@ -38,9 +38,10 @@ Documented rules:
 
 from __future__ import annotations
 
+import math
 import threading
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import cv2
@@ -97,6 +98,31 @@ ENCODINGS: tuple[str, ...] = tuple(_ENCODINGS)
 
 _Mat = NDArray[Any]
 """Arrays that come back from OpenCV (typed loosely by its stubs)."""
+
+
+def _odd_kernel(k: int, s: float) -> int:
+    """k scaled by s, to the nearest odd size (ties upward; an even kernel would shift the blob
+    by a pixel, as in cv2.morphologyEx); 0 and 1 (no filter) stay as they are."""
+    return k if k <= 1 else 2 * math.floor(k * s / 2.0) + 1
+
+
+def scaled_config(cfg: DetectorConfig, height_px: int, width_px: int) -> DetectorConfig:
+    """`cfg` for a frame of this size (`DetectorConfig.reference_short_side_px`): `cfg` itself
+    for a frame no larger than the reference (or no reference), else the scaled pixel sizes
+    with the reference cleared (they are now stated for this size)."""
+    ref = cfg.reference_short_side_px
+    if ref is None:
+        return cfg
+    s = min(height_px, width_px) / ref
+    if s <= 1.0:
+        return cfg
+    return replace(
+        cfg,
+        open_px=_odd_kernel(cfg.open_px, s),
+        close_px=_odd_kernel(cfg.close_px, s),
+        min_area_px=round(cfg.min_area_px * s * s),
+        reference_short_side_px=None,
+    )
 
 
 def resolve_builtin_profile(name: str) -> tuple[HsvRange, ...]:
@@ -218,6 +244,8 @@ class Detector:
         OpenCV's closing with an even kernel shifts by one pixel)."""
         self._buffers: dict[str, _Mat] = {}
         self._grids: dict[tuple[int, int], _Grid | None] = {}
+        self._scaled: dict[DetectorConfig, Detector] = {}
+        """Detectors for larger frames (`DetectorConfig.reference_short_side_px`), by their config."""
         self._lock = threading.Lock()
 
     @classmethod
@@ -251,6 +279,14 @@ class Detector:
     ) -> list[Blob]:
         """The `max_blobs` largest blobs (by contour area, largest first) of at least `min_area_px`
         pixels; the first is `find_blob`'s. Same inputs and errors as `find_blob`."""
+        if isinstance(image, np.ndarray) and image.ndim >= 2:
+            sized = scaled_config(self.cfg, image.shape[0], image.shape[1])
+            if sized is not self.cfg:
+                with self._lock:
+                    sub = self._scaled.get(sized)
+                    if sub is None:
+                        sub = self._scaled[sized] = Detector(self.ranges, sized)
+                return sub.find_blobs(image, encoding, depth_m, max_blobs)
         with self._lock:
             image, channels, codes = self._validated(image, encoding)
             depth = None if depth_m is None else _check_depth(depth_m, image.shape[0], image.shape[1])
