@@ -139,9 +139,10 @@ def detect(
 ) -> None:
     """Run the worker detector on images: centroid, bounding box, area per image.
 
-    The detector's pixel sizes are stated for 320x240 camera frames and scale with each image's
-    short side (a 4000x3000 photo: opening 37 px, closing 87 px), so the white stripes of the
-    uniform are bridged at any resolution; give --open-px / --close-px / --min-area-px to fix them."""
+    Pixel sizes are those of 320x240 frames, scaled with each image's short side (stripes stay bridged).
+
+    Giving --open-px, --close-px or --min-area-px turns the scaling off: those sizes at any resolution.
+    """
     from dvnfc_cli.commands.detect import detect_images, format_report
 
     report = detect_images(

@@ -117,8 +117,9 @@ def detect_images(
 ) -> DetectReport:
     """Detect the worker blob in each image. Bad profile -> InputError; bad images -> `errors`.
 
-    Pixel sizes left as None are the onboard ones, scaled with each image's short side
-    (`DetectorConfig.reference_short_side_px`); given ones are used as they are, at any size."""
+    With all three pixel sizes None, the onboard ones are used, scaled with each image's short
+    side (`DetectorConfig.reference_short_side_px`). Giving any of them turns the scaling off:
+    the given sizes and the onboard defaults for the others are used as they are, at any size."""
     ranges = load_profile(profile)
     cfg = DetectorConfig(profile=profile)
     for name, value in (("min_area_px", min_area_px), ("open_px", open_px), ("close_px", close_px)):
