@@ -34,6 +34,9 @@ Documented rules:
 - mono8 images have no colour: a pixel is (H, S, V) = (0, 0, gray), so only profiles admitting
   S = 0 and H = 0 (gray) can find anything. mono16 is scaled to 8 bits (top byte) first.
 - Depth: the median of the finite, > 0 depth pixels inside the filled blob; None when none is.
+- Pixel sizes (open_px, close_px, min_area_px) are stated for frames whose short side is
+  `reference_short_side_px` (240); a larger frame is searched with them scaled by its short side
+  over that (`scaled_config`: kernels to the nearest odd size, the area by the square).
 """
 
 from __future__ import annotations
