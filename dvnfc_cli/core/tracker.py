@@ -177,11 +177,9 @@ class CondensedMpc:
             np.multiply(beta, z, out=t1)
             np.add(t2, t1, out=y)
             np.add(y, w, out=y)
-            np.maximum(y, lo, out=d)
-            np.minimum(d, hi, out=d)
+            np.clip(y, lo, hi, out=d)  # numpy: minimum(maximum(y, lo), hi), the same floats
             np.subtract(y, d, out=d)
-            np.maximum(d, neg_give, out=d)
-            np.minimum(d, give, out=d)
+            np.clip(d, neg_give, give, out=d)
             np.subtract(y, d, out=z)
             np.subtract(y, z, out=w)
         self._z, self._w = z, w

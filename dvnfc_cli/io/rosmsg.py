@@ -39,7 +39,7 @@ from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.stores import ros2_humble as _h
 
 from dvnfc_cli import records
-from dvnfc_cli.core.geometry import quat_to_rot, yaw_of
+from dvnfc_cli.core.geometry import norm, quat_to_rot, yaw_of
 from dvnfc_cli.errors import BagError, ImageError
 from dvnfc_cli.io import images
 
@@ -236,12 +236,17 @@ def _q_of(q: Any) -> FloatArray:
     return np.array([float(q.x), float(q.y), float(q.z), float(q.w)])
 
 
-def _cov6(cov3: Any, what: str) -> NDArray[np.float64]:
-    c = np.asarray(cov3, dtype=np.float64)
+def _mat3(m: Any, what: str) -> NDArray[np.float64]:
+    """A 3x3 float64 copy of `m`; ValueError naming `what` otherwise."""
+    c = np.array(m, dtype=np.float64)
     if c.shape != (3, 3):
         raise ValueError(f"{what} must be 3x3, got shape {c.shape}")
+    return c
+
+
+def _cov6(cov3: Any, what: str) -> NDArray[np.float64]:
     out = np.zeros((6, 6))
-    out[:3, :3] = c
+    out[:3, :3] = _mat3(cov3, what)
     return out.reshape(36)
 
 
@@ -252,10 +257,25 @@ def _cov3_of(cov36: Any) -> FloatArray:
 # ------------------------------------------------------------------ odometry and poses
 
 
+def _check_orientation(q: FloatArray, t_ns: int) -> None:
+    if not np.all(np.isfinite(q)) or norm(q) < 1e-9:
+        raise BagError(f"odometry at t={t_ns} ns has an unusable orientation {q.tolist()}")
+
+
+def _body_velocity(R_world_body: FloatArray, v_world_mps: Any) -> FloatArray:
+    """The twist of nav_msgs/Odometry: the world velocity in the body (child) frame."""
+    v: FloatArray = R_world_body.T @ _vec3(v_world_mps, "v_world_mps")
+    return v
+
+
+def body_velocity_mps(odom: records.Odometry) -> FloatArray:
+    """The body-frame velocity that `odometry_msg(odom)` carries."""
+    return _body_velocity(quat_to_rot(np.asarray(odom.q_xyzw, dtype=np.float64)), odom.v_world_mps)
+
+
 def odometry_msg(odom: records.Odometry, *, uav_id: str) -> OdometryMsg:
     """records.Odometry -> nav_msgs/Odometry (twist in the body frame, REP-105)."""
-    R_world_body = quat_to_rot(np.asarray(odom.q_xyzw, dtype=np.float64))
-    v_body = R_world_body.T @ _vec3(odom.v_world_mps, "v_world_mps")
+    v_body = body_velocity_mps(odom)
     return odometry_msg_body(odom.t_ns, odom.p_world_m, odom.q_xyzw, v_body, odom.cov_p_m2, uav_id=uav_id)
 
 
@@ -289,20 +309,15 @@ def odometry_as_logged(odom: records.Odometry) -> tuple[records.Odometry, FloatA
     it against the message round trip).
     """
     q = np.array(odom.q_xyzw, dtype=np.float64).reshape(4)  # the floats the message holds
-    if not (math.isfinite(float(q.sum())) and float(q.dot(q)) >= 1e-18):
-        raise BagError(f"odometry at t={odom.t_ns} ns has an unusable orientation {q.tolist()}")
+    _check_orientation(q, odom.t_ns)  # where odometry_from_msg would refuse it
     R_world_body = quat_to_rot(q)
-    v_body = R_world_body.T @ _vec3(odom.v_world_mps, "v_world_mps")
-    v_child = np.array(v_body.tolist())
-    cov = np.array(odom.cov_p_m2, dtype=np.float64)
-    if cov.shape != (3, 3):
-        raise ValueError(f"cov_p_m2 must be 3x3, got shape {cov.shape}")
+    v_child = np.array(_body_velocity(R_world_body, odom.v_world_mps).tolist())
     logged = records.Odometry(
         t_ns=int(odom.t_ns),
         p_world_m=np.array(_vec3(odom.p_world_m, "position").tolist()),
         q_xyzw=q,
         v_world_mps=R_world_body @ v_child,
-        cov_p_m2=cov,
+        cov_p_m2=_mat3(odom.cov_p_m2, "cov_p_m2"),
     )
     return logged, v_child
 
@@ -310,8 +325,7 @@ def odometry_as_logged(odom: records.Odometry) -> tuple[records.Odometry, FloatA
 def odometry_from_msg(msg: Any) -> records.Odometry:
     """nav_msgs/Odometry -> records.Odometry (twist rotated from the child frame to the world)."""
     q = _q_of(msg.pose.pose.orientation)
-    if not np.all(np.isfinite(q)) or float(np.linalg.norm(q)) < 1e-9:
-        raise BagError(f"odometry at t={t_ns_of(msg.header)} ns has an unusable orientation {q.tolist()}")
+    _check_orientation(q, t_ns_of(msg.header))
     lin = msg.twist.twist.linear
     v_child = np.array([float(lin.x), float(lin.y), float(lin.z)])
     return records.Odometry(

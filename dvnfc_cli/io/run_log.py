@@ -20,10 +20,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from dvnfc_cli import __version__
-from dvnfc_cli.core.geometry import quat_to_rot
 from dvnfc_cli.io import rosmsg
 from dvnfc_cli.io.mcap_log import McapLogWriter
 from dvnfc_cli.io.rosmsg import HUMAN_GT_TOPIC, UavTopics
@@ -241,9 +238,7 @@ class McapRunSink:
 
     def on_uav(self, tick: UavTick) -> None:
         o = tick.odom
-        v_body = tick.v_body_mps
-        if v_body is None:
-            v_body = quat_to_rot(o.q_xyzw).T @ np.asarray(o.v_world_mps, dtype=np.float64)
+        v_body = tick.v_body_mps if tick.v_body_mps is not None else rosmsg.body_velocity_mps(o)
         self._call(
             "odom",
             tick.uav_id,
