@@ -39,7 +39,8 @@ from __future__ import annotations
 import numpy as np
 
 from dvnfc_cli.config import FusionConfig, FusionMode
-from dvnfc_cli.core.kalman import H_POS, NS_PER_S, cv_F, predict, update
+from dvnfc_cli.core.jit import kernel
+from dvnfc_cli.core.kalman import H_POS, NS_PER_S, update
 from dvnfc_cli.errors import InputError
 from dvnfc_cli.records import Estimate, FloatArray, TeammateMessage
 
@@ -76,6 +77,8 @@ class Fusion:
         self._own: Estimate | None = None
         self._estimate: Estimate | None = None
         self._t_step_ns: int | None = None
+        self._noise = (cfg.process_step_s, cfg.process_pos_sigma_m**2, cfg.process_vel_sigma_mps**2)
+        """(step, position variance, velocity variance) of `process_noise`, for the kernel."""
         # counters (summary / trace)
         self.dropped_stale = 0
         """Teammate messages not newer than the stored one from the same sender."""
@@ -148,7 +151,7 @@ class Fusion:
                 if age_s > self.cfg.max_age_s:
                     self.dropped_old_local += 1
                 else:
-                    z_x, z_P = predict(local.x, local.P, cv_F(age_s), process_noise(age_s, self.cfg))
+                    z_x, z_P = self._predict_mean([local], [age_s])
             else:
                 z_x, z_P = local.x, local.P
 
@@ -162,11 +165,11 @@ class Fusion:
             if aged:
                 x_hat, O_hat = self._predict_aged(t_ns, members)
             else:
-                x_hat, O_hat = predict(
-                    np.mean(np.stack([m.x for m in members]), axis=0),
-                    np.mean(np.stack([m.P for m in members]), axis=0),
-                    cv_F(ts_s),
-                    process_noise(ts_s, self.cfg),
+                x_hat, O_hat = _predict_mean(
+                    np.mean(np.stack([m.x for m in members]), axis=0)[None],
+                    np.mean(np.stack([m.P for m in members]), axis=0)[None],
+                    np.array([ts_s]),
+                    *self._noise,
                 )
             if z_x is not None and z_P is not None:
                 x, O = update(x_hat, O_hat, C @ z_x, C @ z_P @ C.T, C)
@@ -226,11 +229,33 @@ class Fusion:
         return fresh
 
     def _predict_aged(self, t_ns: int, members: list[Estimate]) -> tuple[FloatArray, FloatArray]:
-        xs: list[FloatArray] = []
-        Os: list[FloatArray] = []
-        for m in members:
-            age_s = max(0.0, (t_ns - m.t_ns) / NS_PER_S)
-            x_j, O_j = predict(m.x, m.P, cv_F(age_s), process_noise(age_s, self.cfg))
-            xs.append(x_j)
-            Os.append(O_j)
-        return np.mean(np.stack(xs), axis=0), np.mean(np.stack(Os), axis=0)
+        return self._predict_mean(members, [max(0.0, (t_ns - m.t_ns) / NS_PER_S) for m in members])
+
+    def _predict_mean(self, members: list[Estimate], ages_s: list[float]) -> tuple[FloatArray, FloatArray]:
+        """Every member predicted by its own age, then averaged (one member: its prediction)."""
+        return _predict_mean(
+            np.stack([m.x for m in members]), np.stack([m.P for m in members]), np.array(ages_s), *self._noise
+        )
+
+
+@kernel
+def _predict_mean(
+    xs: FloatArray, Ps: FloatArray, ages_s: FloatArray, step_s: float, pos_var: float, vel_var: float
+) -> tuple[FloatArray, FloatArray]:
+    """mean_j cv_F(a_j) x_j and mean_j (cv_F(a_j) P_j cv_F(a_j)^T + R(a_j)) over k members
+    (xs k x 6, Ps k x 6 x 6), R(a) = a / step_s * blockdiag(pos_var I, vel_var I)."""
+    k = xs.shape[0]
+    x_sum = np.zeros(6)
+    O_sum = np.zeros((6, 6))
+    for j in range(k):
+        a = ages_s[j]
+        F = np.eye(6)
+        F[0, 3] = F[1, 4] = F[2, 5] = a
+        x_sum += F @ xs[j]
+        O = (F @ Ps[j]) @ F.T
+        scale = a / step_s
+        for i in range(3):
+            O[i, i] += scale * pos_var
+            O[i + 3, i + 3] += scale * vel_var
+        O_sum += O
+    return x_sum / k, O_sum / k

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dvnfc_cli.config import UavModelConfig
-from dvnfc_cli.core.geometry import norm, vee
+from dvnfc_cli.core.jit import kernel
 from dvnfc_cli.errors import InputError
 from dvnfc_cli.records import FloatArray, TrackerReference
 
@@ -42,8 +42,6 @@ GRAVITY_MPS2 = 9.81
 """Gravity magnitude used by the controller and the rigid-body model (MuJoCo's default too)."""
 MIN_VERTICAL_FRACTION = 0.2
 """The commanded force keeps at least this fraction of m g upward (never command a flip)."""
-
-_E3 = np.array([0.0, 0.0, 1.0])
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,49 +87,129 @@ def allocate(wrench: Wrench, uav: UavModelConfig) -> FloatArray:
     do not fit), then the collective thrust (moved only as far as needed to make room for
     roll/pitch), then yaw (scaled down to what is left): thrust has priority over yaw.
     """
-    Binv = _allocation_inverse(uav)
-    t_max = float(uav.max_rotor_thrust_n)
     m = np.asarray(wrench.moment_body_nm, dtype=float)
-    full = Binv @ np.array([wrench.thrust_n, m[0], m[1], m[2]])
-    if np.all(full >= 0.0) and np.all(full <= t_max):
-        return np.asarray(full, dtype=float)
-    t_rp = Binv @ np.array([0.0, m[0], m[1], 0.0])  # sums to zero
-    t_yaw = Binv @ np.array([0.0, 0.0, 0.0, m[2]])  # sums to zero
-    spread = float(t_rp.max() - t_rp.min())
+    out = np.empty(4)
+    _allocate(
+        _allocation_inverse(uav),
+        float(uav.max_rotor_thrust_n),
+        float(wrench.thrust_n),
+        float(m[0]),
+        float(m[1]),
+        float(m[2]),
+        out,
+    )
+    return out
+
+
+@kernel
+def _allocate(
+    Binv: FloatArray, t_max: float, f: float, mx: float, my: float, mz: float, out: FloatArray
+) -> None:
+    """`allocate` into `out` (4,)."""
+    ok = True
+    for i in range(4):
+        out[i] = Binv[i, 0] * f + Binv[i, 1] * mx + Binv[i, 2] * my + Binv[i, 3] * mz
+        ok = ok and 0.0 <= out[i] <= t_max
+    if ok:
+        return
+    t_rp = np.empty(4)
+    for i in range(4):  # roll/pitch and yaw parts each sum to zero
+        t_rp[i] = Binv[i, 1] * mx + Binv[i, 2] * my
+    spread = t_rp.max() - t_rp.min()
     if spread > t_max:
-        t_rp = t_rp * (t_max / spread)
-    lo_c, hi_c = -float(t_rp.min()), t_max - float(t_rp.max())
-    c = min(max(wrench.thrust_n / 4.0, lo_c), hi_c)
-    base = c + t_rp
+        for i in range(4):
+            t_rp[i] *= t_max / spread
+    lo_c, hi_c = -t_rp.min(), t_max - t_rp.max()
+    c = min(max(f / 4.0, lo_c), hi_c)
     lam = 1.0
-    for b, y in zip(base, t_yaw, strict=True):
+    for i in range(4):
+        b = c + t_rp[i]
+        y = Binv[i, 3] * mz
         if y > 0.0:
             lam = min(lam, (t_max - b) / y)
         elif y < 0.0:
             lam = min(lam, (0.0 - b) / y)
     lam = max(lam, 0.0)
-    out: FloatArray = np.clip(base + lam * t_yaw, 0.0, t_max)
-    return out
+    for i in range(4):
+        out[i] = min(max(c + t_rp[i] + lam * (Binv[i, 3] * mz), 0.0), t_max)
 
 
+@kernel
 def attitude_errors(
     R: FloatArray, Rd: FloatArray, W: FloatArray, Wd: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
     """Lee's attitude and angular-velocity errors: eR = 1/2 vee(Rd^T R - R^T Rd), eW = W - R^T Rd Wd."""
-    eR = 0.5 * vee(Rd.T @ R - R.T @ Rd)
-    eW = np.asarray(W, dtype=float) - R.T @ Rd @ np.asarray(Wd, dtype=float)
+    E = Rd.T @ R
+    eR = 0.5 * np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
+    eW = W - R.T @ (Rd @ Wd)
     return eR, eW
 
 
+@kernel
 def desired_rotation(b3: FloatArray, yaw_rad: float) -> FloatArray:
     """Rd = [b1 b2 b3] with body z along b3 and body x as close as possible to the heading yaw."""
-    b3 = np.asarray(b3, dtype=float)
-    b3 = b3 / norm(b3)
-    b1c = np.array([math.cos(yaw_rad), math.sin(yaw_rad), 0.0])
-    b2 = cross3(b3, b1c)
-    b2 /= norm(b2)
-    b1 = cross3(b2, b3)
-    return np.stack([b1, b2, b3], axis=1)
+    z = b3 / math.sqrt(b3[0] * b3[0] + b3[1] * b3[1] + b3[2] * b3[2])
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    y = np.array([-z[2] * sy, z[2] * cy, z[0] * sy - z[1] * cy])  # b3 x (cos, sin, 0)
+    y /= math.sqrt(y[0] * y[0] + y[1] * y[1] + y[2] * y[2])
+    Rd = np.empty((3, 3))
+    Rd[:, 0] = (y[1] * z[2] - y[2] * z[1], y[2] * z[0] - y[0] * z[2], y[0] * z[1] - y[1] * z[0])
+    Rd[:, 1] = y
+    Rd[:, 2] = z
+    return Rd
+
+
+@kernel
+def _so3_law(
+    gains: FloatArray,
+    inertia: FloatArray,
+    p: FloatArray,
+    v: FloatArray,
+    R: FloatArray,
+    W: FloatArray,
+    p_ref: FloatArray,
+    v_ref: FloatArray,
+    a_ref: FloatArray,
+    yaw: float,
+    yaw_rate: float,
+    dt: float,
+    int_ex: FloatArray,
+    F_out: FloatArray,
+    Rd_out: FloatArray,
+    M_out: FloatArray,
+) -> float:
+    """The laws of the module docstring; `int_ex` is updated in place. Returns the thrust.
+
+    gains: mass, kx, kv, ki, kr, kw, max_int_accel, drag, tan(max_tilt) (see So3Controller)."""
+    m, kx, kv, ki, kr, kw, max_int, drag, tan_tilt = gains
+    ex = p - p_ref
+    ev = v - v_ref
+    if ki > 0.0:
+        lim = max_int / ki
+        for i in range(3):
+            int_ex[i] = min(max(int_ex[i] + ex[i] * dt, -lim), lim)
+    for i in range(3):
+        acc = -kx * ex[i] - kv * ev[i] - ki * int_ex[i] + a_ref[i]
+        if i == 2:
+            acc += GRAVITY_MPS2
+        F_out[i] = m * acc + drag * v_ref[i]
+    fz = max(F_out[2], MIN_VERTICAL_FRACTION * m * GRAVITY_MPS2)
+    fxy = math.hypot(F_out[0], F_out[1])
+    fxy_max = fz * tan_tilt
+    if fxy > fxy_max:
+        F_out[0] *= fxy_max / fxy
+        F_out[1] *= fxy_max / fxy
+    F_out[2] = fz
+    Rd = desired_rotation(F_out, yaw)
+    Rd_out[:] = Rd
+    Wd = Rd[2, :] * yaw_rate  # Rd^T e3 yaw_rate
+    eR, eW = attitude_errors(R, Rd, W, Wd)
+    JW = inertia * W
+    M_out[0] = -kr * eR[0] - kw * eW[0] + (W[1] * JW[2] - W[2] * JW[1])
+    M_out[1] = -kr * eR[1] - kw * eW[1] + (W[2] * JW[0] - W[0] * JW[2])
+    M_out[2] = -kr * eR[2] - kw * eW[2] + (W[0] * JW[1] - W[1] * JW[0])
+    thrust: float = F_out[0] * R[0, 2] + F_out[1] * R[1, 2] + F_out[2] * R[2, 2]
+    return max(thrust, 0.0)
 
 
 def _check_model(uav: UavModelConfig) -> None:
@@ -159,10 +237,24 @@ class So3Controller:
         _check_model(uav)
         self.uav = uav
         self.J = np.diag(np.asarray(uav.inertia_kgm2, dtype=float))
+        self._inertia = np.asarray(uav.inertia_kgm2, dtype=float).copy()
+        self._gains = np.array(
+            [
+                uav.mass_kg,
+                uav.kx,
+                uav.kv,
+                uav.ki,
+                uav.kr,
+                uav.kw,
+                uav.max_int_accel_mps2,
+                uav.drag_coeff_nspm,
+                math.tan(math.radians(uav.max_tilt_deg)),
+            ],
+            dtype=float,
+        )
         self.int_ex = np.zeros(3)
         self.last_Rd: FloatArray = np.eye(3)
         self.last_force_world_n: FloatArray = np.array([0.0, 0.0, uav.mass_kg * GRAVITY_MPS2])
-        self._tan_tilt = math.tan(math.radians(uav.max_tilt_deg))
 
     def reset(self) -> None:
         self.int_ex = np.zeros(3)
@@ -176,27 +268,31 @@ class So3Controller:
         omega_body_radps: FloatArray,
         dt_s: float,
     ) -> Wrench:
-        uav = self.uav
-        m = uav.mass_kg
-        R = np.asarray(R_world_body, dtype=float)
-        W = np.asarray(omega_body_radps, dtype=float)
-        ex = np.asarray(p_world_m, dtype=float) - ref.p_world_m
-        ev = np.asarray(v_world_mps, dtype=float) - ref.v_world_mps
-        if uav.ki > 0.0:
-            lim = uav.max_int_accel_mps2 / uav.ki
-            self.int_ex = np.clip(self.int_ex + ex * dt_s, -lim, lim)
-        acc = -uav.kx * ex - uav.kv * ev - uav.ki * self.int_ex + GRAVITY_MPS2 * _E3 + ref.a_world_mps2
-        F = m * acc + uav.drag_coeff_nspm * ref.v_world_mps
-        fz = max(float(F[2]), MIN_VERTICAL_FRACTION * m * GRAVITY_MPS2)
-        fxy = float(np.hypot(F[0], F[1]))
-        fxy_max = fz * self._tan_tilt
-        scale = fxy_max / fxy if fxy > fxy_max else 1.0
-        F = np.array([F[0] * scale, F[1] * scale, fz])
+        F = np.empty(3)
+        Rd = np.empty((3, 3))
+        M = np.empty(3)
+        thrust = _so3_law(
+            self._gains,
+            self._inertia,
+            _vec3(p_world_m),
+            _vec3(v_world_mps),
+            np.ascontiguousarray(R_world_body, dtype=np.float64),
+            _vec3(omega_body_radps),
+            _vec3(ref.p_world_m),
+            _vec3(ref.v_world_mps),
+            _vec3(ref.a_world_mps2),
+            float(ref.yaw_rad),
+            float(ref.yaw_rate_radps),
+            float(dt_s),
+            self.int_ex,
+            F,
+            Rd,
+            M,
+        )
         self.last_force_world_n = F
-        Rd = desired_rotation(F, ref.yaw_rad)
         self.last_Rd = Rd
-        Wd = Rd.T @ _E3 * ref.yaw_rate_radps
-        eR, eW = attitude_errors(R, Rd, W, Wd)
-        M = -uav.kr * eR - uav.kw * eW + cross3(W, self.J @ W)
-        thrust = max(float(F @ R[:, 2]), 0.0)
-        return Wrench(thrust_n=thrust, moment_body_nm=M)
+        return Wrench(thrust_n=float(thrust), moment_body_nm=M)
+
+
+def _vec3(x: FloatArray) -> FloatArray:
+    return np.array(x, dtype=np.float64).reshape(3)  # a writable copy: one compiled signature

@@ -48,6 +48,7 @@ import scipy.linalg
 
 from dvnfc_cli.config import TrackerConfig
 from dvnfc_cli.core.geometry import wrap_angle
+from dvnfc_cli.core.jit import kernel
 from dvnfc_cli.errors import InputError
 from dvnfc_cli.records import FloatArray, TrackerReference
 
@@ -102,8 +103,8 @@ class CondensedMpc:
         Qbar[-3:, -3:] += P_term
         H = S.T @ Qbar @ S + R_JERK * np.eye(n)
         F = S.T @ Qbar @ T  # gradient q = F x0
-        self.Tv = T[1::3]
-        self.Ta = T[2::3]
+        self.Tv = np.ascontiguousarray(T[1::3])
+        self.Ta = np.ascontiguousarray(T[2::3])
         Sv = S[1::3]
         Sa = S[2::3]
         # Constraint rows scaled to O(1): jerk, velocity, acceleration.
@@ -112,21 +113,24 @@ class CondensedMpc:
         )
         C = self.scale[:, None] * np.vstack([np.eye(n), Sv, Sa])
         M = np.linalg.inv(H + ADMM_RHO * C.T @ C)
-        self.Lu = -M @ F  # unconstrained-part of u per x0
-        self.Ku = ADMM_RHO * M @ C.T  # u = Lu x0 + Ku (z - w)
-        self.Lc = C @ self.Lu
-        self.Gc = C @ self.Ku
+        Lu = -M @ F  # unconstrained-part of u per x0
+        Ku = ADMM_RHO * M @ C.T  # u = Lu x0 + Ku (z - w)
+        self.Lu = np.ascontiguousarray(Lu)
+        self.Ku = np.ascontiguousarray(Ku)
+        self.Lc = np.ascontiguousarray(C @ Lu)
+        # the ADMM kernel runs through columns of C Ku: stored transposed, each one contiguous
+        self.Gc_T = np.ascontiguousarray((C @ Ku).T)
         # Velocity and acceleration rows are soft (exact L1 penalty, so a start outside the limits
         # still has a solution and the dual stays bounded); jerk rows are hard.
         give = np.full(3 * n, SOFT_PENALTY / ADMM_RHO)
         give[:n] = np.inf
-        self._give = give[:, None]
-        self._z: FloatArray | None = None
-        self._w: FloatArray | None = None
+        self._give = give
+        self._z = np.zeros((0, 3 * n))
+        self._w = np.zeros((0, 3 * n))
 
     def reset(self) -> None:
-        self._z = None
-        self._w = None
+        self._z = np.zeros((0, 3 * self.n))
+        self._w = np.zeros((0, 3 * self.n))
 
     def solve(
         self,
@@ -137,56 +141,115 @@ class CondensedMpc:
         *,
         iterations: int = ADMM_ITERATIONS,
     ) -> FloatArray:
-        n = self.n
+        x0 = np.ascontiguousarray(x0, dtype=np.float64)
         k = x0.shape[1]
-        lo = np.empty((3 * n, k))
-        hi = np.empty((3 * n, k))
-        lo[:n] = -j_lim
-        hi[:n] = j_lim
-        tv = self.Tv @ x0
-        ta = self.Ta @ x0
-        hi[n : 2 * n] = v_lim - tv
-        lo[n : 2 * n] = -v_lim - tv
-        hi[2 * n :] = a_lim - ta
-        lo[2 * n :] = -a_lim - ta
-        lo *= self.scale[:, None]
-        hi *= self.scale[:, None]
-        c0 = self.Lc @ x0
-        if self._z is None or self._w is None or self._z.shape != (3 * n, k):
-            z = np.minimum(np.maximum(c0, lo), hi)
-            w = np.zeros_like(z)
-        else:
-            z, w = self._z, self._w
-        alpha = ADMM_ALPHA
-        ac0 = alpha * c0
-        aG = alpha * self.Gc
-        give = np.broadcast_to(self._give, z.shape)
-        neg_give = -give
-        beta = 1.0 - alpha
-        z = z.copy()
-        w = w.copy()
-        # the iteration below, written into preallocated buffers (same operations, same order):
-        #   zh = ac0 + aG @ (z - w) + (1 - alpha) z;  y = zh + w
-        #   prox of the box indicator (jerk rows) or of SOFT_PENALTY * distance to the box (v, a rows):
-        #   d = y - clip(y, lo, hi);  z' = y - clip(d, -give, give);  w' = y - z'
-        t1, t2, y, d = (np.empty_like(z) for _ in range(4))
-        for _ in range(iterations):
-            np.subtract(z, w, out=t1)
-            np.matmul(aG, t1, out=t2)
-            np.add(ac0, t2, out=t2)
-            np.multiply(beta, z, out=t1)
-            np.add(t2, t1, out=y)
-            np.add(y, w, out=y)
-            np.clip(y, lo, hi, out=d)  # numpy: minimum(maximum(y, lo), hi), the same floats
-            np.subtract(y, d, out=d)
-            np.clip(d, neg_give, give, out=d)
-            np.subtract(y, d, out=z)
-            np.subtract(y, z, out=w)
-        self._z, self._w = z, w
-        u: FloatArray = self.Lu @ x0 + self.Ku @ (z - w)
+        warm = self._z.shape[0] == k
+        if not warm:
+            self._z = np.zeros((k, 3 * self.n))
+            self._w = np.zeros((k, 3 * self.n))
+        u = np.empty((self.n, k))
+        _admm_solve(
+            self.Tv,
+            self.Ta,
+            self.scale,
+            self.Lc,
+            self.Gc_T,
+            self.Lu,
+            self.Ku,
+            self._give,
+            x0,
+            np.ascontiguousarray(v_lim, dtype=np.float64),
+            np.ascontiguousarray(a_lim, dtype=np.float64),
+            np.ascontiguousarray(j_lim, dtype=np.float64),
+            self._z,
+            self._w,
+            warm,
+            int(iterations),
+            ADMM_ALPHA,
+            u,
+        )
         return u
 
 
+@kernel
+def _admm_solve(
+    Tv: FloatArray,
+    Ta: FloatArray,
+    scale: FloatArray,
+    Lc: FloatArray,
+    Gc_T: FloatArray,
+    Lu: FloatArray,
+    Ku: FloatArray,
+    give: FloatArray,
+    x0: FloatArray,
+    v_lim: FloatArray,
+    a_lim: FloatArray,
+    j_lim: FloatArray,
+    z: FloatArray,
+    w: FloatArray,
+    warm: bool,
+    iterations: int,
+    alpha: float,
+    u_out: FloatArray,
+) -> None:
+    """The ADMM iterations of `CondensedMpc.solve`, one axis (column of x0) at a time.
+
+    z, w (k x 3N) are the warm start, updated in place; u_out (N x k) receives the jerks.
+    Per iteration, in constraint space (C the scaled constraint rows, c = C u):
+        zh = alpha (c0 + C Ku (z - w)) + (1 - alpha) z;  y = zh + w
+        prox of the box indicator (jerk rows) or of SOFT_PENALTY * distance to the box (v, a rows):
+        d = y - clip(y, lo, hi);  z' = y - clip(d, -give, give);  w' = y - z'
+    """
+    n = Tv.shape[0]
+    m = 3 * n
+    lo = np.empty(m)
+    hi = np.empty(m)
+    c0 = np.empty(m)
+    t = np.empty(m)
+    y = np.empty(m)
+    beta = 1.0 - alpha
+    for c in range(x0.shape[1]):
+        e, v, a = x0[0, c], x0[1, c], x0[2, c]
+        for r in range(n):
+            tv = Tv[r, 0] * e + Tv[r, 1] * v + Tv[r, 2] * a
+            ta = Ta[r, 0] * e + Ta[r, 1] * v + Ta[r, 2] * a
+            lo[r] = -j_lim[c] * scale[r]
+            hi[r] = j_lim[c] * scale[r]
+            lo[n + r] = (-v_lim[c] - tv) * scale[n + r]
+            hi[n + r] = (v_lim[c] - tv) * scale[n + r]
+            lo[2 * n + r] = (-a_lim[c] - ta) * scale[2 * n + r]
+            hi[2 * n + r] = (a_lim[c] - ta) * scale[2 * n + r]
+        for i in range(m):
+            c0[i] = Lc[i, 0] * e + Lc[i, 1] * v + Lc[i, 2] * a
+            if not warm:
+                z[c, i] = min(max(c0[i], lo[i]), hi[i])
+                w[c, i] = 0.0
+        for _ in range(iterations):
+            for j in range(m):
+                t[j] = z[c, j] - w[c, j]
+                y[j] = c0[j]
+            for j in range(m):
+                tj = t[j]
+                col = Gc_T[j]
+                for i in range(m):
+                    y[i] += col[i] * tj
+            for i in range(m):
+                yi = alpha * y[i] + beta * z[c, i] + w[c, i]
+                d = yi - min(max(yi, lo[i]), hi[i])
+                d = min(max(d, -give[i]), give[i])
+                zi = yi - d
+                z[c, i] = zi
+                w[c, i] = yi - zi
+        for j in range(m):
+            t[j] = z[c, j] - w[c, j]
+        for r in range(n):
+            s = Lu[r, 0] * e + Lu[r, 1] * v + Lu[r, 2] * a
+            for j in range(m):
+                s += Ku[r, j] * t[j]
+            u_out[r, c] = s
+
+
+@kernel
 def safe_next_accel(v: float, a: float, j_cmd: float, V: float, A: float, J: float, dt: float) -> float:
     """The acceleration after one period, as close to `a + j_cmd dt` as the limits allow.
 
@@ -211,6 +274,7 @@ def safe_next_accel(v: float, a: float, j_cmd: float, V: float, A: float, J: flo
     return min(max(a + j_cmd * dt, lo), hi)
 
 
+@kernel
 def _max_accel_for_speed(v: float, a: float, V: float, J: float, dt: float) -> float:
     """Largest a' with v' + max(a', 0)^2 / (2 J) <= V, v' = v + (a + a') dt / 2."""
     c = v + a * dt / 2.0 - V  # value at a' = 0, minus V
@@ -223,12 +287,14 @@ def _max_accel_for_speed(v: float, a: float, V: float, J: float, dt: float) -> f
     return 0.5 * (-J * dt + math.sqrt(disc))
 
 
+@kernel
 def _scale_needed(v: float, a: float, V: float, A: float, J: float) -> float:
     """Smallest s such that (v, a) is inside the braking set of the limits (V s, A s, J s)."""
     s = abs(a) / A if A > 0 else 0.0
-    for vv, aa in ((v, max(a, 0.0)), (-v, max(-a, 0.0))):
-        s_v = (vv + math.sqrt(vv * vv + 2.0 * V * aa * aa / J)) / (2.0 * V) if J > 0 else 0.0
-        s = max(s, s_v)
+    if J > 0:
+        ap, an = max(a, 0.0), max(-a, 0.0)
+        s = max(s, (v + math.sqrt(v * v + 2.0 * V * ap * ap / J)) / (2.0 * V))
+        s = max(s, (-v + math.sqrt(v * v + 2.0 * V * an * an / J)) / (2.0 * V))
     return s
 
 
@@ -251,6 +317,7 @@ def _check_config(cfg: TrackerConfig) -> None:
         raise InputError(f"tracker.horizon_steps: must be at least 1, got {cfg.horizon_steps}")
 
 
+@kernel
 def _brake_rate(e: float, acc: float, dt: float) -> float:
     """The rate w >= 0 for this period from which braking by acc*dt per period stops exactly e ahead.
 
@@ -260,7 +327,8 @@ def _brake_rate(e: float, acc: float, dt: float) -> float:
     q = acc * dt
     w = acc * (-dt / 2.0 + math.sqrt(dt * dt / 4.0 + 2.0 * e / acc))  # continuous-time estimate
     m0 = int(w // q)
-    for m in (m0, m0 - 1, m0 + 1, m0 - 2, m0 + 2):
+    for off in (0, -1, 1, -2, 2):
+        m = m0 + off
         if m < 0:
             continue
         wm = e / (dt * (m + 1)) + q * m / 2.0
@@ -283,6 +351,18 @@ class MpcTracker:
             a_ref=cfg.max_accel_xy_mps2,
             j_ref=cfg.max_jerk_mps3,
         )
+        self._lim = np.array(
+            [
+                cfg.max_speed_xy_mps,
+                cfg.max_accel_xy_mps2,
+                cfg.max_speed_z_mps,
+                cfg.max_accel_z_mps2,
+                cfg.max_jerk_mps3,
+            ],
+            dtype=float,
+        )
+        self._v_nom = np.array([cfg.max_speed_xy_mps, cfg.max_speed_xy_mps, cfg.max_speed_z_mps])
+        self._a_nom = np.array([cfg.max_accel_xy_mps2, cfg.max_accel_xy_mps2, cfg.max_accel_z_mps2])
         self.p_world_m = np.zeros(3)
         self.v_world_mps = np.zeros(3)
         self.a_world_mps2 = np.zeros(3)
@@ -326,48 +406,24 @@ class MpcTracker:
         self.goal_p_world_m = np.asarray(p_world_m, dtype=float).reshape(3).copy()
         self.goal_yaw_rad = wrap_angle(float(yaw_rad))
 
-    def _xy_scales(self) -> tuple[tuple[float, float], tuple[float, float]]:
-        """(budget, plan) scales of the x and y limits; see the module docstring."""
-        cfg = self.cfg
-        V, A, J = cfg.max_speed_xy_mps, cfg.max_accel_xy_mps2, cfg.max_jerk_mps3
-        need = [
-            _scale_needed(float(self.v_world_mps[i]), float(self.a_world_mps2[i]), V, A, J) for i in (0, 1)
-        ]
-        d = self.goal_p_world_m[:2] - self.p_world_m[:2]
-        dn = float(np.hypot(d[0], d[1]))
-        want = (abs(float(d[0])) / dn, abs(float(d[1])) / dn) if dn > 1e-9 else self._want_xy
-        self._want_xy = want
-        if want[0] >= need[0] and want[1] >= need[1]:
-            s = list(want)
-        elif want[0] < need[0]:
-            s = [need[0], math.sqrt(max(0.0, 1.0 - need[0] ** 2))]
-        else:
-            s = [math.sqrt(max(0.0, 1.0 - need[1] ** 2)), need[1]]
-        s = [max(s[0], need[0]), max(s[1], need[1])]
-        norm = math.hypot(s[0], s[1])
-        if norm > 1.0:  # only by rounding: the filter keeps the state inside the previous scales
-            s = [s[0] / norm, s[1] / norm]
-        return (s[0], s[1]), (min(s[0], want[0]), min(s[1], want[1]))
-
     def step(self, t_ns: int) -> TrackerReference:
         """Advance one control period (1 / rate_hz) and return the reference at its end."""
         cfg = self.cfg
         dt = self.dt_s
-        (bx, by), (mx, my) = self._xy_scales()
-        Vxy, Axy, J = cfg.max_speed_xy_mps, cfg.max_accel_xy_mps2, cfg.max_jerk_mps3
-        Vz, Az = cfg.max_speed_z_mps, cfg.max_accel_z_mps2
-        # The plan's limits (toward the goal) and the filter's limits (the budget, which never
-        # cuts into the motion the state already has).
-        plan = np.array([mx, my, 1.0])
-        budget = np.array([bx, by, 1.0])
-        v_nom = np.array([Vxy, Vxy, Vz])
-        a_nom = np.array([Axy, Axy, Az])
+        bx, by, mx, my, wx, wy = _xy_scales(
+            self.v_world_mps, self.a_world_mps2, self.goal_p_world_m, self.p_world_m, self._want_xy, self._lim
+        )
+        self._want_xy = (wx, wy)
         replan = (
             self._ticks_since_plan >= self._replan_ticks
             or self._planned_goal is None
             or not np.array_equal(self._planned_goal, self.goal_p_world_m)
         )
         if replan:
+            # The plan's limits (toward the goal); the filter below uses the budget, which never
+            # cuts into the motion the state already has.
+            plan = np.array([mx, my, 1.0])
+            v_nom, a_nom, J = self._v_nom, self._a_nom, cfg.max_jerk_mps3
             carrot = plan * (v_nom * cfg.horizon_s + v_nom**2 / a_nom + v_nom * a_nom / J)
             e = np.clip(self.p_world_m - self.goal_p_world_m, -carrot, carrot)
             x0 = np.vstack([e, self.v_world_mps, self.a_world_mps2])
@@ -376,28 +432,17 @@ class MpcTracker:
             self._planned_goal = self.goal_p_world_m.copy()
             self._ticks_since_plan = 0
         self._ticks_since_plan += 1
-        u = self.last_plan_jerk
-        v_lim = v_nom * budget * _MARGIN
-        a_lim = a_nom * budget * _MARGIN
-        j_lim = J * budget * _MARGIN
         p, v, a = self.p_world_m.copy(), self.v_world_mps.copy(), self.a_world_mps2.copy()
-        for i in range(3):
-            vi, ai = float(v[i]), float(a[i])
-            a_next = safe_next_accel(
-                vi,
-                ai,
-                float(u[0, i]),
-                float(v_lim[i]),
-                float(a_lim[i]),
-                float(j_lim[i]),
-                dt,
-            )
-            j = (a_next - ai) / dt
-            p[i] = p[i] + vi * dt + ai * dt * dt / 2.0 + j * dt**3 / 6.0
-            v[i] = vi + (ai + a_next) * dt / 2.0
-            a[i] = a_next
+        _filter_step(p, v, a, self.last_plan_jerk[0], bx, by, self._lim, dt)
         self.p_world_m, self.v_world_mps, self.a_world_mps2 = p, v, a
-        self._step_yaw(dt)
+        self.yaw_rad, self.yaw_rate_radps = _yaw_step(
+            self.yaw_rad,
+            self.yaw_rate_radps,
+            self.goal_yaw_rad,
+            cfg.max_yaw_rate_radps,
+            cfg.max_yaw_accel_radps2,
+            dt,
+        )
         return TrackerReference(
             t_ns=int(t_ns),
             p_world_m=p.copy(),
@@ -406,18 +451,6 @@ class MpcTracker:
             yaw_rad=self.yaw_rad,
             yaw_rate_radps=self.yaw_rate_radps,
         )
-
-    def _step_yaw(self, dt: float) -> None:
-        cfg = self.cfg
-        w_max = cfg.max_yaw_rate_radps
-        acc = cfg.max_yaw_accel_radps2
-        err = wrap_angle(self.goal_yaw_rad - self.yaw_rad)
-        mag = min(w_max, _brake_rate(abs(err), acc, dt))
-        want = math.copysign(mag, err)
-        rate = min(max(want, self.yaw_rate_radps - acc * dt), self.yaw_rate_radps + acc * dt)
-        rate = min(max(rate, -w_max), w_max)
-        self.yaw_rate_radps = rate
-        self.yaw_rad = wrap_angle(self.yaw_rad + rate * dt)
 
     def predicted_p_world_m(self) -> FloatArray:
         """The last plan's positions at its N steps (N x 3), before the safety filter; for visualisation."""
@@ -431,3 +464,77 @@ class MpcTracker:
             a = a + j * h
             out[k] = p
         return out
+
+
+@kernel
+def _xy_scales(
+    v: FloatArray,
+    a: FloatArray,
+    goal: FloatArray,
+    p: FloatArray,
+    want_prev: tuple[float, float],
+    lim: FloatArray,
+) -> tuple[float, float, float, float, float, float]:
+    """(budget x, budget y, plan x, plan y, want x, want y) scales of the x and y limits; see the
+    module docstring. `lim` is (V_xy, A_xy, V_z, A_z, J)."""
+    V, A, J = lim[0], lim[1], lim[4]
+    need_x = _scale_needed(v[0], a[0], V, A, J)
+    need_y = _scale_needed(v[1], a[1], V, A, J)
+    dx, dy = goal[0] - p[0], goal[1] - p[1]
+    dn = math.hypot(dx, dy)
+    wx, wy = (abs(dx) / dn, abs(dy) / dn) if dn > 1e-9 else want_prev
+    if wx >= need_x and wy >= need_y:
+        sx, sy = wx, wy
+    elif wx < need_x:
+        sx, sy = need_x, math.sqrt(max(0.0, 1.0 - need_x**2))
+    else:
+        sx, sy = math.sqrt(max(0.0, 1.0 - need_y**2)), need_y
+    sx, sy = max(sx, need_x), max(sy, need_y)
+    n = math.hypot(sx, sy)
+    if n > 1.0:  # only by rounding: the filter keeps the state inside the previous scales
+        sx, sy = sx / n, sy / n
+    return sx, sy, min(sx, wx), min(sy, wy), wx, wy
+
+
+@kernel
+def _filter_step(
+    p: FloatArray,
+    v: FloatArray,
+    a: FloatArray,
+    jerk: FloatArray,
+    bx: float,
+    by: float,
+    lim: FloatArray,
+    dt: float,
+) -> None:
+    """Advance (p, v, a) in place by one period of the planned jerk through the safety filter,
+    with the budget scales (bx, by, 1) on the limits `lim` = (V_xy, A_xy, V_z, A_z, J)."""
+    for i in range(3):
+        b = bx if i == 0 else (by if i == 1 else 1.0)
+        V = (lim[2] if i == 2 else lim[0]) * b * _MARGIN
+        A = (lim[3] if i == 2 else lim[1]) * b * _MARGIN
+        J = lim[4] * b * _MARGIN
+        vi, ai = v[i], a[i]
+        a_next = safe_next_accel(vi, ai, jerk[i], V, A, J, dt)
+        j = (a_next - ai) / dt
+        p[i] = p[i] + vi * dt + ai * dt * dt / 2.0 + j * dt**3 / 6.0
+        v[i] = vi + (ai + a_next) * dt / 2.0
+        a[i] = a_next
+
+
+@kernel
+def _wrap(x: float) -> float:
+    return (x + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@kernel
+def _yaw_step(
+    yaw: float, rate: float, goal: float, w_max: float, acc: float, dt: float
+) -> tuple[float, float]:
+    """One period of the yaw profile: the new (yaw, rate)."""
+    err = _wrap(goal - yaw)
+    mag = min(w_max, _brake_rate(abs(err), acc, dt))
+    want = math.copysign(mag, err)
+    rate = min(max(want, rate - acc * dt), rate + acc * dt)
+    rate = min(max(rate, -w_max), w_max)
+    return _wrap(yaw + rate * dt), rate

@@ -43,9 +43,12 @@ class ImageMode:
 
 QUEUE_DEPTH = 64
 """Batches buffered for the writer thread (bounded: the loop waits rather than grow)."""
-BATCH_CALLS = 64
-"""Sink calls handed to the writer together: a control tick's calls (flushed at its status call)
-or this many, whichever comes first."""
+BATCH_CALLS = 256
+"""Sink calls handed to the writer together: FLUSH_TICKS control ticks' calls (flushed at a
+status call) or this many, whichever comes first."""
+FLUSH_TICKS = 10
+"""Control ticks per batch (0.1 s simulated at 100 Hz): what a SIGKILL can lose at most. One
+batch per tick costs the loop a pickle and a pipe write per tick."""
 
 
 class RunLogEncoder:
@@ -224,6 +227,7 @@ class McapRunSink:
         else:
             raise ValueError(f"writer must be thread or process, not {writer!r}")
         self._pending: list[tuple[str, tuple[Any, ...]]] = []
+        self._ticks_pending = 0
         self._closed = False
 
     def _call(self, name: str, *args: Any) -> None:
@@ -232,6 +236,7 @@ class McapRunSink:
             self._flush()
 
     def _flush(self) -> None:
+        self._ticks_pending = 0
         if self._pending:
             batch, self._pending = self._pending, []
             self._backend.submit(batch)
@@ -262,7 +267,9 @@ class McapRunSink:
     def on_status(self, t_ns: int, clearance_m: dict[str, float], collisions: list[tuple[str, str]]) -> None:
         if clearance_m or collisions:
             self._call("status", t_ns, clearance_m, collisions)
-        self._flush()  # the end of a control tick
+        self._ticks_pending += 1  # the end of a control tick
+        if self._ticks_pending >= FLUSH_TICKS:
+            self._flush()
 
     def copy_msg(self, topic: str, t_ns: int, msg: object) -> None:
         """Write a message read from another log (replay keeps its source's ground truth)."""

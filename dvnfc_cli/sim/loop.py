@@ -126,6 +126,11 @@ class Simulation:
                 tau_s=ODOM_TAU_S,
                 rng=rngs[3 + 2 * i],
             )
+        # load the control loop's compiled kernels now (from numba's cache; compiled on the first
+        # run on a machine) rather than in the first tick of the timed loop
+        FlightController(scenario.uav_model, scenario.tracker, np.zeros(3), 0.0).step(
+            0, np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3)
+        )
         self.failed: set[str] = set()
         self.ctrl_dt_ns = round(1e9 / scenario.tracker.rate_hz)
         self.phys_per_ctrl = max(1, round(scenario.sim.physics_hz / scenario.tracker.rate_hz))

@@ -561,11 +561,11 @@ class World:
         self._dirty = True
         self._states: dict[str, UavState] = {}
         """uav_state cache, cleared whenever the physics state changes."""
-        self._drag_index = (
-            np.array([h.body_id for h in self.uavs.values()], dtype=np.intp),
-            np.array([[h.qvel_adr + k for k in range(3)] for h in self.uavs.values()], dtype=np.intp),
-        )
-        """Body ids and linear velocity dofs (n x 3) of the UAVs, for the drag force."""
+        # Linear drag -c v at the centre of mass (the body origin): damping of the free joints'
+        # translational dofs (world-frame velocity), which MuJoCo applies inside its step
+        # (implicitly, with the Euler integrator) instead of a force set before every step.
+        for h in self.uavs.values():
+            self.model.dof_damping[h.qvel_adr : h.qvel_adr + 3] = float(scenario.uav_model.drag_coeff_nspm)
         self.human_pose: HumanPose = self.human.pose(0.0)
         self.reset()
         # static world AABBs (the static geoms never move)
@@ -597,7 +597,8 @@ class World:
         """Hold the rotor thrust commands (N, clipped to [0, max]) for `n_steps` physics steps.
 
         UAVs missing from `rotor_cmd_n` keep their previous command. Linear drag -c v acts at
-        the centre of mass; the rotors follow their commands with the first-order lag.
+        the centre of mass (joint damping, see __init__); the rotors follow their commands with
+        the first-order lag.
         """
         m, d = self.model, self.data
         for uid, cmd in rotor_cmd_n.items():
@@ -608,11 +609,7 @@ class World:
             if c.shape != (4,) or not np.all(np.isfinite(c)):
                 raise InputError(f"rotor command for {uid}: expected 4 finite thrusts in N, got {cmd!r}")
             d.ctrl[list(h.actuator_ids)] = c
-        drag = float(self.scenario.uav_model.drag_coeff_nspm)
-        body_ids, lin_dofs = self._drag_index
-        for _ in range(int(n_steps)):
-            d.xfrc_applied[body_ids, :3] = -drag * d.qvel[lin_dofs]
-            mujoco.mj_step(m, d)
+        mujoco.mj_step(m, d, int(n_steps))
         self._dirty = True
         self._states.clear()
 
@@ -648,11 +645,13 @@ class World:
         pose = self.human.pose(t_s)
         b, s = WORKER_BODY, self._body_scale
         d = self.data
-        Rz = rot_z(pose.heading_rad)
+        # the torso turns by the heading about z; a limb (along -z) then swings forward, towards
+        # +x, by -pitch about its own y: q = q_z(heading) q_y(-pitch), in closed form (w x y z)
+        ch, sh = math.cos(pose.heading_rad / 2.0), math.sin(pose.heading_rad / 2.0)
+        cos_h, sin_h = math.cos(pose.heading_rad), math.sin(pose.heading_rad)
         c = pose.torso_center_m
-        q_torso = rot_to_quat(Rz)
         d.mocap_pos[self._mocap["torso"]] = c
-        d.mocap_quat[self._mocap["torso"]] = [q_torso[3], q_torso[0], q_torso[1], q_torso[2]]
+        d.mocap_quat[self._mocap["torso"]] = (ch, 0.0, 0.0, sh)
         limbs = (
             ("leg_l", b.hip_y, b.hip_z, pose.hip_pitch_rad[0]),
             ("leg_r", -b.hip_y, b.hip_z, pose.hip_pitch_rad[1]),
@@ -660,12 +659,10 @@ class World:
             ("arm_r", -b.shoulder_y, b.shoulder_z, pose.shoulder_pitch_rad[1]),
         )
         for name, y, zz, pitch in limbs:
-            # forward swing: the limb (along -z) turns towards +x, a rotation of -pitch about y
-            cp, sp = math.cos(-pitch), math.sin(-pitch)
-            R = Rz @ np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
-            q = rot_to_quat(R)
-            d.mocap_pos[self._mocap[name]] = c + Rz @ np.array([0.0, s * y, s * (zz - 1.0)])
-            d.mocap_quat[self._mocap[name]] = [q[3], q[0], q[1], q[2]]
+            cp, sp = math.cos(-pitch / 2.0), math.sin(-pitch / 2.0)
+            i = self._mocap[name]
+            d.mocap_pos[i] = (c[0] - sin_h * s * y, c[1] + cos_h * s * y, c[2] + s * (zz - 1.0))
+            d.mocap_quat[i] = (ch * cp, -sh * sp, ch * sp, sh * cp)
         self.human_pose = pose
         self._dirty = True
         return pose

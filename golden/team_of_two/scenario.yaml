@@ -41,6 +41,7 @@ detector:
   min_area_px: 20
   open_px: 3
   close_px: 7
+  reference_short_side_px: 240
   body_half_depth_m: 0.12
   max_candidates: 3
   same_object_m: 1.0
