@@ -23,6 +23,7 @@ import numpy as np
 from dvnfc_cli.config import Scenario, StackConfig
 from dvnfc_cli.core.geometry import R_body_cam
 from dvnfc_cli.core.obstacles import world_geometry
+from dvnfc_cli.core.warmup import load_kernels
 from dvnfc_cli.errors import BagError, DvnfcError, InputError
 from dvnfc_cli.gil import short_switch_interval
 from dvnfc_cli.io import rosmsg
@@ -134,6 +135,7 @@ class Replayer:
             )
             for i, uid in enumerate(self.uav_ids)
         }
+        load_kernels()  # compiled kernels now (a first run compiles them), not in the first step
         self.counters = ReplayCounters()
         self._pending = {u: _Pending() for u in self.uav_ids}
         self._route = self._routing()

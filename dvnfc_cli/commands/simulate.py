@@ -183,6 +183,7 @@ def simulate_scenario(
     extra_metadata: dict[str, dict[str, str]] | None = None,
 ) -> dict[str, Any]:
     """`run_simulation` for an already resolved scenario (closed-loop replay uses it directly)."""
+    from dvnfc_cli.commands.kernels import prepare_kernels
     from dvnfc_cli.io.run_log import McapRunSink
     from dvnfc_cli.sim.loop import SimOptions, Simulation
 
@@ -210,6 +211,7 @@ def simulate_scenario(
         writer="process",
     )
     try:
+        prepare_kernels(notice=req.progress)
         sim = Simulation(sc, SimOptions(camera=req.camera), [])
     except BaseException:
         with contextlib.suppress(Exception):  # the world's error is the one to report

@@ -14,10 +14,16 @@ plain Python (for a debugger; slow).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from typing import TypeVar, cast
 
 import numba
+from numba.core.errors import NumbaPerformanceWarning
+
+# advice about a caller's non-contiguous array (a slice passed to `kalman.update`, say) is for
+# the developer with a profiler, not a line on every user's stderr
+warnings.filterwarnings("ignore", category=NumbaPerformanceWarning)
 
 F = TypeVar("F", bound=Callable[..., object])
 

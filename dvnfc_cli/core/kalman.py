@@ -181,12 +181,12 @@ class LocalKF:
     ) -> tuple[FloatArray | None, FloatArray | None]:
         if z_world_m is None:
             return None, None
-        z = np.asarray(z_world_m, dtype=np.float64)
+        z = np.ascontiguousarray(z_world_m, dtype=np.float64)  # one compiled signature
         if z.shape != (3,):
             raise InputError(f"local KF of {self.uav_id}: measurement must have shape (3,), got {z.shape}")
         if R_world_m2 is None:
             raise InputError(f"local KF of {self.uav_id}: measurement without a covariance")
-        R = np.asarray(R_world_m2, dtype=np.float64)
+        R = np.ascontiguousarray(R_world_m2, dtype=np.float64)
         if R.shape != (3, 3):
             raise InputError(f"local KF of {self.uav_id}: covariance must have shape (3, 3), got {R.shape}")
         if not (np.all(np.isfinite(z)) and np.all(np.isfinite(R))):

@@ -23,6 +23,7 @@ from dvnfc_cli.config import Scenario
 from dvnfc_cli.core.flight import FlightController
 from dvnfc_cli.core.geometry import quat_to_rot
 from dvnfc_cli.core.obstacles import world_geometry
+from dvnfc_cli.core.warmup import load_kernels
 from dvnfc_cli.gil import short_switch_interval
 from dvnfc_cli.io.images import depth_mm_to_m
 from dvnfc_cli.io.rosmsg import odometry_as_logged
@@ -126,11 +127,7 @@ class Simulation:
                 tau_s=ODOM_TAU_S,
                 rng=rngs[3 + 2 * i],
             )
-        # load the control loop's compiled kernels now (from numba's cache; compiled on the first
-        # run on a machine) rather than in the first tick of the timed loop
-        FlightController(scenario.uav_model, scenario.tracker, np.zeros(3), 0.0).step(
-            0, np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3)
-        )
+        load_kernels()  # compiled kernels now (a first run compiles them), not in the timed loop
         self.failed: set[str] = set()
         self.ctrl_dt_ns = round(1e9 / scenario.tracker.rate_hz)
         self.phys_per_ctrl = max(1, round(scenario.sim.physics_hz / scenario.tracker.rate_hz))

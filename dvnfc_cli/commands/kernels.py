@@ -1,0 +1,34 @@
+"""Compiled kernels before a run, with a note on a terminal when that takes a while."""
+
+from __future__ import annotations
+
+import sys
+import threading
+
+NOTICE_AFTER_S = 1.0
+"""Loading the kernels from numba's cache takes well under this; compiling them (a machine's
+first run) takes longer, and the user is told why nothing is happening yet."""
+
+
+def prepare_kernels(*, notice: bool) -> None:
+    """`core.warmup.load_kernels`, printing one line to stderr if it is still busy after
+    NOTICE_AFTER_S and `notice` is set (a terminal: the progress bar is on)."""
+    from dvnfc_cli.core.warmup import load_kernels
+
+    if not notice:
+        load_kernels()
+        return
+    timer = threading.Timer(
+        NOTICE_AFTER_S,
+        lambda: print(
+            "dvnfc: compiling the onboard kernels for this machine (first run only, up to a minute) ...",
+            file=sys.stderr,
+            flush=True,
+        ),
+    )
+    timer.daemon = True
+    timer.start()
+    try:
+        load_kernels()
+    finally:
+        timer.cancel()

@@ -1,0 +1,101 @@
+"""The compiled kernels (numba) compute what their Python source says, and are loaded before a run."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from dvnfc_cli.commands import kernels as kernels_cmd
+
+# A flight controller chasing moving goals from a tilted, spinning start, a local KF over
+# detections with a gap, and a fusion step with a teammate: every kernel, on non-trivial inputs.
+_SCRIPT = r"""
+import json, sys
+import numpy as np
+from dvnfc_cli.config import FusionConfig, FusionMode, KalmanConfig, TrackerConfig, UavModelConfig
+from dvnfc_cli.core.flight import FlightController
+from dvnfc_cli.core.fusion import Fusion
+from dvnfc_cli.core.geometry import rot_x
+from dvnfc_cli.core.kalman import LocalKF
+from dvnfc_cli.records import Estimate, TeammateMessage
+
+rng = np.random.default_rng(7)
+out = {"thrusts": [], "refs": [], "kf": [], "fusion": []}
+fc = FlightController(UavModelConfig(), TrackerConfig(), np.array([1.0, -2.0, 0.5]), 0.3)
+for k in range(400):
+    if k % 60 == 0:
+        fc.set_goal(rng.uniform(-15.0, 15.0, 3) + [0.0, 0.0, 16.0], float(rng.uniform(-3.0, 3.0)))
+    p = rng.normal(size=3)
+    v = rng.normal(size=3)
+    R = rot_x(0.3 * float(rng.normal()))
+    w = rng.normal(size=3)
+    out["thrusts"].append(fc.step(k * 10_000_000, p, v, R, w).tolist())
+    ref = fc.reference
+    out["refs"].append(ref.p_world_m.tolist() + ref.v_world_mps.tolist() + [ref.yaw_rad])
+kf = LocalKF(KalmanConfig(), uav_id="a")
+fus = {m: Fusion("a", FusionConfig(mode=m)) for m in FusionMode}
+for k in range(60):
+    t_ns = k * 33_000_000
+    z = None if 20 <= k < 26 else np.array([0.1 * k, 1.0, 1.2]) + 0.05 * rng.normal(size=3)
+    A = rng.normal(size=(3, 3))
+    est = kf.step(t_ns, z, None if z is None else 0.01 * np.eye(3) + 1e-3 * A @ A.T)
+    if est is not None:
+        out["kf"].append(est.x.tolist() + est.P.ravel().tolist())
+    mate = Estimate(t_ns=t_ns - 20_000_000, uav_id="b", x=rng.normal(size=6), P=np.eye(6) * 0.2)
+    for m, f in fus.items():
+        f.receive(TeammateMessage(received_ns=t_ns, estimate=mate, sender_p_world_m=np.zeros(3)))
+        e = f.step(t_ns, est)
+        if e is not None:
+            out["fusion"].append(e.x.tolist() + e.P.ravel().tolist())
+json.dump(out, sys.stdout)
+"""
+
+
+def _run(disable_jit: bool) -> dict[str, list[list[float]]]:
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1" if disable_jit else "0")
+    proc = subprocess.run(
+        [sys.executable, "-c", _SCRIPT], capture_output=True, text=True, env=env, check=True, timeout=600
+    )
+    out: dict[str, list[list[float]]] = json.loads(proc.stdout)
+    return out
+
+
+def test_compiled_kernels_equal_their_python_source() -> None:
+    compiled = _run(disable_jit=False)
+    interpreted = _run(disable_jit=True)
+    for key in ("thrusts", "refs", "kf", "fusion"):
+        a, b = np.array(compiled[key]), np.array(interpreted[key])
+        assert a.shape == b.shape and a.shape[0] > 10, key
+        # the same arithmetic; only BLAS's summation order in the 6x6 products may differ
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9, err_msg=key)
+    # and the run did exercise the limits: the thrusts reach 0 and the maximum somewhere
+    t = np.array(compiled["thrusts"])
+    assert t.min() == 0.0 and t.max() == pytest.approx(12.0)
+
+
+def test_compiled_kernels_are_deterministic() -> None:
+    assert _run(disable_jit=False) == _run(disable_jit=False)
+
+
+def test_slow_kernel_loading_prints_one_note_on_a_terminal(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import dvnfc_cli.core.warmup as warmup
+
+    monkeypatch.setattr(kernels_cmd, "NOTICE_AFTER_S", 0.05)
+    monkeypatch.setattr(warmup, "load_kernels", lambda: time.sleep(0.5))
+    kernels_cmd.prepare_kernels(notice=True)
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "compiling the onboard kernels" in err
+    kernels_cmd.prepare_kernels(notice=False)  # no terminal: silent
+    assert capsys.readouterr().err == ""
+    monkeypatch.setattr(warmup, "load_kernels", lambda: None)
+    kernels_cmd.prepare_kernels(notice=True)  # fast: silent
+    time.sleep(0.1)
+    assert capsys.readouterr().err == ""
