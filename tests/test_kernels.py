@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -11,7 +12,13 @@ import time
 import numpy as np
 import pytest
 
+from dvnfc_cli import config
 from dvnfc_cli.commands import kernels as kernels_cmd
+from dvnfc_cli.core import formation
+from dvnfc_cli.core.cost import FormationProblem
+from dvnfc_cli.core.irprop import minimize_from_config
+from dvnfc_cli.core.obstacles import world_geometry
+from dvnfc_cli.scenario import load_scenario, resolve_scenario
 
 # A flight controller chasing moving goals from a tilted, spinning start, a local KF over
 # detections with a gap, and a fusion step with a teammate: every kernel, on non-trivial inputs.
@@ -99,3 +106,37 @@ def test_slow_kernel_loading_prints_one_note_on_a_terminal(
     kernels_cmd.prepare_kernels(notice=True)  # fast: silent
     time.sleep(0.1)
     assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("optimizer", list(config.Optimizer))
+def test_compiled_formation_solve_equals_minimize_over_python_calls(
+    optimizer: config.Optimizer,
+) -> None:
+    """formation.solve runs the DVNFC problem through a compiled loop: the same iterates as
+    irprop.minimize over the cost and gradient called from Python, bit for bit, near the tower
+    (clearance and line-of-sight terms active), with teammates close by (separation active)."""
+    sc = load_scenario(resolve_scenario("tower_inspection"))
+    geometry = world_geometry(sc.world)
+    tower = np.array(sc.world.tower.position_m, dtype=float)
+    rng = np.random.default_rng(3)
+    for _ in range(6):
+        x_h = tower + np.array([2.5, 0.0, 0.0]) + rng.normal(scale=[1.0, 1.0, 0.3]) + [0.0, 0.0, 1.0]
+        start = x_h + rng.normal(scale=3.0, size=3) + [0.0, 0.0, 3.0]
+        problem = FormationProblem(
+            x_h_world_m=x_h,
+            cov_h_m2=np.diag([0.04, 0.02, 0.03]) ** 2,
+            r_prev_world_m=start,
+            cov_r_m2=np.diag([0.05, 0.05, 0.08]) ** 2,
+            teammates_p_world_m=start + rng.normal(scale=1.5, size=(2, 3)),
+            geometry=geometry,
+            camera=sc.camera,
+            cfg=dataclasses.replace(sc.controller, optimizer=optimizer),
+            index=0,
+            n_uavs=3,
+        )
+        compiled = formation.solve(problem, start, 200)
+        obj = formation._Objective(problem)
+        python = minimize_from_config(obj.cost, obj.gradient, start, problem.cfg, 200)
+        assert compiled.iterations == python.iterations > 0
+        assert compiled.cost == python.cost
+        np.testing.assert_array_equal(compiled.x, python.x)

@@ -37,9 +37,11 @@ with hub_c(e) = sqrt(e^2 + c^2) - c (pseudo-Huber). Each change is deliberate:
 
 RIGID has no cost: `rigid_offset_m` gives the fixed offset from the estimate.
 
-The evaluation is scalar Python on floats with precomputed constants: on 3-vectors that is
-several times faster than numpy (whose per-call overhead is ~0.5 us), and an optimiser step
-needs the cost and the gradient 200 times.
+The evaluation is scalar code on floats with precomputed constants (on 3-vectors that is
+several times faster than numpy, whose per-call overhead is ~0.5 us, and an optimiser step
+needs the cost and the gradient 200 times); the DVNFC cost and the distance terms are compiled
+kernels (`core.jit`), the same floating-point operations in the same order as the Python they
+were written in (a run's log is byte for byte the same either way).
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ from functools import cached_property
 import numpy as np
 
 from dvnfc_cli import config
+from dvnfc_cli.core.jit import kernel
 from dvnfc_cli.core.observation import MIN_RANGE_M
 from dvnfc_cli.core.obstacles import WorldGeometry
 from dvnfc_cli.records import FloatArray
@@ -218,6 +221,37 @@ class _Precomputed:
             self.los_trim = float(cfg.los_trim_m)
             self.hw = float(cfg.height_weight)
             self.z_pref = self.x[2] + float(cfg.preferred_height_m)
+            self.kernel_args = (
+                (
+                    *self.x,
+                    *self.rp,
+                    self.l1,
+                    self.standoff,
+                    self.smooth_s,
+                    self.standoff_s,
+                    self.const,
+                    *self.M,
+                    self.beta,
+                    self.obs_best,
+                    self.obs_scale,
+                    self.sw,
+                    self.min_sep,
+                    self.min_clear,
+                    self.min_alt,
+                    float(cfg.fov_body_below_m),
+                    self.dep_max,
+                    -float(cfg.fov_body_above_m),
+                    self.dep_min,
+                    1.0 if self.los else 0.0,
+                    self.los_trim,
+                    self.hw,
+                    self.z_pref,
+                ),
+                np.array(self.mates, dtype=float).reshape(-1, 3),
+                np.array(self.boxes, dtype=float).reshape(-1, 6),
+                np.array(self.los_boxes, dtype=float).reshape(-1, 12),
+            )
+            """(constants, teammates k x 3, boxes n x 6, line-of-sight boxes m x 12) for `eval_dvnfc`."""
         else:
             self.l3 = float(cfg.lambda3)
             self.A = _sym6(A)
@@ -237,41 +271,17 @@ class _Precomputed:
     # ------------------------------------------------------------------------------------
     def evaluate(self, r0: float, r1: float, r2: float, want_grad: bool) -> tuple[float, float, float, float]:
         if self.variant == config.Variant.DVNFC:
-            return self._eval_dvnfc(r0, r1, r2, want_grad)
+            return eval_dvnfc(*self.kernel_args, r0, r1, r2, want_grad)
         return self._eval_paper(r0, r1, r2, want_grad)
 
     def _distance_terms(
         self, r0: float, r1: float, r2: float, huber: bool
     ) -> tuple[float, float, float, float, float, float, float, float]:
         """Smoothness + standoff terms; also returns v = r - x, d (shared with other terms)."""
-        l1 = self.l1
-        e0, e1, e2 = r0 - self.rp[0], r1 - self.rp[1], r2 - self.rp[2]
-        ne2 = e0 * e0 + e1 * e1 + e2 * e2
-        if huber:
-            s = self.smooth_s
-            root = math.sqrt(ne2 + s * s)
-            J = l1 * (root - s)
-            k = l1 / root if root > 0.0 else 0.0
-        else:
-            ne = math.sqrt(ne2)
-            J = l1 * ne
-            k = l1 / ne if ne > 0.0 else 0.0
-        g0, g1, g2 = k * e0, k * e1, k * e2
-        v0, v1, v2 = r0 - self.x[0], r1 - self.x[1], r2 - self.x[2]
-        d = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
-        dev = d - self.standoff
-        if huber:
-            s = self.standoff_s
-            root = math.sqrt(dev * dev + s * s)
-            J += l1 * (root - s)
-            k = l1 * dev / root / d if d > 0.0 and root > 0.0 else 0.0
-        else:
-            J += l1 * abs(dev)
-            k = (l1 if dev > 0.0 else -l1) / d if d > 0.0 and dev != 0.0 else 0.0
-        g0 += k * v0
-        g1 += k * v1
-        g2 += k * v2
-        return J, g0, g1, g2, v0, v1, v2, d
+        smooth_s, standoff_s = (self.smooth_s, self.standoff_s) if huber else (0.0, 0.0)
+        return _distance_terms(
+            r0, r1, r2, *self.rp, *self.x, self.l1, self.standoff, smooth_s, standoff_s, huber
+        )
 
     def _eval_paper(
         self, r0: float, r1: float, r2: float, want_grad: bool
@@ -322,149 +332,242 @@ class _Precomputed:
         k = -self.l3 / (N * N)
         return J, g0 + k * n0, g1 + k * n1, g2 + k * n2
 
-    def _eval_dvnfc(
-        self, r0: float, r1: float, r2: float, want_grad: bool
-    ) -> tuple[float, float, float, float]:
-        J, g0, g1, g2, v0, v1, v2, d = self._distance_terms(r0, r1, r2, huber=True)
-        J += self.const
-        x0, x1, x2 = self.x
-        # --- observation: w * (const - log(1 + beta u^T M u)), u the viewing direction
-        if d > 0.0:
-            u0, u1, u2 = v0 / d, v1 / d, v2 / d  # here u = (r - x)/d; u u^T is the same
+
+@kernel
+def _distance_terms(
+    r0: float,
+    r1: float,
+    r2: float,
+    rp0: float,
+    rp1: float,
+    rp2: float,
+    x0: float,
+    x1: float,
+    x2: float,
+    l1: float,
+    standoff: float,
+    smooth_s: float,
+    standoff_s: float,
+    huber: bool,
+) -> tuple[float, float, float, float, float, float, float, float]:
+    """Smoothness + standoff terms (Huber-smoothed with the scales, or plain norms); also returns
+    v = r - x and d = |v| (shared with other terms): (J, g0, g1, g2, v0, v1, v2, d)."""
+    e0, e1, e2 = r0 - rp0, r1 - rp1, r2 - rp2
+    ne2 = e0 * e0 + e1 * e1 + e2 * e2
+    if huber:
+        s = smooth_s
+        root = math.sqrt(ne2 + s * s)
+        J = l1 * (root - s)
+        k = l1 / root if root > 0.0 else 0.0
+    else:
+        ne = math.sqrt(ne2)
+        J = l1 * ne
+        k = l1 / ne if ne > 0.0 else 0.0
+    g0, g1, g2 = k * e0, k * e1, k * e2
+    v0, v1, v2 = r0 - x0, r1 - x1, r2 - x2
+    d = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+    dev = d - standoff
+    if huber:
+        s = standoff_s
+        root = math.sqrt(dev * dev + s * s)
+        J += l1 * (root - s)
+        k = l1 * dev / root / d if d > 0.0 and root > 0.0 else 0.0
+    else:
+        J += l1 * abs(dev)
+        k = (l1 if dev > 0.0 else -l1) / d if d > 0.0 and dev != 0.0 else 0.0
+    g0 += k * v0
+    g1 += k * v1
+    g2 += k * v2
+    return J, g0, g1, g2, v0, v1, v2, d
+
+
+@kernel
+def eval_dvnfc(
+    c: tuple[float, ...],
+    mates: FloatArray,
+    boxes: FloatArray,
+    los_boxes: FloatArray,
+    r0: float,
+    r1: float,
+    r2: float,
+    want_grad: bool,
+) -> tuple[float, float, float, float]:
+    """The DVNFC cost and its gradient at r; `c` and the arrays are `_Precomputed.kernel_args`."""
+    (
+        x0,
+        x1,
+        x2,
+        rp0,
+        rp1,
+        rp2,
+        l1,
+        standoff,
+        smooth_s,
+        standoff_s,
+        const,
+        m00,
+        m11,
+        m22,
+        m01,
+        m02,
+        m12,
+        beta,
+        obs_best,
+        obs_scale,
+        sw,
+        ms,
+        mc,
+        min_alt,
+        below_dz,
+        below_bound,
+        above_dz,
+        above_bound,
+        los,
+        los_trim,
+        hw,
+        z_pref,
+    ) = c
+    J, g0, g1, g2, v0, v1, v2, d = _distance_terms(
+        r0, r1, r2, rp0, rp1, rp2, x0, x1, x2, l1, standoff, smooth_s, standoff_s, True
+    )
+    J += const
+    # --- observation: w * (const - log(1 + beta u^T M u)), u the viewing direction
+    if d > 0.0:
+        u0, u1, u2 = v0 / d, v1 / d, v2 / d  # here u = (r - x)/d; u u^T is the same
+    else:
+        u0, u1, u2 = 1.0, 0.0, 0.0
+    Mu0 = m00 * u0 + m01 * u1 + m02 * u2
+    Mu1 = m01 * u0 + m11 * u1 + m12 * u2
+    Mu2 = m02 * u0 + m12 * u1 + m22 * u2
+    q = u0 * Mu0 + u1 * Mu1 + u2 * Mu2
+    one_bq = 1.0 + beta * q
+    J += obs_scale * (obs_best - math.log(one_bq))
+    if want_grad and d > 0.0:
+        # grad_r q = 2 (M u - q u) / d for u = (r - x)/d
+        k = -obs_scale * beta / one_bq * 2.0 / d
+        g0 += k * (Mu0 - q * u0)
+        g1 += k * (Mu1 - q * u1)
+        g2 += k * (Mu2 - q * u2)
+    # --- separation from teammates
+    for i in range(mates.shape[0]):
+        w0, w1, w2 = r0 - mates[i, 0], r1 - mates[i, 1], r2 - mates[i, 2]
+        sep2 = w0 * w0 + w1 * w1 + w2 * w2
+        if sep2 < ms * ms:
+            sep = math.sqrt(sep2)
+            viol = ms - sep
+            J += sw * viol * viol
+            if sep > 0.0:
+                k = -2.0 * sw * viol / sep
+                g0 += k * w0
+                g1 += k * w1
+                g2 += k * w2
+    # --- clearance from the world boxes (signed distance to the nearest box)
+    best = mc
+    b0 = b1 = b2 = 0.0
+    for i in range(boxes.shape[0]):
+        cx, cy, cz, hx, hy, hz = boxes[i, 0], boxes[i, 1], boxes[i, 2], boxes[i, 3], boxes[i, 4], boxes[i, 5]
+        ax = r0 - cx
+        qx = abs(ax) - hx
+        if qx >= best:
+            continue
+        ay = r1 - cy
+        qy = abs(ay) - hy
+        if qy >= best:
+            continue
+        az = r2 - cz
+        qz = abs(az) - hz
+        if qz >= best:
+            continue
+        if qx > 0.0 or qy > 0.0 or qz > 0.0:
+            ox, oy, oz = max(qx, 0.0), max(qy, 0.0), max(qz, 0.0)
+            sd = math.sqrt(ox * ox + oy * oy + oz * oz)
+            if sd >= best:
+                continue
+            best = sd
+            b0 = math.copysign(ox / sd, ax)
+            b1 = math.copysign(oy / sd, ay)
+            b2 = math.copysign(oz / sd, az)
         else:
-            u0, u1, u2 = 1.0, 0.0, 0.0
-        m00, m11, m22, m01, m02, m12 = self.M
-        Mu0 = m00 * u0 + m01 * u1 + m02 * u2
-        Mu1 = m01 * u0 + m11 * u1 + m12 * u2
-        Mu2 = m02 * u0 + m12 * u1 + m22 * u2
-        q = u0 * Mu0 + u1 * Mu1 + u2 * Mu2
-        one_bq = 1.0 + self.beta * q
-        J += self.obs_scale * (self.obs_best - math.log(one_bq))
-        if want_grad and d > 0.0:
-            # grad_r q = 2 (M u - q u) / d for u = (r - x)/d
-            k = -self.obs_scale * self.beta / one_bq * 2.0 / d
-            g0 += k * (Mu0 - q * u0)
-            g1 += k * (Mu1 - q * u1)
-            g2 += k * (Mu2 - q * u2)
-        sw = self.sw
-        # --- separation from teammates
-        ms = self.min_sep
-        for p0, p1, p2 in self.mates:
-            w0, w1, w2 = r0 - p0, r1 - p1, r2 - p2
-            sep2 = w0 * w0 + w1 * w1 + w2 * w2
-            if sep2 < ms * ms:
-                sep = math.sqrt(sep2)
-                viol = ms - sep
-                J += sw * viol * viol
-                if sep > 0.0:
-                    k = -2.0 * sw * viol / sep
-                    g0 += k * w0
-                    g1 += k * w1
-                    g2 += k * w2
-        # --- clearance from the world boxes (signed distance to the nearest box)
-        mc = self.min_clear
-        best = mc
-        b0 = b1 = b2 = 0.0
-        for cx, cy, cz, hx, hy, hz in self.boxes:
-            ax = r0 - cx
-            qx = abs(ax) - hx
-            if qx >= best:
+            inside = max(qx, qy, qz)
+            if inside >= best:
                 continue
-            ay = r1 - cy
-            qy = abs(ay) - hy
-            if qy >= best:
-                continue
-            az = r2 - cz
-            qz = abs(az) - hz
-            if qz >= best:
-                continue
-            if qx > 0.0 or qy > 0.0 or qz > 0.0:
-                ox, oy, oz = max(qx, 0.0), max(qy, 0.0), max(qz, 0.0)
-                sd = math.sqrt(ox * ox + oy * oy + oz * oz)
-                if sd >= best:
-                    continue
-                best = sd
-                b0 = math.copysign(ox / sd, ax)
-                b1 = math.copysign(oy / sd, ay)
-                b2 = math.copysign(oz / sd, az)
+            best = inside
+            if best == qx:
+                b0, b1, b2 = math.copysign(1.0, ax), 0.0, 0.0
+            elif best == qy:
+                b0, b1, b2 = 0.0, math.copysign(1.0, ay), 0.0
             else:
-                inside = max(qx, qy, qz)
-                if inside >= best:
-                    continue
-                best = inside
-                if best == qx:
-                    b0, b1, b2 = math.copysign(1.0, ax), 0.0, 0.0
-                elif best == qy:
-                    b0, b1, b2 = 0.0, math.copysign(1.0, ay), 0.0
+                b0, b1, b2 = 0.0, 0.0, math.copysign(1.0, az)
+    if best < mc:
+        viol = mc - best
+        J += sw * viol * viol
+        k = -2.0 * sw * viol
+        g0 += k * b0
+        g1 += k * b1
+        g2 += k * b2
+    # --- minimum altitude
+    if r2 < min_alt:
+        viol = min_alt - r2
+        J += sw * viol * viol
+        g2 -= 2.0 * sw * viol
+    # --- the worker's body inside the vertical field of view: the depression angle of its
+    # lowest point below the image's lower edge, of its highest above the upper edge (a body
+    # cut by the image edge moves the blob's centroid off the torso)
+    h = math.sqrt(v0 * v0 + v1 * v1)
+    for check in range(2):
+        below = check == 0
+        dz, bound = (below_dz, below_bound) if below else (above_dz, above_bound)
+        w2 = v2 + dz  # height of the UAV above that point of the body
+        dep = math.atan2(w2, h)
+        if (dep > bound) if below else (dep < bound):
+            s = standoff
+            viol = s * (dep - bound)  # signed
+            J += sw * viol * viol
+            dw2 = h * h + w2 * w2
+            if want_grad and dw2 > 0.0:
+                if h > _TINY:
+                    k = -w2 / (h * dw2)
+                    dd0, dd1 = k * v0, k * v1
                 else:
-                    b0, b1, b2 = 0.0, 0.0, math.copysign(1.0, az)
-        if best < mc:
-            viol = mc - best
-            J += sw * viol * viol
-            k = -2.0 * sw * viol
-            g0 += k * b0
-            g1 += k * b1
-            g2 += k * b2
-        # --- minimum altitude
-        if r2 < self.min_alt:
-            viol = self.min_alt - r2
-            J += sw * viol * viol
-            g2 -= 2.0 * sw * viol
-        # --- the worker's body inside the vertical field of view: the depression angle of its
-        # lowest point below the image's lower edge, of its highest above the upper edge (a body
-        # cut by the image edge moves the blob's centroid off the torso)
-        h = math.sqrt(v0 * v0 + v1 * v1)
-        for dz, bound, below in self.fov_checks:
-            w2 = v2 + dz  # height of the UAV above that point of the body
-            dep = math.atan2(w2, h)
-            if (dep > bound) if below else (dep < bound):
-                s = self.standoff
-                viol = s * (dep - bound)  # signed
-                J += sw * viol * viol
-                dw2 = h * h + w2 * w2
-                if want_grad and dw2 > 0.0:
-                    if h > _TINY:
-                        k = -w2 / (h * dw2)
-                        dd0, dd1 = k * v0, k * v1
-                    else:
-                        dd0 = dd1 = 0.0
-                    dd2 = h / dw2
-                    k = 2.0 * sw * viol * s
-                    g0 += k * dd0
-                    g1 += k * dd1
-                    g2 += k * dd2
-        # --- line of sight from r to the worker past the (grown) boxes: depth of the blocked part
-        if self.los and d > self.los_trim:
-            t_end = 1.0 - self.los_trim / d
-            s0, s1, s2 = -v0, -v1, -v2  # segment direction r -> x
-            # bounding box of the tested part of the ray, for a cheap reject per box
-            e0, e1, e2 = r0 + t_end * s0, r1 + t_end * s1, r2 + t_end * s2
-            mn0, mx0 = (r0, e0) if r0 < e0 else (e0, r0)
-            mn1, mx1 = (r1, e1) if r1 < e1 else (e1, r1)
-            mn2, mx2 = (r2, e2) if r2 < e2 else (e2, r2)
-            for box in self.los_boxes:
-                if (
-                    mx0 <= box[0]
-                    or mn0 >= box[1]
-                    or mx1 <= box[2]
-                    or mn1 >= box[3]
-                    or mx2 <= box[4]
-                    or mn2 >= box[5]
-                ):
-                    continue
-                depth, c0, c1, c2 = _ray_depth(r0, r1, r2, s0, s1, s2, x0, x1, x2, t_end, box, want_grad)
-                if depth <= 0.0:
-                    continue
-                J += sw * depth * depth
-                k = 2.0 * sw * depth
-                g0 += k * c0
-                g1 += k * c1
-                g2 += k * c2
-        # --- preferred height above the worker
-        dz = r2 - self.z_pref
-        J += self.hw * dz * dz
-        g2 += 2.0 * self.hw * dz
-        return J, g0, g1, g2
+                    dd0 = dd1 = 0.0
+                dd2 = h / dw2
+                k = 2.0 * sw * viol * s
+                g0 += k * dd0
+                g1 += k * dd1
+                g2 += k * dd2
+    # --- line of sight from r to the worker past the (grown) boxes: depth of the blocked part
+    if los > 0.0 and d > los_trim:
+        t_end = 1.0 - los_trim / d
+        s0, s1, s2 = -v0, -v1, -v2  # segment direction r -> x
+        # bounding box of the tested part of the ray, for a cheap reject per box
+        e0, e1, e2 = r0 + t_end * s0, r1 + t_end * s1, r2 + t_end * s2
+        mn0, mx0 = (r0, e0) if r0 < e0 else (e0, r0)
+        mn1, mx1 = (r1, e1) if r1 < e1 else (e1, r1)
+        mn2, mx2 = (r2, e2) if r2 < e2 else (e2, r2)
+        for i in range(los_boxes.shape[0]):
+            box = los_boxes[i]
+            if (
+                mx0 <= box[0]
+                or mn0 >= box[1]
+                or mx1 <= box[2]
+                or mn1 >= box[3]
+                or mx2 <= box[4]
+                or mn2 >= box[5]
+            ):
+                continue
+            depth, c0, c1, c2 = _ray_depth(r0, r1, r2, s0, s1, s2, x0, x1, x2, t_end, box, want_grad)
+            if depth <= 0.0:
+                continue
+            J += sw * depth * depth
+            k = 2.0 * sw * depth
+            g0 += k * c0
+            g1 += k * c1
+            g2 += k * c2
+    # --- preferred height above the worker
+    dz = r2 - z_pref
+    J += hw * dz * dz
+    g2 += 2.0 * hw * dz
+    return J, g0, g1, g2
 
 
 _MERGE_FRACTION = 0.5
@@ -525,6 +628,7 @@ def _merged_extents(rows: tuple[_Box6, ...], margin_m: float) -> tuple[_LosBox, 
     return tuple(out)
 
 
+@kernel
 def _ray_depth(
     r0: float,
     r1: float,
@@ -536,7 +640,7 @@ def _ray_depth(
     x1: float,
     x2: float,
     t_end: float,
-    box: _LosBox,
+    box: FloatArray,
     want_grad: bool,
 ) -> tuple[float, float, float, float]:
     """How deep the ray p(t) = r + t s, t in [0, t_end], runs inside a box: the depth of the
@@ -549,7 +653,8 @@ def _ray_depth(
     a_in = -1  # -1: t_in = 0
     a_out = -1  # -1: t_out = t_end
     b_in = b_out = 0.0
-    lo0, hi0, lo1, hi1, lo2, hi2, elo0, ehi0, elo1, ehi1, elo2, ehi2 = box
+    lo0, hi0, lo1, hi1, lo2, hi2 = box[0], box[1], box[2], box[3], box[4], box[5]
+    elo0, ehi0, elo1, ehi1, elo2, ehi2 = box[6], box[7], box[8], box[9], box[10], box[11]
     for axis, o, sv, lo, hi in ((0, r0, s0, lo0, hi0), (1, r1, s1, lo1, hi1), (2, r2, s2, lo2, hi2)):
         if -_TINY < sv < _TINY:
             if o <= lo or o >= hi:

@@ -29,8 +29,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from dvnfc_cli import config, records
-from dvnfc_cli.core.cost import FormationProblem, rigid_offset_m
-from dvnfc_cli.core.irprop import OptimResult, minimize_from_config
+from dvnfc_cli.core.cost import FormationProblem, eval_dvnfc, rigid_offset_m
+from dvnfc_cli.core.irprop import OptimResult, check_parameters, minimize_from_config, rprop_step, rule_flags
+from dvnfc_cli.core.jit import kernel
 from dvnfc_cli.core.obstacles import WorldGeometry
 from dvnfc_cli.errors import InputError
 from dvnfc_cli.records import FloatArray
@@ -60,9 +61,61 @@ class _Objective:
 
 
 def solve(problem: FormationProblem, x0: ArrayLike, max_iter: int) -> OptimResult:
-    """Minimise the problem's cost from `x0` with the optimiser of `problem.cfg`."""
-    obj = _Objective(problem)
-    return minimize_from_config(obj.cost, obj.gradient, x0, problem.cfg, max_iter)
+    """Minimise the problem's cost from `x0` with the optimiser of `problem.cfg`.
+
+    DVNFC runs `irprop.minimize`'s loop compiled (the same iterates, bit for bit); PAPER goes
+    through `minimize` itself."""
+    cfg = problem.cfg
+    if cfg.variant != config.Variant.DVNFC:
+        obj = _Objective(problem)
+        return minimize_from_config(obj.cost, obj.gradient, x0, cfg, max_iter)
+    check_parameters(cfg.eta_plus, cfg.eta_minus, cfg.delta_min, cfg.delta_max)
+    w, f, i = _minimize_dvnfc(
+        *problem._pre.kernel_args,
+        np.array(np.asarray(x0, dtype=float).reshape(3)),
+        rule_flags(config.Optimizer(cfg.optimizer)),
+        float(cfg.eta_plus),
+        float(cfg.eta_minus),
+        min(max(float(cfg.delta_init), cfg.delta_min), cfg.delta_max),
+        float(cfg.delta_min),
+        float(cfg.delta_max),
+        int(max_iter),
+        float(cfg.eps),
+    )
+    return OptimResult(x=w, cost=float(f), iterations=int(i), converged=bool(f <= cfg.eps))
+
+
+@kernel
+def _minimize_dvnfc(
+    c: tuple[float, ...],
+    mates: FloatArray,
+    boxes: FloatArray,
+    los_boxes: FloatArray,
+    x0: FloatArray,
+    rule: tuple[bool, bool, bool],
+    eta_plus: float,
+    eta_minus: float,
+    step0: float,
+    delta_min: float,
+    delta_max: float,
+    max_iter: int,
+    eps: float,
+) -> tuple[FloatArray, float, int]:
+    """`irprop.minimize` of the DVNFC cost (`cost.eval_dvnfc` on `kernel_args`): (x, J, iterations)."""
+    w = x0.copy()
+    delta = np.full(3, step0)
+    g_prev = np.zeros(3)
+    dw_prev = np.zeros(3)
+    g = np.empty(3)
+    f, g[0], g[1], g[2] = eval_dvnfc(c, mates, boxes, los_boxes, w[0], w[1], w[2], True)
+    f_prev = math.inf
+    i = 0
+    while i < max_iter and f > eps:
+        rprop_step(w, g, g_prev, delta, dw_prev, f > f_prev, rule, eta_plus, eta_minus, delta_min, delta_max)
+        f_prev = f
+        f, g[0], g[1], g[2] = eval_dvnfc(c, mates, boxes, los_boxes, w[0], w[1], w[2], True)
+        i += 1
+    return w, f, i
 
 
 def facing_yaw_rad(p_from_m: FloatArray, p_to_m: FloatArray) -> float:

@@ -14,8 +14,9 @@ Per coordinate i, with g(t) the partial derivative at w(t) and Delta_i the step 
 The stored gradient is the (possibly zeroed) g of the last iteration, so after a flip the
 next iteration takes the "zero product" branch. The loop is Algorithm 2's
 `while i < Imax and J > eps`: the cost is evaluated at every iterate, the result is the last
-iterate and its cost. Plain Python floats: for the 3-D formation problem that is several
-times faster than numpy's per-call overhead.
+iterate and its cost. The update rule is one compiled kernel (`rprop_step`), used by
+`minimize` for any Python objective and by compiled loops over a compiled one
+(`core.formation`'s DVNFC problem).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from dvnfc_cli import config
+from dvnfc_cli.core.jit import kernel
 from dvnfc_cli.records import FloatArray
 
 Objective = Callable[[FloatArray], float]
@@ -63,71 +65,95 @@ def minimize(
 
     `delta_init` is clamped to [delta_min, delta_max] (as torch does on its first step).
     """
-    if not (0.0 < eta_minus < 1.0 < eta_plus):
-        raise ValueError(f"need 0 < eta_minus < 1 < eta_plus, got {eta_minus}, {eta_plus}")
-    if not (0.0 < delta_min <= delta_max):
-        raise ValueError(f"need 0 < delta_min <= delta_max, got {delta_min}, {delta_max}")
+    check_parameters(eta_plus, eta_minus, delta_min, delta_max)
     method = config.Optimizer(method)
-    w = [float(v) for v in np.asarray(x0, dtype=float).reshape(-1)]
+    w = np.array(np.asarray(x0, dtype=float).reshape(-1))
     n = len(w)
-    step0 = min(max(float(delta_init), delta_min), delta_max)
-    delta = [step0] * n
-    g_prev = [0.0] * n
-    dw_prev = [0.0] * n
-    backtrack = method in (config.Optimizer.RPROP_PLUS, config.Optimizer.IRPROP_PLUS)
-    improved_only = method == config.Optimizer.IRPROP_PLUS
-    zero_on_flip_minus = method == config.Optimizer.IRPROP_MINUS
-
-    xa = np.array(w)  # the current iterate as an array, shared by fun and grad (never mutated)
+    delta = np.full(n, min(max(float(delta_init), delta_min), delta_max))
+    g_prev = np.zeros(n)
+    dw_prev = np.zeros(n)
+    rule = rule_flags(method)
+    xa = w.copy()  # the current iterate as an array, shared by fun and grad (never mutated)
     f = float(fun(xa))
     f_prev = math.inf
     i = 0
     while i < max_iter and f > eps:
-        g: list[float] = np.asarray(grad(xa), dtype=float).reshape(-1).tolist()
-        if backtrack:
-            worse = f > f_prev
-            for j in range(n):
-                gj = g[j]
-                p = g_prev[j] * gj
-                if p > 0.0:
-                    d = delta[j] * eta_plus
-                    if d > delta_max:
-                        d = delta_max
-                    delta[j] = d
-                    dw = -d if gj > 0.0 else d
-                elif p < 0.0:
-                    d = delta[j] * eta_minus
-                    delta[j] = d if d > delta_min else delta_min
-                    dw = -dw_prev[j] if (worse or not improved_only) else 0.0
-                    gj = 0.0
-                else:
-                    d = delta[j]
-                    dw = -d if gj > 0.0 else (d if gj < 0.0 else 0.0)
-                w[j] += dw
-                dw_prev[j] = dw
-                g_prev[j] = gj
-        else:
-            for j in range(n):
-                gj = g[j]
-                p = g_prev[j] * gj
-                if p > 0.0:
-                    d = delta[j] * eta_plus
-                    delta[j] = d if d < delta_max else delta_max
-                elif p < 0.0:
-                    d = delta[j] * eta_minus
-                    delta[j] = d if d > delta_min else delta_min
-                    if zero_on_flip_minus:
-                        gj = 0.0
-                if gj > 0.0:
-                    w[j] -= delta[j]
-                elif gj < 0.0:
-                    w[j] += delta[j]
-                g_prev[j] = gj
+        g = np.array(np.asarray(grad(xa), dtype=float).reshape(-1))
+        rprop_step(w, g, g_prev, delta, dw_prev, f > f_prev, rule, eta_plus, eta_minus, delta_min, delta_max)
         f_prev = f
-        xa = np.array(w)
+        xa = w.copy()
         f = float(fun(xa))
         i += 1
     return OptimResult(x=xa.copy(), cost=f, iterations=i, converged=bool(f <= eps))
+
+
+def check_parameters(eta_plus: float, eta_minus: float, delta_min: float, delta_max: float) -> None:
+    if not (0.0 < eta_minus < 1.0 < eta_plus):
+        raise ValueError(f"need 0 < eta_minus < 1 < eta_plus, got {eta_minus}, {eta_plus}")
+    if not (0.0 < delta_min <= delta_max):
+        raise ValueError(f"need 0 < delta_min <= delta_max, got {delta_min}, {delta_max}")
+
+
+def rule_flags(method: config.Optimizer) -> tuple[bool, bool, bool]:
+    """(backtrack, improved_only, zero_on_flip_minus) of a flavour, for `rprop_step`."""
+    return (
+        method in (config.Optimizer.RPROP_PLUS, config.Optimizer.IRPROP_PLUS),
+        method == config.Optimizer.IRPROP_PLUS,
+        method == config.Optimizer.IRPROP_MINUS,
+    )
+
+
+@kernel
+def rprop_step(
+    w: FloatArray,
+    g: FloatArray,
+    g_prev: FloatArray,
+    delta: FloatArray,
+    dw_prev: FloatArray,
+    worse: bool,
+    rule: tuple[bool, bool, bool],
+    eta_plus: float,
+    eta_minus: float,
+    delta_min: float,
+    delta_max: float,
+) -> None:
+    """One weight update of every coordinate (the module docstring's rules), in place on w,
+    g_prev, delta and dw_prev; `worse` is f(t) > f(t-1), `rule` from `rule_flags`."""
+    backtrack, improved_only, zero_on_flip_minus = rule
+    for j in range(w.shape[0]):
+        gj = g[j]
+        p = g_prev[j] * gj
+        if backtrack:
+            if p > 0.0:
+                d = delta[j] * eta_plus
+                if d > delta_max:
+                    d = delta_max
+                delta[j] = d
+                dw = -d if gj > 0.0 else d
+            elif p < 0.0:
+                d = delta[j] * eta_minus
+                delta[j] = d if d > delta_min else delta_min
+                dw = -dw_prev[j] if (worse or not improved_only) else 0.0
+                gj = 0.0
+            else:
+                d = delta[j]
+                dw = -d if gj > 0.0 else (d if gj < 0.0 else 0.0)
+            w[j] += dw
+            dw_prev[j] = dw
+        else:
+            if p > 0.0:
+                d = delta[j] * eta_plus
+                delta[j] = d if d < delta_max else delta_max
+            elif p < 0.0:
+                d = delta[j] * eta_minus
+                delta[j] = d if d > delta_min else delta_min
+                if zero_on_flip_minus:
+                    gj = 0.0
+            if gj > 0.0:
+                w[j] -= delta[j]
+            elif gj < 0.0:
+                w[j] += delta[j]
+        g_prev[j] = gj
 
 
 def minimize_from_config(
