@@ -1,1 +1,1 @@
-"""Pure math of the onboard stack: numpy, OpenCV and numba kernels only; no file I/O, no clocks."""
+"""Pure math of the onboard stack: numpy, OpenCV, filterpy and numba kernels only; no file I/O, no clocks."""

@@ -5,15 +5,16 @@ constant-velocity model stepped by the measured time `td = t_measured - t_previo
 `F(td) = [[I, td I], [0, I]]`, `H = [I 0]` and the discrete white-noise-acceleration process
 noise `Q(td) = q^2 G G^T` with `G = [td^2/2 I, td I]^T`.
 
-The pure step functions `predict` and `update` (Joseph form; compiled kernels, called at every
-camera tick by `LocalKF` and the fusion) are the procedure form; `LocalKF` is the stateful
-wrapper the onboard stack uses. Both compute filterpy's `KalmanFilter` numbers, in its operation
-order: tests/test_kalman.py checks them against filterpy and an independent numpy filter to 1e-12.
+The pure step functions `predict` and `update` (Joseph form; `update` is a compiled kernel, the
+fusion calls it at every camera tick) are the procedure form; `LocalKF` is the stateful wrapper the
+onboard stack uses, with filterpy's `KalmanFilter` underneath (DESIGN 1.2). Both compute the
+same numbers (tests/test_kalman.py checks it to 1e-12).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from filterpy.kalman import KalmanFilter
 
 from dvnfc_cli.config import KalmanConfig
 from dvnfc_cli.core.jit import kernel
@@ -46,7 +47,6 @@ def cv_Q(dt_s: float, accel_sigma_mps2: float) -> FloatArray:
     return Q
 
 
-@kernel
 def predict(x: FloatArray, P: FloatArray, F: FloatArray, Q: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Prior: x = F x, P = F P F^T + Q. Inputs are not modified."""
     x_out = F @ x
@@ -96,8 +96,8 @@ class LocalKF:
     def __init__(self, cfg: KalmanConfig, *, uav_id: str) -> None:
         self.cfg = cfg
         self.uav_id = uav_id
-        self._x_state = np.zeros(6)
-        self._P_state = np.eye(6)
+        self._kf = KalmanFilter(dim_x=6, dim_z=3)
+        self._kf.H = H_POS.copy()
         self._t_last_ns: int | None = None
         """Stamp of the last accepted call (measurement or miss): the staleness reference."""
         self._t_filter_ns: int | None = None
@@ -168,8 +168,8 @@ class LocalKF:
             self._initialise(t_ns, z, R)
         else:
             self._predict_to(t_ns)
-            self._last_nis = innovation_nis(self._x_state, self._P_state, z, R, H_POS)
-            self._x_state, self._P_state = update(self._x_state, self._P_state, z, R, H_POS)
+            self._last_nis = innovation_nis(self._x(), self._P(), z, R, H_POS)
+            self._kf.update(z, R=R, H=H_POS)
         self.updates += 1
         self._t_meas_ns = t_ns
         return self._publish(t_ns)
@@ -181,12 +181,12 @@ class LocalKF:
     ) -> tuple[FloatArray | None, FloatArray | None]:
         if z_world_m is None:
             return None, None
-        z = np.ascontiguousarray(z_world_m, dtype=np.float64)  # one compiled signature
+        z = np.asarray(z_world_m, dtype=np.float64)
         if z.shape != (3,):
             raise InputError(f"local KF of {self.uav_id}: measurement must have shape (3,), got {z.shape}")
         if R_world_m2 is None:
             raise InputError(f"local KF of {self.uav_id}: measurement without a covariance")
-        R = np.ascontiguousarray(R_world_m2, dtype=np.float64)
+        R = np.asarray(R_world_m2, dtype=np.float64)
         if R.shape != (3, 3):
             raise InputError(f"local KF of {self.uav_id}: covariance must have shape (3, 3), got {R.shape}")
         if not (np.all(np.isfinite(z)) and np.all(np.isfinite(R))):
@@ -199,19 +199,22 @@ class LocalKF:
         P = np.zeros((6, 6))
         P[0:3, 0:3] = R
         P[3:6, 3:6] = v2 * I3
-        self._x_state = np.concatenate([z, np.zeros(3)])
-        self._P_state = P
+        self._kf.x = np.concatenate([z, np.zeros(3)])
+        self._kf.P = P
         self._t_filter_ns = t_ns
 
     def _predict_to(self, t_ns: int) -> None:
         assert self._t_filter_ns is not None
         td_s = (t_ns - self._t_filter_ns) / NS_PER_S
-        self._x_state, self._P_state = predict(
-            self._x_state, self._P_state, cv_F(td_s), cv_Q(td_s, self.cfg.accel_sigma_mps2)
-        )
+        self._kf.predict(F=cv_F(td_s), Q=cv_Q(td_s, self.cfg.accel_sigma_mps2))
         self._t_filter_ns = t_ns
 
+    def _x(self) -> FloatArray:
+        return np.array(self._kf.x, dtype=np.float64).reshape(6)
+
+    def _P(self) -> FloatArray:
+        return np.array(self._kf.P, dtype=np.float64).reshape(6, 6)
+
     def _publish(self, t_ns: int) -> Estimate:
-        x, P = self._x_state.copy(), self._P_state.copy()
-        self._estimate = Estimate(t_ns=t_ns, uav_id=self.uav_id, x=x, P=P)
+        self._estimate = Estimate(t_ns=t_ns, uav_id=self.uav_id, x=self._x(), P=self._P())
         return self._estimate

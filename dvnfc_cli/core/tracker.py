@@ -12,10 +12,10 @@ is capped per axis at V horizon_s + V^2/A + V A/J (beyond that the plan is "full
 anyway), which keeps the multipliers bounded. The condensed QP (decision: the N jerks) has one
 Hessian for every axis; it is factorised once and the three axes are solved together by a fixed
 number of warm-started ADMM iterations (OSQP's splitting with over-relaxation, written in
-constraint space: an iteration is one 3N x 3N product and two clips). A fixed iteration count
-keeps `step` deterministic, which open-loop replay relies on. The iterate matches the optimum
-closely in the final approach; while the limits saturate it is coarser, which only matters
-through the first jerk, and that goes through the filter below.
+constraint space: an iteration is one 3N x 3N product and two clips; a compiled kernel,
+`core.jit`). A fixed iteration count keeps `step` deterministic, which open-loop replay relies
+on. The iterate matches the optimum closely in the final approach; while the limits saturate
+it is coarser, which only matters through the first jerk, and that goes through the filter below.
 
 The first jerk of the plan is applied for one control period through a *safety filter* that makes
 the output limits hold strictly, whatever the QP iterate: the next acceleration is clipped so that
