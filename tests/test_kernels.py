@@ -140,3 +140,44 @@ def test_compiled_formation_solve_equals_minimize_over_python_calls(
         assert compiled.iterations == python.iterations > 0
         assert compiled.cost == python.cost
         np.testing.assert_array_equal(compiled.x, python.x)
+
+
+_NO_COMPILE_IN_RUN = r"""
+import importlib, json, pkgutil, sys, tempfile
+from pathlib import Path
+from numba.core.registry import CPUDispatcher
+import dvnfc_cli.core
+from dvnfc_cli.core.warmup import load_kernels
+from dvnfc_cli.commands.simulate import SimulateRequest, run_simulation
+
+def signatures():
+    out = {}
+    for mod in pkgutil.iter_modules(dvnfc_cli.core.__path__):
+        m = importlib.import_module(f"dvnfc_cli.core.{mod.name}")
+        for name, obj in vars(m).items():
+            if isinstance(obj, CPUDispatcher) and obj.__module__ == m.__name__:
+                out[f"{mod.name}.{name}"] = len(obj.signatures)
+    return out
+
+load_kernels()
+before = signatures()
+with tempfile.TemporaryDirectory() as tmp:
+    for variant in ("dvnfc", "paper"):
+        run_simulation(SimulateRequest(out_dir=Path(tmp) / variant, duration_s=2.0, camera="geometric",
+                                       images="none", overrides=(f"controller.variant={variant}",)))
+json.dump({"before": before, "after": signatures()}, sys.stdout)
+"""
+
+
+def test_load_kernels_leaves_nothing_to_compile_in_a_run() -> None:
+    """What a closed-loop run calls is compiled (or loaded) by load_kernels, before the timed
+    loop: the run adds no signature to any kernel (a new one would be compiled inside it, and a
+    controller step would take seconds)."""
+    proc = subprocess.run(
+        [sys.executable, "-c", _NO_COMPILE_IN_RUN], capture_output=True, text=True, check=True, timeout=600
+    )
+    out = json.loads(proc.stdout.splitlines()[-1])
+    assert out["after"] == out["before"]
+    loaded = {k for k, n in out["before"].items() if n > 0}
+    for name in ("tracker._admm_solve", "so3._so3_law", "fusion._predict_mean", "formation._minimize_dvnfc"):
+        assert name in loaded

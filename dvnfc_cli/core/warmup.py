@@ -10,17 +10,30 @@ from __future__ import annotations
 
 import numpy as np
 
-from dvnfc_cli.config import FusionConfig, FusionMode, KalmanConfig, TrackerConfig, UavModelConfig
+from dvnfc_cli.config import (
+    CameraConfig,
+    ControllerConfig,
+    FusionConfig,
+    FusionMode,
+    KalmanConfig,
+    TrackerConfig,
+    UavModelConfig,
+    Variant,
+)
+from dvnfc_cli.core.cost import FormationProblem
 from dvnfc_cli.core.flight import FlightController
+from dvnfc_cli.core.formation import solve
 from dvnfc_cli.core.fusion import Fusion
 from dvnfc_cli.core.kalman import LocalKF
+from dvnfc_cli.core.obstacles import Box, WorldGeometry
 from dvnfc_cli.records import Estimate, TeammateMessage
 
 _loaded = False
 
 
 def load_kernels() -> None:
-    """Call each kernel once (flight controller, local KF, fusion in both modes)."""
+    """Call each kernel once (flight controller, fusion in both modes, formation solve of the
+    DVNFC and the paper variants)."""
     global _loaded
     if _loaded:
         return
@@ -37,4 +50,17 @@ def load_kernels() -> None:
         fusion.receive(TeammateMessage(received_ns=0, estimate=mate, sender_p_world_m=np.zeros(3)))
         for k in range(1, 3):
             fusion.step(k * 10_000_000, kf.estimate)
+    tower = WorldGeometry((Box((5.0, 0.0, 5.0), (1.0, 1.0, 5.0)),))
+    for variant in (Variant.DVNFC, Variant.PAPER):
+        problem = FormationProblem(
+            x_h_world_m=np.array([0.0, 0.0, 1.0]),
+            cov_h_m2=0.01 * np.eye(3),
+            r_prev_world_m=np.array([4.0, 1.0, 4.0]),
+            cov_r_m2=0.01 * np.eye(3),
+            teammates_p_world_m=np.array([[-4.0, 1.0, 4.0]]),
+            geometry=tower,
+            camera=CameraConfig(),
+            cfg=ControllerConfig(variant=variant),
+        )
+        solve(problem, problem.r_prev_world_m, 5)
     _loaded = True
