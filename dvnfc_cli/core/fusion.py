@@ -49,7 +49,10 @@ C: FloatArray = H_POS
 
 
 def process_noise(dt_s: float, cfg: FusionConfig) -> FloatArray:
-    """The fusion's R over dt_s: dt / process_step_s * blockdiag(pos_sigma^2 I, vel_sigma^2 I)."""
+    """The fusion's R over dt_s: dt / process_step_s * blockdiag(pos_sigma^2 I, vel_sigma^2 I).
+
+    The reference form: `_predict_mean` adds the same diagonal inside its kernel (tests/test_fusion.py
+    checks the fusion against a filter written with this function)."""
     scale = dt_s / cfg.process_step_s
     diag = np.array([cfg.process_pos_sigma_m**2] * 3 + [cfg.process_vel_sigma_mps**2] * 3)
     return np.diag(scale * diag)
