@@ -80,7 +80,11 @@ class Fusion:
         self._own: Estimate | None = None
         self._estimate: Estimate | None = None
         self._t_step_ns: int | None = None
-        self._noise = (cfg.process_step_s, cfg.process_pos_sigma_m**2, cfg.process_vel_sigma_mps**2)
+        self._noise = (
+            float(cfg.process_step_s),
+            float(cfg.process_pos_sigma_m) ** 2,
+            float(cfg.process_vel_sigma_mps) ** 2,
+        )
         """(step, position variance, velocity variance) of `process_noise`, for the kernel."""
         # counters (summary / trace)
         self.dropped_stale = 0

@@ -73,13 +73,14 @@ def minimize(
     g_prev = np.zeros(n)
     dw_prev = np.zeros(n)
     rule = rule_flags(method)
+    steps = (float(eta_plus), float(eta_minus), float(delta_min), float(delta_max))  # one compiled signature
     xa = w.copy()  # the current iterate as an array, shared by fun and grad (never mutated)
     f = float(fun(xa))
     f_prev = math.inf
     i = 0
     while i < max_iter and f > eps:
         g = np.array(np.asarray(grad(xa), dtype=float).reshape(-1))
-        rprop_step(w, g, g_prev, delta, dw_prev, f > f_prev, rule, eta_plus, eta_minus, delta_min, delta_max)
+        rprop_step(w, g, g_prev, delta, dw_prev, f > f_prev, rule, *steps)
         f_prev = f
         xa = w.copy()
         f = float(fun(xa))

@@ -439,8 +439,8 @@ class MpcTracker:
             self.yaw_rad,
             self.yaw_rate_radps,
             self.goal_yaw_rad,
-            cfg.max_yaw_rate_radps,
-            cfg.max_yaw_accel_radps2,
+            float(cfg.max_yaw_rate_radps),
+            float(cfg.max_yaw_accel_radps2),
             dt,
         )
         return TrackerReference(
