@@ -209,11 +209,6 @@ class _Precomputed:
             margin = math.radians(cfg.fov_margin_deg)
             self.dep_min = pitch - half_fov + margin
             self.dep_max = pitch + half_fov - margin
-            # (height offset of the body point from the torso centre, bound, lower edge?)
-            self.fov_checks = (
-                (float(cfg.fov_body_below_m), self.dep_max, True),
-                (-float(cfg.fov_body_above_m), self.dep_min, False),
-            )
             self.boxes = pb.geometry.box_rows
             self.los = bool(cfg.line_of_sight) and len(self.boxes) > 0
             lm = float(cfg.los_margin_m)
@@ -238,6 +233,8 @@ class _Precomputed:
                     self.min_sep,
                     self.min_clear,
                     self.min_alt,
+                    # the field-of-view checks: height offset of the body point from the torso
+                    # centre and the bound on its depression angle, lowest point then highest
                     float(cfg.fov_body_below_m),
                     self.dep_max,
                     -float(cfg.fov_body_above_m),
