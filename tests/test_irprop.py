@@ -301,3 +301,22 @@ def test_rejects_bad_parameters() -> None:
             max_iter=1,
             eps=0.0,
         )
+
+
+def test_rejects_a_gradient_of_the_wrong_size() -> None:
+    """The update rule is a compiled kernel without bounds checks: a gradient that does not match
+    the weights is an error, not a read past the array."""
+    with pytest.raises(ValueError, match="gradient has 2 components for 3 weights"):
+        minimize(
+            lambda x: float(x @ x),
+            lambda x: x[:2],
+            [1.0, 2.0, 3.0],
+            method=Opt.IRPROP_PLUS,
+            eta_plus=1.2,
+            eta_minus=0.5,
+            delta_init=0.1,
+            delta_min=1e-6,
+            delta_max=0.5,
+            max_iter=5,
+            eps=0.0,
+        )

@@ -80,6 +80,8 @@ def minimize(
     i = 0
     while i < max_iter and f > eps:
         g = np.array(np.asarray(grad(xa), dtype=float).reshape(-1))
+        if g.shape != w.shape:  # the kernel does not check bounds
+            raise ValueError(f"gradient has {g.size} components for {w.size} weights")
         rprop_step(w, g, g_prev, delta, dw_prev, f > f_prev, rule, *steps)
         f_prev = f
         xa = w.copy()

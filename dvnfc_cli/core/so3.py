@@ -276,7 +276,7 @@ class So3Controller:
             self._inertia,
             _vec3(p_world_m),
             _vec3(v_world_mps),
-            np.array(R_world_body, dtype=np.float64),  # a writable copy, as _vec3
+            np.array(R_world_body, dtype=np.float64).reshape(3, 3),  # a writable copy, as _vec3
             _vec3(omega_body_radps),
             _vec3(ref.p_world_m),
             _vec3(ref.v_world_mps),
