@@ -312,11 +312,6 @@ def test_rejects_a_gradient_of_the_wrong_size() -> None:
             lambda x: x[:2],
             [1.0, 2.0, 3.0],
             method=Opt.IRPROP_PLUS,
-            eta_plus=1.2,
-            eta_minus=0.5,
-            delta_init=0.1,
-            delta_min=1e-6,
-            delta_max=0.5,
             max_iter=5,
-            eps=0.0,
+            **PARAMS,
         )
