@@ -30,7 +30,7 @@ from numpy.typing import ArrayLike
 
 from dvnfc_cli import config, records
 from dvnfc_cli.core.cost import FormationProblem, eval_dvnfc, rigid_offset_m
-from dvnfc_cli.core.irprop import OptimResult, check_parameters, minimize_from_config, rprop_step, rule_flags
+from dvnfc_cli.core.irprop import OptimResult, minimize_from_config, rprop_step, rule_flags, step_parameters
 from dvnfc_cli.core.jit import kernel
 from dvnfc_cli.core.obstacles import WorldGeometry
 from dvnfc_cli.errors import InputError
@@ -69,16 +69,13 @@ def solve(problem: FormationProblem, x0: ArrayLike, max_iter: int) -> OptimResul
     if cfg.variant != config.Variant.DVNFC:
         obj = _Objective(problem)
         return minimize_from_config(obj.cost, obj.gradient, x0, cfg, max_iter)
-    check_parameters(cfg.eta_plus, cfg.eta_minus, cfg.delta_min, cfg.delta_max)
+    step0, steps = step_parameters(cfg.eta_plus, cfg.eta_minus, cfg.delta_init, cfg.delta_min, cfg.delta_max)
     w, f, i = _minimize_dvnfc(
         *problem._pre.kernel_args,
         np.array(np.asarray(x0, dtype=float).reshape(3)),
         rule_flags(config.Optimizer(cfg.optimizer)),
-        float(cfg.eta_plus),
-        float(cfg.eta_minus),
-        min(max(float(cfg.delta_init), cfg.delta_min), cfg.delta_max),
-        float(cfg.delta_min),
-        float(cfg.delta_max),
+        step0,
+        steps,
         int(max_iter),
         float(cfg.eps),
     )
@@ -93,11 +90,8 @@ def _minimize_dvnfc(
     los_boxes: FloatArray,
     x0: FloatArray,
     rule: tuple[bool, bool, bool],
-    eta_plus: float,
-    eta_minus: float,
     step0: float,
-    delta_min: float,
-    delta_max: float,
+    steps: tuple[float, float, float, float],
     max_iter: int,
     eps: float,
 ) -> tuple[FloatArray, float, int]:
@@ -111,7 +105,7 @@ def _minimize_dvnfc(
     f_prev = math.inf
     i = 0
     while i < max_iter and f > eps:
-        rprop_step(w, g, g_prev, delta, dw_prev, f > f_prev, rule, eta_plus, eta_minus, delta_min, delta_max)
+        rprop_step(w, g, g_prev, delta, dw_prev, f > f_prev, rule, *steps)
         f_prev = f
         f, g[0], g[1], g[2] = eval_dvnfc(c, mates, boxes, los_boxes, w[0], w[1], w[2], True)
         i += 1

@@ -40,7 +40,7 @@ import numpy as np
 
 from dvnfc_cli.config import FusionConfig, FusionMode
 from dvnfc_cli.core.jit import kernel
-from dvnfc_cli.core.kalman import H_POS, NS_PER_S, update
+from dvnfc_cli.core.kalman import H_POS, NS_PER_S, cv_F, update
 from dvnfc_cli.errors import InputError
 from dvnfc_cli.records import Estimate, FloatArray, TeammateMessage
 
@@ -49,13 +49,22 @@ C: FloatArray = H_POS
 
 
 def process_noise(dt_s: float, cfg: FusionConfig) -> FloatArray:
-    """The fusion's R over dt_s: dt / process_step_s * blockdiag(pos_sigma^2 I, vel_sigma^2 I).
+    """The fusion's R over dt_s: dt / process_step_s * blockdiag(pos_sigma^2 I, vel_sigma^2 I)."""
+    return _process_noise(float(dt_s), *_noise_parameters(cfg))
 
-    The reference form: `_predict_mean` adds the same diagonal inside its kernel (tests/test_fusion.py
-    checks the fusion against a filter written with this function)."""
-    scale = dt_s / cfg.process_step_s
-    diag = np.array([cfg.process_pos_sigma_m**2] * 3 + [cfg.process_vel_sigma_mps**2] * 3)
-    return np.diag(scale * diag)
+
+def _noise_parameters(cfg: FusionConfig) -> tuple[float, float, float]:
+    """(process_step_s, position variance, velocity variance) of `process_noise`."""
+    return (
+        float(cfg.process_step_s),
+        float(cfg.process_pos_sigma_m) ** 2,
+        float(cfg.process_vel_sigma_mps) ** 2,
+    )
+
+
+@kernel
+def _process_noise(dt_s: float, step_s: float, pos_var: float, vel_var: float) -> FloatArray:
+    return np.diag((dt_s / step_s) * np.array([pos_var, pos_var, pos_var, vel_var, vel_var, vel_var]))
 
 
 def _finite_estimate(est: Estimate) -> bool:
@@ -80,12 +89,7 @@ class Fusion:
         self._own: Estimate | None = None
         self._estimate: Estimate | None = None
         self._t_step_ns: int | None = None
-        self._noise = (
-            float(cfg.process_step_s),
-            float(cfg.process_pos_sigma_m) ** 2,
-            float(cfg.process_vel_sigma_mps) ** 2,
-        )
-        """(step, position variance, velocity variance) of `process_noise`, for the kernel."""
+        self._noise = _noise_parameters(cfg)
         # counters (summary / trace)
         self.dropped_stale = 0
         """Teammate messages not newer than the stored one from the same sender."""
@@ -256,13 +260,7 @@ def _predict_mean(
     O_sum = np.zeros((6, 6))
     for j in range(k):
         a = ages_s[j]
-        F = np.eye(6)
-        F[0, 3] = F[1, 4] = F[2, 5] = a
+        F = cv_F(a)
         x_sum += F @ xs[j]
-        O = (F @ Ps[j]) @ F.T
-        scale = a / step_s
-        for i in range(3):
-            O[i, i] += scale * pos_var
-            O[i + 3, i + 3] += scale * vel_var
-        O_sum += O
+        O_sum += (F @ Ps[j]) @ F.T + _process_noise(a, step_s, pos_var, vel_var)
     return x_sum / k, O_sum / k

@@ -65,15 +65,13 @@ def minimize(
 
     `delta_init` is clamped to [delta_min, delta_max] (as torch does on its first step).
     """
-    check_parameters(eta_plus, eta_minus, delta_min, delta_max)
-    method = config.Optimizer(method)
+    step0, steps = step_parameters(eta_plus, eta_minus, delta_init, delta_min, delta_max)
     w = np.array(np.asarray(x0, dtype=float).reshape(-1))
     n = len(w)
-    delta = np.full(n, min(max(float(delta_init), delta_min), delta_max))
+    delta = np.full(n, step0)
     g_prev = np.zeros(n)
     dw_prev = np.zeros(n)
-    rule = rule_flags(method)
-    steps = (float(eta_plus), float(eta_minus), float(delta_min), float(delta_max))  # one compiled signature
+    rule = rule_flags(config.Optimizer(method))
     xa = w.copy()  # the current iterate as an array, shared by fun and grad (never mutated)
     f = float(fun(xa))
     f_prev = math.inf
@@ -90,11 +88,18 @@ def minimize(
     return OptimResult(x=xa.copy(), cost=f, iterations=i, converged=bool(f <= eps))
 
 
-def check_parameters(eta_plus: float, eta_minus: float, delta_min: float, delta_max: float) -> None:
+def step_parameters(
+    eta_plus: float, eta_minus: float, delta_init: float, delta_min: float, delta_max: float
+) -> tuple[float, tuple[float, float, float, float]]:
+    """Checked step-size parameters: the first step (delta_init clamped to [delta_min, delta_max],
+    as torch does) and (eta_plus, eta_minus, delta_min, delta_max) for `rprop_step`, as floats
+    (one compiled signature)."""
     if not (0.0 < eta_minus < 1.0 < eta_plus):
         raise ValueError(f"need 0 < eta_minus < 1 < eta_plus, got {eta_minus}, {eta_plus}")
     if not (0.0 < delta_min <= delta_max):
         raise ValueError(f"need 0 < delta_min <= delta_max, got {delta_min}, {delta_max}")
+    step0 = min(max(float(delta_init), delta_min), delta_max)
+    return float(step0), (float(eta_plus), float(eta_minus), float(delta_min), float(delta_max))
 
 
 def rule_flags(method: config.Optimizer) -> tuple[bool, bool, bool]:

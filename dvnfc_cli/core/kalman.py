@@ -29,8 +29,10 @@ H_POS: FloatArray = np.hstack([I3, Z3])
 """Measurement matrix of a position measurement, `[I 0]` (the paper's C)."""
 
 
+@kernel
 def cv_F(dt_s: float) -> FloatArray:
-    """Constant-velocity transition over `dt_s`: [[I, dt I], [0, I]] (6x6)."""
+    """Constant-velocity transition over `dt_s`: [[I, dt I], [0, I]] (6x6); a kernel, the fusion's
+    prediction calls it for every member."""
     F = np.eye(6)
     F[0:3, 3:6] = dt_s * I3
     return F

@@ -52,11 +52,10 @@ class Wrench:
     moment_body_nm: FloatArray
 
 
+@kernel
 def cross3(a: FloatArray, b: FloatArray) -> FloatArray:
-    """a x b for 3-vectors (np.cross costs ~10x more on 3-vectors)."""
-    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
-    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+    """a x b for 3-vectors (np.cross costs ~10x more on 3-vectors); a kernel, the SO(3) law's."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def rotor_layout(uav: UavModelConfig) -> tuple[FloatArray, FloatArray]:
@@ -149,11 +148,10 @@ def attitude_errors(
 def desired_rotation(b3: FloatArray, yaw_rad: float) -> FloatArray:
     """Rd = [b1 b2 b3] with body z along b3 and body x as close as possible to the heading yaw."""
     z = b3 / math.sqrt(b3[0] * b3[0] + b3[1] * b3[1] + b3[2] * b3[2])
-    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
-    y = np.array([-z[2] * sy, z[2] * cy, z[0] * sy - z[1] * cy])  # b3 x (cos, sin, 0)
+    y = cross3(z, np.array([math.cos(yaw_rad), math.sin(yaw_rad), 0.0]))
     y /= math.sqrt(y[0] * y[0] + y[1] * y[1] + y[2] * y[2])
     Rd = np.empty((3, 3))
-    Rd[:, 0] = (y[1] * z[2] - y[2] * z[1], y[2] * z[0] - y[0] * z[2], y[0] * z[1] - y[1] * z[0])
+    Rd[:, 0] = cross3(y, z)
     Rd[:, 1] = y
     Rd[:, 2] = z
     return Rd
@@ -204,10 +202,9 @@ def _so3_law(
     Rd_out[:] = Rd
     Wd = Rd[2, :] * yaw_rate  # Rd^T e3 yaw_rate
     eR, eW = attitude_errors(R, Rd, W, Wd)
-    JW = inertia * W
-    M_out[0] = -kr * eR[0] - kw * eW[0] + (W[1] * JW[2] - W[2] * JW[1])
-    M_out[1] = -kr * eR[1] - kw * eW[1] + (W[2] * JW[0] - W[0] * JW[2])
-    M_out[2] = -kr * eR[2] - kw * eW[2] + (W[0] * JW[1] - W[1] * JW[0])
+    WxJW = cross3(W, inertia * W)
+    for i in range(3):
+        M_out[i] = -kr * eR[i] - kw * eW[i] + WxJW[i]
     thrust: float = F_out[0] * R[0, 2] + F_out[1] * R[1, 2] + F_out[2] * R[2, 2]
     return max(thrust, 0.0)
 
