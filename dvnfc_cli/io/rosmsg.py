@@ -410,7 +410,7 @@ def detection_from_msgs(point: Any, covariance: Any | None, *, uav_id: str) -> r
     return records.Detection(t_ns=t_ns, uav_id=uav_id, blob=None, p_world_m=p, cov_world_m2=cov)
 
 
-def _state_and_cov(est: records.Estimate) -> tuple[FloatArray, FloatArray]:
+def state_and_cov(est: records.Estimate) -> tuple[FloatArray, FloatArray]:
     x = np.asarray(est.x, dtype=np.float64).reshape(-1)
     P = np.asarray(est.P, dtype=np.float64)
     if x.shape != (6,) or P.shape != (6, 6):
@@ -420,13 +420,13 @@ def _state_and_cov(est: records.Estimate) -> tuple[FloatArray, FloatArray]:
 
 def human_estimate_msg(est: records.Estimate) -> PoseWithCovarianceStamped:
     """Estimate -> `/K/human_estimate`: position x[:3], covariance P[:3, :3]."""
-    x, P = _state_and_cov(est)
+    x, P = state_and_cov(est)
     return pose_cov_msg(est.t_ns, x[:3], P[:3, :3])
 
 
 def human_estimate_state_msg(est: records.Estimate) -> Float64MultiArray:
     """Estimate -> `/K/human_estimate/state`: 7x6 row-major [x; P] (lossless companion)."""
-    x, P = _state_and_cov(est)
+    x, P = state_and_cov(est)
     return Float64MultiArray(
         layout=MultiArrayLayout(
             dim=[
@@ -592,9 +592,14 @@ def json_from_msg(msg: Any) -> Any:
 
 def received_msg(message: records.TeammateMessage) -> String:
     """TeammateMessage as it reached this UAV -> `/K/received` (log it at `received_ns`)."""
+    return String(data=received_json(message))
+
+
+def received_json(message: records.TeammateMessage) -> str:
+    """The canonical JSON text of `received_msg`."""
     est = message.estimate
-    x, P = _state_and_cov(est)
-    return json_msg(
+    x, P = state_and_cov(est)
+    return dumps_canonical(
         {
             "sender": est.uav_id,
             "t_ns": int(est.t_ns),

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from dvnfc_cli import __version__
-from dvnfc_cli.io import rosmsg
+from dvnfc_cli.io import cdr, rosmsg
 from dvnfc_cli.io.mcap_log import McapLogWriter
 from dvnfc_cli.io.rosmsg import HUMAN_GT_TOPIC, UavTopics
 from dvnfc_cli.io.writer_process import WriterProcess, process_writer_available
@@ -33,6 +33,10 @@ STATUS_TOPIC = "/dvnfc/status"
 CAMERA_TICK_TOPIC = "/dvnfc/camera_tick"
 """Per camera tick of a UAV: detected, ground-truth visibility, dropout (JSON). Wall-clock
 timings are never logged (payloads are deterministic); they go to summary.json."""
+
+
+_ZERO_COV3 = [[0.0] * 3] * 3
+"""A detection without a covariance logs zeros (as rosmsg.detection_msgs)."""
 
 
 class ImageMode:
@@ -70,17 +74,18 @@ class RunLogEncoder:
         v_body_mps: list[float],
         cov_p_m2: list[list[float]],
     ) -> None:
-        msg = rosmsg.odometry_msg_body(t_ns, p_world_m, q_xyzw, v_body_mps, cov_p_m2, uav_id=uav_id)
-        self.writer.write_msg(self.topics[uav_id].odom, t_ns, msg)
+        data = cdr.odometry(t_ns, p_world_m, q_xyzw, v_body_mps, cov_p_m2, uav_id=uav_id)
+        self.writer.write(self.topics[uav_id].odom, rosmsg.ODOMETRY, t_ns, data)
 
     def pose(self, topic: str, t_ns: int, p_world_m: list[float], q_xyzw: list[float]) -> None:
-        self.writer.write_msg(topic, t_ns, rosmsg.pose_stamped_msg(t_ns, p_world_m, q_xyzw))
+        self.writer.write(topic, rosmsg.POSE_STAMPED, t_ns, cdr.pose_stamped(t_ns, p_world_m, q_xyzw))
 
     def ground_truth(self, uav_id: str, t_ns: int, p_world_m: list[float], q_xyzw: list[float]) -> None:
         self.pose(self.topics[uav_id].ground_truth_pose, t_ns, p_world_m, q_xyzw)
 
     def received(self, uav_id: str, msg: TeammateMessage) -> None:
-        self.writer.write_msg(self.topics[uav_id].received, msg.received_ns, rosmsg.received_msg(msg))
+        data = cdr.string(rosmsg.received_json(msg))
+        self.writer.write(self.topics[uav_id].received, rosmsg.STRING, msg.received_ns, data)
 
     def camera(self, tick: CameraTick) -> None:
         tp = self.topics[tick.uav_id]
@@ -94,8 +99,11 @@ class RunLogEncoder:
                     "p_body_cam_m": rosmsg.dumps_canonical(tick.p_body_cam_m),
                 },
             )
-        self.writer.write_msg(
-            tp.camera_info, t, rosmsg.camera_info_msg(t, tick.intrinsics, frame_id=tp.camera_frame)
+        self.writer.write(
+            tp.camera_info,
+            rosmsg.CAMERA_INFO,
+            t,
+            cdr.camera_info(t, tick.intrinsics, frame_id=tp.camera_frame),
         )
         if tick.rgb is not None and self.images != ImageMode.NONE:
             self.writer.write_msg(
@@ -112,19 +120,34 @@ class RunLogEncoder:
                 rosmsg.compressed_depth_msg(t, tick.depth_mm, frame_id=tp.camera_frame),
             )
         step = tick.step
-        det_msgs = rosmsg.detection_msgs(step.detection)
-        if det_msgs is not None:
-            self.writer.write_msg(tp.detection, t, det_msgs[0])
-            self.writer.write_msg(tp.detection_covariance, t, det_msgs[1])
-        if step.fused is not None:
-            self.writer.write_msg(tp.human_estimate, t, rosmsg.human_estimate_msg(step.fused))
-            self.writer.write_msg(tp.human_estimate_state, t, rosmsg.human_estimate_state_msg(step.fused))
+        det = step.detection
+        if det.p_world_m is not None:  # = rosmsg.detection_msgs, packed directly
+            p = det.p_world_m.tolist()
+            cov = det.cov_world_m2.tolist() if det.cov_world_m2 is not None else _ZERO_COV3
+            self.writer.write(tp.detection, rosmsg.POINT_STAMPED, t, cdr.point_stamped(det.t_ns, p))
+            self.writer.write(
+                tp.detection_covariance, rosmsg.POSE_COV_STAMPED, t, cdr.pose_cov(det.t_ns, p, cov)
+            )
+        est = step.fused
+        if est is not None:  # = rosmsg.human_estimate_msg and human_estimate_state_msg
+            x, P = rosmsg.state_and_cov(est)
+            P_rows = P.tolist()
+            self.writer.write(
+                tp.human_estimate,
+                rosmsg.POSE_COV_STAMPED,
+                t,
+                cdr.pose_cov(est.t_ns, x[:3].tolist(), [r[:3] for r in P_rows[:3]]),
+            )
+            self.writer.write(
+                tp.human_estimate_state, rosmsg.FLOAT64_MULTI_ARRAY, t, cdr.estimate_state(x.tolist(), P_rows)
+            )
         if step.desired is not None:
             self.writer.write_msg(tp.desired_pose, t, rosmsg.desired_pose_msg(step.desired))
-        self.writer.write_msg(
+        self.writer.write(
             CAMERA_TICK_TOPIC,
+            rosmsg.STRING,
             t,
-            rosmsg.json_msg(
+            cdr.json(
                 {
                     "uav": tick.uav_id,
                     "detected": step.detection.found,
@@ -139,10 +162,11 @@ class RunLogEncoder:
         )
 
     def status(self, t_ns: int, clearance_m: dict[str, float], collisions: list[tuple[str, str]]) -> None:
-        self.writer.write_msg(
+        self.writer.write(
             STATUS_TOPIC,
+            rosmsg.STRING,
             t_ns,
-            rosmsg.json_msg(
+            cdr.json(
                 {
                     "clearance_m": {k: float(v) for k, v in clearance_m.items()},
                     "collisions": [list(c) for c in collisions],

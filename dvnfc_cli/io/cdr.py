@@ -1,0 +1,159 @@
+"""Byte-exact CDR of the run log's fixed-layout messages, packed without message objects.
+
+The run log writes about 1,500 messages per simulated second; building a rosbags message and
+serialising it costs ~40 us each, most of the log writer's time. Every message here has a fixed
+layout once its frame names are known (strings of a topic never change), so one
+`struct.Struct` per (type, frames) packs it in one call. The bytes are those of
+`rosmsg.serialize` of the message `rosmsg`'s builders make (little-endian CDR as rosbag2
+writes it: a 4-byte encapsulation header, then every field aligned to its size relative to
+the end of that header); tests check them against rosbags for each type.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Sequence
+from functools import cache, lru_cache
+from typing import Final
+
+import numpy as np
+
+from dvnfc_cli.io import rosmsg
+from dvnfc_cli.records import Estimate, Intrinsics
+
+ENCAPSULATION: Final = b"\x00\x01\x00\x00"
+"""CDR little-endian, no options."""
+_NS_PER_S: Final = 1_000_000_000
+
+
+def _cdr_string(text: str) -> bytes:
+    """A CDR string (uint32 length counting the NUL, the UTF-8 bytes, NUL) at a 4-aligned offset."""
+    data = text.encode()
+    return struct.pack("<I", len(data) + 1) + data + b"\x00"
+
+
+def _pad(offset: int, align: int) -> bytes:
+    return b"\x00" * (-offset % align)
+
+
+def _strings_then_doubles(frames: Sequence[str]) -> bytes:
+    """The constant bytes after the stamp: each string 4-aligned, then padding to 8 for doubles.
+    Offsets are relative to the end of the encapsulation header; the stamp took 8 bytes."""
+    out = b""
+    offset = 8
+    for f in frames:
+        out += _pad(offset, 4)
+        offset += len(_pad(offset, 4))
+        s = _cdr_string(f)
+        out += s
+        offset += len(s)
+    return out + _pad(offset, 8)
+
+
+@cache
+def _stamped(frames: tuple[str, ...], n_doubles: int) -> tuple[struct.Struct, bytes]:
+    """Encapsulation, stamp (int32 sec, uint32 nanosec), the constant strings, n doubles."""
+    const = _strings_then_doubles(frames)
+    return struct.Struct(f"<4siI{len(const)}s{n_doubles}d"), const
+
+
+def _pack_stamped(frames: tuple[str, ...], t_ns: int, values: Sequence[float]) -> bytes:
+    s, const = _stamped(frames, len(values))
+    t = int(t_ns)
+    return s.pack(ENCAPSULATION, t // _NS_PER_S, t % _NS_PER_S, const, *values)
+
+
+_ZERO_ROT: Final = (0.0,) * 3
+_ZERO_COV6: Final = (0.0,) * 36
+_IDENTITY_Q: Final = (0.0, 0.0, 0.0, 1.0)
+
+
+def cov6_from3(cov3: Sequence[Sequence[float]]) -> tuple[float, ...]:
+    """A 3x3 position covariance as the 36 row-major floats of a 6x6 pose covariance."""
+    (a, b, c), (d, e, f), (g, h, i) = cov3
+    z = (0.0, 0.0, 0.0)
+    return (a, b, c, *z, d, e, f, *z, g, h, i, *z, *(0.0,) * 18)
+
+
+def odometry(
+    t_ns: int,
+    p_world_m: Sequence[float],
+    q_xyzw: Sequence[float],
+    v_body_mps: Sequence[float],
+    cov_p_m2: Sequence[Sequence[float]],
+    *,
+    uav_id: str,
+) -> bytes:
+    """= serialize(rosmsg.odometry_msg_body(...)): pose, 6x6 covariance, body twist, zero twist cov."""
+    frames = (rosmsg.WORLD_FRAME, rosmsg.UavTopics(uav_id).base_frame)
+    values = (*p_world_m, *q_xyzw, *cov6_from3(cov_p_m2), *v_body_mps, *_ZERO_ROT, *_ZERO_COV6)
+    if len(values) != 85:
+        raise ValueError(f"odometry of {uav_id}: position 3, quaternion 4, velocity 3 and a 3x3 covariance")
+    return _pack_stamped(frames, t_ns, values)
+
+
+def pose_stamped(t_ns: int, p_world_m: Sequence[float], q_xyzw: Sequence[float]) -> bytes:
+    """= serialize(rosmsg.pose_stamped_msg(t_ns, p, q)) in the world frame."""
+    values = (*p_world_m, *q_xyzw)
+    if len(values) != 7:
+        raise ValueError("pose: position 3 and quaternion 4")
+    return _pack_stamped((rosmsg.WORLD_FRAME,), t_ns, values)
+
+
+def point_stamped(t_ns: int, p_world_m: Sequence[float]) -> bytes:
+    """= serialize(rosmsg.point_stamped_msg(t_ns, p)) in the world frame."""
+    if len(p_world_m) != 3:
+        raise ValueError("point: 3 coordinates")
+    return _pack_stamped((rosmsg.WORLD_FRAME,), t_ns, p_world_m)
+
+
+def pose_cov(t_ns: int, p_world_m: Sequence[float], cov_p_m2: Sequence[Sequence[float]]) -> bytes:
+    """= serialize(rosmsg.pose_cov_msg(t_ns, p, cov)): identity orientation, 3x3 in the 6x6."""
+    if len(p_world_m) != 3:
+        raise ValueError("pose with covariance: 3 coordinates")
+    return _pack_stamped((rosmsg.WORLD_FRAME,), t_ns, (*p_world_m, *_IDENTITY_Q, *cov6_from3(cov_p_m2)))
+
+
+@lru_cache(maxsize=1)
+def _state_layout() -> bytes:
+    """The constant bytes of `/K/human_estimate/state` before its 42 doubles."""
+    zero = Estimate(t_ns=0, uav_id="", x=np.zeros(6), P=np.zeros((6, 6)))
+    sample = rosmsg.serialize(rosmsg.human_estimate_state_msg(zero))
+    return sample[: len(sample) - 42 * 8]
+
+
+_STATE_DATA: Final = struct.Struct("<42d")
+
+
+def estimate_state(x: Sequence[float], P_rows: Sequence[Sequence[float]]) -> bytes:
+    """= serialize(rosmsg.human_estimate_state_msg(est)): the 7x6 [x; P] Float64MultiArray."""
+    values = (*x, *(v for row in P_rows for v in row))
+    return _state_layout() + _STATE_DATA.pack(*values)
+
+
+@lru_cache(maxsize=64)
+def _camera_info_tail(key: tuple[int, int, float, float, float, float], frame_id: str) -> bytes:
+    w, h, fx, fy, cx, cy = key
+    K = Intrinsics(width_px=w, height_px=h, fx_px=fx, fy_px=fy, cx_px=cx, cy_px=cy)
+    return rosmsg.serialize(rosmsg.camera_info_msg(0, K, frame_id=frame_id))[12:]
+
+
+_STAMP: Final = struct.Struct("<4siI")
+
+
+def camera_info(t_ns: int, intrinsics: Intrinsics, *, frame_id: str) -> bytes:
+    """= serialize(rosmsg.camera_info_msg(...)): the constant message with this stamp."""
+    t = int(t_ns)
+    k = intrinsics  # a value key: the writer process gets a new Intrinsics object with every batch
+    key = (int(k.width_px), int(k.height_px), float(k.fx_px), float(k.fy_px), float(k.cx_px), float(k.cy_px))
+    return _STAMP.pack(ENCAPSULATION, t // _NS_PER_S, t % _NS_PER_S) + _camera_info_tail(key, frame_id)
+
+
+def string(text: str) -> bytes:
+    """= serialize(std_msgs/String(data=text))."""
+    return ENCAPSULATION + _cdr_string(text)
+
+
+def json(payload: object) -> bytes:
+    """= serialize(rosmsg.json_msg(payload)): canonical JSON in a std_msgs/String."""
+    return string(rosmsg.dumps_canonical(payload))

@@ -1,0 +1,71 @@
+"""The run log's packed CDR is byte for byte what rosbags serialises for the same message."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dvnfc_cli.io import cdr, rosmsg
+from dvnfc_cli.records import Estimate, Intrinsics
+
+RNG = np.random.default_rng(7)
+
+
+def _values(n: int) -> list[float]:
+    # awkward floats: signs, tiny and huge magnitudes, negative zero
+    v = RNG.normal(size=n) * 10.0 ** RNG.integers(-300, 300, size=n)
+    v[0] = -0.0
+    return v.tolist()
+
+
+@pytest.mark.parametrize("uav_id", ["uav1", "a", "uav_long_name_17"])
+@pytest.mark.parametrize("t_ns", [0, 1, 999_999_999, 1_000_000_000, 130_000_000_007])
+def test_odometry_matches_rosbags(uav_id: str, t_ns: int) -> None:
+    q = RNG.normal(size=4)
+    q = (q / np.linalg.norm(q)).tolist()
+    p, v, c = _values(3), _values(3), np.array(_values(9)).reshape(3, 3).tolist()
+    want = rosmsg.serialize(rosmsg.odometry_msg_body(t_ns, p, q, v, c, uav_id=uav_id))
+    assert cdr.odometry(t_ns, p, q, v, c, uav_id=uav_id) == want
+    # and rosbags reads it back to the same floats
+    back = rosmsg.odometry_from_msg(rosmsg.deserialize(want, rosmsg.ODOMETRY))
+    assert back.p_world_m.tolist() == p
+
+
+@pytest.mark.parametrize("t_ns", [0, 5, 12_345_678_901])
+def test_stamped_geometry_messages_match_rosbags(t_ns: int) -> None:
+    p, q, c = _values(3), _values(4), np.array(_values(9)).reshape(3, 3)
+    assert cdr.pose_stamped(t_ns, p, q) == rosmsg.serialize(rosmsg.pose_stamped_msg(t_ns, p, q))
+    assert cdr.point_stamped(t_ns, p) == rosmsg.serialize(rosmsg.point_stamped_msg(t_ns, p))
+    assert cdr.pose_cov(t_ns, p, c.tolist()) == rosmsg.serialize(rosmsg.pose_cov_msg(t_ns, p, c))
+
+
+def test_estimate_state_matches_rosbags() -> None:
+    est = Estimate(t_ns=3, uav_id="uav2", x=np.array(_values(6)), P=np.array(_values(36)).reshape(6, 6))
+    got = cdr.estimate_state(est.x.tolist(), est.P.tolist())
+    assert got == rosmsg.serialize(rosmsg.human_estimate_state_msg(est))
+
+
+@pytest.mark.parametrize("frame", ["uav1/camera_optical_frame", "c", "camera"])
+def test_camera_info_matches_rosbags(frame: str) -> None:
+    K = Intrinsics.from_vfov(320, 240, 60.0)
+    for t_ns in (0, 33_333_333, 7_000_000_001):
+        got = cdr.camera_info(t_ns, K, frame_id=frame)
+        assert got == rosmsg.serialize(rosmsg.camera_info_msg(t_ns, K, frame_id=frame))
+    other = Intrinsics.from_vfov(640, 480, 45.0)  # a value key: another camera is another message
+    assert cdr.camera_info(1, other, frame_id=frame) == rosmsg.serialize(
+        rosmsg.camera_info_msg(1, other, frame_id=frame)
+    )
+
+
+@pytest.mark.parametrize("text", ["", "{}", '{"a":1}', "ü-ö 3 bytes €", "x" * 1001])
+def test_string_matches_rosbags(text: str) -> None:
+    assert cdr.string(text) == rosmsg.serialize(rosmsg.String(data=text))
+
+
+def test_wrong_sizes_are_refused() -> None:
+    with pytest.raises(ValueError, match="odometry"):
+        cdr.odometry(0, [0.0, 0.0], [0.0, 0.0, 0.0, 1.0], [0.0] * 3, np.eye(3).tolist(), uav_id="u")
+    with pytest.raises(ValueError, match="pose"):
+        cdr.pose_stamped(0, [0.0] * 3, [0.0] * 3)
+    with pytest.raises(ValueError, match="point"):
+        cdr.point_stamped(0, [0.0] * 4)
