@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from dvnfc_cli.config import Scenario, StackConfig
-from dvnfc_cli.core.geometry import R_body_cam
+from dvnfc_cli.core.geometry import R_body_cam, all_finite
 from dvnfc_cli.core.obstacles import world_geometry
 from dvnfc_cli.core.warmup import load_kernels
 from dvnfc_cli.errors import BagError, DvnfcError, InputError
@@ -297,7 +297,7 @@ class Replayer:
                     getattr(msg, "pose", msg) if not hasattr(msg, "header") else msg
                 )
                 odom = Odometry(t, p, q, np.zeros(3), np.eye(3) * 1e-4)
-            if not (np.all(np.isfinite(odom.p_world_m)) and np.all(np.isfinite(odom.q_xyzw))):
+            if not (all_finite(odom.p_world_m) and all_finite(odom.q_xyzw)):
                 raise InputError("non-finite pose skipped")
             stack.on_odometry(odom)
             self.counters.odometry += 1

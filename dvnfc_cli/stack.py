@@ -17,6 +17,7 @@ from dvnfc_cli.core import association
 from dvnfc_cli.core.detector import Detector
 from dvnfc_cli.core.formation import FormationController
 from dvnfc_cli.core.fusion import Fusion
+from dvnfc_cli.core.geometry import all_finite
 from dvnfc_cli.core.kalman import LocalKF
 from dvnfc_cli.core.obstacles import WorldGeometry
 from dvnfc_cli.records import (
@@ -72,7 +73,7 @@ class OnboardStack:
             return
         self.fusion.receive(msg)
         p = msg.sender_desired_world_m if msg.sender_desired_world_m is not None else msg.sender_p_world_m
-        if np.all(np.isfinite(p)):
+        if all_finite(p):
             self.teammates_p_world_m[msg.estimate.uav_id] = np.asarray(p, float)
             self.teammates_heard_ns[msg.estimate.uav_id] = int(msg.received_ns)
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from dvnfc_cli import records
+from dvnfc_cli.core.geometry import quat_to_rot
 from dvnfc_cli.errors import BagError, ImageError
 from dvnfc_cli.io import rosmsg as rm
 
@@ -296,8 +297,9 @@ def test_odometry_as_logged_is_the_message_round_trip_bit_for_bit() -> None:
         )
         msg = rm.odometry_msg(odom, uav_id="uav1")
         want = rm.odometry_from_msg(msg)
-        got, v_body = rm.odometry_as_logged(odom)
+        got, v_body, R_world_body = rm.odometry_as_logged(odom)
         assert got.t_ns == want.t_ns
+        assert np.array_equal(R_world_body, quat_to_rot(want.q_xyzw))
         for name in ("p_world_m", "q_xyzw", "v_world_mps", "cov_p_m2"):
             assert np.array_equal(getattr(got, name), getattr(want, name)), (k, name)
         lin = msg.twist.twist.linear

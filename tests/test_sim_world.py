@@ -143,6 +143,23 @@ def test_torso_follows_keyframes_in_the_world(world: World) -> None:
     assert np.allclose(batch[5], world.human.torso_center_m(float(times[5])))
 
 
+def test_scalar_keyframe_interpolation_is_numpys_bit_for_bit() -> None:
+    """The per-tick path interpolates without np.interp: it must give exactly np.interp's floats
+    (the vectorised path), at keyframe times, between them, before the first and after the last."""
+    h = HumanMotion(HumanConfig(path=PATH), TOWER)
+    keys = h.t_key_s
+    rng = np.random.default_rng(3)
+    times = np.concatenate(
+        [keys, np.nextafter(keys, -np.inf), np.nextafter(keys, np.inf), [-5.0, 1e6], rng.uniform(-1, 70, 500)]
+    )
+    batch = h.feet_m(times)
+    for i, t in enumerate(times.tolist()):
+        assert h.feet_m(t).tolist() == batch[i].tolist(), t
+        s_ref = float(np.interp(t, keys, h._s_key))
+        cycle = h.climb_cycle_m if h.mode(t) is GaitMode.CLIMB else h.stride_m
+        assert h.gait_phase_rad(t) == float((2.0 * math.pi * s_ref / cycle) % (2.0 * math.pi))
+
+
 def test_velocity_motion_flags_and_first_motion() -> None:
     h = HumanMotion(HumanConfig(path=PATH), TOWER)
     assert h.first_motion_s() == 5.0

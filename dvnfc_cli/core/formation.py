@@ -30,6 +30,7 @@ from numpy.typing import ArrayLike
 
 from dvnfc_cli import config, records
 from dvnfc_cli.core.cost import FormationProblem, eval_dvnfc, rigid_offset_m
+from dvnfc_cli.core.geometry import all_finite
 from dvnfc_cli.core.irprop import OptimResult, minimize_from_config, rprop_step, rule_flags, step_parameters
 from dvnfc_cli.core.jit import kernel
 from dvnfc_cli.core.obstacles import WorldGeometry
@@ -243,7 +244,7 @@ class FormationController:
         )
         imax = cfg.imax_moving if moving else cfg.imax_stopped
         result = solve(problem, start, imax)
-        desired = result.x if bool(np.all(np.isfinite(result.x))) else start.copy()
+        desired = result.x if all_finite(result.x) else start.copy()
         self._prev_desired = desired
         self.last_result = result
         return records.DesiredPose(

@@ -39,6 +39,7 @@ from __future__ import annotations
 import numpy as np
 
 from dvnfc_cli.config import FusionConfig, FusionMode
+from dvnfc_cli.core.geometry import all_finite
 from dvnfc_cli.core.jit import kernel
 from dvnfc_cli.core.kalman import H_POS, NS_PER_S, cv_F, update
 from dvnfc_cli.errors import InputError
@@ -68,7 +69,7 @@ def _process_noise(dt_s: float, step_s: float, pos_var: float, vel_var: float) -
 
 
 def _finite_estimate(est: Estimate) -> bool:
-    return bool(np.all(np.isfinite(est.x)) and np.all(np.isfinite(est.P)))
+    return all_finite(est.x) and all_finite(est.P)
 
 
 def _check_shape(est: Estimate, what: str) -> None:

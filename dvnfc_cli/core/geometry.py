@@ -18,11 +18,19 @@ def norm(v: FloatArray) -> float:
     return math.sqrt(float(v.dot(v)))
 
 
+def all_finite(a: FloatArray) -> bool:
+    """np.all(np.isfinite(a)) at half its cost on small arrays (no np.all dispatch)."""
+    return bool(np.isfinite(a).all())
+
+
 def quat_to_rot(q_xyzw: FloatArray) -> FloatArray:
     """Rotation matrix of a quaternion [x, y, z, w] (normalised here)."""
-    q = np.asarray(q_xyzw, dtype=float).reshape(4)
-    n = norm(q)
-    x, y, z, w = (q / n).tolist()
+    q = q_xyzw
+    if type(q) is not np.ndarray or q.dtype != np.float64 or q.shape != (4,):
+        q = np.asarray(q_xyzw, dtype=float).reshape(4)
+    n = math.sqrt(float(q.dot(q)))
+    x, y, z, w = q.tolist()
+    x, y, z, w = x / n, y / n, z / n, w / n  # = (q / n).tolist(): the same divisions
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],

@@ -17,6 +17,7 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 
 from dvnfc_cli.config import KalmanConfig
+from dvnfc_cli.core.geometry import all_finite
 from dvnfc_cli.core.jit import kernel
 from dvnfc_cli.errors import InputError
 from dvnfc_cli.records import Estimate, FloatArray
@@ -191,7 +192,7 @@ class LocalKF:
         R = np.asarray(R_world_m2, dtype=np.float64)
         if R.shape != (3, 3):
             raise InputError(f"local KF of {self.uav_id}: covariance must have shape (3, 3), got {R.shape}")
-        if not (np.all(np.isfinite(z)) and np.all(np.isfinite(R))):
+        if not (all_finite(z) and all_finite(R)):
             self.rejected_nonfinite += 1
             return None, None
         return z, R

@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dvnfc_cli import config
+from dvnfc_cli.core.geometry import all_finite
 from dvnfc_cli.errors import InputError
 from dvnfc_cli.records import FloatArray
 
@@ -33,7 +34,7 @@ PLATFORM_THICKNESS_M = 0.1
 
 def _vec3(values: Sequence[float] | FloatArray, what: str) -> tuple[float, float, float]:
     arr = np.asarray(values, dtype=float).reshape(-1)
-    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+    if arr.shape != (3,) or not all_finite(arr):
         raise InputError(f"{what}: expected three finite numbers, got {values!r}")
     return float(arr[0]), float(arr[1]), float(arr[2])
 

@@ -417,7 +417,7 @@ class MpcTracker:
         replan = (
             self._ticks_since_plan >= self._replan_ticks
             or self._planned_goal is None
-            or not np.array_equal(self._planned_goal, self.goal_p_world_m)
+            or not (self._planned_goal == self.goal_p_world_m).all()  # = np.array_equal, both (3,)
         )
         if replan:
             # The plan's limits (toward the goal); the filter below uses the budget, which never

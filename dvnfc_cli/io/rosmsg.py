@@ -39,7 +39,7 @@ from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.stores import ros2_humble as _h
 
 from dvnfc_cli import records
-from dvnfc_cli.core.geometry import norm, quat_to_rot, yaw_of
+from dvnfc_cli.core.geometry import all_finite, norm, quat_to_rot, yaw_of
 from dvnfc_cli.errors import BagError, ImageError
 from dvnfc_cli.io import images
 
@@ -258,7 +258,7 @@ def _cov3_of(cov36: Any) -> FloatArray:
 
 
 def _check_orientation(q: FloatArray, t_ns: int) -> None:
-    if not np.all(np.isfinite(q)) or norm(q) < 1e-9:
+    if not all_finite(q) or norm(q) < 1e-9:
         raise BagError(f"odometry at t={t_ns} ns has an unusable orientation {q.tolist()}")
 
 
@@ -301,9 +301,10 @@ def odometry_msg_body(
     )
 
 
-def odometry_as_logged(odom: records.Odometry) -> tuple[records.Odometry, FloatArray]:
+def odometry_as_logged(odom: records.Odometry) -> tuple[records.Odometry, FloatArray, FloatArray]:
     """`odometry_from_msg(odometry_msg(odom))` without building the message (the closed loop
-    calls it every control tick), and the body-frame velocity that message carries.
+    calls it every control tick), the body-frame velocity that message carries, and the
+    rotation matrix of its orientation.
 
     Bit for bit the same numbers: the same rotation of the same floats both ways (a test checks
     it against the message round trip).
@@ -311,15 +312,15 @@ def odometry_as_logged(odom: records.Odometry) -> tuple[records.Odometry, FloatA
     q = np.array(odom.q_xyzw, dtype=np.float64).reshape(4)  # the floats the message holds
     _check_orientation(q, odom.t_ns)  # where odometry_from_msg would refuse it
     R_world_body = quat_to_rot(q)
-    v_child = np.array(_body_velocity(R_world_body, odom.v_world_mps).tolist())
+    v_child = _body_velocity(R_world_body, odom.v_world_mps)
     logged = records.Odometry(
         t_ns=int(odom.t_ns),
-        p_world_m=np.array(_vec3(odom.p_world_m, "position").tolist()),
+        p_world_m=_vec3(odom.p_world_m, "position").copy(),
         q_xyzw=q,
         v_world_mps=R_world_body @ v_child,
         cov_p_m2=_mat3(odom.cov_p_m2, "cov_p_m2"),
     )
-    return logged, v_child
+    return logged, v_child, R_world_body
 
 
 def odometry_from_msg(msg: Any) -> records.Odometry:
@@ -486,7 +487,7 @@ def intrinsics_from_camera_info(msg: Any) -> records.Intrinsics:
     """
     K = np.asarray(getattr(msg, "k", getattr(msg, "K", None)), dtype=np.float64).reshape(-1)
     width, height = int(msg.width), int(msg.height)
-    if K.size != 9 or K[0] <= 0 or K[4] <= 0 or not np.all(np.isfinite(K)):
+    if K.size != 9 or K[0] <= 0 or K[4] <= 0 or not all_finite(K):
         raise ImageError(f"camera_info K {K.tolist()} is not a calibrated pinhole matrix")
     if width <= 0 or height <= 0:
         raise ImageError(f"camera_info size {width}x{height} is empty")

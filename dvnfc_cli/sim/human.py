@@ -21,6 +21,7 @@ climbing cycle per `climb_cycle_m`); the hip and shoulder pitch angles are sinus
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 from enum import StrEnum
@@ -71,6 +72,21 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
+def _interp_in(k: int, t: float, xs: list[float], ys: list[float]) -> float:
+    """np.interp(t, xs, ys) for a finite scalar t, given k = bisect_right(xs, t) - 1: the same
+    arithmetic as numpy's (slope times the offset from the left knot, plus its value), without
+    its call overhead (it runs several times per control tick)."""
+    if k < 0:
+        return ys[0]
+    if k >= len(xs) - 1:
+        return ys[-1]
+    x0 = xs[k]
+    if t == x0:
+        return ys[k]
+    slope = (ys[k + 1] - ys[k]) / (xs[k + 1] - x0)
+    return slope * (t - x0) + ys[k]
+
+
 class HumanMotion:
     """Keyframe motion of the worker (see the module docstring for the rules)."""
 
@@ -103,6 +119,8 @@ class HumanMotion:
         self.t_key_s = t
         self.p_key_m = p
         self._p_cols = [np.ascontiguousarray(p[:, i]) for i in range(3)]
+        self._t_list: list[float] = t.tolist()
+        self._p_lists: list[list[float]] = [c.tolist() for c in self._p_cols]
         self.torso_offset_m = np.array([0.0, 0.0, float(human.torso_height_m)])
         n_seg = len(t) - 1
         d = np.diff(p, axis=0) if n_seg else np.zeros((0, 3))
@@ -122,11 +140,13 @@ class HumanMotion:
         # distance travelled at each keyframe (drives the gait phase)
         seg_len = np.linalg.norm(d, axis=1) if n_seg else np.zeros(0)
         self._s_key = np.concatenate([[0.0], np.cumsum(seg_len)])
+        self._s_list: list[float] = self._s_key.tolist()
         self._seg_heading = self._segment_headings(d)
         # half-width of the turn at each interior keyframe k (between segments k-1 and k)
         self._turn_half = np.zeros(len(t))
         for k in range(1, n_seg):
             self._turn_half[k] = min(0.5 * self.turn_s, 0.5 * dt[k - 1], 0.5 * dt[k])
+        self._turn_half_list: list[float] = self._turn_half.tolist()
 
     # -- set-up -----------------------------------------------------------------------------
 
@@ -157,19 +177,19 @@ class HumanMotion:
 
     def _segment(self, t_s: float) -> int:
         """Index k of the segment with t_k <= t < t_{k+1}; -1 before the first, n_seg after the last."""
-        if t_s < self.t_key_s[0]:
-            return -1
-        k = int(np.searchsorted(self.t_key_s, t_s, side="right")) - 1
-        return min(k, len(self.t_key_s) - 1)
+        return min(bisect.bisect_right(self._t_list, t_s) - 1, len(self._t_list) - 1)
 
     def feet_m(self, t_s: float | ArrayLike) -> FloatArray:
         """Feet position (world): (3,) for a scalar time, (N, 3) for N times."""
-        if isinstance(t_s, float | int):  # the per-tick case, without np.stack's overhead
+        if isinstance(t_s, float | int):  # the per-tick case, without np.interp's overhead
             t0 = float(t_s)
-            return np.array([np.interp(t0, self.t_key_s, c) for c in self._p_cols], dtype=np.float64)
+            return self._feet_in(self._segment(t0), t0)
         t = np.asarray(t_s, dtype=np.float64)
         out = np.stack([np.interp(t, self.t_key_s, c) for c in self._p_cols], axis=-1)
         return np.asarray(out, dtype=np.float64)
+
+    def _feet_in(self, k: int, t: float) -> FloatArray:
+        return np.array([_interp_in(k, t, self._t_list, c) for c in self._p_lists])
 
     def torso_center_m(self, t_s: float | ArrayLike) -> FloatArray:
         """The tracked point: feet + (0, 0, torso_height_m); (3,) or (N, 3)."""
@@ -194,27 +214,31 @@ class HumanMotion:
         return None
 
     def mode(self, t_s: float) -> GaitMode:
-        k = self._segment(float(t_s))
+        return self._mode_in(self._segment(float(t_s)))
+
+    def _mode_in(self, k: int) -> GaitMode:
         if k < 0 or k >= len(self._seg_mode):
             return GaitMode.STAND
         return self._seg_mode[k]
 
     def heading_rad(self, t_s: float) -> float:
         """Yaw of the worker's forward axis, in (-pi, pi]."""
+        t = float(t_s)
+        return self._heading_in(self._segment(t), t)
+
+    def _heading_in(self, k: int, t: float) -> float:
         hs = self._seg_heading
         if not hs:
             return 0.0
-        t = float(t_s)
         n_seg = len(hs)
-        k = self._segment(t)
         if k < 0:
             return _wrap(hs[0])
         if k >= n_seg:
             return _wrap(hs[-1])
         h = hs[k]
-        t0, t1 = float(self.t_key_s[k]), float(self.t_key_s[k + 1])
-        w0 = float(self._turn_half[k])
-        w1 = float(self._turn_half[k + 1]) if k + 1 < n_seg else 0.0
+        t0, t1 = self._t_list[k], self._t_list[k + 1]
+        w0 = self._turn_half_list[k]
+        w1 = self._turn_half_list[k + 1] if k + 1 < n_seg else 0.0
         if w0 > 0.0 and t - t0 < w0:
             # second half of the turn from segment k-1 into k
             a = 0.5 + 0.5 * (t - t0) / w0
@@ -232,15 +256,21 @@ class HumanMotion:
 
     def gait_phase_rad(self, t_s: float) -> float:
         """Gait phase in [0, 2 pi): advances with the distance travelled in the current mode."""
-        s = float(np.interp(float(t_s), self.t_key_s, self._s_key))
-        cycle = self.climb_cycle_m if self.mode(t_s) is GaitMode.CLIMB else self.stride_m
+        t = float(t_s)
+        k = self._segment(t)
+        return self._gait_in(k, t, self._mode_in(k))
+
+    def _gait_in(self, k: int, t: float, mode: GaitMode) -> float:
+        s = _interp_in(k, t, self._t_list, self._s_list)
+        cycle = self.climb_cycle_m if mode is GaitMode.CLIMB else self.stride_m
         return float((2.0 * math.pi * s / cycle) % (2.0 * math.pi))
 
     def pose(self, t_s: float) -> HumanPose:
         """Feet, torso centre, heading and limb angles at time t."""
         t = float(t_s)
-        mode = self.mode(t)
-        phase = self.gait_phase_rad(t)
+        k = self._segment(t)
+        mode = self._mode_in(k)
+        phase = self._gait_in(k, t, mode)
         s = math.sin(phase)
         if mode is GaitMode.WALK:
             hip = (math.radians(25.0) * s, -math.radians(25.0) * s)
@@ -251,12 +281,12 @@ class HumanMotion:
         else:
             hip = (0.0, 0.0)
             shoulder = (0.0, 0.0)
-        feet = self.feet_m(t)
+        feet = self._feet_in(k, t)
         return HumanPose(
             t_s=t,
             feet_m=feet,
             torso_center_m=feet + self.torso_offset_m,
-            heading_rad=self.heading_rad(t),
+            heading_rad=self._heading_in(k, t),
             mode=mode,
             phase_rad=phase,
             hip_pitch_rad=hip,

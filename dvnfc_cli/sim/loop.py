@@ -21,7 +21,6 @@ import numpy as np
 
 from dvnfc_cli.config import Scenario
 from dvnfc_cli.core.flight import FlightController
-from dvnfc_cli.core.geometry import quat_to_rot
 from dvnfc_cli.core.obstacles import world_geometry
 from dvnfc_cli.core.warmup import load_kernels
 from dvnfc_cli.gil import short_switch_interval
@@ -237,6 +236,7 @@ class Simulation:
             for s in self.sinks:
                 s.on_human(t_ns, torso, pose.orientation_xyzw())
             ticks: dict[str, UavTick] = {}
+            R_odom: dict[str, FloatArray] = {}
             for uid in self.uav_ids:
                 st = self.world.uav_state(uid)
                 self.odom_noise[uid].set_sigma(
@@ -246,7 +246,7 @@ class Simulation:
                     t_ns, self.ctrl_dt_ns * 1e-9, st.p_world_m, st.q_xyzw, st.v_world_mps
                 )
                 # what the stack sees is exactly what the log holds (body-frame twist round trip)
-                odom, v_body = odometry_as_logged(odom)
+                odom, v_body, R_odom[uid] = odometry_as_logged(odom)
                 if uid not in self.failed and self.faults.failed(uid, t_s):
                     self._fail(
                         t_ns,
@@ -318,7 +318,7 @@ class Simulation:
                 if est is not None and uid not in self.failed and t_s >= self.scenario.sim.approach_s:
                     self.flight[uid].look_at(odom.p_world_m, est.x[:3])
                 cmds[uid] = self.flight[uid].step(
-                    t_ns, odom.p_world_m, odom.v_world_mps, quat_to_rot(odom.q_xyzw), st.omega_body_radps
+                    t_ns, odom.p_world_m, odom.v_world_mps, R_odom[uid], st.omega_body_radps
                 )
             t1 = time.perf_counter()
             self.stats["control_s"] += t1 - t0

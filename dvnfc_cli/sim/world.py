@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dvnfc_cli import config
-from dvnfc_cli.core.geometry import R_body_cam, norm, quat_to_rot, rot_to_quat, rot_z
+from dvnfc_cli.core.geometry import R_body_cam, all_finite, norm, quat_to_rot, rot_to_quat, rot_z
 from dvnfc_cli.errors import InputError, ScenarioError
 from dvnfc_cli.records import FloatArray, Intrinsics
 from dvnfc_cli.sim.human import HumanMotion, HumanPose
@@ -466,6 +466,12 @@ class UavState:
     """Current (lagged) thrust of the four rotors."""
 
 
+def _selector(ids: tuple[int, ...]) -> slice | list[int]:
+    if ids and ids[0] >= 0 and ids == tuple(range(ids[0], ids[0] + len(ids))):
+        return slice(ids[0], ids[0] + len(ids))
+    return list(ids)
+
+
 @dataclass(frozen=True, eq=False)
 class UavHandle:
     """Indices of one UAV in the MuJoCo model and its camera mount."""
@@ -476,6 +482,10 @@ class UavHandle:
     qvel_adr: int
     actuator_ids: tuple[int, ...]
     act_adr: tuple[int, ...]
+    ctrl_sel: slice | list[int]
+    """`actuator_ids` as an index of data.ctrl (a slice where they are consecutive: cheaper)."""
+    act_sel: slice | list[int]
+    """`act_adr` as an index of data.act (likewise)."""
     camera_id: int
     collision_geom_id: int
     foot_geom_ids: tuple[int, ...]
@@ -522,6 +532,8 @@ class World:
                 qvel_adr=int(m.jnt_dofadr[jid]),
                 actuator_ids=acts,
                 act_adr=tuple(int(m.actuator_actadr[a]) for a in acts),
+                ctrl_sel=_selector(acts),
+                act_sel=_selector(tuple(int(m.actuator_actadr[a]) for a in acts)),
                 camera_id=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, n + "_cam"),
                 collision_geom_id=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n),
                 foot_geom_ids=tuple(
@@ -605,10 +617,11 @@ class World:
             h = self.uavs.get(uid)
             if h is None:
                 raise InputError(f"rotor command for unknown UAV {uid!r} (known: {', '.join(self.uav_ids)})")
-            c = np.asarray(cmd, dtype=np.float64).reshape(-1)
-            if c.shape != (4,) or not np.all(np.isfinite(c)):
+            c = cmd if type(cmd) is np.ndarray and cmd.dtype == np.float64 else np.asarray(cmd, np.float64)
+            c = c.reshape(-1)
+            if c.shape != (4,) or not all_finite(c):
                 raise InputError(f"rotor command for {uid}: expected 4 finite thrusts in N, got {cmd!r}")
-            d.ctrl[list(h.actuator_ids)] = c
+            d.ctrl[h.ctrl_sel] = c
         mujoco.mj_step(m, d, int(n_steps))
         self._dirty = True
         self._states.clear()
@@ -635,8 +648,8 @@ class World:
         if rotor_thrust_n is not None:
             f = np.asarray(rotor_thrust_n, dtype=np.float64).reshape(4)
             if h.act_adr[0] >= 0:  # no actuator state without a motor lag
-                d.act[list(h.act_adr)] = f
-            d.ctrl[list(h.actuator_ids)] = f
+                d.act[h.act_sel] = f
+            d.ctrl[h.ctrl_sel] = f
         self._dirty = True
         self._states.clear()
 
@@ -703,9 +716,9 @@ class World:
             np.array(d.qvel[h.qvel_adr : h.qvel_adr + 3], dtype=np.float64),
             np.array(d.qvel[h.qvel_adr + 3 : h.qvel_adr + 6], dtype=np.float64),
             quat_to_rot(q),
-            np.array(d.act[list(h.act_adr)], dtype=np.float64)
+            np.array(d.act[h.act_sel], dtype=np.float64)
             if h.act_adr[0] >= 0
-            else np.clip(d.ctrl[list(h.actuator_ids)], 0.0, self.scenario.uav_model.max_rotor_thrust_n),
+            else np.clip(d.ctrl[h.ctrl_sel], 0.0, self.scenario.uav_model.max_rotor_thrust_n),
         )
         for a in arrays:
             a.setflags(write=False)  # shared by every caller until the state changes
