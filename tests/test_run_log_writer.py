@@ -73,3 +73,32 @@ def test_process_writer_reports_a_failing_call_at_close(tmp_path: Path) -> None:
 def test_unknown_writer_is_refused(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="writer must be thread or process"):
         McapRunSink(tmp_path / "run.mcap", uav_ids=["uav1"], metadata={}, writer="fibre")
+
+
+def test_array_pickle_round_trips_arrays_exactly() -> None:
+    """The writer pipe's compact array form: same dtype, shape and values (NaN, -0.0, inf),
+    writable, C order; arrays inside records and subclasses and object arrays too."""
+    import pickle
+
+    from dvnfc_cli.io import array_pickle
+    from dvnfc_cli.records import Estimate
+
+    a = np.array([[np.nan, -0.0, np.inf], [1e-310, -1e308, 3.0]])
+    objs = [
+        a,
+        a.T,  # not C-contiguous
+        np.arange(6, dtype=np.uint16).reshape(2, 3),
+        np.zeros((0, 1, 2), np.int32),
+        np.float64(2.5) * np.ones(()),
+        np.array([True, False]),
+        np.array(["a", None], dtype=object),
+        np.ma.masked_array([1.0, 2.0], mask=[False, True]),
+    ]
+    est = Estimate(t_ns=3, uav_id="u", x=np.arange(6.0), P=np.eye(6))
+    back = pickle.loads(array_pickle.dumps((objs, est)))
+    for want, got in zip(objs, back[0], strict=True):
+        assert type(got) is type(want) and got.dtype == want.dtype and got.shape == want.shape
+        assert got.tobytes() == want.tobytes() or got.dtype == object and got.tolist() == want.tolist()
+    assert back[0][0].flags.writeable and back[0][1].flags.c_contiguous
+    assert back[0][7].mask.tolist() == [False, True]
+    assert back[1].P.tolist() == est.P.tolist() and back[1].t_ns == 3

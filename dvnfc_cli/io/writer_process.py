@@ -33,6 +33,7 @@ from typing import Any
 
 import dvnfc_cli
 from dvnfc_cli.errors import DvnfcError, InputError
+from dvnfc_cli.io import array_pickle
 
 try:
     import fcntl
@@ -74,7 +75,7 @@ _HEADER = struct.Struct("<Q")
 
 
 def _send(fd: int, obj: object) -> None:
-    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    data = array_pickle.dumps(obj)
     view = memoryview(_HEADER.pack(len(data)) + data)
     while view:
         view = view[os.write(fd, view) :]
