@@ -179,5 +179,10 @@ def test_load_kernels_leaves_nothing_to_compile_in_a_run() -> None:
     out = json.loads(proc.stdout.splitlines()[-1])
     assert out["after"] == out["before"]
     loaded = {k for k, n in out["before"].items() if n > 0}
-    for name in ("tracker._admm_solve", "so3._so3_law", "fusion._predict_mean", "formation._minimize_dvnfc"):
+    for name in (
+        "tracker._admm_solve",
+        "flight._control_tick",
+        "fusion._predict_mean",
+        "formation._minimize_dvnfc",
+    ):
         assert name in loaded

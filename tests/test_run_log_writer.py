@@ -98,7 +98,7 @@ def test_array_pickle_round_trips_arrays_exactly() -> None:
     back = pickle.loads(array_pickle.dumps((objs, est)))
     for want, got in zip(objs, back[0], strict=True):
         assert type(got) is type(want) and got.dtype == want.dtype and got.shape == want.shape
-        assert got.tobytes() == want.tobytes() or got.dtype == object and got.tolist() == want.tolist()
+        assert got.tobytes() == want.tobytes() or (got.dtype == object and got.tolist() == want.tolist())
     assert back[0][0].flags.writeable and back[0][1].flags.c_contiguous
     assert back[0][7].mask.tolist() == [False, True]
     assert back[1].P.tolist() == est.P.tolist() and back[1].t_ns == 3

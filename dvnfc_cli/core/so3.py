@@ -73,7 +73,7 @@ def allocation_matrix(uav: UavModelConfig) -> FloatArray:
 
 
 @functools.lru_cache(maxsize=16)
-def _allocation_inverse(uav: UavModelConfig) -> FloatArray:
+def allocation_inverse(uav: UavModelConfig) -> FloatArray:
     inv = np.asarray(np.linalg.inv(allocation_matrix(uav)), dtype=np.float64)
     inv.setflags(write=False)
     return inv
@@ -88,8 +88,8 @@ def allocate(wrench: Wrench, uav: UavModelConfig) -> FloatArray:
     """
     m = np.asarray(wrench.moment_body_nm, dtype=float)
     out = np.empty(4)
-    _allocate(
-        _allocation_inverse(uav),
+    allocate_into(
+        allocation_inverse(uav),
         float(uav.max_rotor_thrust_n),
         float(wrench.thrust_n),
         float(m[0]),
@@ -101,7 +101,7 @@ def allocate(wrench: Wrench, uav: UavModelConfig) -> FloatArray:
 
 
 @kernel
-def _allocate(
+def allocate_into(
     Binv: FloatArray, t_max: float, f: float, mx: float, my: float, mz: float, out: FloatArray
 ) -> None:
     """`allocate` into `out` (4,)."""
@@ -158,7 +158,7 @@ def desired_rotation(b3: FloatArray, yaw_rad: float) -> FloatArray:
 
 
 @kernel
-def _so3_law(
+def so3_law(
     gains: FloatArray,
     inertia: FloatArray,
     p: FloatArray,
@@ -234,8 +234,8 @@ class So3Controller:
         _check_model(uav)
         self.uav = uav
         self.J = np.diag(np.asarray(uav.inertia_kgm2, dtype=float))
-        self._inertia = np.asarray(uav.inertia_kgm2, dtype=float).copy()
-        self._gains = np.array(
+        self.inertia = np.asarray(uav.inertia_kgm2, dtype=float).copy()
+        self.gains = np.array(
             [
                 uav.mass_kg,
                 uav.kx,
@@ -268,16 +268,16 @@ class So3Controller:
         F = np.empty(3)
         Rd = np.empty((3, 3))
         M = np.empty(3)
-        thrust = _so3_law(
-            self._gains,
-            self._inertia,
-            _vec3(p_world_m),
-            _vec3(v_world_mps),
-            np.array(R_world_body, dtype=np.float64).reshape(3, 3),  # a writable copy, as _vec3
-            _vec3(omega_body_radps),
-            _vec3(ref.p_world_m),
-            _vec3(ref.v_world_mps),
-            _vec3(ref.a_world_mps2),
+        thrust = so3_law(
+            self.gains,
+            self.inertia,
+            vec3_copy(p_world_m),
+            vec3_copy(v_world_mps),
+            np.array(R_world_body, dtype=np.float64).reshape(3, 3),  # a writable copy, as vec3_copy
+            vec3_copy(omega_body_radps),
+            vec3_copy(ref.p_world_m),
+            vec3_copy(ref.v_world_mps),
+            vec3_copy(ref.a_world_mps2),
             float(ref.yaw_rad),
             float(ref.yaw_rate_radps),
             float(dt_s),
@@ -291,5 +291,5 @@ class So3Controller:
         return Wrench(thrust_n=float(thrust), moment_body_nm=M)
 
 
-def _vec3(x: FloatArray) -> FloatArray:
+def vec3_copy(x: FloatArray) -> FloatArray:
     return np.array(x, dtype=np.float64).reshape(3)  # a writable copy: one compiled signature

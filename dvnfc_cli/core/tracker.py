@@ -351,7 +351,7 @@ class MpcTracker:
             a_ref=cfg.max_accel_xy_mps2,
             j_ref=cfg.max_jerk_mps3,
         )
-        self._lim = np.array(
+        self.lim = np.array(
             [
                 cfg.max_speed_xy_mps,
                 cfg.max_accel_xy_mps2,
@@ -408,10 +408,18 @@ class MpcTracker:
 
     def step(self, t_ns: int) -> TrackerReference:
         """Advance one control period (1 / rate_hz) and return the reference at its end."""
+        bx, by = self.prepare()
+        p, v, a = self.p_world_m.copy(), self.v_world_mps.copy(), self.a_world_mps2.copy()
+        yaw, rate = advance(p, v, a, self.last_plan_jerk[0], bx, by, self.lim, self.dt_s, *self.yaw_args())
+        return self.commit(t_ns, p, v, a, yaw, rate)
+
+    def prepare(self) -> tuple[float, float]:
+        """The first half of `step`: the limit scales, and a new plan when one is due (every
+        1 / replan_hz, and whenever the goal moved). Returns the budget scales (x, y) the safety
+        filter uses; `advance` (or a kernel calling it) does the rest, then `commit`."""
         cfg = self.cfg
-        dt = self.dt_s
         bx, by, mx, my, wx, wy = _xy_scales(
-            self.v_world_mps, self.a_world_mps2, self.goal_p_world_m, self.p_world_m, self._want_xy, self._lim
+            self.v_world_mps, self.a_world_mps2, self.goal_p_world_m, self.p_world_m, self._want_xy, self.lim
         )
         self._want_xy = (wx, wy)
         replan = (
@@ -432,24 +440,33 @@ class MpcTracker:
             self._planned_goal = self.goal_p_world_m.copy()
             self._ticks_since_plan = 0
         self._ticks_since_plan += 1
-        p, v, a = self.p_world_m.copy(), self.v_world_mps.copy(), self.a_world_mps2.copy()
-        _filter_step(p, v, a, self.last_plan_jerk[0], bx, by, self._lim, dt)
-        self.p_world_m, self.v_world_mps, self.a_world_mps2 = p, v, a
-        self.yaw_rad, self.yaw_rate_radps = _yaw_step(
+        return bx, by
+
+    def yaw_args(self) -> tuple[float, float, float, float, float]:
+        """(yaw, yaw rate, goal yaw, max rate, max acceleration): the yaw part of `advance`."""
+        cfg = self.cfg
+        return (
             self.yaw_rad,
             self.yaw_rate_radps,
             self.goal_yaw_rad,
             float(cfg.max_yaw_rate_radps),
             float(cfg.max_yaw_accel_radps2),
-            dt,
         )
+
+    def commit(
+        self, t_ns: int, p: FloatArray, v: FloatArray, a: FloatArray, yaw: float, rate: float
+    ) -> TrackerReference:
+        """Take the state `advance` produced (fresh arrays, kept as they are) as the new state;
+        the reference at the end of the period (with copies of them)."""
+        self.p_world_m, self.v_world_mps, self.a_world_mps2 = p, v, a
+        self.yaw_rad, self.yaw_rate_radps = yaw, rate
         return TrackerReference(
             t_ns=int(t_ns),
             p_world_m=p.copy(),
             v_world_mps=v.copy(),
             a_world_mps2=a.copy(),
-            yaw_rad=self.yaw_rad,
-            yaw_rate_radps=self.yaw_rate_radps,
+            yaw_rad=yaw,
+            yaw_rate_radps=rate,
         )
 
     def predicted_p_world_m(self) -> FloatArray:
@@ -520,6 +537,28 @@ def _filter_step(
         p[i] = p[i] + vi * dt + ai * dt * dt / 2.0 + j * dt**3 / 6.0
         v[i] = vi + (ai + a_next) * dt / 2.0
         a[i] = a_next
+
+
+@kernel
+def advance(
+    p: FloatArray,
+    v: FloatArray,
+    a: FloatArray,
+    jerk: FloatArray,
+    bx: float,
+    by: float,
+    lim: FloatArray,
+    dt: float,
+    yaw: float,
+    yaw_rate: float,
+    goal_yaw: float,
+    w_max: float,
+    yaw_acc: float,
+) -> tuple[float, float]:
+    """One period of the reference: (p, v, a) through the safety filter in place, and the yaw
+    profile; returns the new (yaw, yaw rate)."""
+    _filter_step(p, v, a, jerk, bx, by, lim, dt)
+    return _yaw_step(yaw, yaw_rate, goal_yaw, w_max, yaw_acc, dt)
 
 
 @kernel

@@ -21,6 +21,15 @@ class OdometryNoise:
         self.rng = rng
         self.bias_m = rng.normal(0.0, sigma_m, 3) if sigma_m > 0 else np.zeros(3)
         self.cov_p_m2 = np.eye(3) * max(sigma_m, 1e-3) ** 2
+        self._decay_dt_s = float("nan")
+        self._decay_terms: tuple[float, float] = (1.0, 0.0)
+
+    def _decay(self, dt_s: float) -> tuple[float, float]:
+        """(phi, sqrt(1 - phi^2)) of a step dt_s, computed once per step length."""
+        if dt_s != self._decay_dt_s:
+            phi = np.exp(-dt_s / self.tau_s)
+            self._decay_dt_s, self._decay_terms = dt_s, (phi, np.sqrt(1.0 - phi * phi))
+        return self._decay_terms
 
     def set_sigma(self, sigma_m: float) -> None:
         """Change the error's stationary level (a fault window opens or closes): the reported
@@ -32,9 +41,9 @@ class OdometryNoise:
     def measure(
         self, t_ns: int, dt_s: float, p_world_m: FloatArray, q_xyzw: FloatArray, v_world_mps: FloatArray
     ) -> Odometry:
-        phi = np.exp(-dt_s / self.tau_s)
+        phi, root = self._decay(dt_s)
         w = self.rng.normal(0.0, 1.0, 6)
-        self.bias_m = phi * self.bias_m + self.sigma_m * np.sqrt(1.0 - phi * phi) * w[:3]
+        self.bias_m = phi * self.bias_m + self.sigma_m * root * w[:3]
         v_noise = self.vel_sigma_mps * w[3:]
         return Odometry(
             t_ns=t_ns,
