@@ -7,6 +7,8 @@ right and v down, (0, 0) the centre of the top-left pixel. Depth is the optical 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -29,6 +31,16 @@ def project(p_cam_m: ArrayLike, K: Intrinsics) -> FloatArray:
     u = K.fx_px * p[..., 0] * inv_z + K.cx_px
     v = K.fy_px * p[..., 1] * inv_z + K.cy_px
     return np.stack([u, v], axis=-1)
+
+
+def project_point(p_cam_m: FloatArray, K: Intrinsics) -> tuple[float, float]:
+    """`project` of one camera-frame point (3,) as (u, v): the same arithmetic on floats, at a
+    fraction of its cost; NaN for z <= 0."""
+    x, y, z = p_cam_m.tolist()
+    if not z > 0.0:
+        return math.nan, math.nan
+    inv_z = 1.0 / z
+    return K.fx_px * x * inv_z + K.cx_px, K.fy_px * y * inv_z + K.cy_px
 
 
 def back_project(u_px: float, v_px: float, depth_m: float, K: Intrinsics) -> FloatArray:

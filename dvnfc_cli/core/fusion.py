@@ -246,7 +246,11 @@ class Fusion:
     def _predict_mean(self, members: list[Estimate], ages_s: list[float]) -> tuple[FloatArray, FloatArray]:
         """Every member predicted by its own age, then averaged (one member: its prediction)."""
         return _predict_mean(
-            np.stack([m.x for m in members]), np.stack([m.P for m in members]), np.array(ages_s), *self._noise
+            # np.array of the (checked, same-shape) members: np.stack's values, without its overhead
+            np.array([m.x for m in members]),
+            np.array([m.P for m in members]),
+            np.array(ages_s),
+            *self._noise,
         )
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from dvnfc_cli.config import CameraConfig, DetectorConfig
-from dvnfc_cli.core.camera import camera_pose_world, depth_sigma_m, project
+from dvnfc_cli.core.camera import camera_pose_world, depth_sigma_m, project_point
 from dvnfc_cli.core.detector import detection_from_blob
 from dvnfc_cli.records import Blob, Detection, FloatArray, Intrinsics, Odometry
 
@@ -43,7 +43,7 @@ class GeometricCamera:
         p_cam = R_wc.T @ (np.asarray(torso_world_m, float) - p_wc)
         rng_m = float(np.linalg.norm(p_cam))
         surface = p_cam * (1.0 - self.det.body_half_depth_m / rng_m)
-        u, v = (float(c) for c in project(p_cam, K))
+        u, v = project_point(p_cam, K)
         d = float(surface[2])
         u += self.cam.pixel_sigma_px * noise[0]
         v += self.cam.pixel_sigma_px * noise[1]
