@@ -234,6 +234,44 @@ def test_teammate_message_json_round_trip_is_bit_exact() -> None:
     assert back.sender_p_world_m.tobytes() == tm.sender_p_world_m.tobytes()
 
 
+@pytest.mark.parametrize("sender", ["uav3", 'q"uote\\back', "ünï €"])
+@pytest.mark.parametrize("desired", [True, False])
+def test_received_json_is_dumps_canonical_of_the_message(sender: str, desired: bool) -> None:
+    """The hand-assembled JSON (with and without its fragment cache, which serves the second
+    receiver of an estimate) is exactly dumps_canonical of the message's dict."""
+    est = records.Estimate(t_ns=12345, uav_id=sender, x=RNG.normal(size=6) * 1e-7, P=_spd(6))
+    cache: rm.ReceivedFragments = {}
+    for received_ns in (20_000, 30_000):  # the second one hits the cache
+        tm = records.TeammateMessage(
+            received_ns=received_ns,
+            estimate=est,
+            sender_p_world_m=RNG.normal(size=3),
+            sender_desired_world_m=RNG.normal(size=3) if desired else None,
+        )
+        want = rm.dumps_canonical(
+            {
+                "sender": sender,
+                "t_ns": 12345,
+                "received_ns": received_ns,
+                "x": est.x,
+                "P": est.P,
+                "sender_p_world_m": tm.sender_p_world_m,
+                "sender_desired_world_m": tm.sender_desired_world_m,
+            }
+        )
+        assert rm.received_json(tm) == want
+        assert rm.received_json(tm, cache) == want
+    assert len(cache) == 1
+    other = records.Estimate(t_ns=12345, uav_id=sender, x=est.x + 1.0, P=est.P)  # same stamp, other values
+    tm2 = records.TeammateMessage(received_ns=1, estimate=other, sender_p_world_m=np.zeros(3))
+    assert json.loads(rm.received_json(tm2, cache))["x"] == other.x.tolist()
+    bad = records.Estimate(t_ns=1, uav_id=sender, x=np.full(6, np.nan), P=est.P)
+    with pytest.raises(ValueError, match="non-finite"):
+        rm.received_json(
+            records.TeammateMessage(received_ns=1, estimate=bad, sender_p_world_m=np.zeros(3)), cache
+        )
+
+
 def test_json_is_canonical_and_refuses_non_finite() -> None:
     a = rm.json_msg({"b": np.float64(0.1), "a": np.arange(3)}).data
     assert a == '{"a":[0,1,2],"b":0.1}'

@@ -596,22 +596,34 @@ def received_msg(message: records.TeammateMessage) -> String:
     return String(data=received_json(message))
 
 
-def received_json(message: records.TeammateMessage) -> str:
-    """The canonical JSON text of `received_msg`."""
+ReceivedFragments = dict[tuple[str, int, bytes, bytes], tuple[str, str]]
+"""`received_json`'s cache: the JSON of an estimate's P and x, by sender, stamp and values."""
+_FRAGMENTS_KEPT = 32
+
+
+def received_json(message: records.TeammateMessage, fragments: ReceivedFragments | None = None) -> str:
+    """The canonical JSON text of `received_msg`: the keys sorted, as dumps_canonical writes.
+
+    An estimate reaches every teammate, so the run log gets the same x and P once per
+    receiver; with a `fragments` cache their JSON (most of the cost: float repr) is made once.
+    """
     est = message.estimate
     x, P = state_and_cov(est)
-    return dumps_canonical(
-        {
-            "sender": est.uav_id,
-            "t_ns": int(est.t_ns),
-            "received_ns": int(message.received_ns),
-            "x": x,
-            "P": P,
-            "sender_p_world_m": _vec3(message.sender_p_world_m, "sender_p_world_m"),
-            "sender_desired_world_m": None
-            if message.sender_desired_world_m is None
-            else _vec3(message.sender_desired_world_m, "sender_desired_world_m"),
-        }
+    key = (str(est.uav_id), int(est.t_ns), x.tobytes(), P.tobytes())
+    frag = fragments.get(key) if fragments is not None else None
+    if frag is None:
+        frag = (dumps_canonical(P), dumps_canonical(x))
+        if fragments is not None:
+            if len(fragments) >= _FRAGMENTS_KEPT:
+                fragments.clear()
+            fragments[key] = frag
+    desired = message.sender_desired_world_m
+    return (
+        f'{{"P":{frag[0]},"received_ns":{int(message.received_ns)},"sender":{dumps_canonical(key[0])},'
+        f'"sender_desired_world_m":'
+        f"{'null' if desired is None else dumps_canonical(_vec3(desired, 'sender_desired_world_m'))},"
+        f'"sender_p_world_m":{dumps_canonical(_vec3(message.sender_p_world_m, "sender_p_world_m"))},'
+        f'"t_ns":{key[1]},"x":{frag[1]}}}'
     )
 
 

@@ -64,6 +64,7 @@ class RunLogEncoder:
         self.images = images
         self.topics = {u: UavTopics(u) for u in uav_ids}
         self._mounts_written: set[str] = set()
+        self._received_fragments: rosmsg.ReceivedFragments = {}
 
     def odom(
         self,
@@ -84,7 +85,7 @@ class RunLogEncoder:
         self.pose(self.topics[uav_id].ground_truth_pose, t_ns, p_world_m, q_xyzw)
 
     def received(self, uav_id: str, msg: TeammateMessage) -> None:
-        data = cdr.string(rosmsg.received_json(msg))
+        data = cdr.string(rosmsg.received_json(msg, self._received_fragments))
         self.writer.write(self.topics[uav_id].received, rosmsg.STRING, msg.received_ns, data)
 
     def camera(self, tick: CameraTick) -> None:
