@@ -710,11 +710,12 @@ class World:
         qw, qx, qy, qz = d.qpos[h.qpos_adr + 3 : h.qpos_adr + 7].tolist()
         q = np.array([qx, qy, qz, qw])
         q = q / norm(q)
+        qvel = d.qvel[h.qvel_adr : h.qvel_adr + 6].copy()
         arrays = (
-            np.array(d.qpos[h.qpos_adr : h.qpos_adr + 3], dtype=np.float64),
+            d.qpos[h.qpos_adr : h.qpos_adr + 3].copy(),
             q,
-            np.array(d.qvel[h.qvel_adr : h.qvel_adr + 3], dtype=np.float64),
-            np.array(d.qvel[h.qvel_adr + 3 : h.qvel_adr + 6], dtype=np.float64),
+            qvel[:3],
+            qvel[3:],
             quat_to_rot(q),
             np.array(d.act[h.act_sel], dtype=np.float64)
             if h.act_adr[0] >= 0
