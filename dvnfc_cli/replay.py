@@ -11,6 +11,7 @@ associated per UAV by stamp, odometry is the latest pose before the frame.
 from __future__ import annotations
 
 import json
+import math
 import queue
 import threading
 from collections.abc import Iterator, Sequence
@@ -28,7 +29,7 @@ from dvnfc_cli.errors import BagError, DvnfcError, InputError
 from dvnfc_cli.gil import short_switch_interval
 from dvnfc_cli.io import rosmsg
 from dvnfc_cli.io.bag_reader import LogReader, open_log
-from dvnfc_cli.io.discovery import StreamMap, discover_streams
+from dvnfc_cli.io.discovery import StreamMap, discover_streams, load_topic_map
 from dvnfc_cli.records import CameraFrame, Detection, FloatArray, Intrinsics, Odometry, StackStep
 from dvnfc_cli.scenario import scenario_from_dict
 from dvnfc_cli.stack import OnboardStack
@@ -92,6 +93,15 @@ def _mounts_from_log(reader: LogReader) -> dict[str, tuple[FloatArray, FloatArra
     return out
 
 
+def _check_window(from_s: float | None, to_s: float | None) -> None:
+    """--from/--to: finite seconds from the start of the log, >= 0, --to after --from."""
+    for name, v in (("--from", from_s), ("--to", to_s)):
+        if v is not None and not (math.isfinite(v) and v >= 0.0):
+            raise InputError(f"{name} must be a finite number of seconds >= 0, got {v}")
+    if from_s is not None and to_s is not None and not to_s > from_s:
+        raise InputError(f"--to ({to_s:g} s) must be after --from ({from_s:g} s)")
+
+
 class Replayer:
     """Feeds a log's inputs to one OnboardStack per UAV, in log order. Iterate or call `step()`."""
 
@@ -105,11 +115,13 @@ class Replayer:
         to_s: float | None = None,
     ) -> None:
         self.path = Path(log_path)
+        _check_window(from_s, to_s)
+        mapping = load_topic_map(topics_map) if topics_map is not None else None
         self.reader = open_log(self.path)
         embedded = _scenario_from_log(self.reader)
         self.scenario = scenario if scenario is not None else embedded
         self.streams: StreamMap = discover_streams(
-            self.reader.topics(), None, map_file=topics_map, log_path=self.path
+            self.reader.topics(), mapping, map_file=topics_map, log_path=self.path
         )
         self.uav_ids = sorted(self.streams.uavs)
         if not self.uav_ids:
@@ -144,6 +156,12 @@ class Replayer:
         # --from/--to are seconds from the start of the log (dvnfc logs start at 0)
         self.start_ns = None if from_s is None else t0 + round(from_s * 1e9)
         self.stop_ns = None if to_s is None else t0 + round(to_s * 1e9)
+        if self.start_ns is not None and rng is not None and self.start_ns > rng[1]:
+            self.reader.close()
+            raise InputError(
+                f"--from {from_s:g} s is past the end of the log ({(rng[1] - t0) * 1e-9:.3f} s long)",
+                path=self.path,
+            )
         self._has_ticks = CAMERA_TICK_TOPIC in {t.name for t in self.reader.topics()}
         self._iter: Iterator[ReplayStep] | None = None
         self.passthrough_topics: tuple[str, ...] = ()

@@ -126,6 +126,70 @@ def test_truncated_log_keeps_what_was_written_and_exits_2(geometric_log: Path, t
     assert len(_payloads(tmp_path / "c" / "run.mcap")["/uav1/human_estimate"]) > 10
 
 
+def test_topic_map_chooses_the_streams_of_a_replay(geometric_log: Path, tmp_path: Path) -> None:
+    """--topics drives the replay itself (not only --list): a map naming only uav1's streams
+    replays uav1 alone."""
+    topics = tmp_path / "map.yaml"
+    topics.write_text(
+        "uavs:\n  uav1:\n    odom: /uav1/odom\n    detection: /uav1/detection\n"
+        "    detection_covariance: /uav1/detection/covariance\n"
+    )
+    out = tmp_path / "m"
+    args = ["replay", "bag", str(geometric_log), "--topics", str(topics), "--out", str(out)]
+    result = runner.invoke(app, [*args, "--json"])
+    assert result.exit_code == 0, result.stderr
+    topics_out = set(_payloads(out / "run.mcap"))
+    assert "/uav1/human_estimate" in topics_out
+    assert not any(t.startswith(("/uav2/", "/uav3/")) and "estimate" in t for t in topics_out)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("uavs:\n  uav2:\n    odom: /uav9/odom\n")
+    result = runner.invoke(
+        app, ["replay", "bag", str(geometric_log), "--topics", str(bad), "--out", str(out)]
+    )
+    assert result.exit_code == 2 and "bad.yaml" in result.stderr and "/uav9/odom" in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("window", "says"),
+    [
+        (["--from", "nan"], "--from must be a finite"),
+        (["--to", "inf"], "--to must be a finite"),
+        (["--from", "-1"], "--from must be a finite"),
+        (["--from", "5", "--to", "2"], "must be after --from"),
+        (["--from", "500"], "past the end of the log"),
+    ],
+)
+def test_bad_replay_window_is_exit_2(
+    geometric_log: Path, tmp_path: Path, window: list[str], says: str
+) -> None:
+    result = runner.invoke(app, ["replay", "bag", str(geometric_log), *window, "--out", str(tmp_path / "w")])
+    assert result.exit_code == 2 and says in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "w").exists()  # refused before anything was written
+
+
+def test_unwritable_outputs_are_exit_2(geometric_log: Path, tmp_path: Path) -> None:
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    result = runner.invoke(app, ["replay", "bag", str(geometric_log), "--out", str(a_file)])
+    assert result.exit_code == 2 and "cannot create the run directory" in result.stderr
+    result = runner.invoke(
+        app,
+        [
+            "replay",
+            "bag",
+            str(geometric_log),
+            "--to",
+            "1",
+            "--out",
+            str(tmp_path / "o"),
+            "--trace",
+            str(tmp_path),
+        ],
+    )
+    assert result.exit_code == 2 and "cannot write the trace" in result.stderr
+
+
 def test_missing_file_is_exit_2(tmp_path: Path) -> None:
     result = runner.invoke(app, ["replay", "bag", str(tmp_path / "nope.bag"), "--out", str(tmp_path / "o")])
     assert result.exit_code == 2 and "nope.bag" in result.stderr

@@ -6,14 +6,14 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
 from dvnfc_cli import __version__
 from dvnfc_cli.commands.simulate import TumSink, prepare_run_dir, write_summary
 from dvnfc_cli.core.metrics import error_stats
-from dvnfc_cli.errors import BagError
+from dvnfc_cli.errors import BagError, InputError
 from dvnfc_cli.io import rosmsg
 from dvnfc_cli.replay import Replayer, replay_topics_for_copy, trace_record
 from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario
@@ -36,6 +36,13 @@ class ReplayRequest:
 
 def _interp(t_q: np.ndarray, t: np.ndarray, p: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(t_q, t, p[:, k]) for k in range(3)], axis=1)
+
+
+def _open_trace(path: Path) -> IO[str]:
+    try:
+        return path.open("w")
+    except OSError as err:
+        raise InputError(f"cannot write the trace: {err.strerror or err}", path=path) from err
 
 
 def run_replay(req: ReplayRequest) -> dict[str, Any]:
@@ -63,6 +70,7 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
         else Path("runs") / f"replay-{name}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
     prepare_run_dir(out_dir, force=req.force)
+    trace_f = _open_trace(req.trace) if req.trace is not None else None  # before any long work
     if replayer.scenario is not None:
         (out_dir / "scenario.yaml").write_text(dump_scenario_yaml(replayer.scenario))
     meta: dict[str, dict[str, str]] = {"replay": {"source": str(req.bag), "mode": "open-loop"}}
@@ -92,7 +100,6 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
 
     replayer.passthrough_topics = tuple(replay_topics_for_copy(replayer.reader))
     replayer.on_passthrough = passthrough
-    trace_f = req.trace.open("w") if req.trace is not None else None
     est_t: list[float] = []
     est_p: list[np.ndarray] = []
     steps = 0

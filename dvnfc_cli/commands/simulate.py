@@ -97,13 +97,16 @@ def prepare_run_dir(out_dir: Path, *, force: bool) -> None:
             f"run directory already holds a run ({', '.join(existing)}); use --force to overwrite",
             path=out_dir,
         )
-    for name in existing:
-        target = out_dir / name
-        if target.is_dir():
-            shutil.rmtree(target)
-        else:
-            target.unlink()
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        for name in existing:
+            target = out_dir / name
+            if target.is_dir():
+                shutil.rmtree(target)
+            else:
+                target.unlink()
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise InputError(f"cannot create the run directory: {err.strerror or err}", path=out_dir) from err
 
 
 def default_run_dir(name: str) -> Path:
