@@ -38,7 +38,8 @@ import yaml
 
 from dvnfc_cli import config
 from dvnfc_cli.config import FaultKind, Scenario
-from dvnfc_cli.errors import ScenarioError
+from dvnfc_cli.errors import InputError, ScenarioError
+from dvnfc_cli.sim.colors import UNIFORM_RGB, color_rgb
 
 __all__ = [
     "METRIC_NAMES",
@@ -80,7 +81,9 @@ METRIC_NAMES: tuple[str, ...] = (
 )
 """Metric names of summary.json that an `expect` bound may name (`<metric>_min` / `<metric>_max`)."""
 
-UNIFORMS: tuple[str, ...] = ("orange", "blue", "gray")
+UNIFORMS: tuple[str, ...] = tuple(UNIFORM_RGB)
+MAX_IMAGE_SIDE_PX = 8192
+"""Largest camera image side: MuJoCo's offscreen buffer (and a 16-bit PNG frame) stays sane."""
 FAILURE_MODES: tuple[str, ...] = ("hold", "land")
 _NAME_RE = re.compile(r"[a-z0-9_]+")
 _DEFAULT_SCENARIO = "tower_inspection"
@@ -459,8 +462,13 @@ def _check_world(sc: Scenario) -> None:
                         _idx(_idx(f"world.{group}", i) + ".half_size_m", k), f"must be > 0, got {h!r}"
                     )
     for i, d in enumerate(sc.world.distractors):
+        field = _idx("world.distractors", i) + ".color"
         if not d.color:
-            raise _Invalid(_idx("world.distractors", i) + ".color", "must not be empty")
+            raise _Invalid(field, "must not be empty")
+        try:
+            color_rgb(d.color, field=field)
+        except ScenarioError as err:
+            raise _Invalid(field, err.reason) from None
 
 
 def _check_human(sc: Scenario) -> None:
@@ -549,6 +557,17 @@ def _check_camera_fusion_model(sc: Scenario) -> None:
         raise _Invalid("camera.pitch_deg", f"must be in [-90, 90], got {sc.camera.pitch_deg!r}")
     if not sc.detector.profile:
         raise _Invalid("detector.profile", "must not be empty")
+    from dvnfc_cli.io.profiles import load_profile
+
+    try:
+        load_profile(sc.detector.profile)  # a name, or a file that exists and parses
+    except InputError as err:
+        raise _Invalid("detector.profile", str(err)) from None
+    for name in ("width_px", "height_px"):
+        if getattr(sc.camera, name) > MAX_IMAGE_SIDE_PX:
+            raise _Invalid(
+                f"camera.{name}", f"must be <= {MAX_IMAGE_SIDE_PX}, got {getattr(sc.camera, name)!r}"
+            )
     if not 0.0 <= sc.fusion.comm_drop_prob <= 1.0:
         raise _Invalid("fusion.comm_drop_prob", f"must be in [0, 1], got {sc.fusion.comm_drop_prob!r}")
     m = sc.uav_model
@@ -993,8 +1012,8 @@ _KEY_DOCS: dict[str, str] = {
     "uavs[i].id": "UAV id, [a-z0-9_]+, unique; names its topics (`/uav1/odom`).",
     "uavs[i].start_m": "Take-off position (world); outside the tower and obstacles.",
     "camera": "Each UAV's forward RGB-D camera.",
-    "camera.width_px": "Image width.",
-    "camera.height_px": "Image height.",
+    "camera.width_px": f"Image width (at most {MAX_IMAGE_SIDE_PX}).",
+    "camera.height_px": f"Image height (at most {MAX_IMAGE_SIDE_PX}).",
     "camera.vfov_deg": "Vertical field of view.",
     "camera.rate_hz": "Frame rate (the detector and the fusion run at this rate).",
     "camera.depth_sigma_a_m": "Constant term a of the depth noise sigma_d = a + b * d^2.",

@@ -429,6 +429,41 @@ ERROR_CASES: list[tuple[str, Any, str, str]] = [
         "expected a number",
     ),
     (
+        "detector profile file missing",
+        _edit(_set("detector", {"profile": "no_such_profile.yaml"})),
+        "detector.profile",
+        "no such file",
+    ),
+    (
+        "detector profile unknown",
+        _edit(_set("detector", {"profile": "purple"})),
+        "detector.profile",
+        "unknown",
+    ),
+    (
+        "distractor colour",
+        _edit(
+            _set(
+                "world.distractors",
+                [{"center_m": [3, 3, 0.5], "half_size_m": [0.3, 0.3, 0.5], "color": "uv"}],
+            )
+        ),
+        "world.distractors[0].color",
+        "unknown colour 'uv'",
+    ),
+    (
+        "distractor hex colour",
+        _edit(
+            _set(
+                "world.distractors",
+                [{"center_m": [3, 3, 0.5], "half_size_m": [0.3, 0.3, 0.5], "color": "#-12345"}],
+            )
+        ),
+        "world.distractors[0].color",
+        "unknown colour",
+    ),
+    ("camera too wide", _edit(_set("camera.width_px", 10**12)), "camera.width_px", "must be <= 8192"),
+    (
         "rigid offsets count",
         _edit(_set("controller.rigid_offsets_m", [[5, 0, 2]])),
         "controller.rigid_offsets_m",

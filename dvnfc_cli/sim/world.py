@@ -41,28 +41,10 @@ from dvnfc_cli import config
 from dvnfc_cli.core.geometry import R_body_cam, all_finite, norm, quat_to_rot, rot_to_quat, rot_z
 from dvnfc_cli.errors import InputError, ScenarioError
 from dvnfc_cli.records import FloatArray, Intrinsics
+from dvnfc_cli.sim.colors import UNIFORM_RGB, color_rgb
 from dvnfc_cli.sim.human import HumanMotion, HumanPose
 
 # -- appearance -------------------------------------------------------------------------------
-
-UNIFORM_RGB: dict[str, tuple[float, float, float]] = {
-    "orange": (1.0, 0.45, 0.05),
-    "blue": (0.1, 0.25, 0.8),
-    "gray": (0.5, 0.5, 0.52),
-}
-"""Uniform colours of the worker (linear RGB in [0, 1])."""
-
-NAMED_RGB: dict[str, tuple[float, float, float]] = {
-    **UNIFORM_RGB,
-    "grey": UNIFORM_RGB["gray"],
-    "red": (0.85, 0.08, 0.06),
-    "yellow": (1.0, 0.85, 0.1),
-    "green": (0.1, 0.6, 0.15),
-    "white": (0.95, 0.95, 0.95),
-    "black": (0.08, 0.08, 0.08),
-    "brown": (0.45, 0.3, 0.15),
-}
-"""Distractor colours: these names, or '#rrggbb'."""
 
 GROUND_RGB = (0.40, 0.47, 0.33)
 STEEL_RGB = (0.55, 0.56, 0.58)
@@ -145,19 +127,6 @@ def _v(xs: Sequence[float] | FloatArray) -> str:
 def _quat_wxyz_str(R: FloatArray) -> str:
     q = rot_to_quat(R)
     return _v([q[3], q[0], q[1], q[2]])
-
-
-def color_rgb(name: str, *, field: str) -> tuple[float, float, float]:
-    """A colour name of NAMED_RGB or '#rrggbb' as linear RGB in [0, 1]; ScenarioError otherwise."""
-    key = name.strip().lower()
-    if key in NAMED_RGB:
-        return NAMED_RGB[key]
-    if len(key) == 7 and key.startswith("#"):
-        try:
-            return (int(key[1:3], 16) / 255.0, int(key[3:5], 16) / 255.0, int(key[5:7], 16) / 255.0)
-        except ValueError:
-            pass
-    raise ScenarioError(f"unknown colour {name!r} (use {', '.join(NAMED_RGB)} or #rrggbb)", field=field)
 
 
 def _rotor_layout(uav: config.UavModelConfig) -> tuple[FloatArray, FloatArray]:
