@@ -8,12 +8,18 @@ commands so that `dvnfc --help` stays fast.
 from __future__ import annotations
 
 import sys
+from collections.abc import Sequence
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 from typer.core import TyperGroup
+
+try:  # typer >= 0.2x carries its own click
+    from typer._click import exceptions as click_exceptions
+except ImportError:  # pragma: no cover - older typer on the click package
+    from click import exceptions as click_exceptions  # type: ignore[no-redef]
 
 from dvnfc_cli import __version__
 from dvnfc_cli.cli_options import CameraMode, ImageFormat, is_tty, print_json
@@ -22,6 +28,36 @@ from dvnfc_cli.errors import DvnfcError
 
 class DvnfcGroup(TyperGroup):
     """Root command group: the one place where dvnfc's errors become exit codes."""
+
+    def main(
+        self,
+        args: Sequence[str] | None = None,
+        prog_name: str | None = None,
+        complete_var: str | None = None,
+        standalone_mode: bool = True,
+        windows_expand_args: bool = True,
+        **extra: Any,
+    ) -> Any:
+        """A bad option or argument is one line too (click draws a box of several), exit 2."""
+        kw: dict[str, Any] = dict(
+            args=args, prog_name=prog_name, complete_var=complete_var, windows_expand_args=windows_expand_args
+        )
+        if not standalone_mode:
+            return super().main(**kw, standalone_mode=False, **extra)
+        try:
+            rv = super().main(**kw, standalone_mode=False, **extra)
+        except getattr(click_exceptions, "NoArgsIsHelpError", ()) as err:  # `dvnfc replay`: the help
+            err.show()
+            sys.exit(err.exit_code)
+        except click_exceptions.ClickException as err:
+            ctx = getattr(err, "ctx", None)
+            where = ctx.command_path if ctx is not None else "dvnfc"
+            typer.echo(f"dvnfc: error: {where}: {err.format_message()} (see {where} --help)", err=True)
+            sys.exit(err.exit_code)
+        except typer.Abort:
+            typer.echo("dvnfc: aborted", err=True)
+            sys.exit(1)
+        sys.exit(rv if isinstance(rv, int) else 0)
 
     def invoke(self, ctx: typer.Context) -> Any:  # type: ignore[override]
         try:

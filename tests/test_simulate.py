@@ -137,6 +137,26 @@ def test_bad_override_is_one_line_exit_2(tmp_path: Path) -> None:
     assert not (tmp_path / "r" / "run.mcap").exists()
 
 
+@pytest.mark.parametrize(
+    ("args", "says"),
+    [
+        (["--seed", "abc"], "'--seed'"),
+        (["--camera", "fisheye"], "'fisheye'"),
+        (["--duration"], "--duration"),
+        (["--no-such-option"], "--no-such-option"),
+    ],
+)
+def test_bad_option_is_one_line_exit_2(tmp_path: Path, args: list[str], says: str) -> None:
+    code, _, stderr = _simulate(tmp_path / "r", *args)
+    assert code == 2 and says in stderr and "--help)" in stderr
+    assert len(stderr.strip().splitlines()) == 1, stderr
+
+
+def test_the_rendered_help_still_shows_for_a_bare_group() -> None:
+    result = runner.invoke(app, ["replay"])
+    assert result.exit_code == 2 and "bag" in result.output
+
+
 def test_rendered_run_detects_the_worker_from_images(tmp_path: Path) -> None:
     code, stdout, stderr = _simulate(tmp_path / "r", "--duration", "2", "--json")
     assert code in (0, 1), stderr
