@@ -430,6 +430,27 @@ def _check_bounds(sc: Scenario) -> None:
                 raise _Invalid(path if i is None else _idx(path, i), f"must be {text}, got {v!r}")
 
 
+WORLD_EXTENT_M = 10_000.0
+"""Every position of a scenario lies within this distance of the origin on each axis."""
+
+
+def _check_extent(sc: Scenario) -> None:
+    points: list[tuple[str, config.Vec3]] = []
+    if sc.world.tower is not None:
+        points.append(("world.tower.position_m", sc.world.tower.position_m))
+    for group in ("obstacles", "distractors"):
+        points += [
+            (_idx(f"world.{group}", i) + ".center_m", b.center_m)
+            for i, b in enumerate(getattr(sc.world, group))
+        ]
+    points += [(_idx("human.path", i) + ".position_m", k.position_m) for i, k in enumerate(sc.human.path)]
+    points += [(_idx("uavs", i) + ".start_m", u.start_m) for i, u in enumerate(sc.uavs)]
+    for field, p in points:
+        for k, v in enumerate(p):
+            if abs(v) > WORLD_EXTENT_M:
+                raise _Invalid(_idx(field, k), f"must be within +-{WORLD_EXTENT_M:g} m, got {v!r}")
+
+
 def _point_in_box(p: config.Vec3, center: config.Vec3, half: Sequence[float], inflate: float) -> bool:
     return all(abs(p[k] - center[k]) < half[k] + inflate for k in range(3))
 
@@ -641,6 +662,7 @@ def _validate(sc: Scenario) -> None:
     if not _NAME_RE.fullmatch(sc.name):
         raise _Invalid("name", f"{sc.name!r} must match [a-z0-9_]+")
     _check_bounds(sc)
+    _check_extent(sc)
     _check_camera_fusion_model(sc)
     _check_world(sc)
     _check_human(sc)

@@ -462,6 +462,12 @@ ERROR_CASES: list[tuple[str, Any, str, str]] = [
         "world.distractors[0].color",
         "unknown colour",
     ),
+    (
+        "keyframe far away",
+        _edit(_set("human.path[1].position_m", [1e300, 0, 0])),
+        "human.path[1].position_m[0]",
+        "within",
+    ),
     ("camera too wide", _edit(_set("camera.width_px", 10**12)), "camera.width_px", "must be <= 8192"),
     (
         "rigid offsets count",
