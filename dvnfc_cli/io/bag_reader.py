@@ -18,9 +18,13 @@ open are scanned record by record instead, which is how damage is survived:
 - MCAP: a file without footer or summary, or with another profile, is streamed with the
   `mcap` package (`mcap_log.iter_records_tolerant`) up to the first damaged record.
 
+A chunk that does not decompress (lz4, bz2 or zstd data with flipped or zeroed bytes) is damage
+like a cut: reading stops at it, in both readers.
+
 `messages()` yields everything that could be read in log-time order (connections of one topic
 merged), then raises `BagError("<path>: truncated/corrupt at ...")` if the file was damaged,
-so a caller keeps what came before (pass `tolerate_damage=True` to only see `reader.damage`).
+so a caller keeps what came before (pass `tolerate_damage=True` to only see `reader.damage`;
+that also holds for damage an intact-looking file shows only when its chunks are read).
 A per-message problem (bytes that do not deserialise, or a `convert` hook that fails on an
 image that does not decode) is not an exception in `decoded()`: it becomes a `Warn` item (or an
 `on_warning(topic, t_ns, text)` call) and is counted per topic in `reader.warning_counts`.
@@ -132,6 +136,20 @@ class _Backend(Protocol):
     def close(self) -> None: ...
 
 
+def _err_text(err: BaseException) -> str:
+    """The first line of an error's message, or its class name if it has none."""
+    text = str(err)
+    return text.splitlines()[0] if text.strip() else type(err).__name__
+
+
+def _where(n: int, last: int | None, topics: set[str] | None) -> str:
+    """Where a read stopped: `before the first message [of /a]`, `after N messages [of /a] (last at T ns)`."""
+    of = ""
+    if topics is not None:
+        of = " of " + (", ".join(sorted(topics)) if len(topics) <= 3 else f"{len(topics)} topics")
+    return f"before the first message{of}" if last is None else f"after {n} messages{of} (last at {last} ns)"
+
+
 def _join_types(types: Iterable[str]) -> str:
     return "|".join(sorted(set(types))) or "?"
 
@@ -211,9 +229,8 @@ class _AnyBackend:
                 conn, t, data = next(it)
             except StopIteration:
                 return
-            except Exception as err:
-                where = "at the start" if last is None else f"after {n} messages (last at {last} ns)"
-                raise _Damage(f"corrupt {where}: {err or type(err).__name__}") from err
+            except Exception as err:  # rosbags has no common error class for damaged bytes
+                raise _Damage(f"corrupt {_where(n, last, topics)}: {_err_text(err)}") from err
             n, last = n + 1, t
             yield RawMessage(conn.topic, conn.msgtype, int(t), bytes(data), enc)
 
@@ -242,17 +259,24 @@ def _mcap_metadata(files: Sequence[Path]) -> dict[str, dict[str, str]]:
 
 
 def _decompress_ros1(compression: str, data: bytes, complete: bool) -> bytes:
-    """Chunk payload; best effort on a truncated one (bz2 streams, raw bytes as they are)."""
+    """Chunk payload; best effort on a truncated one (bz2 streams, raw bytes as they are).
+
+    Ros1ReaderError if the bytes do not decompress (a damaged chunk): bz2 raises OSError,
+    ValueError or EOFError, lz4.frame RuntimeError.
+    """
     if compression == "none":
         return data
-    if compression == "bz2":
-        return bz2.decompress(data) if complete else bz2.BZ2Decompressor().decompress(data)
-    if compression == "lz4":
-        import lz4.frame  # rosbags' own dependency for ROS 1 lz4 chunks
+    try:
+        if compression == "bz2":
+            return bz2.decompress(data) if complete else bz2.BZ2Decompressor().decompress(data)
+        if compression == "lz4":
+            import lz4.frame  # rosbags' own dependency for ROS 1 lz4 chunks
 
-        if complete:
-            return bytes(lz4.frame.decompress(data))
-        return bytes(lz4.frame.LZ4FrameDecompressor().decompress(data))
+            if complete:
+                return bytes(lz4.frame.decompress(data))
+            return bytes(lz4.frame.LZ4FrameDecompressor().decompress(data))
+    except (OSError, ValueError, EOFError, RuntimeError) as err:
+        raise Ros1ReaderError(f"the {compression} data does not decompress ({_err_text(err)})") from err
     raise Ros1ReaderError(f"chunk compression {compression!r} is not supported")
 
 
@@ -337,7 +361,10 @@ class _Ros1ScanBackend:
                     data_pos = f.tell()
                     complete = data_pos + datalen <= size
                     chunk = _Ros1Chunk(data_pos, min(datalen, size - data_pos), compression, complete)
-                    payload = _decompress_ros1(compression, f.read(chunk.size), complete)
+                    try:
+                        payload = _decompress_ros1(compression, f.read(chunk.size), complete)
+                    except Ros1ReaderError as err:
+                        raise Ros1ReaderError(f"chunk {len(self.chunks) + 1}: {err}") from err
                     self.chunks.append(chunk)
                     ok = self._scan_chunk(len(self.chunks) - 1, payload)
                     if not complete or not ok:
@@ -433,6 +460,7 @@ class _Ros1ScanBackend:
         return self._cache[1]
 
     def iter_raw(self, topics: set[str] | None, start: int | None, stop: int | None) -> Iterator[RawMessage]:
+        n, last = 0, None
         for t, ci, off, cid in self.index:
             if start is not None and t < start:
                 continue
@@ -441,10 +469,14 @@ class _Ros1ScanBackend:
             conn = self.conns[cid]
             if topics is not None and conn.topic not in topics:
                 continue
-            bio = io.BytesIO(self._payload(ci))
-            bio.seek(off)
-            Ros1Header.read(bio)
-            data = bio.read(read_uint32(bio))
+            try:  # the chunks were read once by _scan; this fails only if the file changed since
+                bio = io.BytesIO(self._payload(ci))
+                bio.seek(off)
+                Ros1Header.read(bio)
+                data = bio.read(read_uint32(bio))
+            except (Ros1ReaderError, OSError) as err:
+                raise _Damage(f"corrupt {_where(n, last, topics)}: chunk {ci + 1}: {err}") from err
+            n, last = n + 1, t
             yield RawMessage(conn.topic, conn.msgtype, t, data, "ros1")
 
     def deserialize(self, raw: RawMessage) -> Any:
@@ -511,7 +543,7 @@ class _McapStreamBackend:
                     self._meta[rec.name] = dict(rec.metadata)
             if not status.complete and self.damage is None:
                 where = f" of {path.name}" if len(self.files) > 1 else ""
-                self.damage = f"truncated/corrupt at record {status.records}{where} ({status.error})"
+                self.damage = f"truncated/corrupt after record {status.records}{where}: {status.reason}"
         _add_missing_defaults(self._store, _default_store(fmt), {c.msgtype for c in self.chans.values()})
         if self.damage is None:
             self.notes.append(f"read by streaming the MCAP records ({reason or 'rosbags could not open it'})")
@@ -595,6 +627,8 @@ class LogReader:
         """Per-topic number of messages turned into warnings by `decoded()`."""
         self._topics: list[TopicInfo] | None = None
         self._closed = False
+        self._read_damage: str | None = None
+        """Damage met while reading messages of a file that opened as intact (first one)."""
 
     def __enter__(self) -> LogReader:
         return self
@@ -615,8 +649,8 @@ class LogReader:
 
     @property
     def damage(self) -> str | None:
-        """Where and how the file is damaged (None for an intact file)."""
-        return self._b.damage
+        """Where and how the file is damaged (None for an intact file, as far as it was read)."""
+        return self._b.damage if self._b.damage is not None else self._read_damage
 
     @property
     def notes(self) -> list[str]:
@@ -666,7 +700,12 @@ class LogReader:
                 n += 1
                 yield raw
         except _Damage as err:
-            raise BagError(f"{err} (the messages before were delivered)", path=self.path) from err
+            if self._read_damage is None:
+                self._read_damage = str(err)
+            if tolerate_damage:
+                return
+            delivered = " (the messages before it were delivered)" if n else ""
+            raise BagError(f"{err}{delivered}", path=self.path) from err
         if self._b.damage is not None and not tolerate_damage:
             raise BagError(f"{self._b.damage}; {n} messages were read before it", path=self.path)
 
@@ -679,7 +718,7 @@ class LogReader:
         except Exception as err:
             raise BagError(
                 f"{raw.topic} at {raw.log_time_ns} ns: cannot deserialize {raw.msgtype} "
-                f"({len(raw.data)} bytes): {err or type(err).__name__}",
+                f"({len(raw.data)} bytes): {_err_text(err)}",
                 path=self.path,
             ) from err
 
@@ -705,9 +744,7 @@ class LogReader:
             try:
                 value = self._b.deserialize(raw)
             except Exception as err:
-                text = (
-                    f"cannot deserialize {raw.msgtype} ({len(raw.data)} bytes): {err or type(err).__name__}"
-                )
+                text = f"cannot deserialize {raw.msgtype} ({len(raw.data)} bytes): {_err_text(err)}"
             if text is None and convert is not None:
                 try:
                     value = convert(raw.msgtype, value)
@@ -735,17 +772,44 @@ def _magic(path: Path, n: int = 16) -> bytes:
         raise BagError(f"cannot read: {err.strerror}", path=path) from err
 
 
+def yaml_error_text(err: yaml.YAMLError) -> str:
+    """One line for a YAML error: `expected ..., but found '<stream end>' (line 3, column 1)`."""
+    if isinstance(err, yaml.MarkedYAMLError):
+        what = err.problem or err.context or type(err).__name__
+        mark = err.problem_mark or err.context_mark
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+        return f"{what}{where}"
+    return str(err).splitlines()[0] if str(err) else type(err).__name__
+
+
 def _ros2_dir_info(path: Path) -> tuple[LogFormat, list[Path]]:
     meta = path / "metadata.yaml"
     try:
         doc = yaml.safe_load(meta.read_text())
-        info = doc["rosbag2_bagfile_information"]
-        storage = str(info["storage_identifier"])
-        files = [path / Path(str(p)).name for p in info.get("relative_file_paths", [])]
     except OSError as err:
         raise BagError(f"cannot read metadata.yaml: {err.strerror}", path=path) from err
-    except (yaml.YAMLError, KeyError, TypeError) as err:
-        raise BagError(f"metadata.yaml is not rosbag2 metadata: {err!r}", path=path) from err
+    except UnicodeDecodeError as err:
+        raise BagError(f"metadata.yaml is not text: {err.reason} at byte {err.start}", path=path) from err
+    except yaml.YAMLError as err:
+        raise BagError(f"metadata.yaml is not valid YAML: {yaml_error_text(err)}", path=path) from err
+    info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
+    if not isinstance(info, dict):
+        raise BagError(
+            "metadata.yaml is not rosbag2 metadata: no rosbag2_bagfile_information mapping", path=path
+        )
+    if "storage_identifier" not in info:
+        raise BagError(
+            "metadata.yaml is not rosbag2 metadata: rosbag2_bagfile_information.storage_identifier "
+            "is missing",
+            path=path,
+        )
+    storage = str(info["storage_identifier"])
+    rel = info.get("relative_file_paths") or []
+    if not isinstance(rel, list):
+        raise BagError(
+            "metadata.yaml: rosbag2_bagfile_information.relative_file_paths is not a list", path=path
+        )
+    files = [path / Path(str(p)).name for p in rel]
     if storage == "sqlite3":
         return LogFormat.ROS2_SQLITE3, files
     if storage == "mcap":

@@ -50,7 +50,7 @@ from numpy.typing import NDArray
 from dvnfc_cli.core.geometry import quat_to_rot, rot_to_quat
 from dvnfc_cli.errors import BagError, InputError
 from dvnfc_cli.io import rosmsg
-from dvnfc_cli.io.bag_reader import Decoded, LogReader, TopicInfo
+from dvnfc_cli.io.bag_reader import Decoded, LogReader, TopicInfo, yaml_error_text
 
 FloatArray = NDArray[np.float64]
 
@@ -479,10 +479,13 @@ def load_topic_map(path: str | Path) -> dict[str, Any]:
         doc = yaml.safe_load(p.read_text())
     except OSError as err:
         raise InputError(f"cannot read the topic map: {err.strerror}", path=p) from err
+    except UnicodeDecodeError as err:
+        raise InputError(f"not a text file: {err.reason} at byte {err.start}", path=p) from err
     except yaml.YAMLError as err:
-        raise InputError(f"not valid YAML: {str(err).splitlines()[0]}", path=p) from err
+        raise InputError(f"not valid YAML: {yaml_error_text(err)}", path=p) from err
     if not isinstance(doc, dict):
-        raise InputError(f"a topic map is a mapping with a `uavs` key, got {type(doc).__name__}", path=p)
+        got = "an empty file" if doc is None else type(doc).__name__
+        raise InputError(f"a topic map is a mapping with a `uavs` key, got {got}", path=p)
     return doc
 
 

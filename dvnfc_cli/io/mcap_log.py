@@ -27,11 +27,12 @@ from struct import error as struct_error
 from types import TracebackType
 from typing import IO, Final
 
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, McapRecord, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
+from zstandard import ZstdError  # mcap's own dependency for zstd chunks
 
 from dvnfc_cli import __version__ as DVNFC_VERSION
 from dvnfc_cli.errors import BagError, InputError
@@ -45,6 +46,11 @@ DEFAULT_CHUNK_SIZE: Final = 1024 * 1024
 DEFAULT_FLUSH_INTERVAL_NS: Final = 1_000_000_000
 
 _COMPRESSION: Final = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+
+READ_ERRORS: Final = (McapError, ValueError, EOFError, struct_error, ZstdError, RuntimeError)
+"""What the `mcap` readers raise on damaged bytes: their own errors, a record that does not parse
+(struct.error, EOFError, UnicodeDecodeError -- a ValueError -- in a string, a CRC mismatch) and
+a chunk that does not decompress (zstandard.ZstdError; lz4.frame raises RuntimeError)."""
 
 
 def _check_str_map(name: str, data: Mapping[str, str]) -> dict[str, str]:
@@ -224,14 +230,27 @@ class ScanStatus:
     error: str | None = None
     """What stopped the read early, if anything."""
     records: int = 0
+    reason: str | None = None
+    """The bare cause in `error` (e.g. `a compressed chunk does not decompress: ...`)."""
+
+
+def _describe(err: BaseException) -> str:
+    """One line for a reading error: a bad chunk says so, an empty message gives the class name."""
+    if isinstance(err, EndOfFile | EOFError) and not str(err):
+        return "unexpected end of file"
+    text = str(err).splitlines()[0] if str(err) else type(err).__name__
+    if isinstance(err, ZstdError | RuntimeError):
+        return f"a compressed chunk does not decompress: {text}"
+    return text
 
 
 def iter_records_tolerant(path: Path, status: ScanStatus | None = None) -> Iterator[McapRecord]:
     """MCAP records of a possibly truncated file, in file order, stopping at the first damage.
 
     Streams (constant memory; chunks are broken up into their records). A damaged or missing
-    tail ends the iteration quietly and is reported in `status`; BagError if the file cannot
-    be opened or does not even start like an MCAP file.
+    tail -- also a chunk that does not decompress or a record that does not parse (READ_ERRORS)
+    -- ends the iteration quietly and is reported in `status`; BagError if the file cannot be
+    opened or does not even start like an MCAP file.
     """
     st = status if status is not None else ScanStatus()
     try:
@@ -243,10 +262,11 @@ def iter_records_tolerant(path: Path, status: ScanStatus | None = None) -> Itera
             for record in StreamReader(f, skip_magic=False).records:
                 st.records += 1
                 yield record
-        except (McapError, ValueError, EOFError, struct_error) as err:
-            st.error = f"damaged or truncated after {st.records} records ({err or type(err).__name__})"
+        except READ_ERRORS as err:
+            st.reason = _describe(err)
+            st.error = f"damaged or truncated after {st.records} records ({st.reason})"
             if st.records == 0:
-                raise BagError(f"not an MCAP file ({st.error})", path=path) from err
+                raise BagError(f"not an MCAP file ({st.reason})", path=path) from err
         else:
             st.complete = True
 
@@ -310,7 +330,7 @@ def read_metadata(path: Path) -> dict[str, dict[str, str]]:
         return out
     except OSError as err:
         raise BagError(f"cannot read: {err.strerror}", path=path) from err
-    except (McapError, ValueError, EOFError, struct_error):
+    except READ_ERRORS:
         out.clear()
     for rec in iter_records_tolerant(path):
         if isinstance(rec, Metadata):
@@ -328,7 +348,7 @@ def read_attachment(path: Path, name: str) -> bytes | None:
         return None
     except OSError as err:
         raise BagError(f"cannot read: {err.strerror}", path=path) from err
-    except (McapError, ValueError, EOFError, struct_error):
+    except READ_ERRORS:
         pass
     for rec in iter_records_tolerant(path):
         if isinstance(rec, Attachment) and rec.name == name:
