@@ -125,7 +125,8 @@ class Replayer:
         )
         self.uav_ids = sorted(self.streams.uavs)
         if not self.uav_ids:
-            raise BagError("no UAV streams found (images or odometry per UAV)", path=self.path)
+            damage = f" (the log is {self.reader.damage})" if self.reader.damage else ""
+            raise BagError(f"no UAV streams found (images or odometry per UAV){damage}", path=self.path)
         self.mounts = _mounts_from_log(self.reader)
         cfg = self.scenario.stack_config() if self.scenario is not None else StackConfig()
         self.cfg = cfg

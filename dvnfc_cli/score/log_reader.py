@@ -131,8 +131,9 @@ def load_run(path: Path) -> LoadedRun:
         est_topics = {f"/{u}/human_estimate": u for u in uav_ids}
         present = {t.name for t in reader.topics()}
         if rosmsg.HUMAN_GT_TOPIC not in present:
+            damage = f" (the log is {reader.damage})" if reader.damage else ""
             raise BagError(
-                f"no {rosmsg.HUMAN_GT_TOPIC} topic: cannot score without the worker's truth", path=log
+                f"no {rosmsg.HUMAN_GT_TOPIC} topic: cannot score without the worker's truth{damage}", path=log
             )
         wanted = [
             t
