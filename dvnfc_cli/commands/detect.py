@@ -5,11 +5,18 @@ by name). A file that cannot be read or decoded is reported in `errors` (one lin
 and the others are still processed. With `annotate_dir`, each image is written there under its
 own file name with the blob's contour (green), bounding box (blue) and centroid (red) drawn;
 two inputs with the same name get `name-2.ext`, `name-3.ext`, ... instead of overwriting.
+
+Options are checked before anything else (`--open-px` / `--close-px` in [0, MAX_MORPH_PX] =
+255 px, `--min-area-px` >= 0), then the inputs; the detector is built only when there is an
+image to run it on. Decoding is quiet: what libpng / libjpeg say about a corrupt file is part
+of that file's one error line, or, when the image still decodes (a damaged JPEG segment), of one
+`warnings` line (printed as `dvnfc: warning: ...` on stderr unless `on_warning` is given).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import sys
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -19,9 +26,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dvnfc_cli.config import DetectorConfig
-from dvnfc_cli.core.detector import Detector
+from dvnfc_cli.core.detector import Detector, check_morph_sizes
 from dvnfc_cli.errors import ImageError, InputError
-from dvnfc_cli.io.images import imdecode
+from dvnfc_cli.io.images import imdecode_quiet
 from dvnfc_cli.io.profiles import load_profile
 from dvnfc_cli.records import Blob
 
@@ -30,10 +37,12 @@ IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"})
 
 @dataclass(frozen=True)
 class DetectReport:
-    """Per-image results (SPEC `detect --json` objects) and one error line per unusable input."""
+    """Per-image results (SPEC `detect --json` objects), one error line per unusable input and
+    one warning line per image the decoder complained about but still decoded."""
 
     results: list[dict[str, Any]] = field(default_factory=list)
     errors: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
 
 
 def expand_inputs(inputs: Sequence[Path]) -> tuple[list[Path], list[str]]:
@@ -59,8 +68,10 @@ def expand_inputs(inputs: Sequence[Path]) -> tuple[list[Path], list[str]]:
     return files, errors
 
 
-def read_image_bgr(path: Path) -> NDArray[np.uint8]:
-    """Decode an image file to 8-bit BGR (OpenCV's order); ImageError naming the file."""
+def read_image_bgr(path: Path, on_warning: Callable[[str], None] | None = None) -> NDArray[np.uint8]:
+    """Decode an image file to 8-bit BGR (OpenCV's order); ImageError naming the file (with the
+    decoder's message when it printed one). A file that decodes although the decoder complained
+    is returned, and `on_warning` gets one line naming the file and the complaint."""
     try:
         data = np.fromfile(path, dtype=np.uint8)
     except OSError as err:
@@ -68,10 +79,30 @@ def read_image_bgr(path: Path) -> NDArray[np.uint8]:
     if data.size == 0:
         raise ImageError("empty file", path=path)
     try:
-        image = imdecode(data, "image", cv2.IMREAD_COLOR)
-    except ImageError as err:
-        raise ImageError("cannot decode image (not an image or a corrupt one)", path=path) from err
+        image, diag = imdecode_quiet(data, cv2.IMREAD_COLOR)
+    except cv2.error as err:
+        image, diag = None, " ".join(str(err).split())
+    if image is None:
+        raise ImageError(f"cannot decode image ({diag or 'not an image or a corrupt one'})", path=path)
+    if diag and on_warning is not None:
+        on_warning(f"{path}: decoded, but the decoder reported: {diag}")
     return np.asarray(image, dtype=np.uint8)
+
+
+def _print_warning(line: str) -> None:
+    print(f"dvnfc: warning: {line}", file=sys.stderr)
+
+
+def check_detect_options(
+    min_area_px: int | None = None, open_px: int | None = None, close_px: int | None = None
+) -> None:
+    """InputError naming the option: `--min-area-px` >= 0, `--open-px` / `--close-px` in
+    [0, MAX_MORPH_PX] (255) px."""
+    if min_area_px is not None and min_area_px < 0:
+        raise InputError(f"--min-area-px: must be >= 0, got {min_area_px}")
+    check_morph_sizes(
+        0 if open_px is None else open_px, 0 if close_px is None else close_px, ("--open-px", "--close-px")
+    )
 
 
 def blob_result(file: str, blob: Blob | None) -> dict[str, Any]:
@@ -114,17 +145,19 @@ def detect_images(
     open_px: int | None = None,
     close_px: int | None = None,
     annotate_dir: Path | None = None,
+    on_warning: Callable[[str], None] | None = _print_warning,
 ) -> DetectReport:
-    """Detect the worker blob in each image. Bad profile -> InputError; bad images -> `errors`.
+    """Detect the worker blob in each image. Bad option or profile -> InputError naming it (before
+    any input is read); bad images -> `errors`; decoder complaints about images that still
+    decoded -> `warnings` (each also passed to `on_warning`, default: printed on stderr).
 
     With all three pixel sizes None, the onboard ones are used, scaled with each image's short
     side (`DetectorConfig.reference_short_side_px`). Giving any of them turns the scaling off:
-    the given sizes and the onboard defaults for the others are used as they are, at any size."""
+    the given sizes and the onboard defaults for the others are used as they are, at any size.
+    `open_px` and `close_px` are at most MAX_MORPH_PX (255)."""
+    check_detect_options(min_area_px, open_px, close_px)
     ranges = load_profile(profile)
     cfg = DetectorConfig(profile=profile)
-    for name, value in (("min_area_px", min_area_px), ("open_px", open_px), ("close_px", close_px)):
-        if value is not None and value < 0:
-            raise InputError(f"--{name.replace('_', '-')}: must be >= 0, got {value}")
     if min_area_px is not None or open_px is not None or close_px is not None:
         cfg = replace(
             cfg,
@@ -133,9 +166,18 @@ def detect_images(
             close_px=cfg.close_px if close_px is None else close_px,
             reference_short_side_px=None,
         )
-    detector = Detector(ranges, cfg)
     files, errors = expand_inputs(inputs)
+    warnings: list[str] = []
+
+    def warn(line: str) -> None:
+        warnings.append(line)
+        if on_warning is not None:
+            on_warning(line)
+
     results: list[dict[str, Any]] = []
+    if not files:
+        return DetectReport(results=results, errors=errors)
+    detector = Detector(ranges, cfg)
     used_names: set[str] = set()
     if annotate_dir is not None and files:
         try:
@@ -145,7 +187,7 @@ def detect_images(
             annotate_dir = None
     for path in files:
         try:
-            image = read_image_bgr(path)
+            image = read_image_bgr(path, warn)
         except ImageError as err:
             errors.append(str(err))
             continue
@@ -163,7 +205,7 @@ def detect_images(
                 ok = False
             if not ok:
                 errors.append(f"{target}: cannot write the annotated image")
-    return DetectReport(results=results, errors=errors)
+    return DetectReport(results=results, errors=errors, warnings=warnings)
 
 
 def _unique_target(directory: Path, name: str, used: set[str]) -> Path:

@@ -7,6 +7,12 @@ new golden defaults to the scenario's seed and duration and the rendered camera)
 every scenario that has one (or those named) with the recorded settings, compares the run with
 the golden (dvnfc_cli.score.golden) and, on failure, writes expected / actual / difference plots
 and `golden_check.json` into that scenario's run directory.
+
+Both validate every input before the first (long) run: scenario names and files, the settings
+recorded in provenance.json with their `--set` overrides, and for `check` every golden itself
+(a broken golden, e.g. a trajectory CSV without samples, is exit 2 naming the file, never a
+pass). The `recording ...` / `checking ...` progress lines come only after that, so a bad input
+gives one error line.
 """
 
 from __future__ import annotations
@@ -168,7 +174,16 @@ def update_goldens(
             scenario_source=arg,
             note=note if note is not None else kept,
         )
-        done.append({"scenario": name, "golden": str(gdir), "run_dir": str(run_dir), "command": cmd})
+        omitted = [str(n) for n in _recorded(gdir).get(g.OMITTED_KEY, [])]
+        done.append(
+            {
+                "scenario": name,
+                "golden": str(gdir),
+                "run_dir": str(run_dir),
+                "command": cmd,
+                "omitted_trajectories": omitted,
+            }
+        )
     return done
 
 
@@ -191,6 +206,38 @@ def _goldens_to_check(scenarios: Sequence[str], golden_root: Path) -> list[Path]
     return dirs
 
 
+def _validate_run_settings(st: GoldenSettings, extra: Sequence[str]) -> None:
+    """The scenario with the recorded and extra overrides, as `simulate` will load it (InputError)."""
+    from dvnfc_cli.commands.simulate import SimulateRequest, resolve_request
+
+    resolve_request(
+        SimulateRequest(
+            scenario=st.scenario,
+            seed=st.seed,
+            duration_s=st.duration_s,
+            camera=st.camera,
+            overrides=(*st.overrides, *extra),
+        )
+    )
+
+
+def _check_plan(gdir: Path, extra: Sequence[str]) -> tuple[Path, str, GoldenSettings, g.Golden]:
+    """(golden dir, scenario name, run settings, the golden read and validated) of one check."""
+    name = g.scenario_of_golden(gdir)
+    rec = _recorded(gdir)
+    source = name
+    try:
+        resolve_scenario(name)
+    except InputError:
+        if isinstance(rec.get("scenario_source"), str) and Path(rec["scenario_source"]).is_file():
+            source = str(rec["scenario_source"])
+        else:
+            raise
+    st = settings_for(source, gdir)
+    _validate_run_settings(st, extra)
+    return gdir, name, st, g.load_golden(gdir)
+
+
 def check_goldens(
     scenarios: Sequence[str] = (),
     *,
@@ -206,27 +253,17 @@ def check_goldens(
     change pass the goldens?" without editing a scenario.
     """
     dirs = _goldens_to_check(scenarios, golden_root)
+    planned = [_check_plan(gdir, extra_overrides) for gdir in dirs]  # every input before the first run
     out_root = out_root if out_root is not None else Path("runs") / f"golden-check-{_stamp()}"
     checked: list[str] = []
     failed: list[dict[str, Any]] = []
     runs: dict[str, str] = {}
-    for gdir in dirs:
-        name = g.scenario_of_golden(gdir)
-        rec = _recorded(gdir)
-        source = name
-        try:
-            resolve_scenario(name)
-        except InputError:
-            if isinstance(rec.get("scenario_source"), str) and Path(rec["scenario_source"]).is_file():
-                source = str(rec["scenario_source"])
-            else:
-                raise
-        st = settings_for(source, gdir)
+    for gdir, name, st, golden in planned:
         run_dir = out_root / gdir.name
         if echo is not None:
             echo(f"checking {name} against {gdir}")
         _run(st, run_dir, tuple(extra_overrides), progress)
-        check = g.compare_to_golden(run_dir, gdir, plot_dir=run_dir)
+        check = g.compare_to_golden(run_dir, golden, plot_dir=run_dir)
         report = {
             "scenario": name,
             "golden": str(gdir),
@@ -281,4 +318,12 @@ def format_check(result: dict[str, Any]) -> str:
 
 
 def format_update(done: list[dict[str, Any]]) -> str:
-    return "\n".join(f"wrote {d['golden']}  (from run {d['run_dir']}; {d['command']})" for d in done)
+    lines = []
+    for d in done:
+        lines.append(f"wrote {d['golden']}  (from run {d['run_dir']}; {d['command']})")
+        if d.get("omitted_trajectories"):
+            lines.append(
+                "  not recorded (fewer than 2 samples on the golden clock; a check fails if they "
+                f"appear): {', '.join(d['omitted_trajectories'])}"
+            )
+    return "\n".join(lines)

@@ -37,6 +37,11 @@ Documented rules:
 - Pixel sizes (open_px, close_px, min_area_px) are stated for frames whose short side is
   `reference_short_side_px` (240); a larger frame is searched with them scaled by its short side
   over that (`scaled_config`: kernels to the nearest odd size, the area by the square).
+- open_px and close_px are at most `MAX_MORPH_PX` (255) as configured (InputError otherwise): a
+  square kernel costs its side in time per pixel and its area in memory (255: 0.35 s for a
+  fully matching 12-megapixel frame; 1023: 4 s; 30000: 1.8 GB). That is larger than the whole
+  240-row reference frame, so no useful size is refused. The scaled copies for larger frames
+  may exceed it (they grow with the frame, so their cost stays proportional to the image's).
 """
 
 from __future__ import annotations
@@ -45,7 +50,7 @@ import math
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, Final
 
 import cv2
 import numpy as np
@@ -84,6 +89,8 @@ _ENCODINGS: dict[str, tuple[int, tuple[int, ...]]] = {
 }
 _UINT16_ENCODINGS = frozenset({"mono16"})
 """uint16 encodings: scaled to 8 bits (the top byte) before thresholding."""
+MAX_MORPH_PX: Final = 255
+"""Largest open_px / close_px a Detector accepts (as configured, before any scaling)."""
 
 _COMPACT_FRACTION = 8
 """A mask whose pixels (with the morphology's margin) fit in 1/8 of the frame is processed as
@@ -154,6 +161,20 @@ def validate_ranges(ranges: Sequence[HsvRange]) -> tuple[HsvRange, ...]:
     return out
 
 
+def check_morph_sizes(
+    open_px: int, close_px: int, names: tuple[str, str] = ("detector.open_px", "detector.close_px")
+) -> None:
+    """InputError naming the first of open_px / close_px outside [0, MAX_MORPH_PX] (`names`: how
+    the message calls them, e.g. the command-line options)."""
+    for name, value in zip(names, (open_px, close_px), strict=True):
+        if isinstance(value, bool) or not isinstance(value, int | np.integer):
+            raise InputError(f"{name}: must be an integer in [0, {MAX_MORPH_PX}], got {value!r}")
+        if not 0 <= value <= MAX_MORPH_PX:
+            raise InputError(
+                f"{name}: must be in [0, {MAX_MORPH_PX}] px (a morphology kernel side), got {value}"
+            )
+
+
 def _square(size_px: int) -> NDArray[np.uint8]:
     return np.ones((size_px, size_px), dtype=np.uint8)
 
@@ -203,7 +224,11 @@ class Detector:
     One Detector may be shared between threads (a lock guards its reused work arrays).
     """
 
-    def __init__(self, ranges: Sequence[HsvRange], cfg: DetectorConfig | None = None) -> None:
+    def __init__(
+        self, ranges: Sequence[HsvRange], cfg: DetectorConfig | None = None, *, check_bounds: bool = True
+    ) -> None:
+        """InputError for bad ranges or pixel sizes (`check_morph_sizes`). `check_bounds=False`:
+        the scaled copy of a checked detector for a larger frame (its kernels grow with it)."""
         self.ranges = validate_ranges(ranges)
         self.cfg = DetectorConfig() if cfg is None else cfg
         if self.cfg.min_area_px < 0:
@@ -211,6 +236,8 @@ class Detector:
         for name in ("open_px", "close_px"):
             if getattr(self.cfg, name) < 0:
                 raise InputError(f"detector.{name}: must be >= 0, got {getattr(self.cfg, name)}")
+        if check_bounds:
+            check_morph_sizes(self.cfg.open_px, self.cfg.close_px)
         # HSV boxes: a wrapping hue range becomes two.
         bounds: list[tuple[NDArray[np.uint8], NDArray[np.uint8]]] = []
         mono: list[tuple[NDArray[np.uint8], NDArray[np.uint8]]] = []
@@ -288,7 +315,7 @@ class Detector:
                 with self._lock:
                     sub = self._scaled.get(sized)
                     if sub is None:
-                        sub = self._scaled[sized] = Detector(self.ranges, sized)
+                        sub = self._scaled[sized] = Detector(self.ranges, sized, check_bounds=False)
                 return sub.find_blobs(image, encoding, depth_m, max_blobs)
         with self._lock:
             image, channels, codes = self._validated(image, encoding)

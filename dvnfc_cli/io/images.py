@@ -18,7 +18,13 @@ same bytes on the same machine.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import re
 import struct
+import sys
+import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Final, Protocol
 
@@ -234,16 +240,155 @@ def _parse_format(fmt: str) -> tuple[str | None, str]:
     return None, text.lower()
 
 
-def imdecode(data: NDArray[np.uint8], what: str, flags: int = cv2.IMREAD_UNCHANGED) -> NDArray[Any]:
-    """cv2.imdecode of encoded bytes; ImageError with a one-line reason naming `what`."""
+# -- quiet decoding ------------------------------------------------------------------------------
+#
+# libpng and libjpeg (inside cv2.imdecode) print their diagnostics with fprintf(stderr) - "libpng
+# error: PNG input buffer is incomplete", "Corrupt JPEG data: premature end of data segment" -
+# which OpenCV's log level does not reach. `imdecode_quiet` points the C-level stderr (fd 2) at a
+# pipe for the duration of one cv2.imdecode call and returns what the decoder printed, so that
+# the caller can put it into its own one-line error or warning. Only decoding is wrapped (the
+# run-log writer's encoding is not). The redirection is process-wide, so:
+# - one lock serialises the redirecting decodes (two overlapping redirections would restore the
+#   wrong fd 2);
+# - fd 2 is restored in a `finally`, also when cv2 raises;
+# - both pipe ends are non-blocking: a decoder that prints more than the pipe holds loses the
+#   rest instead of blocking, and an fd 2 inherited by a child started meanwhile cannot hang the
+#   read;
+# - another thread may write to fd 2 during the (millisecond) decode: what it wrote is captured
+#   too, so only lines that are decoder messages (`_DECODER_LINE`) are kept, and every other
+#   line is written back to the real stderr unchanged right after the decode.
+# Without a usable fd 2 (closed) the decode simply runs unwrapped.
+
+_FD2_LOCK: Final = threading.Lock()
+_DECODER_LINE: Final = re.compile(
+    r"^(libpng (error|warning)|Corrupt JPEG data|Premature end of JPEG file|Invalid SOS parameters"
+    r"|Inconsistent progression sequence|Unknown Adobe color transform|Warning: unknown JFIF"
+    r"|Application transferred too many scanlines)"
+)
+"""Lines that libpng (`png_default_error`, `png_default_warning`) and libjpeg(-turbo)'s warnings
+(jerror.h JWRN_*, the only messages OpenCV's libjpeg setup prints) start with."""
+_DIAGNOSTIC_MAX_CHARS: Final = 300
+_DEFAULT_WARNINGS_MAX: Final = 10
+_default_warnings = [0]
+
+
+def _redirect_fd2() -> tuple[int, int] | None:
+    """(saved fd 2, read end of the pipe now on fd 2), or None when fd 2 cannot be redirected."""
+    with contextlib.suppress(OSError, ValueError, AttributeError):
+        sys.stderr.flush()  # Python's pending text goes to the real stderr first (None: no stderr)
+    try:
+        saved = os.dup(2)
+    except OSError:
+        return None
+    try:
+        r, w = os.pipe()
+    except OSError:
+        os.close(saved)
+        return None
+    try:
+        os.set_blocking(r, False)
+        os.set_blocking(w, False)
+        os.dup2(w, 2)
+    except OSError:
+        for fd in (r, w, saved):
+            os.close(fd)
+        return None
+    os.close(w)
+    return saved, r
+
+
+def _restore_fd2(saved: int, r: int) -> bytes:
+    """Put the saved fd 2 back, close the pipe; what was written to fd 2 meanwhile."""
+    chunks: list[bytes] = []
+    try:
+        os.dup2(saved, 2)
+    finally:
+        os.close(saved)
+        try:
+            while True:
+                try:
+                    chunk = os.read(r, 65536)
+                except BlockingIOError:
+                    break
+                if not chunk:
+                    break
+                chunks.append(chunk)
+        finally:
+            os.close(r)
+    return b"".join(chunks)
+
+
+def _split_captured(raw: bytes) -> str:
+    """The decoder's messages in `raw` as one line; any other text goes back to the real stderr."""
+    if not raw:
+        return ""
+    ours: list[str] = []
+    other: list[str] = []
+    for line in raw.decode("utf-8", "replace").splitlines(keepends=True):
+        text = line.strip()
+        if _DECODER_LINE.match(text):
+            ours.append(text)
+        elif text:
+            other.append(line)
+    if other:
+        with contextlib.suppress(OSError):
+            os.write(2, "".join(other).encode("utf-8", "replace"))
+    diag = "; ".join(dict.fromkeys(ours))  # in order, each message once
+    if len(diag) > _DIAGNOSTIC_MAX_CHARS:
+        diag = diag[: _DIAGNOSTIC_MAX_CHARS - 3] + "..."
+    return diag
+
+
+def imdecode_quiet(
+    data: NDArray[np.uint8], flags: int = cv2.IMREAD_UNCHANGED
+) -> tuple[NDArray[Any] | None, str]:
+    """cv2.imdecode with the decoder's stderr output captured: (image or None, what libpng /
+    libjpeg printed as one line, "" when nothing). cv2.error propagates (fd 2 restored)."""
+    with _FD2_LOCK:
+        redirected = _redirect_fd2()
+        if redirected is None:
+            return cv2.imdecode(data, flags), ""
+        try:
+            img = cv2.imdecode(data, flags)
+        finally:
+            raw = _restore_fd2(*redirected)
+            diag = _split_captured(raw)
+    return img, diag
+
+
+def _default_warning(text: str) -> None:
+    """A decoder warning with nobody to hand it to: one `dvnfc: warning:` line on stderr (the
+    first `_DEFAULT_WARNINGS_MAX` of a process, then a note that the rest are not shown)."""
+    n = _default_warnings[0]
+    _default_warnings[0] = n + 1
+    if n < _DEFAULT_WARNINGS_MAX:
+        print(f"dvnfc: warning: {text}", file=sys.stderr)
+    elif n == _DEFAULT_WARNINGS_MAX:
+        print("dvnfc: warning: further image decoder warnings are not shown", file=sys.stderr)
+
+
+def imdecode(
+    data: NDArray[np.uint8],
+    what: str,
+    flags: int = cv2.IMREAD_UNCHANGED,
+    *,
+    on_warning: Callable[[str], None] | None = None,
+) -> NDArray[Any]:
+    """cv2.imdecode of encoded bytes; ImageError with a one-line reason naming `what` (the
+    decoder's own message when it printed one). An image that decodes although the decoder
+    complained (a corrupt JPEG segment, a libpng warning) is returned, and the complaint goes to
+    `on_warning` as one line naming `what` (default: a `dvnfc: warning:` line on stderr)."""
     if data.size == 0:
         raise ImageError(f"{what} data is empty")
     try:
-        img = cv2.imdecode(data, flags)
+        img, diag = imdecode_quiet(data, flags)
     except cv2.error as err:
-        raise ImageError(f"cannot decode {what} data ({data.size} bytes): {err}") from err
+        reason = " ".join(str(err).split())
+        raise ImageError(f"cannot decode {what} data ({data.size} bytes): {reason}") from err
     if img is None:
-        raise ImageError(f"cannot decode {what} data ({data.size} bytes): not a readable image")
+        raise ImageError(f"cannot decode {what} data ({data.size} bytes): {diag or 'not a readable image'}")
+    if diag:
+        (on_warning or _default_warning)(f"{what}: decoder warning: {diag}")
     return np.asarray(img)
 
 

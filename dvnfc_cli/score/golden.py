@@ -20,6 +20,14 @@
 A check (`compare_to_golden`) resamples the new run onto the golden clock exactly as the golden
 was made and reports every bound exceeded as `{"metric", "value", "bound", "excess"}` (plus
 `golden`, the golden's value, and `check: "golden"`).
+
+A golden that would check nothing is a broken golden, not a pass: `load_golden` refuses (InputError
+naming the file, exit 2) a trajectory CSV with fewer than `MIN_TRAJECTORY_SAMPLES` (2) rows, a
+`trajectories/` without any CSV, a `metrics.json` without metrics or with a value that is not a
+number or null. A run track with fewer than 2 samples on the clock (an estimate that never
+started) is therefore not written by `record_golden`: it is listed under `omitted_trajectories`
+in provenance.json, and a check fails (`trajectory.<name>.present`) if the new run has that
+track on more than `max(1, missing_max)` clock samples.
 """
 
 from __future__ import annotations
@@ -56,6 +64,10 @@ SCENARIO_FILE: Final = "scenario.yaml"
 CSV_HEADER: Final = "t_s,x_m,y_m,z_m"
 HUMAN_TRACK: Final = "human_gt"
 EST_SUFFIX: Final = "_human_est"
+MIN_TRAJECTORY_SAMPLES: Final = 2
+"""Fewest rows of a golden trajectory: fewer compare (next to) nothing."""
+OMITTED_KEY: Final = "omitted_trajectories"
+"""provenance.json: run tracks with fewer than MIN_TRAJECTORY_SAMPLES clock samples, not written."""
 
 # -- default tolerances (written into a new golden's tolerance.yaml) ----------------------------
 
@@ -163,8 +175,9 @@ def write_csv(path: Path, t_s: FloatArray, p_m: FloatArray) -> None:
     path.write_text("\n".join(lines) + "\n", encoding="utf-8", newline="\n")
 
 
-def read_csv(path: Path) -> tuple[FloatArray, FloatArray]:
-    """Read a golden trajectory CSV strictly; InputError naming the file and line."""
+def read_csv(path: Path, *, min_samples: int = MIN_TRAJECTORY_SAMPLES) -> tuple[FloatArray, FloatArray]:
+    """Read a golden trajectory CSV strictly; InputError naming the file and line, or the file
+    when it has fewer than `min_samples` rows (a golden trajectory that checks nothing)."""
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as err:
@@ -188,6 +201,13 @@ def read_csv(path: Path) -> tuple[FloatArray, FloatArray]:
         if rows and row[0] <= rows[-1][0]:
             raise InputError(f"line {n}: t_s {row[0]!r} is not after the previous row", path=path)
         rows.append(row)
+    if len(rows) < min_samples:
+        held = "no samples (only the header)" if not rows else f"{len(rows)} sample"
+        raise InputError(
+            f"golden trajectory holds {held}, at least {min_samples} are needed: a broken golden "
+            "(re-record it with `dvnfc golden update`)",
+            path=path,
+        )
     a = np.array(rows, dtype=np.float64).reshape(-1, 4)
     return a[:, 0].copy(), a[:, 1:4].copy()
 
@@ -387,13 +407,20 @@ def record_golden(
     traj_dir = out / TRAJECTORY_DIR
     try:
         traj_dir.mkdir(parents=True, exist_ok=True)
-        for old in traj_dir.glob("*.csv"):
-            if old.stem not in tracks:
-                old.unlink()
+        sampled: dict[str, tuple[FloatArray, FloatArray]] = {}
+        omitted: list[str] = []
         for name, (t, p) in tracks.items():
             q = resample(t, p, clock)
             ok = np.all(np.isfinite(q), axis=1)
-            write_csv(traj_dir / f"{name}.csv", clock[ok], q[ok])
+            if int(ok.sum()) < MIN_TRAJECTORY_SAMPLES:
+                omitted.append(name)  # nothing to compare: recorded as absent (provenance.json)
+            else:
+                sampled[name] = (clock[ok], q[ok])
+        for old in traj_dir.glob("*.csv"):
+            if old.stem not in sampled:
+                old.unlink()
+        for name, (tc, qc) in sampled.items():
+            write_csv(traj_dir / f"{name}.csv", tc, qc)
         metrics = {
             k: v
             for k, v in _finite_or_none(compute_metrics(loaded.data)).items()
@@ -409,11 +436,13 @@ def record_golden(
             scenario_source=scenario_source,
             note=note,
         )
+        if omitted:
+            prov[OMITTED_KEY] = omitted
         (out / PROVENANCE_FILE).write_text(_json_text(prov), encoding="utf-8")
         (out / SCENARIO_FILE).write_text(dump_scenario_yaml(loaded.scenario), encoding="utf-8")
         tol = out / TOLERANCE_FILE
         if not tol.exists():
-            tol.write_text(default_tolerance_yaml(list(tracks), sorted(metrics)), encoding="utf-8")
+            tol.write_text(default_tolerance_yaml(list(sampled), sorted(metrics)), encoding="utf-8")
     except OSError as err:
         raise InputError(f"cannot write the golden: {err.strerror or err}", path=out) from err
     return out
@@ -433,6 +462,11 @@ class Golden:
     @property
     def scenario(self) -> str:
         return str(self.provenance.get("scenario", self.path.name))
+
+    @property
+    def omitted(self) -> list[str]:
+        """Run tracks the golden recorded as absent (fewer than 2 clock samples)."""
+        return [str(n) for n in self.provenance.get(OMITTED_KEY, [])]
 
 
 def is_golden_dir(path: Path) -> bool:
@@ -459,13 +493,33 @@ def load_golden(path: Path) -> Golden:
             raise InputError("expected a JSON object", path=f)
         return doc
 
-    trajs = {f.stem: read_csv(f) for f in sorted((g / TRAJECTORY_DIR).glob("*.csv"))}
+    csvs = sorted((g / TRAJECTORY_DIR).glob("*.csv"))
+    if not csvs:
+        raise InputError(
+            "no trajectory CSV files: a golden that checks no trajectory", path=g / TRAJECTORY_DIR
+        )
+    trajs = {f.stem: read_csv(f) for f in csvs}
+    metrics = _json(METRICS_FILE)
+    metrics_file = g / METRICS_FILE
+    if not metrics:
+        raise InputError("holds no metrics: a golden that checks no metric", path=metrics_file)
+    for name, value in metrics.items():
+        if value is not None and (
+            isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value)
+        ):
+            raise InputError(
+                f"{name}: expected a finite number or null, got {json.dumps(value)}", path=metrics_file
+            )
+    prov = _json(PROVENANCE_FILE)
+    omitted = prov.get(OMITTED_KEY, [])
+    if not isinstance(omitted, list) or not all(isinstance(n, str) for n in omitted):
+        raise InputError(f"{OMITTED_KEY}: expected a list of trajectory names", path=g / PROVENANCE_FILE)
     return Golden(
         path=g,
         trajectories=trajs,
-        metrics=_json(METRICS_FILE),
+        metrics=metrics,
         tolerance=load_tolerance(g / TOLERANCE_FILE),
-        provenance=_json(PROVENANCE_FILE),
+        provenance=prov,
     )
 
 
@@ -518,16 +572,17 @@ def _compare_metric(name: str, golden: Any, new: Any, tol: dict[str, float]) -> 
 
 
 def compare_to_golden(
-    run: Path | LoadedRun, golden_dir: Path, *, plot_dir: Path | None = None
+    run: Path | LoadedRun, golden_dir: Path | Golden, *, plot_dir: Path | None = None
 ) -> GoldenCheck:
-    """Check a run against a golden: every trajectory on the golden's clock and every metric.
+    """Check a run against a golden (a directory, or one `load_golden` read): every trajectory
+    on the golden's clock and every metric.
 
     With `plot_dir` and at least one failure, writes `golden-<trajectory>.png` (expected, actual
     and their difference) there for each trajectory that failed, or for every trajectory when
     only metrics failed.
     """
+    golden = golden_dir if isinstance(golden_dir, Golden) else load_golden(golden_dir)
     loaded = _as_loaded(run)
-    golden = load_golden(golden_dir)
     if golden.scenario != loaded.scenario.name:
         raise InputError(
             f"golden is for scenario {golden.scenario!r}, the run is {loaded.scenario.name!r}",
@@ -574,6 +629,23 @@ def compare_to_golden(
             )
         if len(failures) > before:
             failed_tracks.append(name)
+    if golden.omitted:
+        clock = golden_clock_s(loaded.data.sim_s if loaded.data.sim_s > 0 else loaded.scenario.duration_s)
+        for name in golden.omitted:
+            if name not in tracks or name in golden.trajectories:
+                continue
+            n = int(np.all(np.isfinite(resample(*tracks[name], clock)), axis=1).sum())
+            allowed = max(1, int(golden.tolerance.for_trajectory(name)["missing_max"]))
+            if n > allowed:
+                failures.append(
+                    _failure(
+                        f"trajectory.{name}.present",
+                        n,
+                        f"<= {allowed} samples (the golden has none)",
+                        float(n - allowed),
+                        0,
+                    )
+                )
     metrics = compute_metrics(loaded.data)
     for name in sorted(golden.metrics):
         mtol = golden.tolerance.for_metric(name)
