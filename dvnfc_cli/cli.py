@@ -165,11 +165,15 @@ def detect(
     ] = None,
     open_px: Annotated[
         int | None,
-        typer.Option(help="Opening kernel in pixels (default: 3 at 240 rows, scaled with the image)."),
+        typer.Option(
+            help="Opening kernel in pixels, 0..255 (default: 3 at 240 rows, scaled with the image)."
+        ),
     ] = None,
     close_px: Annotated[
         int | None,
-        typer.Option(help="Closing kernel in pixels (default: 7 at 240 rows, scaled with the image)."),
+        typer.Option(
+            help="Closing kernel in pixels, 0..255 (default: 7 at 240 rows, scaled with the image)."
+        ),
     ] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:

@@ -65,15 +65,21 @@ class CameraConfig:
     """Depth noise sigma_d = a + b * d^2 (stereo / ToF-like)."""
 
 
+MAX_MORPH_PX = 255
+"""Largest detector.open_px / close_px (a square kernel's side): larger is only cost (see
+core/detector.py) and already exceeds the whole 240-row reference frame."""
+
+
 @dataclass(frozen=True)
 class DetectorConfig:
     profile: str = "orange"
     """orange | blue | gray | path to a YAML file with custom HSV ranges."""
     min_area_px: int = 20
     open_px: int = 3
-    """Kernel size of the opening that removes speckle (0 disables)."""
+    """Kernel size of the opening that removes speckle (0 disables; at most 255)."""
     close_px: int = 7
-    """Kernel size of the closing that bridges the white reflective stripes (0 disables). Odd
+    """Kernel size of the closing that bridges the white reflective stripes (0 disables; at most
+    255). Odd
     sizes are centred; an even one shifts the blob by a pixel, as cv2.morphologyEx does."""
     reference_short_side_px: int | None = 240
     """open_px, close_px and min_area_px are stated for frames whose short side is this long (the

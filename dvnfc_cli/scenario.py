@@ -584,6 +584,12 @@ def _check_camera_fusion_model(sc: Scenario) -> None:
         load_profile(sc.detector.profile)  # a name, or a file that exists and parses
     except InputError as err:
         raise _Invalid("detector.profile", str(err)) from None
+    for name in ("open_px", "close_px"):
+        if getattr(sc.detector, name) > config.MAX_MORPH_PX:
+            got = getattr(sc.detector, name)
+            raise _Invalid(
+                f"detector.{name}", f"must be <= {config.MAX_MORPH_PX} (a kernel side in px), got {got!r}"
+            )
     for name in ("width_px", "height_px"):
         if getattr(sc.camera, name) > MAX_IMAGE_SIDE_PX:
             raise _Invalid(

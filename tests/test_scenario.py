@@ -468,6 +468,12 @@ ERROR_CASES: list[tuple[str, Any, str, str]] = [
         "human.path[1].position_m[0]",
         "within",
     ),
+    (
+        "closing kernel too big",
+        _edit(_set("detector", {"close_px": 256})),
+        "detector.close_px",
+        "must be <= 255",
+    ),
     ("camera too wide", _edit(_set("camera.width_px", 10**12)), "camera.width_px", "must be <= 8192"),
     (
         "rigid offsets count",

@@ -50,13 +50,13 @@ import math
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import Any, Final
+from typing import Any
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from dvnfc_cli.config import CameraConfig, DetectorConfig, HsvRange
+from dvnfc_cli.config import MAX_MORPH_PX, CameraConfig, DetectorConfig, HsvRange
 from dvnfc_cli.core.camera import back_project, camera_pose_world, measurement_covariance_world
 from dvnfc_cli.errors import ImageError, InputError
 from dvnfc_cli.records import Blob, CameraFrame, Detection, FloatArray, Intrinsics, Odometry
@@ -89,8 +89,6 @@ _ENCODINGS: dict[str, tuple[int, tuple[int, ...]]] = {
 }
 _UINT16_ENCODINGS = frozenset({"mono16"})
 """uint16 encodings: scaled to 8 bits (the top byte) before thresholding."""
-MAX_MORPH_PX: Final = 255
-"""Largest open_px / close_px a Detector accepts (as configured, before any scaling)."""
 
 _COMPACT_FRACTION = 8
 """A mask whose pixels (with the morphology's margin) fit in 1/8 of the frame is processed as
