@@ -49,6 +49,21 @@ def test_thread_and_process_writers_write_byte_identical_logs(tmp_path: Path, n_
     assert digests["thread"] == digests["process"]
 
 
+def test_process_writer_ignores_a_dvnfc_cli_in_the_working_directory(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The writer child imports the package its parent runs, not a `dvnfc_cli` that happens to
+    be in the working directory (another checkout): `python -m` would put the cwd first."""
+    impostor = tmp_path / "cwd" / "dvnfc_cli"
+    impostor.mkdir(parents=True)
+    (impostor / "__init__.py").write_text("raise ImportError('the wrong dvnfc_cli')\n")
+    monkeypatch.chdir(tmp_path / "cwd")
+    sink = McapRunSink(tmp_path / "run.mcap", uav_ids=["uav1", "uav2"], metadata={}, writer="process")
+    _feed(sink, 20)
+    sink.close()
+    assert (tmp_path / "run.mcap").stat().st_size > 1000
+
+
 def test_process_writer_that_cannot_open_its_file_is_an_input_error(tmp_path: Path) -> None:
     (tmp_path / "run.mcap").mkdir()  # a directory where the file should go
     sink = McapRunSink(tmp_path / "run.mcap", uav_ids=["uav1"], metadata={}, writer="process")

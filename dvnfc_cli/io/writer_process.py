@@ -149,7 +149,9 @@ class WriterProcess:
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(p for p in (_PACKAGE_ROOT, env.get("PYTHONPATH")) if p)
         self._proc = subprocess.Popen(
-            [sys.executable, "-m", "dvnfc_cli.io.writer_process"],
+            # -P: no working directory first on sys.path, so a `dvnfc_cli` there (another
+            # checkout) cannot stand in for the package this process runs
+            [sys.executable, "-P", "-m", "dvnfc_cli.io.writer_process"],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             bufsize=0,
