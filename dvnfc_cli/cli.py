@@ -57,7 +57,7 @@ class DvnfcGroup(TyperGroup):
         except typer.Abort:
             typer.echo("dvnfc: aborted", err=True)
             sys.exit(1)
-        sys.exit(rv if isinstance(rv, int) else 0)
+        sys.exit(rv if type(rv) is int else 0)  # an Exit(code) comes back as its code
 
     def invoke(self, ctx: typer.Context) -> Any:  # type: ignore[override]
         try:
