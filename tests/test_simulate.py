@@ -152,6 +152,13 @@ def test_bad_option_is_one_line_exit_2(tmp_path: Path, args: list[str], says: st
     assert len(stderr.strip().splitlines()) == 1, stderr
 
 
+def test_unwritable_rerun_recording_is_refused_before_the_run(tmp_path: Path) -> None:
+    code, _, stderr = _simulate(tmp_path / "r", "--camera", "geometric", "--rerun", str(tmp_path))
+    assert code == 2 and "cannot write the rerun recording" in stderr
+    assert len(stderr.strip().splitlines()) == 1, stderr  # nothing from rerun's own logger
+    assert not (tmp_path / "r" / "run.mcap").exists()
+
+
 def test_the_rendered_help_still_shows_for_a_bare_group() -> None:
     result = runner.invoke(app, ["replay"])
     assert result.exit_code == 2 and "bag" in result.output

@@ -11,7 +11,7 @@ from typing import IO, Any
 import numpy as np
 
 from dvnfc_cli import __version__
-from dvnfc_cli.commands.simulate import TumSink, prepare_run_dir, write_summary
+from dvnfc_cli.commands.simulate import TumSink, check_output_file, prepare_run_dir, write_summary
 from dvnfc_cli.core.metrics import error_stats
 from dvnfc_cli.errors import BagError, InputError
 from dvnfc_cli.io import rosmsg
@@ -70,6 +70,8 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
         else Path("runs") / f"replay-{name}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
     prepare_run_dir(out_dir, force=req.force)
+    if req.rerun_path is not None:
+        check_output_file(req.rerun_path, "rerun recording")
     trace_f = _open_trace(req.trace) if req.trace is not None else None  # before any long work
     if replayer.scenario is not None:
         (out_dir / "scenario.yaml").write_text(dump_scenario_yaml(replayer.scenario))

@@ -109,6 +109,17 @@ def prepare_run_dir(out_dir: Path, *, force: bool) -> None:
         raise InputError(f"cannot create the run directory: {err.strerror or err}", path=out_dir) from err
 
 
+def check_output_file(path: Path, what: str) -> None:
+    """Refuse an output file that cannot be written (a directory, no permission) before the long
+    work starts, as one line naming it; an existing file is left as it is until it is written."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("ab"):
+            pass
+    except OSError as err:
+        raise InputError(f"cannot write the {what}: {err.strerror or err}", path=path) from err
+
+
 def default_run_dir(name: str) -> Path:
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     return Path("runs") / f"{name}-{stamp}"
@@ -197,6 +208,8 @@ def simulate_scenario(
     path = source
     out_dir = req.out_dir if req.out_dir is not None else default_run_dir(sc.name)
     prepare_run_dir(out_dir, force=req.force)
+    if req.rerun_path is not None:
+        check_output_file(req.rerun_path, "rerun recording")
     resolved_yaml = dump_scenario_yaml(sc)
     (out_dir / "scenario.yaml").write_text(resolved_yaml)
 
