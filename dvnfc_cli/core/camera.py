@@ -26,10 +26,10 @@ def project(p_cam_m: ArrayLike, K: Intrinsics) -> FloatArray:
     if p.shape[-1] != 3 or p.ndim not in (1, 2):
         raise ValueError(f"project: expected shape (3,) or (N, 3), got {p.shape}")
     z = p[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # a point at z ~ 0: inf
         inv_z = np.where(z > 0.0, 1.0 / np.where(z > 0.0, z, 1.0), np.nan)
-    u = K.fx_px * p[..., 0] * inv_z + K.cx_px
-    v = K.fy_px * p[..., 1] * inv_z + K.cy_px
+        u = K.fx_px * p[..., 0] * inv_z + K.cx_px
+        v = K.fy_px * p[..., 1] * inv_z + K.cy_px
     return np.stack([u, v], axis=-1)
 
 
