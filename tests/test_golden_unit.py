@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from synthetic_run import synthetic_run
 
 from dvnfc_cli.errors import InputError
-from dvnfc_cli.scenario import default_scenario_path, load_scenario
 from dvnfc_cli.score.golden import (
     compare_to_golden,
     golden_clock_s,
@@ -20,49 +20,11 @@ from dvnfc_cli.score.golden import (
     write_csv,
 )
 from dvnfc_cli.score.log_reader import LoadedRun
-from dvnfc_cli.score.run_data import RunData
-
-
-def _synthetic(duration_s: float = 10.0) -> LoadedRun:
-    """Three UAVs circling a worker who walks along x; estimates 5 cm off, detections on him."""
-    sc = load_scenario(default_scenario_path())
-    ids = [u.id for u in sc.uavs]
-    d = RunData(uav_ids=ids, standoff_m=5.0, settle_tol_m=0.5, first_motion_s=1.0, approach_s=0.5)
-    n = round(duration_s * 100)
-    for k in range(n + 1):
-        t = k / 100
-        worker = np.array([0.3 * t, 0.0, 1.0])
-        d.ctrl_t_s.append(t)
-        d.human_t_s.append(t)
-        d.human_p_m.append(worker)
-        ang = 0.1 * t + np.array([0.0, 2.1, 4.2])
-        d.uav_p_m.append(worker + np.stack([5 * np.cos(ang), 5 * np.sin(ang), np.full(3, 2.0)], axis=1))
-        d.uav_active.append(np.ones(3, bool))
-        if k % 10 == 0 and t >= 1.0:
-            for i in range(3):
-                d.cam_t_s.append(t)
-                d.cam_uav.append(i)
-                d.cam_detected.append(True)
-                d.cam_gt_visible.append(True)
-                d.cam_det_p_m.append(worker + 0.01)
-                d.est_t_s.append(t)
-                d.est_uav.append(i)
-                d.est_p_m.append(worker + np.array([0.05, 0.0, 0.0]))
-    d.clearance_min_m = 2.0
-    d.sim_s = duration_s
-    return LoadedRun(
-        data=d,
-        scenario=sc,
-        mcap_path=Path("synthetic/run.mcap"),
-        run_dir=Path("synthetic"),
-        summary=None,
-        run_info={"camera": "geometric"},
-    )
 
 
 @pytest.fixture(scope="module")
 def golden(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return record_golden(_synthetic(), tmp_path_factory.mktemp("g") / "tower_inspection", command="test")
+    return record_golden(synthetic_run(), tmp_path_factory.mktemp("g") / "tower_inspection", command="test")
 
 
 def test_csv_is_lossless_and_canonical(tmp_path: Path) -> None:
@@ -95,7 +57,7 @@ def test_golden_clock_is_k_over_10_with_the_end_included() -> None:
 
 
 def test_record_is_deterministic_and_matches_itself(golden: Path, tmp_path: Path) -> None:
-    again = record_golden(_synthetic(), tmp_path / "tower_inspection", command="test")
+    again = record_golden(synthetic_run(), tmp_path / "tower_inspection", command="test")
     for name in (
         "metrics.json",
         "tolerance.yaml",
@@ -103,7 +65,7 @@ def test_record_is_deterministic_and_matches_itself(golden: Path, tmp_path: Path
         "trajectories/uav2_human_est.csv",
     ):
         assert (golden / name).read_bytes() == (again / name).read_bytes(), name
-    check = compare_to_golden(_synthetic(), golden)
+    check = compare_to_golden(synthetic_run(), golden)
     assert check.failures == []
     assert all(d["rmse_m"] == 0.0 and d["missing"] == 0 for d in check.deviations.values())
     t, _ = read_csv(golden / "trajectories" / "uav1_human_est.csv")
@@ -111,7 +73,7 @@ def test_record_is_deterministic_and_matches_itself(golden: Path, tmp_path: Path
 
 
 def _shifted(dx_m: float) -> LoadedRun:
-    run = _synthetic()
+    run = synthetic_run()
     d = copy.deepcopy(run.data)
     d.uav_p_m = [p + np.array([[dx_m, 0.0, 0.0], [0, 0, 0], [0, 0, 0]]) for p in d.uav_p_m]
     run.data = d
@@ -148,7 +110,7 @@ def test_edited_tolerances_apply(golden: Path, tmp_path: Path) -> None:
 
 
 def test_missing_estimate_samples_are_reported(golden: Path) -> None:
-    run = _synthetic()
+    run = synthetic_run()
     d = copy.deepcopy(run.data)
     keep = [k for k, (t, u) in enumerate(zip(d.est_t_s, d.est_uav, strict=True)) if not (u == 0 and t > 8.0)]
     d.est_t_s = [d.est_t_s[k] for k in keep]
@@ -177,7 +139,7 @@ def test_bad_tolerance_file_names_the_field(tmp_path: Path) -> None:
 def test_golden_of_another_scenario_is_refused(golden: Path) -> None:
     import dataclasses
 
-    run = _synthetic()
+    run = synthetic_run()
     run.scenario = dataclasses.replace(run.scenario, name="other")
     with pytest.raises(InputError, match=r"golden is for scenario 'tower_inspection', the run is 'other'"):
         compare_to_golden(run, golden)
