@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dvnfc_cli.io import cdr, rosmsg
-from dvnfc_cli.records import Estimate, Intrinsics
+from dvnfc_cli.records import Detection, Estimate, Intrinsics
 
 RNG = np.random.default_rng(7)
 
@@ -43,6 +43,22 @@ def test_estimate_state_matches_rosbags() -> None:
     est = Estimate(t_ns=3, uav_id="uav2", x=np.array(_values(6)), P=np.array(_values(36)).reshape(6, 6))
     got = cdr.estimate_state(est.x.tolist(), est.P.tolist())
     assert got == rosmsg.serialize(rosmsg.human_estimate_state_msg(est))
+
+
+@pytest.mark.parametrize("with_cov", [True, False])
+def test_detection_messages_match_rosbags(with_cov: bool) -> None:
+    p, c = np.array(_values(3)), np.array(_values(9)).reshape(3, 3)
+    det = Detection(t_ns=7, uav_id="uav1", blob=None, p_world_m=p, cov_world_m2=c if with_cov else None)
+    want = rosmsg.detection_msgs(det)
+    assert want is not None
+    assert cdr.detection(det) == (rosmsg.serialize(want[0]), rosmsg.serialize(want[1]))
+    assert cdr.detection(Detection(7, "uav1", None, None, None)) is None
+
+
+def test_human_estimate_messages_match_rosbags() -> None:
+    est = Estimate(t_ns=9, uav_id="uav3", x=np.array(_values(6)), P=np.array(_values(36)).reshape(6, 6))
+    want = (rosmsg.human_estimate_msg(est), rosmsg.human_estimate_state_msg(est))
+    assert cdr.human_estimate(est) == tuple(rosmsg.serialize(m) for m in want)
 
 
 @pytest.mark.parametrize("frame", ["uav1/camera_optical_frame", "c", "camera"])

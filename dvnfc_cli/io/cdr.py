@@ -18,6 +18,7 @@ from typing import Final
 
 import numpy as np
 
+from dvnfc_cli import records
 from dvnfc_cli.io import rosmsg
 from dvnfc_cli.records import Estimate, Intrinsics
 
@@ -112,6 +113,27 @@ def pose_cov(t_ns: int, p_world_m: Sequence[float], cov_p_m2: Sequence[Sequence[
     if len(p_world_m) != 3:
         raise ValueError("pose with covariance: 3 coordinates")
     return _pack_stamped((rosmsg.WORLD_FRAME,), t_ns, (*p_world_m, *_IDENTITY_Q, *cov6_from3(cov_p_m2)))
+
+
+_ZERO_COV3: Final = ((0.0, 0.0, 0.0),) * 3
+
+
+def detection(det: records.Detection) -> tuple[bytes, bytes] | None:
+    """= serialize of both `rosmsg.detection_msgs(det)` (point, and point with covariance; zeros
+    without one); None when nothing was found."""
+    if det.p_world_m is None:
+        return None
+    p = np.asarray(det.p_world_m, dtype=np.float64).tolist()
+    cov = _ZERO_COV3 if det.cov_world_m2 is None else np.asarray(det.cov_world_m2, dtype=np.float64).tolist()
+    return point_stamped(det.t_ns, p), pose_cov(det.t_ns, p, cov)
+
+
+def human_estimate(est: records.Estimate) -> tuple[bytes, bytes]:
+    """= serialize of `rosmsg.human_estimate_msg(est)` (x[:3], P[:3, :3]) and of
+    `rosmsg.human_estimate_state_msg(est)` (the lossless 7x6 [x; P])."""
+    x, P = rosmsg.state_and_cov(est)
+    x_list, P_rows = x.tolist(), P.tolist()
+    return pose_cov(est.t_ns, x_list[:3], [r[:3] for r in P_rows[:3]]), estimate_state(x_list, P_rows)
 
 
 @lru_cache(maxsize=1)

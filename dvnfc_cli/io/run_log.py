@@ -35,10 +35,6 @@ CAMERA_TICK_TOPIC = "/dvnfc/camera_tick"
 timings are never logged (payloads are deterministic); they go to summary.json."""
 
 
-_ZERO_COV3 = [[0.0] * 3] * 3
-"""A detection without a covariance logs zeros (as rosmsg.detection_msgs)."""
-
-
 class ImageMode:
     PNG = "png"
     JPEG = "jpeg"
@@ -121,27 +117,14 @@ class RunLogEncoder:
                 rosmsg.compressed_depth_msg(t, tick.depth_mm, frame_id=tp.camera_frame),
             )
         step = tick.step
-        det = step.detection
-        if det.p_world_m is not None:  # = rosmsg.detection_msgs, packed directly
-            p = det.p_world_m.tolist()
-            cov = det.cov_world_m2.tolist() if det.cov_world_m2 is not None else _ZERO_COV3
-            self.writer.write(tp.detection, rosmsg.POINT_STAMPED, t, cdr.point_stamped(det.t_ns, p))
-            self.writer.write(
-                tp.detection_covariance, rosmsg.POSE_COV_STAMPED, t, cdr.pose_cov(det.t_ns, p, cov)
-            )
-        est = step.fused
-        if est is not None:  # = rosmsg.human_estimate_msg and human_estimate_state_msg
-            x, P = rosmsg.state_and_cov(est)
-            P_rows = P.tolist()
-            self.writer.write(
-                tp.human_estimate,
-                rosmsg.POSE_COV_STAMPED,
-                t,
-                cdr.pose_cov(est.t_ns, x[:3].tolist(), [r[:3] for r in P_rows[:3]]),
-            )
-            self.writer.write(
-                tp.human_estimate_state, rosmsg.FLOAT64_MULTI_ARRAY, t, cdr.estimate_state(x.tolist(), P_rows)
-            )
+        det_msgs = cdr.detection(step.detection)
+        if det_msgs is not None:
+            self.writer.write(tp.detection, rosmsg.POINT_STAMPED, t, det_msgs[0])
+            self.writer.write(tp.detection_covariance, rosmsg.POSE_COV_STAMPED, t, det_msgs[1])
+        if step.fused is not None:
+            est_msg, state_msg = cdr.human_estimate(step.fused)
+            self.writer.write(tp.human_estimate, rosmsg.POSE_COV_STAMPED, t, est_msg)
+            self.writer.write(tp.human_estimate_state, rosmsg.FLOAT64_MULTI_ARRAY, t, state_msg)
         if step.desired is not None:
             self.writer.write_msg(tp.desired_pose, t, rosmsg.desired_pose_msg(step.desired))
         self.writer.write(
