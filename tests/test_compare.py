@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 import typer
+from spec_contract import SPEC_METRICS
 from typer.testing import CliRunner
 
 from dvnfc_cli.cli import DvnfcGroup
@@ -24,25 +25,6 @@ from dvnfc_cli.commands.compare import (
 )
 from dvnfc_cli.errors import InputError, ScenarioError
 from dvnfc_cli.scenario import METRIC_NAMES
-
-SPEC_METRICS = (
-    "visibility_any",
-    "visibility_all",
-    "gt_visibility_any",
-    "human_rmse_m",
-    "human_error_max_m",
-    "standoff_error_rmse_m",
-    "settling_time_s",
-    "min_uav_separation_m",
-    "min_obstacle_clearance_m",
-    "min_human_distance_m",
-    "collisions",
-    "detections",
-    "false_detections",
-    "realtime_factor",
-    "controller_step_ms_p50",
-    "controller_step_ms_p99",
-)
 
 
 def _app() -> typer.Typer:

@@ -11,29 +11,11 @@ import time
 from pathlib import Path
 
 import pytest
+from spec_contract import SPEC_METRICS
 from typer.testing import CliRunner
 
 from dvnfc_cli.cli import app
 from dvnfc_cli.scenario import METRIC_NAMES
-
-SPEC_METRICS = (
-    "visibility_any",
-    "visibility_all",
-    "gt_visibility_any",
-    "human_rmse_m",
-    "human_error_max_m",
-    "standoff_error_rmse_m",
-    "settling_time_s",
-    "min_uav_separation_m",
-    "min_obstacle_clearance_m",
-    "min_human_distance_m",
-    "collisions",
-    "detections",
-    "false_detections",
-    "realtime_factor",
-    "controller_step_ms_p50",
-    "controller_step_ms_p99",
-)
 
 runner = CliRunner()
 

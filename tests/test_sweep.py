@@ -3,7 +3,6 @@ aggregates), failures recorded without stopping the sweep, and resuming into the
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import shutil
@@ -13,45 +12,13 @@ from typing import Any
 
 import numpy as np
 import pytest
-import typer
-from typer.testing import CliRunner
+from sweep_cli import FAST, GRID, invoke, read_csv
 
 from dvnfc_cli.errors import InputError
 from dvnfc_cli.scenario import METRIC_NAMES
 from dvnfc_cli.sweep.plan import build_jobs, parse_grid, parse_seeds, split_values
 from dvnfc_cli.sweep.tables import ConfigStats, higher_is_better, parse_rank_by, rank
 from dvnfc_cli.sweep.worker import JOB_FILE, load_done, run_job
-
-runner = CliRunner()
-FAST = ("--camera", "geometric", "--duration", "3", "--images", "none", "--workers", "2")
-# The controller takes over at sim.approach_s (6 s by default): start it at 1 s so that a 3 s run
-# depends on the standoff.
-GRID = ("--set", "sim.approach_s=1.0", "--grid", "controller.standoff_m=4.0,6.0")
-
-
-def sweep_app() -> typer.Typer:
-    """The root app with `sweep` (registered here if cli.py does not register it yet)."""
-    from dvnfc_cli.cli import app
-
-    names = {c.name or getattr(c.callback, "__name__", "") for c in app.registered_commands}
-    if "sweep" not in names:
-        from dvnfc_cli.cli_sweep import register
-
-        register(app)
-    return app
-
-
-def invoke(*args: str) -> tuple[int, str, str]:
-    result = runner.invoke(sweep_app(), ["sweep", *args])
-    return result.exit_code, result.stdout, result.stderr
-
-
-def read_csv(path: Path) -> tuple[list[str], list[dict[str, str]]]:
-    with path.open(newline="") as f:
-        reader = csv.DictReader(f)
-        rows = list(reader)
-        return list(reader.fieldnames or []), rows
-
 
 # --- parsing -----------------------------------------------------------------------------------
 

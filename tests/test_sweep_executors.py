@@ -3,7 +3,6 @@ results.csv (apart from the timing columns), and a sweep killed midway finishes 
 
 from __future__ import annotations
 
-import csv
 import importlib.util
 import json
 import os
@@ -15,40 +14,11 @@ import time
 from pathlib import Path
 
 import pytest
-import typer
-from typer.testing import CliRunner
+from sweep_cli import FAST, GRID, invoke, read_csv
 
 from dvnfc_cli.sweep.tables import TIMING_METRICS
 
 pytestmark = pytest.mark.slow
-
-runner = CliRunner()
-FAST = ("--camera", "geometric", "--duration", "3", "--images", "none", "--workers", "2")
-GRID = ("--set", "sim.approach_s=1.0", "--grid", "controller.standoff_m=4.0,6.0")
-
-
-def sweep_app() -> typer.Typer:
-    from dvnfc_cli.cli import app
-
-    names = {c.name or getattr(c.callback, "__name__", "") for c in app.registered_commands}
-    if "sweep" not in names:
-        from dvnfc_cli.cli_sweep import register
-
-        register(app)
-    return app
-
-
-def invoke(*args: str) -> tuple[int, str, str]:
-    result = runner.invoke(sweep_app(), ["sweep", *args])
-    return result.exit_code, result.stdout, result.stderr
-
-
-def read_csv(path: Path) -> tuple[list[str], list[dict[str, str]]]:
-    with path.open(newline="") as f:
-        reader = csv.DictReader(f)
-        rows = list(reader)
-        return list(reader.fieldnames or []), rows
-
 
 # `python -c` has no main module file, so the spawned pool processes do not re-run this script.
 # SIGINT gets Python's default handler first, as in a shell's foreground job: a test run started
