@@ -49,6 +49,19 @@ def _directions(p_viewer_m: ArrayLike, p_target_m: ArrayLike) -> tuple[FloatArra
     return u, d
 
 
+def _view_matrix(
+    p_viewer_m: ArrayLike, p_target_m: ArrayLike, sigmas: dict[str, float], *, inverse: bool
+) -> FloatArray:
+    """s_perp^2 (I - u u^T) + s_par^2 u u^T per viewer, or its closed-form inverse."""
+    single = np.ndim(p_viewer_m) == 1 and np.ndim(p_target_m) == 1
+    u, d = _directions(p_viewer_m, p_target_m)
+    s_perp, s_par = view_sigmas_m(d, **sigmas)
+    w_perp, w_par = (1.0 / s_perp**2, 1.0 / s_par**2) if inverse else (s_perp**2, s_par**2)
+    uu = u[:, :, None] * u[:, None, :]
+    out: FloatArray = w_perp[:, None, None] * (np.eye(3)[None] - uu) + w_par[:, None, None] * uu
+    return out[0] if single else out
+
+
 def view_covariance_world(
     p_viewer_m: ArrayLike,
     p_target_m: ArrayLike,
@@ -62,18 +75,13 @@ def view_covariance_world(
 
     `p_viewer_m` (3,) gives a 3x3 matrix; (k, 3) viewers give (k, 3, 3).
     """
-    single = np.ndim(p_viewer_m) == 1 and np.ndim(p_target_m) == 1
-    u, d = _directions(p_viewer_m, p_target_m)
-    s_perp, s_par = view_sigmas_m(
-        d,
+    sigmas = dict(
         f_px=f_px,
         pixel_sigma_px=pixel_sigma_px,
         depth_sigma_a_m=depth_sigma_a_m,
         depth_sigma_b_per_m=depth_sigma_b_per_m,
     )
-    uu = u[:, :, None] * u[:, None, :]
-    cov: FloatArray = (s_perp**2)[:, None, None] * (np.eye(3)[None] - uu) + (s_par**2)[:, None, None] * uu
-    return cov[0] if single else cov
+    return _view_matrix(p_viewer_m, p_target_m, sigmas, inverse=False)
 
 
 def view_information_world(
@@ -86,20 +94,13 @@ def view_information_world(
     depth_sigma_b_per_m: float,
 ) -> FloatArray:
     """Inverse of `view_covariance_world` in closed form (same shapes)."""
-    single = np.ndim(p_viewer_m) == 1 and np.ndim(p_target_m) == 1
-    u, d = _directions(p_viewer_m, p_target_m)
-    s_perp, s_par = view_sigmas_m(
-        d,
+    sigmas = dict(
         f_px=f_px,
         pixel_sigma_px=pixel_sigma_px,
         depth_sigma_a_m=depth_sigma_a_m,
         depth_sigma_b_per_m=depth_sigma_b_per_m,
     )
-    uu = u[:, :, None] * u[:, None, :]
-    info: FloatArray = (1.0 / s_perp**2)[:, None, None] * (np.eye(3)[None] - uu) + (1.0 / s_par**2)[
-        :, None, None
-    ] * uu
-    return info[0] if single else info
+    return _view_matrix(p_viewer_m, p_target_m, sigmas, inverse=True)
 
 
 def fused_covariance(covs: Sequence[FloatArray] | FloatArray) -> FloatArray:
