@@ -1,10 +1,16 @@
 """`dvnfc detect`: run the worker detector on image files (library side of the command).
 
-Directories expand to their image files (png, jpg, jpeg, bmp, tif, tiff; not recursive, sorted
-by name). A file that cannot be read or decoded is reported in `errors` (one line naming it)
-and the others are still processed. With `annotate_dir`, each image is written there under its
-own file name with the blob's contour (green), bounding box (blue) and centroid (red) drawn;
-two inputs with the same name get `name-2.ext`, `name-3.ext`, ... instead of overwriting.
+Directories expand to their image files (png, jpg, jpeg, jpe, bmp, tif, tiff, webp, jp2, pbm,
+pgm, ppm, pnm; not recursive, sorted by name; a broken symbolic link with such a name is an
+error). A file that cannot be read or decoded is reported in `errors` (one line naming it) and
+the others are still processed: the JSON list holds the images that were read, and the command
+exits 2 when any input was bad. Pixels that an alpha channel (PNG, WebP, TIFF) makes
+transparent are blended onto black first, so what is invisible in the picture is not detected.
+With `annotate_dir`, each image is written there under its own file name with the blob's
+contour (green), bounding box (blue) and centroid (red) drawn; two inputs with the same name
+get `name-2.ext`, `name-3.ext`, ... instead of overwriting, a name OpenCV cannot encode
+(no or an unknown suffix) gets `.png` appended, and an input is never overwritten by its own
+annotated copy (`--annotate` naming the input's directory: an error line for that image).
 
 Options are checked before anything else (`--open-px` / `--close-px` in [0, MAX_MORPH_PX] =
 255 px, `--min-area-px` >= 0), then the inputs; the detector is built only when there is an
@@ -32,7 +38,25 @@ from dvnfc_cli.io.images import imdecode_quiet
 from dvnfc_cli.io.profiles import load_profile
 from dvnfc_cli.records import Blob
 
-IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"})
+IMAGE_SUFFIXES = frozenset(
+    {
+        ".png",
+        ".jpg",
+        ".jpeg",
+        ".jpe",
+        ".bmp",
+        ".tif",
+        ".tiff",
+        ".webp",
+        ".jp2",
+        ".pbm",
+        ".pgm",
+        ".ppm",
+        ".pnm",
+    }
+)
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+_TIFF_MAGICS = (b"II*\x00", b"MM\x00*")
 
 
 @dataclass(frozen=True)
@@ -52,20 +76,71 @@ def expand_inputs(inputs: Sequence[Path]) -> tuple[list[Path], list[str]]:
     for p in inputs:
         path = Path(p)
         if path.is_dir():
-            found = sorted(
-                (c for c in path.iterdir() if c.is_file() and c.suffix.lower() in IMAGE_SUFFIXES),
-                key=lambda c: c.name,
+            named = sorted(
+                (c for c in path.iterdir() if c.suffix.lower() in IMAGE_SUFFIXES), key=lambda c: c.name
             )
-            if not found:
+            found = [c for c in named if c.is_file()]
+            broken = [c for c in named if _broken_link(c)]
+            errors.extend(f"{c}: broken symbolic link" for c in broken)
+            if not found and not broken:
                 errors.append(
                     f"{path}: no image files ({', '.join(sorted(IMAGE_SUFFIXES))}) in this directory"
                 )
             files.extend(found)
         elif path.is_file():
             files.append(path)
+        elif _broken_link(path):
+            errors.append(f"{path}: broken symbolic link")
         else:
             errors.append(f"{path}: no such file or directory")
     return files, errors
+
+
+def _broken_link(path: Path) -> bool:
+    return path.is_symlink() and not path.exists()
+
+
+def _may_have_alpha(data: NDArray[np.uint8]) -> bool:
+    """Whether the encoded image can carry transparency: a PNG with an alpha colour type (4, 6)
+    or a tRNS chunk, any WebP or TIFF. Other formats (JPEG, BMP, ...) are decoded once."""
+    head = data[:16].tobytes()
+    if head.startswith(_PNG_MAGIC):
+        if data.size > 25 and int(data[25]) in (4, 6):
+            return True
+        raw = data.tobytes()
+        idat = raw.find(b"IDAT")
+        return raw.find(b"tRNS", 0, idat if idat >= 0 else len(raw)) >= 0
+    return (head[:4] == b"RIFF" and head[8:12] == b"WEBP") or head[:4] in _TIFF_MAGICS
+
+
+def _oriented_alpha(raw: NDArray[Any], image: NDArray[np.uint8]) -> NDArray[np.float32] | None:
+    """The alpha channel of the unchanged decode `raw` (H x W x 4) as 0..1, turned the way the
+    colour decode `image` was (IMREAD_COLOR applies the EXIF orientation, IMREAD_UNCHANGED does
+    not); None when it is fully opaque or no turn of the colour channels matches `image`."""
+    if raw.dtype == np.uint8:
+        full, colour = 255.0, raw[:, :, :3]
+    elif raw.dtype == np.uint16:
+        full, colour = 65535.0, (raw[:, :, :3] >> 8).astype(np.uint8)
+    else:
+        return None
+    alpha = raw[:, :, 3]
+    if int(alpha.min()) == int(full):
+        return None
+    turns: tuple[Callable[[NDArray[Any]], NDArray[Any]], ...] = (
+        lambda a: a,
+        lambda a: np.rot90(a, -1),
+        lambda a: np.rot90(a, 2),
+        lambda a: np.rot90(a, 1),
+        lambda a: a[:, ::-1],
+        lambda a: a[::-1],
+        lambda a: np.swapaxes(a, 0, 1),
+        lambda a: np.rot90(a, 2).swapaxes(0, 1),
+    )
+    for turn in turns:
+        c = turn(colour)
+        if c.shape == image.shape and int(np.abs(c.astype(np.int16) - image).max(initial=0)) <= 1:
+            return (turn(alpha).astype(np.float32) / np.float32(full)).astype(np.float32)
+    return None
 
 
 def read_image_bgr(path: Path, on_warning: Callable[[str], None] | None = None) -> NDArray[np.uint8]:
@@ -86,7 +161,17 @@ def read_image_bgr(path: Path, on_warning: Callable[[str], None] | None = None) 
         raise ImageError(f"cannot decode image ({diag or 'not an image or a corrupt one'})", path=path)
     if diag and on_warning is not None:
         on_warning(f"{path}: decoded, but the decoder reported: {diag}")
-    return np.asarray(image, dtype=np.uint8)
+    out = np.asarray(image, dtype=np.uint8)
+    if _may_have_alpha(data):
+        try:
+            raw, _ = imdecode_quiet(data, cv2.IMREAD_UNCHANGED)
+        except cv2.error:
+            raw = None
+        if raw is not None and raw.ndim == 3 and raw.shape[2] == 4:
+            alpha = _oriented_alpha(raw, out)
+            if alpha is not None:  # blend onto black: transparent pixels are not the worker
+                out = np.rint(out.astype(np.float32) * alpha[:, :, None]).astype(np.uint8)
+    return out
 
 
 def _print_warning(line: str) -> None:
@@ -156,6 +241,8 @@ def detect_images(
     the given sizes and the onboard defaults for the others are used as they are, at any size.
     `open_px` and `close_px` are at most MAX_MORPH_PX (255)."""
     check_detect_options(min_area_px, open_px, close_px)
+    if annotate_dir is not None and annotate_dir.exists() and not annotate_dir.is_dir():
+        raise InputError(f"--annotate {annotate_dir}: exists and is not a directory")
     ranges = load_profile(profile)
     cfg = DetectorConfig(profile=profile)
     if min_area_px is not None or open_px is not None or close_px is not None:
@@ -198,14 +285,38 @@ def detect_images(
             continue
         results.append(blob_result(str(path), blob))
         if annotate_dir is not None:
-            target = _unique_target(annotate_dir, path.name, used_names)
-            try:
-                ok = cv2.imwrite(str(target), annotate(image, blob))
-            except cv2.error:
-                ok = False
-            if not ok:
-                errors.append(f"{target}: cannot write the annotated image")
+            name = path.name if cv2.haveImageWriter(path.name) else f"{path.name}.png"
+            target = _unique_target(annotate_dir, name, used_names)
+            error = _write_annotated(target, path, annotate(image, blob))
+            if error is not None:
+                errors.append(error)
     return DetectReport(results=results, errors=errors, warnings=warnings)
+
+
+def _write_annotated(target: Path, source: Path, image: NDArray[np.uint8]) -> str | None:
+    """Write `image` to `target` (encoded by its suffix); an error line, or None when written.
+    The source image itself is never overwritten."""
+    try:
+        if target.exists() and target.samefile(source):
+            return (
+                f"{target}: not annotated: it is the input image itself (give --annotate another directory)"
+            )
+    except OSError:
+        pass
+    try:
+        ok, buf = cv2.imencode(target.suffix, image)
+    except cv2.error as err:
+        ok, buf = False, None
+        reason = " ".join(str(err).split())
+    else:
+        reason = "the encoder failed"
+    if not ok or buf is None:
+        return f"{target}: cannot write the annotated image ({reason})"
+    try:
+        target.write_bytes(np.asarray(buf).tobytes())
+    except OSError as err:
+        return f"{target}: cannot write the annotated image: {err.strerror or err}"
+    return None
 
 
 def _unique_target(directory: Path, name: str, used: set[str]) -> Path:
