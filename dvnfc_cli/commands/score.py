@@ -131,6 +131,21 @@ def _ape(
     return res, against
 
 
+def _plotted_estimate(
+    res: Any, est: tuple[FloatArray, FloatArray, str], offset_s: float
+) -> tuple[FloatArray, FloatArray]:
+    """The estimate as the APE saw it, for the comparison plot (as evo_ape --plot): stamps
+    shifted by `--t-offset`, positions mapped by the `--align` transform when there is one."""
+    t, p = np.asarray(est[0], dtype=np.float64), np.asarray(est[1], dtype=np.float64)
+    if res.alignment is not None:
+        p = res.alignment.apply(p)
+    return t + offset_s, p
+
+
+def _aligned(req: ScoreRequest) -> str:
+    return "" if req.align == "none" else f" (aligned, {req.align})"
+
+
 def _check_options(req: ScoreRequest) -> None:
     try:
         AlignMode(req.align)
@@ -153,7 +168,8 @@ def score_tum(req: ScoreRequest) -> dict[str, Any]:
         )
     est = read_tum_fast(req.run)
     ref = _reference(req.against)
-    res, against = _ape(req, ref, (est.t_s, est.p_world_m, str(req.run)))
+    est_track = (est.t_s, est.p_world_m, str(req.run))
+    res, against = _ape(req, ref, est_track)
     result: dict[str, Any] = {
         "run": str(req.run),
         "kind": "tum",
@@ -166,8 +182,9 @@ def score_tum(req: ScoreRequest) -> dict[str, Any]:
     if req.plot is not None:
         from dvnfc_cli.score.plots import plot_trajectory_comparison
 
+        t_plot, p_plot = _plotted_estimate(res, est_track, req.offset_s)
         plot_trajectory_comparison(
-            ref[0], ref[1], est.t_s, est.p_world_m, req.plot, title=f"{req.run} against {req.against}"
+            ref[0], ref[1], t_plot, p_plot, req.plot, title=f"{req.run} against {req.against}{_aligned(req)}"
         )
         result["plot"] = str(req.plot)
     return result
@@ -200,7 +217,7 @@ def score_run(req: ScoreRequest) -> dict[str, Any]:
         from dvnfc_cli.score.golden import compare_to_golden, find_golden_dir
 
         gdir = find_golden_dir(req.golden, sc.name)
-        check = compare_to_golden(run, gdir, plot_dir=plot_dir)
+        check = compare_to_golden(run, gdir, plot_dir=plot_dir, soft_plots=True)
         failures.extend(check.failures)
         golden_plots = check.plots
         result["golden"] = {
@@ -211,6 +228,8 @@ def score_run(req: ScoreRequest) -> dict[str, Any]:
             "scenario_changed": check.scenario_changed,
             "plots": [str(p) for p in check.plots],
         }
+        if check.plot_error is not None:
+            result["golden"]["plot_error"] = check.plot_error
     ape_res = None
     ref: tuple[FloatArray, FloatArray, str] | None = None
     est: tuple[FloatArray, FloatArray, str] | None = None
@@ -243,13 +262,15 @@ def score_run(req: ScoreRequest) -> dict[str, Any]:
                     )
                 ]
                 if ref is not None and est is not None:
+                    t_plot, p_plot = _plotted_estimate(ape_res, est, req.offset_s)
                     ape_png = plot_trajectory_comparison(
                         ref[0],
                         ref[1],
-                        est[0],
-                        est[1],
+                        t_plot,
+                        p_plot,
                         Path(tmp) / "ape.png",
-                        title=f"{result['against']['estimate']} against {result['against']['reference']}",
+                        title=f"{result['against']['estimate']} against {result['against']['reference']}"
+                        + _aligned(req),
                     )
                     plots.append(("Fused estimate against the reference", ape_png))
                 plots.extend(
@@ -285,7 +306,7 @@ def format_score(result: Mapping[str, Any]) -> str:
             f"run {result['run']}  scenario {result['scenario']}  seed {result['seed']}  "
             f"camera {result.get('camera', '?')}"
         )
-        failed = {str(f["metric"]) for f in result["failures"]}
+        failed = {str(f["metric"]) for f in result["failures"] if f.get("check", "expect") == "expect"}
         bounds: dict[str, list[str]] = {}
         for key, bound in sorted((result.get("expect") or {}).items()):
             name, _, kind = key.rpartition("_")
@@ -316,6 +337,8 @@ def format_score(result: Mapping[str, Any]) -> str:
             lines.append("  note: the resolved scenario differs from the one the golden was recorded with")
         for p in golden.get("plots", []):
             lines.append(f"  plot {p}")
+        if golden.get("plot_error"):
+            lines.append(f"  note: no comparison plots: {golden['plot_error']}")
     ape = result.get("ape")
     if ape:
         ag = result["against"]

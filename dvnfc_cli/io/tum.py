@@ -26,6 +26,8 @@ NANOSECOND_LIKE_S: Final = 1e12
 """A stamp above this (about 31 700 years in seconds) is taken for nanoseconds."""
 QUAT_NORM_TOL: Final = 1e-3
 _COLUMNS: Final = ("t", "x", "y", "z", "qx", "qy", "qz", "qw")
+_COMMAS_HINT: Final = " (separated by commas: TUM columns are separated by spaces)"
+_BOM_HINT: Final = " (the file starts with a UTF-8 byte-order mark; save it without one)"
 
 
 def _error(path: object, reason: str, line: int | None = None) -> TrajectoryError:
@@ -115,14 +117,16 @@ def _parse_lines(path: object, lines: Iterable[str]) -> tuple[list[list[float]],
         if not text:
             continue
         tokens = text.split()
+        commas = _COMMAS_HINT if "," in text and len(text.replace(",", " ").split()) == 8 else ""
         if len(tokens) != 8:
-            raise _error(path, f"expected 8 columns (t x y z qx qy qz qw), got {len(tokens)}", n)
+            raise _error(path, f"expected 8 columns (t x y z qx qy qz qw), got {len(tokens)}{commas}", n)
         values: list[float] = []
         for name, tok in zip(_COLUMNS, tokens, strict=True):
             try:
                 v = float(tok)
             except ValueError:
-                raise _error(path, f"column {name}: {tok!r} is not a number", n) from None
+                hint = _BOM_HINT if tok[:1] == "\ufeff" else (commas if "," in tok else "")
+                raise _error(path, f"column {name}: {tok!r} is not a number{hint}", n) from None
             if not math.isfinite(v):
                 raise _error(path, f"column {name}: {tok!r} is not finite", n)
             values.append(v)

@@ -76,6 +76,19 @@ def _stamps_and_positions(t: ArrayLike, p: ArrayLike, name: str) -> tuple[FloatA
     return t_s, p_m
 
 
+def _nanosecond_hint(ref: tuple[float, float, str], est: tuple[float, float, str], max_diff_s: float) -> str:
+    """When one side's stamps, read as nanoseconds, overlap the other's: a hint saying so (the
+    file-level check only catches epoch nanoseconds, above NANOSECOND_LIKE_S)."""
+    for (a0, a1, a_name), (b0, b1, _) in ((est, ref), (ref, est)):
+        if (
+            a1 - a0 > 1e6 * max(b1 - b0, 1e-9)
+            and a0 * 1e-9 <= b1 + max_diff_s
+            and a1 * 1e-9 >= b0 - max_diff_s
+        ):
+            return f"; the stamps of {a_name} look like nanoseconds (TUM stamps are seconds)"
+    return ""
+
+
 def ape_arrays(
     t_ref_s: ArrayLike,
     p_ref_m: ArrayLike,
@@ -110,6 +123,7 @@ def ape_arrays(
             raise TrajectoryError(
                 f"no overlap in time between {ref_name} [{r0:.3f}, {r1:.3f}] s and "
                 f"{est_name} [{e0:.3f}, {e1:.3f}] s{shift}"
+                + _nanosecond_hint((r0, r1, ref_name), (e0, e1, est_name), max_diff_s)
             )
         raise TrajectoryError(
             f"no poses matched within {max_diff_s:g} s between {ref_name} and {est_name}{shift}"

@@ -541,6 +541,8 @@ class GoldenCheck:
     """Per trajectory: rmse_m, max_m, missing (golden samples the new run lacks), samples."""
     plots: list[Path] = field(default_factory=list)
     scenario_changed: bool = False
+    plot_error: str | None = None
+    """Why the comparison plots could not be written (`compare_to_golden(soft_plots=True)`)."""
 
     @property
     def passed(self) -> bool:
@@ -572,14 +574,20 @@ def _compare_metric(name: str, golden: Any, new: Any, tol: dict[str, float]) -> 
 
 
 def compare_to_golden(
-    run: Path | LoadedRun, golden_dir: Path | Golden, *, plot_dir: Path | None = None
+    run: Path | LoadedRun,
+    golden_dir: Path | Golden,
+    *,
+    plot_dir: Path | None = None,
+    soft_plots: bool = False,
 ) -> GoldenCheck:
     """Check a run against a golden (a directory, or one `load_golden` read): every trajectory
     on the golden's clock and every metric.
 
     With `plot_dir` and at least one failure, writes `golden-<trajectory>.png` (expected, actual
     and their difference) there for each trajectory that failed, or for every trajectory when
-    only metrics failed.
+    only metrics failed. A plot that cannot be written raises InputError, or with `soft_plots`
+    is recorded in `plot_error` (the comparison's result stands: `score --golden` on a
+    read-only run directory still reports the regression and exits 1).
     """
     golden = golden_dir if isinstance(golden_dir, Golden) else load_golden(golden_dir)
     loaded = _as_loaded(run)
@@ -662,7 +670,12 @@ def compare_to_golden(
     check = GoldenCheck(golden, failures, deviations, scenario_changed=changed)
     if failures and plot_dir is not None:
         names = failed_tracks or [n for n in golden.trajectories if n in tracks]
-        check.plots = write_comparison_plots(golden, tracks, names, Path(plot_dir), loaded.data.sim_s)
+        try:
+            check.plots = write_comparison_plots(golden, tracks, names, Path(plot_dir), loaded.data.sim_s)
+        except InputError as err:
+            if not soft_plots:
+                raise
+            check.plot_error = str(err)
     return check
 
 

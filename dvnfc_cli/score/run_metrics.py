@@ -128,7 +128,8 @@ def check_expectations(
         name, _, kind = key.rpartition("_")
         value = metrics.get(name)
         if value is None:
-            failures.append({"metric": name, "value": None, "bound": f"{kind} {bound}", "excess": None})
+            shown = f">= {bound}" if kind == "min" else f"<= {bound}"
+            failures.append({"metric": name, "value": None, "bound": shown, "excess": None})
             continue
         v = float(value)
         if kind == "min" and v < bound:
