@@ -5,11 +5,8 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
-from typer.testing import CliRunner
+from cli_run import dvnfc
 
-from dvnfc_cli.cli import app
-
-runner = CliRunner()
 FAST = ("--camera", "geometric", "--duration", "3", "--images", "none", "--workers", "2")
 # The controller takes over at sim.approach_s (6 s by default): start it at 1 s so that a 3 s run
 # depends on the standoff.
@@ -18,8 +15,7 @@ GRID = ("--set", "sim.approach_s=1.0", "--grid", "controller.standoff_m=4.0,6.0"
 
 def invoke(*args: str) -> tuple[int, str, str]:
     """`dvnfc sweep ARGS`: (exit code, stdout, stderr)."""
-    result = runner.invoke(app, ["sweep", *args])
-    return result.exit_code, result.stdout, result.stderr
+    return dvnfc("sweep", *args)
 
 
 def read_csv(path: Path) -> tuple[list[str], list[dict[str, str]]]:

@@ -7,22 +7,13 @@ import json
 from pathlib import Path
 
 import pytest
-import typer
-from typer.testing import CliRunner
+from cli_run import dvnfc
 
-from dvnfc_cli import cli
-from dvnfc_cli.cli_score import register
 from dvnfc_cli.score.golden import list_goldens
 
 REPO = Path(__file__).resolve().parent.parent
 GOLDEN_ROOT = REPO / "golden"
 GOLDENS = [p.name for p in list_goldens(GOLDEN_ROOT)]
-
-
-def _app() -> typer.Typer:
-    if not any(c.name == "score" for c in cli.app.registered_commands):
-        register(cli.app)
-    return cli.app
 
 
 def test_the_corpus_has_goldens() -> None:
@@ -33,10 +24,9 @@ def test_the_corpus_has_goldens() -> None:
 @pytest.mark.parametrize("scenario", GOLDENS)
 def test_golden_check(scenario: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(REPO)  # the corpus is ./scenarios, the goldens ./golden
-    r = CliRunner().invoke(
-        _app(),
-        ["golden", "check", scenario, "--golden-dir", str(GOLDEN_ROOT), "--out", str(tmp_path), "--json"],
+    code, out, err = dvnfc(
+        "golden", "check", scenario, "--golden-dir", str(GOLDEN_ROOT), "--out", str(tmp_path), "--json"
     )
-    doc = json.loads(r.stdout) if r.stdout.strip().startswith("{") else {}
-    assert r.exit_code == 0, (r.stderr, json.dumps(doc.get("failed"), indent=1))
+    doc = json.loads(out) if out.strip().startswith("{") else {}
+    assert code == 0, (err, json.dumps(doc.get("failed"), indent=1))
     assert doc["checked"] == [scenario] and doc["failed"] == []

@@ -19,16 +19,12 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-import typer
-from typer.testing import CliRunner
+from cli_run import dvnfc
 
-from dvnfc_cli import cli
-from dvnfc_cli.cli_score import register
 from dvnfc_cli.score.golden import load_golden
 from dvnfc_cli.score.log_reader import load_run, per_uav_human_error, run_data_from_log
 from dvnfc_cli.score.run_metrics import compute_metrics
 
-runner = CliRunner()
 DURATION_S = "9"
 EXPECT_OVERRIDE = "expect.visibility_all_min=0.99"
 """Makes the run fail one expectation on purpose (all three cameras rarely see him at once)."""
@@ -36,15 +32,8 @@ CLEARANCE_LOG_ROUNDING_M = 5e-7
 """/dvnfc/status stores clearances rounded to 1e-6 m (dvnfc_cli.io.run_log)."""
 
 
-def _app() -> typer.Typer:
-    if not any(c.name == "score" for c in cli.app.registered_commands):
-        register(cli.app)
-    return cli.app
-
-
 def _invoke(*args: str) -> tuple[int, str, str]:
-    r = runner.invoke(_app(), list(args))
-    return r.exit_code, r.stdout, r.stderr
+    return dvnfc(*args)
 
 
 class Recorded:

@@ -14,28 +14,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import typer
-from typer.testing import CliRunner
+from cli_run import dvnfc
 
-from dvnfc_cli import cli
-from dvnfc_cli.cli_score import register
 from dvnfc_cli.io.tum import write_tum
 from dvnfc_cli.score.ape import ape_tum
 
-runner = CliRunner()
 T0_S = 1_700_000_000.0
 TOL_M = 1e-6
 
 
-def _app() -> typer.Typer:
-    if not any(c.name == "score" for c in cli.app.registered_commands):
-        register(cli.app)
-    return cli.app
-
-
 def _score(*args: str) -> tuple[int, str, str]:
-    r = runner.invoke(_app(), ["score", *args])
-    return r.exit_code, r.stdout, r.stderr
+    return dvnfc("score", *args)
 
 
 def _path(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
