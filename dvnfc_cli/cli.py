@@ -182,6 +182,9 @@ def detect(
     Pixel sizes are those of 320x240 frames, scaled with each image's short side (stripes stay bridged).
 
     Giving --open-px, --close-px or --min-area-px turns the scaling off: those sizes at any resolution.
+
+    A file that cannot be read gets one line on stderr naming it; the others are still detected
+    (the JSON lists them) and the exit code is 2.
     """
     from dvnfc_cli.commands.detect import detect_images, format_report
 
