@@ -173,3 +173,14 @@ def test_golden_regression_stands_when_its_plots_cannot_be_written(golden: Path,
     shutil.rmtree(plot_dir)
     check = compare_to_golden(moved, golden, plot_dir=plot_dir, soft_plots=True)
     assert check.plot_error is None and check.plots
+
+
+def test_plot_to_a_name_that_is_not_png_is_a_bad_option(tmp_path: Path) -> None:
+    """The figure is PNG bytes: `--plot fig.jpg` would write a PNG under a JPEG name."""
+    run = tmp_path / "run.tum"
+    t = np.linspace(0.0, 5.0, 30)
+    _write(run, t, _curve(t))
+    code, _, err = _score(str(run), "--against", str(run), "--plot", str(tmp_path / "fig.jpg"))
+    assert code == 2
+    assert "fig.jpg" in err and ".png" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "fig.jpg").exists()

@@ -155,6 +155,8 @@ def _check_options(req: ScoreRequest) -> None:
         raise InputError(f"--t-max-diff must be a non-negative number of seconds, not {req.max_diff_s!r}")
     if not math.isfinite(req.offset_s):
         raise InputError(f"--t-offset must be finite, not {req.offset_s!r}")
+    if req.plot is not None and req.plot.suffix.lower() != ".png":
+        raise InputError(f"--plot {req.plot}: the figure is written as PNG: give a file name ending in .png")
 
 
 def score_tum(req: ScoreRequest) -> dict[str, Any]:
