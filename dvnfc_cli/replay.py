@@ -4,8 +4,12 @@
 writes a run directory. For dvnfc's own logs every input of every UAV's stack is in the log
 (odometry, teammates' messages as received, camera frames or detections, the camera mount in
 the metadata), in the order the stack consumed them, so replay reproduces the recorded
-detections, estimates and desired poses exactly. Other bags: images, depth and camera_info are
-associated per UAV by stamp, odometry is the latest pose before the frame.
+detections, estimates and desired poses exactly. Other bags: images and depth are paired per
+UAV by header stamp (log time where a stamp is zero) within DEPTH_TOL_NS, whatever their log
+order, a repeated image stamp is dropped, camera_info is the latest one, odometry is the
+latest pose the stack has when the frame is complete. Depth is metres: 16UC1 and mono16 are
+taken as millimetres (REP 118), 32FC1 as metres, any other encoding on a depth stream is skipped
+with a warning.
 """
 
 from __future__ import annotations
@@ -25,11 +29,12 @@ from dvnfc_cli.config import Scenario, StackConfig
 from dvnfc_cli.core.geometry import R_body_cam, all_finite
 from dvnfc_cli.core.obstacles import world_geometry
 from dvnfc_cli.core.warmup import load_kernels
-from dvnfc_cli.errors import BagError, DvnfcError, InputError
+from dvnfc_cli.errors import BagError, DvnfcError, ImageError, InputError
 from dvnfc_cli.gil import short_switch_interval
 from dvnfc_cli.io import rosmsg
-from dvnfc_cli.io.bag_reader import LogReader, open_log
+from dvnfc_cli.io.bag_reader import LogReader, open_log, pose_sample_from_msg, stamp_ns
 from dvnfc_cli.io.discovery import StreamMap, discover_streams, load_topic_map
+from dvnfc_cli.io.images import depth_mm_to_m
 from dvnfc_cli.records import CameraFrame, Detection, FloatArray, Intrinsics, Odometry, StackStep
 from dvnfc_cli.scenario import scenario_from_dict
 from dvnfc_cli.stack import OnboardStack
@@ -38,7 +43,9 @@ CAMERA_TICK_TOPIC = "/dvnfc/camera_tick"
 PREFETCH_DEPTH = 64
 """Log items decoded ahead of the stack by the reader thread."""
 DEPTH_TOL_NS = 20_000_000
-"""Image and depth of another bag belong together within this many nanoseconds."""
+"""Image and depth of another bag belong together when their stamps are this close."""
+MAX_WAITING = 16
+"""Images of another bag kept waiting for their depth (and depths kept to pair with images)."""
 
 
 @dataclass
@@ -50,6 +57,13 @@ class _Pending:
     depth: tuple[int, np.ndarray] | None = None
     point: tuple[int, FloatArray] | None = None
     cov: tuple[int, FloatArray] | None = None
+    waiting: list[tuple[int, int, np.ndarray, str, Odometry | None]] = field(default_factory=list)
+    """Another bag: images (stamp, log time, array, encoding, the odometry the stack had when
+    the image came) waiting for their depth."""
+    depths: list[tuple[int, np.ndarray]] = field(default_factory=list)
+    """Another bag: the latest depth images (stamp, metres), oldest first."""
+    last_stamp: int | None = None
+    """Another bag: stamp of the last image that went to the stack."""
 
 
 @dataclass
@@ -60,6 +74,8 @@ class ReplayCounters:
     received: int = 0
     frames_without_depth: int = 0
     frames_without_odometry: int = 0
+    duplicate_frames: int = 0
+    """Images dropped because the image before them had the same stamp."""
     warnings: dict[str, int] = field(default_factory=dict)
 
 
@@ -165,6 +181,7 @@ class Replayer:
             )
         self._has_ticks = CAMERA_TICK_TOPIC in {t.name for t in self.reader.topics()}
         self._iter: Iterator[ReplayStep] | None = None
+        self._warned: set[tuple[str, str]] = set()
         self.passthrough_topics: tuple[str, ...] = ()
         """Topics not consumed by the stack but handed to `on_passthrough` (ground truth)."""
         self.on_passthrough: Any = None
@@ -208,6 +225,14 @@ class Replayer:
         import sys
 
         print(f"dvnfc: warning: {text}", file=sys.stderr)
+
+    def _warn_once(self, topic: str, what: str, text: str) -> None:
+        """A warning about a whole stream (not one message): printed the first time only."""
+        if (topic, what) not in self._warned:
+            self._warned.add((topic, what))
+            import sys
+
+            print(f"dvnfc: warning: {topic}: {text}", file=sys.stderr)
 
     def _prefetched(self) -> Iterator[tuple[Any, Any]]:
         """The log's items in order, images already decoded on a reader thread.
@@ -277,8 +302,9 @@ class Replayer:
             except DvnfcError as err:
                 self._warn(topic, t_ns, f"{topic} at t={t_ns} ns: {err}")
                 continue
-            if out is not None:
-                yield out
+            yield from out
+        for uid in self.uav_ids:  # the log ended before their depth came: they go without
+            yield from self._generic_frames(uid, flush=True)
 
     def intrinsics(self, uid: str) -> Intrinsics:
         """The UAV's latest camera_info, or the configured camera's pinhole model."""
@@ -294,28 +320,32 @@ class Replayer:
         pitch = np.deg2rad(self.cfg.camera.pitch_deg)
         return R_body_cam(float(pitch)), np.zeros(3)
 
-    def _consume(self, topic: str, t_ns: int, msg: Any, decoded_image: Any = None) -> ReplayStep | None:
+    def _consume(self, topic: str, t_ns: int, msg: Any, decoded_image: Any = None) -> list[ReplayStep]:
         if topic in self.passthrough_topics and topic not in self._route:
             if self.on_passthrough is not None:
                 self.on_passthrough(topic, t_ns, msg)
-            return None
+            return []
         if topic == CAMERA_TICK_TOPIC:
-            tick = rosmsg.json_from_msg(msg)
-            uid = str(tick["uav"])
+            tick = rosmsg.json_from_msg(msg) if hasattr(msg, "data") else None
+            if not isinstance(tick, dict) or not isinstance(tick.get("uav"), str):
+                raise BagError("not a dvnfc camera tick (a JSON object with a `uav` name)")
+            uid = tick["uav"]
             if uid not in self.stacks:
-                return None
-            return self._camera_tick(uid, t_ns, tick)
+                return []
+            return [self._camera_tick(uid, t_ns, tick)]
         uid, kind = self._route[topic]
         stack = self.stacks[uid]
         pend = self._pending[uid]
         if kind == "odom":
+            stream = self.streams.uavs[uid].get(kind)
             if hasattr(msg, "twist"):
                 odom = rosmsg.odometry_from_msg(msg)
-            else:
-                t, p, q = rosmsg.pose_from_msg(
-                    getattr(msg, "pose", msg) if not hasattr(msg, "header") else msg
-                )
-                odom = Odometry(t, p, q, np.zeros(3), np.eye(3) * 1e-4)
+            else:  # PoseStamped or PoseWithCovarianceStamped: a pose stream, no velocity
+                try:
+                    ps = pose_sample_from_msg(stream.msgtype if stream else "", msg, t_ns)
+                except ValueError as err:
+                    raise InputError(str(err)) from err
+                odom = Odometry(ps.t_ns, ps.p_world_m, ps.q_xyzw, np.zeros(3), np.eye(3) * 1e-4)
             if not (all_finite(odom.p_world_m) and all_finite(odom.q_xyzw)):
                 raise InputError("non-finite pose skipped")
             stack.on_odometry(odom)
@@ -325,27 +355,60 @@ class Replayer:
             self.counters.received += 1
         elif kind == "camera_info":
             pend.K = rosmsg.intrinsics_from_camera_info(msg)
+            d = [float(v) for v in np.asarray(getattr(msg, "d", getattr(msg, "D", [])), dtype=np.float64)]
+            if any(v != 0.0 for v in d):
+                model = str(getattr(msg, "distortion_model", "")) or "unnamed"
+                self._warn_once(
+                    topic,
+                    "distortion",
+                    f"{model} distortion {d} is not applied: detections assume rectified images",
+                )
         elif kind == "image":
             _t, array, encoding = decoded_image if decoded_image is not None else rosmsg.image_from_msg(msg)
-            pend.image = (t_ns, array, encoding)
-            if not self._has_ticks:
-                return self._generic_frame(uid)
+            if self._has_ticks:
+                pend.image = (t_ns, array, encoding)
+            else:
+                pend.waiting.append((stamp_ns(msg, t_ns), t_ns, array, encoding, stack.odom))
+                return self._generic_frames(uid)
         elif kind == "depth":
-            _t, array, _enc = decoded_image if decoded_image is not None else rosmsg.image_from_msg(msg)
-            pend.depth = (t_ns, np.asarray(array, dtype=np.float32))
-            if not self._has_ticks:
-                return self._generic_frame(uid)
+            _t, array, enc = decoded_image if decoded_image is not None else rosmsg.image_from_msg(msg)
+            depth = self._depth_m(array, enc)
+            if self._has_ticks:
+                pend.depth = (t_ns, depth)
+            else:
+                pend.depths = [*pend.depths[-(MAX_WAITING - 1) :], (stamp_ns(msg, t_ns), depth)]
+                return self._generic_frames(uid)
         elif kind == "detection":
             pend.point = (t_ns, rosmsg.point_from_msg(msg)[1])
         elif kind == "detection_covariance":
             pend.cov = (t_ns, rosmsg.pose_cov_from_msg(msg)[2])
-        return None
+        return []
+
+    @staticmethod
+    def _depth_m(array: np.ndarray, encoding: str) -> np.ndarray:
+        """A decoded depth image as float32 metres (the decoder gives 16UC1 / 32FC1 in metres)."""
+        if encoding in ("16UC1", "32FC1"):
+            return np.asarray(array, dtype=np.float32)
+        if encoding == "mono16" and array.ndim == 2:  # a 16-bit depth PNG or mono16 Image: millimetres
+            return depth_mm_to_m(array)
+        raise ImageError(
+            f"a {encoding} image of shape {array.shape} is not depth (16UC1 or mono16 mm, 32FC1 m)"
+        )
 
     def _frame(
         self, uid: str, t_ns: int, image: np.ndarray, encoding: str, depth: np.ndarray | None
     ) -> CameraFrame:
         pend = self._pending[uid]
         K = pend.K
+        if K is not None and (K.width_px, K.height_px) != (image.shape[1], image.shape[0]):
+            info = self.streams.uavs[uid].topic("camera_info") or uid
+            self._warn_once(
+                info,
+                "size",
+                f"camera_info is for {K.width_px}x{K.height_px} images but the images are "
+                f"{image.shape[1]}x{image.shape[0]}: using a pinhole of camera.vfov_deg = "
+                f"{self.cfg.camera.vfov_deg:g} instead",
+            )
         if K is None or (K.width_px, K.height_px) != (image.shape[1], image.shape[0]):
             K = Intrinsics.from_vfov(image.shape[1], image.shape[0], self.cfg.camera.vfov_deg)
         R, p = self._mount(uid)
@@ -372,32 +435,78 @@ class Replayer:
             self.counters.detections += 1
         return ReplayStep(step, stack.odom, tick)
 
-    def _generic_frame(self, uid: str) -> ReplayStep | None:
-        """Another bag: process a frame once its image (and depth, if the UAV has a depth stream) is in."""
+    def _generic_frames(self, uid: str, *, flush: bool = False) -> list[ReplayStep]:
+        """Another bag: the waiting images of `uid` that can go to the stack now, oldest first.
+
+        With a depth stream an image waits for the depth of its stamp (within DEPTH_TOL_NS); it
+        goes without depth once a depth image newer than that has come, when more than
+        MAX_WAITING images wait, or at the end of the log (`flush`). It goes with the odometry
+        the stack had when the image came, whatever came while it waited.
+        """
         pend = self._pending[uid]
-        if pend.image is None:
-            return None
-        t_img, image, encoding = pend.image
         has_depth_stream = self.streams.uavs[uid].topic("depth") is not None
-        depth = None
-        if has_depth_stream:
-            if pend.depth is None or abs(pend.depth[0] - t_img) > DEPTH_TOL_NS:
-                if pend.depth is not None and pend.depth[0] > t_img + DEPTH_TOL_NS:
-                    pend.image = None  # its depth never came
-                    self.counters.frames_without_depth += 1
-                return None
-            depth = pend.depth[1]
-            if depth.shape != image.shape[:2]:
+        out: list[ReplayStep] = []
+        while pend.waiting:
+            stamp, t_log, image, encoding, odom = pend.waiting[0]
+            depth: np.ndarray | None = None
+            if has_depth_stream:
+                near = [d for d in pend.depths if abs(d[0] - stamp) <= DEPTH_TOL_NS]
+                if near:
+                    depth = min(near, key=lambda d: abs(d[0] - stamp))[1]
+                elif (
+                    flush
+                    or len(pend.waiting) > MAX_WAITING
+                    or any(d[0] > stamp + DEPTH_TOL_NS for d in pend.depths)
+                ):
+                    self.counters.frames_without_depth += 1  # its depth never came
+                else:
+                    return out  # wait for its depth
+            pend.waiting.pop(0)
+            if pend.last_stamp is not None and stamp == pend.last_stamp:
+                self.counters.duplicate_frames += 1
+                self._warn_once(
+                    self.streams.uavs[uid].topic("image") or uid,
+                    "duplicate",
+                    f"an image repeats the stamp {stamp} ns of the one before it: dropped "
+                    "(every such image is counted in counters.duplicate_frames)",
+                )
+                continue
+            pend.last_stamp = stamp
+            if depth is not None and depth.shape != image.shape[:2]:
+                topic = self.streams.uavs[uid].topic("depth") or uid
+                self._warn_once(
+                    topic,
+                    "shape",
+                    f"depth images are {depth.shape[1]}x{depth.shape[0]} but the colour images are "
+                    f"{image.shape[1]}x{image.shape[0]}: frames go without depth",
+                )
+                self.counters.frames_without_depth += 1
                 depth = None
-        pend.image = None
+            out.append(self._generic_step(uid, t_log, image, encoding, depth, odom))
+        return out
+
+    def _generic_step(
+        self,
+        uid: str,
+        t_ns: int,
+        image: np.ndarray,
+        encoding: str,
+        depth: np.ndarray | None,
+        odom: Odometry | None,
+    ) -> ReplayStep:
         stack = self.stacks[uid]
+        latest = stack.odom
         self.counters.frames += 1
-        if stack.odom is None:
+        if odom is None:
             self.counters.frames_without_odometry += 1
-        step = stack.on_frame(self._frame(uid, t_img, image, encoding, depth))
+        stack.odom = odom  # the pose when the image came, not one that came while it waited
+        try:
+            step = stack.on_frame(self._frame(uid, t_ns, image, encoding, depth))
+        finally:
+            stack.odom = latest
         if step.detection.blob is not None:
             self.counters.detections += 1
-        return ReplayStep(step, stack.odom, None)
+        return ReplayStep(step, odom, None)
 
     def close(self) -> None:
         self.reader.close()

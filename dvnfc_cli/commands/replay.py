@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,6 +46,24 @@ def _open_trace(path: Path) -> IO[str]:
         raise InputError(f"cannot write the trace: {err.strerror or err}", path=path) from err
 
 
+def _same_log(bag: Path, out_dir: Path) -> bool:
+    """Whether writing a run into `out_dir` would replace the log being replayed."""
+    try:
+        src = bag.resolve()
+        out = out_dir.resolve()
+    except OSError:
+        return False
+    return src == out or src == out / "run.mcap"
+
+
+def _say_streams(replayer: Replayer) -> None:
+    """What a replay of another bag used, on stderr once it worked (dvnfc's own logs are read by
+    their exact names; a replay that fails says only its one error line)."""
+    print(f"dvnfc: {replayer.streams.brief()}", file=sys.stderr)
+    for w in replayer.streams.warnings:
+        print(f"dvnfc: warning: {w}", file=sys.stderr)
+
+
 def run_replay(req: ReplayRequest) -> dict[str, Any]:
     """Replay a log through the onboard stack; returns the summary (with `run_dir`)."""
     from dvnfc_cli.io.run_log import McapRunSink
@@ -69,10 +88,20 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
         if req.out_dir is not None
         else Path("runs") / f"replay-{name}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
-    prepare_run_dir(out_dir, force=req.force)
-    if req.rerun_path is not None:
-        check_output_file(req.rerun_path, "rerun recording")
+    if _same_log(Path(req.bag), out_dir):
+        replayer.close()
+        raise InputError("is the run directory of the log being replayed; choose another --out", path=out_dir)
+    try:  # every output is checked before an existing run in out_dir is replaced
+        if req.rerun_path is not None:
+            check_output_file(req.rerun_path, "rerun recording")
+        if req.trace is not None:
+            check_output_file(req.trace, "trace")
+        prepare_run_dir(out_dir, force=req.force)
+    except BaseException:
+        replayer.close()
+        raise
     trace_f = _open_trace(req.trace) if req.trace is not None else None  # before any long work
+    own_log = "dvnfc" in replayer.reader.metadata()
     if replayer.scenario is not None:
         (out_dir / "scenario.yaml").write_text(dump_scenario_yaml(replayer.scenario))
     meta: dict[str, dict[str, str]] = {"replay": {"source": str(req.bag), "mode": "open-loop"}}
@@ -139,7 +168,7 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
     except BagError as err:
         error = err
         partial = True
-    except KeyboardInterrupt:
+    except BaseException:  # Ctrl-C (or a bug): the summary says the run is incomplete
         partial = True
         raise
     finally:
@@ -177,6 +206,7 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
                 "received": replayer.counters.received,
                 "frames_without_depth": replayer.counters.frames_without_depth,
                 "frames_without_odometry": replayer.counters.frames_without_odometry,
+                "duplicate_frames": replayer.counters.duplicate_frames,
                 "warnings": dict(replayer.counters.warnings),
             },
             "streams": replayer.streams.to_dict(),
@@ -187,6 +217,8 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
     summary["run_dir"] = str(out_dir)
     if error is not None:
         raise error
+    if not own_log:
+        _say_streams(replayer)
     return summary
 
 

@@ -6,8 +6,10 @@ instant on any log. Rules, in order (`StreamMap.describe()` says which one picke
 1. UAV namespaces. A first name segment `K` is a UAV if it looks like one (`uav1`, `drone_2`,
    `mav3`, `robot1`, ...), or holds one of dvnfc's own streams (`/K/desired_pose`,
    `/K/human_estimate`, `/K/detection`, `/K/received`, `/K/ground_truth/pose`), or holds both
-   `/K/odom` and a `/K/camera/...` image. Without any, the whole log is one UAV, named after
-   the namespace of its camera topic (`/raspicam_node/...` -> `raspicam_node`) or `uav1`.
+   `/K/odom` and a `/K/camera/...` image. Below a first segment that is none of these, the
+   first segment that looks like a UAV is one (`/robot/uav1/...` -> `uav1`). Without any, the
+   whole log is one UAV, named after the namespace of its camera topic (`/raspicam_node/...`
+   -> `raspicam_node`) or `uav1`.
 2. Per UAV, among its topics (names compared with a leading slash, so ROS 1's
    `raspicam_node/camera/image/compressed` counts):
    - image: sensor_msgs/Image or CompressedImage that is not depth, disparity, infrared or a
@@ -20,6 +22,7 @@ instant on any log. Rules, in order (`StreamMap.describe()` says which one picke
    - odom: nav_msgs/Odometry, else PoseWithCovarianceStamped, else PoseStamped (a "pose
      stream": no velocity), never dvnfc's ground truth, estimates, detections or set points;
      preferring a name ending in `odom`, then the most messages;
+   - a topic without messages only when no candidate has any;
    - dvnfc's streams by their exact names (`/K/received`, `/K/detection`, ...).
 3. Global streams by exact name: `/human/ground_truth/pose`, `/dvnfc/camera_tick`,
    `/dvnfc/events`, `/dvnfc/status`; tf topics by type (tf2_msgs/TFMessage, ROS 1 tf/tfMessage).
@@ -27,8 +30,9 @@ instant on any log. Rules, in order (`StreamMap.describe()` says which one picke
 A `--topics MAP.yaml` file replaces rule 1-2 for the UAVs it lists:
 `{uavs: {uav1: {image: /a/b, depth: ..., camera_info: ..., odom: ...}}}` (any `StreamKind`
 name as a key, `null` for "none"; optional top-level `human_ground_truth`, `camera_tick`,
-`events`, `status`). An unknown key, a topic that is not in the log or one of the wrong type is
-an InputError naming the file and the field (`MAP.yaml: uavs.uav1.image: ...`).
+`events`, `status`). An unknown key, a topic that is not in the log, one of the wrong type or
+one already given to another stream is an InputError naming the file and the field
+(`MAP.yaml: uavs.uav1.image: ...`).
 
 `find_camera_mounts(reader, stream_map)` reads `/tf_static` (and the start of `/tf`) for the
 transform from each UAV's body frame to its camera's frame (the image header's frame_id).
@@ -219,6 +223,20 @@ class StreamMap:
             "warnings": list(self.warnings),
         }
 
+    def brief(self) -> str:
+        """One line: each UAV's sensor topics (`uav1: image /a [Image], depth -, ...`)."""
+        if not self.uavs:
+            return f"streams ({self.source}): no UAV streams found"
+        parts = []
+        for uid, u in self.uavs.items():
+            kinds = []
+            for k in SENSOR_KINDS:
+                s = u.streams.get(k)
+                what = "-" if s is None else f"{s.topic} [{short_type(s.msgtype)}]"
+                kinds.append(f"{k.value} {what}")
+            parts.append(f"{uid}: {', '.join(kinds)}")
+        return f"streams ({self.source}): " + "; ".join(parts)
+
     def describe(self) -> str:
         lines = [f"streams ({self.source}):"]
         if not self.uavs:
@@ -267,9 +285,10 @@ def _pick(
 ) -> tuple[Stream | None, list[TopicInfo]]:
     if not cands:
         return None, []
-    ranked = sorted(cands, key=lambda t: (score(t), t.count, -len(t.name), t.name), reverse=True)
+    # a topic without messages (declared, never published) only when there is nothing else
+    ranked = sorted(cands, key=lambda t: (t.count > 0, score(t), t.count, -len(t.name), t.name), reverse=True)
     best, rest = ranked[0], ranked[1:]
-    reason = why
+    reason = why if best.count > 0 else f"{why}; it has no messages" if why else "it has no messages"
     if rest:
         others = ", ".join(t.name for t in rest[:3]) + (" ..." if len(rest) > 3 else "")
         reason += f"; preferred over {others}"
@@ -369,24 +388,46 @@ def _pick_sensors(
     return out, notes
 
 
-def _namespaces(topics: list[TopicInfo]) -> dict[str, str]:
-    """UAV namespace -> why it counts as one."""
+def _namespaces(topics: list[TopicInfo]) -> dict[tuple[str, ...], str]:
+    """UAV namespace (its name segments) -> why it counts as one.
+
+    A first segment counts by the rules of the module docstring; below a first segment that
+    does not (`/robot/uav1/...`, `/fleet/drone_2/...`), the first segment that looks like a UAV.
+    """
     by_ns: dict[str, dict[str, TopicInfo]] = {}
     for t in topics:
         seg = _segments(t.name)
         if len(seg) >= 2:
             by_ns.setdefault(seg[0], {})["/".join(seg[1:])] = t
-    out: dict[str, str] = {}
+    out: dict[tuple[str, ...], str] = {}
     for ns, rel in by_ns.items():
         if ns in ("human", "dvnfc"):
             continue
         if _UAV_NS.match(ns):
-            out[ns] = f"namespace /{ns}/ looks like a UAV"
+            out[(ns,)] = f"namespace /{ns}/ looks like a UAV"
         elif any(r in _DVNFC_RELATIVE and rel[r].msgtype in _DVNFC_RELATIVE[r][1] for r in rel):
-            out[ns] = f"namespace /{ns}/ holds dvnfc streams"
+            out[(ns,)] = f"namespace /{ns}/ holds dvnfc streams"
         elif "odom" in rel and any(r.startswith("camera/") and rel[r].msgtype in IMAGE_TYPES for r in rel):
-            out[ns] = f"namespace /{ns}/ holds odom and a camera"
+            out[(ns,)] = f"namespace /{ns}/ holds odom and a camera"
+    top_ids = {ns[0] for ns in out}
+    for t in topics:
+        seg = _segments(t.name)
+        if not seg or seg[0] in top_ids or seg[0] in ("human", "dvnfc"):
+            continue
+        for i in range(1, len(seg) - 1):
+            if _UAV_NS.match(seg[i]):
+                if seg[i] not in top_ids:  # /vicon/uav1/pose next to /uav1/...: not a second uav1
+                    prefix = tuple(seg[: i + 1])
+                    out.setdefault(prefix, f"namespace /{'/'.join(prefix)}/ looks like a UAV")
+                break
     return out
+
+
+def _uav_id(prefix: tuple[str, ...], spaces: Iterable[tuple[str, ...]]) -> str:
+    """`/robot/uav1/` -> `uav1`, or `robot_uav1` if another namespace ends in `uav1` too."""
+    if len(prefix) == 1 or sum(1 for p in spaces if p[-1] == prefix[-1]) == 1:
+        return prefix[-1]
+    return _sanitize_id("_".join(prefix))
 
 
 def _sanitize_id(name: str) -> str:
@@ -434,11 +475,13 @@ def discover_streams(
     if spaces:
         assigned: set[str] = set()
         for ns in sorted(spaces):
-            mine = [t for t in usable if _segments(t.name)[:1] == [ns] and len(_segments(t.name)) >= 2]
-            rel = {t.name: "/".join(_segments(t.name)[1:]) for t in mine}
+            n = len(ns)
+            mine = [t for t in usable if tuple(_segments(t.name)[:n]) == ns and len(_segments(t.name)) > n]
+            rel = {t.name: "/".join(_segments(t.name)[n:]) for t in mine}
             streams, notes = _pick_sensors(mine, rel, taken)
-            warnings += [f"{ns}: {n}" for n in notes]
-            uavs[ns] = UavStreams(ns, streams, spaces[ns])
+            uid = _uav_id(ns, spaces)
+            warnings += [f"{uid}: {note}" for note in notes]
+            uavs[uid] = UavStreams(uid, streams, spaces[ns])
             assigned |= {t.name for t in mine}
         left = [
             t.name
@@ -523,6 +566,8 @@ def _from_mapping(
     by_name = {norm_topic(t.name): t for t in tlist}
     uavs: dict[str, UavStreams] = {}
     kind_names = [k.value for k in StreamKind]
+    used: dict[str, str] = {}
+    """topic -> the field that already feeds it to a UAV (one topic, one stream)."""
     for uid, entry in uav_map.items():
         if not isinstance(uid, str) or not _UAV_ID.match(uid):
             raise InputError(f"uavs.{uid}: a UAV id is letters, digits and _", path=file)
@@ -543,6 +588,9 @@ def _from_mapping(
                     f"{where}: topic {t.name} is {t.msgtype}, expected {' or '.join(sorted(types))}",
                     path=file,
                 )
+            if t.name in used:
+                raise InputError(f"{where}: topic {t.name} is already {used[t.name]}", path=file)
+            used[t.name] = where
             streams[kind] = Stream(kind.value, t.name, t.msgtype, t.count, f"from {Path(file).name}")
         uavs[uid] = UavStreams(uid, streams, f"listed in {Path(file).name}")
     for gk in GlobalKind:

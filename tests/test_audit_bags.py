@@ -1,0 +1,317 @@
+"""`dvnfc replay bag` on bags dvnfc never wrote: discovery, depth pairing and units, topic maps,
+odd streams and outputs. Every bag is built here in tmp_path with the rosbags writers."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import Writer as Writer2
+from typer.testing import CliRunner
+
+from dvnfc_cli import records
+from dvnfc_cli.cli import app
+from dvnfc_cli.errors import InputError
+from dvnfc_cli.io import rosmsg as rm
+from dvnfc_cli.io.bag_reader import TopicInfo
+from dvnfc_cli.io.discovery import discover_streams
+
+runner = CliRunner()
+REALDATA = Path(__file__).resolve().parents[1].parent / "shared" / "realdata"
+T0 = 1_700_000_000_000_000_000
+DT = 33_000_000
+W, H = 320, 240
+FRAME = "cam"
+N = 10
+
+
+def _rgb() -> np.ndarray:
+    img = np.full((H, W, 3), 60, np.uint8)
+    img[100:160, 140:180] = (255, 100, 0)  # the orange profile's colour
+    return img
+
+
+def _odom(t: int, x: float = 0.0) -> rm.Odometry:
+    o = records.Odometry(
+        t, np.array([x, 0.0, 2.0]), np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), np.eye(3) * 0.01
+    )
+    return rm.odometry_msg(o, uav_id="uav1")
+
+
+def _depth_msg(t: int, encoding: str = "16UC1", metres: float = 5.0) -> Any:
+    if encoding == "mono16":
+        mm = np.full((H, W), int(metres * 1000), np.uint16)
+        data = np.frombuffer(mm.tobytes(), np.uint8).copy()
+        return rm.Image(
+            header=rm.header(t, FRAME),
+            height=H,
+            width=W,
+            encoding="mono16",
+            is_bigendian=0,
+            step=2 * W,
+            data=data,
+        )
+    if encoding == "rgb8":
+        return rm.image_msg(t, _rgb(), "rgb8", frame_id=FRAME)
+    return rm.image_msg(t, np.full((H, W), metres, np.float32), encoding, frame_id=FRAME)
+
+
+def _camera(
+    ns: str = "/uav1", *, depth: str | None = "16UC1", depth_lag_ns: int = 0, info: bool = True
+) -> list[tuple[str, int, Any]]:
+    """(topic, log time, message) of one UAV: odometry, camera_info, image, depth (same stamps)."""
+    out: list[tuple[str, int, Any]] = []
+    for k in range(N):
+        t = T0 + k * DT
+        out.append((f"{ns}/odom", t, _odom(t, 0.1 * k)))
+        if info:
+            out.append(
+                (f"{ns}/camera/camera_info", t + 1, rm.camera_info_msg(t + 1, _intr(), frame_id=FRAME))
+            )
+        out.append((f"{ns}/camera/image_raw", t + 2, rm.image_msg(t + 2, _rgb(), "rgb8", frame_id=FRAME)))
+        if depth is not None:
+            out.append((f"{ns}/camera/depth", t + 2 + depth_lag_ns, _depth_msg(t + 2, depth)))
+    return out
+
+
+def _intr(w: int = W, h: int = H) -> records.Intrinsics:
+    return records.Intrinsics.from_vfov(w, h, 60.0)
+
+
+def _bag(
+    path: Path,
+    content: list[tuple[str, int, Any]],
+    *,
+    storage: StoragePlugin = StoragePlugin.SQLITE3,
+    empty: tuple[tuple[str, str], ...] = (),
+) -> Path:
+    with Writer2(path, version=9, storage_plugin=storage) as w:
+        conns: dict[str, Any] = {}
+        for topic, msgtype in empty:
+            conns[topic] = w.add_connection(topic, msgtype, typestore=rm.TYPESTORE)
+        for topic, t, msg in sorted(content, key=lambda x: x[1]):
+            if topic not in conns:
+                conns[topic] = w.add_connection(topic, msg.__msgtype__, typestore=rm.TYPESTORE)
+            w.write(conns[topic], t, rm.serialize(msg))
+    return path
+
+
+def _replay(bag: Path, out: Path, *args: str) -> tuple[Any, dict[str, Any], list[dict[str, Any]]]:
+    trace = out.with_suffix(".jsonl")
+    result = runner.invoke(app, ["replay", "bag", str(bag), "--out", str(out), "--trace", str(trace), *args])
+    assert result.exit_code == 0, result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    lines = [json.loads(x) for x in trace.read_text().splitlines()]
+    return result, summary, lines
+
+
+# ------------------------------------------------------------------ discovery
+
+
+def test_a_topic_without_messages_is_not_preferred(tmp_path: Path) -> None:
+    """`image_rect_color` (declared, never published) used to win over the recorded image_raw
+    on its name, and the replay ran no frame at all."""
+    bag = _bag(
+        tmp_path / "bag",
+        _camera(),
+        empty=(("/uav1/camera/image_rect_color", rm.IMAGE), ("/uav1/odom_filtered", rm.ODOMETRY)),
+    )
+    _result, summary, _lines = _replay(bag, tmp_path / "o")
+    uav = summary["streams"]["uavs"]["uav1"]
+    assert uav["image"]["topic"] == "/uav1/camera/image_raw"
+    assert uav["odom"]["topic"] == "/uav1/odom"
+    assert summary["metrics"]["frames"] == N and summary["metrics"]["detections"] == N
+    only_empty = discover_streams([TopicInfo("/uav1/camera/image_raw", rm.IMAGE, 0, 1)])
+    picked = only_empty.uavs["uav1"].get("image")
+    assert picked is not None and "no messages" in picked.reason
+
+
+def test_uav_namespaces_below_a_common_prefix(tmp_path: Path) -> None:
+    """`/robot/uav1/...` and `/robot/uav2/...` are two UAVs, not one `robot` with one camera dropped."""
+    bag = _bag(tmp_path / "bag", _camera("/robot/uav1") + _camera("/robot/uav2"))
+    _result, summary, _lines = _replay(bag, tmp_path / "o")
+    uavs = summary["streams"]["uavs"]
+    assert sorted(uavs) == ["uav1", "uav2"]
+    assert uavs["uav2"]["image"]["topic"] == "/robot/uav2/camera/image_raw"
+    assert summary["metrics"]["frames"] == 2 * N
+    # a mocap pose of a UAV that has a namespace of its own is no second UAV
+    m = discover_streams(
+        [
+            TopicInfo("/uav1/camera/image_raw", rm.IMAGE, 5, 1),
+            TopicInfo("/uav1/odom", rm.ODOMETRY, 5, 1),
+            TopicInfo("/vicon/uav1/pose", rm.POSE_STAMPED, 5, 1),
+        ]
+    )
+    assert m.uav_ids() == ["uav1"]
+    # the same id under two prefixes keeps both apart
+    m = discover_streams(
+        [
+            TopicInfo("/a/uav1/camera/image_raw", rm.IMAGE, 5, 1),
+            TopicInfo("/b/uav1/camera/image_raw", rm.IMAGE, 5, 1),
+        ]
+    )
+    assert m.uav_ids() == ["a_uav1", "b_uav1"]
+
+
+def test_replay_of_another_bag_says_what_it_picked(tmp_path: Path) -> None:
+    bag = _bag(tmp_path / "bag", _camera(depth=None, info=False))
+    result, _summary, _lines = _replay(bag, tmp_path / "o", "--json")
+    picked = [line for line in result.stderr.splitlines() if "streams (discovered)" in line]
+    assert len(picked) == 1
+    assert "image /uav1/camera/image_raw [Image]" in picked[0] and "depth -" in picked[0]
+    json.loads(result.stdout)  # still one JSON document on stdout
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (
+            "uavs:\n  uav1:\n    image: /uav1/camera/image_raw\n  uav2:\n    image: /uav1/camera/image_raw\n",
+            "uavs.uav2.image: topic /uav1/camera/image_raw is already uavs.uav1.image",
+        ),
+        (
+            "uavs:\n  uav1:\n    image: /uav1/camera/image_raw\n    depth: /uav1/camera/image_raw\n",
+            "uavs.uav1.depth: topic /uav1/camera/image_raw is already uavs.uav1.image",
+        ),
+    ],
+)
+def test_topic_map_gives_a_topic_to_one_stream_only(tmp_path: Path, text: str, message: str) -> None:
+    """A topic named twice used to feed only the last UAV named, silently."""
+    bag = _bag(tmp_path / "bag", _camera())
+    topics = tmp_path / "MAP.yaml"
+    topics.write_text(text)
+    result = runner.invoke(
+        app, ["replay", "bag", str(bag), "--topics", str(topics), "--out", str(tmp_path / "o")]
+    )
+    assert result.exit_code == 2
+    assert result.stderr.strip() == f"dvnfc: error: {topics}: {message}"
+    with pytest.raises(InputError, match="is already"):
+        discover_streams(
+            [TopicInfo("/uav1/camera/image_raw", rm.IMAGE, 5, 1)],
+            {"uavs": {"a": {"image": "/uav1/camera/image_raw"}, "b": {"image": "uav1/camera/image_raw"}}},
+        )
+
+
+# ------------------------------------------------------------------ depth, images, odometry
+
+
+def test_depth_logged_after_its_image_pairs_by_stamp(tmp_path: Path) -> None:
+    """Depth logged 30 ms (and 70 ms: more than a frame) after its image, same header stamp:
+    every frame gets its own depth, with the odometry of its own time."""
+    _r, ref, ref_lines = _replay(_bag(tmp_path / "ref", _camera()), tmp_path / "o_ref")
+    for lag in (30_000_000, 70_000_000):
+        bag = _bag(tmp_path / f"lag{lag}", _camera(depth_lag_ns=lag), storage=StoragePlugin.MCAP)
+        _result, summary, lines = _replay(bag, tmp_path / f"o{lag}")
+        assert summary["metrics"]["frames"] == N and summary["counters"]["frames_without_depth"] == 0
+        assert [r["detection_p_world_m"] for r in lines] == [r["detection_p_world_m"] for r in ref_lines]
+        assert [r["odom_p_world_m"] for r in lines] == [r["odom_p_world_m"] for r in ref_lines]
+    assert ref["metrics"]["detections"] == N
+
+
+def test_mono16_depth_is_millimetres_and_colour_is_no_depth(tmp_path: Path) -> None:
+    """A mono16 depth stream was read as metres (5000 m); an rgb8 image on a depth topic was
+    dropped without a word."""
+    _result, _summary, lines = _replay(_bag(tmp_path / "mono16", _camera(depth="mono16")), tmp_path / "o16")
+    assert lines[0]["blob_depth_m"] == pytest.approx(5.0)
+    result, summary, lines = _replay(_bag(tmp_path / "rgb", _camera(depth="rgb8")), tmp_path / "orgb")
+    assert "is not depth" in result.stderr and "/uav1/camera/depth" in result.stderr
+    assert summary["metrics"]["frames"] == N and summary["counters"]["frames_without_depth"] == N
+    assert all(r["blob_depth_m"] is None for r in lines)
+
+
+def test_depth_of_another_size_and_camera_info_problems_are_said(tmp_path: Path) -> None:
+    content = [x for x in _camera(info=False) if x[0] != "/uav1/camera/depth"]
+    for k in range(N):
+        t = T0 + k * DT
+        content.append(
+            (
+                "/uav1/camera/depth",
+                t + 2,
+                rm.image_msg(t + 2, np.full((2 * H, 2 * W), 5.0, np.float32), "32FC1", frame_id=FRAME),
+            )
+        )
+        info = rm.camera_info_msg(t + 1, _intr(2 * W, 2 * H), frame_id=FRAME)
+        info.distortion_model = "equidistant"
+        info.d = np.array([0.1, 0.01, 0.0, 0.0])
+        content.append(("/uav1/camera/camera_info", t + 1, info))
+    result, summary, _lines = _replay(_bag(tmp_path / "bag", content), tmp_path / "o")
+    err = result.stderr
+    assert "depth images are 640x480 but the colour images are 320x240" in err
+    assert "camera_info is for 640x480 images" in err and "equidistant distortion" in err
+    assert err.count("equidistant distortion") == 1  # once per stream, not per message
+    assert summary["counters"]["frames_without_depth"] == N
+
+
+def test_pose_with_covariance_odometry_and_repeated_image_stamps(tmp_path: Path) -> None:
+    """PoseWithCovarianceStamped as the pose stream raised AttributeError (a traceback); an image
+    published twice with the same stamp went through the filter twice."""
+    content = [x for x in _camera() if x[0] != "/uav1/odom"]
+    content += [x for x in content if x[0] == "/uav1/camera/image_raw"]
+    for k in range(N):
+        t = T0 + k * DT
+        content.append(
+            ("/uav1/mavros/pose_cov", t, rm.pose_cov_msg(t, [0.1 * k, 0.0, 2.0], np.eye(3) * 0.01))
+        )
+    result, summary, lines = _replay(_bag(tmp_path / "bag", content), tmp_path / "o")
+    assert summary["streams"]["uavs"]["uav1"]["odom"]["type"] == rm.POSE_COV_STAMPED
+    assert summary["counters"]["odometry"] == N
+    assert summary["metrics"]["frames"] == N and summary["counters"]["duplicate_frames"] == N
+    assert "repeats the stamp" in result.stderr
+    assert lines[0]["detection_p_world_m"] is not None
+
+
+def test_a_foreign_camera_tick_is_a_warning_not_a_traceback(tmp_path: Path) -> None:
+    string = rm.TYPESTORE.types["std_msgs/msg/String"]
+    content = _camera() + [("/dvnfc/camera_tick", T0 + k * DT + 3, string(data='{"x": 1}')) for k in range(3)]
+    bag = _bag(tmp_path / "bag", content)
+    result = runner.invoke(app, ["replay", "bag", str(bag), "--out", str(tmp_path / "o")])
+    assert result.exit_code == 0, result.stderr
+    assert "not a dvnfc camera tick" in result.stderr
+
+
+# ------------------------------------------------------------------ outputs
+
+
+def test_outputs_are_checked_before_a_run_is_replaced(tmp_path: Path) -> None:
+    bag = _bag(tmp_path / "bag", _camera())
+    out = tmp_path / "o"
+    _replay(bag, out)
+    before = (out / "summary.json").read_text()
+    result = runner.invoke(
+        app, ["replay", "bag", str(bag), "--out", str(out), "--force", "--trace", str(tmp_path)]
+    )
+    assert result.exit_code == 2 and "cannot write the trace" in result.stderr
+    assert (out / "summary.json").read_text() == before and (out / "run.mcap").is_file()
+    # the run directory of the log being replayed is never its output
+    for given in (out / "run.mcap", out):
+        result = runner.invoke(app, ["replay", "bag", str(given), "--out", str(out), "--force"])
+        assert result.exit_code == 2 and "run directory of the log being replayed" in result.stderr
+    assert (out / "run.mcap").is_file()
+
+
+@pytest.mark.skipif(not REALDATA.is_dir(), reason="../shared/realdata is absent on this machine")
+def test_real_raspicam_bag_says_its_streams_and_its_distortion(tmp_path: Path) -> None:
+    bag = REALDATA / "fiducials_raspicam" / "fiducial_board_611.bag"
+    if not bag.is_file():
+        pytest.skip(f"{bag} is absent")
+    result = runner.invoke(app, ["replay", "bag", str(bag), "--out", str(tmp_path / "o")])
+    assert result.exit_code == 0, result.stderr
+    assert "image raspicam_node/camera/image/compressed [CompressedImage]" in result.stderr
+    assert "plumb_bob distortion" in result.stderr
+
+
+def test_a_cut_bag_of_another_kind_is_one_error_line_and_a_partial_run(tmp_path: Path) -> None:
+    bag = _bag(tmp_path / "bag", _camera(), storage=StoragePlugin.MCAP)
+    storage = next(bag.glob("*.mcap"))
+    data = storage.read_bytes()
+    storage.write_bytes(data[: len(data) // 2])
+    result = runner.invoke(app, ["replay", "bag", str(bag), "--out", str(tmp_path / "o"), "--json"])
+    assert result.exit_code == 2 and result.stdout == ""
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"dvnfc: error: {bag}") and "truncated" in lines[0]
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["partial"] is True and summary["pass"] is False and summary["metrics"]["frames"] > 0
