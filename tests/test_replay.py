@@ -47,6 +47,12 @@ def rendered_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
+def jpeg_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Lossy images: the stack saw the decoded JPEG, whose bytes the log holds."""
+    return _sim(tmp_path_factory.mktemp("jlog") / "run", "--duration", "4", "--images", "jpeg")
+
+
+@pytest.fixture(scope="module")
 def geometric_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return _sim(
         tmp_path_factory.mktemp("glog") / "run",
@@ -59,7 +65,7 @@ def geometric_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     )
 
 
-@pytest.mark.parametrize("which", ["rendered_log", "geometric_log"])
+@pytest.mark.parametrize("which", ["rendered_log", "jpeg_log", "geometric_log"])
 def test_open_loop_replay_reproduces_the_recorded_stack_outputs_exactly(
     which: str, request: pytest.FixtureRequest, tmp_path: Path
 ) -> None:

@@ -228,7 +228,7 @@ def simulate_scenario(
     )
     try:
         prepare_kernels(notice=req.progress)
-        sim = Simulation(sc, SimOptions(camera=req.camera), [])
+        sim = Simulation(sc, SimOptions(camera=req.camera, images=req.images), [])
     except BaseException:
         with contextlib.suppress(Exception):  # the world's error is the one to report
             mcap.close()

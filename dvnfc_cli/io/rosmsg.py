@@ -519,6 +519,11 @@ def compressed_image_msg(
 ) -> CompressedImage:
     """Array -> sensor_msgs/CompressedImage (png or jpeg via cv2.imencode; deterministic)."""
     format_str, data = images.encode_compressed(array, fmt, encoding=encoding, quality=quality)
+    return compressed_image_msg_of(t_ns, format_str, data, frame_id=frame_id)
+
+
+def compressed_image_msg_of(t_ns: int, format_str: str, data: bytes, *, frame_id: str) -> CompressedImage:
+    """sensor_msgs/CompressedImage of already encoded bytes (`images.encode_compressed`'s pair)."""
     return CompressedImage(
         header=header(t_ns, frame_id), format=format_str, data=np.frombuffer(data, dtype=np.uint8).copy()
     )

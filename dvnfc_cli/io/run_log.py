@@ -102,7 +102,13 @@ class RunLogEncoder:
             t,
             cdr.camera_info(t, tick.intrinsics, frame_id=tp.camera_frame),
         )
-        if tick.rgb is not None and self.images != ImageMode.NONE:
+        if tick.rgb_compressed is not None and self.images != ImageMode.NONE:
+            self.writer.write_msg(
+                tp.image_compressed,
+                t,
+                rosmsg.compressed_image_msg_of(t, *tick.rgb_compressed, frame_id=tp.camera_frame),
+            )
+        elif tick.rgb is not None and self.images != ImageMode.NONE:
             self.writer.write_msg(
                 tp.image_compressed,
                 t,

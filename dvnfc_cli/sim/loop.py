@@ -24,7 +24,7 @@ from dvnfc_cli.core.flight import FlightController
 from dvnfc_cli.core.obstacles import world_geometry
 from dvnfc_cli.core.warmup import load_kernels
 from dvnfc_cli.gil import short_switch_interval
-from dvnfc_cli.io.images import depth_mm_to_m
+from dvnfc_cli.io.images import decode_compressed_msg, depth_mm_to_m, encode_compressed
 from dvnfc_cli.io.rosmsg import odometry_as_logged
 from dvnfc_cli.records import CameraFrame, Detection, FloatArray, Intrinsics
 from dvnfc_cli.sim.comms import CommsModel
@@ -47,6 +47,9 @@ class SimOptions:
     """rendered | geometric."""
     duration_s: float | None = None
     """None: the scenario's duration."""
+    images: str = "png"
+    """The run log's image codec (png | jpeg | none). With the lossy jpeg the stack sees the
+    decoded JPEG, and the log gets those very bytes: what a replay of the log feeds the stack."""
 
 
 @dataclass(frozen=True)
@@ -55,6 +58,14 @@ class SimProgress:
     duration_s: float
     wall_s: float
     visible_now: bool
+
+
+@dataclass(frozen=True)
+class _Compressed:
+    """(format, data) as the CompressedImage fields the decoder reads."""
+
+    format: str
+    data: bytes
 
 
 def _seeds(seed: int, n: int) -> list[np.random.Generator]:
@@ -149,6 +160,7 @@ class Simulation:
         dropped = self.faults.camera_dropped(uid, t_s)
         gt_visible = bool(self.world.human_visible_geometric(uid)) and not dropped
         rgb = depth_mm = None
+        rgb_compressed: tuple[str, bytes] | None = None
         t0 = time.perf_counter()
         if dropped:
             step = stack.on_detection(Detection(t_ns, uid, None, None, None))
@@ -158,11 +170,15 @@ class Simulation:
             t1 = time.perf_counter()
             self.stats["render_s"] += t1 - t0
             t0 = t1
+            encoding = "rgb8"
+            if self.options.images == "jpeg":
+                rgb_compressed = encode_compressed(rgb, "jpeg")
+                rgb, encoding = decode_compressed_msg(_Compressed(*rgb_compressed))
             frame = CameraFrame(
                 t_ns=t_ns,
                 uav_id=uid,
                 image=rgb,
-                encoding="rgb8",
+                encoding=encoding,
                 depth_m=depth_mm_to_m(depth_mm),
                 intrinsics=self.K,
                 R_body_cam=mount_R,
@@ -186,7 +202,9 @@ class Simulation:
         self.stats["stack_s"] += time.perf_counter() - t0
         if step.desired is not None and t_s >= self.scenario.sim.approach_s and uid not in self.failed:
             self.flight[uid].set_goal(step.desired.p_world_m, step.desired.yaw_rad)
-        tick = CameraTick(t_ns, uid, rgb, depth_mm, self.K, mount_R, mount_p, step, gt_visible, dropped)
+        tick = CameraTick(
+            t_ns, uid, rgb, depth_mm, self.K, mount_R, mount_p, step, gt_visible, dropped, rgb_compressed
+        )
         t0 = time.perf_counter()
         for s in self.sinks:
             s.on_camera(tick)

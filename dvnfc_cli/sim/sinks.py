@@ -26,6 +26,9 @@ class CameraTick:
     step: StackStep
     gt_visible: bool
     dropped: bool
+    rgb_compressed: tuple[str, bytes] | None = None
+    """(CompressedImage format, data) of a lossy (jpeg) log, whose decode is `rgb`: the log gets
+    these bytes, not a second encoding of the decoded image."""
 
 
 @dataclass(frozen=True, eq=False)
