@@ -18,12 +18,14 @@ from html.parser import HTMLParser
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from cli_run import dvnfc
+from synthetic_run import synthetic_run
 
 from dvnfc_cli.score.golden import load_golden
 from dvnfc_cli.score.log_reader import load_run, per_uav_human_error, run_data_from_log
-from dvnfc_cli.score.run_metrics import compute_metrics
+from dvnfc_cli.score.run_metrics import FALSE_DETECTION_M, compute_metrics
 
 DURATION_S = "9"
 EXPECT_OVERRIDE = "expect.visibility_all_min=0.99"
@@ -309,3 +311,36 @@ def test_golden_check_refuses_unknown_scenario_and_update_needs_a_name(rec: Reco
     assert code == 2 and "no golden for 'no_such'" in err
     code, _, err = _invoke("golden", "check", "--golden-dir", str(rec.root / "empty"))
     assert code == 2 and "no golden directories" in err
+
+
+def test_visibility_counts_only_detections_of_the_worker() -> None:
+    """A detection more than FALSE_DETECTION_M from the worker (an orange cone) is a false
+    detection and does not make the worker 'seen': visibility is over detections of him."""
+
+    d = synthetic_run(5.0).data
+    ticks = sorted(set(d.cam_t_s))
+    assert len(ticks) == 41 and len(d.cam_t_s) == 3 * 41
+    # at the first 10 tick times every UAV's detection is a cone 10 m off; at the next 10, only
+    # uav1's (the other two still see him)
+    for row, t in enumerate(d.cam_t_s):
+        k = ticks.index(t)
+        if k < 10 or (k < 20 and d.cam_uav[row] == 0):
+            d.cam_det_p_m[row] = d.cam_det_p_m[row] + np.array([10.0, 0.0, 0.0])
+    m = compute_metrics(d)
+    assert m["detections"] == 3 * 41
+    assert m["false_detections"] == 3 * 10 + 10
+    assert m["visibility_any"] == pytest.approx(31 / 41)
+    assert m["visibility_all"] == pytest.approx(21 / 41)
+    assert m["gt_visibility_any"] == 1.0
+    # a detection just inside the radius is of him
+    d2 = synthetic_run(5.0).data
+    d2.cam_det_p_m = [p + np.array([FALSE_DETECTION_M * 0.99 - 0.01, 0.0, 0.0]) for p in d2.cam_det_p_m]
+    assert compute_metrics(d2)["visibility_all"] == 1.0
+
+
+def test_visibility_is_null_without_camera_ticks() -> None:
+    d = synthetic_run(0.5).data  # cameras start at 1 s
+    assert not d.cam_t_s
+    m = compute_metrics(d)
+    assert m["visibility_any"] is None and m["visibility_all"] is None and m["gt_visibility_any"] is None
+    assert m["detections"] == 0 and m["false_detections"] == 0

@@ -31,9 +31,22 @@ def compute_metrics(d: RunData) -> dict[str, float | int | None]:
     ht = np.asarray(d.human_t_s)
     hp = np.asarray(d.human_p_m).reshape(-1, 3)
 
-    # visibility over camera ticks, grouped by tick time
+    # detections, and which of them are of the worker (within FALSE_DETECTION_M of him)
     cam_t = np.asarray(d.cam_t_s)
+    det_p = np.asarray(d.cam_det_p_m).reshape(-1, 3)
+    found = np.all(np.isfinite(det_p), axis=1) if det_p.size else np.zeros(0, bool)
+    false_det = np.zeros(found.size, bool)
+    if found.any() and ht.size:
+        truth = _interp(cam_t[found], ht, hp)
+        false_det[found] = np.linalg.norm(det_p[found] - truth, axis=1) > FALSE_DETECTION_M
+    m["detections"] = int(found.sum())
+    m["false_detections"] = int(false_det.sum())
+
+    # visibility over camera ticks, grouped by tick time: a UAV saw the worker when its detector
+    # found something that is him (an orange cone 10 m away is not), whatever the gate made of it
     det = np.asarray(d.cam_detected, bool)
+    if false_det.size == det.size:
+        det = det & ~false_det
     gtv = np.asarray(d.cam_gt_visible, bool)
     if cam_t.size:
         ticks, inv = np.unique(cam_t, return_inverse=True)
@@ -46,18 +59,8 @@ def compute_metrics(d: RunData) -> dict[str, float | int | None]:
         m["visibility_any"] = float(any_det.mean())
         m["visibility_all"] = float(all_det.mean())
         m["gt_visibility_any"] = float(any_gt.mean())
-    else:
-        m["visibility_any"] = m["visibility_all"] = m["gt_visibility_any"] = 0.0
-
-    # detections and false detections
-    det_p = np.asarray(d.cam_det_p_m).reshape(-1, 3)
-    found = np.all(np.isfinite(det_p), axis=1) if det_p.size else np.zeros(0, bool)
-    m["detections"] = int(found.sum())
-    if found.any() and ht.size:
-        truth = _interp(cam_t[found], ht, hp)
-        m["false_detections"] = int((np.linalg.norm(det_p[found] - truth, axis=1) > FALSE_DETECTION_M).sum())
-    else:
-        m["false_detections"] = 0
+    else:  # no camera tick at all: nothing to take a fraction of
+        m["visibility_any"] = m["visibility_all"] = m["gt_visibility_any"] = None
 
     # fused estimate error
     est_t = np.asarray(d.est_t_s)
