@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from spec_contract import SPEC_METRICS
@@ -238,3 +239,77 @@ def test_a_killed_simulate_still_leaves_a_complete_log(tmp_path: Path) -> None:
     assert status.complete, status.error  # footer and summary written
     assert len(_payloads(out / "run.mcap")["/uav1/odom"]) > 50
     assert not (out / "summary.json").exists()  # nothing pretends the run finished
+
+
+# --- Ctrl-C and failures during start-up (kernels loading, world being built) -------------------
+
+
+def _quick(out: Path) -> Any:
+    from dvnfc_cli.commands.simulate import SimulateRequest
+
+    return SimulateRequest(out_dir=out, duration_s=2.0, camera="geometric", images="none")
+
+
+def _readable_log(path: Path) -> int:
+    from mcap.reader import make_reader
+
+    with path.open("rb") as f:
+        return sum(1 for _ in make_reader(f).iter_messages())
+
+
+@pytest.mark.parametrize("presses", [1, 2])
+def test_ctrl_c_while_starting_leaves_a_partial_run(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, presses: int
+) -> None:
+    """One Ctrl-C while the kernels load: the run stops before its first tick; a second one
+    aborts the start-up at once. Both: exit 130's KeyboardInterrupt, a readable run.mcap and a
+    summary.json that says partial."""
+    from dvnfc_cli.commands import kernels
+    from dvnfc_cli.commands.simulate import run_simulation
+
+    real = kernels.prepare_kernels
+
+    def pressed(*, notice: bool) -> None:
+        for _ in range(presses):
+            os.kill(os.getpid(), signal.SIGINT)
+        real(notice=notice)
+
+    monkeypatch.setattr(kernels, "prepare_kernels", pressed)
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        run_simulation(_quick(out))
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["partial"] is True and summary["pass"] is False
+    assert summary["duration_s"] == 0.0
+    assert set(SPEC_METRICS) <= set(summary["metrics"])
+    n = _readable_log(out / "run.mcap")
+    assert n <= 10  # at most the first tick's messages
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_failed_start_takes_back_its_files(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The world cannot be built: one error, and the run directory is not left half made (the
+    same command then runs without --force)."""
+    from dvnfc_cli.commands.simulate import run_simulation
+    from dvnfc_cli.errors import ScenarioError
+    from dvnfc_cli.sim import loop
+
+    real = loop.Simulation
+
+    def refuse(*args: object, **kwargs: object) -> None:
+        raise ScenarioError("the MuJoCo world could not be built: test", field="world")
+
+    monkeypatch.setattr(loop, "Simulation", refuse)
+    out = tmp_path / "new" / "run"
+    with pytest.raises(ScenarioError):
+        run_simulation(_quick(out))
+    assert not out.exists()
+    existing = tmp_path / "mine"
+    existing.mkdir()
+    (existing / "notes.txt").write_text("keep")
+    with pytest.raises(ScenarioError):
+        run_simulation(_quick(existing))
+    assert sorted(p.name for p in existing.iterdir()) == ["notes.txt"]
+    monkeypatch.setattr(loop, "Simulation", real)
+    summary = run_simulation(_quick(out))
+    assert summary["partial"] is False and (out / "summary.json").exists()

@@ -189,6 +189,23 @@ def run_simulation(req: SimulateRequest) -> dict[str, Any]:
     return simulate_scenario(sc, req, source=str(path))
 
 
+class _Interrupts:
+    """SIGINT from the start of a simulate: the first asks the run to stop (the loop after its
+    current tick; during start-up, once the kernels are loaded and the world is built, before the
+    first tick), a second one raises KeyboardInterrupt at once."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self.sim: Any = None
+
+    def __call__(self, signum: int, frame: object) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        if self.sim is not None:
+            self.sim.stop_requested = True
+
+
 def simulate_scenario(
     sc: Scenario,
     req: SimulateRequest,
@@ -196,50 +213,98 @@ def simulate_scenario(
     source: str,
     extra_metadata: dict[str, dict[str, str]] | None = None,
 ) -> dict[str, Any]:
-    """`run_simulation` for an already resolved scenario (closed-loop replay uses it directly)."""
-    from dvnfc_cli.commands.kernels import prepare_kernels
-    from dvnfc_cli.io.run_log import McapRunSink
-    from dvnfc_cli.sim.loop import SimOptions, Simulation
+    """`run_simulation` for an already resolved scenario (closed-loop replay uses it directly).
 
+    Ctrl-C at any point from here on ends with a readable run.mcap, a summary.json that says
+    `"partial": true` and KeyboardInterrupt; a start-up that fails (the world cannot be built)
+    takes back the files it made, so the same command can be run again without --force."""
     if req.camera not in ("rendered", "geometric"):
         raise InputError(f"--camera must be rendered or geometric, not {req.camera!r}")
     if req.images not in ("png", "jpeg", "none"):
         raise InputError(f"--images must be png, jpeg or none, not {req.images!r}")
-    path = source
-    out_dir = req.out_dir if req.out_dir is not None else default_run_dir(sc.name)
-    prepare_run_dir(out_dir, force=req.force)
-    if req.rerun_path is not None:
-        check_output_file(req.rerun_path, "rerun recording")
-    resolved_yaml = dump_scenario_yaml(sc)
-    (out_dir / "scenario.yaml").write_text(resolved_yaml)
-
-    uav_ids = [u.id for u in sc.uavs]
-    # the log writer process starts first: its interpreter boots while the world is built
-    mcap = McapRunSink(
-        out_dir / "run.mcap",
-        uav_ids=uav_ids,
-        metadata={
-            "scenario": {"yaml": resolved_yaml, "source": str(path), "name": sc.name},
-            "run": {"camera": req.camera, "images": req.images, "seed": str(sc.seed)},
-            **(extra_metadata or {}),
-        },
-        images=req.images,
-        writer="process",
-    )
+    interrupts = _Interrupts()
+    previous = signal.signal(signal.SIGINT, interrupts)
     try:
-        prepare_kernels(notice=req.progress)
-        sim = Simulation(sc, SimOptions(camera=req.camera, images=req.images), [])
-    except BaseException:
-        with contextlib.suppress(Exception):  # the world's error is the one to report
-            mcap.close()
-        raise
+        return _simulate(sc, req, source, extra_metadata, interrupts)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _take_back(out_dir: Path, dir_existed: bool, rerun: Path | None, rerun_existed: bool) -> None:
+    """Remove what a failed start-up made: its run files (the directory too if it made it)."""
+    with contextlib.suppress(OSError):
+        if rerun is not None and not rerun_existed:
+            rerun.unlink(missing_ok=True)
+        for name in RUN_FILES:
+            target = out_dir / name
+            if target.is_dir():
+                shutil.rmtree(target)
+            else:
+                target.unlink(missing_ok=True)
+        if not dir_existed:
+            out_dir.rmdir()
+
+
+def _simulate(
+    sc: Scenario,
+    req: SimulateRequest,
+    source: str,
+    extra_metadata: dict[str, dict[str, str]] | None,
+    interrupts: _Interrupts,
+) -> dict[str, Any]:
+    from dvnfc_cli.commands.kernels import prepare_kernels
+    from dvnfc_cli.io.run_log import McapRunSink
+    from dvnfc_cli.sim.loop import SimOptions, Simulation
+
+    out_dir = req.out_dir if req.out_dir is not None else default_run_dir(sc.name)
+    dir_existed = out_dir.exists()
+    rerun_existed = req.rerun_path is not None and req.rerun_path.exists()
+    prepare_run_dir(out_dir, force=req.force)
+    uav_ids = [u.id for u in sc.uavs]
     data = RunData(
         uav_ids=uav_ids,
         standoff_m=sc.controller.standoff_m,
         settle_tol_m=sc.sim.settle_tol_m,
-        first_motion_s=sim.human.first_motion_s(),
+        first_motion_s=None,
         approach_s=sc.sim.approach_s,
     )
+    mcap: McapRunSink | None = None
+    wall0 = time.perf_counter()
+    try:
+        if req.rerun_path is not None:
+            check_output_file(req.rerun_path, "rerun recording")
+        resolved_yaml = dump_scenario_yaml(sc)
+        (out_dir / "scenario.yaml").write_text(resolved_yaml)
+        # the log writer process starts first: its interpreter boots while the world is built
+        mcap = McapRunSink(
+            out_dir / "run.mcap",
+            uav_ids=uav_ids,
+            metadata={
+                "scenario": {"yaml": resolved_yaml, "source": str(source), "name": sc.name},
+                "run": {"camera": req.camera, "images": req.images, "seed": str(sc.seed)},
+                **(extra_metadata or {}),
+            },
+            images=req.images,
+            writer="process",
+        )
+        prepare_kernels(notice=req.progress)
+        sim = Simulation(sc, SimOptions(camera=req.camera, images=req.images), [])
+    except KeyboardInterrupt:  # a second Ctrl-C while starting: an empty but complete partial run
+        if mcap is not None:
+            with contextlib.suppress(Exception):
+                mcap.close()
+        data.wall_s = time.perf_counter() - wall0
+        _write_run_summary(out_dir, sc, req, data, partial=True)
+        raise
+    except BaseException:
+        if mcap is not None:
+            with contextlib.suppress(Exception):  # the start-up's error is the one to report
+                mcap.close()
+        _take_back(out_dir, dir_existed, req.rerun_path, rerun_existed)
+        raise
+    interrupts.sim = sim
+    sim.stop_requested = interrupts.requested  # Ctrl-C while starting: stop before the first tick
+    data.first_motion_s = sim.human.first_motion_s()
     tum = TumSink(uav_ids)
     sinks: list[SimSink] = [RunRecorder(data), mcap, tum]
     rr = None
@@ -253,18 +318,12 @@ def simulate_scenario(
     partial = False
     wall0 = time.perf_counter()
     sim_s = 0.0
-
-    def _on_sigint(signum: int, frame: object) -> None:
-        sim.stop_requested = True
-
-    previous = signal.signal(signal.SIGINT, _on_sigint)
     try:
         sim_s = sim.run(progress)
     except KeyboardInterrupt:
         partial = True
         sim_s = sim.last_t_s
     finally:
-        signal.signal(signal.SIGINT, previous)
         close_progress()
         try:
             mcap.close()  # the log is part of the run: its last batches count in the wall time
@@ -275,7 +334,34 @@ def simulate_scenario(
                 rr.close()
     data.sim_s = sim_s
     data.wall_s = wall
-    tum.write(out_dir / "trajectories")
+    try:
+        tum.write(out_dir / "trajectories")
+    finally:  # the summary is written even when a trajectory file cannot be
+        summary = _write_run_summary(
+            out_dir,
+            sc,
+            req,
+            data,
+            partial=partial,
+            timing={**sim.stats, "log_writer_cpu_s": mcap.writer_cpu_s},
+            counters=sim.counters(),
+        )
+    if partial:
+        raise KeyboardInterrupt
+    return summary
+
+
+def _write_run_summary(
+    out_dir: Path,
+    sc: Scenario,
+    req: SimulateRequest,
+    data: RunData,
+    *,
+    partial: bool,
+    timing: dict[str, Any] | None = None,
+    counters: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """summary.json of the run (SPEC), returned with `run_dir`."""
     metrics = compute_metrics(data)
     failures = check_expectations(metrics, sc.expect)
     summary: dict[str, Any] = {
@@ -284,20 +370,18 @@ def simulate_scenario(
         "dvnfc_version": __version__,
         "camera": req.camera,
         "images": req.images,
-        "duration_s": sim_s,
-        "wall_s": wall,
+        "duration_s": data.sim_s,
+        "wall_s": data.wall_s,
         "realtime_factor": metrics["realtime_factor"],
         "partial": partial,
         "metrics": metrics,
         "pass": not failures and not partial,
         "failures": failures,
-        "timing_s": {**sim.stats, "log_writer_cpu_s": mcap.writer_cpu_s},
-        "counters": sim.counters(),
+        "timing_s": timing or {},
+        "counters": counters or {},
     }
     write_summary(out_dir / "summary.json", summary)
     summary["run_dir"] = str(out_dir)
-    if partial:
-        raise KeyboardInterrupt
     return summary
 
 
