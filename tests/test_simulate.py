@@ -313,3 +313,17 @@ def test_a_failed_start_takes_back_its_files(tmp_path: Path, monkeypatch: pytest
     monkeypatch.setattr(loop, "Simulation", real)
     summary = run_simulation(_quick(out))
     assert summary["partial"] is False and (out / "summary.json").exists()
+
+
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [("--seed", "-3"), ("--duration", "-1"), ("--duration", "inf"), ("--duration", "nan")],
+)
+def test_bad_seed_or_duration_is_blamed_on_the_option(tmp_path: Path, option: str, value: str) -> None:
+    result = runner.invoke(
+        app, ["simulate", "--camera", "geometric", option, value, "--out", str(tmp_path / "r")]
+    )
+    assert result.exit_code == 2
+    line = result.stderr.strip()
+    assert len(line.splitlines()) == 1 and option in line and "--set" not in line
+    assert not (tmp_path / "r").exists()

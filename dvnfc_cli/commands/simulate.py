@@ -170,6 +170,11 @@ def _progress_printer(enabled: bool) -> tuple[Callable[[Any], None] | None, Call
 
 
 def resolve_request(req: SimulateRequest) -> tuple[Path, Scenario]:
+    # the options are checked as options (the scenario's own check would blame a --set)
+    if req.seed is not None and (isinstance(req.seed, bool) or not isinstance(req.seed, int) or req.seed < 0):
+        raise InputError(f"--seed must be a non-negative integer, not {req.seed!r}")
+    if req.duration_s is not None and not (math.isfinite(req.duration_s) and req.duration_s > 0):
+        raise InputError(f"--duration must be a positive, finite number of seconds, not {req.duration_s!r}")
     path = resolve_scenario(req.scenario)
     overrides = list(req.overrides)
     if req.seed is not None:
