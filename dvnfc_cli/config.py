@@ -54,15 +54,21 @@ class CameraConfig:
     height_px: int = 240
     vfov_deg: float = 60.0
     rate_hz: float = 30.0
+    """Frame rate (the detector and the fusion run at this rate); at most tracker.rate_hz: the
+    simulation loop ticks at the control rate and takes at most one frame per tick."""
     pitch_deg: float = 20.0
     """Downward pitch of the forward camera."""
     max_depth_m: float = 20.0
-    """Depth beyond this reads as invalid (0) like a real RGB-D sensor."""
+    """Depth beyond this reads as invalid (0) like a real RGB-D sensor; at most 65.535 (the
+    rendered depth is 16-bit millimetres)."""
     pixel_sigma_px: float = 2.0
-    """Pixel noise of the blob centroid (detector covariance and geometric camera noise)."""
+    """Pixel noise of the blob centroid (detector covariance and geometric camera noise); > 0:
+    without it the observation model's covariance would be singular."""
     depth_sigma_a_m: float = 0.02
+    """Constant term a of the depth noise sigma_d = a + b * d^2; >= 0, and not 0 together with
+    depth_sigma_b_per_m (the observation model's covariance would be singular)."""
     depth_sigma_b_per_m: float = 0.002
-    """Depth noise sigma_d = a + b * d^2 (stereo / ToF-like)."""
+    """Depth noise sigma_d = a + b * d^2 (stereo / ToF-like); b >= 0."""
 
 
 MAX_MORPH_PX = 255
@@ -73,7 +79,10 @@ core/detector.py) and already exceeds the whole 240-row reference frame."""
 @dataclass(frozen=True)
 class DetectorConfig:
     profile: str = "orange"
-    """orange | blue | gray | path to a YAML file with custom HSV ranges."""
+    """orange | blue | gray | path to a YAML file with custom HSV ranges. A relative path in a
+    scenario file is relative to that file's directory; one given with --set, to the current
+    directory (as the shell completes it). The resolved scenario (a run's scenario.yaml) holds
+    the absolute path."""
     min_area_px: int = 20
     open_px: int = 3
     """Kernel size of the opening that removes speckle (0 disables; at most 255)."""
@@ -90,7 +99,8 @@ class DetectorConfig:
     body_half_depth_m: float = 0.12
     """Back-projected surface point is moved this far along the ray to the torso centre."""
     max_candidates: int = 3
-    """Blobs (largest first) the onboard stack weighs against its prediction (1: the largest only)."""
+    """Blobs (largest first) the onboard stack weighs against its prediction (>= 1; 1: the largest
+    only)."""
     same_object_m: float = 1.0
     """Blobs whose world points lie within this distance of the one nearest the prediction are
     fragments of the same object: of those, the largest is used."""
@@ -105,7 +115,8 @@ class KalmanConfig:
     """After this long without a detection the local filter re-initialises on the next one."""
     gate_nis: float = 16.27
     """Innovation gate: a detection whose NIS against the UAV's fused estimate (predicted to the
-    frame) exceeds this is not used (chi2, 3 dof, p = 0.999; inf disables the gate)."""
+    frame) exceeds this is not used (chi2, 3 dof, p = 0.999); > 0. A scenario cannot hold inf
+    (which disables the gate in code): a very large value does the same."""
     gate_floor_sigma_m: float = 0.3
     """Position sigma added to the gate's innovation covariance (odometry error, model mismatch)."""
     gate_timeout_s: float = 1.0
@@ -133,7 +144,8 @@ class FusionConfig:
     process_step_s: float = 1.0 / 30.0
     """The step the two sigmas above refer to: R(dt) = dt / process_step_s * R (random walk)."""
     lost_pos_sigma_m: float = 5.0
-    """The fused estimate is dropped (None) once its largest position sigma exceeds this (inf: never)."""
+    """The fused estimate is dropped (None) once its largest position sigma exceeds this; > 0 (inf in
+    code, a very large value in a scenario: never)."""
 
 
 @dataclass(frozen=True)
@@ -223,7 +235,7 @@ class TrackerConfig:
     max_yaw_accel_radps2: float = 3.0
     replan_hz: float = 20.0
     """The MPC is re-solved at this rate (and whenever the goal moves); in between, the planned
-    jerk is applied through the limit filter at the control rate."""
+    jerk is applied through the limit filter at the control rate. At most rate_hz."""
 
 
 @dataclass(frozen=True)
@@ -245,6 +257,7 @@ class UavModelConfig:
     kr: float = 3.0
     kw: float = 0.5
     max_tilt_deg: float = 35.0
+    """Largest tilt of the thrust axis the SO(3) controller commands, in (0, 90)."""
     max_int_accel_mps2: float = 2.0
     """Anti-windup: |ki * integral of the position error| per axis (mass-normalised, m/s^2)."""
 
@@ -349,6 +362,8 @@ class FaultConfig:
 @dataclass(frozen=True)
 class SimConfig:
     physics_hz: float = 500.0
+    """Physics step rate: a whole multiple of tracker.rate_hz (the physics advances a whole number
+    of steps per control tick), at most 100000."""
     odom_sigma_m: float = 0.02
     odom_vel_sigma_mps: float = 0.05
     takeoff_altitude_m: float = 3.0
@@ -356,6 +371,7 @@ class SimConfig:
     approach_s: float = 6.0
     """The formation controller takes over at this time (paper: after 6 s of take-off)."""
     clearance_rate_hz: float = 10.0
+    """Rate at which the clearance and separation metrics are sampled; at most tracker.rate_hz."""
     settle_tol_m: float = 0.5
 
 

@@ -24,6 +24,7 @@ import difflib
 import enum
 import inspect
 import math
+import os
 import re
 import sys
 import types
@@ -32,7 +33,7 @@ from collections.abc import Callable, Iterator, Sequence
 from functools import cache
 from importlib import resources
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import yaml
 
@@ -40,6 +41,9 @@ from dvnfc_cli import config
 from dvnfc_cli.config import FaultKind, Scenario
 from dvnfc_cli.errors import InputError, ScenarioError
 from dvnfc_cli.sim.colors import UNIFORM_RGB, color_rgb
+
+if TYPE_CHECKING:
+    from dvnfc_cli.core.obstacles import WorldGeometry
 
 __all__ = [
     "METRIC_NAMES",
@@ -86,6 +90,17 @@ MAX_IMAGE_SIDE_PX = 8192
 """Largest camera image side: MuJoCo's offscreen buffer (and a 16-bit PNG frame) stays sane."""
 FAILURE_MODES: tuple[str, ...] = ("hold", "land")
 _NAME_RE = re.compile(r"[a-z0-9_]+")
+MAX_NAME_LEN = 64
+"""Longest scenario `name` and UAV id: they name files and directories (`runs/<name>-<stamp>/`,
+`trajectories/<id>_human_est.tum`), which file systems limit to 255 bytes."""
+MAX_DEPTH_M = 65.535
+"""Largest camera.max_depth_m: the rendered depth goes through 16-bit millimetres (16UC1), so a
+farther reading would be clipped to this, not read as invalid."""
+MAX_HORIZON_STEPS = 1000
+"""Largest tracker.horizon_steps: the condensed MPC builds dense (3 n x 3 n) matrices."""
+MAX_PHYSICS_HZ = 100_000.0
+"""Highest `sim.physics_hz` (a 10 us step): the control clock (`tracker.rate_hz`, at most the
+physics rate) counts whole nanoseconds per tick."""
 _DEFAULT_SCENARIO = "tower_inspection"
 _FROM_SET = " (from --set)"
 _G_MPS2 = 9.81
@@ -335,7 +350,6 @@ _BOUNDS: tuple[tuple[str, str], ...] = (
     ("camera.height_px", "ge1"),
     ("camera.rate_hz", "pos"),
     ("camera.max_depth_m", "pos"),
-    ("camera.pixel_sigma_px", "nonneg"),
     ("camera.depth_sigma_a_m", "nonneg"),
     ("camera.depth_sigma_b_per_m", "nonneg"),
     ("detector.min_area_px", "nonneg"),
@@ -343,14 +357,21 @@ _BOUNDS: tuple[tuple[str, str], ...] = (
     ("detector.close_px", "nonneg"),
     ("detector.reference_short_side_px", "ge1"),
     ("detector.body_half_depth_m", "nonneg"),
+    ("detector.max_candidates", "ge1"),
+    ("detector.same_object_m", "nonneg"),
     ("kalman.accel_sigma_mps2", "pos"),
     ("kalman.init_vel_sigma_mps", "pos"),
     ("kalman.max_gap_s", "pos"),
+    ("kalman.gate_nis", "pos"),
+    ("kalman.gate_floor_sigma_m", "nonneg"),
+    ("kalman.gate_timeout_s", "nonneg"),
     ("fusion.comm_rate_hz", "pos"),
     ("fusion.comm_latency_s", "nonneg"),
     ("fusion.max_age_s", "pos"),
     ("fusion.process_pos_sigma_m", "nonneg"),
     ("fusion.process_vel_sigma_mps", "nonneg"),
+    ("fusion.process_step_s", "pos"),
+    ("fusion.lost_pos_sigma_m", "pos"),
     ("controller.standoff_m", "pos"),
     ("controller.lambda1", "nonneg"),
     ("controller.lambda2", "nonneg"),
@@ -375,6 +396,11 @@ _BOUNDS: tuple[tuple[str, str], ...] = (
     ("controller.height_weight", "nonneg"),
     ("controller.viewer_timeout_s", "nonneg"),
     ("controller.lead_s", "nonneg"),
+    ("controller.smoothness_scale_m", "nonneg"),
+    ("controller.standoff_smoothing_m", "nonneg"),
+    ("controller.safety_buffer_m", "nonneg"),
+    ("controller.los_margin_m", "nonneg"),
+    ("controller.los_trim_m", "nonneg"),
     ("tracker.rate_hz", "pos"),
     ("tracker.horizon_s", "pos"),
     ("tracker.horizon_steps", "ge1"),
@@ -384,6 +410,8 @@ _BOUNDS: tuple[tuple[str, str], ...] = (
     ("tracker.max_accel_z_mps2", "pos"),
     ("tracker.max_jerk_mps3", "pos"),
     ("tracker.max_yaw_rate_radps", "pos"),
+    ("tracker.max_yaw_accel_radps2", "pos"),
+    ("tracker.replan_hz", "pos"),
     ("uav_model.mass_kg", "pos"),
     ("uav_model.inertia_kgm2", "pos"),
     ("uav_model.arm_m", "pos"),
@@ -397,6 +425,7 @@ _BOUNDS: tuple[tuple[str, str], ...] = (
     ("uav_model.ki", "nonneg"),
     ("uav_model.kr", "pos"),
     ("uav_model.kw", "pos"),
+    ("uav_model.max_int_accel_mps2", "nonneg"),
     ("sim.physics_hz", "pos"),
     ("sim.odom_sigma_m", "nonneg"),
     ("sim.odom_vel_sigma_mps", "nonneg"),
@@ -451,17 +480,35 @@ def _check_extent(sc: Scenario) -> None:
                 raise _Invalid(_idx(field, k), f"must be within +-{WORLD_EXTENT_M:g} m, got {v!r}")
 
 
-def _point_in_box(p: config.Vec3, center: config.Vec3, half: Sequence[float], inflate: float) -> bool:
-    return all(abs(p[k] - center[k]) < half[k] + inflate for k in range(3))
+_TOWER_MIN_LATTICE_M = 1e-3
+"""The tower's lattice needs its legs this far from the tower's axis (half width minus the legs'
+inset `core.obstacles.TOWER_LEG_INSET_M`) and this long: MuJoCo refuses shorter capsules ("fromto points
+too close"), and the MJCF's 10 significant digits resolve 1e-6 m at the world's extent."""
 
 
 def _check_world(sc: Scenario) -> None:
     tower = sc.world.tower
     if tower is not None:
+        from dvnfc_cli.core.obstacles import TOWER_LEG_INSET_M, TOWER_LEG_RADIUS_M
+
         base = "world.tower"
-        for name in ("height_m", "base_half_width_m", "top_half_width_m"):
-            if getattr(tower, name) <= 0:
-                raise _Invalid(f"{base}.{name}", f"must be > 0, got {getattr(tower, name)!r}")
+        # rounded: 0.141 m, not 0.14100000000000001
+        min_height = round(2.0 * TOWER_LEG_RADIUS_M + _TOWER_MIN_LATTICE_M, 6)
+        if tower.height_m < min_height:
+            raise _Invalid(
+                f"{base}.height_m",
+                f"must be >= {min_height:.4g} (the tower's legs, capsules of radius "
+                f"{TOWER_LEG_RADIUS_M:g} m, need a length), got {tower.height_m!r}",
+            )
+        min_half_width = round(TOWER_LEG_INSET_M + _TOWER_MIN_LATTICE_M, 6)
+        for name in ("base_half_width_m", "top_half_width_m"):
+            value = getattr(tower, name)
+            if value < min_half_width:
+                raise _Invalid(
+                    f"{base}.{name}",
+                    f"must be >= {min_half_width:.4g} (the tower's legs stand {TOWER_LEG_INSET_M:.4g} m "
+                    f"inside its faces: a thinner tower leaves no room for its lattice), got {value!r}",
+                )
         if tower.top_half_width_m > tower.base_half_width_m:
             raise _Invalid(
                 f"{base}.top_half_width_m",
@@ -510,36 +557,57 @@ def _check_human(sc: Scenario) -> None:
             )
 
 
+def _check_name(field: str, value: str) -> None:
+    if not _NAME_RE.fullmatch(value):
+        raise _Invalid(field, f"{value!r} must match [a-z0-9_]+")
+    if len(value) > MAX_NAME_LEN:
+        raise _Invalid(
+            field, f"must be at most {MAX_NAME_LEN} characters (it names files), got {len(value)} characters"
+        )
+
+
+def _solids(world: config.WorldConfig) -> list[tuple[str, WorldGeometry]]:
+    """What a UAV's collision sphere collides with in the MuJoCo world (the ground aside), as
+    `(what, WorldGeometry of one box)`: the boxes of `core.obstacles` (the tower's slabs, which hold
+    its lattice, its walkways, the obstacles) and the distractor boxes, which are solid too."""
+    from dvnfc_cli.core.obstacles import Box, WorldGeometry, platform_boxes, tower_boxes
+
+    boxes: list[tuple[str, Box]] = []
+    tower = world.tower
+    if tower is not None:
+        boxes += [("the tower", b) for b in tower_boxes(tower)]
+        boxes += [
+            (f"the walkway at world.tower.platform_heights_m[{i}] = {h!r} m", b)
+            for i, (h, b) in enumerate(zip(tower.platform_heights_m, platform_boxes(tower), strict=True))
+        ]
+    for group in ("obstacles", "distractors"):
+        boxes += [
+            (_idx(f"world.{group}", j), Box(b.center_m, b.half_size_m))
+            for j, b in enumerate(getattr(world, group))
+        ]
+    return [(what, WorldGeometry((b,))) for what, b in boxes]
+
+
 def _check_uavs(sc: Scenario) -> None:
     if not sc.uavs:
         raise _Invalid("uavs", "must list at least one UAV")
     radius = sc.uav_model.collision_radius_m
+    solids = _solids(sc.world)
     seen: dict[str, int] = {}
     for i, uav in enumerate(sc.uavs):
         base = _idx("uavs", i)
-        if not _NAME_RE.fullmatch(uav.id):
-            raise _Invalid(f"{base}.id", f"{uav.id!r} must match [a-z0-9_]+")
+        _check_name(f"{base}.id", uav.id)
         if uav.id in seen:
             raise _Invalid(f"{base}.id", f"duplicate UAV id {uav.id!r} (also uavs[{seen[uav.id]}])")
         seen[uav.id] = i
         p = uav.start_m
         if p[2] < 0:
             raise _Invalid(f"{base}.start_m", f"z must be >= 0 (the ground), got {p[2]!r}")
-        tower = sc.world.tower
-        if tower is not None:
-            hw = tower.base_half_width_m
-            center = (tower.position_m[0], tower.position_m[1], tower.position_m[2] + tower.height_m / 2.0)
-            if _point_in_box(p, center, (hw, hw, tower.height_m / 2.0), radius):
+        for what, solid in solids:
+            if solid.distance_m(p) < radius:
                 raise _Invalid(
                     f"{base}.start_m",
-                    f"{list(p)} is inside the tower's bounding volume (base half width {hw!r} m, "
-                    f"height {tower.height_m!r} m, plus the UAV collision radius {radius!r} m)",
-                )
-        for j, box in enumerate(sc.world.obstacles):
-            if _point_in_box(p, box.center_m, box.half_size_m, radius):
-                raise _Invalid(
-                    f"{base}.start_m",
-                    f"{list(p)} is inside world.obstacles[{j}] (plus the UAV collision radius {radius!r} m)",
+                    f"{list(p)} is inside {what} (or within the UAV collision radius {radius!r} m of it)",
                 )
         for j in range(i):
             other = sc.uavs[j].start_m
@@ -572,10 +640,23 @@ def _check_controller(sc: Scenario) -> None:
 
 
 def _check_camera_fusion_model(sc: Scenario) -> None:
-    if not 0.0 < sc.camera.vfov_deg < 180.0:
-        raise _Invalid("camera.vfov_deg", f"must be in (0, 180), got {sc.camera.vfov_deg!r}")
-    if not -90.0 <= sc.camera.pitch_deg <= 90.0:
-        raise _Invalid("camera.pitch_deg", f"must be in [-90, 90], got {sc.camera.pitch_deg!r}")
+    cam = sc.camera
+    if not 0.0 < cam.vfov_deg < 180.0:
+        raise _Invalid("camera.vfov_deg", f"must be in (0, 180), got {cam.vfov_deg!r}")
+    if not -90.0 <= cam.pitch_deg <= 90.0:
+        raise _Invalid("camera.pitch_deg", f"must be in [-90, 90], got {cam.pitch_deg!r}")
+    if not cam.pixel_sigma_px > 0.0:
+        raise _Invalid(
+            "camera.pixel_sigma_px",
+            f"must be > 0, got {cam.pixel_sigma_px!r} (without pixel noise the observation model's "
+            "covariance would be singular)",
+        )
+    if cam.depth_sigma_a_m == 0.0 and cam.depth_sigma_b_per_m == 0.0:
+        raise _Invalid(
+            "camera.depth_sigma_a_m",
+            "depth_sigma_a_m and depth_sigma_b_per_m must not both be 0 (without depth noise the "
+            "observation model's covariance would be singular)",
+        )
     if not sc.detector.profile:
         raise _Invalid("detector.profile", "must not be empty")
     from dvnfc_cli.io.profiles import load_profile
@@ -595,6 +676,17 @@ def _check_camera_fusion_model(sc: Scenario) -> None:
             raise _Invalid(
                 f"camera.{name}", f"must be <= {MAX_IMAGE_SIDE_PX}, got {getattr(sc.camera, name)!r}"
             )
+    if cam.max_depth_m > MAX_DEPTH_M:
+        raise _Invalid(
+            "camera.max_depth_m",
+            f"must be <= {MAX_DEPTH_M} (the rendered depth is 16-bit millimetres), got {cam.max_depth_m!r}",
+        )
+    if sc.tracker.horizon_steps > MAX_HORIZON_STEPS:
+        raise _Invalid(
+            "tracker.horizon_steps",
+            f"must be <= {MAX_HORIZON_STEPS} (the MPC's matrices grow with its square), "
+            f"got {sc.tracker.horizon_steps!r}",
+        )
     if not 0.0 <= sc.fusion.comm_drop_prob <= 1.0:
         raise _Invalid("fusion.comm_drop_prob", f"must be in [0, 1], got {sc.fusion.comm_drop_prob!r}")
     m = sc.uav_model
@@ -603,6 +695,42 @@ def _check_camera_fusion_model(sc: Scenario) -> None:
             "uav_model.max_rotor_thrust_n",
             f"4 rotors of {m.max_rotor_thrust_n!r} N cannot lift {m.mass_kg!r} kg",
         )
+    if not 0.0 < m.max_tilt_deg < 90.0:
+        raise _Invalid("uav_model.max_tilt_deg", f"must be in (0, 90), got {m.max_tilt_deg!r}")
+
+
+# Rates the closed loop (sim/loop.py) serves on the control clock, at most once per control tick.
+_PER_TICK_RATES: tuple[tuple[str, str], ...] = (
+    ("camera.rate_hz", "at most one camera frame per tick"),
+    ("fusion.comm_rate_hz", "at most one broadcast per tick"),
+    ("sim.clearance_rate_hz", "at most one clearance sample per tick"),
+    ("tracker.replan_hz", "the MPC is re-solved at most once per tick"),
+)
+
+
+def _check_rates(sc: Scenario) -> None:
+    rate = sc.tracker.rate_hz
+    physics = sc.sim.physics_hz
+    if physics > MAX_PHYSICS_HZ:
+        raise _Invalid("sim.physics_hz", f"must be <= {MAX_PHYSICS_HZ:g}, got {physics!r}")
+    ratio = physics / rate
+    steps = round(ratio)
+    if steps < 1 or abs(ratio - steps) > 1e-9 * ratio:
+        nearest = sorted({k * rate for k in (math.floor(ratio), math.ceil(ratio)) if k >= 1})
+        raise _Invalid(
+            "sim.physics_hz",
+            f"must be a whole multiple of tracker.rate_hz ({rate!r}), got {physics!r} (nearest valid: "
+            f"{' or '.join(f'{v:g}' for v in nearest)}): the physics advances a whole number of steps "
+            "per control tick",
+        )
+    for path, what in _PER_TICK_RATES:
+        value = _get(sc, path)
+        if value > rate:
+            raise _Invalid(
+                path,
+                f"must be <= tracker.rate_hz ({rate!r}), got {value!r}: the simulation loop ticks at "
+                f"tracker.rate_hz, {what}",
+            )
 
 
 # The fields each fault kind needs; any other optional field must stay unset.
@@ -665,9 +793,9 @@ def _check_expect(sc: Scenario) -> None:
 
 
 def _validate(sc: Scenario) -> None:
-    if not _NAME_RE.fullmatch(sc.name):
-        raise _Invalid("name", f"{sc.name!r} must match [a-z0-9_]+")
+    _check_name("name", sc.name)
     _check_bounds(sc)
+    _check_rates(sc)
     _check_extent(sc)
     _check_camera_fusion_model(sc)
     _check_world(sc)
@@ -787,7 +915,29 @@ def _from_set(field: str, overridden: Sequence[str]) -> bool:
     return any(field == p or field.startswith((p + ".", p + "[")) for p in overridden)
 
 
-def _build(raw: Any, *, file: str, overrides: Sequence[str]) -> Scenario:
+def _resolve_profile(profile: str, base_dir: Path) -> str:
+    """`detector.profile` with a relative profile file path made absolute against `base_dir`.
+
+    Built-in names, absolute paths and what is neither a YAML file name nor an existing file (an
+    unknown name, reported as such by validation) are returned as they are."""
+    from dvnfc_cli.core.detector import PROFILES
+
+    if not profile or profile.strip().lower() in PROFILES:
+        return profile
+    path = Path(profile)
+    if path.is_absolute():
+        return profile
+    candidate = base_dir / path
+    looks_like_file = path.suffix.lower() in (".yaml", ".yml") or len(path.parts) > 1
+    if not (looks_like_file or candidate.is_file()):
+        return profile
+    return os.path.abspath(candidate)
+
+
+def _build(raw: Any, *, file: str, overrides: Sequence[str], base_dir: Path | None = None) -> Scenario:
+    """Overrides, structure, then meaning. A relative `detector.profile` from the file is taken
+    relative to `base_dir` (the file's directory), one from `--set` (or without `base_dir`)
+    relative to the current directory; the Scenario holds it as an absolute path."""
     overridden: list[str] = []
     try:
         if overrides:
@@ -799,6 +949,11 @@ def _build(raw: Any, *, file: str, overrides: Sequence[str]) -> Scenario:
                 overridden.append(_format_path(tokens))
         sc = _convert_dataclass(raw, Scenario, "")
         assert isinstance(sc, Scenario)
+        from_set = _from_set("detector.profile", overridden)
+        base = base_dir if base_dir is not None and not from_set else Path.cwd()
+        profile = _resolve_profile(sc.detector.profile, base)
+        if profile != sc.detector.profile:
+            sc = dataclasses.replace(sc, detector=dataclasses.replace(sc.detector, profile=profile))
         _validate(sc)
     except _Invalid as err:
         message = err.message
@@ -827,7 +982,7 @@ def load_scenario(path: Path | str, overrides: Sequence[str] = ()) -> Scenario:
         raise ScenarioError(_yaml_error_text(err), file=file) from err
     if raw is None:
         raise ScenarioError("empty file (a scenario needs at least `name` and `uavs`)", file=file)
-    return _build(raw, file=file, overrides=overrides)
+    return _build(raw, file=file, overrides=overrides, base_dir=Path(path).parent)
 
 
 def scenario_from_dict(data: Any, *, source: str = "<dict>", overrides: Sequence[str] = ()) -> Scenario:
@@ -1013,16 +1168,21 @@ class KeyDoc(NamedTuple):
 # Meanings of the keys whose config.py field has no attribute docstring. A docstring in
 # config.py wins; prefer adding one there when you add a field.
 _KEY_DOCS: dict[str, str] = {
-    "name": "Scenario name, used in run directory names and goldens.",
+    "name": f"Scenario name, [a-z0-9_]+, at most {MAX_NAME_LEN} characters; used in run directory names "
+    "and goldens.",
     "description": "Free text shown by `dvnfc scenarios list`.",
     "duration_s": "Simulated time of a run.",
     "seed": "Seed of the one random generator of a run (overridden by `--seed`).",
     "world": "Static world around the worker.",
     "world.tower": "The power-line tower; null (the default) for open ground.",
     "world.tower.position_m": "Centre of the tower's base (world frame).",
-    "world.tower.height_m": "Height of the tower.",
-    "world.tower.base_half_width_m": "Half width of the square footprint at the ground.",
-    "world.tower.top_half_width_m": "Half width of the square section at the top.",
+    "world.tower.height_m": "Height of the tower; at least twice the radius of its legs "
+    "(`TOWER_LEG_RADIUS_M` of dvnfc_cli/core/obstacles.py, 0.07 m) plus 1 mm.",
+    "world.tower.base_half_width_m": "Half width of the square footprint at the ground; at least the "
+    "inset of the tower's legs from its faces (`TOWER_LEG_INSET_M` of dvnfc_cli/core/obstacles.py, 0.0717 m) "
+    "plus 1 mm.",
+    "world.tower.top_half_width_m": "Half width of the square section at the top; at least the inset of "
+    "the tower's legs plus 1 mm, at most base_half_width_m.",
     "world.tower.platform_heights_m": "Walkways around the tower at these heights (their top surface).",
     "world.tower.platform_overhang_m": "How far a walkway reaches out of the tower faces.",
     "world.obstacles": "Static boxes the UAVs must keep clear of.",
@@ -1037,21 +1197,23 @@ _KEY_DOCS: dict[str, str] = {
     "The worker holds the last keyframe after its time.",
     "human.path[i].t_s": "Time of the keyframe.",
     "uavs": "The team; at least one UAV.",
-    "uavs[i].id": "UAV id, [a-z0-9_]+, unique; names its topics (`/uav1/odom`).",
-    "uavs[i].start_m": "Take-off position (world); outside the tower and obstacles.",
+    "uavs[i].id": f"UAV id, [a-z0-9_]+, at most {MAX_NAME_LEN} characters, unique; names its topics "
+    "(`/uav1/odom`) and files (`trajectories/uav1.tum`).",
+    "uavs[i].start_m": "Take-off position (world): the UAV's collision sphere "
+    "(uav_model.collision_radius_m) there must clear the tower (the stacked boxes of core.obstacles "
+    "that hold its lattice), its walkways, the obstacles and the distractors.",
     "camera": "Each UAV's forward RGB-D camera.",
     "camera.width_px": f"Image width (at most {MAX_IMAGE_SIDE_PX}).",
     "camera.height_px": f"Image height (at most {MAX_IMAGE_SIDE_PX}).",
     "camera.vfov_deg": "Vertical field of view.",
-    "camera.rate_hz": "Frame rate (the detector and the fusion run at this rate).",
-    "camera.depth_sigma_a_m": "Constant term a of the depth noise sigma_d = a + b * d^2.",
     "detector": "The uniform's colour-blob detector.",
     "detector.min_area_px": "Smallest blob area that counts as a detection.",
     "kalman": "Each UAV's local Kalman filter (constant-velocity worker model).",
     "kalman.init_vel_sigma_mps": "Initial velocity standard deviation of a new filter.",
     "fusion": "Multi-UAV fusion of the team's estimates (paper Algorithm 1) and its comms model.",
     "fusion.enabled": "false: each UAV uses only its own filter.",
-    "fusion.comm_rate_hz": "Rate at which each UAV publishes its fused estimate to its teammates.",
+    "fusion.comm_rate_hz": "Rate at which each UAV publishes its fused estimate to its teammates; at "
+    "most tracker.rate_hz (the simulation loop broadcasts at most once per control tick).",
     "fusion.comm_latency_s": "Delay of every message between UAVs.",
     "fusion.comm_drop_prob": "Probability that a message between UAVs is lost, in [0, 1].",
     "fusion.mode": "paper: Algorithm 1 verbatim; aged: teammates' estimates predicted to now by their age.",
@@ -1085,9 +1247,11 @@ _KEY_DOCS: dict[str, str] = {
     "controller.line_of_sight": "dvnfc variant: penalise views of the worker blocked by the tower.",
     "controller.height_weight": "dvnfc variant: weight of the preferred-height term.",
     "tracker": "The MPC trajectory tracker (triple integrator per axis, input jerk).",
-    "tracker.rate_hz": "Tracker and SO(3) controller rate.",
+    "tracker.rate_hz": "Tracker and SO(3) controller rate: the simulation loop's tick. camera.rate_hz, "
+    "fusion.comm_rate_hz, sim.clearance_rate_hz and replan_hz are at most this; sim.physics_hz is a "
+    "whole multiple of it.",
     "tracker.horizon_s": "Prediction horizon.",
-    "tracker.horizon_steps": "Steps over the horizon.",
+    "tracker.horizon_steps": f"Steps over the horizon (at most {MAX_HORIZON_STEPS}).",
     "tracker.max_speed_xy_mps": "Horizontal speed limit.",
     "tracker.max_accel_xy_mps2": "Horizontal acceleration limit.",
     "tracker.max_speed_z_mps": "Vertical speed limit.",
@@ -1109,12 +1273,9 @@ _KEY_DOCS: dict[str, str] = {
     "uav_model.ki": "SO(3) controller integral gain.",
     "uav_model.kr": "SO(3) controller attitude gain.",
     "uav_model.kw": "SO(3) controller angular-rate gain.",
-    "uav_model.max_tilt_deg": "Largest tilt of the thrust axis the SO(3) controller commands.",
     "sim": "Simulation rates, odometry noise, take-off and scoring settings.",
-    "sim.physics_hz": "Physics step rate.",
     "sim.odom_sigma_m": "Position noise of the simulated odometry.",
     "sim.odom_vel_sigma_mps": "Velocity noise of the simulated odometry.",
-    "sim.clearance_rate_hz": "Rate at which the clearance and separation metrics are sampled.",
     "sim.settle_tol_m": "Standoff error below which the formation counts as settled (settling_time_s).",
     "faults": "Injected faults; the fields each kind needs are listed below.",
     "faults[i].kind": "camera_dropout | comm_loss | uav_failure | odom_noise.",

@@ -9,6 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import yaml
 
@@ -16,14 +17,21 @@ from dvnfc_cli import scenario as scn
 from dvnfc_cli.commands.scenarios import format_validation, list_corpus, validate_files, validation_to_json
 from dvnfc_cli.config import (
     BoxConfig,
+    CameraConfig,
     ControllerConfig,
+    DetectorConfig,
     DistractorConfig,
     FaultConfig,
     FaultKind,
+    FusionConfig,
     HumanConfig,
+    KalmanConfig,
     Keyframe,
     Scenario,
+    SimConfig,
     TowerConfig,
+    TrackerConfig,
+    UavModelConfig,
     UavSpec,
     Variant,
     WorldConfig,
@@ -303,8 +311,10 @@ ERROR_CASES: list[tuple[str, Any, str, str]] = [
         "inside the tower",
     ),
     (
+        # the slab of core.obstacles between z = 2 and 4 m reaches 1.333 m from the axis (x = 8.667):
+        # 0.267 m from it, less than the collision radius 0.35 m
         "UAV touching tower",
-        _edit(_set("uavs[2].start_m", [8.3, 0.0, 3.0])),
+        _edit(_set("uavs[2].start_m", [8.4, 0.0, 3.0])),
         "uavs[2].start_m",
         "inside the tower",
     ),
@@ -799,3 +809,238 @@ def test_default_scenario_found_from_any_directory(tmp_path: Path, monkeypatch: 
     local.mkdir()
     _write(local, BASE, "tower_inspection.yaml")  # a local file of the same name wins
     assert resolve_scenario("tower_inspection") == Path("scenarios/tower_inspection.yaml")
+
+
+# ---------------------------------------------------------------------------------------------
+# Bounds the stack and the world need: a scenario that validates must run
+# ---------------------------------------------------------------------------------------------
+
+LONG = 65
+
+NEW_BOUND_ERRORS = [
+    ("camera.pixel_sigma_px=0", "camera.pixel_sigma_px", "covariance would be singular"),
+    ("camera.pixel_sigma_px=-1", "camera.pixel_sigma_px", "must be > 0"),
+    ("camera.max_depth_m=70", "camera.max_depth_m", "must be <= 65.535"),
+    ("detector.max_candidates=0", "detector.max_candidates", "must be >= 1"),
+    ("kalman.gate_nis=0", "kalman.gate_nis", "must be > 0"),
+    ("tracker.horizon_steps=1001", "tracker.horizon_steps", "must be <= 1000"),
+    ("tracker.replan_hz=0", "tracker.replan_hz", "must be > 0"),
+    ("uav_model.max_tilt_deg=90", "uav_model.max_tilt_deg", "must be in (0, 90)"),
+    ("sim.physics_hz=200000", "sim.physics_hz", "must be <= 100000"),
+    (
+        "sim.physics_hz=750",
+        "sim.physics_hz",
+        "whole multiple of tracker.rate_hz (100.0), got 750.0 (nearest valid: 700 or 800)",
+    ),
+    ("sim.physics_hz=50", "sim.physics_hz", "(nearest valid: 100)"),
+    ("tracker.rate_hz=7", "sim.physics_hz", "(nearest valid: 497 or 504)"),
+    (
+        "camera.rate_hz=101",
+        "camera.rate_hz",
+        "must be <= tracker.rate_hz (100.0), got 101.0: the simulation loop ticks",
+    ),
+    ("fusion.comm_rate_hz=200", "fusion.comm_rate_hz", "at most one broadcast per tick"),
+    ("sim.clearance_rate_hz=200", "sim.clearance_rate_hz", "at most one clearance sample per tick"),
+    ("tracker.replan_hz=150", "tracker.replan_hz", "must be <= tracker.rate_hz"),
+    ("tracker.rate_hz=20", "camera.rate_hz", "must be <= tracker.rate_hz (20.0)"),
+    ("world.tower.height_m=0.14", "world.tower.height_m", "must be >= 0.141"),
+    ("world.tower.base_half_width_m=0.07", "world.tower.base_half_width_m", "must be >= 0.0727"),
+    ("world.tower.top_half_width_m=0.0726", "world.tower.top_half_width_m", "no room for its lattice"),
+    (f"name={'a' * LONG}", "name", "must be at most 64 characters"),
+    (f"uavs[0].id={'u' * LONG}", "uavs[0].id", "must be at most 64 characters"),
+    (
+        "uavs[0].start_m=[11.9, 0, 6.0]",
+        "uavs[0].start_m",
+        "inside the walkway at world.tower.platform_heights_m[0] = 6.0 m",
+    ),
+    ("uavs[0].start_m=[10, 2.1, 6.2]", "uavs[0].start_m", "inside the walkway"),
+    (
+        "world.distractors=[{center_m: [-4, -3, 0.3], half_size_m: [0.2, 0.2, 0.3]}]",
+        "uavs[0].start_m",
+        "inside world.distractors[0]",
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("override", "field", "message"), NEW_BOUND_ERRORS, ids=[c[0][:40] for c in NEW_BOUND_ERRORS]
+)
+def test_bounds_the_stack_needs(tmp_path: Path, override: str, field: str, message: str) -> None:
+    path = _write(tmp_path, BASE)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path, [override])
+    assert info.value.field == field
+    assert message in info.value.reason
+    assert "\n" not in str(info.value)
+
+
+def test_zero_depth_noise_is_rejected_only_when_both_terms_are_zero(tmp_path: Path) -> None:
+    path = _write(tmp_path, BASE)
+    load_scenario(path, ["camera.depth_sigma_a_m=0"])
+    load_scenario(path, ["camera.depth_sigma_b_per_m=0"])
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(path, ["camera.depth_sigma_a_m=0", "camera.depth_sigma_b_per_m=0"])
+    assert info.value.field == "camera.depth_sigma_a_m"
+    assert "must not both be 0" in info.value.reason and "singular" in info.value.reason
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        [
+            "camera.rate_hz=100",
+            "fusion.comm_rate_hz=100",
+            "sim.clearance_rate_hz=100",
+            "tracker.replan_hz=100",
+        ],
+        ["sim.physics_hz=100"],
+        ["tracker.rate_hz=50"],
+        ["tracker.rate_hz=30", "sim.physics_hz=300", "tracker.replan_hz=10"],
+        ["tracker.rate_hz=33.3", "sim.physics_hz=99.9", "camera.rate_hz=30", "fusion.comm_rate_hz=30"],
+        ["camera.max_depth_m=65.535", "tracker.horizon_steps=1000", "sim.physics_hz=100000"],
+        [f"name={'a' * 64}", f"uavs[0].id={'u' * 64}"],
+        [
+            "world.tower={base_half_width_m: 0.0727, top_half_width_m: 0.0727, height_m: 0.141, "
+            "platform_heights_m: []}"
+        ],
+        ["uavs[0].start_m=[11.9, 0, 5.5]"],  # under the walkway, 0.4 m from it
+        ["uavs[0].start_m=[8.3, 0, 3.0]"],  # beside the tapered tower, clear of its 2..4 m section
+        ["uavs[0].start_m=[1.3, 11.3, 1.0]"],  # 0.42 m from an edge of obstacles[0]
+    ],
+)
+def test_edge_values_that_validate(tmp_path: Path, overrides: list[str]) -> None:
+    load_scenario(_write(tmp_path, BASE), overrides)
+
+
+def test_thinnest_valid_tower_builds_in_mujoco() -> None:
+    from dvnfc_cli.sim.world import World
+
+    for position in ([0, 0, 0], [-9999.0, 9999.0, 9999.0]):
+        tower = (
+            f"world.tower={{position_m: {position}, height_m: 0.141, base_half_width_m: 0.0727, "
+            "top_half_width_m: 0.0727, platform_heights_m: [0.141]}"
+        )
+        sc = scenario_from_dict(BASE, overrides=[tower, "world.obstacles=[]"])
+        World(sc)
+
+
+def _numeric_keys() -> list[str]:
+    hints = {
+        "camera": scn._hints(CameraConfig),
+        "detector": scn._hints(DetectorConfig),
+        "kalman": scn._hints(KalmanConfig),
+        "fusion": scn._hints(FusionConfig),
+        "controller": scn._hints(ControllerConfig),
+        "tracker": scn._hints(TrackerConfig),
+        "uav_model": scn._hints(UavModelConfig),
+        "sim": scn._hints(SimConfig),
+    }
+    numeric = (int, float, int | None, float | None)
+    return [f"{section}.{k}" for section, h in hints.items() for k, tp in h.items() if tp in numeric]
+
+
+def _build_stack(sc: Scenario) -> None:
+    """What the closed loop builds from a scenario, and one step of each part."""
+    from dvnfc_cli.core.cost import FormationProblem, cost
+    from dvnfc_cli.core.detector import PROFILES, Detector
+    from dvnfc_cli.core.flight import FlightController
+    from dvnfc_cli.core.formation import FormationController
+    from dvnfc_cli.core.fusion import Fusion
+    from dvnfc_cli.core.obstacles import world_geometry
+    from dvnfc_cli.records import Estimate, TeammateMessage
+
+    FlightController(sc.uav_model, sc.tracker, np.zeros(3), 0.0).step(
+        0, np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3)
+    )
+    Detector(PROFILES["orange"], sc.detector)
+    geometry = world_geometry(sc.world)
+    FormationController("uav1", 0, len(sc.uavs), sc.controller, sc.camera, geometry)
+    fusion = Fusion("uav1", sc.fusion)
+    mate = Estimate(t_ns=0, uav_id="mate", x=np.zeros(6), P=np.eye(6))
+    fusion.receive(TeammateMessage(received_ns=0, estimate=mate, sender_p_world_m=np.zeros(3)))
+    own = Estimate(t_ns=5_000_000, uav_id="uav1", x=np.zeros(6), P=np.eye(6))
+    for k in range(1, 3):
+        fusion.step(k * 10_000_000, own)
+    if sc.controller.variant != Variant.RIGID:
+        problem = FormationProblem(
+            x_h_world_m=np.array([0.0, 0.0, 1.0]),
+            cov_h_m2=0.01 * np.eye(3),
+            r_prev_world_m=np.array([4.0, 1.0, 4.0]),
+            cov_r_m2=0.01 * np.eye(3),
+            teammates_p_world_m=np.array([[-4.0, 1.0, 4.0]]),
+            geometry=geometry,
+            camera=sc.camera,
+            cfg=sc.controller,
+        )
+        assert math.isfinite(cost(np.array([4.0, 1.0, 4.0]), problem))
+
+
+@pytest.mark.parametrize("variant", ["dvnfc", "paper"])
+def test_no_core_check_fires_on_a_validated_scenario(variant: str) -> None:
+    """Each numeric key at edge values: whatever validates builds the stack without an error (the
+    core's own checks in so3, tracker, formation, detector and fusion, and its divisions)."""
+    rejected = 0
+    for key in _numeric_keys():
+        for value in (-1, 0, 95):
+            try:
+                sc = scenario_from_dict(BASE, overrides=[f"controller.variant={variant}", f"{key}={value}"])
+            except ScenarioError:
+                rejected += 1
+                continue
+            try:
+                _build_stack(sc)
+            except Exception as err:  # the test reports any error
+                pytest.fail(f"{key}={value} validates but the stack fails: {type(err).__name__}: {err}")
+    assert rejected > 0
+
+
+# ---------------------------------------------------------------------------------------------
+# detector.profile files
+# ---------------------------------------------------------------------------------------------
+
+PROFILE_TEXT = "ranges:\n  - {h: [170, 8], s: [120, 255], v: [80, 255]}\n"
+
+
+def test_relative_profile_is_relative_to_the_scenario_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    scen = tmp_path / "scen"
+    (scen / "profiles").mkdir(parents=True)
+    (scen / "profiles" / "red.yaml").write_text(PROFILE_TEXT)
+    path = _write(scen, _edit(_set("detector", {"profile": "profiles/red.yaml"})))
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    sc = load_scenario(path)
+    assert sc.detector.profile == str(scen / "profiles" / "red.yaml")
+    # the resolved scenario (a run's scenario.yaml) works from anywhere
+    dumped = _write(tmp_path, dump_scenario_yaml(sc), "resolved.yaml")
+    assert load_scenario(dumped) == sc
+    # a relative path given with a relative scenario path
+    monkeypatch.chdir(tmp_path)
+    assert load_scenario(Path("scen") / path.name).detector.profile == str(scen / "profiles" / "red.yaml")
+
+
+def test_profile_from_set_is_relative_to_the_current_directory(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    scen = tmp_path / "scen"
+    scen.mkdir()
+    path = _write(scen, BASE)
+    (tmp_path / "mine.yaml").write_text(PROFILE_TEXT)
+    monkeypatch.chdir(tmp_path)
+    assert load_scenario(path, ["detector.profile=mine.yaml"]).detector.profile == str(tmp_path / "mine.yaml")
+    assert load_scenario(path, ["detector={profile: mine.yaml}"]).detector.profile == str(
+        tmp_path / "mine.yaml"
+    )
+    with pytest.raises(ScenarioError) as info:  # not next to the scenario file
+        load_scenario(_write(scen, _edit(_set("detector", {"profile": "mine.yaml"}))))
+    assert info.value.field == "detector.profile"
+    assert f"profile {scen / 'mine.yaml'}: no such file" in info.value.reason
+
+
+def test_builtin_and_unknown_profile_names_are_kept(tmp_path: Path) -> None:
+    path = _write(tmp_path, _edit(_set("detector", {"profile": "blue"})))
+    assert load_scenario(path).detector.profile == "blue"
+    with pytest.raises(ScenarioError, match="unknown profile 'purple'"):
+        load_scenario(path, ["detector.profile=purple"])

@@ -28,18 +28,13 @@ from dvnfc_cli.core import obstacles
 from dvnfc_cli.core.camera import back_project, project
 from dvnfc_cli.core.detector import PROFILES, Detector
 from dvnfc_cli.core.geometry import R_body_cam, quat_to_rot, rot_to_quat, rot_x, rot_y, rot_z, yaw_to_quat
+from dvnfc_cli.core.obstacles import TOWER_BRACE_RADIUS_M, TOWER_LEG_RADIUS_M
 from dvnfc_cli.core.so3 import So3Controller, allocate
 from dvnfc_cli.errors import InputError, ScenarioError
 from dvnfc_cli.records import TrackerReference
 from dvnfc_cli.sim.human import GaitMode, HumanMotion
 from dvnfc_cli.sim.render import Renderer
-from dvnfc_cli.sim.world import (
-    TOWER_BRACE_RADIUS_M,
-    TOWER_LEG_RADIUS_M,
-    UNIFORM_RGB,
-    World,
-    build_mjcf,
-)
+from dvnfc_cli.sim.world import UNIFORM_RGB, World, build_mjcf
 
 TOWER = TowerConfig(position_m=(10.0, 0.0, 0.0), height_m=12.0, platform_heights_m=(6.0,))
 PATH = (

@@ -31,6 +31,16 @@ TOWER_SLABS = 6
 PLATFORM_THICKNESS_M = 0.1
 """Thickness of a walkway box; its top surface is at the platform height."""
 
+# The lattice the world builds (sim/world.py) inside this model's tower: its dimensions live here,
+# with the model it must stay inside, so that scenario validation knows them without MuJoCo.
+TOWER_LEG_RADIUS_M = 0.07
+TOWER_LEG_INSET_M = TOWER_LEG_RADIUS_M * 1.01 + 1e-3
+"""The legs' axes run this far inside the tower's faces (the lattice stays inside the frustum
+above). A half width at or below it leaves no room for the lattice (MuJoCo refuses its
+zero-length braces): scenario validation requires `base_half_width_m` and `top_half_width_m` at
+least 1 mm above it."""
+TOWER_BRACE_RADIUS_M = 0.035
+
 
 def _vec3(values: Sequence[float] | FloatArray, what: str) -> tuple[float, float, float]:
     arr = np.asarray(values, dtype=float).reshape(-1)

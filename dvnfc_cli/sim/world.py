@@ -39,6 +39,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from dvnfc_cli import config
 from dvnfc_cli.core.geometry import R_body_cam, all_finite, norm, quat_to_rot, rot_to_quat, rot_z
+from dvnfc_cli.core.obstacles import (
+    PLATFORM_THICKNESS_M,
+    TOWER_BRACE_RADIUS_M,
+    TOWER_LEG_INSET_M,
+    TOWER_LEG_RADIUS_M,
+)
 from dvnfc_cli.errors import InputError, ScenarioError
 from dvnfc_cli.records import FloatArray, Intrinsics
 from dvnfc_cli.sim.colors import UNIFORM_RGB, color_rgb
@@ -60,12 +66,9 @@ SKY_HORIZON_RGB = (0.9, 0.92, 0.95)
 
 # -- dimensions -------------------------------------------------------------------------------
 
-TOWER_LEG_RADIUS_M = 0.07
-TOWER_BRACE_RADIUS_M = 0.035
 TOWER_PANEL_M = 3.0
 TOWER_MAX_PANELS = 6
 """4 legs + 12 braces per panel: at most 76 lattice geoms."""
-WALKWAY_THICKNESS_M = 0.1
 
 ZNEAR_M = 0.05
 ZFAR_M = 300.0
@@ -176,7 +179,7 @@ def _tower_xml(tower: config.TowerConfig, mat: _Materials) -> list[str]:
     px, py, pz = tower.position_m
     h = tower.height_m
     r_leg, r_br = TOWER_LEG_RADIUS_M, TOWER_BRACE_RADIUS_M
-    inset = r_leg * 1.01 + 1e-3
+    inset = TOWER_LEG_INSET_M
     steel = mat(STEEL_RGB)
     out: list[str] = []
 
@@ -218,10 +221,10 @@ def _tower_xml(tower: config.TowerConfig, mat: _Materials) -> list[str]:
     walk = mat(WALKWAY_RGB)
     for i, ph in enumerate(tower.platform_heights_m):
         hw = half_width(ph) + tower.platform_overhang_m
-        c = (px, py, pz + ph - 0.5 * WALKWAY_THICKNESS_M)
+        c = (px, py, pz + ph - 0.5 * PLATFORM_THICKNESS_M)
         out.append(
             f'    <geom name="walkway_{i}" type="box" pos="{_v(c)}" '
-            f'size="{_f(hw)} {_f(hw)} {_f(0.5 * WALKWAY_THICKNESS_M)}" material="{walk}" {_STATIC}/>'
+            f'size="{_f(hw)} {_f(hw)} {_f(0.5 * PLATFORM_THICKNESS_M)}" material="{walk}" {_STATIC}/>'
         )
     return out
 
@@ -478,7 +481,10 @@ class World:
             self.model = mujoco.MjModel.from_xml_string(self.mjcf)
         except ValueError as err:
             msg = " ".join(str(err).split())
-            raise ScenarioError(f"the MuJoCo world could not be built: {msg}", field="world") from err
+            # the file is not known here (a Scenario does not carry it): name the scenario
+            raise ScenarioError(
+                f"the MuJoCo world could not be built: {msg}", file=f"<{scenario.name}>", field="world"
+            ) from err
         self.data = mujoco.MjData(self.model)
         self.human = HumanMotion(scenario.human, scenario.world.tower)
         self.intrinsics = Intrinsics.from_vfov(
