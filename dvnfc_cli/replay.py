@@ -10,6 +10,17 @@ order, a repeated image stamp is dropped, camera_info is the latest one, odometr
 latest pose the stack has when the frame is complete. Depth is metres: 16UC1 and mono16 are
 taken as millimetres (REP 118), 32FC1 as metres, any other encoding on a depth stream is skipped
 with a warning.
+
+Odometry from tf (discovery rule 4, or `odom: tf:PARENT->CHILD` in --topics): the static
+transforms are read first; then at every /tf message that moves a link of a UAV's chain the
+chain is composed from the latest transform of each link and fed to the stack as a pose
+stream (no velocity, covariance POSE_COV_M2), stamped with the stamp of the chain's link nearest
+the body that is not static (a map -> odom correction moves the pose, not its time; stamps
+repeat then). A transform that is not usable (non-finite, zero quaternion, a
+frame with a second parent, a loop) is a warning for its message; the rest of it is used.
+
+`on_odometry(uav, log_ns, odom, v_body)` and `on_received(uav, log_ns, msg)` see every input
+as the stack consumes it (the replay's run directory logs them as /K/odom and /K/received).
 """
 
 from __future__ import annotations
@@ -18,7 +29,7 @@ import json
 import math
 import queue
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,9 +44,17 @@ from dvnfc_cli.errors import BagError, DvnfcError, ImageError, InputError
 from dvnfc_cli.gil import short_switch_interval
 from dvnfc_cli.io import rosmsg
 from dvnfc_cli.io.bag_reader import LogReader, open_log, pose_sample_from_msg, stamp_ns
-from dvnfc_cli.io.discovery import StreamMap, discover_streams, load_topic_map
+from dvnfc_cli.io.discovery import StreamMap, TfBuffer, TfOdometry, discover_streams, load_topic_map
 from dvnfc_cli.io.images import depth_mm_to_m
-from dvnfc_cli.records import CameraFrame, Detection, FloatArray, Intrinsics, Odometry, StackStep
+from dvnfc_cli.records import (
+    CameraFrame,
+    Detection,
+    FloatArray,
+    Intrinsics,
+    Odometry,
+    StackStep,
+    TeammateMessage,
+)
 from dvnfc_cli.scenario import scenario_from_dict
 from dvnfc_cli.stack import OnboardStack
 
@@ -46,6 +65,8 @@ DEPTH_TOL_NS = 20_000_000
 """Image and depth of another bag belong together when their stamps are this close."""
 MAX_WAITING = 16
 """Images of another bag kept waiting for their depth (and depths kept to pair with images)."""
+POSE_COV_M2 = 1e-4
+"""Position variance (per axis) given to a pose stream's or tf's poses, which carry none."""
 
 
 @dataclass
@@ -137,7 +158,7 @@ class Replayer:
         embedded = _scenario_from_log(self.reader)
         self.scenario = scenario if scenario is not None else embedded
         self.streams: StreamMap = discover_streams(
-            self.reader.topics(), mapping, map_file=topics_map, log_path=self.path
+            self.reader.topics(), mapping, map_file=topics_map, log_path=self.path, reader=self.reader
         )
         self.uav_ids = sorted(self.streams.uavs)
         if not self.uav_ids:
@@ -167,6 +188,14 @@ class Replayer:
         load_kernels()  # compiled kernels now (a first run compiles them), not in the first step
         self.counters = ReplayCounters()
         self._pending = {u: _Pending() for u in self.uav_ids}
+        self._tf_uavs: dict[str, TfOdometry] = {
+            uid: u.tf_odom for uid, u in self.streams.uavs.items() if u.tf_odom is not None
+        }
+        self._tf = TfBuffer()
+        self._tf_topics: frozenset[str] = frozenset()
+        if self._tf_uavs:
+            self._tf_topics = frozenset(t for src in self._tf_uavs.values() for t in src.topics)
+            self._load_tf_static()
         self._route = self._routing()
         rng = self.reader.time_range_ns()
         t0 = rng[0] if rng is not None else 0
@@ -185,6 +214,11 @@ class Replayer:
         self.passthrough_topics: tuple[str, ...] = ()
         """Topics not consumed by the stack but handed to `on_passthrough` (ground truth)."""
         self.on_passthrough: Any = None
+        self.on_odometry: Callable[[str, int, Odometry, FloatArray], None] | None = None
+        """Called as a UAV's stack consumes odometry: (uav, log time, the odometry, the body-frame
+        velocity its /K/odom message carries)."""
+        self.on_received: Callable[[str, int, TeammateMessage], None] | None = None
+        """Called as a UAV's stack consumes a teammate's message: (uav, log time, message)."""
 
     # -- routing ------------------------------------------------------------------------------
 
@@ -195,6 +229,8 @@ class Replayer:
         route: dict[str, tuple[str, str]] = {}
         for uid, uav in self.streams.uavs.items():
             kinds = ["image", "depth", "camera_info", "odom", "received"]
+            if uav.tf_odom is not None:  # its odom stream is tf: see _tf_message
+                kinds.remove("odom")
             if uav.topic("image") is None:
                 kinds += ["detection", "detection_covariance"]
             for kind in kinds:
@@ -204,7 +240,7 @@ class Replayer:
         return route
 
     def _topics(self) -> list[str]:
-        topics = list(self._route)
+        topics = list(self._route) + sorted(self._tf_topics - set(self._route))
         if CAMERA_TICK_TOPIC in {t.name for t in self.reader.topics()}:
             topics.append(CAMERA_TICK_TOPIC)
         return topics + list(self.passthrough_topics)
@@ -320,7 +356,61 @@ class Replayer:
         pitch = np.deg2rad(self.cfg.camera.pitch_deg)
         return R_body_cam(float(pitch)), np.zeros(3)
 
+    # -- odometry from tf ---------------------------------------------------------------------
+
+    def _load_tf_static(self) -> None:
+        """Every static transform, before the replay starts (they hold at any time)."""
+        from dvnfc_cli.io.bag_reader import Warn
+
+        for topic in self.streams.tf_static_topics:
+            for item in self.reader.decoded([topic], tolerate_damage=True):
+                if isinstance(item, Warn):
+                    self._warn(item.topic, item.t_ns, item.text)
+                    continue
+                self._add_tf(topic, item.t_ns, item.msg, static=True)
+
+    def _add_tf(self, topic: str, t_ns: int, msg: Any, *, static: bool = False) -> dict[str, int]:
+        """Keep a tf message's usable transforms; child frame -> stamp of those kept. What is not
+        usable is one warning for the message."""
+        links, problems = rosmsg.tf_links_from_msg(msg)
+        kept: dict[str, int] = {}
+        for link in links:
+            problem = self._tf.add(link, static=static)
+            if problem is None:
+                kept[link[1]] = link[2]
+            else:
+                problems.append(problem)
+        if problems:
+            self._warn(topic, t_ns, f"{topic} at t={t_ns} ns: {'; '.join(problems)}")
+        return kept
+
+    def _tf_message(self, topic: str, t_ns: int, msg: Any) -> None:
+        """A /tf message: the composed pose of every UAV whose chain it moved, as odometry."""
+        kept = self._add_tf(topic, t_ns, msg)
+        for uid, src in self._tf_uavs.items():
+            if not any(f in kept for f in src.chain[1:]):
+                continue
+            pose = self._tf.compose(src.chain)
+            if pose is None:  # a link of the chain has not come yet
+                continue
+            stamp = self._tf.body_stamp(src.chain)
+            odom = Odometry(
+                stamp if stamp > 0 else t_ns, pose[0], pose[1], np.zeros(3), np.eye(3) * POSE_COV_M2
+            )
+            self._feed_odometry(uid, t_ns, odom, np.zeros(3))
+
+    def _feed_odometry(self, uid: str, t_ns: int, odom: Odometry, v_body: FloatArray) -> None:
+        if not (all_finite(odom.p_world_m) and all_finite(odom.q_xyzw)):
+            raise InputError("non-finite pose skipped")
+        self.stacks[uid].on_odometry(odom)
+        self.counters.odometry += 1
+        if self.on_odometry is not None:
+            self.on_odometry(uid, t_ns, odom, v_body)
+
     def _consume(self, topic: str, t_ns: int, msg: Any, decoded_image: Any = None) -> list[ReplayStep]:
+        if topic in self._tf_topics:
+            self._tf_message(topic, t_ns, msg)
+            return []
         if topic in self.passthrough_topics and topic not in self._route:
             if self.on_passthrough is not None:
                 self.on_passthrough(topic, t_ns, msg)
@@ -340,19 +430,22 @@ class Replayer:
             stream = self.streams.uavs[uid].get(kind)
             if hasattr(msg, "twist"):
                 odom = rosmsg.odometry_from_msg(msg)
+                lin = msg.twist.twist.linear
+                v_body = np.array([float(lin.x), float(lin.y), float(lin.z)])
             else:  # PoseStamped or PoseWithCovarianceStamped: a pose stream, no velocity
                 try:
                     ps = pose_sample_from_msg(stream.msgtype if stream else "", msg, t_ns)
                 except ValueError as err:
                     raise InputError(str(err)) from err
-                odom = Odometry(ps.t_ns, ps.p_world_m, ps.q_xyzw, np.zeros(3), np.eye(3) * 1e-4)
-            if not (all_finite(odom.p_world_m) and all_finite(odom.q_xyzw)):
-                raise InputError("non-finite pose skipped")
-            stack.on_odometry(odom)
-            self.counters.odometry += 1
+                odom = Odometry(ps.t_ns, ps.p_world_m, ps.q_xyzw, np.zeros(3), np.eye(3) * POSE_COV_M2)
+                v_body = np.zeros(3)
+            self._feed_odometry(uid, t_ns, odom, v_body)
         elif kind == "received":
-            stack.on_teammate(rosmsg.teammate_message_from_msg(msg))
+            teammate = rosmsg.teammate_message_from_msg(msg)
+            stack.on_teammate(teammate)
             self.counters.received += 1
+            if self.on_received is not None:
+                self.on_received(uid, t_ns, teammate)
         elif kind == "camera_info":
             pend.K = rosmsg.intrinsics_from_camera_info(msg)
             d = [float(v) for v in np.asarray(getattr(msg, "d", getattr(msg, "D", [])), dtype=np.float64)]

@@ -1,4 +1,13 @@
-"""`dvnfc replay bag`: open-loop replay of a log into a new run directory."""
+"""`dvnfc replay bag`: open-loop replay of a log into a new run directory.
+
+The run directory is a full one as far as the log allows: run.mcap holds every input the stack
+consumed -- /K/odom (each odometry as it was fed, in simulate's message format), /K/received
+(teammates' messages), the camera ticks with their detections and camera_info -- next to the
+stack's outputs and the source's ground truth, so replaying the replay gives the same stack
+outputs byte for byte. trajectories/ holds `K.tum` (the UAV's ground truth where the log has
+`/K/ground_truth/pose`, as simulate writes it, else the odometry the stack consumed),
+`K_human_est.tum` and `human_gt.tum`.
+"""
 
 from __future__ import annotations
 
@@ -16,9 +25,10 @@ from dvnfc_cli.commands.simulate import TumSink, check_output_file, prepare_run_
 from dvnfc_cli.core.metrics import error_stats
 from dvnfc_cli.errors import BagError, InputError
 from dvnfc_cli.io import rosmsg
+from dvnfc_cli.records import FloatArray, Odometry, TeammateMessage
 from dvnfc_cli.replay import Replayer, replay_topics_for_copy, trace_record
 from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario
-from dvnfc_cli.sim.sinks import CameraTick
+from dvnfc_cli.sim.sinks import CameraTick, UavTick
 
 
 @dataclass(frozen=True)
@@ -54,6 +64,46 @@ def _same_log(bag: Path, out_dir: Path) -> bool:
     except OSError:
         return False
     return src == out or src == out / "run.mcap"
+
+
+def _stamp_ns(item: Any) -> int:
+    return int(item.t_ns) if isinstance(item, Odometry) else int(item[0])
+
+
+def _add_increasing(track: list[Any], t_ns: int, item: Any) -> None:
+    """Append to a track whose TUM stamps (float seconds) must strictly increase: an item with
+    the last one's stamp replaces it, an older one is left out."""
+    if track and t_ns * 1e-9 == _stamp_ns(track[-1]) * 1e-9:
+        track[-1] = item
+    elif not track or t_ns * 1e-9 > _stamp_ns(track[-1]) * 1e-9:
+        track.append(item)
+
+
+class _UavTracks:
+    """Each UAV's trajectory for `trajectories/K.tum`: ground truth if the log has it, else the
+    odometry its stack consumed. TUM stamps (float seconds, as TumSink writes them: ns apart
+    only at 1e9 s may be the same number) strictly increase: a pose with the stamp of the one
+    before replaces it (a tf correction of the same instant), an older one is left out."""
+
+    def __init__(self, uav_ids: list[str]) -> None:
+        self.truth: dict[str, list[tuple[int, FloatArray, FloatArray]]] = {u: [] for u in uav_ids}
+        self.odom: dict[str, list[Odometry]] = {u: [] for u in uav_ids}
+
+    def on_truth(self, uid: str, t_ns: int, p: FloatArray, q: FloatArray) -> None:
+        _add_increasing(self.truth[uid], t_ns, (t_ns, p, q))
+
+    def on_odometry(self, uid: str, odom: Odometry) -> None:
+        _add_increasing(self.odom[uid], odom.t_ns, odom)
+
+    def to(self, tum: TumSink) -> None:
+        for uid in self.truth:
+            if self.truth[uid]:
+                for t_ns, p, q in self.truth[uid]:
+                    o = Odometry(t_ns, p, q, np.zeros(3), np.zeros((3, 3)))
+                    tum.on_uav(UavTick(t_ns, uid, o, p, q, True))
+            else:
+                for o in self.odom[uid]:
+                    tum.on_uav(UavTick(o.t_ns, uid, o, o.p_world_m, o.q_xyzw, True))
 
 
 def _say_streams(replayer: Replayer) -> None:
@@ -120,6 +170,8 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
         rr = RerunSink(req.rerun_path, rr_scenario, replayer.uav_ids)
     human_t: list[float] = []
     human_p: list[np.ndarray] = []
+    tracks = _UavTracks(replayer.uav_ids)
+    truth_topics = {rosmsg.UavTopics(u).ground_truth_pose: u for u in replayer.uav_ids}
 
     def passthrough(topic: str, t_ns: int, msg: object) -> None:
         sink.copy_msg(topic, t_ns, msg)
@@ -128,9 +180,21 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
             human_t.append(t_ns * 1e-9)
             human_p.append(p)
             tum.on_human(t_ns, p, _q)
+        elif topic in truth_topics:
+            _t, p, q = rosmsg.pose_from_msg(msg)
+            tracks.on_truth(truth_topics[topic], t_ns, p, q)
+
+    def consumed_odometry(uid: str, t_ns: int, odom: Odometry, v_body: FloatArray) -> None:
+        sink.on_odometry(uid, t_ns, odom, v_body)
+        tracks.on_odometry(uid, odom)
+
+    def consumed_received(uid: str, t_ns: int, msg: TeammateMessage) -> None:
+        sink.on_received(uid, msg)
 
     replayer.passthrough_topics = tuple(replay_topics_for_copy(replayer.reader))
     replayer.on_passthrough = passthrough
+    replayer.on_odometry = consumed_odometry
+    replayer.on_received = consumed_received
     est_t: list[float] = []
     est_p: list[np.ndarray] = []
     steps = 0
@@ -179,6 +243,7 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
         if rr is not None:
             rr.close()
         wall = time.perf_counter() - wall0
+        tracks.to(tum)
         tum.write(out_dir / "trajectories")
         metrics: dict[str, Any] = {
             "frames": replayer.counters.frames,

@@ -26,13 +26,25 @@ instant on any log. Rules, in order (`StreamMap.describe()` says which one picke
    - dvnfc's streams by their exact names (`/K/received`, `/K/detection`, ...).
 3. Global streams by exact name: `/human/ground_truth/pose`, `/dvnfc/camera_tick`,
    `/dvnfc/events`, `/dvnfc/status`; tf topics by type (tf2_msgs/TFMessage, ROS 1 tf/tfMessage).
+4. Odometry from tf (only with `reader=`: it reads `/tf_static` and the first
+   `max_tf_messages` of `/tf`). A UAV without an odom stream gets its pose from tf when a chain
+   of transforms leads from a world, map or odom frame (last name segment `world`, `map`,
+   `odom` or `earth`; the farthest such ancestor) down to its body frame: `K/base_link`, `K`,
+   `K/base_footprint`, and for a log of one UAV also `base_link`, `base_footprint`. A log
+   where rules 1-2 find no UAV gets one per tf frame namespace that looks like a UAV
+   (`uav1/base_link`, `uav2`), else one `uav1` whose body is `base_link` or `base_footprint`.
+   The replayer composes the chain (map -> odom -> base_link) at every tf message that moves
+   one of its links, from the latest transform of each link and the static ones.
 
 A `--topics MAP.yaml` file replaces rule 1-2 for the UAVs it lists:
 `{uavs: {uav1: {image: /a/b, depth: ..., camera_info: ..., odom: ...}}}` (any `StreamKind`
 name as a key, `null` for "none"; optional top-level `human_ground_truth`, `camera_tick`,
 `events`, `status`). An unknown key, a topic that is not in the log, one of the wrong type or
 one already given to another stream is an InputError naming the file and the field
-(`MAP.yaml: uavs.uav1.image: ...`).
+(`MAP.yaml: uavs.uav1.image: ...`). `odom: tf:PARENT->CHILD` (`odom: tf:map->uav1/base_link`)
+takes the UAV's odometry from tf instead of a topic: the pose of frame CHILD in frame PARENT,
+composed through whatever frames lie between them; with `reader=` the chain must be in the
+log's tf (the static transforms and the first `max_tf_messages` of /tf).
 
 `find_camera_mounts(reader, stream_map)` reads `/tf_static` (and the start of `/tf`) for the
 transform from each UAV's body frame to its camera's frame (the image header's frame_id).
@@ -40,8 +52,9 @@ transform from each UAV's body frame to its camera's frame (the image header's f
 
 from __future__ import annotations
 
+import itertools
 import re
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 from pathlib import Path
@@ -86,6 +99,12 @@ IMAGE_TYPES: Final = frozenset({rosmsg.IMAGE, rosmsg.COMPRESSED_IMAGE})
 POSE_STREAM_TYPES: Final = (rosmsg.ODOMETRY, rosmsg.POSE_COV_STAMPED, rosmsg.POSE_STAMPED)
 """Accepted for `odom`, best first."""
 TF_TYPES: Final = frozenset({"tf2_msgs/msg/TFMessage", "tf/msg/tfMessage"})
+TF_WORLD_FRAMES: Final = frozenset({"world", "map", "odom", "earth"})
+"""Last name segments of the frames a tf pose is taken in (`map`, `uav1/odom`)."""
+TF_PREFIX: Final = "tf:"
+"""`odom: tf:map->uav1/base_link` in a --topics map."""
+MAX_TF_MESSAGES: Final = 2000
+"""Messages of each /tf topic discovery reads for the frame tree (all of /tf_static)."""
 
 # dvnfc's own per-UAV streams: name relative to /K/ -> (kind, accepted types)
 _DVNFC_RELATIVE: Final[dict[str, tuple[StreamKind, frozenset[str]]]] = {
@@ -157,11 +176,40 @@ class Stream:
 
 
 @dataclass(frozen=True)
+class TfOdometry:
+    """A UAV's odometry from tf: the pose of its body frame `child` in `parent` (a world, map or
+    odom frame), composed along `chain`."""
+
+    parent: str
+    child: str
+    chain: tuple[str, ...]
+    """Frames from `parent` down to `child`; empty until resolved against the log's tf."""
+    topics: tuple[str, ...]
+    """The /tf topics (the dynamic transforms) as recorded."""
+    static_topics: tuple[str, ...]
+
+    def frames_text(self) -> str:
+        """`map -> odom -> base_link` (or `map -> ... -> base_link` before it is resolved)."""
+        return " -> ".join(self.chain) if self.chain else f"{self.parent} -> ... -> {self.child}"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "parent": self.parent,
+            "child": self.child,
+            "chain": list(self.chain),
+            "tf": list(self.topics),
+            "tf_static": list(self.static_topics),
+        }
+
+
+@dataclass(frozen=True)
 class UavStreams:
     uav_id: str
     streams: Mapping[StreamKind, Stream]
     why: str
     """How this UAV was identified."""
+    tf_odom: TfOdometry | None = None
+    """Set when the `odom` stream is tf (its Stream then names the first /tf topic)."""
 
     def get(self, kind: StreamKind | str) -> Stream | None:
         return self.streams.get(StreamKind(kind))
@@ -214,7 +262,11 @@ class StreamMap:
         return {
             "source": self.source,
             "uavs": {
-                uid: {"why": u.why, **{k.value: s.to_dict() for k, s in u.streams.items()}}
+                uid: {
+                    "why": u.why,
+                    **{k.value: s.to_dict() for k, s in u.streams.items()},
+                    **({} if u.tf_odom is None else {"odom_tf": u.tf_odom.to_dict()}),
+                }
                 for uid, u in self.uavs.items()
             },
             "globals": {k.value: s.to_dict() for k, s in self.globals.items()},
@@ -233,6 +285,9 @@ class StreamMap:
             for k in SENSOR_KINDS:
                 s = u.streams.get(k)
                 what = "-" if s is None else f"{s.topic} [{short_type(s.msgtype)}]"
+                if s is not None and k is StreamKind.ODOM and u.tf_odom is not None:
+                    tf = ", ".join((*u.tf_odom.topics, *u.tf_odom.static_topics))
+                    what = f"from tf {u.tf_odom.frames_text()} [{tf}]"
                 kinds.append(f"{k.value} {what}")
             parts.append(f"{uid}: {', '.join(kinds)}")
         return f"streams ({self.source}): " + "; ".join(parts)
@@ -457,13 +512,26 @@ def discover_streams(
     map_file: str | Path | None = None,
     log_path: str | Path | None = None,
     single_uav_id: str | None = None,
+    reader: LogReader | None = None,
+    max_tf_messages: int = MAX_TF_MESSAGES,
 ) -> StreamMap:
-    """The streams of every UAV of a log (module docstring); `mapping` is a loaded --topics file."""
+    """The streams of every UAV of a log (module docstring); `mapping` is a loaded --topics file.
+
+    With `reader` (the open log of `topics`) a UAV without odometry may get it from tf (rule 4),
+    and a map's `tf:` odometry is checked against the log's frames.
+    """
     tlist = sorted(topics, key=lambda t: t.name)
     glob, tf, tf_static = _globals_and_tf(tlist)
     log = None if log_path is None else str(log_path)
+
+    def tree() -> TfBuffer | None:
+        if reader is None or not (tf or tf_static):
+            return None
+        return scan_tf(reader, tf, tf_static, max_tf_messages=max_tf_messages)
+
     if mapping is not None:
-        return _from_mapping(tlist, mapping, str(map_file or "<topics map>"), glob, tf, tf_static, log)
+        file = str(map_file or "<topics map>")
+        return _from_mapping(tlist, mapping, file, glob, tf, tf_static, log, tree)
     taken = {s.topic for s in glob.values()} | set(tf) | set(tf_static)
     warnings: list[str] = []
     ambiguous = [t.name for t in tlist if "|" in t.msgtype]
@@ -509,6 +577,14 @@ def discover_streams(
             else:
                 uid, why = "uav1", "one UAV (no UAV namespace in the log)"
             uavs[uid] = UavStreams(uid, streams, why)
+    if (
+        reader is not None
+        and (tf or tf_static)
+        and (not uavs or any(StreamKind.ODOM not in u.streams for u in uavs.values()))
+    ):
+        frames = tree()
+        if frames is not None:
+            warnings += _add_tf_odometry(uavs, frames, tlist, tf, tf_static, single_uav_id)
     return StreamMap(uavs, glob, tf, tf_static, tuple(warnings), "discovered", log)
 
 
@@ -551,6 +627,7 @@ def _from_mapping(
     tf: tuple[str, ...],
     tf_static: tuple[str, ...],
     log: str | None,
+    tree: Callable[[], TfBuffer | None] = lambda: None,
 ) -> StreamMap:
     if not isinstance(mapping, Mapping):
         raise InputError(
@@ -568,12 +645,15 @@ def _from_mapping(
     kind_names = [k.value for k in StreamKind]
     used: dict[str, str] = {}
     """topic -> the field that already feeds it to a UAV (one topic, one stream)."""
+    frames: list[TfBuffer | None] = []
+    """The log's tf tree, read at the first `tf:` value."""
     for uid, entry in uav_map.items():
         if not isinstance(uid, str) or not _UAV_ID.match(uid):
             raise InputError(f"uavs.{uid}: a UAV id is letters, digits and _", path=file)
         if not isinstance(entry, Mapping):
             raise InputError(f"uavs.{uid}: expected a mapping of stream -> topic", path=file)
         streams: dict[StreamKind, Stream] = {}
+        tf_odom: TfOdometry | None = None
         for key, value in entry.items():
             where = f"uavs.{uid}.{key}"
             if key not in kind_names:
@@ -581,6 +661,11 @@ def _from_mapping(
             if value is None:
                 continue
             kind = StreamKind(key)
+            if kind is StreamKind.ODOM and isinstance(value, str) and value.strip().startswith(TF_PREFIX):
+                if not frames:
+                    frames.append(tree())
+                streams[kind], tf_odom = _tf_from_mapping(value, where, file, tlist, tf, tf_static, frames[0])
+                continue
             t = _lookup(by_name, value, where, file)
             types = _KIND_TYPES[kind]
             if t.msgtype not in types:
@@ -592,7 +677,7 @@ def _from_mapping(
                 raise InputError(f"{where}: topic {t.name} is already {used[t.name]}", path=file)
             used[t.name] = where
             streams[kind] = Stream(kind.value, t.name, t.msgtype, t.count, f"from {Path(file).name}")
-        uavs[uid] = UavStreams(uid, streams, f"listed in {Path(file).name}")
+        uavs[uid] = UavStreams(uid, streams, f"listed in {Path(file).name}", tf_odom)
     for gk in GlobalKind:
         if gk.value not in mapping:
             continue
@@ -609,6 +694,231 @@ def _from_mapping(
             )
         glob[gk] = Stream(gk.value, t.name, t.msgtype, t.count, f"from {Path(file).name}")
     return StreamMap(uavs, glob, tf, tf_static, (), str(file), log)
+
+
+# ------------------------------------------------------------------ odometry from tf
+
+
+def _qmul(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Hamilton product a * b of [x, y, z, w] quaternions."""
+    ax, ay, az, aw = a.tolist()
+    bx, by, bz, bw = b.tolist()
+    return np.array(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+    )
+
+
+@dataclass
+class TfBuffer:
+    """The latest transform of every tf link (child frame -> its one parent), static or not.
+
+    `add` refuses what would break the tree -- a second parent for a frame, a loop -- and says
+    why, so the caller can warn about that message and go on.
+    """
+
+    links: dict[str, tuple[str, int, FloatArray, FloatArray, bool]] = field(default_factory=dict)
+    """child -> (parent, stamp ns, p_parent_child_m, unit q_parent_child_xyzw, static)."""
+
+    def add(self, link: rosmsg.TfLink, *, static: bool = False) -> str | None:
+        """Keep `link` as the latest transform of its child; the problem text if it is refused."""
+        parent, child, t_ns, p, q = link
+        have = self.links.get(child)
+        if have is not None and have[0] != parent:
+            return (
+                f"frame {child} has two parents ({have[0]} and {parent}): "
+                f"transform {parent} -> {child} ignored"
+            )
+        if have is None and child in self.ancestors(parent):
+            return f"transform {parent} -> {child} would close a loop ({child} is above {parent}): ignored"
+        self.links[child] = (parent, int(t_ns), p, q, static)
+        return None
+
+    def frames(self) -> set[str]:
+        return set(self.links) | {v[0] for v in self.links.values()}
+
+    def ancestors(self, frame: str) -> list[str]:
+        """`frame`, its parent, its parent's parent, ... up to the root."""
+        out = [frame]
+        seen = {frame}
+        while (link := self.links.get(out[-1])) is not None and link[0] not in seen:
+            out.append(link[0])
+            seen.add(link[0])
+        return out
+
+    def chain(self, parent: str, child: str) -> tuple[str, ...] | None:
+        """Frames from `parent` down to `child` if `parent` is an ancestor of `child`."""
+        up = self.ancestors(child)
+        if parent not in up[1:]:
+            return None
+        return tuple(reversed(up[: up.index(parent) + 1]))
+
+    def body_stamp(self, chain: Sequence[str]) -> int:
+        """The stamp of the chain's link nearest its end that is not static (the body's latest
+        motion), else of its newest link; 0 for a chain not in the buffer."""
+        links = [self.links[f] for f in chain[1:] if f in self.links]
+        moving = [link for link in links if not link[4]]
+        if moving:
+            return moving[-1][1]
+        return max((link[1] for link in links), default=0)
+
+    def compose(self, chain: Sequence[str]) -> tuple[FloatArray, FloatArray] | None:
+        """(p, q_xyzw) of chain[-1] in chain[0] from the latest links; None while one is missing."""
+        p: FloatArray | None = None
+        q: FloatArray | None = None
+        for parent, child in itertools.pairwise(chain):
+            link = self.links.get(child)
+            if link is None or link[0] != parent:
+                return None
+            if p is None or q is None:
+                p, q = link[2], link[3]
+            else:
+                p = p + quat_to_rot(q) @ link[2]
+                q = _qmul(q, link[3])
+        if p is None or q is None:
+            return None
+        n = float(np.linalg.norm(q))
+        return p, q / n
+
+
+def scan_tf(
+    reader: LogReader,
+    tf_topics: Sequence[str],
+    tf_static_topics: Sequence[str],
+    *,
+    max_tf_messages: int = MAX_TF_MESSAGES,
+) -> TfBuffer:
+    """The frame tree of a log: every /tf_static message and the first `max_tf_messages` of
+    each /tf topic (transforms that are not usable are left out quietly)."""
+    tree = TfBuffer()
+    for topic, limit in [*((t, None) for t in tf_static_topics), *((t, max_tf_messages) for t in tf_topics)]:
+        items = reader.decoded([topic], on_warning=lambda *_: None, tolerate_damage=True)
+        for n, item in enumerate(items):
+            if limit is not None and n >= limit:
+                break
+            if isinstance(item, Decoded):
+                for link in rosmsg.tf_links_from_msg(item.msg)[0]:
+                    tree.add(link, static=limit is None)
+    return tree
+
+
+def _tf_world(frame: str) -> bool:
+    return frame.rsplit("/", 1)[-1].lower() in TF_WORLD_FRAMES
+
+
+def _tf_odometry(
+    uid: str, tree: TfBuffer, *, single: bool, tf: tuple[str, ...], tf_static: tuple[str, ...]
+) -> TfOdometry | None:
+    """The chain from the farthest world/map/odom ancestor down to the UAV's body frame."""
+    bodies = [f"{uid}/base_link", uid, f"{uid}/base_footprint"]
+    if single:
+        bodies += ["base_link", "base_footprint"]
+    for body in bodies:
+        if body not in tree.links:
+            continue
+        worlds = [f for f in tree.ancestors(body)[1:] if _tf_world(f)]
+        if worlds:
+            chain = tree.chain(worlds[-1], body)
+            if chain is not None:
+                return TfOdometry(worlds[-1], body, chain, tf, tf_static)
+    return None
+
+
+def _tf_stream(tlist: Sequence[TopicInfo], src: TfOdometry, why: str) -> Stream:
+    """The `odom` Stream of a tf odometry: the first /tf topic, with the count of all of them."""
+    by_name = {t.name: t for t in tlist}
+    first = by_name[src.topics[0]] if src.topics else by_name[src.static_topics[0]]
+    count = sum(by_name[t].count for t in src.topics)
+    static = f", static transforms from {', '.join(src.static_topics)}" if src.static_topics else ""
+    reason = f"tf {src.frames_text()} ({why}; the latest transform of each link{static})"
+    return Stream(StreamKind.ODOM.value, first.name, first.msgtype, count, reason)
+
+
+def _add_tf_odometry(
+    uavs: dict[str, UavStreams],
+    tree: TfBuffer,
+    tlist: Sequence[TopicInfo],
+    tf: tuple[str, ...],
+    tf_static: tuple[str, ...],
+    single_uav_id: str | None,
+) -> list[str]:
+    """Rule 4 of the module docstring, in place; returns notes for the map's warnings."""
+    notes: list[str] = []
+    if uavs:
+        for uid, u in list(uavs.items()):
+            if StreamKind.ODOM in u.streams:
+                continue
+            src = _tf_odometry(uid, tree, single=len(uavs) == 1, tf=tf, tf_static=tf_static)
+            if src is None:
+                bodies = f"{uid}/base_link, {uid}, {uid}/base_footprint" + (
+                    ", base_link, base_footprint" if len(uavs) == 1 else ""
+                )
+                notes.append(
+                    f"{uid}: no odometry, and tf has no chain from a world, map or odom frame "
+                    f"down to {bodies} (`odom: tf:PARENT->CHILD` in --topics names one)"
+                )
+                continue
+            streams = {**u.streams, StreamKind.ODOM: _tf_stream(tlist, src, "no odometry or pose stream")}
+            uavs[uid] = UavStreams(uid, streams, u.why, src)
+        return notes
+    frames = tree.frames()
+    spaces = sorted({f.split("/", 1)[0] for f in frames if _UAV_NS.match(f.split("/", 1)[0])})
+    for ns in spaces:
+        src = _tf_odometry(ns, tree, single=len(spaces) == 1, tf=tf, tf_static=tf_static)
+        if src is not None:
+            stream = _tf_stream(tlist, src, "no odometry or pose stream")
+            uavs[ns] = UavStreams(
+                ns, {StreamKind.ODOM: stream}, f"tf frame {src.child} looks like a UAV", src
+            )
+    if not spaces:
+        uid = single_uav_id or "uav1"
+        src = _tf_odometry(uid, tree, single=True, tf=tf, tf_static=tf_static)
+        if src is not None:
+            stream = _tf_stream(tlist, src, "no odometry or pose stream")
+            why = f"one UAV (no UAV namespace in the log), its body frame {src.child} from tf"
+            uavs[uid] = UavStreams(uid, {StreamKind.ODOM: stream}, why, src)
+    return notes
+
+
+def _tf_from_mapping(
+    value: str,
+    where: str,
+    file: str,
+    tlist: Sequence[TopicInfo],
+    tf: tuple[str, ...],
+    tf_static: tuple[str, ...],
+    tree: TfBuffer | None,
+) -> tuple[Stream, TfOdometry]:
+    """`odom: tf:PARENT->CHILD` of a --topics map."""
+    spec = value.strip()[len(TF_PREFIX) :]
+    parts = [rosmsg.tf_frame(x) for x in spec.split("->")]
+    if len(parts) != 2 or not all(parts) or parts[0] == parts[1]:
+        raise InputError(
+            f"{where}: expected tf:PARENT->CHILD (two different frames, e.g. tf:map->uav1/base_link), "
+            f"got {value!r}",
+            path=file,
+        )
+    parent, child = parts
+    if not tf and not tf_static:
+        raise InputError(f"{where}: {value!r} needs tf, but the log has no tf topic", path=file)
+    chain: tuple[str, ...] = ()
+    if tree is not None:
+        found = tree.chain(parent, child)
+        if found is None:
+            known = sorted(tree.frames())
+            shown = ", ".join(known[:8]) + (" ..." if len(known) > 8 else "") if known else "none"
+            raise InputError(
+                f"{where}: no tf chain from {parent} down to {child} in "
+                f"{', '.join((*tf, *tf_static))} (frames: {shown})",
+                path=file,
+            )
+        chain = found
+    src = TfOdometry(parent, child, chain, tf, tf_static)
+    return _tf_stream(tlist, src, f"from {Path(file).name}"), src
 
 
 # ------------------------------------------------------------------ camera mounts from tf
@@ -740,9 +1050,12 @@ __all__ = [
     "Stream",
     "StreamKind",
     "StreamMap",
+    "TfBuffer",
+    "TfOdometry",
     "UavStreams",
     "discover_streams",
     "find_camera_mounts",
     "load_topic_map",
     "norm_topic",
+    "scan_tf",
 ]

@@ -659,3 +659,64 @@ def event_msg(t_ns: int, kind: str, **fields: Any) -> String:
     if "t_ns" in fields or "kind" in fields:
         raise ValueError("event fields must not repeat t_ns or kind")
     return json_msg({"t_ns": int(t_ns), "kind": str(kind), **fields})
+
+
+# ------------------------------------------------------------------ tf
+
+
+TfLink = tuple[str, str, int, FloatArray, FloatArray]
+"""One transform of a tf message: (parent frame, child frame, stamp ns, p_parent_child_m,
+unit q_parent_child_xyzw); frame names without a leading slash."""
+
+
+def tf_frame(name: Any) -> str:
+    """A tf frame id as compared: `/uav1/base_link` (ROS 1 style) -> `uav1/base_link`."""
+    return str(name).strip().lstrip("/")
+
+
+def tf_links_from_msg(msg: Any) -> tuple[list[TfLink], list[str]]:
+    """tf2_msgs/TFMessage (ROS 1 tf/tfMessage) -> (its usable transforms, one problem text per
+    transform that is not: an empty frame id, a frame its own parent, a non-finite translation or
+    rotation, a zero quaternion). Quaternions are normalised."""
+    links: list[TfLink] = []
+    problems: list[str] = []
+    for ts in getattr(msg, "transforms", None) or []:
+        try:
+            parent, child = tf_frame(ts.header.frame_id), tf_frame(ts.child_frame_id)
+            t_ns = t_ns_of(ts.header)
+            p = _p_of(ts.transform.translation)
+            q = _q_of(ts.transform.rotation)
+        except (AttributeError, TypeError, ValueError) as err:
+            problems.append(f"a transform that is not a geometry_msgs/TransformStamped: {err}")
+            continue
+        what = f"transform {parent or '?'} -> {child or '?'}"
+        n = norm(q) if all_finite(q) else math.nan
+        if not parent or not child:
+            problems.append(f"{what}: an empty frame id, skipped")
+        elif parent == child:
+            problems.append(f"{what}: a frame cannot be its own parent, skipped")
+        elif not all_finite(p):
+            problems.append(f"{what}: non-finite translation {p.tolist()}, skipped")
+        elif not (math.isfinite(n) and n > 1e-9):
+            problems.append(f"{what}: unusable rotation {q.tolist()} (non-finite or zero), skipped")
+        else:
+            links.append((parent, child, t_ns, p, q / n))
+    return links, problems
+
+
+def tf_msg(links: Any) -> Any:
+    """[(parent, child, t_ns, p, q_xyzw), ...] -> tf2_msgs/TFMessage (ROS 2)."""
+    types = TYPESTORE.types
+    return types["tf2_msgs/msg/TFMessage"](
+        transforms=[
+            types["geometry_msgs/msg/TransformStamped"](
+                header=header(int(t_ns), str(parent)),
+                child_frame_id=str(child),
+                transform=types["geometry_msgs/msg/Transform"](
+                    translation=Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+                    rotation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
+                ),
+            )
+            for parent, child, t_ns, p, q in links
+        ]
+    )

@@ -25,7 +25,7 @@ from dvnfc_cli.io import cdr, rosmsg
 from dvnfc_cli.io.mcap_log import McapLogWriter
 from dvnfc_cli.io.rosmsg import HUMAN_GT_TOPIC, UavTopics
 from dvnfc_cli.io.writer_process import WriterProcess, process_writer_available
-from dvnfc_cli.records import FloatArray, TeammateMessage
+from dvnfc_cli.records import FloatArray, Odometry, TeammateMessage
 from dvnfc_cli.sim.sinks import CameraTick, UavTick
 
 STATUS_TOPIC = "/dvnfc/status"
@@ -71,8 +71,21 @@ class RunLogEncoder:
         v_body_mps: list[float],
         cov_p_m2: list[list[float]],
     ) -> None:
-        data = cdr.odometry(t_ns, p_world_m, q_xyzw, v_body_mps, cov_p_m2, uav_id=uav_id)
-        self.writer.write(self.topics[uav_id].odom, rosmsg.ODOMETRY, t_ns, data)
+        self.odom_at(uav_id, t_ns, t_ns, p_world_m, q_xyzw, v_body_mps, cov_p_m2)
+
+    def odom_at(
+        self,
+        uav_id: str,
+        log_ns: int,
+        stamp_ns: int,
+        p_world_m: list[float],
+        q_xyzw: list[float],
+        v_body_mps: list[float],
+        cov_p_m2: list[list[float]],
+    ) -> None:
+        """`odom` with a header stamp other than the log time (a replay of another bag)."""
+        data = cdr.odometry(stamp_ns, p_world_m, q_xyzw, v_body_mps, cov_p_m2, uav_id=uav_id)
+        self.writer.write(self.topics[uav_id].odom, rosmsg.ODOMETRY, log_ns, data)
 
     def pose(self, topic: str, t_ns: int, p_world_m: list[float], q_xyzw: list[float]) -> None:
         self.writer.write(topic, rosmsg.POSE_STAMPED, t_ns, cdr.pose_stamped(t_ns, p_world_m, q_xyzw))
@@ -268,6 +281,21 @@ class McapRunSink:
             o.cov_p_m2.tolist(),
         )
         self._call("ground_truth", tick.uav_id, tick.t_ns, tick.p_true_m.tolist(), tick.q_true_xyzw.tolist())
+
+    def on_odometry(self, uav_id: str, log_ns: int, odom: Odometry, v_body_mps: FloatArray) -> None:
+        """/K/odom alone, at log time `log_ns` (header stamp `odom.t_ns`): the odometry a replayed
+        stack consumed, in simulate's message format. `v_body_mps` is the twist the message
+        carries (the source message's own, so decoding it gives back `odom` bit for bit)."""
+        self._call(
+            "odom_at",
+            uav_id,
+            int(log_ns),
+            int(odom.t_ns),
+            odom.p_world_m.tolist(),
+            odom.q_xyzw.tolist(),
+            v_body_mps.tolist(),
+            odom.cov_p_m2.tolist(),
+        )
 
     def on_human(self, t_ns: int, p_world_m: FloatArray, q_xyzw: FloatArray) -> None:
         self._call("pose", HUMAN_GT_TOPIC, t_ns, p_world_m.tolist(), q_xyzw.tolist())

@@ -1,0 +1,378 @@
+"""`dvnfc replay bag` with poses only in tf: discovery of the chain (world/map/odom frame down to
+the body frame), composition through intermediate and static frames, `--topics` `tf:` odometry,
+bad tf data as per-message warnings. The bags are written here with the rosbags writers (ROS 1
+with tf/tfMessage, ROS 2 MCAP with tf2_msgs/TFMessage); the real tf recordings of
+../shared/realdata are replayed where that folder exists."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from bag_builders import replay_traced, write_ros2
+from rosbags.rosbag1 import Writer as Writer1
+from rosbags.rosbag2 import StoragePlugin
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from typer.testing import CliRunner
+
+from dvnfc_cli.cli import app
+from dvnfc_cli.core.geometry import quat_to_rot, rot_to_quat, rot_z
+from dvnfc_cli.io import rosmsg as rm
+from dvnfc_cli.io.discovery import TfBuffer
+
+runner = CliRunner()
+REALDATA = Path(os.environ.get("DVNFC_REALDATA", Path(__file__).resolve().parents[2] / "shared" / "realdata"))
+T0 = 1_700_000_000_000_000_000
+DT = 33_000_000
+W, H = 320, 240
+N = 12
+MAP_EVERY = 3
+"""map -> odom comes every third step (as a localiser publishes it), odom -> base_footprint every step."""
+Q_ID = np.array([0.0, 0.0, 0.0, 1.0])
+
+NOETIC = get_typestore(Stores.ROS1_NOETIC)
+NOETIC.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf/msg/tfMessage"))
+
+Content = list[tuple[str, int, Any]]
+
+
+def _rgb() -> np.ndarray:
+    img = np.full((H, W, 3), 60, np.uint8)
+    img[100:160, 140:180] = (255, 100, 0)  # the orange profile's colour
+    return img
+
+
+def _map_odom(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """map -> odom published at step k (a multiple of MAP_EVERY): it drifts."""
+    return np.array([1.0 + 0.01 * k, 2.0, 0.0]), rot_to_quat(rot_z(math.pi / 2))
+
+
+def _odom_base(k: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.array([0.1 * k, 0.0, 0.0]), rot_to_quat(rot_z(0.1 * k))
+
+
+P_STATIC = np.array([0.0, 0.0, 0.5])
+"""base_footprint -> base_link, on /tf_static."""
+
+
+def expected_pose(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """base_link in map after step k's odom -> base_footprint and the latest map -> odom."""
+    p1, q1 = _map_odom(MAP_EVERY * (k // MAP_EVERY))
+    p2, q2 = _odom_base(k)
+    R1, R2 = quat_to_rot(q1), quat_to_rot(q2)
+    return p1 + R1 @ (p2 + R2 @ P_STATIC), rot_to_quat(R1 @ R2)
+
+
+def _tf(links: list[tuple[str, str, int, Any, Any]]) -> Any:
+    return rm.tf_msg(links)
+
+
+def tf_content(ns: str = "", image_topic: str = "/camera/image_raw") -> Content:
+    """map -> odom -> base_footprint on /tf, base_footprint -> base_link on /tf_static (logged
+    after the first /tf: static transforms hold whenever they are logged), a camera."""
+    f = (lambda name: f"{ns}/{name}") if ns else (lambda name: name)
+    out: Content = []
+    for k in range(N):
+        t = T0 + k * DT
+        if k % MAP_EVERY == 0:
+            p, q = _map_odom(k)
+            out.append(("/tf", t, _tf([("map", f("odom"), t, p, q)])))
+        p, q = _odom_base(k)
+        out.append(("/tf", t + 1, _tf([(f("odom"), f("base_footprint"), t + 1, p, q)])))
+        out.append((image_topic, t + 20, rm.image_msg(t + 20, _rgb(), "rgb8", frame_id="cam")))
+    t_static = T0 + 5 * DT + 3
+    out.append(
+        ("/tf_static", t_static, _tf([(f("base_footprint"), f("base_link"), t_static, P_STATIC, Q_ID)]))
+    )
+    return out
+
+
+def _to_ros1(msg: Any, msgtype: str | None = None) -> Any:
+    """A ROS 2 message as the ROS 1 Noetic type of the same name (Header gets seq)."""
+    cls: Any = NOETIC.types[msgtype or msg.__msgtype__]
+    kwargs: dict[str, Any] = {}
+    for fld in dataclasses.fields(cls):
+        if fld.name == "__msgtype__":
+            continue
+        v = getattr(msg, fld.name, 0 if fld.name == "seq" else None)
+        if hasattr(v, "__msgtype__"):
+            v = _to_ros1(v)
+        elif isinstance(v, list):
+            v = [_to_ros1(x) if hasattr(x, "__msgtype__") else x for x in v]
+        kwargs[fld.name] = v
+    return cls(**kwargs)
+
+
+def write_ros1(path: Path, content: Content) -> Path:
+    """ROS 1 bag; tf as the old tf/tfMessage."""
+    with Writer1(path) as w:
+        conns: dict[str, Any] = {}
+        for topic, t, msg in sorted(content, key=lambda x: x[1]):
+            msgtype = "tf/msg/tfMessage" if msg.__msgtype__ == "tf2_msgs/msg/TFMessage" else msg.__msgtype__
+            if topic not in conns:
+                conns[topic] = w.add_connection(topic, msgtype, typestore=NOETIC)
+            w.write(conns[topic], t, bytes(NOETIC.serialize_ros1(_to_ros1(msg, msgtype), msgtype)))
+    return path
+
+
+def write_ros2_mcap(path: Path, content: Content) -> Path:
+    return write_ros2(path, content, storage=StoragePlugin.MCAP)
+
+
+def _odom_messages(run_mcap: Path, topic: str) -> list[tuple[int, Any]]:
+    from dvnfc_cli.io.bag_reader import Decoded, open_log
+
+    with open_log(run_mcap) as r:
+        return [(d.t_ns, d.msg) for d in r.decoded([topic]) if isinstance(d, Decoded)]
+
+
+# ------------------------------------------------------------------ discovery and composition
+
+
+@pytest.mark.parametrize(
+    ("fmt", "ns", "image_topic", "uav"),
+    [
+        ("ros1", "", "/camera/image_raw", "camera"),  # one robot: bare base_link, named after its camera
+        ("ros2-mcap", "uav1", "/uav1/camera/image_raw", "uav1"),  # uav1/base_link below uav1/odom
+    ],
+)
+def test_pose_from_a_tf_chain_through_a_static_transform(
+    tmp_path: Path, fmt: str, ns: str, image_topic: str, uav: str
+) -> None:
+    content = tf_content(ns, image_topic)
+    bag = (
+        write_ros1(tmp_path / "tf.bag", content)
+        if fmt == "ros1"
+        else write_ros2_mcap(tmp_path / "tf", content)
+    )
+    result, summary, lines = replay_traced(bag, tmp_path / "o", "--json")
+    f = (lambda name: f"{ns}/{name}") if ns else (lambda name: name)
+    chain = ["map", f("odom"), f("base_footprint"), f("base_link")]
+    got = summary["streams"]["uavs"][uav]
+    assert got["odom_tf"]["chain"] == chain and got["odom"]["topic"] == "/tf"
+    picked = [x for x in result.stderr.splitlines() if "streams (discovered)" in x]
+    assert len(picked) == 1 and f"odom from tf {' -> '.join(chain)} [/tf, /tf_static]" in picked[0]
+    assert "warning" not in result.stderr
+    # one pose per /tf message once the chain is complete: every odom -> base_footprint, and
+    # every map -> odom after the first odom -> base_footprint
+    n_map_after = len([k for k in range(1, N) if k % MAP_EVERY == 0])
+    assert summary["counters"]["odometry"] == N + n_map_after
+    assert summary["metrics"]["frames"] == N and summary["counters"]["frames_without_odometry"] == 0
+    for k, line in enumerate(lines):  # each frame had the pose composed just before it
+        p, _q = expected_pose(k)
+        np.testing.assert_allclose(line["odom_p_world_m"], p, atol=1e-12)
+    assert all(line["blob_centroid_px"] is not None for line in lines)  # the detector ran on each
+
+    # the run directory: what the stack consumed on /K/odom (simulate's format), K.tum
+    run = tmp_path / "o"
+    odoms = _odom_messages(run / "run.mcap", f"/{uav}/odom")
+    assert len(odoms) == summary["counters"]["odometry"]
+    body = [(t, m) for t, m in odoms if (t - T0) % DT == 1]  # the odom -> base_footprint ticks
+    assert len(body) == N
+    for k, (t, msg) in enumerate(body):
+        o = rm.odometry_from_msg(msg)
+        p, q = expected_pose(k)
+        assert o.t_ns == t == T0 + k * DT + 1  # stamped by the body's link
+        np.testing.assert_allclose(o.p_world_m, p, atol=1e-12)
+        np.testing.assert_allclose(abs(float(np.dot(o.q_xyzw, q))), 1.0, atol=1e-12)
+        np.testing.assert_array_equal(o.v_world_mps, np.zeros(3))
+        np.testing.assert_allclose(o.cov_p_m2, np.eye(3) * 1e-4)
+    tum = np.loadtxt(run / "trajectories" / f"{uav}.tum")
+    assert tum.shape == (N, 8)  # a map -> odom correction replaces the pose of the same stamp
+    for k in range(N):
+        if (k + 1) % MAP_EVERY == 0 and k + 1 < N:
+            # the next map -> odom came before the next body tf: it corrected this stamp's pose
+            p1, q1 = _map_odom(k + 1)
+            p2, q2 = _odom_base(k)
+            want = p1 + quat_to_rot(q1) @ (p2 + quat_to_rot(q2) @ P_STATIC)
+        else:
+            want = expected_pose(k)[0]
+        np.testing.assert_allclose(tum[k, 1:4], want, atol=1e-8)
+
+
+def test_bad_tf_data_is_a_warning_per_message(tmp_path: Path) -> None:
+    content = tf_content()
+    t_bad = T0 + 4 * DT + 10
+    nan = float("nan")
+    bad = [
+        [("odom", "base_footprint", t_bad, [nan, 0.0, 0.0], Q_ID)],  # NaN translation
+        [("map", "odom", t_bad + 1, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0])],  # zero quaternion
+        [("base_link", "map", t_bad + 2, [0.0, 0.0, 0.0], Q_ID)],  # a loop: map is above base_link
+        [("world", "odom", t_bad + 3, [0.0, 0.0, 0.0], Q_ID)],  # odom's second parent
+        # a good transform next to a bad one: the good one is used
+        [
+            ("odom", "base_footprint", t_bad + 4, [9.0, 0.0, 0.0], Q_ID),
+            ("map", "odom", t_bad + 4, [0.0, nan, 0.0], Q_ID),
+        ],
+    ]
+    content += [("/tf", links[0][2], _tf(links)) for links in bad]
+    bag = write_ros1(tmp_path / "bad.bag", content)
+    result, summary, lines = replay_traced(bag, tmp_path / "o")
+    assert summary["counters"]["warnings"] == {"/tf": len(bad)}
+    err = result.stderr
+    assert "non-finite translation" in err and "unusable rotation" in err
+    assert "would close a loop" in err and "odom has two parents (map and world)" in err
+    assert "Traceback" not in err
+    assert summary["metrics"]["frames"] == N and summary["counters"]["frames_without_odometry"] == 0
+    # the frame after the mixed message saw its good transform (x = 9 in odom, then map -> odom)
+    p1, q1 = _map_odom(3)
+    want = p1 + quat_to_rot(q1) @ (np.array([9.0, 0.0, 0.0]) + P_STATIC)
+    np.testing.assert_allclose(lines[4]["odom_p_world_m"], want, atol=1e-12)
+    np.testing.assert_allclose(lines[5]["odom_p_world_m"], expected_pose(5)[0], atol=1e-12)
+
+
+# ------------------------------------------------------------------ --topics tf:
+
+
+def test_topic_map_asks_for_odometry_from_tf(tmp_path: Path) -> None:
+    bag = write_ros1(tmp_path / "tf.bag", tf_content())
+    topics = tmp_path / "map.yaml"
+    topics.write_text("uavs:\n  uav7:\n    image: /camera/image_raw\n    odom: tf:/map -> base_link\n")
+    result, summary, lines = replay_traced(bag, tmp_path / "o", "--topics", str(topics))
+    assert summary["streams"]["uavs"]["uav7"]["odom_tf"]["chain"] == [
+        "map",
+        "odom",
+        "base_footprint",
+        "base_link",
+    ]
+    assert "map.yaml): uav7: image /camera/image_raw [Image]" in result.stderr
+    assert "odom from tf map -> odom -> base_footprint -> base_link" in result.stderr
+    np.testing.assert_allclose(lines[-1]["odom_p_world_m"], expected_pose(N - 1)[0], atol=1e-12)
+    # the pose of an intermediate frame: odom -> base_footprint alone, no static link
+    topics.write_text("uavs:\n  uav7:\n    image: /camera/image_raw\n    odom: tf:odom->base_footprint\n")
+    _r, _s, lines = replay_traced(bag, tmp_path / "o2", "--topics", str(topics))
+    np.testing.assert_allclose(lines[2]["odom_p_world_m"], _odom_base(2)[0], atol=0)
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        ("tf:map->nowhere", "uavs.uav1.odom: no tf chain from map down to nowhere in /tf, /tf_static"),
+        ("tf:base_link->map", "uavs.uav1.odom: no tf chain from base_link down to map"),
+        ("tf:map", "uavs.uav1.odom: expected tf:PARENT->CHILD"),
+        ("tf:map->map", "uavs.uav1.odom: expected tf:PARENT->CHILD"),
+    ],
+)
+def test_a_bad_tf_odometry_in_a_topic_map_is_one_error_line(tmp_path: Path, value: str, message: str) -> None:
+    bag = write_ros1(tmp_path / "tf.bag", tf_content())
+    topics = tmp_path / "map.yaml"
+    topics.write_text(f"uavs:\n  uav1:\n    image: /camera/image_raw\n    odom: '{value}'\n")
+    result = runner.invoke(
+        app, ["replay", "bag", str(bag), "--topics", str(topics), "--out", str(tmp_path / "o")]
+    )
+    assert result.exit_code == 2
+    assert result.stderr.count("\n") == 1 and f"map.yaml: {message}" in result.stderr
+
+
+def test_tf_odometry_in_a_map_needs_tf_in_the_log(tmp_path: Path) -> None:
+    content = [x for x in tf_content() if not x[0].startswith("/tf")]
+    bag = write_ros2_mcap(tmp_path / "notf", content)
+    topics = tmp_path / "map.yaml"
+    topics.write_text("uavs:\n  uav1:\n    image: /camera/image_raw\n    odom: tf:map->base_link\n")
+    result = runner.invoke(
+        app, ["replay", "bag", str(bag), "--topics", str(topics), "--out", str(tmp_path / "o")]
+    )
+    assert result.exit_code == 2 and "uavs.uav1.odom: 'tf:map->base_link' needs tf" in result.stderr
+
+
+# ------------------------------------------------------------------ the pieces
+
+
+def test_tf_buffer_keeps_a_tree_and_composes_its_chains() -> None:
+    buf = TfBuffer()
+    q90 = rot_to_quat(rot_z(math.pi / 2))
+    assert buf.add(("map", "odom", 1, np.array([1.0, 0.0, 0.0]), q90)) is None
+    assert buf.add(("odom", "base_link", 2, np.array([1.0, 0.0, 0.0]), Q_ID)) is None
+    assert buf.add(("base_link", "cam", 0, np.array([0.0, 0.0, 1.0]), Q_ID), static=True) is None
+    assert buf.chain("map", "cam") == ("map", "odom", "base_link", "cam")
+    assert buf.chain("cam", "map") is None and buf.chain("map", "map") is None
+    pose = buf.compose(("map", "odom", "base_link", "cam"))
+    assert pose is not None
+    np.testing.assert_allclose(pose[0], [1.0, 1.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(quat_to_rot(pose[1]), rot_z(math.pi / 2), atol=1e-12)
+    assert buf.body_stamp(("map", "odom", "base_link", "cam")) == 2  # the static link has no time
+    assert "two parents" in (buf.add(("world", "odom", 3, np.zeros(3), Q_ID)) or "")
+    assert "loop" in (buf.add(("cam", "map", 3, np.zeros(3), Q_ID)) or "")
+    assert buf.ancestors("cam") == ["cam", "base_link", "odom", "map"]  # neither was kept
+    assert buf.compose(("map", "nowhere")) is None
+
+
+def test_tf_links_from_msg_says_what_it_skipped() -> None:
+    nan = float("nan")
+    msg = rm.tf_msg(
+        [
+            ("/map", "/odom", 5, [1.0, 2.0, 3.0], [0.0, 0.0, 0.0, 2.0]),  # normalised
+            ("map", "", 5, [0.0, 0.0, 0.0], Q_ID),
+            ("a", "a", 5, [0.0, 0.0, 0.0], Q_ID),
+            ("a", "b", 5, [0.0, 0.0, math.inf], Q_ID),
+            ("a", "c", 5, [0.0, 0.0, 0.0], [nan, 0.0, 0.0, 1.0]),
+        ]
+    )
+    links, problems = rm.tf_links_from_msg(msg)
+    assert [(p, c, t) for p, c, t, _p, _q in links] == [("map", "odom", 5)]
+    np.testing.assert_array_equal(links[0][4], Q_ID)
+    assert len(problems) == 4
+    assert "empty frame id" in problems[0] and "its own parent" in problems[1]
+    assert "non-finite translation" in problems[2] and "unusable rotation" in problems[3]
+
+
+# ------------------------------------------------------------------ real tf recordings
+
+
+def _real(rel: str) -> Path:
+    path = REALDATA / rel
+    if not path.exists():
+        pytest.skip(f"{rel} is not in {REALDATA} (real recordings not available)")
+    return path
+
+
+@pytest.mark.parametrize("rel", ["evo_pose_tf/tf_example.bag", "evo_pose_tf/tf_example"])
+def test_real_tf_recordings_replay_with_their_pose_from_tf(tmp_path: Path, rel: str) -> None:
+    bag = _real(rel)
+    listing = runner.invoke(app, ["replay", "bag", str(bag), "--list"])
+    assert listing.exit_code == 0, listing.stderr
+    result, summary, _lines = replay_traced(bag, tmp_path / "o")
+    assert "odom from tf odom -> base_footprint -> base_link [/tf, /tf_static]" in result.stderr
+    assert summary["counters"]["odometry"] == 517 and not summary["counters"]["warnings"]
+    tum = np.loadtxt(tmp_path / "o" / "trajectories" / "uav1.tum")
+    assert tum.shape == (517, 8) and np.ptp(tum[:, 1:3], axis=0).max() > 0.1  # it moved
+
+
+def test_real_map_odom_chain_matches_the_localiser_pose(tmp_path: Path) -> None:
+    """nav2: map -> odom (amcl, post-dated) -> base_link (odometry) composes to /amcl_pose."""
+    from dvnfc_cli.io.bag_reader import open_log, read_pose_samples
+
+    bag = _real("evo_pose_tf/nav2_turtlebot.mcap")
+    topics = tmp_path / "map.yaml"
+    topics.write_text("uavs:\n  uav1:\n    odom: tf:map->base_link\n")
+    _result, summary, _lines = replay_traced(bag, tmp_path / "o", "--topics", str(topics))
+    assert summary["streams"]["uavs"]["uav1"]["odom_tf"]["chain"] == ["map", "odom", "base_link"]
+    tum = np.loadtxt(tmp_path / "o" / "trajectories" / "uav1.tum")
+    with open_log(bag) as r:
+        amcl, _w = read_pose_samples(r, "/amcl_pose")
+    errors = []
+    for s in amcl[5:]:  # after the localiser has settled
+        j = int(np.argmin(np.abs(tum[:, 0] - s.t_ns * 1e-9)))
+        if abs(tum[j, 0] - s.t_ns * 1e-9) < 0.05:
+            errors.append(float(np.linalg.norm(tum[j, 1:4] - s.p_world_m)))
+    assert len(errors) > 100 and float(np.median(errors)) < 0.02
+
+
+def test_discovery_says_when_tf_has_no_chain_for_a_uav(tmp_path: Path) -> None:
+    from dvnfc_cli.io.bag_reader import open_log
+    from dvnfc_cli.io.discovery import StreamKind, discover_streams
+
+    content = [x for x in tf_content("uav1", "/uav1/camera/image_raw") if x[0] != "/tf"]
+    content.append(("/tf", T0, _tf([("uav1/base_link", "uav1/camera", T0, P_STATIC, Q_ID)])))  # no world
+    bag = write_ros2_mcap(tmp_path / "nochain", content)
+    with open_log(bag) as r:
+        without = discover_streams(r.topics())  # from the topic list alone: tf is not read
+        smap = discover_streams(r.topics(), reader=r)
+    assert without.warnings == () and StreamKind.ODOM not in without.uavs["uav1"].streams
+    assert StreamKind.ODOM not in smap.uavs["uav1"].streams
+    assert any("uav1: no odometry, and tf has no chain" in w for w in smap.warnings)
