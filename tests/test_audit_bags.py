@@ -9,8 +9,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from bag_builders import replay_traced, write_ros2
 from rosbags.rosbag2 import StoragePlugin
-from rosbags.rosbag2 import Writer as Writer2
 from typer.testing import CliRunner
 
 from dvnfc_cli import records
@@ -82,45 +82,15 @@ def _intr(w: int = W, h: int = H) -> records.Intrinsics:
     return records.Intrinsics.from_vfov(w, h, 60.0)
 
 
-def _bag(
-    path: Path,
-    content: list[tuple[str, int, Any]],
-    *,
-    storage: StoragePlugin = StoragePlugin.SQLITE3,
-    empty: tuple[tuple[str, str], ...] = (),
-) -> Path:
-    with Writer2(path, version=9, storage_plugin=storage) as w:
-        conns: dict[str, Any] = {}
-        for topic, msgtype in empty:
-            conns[topic] = w.add_connection(topic, msgtype, typestore=rm.TYPESTORE)
-        for topic, t, msg in sorted(content, key=lambda x: x[1]):
-            if topic not in conns:
-                conns[topic] = w.add_connection(topic, msg.__msgtype__, typestore=rm.TYPESTORE)
-            w.write(conns[topic], t, rm.serialize(msg))
-    return path
-
-
-def _replay(bag: Path, out: Path, *args: str) -> tuple[Any, dict[str, Any], list[dict[str, Any]]]:
-    trace = out.with_suffix(".jsonl")
-    result = runner.invoke(app, ["replay", "bag", str(bag), "--out", str(out), "--trace", str(trace), *args])
-    assert result.exit_code == 0, result.stderr
-    summary = json.loads((out / "summary.json").read_text())
-    lines = [json.loads(x) for x in trace.read_text().splitlines()]
-    return result, summary, lines
-
-
-# ------------------------------------------------------------------ discovery
-
-
 def test_a_topic_without_messages_is_not_preferred(tmp_path: Path) -> None:
     """`image_rect_color` (declared, never published) used to win over the recorded image_raw
     on its name, and the replay ran no frame at all."""
-    bag = _bag(
+    bag = write_ros2(
         tmp_path / "bag",
         _camera(),
         empty=(("/uav1/camera/image_rect_color", rm.IMAGE), ("/uav1/odom_filtered", rm.ODOMETRY)),
     )
-    _result, summary, _lines = _replay(bag, tmp_path / "o")
+    _result, summary, _lines = replay_traced(bag, tmp_path / "o")
     uav = summary["streams"]["uavs"]["uav1"]
     assert uav["image"]["topic"] == "/uav1/camera/image_raw"
     assert uav["odom"]["topic"] == "/uav1/odom"
@@ -132,8 +102,8 @@ def test_a_topic_without_messages_is_not_preferred(tmp_path: Path) -> None:
 
 def test_uav_namespaces_below_a_common_prefix(tmp_path: Path) -> None:
     """`/robot/uav1/...` and `/robot/uav2/...` are two UAVs, not one `robot` with one camera dropped."""
-    bag = _bag(tmp_path / "bag", _camera("/robot/uav1") + _camera("/robot/uav2"))
-    _result, summary, _lines = _replay(bag, tmp_path / "o")
+    bag = write_ros2(tmp_path / "bag", _camera("/robot/uav1") + _camera("/robot/uav2"))
+    _result, summary, _lines = replay_traced(bag, tmp_path / "o")
     uavs = summary["streams"]["uavs"]
     assert sorted(uavs) == ["uav1", "uav2"]
     assert uavs["uav2"]["image"]["topic"] == "/robot/uav2/camera/image_raw"
@@ -158,8 +128,8 @@ def test_uav_namespaces_below_a_common_prefix(tmp_path: Path) -> None:
 
 
 def test_replay_of_another_bag_says_what_it_picked(tmp_path: Path) -> None:
-    bag = _bag(tmp_path / "bag", _camera(depth=None, info=False))
-    result, _summary, _lines = _replay(bag, tmp_path / "o", "--json")
+    bag = write_ros2(tmp_path / "bag", _camera(depth=None, info=False))
+    result, _summary, _lines = replay_traced(bag, tmp_path / "o", "--json")
     picked = [line for line in result.stderr.splitlines() if "streams (discovered)" in line]
     assert len(picked) == 1
     assert "image /uav1/camera/image_raw [Image]" in picked[0] and "depth -" in picked[0]
@@ -181,7 +151,7 @@ def test_replay_of_another_bag_says_what_it_picked(tmp_path: Path) -> None:
 )
 def test_topic_map_gives_a_topic_to_one_stream_only(tmp_path: Path, text: str, message: str) -> None:
     """A topic named twice used to feed only the last UAV named, silently."""
-    bag = _bag(tmp_path / "bag", _camera())
+    bag = write_ros2(tmp_path / "bag", _camera())
     topics = tmp_path / "MAP.yaml"
     topics.write_text(text)
     result = runner.invoke(
@@ -202,10 +172,10 @@ def test_topic_map_gives_a_topic_to_one_stream_only(tmp_path: Path, text: str, m
 def test_depth_logged_after_its_image_pairs_by_stamp(tmp_path: Path) -> None:
     """Depth logged 30 ms (and 70 ms: more than a frame) after its image, same header stamp:
     every frame gets its own depth, with the odometry of its own time."""
-    _r, ref, ref_lines = _replay(_bag(tmp_path / "ref", _camera()), tmp_path / "o_ref")
+    _r, ref, ref_lines = replay_traced(write_ros2(tmp_path / "ref", _camera()), tmp_path / "o_ref")
     for lag in (30_000_000, 70_000_000):
-        bag = _bag(tmp_path / f"lag{lag}", _camera(depth_lag_ns=lag), storage=StoragePlugin.MCAP)
-        _result, summary, lines = _replay(bag, tmp_path / f"o{lag}")
+        bag = write_ros2(tmp_path / f"lag{lag}", _camera(depth_lag_ns=lag), storage=StoragePlugin.MCAP)
+        _result, summary, lines = replay_traced(bag, tmp_path / f"o{lag}")
         assert summary["metrics"]["frames"] == N and summary["counters"]["frames_without_depth"] == 0
         assert [r["detection_p_world_m"] for r in lines] == [r["detection_p_world_m"] for r in ref_lines]
         assert [r["odom_p_world_m"] for r in lines] == [r["odom_p_world_m"] for r in ref_lines]
@@ -215,9 +185,13 @@ def test_depth_logged_after_its_image_pairs_by_stamp(tmp_path: Path) -> None:
 def test_mono16_depth_is_millimetres_and_colour_is_no_depth(tmp_path: Path) -> None:
     """A mono16 depth stream was read as metres (5000 m); an rgb8 image on a depth topic was
     dropped without a word."""
-    _result, _summary, lines = _replay(_bag(tmp_path / "mono16", _camera(depth="mono16")), tmp_path / "o16")
+    _result, _summary, lines = replay_traced(
+        write_ros2(tmp_path / "mono16", _camera(depth="mono16")), tmp_path / "o16"
+    )
     assert lines[0]["blob_depth_m"] == pytest.approx(5.0)
-    result, summary, lines = _replay(_bag(tmp_path / "rgb", _camera(depth="rgb8")), tmp_path / "orgb")
+    result, summary, lines = replay_traced(
+        write_ros2(tmp_path / "rgb", _camera(depth="rgb8")), tmp_path / "orgb"
+    )
     assert "is not depth" in result.stderr and "/uav1/camera/depth" in result.stderr
     assert summary["metrics"]["frames"] == N and summary["counters"]["frames_without_depth"] == N
     assert all(r["blob_depth_m"] is None for r in lines)
@@ -238,7 +212,7 @@ def test_depth_of_another_size_and_camera_info_problems_are_said(tmp_path: Path)
         info.distortion_model = "equidistant"
         info.d = np.array([0.1, 0.01, 0.0, 0.0])
         content.append(("/uav1/camera/camera_info", t + 1, info))
-    result, summary, _lines = _replay(_bag(tmp_path / "bag", content), tmp_path / "o")
+    result, summary, _lines = replay_traced(write_ros2(tmp_path / "bag", content), tmp_path / "o")
     err = result.stderr
     assert "depth images are 640x480 but the colour images are 320x240" in err
     assert "camera_info is for 640x480 images" in err and "equidistant distortion" in err
@@ -256,7 +230,7 @@ def test_pose_with_covariance_odometry_and_repeated_image_stamps(tmp_path: Path)
         content.append(
             ("/uav1/mavros/pose_cov", t, rm.pose_cov_msg(t, [0.1 * k, 0.0, 2.0], np.eye(3) * 0.01))
         )
-    result, summary, lines = _replay(_bag(tmp_path / "bag", content), tmp_path / "o")
+    result, summary, lines = replay_traced(write_ros2(tmp_path / "bag", content), tmp_path / "o")
     assert summary["streams"]["uavs"]["uav1"]["odom"]["type"] == rm.POSE_COV_STAMPED
     assert summary["counters"]["odometry"] == N
     assert summary["metrics"]["frames"] == N and summary["counters"]["duplicate_frames"] == N
@@ -267,7 +241,7 @@ def test_pose_with_covariance_odometry_and_repeated_image_stamps(tmp_path: Path)
 def test_a_foreign_camera_tick_is_a_warning_not_a_traceback(tmp_path: Path) -> None:
     string = rm.TYPESTORE.types["std_msgs/msg/String"]
     content = _camera() + [("/dvnfc/camera_tick", T0 + k * DT + 3, string(data='{"x": 1}')) for k in range(3)]
-    bag = _bag(tmp_path / "bag", content)
+    bag = write_ros2(tmp_path / "bag", content)
     result = runner.invoke(app, ["replay", "bag", str(bag), "--out", str(tmp_path / "o")])
     assert result.exit_code == 0, result.stderr
     assert "not a dvnfc camera tick" in result.stderr
@@ -277,9 +251,9 @@ def test_a_foreign_camera_tick_is_a_warning_not_a_traceback(tmp_path: Path) -> N
 
 
 def test_outputs_are_checked_before_a_run_is_replaced(tmp_path: Path) -> None:
-    bag = _bag(tmp_path / "bag", _camera())
+    bag = write_ros2(tmp_path / "bag", _camera())
     out = tmp_path / "o"
-    _replay(bag, out)
+    replay_traced(bag, out)
     before = (out / "summary.json").read_text()
     result = runner.invoke(
         app, ["replay", "bag", str(bag), "--out", str(out), "--force", "--trace", str(tmp_path)]
@@ -305,7 +279,7 @@ def test_real_raspicam_bag_says_its_streams_and_its_distortion(tmp_path: Path) -
 
 
 def test_a_cut_bag_of_another_kind_is_one_error_line_and_a_partial_run(tmp_path: Path) -> None:
-    bag = _bag(tmp_path / "bag", _camera(), storage=StoragePlugin.MCAP)
+    bag = write_ros2(tmp_path / "bag", _camera(), storage=StoragePlugin.MCAP)
     storage = next(bag.glob("*.mcap"))
     data = storage.read_bytes()
     storage.write_bytes(data[: len(data) // 2])

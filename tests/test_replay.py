@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from log_payloads import STACK_OUTPUTS, payloads
 from typer.testing import CliRunner
 
 from dvnfc_cli.cli import app
@@ -16,23 +17,6 @@ from dvnfc_cli.replay import Replayer
 
 runner = CliRunner()
 REALDATA = Path(__file__).resolve().parents[1].parent / "shared" / "realdata"
-STACK_OUTPUTS = (
-    "detection",
-    "detection/covariance",
-    "human_estimate",
-    "human_estimate/state",
-    "desired_pose",
-)
-
-
-def _payloads(mcap_path: Path) -> dict[str, list[tuple[int, bytes]]]:
-    from mcap.reader import make_reader
-
-    out: dict[str, list[tuple[int, bytes]]] = {}
-    with mcap_path.open("rb") as f:
-        for _s, channel, message in make_reader(f).iter_messages(log_time_order=True):
-            out.setdefault(channel.topic, []).append((message.log_time, bytes(message.data)))
-    return out
 
 
 def _sim(out: Path, *args: str) -> Path:
@@ -72,7 +56,7 @@ def test_open_loop_replay_reproduces_the_recorded_stack_outputs_exactly(
     log: Path = request.getfixturevalue(which)
     result = runner.invoke(app, ["replay", "bag", str(log), "--out", str(tmp_path / "rp"), "--json"])
     assert result.exit_code == 0, result.stderr
-    a, b = _payloads(log), _payloads(tmp_path / "rp" / "run.mcap")
+    a, b = payloads(log), payloads(tmp_path / "rp" / "run.mcap")
     compared = 0
     for k in ("uav1", "uav2", "uav3"):
         for suffix in STACK_OUTPUTS:
@@ -91,7 +75,7 @@ def test_replayer_steps_like_a_notebook_would(rendered_log: Path) -> None:
         first = rp.step()
         assert first is not None and first.step.uav_id in rp.uav_ids
         n = 1 + sum(1 for _ in iter(rp.step, None))
-    assert n == len(_payloads(rendered_log)["/dvnfc/camera_tick"])
+    assert n == len(payloads(rendered_log)["/dvnfc/camera_tick"])
 
 
 def test_trace_has_one_line_per_stack_step_and_window(geometric_log: Path, tmp_path: Path) -> None:
@@ -129,7 +113,7 @@ def test_truncated_log_keeps_what_was_written_and_exits_2(geometric_log: Path, t
     assert "cut.mcap" in result.stderr and len(result.stderr.strip().splitlines()) == 1
     summary = json.loads((tmp_path / "c" / "summary.json").read_text())
     assert summary["partial"] is True and summary["metrics"]["steps"] > 0
-    assert len(_payloads(tmp_path / "c" / "run.mcap")["/uav1/human_estimate"]) > 10
+    assert len(payloads(tmp_path / "c" / "run.mcap")["/uav1/human_estimate"]) > 10
 
 
 def test_topic_map_chooses_the_streams_of_a_replay(geometric_log: Path, tmp_path: Path) -> None:
@@ -144,7 +128,7 @@ def test_topic_map_chooses_the_streams_of_a_replay(geometric_log: Path, tmp_path
     args = ["replay", "bag", str(geometric_log), "--topics", str(topics), "--out", str(out)]
     result = runner.invoke(app, [*args, "--json"])
     assert result.exit_code == 0, result.stderr
-    topics_out = set(_payloads(out / "run.mcap"))
+    topics_out = set(payloads(out / "run.mcap"))
     assert "/uav1/human_estimate" in topics_out
     assert not any(t.startswith(("/uav2/", "/uav3/")) and "estimate" in t for t in topics_out)
     bad = tmp_path / "bad.yaml"

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from log_payloads import payloads
 from spec_contract import SPEC_METRICS
 from typer.testing import CliRunner
 
@@ -24,16 +25,6 @@ runner = CliRunner()
 def _simulate(out: Path, *args: str) -> tuple[int, str, str]:
     result = runner.invoke(app, ["simulate", "--out", str(out), *args])
     return result.exit_code, result.stdout, result.stderr
-
-
-def _payloads(mcap_path: Path) -> dict[str, list[tuple[int, bytes]]]:
-    from mcap.reader import make_reader
-
-    out: dict[str, list[tuple[int, bytes]]] = {}
-    with mcap_path.open("rb") as f:
-        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=True):
-            out.setdefault(channel.topic, []).append((message.log_time, bytes(message.data)))
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -86,10 +77,10 @@ def test_log_is_ros2_mcap_with_spec_topics_and_scenario(geometric_run: Path) -> 
     assert meta["dvnfc"]["version"]
 
 
-def test_same_seed_gives_identical_payloads(geometric_run: Path, tmp_path: Path) -> None:
+def test_same_seed_gives_identicalpayloads(geometric_run: Path, tmp_path: Path) -> None:
     code, _, stderr = _simulate(tmp_path / "again", "--camera", "geometric", "--duration", "12")
     assert code in (0, 1), stderr
-    a, b = _payloads(geometric_run / "run.mcap"), _payloads(tmp_path / "again" / "run.mcap")
+    a, b = payloads(geometric_run / "run.mcap"), payloads(tmp_path / "again" / "run.mcap")
     assert a.keys() == b.keys()
     for topic in a:
         assert a[topic] == b[topic], topic
@@ -100,7 +91,7 @@ def test_another_seed_changes_the_noise(tmp_path: Path) -> None:
     assert code in (0, 1), stderr
     code, _, stderr = _simulate(tmp_path / "s2", "--camera", "geometric", "--duration", "2", "--seed", "2")
     assert code in (0, 1), stderr
-    a, b = _payloads(tmp_path / "s1" / "run.mcap"), _payloads(tmp_path / "s2" / "run.mcap")
+    a, b = payloads(tmp_path / "s1" / "run.mcap"), payloads(tmp_path / "s2" / "run.mcap")
     assert a["/uav1/odom"] != b["/uav1/odom"]
 
 
@@ -153,7 +144,7 @@ def test_rendered_run_detects_the_worker_from_images(tmp_path: Path) -> None:
     summary = json.loads(stdout)
     assert summary["metrics"]["detections"] > 50  # uav1 sees him from the start
     assert summary["metrics"]["false_detections"] == 0
-    topics = _payloads(tmp_path / "r" / "run.mcap")
+    topics = payloads(tmp_path / "r" / "run.mcap")
     assert "/uav1/camera/image_raw/compressed" in topics
     assert "/uav1/camera/depth/compressedDepth" in topics
 
@@ -177,7 +168,7 @@ def test_ctrl_c_finalises_the_log_and_exits_130(tmp_path: Path) -> None:
     summary = json.loads((out / "summary.json").read_text())
     assert summary["partial"] is True and summary["pass"] is False
     assert 0 < summary["duration_s"] < 130
-    topics = _payloads(out / "run.mcap")
+    topics = payloads(out / "run.mcap")
     assert len(topics["/uav1/odom"]) > 50
     assert sorted(p.name for p in out.iterdir()) == [
         "run.mcap",
@@ -212,7 +203,7 @@ def test_ctrl_c_on_the_whole_process_group_still_finalises_the_log(tmp_path: Pat
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr.decode()
     assert json.loads((out / "summary.json").read_text())["partial"] is True
-    topics = _payloads(out / "run.mcap")  # mcap's seeking reader: needs the summary section
+    topics = payloads(out / "run.mcap")  # mcap's seeking reader: needs the summary section
     assert len(topics["/uav1/odom"]) > 50
     assert len(topics["/uav1/odom"]) == len(topics["/uav1/ground_truth/pose"])
 
@@ -237,7 +228,7 @@ def test_a_killed_simulate_still_leaves_a_complete_log(tmp_path: Path) -> None:
             break
         time.sleep(0.5)
     assert status.complete, status.error  # footer and summary written
-    assert len(_payloads(out / "run.mcap")["/uav1/odom"]) > 50
+    assert len(payloads(out / "run.mcap")["/uav1/odom"]) > 50
     assert not (out / "summary.json").exists()  # nothing pretends the run finished
 
 
