@@ -181,7 +181,12 @@ def test_tf_recordings_list(rel: str) -> None:
     counts = {t["name"]: t["count"] for t in d["topics"]}
     assert counts == {"/tf": 517, "/tf_static": 1}
     assert d["mapping"]["tf"] == ["/tf"] and d["mapping"]["tf_static"] == ["/tf_static"]
-    assert d["mapping"]["uavs"] == {} and d["camera_mounts"] == {}
+    # a tf-only log: one UAV whose pose is the tf chain down to its base_link
+    uav = d["mapping"]["uavs"]["uav1"]
+    assert list(d["mapping"]["uavs"]) == ["uav1"]
+    assert uav["odom_tf"]["parent"] == "odom" and uav["odom_tf"]["child"] == "base_link"
+    assert uav["odom_tf"]["chain"] == ["odom", "base_footprint", "base_link"]
+    assert d["camera_mounts"] == {}
 
 
 def test_truncated_real_bag_keeps_what_was_written(tmp_path: Path) -> None:

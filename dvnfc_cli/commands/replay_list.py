@@ -38,7 +38,7 @@ def list_log(
         mapping, map_file = load_topic_map(topics_map), str(topics_map)
     with open_log(path) as reader:
         topics = reader.topics()
-        smap = discover_streams(topics, mapping, map_file=map_file, log_path=path)
+        smap = discover_streams(topics, mapping, map_file=map_file, log_path=path, reader=reader)
         mounts = find_camera_mounts(reader, smap) if camera_mounts else {}
         time_range = reader.time_range_ns()
         warnings = [*reader.notes]
