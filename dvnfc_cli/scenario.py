@@ -934,11 +934,21 @@ def _resolve_profile(profile: str, base_dir: Path) -> str:
     return os.path.abspath(candidate)
 
 
+def _valid(raw: Any, file: str, base_dir: Path | None) -> bool:
+    """Whether the scenario data validates as it is (without overrides)."""
+    try:
+        _build(raw, file=file, overrides=(), base_dir=base_dir)
+    except ScenarioError:
+        return False
+    return True
+
+
 def _build(raw: Any, *, file: str, overrides: Sequence[str], base_dir: Path | None = None) -> Scenario:
     """Overrides, structure, then meaning. A relative `detector.profile` from the file is taken
     relative to `base_dir` (the file's directory), one from `--set` (or without `base_dir`)
     relative to the current directory; the Scenario holds it as an absolute path."""
     overridden: list[str] = []
+    original = copy.deepcopy(raw) if overrides else None
     try:
         if overrides:
             if not isinstance(raw, dict):
@@ -959,6 +969,9 @@ def _build(raw: Any, *, file: str, overrides: Sequence[str], base_dir: Path | No
         message = err.message
         if _FROM_SET not in message and _from_set(err.field, overridden):
             message += _FROM_SET
+        elif _FROM_SET not in message and original is not None and _valid(original, file, base_dir):
+            # a field the user did not set, made invalid by one that was set
+            message += f" (after --set {', '.join(overridden)})"
         raise ScenarioError(message, file=file, field=err.field) from None
     return sc
 

@@ -1044,3 +1044,20 @@ def test_builtin_and_unknown_profile_names_are_kept(tmp_path: Path) -> None:
     assert load_scenario(path).detector.profile == "blue"
     with pytest.raises(ScenarioError, match="unknown profile 'purple'"):
         load_scenario(path, ["detector.profile=purple"])
+
+
+def test_an_error_a_set_caused_elsewhere_names_the_set(tmp_path: Path) -> None:
+    """`--set human.path[0].t_s=70` makes path[1] invalid: its error says which --set did it; an
+    error the file has anyway does not blame the --set."""
+    default = scn.default_scenario_path()
+    with pytest.raises(ScenarioError) as caused:
+        load_scenario(default, ["human.path[0].t_s=70"])
+    assert caused.value.field == "human.path[1].t_s"
+    assert str(caused.value).endswith("(after --set human.path[0].t_s)")
+    bad = tmp_path / "bad.yaml"
+    text = default.read_text().replace("duration_s: 130.0", "duration_s: -1.0")
+    assert text != default.read_text()
+    bad.write_text(text)
+    with pytest.raises(ScenarioError) as own:
+        load_scenario(bad, ["controller.lambda1=1.0"])
+    assert own.value.field == "duration_s" and "--set" not in str(own.value)
