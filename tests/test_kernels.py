@@ -73,6 +73,7 @@ def _run(disable_jit: bool) -> dict[str, list[list[float]]]:
     return out
 
 
+@pytest.mark.slow  # two subprocess runs, one with the JIT off (about 12 s)
 def test_compiled_kernels_equal_their_python_source() -> None:
     compiled = _run(disable_jit=False)
     interpreted = _run(disable_jit=True)

@@ -194,6 +194,7 @@ def _start_simulate(out: Path) -> subprocess.Popen[bytes]:
     return proc
 
 
+@pytest.mark.slow  # a whole subprocess simulate (the in-process start-up Ctrl-C tests are fast)
 def test_ctrl_c_on_the_whole_process_group_still_finalises_the_log(tmp_path: Path) -> None:
     """A terminal's Ctrl-C signals every process of the foreground group: the log writer
     process must not die of it before the parent has handed it everything."""
@@ -208,6 +209,7 @@ def test_ctrl_c_on_the_whole_process_group_still_finalises_the_log(tmp_path: Pat
     assert len(topics["/uav1/odom"]) == len(topics["/uav1/ground_truth/pose"])
 
 
+@pytest.mark.slow  # a whole subprocess simulate (the in-process start-up Ctrl-C tests are fast)
 def test_a_killed_simulate_still_leaves_a_complete_log(tmp_path: Path) -> None:
     """SIGKILL of the simulation: the writer process sees its input close and finalises the
     MCAP with every batch it was sent (a complete file with summary and footer)."""
