@@ -31,13 +31,11 @@ import csv
 import datetime as _dt
 import json
 import math
-import multiprocessing
 import os
 import shlex
 import shutil
-import signal
 import sys
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Generator, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -211,21 +209,38 @@ def parse_variants(text: str, *, ablations: bool = False) -> tuple[VariantSpec, 
         if name in seen:
             raise InputError(f"--variants: {name!r} is given twice")
         seen.add(name)
-        base, *abls = name.split("+")
+        base, sep, rest = name.partition("+")
         if base not in bases:
             raise InputError(
                 f"--variants: {name!r}: the variant must start with one of {', '.join(bases)} "
                 f"(then +ablation...), got {base!r}"
             )
         overrides = [f"controller.variant={base}"]
-        for a in abls:
-            if a not in ABLATIONS:
-                raise InputError(
-                    f"--variants: {name!r}: unknown ablation {a!r} (known: {', '.join(ABLATIONS)})"
-                )
+        for a in _split_ablations(name, rest) if sep else ():
             overrides += ABLATIONS[a][0]
         out.append(VariantSpec(name, tuple(overrides)))
     return tuple(out)
+
+
+def _split_ablations(name: str, rest: str) -> list[str]:
+    """The ablations after `base+` of a variant name: `"rprop-+fusion_off"` -> both. Names may end in
+    `+` themselves (`irprop+`, `rprop+`), so they are matched longest first, not split on `+`."""
+    found: list[str] = []
+    known = sorted(ABLATIONS, key=len, reverse=True)
+    while True:
+        a = next((k for k in known if rest.startswith(k)), None)
+        if a is not None and len(rest) > len(a) and not (a.endswith("+") or rest[len(a)] == "+"):
+            a = None  # `fusion_offx`: a known name followed by more than a `+`
+        if a is None:
+            bad = rest.split("+", 1)[0]
+            raise InputError(
+                f"--variants: {name!r}: unknown ablation {bad!r} (known: {', '.join(ABLATIONS)})"
+            )
+        found.append(a)
+        rest = rest[len(a) :]
+        if not rest:
+            return found
+        rest = rest[1:] if rest.startswith("+") else rest
 
 
 def _parse_seeds(text: str) -> tuple[int, ...]:
@@ -245,17 +260,24 @@ def build_jobs(
     names: dict[str, str] = {}
     for arg in req.scenarios:
         path = resolve_scenario(arg)
+        first = True
         for v in variants:
             for seed in seeds:
                 overrides = [*req.overrides, *v.overrides, f"seed={seed}"]
                 if req.duration_s is not None:
                     overrides.append(f"duration_s={req.duration_s!r}")
                 sc = load_scenario(path, overrides)
-                if names.setdefault(sc.name, str(path)) != str(path):
+                if first and sc.name in names:
+                    # the same name twice would share run directories and lose rows
+                    same = Path(names[sc.name]).resolve() == path.resolve()
                     raise InputError(
-                        f"two scenarios are both named {sc.name!r} ({names[sc.name]} and {path}); "
+                        f"scenario {sc.name!r} is given twice ({names[sc.name]} and {arg})"
+                        if same
+                        else f"two scenarios are both named {sc.name!r} ({names[sc.name]} and {path}); "
                         "compare needs unique names"
                     )
+                names.setdefault(sc.name, str(path))
+                first = False
                 run_dir = (out_dir / "runs" / sc.name / v.name / f"seed-{seed}").resolve()
                 jobs.append(
                     CompareJob(
@@ -322,15 +344,16 @@ def run_job(job: CompareJob) -> CompareRow:
         return CompareRow(job.scenario, job.variant, job.seed, None, False, _one_line(err), job.run_dir)
 
 
-def _init_worker() -> None:
-    """Pool initializer: Ctrl-C is the driver's to handle (it terminates the pool), and a worker
-    dies with the driver (Linux: SIGTERM when the parent dies, even by SIGKILL)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    with contextlib.suppress(Exception):
-        import ctypes
+def _failed_row(job: CompareJob, error: str) -> CompareRow:
+    return CompareRow(job.scenario, job.variant, job.seed, None, False, error, job.run_dir)
 
-        pr_set_pdeathsig = 1
-        ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
+
+def _pooled(jobs: Sequence[CompareJob], n: int) -> Generator[CompareRow, None, None]:
+    """The runs on the sweep's crash-tolerant 'spawn' pool of `n` processes, as they finish: a
+    run whose worker dies is re-run alone and recorded as failed if that one dies too."""
+    from dvnfc_cli.sweep.executors import crash_tolerant_pool
+
+    return crash_tolerant_pool(jobs, n, run_job, failed=_failed_row)
 
 
 @contextlib.contextmanager
@@ -338,16 +361,11 @@ def _results(jobs: Sequence[CompareJob], workers: int) -> Iterator[Iterator[Comp
     if workers <= 1 or len(jobs) <= 1:
         yield (run_job(j) for j in jobs)
         return
-    ctx = multiprocessing.get_context("spawn")
-    pool = ctx.Pool(processes=min(workers, len(jobs)), initializer=_init_worker)
+    rows = _pooled(jobs, min(workers, len(jobs)))
     try:
-        yield pool.imap_unordered(run_job, jobs)
-        pool.close()
-    except BaseException:
-        pool.terminate()
-        raise
+        yield rows
     finally:
-        pool.join()
+        rows.close()  # a stop in the consumer (Ctrl-C) ends the pool's processes
 
 
 # -- tables ------------------------------------------------------------------------------------

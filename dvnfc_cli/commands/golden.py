@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import math
 import shlex
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -80,19 +81,35 @@ def settings_for(
 ) -> GoldenSettings:
     """Command-line options, else what the golden recorded, else the defaults."""
     rec = _recorded(golden_dir)
+    prov = golden_dir / g.PROVENANCE_FILE
     cam = camera or str(rec.get("camera", "rendered"))
     if cam not in CAMERAS:
         raise InputError(f"camera must be rendered or geometric, not {cam!r}", path=golden_dir)
+    rec_seed = rec.get("seed")
+    if rec_seed is not None and (not isinstance(rec_seed, int) or isinstance(rec_seed, bool) or rec_seed < 0):
+        raise InputError(f"seed: expected a non-negative integer, got {rec_seed!r}", path=prov)
+    rec_duration = rec.get("duration_s")
+    if rec_duration is not None and (
+        isinstance(rec_duration, bool)
+        or not isinstance(rec_duration, int | float)
+        or not (math.isfinite(rec_duration) and rec_duration > 0)
+    ):
+        raise InputError(
+            f"duration_s: expected a positive number of seconds, got {rec_duration!r}", path=prov
+        )
+    rec_overrides = rec.get("overrides", [])
+    if not isinstance(rec_overrides, list) or not all(isinstance(o, str) for o in rec_overrides):
+        raise InputError(
+            f"overrides: expected a list of key.path=value strings, got {rec_overrides!r}", path=prov
+        )
     return GoldenSettings(
         scenario=scenario,
         camera=cam,
-        seed=seed if seed is not None else (int(rec["seed"]) if "seed" in rec else None),
+        seed=seed if seed is not None else rec_seed,
         duration_s=duration_s
         if duration_s is not None
-        else (float(rec["duration_s"]) if "duration_s" in rec else None),
-        overrides=tuple(overrides)
-        if overrides is not None
-        else tuple(str(o) for o in rec.get("overrides", [])),
+        else (None if rec_duration is None else float(rec_duration)),
+        overrides=tuple(overrides) if overrides is not None else tuple(rec_overrides),
     )
 
 
@@ -153,11 +170,17 @@ def update_goldens(
             "golden update needs at least one SCENARIO (goldens are never re-recorded implicitly)"
         )
     out_root = out_root if out_root is not None else Path("runs") / f"golden-update-{_stamp()}"
-    named = [_scenario_name(s) for s in scenarios]  # validate every name before the first long run
-    done: list[dict[str, Any]] = []
+    named = [_scenario_name(s) for s in scenarios]  # validate every input before the first long run
+    if golden_root.exists() and not golden_root.is_dir():
+        raise InputError("not a directory (--golden-dir)", path=golden_root)
+    planned: list[tuple[str, str, Path, GoldenSettings]] = []
     for name, arg in named:
         gdir = golden_root / name
         st = settings_for(arg, gdir, camera=camera, seed=seed, duration_s=duration_s, overrides=overrides)
+        _validate_run_settings(st, ())
+        planned.append((name, arg, gdir, st))
+    done: list[dict[str, Any]] = []
+    for name, arg, gdir, st in planned:
         run_dir = out_root / name
         if echo is not None:
             echo(f"recording {name} (camera {st.camera}) into {run_dir}")

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import datetime as _dt
 import json
+import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -70,10 +71,10 @@ def _check_options(req: SweepRequest) -> None:
         raise InputError(f"--camera must be rendered or geometric, not {req.camera!r}")
     if req.images not in ("png", "jpeg", "none"):
         raise InputError(f"--images must be png, jpeg or none, not {req.images!r}")
-    if req.timeout_s is not None and not req.timeout_s > 0:
-        raise InputError(f"--timeout-s must be > 0, got {req.timeout_s!r}")
-    if req.duration_s is not None and not req.duration_s > 0:
-        raise InputError(f"--duration must be > 0, got {req.duration_s!r}")
+    if req.timeout_s is not None and not (math.isfinite(req.timeout_s) and req.timeout_s > 0):
+        raise InputError(f"--timeout-s must be a finite number > 0, got {req.timeout_s!r}")
+    if req.duration_s is not None and not (math.isfinite(req.duration_s) and req.duration_s > 0):
+        raise InputError(f"--duration must be a finite number > 0, got {req.duration_s!r}")
     if req.top < 1:
         raise InputError(f"--top must be >= 1, got {req.top}")
 

@@ -17,21 +17,25 @@ import signal
 import socket
 import threading
 from collections import deque
-from collections.abc import Generator, Iterator, Sequence
+from collections.abc import Callable, Generator, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from types import TracebackType
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 from dvnfc_cli.errors import InputError
 from dvnfc_cli.sweep.plan import JobSpec
 from dvnfc_cli.sweep.worker import JobResult, init_worker, run_job
 
-__all__ = ["EXECUTORS", "Executor", "LocalExecutor", "RayExecutor", "make_executor"]
+__all__ = ["EXECUTORS", "Executor", "LocalExecutor", "RayExecutor", "crash_tolerant_pool", "make_executor"]
+
+T = TypeVar("T")
+R = TypeVar("R")
 
 EXECUTORS = ("local", "ray")
 RAY_MISSING = "the ray executor needs Ray: pip install 'dvnfc[cluster]'"
-_CRASHED = "the worker process died while running this job (crashed or killed)"
+CRASHED = "the worker process died while running it (crashed or killed)"
+"""The error of a job (or compare run) that brought down the fresh process it was re-run in."""
 
 
 class Executor(Protocol):
@@ -104,6 +108,8 @@ class LocalExecutor:
 
     def __init__(self, workers: int | None = None) -> None:
         self.workers = workers if workers is not None else (os.cpu_count() or 1)
+        self._size: int | None = None
+        """The pool size of the last `run` (`workers` capped at its number of jobs)."""
 
     def __enter__(self) -> LocalExecutor:
         return self
@@ -114,77 +120,95 @@ class LocalExecutor:
         return None
 
     def describe(self) -> str:
-        return f"local pool of {self.workers} process{'es' if self.workers != 1 else ''}"
-
-    @staticmethod
-    def _pool(n: int) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(
-            max_workers=n, mp_context=multiprocessing.get_context("spawn"), initializer=init_worker
-        )
+        n = self._size if self._size is not None else self.workers
+        return f"local pool of {n} process{'es' if n != 1 else ''}"
 
     def run(self, specs: Sequence[JobSpec]) -> Generator[JobResult, None, None]:
         n = max(1, min(self.workers, len(specs)))
-        queue: deque[JobSpec] = deque(specs)
-        while queue:
-            suspects = yield from self._run_pool(n, queue)
-            for spec in suspects:
-                yield from self._run_alone(spec)
+        self._size = n
+        yield from crash_tolerant_pool(specs, n, run_job, failed=_failed)
 
-    def _run_pool(self, n: int, queue: deque[JobSpec]) -> Generator[JobResult, None, list[JobSpec]]:
-        """Run from `queue` until it is empty or the pool breaks; returns the jobs in flight at a break."""
-        pool = self._pool(n)
-        inflight: dict[Future[JobResult], JobSpec] = {}
-        suspects: list[JobSpec] = []
-        try:
-            while queue or inflight:
-                while queue and len(inflight) < n and not suspects:
-                    spec = queue.popleft()
-                    try:
-                        with _sigint_ignored():  # submit may spawn a process
-                            inflight[pool.submit(run_job, spec)] = spec
-                    except BrokenProcessPool:
-                        queue.appendleft(spec)
-                        break
-                if not inflight:
-                    break
-                done, _ = wait(inflight, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    spec = inflight.pop(fut)
-                    try:
-                        result = fut.result()
-                    except BrokenProcessPool:
-                        suspects.append(spec)
-                        continue
-                    except Exception as err:  # the job could not be sent or its result not received
-                        result = _failed(spec, _brief(err))
-                    yield result
-                if suspects:
-                    # Every job in flight when the pool broke may be the one that broke it.
-                    suspects.extend(inflight.values())
-                    inflight.clear()
-                    break
-        except BaseException:
-            _abort_pool(pool)
-            raise
-        pool.shutdown(wait=True)
-        return suspects
 
-    def _run_alone(self, spec: JobSpec) -> Generator[JobResult, None, None]:
-        pool = self._pool(1)
+def _spawn_pool(n: int) -> ProcessPoolExecutor:
+    return ProcessPoolExecutor(
+        max_workers=n, mp_context=multiprocessing.get_context("spawn"), initializer=init_worker
+    )
+
+
+def crash_tolerant_pool(
+    items: Sequence[T], n: int, fn: Callable[[T], R], *, failed: Callable[[T, str], R]
+) -> Generator[R, None, None]:
+    """`fn(item)` for every item on a 'spawn' pool of `n` processes (`sweep.worker.init_worker`),
+    results as they finish. At most `n` items are in flight, so when a worker process dies (a
+    crash in native code, the OOM killer) the items it may have been running are known: each is
+    re-run alone in a fresh process, and `failed(item, message)` stands for it if it brings that
+    one down too; the others go on. (multiprocessing.Pool waits forever for a lost task, deaf to
+    Ctrl-C.) An exception raised into the generator (Ctrl-C) terminates the pool's processes."""
+    queue: deque[T] = deque(items)
+    while queue:
+        suspects = yield from _run_pool(n, queue, fn, failed)
+        for item in suspects:
+            yield _run_alone(item, fn, failed)
+
+
+def _run_pool(
+    n: int, queue: deque[T], fn: Callable[[T], R], failed: Callable[[T, str], R]
+) -> Generator[R, None, list[T]]:
+    """Run from `queue` until it is empty or the pool breaks; returns the items in flight at a break."""
+    pool = _spawn_pool(n)
+    inflight: dict[Future[R], T] = {}
+    suspects: list[T] = []
+    try:
+        while queue or inflight:
+            while queue and len(inflight) < n and not suspects:
+                item = queue.popleft()
+                try:
+                    with _sigint_ignored():  # submit may spawn a process
+                        inflight[pool.submit(fn, item)] = item
+                except BrokenProcessPool:
+                    queue.appendleft(item)
+                    break
+            if not inflight:
+                break
+            done, _ = wait(inflight, return_when=FIRST_COMPLETED)
+            for fut in done:
+                item = inflight.pop(fut)
+                try:
+                    result = fut.result()
+                except BrokenProcessPool:
+                    suspects.append(item)
+                    continue
+                except Exception as err:  # the item could not be sent or its result not received
+                    result = failed(item, _brief(err))
+                yield result
+            if suspects:
+                # Every item in flight when the pool broke may be the one that broke it.
+                suspects.extend(inflight.values())
+                inflight.clear()
+                break
+    except BaseException:
+        _abort_pool(pool)
+        raise
+    pool.shutdown(wait=True)
+    return suspects
+
+
+def _run_alone(item: T, fn: Callable[[T], R], failed: Callable[[T, str], R]) -> R:
+    pool = _spawn_pool(1)
+    try:
         try:
-            try:
-                with _sigint_ignored():
-                    future = pool.submit(run_job, spec)
-                result = future.result()
-            except BrokenProcessPool:
-                result = _failed(spec, _CRASHED)
-            except Exception as err:
-                result = _failed(spec, _brief(err))
-        except BaseException:
-            _abort_pool(pool)
-            raise
-        pool.shutdown(wait=True)
-        yield result
+            with _sigint_ignored():
+                future = pool.submit(fn, item)
+            result = future.result()
+        except BrokenProcessPool:
+            result = failed(item, CRASHED)
+        except Exception as err:
+            result = failed(item, _brief(err))
+    except BaseException:
+        _abort_pool(pool)
+        raise
+    pool.shutdown(wait=True)
+    return result
 
 
 def _check_reachable(address: str, timeout_s: float = 5.0) -> None:

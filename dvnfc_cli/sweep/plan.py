@@ -10,6 +10,7 @@ everything but the seed: its hash (12 hex digits) names the directory that holds
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import itertools
 import json
@@ -44,6 +45,7 @@ __all__ = [
 
 _SEEDS_ITEM_RE = re.compile(r"\s*(\d+)\s*(?::\s*(\d+)\s*)?")
 _FROM_SET = " (from --set)"
+_AFTER_SET = " (after --set "
 
 
 @dataclass(frozen=True)
@@ -112,7 +114,7 @@ def parse_seeds(text: str) -> tuple[int, ...]:
                 f"--seeds: the range {item.strip()!r} is empty (A:B runs A..B-1, so B must be > A)"
             )
         seeds.extend(range(lo, hi))
-    dup = sorted({s for s in seeds if seeds.count(s) > 1})
+    dup = sorted(s for s, n in collections.Counter(seeds).items() if n > 1)
     if dup:
         raise InputError(f"--seeds: seed {dup[0]} is given twice in {text!r}")
     return tuple(seeds)
@@ -219,16 +221,35 @@ def _related(field: str, key: str) -> bool:
     return any(a == b or a.startswith((b + ".", b + "[")) for a, b in ((field, key), (key, field)))
 
 
-def _load(path: Path, overrides: Sequence[str], grid_keys: Sequence[str]) -> Scenario:
-    """load_scenario, with errors on a --grid key said to come from --grid (not --set)."""
+def _origin(override: str, grid_keys: Sequence[str]) -> str:
+    """Which option an override of the sweep came from: `--grid KEY`, `--set KEY`, --duration, --seeds."""
+    key = _key_of(override)
+    if key in grid_keys:
+        return f"--grid {key}"
+    return {"duration_s": "--duration", "seed": "--seeds"}.get(key, f"--set {key}")
+
+
+def _load(path: Path, overrides: Sequence[str], grid_keys: Sequence[str], n_set: int) -> Scenario:
+    """load_scenario, with errors on a --grid key said to come from --grid (not --set).
+
+    `overrides` are the `--set` ones (the first `n_set`), then the grid's, --duration's and the
+    seed's; an error in a field none of them set, made by them, names the options they came from."""
     try:
         return load_scenario(path, overrides)
     except ScenarioError as err:
         field = err.field
-        if not field or not any(_related(field, k) for k in grid_keys):
+        reason = err.reason
+        if field and any(_related(field, k) for k in grid_keys):
+            reason = reason.replace(_FROM_SET, "")
+            raise ScenarioError(f"{reason} (from --grid)", file=err.file, field=field) from None
+        head, sep, _ = reason.partition(_AFTER_SET)
+        if not sep:
             raise
-        reason = err.reason.replace(_FROM_SET, "")
-        raise ScenarioError(f"{reason} (from --grid)", file=err.file, field=field) from None
+        origins = [
+            f"--set {_key_of(o)}" if i < n_set else _origin(o, grid_keys) for i, o in enumerate(overrides)
+        ]
+        after = ", ".join(dict.fromkeys(origins))
+        raise ScenarioError(f"{head} (after {after})", file=err.file, field=field) from None
 
 
 def build_jobs(
@@ -250,6 +271,14 @@ def build_jobs(
     """
     if not scenarios:
         raise InputError("sweep: give at least one SCENARIO")
+    set_keys = {_key_of(o) for o in overrides}
+    if seeds and "seed" in set_keys:
+        raise InputError("--set seed: the seed is swept with --seeds; give it in one place")
+    if duration_s is not None and any(a.key == "duration_s" for a in grid):
+        raise InputError(
+            "--grid duration_s: the duration is also given with --duration; give it in one place"
+        )
+    seeds = sorted(seeds) if seeds else seeds
     out_abs = out_dir.resolve()
     grid_keys = [a.key for a in grid]
     tail = [] if duration_s is None else [f"duration_s={duration_s!r}"]
@@ -261,7 +290,7 @@ def build_jobs(
         for index, combo in enumerate(combos):
             grid_over = [f"{a.key}={v}" for a, v in zip(grid, combo, strict=True)]
             first_seed = [] if not seeds else [f"seed={seeds[0]}"]
-            base = _load(path, [*overrides, *grid_over, *tail, *first_seed], grid_keys)
+            base = _load(path, [*overrides, *grid_over, *tail, *first_seed], grid_keys, len(overrides))
             raw = scenario_to_dict(base)
             grid_values = tuple((a.key, _value_at(raw, parse_override(f"{a.key}=0")[0])) for a in grid)
             config = config_hash(base, camera)

@@ -28,6 +28,7 @@ __all__ = ["JOB_FILE", "JobResult", "JobTimeout", "init_worker", "load_done", "r
 
 JOB_FILE = "job.json"
 ERROR_FILE = "error.txt"
+_MAX_TIMER_S = 1.0e8
 
 
 @dataclass(frozen=True)
@@ -57,7 +58,8 @@ def _deadline(timeout_s: float | None) -> Iterator[None]:
         raise JobTimeout
 
     previous = signal.signal(signal.SIGALRM, _fire)
-    signal.setitimer(signal.ITIMER_REAL, timeout_s)
+    # setitimer overflows past the platform's time_t; a timeout of years is no timeout
+    signal.setitimer(signal.ITIMER_REAL, min(timeout_s, _MAX_TIMER_S))
     try:
         yield
     finally:
