@@ -134,6 +134,15 @@ def test_bad_tolerance_file_names_the_field(tmp_path: Path) -> None:
     f.write_text("metric:\n  x: 1\n")
     with pytest.raises(InputError, match=r"metric: unknown key"):
         load_tolerance(f)
+    # a section that is not a mapping, and a misspelt metric (whose tolerance would do nothing)
+    for text, match in (
+        ("trajectories: 5\n", r"trajectories: expected a mapping of names to bounds, got int"),
+        ("metrics: [1]\n", r"metrics: expected a mapping of names to bounds, got list"),
+        ("metrics:\n  human_rmse: {abs: 1}\n", r"metrics\.human_rmse: not a metric .*'human_rmse_m'"),
+    ):
+        f.write_text(text)
+        with pytest.raises(InputError, match=match):
+            load_tolerance(f)
 
 
 def test_golden_of_another_scenario_is_refused(golden: Path) -> None:

@@ -32,6 +32,7 @@ track on more than `max(1, missing_max)` clock samples.
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import json
 import math
@@ -50,7 +51,7 @@ from dvnfc_cli import __version__
 from dvnfc_cli.core.metrics import interp_positions
 from dvnfc_cli.errors import InputError
 from dvnfc_cli.records import FloatArray
-from dvnfc_cli.scenario import dump_scenario_yaml
+from dvnfc_cli.scenario import METRIC_NAMES, dump_scenario_yaml
 from dvnfc_cli.score.log_reader import LoadedRun, estimate_track, load_run
 from dvnfc_cli.score.run_data import RunData
 from dvnfc_cli.score.run_metrics import compute_metrics
@@ -298,6 +299,17 @@ def load_tolerance(path: Path) -> Tolerance:
     for key in raw:
         if key not in ("trajectories", "metrics"):
             raise InputError(f"{key}: unknown key (known: trajectories, metrics)", path=path)
+    for section in ("trajectories", "metrics"):
+        if not isinstance(raw.get(section) or {}, dict):
+            raise InputError(
+                f"{section}: expected a mapping of names to bounds, got {type(raw[section]).__name__}",
+                path=path,
+            )
+    for name in raw.get("metrics") or {}:
+        if name != "default" and name not in METRIC_NAMES:
+            close = difflib.get_close_matches(str(name), METRIC_NAMES, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else f" (known: {', '.join(METRIC_NAMES)})"
+            raise InputError(f"metrics.{name}: not a metric of summary.json{hint}", path=path)
     trajs: dict[str, dict[str, float]] = {}
     traj_default: dict[str, float] | None = None
     for name, value in (raw.get("trajectories") or {}).items():
