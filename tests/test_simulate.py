@@ -269,6 +269,7 @@ def test_ctrl_c_while_starting_leaves_a_partial_run(
 
     monkeypatch.setattr(kernels, "prepare_kernels", pressed)
     out = tmp_path / "run"
+    before = signal.getsignal(signal.SIGINT)  # SIG_IGN in a job started in the background (CI)
     with pytest.raises(KeyboardInterrupt):
         run_simulation(_quick(out))
     summary = json.loads((out / "summary.json").read_text())
@@ -277,7 +278,7 @@ def test_ctrl_c_while_starting_leaves_a_partial_run(
     assert set(SPEC_METRICS) <= set(summary["metrics"])
     n = _readable_log(out / "run.mcap")
     assert n <= 10  # at most the first tick's messages
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is before  # simulate put back what it found
 
 
 def test_a_failed_start_takes_back_its_files(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
