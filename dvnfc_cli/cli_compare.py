@@ -65,7 +65,7 @@ def compare(
     """Run every scenario x variant x seed and compare them side by side.
 
     Writes DIR/compare.csv (one row per scenario, variant and seed: scenario, variant, seed, then
-    every metric of summary.json), DIR/compare.md (mean ± std per scenario and variant) and
+    every metric of summary.json, pass, error), DIR/compare.md (mean ± std per scenario and variant) and
     DIR/compare.json, and prints the table. Exit 1 when a run raised an error.
     """
     from dvnfc_cli.commands.compare import CompareRequest, format_report, run_compare

@@ -153,14 +153,16 @@ def test_tiny_compare_writes_spec_csv_and_markdown(tmp_path: Path) -> None:
         table = list(csv.reader(fh))
     header, rows = table[0], table[1:]
     assert header[:3] == ["scenario", "variant", "seed"]
-    assert header[3:] == list(METRIC_NAMES)  # every metric name of summary.json, in its order
+    assert header[3:-2] == list(METRIC_NAMES)  # every metric name of summary.json, in its order
+    assert header[-2:] == ["pass", "error"]
     assert set(SPEC_METRICS) <= set(header)
     assert [(r[0], r[1], r[2]) for r in rows] == [("tiny", "dvnfc", "0"), ("tiny", "rigid", "0")]
     # each row is its run's summary.json
     for r in rows:
         summary = json.loads((out / "runs" / "tiny" / r[1] / "seed-0" / "summary.json").read_text())
         assert summary["duration_s"] == pytest.approx(5.0)
-        for name, cell in zip(header[3:], r[3:], strict=True):
+        assert r[-2:] == [str(summary["pass"]).lower(), ""]
+        for name, cell in zip(header[3:-2], r[3:-2], strict=True):
             value = summary["metrics"].get(name)
             assert cell == ("" if value is None else repr(value) if isinstance(value, float) else str(value))
         scen = (out / "runs" / "tiny" / r[1] / "seed-0" / "scenario.yaml").read_text()

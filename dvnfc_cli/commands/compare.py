@@ -16,7 +16,8 @@ reused, so the same command again only runs what is missing (`force` re-runs eve
 Outputs (SPEC "Commands"):
 - `DIR/compare.csv`: one row per scenario, variant and seed: `scenario`, `variant`, `seed`, then
   every metric name of summary.json (`METRIC_NAMES` order, then any other metric the runs
-  report, sorted). Floats with `repr`, null as an empty cell; a job that raised has empty metrics.
+  report, sorted), then `pass` (the run met its scenario's `expect`: true/false) and `error` (why
+  a run that raised has empty metrics; empty otherwise). Floats with `repr`, null as an empty cell.
 - `DIR/compare.md`: per scenario and variant the mean ± population standard deviation over the
   seeds of `TABLE_METRICS` and the pass rate of the scenario's `expect`; the variants' overrides;
   and, when both `dvnfc` and `rigid` ran, the dvnfc-vs-rigid verdict on the scenarios with the
@@ -390,10 +391,11 @@ def write_csv(path: Path, rows: Sequence[CompareRow], metrics: Sequence[str]) ->
     tmp = path.with_name(f".{path.name}.tmp")
     with tmp.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh, lineterminator="\n")
-        w.writerow(["scenario", "variant", "seed", *metrics])
+        w.writerow(["scenario", "variant", "seed", *metrics, "pass", "error"])
         for r in rows:
             m = r.metrics or {}
-            w.writerow([r.scenario, r.variant, r.seed, *(_cell(m.get(k)) for k in metrics)])
+            cells = (_cell(m.get(k)) for k in metrics)
+            w.writerow([r.scenario, r.variant, r.seed, *cells, str(r.passed).lower(), r.error or ""])
     os.replace(tmp, path)
 
 
