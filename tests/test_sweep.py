@@ -243,11 +243,12 @@ def test_summary_csv_aggregates_each_configuration(sweep_dir: tuple[Path, dict[s
     _, rows = read_csv(out / "results.csv")
     header, groups = read_csv(out / "summary.csv")
     assert header[:6] == ["scenario", "config", "controller.standoff_m", "runs", "failed", "pass_rate"]
-    assert header[6:10] == [
+    assert header[6:11] == [
         "visibility_any_mean",
         "visibility_any_std",
         "visibility_any_min",
         "visibility_any_max",
+        "visibility_any_n",
     ]
     assert len(groups) == 2
     for g in groups:
@@ -259,6 +260,7 @@ def test_summary_csv_aggregates_each_configuration(sweep_dir: tuple[Path, dict[s
             assert math.isclose(float(g[f"{m}_mean"]), values.mean(), rel_tol=1e-12)
             assert math.isclose(float(g[f"{m}_std"]), values.std(ddof=0), rel_tol=1e-9, abs_tol=1e-15)
             assert float(g[f"{m}_min"]) == values.min() and float(g[f"{m}_max"]) == values.max()
+            assert int(g[f"{m}_n"]) == values.size
     # --rank-by default visibility_any, higher is better: the best configuration has the highest mean
     best = report["best"]
     assert [b["rank"] for b in best] == [1, 2] and best[0]["higher_is_better"]

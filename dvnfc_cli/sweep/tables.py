@@ -10,7 +10,7 @@ runs report), `pass`; then dvnfc's own: `error` (why a job failed; empty when it
 summary.csv: `scenario`, `config`, the grid keys, `runs`, `failed` (jobs that raised or timed
 out), `pass_rate` (passed / runs, a failed job counting as not passed), then `<metric>_mean`,
 `_std` (population), `_min`, `_max` per metric over the runs that reported a value (a null,
-such as `settling_time_s` of a run that never settled, is left out).
+such as `settling_time_s` of a run that never settled, is left out), and `_n`, how many did.
 
 Ranking sign: higher is better for `visibility_*`, `gt_visibility_*`, `min_*` (separation and
 clearance margins), `detections`, `realtime_factor` and `pass_rate`; lower is better for every
@@ -25,7 +25,7 @@ import difflib
 import math
 import os
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -77,6 +77,8 @@ class ConfigStats:
     passed: int
     stats: dict[str, tuple[float, float, float, float] | None]
     """metric -> (mean, std, min, max) over the runs with a value, or None when no run has one."""
+    counts: dict[str, int] = field(default_factory=dict)
+    """metric -> how many runs reported a value (the `n` behind `stats`)."""
 
     @property
     def pass_rate(self) -> float:
@@ -117,7 +119,7 @@ def results_header(grid_keys: Sequence[str], metrics: Sequence[str]) -> list[str
 
 
 def summary_header(grid_keys: Sequence[str], metrics: Sequence[str]) -> list[str]:
-    stats = [f"{m}_{s}" for m in metrics for s in STAT_NAMES]
+    stats = [f"{m}_{s}" for m in metrics for s in (*STAT_NAMES, "n")]
     return ["scenario", "config", *grid_keys, "runs", "failed", "pass_rate", *stats]
 
 
@@ -174,9 +176,11 @@ def aggregate(rows: Sequence[Row], metrics: Sequence[str]) -> list[ConfigStats]:
     out: list[ConfigStats] = []
     for (scenario, config), members in groups.items():
         stats: dict[str, tuple[float, float, float, float] | None] = {}
+        counts: dict[str, int] = {}
         for m in metrics:
             values = [x for r in members if r.metrics and (x := _number(r.metrics.get(m))) is not None]
             stats[m] = _stats(values)
+            counts[m] = len(values)
         first = members[0].job
         out.append(
             ConfigStats(
@@ -188,6 +192,7 @@ def aggregate(rows: Sequence[Row], metrics: Sequence[str]) -> list[ConfigStats]:
                 failed=sum(r.error is not None for r in members),
                 passed=sum(r.passed for r in members),
                 stats=stats,
+                counts=counts,
             )
         )
     return out
@@ -201,6 +206,7 @@ def write_summary_csv(
         for m in metrics:
             s = g.stats.get(m)
             stat_cells.extend(format_value(v) for v in (s if s is not None else (None,) * len(STAT_NAMES)))
+            stat_cells.append(str(g.counts.get(m, 0)))
         return [
             g.scenario,
             g.config,
