@@ -321,3 +321,15 @@ def test_bad_seed_or_duration_is_blamed_on_the_option(tmp_path: Path, option: st
     line = result.stderr.strip()
     assert len(line.splitlines()) == 1 and option in line and "--set" not in line
     assert not (tmp_path / "r").exists()
+
+
+def test_a_rerun_path_under_a_file_is_refused_and_leaves_no_run_directory(tmp_path: Path) -> None:
+    blocker = tmp_path / "ro_file"
+    blocker.write_text("")
+    out = tmp_path / "X"
+    result = runner.invoke(
+        app, ["simulate", "--camera", "geometric", "--out", str(out), "--rerun", str(blocker / "x.rrd")]
+    )
+    assert result.exit_code == 2
+    assert "is a file, not a directory" in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert not out.exists()

@@ -112,6 +112,9 @@ def prepare_run_dir(out_dir: Path, *, force: bool) -> None:
 def check_output_file(path: Path, what: str) -> None:
     """Refuse an output file that cannot be written (a directory, no permission) before the long
     work starts, as one line naming it; an existing file is left as it is until it is written."""
+    blocking = next((p for p in path.parents if p.exists() and not p.is_dir()), None)
+    if blocking is not None:
+        raise InputError(f"cannot write the {what}: {blocking} is a file, not a directory", path=path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         with path.open("ab"):
@@ -237,16 +240,18 @@ def simulate_scenario(
 
 def _take_back(out_dir: Path, dir_existed: bool, rerun: Path | None, rerun_existed: bool) -> None:
     """Remove what a failed start-up made: its run files (the directory too if it made it)."""
-    with contextlib.suppress(OSError):
-        if rerun is not None and not rerun_existed:
+    if rerun is not None and not rerun_existed:
+        with contextlib.suppress(OSError):  # e.g. its "parent" is a file: there is nothing to remove
             rerun.unlink(missing_ok=True)
-        for name in RUN_FILES:
-            target = out_dir / name
+    for name in RUN_FILES:
+        target = out_dir / name
+        with contextlib.suppress(OSError):
             if target.is_dir():
                 shutil.rmtree(target)
             else:
                 target.unlink(missing_ok=True)
-        if not dir_existed:
+    if not dir_existed:
+        with contextlib.suppress(OSError):  # not empty: something else was put there meanwhile
             out_dir.rmdir()
 
 
