@@ -239,9 +239,23 @@ def _plot_distance(ax: Axes, d: RunData) -> None:
     _legend(ax)
 
 
+def _run_end_s(d: RunData) -> float | None:
+    """The last stamp of any of the run's series (None: the run holds no sample at all)."""
+    ends = [
+        float(np.max(np.asarray(t, dtype=np.float64)))
+        for t in (d.ctrl_t_s, d.human_t_s, d.cam_t_s, d.est_t_s)
+        if len(t)
+    ]
+    return max(ends) if ends else None
+
+
 def _time_markers(ax: Axes, d: RunData) -> None:
-    ax.axvline(d.approach_s, color="k", lw=0.8, ls=":")
-    if d.first_motion_s is not None:
+    """The approach end and the worker's first motion, where they fall inside the run: a marker
+    after the run's end (a run shorter than the approach) would stretch the time axis past the data."""
+    end = _run_end_s(d)
+    if end is None or d.approach_s <= end:
+        ax.axvline(d.approach_s, color="k", lw=0.8, ls=":")
+    if d.first_motion_s is not None and (end is None or d.first_motion_s <= end):
         ax.axvline(d.first_motion_s, color=HUMAN_COLOR, lw=0.8, ls=":")
 
 
@@ -276,10 +290,15 @@ def _plot_visibility(ax: Axes, d: RunData) -> None:
     gtv = np.asarray(d.cam_gt_visible, bool)
     n = len(d.uav_ids)
     labels = []
+    # a camera with a single tick has no period of its own: its bar takes the other cameras' (or
+    # a hundredth of the run), not a zero width that draws nothing
+    periods = [float(np.median(np.diff(t[cu == k]))) for k in range(n) if np.count_nonzero(cu == k) > 1]
+    end = _run_end_s(d)
+    dt_default = float(np.median(periods)) if periods else max((end or 0.0) / 100.0, 0.01)
     for k, u in enumerate(d.uav_ids):
         sel = cu == k
         tk = t[sel]
-        dt = float(np.median(np.diff(tk))) if tk.size > 1 else 0.0
+        dt = float(np.median(np.diff(tk))) if tk.size > 1 else dt_default
         y = n - 1 - k
         ax.broken_barh(
             _runs(tk, gtv[sel], dt), (y - 0.4, 0.8), facecolors="0.8", label="gt visible" if k == 0 else None

@@ -13,7 +13,7 @@ world/<uav>/camera/image                          onboard RGB (every `image_ever
 world/<uav>/camera/detection/{bbox,centroid,contour}  the detector's blob on the image
 world/<uav>/detection                             detection in the world frame
 world/<uav>/estimate                              fused estimate with its `sigma_scale`-sigma ellipsoid
-world/<uav>/desired                               formation controller output
+world/<uav>/desired                               formation controller output (every one, not decimated)
 plots/{distance_m,estimate_error_m,clearance_m,detected,gt_visible}/<uav>   time series
 events                                            text log: faults, collisions
 ```
@@ -145,6 +145,7 @@ class RerunSink:
         self._human_p_m: FloatArray | None = None
         self._cam_count: dict[str, int] = {}
         self._pinhole_logged: set[str] = set()
+        self._mount: dict[str, tuple[FloatArray, FloatArray]] = {}
         self._collisions: set[tuple[str, str]] = set()
         self._shown: dict[str, bool] = {}
         self._steps: dict[str, float] = {}
@@ -334,8 +335,15 @@ class RerunSink:
         if self._labels.get(u) != label:
             self._labels[u] = label
             rec.log(f"world/{u}/position", rr.Points3D.from_fields(positions=p[None], labels=[label]))
+            if not tick.active:
+                self._hide_camera_outputs(f"world/{u}")
         else:
             rec.log(f"world/{u}/position", rr.Points3D.from_fields(positions=p[None]))
+        mount = self._mount.get(u)
+        if not tick.active and mount is not None:
+            # a failed UAV's camera no longer ticks: its frustum goes on following the airframe
+            R_wc, p_wc = camera_pose_world(p, tick.q_true_xyzw, mount[0], mount[1])
+            rec.log(f"world/{u}/camera", rr.Transform3D.from_fields(translation=p_wc, mat3x3=R_wc))
         rec.log(f"world/{u}/odom", rr.Points3D.from_fields(positions=np.asarray(tick.odom.p_world_m)[None]))
         self._append_path(f"uav/{u}", f"world/{u}/path", tick.t_ns, p)
         if self._human_p_m is not None:
@@ -348,10 +356,18 @@ class RerunSink:
         u = tick.uav_id
         n = self._cam_count.get(u, 0)
         self._cam_count[u] = n + 1
+        base = f"world/{u}"
+        self._mount[u] = (np.asarray(tick.R_body_cam), np.asarray(tick.p_body_cam_m))
         if n % self.image_every:
+            # the controller's output is sparse (not on every camera tick): none is decimated away
+            if tick.step.desired is not None:
+                self._time(tick.t_ns)
+                self._show(
+                    f"{base}/desired",
+                    rr.Points3D.from_fields(positions=np.asarray(tick.step.desired.p_world_m)[None]),
+                )
             return
         rec = self.rec
-        base = f"world/{u}"
         self._time(tick.t_ns)
         if u not in self._pinhole_logged:
             self._pinhole_logged.add(u)
@@ -403,6 +419,17 @@ class RerunSink:
             camera_xyz=rr.ViewCoordinates.RDF,
             image_plane_distance=1.0,
         )
+
+    def _hide_camera_outputs(self, base: str) -> None:
+        """A UAV that failed: its image, overlays, detection, estimate and intent are no longer live."""
+        self._hide(f"{base}/camera/image", rr.Clear(recursive=False))
+        d = f"{base}/camera/detection"
+        self._hide(f"{d}/bbox", rr.Boxes2D.from_fields(centers=_EMPTY2, half_sizes=_EMPTY2))
+        self._hide(f"{d}/centroid", rr.Points2D.from_fields(positions=_EMPTY2))
+        self._hide(f"{d}/contour", rr.LineStrips2D.from_fields(strips=[]))
+        self._hide(f"{base}/detection", rr.Points3D.from_fields(positions=_EMPTY3))
+        self._hide(f"{base}/estimate", rr.Ellipsoids3D.from_fields(centers=_EMPTY3, half_sizes=_EMPTY3))
+        self._hide(f"{base}/desired", rr.Points3D.from_fields(positions=_EMPTY3))
 
     def _log_detection(self, base: str, tick: CameraTick) -> None:
         det = tick.step.detection
