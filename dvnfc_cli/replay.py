@@ -140,7 +140,21 @@ def _check_window(from_s: float | None, to_s: float | None) -> None:
 
 
 class Replayer:
-    """Feeds a log's inputs to one OnboardStack per UAV, in log order. Iterate or call `step()`."""
+    """Feeds a log's inputs to one OnboardStack per UAV, in log order, one stack step at a time.
+
+    `Replayer(path)` opens a ROS 1 `.bag`, a ROS 2 bag directory or an `.mcap` file (dvnfc's own
+    logs bring their scenario; `scenario=` gives one to other bags, `topics_map=` a --topics
+    MAP.yaml, `from_s`/`to_s` a window in seconds from the log's start). A path that cannot be
+    read, a log without UAV streams or a bad option raises `InputError` (`BagError` for the log
+    itself), with the path in the message.
+
+    `step()` returns the next `ReplayStep`, or None once the log is done (and every time after).
+    The replayer is also its own iterator: `for rs in rp` goes on from where `step()` left off,
+    and a log goes through the stacks once (open a new Replayer to replay it again).
+    `rp.streams` are the streams used per UAV, `rp.uav_ids` their ids, `rp.counters` what the
+    replay has consumed so far. Use it as a context manager, or call `close()` (again is a
+    no-op); stepping a closed replayer raises ValueError.
+    """
 
     def __init__(
         self,
@@ -152,9 +166,25 @@ class Replayer:
         to_s: float | None = None,
     ) -> None:
         self.path = Path(log_path)
+        self._iter: Iterator[ReplayStep] | None = None
+        self._closed = False
         _check_window(from_s, to_s)
         mapping = load_topic_map(topics_map) if topics_map is not None else None
         self.reader = open_log(self.path)
+        try:
+            self._open(scenario, mapping, topics_map, from_s, to_s)
+        except BaseException:
+            self.reader.close()
+            raise
+
+    def _open(
+        self,
+        scenario: Scenario | None,
+        mapping: Any,
+        topics_map: Path | None,
+        from_s: float | None,
+        to_s: float | None,
+    ) -> None:
         embedded = _scenario_from_log(self.reader)
         self.scenario = scenario if scenario is not None else embedded
         self.streams: StreamMap = discover_streams(
@@ -203,13 +233,11 @@ class Replayer:
         self.start_ns = None if from_s is None else t0 + round(from_s * 1e9)
         self.stop_ns = None if to_s is None else t0 + round(to_s * 1e9)
         if self.start_ns is not None and rng is not None and self.start_ns > rng[1]:
-            self.reader.close()
             raise InputError(
                 f"--from {from_s:g} s is past the end of the log ({(rng[1] - t0) * 1e-9:.3f} s long)",
                 path=self.path,
             )
         self._has_ticks = CAMERA_TICK_TOPIC in {t.name for t in self.reader.topics()}
-        self._iter: Iterator[ReplayStep] | None = None
         self._warned: set[tuple[str, str]] = set()
         self.passthrough_topics: tuple[str, ...] = ()
         """Topics not consumed by the stack but handed to `on_passthrough` (ground truth)."""
@@ -248,10 +276,19 @@ class Replayer:
     # -- stepping -------------------------------------------------------------------------------
 
     def __iter__(self) -> Iterator[ReplayStep]:
-        return self._steps()
+        return self
+
+    def __next__(self) -> ReplayStep:
+        rs = self.step()
+        if rs is None:
+            raise StopIteration
+        return rs
 
     def step(self) -> ReplayStep | None:
-        """The next stack step, None at the end of the log."""
+        """The next stack step, None at the end of the log (and at every call after it).
+        Raises ValueError once the replayer is closed."""
+        if self._closed:
+            raise ValueError(f"{self.path}: the replayer is closed")
         if self._iter is None:
             self._iter = self._steps()
         return next(self._iter, None)
@@ -602,7 +639,17 @@ class Replayer:
         return ReplayStep(step, odom, None)
 
     def close(self) -> None:
-        self.reader.close()
+        """Stop the reader thread and close the log; closing again does nothing."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self._iter is not None:
+                close = getattr(self._iter, "close", None)
+                if close is not None:
+                    close()  # the generator's finally stops and joins the reader thread
+        finally:
+            self.reader.close()
 
     def __enter__(self) -> Replayer:
         return self

@@ -12,6 +12,7 @@ outputs byte for byte. trajectories/ holds `K.tum` (the UAV's ground truth where
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from dataclasses import dataclass
@@ -23,7 +24,7 @@ import numpy as np
 from dvnfc_cli import __version__
 from dvnfc_cli.commands.simulate import TumSink, check_output_file, prepare_run_dir, write_summary
 from dvnfc_cli.core.metrics import error_stats
-from dvnfc_cli.errors import BagError, InputError
+from dvnfc_cli.errors import BagError, InputError, ScenarioError
 from dvnfc_cli.io import rosmsg
 from dvnfc_cli.records import FloatArray, Odometry, TeammateMessage
 from dvnfc_cli.replay import Replayer, replay_topics_for_copy, trace_record
@@ -287,37 +288,94 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
     return summary
 
 
-def run_closed_loop(req: ReplayRequest, *, progress: bool = False) -> dict[str, Any]:
-    """`--closed-loop`: re-simulate the UAVs in the log's scenario world under the stack's commands.
+def _closed_loop_scenario(req: ReplayRequest) -> tuple[Any, dict[str, str]]:
+    """The scenario a closed-loop replay simulates, and the log's `run` metadata.
 
-    The scenario comes from the log's metadata (dvnfc logs) or `--scenario`, with `--set`
-    overrides applied; the camera mode and seed are the recorded run's, so with no change the
-    run's trajectories come back exactly. The worker follows the scenario's keyframes, which is
-    what produced the log's ground truth.
-    """
-    from dvnfc_cli.commands.simulate import SimulateRequest, simulate_scenario
+    A dvnfc log's own scenario, or `--scenario FILE`; for a dvnfc log the file must have the
+    log's UAV ids, and the recorded seed and duration are kept (a `--set` may change them);
+    `--to S` ends the simulation S seconds in."""
     from dvnfc_cli.io.bag_reader import open_log
     from dvnfc_cli.replay import _scenario_from_log
     from dvnfc_cli.scenario import scenario_from_dict, scenario_to_dict
 
+    if req.from_s is not None:
+        raise InputError("--from is not available with --closed-loop: the world is simulated from its start")
+    if req.topics_map is not None:
+        raise InputError("--topics does not apply to --closed-loop: the UAVs are the scenario's")
+    if req.to_s is not None and not (math.isfinite(req.to_s) and req.to_s > 0.0):
+        raise InputError(f"--to must be a finite number of seconds > 0, got {req.to_s}")
     with open_log(req.bag) as reader:
         embedded = _scenario_from_log(reader)
-        run_meta = reader.metadata().get("run", {})
-    if req.scenario is not None:
-        sc = load_scenario(req.scenario, req.overrides)
-    elif embedded is not None:
-        sc = scenario_from_dict(
-            scenario_to_dict(embedded), source=f"{req.bag} (embedded)", overrides=req.overrides
-        )
-    else:
+        run_meta = dict(reader.metadata().get("run", {}))
+    if req.scenario is None and embedded is None:
         raise BagError(
             "--closed-loop needs a scenario: the log has none embedded, pass --scenario FILE", path=req.bag
         )
+    recorded: list[str] = []
+    if embedded is not None:  # the recorded run's seed and length, before the user's --set
+        recorded = [f"seed={embedded.seed}", f"duration_s={embedded.duration_s!r}"]
+    base = load_scenario(req.scenario) if req.scenario is not None else embedded
+    assert base is not None
+    if embedded is not None and req.scenario is not None:
+        log_ids = [u.id for u in embedded.uavs]
+        file_ids = [u.id for u in base.uavs]
+        if sorted(log_ids) != sorted(file_ids):
+            raise ScenarioError(
+                f"ids {', '.join(file_ids)} are not the log's ({', '.join(log_ids)} in {req.bag}): "
+                "--closed-loop re-simulates the log's UAVs",
+                file=req.scenario,
+                field="uavs",
+            )
+    overrides = [*recorded, *req.overrides]
+    source = f"{req.scenario}" if req.scenario is not None else f"{req.bag} (embedded)"
+    sc = scenario_from_dict(scenario_to_dict(base), source=source, overrides=tuple(overrides))
+    if req.to_s is not None and req.to_s < sc.duration_s:
+        sc = scenario_from_dict(scenario_to_dict(sc), source=source, overrides=(f"duration_s={req.to_s!r}",))
+    return sc, run_meta
+
+
+def _mark_closed_loop(out_dir: Path, req: ReplayRequest) -> None:
+    """summary.json of a closed-loop run says what it is (also when it was interrupted)."""
+    path = out_dir / "summary.json"
+    try:
+        summary = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return
+    summary["mode"] = "closed-loop"
+    summary["source"] = str(req.bag)
+    write_summary(path, summary)
+
+
+def _trace_closed_loop(run_log: Path, trace: Path) -> None:
+    """`--trace` of a closed-loop run: its stack steps, read back from the run's own log (an
+    open-loop replay of a dvnfc log reproduces them exactly)."""
+    with Replayer(run_log) as rp, _open_trace(trace) as f:
+        for rs in rp:
+            f.write(json.dumps(trace_record(rs), allow_nan=False) + "\n")
+
+
+def run_closed_loop(req: ReplayRequest, *, progress: bool = False) -> dict[str, Any]:
+    """`--closed-loop`: re-simulate the UAVs in the log's scenario world under the stack's commands.
+
+    The scenario comes from the log's metadata (dvnfc logs) or `--scenario` (for a dvnfc log it
+    must have the log's UAV ids), with `--set` overrides applied; the camera mode, seed and
+    duration are the recorded run's, so with no change the run's trajectories come back exactly.
+    The worker follows the scenario's keyframes, which is what produced the log's ground truth.
+    `--to S` ends the simulation at S s; `--from` and `--topics` are refused (the world starts at
+    its beginning, the UAVs are the scenario's). `--trace` is written from the new run's log.
+    """
+    from dvnfc_cli.commands.simulate import SimulateRequest, simulate_scenario
+
+    sc, run_meta = _closed_loop_scenario(req)
     out_dir = (
         req.out_dir
         if req.out_dir is not None
         else Path("runs") / f"closed-loop-{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
+    if _same_log(Path(req.bag), out_dir):
+        raise InputError("is the run directory of the log being replayed; choose another --out", path=out_dir)
+    if req.trace is not None:
+        check_output_file(req.trace, "trace")
     sim_req = SimulateRequest(
         out_dir=out_dir,
         camera=run_meta.get("camera", "rendered"),
@@ -326,14 +384,25 @@ def run_closed_loop(req: ReplayRequest, *, progress: bool = False) -> dict[str, 
         force=req.force,
         progress=progress,
     )
-    summary = simulate_scenario(
-        sc,
-        sim_req,
-        source=f"closed-loop replay of {req.bag}",
-        extra_metadata={
-            "replay": {"source": str(req.bag), "mode": "closed-loop", "overrides": json.dumps(req.overrides)}
-        },
-    )
+    try:
+        summary = simulate_scenario(
+            sc,
+            sim_req,
+            source=f"closed-loop replay of {req.bag}",
+            extra_metadata={
+                "replay": {
+                    "source": str(req.bag),
+                    "mode": "closed-loop",
+                    "overrides": json.dumps(req.overrides),
+                }
+            },
+        )
+    except KeyboardInterrupt:
+        _mark_closed_loop(out_dir, req)
+        raise
+    _mark_closed_loop(out_dir, req)
+    if req.trace is not None:
+        _trace_closed_loop(out_dir / "run.mcap", req.trace)
     summary["mode"] = "closed-loop"
     summary["source"] = str(req.bag)
     return summary

@@ -1,0 +1,115 @@
+"""Audit of `dvnfc replay bag --closed-loop` and of the Replayer API as a notebook uses it."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from bag_builders import write_ros2
+from cli_run import dvnfc
+
+from dvnfc_cli.errors import BagError
+from dvnfc_cli.replay import Replayer
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+
+
+@pytest.fixture(scope="module")
+def geo_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    run = tmp_path_factory.mktemp("cl") / "run"
+    code, _out, err = dvnfc("simulate", "--camera", "geometric", "--duration", "1.5", "--out", str(run))
+    assert code in (0, 1), err
+    return run / "run.mcap"
+
+
+def _one_error_line(code: int, err: str, *words: str) -> None:
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    for w in words:
+        assert w in lines[0]
+
+
+def test_closed_loop_refuses_to_replace_its_source(geo_log: Path) -> None:
+    code, _out, err = dvnfc(
+        "replay", "bag", str(geo_log), "--closed-loop", "--out", str(geo_log.parent), "--force"
+    )
+    _one_error_line(code, err, "being replayed")
+    assert geo_log.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "word"),
+    [
+        (("--from", "0.5"), "--from"),
+        (("--to", "-1"), "--to"),
+        (("--topics", "map.yaml"), "--topics"),
+    ],
+)
+def test_closed_loop_options_it_cannot_honour_are_refused(
+    geo_log: Path, tmp_path: Path, args: tuple[str, ...], word: str
+) -> None:
+    out = tmp_path / "o"
+    code, _o, err = dvnfc("replay", "bag", str(geo_log), "--closed-loop", *args, "--out", str(out))
+    _one_error_line(code, err, word)
+    assert not out.exists()
+
+
+def test_closed_loop_scenario_with_other_uavs_is_bad_input(geo_log: Path, tmp_path: Path) -> None:
+    code, _o, err = dvnfc(
+        "replay", "bag", str(geo_log), "--closed-loop", "--scenario", str(SCENARIOS / "team_of_two.yaml"),
+        "--out", str(tmp_path / "o"),
+    )  # fmt: skip
+    _one_error_line(code, err, "team_of_two.yaml", "uavs")
+
+
+def test_closed_loop_matching_scenario_keeps_the_log_length_and_writes_trace_and_mode(
+    geo_log: Path, tmp_path: Path
+) -> None:
+    out, trace = tmp_path / "o", tmp_path / "t.jsonl"
+    scenario = str(SCENARIOS / "tower_inspection.yaml")
+    args = ["--scenario", scenario, "--to", "1.0", "--trace", str(trace), "--out", str(out), "--json"]
+    code, stdout, err = dvnfc("replay", "bag", str(geo_log), "--closed-loop", *args)
+    assert code == 0, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["mode"] == "closed-loop" and summary["source"] == str(geo_log)
+    assert summary["duration_s"] == pytest.approx(1.0)
+    assert json.loads(stdout)["mode"] == "closed-loop"
+    lines = [json.loads(x) for x in trace.read_text().splitlines()]
+    assert lines and {r["uav"] for r in lines} == {"uav1", "uav2", "uav3"}
+    assert max(r["t_ns"] for r in lines) <= 1_000_000_000
+
+
+def test_closed_loop_of_a_foreign_bag_needs_a_scenario(tmp_path: Path) -> None:
+    import test_audit_bags as t
+
+    bag = write_ros2(tmp_path / "bag", t._camera())
+    code, _o, err = dvnfc("replay", "bag", str(bag), "--closed-loop", "--out", str(tmp_path / "o"))
+    _one_error_line(code, err, "--scenario")
+    with pytest.raises(BagError, match="no such file"):
+        Replayer(tmp_path / "missing.mcap")
+    with Replayer(bag) as rp:
+        assert rp.scenario is None and rp.uav_ids == ["uav1"]
+        assert sum(1 for _ in rp) == t.N
+
+
+def test_replayer_iterates_once_and_closes_cleanly(geo_log: Path) -> None:
+    with Replayer(geo_log) as rp:
+        first = rp.step()
+        assert first is not None
+        rest = sum(1 for _ in rp)  # goes on from step(), does not start the log again
+        frames = rp.counters.frames
+        assert rest + 1 == frames
+        assert rp.step() is None and rp.step() is None
+        assert sum(1 for _ in rp) == 0 and rp.counters.frames == frames
+    with pytest.raises(ValueError, match="closed"):
+        rp.step()
+    rp.close()  # again: nothing
+    rp2 = Replayer(geo_log)  # reopened, without `with`
+    assert rp2.step() is not None
+    rp2.close()  # in the middle: the reader thread stops
+    rp2.close()
+    with pytest.raises(ValueError, match="closed"):
+        next(iter(rp2))
+    assert "context manager" in (Replayer.__doc__ or "")
