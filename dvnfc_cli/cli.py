@@ -304,6 +304,8 @@ def replay_bag(
             from dvnfc_cli.commands.simulate import format_summary
 
             typer.echo(format_summary(summary))
+        if not summary["pass"]:  # a re-simulated run is judged like `simulate`: exit 1 on a miss
+            raise typer.Exit(1)
         return
     summary = run_replay(request)
     if json_out:

@@ -71,8 +71,8 @@ def test_closed_loop_matching_scenario_keeps_the_log_length_and_writes_trace_and
     scenario = str(SCENARIOS / "tower_inspection.yaml")
     args = ["--scenario", scenario, "--to", "1.0", "--trace", str(trace), "--out", str(out), "--json"]
     code, stdout, err = dvnfc("replay", "bag", str(geo_log), "--closed-loop", *args)
-    assert code == 0, err
     summary = json.loads((out / "summary.json").read_text())
+    assert code == (0 if summary["pass"] else 1), err  # judged like simulate: 1 on a missed expect
     assert summary["mode"] == "closed-loop" and summary["source"] == str(geo_log)
     assert summary["duration_s"] == pytest.approx(1.0)
     assert json.loads(stdout)["mode"] == "closed-loop"
