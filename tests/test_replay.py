@@ -261,3 +261,25 @@ def test_replay_writes_a_rerun_recording(geometric_log: Path, tmp_path: Path) ->
     )
     assert result.exit_code == 0, result.stderr
     assert rrd.stat().st_size > 1000 and rrd.read_bytes()[:4] == b"RRF2"
+
+
+def test_replay_rerun_recording_has_the_3d_scene(geometric_log: Path, tmp_path: Path) -> None:
+    """A replay's recording draws the worker and the UAVs (positions, paths, camera frusta) from
+    the log, not only the camera ticks' overlays."""
+    from test_viz import _column
+
+    rrd = tmp_path / "rep.rrd"
+    result = runner.invoke(
+        app, ["replay", "bag", str(geometric_log), "--out", str(tmp_path / "rp"), "--rerun", str(rrd)]
+    )
+    assert result.exit_code == 0, result.stderr
+
+    def timed_rows(entity: str, column: str) -> int:
+        times, _ = _column(rrd, entity, column)
+        return sum(t is not None for t in times)
+
+    # the log has 10 s: the recording's 10 Hz decimation gives about 100 timed rows each
+    assert timed_rows("/world/human/position", "Points3D:positions") > 50
+    for u in ("uav1", "uav2", "uav3"):
+        assert timed_rows(f"/world/{u}/position", "Points3D:positions") > 50
+        assert timed_rows(f"/world/{u}/camera", "Transform3D:translation") > 50  # the frustum moves

@@ -174,6 +174,9 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
     tracks = _UavTracks(replayer.uav_ids)
     truth_topics = {rosmsg.UavTopics(u).ground_truth_pose: u for u in replayer.uav_ids}
 
+    truth_now: dict[str, tuple[FloatArray, FloatArray]] = {}
+    """Each UAV's latest true pose from the log (the rerun recording draws it; else odometry)."""
+
     def passthrough(topic: str, t_ns: int, msg: object) -> None:
         sink.copy_msg(topic, t_ns, msg)
         if topic == rosmsg.HUMAN_GT_TOPIC:
@@ -181,13 +184,19 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
             human_t.append(t_ns * 1e-9)
             human_p.append(p)
             tum.on_human(t_ns, p, _q)
+            if rr is not None:
+                rr.on_human(t_ns, p, _q)
         elif topic in truth_topics:
             _t, p, q = rosmsg.pose_from_msg(msg)
             tracks.on_truth(truth_topics[topic], t_ns, p, q)
+            truth_now[truth_topics[topic]] = (p, q)
 
     def consumed_odometry(uid: str, t_ns: int, odom: Odometry, v_body: FloatArray) -> None:
         sink.on_odometry(uid, t_ns, odom, v_body)
         tracks.on_odometry(uid, odom)
+        if rr is not None:  # positions, paths and camera frusta of the UAVs in the recording
+            p, q = truth_now.get(uid, (odom.p_world_m, odom.q_xyzw))
+            rr.on_uav(UavTick(t_ns, uid, odom, p, q, True, v_body))
 
     def consumed_received(uid: str, t_ns: int, msg: TeammateMessage) -> None:
         sink.on_received(uid, msg)
