@@ -67,17 +67,17 @@ def _same_log(bag: Path, out_dir: Path) -> bool:
     return src == out or src == out / "run.mcap"
 
 
-def _stamp_ns(item: Any) -> int:
-    return int(item.t_ns) if isinstance(item, Odometry) else int(item[0])
+Pose = tuple[int, FloatArray, FloatArray]
+"""(t_ns, p_world_m, q_xyzw)."""
 
 
-def _add_increasing(track: list[Any], t_ns: int, item: Any) -> None:
-    """Append to a track whose TUM stamps (float seconds) must strictly increase: an item with
+def _add_increasing(track: list[Pose], pose: Pose) -> None:
+    """Append to a track whose TUM stamps (float seconds) must strictly increase: a pose with
     the last one's stamp replaces it, an older one is left out."""
-    if track and t_ns * 1e-9 == _stamp_ns(track[-1]) * 1e-9:
-        track[-1] = item
-    elif not track or t_ns * 1e-9 > _stamp_ns(track[-1]) * 1e-9:
-        track.append(item)
+    if track and pose[0] * 1e-9 == track[-1][0] * 1e-9:
+        track[-1] = pose
+    elif not track or pose[0] * 1e-9 > track[-1][0] * 1e-9:
+        track.append(pose)
 
 
 class _UavTracks:
@@ -87,24 +87,20 @@ class _UavTracks:
     before replaces it (a tf correction of the same instant), an older one is left out."""
 
     def __init__(self, uav_ids: list[str]) -> None:
-        self.truth: dict[str, list[tuple[int, FloatArray, FloatArray]]] = {u: [] for u in uav_ids}
-        self.odom: dict[str, list[Odometry]] = {u: [] for u in uav_ids}
+        self.truth: dict[str, list[Pose]] = {u: [] for u in uav_ids}
+        self.odom: dict[str, list[Pose]] = {u: [] for u in uav_ids}
 
     def on_truth(self, uid: str, t_ns: int, p: FloatArray, q: FloatArray) -> None:
-        _add_increasing(self.truth[uid], t_ns, (t_ns, p, q))
+        _add_increasing(self.truth[uid], (t_ns, p, q))
 
     def on_odometry(self, uid: str, odom: Odometry) -> None:
-        _add_increasing(self.odom[uid], odom.t_ns, odom)
+        _add_increasing(self.odom[uid], (odom.t_ns, odom.p_world_m, odom.q_xyzw))
 
     def to(self, tum: TumSink) -> None:
-        for uid in self.truth:
-            if self.truth[uid]:
-                for t_ns, p, q in self.truth[uid]:
-                    o = Odometry(t_ns, p, q, np.zeros(3), np.zeros((3, 3)))
-                    tum.on_uav(UavTick(t_ns, uid, o, p, q, True))
-            else:
-                for o in self.odom[uid]:
-                    tum.on_uav(UavTick(o.t_ns, uid, o, o.p_world_m, o.q_xyzw, True))
+        for uid, truth in self.truth.items():
+            for t_ns, p, q in truth or self.odom[uid]:  # TumSink writes the tick's pose only
+                o = Odometry(t_ns, p, q, np.zeros(3), np.zeros((3, 3)))
+                tum.on_uav(UavTick(t_ns, uid, o, p, q, True))
 
 
 def _say_streams(replayer: Replayer) -> None:

@@ -433,9 +433,14 @@ def decode_compressed_msg(msg: CompressedLike) -> tuple[NDArray[Any], str]:
     `"16UC1; compressedDepth [png|rvl]"` / `"32FC1; compressedDepth [png|rvl]"`
     (12-byte header, 32FC1 as quantised inverse depth with depthQuantA/B).
     """
-    fmt = str(msg.format)
+    return decode_compressed(str(msg.format), msg.data)
+
+
+def decode_compressed(fmt: str, data_in: Any) -> tuple[NDArray[Any], str]:
+    """`decode_compressed_msg` of a CompressedImage's two fields: its format and data (bytes or
+    a uint8 array), e.g. the pair `encode_compressed` returns."""
     original, codec = _parse_format(fmt)
-    data = _as_bytes(msg.data)
+    data = _as_bytes(data_in)
     if "compresseddepth" in codec or "compresseddepth" in fmt.lower():
         return _decode_compressed_depth(data, original or "16UC1", codec, fmt)
     if original is not None and original not in _LAYOUT:

@@ -24,7 +24,7 @@ from dvnfc_cli.core.flight import FlightController
 from dvnfc_cli.core.obstacles import world_geometry
 from dvnfc_cli.core.warmup import load_kernels
 from dvnfc_cli.gil import short_switch_interval
-from dvnfc_cli.io.images import decode_compressed_msg, depth_mm_to_m, encode_compressed
+from dvnfc_cli.io.images import decode_compressed, depth_mm_to_m, encode_compressed
 from dvnfc_cli.io.rosmsg import odometry_as_logged
 from dvnfc_cli.records import CameraFrame, Detection, FloatArray, Intrinsics
 from dvnfc_cli.sim.comms import CommsModel
@@ -58,14 +58,6 @@ class SimProgress:
     duration_s: float
     wall_s: float
     visible_now: bool
-
-
-@dataclass(frozen=True)
-class _Compressed:
-    """(format, data) as the CompressedImage fields the decoder reads."""
-
-    format: str
-    data: bytes
 
 
 def _seeds(seed: int, n: int) -> list[np.random.Generator]:
@@ -173,7 +165,7 @@ class Simulation:
             encoding = "rgb8"
             if self.options.images == "jpeg":
                 rgb_compressed = encode_compressed(rgb, "jpeg")
-                rgb, encoding = decode_compressed_msg(_Compressed(*rgb_compressed))
+                rgb, encoding = decode_compressed(*rgb_compressed)
             frame = CameraFrame(
                 t_ns=t_ns,
                 uav_id=uid,
