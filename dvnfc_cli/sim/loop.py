@@ -25,7 +25,6 @@ from dvnfc_cli.core.obstacles import world_geometry
 from dvnfc_cli.core.warmup import load_kernels
 from dvnfc_cli.gil import short_switch_interval
 from dvnfc_cli.io.images import decode_compressed, depth_mm_to_m, encode_compressed
-from dvnfc_cli.io.rosmsg import odometry_as_logged
 from dvnfc_cli.records import CameraFrame, Detection, FloatArray, Intrinsics
 from dvnfc_cli.sim.comms import CommsModel
 from dvnfc_cli.sim.faults import FaultSchedule
@@ -252,11 +251,10 @@ class Simulation:
                 self.odom_noise[uid].set_sigma(
                     self.faults.odom_sigma_m(uid, self.scenario.sim.odom_sigma_m, t_s)
                 )
-                odom = self.odom_noise[uid].measure(
-                    t_ns, self.ctrl_dt_ns * 1e-9, st.p_world_m, st.q_xyzw, st.v_world_mps
-                )
                 # what the stack sees is exactly what the log holds (body-frame twist round trip)
-                odom, v_body, R_odom[uid] = odometry_as_logged(odom)
+                odom, v_body, R_odom[uid] = self.odom_noise[uid].measure(
+                    t_ns, self.ctrl_dt_ns * 1e-9, self.world.state_row(uid), st.R_world_body
+                )
                 if uid not in self.failed and self.faults.failed(uid, t_s):
                     self._fail(
                         t_ns,

@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dvnfc_cli import config
-from dvnfc_cli.core.geometry import R_body_cam, all_finite, norm, quat_to_rot, rot_to_quat, rot_z
+from dvnfc_cli.core.geometry import R_body_cam, all_finite, rot_to_quat, rot_z
 from dvnfc_cli.core.obstacles import (
     PLATFORM_THICKNESS_M,
     TOWER_BRACE_RADIUS_M,
@@ -49,6 +49,7 @@ from dvnfc_cli.errors import InputError, ScenarioError
 from dvnfc_cli.records import FloatArray, Intrinsics
 from dvnfc_cli.sim.colors import UNIFORM_RGB, color_rgb
 from dvnfc_cli.sim.human import HumanMotion, HumanPose
+from dvnfc_cli.sim.state_kernels import STATE_FIELDS, read_states
 
 # -- appearance -------------------------------------------------------------------------------
 
@@ -548,6 +549,11 @@ class World:
         self._dirty = True
         self._states: dict[str, UavState] = {}
         """uav_state cache, cleared whenever the physics state changes."""
+        self._state_row = {uid: i for i, uid in enumerate(self.uavs)}
+        self._qpos_adr = np.array([h.qpos_adr for h in self.uavs.values()], dtype=np.int64)
+        self._qvel_adr = np.array([h.qvel_adr for h in self.uavs.values()], dtype=np.int64)
+        self._state_rows: FloatArray | None = None
+        """Every UAV's state as of the last change (`state_kernels.read_states`), read at once."""
         # Linear drag -c v at the centre of mass (the body origin): damping of the free joints'
         # translational dofs (world-frame velocity), which MuJoCo applies inside its step
         # (implicitly, with the Euler integrator) instead of a force set before every step.
@@ -565,6 +571,7 @@ class World:
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         self._states.clear()
+        self._state_rows = None
         for h in self.uavs.values():
             q = rot_to_quat(rot_z(h.yaw0_rad))
             d.qpos[h.qpos_adr : h.qpos_adr + 3] = h.start_m
@@ -600,6 +607,7 @@ class World:
         mujoco.mj_step(m, d, int(n_steps))
         self._dirty = True
         self._states.clear()
+        self._state_rows = None
 
     def set_uav_state(
         self,
@@ -627,6 +635,7 @@ class World:
             d.ctrl[h.ctrl_sel] = f
         self._dirty = True
         self._states.clear()
+        self._state_rows = None
 
     def set_human(self, t_s: float) -> HumanPose:
         """Pose the worker's mocap bodies for time t (keyframes, heading, gait)."""
@@ -679,26 +688,28 @@ class World:
             st = self._states[uav_id] = self._read_uav_state(uav_id)
         return st
 
+    def state_row(self, uav_id: str) -> FloatArray:
+        """The UAV's true state as one read-only row of `state_kernels.STATE_FIELDS` floats."""
+        rows = self._state_rows
+        if rows is None:
+            rows = np.empty((len(self._state_row), STATE_FIELDS))
+            read_states(self.data.qpos, self.data.qvel, self._qpos_adr, self._qvel_adr, rows)
+            rows.setflags(write=False)  # shared by every caller until the state changes
+            self._state_rows = rows
+        row: FloatArray = rows[self._state_row[self._handle(uav_id).id]]
+        return row
+
     def _read_uav_state(self, uav_id: str) -> UavState:
         h = self._handle(uav_id)
         d = self.data
-        qw, qx, qy, qz = d.qpos[h.qpos_adr + 3 : h.qpos_adr + 7].tolist()
-        q = np.array([qx, qy, qz, qw])
-        q = q / norm(q)
-        qvel = d.qvel[h.qvel_adr : h.qvel_adr + 6].copy()
-        arrays = (
-            d.qpos[h.qpos_adr : h.qpos_adr + 3].copy(),
-            q,
-            qvel[:3],
-            qvel[3:],
-            quat_to_rot(q),
+        row = self.state_row(uav_id)
+        thrust = (
             np.array(d.act[h.act_sel], dtype=np.float64)
             if h.act_adr[0] >= 0
-            else np.clip(d.ctrl[h.ctrl_sel], 0.0, self.scenario.uav_model.max_rotor_thrust_n),
+            else np.clip(d.ctrl[h.ctrl_sel], 0.0, self.scenario.uav_model.max_rotor_thrust_n)
         )
-        for a in arrays:
-            a.setflags(write=False)  # shared by every caller until the state changes
-        return UavState(*arrays)
+        thrust.setflags(write=False)
+        return UavState(row[0:3], row[3:7], row[7:10], row[10:13], row[13:22].reshape(3, 3), thrust)
 
     def camera_mount(self, uav_id: str) -> tuple[FloatArray, FloatArray]:
         """(R_body_cam, p_body_cam_m): the optical frame of the UAV's camera in its body frame."""
