@@ -6,7 +6,7 @@ import numpy as np
 
 from dvnfc_cli.config import TrackerConfig, UavModelConfig
 from dvnfc_cli.core.jit import kernel
-from dvnfc_cli.core.so3 import So3Controller, allocate_into, allocation_inverse, so3_law, vec3_copy
+from dvnfc_cli.core.so3 import So3Controller, allocate_into, allocation_inverse, so3_law
 from dvnfc_cli.core.tracker import MpcTracker, advance
 from dvnfc_cli.records import FloatArray, TrackerReference
 
@@ -21,9 +21,10 @@ class FlightController:
         self.dt_s = 1.0 / tracker.rate_hz
         self.tracker = MpcTracker(tracker, np.asarray(p0_world_m, float), yaw0_rad)
         self.so3 = So3Controller(uav)
-        self.reference: TrackerReference | None = None
-        self._Binv = allocation_inverse(uav)
-        self._t_max = float(uav.max_rotor_thrust_n)
+        self._consts = _constants(
+            self.tracker, self.so3, allocation_inverse(uav), self.dt_s, float(uav.max_rotor_thrust_n)
+        )
+        self._t_ns: int | None = None
 
     def set_goal(self, p_world_m: FloatArray, yaw_rad: float) -> None:
         self.tracker.set_goal(np.asarray(p_world_m, float), yaw_rad)
@@ -45,75 +46,93 @@ class FlightController:
         """One control tick: returns the four rotor thrust commands in newtons.
 
         The same arithmetic as `tracker.step` -> `so3.compute` -> `allocate`, in one compiled
-        call after the tracker's (Python) planning decision.
+        call after the tracker's (Python) planning decision. Its arrays go in packed (the state,
+        the measurement, the outputs: one buffer each), which halves the call's overhead.
         """
         tr, so3 = self.tracker, self.so3
         bx, by = tr.prepare()
-        p, v, a = tr.p_world_m.copy(), tr.v_world_mps.copy(), tr.a_world_mps2.copy()
-        F, Rd, M, thrusts = np.empty(3), np.empty((3, 3)), np.empty(3), np.empty(4)
-        yaw, rate = _control_tick(
-            p,
-            v,
-            a,
-            tr.last_plan_jerk[0],
-            bx,
-            by,
-            tr.lim,
-            self.dt_s,
-            *tr.yaw_args(),
-            so3.gains,
-            so3.inertia,
-            vec3_copy(p_world_m),
-            vec3_copy(v_world_mps),
-            np.array(R_world_body, dtype=np.float64).reshape(3, 3),  # a writable copy, as vec3_copy
-            vec3_copy(omega_body_radps),
-            so3.int_ex,
-            F,
-            Rd,
-            M,
-            self._Binv,
-            self._t_max,
-            thrusts,
+        pva = np.concatenate((tr.p_world_m, tr.v_world_mps, tr.a_world_mps2))
+        meas = np.concatenate(
+            (
+                np.asarray(p_world_m, dtype=np.float64).reshape(3),
+                np.asarray(v_world_mps, dtype=np.float64).reshape(3),
+                np.asarray(R_world_body, dtype=np.float64).reshape(9),
+                np.asarray(omega_body_radps, dtype=np.float64).reshape(3),
+            )
         )
-        self.reference = tr.commit(t_ns, p, v, a, yaw, rate)
-        so3.last_force_world_n, so3.last_Rd = F, Rd
-        return thrusts
+        out = np.empty(_OUT_FIELDS)
+        yaw, rate = _control_tick(
+            pva, tr.last_plan_jerk[0], self._consts, meas, so3.int_ex, out, bx, by, *tr.yaw_args()[:3]
+        )
+        tr.commit_state(pva[0:3], pva[3:6], pva[6:9], yaw, rate)
+        self._t_ns = int(t_ns)
+        so3.last_force_world_n, so3.last_Rd = out[0:3], out[3:12].reshape(3, 3)
+        return out[15:19]
+
+    @property
+    def reference(self) -> TrackerReference | None:
+        """The tracker's reference at the end of the last control tick (None before the first)."""
+        if self._t_ns is None:
+            return None
+        return self.tracker.reference(self._t_ns)
+
+
+_OUT_FIELDS = 19
+"""Outputs of `_control_tick`: force (0:3), desired rotation (3:12), moment (12:15), thrusts (15:19)."""
+
+
+def _constants(
+    tracker: MpcTracker, so3: So3Controller, Binv: FloatArray, dt_s: float, t_max: float
+) -> FloatArray:
+    """The per-tick constants of `_control_tick`, in one array: lim (0:5), gains (5:14),
+    inertia (14:17), allocation inverse (17:33, row-major), dt, max thrust, max yaw rate and
+    acceleration (33:37)."""
+    _, _, _, w_max, yaw_acc = tracker.yaw_args()
+    return np.concatenate(
+        (tracker.lim, so3.gains, so3.inertia, np.asarray(Binv).reshape(16), [dt_s, t_max, w_max, yaw_acc])
+    )
 
 
 @kernel
 def _control_tick(
-    p: FloatArray,
-    v: FloatArray,
-    a: FloatArray,
+    pva: FloatArray,
     jerk: FloatArray,
+    consts: FloatArray,
+    meas: FloatArray,
+    int_ex: FloatArray,
+    out: FloatArray,
     bx: float,
     by: float,
-    lim: FloatArray,
-    dt: float,
     yaw: float,
     yaw_rate: float,
     goal_yaw: float,
-    w_max: float,
-    yaw_acc: float,
-    gains: FloatArray,
-    inertia: FloatArray,
-    p_meas: FloatArray,
-    v_meas: FloatArray,
-    R: FloatArray,
-    W: FloatArray,
-    int_ex: FloatArray,
-    F_out: FloatArray,
-    Rd_out: FloatArray,
-    M_out: FloatArray,
-    Binv: FloatArray,
-    t_max: float,
-    thrusts_out: FloatArray,
 ) -> tuple[float, float]:
-    """tracker.advance, then the SO(3) law on the new reference, then the rotor allocation.
+    """tracker.advance on (p, v, a) = pva in place, then the SO(3) law on the new reference with
+    the measurement (p, v, R, omega) = meas, then the rotor allocation (`out`: see _OUT_FIELDS).
     Returns the tracker's new (yaw, yaw rate)."""
+    p, v, a = pva[0:3], pva[3:6], pva[6:9]
+    lim, gains, inertia = consts[0:5], consts[5:14], consts[14:17]
+    Binv = consts[17:33].reshape((4, 4))
+    dt, t_max, w_max, yaw_acc = consts[33], consts[34], consts[35], consts[36]
     yaw, yaw_rate = advance(p, v, a, jerk, bx, by, lim, dt, yaw, yaw_rate, goal_yaw, w_max, yaw_acc)
+    M = out[12:15]
     thrust = so3_law(
-        gains, inertia, p_meas, v_meas, R, W, p, v, a, yaw, yaw_rate, dt, int_ex, F_out, Rd_out, M_out
+        gains,
+        inertia,
+        meas[0:3],
+        meas[3:6],
+        meas[6:15].reshape((3, 3)),
+        meas[15:18],
+        p,
+        v,
+        a,
+        yaw,
+        yaw_rate,
+        dt,
+        int_ex,
+        out[0:3],
+        out[3:12].reshape((3, 3)),
+        M,
     )
-    allocate_into(Binv, t_max, thrust, M_out[0], M_out[1], M_out[2], thrusts_out)
+    allocate_into(Binv, t_max, thrust, M[0], M[1], M[2], out[15:19])
     return yaw, yaw_rate

@@ -109,6 +109,10 @@ class LocalKF:
         """Stamp of the last measurement used."""
         self._estimate: Estimate | None = None
         self._last_nis: float | None = None
+        self._nis_args: tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None = None
+        """(prior x, prior P, z, R) of the latest update, until last_nis is asked for."""
+        self._FQ_of_td: tuple[float, FloatArray, FloatArray] | None = None
+        """(td, F, Q) of the latest prediction: the camera's step repeats, so do they."""
         self.updates = 0
         self.misses = 0
         self.dropped_stale = 0
@@ -132,6 +136,9 @@ class LocalKF:
     @property
     def last_nis(self) -> float | None:
         """Normalised innovation squared of the latest update (None if the latest step had none)."""
+        if self._nis_args is not None:
+            self._last_nis = innovation_nis(*self._nis_args, H_POS)
+            self._nis_args = None
         return self._last_nis
 
     def counters(self) -> dict[str, int]:
@@ -151,6 +158,7 @@ class LocalKF:
             return None
         self._t_last_ns = t_ns
         self._last_nis = None
+        self._nis_args = None
         z, R = self._checked(z_world_m, R_world_m2)
         max_gap_ns = self.cfg.max_gap_s * NS_PER_S
         gap_ns = None if self._t_meas_ns is None else t_ns - self._t_meas_ns
@@ -171,7 +179,7 @@ class LocalKF:
             self._initialise(t_ns, z, R)
         else:
             self._predict_to(t_ns)
-            self._last_nis = innovation_nis(self._x(), self._P(), z, R, H_POS)
+            self._nis_args = (self._x(), self._P(), z, R)  # last_nis is computed when asked for
             self._kf.update(z, R=R, H=H_POS)
         self.updates += 1
         self._t_meas_ns = t_ns
@@ -209,7 +217,13 @@ class LocalKF:
     def _predict_to(self, t_ns: int) -> None:
         assert self._t_filter_ns is not None
         td_s = (t_ns - self._t_filter_ns) / NS_PER_S
-        self._kf.predict(F=cv_F(td_s), Q=cv_Q(td_s, self.cfg.accel_sigma_mps2))
+        cached = self._FQ_of_td
+        if cached is None or cached[0] != td_s:
+            F, Q = cv_F(td_s), cv_Q(td_s, self.cfg.accel_sigma_mps2)
+            F.setflags(write=False)
+            Q.setflags(write=False)
+            cached = self._FQ_of_td = (td_s, F, Q)
+        self._kf.predict(F=cached[1], Q=cached[2])
         self._t_filter_ns = t_ns
 
     def _x(self) -> FloatArray:

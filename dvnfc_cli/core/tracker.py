@@ -456,17 +456,24 @@ class MpcTracker:
     def commit(
         self, t_ns: int, p: FloatArray, v: FloatArray, a: FloatArray, yaw: float, rate: float
     ) -> TrackerReference:
-        """Take the state `advance` produced (fresh arrays, kept as they are) as the new state;
-        the reference at the end of the period (with copies of them)."""
+        """`commit_state`, then the reference at the end of the period."""
+        self.commit_state(p, v, a, yaw, rate)
+        return self.reference(t_ns)
+
+    def commit_state(self, p: FloatArray, v: FloatArray, a: FloatArray, yaw: float, rate: float) -> None:
+        """Take the state `advance` produced (fresh arrays, kept as they are) as the new state."""
         self.p_world_m, self.v_world_mps, self.a_world_mps2 = p, v, a
         self.yaw_rad, self.yaw_rate_radps = yaw, rate
+
+    def reference(self, t_ns: int) -> TrackerReference:
+        """The current state as the reference at `t_ns` (with copies of its arrays)."""
         return TrackerReference(
             t_ns=int(t_ns),
-            p_world_m=p.copy(),
-            v_world_mps=v.copy(),
-            a_world_mps2=a.copy(),
-            yaw_rad=yaw,
-            yaw_rate_radps=rate,
+            p_world_m=self.p_world_m.copy(),
+            v_world_mps=self.v_world_mps.copy(),
+            a_world_mps2=self.a_world_mps2.copy(),
+            yaw_rad=self.yaw_rad,
+            yaw_rate_radps=self.yaw_rate_radps,
         )
 
     def predicted_p_world_m(self) -> FloatArray:
