@@ -162,6 +162,8 @@ class Fusion:
                 age_s = max(0.0, (t_ns - local.t_ns) / NS_PER_S)
                 if age_s > self.cfg.max_age_s:
                     self.dropped_old_local += 1
+                elif members:  # the common case, in one compiled call
+                    return self._fuse(t_ns, members, local, age_s)
                 else:
                     z_x, z_P = self._predict_mean([local], [age_s])
             else:
@@ -190,7 +192,11 @@ class Fusion:
                 x, O = x_hat, O_hat
                 self.predictions_only += 1
 
-        if float(np.max(np.linalg.eigvalsh(O[0:3, 0:3]))) > self.cfg.lost_pos_sigma_m**2:
+        return self._output(t_ns, x, O, float(np.max(np.linalg.eigvalsh(O[0:3, 0:3]))))
+
+    def _output(self, t_ns: int, x: FloatArray, O: FloatArray, max_pos_var: float) -> Estimate | None:
+        """The step's estimate, or None (lost) when its largest position variance is too large."""
+        if max_pos_var > self.cfg.lost_pos_sigma_m**2:
             self.lost += 1
             self._own = None
             self._estimate = None
@@ -198,6 +204,22 @@ class Fusion:
         self._own = Estimate(t_ns=t_ns, uav_id=self.uav_id, x=x, P=O)
         self._estimate = self._own
         return self._own
+
+    def _fuse(
+        self, t_ns: int, members: list[Estimate], local: Estimate, local_age_s: float
+    ) -> Estimate | None:
+        """The aged step with members and a usable local estimate, in one call of `_fuse_aged`."""
+        x, O, max_var = _fuse_aged(
+            np.array([m.x for m in members]),
+            np.array([m.P for m in members]),
+            np.array([max(0.0, (t_ns - m.t_ns) / NS_PER_S) for m in members]),
+            np.array([local.x]),
+            np.array([local.P]),
+            np.array([local_age_s]),
+            *self._noise,
+        )
+        self.corrections += 1
+        return self._output(t_ns, x, O, max_var)
 
     # -- outputs --------------------------------------------------------------------------
 
@@ -269,3 +291,24 @@ def _predict_mean(
         x_sum += F @ xs[j]
         O_sum += (F @ Ps[j]) @ F.T + _process_noise(a, step_s, pos_var, vel_var)
     return x_sum / k, O_sum / k
+
+
+@kernel
+def _fuse_aged(
+    xs: FloatArray,
+    Ps: FloatArray,
+    ages_s: FloatArray,
+    local_x: FloatArray,
+    local_P: FloatArray,
+    local_age_s: FloatArray,
+    step_s: float,
+    pos_var: float,
+    vel_var: float,
+) -> tuple[FloatArray, FloatArray, float]:
+    """The aged-mode step of `Fusion.step` with members and a local estimate, as the Python
+    path computes it: the local estimate predicted by its age (z, Z), the members' aged mean
+    (x_hat, O_hat), the correction; returns (x, O, largest eigenvalue of O's position block)."""
+    z_x, z_P = _predict_mean(local_x, local_P, local_age_s, step_s, pos_var, vel_var)
+    x_hat, O_hat = _predict_mean(xs, Ps, ages_s, step_s, pos_var, vel_var)
+    x, O = update(x_hat, O_hat, C @ z_x, C @ z_P @ C.T, C)
+    return x, O, np.max(np.linalg.eigvalsh(O[0:3, 0:3].copy()))
