@@ -181,7 +181,7 @@ def test_load_kernels_leaves_nothing_to_compile_in_a_run() -> None:
     assert out["after"] == out["before"]
     loaded = {k for k, n in out["before"].items() if n > 0}
     for name in (
-        "tracker._admm_solve",
+        "fusion._fuse_aged",
         "flight._control_tick",
         "fusion._predict_mean",
         "formation._minimize_dvnfc",

@@ -7,7 +7,7 @@ import numpy as np
 from dvnfc_cli.config import TrackerConfig, UavModelConfig
 from dvnfc_cli.core.jit import kernel
 from dvnfc_cli.core.so3 import So3Controller, allocate_into, allocation_inverse, so3_law
-from dvnfc_cli.core.tracker import MpcTracker, advance
+from dvnfc_cli.core.tracker import MpcTracker, plan_and_advance
 from dvnfc_cli.records import FloatArray, TrackerReference
 
 
@@ -46,11 +46,10 @@ class FlightController:
         """One control tick: returns the four rotor thrust commands in newtons.
 
         The same arithmetic as `tracker.step` -> `so3.compute` -> `allocate`, in one compiled
-        call after the tracker's (Python) planning decision. Its arrays go in packed (the state,
+        call, planning included. Its arrays go in packed (the state,
         the measurement, the outputs: one buffer each), which halves the call's overhead.
         """
         tr, so3 = self.tracker, self.so3
-        bx, by = tr.prepare()
         pva = np.concatenate((tr.p_world_m, tr.v_world_mps, tr.a_world_mps2))
         meas = np.concatenate(
             (
@@ -61,9 +60,23 @@ class FlightController:
             )
         )
         out = np.empty(_OUT_FIELDS)
-        yaw, rate = _control_tick(
-            pva, tr.last_plan_jerk[0], self._consts, meas, so3.int_ex, out, bx, by, *tr.yaw_args()[:3]
+        u = np.empty((tr.cfg.horizon_steps, 3))
+        yaw, rate, wx, wy, replanned = _control_tick(
+            pva,
+            *tr.plan_args(),
+            tr.last_plan_jerk[0],
+            u,
+            *tr.want_xy,
+            tr.replan_due(),
+            tr.yaw_rad,
+            tr.yaw_rate_radps,
+            tr.goal_yaw_rad,
+            self._consts,
+            meas,
+            so3.int_ex,
+            out,
         )
+        tr.after_plan_and_advance(replanned, u, (wx, wy))
         tr.commit_state(pva[0:3], pva[3:6], pva[6:9], yaw, rate)
         self._t_ns = int(t_ns)
         so3.last_force_world_n, so3.last_Rd = out[0:3], out[3:12].reshape(3, 3)
@@ -96,25 +109,35 @@ def _constants(
 @kernel
 def _control_tick(
     pva: FloatArray,
-    jerk: FloatArray,
+    goals: FloatArray,
+    tcfg: FloatArray,
+    flat: FloatArray,
+    z: FloatArray,
+    w: FloatArray,
+    warm: bool,
+    jerk_prev: FloatArray,
+    u_out: FloatArray,
+    want_x: float,
+    want_y: float,
+    due: bool,
+    yaw: float,
+    yaw_rate: float,
+    goal_yaw: float,
     consts: FloatArray,
     meas: FloatArray,
     int_ex: FloatArray,
     out: FloatArray,
-    bx: float,
-    by: float,
-    yaw: float,
-    yaw_rate: float,
-    goal_yaw: float,
-) -> tuple[float, float]:
-    """tracker.advance on (p, v, a) = pva in place, then the SO(3) law on the new reference with
-    the measurement (p, v, R, omega) = meas, then the rotor allocation (`out`: see _OUT_FIELDS).
-    Returns the tracker's new (yaw, yaw rate)."""
+) -> tuple[float, float, float, float, bool]:
+    """tracker.plan_and_advance on (p, v, a) = pva in place, then the SO(3) law on the new
+    reference with the measurement (p, v, R, omega) = meas, then the rotor allocation (`out`:
+    see _OUT_FIELDS). Returns plan_and_advance's (yaw, yaw rate, want x, want y, replanned)."""
+    res = plan_and_advance(
+        pva, goals, tcfg, flat, z, w, warm, jerk_prev, u_out, want_x, want_y, due, yaw, yaw_rate, goal_yaw
+    )
     p, v, a = pva[0:3], pva[3:6], pva[6:9]
-    lim, gains, inertia = consts[0:5], consts[5:14], consts[14:17]
+    gains, inertia = consts[5:14], consts[14:17]
     Binv = consts[17:33].reshape((4, 4))
-    dt, t_max, w_max, yaw_acc = consts[33], consts[34], consts[35], consts[36]
-    yaw, yaw_rate = advance(p, v, a, jerk, bx, by, lim, dt, yaw, yaw_rate, goal_yaw, w_max, yaw_acc)
+    dt, t_max = consts[33], consts[34]
     M = out[12:15]
     thrust = so3_law(
         gains,
@@ -126,8 +149,8 @@ def _control_tick(
         p,
         v,
         a,
-        yaw,
-        yaw_rate,
+        res[0],
+        res[1],
         dt,
         int_ex,
         out[0:3],
@@ -135,4 +158,4 @@ def _control_tick(
         M,
     )
     allocate_into(Binv, t_max, thrust, M[0], M[1], M[2], out[15:19])
-    return yaw, yaw_rate
+    return res

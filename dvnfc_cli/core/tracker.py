@@ -127,6 +127,22 @@ class CondensedMpc:
         self._give = give
         self._z = np.zeros((0, 3 * n))
         self._w = np.zeros((0, 3 * n))
+        self.flat = np.concatenate(
+            [
+                a.reshape(-1)
+                for a in (self.Tv, self.Ta, self.scale, self.Lc, self.Gc_T, self.Lu, self.Ku, give)
+            ]
+        )
+        """The constants of `_admm_solve` in one array (`_solve_flat` unpacks them)."""
+        self.flat.setflags(write=False)
+
+    def warm_start(self, k: int) -> tuple[FloatArray, FloatArray, bool]:
+        """(z, w, warm) for a solve of k axes: the stored iterates if they fit, else fresh zeros."""
+        warm = self._z.shape[0] == k
+        if not warm:
+            self._z = np.zeros((k, 3 * self.n))
+            self._w = np.zeros((k, 3 * self.n))
+        return self._z, self._w, warm
 
     def reset(self) -> None:
         self._z = np.zeros((0, 3 * self.n))
@@ -143,10 +159,7 @@ class CondensedMpc:
     ) -> FloatArray:
         x0 = np.ascontiguousarray(x0, dtype=np.float64)
         k = x0.shape[1]
-        warm = self._z.shape[0] == k
-        if not warm:
-            self._z = np.zeros((k, 3 * self.n))
-            self._w = np.zeros((k, 3 * self.n))
+        z, w, warm = self.warm_start(k)
         u = np.empty((self.n, k))
         _admm_solve(
             self.Tv,
@@ -161,8 +174,8 @@ class CondensedMpc:
             np.ascontiguousarray(v_lim, dtype=np.float64),
             np.ascontiguousarray(a_lim, dtype=np.float64),
             np.ascontiguousarray(j_lim, dtype=np.float64),
-            self._z,
-            self._w,
+            z,
+            w,
             warm,
             int(iterations),
             ADMM_ALPHA,
@@ -247,6 +260,113 @@ def _admm_solve(
             for j in range(m):
                 s += Ku[r, j] * t[j]
             u_out[r, c] = s
+
+
+@kernel
+def _solve_flat(
+    flat: FloatArray,
+    n: int,
+    x0: FloatArray,
+    v_lim: FloatArray,
+    a_lim: FloatArray,
+    j_lim: FloatArray,
+    z: FloatArray,
+    w: FloatArray,
+    warm: bool,
+    u_out: FloatArray,
+) -> None:
+    """`_admm_solve` with its constants unpacked from `CondensedMpc.flat` (horizon n)."""
+    m = 3 * n
+    o = 0
+    Tv = flat[o : o + 3 * n].reshape((n, 3))
+    o += 3 * n
+    Ta = flat[o : o + 3 * n].reshape((n, 3))
+    o += 3 * n
+    scale = flat[o : o + m]
+    o += m
+    Lc = flat[o : o + 3 * m].reshape((m, 3))
+    o += 3 * m
+    Gc_T = flat[o : o + m * m].reshape((m, m))
+    o += m * m
+    Lu = flat[o : o + 3 * n].reshape((n, 3))
+    o += 3 * n
+    Ku = flat[o : o + n * m].reshape((n, m))
+    o += n * m
+    give = flat[o : o + m]
+    _admm_solve(
+        Tv,
+        Ta,
+        scale,
+        Lc,
+        Gc_T,
+        Lu,
+        Ku,
+        give,
+        x0,
+        v_lim,
+        a_lim,
+        j_lim,
+        z,
+        w,
+        warm,
+        ADMM_ITERATIONS,
+        ADMM_ALPHA,
+        u_out,
+    )
+
+
+@kernel
+def plan_and_advance(
+    pva: FloatArray,
+    goals: FloatArray,
+    tcfg: FloatArray,
+    flat: FloatArray,
+    z: FloatArray,
+    w: FloatArray,
+    warm: bool,
+    jerk_prev: FloatArray,
+    u_out: FloatArray,
+    want_x: float,
+    want_y: float,
+    due: bool,
+    yaw: float,
+    yaw_rate: float,
+    goal_yaw: float,
+) -> tuple[float, float, float, float, bool]:
+    """The tracker's control period: the budget and plan scales (`_xy_scales`), a new plan when
+    one is due or the goal moved (the capped error, the limits scaled, the ADMM solve), then
+    `advance` on the plan's first jerk. (p, v, a) = pva advances in place.
+
+    goals: the goal (0:3) and the goal of the last plan (3:6); `due`: a periodic replan is due
+    or there is no plan yet. tcfg: lim (0:5), nominal speeds (5:8) and accelerations (8:11),
+    jerk, horizon_s, dt. A new plan (when due or the goal moved) goes into u_out (N x 3).
+    Returns (yaw, yaw rate, want x, want y, replanned)."""
+    p, v, a = pva[0:3], pva[3:6], pva[6:9]
+    goal = goals[0:3]
+    lim = tcfg[0:5]
+    J, horizon_s, dt = tcfg[11], tcfg[12], tcfg[13]
+    bx, by, mx, my, wx, wy = _xy_scales(v, a, goal, p, (want_x, want_y), lim)
+    replan = due or goals[0] != goals[3] or goals[1] != goals[4] or goals[2] != goals[5]
+    jerk = jerk_prev
+    if replan:
+        x0 = np.empty((3, 3))
+        v_lim = np.empty(3)
+        a_lim = np.empty(3)
+        j_lim = np.empty(3)
+        for i in range(3):
+            plan = mx if i == 0 else (my if i == 1 else 1.0)
+            vn, an = tcfg[5 + i], tcfg[8 + i]
+            carrot = plan * (vn * horizon_s + vn**2 / an + vn * an / J)
+            x0[0, i] = min(max(p[i] - goal[i], -carrot), carrot)
+            x0[1, i] = v[i]
+            x0[2, i] = a[i]
+            v_lim[i] = vn * plan
+            a_lim[i] = an * plan
+            j_lim[i] = J * plan
+        _solve_flat(flat, u_out.shape[0], x0, v_lim, a_lim, j_lim, z, w, warm, u_out)
+        jerk = u_out[0]
+    yaw, yaw_rate = advance(p, v, a, jerk, bx, by, lim, dt, yaw, yaw_rate, goal_yaw, tcfg[14], tcfg[15])
+    return yaw, yaw_rate, wx, wy, replan
 
 
 @kernel
@@ -363,6 +483,21 @@ class MpcTracker:
         )
         self._v_nom = np.array([cfg.max_speed_xy_mps, cfg.max_speed_xy_mps, cfg.max_speed_z_mps])
         self._a_nom = np.array([cfg.max_accel_xy_mps2, cfg.max_accel_xy_mps2, cfg.max_accel_z_mps2])
+        self._tcfg = np.concatenate(
+            (
+                self.lim,
+                self._v_nom,
+                self._a_nom,
+                [
+                    cfg.max_jerk_mps3,
+                    cfg.horizon_s,
+                    self.dt_s,
+                    cfg.max_yaw_rate_radps,
+                    cfg.max_yaw_accel_radps2,
+                ],
+            )
+        ).astype(np.float64)
+        """The constants of `plan_and_advance` (see there)."""
         self.p_world_m = np.zeros(3)
         self.v_world_mps = np.zeros(3)
         self.a_world_mps2 = np.zeros(3)
@@ -407,40 +542,51 @@ class MpcTracker:
         self.goal_yaw_rad = wrap_angle(float(yaw_rad))
 
     def step(self, t_ns: int) -> TrackerReference:
-        """Advance one control period (1 / rate_hz) and return the reference at its end."""
-        bx, by = self.prepare()
-        p, v, a = self.p_world_m.copy(), self.v_world_mps.copy(), self.a_world_mps2.copy()
-        yaw, rate = advance(p, v, a, self.last_plan_jerk[0], bx, by, self.lim, self.dt_s, *self.yaw_args())
-        return self.commit(t_ns, p, v, a, yaw, rate)
+        """Advance one control period (1 / rate_hz) and return the reference at its end: a new
+        plan when one is due (every 1 / replan_hz, and whenever the goal moved), then one period
+        of its first jerk through the safety filter (`plan_and_advance`)."""
+        pva = np.concatenate((self.p_world_m, self.v_world_mps, self.a_world_mps2))
+        u = np.empty((self.cfg.horizon_steps, 3))
+        yaw, rate, wx, wy, replanned = plan_and_advance(
+            pva,
+            *self.plan_args(),
+            self.last_plan_jerk[0],
+            u,
+            *self._want_xy,
+            self.replan_due(),
+            self.yaw_rad,
+            self.yaw_rate_radps,
+            self.goal_yaw_rad,
+        )
+        self.after_plan_and_advance(replanned, u, (wx, wy))
+        return self.commit(t_ns, pva[0:3], pva[3:6], pva[6:9], yaw, rate)
 
-    def prepare(self) -> tuple[float, float]:
-        """The first half of `step`: the limit scales, and a new plan when one is due (every
-        1 / replan_hz, and whenever the goal moved). Returns the budget scales (x, y) the safety
-        filter uses; `advance` (or a kernel calling it) does the rest, then `commit`."""
-        cfg = self.cfg
-        bx, by, mx, my, wx, wy = _xy_scales(
-            self.v_world_mps, self.a_world_mps2, self.goal_p_world_m, self.p_world_m, self._want_xy, self.lim
-        )
-        self._want_xy = (wx, wy)
-        replan = (
-            self._ticks_since_plan >= self._replan_ticks
-            or self._planned_goal is None
-            or not (self._planned_goal == self.goal_p_world_m).all()  # = np.array_equal, both (3,)
-        )
-        if replan:
-            # The plan's limits (toward the goal); the filter below uses the budget, which never
-            # cuts into the motion the state already has.
-            plan = np.array([mx, my, 1.0])
-            v_nom, a_nom, J = self._v_nom, self._a_nom, cfg.max_jerk_mps3
-            carrot = plan * (v_nom * cfg.horizon_s + v_nom**2 / a_nom + v_nom * a_nom / J)
-            e = np.clip(self.p_world_m - self.goal_p_world_m, -carrot, carrot)
-            x0 = np.vstack([e, self.v_world_mps, self.a_world_mps2])
-            self.last_plan_jerk = self._mpc.solve(x0, v_nom * plan, a_nom * plan, J * plan)
+    def plan_args(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, bool]:
+        """(goals, tcfg, flat, z, w, warm): the tracker's part of a `plan_and_advance` call."""
+        planned = self._planned_goal if self._planned_goal is not None else self.goal_p_world_m
+        goals = np.concatenate((self.goal_p_world_m, planned))
+        z, w, warm = self._mpc.warm_start(3)
+        return goals, self._tcfg, self._mpc.flat, z, w, warm
+
+    @property
+    def want_xy(self) -> tuple[float, float]:
+        """The last direction scales toward the goal (kept while the goal is reached)."""
+        return self._want_xy
+
+    def replan_due(self) -> bool:
+        """A periodic replan is due, or there is no plan yet (a goal change also replans)."""
+        return self._ticks_since_plan >= self._replan_ticks or self._planned_goal is None
+
+    def after_plan_and_advance(self, replanned: bool, u: FloatArray, want_xy: tuple[float, float]) -> None:
+        """The Python side of a `plan_and_advance` call (the plan kept, the replan clock), before
+        `commit_state`."""
+        self._want_xy = want_xy
+        if replanned:
+            self.last_plan_jerk = u
             self._plan_origin = (self.p_world_m, self.v_world_mps, self.a_world_mps2)
             self._planned_goal = self.goal_p_world_m.copy()
             self._ticks_since_plan = 0
         self._ticks_since_plan += 1
-        return bx, by
 
     def yaw_args(self) -> tuple[float, float, float, float, float]:
         """(yaw, yaw rate, goal yaw, max rate, max acceleration): the yaw part of `advance`."""
