@@ -15,9 +15,9 @@ import numpy as np
 from dvnfc_cli.config import HsvRange, StackConfig
 from dvnfc_cli.core import association
 from dvnfc_cli.core.detector import Detector
+from dvnfc_cli.core.finite import all_finite
 from dvnfc_cli.core.formation import FormationController
 from dvnfc_cli.core.fusion import Fusion
-from dvnfc_cli.core.geometry import all_finite
 from dvnfc_cli.core.kalman import LocalKF
 from dvnfc_cli.core.obstacles import WorldGeometry
 from dvnfc_cli.records import (

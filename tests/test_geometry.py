@@ -33,3 +33,21 @@ def test_rot_to_quat_every_branch_of_shepperd() -> None:
         for angle in (0.3, np.pi - 1e-3, np.pi):
             R = Rotation.from_rotvec(angle * axis).as_matrix()
             np.testing.assert_allclose(quat_to_rot(rot_to_quat(R)), R, atol=1e-12)
+
+
+def test_compiled_all_finite_agrees_with_numpy() -> None:
+    from dvnfc_cli.core.finite import all_finite as compiled
+
+    big = np.arange(36.0).reshape(6, 6)
+    cases: list[object] = [np.zeros(3), big, big[0:3, 0:3], big.T, np.array([1e308, 1e308]), [1.0, 2.0]]
+    for bad in (np.nan, np.inf, -np.inf):
+        for shape in ((3,), (6, 6)):
+            a = np.ones(shape)
+            a.flat[-1] = bad
+            cases.append(a)
+            cases.append(a[..., ::-1])
+    ro = np.ones(4)
+    ro.setflags(write=False)
+    cases += [ro, np.array([1, 2], dtype=np.int64), np.array([np.nan], dtype=np.float32), np.zeros(0)]
+    for c in cases:
+        assert compiled(c) == bool(np.isfinite(c).all()), c

@@ -30,7 +30,7 @@ from numpy.typing import ArrayLike
 
 from dvnfc_cli import config, records
 from dvnfc_cli.core.cost import FormationProblem, eval_dvnfc, rigid_offset_m
-from dvnfc_cli.core.geometry import all_finite
+from dvnfc_cli.core.finite import all_finite
 from dvnfc_cli.core.irprop import OptimResult, minimize_from_config, rprop_step, rule_flags, step_parameters
 from dvnfc_cli.core.jit import kernel
 from dvnfc_cli.core.obstacles import WorldGeometry

@@ -39,7 +39,7 @@ from __future__ import annotations
 import numpy as np
 
 from dvnfc_cli.config import FusionConfig, FusionMode
-from dvnfc_cli.core.geometry import all_finite
+from dvnfc_cli.core.finite import all_finite
 from dvnfc_cli.core.jit import kernel
 from dvnfc_cli.core.kalman import H_POS, NS_PER_S, cv_F, update
 from dvnfc_cli.errors import InputError

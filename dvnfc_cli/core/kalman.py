@@ -17,7 +17,7 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 
 from dvnfc_cli.config import KalmanConfig
-from dvnfc_cli.core.geometry import all_finite
+from dvnfc_cli.core.finite import all_finite
 from dvnfc_cli.core.jit import kernel
 from dvnfc_cli.errors import InputError
 from dvnfc_cli.records import Estimate, FloatArray

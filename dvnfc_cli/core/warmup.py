@@ -21,6 +21,7 @@ from dvnfc_cli.config import (
     Variant,
 )
 from dvnfc_cli.core.cost import FormationProblem
+from dvnfc_cli.core.finite import all_finite
 from dvnfc_cli.core.flight import FlightController
 from dvnfc_cli.core.formation import solve
 from dvnfc_cli.core.fusion import Fusion
@@ -37,6 +38,10 @@ def load_kernels() -> None:
     global _loaded
     if _loaded:
         return
+    for a in (np.zeros(3), np.zeros(4), np.eye(3), np.eye(6), np.eye(6)[0:3, 0:3]):
+        all_finite(a)
+        a.setflags(write=False)
+        all_finite(a)
     FlightController(UavModelConfig(), TrackerConfig(), np.zeros(3), 0.0).step(
         0, np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3)
     )

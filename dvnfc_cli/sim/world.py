@@ -38,7 +38,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dvnfc_cli import config
-from dvnfc_cli.core.geometry import R_body_cam, all_finite, rot_to_quat, rot_z
+from dvnfc_cli.core.finite import all_finite
+from dvnfc_cli.core.geometry import R_body_cam, rot_to_quat, rot_z
 from dvnfc_cli.core.obstacles import (
     PLATFORM_THICKNESS_M,
     TOWER_BRACE_RADIUS_M,
