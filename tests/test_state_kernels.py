@@ -70,7 +70,8 @@ def test_odometry_is_truth_plus_noise_through_the_message_bit_for_bit() -> None:
         bias = phi * bias + sigma * root * w[:3]
         measured = Odometry(k, p + bias, q.copy(), v + vsig * w[3:], noise.cov_p_m2.copy())
         ref, ref_v_body, ref_R = rosmsg.odometry_as_logged(measured)
-        got, v_body, R_got = noise.measure(k, dt, row[0], row[0, 13:22].reshape(3, 3))
+        R_got = row[0, 13:22].reshape(3, 3)
+        got, v_body = noise.measure(k, dt, row[0], R_got)
         for name in ("p_world_m", "q_xyzw", "v_world_mps", "cov_p_m2"):
             assert np.array_equal(getattr(got, name), getattr(ref, name)), (k, name)
         assert np.array_equal(v_body, ref_v_body)

@@ -246,24 +246,20 @@ class Simulation:
                 s.on_human(t_ns, torso, pose.orientation_xyzw())
             ticks: dict[str, UavTick] = {}
             R_odom: dict[str, FloatArray] = {}
-            for uid in self.uav_ids:
-                st = self.world.uav_state(uid)
+            rows = self.world.state_rows()  # true states (state_kernels.STATE_FIELDS layout)
+            for uid, row in zip(self.uav_ids, rows, strict=True):
+                R_true = row[13:22].reshape(3, 3)
                 self.odom_noise[uid].set_sigma(
                     self.faults.odom_sigma_m(uid, self.scenario.sim.odom_sigma_m, t_s)
                 )
                 # what the stack sees is exactly what the log holds (body-frame twist round trip)
-                odom, v_body, R_odom[uid] = self.odom_noise[uid].measure(
-                    t_ns, self.ctrl_dt_ns * 1e-9, self.world.state_row(uid), st.R_world_body
-                )
+                odom, v_body = self.odom_noise[uid].measure(t_ns, self.ctrl_dt_ns * 1e-9, row, R_true)
+                R_odom[uid] = R_true  # the odometry's orientation is the true one
+                p_true = row[0:3]
                 if uid not in self.failed and self.faults.failed(uid, t_s):
-                    self._fail(
-                        t_ns,
-                        uid,
-                        st.p_world_m,
-                        float(np.arctan2(st.R_world_body[1, 0], st.R_world_body[0, 0])),
-                    )
+                    self._fail(t_ns, uid, p_true, float(np.arctan2(R_true[1, 0], R_true[0, 0])))
                 active = uid not in self.failed
-                tick = UavTick(t_ns, uid, odom, st.p_world_m, st.q_xyzw, active, v_body)
+                tick = UavTick(t_ns, uid, odom, p_true, row[3:7], active, v_body)
                 ticks[uid] = tick
                 if active:
                     self.stacks[uid].on_odometry(odom)
@@ -319,14 +315,13 @@ class Simulation:
             # flight control at the control rate, physics in between
             t0 = time.perf_counter()
             cmds = {}
-            for uid in self.uav_ids:
-                st = self.world.uav_state(uid)
+            for uid, row in zip(self.uav_ids, rows, strict=True):
                 odom = ticks[uid].odom
                 est = self.stacks[uid].last_fused
                 if est is not None and uid not in self.failed and t_s >= self.scenario.sim.approach_s:
                     self.flight[uid].look_at(odom.p_world_m, est.x[:3])
                 cmds[uid] = self.flight[uid].step(
-                    t_ns, odom.p_world_m, odom.v_world_mps, R_odom[uid], st.omega_body_radps
+                    t_ns, odom.p_world_m, odom.v_world_mps, R_odom[uid], row[10:13]
                 )
             t1 = time.perf_counter()
             self.stats["control_s"] += t1 - t0

@@ -57,9 +57,10 @@ class OdometryNoise:
 
     def measure(
         self, t_ns: int, dt_s: float, state_row: FloatArray, R_world_body: FloatArray
-    ) -> tuple[Odometry, FloatArray, FloatArray]:
-        """The odometry of a UAV in true state `state_row` (`World.state_row`) after `dt_s`, as its
-        /K/odom message carries it: (odometry the stack sees, body-frame twist, rotation matrix).
+    ) -> tuple[Odometry, FloatArray]:
+        """The odometry of a UAV in true state `state_row` (`World.state_row`; `R_world_body` its
+        rotation matrix, which is also the odometry's) after `dt_s`, as its /K/odom message
+        carries it: (odometry the stack sees, body-frame twist).
 
         The same numbers as `rosmsg.odometry_as_logged` of truth plus this error (a test checks
         it): what a replay of the log decodes."""
@@ -79,4 +80,4 @@ class OdometryNoise:
             v_world_mps=out[13:16],
             cov_p_m2=self.cov_p_m2.copy(),
         )
-        return odom, v_body, R_world_body
+        return odom, v_body

@@ -689,15 +689,20 @@ class World:
             st = self._states[uav_id] = self._read_uav_state(uav_id)
         return st
 
-    def state_row(self, uav_id: str) -> FloatArray:
-        """The UAV's true state as one read-only row of `state_kernels.STATE_FIELDS` floats."""
+    def state_rows(self) -> FloatArray:
+        """Every UAV's true state (rows in `uav_ids` order, `state_kernels.STATE_FIELDS` floats
+        each), read-only: the same array until the state changes."""
         rows = self._state_rows
         if rows is None:
             rows = np.empty((len(self._state_row), STATE_FIELDS))
             read_states(self.data.qpos, self.data.qvel, self._qpos_adr, self._qvel_adr, rows)
             rows.setflags(write=False)  # shared by every caller until the state changes
             self._state_rows = rows
-        row: FloatArray = rows[self._state_row[self._handle(uav_id).id]]
+        return rows
+
+    def state_row(self, uav_id: str) -> FloatArray:
+        """The UAV's row of `state_rows`."""
+        row: FloatArray = self.state_rows()[self._state_row[self._handle(uav_id).id]]
         return row
 
     def _read_uav_state(self, uav_id: str) -> UavState:
