@@ -117,3 +117,27 @@ def test_array_pickle_round_trips_arrays_exactly() -> None:
     assert back[0][0].flags.writeable and back[0][1].flags.c_contiguous
     assert back[0][7].mask.tolist() == [False, True]
     assert back[1].P.tolist() == est.P.tolist() and back[1].t_ns == 3
+
+
+def test_registered_records_pickle_as_their_fields() -> None:
+    """The records the run log sink sends pickle as cls(*fields): every field back, equal, and a
+    shared object stays shared (the estimate a broadcast hands to two receivers)."""
+    import pickle
+
+    from dvnfc_cli.io import array_pickle, run_log  # noqa: F401 (run_log registers the records)
+    from dvnfc_cli.records import Blob, Detection, Estimate, TeammateMessage
+
+    est = Estimate(t_ns=3, uav_id="u", x=np.arange(6.0), P=np.eye(6))
+    msgs = [TeammateMessage(received_ns=t, estimate=est, sender_p_world_m=np.ones(3)) for t in (5, 6)]
+    blob = Blob((1.5, 2.5), (1, 2, 3, 4), 12.0, np.zeros((0, 1, 2), np.int32), 4.0)
+    det = Detection(7, "u", blob, np.ones(3), np.eye(3))
+    data = array_pickle.dumps((msgs, det))
+    assert b"__dict__" not in data and b"_reconstructor" not in data
+    (m1, m2), d = pickle.loads(data)
+    assert m1.estimate is m2.estimate and m1.received_ns == 5 and m2.received_ns == 6
+    assert m1.estimate.P.tolist() == est.P.tolist() and m1.sender_desired_world_m is None
+    assert (
+        d.blob.centroid_px == (1.5, 2.5)
+        and d.blob.depth_m == 4.0
+        and d.cov_world_m2.tolist() == np.eye(3).tolist()
+    )

@@ -20,13 +20,25 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from dvnfc_cli import __version__
+from dvnfc_cli import __version__, records
 from dvnfc_cli.io import cdr, rosmsg
+from dvnfc_cli.io.array_pickle import register_records
 from dvnfc_cli.io.mcap_log import McapLogWriter
 from dvnfc_cli.io.rosmsg import HUMAN_GT_TOPIC, UavTopics
 from dvnfc_cli.io.writer_process import WriterProcess, process_writer_available
 from dvnfc_cli.records import FloatArray, Odometry, TeammateMessage
 from dvnfc_cli.sim.sinks import CameraTick, UavTick
+
+register_records(  # what the sink hands to a writer process, as compactly as they pickle
+    CameraTick,
+    records.StackStep,
+    records.Detection,
+    records.Blob,
+    records.Estimate,
+    records.DesiredPose,
+    records.Intrinsics,
+    records.TeammateMessage,
+)
 
 STATUS_TOPIC = "/dvnfc/status"
 """Per control tick with a clearance sample: clearance per UAV and current collisions (JSON)."""
