@@ -189,3 +189,33 @@ def test_stack_counts_only_recently_heard_teammates_as_viewers() -> None:
     assert stack.viewers(2_000_000_000) == {"uav2"}  # exactly the timeout (1 s): still heard
     assert stack.viewers(2_000_000_001) == set()
     assert stack.teammates_p_world_m["uav2"].tolist() == [1.0, 2.0, 3.0]
+
+
+def test_compiled_gate_reference_and_nis_are_the_numpy_formulas() -> None:
+    """gate_reference bit for bit the numpy expression of the module docstring; nis to rounding,
+    inf for a singular innovation covariance."""
+    from dvnfc_cli.config import KalmanConfig
+    from dvnfc_cli.core import association as a
+    from dvnfc_cli.core.kalman import cv_Q
+    from dvnfc_cli.records import Detection, Estimate
+
+    cfg = KalmanConfig()
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        A = rng.normal(size=(6, 6))
+        est = Estimate(t_ns=1_000, uav_id="u", x=rng.normal(size=6) * 5, P=A @ A.T)
+        t_ns = 1_000 + int(rng.integers(0, 200_000_000))
+        dt = (t_ns - est.t_ns) / 1e9
+        x, P = est.x, est.P
+        P_pos = P[0:3, 0:3] + dt * (P[0:3, 3:6] + P[3:6, 0:3]) + dt * dt * P[3:6, 3:6]
+        P_pos = P_pos + cv_Q(dt, cfg.accel_sigma_mps2)[0:3, 0:3] + (cfg.gate_floor_sigma_m**2) * np.eye(3)
+        ref = a.gate_reference(est, t_ns, cfg)
+        assert ref is not None
+        assert np.array_equal(ref.p_world_m, x[0:3] + dt * x[3:6]) and np.array_equal(ref.cov_world_m2, P_pos)
+        B = rng.normal(size=(3, 3))
+        det = Detection(t_ns, "u", None, rng.normal(size=3) * 5, B @ B.T + 1e-3 * np.eye(3))
+        y = det.p_world_m - ref.p_world_m
+        want = float(y @ np.linalg.solve(ref.cov_world_m2 + det.cov_world_m2, y))
+        assert a.nis(det, ref) == pytest.approx(want, rel=1e-12)
+    flat = a.GateReference(np.zeros(3), np.zeros((3, 3)))
+    assert a.nis(Detection(0, "u", None, np.ones(3), np.zeros((3, 3))), flat) == float("inf")

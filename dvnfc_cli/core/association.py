@@ -18,13 +18,15 @@ him: it is passed over, or gated out.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from dvnfc_cli.config import KalmanConfig
-from dvnfc_cli.core.kalman import NS_PER_S, cv_Q
+from dvnfc_cli.core.jit import kernel
+from dvnfc_cli.core.kalman import NS_PER_S
 from dvnfc_cli.records import Detection, Estimate, FloatArray
 
 
@@ -41,24 +43,57 @@ def gate_reference(est: Estimate | None, t_ns: int, cfg: KalmanConfig) -> GateRe
     if est is None:
         return None
     dt_s = max(0.0, (t_ns - est.t_ns) / NS_PER_S)
-    x, P = est.x, est.P
-    p = x[0:3] + dt_s * x[3:6]
-    # position block of F P F^T + Q for F = [[I, dt I], [0, I]]
-    P_pos = P[0:3, 0:3] + dt_s * (P[0:3, 3:6] + P[3:6, 0:3]) + dt_s * dt_s * P[3:6, 3:6]
-    P_pos = P_pos + cv_Q(dt_s, cfg.accel_sigma_mps2)[0:3, 0:3]
-    P_pos = P_pos + (cfg.gate_floor_sigma_m**2) * np.eye(3)
+    p = np.empty(3)
+    P_pos = np.empty((3, 3))
+    q2 = float(cfg.accel_sigma_mps2) * float(cfg.accel_sigma_mps2)
+    _predict_position(
+        np.asarray(est.x, dtype=np.float64),
+        np.asarray(est.P, dtype=np.float64),
+        dt_s,
+        q2 * dt_s**4 / 4.0,  # kalman.cv_Q's position block (Python's pow, as there)
+        float(cfg.gate_floor_sigma_m) ** 2,
+        p,
+        P_pos,
+    )
     return GateReference(p, P_pos)
+
+
+@kernel
+def _predict_position(
+    x: FloatArray, P: FloatArray, dt: float, q_pp: float, floor2: float, p: FloatArray, P_pos: FloatArray
+) -> None:
+    """Position block of the constant-velocity prediction by dt: p = x_p + dt x_v and
+    P_pp + dt (P_pv + P_vp) + dt^2 P_vv + q_pp I + floor2 I, elementwise in the order numpy
+    evaluates the same expression."""
+    for i in range(3):
+        p[i] = x[i] + dt * x[3 + i]
+        for j in range(3):
+            v = P[i, j] + dt * (P[i, 3 + j] + P[3 + i, j]) + dt * dt * P[3 + i, 3 + j]
+            P_pos[i, j] = (v + (q_pp if i == j else 0.0)) + (floor2 if i == j else 0.0)
 
 
 def nis(det: Detection, ref: GateReference) -> float:
     """Normalised innovation squared of a detection with a world point against the reference."""
     assert det.p_world_m is not None and det.cov_world_m2 is not None
-    y = det.p_world_m - ref.p_world_m
-    S = ref.cov_world_m2 + det.cov_world_m2
+    return float(
+        _nis(
+            np.asarray(det.p_world_m, dtype=np.float64),
+            np.asarray(det.cov_world_m2, dtype=np.float64),
+            ref.p_world_m,
+            ref.cov_world_m2,
+        )
+    )
+
+
+@kernel
+def _nis(z: FloatArray, R: FloatArray, p: FloatArray, P: FloatArray) -> float:
+    """y^T (P + R)^-1 y with y = z - p; inf when P + R is singular."""
+    y = z - p
+    S = P + R
     try:
         return float(y @ np.linalg.solve(S, y))
-    except np.linalg.LinAlgError:
-        return float("inf")
+    except Exception:  # numba raises a plain exception for a singular matrix
+        return np.inf
 
 
 def choose(candidates: Sequence[Detection], ref: GateReference | None, same_object_m: float) -> Detection:
@@ -84,4 +119,4 @@ def choose(candidates: Sequence[Detection], ref: GateReference | None, same_obje
 
 def accepts(det: Detection, ref: GateReference | None, gate_nis: float) -> bool:
     """Whether a detection with a world point passes the gate (always, without a reference)."""
-    return ref is None or not np.isfinite(gate_nis) or nis(det, ref) <= gate_nis
+    return ref is None or not math.isfinite(gate_nis) or nis(det, ref) <= gate_nis

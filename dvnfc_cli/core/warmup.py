@@ -20,6 +20,7 @@ from dvnfc_cli.config import (
     UavModelConfig,
     Variant,
 )
+from dvnfc_cli.core import association
 from dvnfc_cli.core.cost import FormationProblem
 from dvnfc_cli.core.finite import all_finite
 from dvnfc_cli.core.flight import FlightController
@@ -27,7 +28,7 @@ from dvnfc_cli.core.formation import solve
 from dvnfc_cli.core.fusion import Fusion
 from dvnfc_cli.core.kalman import LocalKF
 from dvnfc_cli.core.obstacles import Box, WorldGeometry
-from dvnfc_cli.records import Estimate, TeammateMessage
+from dvnfc_cli.records import Detection, Estimate, TeammateMessage
 
 _loaded = False
 
@@ -49,6 +50,9 @@ def load_kernels() -> None:
     for k in range(3):  # initialise, update, predict only
         z = np.array([1.0, 2.0, 1.0]) if k < 2 else None
         kf.step(k * 10_000_000, z, 0.01 * np.eye(3) if z is not None else None)
+    ref = association.gate_reference(kf.estimate, 30_000_000, KalmanConfig())
+    assert ref is not None
+    association.nis(Detection(0, "warmup", None, np.zeros(3), np.eye(3)), ref)
     mate = Estimate(t_ns=0, uav_id="mate", x=np.zeros(6), P=np.eye(6))
     for mode in FusionMode:
         fusion = Fusion("warmup", FusionConfig(mode=mode))
