@@ -1,8 +1,9 @@
 """`--camera geometric`: the worker projected analytically instead of rendered and detected.
 
-The torso centre is projected from the true camera pose; pixel and depth noise are drawn from
-the same model the detector's covariance assumes; the result goes through the detector's own
-world-side conversion (with the noisy odometry), so everything after the detector is unchanged.
+The torso centre is projected from the true camera pose (`World.torso_in_view`); pixel and depth
+noise are drawn from the same model the detector's covariance assumes; the result goes through
+the detector's own world-side conversion (with the noisy odometry), so everything after the
+detector is unchanged.
 """
 
 from __future__ import annotations
@@ -10,8 +11,9 @@ from __future__ import annotations
 import numpy as np
 
 from dvnfc_cli.config import CameraConfig, DetectorConfig
-from dvnfc_cli.core.camera import camera_pose_world, depth_sigma_m, project_point
+from dvnfc_cli.core.camera import depth_sigma_m, project_point
 from dvnfc_cli.core.detector import detection_from_blob
+from dvnfc_cli.core.geometry import norm
 from dvnfc_cli.records import Blob, Detection, FloatArray, Intrinsics, Odometry
 
 
@@ -27,21 +29,20 @@ class GeometricCamera:
         t_ns: int,
         uav_id: str,
         K: Intrinsics,
-        p_true_m: FloatArray,
-        q_true_xyzw: FloatArray,
+        p_cam_m: FloatArray,
         R_body_cam: FloatArray,
         p_body_cam_m: FloatArray,
-        torso_world_m: FloatArray,
         visible: bool,
         odom: Odometry,
     ) -> Detection:
+        """The detection of the torso centre at `p_cam_m` (true, in the optical frame) if it is
+        `visible`; the world side goes through the noisy odometry `odom`."""
         # draw the noise whatever happens, so visibility does not shift the random stream
         noise = self.rng.normal(0.0, 1.0, 3)
         if not visible:
             return Detection(t_ns, uav_id, None, None, None)
-        R_wc, p_wc = camera_pose_world(p_true_m, q_true_xyzw, R_body_cam, p_body_cam_m)
-        p_cam = R_wc.T @ (np.asarray(torso_world_m, float) - p_wc)
-        rng_m = float(np.linalg.norm(p_cam))
+        p_cam = p_cam_m
+        rng_m = norm(p_cam)
         surface = p_cam * (1.0 - self.det.body_half_depth_m / rng_m)
         u, v = project_point(p_cam, K)
         d = float(surface[2])

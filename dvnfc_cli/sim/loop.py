@@ -149,7 +149,8 @@ class Simulation:
         stack = self.stacks[uid]
         mount_R, mount_p = self.world.camera_mount(uid)
         dropped = self.faults.camera_dropped(uid, t_s)
-        gt_visible = bool(self.world.human_visible_geometric(uid)) and not dropped
+        in_view, p_cam = self.world.torso_in_view(uid)
+        gt_visible = bool(in_view) and not dropped
         rgb = depth_mm = None
         rgb_compressed: tuple[str, bytes] | None = None
         t0 = time.perf_counter()
@@ -181,11 +182,9 @@ class Simulation:
                 t_ns=t_ns,
                 uav_id=uid,
                 K=self.K,
-                p_true_m=odom_p.p_true_m,
-                q_true_xyzw=odom_p.q_true_xyzw,
+                p_cam_m=p_cam,
                 R_body_cam=mount_R,
                 p_body_cam_m=mount_p,
-                torso_world_m=self.world.human_pose.torso_center_m,
                 visible=gt_visible,
                 odom=odom_p.odom,
             )

@@ -830,12 +830,19 @@ class World:
     def human_visible_geometric(self, uav_id: str) -> bool:
         """Worker's torso centre (as last posed) inside the camera frustum (image bounds, depth
         in (znear, max_depth]) with a free line of sight past the static world."""
+        return self.torso_in_view(uav_id)[0]
+
+    def torso_in_view(self, uav_id: str) -> tuple[bool, FloatArray]:
+        """(`human_visible_geometric`, the torso centre in the camera's optical frame): what the
+        geometric camera needs, from one camera pose."""
         torso = self.human_pose.torso_center_m
-        p_cam, uv = self.project_to_camera(uav_id, torso)
+        R_wc, p_wc = self.camera_pose(uav_id)
+        p_cam: FloatArray = R_wc.T @ (np.asarray(torso, dtype=np.float64).reshape(3) - p_wc)
         K = self.intrinsics
         if not (ZNEAR_M < p_cam[2] <= self.scenario.camera.max_depth_m):
-            return False
-        if not (-0.5 <= uv[0] <= K.width_px - 0.5 and -0.5 <= uv[1] <= K.height_px - 0.5):
-            return False
-        _, p_wc = self.camera_pose(uav_id)
-        return self.line_of_sight(p_wc, torso)
+            return False, p_cam
+        u = K.fx_px * p_cam[0] / p_cam[2] + K.cx_px
+        v = K.fy_px * p_cam[1] / p_cam[2] + K.cy_px
+        if not (-0.5 <= u <= K.width_px - 0.5 and -0.5 <= v <= K.height_px - 0.5):
+            return False, p_cam
+        return self.line_of_sight(p_wc, torso), p_cam
