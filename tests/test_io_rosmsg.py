@@ -345,3 +345,19 @@ def test_odometry_as_logged_is_the_message_round_trip_bit_for_bit() -> None:
         # and the log's message built from the logged fields is the same bytes
         again = rm.odometry_msg_body(got.t_ns, got.p_world_m, got.q_xyzw, v_body, got.cov_p_m2, uav_id="uav1")
         assert rm.serialize(again) == rm.serialize(msg)
+
+
+def test_floats_json_is_dumps_canonical() -> None:
+    rng = np.random.default_rng(3)
+    cases = [
+        rng.normal(size=6) * 10.0 ** rng.integers(-300, 300, 6),
+        rng.normal(size=(6, 6)),
+        np.array([-0.0, 0.0, 5e-324, 1e308, 1.0, 0.1]),
+        np.zeros((0,)),
+        np.arange(4.0).reshape(2, 2).T,  # not contiguous
+    ]
+    for a in cases:
+        assert rm.floats_json(a) == rm.dumps_canonical(a)
+    for bad in (np.array([1.0, np.nan]), np.array([[np.inf]])):
+        with pytest.raises(ValueError, match="non-finite"):
+            rm.floats_json(bad)

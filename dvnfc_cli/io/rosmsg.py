@@ -584,6 +584,17 @@ def dumps_canonical(payload: Any) -> str:
         raise ValueError(f"JSON payload has a non-finite number: {err}") from err
 
 
+def floats_json(a: FloatArray) -> str:
+    """`dumps_canonical` of a 1-D or 2-D float64 array, without json's per-element dispatch
+    (the run log writes an estimate's x and P into every /K/received message)."""
+    if a.dtype != np.float64 or a.ndim not in (1, 2) or not all_finite(a):
+        return dumps_canonical(a)  # its way, and its error for NaN/inf
+    rep = float.__repr__  # what json writes for a float
+    if a.ndim == 1:
+        return "[" + ",".join(map(rep, a.tolist())) + "]"
+    return "[" + ",".join("[" + ",".join(map(rep, row)) + "]" for row in a.tolist()) + "]"
+
+
 def json_msg(payload: Any) -> String:
     """Any JSON-able payload (numpy arrays allowed) -> std_msgs/String."""
     return String(data=dumps_canonical(payload))
@@ -617,7 +628,7 @@ def received_json(message: records.TeammateMessage, fragments: ReceivedFragments
     key = (str(est.uav_id), int(est.t_ns), x.tobytes(), P.tobytes())
     frag = fragments.get(key) if fragments is not None else None
     if frag is None:
-        frag = (dumps_canonical(P), dumps_canonical(x))
+        frag = (floats_json(P), floats_json(x))
         if fragments is not None:
             if len(fragments) >= _FRAGMENTS_KEPT:
                 fragments.clear()
@@ -626,8 +637,8 @@ def received_json(message: records.TeammateMessage, fragments: ReceivedFragments
     return (
         f'{{"P":{frag[0]},"received_ns":{int(message.received_ns)},"sender":{dumps_canonical(key[0])},'
         f'"sender_desired_world_m":'
-        f"{'null' if desired is None else dumps_canonical(_vec3(desired, 'sender_desired_world_m'))},"
-        f'"sender_p_world_m":{dumps_canonical(_vec3(message.sender_p_world_m, "sender_p_world_m"))},'
+        f"{'null' if desired is None else floats_json(_vec3(desired, 'sender_desired_world_m'))},"
+        f'"sender_p_world_m":{floats_json(_vec3(message.sender_p_world_m, "sender_p_world_m"))},'
         f'"t_ns":{key[1]},"x":{frag[1]}}}'
     )
 
