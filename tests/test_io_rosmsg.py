@@ -241,12 +241,14 @@ def test_received_json_is_dumps_canonical_of_the_message(sender: str, desired: b
     receiver of an estimate) is exactly dumps_canonical of the message's dict."""
     est = records.Estimate(t_ns=12345, uav_id=sender, x=RNG.normal(size=6) * 1e-7, P=_spd(6))
     cache: rm.ReceivedFragments = {}
+    sender_p = RNG.normal(size=3)  # one broadcast: the same for every receiver
+    sender_desired = RNG.normal(size=3) if desired else None
     for received_ns in (20_000, 30_000):  # the second one hits the cache
         tm = records.TeammateMessage(
             received_ns=received_ns,
             estimate=est,
-            sender_p_world_m=RNG.normal(size=3),
-            sender_desired_world_m=RNG.normal(size=3) if desired else None,
+            sender_p_world_m=sender_p,
+            sender_desired_world_m=sender_desired,
         )
         want = rm.dumps_canonical(
             {
@@ -265,6 +267,8 @@ def test_received_json_is_dumps_canonical_of_the_message(sender: str, desired: b
     other = records.Estimate(t_ns=12345, uav_id=sender, x=est.x + 1.0, P=est.P)  # same stamp, other values
     tm2 = records.TeammateMessage(received_ns=1, estimate=other, sender_p_world_m=np.zeros(3))
     assert json.loads(rm.received_json(tm2, cache))["x"] == other.x.tolist()
+    moved = records.TeammateMessage(received_ns=2, estimate=est, sender_p_world_m=sender_p + 1.0)
+    assert json.loads(rm.received_json(moved, cache))["sender_p_world_m"] == (sender_p + 1.0).tolist()
     bad = records.Estimate(t_ns=1, uav_id=sender, x=np.full(6, np.nan), P=est.P)
     with pytest.raises(ValueError, match="non-finite"):
         rm.received_json(

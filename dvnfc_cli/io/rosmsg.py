@@ -612,35 +612,45 @@ def received_msg(message: records.TeammateMessage) -> String:
     return String(data=received_json(message))
 
 
-ReceivedFragments = dict[tuple[str, int, bytes, bytes], tuple[str, str]]
-"""`received_json`'s cache: the JSON of an estimate's P and x, by sender, stamp and values."""
+ReceivedFragments = dict[tuple[str, int, bytes, bytes, bytes, bytes | None], tuple[str, str]]
+"""`received_json`'s cache: the JSON around received_ns of a broadcast (sender, stamp, x, P,
+the sender's position and intent), by those values."""
 _FRAGMENTS_KEPT = 32
 
 
 def received_json(message: records.TeammateMessage, fragments: ReceivedFragments | None = None) -> str:
     """The canonical JSON text of `received_msg`: the keys sorted, as dumps_canonical writes.
 
-    An estimate reaches every teammate, so the run log gets the same x and P once per
-    receiver; with a `fragments` cache their JSON (most of the cost: float repr) is made once.
+    A broadcast reaches every teammate, so the run log gets the same estimate, position and
+    intent once per receiver; with a `fragments` cache their JSON (most of the cost: float repr)
+    is made once and only received_ns differs.
     """
     est = message.estimate
     x, P = state_and_cov(est)
-    key = (str(est.uav_id), int(est.t_ns), x.tobytes(), P.tobytes())
+    sender_p = _vec3(message.sender_p_world_m, "sender_p_world_m")
+    desired = message.sender_desired_world_m
+    desired_v = None if desired is None else _vec3(desired, "sender_desired_world_m")
+    key = (
+        str(est.uav_id),
+        int(est.t_ns),
+        x.tobytes(),
+        P.tobytes(),
+        sender_p.tobytes(),
+        None if desired_v is None else desired_v.tobytes(),
+    )
     frag = fragments.get(key) if fragments is not None else None
     if frag is None:
-        frag = (floats_json(P), floats_json(x))
+        frag = (
+            f'{{"P":{floats_json(P)},"received_ns":',
+            f',"sender":{dumps_canonical(key[0])},"sender_desired_world_m":'
+            f"{'null' if desired_v is None else floats_json(desired_v)},"
+            f'"sender_p_world_m":{floats_json(sender_p)},"t_ns":{key[1]},"x":{floats_json(x)}}}',
+        )
         if fragments is not None:
             if len(fragments) >= _FRAGMENTS_KEPT:
                 fragments.clear()
             fragments[key] = frag
-    desired = message.sender_desired_world_m
-    return (
-        f'{{"P":{frag[0]},"received_ns":{int(message.received_ns)},"sender":{dumps_canonical(key[0])},'
-        f'"sender_desired_world_m":'
-        f"{'null' if desired is None else floats_json(_vec3(desired, 'sender_desired_world_m'))},"
-        f'"sender_p_world_m":{floats_json(_vec3(message.sender_p_world_m, "sender_p_world_m"))},'
-        f'"t_ns":{key[1]},"x":{frag[1]}}}'
-    )
+    return f"{frag[0]}{int(message.received_ns)}{frag[1]}"
 
 
 def teammate_message_from_msg(msg: Any) -> records.TeammateMessage:
