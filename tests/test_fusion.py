@@ -399,3 +399,31 @@ def test_default_fusion_uses_the_teammates_views_as_well_as_a_centralised_filter
     old = dataclasses.replace(FusionConfig(), process_pos_sigma_m=0.05, process_vel_sigma_mps=0.2)
     before = fused_and_central_rmse(old)
     assert before[0] > 1.4 * before[1]
+
+
+def test_written_out_kernels_are_the_matrix_formulas() -> None:
+    """The fusion's written-out prediction, correction and largest position variance against
+    the matrix forms of the module docstring (numpy), to rounding."""
+    from dvnfc_cli.core import fusion as fu
+    from dvnfc_cli.core.kalman import H_POS, cv_F, update
+
+    rng = np.random.default_rng(11)
+    for k in (1, 2, 4):
+        xs = rng.normal(size=(k, 6))
+        Ps = np.array([(lambda A: A @ A.T + 0.1 * np.eye(6))(rng.normal(size=(6, 6))) for _ in range(k)])
+        ages = rng.uniform(0.0, 0.3, k)
+        x, O = fu._predict_mean(xs, Ps, ages, 1 / 30, 0.04, 0.25)
+        R = [np.diag(a * 30 * np.array([0.04] * 3 + [0.25] * 3)) for a in ages]
+        want_x = np.mean([cv_F(a) @ xs[j] for j, a in enumerate(ages)], axis=0)
+        want_O = np.mean([cv_F(a) @ Ps[j] @ cv_F(a).T + R[j] for j, a in enumerate(ages)], axis=0)
+        np.testing.assert_allclose(x, want_x, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(O, want_O, rtol=1e-12, atol=1e-12)
+        z = rng.normal(size=3)
+        B = rng.normal(size=(3, 3))
+        Z = B @ B.T + 0.01 * np.eye(3)
+        got_x, got_P = fu._update_position(x, O, z, Z)
+        ref_x, ref_P = update(x, O, z, Z, H_POS)
+        np.testing.assert_allclose(got_x, ref_x, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(got_P, ref_P, rtol=1e-10, atol=1e-12)
+        for M in (O, np.diag([3.0, 1.0, 2.0, 0, 0, 0]), np.eye(6), 1e-9 * O):
+            assert fu._max_pos_var(M) == pytest.approx(float(np.linalg.eigvalsh(M[:3, :3]).max()), rel=1e-9)

@@ -57,7 +57,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dvnfc_cli.config import MAX_MORPH_PX, CameraConfig, DetectorConfig, HsvRange
-from dvnfc_cli.core.camera import back_project, camera_pose_world, measurement_covariance_world
 from dvnfc_cli.errors import ImageError, InputError
 from dvnfc_cli.records import Blob, CameraFrame, Detection, FloatArray, Intrinsics, Odometry
 
@@ -701,15 +700,34 @@ def detection_from_blob(
 
     The surface point back-projected at the blob's depth moves `body_half_depth_m` further along
     the viewing ray (front of the body -> torso centre); the covariance is the pixel and depth
-    noise model of `measurement_covariance_world` (odometry uncertainty is not added).
+    noise model of `measurement_covariance_world` (odometry uncertainty is not added). One
+    compiled call (`detection_world.world_detection`).
     """
     if blob.depth_m is None:
         return Detection(t_ns, uav_id, blob, None, None)
+    from dvnfc_cli.core.detection_world import world_detection  # compiled: not loaded by `detect`
+
     u, v = blob.centroid_px
-    p_surface_cam = back_project(u, v, blob.depth_m, K)
-    ray = p_surface_cam / np.linalg.norm(p_surface_cam)
-    p_cam = p_surface_cam + body_half_depth_m * ray
-    R_world_cam, p_world_cam = camera_pose_world(odom.p_world_m, odom.q_xyzw, R_body_cam, p_body_cam_m)
-    p_world = R_world_cam @ p_cam + p_world_cam
-    cov = measurement_covariance_world(u, v, blob.depth_m, K, R_world_cam, cam)
+    p_world = np.empty(3)
+    cov = np.empty((3, 3))
+    world_detection(
+        float(u),
+        float(v),
+        float(blob.depth_m),
+        K.fx_px,
+        K.fy_px,
+        K.cx_px,
+        K.cy_px,
+        float(body_half_depth_m),
+        # writable C copies: one compiled signature whatever the caller's arrays are
+        np.array(odom.p_world_m, dtype=np.float64).reshape(3),
+        np.array(odom.q_xyzw, dtype=np.float64).reshape(4),
+        np.array(R_body_cam, dtype=np.float64).reshape(3, 3),
+        np.array(p_body_cam_m, dtype=np.float64).reshape(3),
+        float(cam.pixel_sigma_px),
+        float(cam.depth_sigma_a_m),
+        float(cam.depth_sigma_b_per_m),
+        p_world,
+        cov,
+    )
     return Detection(t_ns, uav_id, blob, p_world, cov)

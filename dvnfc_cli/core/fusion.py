@@ -36,12 +36,14 @@ estimate is dropped (None, counted in `lost`) until new information arrives. Wit
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from dvnfc_cli.config import FusionConfig, FusionMode
 from dvnfc_cli.core.finite import all_finite
 from dvnfc_cli.core.jit import kernel
-from dvnfc_cli.core.kalman import H_POS, NS_PER_S, cv_F, update
+from dvnfc_cli.core.kalman import H_POS, NS_PER_S
 from dvnfc_cli.errors import InputError
 from dvnfc_cli.records import Estimate, FloatArray, TeammateMessage
 
@@ -186,13 +188,13 @@ class Fusion:
                     *self._noise,
                 )
             if z_x is not None and z_P is not None:
-                x, O = update(x_hat, O_hat, C @ z_x, C @ z_P @ C.T, C)
+                x, O = _update_position(x_hat, O_hat, C @ z_x, C @ z_P @ C.T)
                 self.corrections += 1
             else:
                 x, O = x_hat, O_hat
                 self.predictions_only += 1
 
-        return self._output(t_ns, x, O, float(np.max(np.linalg.eigvalsh(O[0:3, 0:3]))))
+        return self._output(t_ns, x, O, float(_max_pos_var(O)))
 
     def _output(self, t_ns: int, x: FloatArray, O: FloatArray, max_pos_var: float) -> Estimate | None:
         """The step's estimate, or None (lost) when its largest position variance is too large."""
@@ -281,16 +283,105 @@ def _predict_mean(
     xs: FloatArray, Ps: FloatArray, ages_s: FloatArray, step_s: float, pos_var: float, vel_var: float
 ) -> tuple[FloatArray, FloatArray]:
     """mean_j cv_F(a_j) x_j and mean_j (cv_F(a_j) P_j cv_F(a_j)^T + R(a_j)) over k members
-    (xs k x 6, Ps k x 6 x 6), R(a) = a / step_s * blockdiag(pos_var I, vel_var I)."""
+    (xs k x 6, Ps k x 6 x 6), R(a) = a / step_s * blockdiag(pos_var I, vel_var I).
+
+    Written out for F = [[I, a I], [0, I]] (F P is P with a times the velocity rows added to the
+    position rows, (F P) F^T likewise for the columns): no 6x6 products, no allocations per
+    member."""
     k = xs.shape[0]
     x_sum = np.zeros(6)
     O_sum = np.zeros((6, 6))
+    FP = np.empty((6, 6))
     for j in range(k):
         a = ages_s[j]
-        F = cv_F(a)
-        x_sum += F @ xs[j]
-        O_sum += (F @ Ps[j]) @ F.T + _process_noise(a, step_s, pos_var, vel_var)
+        x = xs[j]
+        P = Ps[j]
+        for i in range(3):
+            x_sum[i] += x[i] + a * x[3 + i]
+            x_sum[3 + i] += x[3 + i]
+        for r in range(6):
+            for c in range(6):
+                FP[r, c] = P[r, c] + a * P[r + 3, c] if r < 3 else P[r, c]
+        for r in range(6):
+            for c in range(3):
+                O_sum[r, c] += FP[r, c] + FP[r, c + 3] * a
+                O_sum[r, c + 3] += FP[r, c + 3]
+        scale = a / step_s
+        for i in range(3):
+            O_sum[i, i] += scale * pos_var
+            O_sum[3 + i, 3 + i] += scale * vel_var
     return x_sum / k, O_sum / k
+
+
+@kernel
+def _update_position(
+    x: FloatArray, P: FloatArray, z: FloatArray, Z: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """`kalman.update(x, P, z, Z, C)` for the position measurement C = [I 0], written out:
+    K = P C^T (C P C^T + Z)^-1, x + K (z - C x), Joseph form (I - K C) P (I - K C)^T + K Z K^T."""
+    S = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            S[i, j] = P[i, j] + Z[i, j]
+    Si = np.linalg.inv(S)
+    K = np.zeros((6, 3))
+    for r in range(6):
+        for c in range(3):
+            acc = 0.0
+            for m in range(3):
+                acc += P[r, m] * Si[m, c]
+            K[r, c] = acc
+    x_out = x.copy()
+    for r in range(6):
+        for m in range(3):
+            x_out[r] += K[r, m] * (z[m] - x[m])
+    A = np.eye(6)  # I - K C: K in the first three columns
+    for r in range(6):
+        for c in range(3):
+            A[r, c] -= K[r, c]
+    AP = np.zeros((6, 6))
+    for r in range(6):
+        for c in range(6):
+            acc = 0.0
+            for m in range(6):
+                acc += A[r, m] * P[m, c]
+            AP[r, c] = acc
+    KZ = np.zeros((6, 3))
+    for r in range(6):
+        for c in range(3):
+            acc = 0.0
+            for m in range(3):
+                acc += K[r, m] * Z[m, c]
+            KZ[r, c] = acc
+    P_out = np.empty((6, 6))
+    for r in range(6):
+        for c in range(6):
+            acc = 0.0
+            for m in range(6):
+                acc += AP[r, m] * A[c, m]
+            for m in range(3):
+                acc += KZ[r, m] * K[c, m]
+            P_out[r, c] = acc
+    return x_out, P_out
+
+
+@kernel
+def _max_pos_var(O: FloatArray) -> float:
+    """Largest eigenvalue of the position block of O (its lower triangle, as numpy's eigvalsh
+    reads it), in closed form (the trigonometric solution for a symmetric 3x3)."""
+    a00, a11, a22 = float(O[0, 0]), float(O[1, 1]), float(O[2, 2])
+    a01, a02, a12 = float(O[1, 0]), float(O[2, 0]), float(O[2, 1])
+    p1 = a01 * a01 + a02 * a02 + a12 * a12
+    if p1 == 0.0:
+        return max(a00, max(a11, a22))
+    q = (a00 + a11 + a22) / 3.0
+    p2 = (a00 - q) ** 2 + (a11 - q) ** 2 + (a22 - q) ** 2 + 2.0 * p1
+    p = math.sqrt(p2 / 6.0)
+    b00, b11, b22 = (a00 - q) / p, (a11 - q) / p, (a22 - q) / p
+    b01, b02, b12 = a01 / p, a02 / p, a12 / p
+    det = b00 * (b11 * b22 - b12 * b12) - b01 * (b01 * b22 - b12 * b02) + b02 * (b01 * b12 - b11 * b02)
+    r = min(1.0, max(-1.0, det / 2.0))
+    return q + 2.0 * p * math.cos(math.acos(r) / 3.0)
 
 
 @kernel
@@ -310,5 +401,5 @@ def _fuse_aged(
     (x_hat, O_hat), the correction; returns (x, O, largest eigenvalue of O's position block)."""
     z_x, z_P = _predict_mean(local_x, local_P, local_age_s, step_s, pos_var, vel_var)
     x_hat, O_hat = _predict_mean(xs, Ps, ages_s, step_s, pos_var, vel_var)
-    x, O = update(x_hat, O_hat, C @ z_x, C @ z_P @ C.T, C)
-    return x, O, np.max(np.linalg.eigvalsh(O[0:3, 0:3].copy()))
+    x, O = _update_position(x_hat, O_hat, z_x[0:3].copy(), z_P[0:3, 0:3].copy())
+    return x, O, _max_pos_var(O)

@@ -22,13 +22,14 @@ from dvnfc_cli.config import (
 )
 from dvnfc_cli.core import association
 from dvnfc_cli.core.cost import FormationProblem
+from dvnfc_cli.core.detector import detection_from_blob
 from dvnfc_cli.core.finite import all_finite
 from dvnfc_cli.core.flight import FlightController
 from dvnfc_cli.core.formation import solve
 from dvnfc_cli.core.fusion import Fusion
 from dvnfc_cli.core.kalman import LocalKF
 from dvnfc_cli.core.obstacles import Box, WorldGeometry
-from dvnfc_cli.records import Detection, Estimate, TeammateMessage
+from dvnfc_cli.records import Blob, Detection, Estimate, Intrinsics, Odometry, TeammateMessage
 
 _loaded = False
 
@@ -53,6 +54,10 @@ def load_kernels() -> None:
     ref = association.gate_reference(kf.estimate, 30_000_000, KalmanConfig())
     assert ref is not None
     association.nis(Detection(0, "warmup", None, np.zeros(3), np.eye(3)), ref)
+    blob = Blob((1.0, 1.0), (0, 0, 1, 1), 1.0, np.zeros((0, 1, 2), np.int32), 2.0)
+    odom = Odometry(0, np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), np.eye(3))
+    K = Intrinsics.from_vfov(32, 24, 60.0)
+    detection_from_blob(0, "warmup", blob, K, odom, np.eye(3), np.zeros(3), CameraConfig(), 0.1)
     mate = Estimate(t_ns=0, uav_id="mate", x=np.zeros(6), P=np.eye(6))
     for mode in FusionMode:
         fusion = Fusion("warmup", FusionConfig(mode=mode))
