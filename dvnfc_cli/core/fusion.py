@@ -314,6 +314,19 @@ def _predict_mean(
 
 
 @kernel
+def _matmul(A: FloatArray, B: FloatArray) -> FloatArray:
+    """A @ B summed in index order (small matrices: no BLAS call)."""
+    out = np.empty((A.shape[0], B.shape[1]))
+    for r in range(A.shape[0]):
+        for c in range(B.shape[1]):
+            acc = 0.0
+            for m in range(A.shape[1]):
+                acc += A[r, m] * B[m, c]
+            out[r, c] = acc
+    return out
+
+
+@kernel
 def _update_position(
     x: FloatArray, P: FloatArray, z: FloatArray, Z: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
@@ -323,14 +336,8 @@ def _update_position(
     for i in range(3):
         for j in range(3):
             S[i, j] = P[i, j] + Z[i, j]
-    Si = np.linalg.inv(S)
-    K = np.zeros((6, 3))
-    for r in range(6):
-        for c in range(3):
-            acc = 0.0
-            for m in range(3):
-                acc += P[r, m] * Si[m, c]
-            K[r, c] = acc
+    Si: FloatArray = np.linalg.inv(S)
+    K = _matmul(P[:, 0:3], Si)
     x_out = x.copy()
     for r in range(6):
         for m in range(3):
@@ -339,20 +346,8 @@ def _update_position(
     for r in range(6):
         for c in range(3):
             A[r, c] -= K[r, c]
-    AP = np.zeros((6, 6))
-    for r in range(6):
-        for c in range(6):
-            acc = 0.0
-            for m in range(6):
-                acc += A[r, m] * P[m, c]
-            AP[r, c] = acc
-    KZ = np.zeros((6, 3))
-    for r in range(6):
-        for c in range(3):
-            acc = 0.0
-            for m in range(3):
-                acc += K[r, m] * Z[m, c]
-            KZ[r, c] = acc
+    AP = _matmul(A, P)
+    KZ = _matmul(K, Z)
     P_out = np.empty((6, 6))
     for r in range(6):
         for c in range(6):
