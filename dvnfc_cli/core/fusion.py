@@ -336,7 +336,7 @@ def _update_position(
     for i in range(3):
         for j in range(3):
             S[i, j] = P[i, j] + Z[i, j]
-    Si: FloatArray = np.linalg.inv(S)
+    Si = np.linalg.inv(S).astype(np.float64)  # (typed float64 for mypy; a 3x3 copy)
     K = _matmul(P[:, 0:3], Si)
     x_out = x.copy()
     for r in range(6):
