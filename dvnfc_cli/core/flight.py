@@ -46,8 +46,8 @@ class FlightController:
         """One control tick: returns the four rotor thrust commands in newtons.
 
         The same arithmetic as `tracker.step` -> `so3.compute` -> `allocate`, in one compiled
-        call, planning included. Its arrays go in packed (the state,
-        the measurement, the outputs: one buffer each), which halves the call's overhead.
+        call, planning included; its arrays go in packed (state, measurement, outputs: one
+        buffer each).
         """
         tr, so3 = self.tracker, self.so3
         pva = np.concatenate((tr.p_world_m, tr.v_world_mps, tr.a_world_mps2))
