@@ -339,8 +339,8 @@ def plan_and_advance(
 
     goals: the goal (0:3) and the goal of the last plan (3:6); `due`: a periodic replan is due
     or there is no plan yet. tcfg: lim (0:5), nominal speeds (5:8) and accelerations (8:11),
-    jerk, horizon_s, dt. A new plan (when due or the goal moved) goes into u_out (N x 3).
-    Returns (yaw, yaw rate, want x, want y, replanned)."""
+    jerk, horizon_s, dt, max yaw rate, max yaw acceleration (11:16). A new plan (when due or
+    the goal moved) goes into u_out (N x 3). Returns (yaw, yaw rate, want x, want y, replanned)."""
     p, v, a = pva[0:3], pva[3:6], pva[6:9]
     goal = goals[0:3]
     lim = tcfg[0:5]
