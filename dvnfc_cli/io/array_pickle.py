@@ -7,7 +7,7 @@ shape (~2 us), rebuilt writable and C-ordered on the other side, with the same v
 
 Records (frozen dataclasses: a camera tick holds a dozen) pickle by default as their class and a
 state dict built for the occasion; `register_records` makes them their class and the tuple of
-their fields (rebuilt by calling the class), about half the cost.
+their fields (rebuilt by calling the class): a batch of ten control ticks pickles ~13% faster.
 """
 
 from __future__ import annotations
