@@ -153,14 +153,17 @@ from dvnfc_cli.commands.simulate import SimulateRequest, run_simulation
 
 def signatures():
     out = {}
-    for mod in pkgutil.iter_modules(dvnfc_cli.core.__path__):
-        m = importlib.import_module(f"dvnfc_cli.core.{mod.name}")
+    names = [f"dvnfc_cli.core.{mod.name}" for mod in pkgutil.iter_modules(dvnfc_cli.core.__path__)]
+    for full in names + ["dvnfc_cli.sim.state_kernels"]:
+        m = importlib.import_module(full)
         for name, obj in vars(m).items():
             if isinstance(obj, CPUDispatcher) and obj.__module__ == m.__name__:
-                out[f"{mod.name}.{name}"] = len(obj.signatures)
+                out[f"{full.rsplit('.', 1)[1]}.{name}"] = len(obj.signatures)
     return out
 
 load_kernels()
+from dvnfc_cli.sim.state_kernels import load_kernels as load_state_kernels
+load_state_kernels()
 before = signatures()
 with tempfile.TemporaryDirectory() as tmp:
     for variant in ("dvnfc", "paper"):
@@ -182,6 +185,7 @@ def test_load_kernels_leaves_nothing_to_compile_in_a_run() -> None:
     loaded = {k for k, n in out["before"].items() if n > 0}
     for name in (
         "fusion._fuse_aged",
+        "state_kernels.odometry_tick",
         "flight._control_tick",
         "fusion._predict_mean",
         "formation._minimize_dvnfc",

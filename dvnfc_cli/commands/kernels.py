@@ -11,9 +11,15 @@ first run) takes longer, and the user is told why nothing is happening yet."""
 
 
 def prepare_kernels(*, notice: bool) -> None:
-    """`core.warmup.load_kernels`, printing one line to stderr if it is still busy after
-    NOTICE_AFTER_S and `notice` is set (a terminal: the progress bar is on)."""
-    from dvnfc_cli.core.warmup import load_kernels
+    """`core.warmup.load_kernels` and `sim.state_kernels.load_kernels`, printing one line to
+    stderr if it is still busy after NOTICE_AFTER_S and `notice` is set (a terminal: the
+    progress bar is on)."""
+    from dvnfc_cli.core.warmup import load_kernels as load_core_kernels
+    from dvnfc_cli.sim.state_kernels import load_kernels as load_state_kernels
+
+    def load_kernels() -> None:
+        load_core_kernels()
+        load_state_kernels()
 
     if not notice:
         load_kernels()

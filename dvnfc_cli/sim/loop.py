@@ -31,6 +31,7 @@ from dvnfc_cli.sim.faults import FaultSchedule
 from dvnfc_cli.sim.geometric_camera import GeometricCamera
 from dvnfc_cli.sim.odometry import OdometryNoise
 from dvnfc_cli.sim.sinks import CameraTick, SimSink, UavTick
+from dvnfc_cli.sim.state_kernels import load_kernels as load_state_kernels
 from dvnfc_cli.stack import OnboardStack
 
 if TYPE_CHECKING:  # render.py imports MuJoCo's GL bindings: only the rendered camera loads it
@@ -129,6 +130,7 @@ class Simulation:
                 rng=rngs[3 + 2 * i],
             )
         load_kernels()  # compiled kernels now (a first run compiles them), not in the timed loop
+        load_state_kernels()
         self.failed: set[str] = set()
         self.ctrl_dt_ns = round(1e9 / scenario.tracker.rate_hz)
         self.phys_per_ctrl = max(1, round(scenario.sim.physics_hz / scenario.tracker.rate_hz))

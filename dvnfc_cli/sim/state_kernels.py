@@ -99,3 +99,25 @@ def odometry_tick(
     for k in range(3):
         out[10 + k] = state[13 + k] * out[7] + state[16 + k] * out[8] + state[19 + k] * out[9]
     return True
+
+
+_loaded = False
+
+
+def load_kernels() -> None:
+    """Call both kernels once on the argument types the loop passes (a read-only state row), so
+    that a machine's first run compiles them here rather than in its timed loop. Idempotent."""
+    global _loaded
+    if _loaded:
+        return
+    rows = np.zeros((1, STATE_FIELDS))
+    read_states(
+        np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]),
+        np.zeros(6),
+        np.zeros(1, np.int64),
+        np.zeros(1, np.int64),
+        rows,
+    )
+    rows.setflags(write=False)
+    odometry_tick(rows[0], np.zeros(3), np.zeros((1, 6))[0], 1.0, 0.0, 0.0, 0.0, np.empty(ODOM_FIELDS))
+    _loaded = True
