@@ -7,7 +7,7 @@ import numpy as np
 from dvnfc_cli.config import TrackerConfig, UavModelConfig
 from dvnfc_cli.core.jit import kernel
 from dvnfc_cli.core.so3 import So3Controller, allocate_into, allocation_inverse, so3_law
-from dvnfc_cli.core.tracker import MpcTracker, plan_and_advance
+from dvnfc_cli.core.tracker import MpcTracker, PlanInputs, PlanResult, plan_and_advance
 from dvnfc_cli.records import FloatArray, TrackerReference
 
 
@@ -21,9 +21,7 @@ class FlightController:
         self.dt_s = 1.0 / tracker.rate_hz
         self.tracker = MpcTracker(tracker, np.asarray(p0_world_m, float), yaw0_rad)
         self.so3 = So3Controller(uav)
-        self._consts = _constants(
-            self.tracker, self.so3, allocation_inverse(uav), self.dt_s, float(uav.max_rotor_thrust_n)
-        )
+        self._consts = _constants(self.so3, allocation_inverse(uav), float(uav.max_rotor_thrust_n))
         self._t_ns: int | None = None
 
     def set_goal(self, p_world_m: FloatArray, yaw_rad: float) -> None:
@@ -50,7 +48,6 @@ class FlightController:
         buffer each).
         """
         tr, so3 = self.tracker, self.so3
-        pva = np.concatenate((tr.p_world_m, tr.v_world_mps, tr.a_world_mps2))
         meas = np.concatenate(
             (
                 np.asarray(p_world_m, dtype=np.float64).reshape(3),
@@ -60,24 +57,8 @@ class FlightController:
             )
         )
         out = np.empty(_OUT_FIELDS)
-        u = np.empty((tr.cfg.horizon_steps, 3))
-        yaw, rate, wx, wy, replanned = _control_tick(
-            pva,
-            *tr.plan_args(),
-            tr.last_plan_jerk[0],
-            u,
-            *tr.want_xy,
-            tr.replan_due(),
-            tr.yaw_rad,
-            tr.yaw_rate_radps,
-            tr.goal_yaw_rad,
-            self._consts,
-            meas,
-            so3.int_ex,
-            out,
-        )
-        tr.after_plan_and_advance(replanned, u, (wx, wy))
-        tr.commit_state(pva[0:3], pva[3:6], pva[6:9], yaw, rate)
+        inputs = tr.plan_inputs()
+        tr.take_period(inputs, _control_tick(inputs, self._consts, meas, so3.int_ex, out))
         self._t_ns = int(t_ns)
         so3.last_force_world_n, so3.last_Rd = out[0:3], out[3:12].reshape(3, 3)
         return out[15:19]
@@ -94,50 +75,25 @@ _OUT_FIELDS = 19
 """Outputs of `_control_tick`: force (0:3), desired rotation (3:12), moment (12:15), thrusts (15:19)."""
 
 
-def _constants(
-    tracker: MpcTracker, so3: So3Controller, Binv: FloatArray, dt_s: float, t_max: float
-) -> FloatArray:
-    """The per-tick constants of `_control_tick`, in one array: lim (0:5), gains (5:14),
-    inertia (14:17), allocation inverse (17:33, row-major), dt, max thrust, max yaw rate and
-    acceleration (33:37)."""
-    _, _, _, w_max, yaw_acc = tracker.yaw_args()
-    return np.concatenate(
-        (tracker.lim, so3.gains, so3.inertia, np.asarray(Binv).reshape(16), [dt_s, t_max, w_max, yaw_acc])
-    )
+def _constants(so3: So3Controller, Binv: FloatArray, t_max: float) -> FloatArray:
+    """The per-tick constants of `_control_tick` in one array: gains (0:9), inertia (9:12),
+    allocation inverse (12:28, row-major), max rotor thrust (28)."""
+    return np.concatenate((so3.gains, so3.inertia, np.asarray(Binv).reshape(16), [t_max]))
 
 
 @kernel
 def _control_tick(
-    pva: FloatArray,
-    goals: FloatArray,
-    tcfg: FloatArray,
-    flat: FloatArray,
-    z: FloatArray,
-    w: FloatArray,
-    warm: bool,
-    jerk_prev: FloatArray,
-    u_out: FloatArray,
-    want_x: float,
-    want_y: float,
-    due: bool,
-    yaw: float,
-    yaw_rate: float,
-    goal_yaw: float,
-    consts: FloatArray,
-    meas: FloatArray,
-    int_ex: FloatArray,
-    out: FloatArray,
-) -> tuple[float, float, float, float, bool]:
-    """tracker.plan_and_advance on (p, v, a) = pva in place, then the SO(3) law on the new
-    reference with the measurement (p, v, R, omega) = meas, then the rotor allocation (`out`:
-    see _OUT_FIELDS). Returns plan_and_advance's (yaw, yaw rate, want x, want y, replanned)."""
-    res = plan_and_advance(
-        pva, goals, tcfg, flat, z, w, warm, jerk_prev, u_out, want_x, want_y, due, yaw, yaw_rate, goal_yaw
-    )
+    plan: PlanInputs, consts: FloatArray, meas: FloatArray, int_ex: FloatArray, out: FloatArray
+) -> PlanResult:
+    """plan_and_advance(*plan), which advances the state plan[0] = (p, v, a) in place; then the
+    SO(3) law on that new reference with the measurement (p, v, R, omega) = meas, then the rotor
+    allocation (`out`: see _OUT_FIELDS). Returns plan_and_advance's result."""
+    res = plan_and_advance(*plan)
+    pva, tcfg = plan[0], plan[2]
     p, v, a = pva[0:3], pva[3:6], pva[6:9]
-    gains, inertia = consts[5:14], consts[14:17]
-    Binv = consts[17:33].reshape((4, 4))
-    dt, t_max = consts[33], consts[34]
+    gains, inertia = consts[0:9], consts[9:12]
+    Binv = consts[12:28].reshape((4, 4))
+    dt, t_max = tcfg[13], consts[28]
     M = out[12:15]
     thrust = so3_law(
         gains,

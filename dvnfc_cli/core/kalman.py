@@ -5,10 +5,10 @@ constant-velocity model stepped by the measured time `td = t_measured - t_previo
 `F(td) = [[I, td I], [0, I]]`, `H = [I 0]` and the discrete white-noise-acceleration process
 noise `Q(td) = q^2 G G^T` with `G = [td^2/2 I, td I]^T`.
 
-The pure step functions `predict` and `update` (Joseph form; `update` is a compiled kernel, the
-fusion calls it at every camera tick) are the procedure form; `LocalKF` is the stateful wrapper the
-onboard stack uses, with filterpy's `KalmanFilter` underneath (DESIGN 1.2). Both compute the
-same numbers (tests/test_kalman.py checks it to 1e-12).
+The pure step functions `predict` and `update` (Joseph form; `update` is a compiled kernel, and
+the fusion's written-out position correction is tested against it) are the procedure form;
+`LocalKF` is the stateful wrapper the onboard stack uses, with filterpy's `KalmanFilter`
+underneath (DESIGN 1.2). Both compute the same numbers (tests/test_kalman.py checks it to 1e-12).
 """
 
 from __future__ import annotations

@@ -68,6 +68,27 @@ so the penalty is exact for them."""
 _MARGIN = 1.0 - 1.0e-9
 """The safety filter keeps the state a relative 1e-9 inside the limits (floating-point slack)."""
 
+PlanInputs = tuple[
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    bool,
+    FloatArray,
+    FloatArray,
+    float,
+    float,
+    bool,
+    float,
+    float,
+    float,
+]
+"""The arguments of `plan_and_advance`, as `MpcTracker.plan_inputs` makes them."""
+PlanResult = tuple[float, float, float, float, bool]
+"""What `plan_and_advance` returns: (yaw, yaw rate, want x, want y, replanned)."""
+
 
 def _triple_integrator(h: float) -> tuple[FloatArray, FloatArray]:
     A = np.array([[1.0, h, h * h / 2.0], [0.0, 1.0, h], [0.0, 0.0, 1.0]])
@@ -124,7 +145,6 @@ class CondensedMpc:
         # still has a solution and the dual stays bounded); jerk rows are hard.
         give = np.full(3 * n, SOFT_PENALTY / ADMM_RHO)
         give[:n] = np.inf
-        self._give = give
         self._z = np.zeros((0, 3 * n))
         self._w = np.zeros((0, 3 * n))
         self.flat = np.concatenate(
@@ -161,15 +181,9 @@ class CondensedMpc:
         k = x0.shape[1]
         z, w, warm = self.warm_start(k)
         u = np.empty((self.n, k))
-        _admm_solve(
-            self.Tv,
-            self.Ta,
-            self.scale,
-            self.Lc,
-            self.Gc_T,
-            self.Lu,
-            self.Ku,
-            self._give,
+        _solve_flat(
+            self.flat,
+            self.n,
             x0,
             np.ascontiguousarray(v_lim, dtype=np.float64),
             np.ascontiguousarray(a_lim, dtype=np.float64),
@@ -178,7 +192,6 @@ class CondensedMpc:
             w,
             warm,
             int(iterations),
-            ADMM_ALPHA,
             u,
         )
         return u
@@ -273,6 +286,7 @@ def _solve_flat(
     z: FloatArray,
     w: FloatArray,
     warm: bool,
+    iterations: int,
     u_out: FloatArray,
 ) -> None:
     """`_admm_solve` with its constants unpacked from `CondensedMpc.flat` (horizon n)."""
@@ -309,7 +323,7 @@ def _solve_flat(
         z,
         w,
         warm,
-        ADMM_ITERATIONS,
+        iterations,
         ADMM_ALPHA,
         u_out,
     )
@@ -363,7 +377,7 @@ def plan_and_advance(
             v_lim[i] = vn * plan
             a_lim[i] = an * plan
             j_lim[i] = J * plan
-        _solve_flat(flat, u_out.shape[0], x0, v_lim, a_lim, j_lim, z, w, warm, u_out)
+        _solve_flat(flat, u_out.shape[0], x0, v_lim, a_lim, j_lim, z, w, warm, ADMM_ITERATIONS, u_out)
         jerk = u_out[0]
     yaw, yaw_rate = advance(p, v, a, jerk, bx, by, lim, dt, yaw, yaw_rate, goal_yaw, tcfg[14], tcfg[15])
     return yaw, yaw_rate, wx, wy, replan
@@ -545,70 +559,47 @@ class MpcTracker:
         """Advance one control period (1 / rate_hz) and return the reference at its end: a new
         plan when one is due (every 1 / replan_hz, and whenever the goal moved), then one period
         of its first jerk through the safety filter (`plan_and_advance`)."""
-        pva = np.concatenate((self.p_world_m, self.v_world_mps, self.a_world_mps2))
-        u = np.empty((self.cfg.horizon_steps, 3))
-        yaw, rate, wx, wy, replanned = plan_and_advance(
-            pva,
-            *self.plan_args(),
+        inputs = self.plan_inputs()
+        self.take_period(inputs, plan_and_advance(*inputs))
+        return self.reference(t_ns)
+
+    def plan_inputs(self) -> PlanInputs:
+        """The arguments of a `plan_and_advance` call for this period: a copy of the state (which
+        the call advances in place), a fresh buffer for a new plan, and what decides a replan."""
+        planned = self._planned_goal if self._planned_goal is not None else self.goal_p_world_m
+        z, w, warm = self._mpc.warm_start(3)
+        due = self._ticks_since_plan >= self._replan_ticks or self._planned_goal is None
+        return (
+            np.concatenate((self.p_world_m, self.v_world_mps, self.a_world_mps2)),
+            np.concatenate((self.goal_p_world_m, planned)),
+            self._tcfg,
+            self._mpc.flat,
+            z,
+            w,
+            warm,
             self.last_plan_jerk[0],
-            u,
-            *self._want_xy,
-            self.replan_due(),
+            np.empty((self.cfg.horizon_steps, 3)),
+            self._want_xy[0],
+            self._want_xy[1],
+            due,
             self.yaw_rad,
             self.yaw_rate_radps,
             self.goal_yaw_rad,
         )
-        self.after_plan_and_advance(replanned, u, (wx, wy))
-        return self.commit(t_ns, pva[0:3], pva[3:6], pva[6:9], yaw, rate)
 
-    def plan_args(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, bool]:
-        """(goals, tcfg, flat, z, w, warm): the tracker's part of a `plan_and_advance` call."""
-        planned = self._planned_goal if self._planned_goal is not None else self.goal_p_world_m
-        goals = np.concatenate((self.goal_p_world_m, planned))
-        z, w, warm = self._mpc.warm_start(3)
-        return goals, self._tcfg, self._mpc.flat, z, w, warm
-
-    @property
-    def want_xy(self) -> tuple[float, float]:
-        """The last direction scales toward the goal (kept while the goal is reached)."""
-        return self._want_xy
-
-    def replan_due(self) -> bool:
-        """A periodic replan is due, or there is no plan yet (a goal change also replans)."""
-        return self._ticks_since_plan >= self._replan_ticks or self._planned_goal is None
-
-    def after_plan_and_advance(self, replanned: bool, u: FloatArray, want_xy: tuple[float, float]) -> None:
-        """The Python side of a `plan_and_advance` call (the plan kept, the replan clock), before
-        `commit_state`."""
-        self._want_xy = want_xy
+    def take_period(self, inputs: PlanInputs, result: PlanResult) -> None:
+        """Take what `plan_and_advance(*inputs)` returned (or a kernel calling it): the advanced
+        state, the new plan if there is one, the replan clock."""
+        pva, u = inputs[0], inputs[8]
+        yaw, rate, wx, wy, replanned = result
+        self._want_xy = (wx, wy)
         if replanned:
             self.last_plan_jerk = u
             self._plan_origin = (self.p_world_m, self.v_world_mps, self.a_world_mps2)
             self._planned_goal = self.goal_p_world_m.copy()
             self._ticks_since_plan = 0
         self._ticks_since_plan += 1
-
-    def yaw_args(self) -> tuple[float, float, float, float, float]:
-        """(yaw, yaw rate, goal yaw, max rate, max acceleration): the yaw part of `advance`."""
-        cfg = self.cfg
-        return (
-            self.yaw_rad,
-            self.yaw_rate_radps,
-            self.goal_yaw_rad,
-            float(cfg.max_yaw_rate_radps),
-            float(cfg.max_yaw_accel_radps2),
-        )
-
-    def commit(
-        self, t_ns: int, p: FloatArray, v: FloatArray, a: FloatArray, yaw: float, rate: float
-    ) -> TrackerReference:
-        """`commit_state`, then the reference at the end of the period."""
-        self.commit_state(p, v, a, yaw, rate)
-        return self.reference(t_ns)
-
-    def commit_state(self, p: FloatArray, v: FloatArray, a: FloatArray, yaw: float, rate: float) -> None:
-        """Take the state `advance` produced (fresh arrays, kept as they are) as the new state."""
-        self.p_world_m, self.v_world_mps, self.a_world_mps2 = p, v, a
+        self.p_world_m, self.v_world_mps, self.a_world_mps2 = pva[0:3], pva[3:6], pva[6:9]
         self.yaw_rad, self.yaw_rate_radps = yaw, rate
 
     def reference(self, t_ns: int) -> TrackerReference:
