@@ -161,7 +161,7 @@ def detect(
     ] = None,
     min_area_px: Annotated[
         int | None,
-        typer.Option(help="Smallest blob area in pixels (default: 20 at 240 rows, scaled by the area)."),
+        typer.Option(help="Smallest blob area in pixels (default: 20 at 240 rows, scaled with the image)."),
     ] = None,
     open_px: Annotated[
         int | None,
@@ -183,8 +183,8 @@ def detect(
 
     Giving --open-px, --close-px or --min-area-px turns the scaling off: those sizes at any resolution.
 
-    A file that cannot be read gets one line on stderr naming it; the others are still detected
-    (the JSON lists them) and the exit code is 2.
+    A file that cannot be read gets one line on stderr naming it; the others are still detected,
+    the JSON lists it as not found with an "error", and the exit code is 2.
     """
     from dvnfc_cli.commands.detect import detect_images, format_report
 

@@ -93,9 +93,9 @@ class DetectorConfig:
     reference_short_side_px: int | None = 240
     """open_px, close_px and min_area_px are stated for frames whose short side is this long (the
     onboard 320x240 camera). A larger frame (a real camera's bag, a photo) gets them scaled by its
-    short side over this, kernels to the nearest odd size, the area by the square: the same
-    blob as on the frame shrunk to this size, at full resolution, so the stripes stay bridged.
-    null: use them as given at any size."""
+    short side over this, s: the closing by s, so the stripes stay bridged at full resolution;
+    the opening by sqrt(s) and the area by s, so speckle is still removed but a small worker in a
+    large photo is not (kernels to the nearest odd size). null: use them as given at any size."""
     body_half_depth_m: float = 0.12
     """Back-projected surface point is moved this far along the ray to the torso centre."""
     max_candidates: int = 3

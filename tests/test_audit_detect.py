@@ -85,7 +85,11 @@ def test_broken_symlinks_are_errors(tmp_path: Path) -> None:
     assert cv2.imwrite(str(tmp_path / "good.png"), scene())
     (tmp_path / "gone.png").symlink_to(tmp_path / "nowhere.png")
     report = detect_images([tmp_path, tmp_path / "gone.png"])
-    assert len(report.results) == 1
+    assert [(Path(r["file"]).name, "error" in r) for r in report.results] == [
+        ("gone.png", True),
+        ("good.png", False),
+        ("gone.png", True),
+    ]
     assert report.errors == [f"{tmp_path / 'gone.png'}: broken symbolic link"] * 2
 
 
@@ -137,7 +141,11 @@ def test_cli_partial_failure_keeps_good_results_and_exits_2(tmp_path: Path) -> N
     r = CliRunner().invoke(app, ["detect", str(tmp_path), "--json"])
     assert r.exit_code == 2
     doc = json.loads(r.stdout)
-    assert [Path(o["file"]).name for o in doc] == ["a.png"]
+    assert [Path(o["file"]).name for o in doc] == ["a.png", "b.jpg", "c.jpg"]
+    assert [o["found"] for o in doc] == [True, False, False]
+    assert [o.get("error") for o in doc[1:]] == [
+        line.removeprefix("dvnfc: error: ") for line in r.stderr.strip().splitlines()
+    ]
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 2 and "b.jpg" in lines[0] and "c.jpg" in lines[1]
 

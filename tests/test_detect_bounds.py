@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from dvnfc_cli.commands import detect as detect_mod
-from dvnfc_cli.commands.detect import detect_images
+from dvnfc_cli.commands.detect import blob_result, detect_images
 from dvnfc_cli.config import DetectorConfig
 from dvnfc_cli.core.detector import MAX_MORPH_PX, PROFILES, Detector
 from dvnfc_cli.errors import ImageError, InputError
@@ -96,7 +96,8 @@ def test_options_are_checked_before_the_inputs_and_the_detector_is_built_only_fo
 
     monkeypatch.setattr(detect_mod, "Detector", no_detector)
     report = detect_images([missing], close_px=MAX_MORPH_PX)
-    assert report.results == [] and report.errors == [f"{missing}: no such file or directory"]
+    assert report.errors == [f"{missing}: no such file or directory"]
+    assert report.results == [{**blob_result(str(missing), None), "error": report.errors[0]}]
 
 
 def test_the_detector_bounds_configured_sizes_for_every_caller() -> None:

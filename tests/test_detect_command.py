@@ -45,14 +45,17 @@ def test_directory_with_good_corrupt_and_non_image_files(tmp_path: Path) -> None
     (shots / "notes.txt").write_text("not an image, and not an image name: skipped")
     report = detect_images([shots])
     assert isinstance(report, DetectReport)
-    assert len(report.results) == 1
-    r = report.results[0]
+    assert [Path(r["file"]).name for r in report.results] == ["a_corrupt.png", "b_worker.png"]
+    bad, r = report.results
+    # the corrupt one is listed as not found, with its error line
+    assert bad["found"] is False and bad["error"] == report.errors[0]
+    assert bad["centroid_px"] is None and bad["bbox_px"] is None and bad["area_px"] == 0
     assert set(r) == {"file", "found", "centroid_px", "bbox_px", "area_px"}
     assert r["file"] == str(shots / "b_worker.png") and r["found"] is True
     # read as BGR: the orange is found and its centroid is right
     assert r["centroid_px"] == pytest.approx([u, v], abs=0.05)
     assert r["bbox_px"] == [140, 60, 31, 100]
-    assert r["area_px"] == 3100.0
+    assert r["area_px"] == 3100 and isinstance(r["area_px"], int)  # a pixel count
     assert len(report.errors) == 1 and "a_corrupt.png" in report.errors[0]
     json.dumps(report.results)  # the SPEC JSON is plain data
 
@@ -71,9 +74,13 @@ def test_explicit_files_missing_and_empty_directories(tmp_path: Path) -> None:
             tmp_path / "empty",
         ]
     )
-    assert [r["found"] for r in report.results] == [True, False]
+    # in input order, the unreadable ones too (with their error line); not the empty directory
+    names = [Path(r["file"]).name for r in report.results]
+    assert names == ["w.jpg", "nothing.bmp", "notes.txt", "gone.png"]
+    assert [r["found"] for r in report.results] == [True, False, False, False]
+    assert ["error" in r for r in report.results] == [False, False, True, True]
     missed = report.results[1]
-    assert missed["centroid_px"] is None and missed["bbox_px"] is None and missed["area_px"] == 0.0
+    assert missed["centroid_px"] is None and missed["bbox_px"] is None and missed["area_px"] == 0
     assert len(report.errors) == 3
     assert any("notes.txt" in e and "decode" in e for e in report.errors)
     assert any("gone.png" in e and "no such file" in e for e in report.errors)
@@ -83,7 +90,8 @@ def test_explicit_files_missing_and_empty_directories(tmp_path: Path) -> None:
 def test_directory_expansion_is_sorted_and_by_suffix(tmp_path: Path) -> None:
     for name in ("c.PNG", "a.jpeg", "b.tif"):
         write_worker(tmp_path / name)
-    (tmp_path / "z.gif").write_bytes(b"GIF89a")
+    (tmp_path / "z.svg").write_bytes(b"<svg/>")  # not an image suffix OpenCV reads
+    write_worker(tmp_path / "._c.PNG")  # hidden (macOS resource forks): skipped
     (tmp_path / "sub").mkdir()
     write_worker(tmp_path / "sub" / "deep.png")  # not recursive
     report = detect_images([tmp_path])
@@ -207,7 +215,11 @@ def test_cli_detect_json_and_exit_codes(tmp_path: Path) -> None:
     (tmp_path / "bad.png").write_bytes(b"junk")
     bad = runner.invoke(app, ["detect", str(tmp_path), "--json"])
     assert bad.exit_code == 2
-    assert len(json.loads(bad.stdout)) == 1  # the good image is still reported
+    listed = json.loads(bad.stdout)  # the good image is still reported, the bad one as an error
+    assert [(Path(o["file"]).name, o["found"], "error" in o) for o in listed] == [
+        ("bad.png", False, True),
+        ("w.png", True, False),
+    ]
     assert "bad.png" in bad.stderr
     missing_profile = runner.invoke(app, ["detect", str(tmp_path), "--profile", "nope.yaml"])
     assert missing_profile.exit_code == 2
@@ -238,13 +250,39 @@ def test_pixel_sizes_scale_with_the_image_short_side() -> None:
     base = DetectorConfig()  # 3 / 7 px, 20 px^2, stated for 320x240 frames
     assert scaled_detector_config(base, 240, 320) == base
     assert scaled_detector_config(base, 120, 160) == base  # never below the stated sizes
+    # s = 2: the closing by s, the speckle opening by sqrt(s) (4.24), both to the nearest odd
+    # size, the smallest blob by s
     big = scaled_detector_config(base, 480, 640)
-    assert (big.open_px, big.close_px, big.min_area_px) == (7, 15, 80)  # the nearest odd sizes
+    assert (big.open_px, big.close_px, big.min_area_px) == (5, 15, 40)
     assert big.reference_short_side_px is None  # stated for this size now
-    photo = scaled_detector_config(base, 3000, 4000)  # s = 12.5
-    assert (photo.open_px, photo.close_px, photo.min_area_px) == (37, 87, 3125)
+    photo = scaled_detector_config(base, 3000, 4000)  # s = 12.5, sqrt(s) = 3.54
+    assert (photo.open_px, photo.close_px, photo.min_area_px) == (11, 87, 250)
     fixed = DetectorConfig(reference_short_side_px=None)
     assert scaled_detector_config(fixed, 3000, 4000) is fixed
+
+
+def test_a_small_striped_worker_in_a_12_megapixel_photo_is_found_whole(tmp_path: Path) -> None:
+    """A worker 162 px tall in a 4000x3000 photo (5% of its height): the bands between his
+    stripes are 17-32 px and his legs 22 px wide. The speckle opening, scaled by sqrt(s) to 11 px,
+    keeps them (scaled by s it would be 37 px and erase him), the closing bridges the stripes and
+    the gap between the legs: one blob, torso and legs."""
+    img = np.full((3000, 4000, 3), (40, 130, 60), np.uint8)  # grass green (BGR)
+    x, y = 2400, 1700
+    img[y : y + 72, x : x + 56] = ORANGE_BGR  # torso
+    for yy in (y + 32, y + 54):
+        img[yy : yy + 6, x : x + 56] = (245, 245, 245)  # reflective stripes
+    img[y + 72 : y + 162, x + 7 : x + 29] = ORANGE_BGR  # legs
+    img[y + 72 : y + 162, x + 34 : x + 56] = ORANGE_BGR
+    path = tmp_path / "worker_far.png"
+    assert cv2.imwrite(str(path), img)
+    found = detect_images([path]).results[0]
+    assert found["found"] is True
+    assert found["bbox_px"] == [x, y, 56, 162]
+    orange = (img == np.array(ORANGE_BGR, np.uint8)).all(axis=2)
+    vs, us = np.nonzero(orange)
+    assert found["centroid_px"][0] == pytest.approx(us.mean(), abs=2.0)
+    assert found["centroid_px"][1] == pytest.approx(vs.mean(), abs=3.0)
+    assert detect_images([path], open_px=37, close_px=87, min_area_px=3125).results[0]["found"] is False
 
 
 def test_a_photograph_sized_uniform_cut_by_wide_stripes_is_one_blob(tmp_path: Path) -> None:

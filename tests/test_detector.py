@@ -522,12 +522,15 @@ def test_red_hue_wrap() -> None:
         assert blob.bbox_px == (25, 25, 30, 30)
     for hue in (12, 90, 165):
         assert det.find_blob(hsv_patch_image(hue)) is None, hue
-    # the built-in red profile wraps too; orange takes hue 12 but neither 175 nor 3
+    # the built-in red profile wraps too; orange takes hue 12 and the orange-red 3 (6 deg, a
+    # fluorescent uniform with its red channel clipped) but neither the reds 175 and 1 nor the
+    # amber 20 (40 deg: signs, school buses)
     assert Detector(PROFILES["red"]).find_blob(hsv_patch_image(175)) is not None
     assert Detector(PROFILES["red"]).find_blob(hsv_patch_image(3)) is not None
-    assert detector().find_blob(hsv_patch_image(12)) is not None
-    assert detector().find_blob(hsv_patch_image(175)) is None
-    assert detector().find_blob(hsv_patch_image(3)) is None
+    for hue in (3, 12, 19):
+        assert detector().find_blob(hsv_patch_image(hue)) is not None, hue
+    for hue in (175, 1, 20):
+        assert detector().find_blob(hsv_patch_image(hue)) is None, hue
 
 
 def test_orange_profile_rejects_brown_and_skin() -> None:

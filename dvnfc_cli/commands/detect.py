@@ -1,10 +1,11 @@
 """`dvnfc detect`: run the worker detector on image files (library side of the command).
 
 Directories expand to their image files (png, jpg, jpeg, jpe, bmp, tif, tiff, webp, jp2, pbm,
-pgm, ppm, pnm; not recursive, sorted by name; a broken symbolic link with such a name is an
-error). A file that cannot be read or decoded is reported in `errors` (one line naming it) and
-the others are still processed: the JSON list holds the images that were read, and the command
-exits 2 when any input was bad. Pixels that an alpha channel (PNG, WebP, TIFF) makes
+pgm, ppm, pnm, gif; not recursive, sorted by name; hidden files such as macOS's `._name.jpg`
+are skipped; a broken symbolic link with such a name is an error). A file that cannot be read
+or decoded is reported in `errors` (one line naming it) and the others are still processed:
+the JSON list holds every image, a bad one as `found: false` with an `error` field holding its
+line, and the command exits 2 when any input was bad. Pixels that an alpha channel (PNG, WebP, TIFF) makes
 transparent are blended onto black first, so what is invisible in the picture is not detected.
 With `annotate_dir`, each image is written there under its own file name with the blob's
 contour (green), bounding box (blue) and centroid (red) drawn; two inputs with the same name
@@ -53,6 +54,7 @@ IMAGE_SUFFIXES = frozenset(
         ".pgm",
         ".ppm",
         ".pnm",
+        ".gif",
     }
 )
 _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -69,31 +71,38 @@ class DetectReport:
     warnings: list[str] = field(default_factory=list)
 
 
-def expand_inputs(inputs: Sequence[Path]) -> tuple[list[Path], list[str]]:
-    """Files to process (directories expanded, sorted) and error lines for missing inputs."""
-    files: list[Path] = []
-    errors: list[str] = []
+def expand_inputs(inputs: Sequence[Path]) -> list[tuple[Path | None, str | None]]:
+    """The inputs in order, directories expanded (sorted by name): `(file, None)` to process,
+    `(file, line)` for a missing file or a broken link, `(None, line)` for a directory without
+    images."""
+    out: list[tuple[Path | None, str | None]] = []
     for p in inputs:
         path = Path(p)
         if path.is_dir():
             named = sorted(
-                (c for c in path.iterdir() if c.suffix.lower() in IMAGE_SUFFIXES), key=lambda c: c.name
+                (
+                    c
+                    for c in path.iterdir()
+                    if c.suffix.lower() in IMAGE_SUFFIXES and not c.name.startswith(".")
+                ),
+                key=lambda c: c.name,
             )
-            found = [c for c in named if c.is_file()]
-            broken = [c for c in named if _broken_link(c)]
-            errors.extend(f"{c}: broken symbolic link" for c in broken)
-            if not found and not broken:
-                errors.append(
-                    f"{path}: no image files ({', '.join(sorted(IMAGE_SUFFIXES))}) in this directory"
+            for c in named:
+                if c.is_file():
+                    out.append((c, None))
+                elif _broken_link(c):
+                    out.append((c, f"{c}: broken symbolic link"))
+            if not any(c.is_file() or _broken_link(c) for c in named):
+                out.append(
+                    (None, f"{path}: no image files ({', '.join(sorted(IMAGE_SUFFIXES))}) in this directory")
                 )
-            files.extend(found)
         elif path.is_file():
-            files.append(path)
+            out.append((path, None))
         elif _broken_link(path):
-            errors.append(f"{path}: broken symbolic link")
+            out.append((path, f"{path}: broken symbolic link"))
         else:
-            errors.append(f"{path}: no such file or directory")
-    return files, errors
+            out.append((path, f"{path}: no such file or directory"))
+    return out
 
 
 def _broken_link(path: Path) -> bool:
@@ -191,17 +200,23 @@ def check_detect_options(
 
 
 def blob_result(file: str, blob: Blob | None) -> dict[str, Any]:
-    """The SPEC JSON object of one image."""
+    """The SPEC JSON object of one image (`area_px`: the blob's pixel count, 0 without one)."""
     if blob is None:
-        return {"file": file, "found": False, "centroid_px": None, "bbox_px": None, "area_px": 0.0}
+        return {"file": file, "found": False, "centroid_px": None, "bbox_px": None, "area_px": 0}
     u, v = blob.centroid_px
     return {
         "file": file,
         "found": True,
         "centroid_px": [round(u, 3), round(v, 3)],
         "bbox_px": [int(c) for c in blob.bbox_px],
-        "area_px": round(float(blob.area_px), 3),
+        "area_px": round(blob.area_px),
     }
+
+
+def failed_result(file: str, error: str) -> dict[str, Any]:
+    """The JSON object of an image that could not be read or decoded: not found, with the error
+    line printed for it."""
+    return {**blob_result(file, None), "error": error}
 
 
 def annotate(image_bgr: NDArray[np.uint8], blob: Blob | None) -> NDArray[np.uint8]:
@@ -253,7 +268,10 @@ def detect_images(
             close_px=cfg.close_px if close_px is None else close_px,
             reference_short_side_px=None,
         )
-    files, errors = expand_inputs(inputs)
+    items = expand_inputs(inputs)
+    files = [path for path, line in items if line is None]
+    errors: list[str] = []
+    results: list[dict[str, Any]] = []
     warnings: list[str] = []
 
     def warn(line: str) -> None:
@@ -261,8 +279,12 @@ def detect_images(
         if on_warning is not None:
             on_warning(line)
 
-    results: list[dict[str, Any]] = []
     if not files:
+        for path, line in items:
+            assert line is not None
+            errors.append(line)
+            if path is not None:
+                results.append(failed_result(str(path), line))
         return DetectReport(results=results, errors=errors)
     detector = Detector(ranges, cfg)
     used_names: set[str] = set()
@@ -272,16 +294,20 @@ def detect_images(
         except OSError as err:
             errors.append(f"{annotate_dir}: cannot create the annotation directory: {err.strerror or err}")
             annotate_dir = None
-    for path in files:
+    for path, failed in items:
+        if failed is not None:
+            errors.append(failed)
+            if path is not None:
+                results.append(failed_result(str(path), failed))
+            continue
+        assert path is not None
         try:
             image = read_image_bgr(path, warn)
-        except ImageError as err:
-            errors.append(str(err))
-            continue
-        try:
             blob = detector.find_blob(image, "bgr8")
         except ImageError as err:
-            errors.append(f"{path}: {err}")
+            line = str(err) if str(err).startswith(str(path)) else f"{path}: {err}"
+            errors.append(line)
+            results.append(failed_result(str(path), line))
             continue
         results.append(blob_result(str(path), blob))
         if annotate_dir is not None:
@@ -347,14 +373,15 @@ def format_report(report: DetectReport) -> str:
                 )
             )
         else:
-            rows.append((r["file"], "no", "-", "-", "-", "-"))
+            rows.append((r["file"], "error" if "error" in r else "no", "-", "-", "-", "-"))
     widths = [max(len(row[i]) for row in rows) for i in range(len(header))]
     lines = [
         "  ".join(cell.ljust(widths[i]) if i == 0 else cell.rjust(widths[i]) for i, cell in enumerate(row))
         for row in rows
     ]
     found = sum(1 for r in report.results if r["found"])
-    summary = f"{len(report.results)} image(s), {found} with a blob"
+    read = sum(1 for r in report.results if "error" not in r)
+    summary = f"{read} image(s), {found} with a blob"
     if report.errors:
         summary += f", {len(report.errors)} error(s)"
     return "\n".join([*lines, summary])

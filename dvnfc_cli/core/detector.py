@@ -36,7 +36,8 @@ Documented rules:
 - Depth: the median of the finite, > 0 depth pixels inside the filled blob; None when none is.
 - Pixel sizes (open_px, close_px, min_area_px) are stated for frames whose short side is
   `reference_short_side_px` (240); a larger frame is searched with them scaled by its short side
-  over that (`scaled_config`: kernels to the nearest odd size, the area by the square).
+  over that, s (`scaled_config`: the closing by s, the opening by sqrt(s), kernels to the nearest
+  odd size, the area by s).
 - open_px and close_px are at most `MAX_MORPH_PX` (255) as configured (InputError otherwise): a
   square kernel costs its side in time per pixel and its area in memory (255: 0.35 s for a
   fully matching 12-megapixel frame; 1023: 4 s; 30000: 1.8 GB). That is larger than the whole
@@ -61,10 +62,14 @@ from dvnfc_cli.errors import ImageError, InputError
 from dvnfc_cli.records import Blob, CameraFrame, Detection, FloatArray, Intrinsics, Odometry
 
 PROFILES: dict[str, tuple[HsvRange, ...]] = {
-    # High-visibility orange: hue 10-44 deg, strongly saturated and lit. S >= 160 and V >= 100
-    # keep out brown cardboard, wood floors and skin (S < 150 or V < 100 in the real frames of
-    # ../shared/realdata we tried); shade a rendered uniform so that its lit side has V >= 100.
-    "orange": (HsvRange(h_min=5, h_max=22, s_min=160, s_max=255, v_min=100, v_max=255),),
+    # High-visibility orange: hue 6-38 deg, strongly saturated and lit. Fluorescent orange-red
+    # (EN ISO 20471) photographs with the red channel clipped at hue 6-10 deg, so the band starts
+    # there (pure reds, hue < 5 deg, stay out); it ends before amber and yellow signs and school
+    # buses (40-45 deg). S >= 160 and V >= 100 keep out brown cardboard, wood floors and most skin
+    # (S < 150 or V < 100 in the real frames of ../shared/realdata we tried); strongly tanned
+    # skin, brick and rust can still match (docs/detector.md). A rendered uniform is shaded so
+    # that its lit side has V >= 100.
+    "orange": (HsvRange(h_min=3, h_max=19, s_min=160, s_max=255, v_min=100, v_max=255),),
     # Workwear blue (royal to navy). A saturated blue sky can still match: use with care outdoors.
     "blue": (HsvRange(h_min=100, h_max=130, s_min=120, s_max=255, v_min=50, v_max=255),),
     # Gray: any hue, little saturation, neither black nor white (the white stripes are excluded
@@ -116,7 +121,14 @@ def _odd_kernel(k: int, s: float) -> int:
 def scaled_config(cfg: DetectorConfig, height_px: int, width_px: int) -> DetectorConfig:
     """`cfg` for a frame of this size (`DetectorConfig.reference_short_side_px`): `cfg` itself
     for a frame no larger than the reference (or no reference), else the scaled pixel sizes
-    with the reference cleared (they are now stated for this size)."""
+    with the reference cleared (they are now stated for this size).
+
+    With s the short side over the reference: the closing, which bridges the uniform's white
+    stripes (their width grows with the image), scales by s; the opening and the smallest blob,
+    which reject sensor speckle (a per-pixel effect that does not grow with the image), scale by
+    sqrt(s) and s. A small worker in a large photo keeps its limbs and the bands between its
+    stripes: at 4000x3000 the opening is 11 px, not 37, and the smallest blob 250 px^2, not 3125.
+    """
     ref = cfg.reference_short_side_px
     if ref is None:
         return cfg
@@ -125,9 +137,9 @@ def scaled_config(cfg: DetectorConfig, height_px: int, width_px: int) -> Detecto
         return cfg
     return replace(
         cfg,
-        open_px=_odd_kernel(cfg.open_px, s),
+        open_px=_odd_kernel(cfg.open_px, math.sqrt(s)),
         close_px=_odd_kernel(cfg.close_px, s),
-        min_area_px=round(cfg.min_area_px * s * s),
+        min_area_px=round(cfg.min_area_px * s),
         reference_short_side_px=None,
     )
 
