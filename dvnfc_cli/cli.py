@@ -7,6 +7,7 @@ commands so that `dvnfc --help` stays fast.
 
 from __future__ import annotations
 
+import signal
 import sys
 from collections.abc import Sequence
 from enum import StrEnum
@@ -334,8 +335,15 @@ _register_command_modules()
 
 
 def main() -> None:
-    """Console entry point."""
-    sys.exit(app(standalone_mode=True))
+    """Console entry point. After a Ctrl-C has been handled (exit 130, output finalised), another
+    one is ignored, so it cannot turn the exit (interpreter shutdown joins helper processes and
+    threads) into a death by signal."""
+    try:
+        sys.exit(app(standalone_mode=True))
+    except SystemExit as done:
+        if done.code == 130:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        raise
 
 
 if __name__ == "__main__":

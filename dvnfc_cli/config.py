@@ -71,6 +71,10 @@ class CameraConfig:
     """Depth noise sigma_d = a + b * d^2 (stereo / ToF-like); b >= 0."""
 
 
+UAV_REST_HEIGHT_M = 0.2
+"""Height of a UAV's body origin when it stands on its landing feet on the ground. A start lower
+than this (`uavs[i].start_m`, z >= 0) stands the UAV on the ground there."""
+
 MAX_MORPH_PX = 255
 """Largest detector.open_px / close_px (a square kernel's side): larger is only cost (see
 core/detector.py) and already exceeds the whole 240-row reference frame."""
@@ -79,10 +83,11 @@ core/detector.py) and already exceeds the whole 240-row reference frame."""
 @dataclass(frozen=True)
 class DetectorConfig:
     profile: str = "orange"
-    """orange | blue | gray | path to a YAML file with custom HSV ranges. A relative path in a
-    scenario file is relative to that file's directory; one given with --set, to the current
-    directory (as the shell completes it). The resolved scenario (a run's scenario.yaml) holds
-    the absolute path."""
+    """orange | blue | gray | red | path to a YAML file with custom HSV ranges (docs/detector.md).
+    A scenario without this key takes the profile of `human.uniform`'s colour (orange, blue,
+    gray). A relative path in a scenario file is relative to that file's directory; one given
+    with --set, to the current directory (as the shell completes it). The resolved scenario (a
+    run's scenario.yaml) holds the absolute path."""
     min_area_px: int = 20
     open_px: int = 3
     """Kernel size of the opening that removes speckle (0 disables; at most 255)."""

@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import yaml
 
 from dvnfc_cli import config
-from dvnfc_cli.config import FaultKind, Scenario
+from dvnfc_cli.config import UAV_REST_HEIGHT_M, FaultKind, Scenario
 from dvnfc_cli.errors import InputError, ScenarioError
 from dvnfc_cli.sim.colors import UNIFORM_RGB, color_rgb
 
@@ -93,6 +93,11 @@ _NAME_RE = re.compile(r"[a-z0-9_]+")
 MAX_NAME_LEN = 64
 """Longest scenario `name` and UAV id: they name files and directories (`runs/<name>-<stamp>/`,
 `trajectories/<id>_human_est.tum`), which file systems limit to 255 bytes."""
+RESERVED_UAV_IDS = frozenset({"human", "human_gt", "dvnfc", "tf", "tf_static", "rosout", "parameter_events"})
+"""UAV ids that would clash with the run log's other namespaces (`/human/ground_truth/pose`,
+`/dvnfc/status`, `/tf`) or trajectory files (`human_gt.tum`)."""
+EST_TRACK_SUFFIX = "_human_est"
+"""A UAV id may not end in this: `<id>_human_est.tum` is another UAV's estimate file."""
 MAX_DEPTH_M = 65.535
 """Largest camera.max_depth_m: the rendered depth goes through 16-bit millimetres (16UC1), so a
 farther reading would be clipped to this, not read as invalid."""
@@ -597,6 +602,12 @@ def _check_uavs(sc: Scenario) -> None:
     for i, uav in enumerate(sc.uavs):
         base = _idx("uavs", i)
         _check_name(f"{base}.id", uav.id)
+        if uav.id in RESERVED_UAV_IDS or uav.id.endswith(EST_TRACK_SUFFIX):
+            raise _Invalid(
+                f"{base}.id",
+                f"{uav.id!r} is reserved (it would share the run log's topics or trajectory files "
+                f"with the worker's: {', '.join(sorted(RESERVED_UAV_IDS))}, or end in {EST_TRACK_SUFFIX})",
+            )
         if uav.id in seen:
             raise _Invalid(f"{base}.id", f"duplicate UAV id {uav.id!r} (also uavs[{seen[uav.id]}])")
         seen[uav.id] = i
@@ -934,6 +945,12 @@ def _resolve_profile(profile: str, base_dir: Path) -> str:
     return os.path.abspath(candidate)
 
 
+def _profile_given(raw: Any) -> bool:
+    """Whether the scenario data names `detector.profile` (else it is the uniform's colour)."""
+    detector = raw.get("detector") if isinstance(raw, dict) else None
+    return isinstance(detector, dict) and "profile" in detector
+
+
 def _valid(raw: Any, file: str, base_dir: Path | None) -> bool:
     """Whether the scenario data validates as it is (without overrides)."""
     try:
@@ -959,6 +976,8 @@ def _build(raw: Any, *, file: str, overrides: Sequence[str], base_dir: Path | No
                 overridden.append(_format_path(tokens))
         sc = _convert_dataclass(raw, Scenario, "")
         assert isinstance(sc, Scenario)
+        if not _profile_given(raw) and sc.human.uniform in UNIFORMS:  # look for what he wears
+            sc = dataclasses.replace(sc, detector=dataclasses.replace(sc.detector, profile=sc.human.uniform))
         from_set = _from_set("detector.profile", overridden)
         base = base_dir if base_dir is not None and not from_set else Path.cwd()
         profile = _resolve_profile(sc.detector.profile, base)
@@ -1211,10 +1230,14 @@ _KEY_DOCS: dict[str, str] = {
     "human.path[i].t_s": "Time of the keyframe.",
     "uavs": "The team; at least one UAV.",
     "uavs[i].id": f"UAV id, [a-z0-9_]+, at most {MAX_NAME_LEN} characters, unique; names its topics "
-    "(`/uav1/odom`) and files (`trajectories/uav1.tum`).",
+    "(`/uav1/odom`) and files (`trajectories/uav1.tum`). Not one of "
+    f"{', '.join(sorted(RESERVED_UAV_IDS))} and not ending in `{EST_TRACK_SUFFIX}` (the worker's "
+    "topics and files).",
     "uavs[i].start_m": "Take-off position (world): the UAV's collision sphere "
     "(uav_model.collision_radius_m) there must clear the tower (the stacked boxes of core.obstacles "
-    "that hold its lattice), its walkways, the obstacles and the distractors.",
+    "that hold its lattice), its walkways, the obstacles and the distractors. z >= 0; a start lower "
+    f"than {UAV_REST_HEIGHT_M} m (the body's height standing on its feet) stands the UAV on the "
+    "ground there.",
     "camera": "Each UAV's forward RGB-D camera.",
     "camera.width_px": f"Image width (at most {MAX_IMAGE_SIDE_PX}).",
     "camera.height_px": f"Image height (at most {MAX_IMAGE_SIDE_PX}).",

@@ -17,6 +17,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -369,3 +370,42 @@ def test_ctrl_c_during_startup_leaves_partial_summary(tmp_path: Path) -> None:
     assert proc.returncode == 130, err.decode()[-1000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["partial"] is True
+
+
+@pytest.mark.parametrize("uid", ["human", "human_gt", "dvnfc", "tf", "uav1_human_est"])
+def test_uav_ids_that_would_share_the_workers_topics_or_files_are_refused(tmp_path: Path, uid: str) -> None:
+    """`human` put that UAV's true pose on /human/ground_truth/pose (score then read the worker
+    as two tracks); `uav1_human_est` and `human_gt` clashed with trajectory files after the run."""
+    path = _write(tmp_path, BASE.format(duration=1.0).replace("id: uav2", f"id: {uid}"))
+    r = runner.invoke(app, ["scenarios", "validate", str(path)])
+    assert r.exit_code == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "uavs[1].id" in lines[0] and "reserved" in lines[0], r.stderr
+
+
+def test_a_start_on_the_ground_stands_the_uav_on_its_feet(tmp_path: Path) -> None:
+    """z = 0 validates (the ground); the UAV starts standing on its feet, not sunk into the
+    ground and thrown out of it by the contact (rms jerk 684 m/s^3 before)."""
+    from dvnfc_cli.config import UAV_REST_HEIGHT_M
+    from dvnfc_cli.sim.world import World
+
+    path = _write(tmp_path, BASE.format(duration=1.0).replace("[-5, 0, 0.2]", "[-5, 0, 0.0]"))
+    world = World(load_scenario(path))
+    world.reset()
+    assert world.uav_state("uav1").p_world_m == pytest.approx([-5.0, 0.0, UAV_REST_HEIGHT_M])
+    world.step({}, n_steps=100)  # rotors off: it stays where it stands
+    assert world.on_ground("uav1")
+    assert world.uav_state("uav1").p_world_m[2] == pytest.approx(UAV_REST_HEIGHT_M, abs=2e-3)
+    assert float(np.linalg.norm(world.uav_state("uav1").v_world_mps)) < 0.05
+
+
+def test_without_a_detector_profile_the_detector_looks_for_the_uniforms_colour(tmp_path: Path) -> None:
+    """`human: {uniform: blue}` alone: the rendered camera's detector looked for orange and never
+    saw him (the geometric camera ignores colour, so only rendered runs showed it)."""
+    blue = _write(tmp_path, BASE.format(duration=1.0) + "detector: {min_area_px: 30}\n").read_text()
+    blue = blue.replace("human:\n", "human:\n  uniform: blue\n")
+    path = _write(tmp_path, blue, "blue.yaml")
+    sc = load_scenario(path)
+    assert sc.human.uniform == "blue" and sc.detector.profile == "blue"
+    assert load_scenario(path, ["detector.profile=orange"]).detector.profile == "orange"  # given: kept
+    assert load_scenario(_base(tmp_path)).detector.profile == "orange"

@@ -210,6 +210,37 @@ def test_ctrl_c_on_the_whole_process_group_still_finalises_the_log(tmp_path: Pat
 
 
 @pytest.mark.slow  # a whole subprocess simulate (the in-process start-up Ctrl-C tests are fast)
+def test_two_quick_ctrl_c_still_leave_the_summary_and_trajectories(tmp_path: Path) -> None:
+    """A second Ctrl-C 20 ms after the first lands while the run's files are being completed:
+    it is ignored there (and after the exit code is decided), so the run keeps its summary and
+    trajectories and the exit is 130, not a death by SIGINT."""
+    out = tmp_path / "twice"
+    proc = _start_simulate(out)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr.decode()
+    assert json.loads((out / "summary.json").read_text())["partial"] is True
+    assert (out / "trajectories" / "uav1.tum").is_file() and (out / "trajectories" / "human_gt.tum").is_file()
+
+
+def test_ctrl_c_while_finalising_is_ignored_until_pressed_three_times() -> None:
+    from dvnfc_cli.signals import FORCE_AFTER, finalising
+
+    assert FORCE_AFTER == 3
+    before = signal.getsignal(signal.SIGINT)
+    with finalising():
+        for _ in range(FORCE_AFTER - 1):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.01)  # the handler runs between bytecodes of the main thread
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.5)
+    assert signal.getsignal(signal.SIGINT) is before
+
+
+@pytest.mark.slow  # a whole subprocess simulate (the in-process start-up Ctrl-C tests are fast)
 def test_a_killed_simulate_still_leaves_a_complete_log(tmp_path: Path) -> None:
     """SIGKILL of the simulation: the writer process sees its input close and finalises the
     MCAP with every batch it was sent (a complete file with summary and footer)."""

@@ -29,6 +29,7 @@ from dvnfc_cli.io import rosmsg
 from dvnfc_cli.records import FloatArray, Odometry, TeammateMessage
 from dvnfc_cli.replay import Replayer, replay_topics_for_copy, trace_record
 from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario
+from dvnfc_cli.signals import finalising
 from dvnfc_cli.sim.sinks import CameraTick, UavTick
 
 
@@ -242,49 +243,50 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
         partial = True
         raise
     finally:
-        if trace_f is not None:
-            trace_f.close()
-        sink.close()
-        replayer.close()
-        if rr is not None:
-            rr.close()
-        wall = time.perf_counter() - wall0
-        tracks.to(tum)
-        tum.write(out_dir / "trajectories")
-        metrics: dict[str, Any] = {
-            "frames": replayer.counters.frames,
-            "detections": replayer.counters.detections,
-            "steps": steps,
-        }
-        if est_t and human_t:
-            errors_m = np.linalg.norm(
-                np.asarray(est_p) - _interp(np.asarray(est_t), np.asarray(human_t), np.asarray(human_p)),
-                axis=1,
-            )
-            st = error_stats(errors_m)
-            metrics["human_rmse_m"] = float(st.rmse)
-            metrics["human_error_max_m"] = float(st.max)
-        summary: dict[str, Any] = {
-            "source": str(req.bag),
-            "scenario": name,
-            "mode": "open-loop",
-            "dvnfc_version": __version__,
-            "partial": partial,
-            "wall_s": wall,
-            "metrics": metrics,
-            "counters": {
-                "odometry": replayer.counters.odometry,
-                "received": replayer.counters.received,
-                "frames_without_depth": replayer.counters.frames_without_depth,
-                "frames_without_odometry": replayer.counters.frames_without_odometry,
-                "duplicate_frames": replayer.counters.duplicate_frames,
-                "warnings": dict(replayer.counters.warnings),
-            },
-            "streams": replayer.streams.to_dict(),
-            "pass": not partial,
-            "failures": [],
-        }
-        write_summary(out_dir / "summary.json", summary)
+        with finalising():  # a second Ctrl-C must not leave the run without its summary
+            if trace_f is not None:
+                trace_f.close()
+            sink.close()
+            replayer.close()
+            if rr is not None:
+                rr.close()
+            wall = time.perf_counter() - wall0
+            tracks.to(tum)
+            tum.write(out_dir / "trajectories")
+            metrics: dict[str, Any] = {
+                "frames": replayer.counters.frames,
+                "detections": replayer.counters.detections,
+                "steps": steps,
+            }
+            if est_t and human_t:
+                errors_m = np.linalg.norm(
+                    np.asarray(est_p) - _interp(np.asarray(est_t), np.asarray(human_t), np.asarray(human_p)),
+                    axis=1,
+                )
+                st = error_stats(errors_m)
+                metrics["human_rmse_m"] = float(st.rmse)
+                metrics["human_error_max_m"] = float(st.max)
+            summary: dict[str, Any] = {
+                "source": str(req.bag),
+                "scenario": name,
+                "mode": "open-loop",
+                "dvnfc_version": __version__,
+                "partial": partial,
+                "wall_s": wall,
+                "metrics": metrics,
+                "counters": {
+                    "odometry": replayer.counters.odometry,
+                    "received": replayer.counters.received,
+                    "frames_without_depth": replayer.counters.frames_without_depth,
+                    "frames_without_odometry": replayer.counters.frames_without_odometry,
+                    "duplicate_frames": replayer.counters.duplicate_frames,
+                    "warnings": dict(replayer.counters.warnings),
+                },
+                "streams": replayer.streams.to_dict(),
+                "pass": not partial,
+                "failures": [],
+            }
+            write_summary(out_dir / "summary.json", summary)
     summary["run_dir"] = str(out_dir)
     if error is not None:
         raise error

@@ -24,6 +24,7 @@ from dvnfc_cli.records import FloatArray, TeammateMessage
 from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario, resolve_scenario
 from dvnfc_cli.score.run_data import RunData, RunRecorder
 from dvnfc_cli.score.run_metrics import check_expectations, compute_metrics
+from dvnfc_cli.signals import FORCE_AFTER
 from dvnfc_cli.sim.sinks import CameraTick, SimSink, UavTick
 
 RUN_FILES = ("run.mcap", "summary.json", "scenario.yaml", "trajectories", "run.rrd")
@@ -200,13 +201,22 @@ def run_simulation(req: SimulateRequest) -> dict[str, Any]:
 class _Interrupts:
     """SIGINT from the start of a simulate: the first asks the run to stop (the loop after its
     current tick; during start-up, once the kernels are loaded and the world is built, before the
-    first tick), a second one raises KeyboardInterrupt at once."""
+    first tick), a second one raises KeyboardInterrupt at once. Once the loop has ended, the run
+    is being finalised (log closed, trajectories and summary written: a fraction of a second):
+    Ctrl-C is ignored then, unless pressed signals.FORCE_AFTER times."""
 
     def __init__(self) -> None:
         self.requested = False
+        self.finalising = False
+        self.ignored = 0
         self.sim: Any = None
 
     def __call__(self, signum: int, frame: object) -> None:
+        if self.finalising:
+            self.ignored += 1
+            if self.ignored >= FORCE_AFTER:
+                raise KeyboardInterrupt
+            return
         if self.requested:
             raise KeyboardInterrupt
         self.requested = True
@@ -331,9 +341,11 @@ def _simulate(
     try:
         sim_s = sim.run(progress)
     except KeyboardInterrupt:
+        interrupts.finalising = True
         partial = True
         sim_s = sim.last_t_s
     finally:
+        interrupts.finalising = True  # from here on the run's files are being completed
         close_progress()
         try:
             mcap.close()  # the log is part of the run: its last batches count in the wall time

@@ -51,7 +51,7 @@ from dvnfc_cli import __version__
 from dvnfc_cli.core.metrics import interp_positions
 from dvnfc_cli.errors import InputError
 from dvnfc_cli.records import FloatArray
-from dvnfc_cli.scenario import METRIC_NAMES, dump_scenario_yaml
+from dvnfc_cli.scenario import EST_TRACK_SUFFIX, METRIC_NAMES, dump_scenario_yaml
 from dvnfc_cli.score.log_reader import LoadedRun, estimate_track, load_run
 from dvnfc_cli.score.run_data import RunData
 from dvnfc_cli.score.run_metrics import compute_metrics
@@ -64,7 +64,7 @@ PROVENANCE_FILE: Final = "provenance.json"
 SCENARIO_FILE: Final = "scenario.yaml"
 CSV_HEADER: Final = "t_s,x_m,y_m,z_m"
 HUMAN_TRACK: Final = "human_gt"
-EST_SUFFIX: Final = "_human_est"
+EST_SUFFIX: Final = EST_TRACK_SUFFIX
 MIN_TRAJECTORY_SAMPLES: Final = 2
 """Fewest rows of a golden trajectory: fewer compare (next to) nothing."""
 OMITTED_KEY: Final = "omitted_trajectories"

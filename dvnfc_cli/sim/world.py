@@ -79,9 +79,9 @@ STAT_EXTENT_M = 10.0
 
 CAMERA_MOUNT_M = (0.12, 0.0, -0.05)
 """Camera optical centre in the body frame: at the front, under the rotor plane."""
-UAV_FOOT_Z_M = -0.18
 UAV_FOOT_RADIUS_M = 0.02
-"""Landing feet: a UAV resting on the ground has its body origin 0.2 m up."""
+UAV_FOOT_Z_M = UAV_FOOT_RADIUS_M - config.UAV_REST_HEIGHT_M
+"""Landing feet: a UAV resting on the ground has its body origin config.UAV_REST_HEIGHT_M up."""
 
 
 @dataclass(frozen=True)
@@ -132,6 +132,14 @@ def _v(xs: Sequence[float] | FloatArray) -> str:
 def _quat_wxyz_str(R: FloatArray) -> str:
     q = rot_to_quat(R)
     return _v([q[3], q[0], q[1], q[2]])
+
+
+def standing_start_m(spec: config.UavSpec) -> FloatArray:
+    """Where the UAV starts: `spec.start_m`, raised to stand on its feet when it is lower than
+    that (z < config.UAV_REST_HEIGHT_M: on the ground, not in it)."""
+    p = np.array(spec.start_m, dtype=np.float64)
+    p[2] = max(p[2], config.UAV_REST_HEIGHT_M)
+    return p
 
 
 def _rotor_layout(uav: config.UavModelConfig) -> tuple[FloatArray, FloatArray]:
@@ -317,7 +325,7 @@ def _uav_xml(scenario: config.Scenario, spec: config.UavSpec, mat: _Materials) -
     frame, dark = mat(UAV_RGB), mat(DARK_RGB)
     R_mj_cam = R_body_cam(math.radians(cam.pitch_deg)) @ np.diag([1.0, -1.0, -1.0])
     body = [
-        f"    <body name={quoteattr(n)} pos={quoteattr(_v(spec.start_m))} "
+        f"    <body name={quoteattr(n)} pos={quoteattr(_v(standing_start_m(spec)))} "
         f"quat={quoteattr(_quat_wxyz_str(rot_z(yaw)))}>",
         f"      <freejoint name={quoteattr(n + '_joint')}/>",
         f'      <inertial pos="0 0 0" mass="{_f(uav.mass_kg)}" diaginertia="{_v(uav.inertia_kgm2)}"/>',
@@ -518,7 +526,7 @@ class World:
                 ),
                 R_body_cam=R_bc.copy(),
                 p_body_cam_m=np.array(CAMERA_MOUNT_M, dtype=np.float64),
-                start_m=np.array(spec.start_m, dtype=np.float64),
+                start_m=standing_start_m(spec),
                 yaw0_rad=initial_yaw_rad(scenario, spec),
             )
         self._geom_uav = {h.collision_geom_id: h.id for h in self.uavs.values()}
