@@ -313,10 +313,12 @@ def replay_bag(
         print_json(summary)
     else:
         m = summary["metrics"]
-        rmse = f", human RMSE {m['human_rmse_m']:.3f} m" if "human_rmse_m" in m else ""
+        rmse = f", human RMSE {m['human_rmse_m']:.3f} m" if m.get("human_rmse_m") is not None else ""
+        unplaced = m.get("blobs", 0) - m["detections"]
+        blobs = f" ({unplaced} more blobs not placed: no depth or no pose there)" if unplaced > 0 else ""
         typer.echo(
             f"replayed {summary['source']} -> {summary['run_dir']}: {m['steps']} stack steps, "
-            f"{m['frames']} frames, {m['detections']} detections{rmse}"
+            f"{m['frames']} frames, {m['detections']} detections{blobs}{rmse}"
         )
 
 

@@ -44,7 +44,14 @@ from dvnfc_cli.errors import BagError, DvnfcError, ImageError, InputError
 from dvnfc_cli.gil import short_switch_interval
 from dvnfc_cli.io import rosmsg
 from dvnfc_cli.io.bag_reader import LogReader, open_log, pose_sample_from_msg, stamp_ns
-from dvnfc_cli.io.discovery import StreamMap, TfBuffer, TfOdometry, discover_streams, load_topic_map
+from dvnfc_cli.io.discovery import (
+    StreamMap,
+    TfBuffer,
+    TfOdometry,
+    discover_streams,
+    find_camera_mounts,
+    load_topic_map,
+)
 from dvnfc_cli.io.images import depth_mm_to_m
 from dvnfc_cli.records import (
     CameraFrame,
@@ -91,6 +98,9 @@ class _Pending:
 class ReplayCounters:
     frames: int = 0
     detections: int = 0
+    """Frames whose detector output was placed in the world (a `/K/detection` message)."""
+    blobs: int = 0
+    """Frames with a colour blob, placed or not (no depth there, no pose)."""
     odometry: int = 0
     received: int = 0
     frames_without_depth: int = 0
@@ -195,6 +205,20 @@ class Replayer:
             damage = f" (the log is {self.reader.damage})" if self.reader.damage else ""
             raise BagError(f"no UAV streams found (images or odometry per UAV){damage}", path=self.path)
         self.mounts = _mounts_from_log(self.reader)
+        """Camera mount per UAV: a dvnfc log's recorded one, else the bag's tf (base -> the
+        image's frame), else the configured camera (pitched down by camera.pitch_deg, no offset)."""
+        self.mount_notes: list[str] = []
+        """How the mounts of a bag that is not a dvnfc log were found (said on stderr)."""
+        if any(u not in self.mounts for u in self.uav_ids):
+            for uid, mount in find_camera_mounts(self.reader, self.streams).items():
+                if uid not in self.mounts:
+                    self.mounts[uid] = (mount.R_body_optical, mount.p_body_cam_m)
+                    kind = (
+                        "" if mount.optical else " (a body-style frame: x forward taken as the optical axis)"
+                    )
+                    self.mount_notes.append(
+                        f"{uid}: camera mount from tf {mount.base_frame} -> {mount.camera_frame}{kind}"
+                    )
         cfg = self.scenario.stack_config() if self.scenario is not None else StackConfig()
         self.cfg = cfg
         from dvnfc_cli.io.profiles import load_profile
@@ -561,9 +585,14 @@ class Replayer:
             step = stack.on_detection(Detection(t_ns, uid, None, pend.point[1], pend.cov[1]))
         else:
             step = stack.on_detection(Detection(t_ns, uid, None, None, None))
+        self._count(step)
+        return ReplayStep(step, stack.odom, tick)
+
+    def _count(self, step: StackStep) -> None:
         if step.detection.found:
             self.counters.detections += 1
-        return ReplayStep(step, stack.odom, tick)
+        if step.detection.blob is not None or step.detection.found:
+            self.counters.blobs += 1
 
     def _generic_frames(self, uid: str, *, flush: bool = False) -> list[ReplayStep]:
         """Another bag: the waiting images of `uid` that can go to the stack now, oldest first.
@@ -592,6 +621,8 @@ class Replayer:
                 else:
                     return out  # wait for its depth
             pend.waiting.pop(0)
+            if not has_depth_stream:
+                self.counters.frames_without_depth += 1
             if pend.last_stamp is not None and stamp == pend.last_stamp:
                 self.counters.duplicate_frames += 1
                 self._warn_once(
@@ -634,8 +665,7 @@ class Replayer:
             step = stack.on_frame(self._frame(uid, t_ns, image, encoding, depth))
         finally:
             stack.odom = latest
-        if step.detection.blob is not None:
-            self.counters.detections += 1
+        self._count(step)
         return ReplayStep(step, odom, None)
 
     def close(self) -> None:

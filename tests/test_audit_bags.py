@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 
 from dvnfc_cli import records
 from dvnfc_cli.cli import app
+from dvnfc_cli.config import DetectorConfig
 from dvnfc_cli.errors import InputError
 from dvnfc_cli.io import rosmsg as rm
 from dvnfc_cli.io.bag_reader import TopicInfo
@@ -289,3 +290,79 @@ def test_a_cut_bag_of_another_kind_is_one_error_line_and_a_partial_run(tmp_path:
     assert len(lines) == 1 and lines[0].startswith(f"dvnfc: error: {bag}") and "truncated" in lines[0]
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert summary["partial"] is True and summary["pass"] is False and summary["metrics"]["frames"] > 0
+
+
+@pytest.mark.parametrize("cam_frame", ["cam", "camera_link"])
+def test_the_camera_mount_in_tf_static_places_the_detections(tmp_path: Path, cam_frame: str) -> None:
+    """A level camera 0.1 m ahead of the body, given by /tf_static (base_link -> the image's
+    frame): `--list` showed it, but the replay used the default 20 deg pitch and put the worker
+    1.7 m too low. Now the mount is used, as an optical frame or (`camera_link`, x forward) as a
+    body-style one, and what the replay used is said on stderr."""
+    from dvnfc_cli.core.geometry import R_BODY_OPT0, rot_to_quat
+
+    R_mount = R_BODY_OPT0 if cam_frame == "cam" else np.eye(3)  # both: looking along body +x
+    tf = rm.tf_msg([("uav1/base_link", cam_frame, T0, np.array([0.1, 0.0, 0.0]), rot_to_quat(R_mount))])
+    frames = [
+        (
+            topic,
+            t,
+            rm.image_msg(t, _rgb(), "rgb8", frame_id=cam_frame) if topic.endswith("image_raw") else msg,
+        )
+        for topic, t, msg in _camera()
+    ]
+    bag = write_ros2(tmp_path / "bag", [("/tf_static", T0, tf), *frames])
+    result, _summary, lines = replay_traced(bag, tmp_path / "o")
+    assert f"uav1: camera mount from tf uav1/base_link -> {cam_frame}" in result.stderr
+    K = _intr()
+    u, v = lines[0]["blob_centroid_px"]
+    # the back-projection at 5 m depth, moved body_half_depth_m further along the ray
+    p_cam = 5.0 * np.array([(u - K.cx_px) / K.fx_px, (v - K.cy_px) / K.fy_px, 1.0])
+    n = float(np.linalg.norm(p_cam))
+    p_cam *= (n + DetectorConfig().body_half_depth_m) / n
+    assert lines and all(line["detection_p_world_m"] is not None for line in lines)
+    for line in lines:
+        odom = np.array(line["odom_p_world_m"])
+        p = np.array(line["detection_p_world_m"])
+        # level optical axis along world +x (yaw 0), x right = world -y, y down = world -z
+        expected = odom + np.array([0.1 + p_cam[2], -p_cam[0], -p_cam[1]])
+        assert p == pytest.approx(expected, abs=1e-6)
+
+
+def test_set_on_a_bag_without_a_scenario_applies_to_the_defaults_and_is_validated(tmp_path: Path) -> None:
+    """`--set` was silently ignored on another project's bag, typos and bad values included."""
+    bag = write_ros2(tmp_path / "bag", _camera())
+    _r, _s, pitched = replay_traced(bag, tmp_path / "pitched")
+    _result, summary, level = replay_traced(bag, tmp_path / "level", "--set", "camera.pitch_deg=0")
+    z_pitched = [line["detection_p_world_m"][2] for line in pitched]
+    z_level = [line["detection_p_world_m"][2] for line in level]
+    # the blob is 10 px below the image centre: about 0.25 m below the camera when level, 2 m
+    # lower when the camera is taken to look 20 deg down
+    assert all(1.5 < z < 2.0 for z in z_level) and all(z < 0.5 for z in z_pitched)
+    written = (tmp_path / "level" / "scenario.yaml").read_text()
+    assert "pitch_deg: 0.0" in written and summary["scenario"] == "bag"
+    for bad, field in (
+        ("controller.standof_m=3", "controller.standof_m"),
+        ("camera.pitch_deg=abc", "camera.pitch_deg"),
+    ):
+        r = runner.invoke(app, ["replay", "bag", str(bag), "--out", str(tmp_path / "bad"), "--set", bad])
+        assert r.exit_code == 2
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and field in lines[0] and "(from --set)" in lines[0], r.stderr
+    assert not (tmp_path / "bad" / "run.mcap").exists()
+
+
+def test_detections_count_what_was_placed_in_the_world_not_the_blobs(tmp_path: Path) -> None:
+    """Without depth a blob has no world point, so no /K/detection: `metrics.detections` said
+    10 where the log had none. Now `detections` is what the log holds, `blobs` what the
+    detector saw, and the frames without depth are counted."""
+    bag = write_ros2(tmp_path / "bag", _camera(depth=None))
+    result, summary, lines = replay_traced(bag, tmp_path / "o")
+    m = summary["metrics"]
+    assert m["detections"] == 0 and m["blobs"] == N and m["frames"] == N
+    assert summary["counters"]["frames_without_depth"] == N
+    assert all(line["detection_p_world_m"] is None for line in lines)
+    assert f"0 detections ({N} more blobs not placed" in result.stdout
+    # and every SPEC metric name is there, null where another project's bag cannot give it
+    from dvnfc_cli.scenario import METRIC_NAMES
+
+    assert set(METRIC_NAMES) <= set(m) and m["human_rmse_m"] is None

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 from log_payloads import STACK_OUTPUTS, payloads
@@ -54,7 +55,13 @@ def test_a_replay_of_a_replay_reproduces_its_stack_outputs_byte_for_byte(
             compared += len(a.get(topic, []))
     assert compared > 500
     assert all(f"/{k}/desired_pose" in a and f"/{k}/human_estimate" in a for k in UAVS)
-    assert first["metrics"] == second["metrics"]
+    timing = {"realtime_factor", "controller_step_ms_p50", "controller_step_ms_p99"}  # wall clock
+
+    def measured(summary: dict[str, Any]) -> dict[str, Any]:
+        return {k: v for k, v in summary["metrics"].items() if k not in timing}
+
+    assert measured(first) == measured(second)
+    assert first["metrics"]["human_rmse_m"] is not None  # the SPEC metrics, scored from the log
     assert first["counters"] == second["counters"]
 
 

@@ -11,10 +11,13 @@ outputs byte for byte. trajectories/ holds `K.tum` (the UAV's ground truth where
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import re
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -23,8 +26,9 @@ import numpy as np
 
 from dvnfc_cli import __version__
 from dvnfc_cli.commands.simulate import TumSink, check_output_file, prepare_run_dir, write_summary
+from dvnfc_cli.config import Scenario
 from dvnfc_cli.core.metrics import error_stats
-from dvnfc_cli.errors import BagError, InputError, ScenarioError
+from dvnfc_cli.errors import BagError, DvnfcError, InputError, ScenarioError
 from dvnfc_cli.io import rosmsg
 from dvnfc_cli.records import FloatArray, Odometry, TeammateMessage
 from dvnfc_cli.replay import Replayer, replay_topics_for_copy, trace_record
@@ -108,8 +112,43 @@ def _say_streams(replayer: Replayer) -> None:
     """What a replay of another bag used, on stderr once it worked (dvnfc's own logs are read by
     their exact names; a replay that fails says only its one error line)."""
     print(f"dvnfc: {replayer.streams.brief()}", file=sys.stderr)
+    for note in replayer.mount_notes:
+        print(f"dvnfc: {note}", file=sys.stderr)
     for w in replayer.streams.warnings:
         print(f"dvnfc: warning: {w}", file=sys.stderr)
+
+
+def _with_spec_metrics(out_dir: Path, own: dict[str, Any]) -> dict[str, Any]:
+    """Every metric name of SPEC's summary.json: computed from the replay's log as `dvnfc score`
+    does where the log holds the worker's truth and a scenario (a dvnfc log), else null; the
+    replay's own counts (frames, detections, blobs, steps, human error) as they are."""
+    from dvnfc_cli.scenario import METRIC_NAMES
+    from dvnfc_cli.score.log_reader import load_run
+    from dvnfc_cli.score.run_metrics import compute_metrics
+
+    scored: dict[str, Any] = {}
+    with contextlib.suppress(DvnfcError):  # another project's bag: no worker truth, no scenario
+        scored = compute_metrics(load_run(out_dir).data)
+    finite = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in scored.items()}
+    return {**dict.fromkeys(METRIC_NAMES), **finite, **own}
+
+
+def _defaults_scenario(bag: Path, uav_ids: Sequence[str], overrides: Sequence[str]) -> Scenario:
+    """The scenario defaults for a bag without an embedded scenario, with `--set` applied and
+    validated (so a typo or a bad value is exit 2 naming the key). Named after the bag; the
+    bag's UAV ids where they are valid scenario ids (else uav1, uav2, ...), one start each."""
+    from dvnfc_cli.scenario import MAX_NAME_LEN, RESERVED_UAV_IDS, scenario_from_dict
+
+    def valid(uid: str) -> bool:
+        named = len(uid) <= MAX_NAME_LEN and re.fullmatch(r"[a-z0-9_]+", uid) is not None
+        return named and uid not in RESERVED_UAV_IDS
+
+    ids = list(uav_ids) if all(valid(u) for u in uav_ids) else [f"uav{i + 1}" for i in range(len(uav_ids))]
+    name = re.sub(r"[^a-z0-9_]+", "_", bag.stem.lower()).strip("_")[:MAX_NAME_LEN] or "replay"
+    doc = {"name": name, "uavs": [{"id": u, "start_m": [3.0 * i, 0.0, 0.2]} for i, u in enumerate(ids)]}
+    return scenario_from_dict(
+        doc, source=f"{bag} (the defaults: the log has no scenario)", overrides=overrides
+    )
 
 
 def run_replay(req: ReplayRequest) -> dict[str, Any]:
@@ -127,6 +166,13 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
         scenario = scenario_from_dict(
             scenario_to_dict(replayer.scenario), source=str(req.bag), overrides=req.overrides
         )
+        replayer = Replayer(
+            req.bag, scenario=scenario, topics_map=req.topics_map, from_s=req.from_s, to_s=req.to_s
+        )
+    elif scenario is None and replayer.scenario is None and req.overrides:
+        # another project's bag: --set applies to the defaults, validated like a scenario file
+        replayer.close()
+        scenario = _defaults_scenario(Path(req.bag), replayer.uav_ids, req.overrides)
         replayer = Replayer(
             req.bag, scenario=scenario, topics_map=req.topics_map, from_s=req.from_s, to_s=req.to_s
         )
@@ -256,6 +302,7 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
             metrics: dict[str, Any] = {
                 "frames": replayer.counters.frames,
                 "detections": replayer.counters.detections,
+                "blobs": replayer.counters.blobs,
                 "steps": steps,
             }
             if est_t and human_t:
@@ -287,6 +334,9 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
                 "failures": [],
             }
             write_summary(out_dir / "summary.json", summary)
+    if error is None:
+        summary["metrics"] = _with_spec_metrics(out_dir, metrics)
+        write_summary(out_dir / "summary.json", summary)
     summary["run_dir"] = str(out_dir)
     if error is not None:
         raise error

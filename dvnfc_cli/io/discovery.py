@@ -64,7 +64,7 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from dvnfc_cli.core.geometry import quat_to_rot, rot_to_quat
+from dvnfc_cli.core.geometry import R_BODY_OPT0, quat_to_rot, rot_to_quat
 from dvnfc_cli.errors import BagError, InputError
 from dvnfc_cli.io import rosmsg
 from dvnfc_cli.io.bag_reader import Decoded, LogReader, TopicInfo, yaml_error_text
@@ -940,12 +940,31 @@ class CameraMount:
     def q_xyzw(self) -> FloatArray:
         return rot_to_quat(self.R_body_cam)
 
+    @property
+    def optical(self) -> bool:
+        """Whether the camera frame is an optical frame (z forward, x right, y down: REP-103's
+        `*_optical_frame`), or a body-style one (x forward, y left, z up, such as the
+        `camera_link` a simulator's camera plugin often stamps its images with). A name with
+        `optical` in it is optical; otherwise a frame whose z axis points up in the body
+        (more than 60 deg above the horizontal) is body-style: an optical z axis is the view
+        direction, which looks ahead or down."""
+        if "optical" in self.camera_frame.lower():
+            return True
+        return not float(self.R_body_cam[2, 2]) > 0.5
+
+    @property
+    def R_body_optical(self) -> FloatArray:
+        """The optical frame in the body frame: `R_body_cam`, turned from x-forward to
+        z-forward when the image's frame is not an optical one."""
+        return self.R_body_cam if self.optical else self.R_body_cam @ R_BODY_OPT0
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "base_frame": self.base_frame,
             "camera_frame": self.camera_frame,
             "p_body_cam_m": [float(v) for v in self.p_body_cam_m],
             "q_xyzw": [float(v) for v in self.q_xyzw],
+            "optical": self.optical,
             "chain": list(self.chain),
         }
 
