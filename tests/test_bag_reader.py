@@ -175,7 +175,34 @@ def write_mcap(path: Path, content: list[tuple[str, int, Any]], **kw: Any) -> Pa
     return path
 
 
-FORMATS = ["ros1-none", "ros1-bz2", "ros1-lz4", "ros2-sqlite3", "ros2-mcap", "mcap"]
+def write_mcap_ros1(path: Path, content: list[tuple[str, int, Any]]) -> Path:
+    """A bare MCAP of ROS 1 messages (profile ros1, `ros1msg` schemas named `pkg/Type`, `ros1`
+    message encoding), as `mcap convert x.bag` writes it."""
+    from mcap.writer import Writer as McapWriter
+
+    with path.open("wb") as f:
+        w = McapWriter(f)
+        w.start(profile="ros1", library="test")
+        schemas: dict[str, int] = {}
+        channels: dict[str, int] = {}
+        for topic, t, msg in sorted(content, key=lambda x: x[1]):
+            msgtype = msg.__msgtype__
+            if msgtype not in schemas:
+                text = NOETIC.generate_msgdef(msgtype, ros_version=1)[0]
+                schemas[msgtype] = w.register_schema(
+                    name=msgtype.replace("/msg/", "/"), encoding="ros1msg", data=text.encode()
+                )
+            if topic not in channels:
+                channels[topic] = w.register_channel(
+                    topic=topic, message_encoding="ros1", schema_id=schemas[msgtype]
+                )
+            data = bytes(NOETIC.serialize_ros1(_to_ros1(msg), msgtype))
+            w.add_message(channel_id=channels[topic], log_time=t, publish_time=t, data=data)
+        w.finish()
+    return path
+
+
+FORMATS = ["ros1-none", "ros1-bz2", "ros1-lz4", "ros2-sqlite3", "ros2-mcap", "mcap", "mcap-ros1"]
 
 
 def make_log(tmp_path: Path, fmt: str, content: list[tuple[str, int, Any]] | None = None) -> Path:
@@ -186,6 +213,8 @@ def make_log(tmp_path: Path, fmt: str, content: list[tuple[str, int, Any]] | Non
         return write_ros2(tmp_path / "bag_sqlite", content, StoragePlugin.SQLITE3)
     if fmt == "ros2-mcap":
         return write_ros2(tmp_path / "bag_mcap", content, StoragePlugin.MCAP)
+    if fmt == "mcap-ros1":
+        return write_mcap_ros1(tmp_path / "converted.mcap", content)
     return write_mcap(tmp_path / "run.mcap", content, chunk_size=2048)
 
 
@@ -196,6 +225,7 @@ EXPECTED_FORMAT = {
     "ros2-sqlite3": LogFormat.ROS2_SQLITE3,
     "ros2-mcap": LogFormat.ROS2_MCAP,
     "mcap": LogFormat.MCAP,
+    "mcap-ros1": LogFormat.MCAP,
 }
 
 

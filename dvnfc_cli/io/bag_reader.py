@@ -553,6 +553,8 @@ class _McapStreamBackend:
             return
         schema = schemas.get((fi, ch.schema_id))
         msgtype = schema.name if schema is not None else "<schemaless>"
+        if schema is not None and schema.encoding == "ros1msg":  # `mcap convert x.bag`: pkg/Type
+            msgtype = normalize_msgtype(msgtype)
         if schema is not None and msgtype not in self._store.fielddefs and msgtype not in self._bad_types:
             enc = schema.encoding
             if enc in ("ros2msg", "ros2idl", "ros1msg"):
