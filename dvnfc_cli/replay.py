@@ -94,6 +94,11 @@ class _Pending:
     """Another bag: stamp of the last image that went to the stack."""
 
 
+WARNINGS_PRINTED = 5
+"""Per-message warnings printed per topic; the rest are counted (a bad stream of a long bag would
+print one line per message)."""
+
+
 @dataclass
 class ReplayCounters:
     frames: int = 0
@@ -318,10 +323,20 @@ class Replayer:
         return next(self._iter, None)
 
     def _warn(self, topic: str, t_ns: int, text: str) -> None:
-        self.counters.warnings[topic] = self.counters.warnings.get(topic, 0) + 1
+        """A warning about one message: counted per topic (summary `counters.warnings`), printed
+        for the first WARNINGS_PRINTED of a topic, then once that the rest are only counted."""
+        n = self.counters.warnings.get(topic, 0) + 1
+        self.counters.warnings[topic] = n
         import sys
 
-        print(f"dvnfc: warning: {text}", file=sys.stderr)
+        if n <= WARNINGS_PRINTED:
+            print(f"dvnfc: warning: {text}", file=sys.stderr)
+        elif n == WARNINGS_PRINTED + 1:
+            print(
+                f"dvnfc: warning: {topic}: more warnings about its messages are counted in the summary "
+                "(counters.warnings), not printed",
+                file=sys.stderr,
+            )
 
     def _warn_once(self, topic: str, what: str, text: str) -> None:
         """A warning about a whole stream (not one message): printed the first time only."""

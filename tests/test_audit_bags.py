@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import pytest
 from bag_builders import replay_traced, write_ros2
@@ -366,3 +367,41 @@ def test_detections_count_what_was_placed_in_the_world_not_the_blobs(tmp_path: P
     from dvnfc_cli.scenario import METRIC_NAMES
 
     assert set(METRIC_NAMES) <= set(m) and m["human_rmse_m"] is None
+
+
+def _recoded(encoding: str) -> list[tuple[str, int, Any]]:
+    """_camera() with its colour images in another encoding (raw bytes as the camera sends them)."""
+    out = []
+    for topic, t, msg in _camera():
+        if topic.endswith("image_raw"):
+            bgr = cv2.cvtColor(_rgb(), cv2.COLOR_RGB2BGR)
+            data = cv2.cvtColor(bgr, cv2.COLOR_BGR2YUV_YUY2) if encoding == "yuyv" else bgr[:, :, 0]
+            msg = rm.Image(
+                header=rm.header(t, FRAME),
+                height=H,
+                width=W,
+                encoding=encoding,
+                is_bigendian=0,
+                step=data.nbytes // H,
+                data=np.frombuffer(data.tobytes(), np.uint8).copy(),
+            )
+        out.append((topic, t, msg))
+    return out
+
+
+def test_a_usb_cameras_yuyv_images_are_detected(tmp_path: Path) -> None:
+    bag = write_ros2(tmp_path / "bag", _recoded("yuyv"))
+    _result, summary, _lines = replay_traced(bag, tmp_path / "o")
+    assert summary["metrics"]["detections"] == N and summary["counters"]["warnings"] == {}
+
+
+def test_per_message_warnings_are_capped_per_topic_and_all_counted(tmp_path: Path) -> None:
+    """An unusable stream printed one line per message (tens of thousands in a real bag)."""
+    from dvnfc_cli.replay import WARNINGS_PRINTED
+
+    bag = write_ros2(tmp_path / "bag", _recoded("yuv420"))  # 4:2:0 planar: not a ROS encoding we read
+    result, summary, _lines = replay_traced(bag, tmp_path / "o")
+    assert summary["counters"]["warnings"] == {"/uav1/camera/image_raw": N}
+    lines = [x for x in result.stderr.splitlines() if x.startswith("dvnfc: warning:")]
+    assert len(lines) == WARNINGS_PRINTED + 1 < N
+    assert all("yuv420" in x for x in lines[:WARNINGS_PRINTED]) and "counted in the summary" in lines[-1]

@@ -140,7 +140,9 @@ def test_encode_rejects_wrong_shape_and_dtype() -> None:
     [
         (_img(2, 2, "rgb8", 6, bytes(11)), ["rgb8", "11 bytes", "height*step = 12"]),
         (_img(2, 2, "rgb8", 5, bytes(12)), ["step 5", "smaller", "= 6"]),
-        (_img(2, 2, "yuv422", 4, bytes(8)), ["unsupported image encoding 'yuv422'"]),
+        (_img(2, 2, "yuv420", 4, bytes(8)), ["unsupported image encoding 'yuv420'", "yuv422"]),
+        (_img(3, 2, "yuv422", 4, bytes(11)), ["yuv422", "11 bytes", "height*step = 12"]),
+        (_img(2, 3, "yuv422", 6, bytes(12)), ["yuv422 image width 3 is odd"]),
         (_img(0, 2, "mono8", 2, b""), ["empty mono8 image"]),
         (_img(1, 2, "32FC1", 8, bytes(7)), ["7 bytes", "= 8"]),
     ],
@@ -300,3 +302,52 @@ def test_rvl_truncated_stream_raises() -> None:
     data = images.rvl_encode(px)
     with pytest.raises(ImageError, match=r"rvl data ends after"):
         images.rvl_decode(data[: len(data) // 2], px.size)
+
+
+@pytest.mark.parametrize(
+    "encoding",
+    [
+        "yuv422",
+        "uyvy",
+        "yuv422_yuy2",
+        "yuyv",
+        "bayer_rggb8",
+        "bayer_bggr8",
+        "bayer_gbrg8",
+        "bayer_grbg8",
+        "rgb16",
+        "bgr16",
+        "8UC3",
+        "8UC1",
+    ],
+)
+def test_camera_encodings_decode_to_bgr8(encoding: str) -> None:
+    """USB (YUV 4:2:2), machine-vision (Bayer) and 16-bit cameras: read as bgr8 (they were
+    'unsupported', every frame a warning and no detection)."""
+    h, w = 8, 12
+    bgr = np.zeros((h, w, 3), np.uint8)
+    bgr[:] = (0, 100, 255)  # the uniform's orange (BGR)
+    if encoding in ("yuv422", "uyvy"):
+        data, step = cv2.cvtColor(bgr, cv2.COLOR_BGR2YUV_UYVY).tobytes(), 2 * w
+    elif encoding in ("yuv422_yuy2", "yuyv"):
+        data, step = cv2.cvtColor(bgr, cv2.COLOR_BGR2YUV_YUY2).tobytes(), 2 * w
+    elif encoding.startswith("bayer_"):
+        order = encoding[6:10]  # e.g. rggb: the 2x2 tile's colours, row by row
+        channel = {"r": 2, "g": 1, "b": 0}
+        mosaic = np.zeros((h, w), np.uint8)
+        for k, c in enumerate(order):
+            dy, dx = divmod(k, 2)
+            mosaic[dy::2, dx::2] = bgr[dy::2, dx::2, channel[c]]
+        data, step = mosaic.tobytes(), w
+    elif encoding in ("rgb16", "bgr16"):
+        px = bgr[:, :, ::-1] if encoding == "rgb16" else bgr
+        data, step = (px.astype(np.uint16) * 257).astype("<u2").tobytes(), 6 * w
+    elif encoding == "8UC3":
+        data, step = bgr.tobytes(), 3 * w
+    else:
+        bgr[:] = 77
+        data, step = bgr[:, :, 0].tobytes(), w
+    array, got = images.decode_image_msg(_img(h, w, encoding, step, data))
+    assert got == "bgr8" and array.shape == (h, w, 3) and array.dtype == np.uint8
+    centre = array[2 : h - 2, 2 : w - 2].reshape(-1, 3).astype(int)  # demosaicing edges aside
+    assert np.abs(centre - bgr[0, 0].astype(int)).max() <= 3, (encoding, centre[0])

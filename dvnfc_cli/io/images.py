@@ -53,7 +53,26 @@ _LAYOUT: Final[dict[str, tuple[type[np.generic], int]]] = {
     "16UC1": (np.uint16, 1),
     "32FC1": (np.float32, 1),
 }
+# camera encodings decoded to bgr8 on reading: encoding -> (bytes per pixel, cv2 conversion or
+# None for a 16-bit one scaled to 8 bits; ROS's bayer_rggb8 is OpenCV's BayerBG, as in cv_bridge)
+_TO_BGR: Final[dict[str, tuple[int, int | None]]] = {
+    "yuv422": (2, cv2.COLOR_YUV2BGR_UYVY),
+    "uyvy": (2, cv2.COLOR_YUV2BGR_UYVY),
+    "yuv422_yuy2": (2, cv2.COLOR_YUV2BGR_YUY2),
+    "yuyv": (2, cv2.COLOR_YUV2BGR_YUY2),
+    "bayer_rggb8": (1, cv2.COLOR_BayerBG2BGR),
+    "bayer_bggr8": (1, cv2.COLOR_BayerRG2BGR),
+    "bayer_gbrg8": (1, cv2.COLOR_BayerGR2BGR),
+    "bayer_grbg8": (1, cv2.COLOR_BayerGB2BGR),
+    "rgb16": (6, cv2.COLOR_RGB2BGR),
+    "bgr16": (6, None),
+    "8UC3": (3, None),
+    "8UC1": (1, None),
+}
 SUPPORTED_ENCODINGS: Final = frozenset(_LAYOUT)
+"""Encodings written and read as they are."""
+DECODED_TO_BGR: Final = frozenset(_TO_BGR)
+"""Camera encodings read (not written): decoded to bgr8."""
 
 PNG_LEVEL_DEFAULT: Final = 5
 """zlib level of the PNGs we write, with a fixed row filter per kind instead of OpenCV's
@@ -144,31 +163,59 @@ def _depth_to_m(raw: NDArray[Any], encoding: str) -> NDArray[np.float32]:
 def decode_image_msg(msg: ImageLike) -> tuple[NDArray[Any], str]:
     """sensor_msgs/Image -> (array, encoding); see the module docstring for dtypes and units."""
     encoding = str(msg.encoding)
+    if encoding in _TO_BGR:
+        return _decode_to_bgr(msg, encoding), "bgr8"
     layout = _LAYOUT.get(encoding)
     if layout is None:
-        raise ImageError(f"unsupported image encoding {encoding!r} (supported: {', '.join(sorted(_LAYOUT))})")
-    base, channels = layout
-    height, width, step = int(msg.height), int(msg.width), int(msg.step)
-    if height <= 0 or width <= 0:
-        raise ImageError(f"empty {encoding} image: {width}x{height}")
-    itemsize = np.dtype(base).itemsize
-    row_bytes = width * channels * itemsize
-    if step < row_bytes:
         raise ImageError(
-            f"{encoding} image step {step} is smaller than width*{channels * itemsize} = {row_bytes}"
+            f"unsupported image encoding {encoding!r} "
+            f"(supported: {', '.join(sorted(SUPPORTED_ENCODINGS | DECODED_TO_BGR))})"
         )
-    buf = _as_bytes(msg.data)
-    need = height * step
-    if buf.size < need:
-        raise ImageError(f"{encoding} image data has {buf.size} bytes, expected height*step = {need}")
-    rows = buf[:need].reshape(height, step)[:, :row_bytes]
+    base, channels = layout
+    height, width = int(msg.height), int(msg.width)
+    itemsize = np.dtype(base).itemsize
+    rows = _packed_rows(msg, encoding, channels * itemsize)
     dtype = np.dtype(base).newbyteorder(">" if msg.is_bigendian and itemsize > 1 else "<")
-    pixels = np.ascontiguousarray(rows).view(dtype).reshape((height, width, channels))
+    pixels = rows.view(dtype).reshape((height, width, channels))
     shape = (height, width) if channels == 1 else (height, width, channels)
     native: NDArray[Any] = pixels.astype(np.dtype(base), copy=True).reshape(shape)  # native order, own memory
     if encoding in DEPTH_ENCODINGS:
         return _depth_to_m(native, encoding), encoding
     return native, encoding
+
+
+def _packed_rows(msg: ImageLike, encoding: str, pixel_bytes: int) -> NDArray[np.uint8]:
+    """The image's rows without their padding (height x width * pixel_bytes bytes)."""
+    height, width, step = int(msg.height), int(msg.width), int(msg.step)
+    if height <= 0 or width <= 0:
+        raise ImageError(f"empty {encoding} image: {width}x{height}")
+    row_bytes = width * pixel_bytes
+    if step < row_bytes:
+        raise ImageError(f"{encoding} image step {step} is smaller than width*{pixel_bytes} = {row_bytes}")
+    buf = _as_bytes(msg.data)
+    need = height * step
+    if buf.size < need:
+        raise ImageError(f"{encoding} image data has {buf.size} bytes, expected height*step = {need}")
+    return np.ascontiguousarray(buf[:need].reshape(height, step)[:, :row_bytes])
+
+
+def _decode_to_bgr(msg: ImageLike, encoding: str) -> NDArray[np.uint8]:
+    """A YUV 4:2:2, Bayer, 16-bit colour or generic 8UCn camera image as bgr8 (H x W x 3)."""
+    pixel_bytes, code = _TO_BGR[encoding]
+    height, width = int(msg.height), int(msg.width)
+    if encoding.startswith(("yuv", "uyvy")) and width % 2:
+        raise ImageError(f"{encoding} image width {width} is odd (4:2:2 pairs pixels)")
+    rows = _packed_rows(msg, encoding, pixel_bytes)
+    if pixel_bytes == 6:  # 16-bit RGB / BGR: the top byte of each channel
+        be = bool(msg.is_bigendian)
+        wide = rows.view(np.dtype(">u2" if be else "<u2")).reshape(height, width, 3)
+        eight = (wide >> 8).astype(np.uint8)
+        return eight if code is None else np.ascontiguousarray(cv2.cvtColor(eight, code))
+    if code is None:
+        pixels = rows.reshape(height, width, pixel_bytes)
+        return pixels.copy() if pixel_bytes == 3 else np.ascontiguousarray(np.repeat(pixels, 3, axis=2))
+    shaped = rows.reshape(height, width, pixel_bytes) if pixel_bytes > 1 else rows.reshape(height, width)
+    return np.ascontiguousarray(cv2.cvtColor(shaped, code))
 
 
 def _mm_from_m(depth_m: NDArray[Any]) -> NDArray[np.uint16]:
