@@ -358,3 +358,21 @@ def test_pose_series_from_unsorted_duplicated_samples() -> None:
     assert (s.stats.matched, s.stats.dropped) == (2, 2)
     with pytest.raises(ValueError, match="quaternion"):
         PoseSeries.from_arrays([0], [[0, 0, 0]], [[0, 0, 0, 0]])
+
+
+def test_a_cameras_namespace_does_not_make_its_colour_stream_depth() -> None:
+    """`/uav1/depth_cam/color/image_raw` was taken for depth (the name holds `depth`) and
+    dropped: the replay ran no frame. The stream's own segments decide."""
+    m = discover_streams(
+        [
+            TopicInfo("/uav1/depth_cam/color/image_raw", rm.IMAGE, 10, 1),
+            TopicInfo("/uav1/depth_cam/aligned_depth_to_color/image_raw", rm.IMAGE, 10, 1),
+            TopicInfo("/uav1/depth_cam/color/camera_info", rm.CAMERA_INFO, 10, 1),
+            TopicInfo("/uav1/depth_cam/depth/camera_info", rm.CAMERA_INFO, 10, 1),
+            TopicInfo("/uav1/odom", rm.ODOMETRY, 10, 1),
+        ]
+    )
+    uav = m.uavs["uav1"]
+    assert uav.topic("image") == "/uav1/depth_cam/color/image_raw"
+    assert uav.topic("depth") == "/uav1/depth_cam/aligned_depth_to_color/image_raw"
+    assert uav.topic("camera_info") == "/uav1/depth_cam/color/camera_info"

@@ -13,9 +13,11 @@ instant on any log. Rules, in order (`StreamMap.describe()` says which one picke
 2. Per UAV, among its topics (names compared with a leading slash, so ROS 1's
    `raspicam_node/camera/image/compressed` counts):
    - image: sensor_msgs/Image or CompressedImage that is not depth, disparity, infrared or a
-     compressedDepth stream; preferring a name that says rgb/color, then a raw Image over a
-     compressed one, then the most messages;
-   - depth: an Image with `depth` in its name, or a CompressedImage with `compressedDepth`;
+     compressedDepth stream (judged by the topic's last two segments, which name the stream:
+     `/uav1/depth_cam/color/image_raw` is colour); preferring a name that says rgb/color, then a
+     raw Image over a compressed one, then the most messages;
+   - depth: an Image with `depth` in its last two segments, or a CompressedImage with
+     `compressedDepth`;
      preferring aligned/registered depth, then raw, then the most messages;
    - camera_info: sensor_msgs/CameraInfo sharing the longest name prefix with the image (not a
      depth camera's unless it is the only one);
@@ -324,15 +326,22 @@ def _segments(name: str) -> list[str]:
     return [s for s in name.split("/") if s]
 
 
+def _stream_name(name: str) -> str:
+    """The last two segments of a topic (`aligned_depth_to_color/image_raw`, `color/image_raw`,
+    `camera/depth`): what names the stream, where the ones before name the device, so a colour
+    stream of a camera namespaced `depth_cam` is not taken for depth."""
+    return "/".join(_segments(name)[-2:])
+
+
 def _is_depth(t: TopicInfo) -> bool:
-    low = t.name.lower()
+    low = _stream_name(t.name).lower()
     if t.msgtype == rosmsg.COMPRESSED_IMAGE:
         return "compresseddepth" in low
     return t.msgtype == rosmsg.IMAGE and "depth" in low
 
 
 def _is_rgb(t: TopicInfo) -> bool:
-    return t.msgtype in IMAGE_TYPES and not _NOT_RGB.search(t.name)
+    return t.msgtype in IMAGE_TYPES and not _NOT_RGB.search(_stream_name(t.name))
 
 
 def _pick(
@@ -403,7 +412,7 @@ def _pick_sensors(
         out[StreamKind.DEPTH] = depth
 
     infos = [t for t in free if t.msgtype == rosmsg.CAMERA_INFO]
-    rgb_infos = [t for t in infos if "depth" not in t.name.lower()] or infos
+    rgb_infos = [t for t in infos if "depth" not in _stream_name(t.name).lower()] or infos
 
     def info_score(t: TopicInfo) -> int:
         return _common_prefix(norm_topic(t.name), norm_topic(img_name)) if img_name else 0
