@@ -569,17 +569,27 @@ class Replayer:
     ) -> CameraFrame:
         pend = self._pending[uid]
         K = pend.K
-        if K is not None and (K.width_px, K.height_px) != (image.shape[1], image.shape[0]):
+        h, w = image.shape[:2]
+        if K is not None and (K.width_px, K.height_px) != (w, h):
             info = self.streams.uavs[uid].topic("camera_info") or uid
+            s = w / K.width_px
+            scaled = abs(h / K.height_px - s) < 1e-9
             self._warn_once(
                 info,
                 "size",
-                f"camera_info is for {K.width_px}x{K.height_px} images but the images are "
-                f"{image.shape[1]}x{image.shape[0]}: using a pinhole of camera.vfov_deg = "
-                f"{self.cfg.camera.vfov_deg:g} instead",
+                f"camera_info is for {K.width_px}x{K.height_px} images but the images are {w}x{h}: "
+                + (
+                    f"its K scaled by {s:g} (images resized after calibration)"
+                    if scaled
+                    else f"using a pinhole of camera.vfov_deg = {self.cfg.camera.vfov_deg:g} instead"
+                ),
             )
-        if K is None or (K.width_px, K.height_px) != (image.shape[1], image.shape[0]):
-            K = Intrinsics.from_vfov(image.shape[1], image.shape[0], self.cfg.camera.vfov_deg)
+            if scaled:  # pixel centres: u' + 0.5 = s (u + 0.5)
+                K = Intrinsics(
+                    w, h, K.fx_px * s, K.fy_px * s, (K.cx_px + 0.5) * s - 0.5, (K.cy_px + 0.5) * s - 0.5
+                )
+        if K is None or (K.width_px, K.height_px) != (w, h):
+            K = Intrinsics.from_vfov(w, h, self.cfg.camera.vfov_deg)
         R, p = self._mount(uid)
         return CameraFrame(t_ns, uid, image, encoding, depth, K, R, p)
 

@@ -405,3 +405,22 @@ def test_per_message_warnings_are_capped_per_topic_and_all_counted(tmp_path: Pat
     lines = [x for x in result.stderr.splitlines() if x.startswith("dvnfc: warning:")]
     assert len(lines) == WARNINGS_PRINTED + 1 < N
     assert all("yuv420" in x for x in lines[:WARNINGS_PRINTED]) and "counted in the summary" in lines[-1]
+
+
+def test_camera_info_for_images_resized_after_calibration_is_scaled(tmp_path: Path) -> None:
+    """camera_info for 640x480, images 320x240 (republished smaller): its K, halved, instead of
+    the configured 60 deg pinhole. A 50 deg camera: the same detections as its own 320x240 K."""
+
+    def content(info: records.Intrinsics) -> list[tuple[str, int, Any]]:
+        return [
+            (topic, t, rm.camera_info_msg(t, info, frame_id=FRAME) if topic.endswith("camera_info") else msg)
+            for topic, t, msg in _camera()
+        ]
+
+    big = records.Intrinsics.from_vfov(640, 480, 50.0)
+    small = records.Intrinsics.from_vfov(320, 240, 50.0)
+    result, _s, scaled = replay_traced(write_ros2(tmp_path / "big", content(big)), tmp_path / "o1")
+    _r, _s2, exact = replay_traced(write_ros2(tmp_path / "small", content(small)), tmp_path / "o2")
+    assert "its K scaled by 0.5" in result.stderr
+    for a, b in zip(scaled, exact, strict=True):
+        assert a["detection_p_world_m"] == pytest.approx(b["detection_p_world_m"], abs=1e-9)

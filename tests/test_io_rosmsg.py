@@ -365,3 +365,23 @@ def test_floats_json_is_dumps_canonical() -> None:
     for bad in (np.array([1.0, np.nan]), np.array([[np.inf]])):
         with pytest.raises(ValueError, match="non-finite"):
             rm.floats_json(bad)
+
+
+def test_camera_info_of_a_binning_and_cropping_camera_gives_its_images_intrinsics() -> None:
+    """K is for the full 640x480 sensor (REP 104): with 2x2 binning the images are 320x240 and
+    fx, cx halve; with a 320x240 ROI at (100, 50) the principal point moves by the offset. The
+    size mismatch sent the replay to the configured pinhole model instead."""
+    import dataclasses
+
+    full = records.Intrinsics(640, 480, 400.0, 410.0, 319.5, 239.5)
+    msg = rm.camera_info_msg(0, full, frame_id="cam")
+
+    def of(m: Any) -> tuple[float, ...]:
+        return dataclasses.astuple(rm.intrinsics_from_camera_info(m))
+
+    assert of(msg) == dataclasses.astuple(full)
+    assert of(dataclasses.replace(msg, binning_x=2, binning_y=2)) == (320, 240, 200.0, 205.0, 159.75, 119.75)
+    roi = dataclasses.replace(msg.roi, x_offset=100, y_offset=50, width=320, height=240)
+    assert of(dataclasses.replace(msg, roi=roi)) == (320, 240, 400.0, 410.0, 219.5, 189.5)
+    both = dataclasses.replace(msg, roi=roi, binning_x=2, binning_y=2)
+    assert of(both) == (160, 120, 200.0, 205.0, 109.75, 94.75)

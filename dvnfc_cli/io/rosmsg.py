@@ -481,9 +481,14 @@ def camera_info_msg(t_ns: int, intrinsics: records.Intrinsics, *, frame_id: str)
 
 
 def intrinsics_from_camera_info(msg: Any) -> records.Intrinsics:
-    """CameraInfo -> Intrinsics from K (ImageError if K is unset or the size is zero).
+    """CameraInfo -> Intrinsics of the images it describes (ImageError if K is unset or the size
+    is zero).
 
-    Distortion is not applied: dvnfc assumes rectified images; check `msg.d` if that matters.
+    K is stated for the full sensor (REP 104); the images of a camera that crops (`roi` with a
+    size) and bins (`binning_x`, `binning_y` > 1) are smaller: the principal point moves by the
+    ROI's offset, then K's first two rows and the size are divided by the binning, as ROS's
+    image_geometry does. Distortion is not applied: dvnfc assumes rectified images; check
+    `msg.d` if that matters.
     """
     K = np.asarray(getattr(msg, "k", getattr(msg, "K", None)), dtype=np.float64).reshape(-1)
     width, height = int(msg.width), int(msg.height)
@@ -491,7 +496,14 @@ def intrinsics_from_camera_info(msg: Any) -> records.Intrinsics:
         raise ImageError(f"camera_info K {K.tolist()} is not a calibrated pinhole matrix")
     if width <= 0 or height <= 0:
         raise ImageError(f"camera_info size {width}x{height} is empty")
-    return records.Intrinsics(width, height, float(K[0]), float(K[4]), float(K[2]), float(K[5]))
+    fx, fy, cx, cy = float(K[0]), float(K[4]), float(K[2]), float(K[5])
+    roi = getattr(msg, "roi", None)
+    if roi is not None and int(roi.width) > 0 and int(roi.height) > 0:
+        cx -= int(roi.x_offset)
+        cy -= int(roi.y_offset)
+        width, height = int(roi.width), int(roi.height)
+    bx, by = max(1, int(getattr(msg, "binning_x", 0))), max(1, int(getattr(msg, "binning_y", 0)))
+    return records.Intrinsics(width // bx, height // by, fx / bx, fy / by, cx / bx, cy / by)
 
 
 def image_msg(t_ns: int, array: Any, encoding: str, *, frame_id: str) -> Image:
