@@ -7,9 +7,10 @@ commands so that `dvnfc --help` stays fast.
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any
@@ -129,26 +130,40 @@ def simulate(
     """Run a scenario in closed loop in MuJoCo and write a run directory."""
     from dvnfc_cli.commands.simulate import SimulateRequest, format_summary, run_simulation
 
-    summary = run_simulation(
-        SimulateRequest(
-            scenario=scenario,
-            out_dir=out,
-            seed=seed,
-            duration_s=duration,
-            camera=camera.value,
-            images=images.value,
-            rerun_path=rerun,
-            overrides=tuple(set_ or ()),
-            force=force,
-            progress=is_tty() and not json_out,
+    with _summary_on_interrupt(json_out):
+        summary = run_simulation(
+            SimulateRequest(
+                scenario=scenario,
+                out_dir=out,
+                seed=seed,
+                duration_s=duration,
+                camera=camera.value,
+                images=images.value,
+                rerun_path=rerun,
+                overrides=tuple(set_ or ()),
+                force=force,
+                progress=is_tty() and not json_out,
+            )
         )
-    )
     if json_out:
         print_json(summary)
     else:
         typer.echo(format_summary(summary))
     if not summary["pass"]:
         raise typer.Exit(1)
+
+
+@contextlib.contextmanager
+def _summary_on_interrupt(json_out: bool) -> Iterator[None]:
+    """With --json, a run that Ctrl-C ended still prints its (partial) summary before exit 130."""
+    from dvnfc_cli.errors import RunInterrupted
+
+    try:
+        yield
+    except RunInterrupted as stop:
+        if json_out:
+            print_json(stop.summary)
+        raise
 
 
 @app.command()
@@ -298,7 +313,8 @@ def replay_bag(
         force=force,
     )
     if closed_loop:
-        summary = run_closed_loop(request, progress=is_tty() and not json_out)
+        with _summary_on_interrupt(json_out):
+            summary = run_closed_loop(request, progress=is_tty() and not json_out)
         if json_out:
             print_json(summary)
         else:
@@ -308,7 +324,8 @@ def replay_bag(
         if not summary["pass"]:  # a re-simulated run is judged like `simulate`: exit 1 on a miss
             raise typer.Exit(1)
         return
-    summary = run_replay(request)
+    with _summary_on_interrupt(json_out):
+        summary = run_replay(request)
     if json_out:
         print_json(summary)
     else:

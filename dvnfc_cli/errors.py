@@ -47,6 +47,16 @@ class ExpectationFailed(DvnfcError):
     exit_code = 1
 
 
+class RunInterrupted(KeyboardInterrupt):
+    """Ctrl-C ended a run whose files were finalised: `summary` is its summary.json (`partial`
+    true) with `run_dir`, for `--json` to print before the exit 130. A KeyboardInterrupt, so
+    whoever handles Ctrl-C handles it."""
+
+    def __init__(self, summary: dict[str, object]) -> None:
+        super().__init__()
+        self.summary = summary
+
+
 class Interrupted(DvnfcError):
     """The user pressed Ctrl-C; output was finalised (exit 130)."""
 

@@ -94,6 +94,9 @@ class _Pending:
     """Another bag: stamp of the last image that went to the stack."""
 
 
+PREROLL_S = 2.0
+"""With --from, the last odometry within this long before the window is fed first."""
+
 WARNINGS_PRINTED = 5
 """Per-message warnings printed per topic; the rest are counted (a bad stream of a long bag would
 print one line per message)."""
@@ -399,9 +402,31 @@ class Replayer:
             stop.set()
             thread.join(timeout=5.0)
 
+    def _preroll(self) -> None:
+        """With --from: each UAV's last odometry message of the PREROLL_S before the window, so
+        the window's first frame has a pose (the odometry that was current then)."""
+        if self.start_ns is None:
+            return
+        from dvnfc_cli.io.bag_reader import Warn
+
+        odom_topics = [t for t, (_u, kind) in self._route.items() if kind == "odom"]
+        if not odom_topics:
+            return
+        last: dict[str, tuple[int, Any]] = {}
+        start = self.start_ns - round(PREROLL_S * 1e9)
+        for item in self.reader.decoded(odom_topics, start_ns=start, stop_ns=self.start_ns):
+            if not isinstance(item, Warn):
+                last[item.topic] = (item.t_ns, item.msg)
+        for topic, (t_ns, msg) in sorted(last.items(), key=lambda kv: kv[1][0]):
+            try:
+                self._consume(topic, t_ns, msg)
+            except DvnfcError as err:
+                self._warn(topic, t_ns, f"{topic} at t={t_ns} ns: {err}")
+
     def _steps(self) -> Iterator[ReplayStep]:
         from dvnfc_cli.io.bag_reader import Warn
 
+        self._preroll()
         for item, decoded_image in self._prefetched():
             if isinstance(item, Warn):
                 self._warn(item.topic, item.t_ns, item.text)

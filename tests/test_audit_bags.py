@@ -424,3 +424,16 @@ def test_camera_info_for_images_resized_after_calibration_is_scaled(tmp_path: Pa
     assert "its K scaled by 0.5" in result.stderr
     for a, b in zip(scaled, exact, strict=True):
         assert a["detection_p_world_m"] == pytest.approx(b["detection_p_world_m"], abs=1e-9)
+
+
+def test_the_first_frame_of_a_from_window_has_the_pose_of_before_it(tmp_path: Path) -> None:
+    """`--from` started reading at the window: its first image came before any odometry of the
+    window and went without a pose (no detection). The last odometry before it is fed first."""
+    bag = write_ros2(tmp_path / "bag", _camera())
+    # 1 ns after the 4th odometry message, so the window opens with the 4th image (2 ns later)
+    from_s = (3 * DT + 1) * 1e-9
+    _result, summary, lines = replay_traced(bag, tmp_path / "o", "--from", f"{from_s:.9f}")
+    assert len(lines) == N - 3
+    assert summary["counters"]["frames_without_odometry"] == 0
+    assert lines and all(line["odom_p_world_m"] is not None for line in lines)
+    assert summary["metrics"]["detections"] == summary["metrics"]["frames"] == len(lines)

@@ -113,3 +113,42 @@ def test_replayer_iterates_once_and_closes_cleanly(geo_log: Path) -> None:
     with pytest.raises(ValueError, match="closed"):
         next(iter(rp2))
     assert "context manager" in (Replayer.__doc__ or "")
+
+
+def test_closed_loop_of_another_projects_bag_says_the_bag_is_not_used(tmp_path: Path) -> None:
+    """`--closed-loop --scenario` on a bag without a scenario ran the scenario and ignored the
+    bag without a word."""
+    from dvnfc_cli.io import rosmsg as rm
+    from dvnfc_cli.records import Odometry
+
+    odom = [
+        (
+            "/uav1/odom",
+            t,
+            rm.odometry_msg(
+                Odometry(
+                    t, [0, 0, 2.0], [0, 0, 0, 1.0], [0, 0, 0], [[0.01, 0, 0], [0, 0.01, 0], [0, 0, 0.01]]
+                ),
+                uav_id="uav1",
+            ),
+        )
+        for t in range(1, 10**9, 10**8)
+    ]
+    bag = write_ros2(tmp_path / "bag", odom)
+    scenario = SCENARIOS / "tower_inspection.yaml"
+    out = tmp_path / "cl"
+    code, _o, err = dvnfc(
+        "replay",
+        "bag",
+        str(bag),
+        "--closed-loop",
+        "--scenario",
+        str(scenario),
+        "--to",
+        "0.2",
+        "--out",
+        str(out),
+    )
+    assert code in (0, 1), err
+    assert f"{bag} is not a dvnfc log: --closed-loop simulates {scenario}" in err
+    assert (out / "summary.json").is_file()

@@ -153,7 +153,17 @@ def test_ctrl_c_finalises_the_log_and_exits_130(tmp_path: Path) -> None:
     out = tmp_path / "int"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "dvnfc_cli.cli", "simulate", "--camera", "geometric", "--out", str(out)],
+        [
+            sys.executable,
+            "-m",
+            "dvnfc_cli.cli",
+            "simulate",
+            "--camera",
+            "geometric",
+            "--out",
+            str(out),
+            "--json",
+        ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         env=env,
@@ -163,9 +173,12 @@ def test_ctrl_c_finalises_the_log_and_exits_130(tmp_path: Path) -> None:
         time.sleep(0.2)
     time.sleep(3.0)
     proc.send_signal(signal.SIGINT)
-    _, stderr = proc.communicate(timeout=60)
+    stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr.decode()
     summary = json.loads((out / "summary.json").read_text())
+    printed = json.loads(stdout)  # --json: the partial summary, as for a finished run
+    assert printed["partial"] is True and printed["run_dir"] == str(out)
+    assert printed["metrics"] == summary["metrics"]
     assert summary["partial"] is True and summary["pass"] is False
     assert 0 < summary["duration_s"] < 130
     topics = payloads(out / "run.mcap")

@@ -28,7 +28,7 @@ from dvnfc_cli import __version__
 from dvnfc_cli.commands.simulate import TumSink, check_output_file, prepare_run_dir, write_summary
 from dvnfc_cli.config import Scenario
 from dvnfc_cli.core.metrics import error_stats
-from dvnfc_cli.errors import BagError, DvnfcError, InputError, ScenarioError
+from dvnfc_cli.errors import BagError, DvnfcError, InputError, RunInterrupted, ScenarioError
 from dvnfc_cli.io import rosmsg
 from dvnfc_cli.records import FloatArray, Odometry, TeammateMessage
 from dvnfc_cli.replay import Replayer, replay_topics_for_copy, trace_record
@@ -253,7 +253,7 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
     steps = 0
     wall0 = time.perf_counter()
     error: BagError | None = None
-    partial = False
+    partial = interrupted = False
     try:
         for rs in replayer:
             steps += 1
@@ -285,7 +285,9 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
     except BagError as err:
         error = err
         partial = True
-    except BaseException:  # Ctrl-C (or a bug): the summary says the run is incomplete
+    except KeyboardInterrupt:  # the summary says the run is incomplete; raised once it is written
+        partial = interrupted = True
+    except BaseException:  # a bug: the summary says the run is incomplete
         partial = True
         raise
     finally:
@@ -338,6 +340,8 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
         summary["metrics"] = _with_spec_metrics(out_dir, metrics)
         write_summary(out_dir / "summary.json", summary)
     summary["run_dir"] = str(out_dir)
+    if interrupted:
+        raise RunInterrupted(summary)
     if error is not None:
         raise error
     if not own_log:
@@ -367,6 +371,12 @@ def _closed_loop_scenario(req: ReplayRequest) -> tuple[Any, dict[str, str]]:
     if req.scenario is None and embedded is None:
         raise BagError(
             "--closed-loop needs a scenario: the log has none embedded, pass --scenario FILE", path=req.bag
+        )
+    if embedded is None:
+        print(
+            f"dvnfc: warning: {req.bag} is not a dvnfc log: --closed-loop simulates {req.scenario} "
+            "from its start; the bag's streams are not used",
+            file=sys.stderr,
         )
     recorded: list[str] = []
     if embedded is not None:  # the recorded run's seed and length, before the user's --set

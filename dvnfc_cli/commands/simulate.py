@@ -19,7 +19,7 @@ import numpy as np
 
 from dvnfc_cli import __version__
 from dvnfc_cli.config import Scenario
-from dvnfc_cli.errors import InputError
+from dvnfc_cli.errors import InputError, RunInterrupted
 from dvnfc_cli.records import FloatArray, TeammateMessage
 from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario, resolve_scenario
 from dvnfc_cli.score.run_data import RunData, RunRecorder
@@ -369,7 +369,7 @@ def _simulate(
             counters=sim.counters(),
         )
     if partial:
-        raise KeyboardInterrupt
+        raise RunInterrupted(summary)
     return summary
 
 
