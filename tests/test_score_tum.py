@@ -102,6 +102,32 @@ def test_score_tum_text_output_and_plot(tum_pair: tuple[Path, Path], tmp_path: P
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.parametrize("align", ["none", "sim3"])
+def test_the_plots_difference_panel_shows_the_printed_ape(
+    tum_pair: tuple[Path, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch, align: str
+) -> None:
+    """The figure's legend said RMSE 0.0866 where score printed 0.0863: it interpolated the
+    reference at every estimate stamp instead of using the APE's matched pairs."""
+    from dvnfc_cli.commands.score import ScoreRequest, score_run
+    from dvnfc_cli.score import plots
+
+    seen: dict[str, np.ndarray] = {}
+    real = plots.plot_trajectory_comparison
+
+    def spy(*args: object, **kw: object) -> Path:
+        t_err, err = kw["errors"]  # type: ignore[misc]
+        seen["t"], seen["err"] = np.asarray(t_err), np.asarray(err)
+        return real(*args, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(plots, "plot_trajectory_comparison", spy)
+    ref, est = tum_pair
+    res = score_run(ScoreRequest(run=est, against=ref, align=align, offset_s=-0.5, plot=tmp_path / "p.png"))
+    err = seen["err"]
+    assert err.size == res["ape"]["n_matched"] and seen["t"].size == err.size
+    assert float(np.sqrt(np.mean(err**2))) == pytest.approx(res["ape"]["rmse"], rel=1e-12)
+    assert float(err.max()) == pytest.approx(res["ape"]["max"], rel=1e-12)
+
+
 # --------------------------------------------------------------------------- bad input
 
 _GOOD = [

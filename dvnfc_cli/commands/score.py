@@ -186,7 +186,13 @@ def score_tum(req: ScoreRequest) -> dict[str, Any]:
 
         t_plot, p_plot = _plotted_estimate(res, est_track, req.offset_s)
         plot_trajectory_comparison(
-            ref[0], ref[1], t_plot, p_plot, req.plot, title=f"{req.run} against {req.against}{_aligned(req)}"
+            ref[0],
+            ref[1],
+            t_plot,
+            p_plot,
+            req.plot,
+            title=f"{req.run} against {req.against}{_aligned(req)}",
+            errors=(t_plot[res.idx_est], res.errors_m),
         )
         result["plot"] = str(req.plot)
     return result
@@ -263,7 +269,7 @@ def score_run(req: ScoreRequest) -> dict[str, Any]:
                         run_png,
                     )
                 ]
-                if ref is not None and est is not None:
+                if ref is not None and est is not None and ape_res is not None:
                     t_plot, p_plot = _plotted_estimate(ape_res, est, req.offset_s)
                     ape_png = plot_trajectory_comparison(
                         ref[0],
@@ -273,6 +279,7 @@ def score_run(req: ScoreRequest) -> dict[str, Any]:
                         Path(tmp) / "ape.png",
                         title=f"{result['against']['estimate']} against {result['against']['reference']}"
                         + _aligned(req),
+                        errors=(t_plot[ape_res.idx_est], ape_res.errors_m),
                     )
                     plots.append(("Fused estimate against the reference", ape_png))
                 plots.extend(

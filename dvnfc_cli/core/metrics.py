@@ -279,7 +279,12 @@ def umeyama(src_m: ArrayLike, dst_m: ArrayLike, *, with_scale: bool) -> tuple[Fl
     # collinear points at any scale (evo returns an arbitrary rotation for those).
     if np.count_nonzero(d > max(float(np.finfo(d.dtype).eps), 1e-12 * float(d[0]))) < 2:
         raise TrajectoryError(
-            f"alignment is degenerate: the {n} matched positions are collinear or coincident"
+            "alignment is degenerate: "
+            + (
+                "there is 1 matched position (it needs 3 non-collinear ones)"
+                if n == 1
+                else f"the {n} matched positions are collinear or coincident"
+            )
         )
     s_mat = np.eye(3)
     if np.linalg.det(u) * np.linalg.det(v) < 0.0:

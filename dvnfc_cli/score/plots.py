@@ -67,6 +67,9 @@ def _save(fig: Figure, out_png: Path) -> Path:
         out.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(out, dpi=DPI, format="png", metadata={"Software": None})
     except OSError as err:
+        blocker = next((p for p in out.parents if p.exists() and not p.is_dir()), None)
+        if blocker is not None:
+            raise InputError(f"cannot write plot: {blocker} is a file, not a directory", path=out) from err
         raise InputError(f"cannot write plot: {err.strerror or err}", path=out) from err
     return out
 
@@ -333,11 +336,14 @@ def plot_trajectory_comparison(
     title: str = "",
     *,
     labels: Sequence[str] = ("reference", "estimate"),
+    errors: tuple[ArrayLike, ArrayLike] | None = None,
 ) -> Path:
     """Reference vs estimate (seconds, (N, 3) metres): paths in top view, x/y/z against time for
-    both, and the error norm ||p_est - p_ref(t_est)|| against time (the reference linearly
-    interpolated at the estimate's stamps inside its time range). `labels` names the two
-    (e.g. `("expected", "actual")` for a golden check). Returns the path written."""
+    both, and the error norm against time: `errors` (stamps in s, errors in m) when given (the
+    APE's matched pairs, so the legend's RMSE and max are the printed ones), else
+    ||p_est - p_ref(t_est)|| with the reference linearly interpolated at the estimate's stamps
+    inside its time range. `labels` names the two (e.g. `("expected", "actual")` for a golden
+    check). Returns the path written."""
     tr, pr = _as_traj(t_ref, p_ref, "reference trajectory")
     te, pe = _as_traj(t_est, p_est, "estimated trajectory")
     lr, le = labels[0], labels[1]
@@ -383,12 +389,16 @@ def plot_trajectory_comparison(
         _legend(ax_axes[0])
         ax_axes[2].set_xlabel("time (s)")
 
-        inside = (te >= tr[0]) & (te <= tr[-1]) if tr.size and te.size else np.zeros(te.size, bool)
-        if inside.any():
-            err = np.linalg.norm(pe[inside] - _interp(te[inside], tr, pr), axis=1)
+        if errors is not None:
+            t_err, err = np.asarray(errors[0], dtype=np.float64), np.asarray(errors[1], dtype=np.float64)
+        else:
+            inside = (te >= tr[0]) & (te <= tr[-1]) if tr.size and te.size else np.zeros(te.size, bool)
+            t_err = te[inside]
+            err = np.linalg.norm(pe[inside] - _interp(t_err, tr, pr), axis=1)
+        if err.size:
             rmse = float(np.sqrt(np.mean(err**2)))
             ax_err.plot(
-                te[inside], err, color=DIFF_COLOR, lw=1.2, label=f"RMSE {rmse:.4f} m, max {err.max():.4f} m"
+                t_err, err, color=DIFF_COLOR, lw=1.2, label=f"RMSE {rmse:.4f} m, max {err.max():.4f} m"
             )
             ax_err.set_ylim(bottom=0.0)
             _legend(ax_err)
