@@ -227,14 +227,13 @@ def scenarios_list(
     json_out: Annotated[bool, typer.Option("--json", help="Print one JSON document.")] = False,
 ) -> None:
     """List the scenario corpus (packaged scenarios and ./scenarios)."""
-    from dvnfc_cli.commands.scenarios import list_corpus
+    from dvnfc_cli.commands.scenarios import format_corpus, list_corpus
 
     rows = list_corpus()
     if json_out:
         print_json(rows)
         return
-    for row in rows:
-        typer.echo(f"{row['name']:<28} {row['path']}\n    {row.get('description', '')}")
+    typer.echo(format_corpus(rows))
 
 
 @scenarios_app.command("validate")

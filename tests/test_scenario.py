@@ -12,8 +12,10 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
+from typer.testing import CliRunner
 
 from dvnfc_cli import scenario as scn
+from dvnfc_cli.cli import app
 from dvnfc_cli.commands.scenarios import format_validation, list_corpus, validate_files, validation_to_json
 from dvnfc_cli.config import (
     BoxConfig,
@@ -742,7 +744,7 @@ def test_resolve_scenario(tmp_path: Path) -> None:
         resolve_scenario(str(tmp_path / "nope.yaml"))
 
 
-def test_list_and_validate(tmp_path: Path) -> None:
+def test_list_and_validate(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     a = _write(tmp_path, _edit(_set("description", "first\n  one")), "a.yaml")
     b = _write(tmp_path, _edit(_set("seed", -1)), "b.yaml")
     _write(tmp_path, "not: [valid", "c.yml")
@@ -761,6 +763,14 @@ def test_list_and_validate(tmp_path: Path) -> None:
     assert results[1][1] is not None and results[1][1].field == "seed"
     assert format_validation(results).splitlines()[0] == f"ok {a}"
     assert validation_to_json(results)[1]["field"] == "seed"
+    # the command marks the invalid file (it listed it like the others)
+    (tmp_path / "scenarios").mkdir()
+    _write(tmp_path / "scenarios", _edit(_set("seed", -1)), "b.yaml")
+    monkeypatch.chdir(tmp_path)
+    listed = CliRunner().invoke(app, ["scenarios", "list"])
+    assert listed.exit_code == 0
+    line = next(x for x in listed.stdout.splitlines() if "scenarios/b.yaml" in x)
+    assert line.endswith("[INVALID]") and "seed: must be >= 0" in listed.stdout
 
 
 # ---------------------------------------------------------------------------------------------
