@@ -409,3 +409,14 @@ def test_without_a_detector_profile_the_detector_looks_for_the_uniforms_colour(t
     assert sc.human.uniform == "blue" and sc.detector.profile == "blue"
     assert load_scenario(path, ["detector.profile=orange"]).detector.profile == "orange"  # given: kept
     assert load_scenario(_base(tmp_path)).detector.profile == "orange"
+
+
+def test_every_trajectory_file_is_written_even_without_poses(tmp_path: Path) -> None:
+    """A run in which no UAV ever published an estimate (here: too short for one) left out
+    `<uav>_human_est.tum`, which SPEC's run directory lists: now it is there, header only."""
+    code, _o, err = _simulate(_base(tmp_path, duration=0.02), tmp_path / "run")
+    assert code in (0, 1), err
+    names = sorted(p.name for p in (tmp_path / "run" / "trajectories").iterdir())
+    assert names == ["human_gt.tum", "uav1.tum", "uav1_human_est.tum", "uav2.tum", "uav2_human_est.tum"]
+    est = (tmp_path / "run" / "trajectories" / "uav1_human_est.tum").read_text()
+    assert est == "# t x y z qx qy qz qw\n"

@@ -85,9 +85,13 @@ class TumSink:
         from dvnfc_cli.io.tum import write_tum
 
         directory.mkdir(parents=True, exist_ok=True)
-        for name, (t, p, q) in self.tracks.items():
-            if t:
-                write_tum(directory / f"{name}.tum", np.asarray(t), np.asarray(p), np.asarray(q))
+        for name, (t, p, q) in self.tracks.items():  # a track without poses: the header only
+            write_tum(
+                directory / f"{name}.tum",
+                np.asarray(t, dtype=np.float64),
+                np.asarray(p, dtype=np.float64).reshape(-1, 3),
+                np.asarray(q, dtype=np.float64).reshape(-1, 4),
+            )
 
 
 def prepare_run_dir(out_dir: Path, *, force: bool) -> None:
