@@ -420,3 +420,17 @@ def test_every_trajectory_file_is_written_even_without_poses(tmp_path: Path) -> 
     assert names == ["human_gt.tum", "uav1.tum", "uav1_human_est.tum", "uav2.tum", "uav2_human_est.tum"]
     est = (tmp_path / "run" / "trajectories" / "uav1_human_est.tum").read_text()
     assert est == "# t x y z qx qy qz qw\n"
+
+
+def test_default_run_directories_of_the_same_second_do_not_collide(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from dvnfc_cli.commands.simulate import default_run_dir
+
+    monkeypatch.chdir(tmp_path)
+    first = default_run_dir("demo")
+    first.mkdir(parents=True)
+    second = default_run_dir("demo")
+    if second.name.startswith(first.name):  # the same second (else a new stamp: no clash anyway)
+        assert second == first.with_name(first.name + "-2")
+    assert not second.exists() and second.parent == Path("runs")

@@ -25,7 +25,13 @@ from typing import IO, Any
 import numpy as np
 
 from dvnfc_cli import __version__
-from dvnfc_cli.commands.simulate import TumSink, check_output_file, prepare_run_dir, write_summary
+from dvnfc_cli.commands.simulate import (
+    TumSink,
+    check_output_file,
+    default_run_dir,
+    prepare_run_dir,
+    write_summary,
+)
 from dvnfc_cli.config import Scenario
 from dvnfc_cli.core.metrics import error_stats
 from dvnfc_cli.errors import BagError, DvnfcError, InputError, RunInterrupted, ScenarioError
@@ -177,11 +183,7 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
             req.bag, scenario=scenario, topics_map=req.topics_map, from_s=req.from_s, to_s=req.to_s
         )
     name = replayer.scenario.name if replayer.scenario is not None else Path(req.bag).stem
-    out_dir = (
-        req.out_dir
-        if req.out_dir is not None
-        else Path("runs") / f"replay-{name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    )
+    out_dir = req.out_dir if req.out_dir is not None else default_run_dir(f"replay-{name}")
     if _same_log(Path(req.bag), out_dir):
         replayer.close()
         raise InputError("is the run directory of the log being replayed; choose another --out", path=out_dir)

@@ -129,8 +129,14 @@ def check_output_file(path: Path, what: str) -> None:
 
 
 def default_run_dir(name: str) -> Path:
+    """`runs/<name>-<YYYYmmdd-HHMMSS>`, with `-2`, `-3`, ... when a run of the same second exists."""
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    return Path("runs") / f"{name}-{stamp}"
+    base = Path("runs") / f"{name}-{stamp}"
+    candidate, n = base, 1
+    while candidate.exists():
+        n += 1
+        candidate = base.with_name(f"{base.name}-{n}")
+    return candidate
 
 
 def _json_safe(value: Any) -> Any:
