@@ -112,12 +112,12 @@ _G_MPS2 = 9.81
 
 
 # ---------------------------------------------------------------------------------------------
-# YAML: a safe loader that reads YAML 1.2 floats (`1e-6`) and rejects duplicate keys
+# YAML: a safe loader that reads YAML 1.2 numbers (`1e-6`, `010`) and rejects duplicate keys
 # ---------------------------------------------------------------------------------------------
 
 
 class _Loader(yaml.SafeLoader):
-    """`yaml.SafeLoader` plus exponent floats without a dot (`1e-6`) and duplicate-key errors."""
+    """`yaml.SafeLoader` with YAML 1.2 numbers (below) and duplicate-key errors."""
 
     def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
         seen: set[Any] = set()
@@ -140,11 +140,36 @@ class _Loader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
+_INT_TAG = "tag:yaml.org,2002:int"
+_FLOAT_TAG = "tag:yaml.org,2002:float"
+# numbers as YAML 1.2's core schema reads them: no YAML 1.1 octal (`010` is ten) or base-60
+# (`1:30` is text), exponents without a dot (`1e-6`); booleans stay YAML 1.1 (`yes`, `on`)
+_Loader.yaml_implicit_resolvers = {
+    first: [(tag, rx) for tag, rx in resolvers if tag not in (_INT_TAG, _FLOAT_TAG)]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
 _Loader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9][0-9_]*)[eE][-+]?[0-9]+$"),
+    _INT_TAG, re.compile(r"^(?:[-+]?[0-9]+|0o[0-7]+|0x[0-9a-fA-F]+)$"), list("-+0123456789")
+)
+_Loader.add_implicit_resolver(
+    _FLOAT_TAG,
+    re.compile(
+        r"^(?:[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$"
+    ),
     list("-+0123456789."),
 )
+
+
+def _construct_int(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> int:
+    text = str(loader.construct_scalar(node))
+    if text.startswith("0o"):
+        return int(text[2:], 8)
+    if text.startswith("0x"):
+        return int(text[2:], 16)
+    return int(text, 10)
+
+
+_Loader.add_constructor(_INT_TAG, _construct_int)
 
 
 def _yaml_error_text(err: yaml.YAMLError) -> str:

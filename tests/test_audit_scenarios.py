@@ -434,3 +434,20 @@ def test_default_run_directories_of_the_same_second_do_not_collide(
     if second.name.startswith(first.name):  # the same second (else a new stamp: no clash anyway)
         assert second == first.with_name(first.name + "-2")
     assert not second.exists() and second.parent == Path("runs")
+
+
+@pytest.mark.parametrize(
+    ("text", "value"),
+    [("seed: 010", 10), ("seed: 0o10", 8), ("duration_s: 1e1", 10.0), ("duration_s: 90", 90.0)],
+)
+def test_numbers_read_as_yaml_1_2(tmp_path: Path, text: str, value: float) -> None:
+    """`seed: 010` was eight (YAML 1.1 octal) and `duration_s: 1:30` ninety (base 60)."""
+    key = text.split(":")[0]
+    path = _write(tmp_path, BASE.format(duration=1.0).replace("duration_s: 1.0\n", "") + text + "\n")
+    assert getattr(load_scenario(path), key) == value
+
+
+def test_base_60_is_not_a_number(tmp_path: Path) -> None:
+    path = _write(tmp_path, BASE.format(duration=1.0).replace("duration_s: 1.0", "duration_s: 1:30"))
+    r = runner.invoke(app, ["scenarios", "validate", str(path)])
+    assert r.exit_code == 2 and "duration_s" in r.stderr and "1:30" in r.stderr, r.stderr
