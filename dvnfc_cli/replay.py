@@ -108,7 +108,8 @@ class ReplayCounters:
     detections: int = 0
     """Frames whose detector output was placed in the world (a `/K/detection` message)."""
     blobs: int = 0
-    """Frames with a colour blob, placed or not (no depth there, no pose)."""
+    """Frames with a colour blob, placed or not (no depth there, no pose), or with a recorded
+    detection (a dvnfc log without images)."""
     odometry: int = 0
     received: int = 0
     frames_without_depth: int = 0
