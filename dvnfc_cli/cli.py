@@ -54,7 +54,8 @@ class DvnfcGroup(TyperGroup):
         except click_exceptions.ClickException as err:
             ctx = getattr(err, "ctx", None)
             where = ctx.command_path if ctx is not None else "dvnfc"
-            typer.echo(f"dvnfc: error: {where}: {err.format_message()} (see {where} --help)", err=True)
+            sub = f"{where.removeprefix('dvnfc').strip()}: " if where != "dvnfc" else ""
+            typer.echo(f"dvnfc: error: {sub}{err.format_message()} (see {where} --help)", err=True)
             sys.exit(err.exit_code)
         except typer.Abort:
             typer.echo("dvnfc: aborted", err=True)

@@ -367,6 +367,9 @@ def test_detections_count_what_was_placed_in_the_world_not_the_blobs(tmp_path: P
     from dvnfc_cli.scenario import METRIC_NAMES
 
     assert set(METRIC_NAMES) <= set(m) and m["human_rmse_m"] is None
+    assert summary["seed"] is None  # no scenario: no seed; the stamps replayed, first to last
+    assert summary["duration_s"] == pytest.approx((N - 1) * DT * 1e-9)
+    assert summary["realtime_factor"] == pytest.approx(summary["duration_s"] / summary["wall_s"])
 
 
 def _recoded(encoding: str) -> list[tuple[str, int, Any]]:

@@ -271,6 +271,13 @@ def test_score_against_its_golden_and_a_doctored_one(rec: Recorded, tmp_path: Pa
     assert f["golden"] == m["detections"] and f["value"] == m["detections"] - 100
     assert f["excess"] == pytest.approx(100 - 0.02 * m["detections"])
     assert (rec.run / "golden-uav1.png").is_file()  # plots next to the run on failure
+    assert json.loads(out)["golden"]["camera_changed"] is None  # both geometric
+
+    # a golden of the other camera mode: said, as the likely reason of the failures
+    prov = json.loads((doctored / "provenance.json").read_text())
+    (doctored / "provenance.json").write_text(json.dumps({**prov, "camera": "rendered"}))
+    code, out, _ = _invoke("score", str(rec.run), "--golden", str(doctored))
+    assert "the golden was recorded with --camera rendered, this run is geometric" in out
 
 
 def test_golden_check_untouched_passes_and_a_perturbed_gain_fails(rec: Recorded) -> None:

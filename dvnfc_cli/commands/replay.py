@@ -256,10 +256,14 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
     wall0 = time.perf_counter()
     error: BagError | None = None
     partial = interrupted = False
+    t_first_ns: int | None = None
+    t_last_ns: int | None = None
     try:
         for rs in replayer:
             steps += 1
             s = rs.step
+            t_first_ns = s.t_ns if t_first_ns is None else t_first_ns
+            t_last_ns = s.t_ns
             tick = rs.tick or {}
             K = replayer.intrinsics(s.uav_id)
             mount_R, mount_p = replayer._mount(s.uav_id)
@@ -301,6 +305,7 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
             if rr is not None:
                 rr.close()
             wall = time.perf_counter() - wall0
+            replayed_s = 0.0 if t_first_ns is None or t_last_ns is None else (t_last_ns - t_first_ns) * 1e-9
             tracks.to(tum)
             tum.write(out_dir / "trajectories")
             metrics: dict[str, Any] = {
@@ -323,7 +328,10 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
                 "mode": "open-loop",
                 "dvnfc_version": __version__,
                 "partial": partial,
+                "seed": replayer.scenario.seed if replayer.scenario is not None else None,
+                "duration_s": replayed_s,
                 "wall_s": wall,
+                "realtime_factor": replayed_s / wall if wall > 0 else None,
                 "metrics": metrics,
                 "counters": {
                     "odometry": replayer.counters.odometry,

@@ -234,6 +234,7 @@ def score_run(req: ScoreRequest) -> dict[str, Any]:
             "trajectories": check.deviations,
             "metrics": _clean(check.golden.metrics),
             "scenario_changed": check.scenario_changed,
+            "camera_changed": check.camera_changed,
             "plots": [str(p) for p in check.plots],
         }
         if check.plot_error is not None:
@@ -344,6 +345,11 @@ def format_score(result: Mapping[str, Any]) -> str:
             lines.append(f"  {name:<26} {_f(dev['rmse_m'])} {_f(dev['max_m'])} {_f(dev['missing'], 8)}")
         if golden.get("scenario_changed"):
             lines.append("  note: the resolved scenario differs from the one the golden was recorded with")
+        if golden.get("camera_changed"):
+            lines.append(
+                f"  note: the golden was recorded with --camera {golden['camera_changed']}, this run is "
+                f"{result.get('camera')}: compare runs of the same camera mode"
+            )
         for p in golden.get("plots", []):
             lines.append(f"  plot {p}")
         if golden.get("plot_error"):

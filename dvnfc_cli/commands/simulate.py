@@ -164,7 +164,7 @@ def _progress_printer(enabled: bool) -> tuple[Callable[[Any], None] | None, Call
         file=sys.stderr,
         dynamic_ncols=True,
         leave=True,
-        bar_format=("{l_bar}{bar}| {postfix}"),
+        bar_format="{desc}  {percentage:3.0f}%|{bar}|",  # the status as desc: no ", " a postfix gets
     )
     last = [0]
 
@@ -174,10 +174,9 @@ def _progress_printer(enabled: bool) -> tuple[Callable[[Any], None] | None, Call
             bar.update(pct - last[0])
             last[0] = pct
         rtf = p.t_s / p.wall_s if p.wall_s > 0 else 0.0
-        bar.set_postfix_str(
-            f"t={p.t_s:6.1f}/{p.duration_s:.0f}s  rtf={rtf:4.2f}x  "
-            f"worker {'seen' if p.visible_now else 'LOST'}",
-            refresh=False,
+        seen = "seen" if p.visible_now else "LOST"
+        bar.set_description_str(
+            f"t={p.t_s:6.1f}/{p.duration_s:.0f}s  rtf={rtf:4.2f}x  worker {seen}", refresh=False
         )
 
     return update, bar.close

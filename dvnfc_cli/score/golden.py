@@ -553,6 +553,9 @@ class GoldenCheck:
     """Per trajectory: rmse_m, max_m, missing (golden samples the new run lacks), samples."""
     plots: list[Path] = field(default_factory=list)
     scenario_changed: bool = False
+    camera_changed: str | None = None
+    """The golden's camera mode when the run's differs (a rendered run against a geometric
+    golden fails most bounds for that reason alone), else None."""
     plot_error: str | None = None
     """Why the comparison plots could not be written (`compare_to_golden(soft_plots=True)`)."""
 
@@ -679,7 +682,11 @@ def compare_to_golden(
             failures.append(f)
     sha = hashlib.sha256(dump_scenario_yaml(loaded.scenario).encode("utf-8")).hexdigest()
     changed = bool(golden.provenance.get("scenario_sha256")) and golden.provenance["scenario_sha256"] != sha
-    check = GoldenCheck(golden, failures, deviations, scenario_changed=changed)
+    golden_camera = golden.provenance.get("camera")
+    camera_changed = (
+        str(golden_camera) if isinstance(golden_camera, str) and golden_camera != loaded.camera else None
+    )
+    check = GoldenCheck(golden, failures, deviations, scenario_changed=changed, camera_changed=camera_changed)
     if failures and plot_dir is not None:
         names = failed_tracks or [n for n in golden.trajectories if n in tracks]
         try:
