@@ -25,6 +25,7 @@ as the stack consumes it (the replay's run directory logs them as /K/odom and /K
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 import queue
@@ -43,6 +44,7 @@ from dvnfc_cli.core.warmup import load_kernels
 from dvnfc_cli.errors import BagError, DvnfcError, ImageError, InputError
 from dvnfc_cli.gil import short_switch_interval
 from dvnfc_cli.io import rosmsg
+from dvnfc_cli.io.align import slerp
 from dvnfc_cli.io.bag_reader import LogReader, open_log, pose_sample_from_msg, stamp_ns
 from dvnfc_cli.io.discovery import (
     StreamMap,
@@ -92,7 +94,16 @@ class _Pending:
     """Another bag: the latest depth images (stamp, metres), oldest first."""
     last_stamp: int | None = None
     """Another bag: stamp of the last image that went to the stack."""
+    odoms: list[Odometry] = field(default_factory=list)
+    """Another bag: the latest ODOM_HISTORY samples of an odometry or pose stream, by stamp
+    (poses at image stamps; a UAV whose pose comes from tf has none: its latest links hold)."""
 
+
+ODOM_HISTORY = 256
+"""Odometry samples kept per UAV of another bag, to interpolate the pose at an image's stamp."""
+MAX_INTERP_GAP_NS = 500_000_000
+"""Largest gap between two odometry samples interpolated across; an image also waits for an
+odometry sample after its stamp only while the latest one is at most this much older."""
 
 PREROLL_S = 2.0
 """With --from, the last odometry within this long before the window is fed first."""
@@ -506,6 +517,12 @@ class Replayer:
             raise InputError("non-finite pose skipped")
         self.stacks[uid].on_odometry(odom)
         self.counters.odometry += 1
+        if not self._has_ticks and uid not in self._tf_uavs:  # a pose from tf: its latest links
+            hist = self._pending[uid].odoms
+            if hist and odom.t_ns <= hist[-1].t_ns:  # out of stamp order: start the history anew
+                hist.clear()
+            hist.append(odom)
+            del hist[:-ODOM_HISTORY]
         if self.on_odometry is not None:
             self.on_odometry(uid, t_ns, odom, v_body)
 
@@ -542,6 +559,8 @@ class Replayer:
                 odom = Odometry(ps.t_ns, ps.p_world_m, ps.q_xyzw, np.zeros(3), np.eye(3) * POSE_COV_M2)
                 v_body = np.zeros(3)
             self._feed_odometry(uid, t_ns, odom, v_body)
+            if not self._has_ticks and pend.waiting:  # images waiting for a pose after their stamp
+                return self._generic_frames(uid)
         elif kind == "received":
             teammate = rosmsg.teammate_message_from_msg(msg)
             stack.on_teammate(teammate)
@@ -648,16 +667,20 @@ class Replayer:
     def _generic_frames(self, uid: str, *, flush: bool = False) -> list[ReplayStep]:
         """Another bag: the waiting images of `uid` that can go to the stack now, oldest first.
 
-        With a depth stream an image waits for the depth of its stamp (within DEPTH_TOL_NS); it
-        goes without depth once a depth image newer than that has come, when more than
-        MAX_WAITING images wait, or at the end of the log (`flush`). It goes with the odometry
-        the stack had when the image came, whatever came while it waited.
+        An image waits for an odometry sample at or after its stamp (while the latest is at most
+        MAX_INTERP_GAP_NS older), and goes with the pose interpolated to its stamp (`_pose_at`),
+        as a tf lookup at `header.stamp` gives it; else with the odometry the stack had when the
+        image came. With a depth stream it also waits for the depth of its stamp (within
+        DEPTH_TOL_NS), and goes without depth once a depth image newer than that has come. An
+        image waits no longer once more than MAX_WAITING wait, or at the end of the log (`flush`).
         """
         pend = self._pending[uid]
         has_depth_stream = self.streams.uavs[uid].topic("depth") is not None
         out: list[ReplayStep] = []
         while pend.waiting:
             stamp, t_log, image, encoding, odom = pend.waiting[0]
+            if not flush and len(pend.waiting) <= MAX_WAITING and self._awaits_pose(uid, stamp):
+                return out
             depth: np.ndarray | None = None
             if has_depth_stream:
                 near = [d for d in pend.depths if abs(d[0] - stamp) <= DEPTH_TOL_NS]
@@ -672,6 +695,7 @@ class Replayer:
                 else:
                     return out  # wait for its depth
             pend.waiting.pop(0)
+            odom = self._pose_at(uid, stamp, odom)
             if not has_depth_stream:
                 self.counters.frames_without_depth += 1
             if pend.last_stamp is not None and stamp == pend.last_stamp:
@@ -696,6 +720,36 @@ class Replayer:
                 depth = None
             out.append(self._generic_step(uid, t_log, image, encoding, depth, odom))
         return out
+
+    def _awaits_pose(self, uid: str, stamp: int) -> bool:
+        """Whether odometry after `stamp` can still be expected soon (the latest sample is older
+        than the image, by at most MAX_INTERP_GAP_NS)."""
+        hist = self._pending[uid].odoms
+        return bool(hist) and hist[-1].t_ns < stamp <= hist[-1].t_ns + MAX_INTERP_GAP_NS
+
+    def _pose_at(self, uid: str, stamp: int, held: Odometry | None) -> Odometry | None:
+        """The pose at an image's stamp: interpolated between the odometry samples around it
+        (position, velocity linearly, orientation by slerp, the covariance of the nearer) when
+        they are at most MAX_INTERP_GAP_NS apart, the sample itself at an exact match, else
+        `held` (the odometry the stack had when the image came)."""
+        hist = self._pending[uid].odoms
+        i = bisect.bisect_right([o.t_ns for o in hist], stamp)
+        if i == 0:
+            return held
+        a = hist[i - 1]
+        if a.t_ns == stamp:
+            return a
+        if i == len(hist) or hist[i].t_ns - a.t_ns > MAX_INTERP_GAP_NS:
+            return held
+        b = hist[i]
+        w = (stamp - a.t_ns) / (b.t_ns - a.t_ns)
+        return Odometry(
+            stamp,
+            a.p_world_m + w * (b.p_world_m - a.p_world_m),
+            slerp(a.q_xyzw, b.q_xyzw, w),
+            a.v_world_mps + w * (b.v_world_mps - a.v_world_mps),
+            a.cov_p_m2 if w < 0.5 else b.cov_p_m2,
+        )
 
     def _generic_step(
         self,

@@ -440,3 +440,36 @@ def test_the_first_frame_of_a_from_window_has_the_pose_of_before_it(tmp_path: Pa
     assert summary["counters"]["frames_without_odometry"] == 0
     assert lines and all(line["odom_p_world_m"] is not None for line in lines)
     assert summary["metrics"]["detections"] == summary["metrics"]["frames"] == len(lines)
+
+
+def test_a_frame_gets_the_pose_interpolated_to_its_header_stamp(tmp_path: Path) -> None:
+    """A UAV at 1 m/s with 10 Hz odometry; images stamped halfway between two odometry samples
+    and logged 30 ms later. The frame went with the odometry held at its log time (5 cm behind);
+    now it waits for the next sample and gets the pose at its stamp, as a tf lookup would."""
+    period = 100_000_000
+    content: list[tuple[str, int, Any]] = []
+    for k in range(N):
+        t = T0 + k * period
+        content.append(("/uav1/odom", t, _odom(t, 0.1 * k)))
+        stamp = t + period // 2
+        content.append(
+            (
+                "/uav1/camera/camera_info",
+                stamp + 30_000_000,
+                rm.camera_info_msg(stamp, _intr(), frame_id=FRAME),
+            )
+        )
+        content.append(
+            (
+                "/uav1/camera/image_raw",
+                stamp + 30_000_000,
+                rm.image_msg(stamp, _rgb(), "rgb8", frame_id=FRAME),
+            )
+        )
+        content.append(("/uav1/camera/depth", stamp + 30_000_000, _depth_msg(stamp)))
+    bag = write_ros2(tmp_path / "bag", content)
+    _result, summary, lines = replay_traced(bag, tmp_path / "o")
+    assert len(lines) == N and summary["counters"]["frames_without_odometry"] == 0
+    xs = [line["odom_p_world_m"][0] for line in lines]
+    assert xs[:-1] == pytest.approx([0.1 * k + 0.05 for k in range(N - 1)], abs=1e-9)
+    assert xs[-1] == pytest.approx(0.1 * (N - 1))  # no sample after the last one: held
