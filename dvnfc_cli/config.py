@@ -330,7 +330,8 @@ class Keyframe:
 @dataclass(frozen=True)
 class HumanConfig:
     uniform: str = "orange"
-    """orange | blue | gray."""
+    """orange | blue | gray (any case; grey is gray). Also the detector's profile when the
+    scenario names none."""
     path: tuple[Keyframe, ...] = (Keyframe(0.0, (0.0, 0.0, 0.0)),)
     torso_height_m: float = 1.0
     """Torso centre above the feet."""

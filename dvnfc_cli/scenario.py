@@ -970,6 +970,14 @@ def _resolve_profile(profile: str, base_dir: Path) -> str:
     return os.path.abspath(candidate)
 
 
+def _normalise_uniform(raw: Any) -> None:
+    """`human.uniform` in any case, and `grey` for `gray`, as distractor colours are read."""
+    human = raw.get("human") if isinstance(raw, dict) else None
+    if isinstance(human, dict) and isinstance(human.get("uniform"), str):
+        name = human["uniform"].strip().lower()
+        human["uniform"] = "gray" if name == "grey" else name
+
+
 def _profile_given(raw: Any) -> bool:
     """Whether the scenario data names `detector.profile` (else it is the uniform's colour)."""
     detector = raw.get("detector") if isinstance(raw, dict) else None
@@ -999,6 +1007,7 @@ def _build(raw: Any, *, file: str, overrides: Sequence[str], base_dir: Path | No
                 tokens, value = parse_override(text)
                 _apply_override(raw, tokens, value)
                 overridden.append(_format_path(tokens))
+        _normalise_uniform(raw)
         sc = _convert_dataclass(raw, Scenario, "")
         assert isinstance(sc, Scenario)
         if not _profile_given(raw) and sc.human.uniform in UNIFORMS:  # look for what he wears

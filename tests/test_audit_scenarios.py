@@ -451,3 +451,11 @@ def test_base_60_is_not_a_number(tmp_path: Path) -> None:
     path = _write(tmp_path, BASE.format(duration=1.0).replace("duration_s: 1.0", "duration_s: 1:30"))
     r = runner.invoke(app, ["scenarios", "validate", str(path)])
     assert r.exit_code == 2 and "duration_s" in r.stderr and "1:30" in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize(("written", "read"), [("Orange", "orange"), ("grey", "gray"), ("BLUE", "blue")])
+def test_the_uniform_colour_reads_like_a_distractor_colour(tmp_path: Path, written: str, read: str) -> None:
+    """`uniform: Orange` and `grey` were refused while a distractor's `color` took them."""
+    text = BASE.format(duration=1.0).replace("human:\n", f"human:\n  uniform: {written}\n")
+    sc = load_scenario(_write(tmp_path, text))
+    assert sc.human.uniform == read and sc.detector.profile == read
