@@ -269,7 +269,6 @@ def detect_images(
             reference_short_side_px=None,
         )
     items = expand_inputs(inputs)
-    files = [path for path, line in items if line is None]
     errors: list[str] = []
     results: list[dict[str, Any]] = []
     warnings: list[str] = []
@@ -279,35 +278,32 @@ def detect_images(
         if on_warning is not None:
             on_warning(line)
 
-    if not files:
-        for path, line in items:
-            assert line is not None
-            errors.append(line)
-            if path is not None:
-                results.append(failed_result(str(path), line))
-        return DetectReport(results=results, errors=errors)
-    detector = Detector(ranges, cfg)
+    def fail(path: Path | None, line: str) -> None:
+        errors.append(line)
+        if path is not None:  # an image (not a directory without any): listed, with its error
+            results.append(failed_result(str(path), line))
+
+    detector: Detector | None = None  # built for the first image there is
     used_names: set[str] = set()
-    if annotate_dir is not None and files:
-        try:
-            annotate_dir.mkdir(parents=True, exist_ok=True)
-        except OSError as err:
-            errors.append(f"{annotate_dir}: cannot create the annotation directory: {err.strerror or err}")
-            annotate_dir = None
     for path, failed in items:
-        if failed is not None:
-            errors.append(failed)
-            if path is not None:
-                results.append(failed_result(str(path), failed))
+        if failed is not None or path is None:
+            fail(path, failed or "")
             continue
-        assert path is not None
+        if detector is None:
+            detector = Detector(ranges, cfg)
+            if annotate_dir is not None:
+                try:
+                    annotate_dir.mkdir(parents=True, exist_ok=True)
+                except OSError as err:
+                    errors.append(
+                        f"{annotate_dir}: cannot create the annotation directory: {err.strerror or err}"
+                    )
+                    annotate_dir = None
         try:
             image = read_image_bgr(path, warn)
             blob = detector.find_blob(image, "bgr8")
         except ImageError as err:
-            line = str(err) if str(err).startswith(str(path)) else f"{path}: {err}"
-            errors.append(line)
-            results.append(failed_result(str(path), line))
+            fail(path, str(err) if str(err).startswith(str(path)) else f"{path}: {err}")
             continue
         results.append(blob_result(str(path), blob))
         if annotate_dir is not None:
