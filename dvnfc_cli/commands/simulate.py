@@ -20,6 +20,7 @@ import numpy as np
 from dvnfc_cli import __version__
 from dvnfc_cli.config import Scenario
 from dvnfc_cli.errors import InputError, RunInterrupted
+from dvnfc_cli.io.paths import why_unwritable
 from dvnfc_cli.records import FloatArray, TeammateMessage
 from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario, resolve_scenario
 from dvnfc_cli.score.run_data import RunData, RunRecorder
@@ -117,15 +118,12 @@ def prepare_run_dir(out_dir: Path, *, force: bool) -> None:
 def check_output_file(path: Path, what: str) -> None:
     """Refuse an output file that cannot be written (a directory, no permission) before the long
     work starts, as one line naming it; an existing file is left as it is until it is written."""
-    blocking = next((p for p in path.parents if p.exists() and not p.is_dir()), None)
-    if blocking is not None:
-        raise InputError(f"cannot write the {what}: {blocking} is a file, not a directory", path=path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         with path.open("ab"):
             pass
     except OSError as err:
-        raise InputError(f"cannot write the {what}: {err.strerror or err}", path=path) from err
+        raise InputError(f"cannot write the {what}: {why_unwritable(path, err)}", path=path) from err
 
 
 def default_run_dir(name: str) -> Path:

@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike
 
 from dvnfc_cli import config
 from dvnfc_cli.errors import InputError, TrajectoryError
+from dvnfc_cli.io.paths import why_unwritable
 from dvnfc_cli.records import FloatArray
 from dvnfc_cli.score.run_data import RunData
 
@@ -67,10 +68,7 @@ def _save(fig: Figure, out_png: Path) -> Path:
         out.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(out, dpi=DPI, format="png", metadata={"Software": None})
     except OSError as err:
-        blocker = next((p for p in out.parents if p.exists() and not p.is_dir()), None)
-        if blocker is not None:
-            raise InputError(f"cannot write plot: {blocker} is a file, not a directory", path=out) from err
-        raise InputError(f"cannot write plot: {err.strerror or err}", path=out) from err
+        raise InputError(f"cannot write plot: {why_unwritable(out, err)}", path=out) from err
     return out
 
 
