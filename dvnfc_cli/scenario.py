@@ -587,6 +587,20 @@ def _check_human(sc: Scenario) -> None:
             )
 
 
+def is_valid_name(value: str) -> bool:
+    """Whether `value` passes as a scenario `name` ([a-z0-9_]+, at most MAX_NAME_LEN)."""
+    return _NAME_RE.fullmatch(value) is not None and len(value) <= MAX_NAME_LEN
+
+
+def _is_reserved_uav_id(uid: str) -> bool:
+    return uid in RESERVED_UAV_IDS or uid.endswith(EST_TRACK_SUFFIX)
+
+
+def is_valid_uav_id(uid: str) -> bool:
+    """Whether `uid` passes as a UAV id: a valid name that is not reserved for the worker."""
+    return is_valid_name(uid) and not _is_reserved_uav_id(uid)
+
+
 def _check_name(field: str, value: str) -> None:
     if not _NAME_RE.fullmatch(value):
         raise _Invalid(field, f"{value!r} must match [a-z0-9_]+")
@@ -627,7 +641,7 @@ def _check_uavs(sc: Scenario) -> None:
     for i, uav in enumerate(sc.uavs):
         base = _idx("uavs", i)
         _check_name(f"{base}.id", uav.id)
-        if uav.id in RESERVED_UAV_IDS or uav.id.endswith(EST_TRACK_SUFFIX):
+        if _is_reserved_uav_id(uav.id):
             raise _Invalid(
                 f"{base}.id",
                 f"{uav.id!r} is reserved (it would share the run log's topics or trajectory files "

@@ -143,13 +143,10 @@ def _defaults_scenario(bag: Path, uav_ids: Sequence[str], overrides: Sequence[st
     """The scenario defaults for a bag without an embedded scenario, with `--set` applied and
     validated (so a typo or a bad value is exit 2 naming the key). Named after the bag; the
     bag's UAV ids where they are valid scenario ids (else uav1, uav2, ...), one start each."""
-    from dvnfc_cli.scenario import MAX_NAME_LEN, RESERVED_UAV_IDS, scenario_from_dict
+    from dvnfc_cli.scenario import MAX_NAME_LEN, is_valid_uav_id, scenario_from_dict
 
-    def valid(uid: str) -> bool:
-        named = len(uid) <= MAX_NAME_LEN and re.fullmatch(r"[a-z0-9_]+", uid) is not None
-        return named and uid not in RESERVED_UAV_IDS
-
-    ids = list(uav_ids) if all(valid(u) for u in uav_ids) else [f"uav{i + 1}" for i in range(len(uav_ids))]
+    valid = all(is_valid_uav_id(u) for u in uav_ids)
+    ids = list(uav_ids) if valid else [f"uav{i + 1}" for i in range(len(uav_ids))]
     name = re.sub(r"[^a-z0-9_]+", "_", bag.stem.lower()).strip("_")[:MAX_NAME_LEN] or "replay"
     doc = {"name": name, "uavs": [{"id": u, "start_m": [3.0 * i, 0.0, 0.2]} for i, u in enumerate(ids)]}
     return scenario_from_dict(
