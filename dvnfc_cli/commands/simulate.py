@@ -25,7 +25,7 @@ from dvnfc_cli.records import FloatArray, TeammateMessage
 from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario, resolve_scenario
 from dvnfc_cli.score.run_data import RunData, RunRecorder
 from dvnfc_cli.score.run_metrics import check_expectations, compute_metrics
-from dvnfc_cli.signals import FORCE_AFTER
+from dvnfc_cli.signals import finalising
 from dvnfc_cli.sim.sinks import CameraTick, SimSink, UavTick
 
 RUN_FILES = ("run.mcap", "summary.json", "scenario.yaml", "trajectories", "run.rrd")
@@ -208,22 +208,14 @@ def run_simulation(req: SimulateRequest) -> dict[str, Any]:
 class _Interrupts:
     """SIGINT from the start of a simulate: the first asks the run to stop (the loop after its
     current tick; during start-up, once the kernels are loaded and the world is built, before the
-    first tick), a second one raises KeyboardInterrupt at once. Once the loop has ended, the run
-    is being finalised (log closed, trajectories and summary written: a fraction of a second):
-    Ctrl-C is ignored then, unless pressed signals.FORCE_AFTER times."""
+    first tick), a second one raises KeyboardInterrupt at once. Once the loop has ended, the run's
+    files are completed under `signals.finalising()` instead."""
 
     def __init__(self) -> None:
         self.requested = False
-        self.finalising = False
-        self.ignored = 0
         self.sim: Any = None
 
     def __call__(self, signum: int, frame: object) -> None:
-        if self.finalising:
-            self.ignored += 1
-            if self.ignored >= FORCE_AFTER:
-                raise KeyboardInterrupt
-            return
         if self.requested:
             raise KeyboardInterrupt
         self.requested = True
@@ -345,36 +337,36 @@ def _simulate(
     partial = False
     wall0 = time.perf_counter()
     sim_s = 0.0
-    try:
-        sim_s = sim.run(progress)
-    except KeyboardInterrupt:
-        interrupts.finalising = True
-        partial = True
-        sim_s = sim.last_t_s
-    finally:
-        interrupts.finalising = True  # from here on the run's files are being completed
-        close_progress()
+    with contextlib.ExitStack() as finish:
         try:
-            mcap.close()  # the log is part of the run: its last batches count in the wall time
-        finally:  # a log that failed is reported (exit 2) after the rest is closed too
-            wall = time.perf_counter() - wall0
-            sim.close()
-            if rr is not None:
-                rr.close()
-    data.sim_s = sim_s
-    data.wall_s = wall
-    try:
-        tum.write(out_dir / "trajectories")
-    finally:  # the summary is written even when a trajectory file cannot be
-        summary = _write_run_summary(
-            out_dir,
-            sc,
-            req,
-            data,
-            partial=partial,
-            timing={**sim.stats, "log_writer_cpu_s": mcap.writer_cpu_s},
-            counters=sim.counters(),
-        )
+            sim_s = sim.run(progress)
+        except KeyboardInterrupt:
+            partial = True
+            sim_s = sim.last_t_s
+        finally:
+            finish.enter_context(finalising())  # from here on the run's files are being completed
+            close_progress()
+            try:
+                mcap.close()  # the log is part of the run: its last batches count in the wall time
+            finally:  # a log that failed is reported (exit 2) after the rest is closed too
+                wall = time.perf_counter() - wall0
+                sim.close()
+                if rr is not None:
+                    rr.close()
+        data.sim_s = sim_s
+        data.wall_s = wall
+        try:
+            tum.write(out_dir / "trajectories")
+        finally:  # the summary is written even when a trajectory file cannot be
+            summary = _write_run_summary(
+                out_dir,
+                sc,
+                req,
+                data,
+                partial=partial,
+                timing={**sim.stats, "log_writer_cpu_s": mcap.writer_cpu_s},
+                counters=sim.counters(),
+            )
     if partial:
         raise RunInterrupted(summary)
     return summary
