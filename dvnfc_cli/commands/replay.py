@@ -128,6 +128,7 @@ def _with_spec_metrics(out_dir: Path, own: dict[str, Any]) -> dict[str, Any]:
     """Every metric name of SPEC's summary.json: computed from the replay's log as `dvnfc score`
     does where the log holds the worker's truth and a scenario (a dvnfc log), else null; the
     replay's own counts (frames, detections, blobs, steps, human error) as they are."""
+    from dvnfc_cli.commands.score import finite_metrics
     from dvnfc_cli.scenario import METRIC_NAMES
     from dvnfc_cli.score.log_reader import load_run
     from dvnfc_cli.score.run_metrics import compute_metrics
@@ -135,8 +136,7 @@ def _with_spec_metrics(out_dir: Path, own: dict[str, Any]) -> dict[str, Any]:
     scored: dict[str, Any] = {}
     with contextlib.suppress(DvnfcError):  # another project's bag: no worker truth, no scenario
         scored = compute_metrics(load_run(out_dir).data)
-    finite = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in scored.items()}
-    return {**dict.fromkeys(METRIC_NAMES), **finite, **own}
+    return {**dict.fromkeys(METRIC_NAMES), **finite_metrics(scored), **own}
 
 
 def _defaults_scenario(bag: Path, uav_ids: Sequence[str], overrides: Sequence[str]) -> Scenario:

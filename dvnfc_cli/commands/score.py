@@ -62,7 +62,8 @@ def _json_number(v: Any) -> Any:
     return v
 
 
-def _clean(metrics: Mapping[str, Any]) -> dict[str, Any]:
+def finite_metrics(metrics: Mapping[str, Any]) -> dict[str, Any]:
+    """Metrics for JSON: a non-finite float (NaN, inf) becomes null."""
     return {k: _json_number(v) for k, v in metrics.items()}
 
 
@@ -215,7 +216,7 @@ def score_run(req: ScoreRequest) -> dict[str, Any]:
         "scenario": sc.name,
         "seed": sc.seed,
         "camera": run.camera,
-        "metrics": _clean(metrics),
+        "metrics": finite_metrics(metrics),
         "expect": dict(sc.expect),
         "per_uav": per_uav_human_error(run.data),
     }
@@ -232,7 +233,7 @@ def score_run(req: ScoreRequest) -> dict[str, Any]:
             "dir": str(gdir),
             "pass": check.passed,
             "trajectories": check.deviations,
-            "metrics": _clean(check.golden.metrics),
+            "metrics": finite_metrics(check.golden.metrics),
             "scenario_changed": check.scenario_changed,
             "camera_changed": check.camera_changed,
             "plots": [str(p) for p in check.plots],
