@@ -61,6 +61,13 @@ class CameraConfig:
     max_depth_m: float = 20.0
     """Depth beyond this reads as invalid (0) like a real RGB-D sensor; at most 65.535 (the
     rendered depth is 16-bit millimetres)."""
+    depth_step_b_per_m: float = 0.0008
+    """Depth resolution of the rendered camera, in the way of a stereo camera's disparity steps:
+    readings are quantised in inverse depth, so neighbouring values at depth d are b * d^2
+    apart (20 mm at 5 m, 80 mm at 10 m; whole millimetres below 1.1 m). What the stack sees
+    and what `/K/camera/depth` (16UC1 mm) holds. Its rounding error (std b d^2 / sqrt(12)) is
+    at most 12 % of the default depth noise sigma_d at any range; 0 keeps every millimetre (a
+    depth log about twice the size). At most 0.01."""
     pixel_sigma_px: float = 2.0
     """Pixel noise of the blob centroid (detector covariance and geometric camera noise); > 0:
     without it the observation model's covariance would be singular."""

@@ -101,6 +101,8 @@ EST_TRACK_SUFFIX = "_human_est"
 MAX_DEPTH_M = 65.535
 """Largest camera.max_depth_m: the rendered depth goes through 16-bit millimetres (16UC1), so a
 farther reading would be clipped to this, not read as invalid."""
+MAX_DEPTH_STEP_B_PER_M = 0.01
+"""Coarsest camera.depth_step_b_per_m: 1 m between readings at 10 m."""
 MAX_HORIZON_STEPS = 1000
 """Largest tracker.horizon_steps: the condensed MPC builds dense (3 n x 3 n) matrices."""
 MAX_PHYSICS_HZ = 100_000.0
@@ -380,6 +382,7 @@ _BOUNDS: tuple[tuple[str, str], ...] = (
     ("camera.height_px", "ge1"),
     ("camera.rate_hz", "pos"),
     ("camera.max_depth_m", "pos"),
+    ("camera.depth_step_b_per_m", "nonneg"),
     ("camera.depth_sigma_a_m", "nonneg"),
     ("camera.depth_sigma_b_per_m", "nonneg"),
     ("detector.min_area_px", "nonneg"),
@@ -730,6 +733,11 @@ def _check_camera_fusion_model(sc: Scenario) -> None:
         raise _Invalid(
             "camera.max_depth_m",
             f"must be <= {MAX_DEPTH_M} (the rendered depth is 16-bit millimetres), got {cam.max_depth_m!r}",
+        )
+    if cam.depth_step_b_per_m > MAX_DEPTH_STEP_B_PER_M:
+        raise _Invalid(
+            "camera.depth_step_b_per_m",
+            f"must be <= {MAX_DEPTH_STEP_B_PER_M}, got {cam.depth_step_b_per_m!r}",
         )
     if sc.tracker.horizon_steps > MAX_HORIZON_STEPS:
         raise _Invalid(

@@ -831,6 +831,8 @@ NEW_BOUND_ERRORS = [
     ("camera.pixel_sigma_px=0", "camera.pixel_sigma_px", "covariance would be singular"),
     ("camera.pixel_sigma_px=-1", "camera.pixel_sigma_px", "must be > 0"),
     ("camera.max_depth_m=70", "camera.max_depth_m", "must be <= 65.535"),
+    ("camera.depth_step_b_per_m=-0.001", "camera.depth_step_b_per_m", "must be >= 0"),
+    ("camera.depth_step_b_per_m=0.02", "camera.depth_step_b_per_m", "must be <= 0.01"),
     ("detector.max_candidates=0", "detector.max_candidates", "must be >= 1"),
     ("kalman.gate_nis=0", "kalman.gate_nis", "must be > 0"),
     ("tracker.horizon_steps=1001", "tracker.horizon_steps", "must be <= 1000"),
@@ -908,6 +910,8 @@ def test_zero_depth_noise_is_rejected_only_when_both_terms_are_zero(tmp_path: Pa
         ["tracker.rate_hz=30", "sim.physics_hz=300", "tracker.replan_hz=10"],
         ["tracker.rate_hz=33.3", "sim.physics_hz=99.9", "camera.rate_hz=30", "fusion.comm_rate_hz=30"],
         ["camera.max_depth_m=65.535", "tracker.horizon_steps=1000", "sim.physics_hz=100000"],
+        ["camera.depth_step_b_per_m=0.01"],
+        ["camera.depth_step_b_per_m=0"],
         [f"name={'a' * 64}", f"uavs[0].id={'u' * 64}"],
         [
             "world.tower={base_half_width_m: 0.0727, top_half_width_m: 0.0727, height_m: 0.141, "

@@ -11,8 +11,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from log_payloads import payloads
+from numpy.typing import NDArray
 from spec_contract import SPEC_METRICS
 from typer.testing import CliRunner
 
@@ -146,7 +148,40 @@ def test_rendered_run_detects_the_worker_from_images(tmp_path: Path) -> None:
     assert summary["metrics"]["false_detections"] == 0
     topics = payloads(tmp_path / "r" / "run.mcap")
     assert "/uav1/camera/image_raw/compressed" in topics
-    assert "/uav1/camera/depth/compressedDepth" in topics
+    assert not any(t.endswith("compressedDepth") for t in topics)
+
+
+def test_rendered_depth_is_a_raw_16uc1_image_in_the_sensors_steps(tmp_path: Path) -> None:
+    """SPEC's `/K/camera/depth` Image: millimetres, 0 for the sky; with depth_step_b_per_m = 0
+    every millimetre, with the default b the readings are the inverse-depth steps."""
+    from rosbags.highlevel import AnyReader
+
+    def last_depth(out: Path, *sets: str) -> NDArray[np.uint16]:
+        args = [a for s in sets for a in ("--set", s)]
+        code, _, stderr = _simulate(out, "--duration", "0.5", "--set", "camera.max_depth_m=12", *args)
+        assert code in (0, 1), stderr
+        with AnyReader([out / "run.mcap"]) as reader:
+            conns = [c for c in reader.connections if c.topic == "/uav1/camera/depth"]
+            assert [c.msgtype for c in conns] == ["sensor_msgs/msg/Image"]
+            msgs = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(connections=conns)]
+        assert len(msgs) == 16  # 30 Hz over 0.5 s, both ends
+        m = msgs[-1]
+        assert (m.encoding, m.height, m.width, m.step, m.is_bigendian) == ("16UC1", 240, 320, 640, 0)
+        mm: NDArray[np.uint16] = np.frombuffer(m.data, dtype="<u2").reshape(240, 320)
+        assert mm.max() <= 12000 + 0.0004 * 12.0**2 * 1000  # max_depth_m and half a step
+        assert (mm == 0).mean() > 0.05  # the sky and the far ground: invalid
+        assert np.median(mm[mm > 0]) > 200  # the ground seen from the landing feet and above
+        return mm
+
+    exact = last_depth(tmp_path / "exact", "camera.depth_step_b_per_m=0")
+    stepped = last_depth(tmp_path / "stepped")
+    assert np.array_equal(exact == 0, stepped == 0)
+    valid = exact > 0
+    n_exact, n_stepped = len(np.unique(exact[valid])), len(np.unique(stepped[valid]))
+    assert n_stepped < 0.5 * n_exact
+    d = exact[valid].astype(np.float64) / 1000.0
+    err = (stepped[valid].astype(np.float64) - exact[valid]) / 1000.0
+    assert np.all(np.abs(err) <= 0.0004 * d**2 + 0.001)  # half a step b d^2, and a millimetre
 
 
 def test_ctrl_c_finalises_the_log_and_exits_130(tmp_path: Path) -> None:

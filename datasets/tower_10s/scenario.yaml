@@ -48,6 +48,7 @@ camera:
   rate_hz: 30.0
   pitch_deg: 20.0
   max_depth_m: 20.0
+  depth_step_b_per_m: 0.0008
   pixel_sigma_px: 2.0
   depth_sigma_a_m: 0.02
   depth_sigma_b_per_m: 0.002

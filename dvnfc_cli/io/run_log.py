@@ -140,12 +140,10 @@ class RunLogEncoder:
                 rosmsg.compressed_image_msg(t, tick.rgb, frame_id=tp.camera_frame, fmt=self.images),
             )
         if tick.depth_mm is not None and self.images != ImageMode.NONE:
-            # lossless 16UC1 PNG (image_transport's compressedDepth): a raw depth Image on
-            # /K/camera/depth would be 150 kB a frame, 1.8 GB for the default run
+            # SPEC's raw 16UC1 Image (150 kB a frame; the MCAP's zstd chunks take the
+            # camera.depth_step_mm steps to a fifth of that)
             self.writer.write_msg(
-                tp.depth_compressed,
-                t,
-                rosmsg.compressed_depth_msg(t, tick.depth_mm, frame_id=tp.camera_frame),
+                tp.depth, t, rosmsg.image_msg(t, tick.depth_mm, "16UC1", frame_id=tp.camera_frame)
             )
         step = tick.step
         det_msgs = cdr.detection(step.detection)

@@ -27,6 +27,7 @@ from dvnfc_cli.gil import short_switch_interval
 from dvnfc_cli.io.images import decode_compressed, depth_mm_to_m, encode_compressed
 from dvnfc_cli.records import CameraFrame, Detection, FloatArray, Intrinsics
 from dvnfc_cli.sim.comms import CommsModel
+from dvnfc_cli.sim.depth_sensor import depth_to_mm
 from dvnfc_cli.sim.faults import FaultSchedule
 from dvnfc_cli.sim.geometric_camera import GeometricCamera
 from dvnfc_cli.sim.odometry import OdometryNoise
@@ -160,7 +161,7 @@ class Simulation:
             step = stack.on_detection(Detection(t_ns, uid, None, None, None))
         elif frame_future is not None:
             rgb, depth_m = frame_future.result()
-            depth_mm = np.clip(np.rint(depth_m * 1000.0), 0, 65535).astype(np.uint16)
+            depth_mm = depth_to_mm(depth_m, self.scenario.camera.depth_step_b_per_m)
             t1 = time.perf_counter()
             self.stats["render_s"] += t1 - t0
             t0 = t1
