@@ -231,6 +231,12 @@ class ControllerConfig:
     the others re-form as if it were gone (right for a UAV that failed). None: a silent teammate
     keeps counting as a viewer where it last announced itself (right for a lost link: it goes on
     following the worker, and dropping it lets the others bunch up behind him)."""
+    search_yaw_rate_dps: float = 30.0
+    """While a UAV has no estimate of the worker at all (none of its own, none from a teammate),
+    from `sim.approach_s` on it turns in place at this rate to look for him (a turn in 12 s);
+    0 holds still, as the paper's UAVs do (one of them starts with him in view). A flight
+    behaviour of the closed loop, like the yaw toward the estimate in transit: the stack's
+    outputs, and so a replay, do not change. At most 180."""
 
 
 @dataclass(frozen=True)

@@ -101,6 +101,8 @@ EST_TRACK_SUFFIX = "_human_est"
 MAX_DEPTH_M = 65.535
 """Largest camera.max_depth_m: the rendered depth goes through 16-bit millimetres (16UC1), so a
 farther reading would be clipped to this, not read as invalid."""
+MAX_SEARCH_YAW_RATE_DPS = 180.0
+"""Fastest controller.search_yaw_rate_dps: half a turn a second."""
 MAX_DEPTH_STEP_B_PER_M = 0.01
 """Coarsest camera.depth_step_b_per_m: 1 m between readings at 10 m."""
 MAX_HORIZON_STEPS = 1000
@@ -383,6 +385,7 @@ _BOUNDS: tuple[tuple[str, str], ...] = (
     ("camera.rate_hz", "pos"),
     ("camera.max_depth_m", "pos"),
     ("camera.depth_step_b_per_m", "nonneg"),
+    ("controller.search_yaw_rate_dps", "nonneg"),
     ("camera.depth_sigma_a_m", "nonneg"),
     ("camera.depth_sigma_b_per_m", "nonneg"),
     ("detector.min_area_px", "nonneg"),
@@ -733,6 +736,11 @@ def _check_camera_fusion_model(sc: Scenario) -> None:
         raise _Invalid(
             "camera.max_depth_m",
             f"must be <= {MAX_DEPTH_M} (the rendered depth is 16-bit millimetres), got {cam.max_depth_m!r}",
+        )
+    if sc.controller.search_yaw_rate_dps > MAX_SEARCH_YAW_RATE_DPS:
+        raise _Invalid(
+            "controller.search_yaw_rate_dps",
+            f"must be <= {MAX_SEARCH_YAW_RATE_DPS}, got {sc.controller.search_yaw_rate_dps!r}",
         )
     if cam.depth_step_b_per_m > MAX_DEPTH_STEP_B_PER_M:
         raise _Invalid(
@@ -1494,6 +1502,7 @@ _UNITS: tuple[tuple[str, str], ...] = (
     ("_mps2", "m/s^2"),
     ("_mps", "m/s"),
     ("_radps", "rad/s"),
+    ("_dps", "deg/s"),
     ("_kgm2", "kg m^2"),
     ("_kg", "kg"),
     ("_nspm", "N s/m"),

@@ -33,6 +33,10 @@ class FlightController:
         if float(np.hypot(d[0], d[1])) > 0.5:
             self.tracker.set_goal(self.tracker.goal_p_world_m, float(np.arctan2(d[1], d[0])))
 
+    def turn(self, yaw_step_rad: float) -> None:
+        """Turn the goal's yaw by `yaw_step_rad`, keeping its position (a search in place)."""
+        self.tracker.set_goal(self.tracker.goal_p_world_m, self.tracker.goal_yaw_rad + yaw_step_rad)
+
     def step(
         self,
         t_ns: int,

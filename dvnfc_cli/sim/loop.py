@@ -138,6 +138,10 @@ class Simulation:
         self.cam_dt_ns = 1e9 / scenario.camera.rate_hz
         self.comm_dt_ns = 1e9 / scenario.fusion.comm_rate_hz
         self.clear_dt_ns = 1e9 / scenario.sim.clearance_rate_hz
+        self.search_step_rad = (
+            float(np.radians(scenario.controller.search_yaw_rate_dps)) * self.ctrl_dt_ns * 1e-9
+        )
+        """Yaw turned per control tick by a UAV that has no estimate of the worker yet."""
         self.stats = {"render_s": 0.0, "physics_s": 0.0, "stack_s": 0.0, "control_s": 0.0, "sinks_s": 0.0}
         self.stop_requested = False
         """Set from a signal handler: the run ends cleanly after the current tick."""
@@ -320,8 +324,11 @@ class Simulation:
             for uid, row in zip(self.uav_ids, rows, strict=True):
                 odom = ticks[uid].odom
                 est = self.stacks[uid].last_fused
-                if est is not None and uid not in self.failed and t_s >= self.scenario.sim.approach_s:
-                    self.flight[uid].look_at(odom.p_world_m, est.x[:3])
+                if uid not in self.failed and t_s >= self.scenario.sim.approach_s:
+                    if est is not None:
+                        self.flight[uid].look_at(odom.p_world_m, est.x[:3])
+                    elif self.search_step_rad:
+                        self.flight[uid].turn(self.search_step_rad)
                 cmds[uid] = self.flight[uid].step(
                     t_ns, odom.p_world_m, odom.v_world_mps, R_odom[uid], row[10:13]
                 )
