@@ -126,6 +126,20 @@ def test_bound_of_a_missing_metric_reads_like_the_others() -> None:
     assert [f["bound"] for f in fails] == ["<= 6.0", ">= 0.99"]
 
 
+def test_null_distance_with_nothing_near_meets_a_min_bound_but_not_a_max() -> None:
+    metrics = {"min_uav_separation_m": None, "min_obstacle_clearance_m": None, "human_rmse_m": None}
+    expect = {"min_uav_separation_m_min": 1.0, "min_obstacle_clearance_m_min": 0.5}
+    assert check_expectations(metrics, expect) == []
+    fails = check_expectations(metrics, {"min_obstacle_clearance_m_max": 9.0, "human_rmse_m_min": 0.0})
+    assert [f["metric"] for f in fails] == ["human_rmse_m", "min_obstacle_clearance_m"]
+    # a metric that is not there at all (an old summary) is still a failure
+    assert [f["metric"] for f in check_expectations({}, expect)] == expect_metrics(expect)
+
+
+def expect_metrics(expect: dict[str, float]) -> list[str]:
+    return sorted(k.rpartition("_")[0] for k in expect)
+
+
 def test_table_marks_only_expectation_failures_in_the_expect_column() -> None:
     result = {
         "kind": "run",

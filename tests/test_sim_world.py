@@ -475,8 +475,13 @@ def test_min_clearance_decreases_toward_a_leg_and_matches_the_geometry(world: Wo
     assert got == pytest.approx(
         float(np.linalg.norm(v - (v @ axis) * axis)) - TOWER_LEG_RADIUS_M - r_uav, abs=1e-3
     )
-    world.set_uav_state("uav1", p_world_m=(-30.0, -30.0, 3.0))
-    assert world.min_clearance_m("uav1", distmax_m=5.0) == 5.0
+    # far away it is the true distance too (SPEC: the smallest distance over the run), not a cap
+    for far in ((-30.0, -30.0, 3.0), (60.0, 5.0, 20.0), (10.0, 0.0, 40.0)):
+        world.set_uav_state("uav1", p_world_m=far)
+        got = world.min_clearance_m("uav1")
+        world.sync()
+        assert got > 5.0
+        assert got == pytest.approx(_reference_clearance(world, np.array(far), r_uav), abs=1e-6)
     # distractors are props, not obstacles (as in core.obstacles); the obstacle box is one
     world.set_uav_state("uav1", p_world_m=(-2.0, 6.0, 1.5))  # 1 m above the distractor
     assert world.min_clearance_m("uav1") > 3.0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from typing import Final
 
 import numpy as np
 
@@ -122,6 +123,11 @@ def compute_metrics(d: RunData) -> dict[str, float | int | None]:
     return m
 
 
+NULL_MEANS_NOTHING_NEAR: Final = frozenset({"min_uav_separation_m", "min_obstacle_clearance_m"})
+"""Distances that are null when there is nothing to be near (one UAV; a world without tower,
+walkways or obstacles): as far as can be, they meet any `_min` bound."""
+
+
 def check_expectations(
     metrics: Mapping[str, float | int | None], expect: Mapping[str, float]
 ) -> list[dict[str, object]]:
@@ -130,6 +136,8 @@ def check_expectations(
     for key, bound in sorted(expect.items()):
         name, _, kind = key.rpartition("_")
         value = metrics.get(name)
+        if value is None and kind == "min" and name in NULL_MEANS_NOTHING_NEAR and name in metrics:
+            continue
         if value is None:
             shown = f">= {bound}" if kind == "min" else f"<= {bound}"
             failures.append({"metric": name, "value": None, "bound": shown, "excess": None})

@@ -11,6 +11,7 @@ replay in (stamp, kind) order feeds the stack the same sequence.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import wait as wait_futures
@@ -341,7 +342,10 @@ class Simulation:
             clearance: dict[str, float] = {}
             if t_ns >= next_clear:
                 next_clear += self.clear_dt_ns
-                clearance = {u: float(self.world.min_clearance_m(u)) for u in self.uav_ids}
+                # a world with nothing to hit has no clearance to log (inf is not JSON)
+                clearance = {
+                    u: c for u in self.uav_ids if math.isfinite(c := float(self.world.min_clearance_m(u)))
+                }
             for s in self.sinks:
                 s.on_status(t_ns, clearance, collisions)
             if progress is not None and k % 10 == 0:

@@ -54,6 +54,8 @@ from dvnfc_cli.sim.state_kernels import STATE_FIELDS, read_states
 
 # -- appearance -------------------------------------------------------------------------------
 
+_CLEARANCE_FAR_M = 1.0e4
+"""The distance cut-off for the first geom asked by `min_clearance_m` (any world is smaller)."""
 GROUND_RGB = (0.40, 0.47, 0.33)
 STEEL_RGB = (0.55, 0.56, 0.58)
 WALKWAY_RGB = (0.36, 0.36, 0.38)
@@ -780,11 +782,13 @@ class World:
         half = np.einsum("nij,nj->ni", np.abs(R), aabb[:, 3:])
         return c - half, c + half
 
-    def min_clearance_m(self, uav_id: str, distmax_m: float = 5.0) -> float:
+    def min_clearance_m(self, uav_id: str) -> float:
         """Smallest signed distance between the UAV's collision sphere and the tower, walkways
-        and obstacle boxes (not the ground, not the distractor props), capped at `distmax_m`.
+        and obstacle boxes (not the ground, not the distractor props); inf in a world without
+        any. Negative when penetrating.
 
-        Negative when penetrating. Only geoms whose world AABB is within `distmax_m` are asked.
+        Geoms are asked in the order of their world AABB's distance, a lower bound of theirs,
+        until that bound is no nearer than the best distance found (usually one or two asked).
         """
         self._sync()
         h = self._handle(uav_id)
@@ -793,12 +797,15 @@ class World:
         p = d.geom_xpos[g]
         r = float(self.model.geom_size[g, 0])
         if len(self.obstacle_geom_ids) == 0:
-            return float(distmax_m)
+            return math.inf
         gap = np.maximum(np.maximum(self._obst_lo - p, p - self._obst_hi), 0.0)
-        near = np.nonzero(np.linalg.norm(gap, axis=1) - r < distmax_m)[0]
-        best = float(distmax_m)
-        for k in near:
-            dist = mujoco.mj_geomDistance(self.model, d, g, int(self.obstacle_geom_ids[k]), distmax_m, None)
+        lower = np.linalg.norm(gap, axis=1) - r
+        best = math.inf
+        for k in np.argsort(lower, kind="stable"):
+            if lower[k] >= best:
+                break
+            distmax = best if best < _CLEARANCE_FAR_M else _CLEARANCE_FAR_M
+            dist = mujoco.mj_geomDistance(self.model, d, g, int(self.obstacle_geom_ids[k]), distmax, None)
             best = min(best, float(dist))
         return best
 
