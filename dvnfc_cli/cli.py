@@ -325,7 +325,7 @@ def replay_bag(
             raise typer.Exit(1)
         return
     with _summary_on_interrupt(json_out):
-        summary = run_replay(request)
+        summary = run_replay(request, progress=is_tty() and not json_out)
     if json_out:
         print_json(summary)
     else:
@@ -337,6 +337,10 @@ def replay_bag(
             f"replayed {summary['source']} -> {summary['run_dir']}: {m['steps']} stack steps, "
             f"{m['frames']} frames, {m['detections']} detections{blobs}{rmse}"
         )
+        for f in summary["failures"]:
+            typer.echo(f"  FAIL {f['metric']} = {f['value']} (expected {f['bound']})")
+    if not summary["pass"]:  # judged by the scenario's expect, like simulate: exit 1 on a miss
+        raise typer.Exit(1)
 
 
 def _register_command_modules() -> None:

@@ -30,6 +30,7 @@ import json
 import math
 import queue
 import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -256,6 +257,7 @@ class Replayer:
                 cfg=cfg,
                 geometry=geometry,
                 hsv_ranges=ranges,
+                clock_s=time.perf_counter,  # times the controller step (summary), not in any output
             )
             for i, uid in enumerate(self.uav_ids)
         }
@@ -281,6 +283,7 @@ class Replayer:
                 f"--from {from_s:g} s is past the end of the log ({(rng[1] - t0) * 1e-9:.3f} s long)",
                 path=self.path,
             )
+        self._range_ns = rng
         self._has_ticks = CAMERA_TICK_TOPIC in {t.name for t in self.reader.topics()}
         self._warned: set[tuple[str, str]] = set()
         self.passthrough_topics: tuple[str, ...] = ()
@@ -772,6 +775,16 @@ class Replayer:
             stack.odom = latest
         self._count(step)
         return ReplayStep(step, odom, None)
+
+    def span_ns(self) -> tuple[int, int] | None:
+        """Log times the replay runs from and to (`--from`/`--to` within the log); None for an
+        empty log."""
+        if self._range_ns is None:
+            return None
+        lo, hi = self._range_ns
+        start = lo if self.start_ns is None else max(lo, self.start_ns)
+        stop = hi if self.stop_ns is None else min(hi, self.stop_ns)
+        return start, max(start, stop)
 
     def close(self) -> None:
         """Stop the reader thread and close the log; closing again does nothing."""

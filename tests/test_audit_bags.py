@@ -135,7 +135,11 @@ def test_replay_of_another_bag_says_what_it_picked(tmp_path: Path) -> None:
     picked = [line for line in result.stderr.splitlines() if "streams (discovered)" in line]
     assert len(picked) == 1
     assert "image /uav1/camera/image_raw [Image]" in picked[0] and "depth -" in picked[0]
-    json.loads(result.stdout)  # still one JSON document on stdout
+    summary = json.loads(result.stdout)  # still one JSON document on stdout
+    # the run directory has the scenario whose stack configuration ran: the defaults
+    ran = (tmp_path / "o" / "scenario.yaml").read_text()
+    assert "name: bag" in ran and "standoff_m: 5.0" in ran
+    assert summary["pass"] is True and summary["failures"] == []  # the defaults expect nothing
 
 
 @pytest.mark.parametrize(
@@ -341,6 +345,7 @@ def test_set_on_a_bag_without_a_scenario_applies_to_the_defaults_and_is_validate
     assert all(1.5 < z < 2.0 for z in z_level) and all(z < 0.5 for z in z_pitched)
     written = (tmp_path / "level" / "scenario.yaml").read_text()
     assert "pitch_deg: 0.0" in written and summary["scenario"] == "bag"
+    assert "pitch_deg: 20.0" in (tmp_path / "pitched" / "scenario.yaml").read_text()
     for bad, field in (
         ("controller.standof_m=3", "controller.standof_m"),
         ("camera.pitch_deg=abc", "camera.pitch_deg"),

@@ -55,7 +55,7 @@ def test_open_loop_replay_reproduces_the_recorded_stack_outputs_exactly(
 ) -> None:
     log: Path = request.getfixturevalue(which)
     result = runner.invoke(app, ["replay", "bag", str(log), "--out", str(tmp_path / "rp"), "--json"])
-    assert result.exit_code == 0, result.stderr
+    assert result.exit_code in (0, 1), result.stderr  # 1: the short log misses its expect
     a, b = payloads(log), payloads(tmp_path / "rp" / "run.mcap")
     compared = 0
     for k in ("uav1", "uav2", "uav3"):
@@ -68,6 +68,46 @@ def test_open_loop_replay_reproduces_the_recorded_stack_outputs_exactly(
     assert any(f"/{k}/desired_pose" in a for k in ("uav1", "uav2", "uav3"))
     summary = json.loads(result.stdout)
     assert summary["metrics"]["human_rmse_m"] < 0.35
+
+
+def test_open_loop_replay_is_judged_by_the_logs_expect_like_score(
+    geometric_log: Path, tmp_path: Path
+) -> None:
+    """10 s of the paper's scenario miss its settling bound: the replay says so and exits 1,
+    with the failures `dvnfc score` finds in the recorded run; with the bound lifted it passes."""
+    out = tmp_path / "rp"
+    result = runner.invoke(app, ["replay", "bag", str(geometric_log), "--out", str(out), "--json"])
+    assert result.exit_code == 1, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["pass"] is False
+    assert "dvnfc: streams (dvnfc log): UAVs uav1, uav2, uav3" in result.stderr  # what it used
+    m = summary["metrics"]
+    assert 0.0 < m["controller_step_ms_p50"] <= m["controller_step_ms_p99"]  # the replayed controller's
+    scored = runner.invoke(app, ["score", str(geometric_log.parent), "--json"])
+    assert scored.exit_code == 1
+    expected = sorted(f["metric"] for f in json.loads(scored.stdout)["failures"])
+    assert sorted(f["metric"] for f in summary["failures"]) == expected
+    assert "settling_time_s" in expected
+    assert json.loads((out / "summary.json").read_text())["failures"] == summary["failures"]
+    # the same log replayed under a scenario without that bound passes
+    sc = tmp_path / "sc.yaml"
+    sc.write_text((geometric_log.parent / "scenario.yaml").read_text())
+    args = ["replay", "bag", str(geometric_log), "--scenario", str(sc), "--out", str(tmp_path / "ok")]
+    lifted = runner.invoke(app, [*args, "--set", "expect={collisions_max: 0}", "--json"])
+    assert lifted.exit_code == 0, lifted.stderr
+    assert json.loads(lifted.stdout)["pass"] is True
+
+
+def test_open_loop_replay_shows_a_progress_bar_on_a_terminal(
+    geometric_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from dvnfc_cli.commands.replay import ReplayRequest, run_replay
+
+    run_replay(ReplayRequest(geometric_log, out_dir=tmp_path / "a", to_s=2.0), progress=True)
+    bar = capsys.readouterr().err
+    assert "t=" in bar and "/2s" in bar and "100%" in bar, bar
+    run_replay(ReplayRequest(geometric_log, out_dir=tmp_path / "b", to_s=2.0))
+    assert "%" not in capsys.readouterr().err  # none off a terminal
 
 
 def test_replayer_steps_like_a_notebook_would(rendered_log: Path) -> None:
@@ -96,7 +136,7 @@ def test_trace_has_one_line_per_stack_step_and_window(geometric_log: Path, tmp_p
             str(trace),
         ],
     )
-    assert result.exit_code == 0, result.stderr
+    assert result.exit_code in (0, 1), result.stderr  # 1: the short log misses its expect
     lines = [json.loads(x) for x in trace.read_text().splitlines()]
     assert len(lines) == 3 * 90  # three UAVs, 30 Hz, 3 s
     assert all(2e9 <= r["t_ns"] < 5e9 for r in lines)
@@ -127,7 +167,7 @@ def test_topic_map_chooses_the_streams_of_a_replay(geometric_log: Path, tmp_path
     out = tmp_path / "m"
     args = ["replay", "bag", str(geometric_log), "--topics", str(topics), "--out", str(out)]
     result = runner.invoke(app, [*args, "--json"])
-    assert result.exit_code == 0, result.stderr
+    assert result.exit_code in (0, 1), result.stderr  # 1: the short log misses its expect
     topics_out = set(payloads(out / "run.mcap"))
     assert "/uav1/human_estimate" in topics_out
     assert not any(t.startswith(("/uav2/", "/uav3/")) and "estimate" in t for t in topics_out)
@@ -259,7 +299,7 @@ def test_replay_writes_a_rerun_recording(geometric_log: Path, tmp_path: Path) ->
         app,
         ["replay", "bag", str(geometric_log), "--out", str(tmp_path / "v"), "--to", "3", "--rerun", str(rrd)],
     )
-    assert result.exit_code == 0, result.stderr
+    assert result.exit_code in (0, 1), result.stderr  # 1: the short log misses its expect
     assert rrd.stat().st_size > 1000 and rrd.read_bytes()[:4] == b"RRF2"
 
 
@@ -272,7 +312,7 @@ def test_replay_rerun_recording_has_the_3d_scene(geometric_log: Path, tmp_path: 
     result = runner.invoke(
         app, ["replay", "bag", str(geometric_log), "--out", str(tmp_path / "rp"), "--rerun", str(rrd)]
     )
-    assert result.exit_code == 0, result.stderr
+    assert result.exit_code in (0, 1), result.stderr  # 1: the short log misses its expect
 
     def timed_rows(entity: str, column: str) -> int:
         times, _ = _column(rrd, entity, column)

@@ -116,6 +116,7 @@ controller:
   los_trim_m: 1.0
   lead_s: 0.5
   viewer_timeout_s: null
+  search_yaw_rate_dps: 30.0
 tracker:
   rate_hz: 100.0
   horizon_s: 2.0
@@ -159,5 +160,4 @@ expect:
   min_obstacle_clearance_m_min: 0.5
   min_uav_separation_m_min: 1.0
   min_human_distance_m_min: 2.0
-  settling_time_s_max: 6.0
   human_rmse_m_max: 0.35

@@ -30,6 +30,7 @@ from dvnfc_cli.commands.simulate import (
     check_output_file,
     default_run_dir,
     prepare_run_dir,
+    progress_printer,
     write_summary,
 )
 from dvnfc_cli.config import Scenario
@@ -39,7 +40,9 @@ from dvnfc_cli.io import rosmsg
 from dvnfc_cli.records import FloatArray, Odometry, TeammateMessage
 from dvnfc_cli.replay import Replayer, replay_topics_for_copy, trace_record
 from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario
+from dvnfc_cli.score.run_metrics import check_expectations
 from dvnfc_cli.signals import finalising
+from dvnfc_cli.sim.loop import SimProgress
 from dvnfc_cli.sim.sinks import CameraTick, UavTick
 
 
@@ -114,9 +117,12 @@ class _UavTracks:
                 tum.on_uav(UavTick(t_ns, uid, o, p, q, True))
 
 
-def _say_streams(replayer: Replayer) -> None:
-    """What a replay of another bag used, on stderr once it worked (dvnfc's own logs are read by
-    their exact names; a replay that fails says only its one error line)."""
+def _say_streams(replayer: Replayer, own_log: bool) -> None:
+    """What the replay used, on stderr once it worked (a replay that fails says only its one
+    error line); for a dvnfc log, which holds SPEC's names, just the UAVs."""
+    if own_log:
+        print(f"dvnfc: streams (dvnfc log): UAVs {', '.join(replayer.uav_ids)}", file=sys.stderr)
+        return
     print(f"dvnfc: {replayer.streams.brief()}", file=sys.stderr)
     for note in replayer.mount_notes:
         print(f"dvnfc: {note}", file=sys.stderr)
@@ -154,8 +160,10 @@ def _defaults_scenario(bag: Path, uav_ids: Sequence[str], overrides: Sequence[st
     )
 
 
-def run_replay(req: ReplayRequest) -> dict[str, Any]:
-    """Replay a log through the onboard stack; returns the summary (with `run_dir`)."""
+def run_replay(req: ReplayRequest, *, progress: bool = False) -> dict[str, Any]:
+    """Replay a log through the onboard stack; returns the summary (with `run_dir`).
+
+    `progress`: a progress bar on stderr over the log's time span (for a terminal)."""
     from dvnfc_cli.io.run_log import McapRunSink
 
     scenario = load_scenario(req.scenario, req.overrides) if req.scenario is not None else None
@@ -195,8 +203,10 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
         raise
     trace_f = _open_trace(req.trace) if req.trace is not None else None  # before any long work
     own_log = "dvnfc" in replayer.reader.metadata()
-    if replayer.scenario is not None:
-        (out_dir / "scenario.yaml").write_text(dump_scenario_yaml(replayer.scenario))
+    # the scenario that ran: the log's, --scenario's, or (another project's bag) the defaults
+    # whose stack configuration the replay used
+    ran = replayer.scenario or _defaults_scenario(Path(req.bag), replayer.uav_ids, ())
+    (out_dir / "scenario.yaml").write_text(dump_scenario_yaml(ran))
     meta: dict[str, dict[str, str]] = {"replay": {"source": str(req.bag), "mode": "open-loop"}}
     if replayer.scenario is not None:
         meta["scenario"] = {"yaml": dump_scenario_yaml(replayer.scenario), "name": name}
@@ -249,7 +259,10 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
     replayer.on_received = consumed_received
     est_t: list[float] = []
     est_p: list[np.ndarray] = []
+    controller_ms: list[float] = []
     steps = 0
+    show, close_bar = progress_printer(progress)
+    span_ns = replayer.span_ns()
     wall0 = time.perf_counter()
     error: BagError | None = None
     partial = interrupted = False
@@ -285,6 +298,18 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
                 est_p.append(s.fused.x[:3].copy())
             if trace_f is not None:
                 trace_f.write(json.dumps(trace_record(rs), allow_nan=False) + "\n")
+            if s.controller_ms is not None:
+                controller_ms.append(s.controller_ms)
+            if show is not None and span_ns is not None and steps % 10 == 0:
+                t0_ns, t1_ns = span_ns
+                show(
+                    SimProgress(
+                        (s.t_ns - t0_ns) * 1e-9,
+                        (t1_ns - t0_ns) * 1e-9,
+                        time.perf_counter() - wall0,
+                        s.detection.found,
+                    )
+                )
     except BagError as err:
         error = err
         partial = True
@@ -295,6 +320,7 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
         raise
     finally:
         with finalising():  # a second Ctrl-C must not leave the run without its summary
+            close_bar(not partial)
             if trace_f is not None:
                 trace_f.close()
             sink.close()
@@ -345,14 +371,20 @@ def run_replay(req: ReplayRequest) -> dict[str, Any]:
             write_summary(out_dir / "summary.json", summary)
     if error is None:
         summary["metrics"] = _with_spec_metrics(out_dir, metrics)
+        if controller_ms:  # the replayed formation controller's own step times
+            ms = np.asarray(controller_ms)
+            summary["metrics"]["controller_step_ms_p50"] = float(np.percentile(ms, 50))
+            summary["metrics"]["controller_step_ms_p99"] = float(np.percentile(ms, 99))
+        if replayer.scenario is not None and not partial:  # judged like a run: the scenario's expect
+            summary["failures"] = check_expectations(summary["metrics"], replayer.scenario.expect)
+            summary["pass"] = not summary["failures"]
         write_summary(out_dir / "summary.json", summary)
     summary["run_dir"] = str(out_dir)
     if interrupted:
         raise RunInterrupted(summary)
     if error is not None:
         raise error
-    if not own_log:
-        _say_streams(replayer)
+    _say_streams(replayer, own_log)
     return summary
 
 

@@ -151,9 +151,11 @@ def write_summary(path: Path, summary: dict[str, Any]) -> None:
     path.write_text(json.dumps(_json_safe(summary), indent=2, sort_keys=True, allow_nan=False) + "\n")
 
 
-def _progress_printer(enabled: bool) -> tuple[Callable[[Any], None] | None, Callable[[], None]]:
+def progress_printer(enabled: bool) -> tuple[Callable[[Any], None] | None, Callable[[bool], None]]:
+    """A progress bar on stderr: (update with a SimProgress-like record, close(completed)); a
+    completed run's bar closes at 100 %. (None, no-op) when not enabled."""
     if not enabled:
-        return None, lambda: None
+        return None, lambda completed: None
     from tqdm import tqdm
 
     bar = tqdm(
@@ -177,7 +179,12 @@ def _progress_printer(enabled: bool) -> tuple[Callable[[Any], None] | None, Call
             f"t={p.t_s:6.1f}/{p.duration_s:.0f}s  rtf={rtf:4.2f}x  worker {seen}", refresh=False
         )
 
-    return update, bar.close
+    def close(completed: bool) -> None:
+        if completed and last[0] < 100:
+            bar.update(100 - last[0])
+        bar.close()
+
+    return update, close
 
 
 def resolve_request(req: SimulateRequest) -> tuple[Path, Scenario]:
@@ -333,7 +340,7 @@ def _simulate(
         rr = RerunSink(req.rerun_path, sc, uav_ids)
         sinks.append(rr)
     sim.sinks = sinks
-    progress, close_progress = _progress_printer(req.progress)
+    progress, close_progress = progress_printer(req.progress)
     partial = False
     wall0 = time.perf_counter()
     sim_s = 0.0
@@ -345,7 +352,7 @@ def _simulate(
             sim_s = sim.last_t_s
         finally:
             finish.enter_context(finalising())  # from here on the run's files are being completed
-            close_progress()
+            close_progress(not partial and sim_s > 0.0)
             try:
                 mcap.close()  # the log is part of the run: its last batches count in the wall time
             finally:  # a log that failed is reported (exit 2) after the rest is closed too
