@@ -120,7 +120,11 @@ def simulate(
     ] = CameraMode.rendered,
     images: Annotated[ImageFormat, typer.Option(help="How camera images are logged.")] = ImageFormat.png,
     rerun: Annotated[
-        Path | None, typer.Option("--rerun", help="Also write a rerun recording (.rrd).")
+        Path | None,
+        typer.Option(
+            "--rerun",
+            help="Also write a rerun recording (.rrd); a bare file name goes into the run directory.",
+        ),
     ] = None,
     set_: Annotated[
         list[str] | None, typer.Option("--set", help="Override a scenario key: key.path=value (repeatable).")
@@ -276,7 +280,12 @@ def replay_bag(
     to: Annotated[float | None, typer.Option("--to", help="End, seconds from the log's start.")] = None,
     trace: Annotated[Path | None, typer.Option(help="Write one JSON line per stack step.")] = None,
     rerun: Annotated[
-        Path | None, typer.Option("--rerun", help="Also write a rerun recording (.rrd) of the replay.")
+        Path | None,
+        typer.Option(
+            "--rerun",
+            help="Also write a rerun recording (.rrd) of the replay; a bare file name goes into "
+            "the run directory.",
+        ),
     ] = None,
     closed_loop: Annotated[
         bool,

@@ -79,6 +79,42 @@ def test_log_is_ros2_mcap_with_spec_topics_and_scenario(geometric_run: Path) -> 
     assert meta["dvnfc"]["version"]
 
 
+def test_every_stack_output_topic_is_in_the_log_even_without_a_message(tmp_path: Path) -> None:
+    """uav2 and uav3 face away from the worker: in 1 s they detect nothing, yet SPEC's
+    `/K/detection` (and the other stack outputs) are there, with no messages."""
+    from rosbags.highlevel import AnyReader
+
+    code, _, stderr = _simulate(tmp_path / "r", "--camera", "geometric", "--duration", "1")
+    assert code in (0, 1), stderr
+    with AnyReader([tmp_path / "r" / "run.mcap"]) as reader:
+        conns = {c.topic: (c.msgtype, c.msgcount) for c in reader.connections}
+    for k in ("uav1", "uav2", "uav3"):
+        assert conns[f"/{k}/detection"][0] == "geometry_msgs/msg/PointStamped"
+        assert conns[f"/{k}/detection/covariance"][0] == "geometry_msgs/msg/PoseWithCovarianceStamped"
+        assert conns[f"/{k}/human_estimate"][0] == "geometry_msgs/msg/PoseWithCovarianceStamped"
+        assert conns[f"/{k}/human_estimate/state"][0] == "std_msgs/msg/Float64MultiArray"
+        assert conns[f"/{k}/desired_pose"][0] == "geometry_msgs/msg/PoseStamped"
+    assert conns["/uav1/detection"][1] > 0
+    assert conns["/uav2/detection"][1] == conns["/uav3/detection"][1] == 0
+
+
+def test_a_bare_rerun_file_name_goes_into_the_run_directory(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SPEC's layout has RUN/run.rrd 'only with --rerun': `--rerun run.rrd` writes it there."""
+    from dvnfc_cli.commands.simulate import rerun_path_in
+
+    assert rerun_path_in(Path("R"), Path("run.rrd")) == Path("R/run.rrd")
+    assert rerun_path_in(Path("R"), Path("viz/a.rrd")) == Path("viz/a.rrd")
+    assert rerun_path_in(Path("R"), Path("/abs/a.rrd")) == Path("/abs/a.rrd")
+    assert rerun_path_in(Path("R"), None) is None
+    monkeypatch.chdir(tmp_path)
+    code, _, stderr = _simulate(Path("r"), "--camera", "geometric", "--duration", "0.5", "--rerun", "run.rrd")
+    assert code in (0, 1), stderr
+    assert (tmp_path / "r" / "run.rrd").read_bytes()[:4] == b"RRF2"
+    assert not (tmp_path / "run.rrd").exists()
+
+
 def test_same_seed_gives_identicalpayloads(geometric_run: Path, tmp_path: Path) -> None:
     code, _, stderr = _simulate(tmp_path / "again", "--camera", "geometric", "--duration", "12")
     assert code in (0, 1), stderr

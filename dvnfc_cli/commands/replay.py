@@ -18,7 +18,7 @@ import re
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import IO, Any
 
@@ -31,6 +31,7 @@ from dvnfc_cli.commands.simulate import (
     default_run_dir,
     prepare_run_dir,
     progress_printer,
+    rerun_path_in,
     write_summary,
 )
 from dvnfc_cli.config import Scenario
@@ -189,6 +190,7 @@ def run_replay(req: ReplayRequest, *, progress: bool = False) -> dict[str, Any]:
         )
     name = replayer.scenario.name if replayer.scenario is not None else Path(req.bag).stem
     out_dir = req.out_dir if req.out_dir is not None else default_run_dir(f"replay-{name}")
+    req = replace(req, rerun_path=rerun_path_in(out_dir, req.rerun_path))
     if _same_log(Path(req.bag), out_dir):
         replayer.close()
         raise InputError("is the run directory of the log being replayed; choose another --out", path=out_dir)

@@ -11,7 +11,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -124,6 +124,14 @@ def check_output_file(path: Path, what: str) -> None:
             pass
     except OSError as err:
         raise InputError(f"cannot write the {what}: {why_unwritable(path, err)}", path=path) from err
+
+
+def rerun_path_in(run_dir: Path, rerun_path: Path | None) -> Path | None:
+    """Where `--rerun` writes: a bare file name (`--rerun run.rrd`) goes into the run directory,
+    where SPEC's run layout has `run.rrd`; a path with a directory part is used as it is."""
+    if rerun_path is None or rerun_path.is_absolute() or rerun_path.parent != Path("."):
+        return rerun_path
+    return run_dir / rerun_path
 
 
 def default_run_dir(name: str) -> Path:
@@ -283,6 +291,7 @@ def _simulate(
     from dvnfc_cli.sim.loop import SimOptions, Simulation
 
     out_dir = req.out_dir if req.out_dir is not None else default_run_dir(sc.name)
+    req = replace(req, rerun_path=rerun_path_in(out_dir, req.rerun_path))
     dir_existed = out_dir.exists()
     rerun_existed = req.rerun_path is not None and req.rerun_path.exists()
     prepare_run_dir(out_dir, force=req.force)

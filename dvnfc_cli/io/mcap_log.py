@@ -153,6 +153,11 @@ class McapLogWriter:
         self._sequence[cid] = 0
         return cid
 
+    def declare(self, topic: str, msgtype: str) -> None:
+        """Register a topic before its first message: it is in the log even if none comes."""
+        self._check_open()
+        self._channel_id(topic, msgtype)
+
     def write(self, topic: str, msgtype: str, t_ns: int, payload: bytes) -> None:
         """Append one CDR-serialised message; log and publish time are both `t_ns`."""
         self._check_open()

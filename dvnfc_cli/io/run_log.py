@@ -71,6 +71,15 @@ class RunLogEncoder:
         self.writer = McapLogWriter(path, metadata=meta)
         self.images = images
         self.topics = {u: UavTopics(u) for u in uav_ids}
+        for tp in self.topics.values():  # SPEC's stack outputs exist even for a UAV that never
+            for topic, msgtype in (  # detects, so a script finds every topic of the table
+                (tp.detection, rosmsg.POINT_STAMPED),
+                (tp.detection_covariance, rosmsg.POSE_COV_STAMPED),
+                (tp.human_estimate, rosmsg.POSE_COV_STAMPED),
+                (tp.human_estimate_state, rosmsg.FLOAT64_MULTI_ARRAY),
+                (tp.desired_pose, rosmsg.POSE_STAMPED),
+            ):
+                self.writer.declare(topic, msgtype)
         self._mounts_written: set[str] = set()
         self._received_fragments: rosmsg.ReceivedFragments = {}
 
