@@ -27,6 +27,7 @@ camera:
   rate_hz: 30.0
   pitch_deg: 20.0
   max_depth_m: 20.0
+  depth_step_b_per_m: 0.0008
   pixel_sigma_px: 2.0
   depth_sigma_a_m: 0.02
   depth_sigma_b_per_m: 0.002
@@ -94,6 +95,7 @@ controller:
   los_trim_m: 1.0
   lead_s: 0.5
   viewer_timeout_s: null
+  search_yaw_rate_dps: 30.0
 tracker:
   rate_hz: 100.0
   horizon_s: 2.0
