@@ -41,7 +41,7 @@ from dvnfc_cli.io import rosmsg
 from dvnfc_cli.records import FloatArray, Odometry, TeammateMessage
 from dvnfc_cli.replay import Replayer, replay_topics_for_copy, trace_record
 from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario
-from dvnfc_cli.score.run_metrics import check_expectations
+from dvnfc_cli.score.run_metrics import check_expectations, controller_step_percentiles
 from dvnfc_cli.signals import finalising
 from dvnfc_cli.sim.loop import SimProgress
 from dvnfc_cli.sim.sinks import CameraTick, UavTick
@@ -374,9 +374,7 @@ def run_replay(req: ReplayRequest, *, progress: bool = False) -> dict[str, Any]:
     if error is None:
         summary["metrics"] = _with_spec_metrics(out_dir, metrics)
         if controller_ms:  # the replayed formation controller's own step times
-            ms = np.asarray(controller_ms)
-            summary["metrics"]["controller_step_ms_p50"] = float(np.percentile(ms, 50))
-            summary["metrics"]["controller_step_ms_p99"] = float(np.percentile(ms, 99))
+            summary["metrics"].update(controller_step_percentiles(controller_ms))
         if replayer.scenario is not None and not partial:  # judged like a run: the scenario's expect
             summary["failures"] = check_expectations(summary["metrics"], replayer.scenario.expect)
             summary["pass"] = not summary["failures"]

@@ -149,8 +149,8 @@ class RunLogEncoder:
                 rosmsg.compressed_image_msg(t, tick.rgb, frame_id=tp.camera_frame, fmt=self.images),
             )
         if tick.depth_mm is not None and self.images != ImageMode.NONE:
-            # SPEC's raw 16UC1 Image (150 kB a frame; the MCAP's zstd chunks take the
-            # camera.depth_step_mm steps to a fifth of that)
+            # SPEC's raw 16UC1 Image: 150 kB a frame, which the MCAP's zstd chunks hold in
+            # about 10 kB thanks to the depth sensor's steps (sim/depth_sensor.py)
             self.writer.write_msg(
                 tp.depth, t, rosmsg.image_msg(t, tick.depth_mm, "16UC1", frame_id=tp.camera_frame)
             )

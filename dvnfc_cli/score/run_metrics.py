@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Final
 
 import numpy as np
@@ -114,13 +114,19 @@ def compute_metrics(d: RunData) -> dict[str, float | int | None]:
     m["min_obstacle_clearance_m"] = _nan_to_none(d.clearance_min_m)
     m["collisions"] = int(d.collisions)
     m["realtime_factor"] = float(d.sim_s / d.wall_s) if d.wall_s > 0 else None
-    if d.controller_ms:
-        ms = np.asarray(d.controller_ms)
-        m["controller_step_ms_p50"] = float(np.percentile(ms, 50))
-        m["controller_step_ms_p99"] = float(np.percentile(ms, 99))
-    else:
-        m["controller_step_ms_p50"] = m["controller_step_ms_p99"] = None
+    m.update(controller_step_percentiles(d.controller_ms))
     return m
+
+
+def controller_step_percentiles(controller_ms: Sequence[float]) -> dict[str, float | None]:
+    """`controller_step_ms_p50` and `_p99` of the formation controller's step times (null: none)."""
+    if not controller_ms:
+        return {"controller_step_ms_p50": None, "controller_step_ms_p99": None}
+    ms = np.asarray(controller_ms, dtype=np.float64)
+    return {
+        "controller_step_ms_p50": float(np.percentile(ms, 50)),
+        "controller_step_ms_p99": float(np.percentile(ms, 99)),
+    }
 
 
 NULL_MEANS_NOTHING_NEAR: Final = frozenset({"min_uav_separation_m", "min_obstacle_clearance_m"})
