@@ -346,8 +346,10 @@ def replay_bag(
             f"replayed {summary['source']} -> {summary['run_dir']}: {m['steps']} stack steps, "
             f"{m['frames']} frames, {m['detections']} detections{blobs}{rmse}"
         )
+        from dvnfc_cli.commands.score import format_failure
+
         for f in summary["failures"]:
-            typer.echo(f"  FAIL {f['metric']} = {f['value']} (expected {f['bound']})")
+            typer.echo(f"  {format_failure(f)}")
     if not summary["pass"]:  # judged by the scenario's expect, like simulate: exit 1 on a miss
         raise typer.Exit(1)
 

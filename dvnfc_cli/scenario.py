@@ -483,6 +483,19 @@ def _get(obj: Any, path: str) -> Any:
     return obj
 
 
+_UPPER_BOUNDS: tuple[tuple[str, float, str], ...] = (
+    ("detector.open_px", config.MAX_MORPH_PX, " (a kernel side in px)"),
+    ("detector.close_px", config.MAX_MORPH_PX, " (a kernel side in px)"),
+    ("camera.width_px", MAX_IMAGE_SIDE_PX, ""),
+    ("camera.height_px", MAX_IMAGE_SIDE_PX, ""),
+    ("camera.max_depth_m", MAX_DEPTH_M, " (the rendered depth is 16-bit millimetres)"),
+    ("camera.depth_step_b_per_m", MAX_DEPTH_STEP_B_PER_M, ""),
+    ("controller.search_yaw_rate_dps", MAX_SEARCH_YAW_RATE_DPS, ""),
+    ("tracker.horizon_steps", MAX_HORIZON_STEPS, " (the MPC's matrices grow with its square)"),
+)
+"""(path, largest value, why): the keys with an upper bound of their own."""
+
+
 def _check_bounds(sc: Scenario) -> None:
     for path, rule in _BOUNDS:
         ok, text = _RULES[rule]
@@ -493,6 +506,10 @@ def _check_bounds(sc: Scenario) -> None:
         for i, v in items:
             if not ok(v):
                 raise _Invalid(path if i is None else _idx(path, i), f"must be {text}, got {v!r}")
+    for path, top, why in _UPPER_BOUNDS:
+        value = _get(sc, path)
+        if value > top:
+            raise _Invalid(path, f"must be <= {top}{why}, got {value!r}")
 
 
 WORLD_EXTENT_M = 10_000.0
@@ -721,38 +738,6 @@ def _check_camera_fusion_model(sc: Scenario) -> None:
         load_profile(sc.detector.profile)  # a name, or a file that exists and parses
     except InputError as err:
         raise _Invalid("detector.profile", str(err)) from None
-    for name in ("open_px", "close_px"):
-        if getattr(sc.detector, name) > config.MAX_MORPH_PX:
-            got = getattr(sc.detector, name)
-            raise _Invalid(
-                f"detector.{name}", f"must be <= {config.MAX_MORPH_PX} (a kernel side in px), got {got!r}"
-            )
-    for name in ("width_px", "height_px"):
-        if getattr(sc.camera, name) > MAX_IMAGE_SIDE_PX:
-            raise _Invalid(
-                f"camera.{name}", f"must be <= {MAX_IMAGE_SIDE_PX}, got {getattr(sc.camera, name)!r}"
-            )
-    if cam.max_depth_m > MAX_DEPTH_M:
-        raise _Invalid(
-            "camera.max_depth_m",
-            f"must be <= {MAX_DEPTH_M} (the rendered depth is 16-bit millimetres), got {cam.max_depth_m!r}",
-        )
-    if sc.controller.search_yaw_rate_dps > MAX_SEARCH_YAW_RATE_DPS:
-        raise _Invalid(
-            "controller.search_yaw_rate_dps",
-            f"must be <= {MAX_SEARCH_YAW_RATE_DPS}, got {sc.controller.search_yaw_rate_dps!r}",
-        )
-    if cam.depth_step_b_per_m > MAX_DEPTH_STEP_B_PER_M:
-        raise _Invalid(
-            "camera.depth_step_b_per_m",
-            f"must be <= {MAX_DEPTH_STEP_B_PER_M}, got {cam.depth_step_b_per_m!r}",
-        )
-    if sc.tracker.horizon_steps > MAX_HORIZON_STEPS:
-        raise _Invalid(
-            "tracker.horizon_steps",
-            f"must be <= {MAX_HORIZON_STEPS} (the MPC's matrices grow with its square), "
-            f"got {sc.tracker.horizon_steps!r}",
-        )
     if not 0.0 <= sc.fusion.comm_drop_prob <= 1.0:
         raise _Invalid("fusion.comm_drop_prob", f"must be in [0, 1], got {sc.fusion.comm_drop_prob!r}")
     m = sc.uav_model

@@ -208,10 +208,11 @@ def run_replay(req: ReplayRequest, *, progress: bool = False) -> dict[str, Any]:
     # the scenario that ran: the log's, --scenario's, or (another project's bag) the defaults
     # whose stack configuration the replay used
     ran = replayer.scenario or _defaults_scenario(Path(req.bag), replayer.uav_ids, ())
-    (out_dir / "scenario.yaml").write_text(dump_scenario_yaml(ran))
+    ran_yaml = dump_scenario_yaml(ran)
+    (out_dir / "scenario.yaml").write_text(ran_yaml)
     meta: dict[str, dict[str, str]] = {"replay": {"source": str(req.bag), "mode": "open-loop"}}
     if replayer.scenario is not None:
-        meta["scenario"] = {"yaml": dump_scenario_yaml(replayer.scenario), "name": name}
+        meta["scenario"] = {"yaml": ran_yaml, "name": name}
     sink = McapRunSink(out_dir / "run.mcap", uav_ids=replayer.uav_ids, metadata=meta, images="none")
     tum = TumSink(replayer.uav_ids)
     rr = None

@@ -139,9 +139,7 @@ class Simulation:
         self.cam_dt_ns = 1e9 / scenario.camera.rate_hz
         self.comm_dt_ns = 1e9 / scenario.fusion.comm_rate_hz
         self.clear_dt_ns = 1e9 / scenario.sim.clearance_rate_hz
-        self.search_step_rad = (
-            float(np.radians(scenario.controller.search_yaw_rate_dps)) * self.ctrl_dt_ns * 1e-9
-        )
+        self.search_step_rad = math.radians(scenario.controller.search_yaw_rate_dps) * self.ctrl_dt_ns * 1e-9
         """Yaw turned per control tick by a UAV that has no estimate of the worker yet."""
         self.stats = {"render_s": 0.0, "physics_s": 0.0, "stack_s": 0.0, "control_s": 0.0, "sinks_s": 0.0}
         self.stop_requested = False
