@@ -16,7 +16,10 @@ transforms are read first; then at every /tf message that moves a link of a UAV'
 chain is composed from the latest transform of each link and fed to the stack as a pose
 stream (no velocity, covariance POSE_COV_M2), stamped with the stamp of the chain's link nearest
 the body that is not static (a map -> odom correction moves the pose, not its time; stamps
-repeat then). A transform that is not usable (non-finite, zero quaternion, a
+repeat then). An image goes with the chain looked up at its stamp, as tf2 does it: it waits
+for the body's link to have a transform after the stamp, and that link is interpolated
+there (`TfBuffer.compose_at`; the links above it, such as a slow map -> odom, hold their
+latest transform at or before the stamp). A transform that is not usable (non-finite, zero quaternion, a
 frame with a second parent, a loop) is a warning for its message; the rest of it is used.
 
 `on_odometry(uav, log_ns, odom, v_body)` and `on_received(uav, log_ns, msg)` see every input
@@ -97,7 +100,7 @@ class _Pending:
     """Another bag: stamp of the last image that went to the stack."""
     odoms: list[Odometry] = field(default_factory=list)
     """Another bag: the latest ODOM_HISTORY samples of an odometry or pose stream, by stamp
-    (poses at image stamps; a UAV whose pose comes from tf has none: its latest links hold)."""
+    (poses at image stamps; a UAV whose pose comes from tf has none: the tf buffer keeps its links')."""
 
 
 ODOM_HISTORY = 256
@@ -520,7 +523,7 @@ class Replayer:
             raise InputError("non-finite pose skipped")
         self.stacks[uid].on_odometry(odom)
         self.counters.odometry += 1
-        if not self._has_ticks and uid not in self._tf_uavs:  # a pose from tf: its latest links
+        if not self._has_ticks and uid not in self._tf_uavs:  # a pose from tf: the tf buffer's history
             hist = self._pending[uid].odoms
             if hist and odom.t_ns <= hist[-1].t_ns:  # out of stamp order: start the history anew
                 hist.clear()
@@ -727,14 +730,26 @@ class Replayer:
     def _awaits_pose(self, uid: str, stamp: int) -> bool:
         """Whether odometry after `stamp` can still be expected soon (the latest sample is older
         than the image, by at most MAX_INTERP_GAP_NS)."""
-        hist = self._pending[uid].odoms
-        return bool(hist) and hist[-1].t_ns < stamp <= hist[-1].t_ns + MAX_INTERP_GAP_NS
+        src = self._tf_uavs.get(uid)
+        if src is not None:
+            newest = self._tf.newest_stamp(src.chain)
+        else:
+            hist = self._pending[uid].odoms
+            newest = hist[-1].t_ns if hist else None
+        return newest is not None and newest < stamp <= newest + MAX_INTERP_GAP_NS
 
     def _pose_at(self, uid: str, stamp: int, held: Odometry | None) -> Odometry | None:
         """The pose at an image's stamp: interpolated between the odometry samples around it
         (position, velocity linearly, orientation by slerp, the covariance of the nearer) when
         they are at most MAX_INTERP_GAP_NS apart, the sample itself at an exact match, else
-        `held` (the odometry the stack had when the image came)."""
+        `held` (the odometry the stack had when the image came). A pose from tf is looked up
+        at the stamp (`TfBuffer.compose_at`), else it is `held` too."""
+        src = self._tf_uavs.get(uid)
+        if src is not None:
+            pose = self._tf.compose_at(src.chain, stamp, MAX_INTERP_GAP_NS)
+            if pose is None:
+                return held
+            return Odometry(stamp, pose[0], pose[1], np.zeros(3), np.eye(3) * POSE_COV_M2)
         hist = self._pending[uid].odoms
         i = bisect.bisect_right([o.t_ns for o in hist], stamp)
         if i == 0:

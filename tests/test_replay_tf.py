@@ -68,13 +68,33 @@ def expected_pose(k: int) -> tuple[np.ndarray, np.ndarray]:
     return p1 + R1 @ (p2 + R2 @ P_STATIC), rot_to_quat(R1 @ R2)
 
 
+def expected_pose_at(t_ns: int) -> np.ndarray:
+    """base_link in map at stamp t_ns, as a tf2 lookup at that time, computed here with scipy:
+    odom -> base_footprint interpolated between the two around t_ns (linear position, scipy's
+    Slerp), map -> odom the latest at or before t_ns. After the last body transform: the last pose."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    stamps = [T0 + k * DT + 1 for k in range(N)]
+    k = int(np.searchsorted(stamps, t_ns, side="right")) - 1
+    if k == N - 1:
+        return expected_pose(N - 1)[0]
+    w = (t_ns - stamps[k]) / DT
+    (pa, qa), (pb, qb) = _odom_base(k), _odom_base(k + 1)
+    R2 = Slerp([0.0, 1.0], Rotation.from_quat([qa, qb]))([w]).as_matrix()[0]
+    p2 = pa + w * (pb - pa)
+    j = max(m for m in range(0, N, MAP_EVERY) if T0 + m * DT <= t_ns)
+    p1, q1 = _map_odom(j)
+    return p1 + quat_to_rot(q1) @ (p2 + R2 @ P_STATIC)
+
+
 def _tf(links: list[tuple[str, str, int, Any, Any]]) -> Any:
     return rm.tf_msg(links)
 
 
-def tf_content(ns: str = "", image_topic: str = "/camera/image_raw") -> Content:
+def tf_content(ns: str = "", image_topic: str = "/camera/image_raw", image_after_ns: int = 20) -> Content:
     """map -> odom -> base_footprint on /tf, base_footprint -> base_link on /tf_static (logged
-    after the first /tf: static transforms hold whenever they are logged), a camera."""
+    after the first /tf: static transforms hold whenever they are logged), a camera whose
+    images are stamped (and logged) `image_after_ns` after each map -> odom time."""
     f = (lambda name: f"{ns}/{name}") if ns else (lambda name: name)
     out: Content = []
     for k in range(N):
@@ -84,7 +104,8 @@ def tf_content(ns: str = "", image_topic: str = "/camera/image_raw") -> Content:
             out.append(("/tf", t, _tf([("map", f("odom"), t, p, q)])))
         p, q = _odom_base(k)
         out.append(("/tf", t + 1, _tf([(f("odom"), f("base_footprint"), t + 1, p, q)])))
-        out.append((image_topic, t + 20, rm.image_msg(t + 20, _rgb(), "rgb8", frame_id="cam")))
+        t_img = t + image_after_ns
+        out.append((image_topic, t_img, rm.image_msg(t_img, _rgb(), "rgb8", frame_id="cam")))
     t_static = T0 + 5 * DT + 3
     out.append(
         ("/tf_static", t_static, _tf([(f("base_footprint"), f("base_link"), t_static, P_STATIC, Q_ID)]))
@@ -163,9 +184,8 @@ def test_pose_from_a_tf_chain_through_a_static_transform(
     n_map_after = len([k for k in range(1, N) if k % MAP_EVERY == 0])
     assert summary["counters"]["odometry"] == N + n_map_after
     assert summary["metrics"]["frames"] == N and summary["counters"]["frames_without_odometry"] == 0
-    for k, line in enumerate(lines):  # each frame had the pose composed just before it
-        p, _q = expected_pose(k)
-        np.testing.assert_allclose(line["odom_p_world_m"], p, atol=1e-12)
+    for line in lines:  # each frame went with the pose looked up at its stamp
+        np.testing.assert_allclose(line["odom_p_world_m"], expected_pose_at(line["t_ns"]), atol=1e-9)
     assert all(line["blob_centroid_px"] is not None for line in lines)  # the detector ran on each
 
     # the run directory: what the stack consumed on /K/odom (simulate's format), K.tum
@@ -195,6 +215,52 @@ def test_pose_from_a_tf_chain_through_a_static_transform(
         np.testing.assert_allclose(tum[k, 1:4], want, atol=1e-8)
 
 
+def test_an_image_goes_with_the_tf_pose_at_its_stamp(tmp_path: Path) -> None:
+    """Images half-way between two body transforms (turning 0.1 rad and moving 0.1 m per step):
+    each waits for the next body transform and gets the pose interpolated to its stamp, not the
+    pose of the transform before it (5 cm and 0.05 rad off)."""
+    bag = write_ros2_mcap(tmp_path / "mid", tf_content(image_after_ns=DT // 2))
+    result, summary, lines = replay_traced(bag, tmp_path / "o")
+    assert "warning" not in result.stderr and summary["metrics"]["frames"] == N
+    for k, line in enumerate(lines):
+        assert line["t_ns"] == T0 + k * DT + DT // 2
+        np.testing.assert_allclose(line["odom_p_world_m"], expected_pose_at(line["t_ns"]), atol=1e-9)
+    for line in lines[:-1]:  # half a step of the body's own motion from the transform before it
+        k = (line["t_ns"] - T0) // DT
+        off = np.linalg.norm(np.subtract(line["odom_p_world_m"], expected_pose(k)[0]))
+        assert 0.04 < off < 0.06
+    # the last image has no body transform after it: the pose of the last one
+    np.testing.assert_allclose(lines[-1]["odom_p_world_m"], expected_pose(N - 1)[0], atol=1e-12)
+
+
+def test_tf_buffer_looks_a_chain_up_at_a_stamp() -> None:
+    buf = TfBuffer()
+    q0, q90 = Q_ID, rot_to_quat(rot_z(math.pi / 2))
+    buf.add(("map", "odom", 100, np.array([5.0, 0.0, 0.0]), q0))
+    buf.add(("odom", "base", 100, np.zeros(3), q0))
+    buf.add(("odom", "base", 200, np.array([2.0, 0.0, 0.0]), q90))
+    buf.add(("base", "cam", 0, np.array([1.0, 0.0, 0.0]), q0), static=True)
+    chain = ("map", "odom", "base", "cam")
+    assert buf.moving_link(chain) == "base" and buf.newest_stamp(chain) == 200
+    pose = buf.compose_at(chain, 150, max_gap_ns=1000)
+    assert pose is not None  # half-way: base at x = 1 turned 45 degrees, cam 1 m ahead of it
+    c = math.sqrt(0.5)
+    np.testing.assert_allclose(pose[0], [5.0 + 1.0 + c, c, 0.0], atol=1e-12)
+    np.testing.assert_allclose(quat_to_rot(pose[1]), rot_z(math.pi / 4), atol=1e-12)
+    exact = buf.compose_at(chain, 200, max_gap_ns=1000)
+    assert exact is not None and np.allclose(exact[0], [7.0, 1.0, 0.0])
+    assert buf.compose_at(chain, 250, max_gap_ns=1000) is None  # after the body's newest: wait
+    assert buf.compose_at(chain, 50, max_gap_ns=1000) is None  # before its oldest
+    assert buf.compose_at(chain, 150, max_gap_ns=50) is None  # a gap too long to interpolate across
+    buf.add(("map", "odom", 300, np.array([9.0, 0.0, 0.0]), q0))  # a correction after the stamp
+    again = buf.compose_at(chain, 150, max_gap_ns=1000)
+    assert again is not None and np.allclose(again[0], pose[0])  # map -> odom: the one at or before
+    buf.add(("odom", "base", 200, np.array([4.0, 0.0, 0.0]), q90))  # a re-sent stamp replaces
+    assert len(buf.history["base"]) == 2 and np.allclose(buf.history["base"][-1][1], [4.0, 0.0, 0.0])
+    buf.add(("odom", "base", 200 + 11_000_000_000, np.zeros(3), q0))  # 11 s later: tf2's cache
+    assert [t for t, _p, _q in buf.history["base"]] == [200 + 11_000_000_000]
+
+
 def test_bad_tf_data_is_a_warning_per_message(tmp_path: Path) -> None:
     content = tf_content()
     t_bad = T0 + 4 * DT + 10
@@ -219,11 +285,12 @@ def test_bad_tf_data_is_a_warning_per_message(tmp_path: Path) -> None:
     assert "would close a loop" in err and "odom has two parents (map and world)" in err
     assert "Traceback" not in err
     assert summary["metrics"]["frames"] == N and summary["counters"]["frames_without_odometry"] == 0
-    # the frame after the mixed message saw its good transform (x = 9 in odom, then map -> odom)
+    # the frame after the mixed message saw its good transform (x = 9 in odom, then map -> odom;
+    # the frame's stamp is 6 ns after it, of the 33 ms to the next body transform at x = 0.5)
     p1, q1 = _map_odom(3)
     want = p1 + quat_to_rot(q1) @ (np.array([9.0, 0.0, 0.0]) + P_STATIC)
-    np.testing.assert_allclose(lines[4]["odom_p_world_m"], want, atol=1e-12)
-    np.testing.assert_allclose(lines[5]["odom_p_world_m"], expected_pose(5)[0], atol=1e-12)
+    np.testing.assert_allclose(lines[4]["odom_p_world_m"], want, atol=1e-5)
+    np.testing.assert_allclose(lines[5]["odom_p_world_m"], expected_pose_at(lines[5]["t_ns"]), atol=1e-9)
 
 
 # ------------------------------------------------------------------ --topics tf:
@@ -246,7 +313,8 @@ def test_topic_map_asks_for_odometry_from_tf(tmp_path: Path) -> None:
     # the pose of an intermediate frame: odom -> base_footprint alone, no static link
     topics.write_text("uavs:\n  uav7:\n    image: /camera/image_raw\n    odom: tf:odom->base_footprint\n")
     _r, _s, lines = replay_traced(bag, tmp_path / "o2", "--topics", str(topics))
-    np.testing.assert_allclose(lines[2]["odom_p_world_m"], _odom_base(2)[0], atol=0)
+    p2a, p2b = _odom_base(2)[0], _odom_base(3)[0]  # the frame 19 ns after the transform of step 2
+    np.testing.assert_allclose(lines[2]["odom_p_world_m"], p2a + (p2b - p2a) * 19 / DT, atol=1e-15)
 
 
 @pytest.mark.parametrize(

@@ -36,7 +36,8 @@ instant on any log. Rules, in order (`StreamMap.describe()` says which one picke
    where rules 1-2 find no UAV gets one per tf frame namespace that looks like a UAV
    (`uav1/base_link`, `uav2`), else one `uav1` whose body is `base_link` or `base_footprint`.
    The replayer composes the chain (map -> odom -> base_link) at every tf message that moves
-   one of its links, from the latest transform of each link and the static ones.
+   one of its links, from the latest transform of each link and the static ones, and looks it
+   up at each image's stamp (`TfBuffer.compose_at`).
 
 A `--topics MAP.yaml` file replaces rule 1-2 for the UAVs it lists:
 `{uavs: {uav1: {image: /a/b, depth: ..., camera_info: ..., odom: ...}}}` (any `StreamKind`
@@ -54,6 +55,7 @@ transform from each UAV's body frame to its camera's frame (the image header's f
 
 from __future__ import annotations
 
+import bisect
 import itertools
 import re
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -69,6 +71,7 @@ from numpy.typing import NDArray
 from dvnfc_cli.core.geometry import R_BODY_OPT0, quat_to_rot, rot_to_quat
 from dvnfc_cli.errors import BagError, InputError
 from dvnfc_cli.io import rosmsg
+from dvnfc_cli.io.align import slerp
 from dvnfc_cli.io.bag_reader import Decoded, LogReader, TopicInfo, yaml_error_text
 
 FloatArray = NDArray[np.float64]
@@ -722,9 +725,15 @@ def _qmul(a: FloatArray, b: FloatArray) -> FloatArray:
     )
 
 
+TF_CACHE_NS: Final = 10_000_000_000
+"""How far back from its newest transform a moving link's transforms are kept for lookups at a
+past stamp (tf2's default cache time)."""
+
+
 @dataclass
 class TfBuffer:
-    """The latest transform of every tf link (child frame -> its one parent), static or not.
+    """The transforms of every tf link (child frame -> its one parent), static or not: the latest
+    one of each, and a moving link's last TF_CACHE_NS for lookups at a stamp (`compose_at`).
 
     `add` refuses what would break the tree -- a second parent for a frame, a loop -- and says
     why, so the caller can warn about that message and go on.
@@ -732,6 +741,9 @@ class TfBuffer:
 
     links: dict[str, tuple[str, int, FloatArray, FloatArray, bool]] = field(default_factory=dict)
     """child -> (parent, stamp ns, p_parent_child_m, unit q_parent_child_xyzw, static)."""
+    history: dict[str, list[tuple[int, FloatArray, FloatArray]]] = field(default_factory=dict)
+    """child -> its moving link's transforms (stamp ns, p, q) by stamp, one per stamp (the last
+    one given), at most TF_CACHE_NS older than the newest."""
 
     def add(self, link: rosmsg.TfLink, *, static: bool = False) -> str | None:
         """Keep `link` as the latest transform of its child; the problem text if it is refused."""
@@ -745,6 +757,15 @@ class TfBuffer:
         if have is None and child in self.ancestors(parent):
             return f"transform {parent} -> {child} would close a loop ({child} is above {parent}): ignored"
         self.links[child] = (parent, int(t_ns), p, q, static)
+        if not static:
+            hist = self.history.setdefault(child, [])
+            i = bisect.bisect_left(hist, int(t_ns), key=lambda s: s[0])
+            if i < len(hist) and hist[i][0] == int(t_ns):
+                hist[i] = (int(t_ns), p, q)  # a re-sent stamp: its latest transform
+            else:
+                hist.insert(i, (int(t_ns), p, q))
+            keep_from = bisect.bisect_left(hist, hist[-1][0] - TF_CACHE_NS, key=lambda s: s[0])
+            del hist[:keep_from]
         return None
 
     def frames(self) -> set[str]:
@@ -766,28 +787,84 @@ class TfBuffer:
             return None
         return tuple(reversed(up[: up.index(parent) + 1]))
 
+    def moving_link(self, chain: Sequence[str]) -> str | None:
+        """The child frame of the chain's link nearest its end that is not static (the link
+        that moves the body); None when every link is static or missing."""
+        for child in reversed(chain[1:]):
+            link = self.links.get(child)
+            if link is not None and not link[4]:
+                return child
+        return None
+
     def body_stamp(self, chain: Sequence[str]) -> int:
         """The stamp of the chain's link nearest its end that is not static (the body's latest
         motion), else of its newest link; 0 for a chain not in the buffer."""
-        links = [self.links[f] for f in chain[1:] if f in self.links]
-        moving = [link for link in links if not link[4]]
-        if moving:
-            return moving[-1][1]
-        return max((link[1] for link in links), default=0)
+        moving = self.moving_link(chain)
+        if moving is not None:
+            return self.links[moving][1]
+        return max((self.links[f][1] for f in chain[1:] if f in self.links), default=0)
+
+    def newest_stamp(self, chain: Sequence[str]) -> int | None:
+        """The newest stamp the chain's moving link has a transform for (None: no moving link):
+        a lookup at a later stamp has to wait for the next one."""
+        moving = self.moving_link(chain)
+        return None if moving is None else self.history[moving][-1][0]
 
     def compose(self, chain: Sequence[str]) -> tuple[FloatArray, FloatArray] | None:
         """(p, q_xyzw) of chain[-1] in chain[0] from the latest links; None while one is missing."""
+        return self._compose(chain, lambda child, link: (link[2], link[3]))
+
+    def compose_at(
+        self, chain: Sequence[str], t_ns: int, max_gap_ns: int
+    ) -> tuple[FloatArray, FloatArray] | None:
+        """(p, q_xyzw) of chain[-1] in chain[0] at stamp `t_ns`: the link that moves the body
+        (`moving_link`) interpolated between its transforms around `t_ns` (position linearly,
+        rotation by slerp) when they are at most `max_gap_ns` apart, as a tf2 lookup at that
+        time gives it (None without transforms around `t_ns` or at it); a moving link above it
+        (map -> odom: a localiser's corrections, published slowly) as its latest transform at
+        or before `t_ns`, so the result does not depend on whether the next correction has come
+        yet; static links as they are."""
+        body = self.moving_link(chain)
+
+        def at(child: str, link: tuple[str, int, FloatArray, FloatArray, bool]) -> Any:
+            if link[4]:
+                return link[2], link[3]
+            hist = self.history.get(child, [])
+            i = bisect.bisect_right(hist, int(t_ns), key=lambda s: s[0])
+            if i == 0:
+                return None
+            t_a, p_a, q_a = hist[i - 1]
+            if t_a == t_ns or child != body:
+                return p_a, q_a
+            if i < len(hist) and hist[i][0] - t_a <= max_gap_ns:
+                t_b, p_b, q_b = hist[i]
+                w = (t_ns - t_a) / (t_b - t_a)
+                return p_a + w * (p_b - p_a), slerp(q_a, q_b, w)
+            return None
+
+        return self._compose(chain, at)
+
+    def _compose(
+        self,
+        chain: Sequence[str],
+        link_pose: Callable[[str, tuple[str, int, FloatArray, FloatArray, bool]], Any],
+    ) -> tuple[FloatArray, FloatArray] | None:
+        """Chain composition with each link's (p, q) from `link_pose(child, link)` (None: the
+        chain has no pose)."""
         p: FloatArray | None = None
         q: FloatArray | None = None
         for parent, child in itertools.pairwise(chain):
             link = self.links.get(child)
             if link is None or link[0] != parent:
                 return None
+            pose = link_pose(child, link)
+            if pose is None:
+                return None
             if p is None or q is None:
-                p, q = link[2], link[3]
+                p, q = pose
             else:
-                p = p + quat_to_rot(q) @ link[2]
-                q = _qmul(q, link[3])
+                p = p + quat_to_rot(q) @ pose[0]
+                q = _qmul(q, pose[1])
         if p is None or q is None:
             return None
         n = float(np.linalg.norm(q))
