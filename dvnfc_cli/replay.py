@@ -68,7 +68,7 @@ from dvnfc_cli.records import (
     StackStep,
     TeammateMessage,
 )
-from dvnfc_cli.scenario import scenario_from_dict
+from dvnfc_cli.scenario import scenario_from_yaml
 from dvnfc_cli.stack import OnboardStack
 
 CAMERA_TICK_TOPIC = "/dvnfc/camera_tick"
@@ -148,9 +148,24 @@ def _scenario_from_log(reader: LogReader) -> Scenario | None:
     meta = reader.metadata().get("scenario")
     if not meta or "yaml" not in meta:
         return None
-    import yaml
+    return scenario_from_yaml(meta["yaml"], source=f"{reader.path} (metadata 'scenario')")
 
-    return scenario_from_dict(yaml.safe_load(meta["yaml"]), source=f"{reader.path} (embedded scenario)")
+
+def _mount_array(reader: LogReader, name: str, rec: dict[str, str], key: str, shape: tuple[int, ...]) -> Any:
+    """One array of a log's `camera_mount/K` metadata record; a BagError naming it if it is unusable."""
+    try:
+        a = np.asarray(json.loads(rec[key]), dtype=np.float64).reshape(shape)
+    except KeyError:
+        raise BagError(f"metadata {name!r}: no {key!r}", path=reader.path) from None
+    except (ValueError, TypeError) as err:  # json's JSONDecodeError is a ValueError
+        raise BagError(
+            f"metadata {name!r}: {key!r} is not a JSON array of {'x'.join(map(str, shape))} numbers "
+            f"({str(err).splitlines()[0] if str(err) else type(err).__name__})",
+            path=reader.path,
+        ) from err
+    if not all_finite(a):
+        raise BagError(f"metadata {name!r}: {key!r} has non-finite numbers", path=reader.path)
+    return a
 
 
 def _mounts_from_log(reader: LogReader) -> dict[str, tuple[FloatArray, FloatArray]]:
@@ -158,8 +173,8 @@ def _mounts_from_log(reader: LogReader) -> dict[str, tuple[FloatArray, FloatArra
     for name, rec in reader.metadata().items():
         if name.startswith("camera_mount/"):
             uid = name.split("/", 1)[1]
-            R = np.asarray(json.loads(rec["R_body_cam"]), dtype=np.float64).reshape(3, 3)
-            p = np.asarray(json.loads(rec["p_body_cam_m"]), dtype=np.float64).reshape(3)
+            R = _mount_array(reader, name, rec, "R_body_cam", (3, 3))
+            p = _mount_array(reader, name, rec, "p_body_cam_m", (3,))
             out[uid] = (R, p)
     return out
 

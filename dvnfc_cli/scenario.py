@@ -1066,6 +1066,18 @@ def load_scenario(path: Path | str, overrides: Sequence[str] = ()) -> Scenario:
     return _build(raw, file=file, overrides=overrides, base_dir=Path(path).parent)
 
 
+def scenario_from_yaml(text: str, *, source: str, overrides: Sequence[str] = ()) -> Scenario:
+    """Parse (with the scenario files' loader) and validate scenario YAML that is not a file of
+    its own, such as the resolved scenario in a log's metadata; `source` names it in errors."""
+    try:
+        raw = yaml.load(text, Loader=_Loader)
+    except yaml.YAMLError as err:
+        raise ScenarioError(_yaml_error_text(err), file=source) from err
+    if raw is None:
+        raise ScenarioError("empty (a scenario needs at least `name` and `uavs`)", file=source)
+    return _build(raw, file=source, overrides=overrides)
+
+
 def scenario_from_dict(data: Any, *, source: str = "<dict>", overrides: Sequence[str] = ()) -> Scenario:
     """Validate raw scenario data (e.g. the resolved scenario embedded in a log). `data` is not modified."""
     return _build(copy.deepcopy(data), file=source, overrides=overrides)

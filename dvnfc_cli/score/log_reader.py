@@ -29,7 +29,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from dvnfc_cli.config import Scenario
 from dvnfc_cli.errors import BagError, InputError
@@ -37,7 +36,7 @@ from dvnfc_cli.io import rosmsg
 from dvnfc_cli.io.bag_reader import Decoded, open_log
 from dvnfc_cli.io.run_log import CAMERA_TICK_TOPIC, STATUS_TOPIC
 from dvnfc_cli.records import FloatArray
-from dvnfc_cli.scenario import scenario_from_dict
+from dvnfc_cli.scenario import scenario_from_yaml
 from dvnfc_cli.score.run_data import RunData
 
 RUN_LOG_NAME = "run.mcap"
@@ -82,11 +81,7 @@ def _scenario_from_metadata(meta: dict[str, dict[str, str]], path: Path) -> Scen
     entry = meta.get("scenario")
     if not entry or "yaml" not in entry:
         raise BagError("not a dvnfc run log: no 'scenario' metadata with the resolved scenario", path=path)
-    try:
-        raw = yaml.safe_load(entry["yaml"])
-    except yaml.YAMLError as err:
-        raise BagError(f"the scenario metadata is not YAML: {err}", path=path) from err
-    return scenario_from_dict(raw, source=f"{path} (metadata)")
+    return scenario_from_yaml(entry["yaml"], source=f"{path} (metadata 'scenario')")
 
 
 def _read_summary(run_dir: Path) -> dict[str, Any] | None:

@@ -1,0 +1,97 @@
+"""A dvnfc log whose embedded metadata is damaged (the resolved scenario, a camera mount) is bad
+input: `replay bag` and `score` say so in one line naming the log and the metadata record, exit 2,
+no traceback. The logs are `datasets/tower_10s/run.mcap` rewritten here with one record changed."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer
+from typer.testing import CliRunner
+
+from dvnfc_cli.cli import app
+
+runner = CliRunner()
+DATASET = Path(__file__).resolve().parents[1] / "datasets" / "tower_10s" / "run.mcap"
+
+
+def rewrite_metadata(src: Path, dst: Path, name: str, record: dict[str, str]) -> Path:
+    """`src` copied message for message into `dst`, with metadata record `name` replaced."""
+    with src.open("rb") as f_in, dst.open("wb") as f_out:
+        reader = make_reader(f_in)
+        summary = reader.get_summary()
+        assert summary is not None
+        w = Writer(f_out)
+        w.start(profile=reader.get_header().profile, library="test")
+        schema_ids = {
+            sid: w.register_schema(s.name, s.encoding, s.data) for sid, s in summary.schemas.items()
+        }
+        channel_ids = {
+            cid: w.register_channel(c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0), c.metadata)
+            for cid, c in summary.channels.items()
+        }
+        for _schema, channel, msg in reader.iter_messages(log_time_order=False):
+            w.add_message(channel_ids[channel.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
+        for meta in reader.iter_metadata():
+            w.add_metadata(meta.name, record if meta.name == name else meta.metadata)
+        w.finish()
+    return dst
+
+
+@pytest.fixture(scope="module")
+def metadata_names() -> list[str]:
+    with DATASET.open("rb") as f:
+        return [m.name for m in make_reader(f).iter_metadata()]
+
+
+@pytest.mark.parametrize(
+    ("name", "record", "message"),
+    [
+        (
+            "scenario",
+            {"yaml": "name: [", "source": "x", "name": "x"},
+            "(metadata 'scenario'): invalid YAML at line 1",
+        ),
+        (
+            "scenario",
+            {"yaml": "name: tower\nuavs: 3\n", "source": "x", "name": "x"},
+            "(metadata 'scenario'): uavs:",
+        ),
+        (
+            "camera_mount/uav1",
+            {"R_body_cam": "{not json", "p_body_cam_m": "[0, 0, 0]"},
+            "metadata 'camera_mount/uav1': 'R_body_cam' is not a JSON array of 3x3 numbers",
+        ),
+        (
+            "camera_mount/uav1",
+            {"R_body_cam": "[1, 0, 0]", "p_body_cam_m": "[0, 0, 0]"},
+            "metadata 'camera_mount/uav1': 'R_body_cam' is not a JSON array of 3x3 numbers",
+        ),
+        ("camera_mount/uav1", {"p_body_cam_m": "[0, 0, 0]"}, "metadata 'camera_mount/uav1': no 'R_body_cam'"),
+    ],
+)
+def test_damaged_log_metadata_is_one_error_line(
+    tmp_path: Path, metadata_names: list[str], name: str, record: dict[str, str], message: str
+) -> None:
+    assert name in metadata_names
+    log = rewrite_metadata(DATASET, tmp_path / "damaged.mcap", name, record)
+    result = runner.invoke(app, ["replay", "bag", str(log), "--out", str(tmp_path / "o")])
+    assert result.exit_code == 2, result.output
+    assert result.stderr.count("\n") == 1 and str(log) in result.stderr and message in result.stderr
+    assert "Traceback" not in result.output
+    if name == "scenario":  # score reads the same record
+        scored = runner.invoke(app, ["score", str(log)])
+        assert scored.exit_code == 2 and scored.stderr.count("\n") == 1 and message in scored.stderr
+
+
+def test_the_undamaged_copy_replays(tmp_path: Path, metadata_names: list[str]) -> None:
+    """The rewriting itself keeps the log usable (the errors above are the record's)."""
+    log = tmp_path / "copy.mcap"
+    with DATASET.open("rb") as f:
+        scenario = next(m.metadata for m in make_reader(f).iter_metadata() if m.name == "scenario")
+    rewrite_metadata(DATASET, log, "scenario", scenario)
+    result = runner.invoke(app, ["replay", "bag", str(log), "--out", str(tmp_path / "o"), "--to", "2"])
+    assert result.exit_code in (0, 1), result.output
+    assert (tmp_path / "o" / "summary.json").exists()
