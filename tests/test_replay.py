@@ -220,6 +220,39 @@ def test_unwritable_outputs_are_exit_2(geometric_log: Path, tmp_path: Path) -> N
     assert result.exit_code == 2 and "cannot write the trace" in result.stderr
 
 
+def test_an_existing_run_directory_that_cannot_be_written_is_exit_2(
+    geometric_log: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A directory that exists but refuses files (permissions, a read-only mount; the tests may
+    run as root, for whom neither is easy to make, so the OS's refusal is stood in for)."""
+    import errno
+    import tempfile
+
+    from dvnfc_cli.commands import simulate as simulate_cmd
+
+    real = tempfile.TemporaryFile
+    out = tmp_path / "ro"
+    out.mkdir()
+
+    def refuse(*args: object, **kwargs: object) -> object:
+        if Path(str(kwargs.get("dir"))) == out:
+            raise OSError(errno.EROFS, "Read-only file system")
+        return real(*args, **kwargs)  # type: ignore[call-overload]
+
+    monkeypatch.setattr(simulate_cmd.tempfile, "TemporaryFile", refuse)
+    for argv in (
+        ["replay", "bag", str(geometric_log), "--out", str(out)],
+        ["simulate", "--camera", "geometric", "--duration", "0.5", "--out", str(out)],
+    ):
+        result = runner.invoke(app, argv)
+        assert result.exit_code == 2, result.output
+        assert (
+            result.stderr
+            == f"dvnfc: error: {out}: cannot write into the run directory: Read-only file system\n"
+        )
+        assert list(out.iterdir()) == []
+
+
 def test_missing_file_is_exit_2(tmp_path: Path) -> None:
     result = runner.invoke(app, ["replay", "bag", str(tmp_path / "nope.bag"), "--out", str(tmp_path / "o")])
     assert result.exit_code == 2 and "nope.bag" in result.stderr

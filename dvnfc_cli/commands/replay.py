@@ -32,6 +32,7 @@ from dvnfc_cli.commands.simulate import (
     prepare_run_dir,
     progress_printer,
     rerun_path_in,
+    write_run_file,
     write_summary,
 )
 from dvnfc_cli.config import Scenario
@@ -209,7 +210,7 @@ def run_replay(req: ReplayRequest, *, progress: bool = False) -> dict[str, Any]:
     # whose stack configuration the replay used
     ran = replayer.scenario or _defaults_scenario(Path(req.bag), replayer.uav_ids, ())
     ran_yaml = dump_scenario_yaml(ran)
-    (out_dir / "scenario.yaml").write_text(ran_yaml)
+    write_run_file(out_dir / "scenario.yaml", ran_yaml)
     meta: dict[str, dict[str, str]] = {"replay": {"source": str(req.bag), "mode": "open-loop"}}
     if replayer.scenario is not None:
         meta["scenario"] = {"yaml": ran_yaml, "name": name}

@@ -9,6 +9,7 @@ import math
 import shutil
 import signal
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -113,6 +114,19 @@ def prepare_run_dir(out_dir: Path, *, force: bool) -> None:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise InputError(f"cannot create the run directory: {err.strerror or err}", path=out_dir) from err
+    try:  # an existing directory may not be writable (permissions, a read-only mount)
+        with tempfile.TemporaryFile(dir=out_dir):
+            pass
+    except OSError as err:
+        raise InputError(f"cannot write into the run directory: {err.strerror or err}", path=out_dir) from err
+
+
+def write_run_file(path: Path, text: str) -> None:
+    """A text file of the run directory; a failed write is one error line naming it."""
+    try:
+        path.write_text(text, encoding="utf-8")
+    except OSError as err:
+        raise InputError(f"cannot write: {why_unwritable(path, err)}", path=path) from err
 
 
 def check_output_file(path: Path, what: str) -> None:
@@ -309,7 +323,7 @@ def _simulate(
         if req.rerun_path is not None:
             check_output_file(req.rerun_path, "rerun recording")
         resolved_yaml = dump_scenario_yaml(sc)
-        (out_dir / "scenario.yaml").write_text(resolved_yaml)
+        write_run_file(out_dir / "scenario.yaml", resolved_yaml)
         # the log writer process starts first: its interpreter boots while the world is built
         mcap = McapRunSink(
             out_dir / "run.mcap",
