@@ -25,7 +25,7 @@ except ImportError:  # pragma: no cover - older typer on the click package
 
 from dvnfc_cli import __version__
 from dvnfc_cli.cli_options import CameraMode, ImageFormat, is_tty, print_json
-from dvnfc_cli.errors import DvnfcError
+from dvnfc_cli.errors import DvnfcError, RunInterrupted
 
 
 class DvnfcGroup(TyperGroup):
@@ -68,9 +68,10 @@ class DvnfcGroup(TyperGroup):
         except DvnfcError as err:
             typer.echo(f"dvnfc: error: {err}", err=True)
             ctx.exit(err.exit_code)
-        except KeyboardInterrupt:
-            typer.echo("dvnfc: interrupted", err=True)
-            ctx.exit(130)
+        except KeyboardInterrupt as err:
+            signum = err.signum if isinstance(err, RunInterrupted) else signal.SIGINT
+            typer.echo("dvnfc: terminated" if signum == signal.SIGTERM else "dvnfc: interrupted", err=True)
+            ctx.exit(128 + signum)
 
 
 def _version_callback(value: bool) -> None:
@@ -161,8 +162,6 @@ def simulate(
 @contextlib.contextmanager
 def _summary_on_interrupt(json_out: bool) -> Iterator[None]:
     """With --json, a run that Ctrl-C ended still prints its (partial) summary before exit 130."""
-    from dvnfc_cli.errors import RunInterrupted
-
     try:
         yield
     except RunInterrupted as stop:
@@ -375,7 +374,7 @@ def main() -> None:
     try:
         sys.exit(app(standalone_mode=True))
     except SystemExit as done:
-        if done.code == 130:
+        if done.code in (128 + signal.SIGINT, 128 + signal.SIGTERM):
             signal.signal(signal.SIGINT, signal.SIG_IGN)
         raise
 

@@ -48,13 +48,15 @@ class ExpectationFailed(DvnfcError):
 
 
 class RunInterrupted(KeyboardInterrupt):
-    """Ctrl-C ended a run whose files were finalised: `summary` is its summary.json (`partial`
-    true) with `run_dir`, for `--json` to print before the exit 130. A KeyboardInterrupt, so
+    """Ctrl-C (or SIGTERM) ended a run whose files were finalised: `summary` is its summary.json
+    (`partial` true) with `run_dir`, for `--json` to print before the exit 130 (143). A KeyboardInterrupt, so
     whoever handles Ctrl-C handles it."""
 
-    def __init__(self, summary: dict[str, object]) -> None:
+    def __init__(self, summary: dict[str, object], signum: int = 2) -> None:
         super().__init__()
         self.summary = summary
+        self.signum = signum
+        """The signal that stopped the run (SIGINT 2, SIGTERM 15): the exit code is 128 + it."""
 
 
 class Interrupted(DvnfcError):

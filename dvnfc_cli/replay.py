@@ -286,6 +286,9 @@ class Replayer:
             uid: u.tf_odom for uid, u in self.streams.uavs.items() if u.tf_odom is not None
         }
         self._tf = TfBuffer()
+        self.stop_requested = False
+        """Set from a signal handler: the next step raises KeyboardInterrupt (between two
+        messages, never inside the stack's compiled kernels)."""
         self._tf_topics: frozenset[str] = frozenset()
         if self._tf_uavs:
             self._tf_topics = frozenset(t for src in self._tf_uavs.values() for t in src.topics)
@@ -461,6 +464,8 @@ class Replayer:
 
         self._preroll()
         for item, decoded_image in self._prefetched():
+            if self.stop_requested:
+                raise KeyboardInterrupt
             if isinstance(item, Warn):
                 self._warn(item.topic, item.t_ns, item.text)
                 continue

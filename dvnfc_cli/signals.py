@@ -34,9 +34,37 @@ def sigterm_as_interrupt() -> contextlib.AbstractContextManager[None]:
     return _handling(signal.SIGTERM, _raise)
 
 
-def finalising() -> contextlib.AbstractContextManager[None]:
+class StopSignals:
+    """SIGINT (Ctrl-C) and SIGTERM (`kill`, `timeout`, a CI job cancelled) while a run's loop goes:
+    the first asks the loop to stop after its current step (`requested`; `signum` says which
+    signal), so that no compiled kernel is interrupted in the middle of a call and the run's
+    files are completed; a second one raises KeyboardInterrupt at once. `on_request` is called
+    with the first (the simulation's stop flag)."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self.signum: int = signal.SIGINT
+        self.on_request: Callable[[], None] | None = None
+
+    def __call__(self, signum: int, frame: object) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        self.signum = signum
+        if self.on_request is not None:
+            self.on_request()
+
+    @contextlib.contextmanager
+    def installed(self) -> Iterator[None]:
+        """This object handles SIGINT and SIGTERM inside the block."""
+        with _handling(signal.SIGINT, self), _handling(signal.SIGTERM, self):
+            yield
+
+
+@contextlib.contextmanager
+def finalising() -> Iterator[None]:
     """While a run's files are being completed (log closed, trajectories and summary written, a
-    fraction of a second), Ctrl-C is ignored unless pressed FORCE_AFTER times: a second press
+    fraction of a second), Ctrl-C and SIGTERM are ignored unless FORCE_AFTER come: a second press
     right after the first must not leave a run without its summary."""
     presses = 0
 
@@ -46,4 +74,5 @@ def finalising() -> contextlib.AbstractContextManager[None]:
         if presses >= FORCE_AFTER:
             raise KeyboardInterrupt
 
-    return _handling(signal.SIGINT, _count)
+    with _handling(signal.SIGINT, _count), _handling(signal.SIGTERM, _count):
+        yield

@@ -43,7 +43,7 @@ from dvnfc_cli.records import FloatArray, Odometry, TeammateMessage
 from dvnfc_cli.replay import Replayer, replay_topics_for_copy, trace_record
 from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario
 from dvnfc_cli.score.run_metrics import check_expectations, controller_step_percentiles
-from dvnfc_cli.signals import finalising
+from dvnfc_cli.signals import StopSignals, finalising
 from dvnfc_cli.sim.loop import SimProgress
 from dvnfc_cli.sim.sinks import CameraTick, UavTick
 
@@ -272,48 +272,55 @@ def run_replay(req: ReplayRequest, *, progress: bool = False) -> dict[str, Any]:
     partial = interrupted = False
     t_first_ns: int | None = None
     t_last_ns: int | None = None
+    stops = StopSignals()  # Ctrl-C or SIGTERM: the replay stops between two log messages
+
+    def stop_replay() -> None:
+        replayer.stop_requested = True
+
+    stops.on_request = stop_replay
     try:
-        for rs in replayer:
-            steps += 1
-            s = rs.step
-            t_first_ns = s.t_ns if t_first_ns is None else t_first_ns
-            t_last_ns = s.t_ns
-            tick = rs.tick or {}
-            K = replayer.intrinsics(s.uav_id)
-            mount_R, mount_p = replayer._mount(s.uav_id)
-            cam_tick = CameraTick(
-                s.t_ns,
-                s.uav_id,
-                None,
-                None,
-                K,
-                mount_R,
-                mount_p,
-                s,
-                bool(tick.get("gt_visible", False)),
-                bool(tick.get("dropped", False)),
-            )
-            sink.on_camera(cam_tick)
-            tum.on_camera(cam_tick)
-            if rr is not None:
-                rr.on_camera(cam_tick)
-            if s.fused is not None:
-                est_t.append(s.fused.t_ns * 1e-9)
-                est_p.append(s.fused.x[:3].copy())
-            if trace_f is not None:
-                trace_f.write(json.dumps(trace_record(rs), allow_nan=False) + "\n")
-            if s.controller_ms is not None:
-                controller_ms.append(s.controller_ms)
-            if show is not None and span_ns is not None and steps % 10 == 0:
-                t0_ns, t1_ns = span_ns
-                show(
-                    SimProgress(
-                        (s.t_ns - t0_ns) * 1e-9,
-                        (t1_ns - t0_ns) * 1e-9,
-                        time.perf_counter() - wall0,
-                        s.detection.found,
-                    )
+        with stops.installed():
+            for rs in replayer:
+                steps += 1
+                s = rs.step
+                t_first_ns = s.t_ns if t_first_ns is None else t_first_ns
+                t_last_ns = s.t_ns
+                tick = rs.tick or {}
+                K = replayer.intrinsics(s.uav_id)
+                mount_R, mount_p = replayer._mount(s.uav_id)
+                cam_tick = CameraTick(
+                    s.t_ns,
+                    s.uav_id,
+                    None,
+                    None,
+                    K,
+                    mount_R,
+                    mount_p,
+                    s,
+                    bool(tick.get("gt_visible", False)),
+                    bool(tick.get("dropped", False)),
                 )
+                sink.on_camera(cam_tick)
+                tum.on_camera(cam_tick)
+                if rr is not None:
+                    rr.on_camera(cam_tick)
+                if s.fused is not None:
+                    est_t.append(s.fused.t_ns * 1e-9)
+                    est_p.append(s.fused.x[:3].copy())
+                if trace_f is not None:
+                    trace_f.write(json.dumps(trace_record(rs), allow_nan=False) + "\n")
+                if s.controller_ms is not None:
+                    controller_ms.append(s.controller_ms)
+                if show is not None and span_ns is not None and steps % 10 == 0:
+                    t0_ns, t1_ns = span_ns
+                    show(
+                        SimProgress(
+                            (s.t_ns - t0_ns) * 1e-9,
+                            (t1_ns - t0_ns) * 1e-9,
+                            time.perf_counter() - wall0,
+                            s.detection.found,
+                        )
+                    )
     except BagError as err:
         error = err
         partial = True
@@ -383,7 +390,7 @@ def run_replay(req: ReplayRequest, *, progress: bool = False) -> dict[str, Any]:
         write_summary(out_dir / "summary.json", summary)
     summary["run_dir"] = str(out_dir)
     if interrupted:
-        raise RunInterrupted(summary)
+        raise RunInterrupted(summary, stops.signum)
     if error is not None:
         raise error
     _say_streams(replayer, own_log)

@@ -7,7 +7,6 @@ import datetime as _dt
 import json
 import math
 import shutil
-import signal
 import sys
 import tempfile
 import time
@@ -26,7 +25,7 @@ from dvnfc_cli.records import FloatArray, TeammateMessage
 from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario, resolve_scenario
 from dvnfc_cli.score.run_data import RunData, RunRecorder
 from dvnfc_cli.score.run_metrics import check_expectations, compute_metrics
-from dvnfc_cli.signals import finalising
+from dvnfc_cli.signals import StopSignals, finalising
 from dvnfc_cli.sim.sinks import CameraTick, SimSink, UavTick
 
 RUN_FILES = ("run.mcap", "summary.json", "scenario.yaml", "trajectories", "run.rrd")
@@ -234,24 +233,6 @@ def run_simulation(req: SimulateRequest) -> dict[str, Any]:
     return simulate_scenario(sc, req, source=str(path))
 
 
-class _Interrupts:
-    """SIGINT from the start of a simulate: the first asks the run to stop (the loop after its
-    current tick; during start-up, once the kernels are loaded and the world is built, before the
-    first tick), a second one raises KeyboardInterrupt at once. Once the loop has ended, the run's
-    files are completed under `signals.finalising()` instead."""
-
-    def __init__(self) -> None:
-        self.requested = False
-        self.sim: Any = None
-
-    def __call__(self, signum: int, frame: object) -> None:
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
-        if self.sim is not None:
-            self.sim.stop_requested = True
-
-
 def simulate_scenario(
     sc: Scenario,
     req: SimulateRequest,
@@ -268,12 +249,9 @@ def simulate_scenario(
         raise InputError(f"--camera must be rendered or geometric, not {req.camera!r}")
     if req.images not in ("png", "jpeg", "none"):
         raise InputError(f"--images must be png, jpeg or none, not {req.images!r}")
-    interrupts = _Interrupts()
-    previous = signal.signal(signal.SIGINT, interrupts)
-    try:
-        return _simulate(sc, req, source, extra_metadata, interrupts)
-    finally:
-        signal.signal(signal.SIGINT, previous)
+    stops = StopSignals()  # Ctrl-C while starting: stop before the first tick
+    with stops.installed():
+        return _simulate(sc, req, source, extra_metadata, stops)
 
 
 def _take_back(out_dir: Path, dir_existed: bool, rerun: Path | None, rerun_existed: bool) -> None:
@@ -298,7 +276,7 @@ def _simulate(
     req: SimulateRequest,
     source: str,
     extra_metadata: dict[str, dict[str, str]] | None,
-    interrupts: _Interrupts,
+    stops: StopSignals,
 ) -> dict[str, Any]:
     from dvnfc_cli.commands.kernels import prepare_kernels
     from dvnfc_cli.io.run_log import McapRunSink
@@ -351,8 +329,12 @@ def _simulate(
                 mcap.close()
         _take_back(out_dir, dir_existed, req.rerun_path, rerun_existed)
         raise
-    interrupts.sim = sim
-    sim.stop_requested = interrupts.requested  # Ctrl-C while starting: stop before the first tick
+    sim.stop_requested = stops.requested  # a signal while starting: stop before the first tick
+
+    def stop_sim() -> None:
+        sim.stop_requested = True
+
+    stops.on_request = stop_sim
     data.first_motion_s = sim.human.first_motion_s()
     tum = TumSink(uav_ids)
     sinks: list[SimSink] = [RunRecorder(data), mcap, tum]
@@ -398,7 +380,7 @@ def _simulate(
                 counters=sim.counters(),
             )
     if partial:
-        raise RunInterrupted(summary)
+        raise RunInterrupted(summary, stops.signum)
     return summary
 
 

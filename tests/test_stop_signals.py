@@ -1,0 +1,90 @@
+"""SIGTERM (what `kill`, `timeout`, a cancelled CI job and `docker stop` send) and Ctrl-C stop
+`simulate` and `replay bag` between two steps of the loop: the run's files are completed (a
+readable run.mcap with its summary section, summary.json `partial: true`, the trajectories), the
+exit is 128 + the signal (143, 130), and a signal never lands inside a compiled kernel."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from log_payloads import payloads
+
+DATASET = Path(__file__).resolve().parents[1] / "datasets" / "tower_10s" / "run.mcap"
+
+
+def _start(argv: list[str], out: Path, after_s: float) -> subprocess.Popen[bytes]:
+    """`dvnfc ARGV`, once its run.mcap exists and `after_s` more seconds have passed."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "dvnfc_cli.cli", *argv, "--out", str(out), "--json"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        start_new_session=True,
+    )
+    deadline = time.monotonic() + 120
+    while not (out / "run.mcap").exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+    time.sleep(after_s)
+    return proc
+
+
+def _check_stopped(proc: subprocess.Popen[bytes], out: Path, signum: int) -> dict[str, object]:
+    proc.send_signal(signum)
+    stdout, stderr = proc.communicate(timeout=120)
+    word = "terminated" if signum == signal.SIGTERM else "interrupted"
+    assert proc.returncode == 128 + signum, stderr.decode()
+    assert stderr.decode().strip().splitlines()[-1] == f"dvnfc: {word}"
+    assert b"Traceback" not in stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["partial"] is True and summary["pass"] is False
+    assert json.loads(stdout)["partial"] is True  # --json printed the partial summary
+    assert (out / "trajectories").is_dir()
+    return summary
+
+
+@pytest.mark.slow  # a whole subprocess simulate
+def test_sigterm_stops_a_simulation_like_ctrl_c(tmp_path: Path) -> None:
+    out = tmp_path / "sim"
+    proc = _start(["simulate", "--camera", "geometric"], out, after_s=3.0)
+    summary = _check_stopped(proc, out, signal.SIGTERM)
+    assert 0 < float(summary["duration_s"]) < 130  # type: ignore[arg-type]
+    topics = payloads(out / "run.mcap")  # mcap's seeking reader: needs the summary section
+    assert len(topics["/uav1/odom"]) > 50
+
+
+@pytest.mark.slow  # a whole subprocess replay
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_stops_a_replay_between_two_steps(tmp_path: Path, signum: int) -> None:
+    out = tmp_path / "rp"
+    proc = _start(["replay", "bag", str(DATASET), "--trace", str(tmp_path / "t.jsonl")], out, after_s=1.5)
+    if proc.poll() is not None:
+        pytest.skip("the replay finished before the signal could be sent")
+    _check_stopped(proc, out, signum)
+    topics = payloads(out / "run.mcap")
+    assert topics  # a complete, readable log of what was replayed
+    lines = (tmp_path / "t.jsonl").read_text().splitlines()
+    assert all(json.loads(x)["uav"] for x in lines)  # the trace ends on a whole line
+
+
+def test_the_first_signal_asks_and_the_second_raises() -> None:
+    from dvnfc_cli.signals import StopSignals
+
+    stops = StopSignals()
+    asked: list[bool] = []
+    stops.on_request = lambda: asked.append(True)
+    before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
+    with stops.installed():
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.05)  # the handler runs between bytecodes of the main thread
+        assert stops.requested and stops.signum == signal.SIGTERM and asked == [True]
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.5)
+    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
