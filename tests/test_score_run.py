@@ -111,6 +111,31 @@ def test_log_alone_scores_the_same_without_timings(rec: Recorded, tmp_path: Path
     _assert_metrics_equal(ours, _summary(rec.run)["metrics"], skip=timing)
 
 
+def test_a_partial_run_does_not_pass_its_score(rec: Recorded, tmp_path: Path) -> None:
+    """An interrupted run (summary.json `partial`) fails `score` whatever its metrics, with a
+    `duration_s` failure saying how far it got; the complete log alone is not partial."""
+    run = tmp_path / "cut"
+    shutil.copytree(rec.run, run)
+    summary = _summary(run)
+    summary["partial"] = True
+    (run / "summary.json").write_text(json.dumps(summary))
+    code, out, err = _invoke("score", str(run), "--json")
+    assert code == 1, err
+    doc = json.loads(out)
+    assert doc["partial"] is True and doc["pass"] is False
+    (cut,) = [f for f in doc["failures"] if f["check"] == "complete"]
+    assert cut["metric"] == "duration_s" and cut["bound"] == f">= {float(DURATION_S):g} (interrupted)"
+    assert cut["value"] == pytest.approx(float(DURATION_S)) and cut["excess"] == pytest.approx(0.0, abs=1e-9)
+    code, out, _ = _invoke("score", str(run))
+    assert "FAIL duration_s:" in out and "(interrupted)" in out
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    shutil.copy(rec.run / "run.mcap", alone / "run.mcap")
+    code, out, _ = _invoke("score", str(alone), "--json")
+    doc = json.loads(out)
+    assert doc["partial"] is False and not [f for f in doc["failures"] if f["check"] == "complete"]
+
+
 def test_score_json_reports_the_failed_expectation(rec: Recorded) -> None:
     code, out, err = _invoke("score", str(rec.run), "--json")
     assert code == 1, err

@@ -347,6 +347,12 @@ def test_a_killed_simulate_still_leaves_a_complete_log(tmp_path: Path) -> None:
     assert status.complete, status.error  # footer and summary written
     assert len(payloads(out / "run.mcap")["/uav1/odom"]) > 50
     assert not (out / "summary.json").exists()  # nothing pretends the run finished
+    scored = runner.invoke(app, ["score", str(out), "--json"])  # nor does score
+    doc = json.loads(scored.stdout)
+    assert scored.exit_code == 1 and doc["partial"] is True and doc["pass"] is False
+    (cut,) = [f for f in doc["failures"] if f["check"] == "complete"]
+    assert cut["metric"] == "duration_s" and 0 < cut["value"] < 130 and cut["excess"] > 0
+    assert "no summary.json" in cut["bound"]
 
 
 # --- Ctrl-C and failures during start-up (kernels loading, world being built) -------------------

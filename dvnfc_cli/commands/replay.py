@@ -42,7 +42,11 @@ from dvnfc_cli.io import rosmsg
 from dvnfc_cli.records import FloatArray, Odometry, TeammateMessage
 from dvnfc_cli.replay import Replayer, replay_topics_for_copy, trace_record
 from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario
-from dvnfc_cli.score.run_metrics import check_expectations, controller_step_percentiles
+from dvnfc_cli.score.run_metrics import (
+    check_expectations,
+    controller_step_percentiles,
+    incomplete_run_failure,
+)
 from dvnfc_cli.signals import StopSignals, finalising
 from dvnfc_cli.sim.loop import SimProgress
 from dvnfc_cli.sim.sinks import CameraTick, UavTick
@@ -379,6 +383,10 @@ def run_replay(req: ReplayRequest, *, progress: bool = False) -> dict[str, Any]:
                 "pass": not partial,
                 "failures": [],
             }
+            if partial:
+                whole_s = None if span_ns is None else (span_ns[1] - span_ns[0]) * 1e-9
+                why = "interrupted" if interrupted else "the log could not be read to its end"
+                summary["failures"] = [incomplete_run_failure(replayed_s, whole_s, why)]
             write_summary(out_dir / "summary.json", summary)
     if error is None:
         summary["metrics"] = _with_spec_metrics(out_dir, metrics)

@@ -22,7 +22,7 @@ from dvnfc_cli.io.bag_reader import MCAP_MAGIC, ROS1_MAGIC, SQLITE_MAGIC
 from dvnfc_cli.records import FloatArray
 from dvnfc_cli.score.ape import ape_arrays, read_tum_fast
 from dvnfc_cli.score.log_reader import LoadedRun, estimate_track, load_run, per_uav_human_error
-from dvnfc_cli.score.run_metrics import check_expectations, compute_metrics
+from dvnfc_cli.score.run_metrics import check_expectations, compute_metrics, incomplete_run_failure
 
 
 @dataclass(frozen=True)
@@ -210,12 +210,18 @@ def score_run(req: ScoreRequest) -> dict[str, Any]:
     failures: list[dict[str, Any]] = [
         {**f, "check": "expect"} for f in check_expectations(metrics, sc.expect)
     ]
+    incomplete = run.incomplete
+    if incomplete is not None:  # a run cut short does not pass, whatever its metrics say
+        failures.append(
+            {**incomplete_run_failure(run.data.sim_s, sc.duration_s, incomplete), "check": "complete"}
+        )
     result: dict[str, Any] = {
         "run": str(req.run),
         "kind": "run",
         "scenario": sc.name,
         "seed": sc.seed,
         "camera": run.camera,
+        "partial": incomplete is not None,
         "metrics": finite_metrics(metrics),
         "expect": dict(sc.expect),
         "per_uav": per_uav_human_error(run.data),

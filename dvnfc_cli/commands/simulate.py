@@ -24,7 +24,7 @@ from dvnfc_cli.io.paths import why_unwritable
 from dvnfc_cli.records import FloatArray, TeammateMessage
 from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario, resolve_scenario
 from dvnfc_cli.score.run_data import RunData, RunRecorder
-from dvnfc_cli.score.run_metrics import check_expectations, compute_metrics
+from dvnfc_cli.score.run_metrics import check_expectations, compute_metrics, incomplete_run_failure
 from dvnfc_cli.signals import StopSignals, finalising
 from dvnfc_cli.sim.sinks import CameraTick, SimSink, UavTick
 
@@ -397,6 +397,8 @@ def _write_run_summary(
     """summary.json of the run (SPEC), returned with `run_dir`."""
     metrics = compute_metrics(data)
     failures = check_expectations(metrics, sc.expect)
+    if partial:  # says why a partial run does not pass, as a bound missed does
+        failures.append(incomplete_run_failure(data.sim_s, sc.duration_s, "interrupted"))
     summary: dict[str, Any] = {
         "scenario": sc.name,
         "seed": sc.seed,

@@ -58,6 +58,17 @@ class LoadedRun:
     dvnfc_version: str = ""
 
     @property
+    def incomplete(self) -> str | None:
+        """Why the run did not reach its end, None if it did: its summary.json says `partial`
+        (interrupted), or, a simulation's log without a summary (killed), its last control tick
+        is before the scenario's duration."""
+        if self.summary is not None:
+            return "interrupted" if self.summary.get("partial") is True else None
+        if self.run_info and self.data.sim_s + 0.5 / self.scenario.tracker.rate_hz < self.scenario.duration_s:
+            return "the log ends early and the run has no summary.json"
+        return None
+
+    @property
     def camera(self) -> str:
         if self.summary is not None and isinstance(self.summary.get("camera"), str):
             return str(self.summary["camera"])

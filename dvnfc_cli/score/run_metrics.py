@@ -134,6 +134,19 @@ NULL_MEANS_NOTHING_NEAR: Final = frozenset({"min_uav_separation_m", "min_obstacl
 walkways or obstacles): as far as can be, they meet any `_min` bound."""
 
 
+def incomplete_run_failure(reached_s: float, whole_s: float | None, why: str) -> dict[str, object]:
+    """The failure entry of a run that did not reach its end (interrupted, a log that ends
+    early): metric `duration_s`, the seconds it reached against the whole run's, and why."""
+    if whole_s is None:
+        return {"metric": "duration_s", "value": reached_s, "bound": f"the whole run ({why})", "excess": None}
+    return {
+        "metric": "duration_s",
+        "value": reached_s,
+        "bound": f">= {whole_s:g} ({why})",
+        "excess": max(0.0, whole_s - reached_s),
+    }
+
+
 def check_expectations(
     metrics: Mapping[str, float | int | None], expect: Mapping[str, float]
 ) -> list[dict[str, object]]:
