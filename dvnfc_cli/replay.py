@@ -243,6 +243,9 @@ class Replayer:
         if not self.uav_ids:
             damage = f" (the log is {self.reader.damage})" if self.reader.damage else ""
             raise BagError(f"no UAV streams found (images or odometry per UAV){damage}", path=self.path)
+        self.stream_warnings: list[str] = []
+        """What the replay cannot do with the streams it found (said on stderr)."""
+        self._check_pose_sources()
         self.mounts = _mounts_from_log(self.reader)
         """Camera mount per UAV: a dvnfc log's recorded one, else the bag's tf (base -> the
         image's frame), else the configured camera (pitched down by camera.pitch_deg, no offset)."""
@@ -340,6 +343,44 @@ class Replayer:
         if CAMERA_TICK_TOPIC in {t.name for t in self.reader.topics()}:
             topics.append(CAMERA_TICK_TOPIC)
         return topics + list(self.passthrough_topics)
+
+    def _check_pose_sources(self) -> None:
+        """A camera without any pose (nothing its stack sees can be placed in the world), or no
+        camera at all (the stacks see nothing): in a dvnfc log, where these are SPEC's topics, a
+        missing topic and bad input; in another bag, a warning in `stream_warnings` (its frames
+        still go through the detector; a bag of poses alone still replays its odometry)."""
+        own = "dvnfc" in self.reader.metadata()
+        damage = f" (the log is {self.reader.damage})" if self.reader.damage else ""
+        present = {t.name for t in self.reader.topics()}
+        ticks = CAMERA_TICK_TOPIC in present
+        if not ticks and not any(u.topic("image") for u in self.streams.uavs.values()):
+            text = (
+                "no camera: no UAV has an image stream (sensor_msgs/Image or CompressedImage)"
+                + (" and the log has no /dvnfc/camera_tick" if own else "")
+            )
+            if own:
+                raise BagError(f"{text}: the stacks would have nothing to see{damage}", path=self.path)
+            self.stream_warnings.append(
+                f"{self.path}: {text}: the replay feeds the stacks odometry only (no detections, "
+                f"estimates or desired poses); name one in --topics MAP.yaml as uavs.{self.uav_ids[0]}.image"
+            )
+        for uid in self.uav_ids:
+            u = self.streams.uavs[uid]
+            camera = u.topic("image") or (CAMERA_TICK_TOPIC if ticks else None)
+            if camera is None or u.get("odom") is not None:
+                continue
+            if own:
+                raise BagError(
+                    f"{uid}: no /{uid}/odom topic: the odometry its stack needs for the camera "
+                    f"({camera}) is missing{damage}",
+                    path=self.path,
+                )
+            self.stream_warnings.append(
+                f"{self.path}: {uid}: no odometry for its camera ({camera}): no Odometry, PoseStamped "
+                "or PoseWithCovarianceStamped topic and no tf chain down to its body frame, so its "
+                "frames go through the detector only (blobs, nothing placed in the world); name one "
+                f"in --topics MAP.yaml as uavs.{uid}.odom (a topic, or tf:PARENT->CHILD)"
+            )
 
     # -- stepping -------------------------------------------------------------------------------
 

@@ -99,8 +99,9 @@ class OnboardStack:
 
     def on_frame(self, frame: CameraFrame) -> StackStep:
         """Run the detector on a camera frame, then the rest of the stack."""
-        if self.odom is None:
-            return self.on_detection(Detection(frame.t_ns, self.uav_id, None, None, None))
+        if self.odom is None:  # no pose yet: the blob is found, but cannot be placed in the world
+            blob = self.detector.find_blob(frame.image, frame.encoding, frame.depth_m)
+            return self.on_detection(Detection(frame.t_ns, self.uav_id, blob, None, None))
         candidates = self.detector.detect_candidates(
             frame, self.odom, self.cfg.camera, self.cfg.detector.max_candidates
         )

@@ -142,6 +142,27 @@ def test_replay_of_another_bag_says_what_it_picked(tmp_path: Path) -> None:
     assert summary["pass"] is True and summary["failures"] == []  # the defaults expect nothing
 
 
+def test_a_camera_without_poses_is_said_and_its_frames_still_go_through_the_detector(tmp_path: Path) -> None:
+    bag = write_ros2(tmp_path / "bag", [x for x in _camera() if not x[0].endswith("/odom")])
+    result, summary, lines = replay_traced(bag, tmp_path / "o")
+    assert (
+        f"dvnfc: warning: {bag}: uav1: no odometry for its camera (/uav1/camera/image_raw)" in result.stderr
+    )
+    assert "name one in --topics MAP.yaml as uavs.uav1.odom" in result.stderr
+    assert summary["metrics"]["frames"] == N and summary["counters"]["frames_without_odometry"] == N
+    assert summary["metrics"]["blobs"] == N and summary["metrics"]["detections"] == 0
+    assert all(line["blob_centroid_px"] is not None and line["detection_p_world_m"] is None for line in lines)
+
+
+def test_poses_without_a_camera_are_said_and_replayed(tmp_path: Path) -> None:
+    bag = write_ros2(tmp_path / "bag", [x for x in _camera() if x[0].endswith("/odom")])
+    result, summary, lines = replay_traced(bag, tmp_path / "o")
+    assert f"dvnfc: warning: {bag}: no camera: no UAV has an image stream" in result.stderr
+    assert "the replay feeds the stacks odometry only" in result.stderr
+    assert summary["counters"]["odometry"] == N and summary["metrics"]["steps"] == 0 and lines == []
+    assert np.loadtxt(tmp_path / "o" / "trajectories" / "uav1.tum").shape == (N, 8)
+
+
 @pytest.mark.parametrize(
     ("text", "message"),
     [

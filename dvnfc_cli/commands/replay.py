@@ -132,7 +132,7 @@ def _say_streams(replayer: Replayer, own_log: bool) -> None:
     print(f"dvnfc: {replayer.streams.brief()}", file=sys.stderr)
     for note in replayer.mount_notes:
         print(f"dvnfc: {note}", file=sys.stderr)
-    for w in replayer.streams.warnings:
+    for w in (*replayer.streams.warnings, *replayer.stream_warnings):
         print(f"dvnfc: warning: {w}", file=sys.stderr)
 
 

@@ -1,9 +1,12 @@
-"""A dvnfc log whose embedded metadata is damaged (the resolved scenario, a camera mount) is bad
-input: `replay bag` and `score` say so in one line naming the log and the metadata record, exit 2,
-no traceback. The logs are `datasets/tower_10s/run.mcap` rewritten here with one record changed."""
+"""A dvnfc log that is damaged is bad input: embedded metadata that does not parse (the resolved
+scenario, a camera mount), or one of SPEC's topics that the replay needs missing (a UAV's
+/K/odom, every camera). `replay bag` and `score` say so in one line naming the log and the
+record or topic, exit 2, no traceback. The logs are `datasets/tower_10s/run.mcap` rewritten here
+with one record changed or some topics left out."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -17,8 +20,11 @@ runner = CliRunner()
 DATASET = Path(__file__).resolve().parents[1] / "datasets" / "tower_10s" / "run.mcap"
 
 
-def rewrite_metadata(src: Path, dst: Path, name: str, record: dict[str, str]) -> Path:
-    """`src` copied message for message into `dst`, with metadata record `name` replaced."""
+def rewrite_metadata(
+    src: Path, dst: Path, name: str, record: dict[str, str], drop: Callable[[str], bool] = lambda t: False
+) -> Path:
+    """`src` copied message for message into `dst`, with metadata record `name` replaced and the
+    topics for which `drop` is true left out."""
     with src.open("rb") as f_in, dst.open("wb") as f_out:
         reader = make_reader(f_in)
         summary = reader.get_summary()
@@ -31,9 +37,11 @@ def rewrite_metadata(src: Path, dst: Path, name: str, record: dict[str, str]) ->
         channel_ids = {
             cid: w.register_channel(c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0), c.metadata)
             for cid, c in summary.channels.items()
+            if not drop(c.topic)
         }
         for _schema, channel, msg in reader.iter_messages(log_time_order=False):
-            w.add_message(channel_ids[channel.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
+            if channel.id in channel_ids:
+                w.add_message(channel_ids[channel.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
         for meta in reader.iter_metadata():
             w.add_metadata(meta.name, record if meta.name == name else meta.metadata)
         w.finish()
@@ -88,10 +96,38 @@ def test_damaged_log_metadata_is_one_error_line(
 
 def test_the_undamaged_copy_replays(tmp_path: Path, metadata_names: list[str]) -> None:
     """The rewriting itself keeps the log usable (the errors above are the record's)."""
-    log = tmp_path / "copy.mcap"
-    with DATASET.open("rb") as f:
-        scenario = next(m.metadata for m in make_reader(f).iter_metadata() if m.name == "scenario")
-    rewrite_metadata(DATASET, log, "scenario", scenario)
+    log = rewrite_metadata(DATASET, tmp_path / "copy.mcap", "scenario", _scenario_record())
     result = runner.invoke(app, ["replay", "bag", str(log), "--out", str(tmp_path / "o"), "--to", "2"])
     assert result.exit_code in (0, 1), result.output
     assert (tmp_path / "o" / "summary.json").exists()
+
+
+def _scenario_record() -> dict[str, str]:
+    with DATASET.open("rb") as f:
+        return dict(next(m.metadata for m in make_reader(f).iter_metadata() if m.name == "scenario"))
+
+
+@pytest.mark.parametrize(
+    ("dropped", "message"),
+    [
+        (
+            lambda t: t == "/uav2/odom",
+            "uav2: no /uav2/odom topic: the odometry its stack needs for the camera "
+            "(/uav2/camera/image_raw/compressed) is missing",
+        ),
+        (
+            lambda t: t == "/dvnfc/camera_tick" or "/camera/image" in t,
+            "no camera: no UAV has an image stream (sensor_msgs/Image or CompressedImage) and the log "
+            "has no /dvnfc/camera_tick: the stacks would have nothing to see",
+        ),
+    ],
+)
+def test_a_missing_topic_of_a_dvnfc_log_is_one_error_line(
+    tmp_path: Path, dropped: Callable[[str], bool], message: str
+) -> None:
+    log = rewrite_metadata(DATASET, tmp_path / "cut.mcap", "scenario", _scenario_record(), drop=dropped)
+    out = tmp_path / "o"
+    result = runner.invoke(app, ["replay", "bag", str(log), "--out", str(out)])
+    assert result.exit_code == 2, result.output
+    assert result.stderr == f"dvnfc: error: {log}: {message}\n"
+    assert not out.exists()  # refused before anything was written
