@@ -354,9 +354,8 @@ class Replayer:
         present = {t.name for t in self.reader.topics()}
         ticks = CAMERA_TICK_TOPIC in present
         if not ticks and not any(u.topic("image") for u in self.streams.uavs.values()):
-            text = (
-                "no camera: no UAV has an image stream (sensor_msgs/Image or CompressedImage)"
-                + (" and the log has no /dvnfc/camera_tick" if own else "")
+            text = "no camera: no UAV has an image stream (sensor_msgs/Image or CompressedImage)" + (
+                " and the log has no /dvnfc/camera_tick" if own else ""
             )
             if own:
                 raise BagError(f"{text}: the stacks would have nothing to see{damage}", path=self.path)

@@ -454,3 +454,16 @@ def test_a_rerun_path_under_a_file_is_refused_and_leaves_no_run_directory(tmp_pa
     assert result.exit_code == 2
     assert "is a file, not a directory" in result.stderr and len(result.stderr.strip().splitlines()) == 1
     assert not out.exists()
+
+
+@pytest.mark.parametrize(("option", "value"), [("--duration", "1"), ("--seed", "3")])
+def test_a_bad_set_that_an_option_replaces_is_still_refused(tmp_path: Path, option: str, value: str) -> None:
+    key = "duration_s" if option == "--duration" else "seed"
+    out = tmp_path / "o"
+    result = runner.invoke(
+        app, ["simulate", "--camera", "geometric", option, value, "--set", f"{key}=abc", "--out", str(out)]
+    )
+    assert result.exit_code == 2
+    kind = "a number" if key == "duration_s" else "an integer"
+    assert result.stderr.endswith(f": {key}: expected {kind}, got string 'abc' (from --set)\n")
+    assert not out.exists()

@@ -216,6 +216,9 @@ def resolve_request(req: SimulateRequest) -> tuple[Path, Scenario]:
         raise InputError(f"--duration must be a positive, finite number of seconds, not {req.duration_s!r}")
     path = resolve_scenario(req.scenario)
     overrides = list(req.overrides)
+    replaced = {k for k, v in (("seed", req.seed), ("duration_s", req.duration_s)) if v is not None}
+    if any(o.partition("=")[0].strip() in replaced for o in overrides):
+        load_scenario(path, overrides)  # a --set that --seed / --duration replaces is still checked
     if req.seed is not None:
         overrides.append(f"seed={req.seed}")
     if req.duration_s is not None:
