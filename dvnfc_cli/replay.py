@@ -784,7 +784,11 @@ class Replayer:
                 )
                 self.counters.frames_without_depth += 1
                 depth = None
-            out.append(self._generic_step(uid, t_log, image, encoding, depth, odom))
+            try:
+                out.append(self._generic_step(uid, t_log, image, encoding, depth, odom))
+            except DvnfcError as err:  # about the colour image, whichever message let it go
+                topic = self.streams.uavs[uid].topic("image") or uid
+                self._warn(topic, t_log, f"{topic} at t={t_log} ns: {err}")
         return out
 
     def _awaits_pose(self, uid: str, stamp: int) -> bool:

@@ -436,6 +436,20 @@ def test_per_message_warnings_are_capped_per_topic_and_all_counted(tmp_path: Pat
     assert all("yuv420" in x for x in lines[:WARNINGS_PRINTED]) and "counted in the summary" in lines[-1]
 
 
+def test_a_colour_stream_in_a_depth_encoding_is_warned_about_on_its_own_topic(tmp_path: Path) -> None:
+    """16UC1 on the colour topic, with a depth topic beside it: the frame is built when its depth
+    comes, and the warning still names the colour topic."""
+    content = []
+    for topic, t, msg in _camera():
+        if topic.endswith("image_raw"):
+            msg = rm.image_msg(t, np.full((H, W), 1000, np.uint16), "16UC1", frame_id=FRAME)
+        content.append((topic, t, msg))
+    bag = write_ros2(tmp_path / "bag", content)
+    result, summary, _lines = replay_traced(bag, tmp_path / "o")
+    assert summary["counters"]["warnings"] == {"/uav1/camera/image_raw": N}
+    assert "/uav1/camera/image_raw at t=" in result.stderr and "unsupported encoding '16UC1'" in result.stderr
+
+
 def test_camera_info_for_images_resized_after_calibration_is_scaled(tmp_path: Path) -> None:
     """camera_info for 640x480, images 320x240 (republished smaller): its K, halved, instead of
     the configured 60 deg pinhole. A 50 deg camera: the same detections as its own 320x240 K."""
