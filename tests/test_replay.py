@@ -66,6 +66,12 @@ def test_open_loop_replay_reproduces_the_recorded_stack_outputs_exactly(
                 compared += len(a[topic])
     assert compared > 100
     assert any(f"/{k}/desired_pose" in a for k in ("uav1", "uav2", "uav3"))
+
+    def ticks(p: dict[str, list[tuple[int, bytes]]]) -> list[tuple[int, str, bool, bool, bool]]:
+        rows = [(t, json.loads(bytes(d[8:]).rstrip(b"\x00").decode())) for t, d in p["/dvnfc/camera_tick"]]
+        return [(t, j["uav"], j["detected"], j["blob"], j["gated"]) for t, j in rows]
+
+    assert ticks(b) == ticks(a)  # the camera ticks say the same (a detection read back keeps its blob flag)
     summary = json.loads(result.stdout)
     assert summary["metrics"]["human_rmse_m"] < 0.35
 

@@ -173,7 +173,8 @@ class RunLogEncoder:
                 {
                     "uav": tick.uav_id,
                     "detected": step.detection.found,
-                    "blob": step.detection.blob is not None,
+                    # a detection read back from a log (replay) has lost its blob, not had none
+                    "blob": step.detection.blob is not None or step.detection.found,
                     "gated": step.gated,
                     "gt_visible": tick.gt_visible,
                     "dropped": tick.dropped,
