@@ -1037,7 +1037,12 @@ def _build(raw: Any, *, file: str, overrides: Sequence[str], base_dir: Path | No
         message = err.message
         if _FROM_SET not in message and _from_set(err.field, overridden):
             message += _FROM_SET
-        elif _FROM_SET not in message and original is not None and _valid(original, file, base_dir):
+        elif (
+            _FROM_SET not in message
+            and overridden
+            and original is not None
+            and _valid(original, file, base_dir)
+        ):
             # a field the user did not set, made invalid by one that was set
             message += f" (after --set {', '.join(overridden)})"
         raise ScenarioError(message, file=file, field=err.field) from None

@@ -643,6 +643,8 @@ def test_bad_overrides(tmp_path: Path, override: str, field: str, message: str) 
     assert message in info.value.reason
     if "--set expects" not in message:
         assert "(from --set)" in str(info.value)
+    else:  # the override that cannot be read is named: nothing to say about what came after it
+        assert str(info.value).endswith(f"got {override!r}")
     assert str(info.value).startswith(f"scenario {path}: ")
 
 
