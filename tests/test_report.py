@@ -146,3 +146,16 @@ def test_report_loads_in_headless_chromium(tmp_path: Path) -> None:
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     _check_document(proc.stdout, 2)
+
+
+def test_a_report_under_a_file_says_which_file_is_in_the_way(tmp_path: Path) -> None:
+    from dvnfc_cli.errors import InputError
+
+    blocker = tmp_path / "afile"
+    blocker.write_text("x")
+    with pytest.raises(InputError) as info:
+        write_report(blocker / "r.html", _result(), scenario=load_scenario(default_scenario_path()), plots=[])
+    assert (
+        str(info.value)
+        == f"{blocker / 'r.html'}: cannot write the report: {blocker} is a file, not a directory"
+    )

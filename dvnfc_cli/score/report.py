@@ -17,6 +17,7 @@ from typing import Any
 from dvnfc_cli import __version__
 from dvnfc_cli.config import Scenario
 from dvnfc_cli.errors import InputError
+from dvnfc_cli.io.paths import why_unwritable
 
 _CSS = """
 body { font-family: -apple-system, "Segoe UI", Helvetica, Arial, sans-serif; margin: 2em auto;
@@ -263,5 +264,5 @@ def write_report(
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(text, encoding="utf-8")
     except OSError as err:
-        raise InputError(f"cannot write the report: {err.strerror}", path=out) from err
+        raise InputError(f"cannot write the report: {why_unwritable(out, err)}", path=out) from err
     return out
