@@ -425,20 +425,21 @@ class Replayer:
 
             print(f"dvnfc: warning: {topic}: {text}", file=sys.stderr)
 
-    def _prefetched(self) -> Iterator[tuple[Any, Any]]:
+    def _prefetched(self) -> Iterator[tuple[Any, Any, list[str]]]:
         """The log's items in order, images already decoded on a reader thread.
 
         PNG/JPEG decoding releases the GIL, so it overlaps with the stack on another core.
-        Items are (Decoded | Warn, decoded image tuple | DvnfcError | None).
+        Items are (Decoded | Warn, decoded image tuple | DvnfcError | None, the decoder's
+        complaints about an image that still decoded).
         """
         from dvnfc_cli.io.bag_reader import Warn
 
-        q: queue.Queue[tuple[Any, Any]] = queue.Queue(maxsize=PREFETCH_DEPTH)
+        q: queue.Queue[tuple[Any, Any, list[str]]] = queue.Queue(maxsize=PREFETCH_DEPTH)
         stop = threading.Event()
         done = object()
         image_topics = {t for t, (_u, k) in self._route.items() if k in ("image", "depth")}
 
-        def put(entry: tuple[Any, Any]) -> bool:
+        def put(entry: tuple[Any, Any, list[str]]) -> bool:
             while not stop.is_set():
                 try:
                     q.put(entry, timeout=0.1)
@@ -451,29 +452,30 @@ class Replayer:
             try:
                 for item in self.reader.decoded(self._topics(), start_ns=self.start_ns, stop_ns=self.stop_ns):
                     dec: Any = None
+                    complaints: list[str] = []
                     if not isinstance(item, Warn) and item.topic in image_topics:
                         try:
-                            dec = rosmsg.image_from_msg(item.msg)
+                            dec = rosmsg.image_from_msg(item.msg, on_warning=complaints.append)
                         except DvnfcError as err:
                             dec = err
-                    if not put((item, dec)):
+                    if not put((item, dec, complaints)):
                         return
             except BaseException as err:  # handed to the consumer, re-raised there
-                put((done, err))
+                put((done, err, []))
                 return
-            put((done, None))
+            put((done, None, []))
 
         thread = threading.Thread(target=produce, name="dvnfc-replay-reader", daemon=True)
         thread.start()
         try:
             with short_switch_interval():  # the reader hands decoded images back promptly
                 while True:
-                    item, dec = q.get()
+                    item, dec, complaints = q.get()
                     if item is done:
                         if dec is not None:
                             raise dec
                         return
-                    yield item, dec
+                    yield item, dec, complaints
         finally:
             stop.set()
             thread.join(timeout=5.0)
@@ -503,13 +505,15 @@ class Replayer:
         from dvnfc_cli.io.bag_reader import Warn
 
         self._preroll()
-        for item, decoded_image in self._prefetched():
+        for item, decoded_image, complaints in self._prefetched():
             if self.stop_requested:
                 raise KeyboardInterrupt
             if isinstance(item, Warn):
                 self._warn(item.topic, item.t_ns, item.text)
                 continue
             topic, _msgtype, t_ns, msg = item
+            for text in complaints:  # the image decoded: it is used, and what was wrong is said
+                self._warn(topic, t_ns, f"{topic} at t={t_ns} ns: {text}")
             try:
                 if isinstance(decoded_image, DvnfcError):
                     raise decoded_image

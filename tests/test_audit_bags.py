@@ -450,6 +450,27 @@ def test_a_colour_stream_in_a_depth_encoding_is_warned_about_on_its_own_topic(tm
     assert "/uav1/camera/image_raw at t=" in result.stderr and "unsupported encoding '16UC1'" in result.stderr
 
 
+def test_a_jpeg_the_decoder_complains_about_is_used_and_warned_about_on_its_topic(tmp_path: Path) -> None:
+    """Bytes between a JPEG's data and its end marker: libjpeg decodes it and complains. The
+    complaint is a per-message warning naming the topic and stamp, counted like the others."""
+    ok, enc = cv2.imencode(".jpg", cv2.cvtColor(_rgb(), cv2.COLOR_RGB2BGR))
+    assert ok
+    jpeg = enc.tobytes()
+    damaged = jpeg[:-2] + b"\x00" * 40 + jpeg[-2:]  # 40 extraneous bytes before 0xFFD9
+    content = []
+    for topic, t, msg in _camera(depth=None):
+        if topic.endswith("image_raw"):
+            topic, msg = f"{topic}/compressed", rm.compressed_image_msg_of(t, "jpeg", damaged, frame_id=FRAME)
+        content.append((topic, t, msg))
+    bag = write_ros2(tmp_path / "bag", content)
+    result, summary, _lines = replay_traced(bag, tmp_path / "o")
+    topic = "/uav1/camera/image_raw/compressed"
+    assert summary["counters"]["warnings"] == {topic: N} and summary["metrics"]["blobs"] == N  # used
+    first = next(x for x in result.stderr.splitlines() if "decoder warning" in x)
+    assert first.startswith(f"dvnfc: warning: {topic} at t={T0 + 2} ns: compressed image (format 'jpeg')")
+    assert "extraneous bytes before marker 0xd9" in first
+
+
 def test_camera_info_for_images_resized_after_calibration_is_scaled(tmp_path: Path) -> None:
     """camera_info for 640x480, images 320x240 (republished smaller): its K, halved, instead of
     the configured 60 deg pinhole. A 50 deg camera: the same detections as its own 320x240 K."""

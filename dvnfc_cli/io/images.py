@@ -472,27 +472,32 @@ def _to_encoding(img: NDArray[Any], have: str, want: str) -> NDArray[Any]:
     return np.asarray(cv2.cvtColor(img, code))
 
 
-def decode_compressed_msg(msg: CompressedLike) -> tuple[NDArray[Any], str]:
+def decode_compressed_msg(
+    msg: CompressedLike, *, on_warning: Callable[[str], None] | None = None
+) -> tuple[NDArray[Any], str]:
     """sensor_msgs/CompressedImage -> (array, encoding).
 
     Formats: `jpeg`, `png` (or anything cv2 reads), image_transport's
     `"<enc>; <jpeg|png> compressed <enc2>"`, and compressed_depth_image_transport's
     `"16UC1; compressedDepth [png|rvl]"` / `"32FC1; compressedDepth [png|rvl]"`
-    (12-byte header, 32FC1 as quantised inverse depth with depthQuantA/B).
+    (12-byte header, 32FC1 as quantised inverse depth with depthQuantA/B). A decoder's
+    complaint about an image that still decodes goes to `on_warning` (see `imdecode`).
     """
-    return decode_compressed(str(msg.format), msg.data)
+    return decode_compressed(str(msg.format), msg.data, on_warning=on_warning)
 
 
-def decode_compressed(fmt: str, data_in: Any) -> tuple[NDArray[Any], str]:
+def decode_compressed(
+    fmt: str, data_in: Any, *, on_warning: Callable[[str], None] | None = None
+) -> tuple[NDArray[Any], str]:
     """`decode_compressed_msg` of a CompressedImage's two fields: its format and data (bytes or
     a uint8 array), e.g. the pair `encode_compressed` returns."""
     original, codec = _parse_format(fmt)
     data = _as_bytes(data_in)
     if "compresseddepth" in codec or "compresseddepth" in fmt.lower():
-        return _decode_compressed_depth(data, original or "16UC1", codec, fmt)
+        return _decode_compressed_depth(data, original or "16UC1", codec, fmt, on_warning)
     if original is not None and original not in _LAYOUT:
         raise ImageError(f"unsupported compressed image encoding {original!r} in format {fmt!r}")
-    img = imdecode(data, f"compressed image (format {fmt!r})")
+    img = imdecode(data, f"compressed image (format {fmt!r})", on_warning=on_warning)
     have = _natural_encoding(img)
     if original in DEPTH_ENCODINGS:
         if original != "16UC1" or img.ndim != 2 or img.dtype != np.uint16:
@@ -503,7 +508,11 @@ def decode_compressed(fmt: str, data_in: Any) -> tuple[NDArray[Any], str]:
 
 
 def _decode_compressed_depth(
-    data: NDArray[np.uint8], encoding: str, codec: str, fmt: str
+    data: NDArray[np.uint8],
+    encoding: str,
+    codec: str,
+    fmt: str,
+    on_warning: Callable[[str], None] | None = None,
 ) -> tuple[NDArray[np.float32], str]:
     if encoding not in DEPTH_ENCODINGS:
         raise ImageError(f"compressedDepth needs 16UC1 or 32FC1, format {fmt!r} says {encoding!r}")
@@ -525,7 +534,11 @@ def _decode_compressed_depth(
     if method == "rvl":
         inv = _rvl_image(payload)
     else:
-        img = imdecode(np.frombuffer(payload, dtype=np.uint8), f"compressedDepth png (format {fmt!r})")
+        img = imdecode(
+            np.frombuffer(payload, dtype=np.uint8),
+            f"compressedDepth png (format {fmt!r})",
+            on_warning=on_warning,
+        )
         if img.ndim != 2 or img.dtype != np.uint16:
             raise ImageError(
                 f"compressedDepth png holds a {img.dtype} image of shape {img.shape}, not 16-bit mono"

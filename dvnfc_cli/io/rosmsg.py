@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Final
 
@@ -564,10 +564,13 @@ def compressed_depth_msg(
     )
 
 
-def image_from_msg(msg: Any) -> tuple[int, NDArray[Any], str]:
-    """Image or CompressedImage -> (t_ns, array, encoding) via images.decode_*."""
+def image_from_msg(
+    msg: Any, *, on_warning: Callable[[str], None] | None = None
+) -> tuple[int, NDArray[Any], str]:
+    """Image or CompressedImage -> (t_ns, array, encoding) via images.decode_*; a decoder's
+    complaint about a compressed image that still decodes goes to `on_warning`."""
     if hasattr(msg, "format"):
-        array, encoding = images.decode_compressed_msg(msg)
+        array, encoding = images.decode_compressed_msg(msg, on_warning=on_warning)
     else:
         array, encoding = images.decode_image_msg(msg)
     return t_ns_of(msg.header), array, encoding
