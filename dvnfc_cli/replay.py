@@ -762,6 +762,15 @@ class Replayer:
                     or any(d[0] > stamp + DEPTH_TOL_NS for d in pend.depths)
                 ):
                     self.counters.frames_without_depth += 1  # its depth never came
+                    if not flush:  # (at the end of the log, the last depth may just be cut off)
+                        self._warn_once(
+                            self.streams.uavs[uid].topic("depth") or uid,
+                            "unpaired",
+                            f"no depth image within {DEPTH_TOL_NS / 1e6:g} ms of the header stamp of the "
+                            f"colour image at {stamp} ns: such frames go without depth (nothing placed in "
+                            "the world; counted in counters.frames_without_depth); do the two streams' "
+                            "stamps agree?",
+                        )
                 else:
                     return out  # wait for its depth
             pend.waiting.pop(0)

@@ -63,11 +63,12 @@ def _depth_msg(t: int, encoding: str = "16UC1", metres: float = 5.0) -> Any:
 
 
 def _camera(
-    ns: str = "/uav1", *, depth: str | None = "16UC1", depth_lag_ns: int = 0, info: bool = True
+    ns: str = "/uav1", *, depth: str | None = "16UC1", depth_lag_ns: int = 0, info: bool = True, n: int = N
 ) -> list[tuple[str, int, Any]]:
-    """(topic, log time, message) of one UAV: odometry, camera_info, image, depth (same stamps)."""
+    """(topic, log time, message) of one UAV, `n` steps: odometry, camera_info, image, depth
+    (same stamps)."""
     out: list[tuple[str, int, Any]] = []
-    for k in range(N):
+    for k in range(n):
         t = T0 + k * DT
         out.append((f"{ns}/odom", t, _odom(t, 0.1 * k)))
         if info:
@@ -469,6 +470,24 @@ def test_a_jpeg_the_decoder_complains_about_is_used_and_warned_about_on_its_topi
     first = next(x for x in result.stderr.splitlines() if "decoder warning" in x)
     assert first.startswith(f"dvnfc: warning: {topic} at t={T0 + 2} ns: compressed image (format 'jpeg')")
     assert "extraneous bytes before marker 0xd9" in first
+
+
+def test_colour_and_depth_stamps_that_never_pair_are_said_once(tmp_path: Path) -> None:
+    """Colour header stamps 1000 s ahead of the depth's (a clock set wrong): every frame goes
+    without depth, and one warning says why (once more frames wait than a replay holds back)."""
+    from dvnfc_cli.replay import MAX_WAITING
+
+    n = 2 * MAX_WAITING
+    content = []
+    for topic, t, msg in _camera(n=n):
+        if topic.endswith("image_raw"):
+            msg = rm.image_msg(t + 1_000_000_000_000, _rgb(), "rgb8", frame_id=FRAME)
+        content.append((topic, t, msg))
+    bag = write_ros2(tmp_path / "bag", content)
+    result, summary, _lines = replay_traced(bag, tmp_path / "o")
+    said = [x for x in result.stderr.splitlines() if "no depth image within 20 ms" in x]
+    assert len(said) == 1 and said[0].startswith("dvnfc: warning: /uav1/camera/depth: ")
+    assert summary["counters"]["frames_without_depth"] == n and summary["metrics"]["detections"] == 0
 
 
 def test_camera_info_for_images_resized_after_calibration_is_scaled(tmp_path: Path) -> None:
