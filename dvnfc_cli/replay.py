@@ -19,8 +19,9 @@ the body that is not static (a map -> odom correction moves the pose, not its ti
 repeat then). An image goes with the chain looked up at its stamp, as tf2 does it: it waits
 for the body's link to have a transform after the stamp, and that link is interpolated
 there (`TfBuffer.compose_at`; the links above it, such as a slow map -> odom, hold their
-latest transform at or before the stamp). A transform that is not usable (non-finite, zero quaternion, a
-frame with a second parent, a loop) is a warning for its message; the rest of it is used.
+latest transform at or before the stamp). A transform that is not usable (non-finite, zero
+quaternion, a frame with a second parent, a loop) is a warning for its message; the rest of it
+is used.
 
 `on_odometry(uav, log_ns, odom, v_body)` and `on_received(uav, log_ns, msg)` see every input
 as the stack consumes it (the replay's run directory logs them as /K/odom and /K/received).
@@ -48,7 +49,7 @@ from dvnfc_cli.core.warmup import load_kernels
 from dvnfc_cli.errors import BagError, DvnfcError, ImageError, InputError
 from dvnfc_cli.gil import short_switch_interval
 from dvnfc_cli.io import rosmsg
-from dvnfc_cli.io.align import slerp
+from dvnfc_cli.io.align import pose_between
 from dvnfc_cli.io.bag_reader import LogReader, open_log, pose_sample_from_msg, stamp_ns
 from dvnfc_cli.io.discovery import (
     StreamMap,
@@ -245,7 +246,7 @@ class Replayer:
             raise BagError(f"no UAV streams found (images or odometry per UAV){damage}", path=self.path)
         self.stream_warnings: list[str] = []
         """What the replay cannot do with the streams it found (said on stderr)."""
-        self._check_pose_sources()
+        self._check_streams()
         self.mounts = _mounts_from_log(self.reader)
         """Camera mount per UAV: a dvnfc log's recorded one, else the bag's tf (base -> the
         image's frame), else the configured camera (pitched down by camera.pitch_deg, no offset)."""
@@ -344,7 +345,7 @@ class Replayer:
             topics.append(CAMERA_TICK_TOPIC)
         return topics + list(self.passthrough_topics)
 
-    def _check_pose_sources(self) -> None:
+    def _check_streams(self) -> None:
         """A camera without any pose (nothing its stack sees can be placed in the world), or no
         camera at all (the stacks see nothing): in a dvnfc log, where these are SPEC's topics, a
         missing topic and bad input; in another bag, a warning in `stream_warnings` (its frames
@@ -837,11 +838,12 @@ class Replayer:
         if i == len(hist) or hist[i].t_ns - a.t_ns > MAX_INTERP_GAP_NS:
             return held
         b = hist[i]
+        p, q = pose_between(stamp, a.t_ns, a.p_world_m, a.q_xyzw, b.t_ns, b.p_world_m, b.q_xyzw)
         w = (stamp - a.t_ns) / (b.t_ns - a.t_ns)
         return Odometry(
             stamp,
-            a.p_world_m + w * (b.p_world_m - a.p_world_m),
-            slerp(a.q_xyzw, b.q_xyzw, w),
+            p,
+            q,
             a.v_world_mps + w * (b.v_world_mps - a.v_world_mps),
             a.cov_p_m2 if w < 0.5 else b.cov_p_m2,
         )

@@ -126,6 +126,14 @@ def slerp(q0_xyzw: ArrayLike, q1_xyzw: ArrayLike, alpha: float) -> FloatArray:
     return out
 
 
+def pose_between(
+    t_ns: int, t0_ns: int, p0: FloatArray, q0: FloatArray, t1_ns: int, p1: FloatArray, q1: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """The pose at t_ns between poses at t0_ns < t1_ns: position linearly, orientation by slerp."""
+    alpha = (t_ns - t0_ns) / (t1_ns - t0_ns)
+    return p0 + alpha * (p1 - p0), slerp(q0, q1, alpha)
+
+
 def _interp_sorted(
     t_ns: int, times: IntArray, p: FloatArray, q: FloatArray, max_gap_ns: int | None, tol_ns: int
 ) -> tuple[FloatArray, FloatArray] | None:
@@ -142,8 +150,7 @@ def _interp_sorted(
     t0, t1 = int(times[i]), int(times[i + 1])
     if max_gap_ns is not None and t1 - t0 > max_gap_ns:
         return None
-    alpha = (t - t0) / (t1 - t0)
-    return p[i] + alpha * (p[i + 1] - p[i]), slerp(q[i], q[i + 1], alpha)
+    return pose_between(t, t0, p[i], q[i], t1, p[i + 1], q[i + 1])
 
 
 def _poses(times: ArrayLike, p: ArrayLike, q: ArrayLike) -> tuple[IntArray, FloatArray, FloatArray]:
@@ -268,6 +275,7 @@ __all__ = [
     "StampIndex",
     "associate_nearest",
     "interpolate_pose",
+    "pose_between",
     "slerp",
     "sort_unique",
 ]

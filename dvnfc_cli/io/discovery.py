@@ -71,7 +71,7 @@ from numpy.typing import NDArray
 from dvnfc_cli.core.geometry import R_BODY_OPT0, quat_to_rot, rot_to_quat
 from dvnfc_cli.errors import BagError, InputError
 from dvnfc_cli.io import rosmsg
-from dvnfc_cli.io.align import slerp
+from dvnfc_cli.io.align import pose_between
 from dvnfc_cli.io.bag_reader import Decoded, LogReader, TopicInfo, yaml_error_text
 
 FloatArray = NDArray[np.float64]
@@ -837,9 +837,7 @@ class TfBuffer:
             if t_a == t_ns or child != body:
                 return p_a, q_a
             if i < len(hist) and hist[i][0] - t_a <= max_gap_ns:
-                t_b, p_b, q_b = hist[i]
-                w = (t_ns - t_a) / (t_b - t_a)
-                return p_a + w * (p_b - p_a), slerp(q_a, q_b, w)
+                return pose_between(int(t_ns), t_a, p_a, q_a, *hist[i])
             return None
 
         return self._compose(chain, at)
