@@ -1062,25 +1062,22 @@ def load_scenario(path: Path | str, overrides: Sequence[str] = ()) -> Scenario:
         raise ScenarioError(f"not UTF-8 text ({err.reason} at byte {err.start})", file=file) from err
     except OSError as err:
         raise ScenarioError(f"cannot read: {err.strerror or err}", file=file) from err
-    try:
-        raw = yaml.load(text, Loader=_Loader)
-    except yaml.YAMLError as err:
-        raise ScenarioError(_yaml_error_text(err), file=file) from err
-    if raw is None:
-        raise ScenarioError("empty file (a scenario needs at least `name` and `uavs`)", file=file)
-    return _build(raw, file=file, overrides=overrides, base_dir=Path(path).parent)
+    return scenario_from_yaml(text, source=file, overrides=overrides, base_dir=Path(path).parent)
 
 
-def scenario_from_yaml(text: str, *, source: str, overrides: Sequence[str] = ()) -> Scenario:
-    """Parse (with the scenario files' loader) and validate scenario YAML that is not a file of
-    its own, such as the resolved scenario in a log's metadata; `source` names it in errors."""
+def scenario_from_yaml(
+    text: str, *, source: str, overrides: Sequence[str] = (), base_dir: Path | None = None
+) -> Scenario:
+    """Parse (safely, with the scenario files' loader) and validate scenario YAML: a file's
+    text, or the resolved scenario in a log's metadata; `source` names it in errors, `base_dir`
+    is where a relative `detector.profile` in it is looked for (see `_build`)."""
     try:
         raw = yaml.load(text, Loader=_Loader)
     except yaml.YAMLError as err:
         raise ScenarioError(_yaml_error_text(err), file=source) from err
     if raw is None:
         raise ScenarioError("empty (a scenario needs at least `name` and `uavs`)", file=source)
-    return _build(raw, file=source, overrides=overrides)
+    return _build(raw, file=source, overrides=overrides, base_dir=base_dir)
 
 
 def scenario_from_dict(data: Any, *, source: str = "<dict>", overrides: Sequence[str] = ()) -> Scenario:

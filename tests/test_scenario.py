@@ -534,7 +534,7 @@ def test_first_error_is_reported(tmp_path: Path) -> None:
         ("name: a\nuavs: [\n  {id: uav1\n", "invalid YAML at line"),
         ("name: a\ncamera: {width_px: 1, width_px: 2}\n", "line 2, column 23: duplicate key 'width_px'"),
         ("- just\n- a list\n", "expected a mapping at the top level, got a list"),
-        ("", "empty file"),
+        ("", "empty (a scenario needs at least `name` and `uavs`)"),
     ],
 )
 def test_unparsable_files(tmp_path: Path, text: str, needle: str) -> None:
