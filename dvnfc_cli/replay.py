@@ -591,6 +591,13 @@ class Replayer:
         if not self._has_ticks and uid not in self._tf_uavs:  # a pose from tf: the tf buffer's history
             hist = self._pending[uid].odoms
             if hist and odom.t_ns <= hist[-1].t_ns:  # out of stamp order: start the history anew
+                if odom.t_ns < hist[-1].t_ns:
+                    self._warn_once(
+                        self.streams.uavs[uid].topic("odom") or uid,
+                        "backwards",
+                        f"header stamps go back ({hist[-1].t_ns} ns, then {odom.t_ns} ns): images are "
+                        "paired with the poses from there on only (a clock reset or a merged bag?)",
+                    )
                 hist.clear()
             hist.append(odom)
             del hist[:-ODOM_HISTORY]

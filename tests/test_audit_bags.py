@@ -490,6 +490,18 @@ def test_colour_and_depth_stamps_that_never_pair_are_said_once(tmp_path: Path) -
     assert summary["counters"]["frames_without_depth"] == n and summary["metrics"]["detections"] == 0
 
 
+def test_odometry_stamps_that_go_back_are_said_once(tmp_path: Path) -> None:
+    content = []
+    for topic, t, msg in _camera():
+        if topic.endswith("/odom") and t >= T0 + 5 * DT:  # from step 5 on, stamped 1 s earlier
+            msg = _odom(t - 1_000_000_000)
+        content.append((topic, t, msg))
+    bag = write_ros2(tmp_path / "bag", content)
+    result, _summary, _lines = replay_traced(bag, tmp_path / "o")
+    said = [x for x in result.stderr.splitlines() if "header stamps go back" in x]
+    assert len(said) == 1 and said[0].startswith("dvnfc: warning: /uav1/odom: header stamps go back (")
+
+
 def test_camera_info_for_images_resized_after_calibration_is_scaled(tmp_path: Path) -> None:
     """camera_info for 640x480, images 320x240 (republished smaller): its K, halved, instead of
     the configured 60 deg pinhole. A 50 deg camera: the same detections as its own 320x240 K."""
