@@ -83,6 +83,11 @@ POSE_COV_M2 = 1e-4
 """Position variance (per axis) given to a pose stream's or tf's poses, which carry none."""
 
 
+def _pose_odometry(t_ns: int, p_world_m: FloatArray, q_xyzw: FloatArray) -> Odometry:
+    """A pose of a pose stream or of tf as odometry: no velocity, covariance POSE_COV_M2."""
+    return Odometry(t_ns, p_world_m, q_xyzw, np.zeros(3), np.eye(3) * POSE_COV_M2)
+
+
 @dataclass
 class _Pending:
     """Parts of the current camera frame of one UAV as they arrive."""
@@ -244,6 +249,7 @@ class Replayer:
         if not self.uav_ids:
             damage = f" (the log is {self.reader.damage})" if self.reader.damage else ""
             raise BagError(f"no UAV streams found (images or odometry per UAV){damage}", path=self.path)
+        self._has_ticks = CAMERA_TICK_TOPIC in {t.name for t in self.reader.topics()}
         self.stream_warnings: list[str] = []
         """What the replay cannot do with the streams it found (said on stderr)."""
         self._check_streams()
@@ -309,7 +315,6 @@ class Replayer:
                 path=self.path,
             )
         self._range_ns = rng
-        self._has_ticks = CAMERA_TICK_TOPIC in {t.name for t in self.reader.topics()}
         self._warned: set[tuple[str, str]] = set()
         self.passthrough_topics: tuple[str, ...] = ()
         """Topics not consumed by the stack but handed to `on_passthrough` (ground truth)."""
@@ -352,8 +357,7 @@ class Replayer:
         still go through the detector; a bag of poses alone still replays its odometry)."""
         own = "dvnfc" in self.reader.metadata()
         damage = f" (the log is {self.reader.damage})" if self.reader.damage else ""
-        present = {t.name for t in self.reader.topics()}
-        ticks = CAMERA_TICK_TOPIC in present
+        ticks = self._has_ticks
         if not ticks and not any(u.topic("image") for u in self.streams.uavs.values()):
             text = "no camera: no UAV has an image stream (sensor_msgs/Image or CompressedImage)" + (
                 " and the log has no /dvnfc/camera_tick" if own else ""
@@ -578,9 +582,7 @@ class Replayer:
             if pose is None:  # a link of the chain has not come yet
                 continue
             stamp = self._tf.body_stamp(src.chain)
-            odom = Odometry(
-                stamp if stamp > 0 else t_ns, pose[0], pose[1], np.zeros(3), np.eye(3) * POSE_COV_M2
-            )
+            odom = _pose_odometry(stamp if stamp > 0 else t_ns, pose[0], pose[1])
             self._feed_odometry(uid, t_ns, odom, np.zeros(3))
 
     def _feed_odometry(self, uid: str, t_ns: int, odom: Odometry, v_body: FloatArray) -> None:
@@ -634,7 +636,7 @@ class Replayer:
                     ps = pose_sample_from_msg(stream.msgtype if stream else "", msg, t_ns)
                 except ValueError as err:
                     raise InputError(str(err)) from err
-                odom = Odometry(ps.t_ns, ps.p_world_m, ps.q_xyzw, np.zeros(3), np.eye(3) * POSE_COV_M2)
+                odom = _pose_odometry(ps.t_ns, ps.p_world_m, ps.q_xyzw)
                 v_body = np.zeros(3)
             self._feed_odometry(uid, t_ns, odom, v_body)
             if not self._has_ticks and pend.waiting:  # images waiting for a pose after their stamp
@@ -834,7 +836,7 @@ class Replayer:
             pose = self._tf.compose_at(src.chain, stamp, MAX_INTERP_GAP_NS)
             if pose is None:
                 return held
-            return Odometry(stamp, pose[0], pose[1], np.zeros(3), np.eye(3) * POSE_COV_M2)
+            return _pose_odometry(stamp, pose[0], pose[1])
         hist = self._pending[uid].odoms
         i = bisect.bisect_right([o.t_ns for o in hist], stamp)
         if i == 0:
