@@ -40,6 +40,7 @@ import yaml
 from dvnfc_cli import config
 from dvnfc_cli.config import UAV_REST_HEIGHT_M, FaultKind, Scenario
 from dvnfc_cli.errors import InputError, ScenarioError
+from dvnfc_cli.io.yaml_text import yaml_error_text
 from dvnfc_cli.sim.colors import UNIFORM_RGB, color_rgb
 
 if TYPE_CHECKING:
@@ -174,13 +175,6 @@ def _construct_int(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> int:
 
 
 _Loader.add_constructor(_INT_TAG, _construct_int)
-
-
-def _yaml_error_text(err: yaml.YAMLError) -> str:
-    if isinstance(err, yaml.MarkedYAMLError) and err.problem_mark is not None:
-        mark = err.problem_mark
-        return f"invalid YAML at line {mark.line + 1}, column {mark.column + 1}: {err.problem}"
-    return f"invalid YAML: {err}"
 
 
 class _FlowList(list[Any]):
@@ -1074,7 +1068,7 @@ def scenario_from_yaml(
     try:
         raw = yaml.load(text, Loader=_Loader)
     except yaml.YAMLError as err:
-        raise ScenarioError(_yaml_error_text(err), file=source) from err
+        raise ScenarioError(yaml_error_text(err), file=source) from err
     if raw is None:
         raise ScenarioError("empty (a scenario needs at least `name` and `uavs`)", file=source)
     return _build(raw, file=source, overrides=overrides, base_dir=base_dir)

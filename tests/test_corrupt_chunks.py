@@ -338,7 +338,10 @@ def test_score_of_a_run_with_a_bad_chunk_is_exit_2(run_dir: Path, tmp_path: Path
 @pytest.mark.parametrize(
     ("text", "expected"),
     [
-        ("rosbag2_bagfile_information: [\n", "metadata.yaml is not valid YAML: expected the node content"),
+        (
+            "rosbag2_bagfile_information: [\n",
+            "metadata.yaml is not valid YAML at line 2, column 1: expected the node content",
+        ),
         ("- a\n- b\n", "metadata.yaml is not rosbag2 metadata: no rosbag2_bagfile_information"),
         ("rosbag2_bagfile_information: {version: 9}\n", "storage_identifier is missing"),
     ],
@@ -352,8 +355,6 @@ def test_malformed_metadata_yaml_is_one_readable_line(tmp_path: Path, text: str,
     line = one_error_line(result.stderr, d)
     assert expected in line
     assert "object at 0x" not in line and "Error(" not in line
-    if "YAML" in expected:
-        assert "(line 2, column 1)" in line
 
 
 def test_binary_metadata_yaml_is_a_bag_error(tmp_path: Path) -> None:
@@ -370,7 +371,7 @@ def test_topic_map_yaml_error_names_the_line_and_column(tmp_path: Path) -> None:
     with pytest.raises(InputError) as info:
         load_topic_map(bad)
     text = str(info.value)
-    assert text.startswith(f"{bad}: not valid YAML: ") and "(line 3, column 1)" in text
+    assert text.startswith(f"{bad}: not valid YAML at line 3, column 1: ")
     assert "object at 0x" not in text and "\n" not in text
     empty = tmp_path / "empty.yaml"
     empty.write_text("")

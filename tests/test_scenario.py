@@ -1077,3 +1077,21 @@ def test_an_error_a_set_caused_elsewhere_names_the_set(tmp_path: Path) -> None:
     with pytest.raises(ScenarioError) as own:
         load_scenario(bad, ["controller.lambda1=1.0"])
     assert own.value.field == "duration_s" and "--set" not in str(own.value)
+
+
+def test_every_yaml_reader_reports_syntax_errors_alike(tmp_path: Path) -> None:
+    """Scenario, detector profile, topic map and golden tolerances: one line with the position."""
+    from dvnfc_cli.io.discovery import load_topic_map
+    from dvnfc_cli.io.profiles import load_profile
+    from dvnfc_cli.score.golden import load_tolerance
+
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("a: 1\na: [\n")
+    texts = []
+    for load in (load_scenario, load_profile, load_topic_map, load_tolerance):
+        with pytest.raises(InputError) as info:
+            load(bad if load is not load_profile else str(bad))
+        texts.append(str(info.value))
+    for text in texts:
+        assert "YAML at line 3, column 1: expected the node content" in text, text
+        assert "\n" not in text

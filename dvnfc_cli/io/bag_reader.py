@@ -61,6 +61,7 @@ from rosbags.typesys.store import Typestore
 
 from dvnfc_cli.errors import BagError, DvnfcError
 from dvnfc_cli.io import mcap_log, rosmsg
+from dvnfc_cli.io.yaml_text import yaml_error_text
 
 ROS1_MAGIC: Final = b"#ROSBAG V2.0\n"
 MCAP_MAGIC: Final = b"\x89MCAP0\r\n"
@@ -774,16 +775,6 @@ def _magic(path: Path, n: int = 16) -> bytes:
         raise BagError(f"cannot read: {err.strerror}", path=path) from err
 
 
-def yaml_error_text(err: yaml.YAMLError) -> str:
-    """One line for a YAML error: `expected ..., but found '<stream end>' (line 3, column 1)`."""
-    if isinstance(err, yaml.MarkedYAMLError):
-        what = err.problem or err.context or type(err).__name__
-        mark = err.problem_mark or err.context_mark
-        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
-        return f"{what}{where}"
-    return str(err).splitlines()[0] if str(err) else type(err).__name__
-
-
 def _ros2_dir_info(path: Path) -> tuple[LogFormat, list[Path]]:
     meta = path / "metadata.yaml"
     try:
@@ -793,7 +784,7 @@ def _ros2_dir_info(path: Path) -> tuple[LogFormat, list[Path]]:
     except UnicodeDecodeError as err:
         raise BagError(f"metadata.yaml is not text: {err.reason} at byte {err.start}", path=path) from err
     except yaml.YAMLError as err:
-        raise BagError(f"metadata.yaml is not valid YAML: {yaml_error_text(err)}", path=path) from err
+        raise BagError(yaml_error_text(err, "metadata.yaml is not valid YAML"), path=path) from err
     info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
     if not isinstance(info, dict):
         raise BagError(

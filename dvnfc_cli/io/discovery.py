@@ -72,7 +72,8 @@ from dvnfc_cli.core.geometry import R_BODY_OPT0, quat_to_rot, rot_to_quat
 from dvnfc_cli.errors import BagError, InputError
 from dvnfc_cli.io import rosmsg
 from dvnfc_cli.io.align import pose_between
-from dvnfc_cli.io.bag_reader import Decoded, LogReader, TopicInfo, yaml_error_text
+from dvnfc_cli.io.bag_reader import Decoded, LogReader, TopicInfo
+from dvnfc_cli.io.yaml_text import yaml_error_text
 
 FloatArray = NDArray[np.float64]
 
@@ -613,7 +614,7 @@ def load_topic_map(path: str | Path) -> dict[str, Any]:
     except UnicodeDecodeError as err:
         raise InputError(f"not a text file: {err.reason} at byte {err.start}", path=p) from err
     except yaml.YAMLError as err:
-        raise InputError(f"not valid YAML: {yaml_error_text(err)}", path=p) from err
+        raise InputError(yaml_error_text(err, "not valid YAML"), path=p) from err
     if not isinstance(doc, dict):
         got = "an empty file" if doc is None else type(doc).__name__
         raise InputError(f"a topic map is a mapping with a `uavs` key, got {got}", path=p)

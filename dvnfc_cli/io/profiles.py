@@ -23,6 +23,7 @@ import yaml
 from dvnfc_cli.config import HsvRange
 from dvnfc_cli.core.detector import PROFILES
 from dvnfc_cli.errors import InputError
+from dvnfc_cli.io.yaml_text import yaml_error_text
 
 _TOP_KEYS = frozenset({"name", "description", "ranges"})
 _RANGE_KEYS = ("h", "s", "v")
@@ -50,9 +51,7 @@ def load_profile(name_or_path: str | Path) -> tuple[HsvRange, ...]:
     try:
         doc = yaml.safe_load(raw)
     except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        raise InputError(f"profile {text}: not valid YAML{where}") from err
+        raise InputError(f"profile {text}: {yaml_error_text(err, 'not valid YAML')}") from err
     return parse_profile(doc, source=text)
 
 

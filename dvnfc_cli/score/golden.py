@@ -50,6 +50,7 @@ import yaml
 from dvnfc_cli import __version__
 from dvnfc_cli.core.metrics import interp_positions
 from dvnfc_cli.errors import InputError
+from dvnfc_cli.io.yaml_text import yaml_error_text
 from dvnfc_cli.records import FloatArray
 from dvnfc_cli.scenario import EST_TRACK_SUFFIX, METRIC_NAMES, dump_scenario_yaml
 from dvnfc_cli.score.log_reader import LoadedRun, estimate_track, load_run
@@ -290,7 +291,9 @@ def load_tolerance(path: Path) -> Tolerance:
         return Tolerance()
     try:
         raw = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
+    except yaml.YAMLError as err:
+        raise InputError(f"tolerances: {yaml_error_text(err)}", path=path) from err
+    except (OSError, UnicodeDecodeError) as err:
         raise InputError(f"cannot read tolerances: {' '.join(str(err).split())}", path=path) from err
     if raw is None:
         return Tolerance()
