@@ -309,3 +309,19 @@ def test_a_photograph_sized_uniform_cut_by_wide_stripes_is_one_blob(tmp_path: Pa
     assert json.loads(cli.stdout)[0]["bbox_px"] == [x0, y0, bw, 250]
     bad = CliRunner().invoke(app, ["detect", str(path), "--close-px", "-1"])
     assert bad.exit_code == 2 and "--close-px" in bad.stderr
+
+
+def test_float_tiff_is_read_as_0_to_1_and_detected_like_the_8_bit_image(tmp_path: Path) -> None:
+    """OpenCV's colour decode refuses 32-bit float samples; dvnfc reads them as 0..1 (clipped)."""
+    u, v = write_worker(tmp_path / "worker.png")
+    bgr = cv2.imread(str(tmp_path / "worker.png"))
+    f = bgr.astype(np.float32) / np.float32(255.0)
+    f[0, 0] = (np.nan, 2.0, -1.0)  # NaN black, out of range clipped
+    assert cv2.imwrite(str(tmp_path / "worker.tiff"), f)
+    assert cv2.imwrite(str(tmp_path / "gray.tiff"), f[:, :, 1])
+    report = detect_images([tmp_path / "worker.tiff", tmp_path / "gray.tiff"])
+    assert report.errors == [] and report.warnings == []
+    colour, gray = report.results
+    assert colour["found"] is True and colour["centroid_px"] == pytest.approx([u, v], abs=0.05)
+    assert colour["bbox_px"] == [140, 60, 31, 100]
+    assert gray["found"] is False  # no colour, no orange

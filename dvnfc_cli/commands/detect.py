@@ -152,6 +152,25 @@ def _oriented_alpha(raw: NDArray[Any], image: NDArray[np.uint8]) -> NDArray[np.f
     return None
 
 
+def _float_image_bgr(data: NDArray[np.uint8]) -> NDArray[np.uint8] | None:
+    """A float image (1, 3 or 4 channels, values 0..1 as float TIFFs hold them; outside that
+    range clipped, NaN black) as 8-bit BGR; None if the file is not one."""
+    try:
+        raw, _ = imdecode_quiet(data, cv2.IMREAD_UNCHANGED)
+    except cv2.error:
+        return None
+    if raw is None or not np.issubdtype(raw.dtype, np.floating):
+        return None
+    if raw.ndim == 3 and raw.shape[2] == 1:
+        raw = raw[:, :, 0]
+    if raw.ndim == 2:
+        raw = np.repeat(raw[:, :, None], 3, axis=2)
+    if raw.ndim != 3 or raw.shape[2] not in (3, 4):
+        return None
+    f = np.nan_to_num(raw[:, :, :3].astype(np.float32), nan=0.0, posinf=1.0, neginf=0.0)
+    return np.ascontiguousarray(np.rint(np.clip(f, 0.0, 1.0) * np.float32(255.0)).astype(np.uint8))
+
+
 def read_image_bgr(path: Path, on_warning: Callable[[str], None] | None = None) -> NDArray[np.uint8]:
     """Decode an image file to 8-bit BGR (OpenCV's order); ImageError naming the file (with the
     decoder's message when it printed one). A file that decodes although the decoder complained
@@ -166,6 +185,10 @@ def read_image_bgr(path: Path, on_warning: Callable[[str], None] | None = None) 
         image, diag = imdecode_quiet(data, cv2.IMREAD_COLOR)
     except cv2.error as err:
         image, diag = None, " ".join(str(err).split())
+    if image is None:  # OpenCV's colour decode takes no float samples (32-bit float TIFF)
+        image = _float_image_bgr(data)
+        if image is not None:
+            diag = ""  # the colour decoder's refusal, not a fault of the file
     if image is None:
         raise ImageError(f"cannot decode image ({diag or 'not an image or a corrupt one'})", path=path)
     if diag and on_warning is not None:
