@@ -511,5 +511,7 @@ def test_equal_log_times_keep_the_file_order(tmp_path: Path) -> None:
         with open_log(p) as r:
             items = list(r.decoded(tolerate_damage=True))
             got = [rm.json_from_msg(d.msg)["k"] for d in items if isinstance(d, Decoded)]
-            assert (r.damage is None) == (p == path)
+            # cut right after DataEnd: every message is there, only the summary is missing
+            assert r.damage is None
+            assert any("summary section is damaged" in n for n in r.notes) == (p == cut)
         assert got == list(range(60))

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
-from mcap.writer import Writer
+from mcap_rewrite import rewrite_mcap
 from typer.testing import CliRunner
 
 from dvnfc_cli.cli import app
@@ -23,29 +23,9 @@ DATASET = Path(__file__).resolve().parents[1] / "datasets" / "tower_10s" / "run.
 def rewrite_metadata(
     src: Path, dst: Path, name: str, record: dict[str, str], drop: Callable[[str], bool] = lambda t: False
 ) -> Path:
-    """`src` copied message for message into `dst`, with metadata record `name` replaced and the
-    topics for which `drop` is true left out."""
-    with src.open("rb") as f_in, dst.open("wb") as f_out:
-        reader = make_reader(f_in)
-        summary = reader.get_summary()
-        assert summary is not None
-        w = Writer(f_out)
-        w.start(profile=reader.get_header().profile, library="test")
-        schema_ids = {
-            sid: w.register_schema(s.name, s.encoding, s.data) for sid, s in summary.schemas.items()
-        }
-        channel_ids = {
-            cid: w.register_channel(c.topic, c.message_encoding, schema_ids.get(c.schema_id, 0), c.metadata)
-            for cid, c in summary.channels.items()
-            if not drop(c.topic)
-        }
-        for _schema, channel, msg in reader.iter_messages(log_time_order=False):
-            if channel.id in channel_ids:
-                w.add_message(channel_ids[channel.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
-        for meta in reader.iter_metadata():
-            w.add_metadata(meta.name, record if meta.name == name else meta.metadata)
-        w.finish()
-    return dst
+    """`src` copied into `dst` with metadata record `name` replaced and the topics for which
+    `drop` is true left out."""
+    return rewrite_mcap(src, dst, metadata={name: record}, drop_topic=drop)
 
 
 @pytest.fixture(scope="module")

@@ -42,6 +42,7 @@ from dvnfc_cli.io import rosmsg
 from dvnfc_cli.records import FloatArray, Odometry, TeammateMessage
 from dvnfc_cli.replay import Replayer, replay_topics_for_copy, trace_record
 from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario
+from dvnfc_cli.score.log_reader import ends_early
 from dvnfc_cli.score.run_metrics import (
     check_expectations,
     controller_step_percentiles,
@@ -125,7 +126,10 @@ class _UavTracks:
 
 def _say_streams(replayer: Replayer, own_log: bool) -> None:
     """What the replay used, on stderr once it worked (a replay that fails says only its one
-    error line); for a dvnfc log, which holds SPEC's names, just the UAVs."""
+    error line); for a dvnfc log, which holds SPEC's names, just the UAVs. How the log was read
+    when it could not be opened as it is (streamed, re-indexed, a damaged summary) comes first."""
+    for note in replayer.reader.notes:
+        print(f"dvnfc: {note}", file=sys.stderr)
     if own_log:
         print(f"dvnfc: streams (dvnfc log): UAVs {', '.join(replayer.uav_ids)}", file=sys.stderr)
         return
@@ -271,6 +275,7 @@ def run_replay(req: ReplayRequest, *, progress: bool = False) -> dict[str, Any]:
     steps = 0
     show, close_bar = progress_printer(progress)
     span_ns = replayer.span_ns()
+    whole_s, short_of_whole = _whole_run(replayer, req, span_ns)
     wall0 = time.perf_counter()
     error: BagError | None = None
     partial = interrupted = False
@@ -360,12 +365,19 @@ def run_replay(req: ReplayRequest, *, progress: bool = False) -> dict[str, Any]:
                 st = error_stats(errors_m)
                 metrics["human_rmse_m"] = float(st.rmse)
                 metrics["human_error_max_m"] = float(st.max)
+            why = None
+            if partial:
+                why = "interrupted" if interrupted else "the log could not be read to its end"
+            elif short_of_whole is not None:
+                why = short_of_whole
             summary: dict[str, Any] = {
                 "source": str(req.bag),
                 "scenario": name,
                 "mode": "open-loop",
+                "camera": _source_camera(replayer),
                 "dvnfc_version": __version__,
-                "partial": partial,
+                "partial": why is not None,
+                **({"partial_reason": why} if why is not None else {}),
                 "seed": replayer.scenario.seed if replayer.scenario is not None else None,
                 "duration_s": replayed_s,
                 "wall_s": wall,
@@ -380,20 +392,20 @@ def run_replay(req: ReplayRequest, *, progress: bool = False) -> dict[str, Any]:
                     "warnings": dict(replayer.counters.warnings),
                 },
                 "streams": replayer.streams.to_dict(),
-                "pass": not partial,
+                "pass": why is None,
                 "failures": [],
             }
-            if partial:
-                whole_s = None if span_ns is None else (span_ns[1] - span_ns[0]) * 1e-9
-                why = "interrupted" if interrupted else "the log could not be read to its end"
-                summary["failures"] = [incomplete_run_failure(replayed_s, whole_s, why)]
+            incomplete = [] if why is None else [incomplete_run_failure(replayed_s, whole_s, why)]
+            summary["failures"] = incomplete
             write_summary(out_dir / "summary.json", summary)
     if error is None:
         summary["metrics"] = _with_spec_metrics(out_dir, metrics)
         if controller_ms:  # the replayed formation controller's own step times
             summary["metrics"].update(controller_step_percentiles(controller_ms))
         if replayer.scenario is not None and not partial:  # judged like a run: the scenario's expect
-            summary["failures"] = check_expectations(summary["metrics"], replayer.scenario.expect)
+            summary["failures"] = (
+                check_expectations(summary["metrics"], replayer.scenario.expect) + incomplete
+            )
             summary["pass"] = not summary["failures"]
         write_summary(out_dir / "summary.json", summary)
     summary["run_dir"] = str(out_dir)
@@ -403,6 +415,30 @@ def run_replay(req: ReplayRequest, *, progress: bool = False) -> dict[str, Any]:
         raise error
     _say_streams(replayer, own_log)
     return summary
+
+
+def _whole_run(
+    replayer: Replayer, req: ReplayRequest, span_ns: tuple[int, int] | None
+) -> tuple[float | None, str | None]:
+    """(seconds the whole replay would cover, why the log falls short of them or None).
+
+    A simulation's log replayed whole (no --from/--to) covers its scenario's duration; one that
+    ends before (the simulation was killed, or interrupted) cannot pass. Any other log: its
+    own time span, as far as its index (or a scan) says."""
+    sc = replayer.scenario
+    if sc is not None and "run" in replayer.reader.metadata() and req.from_s is None and req.to_s is None:
+        end_s = None if span_ns is None else span_ns[1] * 1e-9
+        if end_s is None or ends_early(end_s, sc):
+            at = "holds no messages" if end_s is None else f"ends at {end_s:g} s"
+            return sc.duration_s, f"the log {at}, before the end of its {sc.duration_s:g} s scenario"
+        return sc.duration_s, None
+    return (None if span_ns is None else (span_ns[1] - span_ns[0]) * 1e-9), None
+
+
+def _source_camera(replayer: Replayer) -> str:
+    """The camera of the simulation that made the log (its `run` metadata), `log` otherwise."""
+    camera = replayer.reader.metadata().get("run", {}).get("camera")
+    return camera if isinstance(camera, str) and camera else "log"
 
 
 def _closed_loop_scenario(req: ReplayRequest) -> tuple[Any, dict[str, str]]:

@@ -222,6 +222,7 @@ def score_run(req: ScoreRequest) -> dict[str, Any]:
         "seed": sc.seed,
         "camera": run.camera,
         "partial": incomplete is not None,
+        **({"partial_reason": incomplete} if incomplete is not None else {}),
         "metrics": finite_metrics(metrics),
         "expect": dict(sc.expect),
         "per_uav": per_uav_human_error(run.data),

@@ -412,6 +412,7 @@ def _write_run_summary(
         "wall_s": data.wall_s,
         "realtime_factor": metrics["realtime_factor"],
         "partial": partial,
+        **({"partial_reason": "interrupted"} if partial else {}),
         "metrics": metrics,
         "pass": not failures and not partial,
         "failures": failures,

@@ -542,12 +542,18 @@ class _McapStreamBackend:
                     self._t_max = t if self._t_max is None else max(self._t_max, t)
                 elif isinstance(rec, Metadata):
                     self._meta[rec.name] = dict(rec.metadata)
-            if not status.complete and self.damage is None:
-                where = f" of {path.name}" if len(self.files) > 1 else ""
+            where = f" of {path.name}" if len(self.files) > 1 else ""
+            if not status.complete and status.data_end:  # the summary section: no message lost
+                self.notes.append(
+                    f"the summary section{where} is damaged ({status.reason}); "
+                    "every message before it was read"
+                )
+            elif not status.complete and self.damage is None:
                 self.damage = f"truncated/corrupt after record {status.records}{where}: {status.reason}"
         _add_missing_defaults(self._store, _default_store(fmt), {c.msgtype for c in self.chans.values()})
         if self.damage is None:
-            self.notes.append(f"read by streaming the MCAP records ({reason or 'rosbags could not open it'})")
+            why = reason or "rosbags could not open it"
+            self.notes.insert(0, f"read by streaming the MCAP records ({why})")
 
     def _add_channel(self, fi: int, ch: Channel, schemas: dict[tuple[int, int], Schema]) -> None:
         if (fi, ch.id) in self.chans:  # repeated in the summary section

@@ -29,7 +29,7 @@ from typing import IO, Final
 
 from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import make_reader
-from mcap.records import Attachment, Channel, McapRecord, Message, Metadata, Schema
+from mcap.records import Attachment, Channel, DataEnd, McapRecord, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 from zstandard import ZstdError  # mcap's own dependency for zstd chunks
@@ -237,6 +237,9 @@ class ScanStatus:
     records: int = 0
     reason: str | None = None
     """The bare cause in `error` (e.g. `a compressed chunk does not decompress: ...`)."""
+    data_end: bool = False
+    """True once the DataEnd record was read: every message, schema, channel and metadata record
+    is before it, so damage after it (in the summary section) loses none of them."""
 
 
 def _describe(err: BaseException) -> str:
@@ -266,6 +269,8 @@ def iter_records_tolerant(path: Path, status: ScanStatus | None = None) -> Itera
         try:
             for record in StreamReader(f, skip_magic=False).records:
                 st.records += 1
+                if isinstance(record, DataEnd):
+                    st.data_end = True
                 yield record
         except READ_ERRORS as err:
             st.reason = _describe(err)

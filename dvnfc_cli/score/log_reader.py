@@ -63,8 +63,11 @@ class LoadedRun:
         (interrupted), or, a simulation's log without a summary (killed), its last control tick
         is before the scenario's duration."""
         if self.summary is not None:
-            return "interrupted" if self.summary.get("partial") is True else None
-        if self.run_info and self.data.sim_s + 0.5 / self.scenario.tracker.rate_hz < self.scenario.duration_s:
+            if self.summary.get("partial") is not True:
+                return None
+            why = self.summary.get("partial_reason")
+            return why if isinstance(why, str) and why else "interrupted"
+        if self.run_info and ends_early(self.data.sim_s, self.scenario):
             return "the log ends early and the run has no summary.json"
         return None
 
@@ -73,6 +76,12 @@ class LoadedRun:
         if self.summary is not None and isinstance(self.summary.get("camera"), str):
             return str(self.summary["camera"])
         return self.run_info.get("camera", "unknown")
+
+
+def ends_early(last_tick_s: float, scenario: Scenario) -> bool:
+    """Does a simulation's log whose last control tick is at `last_tick_s` stop before the
+    scenario's end (a run killed without its summary)? Half a control period of slack."""
+    return last_tick_s + 0.5 / scenario.tracker.rate_hz < scenario.duration_s
 
 
 def resolve_run_log(path: Path) -> Path:
