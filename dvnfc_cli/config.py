@@ -100,8 +100,8 @@ class DetectorConfig:
     """Kernel size of the opening that removes speckle (0 disables; at most 255)."""
     close_px: int = 7
     """Kernel size of the closing that bridges the white reflective stripes (0 disables; at most
-    255). Odd
-    sizes are centred; an even one shifts the blob by a pixel, as cv2.morphologyEx does."""
+    255). Opening and closing are true ones for any size: an even kernel does not move the blob
+    (cv2.morphologyEx's would, by a pixel)."""
     reference_short_side_px: int | None = 240
     """open_px, close_px and min_area_px are stated for frames whose short side is this long (the
     onboard 320x240 camera). A larger frame (a real camera's bag, a photo) gets them scaled by its

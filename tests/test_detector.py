@@ -244,15 +244,44 @@ def _random_mask(rng: np.random.Generator, h: int, w: int, *, speckle_max: float
 
 
 def _full_frame_contours(mask: Image, k_open: int, k_close: int) -> list[NDArray[np.int32]]:
-    """Reference: open-then-close over the whole mask (cv2.morphologyEx), then the external
-    contours, largest polygon area first."""
+    """Reference: open-then-close over the whole mask, then the external contours, largest
+    polygon area first. cv2.morphologyEx for odd sizes; for even ones its erosion and a dilation
+    anchored at the mirrored pixel (the true opening and closing, which do not shift)."""
     ref = mask
     if k_open > 1:
-        ref = cv2.morphologyEx(ref, cv2.MORPH_OPEN, np.ones((k_open, k_open), np.uint8))
+        ref = _true_morphology(ref, cv2.MORPH_OPEN, k_open)
     if k_close > 1:
-        ref = cv2.morphologyEx(ref, cv2.MORPH_CLOSE, np.ones((k_close, k_close), np.uint8))
+        ref = _true_morphology(ref, cv2.MORPH_CLOSE, k_close)
     found, _ = cv2.findContours(ref, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     return sorted(found, key=cv2.contourArea, reverse=True)
+
+
+def _true_morphology(mask: Image, op: int, k: int) -> Image:
+    box = np.ones((k, k), np.uint8)
+    if k % 2:
+        return np.asarray(cv2.morphologyEx(mask, op, box))
+    mirrored = (k - 1 - k // 2, k - 1 - k // 2)
+    if op == cv2.MORPH_OPEN:
+        return np.asarray(cv2.dilate(cv2.erode(mask, box), box, anchor=mirrored))
+    return np.asarray(cv2.erode(cv2.dilate(mask, box, anchor=mirrored), box))
+
+
+@pytest.mark.parametrize(("k_open", "k_close"), [(4, 0), (0, 8), (2, 2), (4, 6), (3, 7)])
+def test_even_kernels_do_not_move_the_blob(k_open: int, k_close: int) -> None:
+    """A filled square survives any opening and closing not larger than itself unchanged: the
+    same bbox, area and centroid (cv2.morphologyEx with an even kernel moves it a pixel)."""
+    mask = np.zeros((200, 200), np.uint8)
+    mask[100:109, 100:109] = 255  # 9 x 9 px at (100, 100)
+    det = Detector(
+        (HsvRange(0, 179, 0, 255, 128, 255),), DetectorConfig(open_px=k_open, close_px=k_close, min_area_px=0)
+    )
+    blob = det.find_blob(mask, "mono8")
+    assert blob is not None
+    assert blob.bbox_px == (100, 100, 9, 9)
+    assert blob.area_px == 81
+    assert blob.centroid_px == pytest.approx((104.0, 104.0), abs=1e-9)
+    # the true opening is anti-extensive and idempotent, so it equals the reference above
+    assert np.array_equal(_true_morphology(mask, cv2.MORPH_OPEN, max(k_open, 2)), mask)
 
 
 def _filled(contour: NDArray[np.int32], h: int, w: int) -> Image:

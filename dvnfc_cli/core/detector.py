@@ -113,8 +113,8 @@ _Mat = NDArray[Any]
 
 
 def _odd_kernel(k: int, s: float) -> int:
-    """k scaled by s, to the nearest odd size (ties upward; an even kernel would shift the blob
-    by a pixel, as in cv2.morphologyEx); 0 and 1 (no filter) stay as they are."""
+    """k scaled by s, to the nearest odd size (ties upward; odd kernels are centred); 0 and 1
+    (no filter) stay as they are."""
     return k if k <= 1 else 2 * math.floor(k * s / 2.0) + 1
 
 
@@ -264,10 +264,13 @@ class Detector:
         k_c = self.cfg.close_px if self.cfg.close_px > 1 else 1
         self._morph = k_o > 1 or k_c > 1
         self._erode_open = _square(k_o) if k_o > 1 else None
-        # The opening's dilation followed by the closing's: one square of k_o + k_c - 1 anchored
-        # at k_o // 2 + k_c // 2 (exact, also for even sizes).
+        # The opening's dilation followed by the closing's: one square of k_o + k_c - 1. Each
+        # dilation is anchored at the mirror of its erosion's anchor (k - 1 - k // 2, which is
+        # k // 2 for odd k): a true opening and closing that do not move the blob, also for even
+        # sizes (cv2.morphologyEx anchors both at k // 2, which shifts it by a pixel each).
+        a = (k_o - 1 - k_o // 2) + (k_c - 1 - k_c // 2)
         self._dilate = _square(k_o + k_c - 1)
-        self._dilate_anchor = (k_o // 2 + k_c // 2, k_o // 2 + k_c // 2)
+        self._dilate_anchor = (a, a)
         self._erode_close = _square(k_c) if k_c > 1 else None
         r_o, r_c = k_o // 2, k_c // 2
         self._k_open = k_o
