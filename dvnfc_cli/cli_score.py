@@ -143,7 +143,7 @@ def golden_update(
     json_out: Annotated[bool, typer.Option("--json", help="Print the result as one JSON document.")] = False,
 ) -> None:
     """Re-record goldens on purpose: simulate with the golden's settings, write golden/<scenario>/."""
-    from dvnfc_cli.commands.golden import format_update, update_goldens
+    from dvnfc_cli.commands.golden import format_update, update_goldens, update_warnings
 
     done = update_goldens(
         scenarios,
@@ -157,6 +157,8 @@ def golden_update(
         progress=is_tty() and not json_out,
         echo=None if json_out else (lambda s: typer.echo(s, err=True)),
     )
+    for line in update_warnings(done):
+        typer.echo(f"dvnfc: warning: {line}", err=True)
     if json_out:
         print_json(done)
     else:

@@ -100,7 +100,7 @@ def test_slow_kernel_loading_prints_one_note_on_a_terminal(
     monkeypatch.setattr(warmup, "load_kernels", lambda: time.sleep(0.5))
     kernels_cmd.prepare_kernels(notice=True)
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "compiling the onboard kernels" in err
+    assert err.count("\n") == 1 and "loading the onboard kernels" in err
     kernels_cmd.prepare_kernels(notice=False)  # no terminal: silent
     assert capsys.readouterr().err == ""
     monkeypatch.setattr(warmup, "load_kernels", lambda: None)

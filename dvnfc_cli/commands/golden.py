@@ -20,6 +20,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
+import os
 import shlex
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -46,7 +47,8 @@ class GoldenSettings:
     duration_s: float | None
     overrides: tuple[str, ...]
 
-    def command(self, name: str) -> str:
+    def command(self, name: str, golden_root: Path | None = None) -> str:
+        """The `dvnfc golden update` that re-records it (`--golden-dir` unless the default)."""
         parts = ["dvnfc", "golden", "update", name, "--camera", self.camera]
         if self.seed is not None:
             parts += ["--seed", str(self.seed)]
@@ -54,6 +56,8 @@ class GoldenSettings:
             parts += ["--duration", repr(float(self.duration_s))]
         for o in self.overrides:
             parts += ["--set", o]
+        if golden_root is not None and golden_root != DEFAULT_GOLDEN_ROOT:
+            parts += ["--golden-dir", str(golden_root)]
         return shlex.join(parts)
 
 
@@ -149,6 +153,33 @@ def _scenario_name(arg: str) -> tuple[str, str]:
     return sc.name, arg
 
 
+def _source_to_record(arg: str, golden_dir: Path) -> str:
+    """provenance.json's `scenario_source`: a corpus name as it is; a file relative to the
+    golden directory, so that a check finds it from any working directory and in any clone."""
+    if not Path(arg).is_file():
+        return arg
+    return Path(os.path.relpath(Path(arg).resolve(), golden_dir.resolve())).as_posix()
+
+
+def _recorded_source(rec: dict[str, Any], golden_dir: Path) -> str:
+    """What a check runs: the scenario file the golden was recorded from (relative to the golden
+    directory, or to the working directory as older goldens wrote it), else the corpus scenario
+    of the golden's name. A recorded file that is gone is an error, not the corpus namesake."""
+    name = g.scenario_of_golden(golden_dir)
+    src = rec.get("scenario_source")
+    if not isinstance(src, str) or not src or ("/" not in src and not src.endswith((".yaml", ".yml"))):
+        resolve_scenario(name)
+        return name
+    for candidate in (golden_dir / src, Path(src)):
+        if candidate.is_file():
+            return str(candidate)
+    raise InputError(
+        f"scenario_source: {src!r}, the scenario file it was recorded from, is not found "
+        "(relative to the golden directory); re-record the golden from where the file is now",
+        path=golden_dir / g.PROVENANCE_FILE,
+    )
+
+
 def update_goldens(
     scenarios: Sequence[str],
     *,
@@ -187,14 +218,14 @@ def update_goldens(
         summary = _run(st, run_dir, (), progress)
         # the command as it can be re-typed: the seed and duration that actually ran
         st = replace(st, seed=int(summary["seed"]), duration_s=_duration_of(run_dir, st.duration_s))
-        cmd = st.command(name)
+        cmd = st.command(arg, golden_root)  # the file as it was given, or the corpus name
         kept = str(_recorded(gdir).get("note", ""))
         g.record_golden(
             run_dir,
             gdir,
             command=cmd,
             overrides=st.overrides,
-            scenario_source=arg,
+            scenario_source=_source_to_record(arg, gdir),
             note=note if note is not None else kept,
         )
         omitted = [str(n) for n in _recorded(gdir).get(g.OMITTED_KEY, [])]
@@ -205,9 +236,25 @@ def update_goldens(
                 "run_dir": str(run_dir),
                 "command": cmd,
                 "omitted_trajectories": omitted,
+                "expect_failures": list(summary.get("failures", [])),
             }
         )
     return done
+
+
+def update_warnings(done: Sequence[dict[str, Any]]) -> list[str]:
+    """One line per recorded golden whose run failed its scenario's `expect`: a golden is what
+    a known-good version produced, so recording a failing run is said, not refused (a scenario
+    may expect what no version does yet)."""
+    from dvnfc_cli.commands.score import format_failure
+
+    out = []
+    for d in done:
+        fails = d.get("expect_failures") or []
+        if fails:
+            what = "; ".join(format_failure(f).removeprefix("FAIL ") for f in fails)
+            out.append(f"{d['golden']}: recorded from a run that fails its expect: {what}")
+    return out
 
 
 def _goldens_to_check(scenarios: Sequence[str], golden_root: Path) -> list[Path]:
@@ -247,15 +294,9 @@ def _validate_run_settings(st: GoldenSettings, extra: Sequence[str]) -> None:
 def _check_plan(gdir: Path, extra: Sequence[str]) -> tuple[Path, str, GoldenSettings, g.Golden]:
     """(golden dir, scenario name, run settings, the golden read and validated) of one check."""
     name = g.scenario_of_golden(gdir)
-    rec = _recorded(gdir)
-    source = name
-    try:
-        resolve_scenario(name)
-    except InputError:
-        if isinstance(rec.get("scenario_source"), str) and Path(rec["scenario_source"]).is_file():
-            source = str(rec["scenario_source"])
-        else:
-            raise
+    # the file it was recorded from if there is one (a corpus scenario of the same name may
+    # differ), else the corpus scenario of its name
+    source = _recorded_source(_recorded(gdir), gdir)
     st = settings_for(source, gdir)
     _validate_run_settings(st, extra)
     return gdir, name, st, g.load_golden(gdir)

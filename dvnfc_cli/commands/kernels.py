@@ -5,9 +5,10 @@ from __future__ import annotations
 import sys
 import threading
 
-NOTICE_AFTER_S = 1.0
-"""Loading the kernels from numba's cache takes well under this; compiling them (a machine's
-first run) takes longer, and the user is told why nothing is happening yet."""
+NOTICE_AFTER_S = 3.0
+"""Loading the kernels from numba's cache takes under this (about 1 s on a busy 2-core machine);
+compiling them (a machine's first run) takes longer, and the user is told why nothing is
+happening yet. The line says both, since a heavily loaded machine may also load slowly."""
 
 
 def prepare_kernels(*, notice: bool) -> None:
@@ -27,7 +28,7 @@ def prepare_kernels(*, notice: bool) -> None:
     timer = threading.Timer(
         NOTICE_AFTER_S,
         lambda: print(
-            "dvnfc: compiling the onboard kernels for this machine (first run only, up to a minute) ...",
+            "dvnfc: loading the onboard kernels (a machine's first run compiles them: up to a minute) ...",
             file=sys.stderr,
             flush=True,
         ),

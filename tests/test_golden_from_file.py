@@ -1,0 +1,63 @@
+"""A golden recorded from a scenario file outside the corpus: provenance.json's command
+re-records it as typed (the file, the golden directory), its `scenario_source` is relative to
+the golden directory so a check finds the file from any working directory, and the file wins
+over a corpus scenario of the same name. Recording a run that fails its `expect` is said."""
+
+from __future__ import annotations
+
+import json
+import shlex
+from pathlib import Path
+
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from dvnfc_cli.cli import app
+from dvnfc_cli.scenario import resolve_scenario
+
+runner = CliRunner()
+
+
+def test_golden_recorded_from_a_file_is_checked_from_anywhere(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    doc = yaml.safe_load(resolve_scenario("team_of_two").read_text())
+    doc["name"] = "team_of_two"  # the corpus has a scenario of this name: the file must win
+    doc["world"]["tower"]["height_m"] = 9.0
+    doc["expect"] = {"detections_max": 0}  # fails: the UAVs see him
+    (tmp_path / "work" / "elsewhere").mkdir(parents=True)
+    (tmp_path / "other").mkdir()
+    (tmp_path / "work" / "elsewhere" / "mine.yaml").write_text(yaml.safe_dump(doc))
+    monkeypatch.chdir(tmp_path / "work")
+    args = ["elsewhere/mine.yaml", "--golden-dir", "g", "--camera", "geometric", "--duration", "2"]
+    rec = runner.invoke(app, ["golden", "update", *args, "--out", "runs/u"])
+    assert rec.exit_code == 0, rec.output
+    warning = [ln for ln in rec.stderr.splitlines() if ln.startswith("dvnfc: warning:")]
+    assert len(warning) == 1 and "fails its expect: detections:" in warning[0]
+    prov = json.loads((tmp_path / "work" / "g" / "team_of_two" / "provenance.json").read_text())
+    assert prov["scenario_source"] == "../../elsewhere/mine.yaml"
+    cmd = shlex.split(prov["command"])
+    assert cmd[:4] == ["dvnfc", "golden", "update", "elsewhere/mine.yaml"]
+    assert cmd[-2:] == ["--golden-dir", "g"] and "--seed" in cmd and "--duration" in cmd
+    # the recorded command, as typed from where it was recorded, re-records the same golden
+    again = runner.invoke(app, ["golden", "update", *cmd[3:], "--out", "runs/u2"])
+    assert again.exit_code == 0, again.output
+    # checked from another directory: the file is found through the golden, not the corpus
+    monkeypatch.chdir(tmp_path / "other")
+    golden_root = str(tmp_path / "work" / "g")
+    check = runner.invoke(app, ["golden", "check", "--golden-dir", golden_root, "--out", "c", "--json"])
+    assert check.exit_code == 0, check.output
+    assert json.loads(check.stdout)["checked"] == ["team_of_two"]
+    ran = yaml.safe_load((tmp_path / "other" / "c" / "team_of_two" / "scenario.yaml").read_text())
+    assert ran["world"]["tower"]["height_m"] == 9.0
+    # the file gone: one line naming provenance.json and the source
+    (tmp_path / "work" / "elsewhere" / "mine.yaml").unlink()
+    (tmp_path / "work" / "g" / "team_of_two" / "provenance.json").write_text(
+        json.dumps({**prov, "scenario_source": "../../elsewhere/gone.yaml"})
+    )
+    gone = runner.invoke(app, ["golden", "check", "--golden-dir", golden_root, "--out", "c2"])
+    assert gone.exit_code == 2  # not the corpus namesake, which is another scenario
+    (line,) = gone.stderr.strip().splitlines()
+    assert "provenance.json" in line and "scenario_source: '../../elsewhere/gone.yaml'" in line
+    assert not (tmp_path / "other" / "c2").exists()  # refused before any run
