@@ -113,6 +113,9 @@ MAX_PHYSICS_HZ = 100_000.0
 physics rate) counts whole nanoseconds per tick."""
 _DEFAULT_SCENARIO = "tower_inspection"
 _FROM_SET = " (from --set)"
+AFTER_SETTING = " (after setting "
+"""How an error in a field no override set, but one made invalid, ends: `(after setting a.b, c)`;
+`with_override_origins` names the options instead."""
 _G_MPS2 = 9.81
 
 
@@ -1038,9 +1041,20 @@ def _build(raw: Any, *, file: str, overrides: Sequence[str], base_dir: Path | No
             and _valid(original, file, base_dir)
         ):
             # a field the user did not set, made invalid by one that was set
-            message += f" (after --set {', '.join(overridden)})"
+            message += f"{AFTER_SETTING}{', '.join(overridden)})"
         raise ScenarioError(message, file=file, field=err.field) from None
     return sc
+
+
+def with_override_origins(err: ScenarioError, origins: Sequence[str]) -> ScenarioError | None:
+    """`err` with its `(after setting ...)` tail naming `origins` (the options the overrides
+    came from, one per override, e.g. `--set camera.vfov_deg`, `--duration`; repeats shown
+    once); None if it has no such tail."""
+    head, sep, _ = err.reason.partition(AFTER_SETTING)
+    if not sep:
+        return None
+    after = ", ".join(dict.fromkeys(origins))
+    return ScenarioError(f"{head} (after {after})", file=err.file, field=err.field)
 
 
 def load_scenario(path: Path | str, overrides: Sequence[str] = ()) -> Scenario:

@@ -1069,7 +1069,7 @@ def test_an_error_a_set_caused_elsewhere_names_the_set(tmp_path: Path) -> None:
     with pytest.raises(ScenarioError) as caused:
         load_scenario(default, ["human.path[0].t_s=70"])
     assert caused.value.field == "human.path[1].t_s"
-    assert str(caused.value).endswith("(after --set human.path[0].t_s)")
+    assert str(caused.value).endswith("(after setting human.path[0].t_s)")
     bad = tmp_path / "bad.yaml"
     text = default.read_text().replace("duration_s: 130.0", "duration_s: -1.0")
     assert text != default.read_text()

@@ -467,3 +467,16 @@ def test_a_bad_set_that_an_option_replaces_is_still_refused(tmp_path: Path, opti
     kind = "a number" if key == "duration_s" else "an integer"
     assert result.stderr.endswith(f": {key}: expected {kind}, got string 'abc' (from --set)\n")
     assert not out.exists()
+
+
+def test_a_field_made_invalid_names_the_options_that_set_it() -> None:
+    """`(after --set camera.vfov_deg, --duration)`: --seed and --duration are not --set."""
+    from dvnfc_cli.commands.simulate import SimulateRequest, resolve_request
+    from dvnfc_cli.errors import ScenarioError
+
+    req = SimulateRequest(scenario="team_of_two", duration_s=1.0, seed=3, overrides=("camera.vfov_deg=5",))
+    with pytest.raises(ScenarioError) as info:
+        resolve_request(req)
+    text = str(info.value)
+    assert "controller.fov_margin_deg" in text
+    assert text.endswith("(after --set camera.vfov_deg, --seed, --duration)")

@@ -19,10 +19,10 @@ import numpy as np
 
 from dvnfc_cli import __version__
 from dvnfc_cli.config import Scenario
-from dvnfc_cli.errors import InputError, RunInterrupted
+from dvnfc_cli.errors import InputError, RunInterrupted, ScenarioError
 from dvnfc_cli.io.paths import why_unwritable
 from dvnfc_cli.records import FloatArray, TeammateMessage
-from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario, resolve_scenario
+from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario, resolve_scenario, with_override_origins
 from dvnfc_cli.score.run_data import RunData, RunRecorder
 from dvnfc_cli.score.run_metrics import check_expectations, compute_metrics, incomplete_run_failure
 from dvnfc_cli.signals import StopSignals, finalising
@@ -219,11 +219,20 @@ def resolve_request(req: SimulateRequest) -> tuple[Path, Scenario]:
     replaced = {k for k, v in (("seed", req.seed), ("duration_s", req.duration_s)) if v is not None}
     if any(o.partition("=")[0].strip() in replaced for o in overrides):
         load_scenario(path, overrides)  # a --set that --seed / --duration replaces is still checked
+    origins = [f"--set {o.partition('=')[0].strip()}" for o in overrides]
     if req.seed is not None:
         overrides.append(f"seed={req.seed}")
+        origins.append("--seed")
     if req.duration_s is not None:
         overrides.append(f"duration_s={req.duration_s}")
-    return path, load_scenario(path, overrides)
+        origins.append("--duration")
+    try:
+        return path, load_scenario(path, overrides)
+    except ScenarioError as err:  # a field made invalid by them names the options they came from
+        named = with_override_origins(err, origins)
+        if named is None:
+            raise
+        raise named from None
 
 
 def run_simulation(req: SimulateRequest) -> dict[str, Any]:

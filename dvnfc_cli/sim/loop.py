@@ -237,7 +237,7 @@ class Simulation:
                 raise KeyboardInterrupt
             t_ns = k * self.ctrl_dt_ns
             t_s = t_ns * 1e-9
-            self.last_t_s = t_s
+            self.last_t_s = t_ns / 1e9
             for edge, f in self.faults.transitions(t_s - self.ctrl_dt_ns * 1e-9 if k else -1.0, t_s):
                 data: dict[str, object] = {"uav": f.uav, "edge": edge}
                 if f.sigma_m is not None:
@@ -348,7 +348,7 @@ class Simulation:
                 s.on_status(t_ns, clearance, collisions)
             if progress is not None and k % 10 == 0:
                 progress(SimProgress(t_s, self.duration_s, time.perf_counter() - wall0, visible_now))
-        return t_ns * 1e-9
+        return t_ns / 1e9  # exact for whole milliseconds (t_ns * 1e-9 gives 15.000000000000002)
 
     def counters(self) -> dict[str, dict[str, int]]:
         out: dict[str, dict[str, int]] = {"comms": self.comms.counters()}

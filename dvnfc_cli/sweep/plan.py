@@ -28,6 +28,7 @@ from dvnfc_cli.scenario import (
     parse_override,
     resolve_scenario,
     scenario_to_dict,
+    with_override_origins,
 )
 
 __all__ = [
@@ -45,7 +46,6 @@ __all__ = [
 
 _SEEDS_ITEM_RE = re.compile(r"\s*(\d+)\s*(?::\s*(\d+)\s*)?")
 _FROM_SET = " (from --set)"
-_AFTER_SET = " (after --set "
 
 
 @dataclass(frozen=True)
@@ -242,14 +242,13 @@ def _load(path: Path, overrides: Sequence[str], grid_keys: Sequence[str], n_set:
         if field and any(_related(field, k) for k in grid_keys):
             reason = reason.replace(_FROM_SET, "")
             raise ScenarioError(f"{reason} (from --grid)", file=err.file, field=field) from None
-        head, sep, _ = reason.partition(_AFTER_SET)
-        if not sep:
-            raise
         origins = [
             f"--set {_key_of(o)}" if i < n_set else _origin(o, grid_keys) for i, o in enumerate(overrides)
         ]
-        after = ", ".join(dict.fromkeys(origins))
-        raise ScenarioError(f"{head} (after {after})", file=err.file, field=field) from None
+        named = with_override_origins(err, origins)
+        if named is None:
+            raise
+        raise named from None
 
 
 def build_jobs(
