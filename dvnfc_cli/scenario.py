@@ -86,6 +86,15 @@ METRIC_NAMES: tuple[str, ...] = (
 )
 """Metric names of summary.json that an `expect` bound may name (`<metric>_min` / `<metric>_max`)."""
 
+_METRIC_RANGE: dict[str, tuple[float, float]] = {
+    **{name: (0.0, math.inf) for name in METRIC_NAMES},
+    "visibility_any": (0.0, 1.0),
+    "visibility_all": (0.0, 1.0),
+    "gt_visibility_any": (0.0, 1.0),
+    "min_obstacle_clearance_m": (-math.inf, math.inf),  # negative: a UAV inside the geometry
+}
+"""The values a metric can take: an `expect` bound outside them can never be met (a typo)."""
+
 UNIFORMS: tuple[str, ...] = tuple(UNIFORM_RGB)
 MAX_IMAGE_SIDE_PX = 8192
 """Largest camera image side: MuJoCo's offscreen buffer (and a 16-bit PNG frame) stays sane."""
@@ -838,6 +847,15 @@ def _check_expect(sc: Scenario) -> None:
             close = difflib.get_close_matches(metric, METRIC_NAMES, n=1)
             hint = f" (did you mean '{close[0]}_{bound}'?)" if close else ""
             raise _Invalid(field, f"unknown metric {metric!r}{hint}")
+        lo, hi = _METRIC_RANGE[metric]
+        value = sc.expect[key]
+        if (bound == "max" and value < lo) or (bound == "min" and value > hi):
+            side = f"below its least value {lo:g}" if bound == "max" else f"above its largest value {hi:g}"
+            raise _Invalid(field, f"{value:g} is {side}: no run can meet it")
+        other = f"{metric}_max"
+        if bound == "min" and other in sc.expect and value > sc.expect[other]:
+            top = sc.expect[other]
+            raise _Invalid(field, f"{value:g} is greater than expect.{other} ({top:g}): no run can meet both")
 
 
 def _validate(sc: Scenario) -> None:

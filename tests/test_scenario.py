@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import itertools
 import math
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -1095,3 +1096,27 @@ def test_every_yaml_reader_reports_syntax_errors_alike(tmp_path: Path) -> None:
     for text in texts:
         assert "YAML at line 3, column 1: expected the node content" in text, text
         assert "\n" not in text
+
+
+@pytest.mark.parametrize(
+    ("expect", "message"),
+    [
+        ({"collisions_max": -1}, "expect.collisions_max: -1 is below its least value 0: no run can meet it"),
+        ({"visibility_any_min": 1.5}, "expect.visibility_any_min: 1.5 is above its largest value 1"),
+        (
+            {"visibility_any_min": 0.9, "visibility_any_max": 0.5},
+            "expect.visibility_any_min: 0.9 is greater than expect.visibility_any_max (0.5): no run can meet",
+        ),
+    ],
+)
+def test_an_expectation_no_run_can_meet_is_refused(expect: dict[str, float], message: str) -> None:
+    doc = yaml.safe_load(scn.resolve_scenario("team_of_two").read_text())
+    doc["expect"] = expect
+    with pytest.raises(ScenarioError, match=re.escape(message)):
+        scn.scenario_from_dict(doc, source="x.yaml")
+
+
+def test_expectations_at_the_edge_of_a_metric_are_fine() -> None:
+    doc = yaml.safe_load(scn.resolve_scenario("team_of_two").read_text())
+    doc["expect"] = {"collisions_max": 0, "visibility_any_min": 1.0, "min_obstacle_clearance_m_max": -0.5}
+    assert scn.scenario_from_dict(doc, source="x.yaml").expect["collisions_max"] == 0

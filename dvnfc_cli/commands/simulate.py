@@ -261,6 +261,8 @@ def simulate_scenario(
         raise InputError(f"--camera must be rendered or geometric, not {req.camera!r}")
     if req.images not in ("png", "jpeg", "none"):
         raise InputError(f"--images must be png, jpeg or none, not {req.images!r}")
+    if req.camera == "geometric":  # no frames: the log, its metadata and the summary say none
+        req = replace(req, images="none")
     stops = StopSignals()  # Ctrl-C while starting: stop before the first tick
     with stops.installed():
         return _simulate(sc, req, source, extra_metadata, stops)

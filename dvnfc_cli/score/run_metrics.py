@@ -161,9 +161,9 @@ def check_expectations(
             shown = f">= {bound}" if kind == "min" else f"<= {bound}"
             failures.append({"metric": name, "value": None, "bound": shown, "excess": None})
             continue
-        v = float(value)
+        v = float(value)  # the value is reported as the metric holds it (counts stay integers)
         if kind == "min" and v < bound:
-            failures.append({"metric": name, "value": v, "bound": f">= {bound}", "excess": bound - v})
+            failures.append({"metric": name, "value": value, "bound": f">= {bound}", "excess": bound - v})
         elif kind == "max" and v > bound:
-            failures.append({"metric": name, "value": v, "bound": f"<= {bound}", "excess": v - bound})
+            failures.append({"metric": name, "value": value, "bound": f"<= {bound}", "excess": v - bound})
     return failures
