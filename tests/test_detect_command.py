@@ -325,3 +325,26 @@ def test_float_tiff_is_read_as_0_to_1_and_detected_like_the_8_bit_image(tmp_path
     assert colour["found"] is True and colour["centroid_px"] == pytest.approx([u, v], abs=0.05)
     assert colour["bbox_px"] == [140, 60, 31, 100]
     assert gray["found"] is False  # no colour, no orange
+
+
+def test_an_image_larger_than_opencv_reads_is_one_plain_line(tmp_path: Path) -> None:
+    """A PNG whose header says 40000 x 40000 px (a decompression bomb): no OpenCV assertion text."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    ihdr = struct.pack(">IIBBBBB", 40000, 40000, 8, 2, 0, 0, 0)
+    bomb = tmp_path / "bomb.png"
+    bomb.write_bytes(
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", ihdr)
+        + chunk(b"IDAT", zlib.compress(b"\0" * 64))
+        + chunk(b"IEND", b"")
+    )
+    u, v = write_worker(tmp_path / "worker.png")
+    report = detect_images([bomb, tmp_path / "worker.png"])
+    (err,) = report.errors
+    assert err.startswith(f"{bomb}: image too large: OpenCV reads at most") and "Assertion" not in err
+    assert report.results[1]["centroid_px"] == pytest.approx([u, v], abs=0.05)  # the rest is kept

@@ -22,6 +22,7 @@ of that file's one error line, or, when the image still decodes (a damaged JPEG 
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -152,6 +153,12 @@ def _oriented_alpha(raw: NDArray[Any], image: NDArray[np.uint8]) -> NDArray[np.f
     return None
 
 
+def _max_image_pixels() -> int:
+    """OpenCV's limit on an image's pixels (its default, 2^30, unless the environment sets it)."""
+    text = os.environ.get("OPENCV_IO_MAX_IMAGE_PIXELS", "")
+    return int(text) if text.isdigit() else 1 << 30
+
+
 def _float_image_bgr(data: NDArray[np.uint8]) -> NDArray[np.uint8] | None:
     """A float image (1, 3 or 4 channels, values 0..1 as float TIFFs hold them; outside that
     range clipped, NaN black) as 8-bit BGR; None if the file is not one."""
@@ -185,6 +192,12 @@ def read_image_bgr(path: Path, on_warning: Callable[[str], None] | None = None) 
         image, diag = imdecode_quiet(data, cv2.IMREAD_COLOR)
     except cv2.error as err:
         image, diag = None, " ".join(str(err).split())
+        if "CV_IO_MAX_IMAGE_PIXELS" in diag:  # its header says more pixels than OpenCV reads
+            raise ImageError(
+                f"image too large: OpenCV reads at most {_max_image_pixels()} pixels "
+                "(environment variable OPENCV_IO_MAX_IMAGE_PIXELS)",
+                path=path,
+            ) from err
     if image is None:  # OpenCV's colour decode takes no float samples (32-bit float TIFF)
         image = _float_image_bgr(data)
         if image is not None:
