@@ -51,6 +51,14 @@ def test_golden_recorded_from_a_file_is_checked_from_anywhere(
     assert json.loads(check.stdout)["checked"] == ["team_of_two"]
     ran = yaml.safe_load((tmp_path / "other" / "c" / "team_of_two" / "scenario.yaml").read_text())
     assert ran["world"]["tower"]["height_m"] == 9.0
+    assert json.loads(check.stdout)["default_tolerances"] == []
+    # without its tolerance.yaml the defaults apply, and the check says so
+    (tmp_path / "work" / "g" / "team_of_two" / "tolerance.yaml").unlink()
+    bare = runner.invoke(app, ["golden", "check", "--golden-dir", golden_root, "--out", "c1"])
+    assert bare.exit_code == 0
+    assert "note: the golden has no tolerance.yaml: the default tolerances apply" in bare.stdout
+    scored = runner.invoke(app, ["score", "c1/team_of_two", "--golden", golden_root, "--json"])
+    assert json.loads(scored.stdout)["golden"]["default_tolerances"] is True
     # the file gone: one line naming provenance.json and the source
     (tmp_path / "work" / "elsewhere" / "mine.yaml").unlink()
     (tmp_path / "work" / "g" / "team_of_two" / "provenance.json").write_text(

@@ -322,6 +322,7 @@ def check_goldens(
     checked: list[str] = []
     failed: list[dict[str, Any]] = []
     runs: dict[str, str] = {}
+    default_tolerances: list[str] = []
     for gdir, name, st, golden in planned:
         run_dir = out_root / gdir.name
         if echo is not None:
@@ -336,6 +337,7 @@ def check_goldens(
             "failures": check.failures,
             "trajectories": check.deviations,
             "scenario_changed": check.scenario_changed,
+            "default_tolerances": golden.default_tolerances,
             "plots": [str(p) for p in check.plots],
             "overrides": [*st.overrides, *extra_overrides],
         }
@@ -344,6 +346,8 @@ def check_goldens(
         )
         checked.append(name)
         runs[name] = str(run_dir)
+        if golden.default_tolerances:
+            default_tolerances.append(name)
         if not check.passed:
             failed.append(
                 {
@@ -354,22 +358,25 @@ def check_goldens(
                     "scenario_changed": check.scenario_changed,
                 }
             )
-    return {"checked": checked, "failed": failed, "runs": runs}
+    return {"checked": checked, "failed": failed, "runs": runs, "default_tolerances": default_tolerances}
 
 
 def format_check(result: dict[str, Any]) -> str:
-    from dvnfc_cli.commands.score import format_failure
+    from dvnfc_cli.commands.score import NO_TOLERANCE_FILE, format_failure
 
     bad = {f["scenario"]: f for f in result["failed"]}
     lines = []
     for name in result["checked"]:
         run_dir = result["runs"].get(name, "")
+        note = [f"  note: {NO_TOLERANCE_FILE}"] if name in result.get("default_tolerances", []) else []
         if name not in bad:
             lines.append(f"ok   {name}  (run {run_dir})")
+            lines.extend(note)
             continue
         f = bad[name]
         lines.append(f"FAIL {name}: {len(f['failures'])} bound(s) exceeded  (run {run_dir})")
         lines.extend(f"  {format_failure(x)}" for x in f["failures"])
+        lines.extend(note)
         if f.get("scenario_changed"):
             lines.append("  note: the resolved scenario differs from the one the golden was recorded with")
         lines.extend(f"  plot {p}" for p in f["plots"])

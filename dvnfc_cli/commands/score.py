@@ -243,6 +243,7 @@ def score_run(req: ScoreRequest) -> dict[str, Any]:
             "metrics": finite_metrics(check.golden.metrics),
             "scenario_changed": check.scenario_changed,
             "camera_changed": check.camera_changed,
+            "default_tolerances": check.golden.default_tolerances,
             "plots": [str(p) for p in check.plots],
         }
         if check.plot_error is not None:
@@ -311,6 +312,9 @@ def _f(value: Any, width: int = 12) -> str:
     return f"{text:>{width}}"
 
 
+NO_TOLERANCE_FILE = "the golden has no tolerance.yaml: the default tolerances apply"
+
+
 def format_failure(f: Mapping[str, Any]) -> str:
     excess = "" if f.get("excess") is None else f", excess {_f(f['excess'], 0)}"
     return f"FAIL {f['metric']}: {_f(f.get('value'), 0)} (bound {f['bound']}{excess})"
@@ -353,6 +357,8 @@ def format_score(result: Mapping[str, Any]) -> str:
             lines.append(f"  {name:<26} {_f(dev['rmse_m'])} {_f(dev['max_m'])} {_f(dev['missing'], 8)}")
         if golden.get("scenario_changed"):
             lines.append("  note: the resolved scenario differs from the one the golden was recorded with")
+        if golden.get("default_tolerances"):
+            lines.append(f"  note: {NO_TOLERANCE_FILE}")
         if golden.get("camera_changed"):
             lines.append(
                 f"  note: the golden was recorded with --camera {golden['camera_changed']}, this run is "

@@ -473,6 +473,8 @@ class Golden:
     metrics: dict[str, Any]
     tolerance: Tolerance
     provenance: dict[str, Any]
+    default_tolerances: bool = False
+    """True when the golden has no tolerance.yaml (the built-in defaults apply: said, not silent)."""
 
     @property
     def scenario(self) -> str:
@@ -535,6 +537,7 @@ def load_golden(path: Path) -> Golden:
         metrics=metrics,
         tolerance=load_tolerance(g / TOLERANCE_FILE),
         provenance=prov,
+        default_tolerances=not (g / TOLERANCE_FILE).is_file(),
     )
 
 
