@@ -17,7 +17,13 @@ from typer.testing import CliRunner
 
 from dvnfc_cli import scenario as scn
 from dvnfc_cli.cli import app
-from dvnfc_cli.commands.scenarios import format_validation, list_corpus, validate_files, validation_to_json
+from dvnfc_cli.commands.scenarios import (
+    format_corpus,
+    format_validation,
+    list_corpus,
+    validate_files,
+    validation_to_json,
+)
 from dvnfc_cli.config import (
     BoxConfig,
     CameraConfig,
@@ -760,6 +766,11 @@ def test_list_and_validate(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> N
     assert any(i.path.resolve() == default_scenario_path().resolve() for i in list_scenarios())
     rows = list_corpus([tmp_path])
     assert [r["valid"] for r in rows] == [True, False, False]
+    # both declare `base`: the bare name runs a.yaml, and b.yaml is marked
+    assert [r.get("runs_as_name") for r in rows] == [True, False, None]
+    listing = format_corpus(rows)
+    assert listing.count("give this one by its path") == 1
+    assert listing.index("b.yaml") < listing.index("give this one") < listing.index("c.yml")
     assert "seed: must be >= 0" in str(rows[1]["error"])
     results = validate_files([a, b, "tower_inspection"])
     assert [err is None for _, err in results] == [True, False, True]

@@ -32,6 +32,12 @@ def list_corpus(dirs: Sequence[Path | str] | None = None) -> list[dict[str, obje
                 "error": error,
             }
         )
+    for row in rows:  # a name that several files declare: which one a bare name runs
+        if sum(1 for r in rows if r["name"] == row["name"]) > 1:
+            try:
+                row["runs_as_name"] = str(resolve_scenario(str(row["name"]), dirs=dirs)) == row["path"]
+            except ScenarioError:
+                row["runs_as_name"] = False
     return rows
 
 
@@ -81,6 +87,11 @@ def format_corpus(rows: Sequence[dict[str, object]]) -> str:
             lines.append(f"{'':<{width}}  {r['description']}")
         if r["error"]:
             lines.append(f"{'':<{width}}  {r['error']}")
+        if r.get("runs_as_name") is False:
+            lines.append(
+                f"{'':<{width}}  note: another file declares this name too and runs as `{r['name']}`; "
+                "give this one by its path"
+            )
     return "\n".join(lines)
 
 
