@@ -69,7 +69,7 @@ def test_ablations_add_the_four_rows_once() -> None:
     assert "controller.optimizer=irprop-" in overrides["dvnfc+irprop-"]
 
 
-@pytest.mark.parametrize("text", ["", "fast", "dvnfc+warp", "dvnfc,dvnfc"])
+@pytest.mark.parametrize("text", ["", "fast", "dvnfc+warp", "dvnfc,dvnfc", "dvnfc,", ",rigid"])
 def test_bad_variants_are_input_errors(text: str) -> None:
     with pytest.raises(InputError, match="--variants"):
         parse_variants(text)
@@ -196,3 +196,24 @@ def test_bad_input_exits_2_before_running(tmp_path: Path) -> None:
     assert not (out / "compare.csv").exists()
     with pytest.raises(ScenarioError):
         run_compare(CompareRequest(scenarios=(scen,), overrides=("duration_s=-1",), out_dir=out))
+
+
+def test_variants_that_are_the_same_run_are_refused(tmp_path: Path) -> None:
+    """dvnfc+irprop+ is dvnfc (iRPROP+ is the default optimizer): two rows of one run."""
+    from dvnfc_cli.commands.compare import CompareRequest, build_jobs
+
+    req = CompareRequest(scenarios=("team_of_two",), camera="geometric", duration_s=2.0)
+    variants = parse_variants("dvnfc,rigid,dvnfc+irprop+")
+    with pytest.raises(InputError, match="'dvnfc\\+irprop\\+' and 'dvnfc' are the same run of team_of_two"):
+        build_jobs(req, variants, (0,), tmp_path)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [(("seed=4",), "--set seed: the seed is swept with --seeds"), (("duration_s=4",), "--set duration_s")],
+)
+def test_a_set_that_an_option_overrides_is_refused(overrides: tuple[str, ...], message: str) -> None:
+    from dvnfc_cli.commands.compare import CompareRequest, _check
+
+    with pytest.raises(InputError, match=message):
+        _check(CompareRequest(scenarios=("team_of_two",), duration_s=2.0, overrides=overrides))

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import shutil
 import sys
 from pathlib import Path
@@ -52,6 +53,13 @@ def test_grid_values_split_outside_brackets_and_bad_grids_are_refused() -> None:
             parse_grid(bad)
     with pytest.raises(InputError, match="also given with --set"):
         parse_grid(["controller.lambda1=1,2"], overrides=["controller.lambda1=3"])
+    # a part or a parent of a grid key: one of them would undo the other without a word
+    for key, over in (
+        ("uavs[0].start_m", "uavs[0].start_m[2]=1"),
+        ("controller.standoff_m", "controller={}"),
+    ):
+        with pytest.raises(InputError, match=rf"--set {re.escape(over.partition('=')[0])} sets it or a part"):
+            parse_grid([f"{key}=4,5"], overrides=[over])
 
 
 def test_rank_sign_rule() -> None:

@@ -198,9 +198,11 @@ def default_compare_dir() -> Path:
 
 def parse_variants(text: str, *, ablations: bool = False) -> tuple[VariantSpec, ...]:
     """`"dvnfc,rigid+fusion_off"` -> VariantSpecs; `ablations` appends `DEFAULT_ABLATIONS`."""
-    names = [s.strip() for s in text.split(",") if s.strip()]
-    if not names:
+    names = [s.strip() for s in text.split(",")]
+    if not any(names):
         raise InputError(f"--variants: expected a comma list of variants, got {text!r}")
+    if not all(names):
+        raise InputError(f"--variants: an empty item in {text!r} (expected v1,v2,...)")
     if ablations:
         names += [a for a in DEFAULT_ABLATIONS if a not in names]
     bases = [v.value for v in Variant]
@@ -257,17 +259,26 @@ def build_jobs(
     req: CompareRequest, variants: Sequence[VariantSpec], seeds: Sequence[int], out_dir: Path
 ) -> list[CompareJob]:
     """Every job's scenario resolved and validated (ScenarioError before anything runs)."""
+    from dvnfc_cli.sweep.plan import job_key
+
     jobs: list[CompareJob] = []
     names: dict[str, str] = {}
     for arg in req.scenarios:
         path = resolve_scenario(arg)
         first = True
+        same_run: dict[str, str] = {}
         for v in variants:
             for seed in seeds:
                 overrides = [*req.overrides, *v.overrides, f"seed={seed}"]
                 if req.duration_s is not None:
                     overrides.append(f"duration_s={req.duration_s!r}")
                 sc = load_scenario(path, overrides)
+                other = same_run.setdefault(job_key(sc, req.camera), v.name)
+                if other != v.name:  # e.g. dvnfc+irprop+ is dvnfc: two rows of one run
+                    raise InputError(
+                        f"--variants: {v.name!r} and {other!r} are the same run of {sc.name} "
+                        "(the same resolved scenario); list one of them"
+                    )
                 if first and sc.name in names:
                     # the same name twice would share run directories and lose rows
                     same = Path(names[sc.name]).resolve() == path.resolve()
@@ -606,6 +617,9 @@ def _check(req: CompareRequest) -> None:
         raise InputError(f"--workers must be >= 1, got {req.workers}")
     if req.duration_s is not None and not (math.isfinite(req.duration_s) and req.duration_s > 0):
         raise InputError(f"--duration must be > 0, got {req.duration_s!r}")
+    from dvnfc_cli.sweep.plan import check_set_against_options
+
+    check_set_against_options(req.overrides, seeds_given=True, duration_given=req.duration_s is not None)
 
 
 def _bar(total: int, skipped: int, enabled: bool) -> Any:

@@ -36,6 +36,7 @@ __all__ = [
     "JobSpec",
     "SweepJob",
     "build_jobs",
+    "check_set_against_options",
     "config_hash",
     "format_value",
     "job_key",
@@ -167,8 +168,11 @@ def parse_grid(items: Sequence[str], *, overrides: Sequence[str] = ()) -> tuple[
             raise InputError(f"--grid {key}: a value is given twice in {rest!r}")
         if any(a.key == key for a in axes):
             raise InputError(f"--grid {key}: the key is given twice; list all its values in one --grid")
-        if key in set_keys:
+        clash = next((k for k in sorted(set_keys) if _related(k, key)), None)
+        if clash == key:
             raise InputError(f"--grid {key}: the key is also given with --set; give it in one place")
+        if clash is not None:  # one of them would silently undo the other
+            raise InputError(f"--grid {key}: --set {clash} sets it or a part of it; give it in one place")
         axes.append(GridAxis(key, tuple(values)))
     return tuple(axes)
 
@@ -214,6 +218,16 @@ def format_value(value: Any) -> str:
     if isinstance(value, int | str):
         return str(value)
     return json.dumps(value, sort_keys=True, separators=(", ", ": "))
+
+
+def check_set_against_options(overrides: Sequence[str], *, seeds_given: bool, duration_given: bool) -> None:
+    """InputError for a `--set` of what `--seeds` / `--duration` also give (sweep, compare): one
+    of the two would be dropped without a word."""
+    set_keys = {_key_of(o) for o in overrides}
+    if seeds_given and "seed" in set_keys:
+        raise InputError("--set seed: the seed is swept with --seeds; give it in one place")
+    if duration_given and "duration_s" in set_keys:
+        raise InputError("--set duration_s: the duration is also given with --duration; give it in one place")
 
 
 def _related(field: str, key: str) -> bool:
@@ -270,9 +284,7 @@ def build_jobs(
     """
     if not scenarios:
         raise InputError("sweep: give at least one SCENARIO")
-    set_keys = {_key_of(o) for o in overrides}
-    if seeds and "seed" in set_keys:
-        raise InputError("--set seed: the seed is swept with --seeds; give it in one place")
+    check_set_against_options(overrides, seeds_given=bool(seeds), duration_given=duration_s is not None)
     if duration_s is not None and any(a.key == "duration_s" for a in grid):
         raise InputError(
             "--grid duration_s: the duration is also given with --duration; give it in one place"
