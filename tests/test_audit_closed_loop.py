@@ -81,12 +81,12 @@ def test_closed_loop_matching_scenario_keeps_the_log_length_and_writes_trace_and
     assert max(r["t_ns"] for r in lines) <= 1_000_000_000
 
 
-def test_closed_loop_of_a_foreign_bag_needs_a_scenario(tmp_path: Path) -> None:
+def test_closed_loop_of_a_foreign_bag_is_refused(tmp_path: Path) -> None:
     import test_audit_bags as t
 
     bag = write_ros2(tmp_path / "bag", t._camera())
     code, _o, err = dvnfc("replay", "bag", str(bag), "--closed-loop", "--out", str(tmp_path / "o"))
-    _one_error_line(code, err, "--scenario")
+    _one_error_line(code, err, "is not a dvnfc log", "dvnfc simulate SCENARIO")
     with pytest.raises(BagError, match="no such file"):
         Replayer(tmp_path / "missing.mcap")
     with Replayer(bag) as rp:
@@ -115,9 +115,9 @@ def test_replayer_iterates_once_and_closes_cleanly(geo_log: Path) -> None:
     assert "context manager" in (Replayer.__doc__ or "")
 
 
-def test_closed_loop_of_another_projects_bag_says_the_bag_is_not_used(tmp_path: Path) -> None:
-    """`--closed-loop --scenario` on a bag without a scenario ran the scenario and ignored the
-    bag without a word."""
+def test_closed_loop_of_another_projects_bag_is_refused(tmp_path: Path) -> None:
+    """`--closed-loop --scenario` on a bag without a scenario ran the whole scenario and used
+    nothing of the bag (a warning, then a 130 s simulation): it is one line and exit 2."""
     from dvnfc_cli.io import rosmsg as rm
     from dvnfc_cli.records import Odometry
 
@@ -149,6 +149,48 @@ def test_closed_loop_of_another_projects_bag_says_the_bag_is_not_used(tmp_path: 
         "--out",
         str(out),
     )
-    assert code in (0, 1), err
-    assert f"{bag} is not a dvnfc log: --closed-loop simulates {scenario}" in err
-    assert (out / "summary.json").is_file()
+    _one_error_line(code, err, str(bag), "is not a dvnfc log", f"dvnfc simulate {scenario}")
+    assert not out.exists()
+
+
+def test_closed_loop_ids_changed_by_set_are_refused_like_a_scenarios(geo_log: Path, tmp_path: Path) -> None:
+    """--closed-loop re-simulates the log's UAVs: a --set that renames or adds one is refused as a
+    --scenario with other ids is (it re-simulated UAVs that are not in the log)."""
+    for override in ("uavs[0].id=uav7", "uavs[3]={id: uav4, start_m: [5.0, -5.0, 0.2]}"):
+        out = tmp_path / "ids"
+        code, _o, err = dvnfc(
+            "replay", "bag", str(geo_log), "--closed-loop", "--set", override, "--out", str(out)
+        )
+        _one_error_line(code, err, "uavs:", "are not the log's", "(from --set)")
+        assert not out.exists()
+
+
+def test_an_interrupted_closed_loop_writes_the_trace_of_what_ran(
+    geo_log: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Ctrl-C: the trace holds the partial run's stack steps (it was empty, or kept an older
+    run's lines, while the summary said partial)."""
+    from dvnfc_cli.commands.replay import ReplayRequest, run_closed_loop
+    from dvnfc_cli.errors import RunInterrupted
+    from dvnfc_cli.sim.loop import Simulation
+
+    camera = Simulation._camera
+    calls = {"n": 0}
+
+    def stop_after_30(self: Simulation, *args: object) -> None:
+        camera(self, *args)  # type: ignore[arg-type]
+        calls["n"] += 1
+        if calls["n"] == 30:  # 10 camera ticks of 3 UAVs: as if Ctrl-C came then
+            self.stop_requested = True
+
+    monkeypatch.setattr(Simulation, "_camera", stop_after_30)
+    trace = tmp_path / "trace.jsonl"
+    trace.write_text('{"stale": true}\n')
+    out = tmp_path / "partial"
+    with pytest.raises(RunInterrupted):
+        run_closed_loop(ReplayRequest(bag=geo_log, out_dir=out, trace=trace))
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["partial"] is True and summary["mode"] == "closed-loop"
+    lines = [json.loads(x) for x in trace.read_text().splitlines()]
+    assert len(lines) == 30 and "stale" not in lines[0]
+    assert max(x["t_ns"] for x in lines) <= summary["duration_s"] * 1e9

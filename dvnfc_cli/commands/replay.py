@@ -460,34 +460,30 @@ def _closed_loop_scenario(req: ReplayRequest) -> tuple[Any, dict[str, str]]:
     with open_log(req.bag) as reader:
         embedded = _scenario_from_log(reader)
         run_meta = dict(reader.metadata().get("run", {}))
-    if req.scenario is None and embedded is None:
+    if embedded is None:  # another project's bag: no run of a scenario to re-simulate
+        hint = f"dvnfc simulate {req.scenario}" if req.scenario is not None else "dvnfc simulate SCENARIO"
         raise BagError(
-            "--closed-loop needs a scenario: the log has none embedded, pass --scenario FILE", path=req.bag
+            "is not a dvnfc log (no scenario embedded): --closed-loop re-simulates a dvnfc run (its "
+            f"scenario, seed and UAVs) and would use nothing of this bag; open-loop replay uses its "
+            f"streams, `{hint}` runs a scenario",
+            path=req.bag,
         )
-    if embedded is None:
-        print(
-            f"dvnfc: warning: {req.bag} is not a dvnfc log: --closed-loop simulates {req.scenario} "
-            "from its start; the bag's streams are not used",
-            file=sys.stderr,
-        )
-    recorded: list[str] = []
-    if embedded is not None:  # the recorded run's seed and length, before the user's --set
-        recorded = [f"seed={embedded.seed}", f"duration_s={embedded.duration_s!r}"]
+    # the recorded run's seed and length, before the user's --set
+    recorded = [f"seed={embedded.seed}", f"duration_s={embedded.duration_s!r}"]
     base = load_scenario(req.scenario) if req.scenario is not None else embedded
-    assert base is not None
-    if embedded is not None and req.scenario is not None:
-        log_ids = [u.id for u in embedded.uavs]
-        file_ids = [u.id for u in base.uavs]
-        if sorted(log_ids) != sorted(file_ids):
-            raise ScenarioError(
-                f"ids {', '.join(file_ids)} are not the log's ({', '.join(log_ids)} in {req.bag}): "
-                "--closed-loop re-simulates the log's UAVs",
-                file=req.scenario,
-                field="uavs",
-            )
     overrides = [*recorded, *req.overrides]
     source = f"{req.scenario}" if req.scenario is not None else f"{req.bag} (embedded)"
     sc = scenario_from_dict(scenario_to_dict(base), source=source, overrides=tuple(overrides))
+    log_ids = [u.id for u in embedded.uavs]
+    run_ids = [u.id for u in sc.uavs]
+    if sorted(log_ids) != sorted(run_ids):  # from --scenario or from --set alike
+        by_set = sorted(log_ids) == sorted(u.id for u in base.uavs)
+        raise ScenarioError(
+            f"ids {', '.join(run_ids)} are not the log's ({', '.join(log_ids)} in {req.bag}): "
+            "--closed-loop re-simulates the log's UAVs" + (" (from --set)" if by_set else ""),
+            file=source,
+            field="uavs",
+        )
     if req.to_s is not None and req.to_s < sc.duration_s:
         sc = scenario_from_dict(scenario_to_dict(sc), source=source, overrides=(f"duration_s={req.to_s!r}",))
     return sc, run_meta
@@ -535,6 +531,7 @@ def run_closed_loop(req: ReplayRequest, *, progress: bool = False) -> dict[str, 
         raise InputError("is the run directory of the log being replayed; choose another --out", path=out_dir)
     if req.trace is not None:
         check_output_file(req.trace, "trace")
+        _open_trace(req.trace).close()  # emptied now: a stale trace never sits next to this run
     sim_req = SimulateRequest(
         out_dir=out_dir,
         camera=run_meta.get("camera", "rendered"),
@@ -557,7 +554,13 @@ def run_closed_loop(req: ReplayRequest, *, progress: bool = False) -> dict[str, 
             },
         )
     except KeyboardInterrupt:
-        _mark_closed_loop(out_dir, req)
+        with finalising():
+            _mark_closed_loop(out_dir, req)
+        if req.trace is not None and (out_dir / "run.mcap").is_file():
+            # the partial run's trace, from its finalised log (a second Ctrl-C cuts it short:
+            # the lines written so far stay readable)
+            with contextlib.suppress(DvnfcError, KeyboardInterrupt):
+                _trace_closed_loop(out_dir / "run.mcap", req.trace)
         raise
     _mark_closed_loop(out_dir, req)
     if req.trace is not None:
