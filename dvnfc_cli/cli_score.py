@@ -48,7 +48,13 @@ def score(
     t_offset: Annotated[
         float, typer.Option("--t-offset", help="Added to the estimate's stamps for the association (s).")
     ] = 0.0,
-    plot: Annotated[Path | None, typer.Option(help="Write the run's figure (PNG).")] = None,
+    plot: Annotated[
+        Path | None,
+        typer.Option(
+            help="Write the run's figure (PNG); with --against also NAME_ape.png, the comparison "
+            "(TUM files: the comparison only)."
+        ),
+    ] = None,
     report: Annotated[
         Path | None, typer.Option(help="Write one self-contained HTML page: metrics, plots, scenario.")
     ] = None,

@@ -235,6 +235,9 @@ def test_plot_and_self_contained_report(rec: Recorded, tmp_path: Path) -> None:
     )
     assert code == 1, err
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # with --against, the comparison as evo_ape --plot draws it, next to --plot
+    ape_png = tmp_path / "run_ape.png"
+    assert ape_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and ape_png.read_bytes() != png.read_bytes()
     text = html.read_text()
     p = _Tags()
     p.feed(text)

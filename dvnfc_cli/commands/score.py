@@ -270,6 +270,27 @@ def score_run(req: ScoreRequest) -> dict[str, Any]:
             plot_run(run.data, sc, run_png)
             if req.plot is not None:
                 result["plot"] = str(req.plot)
+            ape_png = None
+            if ref is not None and est is not None and ape_res is not None:
+                # the comparison, as evo_ape --plot draws it: next to --plot (`NAME_ape.png`)
+                ape_png = (
+                    req.plot.with_name(f"{req.plot.stem}_ape.png")
+                    if req.plot is not None
+                    else Path(tmp) / "ape.png"
+                )
+                t_plot, p_plot = _plotted_estimate(ape_res, est, req.offset_s)
+                plot_trajectory_comparison(
+                    ref[0],
+                    ref[1],
+                    t_plot,
+                    p_plot,
+                    ape_png,
+                    title=f"{result['against']['estimate']} against {result['against']['reference']}"
+                    + _aligned(req),
+                    errors=(t_plot[ape_res.idx_est], ape_res.errors_m),
+                )
+                if req.plot is not None:
+                    result["ape_plot"] = str(ape_png)
             if req.report is not None:
                 from dvnfc_cli.score.report import write_report
 
@@ -279,18 +300,7 @@ def score_run(req: ScoreRequest) -> dict[str, Any]:
                         run_png,
                     )
                 ]
-                if ref is not None and est is not None and ape_res is not None:
-                    t_plot, p_plot = _plotted_estimate(ape_res, est, req.offset_s)
-                    ape_png = plot_trajectory_comparison(
-                        ref[0],
-                        ref[1],
-                        t_plot,
-                        p_plot,
-                        Path(tmp) / "ape.png",
-                        title=f"{result['against']['estimate']} against {result['against']['reference']}"
-                        + _aligned(req),
-                        errors=(t_plot[ape_res.idx_est], ape_res.errors_m),
-                    )
+                if ape_png is not None:
                     plots.append(("Fused estimate against the reference", ape_png))
                 plots.extend(
                     (f"Golden comparison: {p.stem.removeprefix('golden-')}", p) for p in golden_plots
