@@ -198,13 +198,16 @@ def run_sweep(req: SweepRequest) -> dict[str, Any]:
 def _shown(value: Any) -> str:
     if value is None:
         return "-"
+    if isinstance(value, bool):  # as the CSVs and YAML write it
+        return str(value).lower()
     return f"{value:.4g}" if isinstance(value, float) else str(value)
 
 
 def format_report(report: dict[str, Any]) -> str:
     """The human report: counts, the two CSVs, and the best configurations per scenario."""
     lines = [
-        f"sweep {report['out']}: {report['jobs']} jobs ({report['skipped']} already done, "
+        f"sweep {report['out']}: {report['jobs']} job{'' if report['jobs'] == 1 else 's'} "
+        f"({report['skipped']} already done, "
         f"{report['ran']} run on {report['executor']}, {report['failed']} failed), "
         f"{report['passed']} passed their expectations",
         f"  results  {report['results']}",

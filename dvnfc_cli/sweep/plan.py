@@ -100,6 +100,8 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     seeds: list[int] = []
     for item in text.split(","):
         m = _SEEDS_ITEM_RE.fullmatch(item)
+        if m is None and item.strip().startswith("-"):
+            raise InputError(f"--seeds: seeds are integers >= 0, got {item.strip()!r}")
         if m is None:
             raise InputError(
                 f"--seeds: expected A:B (the half-open range A..B-1) or N, or a comma list of them, "
