@@ -503,8 +503,9 @@ def _mark_closed_loop(out_dir: Path, req: ReplayRequest) -> None:
 
 def _trace_closed_loop(run_log: Path, trace: Path) -> None:
     """`--trace` of a closed-loop run: its stack steps, read back from the run's own log (an
-    open-loop replay of a dvnfc log reproduces them exactly)."""
-    with Replayer(run_log) as rp, _open_trace(trace) as f:
+    open-loop replay of a dvnfc log reproduces them exactly). The trace is emptied first: a log
+    that cannot be replayed (a run interrupted before its first tick) leaves no stale lines."""
+    with _open_trace(trace) as f, Replayer(run_log) as rp:
         for rs in rp:
             f.write(json.dumps(trace_record(rs), allow_nan=False) + "\n")
 
@@ -531,7 +532,6 @@ def run_closed_loop(req: ReplayRequest, *, progress: bool = False) -> dict[str, 
         raise InputError("is the run directory of the log being replayed; choose another --out", path=out_dir)
     if req.trace is not None:
         check_output_file(req.trace, "trace")
-        _open_trace(req.trace).close()  # emptied now: a stale trace never sits next to this run
     sim_req = SimulateRequest(
         out_dir=out_dir,
         camera=run_meta.get("camera", "rendered"),
