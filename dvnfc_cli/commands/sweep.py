@@ -4,7 +4,8 @@ Steps: parse --seeds / --grid, resolve and validate every job's scenario (nothin
 bad), skip the jobs whose run directory already holds their finished run, run the rest on the
 executor with a progress bar, then write DIR/results.csv and DIR/summary.csv and rank the
 configurations. Ctrl-C or SIGTERM stops the workers, writes the CSVs of what finished and exits
-130; the same command again finishes only the missing jobs.
+130; the same command again finishes only the missing jobs. A Ctrl-C that comes when every job
+has finished ends the sweep as if it had not come (its report, exit 0 or 1).
 """
 
 from __future__ import annotations
@@ -174,7 +175,7 @@ def run_sweep(req: SweepRequest) -> dict[str, Any]:
     write_results_csv(results_path, ordered, grid_keys, metrics)
     groups = aggregate(ordered, metrics)
     write_summary_csv(summary_path, groups, grid_keys, metrics)
-    if interrupted:
+    if interrupted and len(ordered) < len(jobs):  # Ctrl-C after the last job: the sweep is whole
         raise Interrupted(
             f"sweep interrupted: {len(ordered)} of {len(jobs)} jobs finished ({results_path}); "
             "run the same command again to finish the rest"
