@@ -121,7 +121,8 @@ MAX_PHYSICS_HZ = 100_000.0
 """Highest `sim.physics_hz` (a 10 us step): the control clock (`tracker.rate_hz`, at most the
 physics rate) counts whole nanoseconds per tick."""
 _DEFAULT_SCENARIO = "tower_inspection"
-_FROM_SET = " (from --set)"
+FROM_SET = " (from --set)"
+"""How an error in a field that an override set ends."""
 AFTER_SETTING = " (after setting "
 """How an error in a field no override set, but one made invalid, ends: `(after setting a.b, c)`;
 `with_override_origins` names the options instead."""
@@ -897,14 +898,14 @@ def parse_override(text: str) -> tuple[tuple[str | int, ...], Any]:
         m = _PATH_PART_RE.fullmatch(part)
         if m is None:
             raise _Invalid(
-                key, f"not a key path (expected e.g. controller.lambda1 or uavs[0].start_m){_FROM_SET}"
+                key, f"not a key path (expected e.g. controller.lambda1 or uavs[0].start_m){FROM_SET}"
             )
         tokens.append(m.group(1))
         tokens.extend(int(i) for i in re.findall(r"\[([0-9]+)\]", m.group(2)))
     try:
         value = yaml.load(value_text, Loader=_Loader)
     except yaml.YAMLError as err:
-        raise _Invalid(_format_path(tokens), f"cannot parse value {value_text!r}{_FROM_SET}") from err
+        raise _Invalid(_format_path(tokens), f"cannot parse value {value_text!r}{FROM_SET}") from err
     return tuple(tokens), value
 
 
@@ -929,39 +930,39 @@ def _apply_override(raw: dict[str, Any], tokens: Sequence[str | int], value: Any
             if dataclasses.is_dataclass(tp) and isinstance(tp, type):
                 flds = _fields(tp)
                 if tok not in flds:
-                    raise _Invalid(child_path, _unknown_key(tok, list(flds)) + _FROM_SET)
+                    raise _Invalid(child_path, _unknown_key(tok, list(flds)) + FROM_SET)
                 child_tp = _hints(tp)[tok]
                 child_default = _field_default(flds[tok])
             elif typing.get_origin(tp) is dict:
                 child_tp = typing.get_args(tp)[1]
             else:
-                raise _Invalid(child_path, f"{path} is not a mapping, it has no key {tok!r}{_FROM_SET}")
+                raise _Invalid(child_path, f"{path} is not a mapping, it has no key {tok!r}{FROM_SET}")
             if not isinstance(node, dict):
                 raise _Invalid(
-                    child_path, f"cannot set it: {path} in the scenario is {_describe(node)}{_FROM_SET}"
+                    child_path, f"cannot set it: {path} in the scenario is {_describe(node)}{FROM_SET}"
                 )
         else:
             child_path = _idx(path, tok)
             if typing.get_origin(tp) is not tuple:
-                raise _Invalid(child_path, f"{path} is not a list, it cannot be indexed{_FROM_SET}")
+                raise _Invalid(child_path, f"{path} is not a list, it cannot be indexed{FROM_SET}")
             item = _variable_tuple_item(tp)
             if item is None:
                 fixed = typing.get_args(tp)
                 if tok >= len(fixed):
                     raise _Invalid(
-                        child_path, f"index out of range: {path} has {len(fixed)} values{_FROM_SET}"
+                        child_path, f"index out of range: {path} has {len(fixed)} values{FROM_SET}"
                     )
                 item = fixed[tok]
             child_tp = item
             if not isinstance(node, list):
                 raise _Invalid(
-                    child_path, f"cannot set it: {path} in the scenario is {_describe(node)}{_FROM_SET}"
+                    child_path, f"cannot set it: {path} in the scenario is {_describe(node)}{FROM_SET}"
                 )
             if tok > len(node):
                 raise _Invalid(
                     child_path,
                     f"index out of range: {path} has {len(node)} entries"
-                    f" (use [{len(node)}] to append){_FROM_SET}",
+                    f" (use [{len(node)}] to append){FROM_SET}",
                 )
             if tok == len(node):
                 node.append(None)
@@ -1050,10 +1051,10 @@ def _build(raw: Any, *, file: str, overrides: Sequence[str], base_dir: Path | No
         _validate(sc)
     except _Invalid as err:
         message = err.message
-        if _FROM_SET not in message and _from_set(err.field, overridden):
-            message += _FROM_SET
+        if FROM_SET not in message and _from_set(err.field, overridden):
+            message += FROM_SET
         elif (
-            _FROM_SET not in message
+            FROM_SET not in message
             and overridden
             and original is not None
             and _valid(original, file, base_dir)

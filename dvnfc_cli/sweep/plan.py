@@ -23,6 +23,7 @@ from typing import Any
 from dvnfc_cli.config import Scenario
 from dvnfc_cli.errors import InputError, ScenarioError
 from dvnfc_cli.scenario import (
+    FROM_SET,
     dump_scenario_yaml,
     load_scenario,
     parse_override,
@@ -46,7 +47,6 @@ __all__ = [
 ]
 
 _SEEDS_ITEM_RE = re.compile(r"\s*(\d+)\s*(?::\s*(\d+)\s*)?")
-_FROM_SET = " (from --set)"
 
 
 @dataclass(frozen=True)
@@ -256,7 +256,7 @@ def _load(path: Path, overrides: Sequence[str], grid_keys: Sequence[str], n_set:
         field = err.field
         reason = err.reason
         if field and any(_related(field, k) for k in grid_keys):
-            reason = reason.replace(_FROM_SET, "")
+            reason = reason.replace(FROM_SET, "")
             raise ScenarioError(f"{reason} (from --grid)", file=err.file, field=field) from None
         origins = [
             f"--set {_key_of(o)}" if i < n_set else _origin(o, grid_keys) for i, o in enumerate(overrides)
