@@ -887,6 +887,11 @@ def _format_path(tokens: Sequence[str | int]) -> str:
     return out
 
 
+def override_key(text: str) -> str:
+    """The key path of a `key.path=value` override as typed (`uavs[0].start_m`), unparsed."""
+    return text.partition("=")[0].strip()
+
+
 def parse_override(text: str) -> tuple[tuple[str | int, ...], Any]:
     """`"human.path[2].t_s=12"` -> `(("human", "path", 2, "t_s"), 12)`; the value is parsed as YAML."""
     key, sep, value_text = text.partition("=")

@@ -22,7 +22,13 @@ from dvnfc_cli.config import Scenario
 from dvnfc_cli.errors import InputError, RunInterrupted, ScenarioError
 from dvnfc_cli.io.paths import why_unwritable
 from dvnfc_cli.records import FloatArray, TeammateMessage
-from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario, resolve_scenario, with_override_origins
+from dvnfc_cli.scenario import (
+    dump_scenario_yaml,
+    load_scenario,
+    override_key,
+    resolve_scenario,
+    with_override_origins,
+)
 from dvnfc_cli.score.run_data import RunData, RunRecorder
 from dvnfc_cli.score.run_metrics import check_expectations, compute_metrics, incomplete_run_failure
 from dvnfc_cli.signals import StopSignals, finalising
@@ -217,9 +223,9 @@ def resolve_request(req: SimulateRequest) -> tuple[Path, Scenario]:
     path = resolve_scenario(req.scenario)
     overrides = list(req.overrides)
     replaced = {k for k, v in (("seed", req.seed), ("duration_s", req.duration_s)) if v is not None}
-    if any(o.partition("=")[0].strip() in replaced for o in overrides):
+    if any(override_key(o) in replaced for o in overrides):
         load_scenario(path, overrides)  # a --set that --seed / --duration replaces is still checked
-    origins = [f"--set {o.partition('=')[0].strip()}" for o in overrides]
+    origins = [f"--set {override_key(o)}" for o in overrides]
     if req.seed is not None:
         overrides.append(f"seed={req.seed}")
         origins.append("--seed")

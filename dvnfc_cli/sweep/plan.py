@@ -26,6 +26,7 @@ from dvnfc_cli.scenario import (
     FROM_SET,
     dump_scenario_yaml,
     load_scenario,
+    override_key,
     parse_override,
     resolve_scenario,
     scenario_to_dict,
@@ -148,14 +149,10 @@ def split_values(text: str) -> list[str]:
     return out
 
 
-def _key_of(text: str) -> str:
-    return text.partition("=")[0].strip()
-
-
 def parse_grid(items: Sequence[str], *, overrides: Sequence[str] = ()) -> tuple[GridAxis, ...]:
     """`["controller.lambda3=1e-5,1e-4"]` -> axes; one-line InputError on a malformed item."""
     axes: list[GridAxis] = []
-    set_keys = {_key_of(o) for o in overrides}
+    set_keys = {override_key(o) for o in overrides}
     for item in items:
         key, sep, rest = item.partition("=")
         key = key.strip()
@@ -225,7 +222,7 @@ def format_value(value: Any) -> str:
 def check_set_against_options(overrides: Sequence[str], *, seeds_given: bool, duration_given: bool) -> None:
     """InputError for a `--set` of what `--seeds` / `--duration` also give (sweep, compare): one
     of the two would be dropped without a word."""
-    set_keys = {_key_of(o) for o in overrides}
+    set_keys = {override_key(o) for o in overrides}
     if seeds_given and "seed" in set_keys:
         raise InputError("--set seed: the seed is swept with --seeds; give it in one place")
     if duration_given and "duration_s" in set_keys:
@@ -239,7 +236,7 @@ def _related(field: str, key: str) -> bool:
 
 def _origin(override: str, grid_keys: Sequence[str]) -> str:
     """Which option an override of the sweep came from: `--grid KEY`, `--set KEY`, --duration, --seeds."""
-    key = _key_of(override)
+    key = override_key(override)
     if key in grid_keys:
         return f"--grid {key}"
     return {"duration_s": "--duration", "seed": "--seeds"}.get(key, f"--set {key}")
@@ -259,7 +256,8 @@ def _load(path: Path, overrides: Sequence[str], grid_keys: Sequence[str], n_set:
             reason = reason.replace(FROM_SET, "")
             raise ScenarioError(f"{reason} (from --grid)", file=err.file, field=field) from None
         origins = [
-            f"--set {_key_of(o)}" if i < n_set else _origin(o, grid_keys) for i, o in enumerate(overrides)
+            f"--set {override_key(o)}" if i < n_set else _origin(o, grid_keys)
+            for i, o in enumerate(overrides)
         ]
         named = with_override_origins(err, origins)
         if named is None:
