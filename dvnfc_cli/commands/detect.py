@@ -199,10 +199,9 @@ def read_image_bgr(path: Path, on_warning: Callable[[str], None] | None = None) 
                 path=path,
             ) from err
     if image is None:  # OpenCV's colour decode takes no float samples (32-bit float TIFF)
-        image = _float_image_bgr(data)
-        if image is not None:
-            diag = ""  # the colour decoder's refusal, not a fault of the file
-    if image is None:
+        floats = _float_image_bgr(data)
+        if floats is not None:  # decoded unchanged already: its alpha, if any, is not blended
+            return floats
         raise ImageError(f"cannot decode image ({diag or 'not an image or a corrupt one'})", path=path)
     if diag and on_warning is not None:
         on_warning(f"{path}: decoded, but the decoder reported: {diag}")
