@@ -161,11 +161,10 @@ def _source_to_record(arg: str, golden_dir: Path) -> str:
     return Path(os.path.relpath(Path(arg).resolve(), golden_dir.resolve())).as_posix()
 
 
-def _recorded_source(rec: dict[str, Any], golden_dir: Path) -> str:
+def _recorded_source(rec: dict[str, Any], golden_dir: Path, name: str) -> str:
     """What a check runs: the scenario file the golden was recorded from (relative to the golden
     directory, or to the working directory as older goldens wrote it), else the corpus scenario
-    of the golden's name. A recorded file that is gone is an error, not the corpus namesake."""
-    name = g.scenario_of_golden(golden_dir)
+    `name` (the golden's). A recorded file that is gone is an error, not the corpus namesake."""
     src = rec.get("scenario_source")
     if not isinstance(src, str) or not src or ("/" not in src and not src.endswith((".yaml", ".yml"))):
         resolve_scenario(name)
@@ -296,7 +295,7 @@ def _check_plan(gdir: Path, extra: Sequence[str]) -> tuple[Path, str, GoldenSett
     name = g.scenario_of_golden(gdir)
     # the file it was recorded from if there is one (a corpus scenario of the same name may
     # differ), else the corpus scenario of its name
-    source = _recorded_source(_recorded(gdir), gdir)
+    source = _recorded_source(_recorded(gdir), gdir, name)
     st = settings_for(source, gdir)
     _validate_run_settings(st, extra)
     return gdir, name, st, g.load_golden(gdir)
