@@ -32,12 +32,16 @@ def list_corpus(dirs: Sequence[Path | str] | None = None) -> list[dict[str, obje
                 "error": error,
             }
         )
-    for row in rows:  # a name that several files declare: which one a bare name runs
-        if sum(1 for r in rows if r["name"] == row["name"]) > 1:
-            try:
-                row["runs_as_name"] = str(resolve_scenario(str(row["name"]), dirs=dirs)) == row["path"]
-            except ScenarioError:
-                row["runs_as_name"] = False
+    names = [str(r["name"]) for r in rows]
+    runs: dict[str, str | None] = {}  # a name that several files declare: the file it runs
+    for name in {n for n in names if names.count(n) > 1}:
+        try:
+            runs[name] = str(resolve_scenario(name, dirs=dirs))
+        except ScenarioError:
+            runs[name] = None
+    for row in rows:
+        if row["name"] in runs:
+            row["runs_as_name"] = runs[str(row["name"])] == row["path"]
     return rows
 
 
