@@ -88,3 +88,24 @@ def test_the_first_signal_asks_and_the_second_raises() -> None:
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(0.5)
     assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
+
+
+_INTERRUPT_IMPORT = """
+import sys
+
+class InterruptCli:  # a Ctrl-C while the command-line layer is being imported
+    def find_spec(self, name, path=None, target=None):
+        if name == "dvnfc_cli.cli":
+            raise KeyboardInterrupt
+        return None
+
+sys.meta_path.insert(0, InterruptCli())
+from dvnfc_cli.entry import main
+main()
+"""
+
+
+def test_ctrl_c_while_the_cli_loads_is_one_line_and_exit_130() -> None:
+    done = subprocess.run([sys.executable, "-c", _INTERRUPT_IMPORT], capture_output=True, timeout=60)
+    assert done.returncode == 130
+    assert done.stderr.decode() == "dvnfc: interrupted\n"
