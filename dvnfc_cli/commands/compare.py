@@ -44,6 +44,7 @@ from typing import Any
 from dvnfc_cli import __version__
 from dvnfc_cli.config import Scenario, Variant
 from dvnfc_cli.errors import InputError, Interrupted
+from dvnfc_cli.io.output_dir import claimed_output_dir
 from dvnfc_cli.scenario import METRIC_NAMES, dump_scenario_yaml, load_scenario, resolve_scenario
 from dvnfc_cli.signals import sigterm_as_interrupt
 
@@ -638,13 +639,20 @@ def run_compare(req: CompareRequest, *, on_row: Callable[[CompareRow], None] | N
     variants = parse_variants(req.variants, ablations=req.ablations)
     seeds = _parse_seeds(req.seeds)
     out_dir = req.out_dir if req.out_dir is not None else default_compare_dir()
-    if out_dir.exists() and not out_dir.is_dir():
-        raise InputError("not a directory (--out)", path=out_dir)
     jobs = build_jobs(req, variants, seeds, out_dir)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise InputError(f"cannot create the output directory: {err.strerror or err}", path=out_dir) from err
+    with claimed_output_dir(out_dir, command="compare"):
+        return _run_jobs(req, variants, seeds, jobs, out_dir, on_row)
+
+
+def _run_jobs(
+    req: CompareRequest,
+    variants: Sequence[VariantSpec],
+    seeds: Sequence[int],
+    jobs: list[CompareJob],
+    out_dir: Path,
+    on_row: Callable[[CompareRow], None] | None,
+) -> dict[str, Any]:
+    """The runs not finished before, then the tables and the report."""
 
     done: dict[int, CompareRow] = {}
     todo: list[int] = []

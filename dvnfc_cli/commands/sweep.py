@@ -21,9 +21,10 @@ from typing import Any
 
 from dvnfc_cli import __version__
 from dvnfc_cli.errors import InputError, Interrupted
+from dvnfc_cli.io.output_dir import claimed_output_dir
 from dvnfc_cli.signals import sigterm_as_interrupt
-from dvnfc_cli.sweep.executors import make_executor
-from dvnfc_cli.sweep.plan import SweepJob, build_jobs, parse_grid, parse_seeds
+from dvnfc_cli.sweep.executors import Executor, make_executor
+from dvnfc_cli.sweep.plan import GridAxis, SweepJob, build_jobs, parse_grid, parse_seeds
 from dvnfc_cli.sweep.tables import (
     Row,
     aggregate,
@@ -80,15 +81,6 @@ def _check_options(req: SweepRequest) -> None:
         raise InputError(f"--top must be >= 1, got {req.top}")
 
 
-def _prepare_out(out_dir: Path) -> None:
-    if out_dir.exists() and not out_dir.is_dir():
-        raise InputError("not a directory (--out)", path=out_dir)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise InputError(f"cannot create the sweep directory: {err.strerror or err}", path=out_dir) from err
-
-
 def _write_manifest(out_dir: Path, req: SweepRequest, seeds: tuple[int, ...] | None, n_jobs: int) -> None:
     manifest = {
         "dvnfc_version": __version__,
@@ -131,8 +123,21 @@ def run_sweep(req: SweepRequest) -> dict[str, Any]:
         timeout_s=req.timeout_s,
         out_dir=out_dir,
     )
-    _prepare_out(out_dir)
-    _write_manifest(out_dir, req, seeds, len(jobs))
+    with claimed_output_dir(out_dir, command="sweep"):
+        _write_manifest(out_dir, req, seeds, len(jobs))
+        return _run_jobs(req, jobs, out_dir, executor, grid, metric, higher)
+
+
+def _run_jobs(
+    req: SweepRequest,
+    jobs: list[SweepJob],
+    out_dir: Path,
+    executor: Executor,
+    grid: tuple[GridAxis, ...],
+    metric: str,
+    higher: bool,
+) -> dict[str, Any]:
+    """The jobs not finished before, then the tables and the report."""
 
     rows: dict[str, Row] = {}
     todo: list[SweepJob] = []

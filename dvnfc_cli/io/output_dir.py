@@ -1,0 +1,49 @@
+"""A command's output directory (`--out` of sweep and compare): created, and held by one process.
+
+Two sweeps into one directory would run the same jobs into the same run directories at once and
+overwrite each other's tables. The directory is locked (an advisory `flock` on the directory
+itself, so no lock file is left behind) for as long as the command writes into it; a second
+command gets one line instead. The lock goes with the process, however it ends.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+from dvnfc_cli.errors import InputError
+from dvnfc_cli.io.paths import why_unwritable
+
+
+@contextlib.contextmanager
+def claimed_output_dir(out_dir: Path, *, command: str) -> Iterator[None]:
+    """Create `out_dir` (and its parents) and hold it for the block; InputError if it is not a
+    directory, cannot be created, or another process holds it."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError("not a directory (--out)", path=out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        fd = os.open(out_dir, os.O_RDONLY | os.O_DIRECTORY)
+    except OSError as err:
+        raise InputError(
+            f"cannot create the output directory (--out): {why_unwritable(out_dir, err)}", path=out_dir
+        ) from err
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise InputError(
+                f"another dvnfc {command} is writing into this directory (--out): "
+                "wait for it to finish, or choose another --out",
+                path=out_dir,
+            ) from None
+        except OSError as err:  # a file system without locks (some network mounts): go on unlocked
+            if err.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS):
+                raise
+        yield
+    finally:
+        os.close(fd)
