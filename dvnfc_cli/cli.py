@@ -25,7 +25,7 @@ except ImportError:  # pragma: no cover - older typer on the click package
 
 from dvnfc_cli import __version__
 from dvnfc_cli.cli_options import CameraMode, ImageFormat, is_tty, print_json
-from dvnfc_cli.errors import DvnfcError, RunInterrupted
+from dvnfc_cli.errors import DvnfcError, RunInterrupted, stop_signal, stop_word
 
 
 class DvnfcGroup(TyperGroup):
@@ -69,8 +69,8 @@ class DvnfcGroup(TyperGroup):
             typer.echo(f"dvnfc: error: {err}", err=True)
             ctx.exit(err.exit_code)
         except KeyboardInterrupt as err:
-            signum = err.signum if isinstance(err, RunInterrupted) else signal.SIGINT
-            typer.echo("dvnfc: terminated" if signum == signal.SIGTERM else "dvnfc: interrupted", err=True)
+            signum = stop_signal(err)
+            typer.echo(f"dvnfc: {stop_word(signum)}", err=True)
             ctx.exit(128 + signum)
 
 
@@ -368,14 +368,14 @@ _register_command_modules()
 
 
 def main() -> None:
-    """Console entry point. After a Ctrl-C has been handled (exit 130, output finalised), another
-    one is ignored, so it cannot turn the exit (interpreter shutdown joins helper processes and
-    threads) into a death by signal."""
+    """Console entry point. Once the command has returned (its output complete, or finalised
+    after a Ctrl-C), a Ctrl-C is ignored: it can change nothing any more, and it must not turn
+    the exit (interpreter shutdown joins helper processes and threads) into a death by signal
+    or an "interrupted" that contradicts a complete summary.json."""
     try:
         sys.exit(app(standalone_mode=True))
-    except SystemExit as done:
-        if done.code in (128 + signal.SIGINT, 128 + signal.SIGTERM):
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except SystemExit:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         raise
 
 

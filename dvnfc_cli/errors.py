@@ -47,19 +47,40 @@ class ExpectationFailed(DvnfcError):
     exit_code = 1
 
 
-class RunInterrupted(KeyboardInterrupt):
+class Stopped(KeyboardInterrupt):
+    """A stop by a signal other than Ctrl-C's own KeyboardInterrupt: `signum` says which (SIGINT 2,
+    SIGTERM 15); the exit code is 128 + it. A KeyboardInterrupt, so whoever handles Ctrl-C handles it."""
+
+    def __init__(self, signum: int = 2) -> None:
+        super().__init__()
+        self.signum = signum
+
+
+def stop_signal(err: KeyboardInterrupt) -> int:
+    """The signal behind a KeyboardInterrupt: a Stopped's own, else SIGINT (Ctrl-C)."""
+    return err.signum if isinstance(err, Stopped) else 2
+
+
+def stop_word(signum: int) -> str:
+    """How the messages name a stop by `signum`: SIGTERM (15) terminates, anything else interrupts."""
+    return "terminated" if signum == 15 else "interrupted"
+
+
+class RunInterrupted(Stopped):
     """Ctrl-C (or SIGTERM) ended a run whose files were finalised: `summary` is its summary.json
-    (`partial` true) with `run_dir`, for `--json` to print before the exit 130 (143). A KeyboardInterrupt, so
-    whoever handles Ctrl-C handles it."""
+    (`partial` true) with `run_dir`, for `--json` to print before the exit 130 (143)."""
 
     def __init__(self, summary: dict[str, object], signum: int = 2) -> None:
-        super().__init__()
+        super().__init__(signum)
         self.summary = summary
-        self.signum = signum
-        """The signal that stopped the run (SIGINT 2, SIGTERM 15): the exit code is 128 + it."""
 
 
 class Interrupted(DvnfcError):
-    """The user pressed Ctrl-C; output was finalised (exit 130)."""
+    """Ctrl-C (or SIGTERM, `signum` 15) stopped a command whose output was finalised: exit 130
+    (143)."""
 
     exit_code = 130
+
+    def __init__(self, message: str, *, signum: int = 2) -> None:
+        super().__init__(message)
+        self.exit_code = 128 + signum

@@ -40,7 +40,7 @@ import yaml
 from dvnfc_cli import config
 from dvnfc_cli.config import UAV_REST_HEIGHT_M, FaultKind, Scenario
 from dvnfc_cli.errors import InputError, ScenarioError
-from dvnfc_cli.io.yaml_text import yaml_error_text
+from dvnfc_cli.io.yaml_text import DvnfcLoader, yaml_error_text
 from dvnfc_cli.sim.colors import UNIFORM_RGB, color_rgb
 
 if TYPE_CHECKING:
@@ -127,67 +127,6 @@ AFTER_SETTING = " (after setting "
 """How an error in a field no override set, but one made invalid, ends: `(after setting a.b, c)`;
 `with_override_origins` names the options instead."""
 _G_MPS2 = 9.81
-
-
-# ---------------------------------------------------------------------------------------------
-# YAML: a safe loader that reads YAML 1.2 numbers (`1e-6`, `010`) and rejects duplicate keys
-# ---------------------------------------------------------------------------------------------
-
-
-class _Loader(yaml.SafeLoader):
-    """`yaml.SafeLoader` with YAML 1.2 numbers (below) and duplicate-key errors."""
-
-    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
-        seen: set[Any] = set()
-        for key_node, _ in node.value:
-            if key_node.tag == "tag:yaml.org,2002:merge":
-                continue
-            key = self.construct_object(key_node, deep=True)
-            try:
-                duplicate = key in seen
-                seen.add(key)
-            except TypeError:  # an unhashable key: the base constructor reports it
-                continue
-            if duplicate:
-                raise yaml.constructor.ConstructorError(
-                    "while constructing a mapping",
-                    node.start_mark,
-                    f"duplicate key {key!r}",
-                    key_node.start_mark,
-                )
-        return super().construct_mapping(node, deep=deep)
-
-
-_INT_TAG = "tag:yaml.org,2002:int"
-_FLOAT_TAG = "tag:yaml.org,2002:float"
-# numbers as YAML 1.2's core schema reads them: no YAML 1.1 octal (`010` is ten) or base-60
-# (`1:30` is text), exponents without a dot (`1e-6`); booleans stay YAML 1.1 (`yes`, `on`)
-_Loader.yaml_implicit_resolvers = {
-    first: [(tag, rx) for tag, rx in resolvers if tag not in (_INT_TAG, _FLOAT_TAG)]
-    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
-}
-_Loader.add_implicit_resolver(
-    _INT_TAG, re.compile(r"^(?:[-+]?[0-9]+|0o[0-7]+|0x[0-9a-fA-F]+)$"), list("-+0123456789")
-)
-_Loader.add_implicit_resolver(
-    _FLOAT_TAG,
-    re.compile(
-        r"^(?:[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$"
-    ),
-    list("-+0123456789."),
-)
-
-
-def _construct_int(loader: yaml.SafeLoader, node: yaml.ScalarNode) -> int:
-    text = str(loader.construct_scalar(node))
-    if text.startswith("0o"):
-        return int(text[2:], 8)
-    if text.startswith("0x"):
-        return int(text[2:], 16)
-    return int(text, 10)
-
-
-_Loader.add_constructor(_INT_TAG, _construct_int)
 
 
 class _FlowList(list[Any]):
@@ -908,7 +847,7 @@ def parse_override(text: str) -> tuple[tuple[str | int, ...], Any]:
         tokens.append(m.group(1))
         tokens.extend(int(i) for i in re.findall(r"\[([0-9]+)\]", m.group(2)))
     try:
-        value = yaml.load(value_text, Loader=_Loader)
+        value = yaml.load(value_text, Loader=DvnfcLoader)
     except yaml.YAMLError as err:
         raise _Invalid(_format_path(tokens), f"cannot parse value {value_text!r}{FROM_SET}") from err
     return tuple(tokens), value
@@ -1104,7 +1043,7 @@ def scenario_from_yaml(
     text, or the resolved scenario in a log's metadata; `source` names it in errors, `base_dir`
     is where a relative `detector.profile` in it is looked for (see `_build`)."""
     try:
-        raw = yaml.load(text, Loader=_Loader)
+        raw = yaml.load(text, Loader=DvnfcLoader)
     except yaml.YAMLError as err:
         raise ScenarioError(yaml_error_text(err), file=source) from err
     if raw is None:
@@ -1233,7 +1172,7 @@ def _scenario_files(dirs: Sequence[Path | str] | None) -> Iterator[Path]:
 def _peek_info(path: Path) -> ScenarioInfo:
     """Name and description without full validation (an invalid file still lists)."""
     try:
-        raw = yaml.load(path.read_text(encoding="utf-8"), Loader=_Loader)
+        raw = yaml.load(path.read_text(encoding="utf-8"), Loader=DvnfcLoader)
     except (OSError, UnicodeDecodeError, yaml.YAMLError):
         return ScenarioInfo(path.stem, path, "(unreadable)")
     if not isinstance(raw, dict):

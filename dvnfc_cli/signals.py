@@ -8,6 +8,8 @@ import threading
 from collections.abc import Callable, Iterator
 from typing import Any
 
+from dvnfc_cli.errors import Stopped
+
 FORCE_AFTER = 3
 """Ctrl-C presses that abort the finalising of a run's files (fewer are ignored)."""
 
@@ -29,7 +31,7 @@ def sigterm_as_interrupt() -> contextlib.AbstractContextManager[None]:
     """SIGTERM stops the command like Ctrl-C (workers ended, tables of what finished written)."""
 
     def _raise(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
+        raise Stopped(signum)
 
     return _handling(signal.SIGTERM, _raise)
 

@@ -4,6 +4,7 @@ arithmetic on a synthetic run whose deviations are known in closed form."""
 from __future__ import annotations
 
 import copy
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -11,9 +12,11 @@ import pytest
 from synthetic_run import synthetic_run
 
 from dvnfc_cli.errors import InputError
+from dvnfc_cli.score import golden as golden_module
 from dvnfc_cli.score.golden import (
     compare_to_golden,
     golden_clock_s,
+    load_golden,
     load_tolerance,
     read_csv,
     record_golden,
@@ -145,6 +148,26 @@ def test_bad_tolerance_file_names_the_field(tmp_path: Path) -> None:
             load_tolerance(f)
 
 
+def test_a_repeated_key_in_a_golden_file_is_refused_not_last_one_wins(golden: Path, tmp_path: Path) -> None:
+    """A second `metrics:` section would replace the first whole: every other metric back on the
+    defaults and this one on +-100, a regression check loosened without anyone noticing."""
+    f = tmp_path / "tolerance.yaml"
+    f.write_text("metrics:\n  human_rmse_m: {abs: 0.1}\nmetrics: {human_rmse_m: {abs: 100}}\n")
+    with pytest.raises(
+        InputError,
+        match=r"tolerance\.yaml: tolerances: invalid YAML at line 3, column 1: duplicate key 'metrics'",
+    ):
+        load_tolerance(f)
+    f.write_text("metrics:\n  human_rmse_m: {abs: 1e-3, rel: 0}\n")  # YAML 1.2 numbers, as in scenarios
+    assert load_tolerance(f).for_metric("human_rmse_m") == {"abs": 1e-3, "rel": 0.0}
+    copy_dir = tmp_path / "g"
+    shutil.copytree(golden, copy_dir)
+    metrics = copy_dir / "metrics.json"
+    metrics.write_text(metrics.read_text().replace("{", '{"collisions": 5, ', 1))
+    with pytest.raises(InputError, match=r"metrics\.json: cannot read: duplicate key 'collisions'"):
+        load_golden(copy_dir)
+
+
 def test_golden_of_another_scenario_is_refused(golden: Path) -> None:
     import dataclasses
 
@@ -152,3 +175,44 @@ def test_golden_of_another_scenario_is_refused(golden: Path) -> None:
     run.scenario = dataclasses.replace(run.scenario, name="other")
     with pytest.raises(InputError, match=r"golden is for scenario 'tower_inspection', the run is 'other'"):
         compare_to_golden(run, golden)
+
+
+def _tree(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("failure", [KeyboardInterrupt, OSError(28, "No space left on device")])
+def test_an_update_that_stops_half_way_leaves_the_old_golden_whole(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, failure: BaseException | type[BaseException]
+) -> None:
+    """An interrupt (three Ctrl-C presses get through) or a full disk while the files are written:
+    the golden is the old recording, file for file, and no staging directory is left."""
+    out = record_golden(synthetic_run(), tmp_path / "tower_inspection", command="old")
+    (out / "NOTES.md").write_text("the user's own file\n")
+    before = _tree(out)
+    written: list[Path] = []
+
+    def failing_csv(path: Path, t_s: np.ndarray, p_m: np.ndarray) -> None:
+        if written:
+            raise failure
+        written.append(path)
+        write_csv(path, t_s, p_m)
+
+    monkeypatch.setattr(golden_module, "write_csv", failing_csv)
+    with pytest.raises(KeyboardInterrupt if failure is KeyboardInterrupt else InputError):
+        record_golden(_shifted(0.5), out, command="new")
+    assert _tree(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tower_inspection"]
+
+
+def test_an_update_replaces_the_recording_and_keeps_the_users_files(tmp_path: Path) -> None:
+    out = record_golden(synthetic_run(), tmp_path / "tower_inspection", command="old")
+    (out / "NOTES.md").write_text("the user's own file\n")
+    (out / "tolerance.yaml").write_text("metrics: {human_rmse_m: {abs: 0.5}}\n")
+    old_csv = (out / "trajectories" / "uav1.csv").read_bytes()
+    record_golden(_shifted(0.5), out, command="new")
+    assert (out / "NOTES.md").read_text() == "the user's own file\n"
+    assert (out / "tolerance.yaml").read_text() == "metrics: {human_rmse_m: {abs: 0.5}}\n"
+    assert (out / "trajectories" / "uav1.csv").read_bytes() != old_csv
+    assert '"command": "new"' in (out / "provenance.json").read_text()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tower_inspection"]

@@ -8,15 +8,17 @@ import math
 import re
 import shutil
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 from sweep_cli import FAST, GRID, invoke, read_csv
 
 from dvnfc_cli.errors import InputError
-from dvnfc_cli.scenario import METRIC_NAMES
+from dvnfc_cli.scenario import METRIC_NAMES, default_scenario_path
 from dvnfc_cli.sweep.plan import build_jobs, parse_grid, parse_seeds, split_values
 from dvnfc_cli.sweep.tables import ConfigStats, higher_is_better, parse_rank_by, rank
 from dvnfc_cli.sweep.worker import JOB_FILE, load_done, run_job
@@ -181,6 +183,35 @@ def test_a_failing_job_is_recorded_not_raised(tmp_path: Path) -> None:
     run_dir = tmp_path / job.rel_dir
     assert not (run_dir / JOB_FILE).exists() and load_done(run_dir, job.key) is None
     assert "JobTimeout" in (run_dir / "error.txt").read_text()
+
+
+def test_a_job_runs_from_its_resolved_text_and_its_log_names_the_drivers_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """No scenario file is written for a job (a worker a stopped sweep kills left its temporary
+    copy behind), and the log's scenario.source is the file the driver resolved, the same on
+    every worker."""
+    (job,) = build_jobs(
+        ["tower_inspection"],
+        seeds=[3],
+        grid=(),
+        overrides=(),
+        camera="geometric",
+        images="none",
+        duration_s=0.5,
+        timeout_s=None,
+        out_dir=tmp_path / "sw",
+    )
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+    result = run_job(job.spec)
+    assert result.error is None, result.error
+    assert list(scratch.iterdir()) == []
+    with (tmp_path / "sw" / job.rel_dir / "run.mcap").open("rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert meta["scenario"]["source"] == str(default_scenario_path().resolve())
+    assert meta["run"]["seed"] == "3"
 
 
 # --- a real sweep ----------------------------------------------------------------------------------

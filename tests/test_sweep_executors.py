@@ -97,8 +97,9 @@ def test_killed_sweep_reruns_only_the_missing_jobs(tmp_path: Path, how: str) -> 
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode == 130, err
-    assert "sweep interrupted" in err and "Traceback" not in err
+    word, code = ("interrupted", 130) if how == "ctrl-c" else ("terminated", 143)
+    assert proc.returncode == code, err  # 128 + the signal, as simulate and replay exit
+    assert f"sweep {word}" in err and "Traceback" not in err
     finished = _done(out)
     assert 2 <= len(finished) < 8
     time.sleep(2.0)

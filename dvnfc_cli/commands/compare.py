@@ -32,7 +32,6 @@ import csv
 import datetime as _dt
 import json
 import math
-import os
 import shlex
 import shutil
 import sys
@@ -43,7 +42,9 @@ from typing import Any
 
 from dvnfc_cli import __version__
 from dvnfc_cli.config import Scenario, Variant
-from dvnfc_cli.errors import InputError, Interrupted
+from dvnfc_cli.errors import InputError, Interrupted, stop_signal, stop_word
+from dvnfc_cli.io import atomic
+from dvnfc_cli.io.atomic import replacing
 from dvnfc_cli.io.output_dir import claimed_output_dir
 from dvnfc_cli.scenario import METRIC_NAMES, dump_scenario_yaml, load_scenario, resolve_scenario
 from dvnfc_cli.signals import sigterm_as_interrupt
@@ -400,15 +401,13 @@ def _cell(value: Any) -> str:
 
 
 def write_csv(path: Path, rows: Sequence[CompareRow], metrics: Sequence[str]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with tmp.open("w", newline="", encoding="utf-8") as fh:
+    with replacing(path) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(["scenario", "variant", "seed", *metrics, "pass", "error"])
         for r in rows:
             m = r.metrics or {}
             cells = (_cell(m.get(k)) for k in metrics)
             w.writerow([r.scenario, r.variant, r.seed, *cells, str(r.passed).lower(), r.error or ""])
-    os.replace(tmp, path)
 
 
 def _number(value: Any) -> float | None:
@@ -673,6 +672,7 @@ def _run_jobs(
     skipped = len(done)
     index = {jobs[i].run_dir: i for i in todo}
     interrupted = False
+    signum = 2  # SIGINT, unless a SIGTERM stops it
     bar = _bar(len(todo), skipped, req.progress)
     try:
         with sigterm_as_interrupt(), _results([jobs[i] for i in todo], req.workers) as results:
@@ -681,8 +681,9 @@ def _run_jobs(
                 bar.update(1)
                 if on_row is not None:
                     on_row(row)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
         interrupted = True
+        signum = stop_signal(err)
     finally:
         bar.close()
 
@@ -693,7 +694,8 @@ def _run_jobs(
     groups = aggregate(rows, metrics)
     structured = {j.scenario: _has_structure(j.scenario_obj) for j in jobs}
     ver = verdict(groups, structured)
-    md_path.write_text(
+    atomic.write_text(
+        md_path,
         render_markdown(
             groups,
             variants,
@@ -704,7 +706,6 @@ def _run_jobs(
             command=req.command or command_line(req, out_dir),
             ver=ver,
         ),
-        encoding="utf-8",
     )
     report: dict[str, Any] = {
         "out": str(out_dir),
@@ -748,13 +749,12 @@ def _run_jobs(
             for r in rows
         ],
     }
-    json_path.write_text(
-        json.dumps(report, indent=2, sort_keys=True, allow_nan=False) + "\n", encoding="utf-8"
-    )
+    atomic.write_text(json_path, json.dumps(report, indent=2, sort_keys=True, allow_nan=False) + "\n")
     if interrupted:
         raise Interrupted(
-            f"compare interrupted: {len(rows)} of {len(jobs)} runs finished ({csv_path}); "
-            "run the same command again to finish the rest"
+            f"compare {stop_word(signum)}: {len(rows)} of {len(jobs)} runs finished ({csv_path}); "
+            "run the same command again to finish the rest",
+            signum=signum,
         )
     report["table"] = format_table(groups)
     return report

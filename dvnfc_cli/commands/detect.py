@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 from dvnfc_cli.config import DetectorConfig
 from dvnfc_cli.core.detector import Detector, check_morph_sizes
 from dvnfc_cli.errors import ImageError, InputError
+from dvnfc_cli.io import atomic
 from dvnfc_cli.io.images import imdecode_quiet
 from dvnfc_cli.io.profiles import load_profile
 from dvnfc_cli.records import Blob
@@ -370,7 +371,7 @@ def _write_annotated(target: Path, source: Path, image: NDArray[np.uint8]) -> st
     if not ok or buf is None:
         return f"{target}: cannot write the annotated image ({reason})"
     try:
-        target.write_bytes(np.asarray(buf).tobytes())
+        atomic.write_bytes(target, np.asarray(buf).tobytes())
     except OSError as err:
         return f"{target}: cannot write the annotated image: {err.strerror or err}"
     return None

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from dvnfc_cli.errors import InputError
+from dvnfc_cli.io import atomic
 from dvnfc_cli.scenario import load_scenario, resolve_scenario
 from dvnfc_cli.score import golden as g
 
@@ -62,16 +63,7 @@ class GoldenSettings:
 
 
 def _recorded(golden_dir: Path) -> dict[str, Any]:
-    prov = golden_dir / g.PROVENANCE_FILE
-    if not prov.is_file():
-        return {}
-    try:
-        doc = json.loads(prov.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise InputError(f"cannot read: {err}", path=prov) from err
-    if not isinstance(doc, dict):
-        raise InputError("expected a JSON object", path=prov)
-    return doc
+    return g.read_json_object(golden_dir / g.PROVENANCE_FILE)
 
 
 def settings_for(
@@ -340,8 +332,8 @@ def check_goldens(
             "plots": [str(p) for p in check.plots],
             "overrides": [*st.overrides, *extra_overrides],
         }
-        (run_dir / CHECK_REPORT).write_text(
-            json.dumps(report, indent=2, sort_keys=True, allow_nan=False) + "\n"
+        atomic.write_text(
+            run_dir / CHECK_REPORT, json.dumps(report, indent=2, sort_keys=True, allow_nan=False) + "\n"
         )
         checked.append(name)
         runs[name] = str(run_dir)

@@ -20,6 +20,7 @@ import numpy as np
 from dvnfc_cli import __version__
 from dvnfc_cli.config import Scenario
 from dvnfc_cli.errors import InputError, RunInterrupted, ScenarioError
+from dvnfc_cli.io import atomic
 from dvnfc_cli.io.paths import why_unwritable
 from dvnfc_cli.records import FloatArray, TeammateMessage
 from dvnfc_cli.scenario import (
@@ -129,7 +130,7 @@ def prepare_run_dir(out_dir: Path, *, force: bool) -> None:
 def write_run_file(path: Path, text: str) -> None:
     """A text file of the run directory; a failed write is one error line naming it."""
     try:
-        path.write_text(text, encoding="utf-8")
+        atomic.write_text(path, text)
     except OSError as err:
         raise InputError(f"cannot write: {why_unwritable(path, err)}", path=path) from err
 
@@ -175,7 +176,7 @@ def _json_safe(value: Any) -> Any:
 
 
 def write_summary(path: Path, summary: dict[str, Any]) -> None:
-    path.write_text(json.dumps(_json_safe(summary), indent=2, sort_keys=True, allow_nan=False) + "\n")
+    atomic.write_text(path, json.dumps(_json_safe(summary), indent=2, sort_keys=True, allow_nan=False) + "\n")
 
 
 def progress_printer(enabled: bool) -> tuple[Callable[[Any], None] | None, Callable[[bool], None]]:
@@ -269,7 +270,7 @@ def simulate_scenario(
         raise InputError(f"--images must be png, jpeg or none, not {req.images!r}")
     if req.camera == "geometric":  # no frames: the log, its metadata and the summary say none
         req = replace(req, images="none")
-    stops = StopSignals()  # Ctrl-C while starting: stop before the first tick
+    stops = StopSignals()  # Ctrl-C or SIGTERM: the start-up ends at once, the loop after its tick
     with stops.installed():
         return _simulate(sc, req, source, extra_metadata, stops)
 
@@ -316,7 +317,15 @@ def _simulate(
         approach_s=sc.sim.approach_s,
     )
     mcap: McapRunSink | None = None
+    sim: Simulation | None = None
     wall0 = time.perf_counter()
+
+    def stop_starting() -> None:  # nothing has run yet: a signal ends the start-up at once
+        raise KeyboardInterrupt
+
+    stops.on_request = stop_starting
+    if stops.requested:  # a signal came before the handler was in place
+        stop_starting()
     try:
         if req.rerun_path is not None:
             check_output_file(req.rerun_path, "rerun recording")
@@ -336,25 +345,28 @@ def _simulate(
         )
         prepare_kernels(notice=req.progress)
         sim = Simulation(sc, SimOptions(camera=req.camera, images=req.images), [])
-    except KeyboardInterrupt:  # a second Ctrl-C while starting: an empty but complete partial run
-        if mcap is not None:
-            with contextlib.suppress(Exception):
-                mcap.close()
-        data.wall_s = time.perf_counter() - wall0
-        _write_run_summary(out_dir, sc, req, data, partial=True)
-        raise
+        built = sim
+
+        def stop_sim() -> None:
+            built.stop_requested = True
+
+        stops.on_request = stop_sim  # from here on a signal stops the loop after its current tick
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM while starting: an empty but complete partial run
+        with finalising():
+            if mcap is not None:
+                with contextlib.suppress(Exception):
+                    mcap.close()
+            if sim is not None:
+                sim.close()
+            data.wall_s = time.perf_counter() - wall0
+            summary = _write_run_summary(out_dir, sc, req, data, partial=True)
+        raise RunInterrupted(summary, stops.signum) from None
     except BaseException:
         if mcap is not None:
             with contextlib.suppress(Exception):  # the start-up's error is the one to report
                 mcap.close()
         _take_back(out_dir, dir_existed, req.rerun_path, rerun_existed)
         raise
-    sim.stop_requested = stops.requested  # a signal while starting: stop before the first tick
-
-    def stop_sim() -> None:
-        sim.stop_requested = True
-
-    stops.on_request = stop_sim
     data.first_motion_s = sim.human.first_motion_s()
     tum = TumSink(uav_ids)
     sinks: list[SimSink] = [RunRecorder(data), mcap, tum]

@@ -20,7 +20,8 @@ from pathlib import Path
 from typing import Any
 
 from dvnfc_cli import __version__
-from dvnfc_cli.errors import InputError, Interrupted
+from dvnfc_cli.errors import InputError, Interrupted, stop_signal, stop_word
+from dvnfc_cli.io import atomic
 from dvnfc_cli.io.output_dir import claimed_output_dir
 from dvnfc_cli.signals import sigterm_as_interrupt
 from dvnfc_cli.sweep.executors import Executor, make_executor
@@ -94,7 +95,7 @@ def _write_manifest(out_dir: Path, req: SweepRequest, seeds: tuple[int, ...] | N
         "timeout_s": req.timeout_s,
         "jobs": n_jobs,
     }
-    (out_dir / MANIFEST_FILE).write_text(json.dumps(manifest, indent=2) + "\n")
+    atomic.write_text(out_dir / MANIFEST_FILE, json.dumps(manifest, indent=2) + "\n")
 
 
 def _progress_bar(total: int, skipped: int, enabled: bool) -> Any:
@@ -151,6 +152,7 @@ def _run_jobs(
     by_key = {j.key: j for j in todo}
     failed = 0
     interrupted = False
+    signum = 2  # SIGINT, unless a SIGTERM stops it
     bar = _progress_bar(len(todo), skipped, req.progress)
     try:
         with sigterm_as_interrupt():
@@ -163,8 +165,9 @@ def _run_jobs(
                         bar.update(1)
                         if failed:
                             bar.set_postfix_str(f"{failed} failed", refresh=False)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
         interrupted = True
+        signum = stop_signal(err)
         # The workers are stopped now; a job may have finished without its result reaching us.
         for job in todo:
             if job.key not in rows and (done := load_done(out_dir / job.rel_dir, job.key)) is not None:
@@ -182,8 +185,9 @@ def _run_jobs(
     write_summary_csv(summary_path, groups, grid_keys, metrics)
     if interrupted and len(ordered) < len(jobs):  # Ctrl-C after the last job: the sweep is whole
         raise Interrupted(
-            f"sweep interrupted: {len(ordered)} of {len(jobs)} jobs finished ({results_path}); "
-            "run the same command again to finish the rest"
+            f"sweep {stop_word(signum)}: {len(ordered)} of {len(jobs)} jobs finished ({results_path}); "
+            "run the same command again to finish the rest",
+            signum=signum,
         )
     return {
         "results": str(results_path),

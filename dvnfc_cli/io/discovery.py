@@ -73,7 +73,7 @@ from dvnfc_cli.errors import BagError, InputError
 from dvnfc_cli.io import rosmsg
 from dvnfc_cli.io.align import pose_between
 from dvnfc_cli.io.bag_reader import Decoded, LogReader, TopicInfo
-from dvnfc_cli.io.yaml_text import yaml_error_text
+from dvnfc_cli.io.yaml_text import load_yaml, yaml_error_text
 
 FloatArray = NDArray[np.float64]
 
@@ -608,7 +608,7 @@ def load_topic_map(path: str | Path) -> dict[str, Any]:
     """Read a --topics YAML file (safe loader); InputError naming it if it cannot be read."""
     p = Path(path)
     try:
-        doc = yaml.safe_load(p.read_text())
+        doc = load_yaml(p.read_text())
     except OSError as err:
         raise InputError(f"cannot read the topic map: {err.strerror}", path=p) from err
     except UnicodeDecodeError as err:

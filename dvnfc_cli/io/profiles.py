@@ -23,7 +23,7 @@ import yaml
 from dvnfc_cli.config import HsvRange
 from dvnfc_cli.core.detector import PROFILES
 from dvnfc_cli.errors import InputError
-from dvnfc_cli.io.yaml_text import yaml_error_text
+from dvnfc_cli.io.yaml_text import load_yaml, yaml_error_text
 
 _TOP_KEYS = frozenset({"name", "description", "ranges"})
 _RANGE_KEYS = ("h", "s", "v")
@@ -49,7 +49,7 @@ def load_profile(name_or_path: str | Path) -> tuple[HsvRange, ...]:
     except (OSError, UnicodeDecodeError) as err:
         raise InputError(f"profile {text}: cannot read: {err}") from err
     try:
-        doc = yaml.safe_load(raw)
+        doc = load_yaml(raw)
     except yaml.YAMLError as err:
         raise InputError(f"profile {text}: {yaml_error_text(err, 'not valid YAML')}") from err
     return parse_profile(doc, source=text)

@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dvnfc_cli.errors import TrajectoryError
+from dvnfc_cli.io import atomic
 
 FloatArray = NDArray[np.float64]
 
@@ -100,7 +101,7 @@ def write_tum(path: Path, t_s: ArrayLike, p_world_m: ArrayLike, q_xyzw: ArrayLik
     )
     text = "\n".join(lines) + "\n"
     try:
-        Path(path).write_text(text, encoding="utf-8", newline="\n")
+        atomic.write_text(Path(path), text, newline="\n")
     except OSError as err:
         raise _error(path, f"cannot write: {err.strerror}") from err
 

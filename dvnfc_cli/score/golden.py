@@ -38,6 +38,7 @@ import json
 import math
 import os
 import platform
+import shutil
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -50,12 +51,14 @@ import yaml
 from dvnfc_cli import __version__
 from dvnfc_cli.core.metrics import interp_positions
 from dvnfc_cli.errors import InputError
-from dvnfc_cli.io.yaml_text import yaml_error_text
+from dvnfc_cli.io.paths import why_unwritable
+from dvnfc_cli.io.yaml_text import load_yaml, yaml_error_text
 from dvnfc_cli.records import FloatArray
 from dvnfc_cli.scenario import EST_TRACK_SUFFIX, METRIC_NAMES, dump_scenario_yaml
 from dvnfc_cli.score.log_reader import LoadedRun, estimate_track, load_run
 from dvnfc_cli.score.run_data import RunData
 from dvnfc_cli.score.run_metrics import compute_metrics
+from dvnfc_cli.signals import finalising
 
 GOLDEN_CLOCK_HZ: Final = 10.0
 TRAJECTORY_DIR: Final = "trajectories"
@@ -290,7 +293,7 @@ def load_tolerance(path: Path) -> Tolerance:
     if not path.is_file():
         return Tolerance()
     try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+        raw = load_yaml(path.read_text(encoding="utf-8"))
     except yaml.YAMLError as err:
         raise InputError(f"tolerances: {yaml_error_text(err)}", path=path) from err
     except (OSError, UnicodeDecodeError) as err:
@@ -414,53 +417,97 @@ def record_golden(
 ) -> Path:
     """Write the golden of a run (a run directory, its run.mcap, or a LoadedRun) into `out_dir`
     (`golden/<scenario>/`). Trajectories, metrics, provenance and scenario.yaml are replaced;
-    an existing tolerance.yaml is kept (it is the user's). Returns `out_dir`."""
+    an existing tolerance.yaml (the user's) and any other file of the golden are kept.
+
+    All or nothing: the new golden is written into a staging directory next to `out_dir`, then
+    put in its place with two renames while Ctrl-C and SIGTERM wait (`signals.finalising`), so an
+    interrupt or a full disk leaves the old golden as it was, never a mix of two recordings.
+    Returns `out_dir`."""
     loaded = _as_loaded(run)
     out = Path(out_dir)
+    staging = out.parent / f".{out.name}.new-{os.getpid()}"
+    try:
+        with finalising():
+            shutil.rmtree(staging, ignore_errors=True)  # a crashed earlier update's leftover
+            if out.is_dir():
+                shutil.copytree(out, staging, symlinks=True)
+            else:
+                staging.mkdir(parents=True)
+            _write_golden(loaded, staging, command, overrides, renderer, scenario_source, note)
+            _swap_in(staging, out)
+    except OSError as err:
+        raise InputError(f"cannot write the golden: {why_unwritable(out, err)}", path=out) from err
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return out
+
+
+def _swap_in(staging: Path, out: Path) -> None:
+    """`staging` becomes `out`; the old `out`, if any, is removed (put back if the swap fails)."""
+    if not out.exists():
+        staging.rename(out)
+        return
+    old = out.parent / f".{out.name}.old-{os.getpid()}"
+    shutil.rmtree(old, ignore_errors=True)
+    out.rename(old)
+    try:
+        staging.rename(out)
+    except BaseException:
+        old.rename(out)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _write_golden(
+    loaded: LoadedRun,
+    out: Path,
+    command: str | None,
+    overrides: Sequence[str],
+    renderer: str | None,
+    scenario_source: str | None,
+    note: str,
+) -> None:
+    """The golden's files, written into `out` (a copy of the old golden, or empty)."""
     clock = golden_clock_s(loaded.data.sim_s if loaded.data.sim_s > 0 else loaded.scenario.duration_s)
     tracks = run_tracks(loaded.data)
     traj_dir = out / TRAJECTORY_DIR
-    try:
-        traj_dir.mkdir(parents=True, exist_ok=True)
-        sampled: dict[str, tuple[FloatArray, FloatArray]] = {}
-        omitted: list[str] = []
-        for name, (t, p) in tracks.items():
-            q = resample(t, p, clock)
-            ok = np.all(np.isfinite(q), axis=1)
-            if int(ok.sum()) < MIN_TRAJECTORY_SAMPLES:
-                omitted.append(name)  # nothing to compare: recorded as absent (provenance.json)
-            else:
-                sampled[name] = (clock[ok], q[ok])
-        for old in traj_dir.glob("*.csv"):
-            if old.stem not in sampled:
-                old.unlink()
-        for name, (tc, qc) in sampled.items():
-            write_csv(traj_dir / f"{name}.csv", tc, qc)
-        metrics = {
-            k: v
-            for k, v in _finite_or_none(compute_metrics(loaded.data)).items()
-            if k not in MACHINE_DEPENDENT_METRICS
-        }
-        (out / METRICS_FILE).write_text(_json_text(metrics), encoding="utf-8")
-        cmd = command if command is not None else f"record_golden({loaded.run_dir})"
-        prov = provenance(
-            loaded,
-            command=cmd,
-            overrides=overrides,
-            renderer=renderer,
-            scenario_source=scenario_source,
-            note=note,
-        )
-        if omitted:
-            prov[OMITTED_KEY] = omitted
-        (out / PROVENANCE_FILE).write_text(_json_text(prov), encoding="utf-8")
-        (out / SCENARIO_FILE).write_text(dump_scenario_yaml(loaded.scenario), encoding="utf-8")
-        tol = out / TOLERANCE_FILE
-        if not tol.exists():
-            tol.write_text(default_tolerance_yaml(list(sampled), sorted(metrics)), encoding="utf-8")
-    except OSError as err:
-        raise InputError(f"cannot write the golden: {err.strerror or err}", path=out) from err
-    return out
+    traj_dir.mkdir(parents=True, exist_ok=True)
+    sampled: dict[str, tuple[FloatArray, FloatArray]] = {}
+    omitted: list[str] = []
+    for name, (t, p) in tracks.items():
+        q = resample(t, p, clock)
+        ok = np.all(np.isfinite(q), axis=1)
+        if int(ok.sum()) < MIN_TRAJECTORY_SAMPLES:
+            omitted.append(name)  # nothing to compare: recorded as absent (provenance.json)
+        else:
+            sampled[name] = (clock[ok], q[ok])
+    for old in traj_dir.glob("*.csv"):
+        if old.stem not in sampled:
+            old.unlink()
+    for name, (tc, qc) in sampled.items():
+        write_csv(traj_dir / f"{name}.csv", tc, qc)
+    metrics = {
+        k: v
+        for k, v in _finite_or_none(compute_metrics(loaded.data)).items()
+        if k not in MACHINE_DEPENDENT_METRICS
+    }
+    (out / METRICS_FILE).write_text(_json_text(metrics), encoding="utf-8")
+    cmd = command if command is not None else f"record_golden({loaded.run_dir})"
+    prov = provenance(
+        loaded,
+        command=cmd,
+        overrides=overrides,
+        renderer=renderer,
+        scenario_source=scenario_source,
+        note=note,
+    )
+    if omitted:
+        prov[OMITTED_KEY] = omitted
+    (out / PROVENANCE_FILE).write_text(_json_text(prov), encoding="utf-8")
+    (out / SCENARIO_FILE).write_text(dump_scenario_yaml(loaded.scenario), encoding="utf-8")
+    tol = out / TOLERANCE_FILE
+    if not tol.exists():
+        tol.write_text(default_tolerance_yaml(list(sampled), sorted(metrics)), encoding="utf-8")
 
 
 # -- reading and checking --------------------------------------------------------------------------
@@ -490,6 +537,28 @@ def is_golden_dir(path: Path) -> bool:
     return (Path(path) / METRICS_FILE).is_file() and (Path(path) / TRAJECTORY_DIR).is_dir()
 
 
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    keys = [k for k, _ in pairs]
+    if len(set(keys)) != len(keys):
+        twice = next(k for k in keys if keys.count(k) > 1)
+        raise ValueError(f"duplicate key {twice!r} (the last one would silently win)")
+    return dict(pairs)
+
+
+def read_json_object(path: Path) -> dict[str, Any]:
+    """A golden's JSON file (metrics.json, provenance.json) as a dict, {} if it does not exist;
+    InputError naming it if it cannot be read, is not one JSON object, or repeats a key."""
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"), object_pairs_hook=_unique_keys)
+    except FileNotFoundError:
+        return {}
+    except (OSError, UnicodeDecodeError, ValueError) as err:  # JSONDecodeError is a ValueError
+        raise InputError(f"cannot read: {err}", path=path) from err
+    if not isinstance(doc, dict):
+        raise InputError("expected a JSON object", path=path)
+    return doc
+
+
 def load_golden(path: Path) -> Golden:
     """Read a golden directory; InputError naming the file for anything missing or malformed."""
     g = Path(path)
@@ -498,25 +567,13 @@ def load_golden(path: Path) -> Golden:
     if not is_golden_dir(g):
         raise InputError(f"not a golden directory (needs {METRICS_FILE} and {TRAJECTORY_DIR}/)", path=g)
 
-    def _json(name: str) -> dict[str, Any]:
-        f = g / name
-        try:
-            doc = json.loads(f.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            return {}
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-            raise InputError(f"cannot read: {err}", path=f) from err
-        if not isinstance(doc, dict):
-            raise InputError("expected a JSON object", path=f)
-        return doc
-
     csvs = sorted((g / TRAJECTORY_DIR).glob("*.csv"))
     if not csvs:
         raise InputError(
             "no trajectory CSV files: a golden that checks no trajectory", path=g / TRAJECTORY_DIR
         )
     trajs = {f.stem: read_csv(f) for f in csvs}
-    metrics = _json(METRICS_FILE)
+    metrics = read_json_object(g / METRICS_FILE)
     metrics_file = g / METRICS_FILE
     if not metrics:
         raise InputError("holds no metrics: a golden that checks no metric", path=metrics_file)
@@ -527,7 +584,7 @@ def load_golden(path: Path) -> Golden:
             raise InputError(
                 f"{name}: expected a finite number or null, got {json.dumps(value)}", path=metrics_file
             )
-    prov = _json(PROVENANCE_FILE)
+    prov = read_json_object(g / PROVENANCE_FILE)
     omitted = prov.get(OMITTED_KEY, [])
     if not isinstance(omitted, list) or not all(isinstance(n, str) for n in omitted):
         raise InputError(f"{OMITTED_KEY}: expected a list of trajectory names", path=g / PROVENANCE_FILE)
@@ -744,15 +801,8 @@ def write_comparison_plots(
 
 def scenario_of_golden(golden_dir: Path) -> str:
     """The scenario name a golden directory was recorded for."""
-    prov = Path(golden_dir) / PROVENANCE_FILE
-    if prov.is_file():
-        try:
-            doc = json.loads(prov.read_text(encoding="utf-8"))
-            if isinstance(doc, dict) and isinstance(doc.get("scenario"), str):
-                return str(doc["scenario"])
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-            raise InputError(f"cannot read: {err}", path=prov) from err
-    return Path(golden_dir).name
+    name = read_json_object(Path(golden_dir) / PROVENANCE_FILE).get("scenario")
+    return name if isinstance(name, str) else Path(golden_dir).name
 
 
 def list_goldens(root: Path) -> list[Path]:

@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike
 
 from dvnfc_cli import config
 from dvnfc_cli.errors import InputError, TrajectoryError
+from dvnfc_cli.io.atomic import replacing
 from dvnfc_cli.io.paths import why_unwritable
 from dvnfc_cli.records import FloatArray
 from dvnfc_cli.score.run_data import RunData
@@ -66,7 +67,8 @@ def _save(fig: Figure, out_png: Path) -> Path:
     out = Path(out_png)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(out, dpi=DPI, format="png", metadata={"Software": None})
+        with replacing(out) as tmp:
+            fig.savefig(tmp, dpi=DPI, format="png", metadata={"Software": None})
     except OSError as err:
         raise InputError(f"cannot write plot: {why_unwritable(out, err)}", path=out) from err
     return out

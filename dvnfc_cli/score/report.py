@@ -17,6 +17,7 @@ from typing import Any
 from dvnfc_cli import __version__
 from dvnfc_cli.config import Scenario
 from dvnfc_cli.errors import InputError
+from dvnfc_cli.io import atomic
 from dvnfc_cli.io.paths import why_unwritable
 
 _CSS = """
@@ -262,7 +263,7 @@ def write_report(
     text = render_report(result, scenario=scenario, plots=plots)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(text, encoding="utf-8")
+        atomic.write_text(out, text)
     except OSError as err:
         raise InputError(f"cannot write the report: {why_unwritable(out, err)}", path=out) from err
     return out

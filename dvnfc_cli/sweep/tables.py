@@ -23,13 +23,13 @@ from __future__ import annotations
 import csv
 import difflib
 import math
-import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from dvnfc_cli.errors import InputError
+from dvnfc_cli.io.atomic import replacing
 from dvnfc_cli.scenario import METRIC_NAMES
 from dvnfc_cli.sweep.plan import SweepJob, format_value
 
@@ -124,12 +124,10 @@ def summary_header(grid_keys: Sequence[str], metrics: Sequence[str]) -> list[str
 
 
 def _write_csv(path: Path, header: Sequence[str], rows: Iterable[Sequence[str]]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with tmp.open("w", newline="", encoding="utf-8") as f:
+    with replacing(path) as tmp, tmp.open("w", newline="", encoding="utf-8") as f:
         writer = csv.writer(f, lineterminator="\n")
         writer.writerow(header)
         writer.writerows(rows)
-    os.replace(tmp, path)
 
 
 def write_results_csv(

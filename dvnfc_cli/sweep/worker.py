@@ -11,9 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import signal
-import tempfile
 import threading
 import time
 import traceback
@@ -22,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from dvnfc_cli.io import atomic
 from dvnfc_cli.sweep.plan import JobSpec
 
 __all__ = ["JOB_FILE", "JobResult", "JobTimeout", "init_worker", "load_done", "run_job"]
@@ -77,9 +76,7 @@ def _one_line(err: BaseException) -> str:
 
 
 def _write_json_atomic(path: Path, data: dict[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, allow_nan=False) + "\n")
-    os.replace(tmp, path)
+    atomic.write_text(path, json.dumps(data, indent=2, sort_keys=True, allow_nan=False) + "\n")
 
 
 def load_done(run_dir: Path, key: str) -> dict[str, Any] | None:
@@ -124,39 +121,41 @@ def run_job(spec: JobSpec) -> JobResult:
         )
     except JobTimeout:
         error, tb = f"timed out after {spec.timeout_s!r} s (--timeout-s)", traceback.format_exc()
-    except KeyboardInterrupt:
-        error, tb = "interrupted", traceback.format_exc()
+    except KeyboardInterrupt:  # the run's files are finalised (summary.json `partial`): no traceback
+        error, tb = "interrupted (the same sweep again runs this job)", ""
     except Exception as err:
         error, tb = _one_line(err), traceback.format_exc()
     with contextlib.suppress(OSError):
-        (run_dir / ERROR_FILE).write_text(f"{error}\n\n{tb}")
+        (run_dir / ERROR_FILE).write_text(f"{error}\n\n{tb}" if tb else f"{error}\n")
     return JobResult(spec.key, None, False, error, time.perf_counter() - t0, __version__)
 
 
 def _simulate(spec: JobSpec, run_dir: Path) -> dict[str, Any]:
-    from dvnfc_cli.commands.simulate import SimulateRequest, run_simulation
-    from dvnfc_cli.scenario import load_scenario
+    """The job's run, from its resolved scenario text (no file of it is written: a worker that a
+    stopped sweep kills leaves nothing behind; the log's `scenario.source` is the driver's file)."""
+    from dvnfc_cli.commands.simulate import SimulateRequest, simulate_scenario
+    from dvnfc_cli.scenario import scenario_from_yaml
     from dvnfc_cli.sweep.plan import job_key
 
-    with tempfile.TemporaryDirectory(prefix="dvnfc-sweep-") as tmp:
-        path = Path(tmp) / f"{spec.meta.get('scenario', 'scenario')}.yaml"
-        path.write_text(spec.scenario_yaml, encoding="utf-8")
-        if job_key(load_scenario(path, [f"seed={spec.seed}"]), spec.camera) != spec.key:
-            raise RuntimeError(
-                "this worker resolves the job's scenario differently from the driver "
-                "(a different dvnfc version on this node?)"
-            )
-        run_simulation(
-            SimulateRequest(
-                scenario=str(path),
-                out_dir=run_dir,
-                seed=spec.seed,
-                camera=spec.camera,
-                images=spec.images,
-                force=True,
-                progress=False,
-            )
+    source = str(spec.meta.get("source", "<sweep job>"))
+    sc = scenario_from_yaml(spec.scenario_yaml, source=source, overrides=[f"seed={spec.seed}"])
+    if job_key(sc, spec.camera) != spec.key:
+        raise RuntimeError(
+            "this worker resolves the job's scenario differently from the driver "
+            "(a different dvnfc version on this node?)"
         )
+    simulate_scenario(
+        sc,
+        SimulateRequest(
+            out_dir=run_dir,
+            seed=spec.seed,
+            camera=spec.camera,
+            images=spec.images,
+            force=True,
+            progress=False,
+        ),
+        source=source,
+    )
     # What the run wrote (non-finite metrics are null there), so a skipped job's row reads the same.
     summary: dict[str, Any] = json.loads((run_dir / "summary.json").read_text())
     return summary
