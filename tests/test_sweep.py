@@ -134,6 +134,7 @@ def test_ray_executor_without_ray_says_how_to_install(
     code, _, err = invoke("tower_inspection", *FAST, "--executor", "ray", "--out", str(tmp_path / "sw"))
     assert code == 2
     assert "the ray executor needs Ray: pip install 'dvnfc[cluster]'" in err
+    assert not (tmp_path / "sw").exists()  # refused before the sweep's directory is made
 
 
 def test_jobs_are_keyed_by_the_resolved_scenario(tmp_path: Path) -> None:

@@ -235,15 +235,15 @@ class RayExecutor:
     def __init__(self, workers: int | None = None, address: str | None = None) -> None:
         self.workers = workers
         self.address = address
-        self._ray: Any = None
-        self._owned = False
-
-    def __enter__(self) -> RayExecutor:
-        try:
+        try:  # here, not when the jobs start: a sweep without Ray writes nothing into its --out
             import ray
         except ImportError as err:
             raise InputError(RAY_MISSING) from err
-        self._ray = ray
+        self._ray: Any = ray
+        self._owned = False
+
+    def __enter__(self) -> RayExecutor:
+        ray = self._ray
         if ray.is_initialized():
             return self
         common: dict[str, Any] = {"logging_level": logging.WARNING, "log_to_driver": False}
