@@ -348,7 +348,8 @@ def run_replay(req: ReplayRequest, *, progress: bool = False) -> dict[str, Any]:
             if rr is not None:
                 rr.close()
             wall = time.perf_counter() - wall0
-            replayed_s = 0.0 if t_first_ns is None or t_last_ns is None else (t_last_ns - t_first_ns) * 1e-9
+            # / 1e9, not * 1e-9: 33.87, not 33.870000000000005, for a whole number of milliseconds
+            replayed_s = 0.0 if t_first_ns is None or t_last_ns is None else (t_last_ns - t_first_ns) / 1e9
             tracks.to(tum)
             tum.write(out_dir / "trajectories")
             metrics: dict[str, Any] = {
@@ -427,12 +428,12 @@ def _whole_run(
     own time span, as far as its index (or a scan) says."""
     sc = replayer.scenario
     if sc is not None and "run" in replayer.reader.metadata() and req.from_s is None and req.to_s is None:
-        end_s = None if span_ns is None else span_ns[1] * 1e-9
+        end_s = None if span_ns is None else span_ns[1] / 1e9
         if end_s is None or ends_early(end_s, sc):
             at = "holds no messages" if end_s is None else f"ends at {end_s:g} s"
             return sc.duration_s, f"the log {at}, before the end of its {sc.duration_s:g} s scenario"
         return sc.duration_s, None
-    return (None if span_ns is None else (span_ns[1] - span_ns[0]) * 1e-9), None
+    return (None if span_ns is None else (span_ns[1] - span_ns[0]) / 1e9), None
 
 
 def _source_camera(replayer: Replayer) -> str:
