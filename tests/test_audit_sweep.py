@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import shutil
 import time
 from pathlib import Path
@@ -115,7 +116,10 @@ def test_compare_refuses_a_scenario_given_twice(tmp_path: Path) -> None:
     path = str(resolve_scenario("blue_uniform"))
     for twice in (("blue_uniform", "blue_uniform"), ("blue_uniform", path)):
         req = CompareRequest(scenarios=twice, duration_s=1.0)
-        with pytest.raises(InputError, match="'blue_uniform' is given twice"):
+        # named as typed: "(blue_uniform and blue_uniform)", not the first one's resolved path
+        with pytest.raises(
+            InputError, match=re.escape(f"'blue_uniform' is given twice ({twice[0]} and {twice[1]})")
+        ):
             compare_jobs(req, variants, (0,), tmp_path)
 
 

@@ -264,7 +264,8 @@ def build_jobs(
     from dvnfc_cli.sweep.plan import job_key
 
     jobs: list[CompareJob] = []
-    names: dict[str, str] = {}
+    names: dict[str, tuple[str, str]] = {}
+    """Scenario name -> (its file, the argument as typed) of the first argument that gave it."""
     for arg in req.scenarios:
         path = resolve_scenario(arg)
         first = True
@@ -283,14 +284,15 @@ def build_jobs(
                     )
                 if first and sc.name in names:
                     # the same name twice would share run directories and lose rows
-                    same = Path(names[sc.name]).resolve() == path.resolve()
+                    first_path, first_arg = names[sc.name]
+                    same = Path(first_path).resolve() == path.resolve()
                     raise InputError(
-                        f"scenario {sc.name!r} is given twice ({names[sc.name]} and {arg})"
+                        f"scenario {sc.name!r} is given twice ({first_arg} and {arg})"
                         if same
-                        else f"two scenarios are both named {sc.name!r} ({names[sc.name]} and {path}); "
+                        else f"two scenarios are both named {sc.name!r} ({first_path} and {path}); "
                         "compare needs unique names"
                     )
-                names.setdefault(sc.name, str(path))
+                names.setdefault(sc.name, (str(path), arg))
                 first = False
                 run_dir = (out_dir / "runs" / sc.name / v.name / f"seed-{seed}").resolve()
                 jobs.append(
