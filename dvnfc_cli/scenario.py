@@ -849,7 +849,8 @@ def parse_override(text: str) -> tuple[tuple[str | int, ...], Any]:
     try:
         value = yaml.load(value_text, Loader=DvnfcLoader)
     except yaml.YAMLError as err:
-        raise _Invalid(_format_path(tokens), f"cannot parse value {value_text!r}{FROM_SET}") from err
+        why = yaml_error_text(err, "invalid YAML").removeprefix("invalid YAML")  # ": duplicate key ..."
+        raise _Invalid(_format_path(tokens), f"cannot parse value {value_text!r}{why}{FROM_SET}") from err
     return tuple(tokens), value
 
 

@@ -64,17 +64,22 @@ class StopSignals:
 
 
 @contextlib.contextmanager
-def finalising() -> Iterator[None]:
+def finalising(*, then_stop: bool = False) -> Iterator[None]:
     """While a run's files are being completed (log closed, trajectories and summary written, a
-    fraction of a second), Ctrl-C and SIGTERM are ignored unless FORCE_AFTER come: a second press
-    right after the first must not leave a run without its summary."""
-    presses = 0
+    fraction of a second), Ctrl-C and SIGTERM wait unless FORCE_AFTER come (then Stopped at once):
+    a second press right after the first must not leave a run without its summary.
+
+    A press that waited is dropped (the run it would stop is over) unless `then_stop`: then the
+    block ends first and Stopped is raised after it (a golden update stops after the golden it was
+    writing, whole)."""
+    presses: list[int] = []
 
     def _count(signum: int, frame: object) -> None:
-        nonlocal presses
-        presses += 1
-        if presses >= FORCE_AFTER:
-            raise KeyboardInterrupt
+        presses.append(signum)
+        if len(presses) >= FORCE_AFTER:
+            raise Stopped(signum)
 
     with _handling(signal.SIGINT, _count), _handling(signal.SIGTERM, _count):
         yield
+    if then_stop and presses:
+        raise Stopped(presses[0])

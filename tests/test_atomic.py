@@ -55,3 +55,9 @@ def test_a_plot_interrupted_while_it_is_encoded_keeps_the_old_png(
     assert target.read_bytes() == before and len(before) > 1000
     assert np.frombuffer(before[:8], np.uint8).tolist() == [137, 80, 78, 71, 13, 10, 26, 10]
     assert [p.name for p in tmp_path.iterdir()] == ["run.png"]
+
+
+def test_a_name_at_the_length_limit_still_gets_a_temporary(tmp_path: Path) -> None:
+    target = tmp_path / ("p" * 251 + ".png")  # 255 bytes: `.NAME.PID.tmp` would not fit
+    atomic.write_bytes(target, b"x")
+    assert target.read_bytes() == b"x" and [p.name for p in tmp_path.iterdir()] == [target.name]

@@ -4,18 +4,21 @@ arithmetic on a synthetic run whose deviations are known in closed form."""
 from __future__ import annotations
 
 import copy
+import os
 import shutil
+import signal
 from pathlib import Path
 
 import numpy as np
 import pytest
 from synthetic_run import synthetic_run
 
-from dvnfc_cli.errors import InputError
+from dvnfc_cli.errors import InputError, Stopped
 from dvnfc_cli.score import golden as golden_module
 from dvnfc_cli.score.golden import (
     compare_to_golden,
     golden_clock_s,
+    list_goldens,
     load_golden,
     load_tolerance,
     read_csv,
@@ -164,7 +167,7 @@ def test_a_repeated_key_in_a_golden_file_is_refused_not_last_one_wins(golden: Pa
     shutil.copytree(golden, copy_dir)
     metrics = copy_dir / "metrics.json"
     metrics.write_text(metrics.read_text().replace("{", '{"collisions": 5, ', 1))
-    with pytest.raises(InputError, match=r"metrics\.json: cannot read: duplicate key 'collisions'"):
+    with pytest.raises(InputError, match=r"metrics\.json: cannot read: duplicate key 'collisions' at line \d+, column \d+ "):
         load_golden(copy_dir)
 
 
@@ -215,4 +218,35 @@ def test_an_update_replaces_the_recording_and_keeps_the_users_files(tmp_path: Pa
     assert (out / "tolerance.yaml").read_text() == "metrics: {human_rmse_m: {abs: 0.5}}\n"
     assert (out / "trajectories" / "uav1.csv").read_bytes() != old_csv
     assert '"command": "new"' in (out / "provenance.json").read_text()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tower_inspection"]
+
+
+def test_a_ctrl_c_while_the_golden_is_written_waits_for_the_swap_then_stops(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """One Ctrl-C (or SIGTERM) inside the write is not dropped and does not cut it: the golden is
+    wholly the new one, then the update stops with that signal (exit 130 / 143)."""
+    out = record_golden(synthetic_run(), tmp_path / "tower_inspection", command="old")
+
+    def signalled_csv(path: Path, t_s: np.ndarray, p_m: np.ndarray) -> None:
+        if path.stem == "uav1":
+            os.kill(os.getpid(), signal.SIGTERM)
+        write_csv(path, t_s, p_m)
+
+    monkeypatch.setattr(golden_module, "write_csv", signalled_csv)
+    with pytest.raises(Stopped) as stopped:
+        record_golden(_shifted(0.5), out, command="new")
+    assert stopped.value.signum == signal.SIGTERM
+    assert '"command": "new"' in (out / "provenance.json").read_text()
+    assert compare_to_golden(_shifted(0.5), out).failures == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tower_inspection"]
+
+
+def test_a_killed_updates_copies_are_no_goldens_and_the_next_update_removes_them(tmp_path: Path) -> None:
+    out = record_golden(synthetic_run(), tmp_path / "tower_inspection", command="old")
+    gone_pid = 2**22 + 12345  # above Linux's default pid_max: no such process
+    for kind in ("new", "old"):
+        shutil.copytree(out, tmp_path / f".tower_inspection.{kind}-{gone_pid}")
+    assert list_goldens(tmp_path) == [out]
+    record_golden(_shifted(0.5), out, command="new")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["tower_inspection"]

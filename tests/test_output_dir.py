@@ -15,20 +15,22 @@ from dvnfc_cli.io.output_dir import claimed_output_dir
 
 def test_a_claimed_directory_is_created_held_and_released(tmp_path: Path) -> None:
     out = tmp_path / "a" / "b"
-    with claimed_output_dir(out, command="sweep"):
+    with claimed_output_dir(out):
         assert out.is_dir()
-        busy = pytest.raises(InputError, match=r"another dvnfc sweep is writing into this directory")
-        with busy, claimed_output_dir(out, command="sweep"):
+        busy = pytest.raises(
+            InputError, match=r"another dvnfc sweep or compare is writing into this directory"
+        )
+        with busy, claimed_output_dir(out):
             pass
-    with claimed_output_dir(out, command="sweep"):  # released at the end of the block
+    with claimed_output_dir(out):  # released at the end of the block
         pass
     assert list(out.iterdir()) == []  # no lock file
 
 
 def test_released_when_the_block_raises(tmp_path: Path) -> None:
-    with pytest.raises(RuntimeError), claimed_output_dir(tmp_path / "o", command="compare"):
+    with pytest.raises(RuntimeError), claimed_output_dir(tmp_path / "o"):
         raise RuntimeError("a failed run")
-    with claimed_output_dir(tmp_path / "o", command="compare"):
+    with claimed_output_dir(tmp_path / "o"):
         pass
 
 
@@ -36,11 +38,11 @@ def test_a_file_in_the_way_is_refused(tmp_path: Path) -> None:
     (tmp_path / "f").write_text("x")
     with (
         pytest.raises(InputError, match="not a directory"),
-        claimed_output_dir(tmp_path / "f", command="sweep"),
+        claimed_output_dir(tmp_path / "f"),
     ):
         pass
     blocked = pytest.raises(InputError, match="f is a file, not a directory")
-    with blocked, claimed_output_dir(tmp_path / "f" / "sub", command="sweep"):
+    with blocked, claimed_output_dir(tmp_path / "f" / "sub"):
         pass
 
 
@@ -55,11 +57,11 @@ def test_a_second_command_into_a_busy_directory_exits_2_and_runs_nothing(
     tmp_path: Path, argv: tuple[str, ...]
 ) -> None:
     out = tmp_path / "busy"
-    with claimed_output_dir(out, command=argv[0]):  # as a first command still running holds it
+    with claimed_output_dir(out):  # as a first command still running holds it
         code, _, err = dvnfc(*argv, "--out", str(out))
     assert code == 2, err
     assert err.strip() == (
-        f"dvnfc: error: {out}: another dvnfc {argv[0]} is writing into this directory (--out): "
+        f"dvnfc: error: {out}: another dvnfc sweep or compare is writing into this directory (--out): "
         "wait for it to finish, or choose another --out"
     )
     assert list(out.iterdir()) == []  # not even the manifest

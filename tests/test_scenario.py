@@ -640,6 +640,7 @@ def test_overrides_start_from_defaults(tmp_path: Path) -> None:
         ("controller.lambda1", "", "--set expects key.path=value"),
         ("controller..lambda1=1", "controller..lambda1", "not a key path"),
         ("seed=[1", "seed", "cannot parse value"),
+        ("camera={rate_hz: 10, rate_hz: 20}", "camera", "at line 1, column 15: duplicate key 'rate_hz'"),
     ],
 )
 def test_bad_overrides(tmp_path: Path, override: str, field: str, message: str) -> None:

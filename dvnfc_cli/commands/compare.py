@@ -641,7 +641,7 @@ def run_compare(req: CompareRequest, *, on_row: Callable[[CompareRow], None] | N
     seeds = _parse_seeds(req.seeds)
     out_dir = req.out_dir if req.out_dir is not None else default_compare_dir()
     jobs = build_jobs(req, variants, seeds, out_dir)
-    with claimed_output_dir(out_dir, command="compare"):
+    with claimed_output_dir(out_dir):
         return _run_jobs(req, variants, seeds, jobs, out_dir, on_row)
 
 

@@ -200,6 +200,7 @@ def update_goldens(
         gdir = golden_root / name
         st = settings_for(arg, gdir, camera=camera, seed=seed, duration_s=duration_s, overrides=overrides)
         _validate_run_settings(st, ())
+        g.check_golden_writable(gdir)  # a read-only golden is refused before its long run
         planned.append((name, arg, gdir, st))
     done: list[dict[str, Any]] = []
     for name, arg, gdir, st in planned:

@@ -19,7 +19,7 @@ import numpy as np
 
 from dvnfc_cli import __version__
 from dvnfc_cli.config import Scenario
-from dvnfc_cli.errors import InputError, RunInterrupted, ScenarioError
+from dvnfc_cli.errors import InputError, RunInterrupted, ScenarioError, Stopped
 from dvnfc_cli.io import atomic
 from dvnfc_cli.io.paths import why_unwritable
 from dvnfc_cli.records import FloatArray, TeammateMessage
@@ -299,10 +299,6 @@ def _simulate(
     extra_metadata: dict[str, dict[str, str]] | None,
     stops: StopSignals,
 ) -> dict[str, Any]:
-    from dvnfc_cli.commands.kernels import prepare_kernels
-    from dvnfc_cli.io.run_log import McapRunSink
-    from dvnfc_cli.sim.loop import SimOptions, Simulation
-
     out_dir = req.out_dir if req.out_dir is not None else default_run_dir(sc.name)
     req = replace(req, rerun_path=rerun_path_in(out_dir, req.rerun_path))
     dir_existed = out_dir.exists()
@@ -321,27 +317,28 @@ def _simulate(
     wall0 = time.perf_counter()
 
     def stop_starting() -> None:  # nothing has run yet: a signal ends the start-up at once
-        raise KeyboardInterrupt
+        raise Stopped(stops.signum)
 
-    stops.on_request = stop_starting
-    if stops.requested:  # a signal came before the handler was in place
-        stop_starting()
+    metadata = {
+        "scenario": {"yaml": dump_scenario_yaml(sc), "source": str(source), "name": sc.name},
+        "run": {"camera": req.camera, "images": req.images, "seed": str(sc.seed)},
+        **(extra_metadata or {}),
+    }
     try:
+        stops.on_request = stop_starting
+        if stops.requested:  # a signal came while the scenario was being resolved
+            stop_starting()
+        # the heavy modules (MuJoCo, numba, the log writer) load inside the Ctrl-C-safe start-up
+        from dvnfc_cli.commands.kernels import prepare_kernels
+        from dvnfc_cli.io.run_log import McapRunSink
+        from dvnfc_cli.sim.loop import SimOptions, Simulation
+
         if req.rerun_path is not None:
             check_output_file(req.rerun_path, "rerun recording")
-        resolved_yaml = dump_scenario_yaml(sc)
-        write_run_file(out_dir / "scenario.yaml", resolved_yaml)
+        write_run_file(out_dir / "scenario.yaml", metadata["scenario"]["yaml"])
         # the log writer process starts first: its interpreter boots while the world is built
         mcap = McapRunSink(
-            out_dir / "run.mcap",
-            uav_ids=uav_ids,
-            metadata={
-                "scenario": {"yaml": resolved_yaml, "source": str(source), "name": sc.name},
-                "run": {"camera": req.camera, "images": req.images, "seed": str(sc.seed)},
-                **(extra_metadata or {}),
-            },
-            images=req.images,
-            writer="process",
+            out_dir / "run.mcap", uav_ids=uav_ids, metadata=metadata, images=req.images, writer="process"
         )
         prepare_kernels(notice=req.progress)
         sim = Simulation(sc, SimOptions(camera=req.camera, images=req.images), [])
@@ -353,9 +350,16 @@ def _simulate(
         stops.on_request = stop_sim  # from here on a signal stops the loop after its current tick
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM while starting: an empty but complete partial run
         with finalising():
-            if mcap is not None:
-                with contextlib.suppress(Exception):
-                    mcap.close()
+            with contextlib.suppress(Exception):
+                if mcap is None:  # stopped before the log was opened: an empty but readable one
+                    from dvnfc_cli.io.run_log import McapRunSink
+
+                    mcap = McapRunSink(
+                        out_dir / "run.mcap", uav_ids=uav_ids, metadata=metadata, images=req.images
+                    )
+                mcap.close()
+            if not (out_dir / "scenario.yaml").exists():
+                write_run_file(out_dir / "scenario.yaml", metadata["scenario"]["yaml"])
             if sim is not None:
                 sim.close()
             data.wall_s = time.perf_counter() - wall0

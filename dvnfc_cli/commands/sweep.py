@@ -124,7 +124,7 @@ def run_sweep(req: SweepRequest) -> dict[str, Any]:
         timeout_s=req.timeout_s,
         out_dir=out_dir,
     )
-    with claimed_output_dir(out_dir, command="sweep"):
+    with claimed_output_dir(out_dir):
         _write_manifest(out_dir, req, seeds, len(jobs))
         return _run_jobs(req, jobs, out_dir, executor, grid, metric, higher)
 

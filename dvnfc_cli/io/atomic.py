@@ -9,9 +9,13 @@ failed write removes its temporary.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 from collections.abc import Iterator
 from pathlib import Path
+
+NAME_MAX = 255
+"""Longest file name (bytes) of Linux's file systems."""
 
 
 @contextlib.contextmanager
@@ -19,7 +23,7 @@ def replacing(path: Path) -> Iterator[Path]:
     """The temporary path to write `path`'s new content into; it becomes `path` when the block
     ends normally and is removed when it raises (anything, KeyboardInterrupt too)."""
     target = Path(path)
-    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+    tmp = target.with_name(_temporary_name(target.name))
     try:
         yield tmp
         os.replace(tmp, target)
@@ -27,6 +31,14 @@ def replacing(path: Path) -> Iterator[Path]:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
+
+
+def _temporary_name(name: str) -> str:
+    """`.NAME.PID.tmp`, or a short hashed name where that would pass the 255-byte name limit."""
+    tmp = f".{name}.{os.getpid()}.tmp"
+    if len(tmp.encode()) <= NAME_MAX:
+        return tmp
+    return f".dvnfc-{hashlib.sha256(name.encode()).hexdigest()[:16]}.{os.getpid()}.tmp"
 
 
 def write_bytes(path: Path, data: bytes) -> None:

@@ -20,7 +20,7 @@ from dvnfc_cli.io.paths import why_unwritable
 
 
 @contextlib.contextmanager
-def claimed_output_dir(out_dir: Path, *, command: str) -> Iterator[None]:
+def claimed_output_dir(out_dir: Path) -> Iterator[None]:
     """Create `out_dir` (and its parents) and hold it for the block; InputError if it is not a
     directory, cannot be created, or another process holds it."""
     if out_dir.exists() and not out_dir.is_dir():
@@ -36,8 +36,8 @@ def claimed_output_dir(out_dir: Path, *, command: str) -> Iterator[None]:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise InputError(
-                f"another dvnfc {command} is writing into this directory (--out): "
+            raise InputError(  # the holder may be the other command: both claim their --out
+                "another dvnfc sweep or compare is writing into this directory (--out): "
                 "wait for it to finish, or choose another --out",
                 path=out_dir,
             ) from None

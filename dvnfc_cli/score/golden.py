@@ -32,12 +32,14 @@ track on more than `max(1, missing_max)` clock samples.
 
 from __future__ import annotations
 
+import contextlib
 import difflib
 import hashlib
 import json
 import math
 import os
 import platform
+import re
 import shutil
 import sys
 from collections.abc import Mapping, Sequence
@@ -425,12 +427,14 @@ def record_golden(
     Returns `out_dir`."""
     loaded = _as_loaded(run)
     out = Path(out_dir)
-    staging = out.parent / f".{out.name}.new-{os.getpid()}"
+    check_golden_writable(out)
+    _remove_leftovers(out)
+    staging = out.parent / f"{_staging_prefix(out)}new-{os.getpid()}"
     try:
-        with finalising():
-            shutil.rmtree(staging, ignore_errors=True)  # a crashed earlier update's leftover
+        with finalising(then_stop=True):  # a Ctrl-C waits for the swap, then stops the update
             if out.is_dir():
                 shutil.copytree(out, staging, symlinks=True)
+                _make_writable(staging)  # the old files' modes are the user's, not the staging's
             else:
                 staging.mkdir(parents=True)
             _write_golden(loaded, staging, command, overrides, renderer, scenario_source, note)
@@ -438,8 +442,66 @@ def record_golden(
     except OSError as err:
         raise InputError(f"cannot write the golden: {why_unwritable(out, err)}", path=out) from err
     finally:
-        shutil.rmtree(staging, ignore_errors=True)
+        _remove_tree(staging)
     return out
+
+
+def check_golden_writable(out: Path) -> None:
+    """InputError unless the golden `out` (which may not exist yet) can be (re)written: the
+    directory it goes in (for the staging copy and the renames), and an existing golden's files
+    too (a golden made read-only on purpose is left as it is)."""
+    out = Path(out)
+    where = next((p for p in out.parents if p.exists()), Path("."))  # what mkdir or the renames need
+    if not os.access(where, os.W_OK):
+        raise InputError(f"cannot write the golden: {where} is not writable", path=out)
+    if out.is_dir():
+        for p in (out, *out.rglob("*")):
+            if not p.is_symlink() and not os.access(p, os.W_OK):
+                raise InputError(f"cannot write the golden: {p} is read-only", path=out)
+
+
+def _staging_prefix(out: Path) -> str:
+    """`.NAME.`: the staging and old copies of golden NAME are hidden siblings (list_goldens and
+    golden check skip hidden directories)."""
+    return f".{out.name}."
+
+
+def _remove_leftovers(out: Path) -> None:
+    """Staging and old copies of this golden that a killed update (SIGKILL, power loss) left."""
+    prefix = _staging_prefix(out)
+    if not out.parent.is_dir():
+        return
+    for p in out.parent.iterdir():
+        kind, _, pid = p.name.removeprefix(prefix).partition("-")
+        if p.name.startswith(prefix) and kind in ("new", "old") and pid.isdigit() and not _alive(int(pid)):
+            _remove_tree(p)
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return False  # this process's own leftover (an earlier golden of this update)
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _make_writable(root: Path) -> None:
+    for p in (root, *root.rglob("*")):
+        if not p.is_symlink():
+            p.chmod(p.stat().st_mode | 0o200)
+
+
+def _remove_tree(path: Path) -> None:
+    """rmtree that also removes read-only entries; quiet if `path` is gone or cannot go."""
+    if not path.exists():
+        return
+    with contextlib.suppress(OSError):
+        _make_writable(path)
+    shutil.rmtree(path, ignore_errors=True)
 
 
 def _swap_in(staging: Path, out: Path) -> None:
@@ -447,15 +509,15 @@ def _swap_in(staging: Path, out: Path) -> None:
     if not out.exists():
         staging.rename(out)
         return
-    old = out.parent / f".{out.name}.old-{os.getpid()}"
-    shutil.rmtree(old, ignore_errors=True)
+    old = out.parent / f"{_staging_prefix(out)}old-{os.getpid()}"
+    _remove_tree(old)
     out.rename(old)
     try:
         staging.rename(out)
     except BaseException:
         old.rename(out)
         raise
-    shutil.rmtree(old, ignore_errors=True)
+    _remove_tree(old)
 
 
 def _write_golden(
@@ -537,21 +599,40 @@ def is_golden_dir(path: Path) -> bool:
     return (Path(path) / METRICS_FILE).is_file() and (Path(path) / TRAJECTORY_DIR).is_dir()
 
 
+class _RepeatedKey(ValueError):
+    def __init__(self, key: str) -> None:
+        super().__init__(key)
+        self.key = key
+
+
 def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     keys = [k for k, _ in pairs]
     if len(set(keys)) != len(keys):
-        twice = next(k for k in keys if keys.count(k) > 1)
-        raise ValueError(f"duplicate key {twice!r} (the last one would silently win)")
+        raise _RepeatedKey(next(k for k in keys if keys.count(k) > 1))
     return dict(pairs)
+
+
+def _repeated_key_text(text: str, key: str) -> str:
+    """`duplicate key 'K' at line L, column C` (where it is given again, if it can be told)."""
+    where = ""
+    found = [m.start() for m in re.finditer(re.escape(json.dumps(key)) + r"\s*:", text)]
+    if len(found) > 1:
+        at = found[1]
+        line = text.count("\n", 0, at) + 1
+        where = f" at line {line}, column {at - (text.rfind(chr(10), 0, at) + 1) + 1}"
+    return f"duplicate key {key!r}{where} (the last one would silently win)"
 
 
 def read_json_object(path: Path) -> dict[str, Any]:
     """A golden's JSON file (metrics.json, provenance.json) as a dict, {} if it does not exist;
     InputError naming it if it cannot be read, is not one JSON object, or repeats a key."""
     try:
-        doc = json.loads(Path(path).read_text(encoding="utf-8"), object_pairs_hook=_unique_keys)
+        text = Path(path).read_text(encoding="utf-8")
+        doc = json.loads(text, object_pairs_hook=_unique_keys)
     except FileNotFoundError:
         return {}
+    except _RepeatedKey as err:
+        raise InputError(f"cannot read: {_repeated_key_text(text, err.key)}", path=path) from err
     except (OSError, UnicodeDecodeError, ValueError) as err:  # JSONDecodeError is a ValueError
         raise InputError(f"cannot read: {err}", path=path) from err
     if not isinstance(doc, dict):
@@ -810,7 +891,8 @@ def list_goldens(root: Path) -> list[Path]:
     r = Path(root)
     if not r.is_dir():
         return []
-    return sorted(p for p in r.iterdir() if p.is_dir() and is_golden_dir(p))
+    # hidden directories are not goldens: `.NAME.new-PID` / `.NAME.old-PID` are an update's copies
+    return sorted(p for p in r.iterdir() if p.is_dir() and not p.name.startswith(".") and is_golden_dir(p))
 
 
 def python_command() -> str:
