@@ -61,3 +61,24 @@ def test_a_name_at_the_length_limit_still_gets_a_temporary(tmp_path: Path) -> No
     target = tmp_path / ("p" * 251 + ".png")  # 255 bytes: `.NAME.PID.tmp` would not fit
     atomic.write_bytes(target, b"x")
     assert target.read_bytes() == b"x" and [p.name for p in tmp_path.iterdir()] == [target.name]
+
+
+def test_a_directory_is_replaced_whole_or_not_at_all(tmp_path: Path) -> None:
+    d = tmp_path / "g"
+    d.mkdir()
+    (d / "a.csv").write_text("old a\n")
+    (d / "keep.txt").write_text("kept\n")
+    (d / "keep.txt").chmod(0o444)  # a read-only file of the user's is copied, and the copy removed
+    with pytest.raises(RuntimeError), atomic.replacing_dir(d) as staging:
+        (staging / "a.csv").write_text("new a\n")
+        raise RuntimeError("a failed update")
+    assert (d / "a.csv").read_text() == "old a\n" and sorted(p.name for p in tmp_path.iterdir()) == ["g"]
+    with atomic.replacing_dir(d) as staging:
+        assert (staging / "keep.txt").read_text() == "kept\n"
+        (staging / "a.csv").write_text("new a\n")
+    assert (d / "a.csv").read_text() == "new a\n" and (d / "keep.txt").read_text() == "kept\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["g"]
+    with atomic.replacing_dir(tmp_path / "fresh") as staging:  # no directory yet: an empty one
+        assert list(staging.iterdir()) == []
+        (staging / "x").write_text("x")
+    assert (tmp_path / "fresh" / "x").read_text() == "x"

@@ -167,7 +167,9 @@ def test_a_repeated_key_in_a_golden_file_is_refused_not_last_one_wins(golden: Pa
     shutil.copytree(golden, copy_dir)
     metrics = copy_dir / "metrics.json"
     metrics.write_text(metrics.read_text().replace("{", '{"collisions": 5, ', 1))
-    with pytest.raises(InputError, match=r"metrics\.json: cannot read: duplicate key 'collisions' at line \d+, column \d+ "):
+    with pytest.raises(
+        InputError, match=r"metrics\.json: cannot read: duplicate key 'collisions' at line \d+, column \d+ "
+    ):
         load_golden(copy_dir)
 
 

@@ -32,7 +32,6 @@ track on more than `max(1, missing_max)` clock samples.
 
 from __future__ import annotations
 
-import contextlib
 import difflib
 import hashlib
 import json
@@ -40,7 +39,6 @@ import math
 import os
 import platform
 import re
-import shutil
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -53,6 +51,7 @@ import yaml
 from dvnfc_cli import __version__
 from dvnfc_cli.core.metrics import interp_positions
 from dvnfc_cli.errors import InputError
+from dvnfc_cli.io import atomic
 from dvnfc_cli.io.paths import why_unwritable
 from dvnfc_cli.io.yaml_text import load_yaml, yaml_error_text
 from dvnfc_cli.records import FloatArray
@@ -421,28 +420,20 @@ def record_golden(
     (`golden/<scenario>/`). Trajectories, metrics, provenance and scenario.yaml are replaced;
     an existing tolerance.yaml (the user's) and any other file of the golden are kept.
 
-    All or nothing: the new golden is written into a staging directory next to `out_dir`, then
-    put in its place with two renames while Ctrl-C and SIGTERM wait (`signals.finalising`), so an
-    interrupt or a full disk leaves the old golden as it was, never a mix of two recordings.
+    All or nothing: the new golden is written into a staging copy next to `out_dir`, then put in
+    its place with two renames (`io.atomic.replacing_dir`) while Ctrl-C and SIGTERM wait
+    (`signals.finalising`), so an interrupt or a full disk leaves the old golden as it was, never
+    a mix of two recordings.
     Returns `out_dir`."""
     loaded = _as_loaded(run)
     out = Path(out_dir)
     check_golden_writable(out)
-    _remove_leftovers(out)
-    staging = out.parent / f"{_staging_prefix(out)}new-{os.getpid()}"
     try:
-        with finalising(then_stop=True):  # a Ctrl-C waits for the swap, then stops the update
-            if out.is_dir():
-                shutil.copytree(out, staging, symlinks=True)
-                _make_writable(staging)  # the old files' modes are the user's, not the staging's
-            else:
-                staging.mkdir(parents=True)
+        # a Ctrl-C waits for the swap, then stops the update; three at once leave the old golden
+        with finalising(then_stop=True), atomic.replacing_dir(out) as staging:
             _write_golden(loaded, staging, command, overrides, renderer, scenario_source, note)
-            _swap_in(staging, out)
     except OSError as err:
         raise InputError(f"cannot write the golden: {why_unwritable(out, err)}", path=out) from err
-    finally:
-        _remove_tree(staging)
     return out
 
 
@@ -458,66 +449,6 @@ def check_golden_writable(out: Path) -> None:
         for p in (out, *out.rglob("*")):
             if not p.is_symlink() and not os.access(p, os.W_OK):
                 raise InputError(f"cannot write the golden: {p} is read-only", path=out)
-
-
-def _staging_prefix(out: Path) -> str:
-    """`.NAME.`: the staging and old copies of golden NAME are hidden siblings (list_goldens and
-    golden check skip hidden directories)."""
-    return f".{out.name}."
-
-
-def _remove_leftovers(out: Path) -> None:
-    """Staging and old copies of this golden that a killed update (SIGKILL, power loss) left."""
-    prefix = _staging_prefix(out)
-    if not out.parent.is_dir():
-        return
-    for p in out.parent.iterdir():
-        kind, _, pid = p.name.removeprefix(prefix).partition("-")
-        if p.name.startswith(prefix) and kind in ("new", "old") and pid.isdigit() and not _alive(int(pid)):
-            _remove_tree(p)
-
-
-def _alive(pid: int) -> bool:
-    if pid == os.getpid():
-        return False  # this process's own leftover (an earlier golden of this update)
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def _make_writable(root: Path) -> None:
-    for p in (root, *root.rglob("*")):
-        if not p.is_symlink():
-            p.chmod(p.stat().st_mode | 0o200)
-
-
-def _remove_tree(path: Path) -> None:
-    """rmtree that also removes read-only entries; quiet if `path` is gone or cannot go."""
-    if not path.exists():
-        return
-    with contextlib.suppress(OSError):
-        _make_writable(path)
-    shutil.rmtree(path, ignore_errors=True)
-
-
-def _swap_in(staging: Path, out: Path) -> None:
-    """`staging` becomes `out`; the old `out`, if any, is removed (put back if the swap fails)."""
-    if not out.exists():
-        staging.rename(out)
-        return
-    old = out.parent / f"{_staging_prefix(out)}old-{os.getpid()}"
-    _remove_tree(old)
-    out.rename(old)
-    try:
-        staging.rename(out)
-    except BaseException:
-        old.rename(out)
-        raise
-    _remove_tree(old)
 
 
 def _write_golden(
@@ -892,6 +823,7 @@ def list_goldens(root: Path) -> list[Path]:
     if not r.is_dir():
         return []
     # hidden directories are not goldens: `.NAME.new-PID` / `.NAME.old-PID` are an update's copies
+    # (io.atomic.replacing_dir)
     return sorted(p for p in r.iterdir() if p.is_dir() and not p.name.startswith(".") and is_golden_dir(p))
 
 
