@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import signal
+
 
 class DvnfcError(Exception):
     """Base of every error dvnfc raises on purpose. The message is one line for the user."""
@@ -48,29 +50,30 @@ class ExpectationFailed(DvnfcError):
 
 
 class Stopped(KeyboardInterrupt):
-    """A stop by a signal other than Ctrl-C's own KeyboardInterrupt: `signum` says which (SIGINT 2,
-    SIGTERM 15); the exit code is 128 + it. A KeyboardInterrupt, so whoever handles Ctrl-C handles it."""
+    """A stop by a signal that says which: `signum` (SIGINT 2, SIGTERM 15), the exit code being
+    128 + it. A KeyboardInterrupt, so whoever handles Ctrl-C handles it; Python's own
+    KeyboardInterrupt is a Ctrl-C (`stop_signal`)."""
 
-    def __init__(self, signum: int = 2) -> None:
+    def __init__(self, signum: int = signal.SIGINT) -> None:
         super().__init__()
         self.signum = signum
 
 
 def stop_signal(err: KeyboardInterrupt) -> int:
     """The signal behind a KeyboardInterrupt: a Stopped's own, else SIGINT (Ctrl-C)."""
-    return err.signum if isinstance(err, Stopped) else 2
+    return err.signum if isinstance(err, Stopped) else signal.SIGINT
 
 
 def stop_word(signum: int) -> str:
     """How the messages name a stop by `signum`: SIGTERM (15) terminates, anything else interrupts."""
-    return "terminated" if signum == 15 else "interrupted"
+    return "terminated" if signum == signal.SIGTERM else "interrupted"
 
 
 class RunInterrupted(Stopped):
     """Ctrl-C (or SIGTERM) ended a run whose files were finalised: `summary` is its summary.json
     (`partial` true) with `run_dir`, for `--json` to print before the exit 130 (143)."""
 
-    def __init__(self, summary: dict[str, object], signum: int = 2) -> None:
+    def __init__(self, summary: dict[str, object], signum: int = signal.SIGINT) -> None:
         super().__init__(signum)
         self.summary = summary
 
@@ -81,6 +84,16 @@ class Interrupted(DvnfcError):
 
     exit_code = 130
 
-    def __init__(self, message: str, *, signum: int = 2) -> None:
+    def __init__(self, message: str, *, signum: int = signal.SIGINT) -> None:
         super().__init__(message)
         self.exit_code = 128 + signum
+
+    @classmethod
+    def with_finished(cls, command: str, done: str, table: object, signum: int) -> Interrupted:
+        """`sweep terminated: 5 of 20 jobs finished (DIR/results.csv); run the same command ...`
+        (`done` is "5 of 20 jobs")."""
+        return cls(
+            f"{command} {stop_word(signum)}: {done} finished ({table}); "
+            "run the same command again to finish the rest",
+            signum=signum,
+        )

@@ -42,7 +42,7 @@ from typing import Any
 
 from dvnfc_cli import __version__
 from dvnfc_cli.config import Scenario, Variant
-from dvnfc_cli.errors import InputError, Interrupted, stop_signal, stop_word
+from dvnfc_cli.errors import InputError, Interrupted, stop_signal
 from dvnfc_cli.io import atomic
 from dvnfc_cli.io.atomic import replacing
 from dvnfc_cli.io.output_dir import claimed_output_dir
@@ -673,8 +673,8 @@ def _run_jobs(
             )
     skipped = len(done)
     index = {jobs[i].run_dir: i for i in todo}
-    interrupted = False
-    signum = 2  # SIGINT, unless a SIGTERM stops it
+    stopped_by: int | None = None
+    """The signal that stopped the jobs, if one did."""
     bar = _bar(len(todo), skipped, req.progress)
     try:
         with sigterm_as_interrupt(), _results([jobs[i] for i in todo], req.workers) as results:
@@ -684,8 +684,7 @@ def _run_jobs(
                 if on_row is not None:
                     on_row(row)
     except KeyboardInterrupt as err:
-        interrupted = True
-        signum = stop_signal(err)
+        stopped_by = stop_signal(err)
     finally:
         bar.close()
 
@@ -752,12 +751,8 @@ def _run_jobs(
         ],
     }
     atomic.write_text(json_path, json.dumps(report, indent=2, sort_keys=True, allow_nan=False) + "\n")
-    if interrupted:
-        raise Interrupted(
-            f"compare {stop_word(signum)}: {len(rows)} of {len(jobs)} runs finished ({csv_path}); "
-            "run the same command again to finish the rest",
-            signum=signum,
-        )
+    if stopped_by is not None:
+        raise Interrupted.with_finished("compare", f"{len(rows)} of {len(jobs)} runs", csv_path, stopped_by)
     report["table"] = format_table(groups)
     return report
 

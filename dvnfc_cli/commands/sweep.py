@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from dvnfc_cli import __version__
-from dvnfc_cli.errors import InputError, Interrupted, stop_signal, stop_word
+from dvnfc_cli.errors import InputError, Interrupted, stop_signal
 from dvnfc_cli.io import atomic
 from dvnfc_cli.io.output_dir import claimed_output_dir
 from dvnfc_cli.signals import sigterm_as_interrupt
@@ -151,8 +151,8 @@ def _run_jobs(
     skipped = len(jobs) - len(todo)
     by_key = {j.key: j for j in todo}
     failed = 0
-    interrupted = False
-    signum = 2  # SIGINT, unless a SIGTERM stops it
+    stopped_by: int | None = None
+    """The signal that stopped the jobs, if one did."""
     bar = _progress_bar(len(todo), skipped, req.progress)
     try:
         with sigterm_as_interrupt():
@@ -166,8 +166,7 @@ def _run_jobs(
                         if failed:
                             bar.set_postfix_str(f"{failed} failed", refresh=False)
     except KeyboardInterrupt as err:
-        interrupted = True
-        signum = stop_signal(err)
+        stopped_by = stop_signal(err)
         # The workers are stopped now; a job may have finished without its result reaching us.
         for job in todo:
             if job.key not in rows and (done := load_done(out_dir / job.rel_dir, job.key)) is not None:
@@ -183,11 +182,9 @@ def _run_jobs(
     write_results_csv(results_path, ordered, grid_keys, metrics)
     groups = aggregate(ordered, metrics)
     write_summary_csv(summary_path, groups, grid_keys, metrics)
-    if interrupted and len(ordered) < len(jobs):  # Ctrl-C after the last job: the sweep is whole
-        raise Interrupted(
-            f"sweep {stop_word(signum)}: {len(ordered)} of {len(jobs)} jobs finished ({results_path}); "
-            "run the same command again to finish the rest",
-            signum=signum,
+    if stopped_by is not None and len(ordered) < len(jobs):  # Ctrl-C after the last job: the sweep is whole
+        raise Interrupted.with_finished(
+            "sweep", f"{len(ordered)} of {len(jobs)} jobs", results_path, stopped_by
         )
     return {
         "results": str(results_path),
