@@ -191,3 +191,40 @@ def test_load_kernels_leaves_nothing_to_compile_in_a_run() -> None:
         "formation._minimize_dvnfc",
     ):
         assert name in loaded
+
+
+def test_a_ctrl_c_while_kernels_compile_reaches_the_main_thread_at_once(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The kernels load on a helper thread: a signal is handled on the waiting main thread within
+    a fraction of a second (it used to land inside numba's compiler, which made it a RuntimeError
+    of its cache, exit 1 with a traceback), and the loading is not cut."""
+    import signal
+    import threading
+
+    from dvnfc_cli.core import warmup
+
+    done = threading.Event()
+
+    def slow_compile() -> None:
+        time.sleep(1.5)
+        done.set()
+
+    monkeypatch.setattr(warmup, "load_kernels", slow_compile)
+    threading.Timer(0.2, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        kernels_cmd.prepare_kernels(notice=False)
+    assert time.monotonic() - t0 < 1.0 and not done.is_set()
+    assert done.wait(5.0)  # the helper thread carried on and finished by itself
+
+
+def test_an_error_while_loading_the_kernels_is_raised_in_the_caller(monkeypatch: pytest.MonkeyPatch) -> None:
+    from dvnfc_cli.core import warmup
+
+    def broken() -> None:
+        raise OSError("numba cache directory is not writable")
+
+    monkeypatch.setattr(warmup, "load_kernels", broken)
+    with pytest.raises(OSError, match="not writable"):
+        kernels_cmd.prepare_kernels(notice=False)
