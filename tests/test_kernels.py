@@ -211,11 +211,16 @@ def test_a_ctrl_c_while_kernels_compile_reaches_the_main_thread_at_once(
         done.set()
 
     monkeypatch.setattr(warmup, "load_kernels", slow_compile)
-    threading.Timer(0.2, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
-    t0 = time.monotonic()
-    with pytest.raises(KeyboardInterrupt):
-        kernels_cmd.prepare_kernels(notice=False)
-    assert time.monotonic() - t0 < 1.0 and not done.is_set()
+    # Python's own Ctrl-C handler: a job started in the background (CI) inherits SIGINT ignored
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        threading.Timer(0.2, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
+        t0 = time.monotonic()
+        with pytest.raises(KeyboardInterrupt):
+            kernels_cmd.prepare_kernels(notice=False)
+        assert time.monotonic() - t0 < 1.0 and not done.is_set()
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert done.wait(5.0)  # the helper thread carried on and finished by itself
 
 
