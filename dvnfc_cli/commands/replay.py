@@ -174,9 +174,13 @@ def run_replay(req: ReplayRequest, *, progress: bool = False) -> dict[str, Any]:
     """Replay a log through the onboard stack; returns the summary (with `run_dir`).
 
     `progress`: a progress bar on stderr over the log's time span (for a terminal)."""
+    from dvnfc_cli.commands.kernels import prepare_kernels
     from dvnfc_cli.io.run_log import McapRunSink
 
     scenario = load_scenario(req.scenario, req.overrides) if req.scenario is not None else None
+    # here, not in Replayer(): a Ctrl-C while they load ends the replay at once (nothing is
+    # written yet) instead of landing inside numba's compiler
+    prepare_kernels(notice=progress)
     replayer = Replayer(
         req.bag, scenario=scenario, topics_map=req.topics_map, from_s=req.from_s, to_s=req.to_s
     )
