@@ -11,7 +11,6 @@ import contextlib
 import signal
 import sys
 from collections.abc import Iterator, Sequence
-from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -26,6 +25,7 @@ except ImportError:  # pragma: no cover - older typer on the click package
 from dvnfc_cli import __version__
 from dvnfc_cli.cli_options import CameraMode, ImageFormat, is_tty, print_json
 from dvnfc_cli.errors import DvnfcError, RunInterrupted, stop_signal, stop_word
+from dvnfc_cli.signals import sigterm_stops_the_process
 
 
 class DvnfcGroup(TyperGroup):
@@ -102,12 +102,6 @@ def _root(
     """dvnfc: log-first replay and evaluation toolkit for multi-UAV formation control."""
 
 
-class ProfileName(StrEnum):
-    orange = "orange"
-    blue = "blue"
-    gray = "gray"
-
-
 @app.command()
 def simulate(
     scenario: Annotated[
@@ -174,7 +168,7 @@ def _summary_on_interrupt(json_out: bool) -> Iterator[None]:
 def detect(
     inputs: Annotated[list[Path], typer.Argument(help="Image files or directories of images.")],
     profile: Annotated[
-        str, typer.Option(help="orange | blue | gray | FILE.yaml with custom HSV ranges.")
+        str, typer.Option(help="orange | blue | gray | red | FILE.yaml with custom HSV ranges.")
     ] = "orange",
     annotate: Annotated[
         Path | None, typer.Option(help="Write annotated copies (contour, centroid) into this directory.")
@@ -369,13 +363,15 @@ _register_command_modules()
 
 def main() -> None:
     """Console entry point. Once the command has returned (its output complete, or finalised
-    after a Ctrl-C), a Ctrl-C is ignored: it can change nothing any more, and it must not turn
+    after a Ctrl-C), a Ctrl-C (or SIGTERM) is ignored: it can change nothing any more, and it must not turn
     the exit (interpreter shutdown joins helper processes and threads) into a death by signal
     or an "interrupted" that contradicts a complete summary.json."""
+    sigterm_stops_the_process()  # already so under the console script (entry.py); `python -m` too
     try:
         sys.exit(app(standalone_mode=True))
     except SystemExit:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         raise
 
 

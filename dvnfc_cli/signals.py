@@ -27,13 +27,22 @@ def _handling(signum: int, handler: Callable[[int, Any], None]) -> Iterator[None
         signal.signal(signum, previous)
 
 
+def _raise_stopped(signum: int, frame: object) -> None:
+    raise Stopped(signum)
+
+
 def sigterm_as_interrupt() -> contextlib.AbstractContextManager[None]:
     """SIGTERM stops the command like Ctrl-C (workers ended, tables of what finished written)."""
+    return _handling(signal.SIGTERM, _raise_stopped)
 
-    def _raise(signum: int, frame: object) -> None:
-        raise Stopped(signum)
 
-    return _handling(signal.SIGTERM, _raise)
+def sigterm_stops_the_process() -> None:
+    """From now on SIGTERM (`kill`, `timeout`, a CI job cancelled) is a Ctrl-C that says so:
+    `Stopped(SIGTERM)`, which the CLI reports as "dvnfc: terminated" and exit 143, wherever it
+    comes; the long commands' own handlers take over inside their blocks. Without it SIGTERM
+    killed the process outright outside them (a replay still opening its bag)."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _raise_stopped)
 
 
 class StopSignals:

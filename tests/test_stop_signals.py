@@ -19,8 +19,12 @@ from log_payloads import payloads
 DATASET = Path(__file__).resolve().parents[1] / "datasets" / "tower_10s" / "run.mcap"
 
 
-def _start(argv: list[str], out: Path, after_s: float) -> subprocess.Popen[bytes]:
-    """`dvnfc ARGV`, once its run.mcap exists and `after_s` more seconds have passed."""
+def _start(
+    argv: list[str], out: Path, after_s: float, started: Path | None = None
+) -> subprocess.Popen[bytes]:
+    """`dvnfc ARGV`, once `started` (default: its run.mcap) has content and `after_s` more
+    seconds have passed."""
+    started = started if started is not None else out / "run.mcap"
     proc = subprocess.Popen(
         [sys.executable, "-m", "dvnfc_cli.cli", *argv, "--out", str(out), "--json"],
         stdout=subprocess.PIPE,
@@ -29,10 +33,17 @@ def _start(argv: list[str], out: Path, after_s: float) -> subprocess.Popen[bytes
         start_new_session=True,
     )
     deadline = time.monotonic() + 120
-    while not (out / "run.mcap").exists() and time.monotonic() < deadline and proc.poll() is None:
+    while not _has_content(started) and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.1)
     time.sleep(after_s)
     return proc
+
+
+def _has_content(path: Path) -> bool:
+    try:
+        return path.stat().st_size > 0
+    except FileNotFoundError:
+        return False
 
 
 def _check_stopped(proc: subprocess.Popen[bytes], out: Path, signum: int) -> dict[str, object]:
@@ -63,13 +74,14 @@ def test_sigterm_stops_a_simulation_like_ctrl_c(tmp_path: Path) -> None:
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_stops_a_replay_between_two_steps(tmp_path: Path, signum: int) -> None:
     out = tmp_path / "rp"
-    proc = _start(["replay", "bag", str(DATASET), "--trace", str(tmp_path / "t.jsonl")], out, after_s=1.5)
+    trace = tmp_path / "t.jsonl"  # its first lines: the replay's loop is running (about 1 s of it)
+    proc = _start(["replay", "bag", str(DATASET), "--trace", str(trace)], out, after_s=0.0, started=trace)
     if proc.poll() is not None:
         pytest.skip("the replay finished before the signal could be sent")
     _check_stopped(proc, out, signum)
     topics = payloads(out / "run.mcap")
     assert topics  # a complete, readable log of what was replayed
-    lines = (tmp_path / "t.jsonl").read_text().splitlines()
+    lines = trace.read_text().splitlines()
     assert all(json.loads(x)["uav"] for x in lines)  # the trace ends on a whole line
 
 
@@ -103,6 +115,64 @@ sys.meta_path.insert(0, InterruptCli())
 from dvnfc_cli.entry import main
 main()
 """
+
+
+_SIGNAL_WHILE_STARTING = """
+import os, signal, sys
+from dvnfc_cli.cli import main
+from dvnfc_cli.replay import Replayer
+
+span_ns = Replayer.span_ns
+signum = int(sys.argv[1])
+
+def signalled_span_ns(self):  # the signal comes while the replay is still starting
+    os.kill(os.getpid(), signum)
+    return span_ns(self)
+
+Replayer.span_ns = signalled_span_ns
+sys.argv = ["dvnfc", "replay", "bag", sys.argv[2], "--out", sys.argv[3], "--json"]
+main()
+"""
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_while_a_replay_starts_stops_it_at_its_first_step(tmp_path: Path, signum: int) -> None:
+    out = tmp_path / "rp"
+    done = subprocess.run(
+        [sys.executable, "-c", _SIGNAL_WHILE_STARTING, str(int(signum)), str(DATASET), str(out)],
+        capture_output=True,
+        timeout=300,
+    )
+    word = "terminated" if signum == signal.SIGTERM else "interrupted"
+    assert done.returncode == 128 + signum, done.stderr.decode()
+    assert done.stderr.decode().strip().splitlines()[-1] == f"dvnfc: {word}"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["partial"] is True and summary["partial_reason"] == "interrupted"
+    assert summary["metrics"]["steps"] == 0
+    assert json.loads(done.stdout)["partial"] is True
+    payloads(out / "run.mcap")  # complete and readable (mcap's seeking reader needs the summary)
+
+
+_TERMINATE_IMPORT = """
+import os, signal, sys, time
+
+class TerminateCli:  # a SIGTERM while the command-line layer is being imported
+    def find_spec(self, name, path=None, target=None):
+        if name == "dvnfc_cli.cli":
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(1.0)  # the handler runs here
+        return None
+
+sys.meta_path.insert(0, TerminateCli())
+from dvnfc_cli.entry import main
+main()
+"""
+
+
+def test_sigterm_while_the_cli_loads_is_one_line_and_exit_143() -> None:
+    done = subprocess.run([sys.executable, "-c", _TERMINATE_IMPORT], capture_output=True, timeout=60)
+    assert done.returncode == 143
+    assert done.stderr.decode() == "dvnfc: terminated\n"
 
 
 def test_ctrl_c_while_the_cli_loads_is_one_line_and_exit_130() -> None:

@@ -126,12 +126,16 @@ class _UavTracks:
 
 def _say_streams(replayer: Replayer, own_log: bool) -> None:
     """What the replay used, on stderr once it worked (a replay that fails says only its one
-    error line); for a dvnfc log, which holds SPEC's names, just the UAVs. How the log was read
-    when it could not be opened as it is (streamed, re-indexed, a damaged summary) comes first."""
+    error line); for a dvnfc log, which holds SPEC's names and its cameras' mounts, just the
+    UAVs. How the log was read when it could not be opened as it is (streamed, re-indexed, a
+    damaged summary) comes first."""
     for note in replayer.reader.notes:
         print(f"dvnfc: {note}", file=sys.stderr)
     if own_log:
-        print(f"dvnfc: streams (dvnfc log): UAVs {', '.join(replayer.uav_ids)}", file=sys.stderr)
+        print(
+            f"dvnfc: streams (dvnfc log): UAVs {', '.join(replayer.uav_ids)}; camera mounts as recorded",
+            file=sys.stderr,
+        )
         return
     print(f"dvnfc: {replayer.streams.brief()}", file=sys.stderr)
     for note in replayer.mount_notes:
@@ -226,73 +230,75 @@ def run_replay(req: ReplayRequest, *, progress: bool = False) -> dict[str, Any]:
     meta: dict[str, dict[str, str]] = {"replay": {"source": str(req.bag), "mode": "open-loop"}}
     if replayer.scenario is not None:
         meta["scenario"] = {"yaml": ran_yaml, "name": name}
-    sink = McapRunSink(out_dir / "run.mcap", uav_ids=replayer.uav_ids, metadata=meta, images="none")
-    tum = TumSink(replayer.uav_ids)
-    rr = None
-    if req.rerun_path is not None:
-        from dvnfc_cli.config import Scenario, UavSpec
-        from dvnfc_cli.viz.rerun_sink import RerunSink
-
-        rr_scenario = replayer.scenario or Scenario(
-            name="replay", uavs=tuple(UavSpec(u, (0.0, 0.0, 0.0)) for u in replayer.uav_ids)
-        )
-        rr = RerunSink(req.rerun_path, rr_scenario, replayer.uav_ids)
-    human_t: list[float] = []
-    human_p: list[np.ndarray] = []
-    tracks = _UavTracks(replayer.uav_ids)
-    truth_topics = {rosmsg.UavTopics(u).ground_truth_pose: u for u in replayer.uav_ids}
-
-    truth_now: dict[str, tuple[FloatArray, FloatArray]] = {}
-    """Each UAV's latest true pose from the log (the rerun recording draws it; else odometry)."""
-
-    def passthrough(topic: str, t_ns: int, msg: object) -> None:
-        sink.copy_msg(topic, t_ns, msg)
-        if topic == rosmsg.HUMAN_GT_TOPIC:
-            _t, p, _q = rosmsg.pose_from_msg(msg)
-            human_t.append(t_ns * 1e-9)
-            human_p.append(p)
-            tum.on_human(t_ns, p, _q)
-            if rr is not None:
-                rr.on_human(t_ns, p, _q)
-        elif topic in truth_topics:
-            _t, p, q = rosmsg.pose_from_msg(msg)
-            tracks.on_truth(truth_topics[topic], t_ns, p, q)
-            truth_now[truth_topics[topic]] = (p, q)
-
-    def consumed_odometry(uid: str, t_ns: int, odom: Odometry, v_body: FloatArray) -> None:
-        sink.on_odometry(uid, t_ns, odom, v_body)
-        tracks.on_odometry(uid, odom)
-        if rr is not None:  # positions, paths and camera frusta of the UAVs in the recording
-            p, q = truth_now.get(uid, (odom.p_world_m, odom.q_xyzw))
-            rr.on_uav(UavTick(t_ns, uid, odom, p, q, True, v_body))
-
-    def consumed_received(uid: str, t_ns: int, msg: TeammateMessage) -> None:
-        sink.on_received(uid, msg)
-
-    replayer.passthrough_topics = tuple(replay_topics_for_copy(replayer.reader))
-    replayer.on_passthrough = passthrough
-    replayer.on_odometry = consumed_odometry
-    replayer.on_received = consumed_received
-    est_t: list[float] = []
-    est_p: list[np.ndarray] = []
-    controller_ms: list[float] = []
-    steps = 0
-    show, close_bar = progress_printer(progress)
-    span_ns = replayer.span_ns()
-    whole_s, short_of_whole = _whole_run(replayer, req, span_ns)
-    wall0 = time.perf_counter()
-    error: BagError | None = None
-    partial = interrupted = False
-    t_first_ns: int | None = None
-    t_last_ns: int | None = None
     stops = StopSignals()  # Ctrl-C or SIGTERM: the replay stops between two log messages
 
     def stop_replay() -> None:
         replayer.stop_requested = True
 
     stops.on_request = stop_replay
-    try:
-        with stops.installed():
+    # installed from before the log is opened: a signal while the replay still starts stops it at
+    # its first step, with the same readable log and partial summary as later
+    with stops.installed():
+        sink = McapRunSink(out_dir / "run.mcap", uav_ids=replayer.uav_ids, metadata=meta, images="none")
+        tum = TumSink(replayer.uav_ids)
+        rr = None
+        if req.rerun_path is not None:
+            from dvnfc_cli.config import Scenario, UavSpec
+            from dvnfc_cli.viz.rerun_sink import RerunSink
+
+            rr_scenario = replayer.scenario or Scenario(
+                name="replay", uavs=tuple(UavSpec(u, (0.0, 0.0, 0.0)) for u in replayer.uav_ids)
+            )
+            rr = RerunSink(req.rerun_path, rr_scenario, replayer.uav_ids)
+        human_t: list[float] = []
+        human_p: list[np.ndarray] = []
+        tracks = _UavTracks(replayer.uav_ids)
+        truth_topics = {rosmsg.UavTopics(u).ground_truth_pose: u for u in replayer.uav_ids}
+
+        truth_now: dict[str, tuple[FloatArray, FloatArray]] = {}
+        """Each UAV's latest true pose from the log (the rerun recording draws it; else odometry)."""
+
+        def passthrough(topic: str, t_ns: int, msg: object) -> None:
+            sink.copy_msg(topic, t_ns, msg)
+            if topic == rosmsg.HUMAN_GT_TOPIC:
+                _t, p, _q = rosmsg.pose_from_msg(msg)
+                human_t.append(t_ns * 1e-9)
+                human_p.append(p)
+                tum.on_human(t_ns, p, _q)
+                if rr is not None:
+                    rr.on_human(t_ns, p, _q)
+            elif topic in truth_topics:
+                _t, p, q = rosmsg.pose_from_msg(msg)
+                tracks.on_truth(truth_topics[topic], t_ns, p, q)
+                truth_now[truth_topics[topic]] = (p, q)
+
+        def consumed_odometry(uid: str, t_ns: int, odom: Odometry, v_body: FloatArray) -> None:
+            sink.on_odometry(uid, t_ns, odom, v_body)
+            tracks.on_odometry(uid, odom)
+            if rr is not None:  # positions, paths and camera frusta of the UAVs in the recording
+                p, q = truth_now.get(uid, (odom.p_world_m, odom.q_xyzw))
+                rr.on_uav(UavTick(t_ns, uid, odom, p, q, True, v_body))
+
+        def consumed_received(uid: str, t_ns: int, msg: TeammateMessage) -> None:
+            sink.on_received(uid, msg)
+
+        replayer.passthrough_topics = tuple(replay_topics_for_copy(replayer.reader))
+        replayer.on_passthrough = passthrough
+        replayer.on_odometry = consumed_odometry
+        replayer.on_received = consumed_received
+        est_t: list[float] = []
+        est_p: list[np.ndarray] = []
+        controller_ms: list[float] = []
+        steps = 0
+        show, close_bar = progress_printer(progress)
+        span_ns = replayer.span_ns()
+        whole_s, short_of_whole = _whole_run(replayer, req, span_ns)
+        wall0 = time.perf_counter()
+        error: BagError | None = None
+        partial = interrupted = False
+        t_first_ns: int | None = None
+        t_last_ns: int | None = None
+        try:
             for rs in replayer:
                 steps += 1
                 s = rs.step
@@ -334,75 +340,78 @@ def run_replay(req: ReplayRequest, *, progress: bool = False) -> dict[str, Any]:
                             s.detection.found,
                         )
                     )
-    except BagError as err:
-        error = err
-        partial = True
-    except KeyboardInterrupt:  # the summary says the run is incomplete; raised once it is written
-        partial = interrupted = True
-    except BaseException:  # a bug: the summary says the run is incomplete
-        partial = True
-        raise
-    finally:
-        with finalising():  # a second Ctrl-C must not leave the run without its summary
-            close_bar(not partial)
-            if trace_f is not None:
-                trace_f.close()
-            sink.close()
-            replayer.close()
-            if rr is not None:
-                rr.close()
-            wall = time.perf_counter() - wall0
-            # / 1e9, not * 1e-9: 33.87, not 33.870000000000005, for a whole number of milliseconds
-            replayed_s = 0.0 if t_first_ns is None or t_last_ns is None else (t_last_ns - t_first_ns) / 1e9
-            tracks.to(tum)
-            tum.write(out_dir / "trajectories")
-            metrics: dict[str, Any] = {
-                "frames": replayer.counters.frames,
-                "detections": replayer.counters.detections,
-                "blobs": replayer.counters.blobs,
-                "steps": steps,
-            }
-            if est_t and human_t:
-                errors_m = np.linalg.norm(
-                    np.asarray(est_p) - _interp(np.asarray(est_t), np.asarray(human_t), np.asarray(human_p)),
-                    axis=1,
+        except BagError as err:
+            error = err
+            partial = True
+        except KeyboardInterrupt:  # the summary says the run is incomplete; raised once it is written
+            partial = interrupted = True
+        except BaseException:  # a bug: the summary says the run is incomplete
+            partial = True
+            raise
+        finally:
+            with finalising():  # a second Ctrl-C must not leave the run without its summary
+                close_bar(not partial)
+                if trace_f is not None:
+                    trace_f.close()
+                sink.close()
+                replayer.close()
+                if rr is not None:
+                    rr.close()
+                wall = time.perf_counter() - wall0
+                # / 1e9, not * 1e-9: 33.87, not 33.870000000000005, for a whole number of milliseconds
+                replayed_s = (
+                    0.0 if t_first_ns is None or t_last_ns is None else (t_last_ns - t_first_ns) / 1e9
                 )
-                st = error_stats(errors_m)
-                metrics["human_rmse_m"] = float(st.rmse)
-                metrics["human_error_max_m"] = float(st.max)
-            why = None
-            if partial:
-                why = "interrupted" if interrupted else "the log could not be read to its end"
-            elif short_of_whole is not None:
-                why = short_of_whole
-            summary: dict[str, Any] = {
-                "source": str(req.bag),
-                "scenario": name,
-                "mode": "open-loop",
-                "camera": _source_camera(replayer),
-                "dvnfc_version": __version__,
-                "partial": why is not None,
-                **({"partial_reason": why} if why is not None else {}),
-                "seed": replayer.scenario.seed if replayer.scenario is not None else None,
-                "duration_s": replayed_s,
-                "wall_s": wall,
-                "realtime_factor": replayed_s / wall if wall > 0 else None,
-                "metrics": metrics,
-                "counters": {
-                    "odometry": replayer.counters.odometry,
-                    "received": replayer.counters.received,
-                    "frames_without_depth": replayer.counters.frames_without_depth,
-                    "frames_without_odometry": replayer.counters.frames_without_odometry,
-                    "duplicate_frames": replayer.counters.duplicate_frames,
-                    "warnings": dict(replayer.counters.warnings),
-                },
-                "streams": replayer.streams.to_dict(),
-                "pass": why is None,
-                "failures": [],
-            }
-            incomplete = [] if why is None else [incomplete_run_failure(replayed_s, whole_s, why)]
-            summary["failures"] = incomplete
-            write_summary(out_dir / "summary.json", summary)
+                tracks.to(tum)
+                tum.write(out_dir / "trajectories")
+                metrics: dict[str, Any] = {
+                    "frames": replayer.counters.frames,
+                    "detections": replayer.counters.detections,
+                    "blobs": replayer.counters.blobs,
+                    "steps": steps,
+                }
+                if est_t and human_t:
+                    errors_m = np.linalg.norm(
+                        np.asarray(est_p)
+                        - _interp(np.asarray(est_t), np.asarray(human_t), np.asarray(human_p)),
+                        axis=1,
+                    )
+                    st = error_stats(errors_m)
+                    metrics["human_rmse_m"] = float(st.rmse)
+                    metrics["human_error_max_m"] = float(st.max)
+                why = None
+                if partial:
+                    why = "interrupted" if interrupted else "the log could not be read to its end"
+                elif short_of_whole is not None:
+                    why = short_of_whole
+                summary: dict[str, Any] = {
+                    "source": str(req.bag),
+                    "scenario": name,
+                    "mode": "open-loop",
+                    "camera": _source_camera(replayer),
+                    "dvnfc_version": __version__,
+                    "partial": why is not None,
+                    **({"partial_reason": why} if why is not None else {}),
+                    "seed": replayer.scenario.seed if replayer.scenario is not None else None,
+                    "duration_s": replayed_s,
+                    "wall_s": wall,
+                    "realtime_factor": replayed_s / wall if wall > 0 else None,
+                    "metrics": metrics,
+                    "counters": {
+                        "odometry": replayer.counters.odometry,
+                        "received": replayer.counters.received,
+                        "frames_without_depth": replayer.counters.frames_without_depth,
+                        "frames_without_odometry": replayer.counters.frames_without_odometry,
+                        "duplicate_frames": replayer.counters.duplicate_frames,
+                        "warnings": dict(replayer.counters.warnings),
+                    },
+                    "streams": replayer.streams.to_dict(),
+                    "pass": why is None,
+                    "failures": [],
+                }
+                incomplete = [] if why is None else [incomplete_run_failure(replayed_s, whole_s, why)]
+                summary["failures"] = incomplete
+                write_summary(out_dir / "summary.json", summary)
     if error is None:
         summary["metrics"] = _with_spec_metrics(out_dir, metrics)
         if controller_ms:  # the replayed formation controller's own step times
