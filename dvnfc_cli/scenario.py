@@ -461,6 +461,49 @@ def _check_bounds(sc: Scenario) -> None:
 WORLD_EXTENT_M = 10_000.0
 """Every position of a scenario lies within this distance of the origin on each axis."""
 
+MAX_MAGNITUDE_BY_UNIT: tuple[tuple[str, float], ...] = (
+    ("_m", 10 * WORLD_EXTENT_M),
+    ("_s", 1e6),
+    ("_hz", 1e5),
+    ("_mps", 1e4),
+    ("_mps2", 1e5),
+    ("_mps3", 1e6),
+)
+"""The largest magnitude of a number by the unit its key ends in: lengths, times (a run of up to
+about 11 days), rates, speeds. Far beyond any real scenario, and far from where the run's
+arithmetic overflows (`duration_s: 1e308` has no integer count of ticks, a standoff of 1e300 m
+a singular cost), which would otherwise fail mid-run instead of here."""
+
+
+def check_duration_option(duration_s: float | None) -> None:
+    """`--duration` of simulate, sweep and compare, checked as the option it is (the scenario's
+    own check would name a --set): a finite number of seconds > 0, within the `_s` bound."""
+    top = dict(MAX_MAGNITUDE_BY_UNIT)["_s"]
+    if duration_s is not None and not (math.isfinite(duration_s) and 0 < duration_s <= top):
+        raise InputError(
+            f"--duration must be a finite number of seconds in (0, {top:.12g}], got {duration_s!r}"
+        )
+
+
+def _numbers(value: Any, path: str) -> Iterator[tuple[str, float]]:
+    """(field path, value) of every number in a scenario's dataclass tree."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        for f in dataclasses.fields(value):
+            yield from _numbers(getattr(value, f.name), _key(path, f.name))
+    elif isinstance(value, tuple):
+        for i, item in enumerate(value):
+            yield from _numbers(item, _idx(path, i))
+    elif isinstance(value, float | int) and not isinstance(value, bool):
+        yield path, float(value)
+
+
+def _check_magnitudes(sc: Scenario) -> None:
+    for field, v in _numbers(sc, ""):
+        name = field.rsplit(".", 1)[-1].split("[", 1)[0]  # uavs[0].start_m[2] -> start_m
+        for suffix, top in MAX_MAGNITUDE_BY_UNIT:
+            if name.endswith(suffix) and abs(v) > top:
+                raise _Invalid(field, f"must be within +-{top:.12g}, got {v!r}")
+
 
 def _check_extent(sc: Scenario) -> None:
     points: list[tuple[str, config.Vec3]] = []
@@ -803,6 +846,7 @@ def _validate(sc: Scenario) -> None:
     _check_bounds(sc)
     _check_rates(sc)
     _check_extent(sc)
+    _check_magnitudes(sc)
     _check_camera_fusion_model(sc)
     _check_world(sc)
     _check_human(sc)

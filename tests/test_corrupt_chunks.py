@@ -357,6 +357,59 @@ def test_malformed_metadata_yaml_is_one_readable_line(tmp_path: Path, text: str,
     assert "object at 0x" not in line and "Error(" not in line
 
 
+_GOOD_ROS2_INFO = {
+    "storage_identifier": "mcap",
+    "relative_file_paths": ["b.mcap"],
+    "message_count": 2,
+    "duration": {"nanoseconds": 1000},
+    "starting_time": {"nanoseconds_since_epoch": 5},
+    "files": [{"path": "b.mcap", "message_count": 2}],
+    "topics_with_message_count": [
+        {"message_count": 2, "topic_metadata": {"name": "/a", "type": "std_msgs/msg/String"}}
+    ],
+}
+
+
+@pytest.mark.parametrize(
+    ("edit", "field", "expected"),
+    [
+        (("message_count",), "abc", "message_count: expected an integer, got 'abc'"),
+        (("duration", "nanoseconds"), "1.5", "duration.nanoseconds: expected an integer, got '1.5'"),
+        (("files",), "x", "files: expected a list, got 'x'"),
+        (("files", 0, "message_count"), True, "files[0].message_count: expected an integer, got True"),
+        (
+            ("topics_with_message_count", 0, "message_count"),
+            "x",
+            "topics_with_message_count[0].message_count: expected an integer, got 'x'",
+        ),
+        (
+            ("topics_with_message_count", 0, "topic_metadata", "type"),
+            5,
+            "topics_with_message_count[0].topic_metadata.type: expected a string, got 5",
+        ),
+    ],
+)
+def test_wrongly_typed_ros2_metadata_fields_are_named(
+    tmp_path: Path, edit: tuple[str | int, ...], field: object, expected: str
+) -> None:
+    """rosbags reads these fields as they are and fails with a TypeError deep inside."""
+    import copy
+
+    import yaml
+
+    info = copy.deepcopy(_GOOD_ROS2_INFO)
+    node: Any = info
+    for key in edit[:-1]:
+        node = node[key]
+    node[edit[-1]] = field
+    d = tmp_path / "bag"
+    d.mkdir()
+    (d / "metadata.yaml").write_text(yaml.safe_dump({"rosbag2_bagfile_information": info}))
+    result = runner.invoke(app, ["replay", "bag", str(d), "--list"])
+    assert result.exit_code == 2, result.output
+    assert one_error_line(result.stderr, d).endswith(f"metadata.yaml: rosbag2_bagfile_information.{expected}")
+
+
 def test_binary_metadata_yaml_is_a_bag_error(tmp_path: Path) -> None:
     d = tmp_path / "bag"
     d.mkdir()

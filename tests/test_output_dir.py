@@ -1,5 +1,6 @@
-"""The output directory of sweep and compare is held by one command at a time (an flock on the
-directory itself): a second command into it is one line and exit 2, and nothing is left behind."""
+"""An output directory is held by one command at a time (an flock on the directory itself): a
+second sweep or compare into a sweep's --out, or a second simulate or replay into a run
+directory, is one line and exit 2, and nothing is left behind."""
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ def test_a_claimed_directory_is_created_held_and_released(tmp_path: Path) -> Non
     with claimed_output_dir(out):
         assert out.is_dir()
         busy = pytest.raises(
-            InputError, match=r"another dvnfc sweep or compare is writing into this directory"
+            InputError, match=r"another dvnfc sweep or compare is writing into this output directory"
         )
         with busy, claimed_output_dir(out):
             pass
@@ -61,7 +62,35 @@ def test_a_second_command_into_a_busy_directory_exits_2_and_runs_nothing(
         code, _, err = dvnfc(*argv, "--out", str(out))
     assert code == 2, err
     assert err.strip() == (
-        f"dvnfc: error: {out}: another dvnfc sweep or compare is writing into this directory (--out): "
+        f"dvnfc: error: {out}: another dvnfc sweep or compare is writing into this output directory (--out): "
         "wait for it to finish, or choose another --out"
     )
     assert list(out.iterdir()) == []  # not even the manifest
+
+
+@pytest.mark.parametrize("force", [False, True])
+def test_a_simulate_into_a_run_directory_in_use_exits_2(tmp_path: Path, force: bool) -> None:
+    from dvnfc_cli.commands.simulate import claim_run_dir
+
+    out = tmp_path / "run"
+    with claim_run_dir(out):  # a first simulate (or replay) still writing it
+        argv = ("simulate", "--camera", "geometric", "--duration", "0.5", "--out", str(out))
+        code, _, err = dvnfc(*argv, *(("--force",) if force else ()))
+    assert code == 2, err
+    assert err.strip() == (
+        f"dvnfc: error: {out}: another dvnfc simulate or replay is writing into this run directory "
+        "(--out): wait for it to finish, or choose another --out"
+    )
+    assert list(out.iterdir()) == []
+
+
+def test_a_replay_into_a_run_directory_in_use_exits_2(tmp_path: Path) -> None:
+    from dvnfc_cli.commands.simulate import claim_run_dir
+
+    dataset = Path(__file__).resolve().parents[1] / "datasets" / "tower_10s" / "run.mcap"
+    out = tmp_path / "run"
+    with claim_run_dir(out):
+        code, _, err = dvnfc("replay", "bag", str(dataset), "--out", str(out), "--force")
+    assert code == 2, err
+    assert "another dvnfc simulate or replay is writing into this run directory" in err
+    assert list(out.iterdir()) == []

@@ -656,6 +656,39 @@ def test_bad_overrides(tmp_path: Path, override: str, field: str, message: str) 
     assert str(info.value).startswith(f"scenario {path}: ")
 
 
+@pytest.mark.parametrize(
+    ("override", "field", "top"),
+    [
+        ("duration_s=1e308", "duration_s", "1000000"),  # no integer count of control ticks
+        ("controller.standoff_m=1e300", "controller.standoff_m", "100000"),  # a singular cost
+        ("fusion.comm_latency_s=1e300", "fusion.comm_latency_s", "1000000"),
+        ("sim.odom_sigma_m=1e300", "sim.odom_sigma_m", "100000"),
+        ("uav_model.arm_m=2e5", "uav_model.arm_m", "100000"),
+        ("human.path[1].t_s=2e6", "human.path[1].t_s", "1000000"),
+    ],
+)
+def test_numbers_beyond_their_units_bound_are_refused(
+    tmp_path: Path, override: str, field: str, top: str
+) -> None:
+    """Values the arithmetic of a run cannot hold fail here, naming the field, not mid-run."""
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(_write(tmp_path, BASE), [override])
+    assert info.value.field == field
+    assert f"must be within +-{top}, got " in info.value.reason
+    load_scenario(_write(tmp_path, BASE), ["duration_s=1e6", "controller.standoff_m=1e4"])  # the bounds hold
+
+
+def test_a_duration_option_beyond_the_bound_names_the_option() -> None:
+    for argv in (
+        ["simulate", "--camera", "geometric", "--duration", "1e308"],
+        ["sweep", "tower_inspection", "--duration", "2e6", "--seeds", "0"],
+        ["compare", "tower_inspection", "--duration", "inf", "--seeds", "0"],
+    ):
+        result = CliRunner().invoke(app, argv)
+        assert result.exit_code == 2, result.output
+        assert "--duration must be a finite number of seconds in (0, 1000000], got " in result.stderr
+
+
 def test_error_in_file_is_not_blamed_on_an_override(tmp_path: Path) -> None:
     path = _write(tmp_path, _edit(_set("camera.rate_hz", 0)))
     with pytest.raises(ScenarioError) as info:

@@ -480,3 +480,20 @@ def test_a_field_made_invalid_names_the_options_that_set_it() -> None:
     text = str(info.value)
     assert "controller.fov_margin_deg" in text
     assert text.endswith("(after --set camera.vfov_deg, --seed, --duration)")
+
+
+@pytest.mark.parametrize("rerun", ["a_directory", "a_file/run.rrd"])
+def test_force_with_an_unwritable_rerun_path_keeps_the_old_run(tmp_path: Path, rerun: str) -> None:
+    (tmp_path / "a_directory").mkdir()
+    (tmp_path / "a_file").write_text("x")
+    out = tmp_path / "run"
+    (out / "trajectories").mkdir(parents=True)
+    old = {"run.mcap": b"old log", "summary.json": b"{}", "scenario.yaml": b"name: x\n"}
+    for name, data in old.items():
+        (out / name).write_bytes(data)
+    argv = ["simulate", "--camera", "geometric", "--duration", "0.5", "--out", str(out), "--force"]
+    result = CliRunner().invoke(app, [*argv, "--rerun", str(tmp_path / rerun)])
+    assert result.exit_code == 2, result.output
+    assert "cannot write the rerun recording" in result.stderr
+    assert {name: (out / name).read_bytes() for name in old} == old  # checked before anything is replaced
+    assert (out / "trajectories").is_dir()

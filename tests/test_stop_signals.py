@@ -153,6 +153,46 @@ def test_a_signal_while_a_replay_starts_stops_it_at_its_first_step(tmp_path: Pat
     payloads(out / "run.mcap")  # complete and readable (mcap's seeking reader needs the summary)
 
 
+_SIGNAL_INSIDE_AN_IMPORT = """
+import os, signal, sys, time
+
+signum = int(sys.argv[1])
+
+class BrokenByTheSignal:  # as `import mujoco` does: its module init turns the stop into ImportError
+    def find_spec(self, name, path=None, target=None):
+        if name == "mujoco":
+            try:
+                os.kill(os.getpid(), signum)
+                time.sleep(5.0)  # the stop is raised in here
+            except KeyboardInterrupt as err:
+                raise ImportError("initialization failed") from err
+        return None
+
+sys.meta_path.insert(0, BrokenByTheSignal())
+from dvnfc_cli.cli import main
+sys.argv = ["dvnfc", "simulate", "--camera", "geometric", "--duration", "2", "--out", sys.argv[2]]
+main()
+"""
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_that_breaks_an_import_while_simulate_starts_is_still_a_stop(
+    tmp_path: Path, signum: int
+) -> None:
+    out = tmp_path / "run"
+    done = subprocess.run(
+        [sys.executable, "-c", _SIGNAL_INSIDE_AN_IMPORT, str(int(signum)), str(out)],
+        capture_output=True,
+        timeout=300,
+    )
+    word = "terminated" if signum == signal.SIGTERM else "interrupted"
+    assert done.returncode == 128 + signum, done.stderr.decode()
+    assert done.stderr.decode() == f"dvnfc: {word}\n"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["partial"] is True and summary["duration_s"] == 0.0
+    assert payloads(out / "run.mcap") == {}  # an empty but complete log
+
+
 _TERMINATE_IMPORT = """
 import os, signal, sys, time
 

@@ -46,7 +46,13 @@ from dvnfc_cli.errors import InputError, Interrupted, stop_signal
 from dvnfc_cli.io import atomic
 from dvnfc_cli.io.atomic import replacing
 from dvnfc_cli.io.output_dir import claimed_output_dir
-from dvnfc_cli.scenario import METRIC_NAMES, dump_scenario_yaml, load_scenario, resolve_scenario
+from dvnfc_cli.scenario import (
+    METRIC_NAMES,
+    check_duration_option,
+    dump_scenario_yaml,
+    load_scenario,
+    resolve_scenario,
+)
 from dvnfc_cli.signals import sigterm_as_interrupt
 
 __all__ = [
@@ -617,8 +623,7 @@ def _check(req: CompareRequest) -> None:
         raise InputError(f"--camera must be rendered or geometric, not {req.camera!r}")
     if req.workers < 1:
         raise InputError(f"--workers must be >= 1, got {req.workers}")
-    if req.duration_s is not None and not (math.isfinite(req.duration_s) and req.duration_s > 0):
-        raise InputError(f"--duration must be > 0, got {req.duration_s!r}")
+    check_duration_option(req.duration_s)
     from dvnfc_cli.sweep.plan import check_set_against_options
 
     check_set_against_options(req.overrides, seeds_given=True, duration_given=req.duration_s is not None)

@@ -28,6 +28,7 @@ from dvnfc_cli import __version__
 from dvnfc_cli.commands.simulate import (
     TumSink,
     check_output_file,
+    claim_run_dir,
     default_run_dir,
     prepare_run_dir,
     progress_printer,
@@ -178,6 +179,11 @@ def run_replay(req: ReplayRequest, *, progress: bool = False) -> dict[str, Any]:
     """Replay a log through the onboard stack; returns the summary (with `run_dir`).
 
     `progress`: a progress bar on stderr over the log's time span (for a terminal)."""
+    with contextlib.ExitStack() as held:  # the run directory, claimed once it is known
+        return _run_replay(req, progress, held)
+
+
+def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) -> dict[str, Any]:
     from dvnfc_cli.commands.kernels import prepare_kernels
     from dvnfc_cli.io.run_log import McapRunSink
 
@@ -216,6 +222,7 @@ def run_replay(req: ReplayRequest, *, progress: bool = False) -> dict[str, Any]:
             check_output_file(req.rerun_path, "rerun recording")
         if req.trace is not None:
             check_output_file(req.trace, "trace")
+        held.enter_context(claim_run_dir(out_dir))
         prepare_run_dir(out_dir, force=req.force)
     except BaseException:
         replayer.close()

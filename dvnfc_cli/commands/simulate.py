@@ -21,9 +21,12 @@ from dvnfc_cli import __version__
 from dvnfc_cli.config import Scenario
 from dvnfc_cli.errors import InputError, RunInterrupted, ScenarioError, Stopped
 from dvnfc_cli.io import atomic
+from dvnfc_cli.io.output_dir import claimed_output_dir
 from dvnfc_cli.io.paths import why_unwritable
 from dvnfc_cli.records import FloatArray, TeammateMessage
 from dvnfc_cli.scenario import (
+    FROM_SET,
+    check_duration_option,
     dump_scenario_yaml,
     load_scenario,
     override_key,
@@ -102,6 +105,12 @@ class TumSink:
             )
 
 
+def claim_run_dir(out_dir: Path) -> contextlib.AbstractContextManager[None]:
+    """Hold the run directory (created if need be) for a run: a second simulate or replay into
+    it, with --force or not, is one line and exit 2 instead of two runs writing one log."""
+    return claimed_output_dir(out_dir, holders="dvnfc simulate or replay", what="run directory")
+
+
 def prepare_run_dir(out_dir: Path, *, force: bool) -> None:
     """Create the run directory; refuse to overwrite an existing run unless `force`."""
     existing = [name for name in RUN_FILES if (out_dir / name).exists()]
@@ -137,11 +146,15 @@ def write_run_file(path: Path, text: str) -> None:
 
 def check_output_file(path: Path, what: str) -> None:
     """Refuse an output file that cannot be written (a directory, no permission) before the long
-    work starts, as one line naming it; an existing file is left as it is until it is written."""
+    work starts, as one line naming it; an existing file is left as it is until it is written,
+    and a new one is not made yet (only its directory)."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
+        existed = path.exists()
         with path.open("ab"):
             pass
+        if not existed:
+            path.unlink()
     except OSError as err:
         raise InputError(f"cannot write the {what}: {why_unwritable(path, err)}", path=path) from err
 
@@ -219,8 +232,7 @@ def resolve_request(req: SimulateRequest) -> tuple[Path, Scenario]:
     # the options are checked as options (the scenario's own check would blame a --set)
     if req.seed is not None and (isinstance(req.seed, bool) or not isinstance(req.seed, int) or req.seed < 0):
         raise InputError(f"--seed must be a non-negative integer, not {req.seed!r}")
-    if req.duration_s is not None and not (math.isfinite(req.duration_s) and req.duration_s > 0):
-        raise InputError(f"--duration must be a positive, finite number of seconds, not {req.duration_s!r}")
+    check_duration_option(req.duration_s)
     path = resolve_scenario(req.scenario)
     overrides = list(req.overrides)
     replaced = {k for k, v in (("seed", req.seed), ("duration_s", req.duration_s)) if v is not None}
@@ -236,6 +248,10 @@ def resolve_request(req: SimulateRequest) -> tuple[Path, Scenario]:
     try:
         return path, load_scenario(path, overrides)
     except ScenarioError as err:  # a field made invalid by them names the options they came from
+        option = {"seed": "--seed", "duration_s": "--duration"}.get(err.field or "")
+        if option is not None and option in origins and FROM_SET in err.reason:
+            reason = err.reason.replace(FROM_SET, f" (from {option})")
+            raise ScenarioError(reason, file=err.file, field=err.field) from None
         named = with_override_origins(err, origins)
         if named is None:
             raise
@@ -271,8 +287,8 @@ def simulate_scenario(
     if req.camera == "geometric":  # no frames: the log, its metadata and the summary say none
         req = replace(req, images="none")
     stops = StopSignals()  # Ctrl-C or SIGTERM: the start-up ends at once, the loop after its tick
-    with stops.installed():
-        return _simulate(sc, req, source, extra_metadata, stops)
+    with stops.installed(), contextlib.ExitStack() as held:
+        return _simulate(sc, req, source, extra_metadata, stops, held)
 
 
 def _take_back(out_dir: Path, dir_existed: bool, rerun: Path | None, rerun_existed: bool) -> None:
@@ -298,12 +314,23 @@ def _simulate(
     source: str,
     extra_metadata: dict[str, dict[str, str]] | None,
     stops: StopSignals,
+    held: contextlib.ExitStack,
 ) -> dict[str, Any]:
+    """The run; `held` keeps the run directory claimed until the caller's block ends."""
     out_dir = req.out_dir if req.out_dir is not None else default_run_dir(sc.name)
     req = replace(req, rerun_path=rerun_path_in(out_dir, req.rerun_path))
     dir_existed = out_dir.exists()
     rerun_existed = req.rerun_path is not None and req.rerun_path.exists()
-    prepare_run_dir(out_dir, force=req.force)
+    held.enter_context(claim_run_dir(out_dir))
+    try:  # every output is checked before an existing run in out_dir is replaced (--force)
+        if req.rerun_path is not None:
+            check_output_file(req.rerun_path, "rerun recording")
+        prepare_run_dir(out_dir, force=req.force)
+    except BaseException:
+        if not dir_existed:  # made by the claim: nothing of this run is left behind
+            with contextlib.suppress(OSError):
+                out_dir.rmdir()
+        raise
     uav_ids = [u.id for u in sc.uavs]
     data = RunData(
         uav_ids=uav_ids,
@@ -333,8 +360,6 @@ def _simulate(
         from dvnfc_cli.io.run_log import McapRunSink
         from dvnfc_cli.sim.loop import SimOptions, Simulation
 
-        if req.rerun_path is not None:
-            check_output_file(req.rerun_path, "rerun recording")
         write_run_file(out_dir / "scenario.yaml", metadata["scenario"]["yaml"])
         # the log writer process starts first: its interpreter boots while the world is built
         mcap = McapRunSink(
@@ -348,7 +373,15 @@ def _simulate(
             built.stop_requested = True
 
         stops.on_request = stop_sim  # from here on a signal stops the loop after its current tick
-    except KeyboardInterrupt:  # Ctrl-C or SIGTERM while starting: an empty but complete partial run
+    except BaseException as err:
+        if not (isinstance(err, KeyboardInterrupt) or stops.requested):  # the start-up failed
+            if mcap is not None:
+                with contextlib.suppress(Exception):  # the start-up's error is the one to report
+                    mcap.close()
+            _take_back(out_dir, dir_existed, req.rerun_path, rerun_existed)
+            raise
+        # Ctrl-C or SIGTERM while starting, or what it broke (a stop inside `import mujoco` comes
+        # out as its ImportError): an empty but complete partial run
         with finalising():
             with contextlib.suppress(Exception):
                 if mcap is None:  # stopped before the log was opened: an empty but readable one
@@ -365,12 +398,6 @@ def _simulate(
             data.wall_s = time.perf_counter() - wall0
             summary = _write_run_summary(out_dir, sc, req, data, partial=True)
         raise RunInterrupted(summary, stops.signum) from None
-    except BaseException:
-        if mcap is not None:
-            with contextlib.suppress(Exception):  # the start-up's error is the one to report
-                mcap.close()
-        _take_back(out_dir, dir_existed, req.rerun_path, rerun_existed)
-        raise
     data.first_motion_s = sim.human.first_motion_s()
     tum = TumSink(uav_ids)
     sinks: list[SimSink] = [RunRecorder(data), mcap, tum]

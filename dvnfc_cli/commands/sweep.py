@@ -23,6 +23,7 @@ from dvnfc_cli import __version__
 from dvnfc_cli.errors import InputError, Interrupted, stop_signal
 from dvnfc_cli.io import atomic
 from dvnfc_cli.io.output_dir import claimed_output_dir
+from dvnfc_cli.scenario import check_duration_option
 from dvnfc_cli.signals import sigterm_as_interrupt
 from dvnfc_cli.sweep.executors import Executor, make_executor
 from dvnfc_cli.sweep.plan import GridAxis, SweepJob, build_jobs, parse_grid, parse_seeds
@@ -76,8 +77,7 @@ def _check_options(req: SweepRequest) -> None:
         raise InputError(f"--images must be png, jpeg or none, not {req.images!r}")
     if req.timeout_s is not None and not (math.isfinite(req.timeout_s) and req.timeout_s > 0):
         raise InputError(f"--timeout-s must be a finite number > 0, got {req.timeout_s!r}")
-    if req.duration_s is not None and not (math.isfinite(req.duration_s) and req.duration_s > 0):
-        raise InputError(f"--duration must be a finite number > 0, got {req.duration_s!r}")
+    check_duration_option(req.duration_s)
     if req.top < 1:
         raise InputError(f"--top must be >= 1, got {req.top}")
 

@@ -808,12 +808,53 @@ def _ros2_dir_info(path: Path) -> tuple[LogFormat, list[Path]]:
         raise BagError(
             "metadata.yaml: rosbag2_bagfile_information.relative_file_paths is not a list", path=path
         )
+    _check_ros2_fields(info, path)
     files = [path / Path(str(p)).name for p in rel]
     if storage == "sqlite3":
         return LogFormat.ROS2_SQLITE3, files
     if storage == "mcap":
         return LogFormat.ROS2_MCAP, files or sorted(path.glob("*.mcap"))
     raise BagError(f"rosbag2 storage {storage!r} is not supported (sqlite3 or mcap)", path=path)
+
+
+_INT = (int,)
+_ROS2_TOP_FIELDS: Final = (("message_count", _INT), ("duration", (dict,)), ("starting_time", (dict,)))
+_ROS2_TOPIC_FIELDS: Final = (("name", (str,)), ("type", (str,)), ("serialization_format", (str,)))
+
+
+def _check_ros2_fields(info: dict[str, Any], path: Path) -> None:
+    """The fields of rosbag2 metadata that rosbags reads, with the types it needs: a wrong one is
+    a BagError naming it (rosbags itself fails with a TypeError or AttributeError deep inside)."""
+
+    def bad(field: str, want: str, value: object) -> BagError:
+        return BagError(
+            f"metadata.yaml: rosbag2_bagfile_information.{field}: expected {want}, got {value!r}", path=path
+        )
+
+    def check(obj: dict[str, Any], where: str, fields: Sequence[tuple[str, tuple[type, ...]]]) -> None:
+        for name, types in fields:
+            value = obj.get(name)
+            if name in obj and (not isinstance(value, types) or isinstance(value, bool)):
+                want = "an integer" if types == _INT else f"a {'mapping' if dict in types else 'string'}"
+                raise bad(f"{where}{name}", want, value)
+
+    check(info, "", _ROS2_TOP_FIELDS)
+    for key, sub_key in (("duration", "nanoseconds"), ("starting_time", "nanoseconds_since_epoch")):
+        if isinstance(info.get(key), dict):
+            check(info[key], f"{key}.", ((sub_key, _INT),))
+    for key in ("files", "topics_with_message_count"):
+        items = info.get(key)
+        if key in info and not isinstance(items, list):
+            raise bad(key, "a list", items)
+        for i, item in enumerate(items or []):
+            if not isinstance(item, dict):
+                raise bad(f"{key}[{i}]", "a mapping", item)
+            check(item, f"{key}[{i}].", (("message_count", _INT),))
+            if key == "topics_with_message_count":
+                meta = item.get("topic_metadata")
+                if not isinstance(meta, dict):
+                    raise bad(f"{key}[{i}].topic_metadata", "a mapping", meta)
+                check(meta, f"{key}[{i}].topic_metadata.", _ROS2_TOPIC_FIELDS)
 
 
 def detect_format(path: str | Path) -> tuple[LogFormat, Path]:

@@ -1,9 +1,10 @@
-"""A command's output directory (`--out` of sweep and compare): created, and held by one process.
+"""A command's output directory (`--out`): created, and held by one process.
 
 Two sweeps into one directory would run the same jobs into the same run directories at once and
-overwrite each other's tables. The directory is locked (an advisory `flock` on the directory
-itself, so no lock file is left behind) for as long as the command writes into it; a second
-command gets one line instead. The lock goes with the process, however it ends.
+overwrite each other's tables; two simulations (or replays) into one run directory would write
+one run.mcap, summary and trajectories from both runs. The directory is locked (an advisory
+`flock` on the directory itself, so no lock file is left behind) for as long as the command
+writes into it; a second command gets one line instead. The lock goes with the process, however it ends.
 """
 
 from __future__ import annotations
@@ -20,24 +21,26 @@ from dvnfc_cli.io.paths import why_unwritable
 
 
 @contextlib.contextmanager
-def claimed_output_dir(out_dir: Path) -> Iterator[None]:
+def claimed_output_dir(
+    out_dir: Path, *, holders: str = "dvnfc sweep or compare", what: str = "output directory"
+) -> Iterator[None]:
     """Create `out_dir` (and its parents) and hold it for the block; InputError if it is not a
-    directory, cannot be created, or another process holds it."""
+    directory, cannot be created, or another process holds it. `holders` names the commands
+    that take this kind of directory, `what` the directory, in that message."""
     if out_dir.exists() and not out_dir.is_dir():
-        raise InputError("not a directory (--out)", path=out_dir)
+        raise InputError(f"cannot create the {what} (--out): it is not a directory", path=out_dir)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         fd = os.open(out_dir, os.O_RDONLY | os.O_DIRECTORY)
     except OSError as err:
-        raise InputError(
-            f"cannot create the output directory (--out): {why_unwritable(out_dir, err)}", path=out_dir
-        ) from err
+        why = why_unwritable(out_dir, err)
+        raise InputError(f"cannot create the {what} (--out): {why}", path=out_dir) from err
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             raise InputError(  # the holder may be the other command: both claim their --out
-                "another dvnfc sweep or compare is writing into this directory (--out): "
+                f"another {holders} is writing into this {what} (--out): "
                 "wait for it to finish, or choose another --out",
                 path=out_dir,
             ) from None
