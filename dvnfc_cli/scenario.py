@@ -40,7 +40,8 @@ import yaml
 from dvnfc_cli import config
 from dvnfc_cli.config import UAV_REST_HEIGHT_M, FaultKind, Scenario
 from dvnfc_cli.errors import InputError, ScenarioError
-from dvnfc_cli.io.yaml_text import DvnfcLoader, yaml_error_text
+from dvnfc_cli.io import text_files
+from dvnfc_cli.io.yaml_text import load_yaml, yaml_error_text
 from dvnfc_cli.sim.colors import UNIFORM_RGB, color_rgb
 
 if TYPE_CHECKING:
@@ -891,10 +892,11 @@ def parse_override(text: str) -> tuple[tuple[str | int, ...], Any]:
         tokens.append(m.group(1))
         tokens.extend(int(i) for i in re.findall(r"\[([0-9]+)\]", m.group(2)))
     try:
-        value = yaml.load(value_text, Loader=DvnfcLoader)
+        value = load_yaml(value_text)
     except yaml.YAMLError as err:
         why = yaml_error_text(err, "invalid YAML").removeprefix("invalid YAML")  # ": duplicate key ..."
-        raise _Invalid(_format_path(tokens), f"cannot parse value {value_text!r}{why}{FROM_SET}") from err
+        shown = value_text if len(value_text) <= 60 else f"{value_text[:57]}..."
+        raise _Invalid(_format_path(tokens), f"cannot parse value {shown!r}{why}{FROM_SET}") from err
     return tuple(tokens), value
 
 
@@ -1069,7 +1071,7 @@ def load_scenario(path: Path | str, overrides: Sequence[str] = ()) -> Scenario:
     """Read, override (`key.path=value` strings, applied before validation) and validate a scenario file."""
     file = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        text = text_files.read_text(Path(path), max_bytes=text_files.MAX_CONFIG_BYTES)
     except FileNotFoundError:
         raise ScenarioError("no such file", file=file) from None
     except IsADirectoryError:
@@ -1088,7 +1090,7 @@ def scenario_from_yaml(
     text, or the resolved scenario in a log's metadata; `source` names it in errors, `base_dir`
     is where a relative `detector.profile` in it is looked for (see `_build`)."""
     try:
-        raw = yaml.load(text, Loader=DvnfcLoader)
+        raw = load_yaml(text)
     except yaml.YAMLError as err:
         raise ScenarioError(yaml_error_text(err), file=source) from err
     if raw is None:
@@ -1217,7 +1219,7 @@ def _scenario_files(dirs: Sequence[Path | str] | None) -> Iterator[Path]:
 def _peek_info(path: Path) -> ScenarioInfo:
     """Name and description without full validation (an invalid file still lists)."""
     try:
-        raw = yaml.load(path.read_text(encoding="utf-8"), Loader=DvnfcLoader)
+        raw = load_yaml(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, yaml.YAMLError):
         return ScenarioInfo(path.stem, path, "(unreadable)")
     if not isinstance(raw, dict):

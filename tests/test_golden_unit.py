@@ -115,6 +115,19 @@ def test_edited_tolerances_apply(golden: Path, tmp_path: Path) -> None:
     assert compare_to_golden(_shifted(0.2), g).failures == []
 
 
+def test_a_golden_trajectory_file_that_is_gone_fails_the_check_not_skips_it(
+    golden: Path, tmp_path: Path
+) -> None:
+    g = tmp_path / "tower_inspection"
+    shutil.copytree(golden, g)
+    assert compare_to_golden(synthetic_run(), g).failures == []
+    (g / "trajectories" / "uav1.csv").unlink()
+    check = compare_to_golden(_shifted(0.2), g)  # a regression of uav1 would otherwise go unseen
+    (f,) = (f for f in check.failures if f["metric"].startswith("trajectory."))
+    assert f["metric"] == "trajectory.uav1" and f["value"] is None
+    assert f["bound"] == "present in the golden (the run has it; the golden has no trajectories/uav1.csv)"
+
+
 def test_missing_estimate_samples_are_reported(golden: Path) -> None:
     run = synthetic_run()
     d = copy.deepcopy(run.data)

@@ -1165,3 +1165,27 @@ def test_expectations_at_the_edge_of_a_metric_are_fine() -> None:
     doc = yaml.safe_load(scn.resolve_scenario("team_of_two").read_text())
     doc["expect"] = {"collisions_max": 0, "visibility_any_min": 1.0, "min_obstacle_clearance_m_max": -0.5}
     assert scn.scenario_from_dict(doc, source="x.yaml").expect["collisions_max"] == 0
+
+
+def test_yaml_nested_too_deeply_is_one_line_everywhere(tmp_path: Path) -> None:
+    """PyYAML recurses once per level: a RecursionError (thousands of traceback lines) before."""
+    deep = "[" * 3000 + "]" * 3000
+    path = tmp_path / "deep.yaml"
+    path.write_text(f"name: d\nuavs: [{{id: uav1, start_m: [5, 5, 0.2]}}]\ndescription: {deep}\n")
+    with pytest.raises(ScenarioError, match="lists or mappings nested too deeply to read"):
+        load_scenario(path)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(_write(tmp_path, BASE), [f"description={deep}"])
+    assert "nested too deeply" in info.value.reason and len(str(info.value)) < 300  # the value cut short
+    topic_map = tmp_path / "map.yaml"
+    topic_map.write_text(f"uavs: {deep}\n")
+    profile = tmp_path / "profile.yaml"
+    profile.write_text(f"ranges: {deep}\n")
+    for argv in (["scenarios", "validate", str(path)], ["detect", str(path), "--profile", str(profile)]):
+        result = CliRunner().invoke(app, argv)
+        assert result.exit_code == 2 and "nested too deeply" in result.stderr, result.output
+        assert len(result.stderr.splitlines()) == 1
+    from dvnfc_cli.io.discovery import load_topic_map
+
+    with pytest.raises(InputError, match="nested too deeply"):
+        load_topic_map(topic_map)

@@ -339,3 +339,13 @@ def test_rerun_finishes_only_missing_and_failed_jobs(
     assert (report["jobs"], report["skipped"], report["ran"]) == (6, 4, 2)
     _, third = read_csv(out / "results.csv")
     assert [r["seed"] for r in third] == ["0", "1", "2", "0", "1", "2"]
+
+
+@pytest.mark.parametrize("record", ["[]", '"a string"', "{", "null"])
+def test_a_job_record_that_is_not_an_object_means_the_job_runs_again(tmp_path: Path, record: str) -> None:
+    key = "tower_inspection|abc"
+    (tmp_path / JOB_FILE).write_text(json.dumps({"key": key}))
+    (tmp_path / "summary.json").write_text(json.dumps({"partial": False, "metrics": {"collisions": 0}}))
+    assert load_done(tmp_path, key) is not None  # a finished job, as recorded
+    (tmp_path / JOB_FILE).write_text(record)
+    assert load_done(tmp_path, key) is None

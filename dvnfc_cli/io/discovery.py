@@ -70,7 +70,7 @@ from numpy.typing import NDArray
 
 from dvnfc_cli.core.geometry import R_BODY_OPT0, quat_to_rot, rot_to_quat
 from dvnfc_cli.errors import BagError, InputError
-from dvnfc_cli.io import rosmsg
+from dvnfc_cli.io import rosmsg, text_files
 from dvnfc_cli.io.align import pose_between
 from dvnfc_cli.io.bag_reader import Decoded, LogReader, TopicInfo
 from dvnfc_cli.io.yaml_text import load_yaml, yaml_error_text
@@ -608,7 +608,7 @@ def load_topic_map(path: str | Path) -> dict[str, Any]:
     """Read a --topics YAML file (safe loader); InputError naming it if it cannot be read."""
     p = Path(path)
     try:
-        doc = load_yaml(p.read_text())
+        doc = load_yaml(text_files.read_text(p, max_bytes=text_files.MAX_CONFIG_BYTES))
     except OSError as err:
         raise InputError(f"cannot read the topic map: {err.strerror}", path=p) from err
     except UnicodeDecodeError as err:

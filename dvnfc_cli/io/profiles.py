@@ -23,6 +23,7 @@ import yaml
 from dvnfc_cli.config import HsvRange
 from dvnfc_cli.core.detector import PROFILES
 from dvnfc_cli.errors import InputError
+from dvnfc_cli.io import text_files
 from dvnfc_cli.io.yaml_text import load_yaml, yaml_error_text
 
 _TOP_KEYS = frozenset({"name", "description", "ranges"})
@@ -45,8 +46,10 @@ def load_profile(name_or_path: str | Path) -> tuple[HsvRange, ...]:
             f"unknown profile {text!r}: expected one of {', '.join(PROFILES)} or a YAML file of HSV ranges"
         )
     try:
-        raw = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as err:
+        raw = text_files.read_text(path, max_bytes=text_files.MAX_CONFIG_BYTES)
+    except OSError as err:
+        raise InputError(f"profile {text}: cannot read: {err.strerror or err}") from err
+    except UnicodeDecodeError as err:
         raise InputError(f"profile {text}: cannot read: {err}") from err
     try:
         doc = load_yaml(raw)

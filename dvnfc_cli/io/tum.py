@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from dvnfc_cli.errors import TrajectoryError
-from dvnfc_cli.io import atomic
+from dvnfc_cli.io import atomic, text_files
 
 FloatArray = NDArray[np.float64]
 
@@ -151,7 +151,7 @@ def _parse_lines(path: object, lines: Iterable[str]) -> tuple[list[list[float]],
 def read_tum(path: Path) -> Trajectory:
     """Read a TUM file strictly (see the module docstring); `#` comments and blank lines skipped."""
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        text = text_files.read_text(Path(path), max_bytes=text_files.MAX_TRAJECTORY_BYTES)
     except UnicodeDecodeError as err:
         raise _error(path, f"not a text file ({err.reason} at byte {err.start})") from err
     except OSError as err:

@@ -15,9 +15,18 @@ from typing import Any
 import yaml
 
 
+class TooDeepError(yaml.YAMLError):
+    """Collections nested deeper than PyYAML's recursive parser can follow."""
+
+
 def load_yaml(text: str) -> Any:
-    """`text` parsed with `DvnfcLoader`; yaml.YAMLError (see `yaml_error_text`) if it is not valid."""
-    return yaml.load(text, Loader=DvnfcLoader)
+    """`text` parsed with `DvnfcLoader`; yaml.YAMLError (see `yaml_error_text`) if it is not valid,
+    also for lists or mappings nested hundreds deep (PyYAML recurses once per level: that was a
+    RecursionError and thousands of traceback lines)."""
+    try:
+        return yaml.load(text, Loader=DvnfcLoader)
+    except RecursionError:
+        raise TooDeepError("lists or mappings nested too deeply to read") from None
 
 
 def yaml_error_text(err: yaml.YAMLError, lead: str = "invalid YAML") -> str:

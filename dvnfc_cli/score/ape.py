@@ -30,6 +30,7 @@ from dvnfc_cli.core.metrics import (
 )
 from dvnfc_cli.core.metrics import align as align_positions
 from dvnfc_cli.errors import TrajectoryError
+from dvnfc_cli.io import text_files
 from dvnfc_cli.io.tum import NANOSECOND_LIKE_S, QUAT_NORM_TOL, Trajectory, read_tum
 from dvnfc_cli.records import FloatArray
 
@@ -182,7 +183,7 @@ def read_tum_fast(path: Path) -> Trajectory:
     with correct rounding, so the arrays are identical.
     """
     try:
-        text = Path(path).read_bytes().decode("utf-8")
+        text = text_files.read_text(Path(path), max_bytes=text_files.MAX_TRAJECTORY_BYTES)
     except (OSError, UnicodeDecodeError):
         return read_tum(path)
     if text.startswith("\ufeff"):

@@ -51,7 +51,7 @@ import yaml
 from dvnfc_cli import __version__
 from dvnfc_cli.core.metrics import interp_positions
 from dvnfc_cli.errors import InputError
-from dvnfc_cli.io import atomic
+from dvnfc_cli.io import atomic, text_files
 from dvnfc_cli.io.paths import why_unwritable
 from dvnfc_cli.io.yaml_text import load_yaml, yaml_error_text
 from dvnfc_cli.records import FloatArray
@@ -185,8 +185,10 @@ def read_csv(path: Path, *, min_samples: int = MIN_TRAJECTORY_SAMPLES) -> tuple[
     """Read a golden trajectory CSV strictly; InputError naming the file and line, or the file
     when it has fewer than `min_samples` rows (a golden trajectory that checks nothing)."""
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as err:
+        text = text_files.read_text(path, max_bytes=text_files.MAX_TRAJECTORY_BYTES)
+    except OSError as err:
+        raise InputError(f"cannot read golden trajectory: {err.strerror or err}", path=path) from err
+    except UnicodeDecodeError as err:
         raise InputError(f"cannot read golden trajectory: {err}", path=path) from err
     lines = text.splitlines()
     if not lines or lines[0].strip() != CSV_HEADER:
@@ -291,13 +293,17 @@ def _bounds(value: Any, keys: Sequence[str], where: str, path: Path) -> dict[str
 
 def load_tolerance(path: Path) -> Tolerance:
     """Parse tolerance.yaml strictly; a missing file means the built-in defaults."""
-    if not path.is_file():
+    if not path.exists():
         return Tolerance()
+    if not path.is_file():  # a directory in its place is not "no tolerances"
+        raise InputError("cannot read tolerances: not a file", path=path)
     try:
-        raw = load_yaml(path.read_text(encoding="utf-8"))
+        raw = load_yaml(text_files.read_text(path, max_bytes=text_files.MAX_CONFIG_BYTES))
     except yaml.YAMLError as err:
         raise InputError(f"tolerances: {yaml_error_text(err)}", path=path) from err
-    except (OSError, UnicodeDecodeError) as err:
+    except OSError as err:
+        raise InputError(f"cannot read tolerances: {err.strerror or err}", path=path) from err
+    except UnicodeDecodeError as err:
         raise InputError(f"cannot read tolerances: {' '.join(str(err).split())}", path=path) from err
     if raw is None:
         return Tolerance()
@@ -558,7 +564,7 @@ def read_json_object(path: Path) -> dict[str, Any]:
     """A golden's JSON file (metrics.json, provenance.json) as a dict, {} if it does not exist;
     InputError naming it if it cannot be read, is not one JSON object, or repeats a key."""
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        text = text_files.read_text(Path(path), max_bytes=text_files.MAX_CONFIG_BYTES)
         doc = json.loads(text, object_pairs_hook=_unique_keys)
     except FileNotFoundError:
         return {}
@@ -727,6 +733,18 @@ def compare_to_golden(
             )
         if len(failures) > before:
             failed_tracks.append(name)
+    for name in sorted(set(tracks) - set(golden.trajectories) - set(golden.omitted)):
+        # a track the golden neither holds nor recorded as absent: its CSV is gone (or the run
+        # has a UAV more), and skipping it would let a regression there pass unseen
+        failures.append(
+            _failure(
+                f"trajectory.{name}",
+                None,
+                f"present in the golden (the run has it; the golden has no {TRAJECTORY_DIR}/{name}.csv)",
+                None,
+                None,
+            )
+        )
     if golden.omitted:
         clock = golden_clock_s(loaded.data.sim_s if loaded.data.sim_s > 0 else loaded.scenario.duration_s)
         for name in golden.omitted:

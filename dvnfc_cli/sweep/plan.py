@@ -96,6 +96,11 @@ class SweepJob:
         return self.spec.key
 
 
+MAX_SEEDS = 100_000
+"""Seeds of one --seeds (a sweep of them runs for days already): a range past it is refused
+before its list is made (`0:99999999999` took all memory)."""
+
+
 def parse_seeds(text: str) -> tuple[int, ...]:
     """`"0:50"` -> 0..49 (half-open), `"3"` -> (3,), `"0:3,10"` -> (0, 1, 2, 10)."""
     seeds: list[int] = []
@@ -109,14 +114,13 @@ def parse_seeds(text: str) -> tuple[int, ...]:
                 f"got {text!r}"
             )
         lo = int(m.group(1))
-        if m.group(2) is None:
-            seeds.append(lo)
-            continue
-        hi = int(m.group(2))
+        hi = lo + 1 if m.group(2) is None else int(m.group(2))
         if hi <= lo:
             raise InputError(
                 f"--seeds: the range {item.strip()!r} is empty (A:B runs A..B-1, so B must be > A)"
             )
+        if len(seeds) + hi - lo > MAX_SEEDS:  # before the list is made
+            raise InputError(f"--seeds: more than {MAX_SEEDS} seeds in {text!r}")
         seeds.extend(range(lo, hi))
     dup = sorted(s for s, n in collections.Counter(seeds).items() if n > 1)
     if dup:

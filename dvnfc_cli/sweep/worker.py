@@ -83,7 +83,7 @@ def load_done(run_dir: Path, key: str) -> dict[str, Any] | None:
     """The summary of a finished run of job `key` in `run_dir`, or None if it must (re)run."""
     try:
         job = json.loads((run_dir / JOB_FILE).read_text())
-        if job.get("key") != key:
+        if not isinstance(job, dict) or job.get("key") != key:  # e.g. `[]`: not this job's record
             return None
         summary = json.loads((run_dir / "summary.json").read_text())
     except (OSError, ValueError):
