@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import signal
 import threading
 import time
@@ -161,6 +162,10 @@ def _simulate(spec: JobSpec, run_dir: Path) -> dict[str, Any]:
     return summary
 
 
+ORPHAN_CHECK_S = 1.0
+"""How often a pool worker looks whether its driver is still there."""
+
+
 def init_worker() -> None:
     """Local pool initializer: Ctrl-C is the driver's to handle, and a worker dies with the driver."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -170,3 +175,18 @@ def init_worker() -> None:
         libc = ctypes.CDLL(None, use_errno=True)
         pr_set_pdeathsig = 1
         libc.prctl(pr_set_pdeathsig, signal.SIGTERM)
+    driver = os.getppid()
+    threading.Thread(target=_end_when_orphaned, args=(driver,), name="dvnfc-orphan", daemon=True).start()
+
+
+def _end_when_orphaned(driver_pid: int) -> None:
+    """SIGTERM to this worker, every few seconds, once its driver is gone (a SIGKILLed sweep).
+
+    A job that is running takes the first as a stop (its run is finalised, partial); then the
+    worker, idle, dies by the next. The parent-death signal alone stopped the job but left the
+    worker waiting for work forever (it holds its own end of the task queue's pipe)."""
+    while True:
+        time.sleep(ORPHAN_CHECK_S)
+        if os.getppid() != driver_pid:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(2.0 * ORPHAN_CHECK_S)
