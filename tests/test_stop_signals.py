@@ -191,6 +191,14 @@ def test_a_signal_that_breaks_an_import_while_simulate_starts_is_still_a_stop(
     summary = json.loads((out / "summary.json").read_text())
     assert summary["partial"] is True and summary["duration_s"] == 0.0
     assert payloads(out / "run.mcap") == {}  # an empty but complete log
+    scored = subprocess.run(
+        [sys.executable, "-m", "dvnfc_cli.cli", "score", str(out), "--json"], capture_output=True, timeout=120
+    )
+    assert scored.returncode == 1, scored.stderr.decode()  # scored as the partial run it is, not exit 2
+    report = json.loads(scored.stdout)
+    assert report["partial"] is True
+    (reached,) = (f for f in report["failures"] if f["metric"] == "duration_s")
+    assert (reached["value"], reached["bound"], reached["excess"]) == (0.0, ">= 2 (interrupted)", 2.0)
 
 
 _TERMINATE_IMPORT = """

@@ -145,7 +145,9 @@ def load_run(path: Path) -> LoadedRun:
         det_topics = {f"/{u}/detection": u for u in uav_ids}
         est_topics = {f"/{u}/human_estimate": u for u in uav_ids}
         present = {t.name for t in reader.topics()}
-        if rosmsg.HUMAN_GT_TOPIC not in present:
+        # a run stopped before its first tick has a complete log without messages: it scores as
+        # what it is, a partial run (its summary says so) that reached 0 s
+        if rosmsg.HUMAN_GT_TOPIC not in present and reader.message_count > 0:
             damage = f" (the log is {reader.damage})" if reader.damage else ""
             raise BagError(
                 f"no {rosmsg.HUMAN_GT_TOPIC} topic: cannot score without the worker's truth{damage}", path=log
