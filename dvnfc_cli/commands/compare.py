@@ -559,7 +559,9 @@ def render_markdown(
     duration_s: float | None,
     command: str | None,
     ver: dict[str, Any] | None,
+    unfinished: str | None = None,
 ) -> str:
+    """compare.md; `unfinished` says how far an interrupted comparison got (`4 of 6 runs`)."""
     seeds_text = ", ".join(str(s) for s in seeds)
     lines = [
         "# dvnfc compare",
@@ -571,6 +573,12 @@ def render_markdown(
     ]
     if command:
         lines += ["", "```", command, "```"]
+    if unfinished is not None:
+        lines += [
+            "",
+            f"**Interrupted: {unfinished} finished.** The tables hold those only; the same command "
+            "again runs the rest.",
+        ]
     lines += [
         "",
         "Mean ± population standard deviation over the seeds; `[n/N]`: only n of N runs reported a "
@@ -711,6 +719,7 @@ def _run_jobs(
             duration_s=req.duration_s,
             command=req.command or command_line(req, out_dir),
             ver=ver,
+            unfinished=None if stopped_by is None else f"{len(rows)} of {len(jobs)} runs",
         ),
     )
     report: dict[str, Any] = {
@@ -723,6 +732,8 @@ def _run_jobs(
         "seeds": list(seeds),
         "variants": [{"name": v.name, "overrides": list(v.overrides)} for v in variants],
         "jobs": len(jobs),
+        "partial": stopped_by is not None,
+        "finished": len(rows),
         "skipped": skipped,
         "ran": len(rows) - skipped,
         "errors": sum(r.error is not None for r in rows),

@@ -82,8 +82,9 @@ def _check_options(req: SweepRequest) -> None:
         raise InputError(f"--top must be >= 1, got {req.top}")
 
 
-def _write_manifest(out_dir: Path, req: SweepRequest, seeds: tuple[int, ...] | None, n_jobs: int) -> None:
-    manifest = {
+def _manifest(req: SweepRequest, seeds: tuple[int, ...] | None, n_jobs: int) -> dict[str, Any]:
+    """sweep.json: what the sweep is; `finished` and `partial` are filled in by `_write_manifest`."""
+    return {
         "dvnfc_version": __version__,
         "scenarios": list(req.scenarios),
         "seeds": None if seeds is None else list(seeds),
@@ -95,7 +96,13 @@ def _write_manifest(out_dir: Path, req: SweepRequest, seeds: tuple[int, ...] | N
         "timeout_s": req.timeout_s,
         "jobs": n_jobs,
     }
-    atomic.write_text(out_dir / MANIFEST_FILE, json.dumps(manifest, indent=2) + "\n")
+
+
+def _write_manifest(out_dir: Path, manifest: dict[str, Any], finished: int | None) -> None:
+    """sweep.json with how many jobs have finished (None: the sweep is running; a sweep killed
+    outright keeps that) and whether the tables are partial (true until every job finished)."""
+    done = {"finished": finished, "partial": finished is None or finished < manifest["jobs"]}
+    atomic.write_text(out_dir / MANIFEST_FILE, json.dumps({**manifest, **done}, indent=2) + "\n")
 
 
 def _progress_bar(total: int, skipped: int, enabled: bool) -> Any:
@@ -125,8 +132,9 @@ def run_sweep(req: SweepRequest) -> dict[str, Any]:
         out_dir=out_dir,
     )
     with claimed_output_dir(out_dir):
-        _write_manifest(out_dir, req, seeds, len(jobs))
-        return _run_jobs(req, jobs, out_dir, executor, grid, metric, higher)
+        manifest = _manifest(req, seeds, len(jobs))
+        _write_manifest(out_dir, manifest, None)
+        return _run_jobs(req, jobs, out_dir, executor, grid, metric, higher, manifest)
 
 
 def _run_jobs(
@@ -137,8 +145,9 @@ def _run_jobs(
     grid: tuple[GridAxis, ...],
     metric: str,
     higher: bool,
+    manifest: dict[str, Any],
 ) -> dict[str, Any]:
-    """The jobs not finished before, then the tables and the report."""
+    """The jobs not finished before, then the tables, the manifest's count and the report."""
 
     rows: dict[str, Row] = {}
     todo: list[SweepJob] = []
@@ -182,6 +191,7 @@ def _run_jobs(
     write_results_csv(results_path, ordered, grid_keys, metrics)
     groups = aggregate(ordered, metrics)
     write_summary_csv(summary_path, groups, grid_keys, metrics)
+    _write_manifest(out_dir, manifest, len(ordered))
     if stopped_by is not None and len(ordered) < len(jobs):  # Ctrl-C after the last job: the sweep is whole
         raise Interrupted.with_finished(
             "sweep", f"{len(ordered)} of {len(jobs)} jobs", results_path, stopped_by
