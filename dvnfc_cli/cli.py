@@ -70,7 +70,9 @@ class DvnfcGroup(TyperGroup):
             ctx.exit(err.exit_code)
         except KeyboardInterrupt as err:
             signum = stop_signal(err)
-            typer.echo(f"dvnfc: {stop_word(signum)}", err=True)
+            run_dir = err.summary.get("run_dir") if isinstance(err, RunInterrupted) else None
+            where = f"; the partial run is in {run_dir}" if run_dir else ""  # its default has a timestamp
+            typer.echo(f"dvnfc: {stop_word(signum)}{where}", err=True)
             ctx.exit(128 + signum)
 
 

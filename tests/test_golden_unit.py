@@ -265,3 +265,16 @@ def test_a_killed_updates_copies_are_no_goldens_and_the_next_update_removes_them
     assert list_goldens(tmp_path) == [out]
     record_golden(_shifted(0.5), out, command="new")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["tower_inspection"]
+
+
+def test_an_update_refuses_a_golden_whose_tolerances_do_not_read_before_its_run(
+    golden: Path, tmp_path: Path
+) -> None:
+    """The update keeps tolerance.yaml as it is: a typo in it would be kept, and fail the next check."""
+    g = tmp_path / "tower_inspection"
+    shutil.copytree(golden, g)
+    golden_module.check_golden_writable(g)
+    (g / "tolerance.yaml").write_text("trajectorys: {}\n")
+    with pytest.raises(InputError, match="trajectorys: unknown key"):
+        golden_module.check_golden_writable(g)
+    golden_module.check_golden_writable(tmp_path / "new_golden")  # none yet: nothing to keep

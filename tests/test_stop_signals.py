@@ -51,7 +51,7 @@ def _check_stopped(proc: subprocess.Popen[bytes], out: Path, signum: int) -> dic
     stdout, stderr = proc.communicate(timeout=120)
     word = "terminated" if signum == signal.SIGTERM else "interrupted"
     assert proc.returncode == 128 + signum, stderr.decode()
-    assert stderr.decode().strip().splitlines()[-1] == f"dvnfc: {word}"
+    assert stderr.decode().strip().splitlines()[-1] == f"dvnfc: {word}; the partial run is in {out}"
     assert b"Traceback" not in stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["partial"] is True and summary["pass"] is False
@@ -145,7 +145,7 @@ def test_a_signal_while_a_replay_starts_stops_it_at_its_first_step(tmp_path: Pat
     )
     word = "terminated" if signum == signal.SIGTERM else "interrupted"
     assert done.returncode == 128 + signum, done.stderr.decode()
-    assert done.stderr.decode().strip().splitlines()[-1] == f"dvnfc: {word}"
+    assert done.stderr.decode().strip().splitlines()[-1] == f"dvnfc: {word}; the partial run is in {out}"
     summary = json.loads((out / "summary.json").read_text())
     assert summary["partial"] is True and summary["partial_reason"] == "interrupted"
     assert summary["metrics"]["steps"] == 0
@@ -187,7 +187,7 @@ def test_a_signal_that_breaks_an_import_while_simulate_starts_is_still_a_stop(
     )
     word = "terminated" if signum == signal.SIGTERM else "interrupted"
     assert done.returncode == 128 + signum, done.stderr.decode()
-    assert done.stderr.decode() == f"dvnfc: {word}\n"
+    assert done.stderr.decode() == f"dvnfc: {word}; the partial run is in {out}\n"
     summary = json.loads((out / "summary.json").read_text())
     assert summary["partial"] is True and summary["duration_s"] == 0.0
     assert payloads(out / "run.mcap") == {}  # an empty but complete log

@@ -446,8 +446,10 @@ def record_golden(
 def check_golden_writable(out: Path) -> None:
     """InputError unless the golden `out` (which may not exist yet) can be (re)written: the
     directory it goes in (for the staging copy and the renames), and an existing golden's files
-    too (a golden made read-only on purpose is left as it is)."""
+    too (a golden made read-only on purpose is left as it is); and its tolerance.yaml, which an
+    update keeps, must read (a typo in it would be kept, and fail the next check)."""
     out = Path(out)
+    load_tolerance(out / TOLERANCE_FILE)
     where = next((p for p in out.parents if p.exists()), Path("."))  # what mkdir or the renames need
     if not os.access(where, os.W_OK):
         raise InputError(f"cannot write the golden: {where} is not writable", path=out)
