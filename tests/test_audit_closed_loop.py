@@ -81,6 +81,31 @@ def test_closed_loop_matching_scenario_keeps_the_log_length_and_writes_trace_and
     assert max(r["t_ns"] for r in lines) <= 1_000_000_000
 
 
+def test_closed_loop_with_a_scenario_moves_the_worker_as_the_log_recorded_him(
+    geo_log: Path, tmp_path: Path
+) -> None:
+    """--scenario gives the world, UAVs and stack; the worker is the log's (issue 4: his motion
+    from the log's ground truth), not the file's human block."""
+    text = (SCENARIOS / "tower_inspection.yaml").read_text()
+    moved = text.replace(
+        "- {t_s: 0.0, position_m: [0.0, 0.0, 0.0]}", "- {t_s: 0.0, position_m: [1.0, 0.5, 0.0]}"
+    )
+    moved = moved.replace(
+        "- {t_s: 10.0, position_m: [0.0, 0.0, 0.0]}", "- {t_s: 10.0, position_m: [1.0, 0.5, 0.0]}"
+    )
+    assert moved != text
+    scenario = tmp_path / "tower_inspection.yaml"
+    scenario.write_text(moved)
+    out = tmp_path / "o"
+    code, _o, err = dvnfc(
+        "replay", "bag", str(geo_log), "--closed-loop", "--scenario", str(scenario), "--out", str(out)
+    )
+    assert code in (0, 1), err
+    assert f"the worker moves as {geo_log} recorded him, not as {scenario}'s human block says" in err
+    recorded = (geo_log.parent / "trajectories" / "human_gt.tum").read_text()
+    assert (out / "trajectories" / "human_gt.tum").read_text() == recorded
+
+
 def test_closed_loop_of_a_foreign_bag_is_refused(tmp_path: Path) -> None:
     import test_audit_bags as t
 

@@ -465,9 +465,11 @@ def _source_camera(replayer: Replayer) -> str:
 def _closed_loop_scenario(req: ReplayRequest) -> tuple[Any, dict[str, str]]:
     """The scenario a closed-loop replay simulates, and the log's `run` metadata.
 
-    A dvnfc log's own scenario, or `--scenario FILE`; for a dvnfc log the file must have the
-    log's UAV ids, and the recorded seed and duration are kept (a `--set` may change them);
-    `--to S` ends the simulation S seconds in."""
+    A dvnfc log's own scenario, or `--scenario FILE` for its world, UAVs and stack; the file must
+    have the log's UAV ids. The worker moves as the log recorded him (its scenario's `human`,
+    which made the log's ground truth: the file's own is not used), and the recorded seed and
+    duration are kept; a `--set` may change any of them. `--to S` ends the simulation S seconds
+    in."""
     from dvnfc_cli.io.bag_reader import open_log
     from dvnfc_cli.replay import _scenario_from_log
     from dvnfc_cli.scenario import scenario_from_dict, scenario_to_dict
@@ -494,7 +496,13 @@ def _closed_loop_scenario(req: ReplayRequest) -> tuple[Any, dict[str, str]]:
     base = load_scenario(req.scenario) if req.scenario is not None else embedded
     overrides = [*recorded, *req.overrides]
     source = f"{req.scenario}" if req.scenario is not None else f"{req.bag} (embedded)"
-    sc = scenario_from_dict(scenario_to_dict(base), source=source, overrides=tuple(overrides))
+    raw = scenario_to_dict(base)
+    other_worker = False
+    if req.scenario is not None:  # the worker of the log: his recorded motion, in the file's world
+        recorded_human = scenario_to_dict(embedded)["human"]
+        other_worker = raw["human"] != recorded_human
+        raw["human"] = recorded_human
+    sc = scenario_from_dict(raw, source=source, overrides=tuple(overrides))
     log_ids = [u.id for u in embedded.uavs]
     run_ids = [u.id for u in sc.uavs]
     if sorted(log_ids) != sorted(run_ids):  # from --scenario or from --set alike
@@ -507,6 +515,12 @@ def _closed_loop_scenario(req: ReplayRequest) -> tuple[Any, dict[str, str]]:
         )
     if req.to_s is not None and req.to_s < sc.duration_s:
         sc = scenario_from_dict(scenario_to_dict(sc), source=source, overrides=(f"duration_s={req.to_s!r}",))
+    if other_worker:
+        print(
+            f"dvnfc: note: the worker moves as {req.bag} recorded him, not as {req.scenario}'s "
+            "human block says (--set human.* changes him)",
+            file=sys.stderr,
+        )
     return sc, run_meta
 
 
