@@ -374,9 +374,15 @@ class Replayer:
             if camera is None or u.get("odom") is not None:
                 continue
             if own:
+                typed = {t.name: t.msgtype for t in self.reader.topics()}.get(f"/{uid}/odom")
+                what = (
+                    f"/{uid}/odom is {typed}, not nav_msgs/msg/Odometry"
+                    if typed is not None
+                    else f"no /{uid}/odom topic"
+                )
                 raise BagError(
-                    f"{uid}: no /{uid}/odom topic: the odometry its stack needs for the camera "
-                    f"({camera}) is missing{damage}",
+                    f"{uid}: {what}: the odometry its stack needs for the camera ({camera}) is "
+                    f"missing{damage}",
                     path=self.path,
                 )
             self.stream_warnings.append(

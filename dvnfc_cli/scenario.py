@@ -1252,6 +1252,10 @@ def resolve_scenario(arg: str | Path | None, *, dirs: Sequence[Path | str] | Non
     if looks_like_path:
         if path.is_dir():
             raise ScenarioError("is a directory, not a scenario file", file=text)
+        if path.exists():  # a FIFO, a device such as /dev/null
+            raise ScenarioError(
+                "is not a regular file (a device or a pipe): a scenario is a YAML file", file=text
+            )
         raise ScenarioError("no such file", file=text)
     infos = list_scenarios(dirs)
     for info in infos:

@@ -111,3 +111,33 @@ def test_a_missing_topic_of_a_dvnfc_log_is_one_error_line(
     assert result.exit_code == 2, result.output
     assert result.stderr == f"dvnfc: error: {log}: {message}\n"
     assert not out.exists()  # refused before anything was written
+
+
+def test_an_odometry_topic_of_another_type_is_named_with_its_type(tmp_path: Path) -> None:
+    """/uav2/odom holding std_msgs/String is not "no /uav2/odom topic"."""
+    from mcap.writer import Writer
+
+    log = rewrite_mcap(DATASET, tmp_path / "cut.mcap", drop_topic=lambda t: t == "/uav2/odom")
+    retyped = tmp_path / "retyped.mcap"
+    with log.open("rb") as f_in, retyped.open("wb") as f_out:
+        reader = make_reader(f_in)
+        w = Writer(f_out)
+        w.start(profile="ros2", library="test")
+        for meta in reader.iter_metadata():
+            w.add_metadata(meta.name, meta.metadata)
+        ids: dict[int, int] = {}
+        for schema, channel, msg in reader.iter_messages():
+            if channel.id not in ids:
+                sid = w.register_schema(schema.name, schema.encoding, schema.data) if schema else 0
+                ids[channel.id] = w.register_channel(channel.topic, channel.message_encoding, sid)
+            w.add_message(ids[channel.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
+        sid = w.register_schema("std_msgs/msg/String", "ros2msg", b"string data")
+        cid = w.register_channel("/uav2/odom", "cdr", sid)
+        w.add_message(cid, 1, b"\x00\x01\x00\x00\x02\x00\x00\x00x\x00", 1)
+        w.finish()
+    result = runner.invoke(app, ["replay", "bag", str(retyped), "--out", str(tmp_path / "o")])
+    assert result.exit_code == 2, result.output
+    assert result.stderr == (
+        f"dvnfc: error: {retyped}: uav2: /uav2/odom is std_msgs/msg/String, not nav_msgs/msg/Odometry: "
+        "the odometry its stack needs for the camera (/uav2/camera/image_raw/compressed) is missing\n"
+    )

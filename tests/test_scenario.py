@@ -1189,3 +1189,8 @@ def test_yaml_nested_too_deeply_is_one_line_everywhere(tmp_path: Path) -> None:
 
     with pytest.raises(InputError, match="nested too deeply"):
         load_topic_map(topic_map)
+
+
+def test_a_device_given_as_a_scenario_is_named_for_what_it_is() -> None:
+    with pytest.raises(ScenarioError, match=r"/dev/null: is not a regular file \(a device or a pipe\)"):
+        scn.resolve_scenario("/dev/null")
