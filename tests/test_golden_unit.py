@@ -158,6 +158,10 @@ def test_bad_tolerance_file_names_the_field(tmp_path: Path) -> None:
         ("trajectories: 5\n", r"trajectories: expected a mapping of names to bounds, got int"),
         ("metrics: [1]\n", r"metrics: expected a mapping of names to bounds, got list"),
         ("metrics:\n  human_rmse: {abs: 1}\n", r"metrics\.human_rmse: not a metric .*'human_rmse_m'"),
+        (
+            "trajectories:\n  uav1: {missing_max: 1.5}\n",
+            r"uav1\.missing_max: must be a whole number of samples",
+        ),
     ):
         f.write_text(text)
         with pytest.raises(InputError, match=match):

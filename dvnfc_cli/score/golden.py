@@ -287,6 +287,8 @@ def _bounds(value: Any, keys: Sequence[str], where: str, path: Path) -> dict[str
             raise InputError(f"{where}.{k}: unknown key (known: {', '.join(keys)})", path=path)
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
             raise InputError(f"{where}.{k}: must be a non-negative number, got {v!r}", path=path)
+        if k == "missing_max" and v != int(v):  # a count of golden samples
+            raise InputError(f"{where}.{k}: must be a whole number of samples, got {v!r}", path=path)
         out[str(k)] = float(v)
     return out
 
