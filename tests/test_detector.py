@@ -244,14 +244,18 @@ def _random_mask(rng: np.random.Generator, h: int, w: int, *, speckle_max: float
 
 
 def _full_frame_contours(mask: Image, k_open: int, k_close: int) -> list[NDArray[np.int32]]:
-    """Reference: open-then-close over the whole mask, then the external contours, largest
-    polygon area first. cv2.morphologyEx for odd sizes; for even ones its erosion and a dilation
-    anchored at the mirrored pixel (the true opening and closing, which do not shift)."""
+    """Reference: open-then-close over the whole mask (the closing on a margin of empty pixels:
+    nothing lies beyond the frame), then the external contours, largest polygon area first.
+    cv2.morphologyEx for odd sizes; for even ones its erosion and a dilation anchored at the
+    mirrored pixel (the true opening and closing, which do not shift)."""
     ref = mask
     if k_open > 1:
         ref = _true_morphology(ref, cv2.MORPH_OPEN, k_open)
-    if k_close > 1:
-        ref = _true_morphology(ref, cv2.MORPH_CLOSE, k_close)
+    if k_close > 1:  # the closing of the frame with nothing beyond its edges
+        padded = cv2.copyMakeBorder(ref, k_close, k_close, k_close, k_close, cv2.BORDER_CONSTANT, value=0)
+        ref = np.ascontiguousarray(
+            _true_morphology(padded, cv2.MORPH_CLOSE, k_close)[k_close:-k_close, k_close:-k_close]
+        )
     found, _ = cv2.findContours(ref, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     return sorted(found, key=cv2.contourArea, reverse=True)
 
@@ -282,6 +286,31 @@ def test_even_kernels_do_not_move_the_blob(k_open: int, k_close: int) -> None:
     assert blob.centroid_px == pytest.approx((104.0, 104.0), abs=1e-9)
     # the true opening is anti-extensive and idempotent, so it equals the reference above
     assert np.array_equal(_true_morphology(mask, cv2.MORPH_OPEN, max(k_open, 2)), mask)
+
+
+@pytest.mark.parametrize(
+    ("box", "expected"),
+    [
+        ((150, 2, 171, 61), (150, 2, 21, 59)),  # 2 px below the top edge
+        ((3, 100, 31, 161), (3, 100, 28, 61)),  # 3 px right of the left edge
+        ((300, 200, 318, 238), (300, 200, 18, 38)),  # 2 px from the right and bottom edges
+        ((0, 0, 20, 30), (0, 0, 20, 30)),  # cut by the frame: kept whole, not eroded from outside
+    ],
+)
+def test_a_blob_near_the_frame_edge_is_not_closed_out_to_it(
+    box: tuple[int, int, int, int], expected: tuple[int, int, int, int]
+) -> None:
+    """Nothing lies beyond the frame: OpenCV's erosion takes it as set, so a blob a few pixels from
+    an edge was stretched to it (bbox, area and centroid biased; a QA round's repro)."""
+    img = np.zeros((240, 320, 3), np.uint8)
+    img[:] = (60, 130, 40)  # green (RGB)
+    x0, y0, x1, y1 = box
+    img[y0:y1, x0:x1] = ORANGES[0]
+    blob = Detector.from_config(DetectorConfig()).find_blob(img, "rgb8")
+    assert blob is not None
+    assert blob.bbox_px == expected
+    assert blob.area_px == expected[2] * expected[3]
+    assert blob.centroid_px == pytest.approx((x0 + (x1 - x0 - 1) / 2, y0 + (y1 - y0 - 1) / 2), abs=1e-9)
 
 
 def _filled(contour: NDArray[np.int32], h: int, w: int) -> Image:

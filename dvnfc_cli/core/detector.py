@@ -272,6 +272,8 @@ class Detector:
         self._dilate = _square(k_o + k_c - 1)
         self._dilate_anchor = (a, a)
         self._erode_close = _square(k_c) if k_c > 1 else None
+        self._close_margin = k_c
+        """Empty pixels around a window for the closing's erosion: it looks k_c // 2 beyond a pixel."""
         r_o, r_c = k_o // 2, k_c // 2
         self._k_open = k_o
         # A window holds all the pixels of its group with an empty margin. The merged dilation
@@ -464,9 +466,16 @@ class Detector:
             roi = cv2.erode(roi, self._erode_open)
             if not cv2.countNonZero(roi):
                 return (), transposed  # speckle only
-        roi = cv2.dilate(roi, self._dilate, anchor=self._dilate_anchor)
-        if self._erode_close is not None:
-            roi = cv2.erode(roi, self._erode_close)
+        if self._erode_close is None:
+            roi = cv2.dilate(roi, self._dilate, anchor=self._dilate_anchor)
+        else:
+            # The closing of the frame with nothing beyond its edges: on a margin of empty pixels,
+            # cropped after. OpenCV's erosion takes what lies beyond the edge as set, so a blob a
+            # few pixels from the edge (or a window's edge at the frame's) was closed out to it.
+            m = self._close_margin
+            roi = cv2.copyMakeBorder(roi, m, m, m, m, cv2.BORDER_CONSTANT, value=0)
+            roi = cv2.dilate(roi, self._dilate, anchor=self._dilate_anchor)
+            roi = np.ascontiguousarray(cv2.erode(roi, self._erode_close)[m:-m, m:-m])
         found, _ = cv2.findContours(roi, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE, offset=(x0, y0))
         return found, transposed
 
