@@ -324,6 +324,9 @@ class Replayer:
         velocity its /K/odom message carries)."""
         self.on_received: Callable[[str, int, TeammateMessage], None] | None = None
         """Called as a UAV's stack consumes a teammate's message: (uav, log time, message)."""
+        self.on_frame: Callable[[CameraFrame], None] | None = None
+        """Called with each camera frame as it goes to its UAV's stack (a viewer draws it; the
+        steps do not hold their frames, so a caller that keeps steps keeps no images)."""
 
     # -- routing ------------------------------------------------------------------------------
 
@@ -722,7 +725,10 @@ class Replayer:
         if K is None or (K.width_px, K.height_px) != (w, h):
             K = Intrinsics.from_vfov(w, h, self.cfg.camera.vfov_deg)
         R, p = self._mount(uid)
-        return CameraFrame(t_ns, uid, image, encoding, depth, K, R, p)
+        frame = CameraFrame(t_ns, uid, image, encoding, depth, K, R, p)
+        if self.on_frame is not None:
+            self.on_frame(frame)
+        return frame
 
     def _camera_tick(self, uid: str, t_ns: int, tick: dict[str, Any]) -> ReplayStep:
         """A dvnfc log's camera tick: the frame (or detection) of this UAV at t_ns is complete."""

@@ -342,6 +342,21 @@ def test_replay_writes_a_rerun_recording(geometric_log: Path, tmp_path: Path) ->
     assert rrd.stat().st_size > 1000 and rrd.read_bytes()[:4] == b"RRF2"
 
 
+def test_replay_rerun_recording_shows_the_logs_camera_images(tmp_path: Path) -> None:
+    """The camera views hold the frames the stacks saw, not only the detector's overlays."""
+    from test_viz import _column
+
+    rrd = tmp_path / "rep.rrd"
+    dataset = Path(__file__).resolve().parents[1] / "datasets" / "tower_10s" / "run.mcap"
+    argv = ["replay", "bag", str(dataset), "--out", str(tmp_path / "rp"), "--to", "2", "--rerun", str(rrd)]
+    result = runner.invoke(app, argv)
+    assert result.exit_code in (0, 1), result.stderr
+    for u in ("uav1", "uav2", "uav3"):
+        times, blobs = _column(rrd, f"/world/{u}/camera/image", "EncodedImage:blob")
+        assert sum(t is not None for t in times) >= 5, u  # 2 s of 30 Hz frames, drawn at 10 Hz
+        assert bytes(blobs[0][0])[:2] == b"\xff\xd8"  # JPEG
+
+
 def test_replay_rerun_recording_has_the_3d_scene(geometric_log: Path, tmp_path: Path) -> None:
     """A replay's recording draws the worker and the UAVs (positions, paths, camera frusta) from
     the log, not only the camera ticks' overlays."""

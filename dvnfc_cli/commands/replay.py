@@ -40,7 +40,8 @@ from dvnfc_cli.config import Scenario
 from dvnfc_cli.core.metrics import error_stats
 from dvnfc_cli.errors import BagError, DvnfcError, InputError, RunInterrupted, ScenarioError
 from dvnfc_cli.io import rosmsg
-from dvnfc_cli.records import FloatArray, Odometry, TeammateMessage
+from dvnfc_cli.io.images import as_rgb8
+from dvnfc_cli.records import CameraFrame, FloatArray, Odometry, TeammateMessage
 from dvnfc_cli.replay import Replayer, replay_topics_for_copy, trace_record
 from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario
 from dvnfc_cli.score.log_reader import ends_early
@@ -293,6 +294,10 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
         replayer.on_passthrough = passthrough
         replayer.on_odometry = consumed_odometry
         replayer.on_received = consumed_received
+        frames: dict[str, CameraFrame] = {}
+        """Each UAV's latest frame, for the rerun recording's camera view (the log gets none)."""
+        if rr is not None:
+            replayer.on_frame = lambda frame: frames.__setitem__(frame.uav_id, frame)
         est_t: list[float] = []
         est_p: list[np.ndarray] = []
         controller_ms: list[float] = []
@@ -329,7 +334,13 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
                 sink.on_camera(cam_tick)
                 tum.on_camera(cam_tick)
                 if rr is not None:
-                    rr.on_camera(cam_tick)
+                    frame = frames.pop(s.uav_id, None)
+                    rgb = (
+                        as_rgb8(frame.image, frame.encoding)
+                        if frame is not None and frame.t_ns == s.t_ns
+                        else None
+                    )
+                    rr.on_camera(cam_tick if rgb is None else replace(cam_tick, rgb=rgb))
                 if s.fused is not None:
                     est_t.append(s.fused.t_ns * 1e-9)
                     est_p.append(s.fused.x[:3].copy())

@@ -461,6 +461,17 @@ _CVT: Final[dict[tuple[str, str], int]] = {
 }
 
 
+def as_rgb8(img: NDArray[Any], encoding: str) -> NDArray[np.uint8] | None:
+    """A decoded colour or grey image (`decode_image_msg`, `decode_compressed`) as HxWx3 RGB for a
+    viewer; None for what has no such view (depth, 16-bit)."""
+    if encoding == "rgb8":
+        return img
+    if encoding == "rgba8":
+        return np.asarray(cv2.cvtColor(img, cv2.COLOR_RGBA2RGB))
+    code = _CVT.get((encoding, "rgb8"))
+    return None if code is None else np.asarray(cv2.cvtColor(img, code))
+
+
 def _to_encoding(img: NDArray[Any], have: str, want: str) -> NDArray[Any]:
     if have == want:
         return img
