@@ -949,7 +949,11 @@ def trace_record(rs: ReplayStep) -> dict[str, Any]:
 
 
 def replay_topics_for_copy(reader: LogReader) -> Sequence[str]:
-    """Ground-truth topics a replay run directory keeps from its source (for scoring)."""
+    """Ground-truth topics a replay run directory keeps from its source (for scoring), and a
+    dvnfc log's tf tree (its frames are the replay's; another bag's are not)."""
     names = {t.name for t in reader.topics()}
-    keep = [n for n in names if n.endswith("/ground_truth/pose") or n in ("/dvnfc/status", "/dvnfc/events")]
+    kept = {"/dvnfc/status", "/dvnfc/events"}
+    if "dvnfc" in reader.metadata():
+        kept |= {rosmsg.TF_TOPIC, rosmsg.TF_STATIC_TOPIC}
+    keep = [n for n in names if n.endswith("/ground_truth/pose") or n in kept]
     return sorted(keep)

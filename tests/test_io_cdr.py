@@ -39,6 +39,16 @@ def test_stamped_geometry_messages_match_rosbags(t_ns: int) -> None:
     assert cdr.pose_cov(t_ns, p, c.tolist()) == rosmsg.serialize(rosmsg.pose_cov_msg(t_ns, p, c))
 
 
+@pytest.mark.parametrize(
+    ("parent", "child"), [("world", "uav1/base_link"), ("a", "b/c_o"), ("uav10/base_link", "x")]
+)
+@pytest.mark.parametrize("t_ns", [0, 5, 12_345_678_901])
+def test_tf_message_matches_rosbags(parent: str, child: str, t_ns: int) -> None:
+    p, q = _values(3), _values(4)
+    want = rosmsg.serialize(rosmsg.tf_msg([(parent, child, t_ns, p, q)]))
+    assert cdr.tf_message(t_ns, parent, child, p, q) == want
+
+
 def test_estimate_state_matches_rosbags() -> None:
     est = Estimate(t_ns=3, uav_id="uav2", x=np.array(_values(6)), P=np.array(_values(36)).reshape(6, 6))
     got = cdr.estimate_state(est.x.tolist(), est.P.tolist())

@@ -497,3 +497,49 @@ def test_force_with_an_unwritable_rerun_path_keeps_the_old_run(tmp_path: Path, r
     assert "cannot write the rerun recording" in result.stderr
     assert {name: (out / name).read_bytes() for name in old} == old  # checked before anything is replaced
     assert (out / "trajectories").is_dir()
+
+
+def test_the_log_has_the_tf_tree_a_3d_viewer_needs(geometric_run: Path) -> None:
+    """/tf (world -> K/base_link, the true pose of /K/ground_truth/pose at every control tick) and
+    /tf_static (K/base_link -> K/camera_optical_frame, the camera mount of the metadata): the
+    frames that /K/odom and /K/camera/* name are all in one tree."""
+    from rosbags.highlevel import AnyReader
+
+    from dvnfc_cli.core.geometry import quat_to_rot
+    from dvnfc_cli.io.mcap_log import read_metadata
+
+    truth: dict[tuple[str, int], tuple[float, ...]] = {}
+    tf: dict[tuple[str, int], tuple[float, ...]] = {}
+    static: dict[str, tuple[str, tuple[float, ...]]] = {}
+    frames: set[str] = set()
+    with AnyReader([geometric_run / "run.mcap"]) as reader:
+        for conn, t, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic.endswith("/ground_truth/pose") and conn.topic != "/human/ground_truth/pose":
+                p, q = msg.pose.position, msg.pose.orientation
+                truth[(conn.topic.split("/")[1], t)] = (p.x, p.y, p.z, q.x, q.y, q.z, q.w)
+            elif conn.topic in ("/tf", "/tf_static"):
+                (tr,) = msg.transforms
+                v, q = tr.transform.translation, tr.transform.rotation
+                values = (v.x, v.y, v.z, q.x, q.y, q.z, q.w)
+                if conn.topic == "/tf":
+                    assert (
+                        tr.header.frame_id == "world"
+                        and tr.header.stamp.sec * 10**9 + tr.header.stamp.nanosec == t
+                    )
+                    tf[(tr.child_frame_id.split("/")[0], t)] = values
+                else:
+                    static[tr.child_frame_id] = (tr.header.frame_id, values)
+            elif conn.topic.endswith("/camera/camera_info") or conn.topic.endswith("/odom"):
+                frames.add(msg.child_frame_id if conn.topic.endswith("/odom") else msg.header.frame_id)
+    assert tf == truth and len(tf) > 1000
+    meta = read_metadata(geometric_run / "run.mcap")
+    for k in ("uav1", "uav2", "uav3"):
+        parent, (x, y, z, *q) = static[f"{k}/camera_optical_frame"]
+        assert parent == f"{k}/base_link"
+        mount = meta[f"camera_mount/{k}"]
+        assert [x, y, z] == json.loads(mount["p_body_cam_m"])
+        assert np.allclose(quat_to_rot(np.array(q)), json.loads(mount["R_body_cam"]), atol=1e-12)
+    assert frames == {
+        f"{k}/{f}" for k in ("uav1", "uav2", "uav3") for f in ("base_link", "camera_optical_frame")
+    }

@@ -101,6 +101,30 @@ def pose_stamped(t_ns: int, p_world_m: Sequence[float], q_xyzw: Sequence[float])
     return _pack_stamped((rosmsg.WORLD_FRAME,), t_ns, values)
 
 
+@cache
+def _tf_layout(parent: str, child: str) -> tuple[struct.Struct, bytes]:
+    """A TFMessage of one TransformStamped: encapsulation, the sequence's length, the stamp, the
+    constant frame strings (each 4-aligned), padding to 8, translation and rotation."""
+    offset = 4 + 8  # the sequence length, then the stamp
+    const = b""
+    for frame in (parent, child):
+        pad, s = _pad(offset, 4), _cdr_string(frame)
+        const += pad + s
+        offset += len(pad) + len(s)
+    const += _pad(offset, 8)
+    return struct.Struct(f"<4sIiI{len(const)}s7d"), const
+
+
+def tf_message(t_ns: int, parent: str, child: str, p_m: Sequence[float], q_xyzw: Sequence[float]) -> bytes:
+    """= serialize(rosmsg.tf_msg([(parent, child, t_ns, p, q)])): one transform, parent -> child."""
+    values = (*p_m, *q_xyzw)
+    if len(values) != 7:
+        raise ValueError("transform: translation 3 and quaternion 4")
+    s, const = _tf_layout(parent, child)
+    t = int(t_ns)
+    return s.pack(ENCAPSULATION, 1, t // _NS_PER_S, t % _NS_PER_S, const, *values)
+
+
 def point_stamped(t_ns: int, p_world_m: Sequence[float]) -> bytes:
     """= serialize(rosmsg.point_stamped_msg(t_ns, p)) in the world frame."""
     if len(p_world_m) != 3:

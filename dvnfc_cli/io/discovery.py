@@ -594,6 +594,9 @@ def discover_streams(
         reader is not None
         and (tf or tf_static)
         and (not uavs or any(StreamKind.ODOM not in u.streams for u in uavs.values()))
+        # a dvnfc log's poses are its /K/odom; its /tf is the ground truth a viewer draws, which
+        # must never stand in for the odometry the stack saw
+        and "dvnfc" not in reader.metadata()
     ):
         frames = tree()
         if frames is not None:

@@ -73,6 +73,9 @@ TYPESTORE: Final = get_typestore(Stores.ROS2_HUMBLE)
 WORLD_FRAME: Final = "world"
 HUMAN_GT_TOPIC: Final = "/human/ground_truth/pose"
 EVENTS_TOPIC: Final = "/dvnfc/events"
+TF_TOPIC: Final = "/tf"
+TF_STATIC_TOPIC: Final = "/tf_static"
+TF_MESSAGE: Final = "tf2_msgs/msg/TFMessage"
 
 ODOMETRY: Final = OdometryMsg.__msgtype__
 POSE_STAMPED: Final = PoseStamped.__msgtype__

@@ -20,7 +20,10 @@ import threading
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from dvnfc_cli import __version__, records
+from dvnfc_cli.core.geometry import rot_to_quat
 from dvnfc_cli.io import cdr, rosmsg
 from dvnfc_cli.io.array_pickle import register_records
 from dvnfc_cli.io.mcap_log import McapLogWriter
@@ -112,7 +115,12 @@ class RunLogEncoder:
         self.writer.write(topic, rosmsg.POSE_STAMPED, t_ns, cdr.pose_stamped(t_ns, p_world_m, q_xyzw))
 
     def ground_truth(self, uav_id: str, t_ns: int, p_world_m: list[float], q_xyzw: list[float]) -> None:
-        self.pose(self.topics[uav_id].ground_truth_pose, t_ns, p_world_m, q_xyzw)
+        tp = self.topics[uav_id]
+        self.pose(tp.ground_truth_pose, t_ns, p_world_m, q_xyzw)
+        # the same pose as tf (world -> K/base_link): with /tf_static's camera mount, a viewer
+        # (Foxglove's 3D panel) places the UAV, its camera and what the camera saw
+        data = cdr.tf_message(t_ns, rosmsg.WORLD_FRAME, tp.base_frame, p_world_m, q_xyzw)
+        self.writer.write(rosmsg.TF_TOPIC, rosmsg.TF_MESSAGE, t_ns, data)
 
     def received(self, uav_id: str, msg: TeammateMessage) -> None:
         data = cdr.string(rosmsg.received_json(msg, self._received_fragments))
@@ -130,6 +138,14 @@ class RunLogEncoder:
                     "p_body_cam_m": rosmsg.dumps_canonical(tick.p_body_cam_m),
                 },
             )
+            mount = cdr.tf_message(
+                t,
+                tp.base_frame,
+                tp.camera_frame,
+                np.asarray(tick.p_body_cam_m, dtype=np.float64).tolist(),
+                rot_to_quat(np.asarray(tick.R_body_cam, dtype=np.float64)).tolist(),
+            )
+            self.writer.write(rosmsg.TF_STATIC_TOPIC, rosmsg.TF_MESSAGE, t, mount)
         self.writer.write(
             tp.camera_info,
             rosmsg.CAMERA_INFO,
