@@ -270,6 +270,10 @@ def _convert(value: Any, tp: Any, path: str) -> Any:
     if tp is str:
         if not isinstance(value, str):
             raise _Invalid(path, f"expected a string, got {_describe(value)}")
+        try:  # YAML's "\ud800" escape gives a lone surrogate, which no file or terminal can hold
+            value.encode("utf-8")
+        except UnicodeEncodeError as err:
+            raise _Invalid(path, f"not valid Unicode text: {err.reason} at character {err.start}") from None
         return value
     raise TypeError(f"unsupported type {tp!r} in the scenario schema at {path}")
 
@@ -1226,10 +1230,14 @@ def _peek_info(path: Path) -> ScenarioInfo:
         return ScenarioInfo(path.stem, path, "")
     name = raw.get("name")
     desc = raw.get("description")
+
+    def printable(text: str) -> str:  # an invalid file still lists: a lone surrogate as its escape
+        return text.encode("utf-8", "backslashreplace").decode("utf-8")
+
     return ScenarioInfo(
-        name if isinstance(name, str) else path.stem,
+        printable(name) if isinstance(name, str) else path.stem,
         path,
-        " ".join(desc.split()) if isinstance(desc, str) else "",
+        printable(" ".join(desc.split())) if isinstance(desc, str) else "",
     )
 
 

@@ -1194,3 +1194,19 @@ def test_yaml_nested_too_deeply_is_one_line_everywhere(tmp_path: Path) -> None:
 def test_a_device_given_as_a_scenario_is_named_for_what_it_is() -> None:
     with pytest.raises(ScenarioError, match=r"/dev/null: is not a regular file \(a device or a pipe\)"):
         scn.resolve_scenario("/dev/null")
+
+
+def test_a_lone_surrogate_is_not_valid_text_and_still_lists(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """YAML's "\\ud800" escape makes a string no file or terminal can hold: `scenarios list`
+    printed a UnicodeEncodeError traceback."""
+    (tmp_path / "scenarios").mkdir()
+    bad = tmp_path / "scenarios" / "surr.yaml"
+    bad.write_text('name: u\ndescription: "\\ud800 lone"\nuavs: [{id: uav1, start_m: [5, 5, 0.2]}]\n')
+    with pytest.raises(ScenarioError, match="description: not valid Unicode text: surrogates not allowed"):
+        load_scenario(bad)
+    monkeypatch.chdir(tmp_path)
+    result = CliRunner().invoke(app, ["scenarios", "list"])
+    assert result.exit_code == 0, result.output
+    assert "\\ud800 lone" in result.stdout and "[INVALID]" in result.stdout

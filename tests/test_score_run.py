@@ -341,6 +341,21 @@ def test_golden_check_untouched_passes_and_a_perturbed_gain_fails(rec: Recorded)
     assert (run_dir / "golden-uav1.png").read_bytes()[:4] == b"\x89PNG"
 
 
+def test_golden_check_that_passes_says_the_scenario_changed(rec: Recorded) -> None:
+    """The note is not only for failures: an edited scenario needs a golden update either way."""
+    argv = ["golden", "check", "--golden-dir", str(rec.golden_root), "--out", str(rec.root / "c2")]
+    code, out, err = _invoke(*argv, "--set", "description=edited")
+    assert code == 0, err
+    lines = out.splitlines()
+    ok = next(i for i, line in enumerate(lines) if line.startswith("ok   tower_inspection"))
+    assert lines[ok + 1] == (
+        "  note: the resolved scenario differs from the one the golden was recorded with "
+        "(the --set options change it)"
+    )
+    code, out, err = _invoke(*argv, "--set", "description=edited", "--json")
+    assert json.loads(out)["scenario_changed"] == ["tower_inspection"]
+
+
 def test_golden_check_refuses_unknown_scenario_and_update_needs_a_name(rec: Recorded) -> None:
     code, _, err = _invoke("golden", "check", "no_such", "--golden-dir", str(rec.golden_root))
     assert code == 2 and "no golden for 'no_such'" in err

@@ -315,6 +315,7 @@ def check_goldens(
     failed: list[dict[str, Any]] = []
     runs: dict[str, str] = {}
     default_tolerances: list[str] = []
+    changed: list[str] = []
     for gdir, name, st, golden in planned:
         run_dir = out_root / gdir.name
         if echo is not None:
@@ -340,6 +341,8 @@ def check_goldens(
         runs[name] = str(run_dir)
         if golden.default_tolerances:
             default_tolerances.append(name)
+        if check.scenario_changed:
+            changed.append(name)
         if not check.passed:
             failed.append(
                 {
@@ -350,7 +353,14 @@ def check_goldens(
                     "scenario_changed": check.scenario_changed,
                 }
             )
-    return {"checked": checked, "failed": failed, "runs": runs, "default_tolerances": default_tolerances}
+    return {
+        "checked": checked,
+        "failed": failed,
+        "runs": runs,
+        "default_tolerances": default_tolerances,
+        "scenario_changed": changed,
+        "overridden": bool(extra_overrides),
+    }
 
 
 def format_check(result: dict[str, Any]) -> str:
@@ -358,9 +368,14 @@ def format_check(result: dict[str, Any]) -> str:
 
     bad = {f["scenario"]: f for f in result["failed"]}
     lines = []
+    changed_note = "  note: the resolved scenario differs from the one the golden was recorded with" + (
+        " (the --set options change it)" if result.get("overridden") else ""
+    )
     for name in result["checked"]:
         run_dir = result["runs"].get(name, "")
         note = [f"  note: {NO_TOLERANCE_FILE}"] if name in result.get("default_tolerances", []) else []
+        if name in result.get("scenario_changed", []):  # said for a check that passes, too
+            note.append(changed_note)
         if name not in bad:
             lines.append(f"ok   {name}  (run {run_dir})")
             lines.extend(note)
@@ -369,8 +384,6 @@ def format_check(result: dict[str, Any]) -> str:
         lines.append(f"FAIL {name}: {len(f['failures'])} bound(s) exceeded  (run {run_dir})")
         lines.extend(f"  {format_failure(x)}" for x in f["failures"])
         lines.extend(note)
-        if f.get("scenario_changed"):
-            lines.append("  note: the resolved scenario differs from the one the golden was recorded with")
         lines.extend(f"  plot {p}" for p in f["plots"])
     n = len(result["checked"])
     lines.append(
