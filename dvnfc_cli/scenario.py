@@ -756,6 +756,12 @@ _PER_TICK_RATES: tuple[tuple[str, str], ...] = (
 def _check_rates(sc: Scenario) -> None:
     rate = sc.tracker.rate_hz
     physics = sc.sim.physics_hz
+    if sc.duration_s * rate < 1.0 - 1e-9:  # a run is whole control ticks (rounded): at least one
+        raise _Invalid(
+            "duration_s",
+            f"must be at least one control period ({1.0 / rate:g} s at tracker.rate_hz {rate:g}), "
+            f"got {sc.duration_s!r}",
+        )
     if physics > MAX_PHYSICS_HZ:
         raise _Invalid("sim.physics_hz", f"must be <= {MAX_PHYSICS_HZ:g}, got {physics!r}")
     ratio = physics / rate

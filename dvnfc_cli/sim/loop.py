@@ -225,7 +225,8 @@ class Simulation:
             return self._run(progress)
 
     def _run(self, progress: Callable[[SimProgress], None] | None) -> float:
-        n_ctrl = round(self.duration_s * 1e9 / self.ctrl_dt_ns)
+        rate_hz = self.scenario.tracker.rate_hz
+        n_ctrl = round(self.duration_s * rate_hz)
         next_cam = 0.0
         next_comm = 0.0
         next_clear = 0.0
@@ -235,7 +236,9 @@ class Simulation:
         for k in range(n_ctrl + 1):
             if self.stop_requested:
                 raise KeyboardInterrupt
-            t_ns = k * self.ctrl_dt_ns
+            # tick k at k / rate exactly (k * ctrl_dt_ns drifts when the period is not whole
+            # nanoseconds: 90 Hz ended a 20 s run at 19.9999998 s); the same for 100 Hz
+            t_ns = round(k * 1e9 / rate_hz)
             t_s = t_ns * 1e-9
             self.last_t_s = t_ns / 1e9
             for edge, f in self.faults.transitions(t_s - self.ctrl_dt_ns * 1e-9 if k else -1.0, t_s):
