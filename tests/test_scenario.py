@@ -1210,3 +1210,9 @@ def test_a_lone_surrogate_is_not_valid_text_and_still_lists(
     result = CliRunner().invoke(app, ["scenarios", "list"])
     assert result.exit_code == 0, result.output
     assert "\\ud800 lone" in result.stdout and "[INVALID]" in result.stdout
+
+
+def test_a_duration_shorter_than_one_control_tick_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(ScenarioError, match=r"duration_s: must be at least one control period \(0.01 s"):
+        load_scenario(_write(tmp_path, BASE), ["duration_s=0.005"])
+    load_scenario(_write(tmp_path, BASE), ["duration_s=0.01"])

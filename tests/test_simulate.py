@@ -543,3 +543,28 @@ def test_the_log_has_the_tf_tree_a_3d_viewer_needs(geometric_run: Path) -> None:
     assert frames == {
         f"{k}/{f}" for k in ("uav1", "uav2", "uav3") for f in ("base_link", "camera_optical_frame")
     }
+
+
+def test_a_control_period_of_no_whole_nanoseconds_does_not_drift(tmp_path: Path) -> None:
+    """90 Hz: tick k is at k / 90 s exactly, and a 2 s run ends at 2 s (k * 11111111 ns ended it
+    at 1.99999998 s, and a golden of it lost its last row)."""
+    from rosbags.highlevel import AnyReader
+
+    out = tmp_path / "r"
+    code, _, stderr = _simulate(
+        out,
+        "--camera",
+        "geometric",
+        "--duration",
+        "2",
+        "--set",
+        "tracker.rate_hz=90",
+        "--set",
+        "sim.physics_hz=450",
+    )
+    assert code in (0, 1), stderr
+    assert json.loads((out / "summary.json").read_text())["duration_s"] == 2.0
+    with AnyReader([out / "run.mcap"]) as reader:
+        (conn,) = [c for c in reader.connections if c.topic == "/uav1/odom"]
+        stamps = [t for _, t, _ in reader.messages(connections=[conn])]
+    assert stamps == [round(k * 1e9 / 90) for k in range(181)]
