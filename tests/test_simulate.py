@@ -568,3 +568,24 @@ def test_a_control_period_of_no_whole_nanoseconds_does_not_drift(tmp_path: Path)
         (conn,) = [c for c in reader.connections if c.topic == "/uav1/odom"]
         stamps = [t for _, t, _ in reader.messages(connections=[conn])]
     assert stamps == [round(k * 1e9 / 90) for k in range(181)]
+
+
+@pytest.mark.parametrize(
+    "rerun", ["run.mcap", "summary.json", "RUN/scenario.yaml", "RUN/trajectories/uav1.tum"]
+)
+def test_a_rerun_recording_cannot_be_one_of_the_runs_own_files(tmp_path: Path, rerun: str) -> None:
+    """--rerun run.mcap wrote the recording over the log (a QA round): refused before anything."""
+    out = tmp_path / "run"
+    path = rerun.replace("RUN", str(out))
+    code, _, stderr = _simulate(out, "--camera", "geometric", "--duration", "0.5", "--rerun", path)
+    assert code == 2, stderr
+    assert (
+        stderr.startswith("dvnfc: error: ")
+        and "is the run's own " in stderr
+        and len(stderr.splitlines()) == 1
+    )
+    assert not out.exists()
+    dataset = Path(__file__).resolve().parents[1] / "datasets" / "tower_10s" / "run.mcap"
+    result = runner.invoke(app, ["replay", "bag", str(dataset), "--out", str(out), "--rerun", path])
+    assert result.exit_code == 2 and "is the run's own " in result.stderr
+    assert not out.exists()

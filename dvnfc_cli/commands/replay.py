@@ -214,11 +214,11 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
         )
     name = replayer.scenario.name if replayer.scenario is not None else Path(req.bag).stem
     out_dir = req.out_dir if req.out_dir is not None else default_run_dir(f"replay-{name}")
-    req = replace(req, rerun_path=rerun_path_in(out_dir, req.rerun_path))
     if _same_log(Path(req.bag), out_dir):
         replayer.close()
         raise InputError("is the run directory of the log being replayed; choose another --out", path=out_dir)
     try:  # every output is checked before an existing run in out_dir is replaced
+        req = replace(req, rerun_path=rerun_path_in(out_dir, req.rerun_path))
         if req.rerun_path is not None:
             check_output_file(req.rerun_path, "rerun recording")
         if req.trace is not None:

@@ -163,8 +163,27 @@ def rerun_path_in(run_dir: Path, rerun_path: Path | None) -> Path | None:
     """Where `--rerun` writes: a bare file name (`--rerun run.rrd`) goes into the run directory,
     where SPEC's run layout has `run.rrd`; a path with a directory part is used as it is."""
     if rerun_path is None or rerun_path.is_absolute() or rerun_path.parent != Path("."):
-        return rerun_path
-    return run_dir / rerun_path
+        path = rerun_path
+    else:
+        path = run_dir / rerun_path
+    if path is not None:
+        _refuse_a_run_file(run_dir, path)
+    return path
+
+
+def _refuse_a_run_file(run_dir: Path, rerun_path: Path) -> None:
+    """InputError if the recording would be one of the run's own files (`--rerun run.mcap` wrote
+    the recording over the log, `--rerun summary.json` was overwritten by the summary)."""
+    target = rerun_path.resolve()
+    run = run_dir.resolve()
+    for name in RUN_FILES:
+        own = run / name
+        if name != "run.rrd" and (target == own or own in target.parents):
+            raise InputError(
+                f"is the run's own {name}: the recording would replace it or be replaced (--rerun); "
+                "choose another file, e.g. --rerun run.rrd",
+                path=rerun_path,
+            )
 
 
 def default_run_dir(name: str) -> Path:
