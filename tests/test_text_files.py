@@ -65,3 +65,35 @@ def test_a_tolerance_file_that_is_a_directory_is_refused(tmp_path: Path) -> None
     (tmp_path / "tolerance.yaml").mkdir()
     with pytest.raises(InputError, match="cannot read tolerances: not a file"):
         load_tolerance(tmp_path / "tolerance.yaml")
+
+
+def test_a_fifo_without_a_writer_reads_as_empty_and_one_with_one_reads_once(tmp_path: Path) -> None:
+    """`--topics fifo` and `score --against fifo` waited forever for a writer; `<(command)` (a pipe
+    with a writer) still works, read once."""
+    import os
+    import threading
+
+    fifo = tmp_path / "f"
+    os.mkfifo(fifo)
+    assert read_text(fifo, max_bytes=100) == ""
+    result = CliRunner().invoke(app, ["score", str(tmp_path / "missing.tum"), "--against", str(fifo)])
+    assert result.exit_code == 2
+    tum = tmp_path / "a.tum"
+    tum.write_text("1.0 0 0 0 0 0 0 1\n2.0 1 0 0 0 0 0 1\n3.0 2 1 0 0 0 0 1\n")
+    result = CliRunner().invoke(app, ["score", str(tum), "--against", str(fifo)])
+    assert result.exit_code == 2 and "no poses" in result.stderr
+
+    def feed() -> None:
+        with open(fifo, "w") as w:  # blocks until the reader has opened it
+            w.write(tum.read_text())
+
+    writer = threading.Thread(target=feed)
+    writer.start()
+    try:
+        import time
+
+        time.sleep(0.2)  # the writer is waiting in open(): the reader finds it there
+        result = CliRunner().invoke(app, ["score", str(tum), "--against", str(fifo), "--json"])
+    finally:
+        writer.join(timeout=10)
+    assert result.exit_code == 0, result.output

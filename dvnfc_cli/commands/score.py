@@ -46,6 +46,8 @@ def input_kind(path: Path) -> str:
         return "run"
     if not p.exists():
         raise InputError("no such file or directory", path=p)
+    if not p.is_file():  # a pipe (`<(command)`) or a device: a text trajectory, read once
+        return "tum"
     try:
         with p.open("rb") as f:
             head = f.read(16)

@@ -11,6 +11,8 @@ into its one-line error naming the file.
 from __future__ import annotations
 
 import errno
+import fcntl
+import os
 from pathlib import Path
 
 MAX_CONFIG_BYTES = 16 << 20
@@ -27,8 +29,13 @@ class FileTooLarge(OSError):
 
 
 def read_text(path: Path, *, max_bytes: int) -> str:
-    """The file's UTF-8 text (UnicodeDecodeError if it is not), FileTooLarge past `max_bytes`."""
-    with Path(path).open("rb") as f:
+    """The file's UTF-8 text (UnicodeDecodeError if it is not), FileTooLarge past `max_bytes`.
+
+    Opened without blocking, then read blocking: a FIFO nobody writes to reads as empty instead
+    of waiting forever for a writer (one that is fed, `<(command)`, reads as usual)."""
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    fcntl.fcntl(fd, fcntl.F_SETFL, fcntl.fcntl(fd, fcntl.F_GETFL) & ~os.O_NONBLOCK)
+    with os.fdopen(fd, "rb") as f:
         data = f.read(max_bytes + 1)
     if len(data) > max_bytes:
         raise FileTooLarge(Path(path), max_bytes)

@@ -156,6 +156,11 @@ def read_tum(path: Path) -> Trajectory:
         raise _error(path, f"not a text file ({err.reason} at byte {err.start})") from err
     except OSError as err:
         raise _error(path, f"cannot read: {err.strerror}") from err
+    return tum_from_text(path, text)
+
+
+def tum_from_text(path: Path, text: str) -> Trajectory:
+    """`read_tum` of text already read from `path` (a pipe can be read only once)."""
     rows, _ = _parse_lines(path, text.splitlines())
     if not rows:
         raise _error(path, "no poses (only comments or blank lines)")

@@ -31,7 +31,7 @@ from dvnfc_cli.core.metrics import (
 from dvnfc_cli.core.metrics import align as align_positions
 from dvnfc_cli.errors import TrajectoryError
 from dvnfc_cli.io import text_files
-from dvnfc_cli.io.tum import NANOSECOND_LIKE_S, QUAT_NORM_TOL, Trajectory, read_tum
+from dvnfc_cli.io.tum import NANOSECOND_LIKE_S, QUAT_NORM_TOL, Trajectory, read_tum, tum_from_text
 from dvnfc_cli.records import FloatArray
 
 
@@ -187,15 +187,15 @@ def read_tum_fast(path: Path) -> Trajectory:
     except (OSError, UnicodeDecodeError):
         return read_tum(path)
     if text.startswith("\ufeff"):
-        return read_tum(path)
+        return tum_from_text(path, text)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # an empty file warns; read_tum reports it
             a = np.loadtxt(io.StringIO(text), comments="#", ndmin=2, dtype=np.float64)
     except ValueError:
-        return read_tum(path)
+        return tum_from_text(path, text)
     if a.shape[0] == 0 or a.shape[1] != 8 or not np.all(np.isfinite(a)):
-        return read_tum(path)
+        return tum_from_text(path, text)
     t = a[:, 0]
     norm = np.sqrt(np.einsum("ij,ij->i", a[:, 4:8], a[:, 4:8]))
     if (
@@ -203,7 +203,7 @@ def read_tum_fast(path: Path) -> Trajectory:
         or np.any(np.abs(t) > NANOSECOND_LIKE_S)
         or np.any(np.abs(norm - 1.0) > QUAT_NORM_TOL * (1.0 - 1e-9))
     ):
-        return read_tum(path)
+        return tum_from_text(path, text)
     return Trajectory(t_s=t, p_world_m=a[:, 1:4], q_xyzw=a[:, 4:8])
 
 
