@@ -118,6 +118,9 @@ MAX_DEPTH_STEP_B_PER_M = 0.01
 """Coarsest camera.depth_step_b_per_m: 1 m between readings at 10 m."""
 MAX_HORIZON_STEPS = 1000
 """Largest tracker.horizon_steps: the condensed MPC builds dense (3 n x 3 n) matrices."""
+MAX_HORIZON_S = 1000.0
+"""Longest tracker.horizon_s: the MPC's terminal cost (a discrete Riccati equation over a step of
+horizon_s / horizon_steps) has no solution for steps of hours (horizon_s 999999 failed mid-start)."""
 MAX_PHYSICS_HZ = 100_000.0
 """Highest `sim.physics_hz` (a 10 us step): the control clock (`tracker.rate_hz`, at most the
 physics rate) counts whole nanoseconds per tick."""
@@ -443,6 +446,7 @@ _UPPER_BOUNDS: tuple[tuple[str, float, str], ...] = (
     ("camera.depth_step_b_per_m", MAX_DEPTH_STEP_B_PER_M, ""),
     ("controller.search_yaw_rate_dps", MAX_SEARCH_YAW_RATE_DPS, ""),
     ("tracker.horizon_steps", MAX_HORIZON_STEPS, " (the MPC's matrices grow with its square)"),
+    ("tracker.horizon_s", MAX_HORIZON_S, " (the MPC's terminal cost has no solution beyond)"),
 )
 """(path, largest value, why): the keys with an upper bound of their own."""
 
@@ -1385,7 +1389,7 @@ _KEY_DOCS: dict[str, str] = {
     "tracker.rate_hz": "Tracker and SO(3) controller rate: the simulation loop's tick. camera.rate_hz, "
     "fusion.comm_rate_hz, sim.clearance_rate_hz and replan_hz are at most this; sim.physics_hz is a "
     "whole multiple of it.",
-    "tracker.horizon_s": "Prediction horizon.",
+    "tracker.horizon_s": f"Prediction horizon (at most {MAX_HORIZON_S:g}).",
     "tracker.horizon_steps": f"Steps over the horizon (at most {MAX_HORIZON_STEPS}).",
     "tracker.max_speed_xy_mps": "Horizontal speed limit.",
     "tracker.max_accel_xy_mps2": "Horizontal acceleration limit.",

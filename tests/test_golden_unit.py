@@ -122,6 +122,9 @@ def test_a_golden_trajectory_file_that_is_gone_fails_the_check_not_skips_it(
     shutil.copytree(golden, g)
     assert compare_to_golden(synthetic_run(), g).failures == []
     (g / "trajectories" / "uav1.csv").unlink()
+    with pytest.raises(InputError, match=r"trajectories\.uav1: the golden has no trajectories/uav1\.csv"):
+        load_golden(g)  # its tolerance.yaml names it: one line naming the file
+    (g / "tolerance.yaml").unlink()  # the defaults name no trajectory: the check says it
     check = compare_to_golden(_shifted(0.2), g)  # a regression of uav1 would otherwise go unseen
     (f,) = (f for f in check.failures if f["metric"].startswith("trajectory."))
     assert f["metric"] == "trajectory.uav1" and f["value"] is None
@@ -282,3 +285,16 @@ def test_an_update_refuses_a_golden_whose_tolerances_do_not_read_before_its_run(
     with pytest.raises(InputError, match="trajectorys: unknown key"):
         golden_module.check_golden_writable(g)
     golden_module.check_golden_writable(tmp_path / "new_golden")  # none yet: nothing to keep
+
+
+def test_a_misspelt_trajectory_in_the_tolerances_is_refused(golden: Path, tmp_path: Path) -> None:
+    """`uav9:` for `uav1:` left uav1 on the defaults and bounded nothing, silently."""
+    g = tmp_path / "tower_inspection"
+    shutil.copytree(golden, g)
+    text = (g / "tolerance.yaml").read_text()
+    assert "  uav1: {" in text
+    (g / "tolerance.yaml").write_text(text.replace("  uav1: {", "  uav9: {"))
+    with pytest.raises(
+        InputError, match=r"trajectories\.uav9: the golden has no trajectories/uav9\.csv \(a misspelt name"
+    ):
+        load_golden(g)

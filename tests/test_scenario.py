@@ -1216,3 +1216,14 @@ def test_a_duration_shorter_than_one_control_tick_is_refused(tmp_path: Path) -> 
     with pytest.raises(ScenarioError, match=r"duration_s: must be at least one control period \(0.01 s"):
         load_scenario(_write(tmp_path, BASE), ["duration_s=0.005"])
     load_scenario(_write(tmp_path, BASE), ["duration_s=0.01"])
+
+
+def test_a_tracker_horizon_the_mpc_cannot_solve_is_refused(tmp_path: Path) -> None:
+    """horizon_s 999999 is within the time bound, but the MPC's Riccati equation has no solution
+    for such a step: a LinAlgError traceback when the run started."""
+    with pytest.raises(ScenarioError, match=r"tracker.horizon_s: must be <= 1000.0"):
+        load_scenario(_write(tmp_path, BASE), ["tracker.horizon_s=999999"])
+    from dvnfc_cli.core.flight import FlightController
+
+    sc = load_scenario(_write(tmp_path, BASE), ["tracker.horizon_s=1000"])
+    FlightController(sc.uav_model, sc.tracker, np.zeros(3), 0.0)  # the largest one builds

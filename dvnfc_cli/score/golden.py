@@ -610,11 +610,21 @@ def load_golden(path: Path) -> Golden:
     omitted = prov.get(OMITTED_KEY, [])
     if not isinstance(omitted, list) or not all(isinstance(n, str) for n in omitted):
         raise InputError(f"{OMITTED_KEY}: expected a list of trajectory names", path=g / PROVENANCE_FILE)
+    tolerance = load_tolerance(g / TOLERANCE_FILE)
+    unknown = sorted(set(tolerance.trajectories) - set(trajs) - set(omitted))
+    if unknown:  # a misspelt name: its bounds would apply to nothing, and the real one get defaults
+        close = difflib.get_close_matches(unknown[0], sorted(trajs), n=1)
+        hint = f"did you mean {close[0]!r}?" if close else f"it has {', '.join(sorted(trajs))}"
+        raise InputError(
+            f"trajectories.{unknown[0]}: the golden has no {TRAJECTORY_DIR}/{unknown[0]}.csv "
+            f"(a misspelt name, {hint}; or the file is gone)",
+            path=g / TOLERANCE_FILE,
+        )
     return Golden(
         path=g,
         trajectories=trajs,
         metrics=metrics,
-        tolerance=load_tolerance(g / TOLERANCE_FILE),
+        tolerance=tolerance,
         provenance=prov,
         default_tolerances=not (g / TOLERANCE_FILE).is_file(),
     )
