@@ -104,6 +104,12 @@ def test_closed_loop_with_a_scenario_moves_the_worker_as_the_log_recorded_him(
     assert f"the worker moves as {geo_log} recorded him, not as {scenario}'s human block says" in err
     recorded = (geo_log.parent / "trajectories" / "human_gt.tum").read_text()
     assert (out / "trajectories" / "human_gt.tum").read_text() == recorded
+    # a --set of the worker says where he is: no note that he moves as recorded
+    out2 = tmp_path / "o2"
+    argv = ["--closed-loop", "--scenario", str(scenario), "--set", "human.path[0].position_m=[3, 3, 0]"]
+    code, _o, err = dvnfc("replay", "bag", str(geo_log), *argv, "--out", str(out2))
+    assert code in (0, 1), err
+    assert "recorded him" not in err
 
 
 def test_closed_loop_of_a_foreign_bag_is_refused(tmp_path: Path) -> None:

@@ -78,7 +78,7 @@ def test_a_simulate_into_a_run_directory_in_use_exits_2(tmp_path: Path, force: b
         code, _, err = dvnfc(*argv, *(("--force",) if force else ()))
     assert code == 2, err
     assert err.strip() == (
-        f"dvnfc: error: {out}: another dvnfc simulate or replay is writing into this run directory "
+        f"dvnfc: error: {out}: another dvnfc command is writing into this run directory "
         "(--out): wait for it to finish, or choose another --out"
     )
     assert list(out.iterdir()) == []
@@ -92,5 +92,5 @@ def test_a_replay_into_a_run_directory_in_use_exits_2(tmp_path: Path) -> None:
     with claim_run_dir(out):
         code, _, err = dvnfc("replay", "bag", str(dataset), "--out", str(out), "--force")
     assert code == 2, err
-    assert "another dvnfc simulate or replay is writing into this run directory" in err
+    assert "another dvnfc command is writing into this run directory" in err
     assert list(out.iterdir()) == []

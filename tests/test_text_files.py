@@ -97,3 +97,12 @@ def test_a_fifo_without_a_writer_reads_as_empty_and_one_with_one_reads_once(tmp_
     finally:
         writer.join(timeout=10)
     assert result.exit_code == 0, result.output
+
+
+def test_a_device_given_as_a_profile_is_named_for_what_it_is(tmp_path: Path) -> None:
+    from dvnfc_cli.io.profiles import load_profile
+
+    with pytest.raises(InputError, match=r"profile /dev/null: is not a regular file \(a device or a pipe\)"):
+        load_profile("/dev/null")
+    with pytest.raises(InputError, match="is a directory, not a profile file"):
+        load_profile(str(tmp_path))

@@ -43,7 +43,7 @@ from dvnfc_cli.io import rosmsg
 from dvnfc_cli.io.images import as_rgb8
 from dvnfc_cli.records import CameraFrame, FloatArray, Odometry, TeammateMessage
 from dvnfc_cli.replay import Replayer, replay_topics_for_copy, trace_record
-from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario
+from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario, override_key
 from dvnfc_cli.score.log_reader import ends_early
 from dvnfc_cli.score.run_metrics import (
     check_expectations,
@@ -511,7 +511,8 @@ def _closed_loop_scenario(req: ReplayRequest) -> tuple[Any, dict[str, str]]:
     other_worker = False
     if req.scenario is not None:  # the worker of the log: his recorded motion, in the file's world
         recorded_human = scenario_to_dict(embedded)["human"]
-        other_worker = raw["human"] != recorded_human
+        set_human = any(override_key(o).split(".")[0].split("[")[0] == "human" for o in req.overrides)
+        other_worker = raw["human"] != recorded_human and not set_human  # --set human.* says where he is
         raw["human"] = recorded_human
     sc = scenario_from_dict(raw, source=source, overrides=tuple(overrides))
     log_ids = [u.id for u in embedded.uavs]

@@ -108,7 +108,7 @@ class TumSink:
 def claim_run_dir(out_dir: Path) -> contextlib.AbstractContextManager[None]:
     """Hold the run directory (created if need be) for a run: a second simulate or replay into
     it, with --force or not, is one line and exit 2 instead of two runs writing one log."""
-    return claimed_output_dir(out_dir, holders="dvnfc simulate or replay", what="run directory")
+    return claimed_output_dir(out_dir, holders="dvnfc command", what="run directory")
 
 
 def prepare_run_dir(out_dir: Path, *, force: bool) -> None:

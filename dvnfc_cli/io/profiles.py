@@ -39,6 +39,10 @@ def load_profile(name_or_path: str | Path) -> tuple[HsvRange, ...]:
         return PROFILES[key]
     path = Path(text)
     if not path.is_file():
+        if path.is_dir():
+            raise InputError(f"profile {text}: is a directory, not a profile file")
+        if path.exists():
+            raise InputError(f"profile {text}: is not a regular file (a device or a pipe)")
         looks_like_file = path.suffix.lower() in (".yaml", ".yml") or len(path.parts) > 1
         if looks_like_file:
             raise InputError(f"profile {text}: no such file")
