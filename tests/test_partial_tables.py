@@ -81,3 +81,22 @@ def test_an_interrupted_compare_says_partial_in_its_json_and_markdown(
     report = json.loads((out / "compare.json").read_text())
     assert (report["jobs"], report["finished"], report["partial"]) == (2, 2, False)
     assert "Interrupted" not in (out / "compare.md").read_text()
+
+
+def test_a_compare_under_way_says_so_in_compare_json(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Killed outright (no handler runs), a compare left an earlier complete report in place."""
+    out = tmp_path / "cmp"
+    req = compare_cmd.CompareRequest(
+        scenarios=("tower_inspection",), variants="dvnfc", seeds="0", duration_s=1.0, out_dir=out, workers=1
+    )
+    compare_cmd.run_compare(req)
+    seen: list[dict[str, object]] = []
+
+    def look(job: compare_cmd.CompareJob) -> compare_cmd.CompareRow:
+        seen.append(json.loads((out / "compare.json").read_text()))
+        raise SystemExit(137)  # as a SIGKILL would leave it: nothing after this point runs
+
+    monkeypatch.setattr(compare_cmd, "run_job", look)
+    with pytest.raises(SystemExit):
+        compare_cmd.run_compare(compare_cmd.CompareRequest(**{**req.__dict__, "seeds": "0:2"}))
+    assert seen == [{"jobs": 2, "finished": None, "partial": True}]

@@ -685,6 +685,12 @@ def _run_jobs(
                 job.run_dir,
             )
     skipped = len(done)
+    # until the tables are written at the end, compare.json says the comparison is under way: a
+    # compare killed outright leaves that, not an earlier comparison's complete report
+    atomic.write_text(
+        out_dir / JSON_FILE,
+        json.dumps({"jobs": len(jobs), "finished": None, "partial": True}, indent=2, sort_keys=True) + "\n",
+    )
     index = {jobs[i].run_dir: i for i in todo}
     stopped_by: int | None = None
     """The signal that stopped the jobs, if one did."""
