@@ -379,3 +379,28 @@ def test_sinks_in_a_short_geometric_simulation(tmp_path: Path) -> None:
     img = _imread(plot_run(data, sc, tmp_path / "run.png"))
     assert img.shape == (1200, 1500, 3)
     assert all(_pixels_near(img, c) > 200 for c in ("#1f77b4", "#2ca02c", "#9467bd"))
+
+
+@pytest.mark.slow  # waits for the batcher's wall-clock flush
+def test_a_recording_not_yet_closed_is_on_disk_within_seconds(tmp_path: Path) -> None:
+    """A simulation killed outright (SIGKILL) runs no close(): what it logged more than a few
+    seconds before must already be in the file. A small recording stayed in rerun's batcher (it
+    flushed by size only) and a killed run left a file with no chunk (a QA round)."""
+    import time
+    import warnings
+
+    from dvnfc_cli.viz.rerun_sink import FLUSH_EVERY
+
+    path = tmp_path / "run.rrd"
+    sink = RerunSink(path, SCENARIO, UAVS)
+    try:
+        ticks = _ticks()
+        _feed(sink, ticks)  # well under the batcher's size bound
+        time.sleep(FLUSH_EVERY.total_seconds() + 0.5)
+        _feed(sink, [t for t in ticks if t[0] == "camera"][-1:])  # the run goes on, seconds later
+        with warnings.catch_warnings():  # "RRD file has no footer": not closed yet, and reads
+            warnings.simplefilter("ignore")
+            entities = {c.entity_path for c in RrdReader(path).stream()}
+    finally:
+        sink.close()
+    assert "/world/uav1/position" in entities and "/world/human/position" in entities

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import datetime
 import json
+import time
 from pathlib import Path
 
 import cv2
@@ -44,7 +45,11 @@ from dvnfc_cli.sim.sinks import CameraTick, UavTick
 TIMELINE = "sim_time"
 APPLICATION_ID = "dvnfc"
 BATCH_BYTES = 2 << 20
-"""Rerun chunk batches are flushed every this many bytes (and at `close()`)."""
+"""Rerun chunk batches are flushed every this many bytes (and at `close()`)..."""
+FLUSH_EVERY = datetime.timedelta(seconds=3)
+"""... and the batcher and the file are flushed this often (wall clock): a simulation killed
+outright (SIGKILL: no close) leaves a recording readable up to a few seconds before (it held
+nothing, all in the batcher and the file writer's buffer, before)."""
 
 UAV_COLORS: tuple[tuple[int, int, int], ...] = (
     (31, 119, 180),
@@ -121,7 +126,7 @@ class RerunSink:
         self._state_dt_ns = max(1, round(1e9 / state_rate_hz))
         self._path_dt_ns = max(1, round(1e9 / path_rate_hz))
         self._index = {u: i for i, u in enumerate(self.uav_ids)}
-        # chunks are cut by size only, not by a wall-clock tick: fewer, larger (better compressed) chunks
+        # chunks are cut by size (and by `_flush_now` every few seconds): few, large, well compressed
         batcher = rr.ChunkBatcherConfig(
             flush_tick=datetime.timedelta(days=1), flush_num_bytes=BATCH_BYTES, flush_num_rows=1 << 40
         )
@@ -137,6 +142,7 @@ class RerunSink:
             raise InputError(f"cannot write rerun recording: {err}", path=self.path) from err
         self.rec.send_recording_name(scenario.name)
         self._closed = False
+        self._flushed_at = time.monotonic()
         # per-entity rate limiting and accumulated paths
         self._next_state_ns: dict[str, int] = {}
         self._next_path_ns: dict[str, int] = {}
@@ -352,7 +358,15 @@ class RerunSink:
     def on_received(self, uav_id: str, msg: TeammateMessage) -> None:
         pass
 
+    def _flush_now(self) -> None:
+        """Flush what is logged to the file every FLUSH_EVERY of wall-clock time."""
+        now = time.monotonic()
+        if now - self._flushed_at >= FLUSH_EVERY.total_seconds():
+            self._flushed_at = now
+            self.rec.flush()
+
     def on_camera(self, tick: CameraTick) -> None:
+        self._flush_now()
         u = tick.uav_id
         n = self._cam_count.get(u, 0)
         self._cam_count[u] = n + 1
