@@ -302,6 +302,8 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
         est_p: list[np.ndarray] = []
         controller_ms: list[float] = []
         steps = 0
+        seen: dict[str, bool] = {}
+        """Whether each UAV's latest step detected the worker (the progress bar's 'worker seen')."""
         show, close_bar = progress_printer(progress)
         span_ns = replayer.span_ns()
         whole_s, short_of_whole = _whole_run(replayer, req, span_ns)
@@ -314,6 +316,7 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
             for rs in replayer:
                 steps += 1
                 s = rs.step
+                seen[s.uav_id] = s.detection.found
                 t_first_ns = s.t_ns if t_first_ns is None else t_first_ns
                 t_last_ns = s.t_ns
                 tick = rs.tick or {}
@@ -355,7 +358,7 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
                             (s.t_ns - t0_ns) * 1e-9,
                             (t1_ns - t0_ns) * 1e-9,
                             time.perf_counter() - wall0,
-                            s.detection.found,
+                            any(seen.values()),  # as simulate's bar: any UAV sees him
                         )
                     )
         except BagError as err:

@@ -224,9 +224,12 @@ def progress_printer(enabled: bool) -> tuple[Callable[[Any], None] | None, Calla
         file=sys.stderr,
         dynamic_ncols=True,
         leave=True,
-        bar_format="{desc}  {percentage:3.0f}%|{bar}|",  # the status as desc: no ", " a postfix gets
+        # the percentage first: a narrow terminal cuts the status, not the progress
+        bar_format="{percentage:3.0f}%|{bar}| {desc}",  # the status as desc: no ", " a postfix gets
     )
     last = [0]
+    shown: list[tuple[float, float]] = []
+    """(duration, real-time factor) of the last update."""
 
     def update(p: Any) -> None:
         pct = int(100 * p.t_s / p.duration_s) if p.duration_s > 0 else 100
@@ -235,13 +238,17 @@ def progress_printer(enabled: bool) -> tuple[Callable[[Any], None] | None, Calla
             last[0] = pct
         rtf = p.t_s / p.wall_s if p.wall_s > 0 else 0.0
         seen = "seen" if p.visible_now else "LOST"
+        shown[:] = [(p.duration_s, rtf)]
         bar.set_description_str(
-            f"t={p.t_s:6.1f}/{p.duration_s:.0f}s  rtf={rtf:4.2f}x  worker {seen}", refresh=False
+            f"t={p.t_s:6.1f}/{p.duration_s:.0f}s  rtf={rtf:5.1f}x  worker {seen}", refresh=False
         )
 
     def close(completed: bool) -> None:
         if completed and last[0] < 100:
             bar.update(100 - last[0])
+        if completed and shown:  # the whole run, not the last update's time
+            ((duration, rtf),) = shown
+            bar.set_description_str(f"t={duration:6.1f}/{duration:.0f}s  rtf={rtf:5.1f}x", refresh=False)
         bar.close()
 
     return update, close
