@@ -28,6 +28,28 @@ from dvnfc_cli.errors import DvnfcError, RunInterrupted, stop_signal, stop_word
 from dvnfc_cli.signals import sigterm_stops_the_process
 
 
+def _flags_without_a_type() -> None:
+    """typer 0.29's rich help shows `<bool>` beside every flag (`--json <bool>`), as if it took a
+    value (`--json true` is an error); click's plain help shows nothing there. Flags get nothing
+    in the rich help too. A presentation detail: where typer's internals differ, help stays as is."""
+    from typer.core import TyperOption
+
+    show = getattr(TyperOption, "display_type_rich", None)
+    if show is None or getattr(show, "_dvnfc_flags", False):
+        return
+
+    def display_type_rich(self: Any, ctx: Any) -> str | None:
+        if getattr(self, "is_flag", False) and self.metavar is None:
+            return None
+        return show(self, ctx)  # type: ignore[no-any-return]
+
+    display_type_rich._dvnfc_flags = True  # type: ignore[attr-defined]
+    TyperOption.display_type_rich = display_type_rich  # type: ignore[method-assign]
+
+
+_flags_without_a_type()
+
+
 class DvnfcGroup(TyperGroup):
     """Root command group: the one place where dvnfc's errors become exit codes."""
 

@@ -176,6 +176,21 @@ def test_the_rendered_help_still_shows_for_a_bare_group() -> None:
     assert result.exit_code == 2 and "bag" in result.output
 
 
+@pytest.mark.parametrize(
+    "command",
+    [[], ["simulate"], ["score"], ["replay", "bag"], ["golden", "check"], ["sweep"], ["compare"], ["detect"]],
+)
+def test_help_shows_no_value_type_for_a_flag(command: list[str]) -> None:
+    """typer's rich help printed `--json <bool>` as if the flag took a value; options with values
+    keep their type."""
+    result = runner.invoke(app, [*command, "--help"], env={"COLUMNS": "120"})
+    assert result.exit_code == 0, result.output
+    assert "<bool>" not in result.output
+    assert "--help" in result.output
+    if command == ["simulate"]:
+        assert "<path>" in result.output and "<int>" in result.output
+
+
 def test_rendered_run_detects_the_worker_from_images(tmp_path: Path) -> None:
     code, stdout, stderr = _simulate(tmp_path / "r", "--duration", "2", "--json")
     assert code in (0, 1), stderr
