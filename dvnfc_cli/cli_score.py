@@ -40,7 +40,8 @@ def score(
         typer.Option(help="Umeyama alignment before the APE: none, se3 (evo -a), sim3 (evo -as)."),
     ] = AlignChoice.none,
     uav: Annotated[
-        str | None, typer.Option(help="Whose fused estimate --against compares (default: the first UAV).")
+        str | None,
+        typer.Option(help="Whose fused estimate --against compares (default: the first UAV that has one)."),
     ] = None,
     t_max_diff: Annotated[
         float, typer.Option("--t-max-diff", help="Largest stamp difference of an associated pair (s).")

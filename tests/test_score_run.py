@@ -394,3 +394,19 @@ def test_visibility_is_null_without_camera_ticks() -> None:
     m = compute_metrics(d)
     assert m["visibility_any"] is None and m["visibility_all"] is None and m["gt_visibility_any"] is None
     assert m["detections"] == 0 and m["false_detections"] == 0
+
+
+def test_against_defaults_to_the_first_uav_that_has_an_estimate(tmp_path: Path) -> None:
+    """uav1 failed at the start: it has no fused estimate, and the default took it anyway (exit 2)."""
+    run = tmp_path / "r"
+    code, _, err = _invoke(
+        "simulate", "--camera", "geometric", "--duration", "12", "--out", str(run),
+        "--set", "faults=[{kind: uav_failure, uav: uav1, at_s: 0.0}]",
+    )  # fmt: skip
+    assert code in (0, 1), err
+    code, out, err = _invoke("score", str(run), "--against", str(run), "--json")
+    assert code in (0, 1), err
+    doc = json.loads(out)
+    assert doc["against"]["estimate"].endswith("/uav2/human_estimate") and doc["ape"]["n_matched"] > 0
+    code, _, err = _invoke("score", str(run), "--against", str(run), "--uav", "uav1")
+    assert code == 2 and "uav1 published no fused estimate" in err  # asked for by name: said

@@ -32,7 +32,7 @@ class ScoreRequest:
     against: Path | None = None
     align: str = "none"
     uav: str | None = None
-    """Whose fused estimate `--against` compares (default: the run's first UAV)."""
+    """Whose fused estimate `--against` compares (default: the run's first UAV that has one)."""
     max_diff_s: float = DEFAULT_MAX_DIFF_S
     offset_s: float = 0.0
     plot: Path | None = None
@@ -93,7 +93,11 @@ def _same_run(path: Path, run: LoadedRun) -> bool:
 
 
 def _estimate(run: LoadedRun, uav: str | None) -> tuple[FloatArray, FloatArray, str]:
-    uid = uav if uav is not None else run.data.uav_ids[0]
+    """`--uav`'s fused estimate; by default the first UAV's that has one (a UAV that failed at the
+    start, or never saw the worker, has none)."""
+    if uav is None:
+        uav = next((u for u in run.data.uav_ids if estimate_track(run.data, u)[0].size), run.data.uav_ids[0])
+    uid = uav
     t, p = estimate_track(run.data, uid)
     if t.size == 0:
         raise TrajectoryError(f"{run.mcap_path}: {uid} published no fused estimate (/{uid}/human_estimate)")
