@@ -225,3 +225,18 @@ def test_an_interrupted_closed_loop_writes_the_trace_of_what_ran(
     lines = [json.loads(x) for x in trace.read_text().splitlines()]
     assert len(lines) == 30 and "stale" not in lines[0]
     assert max(x["t_ns"] for x in lines) <= summary["duration_s"] * 1e9
+
+
+def test_closed_loop_of_an_interrupted_run_re_simulates_what_its_log_holds(
+    geo_log: Path, tmp_path: Path
+) -> None:
+    """The log of a run stopped at 0.8 s of its 1.5 s: the closed loop runs 0.8 s, not the whole
+    scenario, and says so."""
+    from mcap_rewrite import rewrite_mcap
+
+    cut = rewrite_mcap(geo_log, tmp_path / "cut.mcap", keep_log_time=lambda t_ns: t_ns <= 800_000_000)
+    out = tmp_path / "o"
+    code, stdout, err = dvnfc("replay", "bag", str(cut), "--closed-loop", "--out", str(out), "--json")
+    assert code in (0, 1), err
+    assert "ends at 0.8 s of its 1.5 s (an interrupted run)" in err
+    assert json.loads(stdout)["duration_s"] == pytest.approx(0.8)

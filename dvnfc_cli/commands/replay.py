@@ -497,6 +497,7 @@ def _closed_loop_scenario(req: ReplayRequest) -> tuple[Any, dict[str, str]]:
     with open_log(req.bag) as reader:
         embedded = _scenario_from_log(reader)
         run_meta = dict(reader.metadata().get("run", {}))
+        span = reader.time_range_ns()
     if embedded is None:  # another project's bag: no run of a scenario to re-simulate
         hint = f"dvnfc simulate {req.scenario}" if req.scenario is not None else "dvnfc simulate SCENARIO"
         raise BagError(
@@ -505,8 +506,18 @@ def _closed_loop_scenario(req: ReplayRequest) -> tuple[Any, dict[str, str]]:
             f"streams, `{hint}` runs a scenario",
             path=req.bag,
         )
-    # the recorded run's seed and length, before the user's --set
-    recorded = [f"seed={embedded.seed}", f"duration_s={embedded.duration_s!r}"]
+    # the recorded run's seed and length, before the user's --set: an interrupted (or killed) run's
+    # log ends early, and the closed loop re-simulates what it holds, not the whole scenario
+    reached_s = embedded.duration_s if span is None else min(embedded.duration_s, span[1] / 1e9)
+    if reached_s < embedded.duration_s - 1e-6:
+        print(
+            f"dvnfc: note: {req.bag} ends at {reached_s:g} s of its {embedded.duration_s:g} s (an "
+            "interrupted run): the closed loop runs as far (--set duration_s runs longer)",
+            file=sys.stderr,
+        )
+    else:
+        reached_s = embedded.duration_s
+    recorded = [f"seed={embedded.seed}", f"duration_s={reached_s!r}"]
     base = load_scenario(req.scenario) if req.scenario is not None else embedded
     overrides = [*recorded, *req.overrides]
     source = f"{req.scenario}" if req.scenario is not None else f"{req.bag} (embedded)"
@@ -565,7 +576,8 @@ def run_closed_loop(req: ReplayRequest, *, progress: bool = False) -> dict[str, 
 
     The scenario comes from the log's metadata (dvnfc logs) or `--scenario` (for a dvnfc log it
     must have the log's UAV ids), with `--set` overrides applied; the camera mode, seed and
-    duration are the recorded run's, so with no change the run's trajectories come back exactly.
+    duration are the recorded run's (an interrupted run's: as far as its log goes), so with no
+    change the run's trajectories come back exactly.
     The worker follows the scenario's keyframes, which is what produced the log's ground truth.
     `--to S` ends the simulation at S s; `--from` and `--topics` are refused (the world starts at
     its beginning, the UAVs are the scenario's). `--trace` is written from the new run's log.
