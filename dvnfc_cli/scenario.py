@@ -833,6 +833,33 @@ def _check_faults(sc: Scenario) -> None:
             raise _Invalid(f"{base}.sigma_m", f"must be >= 0, got {f.sigma_m!r}")
         if f.mode not in FAILURE_MODES:
             raise _Invalid(f"{base}.mode", f"{f.mode!r} is not one of: {', '.join(FAILURE_MODES)}")
+    _check_shadowed_faults(sc.faults)
+
+
+def _check_shadowed_faults(faults: Sequence[config.FaultConfig]) -> None:
+    """An entry that can never take effect is a mistake, not a no-op: an odom_noise entry whose
+    UAVs and window an earlier one covers (the first entry whose window holds the time wins; the
+    events would still say the later one started), a second uav_failure of one UAV."""
+
+    def covers(a: config.FaultConfig, b: config.FaultConfig) -> bool:
+        lo_a = -math.inf if a.from_s is None else a.from_s
+        hi_a = math.inf if a.to_s is None else a.to_s
+        lo_b = -math.inf if b.from_s is None else b.from_s
+        hi_b = math.inf if b.to_s is None else b.to_s
+        return (a.uav is None or a.uav == b.uav) and lo_a <= lo_b and hi_b <= hi_a
+
+    for j, b in enumerate(faults):
+        for i, a in enumerate(faults[:j]):
+            if a.kind is not b.kind:
+                continue
+            if b.kind is config.FaultKind.ODOM_NOISE and covers(a, b):
+                raise _Invalid(
+                    _idx("faults", j),
+                    f"never applies: faults[{i}] comes first and covers its UAVs and window (the first "
+                    f"odom_noise entry whose window holds the time wins); list faults[{j}] before it",
+                )
+            if b.kind is config.FaultKind.UAV_FAILURE and a.uav == b.uav:
+                raise _Invalid(_idx("faults", j), f"{b.uav} already fails in faults[{i}]")
 
 
 def _check_expect(sc: Scenario) -> None:

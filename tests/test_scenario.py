@@ -1227,3 +1227,40 @@ def test_a_tracker_horizon_the_mpc_cannot_solve_is_refused(tmp_path: Path) -> No
 
     sc = load_scenario(_write(tmp_path, BASE), ["tracker.horizon_s=1000"])
     FlightController(sc.uav_model, sc.tracker, np.zeros(3), 0.0)  # the largest one builds
+
+
+@pytest.mark.parametrize(
+    ("faults", "message"),
+    [
+        (
+            "[{kind: odom_noise, sigma_m: 0.1}, "
+            "{kind: odom_noise, uav: uav1, sigma_m: 0.5, from_s: 0, to_s: 5}]",
+            "faults[1]: never applies: faults[0] comes first and covers its UAVs and window",
+        ),
+        (
+            "[{kind: odom_noise, uav: uav1, sigma_m: 0.1, from_s: 0, to_s: 10}, "
+            "{kind: odom_noise, uav: uav1, sigma_m: 0.5, from_s: 2, to_s: 5}]",
+            "faults[1]: never applies: faults[0]",
+        ),
+        (
+            "[{kind: uav_failure, uav: uav2, at_s: 5}, {kind: uav_failure, uav: uav2, at_s: 8}]",
+            "faults[1]: uav2 already fails in faults[0]",
+        ),
+    ],
+)
+def test_a_fault_that_can_never_apply_is_refused(tmp_path: Path, faults: str, message: str) -> None:
+    with pytest.raises(ScenarioError, match=re.escape(message)):
+        load_scenario(_write(tmp_path, BASE), [f"faults={faults}"])
+
+
+def test_faults_that_do_apply_in_order_are_kept(tmp_path: Path) -> None:
+    """The windowed entry first, then the global one: each applies somewhere."""
+    sc = load_scenario(
+        _write(tmp_path, BASE),
+        [
+            "faults=[{kind: odom_noise, uav: uav1, sigma_m: 0.5, from_s: 0, to_s: 5}, "
+            "{kind: odom_noise, uav: uav2, sigma_m: 0.3, from_s: 2, to_s: 4}, "
+            "{kind: odom_noise, sigma_m: 0.1}]"
+        ],
+    )
+    assert len(sc.faults) == 3
