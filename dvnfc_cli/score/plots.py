@@ -257,9 +257,15 @@ def _time_markers(ax: Axes, d: RunData) -> None:
     after the run's end (a run shorter than the approach) would stretch the time axis past the data."""
     end = _run_end_s(d)
     if end is None or d.approach_s <= end:
-        ax.axvline(d.approach_s, color="k", lw=0.8, ls=":")
+        ax.axvline(d.approach_s, color="k", lw=0.8, ls=":", label=f"formation starts ({d.approach_s:g} s)")
     if d.first_motion_s is not None and (end is None or d.first_motion_s <= end):
-        ax.axvline(d.first_motion_s, color=HUMAN_COLOR, lw=0.8, ls=":")
+        ax.axvline(
+            d.first_motion_s,
+            color=HUMAN_COLOR,
+            lw=0.8,
+            ls=":",
+            label=f"worker walks ({d.first_motion_s:g} s)",
+        )
 
 
 def _plot_estimate_error(ax: Axes, d: RunData) -> None:
