@@ -838,6 +838,7 @@ def write_comparison_plots(
                 out_dir / f"golden-{name}.png",
                 title=f"{golden.scenario}: {name} against the golden ({golden.path})",
                 labels=("expected", "actual"),
+                bounds_m={k: v for k, v in golden.tolerance.for_trajectory(name).items() if k.endswith("_m")},
             )
         )
     return written

@@ -9,7 +9,7 @@ give the same PNG bytes with the same matplotlib version.
 from __future__ import annotations
 
 import textwrap
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import matplotlib
@@ -343,13 +343,15 @@ def plot_trajectory_comparison(
     *,
     labels: Sequence[str] = ("reference", "estimate"),
     errors: tuple[ArrayLike, ArrayLike] | None = None,
+    bounds_m: Mapping[str, float] | None = None,
 ) -> Path:
     """Reference vs estimate (seconds, (N, 3) metres): paths in top view, x/y/z against time for
     both, and the error norm against time: `errors` (stamps in s, errors in m) when given (the
     APE's matched pairs, so the legend's RMSE and max are the printed ones), else
     ||p_est - p_ref(t_est)|| with the reference linearly interpolated at the estimate's stamps
     inside its time range. `labels` names the two (e.g. `("expected", "actual")` for a golden
-    check). Returns the path written."""
+    check); `bounds_m` (a golden's `rmse_m`, `max_m`) are drawn on the difference, whose scale then
+    reaches them (a difference of 1e-15 m does not fill the panel). Returns the path written."""
     tr, pr = _as_traj(t_ref, p_ref, "reference trajectory")
     te, pe = _as_traj(t_est, p_est, "estimated trajectory")
     lr, le = labels[0], labels[1]
@@ -406,7 +408,10 @@ def plot_trajectory_comparison(
             ax_err.plot(
                 t_err, err, color=DIFF_COLOR, lw=1.2, label=f"RMSE {rmse:.4f} m, max {err.max():.4f} m"
             )
-            ax_err.set_ylim(bottom=0.0)
+            for (name, bound), style in zip(sorted((bounds_m or {}).items()), ("--", ":"), strict=False):
+                ax_err.axhline(bound, color="k", lw=0.8, ls=style, label=f"tolerance {name} {bound:g} m")
+            top = max([float(err.max()), *(bounds_m or {}).values(), 1e-3])  # at least 1 mm of scale
+            ax_err.set_ylim(0.0, 1.05 * top)
             _legend(ax_err)
         else:
             _no_data(ax_err)
