@@ -217,3 +217,18 @@ def test_a_set_that_an_option_overrides_is_refused(overrides: tuple[str, ...], m
 
     with pytest.raises(InputError, match=message):
         _check(CompareRequest(scenarios=("team_of_two",), duration_s=2.0, overrides=overrides))
+
+
+def test_the_table_fits_a_narrow_terminal_and_says_what_it_left_out() -> None:
+    from dvnfc_cli.commands.compare import TABLE_METRICS, GroupStats, format_table
+
+    stats = {m: (0.123456, 0.01, 3) for m, _, _ in TABLE_METRICS}
+    groups = [GroupStats("tower_inspection", v, runs=3, passed=3, stats=stats) for v in ("dvnfc", "rigid")]
+    full = format_table(groups)
+    assert max(len(line) for line in full.splitlines()) > 100  # every column
+    narrow = format_table(groups, width=80)
+    lines = narrow.splitlines()
+    assert max(len(line) for line in lines[:-1]) <= 80
+    assert lines[0].split()[:4] == ["scenario", "variant", "pass", "visibility_any"]
+    assert lines[-1].startswith("(not shown at this width: ") and "compare.md has every column" in lines[-1]
+    assert format_table(groups, width=10_000) == full

@@ -472,15 +472,30 @@ def _table_rows(groups: Sequence[GroupStats]) -> tuple[list[str], list[list[str]
     return header, body
 
 
-def format_table(groups: Sequence[GroupStats]) -> str:
-    """The comparison as aligned text (what the command prints)."""
+MIN_TABLE_METRICS = 2
+"""Metric columns a narrow terminal's table keeps at least (visibility_any, visibility_all)."""
+
+
+def format_table(groups: Sequence[GroupStats], width: int | None = None) -> str:
+    """The comparison as aligned text (what the command prints). With `width` (a terminal's), the
+    last metric columns are left out until the table fits, and a line names them: a table wider
+    than the terminal wraps into something no one can read (compare.md has every column)."""
     header, body = _table_rows(groups)
-    widths = [max(len(r[i]) for r in [header, *body]) for i in range(len(header))]
+    rows = [header, *body]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
+    keep = len(header)
+    while width is not None and keep > 3 + MIN_TABLE_METRICS and sum(widths[:keep]) + 2 * (keep - 1) > width:
+        keep -= 1
     lines = [
-        "  ".join(c.ljust(w) if i < 3 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True)))
-        for r in [header, *body]
+        "  ".join(
+            c.ljust(w) if i < 3 else c.rjust(w)
+            for i, (c, w) in enumerate(zip(r[:keep], widths[:keep], strict=True))
+        )
+        for r in rows
     ]
-    lines.insert(1, "  ".join("-" * w for w in widths))
+    lines.insert(1, "  ".join("-" * w for w in widths[:keep]))
+    if keep < len(header):
+        lines.append(f"(not shown at this width: {', '.join(header[keep:])}; compare.md has every column)")
     return "\n".join(line.rstrip() for line in lines)
 
 
@@ -775,7 +790,8 @@ def _run_jobs(
     atomic.write_text(json_path, json.dumps(report, indent=2, sort_keys=True, allow_nan=False) + "\n")
     if stopped_by is not None:
         raise Interrupted.with_finished("compare", f"{len(rows)} of {len(jobs)} runs", csv_path, stopped_by)
-    report["table"] = format_table(groups)
+    # on a terminal (the progress bar's), as wide as it is
+    report["table"] = format_table(groups, shutil.get_terminal_size().columns if req.progress else None)
     return report
 
 
