@@ -195,7 +195,7 @@ def detect(
         str, typer.Option(help="orange | blue | gray | red | FILE.yaml with custom HSV ranges.")
     ] = "orange",
     annotate: Annotated[
-        Path | None, typer.Option(help="Write annotated copies (contour, centroid) into this directory.")
+        Path | None, typer.Option(help="Write annotated copies (contour, box, centroid) into this directory.")
     ] = None,
     min_area_px: Annotated[
         int | None,

@@ -256,20 +256,27 @@ def failed_result(file: str, error: str) -> dict[str, Any]:
 
 
 def annotate(image_bgr: NDArray[np.uint8], blob: Blob | None) -> NDArray[np.uint8]:
-    """A copy of the image with the blob's contour, bounding box and centroid drawn."""
+    """A copy of the image with the blob's bounding box (yellow), contour (green) and centroid
+    (magenta cross), each over a black outline so that it shows on any background, the orange
+    uniform included."""
     out = image_bgr.copy()
     h, w = out.shape[:2]
     thick = max(1, round(min(h, w) / 240))
+    halo = thick + 2
     if blob is None:
-        cv2.putText(
-            out, "no blob", (5, 15 * thick), cv2.FONT_HERSHEY_SIMPLEX, 0.4 * thick, (0, 0, 255), thick
-        )
+        org, scale = (5, 15 * thick), 0.4 * thick
+        cv2.putText(out, "no blob", org, cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), halo)
+        cv2.putText(out, "no blob", org, cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), thick)
         return out
     x, y, bw, bh = blob.bbox_px
-    cv2.rectangle(out, (x, y), (x + bw - 1, y + bh - 1), (255, 0, 0), thick)
-    cv2.drawContours(out, [blob.contour], -1, (0, 255, 0), thick)
-    u, v = blob.centroid_px
-    cv2.drawMarker(out, (round(u), round(v)), (0, 0, 255), cv2.MARKER_CROSS, 6 * thick + 4, thick)
+    u, v = round(blob.centroid_px[0]), round(blob.centroid_px[1])
+    size = 6 * thick + 4
+    black = (0, 0, 0)
+    yellow, green, magenta = (0, 255, 255), (0, 255, 0), (255, 0, 255)  # BGR
+    for width, (box, contour, cross) in ((halo, (black, black, black)), (thick, (yellow, green, magenta))):
+        cv2.rectangle(out, (x, y), (x + bw - 1, y + bh - 1), box, width)
+        cv2.drawContours(out, [blob.contour], -1, contour, width)
+        cv2.drawMarker(out, (u, v), cross, cv2.MARKER_CROSS, size, width)
     return out
 
 
