@@ -116,9 +116,9 @@ def test_annotate_writes_each_image_under_its_name(tmp_path: Path) -> None:
     assert drawn.shape == original.shape
     changed = np.any(drawn != original, axis=2)
     assert changed.any()
-    # the centroid marker (red) is drawn at the centroid, the contour (green) on the outline
+    # the centroid marker is drawn at the centroid, the contour (green) or the box (yellow) on the outline
     assert tuple(drawn[round(v), round(u)]) == (255, 0, 255)  # the magenta centroid cross (BGR)
-    assert tuple(drawn[60, 150]) == (0, 255, 0) or tuple(drawn[60, 150]) == (255, 0, 0)
+    assert tuple(drawn[60, 150]) in ((0, 255, 0), (0, 255, 255))
     assert not changed[5:50, 5:120].any()  # far from the blob nothing is touched
     assert len(report.errors) == 1 and "bad.png" in report.errors[0]
 
