@@ -266,6 +266,22 @@ def _time_markers(ax: Axes, d: RunData) -> None:
             ls=":",
             label=f"worker walks ({d.first_motion_s:g} s)",
         )
+    for k, u, t_fail in _failures(d):  # a failed UAV's line turns dotted from here on
+        ax.axvline(t_fail, color=uav_color(k), lw=0.8, ls="-.", label=f"{u} fails ({t_fail:g} s)")
+
+
+def _failures(d: RunData) -> list[tuple[int, str, float]]:
+    """(index, UAV, time) of each UAV that failed: its first control tick not active."""
+    ct = np.asarray(d.ctrl_t_s, dtype=np.float64)
+    if not ct.size:
+        return []
+    act = np.asarray(d.uav_active, bool).reshape(ct.size, len(d.uav_ids))
+    out = []
+    for k, u in enumerate(d.uav_ids):
+        off = np.flatnonzero(~act[:, k])
+        if off.size:
+            out.append((k, u, float(ct[off[0]])))
+    return out
 
 
 def _plot_estimate_error(ax: Axes, d: RunData) -> None:
