@@ -1097,10 +1097,19 @@ def _build(raw: Any, *, file: str, overrides: Sequence[str], base_dir: Path | No
     return sc
 
 
-def with_override_origins(err: ScenarioError, origins: Sequence[str]) -> ScenarioError | None:
-    """`err` with its `(after setting ...)` tail naming `origins` (the options the overrides
-    came from, one per override, e.g. `--set camera.vfov_deg`, `--duration`; repeats shown
-    once); None if it has no such tail."""
+def with_override_origins(
+    err: ScenarioError, overrides: Sequence[str], origins: Sequence[str]
+) -> ScenarioError | None:
+    """`err` naming the options its `overrides` came from (`origins[i]` for `overrides[i]`, e.g.
+    `--set camera.vfov_deg`, `--duration`): a field that an option other than --set gave its
+    value says `(from --duration)`, not `(from --set)`; an `(after setting ...)` tail names the
+    options (repeats once). None if neither applies."""
+    if FROM_SET in err.reason:
+        last = [i for i, o in enumerate(overrides) if override_key(o) == err.field]
+        if not last or origins[last[-1]].startswith("--set "):
+            return None
+        reason = err.reason.replace(FROM_SET, f" (from {origins[last[-1]]})")
+        return ScenarioError(reason, file=err.file, field=err.field)
     head, sep, _ = err.reason.partition(AFTER_SETTING)
     if not sep:
         return None

@@ -25,7 +25,6 @@ from dvnfc_cli.io.output_dir import claimed_output_dir
 from dvnfc_cli.io.paths import why_unwritable
 from dvnfc_cli.records import FloatArray, TeammateMessage
 from dvnfc_cli.scenario import (
-    FROM_SET,
     check_duration_option,
     dump_scenario_yaml,
     load_scenario,
@@ -274,11 +273,7 @@ def resolve_request(req: SimulateRequest) -> tuple[Path, Scenario]:
     try:
         return path, load_scenario(path, overrides)
     except ScenarioError as err:  # a field made invalid by them names the options they came from
-        option = {"seed": "--seed", "duration_s": "--duration"}.get(err.field or "")
-        if option is not None and option in origins and FROM_SET in err.reason:
-            reason = err.reason.replace(FROM_SET, f" (from {option})")
-            raise ScenarioError(reason, file=err.file, field=err.field) from None
-        named = with_override_origins(err, origins)
+        named = with_override_origins(err, overrides, origins)
         if named is None:
             raise
         raise named from None

@@ -263,11 +263,7 @@ def _load(path: Path, overrides: Sequence[str], grid_keys: Sequence[str], n_set:
             f"--set {override_key(o)}" if i < n_set else _origin(o, grid_keys)
             for i, o in enumerate(overrides)
         ]
-        last = [i for i, o in enumerate(overrides) if override_key(o) == field]
-        if last and last[-1] >= n_set and FROM_SET in reason:  # --duration's or --seeds' own value
-            reason = reason.replace(FROM_SET, f" (from {origins[last[-1]]})")
-            raise ScenarioError(reason, file=err.file, field=field) from None
-        named = with_override_origins(err, origins)
+        named = with_override_origins(err, overrides, origins)
         if named is None:
             raise
         raise named from None
