@@ -7,29 +7,18 @@ from __future__ import annotations
 import json
 from collections.abc import Generator, Sequence
 from pathlib import Path
-from types import TracebackType
 
 import pytest
 
 from dvnfc_cli.commands import compare as compare_cmd
 from dvnfc_cli.commands import sweep as sweep_cmd
 from dvnfc_cli.errors import Interrupted
+from dvnfc_cli.sweep.executors import LocalExecutor
 from dvnfc_cli.sweep.worker import JobResult, JobSpec, run_job
 
 
-class _StopsAfterOne:
-    """An executor that runs the first job in this process, then is stopped like a Ctrl-C."""
-
-    def __enter__(self) -> _StopsAfterOne:
-        return self
-
-    def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
-    ) -> None:
-        return None
-
-    def describe(self) -> str:
-        return "stops after one job"
+class _StopsAfterOne(LocalExecutor):
+    """The local executor, but it runs the first job in this process, then is stopped like a Ctrl-C."""
 
     def run(self, specs: Sequence[JobSpec]) -> Generator[JobResult, None, None]:
         yield run_job(specs[0])
