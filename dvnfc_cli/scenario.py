@@ -1269,7 +1269,7 @@ def _scenario_files(dirs: Sequence[Path | str] | None) -> Iterator[Path]:
 def _peek_info(path: Path) -> ScenarioInfo:
     """Name and description without full validation (an invalid file still lists)."""
     try:
-        raw = load_yaml(path.read_text(encoding="utf-8"))
+        raw = load_yaml(text_files.read_text(path, max_bytes=text_files.MAX_CONFIG_BYTES))
     except (OSError, UnicodeDecodeError, yaml.YAMLError):
         return ScenarioInfo(path.stem, path, "(unreadable)")
     if not isinstance(raw, dict):

@@ -33,9 +33,8 @@ def read_text(path: Path, *, max_bytes: int) -> str:
 
     Opened without blocking, then read blocking: a FIFO nobody writes to reads as empty instead
     of waiting forever for a writer (one that is fed, `<(command)`, reads as usual)."""
-    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
-    fcntl.fcntl(fd, fcntl.F_SETFL, fcntl.fcntl(fd, fcntl.F_GETFL) & ~os.O_NONBLOCK)
-    with os.fdopen(fd, "rb") as f:
+    with os.fdopen(os.open(path, os.O_RDONLY | os.O_NONBLOCK), "rb") as f:
+        fcntl.fcntl(f.fileno(), fcntl.F_SETFL, fcntl.fcntl(f.fileno(), fcntl.F_GETFL) & ~os.O_NONBLOCK)
         data = f.read(max_bytes + 1)
     if len(data) > max_bytes:
         raise FileTooLarge(Path(path), max_bytes)
