@@ -119,25 +119,33 @@ def test_array_pickle_round_trips_arrays_exactly() -> None:
     assert back[1].P.tolist() == est.P.tolist() and back[1].t_ns == 3
 
 
-def test_registered_records_pickle_as_their_fields() -> None:
-    """The records the run log sink sends pickle as cls(*fields): every field back, equal, and a
-    shared object stays shared (the estimate a broadcast hands to two receivers)."""
+def test_packed_arrays_and_camera_ticks_keep_every_bit() -> None:
+    """What the sink hands the writer: float64 arrays as bytes and shape come back bit for bit
+    (NaN, -0.0, subnormals, a transposed view) and writable; a camera tick keeps what the log
+    writes of it, its mount only the first time."""
     import pickle
 
-    from dvnfc_cli.io import array_pickle, run_log  # noqa: F401 (run_log registers the records)
-    from dvnfc_cli.records import Blob, Detection, Estimate, TeammateMessage
+    from dvnfc_cli.io import array_pickle, run_log
+    from dvnfc_cli.records import Blob, DesiredPose, Detection, Estimate, Intrinsics, StackStep
+    from dvnfc_cli.sim.sinks import CameraTick
 
-    est = Estimate(t_ns=3, uav_id="u", x=np.arange(6.0), P=np.eye(6))
-    msgs = [TeammateMessage(received_ns=t, estimate=est, sender_p_world_m=np.ones(3)) for t in (5, 6)]
+    a = np.array([[np.nan, -0.0, np.inf], [1e-310, -1e308, 3.0]])
+    for arr in (a, a.T, np.eye(6)):
+        back = run_log._unpack_array(pickle.loads(array_pickle.dumps(run_log._pack_array(arr))))
+        assert back.tobytes() == np.ascontiguousarray(arr).tobytes() and back.shape == arr.shape
+        assert back.flags.writeable
     blob = Blob((1.5, 2.5), (1, 2, 3, 4), 12.0, np.zeros((0, 1, 2), np.int32), 4.0)
-    det = Detection(7, "u", blob, np.ones(3), np.eye(3))
-    data = array_pickle.dumps((msgs, det))
-    assert b"__dict__" not in data and b"_reconstructor" not in data
-    (m1, m2), d = pickle.loads(data)
-    assert m1.estimate is m2.estimate and m1.received_ns == 5 and m2.received_ns == 6
-    assert m1.estimate.P.tolist() == est.P.tolist() and m1.sender_desired_world_m is None
-    assert (
-        d.blob.centroid_px == (1.5, 2.5)
-        and d.blob.depth_m == 4.0
-        and d.cov_world_m2.tolist() == np.eye(3).tolist()
-    )
+    est = Estimate(t_ns=3, uav_id="u", x=np.arange(6.0), P=np.eye(6) * 0.1)
+    desired = DesiredPose(7, "u", np.ones(3), 0.5, 2.0, 9)
+    step = StackStep(7, "u", Detection(7, "u", blob, None, None), est, est, desired, 1.0)
+    K = Intrinsics.from_vfov(320, 240, 60.0)
+    tick = CameraTick(7, "u", None, None, K, np.eye(3), np.array([0.1, 0.0, -0.05]), step, True, False)
+    first = run_log.pack_camera_tick(tick, with_mount=True)
+    later = run_log.pack_camera_tick(tick, with_mount=False)
+    assert later.mount is None and first.mount is not None
+    assert run_log._unpack_array(first.mount[1]).tolist() == [0.1, 0.0, -0.05]
+    assert first.blob_seen and first.detection == (7, None, None)  # a blob, not placed
+    assert first.intrinsics == (320, 240, K.fx_px, K.fy_px, K.cx_px, K.cy_px)
+    assert first.fused is not None and run_log._unpack_array(first.fused[3]).tolist() == est.P.tolist()
+    assert first.desired is not None and first.desired[3:] == (0.5, 2.0, 9)
+    assert pickle.loads(array_pickle.dumps(first)) == first

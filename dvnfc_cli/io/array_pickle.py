@@ -1,23 +1,19 @@
-"""Pickling for the log writer's pipe with a compact form of numpy arrays and records.
+"""Pickling for the log writer's pipe with a compact form of numpy arrays.
 
 numpy's own reduce (protocol 5, pickle buffers) costs ~15 us per array, mostly fixed overhead;
 a batch of ten control ticks holds ~150 small arrays (estimates, covariances, camera mounts),
 so the main loop spent ~1.5 ms per batch pickling. Here an array is its bytes, dtype string and
 shape (~2 us), rebuilt writable and C-ordered on the other side, with the same values.
 
-Records (frozen dataclasses: a camera tick holds a dozen) pickle by default as their class and a
-state dict built for the occasion; `register_records` makes them their class and the tuple of
-their fields (rebuilt by calling the class): a batch of ten control ticks pickles ~13% faster.
+The run log sink sends its per-tick records as plain values (run_log.PackedCameraTick): the
+records themselves, pickled by class and state dict, were most of what the loop paid.
 """
 
 from __future__ import annotations
 
 import copyreg
-import dataclasses
 import io
-import operator
 import pickle
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -35,20 +31,6 @@ def _reduce_array(a: np.ndarray[Any, Any]) -> str | tuple[Any, ...]:
 
 _DISPATCH = copyreg.dispatch_table.copy()
 _DISPATCH[np.ndarray] = _reduce_array  # exact type only: subclasses keep numpy's reduce
-
-
-def register_records(*classes: type) -> None:
-    """Pickle instances of these dataclasses (exact type) as `cls(*fields)`."""
-    for cls in classes:
-        _DISPATCH[cls] = _record_reducer(cls)
-
-
-def _record_reducer(cls: type) -> Callable[[Any], tuple[type, tuple[Any, ...]]]:
-    names = [f.name for f in dataclasses.fields(cls) if f.init]
-    fields = operator.attrgetter(*names)
-    if len(names) == 1:
-        return lambda obj: (cls, (fields(obj),))
-    return lambda obj: (cls, fields(obj))
 
 
 def dumps(obj: object) -> bytes:

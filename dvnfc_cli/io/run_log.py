@@ -18,36 +18,101 @@ from __future__ import annotations
 import queue
 import threading
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from dvnfc_cli import __version__, records
 from dvnfc_cli.core.geometry import rot_to_quat
 from dvnfc_cli.io import cdr, rosmsg
-from dvnfc_cli.io.array_pickle import register_records
 from dvnfc_cli.io.mcap_log import McapLogWriter
 from dvnfc_cli.io.rosmsg import HUMAN_GT_TOPIC, UavTopics
 from dvnfc_cli.io.writer_process import WriterProcess, process_writer_available
 from dvnfc_cli.records import FloatArray, Odometry, TeammateMessage
 from dvnfc_cli.sim.sinks import CameraTick, UavTick
 
-register_records(  # what the sink hands to a writer process, as compactly as they pickle
-    CameraTick,
-    records.StackStep,
-    records.Detection,
-    records.Blob,
-    records.Estimate,
-    records.DesiredPose,
-    records.Intrinsics,
-    records.TeammateMessage,
-)
-
 STATUS_TOPIC = "/dvnfc/status"
 """Per control tick with a clearance sample: clearance per UAV and current collisions (JSON)."""
 CAMERA_TICK_TOPIC = "/dvnfc/camera_tick"
 """Per camera tick of a UAV: detected, ground-truth visibility, dropout (JSON). Wall-clock
 timings are never logged (payloads are deterministic); they go to summary.json."""
+
+
+PackedArray = tuple[bytes, tuple[int, ...]]
+"""A float64 array as its bytes and shape: pickles in a fraction of an array's reduce."""
+
+
+def _pack_array(a: FloatArray) -> PackedArray:
+    arr = np.asarray(a, dtype=np.float64)
+    return arr.tobytes(), arr.shape
+
+
+def _unpack_array(packed: PackedArray) -> FloatArray:
+    """The array `_pack_array` packed, bit for bit (writable, C order)."""
+    data, shape = packed
+    return np.frombuffer(bytearray(data), dtype=np.float64).reshape(shape)
+
+
+def _pack_optional(a: FloatArray | None) -> PackedArray | None:
+    return None if a is None else _pack_array(a)
+
+
+def _unpack_optional(packed: PackedArray | None) -> FloatArray | None:
+    return None if packed is None else _unpack_array(packed)
+
+
+class PackedCameraTick(NamedTuple):
+    """What the run log needs of a CameraTick, in plain values: a camera tick's records (the
+    stack's step, its detection's blob and contour, its local estimate) pickled as they are
+    cost the loop ~18 us a tick; this form about a fifth of it."""
+
+    t_ns: int
+    uav_id: str
+    rgb: np.ndarray | None
+    depth_mm: np.ndarray | None
+    rgb_compressed: tuple[str, bytes] | None
+    intrinsics: tuple[int, int, float, float, float, float]
+    mount: tuple[PackedArray, PackedArray] | None
+    """(R_body_cam, p_body_cam_m) with the UAV's first camera tick, None after it."""
+    detection: tuple[int, PackedArray | None, PackedArray | None]
+    """(t_ns, p_world_m, cov_world_m2) of the detection."""
+    blob_seen: bool
+    """The detector found a colour blob (placed or not); a detection read back from a log
+    (replay) has lost its blob, not had none."""
+    fused: tuple[int, str, PackedArray, PackedArray] | None
+    """(t_ns, uav_id, x, P) of the fused estimate."""
+    desired: tuple[int, str, PackedArray, float, float, int] | None
+    """(t_ns, uav_id, p_world_m, yaw_rad, cost, iterations) of the desired pose."""
+    gated: bool
+    gt_visible: bool
+    dropped: bool
+
+
+def pack_camera_tick(tick: CameraTick, *, with_mount: bool) -> PackedCameraTick:
+    step = tick.step
+    det, fused, des, K = step.detection, step.fused, step.desired, tick.intrinsics
+    return PackedCameraTick(
+        t_ns=int(tick.t_ns),
+        uav_id=tick.uav_id,
+        rgb=tick.rgb,
+        depth_mm=tick.depth_mm,
+        rgb_compressed=tick.rgb_compressed,
+        intrinsics=(K.width_px, K.height_px, K.fx_px, K.fy_px, K.cx_px, K.cy_px),
+        mount=(_pack_array(tick.R_body_cam), _pack_array(tick.p_body_cam_m)) if with_mount else None,
+        detection=(int(det.t_ns), _pack_optional(det.p_world_m), _pack_optional(det.cov_world_m2)),
+        blob_seen=det.blob is not None or det.found,
+        fused=(
+            None if fused is None else (fused.t_ns, fused.uav_id, _pack_array(fused.x), _pack_array(fused.P))
+        ),
+        desired=(
+            None
+            if des is None
+            else (des.t_ns, des.uav_id, _pack_array(des.p_world_m), des.yaw_rad, des.cost, des.iterations)
+        ),
+        gated=step.gated,
+        gt_visible=tick.gt_visible,
+        dropped=tick.dropped,
+    )
 
 
 class ImageMode:
@@ -83,7 +148,6 @@ class RunLogEncoder:
                 (tp.desired_pose, rosmsg.POSE_STAMPED),
             ):
                 self.writer.declare(topic, msgtype)
-        self._mounts_written: set[str] = set()
         self._received_fragments: rosmsg.ReceivedFragments = {}
 
     def odom(
@@ -122,35 +186,48 @@ class RunLogEncoder:
         data = cdr.tf_message(t_ns, rosmsg.WORLD_FRAME, tp.base_frame, p_world_m, q_xyzw)
         self.writer.write(rosmsg.TF_TOPIC, rosmsg.TF_MESSAGE, t_ns, data)
 
-    def received(self, uav_id: str, msg: TeammateMessage) -> None:
+    def received(
+        self,
+        uav_id: str,
+        received_ns: int,
+        estimate: tuple[int, str, PackedArray, PackedArray],
+        sender_p_world_m: PackedArray,
+        sender_desired_world_m: PackedArray | None,
+    ) -> None:
+        """A teammate's message as `on_received` packed it."""
+        est_t_ns, sender, x, P = estimate
+        msg = TeammateMessage(
+            received_ns,
+            records.Estimate(est_t_ns, sender, _unpack_array(x), _unpack_array(P)),
+            _unpack_array(sender_p_world_m),
+            _unpack_optional(sender_desired_world_m),
+        )
         data = cdr.string(rosmsg.received_json(msg, self._received_fragments))
         self.writer.write(self.topics[uav_id].received, rosmsg.STRING, msg.received_ns, data)
 
-    def camera(self, tick: CameraTick) -> None:
-        tp = self.topics[tick.uav_id]
-        t = tick.t_ns
-        if tick.uav_id not in self._mounts_written:
-            self._mounts_written.add(tick.uav_id)
+    def camera(self, *fields: Any) -> None:
+        """One camera tick: the fields of its `pack_camera_tick`."""
+        tick = PackedCameraTick(*fields)
+        t, uid = tick.t_ns, tick.uav_id
+        tp = self.topics[uid]
+        if tick.mount is not None:  # the UAV's first camera tick
+            R_body_cam, p_body_cam_m = (_unpack_array(a) for a in tick.mount)
             self.writer.add_metadata(
-                f"camera_mount/{tick.uav_id}",
+                f"camera_mount/{uid}",
                 {
-                    "R_body_cam": rosmsg.dumps_canonical(tick.R_body_cam),
-                    "p_body_cam_m": rosmsg.dumps_canonical(tick.p_body_cam_m),
+                    "R_body_cam": rosmsg.dumps_canonical(R_body_cam),
+                    "p_body_cam_m": rosmsg.dumps_canonical(p_body_cam_m),
                 },
             )
             mount = cdr.tf_message(
-                t,
-                tp.base_frame,
-                tp.camera_frame,
-                np.asarray(tick.p_body_cam_m, dtype=np.float64).tolist(),
-                rot_to_quat(np.asarray(tick.R_body_cam, dtype=np.float64)).tolist(),
+                t, tp.base_frame, tp.camera_frame, p_body_cam_m.tolist(), rot_to_quat(R_body_cam).tolist()
             )
             self.writer.write(rosmsg.TF_STATIC_TOPIC, rosmsg.TF_MESSAGE, t, mount)
         self.writer.write(
             tp.camera_info,
             rosmsg.CAMERA_INFO,
             t,
-            cdr.camera_info(t, tick.intrinsics, frame_id=tp.camera_frame),
+            cdr.camera_info(t, records.Intrinsics(*tick.intrinsics), frame_id=tp.camera_frame),
         )
         if tick.rgb_compressed is not None and self.images != ImageMode.NONE:
             self.writer.write_msg(
@@ -170,32 +247,37 @@ class RunLogEncoder:
             self.writer.write_msg(
                 tp.depth, t, rosmsg.image_msg(t, tick.depth_mm, "16UC1", frame_id=tp.camera_frame)
             )
-        step = tick.step
-        det_msgs = cdr.detection(step.detection)
+        det_t_ns, det_p, det_cov = tick.detection
+        det = records.Detection(det_t_ns, uid, None, _unpack_optional(det_p), _unpack_optional(det_cov))
+        det_msgs = cdr.detection(det)
         if det_msgs is not None:
             self.writer.write(tp.detection, rosmsg.POINT_STAMPED, t, det_msgs[0])
             self.writer.write(tp.detection_covariance, rosmsg.POSE_COV_STAMPED, t, det_msgs[1])
-        if step.fused is not None:
-            est_msg, state_msg = cdr.human_estimate(step.fused)
+        if tick.fused is not None:
+            f_t_ns, f_uid, f_x, f_P = tick.fused
+            fused = records.Estimate(f_t_ns, f_uid, _unpack_array(f_x), _unpack_array(f_P))
+            est_msg, state_msg = cdr.human_estimate(fused)
             self.writer.write(tp.human_estimate, rosmsg.POSE_COV_STAMPED, t, est_msg)
             self.writer.write(tp.human_estimate_state, rosmsg.FLOAT64_MULTI_ARRAY, t, state_msg)
-        if step.desired is not None:
-            self.writer.write_msg(tp.desired_pose, t, rosmsg.desired_pose_msg(step.desired))
+        desired = None
+        if tick.desired is not None:
+            d_t_ns, d_uid, d_p, yaw_rad, cost, iterations = tick.desired
+            desired = records.DesiredPose(d_t_ns, d_uid, _unpack_array(d_p), yaw_rad, cost, iterations)
+            self.writer.write_msg(tp.desired_pose, t, rosmsg.desired_pose_msg(desired))
         self.writer.write(
             CAMERA_TICK_TOPIC,
             rosmsg.STRING,
             t,
             cdr.json(
                 {
-                    "uav": tick.uav_id,
-                    "detected": step.detection.found,
-                    # a detection read back from a log (replay) has lost its blob, not had none
-                    "blob": step.detection.blob is not None or step.detection.found,
-                    "gated": step.gated,
+                    "uav": uid,
+                    "detected": det.found,
+                    "blob": tick.blob_seen,
+                    "gated": tick.gated,
                     "gt_visible": tick.gt_visible,
                     "dropped": tick.dropped,
-                    "iterations": None if step.desired is None else step.desired.iterations,
-                    "cost": None if step.desired is None else step.desired.cost,
+                    "iterations": None if desired is None else desired.iterations,
+                    "cost": None if desired is None else desired.cost,
                 }
             ),
         )
@@ -291,6 +373,8 @@ class McapRunSink:
             raise ValueError(f"writer must be thread or process, not {writer!r}")
         self._pending: list[tuple[str, tuple[Any, ...]]] = []
         self._ticks_pending = 0
+        self._mounts_sent: set[str] = set()
+        """UAVs whose camera mount went to the log (with their first camera tick)."""
         self._closed = False
 
     def _call(self, name: str, *args: Any) -> None:
@@ -337,10 +421,20 @@ class McapRunSink:
         self._call("pose", HUMAN_GT_TOPIC, t_ns, p_world_m.tolist(), q_xyzw.tolist())
 
     def on_received(self, uav_id: str, msg: TeammateMessage) -> None:
-        self._call("received", uav_id, msg)
+        est = msg.estimate
+        self._call(
+            "received",
+            uav_id,
+            int(msg.received_ns),
+            (int(est.t_ns), est.uav_id, _pack_array(est.x), _pack_array(est.P)),
+            _pack_array(msg.sender_p_world_m),
+            _pack_optional(msg.sender_desired_world_m),
+        )
 
     def on_camera(self, tick: CameraTick) -> None:
-        self._call("camera", tick)
+        first = tick.uav_id not in self._mounts_sent
+        self._mounts_sent.add(tick.uav_id)
+        self._call("camera", *pack_camera_tick(tick, with_mount=first))
 
     def on_status(self, t_ns: int, clearance_m: dict[str, float], collisions: list[tuple[str, str]]) -> None:
         if clearance_m or collisions:
