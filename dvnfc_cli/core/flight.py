@@ -29,13 +29,15 @@ class FlightController:
 
     def look_at(self, p_current_m: FloatArray, p_target_m: FloatArray) -> None:
         """Yaw toward a target from where the UAV is now (keeps the worker in view in transit)."""
-        d = np.asarray(p_target_m, float)[:2] - np.asarray(p_current_m, float)[:2]
-        if float(np.hypot(d[0], d[1])) > 0.5:
-            self.tracker.set_goal(self.tracker.goal_p_world_m, float(np.arctan2(d[1], d[0])))
+        # scalars, with numpy's hypot and arctan2 (math's differ in the last bit now and then)
+        dx = np.float64(p_target_m[0]) - np.float64(p_current_m[0])
+        dy = np.float64(p_target_m[1]) - np.float64(p_current_m[1])
+        if float(np.hypot(dx, dy)) > 0.5:
+            self.tracker.set_goal_yaw(float(np.arctan2(dy, dx)))
 
     def turn(self, yaw_step_rad: float) -> None:
         """Turn the goal's yaw by `yaw_step_rad`, keeping its position (a search in place)."""
-        self.tracker.set_goal(self.tracker.goal_p_world_m, self.tracker.goal_yaw_rad + yaw_step_rad)
+        self.tracker.set_goal_yaw(self.tracker.goal_yaw_rad + yaw_step_rad)
 
     def step(
         self,

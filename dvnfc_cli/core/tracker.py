@@ -555,6 +555,10 @@ class MpcTracker:
         self.goal_p_world_m = np.asarray(p_world_m, dtype=float).reshape(3).copy()
         self.goal_yaw_rad = wrap_angle(float(yaw_rad))
 
+    def set_goal_yaw(self, yaw_rad: float) -> None:
+        """A new goal yaw, the goal position kept."""
+        self.goal_yaw_rad = wrap_angle(float(yaw_rad))
+
     def step(self, t_ns: int) -> TrackerReference:
         """Advance one control period (1 / rate_hz) and return the reference at its end: a new
         plan when one is due (every 1 / replan_hz, and whenever the goal moved), then one period

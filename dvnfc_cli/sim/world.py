@@ -558,6 +558,8 @@ class World:
         self._static_uav_group = np.array([1, 0, 1, 0, 0, 0], dtype=np.uint8)
         self._geomid = np.zeros(1, dtype=np.int32)
         self._dirty = True
+        self._posed_once = False
+        """Has a forward pass placed the geoms (the static ones never move after it)?"""
         self._states: dict[str, UavState] = {}
         """uav_state cache, cleared whenever the physics state changes."""
         self._state_row = {uid: i for i, uid in enumerate(self.uavs)}
@@ -683,6 +685,7 @@ class World:
         if self._dirty:
             mujoco.mj_forward(self.model, self.data)
             self._dirty = False
+            self._posed_once = True
 
     def _handle(self, uav_id: str) -> UavHandle:
         h = self.uavs.get(uav_id)
@@ -820,7 +823,8 @@ class World:
         """Is the segment from -> to free of static world geoms (ground, tower, walkways,
         obstacles, distractors)? The worker never blocks. With `include_uavs`, the UAVs' visual
         geoms block too, except those of `exclude_uav` (the observer)."""
-        self._sync()
+        if include_uavs or not self._posed_once:  # static geoms stay where the first pose put them
+            self._sync()
         a = np.asarray(p_from_m, dtype=np.float64).reshape(3)
         b = np.asarray(p_to_m, dtype=np.float64).reshape(3)
         v = b - a
