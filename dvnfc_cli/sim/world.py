@@ -86,6 +86,10 @@ UAV_FOOT_Z_M = UAV_FOOT_RADIUS_M - config.UAV_REST_HEIGHT_M
 """Landing feet: a UAV resting on the ground has its body origin config.UAV_REST_HEIGHT_M up."""
 
 
+_MOCAP_PARTS = ("torso", "leg_l", "leg_r", "arm_l", "arm_r")
+"""The worker's mocap bodies (`worker_<part>`), in the order set_human poses them."""
+
+
 @dataclass(frozen=True)
 class WorkerBody:
     """The worker's proportions in metres for a torso height of 1.0 m (scaled with it).
@@ -551,8 +555,9 @@ class World:
         )
         self._mocap = {
             name: int(m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"worker_{name}")])
-            for name in ("torso", "leg_l", "leg_r", "arm_l", "arm_r")
+            for name in _MOCAP_PARTS
         }
+        self._mocap_ids = np.array([self._mocap[name] for name in _MOCAP_PARTS], dtype=np.int64)
         self._body_scale = float(scenario.human.torso_height_m)
         self._static_group = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)
         self._static_uav_group = np.array([1, 0, 1, 0, 0, 0], dtype=np.uint8)
@@ -660,19 +665,20 @@ class World:
         ch, sh = math.cos(pose.heading_rad / 2.0), math.sin(pose.heading_rad / 2.0)
         cos_h, sin_h = math.cos(pose.heading_rad), math.sin(pose.heading_rad)
         c = pose.torso_center_m
-        d.mocap_pos[self._mocap["torso"]] = c
-        d.mocap_quat[self._mocap["torso"]] = (ch, 0.0, 0.0, sh)
-        limbs = (
-            ("leg_l", b.hip_y, b.hip_z, pose.hip_pitch_rad[0]),
-            ("leg_r", -b.hip_y, b.hip_z, pose.hip_pitch_rad[1]),
-            ("arm_l", b.shoulder_y, b.shoulder_z, pose.shoulder_pitch_rad[0]),
-            ("arm_r", -b.shoulder_y, b.shoulder_z, pose.shoulder_pitch_rad[1]),
+        pos = [(c[0], c[1], c[2])]
+        quat = [(ch, 0.0, 0.0, sh)]
+        limbs = (  # in _MOCAP_PARTS order after the torso
+            (b.hip_y, b.hip_z, pose.hip_pitch_rad[0]),
+            (-b.hip_y, b.hip_z, pose.hip_pitch_rad[1]),
+            (b.shoulder_y, b.shoulder_z, pose.shoulder_pitch_rad[0]),
+            (-b.shoulder_y, b.shoulder_z, pose.shoulder_pitch_rad[1]),
         )
-        for name, y, zz, pitch in limbs:
+        for y, zz, pitch in limbs:
             cp, sp = math.cos(-pitch / 2.0), math.sin(-pitch / 2.0)
-            i = self._mocap[name]
-            d.mocap_pos[i] = (c[0] - sin_h * s * y, c[1] + cos_h * s * y, c[2] + s * (zz - 1.0))
-            d.mocap_quat[i] = (ch * cp, -sh * sp, ch * sp, sh * cp)
+            pos.append((c[0] - sin_h * s * y, c[1] + cos_h * s * y, c[2] + s * (zz - 1.0)))
+            quat.append((ch * cp, -sh * sp, ch * sp, sh * cp))
+        d.mocap_pos[self._mocap_ids] = pos  # one assignment each: five cost ~10 us a tick
+        d.mocap_quat[self._mocap_ids] = quat
         self.human_pose = pose
         self._dirty = True
         return pose
