@@ -23,6 +23,8 @@ from dvnfc_cli.errors import InputError
 from dvnfc_cli.records import Estimate, FloatArray
 
 NS_PER_S = 1_000_000_000
+FQ_CACHE_SIZE = 16
+"""Prediction steps whose F and Q a LocalKF keeps."""
 
 I3: FloatArray = np.eye(3)
 Z3: FloatArray = np.zeros((3, 3))
@@ -111,8 +113,9 @@ class LocalKF:
         self._last_nis: float | None = None
         self._nis_args: tuple[FloatArray, FloatArray, FloatArray, FloatArray] | None = None
         """(prior x, prior P, z, R) of the latest update, until last_nis is asked for."""
-        self._FQ_of_td: tuple[float, FloatArray, FloatArray] | None = None
-        """(td, F, Q) of the latest prediction: the camera's step repeats, so do they."""
+        self._FQ_of_td: dict[float, tuple[FloatArray, FloatArray]] = {}
+        """(F, Q) per step td: the camera's steps repeat (30 Hz on a 100 Hz clock: 0.04, 0.03,
+        0.03 s, ...), so do they. Bounded by FQ_CACHE_SIZE."""
         self.updates = 0
         self.misses = 0
         self.dropped_stale = 0
@@ -179,7 +182,9 @@ class LocalKF:
             self._initialise(t_ns, z, R)
         else:
             self._predict_to(t_ns)
-            self._nis_args = (self._x(), self._P(), z, R)  # last_nis is computed when asked for
+            # last_nis is computed when asked for, from the prior itself: filterpy's update and
+            # predict replace x and P with new arrays, never write into them
+            self._nis_args = (self._kf.x, self._kf.P, z, R)
             self._kf.update(z, R=R, H=H_POS)
         self.updates += 1
         self._t_meas_ns = t_ns
@@ -217,13 +222,15 @@ class LocalKF:
     def _predict_to(self, t_ns: int) -> None:
         assert self._t_filter_ns is not None
         td_s = (t_ns - self._t_filter_ns) / NS_PER_S
-        cached = self._FQ_of_td
-        if cached is None or cached[0] != td_s:
+        cached = self._FQ_of_td.get(td_s)
+        if cached is None:
             F, Q = cv_F(td_s), cv_Q(td_s, self.cfg.accel_sigma_mps2)
             F.setflags(write=False)
             Q.setflags(write=False)
-            cached = self._FQ_of_td = (td_s, F, Q)
-        self._kf.predict(F=cached[1], Q=cached[2])
+            if len(self._FQ_of_td) >= FQ_CACHE_SIZE:  # irregular stamps (a replayed bag)
+                self._FQ_of_td.clear()
+            cached = self._FQ_of_td[td_s] = (F, Q)
+        self._kf.predict(F=cached[0], Q=cached[1])
         self._t_filter_ns = t_ns
 
     def _x(self) -> FloatArray:
