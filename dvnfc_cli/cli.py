@@ -363,10 +363,15 @@ def replay_bag(
             f"replayed {summary['source']} -> {summary['run_dir']}: {m['steps']} stack steps, "
             f"{m['frames']} frames, {m['detections']} detections{blobs}{rmse}"
         )
-        from dvnfc_cli.commands.score import format_failure
+        if m.get("human_rmse_m") is not None:  # scored from the log's truth: the table, as simulate
+            from dvnfc_cli.commands.simulate import format_metric_rows
 
-        for f in summary["failures"]:
-            typer.echo(f"  {format_failure(f)}")
+            typer.echo("\n".join(format_metric_rows(m, summary["failures"])))
+        else:
+            from dvnfc_cli.commands.score import format_failure
+
+            for f in summary["failures"]:
+                typer.echo(f"  {format_failure(f)}")
     if not summary["pass"]:  # judged by the scenario's expect, like simulate: exit 1 on a miss
         raise typer.Exit(1)
 

@@ -102,6 +102,12 @@ def test_open_loop_replay_is_judged_by_the_logs_expect_like_score(
     lifted = runner.invoke(app, [*args, "--set", "expect={collisions_max: 0}", "--json"])
     assert lifted.exit_code == 0, lifted.stderr
     assert json.loads(lifted.stdout)["pass"] is True
+    # on a terminal: the metric table of a scored replay, its misses marked as simulate marks them
+    shown = runner.invoke(app, ["replay", "bag", str(geometric_log), "--out", str(tmp_path / "txt")])
+    assert shown.exit_code == 1
+    rows = {line.split()[0]: line for line in shown.stdout.splitlines() if line.startswith("  ")}
+    assert f"{m['human_rmse_m']:.4g}" in rows["human_rmse_m"] and "FAIL" not in rows["human_rmse_m"]
+    assert "FAIL" in rows["settling_time_s"]
 
 
 def test_open_loop_replay_shows_a_progress_bar_on_a_terminal(

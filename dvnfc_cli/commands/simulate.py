@@ -505,14 +505,21 @@ def _write_run_summary(
     return summary
 
 
-def format_summary(summary: dict[str, Any]) -> str:
-    """A short human table of a run's metrics and verdict."""
-    lines = [f"run {summary['run_dir']}  scenario {summary['scenario']}  seed {summary['seed']}"]
-    fails = {f["metric"]: f for f in summary["failures"]}
-    for name, value in sorted(summary["metrics"].items()):
+def format_metric_rows(metrics: dict[str, Any], failures: list[dict[str, Any]]) -> list[str]:
+    """One line per metric, sorted by name: its value ("-" for null) and FAIL with the bound it missed."""
+    fails = {f["metric"]: f for f in failures}
+    lines = []
+    for name, value in sorted(metrics.items()):
         shown = "-" if value is None else (f"{value:.4g}" if isinstance(value, float) else str(value))
         mark = f"  FAIL ({fails[name]['bound']})" if name in fails else ""
         lines.append(f"  {name:<28} {shown:>12}{mark}")
+    return lines
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """A short human table of a run's metrics and verdict."""
+    lines = [f"run {summary['run_dir']}  scenario {summary['scenario']}  seed {summary['seed']}"]
+    lines += format_metric_rows(summary["metrics"], summary["failures"])
     verdict = "PASS" if summary["pass"] else ("PARTIAL" if summary["partial"] else "FAIL")
     lines.append(f"{verdict}  ({summary['duration_s']:.1f} s simulated in {summary['wall_s']:.1f} s)")
     return "\n".join(lines)
