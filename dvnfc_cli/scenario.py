@@ -482,6 +482,9 @@ MAX_MAGNITUDE_BY_UNIT: tuple[tuple[str, float], ...] = (
 about 11 days), rates, speeds. Far beyond any real scenario, and far from where the run's
 arithmetic overflows (`duration_s: 1e308` has no integer count of ticks, a standoff of 1e300 m
 a singular cost), which would otherwise fail mid-run instead of here."""
+MAX_MAGNITUDE_OTHER = 1e9
+"""The largest magnitude of any other number but the seed (gains, weights, pixels, counts): a
+gain of 1e300 made NaN thrusts mid-run."""
 
 
 def check_duration_option(duration_s: float | None) -> None:
@@ -509,9 +512,9 @@ def _numbers(value: Any, path: str) -> Iterator[tuple[str, float]]:
 def _check_magnitudes(sc: Scenario) -> None:
     for field, v in _numbers(sc, ""):
         name = field.rsplit(".", 1)[-1].split("[", 1)[0]  # uavs[0].start_m[2] -> start_m
-        for suffix, top in MAX_MAGNITUDE_BY_UNIT:
-            if name.endswith(suffix) and abs(v) > top:
-                raise _Invalid(field, f"must be within +-{top:.12g}, got {v!r}")
+        top = next((t for suffix, t in MAX_MAGNITUDE_BY_UNIT if name.endswith(suffix)), MAX_MAGNITUDE_OTHER)
+        if name != "seed" and abs(v) > top:
+            raise _Invalid(field, f"must be within +-{top:.12g}, got {v!r}")
 
 
 def _check_extent(sc: Scenario) -> None:

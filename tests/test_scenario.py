@@ -665,6 +665,7 @@ def test_bad_overrides(tmp_path: Path, override: str, field: str, message: str) 
         ("sim.odom_sigma_m=1e300", "sim.odom_sigma_m", "100000"),
         ("uav_model.arm_m=2e5", "uav_model.arm_m", "100000"),
         ("human.path[1].t_s=2e6", "human.path[1].t_s", "1000000"),
+        ("uav_model.kx=1e300", "uav_model.kx", "1000000000"),  # unitless: NaN thrusts mid-run
     ],
 )
 def test_numbers_beyond_their_units_bound_are_refused(
@@ -676,6 +677,7 @@ def test_numbers_beyond_their_units_bound_are_refused(
     assert info.value.field == field
     assert f"must be within +-{top}, got " in info.value.reason
     load_scenario(_write(tmp_path, BASE), ["duration_s=1e6", "controller.standoff_m=1e4"])  # the bounds hold
+    load_scenario(_write(tmp_path, BASE), ["seed=12345678901234"])  # a seed is any integer
 
 
 def test_a_duration_option_beyond_the_bound_names_the_option() -> None:
