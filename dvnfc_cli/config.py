@@ -105,9 +105,9 @@ class DetectorConfig:
     reference_short_side_px: int | None = 240
     """open_px, close_px and min_area_px are stated for frames whose short side is this long (the
     onboard 320x240 camera). A larger frame (a real camera's bag, a photo) gets them scaled by its
-    short side over this, s: the closing by s, so the stripes stay bridged at full resolution;
-    the opening by sqrt(s) and the area by s, so speckle is still removed but a small worker in a
-    large photo is not (kernels to the nearest odd size). null: use them as given at any size."""
+    short side over this, s: the closing by s (to the nearest odd size), so the stripes stay
+    bridged at full resolution; the area by s; the opening not at all (speckle is per pixel), so
+    a small worker in a large photo keeps his limbs. null: use them as given at any size."""
     body_half_depth_m: float = 0.12
     """Back-projected surface point is moved this far along the ray to the torso centre."""
     max_candidates: int = 3

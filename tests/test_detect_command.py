@@ -250,21 +250,21 @@ def test_pixel_sizes_scale_with_the_image_short_side() -> None:
     base = DetectorConfig()  # 3 / 7 px, 20 px^2, stated for 320x240 frames
     assert scaled_detector_config(base, 240, 320) == base
     assert scaled_detector_config(base, 120, 160) == base  # never below the stated sizes
-    # s = 2: the closing by s, the speckle opening by sqrt(s) (4.24), both to the nearest odd
-    # size, the smallest blob by s
+    # s = 2: the closing by s to the nearest odd size, the smallest blob by s, the speckle
+    # opening as it is (speckle is per pixel)
     big = scaled_detector_config(base, 480, 640)
-    assert (big.open_px, big.close_px, big.min_area_px) == (5, 15, 40)
+    assert (big.open_px, big.close_px, big.min_area_px) == (3, 15, 40)
     assert big.reference_short_side_px is None  # stated for this size now
-    photo = scaled_detector_config(base, 3000, 4000)  # s = 12.5, sqrt(s) = 3.54
-    assert (photo.open_px, photo.close_px, photo.min_area_px) == (11, 87, 250)
+    photo = scaled_detector_config(base, 3000, 4000)  # s = 12.5
+    assert (photo.open_px, photo.close_px, photo.min_area_px) == (3, 87, 250)
     fixed = DetectorConfig(reference_short_side_px=None)
     assert scaled_detector_config(fixed, 3000, 4000) is fixed
 
 
 def test_a_small_striped_worker_in_a_12_megapixel_photo_is_found_whole(tmp_path: Path) -> None:
     """A worker 162 px tall in a 4000x3000 photo (5% of its height): the bands between his
-    stripes are 17-32 px and his legs 22 px wide. The speckle opening, scaled by sqrt(s) to 11 px,
-    keeps them (scaled by s it would be 37 px and erase him), the closing bridges the stripes and
+    stripes are 17-32 px and his legs 22 px wide. The speckle opening (3 px, not scaled) keeps
+    them (scaled by s it would be 37 px and erase him), the closing bridges the stripes and
     the gap between the legs: one blob, torso and legs."""
     img = np.full((3000, 4000, 3), (40, 130, 60), np.uint8)  # grass green (BGR)
     x, y = 2400, 1700
@@ -283,6 +283,39 @@ def test_a_small_striped_worker_in_a_12_megapixel_photo_is_found_whole(tmp_path:
     assert found["centroid_px"][0] == pytest.approx(us.mean(), abs=2.0)
     assert found["centroid_px"][1] == pytest.approx(vs.mean(), abs=3.0)
     assert detect_images([path], open_px=37, close_px=87, min_area_px=3125).results[0]["found"] is False
+
+
+def test_a_worker_60_px_tall_in_a_12_megapixel_photo_is_found_and_speckle_is_not(tmp_path: Path) -> None:
+    """2% of the image height: 2-px stripes cut his torso into 6-8 px bands, his arms are 4 px
+    and legs 6 px wide. An opening scaled with the image (sqrt(s): 11 px) erased all of it; the
+    3 px one keeps him, and the scaled closing makes him one blob. Orange speckle (single pixels,
+    2% of the frame) is still rejected."""
+    rng = np.random.default_rng(3)
+    img = np.full((3000, 4000, 3), (40, 130, 60), np.uint8)
+    x, y = 1500, 900
+    img[y : y + 21, x : x + 15] = ORANGE_BGR  # torso
+    for yy in (y + 7, y + 14):
+        img[yy : yy + 2, x : x + 15] = (245, 245, 245)
+    img[y : y + 20, x - 4 : x] = ORANGE_BGR  # arms
+    img[y : y + 20, x + 15 : x + 19] = ORANGE_BGR
+    img[y + 21 : y + 48, x : x + 6] = ORANGE_BGR  # legs
+    img[y + 21 : y + 48, x + 9 : x + 15] = ORANGE_BGR
+    orange = (img == np.array(ORANGE_BGR, np.uint8)).all(axis=2)
+    speckle = rng.random(img.shape[:2]) < 0.02
+    speckle[y - 200 : y + 250, x - 200 : x + 220] = False
+    img[speckle] = ORANGE_BGR
+    path = tmp_path / "far.png"
+    assert cv2.imwrite(str(path), img)
+    found = detect_images([path]).results[0]
+    assert found["found"] is True
+    assert found["bbox_px"] == [x - 4, y, 23, 48]
+    vs, us = np.nonzero(orange)
+    assert found["centroid_px"][0] == pytest.approx(us.mean(), abs=1.0)
+    assert found["centroid_px"][1] == pytest.approx(vs.mean(), abs=3.0)
+    assert detect_images([path], open_px=11, close_px=87, min_area_px=250).results[0]["found"] is False
+    img[y : y + 48, x - 4 : x + 19] = (40, 130, 60)  # the worker gone: the speckle is no blob
+    assert cv2.imwrite(str(path), img)
+    assert detect_images([path]).results[0]["found"] is False
 
 
 def test_a_photograph_sized_uniform_cut_by_wide_stripes_is_one_blob(tmp_path: Path) -> None:

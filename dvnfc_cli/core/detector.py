@@ -36,8 +36,8 @@ Documented rules:
 - Depth: the median of the finite, > 0 depth pixels inside the filled blob; None when none is.
 - Pixel sizes (open_px, close_px, min_area_px) are stated for frames whose short side is
   `reference_short_side_px` (240); a larger frame is searched with them scaled by its short side
-  over that, s (`scaled_config`: the closing by s, the opening by sqrt(s), kernels to the nearest
-  odd size, the area by s).
+  over that, s (`scaled_config`: the closing by s, to the nearest odd size, the area by s; the
+  opening is not scaled).
 - open_px and close_px are at most `MAX_MORPH_PX` (255) as configured (InputError otherwise): a
   square kernel costs its side in time per pixel and its area in memory (255: 0.35 s for a
   fully matching 12-megapixel frame; 1023: 4 s; 30000: 1.8 GB). That is larger than the whole
@@ -124,10 +124,12 @@ def scaled_config(cfg: DetectorConfig, height_px: int, width_px: int) -> Detecto
     with the reference cleared (they are now stated for this size).
 
     With s the short side over the reference: the closing, which bridges the uniform's white
-    stripes (their width grows with the image), scales by s; the opening and the smallest blob,
-    which reject sensor speckle (a per-pixel effect that does not grow with the image), scale by
-    sqrt(s) and s. A small worker in a large photo keeps its limbs and the bands between its
-    stripes: at 4000x3000 the opening is 11 px, not 37, and the smallest blob 250 px^2, not 3125.
+    stripes (their width grows with the image), scales by s; the opening, which rejects sensor
+    speckle (a per-pixel effect that does not grow with the image), stays as it is; the
+    smallest blob scales by s. A small worker in a large photo keeps its limbs and the bands
+    between its stripes: at 4000x3000 the opening is 3 px (scaled by sqrt(s), 11 px, it erased
+    a 60-100 px tall worker's 2-px-striped bands and 5-8 px limbs), and the smallest blob
+    250 px^2, not 3125.
     """
     ref = cfg.reference_short_side_px
     if ref is None:
@@ -137,7 +139,6 @@ def scaled_config(cfg: DetectorConfig, height_px: int, width_px: int) -> Detecto
         return cfg
     return replace(
         cfg,
-        open_px=_odd_kernel(cfg.open_px, math.sqrt(s)),
         close_px=_odd_kernel(cfg.close_px, s),
         min_area_px=round(cfg.min_area_px * s),
         reference_short_side_px=None,
