@@ -190,7 +190,11 @@ def _summary_on_interrupt(json_out: bool) -> Iterator[None]:
 
 @app.command()
 def detect(
-    inputs: Annotated[list[Path], typer.Argument(help="Image files or directories of images.")],
+    inputs: Annotated[
+        # not click's readable check: an unreadable input is that input's error line, not the run's
+        list[Path],
+        typer.Argument(help="Image files or directories of images.", readable=False),
+    ],
     profile: Annotated[
         str, typer.Option(help="orange | blue | gray | red | FILE.yaml with custom HSV ranges.")
     ] = "orange",
@@ -224,22 +228,29 @@ def detect(
     A file that cannot be read gets one line on stderr naming it; the others are still detected,
     the JSON lists it as not found with an "error", and the exit code is 2.
     """
-    from dvnfc_cli.commands.detect import detect_images, format_report
+    from dvnfc_cli.commands.detect import detect_images, format_report, progress_bar
 
-    report = detect_images(
-        inputs,
-        profile=profile,
-        min_area_px=min_area_px,
-        open_px=open_px,
-        close_px=close_px,
-        annotate_dir=annotate,
-    )
+    show, close_bar = progress_bar(is_tty() and not json_out)
+    try:
+        report = detect_images(
+            inputs,
+            profile=profile,
+            min_area_px=min_area_px,
+            open_px=open_px,
+            close_px=close_px,
+            annotate_dir=annotate,
+            progress=show,
+        )
+    finally:
+        close_bar()
     if json_out:
         print_json(report.results)
     else:
         typer.echo(format_report(report))
     for line in report.errors:
         typer.echo(f"dvnfc: error: {line}", err=True)
+    if report.stopped is not None:  # the images done are printed above; exit 130 (143)
+        raise report.stopped
     if report.errors:
         raise typer.Exit(2)
 

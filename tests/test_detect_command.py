@@ -381,3 +381,59 @@ def test_an_image_larger_than_opencv_reads_is_one_plain_line(tmp_path: Path) -> 
     (err,) = report.errors
     assert err.startswith(f"{bomb}: image too large: OpenCV reads at most") and "Assertion" not in err
     assert report.results[1]["centroid_px"] == pytest.approx([u, v], abs=0.05)  # the rest is kept
+
+
+def test_odd_inputs_each_get_their_own_line(tmp_path: Path) -> None:
+    """A pipe is not a missing file; an empty --profile is not the current directory; a file
+    name that is not UTF-8 is annotated (OpenCV crashed on it: only the suffix goes to it), and
+    each annotated copy is named in the JSON (two inputs called x.png become x.png, x-2.png)."""
+    import os
+
+    fifo = tmp_path / "pipe.png"
+    os.mkfifo(fifo)
+    report = detect_images([fifo])
+    assert report.errors == [f"{fifo}: not a regular file (a device, pipe or socket)"]
+    with pytest.raises(InputError, match="empty profile name"):
+        detect_images([fifo], profile=" ")
+    for d in ("a", "b"):
+        (tmp_path / d).mkdir()
+        write_worker(tmp_path / d / "x.png")
+    odd = os.fsdecode(os.fsencode(str(tmp_path / "a")) + b"/c\xff.png")
+    write_worker(tmp_path / "plain.png")  # (cv2.imwrite itself crashes on the odd name)
+    (tmp_path / "plain.png").rename(odd)
+    out = tmp_path / "ann"
+    report = detect_images([tmp_path / "a", tmp_path / "b"], annotate_dir=out)
+    assert report.errors == []
+    assert [Path(r["annotated"]).name for r in report.results] == [Path(odd).name, "x.png", "x-2.png"]
+    assert all(
+        cv2.imdecode(np.fromfile(r["annotated"], np.uint8), cv2.IMREAD_COLOR) is not None
+        for r in report.results
+    )
+
+
+def test_ctrl_c_keeps_the_images_done(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ctrl-C in the third image: the two done are in the report (and printed by the CLI, which
+    then exits 130), their annotated copies written."""
+    from dvnfc_cli.core.detector import Detector
+
+    for i in range(4):
+        write_worker(tmp_path / f"w{i}.png")
+    real = Detector.find_blob
+    calls = [0]
+
+    def find_blob(self: Detector, *args: object, **kw: object) -> object:
+        calls[0] += 1
+        if calls[0] == 3:
+            raise KeyboardInterrupt
+        return real(self, *args, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(Detector, "find_blob", find_blob)
+    report = detect_images([tmp_path], annotate_dir=tmp_path / "ann")
+    assert isinstance(report.stopped, KeyboardInterrupt)
+    assert [Path(r["file"]).name for r in report.results] == ["w0.png", "w1.png"]
+    assert sorted(p.name for p in (tmp_path / "ann").iterdir()) == ["w0.png", "w1.png"]
+    calls[0] = 0
+    result = CliRunner().invoke(app, ["detect", str(tmp_path), "--json"])
+    assert result.exit_code == 130, result.output
+    assert [Path(r["file"]).name for r in json.loads(result.stdout)] == ["w0.png", "w1.png"]
+    assert "dvnfc: interrupted" in result.stderr

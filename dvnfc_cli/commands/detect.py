@@ -71,6 +71,9 @@ class DetectReport:
     results: list[dict[str, Any]] = field(default_factory=list)
     errors: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    stopped: KeyboardInterrupt | None = None
+    """The Ctrl-C (or SIGTERM) that ended the run early: the results are those of the images
+    done before it (their annotated copies are written); the caller re-raises it."""
 
 
 def expand_inputs(inputs: Sequence[Path]) -> list[tuple[Path | None, str | None]]:
@@ -81,14 +84,18 @@ def expand_inputs(inputs: Sequence[Path]) -> list[tuple[Path | None, str | None]
     for p in inputs:
         path = Path(p)
         if path.is_dir():
-            named = sorted(
-                (
-                    c
-                    for c in path.iterdir()
-                    if c.suffix.lower() in IMAGE_SUFFIXES and not c.name.startswith(".")
-                ),
-                key=lambda c: c.name,
-            )
+            try:
+                named = sorted(
+                    (
+                        c
+                        for c in path.iterdir()
+                        if c.suffix.lower() in IMAGE_SUFFIXES and not c.name.startswith(".")
+                    ),
+                    key=lambda c: c.name,
+                )
+            except OSError as err:
+                out.append((None, f"{path}: cannot list the directory: {err.strerror or err}"))
+                continue
             for c in named:
                 if c.is_file():
                     out.append((c, None))
@@ -102,6 +109,8 @@ def expand_inputs(inputs: Sequence[Path]) -> list[tuple[Path | None, str | None]
             out.append((path, None))
         elif _broken_link(path):
             out.append((path, f"{path}: broken symbolic link"))
+        elif path.exists():
+            out.append((path, f"{path}: not a regular file (a device, pipe or socket)"))
         else:
             out.append((path, f"{path}: no such file or directory"))
     return out
@@ -289,6 +298,7 @@ def detect_images(
     close_px: int | None = None,
     annotate_dir: Path | None = None,
     on_warning: Callable[[str], None] | None = _print_warning,
+    progress: Callable[[int, int], None] | None = None,
 ) -> DetectReport:
     """Detect the worker blob in each image. Bad option or profile -> InputError naming it (before
     any input is read); bad images -> `errors`; decoder complaints about images that still
@@ -297,7 +307,9 @@ def detect_images(
     With all three pixel sizes None, the onboard ones are used, scaled with each image's short
     side (`DetectorConfig.reference_short_side_px`). Giving any of them turns the scaling off:
     the given sizes and the onboard defaults for the others are used as they are, at any size.
-    `open_px` and `close_px` are at most MAX_MORPH_PX (255)."""
+    `open_px` and `close_px` are at most MAX_MORPH_PX (255). `progress(done, total)` is called
+    before each input and once at the end. A KeyboardInterrupt (Ctrl-C, SIGTERM) ends the run
+    with what is done so far, the report's `stopped`."""
     check_detect_options(min_area_px, open_px, close_px)
     if annotate_dir is not None and annotate_dir.exists() and not annotate_dir.is_dir():
         raise InputError(f"--annotate {annotate_dir}: exists and is not a directory")
@@ -328,34 +340,45 @@ def detect_images(
 
     detector: Detector | None = None  # built for the first image there is
     used_names: set[str] = set()
-    for path, failed in items:
-        if failed is not None or path is None:
-            fail(path, failed or "")
-            continue
-        if detector is None:
-            detector = Detector(ranges, cfg)
+    stopped: KeyboardInterrupt | None = None
+    try:
+        for done, (path, failed) in enumerate(items):
+            if progress is not None:
+                progress(done, len(items))
+            if failed is not None or path is None:
+                fail(path, failed or "")
+                continue
+            if detector is None:
+                detector = Detector(ranges, cfg)
+                if annotate_dir is not None:
+                    try:
+                        annotate_dir.mkdir(parents=True, exist_ok=True)
+                    except OSError as err:
+                        errors.append(
+                            f"{annotate_dir}: cannot create the annotation directory: {err.strerror or err}"
+                        )
+                        annotate_dir = None
+            try:
+                image = read_image_bgr(path, warn)
+                blob = detector.find_blob(image, "bgr8")
+            except ImageError as err:
+                fail(path, str(err) if str(err).startswith(str(path)) else f"{path}: {err}")
+                continue
+            result = blob_result(str(path), blob)
             if annotate_dir is not None:
-                try:
-                    annotate_dir.mkdir(parents=True, exist_ok=True)
-                except OSError as err:
-                    errors.append(
-                        f"{annotate_dir}: cannot create the annotation directory: {err.strerror or err}"
-                    )
-                    annotate_dir = None
-        try:
-            image = read_image_bgr(path, warn)
-            blob = detector.find_blob(image, "bgr8")
-        except ImageError as err:
-            fail(path, str(err) if str(err).startswith(str(path)) else f"{path}: {err}")
-            continue
-        results.append(blob_result(str(path), blob))
-        if annotate_dir is not None:
-            name = path.name if cv2.haveImageWriter(path.name) else f"{path.name}.png"
-            target = _unique_target(annotate_dir, name, used_names)
-            error = _write_annotated(target, path, annotate(image, blob))
-            if error is not None:
-                errors.append(error)
-    return DetectReport(results=results, errors=errors, warnings=warnings)
+                name = path.name if _has_image_writer(path.suffix) else f"{path.name}.png"
+                target = _unique_target(annotate_dir, name, used_names)
+                error = _write_annotated(target, path, annotate(image, blob))
+                if error is not None:
+                    errors.append(error)
+                else:  # which copy is whose, when two inputs share a name (x.png, x-2.png)
+                    result["annotated"] = str(target)
+            results.append(result)
+        if progress is not None:
+            progress(len(items), len(items))
+    except KeyboardInterrupt as err:  # what is done so far is reported; the image being read is not
+        stopped = err
+    return DetectReport(results=results, errors=errors, warnings=warnings, stopped=stopped)
 
 
 def _write_annotated(target: Path, source: Path, image: NDArray[np.uint8]) -> str | None:
@@ -384,6 +407,12 @@ def _write_annotated(target: Path, source: Path, image: NDArray[np.uint8]) -> st
     return None
 
 
+def _has_image_writer(suffix: str) -> bool:
+    """Can OpenCV encode an image by this file suffix? Only the suffix goes to OpenCV, and only
+    an ASCII one: a file name that is not valid UTF-8 (held as surrogate escapes) crashed it."""
+    return suffix.isascii() and len(suffix) > 1 and bool(cv2.haveImageWriter(f"x{suffix}"))
+
+
 def _unique_target(directory: Path, name: str, used: set[str]) -> Path:
     candidate, n = name, 1
     stem, suffix = Path(name).stem, Path(name).suffix
@@ -392,6 +421,37 @@ def _unique_target(directory: Path, name: str, used: set[str]) -> Path:
         candidate = f"{stem}-{n}{suffix}"
     used.add(candidate)
     return directory / candidate
+
+
+def progress_bar(enabled: bool) -> tuple[Callable[[int, int], None] | None, Callable[[], None]]:
+    """A progress bar on stderr for `detect_images(progress=...)`: (update, close). Drawn from
+    the second input on (one image needs none); (None, no-op) when not enabled."""
+    if not enabled:
+        return None, lambda: None
+    from tqdm import tqdm
+
+    bars: list[Any] = []
+
+    def update(done: int, total: int) -> None:
+        if not bars and total >= 2:
+            bars.append(
+                tqdm(
+                    total=total,
+                    unit="image",
+                    file=sys.stderr,
+                    dynamic_ncols=True,
+                    leave=False,
+                    bar_format="{percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} images  {elapsed}<{remaining}",
+                )
+            )
+        if bars:
+            bars[0].update(done - bars[0].n)
+
+    def close() -> None:
+        if bars:
+            bars[0].close()
+
+    return update, close
 
 
 def format_report(report: DetectReport) -> str:

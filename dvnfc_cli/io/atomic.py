@@ -38,9 +38,9 @@ def replacing(path: Path) -> Iterator[Path]:
 def _temporary_name(name: str) -> str:
     """`.NAME.PID.tmp`, or a short hashed name where that would pass the 255-byte name limit."""
     tmp = f".{name}.{os.getpid()}.tmp"
-    if len(tmp.encode()) <= NAME_MAX:
+    if len(os.fsencode(tmp)) <= NAME_MAX:  # the bytes on disk (a non-UTF-8 name's included)
         return tmp
-    return f".dvnfc-{hashlib.sha256(name.encode()).hexdigest()[:16]}.{os.getpid()}.tmp"
+    return f".dvnfc-{hashlib.sha256(os.fsencode(name)).hexdigest()[:16]}.{os.getpid()}.tmp"
 
 
 def write_bytes(path: Path, data: bytes) -> None:

@@ -37,6 +37,10 @@ def load_profile(name_or_path: str | Path) -> tuple[HsvRange, ...]:
     key = text.strip().lower()
     if key in PROFILES:
         return PROFILES[key]
+    if not key:  # Path("") is the current directory
+        raise InputError(
+            f"empty profile name: expected one of {', '.join(PROFILES)} or a YAML file of HSV ranges"
+        )
     path = Path(text)
     if not path.is_file():
         if path.is_dir():
