@@ -216,6 +216,15 @@ def test_unknown_uav_is_exit_2(rec: Recorded) -> None:
     assert code == 2 and "uav9" in err and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.parametrize(
+    "option", [["--uav", "uav1"], ["--align", "sim3"], ["--t-max-diff", "0.5"], ["--t-offset", "5"]]
+)
+def test_ape_options_without_against_are_exit_2(rec: Recorded, option: list[str]) -> None:
+    code, out, err = _invoke("score", str(rec.run), *option)
+    assert code == 2 and out == "" and err.strip().endswith("; add --against"), err
+    assert option[0] in err and len(err.strip().splitlines()) == 1
+
+
 # --------------------------------------------------------------------------- plots and report
 
 

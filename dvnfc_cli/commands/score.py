@@ -164,6 +164,15 @@ def _check_options(req: ScoreRequest) -> None:
         raise InputError(f"--t-offset must be finite, not {req.offset_s!r}")
     if req.plot is not None and req.plot.suffix.lower() != ".png":
         raise InputError(f"--plot {req.plot}: the figure is written as PNG: give a file name ending in .png")
+    if req.against is None:  # the APE's own options mean nothing without its reference
+        for given, name in (
+            (req.uav is not None, "--uav chooses the estimate that --against compares"),
+            (req.align != AlignMode.NONE.value, "--align aligns the estimate to --against's reference"),
+            (req.max_diff_s != DEFAULT_MAX_DIFF_S, "--t-max-diff associates poses with --against's"),
+            (req.offset_s != 0.0, "--t-offset shifts the estimate against --against's reference"),
+        ):
+            if given:
+                raise InputError(f"{name}; add --against")
 
 
 def score_tum(req: ScoreRequest) -> dict[str, Any]:
@@ -263,8 +272,6 @@ def score_run(req: ScoreRequest) -> dict[str, Any]:
         ape_res, against = _ape(req, ref, est)
         result["ape"] = ape_res.to_json()
         result["against"] = against
-    elif req.uav is not None:
-        raise InputError("--uav chooses the estimate that --against compares; add --against")
     result["failures"] = [{k: _json_number(v) for k, v in f.items()} for f in failures]
     result["pass"] = not failures
 
