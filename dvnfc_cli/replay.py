@@ -70,6 +70,8 @@ from dvnfc_cli.records import (
     TeammateMessage,
 )
 from dvnfc_cli.scenario import scenario_from_yaml
+from dvnfc_cli.sim.comms import CommsModel
+from dvnfc_cli.sim.faults import FaultSchedule
 from dvnfc_cli.stack import OnboardStack
 
 CAMERA_TICK_TOPIC = "/dvnfc/camera_tick"
@@ -296,6 +298,10 @@ class Replayer:
             uid: u.tf_odom for uid, u in self.streams.uavs.items() if u.tf_odom is not None
         }
         self._tf = TfBuffer()
+        self.comms = self._simulated_comms()
+        """The comms model between the replayed stacks of a bag that recorded no teammates'
+        messages (another project's multi-UAV bag), None where the log has them (or one UAV)."""
+        self._next_broadcast_ns: dict[str, float] = {}
         self.stop_requested = False
         """Set from a signal handler: the next step raises KeyboardInterrupt (between two
         messages, never inside the stack's compiled kernels)."""
@@ -394,6 +400,47 @@ class Replayer:
                 "frames go through the detector only (blobs, nothing placed in the world); name one "
                 f"in --topics MAP.yaml as uavs.{uid}.odom (a topic, or tf:PARENT->CHILD)"
             )
+
+    def _simulated_comms(self) -> CommsModel | None:
+        """As on board (DESIGN 2): each UAV broadcasts its fused estimate at
+        `fusion.comm_rate_hz`, delivered to its teammates `fusion.comm_latency_s` later with
+        `fusion.comm_drop_prob` drops (the scenario's seed), when the log has no teammates'
+        messages of any UAV to replay: without them the stacks of a bag with several UAVs would
+        never fuse (a teammate that never sees the worker would never have an estimate)."""
+        if len(self.uav_ids) < 2 or not self.cfg.fusion.enabled:
+            return None
+        if any(self.streams.uavs[u].topic("received") is not None for u in self.uav_ids):
+            return None
+        seed = self.scenario.seed if self.scenario is not None else 0
+        faults = FaultSchedule(self.scenario.faults if self.scenario is not None else ())
+        return CommsModel(self.cfg.fusion, faults, np.random.default_rng(seed))
+
+    def _deliver_teammates(self, t_ns: int) -> None:
+        """Hand the simulated comms' messages due by log time t_ns to their recipients."""
+        assert self.comms is not None
+        for rid, msg in self.comms.deliver(t_ns):
+            self.stacks[rid].on_teammate(msg)
+            self.counters.received += 1
+            if self.on_received is not None:
+                self.on_received(rid, t_ns, msg)
+
+    def _broadcast(self, rs: ReplayStep) -> None:
+        """After a UAV's stack step: its broadcast, when one is due on its comm clock."""
+        assert self.comms is not None
+        uid, t_ns = rs.step.uav_id, rs.step.t_ns
+        stack = self.stacks[uid]
+        due = self._next_broadcast_ns.get(uid, float(t_ns))  # its clock starts at its first step
+        est = stack.outgoing()
+        if t_ns < due or est is None or stack.odom is None:
+            return
+        period_ns = 1e9 / self.cfg.fusion.comm_rate_hz
+        while due <= t_ns:  # the next slot of its clock (frame jitter keeps the rate)
+            due += period_ns
+        self._next_broadcast_ns[uid] = due
+        desired = stack.last_desired
+        self.comms.broadcast(
+            t_ns, est, stack.odom.p_world_m, self.uav_ids, None if desired is None else desired.p_world_m
+        )
 
     # -- stepping -------------------------------------------------------------------------------
 
@@ -528,6 +575,8 @@ class Replayer:
             topic, _msgtype, t_ns, msg = item
             for text in complaints:  # the image decoded: it is used, and what was wrong is said
                 self._warn(topic, t_ns, f"{topic} at t={t_ns} ns: {text}")
+            if self.comms is not None:  # teammates' messages due by now, before this input
+                self._deliver_teammates(t_ns)
             try:
                 if isinstance(decoded_image, DvnfcError):
                     raise decoded_image
@@ -535,9 +584,15 @@ class Replayer:
             except DvnfcError as err:
                 self._warn(topic, t_ns, f"{topic} at t={t_ns} ns: {err}")
                 continue
-            yield from out
+            yield from self._with_broadcasts(out)
         for uid in self.uav_ids:  # the log ended before their depth came: they go without
-            yield from self._generic_frames(uid, flush=True)
+            yield from self._with_broadcasts(self._generic_frames(uid, flush=True))
+
+    def _with_broadcasts(self, steps: Sequence[ReplayStep]) -> Iterator[ReplayStep]:
+        for rs in steps:
+            if self.comms is not None:
+                self._broadcast(rs)
+            yield rs
 
     def intrinsics(self, uid: str) -> Intrinsics:
         """The UAV's latest camera_info, or the configured camera's pinhole model."""

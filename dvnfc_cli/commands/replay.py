@@ -142,6 +142,14 @@ def _say_streams(replayer: Replayer, own_log: bool) -> None:
     print(f"dvnfc: {replayer.streams.brief()}", file=sys.stderr)
     for note in replayer.mount_notes:
         print(f"dvnfc: {note}", file=sys.stderr)
+    if replayer.comms is not None:
+        f = replayer.cfg.fusion
+        print(
+            f"dvnfc: no teammates' messages in the log: the stacks exchange estimates as on board "
+            f"({f.comm_rate_hz:g} Hz, {f.comm_latency_s * 1e3:g} ms latency, {f.comm_drop_prob:g} drops; "
+            "fusion.* of --set)",
+            file=sys.stderr,
+        )
     for w in (*replayer.streams.warnings, *replayer.stream_warnings):
         print(f"dvnfc: warning: {w}", file=sys.stderr)
 
@@ -425,6 +433,7 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
                         "frames_without_odometry": replayer.counters.frames_without_odometry,
                         "duplicate_frames": replayer.counters.duplicate_frames,
                         "warnings": dict(replayer.counters.warnings),
+                        **({"comms": replayer.comms.counters()} if replayer.comms is not None else {}),
                     },
                     "streams": replayer.streams.to_dict(),
                     "pass": why is None,
