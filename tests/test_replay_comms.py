@@ -74,3 +74,12 @@ def test_a_dvnfc_log_replays_its_recorded_messages_not_simulated_ones(tmp_path: 
     summary, _stamps, err = _replay(DATASET, tmp_path / "own", "--to", "1")
     assert "comms" not in summary["counters"] and summary["counters"]["received"] > 0
     assert "exchange estimates" not in err
+
+
+def test_score_of_a_foreign_bags_replay_says_why_it_cannot(foreign: Path, tmp_path: Path) -> None:
+    """The replay's log carries the defaults it ran with, so `score` reads it as a run log and
+    names what is missing: the worker's truth, which no other project's bag has."""
+    _replay(foreign, tmp_path / "rp")
+    scored = runner.invoke(app, ["score", str(tmp_path / "rp")])
+    assert scored.exit_code == 2
+    assert "cannot score without the worker's truth (a replay of another project's bag" in scored.stderr

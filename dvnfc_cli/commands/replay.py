@@ -246,6 +246,8 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
     meta: dict[str, dict[str, str]] = {"replay": {"source": str(req.bag), "mode": "open-loop"}}
     if replayer.scenario is not None:
         meta["scenario"] = {"yaml": ran_yaml, "name": name}
+    else:  # what `score` reads its expectations from (not a scenario a closed loop could re-run)
+        meta["replay"]["defaults_scenario_yaml"] = ran_yaml
     stops = StopSignals()  # Ctrl-C or SIGTERM: the replay stops between two log messages
 
     def stop_replay() -> None:

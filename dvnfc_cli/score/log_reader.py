@@ -99,9 +99,12 @@ def resolve_run_log(path: Path) -> Path:
 
 def _scenario_from_metadata(meta: dict[str, dict[str, str]], path: Path) -> Scenario:
     entry = meta.get("scenario")
-    if not entry or "yaml" not in entry:
-        raise BagError("not a dvnfc run log: no 'scenario' metadata with the resolved scenario", path=path)
-    return scenario_from_yaml(entry["yaml"], source=f"{path} (metadata 'scenario')")
+    if entry and "yaml" in entry:
+        return scenario_from_yaml(entry["yaml"], source=f"{path} (metadata 'scenario')")
+    defaults = meta.get("replay", {}).get("defaults_scenario_yaml")
+    if defaults is not None:  # a replay of another project's bag: the defaults its stacks ran with
+        return scenario_from_yaml(defaults, source=f"{path} (metadata 'replay.defaults_scenario_yaml')")
+    raise BagError("not a dvnfc run log: no 'scenario' metadata with the resolved scenario", path=path)
 
 
 def _read_summary(run_dir: Path) -> dict[str, Any] | None:
@@ -149,8 +152,15 @@ def load_run(path: Path) -> LoadedRun:
         # what it is, a partial run (its summary says so) that reached 0 s
         if rosmsg.HUMAN_GT_TOPIC not in present and reader.message_count > 0:
             damage = f" (the log is {reader.damage})" if reader.damage else ""
+            foreign = (
+                " (a replay of another project's bag has none: its summary.json holds the metrics "
+                "that need none)"
+                if "defaults_scenario_yaml" in meta.get("replay", {})
+                else ""
+            )
             raise BagError(
-                f"no {rosmsg.HUMAN_GT_TOPIC} topic: cannot score without the worker's truth{damage}", path=log
+                f"no {rosmsg.HUMAN_GT_TOPIC} topic: cannot score without the worker's truth{damage}{foreign}",
+                path=log,
             )
         wanted = [
             t
