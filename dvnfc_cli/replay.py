@@ -275,6 +275,8 @@ class Replayer:
         from dvnfc_cli.io.profiles import load_profile
 
         ranges = load_profile(cfg.detector.profile)
+        self._colour_only = not any(r.h_min == 0 and r.s_min == 0 for r in ranges)
+        """No range of the profile admits a grey pixel (H = S = 0): mono images cannot match."""
         geometry = (
             world_geometry(self.scenario.world) if self.scenario is not None else world_geometry_empty()
         )
@@ -723,6 +725,13 @@ class Replayer:
                 )
         elif kind == "image":
             _t, array, encoding = decoded_image if decoded_image is not None else rosmsg.image_from_msg(msg)
+            if self._colour_only and getattr(array, "ndim", 3) == 2:
+                self._warn_once(
+                    topic,
+                    "mono",
+                    f"{encoding} images have no colour: detector.profile {self.cfg.detector.profile} "
+                    "finds nothing in them (only a profile matching grey pixels, such as gray, can)",
+                )
             if self._has_ticks:
                 pend.image = (t_ns, array, encoding)
             else:

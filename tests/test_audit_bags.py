@@ -425,6 +425,18 @@ def test_a_usb_cameras_yuyv_images_are_detected(tmp_path: Path) -> None:
     assert summary["metrics"]["detections"] == N and summary["counters"]["warnings"] == {}
 
 
+def test_mono_images_under_a_colour_profile_are_said_once(tmp_path: Path) -> None:
+    """A grey camera cannot show an orange uniform: one line for its stream, not silence; the
+    gray profile, which can match grey pixels, gets no such line."""
+    bag = write_ros2(tmp_path / "bag", _recoded("mono8"))
+    result, summary, _lines = replay_traced(bag, tmp_path / "o")
+    said = [line for line in result.stderr.splitlines() if "images have no colour" in line]
+    assert len(said) == 1 and "mono8" in said[0] and "detector.profile orange" in said[0]
+    assert summary["metrics"]["blobs"] == 0
+    result, _summary, _lines = replay_traced(bag, tmp_path / "g", "--set", "detector.profile=gray")
+    assert "images have no colour" not in result.stderr
+
+
 def test_per_message_warnings_are_capped_per_topic_and_all_counted(tmp_path: Path) -> None:
     """An unusable stream printed one line per message (tens of thousands in a real bag)."""
     from dvnfc_cli.replay import WARNINGS_PRINTED
