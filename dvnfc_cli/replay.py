@@ -739,7 +739,7 @@ class Replayer:
                 return self._generic_frames(uid)
         elif kind == "depth":
             _t, array, enc = decoded_image if decoded_image is not None else rosmsg.image_from_msg(msg)
-            depth = self._depth_m(array, enc)
+            depth = self._depth_m(array, enc, str(getattr(msg, "encoding", "") or getattr(msg, "format", "")))
             if self._has_ticks:
                 pend.depth = (t_ns, depth)
             else:
@@ -752,15 +752,15 @@ class Replayer:
         return []
 
     @staticmethod
-    def _depth_m(array: np.ndarray, encoding: str) -> np.ndarray:
-        """A decoded depth image as float32 metres (the decoder gives 16UC1 / 32FC1 in metres)."""
+    def _depth_m(array: np.ndarray, encoding: str, given: str = "") -> np.ndarray:
+        """A decoded depth image as float32 metres (the decoder gives 16UC1 / 32FC1 in metres);
+        `given`: the message's own encoding or format, which the error names."""
         if encoding in ("16UC1", "32FC1"):
             return np.asarray(array, dtype=np.float32)
         if encoding == "mono16" and array.ndim == 2:  # a 16-bit depth PNG or mono16 Image: millimetres
             return depth_mm_to_m(array)
-        raise ImageError(
-            f"a {encoding} image of shape {array.shape} is not depth (16UC1 or mono16 mm, 32FC1 m)"
-        )
+        what = f"{given} (decoded as {encoding})" if given and given != encoding else encoding
+        raise ImageError(f"a {what} image of shape {array.shape} is not depth (16UC1 or mono16 mm, 32FC1 m)")
 
     def _frame(
         self, uid: str, t_ns: int, image: np.ndarray, encoding: str, depth: np.ndarray | None
