@@ -317,6 +317,28 @@ def test_topic_map_asks_for_odometry_from_tf(tmp_path: Path) -> None:
     np.testing.assert_allclose(lines[2]["odom_p_world_m"], p2a + (p2b - p2a) * 19 / DT, atol=1e-15)
 
 
+def test_a_listed_uav_without_odom_gets_it_from_tf_and_its_mount_from_its_body_frame(tmp_path: Path) -> None:
+    """A map that names a UAV's camera but not its odometry: its pose from tf, as discovery
+    does; a map whose `odom: tf:` body frame is not named after the UAV (drone_a's frames for
+    uav1): the camera mount from that body frame's tf, not the configured camera."""
+    content = tf_content(ns="uav1")
+    bag = write_ros1(tmp_path / "tf.bag", content)
+    topics = tmp_path / "map.yaml"
+    topics.write_text("uavs:\n  uav1:\n    image: /camera/image_raw\n")
+    result, summary, _lines = replay_traced(bag, tmp_path / "o", "--topics", str(topics))
+    assert "odom from tf map -> uav1/odom -> uav1/base_footprint -> uav1/base_link" in result.stderr
+    assert summary["streams"]["uavs"]["uav1"]["odom_tf"]["chain"][-1] == "uav1/base_link"
+    t = T0 + 3
+    content = [
+        *tf_content(ns="drone_a"),
+        ("/tf_static", t, _tf([("drone_a/base_link", "cam", t, np.array([0.1, 0.0, -0.05]), Q_ID)])),
+    ]
+    bag = write_ros1(tmp_path / "tf2.bag", content)
+    topics.write_text("uavs:\n  uav1:\n    image: /camera/image_raw\n    odom: tf:map->drone_a/base_link\n")
+    result, _summary, _lines = replay_traced(bag, tmp_path / "o2", "--topics", str(topics))
+    assert "uav1: camera mount from tf drone_a/base_link -> cam" in result.stderr
+
+
 @pytest.mark.parametrize(
     ("value", "message"),
     [

@@ -59,7 +59,7 @@ import bisect
 import itertools
 import re
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from pathlib import Path
 from typing import Any, Final
@@ -542,9 +542,26 @@ def discover_streams(
             return None
         return scan_tf(reader, tf, tf_static, max_tf_messages=max_tf_messages)
 
+    def lacks_odometry(uavs: Mapping[str, UavStreams]) -> bool:
+        # a dvnfc log's poses are its /K/odom; its /tf is the ground truth a viewer draws, which
+        # must never stand in for the odometry the stack saw
+        return (
+            reader is not None
+            and bool(tf or tf_static)
+            and (not uavs or any(StreamKind.ODOM not in u.streams for u in uavs.values()))
+            and "dvnfc" not in reader.metadata()
+        )
+
     if mapping is not None:
         file = str(map_file or "<topics map>")
-        return _from_mapping(tlist, mapping, file, glob, tf, tf_static, log, tree)
+        mapped = _from_mapping(tlist, mapping, file, glob, tf, tf_static, log, tree)
+        frames = tree() if lacks_odometry(mapped.uavs) else None
+        if frames is None:
+            return mapped
+        # a listed UAV without `odom:` gets it from tf as a discovered one does (rule 4)
+        listed = dict(mapped.uavs)
+        notes = _add_tf_odometry(listed, frames, tlist, tf, tf_static, None)
+        return replace(mapped, uavs=listed, warnings=(*mapped.warnings, *notes))
     taken = {s.topic for s in glob.values()} | set(tf) | set(tf_static)
     warnings: list[str] = []
     ambiguous = [t.name for t in tlist if "|" in t.msgtype]
@@ -590,14 +607,7 @@ def discover_streams(
             else:
                 uid, why = "uav1", "one UAV (no UAV namespace in the log)"
             uavs[uid] = UavStreams(uid, streams, why)
-    if (
-        reader is not None
-        and (tf or tf_static)
-        and (not uavs or any(StreamKind.ODOM not in u.streams for u in uavs.values()))
-        # a dvnfc log's poses are its /K/odom; its /tf is the ground truth a viewer draws, which
-        # must never stand in for the odometry the stack saw
-        and "dvnfc" not in reader.metadata()
-    ):
+    if lacks_odometry(uavs):
         frames = tree()
         if frames is not None:
             warnings += _add_tf_odometry(uavs, frames, tlist, tf, tf_static, single_uav_id)
@@ -1107,7 +1117,8 @@ def find_camera_mounts(
     reader: LogReader, stream_map: StreamMap, *, max_tf_messages: int = 2000
 ) -> dict[str, CameraMount]:
     """Camera mounts of the UAVs whose base -> camera transform is in tf (static, or the first
-    `max_tf_messages` of /tf). Base frame: the odometry's child_frame_id, else `K/base_link`,
+    `max_tf_messages` of /tf). Base frame: the body frame of its pose from tf, the odometry's
+    child_frame_id, else `K/base_link`,
     `base_link`, `K/base_footprint`, `base_footprint`; camera frame: the image's frame_id."""
     tree = _TfTree()
     for topic in stream_map.tf_static_topics:
@@ -1132,6 +1143,8 @@ def find_camera_mounts(
         if not cam_frame:
             continue
         bases: list[str] = []
+        if u.tf_odom is not None:  # the body frame its pose comes from (`odom: tf:world->drone_a/base_link`)
+            bases.append(u.tf_odom.child.lstrip("/"))
         odom = u.get(StreamKind.ODOM)
         if odom is not None and odom.msgtype == rosmsg.ODOMETRY:
             child = str(getattr(_first(reader, odom.topic), "child_frame_id", "")).lstrip("/")
