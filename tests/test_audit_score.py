@@ -5,6 +5,7 @@ bound of a missing metric, and a golden comparison whose plots cannot be written
 from __future__ import annotations
 
 import copy
+import json
 import shutil
 from pathlib import Path
 from typing import Any
@@ -92,7 +93,7 @@ def test_plot_shifts_the_estimate_by_the_offset(tmp_path: Path, monkeypatch: pyt
     [
         ("1.0,0,0,0,0,0,0,1\n", "separated by commas"),
         ("1.0, 0, 0, 0, 0, 0, 0, 1\n", "separated by commas"),
-        ("\ufeff1.0 0 0 0 0 0 0 1\n", "byte-order mark"),
+        ("1.0 0 0 0 0 0 0 1\n\ufeff2.0 0 0 0 0 0 0 1\n", "byte-order mark inside the file"),
     ],
 )
 def test_tum_errors_say_what_is_wrong(tmp_path: Path, pair: tuple[Path, Path], text: str, hint: str) -> None:
@@ -100,7 +101,18 @@ def test_tum_errors_say_what_is_wrong(tmp_path: Path, pair: tuple[Path, Path], t
     bad.write_bytes(text.encode("utf-8"))
     code, out, err = _score(str(bad), "--against", str(pair[0]))
     assert code == 2 and out == ""
-    assert err.startswith(f"dvnfc: error: {bad}:1: ") and hint in err and err.count("\n") == 1
+    line = 2 if "inside" in hint else 1
+    assert err.startswith(f"dvnfc: error: {bad}:{line}: ") and hint in err and err.count("\n") == 1
+
+
+def test_a_byte_order_mark_at_the_start_is_not_data(tmp_path: Path, pair: tuple[Path, Path]) -> None:
+    """As evo reads it: the same APE with and without the mark Windows editors write."""
+    plain = json.loads(_score(str(pair[1]), "--against", str(pair[0]), "--json")[1])["ape"]
+    marked = tmp_path / "bom.tum"
+    marked.write_bytes(b"\xef\xbb\xbf" + pair[1].read_bytes())
+    code, out, err = _score(str(marked), "--against", str(pair[0]), "--json")
+    assert code == 0, err
+    assert json.loads(out)["ape"] == plain
 
 
 def test_nanosecond_stamps_from_zero_get_a_hint(tmp_path: Path, pair: tuple[Path, Path]) -> None:

@@ -239,13 +239,14 @@ class _Tags(HTMLParser):
 
 def test_plot_and_self_contained_report(rec: Recorded, tmp_path: Path) -> None:
     png, html = tmp_path / "run.png", tmp_path / "out" / "report.html"
-    code, _, err = _invoke(
+    code, out, err = _invoke(
         "score", str(rec.run), "--plot", str(png), "--report", str(html), "--against", str(rec.run)
     )
     assert code == 1, err
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    # with --against, the comparison as evo_ape --plot draws it, next to --plot
+    # with --against, the comparison as evo_ape --plot draws it, next to --plot (and named)
     ape_png = tmp_path / "run_ape.png"
+    assert f"plot {png}" in out and f"ape plot {ape_png}" in out
     assert ape_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and ape_png.read_bytes() != png.read_bytes()
     text = html.read_text()
     p = _Tags()

@@ -401,8 +401,8 @@ def format_score(result: Mapping[str, Any]) -> str:
         lines.append("  " + " ".join(_f(ape[k], 10) for k in keys))
     for f in result["failures"]:
         lines.append(format_failure(f))
-    for key in ("plot", "report"):
+    for key in ("plot", "ape_plot", "report"):
         if key in result:
-            lines.append(f"{key} {result[key]}")
+            lines.append(f"{key.replace('_', ' ')} {result[key]}")
     lines.append("PASS" if result["pass"] else "FAIL")
     return "\n".join(lines)

@@ -28,7 +28,7 @@ NANOSECOND_LIKE_S: Final = 1e12
 QUAT_NORM_TOL: Final = 1e-3
 _COLUMNS: Final = ("t", "x", "y", "z", "qx", "qy", "qz", "qw")
 _COMMAS_HINT: Final = " (separated by commas: TUM columns are separated by spaces)"
-_BOM_HINT: Final = " (the file starts with a UTF-8 byte-order mark; save it without one)"
+_BOM_HINT: Final = " (a UTF-8 byte-order mark inside the file: files joined together?)"
 
 
 def _error(path: object, reason: str, line: int | None = None) -> TrajectoryError:
@@ -133,7 +133,8 @@ def _parse_lines(path: object, lines: Iterable[str]) -> tuple[list[list[float]],
             values.append(v)
         t = values[0]
         if abs(t) > NANOSECOND_LIKE_S:
-            raise _error(path, f"stamp {tokens[0]} looks like nanoseconds; TUM stamps are seconds", n)
+            unit = "nanoseconds" if abs(t) > 1e17 else "microseconds" if abs(t) > 1e14 else "milliseconds"
+            raise _error(path, f"stamp {tokens[0]} looks like {unit}; TUM stamps are seconds", n)
         if rows:
             prev = rows[-1][0]
             if t == prev:
@@ -160,8 +161,9 @@ def read_tum(path: Path) -> Trajectory:
 
 
 def tum_from_text(path: Path, text: str) -> Trajectory:
-    """`read_tum` of text already read from `path` (a pipe can be read only once)."""
-    rows, _ = _parse_lines(path, text.splitlines())
+    """`read_tum` of text already read from `path` (a pipe can be read only once). A UTF-8
+    byte-order mark at its start (Windows editors write one) is not part of the data, as for evo."""
+    rows, _ = _parse_lines(path, text.removeprefix("\ufeff").splitlines())
     if not rows:
         raise _error(path, "no poses (only comments or blank lines)")
     a = np.array(rows, dtype=np.float64)

@@ -186,8 +186,7 @@ def read_tum_fast(path: Path) -> Trajectory:
         text = text_files.read_text(Path(path), max_bytes=text_files.MAX_TRAJECTORY_BYTES)
     except (OSError, UnicodeDecodeError):
         return read_tum(path)
-    if text.startswith("\ufeff"):
-        return tum_from_text(path, text)
+    text = text.removeprefix("\ufeff")  # a byte-order mark is not data (evo reads past it too)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # an empty file warns; read_tum reports it
