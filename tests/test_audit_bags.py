@@ -130,6 +130,30 @@ def test_uav_namespaces_below_a_common_prefix(tmp_path: Path) -> None:
     assert m.uav_ids() == ["a_uav1", "b_uav1"]
 
 
+def test_parallel_camera_rigs_are_one_uav_each() -> None:
+    """RealSense and MAVROS names under /drone_a/, /drone_b/ (no UAV-like name, no /K/odom):
+    one UAV each, with its own camera and pose; a single rig stays one UAV, and a camera next to
+    a namespace with only a pose is no second UAV."""
+
+    def rig(ns: str) -> list[TopicInfo]:
+        return [
+            TopicInfo(f"/{ns}/camera/color/image_raw/compressed", rm.COMPRESSED_IMAGE, 5, 1),
+            TopicInfo(f"/{ns}/camera/aligned_depth_to_color/image_raw", rm.IMAGE, 5, 1),
+            TopicInfo(f"/{ns}/camera/color/camera_info", rm.CAMERA_INFO, 5, 1),
+            TopicInfo(f"/{ns}/mavros/local_position/odom", rm.ODOMETRY, 5, 1),
+        ]
+
+    m = discover_streams([*rig("drone_a"), *rig("drone_b"), *rig("drone_c")])
+    assert m.uav_ids() == ["drone_a", "drone_b", "drone_c"]
+    b = m.uavs["drone_b"]
+    assert b.topic("image") == "/drone_b/camera/color/image_raw/compressed"
+    assert b.topic("depth") == "/drone_b/camera/aligned_depth_to_color/image_raw"
+    assert b.topic("odom") == "/drone_b/mavros/local_position/odom"
+    assert discover_streams(rig("drone_a")).uav_ids() == ["drone_a"]
+    mocap = [*rig("drone_a"), TopicInfo("/vicon/pose", rm.POSE_STAMPED, 5, 1)]
+    assert discover_streams(mocap).uav_ids() == ["drone_a"]
+
+
 def test_replay_of_another_bag_says_what_it_picked(tmp_path: Path) -> None:
     bag = write_ros2(tmp_path / "bag", _camera(depth=None, info=False))
     result, _summary, _lines = replay_traced(bag, tmp_path / "o", "--json")
