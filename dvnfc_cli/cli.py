@@ -362,7 +362,12 @@ def replay_bag(
             raise typer.Exit(1)
         return
     with _summary_on_interrupt(json_out):
-        summary = run_replay(request, progress=is_tty() and not json_out)
+        try:
+            summary = run_replay(request, progress=is_tty() and not json_out)
+        except DvnfcError as err:  # a log damaged part-way: its partial run's summary too
+            if json_out and err.partial_summary is not None:
+                print_json(err.partial_summary)
+            raise
     if json_out:
         print_json(summary)
     else:

@@ -9,6 +9,9 @@ class DvnfcError(Exception):
     """Base of every error dvnfc raises on purpose. The message is one line for the user."""
 
     exit_code: int = 2
+    partial_summary: dict[str, object] | None = None
+    """The summary.json of a run cut short by this error, where one was written (`--json`
+    prints it before the error line)."""
 
 
 class InputError(DvnfcError):

@@ -336,11 +336,14 @@ def test_a_cut_bag_of_another_kind_is_one_error_line_and_a_partial_run(tmp_path:
     data = storage.read_bytes()
     storage.write_bytes(data[: len(data) // 2])
     result = runner.invoke(app, ["replay", "bag", str(bag), "--out", str(tmp_path / "o"), "--json"])
-    assert result.exit_code == 2 and result.stdout == ""
+    assert result.exit_code == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"dvnfc: error: {bag}") and "truncated" in lines[0]
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert summary["partial"] is True and summary["pass"] is False and summary["metrics"]["frames"] > 0
+    printed = json.loads(result.stdout)  # --json: the partial run's summary, as written
+    assert printed["run_dir"] == str(tmp_path / "o")
+    assert {k: v for k, v in printed.items() if k != "run_dir"} == summary
 
 
 @pytest.mark.parametrize("cam_frame", ["cam", "camera_link"])

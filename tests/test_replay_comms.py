@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import pytest
+import yaml
 from cli_run import runner
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
@@ -51,6 +52,12 @@ def test_a_multi_uav_bag_without_teammates_messages_is_fused_as_on_board(
 ) -> None:
     summary, stamps, err = _replay(foreign, tmp_path / "fused")
     assert "the stacks exchange estimates as on board (30 Hz" in err
+    assert summary["metrics"]["realtime_factor"] == summary["realtime_factor"] > 0
+    assert (
+        summary["scenario"]
+        == "bag"
+        == yaml.safe_load((tmp_path / "fused" / "scenario.yaml").read_text())["name"]
+    )
     comms = summary["counters"]["comms"]
     # every UAV broadcasts at 30 Hz to two teammates once it has an estimate; nothing is lost
     assert comms["sent"] >= 2 * 3 * 30 * 2 and comms["dropped_random"] == comms["dropped_link"] == 0

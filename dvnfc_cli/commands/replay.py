@@ -220,7 +220,10 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
         replayer = Replayer(
             req.bag, scenario=scenario, topics_map=req.topics_map, from_s=req.from_s, to_s=req.to_s
         )
-    name = replayer.scenario.name if replayer.scenario is not None else Path(req.bag).stem
+    # the scenario that ran: the log's, --scenario's, or (another project's bag) the defaults
+    # whose stack configuration the replay used; its name is the run's (summary, run directory)
+    ran = replayer.scenario or _defaults_scenario(Path(req.bag), replayer.uav_ids, ())
+    name = ran.name
     out_dir = req.out_dir if req.out_dir is not None else default_run_dir(f"replay-{name}")
     if _same_log(Path(req.bag), out_dir):
         replayer.close()
@@ -238,9 +241,6 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
         raise
     trace_f = _open_trace(req.trace) if req.trace is not None else None  # before any long work
     own_log = "dvnfc" in replayer.reader.metadata()
-    # the scenario that ran: the log's, --scenario's, or (another project's bag) the defaults
-    # whose stack configuration the replay used
-    ran = replayer.scenario or _defaults_scenario(Path(req.bag), replayer.uav_ids, ())
     ran_yaml = dump_scenario_yaml(ran)
     write_run_file(out_dir / "scenario.yaml", ran_yaml)
     meta: dict[str, dict[str, str]] = {"replay": {"source": str(req.bag), "mode": "open-loop"}}
@@ -446,6 +446,7 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
                 write_summary(out_dir / "summary.json", summary)
     if error is None:
         summary["metrics"] = _with_spec_metrics(out_dir, metrics)
+        summary["metrics"]["realtime_factor"] = summary["realtime_factor"]  # the replay's own
         if controller_ms:  # the replayed formation controller's own step times
             summary["metrics"].update(controller_step_percentiles(controller_ms))
         if replayer.scenario is not None and not partial:  # judged like a run: the scenario's expect
@@ -458,6 +459,7 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
     if interrupted:
         raise RunInterrupted(summary, stops.signum)
     if error is not None:
+        error.partial_summary = summary  # for --json: the partial run's summary, as written
         raise error
     _say_streams(replayer, own_log)
     return summary
