@@ -482,9 +482,9 @@ MAX_MAGNITUDE_BY_UNIT: tuple[tuple[str, float], ...] = (
 about 11 days), rates, speeds. Far beyond any real scenario, and far from where the run's
 arithmetic overflows (`duration_s: 1e308` has no integer count of ticks, a standoff of 1e300 m
 a singular cost), which would otherwise fail mid-run instead of here."""
-MAX_MAGNITUDE_OTHER = 1e9
+MAX_MAGNITUDE_OTHER = 1e15
 """The largest magnitude of any other number but the seed (gains, weights, pixels, counts): a
-gain of 1e300 made NaN thrusts mid-run."""
+gain of 1e300 made NaN thrusts mid-run; 1e12 is a gate that never closes (kalman.gate_nis)."""
 
 
 def check_duration_option(duration_s: float | None) -> None:

@@ -665,7 +665,7 @@ def test_bad_overrides(tmp_path: Path, override: str, field: str, message: str) 
         ("sim.odom_sigma_m=1e300", "sim.odom_sigma_m", "100000"),
         ("uav_model.arm_m=2e5", "uav_model.arm_m", "100000"),
         ("human.path[1].t_s=2e6", "human.path[1].t_s", "1000000"),
-        ("uav_model.kx=1e300", "uav_model.kx", "1000000000"),  # unitless: NaN thrusts mid-run
+        ("uav_model.kx=1e300", "uav_model.kx", "1e+15"),  # unitless: NaN thrusts mid-run
     ],
 )
 def test_numbers_beyond_their_units_bound_are_refused(
