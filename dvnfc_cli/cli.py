@@ -207,9 +207,7 @@ def detect(
     ] = None,
     open_px: Annotated[
         int | None,
-        typer.Option(
-            help="Opening kernel in pixels, 0..255 (default: 3 at 240 rows, scaled with the image)."
-        ),
+        typer.Option(help="Opening kernel in pixels, 0..255 (default: 3 at any size: speckle is per pixel)."),
     ] = None,
     close_px: Annotated[
         int | None,
@@ -379,14 +377,16 @@ def replay_bag(
             f"replayed {summary['source']} -> {summary['run_dir']}: {m['steps']} stack steps, "
             f"{m['frames']} frames, {m['detections']} detections{blobs}{rmse}"
         )
+        from dvnfc_cli.commands.score import format_failure
+
+        shown: set[str] = set()
         if m.get("human_rmse_m") is not None:  # scored from the log's truth: the table, as simulate
             from dvnfc_cli.commands.simulate import format_metric_rows
 
             typer.echo("\n".join(format_metric_rows(m, summary["failures"])))
-        else:
-            from dvnfc_cli.commands.score import format_failure
-
-            for f in summary["failures"]:
+            shown = set(m)
+        for f in summary["failures"]:  # what the table cannot mark (a log that ends early)
+            if f["metric"] not in shown:
                 typer.echo(f"  {format_failure(f)}")
     if not summary["pass"]:  # judged by the scenario's expect, like simulate: exit 1 on a miss
         raise typer.Exit(1)

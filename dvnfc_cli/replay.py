@@ -303,7 +303,8 @@ class Replayer:
         self.comms = self._simulated_comms()
         """The comms model between the replayed stacks of a bag that recorded no teammates'
         messages (another project's multi-UAV bag), None where the log has them (or one UAV)."""
-        self._next_broadcast_ns: dict[str, float] = {}
+        self._broadcast_clock: dict[str, tuple[int, int]] = {}
+        """Per UAV: (its first step's stamp, the slot of its next broadcast)."""
         self.stop_requested = False
         """Set from a signal handler: the next step raises KeyboardInterrupt (between two
         messages, never inside the stack's compiled kernels)."""
@@ -418,9 +419,11 @@ class Replayer:
         return CommsModel(self.cfg.fusion, faults, np.random.default_rng(seed))
 
     def _deliver_teammates(self, t_ns: int) -> None:
-        """Hand the simulated comms' messages due by log time t_ns to their recipients."""
+        """Hand the simulated comms' messages due before log time t_ns to their recipients: as on
+        board, what a UAV broadcasts at a camera tick reaches its teammates at a later input, not
+        in the frames of that same instant (with zero latency too)."""
         assert self.comms is not None
-        for rid, msg in self.comms.deliver(t_ns):
+        for rid, msg in self.comms.deliver(t_ns, strict=True):
             self.stacks[rid].on_teammate(msg)
             self.counters.received += 1
             if self.on_received is not None:
@@ -429,16 +432,17 @@ class Replayer:
     def _broadcast(self, rs: ReplayStep) -> None:
         """After a UAV's stack step: its broadcast, when one is due on its comm clock."""
         assert self.comms is not None
-        uid, t_ns = rs.step.uav_id, rs.step.t_ns
+        uid, t_ns = rs.step.uav_id, int(rs.step.t_ns)
         stack = self.stacks[uid]
-        due = self._next_broadcast_ns.get(uid, float(t_ns))  # its clock starts at its first step
+        # its clock: slot k at start + round(k / rate), in integer ns (a float loses the
+        # nanoseconds of epoch stamps), from its first step
+        start, k = self._broadcast_clock.setdefault(uid, (t_ns, 0))
         est = stack.outgoing()
-        if t_ns < due or est is None or stack.odom is None:
+        if t_ns < start + round(k * 1e9 / self.cfg.fusion.comm_rate_hz) or est is None or stack.odom is None:
             return
-        period_ns = 1e9 / self.cfg.fusion.comm_rate_hz
-        while due <= t_ns:  # the next slot of its clock (frame jitter keeps the rate)
-            due += period_ns
-        self._next_broadcast_ns[uid] = due
+        while start + round(k * 1e9 / self.cfg.fusion.comm_rate_hz) <= t_ns:  # frame jitter keeps the rate
+            k += 1
+        self._broadcast_clock[uid] = (start, k)
         desired = stack.last_desired
         self.comms.broadcast(
             t_ns, est, stack.odom.p_world_m, self.uav_ids, None if desired is None else desired.p_world_m

@@ -152,6 +152,12 @@ def test_parallel_camera_rigs_are_one_uav_each() -> None:
     assert discover_streams(rig("drone_a")).uav_ids() == ["drone_a"]
     mocap = [*rig("drone_a"), TopicInfo("/vicon/pose", rm.POSE_STAMPED, 5, 1)]
     assert discover_streams(mocap).uav_ids() == ["drone_a"]
+    tracker = [  # a person tracker's debug image and its target's pose: no second UAV
+        *rig("drone_a"),
+        TopicInfo("/person_tracker/annotated_image", rm.IMAGE, 5, 1),
+        TopicInfo("/person_tracker/target_pose", rm.POSE_STAMPED, 5, 1),
+    ]
+    assert discover_streams(tracker).uav_ids() == ["drone_a"]
 
 
 def test_replay_of_another_bag_says_what_it_picked(tmp_path: Path) -> None:

@@ -395,6 +395,8 @@ def test_odd_inputs_each_get_their_own_line(tmp_path: Path) -> None:
     assert report.errors == [f"{fifo}: not a regular file (a device, pipe or socket)"]
     with pytest.raises(InputError, match="empty profile name"):
         detect_images([fifo], profile=" ")
+    long_name = tmp_path / ("a" * 300 + ".png")  # stat fails with ENAMETOOLONG, not ENOENT
+    assert detect_images([long_name]).errors == [f"{long_name}: cannot read: File name too long"]
     for d in ("a", "b"):
         (tmp_path / d).mkdir()
         write_worker(tmp_path / d / "x.png")

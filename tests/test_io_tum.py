@@ -90,9 +90,10 @@ GOOD = "1.0 0 0 0 0 0 0 1"
         (f"{GOOD}\n2.0 0 0 inf 0 0 0 1\n", 2, ["column z", "not finite"]),
         (f"{GOOD}\n0.5 0 0 0 0 0 0 1\n", 2, ["stamp 0.5 is before the previous one at line 1"]),
         (f"{GOOD}\n\n1.0 0 0 0 0 0 0 1\n", 3, ["duplicate stamp 1.0", "line 1"]),
-        ("1700000000123456789 0 0 0 0 0 0 1\n", 1, ["looks like nanoseconds"]),
-        ("1700000000123456 0 0 0 0 0 0 1\n", 1, ["looks like microseconds"]),
-        ("1700000000123 0 0 0 0 0 0 1\n", 1, ["looks like milliseconds"]),
+        ("1700000000123456789 0 0 0 0 0 0 1\n", 1, ["looks like epoch nanoseconds"]),
+        ("1700000000123456 0 0 0 0 0 0 1\n", 1, ["looks like epoch microseconds"]),
+        ("1700000000123 0 0 0 0 0 0 1\n", 1, ["looks like epoch milliseconds"]),
+        ("86400000000000 0 0 0 0 0 0 1\n", 1, ["looks like milli-, micro- or nanoseconds"]),  # since boot
         (f"{GOOD}\n2.0 0 0 0 0 0 0 0\n", 2, ["quaternion norm 0 is not 1"]),
         (f"{GOOD}\n2.0 0 0 0 0 0 0 2\n", 2, ["quaternion norm 2 is not 1"]),
         ("2.0,0,0,0,0,0,0,1\n", 1, ["expected 8 columns", "got 1"]),

@@ -238,7 +238,7 @@ def test_read_tum_fast_equals_read_tum(text: str, tmp_path: Path) -> None:
         "1.0 0 0 0 0 0 0 2\n",  # not a unit quaternion
         "1700000000000000000 0 0 0 0 0 0 1\n",  # nanoseconds
         "1.0,0,0,0,0,0,0,1\n",
-        "\ufeff1.0 0 0 0 0 0 0 1\n",
+        "1.0 0 0 0 0 0 0 1\n\ufeff2.0 0 0 0 0 0 0 1\n",  # a byte-order mark inside (at the start: no data)
     ],
 )
 def test_read_tum_fast_rejects_like_read_tum(text: str, tmp_path: Path) -> None:

@@ -42,13 +42,19 @@ def short_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def replay(log: Path, out: Path) -> tuple[int, dict, str]:
+    code, summary, err, _out = replay_text(log, out)
+    return code, summary, err
+
+
+def replay_text(log: Path, out: Path) -> tuple[int, dict, str, str]:
     result = runner.invoke(app, ["replay", "bag", str(log), "--out", str(out), "--force"])
-    return result.exit_code, json.loads((out / "summary.json").read_text()), result.stderr
+    return result.exit_code, json.loads((out / "summary.json").read_text()), result.stderr, result.stdout
 
 
 def test_a_killed_simulations_log_replays_but_does_not_pass(short_log: Path, tmp_path: Path) -> None:
-    code, summary, _ = replay(short_log, tmp_path / "r")
+    code, summary, _, text = replay_text(short_log, tmp_path / "r")
     assert code == 1  # the replay worked; the run it replays did not reach its end
+    assert "FAIL duration_s" in text  # said under the metric table, which has no such row
     assert summary["partial"] is True and summary["pass"] is False
     assert summary["partial_reason"].startswith("the log ends at 1.9")
     (fail,) = [f for f in summary["failures"] if f["metric"] == "duration_s"]

@@ -83,36 +83,41 @@ def expand_inputs(inputs: Sequence[Path]) -> list[tuple[Path | None, str | None]
     out: list[tuple[Path | None, str | None]] = []
     for p in inputs:
         path = Path(p)
-        if path.is_dir():
-            try:
-                named = sorted(
-                    (
-                        c
-                        for c in path.iterdir()
-                        if c.suffix.lower() in IMAGE_SUFFIXES and not c.name.startswith(".")
-                    ),
-                    key=lambda c: c.name,
-                )
-            except OSError as err:
-                out.append((None, f"{path}: cannot list the directory: {err.strerror or err}"))
-                continue
-            for c in named:
-                if c.is_file():
-                    out.append((c, None))
-                elif _broken_link(c):
-                    out.append((c, f"{c}: broken symbolic link"))
-            if not any(c.is_file() or _broken_link(c) for c in named):
-                out.append(
-                    (None, f"{path}: no image files ({', '.join(sorted(IMAGE_SUFFIXES))}) in this directory")
-                )
-        elif path.is_file():
-            out.append((path, None))
-        elif _broken_link(path):
-            out.append((path, f"{path}: broken symbolic link"))
-        elif path.exists():
-            out.append((path, f"{path}: not a regular file (a device, pipe or socket)"))
-        else:
-            out.append((path, f"{path}: no such file or directory"))
+        try:
+            out += _expand_one(path)
+        except OSError as err:  # a name too long, a directory above it that cannot be searched
+            out.append((path, f"{path}: cannot read: {err.strerror or err}"))
+    return out
+
+
+def _expand_one(path: Path) -> list[tuple[Path | None, str | None]]:
+    """`expand_inputs` of one input (OSError: it cannot even be looked at)."""
+    if path.is_file():
+        return [(path, None)]
+    if _broken_link(path):
+        return [(path, f"{path}: broken symbolic link")]
+    if not path.is_dir():
+        if path.exists():
+            return [(path, f"{path}: not a regular file (a device, pipe or socket)")]
+        return [(path, f"{path}: no such file or directory")]
+    try:
+        named = sorted(
+            (c for c in path.iterdir() if c.suffix.lower() in IMAGE_SUFFIXES and not c.name.startswith(".")),
+            key=lambda c: c.name,
+        )
+    except OSError as err:
+        return [(None, f"{path}: cannot list the directory: {err.strerror or err}")]
+    out: list[tuple[Path | None, str | None]] = []
+    for c in named:
+        try:
+            if c.is_file():
+                out.append((c, None))
+            elif _broken_link(c):
+                out.append((c, f"{c}: broken symbolic link"))
+        except OSError as err:
+            out.append((c, f"{c}: cannot read: {err.strerror or err}"))
+    if not out:
+        out.append((None, f"{path}: no image files ({', '.join(sorted(IMAGE_SUFFIXES))}) in this directory"))
     return out
 
 

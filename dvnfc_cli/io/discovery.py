@@ -8,8 +8,9 @@ instant on any log. Rules, in order (`StreamMap.describe()` says which one picke
    `/K/human_estimate`, `/K/detection`, `/K/received`, `/K/ground_truth/pose`), or holds both
    `/K/odom` and a `/K/camera/...` image. Below a first segment that is none of these, the
    first segment that looks like a UAV is one (`/robot/uav1/...` -> `uav1`). Without any,
-   first segments that each hold a colour image and a pose stream anywhere below them are a UAV
-   each when there are two or more (`/drone_a/camera/color/...` with
+   first segments that each hold a camera (a colour image with its camera_info or a depth
+   image) and nav_msgs/Odometry anywhere below them are a UAV each when there are two or more
+   (`/drone_a/camera/color/...` with
    `/drone_a/mavros/local_position/odom`, and `/drone_b/...`). Without any, the whole log is
    one UAV, named after the namespace of its camera topic (`/raspicam_node/...` ->
    `raspicam_node`) or `uav1`.
@@ -491,17 +492,19 @@ def _namespaces(topics: list[TopicInfo]) -> dict[tuple[str, ...], str]:
                     prefix = tuple(seg[: i + 1])
                     out.setdefault(prefix, f"namespace /{'/'.join(prefix)}/ looks like a UAV")
                 break
-    if not out:  # parallel namespaces that each hold a camera and a pose: one UAV each
+    if not out:  # parallel namespaces that each hold a camera and an odometry: one UAV each
         rigs = [
             ns
             for ns, rel in by_ns.items()
             if ns not in ("human", "dvnfc")
             and any(_is_rgb(t) for t in rel.values())
-            and any(t.msgtype in POSE_STREAM_TYPES for t in rel.values())
+            # a camera, not an image alone (a tracker's debug image and its target's pose)
+            and any(t.msgtype == rosmsg.CAMERA_INFO or _is_depth(t) for t in rel.values())
+            and any(t.msgtype == rosmsg.ODOMETRY for t in rel.values())
         ]
         if len(rigs) >= 2:
             for ns in rigs:
-                out[(ns,)] = f"namespace /{ns}/ holds a camera and a pose, as {len(rigs) - 1} other(s) do"
+                out[(ns,)] = f"namespace /{ns}/ holds a camera and odometry, as {len(rigs) - 1} other(s) do"
     return out
 
 

@@ -110,6 +110,15 @@ def write_trajectory(path: Path, traj: Trajectory) -> None:
     write_tum(path, traj.t_s, traj.p_world_m, traj.q_xyzw)
 
 
+def _unit_guess(t: float) -> str:
+    """What a stamp too large for seconds probably counts: the unit in which it is a date of
+    1990-2100 (epoch stamps), else any of them (a clock since boot)."""
+    for unit, scale in (("milliseconds", 1e3), ("microseconds", 1e6), ("nanoseconds", 1e9)):
+        if 6.3e8 <= abs(t) / scale <= 4.1e9:
+            return f"epoch {unit}"
+    return "milli-, micro- or nanoseconds"
+
+
 def _parse_lines(path: object, lines: Iterable[str]) -> tuple[list[list[float]], list[int]]:
     rows: list[list[float]] = []
     line_nos: list[int] = []
@@ -133,8 +142,7 @@ def _parse_lines(path: object, lines: Iterable[str]) -> tuple[list[list[float]],
             values.append(v)
         t = values[0]
         if abs(t) > NANOSECOND_LIKE_S:
-            unit = "nanoseconds" if abs(t) > 1e17 else "microseconds" if abs(t) > 1e14 else "milliseconds"
-            raise _error(path, f"stamp {tokens[0]} looks like {unit}; TUM stamps are seconds", n)
+            raise _error(path, f"stamp {tokens[0]} looks like {_unit_guess(t)}; TUM stamps are seconds", n)
         if rows:
             prev = rows[-1][0]
             if t == prev:

@@ -67,10 +67,11 @@ class CommsModel:
             heapq.heappush(self._queue, _InFlight(deliver, self._seq, rid, msg))
             self._seq += 1
 
-    def deliver(self, t_ns: int) -> list[tuple[str, TeammateMessage]]:
-        """Messages whose delivery time has come, in delivery order."""
+    def deliver(self, t_ns: int, *, strict: bool = False) -> list[tuple[str, TeammateMessage]]:
+        """Messages whose delivery time has come (`strict`: is before t_ns), in delivery order,
+        received at t_ns."""
         out: list[tuple[str, TeammateMessage]] = []
-        while self._queue and self._queue[0].deliver_ns <= t_ns:
+        while self._queue and self._queue[0].deliver_ns <= t_ns - (1 if strict else 0):
             item = heapq.heappop(self._queue)
             m = item.message
             out.append(
