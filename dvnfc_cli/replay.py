@@ -63,6 +63,7 @@ from dvnfc_cli.io.images import depth_mm_to_m
 from dvnfc_cli.records import (
     CameraFrame,
     Detection,
+    Estimate,
     FloatArray,
     Intrinsics,
     Odometry,
@@ -303,8 +304,14 @@ class Replayer:
         self.comms = self._simulated_comms()
         """The comms model between the replayed stacks of a bag that recorded no teammates'
         messages (another project's multi-UAV bag), None where the log has them (or one UAV)."""
-        self._broadcast_clock: dict[str, tuple[int, int]] = {}
-        """Per UAV: (its first step's stamp, the slot of its next broadcast)."""
+        self._comm_t0_ns: int | None = None
+        """The comm clock's origin: the first stack step of any UAV (slot k at t0 + k / rate)."""
+        self._next_slot: dict[str, int] = {}
+        """Per UAV: the first comm slot it has not broadcast in."""
+        self._outbox: list[tuple[int, str, Estimate, FloatArray, FloatArray | None]] = []
+        """Broadcasts of the current instant (t_ns, uav, estimate, position, intent), sent in UAV
+        order once the log moves past it: the drops' random draws do not follow the file order
+        of messages that share a stamp."""
         self.stop_requested = False
         """Set from a signal handler: the next step raises KeyboardInterrupt (between two
         messages, never inside the stack's compiled kernels)."""
@@ -419,10 +426,16 @@ class Replayer:
         return CommsModel(self.cfg.fusion, faults, np.random.default_rng(seed))
 
     def _deliver_teammates(self, t_ns: int) -> None:
-        """Hand the simulated comms' messages due before log time t_ns to their recipients: as on
-        board, what a UAV broadcasts at a camera tick reaches its teammates at a later input, not
-        in the frames of that same instant (with zero latency too)."""
+        """Before an input at log time t_ns: the broadcasts of earlier instants go out (in UAV
+        order), then the messages due before t_ns reach their recipients: as on board, what a
+        UAV broadcasts at a camera tick reaches its teammates at a later input, not the frames of
+        that same instant (with zero latency too)."""
         assert self.comms is not None
+        if self._outbox and self._outbox[0][0] < t_ns:
+            sent = sorted((b for b in self._outbox if b[0] < t_ns), key=lambda b: (b[0], b[1]))
+            self._outbox = [b for b in self._outbox if b[0] >= t_ns]
+            for b_t_ns, _uid, est, p_world_m, desired in sent:
+                self.comms.broadcast(b_t_ns, est, p_world_m, self.uav_ids, desired)
         for rid, msg in self.comms.deliver(t_ns, strict=True):
             self.stacks[rid].on_teammate(msg)
             self.counters.received += 1
@@ -430,23 +443,25 @@ class Replayer:
                 self.on_received(rid, t_ns, msg)
 
     def _broadcast(self, rs: ReplayStep) -> None:
-        """After a UAV's stack step: its broadcast, when one is due on its comm clock."""
-        assert self.comms is not None
+        """After a UAV's stack step: its broadcast, when one is due on the comm clock. The clock's
+        slots are 1 / comm_rate_hz apart from the first step of any UAV, as the simulation's
+        are from 0; a step broadcasts when its nearest slot is one the UAV has not broadcast in
+        (camera and comm at 30 Hz: every frame, whatever the frames' jitter or a late first
+        estimate)."""
         uid, t_ns = rs.step.uav_id, int(rs.step.t_ns)
         stack = self.stacks[uid]
-        # its clock: slot k at start + round(k / rate), in integer ns (a float loses the
-        # nanoseconds of epoch stamps), from its first step
-        start, k = self._broadcast_clock.setdefault(uid, (t_ns, 0))
+        if self._comm_t0_ns is None:
+            self._comm_t0_ns = t_ns
         est = stack.outgoing()
-        if t_ns < start + round(k * 1e9 / self.cfg.fusion.comm_rate_hz) or est is None or stack.odom is None:
+        if est is None or stack.odom is None:
             return
-        while start + round(k * 1e9 / self.cfg.fusion.comm_rate_hz) <= t_ns:  # frame jitter keeps the rate
-            k += 1
-        self._broadcast_clock[uid] = (start, k)
+        slot = round((t_ns - self._comm_t0_ns) * self.cfg.fusion.comm_rate_hz / 1e9)
+        if slot < self._next_slot.get(uid, 0):
+            return
+        self._next_slot[uid] = slot + 1
         desired = stack.last_desired
-        self.comms.broadcast(
-            t_ns, est, stack.odom.p_world_m, self.uav_ids, None if desired is None else desired.p_world_m
-        )
+        p = stack.odom.p_world_m.copy()
+        self._outbox.append((t_ns, uid, est, p, None if desired is None else desired.p_world_m.copy()))
 
     # -- stepping -------------------------------------------------------------------------------
 

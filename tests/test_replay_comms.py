@@ -21,19 +21,25 @@ INPUTS = ("camera/image_raw/compressed", "camera/depth", "camera/camera_info", "
 CUT_NS = 3_000_000_000
 
 
-@pytest.fixture(scope="module")
-def foreign(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def _write_foreign(out: Path, *, reverse_uavs: bool = False) -> Path:
     """The dataset's first 3 s as another project would have recorded it: camera, depth,
-    camera_info and odometry of three UAVs, nothing else (no scenario, no /K/received)."""
-    out = tmp_path_factory.mktemp("foreign") / "bag"
+    camera_info and odometry of three UAVs, nothing else (no scenario, no /K/received);
+    `reverse_uavs`: the messages that share a stamp in the other UAV order."""
     wanted = {f"/uav{k}/{s}" for k in (1, 2, 3) for s in INPUTS}
     with AnyReader([DATASET]) as r, Writer2(out, version=9, storage_plugin=StoragePlugin.MCAP) as w:
         conns = [c for c in r.connections if c.topic in wanted]
         out_conns = {c.topic: w.add_connection(c.topic, c.msgtype, typestore=r.typestore) for c in conns}
-        for conn, t_ns, raw in r.messages(connections=conns):
-            if t_ns < CUT_NS:
-                w.write(out_conns[conn.topic], t_ns, raw)
+        rows = [(t, c.topic, raw) for c, t, raw in r.messages(connections=conns) if t < CUT_NS]
+        if reverse_uavs:
+            rows.sort(key=lambda row: (row[0], -int(row[1][4])))  # /uavK/...: K descending
+        for t_ns, topic, raw in rows:
+            w.write(out_conns[topic], t_ns, raw)
     return out
+
+
+@pytest.fixture(scope="module")
+def foreign(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _write_foreign(tmp_path_factory.mktemp("foreign") / "bag")
 
 
 def _replay(bag: Path, out: Path, *args: str) -> tuple[dict, dict[str, list[int]], str]:
@@ -90,3 +96,32 @@ def test_score_of_a_foreign_bags_replay_says_why_it_cannot(foreign: Path, tmp_pa
     scored = runner.invoke(app, ["score", str(tmp_path / "rp")])
     assert scored.exit_code == 2
     assert "cannot score without the worker's truth (a replay of another project's bag" in scored.stderr
+
+
+def test_lossy_comms_do_not_depend_on_the_file_order_of_one_instant(foreign: Path, tmp_path: Path) -> None:
+    """With latency and drops, the same bag with the messages of each stamp in the other UAV
+    order fuses the same: broadcasts go out in UAV order once the log moves on, so the drops'
+    random draws fall on the same messages."""
+    lossy = ("--set", "fusion.comm_latency_s=0.05", "--set", "fusion.comm_drop_prob=0.3")
+    reordered = _write_foreign(tmp_path / "reordered", reverse_uavs=True)
+    a, _sa, _ = _replay(foreign, tmp_path / "a", *lossy)
+    b, _sb, _ = _replay(reordered, tmp_path / "b", *lossy)
+    assert a["counters"]["comms"] == b["counters"]["comms"] and a["counters"]["comms"]["dropped_random"] > 0
+
+    def payloads(d: Path) -> dict[str, list[bytes]]:
+        out: dict[str, list[bytes]] = {}
+        with (d / "run.mcap").open("rb") as f:
+            for _sch, ch, msg in make_reader(f).iter_messages():
+                if ch.topic.endswith(("human_estimate", "desired_pose", "received")):
+                    out.setdefault(ch.topic, []).append(msg.data)
+        return out
+
+    assert payloads(tmp_path / "a") == payloads(tmp_path / "b")
+
+
+def test_a_foreign_replay_with_set_is_no_scenario_to_re_simulate(foreign: Path, tmp_path: Path) -> None:
+    """--set on another project's bag changes the defaults the stacks run; its replay's log
+    still holds no scenario a closed loop could re-run (no tower, the worker at the origin)."""
+    _replay(foreign, tmp_path / "rp", "--set", "fusion.comm_latency_s=0.1")
+    again = runner.invoke(app, ["replay", "bag", str(tmp_path / "rp" / "run.mcap"), "--closed-loop"])
+    assert again.exit_code == 2 and "no scenario embedded" in again.stderr

@@ -213,7 +213,9 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
         replayer = Replayer(
             req.bag, scenario=scenario, topics_map=req.topics_map, from_s=req.from_s, to_s=req.to_s
         )
-    elif scenario is None and replayer.scenario is None and req.overrides:
+    defaults_only = scenario is None and replayer.scenario is None
+    """Another project's bag without --scenario: the stacks run the defaults (with --set)."""
+    if defaults_only and req.overrides:
         # another project's bag: --set applies to the defaults, validated like a scenario file
         replayer.close()
         scenario = _defaults_scenario(Path(req.bag), replayer.uav_ids, req.overrides)
@@ -244,9 +246,10 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
     ran_yaml = dump_scenario_yaml(ran)
     write_run_file(out_dir / "scenario.yaml", ran_yaml)
     meta: dict[str, dict[str, str]] = {"replay": {"source": str(req.bag), "mode": "open-loop"}}
-    if replayer.scenario is not None:
+    if not defaults_only:
         meta["scenario"] = {"yaml": ran_yaml, "name": name}
-    else:  # what `score` reads its expectations from (not a scenario a closed loop could re-run)
+    else:  # what `score` reads its expectations from (not a scenario a closed loop could re-run:
+        # the defaults have no tower, and the worker stands at the origin)
         meta["replay"]["defaults_scenario_yaml"] = ran_yaml
     stops = StopSignals()  # Ctrl-C or SIGTERM: the replay stops between two log messages
 
