@@ -62,6 +62,37 @@ def test_grid_values_split_outside_brackets_and_bad_grids_are_refused() -> None:
     ):
         with pytest.raises(InputError, match=rf"--set {re.escape(over.partition('=')[0])} sets it or a part"):
             parse_grid([f"{key}=4,5"], overrides=[over])
+    # the same between two grids, in either order: the later axis would undo the earlier
+    first, second = "uavs[0].start_m[0]=-6", "uavs[0].start_m=[1,2,3],[4,5,6]"
+    for items in ([first, second], [second, first]):
+        with pytest.raises(InputError, match=r"--grid uavs\[0\]\.start_m(\[0\])? sets it or a part"):
+            parse_grid(items)
+
+
+def test_outputs_and_cluster_are_checked_before_anything_is_written(tmp_path: Path) -> None:
+    """A sweep table that cannot be written, or a Ray address nobody listens on: exit 2, one
+    line, before any job runs and before sweep.json is touched."""
+    from typer.testing import CliRunner
+
+    from dvnfc_cli.cli import app
+
+    out = tmp_path / "sw"
+    (out / "results.csv").mkdir(parents=True)
+    args = ["sweep", "tower_inspection", "--camera", "geometric", "--duration", "1", "--seeds", "0"]
+    result = CliRunner().invoke(app, [*args, "--out", str(out)])
+    assert (
+        result.exit_code == 2
+        and "results.csv: cannot write the sweep results: Is a directory" in result.stderr
+    )
+    assert sorted(p.name for p in out.iterdir()) == ["results.csv"]  # no run, no manifest
+    pytest.importorskip("ray")
+    (out / "results.csv").rmdir()
+    (out / "sweep.json").write_text("{}")
+    result = CliRunner().invoke(
+        app, [*args, "--executor", "ray", "--ray-address", "127.0.0.1:1", "--out", str(out)]
+    )
+    assert result.exit_code == 2 and "cannot reach a Ray cluster there" in result.stderr
+    assert (out / "sweep.json").read_text() == "{}"
 
 
 def test_rank_sign_rule() -> None:

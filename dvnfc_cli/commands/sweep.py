@@ -132,6 +132,10 @@ def run_sweep(req: SweepRequest) -> dict[str, Any]:
         out_dir=out_dir,
     )
     with claimed_output_dir(out_dir):
+        from dvnfc_cli.commands.simulate import check_output_file
+
+        for name, what in ((MANIFEST_FILE, "manifest"), (RESULTS_FILE, "results"), (SUMMARY_FILE, "summary")):
+            check_output_file(out_dir / name, f"sweep {what}")  # before any job runs
         manifest = _manifest(req, seeds, len(jobs))
         _write_manifest(out_dir, manifest, None)
         return _run_jobs(req, jobs, out_dir, executor, grid, metric, higher, manifest)

@@ -241,6 +241,8 @@ class RayExecutor:
             raise InputError(RAY_MISSING) from err
         self._ray: Any = ray
         self._owned = False
+        if address:  # a HOST:PORT nobody listens on is refused before the sweep writes anything
+            _check_reachable(address)
 
     def __enter__(self) -> RayExecutor:
         ray = self._ray

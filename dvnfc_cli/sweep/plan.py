@@ -171,6 +171,9 @@ def parse_grid(items: Sequence[str], *, overrides: Sequence[str] = ()) -> tuple[
             raise InputError(f"--grid {key}: a value is given twice in {rest!r}")
         if any(a.key == key for a in axes):
             raise InputError(f"--grid {key}: the key is given twice; list all its values in one --grid")
+        overlap = next((a.key for a in axes if _related(a.key, key)), None)
+        if overlap is not None:  # one axis would silently undo the other in every run
+            raise InputError(f"--grid {key}: --grid {overlap} sets it or a part of it; give it in one place")
         clash = next((k for k in sorted(set_keys) if _related(k, key)), None)
         if clash == key:
             raise InputError(f"--grid {key}: the key is also given with --set; give it in one place")
