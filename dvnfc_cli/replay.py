@@ -587,7 +587,10 @@ class Replayer:
         from dvnfc_cli.io.bag_reader import Warn
 
         self._preroll()
-        for item, decoded_image, complaints in self._prefetched():
+        inputs = self._prefetched()
+        if "dvnfc" not in self.reader.metadata():  # a dvnfc log is in the order its stacks read it
+            inputs = self._in_stamp_order(inputs)
+        for item, decoded_image, complaints in inputs:
             if self.stop_requested:
                 raise KeyboardInterrupt
             if isinstance(item, Warn):
@@ -608,6 +611,34 @@ class Replayer:
             yield from self._with_broadcasts(out)
         for uid in self.uav_ids:  # the log ended before their depth came: they go without
             yield from self._with_broadcasts(self._generic_frames(uid, flush=True))
+
+    def _in_stamp_order(
+        self, items: Iterator[tuple[Any, Any, list[str]]]
+    ) -> Iterator[tuple[Any, Any, list[str]]]:
+        """The inputs that share a log time in the order a stack reads one instant (DESIGN 2):
+        poses, teammates' messages, camera_info, depth, then the image, whatever order the
+        container gives (a ROS 1 bag's reader gives equal stamps by connection); otherwise as
+        they come."""
+        from dvnfc_cli.io.bag_reader import Warn
+
+        rank = {"odom": 0, "received": 1, "camera_info": 2, "depth": 3, "image": 4}
+
+        def key(entry: tuple[Any, Any, list[str]]) -> int:
+            item = entry[0]
+            if isinstance(item, Warn):
+                return len(rank)
+            if item.topic in self._tf_topics:
+                return 0
+            route = self._route.get(item.topic)
+            return rank.get(route[1], len(rank)) if route is not None else len(rank)
+
+        group: list[tuple[Any, Any, list[str]]] = []
+        for entry in items:
+            if group and entry[0].t_ns != group[0][0].t_ns:
+                yield from sorted(group, key=key)  # stable: one kind keeps its order
+                group = []
+            group.append(entry)
+        yield from sorted(group, key=key)
 
     def _with_broadcasts(self, steps: Sequence[ReplayStep]) -> Iterator[ReplayStep]:
         for rs in steps:

@@ -21,17 +21,31 @@ INPUTS = ("camera/image_raw/compressed", "camera/depth", "camera/camera_info", "
 CUT_NS = 3_000_000_000
 
 
-def _write_foreign(out: Path, *, reverse_uavs: bool = False) -> Path:
+def _write_foreign(
+    out: Path,
+    *,
+    reverse_uavs: bool = False,
+    topics: tuple[str, ...] = (),
+    first_at_a_stamp: tuple[str, ...] = (),
+) -> Path:
     """The dataset's first 3 s as another project would have recorded it: camera, depth,
-    camera_info and odometry of three UAVs, nothing else (no scenario, no /K/received);
-    `reverse_uavs`: the messages that share a stamp in the other UAV order."""
-    wanted = {f"/uav{k}/{s}" for k in (1, 2, 3) for s in INPUTS}
+    camera_info and odometry of three UAVs, nothing else (no scenario, no /K/received), and
+    `topics`; `reverse_uavs`: the messages that share a stamp in the other UAV order;
+    `first_at_a_stamp`: topic endings written first among the messages of a stamp, in that order."""
+    wanted = {f"/uav{k}/{s}" for k in (1, 2, 3) for s in INPUTS} | set(topics)
     with AnyReader([DATASET]) as r, Writer2(out, version=9, storage_plugin=StoragePlugin.MCAP) as w:
         conns = [c for c in r.connections if c.topic in wanted]
         out_conns = {c.topic: w.add_connection(c.topic, c.msgtype, typestore=r.typestore) for c in conns}
         rows = [(t, c.topic, raw) for c, t, raw in r.messages(connections=conns) if t < CUT_NS]
         if reverse_uavs:
             rows.sort(key=lambda row: (row[0], -int(row[1][4])))  # /uavK/...: K descending
+
+        def rank(topic: str) -> int:
+            return next(
+                (i for i, end in enumerate(first_at_a_stamp) if topic.endswith(end)), len(first_at_a_stamp)
+            )
+
+        rows.sort(key=lambda row: (row[0], rank(row[1])))
         for t_ns, topic, raw in rows:
             w.write(out_conns[topic], t_ns, raw)
     return out
@@ -125,3 +139,30 @@ def test_a_foreign_replay_with_set_is_no_scenario_to_re_simulate(foreign: Path, 
     _replay(foreign, tmp_path / "rp", "--set", "fusion.comm_latency_s=0.1")
     again = runner.invoke(app, ["replay", "bag", str(tmp_path / "rp" / "run.mcap"), "--closed-loop"])
     assert again.exit_code == 2 and "no scenario embedded" in again.stderr
+
+
+def test_the_inputs_of_one_instant_are_read_in_the_stacks_order(tmp_path: Path) -> None:
+    """Another bag's messages that share a log time go to the stacks as a stack reads an
+    instant (pose, teammates' messages, camera_info, depth, image, then the rest), whatever order
+    the file has them in (a ROS 1 bag's reader gives them by connection): the same outputs. Here a
+    dvnfc log without its metadata, whose camera ticks, written first at their stamp, would
+    step the stacks with the images before theirs."""
+    dvnfc = (*(f"/uav{k}/received" for k in (1, 2, 3)), "/dvnfc/camera_tick")
+    _replay(_write_foreign(tmp_path / "in_order", topics=dvnfc), tmp_path / "a")
+    shuffled = _write_foreign(
+        tmp_path / "shuffled",
+        topics=dvnfc,
+        first_at_a_stamp=("camera_tick", "compressed", "depth", "received"),
+    )
+    _replay(shuffled, tmp_path / "b")
+
+    def outputs(d: Path) -> dict[str, list[bytes]]:
+        out: dict[str, list[bytes]] = {}
+        with (d / "run.mcap").open("rb") as f:
+            for _sch, ch, msg in make_reader(f).iter_messages():
+                if ch.topic.endswith(("detection", "human_estimate", "desired_pose", "received")):
+                    out.setdefault(ch.topic, []).append(msg.data)
+        return out
+
+    a = outputs(tmp_path / "a")
+    assert a == outputs(tmp_path / "b") and len(a["/uav1/detection"]) > 50
