@@ -410,6 +410,14 @@ class Replayer:
                 "frames go through the detector only (blobs, nothing placed in the world); name one "
                 f"in --topics MAP.yaml as uavs.{uid}.odom (a topic, or tf:PARENT->CHILD)"
             )
+        if not ticks and any(u.topic("image") for u in self.streams.uavs.values()):
+            for uid in self.uav_ids:  # its teammates see: it gets their messages, never steps
+                if self.streams.uavs[uid].topic("image") is None and not own:
+                    self.stream_warnings.append(
+                        f"{self.path}: {uid}: no camera (no image stream): its stack has nothing to "
+                        "detect in, so it publishes no estimate or desired pose; name one in "
+                        f"--topics MAP.yaml as uavs.{uid}.image"
+                    )
 
     def _simulated_comms(self) -> CommsModel | None:
         """As on board (DESIGN 2): each UAV broadcasts its fused estimate at

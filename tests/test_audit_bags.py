@@ -130,6 +130,17 @@ def test_uav_namespaces_below_a_common_prefix(tmp_path: Path) -> None:
     assert m.uav_ids() == ["a_uav1", "b_uav1"]
 
 
+def test_a_uav_without_a_camera_among_others_is_said(tmp_path: Path) -> None:
+    """uav2 has odometry only: its stack never steps (it gets its teammates' messages, but has no
+    frame to fuse them at), which is one warning naming the field to fill, not silence."""
+    uav2 = [("/uav2/odom", T0 + k * DT, _odom(T0 + k * DT)) for k in range(N)]
+    bag = write_ros2(tmp_path / "bag", _camera("/uav1") + uav2)
+    result, summary, _lines = replay_traced(bag, tmp_path / "o")
+    said = [line for line in result.stderr.splitlines() if "uav2: no camera" in line]
+    assert len(said) == 1 and said[0].endswith("name one in --topics MAP.yaml as uavs.uav2.image")
+    assert summary["metrics"]["frames"] == N  # uav1's
+
+
 def test_parallel_camera_rigs_are_one_uav_each() -> None:
     """RealSense and MAVROS names under /drone_a/, /drone_b/ (no UAV-like name, no /K/odom):
     one UAV each, with its own camera and pose; a single rig stays one UAV, and a camera next to
