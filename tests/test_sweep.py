@@ -78,16 +78,23 @@ def test_outputs_and_cluster_are_checked_before_anything_is_written(tmp_path: Pa
 
     out = tmp_path / "sw"
     (out / "results.csv").mkdir(parents=True)
+    (out / "sweep.json").write_text("{}")  # a sweep's directory, whose results.csv went wrong
     args = ["sweep", "tower_inspection", "--camera", "geometric", "--duration", "1", "--seeds", "0"]
     result = CliRunner().invoke(app, [*args, "--out", str(out)])
-    assert (
-        result.exit_code == 2
-        and "results.csv: cannot write the sweep results: Is a directory" in result.stderr
-    )
-    assert sorted(p.name for p in out.iterdir()) == ["results.csv"]  # no run, no manifest
+    assert result.exit_code == 2
+    assert "results.csv: cannot write the sweep results: Is a directory" in result.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["results.csv", "sweep.json"]  # no run
+    assert (out / "sweep.json").read_text() == "{}"
+    # someone else's results.csv (no sweep.json beside it) is refused, not written over
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "results.csv").write_text("my,own,data\n")
+    result = CliRunner().invoke(app, [*args, "--out", str(mine)])
+    assert result.exit_code == 2 and "holds results.csv but no sweep.json" in result.stderr
+    assert [p.name for p in mine.iterdir()] == ["results.csv"]
+    assert (mine / "results.csv").read_text() == "my,own,data\n"
     pytest.importorskip("ray")
     (out / "results.csv").rmdir()
-    (out / "sweep.json").write_text("{}")
     result = CliRunner().invoke(
         app, [*args, "--executor", "ray", "--ray-address", "127.0.0.1:1", "--out", str(out)]
     )

@@ -669,7 +669,7 @@ def run_compare(req: CompareRequest, *, on_row: Callable[[CompareRow], None] | N
     seeds = _parse_seeds(req.seeds)
     out_dir = req.out_dir if req.out_dir is not None else default_compare_dir()
     jobs = build_jobs(req, variants, seeds, out_dir)
-    with claimed_output_dir(out_dir):
+    with claimed_output_dir(out_dir, owned=(JSON_FILE, CSV_FILE, MD_FILE)):
         return _run_jobs(req, variants, seeds, jobs, out_dir, on_row)
 
 

@@ -131,7 +131,7 @@ def run_sweep(req: SweepRequest) -> dict[str, Any]:
         timeout_s=req.timeout_s,
         out_dir=out_dir,
     )
-    with claimed_output_dir(out_dir):
+    with claimed_output_dir(out_dir, owned=(MANIFEST_FILE, RESULTS_FILE, SUMMARY_FILE)):
         from dvnfc_cli.commands.simulate import check_output_file
 
         for name, what in ((MANIFEST_FILE, "manifest"), (RESULTS_FILE, "results"), (SUMMARY_FILE, "summary")):

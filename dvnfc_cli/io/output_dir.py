@@ -22,13 +22,28 @@ from dvnfc_cli.io.paths import why_unwritable
 
 @contextlib.contextmanager
 def claimed_output_dir(
-    out_dir: Path, *, holders: str = "dvnfc sweep or compare", what: str = "output directory"
+    out_dir: Path,
+    *,
+    holders: str = "dvnfc sweep or compare",
+    what: str = "output directory",
+    owned: tuple[str, ...] = (),
 ) -> Iterator[None]:
     """Create `out_dir` (and its parents) and hold it for the block; InputError if it is not a
     directory, cannot be created, or another process holds it. `holders` names the commands
-    that take this kind of directory, `what` the directory, in that message."""
+    that take this kind of directory, `what` the directory, in that message. `owned`: the files
+    the command writes there, its marker first (sweep.json): a directory without the marker but
+    with one of the others holds someone else's file of that name, and is refused rather than
+    written over."""
     if out_dir.exists() and not out_dir.is_dir():
         raise InputError(f"cannot create the {what} (--out): it is not a directory", path=out_dir)
+    if owned and out_dir.is_dir() and not (out_dir / owned[0]).exists():
+        theirs = [name for name in owned[1:] if (out_dir / name).exists()]
+        if theirs:
+            raise InputError(
+                f"holds {theirs[0]} but no {owned[0]}: not a directory that {holders} wrote, and "
+                f"its {theirs[0]} would be replaced; choose another --out",
+                path=out_dir,
+            )
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         fd = os.open(out_dir, os.O_RDONLY | os.O_DIRECTORY)
