@@ -23,7 +23,7 @@ except ImportError:  # pragma: no cover - older typer on the click package
     from click import exceptions as click_exceptions  # type: ignore[no-redef]
 
 from dvnfc_cli import __version__
-from dvnfc_cli.cli_options import CameraMode, ImageFormat, is_tty, print_json
+from dvnfc_cli.cli_options import CameraMode, ImageFormat, is_tty, partial_json_on_error, print_json
 from dvnfc_cli.errors import DvnfcError, RunInterrupted, stop_signal, stop_word
 from dvnfc_cli.signals import sigterm_stops_the_process
 
@@ -359,13 +359,8 @@ def replay_bag(
         if not summary["pass"]:  # a re-simulated run is judged like `simulate`: exit 1 on a miss
             raise typer.Exit(1)
         return
-    with _summary_on_interrupt(json_out):
-        try:
-            summary = run_replay(request, progress=is_tty() and not json_out)
-        except DvnfcError as err:  # a log damaged part-way: its partial run's summary too
-            if json_out and err.partial_summary is not None:
-                print_json(err.partial_summary)
-            raise
+    with _summary_on_interrupt(json_out), partial_json_on_error(json_out):  # a log damaged part-way
+        summary = run_replay(request, progress=is_tty() and not json_out)
     if json_out:
         print_json(summary)
     else:

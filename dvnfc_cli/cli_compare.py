@@ -10,6 +10,8 @@ from typing import Annotated
 
 import typer
 
+from dvnfc_cli.cli_options import partial_json_on_error
+
 __all__ = ["register"]
 
 
@@ -70,22 +72,23 @@ def compare(
     """
     from dvnfc_cli.commands.compare import CompareRequest, format_report, run_compare
 
-    report = run_compare(
-        CompareRequest(
-            scenarios=tuple(scenarios),
-            variants=variants,
-            seeds=seeds,
-            camera=camera.value,
-            overrides=tuple(set_ or ()),
-            duration_s=duration,
-            ablations=ablations,
-            out_dir=out,
-            workers=workers,
-            keep_logs=keep_logs,
-            force=force,
-            progress=sys.stderr.isatty() and not json_out,
+    with partial_json_on_error(json_out):  # Ctrl-C: the partial report, as compare.json says it
+        report = run_compare(
+            CompareRequest(
+                scenarios=tuple(scenarios),
+                variants=variants,
+                seeds=seeds,
+                camera=camera.value,
+                overrides=tuple(set_ or ()),
+                duration_s=duration,
+                ablations=ablations,
+                out_dir=out,
+                workers=workers,
+                keep_logs=keep_logs,
+                force=force,
+                progress=sys.stderr.isatty() and not json_out,
+            )
         )
-    )
     if json_out:
         doc = {k: v for k, v in report.items() if k != "table"}
         typer.echo(json.dumps(doc, indent=2, sort_keys=True, allow_nan=False, default=str))

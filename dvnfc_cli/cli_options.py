@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
+from collections.abc import Iterator
 from enum import StrEnum
 
 import typer
+
+from dvnfc_cli.errors import DvnfcError
 
 
 class CameraMode(StrEnum):
@@ -28,3 +32,15 @@ def print_json(obj: object) -> None:
 def is_tty() -> bool:
     """Progress bars only on a terminal (stderr), quiet in CI and pipes."""
     return sys.stderr.isatty()
+
+
+@contextlib.contextmanager
+def partial_json_on_error(json_out: bool) -> Iterator[None]:
+    """With --json, a command cut short (Ctrl-C, a log damaged part-way) whose error carries
+    the partial result it wrote (`DvnfcError.partial_summary`) prints it before its exit code."""
+    try:
+        yield
+    except DvnfcError as err:
+        if json_out and err.partial_summary is not None:
+            print_json(err.partial_summary)
+        raise

@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from dvnfc_cli.cli_options import CameraMode, ImageFormat, is_tty
+from dvnfc_cli.cli_options import CameraMode, ImageFormat, is_tty, partial_json_on_error
 
 __all__ = ["register"]
 
@@ -93,25 +93,26 @@ def sweep(
     """
     from dvnfc_cli.commands.sweep import SweepRequest, format_report, run_sweep
 
-    report = run_sweep(
-        SweepRequest(
-            scenarios=tuple(scenarios),
-            out_dir=out,
-            seeds=seeds,
-            grid=tuple(grid or ()),
-            overrides=tuple(set_ or ()),
-            camera=camera.value,
-            duration_s=duration,
-            images=images.value,
-            executor=executor.value,
-            workers=workers,
-            ray_address=ray_address,
-            rank_by=rank_by,
-            timeout_s=timeout_s,
-            top=top,
-            progress=is_tty() and not json_out,
+    with partial_json_on_error(json_out):  # Ctrl-C: the partial report, as sweep.json says it
+        report = run_sweep(
+            SweepRequest(
+                scenarios=tuple(scenarios),
+                out_dir=out,
+                seeds=seeds,
+                grid=tuple(grid or ()),
+                overrides=tuple(set_ or ()),
+                camera=camera.value,
+                duration_s=duration,
+                images=images.value,
+                executor=executor.value,
+                workers=workers,
+                ray_address=ray_address,
+                rank_by=rank_by,
+                timeout_s=timeout_s,
+                top=top,
+                progress=is_tty() and not json_out,
+            )
         )
-    )
     if json_out:
         typer.echo(json.dumps(report, indent=2, sort_keys=True, allow_nan=False, default=str))
     else:

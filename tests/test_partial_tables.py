@@ -33,10 +33,12 @@ def test_an_interrupted_sweep_says_partial_in_sweep_json(
         scenarios=("tower_inspection",), out_dir=out, seeds="0:2", camera="geometric", duration_s=1.0
     )
     monkeypatch.setattr(sweep_cmd, "make_executor", lambda *a, **k: _StopsAfterOne())
-    with pytest.raises(Interrupted):
+    with pytest.raises(Interrupted) as stop:
         sweep_cmd.run_sweep(req)
     manifest = json.loads((out / "sweep.json").read_text())
     assert (manifest["jobs"], manifest["finished"], manifest["partial"]) == (2, 1, True)
+    assert stop.value.partial_summary is not None  # what --json prints before the exit 130
+    assert (stop.value.partial_summary["finished"], stop.value.partial_summary["partial"]) == (1, True)
     monkeypatch.undo()
     sweep_cmd.run_sweep(req)  # the rest
     manifest = json.loads((out / "sweep.json").read_text())
@@ -60,10 +62,11 @@ def test_an_interrupted_compare_says_partial_in_its_json_and_markdown(
         return real(job)
 
     monkeypatch.setattr(compare_cmd, "run_job", stops_after_one)
-    with pytest.raises(Interrupted):
+    with pytest.raises(Interrupted) as stop:
         compare_cmd.run_compare(req)
     report = json.loads((out / "compare.json").read_text())
     assert (report["jobs"], report["finished"], report["partial"]) == (2, 1, True)
+    assert stop.value.partial_summary == report  # what --json prints before the exit 130
     assert "**Interrupted: 1 of 2 runs finished.**" in (out / "compare.md").read_text()
     monkeypatch.undo()
     compare_cmd.run_compare(req)

@@ -789,7 +789,9 @@ def _run_jobs(
     }
     atomic.write_text(json_path, json.dumps(report, indent=2, sort_keys=True, allow_nan=False) + "\n")
     if stopped_by is not None:
-        raise Interrupted.with_finished("compare", f"{len(rows)} of {len(jobs)} runs", csv_path, stopped_by)
+        stop = Interrupted.with_finished("compare", f"{len(rows)} of {len(jobs)} runs", csv_path, stopped_by)
+        stop.partial_summary = report  # --json prints it (compare.json) before the exit 130 (143)
+        raise stop
     # on a terminal (the progress bar's), as wide as it is
     report["table"] = format_table(groups, shutil.get_terminal_size().columns if req.progress else None)
     return report

@@ -196,11 +196,7 @@ def _run_jobs(
     groups = aggregate(ordered, metrics)
     write_summary_csv(summary_path, groups, grid_keys, metrics)
     _write_manifest(out_dir, manifest, len(ordered))
-    if stopped_by is not None and len(ordered) < len(jobs):  # Ctrl-C after the last job: the sweep is whole
-        raise Interrupted.with_finished(
-            "sweep", f"{len(ordered)} of {len(jobs)} jobs", results_path, stopped_by
-        )
-    return {
+    report = {
         "results": str(results_path),
         "summary": str(summary_path),
         "out": str(out_dir),
@@ -213,7 +209,16 @@ def _run_jobs(
         "rank_by": metric,
         "higher_is_better": higher,
         "best": rank(groups, metric, higher, top=req.top),
+        "finished": len(ordered),
+        "partial": len(ordered) < len(jobs),
     }
+    if stopped_by is not None and len(ordered) < len(jobs):  # Ctrl-C after the last job: the sweep is whole
+        stop = Interrupted.with_finished(
+            "sweep", f"{len(ordered)} of {len(jobs)} jobs", results_path, stopped_by
+        )
+        stop.partial_summary = report  # --json prints it before the exit 130 (143)
+        raise stop
+    return report
 
 
 def _shown(value: Any) -> str:
