@@ -109,6 +109,11 @@ def test_ablation_names_ending_in_plus_parse() -> None:
     for bad in ("dvnfc+rprop", "dvnfc+fusion_offx", "dvnfc+fusion_off+", "dvnfc++rprop-"):
         with pytest.raises(InputError, match="unknown ablation"):
             parse_variants(bad)
+    # a row is what its name says: two optimizers, or one ablation twice, is no variant
+    with pytest.raises(InputError, match="'irprop-' and 'rprop-' both set controller.optimizer"):
+        parse_variants("dvnfc+rprop-+irprop-")
+    with pytest.raises(InputError, match="'fusion_off' is given twice"):
+        parse_variants("dvnfc+fusion_off+fusion_off")
 
 
 def test_compare_refuses_a_scenario_given_twice(tmp_path: Path) -> None:

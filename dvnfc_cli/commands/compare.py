@@ -227,7 +227,16 @@ def parse_variants(text: str, *, ablations: bool = False) -> tuple[VariantSpec, 
                 f"(then +ablation...), got {base!r}"
             )
         overrides = [f"controller.variant={base}"]
+        set_by: dict[str, str] = {}
+        """Override key -> the ablation that set it: two that set one key contradict each other
+        (the later would win: `rprop-+irprop-`), and one given twice is a typo."""
         for a in _split_ablations(name, rest) if sep else ():
+            for o in ABLATIONS[a][0]:
+                key = o.partition("=")[0]
+                if key in set_by:
+                    why = "is given twice" if set_by[key] == a else f"and {set_by[key]!r} both set {key}"
+                    raise InputError(f"--variants: {name!r}: ablation {a!r} {why}")
+                set_by[key] = a
             overrides += ABLATIONS[a][0]
         out.append(VariantSpec(name, tuple(overrides)))
     return tuple(out)
