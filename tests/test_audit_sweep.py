@@ -110,7 +110,7 @@ def test_ablation_names_ending_in_plus_parse() -> None:
         with pytest.raises(InputError, match="unknown ablation"):
             parse_variants(bad)
     # a row is what its name says: two optimizers, or one ablation twice, is no variant
-    with pytest.raises(InputError, match="'irprop-' and 'rprop-' both set controller.optimizer"):
+    with pytest.raises(InputError, match=r"'irprop-' and 'rprop-' both set controller\.optimizer"):
         parse_variants("dvnfc+rprop-+irprop-")
     with pytest.raises(InputError, match="'fusion_off' is given twice"):
         parse_variants("dvnfc+fusion_off+fusion_off")
