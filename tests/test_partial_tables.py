@@ -92,3 +92,8 @@ def test_a_compare_under_way_says_so_in_compare_json(tmp_path: Path, monkeypatch
     with pytest.raises(SystemExit):
         compare_cmd.run_compare(compare_cmd.CompareRequest(**{**req.__dict__, "seeds": "0:2"}))
     assert seen == [{"jobs": 2, "finished": None, "partial": True}]
+    # the earlier report's markdown says so too, and the next whole comparison clears it
+    assert (out / "compare.md").read_text().startswith(compare_cmd.UNDER_WAY)
+    monkeypatch.undo()
+    compare_cmd.run_compare(compare_cmd.CompareRequest(**{**req.__dict__, "seeds": "0:2"}))
+    assert "under way" not in (out / "compare.md").read_text()

@@ -77,6 +77,11 @@ __all__ = [
 CSV_FILE = "compare.csv"
 MD_FILE = "compare.md"
 JSON_FILE = "compare.json"
+UNDER_WAY = (
+    "**A comparison into this directory is under way, or was killed: the report below is an "
+    "earlier one, and its runs may be gone (see compare.json).**"
+)
+"""The first line of compare.md while a comparison runs (it stays there if it is killed)."""
 
 ABLATIONS: dict[str, tuple[tuple[str, ...], str]] = {
     "fusion_off": (("fusion.enabled=false",), "no fusion: each UAV on its own filter"),
@@ -715,6 +720,11 @@ def _run_jobs(
         out_dir / JSON_FILE,
         json.dumps({"jobs": len(jobs), "finished": None, "partial": True}, indent=2, sort_keys=True) + "\n",
     )
+    md = out_dir / MD_FILE
+    if md.is_file() and todo:  # so does the earlier report's markdown, until this one replaces it
+        old_md = md.read_text(encoding="utf-8", errors="replace")
+        if not old_md.startswith(UNDER_WAY):
+            atomic.write_text(md, f"{UNDER_WAY}\n\n{old_md}")
     index = {jobs[i].run_dir: i for i in todo}
     stopped_by: int | None = None
     """The signal that stopped the jobs, if one did."""
