@@ -19,6 +19,7 @@ from dvnfc_cli.scenario import resolve_scenario
 runner = CliRunner()
 
 
+@pytest.mark.slow  # a few seconds: the fast subset stays under 3 min on a slow day
 def test_golden_recorded_from_a_file_is_checked_from_anywhere(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -76,6 +76,7 @@ def test_open_loop_replay_reproduces_the_recorded_stack_outputs_exactly(
     assert summary["metrics"]["human_rmse_m"] < 0.35
 
 
+@pytest.mark.slow  # a few seconds: the fast subset stays under 3 min on a slow day
 def test_open_loop_replay_is_judged_by_the_logs_expect_like_score(
     geometric_log: Path, tmp_path: Path
 ) -> None:

@@ -290,6 +290,7 @@ def test_golden_directory_holds_what_spec_lists(rec: Recorded) -> None:
     )
 
 
+@pytest.mark.slow  # a few seconds: the fast subset stays under 3 min on a slow day
 def test_score_against_its_golden_and_a_doctored_one(rec: Recorded, tmp_path: Path) -> None:
     code, out, _ = _invoke("score", str(rec.run), "--golden", str(rec.golden_root), "--json")
     doc = json.loads(out)
@@ -318,6 +319,7 @@ def test_score_against_its_golden_and_a_doctored_one(rec: Recorded, tmp_path: Pa
     assert "the golden was recorded with --camera rendered, this run is geometric" in out
 
 
+@pytest.mark.slow  # a few seconds: the fast subset stays under 3 min on a slow day
 def test_golden_check_untouched_passes_and_a_perturbed_gain_fails(rec: Recorded) -> None:
     code, out, err = _invoke(
         "golden", "check", "--golden-dir", str(rec.golden_root), "--out", str(rec.root / "c0"), "--json"
@@ -351,6 +353,7 @@ def test_golden_check_untouched_passes_and_a_perturbed_gain_fails(rec: Recorded)
     assert (run_dir / "golden-uav1.png").read_bytes()[:4] == b"\x89PNG"
 
 
+@pytest.mark.slow  # a few seconds: the fast subset stays under 3 min on a slow day
 def test_golden_check_that_passes_says_the_scenario_changed(rec: Recorded) -> None:
     """The note is not only for failures: an edited scenario needs a golden update either way."""
     argv = ["golden", "check", "--golden-dir", str(rec.golden_root), "--out", str(rec.root / "c2")]

@@ -235,6 +235,7 @@ def test_rendered_depth_is_a_raw_16uc1_image_in_the_sensors_steps(tmp_path: Path
     assert np.all(np.abs(err) <= 0.0004 * d**2 + 0.001)  # half a step b d^2, and a millimetre
 
 
+@pytest.mark.slow  # a few seconds: the fast subset stays under 3 min on a slow day
 def test_ctrl_c_finalises_the_log_and_exits_130(tmp_path: Path) -> None:
     out = tmp_path / "int"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}

@@ -176,6 +176,7 @@ main()
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.slow  # a few seconds: the fast subset stays under 3 min on a slow day
 def test_a_signal_that_breaks_an_import_while_simulate_starts_is_still_a_stop(
     tmp_path: Path, signum: int
 ) -> None:
