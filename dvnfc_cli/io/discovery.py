@@ -46,7 +46,8 @@ instant on any log. Rules, in order (`StreamMap.describe()` says which one picke
 A `--topics MAP.yaml` file replaces rule 1-2 for the UAVs it lists:
 `{uavs: {uav1: {image: /a/b, depth: ..., camera_info: ..., odom: ...}}}` (any `StreamKind`
 name as a key, `null` for "none"; optional top-level `human_ground_truth`, `camera_tick`,
-`events`, `status`). An unknown key, a topic that is not in the log, one of the wrong type or
+`events`, `status`). A listed UAV without an odometry (no `odom:`, or `null`) gets one from tf
+by rule 4, as a discovered one does. An unknown key, a topic that is not in the log, one of the wrong type or
 one already given to another stream is an InputError naming the file and the field
 (`MAP.yaml: uavs.uav1.image: ...`). `odom: tf:PARENT->CHILD` (`odom: tf:map->uav1/base_link`)
 takes the UAV's odometry from tf instead of a topic: the pose of frame CHILD in frame PARENT,
