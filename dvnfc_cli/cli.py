@@ -7,10 +7,9 @@ commands so that `dvnfc --help` stays fast.
 
 from __future__ import annotations
 
-import contextlib
 import signal
 import sys
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -154,7 +153,7 @@ def simulate(
     """Run a scenario in closed loop in MuJoCo and write a run directory."""
     from dvnfc_cli.commands.simulate import SimulateRequest, format_summary, run_simulation
 
-    with _summary_on_interrupt(json_out):
+    with partial_json_on_error(json_out):  # Ctrl-C: the partial run's summary
         summary = run_simulation(
             SimulateRequest(
                 scenario=scenario,
@@ -175,17 +174,6 @@ def simulate(
         typer.echo(format_summary(summary))
     if not summary["pass"]:
         raise typer.Exit(1)
-
-
-@contextlib.contextmanager
-def _summary_on_interrupt(json_out: bool) -> Iterator[None]:
-    """With --json, a run that Ctrl-C ended still prints its (partial) summary before exit 130."""
-    try:
-        yield
-    except RunInterrupted as stop:
-        if json_out:
-            print_json(stop.summary)
-        raise
 
 
 @app.command()
@@ -348,7 +336,7 @@ def replay_bag(
         force=force,
     )
     if closed_loop:
-        with _summary_on_interrupt(json_out):
+        with partial_json_on_error(json_out):
             summary = run_closed_loop(request, progress=is_tty() and not json_out)
         if json_out:
             print_json(summary)
@@ -359,7 +347,7 @@ def replay_bag(
         if not summary["pass"]:  # a re-simulated run is judged like `simulate`: exit 1 on a miss
             raise typer.Exit(1)
         return
-    with _summary_on_interrupt(json_out), partial_json_on_error(json_out):  # a log damaged part-way
+    with partial_json_on_error(json_out):  # Ctrl-C, or a log damaged part-way
         summary = run_replay(request, progress=is_tty() and not json_out)
     if json_out:
         print_json(summary)

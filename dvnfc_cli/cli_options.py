@@ -10,7 +10,7 @@ from enum import StrEnum
 
 import typer
 
-from dvnfc_cli.errors import DvnfcError
+from dvnfc_cli.errors import DvnfcError, RunInterrupted
 
 
 class CameraMode(StrEnum):
@@ -36,11 +36,12 @@ def is_tty() -> bool:
 
 @contextlib.contextmanager
 def partial_json_on_error(json_out: bool) -> Iterator[None]:
-    """With --json, a command cut short (Ctrl-C, a log damaged part-way) whose error carries
-    the partial result it wrote (`DvnfcError.partial_summary`) prints it before its exit code."""
+    """With --json, a command cut short (Ctrl-C of a run, a sweep or a comparison, a log
+    damaged part-way) whose error carries the partial result it wrote (`partial_summary`)
+    prints it before its exit code."""
     try:
         yield
-    except DvnfcError as err:
+    except (DvnfcError, RunInterrupted) as err:
         if json_out and err.partial_summary is not None:
             print_json(err.partial_summary)
         raise

@@ -80,6 +80,11 @@ class RunInterrupted(Stopped):
         super().__init__(signum)
         self.summary = summary
 
+    @property
+    def partial_summary(self) -> dict[str, object]:
+        """The summary, under the name `DvnfcError.partial_summary` gives a cut-short result."""
+        return self.summary
+
 
 class Interrupted(DvnfcError):
     """Ctrl-C (or SIGTERM, `signum` 15) stopped a command whose output was finalised: exit 130
