@@ -61,6 +61,19 @@ def _unpack_optional(packed: PackedArray | None) -> FloatArray | None:
     return None if packed is None else _unpack_array(packed)
 
 
+PackedEstimate = tuple[int, str, PackedArray, PackedArray]
+"""(t_ns, uav_id, x, P) of a records.Estimate."""
+
+
+def _pack_estimate(est: records.Estimate) -> PackedEstimate:
+    return int(est.t_ns), est.uav_id, _pack_array(est.x), _pack_array(est.P)
+
+
+def _unpack_estimate(packed: PackedEstimate) -> records.Estimate:
+    t_ns, uav_id, x, P = packed
+    return records.Estimate(t_ns, uav_id, _unpack_array(x), _unpack_array(P))
+
+
 class PackedCameraTick(NamedTuple):
     """What the run log needs of a CameraTick, in plain values: a camera tick's records (the
     stack's step, its detection's blob and contour, its local estimate) pickled as they are
@@ -79,8 +92,7 @@ class PackedCameraTick(NamedTuple):
     blob_seen: bool
     """The detector found a colour blob (placed or not); a detection read back from a log
     (replay) has lost its blob, not had none."""
-    fused: tuple[int, str, PackedArray, PackedArray] | None
-    """(t_ns, uav_id, x, P) of the fused estimate."""
+    fused: PackedEstimate | None
     desired: tuple[int, str, PackedArray, float, float, int] | None
     """(t_ns, uav_id, p_world_m, yaw_rad, cost, iterations) of the desired pose."""
     gated: bool
@@ -101,9 +113,7 @@ def pack_camera_tick(tick: CameraTick, *, with_mount: bool) -> PackedCameraTick:
         mount=(_pack_array(tick.R_body_cam), _pack_array(tick.p_body_cam_m)) if with_mount else None,
         detection=(int(det.t_ns), _pack_optional(det.p_world_m), _pack_optional(det.cov_world_m2)),
         blob_seen=det.blob is not None or det.found,
-        fused=(
-            None if fused is None else (fused.t_ns, fused.uav_id, _pack_array(fused.x), _pack_array(fused.P))
-        ),
+        fused=None if fused is None else _pack_estimate(fused),
         desired=(
             None
             if des is None
@@ -190,15 +200,14 @@ class RunLogEncoder:
         self,
         uav_id: str,
         received_ns: int,
-        estimate: tuple[int, str, PackedArray, PackedArray],
+        estimate: PackedEstimate,
         sender_p_world_m: PackedArray,
         sender_desired_world_m: PackedArray | None,
     ) -> None:
         """A teammate's message as `on_received` packed it."""
-        est_t_ns, sender, x, P = estimate
         msg = TeammateMessage(
             received_ns,
-            records.Estimate(est_t_ns, sender, _unpack_array(x), _unpack_array(P)),
+            _unpack_estimate(estimate),
             _unpack_array(sender_p_world_m),
             _unpack_optional(sender_desired_world_m),
         )
@@ -254,9 +263,7 @@ class RunLogEncoder:
             self.writer.write(tp.detection, rosmsg.POINT_STAMPED, t, det_msgs[0])
             self.writer.write(tp.detection_covariance, rosmsg.POSE_COV_STAMPED, t, det_msgs[1])
         if tick.fused is not None:
-            f_t_ns, f_uid, f_x, f_P = tick.fused
-            fused = records.Estimate(f_t_ns, f_uid, _unpack_array(f_x), _unpack_array(f_P))
-            est_msg, state_msg = cdr.human_estimate(fused)
+            est_msg, state_msg = cdr.human_estimate(_unpack_estimate(tick.fused))
             self.writer.write(tp.human_estimate, rosmsg.POSE_COV_STAMPED, t, est_msg)
             self.writer.write(tp.human_estimate_state, rosmsg.FLOAT64_MULTI_ARRAY, t, state_msg)
         desired = None
@@ -421,12 +428,11 @@ class McapRunSink:
         self._call("pose", HUMAN_GT_TOPIC, t_ns, p_world_m.tolist(), q_xyzw.tolist())
 
     def on_received(self, uav_id: str, msg: TeammateMessage) -> None:
-        est = msg.estimate
         self._call(
             "received",
             uav_id,
             int(msg.received_ns),
-            (int(est.t_ns), est.uav_id, _pack_array(est.x), _pack_array(est.P)),
+            _pack_estimate(msg.estimate),
             _pack_array(msg.sender_p_world_m),
             _pack_optional(msg.sender_desired_world_m),
         )
