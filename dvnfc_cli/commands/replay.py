@@ -44,7 +44,7 @@ from dvnfc_cli.io.images import as_rgb8
 from dvnfc_cli.records import CameraFrame, FloatArray, Odometry, TeammateMessage
 from dvnfc_cli.replay import Replayer, replay_topics_for_copy, trace_record
 from dvnfc_cli.scenario import dump_scenario_yaml, load_scenario, override_key
-from dvnfc_cli.score.log_reader import ends_early
+from dvnfc_cli.score.log_reader import REPLAY_DEFAULTS_KEY, ends_early
 from dvnfc_cli.score.run_metrics import (
     check_expectations,
     controller_step_percentiles,
@@ -250,7 +250,7 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
         meta["scenario"] = {"yaml": ran_yaml, "name": name}
     else:  # what `score` reads its expectations from (not a scenario a closed loop could re-run:
         # the defaults have no tower, and the worker stands at the origin)
-        meta["replay"]["defaults_scenario_yaml"] = ran_yaml
+        meta["replay"][REPLAY_DEFAULTS_KEY] = ran_yaml
     stops = StopSignals()  # Ctrl-C or SIGTERM: the replay stops between two log messages
 
     def stop_replay() -> None:

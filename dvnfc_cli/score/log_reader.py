@@ -97,13 +97,18 @@ def resolve_run_log(path: Path) -> Path:
     return p
 
 
+REPLAY_DEFAULTS_KEY = "defaults_scenario_yaml"
+"""Key in a replay log's `replay` metadata: the defaults scenario the stacks of another project's
+bag ran with (read for scoring; never a `scenario` a closed loop would re-run)."""
+
+
 def _scenario_from_metadata(meta: dict[str, dict[str, str]], path: Path) -> Scenario:
     entry = meta.get("scenario")
     if entry and "yaml" in entry:
         return scenario_from_yaml(entry["yaml"], source=f"{path} (metadata 'scenario')")
-    defaults = meta.get("replay", {}).get("defaults_scenario_yaml")
+    defaults = meta.get("replay", {}).get(REPLAY_DEFAULTS_KEY)
     if defaults is not None:  # a replay of another project's bag: the defaults its stacks ran with
-        return scenario_from_yaml(defaults, source=f"{path} (metadata 'replay.defaults_scenario_yaml')")
+        return scenario_from_yaml(defaults, source=f"{path} (metadata 'replay.{REPLAY_DEFAULTS_KEY}')")
     raise BagError("not a dvnfc run log: no 'scenario' metadata with the resolved scenario", path=path)
 
 
@@ -155,7 +160,7 @@ def load_run(path: Path) -> LoadedRun:
             foreign = (
                 " (a replay of another project's bag has none: its summary.json holds the metrics "
                 "that need none)"
-                if "defaults_scenario_yaml" in meta.get("replay", {})
+                if REPLAY_DEFAULTS_KEY in meta.get("replay", {})
                 else ""
             )
             raise BagError(
