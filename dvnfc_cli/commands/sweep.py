@@ -43,6 +43,8 @@ __all__ = ["SweepRequest", "default_sweep_dir", "format_report", "run_sweep"]
 RESULTS_FILE = "results.csv"
 SUMMARY_FILE = "summary.csv"
 MANIFEST_FILE = "sweep.json"
+_OUTPUTS = ((MANIFEST_FILE, "manifest"), (RESULTS_FILE, "results"), (SUMMARY_FILE, "summary"))
+"""The files a sweep writes into its --out (the marker first) and what its messages call them."""
 
 
 @dataclass(frozen=True)
@@ -131,10 +133,10 @@ def run_sweep(req: SweepRequest) -> dict[str, Any]:
         timeout_s=req.timeout_s,
         out_dir=out_dir,
     )
-    with claimed_output_dir(out_dir, owned=(MANIFEST_FILE, RESULTS_FILE, SUMMARY_FILE)):
+    with claimed_output_dir(out_dir, owned=tuple(name for name, _ in _OUTPUTS)):
         from dvnfc_cli.commands.simulate import check_output_file
 
-        for name, what in ((MANIFEST_FILE, "manifest"), (RESULTS_FILE, "results"), (SUMMARY_FILE, "summary")):
+        for name, what in _OUTPUTS:
             check_output_file(out_dir / name, f"sweep {what}")  # before any job runs
         manifest = _manifest(req, seeds, len(jobs))
         _write_manifest(out_dir, manifest, None)
