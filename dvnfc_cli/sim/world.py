@@ -553,18 +553,19 @@ class World:
             ],
             dtype=np.int64,
         )
-        self._mocap = {
-            name: int(m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"worker_{name}")])
-            for name in _MOCAP_PARTS
-        }
-        self._mocap_ids = np.array([self._mocap[name] for name in _MOCAP_PARTS], dtype=np.int64)
+        self._mocap_ids = np.array(
+            [
+                int(m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"worker_{name}")])
+                for name in _MOCAP_PARTS
+            ],
+            dtype=np.int64,
+        )
+        """The worker's mocap body indices, in _MOCAP_PARTS order."""
         self._body_scale = float(scenario.human.torso_height_m)
         self._static_group = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)
         self._static_uav_group = np.array([1, 0, 1, 0, 0, 0], dtype=np.uint8)
         self._geomid = np.zeros(1, dtype=np.int32)
         self._dirty = True
-        self._posed_once = False
-        """Has a forward pass placed the geoms (the static ones never move after it)?"""
         self._states: dict[str, UavState] = {}
         """uav_state cache, cleared whenever the physics state changes."""
         self._state_row = {uid: i for i, uid in enumerate(self.uavs)}
@@ -691,7 +692,6 @@ class World:
         if self._dirty:
             mujoco.mj_forward(self.model, self.data)
             self._dirty = False
-            self._posed_once = True
 
     def _handle(self, uav_id: str) -> UavHandle:
         h = self.uavs.get(uav_id)
@@ -829,7 +829,7 @@ class World:
         """Is the segment from -> to free of static world geoms (ground, tower, walkways,
         obstacles, distractors)? The worker never blocks. With `include_uavs`, the UAVs' visual
         geoms block too, except those of `exclude_uav` (the observer)."""
-        if include_uavs or not self._posed_once:  # static geoms stay where the first pose put them
+        if include_uavs:  # the static geoms stay where reset()'s forward pass placed them
             self._sync()
         a = np.asarray(p_from_m, dtype=np.float64).reshape(3)
         b = np.asarray(p_to_m, dtype=np.float64).reshape(3)
