@@ -121,6 +121,9 @@ MAX_HORIZON_STEPS = 1000
 MAX_HORIZON_S = 1000.0
 """Longest tracker.horizon_s: the MPC's terminal cost (a discrete Riccati equation over a step of
 horizon_s / horizon_steps) has no solution for steps of hours (horizon_s 999999 failed mid-start)."""
+MAX_IRPROP_ITERATIONS = 100_000
+"""Largest controller.imax_moving / imax_stopped: a step that runs them all then takes tens of
+milliseconds (500 times the default), and the compiled solver cannot be stopped mid-step."""
 MAX_PHYSICS_HZ = 100_000.0
 """Highest `sim.physics_hz` (a 10 us step): the control clock (`tracker.rate_hz`, at most the
 physics rate) counts whole nanoseconds per tick."""
@@ -445,6 +448,8 @@ _UPPER_BOUNDS: tuple[tuple[str, float, str], ...] = (
     ("camera.max_depth_m", MAX_DEPTH_M, " (the rendered depth is 16-bit millimetres)"),
     ("camera.depth_step_b_per_m", MAX_DEPTH_STEP_B_PER_M, ""),
     ("controller.search_yaw_rate_dps", MAX_SEARCH_YAW_RATE_DPS, ""),
+    ("controller.imax_moving", MAX_IRPROP_ITERATIONS, " (iRPROP+ iterations per controller step)"),
+    ("controller.imax_stopped", MAX_IRPROP_ITERATIONS, " (iRPROP+ iterations per controller step)"),
     ("tracker.horizon_steps", MAX_HORIZON_STEPS, " (the MPC's matrices grow with its square)"),
     ("tracker.horizon_s", MAX_HORIZON_S, " (the MPC's terminal cost has no solution beyond)"),
 )
@@ -1404,8 +1409,10 @@ _KEY_DOCS: dict[str, str] = {
     "controller.lambda1": "Weight of the distance and smoothness terms (paper Table I).",
     "controller.lambda2": "Weight of the UAV's own state covariance term det(R_h) (paper Table I).",
     "controller.lambda3": "Weight of the team's observation covariance term det(O_h) (paper Table I).",
-    "controller.imax_moving": "iRPROP+ iterations per control step while the worker moves.",
-    "controller.imax_stopped": "iRPROP+ iterations per control step while the worker stands.",
+    "controller.imax_moving": "iRPROP+ iterations per control step while the worker moves "
+    f"(at most {MAX_IRPROP_ITERATIONS}).",
+    "controller.imax_stopped": "iRPROP+ iterations per control step while the worker stands "
+    f"(at most {MAX_IRPROP_ITERATIONS}).",
     "controller.eta_plus": "Step growth factor when the gradient keeps its sign (> 1).",
     "controller.eta_minus": "Step shrink factor when the gradient flips its sign (in (0, 1)).",
     "controller.delta_max": "Largest step per coordinate.",
