@@ -133,8 +133,9 @@ class OnboardStack:
         # prediction is the UAV's estimate between detections
         use_local = z is not None or not self.cfg.fusion.enabled
         fused = self.fusion.step(det.t_ns, local if use_local else None)
-        if fused is not None:
-            self.last_fused = fused
+        # the fusion's current estimate: None once it is lost, so the UAV stops broadcasting a
+        # stale one, the gate opens and the UAV searches again (a stale step keeps the last one)
+        self.last_fused = self.fusion.estimate
         desired: DesiredPose | None = None
         controller_ms: float | None = None
         if fused is not None and self.odom is not None:

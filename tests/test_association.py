@@ -219,3 +219,31 @@ def test_compiled_gate_reference_and_nis_are_the_numpy_formulas() -> None:
         assert a.nis(det, ref) == pytest.approx(want, rel=1e-12)
     flat = a.GateReference(np.zeros(3), np.zeros((3, 3)))
     assert a.nis(Detection(0, "u", None, np.ones(3), np.zeros((3, 3))), flat) == float("inf")
+
+
+def test_a_lost_estimate_is_dropped_not_kept_stale() -> None:
+    """Once the fused estimate is lost (its position sigma beyond fusion.lost_pos_sigma_m), the
+    stack has none: it stops broadcasting the stale one, its gate opens, and the closed loop's
+    search (which runs while `last_fused` is None) turns the UAV to look for the worker."""
+    stack = _stack()
+    dt_ns = 33_333_333
+    for k in range(1, 31):  # a second of the worker in view
+        frame, odom = _frame(k * dt_ns, cone=False)
+        stack.on_odometry(odom)
+        stack.on_frame(frame)
+    assert stack.outgoing() is not None and stack._gate_reference(31 * dt_ns) is not None
+    k, lost_at = 31, None
+    while k < 31 + 30 * 60 and lost_at is None:  # then nothing: the prediction's sigma grows
+        stack.on_detection(Detection(k * dt_ns, "uav1", None, None, None))
+        if stack.fusion.lost:
+            lost_at = k
+        else:
+            assert stack.last_fused is not None  # predicted between detections, not dropped
+        k += 1
+    assert lost_at is not None, "the estimate was never lost"
+    assert stack.last_fused is None and stack.outgoing() is None
+    assert stack._gate_reference(lost_at * dt_ns) is None  # the next worker seen is taken
+    frame, odom = _frame((lost_at + 1) * dt_ns, cone=False)
+    stack.on_odometry(odom)
+    step = stack.on_frame(frame)
+    assert step.fused is not None and stack.last_fused is step.fused  # re-acquired at once
