@@ -237,6 +237,12 @@ class ControllerConfig:
     0 holds still, as the paper's UAVs do (one of them starts with him in view). A flight
     behaviour of the closed loop, like the yaw toward the estimate in transit: the stack's
     outputs, and so a replay, do not change. At most 180."""
+    search_heights_m: tuple[float, ...] = (0.0, 3.0, 6.0)
+    """Heights above the take-off hold point (sim.takeoff_altitude_m over the start) that a
+    searching UAV visits, one full turn at each, in order and round again: turning alone misses
+    a worker on a walkway above the view, or beyond the ground a steep camera sees. A height
+    whose climb or descent would pass within controller.min_clearance_m of the tower, a walkway
+    or an obstacle is skipped. Empty or one height: turn in place only. Each 0..100."""
 
 
 @dataclass(frozen=True)

@@ -116,6 +116,8 @@ MAX_SEARCH_YAW_RATE_DPS = 180.0
 """Fastest controller.search_yaw_rate_dps: half a turn a second."""
 MAX_DEPTH_STEP_B_PER_M = 0.01
 """Coarsest camera.depth_step_b_per_m: 1 m between readings at 10 m."""
+MAX_SEARCH_HEIGHT_M = 100.0
+"""Highest controller.search_heights_m entry, above the take-off hold point."""
 MAX_HORIZON_STEPS = 1000
 """Largest tracker.horizon_steps: the condensed MPC builds dense (3 n x 3 n) matrices."""
 MAX_HORIZON_S = 1000.0
@@ -343,6 +345,7 @@ _BOUNDS: tuple[tuple[str, str], ...] = (
     ("camera.max_depth_m", "pos"),
     ("camera.depth_step_b_per_m", "nonneg"),
     ("controller.search_yaw_rate_dps", "nonneg"),
+    ("controller.search_heights_m", "nonneg"),
     ("camera.depth_sigma_a_m", "nonneg"),
     ("camera.depth_sigma_b_per_m", "nonneg"),
     ("detector.min_area_px", "nonneg"),
@@ -711,6 +714,11 @@ def _check_controller(sc: Scenario) -> None:
         raise _Invalid(
             "controller.fov_margin_deg", f"must be < half the camera vfov ({sc.camera.vfov_deg / 2.0!r} deg)"
         )
+    for i, h in enumerate(c.search_heights_m):
+        if h > MAX_SEARCH_HEIGHT_M:
+            raise _Invalid(
+                _idx("controller.search_heights_m", i), f"must be <= {MAX_SEARCH_HEIGHT_M}, got {h!r}"
+            )
     if c.rigid_offsets_m and len(c.rigid_offsets_m) != len(sc.uavs):
         raise _Invalid(
             "controller.rigid_offsets_m",

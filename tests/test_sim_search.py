@@ -1,17 +1,21 @@
-"""A UAV with no estimate of the worker turns in place to look for him (controller.search_yaw_rate_dps)."""
+"""A UAV with no estimate of the worker turns in place to look for him (controller.search_yaw_rate_dps),
+one full turn at each of controller.search_heights_m (core.search)."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 from typer.testing import CliRunner
 
 from dvnfc_cli.cli import app
-from dvnfc_cli.config import TrackerConfig, UavModelConfig
+from dvnfc_cli.config import TowerConfig, TrackerConfig, UavModelConfig, WorldConfig
 from dvnfc_cli.core.flight import FlightController
+from dvnfc_cli.core.obstacles import WorldGeometry, world_geometry
+from dvnfc_cli.core.search import FULL_TURN_RAD, HeightSearch
 
 runner = CliRunner()
 
@@ -44,18 +48,26 @@ def _estimates(run: Path) -> dict[str, int]:
     return out
 
 
+def _geometric_runs(
+    tmp_path: Path, scenario: str, key: str, values: list[str]
+) -> list[tuple[dict[str, Any], dict[str, int]]]:
+    """(metrics, estimates per UAV) of a geometric closed-loop run of `scenario` per value of `key`."""
+    scn = tmp_path / "scenario.yaml"
+    scn.write_text(scenario)
+    runs = []
+    for i, value in enumerate(values):
+        out = tmp_path / f"r{i}"
+        args = ["simulate", str(scn), "--camera", "geometric", "--images", "none", "--out", str(out)]
+        result = runner.invoke(app, [*args, "--set", f"{key}={value}", "--json"])
+        assert result.exit_code in (0, 1), result.stderr
+        runs.append((json.loads(result.stdout)["metrics"], _estimates(out)))
+    return runs
+
+
 @pytest.mark.slow  # two 16 s closed-loop runs
 def test_uavs_that_start_facing_away_find_the_worker(tmp_path: Path) -> None:
-    scn = tmp_path / "away.yaml"
-    scn.write_text(AWAY)
-    runs = {}
-    for rate in ("0", "30"):
-        out = tmp_path / f"r{rate}"
-        args = ["simulate", str(scn), "--camera", "geometric", "--images", "none", "--out", str(out)]
-        result = runner.invoke(app, [*args, "--set", f"controller.search_yaw_rate_dps={rate}", "--json"])
-        assert result.exit_code in (0, 1), result.stderr
-        runs[rate] = (json.loads(result.stdout)["metrics"], _estimates(out))
-    held, searched = runs["0"], runs["30"]
+    runs = _geometric_runs(tmp_path, AWAY, "controller.search_yaw_rate_dps", ["0", "30"])
+    held, searched = runs[0], runs[1]
     assert held[0]["detections"] == 0 and held[1] == {"uav1": 0, "uav2": 0, "uav3": 0}
     # from approach_s = 6 s a turn of at most 180 deg at 30 deg/s brings him into some view
     m, est = searched
@@ -63,3 +75,76 @@ def test_uavs_that_start_facing_away_find_the_worker(tmp_path: Path) -> None:
     assert all(n > 50 for n in est.values()), est  # every UAV has an estimate (own or a teammate's)
     assert m["human_rmse_m"] < 0.35
     assert m["collisions"] == 0
+
+
+def _turns(search: HeightSearch, goal: np.ndarray, n_turns: int, step_rad: float = 0.01) -> list[float]:
+    """The goal heights the search moves to over n_turns whole turns (one entry per move)."""
+    moves = []
+    for _ in range(round(n_turns * FULL_TURN_RAD / step_rad) + 1):
+        new = search.turned(step_rad, goal)
+        if new is not None:
+            assert np.array_equal(new[:2], goal[:2])  # straight up or down
+            goal = new
+            moves.append(float(new[2]))
+    return moves
+
+
+def test_search_changes_height_after_each_full_turn_round_again() -> None:
+    search = HeightSearch((0.0, 3.0, 6.0), 3.2, WorldGeometry(()), 1.5)
+    goal = np.array([1.0, 2.0, 3.2])
+    assert _turns(search, goal, 1) == [6.2]  # the first whole turn at the hold height, then up
+    search = HeightSearch((0.0, 3.0, 6.0), 3.2, WorldGeometry(()), 1.5)
+    assert _turns(search, goal, 5) == [6.2, 9.2, 3.2, 6.2, 9.2]
+    # a negative step (the turn's sense) counts the same; one height: turning in place only
+    assert HeightSearch((0.0, 3.0), 3.2, WorldGeometry(()), 1.5).turned(-FULL_TURN_RAD, goal) is not None
+    assert _turns(HeightSearch((0.0,), 3.2, WorldGeometry(()), 1.5), goal, 3) == []
+    assert _turns(HeightSearch((), 3.2, WorldGeometry(()), 1.5), goal, 3) == []
+
+
+def test_search_reset_starts_a_whole_turn_again() -> None:
+    search = HeightSearch((0.0, 3.0), 3.0, WorldGeometry(()), 1.5)
+    goal = np.array([0.0, 0.0, 3.0])
+    assert search.turned(0.9 * FULL_TURN_RAD, goal) is None
+    search.reset()  # he was found, then lost again: the next move needs a whole new turn
+    assert search.turned(0.9 * FULL_TURN_RAD, goal) is None
+    assert search.turned(0.1 * FULL_TURN_RAD, goal) is not None
+
+
+def test_search_skips_a_height_whose_climb_passes_a_walkway() -> None:
+    """Under a walkway at 6 m the climb to 6.2 m would hit it: the next height is not reachable
+    either (same column), so the goal stays; away from the tower the climb is taken."""
+    tower = TowerConfig(
+        position_m=(0.0, 0.0, 0.0), height_m=12.0, platform_heights_m=(6.0,), platform_overhang_m=4.0
+    )
+    geometry = world_geometry(WorldConfig(tower=tower))
+    under = np.array([4.0, 0.0, 3.2])  # below the walkway (out to 5 m), 2.8 m from the tower
+    assert _turns(HeightSearch((0.0, 3.0, 6.0), 3.2, geometry, 1.5), under, 3) == []
+    away = np.array([-8.0, 0.0, 3.2])
+    assert _turns(HeightSearch((0.0, 3.0, 6.0), 3.2, geometry, 1.5), away, 2) == [6.2, 9.2]
+
+
+# the worker stands on the walkway, 3 m above the view of UAVs hovering at take-off height
+ON_THE_WALKWAY = """\
+name: worker_on_the_walkway
+duration_s: 40.0
+world:
+  tower: {position_m: [0.0, 0.0, 0.0], height_m: 12.0, platform_heights_m: [6.0]}
+human:
+  path:
+    - {t_s: 0.0, position_m: [-1.6, 0.0, 6.0]}
+uavs:
+  - {id: uav1, start_m: [-8.0, -3.0, 0.2]}
+  - {id: uav2, start_m: [-8.0, 3.0, 0.2]}
+  - {id: uav3, start_m: [-10.0, 0.0, 0.2]}
+"""
+
+
+@pytest.mark.slow  # two 40 s closed-loop runs
+def test_uavs_climb_to_find_a_worker_above_their_view(tmp_path: Path) -> None:
+    runs = _geometric_runs(tmp_path, ON_THE_WALKWAY, "controller.search_heights_m", ["[0]", "[0, 3, 6]"])
+    (turned_only, _), (climbed, _) = runs
+    assert turned_only["detections"] == 0  # turning at 3.2 m never brings him into view
+    # one whole turn (12 s from approach_s = 6 s), a 3 m climb, then up to one more turn: in view
+    assert climbed["detections"] > 300 and climbed["false_detections"] == 0
+    assert climbed["visibility_any"] > 0.15 and climbed["human_rmse_m"] < 0.35
+    assert climbed["collisions"] == 0 and climbed["min_obstacle_clearance_m"] > 0.5

@@ -23,6 +23,7 @@ import numpy as np
 from dvnfc_cli.config import Scenario
 from dvnfc_cli.core.flight import FlightController
 from dvnfc_cli.core.obstacles import world_geometry
+from dvnfc_cli.core.search import HeightSearch
 from dvnfc_cli.core.warmup import load_kernels
 from dvnfc_cli.gil import short_switch_interval
 from dvnfc_cli.io.images import decode_compressed, depth_mm_to_m, encode_compressed
@@ -117,12 +118,19 @@ class Simulation:
         self.flight: dict[str, FlightController] = {}
         self.odom_noise: dict[str, OdometryNoise] = {}
         self.hold_goal: dict[str, tuple[FloatArray, float]] = {}
+        self.search: dict[str, HeightSearch] = {}
         for i, spec in enumerate(scenario.uavs):
             st = self.world.uav_state(spec.id)
             yaw0 = float(np.arctan2(st.R_world_body[1, 0], st.R_world_body[0, 0]))
             self.flight[spec.id] = FlightController(scenario.uav_model, scenario.tracker, st.p_world_m, yaw0)
             takeoff = st.p_world_m + np.array([0.0, 0.0, scenario.sim.takeoff_altitude_m])
             self.hold_goal[spec.id] = (takeoff, yaw0)
+            self.search[spec.id] = HeightSearch(
+                scenario.controller.search_heights_m,
+                float(takeoff[2]),
+                geometry,
+                scenario.controller.min_clearance_m,
+            )
             self.flight[spec.id].set_goal(takeoff, yaw0)
             sigma = self.faults.odom_sigma_m(spec.id, scenario.sim.odom_sigma_m)
             self.odom_noise[spec.id] = OdometryNoise(
@@ -205,6 +213,14 @@ class Simulation:
         for s in self.sinks:
             s.on_camera(tick)
         self.stats["sinks_s"] += time.perf_counter() - t0
+
+    def _search_step(self, uid: str) -> None:
+        """One control tick of the search of a UAV without an estimate (core.search)."""
+        flight = self.flight[uid]
+        flight.turn(self.search_step_rad)
+        goal = self.search[uid].turned(self.search_step_rad, flight.tracker.goal_p_world_m)
+        if goal is not None:
+            flight.set_goal(goal, flight.tracker.goal_yaw_rad)
 
     def _fail(self, t_ns: int, uid: str, p_world_m: FloatArray, yaw_rad: float) -> None:
         f = self.faults.failure(uid)
@@ -329,8 +345,9 @@ class Simulation:
                 if uid not in self.failed and t_s >= self.scenario.sim.approach_s:
                     if est is not None:
                         self.flight[uid].look_at(odom.p_world_m, est.x[:3])
+                        self.search[uid].reset()
                     elif self.search_step_rad:
-                        self.flight[uid].turn(self.search_step_rad)
+                        self._search_step(uid)
                 cmds[uid] = self.flight[uid].step(
                     t_ns, odom.p_world_m, odom.v_world_mps, R_odom[uid], row[10:13]
                 )

@@ -1,0 +1,73 @@
+"""The search of a UAV that has no estimate of the worker: turns in place, one full turn per height.
+
+From `sim.approach_s` on, a UAV without any estimate (none of its own, none from a teammate)
+turns its goal's yaw at `controller.search_yaw_rate_dps`. Turning alone misses a worker above or
+below the camera's view: on a walkway over a UAV at take-off height, or under a steeply pitched
+camera farther away than its view reaches the ground. So after each full turn without him the
+goal moves to the next of `controller.search_heights_m` (metres above the UAV's take-off hold
+point), in order and round again. A height whose climb or descent from the goal would pass
+within `clearance_m` of the tower, a walkway or an obstacle is skipped. Any estimate ends the
+search; the next one starts with a whole turn where the UAV then is.
+
+A flight behaviour of the closed loop, like the yaw toward the estimate in transit: the stack's
+outputs do not depend on it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from dvnfc_cli.core.obstacles import WorldGeometry
+from dvnfc_cli.records import FloatArray
+
+FULL_TURN_RAD = 2.0 * math.pi
+PATH_SAMPLE_M = 0.25
+"""Spacing of the points at which a climb or descent is checked against the world geometry."""
+
+
+class HeightSearch:
+    """One UAV's search heights: `turned(...)` after each search step, `reset()` once it has an estimate."""
+
+    def __init__(
+        self, heights_m: tuple[float, ...], hold_z_m: float, geometry: WorldGeometry, clearance_m: float
+    ) -> None:
+        self.heights_m = tuple(float(h) for h in heights_m)
+        self.hold_z_m = float(hold_z_m)
+        self.geometry = geometry
+        self.clearance_m = float(clearance_m)
+        self._level = 0
+        """Index of the height the last move went to (the take-off hold point's: the first)."""
+        self._turned_rad = 0.0
+        """Yaw turned since the search (re)started or last changed height."""
+
+    def reset(self) -> None:
+        """The UAV has an estimate: a later search begins with a whole turn."""
+        self._turned_rad = 0.0
+
+    def turned(self, yaw_step_rad: float, goal_p_world_m: FloatArray) -> FloatArray | None:
+        """Count one search step; after a whole turn, the goal at the next reachable height (None:
+        keep the goal)."""
+        self._turned_rad += abs(float(yaw_step_rad))
+        if self._turned_rad < FULL_TURN_RAD:
+            return None
+        self._turned_rad -= FULL_TURN_RAD  # the next turn counts from where this one ended
+        n = len(self.heights_m)
+        goal = np.asarray(goal_p_world_m, dtype=float)
+        for k in range(1, n):
+            level = (self._level + k) % n
+            target = goal.copy()
+            target[2] = self.hold_z_m + self.heights_m[level]
+            if self._clear(goal, target):
+                self._level = level
+                return target
+        return None
+
+    def _clear(self, a: FloatArray, b: FloatArray) -> bool:
+        """Is every point of the segment a -> b at least `clearance_m` from the world geometry?"""
+        if len(self.geometry) == 0:
+            return True
+        n = max(2, math.ceil(float(np.linalg.norm(b - a)) / PATH_SAMPLE_M) + 1)
+        points = a[None, :] + np.linspace(0.0, 1.0, n)[:, None] * (b - a)[None, :]
+        return bool(np.all(self.geometry.distances_m(points) >= self.clearance_m))
