@@ -243,6 +243,14 @@ class ControllerConfig:
     a worker on a walkway above the view, or beyond the ground a steep camera sees. A height
     whose climb or descent would pass within controller.min_clearance_m of the tower, a walkway
     or an obstacle is skipped. Empty or one height: turn in place only. Each 0..100."""
+    avoid_radius_m: float = 2.0
+    """Reactive separation in transit (core.avoidance): a UAV whose predicted closest approach to
+    a teammate (from its odometry and the positions the teammate broadcast) within
+    avoid_horizon_s is under this steers its goal away; 0 turns it off. The formation keeps the
+    goals min_separation_m apart; this keeps the paths to them apart where they cross. A flight
+    behaviour of the closed loop: the stack's outputs do not change."""
+    avoid_horizon_s: float = 2.0
+    """How far ahead the closest approach to a teammate is predicted."""
 
 
 @dataclass(frozen=True)

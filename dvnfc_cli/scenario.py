@@ -346,6 +346,8 @@ _BOUNDS: tuple[tuple[str, str], ...] = (
     ("camera.depth_step_b_per_m", "nonneg"),
     ("controller.search_yaw_rate_dps", "nonneg"),
     ("controller.search_heights_m", "nonneg"),
+    ("controller.avoid_radius_m", "nonneg"),
+    ("controller.avoid_horizon_s", "nonneg"),
     ("camera.depth_sigma_a_m", "nonneg"),
     ("camera.depth_sigma_b_per_m", "nonneg"),
     ("detector.min_area_px", "nonneg"),

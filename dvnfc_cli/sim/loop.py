@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from dvnfc_cli.config import Scenario
+from dvnfc_cli.core.avoidance import Avoidance
 from dvnfc_cli.core.flight import FlightController
 from dvnfc_cli.core.obstacles import world_geometry
 from dvnfc_cli.core.search import HeightSearch
@@ -119,6 +120,13 @@ class Simulation:
         self.odom_noise: dict[str, OdometryNoise] = {}
         self.hold_goal: dict[str, tuple[FloatArray, float]] = {}
         self.search: dict[str, HeightSearch] = {}
+        ctrl = scenario.controller
+        self.avoid = {
+            u.id: Avoidance(ctrl.avoid_radius_m, ctrl.avoid_horizon_s, ctrl.min_altitude_m)
+            for u in scenario.uavs
+        }
+        self.detour_from: dict[str, FloatArray] = {}
+        """The goal a UAV steering around a teammate (core.avoidance) returns to."""
         for i, spec in enumerate(scenario.uavs):
             st = self.world.uav_state(spec.id)
             yaw0 = float(np.arctan2(st.R_world_body[1, 0], st.R_world_body[0, 0]))
@@ -205,7 +213,7 @@ class Simulation:
             step = stack.on_detection(det)
         self.stats["stack_s"] += time.perf_counter() - t0
         if step.desired is not None and t_s >= self.scenario.sim.approach_s and uid not in self.failed:
-            self.flight[uid].set_goal(step.desired.p_world_m, step.desired.yaw_rad)
+            self._set_goal(uid, step.desired.p_world_m, step.desired.yaw_rad)
         tick = CameraTick(
             t_ns, uid, rgb, depth_mm, self.K, mount_R, mount_p, step, gt_visible, dropped, rgb_compressed
         )
@@ -218,9 +226,32 @@ class Simulation:
         """One control tick of the search of a UAV without an estimate (core.search)."""
         flight = self.flight[uid]
         flight.turn(self.search_step_rad)
-        goal = self.search[uid].turned(self.search_step_rad, flight.tracker.goal_p_world_m)
+        goal = self.search[uid].turned(self.search_step_rad, self._goal_m(uid))
         if goal is not None:
-            flight.set_goal(goal, flight.tracker.goal_yaw_rad)
+            self._set_goal(uid, goal, flight.tracker.goal_yaw_rad)
+
+    def _goal_m(self, uid: str) -> FloatArray:
+        """Where the UAV is meant to go: its tracker's goal, or the one a detour returns to."""
+        return self.detour_from.get(uid, self.flight[uid].tracker.goal_p_world_m)
+
+    def _set_goal(self, uid: str, p_world_m: FloatArray, yaw_rad: float) -> None:
+        """A new goal (formation, search, failure): it ends a detour; the next tick checks again."""
+        self.detour_from.pop(uid, None)
+        self.flight[uid].set_goal(p_world_m, yaw_rad)
+
+    def _avoid_step(self, uid: str, t_s: float, p_world_m: FloatArray, v_world_mps: FloatArray) -> None:
+        """Steer the goal around a teammate the UAV is about to pass too close (core.avoidance),
+        or back to its goal once the way is clear."""
+        goal = self._goal_m(uid)
+        steered = self.avoid[uid].goal(t_s, p_world_m, v_world_mps, goal)
+        tracker = self.flight[uid].tracker
+        if steered is goal:
+            if uid in self.detour_from:
+                del self.detour_from[uid]
+                tracker.set_goal(goal, tracker.goal_yaw_rad)
+            return
+        self.detour_from[uid] = goal
+        tracker.set_goal(steered, tracker.goal_yaw_rad)
 
     def _fail(self, t_ns: int, uid: str, p_world_m: FloatArray, yaw_rad: float) -> None:
         f = self.faults.failure(uid)
@@ -229,7 +260,7 @@ class Simulation:
         if mode == "land":
             goal[2] = 0.0
         self.failed.add(uid)
-        self.flight[uid].set_goal(goal, yaw_rad)
+        self._set_goal(uid, goal, yaw_rad)
         for s in self.sinks:
             s.on_event(t_ns, "uav_failure", {"uav": uid, "mode": mode, "p_world_m": goal.tolist()})
 
@@ -297,6 +328,7 @@ class Simulation:
                     if rid in self.failed:
                         continue
                     self.stacks[rid].on_teammate(msg)
+                    self.avoid[rid].heard(msg.estimate.uav_id, msg.estimate.t_ns * 1e-9, msg.sender_p_world_m)
                     for s in self.sinks:
                         s.on_received(rid, msg)
                 cams = [u for u in self.uav_ids if u not in self.failed]
@@ -348,6 +380,7 @@ class Simulation:
                         self.search[uid].reset()
                     elif self.search_step_rad:
                         self._search_step(uid)
+                    self._avoid_step(uid, t_s, odom.p_world_m, odom.v_world_mps)
                 cmds[uid] = self.flight[uid].step(
                     t_ns, odom.p_world_m, odom.v_world_mps, R_odom[uid], row[10:13]
                 )

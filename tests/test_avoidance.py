@@ -1,0 +1,118 @@
+"""Reactive separation in transit (core.avoidance): closest approach from broadcast positions,
+a detour away from it, reciprocal for the two UAVs of a pair; and in closed loop, five UAVs
+whose straight paths cross."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from dvnfc_cli.cli import app
+from dvnfc_cli.core.avoidance import STALE_S, Avoidance
+
+runner = CliRunner()
+
+
+def _heard_moving(a: Avoidance, uid: str, p0: list[float], v: list[float], t_end_s: float) -> None:
+    """Broadcasts of a teammate moving at constant velocity, 30 Hz for 0.5 s up to t_end_s."""
+    for k in range(16):
+        t = t_end_s - (15 - k) / 30.0
+        a.heard(uid, t, np.array(p0) + np.array(v) * (t - t_end_s))
+
+
+def test_no_teammate_or_no_conflict_keeps_the_goal_itself() -> None:
+    a = Avoidance(2.0, 2.0, 1.5)
+    goal = np.array([10.0, 0.0, 3.0])
+    assert a.goal(1.0, np.array([0.0, 0.0, 3.0]), np.array([2.0, 0, 0]), goal) is goal
+    _heard_moving(a, "uav2", [0.0, 5.0, 3.0], [2.0, 0.0, 0.0], 1.0)  # abreast, 5 m apart: parallel
+    assert a.goal(1.0, np.array([0.0, 0.0, 3.0]), np.array([2.0, 0, 0]), goal) is goal
+    _heard_moving(a, "uav3", [-6.0, 0.0, 3.0], [-2.0, 0.0, 0.0], 1.0)  # behind, going away
+    assert a.goal(1.0, np.array([0.0, 0.0, 3.0]), np.array([2.0, 0, 0]), goal) is goal
+    assert a.detours == 0
+    off = Avoidance(0.0, 2.0, 1.5)  # radius 0: off
+    _heard_moving(off, "uav2", [0.5, 0.0, 3.0], [0.0, 0.0, 0.0], 1.0)
+    assert off.goal(1.0, np.array([0.0, 0.0, 3.0]), np.zeros(3), goal) is goal
+
+
+def test_a_teammate_standing_on_the_path_is_passed_on_the_far_side() -> None:
+    """Flying +x at 2 m/s toward a teammate hovering 2 m ahead, 0.3 m to the left: the closest
+    approach (in 1 s) is 0.3 m; the detour goes right (-y), ahead toward the goal."""
+    a = Avoidance(2.0, 2.0, 1.5)
+    _heard_moving(a, "uav2", [2.0, 0.3, 3.0], [0.0, 0.0, 0.0], 1.0)
+    p, goal = np.array([0.0, 0.0, 3.0]), np.array([10.0, 0.0, 3.0])
+    d = a.goal(1.0, p, np.array([2.0, 0.0, 0.0]), goal)
+    assert d is not goal and a.detours == 1
+    # 2 m ahead toward the goal, pushed 4 x (2.0 - 0.3) = 6.8 m to the right
+    np.testing.assert_allclose(d, [2.0, -6.8, 3.0], atol=1e-9)
+
+
+def test_head_on_pair_push_apart_reciprocally() -> None:
+    """Two UAVs flying at each other on one line: each sees the other's broadcasts, and the
+    detours go to opposite sides (each to the right of the other's motion relative to it), so
+    they do not dodge into each other."""
+    p1, v1 = np.array([0.0, 0.0, 3.0]), np.array([2.0, 0.0, 0.0])
+    p2, v2 = np.array([6.0, 0.0, 3.0]), np.array([-2.0, 0.0, 0.0])
+    a1, a2 = Avoidance(2.0, 2.0, 1.5), Avoidance(2.0, 2.0, 1.5)
+    _heard_moving(a1, "uav2", list(p2), list(v2), 1.0)
+    _heard_moving(a2, "uav1", list(p1), list(v1), 1.0)
+    d1 = a1.goal(1.0, p1, v1, np.array([20.0, 0.0, 3.0]))
+    d2 = a2.goal(1.0, p2, v2, np.array([-14.0, 0.0, 3.0]))
+    assert d1[1] > 1.0 and d2[1] < -1.0  # uav2 comes at uav1 along -x: its right is +y
+    assert d1[0] > p1[0] and d2[0] < p2[0]  # still heading on toward their goals
+
+
+def test_velocity_from_broadcasts_and_stale_teammates() -> None:
+    """A teammate crossing the path is extrapolated from its broadcasts: a conflict now; the same
+    teammate silent for longer than STALE_S stands where it was last heard (no conflict)."""
+    p, v, goal = np.array([0.0, 0.0, 3.0]), np.array([2.0, 0.0, 0.0]), np.array([10.0, 0.0, 3.0])
+    a = Avoidance(2.0, 2.0, 1.5)
+    _heard_moving(a, "uav2", [2.0, -2.0, 3.0], [0.0, 2.0, 0.0], 1.0)  # will be at (2, 0) in 1 s
+    assert a.goal(1.0, p, v, goal) is not goal
+    b = Avoidance(2.0, 2.0, 1.5)
+    _heard_moving(b, "uav2", [2.0, -6.0, 3.0], [0.0, 2.0, 0.0], 1.0)  # heard last 6 m to the side
+    assert b.goal(1.0 + STALE_S + 0.1, p, v, goal) is goal  # stale: standing still, 6 m off
+    assert b.goal(1.0, p, v, goal) is goal  # fresh, it passes (2, 0) at 3 s, 2 s after this UAV
+
+
+def test_detour_keeps_the_minimum_altitude() -> None:
+    a = Avoidance(2.0, 2.0, 1.5)
+    _heard_moving(a, "uav2", [0.0, 0.0, 2.5], [0.0, 0.0, 0.0], 1.0)  # hovering just above
+    d = a.goal(1.0, np.array([0.0, 0.0, 1.6]), np.zeros(3), np.array([0.0, 0.0, 1.6]))
+    assert d[2] == 1.5  # pushed down, but not below min_altitude_m
+
+
+FIVE_IN_A_LINE = """\
+name: five_in_a_line
+duration_s: 14.0
+human:
+  path:
+    - {t_s: 0.0, position_m: [4.0, 6.0, 0.0]}
+uavs:
+  - {id: uav1, start_m: [-6.0, -8.0, 0.2]}
+  - {id: uav2, start_m: [-6.0, -4.0, 0.2]}
+  - {id: uav3, start_m: [-6.0, 0.0, 0.2]}
+  - {id: uav4, start_m: [-6.0, 4.0, 0.2]}
+  - {id: uav5, start_m: [-6.0, 8.0, 0.2]}
+"""
+
+
+@pytest.mark.slow  # two 14 s closed-loop runs of five UAVs
+def test_five_uavs_crossing_paths_keep_apart(tmp_path: Path) -> None:
+    """Five UAVs 4 m apart fly over to the far side of the worker; uav4's straight path crosses
+    uav5's: without the detour their spheres touch, with it they stay well apart."""
+    scn = tmp_path / "five.yaml"
+    scn.write_text(FIVE_IN_A_LINE)
+    metrics = {}
+    for radius in ("0", "2.0"):
+        out = tmp_path / f"r{radius}"
+        args = ["simulate", str(scn), "--camera", "geometric", "--images", "none", "--out", str(out)]
+        result = runner.invoke(app, [*args, "--set", f"controller.avoid_radius_m={radius}", "--json"])
+        assert result.exit_code in (0, 1), result.stderr
+        metrics[radius] = json.loads(result.stdout)["metrics"]
+    assert metrics["0"]["min_uav_separation_m"] < 1.0  # the case: straight paths that cross
+    assert metrics["2.0"]["collisions"] == 0 and metrics["2.0"]["min_uav_separation_m"] > 1.4
+    assert metrics["2.0"]["visibility_any"] > 0.99
