@@ -352,25 +352,9 @@ def replay_bag(
     if json_out:
         print_json(summary)
     else:
-        m = summary["metrics"]
-        rmse = f", human RMSE {m['human_rmse_m']:.3f} m" if m.get("human_rmse_m") is not None else ""
-        unplaced = m.get("blobs", 0) - m["detections"]
-        blobs = f" ({unplaced} more blobs not placed: no depth or no pose there)" if unplaced > 0 else ""
-        typer.echo(
-            f"replayed {summary['source']} -> {summary['run_dir']}: {m['steps']} stack steps, "
-            f"{m['frames']} frames, {m['detections']} detections{blobs}{rmse}"
-        )
-        from dvnfc_cli.commands.score import format_failure
+        from dvnfc_cli.commands.replay import format_replay_summary
 
-        shown: set[str] = set()
-        if m.get("human_rmse_m") is not None:  # scored from the log's truth: the table, as simulate
-            from dvnfc_cli.commands.simulate import format_metric_rows
-
-            typer.echo("\n".join(format_metric_rows(m, summary["failures"])))
-            shown = set(m)
-        for f in summary["failures"]:  # what the table cannot mark (a log that ends early)
-            if f["metric"] not in shown:
-                typer.echo(f"  {format_failure(f)}")
+        typer.echo(format_replay_summary(summary))
     if not summary["pass"]:  # judged by the scenario's expect, like simulate: exit 1 on a miss
         raise typer.Exit(1)
 

@@ -252,6 +252,15 @@ class Replayer:
         if not self.uav_ids:
             damage = f" (the log is {self.reader.damage})" if self.reader.damage else ""
             raise BagError(f"no UAV streams found (images or odometry per UAV){damage}", path=self.path)
+        if embedded is not None and scenario is not None:
+            given = sorted(u.id for u in scenario.uavs)
+            if given != self.uav_ids:  # a run of other UAVs: its summary and score would not add up
+                raise InputError(
+                    f"the scenario's UAV ids ({', '.join(given)}) are not the log's "
+                    f"({', '.join(self.uav_ids)}): a dvnfc log replays its own UAVs (--scenario and "
+                    "--set change their stack and world, not which UAVs they are)",
+                    path=self.path,
+                )
         self._has_ticks = CAMERA_TICK_TOPIC in {t.name for t in self.reader.topics()}
         self.stream_warnings: list[str] = []
         """What the replay cannot do with the streams it found (said on stderr)."""

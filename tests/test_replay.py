@@ -109,6 +109,28 @@ def test_open_loop_replay_is_judged_by_the_logs_expect_like_score(
     rows = {line.split()[0]: line for line in shown.stdout.splitlines() if line.startswith("  ")}
     assert f"{m['human_rmse_m']:.4g}" in rows["human_rmse_m"] and "FAIL" not in rows["human_rmse_m"]
     assert "FAIL" in rows["settling_time_s"]
+    assert shown.stdout.splitlines()[-1].startswith("FAIL  (10.0 s replayed in ")  # the verdict
+    assert (
+        runner.invoke(app, [*args, "--set", "expect={}", "--force"])
+        .stdout.splitlines()[-1]
+        .startswith("PASS  (")
+    )
+
+
+def test_open_loop_replay_of_a_dvnfc_log_refuses_other_uavs(geometric_log: Path, tmp_path: Path) -> None:
+    """A scenario naming other UAVs would give a run whose stack steps and metadata disagree
+    (score refused it): exit 2, as --closed-loop does, and no run directory."""
+    two = Path(__file__).resolve().parents[1] / "scenarios" / "team_of_two.yaml"
+    out = tmp_path / "two"
+    result = runner.invoke(
+        app, ["replay", "bag", str(geometric_log), "--scenario", str(two), "--out", str(out)]
+    )
+    assert result.exit_code == 2, result.stderr
+    assert "the scenario's UAV ids (uav1, uav2) are not the log's (uav1, uav2, uav3)" in result.stderr
+    assert not out.exists()
+    renamed = ["--set", "uavs[2].id=uav9", "--out", str(out)]
+    result = runner.invoke(app, ["replay", "bag", str(geometric_log), *renamed])
+    assert result.exit_code == 2 and "(uav1, uav2, uav9) are not the log's" in result.stderr
 
 
 def test_open_loop_replay_shows_a_progress_bar_on_a_terminal(

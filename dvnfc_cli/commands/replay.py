@@ -646,3 +646,27 @@ def run_closed_loop(req: ReplayRequest, *, progress: bool = False) -> dict[str, 
     summary["mode"] = "closed-loop"
     summary["source"] = str(req.bag)
     return summary
+
+
+def format_replay_summary(summary: dict[str, Any]) -> str:
+    """The text report of an open-loop replay: what went through the stack, the metric table of a
+    log with the worker's truth (as simulate prints it), the misses, and the verdict."""
+    from dvnfc_cli.commands.score import format_failure
+    from dvnfc_cli.commands.simulate import format_metric_rows
+
+    m = summary["metrics"]
+    rmse = f", human RMSE {m['human_rmse_m']:.3f} m" if m.get("human_rmse_m") is not None else ""
+    unplaced = m.get("blobs", 0) - m["detections"]
+    blobs = f" ({unplaced} more blobs not placed: no depth or no pose there)" if unplaced > 0 else ""
+    lines = [
+        f"replayed {summary['source']} -> {summary['run_dir']}: {m['steps']} stack steps, "
+        f"{m['frames']} frames, {m['detections']} detections{blobs}{rmse}"
+    ]
+    shown: set[str] = set()
+    if m.get("human_rmse_m") is not None:  # scored from the log's truth: the table, as simulate
+        lines += format_metric_rows(m, summary["failures"])
+        shown = set(m)
+    lines += [f"  {format_failure(f)}" for f in summary["failures"] if f["metric"] not in shown]
+    verdict = "PASS" if summary["pass"] else ("PARTIAL" if summary.get("partial") else "FAIL")
+    lines.append(f"{verdict}  ({summary['duration_s']:.1f} s replayed in {summary['wall_s']:.1f} s)")
+    return "\n".join(lines)

@@ -9,9 +9,9 @@ velocity comes from its broadcast positions at least `VELOCITY_BASELINE_S` apart
 baseline turns centimetres of odometry noise into metres per second). Where the closest approach
 is under `radius_m`, the goal becomes a point `radius_m` ahead toward the formation goal, pushed
 away from where the teammate would then be by `DETOUR_GAIN` times the shortfall (summed over
-teammates), kept at least `min_altitude_m` up. Both UAVs of a pair see the conflict and push apart: reciprocal,
-without any agreement. A silent teammate stays where it last announced itself (standing still
-once it has been silent for `STALE_S`).
+teammates), kept at least `min_altitude_m` up. Both UAVs of a pair see the conflict and push
+apart: reciprocal, without any agreement. A silent teammate stays where it last announced itself
+(standing still once it has been silent for `STALE_S`).
 
 A flight behaviour of the closed loop, like the search and the yaw toward the estimate: the
 stack's outputs do not depend on it.
