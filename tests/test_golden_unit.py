@@ -131,6 +131,24 @@ def test_a_golden_trajectory_file_that_is_gone_fails_the_check_not_skips_it(
     assert f["bound"] == "present in the golden (the run has it; the golden has no trajectories/uav1.csv)"
 
 
+def test_a_golden_track_cut_at_a_row_boundary_is_refused(golden: Path, tmp_path: Path) -> None:
+    """A UAV's or the worker's CSV cut after a whole row reads as a shorter run (the check would
+    compare its first seconds and pass): refused, naming the file. An estimate may end early."""
+    for name, ok in (("uav2", False), ("human_gt", False), ("uav2_human_est", True)):
+        g = tmp_path / name / "tower_inspection"
+        shutil.copytree(golden, g)
+        f = g / "trajectories" / f"{name}.csv"
+        lines = f.read_text().splitlines(keepends=True)
+        f.write_text("".join(lines[: len(lines) // 3]))
+        if ok:
+            load_golden(g)
+            continue
+        with pytest.raises(
+            InputError, match=rf"{name}\.csv: spans 0\.\.[0-9.]+ s, the golden's run 0\.\.10 s"
+        ):
+            load_golden(g)
+
+
 def test_missing_estimate_samples_are_reported(golden: Path) -> None:
     run = synthetic_run()
     d = copy.deepcopy(run.data)

@@ -610,6 +610,7 @@ def load_golden(path: Path) -> Golden:
     omitted = prov.get(OMITTED_KEY, [])
     if not isinstance(omitted, list) or not all(isinstance(n, str) for n in omitted):
         raise InputError(f"{OMITTED_KEY}: expected a list of trajectory names", path=g / PROVENANCE_FILE)
+    _check_coverage(g, trajs, prov)
     tolerance = load_tolerance(g / TOLERANCE_FILE)
     unknown = sorted(set(tolerance.trajectories) - set(trajs) - set(omitted))
     if unknown:  # a misspelt name: its bounds would apply to nothing, and the real one get defaults
@@ -628,6 +629,34 @@ def load_golden(path: Path) -> Golden:
         provenance=prov,
         default_tolerances=not (g / TOLERANCE_FILE).is_file(),
     )
+
+
+def _check_coverage(g: Path, trajs: dict[str, tuple[FloatArray, FloatArray]], prov: dict[str, Any]) -> None:
+    """The worker's and the UAVs' tracks span one and the same run, from its start to its end (a
+    UAV that failed still has a position): one cut at a row boundary would read as a shorter run
+    that checks nothing after it. Estimates may start late or end early (none yet, or lost)."""
+    clock = prov.get("clock_hz", GOLDEN_CLOCK_HZ)
+    if (
+        isinstance(clock, bool)
+        or not isinstance(clock, int | float)
+        or not (math.isfinite(clock) and clock > 0)
+    ):
+        clock = GOLDEN_CLOCK_HZ
+    slack_s = 1.5 / clock
+    spans = {
+        n: (float(t[0]), float(t[-1])) for n, (t, _p) in trajs.items() if not n.endswith(EST_TRACK_SUFFIX)
+    }
+    if not spans:
+        return
+    end_s = max(e for _s, e in spans.values())
+    for name, (first, last) in sorted(spans.items()):
+        if first > slack_s or last < end_s - slack_s:
+            longest = max(spans, key=lambda n: spans[n][1])
+            raise InputError(
+                f"spans {first:g}..{last:g} s, the golden's run 0..{end_s:g} s ({longest}.csv): "
+                "cut short, or from another run",
+                path=g / TRAJECTORY_DIR / f"{name}.csv",
+            )
 
 
 def find_golden_dir(path: Path, scenario: str) -> Path:
