@@ -586,6 +586,7 @@ class Replayer:
             return
         from dvnfc_cli.io.bag_reader import Warn
 
+        self._carry_events()
         odom_topics = [t for t, (_u, kind) in self._route.items() if kind == "odom"]
         if not odom_topics:
             return
@@ -599,6 +600,19 @@ class Replayer:
                 self._consume(topic, t_ns, msg)
             except DvnfcError as err:
                 self._warn(topic, t_ns, f"{topic} at t={t_ns} ns: {err}")
+
+    def _carry_events(self) -> None:
+        """With --from: the run's events before the window (a UAV's failure, a dropout's start)
+        go to `on_passthrough` stamped at the window's start, their own times kept in their data,
+        so the window's run knows what had happened (a UAV that failed before it is not active)."""
+        from dvnfc_cli.io.bag_reader import Warn
+
+        assert self.start_ns is not None
+        if rosmsg.EVENTS_TOPIC not in self.passthrough_topics or self.on_passthrough is None:
+            return
+        for item in self.reader.decoded([rosmsg.EVENTS_TOPIC], start_ns=None, stop_ns=self.start_ns):
+            if not isinstance(item, Warn):
+                self.on_passthrough(item.topic, self.start_ns, item.msg)
 
     def _steps(self) -> Iterator[ReplayStep]:
         from dvnfc_cli.io.bag_reader import Warn
@@ -1085,6 +1099,6 @@ def replay_topics_for_copy(reader: LogReader) -> Sequence[str]:
     names = {t.name for t in reader.topics()}
     kept = {"/dvnfc/status", "/dvnfc/events"}
     if "dvnfc" in reader.metadata():
-        kept |= {rosmsg.TF_TOPIC, rosmsg.TF_STATIC_TOPIC}
+        kept.add(rosmsg.TF_TOPIC)  # not /tf_static: the replay writes its own (the mounts it used)
     keep = [n for n in names if n.endswith("/ground_truth/pose") or n in kept]
     return sorted(keep)

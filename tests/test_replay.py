@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import shutil
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -406,3 +407,48 @@ def test_replay_rerun_recording_has_the_3d_scene(geometric_log: Path, tmp_path: 
     for u in ("uav1", "uav2", "uav3"):
         assert timed_rows(f"/world/{u}/position", "Points3D:positions") > 50
         assert timed_rows(f"/world/{u}/camera", "Transform3D:translation") > 50  # the frustum moves
+
+
+@pytest.mark.slow  # a 24 s closed-loop run with a failure, and two replays
+def test_a_window_after_a_failure_knows_the_uav_failed(tmp_path: Path) -> None:
+    """--from after uav3's failure (18 s): the event is carried into the window's log (at its
+    start, its own time in its data), so the scored run counts uav3 as failed, as the whole run
+    does; /tf_static is the replay's own, not doubled by a copy of the source's (a replay of the
+    replay has as many)."""
+    from mcap.reader import make_reader
+
+    scn = Path(__file__).resolve().parents[1] / "scenarios" / "uav_failure.yaml"
+    log = _sim(tmp_path / "src", str(scn), "--duration", "24", "--camera", "geometric", "--images", "none")
+    out = tmp_path / "w"
+    args = ["replay", "bag", str(log), "--from", "20", "--out", str(out), "--json"]
+    result = runner.invoke(app, [*args, "--set", "expect={}"])
+    assert result.exit_code == 0, result.stderr
+    window = json.loads(result.stdout)["metrics"]
+    from mcap_ros2.decoder import DecoderFactory
+
+    def events(path: Path) -> list[tuple[int, dict[str, Any]]]:
+        with open(path, "rb") as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            return [
+                (m.log_time, json.loads(d.data))
+                for _s, _c, m, d in reader.iter_decoded_messages(["/dvnfc/events"])
+            ]
+
+    failures = [(t, e) for t, e in events(out / "run.mcap") if e.get("kind") == "uav_failure"]
+    assert len(failures) == 1 and failures[0][1]["uav"] == "uav3"
+    assert failures[0][0] > max(t for t, _e in events(log))  # at the window's start, after the failure
+    assert failures[0][1]["t_ns"] == 18_000_000_000
+    scored = runner.invoke(app, ["score", str(out), "--json"])
+    assert json.loads(scored.stdout)["metrics"]["standoff_error_rmse_m"] == window["standoff_error_rmse_m"]
+    assert window["standoff_error_rmse_m"] < 0.6  # the landed uav3 (5 m off) is not counted
+
+    def n_static(path: Path) -> int:
+        with open(path, "rb") as f:
+            return sum(1 for _ in make_reader(f).iter_messages(topics=["/tf_static"]))
+
+    again = tmp_path / "again"
+    assert runner.invoke(app, ["replay", "bag", str(out / "run.mcap"), "--out", str(again)]).exit_code in (
+        0,
+        1,
+    )
+    assert n_static(again / "run.mcap") == n_static(out / "run.mcap") > 0  # not doubled
