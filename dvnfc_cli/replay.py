@@ -244,6 +244,8 @@ class Replayer:
         to_s: float | None,
     ) -> None:
         embedded = _scenario_from_log(self.reader)
+        self.recorded_scenario = embedded
+        """The scenario a dvnfc log was recorded with (None for another project's bag)."""
         self.scenario = scenario if scenario is not None else embedded
         self.streams: StreamMap = discover_streams(
             self.reader.topics(), mapping, map_file=topics_map, log_path=self.path, reader=self.reader

@@ -118,6 +118,23 @@ def test_open_loop_replay_is_judged_by_the_logs_expect_like_score(
     )
 
 
+def test_a_whole_log_replayed_under_a_longer_scenario_is_not_partial(
+    geometric_log: Path, tmp_path: Path
+) -> None:
+    """The log's completeness is judged by the duration it was recorded with, not by the one of
+    --scenario (or --set duration_s): a whole 10 s log is whole under a 50 s scenario too."""
+    longer = Path(__file__).resolve().parents[1] / "scenarios" / "tower_occlusion.yaml"
+    for extra in (["--scenario", str(longer)], ["--set", "duration_s=30"]):
+        out = tmp_path / extra[0].strip("-")
+        result = runner.invoke(
+            app, ["replay", "bag", str(geometric_log), *extra, "--out", str(out), "--json"]
+        )
+        assert result.exit_code in (0, 1), result.stderr
+        summary = json.loads(result.stdout)
+        assert summary["partial"] is False
+        assert "duration_s" not in {f["metric"] for f in summary["failures"]}
+
+
 def test_open_loop_replay_of_a_dvnfc_log_refuses_other_uavs(geometric_log: Path, tmp_path: Path) -> None:
     """A scenario naming other UAVs would give a run whose stack steps and metadata disagree
     (score refused it): exit 2, as --closed-loop does, and no run directory."""

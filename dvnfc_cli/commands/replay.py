@@ -473,10 +473,11 @@ def _whole_run(
 ) -> tuple[float | None, str | None]:
     """(seconds the whole replay would cover, why the log falls short of them or None).
 
-    A simulation's log replayed whole (no --from/--to) covers its scenario's duration; one that
-    ends before (the simulation was killed, or interrupted) cannot pass. Any other log: its
-    own time span, as far as its index (or a scan) says."""
-    sc = replayer.scenario
+    A simulation's log replayed whole (no --from/--to) covers the duration it was recorded with
+    (not that of a --scenario or --set duration_s: the log is what it is); one that ends before
+    (the simulation was killed, or interrupted) cannot pass. Any other log: its own time span, as
+    far as its index (or a scan) says."""
+    sc = replayer.recorded_scenario
     if sc is not None and "run" in replayer.reader.metadata() and req.from_s is None and req.to_s is None:
         end_s = None if span_ns is None else span_ns[1] / 1e9
         if end_s is None or ends_early(end_s, sc):
