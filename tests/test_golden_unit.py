@@ -316,3 +316,17 @@ def test_a_misspelt_trajectory_in_the_tolerances_is_refused(golden: Path, tmp_pa
         InputError, match=r"trajectories\.uav9: the golden has no trajectories/uav9\.csv \(a misspelt name"
     ):
         load_golden(g)
+
+
+def test_provenance_names_the_cpu_and_the_libraries_of_the_arithmetic(golden: Path) -> None:
+    """What a re-recording that only rewrites last digits needs to be told from a change."""
+    import json
+
+    import numba
+
+    prov = json.loads((golden / "provenance.json").read_text())
+    assert prov["libraries"]["numba"] == numba.__version__
+    assert set(prov["libraries"]) == {"numba", "mujoco", "scipy", "filterpy", "opencv-python-headless"}
+    assert isinstance(prov["cpu"], str) and prov["cpu"]
+    if Path("/proc/cpuinfo").is_file():
+        assert "(flags " in prov["cpu"]

@@ -390,10 +390,50 @@ def provenance(
         "machine": platform.machine(),
         "python": platform.python_version(),
         "numpy": np.__version__,
+        "libraries": library_versions(),
+        "cpu": cpu_model(),
         "command": command,
         "scenario_sha256": hashlib.sha256(dump_scenario_yaml(sc).encode("utf-8")).hexdigest(),
         "note": note,
     }
+
+
+def library_versions() -> dict[str, str]:
+    """Versions of the libraries whose arithmetic a closed-loop run goes through."""
+    from importlib import metadata
+
+    out = {}
+    for dist in ("numba", "mujoco", "scipy", "filterpy", "opencv-python-headless"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
+def cpu_model() -> str:
+    """The CPU's model name and a digest of its feature flags (Linux: /proc/cpuinfo), else what
+    `platform` says. numba compiles the kernels for the CPU it runs on and numpy picks SIMD paths
+    by its features, so two CPUs can differ in the last bits (docs/goldens.md); a cloud VM's model
+    name can be as vague as "AMD EPYC", its flags tell two apart."""
+    fields: dict[str, str] = {}
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                key = key.strip()
+                if key in ("model name", "flags") and key not in fields:
+                    fields[key] = value.strip()
+                if len(fields) == 2:
+                    break
+    except OSError:
+        pass
+    model = fields.get("model name") or platform.processor() or platform.machine()
+    flags = fields.get("flags")
+    if flags is None:
+        return model
+    digest = hashlib.sha256(" ".join(sorted(flags.split())).encode()).hexdigest()[:12]
+    return f"{model} (flags {digest})"
 
 
 # -- recording -------------------------------------------------------------------------------------
