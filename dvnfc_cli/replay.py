@@ -30,7 +30,6 @@ as the stack consumes it (the replay's run directory logs them as /K/odom and /K
 from __future__ import annotations
 
 import bisect
-import json
 import math
 import queue
 import threading
@@ -60,6 +59,7 @@ from dvnfc_cli.io.discovery import (
     load_topic_map,
 )
 from dvnfc_cli.io.images import depth_mm_to_m
+from dvnfc_cli.io.run_log import recorded_camera_mounts
 from dvnfc_cli.records import (
     CameraFrame,
     Detection,
@@ -160,34 +160,6 @@ def _scenario_from_log(reader: LogReader) -> Scenario | None:
     return scenario_from_yaml(meta["yaml"], source=f"{reader.path} (metadata 'scenario')")
 
 
-def _mount_array(reader: LogReader, name: str, rec: dict[str, str], key: str, shape: tuple[int, ...]) -> Any:
-    """One array of a log's `camera_mount/K` metadata record; a BagError naming it if it is unusable."""
-    try:
-        a = np.asarray(json.loads(rec[key]), dtype=np.float64).reshape(shape)
-    except KeyError:
-        raise BagError(f"metadata {name!r}: no {key!r}", path=reader.path) from None
-    except (ValueError, TypeError) as err:  # json's JSONDecodeError is a ValueError
-        raise BagError(
-            f"metadata {name!r}: {key!r} is not a JSON array of {'x'.join(map(str, shape))} numbers "
-            f"({str(err).splitlines()[0] if str(err) else type(err).__name__})",
-            path=reader.path,
-        ) from err
-    if not all_finite(a):
-        raise BagError(f"metadata {name!r}: {key!r} has non-finite numbers", path=reader.path)
-    return a
-
-
-def _mounts_from_log(reader: LogReader) -> dict[str, tuple[FloatArray, FloatArray]]:
-    out: dict[str, tuple[FloatArray, FloatArray]] = {}
-    for name, rec in reader.metadata().items():
-        if name.startswith("camera_mount/"):
-            uid = name.split("/", 1)[1]
-            R = _mount_array(reader, name, rec, "R_body_cam", (3, 3))
-            p = _mount_array(reader, name, rec, "p_body_cam_m", (3,))
-            out[uid] = (R, p)
-    return out
-
-
 def _check_window(from_s: float | None, to_s: float | None) -> None:
     """--from/--to: finite seconds from the start of the log, >= 0, --to after --from."""
     for name, v in (("--from", from_s), ("--to", to_s)):
@@ -267,7 +239,7 @@ class Replayer:
         self.stream_warnings: list[str] = []
         """What the replay cannot do with the streams it found (said on stderr)."""
         self._check_streams()
-        self.mounts = _mounts_from_log(self.reader)
+        self.mounts = recorded_camera_mounts(self.reader)
         """Camera mount per UAV: a dvnfc log's recorded one, else the bag's tf (base -> the
         image's frame), else the configured camera (pitched down by camera.pitch_deg, no offset)."""
         self.mount_notes: list[str] = []

@@ -135,6 +135,19 @@ def test_a_whole_log_replayed_under_a_longer_scenario_is_not_partial(
         assert "duration_s" not in {f["metric"] for f in summary["failures"]}
 
 
+def test_list_shows_the_camera_mounts_the_replay_uses(geometric_log: Path) -> None:
+    """A dvnfc log's mounts are the recorded ones (its metadata), as the replay says: --list
+    names them so, with the same numbers as the log's /tf_static."""
+    result = runner.invoke(app, ["replay", "bag", str(geometric_log), "--list", "--json"])
+    assert result.exit_code == 0, result.stderr
+    mounts = json.loads(result.stdout)["camera_mounts"]
+    assert sorted(mounts) == ["uav1", "uav2", "uav3"]
+    assert all(m["source"] == "recorded" for m in mounts.values())
+    np.testing.assert_allclose(mounts["uav1"]["p_body_cam_m"], [0.12, 0.0, -0.05], atol=1e-12)
+    text = runner.invoke(app, ["replay", "bag", str(geometric_log), "--list"]).stdout
+    assert "uav1 camera mount (recorded in the log): p [0.120, 0.000, -0.050] m" in text
+
+
 def test_open_loop_replay_of_a_dvnfc_log_refuses_other_uavs(geometric_log: Path, tmp_path: Path) -> None:
     """A scenario naming other UAVs would give a run whose stack steps and metadata disagree
     (score refused it): exit 2, as --closed-loop does, and no run directory."""

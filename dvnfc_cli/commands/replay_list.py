@@ -11,12 +11,14 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from dvnfc_cli.core.geometry import rot_to_quat
 from dvnfc_cli.io.bag_reader import open_log
 from dvnfc_cli.io.discovery import (
     discover_streams,
     find_camera_mounts,
     load_topic_map,
 )
+from dvnfc_cli.io.run_log import recorded_camera_mounts
 
 
 def list_log(
@@ -39,7 +41,19 @@ def list_log(
     with open_log(path) as reader:
         topics = reader.topics()
         smap = discover_streams(topics, mapping, map_file=map_file, log_path=path, reader=reader)
-        mounts = find_camera_mounts(reader, smap) if camera_mounts else {}
+        mounts = (
+            {uid: {**m.to_dict(), "source": "tf"} for uid, m in find_camera_mounts(reader, smap).items()}
+            if camera_mounts
+            else {}
+        )
+        for uid, (R, p) in recorded_camera_mounts(reader).items():  # a dvnfc log's own: what replay uses
+            mounts[uid] = {
+                "source": "recorded",
+                "base_frame": None,
+                "camera_frame": None,
+                "p_body_cam_m": [float(v) for v in p],
+                "q_xyzw": [float(v) for v in rot_to_quat(R)],
+            }
         time_range = reader.time_range_ns()
         warnings = [*reader.notes]
         if reader.damage is not None:
@@ -61,7 +75,7 @@ def list_log(
             "dvnfc_version": metadata.get("dvnfc", {}).get("version"),
             "mapping": smap.to_dict(),
             "mapping_description": smap.describe(),
-            "camera_mounts": {uid: m.to_dict() for uid, m in mounts.items()},
+            "camera_mounts": dict(sorted(mounts.items())),
             "damaged": reader.damage is not None,
             "warnings": warnings,
         }
@@ -93,9 +107,12 @@ def format_listing(d: Mapping[str, Any]) -> str:
     for uid, m in d.get("camera_mounts", {}).items():
         p = ", ".join(f"{v:.3f}" for v in m["p_body_cam_m"])
         q = ", ".join(f"{v:.3f}" for v in m["q_xyzw"])
-        lines.append(
-            f"  {uid} camera mount (tf {m['base_frame']} -> {m['camera_frame']}): p [{p}] m, q [{q}]"
+        where = (
+            "recorded in the log"
+            if m.get("source") == "recorded"
+            else f"tf {m['base_frame']} -> {m['camera_frame']}"
         )
+        lines.append(f"  {uid} camera mount ({where}): p [{p}] m, q [{q}]")
     for w in d.get("warnings", []):
         if w not in d.get("mapping", {}).get("warnings", []):
             lines.append(f"warning: {w}")

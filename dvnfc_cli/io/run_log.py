@@ -15,6 +15,7 @@ the encoder sees the same calls in the same order, so the file is the same.
 
 from __future__ import annotations
 
+import json
 import queue
 import threading
 from pathlib import Path
@@ -23,8 +24,10 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from dvnfc_cli import __version__, records
-from dvnfc_cli.core.geometry import rot_to_quat
+from dvnfc_cli.core.geometry import all_finite, rot_to_quat
+from dvnfc_cli.errors import BagError
 from dvnfc_cli.io import cdr, rosmsg
+from dvnfc_cli.io.bag_reader import LogReader
 from dvnfc_cli.io.mcap_log import McapLogWriter
 from dvnfc_cli.io.rosmsg import HUMAN_GT_TOPIC, UavTopics
 from dvnfc_cli.io.writer_process import WriterProcess, process_writer_available
@@ -222,7 +225,7 @@ class RunLogEncoder:
         if tick.mount is not None:  # the UAV's first camera tick
             R_body_cam, p_body_cam_m = (_unpack_array(a) for a in tick.mount)
             self.writer.add_metadata(
-                f"camera_mount/{uid}",
+                f"{CAMERA_MOUNT_PREFIX}{uid}",
                 {
                     "R_body_cam": rosmsg.dumps_canonical(R_body_cam),
                     "p_body_cam_m": rosmsg.dumps_canonical(p_body_cam_m),
@@ -470,3 +473,37 @@ class McapRunSink:
     def writer_cpu_s(self) -> float | None:
         """CPU seconds of the writer process once closed (None: a writer thread, not measured)."""
         return self._backend.cpu_s if isinstance(self._backend, WriterProcess) else None
+
+
+CAMERA_MOUNT_PREFIX = "camera_mount/"
+"""Metadata record name of a UAV's camera mount, before its id."""
+
+
+def _mount_array(reader: LogReader, name: str, rec: dict[str, str], key: str, shape: tuple[int, ...]) -> Any:
+    """One array of a log's `camera_mount/K` metadata record; a BagError naming it if it is unusable."""
+    try:
+        a = np.asarray(json.loads(rec[key]), dtype=np.float64).reshape(shape)
+    except KeyError:
+        raise BagError(f"metadata {name!r}: no {key!r}", path=reader.path) from None
+    except (ValueError, TypeError) as err:  # json's JSONDecodeError is a ValueError
+        raise BagError(
+            f"metadata {name!r}: {key!r} is not a JSON array of {'x'.join(map(str, shape))} numbers "
+            f"({str(err).splitlines()[0] if str(err) else type(err).__name__})",
+            path=reader.path,
+        ) from err
+    if not all_finite(a):
+        raise BagError(f"metadata {name!r}: {key!r} has non-finite numbers", path=reader.path)
+    return a
+
+
+def recorded_camera_mounts(reader: LogReader) -> dict[str, tuple[FloatArray, FloatArray]]:
+    """(R_body_cam, p_body_cam_m) per UAV, as a dvnfc log recorded them (its `camera_mount/K`
+    metadata, written at the UAV's first camera tick); a BagError naming a damaged record."""
+    out: dict[str, tuple[FloatArray, FloatArray]] = {}
+    for name, rec in reader.metadata().items():
+        if name.startswith(CAMERA_MOUNT_PREFIX):
+            uid = name.split("/", 1)[1]
+            R = _mount_array(reader, name, rec, "R_body_cam", (3, 3))
+            p = _mount_array(reader, name, rec, "p_body_cam_m", (3,))
+            out[uid] = (R, p)
+    return out
