@@ -13,7 +13,7 @@ from typing import Annotated
 
 import typer
 
-from dvnfc_cli.cli_options import CameraMode, is_tty, print_json
+from dvnfc_cli.cli_options import CameraMode, is_tty, partial_json_on_error, print_json
 
 
 class AlignChoice(StrEnum):
@@ -106,14 +106,15 @@ def golden_check(
     """Re-run every scenario that has a golden, compare, exit 1 on regression (never writes a golden)."""
     from dvnfc_cli.commands.golden import check_goldens, format_check
 
-    result = check_goldens(
-        tuple(scenarios or ()),
-        golden_root=golden_dir,
-        out_root=out,
-        extra_overrides=tuple(set_ or ()),
-        progress=is_tty() and not json_out,
-        echo=None if json_out else (lambda s: typer.echo(s, err=True)),
-    )
+    with partial_json_on_error(json_out):  # Ctrl-C: the goldens checked so far
+        result = check_goldens(
+            tuple(scenarios or ()),
+            golden_root=golden_dir,
+            out_root=out,
+            extra_overrides=tuple(set_ or ()),
+            progress=is_tty() and not json_out,
+            echo=None if json_out else (lambda s: typer.echo(s, err=True)),
+        )
     if json_out:
         print_json(result)
     else:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import signal
 import threading
 from collections.abc import Callable, Iterator
@@ -72,15 +73,31 @@ class StopSignals:
             yield
 
 
+_IN_A_SEQUENCE: contextvars.ContextVar[bool] = contextvars.ContextVar("dvnfc_in_a_sequence", default=False)
+
+
+@contextlib.contextmanager
+def runs_in_sequence() -> Iterator[None]:
+    """Around a command that runs several runs in turn in this process (golden check, golden
+    update): a Ctrl-C that comes while a run's files are being completed stops the sequence
+    after that run (`finalising` raises Stopped after its block) instead of being dropped with
+    the run it was too late for."""
+    token = _IN_A_SEQUENCE.set(True)
+    try:
+        yield
+    finally:
+        _IN_A_SEQUENCE.reset(token)
+
+
 @contextlib.contextmanager
 def finalising(*, then_stop: bool = False) -> Iterator[None]:
     """While a run's files are being completed (log closed, trajectories and summary written, a
     fraction of a second), Ctrl-C and SIGTERM wait unless FORCE_AFTER come (then Stopped at once):
     a second press right after the first must not leave a run without its summary.
 
-    A press that waited is dropped (the run it would stop is over) unless `then_stop`: then the
-    block ends first and Stopped is raised after it (a golden update stops after the golden it was
-    writing, whole)."""
+    A press that waited is dropped (the run it would stop is over) unless `then_stop` or inside
+    `runs_in_sequence`: then the block ends first and Stopped is raised after it (a golden update
+    stops after the golden it was writing, whole; a golden check after the run it was ending)."""
     presses: list[int] = []
 
     def _count(signum: int, frame: object) -> None:
@@ -90,5 +107,5 @@ def finalising(*, then_stop: bool = False) -> Iterator[None]:
 
     with _handling(signal.SIGINT, _count), _handling(signal.SIGTERM, _count):
         yield
-    if then_stop and presses:
+    if presses and (then_stop or _IN_A_SEQUENCE.get()):
         raise Stopped(presses[0])

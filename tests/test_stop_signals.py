@@ -228,3 +228,48 @@ def test_ctrl_c_while_the_cli_loads_is_one_line_and_exit_130() -> None:
     done = subprocess.run([sys.executable, "-c", _INTERRUPT_IMPORT], capture_output=True, timeout=60)
     assert done.returncode == 130
     assert done.stderr.decode() == "dvnfc: interrupted\n"
+
+
+def test_a_press_while_a_run_ends_is_dropped_alone_and_stops_a_sequence() -> None:
+    """Ctrl-C while a run's files are being completed waits for them; for a lone run it is then
+    dropped (the run is over and whole), in a sequence of runs (golden check) it stops the
+    sequence right after that run instead of being lost until the next one."""
+    from dvnfc_cli.errors import Stopped
+    from dvnfc_cli.signals import finalising, runs_in_sequence
+
+    done = []
+    with finalising():
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)
+        done.append("alone")
+    with pytest.raises(Stopped) as stop, runs_in_sequence(), finalising():
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.05)
+        done.append("in a sequence")
+    assert done == ["alone", "in a sequence"]  # both blocks ran to their end
+    assert stop.value.signum == signal.SIGTERM
+    with finalising():  # outside the sequence again: dropped
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)
+
+
+@pytest.mark.slow  # a golden check run and a half
+def test_an_interrupted_golden_check_with_json_prints_the_goldens_checked(tmp_path: Path) -> None:
+    """Ctrl-C in the second golden's run: exit 130, one line saying how far it got, and --json
+    prints the result so far (`partial`, the first golden checked, the one it stopped in)."""
+    out = tmp_path / "check"
+    proc = _start(
+        ["golden", "check", "comm_loss", "climb_only"],
+        out,
+        1.0,
+        started=out / "climb_only" / "run.mcap",
+    )
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr.decode()
+    assert stderr.decode().strip().splitlines()[-1] == (
+        "dvnfc: error: golden check interrupted: 1 of 2 goldens checked, 0 failed"
+    )
+    result = json.loads(stdout)  # in the order given: comm_loss checked, climb_only under way
+    assert result["partial"] is True and result["checked"] == ["comm_loss"]
+    assert result["stopped_in"] == "climb_only" and result["failed"] == []

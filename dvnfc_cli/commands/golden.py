@@ -22,15 +22,17 @@ import json
 import math
 import os
 import shlex
+import signal
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from dvnfc_cli.errors import InputError
+from dvnfc_cli.errors import InputError, Interrupted, Stopped, stop_word
 from dvnfc_cli.io import atomic
 from dvnfc_cli.scenario import load_scenario, resolve_scenario
 from dvnfc_cli.score import golden as g
+from dvnfc_cli.signals import runs_in_sequence
 
 DEFAULT_GOLDEN_ROOT = Path("golden")
 CHECK_REPORT = "golden_check.json"
@@ -316,11 +318,23 @@ def check_goldens(
     runs: dict[str, str] = {}
     default_tolerances: list[str] = []
     changed: list[str] = []
-    for gdir, name, st, golden in planned:
+
+    def result() -> dict[str, Any]:
+        return {
+            "checked": checked,
+            "failed": failed,
+            "runs": runs,
+            "default_tolerances": default_tolerances,
+            "scenario_changed": changed,
+            "overridden": bool(extra_overrides),
+        }
+
+    def check_one(gdir: Path, name: str, st: GoldenSettings, golden: g.Golden) -> None:
         run_dir = out_root / gdir.name
         if echo is not None:
             echo(f"checking {name} against {gdir}")
-        _run(st, run_dir, tuple(extra_overrides), progress)
+        with runs_in_sequence():  # a Ctrl-C as a run ends stops here, not at the next run
+            _run(st, run_dir, tuple(extra_overrides), progress)
         check = g.compare_to_golden(run_dir, golden, plot_dir=run_dir)
         report = {
             "scenario": name,
@@ -353,14 +367,17 @@ def check_goldens(
                     "scenario_changed": check.scenario_changed,
                 }
             )
-    return {
-        "checked": checked,
-        "failed": failed,
-        "runs": runs,
-        "default_tolerances": default_tolerances,
-        "scenario_changed": changed,
-        "overridden": bool(extra_overrides),
-    }
+
+    for gdir, name, st, golden in planned:
+        try:
+            check_one(gdir, name, st, golden)
+        except KeyboardInterrupt as stop:  # the goldens checked so far are a result (--json prints it)
+            signum = stop.signum if isinstance(stop, Stopped) else signal.SIGINT
+            done = f"{len(checked)} of {len(planned)} goldens checked, {len(failed)} failed"
+            cut = Interrupted(f"golden check {stop_word(signum)}: {done}", signum=signum)
+            cut.partial_summary = {**result(), "partial": True, "stopped_in": name}
+            raise cut from None
+    return result()
 
 
 def format_check(result: dict[str, Any]) -> str:
