@@ -330,3 +330,28 @@ def test_provenance_names_the_cpu_and_the_libraries_of_the_arithmetic(golden: Pa
     assert isinstance(prov["cpu"], str) and prov["cpu"]
     if Path("/proc/cpuinfo").is_file():
         assert "(flags " in prov["cpu"]
+
+
+def test_the_check_says_what_differs_from_the_goldens_scenario(golden: Path) -> None:
+    """Not only that the resolved scenario differs: which keys, golden -> run; a key that this
+    version resolves to its default on both sides (one added since the recording) is no
+    difference."""
+    import dataclasses
+
+    from dvnfc_cli.score.golden import scenario_diff_note
+
+    run = synthetic_run()
+    assert compare_to_golden(run, golden).scenario_diff == []
+    sc = dataclasses.replace(
+        run.scenario,
+        seed=7,
+        controller=dataclasses.replace(run.scenario.controller, standoff_m=6.5),
+    )
+    check = compare_to_golden(dataclasses.replace(run, scenario=sc), golden)
+    assert check.scenario_changed
+    assert check.scenario_diff == ["controller.standoff_m: 5.0 -> 6.5", "seed: 0 -> 7"]
+    assert scenario_diff_note(check.scenario_diff) == (
+        "note: the resolved scenario differs from the golden's: "
+        "controller.standoff_m: 5.0 -> 6.5; seed: 0 -> 7"
+    )
+    assert scenario_diff_note([f"k{i}: 0 -> 1" for i in range(6)]).endswith("k3: 0 -> 1 (and 2 more)")

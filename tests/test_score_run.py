@@ -361,12 +361,15 @@ def test_golden_check_that_passes_says_the_scenario_changed(rec: Recorded) -> No
     assert code == 0, err
     lines = out.splitlines()
     ok = next(i for i, line in enumerate(lines) if line.startswith("ok   tower_inspection"))
-    assert lines[ok + 1] == (
-        "  note: the resolved scenario differs from the one the golden was recorded with "
-        "(the --set options change it)"
+    note = lines[ok + 1]  # the key, the recorded value cut short, the new one
+    assert note.startswith(
+        "  note: the resolved scenario differs from the golden's: description: \"Paper scen"
     )
+    assert note.endswith('\u2026 -> "edited" (the --set options change it)') and len(note) < 160
     code, out, err = _invoke(*argv, "--set", "description=edited", "--json")
     assert json.loads(out)["scenario_changed"] == ["tower_inspection"]
+    (diff,) = json.loads(out)["scenario_diff"]["tower_inspection"]
+    assert diff.startswith('description: "Paper scenario') and diff.endswith(' -> "edited"')
 
 
 def test_golden_check_refuses_unknown_scenario_and_update_needs_a_name(rec: Recorded) -> None:

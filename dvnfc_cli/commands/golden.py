@@ -318,6 +318,7 @@ def check_goldens(
     runs: dict[str, str] = {}
     default_tolerances: list[str] = []
     changed: list[str] = []
+    diffs: dict[str, list[str]] = {}
 
     def result() -> dict[str, Any]:
         return {
@@ -326,6 +327,7 @@ def check_goldens(
             "runs": runs,
             "default_tolerances": default_tolerances,
             "scenario_changed": changed,
+            "scenario_diff": diffs,
             "overridden": bool(extra_overrides),
         }
 
@@ -344,6 +346,7 @@ def check_goldens(
             "failures": check.failures,
             "trajectories": check.deviations,
             "scenario_changed": check.scenario_changed,
+            "scenario_diff": check.scenario_diff,
             "default_tolerances": golden.default_tolerances,
             "plots": [str(p) for p in check.plots],
             "overrides": [*st.overrides, *extra_overrides],
@@ -357,6 +360,7 @@ def check_goldens(
             default_tolerances.append(name)
         if check.scenario_changed:
             changed.append(name)
+            diffs[name] = check.scenario_diff
         if not check.passed:
             failed.append(
                 {
@@ -385,14 +389,14 @@ def format_check(result: dict[str, Any]) -> str:
 
     bad = {f["scenario"]: f for f in result["failed"]}
     lines = []
-    changed_note = "  note: the resolved scenario differs from the one the golden was recorded with" + (
-        " (the --set options change it)" if result.get("overridden") else ""
-    )
+    overridden = " (the --set options change it)" if result.get("overridden") else ""
     for name in result["checked"]:
         run_dir = result["runs"].get(name, "")
         note = [f"  note: {NO_TOLERANCE_FILE}"] if name in result.get("default_tolerances", []) else []
         if name in result.get("scenario_changed", []):  # said for a check that passes, too
-            note.append(changed_note)
+            note.append(
+                f"  {g.scenario_diff_note(result.get('scenario_diff', {}).get(name) or [])}{overridden}"
+            )
         if name not in bad:
             lines.append(f"ok   {name}  (run {run_dir})")
             lines.extend(note)

@@ -257,6 +257,7 @@ def score_run(req: ScoreRequest) -> dict[str, Any]:
             "trajectories": check.deviations,
             "metrics": finite_metrics(check.golden.metrics),
             "scenario_changed": check.scenario_changed,
+            "scenario_diff": check.scenario_diff,
             "camera_changed": check.camera_changed,
             "default_tolerances": check.golden.default_tolerances,
             "plots": [str(p) for p in check.plots],
@@ -345,6 +346,8 @@ def format_failure(f: Mapping[str, Any]) -> str:
 
 def format_score(result: Mapping[str, Any]) -> str:
     """A readable table of a score result."""
+    from dvnfc_cli.score.golden import scenario_diff_note
+
     lines: list[str] = []
     if result.get("kind") == "run":
         lines.append(
@@ -379,7 +382,7 @@ def format_score(result: Mapping[str, Any]) -> str:
         for name, dev in golden["trajectories"].items():
             lines.append(f"  {name:<26} {_f(dev['rmse_m'])} {_f(dev['max_m'])} {_f(dev['missing'], 8)}")
         if golden.get("scenario_changed"):
-            lines.append("  note: the resolved scenario differs from the one the golden was recorded with")
+            lines.append(f"  {scenario_diff_note(golden.get('scenario_diff') or [])}")
         if golden.get("default_tolerances"):
             lines.append(f"  note: {NO_TOLERANCE_FILE}")
         if golden.get("camera_changed"):

@@ -717,6 +717,9 @@ class GoldenCheck:
     """Per trajectory: rmse_m, max_m, missing (golden samples the new run lacks), samples."""
     plots: list[Path] = field(default_factory=list)
     scenario_changed: bool = False
+    scenario_diff: list[str] = field(default_factory=list)
+    """What differs between the golden's resolved scenario and the run's, one `key: golden ->
+    run` per leaf (both read with this version's defaults, so a key added since is no difference)."""
     camera_changed: str | None = None
     """The golden's camera mode when the run's differs (a rendered run against a geometric
     golden fails most bounds for that reason alone), else None."""
@@ -726,6 +729,52 @@ class GoldenCheck:
     @property
     def passed(self) -> bool:
         return not self.failures
+
+
+def scenario_differences(golden_yaml: Path, scenario: Any) -> list[str] | None:
+    """`key.path: golden -> run` for every leaf where the golden's recorded scenario and `scenario`
+    differ, both resolved with this version's defaults; None when the golden has no readable
+    scenario.yaml."""
+    from dvnfc_cli.errors import DvnfcError
+    from dvnfc_cli.scenario import load_scenario, scenario_to_dict
+
+    try:
+        recorded = load_scenario(golden_yaml)
+    except (DvnfcError, OSError):
+        return None
+    a, b = _leaves(scenario_to_dict(recorded)), _leaves(scenario_to_dict(scenario))
+    return [
+        f"{k}: {_shown(a.get(k))} -> {_shown(b.get(k))}"
+        for k in sorted(set(a) | set(b))
+        if a.get(k) != b.get(k)
+    ]
+
+
+def _shown(value: Any, width: int = 40) -> str:
+    """A leaf for a one-line note: JSON, a long one cut to `width` characters with an ellipsis."""
+    text = json.dumps(value)
+    return text if len(text) <= width else text[: width - 1] + "\u2026"
+
+
+def scenario_diff_note(diff: Sequence[str], *, limit: int = 4) -> str:
+    """`note: the resolved scenario differs from the golden's: seed: 0 -> 1; ... (and 3 more)`."""
+    shown = "; ".join(diff[:limit]) + (f" (and {len(diff) - limit} more)" if len(diff) > limit else "")
+    return f"note: the resolved scenario differs from the golden's: {shown}"
+
+
+def _leaves(value: Any, prefix: str = "") -> dict[str, Any]:
+    """A scenario dict flattened to `a.b[2].c` -> leaf value (lists of numbers stay whole)."""
+    if isinstance(value, dict):
+        out: dict[str, Any] = {}
+        for k, v in value.items():
+            out.update(_leaves(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    if isinstance(value, list | tuple) and any(isinstance(v, dict | list | tuple) for v in value):
+        out = {}
+        for i, v in enumerate(value):
+            out.update(_leaves(v, f"{prefix}[{i}]"))
+        return out
+    return {prefix: list(value) if isinstance(value, tuple) else value}
 
 
 def _failure(metric: str, value: Any, bound: str, excess: float | None, golden: Any) -> dict[str, Any]:
@@ -856,13 +905,25 @@ def compare_to_golden(
         f = _compare_metric(name, golden.metrics[name], metrics[name], mtol)
         if f is not None:
             failures.append(f)
-    sha = hashlib.sha256(dump_scenario_yaml(loaded.scenario).encode("utf-8")).hexdigest()
-    changed = bool(golden.provenance.get("scenario_sha256")) and golden.provenance["scenario_sha256"] != sha
+    diff = scenario_differences(golden.path / "scenario.yaml", loaded.scenario)
+    if diff is None:  # no readable scenario.yaml in the golden: its digest says whether it changed
+        sha = hashlib.sha256(dump_scenario_yaml(loaded.scenario).encode("utf-8")).hexdigest()
+        changed = (
+            bool(golden.provenance.get("scenario_sha256")) and golden.provenance["scenario_sha256"] != sha
+        )
+        diff = ["(the golden has no scenario.yaml to tell what)"] if changed else []
     golden_camera = golden.provenance.get("camera")
     camera_changed = (
         str(golden_camera) if isinstance(golden_camera, str) and golden_camera != loaded.camera else None
     )
-    check = GoldenCheck(golden, failures, deviations, scenario_changed=changed, camera_changed=camera_changed)
+    check = GoldenCheck(
+        golden,
+        failures,
+        deviations,
+        scenario_changed=bool(diff),
+        camera_changed=camera_changed,
+        scenario_diff=diff,
+    )
     if failures and plot_dir is not None:
         names = failed_tracks or [n for n in golden.trajectories if n in tracks]
         try:

@@ -203,7 +203,12 @@ def render_report(
             )
         parts.append(f"<h2>Golden {_e(golden.get('dir', ''))}</h2>")
         if golden.get("scenario_changed"):
-            parts.append("<p>The resolved scenario differs from the one the golden was recorded with.</p>")
+            diff = "; ".join(golden.get("scenario_diff") or [])
+            parts.append(
+                "<p>The resolved scenario differs from the one the golden was recorded with"
+                + (f": {_e(diff)}" if diff else "")
+                + ".</p>"
+            )
         parts.append(
             _table(["trajectory", "RMSE (m)", "max (m)", "missing", "samples"], rows, table_id="golden")
         )
