@@ -57,9 +57,15 @@ def test_golden_recorded_from_a_file_is_checked_from_anywhere(
     (tmp_path / "work" / "g" / "team_of_two" / "tolerance.yaml").unlink()
     bare = runner.invoke(app, ["golden", "check", "--golden-dir", golden_root, "--out", "c1"])
     assert bare.exit_code == 0
-    assert "note: the golden has no tolerance.yaml: the default tolerances apply" in bare.stdout
+    note = "note: the golden's tolerance.yaml is missing or sets no bound: the default tolerances apply"
+    assert note in bare.stdout
     scored = runner.invoke(app, ["score", "c1/team_of_two", "--golden", golden_root, "--json"])
     assert json.loads(scored.stdout)["golden"]["default_tolerances"] is True
+    # an empty one (or only comments) is the same: said, not silent
+    (tmp_path / "work" / "g" / "team_of_two" / "tolerance.yaml").write_text("# nothing set yet\n")
+    empty = runner.invoke(app, ["golden", "check", "--golden-dir", golden_root, "--out", "c1"])
+    assert empty.exit_code == 0 and note in empty.stdout
+    (tmp_path / "work" / "g" / "team_of_two" / "tolerance.yaml").unlink()
     # the file gone: one line naming provenance.json and the source
     (tmp_path / "work" / "elsewhere" / "mine.yaml").unlink()
     (tmp_path / "work" / "g" / "team_of_two" / "provenance.json").write_text(

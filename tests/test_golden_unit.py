@@ -355,3 +355,14 @@ def test_the_check_says_what_differs_from_the_goldens_scenario(golden: Path) -> 
         "controller.standoff_m: 5.0 -> 6.5; seed: 0 -> 7"
     )
     assert scenario_diff_note([f"k{i}: 0 -> 1" for i in range(6)]).endswith("k3: 0 -> 1 (and 2 more)")
+
+
+def test_a_directory_that_is_not_a_golden_is_told_what_it_lacks(golden: Path, tmp_path: Path) -> None:
+    g = tmp_path / "tower_inspection"
+    shutil.copytree(golden, g)
+    (g / "metrics.json").unlink()
+    with pytest.raises(InputError, match=r"not a golden directory: it has no metrics\.json \("):
+        load_golden(g)
+    shutil.rmtree(g / "trajectories")
+    with pytest.raises(InputError, match=r"it has no metrics\.json and no trajectories/ \("):
+        load_golden(g)

@@ -336,7 +336,7 @@ def _f(value: Any, width: int = 12) -> str:
     return f"{text:>{width}}"
 
 
-NO_TOLERANCE_FILE = "the golden has no tolerance.yaml: the default tolerances apply"
+NO_TOLERANCE_FILE = "the golden's tolerance.yaml is missing or sets no bound: the default tolerances apply"
 
 
 def format_failure(f: Mapping[str, Any]) -> str:

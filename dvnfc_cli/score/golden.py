@@ -232,6 +232,11 @@ class Tolerance:
     trajectory_default: dict[str, float] | None = None
     metric_default: dict[str, float] | None = None
 
+    @property
+    def empty(self) -> bool:
+        """No bound of its own: every check uses the built-in defaults."""
+        return not (self.trajectories or self.metrics or self.trajectory_default or self.metric_default)
+
     def for_trajectory(self, name: str) -> dict[str, float]:
         base = dict(TRAJECTORY_TOLERANCE[trajectory_kind(name)])
         if self.trajectory_default is not None:
@@ -564,7 +569,8 @@ class Golden:
     tolerance: Tolerance
     provenance: dict[str, Any]
     default_tolerances: bool = False
-    """True when the golden has no tolerance.yaml (the built-in defaults apply: said, not silent)."""
+    """True when the golden's tolerance.yaml is missing or sets no bound (the built-in defaults
+    apply: said, not silent)."""
 
     @property
     def scenario(self) -> str:
@@ -627,7 +633,19 @@ def load_golden(path: Path) -> Golden:
     if not g.is_dir():
         raise InputError("no such golden directory", path=g)
     if not is_golden_dir(g):
-        raise InputError(f"not a golden directory (needs {METRICS_FILE} and {TRAJECTORY_DIR}/)", path=g)
+        missing = [
+            n
+            for n, ok in (
+                (METRICS_FILE, (g / METRICS_FILE).is_file()),
+                (f"{TRAJECTORY_DIR}/", (g / TRAJECTORY_DIR).is_dir()),
+            )
+            if not ok
+        ]
+        raise InputError(
+            f"not a golden directory: it has no {' and no '.join(missing)} (a golden has {METRICS_FILE} "
+            f"and {TRAJECTORY_DIR}/)",
+            path=g,
+        )
 
     csvs = sorted((g / TRAJECTORY_DIR).glob("*.csv"))
     if not csvs:
@@ -667,7 +685,7 @@ def load_golden(path: Path) -> Golden:
         metrics=metrics,
         tolerance=tolerance,
         provenance=prov,
-        default_tolerances=not (g / TOLERANCE_FILE).is_file(),
+        default_tolerances=tolerance.empty,  # no tolerance.yaml, or one that sets nothing
     )
 
 
