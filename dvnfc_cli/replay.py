@@ -165,6 +165,8 @@ def _check_window(from_s: float | None, to_s: float | None) -> None:
     for name, v in (("--from", from_s), ("--to", to_s)):
         if v is not None and not (math.isfinite(v) and v >= 0.0):
             raise InputError(f"{name} must be a finite number of seconds >= 0, got {v}")
+    if to_s is not None and to_s == 0.0:
+        raise InputError("--to 0 is an empty window: give a time after the log's start")
     if from_s is not None and to_s is not None and not to_s > from_s:
         raise InputError(f"--to ({to_s:g} s) must be after --from ({from_s:g} s)")
 

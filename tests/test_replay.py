@@ -135,6 +135,17 @@ def test_a_whole_log_replayed_under_a_longer_scenario_is_not_partial(
         assert "duration_s" not in {f["metric"] for f in summary["failures"]}
 
 
+def test_detector_settings_on_a_log_without_images_are_said_to_do_nothing(
+    geometric_log: Path, tmp_path: Path
+) -> None:
+    args = ["replay", "bag", str(geometric_log), "--out", str(tmp_path / "d"), "--to", "2"]
+    result = runner.invoke(app, [*args, "--set", "detector.min_area_px=100000"])
+    assert result.exit_code in (0, 1), result.stderr
+    assert "detector.min_area_px of --set does not act in this replay" in result.stderr
+    plain = runner.invoke(app, [*args, "--force", "--set", "controller.standoff_m=6"])
+    assert "does not act" not in plain.stderr
+
+
 def test_list_shows_the_camera_mounts_the_replay_uses(geometric_log: Path) -> None:
     """A dvnfc log's mounts are the recorded ones (its metadata), as the replay says: --list
     names them so, with the same numbers as the log's /tf_static."""
@@ -253,6 +264,7 @@ def test_topic_map_chooses_the_streams_of_a_replay(geometric_log: Path, tmp_path
         (["--from", "-1"], "--from must be a finite"),
         (["--from", "5", "--to", "2"], "must be after --from"),
         (["--from", "500"], "past the end of the log"),
+        (["--to", "0"], "--to 0 is an empty window"),
     ],
 )
 def test_bad_replay_window_is_exit_2(

@@ -126,6 +126,18 @@ class _UavTracks:
                 tum.on_uav(UavTick(t_ns, uid, o, p, q, True))
 
 
+def _say_inactive_detector(replayer: Replayer, overrides: tuple[str, ...]) -> None:
+    """--set detector.* on a log without camera images (a geometric or images-none run: its
+    camera ticks carry the recorded detections) changes nothing: said, not silent."""
+    keys = [k for k in (override_key(o) for o in overrides) if k.split(".")[0] == "detector"]
+    if keys and not any(u.topic("image") for u in replayer.streams.uavs.values()):
+        print(
+            f"dvnfc: note: {replayer.path} has no camera images (its camera ticks carry the recorded "
+            f"detections): {', '.join(keys)} of --set does not act in this replay",
+            file=sys.stderr,
+        )
+
+
 def _say_streams(replayer: Replayer, own_log: bool) -> None:
     """What the replay used, on stderr once it worked (a replay that fails says only its one
     error line); for a dvnfc log, which holds SPEC's names and its cameras' mounts, just the
@@ -465,6 +477,7 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
         error.partial_summary = summary  # for --json: the partial run's summary, as written
         raise error
     _say_streams(replayer, own_log)
+    _say_inactive_detector(replayer, req.overrides)
     return summary
 
 
@@ -527,9 +540,15 @@ def _closed_loop_scenario(req: ReplayRequest) -> tuple[Any, dict[str, str]]:
     # log ends early, and the closed loop re-simulates what it holds, not the whole scenario
     reached_s = embedded.duration_s if span is None else min(embedded.duration_s, span[1] / 1e9)
     if reached_s < embedded.duration_s - 1e-6:
+        set_duration = any(override_key(o) == "duration_s" for o in req.overrides)
         print(
             f"dvnfc: note: {req.bag} ends at {reached_s:g} s of its {embedded.duration_s:g} s (an "
-            "interrupted run): the closed loop runs as far (--set duration_s runs longer)",
+            "interrupted run): the closed loop runs "
+            + (
+                "as long as --set duration_s says"
+                if set_duration
+                else "as far (--set duration_s runs longer)"
+            ),
             file=sys.stderr,
         )
     else:
