@@ -95,6 +95,16 @@ def _abort_pool(pool: ProcessPoolExecutor) -> None:
         if p.is_alive():
             p.kill()
             p.join(timeout=5.0)
+    # Any process left (one the pool started after the list above was taken, or one stuck on the
+    # call queue's lock that a terminated sibling held): killed, or the interpreter's exit hook,
+    # which joins every pool process without a timeout, would wait for it forever (seen once
+    # after a SIGTERM of `compare`, the pool's other worker idle in Queue.get).
+    # (`by_pid` is the pool's own dict, which its manager thread fills: shutdown drops the pool's
+    # reference, not the dict)
+    for p in list(by_pid.values()) if isinstance(by_pid, dict) else []:
+        if p.is_alive():
+            p.kill()
+            p.join(timeout=5.0)
 
 
 class LocalExecutor:
