@@ -46,8 +46,10 @@ def test_a_teammate_standing_on_the_path_is_passed_on_the_far_side() -> None:
     p, goal = np.array([0.0, 0.0, 3.0]), np.array([10.0, 0.0, 3.0])
     d = a.goal(1.0, p, np.array([2.0, 0.0, 0.0]), goal)
     assert d is not goal and a.detours == 1
-    # 2 m ahead toward the goal, pushed 4 x (2.0 - 0.3) = 6.8 m to the right
-    np.testing.assert_allclose(d, [2.0, -6.8, 3.0], atol=1e-9)
+    # 2 m ahead toward the goal, pushed 4 x (2.0 - 0.3) = 6.8 m to the right: at most 2 radii
+    np.testing.assert_allclose(
+        d, np.array([2.0, -6.8, 0.0]) * 4.0 / np.hypot(2.0, 6.8) + [0, 0, 3.0], atol=1e-9
+    )
 
 
 def test_head_on_pair_push_apart_reciprocally() -> None:
@@ -116,3 +118,32 @@ def test_five_uavs_crossing_paths_keep_apart(tmp_path: Path) -> None:
     assert metrics["0"]["min_uav_separation_m"] < 1.0  # the case: straight paths that cross
     assert metrics["2.0"]["collisions"] == 0 and metrics["2.0"]["min_uav_separation_m"] > 1.4
     assert metrics["2.0"]["visibility_any"] > 0.99
+
+
+def test_a_teammate_holding_its_goal_is_not_made_to_move_by_its_odometry_noise() -> None:
+    """A hovering teammate 2.4 m off whose broadcast positions jitter by 0.3 m (noise that reads
+    as metres per second): while its intent is where it is, it stands still, so nothing detours;
+    without an intent the same noise reads as closing in."""
+    rng = np.random.default_rng(1)
+    p, goal = np.array([0.0, 0.0, 3.0]), np.array([0.0, 0.0, 3.0])
+    here = np.array([2.4, 0.0, 3.0])
+    held, guessed = Avoidance(2.0, 2.0, 1.5), Avoidance(2.0, 2.0, 1.5)
+    steered = {"held": 0, "guessed": 0}
+    for k in range(300):
+        t = k / 30.0
+        noisy = here + rng.normal(0.0, 0.3, 3)
+        held.heard("uav2", t, noisy, here)
+        guessed.heard("uav2", t, noisy)
+        steered["held"] += held.goal(t, p, np.zeros(3), goal) is not goal
+        steered["guessed"] += guessed.goal(t, p, np.zeros(3), goal) is not goal
+    assert steered["held"] == 0 and steered["guessed"] > 0, steered
+
+
+def test_a_slow_drift_toward_a_teammate_is_left_to_the_formation() -> None:
+    """Closing in at 0.3 m/s (under CLOSING_MPS) is no conflict; at 1 m/s it is."""
+    p, goal = np.array([0.0, 0.0, 3.0]), np.array([10.0, 0.0, 3.0])
+    slow, fast = Avoidance(2.0, 2.0, 1.5), Avoidance(2.0, 2.0, 1.5)
+    _heard_moving(slow, "uav2", [2.5, 0.2, 3.0], [-0.3, 0.0, 0.0], 1.0)
+    _heard_moving(fast, "uav2", [2.5, 0.2, 3.0], [-1.0, 0.0, 0.0], 1.0)
+    assert slow.goal(1.0, p, np.zeros(3), goal) is goal
+    assert fast.goal(1.0, p, np.zeros(3), goal) is not goal

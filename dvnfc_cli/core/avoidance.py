@@ -9,7 +9,13 @@ velocity comes from its broadcast positions at least `VELOCITY_BASELINE_S` apart
 baseline turns centimetres of odometry noise into metres per second). Where the closest approach
 is under `radius_m`, the goal becomes a point `radius_m` ahead toward the formation goal, pushed
 away from where the teammate would then be by `DETOUR_GAIN` times the shortfall (summed over
-teammates), kept at least `min_altitude_m` up. Both UAVs of a pair see the conflict and push
+teammates, at most `MAX_DETOUR_RADII` radii from the UAV). Only a teammate closing in faster
+than `CLOSING_MPS` is steered around, and one that holds its goal (its broadcast intent within
+`SETTLED_M` of its recent positions) stands still at its intent: hovering near and odometry
+noise detour nobody. A
+teammate already nearer than `radius_m` keeps the goal out of the disk of that radius around
+it. The goal stays at least `min_altitude_m` up, and a detour that would end nearer the world
+geometry than `clearance_m` is shortened (or dropped). Both UAVs of a pair see the conflict and push
 apart: reciprocal, without any agreement. A silent teammate stays where it last announced itself
 (standing still once it has been silent for `STALE_S`).
 
@@ -23,6 +29,7 @@ from collections import deque
 
 import numpy as np
 
+from dvnfc_cli.core.obstacles import WorldGeometry
 from dvnfc_cli.records import FloatArray
 
 VELOCITY_BASELINE_S = 0.2
@@ -32,6 +39,15 @@ HISTORY_S = 0.6
 DETOUR_GAIN = 4.0
 """Metres of push per metre the predicted closest approach falls short of the radius (2 let
 five UAVs crossing paths come within 0.81 m, 4 kept them 1.6 m apart)."""
+CLOSING_MPS = 0.5
+"""A teammate is steered around only while it closes in faster than this: slower is hovering
+near or drifting (velocity noise), which the formation's own separation handles, and where a
+push makes the pair bounce."""
+MAX_DETOUR_RADII = 2.0
+"""A detour's point is at most this many radii from the UAV (pushes from several teammates add up)."""
+SETTLED_M = 0.5
+"""A teammate whose broadcast intent is this near the mean of its recent broadcast positions
+holds its goal: it stands still at its intent (its positions' odometry noise is no motion)."""
 STALE_S = 1.0
 """A teammate silent for longer counts as standing still where it was last heard."""
 
@@ -39,31 +55,52 @@ STALE_S = 1.0
 class Avoidance:
     """One UAV's view of its teammates' motion; `goal(...)` is the formation goal, or a detour."""
 
-    def __init__(self, radius_m: float, horizon_s: float, min_altitude_m: float) -> None:
+    def __init__(
+        self,
+        radius_m: float,
+        horizon_s: float,
+        min_altitude_m: float,
+        geometry: WorldGeometry | None = None,
+        clearance_m: float = 0.0,
+    ) -> None:
         self.radius_m = float(radius_m)
         self.horizon_s = float(horizon_s)
         self.min_altitude_m = float(min_altitude_m)
+        self.geometry = geometry if geometry is not None else WorldGeometry(())
+        self.clearance_m = float(clearance_m)
+        """A detour is shortened (halved, twice) rather than end nearer than this to the tower,
+        a walkway or an obstacle than the goal itself is, and dropped if that does not do."""
         self._heard: dict[str, deque[tuple[float, FloatArray]]] = {}
+        self._intent: dict[str, FloatArray] = {}
+        """Each teammate's last broadcast desired position (its intent), where it sent one."""
         self.detours = 0
         """Control ticks on which the goal was steered away from a teammate."""
 
-    def heard(self, uav_id: str, t_s: float, p_world_m: FloatArray) -> None:
-        """A teammate's broadcast position (stamped with its estimate's time)."""
+    def heard(
+        self, uav_id: str, t_s: float, p_world_m: FloatArray, desired_world_m: FloatArray | None = None
+    ) -> None:
+        """A teammate's broadcast position (stamped with its estimate's time) and intent."""
         track = self._heard.setdefault(uav_id, deque())
         if track and t_s <= track[-1][0]:
             return  # not newer than what is known
         track.append((float(t_s), np.asarray(p_world_m, dtype=float).reshape(3)))
+        if desired_world_m is not None:
+            self._intent[uav_id] = np.asarray(desired_world_m, dtype=float).reshape(3)
         while track and track[-1][0] - track[0][0] > HISTORY_S:
             track.popleft()
 
-    def forget(self, uav_id: str) -> None:
-        self._heard.pop(uav_id, None)
-
-    def _motion(self, track: deque[tuple[float, FloatArray]], t_s: float) -> tuple[FloatArray, FloatArray]:
-        """(position now, velocity) of a teammate, extrapolated from its last broadcast."""
+    def _motion(self, uav_id: str, t_s: float) -> tuple[FloatArray, FloatArray]:
+        """(position now, velocity) of a teammate, extrapolated from its last broadcast; standing
+        still once silent for STALE_S, or at its intent while it holds its goal (SETTLED_M)."""
+        track = self._heard[uav_id]
         t_last, p_last = track[-1]
         t_old, p_old = track[0]
         age_s = t_s - t_last
+        intent = self._intent.get(uav_id)
+        if intent is not None:  # holding its goal: it is there (its intent has no odometry noise)
+            mean = np.mean([q for _t, q in track], axis=0)  # the recent broadcasts' noise averaged
+            if float(np.linalg.norm(intent - mean)) < SETTLED_M:
+                return intent, np.zeros(3)
         if age_s > STALE_S or t_last - t_old < VELOCITY_BASELINE_S:
             return p_last, np.zeros(3)
         v = (p_last - p_old) / (t_last - t_old)
@@ -79,10 +116,17 @@ class Avoidance:
         p = np.asarray(p_world_m, dtype=float)
         v = np.asarray(v_world_mps, dtype=float)
         push = np.zeros(3)
-        for track in self._heard.values():
-            p_j, v_j = self._motion(track, t_s)
+        inside: list[FloatArray] = []
+        """Teammates already within the radius: the goal is kept out of their disks."""
+        for uav_id in self._heard:
+            p_j, v_j = self._motion(uav_id, t_s)
             r = p_j - p
             w = v_j - v
+            dist_now = float(np.linalg.norm(r))
+            if dist_now < self.radius_m:
+                inside.append(p_j)
+            if -float(r @ w) < CLOSING_MPS * dist_now:  # not closing in (hovering near, drifting)
+                continue
             ww = float(w @ w)
             tau = 0.0 if ww < 1e-12 else min(max(-float(r @ w) / ww, 0.0), self.horizon_s)
             c = r + w * tau  # where the teammate is, relative to this UAV, at the closest approach
@@ -91,15 +135,49 @@ class Avoidance:
                 continue
             away = -c / d if d > 1e-6 else _sideways(r, w)
             push += away * (self.radius_m - d)
-        if not push.any():
+        if not push.any() and not inside:
             return goal_m
         self.detours += 1
-        to_goal = np.asarray(goal_m, dtype=float) - p
-        dist = float(np.linalg.norm(to_goal))
-        ahead = to_goal * (min(dist, self.radius_m) / dist) if dist > 1e-9 else np.zeros(3)
-        detour: FloatArray = p + ahead + DETOUR_GAIN * push
+        detour: FloatArray = np.array(goal_m, dtype=float)
+        if push.any():  # closing in on one: steer around where it will be
+            to_goal = detour - p
+            dist = float(np.linalg.norm(to_goal))
+            ahead = to_goal * (min(dist, self.radius_m) / dist) if dist > 1e-9 else np.zeros(3)
+            offset = ahead + DETOUR_GAIN * push
+            size = float(np.linalg.norm(offset))
+            limit = MAX_DETOUR_RADII * self.radius_m
+            detour = p + (offset * (limit / size) if size > limit else offset)
+        for p_j in inside:  # too close already (two goals that near, say): no nearer than the radius
+            detour = _outside(detour, p_j, p, self.radius_m)
         detour[2] = max(detour[2], self.min_altitude_m)
-        return detour
+        return self._clear_of_geometry(np.asarray(goal_m, dtype=float), detour, goal_m)
+
+    def _clear_of_geometry(self, goal: FloatArray, detour: FloatArray, goal_m: FloatArray) -> FloatArray:
+        """The detour, shortened toward the goal until it is no nearer to the world geometry than
+        `clearance_m` (or than the goal itself is); the goal itself if no shortening does."""
+        if len(self.geometry) == 0:
+            return detour
+        floor = min(self.clearance_m, self.geometry.distance_m(goal))
+        for f in (1.0, 0.5, 0.25):
+            d = goal + (detour - goal) * f
+            if self.geometry.distance_m(d) >= floor:
+                return d
+        return goal_m
+
+
+def _outside(g: FloatArray, center: FloatArray, p: FloatArray, radius_m: float) -> FloatArray:
+    """`g`, or the nearest point to it at `radius_m` from `center` when it is nearer (straight
+    away from `center` through this UAV `p` when `g` is at the centre)."""
+    off = g - center
+    n = float(np.linalg.norm(off))
+    if n >= radius_m:
+        return g
+    if n < 1e-6:
+        off, n = p - center, float(np.linalg.norm(p - center))
+        if n < 1e-6:
+            off, n = np.array([0.0, 0.0, 1.0]), 1.0
+    out: FloatArray = center + off * (radius_m / n)
+    return out
 
 
 def _sideways(r: FloatArray, w: FloatArray) -> FloatArray:

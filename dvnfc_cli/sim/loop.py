@@ -122,7 +122,9 @@ class Simulation:
         self.search: dict[str, HeightSearch] = {}
         ctrl = scenario.controller
         self.avoid = {
-            u.id: Avoidance(ctrl.avoid_radius_m, ctrl.avoid_horizon_s, ctrl.min_altitude_m)
+            u.id: Avoidance(
+                ctrl.avoid_radius_m, ctrl.avoid_horizon_s, ctrl.min_altitude_m, geometry, ctrl.min_clearance_m
+            )
             for u in scenario.uavs
         }
         self.detour_from: dict[str, FloatArray] = {}
@@ -328,7 +330,12 @@ class Simulation:
                     if rid in self.failed:
                         continue
                     self.stacks[rid].on_teammate(msg)
-                    self.avoid[rid].heard(msg.estimate.uav_id, msg.estimate.t_ns * 1e-9, msg.sender_p_world_m)
+                    self.avoid[rid].heard(
+                        msg.estimate.uav_id,
+                        msg.estimate.t_ns * 1e-9,
+                        msg.sender_p_world_m,
+                        msg.sender_desired_world_m,
+                    )
                     for s in self.sinks:
                         s.on_received(rid, msg)
                 cams = [u for u in self.uav_ids if u not in self.failed]
