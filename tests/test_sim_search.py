@@ -148,3 +148,8 @@ def test_uavs_climb_to_find_a_worker_above_their_view(tmp_path: Path) -> None:
     assert climbed["detections"] > 300 and climbed["false_detections"] == 0
     assert climbed["visibility_any"] > 0.15 and climbed["human_rmse_m"] < 0.35
     assert climbed["collisions"] == 0 and climbed["min_obstacle_clearance_m"] > 0.5
+
+
+def test_height_changes_are_counted() -> None:
+    search = HeightSearch((0.0, 3.0), 3.0, WorldGeometry(()), 1.5)
+    assert _turns(search, np.array([0.0, 0.0, 3.0]), 2) == [6.0, 3.0] and search.moves == 2

@@ -74,7 +74,7 @@ class Avoidance:
         self._intent: dict[str, FloatArray] = {}
         """Each teammate's last broadcast desired position (its intent), where it sent one."""
         self.detours = 0
-        """Control ticks on which the goal was steered away from a teammate."""
+        """Calls (control ticks) whose goal was steered away from a teammate."""
 
     def heard(
         self, uav_id: str, t_s: float, p_world_m: FloatArray, desired_world_m: FloatArray | None = None
@@ -137,8 +137,8 @@ class Avoidance:
             push += away * (self.radius_m - d)
         if not push.any() and not inside:
             return goal_m
-        self.detours += 1
         detour: FloatArray = np.array(goal_m, dtype=float)
+        moved = False
         if push.any():  # closing in on one: steer around where it will be
             to_goal = detour - p
             dist = float(np.linalg.norm(to_goal))
@@ -147,10 +147,18 @@ class Avoidance:
             size = float(np.linalg.norm(offset))
             limit = MAX_DETOUR_RADII * self.radius_m
             detour = p + (offset * (limit / size) if size > limit else offset)
+            moved = True
         for p_j in inside:  # too close already (two goals that near, say): no nearer than the radius
-            detour = _outside(detour, p_j, p, self.radius_m)
+            kept_out = _outside(detour, p_j, p, self.radius_m)
+            moved = moved or kept_out is not detour
+            detour = kept_out
+        if not moved:  # the goal is already out of every disk, and nobody closes in
+            return goal_m
         detour[2] = max(detour[2], self.min_altitude_m)
-        return self._clear_of_geometry(np.asarray(goal_m, dtype=float), detour, goal_m)
+        steered = self._clear_of_geometry(np.asarray(goal_m, dtype=float), detour, goal_m)
+        if steered is not goal_m:
+            self.detours += 1
+        return steered
 
     def _clear_of_geometry(self, goal: FloatArray, detour: FloatArray, goal_m: FloatArray) -> FloatArray:
         """The detour, shortened toward the goal until it is no nearer to the world geometry than

@@ -41,6 +41,8 @@ class HeightSearch:
         """Index of the height the last move went to (the take-off hold point's: the first)."""
         self._turned_rad = 0.0
         """Yaw turned since the search (re)started or last changed height."""
+        self.moves = 0
+        """Changes of height so far."""
 
     def reset(self) -> None:
         """The UAV has an estimate: a later search begins with a whole turn."""
@@ -61,6 +63,7 @@ class HeightSearch:
             target[2] = self.hold_z_m + self.heights_m[level]
             if self._clear(goal, target):
                 self._level = level
+                self.moves += 1
                 return target
         return None
 

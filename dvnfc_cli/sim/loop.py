@@ -136,10 +136,7 @@ class Simulation:
             takeoff = st.p_world_m + np.array([0.0, 0.0, scenario.sim.takeoff_altitude_m])
             self.hold_goal[spec.id] = (takeoff, yaw0)
             self.search[spec.id] = HeightSearch(
-                scenario.controller.search_heights_m,
-                float(takeoff[2]),
-                geometry,
-                scenario.controller.min_clearance_m,
+                ctrl.search_heights_m, float(takeoff[2]), geometry, ctrl.min_clearance_m
             )
             self.flight[spec.id].set_goal(takeoff, yaw0)
             sigma = self.faults.odom_sigma_m(spec.id, scenario.sim.odom_sigma_m)
@@ -416,6 +413,10 @@ class Simulation:
             out[f"{uid}/kalman"] = st.kf.counters()
             out[f"{uid}/fusion"] = st.fusion.counters()
             out[f"{uid}/association"] = st.counters()
+            out[f"{uid}/flight"] = {
+                "detour_ticks": self.avoid[uid].detours,
+                "search_height_changes": self.search[uid].moves,
+            }
         return out
 
     def close(self) -> None:
