@@ -230,10 +230,11 @@ class Replayer:
             raise BagError(f"no UAV streams found (images or odometry per UAV){damage}", path=self.path)
         if embedded is not None and scenario is not None:
             given = sorted(u.id for u in scenario.uavs)
-            if given != self.uav_ids:  # a run of other UAVs: its summary and score would not add up
+            recorded = sorted(u.id for u in embedded.uavs)
+            if given != recorded:  # a run of other UAVs: its summary and score would not add up
                 raise InputError(
                     f"the scenario's UAV ids ({', '.join(given)}) are not the log's "
-                    f"({', '.join(self.uav_ids)}): a dvnfc log replays its own UAVs (--scenario and "
+                    f"({', '.join(recorded)}): a dvnfc log replays its own UAVs (--scenario and "
                     "--set change their stack and world, not which UAVs they are)",
                     path=self.path,
                 )
