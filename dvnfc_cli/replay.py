@@ -396,6 +396,15 @@ class Replayer:
                 "frames go through the detector only (blobs, nothing placed in the world); name one "
                 f"in --topics MAP.yaml as uavs.{uid}.odom (a topic, or tf:PARENT->CHILD)"
             )
+        if ticks:  # a log of camera ticks: a UAV's inputs are its images, or its recorded detections
+            for uid in self.uav_ids:
+                u = self.streams.uavs[uid]
+                if u.topic("image") is None and u.topic("detection") is None:
+                    self.stream_warnings.append(
+                        f"{self.path}: {uid}: neither an image nor a detection stream: its camera "
+                        "ticks have nothing to detect in (no detections, estimates or desired poses); "
+                        f"name one in --topics MAP.yaml as uavs.{uid}.image or uavs.{uid}.detection"
+                    )
         if not ticks and any(u.topic("image") for u in self.streams.uavs.values()):
             for uid in self.uav_ids:  # its teammates see: it gets their messages, never steps
                 if self.streams.uavs[uid].topic("image") is None and not own:

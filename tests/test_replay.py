@@ -248,6 +248,14 @@ def test_topic_map_chooses_the_streams_of_a_replay(geometric_log: Path, tmp_path
     topics_out = set(payloads(out / "run.mcap"))
     assert "/uav1/human_estimate" in topics_out
     assert not any(t.startswith(("/uav2/", "/uav3/")) and "estimate" in t for t in topics_out)
+    assert "warning" not in result.stderr
+    # a map without the detections of a log without images: said, not 0 detections in silence
+    blind = tmp_path / "blind.yaml"
+    blind.write_text("uavs:\n  uav1:\n    odom: /uav1/odom\n")
+    result = runner.invoke(
+        app, ["replay", "bag", str(geometric_log), "--topics", str(blind), "--out", str(tmp_path / "b")]
+    )
+    assert "uav1: neither an image nor a detection stream" in result.stderr
     bad = tmp_path / "bad.yaml"
     bad.write_text("uavs:\n  uav2:\n    odom: /uav9/odom\n")
     result = runner.invoke(

@@ -150,6 +150,8 @@ def _say_streams(replayer: Replayer, own_log: bool) -> None:
             f"dvnfc: streams (dvnfc log): UAVs {', '.join(replayer.uav_ids)}; camera mounts as recorded",
             file=sys.stderr,
         )
+        for w in replayer.stream_warnings:  # what a --topics map left out
+            print(f"dvnfc: warning: {w}", file=sys.stderr)
         return
     print(f"dvnfc: {replayer.streams.brief()}", file=sys.stderr)
     for note in replayer.mount_notes:
