@@ -1059,7 +1059,8 @@ def world_geometry_empty() -> Any:
 
 
 def trace_record(rs: ReplayStep) -> dict[str, Any]:
-    """One line of `--trace`: inputs, estimate, covariance, cost, iterations, command."""
+    """One line of `--trace`: inputs, whether the detection was gated out, the local filter's and
+    the fused estimate, covariance, cost, iterations, command."""
     s = rs.step
     det = s.detection
     rec: dict[str, Any] = {
@@ -1069,6 +1070,8 @@ def trace_record(rs: ReplayStep) -> dict[str, Any]:
         "blob_centroid_px": None if det.blob is None else list(det.blob.centroid_px),
         "blob_depth_m": None if det.blob is None else det.blob.depth_m,
         "detection_p_world_m": None if det.p_world_m is None else det.p_world_m.tolist(),
+        "gated": s.gated,
+        "local_estimate_x": None if s.local is None else s.local.x.tolist(),
         "estimate_x": None if s.fused is None else s.fused.x.tolist(),
         "estimate_P": None if s.fused is None else s.fused.P.tolist(),
         "desired_p_world_m": None if s.desired is None else s.desired.p_world_m.tolist(),

@@ -217,7 +217,8 @@ def test_trace_has_one_line_per_stack_step_and_window(geometric_log: Path, tmp_p
     lines = [json.loads(x) for x in trace.read_text().splitlines()]
     assert len(lines) == 3 * 90  # three UAVs, 30 Hz, 3 s
     assert all(2e9 <= r["t_ns"] < 5e9 for r in lines)
-    keys = {"t_ns", "uav", "estimate_x", "estimate_P", "cost", "iterations", "desired_p_world_m"}
+    keys = {"t_ns", "uav", "estimate_x", "estimate_P", "cost", "iterations", "desired_p_world_m", "gated"}
+    keys |= {"local_estimate_x"}
     assert keys <= set(lines[0])
 
 
