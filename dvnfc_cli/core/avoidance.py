@@ -12,12 +12,11 @@ away from where the teammate would then be by `DETOUR_GAIN` times the shortfall 
 teammates, at most `MAX_DETOUR_RADII` radii from the UAV). Only a teammate closing in faster
 than `CLOSING_MPS` is steered around, and one that holds its goal (its broadcast intent within
 `SETTLED_M` of its recent positions) stands still at its intent: hovering near and odometry
-noise detour nobody. A
-teammate already nearer than `radius_m` keeps the goal out of the disk of that radius around
-it. The goal stays at least `min_altitude_m` up, and a detour that would end nearer the world
-geometry than `clearance_m` is shortened (or dropped). Both UAVs of a pair see the conflict and push
-apart: reciprocal, without any agreement. A silent teammate stays where it last announced itself
-(standing still once it has been silent for `STALE_S`).
+noise detour nobody. A teammate already nearer than `radius_m` keeps the goal out of the disk
+of that radius around it. The goal stays at least `min_altitude_m` up, and a detour that would
+end nearer the world geometry than `clearance_m` is shortened (or dropped). Both UAVs of a pair
+see the conflict and push apart: reciprocal, without any agreement. A silent teammate stays
+where it last announced itself (standing still once it has been silent for `STALE_S`).
 
 A flight behaviour of the closed loop, like the search and the yaw toward the estimate: the
 stack's outputs do not depend on it.
