@@ -24,7 +24,9 @@ stack's outputs do not depend on it.
 
 from __future__ import annotations
 
+import math
 from collections import deque
+from typing import NamedTuple
 
 import numpy as np
 
@@ -51,6 +53,18 @@ STALE_S = 1.0
 """A teammate silent for longer counts as standing still where it was last heard."""
 
 
+class _Motion(NamedTuple):
+    """A teammate's motion as of its last broadcast (`t_s`): position and velocity, world frame."""
+
+    t_s: float
+    x: float
+    y: float
+    z: float
+    vx: float
+    vy: float
+    vz: float
+
+
 class Avoidance:
     """One UAV's view of its teammates' motion; `goal(...)` is the formation goal, or a detour."""
 
@@ -72,6 +86,9 @@ class Avoidance:
         self._heard: dict[str, deque[tuple[float, FloatArray]]] = {}
         self._intent: dict[str, FloatArray] = {}
         """Each teammate's last broadcast desired position (its intent), where it sent one."""
+        self._motions: dict[str, _Motion] = {}
+        """Each teammate's motion as of its last broadcast (recomputed per broadcast, 30 Hz, not
+        per control tick)."""
         self.detours = 0
         """Calls (control ticks) whose goal was steered away from a teammate."""
 
@@ -87,58 +104,73 @@ class Avoidance:
             self._intent[uav_id] = np.asarray(desired_world_m, dtype=float).reshape(3)
         while track and track[-1][0] - track[0][0] > HISTORY_S:
             track.popleft()
+        self._motions[uav_id] = self._motion(uav_id)
 
-    def _motion(self, uav_id: str, t_s: float) -> tuple[FloatArray, FloatArray]:
-        """(position now, velocity) of a teammate, extrapolated from its last broadcast; standing
-        still once silent for STALE_S, or at its intent while it holds its goal (SETTLED_M)."""
+    def _motion(self, uav_id: str) -> _Motion:
+        """A teammate's motion from its broadcasts: at its intent and still while it holds its
+        goal (SETTLED_M), else its last position and the velocity over the kept broadcasts (none
+        over less than VELOCITY_BASELINE_S)."""
         track = self._heard[uav_id]
         t_last, p_last = track[-1]
         t_old, p_old = track[0]
-        age_s = t_s - t_last
         intent = self._intent.get(uav_id)
         if intent is not None:  # holding its goal: it is there (its intent has no odometry noise)
             mean = np.mean([q for _t, q in track], axis=0)  # the recent broadcasts' noise averaged
             if float(np.linalg.norm(intent - mean)) < SETTLED_M:
-                return intent, np.zeros(3)
-        if age_s > STALE_S or t_last - t_old < VELOCITY_BASELINE_S:
-            return p_last, np.zeros(3)
+                return _Motion(t_last, float(intent[0]), float(intent[1]), float(intent[2]), 0.0, 0.0, 0.0)
+        x, y, z = float(p_last[0]), float(p_last[1]), float(p_last[2])
+        if t_last - t_old < VELOCITY_BASELINE_S:
+            return _Motion(t_last, x, y, z, 0.0, 0.0, 0.0)
         v = (p_last - p_old) / (t_last - t_old)
-        return p_last + v * max(age_s, 0.0), v
+        return _Motion(t_last, x, y, z, float(v[0]), float(v[1]), float(v[2]))
 
     def goal(
         self, t_s: float, p_world_m: FloatArray, v_world_mps: FloatArray, goal_m: FloatArray
     ) -> FloatArray:
         """The goal to fly to now: `goal_m` itself unless a teammate's closest approach within the
-        horizon is under the radius."""
-        if self.radius_m <= 0.0 or not self._heard:
+        horizon is under the radius. (Plain floats: it runs for every UAV at every control tick.)"""
+        if self.radius_m <= 0.0 or not self._motions:
             return goal_m
-        p = np.asarray(p_world_m, dtype=float)
-        v = np.asarray(v_world_mps, dtype=float)
-        push = np.zeros(3)
+        R = self.radius_m
+        px, py, pz = float(p_world_m[0]), float(p_world_m[1]), float(p_world_m[2])
+        vx, vy, vz = float(v_world_mps[0]), float(v_world_mps[1]), float(v_world_mps[2])
+        sx = sy = sz = 0.0  # the push
         inside: list[FloatArray] = []
         """Teammates already within the radius: the goal is kept out of their disks."""
-        for uav_id in self._heard:
-            p_j, v_j = self._motion(uav_id, t_s)
-            r = p_j - p
-            w = v_j - v
-            dist_now = float(np.linalg.norm(r))
-            if dist_now < self.radius_m:
-                inside.append(p_j)
-            if -float(r @ w) < CLOSING_MPS * dist_now:  # not closing in (hovering near, drifting)
+        for m in self._motions.values():
+            age_s = t_s - m.t_s
+            if age_s > STALE_S:  # silent: standing where it was last heard
+                wx, wy, wz = -vx, -vy, -vz
+                rx, ry, rz = m.x - px, m.y - py, m.z - pz
+            else:
+                k = max(age_s, 0.0)
+                wx, wy, wz = m.vx - vx, m.vy - vy, m.vz - vz
+                rx, ry, rz = m.x + m.vx * k - px, m.y + m.vy * k - py, m.z + m.vz * k - pz
+            dist_now = math.sqrt(rx * rx + ry * ry + rz * rz)
+            if dist_now < R:
+                inside.append(np.array([rx + px, ry + py, rz + pz]))
+            rw = rx * wx + ry * wy + rz * wz
+            if -rw < CLOSING_MPS * dist_now:  # not closing in (hovering near, drifting)
                 continue
-            ww = float(w @ w)
-            tau = 0.0 if ww < 1e-12 else min(max(-float(r @ w) / ww, 0.0), self.horizon_s)
-            c = r + w * tau  # where the teammate is, relative to this UAV, at the closest approach
-            d = float(np.linalg.norm(c))
-            if d >= self.radius_m:
+            ww = wx * wx + wy * wy + wz * wz
+            tau = 0.0 if ww < 1e-12 else min(max(-rw / ww, 0.0), self.horizon_s)
+            cx, cy, cz = rx + wx * tau, ry + wy * tau, rz + wz * tau  # the teammate at the closest approach
+            d = math.sqrt(cx * cx + cy * cy + cz * cz)
+            if d >= R:
                 continue
-            away = -c / d if d > 1e-6 else _sideways(r, w)
-            push += away * (self.radius_m - d)
-        if not push.any() and not inside:
+            if d > 1e-6:
+                ax, ay, az = -cx / d, -cy / d, -cz / d
+            else:
+                ax, ay, az = _sideways((rx, ry, rz), (wx, wy, wz))
+            sx, sy, sz = sx + ax * (R - d), sy + ay * (R - d), sz + az * (R - d)
+        pushed = sx != 0.0 or sy != 0.0 or sz != 0.0
+        if not pushed and not inside:
             return goal_m
+        push = np.array([sx, sy, sz])
+        p = np.array([px, py, pz])
         detour: FloatArray = np.array(goal_m, dtype=float)
         moved = False
-        if push.any():  # closing in on one: steer around where it will be
+        if pushed:  # closing in on one: steer around where it will be
             to_goal = detour - p
             dist = float(np.linalg.norm(to_goal))
             ahead = to_goal * (min(dist, self.radius_m) / dist) if dist > 1e-9 else np.zeros(3)
@@ -187,13 +219,12 @@ def _outside(g: FloatArray, center: FloatArray, p: FloatArray, radius_m: float) 
     return out
 
 
-def _sideways(r: FloatArray, w: FloatArray) -> FloatArray:
+def _sideways(r: tuple[float, float, float], w: tuple[float, float, float]) -> tuple[float, float, float]:
     """A unit direction for a closest approach right on this UAV: to the right of the relative
     motion in the horizontal plane (the teammate, seeing -w, goes the other way); without one,
     away from the teammate; up when they coincide."""
-    side = np.array([w[1], -w[0], 0.0])
-    for d in (side, -r):
-        n = float(np.linalg.norm(d))
+    for dx, dy, dz in ((w[1], -w[0], 0.0), (-r[0], -r[1], -r[2])):
+        n = math.sqrt(dx * dx + dy * dy + dz * dz)
         if n > 1e-9:
-            return d / n
-    return np.array([0.0, 0.0, 1.0])
+            return dx / n, dy / n, dz / n
+    return 0.0, 0.0, 1.0
