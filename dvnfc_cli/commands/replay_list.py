@@ -41,19 +41,19 @@ def list_log(
     with open_log(path) as reader:
         topics = reader.topics()
         smap = discover_streams(topics, mapping, map_file=map_file, log_path=path, reader=reader)
-        mounts = (
-            {uid: {**m.to_dict(), "source": "tf"} for uid, m in find_camera_mounts(reader, smap).items()}
-            if camera_mounts
-            else {}
-        )
-        for uid, (R, p) in recorded_camera_mounts(reader).items():  # a dvnfc log's own: what replay uses
-            mounts[uid] = {
+        mounts: dict[str, dict[str, Any]] = {
+            uid: {  # a dvnfc log's own: what the replay uses
                 "source": "recorded",
                 "base_frame": None,
                 "camera_frame": None,
                 "p_body_cam_m": [float(v) for v in p],
                 "q_xyzw": [float(v) for v in rot_to_quat(R)],
             }
+            for uid, (R, p) in recorded_camera_mounts(reader).items()
+        }
+        if camera_mounts and any(uid not in mounts for uid in smap.uavs):  # tf, as the replay reads it
+            for uid, m in find_camera_mounts(reader, smap).items():
+                mounts.setdefault(uid, {**m.to_dict(), "source": "tf"})
         time_range = reader.time_range_ns()
         warnings = [*reader.notes]
         if reader.damage is not None:
