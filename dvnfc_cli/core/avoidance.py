@@ -83,8 +83,9 @@ class Avoidance:
         self.clearance_m = float(clearance_m)
         """A detour is shortened (halved, twice) rather than end nearer than this to the tower,
         a walkway or an obstacle than the goal itself is, and dropped if that does not do."""
-        self._heard: dict[str, deque[tuple[float, FloatArray]]] = {}
-        self._intent: dict[str, FloatArray] = {}
+        self._heard: dict[str, deque[tuple[float, float, float, float]]] = {}
+        """Each teammate's recent broadcasts: (t_s, x, y, z), world frame."""
+        self._intent: dict[str, tuple[float, float, float]] = {}
         """Each teammate's last broadcast desired position (its intent), where it sent one."""
         self._motions: dict[str, _Motion] = {}
         """Each teammate's motion as of its last broadcast (recomputed per broadcast, 30 Hz, not
@@ -99,9 +100,13 @@ class Avoidance:
         track = self._heard.setdefault(uav_id, deque())
         if track and t_s <= track[-1][0]:
             return  # not newer than what is known
-        track.append((float(t_s), np.asarray(p_world_m, dtype=float).reshape(3)))
+        track.append((float(t_s), float(p_world_m[0]), float(p_world_m[1]), float(p_world_m[2])))
         if desired_world_m is not None:
-            self._intent[uav_id] = np.asarray(desired_world_m, dtype=float).reshape(3)
+            self._intent[uav_id] = (
+                float(desired_world_m[0]),
+                float(desired_world_m[1]),
+                float(desired_world_m[2]),
+            )
         while track and track[-1][0] - track[0][0] > HISTORY_S:
             track.popleft()
         self._motions[uav_id] = self._motion(uav_id)
@@ -109,20 +114,23 @@ class Avoidance:
     def _motion(self, uav_id: str) -> _Motion:
         """A teammate's motion from its broadcasts: at its intent and still while it holds its
         goal (SETTLED_M), else its last position and the velocity over the kept broadcasts (none
-        over less than VELOCITY_BASELINE_S)."""
+        over less than VELOCITY_BASELINE_S). Plain floats: it runs for every broadcast heard."""
         track = self._heard[uav_id]
-        t_last, p_last = track[-1]
-        t_old, p_old = track[0]
+        t_last, x, y, z = track[-1]
+        t_old, x0, y0, z0 = track[0]
         intent = self._intent.get(uav_id)
         if intent is not None:  # holding its goal: it is there (its intent has no odometry noise)
-            mean = np.mean([q for _t, q in track], axis=0)  # the recent broadcasts' noise averaged
-            if float(np.linalg.norm(intent - mean)) < SETTLED_M:
-                return _Motion(t_last, float(intent[0]), float(intent[1]), float(intent[2]), 0.0, 0.0, 0.0)
-        x, y, z = float(p_last[0]), float(p_last[1]), float(p_last[2])
-        if t_last - t_old < VELOCITY_BASELINE_S:
+            n = len(track)  # the recent broadcasts' noise averaged
+            mx = my = mz = 0.0
+            for _t, qx, qy, qz in track:
+                mx, my, mz = mx + qx, my + qy, mz + qz
+            dx, dy, dz = intent[0] - mx / n, intent[1] - my / n, intent[2] - mz / n
+            if math.sqrt(dx * dx + dy * dy + dz * dz) < SETTLED_M:
+                return _Motion(t_last, intent[0], intent[1], intent[2], 0.0, 0.0, 0.0)
+        dt = t_last - t_old
+        if dt < VELOCITY_BASELINE_S:
             return _Motion(t_last, x, y, z, 0.0, 0.0, 0.0)
-        v = (p_last - p_old) / (t_last - t_old)
-        return _Motion(t_last, x, y, z, float(v[0]), float(v[1]), float(v[2]))
+        return _Motion(t_last, x, y, z, (x - x0) / dt, (y - y0) / dt, (z - z0) / dt)
 
     def goal(
         self, t_s: float, p_world_m: FloatArray, v_world_mps: FloatArray, goal_m: FloatArray
