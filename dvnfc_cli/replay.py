@@ -34,6 +34,7 @@ import math
 import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -143,6 +144,11 @@ class ReplayCounters:
     warnings: dict[str, int] = field(default_factory=dict)
 
 
+HEARD_KEPT = 256
+"""Teammates' messages a step's `teammates` holds at most (the latest): a UAV whose camera is
+silent keeps no unbounded list."""
+
+
 @dataclass(frozen=True, eq=False)
 class ReplayStep:
     """One stack step of one UAV, with the inputs it had."""
@@ -151,6 +157,8 @@ class ReplayStep:
     odom: Odometry | None
     tick: dict[str, Any] | None
     """The log's camera-tick record (dvnfc logs): gt_visible, dropped."""
+    teammates: tuple[TeammateMessage, ...] = ()
+    """The teammates' messages this UAV's stack took in since its previous step."""
 
 
 def _scenario_from_log(reader: LogReader) -> Scenario | None:
@@ -283,6 +291,8 @@ class Replayer:
         load_kernels()  # compiled kernels now (a first run compiles them), not in the first step
         self.counters = ReplayCounters()
         self._pending = {u: _Pending() for u in self.uav_ids}
+        self._heard: dict[str, deque[TeammateMessage]] = {u: deque(maxlen=HEARD_KEPT) for u in self.uav_ids}
+        """Each UAV's teammates' messages since its last step (the step's `teammates`)."""
         self._tf_uavs: dict[str, TfOdometry] = {
             uid: u.tf_odom for uid, u in self.streams.uavs.items() if u.tf_odom is not None
         }
@@ -440,10 +450,15 @@ class Replayer:
             for b_t_ns, _uid, est, p_world_m, desired in sent:
                 self.comms.broadcast(b_t_ns, est, p_world_m, self.uav_ids, desired)
         for rid, msg in self.comms.deliver(t_ns, strict=True):
-            self.stacks[rid].on_teammate(msg)
-            self.counters.received += 1
-            if self.on_received is not None:
-                self.on_received(rid, t_ns, msg)
+            self._receive(rid, t_ns, msg)
+
+    def _receive(self, uid: str, t_ns: int, msg: TeammateMessage) -> None:
+        """A teammate's message reaches this UAV's stack at log time t_ns."""
+        self.stacks[uid].on_teammate(msg)
+        self._heard[uid].append(msg)
+        self.counters.received += 1
+        if self.on_received is not None:
+            self.on_received(uid, t_ns, msg)
 
     def _broadcast(self, rs: ReplayStep) -> None:
         """After a UAV's stack step: its broadcast, when one is due on the comm clock. The clock's
@@ -775,11 +790,7 @@ class Replayer:
             if not self._has_ticks and pend.waiting:  # images waiting for a pose after their stamp
                 return self._generic_frames(uid)
         elif kind == "received":
-            teammate = rosmsg.teammate_message_from_msg(msg)
-            stack.on_teammate(teammate)
-            self.counters.received += 1
-            if self.on_received is not None:
-                self.on_received(uid, t_ns, teammate)
+            self._receive(uid, t_ns, rosmsg.teammate_message_from_msg(msg))
         elif kind == "camera_info":
             pend.K = rosmsg.intrinsics_from_camera_info(msg)
             d = [float(v) for v in np.asarray(getattr(msg, "d", getattr(msg, "D", [])), dtype=np.float64)]
@@ -879,7 +890,7 @@ class Replayer:
         else:
             step = stack.on_detection(Detection(t_ns, uid, None, None, None))
         self._count(step)
-        return ReplayStep(step, stack.odom, tick)
+        return ReplayStep(step, stack.odom, tick, self._took_heard(uid))
 
     def _count(self, step: StackStep) -> None:
         if step.detection.found:
@@ -1020,7 +1031,16 @@ class Replayer:
         finally:
             stack.odom = latest
         self._count(step)
-        return ReplayStep(step, odom, None)
+        return ReplayStep(step, odom, None, self._took_heard(uid))
+
+    def _took_heard(self, uid: str) -> tuple[TeammateMessage, ...]:
+        """The UAV's teammates' messages since its previous step, and the list emptied."""
+        heard = self._heard[uid]
+        if not heard:
+            return ()
+        took = tuple(heard)
+        heard.clear()
+        return took
 
     def span_ns(self) -> tuple[int, int] | None:
         """Log times the replay runs from and to (`--from`/`--to` within the log); None for an
@@ -1078,6 +1098,16 @@ def trace_record(rs: ReplayStep) -> dict[str, Any]:
         "desired_yaw_rad": None if s.desired is None else s.desired.yaw_rad,
         "cost": None if s.desired is None else s.desired.cost,
         "iterations": None if s.desired is None else s.desired.iterations,
+        "teammates": [
+            {
+                "sender": m.estimate.uav_id,
+                "received_ns": int(m.received_ns),
+                "estimate_t_ns": int(m.estimate.t_ns),
+                "estimate_x": m.estimate.x.tolist(),
+                "sender_p_world_m": np.asarray(m.sender_p_world_m, dtype=float).tolist(),
+            }
+            for m in rs.teammates
+        ],
     }
     return rec
 

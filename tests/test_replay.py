@@ -218,8 +218,13 @@ def test_trace_has_one_line_per_stack_step_and_window(geometric_log: Path, tmp_p
     assert len(lines) == 3 * 90  # three UAVs, 30 Hz, 3 s
     assert all(2e9 <= r["t_ns"] < 5e9 for r in lines)
     keys = {"t_ns", "uav", "estimate_x", "estimate_P", "cost", "iterations", "desired_p_world_m", "gated"}
-    keys |= {"local_estimate_x"}
+    keys |= {"local_estimate_x", "teammates"}
     assert keys <= set(lines[0])
+    # the teammates' messages each step took in: from the others, sent before the step
+    heard = [(r, m) for r in lines for m in r["teammates"]]
+    assert len(heard) > len(lines)  # three UAVs: about two messages per step
+    assert all(m["sender"] != r["uav"] and m["received_ns"] <= r["t_ns"] for r, m in heard)
+    assert all(m["estimate_t_ns"] <= m["received_ns"] and len(m["estimate_x"]) == 6 for _r, m in heard)
 
 
 def test_truncated_log_keeps_what_was_written_and_exits_2(geometric_log: Path, tmp_path: Path) -> None:
