@@ -393,6 +393,7 @@ _BOUNDS: tuple[tuple[str, str], ...] = (
     ("controller.fov_body_above_m", "nonneg"),
     ("controller.height_weight", "nonneg"),
     ("controller.viewer_timeout_s", "nonneg"),
+    ("controller.link_loss_s", "nonneg"),
     ("controller.lead_s", "nonneg"),
     ("controller.smoothness_scale_m", "nonneg"),
     ("controller.standoff_smoothing_m", "nonneg"),

@@ -58,6 +58,9 @@ class OnboardStack:
         """Every teammate's last broadcast intent (or position): separation, however old."""
         self.teammates_heard_ns: dict[str, int] = {}
         """When each teammate's last message arrived: its view counts while it is recent."""
+        self._teammates_ref_m: dict[str, FloatArray] = {}
+        """Where the worker was (for this UAV) when each teammate's last message came: this UAV's
+        fused estimate then, or the sender's own if it had none."""
         self.last_fused: Estimate | None = None
         self.last_desired: DesiredPose | None = None
         self._gated_since_ns: int | None = None
@@ -74,8 +77,21 @@ class OnboardStack:
         self.fusion.receive(msg)
         p = msg.sender_desired_world_m if msg.sender_desired_world_m is not None else msg.sender_p_world_m
         if all_finite(p):
+            ref = self.last_fused if self.last_fused is not None else msg.estimate
             self.teammates_p_world_m[msg.estimate.uav_id] = np.asarray(p, float)
             self.teammates_heard_ns[msg.estimate.uav_id] = int(msg.received_ns)
+            self._teammates_ref_m[msg.estimate.uav_id] = np.array(ref.x[:3], dtype=float)
+
+    def teammates_now(self, t_ns: int, x_h_world_m: FloatArray) -> dict[str, FloatArray]:
+        """Every known teammate where this UAV takes it to be at `t_ns`, the worker now at
+        `x_h_world_m`: as last announced, or moved as the worker has since it was heard once no
+        teammate has been heard for `controller.link_loss_s` (this UAV's link is down)."""
+        silent_s = self.cfg.controller.link_loss_s
+        heard = self.teammates_heard_ns
+        if silent_s is None or not heard or (t_ns - max(heard.values())) * 1e-9 <= silent_s:
+            return self.teammates_p_world_m
+        x_h = np.asarray(x_h_world_m, dtype=float)[:3]
+        return {k: p + (x_h - self._teammates_ref_m[k]) for k, p in self.teammates_p_world_m.items()}
 
     def viewers(self, t_ns: int) -> set[str] | None:
         """Teammates heard within `controller.viewer_timeout_s` before `t_ns` (None: all)."""
@@ -141,7 +157,7 @@ class OnboardStack:
         if fused is not None and self.odom is not None:
             t0 = self._clock_s() if self._clock_s is not None else 0.0
             desired = self.formation.on_estimate(
-                fused, self.odom, self.teammates_p_world_m, self.viewers(det.t_ns)
+                fused, self.odom, self.teammates_now(det.t_ns, fused.x), self.viewers(det.t_ns)
             )
             if desired is not None:
                 self.last_desired = desired

@@ -1,6 +1,11 @@
-"""The dvnfc CLI in-process, for the command tests: `dvnfc(*args)` -> (exit code, stdout, stderr)."""
+"""The dvnfc CLI in-process, for the command tests: `dvnfc(*args)` -> (exit code, stdout, stderr);
+`geometric_metrics(...)`: the metrics of a geometric-camera run of a scenario file."""
 
 from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
 
 from typer.testing import CliRunner
 
@@ -13,3 +18,15 @@ def dvnfc(*args: str) -> tuple[int, str, str]:
     """`dvnfc ARGS` as a user types it (every command is registered by dvnfc_cli.cli)."""
     result = runner.invoke(app, list(args))
     return result.exit_code, result.stdout, result.stderr
+
+
+def geometric_metrics(scenario: Path, out: Path, *sets: str) -> dict[str, Any]:
+    """`dvnfc simulate SCENARIO --camera geometric --images none --set ...` -> its metrics (a run
+    that misses its expectations, exit 1, counts: the caller asserts on the numbers)."""
+    args = ["simulate", str(scenario), "--camera", "geometric", "--images", "none", "--out", str(out)]
+    for s in sets:
+        args += ["--set", s]
+    code, stdout, stderr = dvnfc(*args, "--json")
+    assert code in (0, 1), stderr
+    metrics: dict[str, Any] = json.loads(stdout)["metrics"]
+    return metrics

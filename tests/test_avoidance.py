@@ -4,17 +4,13 @@ whose straight paths cross."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
+from cli_run import geometric_metrics
 
-from dvnfc_cli.cli import app
 from dvnfc_cli.core.avoidance import STALE_S, Avoidance
-
-runner = CliRunner()
 
 
 def _heard_moving(a: Avoidance, uid: str, p0: list[float], v: list[float], t_end_s: float) -> None:
@@ -108,13 +104,9 @@ def test_five_uavs_crossing_paths_keep_apart(tmp_path: Path) -> None:
     uav5's: without the detour their spheres touch, with it they stay well apart."""
     scn = tmp_path / "five.yaml"
     scn.write_text(FIVE_IN_A_LINE)
-    metrics = {}
-    for radius in ("0", "2.0"):
-        out = tmp_path / f"r{radius}"
-        args = ["simulate", str(scn), "--camera", "geometric", "--images", "none", "--out", str(out)]
-        result = runner.invoke(app, [*args, "--set", f"controller.avoid_radius_m={radius}", "--json"])
-        assert result.exit_code in (0, 1), result.stderr
-        metrics[radius] = json.loads(result.stdout)["metrics"]
+    metrics = {
+        r: geometric_metrics(scn, tmp_path / r, f"controller.avoid_radius_m={r}") for r in ("0", "2.0")
+    }
     assert metrics["0"]["min_uav_separation_m"] < 1.0  # the case: straight paths that cross
     assert metrics["2.0"]["collisions"] == 0 and metrics["2.0"]["min_uav_separation_m"] > 1.4
     assert metrics["2.0"]["visibility_any"] > 0.99
