@@ -25,6 +25,7 @@ from dvnfc_cli.core.avoidance import Avoidance
 from dvnfc_cli.core.flight import FlightController
 from dvnfc_cli.core.obstacles import world_geometry
 from dvnfc_cli.core.search import HeightSearch
+from dvnfc_cli.core.transit import Transit, takeoff_point
 from dvnfc_cli.core.warmup import load_kernels
 from dvnfc_cli.gil import short_switch_interval
 from dvnfc_cli.io.images import decode_compressed, depth_mm_to_m, encode_compressed
@@ -127,13 +128,23 @@ class Simulation:
             )
             for u in scenario.uavs
         }
+        self.transit = {
+            u.id: Transit(geometry, ctrl.min_clearance_m, ctrl.min_altitude_m)
+            for u in scenario.uavs
+            if ctrl.plan_transit
+        }
         self.detour_from: dict[str, FloatArray] = {}
-        """The goal a UAV steering around a teammate (core.avoidance) returns to."""
+        """The goal a UAV flying by a waypoint round the geometry (core.transit) or steering
+        around a teammate (core.avoidance) returns to."""
         for i, spec in enumerate(scenario.uavs):
             st = self.world.uav_state(spec.id)
             yaw0 = float(np.arctan2(st.R_world_body[1, 0], st.R_world_body[0, 0]))
             self.flight[spec.id] = FlightController(scenario.uav_model, scenario.tracker, st.p_world_m, yaw0)
-            takeoff = st.p_world_m + np.array([0.0, 0.0, scenario.sim.takeoff_altitude_m])
+            climb_m = scenario.sim.takeoff_altitude_m
+            if ctrl.plan_transit:  # not up into a walkway overhead
+                takeoff = takeoff_point(geometry, st.p_world_m, climb_m, ctrl.min_clearance_m)
+            else:
+                takeoff = st.p_world_m + np.array([0.0, 0.0, climb_m])
             self.hold_goal[spec.id] = (takeoff, yaw0)
             self.search[spec.id] = HeightSearch(
                 ctrl.search_heights_m, float(takeoff[2]), geometry, ctrl.min_clearance_m
@@ -238,11 +249,14 @@ class Simulation:
         self.detour_from.pop(uid, None)
         self.flight[uid].set_goal(p_world_m, yaw_rad)
 
-    def _avoid_step(self, uid: str, t_s: float, p_world_m: FloatArray, v_world_mps: FloatArray) -> None:
-        """Steer the goal around a teammate the UAV is about to pass too close (core.avoidance),
-        or back to its goal once the way is clear."""
+    def _way_step(self, uid: str, t_s: float, p_world_m: FloatArray, v_world_mps: FloatArray) -> None:
+        """Fly by a waypoint round the geometry where the straight way to the goal is cut
+        (core.transit), steered around a teammate the UAV is about to pass too close
+        (core.avoidance); straight at the goal again once the way is clear."""
         goal = self._goal_m(uid)
-        steered = self.avoid[uid].goal(t_s, p_world_m, v_world_mps, goal)
+        transit = self.transit.get(uid)
+        via = goal if transit is None else transit.waypoint(t_s, p_world_m, goal)
+        steered = self.avoid[uid].goal(t_s, p_world_m, v_world_mps, via)
         tracker = self.flight[uid].tracker
         if steered is goal:
             if uid in self.detour_from:
@@ -384,7 +398,7 @@ class Simulation:
                         self.search[uid].reset()
                     elif self.search_step_rad:
                         self._search_step(uid)
-                    self._avoid_step(uid, t_s, odom.p_world_m, odom.v_world_mps)
+                    self._way_step(uid, t_s, odom.p_world_m, odom.v_world_mps)
                 cmds[uid] = self.flight[uid].step(
                     t_ns, odom.p_world_m, odom.v_world_mps, R_odom[uid], row[10:13]
                 )
@@ -413,9 +427,12 @@ class Simulation:
             out[f"{uid}/kalman"] = st.kf.counters()
             out[f"{uid}/fusion"] = st.fusion.counters()
             out[f"{uid}/association"] = st.counters()
+            transit = self.transit.get(uid)
             out[f"{uid}/flight"] = {
                 "detour_ticks": self.avoid[uid].detours,
                 "search_height_changes": self.search[uid].moves,
+                "transit_plans": 0 if transit is None else transit.plans,
+                "transit_ticks": 0 if transit is None else transit.ticks,
             }
         return out
 
