@@ -95,3 +95,28 @@ def test_wrong_sizes_are_refused() -> None:
         cdr.pose_stamped(0, [0.0] * 3, [0.0] * 3)
     with pytest.raises(ValueError, match="point"):
         cdr.point_stamped(0, [0.0] * 4)
+
+
+@pytest.mark.parametrize("t_ns", [0, 1_000_000_000, 130_000_000_007])
+def test_packed_doubles_give_the_same_messages(t_ns: int) -> None:
+    """The writer process's form (little-endian doubles as bytes) packs the bytes the float
+    arguments pack, NaN and -0.0 included."""
+    import struct
+
+    p, q, v = _values(3), _values(4), _values(3)
+    c = np.array(_values(9)).reshape(3, 3).tolist()
+    p[1] = float("nan")
+    odom = struct.pack("<19d", *p, *q, *c[0], *c[1], *c[2], *v)
+    pose = struct.pack("<7d", *p, *q)
+    assert cdr.odometry_packed(t_ns, odom, uav_id="uav2") == cdr.odometry(t_ns, p, q, v, c, uav_id="uav2")
+    assert cdr.pose_stamped_packed(t_ns, pose) == cdr.pose_stamped(t_ns, p, q)
+    assert cdr.tf_message_packed(t_ns, "world", "uav2/base_link", pose) == cdr.tf_message(
+        t_ns, "world", "uav2/base_link", p, q
+    )
+    assert cdr.stamp(t_ns) == cdr.camera_info(t_ns, Intrinsics.from_vfov(16, 12, 60.0), frame_id="c")[:12]
+    with pytest.raises(ValueError, match="odometry"):
+        cdr.odometry_packed(t_ns, odom[:-8], uav_id="uav2")
+    with pytest.raises(ValueError, match="pose"):
+        cdr.pose_stamped_packed(t_ns, pose + b"\0" * 8)
+    with pytest.raises(ValueError, match="transform"):
+        cdr.tf_message_packed(t_ns, "a", "b", pose[:8])

@@ -250,3 +250,143 @@ def test_metadata_values_must_be_strings(tmp_path: Path) -> None:
     with path.open("rb") as f:  # the writer closed what it had started
         assert sum(1 for _ in make_reader(f).iter_messages()) == 0
     assert os.path.getsize(path) > 0
+
+
+# -- the lean chunk writer against mcap's own Writer
+
+
+def _reference_log(path: Path, ops: list[tuple[Any, ...]], *, chunk_size: int, compression: str) -> None:
+    """The calls of `ops` through mcap's Writer, as McapLogWriter made them before it packed its
+    own message records: registration on first use, a flush every second of log time."""
+    from mcap.writer import CompressionType, Writer
+
+    from dvnfc_cli.io.mcap_log import LIBRARY
+
+    kinds = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+    with path.open("wb") as f:
+        w = Writer(f, chunk_size=chunk_size, compression=kinds[compression])
+        w.start(profile="ros2", library=LIBRARY)
+        schemas: dict[str, int] = {}
+        channels: dict[str, int] = {}
+        seq: dict[int, int] = {}
+        last: int | None = None
+
+        def channel(topic: str, msgtype: str) -> int:
+            if topic not in channels:
+                if msgtype not in schemas:
+                    text = rm.msgdef(msgtype).encode()
+                    schemas[msgtype] = w.register_schema(name=msgtype, encoding="ros2msg", data=text)
+                channels[topic] = w.register_channel(
+                    topic=topic, message_encoding="cdr", schema_id=schemas[msgtype]
+                )
+                seq[channels[topic]] = 0
+            return channels[topic]
+
+        for op in ops:
+            if op[0] == "declare":
+                channel(op[1], op[2])
+            elif op[0] == "write":
+                _, topic, msgtype, t, data = op
+                cid = channel(topic, msgtype)
+                w.add_message(channel_id=cid, log_time=t, data=data, publish_time=t, sequence=seq[cid])
+                seq[cid] += 1
+                if last is None:
+                    last = t
+                elif t - last >= 1_000_000_000:
+                    w.flush()  # type: ignore[no-untyped-call]
+                    last = t
+            elif op[0] == "metadata":
+                w.add_metadata(op[1], op[2])
+            elif op[0] == "attachment":
+                w.add_attachment(
+                    create_time=0, log_time=op[3], name=op[1], media_type="text/plain", data=op[2]
+                )
+            elif op[0] == "flush":
+                w.flush()  # type: ignore[no-untyped-call]
+        w.finish()  # type: ignore[no-untyped-call]
+
+
+def _lean_log(path: Path, ops: list[tuple[Any, ...]], *, chunk_size: int, compression: str) -> None:
+    with McapLogWriter(path, chunk_size=chunk_size, compression=compression) as w:
+        for op in ops:
+            if op[0] == "declare":
+                w.declare(op[1], op[2])
+            elif op[0] == "write":
+                w.write(op[1], op[2], op[3], op[4])
+            elif op[0] == "metadata":
+                w.add_metadata(op[1], op[2])
+            elif op[0] == "attachment":
+                w.add_attachment(op[1], "text/plain", op[2], log_time_ns=op[3])
+            elif op[0] == "flush":
+                w.flush()
+
+
+def _ops(n: int) -> list[tuple[Any, ...]]:
+    """Declared topics (one never written), messages of every size out of log-time order at
+    times, metadata and an attachment between messages, an explicit flush."""
+    rng = np.random.default_rng(11)
+    ops: list[tuple[Any, ...]] = [
+        ("metadata", "dvnfc", {"version": "x"}),
+        ("declare", "/a", rm.POSE_STAMPED),
+        ("declare", "/never", rm.STRING),
+    ]
+    topics = [("/a", rm.POSE_STAMPED), ("/b", rm.STRING), ("/c", rm.FLOAT64_MULTI_ARRAY), ("/d", rm.STRING)]
+    t = 0
+    for k in range(n):
+        t += int(rng.integers(0, 150_000_000))
+        topic, msgtype = topics[int(rng.integers(0, len(topics)))]
+        jitter = int(rng.integers(0, 3)) * 1_000
+        ops.append(("write", topic, msgtype, max(0, t - jitter), rng.bytes(int(rng.integers(0, 900)))))
+        if k == n // 3:
+            ops.append(("metadata", "camera_mount/uav1", {"R": "[1]"}))
+        if k == n // 2:
+            ops.append(("attachment", "notes.txt", b"hello", t))
+        if k == 2 * n // 3:
+            ops.append(("flush",))
+    return ops
+
+
+@pytest.mark.parametrize(
+    ("n", "chunk_size", "compression"),
+    [
+        (0, 1024, "zstd"),
+        (1, 1024, "zstd"),
+        (400, 1024 * 1024, "zstd"),
+        (400, 700, "lz4"),
+        (400, 2048, "none"),
+    ],
+)
+def test_lean_writer_writes_the_bytes_mcaps_writer_writes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, n: int, chunk_size: int, compression: str
+) -> None:
+    import types
+
+    import mcap.writer
+    import zstandard
+
+    from dvnfc_cli.io.mcap_log import ZSTD_LEVEL
+
+    def compress(data: bytes) -> bytes:  # mcap's Writer at dvnfc's zstd level
+        return zstandard.compress(data, level=ZSTD_LEVEL)
+
+    monkeypatch.setattr(mcap.writer, "zstandard", types.SimpleNamespace(compress=compress))
+    ops = _ops(n)
+    _reference_log(tmp_path / "ref.mcap", ops, chunk_size=chunk_size, compression=compression)
+    _lean_log(tmp_path / "lean.mcap", ops, chunk_size=chunk_size, compression=compression)
+    assert (tmp_path / "lean.mcap").read_bytes() == (tmp_path / "ref.mcap").read_bytes()
+    with (tmp_path / "lean.mcap").open("rb") as f:  # and mcap checks every CRC of it
+        reader = make_reader(f, validate_crcs=True)
+        got = [(c.topic, m.log_time, m.data) for _, c, m in reader.iter_messages(log_time_order=False)]
+    assert got == [(op[1], op[3], op[4]) for op in ops if op[0] == "write"]
+
+
+def test_header_names_mcaps_library_identifier() -> None:
+    from mcap.writer import LIBRARY_IDENTIFIER, MCAP0_MAGIC
+
+    from dvnfc_cli import __version__
+    from dvnfc_cli.io import mcap_log
+
+    want = f"dvnfc/{__version__} {LIBRARY_IDENTIFIER}"
+    got = mcap_log.LIBRARY
+    assert got == want
+    assert mcap_log.MCAP0_MAGIC == MCAP0_MAGIC

@@ -358,13 +358,40 @@ def test_floats_json_is_dumps_canonical() -> None:
         rng.normal(size=(6, 6)),
         np.array([-0.0, 0.0, 5e-324, 1e308, 1.0, 0.1]),
         np.zeros((0,)),
+        np.zeros((2, 0)),
         np.arange(4.0).reshape(2, 2).T,  # not contiguous
+        np.array([1e16, 1e-5, 1e-4, 1e22, 123456789012345680.0, -2.5e-7, 9007199254740993.0]),
+        np.arange(3, dtype=np.float32) / 3,  # not float64: dumps_canonical's way
+        np.arange(3),
     ]
     for a in cases:
         assert rm.floats_json(a) == rm.dumps_canonical(a)
-    for bad in (np.array([1.0, np.nan]), np.array([[np.inf]])):
+    for bad in (np.array([1.0, np.nan]), np.array([[np.inf]]), np.array([-np.inf])):
         with pytest.raises(ValueError, match="non-finite"):
             rm.floats_json(bad)
+
+
+@pytest.mark.parametrize("desired", [True, False])
+def test_received_json_parts_of_plain_floats_are_those_of_the_message(desired: bool) -> None:
+    """The writer process's way (the floats of the packed arrays, the sender as JSON) gives the
+    text of received_json around received_ns; a non-finite number gives None."""
+    est = records.Estimate(t_ns=77, uav_id='u"2', x=RNG.normal(size=6) * 1e-9, P=_spd(6))
+    est.P[0, 1] = -0.0
+    sender_p = RNG.normal(size=3) * 1e20
+    sender_desired = RNG.normal(size=3) if desired else None
+    tm = records.TeammateMessage(4242, est, sender_p, sender_desired)
+    parts = rm.received_json_parts_of_lists(
+        rm.dumps_canonical(est.uav_id),
+        est.t_ns,
+        est.x.tolist(),
+        est.P.tolist(),
+        sender_p.tolist(),
+        None if sender_desired is None else sender_desired.tolist(),
+    )
+    assert parts == rm.received_json_parts(tm)
+    assert parts is not None and f"{parts[0]}4242{parts[1]}" == rm.received_json(tm)
+    nan_x = [float("nan"), *est.x.tolist()[1:]]
+    assert rm.received_json_parts_of_lists("1", 1, nan_x, est.P.tolist(), [0.0] * 3, None) is None
 
 
 def test_camera_info_of_a_binning_and_cropping_camera_gives_its_images_intrinsics() -> None:

@@ -149,3 +149,101 @@ def test_packed_arrays_and_camera_ticks_keep_every_bit() -> None:
     assert first.fused is not None and run_log._unpack_array(first.fused[3]).tolist() == est.P.tolist()
     assert first.desired is not None and first.desired[3:] == (0.5, 2.0, 9)
     assert pickle.loads(array_pickle.dumps(first)) == first
+
+
+def _payloads(path: Path, topics: set[str] | None = None) -> list[tuple[str, int, bytes]]:
+    from mcap.reader import make_reader
+
+    with path.open("rb") as f:
+        msgs = make_reader(f).iter_messages(log_time_order=False)
+        out = [(c.topic, m.log_time, bytes(m.data)) for _, c, m in msgs]
+    return [m for m in out if topics is None or m[0] in topics]
+
+
+def test_packed_control_ticks_write_what_the_float_calls_write(tmp_path: Path) -> None:
+    """on_uav / on_human send packed doubles (the encoder's `uav`, `human`): the messages, their
+    order and their bits (NaN, -0.0, subnormals) are those of the float-list calls."""
+    from dvnfc_cli.io.rosmsg import HUMAN_GT_TOPIC
+    from dvnfc_cli.io.run_log import RunLogEncoder
+
+    rng = np.random.default_rng(9)
+    ref = RunLogEncoder(tmp_path / "ref.mcap", uav_ids=["uav1", "uav2"], metadata={}, images="none")
+    sink = McapRunSink(tmp_path / "new.mcap", uav_ids=["uav1", "uav2"], metadata={}, images="none")
+    for k in range(120):
+        t_ns = k * 10_000_000
+        for uid in ("uav1", "uav2"):
+            p, q, v, pt = rng.normal(size=3), rng.normal(size=4), rng.normal(size=3), rng.normal(size=3)
+            cov = rng.normal(size=(3, 3)) * 10.0 ** rng.integers(-310, 300)
+            p[k % 3], cov[1, k % 3] = (np.nan, -0.0) if k % 7 == 0 else (p[k % 3], cov[1, k % 3])
+            odom = Odometry(t_ns, p, q, rng.normal(size=3), cov)
+            sink.on_uav(UavTick(t_ns, uid, odom, pt, q, True, v_body_mps=v))
+            ref.odom(uid, t_ns, p.tolist(), q.tolist(), v.tolist(), cov.tolist())
+            ref.ground_truth(uid, t_ns, pt.tolist(), q.tolist())
+        h, hq = rng.normal(size=3), np.array([0.0, 0.0, -0.0, 1.0])
+        sink.on_human(t_ns, h, hq)
+        ref.pose(HUMAN_GT_TOPIC, t_ns, h.tolist(), hq.tolist())
+        sink.on_status(t_ns, {}, [])
+    sink.close()
+    ref.close()
+    assert _payloads(tmp_path / "new.mcap") == _payloads(tmp_path / "ref.mcap")
+
+
+def test_camera_ticks_and_broadcasts_write_what_rosmsg_builds(tmp_path: Path) -> None:
+    """The encoder's direct paths (camera_tick JSON, detection, estimate and desired pose from the
+    packed floats, /K/received from them) give rosmsg's messages byte for byte, also where they
+    fall back (numpy scalars, odd shapes, NaN cost) and for a broadcast's second receiver."""
+    from dvnfc_cli.io import rosmsg as rm
+    from dvnfc_cli.records import DesiredPose, Detection, Intrinsics, StackStep
+    from dvnfc_cli.sim.sinks import CameraTick
+
+    rng = np.random.default_rng(4)
+    K = Intrinsics.from_vfov(320, 240, 60.0)
+    tp = rm.UavTopics("uav1")
+    sink = McapRunSink(tmp_path / "run.mcap", uav_ids=["uav1", "uav2"], metadata={}, images="none")
+    want: list[tuple[str, int, bytes]] = []
+    for k in range(8):
+        t = 1_000_000_000 + k * 33_333_333
+        p = rng.normal(size=3) if k % 4 != 3 else None
+        cov = np.eye(3) * rng.uniform() if k % 2 == 0 else None
+        det = Detection(t, "uav1", None, p, cov)
+        x_shape = (6,) if k != 5 else (6, 1)  # state_and_cov takes both
+        fused = Estimate(t, "uav1", rng.normal(size=x_shape), np.eye(6) * rng.uniform()) if k % 3 else None
+        cost: object = [1.5, np.float64(2.5), 0.25, -0.0][k // 2 % 4]  # with a desired pose: k even
+        iterations: object = [3, np.int64(4), 5, 6][k // 2 % 4]
+        desired_p = rng.normal(size=3 if k != 6 else (1, 3))
+        desired = DesiredPose(t, "uav1", desired_p, float(k), cost, iterations) if k % 2 == 0 else None  # type: ignore[arg-type]
+        gated: object = np.bool_(True) if k == 4 else k % 2 == 1
+        step = StackStep(t, "uav1", det, fused, fused, desired, None, gated)  # type: ignore[arg-type]
+        tick = CameraTick(t, "uav1", None, None, K, np.eye(3), np.zeros(3), step, k % 3 == 0, False)
+        sink.on_camera(tick)
+        want.append((tp.camera_info, t, rm.serialize(rm.camera_info_msg(t, K, frame_id=tp.camera_frame))))
+        pair = rm.detection_msgs(det)
+        if pair is not None:
+            want.append((tp.detection, t, rm.serialize(pair[0])))
+            want.append((tp.detection_covariance, t, rm.serialize(pair[1])))
+        if fused is not None:
+            want.append((tp.human_estimate, t, rm.serialize(rm.human_estimate_msg(fused))))
+            want.append((tp.human_estimate_state, t, rm.serialize(rm.human_estimate_state_msg(fused))))
+        if desired is not None:
+            want.append((tp.desired_pose, t, rm.serialize(rm.desired_pose_msg(desired))))
+        tick_json = {
+            "uav": "uav1",
+            "detected": p is not None,
+            "blob": p is not None,  # a placed detection had its blob
+            "gated": gated,
+            "gt_visible": k % 3 == 0,
+            "dropped": False,
+            "iterations": None if desired is None else iterations,
+            "cost": None if desired is None else cost,
+        }
+        want.append(("/dvnfc/camera_tick", t, rm.serialize(rm.json_msg(tick_json))))
+        est = Estimate(t - 7, "uav2", rng.normal(size=x_shape) * 1e-3, np.eye(6) * 0.5)
+        sender_p = rng.normal(size=3)
+        for receiver_ns in (t + 1, t + 2):  # one broadcast, two receptions: the second from the cache
+            tm = TeammateMessage(receiver_ns, est, sender_p, sender_p + 1.0 if k % 2 else None)
+            sink.on_received("uav1", tm)
+            want.append(("/uav1/received", receiver_ns, rm.serialize(rm.received_msg(tm))))
+        sink.on_status(t, {}, [])
+    sink.close()
+    topics = {topic for topic, _, _ in want}
+    assert _payloads(tmp_path / "run.mcap", topics) == want

@@ -64,8 +64,6 @@ def _pack_stamped(frames: tuple[str, ...], t_ns: int, values: Sequence[float]) -
     return s.pack(ENCAPSULATION, t // _NS_PER_S, t % _NS_PER_S, const, *values)
 
 
-_ZERO_ROT: Final = (0.0,) * 3
-_ZERO_COV6: Final = (0.0,) * 36
 _IDENTITY_Q: Final = (0.0, 0.0, 0.0, 1.0)
 
 
@@ -74,6 +72,19 @@ def cov6_from3(cov3: Sequence[Sequence[float]]) -> tuple[float, ...]:
     (a, b, c), (d, e, f), (g, h, i) = cov3
     z = (0.0, 0.0, 0.0)
     return (a, b, c, *z, d, e, f, *z, g, h, i, *z, *(0.0,) * 18)
+
+
+_COV6_FROM3: Final = "3d24x3d24x3d168x"
+"""A 3x3 covariance's rows in a 6x6 one: each row's 3 trailing zeros and the last 3 rows as padding."""
+
+
+@cache
+def _odometry_layout(uav_id: str) -> tuple[struct.Struct, bytes]:
+    """Odometry's Struct: the stamp, the frame strings, position, quaternion, the 3x3 covariance
+    rows in the 6x6 (each row's 3 trailing zeros and the last 3 rows as zero padding), the body
+    velocity, then the zero angular twist and twist covariance (zero padding too)."""
+    const = _strings_then_doubles((rosmsg.WORLD_FRAME, rosmsg.UavTopics(uav_id).base_frame))
+    return struct.Struct(f"<4siI{len(const)}s3d4d{_COV6_FROM3}3d{(3 + 36) * 8}x"), const
 
 
 def odometry(
@@ -86,19 +97,22 @@ def odometry(
     uav_id: str,
 ) -> bytes:
     """= serialize(rosmsg.odometry_msg_body(...)): pose, 6x6 covariance, body twist, zero twist cov."""
-    frames = (rosmsg.WORLD_FRAME, rosmsg.UavTopics(uav_id).base_frame)
-    values = (*p_world_m, *q_xyzw, *cov6_from3(cov_p_m2), *v_body_mps, *_ZERO_ROT, *_ZERO_COV6)
-    if len(values) != 85:
+    if len(p_world_m) != 3 or len(q_xyzw) != 4 or len(v_body_mps) != 3 or len(cov_p_m2) != 3:
         raise ValueError(f"odometry of {uav_id}: position 3, quaternion 4, velocity 3 and a 3x3 covariance")
-    return _pack_stamped(frames, t_ns, values)
+    (a, b, c), (d, e, f), (g, h, i) = cov_p_m2  # a row of another length: ValueError too
+    s, const = _odometry_layout(uav_id)
+    sec, nsec = divmod(int(t_ns), _NS_PER_S)
+    p, q, v = p_world_m, q_xyzw, v_body_mps
+    return s.pack(ENCAPSULATION, sec, nsec, const, *p, *q, a, b, c, d, e, f, g, h, i, *v)
 
 
 def pose_stamped(t_ns: int, p_world_m: Sequence[float], q_xyzw: Sequence[float]) -> bytes:
     """= serialize(rosmsg.pose_stamped_msg(t_ns, p, q)) in the world frame."""
-    values = (*p_world_m, *q_xyzw)
-    if len(values) != 7:
+    if len(p_world_m) != 3 or len(q_xyzw) != 4:
         raise ValueError("pose: position 3 and quaternion 4")
-    return _pack_stamped((rosmsg.WORLD_FRAME,), t_ns, values)
+    s, const = _stamped((rosmsg.WORLD_FRAME,), 7)
+    sec, nsec = divmod(int(t_ns), _NS_PER_S)
+    return s.pack(ENCAPSULATION, sec, nsec, const, *p_world_m, *q_xyzw)
 
 
 @cache
@@ -117,12 +131,64 @@ def _tf_layout(parent: str, child: str) -> tuple[struct.Struct, bytes]:
 
 def tf_message(t_ns: int, parent: str, child: str, p_m: Sequence[float], q_xyzw: Sequence[float]) -> bytes:
     """= serialize(rosmsg.tf_msg([(parent, child, t_ns, p, q)])): one transform, parent -> child."""
-    values = (*p_m, *q_xyzw)
-    if len(values) != 7:
+    if len(p_m) != 3 or len(q_xyzw) != 4:
         raise ValueError("transform: translation 3 and quaternion 4")
     s, const = _tf_layout(parent, child)
-    t = int(t_ns)
-    return s.pack(ENCAPSULATION, 1, t // _NS_PER_S, t % _NS_PER_S, const, *values)
+    sec, nsec = divmod(int(t_ns), _NS_PER_S)
+    return s.pack(ENCAPSULATION, 1, sec, nsec, const, *p_m, *q_xyzw)
+
+
+# -- the same messages from packed little-endian doubles (CDR's own form; the writer process gets
+# them so, without a float object per number)
+
+
+@cache
+def _odometry_packed_layout(uav_id: str) -> tuple[struct.Struct, bytes]:
+    """`_odometry_layout` with its doubles as byte strings: position and quaternion, the three
+    covariance rows, the body velocity."""
+    const = _strings_then_doubles((rosmsg.WORLD_FRAME, rosmsg.UavTopics(uav_id).base_frame))
+    return struct.Struct(f"<4siI{len(const)}s56s24s24x24s24x24s168x24s{(3 + 36) * 8}x"), const
+
+
+def odometry_packed(t_ns: int, doubles: bytes, *, uav_id: str) -> bytes:
+    """= odometry(t_ns, p, q, v, cov, uav_id=...) of the 19 packed doubles p (3), q (4), the
+    3x3 covariance row by row (9), v (3)."""
+    if len(doubles) != 19 * 8:
+        raise ValueError(f"odometry of {uav_id}: position 3, quaternion 4, a 3x3 covariance and velocity 3")
+    s, const = _odometry_packed_layout(uav_id)
+    sec, nsec = divmod(int(t_ns), _NS_PER_S)
+    d = doubles
+    return s.pack(ENCAPSULATION, sec, nsec, const, d[:56], d[56:80], d[80:104], d[104:128], d[128:])
+
+
+@cache
+def _pose_packed_layout() -> tuple[struct.Struct, bytes]:
+    const = _strings_then_doubles((rosmsg.WORLD_FRAME,))
+    return struct.Struct(f"<4siI{len(const)}s56s"), const
+
+
+def pose_stamped_packed(t_ns: int, doubles: bytes) -> bytes:
+    """= pose_stamped(t_ns, p, q) of the 7 packed doubles p (3), q (4)."""
+    if len(doubles) != 7 * 8:
+        raise ValueError("pose: position 3 and quaternion 4")
+    s, const = _pose_packed_layout()
+    sec, nsec = divmod(int(t_ns), _NS_PER_S)
+    return s.pack(ENCAPSULATION, sec, nsec, const, doubles)
+
+
+@cache
+def _tf_packed_layout(parent: str, child: str) -> tuple[struct.Struct, bytes]:
+    const = _tf_layout(parent, child)[1]
+    return struct.Struct(f"<4sIiI{len(const)}s56s"), const
+
+
+def tf_message_packed(t_ns: int, parent: str, child: str, doubles: bytes) -> bytes:
+    """= tf_message(t_ns, parent, child, p, q) of the 7 packed doubles p (3), q (4)."""
+    if len(doubles) != 7 * 8:
+        raise ValueError("transform: translation 3 and quaternion 4")
+    s, const = _tf_packed_layout(parent, child)
+    sec, nsec = divmod(int(t_ns), _NS_PER_S)
+    return s.pack(ENCAPSULATION, 1, sec, nsec, const, doubles)
 
 
 def point_stamped(t_ns: int, p_world_m: Sequence[float]) -> bytes:
@@ -132,11 +198,20 @@ def point_stamped(t_ns: int, p_world_m: Sequence[float]) -> bytes:
     return _pack_stamped((rosmsg.WORLD_FRAME,), t_ns, p_world_m)
 
 
+@cache
+def _pose_cov_layout() -> tuple[struct.Struct, bytes]:
+    const = _strings_then_doubles((rosmsg.WORLD_FRAME,))
+    return struct.Struct(f"<4siI{len(const)}s3d4d{_COV6_FROM3}"), const
+
+
 def pose_cov(t_ns: int, p_world_m: Sequence[float], cov_p_m2: Sequence[Sequence[float]]) -> bytes:
     """= serialize(rosmsg.pose_cov_msg(t_ns, p, cov)): identity orientation, 3x3 in the 6x6."""
     if len(p_world_m) != 3:
         raise ValueError("pose with covariance: 3 coordinates")
-    return _pack_stamped((rosmsg.WORLD_FRAME,), t_ns, (*p_world_m, *_IDENTITY_Q, *cov6_from3(cov_p_m2)))
+    (a, b, c), (d, e, f), (g, h, i) = cov_p_m2
+    s, const = _pose_cov_layout()
+    sec, nsec = divmod(int(t_ns), _NS_PER_S)
+    return s.pack(ENCAPSULATION, sec, nsec, const, *p_world_m, *_IDENTITY_Q, a, b, c, d, e, f, g, h, i)
 
 
 _ZERO_COV3: Final = ((0.0, 0.0, 0.0),) * 3
@@ -187,12 +262,18 @@ def _camera_info_tail(key: tuple[int, int, float, float, float, float], frame_id
 _STAMP: Final = struct.Struct("<4siI")
 
 
+def stamp(t_ns: int) -> bytes:
+    """The encapsulation header and a header stamp: the first 12 bytes of a message that starts
+    with its std_msgs/Header (camera_info's, which is constant after them)."""
+    sec, nsec = divmod(int(t_ns), _NS_PER_S)
+    return _STAMP.pack(ENCAPSULATION, sec, nsec)
+
+
 def camera_info(t_ns: int, intrinsics: Intrinsics, *, frame_id: str) -> bytes:
     """= serialize(rosmsg.camera_info_msg(...)): the constant message with this stamp."""
-    t = int(t_ns)
     k = intrinsics  # a value key: the writer process gets a new Intrinsics object with every batch
     key = (int(k.width_px), int(k.height_px), float(k.fx_px), float(k.fy_px), float(k.cx_px), float(k.cy_px))
-    return _STAMP.pack(ENCAPSULATION, t // _NS_PER_S, t % _NS_PER_S) + _camera_info_tail(key, frame_id)
+    return stamp(t_ns) + _camera_info_tail(key, frame_id)
 
 
 def string(text: str) -> bytes:

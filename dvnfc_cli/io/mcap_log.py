@@ -16,36 +16,113 @@
 Output is deterministic: the same calls give a byte-identical file (no wall-clock anywhere:
 attachment times default to 0, the header names the dvnfc and mcap versions only, flushing
 depends on log time and sizes only).
+
+The file is laid out as mcap's own `Writer` lays it out (schemas and channels in the chunk that
+first needs them, metadata and attachments between chunks, a message index per channel after
+each chunk, a summary with schemas, channels, statistics, chunk, attachment and metadata indexes
+and summary offsets, CRCs on chunks and the summary; tests check the bytes against mcap's Writer
+at the same zstd level). mcap's record classes write every record but two: a message is
+appended to the open chunk with a single `struct.pack` (its message index entries are plain
+lists), and a message index is one `struct.pack` when its chunk is finished. A run log holds
+~1,700 messages per simulated second; mcap's `Writer.add_message` (a Message dataclass, a
+statistics update and one buffer write per field) cost ~4 us each, most of the log writer's time.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+import math
+import struct
+import zlib
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from struct import error as struct_error
 from types import TracebackType
-from typing import IO, Final
+from typing import IO, TYPE_CHECKING, Final
 
-from mcap.exceptions import EndOfFile, McapError
-from mcap.reader import make_reader
-from mcap.records import Attachment, Channel, DataEnd, McapRecord, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
-from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
-from zstandard import ZstdError  # mcap's own dependency for zstd chunks
+import mcap
+import zstandard  # mcap's own dependency for zstd chunks
+from mcap.data_stream import RecordBuilder
+from mcap.exceptions import EndOfFile, McapError, UnsupportedCompressionError
+from mcap.opcode import Opcode
+from mcap.records import (
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    McapRecord,
+    Message,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
+from zstandard import ZstdError
 
 from dvnfc_cli import __version__ as DVNFC_VERSION
 from dvnfc_cli.errors import BagError, InputError
 from dvnfc_cli.io import rosmsg
 
+if TYPE_CHECKING:
+    from mcap.reader import McapReader
+
 PROFILE: Final = "ros2"
 SCHEMA_ENCODING: Final = "ros2msg"
 MESSAGE_ENCODING: Final = "cdr"
-LIBRARY: Final = f"dvnfc/{DVNFC_VERSION} {LIBRARY_IDENTIFIER}"
+_MCAP_VERSION = getattr(mcap, "__version__", None)
+if isinstance(_MCAP_VERSION, str):
+    _MCAP_LIBRARY = f"mcap-python/{_MCAP_VERSION}"
+else:  # an mcap without it: mcap.writer's own identifier
+    from mcap.writer import LIBRARY_IDENTIFIER as _MCAP_LIBRARY
+LIBRARY: Final = f"dvnfc/{DVNFC_VERSION} {_MCAP_LIBRARY}"
+"""The header's library: dvnfc's version and mcap's `LIBRARY_IDENTIFIER`, from mcap's own version
+string (mcap.writer finds it in the package metadata, an import that costs the writer process
+~30 ms; tests check they agree)."""
+MCAP0_MAGIC: Final = b"\x89MCAP0\r\n"
 DEFAULT_CHUNK_SIZE: Final = 1024 * 1024
 DEFAULT_FLUSH_INTERVAL_NS: Final = 1_000_000_000
 
-_COMPRESSION: Final = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+_COMPRESSION: Final = ("zstd", "lz4", "none")
+ZSTD_LEVEL: Final = 1
+"""zstd's fastest level (mcap's Writer uses 3): a run log's chunks compress in about half the
+time to about the same size (2% larger with rendered images, 2% smaller without)."""
+
+_MESSAGE: Final = struct.Struct("<BQHIQQ")
+"""A message record's opcode, record length, channel id, sequence, log and publish time."""
+_MESSAGE_FIELDS: Final = 2 + 4 + 8 + 8
+"""Bytes of a message record's fields before its data."""
+
+
+def _record(rec: McapRecord) -> bytes:
+    """One record's bytes, as mcap's Writer writes it."""
+    builder = RecordBuilder()
+    rec.write(builder)
+    return bytes(builder.end())  # type: ignore[no-untyped-call]
+
+
+def _message_index(channel_id: int, entries: list[int]) -> bytes:
+    """A MessageIndex record of (log time, offset in the chunk) pairs, flat in `entries`."""
+    n = len(entries)
+    return struct.pack(f"<BQHI{n}Q", Opcode.MESSAGE_INDEX, 2 + 4 + 8 * n, channel_id, 8 * n, *entries)
+
+
+def _compressor(compression: str) -> tuple[str, Callable[[bytes], bytes] | None]:
+    """The chunk compression's name in the file and its function (None: stored as is)."""
+    if compression == "zstd":
+        return "zstd", zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress
+    if compression == "lz4":
+        try:
+            import lz4.frame  # mcap's optional dependency, loaded only for lz4 chunks
+        except ImportError as err:
+            raise UnsupportedCompressionError("lz4") from err
+        return "lz4", lz4.frame.compress
+    return "", None
+
 
 READ_ERRORS: Final = (McapError, ValueError, EOFError, struct_error, ZstdError, RuntimeError)
 """What the `mcap` readers raise on damaged bytes: their own errors, a record that does not parse
@@ -62,6 +139,19 @@ def _check_str_map(name: str, data: Mapping[str, str]) -> dict[str, str]:
             )
         out[key] = value
     return out
+
+
+class _Topic:
+    """A topic's channel, message type, messages so far (the next sequence number) and its
+    message index entries in the open chunk ([log time, offset in the chunk, ...])."""
+
+    __slots__ = ("count", "entries", "id", "msgtype")
+
+    def __init__(self, channel_id: int, msgtype: str) -> None:
+        self.id = channel_id
+        self.msgtype = msgtype
+        self.count = 0
+        self.entries: list[int] = []
 
 
 class McapLogWriter:
@@ -86,24 +176,36 @@ class McapLogWriter:
             raise ValueError(f"compression must be one of {sorted(_COMPRESSION)}, got {compression!r}")
         if chunk_size <= 0:
             raise ValueError(f"chunk_size must be positive, got {chunk_size}")
+        self._compression, self._compress = _compressor(compression)
         self.path = Path(path)
         try:
             self._stream: IO[bytes] = self.path.open("wb")
         except OSError as err:
             raise InputError(f"cannot write the log: {err.strerror}", path=self.path) from err
-        self._writer = Writer(
-            self._stream,
-            chunk_size=chunk_size,
-            compression=_COMPRESSION[compression],
-        )
-        self._writer.start(profile=PROFILE, library=LIBRARY)
+        self._chunk_size = chunk_size
+        self._chunk = bytearray()
+        """The open chunk's records (uncompressed)."""
+        self._chunk_topics: list[_Topic] = []
+        """The topics with messages in the open chunk, in the order of their first one there."""
+        self._schema_records: list[Schema] = []
+        self._channel_records: list[Channel] = []
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._attachment_indexes: list[AttachmentIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._message_start_ns = 0
+        self._message_end_ns = 0
         self._schemas: dict[str, int] = {}
-        self._channels: dict[str, tuple[int, str]] = {}
-        self._sequence: dict[int, int] = {}
+        self._topics: dict[str, _Topic] = {}
+        self._first_messages: list[_Topic] = []
+        """Topics in the order of their first message (the statistics' order, as mcap's)."""
         self._flush_interval_ns = flush_interval_ns
         self._last_flush_ns: int | None = None
+        self._next_flush_ns: float = -1 if flush_interval_ns is not None else math.inf
+        """The log time at which `write` flushes: with the first message (which only starts
+        the clock), then `flush_interval_ns` after the last flush."""
         self._closed = False
         self.message_count = 0
+        self._stream.write(MCAP0_MAGIC + _record(Header(profile=PROFILE, library=LIBRARY)))
         try:
             for name, data in (metadata or {}).items():
                 self.add_metadata(name, data)
@@ -128,6 +230,18 @@ class McapLogWriter:
         if self._closed:
             raise ValueError(f"{self.path}: the log is closed")
 
+    def _add_to_chunk(self, record: bytes) -> None:
+        """A schema or channel record into the open chunk (before the messages that need it)."""
+        self._chunk += record
+        if len(self._chunk) > self._chunk_size:
+            self._finish_chunk()
+
+    def _register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        schema = Schema(id=len(self._schema_records) + 1, name=name, encoding=encoding, data=data)
+        self._schema_records.append(schema)
+        self._add_to_chunk(_record(schema))
+        return schema.id
+
     def _schema_id(self, msgtype: str) -> int:
         sid = self._schemas.get(msgtype)
         if sid is None:
@@ -135,48 +249,69 @@ class McapLogWriter:
                 text = rosmsg.msgdef(msgtype)
             except (KeyError, ValueError) as err:
                 raise ValueError(f"unknown message type {msgtype!r}") from err
-            sid = self._writer.register_schema(name=msgtype, encoding=SCHEMA_ENCODING, data=text.encode())
+            sid = self._register_schema(msgtype, SCHEMA_ENCODING, text.encode())
             self._schemas[msgtype] = sid
         return sid
 
-    def _channel_id(self, topic: str, msgtype: str) -> int:
-        known = self._channels.get(topic)
+    def _topic(self, topic: str, msgtype: str) -> _Topic:
+        known = self._topics.get(topic)
         if known is not None:
-            cid, have = known
-            if have != msgtype:
-                raise ValueError(f"topic {topic!r} already carries {have}, cannot write {msgtype}")
-            return cid
-        cid = self._writer.register_channel(
-            topic=topic, message_encoding=MESSAGE_ENCODING, schema_id=self._schema_id(msgtype)
+            if known.msgtype != msgtype:
+                raise ValueError(f"topic {topic!r} already carries {known.msgtype}, cannot write {msgtype}")
+            return known
+        channel = Channel(
+            id=len(self._channel_records) + 1,
+            topic=topic,
+            message_encoding=MESSAGE_ENCODING,
+            schema_id=self._schema_id(msgtype),
+            metadata={},
         )
-        self._channels[topic] = (cid, msgtype)
-        self._sequence[cid] = 0
-        return cid
+        self._channel_records.append(channel)
+        self._add_to_chunk(_record(channel))
+        known = self._topics[topic] = _Topic(channel.id, msgtype)
+        return known
 
     def declare(self, topic: str, msgtype: str) -> None:
         """Register a topic before its first message: it is in the log even if none comes."""
         self._check_open()
-        self._channel_id(topic, msgtype)
+        self._topic(topic, msgtype)
 
     def write(self, topic: str, msgtype: str, t_ns: int, payload: bytes) -> None:
         """Append one CDR-serialised message; log and publish time are both `t_ns`."""
-        self._check_open()
+        if self._closed:
+            self._check_open()
         t = int(t_ns)
         if t < 0:
             raise ValueError(f"{topic}: log time must be >= 0 ns, got {t}")
-        cid = self._channel_id(topic, msgtype)
-        seq = self._sequence[cid]
-        self._sequence[cid] = seq + 1
-        self._writer.add_message(
-            channel_id=cid, log_time=t, data=bytes(payload), publish_time=t, sequence=seq
-        )
+        tp = self._topics.get(topic)
+        if tp is None or tp.msgtype != msgtype:
+            tp = self._topic(topic, msgtype)
+        seq = tp.count
+        tp.count = seq + 1
+        if not seq:
+            self._first_messages.append(tp)
+        if type(payload) is not bytes:
+            payload = bytes(payload)
+        chunk = self._chunk
+        entries = tp.entries
+        if not entries:
+            self._chunk_topics.append(tp)
+        entries += (t, len(chunk))
+        chunk += _MESSAGE.pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(payload), tp.id, seq, t, t)
+        chunk += payload
         self.message_count += 1
-        if self._flush_interval_ns is not None:
-            if self._last_flush_ns is None:
-                self._last_flush_ns = t
-            elif t - self._last_flush_ns >= self._flush_interval_ns:
-                self.flush()
-                self._last_flush_ns = t
+        if len(chunk) > self._chunk_size:
+            self._finish_chunk()
+        if t >= self._next_flush_ns:
+            self._flush_on_time(t)
+
+    def _flush_on_time(self, t: int) -> None:
+        """Every `flush_interval_ns` of log time (from the first message's) flush."""
+        assert self._flush_interval_ns is not None
+        if self._last_flush_ns is not None:
+            self.flush()
+        self._last_flush_ns = t
+        self._next_flush_ns = t + self._flush_interval_ns
 
     def write_msg(self, topic: str, t_ns: int, msg: object) -> None:
         """Serialise a rosbags message and append it (msgtype from the message)."""
@@ -184,24 +319,146 @@ class McapLogWriter:
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         self._check_open()
-        self._writer.add_metadata(name, _check_str_map(name, data))
+        record = _record(Metadata(name=name, metadata=_check_str_map(name, data)))
+        offset = self._stream.tell()
+        self._stream.write(record)
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=len(record), name=name))
 
     def add_attachment(
         self, name: str, media_type: str, data: bytes, *, log_time_ns: int = 0, create_time_ns: int = 0
     ) -> None:
         self._check_open()
-        self._writer.add_attachment(
+        attachment = Attachment(
             create_time=int(create_time_ns),
             log_time=int(log_time_ns),
             name=name,
             media_type=media_type,
             data=bytes(data),
         )
+        record = _record(attachment)
+        offset = self._stream.tell()
+        self._stream.write(record)
+        self._attachment_indexes.append(
+            AttachmentIndex(
+                offset=offset,
+                length=len(record),
+                create_time=attachment.create_time,
+                log_time=attachment.log_time,
+                data_size=len(attachment.data),
+                name=name,
+                media_type=media_type,
+            )
+        )
+
+    def _finish_chunk(self) -> None:
+        """Write the open chunk and its message indexes; a chunk without messages stays open."""
+        topics = self._chunk_topics
+        if not topics:
+            return
+        data = bytes(self._chunk)
+        start = min(min(tp.entries[0::2]) for tp in topics)
+        end = max(max(tp.entries[0::2]) for tp in topics)
+        if not self._chunk_indexes:
+            self._message_start_ns, self._message_end_ns = start, end
+        else:
+            self._message_start_ns = min(self._message_start_ns, start)
+            self._message_end_ns = max(self._message_end_ns, end)
+        compressed = data if self._compress is None else self._compress(data)
+        chunk = _record(
+            Chunk(
+                compression=self._compression,
+                data=compressed,
+                message_start_time=start,
+                message_end_time=end,
+                uncompressed_crc=zlib.crc32(data),
+                uncompressed_size=len(data),
+            )
+        )
+        chunk_start = self._stream.tell()
+        index_start = chunk_start + len(chunk)
+        offsets: dict[int, int] = {}
+        indexes = bytearray()
+        for tp in topics:
+            offsets[tp.id] = index_start + len(indexes)
+            indexes += _message_index(tp.id, tp.entries)
+            tp.entries = []
+        self._stream.write(chunk)
+        self._stream.write(indexes)
+        self._chunk_indexes.append(
+            ChunkIndex(
+                message_start_time=start,
+                message_end_time=end,
+                chunk_start_offset=chunk_start,
+                chunk_length=len(chunk),
+                message_index_offsets=offsets,
+                message_index_length=len(indexes),
+                compression=self._compression,
+                compressed_size=len(compressed),
+                uncompressed_size=len(data),
+            )
+        )
+        self._chunk = bytearray()
+        self._chunk_topics = []
 
     def flush(self) -> None:
         """Finish the chunk in progress and hand everything to the OS (no fsync)."""
         self._check_open()
-        self._writer.flush()  # type: ignore[no-untyped-call]
+        self._finish_chunk()
+        self._stream.flush()
+
+    def _summary(self, summary_start: int) -> tuple[bytes, int]:
+        """The summary section (starting at `summary_start`) and where its summary offsets start."""
+        out = bytearray()
+        offsets: list[SummaryOffset] = []
+        groups: list[tuple[Opcode, list[McapRecord]]] = [
+            (Opcode.SCHEMA, list(self._schema_records)),
+            (Opcode.CHANNEL, list(self._channel_records)),
+            (Opcode.STATISTICS, [self._statistics()]),
+            (Opcode.CHUNK_INDEX, list(self._chunk_indexes)),
+            (Opcode.ATTACHMENT_INDEX, list(self._attachment_indexes)),
+            (Opcode.METADATA_INDEX, list(self._metadata_indexes)),
+        ]
+        for opcode, group in groups:
+            group_start = len(out)
+            for rec in group:
+                out += _record(rec)
+            offsets.append(
+                SummaryOffset(
+                    group_opcode=opcode,
+                    group_start=summary_start + group_start,
+                    group_length=len(out) - group_start,
+                )
+            )
+        offsets_start = summary_start + len(out)
+        for offset in offsets:
+            out += _record(offset)
+        return bytes(out), offsets_start
+
+    def _statistics(self) -> Statistics:
+        counts = {tp.id: tp.count for tp in self._first_messages}
+        return Statistics(
+            message_count=self.message_count,
+            schema_count=len(self._schema_records),
+            channel_count=len(self._channel_records),
+            attachment_count=len(self._attachment_indexes),
+            metadata_count=len(self._metadata_indexes),
+            chunk_count=len(self._chunk_indexes),
+            message_start_time=self._message_start_ns,
+            message_end_time=self._message_end_ns,
+            channel_message_counts=counts,
+        )
+
+    def _finish(self) -> None:
+        """The last chunk, DataEnd, the summary, the footer and the closing magic."""
+        self._finish_chunk()
+        self._stream.write(_record(DataEnd(data_section_crc=0)))  # no data section CRC, as mcap
+        summary_start = self._stream.tell()
+        summary, offsets_start = self._summary(summary_start)
+        footer_head = struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, offsets_start)
+        crc = zlib.crc32(footer_head, zlib.crc32(summary))  # the summary and the footer up to its CRC
+        self._stream.write(summary)
+        footer = Footer(summary_start=summary_start, summary_offset_start=offsets_start, summary_crc=crc)
+        self._stream.write(_record(footer) + MCAP0_MAGIC)
 
     def close(self) -> None:
         """Write the summary and footer and close the file. Idempotent."""
@@ -209,7 +466,7 @@ class McapLogWriter:
             return
         self._closed = True
         try:
-            self._writer.finish()  # type: ignore[no-untyped-call]
+            self._finish()
         finally:
             self._stream.close()
 
@@ -252,6 +509,18 @@ def _describe(err: BaseException) -> str:
     return text
 
 
+def _make_reader(f: IO[bytes]) -> McapReader:
+    from mcap.reader import make_reader  # here: the writer process does not read logs
+
+    return make_reader(f)
+
+
+def _stream_reader(f: IO[bytes]) -> Iterator[McapRecord]:
+    from mcap.stream_reader import StreamReader
+
+    return StreamReader(f, skip_magic=False).records
+
+
 def iter_records_tolerant(path: Path, status: ScanStatus | None = None) -> Iterator[McapRecord]:
     """MCAP records of a possibly truncated file, in file order, stopping at the first damage.
 
@@ -267,7 +536,7 @@ def iter_records_tolerant(path: Path, status: ScanStatus | None = None) -> Itera
         raise BagError(f"cannot read: {err.strerror}", path=path) from err
     with f:
         try:
-            for record in StreamReader(f, skip_magic=False).records:
+            for record in _stream_reader(f):
                 st.records += 1
                 if isinstance(record, DataEnd):
                     st.data_end = True
@@ -324,9 +593,7 @@ def salvage_mcap(src: Path, dst: Path) -> SalvageReport:
 def _write_raw(out: McapLogWriter, topic: str, schema: Schema, rec: Message) -> None:
     msgtype = schema.name
     if msgtype not in out._schemas:  # keep the source's own schema text
-        out._schemas[msgtype] = out._writer.register_schema(
-            name=msgtype, encoding=schema.encoding, data=schema.data
-        )
+        out._schemas[msgtype] = out._register_schema(msgtype, schema.encoding, schema.data)
     out.write(topic, msgtype, rec.log_time, rec.data)
 
 
@@ -335,7 +602,7 @@ def read_metadata(path: Path) -> dict[str, dict[str, str]]:
     out: dict[str, dict[str, str]] = {}
     try:
         with Path(path).open("rb") as f:
-            for m in make_reader(f).iter_metadata():
+            for m in _make_reader(f).iter_metadata():
                 out[m.name] = dict(m.metadata)
         return out
     except OSError as err:
@@ -352,7 +619,7 @@ def read_attachment(path: Path, name: str) -> bytes | None:
     """The data of the first attachment called `name`, None if there is none."""
     try:
         with Path(path).open("rb") as f:
-            for a in make_reader(f).iter_attachments():
+            for a in _make_reader(f).iter_attachments():
                 if a.name == name:
                     return bytes(a.data)
         return None

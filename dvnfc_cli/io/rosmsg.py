@@ -30,6 +30,7 @@ import json
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Final
 
 import numpy as np
@@ -92,71 +93,71 @@ _ZERO_VEC: Final = np.zeros(3)
 
 @dataclass(frozen=True)
 class UavTopics:
-    """The topic names of one UAV `K` (SPEC "Topics in run.mcap")."""
+    """The topic names of one UAV `K` (SPEC "Topics in run.mcap"), each made once."""
 
     uav_id: str
 
     def _t(self, suffix: str) -> str:
         return f"/{self.uav_id}/{suffix}"
 
-    @property
+    @cached_property
     def image_raw(self) -> str:
         return self._t("camera/image_raw")
 
-    @property
+    @cached_property
     def image_compressed(self) -> str:
         return self._t("camera/image_raw/compressed")
 
-    @property
+    @cached_property
     def depth(self) -> str:
         return self._t("camera/depth")
 
-    @property
+    @cached_property
     def depth_compressed(self) -> str:
         """image_transport's name for compressedDepth of `depth` (a CompressedImage)."""
         return self._t("camera/depth/compressedDepth")
 
-    @property
+    @cached_property
     def camera_info(self) -> str:
         return self._t("camera/camera_info")
 
-    @property
+    @cached_property
     def odom(self) -> str:
         return self._t("odom")
 
-    @property
+    @cached_property
     def ground_truth_pose(self) -> str:
         return self._t("ground_truth/pose")
 
-    @property
+    @cached_property
     def detection(self) -> str:
         return self._t("detection")
 
-    @property
+    @cached_property
     def detection_covariance(self) -> str:
         return self._t("detection/covariance")
 
-    @property
+    @cached_property
     def human_estimate(self) -> str:
         return self._t("human_estimate")
 
-    @property
+    @cached_property
     def human_estimate_state(self) -> str:
         return self._t("human_estimate/state")
 
-    @property
+    @cached_property
     def desired_pose(self) -> str:
         return self._t("desired_pose")
 
-    @property
+    @cached_property
     def received(self) -> str:
         return self._t("received")
 
-    @property
+    @cached_property
     def base_frame(self) -> str:
         return f"{self.uav_id}/base_link"
 
-    @property
+    @cached_property
     def camera_frame(self) -> str:
         return f"{self.uav_id}/camera_optical_frame"
 
@@ -604,13 +605,13 @@ def dumps_canonical(payload: Any) -> str:
 
 def floats_json(a: FloatArray) -> str:
     """`dumps_canonical` of a 1-D or 2-D float64 array, without json's per-element dispatch
-    (the run log writes an estimate's x and P into every /K/received message)."""
-    if a.dtype != np.float64 or a.ndim not in (1, 2) or not all_finite(a):
-        return dumps_canonical(a)  # its way, and its error for NaN/inf
-    rep = float.__repr__  # what json writes for a float
-    if a.ndim == 1:
-        return "[" + ",".join(map(rep, a.tolist())) + "]"
-    return "[" + ",".join("[" + ",".join(map(rep, row)) + "]" for row in a.tolist()) + "]"
+    (the run log writes an estimate's x and P into every /K/received message).
+
+    A list's repr writes each float as json does (float.__repr__) with ", " between items;
+    finite floats have no space and no "n" in their repr (nan and inf do), so dropping the
+    spaces gives json's text, and an "n" sends the array to dumps_canonical and its error."""
+    text = _floats_list_json(a.tolist()) if a.dtype == np.float64 and a.ndim in (1, 2) else None
+    return dumps_canonical(a) if text is None else text  # its way, and its error for NaN/inf
 
 
 def json_msg(payload: Any) -> String:
@@ -658,17 +659,70 @@ def received_json(message: records.TeammateMessage, fragments: ReceivedFragments
     )
     frag = fragments.get(key) if fragments is not None else None
     if frag is None:
-        frag = (
-            f'{{"P":{floats_json(P)},"received_ns":',
-            f',"sender":{dumps_canonical(key[0])},"sender_desired_world_m":'
-            f"{'null' if desired_v is None else floats_json(desired_v)},"
-            f'"sender_p_world_m":{floats_json(sender_p)},"t_ns":{key[1]},"x":{floats_json(x)}}}',
-        )
+        frag = _received_fragments(key[0], key[1], x, P, sender_p, desired_v)
         if fragments is not None:
             if len(fragments) >= _FRAGMENTS_KEPT:
                 fragments.clear()
             fragments[key] = frag
     return f"{frag[0]}{int(message.received_ns)}{frag[1]}"
+
+
+def received_json_parts(message: records.TeammateMessage) -> tuple[str, str]:
+    """`received_json(message)` around its received_ns: (text before, text after)."""
+    x, P = state_and_cov(message.estimate)
+    sender_p = _vec3(message.sender_p_world_m, "sender_p_world_m")
+    desired = message.sender_desired_world_m
+    desired_v = None if desired is None else _vec3(desired, "sender_desired_world_m")
+    return _received_fragments(
+        str(message.estimate.uav_id), int(message.estimate.t_ns), x, P, sender_p, desired_v
+    )
+
+
+def _received_fragments(
+    sender: str, t_ns: int, x: FloatArray, P: FloatArray, sender_p: FloatArray, desired_v: FloatArray | None
+) -> tuple[str, str]:
+    return _received_text(
+        dumps_canonical(sender),
+        t_ns,
+        floats_json(P),
+        floats_json(x),
+        floats_json(sender_p),
+        "null" if desired_v is None else floats_json(desired_v),
+    )
+
+
+def _received_text(
+    sender_json: str, t_ns: int, P_json: str, x_json: str, sender_p_json: str, desired_json: str
+) -> tuple[str, str]:
+    return (
+        f'{{"P":{P_json},"received_ns":',
+        f',"sender":{sender_json},"sender_desired_world_m":{desired_json},'
+        f'"sender_p_world_m":{sender_p_json},"t_ns":{t_ns},"x":{x_json}}}',
+    )
+
+
+def received_json_parts_of_lists(
+    sender_json: str,
+    t_ns: int,
+    x: list[float],
+    P_rows: list[list[float]],
+    sender_p: list[float],
+    desired: list[float] | None,
+) -> tuple[str, str] | None:
+    """`received_json_parts` of a message given as plain floats (x of 6, P's 6 rows of 6, the
+    sender's position and intent of 3 each: the caller checks the shapes) and the sender's id
+    as JSON; None if a number is not finite (received_json_parts then says which)."""
+    P_json, x_json, p_json = _floats_list_json(P_rows), _floats_list_json(x), _floats_list_json(sender_p)
+    d_json = "null" if desired is None else _floats_list_json(desired)
+    if P_json is None or x_json is None or p_json is None or d_json is None:
+        return None
+    return _received_text(sender_json, int(t_ns), P_json, x_json, p_json, d_json)
+
+
+def _floats_list_json(values: list[Any]) -> str | None:
+    """`floats_json` of a (nested) list of floats; None for NaN or inf (see floats_json)."""
+    text = repr(values).replace(" ", "")
+    return None if "n" in text else text
 
 
 def teammate_message_from_msg(msg: Any) -> records.TeammateMessage:

@@ -16,10 +16,12 @@ the encoder sees the same calls in the same order, so the file is the same.
 from __future__ import annotations
 
 import json
+import math
 import queue
+import struct
 import threading
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -27,12 +29,14 @@ from dvnfc_cli import __version__, records
 from dvnfc_cli.core.geometry import all_finite, rot_to_quat
 from dvnfc_cli.errors import BagError
 from dvnfc_cli.io import cdr, rosmsg
-from dvnfc_cli.io.bag_reader import LogReader
 from dvnfc_cli.io.mcap_log import McapLogWriter
 from dvnfc_cli.io.rosmsg import HUMAN_GT_TOPIC, UavTopics
 from dvnfc_cli.io.writer_process import WriterProcess, process_writer_available
 from dvnfc_cli.records import FloatArray, Odometry, TeammateMessage
 from dvnfc_cli.sim.sinks import CameraTick, UavTick
+
+if TYPE_CHECKING:  # not imported at run time: the writer process has no use for the log readers
+    from dvnfc_cli.io.bag_reader import LogReader
 
 STATUS_TOPIC = "/dvnfc/status"
 """Per control tick with a clearance sample: clearance per UAV and current collisions (JSON)."""
@@ -68,6 +72,10 @@ PackedEstimate = tuple[int, str, PackedArray, PackedArray]
 """(t_ns, uav_id, x, P) of a records.Estimate."""
 
 
+PackedBroadcast = tuple[PackedEstimate, PackedArray, PackedArray | None]
+"""(estimate, sender_p_world_m, sender_desired_world_m) of a packed TeammateMessage."""
+
+
 def _pack_estimate(est: records.Estimate) -> PackedEstimate:
     return int(est.t_ns), est.uav_id, _pack_array(est.x), _pack_array(est.P)
 
@@ -75,6 +83,10 @@ def _pack_estimate(est: records.Estimate) -> PackedEstimate:
 def _unpack_estimate(packed: PackedEstimate) -> records.Estimate:
     t_ns, uav_id, x, P = packed
     return records.Estimate(t_ns, uav_id, _unpack_array(x), _unpack_array(P))
+
+
+IntrinsicsValues = tuple[int, int, float, float, float, float]
+"""(width_px, height_px, fx_px, fy_px, cx_px, cy_px) of a records.Intrinsics."""
 
 
 class PackedCameraTick(NamedTuple):
@@ -87,7 +99,7 @@ class PackedCameraTick(NamedTuple):
     rgb: np.ndarray | None
     depth_mm: np.ndarray | None
     rgb_compressed: tuple[str, bytes] | None
-    intrinsics: tuple[int, int, float, float, float, float]
+    intrinsics: IntrinsicsValues
     mount: tuple[PackedArray, PackedArray] | None
     """(R_body_cam, p_body_cam_m) with the UAV's first camera tick, None after it."""
     detection: tuple[int, PackedArray | None, PackedArray | None]
@@ -128,12 +140,101 @@ def pack_camera_tick(tick: CameraTick, *, with_mount: bool) -> PackedCameraTick:
     )
 
 
+def _floats(packed: PackedArray) -> list[Any]:
+    """`_unpack_array(packed).tolist()` (the same floats, bit for bit) without the array."""
+    data, shape = packed
+    return memoryview(data).cast("d", shape).tolist()
+
+
+def _detection_msgs(
+    uav_id: str, t_ns: int, p: PackedArray | None, cov: PackedArray | None
+) -> tuple[bytes, bytes] | None:
+    """= cdr.detection of the records.Detection these packed values make."""
+    if p is None:
+        return None
+    if p[1] == (3,) and (cov is None or cov[1] == (3, 3)):
+        p_list = _floats(p)
+        return cdr.point_stamped(t_ns, p_list), cdr.pose_cov(
+            t_ns, p_list, _ZERO_COV3 if cov is None else _floats(cov)
+        )
+    return cdr.detection(records.Detection(t_ns, uav_id, None, _unpack_array(p), _unpack_optional(cov)))
+
+
+_ZERO_COV3 = ((0.0, 0.0, 0.0),) * 3
+
+
+def _desired_pose_msg(packed: tuple[int, str, PackedArray, float, float, int]) -> bytes:
+    """= serialize(rosmsg.desired_pose_msg(the records.DesiredPose of `packed`)), without a
+    message object (rosbags' serialize costs ~30 us a message)."""
+    t_ns, uav_id, p, yaw_rad, cost, iterations = packed
+    if p[1] == (3,):
+        half = 0.5 * float(yaw_rad)  # desired_pose_msg's quaternion
+        return cdr.pose_stamped(t_ns, _floats(p), (0.0, 0.0, math.sin(half), math.cos(half)))
+    desired = records.DesiredPose(t_ns, uav_id, _unpack_array(p), yaw_rad, cost, iterations)
+    return rosmsg.serialize(rosmsg.desired_pose_msg(desired))  # its shape check and error
+
+
+def _human_estimate_msgs(packed: PackedEstimate) -> tuple[bytes, bytes]:
+    """= cdr.human_estimate of the unpacked estimate."""
+    t_ns, _, x, P = packed
+    if x[1] == (6,) and P[1] == (6, 6):
+        x_list, P_rows = _floats(x), _floats(P)
+        return cdr.pose_cov(t_ns, x_list[:3], [r[:3] for r in P_rows[:3]]), cdr.estimate_state(x_list, P_rows)
+    return cdr.human_estimate(_unpack_estimate(packed))  # its shape checks and errors
+
+
+_JSON_BOOL: dict[object, str] = {True: "true", False: "false"}
+
+
+def _camera_tick_msg(
+    tp: UavTopics, uav_json: str, flags: tuple[Any, Any, Any, Any, Any], iterations: Any, cost: Any
+) -> bytes:
+    """= cdr.json of the /dvnfc/camera_tick payload, its canonical text put together directly
+    when every value is a plain bool, int, finite float or None (the sink sends those)."""
+    blob, detected, dropped, gated, gt_visible = flags
+    if (
+        all(type(f) is bool for f in flags)
+        and (iterations is None or type(iterations) is int)
+        and (cost is None or (type(cost) is float and math.isfinite(cost)))
+    ):
+        return cdr.string(
+            f'{{"blob":{_JSON_BOOL[blob]},"cost":{"null" if cost is None else repr(cost)},'
+            f'"detected":{_JSON_BOOL[detected]},"dropped":{_JSON_BOOL[dropped]},'
+            f'"gated":{_JSON_BOOL[gated]},"gt_visible":{_JSON_BOOL[gt_visible]},'
+            f'"iterations":{"null" if iterations is None else int.__repr__(iterations)},"uav":{uav_json}}}'
+        )
+    return cdr.json(
+        {
+            "uav": tp.uav_id,
+            "detected": detected,
+            "blob": blob,
+            "gated": gated,
+            "gt_visible": gt_visible,
+            "dropped": dropped,
+            "iterations": iterations,
+            "cost": cost,
+        }
+    )
+
+
+_UAV_DOUBLES = struct.Struct("<26d")
+"""A control tick of one UAV for the writer: its odometry's position, quaternion, 3x3 position
+covariance (row by row) and body velocity, then its true position and quaternion. Packed
+doubles are CDR's own form: the writer slices them into the messages, and neither side makes a
+float object per number (pickled lists of floats were most of a batch's size and time)."""
+_ODOM_BYTES = (3 + 4 + 9 + 3) * 8
+_POSE_DOUBLES = struct.Struct("<7d")
+"""A position and quaternion (the human's ground truth)."""
+
+
 class ImageMode:
     PNG = "png"
     JPEG = "jpeg"
     NONE = "none"
 
 
+RECEIVED_KEPT = 32
+"""Broadcasts whose /K/received JSON the encoder keeps for their other receivers."""
 QUEUE_DEPTH = 64
 """Batches buffered for the writer thread (bounded: the loop waits rather than grow)."""
 BATCH_CALLS = 256
@@ -152,6 +253,8 @@ class RunLogEncoder:
         self.writer = McapLogWriter(path, metadata=meta)
         self.images = images
         self.topics = {u: UavTopics(u) for u in uav_ids}
+        self._uav_json = {u: rosmsg.dumps_canonical(u) for u in uav_ids}
+        self._camera_info: dict[tuple[str, IntrinsicsValues], bytes] = {}
         for tp in self.topics.values():  # SPEC's stack outputs exist even for a UAV that never
             for topic, msgtype in (  # detects, so a script finds every topic of the table
                 (tp.detection, rosmsg.POINT_STAMPED),
@@ -161,7 +264,9 @@ class RunLogEncoder:
                 (tp.desired_pose, rosmsg.POSE_STAMPED),
             ):
                 self.writer.declare(topic, msgtype)
-        self._received_fragments: rosmsg.ReceivedFragments = {}
+        self._received_parts: dict[PackedBroadcast, tuple[str, str]] = {}
+        """`rosmsg.received_json_parts` of the latest broadcasts, by their packed values."""
+        self._sender_json: dict[str, str] = {}
 
     def odom(
         self,
@@ -199,6 +304,23 @@ class RunLogEncoder:
         data = cdr.tf_message(t_ns, rosmsg.WORLD_FRAME, tp.base_frame, p_world_m, q_xyzw)
         self.writer.write(rosmsg.TF_TOPIC, rosmsg.TF_MESSAGE, t_ns, data)
 
+    def uav(self, uav_id: str, t_ns: int, floats: bytes) -> None:
+        """One control tick of a UAV as `on_uav` packed it (`_UAV_DOUBLES`): /K/odom, then its
+        ground truth as /K/ground_truth/pose and /tf, as `odom` and `ground_truth` write them."""
+        tp = self.topics[uav_id]
+        if len(floats) != _UAV_DOUBLES.size:
+            raise ValueError(f"{uav_id}: a control tick needs {_UAV_DOUBLES.size} bytes, got {len(floats)}")
+        truth = floats[_ODOM_BYTES:]
+        write = self.writer.write
+        write(tp.odom, rosmsg.ODOMETRY, t_ns, cdr.odometry_packed(t_ns, floats[:_ODOM_BYTES], uav_id=uav_id))
+        write(tp.ground_truth_pose, rosmsg.POSE_STAMPED, t_ns, cdr.pose_stamped_packed(t_ns, truth))
+        tf = cdr.tf_message_packed(t_ns, rosmsg.WORLD_FRAME, tp.base_frame, truth)
+        write(rosmsg.TF_TOPIC, rosmsg.TF_MESSAGE, t_ns, tf)
+
+    def human(self, t_ns: int, floats: bytes) -> None:
+        """The human's ground truth as `on_human` packed it (`_POSE_DOUBLES`)."""
+        self.writer.write(HUMAN_GT_TOPIC, rosmsg.POSE_STAMPED, t_ns, cdr.pose_stamped_packed(t_ns, floats))
+
     def received(
         self,
         uav_id: str,
@@ -207,21 +329,50 @@ class RunLogEncoder:
         sender_p_world_m: PackedArray,
         sender_desired_world_m: PackedArray | None,
     ) -> None:
-        """A teammate's message as `on_received` packed it."""
-        msg = TeammateMessage(
-            received_ns,
-            _unpack_estimate(estimate),
-            _unpack_array(sender_p_world_m),
-            _unpack_optional(sender_desired_world_m),
-        )
-        data = cdr.string(rosmsg.received_json(msg, self._received_fragments))
-        self.writer.write(self.topics[uav_id].received, rosmsg.STRING, msg.received_ns, data)
+        """A teammate's message as `on_received` packed it.
+
+        A broadcast reaches every teammate: its JSON around received_ns (most of the cost: float
+        repr) is made once, for the first receiver, and kept by its packed values."""
+        key = (estimate, sender_p_world_m, sender_desired_world_m)
+        parts = self._received_parts.get(key)
+        if parts is None:
+            parts = self._received_parts_of(*key)
+            if len(self._received_parts) >= RECEIVED_KEPT:
+                self._received_parts.clear()
+            self._received_parts[key] = parts
+        data = cdr.string(f"{parts[0]}{int(received_ns)}{parts[1]}")
+        self.writer.write(self.topics[uav_id].received, rosmsg.STRING, received_ns, data)
+
+    def _received_parts_of(
+        self, estimate: PackedEstimate, sender_p: PackedArray, desired: PackedArray | None
+    ) -> tuple[str, str]:
+        """`rosmsg.received_json_parts` of a packed broadcast: from its floats without arrays
+        when it has the usual shapes and finite numbers, else by the message itself."""
+        t_ns, sender, x, P = estimate
+        shapes = (x[1], P[1], sender_p[1], (3,) if desired is None else desired[1])
+        if shapes == ((6,), (6, 6), (3,), (3,)):
+            sender_json = self._sender_json.get(sender)
+            if sender_json is None:
+                sender_json = self._sender_json[sender] = rosmsg.dumps_canonical(str(sender))
+            parts = rosmsg.received_json_parts_of_lists(
+                sender_json,
+                t_ns,
+                _floats(x),
+                _floats(P),
+                _floats(sender_p),
+                None if desired is None else _floats(desired),
+            )
+            if parts is not None:
+                return parts
+        est, p = _unpack_estimate(estimate), _unpack_array(sender_p)
+        return rosmsg.received_json_parts(TeammateMessage(0, est, p, _unpack_optional(desired)))
 
     def camera(self, *fields: Any) -> None:
         """One camera tick: the fields of its `pack_camera_tick`."""
         tick = PackedCameraTick(*fields)
         t, uid = tick.t_ns, tick.uav_id
         tp = self.topics[uid]
+        write = self.writer.write
         if tick.mount is not None:  # the UAV's first camera tick
             R_body_cam, p_body_cam_m = (_unpack_array(a) for a in tick.mount)
             self.writer.add_metadata(
@@ -234,13 +385,9 @@ class RunLogEncoder:
             mount = cdr.tf_message(
                 t, tp.base_frame, tp.camera_frame, p_body_cam_m.tolist(), rot_to_quat(R_body_cam).tolist()
             )
-            self.writer.write(rosmsg.TF_STATIC_TOPIC, rosmsg.TF_MESSAGE, t, mount)
-        self.writer.write(
-            tp.camera_info,
-            rosmsg.CAMERA_INFO,
-            t,
-            cdr.camera_info(t, records.Intrinsics(*tick.intrinsics), frame_id=tp.camera_frame),
-        )
+            write(rosmsg.TF_STATIC_TOPIC, rosmsg.TF_MESSAGE, t, mount)
+        info = cdr.stamp(t) + self._camera_info_tail(tp, tick.intrinsics)
+        write(tp.camera_info, rosmsg.CAMERA_INFO, t, info)
         if tick.rgb_compressed is not None and self.images != ImageMode.NONE:
             self.writer.write_msg(
                 tp.image_compressed,
@@ -260,37 +407,36 @@ class RunLogEncoder:
                 tp.depth, t, rosmsg.image_msg(t, tick.depth_mm, "16UC1", frame_id=tp.camera_frame)
             )
         det_t_ns, det_p, det_cov = tick.detection
-        det = records.Detection(det_t_ns, uid, None, _unpack_optional(det_p), _unpack_optional(det_cov))
-        det_msgs = cdr.detection(det)
+        det_msgs = _detection_msgs(uid, det_t_ns, det_p, det_cov)
         if det_msgs is not None:
-            self.writer.write(tp.detection, rosmsg.POINT_STAMPED, t, det_msgs[0])
-            self.writer.write(tp.detection_covariance, rosmsg.POSE_COV_STAMPED, t, det_msgs[1])
+            write(tp.detection, rosmsg.POINT_STAMPED, t, det_msgs[0])
+            write(tp.detection_covariance, rosmsg.POSE_COV_STAMPED, t, det_msgs[1])
         if tick.fused is not None:
-            est_msg, state_msg = cdr.human_estimate(_unpack_estimate(tick.fused))
-            self.writer.write(tp.human_estimate, rosmsg.POSE_COV_STAMPED, t, est_msg)
-            self.writer.write(tp.human_estimate_state, rosmsg.FLOAT64_MULTI_ARRAY, t, state_msg)
-        desired = None
+            est_msg, state_msg = _human_estimate_msgs(tick.fused)
+            write(tp.human_estimate, rosmsg.POSE_COV_STAMPED, t, est_msg)
+            write(tp.human_estimate_state, rosmsg.FLOAT64_MULTI_ARRAY, t, state_msg)
+        iterations = cost = None
         if tick.desired is not None:
-            d_t_ns, d_uid, d_p, yaw_rad, cost, iterations = tick.desired
-            desired = records.DesiredPose(d_t_ns, d_uid, _unpack_array(d_p), yaw_rad, cost, iterations)
-            self.writer.write_msg(tp.desired_pose, t, rosmsg.desired_pose_msg(desired))
-        self.writer.write(
+            cost, iterations = tick.desired[4:]
+            write(tp.desired_pose, rosmsg.POSE_STAMPED, t, _desired_pose_msg(tick.desired))
+        flags = (tick.blob_seen, det_p is not None, tick.dropped, tick.gated, tick.gt_visible)
+        write(
             CAMERA_TICK_TOPIC,
             rosmsg.STRING,
             t,
-            cdr.json(
-                {
-                    "uav": uid,
-                    "detected": det.found,
-                    "blob": tick.blob_seen,
-                    "gated": tick.gated,
-                    "gt_visible": tick.gt_visible,
-                    "dropped": tick.dropped,
-                    "iterations": None if desired is None else desired.iterations,
-                    "cost": None if desired is None else desired.cost,
-                }
-            ),
+            _camera_tick_msg(tp, self._uav_json[uid], flags, iterations, cost),
         )
+
+    def _camera_info_tail(self, tp: UavTopics, intrinsics: IntrinsicsValues) -> bytes:
+        """A UAV's camera_info after its stamp (constant for the same intrinsics)."""
+        key = (tp.uav_id, intrinsics)
+        tail = self._camera_info.get(key)
+        if tail is None:
+            tail = cdr.camera_info(0, records.Intrinsics(*intrinsics), frame_id=tp.camera_frame)[12:]
+            if len(self._camera_info) >= 64:
+                self._camera_info.clear()
+            self._camera_info[key] = tail
+        return tail
 
     def status(self, t_ns: int, clearance_m: dict[str, float], collisions: list[tuple[str, str]]) -> None:
         self.writer.write(
@@ -309,7 +455,8 @@ class RunLogEncoder:
         self.writer.write_msg(topic, t_ns, msg)
 
     def event(self, t_ns: int, kind: str, data: dict[str, object]) -> None:
-        self.writer.write_msg(rosmsg.EVENTS_TOPIC, t_ns, rosmsg.event_msg(t_ns, kind, **data))
+        text = rosmsg.event_msg(t_ns, kind, **data).data  # = serialize of the std_msgs/String
+        self.writer.write(rosmsg.EVENTS_TOPIC, rosmsg.STRING, t_ns, cdr.string(text))
 
     def run(self, calls: list[tuple[str, tuple[Any, ...]]]) -> None:
         """Apply a batch of (method name, arguments) in order."""
@@ -401,16 +548,18 @@ class McapRunSink:
     def on_uav(self, tick: UavTick) -> None:
         o = tick.odom
         v_body = tick.v_body_mps if tick.v_body_mps is not None else rosmsg.body_velocity_mps(o)
-        self._call(
-            "odom",
-            tick.uav_id,
-            tick.t_ns,
-            o.p_world_m.tolist(),
-            o.q_xyzw.tolist(),
-            v_body.tolist(),
-            o.cov_p_m2.tolist(),
+        c0, c1, c2 = o.cov_p_m2.tolist()
+        floats = _UAV_DOUBLES.pack(
+            *o.p_world_m.tolist(),
+            *o.q_xyzw.tolist(),
+            *c0,
+            *c1,
+            *c2,
+            *v_body.tolist(),
+            *tick.p_true_m.tolist(),
+            *tick.q_true_xyzw.tolist(),
         )
-        self._call("ground_truth", tick.uav_id, tick.t_ns, tick.p_true_m.tolist(), tick.q_true_xyzw.tolist())
+        self._call("uav", tick.uav_id, tick.t_ns, floats)
 
     def on_odometry(self, uav_id: str, log_ns: int, odom: Odometry, v_body_mps: FloatArray) -> None:
         """/K/odom alone, at log time `log_ns` (header stamp `odom.t_ns`): the odometry a replayed
@@ -428,7 +577,7 @@ class McapRunSink:
         )
 
     def on_human(self, t_ns: int, p_world_m: FloatArray, q_xyzw: FloatArray) -> None:
-        self._call("pose", HUMAN_GT_TOPIC, t_ns, p_world_m.tolist(), q_xyzw.tolist())
+        self._call("human", t_ns, _POSE_DOUBLES.pack(*p_world_m.tolist(), *q_xyzw.tolist()))
 
     def on_received(self, uav_id: str, msg: TeammateMessage) -> None:
         self._call(
