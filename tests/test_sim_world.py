@@ -671,3 +671,44 @@ def test_config_defaults_used(world: World) -> None:
     assert w.model.geom_size[w.uavs["uav1"].collision_geom_id, 0] == pytest.approx(0.4)
     assert w.model.opt.timestep == pytest.approx(1.0 / 250.0)
     assert np.allclose(w.model.actuator_ctrlrange[list(w.uavs["uav1"].actuator_ids)], [0.0, 15.0])
+
+
+def test_body_points_follow_the_pose(world: World) -> None:
+    """Upper torso above the torso centre; the legs' points under the hips down to just above
+    the feet, ahead of the hips by the gait's swing; the arms' under the shoulders."""
+    world.reset()
+    world.set_human(0.0)
+    pose = world.human_pose
+    pts = world.body_points_m()
+    c, feet = pose.torso_center_m, pose.feet_m
+    assert pts.shape[1] == 3 and len(pts) >= 10
+    assert np.all(pts[2:6, 2] > c[2])  # the upper torso
+    assert np.all(pts[:, 2] > feet[2] + 0.1)  # nothing at the boots
+    ahead = np.array([math.cos(pose.heading_rad), math.sin(pose.heading_rad), 0.0])
+    assert np.all(np.abs((pts - c) @ ahead) < 0.5)  # within the swing of a limb
+    assert np.all(np.linalg.norm((pts - c)[:, :2], axis=1) < 0.6)
+
+
+def test_a_view_of_his_legs_alone_is_detected_where_the_rendered_camera_sees_them(
+    world: World, renderer: Renderer
+) -> None:
+    """2.5 m in front, looking at the ground before him: the torso centre is above the image, and what the
+    geometric camera sees of him (`body_in_view`) projects near the centroid of the orange the
+    rendered camera's detector finds."""
+    world.reset()
+    world.set_human(0.0)
+    pose = world.human_pose
+    ahead = np.array([math.cos(pose.heading_rad), math.sin(pose.heading_rad), 0.0])
+    look_at(world, "uav1", pose.feet_m + 2.5 * ahead + np.array([0.0, 0.0, 0.6]), pose.feet_m + 1.0 * ahead)
+    in_view, _p = world.torso_in_view("uav1")
+    assert not in_view
+    parts = world.body_in_view("uav1")
+    assert len(parts) >= 3  # legs, and the lower arms
+    K = renderer.intrinsics
+    mean = parts.mean(axis=0)
+    uv = np.array([K.fx_px * mean[0] / mean[2] + K.cx_px, K.fy_px * mean[1] / mean[2] + K.cy_px])
+    rgb, depth = renderer.render("uav1")
+    blob = Detector(PROFILES["orange"], DetectorConfig()).find_blob(rgb, "rgb8", depth)
+    assert blob is not None
+    assert float(np.hypot(*(np.array(blob.centroid_px) - uv))) < 0.08 * K.height_px
+    world.reset()

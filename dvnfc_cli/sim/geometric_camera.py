@@ -1,7 +1,10 @@
 """`--camera geometric`: the worker projected analytically instead of rendered and detected.
 
-The torso centre is projected from the true camera pose (`World.torso_in_view`); pixel and depth
-noise are drawn from the same model the detector's covariance assumes; the result goes through
+The torso centre is projected from the true camera pose (`World.torso_in_view`); where it is out
+of view or hidden, the mean of the body points the camera does see (`World.body_in_view`: legs
+under a steep camera, an arm past a beam) stands for it, as the centroid of what the rendered
+camera sees of the uniform does. Pixel and depth noise are drawn from the same model the
+detector's covariance assumes; the result goes through
 the detector's own world-side conversion (with the noisy odometry), so everything after the
 detector is unchanged.
 """
@@ -12,7 +15,7 @@ import numpy as np
 
 from dvnfc_cli.config import CameraConfig, DetectorConfig
 from dvnfc_cli.core.camera import depth_sigma_m, project_point
-from dvnfc_cli.core.detector import detection_from_blob
+from dvnfc_cli.core.detector import detection_from_blob, scaled_config
 from dvnfc_cli.core.geometry import norm
 from dvnfc_cli.records import Blob, Detection, FloatArray, Intrinsics, Odometry
 
@@ -34,9 +37,13 @@ class GeometricCamera:
         p_body_cam_m: FloatArray,
         visible: bool,
         odom: Odometry,
+        seen_fraction: float = 1.0,
     ) -> Detection:
         """The detection of the torso centre at `p_cam_m` (true, in the optical frame) if it is
-        `visible`; the world side goes through the noisy odometry `odom`."""
+        `visible`; the world side goes through the noisy odometry `odom`. With `seen_fraction`
+        under 1, `p_cam_m` is the mean of the body points the camera sees (the torso centre is
+        out of view or hidden), and the blob that fraction of the whole body's: none when that
+        is under the detector's `min_area_px`, as the rendered camera's detector would find."""
         # draw the noise whatever happens, so visibility does not shift the random stream
         noise = self.rng.normal(0.0, 1.0, 3)
         if not visible:
@@ -54,10 +61,15 @@ class GeometricCamera:
         # apparent size of a 0.45 m x 0.7 m torso, for the record only
         w_px = max(1, round(0.45 * K.fx_px / d))
         h_px = max(1, round(0.7 * K.fy_px / d))
+        area_px = float(w_px * h_px)
+        if seen_fraction < 1.0:
+            area_px *= seen_fraction
+            if area_px < scaled_config(self.det, K.height_px, K.width_px).min_area_px:
+                return Detection(t_ns, uav_id, None, None, None)
         blob = Blob(
             centroid_px=(u, v),
             bbox_px=(round(u - w_px / 2), round(v - h_px / 2), w_px, h_px),
-            area_px=float(w_px * h_px),
+            area_px=area_px,
             contour=np.zeros((0, 1, 2), np.int32),
             depth_m=d,
         )

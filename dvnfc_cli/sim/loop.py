@@ -44,6 +44,8 @@ if TYPE_CHECKING:  # render.py imports MuJoCo's GL bindings: only the rendered c
 
 ODOM_TAU_S = 2.0
 """Correlation time of the odometry error (GPS/VIO-like drift)."""
+PARTIAL_VIEW_MAX = 0.99
+"""The blob fraction of a view without the torso centre, however many body points it has."""
 
 
 @dataclass(frozen=True)
@@ -90,6 +92,8 @@ class Simulation:
         self.world = World(scenario)
         self.world.reset()
         self.human = HumanMotion(scenario.human, scenario.world.tower)
+        self.n_body_points = len(self.world.body_points_m())
+        """The worker's sampled body points (the geometric camera's partial views)."""
         self.renderer = None
         if options.camera == "rendered":
             from dvnfc_cli.sim.render import Renderer
@@ -210,15 +214,22 @@ class Simulation:
             )
             step = stack.on_frame(frame)
         else:
+            p_seen, seen_fraction, seen = p_cam, 1.0, gt_visible
+            if not gt_visible:  # what it sees of him, if not his torso centre
+                parts = self.world.body_in_view(uid)
+                if len(parts):
+                    p_seen, seen = parts.mean(axis=0), True
+                    seen_fraction = min(len(parts) / self.n_body_points, PARTIAL_VIEW_MAX)
             det = self.geo_cam.observe(
                 t_ns=t_ns,
                 uav_id=uid,
                 K=self.K,
-                p_cam_m=p_cam,
+                p_cam_m=p_seen,
                 R_body_cam=mount_R,
                 p_body_cam_m=mount_p,
-                visible=gt_visible,
+                visible=seen,
                 odom=odom_p.odom,
+                seen_fraction=seen_fraction,
             )
             step = stack.on_detection(det)
         self.stats["stack_s"] += time.perf_counter() - t0

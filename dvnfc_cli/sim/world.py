@@ -123,6 +123,16 @@ class WorkerBody:
 
 WORKER_BODY = WorkerBody()
 
+_TORSO_POINTS_Z = (0.95, 1.2, 1.45)
+"""Heights above the feet (unscaled) of the torso points `body_points_m` samples, each to the
+left and to the right of the body's axis (`_TORSO_POINTS_Y`): the jacket's area, as many points
+as the legs' and arms' together."""
+_TORSO_POINTS_Y = 0.1
+_LEG_POINTS_M = (0.25, 0.5, 0.68)
+"""Distances from the hip down a leg (unscaled) of its sampled points."""
+_ARM_POINTS_M = (0.25, 0.5)
+"""Distances from the shoulder down an arm (unscaled) of its sampled points."""
+
 
 # -- small helpers ----------------------------------------------------------------------------
 
@@ -851,6 +861,56 @@ class World:
             return p_cam, np.array([np.nan, np.nan])
         uv = np.array([K.fx_px * p_cam[0] / p_cam[2] + K.cx_px, K.fy_px * p_cam[1] / p_cam[2] + K.cy_px])
         return p_cam, uv
+
+    def body_points_m(self) -> FloatArray:
+        """(n, 3) points on the worker's uniform as last posed, world frame: the jacket, and each
+        leg and arm at a few places along it (limbs swung by the gait angles, as drawn)."""
+        pose, b, s = self.human_pose, WORKER_BODY, self._body_scale
+        c = pose.torso_center_m
+        fx, fy = math.cos(pose.heading_rad), math.sin(pose.heading_rad)  # forward
+        lx, ly = -fy, fx  # left
+        pts = [
+            (c[0] + s * y * lx, c[1] + s * y * ly, c[2] + s * (z - 1.0))
+            for z in _TORSO_POINTS_Z
+            for y in (_TORSO_POINTS_Y, -_TORSO_POINTS_Y)
+        ]
+        limbs = (
+            (b.hip_y, b.hip_z, pose.hip_pitch_rad[0], _LEG_POINTS_M),
+            (-b.hip_y, b.hip_z, pose.hip_pitch_rad[1], _LEG_POINTS_M),
+            (b.shoulder_y, b.shoulder_z, pose.shoulder_pitch_rad[0], _ARM_POINTS_M),
+            (-b.shoulder_y, b.shoulder_z, pose.shoulder_pitch_rad[1], _ARM_POINTS_M),
+        )
+        for y, z, pitch, along in limbs:
+            jx, jy, jz = c[0] + s * y * lx, c[1] + s * y * ly, c[2] + s * (z - 1.0)
+            fwd, down = math.sin(pitch), math.cos(pitch)  # a limb swings forward by its pitch
+            for r in along:
+                pts.append((jx + s * r * fwd * fx, jy + s * r * fwd * fy, jz - s * r * down))
+        return np.array(pts)
+
+    def body_in_view(self, uav_id: str) -> FloatArray:
+        """(k, 3) of `body_points_m` in the UAV's optical frame that its camera sees: inside the
+        image, in depth range and with a free line of sight past the static world (the rendered
+        camera detects a worker whose torso centre is out of view or hidden by what it sees of
+        him: his legs under a steep camera, say)."""
+        R_wc, p_wc = self.camera_pose(uav_id)
+        pts = self.body_points_m()
+        p_cam = (pts - p_wc[None, :]) @ R_wc
+        K = self.intrinsics
+        z = p_cam[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = K.fx_px * p_cam[:, 0] / z + K.cx_px
+            v = K.fy_px * p_cam[:, 1] / z + K.cy_px
+        inside = (
+            (z > ZNEAR_M)
+            & (z <= self.scenario.camera.max_depth_m)
+            & (u >= -0.5)
+            & (u <= K.width_px - 0.5)
+            & (v >= -0.5)
+            & (v <= K.height_px - 0.5)
+        )
+        seen = [i for i in np.flatnonzero(inside) if self.line_of_sight(p_wc, pts[i])]
+        out: FloatArray = p_cam[seen]
+        return out
 
     def human_visible_geometric(self, uav_id: str) -> bool:
         """Worker's torso centre (as last posed) inside the camera frustum (image bounds, depth
