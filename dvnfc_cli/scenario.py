@@ -99,6 +99,9 @@ _METRIC_RANGE: dict[str, tuple[float, float]] = {
 UNIFORMS: tuple[str, ...] = tuple(UNIFORM_RGB)
 MAX_IMAGE_SIDE_PX = 8192
 """Largest camera image side: MuJoCo's offscreen buffer (and a 16-bit PNG frame) stays sane."""
+MIN_IMAGE_SIDE_PX = 16
+"""Smallest camera image side: a 1x1 camera ran and never saw anything (the worker is a blob of
+at least `detector.min_area_px`, 20 px, and the detector's opening and closing need room)."""
 FAILURE_MODES: tuple[str, ...] = ("hold", "land")
 _NAME_RE = re.compile(r"[a-z0-9_]+")
 MAX_NAME_LEN = 64
@@ -334,13 +337,14 @@ def _convert_dict(value: Any, tp: Any, path: str) -> dict[str, Any]:
 # Semantic validation of a structurally valid Scenario
 # ---------------------------------------------------------------------------------------------
 
-# (path, rule): "pos" > 0, "nonneg" >= 0, "ge1" >= 1. Tuple values are checked per element.
+# (path, rule): "pos" > 0, "nonneg" >= 0, "ge1" >= 1, "image_side" >= MIN_IMAGE_SIDE_PX. Tuple
+# values are checked per element.
 _BOUNDS: tuple[tuple[str, str], ...] = (
     ("duration_s", "pos"),
     ("seed", "nonneg"),
     ("human.torso_height_m", "pos"),
-    ("camera.width_px", "ge1"),
-    ("camera.height_px", "ge1"),
+    ("camera.width_px", "image_side"),
+    ("camera.height_px", "image_side"),
     ("camera.rate_hz", "pos"),
     ("camera.max_depth_m", "pos"),
     ("camera.depth_step_b_per_m", "nonneg"),
@@ -437,6 +441,7 @@ _RULES: dict[str, tuple[Callable[[float], bool], str]] = {
     "pos": (lambda v: v > 0, "> 0"),
     "nonneg": (lambda v: v >= 0, ">= 0"),
     "ge1": (lambda v: v >= 1, ">= 1"),
+    "image_side": (lambda v: v >= MIN_IMAGE_SIDE_PX, f">= {MIN_IMAGE_SIDE_PX}"),
 }
 
 
@@ -1397,8 +1402,8 @@ _KEY_DOCS: dict[str, str] = {
     f"than {UAV_REST_HEIGHT_M} m (the body's height standing on its feet) stands the UAV on the "
     "ground there.",
     "camera": "Each UAV's forward RGB-D camera.",
-    "camera.width_px": f"Image width (at most {MAX_IMAGE_SIDE_PX}).",
-    "camera.height_px": f"Image height (at most {MAX_IMAGE_SIDE_PX}).",
+    "camera.width_px": f"Image width ({MIN_IMAGE_SIDE_PX} to {MAX_IMAGE_SIDE_PX}).",
+    "camera.height_px": f"Image height ({MIN_IMAGE_SIDE_PX} to {MAX_IMAGE_SIDE_PX}).",
     "camera.vfov_deg": "Vertical field of view.",
     "detector": "The uniform's colour-blob detector.",
     "detector.min_area_px": "Smallest blob area that counts as a detection.",
