@@ -98,7 +98,7 @@ class Transit:
         self.waypoints_m: FloatArray = points
         self._waypoints_free: np.ndarray | None = None
         """Waypoint-to-waypoint visibility, once it was needed."""
-        self._goal: FloatArray | None = None
+        self._goal: tuple[float, float, float] | None = None
         """The goal of the last test, and its answer (None: the goal itself) and time."""
         self._via: FloatArray | None = None
         self._t_s = -np.inf
@@ -112,17 +112,21 @@ class Transit:
         object) when the straight way is clear, else the next waypoint."""
         if len(self.geometry) == 0 or self.clearance_m <= 0.0:
             return goal_m
-        last = self._goal
-        due = (
-            last is None
-            or t_s - self._t_s >= REPLAN_S
-            or float(np.linalg.norm(goal_m - last)) >= GOAL_MOVED_M
-            or (self._via is not None and float(np.linalg.norm(p_world_m - self._via)) < REACHED_M)
-        )
+        last, via = self._goal, self._via
+        # plain floats: this runs for every UAV at every control tick
+        due = last is None or t_s - self._t_s >= REPLAN_S
+        if not due:
+            assert last is not None
+            dx, dy, dz = float(goal_m[0]) - last[0], float(goal_m[1]) - last[1], float(goal_m[2]) - last[2]
+            due = dx * dx + dy * dy + dz * dz >= GOAL_MOVED_M * GOAL_MOVED_M
+        if not due and via is not None:
+            dx, dy = float(p_world_m[0]) - via[0], float(p_world_m[1]) - via[1]
+            dz = float(p_world_m[2]) - via[2]
+            due = dx * dx + dy * dy + dz * dz < REACHED_M * REACHED_M
         if due:
-            self._goal = np.array(goal_m, dtype=float)
+            self._goal = (float(goal_m[0]), float(goal_m[1]), float(goal_m[2]))
             self._t_s = t_s
-            self._via = self._plan(np.asarray(p_world_m, dtype=float), self._goal)
+            self._via = self._plan(np.asarray(p_world_m, dtype=float), np.array(self._goal))
         if self._via is None:
             return goal_m
         self.ticks += 1
