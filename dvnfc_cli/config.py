@@ -232,15 +232,16 @@ class ControllerConfig:
     keeps counting as a viewer where it last announced itself (right for a lost link: it goes on
     following the worker, and dropping it lets the others bunch up behind him)."""
     link_loss_s: float | None = 1.0
-    """When no teammate at all has been heard for this long, this UAV takes its own link to be
-    down (not every teammate failed at once): each teammate's last announced position (its
-    intent, else its position) is then taken to have moved with the worker since it was heard
-    (this UAV's fused estimate now minus the one it had then; the sender's, if it had none), for
-    the separation and observation terms. The team keeps its bearings round a walking worker
-    instead of planning against teammates left behind where they last spoke (two UAVs re-formed
-    onto the same free bearing and touched). While some teammate is still heard, a silent one
-    stays where it last announced itself (a UAV that failed holds or lands). None: always as
-    announced."""
+    """When no teammate at all has been heard for this long, a UAV with several teammates takes
+    its own link to be down (they did not all fail at once): each teammate's last announced
+    position (its intent, else its position) is moved as the worker has since it was heard (this
+    UAV's fused estimate now minus the one it had then; the sender's, if it had none), for the
+    separation and observation terms. Left where they last spoke, two UAVs re-formed onto the
+    same free bearing round a worker who walked away and touched. A lone teammate's silence is as
+    likely a failure (it holds or lands): the separation keeps this UAV from both its moved and
+    its announced position (moved only, the survivor of a pair flew at its failed teammate).
+    While some teammate is still heard, a silent one stays where it last announced itself.
+    None: always as announced."""
     search_yaw_rate_dps: float = 30.0
     """While a UAV has no estimate of the worker at all (none of its own, none from a teammate),
     from `sim.approach_s` on it turns in place at this rate to look for him (a turn in 12 s);

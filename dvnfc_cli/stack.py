@@ -31,6 +31,9 @@ from dvnfc_cli.records import (
     TeammateMessage,
 )
 
+ANNOUNCED_SUFFIX = "@announced"
+"""Key suffix of a silent teammate's announced position beside its moved one (`teammates_now`)."""
+
 
 class OnboardStack:
     """Detector, local KF, fusion and formation controller of one UAV."""
@@ -82,16 +85,30 @@ class OnboardStack:
             self.teammates_heard_ns[msg.estimate.uav_id] = int(msg.received_ns)
             self._teammates_ref_m[msg.estimate.uav_id] = np.array(ref.x[:3], dtype=float)
 
-    def teammates_now(self, t_ns: int, x_h_world_m: FloatArray) -> dict[str, FloatArray]:
-        """Every known teammate where this UAV takes it to be at `t_ns`, the worker now at
-        `x_h_world_m`: as last announced, or moved as the worker has since it was heard once no
-        teammate has been heard for `controller.link_loss_s` (this UAV's link is down)."""
+    def teammates_now(
+        self, t_ns: int, x_h_world_m: FloatArray
+    ) -> tuple[dict[str, FloatArray], set[str] | None]:
+        """(every teammate where this UAV takes it to be at `t_ns`, the ids whose views count:
+        `viewers`), the worker now at `x_h_world_m`.
+
+        As last announced, until no teammate has been heard for `controller.link_loss_s`. Then
+        with several teammates this UAV takes its own link to be down (they did not all fail at
+        once): each is moved as the worker has since it spoke, following him as this UAV does.
+        A lone teammate's silence is as likely a failure (it holds or lands where it was) as a
+        lost link: it is kept from both, moved under its id (its view) and where it announced
+        itself under `<id>ANNOUNCED_SUFFIX`."""
+        viewers = self.viewers(t_ns)
         silent_s = self.cfg.controller.link_loss_s
         heard = self.teammates_heard_ns
         if silent_s is None or not heard or (t_ns - max(heard.values())) * 1e-9 <= silent_s:
-            return self.teammates_p_world_m
+            return self.teammates_p_world_m, viewers
         x_h = np.asarray(x_h_world_m, dtype=float)[:3]
-        return {k: p + (x_h - self._teammates_ref_m[k]) for k, p in self.teammates_p_world_m.items()}
+        out = {k: p + (x_h - self._teammates_ref_m[k]) for k, p in self.teammates_p_world_m.items()}
+        if len(out) > 1:
+            return out, viewers
+        ids = set(out)
+        out.update({k + ANNOUNCED_SUFFIX: p for k, p in self.teammates_p_world_m.items()})
+        return out, ids if viewers is None else viewers & ids
 
     def viewers(self, t_ns: int) -> set[str] | None:
         """Teammates heard within `controller.viewer_timeout_s` before `t_ns` (None: all)."""
@@ -156,9 +173,7 @@ class OnboardStack:
         controller_ms: float | None = None
         if fused is not None and self.odom is not None:
             t0 = self._clock_s() if self._clock_s is not None else 0.0
-            desired = self.formation.on_estimate(
-                fused, self.odom, self.teammates_now(det.t_ns, fused.x), self.viewers(det.t_ns)
-            )
+            desired = self.formation.on_estimate(fused, self.odom, *self.teammates_now(det.t_ns, fused.x))
             if desired is not None:
                 self.last_desired = desired
             if desired is not None and self._clock_s is not None:

@@ -6,6 +6,7 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import itertools
 import math
 
 import mujoco
@@ -702,13 +703,38 @@ def test_a_view_of_his_legs_alone_is_detected_where_the_rendered_camera_sees_the
     look_at(world, "uav1", pose.feet_m + 2.5 * ahead + np.array([0.0, 0.0, 0.6]), pose.feet_m + 1.0 * ahead)
     in_view, _p = world.torso_in_view("uav1")
     assert not in_view
-    parts = world.body_in_view("uav1")
-    assert len(parts) >= 3  # legs, and the lower arms
+    placed, fraction = world.body_in_view("uav1", torso_seen=False)
+    assert placed is not None and 0.15 < fraction < 0.75  # legs, and the lower arms
     K = renderer.intrinsics
-    mean = parts.mean(axis=0)
-    uv = np.array([K.fx_px * mean[0] / mean[2] + K.cx_px, K.fy_px * mean[1] / mean[2] + K.cy_px])
+    uv = np.array([K.fx_px * placed[0] / placed[2] + K.cx_px, K.fy_px * placed[1] / placed[2] + K.cy_px])
     rgb, depth = renderer.render("uav1")
     blob = Detector(PROFILES["orange"], DetectorConfig()).find_blob(rgb, "rgb8", depth)
     assert blob is not None
     assert float(np.hypot(*(np.array(blob.centroid_px) - uv))) < 0.08 * K.height_px
+    world.reset()
+
+
+def test_all_of_him_in_view_is_his_torso_centre_and_a_cut_view_moves_it_smoothly(world: World) -> None:
+    """Facing him from 6 m: every body point seen, nothing to move. Tilting the camera up so
+    his legs leave the bottom of the image point by point, the placed point rises in steps
+    under 0.2 m (a left and a right point at one height leave together)."""
+    world.reset()
+    world.set_human(0.0)
+    pose = world.human_pose
+    torso = pose.torso_center_m
+    ahead = np.array([math.cos(pose.heading_rad), math.sin(pose.heading_rad), 0.0])
+    eye = torso + 6.0 * ahead + np.array([0.0, 0.0, 1.0])
+    look_at(world, "uav1", eye, torso)
+    assert world.body_in_view("uav1", torso_seen=True) == (None, 1.0)
+    heights = []
+    for up_m in np.linspace(0.0, 5.0, 101):  # looking ever higher above him: his feet leave first
+        look_at(world, "uav1", eye, torso + np.array([0.0, 0.0, up_m]))
+        in_view, _p = world.torso_in_view("uav1")
+        placed, _fraction = world.body_in_view("uav1", torso_seen=in_view)
+        if placed is None:
+            continue
+        R_wc, p_wc = world.camera_pose("uav1")
+        heights.append(float((R_wc @ placed + p_wc)[2] - torso[2]))
+    assert len(heights) > 5 and heights[-1] > 0.2  # with only his upper body left, it is above
+    assert max(abs(b - a) for a, b in itertools.pairwise(heights)) < 0.2
     world.reset()

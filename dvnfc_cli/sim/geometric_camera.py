@@ -1,13 +1,12 @@
 """`--camera geometric`: the worker projected analytically instead of rendered and detected.
 
-The torso centre is projected from the true camera pose (`World.torso_in_view`); where it is out
-of view or hidden, the mean of the body points the camera does see (`World.body_in_view`: legs
-under a steep camera, an arm past a beam) stands for it, as the centroid of what the rendered
-camera sees of the uniform does. Pixel and depth noise are drawn from the same model the
-detector's covariance assumes; the result goes through
-the detector's own world-side conversion (with the noisy odometry), so everything after the
-detector is unchanged.
-"""
+The torso centre is projected from the true camera pose (`World.torso_in_view`). Where part of
+his body is out of view or hidden (`World.body_in_view`: his legs under the image's edge, the
+walkway over his torso), the torso centre moves by how the mean of the body points seen differs
+from the mean of them all, as the centroid of the rendered camera's blob of the uniform does,
+and the blob is that fraction of the body's. Pixel and depth noise are drawn from the same model
+the detector's covariance assumes; the result goes through the detector's own world-side
+conversion (with the noisy odometry), so everything after the detector is unchanged."""
 
 from __future__ import annotations
 
@@ -41,9 +40,9 @@ class GeometricCamera:
     ) -> Detection:
         """The detection of the torso centre at `p_cam_m` (true, in the optical frame) if it is
         `visible`; the world side goes through the noisy odometry `odom`. With `seen_fraction`
-        under 1, `p_cam_m` is the mean of the body points the camera sees (the torso centre is
-        out of view or hidden), and the blob that fraction of the whole body's: none when that
-        is under the detector's `min_area_px`, as the rendered camera's detector would find."""
+        under 1 (part of him is out of view or hidden), the blob is that fraction of the whole
+        body's: none when that is under the detector's `min_area_px`, as the rendered camera's
+        detector would find."""
         # draw the noise whatever happens, so visibility does not shift the random stream
         noise = self.rng.normal(0.0, 1.0, 3)
         if not visible:

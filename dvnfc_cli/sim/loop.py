@@ -45,7 +45,8 @@ if TYPE_CHECKING:  # render.py imports MuJoCo's GL bindings: only the rendered c
 ODOM_TAU_S = 2.0
 """Correlation time of the odometry error (GPS/VIO-like drift)."""
 PARTIAL_VIEW_MAX = 0.99
-"""The blob fraction of a view without the torso centre, however many body points it has."""
+"""The blob fraction of a partial view (`World.body_in_view`) at most: its area is checked
+against the detector's min_area_px even with every body point seen (the torso centre hidden)."""
 
 
 @dataclass(frozen=True)
@@ -92,8 +93,6 @@ class Simulation:
         self.world = World(scenario)
         self.world.reset()
         self.human = HumanMotion(scenario.human, scenario.world.tower)
-        self.n_body_points = len(self.world.body_points_m())
-        """The worker's sampled body points (the geometric camera's partial views)."""
         self.renderer = None
         if options.camera == "rendered":
             from dvnfc_cli.sim.render import Renderer
@@ -215,11 +214,10 @@ class Simulation:
             step = stack.on_frame(frame)
         else:
             p_seen, seen_fraction, seen = p_cam, 1.0, gt_visible
-            if not gt_visible:  # what it sees of him, if not his torso centre
-                parts = self.world.body_in_view(uid)
-                if len(parts):
-                    p_seen, seen = parts.mean(axis=0), True
-                    seen_fraction = min(len(parts) / self.n_body_points, PARTIAL_VIEW_MAX)
+            placed, fraction = self.world.body_in_view(uid, torso_seen=gt_visible, torso_cam_m=p_cam)
+            if placed is not None:  # he is partly out of view or hidden
+                p_seen, seen = placed, True
+                seen_fraction = min(fraction, PARTIAL_VIEW_MAX)
             det = self.geo_cam.observe(
                 t_ns=t_ns,
                 uav_id=uid,

@@ -132,6 +132,9 @@ _LEG_POINTS_M = (0.25, 0.5, 0.68)
 """Distances from the hip down a leg (unscaled) of its sampled points."""
 _ARM_POINTS_M = (0.25, 0.5)
 """Distances from the shoulder down an arm (unscaled) of its sampled points."""
+BODY_RADIUS = 1.0
+"""Every point of `body_points_m` lies within this (unscaled) of the torso centre: the arms
+raised to climb reach 0.9."""
 
 
 # -- small helpers ----------------------------------------------------------------------------
@@ -572,6 +575,8 @@ class World:
         )
         """The worker's mocap body indices, in _MOCAP_PARTS order."""
         self._body_scale = float(scenario.human.torso_height_m)
+        self._body_points: tuple[HumanPose, FloatArray] | None = None
+        """`body_points_m` of the pose it was made for."""
         self._static_group = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)
         self._static_uav_group = np.array([1, 0, 1, 0, 0, 0], dtype=np.uint8)
         self._geomid = np.zeros(1, dtype=np.int32)
@@ -864,7 +869,11 @@ class World:
 
     def body_points_m(self) -> FloatArray:
         """(n, 3) points on the worker's uniform as last posed, world frame: the jacket, and each
-        leg and arm at a few places along it (limbs swung by the gait angles, as drawn)."""
+        leg and arm at a few places along it (limbs swung by the gait angles, as drawn).
+        Read-only, made once per pose."""
+        cached = self._body_points
+        if cached is not None and cached[0] is self.human_pose:
+            return cached[1]
         pose, b, s = self.human_pose, WORKER_BODY, self._body_scale
         c = pose.torso_center_m
         fx, fy = math.cos(pose.heading_rad), math.sin(pose.heading_rad)  # forward
@@ -885,22 +894,40 @@ class World:
             fwd, down = math.sin(pitch), math.cos(pitch)  # a limb swings forward by its pitch
             for r in along:
                 pts.append((jx + s * r * fwd * fx, jy + s * r * fwd * fy, jz - s * r * down))
-        return np.array(pts)
+        out = np.array(pts)
+        out.setflags(write=False)
+        self._body_points = (pose, out)
+        return out
 
-    def body_in_view(self, uav_id: str) -> FloatArray:
-        """(k, 3) of `body_points_m` in the UAV's optical frame that its camera sees: inside the
-        image, in depth range and with a free line of sight past the static world (the rendered
-        camera detects a worker whose torso centre is out of view or hidden by what it sees of
-        him: his legs under a steep camera, say)."""
+    def body_in_view(
+        self, uav_id: str, *, torso_seen: bool, torso_cam_m: FloatArray | None = None
+    ) -> tuple[FloatArray | None, float]:
+        """What the UAV's camera sees of the worker's body (`body_points_m`), when that is not
+        simply all of him: (where the detector would place his torso centre, in the optical
+        frame; the fraction of the points seen), or (None, fraction) when all are seen with the
+        torso centre (`torso_seen`: use it as is) or none is (fraction 0).
+
+        A point is seen inside the image and the depth range; with the torso centre hidden or out
+        of view also only with a free line of sight past the static world (with it in view, the
+        rays of the other points are taken to be free too: one ray per tick, not sixteen). The
+        placed point is the torso centre moved by how the seen points' mean differs from all
+        the points' mean: all of him, his torso centre; as his legs leave the image, it rises
+        point by point, as the centroid of the rendered camera's blob does.
+
+        `torso_cam_m` (the torso centre in the optical frame, with `torso_seen`) lets most calls
+        end at once: a body within BODY_RADIUS of its torso centre whose bounding sphere is in
+        view is all seen."""
+        K = self.intrinsics
+        if torso_seen and torso_cam_m is not None and self._sphere_in_view(torso_cam_m):
+            return None, 1.0
         R_wc, p_wc = self.camera_pose(uav_id)
         pts = self.body_points_m()
         p_cam = (pts - p_wc[None, :]) @ R_wc
-        K = self.intrinsics
         z = p_cam[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             u = K.fx_px * p_cam[:, 0] / z + K.cx_px
             v = K.fy_px * p_cam[:, 1] / z + K.cy_px
-        inside = (
+        seen = (
             (z > ZNEAR_M)
             & (z <= self.scenario.camera.max_depth_m)
             & (u >= -0.5)
@@ -908,9 +935,29 @@ class World:
             & (v >= -0.5)
             & (v <= K.height_px - 0.5)
         )
-        seen = [i for i in np.flatnonzero(inside) if self.line_of_sight(p_wc, pts[i])]
-        out: FloatArray = p_cam[seen]
-        return out
+        if not torso_seen:
+            for i in np.flatnonzero(seen):
+                seen[i] = self.line_of_sight(p_wc, pts[i])
+        n_seen = int(seen.sum())
+        if n_seen == 0 or (torso_seen and n_seen == len(pts)):
+            return None, n_seen / len(pts)
+        torso_cam = R_wc.T @ (np.asarray(self.human_pose.torso_center_m, dtype=np.float64) - p_wc)
+        placed: FloatArray = torso_cam + p_cam[seen].mean(axis=0) - p_cam.mean(axis=0)
+        return placed, n_seen / len(pts)
+
+    def _sphere_in_view(self, c_cam_m: FloatArray) -> bool:
+        """Is the worker's bounding sphere (BODY_RADIUS, scaled, about his torso centre at
+        `c_cam_m` in the optical frame) inside the image and the depth range? (Plain floats.)"""
+        K, r = self.intrinsics, BODY_RADIUS * self._body_scale
+        x, y, z = float(c_cam_m[0]), float(c_cam_m[1]), float(c_cam_m[2])
+        if not (z - r > ZNEAR_M and z + r <= self.scenario.camera.max_depth_m):
+            return False
+        # the sphere's image lies within its projected centre +- f r / (z - r) on each axis
+        du, dv = K.fx_px * r / (z - r), K.fy_px * r / (z - r)
+        u, v = K.fx_px * x / z + K.cx_px, K.fy_px * y / z + K.cy_px
+        return (
+            u - du >= -0.5 and u + du <= K.width_px - 0.5 and v - dv >= -0.5 and v + dv <= K.height_px - 0.5
+        )
 
     def human_visible_geometric(self, uav_id: str) -> bool:
         """Worker's torso centre (as last posed) inside the camera frustum (image bounds, depth

@@ -100,6 +100,7 @@ controller:
   search_heights_m: [0.0, 3.0, 6.0]
   avoid_radius_m: 2.0
   avoid_horizon_s: 2.0
+  plan_transit: true
 tracker:
   rate_hz: 100.0
   horizon_s: 2.0

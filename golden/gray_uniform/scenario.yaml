@@ -95,7 +95,12 @@ controller:
   los_trim_m: 1.0
   lead_s: 0.5
   viewer_timeout_s: null
+  link_loss_s: 1.0
   search_yaw_rate_dps: 30.0
+  search_heights_m: [0.0, 3.0, 6.0]
+  avoid_radius_m: 2.0
+  avoid_horizon_s: 2.0
+  plan_transit: true
 tracker:
   rate_hz: 100.0
   horizon_s: 2.0
