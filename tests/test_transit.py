@@ -12,10 +12,15 @@ import pytest
 from cli_run import geometric_metrics
 
 from dvnfc_cli.core.obstacles import Box, WorldGeometry
-from dvnfc_cli.core.transit import REACHED_M, STRAIGHT_SLACK_M, Transit, takeoff_point
+from dvnfc_cli.core.transit import GROUND_M, REACHED_M, STRAIGHT_SLACK_M, Roadmap, Transit, takeoff_point
 
 WALL = WorldGeometry((Box((0.0, 0.0, 3.0), (0.5, 4.0, 3.0)),))
 """A wall 1 m thick, 8 m wide and 6 m high across the x axis."""
+
+
+def _transit(geometry: WorldGeometry) -> Transit:
+    """A UAV's transit with 1.5 m clearance and minimum altitude, a 0.35 m collision sphere."""
+    return Transit(Roadmap(geometry, 1.5), 1.5, 0.35)
 
 
 def _fly(transit: Transit, p0: list[float], goal: list[float], speed_mps: float = 1.0) -> FloatArray:
@@ -38,15 +43,15 @@ FloatArray = np.ndarray
 
 
 def test_a_clear_straight_way_is_the_goal_itself() -> None:
-    t = Transit(WALL, 1.5, 1.5)
+    t = _transit(WALL)
     goal = np.array([-3.0, 6.0, 3.0])  # beside the wall, not through it
     assert t.waypoint(0.0, np.array([-3.0, -6.0, 3.0]), goal) is goal
     assert t.plans == 0 and t.ticks == 0
-    assert Transit(WorldGeometry(()), 1.5, 1.5).waypoint(0.0, np.zeros(3), goal) is goal
+    assert _transit(WorldGeometry(())).waypoint(0.0, np.zeros(3), goal) is goal
 
 
 def test_a_way_through_the_wall_goes_round_it_and_keeps_the_clearance() -> None:
-    t = Transit(WALL, 1.5, 1.5)
+    t = _transit(WALL)
     path = _fly(t, [4.0, 0.0, 3.0], [-4.0, 0.0, 3.0])
     np.testing.assert_allclose(path[-1], [-4.0, 0.0, 3.0])  # got there
     d = WALL.distances_m(path)
@@ -64,12 +69,12 @@ def test_a_straight_way_a_little_inside_the_clearance_round_an_edge_is_flown_str
     goes round."""
     p = np.array([2.1, 3.5, 3.0])
     near, nearer = np.array([1.5, 5.3, 3.0]), np.array([1.2, 5.4, 3.0])
-    assert Transit(WALL, 1.5, 1.5).waypoint(0.0, p, near) is near
-    assert Transit(WALL, 1.5, 1.5).waypoint(0.0, p, nearer) is not nearer
+    assert _transit(WALL).waypoint(0.0, p, near) is near
+    assert _transit(WALL).waypoint(0.0, p, nearer) is not nearer
 
 
 def test_the_way_round_is_re_planned_as_the_goal_moves() -> None:
-    t = Transit(WALL, 1.5, 1.5)
+    t = _transit(WALL)
     p = np.array([4.0, 0.0, 3.0])
     first = t.waypoint(0.0, p, np.array([-4.0, 0.0, 3.0]))
     assert not np.allclose(first, [-4.0, 0.0, 3.0])
@@ -78,23 +83,24 @@ def test_the_way_round_is_re_planned_as_the_goal_moves() -> None:
 
 
 def test_a_uav_near_a_box_can_still_leave_and_inside_one_the_goal_stands() -> None:
-    t = Transit(WALL, 1.5, 1.5)
+    t = _transit(WALL)
     near = np.array([0.9, 0.0, 3.0])  # 0.4 m from the wall's face
     away = np.array([5.0, 0.0, 3.0])
     assert t.waypoint(0.0, near, away) is away
     inside = np.array([0.2, 0.0, 3.0])
     goal = np.array([-4.0, 0.0, 3.0])
-    assert Transit(WALL, 1.5, 1.5).waypoint(0.0, inside, goal) is goal
+    assert _transit(WALL).waypoint(0.0, inside, goal) is goal
 
 
-def test_no_waypoint_is_taken_below_the_floor() -> None:
-    t = Transit(WALL, 1.5, 1.5)
-    assert t.waypoints_m[:, 2].min() >= 0.5
-    assert all(t.waypoints_m[:, 2] >= 0.5)
+def test_no_waypoint_is_below_the_ground_margin_and_a_long_edge_has_few() -> None:
+    rm = Roadmap(WALL, 1.5)
+    assert rm.waypoints_m[:, 2].min() >= GROUND_M
+    wire = WorldGeometry((Box((0.0, 0.0, 10.0), (100.0, 0.05, 0.05)),))  # a 200 m power line
+    assert len(Roadmap(wire, 1.5).waypoints_m) <= 8 + 4 * 6 + 8 * 2
 
 
 def test_a_waypoint_about_reached_is_passed() -> None:
-    t = Transit(WALL, 1.5, 1.5)
+    t = _transit(WALL)
     goal = np.array([-4.0, 0.0, 3.0])
     wp = t.waypoint(0.0, np.array([4.0, 0.0, 3.0]), goal).copy()
     there = wp + np.array([0.0, 0.0, 0.5 * REACHED_M])
@@ -144,3 +150,15 @@ def test_uavs_behind_the_tower_fly_round_it(tmp_path: Path) -> None:
     assert metrics["false"]["collisions"] > 0 and metrics["false"]["min_obstacle_clearance_m"] < 0.1
     assert metrics["true"]["collisions"] == 0 and metrics["true"]["min_obstacle_clearance_m"] > 1.0
     assert metrics["true"]["visibility_any"] > 0.99
+
+
+def test_a_uav_under_a_low_roof_leaves_at_its_own_height() -> None:
+    """A roof 1.8 m up over a UAV that took off to 0.3 m: every corner round it is under the
+    floor, but the way out at the UAV's own height is not; it comes no nearer the roof than it
+    started, less the straight way's slack."""
+    roof = WorldGeometry((Box((0.0, 0.0, 2.0), (3.0, 3.0, 0.2)),))
+    t = _transit(roof)
+    path = _fly(t, [0.0, 0.0, 0.3], [0.0, 9.0, 3.0])
+    np.testing.assert_allclose(path[-1], [0.0, 9.0, 3.0])
+    assert roof.distances_m(path).min() >= 1.5 - 0.05 - STRAIGHT_SLACK_M - 1e-6
+    assert t.plans >= 1

@@ -33,7 +33,8 @@ CORNER_SLACK_M = 0.3
 """Waypoints sit on the edges of the boxes grown by the clearance plus this (the tracker cuts
 a corner a little)."""
 FLOOR_M = 0.5
-"""Waypoints are no lower than this (or `min_altitude_m`, if lower): out from under a walkway."""
+"""A plan's waypoints are no lower than this, `min_altitude_m`, the UAV or its goal, whichever
+is lowest (a UAV that took off under a low roof leaves at its own height)."""
 REPLAN_S = 0.5
 """Longest time between two tests of the way to an unchanged goal."""
 GOAL_MOVED_M = 0.25
@@ -42,6 +43,12 @@ REACHED_M = 0.75
 """Within this of its waypoint the UAV plans its next leg."""
 EDGE_STEP_M = 1.5
 """Spacing of the waypoints along a grown box's edges."""
+MAX_EDGE_POINTS = 6
+"""Waypoints inside one edge at most (a long box gets them farther apart)."""
+GROUND_M = 0.2
+"""No waypoint is lower than this."""
+BODY_GAP_M = 0.1
+"""A straight way keeps at least the UAV's collision radius and this from the geometry."""
 SAMPLE_M = 0.2
 STRAIGHT_SLACK_M = 0.25
 """A straight way that comes at most this much nearer than the clearance is flown straight: a
@@ -62,7 +69,8 @@ def _linf_m(geometry: WorldGeometry, points_m: FloatArray) -> FloatArray:
 
 def _waypoints(geometry: WorldGeometry, grow_m: float) -> FloatArray:
     """The corners of every box grown by `grow_m`, and points along its twelve edges at most
-    `EDGE_STEP_M` apart: a shortest way round a box bends over an edge, not only at a corner."""
+    `EDGE_STEP_M` apart (at most MAX_EDGE_POINTS on an edge: a 200 m wire is not 130 points): a
+    shortest way round a box bends over an edge, not only at a corner."""
     out = []
     signs = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))  # (8, 3)
     for c, h0 in zip(geometry.centers_m, geometry.half_sizes_m, strict=True):
@@ -70,7 +78,7 @@ def _waypoints(geometry: WorldGeometry, grow_m: float) -> FloatArray:
         corners = c[None, :] + signs * h[None, :]
         out.append(corners)
         for axis in range(3):  # the four edges along this axis
-            n = math.ceil(2.0 * h[axis] / EDGE_STEP_M)
+            n = min(math.ceil(2.0 * h[axis] / EDGE_STEP_M), MAX_EDGE_POINTS + 1)
             if n < 2:
                 continue
             f = np.linspace(-1.0, 1.0, n + 1)[1:-1]
@@ -81,23 +89,63 @@ def _waypoints(geometry: WorldGeometry, grow_m: float) -> FloatArray:
     return np.vstack(out) if out else np.zeros((0, 3))
 
 
+def _at_heights(geometry: WorldGeometry, grow_m: float, heights_m: tuple[float, ...]) -> FloatArray:
+    """Points on the vertical edges of every box grown by `grow_m` at these heights (where the
+    grown box reaches them): the way round a box at the UAV's or its goal's own height."""
+    c, h = geometry.centers_m, geometry.half_sizes_m + grow_m
+    out = []
+    for z in heights_m:
+        reach = (c[:, 2] - h[:, 2] <= z) & (z <= c[:, 2] + h[:, 2])
+        for sx, sy in ((-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)):
+            pts = np.column_stack([c[:, 0] + sx * h[:, 0], c[:, 1] + sy * h[:, 1], np.full(len(c), z)])
+            out.append(pts[reach])
+    return np.vstack(out) if out else np.zeros((0, 3))
+
+
+class Roadmap:
+    """The waypoints round one world's geometry and which of them see each other, shared by
+    every UAV's `Transit` (a row of visibility is computed the first time a plan needs it)."""
+
+    def __init__(self, geometry: WorldGeometry, clearance_m: float) -> None:
+        self.geometry = geometry
+        self.clearance_m = float(clearance_m)
+        self.grow_m = self.clearance_m + CORNER_SLACK_M
+        points = _waypoints(geometry, self.grow_m) if len(geometry) else np.zeros((0, 3))
+        self.waypoints_m: FloatArray = self.usable(points, GROUND_M)
+        self._rows: dict[int, np.ndarray] = {}
+
+    def usable(self, points_m: FloatArray, floor_m: float) -> FloatArray:
+        """The points at least `floor_m` up and `clearance_m` (per axis) clear of every box."""
+        if len(points_m) == 0 or len(self.geometry) == 0:
+            return points_m
+        keep = (points_m[:, 2] >= floor_m) & (_linf_m(self.geometry, points_m) >= self.clearance_m)
+        out: FloatArray = points_m[keep]
+        return out
+
+    def row(self, i: int) -> np.ndarray:
+        """Which waypoints waypoint i sees, clear of the boxes grown by `clearance_m` (each
+        waypoint keeps the clearance itself)."""
+        r = self._rows.get(i)
+        if r is None:
+            w = self.waypoints_m
+            r = ~self.geometry.segments_blocked(w[i], w, shrink_m=-self.clearance_m)
+            r[i] = False
+            self._rows[i] = r
+        return r
+
+
 class Transit:
     """One UAV's way to its goal: `waypoint(...)` is the goal itself, or the next waypoint round
     the geometry in between."""
 
-    def __init__(self, geometry: WorldGeometry, clearance_m: float, min_altitude_m: float) -> None:
-        self.geometry = geometry
-        self.clearance_m = float(clearance_m)
-        points = (
-            _waypoints(geometry, self.clearance_m + CORNER_SLACK_M) if len(geometry) else np.zeros((0, 3))
-        )
-        if len(points):  # none under the floor, none inside (or too near) another box
-            floor_m = min(float(min_altitude_m), FLOOR_M)
-            keep = (points[:, 2] >= floor_m) & (_linf_m(geometry, points) >= self.clearance_m)
-            points = points[keep]
-        self.waypoints_m: FloatArray = points
-        self._waypoints_free: np.ndarray | None = None
-        """Waypoint-to-waypoint visibility, once it was needed."""
+    def __init__(self, roadmap: Roadmap, min_altitude_m: float, body_radius_m: float = 0.0) -> None:
+        self.roadmap = roadmap
+        self.geometry = roadmap.geometry
+        self.clearance_m = roadmap.clearance_m
+        self.min_altitude_m = float(min_altitude_m)
+        self.body_floor_m = float(body_radius_m) + BODY_GAP_M
+        """No straight way is taken nearer the geometry than this (the UAV's sphere and a gap),
+        unless the UAV or its goal already is."""
         self._goal: tuple[float, float, float] | None = None
         """The goal of the last test, and its answer (None: the goal itself) and time."""
         self._via: FloatArray | None = None
@@ -135,80 +183,78 @@ class Transit:
     def _plan(self, p: FloatArray, g: FloatArray) -> FloatArray | None:
         """None when the segment p -> g is clear (or no way round is), else the next waypoint."""
         ends = np.stack([p, g])
-        if self._straight_clear(p, g, self._margin(self.geometry.distances_m(ends))):
-            return None
+        d_ends = self.geometry.distances_m(ends)
+        near = min(float(d_ends[0]), float(d_ends[1])) - _EPS_M  # what the UAV or its goal has
+        margin = min(self.clearance_m, near)
+        if near < 0.0 or self._straight_clear(
+            p, g, max(margin - STRAIGHT_SLACK_M, min(self.body_floor_m, near))
+        ):
+            return None  # clear; or from inside a box (or to one) there is no way round
         # the way round: segments against the boxes grown by the margin on every side (a fast
         # slab test, a little stricter than the distance near a box's edges and corners)
-        margin = self._margin(_linf_m(self.geometry, ends))
+        margin = min(self.clearance_m, float(_linf_m(self.geometry, ends).min()) - _EPS_M)
         if margin < 0.0:
             return None
         self.plans += 1
-        # waypoints the UAV has about reached are passed: the way goes on from here
-        ahead = np.linalg.norm(self.waypoints_m - p[None, :], axis=1) >= REACHED_M
-        nodes = np.vstack([p[None, :], g[None, :], self.waypoints_m[ahead]])
-        n = len(nodes)
-        # visibility: p and g to everything, the waypoints among themselves (computed once)
-        cut = self.geometry.segments_blocked(
-            np.repeat(nodes[:2], n, axis=0), np.tile(nodes, (2, 1)), shrink_m=-margin
-        ).reshape(2, n)
-        free = np.zeros((n, n), dtype=bool)
-        free[:2, :] = ~cut
-        free[:, :2] = ~cut.T
-        free[2:, 2:] = self._visibility()[np.ix_(ahead, ahead)]
-        np.fill_diagonal(free, False)
-        dist = np.linalg.norm(nodes[:, None, :] - nodes[None, :, :], axis=2)
-        first = _first_step(free, dist)
+        rm = self.roadmap
+        floor_m = min(self.min_altitude_m, FLOOR_M, float(p[2]), float(g[2]))
+        # waypoints under the UAV's floor or about reached are left out: the way goes on from here
+        static = rm.waypoints_m
+        use = (static[:, 2] >= floor_m) & (np.linalg.norm(static - p[None, :], axis=1) >= REACHED_M)
+        extra = rm.usable(_at_heights(self.geometry, rm.grow_m, (float(p[2]), float(g[2]))), GROUND_M)
+        extra = extra[np.linalg.norm(extra - p[None, :], axis=1) >= REACHED_M]
+        planned = np.flatnonzero(use)
+        nodes = np.vstack([p[None, :], g[None, :], extra, static[planned]])
+        first = _first_step(nodes, 2 + len(extra), planned, rm, margin)
         return None if first is None else nodes[first].copy()
 
-    def _margin(self, d_ends_m: FloatArray) -> float:
-        """The clearance a segment between two points at these distances from the geometry must
-        keep: `clearance_m`, or a little less than the nearer of them."""
-        return min(self.clearance_m, float(d_ends_m[0]) - _EPS_M, float(d_ends_m[1]) - _EPS_M)
-
-    def _straight_clear(self, p: FloatArray, g: FloatArray, margin: float) -> bool:
-        """Does every point of p -> g (sampled every SAMPLE_M) keep `margin` from the geometry,
-        less STRAIGHT_SLACK_M?"""
-        if margin < 0.0:
-            return True  # from inside a box (or to one) there is no way round: the goal stands
+    def _straight_clear(self, p: FloatArray, g: FloatArray, keep_m: float) -> bool:
+        """Does every point of p -> g (sampled every SAMPLE_M) keep `keep_m` from the geometry?"""
         n = max(2, math.ceil(float(np.linalg.norm(g - p)) / SAMPLE_M) + 1)
         points = p[None, :] + np.linspace(0.0, 1.0, n)[:, None] * (g - p)[None, :]
-        return bool(self.geometry.distances_m(points).min() >= margin - STRAIGHT_SLACK_M)
-
-    def _visibility(self) -> np.ndarray:
-        """Which waypoints see each other, clear of the boxes grown by `clearance_m` (computed once:
-        they do not move, and each keeps the clearance itself)."""
-        if self._waypoints_free is None:
-            c = self.waypoints_m
-            m = len(c)
-            i, j = np.triu_indices(m, k=1)
-            blocked = self.geometry.segments_blocked(c[i], c[j], shrink_m=-self.clearance_m)
-            free = np.zeros((m, m), dtype=bool)
-            free[i[~blocked], j[~blocked]] = True
-            self._waypoints_free = free | free.T
-        return self._waypoints_free
+        return bool(self.geometry.distances_m(points).min() >= keep_m)
 
 
-def _first_step(free: np.ndarray, dist: FloatArray) -> int | None:
-    """Dijkstra from node 0 to node 1 over the `free` edges: the node after 0 on the shortest
-    path, None if there is none."""
-    n = len(free)
+def _first_step(
+    nodes: FloatArray, n_own: int, static_ids: np.ndarray, roadmap: Roadmap, margin_m: float
+) -> int | None:
+    """A* from node 0 (the UAV) to node 1 (its goal) over `nodes`: the plan's own ones first (the
+    UAV, its goal, the points at their heights: their edges tested against the boxes grown by
+    `margin_m`), then the roadmap's waypoints `static_ids` (edges among them from the roadmap).
+    The node after 0 on the shortest way, None if there is none. Edges are tested only from the
+    nodes the search expands (a row each), not between every pair."""
+    n = len(nodes)
+    goal = nodes[1]
+    h = np.linalg.norm(nodes - goal[None, :], axis=1)  # straight-line heuristic: admissible
     best = np.full(n, np.inf)
     best[0] = 0.0
     prev = np.full(n, -1)
-    heap = [(0.0, 0)]
     done = np.zeros(n, dtype=bool)
+    heap = [(float(h[0]), 0)]
+    own = nodes[:n_own]
+    to_static = np.full(len(roadmap.waypoints_m), -1)
+    to_static[static_ids] = np.arange(n_own, n)
+    geometry = roadmap.geometry
     while heap:
-        d, i = heapq.heappop(heap)
+        _f, i = heapq.heappop(heap)
         if done[i]:
             continue
         done[i] = True
         if i == 1:
             break
-        for j in np.flatnonzero(free[i] & ~done):
-            nd = d + float(dist[i, j])
+        free = np.zeros(n, dtype=bool)
+        free[:n_own] = ~geometry.segments_blocked(nodes[i], own, shrink_m=-margin_m)
+        if i < n_own:
+            free[n_own:] = ~geometry.segments_blocked(nodes[i], nodes[n_own:], shrink_m=-margin_m)
+        else:
+            seen = roadmap.row(int(static_ids[i - n_own])) & (to_static >= 0)
+            free[to_static[seen]] = True
+        free[i] = False
+        for j in np.flatnonzero(free & ~done):
+            nd = best[i] + float(np.linalg.norm(nodes[j] - nodes[i]))
             if nd < best[j]:
                 best[j], prev[j] = nd, i
-                heapq.heappush(heap, (nd, int(j)))
+                heapq.heappush(heap, (nd + float(h[j]), int(j)))
     if not np.isfinite(best[1]):
         return None
     k = 1

@@ -25,7 +25,7 @@ from dvnfc_cli.core.avoidance import Avoidance
 from dvnfc_cli.core.flight import FlightController
 from dvnfc_cli.core.obstacles import world_geometry
 from dvnfc_cli.core.search import HeightSearch
-from dvnfc_cli.core.transit import Transit, takeoff_point
+from dvnfc_cli.core.transit import Roadmap, Transit, takeoff_point
 from dvnfc_cli.core.warmup import load_kernels
 from dvnfc_cli.gil import short_switch_interval
 from dvnfc_cli.io.images import decode_compressed, depth_mm_to_m, encode_compressed
@@ -131,10 +131,11 @@ class Simulation:
             )
             for u in scenario.uavs
         }
+        roadmap = Roadmap(geometry, ctrl.min_clearance_m) if ctrl.plan_transit else None
         self.transit = {
-            u.id: Transit(geometry, ctrl.min_clearance_m, ctrl.min_altitude_m)
+            u.id: Transit(roadmap, ctrl.min_altitude_m, scenario.uav_model.collision_radius_m)
             for u in scenario.uavs
-            if ctrl.plan_transit
+            if roadmap is not None
         }
         self.detour_from: dict[str, FloatArray] = {}
         """The goal a UAV flying by a waypoint round the geometry (core.transit) or steering
