@@ -6,11 +6,15 @@ The MPC tracker flies straight at its goal and knows no obstacles; the formation
 started on the far side of the tower from the worker flew into the lattice and stuck there, one
 taking off under a walkway climbed into it. So whenever the goal has moved by `GOAL_MOVED_M`,
 every `REPLAN_S` and near a waypoint, the segment from the UAV to its goal is tested against the
-geometry's boxes (core.obstacles) grown by `clearance_m`. Where it is cut, the shortest path
-over the edges of the boxes grown by `CORNER_SLACK_M` more (a visibility graph; Dijkstra)
-gives the next waypoint, which the tracker flies to instead. Waypoints lower than `FLOOR_M` are
-not used. A UAV (or a goal) already nearer a box than `clearance_m` is tested with that
-nearness instead, so it can always leave; inside a box, or with no way round, the goal stands.
+geometry's boxes (core.obstacles) at `clearance_m` (less `STRAIGHT_SLACK_M`, never nearer than
+the UAV's collision radius and `BODY_GAP_M`). Where it is cut, the shortest way over the edges
+of the boxes grown by `CORNER_SLACK_M` more gives the next waypoint, which the tracker flies to
+instead: an A* search over a visibility graph whose nodes are the world's `Roadmap` (corners
+and edge points, shared by every UAV) and the points on the boxes' vertical edges at the UAV's
+and its goal's heights, and whose edges are tested a row at a time as the search expands a
+node. A plan's waypoints are no lower than `FLOOR_M` or the UAV itself. A UAV (or a goal)
+already nearer a box than `clearance_m` is tested with that nearness instead, so it can always
+leave; inside a box, or with no way round, the goal stands.
 
 `takeoff_point` caps a take-off climb under a walkway or an obstacle `clearance_m` below it.
 
