@@ -412,9 +412,12 @@ def test_without_a_detector_profile_the_detector_looks_for_the_uniforms_colour(t
 
 
 def test_every_trajectory_file_is_written_even_without_poses(tmp_path: Path) -> None:
-    """A run in which no UAV ever published an estimate (here: too short for one) left out
-    `<uav>_human_est.tum`, which SPEC's run directory lists: now it is there, header only."""
-    code, _o, err = _simulate(_base(tmp_path, duration=0.02), tmp_path / "run")
+    """A run in which no UAV ever published an estimate (here: too short for one to fly within
+    the cameras' 1 m range of the worker) left out `<uav>_human_est.tum`, which SPEC's run
+    directory lists: now it is there, header only."""
+    code, _o, err = _simulate(
+        _base(tmp_path, duration=0.02), tmp_path / "run", "--set", "camera.max_depth_m=1"
+    )
     assert code in (0, 1), err
     names = sorted(p.name for p in (tmp_path / "run" / "trajectories").iterdir())
     assert names == ["human_gt.tum", "uav1.tum", "uav1_human_est.tum", "uav2.tum", "uav2_human_est.tum"]
