@@ -264,9 +264,9 @@ class ControllerConfig:
     """How far ahead the closest approach to a teammate is predicted."""
     plan_transit: bool = True
     """Transit round the world geometry (core.transit): a UAV whose straight way to its goal
-    passes within min_clearance_m of the tower, a walkway or an obstacle flies by way of the
-    corners of their boxes instead (shortest way round), and a take-off under a walkway or an
-    obstacle stops min_clearance_m below it. False: straight at the goal, as the tracker alone
+    passes within min_clearance_m of the tower, a walkway or an obstacle flies the shortest way
+    round the edges of their boxes instead, and a take-off under a walkway or an obstacle stops
+    min_clearance_m below it. False: straight at the goal, as the tracker alone
     flies (it knows no obstacles). A flight behaviour of the closed loop: the stack's outputs do
     not change."""
 

@@ -57,7 +57,7 @@ class GeometricCamera:
         d += float(depth_sigma_m(d, self.cam)) * noise[2]
         if not (0.0 <= u <= K.width_px - 1 and 0.0 <= v <= K.height_px - 1) or d <= 0.0:
             return Detection(t_ns, uav_id, None, None, None)
-        # apparent size of a 0.45 m x 0.7 m torso, for the record only
+        # apparent size of a 0.45 m x 0.7 m torso: the blob's record, and a partial view's area
         w_px = max(1, round(0.45 * K.fx_px / d))
         h_px = max(1, round(0.7 * K.fy_px / d))
         area_px = float(w_px * h_px)
