@@ -35,7 +35,7 @@ from dvnfc_cli.errors import InputError, ScenarioError
 from dvnfc_cli.records import TrackerReference
 from dvnfc_cli.sim.human import GaitMode, HumanMotion
 from dvnfc_cli.sim.render import Renderer
-from dvnfc_cli.sim.world import UNIFORM_RGB, World, build_mjcf
+from dvnfc_cli.sim.world import BODY_RADIUS, UNIFORM_RGB, World, build_mjcf
 
 TOWER = TowerConfig(position_m=(10.0, 0.0, 0.0), height_m=12.0, platform_heights_m=(6.0,))
 PATH = (
@@ -688,6 +688,19 @@ def test_body_points_follow_the_pose(world: World) -> None:
     ahead = np.array([math.cos(pose.heading_rad), math.sin(pose.heading_rad), 0.0])
     assert np.all(np.abs((pts - c) @ ahead) < 0.5)  # within the swing of a limb
     assert np.all(np.linalg.norm((pts - c)[:, :2], axis=1) < 0.6)
+
+
+def test_every_body_point_lies_within_the_body_radius_walking_standing_and_climbing(world: World) -> None:
+    """The geometric camera's shortcut (a bounding sphere of BODY_RADIUS in view: all of him is)
+    holds for every gait phase of the path: standing, walking, turning, climbing."""
+    world.reset()
+    worst = 0.0
+    for t in np.linspace(0.0, 45.0, 901):
+        world.set_human(float(t))
+        pts = world.body_points_m()
+        worst = max(worst, float(np.linalg.norm(pts - world.human_pose.torso_center_m, axis=1).max()))
+    assert 0.8 < worst <= BODY_RADIUS * world.scenario.human.torso_height_m
+    world.reset()
 
 
 def test_a_view_of_his_legs_alone_is_detected_where_the_rendered_camera_sees_them(
