@@ -1078,6 +1078,12 @@ def world_geometry_empty() -> Any:
     return world_geometry(WorldConfig())
 
 
+def _json_floats(values: Any) -> list[float | None]:
+    """Numbers for a trace line, a non-finite one as null (a teammate's message in a foreign or
+    damaged log may hold NaN, which the stack ignores but strict JSON cannot write)."""
+    return [v if math.isfinite(v) else None for v in np.asarray(values, dtype=float).reshape(-1).tolist()]
+
+
 def trace_record(rs: ReplayStep) -> dict[str, Any]:
     """One line of `--trace`: inputs, whether the detection was gated out, the local filter's and
     the fused estimate, covariance, cost, iterations, command."""
@@ -1103,8 +1109,8 @@ def trace_record(rs: ReplayStep) -> dict[str, Any]:
                 "sender": m.estimate.uav_id,
                 "received_ns": int(m.received_ns),
                 "estimate_t_ns": int(m.estimate.t_ns),
-                "estimate_x": m.estimate.x.tolist(),
-                "sender_p_world_m": np.asarray(m.sender_p_world_m, dtype=float).tolist(),
+                "estimate_x": _json_floats(m.estimate.x),
+                "sender_p_world_m": _json_floats(m.sender_p_world_m),
             }
             for m in rs.teammates
         ],

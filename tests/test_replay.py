@@ -508,3 +508,17 @@ def test_a_window_after_a_failure_knows_the_uav_failed(tmp_path: Path) -> None:
         1,
     )
     assert n_static(again / "run.mcap") == n_static(out / "run.mcap") > 0  # not doubled
+
+
+def test_a_trace_line_writes_a_teammates_non_finite_numbers_as_null() -> None:
+    """A damaged log's /K/received may hold NaN (json reads it): the stack ignores such a
+    message, and its trace line still is strict JSON."""
+    from dvnfc_cli.records import Detection, Estimate, StackStep, TeammateMessage
+    from dvnfc_cli.replay import ReplayStep, trace_record
+
+    est = Estimate(t_ns=1, uav_id="uav2", x=np.array([np.nan, 0.0, 0.0, 0.0, 0.0, 0.0]), P=np.eye(6))
+    msg = TeammateMessage(2, est, np.array([np.inf, 1.0, 2.0]))
+    step = StackStep(3, "uav1", Detection(3, "uav1", None, None, None), None, None, None, None, False)
+    line = json.loads(json.dumps(trace_record(ReplayStep(step, None, None, (msg,))), allow_nan=False))
+    (mate,) = line["teammates"]
+    assert mate["estimate_x"][:2] == [None, 0.0] and mate["sender_p_world_m"] == [None, 1.0, 2.0]
