@@ -12,6 +12,7 @@ the nearest box surface).
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -113,6 +114,15 @@ class WorldGeometry:
     def distance_m(self, p_m: ArrayLike) -> float:
         """Signed distance from one point to the nearest box: negative inside, inf without boxes."""
         return float(self.distances_m(np.asarray(p_m, dtype=float).reshape(1, 3))[0])
+
+    def segment_distance_m(self, a_m: ArrayLike, b_m: ArrayLike, step_m: float) -> float:
+        """Smallest signed distance to the nearest box of the segment a -> b, sampled at most
+        `step_m` apart, ends included (inf without boxes)."""
+        a = np.asarray(a_m, dtype=float).reshape(3)
+        b = np.asarray(b_m, dtype=float).reshape(3)
+        n = max(2, math.ceil(float(np.linalg.norm(b - a)) / step_m) + 1)
+        points = a[None, :] + np.linspace(0.0, 1.0, n)[:, None] * (b - a)[None, :]
+        return float(self.distances_m(points).min())
 
     def segments_blocked(self, a_m: ArrayLike, b_m: ArrayLike, *, shrink_m: float = 0.0) -> NDArrayBool:
         """For segments a[i] -> b[i] ((m, 3) each, or one of them (3,)): does any box cut it?

@@ -71,6 +71,4 @@ class HeightSearch:
         """Is every point of the segment a -> b at least `clearance_m` from the world geometry?"""
         if len(self.geometry) == 0:
             return True
-        n = max(2, math.ceil(float(np.linalg.norm(b - a)) / PATH_SAMPLE_M) + 1)
-        points = a[None, :] + np.linspace(0.0, 1.0, n)[:, None] * (b - a)[None, :]
-        return bool(np.all(self.geometry.distances_m(points) >= self.clearance_m))
+        return self.geometry.segment_distance_m(a, b, PATH_SAMPLE_M) >= self.clearance_m

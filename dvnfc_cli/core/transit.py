@@ -144,8 +144,6 @@ class Transit:
 
     def __init__(self, roadmap: Roadmap, min_altitude_m: float, body_radius_m: float = 0.0) -> None:
         self.roadmap = roadmap
-        self.geometry = roadmap.geometry
-        self.clearance_m = roadmap.clearance_m
         self.min_altitude_m = float(min_altitude_m)
         self.body_floor_m = float(body_radius_m) + BODY_GAP_M
         """No straight way is taken nearer the geometry than this (the UAV's sphere and a gap),
@@ -158,6 +156,14 @@ class Transit:
         """Ways planned round the geometry (tests whose straight segment was cut)."""
         self.ticks = 0
         """Calls (control ticks) that answered a waypoint rather than the goal."""
+
+    @property
+    def geometry(self) -> WorldGeometry:
+        return self.roadmap.geometry
+
+    @property
+    def clearance_m(self) -> float:
+        return self.roadmap.clearance_m
 
     def waypoint(self, t_s: float, p_world_m: FloatArray, goal_m: FloatArray) -> FloatArray:
         """Where to fly now on the way to `goal_m` from `p_world_m`: `goal_m` itself (the very
@@ -190,9 +196,8 @@ class Transit:
         d_ends = self.geometry.distances_m(ends)
         near = min(float(d_ends[0]), float(d_ends[1])) - _EPS_M  # what the UAV or its goal has
         margin = min(self.clearance_m, near)
-        if near < 0.0 or self._straight_clear(
-            p, g, max(margin - STRAIGHT_SLACK_M, min(self.body_floor_m, near))
-        ):
+        keep_m = max(margin - STRAIGHT_SLACK_M, min(self.body_floor_m, near))
+        if near < 0.0 or self.geometry.segment_distance_m(p, g, SAMPLE_M) >= keep_m:
             return None  # clear; or from inside a box (or to one) there is no way round
         # the way round: segments against the boxes grown by the margin on every side (a fast
         # slab test, a little stricter than the distance near a box's edges and corners)
@@ -211,12 +216,6 @@ class Transit:
         nodes = np.vstack([p[None, :], g[None, :], extra, static[planned]])
         first = _first_step(nodes, 2 + len(extra), planned, rm, margin)
         return None if first is None else nodes[first].copy()
-
-    def _straight_clear(self, p: FloatArray, g: FloatArray, keep_m: float) -> bool:
-        """Does every point of p -> g (sampled every SAMPLE_M) keep `keep_m` from the geometry?"""
-        n = max(2, math.ceil(float(np.linalg.norm(g - p)) / SAMPLE_M) + 1)
-        points = p[None, :] + np.linspace(0.0, 1.0, n)[:, None] * (g - p)[None, :]
-        return bool(self.geometry.distances_m(points).min() >= keep_m)
 
 
 def _first_step(
