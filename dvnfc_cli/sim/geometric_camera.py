@@ -24,6 +24,8 @@ class GeometricCamera:
         self.cam = cam
         self.det = det
         self.rng = rng
+        self._min_area_px: dict[tuple[int, int], float] = {}
+        """The detector's min_area_px scaled to a frame size (a partial view's blob test)."""
 
     def observe(
         self,
@@ -63,7 +65,11 @@ class GeometricCamera:
         area_px = float(w_px * h_px)
         if seen_fraction < 1.0:
             area_px *= seen_fraction
-            if area_px < scaled_config(self.det, K.height_px, K.width_px).min_area_px:
+            size = (int(K.height_px), int(K.width_px))
+            min_area = self._min_area_px.get(size)
+            if min_area is None:
+                min_area = self._min_area_px[size] = scaled_config(self.det, *size).min_area_px
+            if area_px < min_area:
                 return Detection(t_ns, uav_id, None, None, None)
         blob = Blob(
             centroid_px=(u, v),
