@@ -400,6 +400,54 @@ def test_physics_is_deterministic_and_queries_do_not_perturb_it() -> None:
     assert np.array_equal(a.data.act, b.data.act)
 
 
+def test_skipping_the_contact_pass_while_nothing_can_touch_changes_no_bit() -> None:
+    """`step` skips MuJoCo's contact pass only while no UAV can reach anything it could touch: a
+    world that always runs it agrees bit for bit through a UAV flying into the tower, two
+    UAVs flying into each other, a landing on the ground, an obstacle and a distractor; and the
+    pass was skipped for the free flight in between (else the test shows nothing)."""
+    sc = make_scenario()
+    fast, ref = World(sc), World(sc)
+    ref._contact_bounds = None  # the contact pass at every step
+    skipped = 0
+    for w in (fast, ref):
+        w.sync()
+    leg = fast.data.geom_xpos[fast.model.geom("tower_leg_2").id].copy()
+    box = np.array(sc.world.obstacles[0].center_m)
+    prop = np.array(sc.world.distractors[0].center_m)
+    hover = 0.25 * sc.uav_model.mass_kg * 9.81
+    flights = (  # (uav, start, velocity): each ends in a contact
+        ("uav1", leg + np.array((-3.0, 0.0, 0.0)), (4.0, 0.0, 0.0)),
+        ("uav2", box + np.array((0.0, -3.0, 0.0)), (0.0, 4.0, 0.0)),
+        ("uav3", prop + np.array((0.0, 0.0, 2.5)), (0.0, 0.0, -3.0)),
+        ("uav1", (-10.0, 0.0, 3.0), (2.0, 0.0, 0.0)),
+        ("uav2", (-6.0, 0.0, 3.0), (-2.0, 0.0, 0.0)),
+        ("uav3", (0.0, 8.0, 2.0), (0.0, 0.0, -2.0)),
+    )
+    seen: set[tuple[str, str]] = set()
+    landed = False
+    for uid, p0, v0 in flights:
+        for w in (fast, ref):
+            w.set_uav_state(uid, p_world_m=p0, v_world_mps=v0, rotor_thrust_n=(hover,) * 4)
+        for _ in range(150):
+            cmds = {u: np.full(4, hover) for u in fast.uav_ids}
+            fast.step(cmds, n_steps=5)
+            ref.step(cmds, n_steps=5)
+            skipped += bool(fast.model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT)
+            assert np.array_equal(fast.data.qpos, ref.data.qpos)
+            assert np.array_equal(fast.data.qvel, ref.data.qvel)
+            assert fast.collisions() == ref.collisions()
+            seen.update(fast.collisions())
+            grounded = [fast.on_ground(u) for u in fast.uav_ids]
+            assert grounded == [ref.on_ground(u) for u in ref.uav_ids]
+            landed = landed or grounded[2]
+    assert ("uav1", "uav2") in seen
+    assert any(u == "uav1" and other.startswith(("tower", "walkway")) for u, other in seen), seen
+    assert any(other.startswith("obstacle") for _, other in seen), seen
+    assert any(other.startswith("distractor") for _, other in seen), seen
+    assert landed
+    assert 0 < skipped < 6 * 150
+
+
 def test_bad_rotor_commands() -> None:
     w = World(make_scenario())
     with pytest.raises(InputError, match="uav9"):

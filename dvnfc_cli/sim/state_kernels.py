@@ -101,11 +101,54 @@ def odometry_tick(
     return True
 
 
+@kernel
+def contact_free(
+    rows: FloatArray,
+    reach_m: FloatArray,
+    box_lo: FloatArray,
+    box_hi: FloatArray,
+    planes: FloatArray,
+    uavs_touch: bool,
+    horizon_s: float,
+    slack_m: float,
+) -> bool:
+    """Can no contact arise within `horizon_s` from the states `rows` (`read_states`)? Each UAV
+    is a sphere of radius reach_m[i] about its body origin holding all its collidable geoms,
+    moving at most |v| horizon_s + slack_m: False if any comes that near a static partner's world
+    AABB (box_lo, box_hi rows), a plane (rows n_x n_y n_z offset: the points with n.p < offset
+    are behind it) or, with `uavs_touch`, another UAV's sphere. A conservative test: True means
+    the contact pass would find nothing."""
+    n = rows.shape[0]
+    for i in range(n):
+        px, py, pz = rows[i, 0], rows[i, 1], rows[i, 2]
+        vi = math.sqrt(rows[i, 7] * rows[i, 7] + rows[i, 8] * rows[i, 8] + rows[i, 9] * rows[i, 9])
+        near = reach_m[i] + vi * horizon_s + slack_m
+        if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz) and math.isfinite(near)):
+            return False
+        for k in range(planes.shape[0]):
+            if planes[k, 0] * px + planes[k, 1] * py + planes[k, 2] * pz - planes[k, 3] <= near:
+                return False
+        for k in range(box_lo.shape[0]):
+            gx = max(box_lo[k, 0] - px, px - box_hi[k, 0], 0.0)
+            gy = max(box_lo[k, 1] - py, py - box_hi[k, 1], 0.0)
+            gz = max(box_lo[k, 2] - pz, pz - box_hi[k, 2], 0.0)
+            if gx * gx + gy * gy + gz * gz <= near * near:
+                return False
+        if uavs_touch:
+            for j in range(i + 1, n):
+                vj = math.sqrt(rows[j, 7] * rows[j, 7] + rows[j, 8] * rows[j, 8] + rows[j, 9] * rows[j, 9])
+                dx, dy, dz = rows[j, 0] - px, rows[j, 1] - py, rows[j, 2] - pz
+                both = near + reach_m[j] + vj * horizon_s + slack_m
+                if dx * dx + dy * dy + dz * dz <= both * both:
+                    return False
+    return True
+
+
 _loaded = False
 
 
 def load_kernels() -> None:
-    """Call both kernels once on the argument types the loop passes (a read-only state row), so
+    """Call the kernels once on the argument types the loop passes (a read-only state row), so
     that a machine's first run compiles them here rather than in its timed loop. Idempotent."""
     global _loaded
     if _loaded:
@@ -120,4 +163,5 @@ def load_kernels() -> None:
     )
     rows.setflags(write=False)
     odometry_tick(rows[0], np.zeros(3), np.zeros((1, 6))[0], 1.0, 0.0, 0.0, 0.0, np.empty(ODOM_FIELDS))
+    contact_free(rows, np.zeros(1), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 4)), True, 0.0, 0.0)
     _loaded = True

@@ -50,7 +50,7 @@ from dvnfc_cli.errors import InputError, ScenarioError
 from dvnfc_cli.records import FloatArray, Intrinsics
 from dvnfc_cli.sim.colors import UNIFORM_RGB, color_rgb
 from dvnfc_cli.sim.human import HumanMotion, HumanPose
-from dvnfc_cli.sim.state_kernels import STATE_FIELDS, read_states
+from dvnfc_cli.sim.state_kernels import STATE_FIELDS, contact_free, read_states
 
 # -- appearance -------------------------------------------------------------------------------
 
@@ -496,6 +496,23 @@ class UavHandle:
     yaw0_rad: float
 
 
+CONTACT_SLACK_M = 0.05
+"""Added to how far a UAV can move within a step when `step` decides nothing can touch (the
+velocity changes by well under 1 m/s within a 10 ms control period)."""
+
+
+@dataclass(frozen=True, eq=False)
+class _ContactBounds:
+    """`state_kernels.contact_free`'s description of the world (`World._make_contact_bounds`)."""
+
+    reach_m: FloatArray
+    box_lo: FloatArray
+    box_hi: FloatArray
+    planes: FloatArray
+    uavs_touch: bool
+    slack_m: float
+
+
 class World:
     """MuJoCo model and data of one scenario, with the queries the closed loop needs.
 
@@ -581,6 +598,9 @@ class World:
         self._static_uav_group = np.array([1, 0, 1, 0, 0, 0], dtype=np.uint8)
         self._geomid = np.zeros(1, dtype=np.int32)
         self._dirty = True
+        self._contacts_on = True
+        """Does MuJoCo run its contact pass (`_contacts`)?"""
+        self._timestep_s = float(m.opt.timestep)
         self._states: dict[str, UavState] = {}
         """uav_state cache, cleared whenever the physics state changes."""
         self._state_row = {uid: i for i, uid in enumerate(self.uavs)}
@@ -597,12 +617,77 @@ class World:
         self.reset()
         # static world AABBs (the static geoms never move)
         self._obst_lo, self._obst_hi = self._world_aabbs(self.obstacle_geom_ids)
+        self._contact_bounds = self._make_contact_bounds()
+
+    def _make_contact_bounds(self) -> _ContactBounds | None:
+        """What `step` needs to skip MuJoCo's contact pass while nothing can touch: each UAV's
+        reach (a sphere about its body origin holding its collidable geoms), the world AABBs of
+        the static geoms and the planes a UAV geom can collide with, whether UAVs can touch each
+        other. None (never skip) where a UAV could meet a geom that moves otherwise (a mocap
+        body's) or the model pairs geoms explicitly."""
+        m, d = self.model, self.data
+        if m.npair:
+            return None
+        uav_body = {h.body_id: i for i, h in enumerate(self.uavs.values())}
+
+        def touches(a: int, b: int) -> bool:
+            return bool(
+                m.geom_contype[a] & m.geom_conaffinity[b] or m.geom_contype[b] & m.geom_conaffinity[a]
+            )
+
+        own: list[list[int]] = [[] for _ in self.uavs]
+        for g in range(m.ngeom):
+            i = uav_body.get(int(m.geom_bodyid[g]))
+            if i is not None and (m.geom_contype[g] or m.geom_conaffinity[g]):
+                own[i].append(g)
+        mine = [g for gs in own for g in gs]
+        reach = np.array(
+            [
+                max((float(np.linalg.norm(m.geom_pos[g])) + float(m.geom_rbound[g]) for g in gs), default=0.0)
+                for gs in own
+            ]
+        )
+        boxes: list[int] = []
+        planes: list[FloatArray] = []
+        margin = max((float(m.geom_margin[g]) for g in mine), default=0.0)
+        for g in range(m.ngeom):
+            if int(m.geom_bodyid[g]) in uav_body or not any(touches(g, u) for u in mine):
+                continue
+            if int(m.geom_bodyid[g]) != 0:  # a partner that moves (the worker's are contype 0)
+                return None
+            margin = max(margin, float(m.geom_margin[g]))
+            if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE:  # infinite: its half-space
+                normal = d.geom_xmat[g].reshape(3, 3)[:, 2]
+                planes.append(np.append(normal, normal @ d.geom_xpos[g]))
+            else:
+                boxes.append(g)
+        lo, hi = self._world_aabbs(np.array(boxes, dtype=np.int64))
+        uavs_touch = any(
+            touches(a, b) for i, ga in enumerate(own) for gb in own[i + 1 :] for a in ga for b in gb
+        )
+        return _ContactBounds(
+            reach,
+            np.ascontiguousarray(lo),
+            np.ascontiguousarray(hi),
+            np.array(planes).reshape(-1, 4),
+            uavs_touch,
+            CONTACT_SLACK_M + 2.0 * margin,
+        )
+
+    def _contacts(self, on: bool) -> None:
+        """MuJoCo's contact pass on, or off (`step`, while nothing can touch)."""
+        if on == self._contacts_on:
+            return
+        opt, bit = self.model.opt, int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+        opt.disableflags = (opt.disableflags & ~bit) if on else (opt.disableflags | bit)
+        self._contacts_on = on
 
     # -- set-up and stepping -----------------------------------------------------------------
 
     def reset(self) -> None:
         """UAVs at rest at their start with their initial yaw, rotors off, worker at t = 0."""
         m, d = self.model, self.data
+        self._contacts(True)
         mujoco.mj_resetData(m, d)
         self._states.clear()
         self._state_rows = None
@@ -638,6 +723,23 @@ class World:
             if c.shape != (4,) or not all_finite(c):
                 raise InputError(f"rotor command for {uid}: expected 4 finite thrusts in N, got {cmd!r}")
             d.ctrl[h.ctrl_sel] = c
+        # the contact pass (about a third of a step) is skipped while no UAV can come near
+        # anything it could touch before the step ends, nor in the forward pass after it: it
+        # would find no contact, so the state is the same bit for bit
+        b = self._contact_bounds
+        self._contacts(
+            b is None
+            or not contact_free(
+                self.state_rows(),
+                b.reach_m,
+                b.box_lo,
+                b.box_hi,
+                b.planes,
+                b.uavs_touch,
+                n_steps * self._timestep_s,
+                b.slack_m,
+            )
+        )
         mujoco.mj_step(m, d, int(n_steps))
         self._dirty = True
         self._states.clear()
@@ -655,6 +757,7 @@ class World:
     ) -> None:
         """Teleport a UAV (tests, scripted starts). `rotor_thrust_n` sets the lagged rotor state."""
         h = self._handle(uav_id)
+        self._contacts(True)
         d = self.data
         q = np.asarray(q_xyzw, dtype=np.float64)
         q = q / np.linalg.norm(q)
