@@ -31,6 +31,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 from xml.sax.saxutils import quoteattr
 
 import mujoco
@@ -1030,14 +1031,7 @@ class World:
         with np.errstate(divide="ignore", invalid="ignore"):
             u = K.fx_px * p_cam[:, 0] / z + K.cx_px
             v = K.fy_px * p_cam[:, 1] / z + K.cy_px
-        seen = (
-            (z > ZNEAR_M)
-            & (z <= self.scenario.camera.max_depth_m)
-            & (u >= -0.5)
-            & (u <= K.width_px - 0.5)
-            & (v >= -0.5)
-            & (v <= K.height_px - 0.5)
-        )
+        seen = self._in_depth(z, z) & self._in_image(u, u, v, v)
         if not torso_seen:
             for i in np.flatnonzero(seen):
                 seen[i] = self.line_of_sight(p_wc, pts[i])
@@ -1053,14 +1047,23 @@ class World:
         `c_cam_m` in the optical frame) inside the image and the depth range? (Plain floats.)"""
         K, r = self.intrinsics, BODY_RADIUS * self._body_scale
         x, y, z = float(c_cam_m[0]), float(c_cam_m[1]), float(c_cam_m[2])
-        if not (z - r > ZNEAR_M and z + r <= self.scenario.camera.max_depth_m):
+        if not self._in_depth(z - r, z + r):
             return False
         # the sphere's image lies within its projected centre +- f r / (z - r) on each axis
         du, dv = K.fx_px * r / (z - r), K.fy_px * r / (z - r)
         u, v = K.fx_px * x / z + K.cx_px, K.fy_px * y / z + K.cy_px
-        return (
-            u - du >= -0.5 and u + du <= K.width_px - 0.5 and v - dv >= -0.5 and v + dv <= K.height_px - 0.5
-        )
+        return bool(self._in_image(u - du, u + du, v - dv, v + dv))
+
+    def _in_depth(self, z_near: Any, z_far: Any) -> Any:
+        """Do depths from z_near to z_far (floats, or arrays elementwise) lie in the camera's
+        range (ZNEAR_M, max_depth_m]?"""
+        return (z_near > ZNEAR_M) & (z_far <= self.scenario.camera.max_depth_m)
+
+    def _in_image(self, u_lo: Any, u_hi: Any, v_lo: Any, v_hi: Any) -> Any:
+        """Do pixels from (u_lo, v_lo) to (u_hi, v_hi) (floats, or arrays elementwise) lie on
+        the image (pixel centres at whole numbers, its edges half a pixel out)?"""
+        K = self.intrinsics
+        return (u_lo >= -0.5) & (u_hi <= K.width_px - 0.5) & (v_lo >= -0.5) & (v_hi <= K.height_px - 0.5)
 
     def human_visible_geometric(self, uav_id: str) -> bool:
         """Worker's torso centre (as last posed) inside the camera frustum (image bounds, depth
@@ -1074,10 +1077,11 @@ class World:
         R_wc, p_wc = self.camera_pose(uav_id)
         p_cam: FloatArray = R_wc.T @ (np.asarray(torso, dtype=np.float64).reshape(3) - p_wc)
         K = self.intrinsics
-        if not (ZNEAR_M < p_cam[2] <= self.scenario.camera.max_depth_m):
+        z = float(p_cam[2])
+        if not self._in_depth(z, z):
             return False, p_cam
-        u = K.fx_px * p_cam[0] / p_cam[2] + K.cx_px
-        v = K.fy_px * p_cam[1] / p_cam[2] + K.cy_px
-        if not (-0.5 <= u <= K.width_px - 0.5 and -0.5 <= v <= K.height_px - 0.5):
+        u = K.fx_px * float(p_cam[0]) / z + K.cx_px
+        v = K.fy_px * float(p_cam[1]) / z + K.cy_px
+        if not self._in_image(u, u, v, v):
             return False, p_cam
         return self.line_of_sight(p_wc, torso), p_cam
