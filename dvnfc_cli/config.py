@@ -116,6 +116,12 @@ class DetectorConfig:
     same_object_m: float = 1.0
     """Blobs whose world points lie within this distance of the one nearest the prediction are
     fragments of the same object: of those, the largest is used."""
+    max_area_m2: float = 1.2
+    """A blob larger than this in square metres (its pixels times depth^2 / (fx fy), at its median
+    depth) is rather a barrier, a tarp or a wall in the uniform's colour than the worker: it is a
+    candidate only while nothing smaller is in view.
+    The uniform of a worker of torso height 1 m shows at most about 0.55 m^2 from any side,
+    walking or climbing."""
 
 
 @dataclass(frozen=True)

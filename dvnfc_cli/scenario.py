@@ -119,6 +119,13 @@ MAX_SEARCH_YAW_RATE_DPS = 180.0
 """Fastest controller.search_yaw_rate_dps: half a turn a second."""
 MAX_DEPTH_STEP_B_PER_M = 0.01
 """Coarsest camera.depth_step_b_per_m: 1 m between readings at 10 m."""
+WORKER_PATH_STEP_M = 0.05
+"""The worker's path is checked against the boxes this far apart, and may touch one this deep."""
+WORKER_BODY_CHECK_HEIGHTS = (0.3, 1.0)
+"""Heights over his feet, in human.torso_height_m, that must stay out of the boxes: knees, torso."""
+WORKER_HEIGHT = 1.8
+WORKER_HALF_WIDTH = 0.3
+"""The worker's height and half width, in human.torso_height_m (a UAV must not start in him)."""
 MAX_SEARCH_HEIGHT_M = 100.0
 """Highest controller.search_heights_m entry, above the take-off hold point."""
 MAX_HORIZON_STEPS = 1000
@@ -361,6 +368,7 @@ _BOUNDS: tuple[tuple[str, str], ...] = (
     ("detector.body_half_depth_m", "nonneg"),
     ("detector.max_candidates", "ge1"),
     ("detector.same_object_m", "nonneg"),
+    ("detector.max_area_m2", "nonneg"),
     ("kalman.accel_sigma_mps2", "pos"),
     ("kalman.init_vel_sigma_mps", "pos"),
     ("kalman.max_gap_s", "pos"),
@@ -625,6 +633,30 @@ def _check_human(sc: Scenario) -> None:
                 _idx("human.path", i) + ".position_m",
                 f"z must be >= 0 (the ground), got {kf.position_m[2]!r}",
             )
+    # he walks round the obstacles and distractors, or over a flat one, not through them (the
+    # tower he climbs): his knees and his torso centre stay out of every box
+    import numpy as np
+
+    from dvnfc_cli.core.obstacles import Box, WorldGeometry
+
+    up = [np.array([0.0, 0.0, h * sc.human.torso_height_m]) for h in WORKER_BODY_CHECK_HEIGHTS]
+    for group in ("obstacles", "distractors"):
+        for j, b in enumerate(getattr(sc.world, group)):
+            box = WorldGeometry((Box(b.center_m, b.half_size_m),))
+            for i, kf in enumerate(path):
+                a = np.asarray(path[i - 1].position_m if i else kf.position_m, dtype=float)
+                z = np.asarray(kf.position_m, dtype=float)
+                if any(
+                    box.segment_distance_m(a + h, z + h, WORKER_PATH_STEP_M) < -WORKER_PATH_STEP_M for h in up
+                ):
+                    where = (
+                        f"the way from human.path[{i - 1}] to here runs through" if i else "his start is in"
+                    )
+                    raise _Invalid(
+                        _idx("human.path", i) + ".position_m",
+                        f"{list(kf.position_m)}: {where} {_idx(f'world.{group}', j)} "
+                        "(the worker walks round the boxes, or over a flat one)",
+                    )
 
 
 def is_valid_name(value: str) -> bool:
@@ -699,6 +731,16 @@ def _check_uavs(sc: Scenario) -> None:
                     f"{base}.start_m",
                     f"{list(p)} is inside {what} (or within the UAV collision radius {radius!r} m of it)",
                 )
+        feet = sc.human.path[0].position_m
+        s = sc.human.torso_height_m
+        lift = min(max(p[2] - feet[2], 0.0), WORKER_HEIGHT * s)  # nearest point of his axis
+        near_m = radius + WORKER_HALF_WIDTH * s
+        if math.dist(p, (feet[0], feet[1], feet[2] + lift)) < near_m:
+            raise _Invalid(
+                f"{base}.start_m",
+                f"{list(p)} is within {round(near_m, 3)!r} m of the worker where he starts (human.path[0]: "
+                "the UAV's collision radius and half his width)",
+            )
         for j in range(i):
             other = sc.uavs[j].start_m
             if math.dist(p, other) < 2.0 * radius:
@@ -720,7 +762,8 @@ def _check_controller(sc: Scenario) -> None:
         raise _Invalid("controller.delta_min", f"must be <= delta_max ({c.delta_max!r}), got {c.delta_min!r}")
     if c.fov_margin_deg >= sc.camera.vfov_deg / 2.0:
         raise _Invalid(
-            "controller.fov_margin_deg", f"must be < half the camera vfov ({sc.camera.vfov_deg / 2.0!r} deg)"
+            "controller.fov_margin_deg",
+            f"must be < half the camera vfov ({sc.camera.vfov_deg / 2.0!r} deg), got {c.fov_margin_deg!r}",
         )
     for i, h in enumerate(c.search_heights_m):
         if h > MAX_SEARCH_HEIGHT_M:
@@ -839,7 +882,8 @@ def _check_faults(sc: Scenario) -> None:
         for name in _fields(config.FaultConfig):
             unset = mode_default if name == "mode" else None
             if name not in allowed and getattr(f, name) != unset:
-                raise _Invalid(f"{base}.{name}", f"not used by a {f.kind.value} fault")
+                article = "an" if f.kind.value[:1] in "aeiou" else "a"
+                raise _Invalid(f"{base}.{name}", f"not used by {article} {f.kind.value} fault")
         if f.uav is not None and f.uav not in ids:
             close = difflib.get_close_matches(f.uav, ids, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else f" (UAVs: {', '.join(ids)})"
@@ -1389,7 +1433,9 @@ _KEY_DOCS: dict[str, str] = {
     "world.distractors[i].color": "Colour name of the distractor (e.g. orange, the uniform's colour).",
     "human": "The worker: uniform and motion.",
     "human.path": "Piecewise-linear keyframes of the feet position; t_s strictly increasing, first t_s >= 0. "
-    "The worker holds the last keyframe after its time.",
+    "The worker holds the last keyframe after its time. He walks round the obstacles and distractors "
+    "or over a flat one (his knees and torso centre, at 0.3 and 1.0 torso heights, stay out of every "
+    "box); the tower he may climb.",
     "human.path[i].t_s": "Time of the keyframe.",
     "uavs": "The team; at least one UAV.",
     "uavs[i].id": f"UAV id, [a-z0-9_]+, at most {MAX_NAME_LEN} characters, unique; names its topics "
@@ -1398,7 +1444,8 @@ _KEY_DOCS: dict[str, str] = {
     "topics and files).",
     "uavs[i].start_m": "Take-off position (world): the UAV's collision sphere "
     "(uav_model.collision_radius_m) there must clear the tower (the stacked boxes of core.obstacles "
-    "that hold its lattice), its walkways, the obstacles and the distractors. z >= 0; a start lower "
+    "that hold its lattice), its walkways, the obstacles and the distractors, and stay that far plus "
+    "half his width (0.3 torso heights) from the worker's axis where he starts. z >= 0; a start lower "
     f"than {UAV_REST_HEIGHT_M} m (the body's height standing on its feet) stands the UAV on the "
     "ground there.",
     "camera": "Each UAV's forward RGB-D camera.",

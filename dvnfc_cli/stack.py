@@ -139,7 +139,13 @@ class OnboardStack:
             frame, self.odom, self.cfg.camera, self.cfg.detector.max_candidates
         )
         ref = self._gate_reference(frame.t_ns)
-        chosen = association.choose(candidates, ref, self.cfg.detector.same_object_m)
+        K = frame.intrinsics
+        chosen = association.choose(
+            candidates,
+            ref,
+            self.cfg.detector.same_object_m,
+            self.cfg.detector.max_area_m2 * K.fx_px * K.fy_px,
+        )
         return self._after_detector(chosen, ref)
 
     def on_detection(self, det: Detection) -> StackStep:

@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from dvnfc_cli.config import CameraConfig, ControllerConfig, KalmanConfig, StackConfig, WorldConfig
+from dvnfc_cli.config import (
+    CameraConfig,
+    ControllerConfig,
+    DetectorConfig,
+    KalmanConfig,
+    StackConfig,
+    WorldConfig,
+)
 from dvnfc_cli.core import association
 from dvnfc_cli.core.geometry import R_body_cam, yaw_to_quat
 from dvnfc_cli.core.kalman import cv_F, cv_Q
@@ -112,9 +119,12 @@ def _frame(t_ns: int, cone: bool) -> tuple[CameraFrame, Odometry]:
     return frame, odom
 
 
-def _stack(viewer_timeout_s: float | None = None, **kalman: float) -> OnboardStack:
+def _stack(
+    viewer_timeout_s: float | None = None, detector: DetectorConfig | None = None, **kalman: float
+) -> OnboardStack:
     cfg = StackConfig(
         camera=CameraConfig(),
+        detector=detector or DetectorConfig(),
         kalman=KalmanConfig(**kalman),
         controller=ControllerConfig(viewer_timeout_s=viewer_timeout_s),
     )
@@ -247,3 +257,94 @@ def test_a_lost_estimate_is_dropped_not_kept_stale() -> None:
     stack.on_odometry(odom)
     step = stack.on_frame(frame)
     assert step.fused is not None and stack.last_fused is step.fused  # re-acquired at once
+
+
+@pytest.mark.parametrize("max_area_m2", [DetectorConfig().max_area_m2, 0.0])
+def test_a_barrier_larger_than_a_worker_is_never_taken_for_him(max_area_m2: float) -> None:
+    """An orange barrier 1.5 m x 1 m, 8 m away, is the largest blob in the image (39 x 26 px
+    against the worker's 20 x 40 px, as when the worker is cut by the frame at take-off), and
+    there is no estimate yet: the gate is open, so the largest blob would be taken. At 1.5 m^2
+    (the worker's 0.46 m^2) it is passed over for him; with max_area_m2 0 nothing is of his
+    size, and it is taken, as it is when it is all there is in view."""
+    stack = _stack(detector=DetectorConfig(max_area_m2=max_area_m2))
+    frame, odom = _frame(33_333_333, cone=False)
+    frame.image[60:86, 200:239] = ORANGE_RGB
+    frame.depth_m[60:86, 200:239] = 8.0
+    K = frame.intrinsics
+    barrier_m2 = 39 * 26 * 8.0**2 / (K.fx_px * K.fy_px)
+    assert barrier_m2 == pytest.approx(1.5, abs=0.02) and barrier_m2 > DetectorConfig().max_area_m2
+    stack.on_odometry(odom)
+    step = stack.on_frame(frame)
+    assert step.detection.blob is not None and step.detection.p_world_m is not None
+    if max_area_m2 > 0.0:  # the worker, 5 m ahead on the axis
+        assert step.detection.blob.area_px == 20 * 40
+        assert step.detection.p_world_m[0] == pytest.approx(5.12, abs=0.05)
+    else:
+        assert step.detection.blob.area_px == 39 * 26
+        assert step.detection.p_world_m[0] > 7.5
+    alone = _stack(detector=DetectorConfig(max_area_m2=max_area_m2))
+    frame.image[100:140, 150:170] = 100  # the worker out of view
+    alone.on_odometry(odom)
+    step = alone.on_frame(frame)
+    assert step.detection.blob is not None and step.detection.blob.area_px == 39 * 26
+
+
+def test_size_in_square_metres_times_fx_fy_closed_form() -> None:
+    """`size_px_m2` is the blob's pixels times its depth squared (0 without a depth); divided by
+    fx fy it is the area in square metres of a plane facing the camera."""
+    frame, odom = _frame(33_333_333, cone=False)
+    stack = _stack()
+    stack.on_odometry(odom)
+    det = stack.on_frame(frame).detection
+    K = frame.intrinsics
+    assert association.size_px_m2(det) == 800 * 25.0
+    # 20 x 40 px at 5 m is 5 * 20 / fx by 5 * 40 / fy metres
+    assert association.size_px_m2(det) / (K.fx_px * K.fy_px) == pytest.approx(
+        (5.0 * 20 / K.fx_px) * (5.0 * 40 / K.fy_px), rel=1e-12
+    )
+    assert association.size_px_m2(Detection(1, "uav1", None, None, None)) == 0.0
+
+
+def test_an_open_gate_takes_the_largest_blob_in_metres_not_pixels() -> None:
+    """No estimate yet, so the gate is open: a cone 2 m from the camera (40 x 40 px, 0.15 m^2)
+    is larger in the image than the worker 5 m away (20 x 40 px, 0.46 m^2) but not in metres, and
+    the worker is taken; a box 3 m away and 60 x 60 px (0.75 m^2, under max_area_m2) is taken
+    instead."""
+    for depth_m, side_px, worker in ((2.0, 40, True), (3.0, 60, False)):
+        stack = _stack()
+        frame, odom = _frame(33_333_333, cone=False)
+        frame.image[20 : 20 + side_px, 20 : 20 + side_px] = ORANGE_RGB
+        frame.depth_m[20 : 20 + side_px, 20 : 20 + side_px] = depth_m
+        stack.on_odometry(odom)
+        step = stack.on_frame(frame)
+        assert step.detection.blob is not None
+        assert (step.detection.blob.area_px == 20 * 40) is worker
+        assert step.detection.blob.area_px in (20 * 40, side_px * side_px)
+
+
+def test_a_track_on_a_barrier_is_given_up_for_the_worker_once_he_is_in_view() -> None:
+    """For a second only the barrier (1.5 m^2) is in view, and the stack tracks it; then the
+    worker comes into view too: the barrier is no longer a candidate, his detections are gated
+    out for `gate_timeout_s`, then the gate opens on him and he is tracked."""
+    stack = _stack(gate_timeout_s=0.5)
+    dt_ns = 33_333_333
+    for k in range(1, 31):
+        frame, odom = _frame(k * dt_ns, cone=False)
+        frame.image[100:140, 150:170] = 100  # the worker out of view
+        frame.image[60:86, 200:239] = ORANGE_RGB
+        frame.depth_m[60:86, 200:239] = 8.0
+        stack.on_odometry(odom)
+        stack.on_frame(frame)
+    assert stack.last_fused is not None and stack.last_fused.x[0] > 7.5  # on the barrier
+    took = None
+    for k in range(31, 91):
+        frame, odom = _frame(k * dt_ns, cone=False)
+        frame.image[60:86, 200:239] = ORANGE_RGB
+        frame.depth_m[60:86, 200:239] = 8.0
+        stack.on_odometry(odom)
+        step = stack.on_frame(frame)
+        assert step.detection.blob is not None and step.detection.blob.area_px == 20 * 40
+        if not step.gated and took is None:
+            took = k
+    assert took is not None and (took - 31) * dt_ns * 1e-9 <= 0.5 + 2 * dt_ns * 1e-9
+    assert stack.last_fused is not None and stack.last_fused.x[0] == pytest.approx(5.12, abs=0.1)

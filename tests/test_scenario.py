@@ -335,6 +335,25 @@ ERROR_CASES: list[tuple[str, Any, str, str]] = [
     ),
     ("UAV below ground", _edit(_set("uavs[0].start_m", [0, -5, -0.1])), "uavs[0].start_m", "z must be >= 0"),
     (
+        # his axis from the feet at the origin up 1.8 m; 0.35 m collision radius + 0.3 m half width
+        "UAV starting in the worker",
+        _edit(_set("uavs[1].start_m", [0.5, 0.3, 1.5])),
+        "uavs[1].start_m",
+        "within 0.65 m of the worker where he starts (human.path[0]",
+    ),
+    (
+        "worker walking through an obstacle",
+        _edit(_set("human.path[2].position_m", [0, 12, 0])),
+        "human.path[2].position_m",
+        "the way from human.path[1] to here runs through world.obstacles[0]",
+    ),
+    (
+        "worker starting in an obstacle",
+        _edit(_set("human.path[0].position_m", [0.5, 10, 0])),
+        "human.path[0].position_m",
+        "his start is in world.obstacles[0]",
+    ),
+    (
         "UAVs on top of each other",
         _edit(_set("uavs[2].start_m", [-4.0, -3.2, 0.2])),
         "uavs[2].start_m",
@@ -1270,3 +1289,15 @@ def test_faults_that_do_apply_in_order_are_kept(tmp_path: Path) -> None:
         ],
     )
     assert len(sc.faults) == 3
+
+
+def test_the_worker_may_walk_over_a_flat_box_and_past_a_uav(tmp_path: Path) -> None:
+    """A tarp 4 cm high across his way is walked over, and a UAV 0.7 m from his start (more than
+    its collision radius and half his width) may stand there: both validate."""
+    data = copy.deepcopy(BASE)
+    data["world"]["distractors"] = [
+        {"center_m": [4, 0, 0.02], "half_size_m": [1, 1, 0.02], "color": "orange"}
+    ]
+    data["uavs"][1]["start_m"] = [0.7, 0.0, 0.2]
+    sc = load_scenario(_write(tmp_path, data))
+    assert sc.world.distractors[0].half_size_m[2] == 0.02

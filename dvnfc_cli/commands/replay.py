@@ -192,7 +192,8 @@ def _defaults_scenario(bag: Path, uav_ids: Sequence[str], overrides: Sequence[st
     valid = all(is_valid_uav_id(u) for u in uav_ids)
     ids = list(uav_ids) if valid else [f"uav{i + 1}" for i in range(len(uav_ids))]
     name = re.sub(r"[^a-z0-9_]+", "_", bag.stem.lower()).strip("_")[:MAX_NAME_LEN] or "replay"
-    doc = {"name": name, "uavs": [{"id": u, "start_m": [3.0 * i, 0.0, 0.2]} for i, u in enumerate(ids)]}
+    # placeholder starts in a row 5 m behind the default worker's start (a start in him is invalid)
+    doc = {"name": name, "uavs": [{"id": u, "start_m": [-5.0, 3.0 * i, 0.2]} for i, u in enumerate(ids)]}
     return scenario_from_dict(
         doc, source=f"{bag} (the defaults: the log has no scenario)", overrides=overrides
     )

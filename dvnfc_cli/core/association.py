@@ -11,9 +11,11 @@ the candidate with the smallest NIS marks the object to follow; of the blobs wit
 `detector.same_object_m` of it (fragments of that object) the largest is used, and only if its
 NIS <= `kalman.gate_nis`. Without a reference (before the first estimate, when lost) or once
 detections have been gated out for `kalman.gate_timeout_s` in a row, the gate is open: the
-largest blob is taken, as the paper's detector does (re-acquisition). An orange cone nearer to a
-camera than the worker is larger than him in the image, but far from where the team expects
-him: it is passed over, or gated out.
+largest blob is taken (re-acquisition), as the paper's detector does, but largest in square
+metres rather than pixels. An orange cone nearer to a camera than the worker is larger than him
+in the image, but neither in metres nor where the team expects him: it is passed over, or gated
+out. A barrier or tarp larger in metres than any worker (`detector.max_area_m2`) is taken
+only when nothing of his size is in view.
 """
 
 from __future__ import annotations
@@ -96,18 +98,28 @@ def _nis(z: FloatArray, R: FloatArray, p: FloatArray, P: FloatArray) -> float:
         return np.inf
 
 
-def choose(candidates: Sequence[Detection], ref: GateReference | None, same_object_m: float) -> Detection:
-    """The candidate to use, from `candidates` ordered largest blob first (non-empty).
+def choose(
+    candidates: Sequence[Detection],
+    ref: GateReference | None,
+    same_object_m: float,
+    max_size_px_m2: float = math.inf,
+) -> Detection:
+    """The candidate to use, from `candidates` of one frame ordered largest blob first (non-empty).
 
-    Without a reference, or when at most one has a world point: the first. Otherwise the object
-    nearest the reference is the candidate with the smallest NIS, and of the candidates within
-    `same_object_m` of it (fragments of one object, such as a worker cut in two by a tower brace)
-    the largest blob is used."""
+    Only those of a worker's size are weighed (`size_px_m2` at most `max_size_px_m2`, which is
+    `detector.max_area_m2` times fx fy), or all if none is: a barrier the team has locked on to is
+    passed over once the worker is in view too, gated out, and the gate opens on him. Without a
+    reference (the gate is open): the largest in square metres (`largest_in_metres`). When at most
+    one has a world point: that one (or the first). Otherwise the object nearest the reference is
+    the candidate with the smallest NIS, and of the candidates within `same_object_m` of it
+    (fragments of one object, such as a worker cut in two by a tower brace) the largest blob is
+    used."""
+    pool = [d for d in candidates if size_px_m2(d) <= max_size_px_m2] or list(candidates)
     if ref is None:
-        return candidates[0]
-    placed = [d for d in candidates if d.found]
+        return largest_in_metres(pool)
+    placed = [d for d in pool if d.found]
     if len(placed) <= 1:
-        return placed[0] if placed else candidates[0]
+        return placed[0] if placed else pool[0]
     nearest = min(placed, key=lambda d: nis(d, ref))
     assert nearest.p_world_m is not None
     for d in placed:
@@ -115,6 +127,23 @@ def choose(candidates: Sequence[Detection], ref: GateReference | None, same_obje
         if d is nearest or float(np.linalg.norm(d.p_world_m - nearest.p_world_m)) <= same_object_m:
             return d
     return nearest
+
+
+def size_px_m2(det: Detection) -> float:
+    """The blob's pixels times its depth squared: its area in square metres times fx fy (0
+    without a blob, or without a depth)."""
+    b = det.blob
+    return 0.0 if b is None or b.depth_m is None else b.area_px * b.depth_m * b.depth_m
+
+
+def largest_in_metres(candidates: Sequence[Detection]) -> Detection:
+    """Of one frame's candidates (largest in pixels first), the one largest in square metres
+    (`size_px_m2`: the intrinsics are the same for all), if all have a depth; else the first. An
+    orange cone near the camera can be larger in the image than the worker further away, but not
+    in metres: a gate that opens (acquisition, re-acquisition) takes the object of his size."""
+    if any(d.blob is None or d.blob.depth_m is None for d in candidates):
+        return candidates[0]
+    return max(candidates, key=size_px_m2)  # the first of equals
 
 
 def accepts(det: Detection, ref: GateReference | None, gate_nis: float) -> bool:
