@@ -138,7 +138,9 @@ class KalmanConfig:
     gate_floor_sigma_m: float = 0.3
     """Position sigma added to the gate's innovation covariance (odometry error, model mismatch)."""
     gate_timeout_s: float = 1.0
-    """After this long of gated-out detections in a row the gate opens: the largest blob re-acquires."""
+    """After this long of gated-out detections in a row the gate opens: the largest blob re-acquires;
+    not while a teammate heard within fusion.max_age_s has him in sight (its fused estimate within
+    gate_floor_sigma_m on every axis): what this UAV sees is then something else."""
 
 
 @dataclass(frozen=True)

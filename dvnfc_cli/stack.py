@@ -124,11 +124,29 @@ class OnboardStack:
 
     def _gate_reference(self, t_ns: int) -> association.GateReference | None:
         """The fused estimate predicted to `t_ns`; None (gate open) before it exists and once
-        detections have been gated out for `kalman.gate_timeout_s` in a row."""
+        detections have been gated out for `kalman.gate_timeout_s` in a row, unless a teammate
+        sees him (`team_sees_him`): then what this UAV sees is something else (a cone he walked
+        past while he left its view), and re-acquiring it would pull the team's estimate off him."""
         since = self._gated_since_ns
-        if since is not None and (t_ns - since) * 1e-9 > self.cfg.kalman.gate_timeout_s:
+        if (
+            since is not None
+            and (t_ns - since) * 1e-9 > self.cfg.kalman.gate_timeout_s
+            and not self.team_sees_him(t_ns)
+        ):
             return None
         return association.gate_reference(self.last_fused, t_ns, self.cfg.kalman)
+
+    def team_sees_him(self, t_ns: int) -> bool:
+        """Does a teammate heard within `fusion.max_age_s` have the worker in sight: a fused
+        estimate no less certain than `kalman.gate_floor_sigma_m` in every position axis? (One that
+        lost him too grows past it within about 1.5 s, at the default process noise.)"""
+        floor2 = self.cfg.kalman.gate_floor_sigma_m**2
+        horizon_ns = self.cfg.fusion.max_age_s * 1e9
+        for msg in self.fusion.teammate_messages().values():
+            P = msg.estimate.P
+            if t_ns - msg.received_ns <= horizon_ns and all(0.0 <= P[i][i] <= floor2 for i in range(3)):
+                return True
+        return False
 
     def on_frame(self, frame: CameraFrame) -> StackStep:
         """Run the detector on a camera frame, then the rest of the stack."""

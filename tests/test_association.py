@@ -348,3 +348,32 @@ def test_a_track_on_a_barrier_is_given_up_for_the_worker_once_he_is_in_view() ->
             took = k
     assert took is not None and (took - 31) * dt_ns * 1e-9 <= 0.5 + 2 * dt_ns * 1e-9
     assert stack.last_fused is not None and stack.last_fused.x[0] == pytest.approx(5.12, abs=0.1)
+
+
+@pytest.mark.parametrize("teammate_sigma_m", [0.05, 1.0])
+def test_the_gate_stays_shut_on_a_distractor_while_a_teammate_sees_the_worker(
+    teammate_sigma_m: float,
+) -> None:
+    """The worker leaves this UAV's view and only a cone is left in it. A teammate that keeps
+    seeing him (its fused estimate to 5 cm) holds the gate shut past `gate_timeout_s`: the cone
+    is never taken. One that has lost him too (1 m) does not: the cone is taken."""
+    stack = _stack(gate_timeout_s=0.5)
+    dt_ns = 33_333_333
+    P = np.diag([teammate_sigma_m**2] * 3 + [0.01] * 3)
+    for k in range(1, 91):
+        t = k * dt_ns
+        frame, odom = _frame(t, cone=k > 30)
+        if k > 30:
+            frame.image[100:140, 150:170] = 100  # worker gone from this view
+        worker = np.array([5.12, 0.0, 1.5, 0.0, 0.0, 0.0])
+        stack.on_teammate(TeammateMessage(t, Estimate(t, "uav2", worker, P), np.array([0.0, 5.0, 3.0])))
+        stack.on_odometry(odom)
+        step = stack.on_frame(frame)
+        if k > 30:
+            assert step.detection.p_world_m is not None and step.detection.p_world_m[0] < 4.0  # the cone
+    took_cone = stack.counters()["gated"] < 60
+    assert took_cone is (teammate_sigma_m > KalmanConfig().gate_floor_sigma_m)
+    assert stack.last_fused is not None
+    assert bool(stack.last_fused.x[0] < 4.5) is took_cone  # the cone's point is 3.1 m ahead
+    assert stack.team_sees_him(90 * dt_ns) is not took_cone
+    assert not stack.team_sees_him(90 * dt_ns + int(1e9))  # its last message is too old by then
