@@ -108,6 +108,36 @@ def test_multi_uav_discovery() -> None:
     assert "preferred over /uav1/camera/image_raw/compressed" in text
 
 
+def _rig(ns: str, pose: str = rm.ODOMETRY, pose_name: str = "odom") -> list[TopicInfo]:
+    return [
+        T(f"{ns}/camera/image_raw", rm.IMAGE),
+        T(f"{ns}/camera/depth", rm.IMAGE),
+        T(f"{ns}/camera/camera_info", rm.CAMERA_INFO),
+        T(f"{ns}/{pose_name}", pose, 50),
+    ]
+
+
+def test_uavs_named_by_letters_and_rigs_inside_a_wrapper_namespace() -> None:
+    """`/robot/uavA/...` is three UAVs, not one `robot` fed by one UAV's camera and another's
+    odometry; so are parallel camera rigs inside one wrapper namespace, a pose stream as good as
+    odometry; `/robots/...` is a word, not a UAV."""
+    m = discover_streams(
+        [*_rig("/robot/uavA"), *_rig("/robot/uavB"), *_rig("/robot/uavC", rm.POSE_STAMPED, "pose")]
+    )
+    assert m.uav_ids() == ["uavA", "uavB", "uavC"]
+    for k in ("A", "B"):
+        assert m.uavs[f"uav{k}"].topic("image") == f"/robot/uav{k}/camera/image_raw"
+        assert m.uavs[f"uav{k}"].topic("odom") == f"/robot/uav{k}/odom"
+    assert m.uavs["uavC"].topic("odom") == "/robot/uavC/pose"
+    assert discover_streams([*_rig("/drone_a"), *_rig("/drone_b")]).uav_ids() == ["drone_a", "drone_b"]
+    fleet = discover_streams([*_rig("/fleet/left"), *_rig("/fleet/right", rm.POSE_COV_STAMPED, "pose")])
+    assert fleet.uav_ids() == ["left", "right"]
+    assert fleet.uavs["right"].topic("camera_info") == "/fleet/right/camera/camera_info"
+    one = discover_streams(_rig("/robots/front"))  # one rig: the whole log is one UAV
+    assert "no UAV namespace" in one.describe() and one.uav_ids() == ["robots"]
+    assert one.uavs["robots"].topic("image") == "/robots/front/camera/image_raw"
+
+
 def test_dvnfc_namespace_with_any_id() -> None:
     topics = [
         T("/alpha/camera/image_raw", IMG),

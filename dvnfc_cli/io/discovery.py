@@ -7,11 +7,12 @@ instant on any log. Rules, in order (`StreamMap.describe()` says which one picke
    `mav3`, `robot1`, ...), or holds one of dvnfc's own streams (`/K/desired_pose`,
    `/K/human_estimate`, `/K/detection`, `/K/received`, `/K/ground_truth/pose`), or holds both
    `/K/odom` and a `/K/camera/...` image. Below a first segment that is none of these, the
-   first segment that looks like a UAV is one (`/robot/uav1/...` -> `uav1`). Without any,
-   first segments that each hold a camera (a colour image with its camera_info or a depth
-   image) and nav_msgs/Odometry anywhere below them are a UAV each when there are two or more
-   (`/drone_a/camera/color/...` with
-   `/drone_a/mavros/local_position/odom`, and `/drone_b/...`). Without any, the whole log is
+   first segment that looks like a UAV is one (`/robot/uav1/...` -> `uav1`, `/robot/uavA/...`
+   -> `uavA`). Without any, first segments that each hold a camera (a colour image with its
+   camera_info or a depth image) and a pose stream (odometry or a pose) anywhere below them are
+   a UAV each when there are two or more (`/left/camera/color/...` with
+   `/left/mavros/local_position/odom`, and `/right/...`); below one wrapper namespace holding
+   everything (`/fleet/left/...`, `/fleet/right/...`), the namespaces inside it. Without any, the whole log is
    one UAV, named after the namespace of its camera topic (`/raspicam_node/...` ->
    `raspicam_node`) or `uav1`.
 2. Per UAV, among its topics (names compared with a leading slash, so ROS 1's
@@ -146,7 +147,11 @@ _GLOBAL_TYPES: Final[dict[GlobalKind, frozenset[str] | None]] = {
     GlobalKind.EVENTS: None,
     GlobalKind.STATUS: None,
 }
-_UAV_NS: Final = re.compile(r"^(uav|uas|drone|mav|quad|quadrotor|copter|robot|agent)_?\d+$", re.IGNORECASE)
+_UAV_NS: Final = re.compile(
+    r"^(?i:uav|uas|drone|mav|quad|quadrotor|copter|robot|agent)(_?\d+|_[A-Za-z]|[A-Z])$"
+)
+"""A UAV-like name segment: a vehicle word and a number or a letter (`uav1`, `drone_2`, `uavA`,
+`drone_b`; not `robots`)."""
 _UAV_ID: Final = re.compile(r"^[A-Za-z0-9_]+$")
 _NOT_RGB: Final = re.compile(
     r"depth|disparity|infra|(^|/)ir(/|$)|compresseddepth|theora|thermal", re.IGNORECASE
@@ -494,19 +499,42 @@ def _namespaces(topics: list[TopicInfo]) -> dict[tuple[str, ...], str]:
                     out.setdefault(prefix, f"namespace /{'/'.join(prefix)}/ looks like a UAV")
                 break
     if not out:  # parallel namespaces that each hold a camera and an odometry: one UAV each
-        rigs = [
-            ns
-            for ns, rel in by_ns.items()
-            if ns not in ("human", "dvnfc")
-            and any(_is_rgb(t) for t in rel.values())
-            # a camera, not an image alone (a tracker's debug image and its target's pose)
-            and any(t.msgtype == rosmsg.CAMERA_INFO or _is_depth(t) for t in rel.values())
-            and any(t.msgtype == rosmsg.ODOMETRY for t in rel.values())
-        ]
-        if len(rigs) >= 2:
-            for ns in rigs:
-                out[(ns,)] = f"namespace /{ns}/ holds a camera and odometry, as {len(rigs) - 1} other(s) do"
+        out = _rigs(topics, ())
     return out
+
+
+_RIG_POSE_TYPES: Final = (rosmsg.ODOMETRY, rosmsg.POSE_COV_STAMPED, rosmsg.POSE_STAMPED)
+_RIG_MAX_DEPTH: Final = 3
+
+
+def _rigs(topics: list[TopicInfo], under: tuple[str, ...]) -> dict[tuple[str, ...], str]:
+    """Namespaces just below `under` that each hold a camera (a colour image with its
+    camera_info or a depth image) and a pose stream (odometry, else a pose) anywhere below them,
+    when there are two or more: one UAV each. Below a single wrapper namespace that holds
+    everything (`/robot/left/...`, `/robot/right/...`), the namespaces inside it."""
+    depth = len(under)
+    by_ns: dict[str, list[TopicInfo]] = {}
+    for t in topics:
+        seg = _segments(t.name)
+        if len(seg) >= depth + 2 and tuple(seg[:depth]) == under and seg[0] not in ("human", "dvnfc"):
+            by_ns.setdefault(seg[depth], []).append(t)
+    rigs = [
+        ns
+        for ns, ts in by_ns.items()
+        if any(_is_rgb(t) for t in ts)
+        # a camera, not an image alone (a tracker's debug image and its target's pose)
+        and any(t.msgtype == rosmsg.CAMERA_INFO or _is_depth(t) for t in ts)
+        and any(t.msgtype in _RIG_POSE_TYPES for t in ts)
+    ]
+    if len(rigs) >= 2:
+        return {
+            (*under, ns): f"namespace /{'/'.join((*under, ns))}/ holds a camera and a pose stream, "
+            f"as {len(rigs) - 1} other(s) do"
+            for ns in rigs
+        }
+    if len(by_ns) == 1 and depth + 1 < _RIG_MAX_DEPTH:
+        return _rigs(topics, (*under, next(iter(by_ns))))
+    return {}
 
 
 def _uav_id(prefix: tuple[str, ...], spaces: Iterable[tuple[str, ...]]) -> str:
