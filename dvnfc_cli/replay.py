@@ -6,8 +6,11 @@ writes a run directory. For dvnfc's own logs every input of every UAV's stack is
 the metadata), in the order the stack consumed them, so replay reproduces the recorded
 detections, estimates and desired poses exactly. Other bags: images and depth are paired per
 UAV by header stamp (log time where a stamp is zero) within DEPTH_TOL_NS, whatever their log
-order, a repeated image stamp is dropped, camera_info is the latest one, odometry is the
-latest pose the stack has when the frame is complete. Depth is metres: 16UC1 and mono16 are
+order, a repeated image stamp is dropped, camera_info is the latest one, and the pose is the
+odometry interpolated to the image's header stamp, when the camera took it (else the latest
+the stack has). The frame's stack step (its detection, estimate and desired pose) is stamped
+with the image's log time, when the recorder had it, by which the stack's other inputs
+(odometry, teammates' messages) are ordered. Depth is metres: 16UC1 and mono16 are
 taken as millimetres (REP 118), 32FC1 as metres, any other encoding on a depth stream is skipped
 with a warning.
 
@@ -142,6 +145,9 @@ class ReplayCounters:
     duplicate_frames: int = 0
     """Images dropped because the image before them had the same stamp."""
     warnings: dict[str, int] = field(default_factory=dict)
+    first_warnings: dict[str, str] = field(default_factory=dict)
+    """The first warning of each topic in `warnings`, as printed."""
+    frames_by_uav: dict[str, int] = field(default_factory=dict)
 
 
 HEARD_KEPT = 256
@@ -234,8 +240,15 @@ class Replayer:
         )
         self.uav_ids = sorted(self.streams.uavs)
         if not self.uav_ids:
-            damage = f" (the log is {self.reader.damage})" if self.reader.damage else ""
-            raise BagError(f"no UAV streams found (images or odometry per UAV){damage}", path=self.path)
+            if self.reader.damage:  # the cause: what could be read holds no stream
+                n = sum(t.count for t in self.reader.topics())
+                damage = self.reader.damage.rstrip(". ")
+                raise BagError(
+                    f"the log is {damage}: the {n} messages before the damage hold no UAV streams "
+                    "(images or odometry per UAV)",
+                    path=self.path,
+                )
+            raise BagError("no UAV streams found (images or odometry per UAV)", path=self.path)
         if embedded is not None and scenario is not None:
             given = sorted(u.id for u in scenario.uavs)
             recorded = sorted(u.id for u in embedded.uavs)
@@ -506,6 +519,7 @@ class Replayer:
         for the first WARNINGS_PRINTED of a topic, then once that the rest are only counted."""
         n = self.counters.warnings.get(topic, 0) + 1
         self.counters.warnings[topic] = n
+        self.counters.first_warnings.setdefault(topic, text)
         import sys
 
         if n <= WARNINGS_PRINTED:
@@ -876,7 +890,7 @@ class Replayer:
         """A dvnfc log's camera tick: the frame (or detection) of this UAV at t_ns is complete."""
         stack = self.stacks[uid]
         pend = self._pending[uid]
-        self.counters.frames += 1
+        self._count_frame(uid)
         if tick.get("dropped"):
             step = stack.on_detection(Detection(t_ns, uid, None, None, None))
         elif pend.image is not None and pend.image[0] == t_ns:
@@ -891,6 +905,25 @@ class Replayer:
             step = stack.on_detection(Detection(t_ns, uid, None, None, None))
         self._count(step)
         return ReplayStep(step, stack.odom, tick, self._took_heard(uid))
+
+    def _count_frame(self, uid: str) -> None:
+        self.counters.frames += 1
+        self.counters.frames_by_uav[uid] = self.counters.frames_by_uav.get(uid, 0) + 1
+
+    def void_image_streams(self) -> list[tuple[str, int, str]]:
+        """(topic, messages, its first warning) of each UAV image stream with messages of which
+        none made a frame (every one rejected: bad data, an unknown encoding): bad input, though
+        the rest of the log replayed."""
+        counts = {t.name: t.count for t in self.reader.topics()}
+        out = []
+        for uid in self.uav_ids:
+            topic = self.streams.uavs[uid].topic("image")
+            if topic is None or self.counters.frames_by_uav.get(uid, 0) or not counts.get(topic):
+                continue
+            first = self.counters.first_warnings.get(topic)
+            if first is not None:
+                out.append((topic, counts[topic], first))
+        return out
 
     def _count(self, step: StackStep) -> None:
         if step.detection.found:
@@ -1022,7 +1055,7 @@ class Replayer:
     ) -> ReplayStep:
         stack = self.stacks[uid]
         latest = stack.odom
-        self.counters.frames += 1
+        self._count_frame(uid)
         if odom is None:
             self.counters.frames_without_odometry += 1
         stack.odom = odom  # the pose when the image came, not one that came while it waited

@@ -489,8 +489,9 @@ def test_per_message_warnings_are_capped_per_topic_and_all_counted(tmp_path: Pat
     result, summary, _lines = replay_traced(bag, tmp_path / "o")
     assert summary["counters"]["warnings"] == {"/uav1/camera/image_raw": N}
     lines = [x for x in result.stderr.splitlines() if x.startswith("dvnfc: warning:")]
-    assert len(lines) == WARNINGS_PRINTED + 1 < N
-    assert all("yuv420" in x for x in lines[:WARNINGS_PRINTED]) and "counted in the summary" in lines[-1]
+    assert len(lines) == WARNINGS_PRINTED + 2 < N  # and the last: none of them could be used
+    assert all("yuv420" in x for x in lines[:WARNINGS_PRINTED]) and "counted in the summary" in lines[-2]
+    assert "none of the" in lines[-1] and "yuv420" in lines[-1]
 
 
 def test_a_colour_stream_in_a_depth_encoding_is_warned_about_on_its_own_topic(tmp_path: Path) -> None:
@@ -621,3 +622,35 @@ def test_a_frame_gets_the_pose_interpolated_to_its_header_stamp(tmp_path: Path) 
     xs = [line["odom_p_world_m"][0] for line in lines]
     assert xs[:-1] == pytest.approx([0.1 * k + 0.05 for k in range(N - 1)], abs=1e-9)
     assert xs[-1] == pytest.approx(0.1 * (N - 1))  # no sample after the last one: held
+
+
+def test_an_image_stream_none_of_whose_images_can_be_used_is_said_at_the_end(tmp_path: Path) -> None:
+    """Every image 1000 bytes short: each is a warning (realdata's README: warn per message and
+    go on), the rest (odometry) replays, and a last warning says none could be used, naming the
+    topic and the first message's fault; the summary lists the stream. One good image: not."""
+    import dataclasses
+
+    def short(msgs: list[tuple[str, int, Any]], keep: int) -> list[tuple[str, int, Any]]:
+        out = []
+        for i, (topic, t, msg) in enumerate(msgs):
+            if topic.endswith("image_raw") and i // 4 != keep:
+                msg = dataclasses.replace(msg, data=msg.data[:-1000])
+            out.append((topic, t, msg))
+        return out
+
+    bag = write_ros2(tmp_path / "bag", short(_camera(), keep=-1))
+    result, summary, _lines = replay_traced(bag, tmp_path / "o")
+    last = result.stderr.strip().splitlines()[-1]
+    assert last.startswith(
+        f"dvnfc: warning: {bag}: none of the {N} images on /uav1/camera/image_raw could be used"
+    )
+    assert "image data has" in last and last.endswith("the rest of the log was replayed")
+    assert summary["counters"]["unusable_image_streams"] == ["/uav1/camera/image_raw"]
+    assert summary["counters"]["odometry"] == N
+    one_good = write_ros2(tmp_path / "bag2", short(_camera(), keep=3))
+    result, summary, _lines = replay_traced(one_good, tmp_path / "o2")
+    assert (
+        summary["metrics"]["frames"] == 1
+        and summary["counters"]["warnings"]["/uav1/camera/image_raw"] == N - 1
+    )
+    assert "unusable_image_streams" not in summary["counters"] and "could be used" not in result.stderr

@@ -193,6 +193,12 @@ def test_ros1_bad_first_chunk_without_index_lists_nothing_but_the_damage(
     listing = runner.invoke(app, ["replay", "bag", str(bad), "--list"])
     assert listing.exit_code == 0, listing.output
     assert "does not decompress" in listing.stdout
+    # a replay names the damage as the cause, not the missing streams it leaves
+    replay = runner.invoke(app, ["replay", "bag", str(bad), "--out", str(tmp_path / "o")])
+    assert replay.exit_code == 2
+    line = one_error_line(replay.stderr, bad)
+    assert line.startswith(f"dvnfc: error: {bad}: the log is ") and "chunk 1: " in line
+    assert line.endswith("the 0 messages before the damage hold no UAV streams (images or odometry per UAV)")
 
 
 @pytest.mark.parametrize("compression", ["lz4", "bz2"])

@@ -462,6 +462,7 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
                 incomplete = [] if why is None else [incomplete_run_failure(replayed_s, whole_s, why)]
                 summary["failures"] = incomplete
                 write_summary(out_dir / "summary.json", summary)
+    void: list[tuple[str, int, str]] = []
     if error is None:
         summary["metrics"] = _with_spec_metrics(out_dir, metrics)
         summary["metrics"]["realtime_factor"] = summary["realtime_factor"]  # the replay's own
@@ -472,6 +473,9 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
                 check_expectations(summary["metrics"], replayer.scenario.expect) + incomplete
             )
             summary["pass"] = not summary["failures"]
+        void = [] if partial else replayer.void_image_streams()
+        if void:  # warned per message and replayed the rest (realdata's README); said once more
+            summary["counters"]["unusable_image_streams"] = [topic for topic, _n, _first in void]
         write_summary(out_dir / "summary.json", summary)
     summary["run_dir"] = str(out_dir)
     if interrupted:
@@ -481,6 +485,12 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
         raise error
     _say_streams(replayer, own_log)
     _say_inactive_detector(replayer, req.overrides)
+    for topic, n, first in void:
+        print(
+            f"dvnfc: warning: {req.bag}: none of the {n} images on {topic} could be used (the first: "
+            f"{first}); the rest of the log was replayed",
+            file=sys.stderr,
+        )
     return summary
 
 
