@@ -4,6 +4,7 @@ messages become part of dvnfc's one error or warning line, never raw lines on st
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -165,6 +166,12 @@ def test_a_damaged_jpeg_that_decodes_gives_one_warning_line(tmp_path: Path) -> N
     report = detect_images([path], on_warning=None)
     assert len(report.results) == 1 and report.errors == []
     assert len(report.warnings) == 1 and "Corrupt JPEG data" in report.warnings[0]
+    # the JSON result carries it too (what was found may be the damage's)
+    (result,) = json.loads(proc.stdout)
+    assert result["warning"] == report.warnings[0] == lines[0].removeprefix("dvnfc: warning: ")
+    good = tmp_path / "good.png"
+    cv2.imwrite(str(good), np.full((40, 40, 3), 90, np.uint8))
+    assert "warning" not in detect_images([good, path], on_warning=None).results[0]
 
 
 def test_library_decode_errors_and_warnings_carry_the_decoder_message(

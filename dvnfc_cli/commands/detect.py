@@ -363,6 +363,7 @@ def detect_images(
                             f"{annotate_dir}: cannot create the annotation directory: {err.strerror or err}"
                         )
                         annotate_dir = None
+            complaints = len(warnings)
             try:
                 image = read_image_bgr(path, warn)
                 blob = detector.find_blob(image, "bgr8")
@@ -370,6 +371,8 @@ def detect_images(
                 fail(path, str(err) if str(err).startswith(str(path)) else f"{path}: {err}")
                 continue
             result = blob_result(str(path), blob)
+            if len(warnings) > complaints:  # decoded, though damaged: the blob may be the damage's
+                result["warning"] = warnings[-1]
             if annotate_dir is not None:
                 name = path.name if _has_image_writer(path.suffix) else f"{path.name}.png"
                 target = _unique_target(annotate_dir, name, used_names)
