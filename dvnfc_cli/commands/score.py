@@ -219,7 +219,10 @@ def score_run(req: ScoreRequest) -> dict[str, Any]:
     _check_options(req)
     if input_kind(req.run) == "tum":
         return score_tum(req)
-    run = load_run(req.run)
+    # a log without the worker's truth (a replay of another project's bag) has nothing to score
+    # by itself; its fused estimate against a reference, and its figure, it has
+    wants_truth = req.golden is not None or (req.against is None and req.plot is None and req.report is None)
+    run = load_run(req.run, require_worker_truth=wants_truth)
     sc = run.scenario
     metrics = compute_metrics(run.data)
     failures: list[dict[str, Any]] = [
@@ -277,8 +280,20 @@ def score_run(req: ScoreRequest) -> dict[str, Any]:
     result["pass"] = not failures
 
     if req.plot is not None or req.report is not None:
-        from dvnfc_cli.score.plots import plot_run, plot_trajectory_comparison
+        from dvnfc_cli.score.plots import (
+            missing_from_run_plot,
+            plot_run,
+            plot_trajectory_comparison,
+            run_plot_is_empty,
+        )
 
+        if req.plot is not None and req.report is None and ape_res is None and run_plot_is_empty(run.data):
+            raise InputError(
+                f"--plot: {run.mcap_path} holds nothing to plot (no pose, estimate or camera tick)"
+            )
+        missing = missing_from_run_plot(run.data)
+        if missing and not run.data.worker_truth:  # a run of ours has all of it (unless it did not start)
+            result["plot_note"] = "not plotted, the log has no " + ", no ".join(missing)
         with tempfile.TemporaryDirectory(prefix="dvnfc-score-") as tmp:
             run_png = req.plot if req.plot is not None else Path(tmp) / "run.png"
             plot_run(run.data, sc, run_png)
@@ -407,5 +422,7 @@ def format_score(result: Mapping[str, Any]) -> str:
     for key in ("plot", "ape_plot", "report"):
         if key in result:
             lines.append(f"{key.replace('_', ' ')} {result[key]}")
+    if result.get("plot_note"):
+        lines.append(f"note: {result['plot_note']}")
     lines.append("PASS" if result["pass"] else "FAIL")
     return "\n".join(lines)

@@ -32,7 +32,7 @@ from dvnfc_cli.scenario import (
     resolve_scenario,
     with_override_origins,
 )
-from dvnfc_cli.score.run_data import RunData, RunRecorder
+from dvnfc_cli.score.run_data import RunData, RunRecorder, stamp_s
 from dvnfc_cli.score.run_metrics import check_expectations, compute_metrics, incomplete_run_failure
 from dvnfc_cli.signals import StopSignals, finalising
 from dvnfc_cli.sim.sinks import CameraTick, SimSink, UavTick
@@ -67,7 +67,7 @@ class TumSink:
 
     def _add(self, name: str, t_ns: int, p: FloatArray, q: FloatArray) -> None:
         t, ps, qs = self.tracks[name]
-        t.append(t_ns * 1e-9)
+        t.append(stamp_s(t_ns))  # correctly rounded: epoch stamps too read back as the log's
         ps.append(np.asarray(p, float))
         qs.append(np.asarray(q, float))
 

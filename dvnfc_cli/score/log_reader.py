@@ -37,7 +37,7 @@ from dvnfc_cli.io.bag_reader import Decoded, open_log
 from dvnfc_cli.io.run_log import CAMERA_TICK_TOPIC, STATUS_TOPIC
 from dvnfc_cli.records import FloatArray
 from dvnfc_cli.scenario import scenario_from_yaml
-from dvnfc_cli.score.run_data import RunData
+from dvnfc_cli.score.run_data import RunData, stamp_s
 
 RUN_LOG_NAME = "run.mcap"
 SUMMARY_NAME = "summary.json"
@@ -139,8 +139,13 @@ def controller_ms_from_percentiles(p50: float | None, p99: float | None) -> list
     return [lo] * 51 + [hi] * 50
 
 
-def load_run(path: Path) -> LoadedRun:
-    """Read a run directory (or its run.mcap) back into a LoadedRun."""
+def load_run(path: Path, *, require_worker_truth: bool = True) -> LoadedRun:
+    """Read a run directory (or its run.mcap) back into a LoadedRun.
+
+    A log with messages but without the worker's ground truth (a replay of another project's bag)
+    is a BagError, unless `require_worker_truth` is false: then it loads with
+    `RunData.worker_truth` false (what needs the truth is null; its fused estimates, detections
+    and camera ticks are there)."""
     log = resolve_run_log(path)
     run_dir = log.parent
     summary = _read_summary(run_dir)
@@ -155,7 +160,8 @@ def load_run(path: Path) -> LoadedRun:
         present = {t.name for t in reader.topics()}
         # a run stopped before its first tick has a complete log without messages: it scores as
         # what it is, a partial run (its summary says so) that reached 0 s
-        if rosmsg.HUMAN_GT_TOPIC not in present and reader.message_count > 0:
+        no_truth = rosmsg.HUMAN_GT_TOPIC not in present and reader.message_count > 0
+        if no_truth and require_worker_truth:
             damage = f" (the log is {reader.damage})" if reader.damage else ""
             foreign = (
                 " (a replay of another project's bag has none: its summary.json holds the metrics "
@@ -226,6 +232,7 @@ def load_run(path: Path) -> LoadedRun:
         settle_tol_m=sc.sim.settle_tol_m,
         first_motion_s=_first_motion_s(sc),
         approach_s=sc.sim.approach_s,
+        worker_truth=not no_truth,
     )
     for t_ns in sorted(uav_pose):
         poses = uav_pose[t_ns]
@@ -234,7 +241,7 @@ def load_run(path: Path) -> LoadedRun:
         d.ctrl_t_s.append(t_ns * 1e-9)
         d.uav_p_m.append(np.array([poses[u] for u in uav_ids]))
         d.uav_active.append(np.array([not (u in failed_at and t_ns >= failed_at[u]) for u in uav_ids]))
-    d.human_t_s = [t * 1e-9 for t in human_t]
+    d.human_t_s = [stamp_s(t) for t in human_t]
     d.human_p_m = human_p
     for t_ns, uid, detected, gt_visible in cam_rows:
         if uid not in index:
@@ -245,7 +252,7 @@ def load_run(path: Path) -> LoadedRun:
         d.cam_gt_visible.append(gt_visible)
         d.cam_det_p_m.append(det_at.get((uid, t_ns), np.full(3, np.nan)))
     for t_ns, i, p in est_rows:
-        d.est_t_s.append(t_ns * 1e-9)
+        d.est_t_s.append(stamp_s(t_ns))
         d.est_uav.append(i)
         d.est_p_m.append(p)
     # statuses: one per control tick (a silent tick had no clearance sample and no collision)

@@ -8,6 +8,7 @@ give the same PNG bytes with the same matplotlib version.
 
 from __future__ import annotations
 
+import dataclasses
 import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -172,10 +173,14 @@ def plot_run(data: RunData, scenario: config.Scenario, out_png: Path) -> Path:
         ax_dist = fig.add_subplot(gs[1, 0])
         ax_err = fig.add_subplot(gs[1, 1], sharex=ax_dist)
         ax_vis = fig.add_subplot(gs[2, :], sharex=ax_dist)
-        _plot_paths(ax_top, ax_side, data, scenario)
-        _plot_distance(ax_dist, data)
-        _plot_estimate_error(ax_err, data)
-        _plot_visibility(ax_vis, data)
+        t0 = None if data.worker_truth else _run_start_s(data)
+        shown = data if t0 is None else _shifted(data, -t0)
+        _plot_paths(ax_top, ax_side, shown, scenario)
+        _plot_distance(ax_dist, shown)
+        _plot_estimate_error(ax_err, shown)
+        _plot_visibility(ax_vis, shown)
+        if t0 is not None:  # another project's bag: its own clock (epoch stamps), from its first stamp
+            ax_vis.set_xlabel(f"time (s after {t0:.3f} s)")
         title = f"{scenario.name}  (seed {scenario.seed}, controller {scenario.controller.variant.value})"
         if scenario.description:
             title += "\n" + textwrap.shorten(" ".join(scenario.description.split()), width=180)
@@ -183,15 +188,42 @@ def plot_run(data: RunData, scenario: config.Scenario, out_png: Path) -> Path:
         return _save(fig, out_png)
 
 
+def missing_from_run_plot(d: RunData) -> list[str]:
+    """What the run figure cannot draw for lack of data (empty: everything is there)."""
+    missing = []
+    if not len(d.human_t_s):
+        missing.append("worker ground truth (distance to worker, fused estimate error)")
+    if not len(d.ctrl_t_s):
+        missing.append("UAV true poses (UAV paths)")
+    if not len(d.cam_t_s):
+        missing.append("camera ticks (visibility)")
+    return missing
+
+
+def run_plot_is_empty(d: RunData) -> bool:
+    """True when the run holds no sample at all to draw."""
+    return _run_end_s(d) is None
+
+
 def _plot_paths(ax_top: Axes, ax_side: Axes, d: RunData, sc: config.Scenario) -> None:
     _draw_world(ax_top, ax_side, sc.world)
     hp = np.asarray(d.human_p_m, dtype=np.float64).reshape(-1, 3)
     up = np.asarray(d.uav_p_m, dtype=np.float64).reshape(-1, len(d.uav_ids), 3)
+    # without the worker's truth (another project's bag) his path is what the UAVs estimated
+    eu = np.asarray(d.est_uav, dtype=np.int64)
+    ep = np.asarray(d.est_p_m, dtype=np.float64).reshape(-1, 3)
+    estimated = (
+        [] if hp.shape[0] else [(k, u, ep[eu == k]) for k, u in enumerate(d.uav_ids) if (eu == k).any()]
+    )
     for ax, (i, j), (xl, yl) in ((ax_top, (0, 1), ("x (m)", "y (m)")), (ax_side, (0, 2), ("x (m)", "z (m)"))):
         if hp.shape[0]:
             ax.plot(hp[:, i], hp[:, j], color=HUMAN_COLOR, lw=2.0, label="worker")
             ax.plot(hp[0, i], hp[0, j], "o", color=HUMAN_COLOR, ms=6)
             ax.plot(hp[-1, i], hp[-1, j], "s", color=HUMAN_COLOR, ms=6)
+        for k, u, pk in estimated:
+            ax.plot(pk[:, i], pk[:, j], ".", color=uav_color(k), ms=2.5, label=f"worker as {u} estimated")
+        if not hp.shape[0] and not up.shape[0] and not estimated:
+            _no_data(ax)
         for k, u in enumerate(d.uav_ids):
             if up.shape[0] == 0:
                 break
@@ -242,19 +274,44 @@ def _plot_distance(ax: Axes, d: RunData) -> None:
     _legend(ax)
 
 
-def _run_end_s(d: RunData) -> float | None:
-    """The last stamp of any of the run's series (None: the run holds no sample at all)."""
-    ends = [
-        float(np.max(np.asarray(t, dtype=np.float64)))
-        for t in (d.ctrl_t_s, d.human_t_s, d.cam_t_s, d.est_t_s)
-        if len(t)
+def _run_span_s(d: RunData) -> tuple[float, float] | None:
+    """(first, last) stamp of any of the run's series (None: the run holds no sample at all)."""
+    series = [
+        np.asarray(t, dtype=np.float64) for t in (d.ctrl_t_s, d.human_t_s, d.cam_t_s, d.est_t_s) if len(t)
     ]
-    return max(ends) if ends else None
+    if not series:
+        return None
+    return min(float(t.min()) for t in series), max(float(t.max()) for t in series)
+
+
+def _run_end_s(d: RunData) -> float | None:
+    span = _run_span_s(d)
+    return None if span is None else span[1]
+
+
+def _run_start_s(d: RunData) -> float | None:
+    span = _run_span_s(d)
+    return None if span is None else span[0]
+
+
+def _shifted(d: RunData, dt_s: float) -> RunData:
+    """The run with every stamp moved by `dt_s` (for a figure on a clock from the log's start)."""
+    return dataclasses.replace(
+        d,
+        ctrl_t_s=[t + dt_s for t in d.ctrl_t_s],
+        human_t_s=[t + dt_s for t in d.human_t_s],
+        cam_t_s=[t + dt_s for t in d.cam_t_s],
+        est_t_s=[t + dt_s for t in d.est_t_s],
+    )
 
 
 def _time_markers(ax: Axes, d: RunData) -> None:
     """The approach end and the worker's first motion, where they fall inside the run: a marker
-    after the run's end (a run shorter than the approach) would stretch the time axis past the data."""
+    after the run's end (a run shorter than the approach) would stretch the time axis past the data.
+    None for a log without the worker's truth (another project's bag: the scenario's times are not
+    its clock's)."""
+    if not d.worker_truth:
+        return
     end = _run_end_s(d)
     if end is None or d.approach_s <= end:
         ax.axvline(d.approach_s, color="k", lw=0.8, ls=":", label=f"formation starts ({d.approach_s:g} s)")

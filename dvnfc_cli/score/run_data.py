@@ -14,6 +14,13 @@ from dvnfc_cli.records import FloatArray, TeammateMessage
 from dvnfc_cli.sim.sinks import CameraTick, UavTick
 
 
+def stamp_s(t_ns: int) -> float:
+    """A nanosecond stamp in seconds, correctly rounded: the float a TUM file's 9-decimal stamp of
+    it reads back as (`t_ns * 1e-9` rounds twice, e.g. 11000000 -> 0.011000000000000001), so a
+    trajectory taken from a log and the same trajectory read from its TUM file pair up alike."""
+    return int(t_ns) / 1_000_000_000
+
+
 @dataclass
 class RunData:
     uav_ids: list[str]
@@ -44,6 +51,9 @@ class RunData:
     collisions: int = 0
     wall_s: float = 0.0
     sim_s: float = 0.0
+    worker_truth: bool = True
+    """False for a log without the worker's ground truth (a replay of another project's bag): the
+    metrics that need it are null."""
 
 
 class RunRecorder:
@@ -77,7 +87,7 @@ class RunRecorder:
         self._flush_ctrl()
 
     def on_human(self, t_ns: int, p_world_m: FloatArray, q_xyzw: FloatArray) -> None:
-        self.data.human_t_s.append(t_ns * 1e-9)
+        self.data.human_t_s.append(stamp_s(t_ns))
         self.data.human_p_m.append(np.asarray(p_world_m, float))
 
     def on_received(self, uav_id: str, msg: TeammateMessage) -> None:
@@ -93,7 +103,7 @@ class RunRecorder:
         d.cam_gt_visible.append(tick.gt_visible)
         d.cam_det_p_m.append(det.p_world_m if det.p_world_m is not None else np.full(3, np.nan))
         if step.fused is not None:
-            d.est_t_s.append(step.fused.t_ns * 1e-9)
+            d.est_t_s.append(stamp_s(step.fused.t_ns))
             d.est_uav.append(self._index[tick.uav_id])
             d.est_p_m.append(step.fused.x[:3].copy())
         if step.controller_ms is not None:

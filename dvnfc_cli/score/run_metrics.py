@@ -26,8 +26,29 @@ def _nan_to_none(value: float | None) -> float | None:
     return float(value)
 
 
+NEEDS_WORKER_TRUTH: Final = (
+    "false_detections",
+    "gt_visibility_any",
+    "human_rmse_m",
+    "human_error_max_m",
+    "standoff_error_rmse_m",
+    "settling_time_s",
+    "min_human_distance_m",
+    "collisions",
+)
+"""The metrics a log without the worker's ground truth (a replay of another project's bag, which
+no simulator judged) cannot give: null there. (`visibility_*` count every detection there.)"""
+
+
 def compute_metrics(d: RunData) -> dict[str, float | int | None]:
     """Every metric of SPEC 'summary.json: metric names' plus smoothness."""
+    m = _compute_metrics(d)
+    if not d.worker_truth:
+        m.update(dict.fromkeys(NEEDS_WORKER_TRUTH))
+    return m
+
+
+def _compute_metrics(d: RunData) -> dict[str, float | int | None]:
     m: dict[str, float | int | None] = {}
     ht = np.asarray(d.human_t_s)
     hp = np.asarray(d.human_p_m).reshape(-1, 3)
