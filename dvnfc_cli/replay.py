@@ -267,7 +267,8 @@ class Replayer:
         """Camera mount per UAV: a dvnfc log's recorded one, else the bag's tf (base -> the
         image's frame), else the configured camera (pitched down by camera.pitch_deg, no offset)."""
         self.mount_notes: list[str] = []
-        """How the mounts of a bag that is not a dvnfc log were found (said on stderr)."""
+        """How the camera mounts and models of a bag that is not a dvnfc log were found (said on
+        stderr)."""
         if any(u not in self.mounts for u in self.uav_ids):
             for uid, mount in find_camera_mounts(self.reader, self.streams).items():
                 if uid not in self.mounts:
@@ -280,6 +281,20 @@ class Replayer:
                     )
         cfg = self.scenario.stack_config() if self.scenario is not None else StackConfig()
         self.cfg = cfg
+        for uid in self.uav_ids:  # what the camera model of a bag without it is taken to be
+            u = self.streams.uavs[uid]
+            if u.topic("image") is None:
+                continue
+            if uid not in self.mounts:
+                self.mount_notes.append(
+                    f"{uid}: no tf from its body to its images' frame: camera mount as configured "
+                    f"(pitched down camera.pitch_deg = {cfg.camera.pitch_deg:g} deg, at the body origin)"
+                )
+            if u.topic("camera_info") is None:
+                self.mount_notes.append(
+                    f"{uid}: no camera_info: its images are taken as a pinhole of camera.vfov_deg = "
+                    f"{cfg.camera.vfov_deg:g} deg at their own size"
+                )
         from dvnfc_cli.io.profiles import load_profile
 
         ranges = load_profile(cfg.detector.profile)

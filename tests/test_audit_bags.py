@@ -654,3 +654,18 @@ def test_an_image_stream_none_of_whose_images_can_be_used_is_said_at_the_end(tmp
         and summary["counters"]["warnings"]["/uav1/camera/image_raw"] == N - 1
     )
     assert "unusable_image_streams" not in summary["counters"] and "could be used" not in result.stderr
+
+
+def test_a_bag_without_camera_info_or_a_camera_tf_says_what_camera_it_assumed(tmp_path: Path) -> None:
+    """Without camera_info and without a tf to the images' frame the replay still runs, on the
+    configured camera; it says so (not as a warning), naming the values and the keys to set."""
+    bag = write_ros2(tmp_path / "bag", _camera(info=False))
+    result, summary, _lines = replay_traced(bag, tmp_path / "o", "--set", "camera.vfov_deg=50")
+    assert summary["metrics"]["frames"] == N
+    notes = [x for x in result.stderr.splitlines() if x.startswith("dvnfc: uav1: ")]
+    assert any("no camera_info" in x and "camera.vfov_deg = 50 deg" in x for x in notes), result.stderr
+    assert any("camera mount as configured" in x and "camera.pitch_deg = 20 deg" in x for x in notes)
+    assert "warning" not in result.stderr
+    with_info = write_ros2(tmp_path / "bag2", _camera())
+    result, _summary, _lines = replay_traced(with_info, tmp_path / "o2")
+    assert "no camera_info" not in result.stderr
