@@ -11,12 +11,12 @@ the candidate with the smallest NIS marks the object to follow; of the blobs wit
 `detector.same_object_m` of it (fragments of that object) the largest is used, and only if its
 NIS <= `kalman.gate_nis`. Without a reference (before the first estimate, when lost) or once
 detections have been gated out for `kalman.gate_timeout_s` in a row while no teammate has him in
-sight (`OnboardStack.team_sees_him`), the gate is open: the
-largest blob is taken (re-acquisition), as the paper's detector does, but largest in square
-metres rather than pixels. An orange cone nearer to a camera than the worker is larger than him
-in the image, but neither in metres nor where the team expects him: it is passed over, or gated
-out. A barrier or tarp larger in metres than any worker (`detector.max_area_m2`) is taken
-only when nothing of his size is in view.
+sight (`OnboardStack.team_sees_him`), the gate is open: the largest blob is taken
+(re-acquisition), as the paper's detector does, but largest in square metres rather than pixels.
+An orange cone nearer to a camera than the worker is larger than him in the image, but neither
+in metres nor where the team expects him: it is passed over, or gated out. A barrier or tarp
+larger in metres than any worker (`detector.max_area_m2`) is a candidate only while nothing of
+his size is in view.
 """
 
 from __future__ import annotations
