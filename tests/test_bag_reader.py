@@ -515,3 +515,17 @@ def test_equal_log_times_keep_the_file_order(tmp_path: Path) -> None:
             assert r.damage is None
             assert any("summary section is damaged" in n for n in r.notes) == (p == cut)
         assert got == list(range(60))
+
+
+def test_an_absurd_length_field_is_said_as_such() -> None:
+    """A flipped length field makes the reader's own code overflow: the line says what that
+    means, and keeps Python's text; other errors keep their first line."""
+    from dvnfc_cli.io.bag_reader import _err_text
+
+    text = _err_text(OverflowError("Python int too large to convert to C ssize_t"))
+    assert text == (
+        "a record's length or offset is out of range "
+        "(OverflowError: Python int too large to convert to C ssize_t)"
+    )
+    assert _err_text(ValueError("bad magic\nmore")) == "bad magic"
+    assert _err_text(RuntimeError()) == "RuntimeError"

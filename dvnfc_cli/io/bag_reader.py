@@ -138,9 +138,13 @@ class _Backend(Protocol):
 
 
 def _err_text(err: BaseException) -> str:
-    """The first line of an error's message, or its class name if it has none."""
+    """The first line of an error's message, or its class name if it has none; a length or
+    offset field the damage made absurd (Python's own overflow message) is said as such."""
     text = str(err)
-    return text.splitlines()[0] if text.strip() else type(err).__name__
+    first = text.splitlines()[0] if text.strip() else type(err).__name__
+    if isinstance(err, OverflowError | MemoryError):
+        return f"a record's length or offset is out of range ({type(err).__name__}: {first})"
+    return first
 
 
 def _where(n: int, last: int | None, topics: set[str] | None) -> str:
