@@ -6,6 +6,7 @@ over a corpus scenario of the same name. Recording a run that fails its `expect`
 from __future__ import annotations
 
 import json
+import os
 import shlex
 from pathlib import Path
 
@@ -66,6 +67,18 @@ def test_golden_recorded_from_a_file_is_checked_from_anywhere(
     empty = runner.invoke(app, ["golden", "check", "--golden-dir", golden_root, "--out", "c1"])
     assert empty.exit_code == 0 and note in empty.stdout
     (tmp_path / "work" / "g" / "team_of_two" / "tolerance.yaml").unlink()
+    # an error in the file names it as the user knows it, not through the golden directory
+    (tmp_path / "work" / "elsewhere" / "mine.yaml").write_text(
+        yaml.safe_dump({**doc, "controller": {**doc.get("controller", {}), "standoff_m": -1.0}})
+    )
+    bad = runner.invoke(app, ["golden", "check", "--golden-dir", golden_root, "--out", "c2"])
+    assert bad.exit_code == 2
+    mine = os.path.normpath(tmp_path / "work" / "elsewhere" / "mine.yaml")
+    assert f"scenario {mine}: controller.standoff_m" in bad.stderr and "/../" not in bad.stderr
+    # a scenario without a golden there: the hint records it there
+    none = runner.invoke(app, ["golden", "check", "climb_only", "--golden-dir", golden_root])
+    assert none.exit_code == 2
+    assert f"(record one: dvnfc golden update climb_only --golden-dir {golden_root})" in none.stderr
     # the file gone: one line naming provenance.json and the source
     (tmp_path / "work" / "elsewhere" / "mine.yaml").unlink()
     (tmp_path / "work" / "g" / "team_of_two" / "provenance.json").write_text(

@@ -384,6 +384,8 @@ def test_closed_loop_replay_without_changes_gives_the_runs_trajectories(
         app, ["replay", "bag", str(geometric_log), "--closed-loop", "--out", str(tmp_path / "cl")]
     )
     assert result.exit_code in (0, 1), result.stderr
+    assert "dvnfc: closed loop: UAVs uav1, uav2, uav3 re-simulated in the log's scenario (" in result.stderr
+    assert "geometric camera, seed " in result.stderr
     for k in ("uav1", "uav2", "uav3"):
         a = _tum(geometric_log.parent / "trajectories" / f"{k}.tum")
         b = _tum(tmp_path / "cl" / "trajectories" / f"{k}.tum")

@@ -164,8 +164,8 @@ def _recorded_source(rec: dict[str, Any], golden_dir: Path, name: str) -> str:
         resolve_scenario(name)
         return name
     for candidate in (golden_dir / src, Path(src)):
-        if candidate.is_file():
-            return str(candidate)
+        if candidate.is_file():  # said as the user knows it (not golden/x/../../x.yaml)
+            return os.path.normpath(candidate)
     raise InputError(
         f"scenario_source: {src!r}, the scenario file it was recorded from, is not found "
         "(relative to the golden directory); re-record the golden from where the file is now",
@@ -252,20 +252,22 @@ def update_warnings(done: Sequence[dict[str, Any]]) -> list[str]:
 
 
 def _goldens_to_check(scenarios: Sequence[str], golden_root: Path) -> list[Path]:
+    where = "" if golden_root == DEFAULT_GOLDEN_ROOT else f" --golden-dir {shlex.quote(str(golden_root))}"
     if scenarios:
         dirs = []
         for s in scenarios:
             d = golden_root / s
             if not g.is_golden_dir(d):
                 raise InputError(
-                    f"no golden for {s!r} under {golden_root} (record one: dvnfc golden update {s})"
+                    f"no golden for {s!r} under {golden_root} (record one: "
+                    f"dvnfc golden update {shlex.quote(s)}{where})"
                 )
             dirs.append(d)
         return dirs
     dirs = g.list_goldens(golden_root)
     if not dirs:
         raise InputError(
-            f"no golden directories under {golden_root} (record one: dvnfc golden update SCENARIO)"
+            f"no golden directories under {golden_root} (record one: dvnfc golden update SCENARIO{where})"
         )
     return dirs
 

@@ -678,6 +678,13 @@ def run_closed_loop(req: ReplayRequest, *, progress: bool = False) -> dict[str, 
         _trace_closed_loop(out_dir / "run.mcap", req.trace)
     summary["mode"] = "closed-loop"
     summary["source"] = str(req.bag)
+    world = f"the scenario of {req.scenario}" if req.scenario is not None else "the log's scenario"
+    changed = f", with --set {' '.join(req.overrides)}" if req.overrides else ""
+    print(  # what it picked, as the open-loop replay says its streams
+        f"dvnfc: closed loop: UAVs {', '.join(u.id for u in sc.uavs)} re-simulated in {world} "
+        f"({sc.name}; {sim_req.camera} camera, seed {sc.seed}){changed}",
+        file=sys.stderr,
+    )
     return summary
 
 
