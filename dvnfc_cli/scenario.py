@@ -1434,7 +1434,8 @@ _KEY_DOCS: dict[str, str] = {
     "human": "The worker: uniform and motion.",
     "human.path": "Piecewise-linear keyframes of the feet position; t_s strictly increasing, first t_s >= 0. "
     "The worker holds the last keyframe after its time. He walks round the obstacles and distractors "
-    "or over a flat one (his knees and torso centre, at 0.3 and 1.0 torso heights, stay out of every "
+    "or over a flat one (his knees and torso centre, at "
+    f"{' and '.join(f'{h:g}' for h in WORKER_BODY_CHECK_HEIGHTS)} torso heights, stay out of every "
     "box); the tower he may climb.",
     "human.path[i].t_s": "Time of the keyframe.",
     "uavs": "The team; at least one UAV.",
@@ -1445,7 +1446,8 @@ _KEY_DOCS: dict[str, str] = {
     "uavs[i].start_m": "Take-off position (world): the UAV's collision sphere "
     "(uav_model.collision_radius_m) there must clear the tower (the stacked boxes of core.obstacles "
     "that hold its lattice), its walkways, the obstacles and the distractors, and stay that far plus "
-    "half his width (0.3 torso heights) from the worker's axis where he starts. z >= 0; a start lower "
+    f"half his width ({WORKER_HALF_WIDTH:g} torso heights) from the worker's axis where he starts. z >= 0; "
+    "a start lower "
     f"than {UAV_REST_HEIGHT_M} m (the body's height standing on its feet) stands the UAV on the "
     "ground there.",
     "camera": "Each UAV's forward RGB-D camera.",
