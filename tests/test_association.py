@@ -305,23 +305,6 @@ def test_size_in_square_metres_times_fx_fy_closed_form() -> None:
     assert association.size_px_m2(Detection(1, "uav1", None, None, None)) == 0.0
 
 
-def test_an_open_gate_takes_the_largest_blob_in_metres_not_pixels() -> None:
-    """No estimate yet, so the gate is open: a cone 2 m from the camera (40 x 40 px, 0.15 m^2)
-    is larger in the image than the worker 5 m away (20 x 40 px, 0.46 m^2) but not in metres, and
-    the worker is taken; a box 3 m away and 60 x 60 px (0.75 m^2, under max_area_m2) is taken
-    instead."""
-    for depth_m, side_px, worker in ((2.0, 40, True), (3.0, 60, False)):
-        stack = _stack()
-        frame, odom = _frame(33_333_333, cone=False)
-        frame.image[20 : 20 + side_px, 20 : 20 + side_px] = ORANGE_RGB
-        frame.depth_m[20 : 20 + side_px, 20 : 20 + side_px] = depth_m
-        stack.on_odometry(odom)
-        step = stack.on_frame(frame)
-        assert step.detection.blob is not None
-        assert (step.detection.blob.area_px == 20 * 40) is worker
-        assert step.detection.blob.area_px in (20 * 40, side_px * side_px)
-
-
 def test_a_track_on_a_barrier_is_given_up_for_the_worker_once_he_is_in_view() -> None:
     """For a second only the barrier (1.5 m^2) is in view, and the stack tracks it; then the
     worker comes into view too: the barrier is no longer a candidate, his detections are gated

@@ -12,11 +12,12 @@ the candidate with the smallest NIS marks the object to follow; of the blobs wit
 NIS <= `kalman.gate_nis`. Without a reference (before the first estimate, when lost) or once
 detections have been gated out for `kalman.gate_timeout_s` in a row while no teammate has him in
 sight (`OnboardStack.team_sees_him`), the gate is open: the largest blob is taken
-(re-acquisition), as the paper's detector does, but largest in square metres rather than pixels.
-An orange cone nearer to a camera than the worker is larger than him in the image, but neither
-in metres nor where the team expects him: it is passed over, or gated out. A barrier or tarp
-larger in metres than any worker (`detector.max_area_m2`) is a candidate only while nothing of
-his size is in view.
+(re-acquisition), as the paper's detector does. An orange cone nearer to a camera than the
+worker is larger than him in the image, but far from where the team expects him: it is passed
+over, or gated out. A barrier or tarp larger in square metres than any worker
+(`detector.max_area_m2`) is a candidate only while nothing of his size is in view. (Taking the
+largest in square metres when the gate opens was tried: a cone seen whole then beats the worker
+seen from the ground with his torso cut off by the frame, which is how a run starts.)
 """
 
 from __future__ import annotations
@@ -110,14 +111,14 @@ def choose(
     Only those of a worker's size are weighed (`size_px_m2` at most `max_size_px_m2`, which is
     `detector.max_area_m2` times fx fy), or all if none is: a barrier the team has locked on to is
     passed over once the worker is in view too, gated out, and the gate opens on him. Without a
-    reference (the gate is open): the largest in square metres (`largest_in_metres`). When at most
-    one has a world point: that one (or the first). Otherwise the object nearest the reference is
+    reference (the gate is open): the first (the largest in the image). When at most one has a
+    world point: that one (or the first). Otherwise the object nearest the reference is
     the candidate with the smallest NIS, and of the candidates within `same_object_m` of it
     (fragments of one object, such as a worker cut in two by a tower brace) the largest blob is
     used."""
     pool = [d for d in candidates if size_px_m2(d) <= max_size_px_m2] or list(candidates)
     if ref is None:
-        return largest_in_metres(pool)
+        return pool[0]
     placed = [d for d in pool if d.found]
     if len(placed) <= 1:
         return placed[0] if placed else pool[0]
@@ -135,16 +136,6 @@ def size_px_m2(det: Detection) -> float:
     without a blob, or without a depth)."""
     b = det.blob
     return 0.0 if b is None or b.depth_m is None else b.area_px * b.depth_m * b.depth_m
-
-
-def largest_in_metres(candidates: Sequence[Detection]) -> Detection:
-    """Of one frame's candidates (largest in pixels first), the one largest in square metres
-    (`size_px_m2`: the intrinsics are the same for all), if all have a depth; else the first. An
-    orange cone near the camera can be larger in the image than the worker further away, but not
-    in metres: a gate that opens (acquisition, re-acquisition) takes the object of his size."""
-    if any(d.blob is None or d.blob.depth_m is None for d in candidates):
-        return candidates[0]
-    return max(candidates, key=size_px_m2)  # the first of equals
 
 
 def accepts(det: Detection, ref: GateReference | None, gate_nis: float) -> bool:
