@@ -260,7 +260,7 @@ def test_a_lost_estimate_is_dropped_not_kept_stale() -> None:
 
 
 @pytest.mark.parametrize("max_area_m2", [DetectorConfig().max_area_m2, 0.0])
-def test_a_barrier_larger_than_a_worker_is_never_taken_for_him(max_area_m2: float) -> None:
+def test_a_barrier_larger_than_a_worker_is_passed_over_for_him(max_area_m2: float) -> None:
     """An orange barrier 1.5 m x 1 m, 8 m away, is the largest blob in the image (39 x 26 px
     against the worker's 20 x 40 px, as when the worker is cut by the frame at take-off), and
     there is no estimate yet: the gate is open, so the largest blob would be taken. At 1.5 m^2
