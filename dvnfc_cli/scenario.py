@@ -637,26 +637,22 @@ def _check_human(sc: Scenario) -> None:
     # tower he climbs): his knees and his torso centre stay out of every box
     import numpy as np
 
-    from dvnfc_cli.core.obstacles import Box, WorldGeometry
-
     up = [np.array([0.0, 0.0, h * sc.human.torso_height_m]) for h in WORKER_BODY_CHECK_HEIGHTS]
-    for group in ("obstacles", "distractors"):
-        for j, b in enumerate(getattr(sc.world, group)):
-            box = WorldGeometry((Box(b.center_m, b.half_size_m),))
-            for i, kf in enumerate(path):
-                a = np.asarray(path[i - 1].position_m if i else kf.position_m, dtype=float)
-                z = np.asarray(kf.position_m, dtype=float)
-                if any(
-                    box.segment_distance_m(a + h, z + h, WORKER_PATH_STEP_M) < -WORKER_PATH_STEP_M for h in up
-                ):
-                    where = (
-                        f"the way from human.path[{i - 1}] to here runs through" if i else "his start is in"
-                    )
-                    raise _Invalid(
-                        _idx("human.path", i) + ".position_m",
-                        f"{list(kf.position_m)}: {where} {_idx(f'world.{group}', j)} "
-                        "(the worker walks round the boxes, or over a flat one)",
-                    )
+    for what, box in _solids(sc.world):
+        if not what.startswith(("world.obstacles", "world.distractors")):
+            continue
+        for i, kf in enumerate(path):
+            a = np.asarray(path[i - 1].position_m if i else kf.position_m, dtype=float)
+            z = np.asarray(kf.position_m, dtype=float)
+            if any(
+                box.segment_distance_m(a + h, z + h, WORKER_PATH_STEP_M) < -WORKER_PATH_STEP_M for h in up
+            ):
+                where = f"the way from human.path[{i - 1}] to here runs through" if i else "his start is in"
+                raise _Invalid(
+                    _idx("human.path", i) + ".position_m",
+                    f"{list(kf.position_m)}: {where} {what} "
+                    "(the worker walks round the boxes, or over a flat one)",
+                )
 
 
 def is_valid_name(value: str) -> bool:
