@@ -320,8 +320,7 @@ class McapLogWriter:
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         self._check_open()
         record = _record(Metadata(name=name, metadata=_check_str_map(name, data)))
-        offset = self._stream.tell()
-        self._stream.write(record)
+        offset = self._write_between_chunks(record)
         self._metadata_indexes.append(MetadataIndex(offset=offset, length=len(record), name=name))
 
     def add_attachment(
@@ -336,8 +335,7 @@ class McapLogWriter:
             data=bytes(data),
         )
         record = _record(attachment)
-        offset = self._stream.tell()
-        self._stream.write(record)
+        offset = self._write_between_chunks(record)
         self._attachment_indexes.append(
             AttachmentIndex(
                 offset=offset,
@@ -349,6 +347,13 @@ class McapLogWriter:
                 media_type=media_type,
             )
         )
+
+    def _write_between_chunks(self, record: bytes) -> int:
+        """A metadata or attachment record, written where the file is (between chunks, as mcap's
+        Writer places them): its offset, for the summary's index."""
+        offset = self._stream.tell()
+        self._stream.write(record)
+        return offset
 
     def _finish_chunk(self) -> None:
         """Write the open chunk and its message indexes; a chunk without messages stays open."""
