@@ -122,6 +122,14 @@ class DetectorConfig:
     candidate only while nothing smaller is in view.
     The uniform of a worker of torso height 1 m shows at most about 0.55 m^2 from any side,
     walking or climbing."""
+    depth_jump_ratio: float | None = 0.15
+    """Neighbouring pixels of a blob whose depths differ by more than this fraction of the nearer
+    one lie on different objects: the worker in front of an orange wall, tarp or cone merges with
+    it into one blob of the colour mask. Such a blob is cut along those edges (the far pixel of
+    each leaves it), and if at least two of its pieces hold min_area_px pixels of the uniform's
+    colour each and lie a jump apart in depth, the pieces are the blobs (a hole between his legs
+    showing the ground far behind is no such piece; an arm cut off at his depth stays his).
+    Without a depth image, or null: never cut."""
 
 
 @dataclass(frozen=True)

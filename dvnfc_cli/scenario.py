@@ -369,6 +369,7 @@ _BOUNDS: tuple[tuple[str, str], ...] = (
     ("detector.max_candidates", "ge1"),
     ("detector.same_object_m", "nonneg"),
     ("detector.max_area_m2", "nonneg"),
+    ("detector.depth_jump_ratio", "pos"),
     ("kalman.accel_sigma_mps2", "pos"),
     ("kalman.init_vel_sigma_mps", "pos"),
     ("kalman.max_gap_s", "pos"),

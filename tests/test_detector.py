@@ -692,6 +692,76 @@ def test_depth_median_inside_the_blob() -> None:
     assert blob is not None and blob.depth_m == pytest.approx(5.0)
 
 
+def _worker_before_wall(
+    wall_depth_m: float | NDArray[np.float32],
+) -> tuple[Image, NDArray[np.float32], Image]:
+    """A worker (torso and legs, white stripes, 4 m away) standing in front of a wider orange wall
+    that shows on both sides of him and above his shoulders: one blob of the colour mask. RGB
+    image, depth, and the worker's own mask."""
+    h, w = 240, 320
+    img = np.full((h, w, 3), 100, np.uint8)
+    depth = np.full((h, w), 30.0, np.float32)  # the ground, far
+    wall = np.zeros((h, w), np.uint8)
+    wall[60:150, 60:260] = 255
+    worker = np.zeros((h, w), np.uint8)
+    worker[80:150, 140:176] = 255  # torso over the wall's lower edge
+    worker[150:200, 140:154] = 255  # legs, the ground between them
+    worker[150:200, 162:176] = 255
+    img[wall > 0] = ORANGES[1]
+    depth[wall > 0] = wall_depth_m if np.isscalar(wall_depth_m) else np.asarray(wall_depth_m)[wall > 0]
+    img[worker > 0] = ORANGES[0]
+    depth[worker > 0] = 4.0
+    img[110:113, 140:176] = WHITE  # a stripe across his torso
+    return img, depth, worker
+
+
+def test_a_worker_before_an_orange_wall_is_cut_out_of_it_by_depth() -> None:
+    """The colour mask merges him with the wall behind him; the depth edge between them cuts the
+    blob in pieces: his (at 4 m, the centroid and area of his uniform exactly) and the wall's
+    (at 6 m). Without depth, or with `depth_jump_ratio` null, it stays one blob."""
+    img, depth, worker = _worker_before_wall(6.0)
+    merged = detector().find_blobs(img, "rgb8", None, 3)
+    assert len(merged) == 1 and merged[0].area_px > 2.5 * np.count_nonzero(worker)
+    off = Detector(PROFILES["orange"], DetectorConfig(depth_jump_ratio=None)).find_blobs(
+        img, "rgb8", depth, 3
+    )
+    assert [(b.centroid_px, b.area_px) for b in off] == [(merged[0].centroid_px, merged[0].area_px)]
+    blobs = detector().find_blobs(img, "rgb8", depth, 3)
+    assert len(blobs) >= 2
+    assert [b.area_px for b in blobs] == sorted((b.area_px for b in blobs), reverse=True)
+    his = [b for b in blobs if b.depth_m == 4.0]
+    assert len(his) == 1 and all(b.depth_m == 6.0 for b in blobs if b is not his[0])
+    # the far pixel of each edge leaves the blob: the near worker keeps every one of his
+    cx, cy, area = true_centroid(worker)
+    assert his[0].centroid_px == pytest.approx((cx, cy), abs=1e-9) and his[0].area_px == area
+    assert sum(b.area_px for b in blobs) < merged[0].area_px  # the edges themselves are gone
+
+
+def test_one_object_is_never_cut_by_depth() -> None:
+    """An oblique wall (depth rising smoothly from 4 m to 9 m across it) and a lone worker whose
+    legs frame the far ground stay one blob each, identical to the uncut one; so does a worker
+    in front of a wall less than depth_jump_ratio behind him."""
+    ramp = np.tile(np.linspace(4.0, 9.0, 320, dtype=np.float32), (240, 1))
+    img, _, worker = _worker_before_wall(6.0)
+    wall_only = np.full_like(img, 100)
+    wall_only[60:150, 60:260] = ORANGES[1]
+    lone = np.full_like(img, 100)
+    lone[worker > 0] = ORANGES[0]
+    _, lone_depth, _ = _worker_before_wall(6.0)
+    near_wall = _worker_before_wall(4.0 * (1.0 + 0.9 * DetectorConfig().depth_jump_ratio))  # type: ignore[operator]
+    for image, depth in ((wall_only, ramp), (lone, lone_depth), near_wall[:2]):
+        cut = detector().find_blobs(image, "rgb8", depth, 3)
+        whole = Detector(PROFILES["orange"], DetectorConfig(depth_jump_ratio=None)).find_blobs(
+            image, "rgb8", depth, 3
+        )
+        assert len(cut) == 1
+        assert (cut[0].centroid_px, cut[0].area_px, cut[0].depth_m) == (
+            whole[0].centroid_px,
+            whole[0].area_px,
+            whole[0].depth_m,
+        )
+
+
 def test_depth_invalid_and_mismatched() -> None:
     img = np.full((60, 80, 3), 100, np.uint8)
     img[20:40, 30:50] = ORANGES[0]

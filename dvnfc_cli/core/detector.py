@@ -34,6 +34,12 @@ Documented rules:
 - mono8 images have no colour: a pixel is (H, S, V) = (0, 0, gray), so only profiles admitting
   S = 0 and H = 0 (gray) can find anything. mono16 is scaled to 8 bits (top byte) first.
 - Depth: the median of the finite, > 0 depth pixels inside the filled blob; None when none is.
+- The depth cut (`depth_jump_ratio`, with a depth image): 4-neighbours of a blob whose depths
+  differ by more than that fraction of the nearer one are an edge, and the far pixel of each
+  leaves the blob. Of the 4-connected pieces that stay, those with at least min_area_px pixels
+  of the profile's colour are the blobs in its place, each by the rules above (external contour
+  filled, its own depth median), if there are two or more of them and two of their depths lie
+  more than the ratio apart; otherwise the blob is kept whole, unchanged.
 - Pixel sizes (open_px, close_px, min_area_px) are stated for frames whose short side is
   `reference_short_side_px` (240); a larger frame is searched with them scaled by its short side
   over that, s (`scaled_config`: the closing by s, to the nearest odd size, the area by s; the
@@ -47,6 +53,7 @@ Documented rules:
 
 from __future__ import annotations
 
+import itertools
 import math
 import threading
 from collections.abc import Callable, Sequence
@@ -341,8 +348,18 @@ class Detector:
             contours = self._sampled_contours(image, channels, codes, k)
             if contours is None:
                 contours = self._largest_contours(self._mask(image, channels, codes), k)
-            blobs = (self._blob_of_contour(c, depth) for c in contours)
-            return [b for b in blobs if b is not None]
+            blobs: list[Blob] = []
+            cut = False
+            for c in contours:
+                blob = self._blob_of_contour(c, depth)
+                if blob is None:
+                    continue
+                pieces = self._depth_pieces(blob, image, channels, codes, depth)
+                cut = cut or len(pieces) > 1
+                blobs.extend(pieces)
+            if cut:  # the pieces take their places by size among the other blobs
+                blobs.sort(key=lambda b: b.area_px, reverse=True)
+            return blobs[:k]
 
     def _buffer(self, name: str, shape: tuple[int, ...]) -> _Mat:
         """A reused uint8 work array (HSV image and masks; frames of one camera share a size)."""
@@ -402,6 +419,13 @@ class Detector:
             cv2.bitwise_or(mask, part, dst=mask)
         return mask
 
+    def _mask_flat(self, crop: _Mat, channels: int, codes: tuple[int, ...]) -> _Mat:
+        """`_mask` of a crop, converted as one row of pixels: OpenCV's colour conversion pays per
+        row, about 30 us for a 35 x 72 crop against 4 us for its 2520 pixels in one row."""
+        h, w = crop.shape[:2]
+        row = np.ascontiguousarray(crop).reshape(1, h * w, *crop.shape[2:])
+        return self._mask(row, channels, codes, reuse=False).reshape(h, w)
+
     def _blob_of_contour(self, contour: _Mat, depth: NDArray[np.floating[Any]] | None) -> Blob | None:
         x, y, w, h = cv2.boundingRect(contour)
         # Moments of the filled blob's pixels (the polygon's own moments would be biased by
@@ -420,6 +444,57 @@ class Detector:
             contour=np.asarray(contour, dtype=np.int32),
             depth_m=blob_depth,
         )
+
+    def _depth_pieces(
+        self,
+        blob: Blob,
+        image: _Mat,
+        channels: int,
+        codes: tuple[int, ...],
+        depth: NDArray[np.floating[Any]] | None,
+    ) -> list[Blob]:
+        """`blob` cut along its depth edges (`DetectorConfig.depth_jump_ratio`): the pieces that
+        hold at least min_area_px pixels of the profile's colour, largest first, if there are two
+        or more of them; otherwise `[blob]`, unchanged."""
+        ratio = self.cfg.depth_jump_ratio
+        if depth is None or ratio is None:
+            return [blob]
+        x, y, w, h = blob.bbox_px
+        filled = np.zeros((h, w), dtype=np.uint8)
+        cv2.drawContours(filled, [blob.contour], -1, 1, thickness=cv2.FILLED, offset=(-x, -y))
+        from dvnfc_cli.core.depth_cut import cut_depth_edges  # compiled: not loaded by `detect`
+
+        # the far pixel of every edge leaves the blob: what stays of the far object has no
+        # 4-neighbour in the near one (the near one, often the worker in front, keeps all of his)
+        coloured = self._mask_flat(image[y : y + h, x : x + w], channels, codes)
+        kept = np.empty((h, w), dtype=np.uint8)
+        if not cut_depth_edges(filled, coloured, depth[y : y + h, x : x + w], float(ratio), kept):
+            return [blob]
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(kept, connectivity=4)
+        need = max(1, self.cfg.min_area_px)
+        keep = [i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= need]
+        # the pieces' mean depths a jump apart (the cheaper test), then their colour
+        mean_m = np.bincount(labels.ravel(), weights=depth[y : y + h, x : x + w].ravel(), minlength=n)
+        if not _apart([mean_m[i] / stats[i, cv2.CC_STAT_AREA] for i in keep], ratio):
+            return [blob]
+        counts = np.bincount(labels[coloured.view(np.bool_)], minlength=n)
+        keep = [i for i in keep if counts[i] >= need]
+        if len(keep) < 2:
+            return [blob]
+        pieces = []
+        for i in keep:
+            found, _ = cv2.findContours(
+                (labels == i).view(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE, offset=(x, y)
+            )
+            piece = self._blob_of_contour(max(found, key=cv2.contourArea), depth)
+            if piece is not None:
+                pieces.append(piece)
+        # pieces at one depth are parts of one object (a limb the closing had joined over a gap
+        # that shows the ground): the blob stays whole unless two pieces lie a jump apart
+        if not _apart([p.depth_m for p in pieces if p.depth_m is not None], ratio):
+            return [blob]
+        pieces.sort(key=lambda b: b.area_px, reverse=True)
+        return pieces
 
     def _largest_contours(self, mask: _Mat, k: int) -> list[_Mat]:
         """The `k` largest external contours of close(open(mask)), in image pixels, largest first.
@@ -677,6 +752,12 @@ def _largest_k(found: list[tuple[float, _Mat, bool]], k: int) -> list[_Mat]:
     if len(found) > 1:
         found = sorted(found, key=lambda e: e[0], reverse=True)
     return [np.ascontiguousarray(c[..., ::-1]) if tr else c for _, c, tr in found[:k]]
+
+
+def _apart(depths_m: Sequence[float], ratio: float) -> bool:
+    """Do two of the depths differ by more than `ratio` times the nearer one?"""
+    d = sorted(depths_m)
+    return any(far - near > ratio * near for near, far in itertools.pairwise(d))
 
 
 def _median_depth(d_box: NDArray[np.floating[Any]], filled: _Mat) -> float | None:

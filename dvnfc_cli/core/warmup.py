@@ -22,6 +22,7 @@ from dvnfc_cli.config import (
 )
 from dvnfc_cli.core import association
 from dvnfc_cli.core.cost import FormationProblem
+from dvnfc_cli.core.depth_cut import cut_depth_edges
 from dvnfc_cli.core.detector import detection_from_blob
 from dvnfc_cli.core.finite import all_finite
 from dvnfc_cli.core.flight import FlightController
@@ -58,6 +59,9 @@ def load_kernels() -> None:
     odom = Odometry(0, np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), np.eye(3))
     K = Intrinsics.from_vfov(32, 24, 60.0)
     detection_from_blob(0, "warmup", blob, K, odom, np.eye(3), np.zeros(3), CameraConfig(), 0.1)
+    filled = np.ones((2, 2), np.uint8)
+    for dtype in (np.float32, np.float64):  # the depth images of the renderer and of bags
+        cut_depth_edges(filled, filled, np.ones((3, 3), dtype)[:2, :2], 0.15, np.empty((2, 2), np.uint8))
     mate = Estimate(t_ns=0, uav_id="mate", x=np.zeros(6), P=np.eye(6))
     for mode in FusionMode:
         fusion = Fusion("warmup", FusionConfig(mode=mode))
