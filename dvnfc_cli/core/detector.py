@@ -631,7 +631,7 @@ class Detector:
         if grid is None:
             return None
         small = cv2.resize(image, (grid.cols.size, grid.rows.size), interpolation=cv2.INTER_NEAREST_EXACT)
-        groups = _windows(self._mask(small, channels, codes, reuse=False), grid.pad)
+        groups = _windows(self._mask_flat(small, channels, codes), grid.pad)
         if len(groups) > _SAMPLED_MAX_WINDOWS:
             return None
         rows, cols = grid.rows, grid.cols
@@ -660,8 +660,8 @@ class Detector:
             # also covers zeros), and the closing has the margin it needs.
             x0, y0 = r[0], r[1]
             win = np.zeros((r[3] - y0, r[2] - x0), dtype=np.uint8)
-            win[r[9] - y0 : r[11] - y0, r[8] - x0 : r[10] - x0] = self._mask(
-                image[r[9] : r[11], r[8] : r[10]], channels, codes, reuse=False
+            win[r[9] - y0 : r[11] - y0, r[8] - x0 : r[10] - x0] = self._mask_flat(
+                image[r[9] : r[11], r[8] : r[10]], channels, codes
             )
             return self._morph_contours(win, x0, y0, opening=True)
 
