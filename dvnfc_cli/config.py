@@ -277,7 +277,15 @@ class ControllerConfig:
     goals min_separation_m apart; this keeps the paths to them apart where they cross. A flight
     behaviour of the closed loop: the stack's outputs do not change."""
     avoid_horizon_s: float = 2.0
-    """How far ahead the closest approach to a teammate is predicted."""
+    """How far ahead the closest approach to a teammate (or the worker) is predicted."""
+    avoid_worker_radius_m: float = 2.5
+    """Reactive keep-out round the worker in transit (core.avoidance): a UAV whose predicted
+    closest approach to its estimate of his torso centre (moving at the estimated velocity)
+    within avoid_horizon_s is under this, or under standoff_m if that is smaller, steers its
+    goal away as from a teammate; 0 turns it off. The formation's goals keep standoff_m from him;
+    this keeps the way to them off him (a UAV crossing to his far side flew over his head,
+    1.6 m from his torso). A flight behaviour of the closed loop: the stack's outputs do not
+    change."""
     plan_transit: bool = True
     """Transit round the world geometry (core.transit): a UAV whose straight way to its goal
     passes within min_clearance_m of the tower, a walkway or an obstacle flies the shortest way

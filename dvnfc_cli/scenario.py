@@ -359,6 +359,7 @@ _BOUNDS: tuple[tuple[str, str], ...] = (
     ("controller.search_heights_m", "nonneg"),
     ("controller.avoid_radius_m", "nonneg"),
     ("controller.avoid_horizon_s", "nonneg"),
+    ("controller.avoid_worker_radius_m", "nonneg"),
     ("camera.depth_sigma_a_m", "nonneg"),
     ("camera.depth_sigma_b_per_m", "nonneg"),
     ("detector.min_area_px", "nonneg"),

@@ -48,6 +48,26 @@ def test_a_teammate_standing_on_the_path_is_passed_on_the_far_side() -> None:
     )
 
 
+def test_the_way_across_the_worker_goes_round_him() -> None:
+    """A lone UAV (no teammate) at 3 m flying +x at 2 m/s to a goal beyond the worker, whose
+    torso centre is 3 m ahead and 1.8 m below: the closest approach (1.8 m) is under the 2.5 m
+    keep-out, so the goal moves up and away from him, 2.5 m ahead toward the goal; the same with
+    the keep-out off, or flying away from him, keeps the goal itself."""
+    p, v, goal = np.array([0.0, 0.0, 3.0]), np.array([2.0, 0.0, 0.0]), np.array([10.0, 0.0, 3.0])
+    worker = np.array([3.0, 0.0, 1.2, 0.0, 0.0, 0.0])
+    a = Avoidance(2.0, 2.0, 1.5, worker_radius_m=2.5)
+    d = a.goal(1.0, p, v, goal, worker)
+    assert d is not goal and a.detours == 1
+    # 2.5 m ahead, pushed up by 4 x (2.5 - 1.8) = 2.8 m: 3.75 m from the UAV, within 2 radii
+    np.testing.assert_allclose(d, [2.5, 0.0, 3.0 + 2.8], atol=1e-9)
+    assert Avoidance(2.0, 2.0, 1.5).goal(1.0, p, v, goal, worker) is goal
+    assert a.goal(1.0, p, -v, goal, worker) is goal  # going away from him
+    # his estimated velocity counts: walking away from the UAV as fast as it flies, no conflict
+    walking = worker.copy()
+    walking[3] = 2.0
+    assert a.goal(1.0, p, v, goal, walking) is goal
+
+
 def test_head_on_pair_push_apart_reciprocally() -> None:
     """Two UAVs flying at each other on one line: each sees the other's broadcasts, and the
     detours go to opposite sides (each to the right of the other's motion relative to it), so
@@ -139,3 +159,37 @@ def test_a_slow_drift_toward_a_teammate_is_left_to_the_formation() -> None:
     _heard_moving(fast, "uav2", [2.5, 0.2, 3.0], [-1.0, 0.0, 0.0], 1.0)
     assert slow.goal(1.0, p, np.zeros(3), goal) is goal
     assert fast.goal(1.0, p, np.zeros(3), goal) is not goal
+
+
+def _circling_worker(duration_s: float) -> str:
+    """The worker walking a 5 m circle round the UAVs' take-off spot at 1 m/s from t = 0."""
+    keys = "\n".join(
+        f"    - {{t_s: {t:.4f}, position_m: [{5 * np.cos(t / 5):.4f}, {5 * np.sin(t / 5):.4f}, 0.0]}}"
+        for t in np.arange(0.0, duration_s + 1e-9, np.pi / 2)
+    )
+    return f"""\
+name: circling_worker
+duration_s: {duration_s}
+human:
+  path:
+{keys}
+uavs:
+  - {{id: uav1, start_m: [0.0, -1.5, 0.2]}}
+  - {{id: uav2, start_m: [0.0, 2.0, 0.2]}}
+  - {{id: uav3, start_m: [-2.5, 0.0, 0.2]}}
+"""
+
+
+@pytest.mark.slow  # two 16 s closed-loop runs
+def test_a_uav_crossing_to_the_far_side_of_the_worker_goes_round_him(tmp_path: Path) -> None:
+    """Taking over at 6.5 s, uav2's place in the formation is across the worker: straight there
+    it flew over his head (measured 1.6 m from his torso); with the keep-out it keeps 2 m."""
+    scn = tmp_path / "circle.yaml"
+    scn.write_text(_circling_worker(16.0))
+    metrics = {
+        r: geometric_metrics(scn, tmp_path / r, f"controller.avoid_worker_radius_m={r}") for r in ("0", "2.5")
+    }
+    assert metrics["0"]["min_human_distance_m"] < 2.0  # the case
+    assert metrics["2.5"]["min_human_distance_m"] >= 2.0
+    assert metrics["2.5"]["collisions"] == 0
+    assert metrics["2.5"]["visibility_any"] >= metrics["0"]["visibility_any"] - 0.01, metrics

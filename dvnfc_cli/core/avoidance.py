@@ -18,6 +18,11 @@ end nearer the world geometry than `clearance_m` is shortened (or dropped). Both
 see the conflict and push apart: reciprocal, without any agreement. A silent teammate stays
 where it last announced itself (standing still once it has been silent for `STALE_S`).
 
+The worker is kept out of the way the same: from this UAV's estimate of his torso centre and
+velocity, a closest approach under `worker_radius_m` pushes the goal away from him (a UAV whose
+place in the formation is across him flew over his head, 1.6 m from his torso). His disk does
+not bound the goal itself: the formation's standoff places it round him.
+
 A flight behaviour of the closed loop, like the search and the yaw toward the estimate: the
 stack's outputs do not depend on it.
 """
@@ -75,8 +80,12 @@ class Avoidance:
         min_altitude_m: float,
         geometry: WorldGeometry | None = None,
         clearance_m: float = 0.0,
+        worker_radius_m: float = 0.0,
     ) -> None:
         self.radius_m = float(radius_m)
+        self.worker_radius_m = float(worker_radius_m)
+        """The worker's keep-out: a predicted closest approach to him under this is steered
+        around as one to a teammate is (0: not at all)."""
         self.horizon_s = float(horizon_s)
         self.min_altitude_m = float(min_altitude_m)
         self.geometry = geometry if geometry is not None else WorldGeometry(())
@@ -133,19 +142,34 @@ class Avoidance:
         return _Motion(t_last, x, y, z, (x - x0) / dt, (y - y0) / dt, (z - z0) / dt)
 
     def goal(
-        self, t_s: float, p_world_m: FloatArray, v_world_mps: FloatArray, goal_m: FloatArray
+        self,
+        t_s: float,
+        p_world_m: FloatArray,
+        v_world_mps: FloatArray,
+        goal_m: FloatArray,
+        worker: FloatArray | None = None,
     ) -> FloatArray:
         """The goal to fly to now: `goal_m` itself unless a teammate's closest approach within the
-        horizon is under the radius. (Plain floats: it runs for every UAV at every control tick.)"""
-        if self.radius_m <= 0.0 or not self._motions:
+        horizon is under the radius, or the worker's (`worker`: this UAV's estimate of his torso
+        centre and velocity, x[:6], now) under `worker_radius_m`. (Plain floats: it runs for
+        every UAV at every control tick.)"""
+        near: list[tuple[_Motion, float, bool]] = []
+        """(motion, radius, a teammate?) of everyone to keep apart from."""
+        if self.radius_m > 0.0:
+            near = [(m, self.radius_m, True) for m in self._motions.values()]
+        if worker is not None and self.worker_radius_m > 0.0:
+            w = [float(c) for c in worker[:6]]
+            near.append((_Motion(t_s, *w), self.worker_radius_m, False))
+        if not near:
             return goal_m
-        R = self.radius_m
         px, py, pz = float(p_world_m[0]), float(p_world_m[1]), float(p_world_m[2])
         vx, vy, vz = float(v_world_mps[0]), float(v_world_mps[1]), float(v_world_mps[2])
         sx = sy = sz = 0.0  # the push
         inside: list[FloatArray] = []
-        """Teammates already within the radius: the goal is kept out of their disks."""
-        for m in self._motions.values():
+        """Teammates already within the radius: the goal is kept out of their disks (not the
+        worker's: the formation's standoff places the goal round him)."""
+        reach = 0.0  # the largest radius pushed from: how far ahead a detour looks
+        for m, R, teammate in near:
             age_s = t_s - m.t_s
             if age_s > STALE_S:  # silent: standing where it was last heard
                 wx, wy, wz = -vx, -vy, -vz
@@ -155,7 +179,7 @@ class Avoidance:
                 wx, wy, wz = m.vx - vx, m.vy - vy, m.vz - vz
                 rx, ry, rz = m.x + m.vx * k - px, m.y + m.vy * k - py, m.z + m.vz * k - pz
             dist_now = math.sqrt(rx * rx + ry * ry + rz * rz)
-            if dist_now < R:
+            if dist_now < R and teammate:
                 inside.append(np.array([rx + px, ry + py, rz + pz]))
             rw = rx * wx + ry * wy + rz * wz
             if -rw < CLOSING_MPS * dist_now:  # not closing in (hovering near, drifting)
@@ -171,6 +195,7 @@ class Avoidance:
             else:
                 ax, ay, az = _sideways((rx, ry, rz), (wx, wy, wz))
             sx, sy, sz = sx + ax * (R - d), sy + ay * (R - d), sz + az * (R - d)
+            reach = max(reach, R)
         pushed = sx != 0.0 or sy != 0.0 or sz != 0.0
         if not pushed and not inside:
             return goal_m
@@ -181,10 +206,10 @@ class Avoidance:
         if pushed:  # closing in on one: steer around where it will be
             to_goal = detour - p
             dist = float(np.linalg.norm(to_goal))
-            ahead = to_goal * (min(dist, self.radius_m) / dist) if dist > 1e-9 else np.zeros(3)
+            ahead = to_goal * (min(dist, reach) / dist) if dist > 1e-9 else np.zeros(3)
             offset = ahead + DETOUR_GAIN * push
             size = float(np.linalg.norm(offset))
-            limit = MAX_DETOUR_RADII * self.radius_m
+            limit = MAX_DETOUR_RADII * reach
             detour = p + (offset * (limit / size) if size > limit else offset)
             moved = True
         for p_j in inside:  # too close already (two goals that near, say): no nearer than the radius

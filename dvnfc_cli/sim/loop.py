@@ -127,7 +127,12 @@ class Simulation:
         ctrl = scenario.controller
         self.avoid = {
             u.id: Avoidance(
-                ctrl.avoid_radius_m, ctrl.avoid_horizon_s, ctrl.min_altitude_m, geometry, ctrl.min_clearance_m
+                ctrl.avoid_radius_m,
+                ctrl.avoid_horizon_s,
+                ctrl.min_altitude_m,
+                geometry,
+                ctrl.min_clearance_m,
+                min(ctrl.avoid_worker_radius_m, ctrl.standoff_m),
             )
             for u in scenario.uavs
         }
@@ -261,12 +266,13 @@ class Simulation:
 
     def _way_step(self, uid: str, t_s: float, p_world_m: FloatArray, v_world_mps: FloatArray) -> None:
         """Fly by a waypoint round the geometry where the straight way to the goal is cut
-        (core.transit), steered around a teammate the UAV is about to pass too close
-        (core.avoidance); straight at the goal again once the way is clear."""
+        (core.transit), steered around a teammate or the worker the UAV is about to pass too
+        close (core.avoidance); straight at the goal again once the way is clear."""
         goal = self._goal_m(uid)
         transit = self.transit.get(uid)
         via = goal if transit is None else transit.waypoint(t_s, p_world_m, goal)
-        steered = self.avoid[uid].goal(t_s, p_world_m, v_world_mps, via)
+        est = self.stacks[uid].last_fused
+        steered = self.avoid[uid].goal(t_s, p_world_m, v_world_mps, via, None if est is None else est.x)
         tracker = self.flight[uid].tracker
         if steered is goal:
             if uid in self.detour_from:
