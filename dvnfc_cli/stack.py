@@ -134,7 +134,19 @@ class OnboardStack:
             and not self.team_sees_him(t_ns)
         ):
             return None
-        return association.gate_reference(self.last_fused, t_ns, self.cfg.kalman)
+        ref = association.gate_reference(self.last_fused, t_ns, self.cfg.kalman)
+        odom_cov = self._odometry_cov()
+        if ref is None or odom_cov is None:
+            return ref
+        return association.GateReference(ref.p_world_m, ref.cov_world_m2 + odom_cov)
+
+    def _odometry_cov(self) -> FloatArray | None:
+        """The odometry's position covariance that a detection's own adds to
+        (`kalman.odometry_in_measurement`); None when off, without odometry, or not finite."""
+        if not self.cfg.kalman.odometry_in_measurement or self.odom is None:
+            return None
+        cov = np.asarray(self.odom.cov_p_m2, dtype=float)
+        return cov if cov.shape == (3, 3) and all_finite(cov) else None
 
     def team_sees_him(self, t_ns: int) -> bool:
         """Does a teammate heard within `fusion.max_age_s` have the worker in sight: a fused
@@ -185,6 +197,8 @@ class OnboardStack:
                 if self._gated_since_ns is None:
                     self._gated_since_ns = det.t_ns
                 z = R = None
+        if R is not None and (odom_cov := self._odometry_cov()) is not None:
+            R = R + odom_cov
         local = self.kf.step(det.t_ns, z, R)
         # the fusion corrects only with a fresh detection; with fusion off the local filter's
         # prediction is the UAV's estimate between detections

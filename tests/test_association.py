@@ -360,3 +360,30 @@ def test_the_gate_stays_shut_on_a_distractor_while_a_teammate_sees_the_worker(
     assert bool(stack.last_fused.x[0] < 4.5) is took_cone  # the cone's point is 3.1 m ahead
     assert stack.team_sees_him(90 * dt_ns) is not took_cone
     assert not stack.team_sees_him(90 * dt_ns + int(1e9))  # its last message is too old by then
+
+
+def _tracked(stack: OnboardStack, odom_sigma_m: float, n: int = 60) -> None:
+    """`n` detections at (5, 0, 1) with 1 cm noise, 30 Hz, the odometry reporting `odom_sigma_m`."""
+    dt_ns = 33_333_333
+    for k in range(1, n + 1):
+        cov = np.eye(3) * odom_sigma_m**2
+        stack.on_odometry(Odometry(k * dt_ns, np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), cov))
+        stack.on_detection(Detection(k * dt_ns, "uav1", None, np.array([5.0, 0.0, 1.0]), np.eye(3) * 1e-4))
+
+
+def test_the_odometrys_covariance_adds_to_a_detections() -> None:
+    """Placed in the world through the odometry, a detection carries its error: the fused
+    covariance a UAV with 0.6 m odometry broadcasts is that large, not the 1 cm of the pixels and
+    depth alone (so teammates weigh it less), and its gate is as much wider. With
+    `odometry_in_measurement` off, or good odometry, the detection's own covariance rules."""
+    poor, alone, good = _stack(), _stack(odometry_in_measurement=False), _stack()
+    for stack, sigma in ((poor, 0.6), (alone, 0.6), (good, 1e-4)):
+        _tracked(stack, sigma)
+    var = {k: s.last_fused.P[0, 0] for k, s in (("poor", poor), ("alone", alone), ("good", good))}  # type: ignore[union-attr]
+    assert var["poor"] > 100 * var["alone"], var
+    assert var["good"] == pytest.approx(var["alone"], rel=1e-3), var
+    # a detection 2 m off the track: outside the gate of good odometry, inside that of 0.6 m
+    t_ns = 61 * 33_333_333
+    far = Detection(t_ns, "uav1", None, np.array([7.0, 0.0, 1.0]), np.eye(3) * 1e-4)
+    assert alone.on_detection(far).gated
+    assert not poor.on_detection(far).gated
