@@ -50,6 +50,21 @@ def test_a_clear_straight_way_is_the_goal_itself() -> None:
     assert _transit(WorldGeometry(())).waypoint(0.0, np.zeros(3), goal) is goal
 
 
+def test_a_uav_already_inside_the_clearance_is_not_let_nearer() -> None:
+    """1.0 m from the wall's face (clearance 1.5), to a goal past its end whose straight way cuts
+    the corner 0.82 m from it: within the straight way's slack (0.25 m) of the UAV's own 1.0 m,
+    but nearer than the UAV already is, so it goes round (the slack taken from the UAV's own
+    distance let it creep in by 0.25 m at every test: 1.0 m to 0.49 m in a 3.5 m gap). A straight
+    way that keeps its 1.0 m is flown straight."""
+    t = _transit(WALL)
+    p = np.array([1.5, 3.0, 3.0])  # 1.0 m from the face at x = 0.5
+    goal = np.array([1.0, 6.0, 3.0])  # 2.1 m from the wall; the way passes the corner (0.5, 4)
+    assert WALL.segment_distance_m(p, goal, 0.2) == pytest.approx(0.82, abs=0.01)
+    assert t.waypoint(0.0, p, goal) is not goal and t.plans == 1
+    along = np.array([1.5, -2.0, 3.0])
+    assert _transit(WALL).waypoint(0.0, p, along) is along
+
+
 def test_a_way_through_the_wall_goes_round_it_and_keeps_the_clearance() -> None:
     t = _transit(WALL)
     path = _fly(t, [4.0, 0.0, 3.0], [-4.0, 0.0, 3.0])

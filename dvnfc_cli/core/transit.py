@@ -6,15 +6,16 @@ The MPC tracker flies straight at its goal and knows no obstacles; the formation
 started on the far side of the tower from the worker flew into the lattice and stuck there, one
 taking off under a walkway climbed into it. So whenever the goal has moved by `GOAL_MOVED_M`,
 every `REPLAN_S` and near a waypoint, the segment from the UAV to its goal is tested against the
-geometry's boxes (core.obstacles) at `clearance_m` (less `STRAIGHT_SLACK_M`, never nearer than
-the UAV's collision radius and `BODY_GAP_M`). Where it is cut, the shortest way over the edges
-of the boxes grown by `CORNER_SLACK_M` more gives the next waypoint, which the tracker flies to
-instead: an A* search over a visibility graph whose nodes are the world's `Roadmap` (corners
-and edge points, shared by every UAV) and the points on the boxes' vertical edges at the UAV's
-and its goal's heights, and whose edges are tested a row at a time as the search expands a
-node. A plan's waypoints are no lower than `FLOOR_M` or the UAV itself. A UAV (or a goal)
-already nearer a box than `clearance_m` is tested with that nearness instead, so it can always
-leave; inside a box, or with no way round, the goal stands.
+geometry's boxes (core.obstacles) at `clearance_m` (less `STRAIGHT_SLACK_M` but no nearer than
+the UAV or its goal already is, never nearer than the UAV's collision radius and `BODY_GAP_M`).
+Where it is cut, the shortest way over the edges of the boxes grown by `CORNER_SLACK_M` more
+gives the next waypoint, which the tracker flies to instead: an A* search over a visibility
+graph whose nodes are the world's `Roadmap` (corners and edge points, shared by every UAV) and
+the points on the boxes' vertical edges at the UAV's and its goal's heights, and whose edges are
+tested a row at a time as the search expands a node. A plan's waypoints are no lower than
+`FLOOR_M` or the UAV itself. A UAV (or a goal) already nearer a box than `clearance_m` is tested
+with that nearness instead, so it can always leave; inside a box, or with no way round, the goal
+stands.
 
 `takeoff_point` caps a take-off climb under a walkway or an obstacle `clearance_m` below it.
 
@@ -54,11 +55,12 @@ GROUND_M = 0.2
 BODY_GAP_M = 0.1
 """A straight way keeps at least the UAV's collision radius and this from the geometry."""
 SAMPLE_M = 0.2
+"""Spacing of the points at which the straight way to the goal is tested."""
 STRAIGHT_SLACK_M = 0.25
 """A straight way that comes at most this much nearer than the clearance is flown straight: a
 way round for a few centimetres (two points just outside the clearance of a tower's edge, the
-way between them just inside) would move the UAV more than the shortfall."""
-"""Spacing of the points at which the straight way to the goal is tested."""
+way between them just inside) would move the UAV more than the shortfall. Not nearer than the
+UAV or its goal already is, though."""
 _EPS_M = 0.05
 """How much nearer than a UAV's (or goal's) own distance to the geometry its segments may come."""
 
@@ -196,7 +198,9 @@ class Transit:
         d_ends = self.geometry.distances_m(ends)
         near = min(float(d_ends[0]), float(d_ends[1])) - _EPS_M  # what the UAV or its goal has
         margin = min(self.clearance_m, near)
-        keep_m = max(margin - STRAIGHT_SLACK_M, min(self.body_floor_m, near))
+        # the slack lets a straight way graze the clearance, not ratchet a UAV already inside
+        # it nearer by the slack at every test (a UAV in a 3.5 m gap went from 1.0 m to 0.49 m)
+        keep_m = max(min(self.clearance_m - STRAIGHT_SLACK_M, near), min(self.body_floor_m, near))
         if near < 0.0 or self.geometry.segment_distance_m(p, g, SAMPLE_M) >= keep_m:
             return None  # clear; or from inside a box (or to one) there is no way round
         # the way round: segments against the boxes grown by the margin on every side (a fast
