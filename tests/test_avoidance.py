@@ -68,6 +68,23 @@ def test_the_way_across_the_worker_goes_round_him() -> None:
     assert a.goal(1.0, p, v, goal, walking) is goal
 
 
+def test_a_detour_whose_way_cuts_a_corner_is_not_taken() -> None:
+    """1.0 m from a wall's face (clearance 1.5), a detour whose end is clear of the wall (1.58 m)
+    but whose straight way passes over its corner: not taken (neither are its shortenings, which
+    end nearer than the goal is); the goal stands. Its end alone was all that was checked: three
+    UAVs pushing apart in a 3.5 m gap between buildings were pushed at a wall."""
+    from dvnfc_cli.core.obstacles import Box, WorldGeometry
+
+    wall = WorldGeometry((Box((0.0, 0.0, 3.0), (0.5, 4.0, 3.0)),))
+    a = Avoidance(2.0, 2.0, 1.5, wall, 1.5)
+    p, goal = np.array([1.5, 3.0, 3.0]), np.array([1.5, 3.5, 3.0])
+    detour = np.array([-1.0, 5.5, 3.0])
+    assert wall.distance_m(detour) > 1.5 and wall.segment_distance_m(p, detour, 0.1) < 0.1
+    assert a._clear_of_geometry(p, goal, detour, goal) is goal
+    clear = np.array([2.5, 5.5, 3.0])  # out and round, away from the face
+    np.testing.assert_array_equal(a._clear_of_geometry(p, goal, clear, goal), clear)
+
+
 def test_head_on_pair_push_apart_reciprocally() -> None:
     """Two UAVs flying at each other on one line: each sees the other's broadcasts, and the
     detours go to opposite sides (each to the right of the other's motion relative to it), so

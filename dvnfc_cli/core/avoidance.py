@@ -54,6 +54,10 @@ MAX_DETOUR_RADII = 2.0
 SETTLED_M = 0.5
 """A teammate whose broadcast intent is this near the mean of its recent broadcast positions
 holds its goal: it stands still at its intent (its positions' odometry noise is no motion)."""
+_WAY_STEP_M = 0.2
+"""Spacing of the points at which the way to a detour is tested against the geometry."""
+_WAY_EPS_M = 0.05
+"""How much nearer than the UAV's own distance to the geometry the way to a detour may come."""
 STALE_S = 1.0
 """A teammate silent for longer counts as standing still where it was last heard."""
 
@@ -219,20 +223,29 @@ class Avoidance:
         if not moved:  # the goal is already out of every disk, and nobody closes in
             return goal_m
         detour[2] = max(detour[2], self.min_altitude_m)
-        steered = self._clear_of_geometry(np.asarray(goal_m, dtype=float), detour, goal_m)
+        steered = self._clear_of_geometry(p, np.asarray(goal_m, dtype=float), detour, goal_m)
         if steered is not goal_m:
             self.detours += 1
         return steered
 
-    def _clear_of_geometry(self, goal: FloatArray, detour: FloatArray, goal_m: FloatArray) -> FloatArray:
+    def _clear_of_geometry(
+        self, p: FloatArray, goal: FloatArray, detour: FloatArray, goal_m: FloatArray
+    ) -> FloatArray:
         """The detour, shortened toward the goal until it is no nearer to the world geometry than
-        `clearance_m` (or than the goal itself is); the goal itself if no shortening does."""
+        `clearance_m` (or than the goal itself is), and the straight way to it from the UAV at
+        `p` no nearer than that or than the UAV already is; the goal itself if no shortening
+        does. (Three UAVs pushing apart in a 3.5 m gap between two buildings were pushed
+        sideways at a wall: the detours' ends were clear, the ways to them were not.)"""
         if len(self.geometry) == 0:
             return detour
         floor = min(self.clearance_m, self.geometry.distance_m(goal))
+        way_floor = min(floor, self.geometry.distance_m(p) - _WAY_EPS_M)
         for f in (1.0, 0.5, 0.25):
             d = goal + (detour - goal) * f
-            if self.geometry.distance_m(d) >= floor:
+            if (
+                self.geometry.distance_m(d) >= floor
+                and self.geometry.segment_distance_m(p, d, _WAY_STEP_M) >= way_floor
+            ):
                 return d
         return goal_m
 

@@ -4,8 +4,8 @@ The control loop runs its small fixed-size arithmetic (the tracker's ADMM iterat
 filter, the SO(3) law, the rotor allocation) hundreds of times per simulated second; written with
 numpy on 3-vectors, almost all of that time is per-call overhead. A kernel is a plain Python
 function over floats and arrays, compiled on its first call and cached on disk (numba's
-`cache=True`: next to the module, or in the user's cache directory if that is read-only), so
-only the first run on a machine pays the compilation.
+`cache=True`, in ~/.cache/dvnfc/numba-<hash of the kernels' sources>, see `_cache_dir`), so
+only the first run of a version on a machine pays the compilation.
 
 No fast-math: the kernels do IEEE arithmetic in the written order, so results are deterministic
 on a machine, as the run log's payload identity requires. `NUMBA_DISABLE_JIT=1` runs them as
@@ -14,12 +14,43 @@ plain Python (for a debugger; slow).
 
 from __future__ import annotations
 
+import hashlib
+import os
 import warnings
 from collections.abc import Callable
+from pathlib import Path
 from typing import TypeVar, cast
 
-import numba
-from numba.core.errors import NumbaPerformanceWarning
+
+def _cache_dir() -> str | None:
+    """Where the compiled kernels are cached: a directory of the user's cache named by a hash of
+    the package's modules that define kernels, or None (numba's own choice) if it cannot be made.
+
+    numba checks a cached kernel against its own file only: a kernel that calls a kernel of
+    another module (the flight controller's tick calls the tracker's) kept running the old
+    callee after an edit of the callee's file, until the cache was deleted by hand. A directory
+    per version of the kernels' sources cannot hold a stale one (a kernel calls kernels only)."""
+    package = Path(__file__).resolve().parents[1]
+    digest = hashlib.sha256()
+    for path in sorted(package.rglob("*.py")):
+        text = path.read_bytes()
+        if b"@kernel" in text or path.name == "jit.py":
+            digest.update(path.relative_to(package).as_posix().encode())
+            digest.update(text)
+    root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    cache = os.path.join(root, "dvnfc", "numba-" + digest.hexdigest()[:16])
+    try:
+        os.makedirs(cache, exist_ok=True)
+    except OSError:
+        return None
+    return cache if os.access(cache, os.W_OK) else None
+
+
+if "NUMBA_CACHE_DIR" not in os.environ and (_dir := _cache_dir()) is not None:
+    os.environ["NUMBA_CACHE_DIR"] = _dir  # read by numba when it is imported, just below
+
+import numba  # noqa: E402
+from numba.core.errors import NumbaPerformanceWarning  # noqa: E402
 
 # advice about a caller's non-contiguous array (a slice passed to `kalman.update`, say) is for
 # the developer with a profiler, not a line on every user's stderr
