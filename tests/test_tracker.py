@@ -291,3 +291,23 @@ def test_condensed_qp_matches_an_independent_solution(
     u = mpc.solve(x, np.array([V]), np.array([A]), np.array([J]), iterations=4000)[:, 0]
     u_ref = _reference_qp(np.array(x0), V, A, J)
     np.testing.assert_allclose(u, u_ref, atol=1e-4 * J)
+
+
+@pytest.mark.parametrize(
+    ("first_goal", "switch_s", "bound_m"), [((10.0, 3.0), 1.5, 0.8), ((20.0, 6.0), 2.0, 1.4)]
+)
+def test_sideways_speed_is_braked_when_the_goal_moves_to_the_side(
+    first_goal: tuple[float, float], switch_s: float, bound_m: float
+) -> None:
+    """Flying diagonally (0.8 / 1.1 m/s sideways) when the goal moves 20 m straight ahead of the
+    UAV: the sideways motion stops within `bound_m` (with only the least budget it needs, 2.18 /
+    2.75 m: a UAV carried that far past a corner or into a gap's wall), and the limits hold."""
+    tr = MpcTracker(CFG, np.zeros(3), 0.0)
+    tr.set_goal(np.array([*first_goal, 0.0]), 0.0)
+    fly(tr, switch_s)
+    y0 = tr.p_world_m[1]
+    assert tr.v_world_mps[1] > 0.7
+    tr.set_goal(np.array([tr.p_world_m[0] + 20.0, y0, 0.0]), 0.0)
+    out = fly(tr, 6.0)
+    assert_within_limits(out)
+    assert out["p"][:, 1].max() - y0 < bound_m

@@ -24,14 +24,18 @@ limit, `v + max(a, 0)^2 / (2 J) <= V` and its mirror. That set is invariant (bra
 it), so every output sample satisfies |v| <= V, |a| <= A and |j| <= J. (Between samples the
 velocity can exceed V by at most J dt^2 / 8 = 0.25 mm/s at the defaults.)
 
-Horizontal limits apply to the horizontal *norm*. x and y get per-axis limits V s_i, A s_i, J s_i
-with s_x^2 + s_y^2 <= 1, so |v_xy| <= max_speed_xy_mps, |a_xy| <= max_accel_xy_mps2 and
-|j_xy| <= max_jerk_mps3. The filter uses a *budget* s = the direction to the goal, except that an
-axis whose current motion needs more (a goal change in flight: the smallest s whose braking set
-holds its state) keeps what it needs and the other axis gets the rest. The plan uses
-min(budget, direction), so an axis moving the wrong way plans to brake and hands its budget
-over as it slows. Because the QP is positively homogeneous in (state, goal, limits), a move from
-rest flies a straight line. z has its own speed and acceleration limits and the same jerk limit.
+Horizontal limits apply to the horizontal *norm*. x and y get per-axis limits V s_i, A s_i, J
+s_i with s_x^2 + s_y^2 <= 1, so |v_xy| <= max_speed_xy_mps, |a_xy| <= max_accel_xy_mps2 and
+|j_xy| <= max_jerk_mps3. The filter uses a *budget* s = the direction to the goal, except that
+an axis whose current motion needs more (a goal change in flight: the smallest s whose braking
+set holds its state) keeps what it needs and the other axis gets the rest. The plan uses
+min(budget, direction), so an axis moving the wrong way plans to brake and hands its budget over
+as it slows. Such an axis asks for `BRAKE_GAIN` times the least it needs, and plans with its
+whole budget: with only the least, a UAV flying at 3.8 m/s whose goal moved to its side braked
+its 1.1 m/s sideways over 2.75 m (into a wall, past a corner), now over 1.25 m; the axis at
+speed keeps what its own speed needs, so the sideways braking is bounded by that. Because the QP
+is positively homogeneous in (state, goal, limits), a move from rest flies a straight line. z
+has its own speed and acceleration limits and the same jerk limit.
 
 Yaw is a separate rate- and acceleration-limited profile (`max_yaw_rate_radps`,
 `max_yaw_accel_radps2`) toward the goal yaw, the short way round, braking so that it lands on the
@@ -66,6 +70,9 @@ SOFT_PENALTY = 1000.0
 multipliers seen in feasible plans (~220 at the defaults, bounded by the capped position error),
 so the penalty is exact for them."""
 _MARGIN = 1.0 - 1.0e-9
+BRAKE_GAIN = 2.0
+"""An axis moving away from its goal gets this many times the budget its motion needs (see the
+module docstring), as far as the other axis leaves."""
 """The safety filter keeps the state a relative 1e-9 inside the limits (floating-point slack)."""
 
 PlanInputs = tuple[
@@ -648,6 +655,18 @@ def _xy_scales(
     dx, dy = goal[0] - p[0], goal[1] - p[1]
     dn = math.hypot(dx, dy)
     wx, wy = (abs(dx) / dn, abs(dy) / dn) if dn > 1e-9 else want_prev
+    # an axis moving away from the goal brakes with BRAKE_GAIN times the least it needs
+    brake_x = v[0] * dx < 0.0 and need_x > wx
+    brake_y = v[1] * dy < 0.0 and need_y > wy
+    if brake_x:
+        need_x = min(1.0, BRAKE_GAIN * need_x)
+    if brake_y:
+        need_y = min(1.0, BRAKE_GAIN * need_y)
+    if need_x * need_x + need_y * need_y > 1.0:  # both cannot: the braking one yields
+        if brake_y:
+            need_y = max(_scale_needed(v[1], a[1], V, A, J), math.sqrt(max(0.0, 1.0 - need_x * need_x)))
+        elif brake_x:
+            need_x = max(_scale_needed(v[0], a[0], V, A, J), math.sqrt(max(0.0, 1.0 - need_y * need_y)))
     if wx >= need_x and wy >= need_y:
         sx, sy = wx, wy
     elif wx < need_x:
@@ -658,7 +677,7 @@ def _xy_scales(
     n = math.hypot(sx, sy)
     if n > 1.0:  # only by rounding: the filter keeps the state inside the previous scales
         sx, sy = sx / n, sy / n
-    return sx, sy, min(sx, wx), min(sy, wy), wx, wy
+    return sx, sy, sx if brake_x else min(sx, wx), sy if brake_y else min(sy, wy), wx, wy
 
 
 @kernel

@@ -53,6 +53,7 @@ kalman:
   gate_nis: 16.27
   gate_floor_sigma_m: 0.3
   gate_timeout_s: 1.0
+  odometry_in_measurement: true
 fusion:
   enabled: true
   comm_rate_hz: 30.0
