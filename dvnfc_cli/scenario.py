@@ -344,6 +344,10 @@ def _convert_dict(value: Any, tp: Any, path: str) -> dict[str, Any]:
 # Semantic validation of a structurally valid Scenario
 # ---------------------------------------------------------------------------------------------
 
+MAX_WORKER_SPEED_MPS = 8.0
+"""Fastest the worker may move between two keyframes: a sprint. Faster is a typo (an 11 m step in
+0.6 s passed, and the estimate could not follow him)."""
+
 # (path, rule): "pos" > 0, "nonneg" >= 0, "ge1" >= 1, "image_side" >= MIN_IMAGE_SIDE_PX. Tuple
 # values are checked per element.
 _BOUNDS: tuple[tuple[str, str], ...] = (
@@ -655,6 +659,16 @@ def _check_human(sc: Scenario) -> None:
                     f"{list(kf.position_m)}: {where} {what} "
                     "(the worker walks round the boxes, or over a flat one)",
                 )
+    for i in range(1, len(path)):
+        prev, kf = path[i - 1], path[i]
+        dist_m = math.dist(kf.position_m, prev.position_m)
+        speed = dist_m / (kf.t_s - prev.t_s)
+        if speed > MAX_WORKER_SPEED_MPS:
+            raise _Invalid(
+                _idx("human.path", i),
+                f"{dist_m:.3g} m in {kf.t_s - prev.t_s:.3g} s from the keyframe before is "
+                f"{speed:.3g} m/s; a worker moves at most {MAX_WORKER_SPEED_MPS:g} m/s (a typo in t_s?)",
+            )
 
 
 def is_valid_name(value: str) -> bool:
@@ -1434,7 +1448,8 @@ _KEY_DOCS: dict[str, str] = {
     "The worker holds the last keyframe after its time. He walks round the obstacles and distractors "
     "or over a flat one (his knees and torso centre, at "
     f"{' and '.join(f'{h:g}' for h in WORKER_BODY_CHECK_HEIGHTS)} torso heights, stay out of every "
-    "box); the tower he may climb.",
+    "box); the tower he may climb. Between two keyframes he moves at most "
+    f"{MAX_WORKER_SPEED_MPS:g} m/s (a sprint: faster is a typo).",
     "human.path[i].t_s": "Time of the keyframe.",
     "uavs": "The team; at least one UAV.",
     "uavs[i].id": f"UAV id, [a-z0-9_]+, at most {MAX_NAME_LEN} characters, unique; names its topics "

@@ -299,6 +299,12 @@ ERROR_CASES: list[tuple[str, Any, str, str]] = [
         "human.path[2].t_s",
         "must be greater than 10.0",
     ),
+    (
+        "worker faster than a sprint (a typo in t_s)",
+        _edit(_set("human.path[2].t_s", 10.6)),
+        "human.path[2]",
+        "8 m in 0.6 s from the keyframe before is 13.3 m/s; a worker moves at most 8 m/s",
+    ),
     ("first keyframe negative", _edit(_set("human.path[0].t_s", -1.0)), "human.path[0].t_s", "must be >= 0"),
     (
         "feet below ground",
@@ -740,7 +746,7 @@ def _rich_scenario() -> Scenario:
         seed=123,
         uavs=(UavSpec("uav1", (-4.0, -3.0, 0.2)), UavSpec("uav2", (-6.0, 4.0, 0.2), yaw_deg=-170.25)),
         human=HumanConfig(
-            uniform="blue", path=(Keyframe(0.0, (0.0, 0.0, 0.0)), Keyframe(1e-3, (0.1, 1e-9, 2.0)))
+            uniform="blue", path=(Keyframe(0.0, (0.0, 0.0, 0.0)), Keyframe(1.001, (0.1, 1e-9, 2.0)))
         ),
         world=WorldConfig(
             tower=TowerConfig(position_m=(20.0, 1.0, 0.0), platform_heights_m=(3.0, 6.0, 9.5)),
