@@ -31,6 +31,9 @@ from dvnfc_cli.records import (
     TeammateMessage,
 )
 
+ODOM_VARIANCE_CAP_M2 = 1.0
+"""An odometry position variance counts as at most this in a detection's covariance: a bag's
+placeholder for an axis its robot does not estimate (1e6 for z, say) is no error of that size."""
 ANNOUNCED_SUFFIX = "@announced"
 """Key suffix of a silent teammate's announced position beside its moved one (`teammates_now`)."""
 
@@ -141,12 +144,19 @@ class OnboardStack:
         return association.GateReference(ref.p_world_m, ref.cov_world_m2 + odom_cov)
 
     def _odometry_cov(self) -> FloatArray | None:
-        """The odometry's position covariance that a detection's own adds to
-        (`kalman.odometry_in_measurement`); None when off, without odometry, or not finite."""
+        """What the odometry's position covariance adds to a detection's own
+        (`kalman.odometry_in_measurement`): its diagonal, each variance at most
+        `ODOM_VARIANCE_CAP_M2`; None when off, without odometry, or with a variance that is
+        negative or not finite (a bag's "unknown")."""
         if not self.cfg.kalman.odometry_in_measurement or self.odom is None:
             return None
         cov = np.asarray(self.odom.cov_p_m2, dtype=float)
-        return cov if cov.shape == (3, 3) and all_finite(cov) else None
+        if cov.shape != (3, 3):
+            return None
+        var = np.diag(cov)
+        if not all_finite(var) or bool((var < 0.0).any()):
+            return None
+        return np.diag(np.minimum(var, ODOM_VARIANCE_CAP_M2))
 
     def team_sees_him(self, t_ns: int) -> bool:
         """Does a teammate heard within `fusion.max_age_s` have the worker in sight: a fused

@@ -387,3 +387,28 @@ def test_the_odometrys_covariance_adds_to_a_detections() -> None:
     far = Detection(t_ns, "uav1", None, np.array([7.0, 0.0, 1.0]), np.eye(3) * 1e-4)
     assert alone.on_detection(far).gated
     assert not poor.on_detection(far).gated
+
+
+def test_a_bags_placeholder_odometry_covariance_is_capped_or_ignored() -> None:
+    """A bag's odometry may say 1e6 for an axis its robot does not estimate, or -1 for unknown:
+    the first counts as at most ODOM_VARIANCE_CAP_M2, the second not at all."""
+    from dvnfc_cli.stack import ODOM_VARIANCE_CAP_M2
+
+    def tracked(var: list[float]) -> OnboardStack:
+        stack = _stack()
+        for k in range(1, 61):
+            t = k * 33_333_333
+            odom = Odometry(t, np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), np.diag(var))
+            stack.on_odometry(odom)
+            stack.on_detection(Detection(t, "uav1", None, np.array([5.0, 0.0, 1.0]), np.eye(3) * 1e-4))
+        return stack
+
+    placeholder = tracked([1e-4, 1e-4, 1e6]).last_fused
+    capped = tracked([1e-4, 1e-4, ODOM_VARIANCE_CAP_M2]).last_fused
+    unknown = tracked([-1.0, -1.0, -1.0]).last_fused
+    alone = _stack(odometry_in_measurement=False)
+    _tracked(alone, 0.0)
+    assert placeholder is not None and capped is not None and unknown is not None
+    np.testing.assert_array_equal(placeholder.P, capped.P)
+    assert alone.last_fused is not None
+    np.testing.assert_allclose(unknown.P, alone.last_fused.P, rtol=1e-12)
