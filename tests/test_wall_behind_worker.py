@@ -43,7 +43,7 @@ def _run(tmp_path: Path, name: str, *overrides: str) -> dict[str, Any]:
 @pytest.mark.slow
 def test_the_depth_cut_keeps_the_team_on_a_worker_in_front_of_an_orange_wall(tmp_path: Path) -> None:
     """Uncut, the merged blob pulls the estimate metres onto the wall while he walks along it and
-    a UAV follows it to within 1 m of him (measured: human_rmse 1.07 m, 0.95 m); cut, the error
+    a UAV follows it to within 1 m of him (measured: human_rmse 1.11 m, 0.88 m); cut, the error
     is 0.07 m and the UAVs keep 4 m from him."""
     uncut = _run(tmp_path, "uncut", "detector.depth_jump_ratio=null")
     assert uncut["human_rmse_m"] > 0.4
