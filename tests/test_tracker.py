@@ -311,3 +311,24 @@ def test_sideways_speed_is_braked_when_the_goal_moves_to_the_side(
     out = fly(tr, 6.0)
     assert_within_limits(out)
     assert out["p"][:, 1].max() - y0 < bound_m
+
+
+@pytest.mark.parametrize("v_xy", [(-3.8, -1.0), (-2.8, -2.8), (-1.0, -3.7), (-3.5, 0.5), (0.3, -3.9)])
+def test_the_braking_budget_never_falls_below_what_an_axis_needs(v_xy: tuple[float, float]) -> None:
+    """Whichever axes move away from the goal (here at (10, 10), the UAV at the origin), each
+    axis's budget holds at least the least its motion needs (its braking set), within the norm."""
+    lim = np.array(
+        [
+            CFG.max_speed_xy_mps,
+            CFG.max_accel_xy_mps2,
+            CFG.max_speed_z_mps,
+            CFG.max_accel_z_mps2,
+            CFG.max_jerk_mps3,
+        ]
+    )
+    v, a = np.array([*v_xy, 0.0]), np.zeros(3)
+    bx, by, px, py, _, _ = trk._xy_scales(v, a, np.array([10.0, 10.0, 0.0]), np.zeros(3), (0.7, 0.7), lim)
+    least = [trk._scale_needed(v[i], 0.0, lim[0], lim[1], lim[4]) for i in (0, 1)]
+    assert bx >= least[0] - 1e-12 and by >= least[1] - 1e-12
+    assert math.hypot(bx, by) <= 1.0 + 1e-12
+    assert px <= bx and py <= by

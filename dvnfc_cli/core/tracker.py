@@ -663,10 +663,14 @@ def _xy_scales(
     if brake_y:
         need_y = min(1.0, BRAKE_GAIN * need_y)
     if need_x * need_x + need_y * need_y > 1.0:  # both cannot: the braking one yields
-        if brake_y:
-            need_y = max(_scale_needed(v[1], a[1], V, A, J), math.sqrt(max(0.0, 1.0 - need_x * need_x)))
-        elif brake_x:
-            need_x = max(_scale_needed(v[0], a[0], V, A, J), math.sqrt(max(0.0, 1.0 - need_y * need_y)))
+        least_x = _scale_needed(v[0], a[0], V, A, J)
+        least_y = _scale_needed(v[1], a[1], V, A, J)
+        if brake_x and brake_y:  # both braking: each the least it needs, as without the gain
+            need_x, need_y = least_x, least_y
+        elif brake_y:
+            need_y = max(least_y, math.sqrt(max(0.0, 1.0 - need_x * need_x)))
+        else:
+            need_x = max(least_x, math.sqrt(max(0.0, 1.0 - need_y * need_y)))
     if wx >= need_x and wy >= need_y:
         sx, sy = wx, wy
     elif wx < need_x:
