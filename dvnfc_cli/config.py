@@ -151,10 +151,12 @@ class KalmanConfig:
     gate_floor_sigma_m on every axis): what this UAV sees is then something else."""
     odometry_in_measurement: bool = True
     """A detection is placed in the world through the UAV's odometry, so the odometry's reported
-    position covariance adds to the detection's (pixel and depth noise, DESIGN 1.1) in the local
-    filter's update and in the gate. A UAV with poor odometry then says so in the covariance it
-    broadcasts, and its teammates' fusion weighs it less (one UAV with 0.6 m odometry noise took
-    its teammates' error from 0.05 to 0.25 m without). false: the detection's covariance alone."""
+    position variances add to the detection's covariance (pixel and depth noise, DESIGN 1.1) in
+    the local filter's update and in the gate: its diagonal, each variance at most 1 m^2 (a bag's
+    placeholder for an axis it does not estimate), none when one is negative or not finite. A UAV
+    with poor odometry then says so in the covariance it broadcasts, and its teammates' fusion
+    weighs it less (one UAV with 0.6 m odometry noise took its teammates' error from 0.05 to
+    0.25 m without). false: the detection's covariance alone."""
 
 
 @dataclass(frozen=True)

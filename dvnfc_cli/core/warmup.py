@@ -61,7 +61,9 @@ def load_kernels() -> None:
     detection_from_blob(0, "warmup", blob, K, odom, np.eye(3), np.zeros(3), CameraConfig(), 0.1)
     filled = np.ones((2, 2), np.uint8)
     for dtype in (np.float32, np.float64):  # the depth images of the renderer and of bags
-        cut_depth_edges(filled, filled, np.ones((3, 3), dtype)[:2, :2], 0.15, np.empty((2, 2), np.uint8))
+        # a blob's box inside the frame (a strided view), or as wide as the frame (contiguous)
+        for depth in (np.ones((3, 3), dtype)[:2, :2], np.ones((2, 2), dtype)):
+            cut_depth_edges(filled, filled, depth, 0.15, np.empty((2, 2), np.uint8))
     mate = Estimate(t_ns=0, uav_id="mate", x=np.zeros(6), P=np.eye(6))
     for mode in FusionMode:
         fusion = Fusion("warmup", FusionConfig(mode=mode))
