@@ -8,6 +8,7 @@ The MPC tracker and SO(3) controller sit below it, in the flight controller (`fl
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -153,10 +154,10 @@ class OnboardStack:
         cov = np.asarray(self.odom.cov_p_m2, dtype=float)
         if cov.shape != (3, 3):
             return None
-        var = np.diag(cov)
-        if not all_finite(var) or bool((var < 0.0).any()):
+        var = [float(cov[i, i]) for i in range(3)]  # plain floats: no kernel signature to compile
+        if not all(math.isfinite(v) and v >= 0.0 for v in var):
             return None
-        return np.diag(np.minimum(var, ODOM_VARIANCE_CAP_M2))
+        return np.diag([min(v, ODOM_VARIANCE_CAP_M2) for v in var])
 
     def team_sees_him(self, t_ns: int) -> bool:
         """Does a teammate heard within `fusion.max_age_s` have the worker in sight: a fused
