@@ -351,10 +351,11 @@ class Detector:
             blobs: list[Blob] = []
             cut = False
             for c in contours:
-                blob = self._blob_of_contour(c, depth)
+                filled = _filled(c)
+                blob = self._blob_of_filled(c, filled, depth)
                 if blob is None:
                     continue
-                pieces = self._depth_pieces(blob, image, channels, codes, depth)
+                pieces = self._depth_pieces(blob, filled, image, channels, codes, depth)
                 cut = cut or len(pieces) > 1
                 blobs.extend(pieces)
             if cut:  # the pieces take their places by size among the other blobs
@@ -427,11 +428,15 @@ class Detector:
         return self._mask(row, channels, codes, reuse=False).reshape(h, w)
 
     def _blob_of_contour(self, contour: _Mat, depth: NDArray[np.floating[Any]] | None) -> Blob | None:
+        return self._blob_of_filled(contour, _filled(contour), depth)
+
+    def _blob_of_filled(
+        self, contour: _Mat, filled: _Mat, depth: NDArray[np.floating[Any]] | None
+    ) -> Blob | None:
+        """The blob of `contour`, whose filled pixels in its bounding box are `filled` (`_filled`)."""
         x, y, w, h = cv2.boundingRect(contour)
         # Moments of the filled blob's pixels (the polygon's own moments would be biased by
         # its half-pixel inset along slanted and concave edges).
-        filled = np.zeros((h, w), dtype=np.uint8)
-        cv2.drawContours(filled, [contour], -1, 1, thickness=cv2.FILLED, offset=(-x, -y))
         m = cv2.moments(filled)  # values are 0 / 1: the binary moments, cheaper
         area = float(m["m00"])
         if area <= 0.0 or area < self.cfg.min_area_px:
@@ -448,33 +453,34 @@ class Detector:
     def _depth_pieces(
         self,
         blob: Blob,
+        filled: _Mat,
         image: _Mat,
         channels: int,
         codes: tuple[int, ...],
         depth: NDArray[np.floating[Any]] | None,
     ) -> list[Blob]:
-        """`blob` cut along its depth edges (`DetectorConfig.depth_jump_ratio`): the pieces that
-        hold at least min_area_px pixels of the profile's colour, largest first, if there are two
-        or more of them; otherwise `[blob]`, unchanged."""
+        """`blob` (its filled pixels in its bounding box: `filled`) cut along its depth edges
+        (`DetectorConfig.depth_jump_ratio`): the pieces that hold at least min_area_px pixels of
+        the profile's colour, largest first, if there are two or more of them and two lie a jump
+        apart in depth; otherwise `[blob]`, unchanged."""
         ratio = self.cfg.depth_jump_ratio
         if depth is None or ratio is None:
             return [blob]
         x, y, w, h = blob.bbox_px
-        filled = np.zeros((h, w), dtype=np.uint8)
-        cv2.drawContours(filled, [blob.contour], -1, 1, thickness=cv2.FILLED, offset=(-x, -y))
+        d_box = depth[y : y + h, x : x + w]
         from dvnfc_cli.core.depth_cut import cut_depth_edges  # compiled: not loaded by `detect`
 
         # the far pixel of every edge leaves the blob: what stays of the far object has no
         # 4-neighbour in the near one (the near one, often the worker in front, keeps all of his)
         coloured = self._mask_flat(image[y : y + h, x : x + w], channels, codes)
         kept = np.empty((h, w), dtype=np.uint8)
-        if not cut_depth_edges(filled, coloured, depth[y : y + h, x : x + w], float(ratio), kept):
+        if not cut_depth_edges(filled, coloured, d_box, float(ratio), kept):
             return [blob]
         n, labels, stats, _ = cv2.connectedComponentsWithStats(kept, connectivity=4)
         need = max(1, self.cfg.min_area_px)
         keep = [i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= need]
         # the pieces' mean depths a jump apart (the cheaper test), then their colour
-        mean_m = np.bincount(labels.ravel(), weights=depth[y : y + h, x : x + w].ravel(), minlength=n)
+        mean_m = np.bincount(labels.ravel(), weights=d_box.ravel(), minlength=n)
         if not _apart([mean_m[i] / stats[i, cv2.CC_STAT_AREA] for i in keep], ratio):
             return [blob]
         counts = np.bincount(labels[coloured.view(np.bool_)], minlength=n)
@@ -752,6 +758,14 @@ def _largest_k(found: list[tuple[float, _Mat, bool]], k: int) -> list[_Mat]:
     if len(found) > 1:
         found = sorted(found, key=lambda e: e[0], reverse=True)
     return [np.ascontiguousarray(c[..., ::-1]) if tr else c for _, c, tr in found[:k]]
+
+
+def _filled(contour: _Mat) -> _Mat:
+    """The contour's pixels, holes filled, in its bounding box (uint8 0 / 1)."""
+    x, y, w, h = cv2.boundingRect(contour)
+    filled = np.zeros((h, w), dtype=np.uint8)
+    cv2.drawContours(filled, [contour], -1, 1, thickness=cv2.FILLED, offset=(-x, -y))
+    return filled
 
 
 def _apart(depths_m: Sequence[float], ratio: float) -> bool:
