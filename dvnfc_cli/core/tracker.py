@@ -655,6 +655,7 @@ def _xy_scales(
     dx, dy = goal[0] - p[0], goal[1] - p[1]
     dn = math.hypot(dx, dy)
     wx, wy = (abs(dx) / dn, abs(dy) / dn) if dn > 1e-9 else want_prev
+    least_x, least_y = need_x, need_y
     # an axis moving away from the goal brakes with BRAKE_GAIN times the least it needs
     brake_x = v[0] * dx < 0.0 and need_x > wx
     brake_y = v[1] * dy < 0.0 and need_y > wy
@@ -663,8 +664,6 @@ def _xy_scales(
     if brake_y:
         need_y = min(1.0, BRAKE_GAIN * need_y)
     if need_x * need_x + need_y * need_y > 1.0:  # both cannot: the braking one yields
-        least_x = _scale_needed(v[0], a[0], V, A, J)
-        least_y = _scale_needed(v[1], a[1], V, A, J)
         if brake_x and brake_y:  # both braking: each the least it needs, as without the gain
             need_x, need_y = least_x, least_y
         elif brake_y:
