@@ -249,6 +249,14 @@ class ControllerConfig:
     with him instead of behind him. 0.5 s, not the tracker's full response time (~1 s): the lead
     multiplies the velocity estimate's error, and with 1 s a 0.15 m odometry noise kept the
     formation from settling (odom_noise, 2 of 3 seeds). None: the paper's plain window mean."""
+    restart_error_m: float | None = 1.0
+    """dvnfc variant: an optimisation that ends farther than this from the standoff sphere (the
+    descent stopped against a box between the UAV and the worker: a bridge, a beam, a wall he
+    walked past) is run a second time from the point of the sphere on the same bearing from
+    him, as if the previous desired position were there; the second answer wins when staying
+    there costs less, the smoothness term left out, by lambda1 times this (a standoff error this
+    much smaller). The transit (core.transit) then flies the way round. None: one run, as the
+    paper."""
     viewer_timeout_s: float | None = None
     """A teammate's view of the worker enters the observation term while its last message is at
     most this old; older, it stays only a separation obstacle at its last announced position and

@@ -413,6 +413,7 @@ _BOUNDS: tuple[tuple[str, str], ...] = (
     ("controller.viewer_timeout_s", "nonneg"),
     ("controller.link_loss_s", "nonneg"),
     ("controller.lead_s", "nonneg"),
+    ("controller.restart_error_m", "nonneg"),
     ("controller.smoothness_scale_m", "nonneg"),
     ("controller.standoff_smoothing_m", "nonneg"),
     ("controller.safety_buffer_m", "nonneg"),
@@ -1500,10 +1501,11 @@ _KEY_DOCS: dict[str, str] = {
     "controller.keep": "Estimates kept for the next window: the controller runs every window - keep new "
     "estimates (paper: 22 and 12).",
     "controller.optimizer": "Resilient-propagation flavour (for ablations).",
-    "controller.min_separation_m": "dvnfc variant: minimum distance between two UAVs.",
-    "controller.min_clearance_m": "dvnfc variant: minimum distance from a UAV to the tower, walkways "
-    "and obstacles.",
-    "controller.min_altitude_m": "dvnfc variant: minimum flight height above the ground.",
+    "controller.min_separation_m": "dvnfc variant: minimum distance between two UAVs' centres.",
+    "controller.min_clearance_m": "dvnfc variant: minimum distance from a UAV's centre to the tower, "
+    "walkways and obstacles. The metric min_obstacle_clearance_m is measured from the UAV's collision "
+    "sphere (uav_model.collision_radius_m, 0.35 m): this less the radius is what it can show at best.",
+    "controller.min_altitude_m": "dvnfc variant: minimum flight height of a UAV's centre above the ground.",
     "controller.safety_weight": "dvnfc variant: weight of the separation, clearance and altitude terms.",
     "controller.fov_margin_deg": "dvnfc variant: keep the worker this far inside the camera's "
     "vertical field of view.",

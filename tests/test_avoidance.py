@@ -85,6 +85,33 @@ def test_a_detour_whose_way_cuts_a_corner_is_not_taken() -> None:
     np.testing.assert_array_equal(a._clear_of_geometry(p, goal, clear, goal), clear)
 
 
+def test_single_file_in_a_corridor_stops_behind_the_teammate() -> None:
+    """Flying +x at 2 m/s down a corridor 3.5 m wide (walls 1.5 m clearance) at a teammate
+    hovering 2 m ahead: no detour, nor any shortening of one, is clear of the walls, so the UAV
+    stops where it is (it flew on into the teammate: two collisions in a 12 m long gap); in the
+    open the same conflict detours. The one ahead flies on."""
+    from dvnfc_cli.core.obstacles import Box, WorldGeometry
+
+    walls = WorldGeometry((Box((0.0, 8.75, 7.0), (6.0, 7.0, 7.0)), Box((0.0, -8.75, 7.0), (6.0, 7.0, 7.0))))
+    p, v, goal = np.array([-2.0, 0.0, 3.0]), np.array([2.0, 0.0, 0.0]), np.array([12.0, 0.0, 3.0])
+    a = Avoidance(2.0, 2.0, 1.5, walls, 1.5)
+    _heard_moving(a, "uav2", [0.0, 0.1, 3.0], [0.0, 0.0, 0.0], 1.0)
+    held = a.goal(1.0, p, v, goal)
+    np.testing.assert_array_equal(held, p)
+    assert a.detours == 1
+    free = Avoidance(2.0, 2.0, 1.5)
+    _heard_moving(free, "uav2", [0.0, 0.1, 3.0], [0.0, 0.0, 0.0], 1.0)
+    d = free.goal(1.0, p, v, goal)
+    assert abs(d[1]) > 1.0  # sideways round it
+    # not closing in (flying away from it): the goal itself
+    assert a.goal(1.0, p, -v, goal) is goal
+    # the teammate comes up from behind at 3 m/s while this UAV flies on at 2 m/s: no stop (it
+    # would only make this UAV the one flown into)
+    ahead = Avoidance(2.0, 2.0, 1.5, walls, 1.5)
+    _heard_moving(ahead, "uav2", [-4.0, 0.1, 3.0], [3.0, 0.0, 0.0], 1.0)
+    assert ahead.goal(1.0, p, v, goal) is goal
+
+
 def test_head_on_pair_push_apart_reciprocally() -> None:
     """Two UAVs flying at each other on one line: each sees the other's broadcasts, and the
     detours go to opposite sides (each to the right of the other's motion relative to it), so

@@ -258,3 +258,68 @@ def test_rigid_variant_bypasses_the_optimiser() -> None:
         assert out is not None and out.iterations == 0
         np.testing.assert_allclose(out.p_world_m, X_H + C.rigid_offset_m(cfg, i, 3))
         assert np.linalg.norm(out.p_world_m - X_H) == pytest.approx(cfg.standoff_m)
+
+
+def _alone(
+    start: np.ndarray, geometry: WorldGeometry, x_h: np.ndarray, rounds: int, **over: object
+) -> tuple[np.ndarray, FormationController]:
+    """One UAV's controller (window 1) run `rounds` times on a standing worker, the UAV assumed
+    to reach each desired position."""
+    cfg = config.ControllerConfig(window=1, keep=0, **over)  # type: ignore[arg-type]
+    ctl = FormationController("uav1", 0, 1, cfg, CAM, geometry)
+    p = start.copy()
+    for t in range(1, rounds + 1):
+        out = ctl.on_estimate(_est(t, x_h), _odom(t, p), {})
+        assert out is not None
+        p = out.p_world_m
+    return p, ctl
+
+
+def test_dvnfc_restart_gets_the_formation_past_a_bridge_the_worker_walked_under() -> None:
+    """A slab across the way (the worker walked under it, the UAV kept its clearance): the descent
+    stops against the slab's penalty 13 m from him; the run restarted from the standoff sphere
+    puts the UAV on his side of the slab, at the standoff, clear of the slab."""
+    cfg = config.ControllerConfig()
+    bridge = WorldGeometry((Box((10.0, 0.0, 2.8), (2.0, 8.0, 0.3)),))
+    x_h = np.array([20.0, 0.0, 1.0])
+    start = np.array([6.4, -0.3, 2.5])
+    stuck, one = _alone(start, bridge, x_h, 10, restart_error_m=None)
+    assert stuck[0] < 8.0 and np.linalg.norm(stuck - x_h) - cfg.standoff_m > 5.0
+    assert one.restarts == 0
+    p, ctl = _alone(start, bridge, x_h, 10)
+    assert p[0] > 12.0
+    assert abs(float(np.linalg.norm(p - x_h)) - cfg.standoff_m) < 0.3
+    assert bridge.distance_m(p) > cfg.min_clearance_m
+    assert ctl.restarts_taken >= 1
+
+
+def test_dvnfc_restart_leaves_a_formation_on_the_standoff_sphere_alone(converged: list[np.ndarray]) -> None:
+    """A formation already at its standoff never runs a second time: the same desired positions,
+    bit for bit, with the restart on or off."""
+    on = _rounds(converged, WorldGeometry(()), 3)
+    off = _rounds(converged, WorldGeometry(()), 3, restart_error_m=None)
+    for a, b in zip(on, off, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_dvnfc_restart_from_far_off_in_open_space() -> None:
+    """In open space the descent reaches the standoff by itself; from so far off that it does not
+    (Imax 2) the run is restarted and the second answer, at the standoff, wins."""
+    x_h = np.array([0.0, 0.0, 1.0])
+    p, ctl = _alone(np.array([-40.0, 0.0, 3.0]), WorldGeometry(()), x_h, 1, imax_stopped=2)
+    assert ctl.restarts == 1 and ctl.restarts_taken == 1
+    assert abs(float(np.linalg.norm(p - x_h)) - 5.0) < 1.0
+
+
+def test_dvnfc_restart_keeps_a_first_answer_that_is_off_the_sphere_on_purpose() -> None:
+    """A user's preferred height of 20 m with a heavy weight keeps the UAV 28 m from the worker:
+    every run restarts from the sphere, climbs back to the same place and loses; the desired
+    positions are those of one run, bit for bit."""
+    x_h = np.array([0.0, 0.0, 1.0])
+    high = {"preferred_height_m": 20.0, "height_weight": 5.0}
+    start = np.array([-12.0, 0.0, 3.0])
+    p, ctl = _alone(start, WorldGeometry(()), x_h, 3, **high)
+    q, _ = _alone(start, WorldGeometry(()), x_h, 3, restart_error_m=None, **high)
+    assert np.linalg.norm(p - x_h) > 25.0
+    assert ctl.restarts == 3 and ctl.restarts_taken == 0
+    np.testing.assert_array_equal(p, q)

@@ -177,3 +177,18 @@ def test_a_uav_under_a_low_roof_leaves_at_its_own_height() -> None:
     np.testing.assert_allclose(path[-1], [0.0, 9.0, 3.0])
     assert roof.distances_m(path).min() >= 1.5 - 0.05 - STRAIGHT_SLACK_M - 1e-6
     assert t.plans >= 1
+
+
+def test_a_slab_across_the_way_is_passed_over_or_round_not_under_the_minimum_altitude() -> None:
+    """A slab 0.6 m thick whose underside is 2.5 m up, 16 m wide, across the way: under it the
+    clearance leaves only 1.0 m of height, below the 1.5 m minimum altitude, so the way goes over
+    or round it (every waypoint at least 1.5 m up); a single UAV flew under it at 0.8 m, past the
+    worker's knees. A UAV already lower than the minimum altitude may stay as low."""
+    slab = WorldGeometry((Box((10.0, 0.0, 2.8), (2.0, 8.0, 0.3)),))
+    path = _fly(_transit(slab), [5.0, 0.0, 1.6], [16.0, 0.0, 3.0])
+    assert np.linalg.norm(path[-1] - [16.0, 0.0, 3.0]) < 1e-9
+    assert path[:, 2].min() >= 1.5 - 1e-9
+    assert slab.distances_m(path).min() >= 1.5 - STRAIGHT_SLACK_M
+    low = _transit(slab)
+    via = low.waypoint(0.0, np.array([5.0, 0.0, 1.0]), np.array([16.0, 0.0, 3.0]))
+    assert via[2] >= 1.0 - 1e-9

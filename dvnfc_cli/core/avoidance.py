@@ -14,8 +14,10 @@ than `CLOSING_MPS` is steered around, and one that holds its goal (its broadcast
 `SETTLED_M` of its recent positions) stands still at its intent: hovering near and odometry
 noise detour nobody. A teammate already nearer than `radius_m` keeps the goal out of the disk
 of that radius around it. The goal stays at least `min_altitude_m` up, and a detour that would
-end nearer the world geometry than `clearance_m` is shortened (or dropped). Both UAVs of a pair
-see the conflict and push apart: reciprocal, without any agreement. A silent teammate stays
+end nearer the world geometry than `clearance_m` is shortened; where no shortening is clear
+either (single file in a corridor), a UAV whose own flight closes in on the other stops where it
+is until the way ahead clears (the one ahead flies on). Both UAVs of a pair see the conflict and
+push apart: reciprocal, without any agreement. A silent teammate stays
 where it last announced itself (standing still once it has been silent for `STALE_S`).
 
 The worker is kept out of the way the same: from this UAV's estimate of his torso centre and
@@ -173,6 +175,7 @@ class Avoidance:
         """Teammates already within the radius: the goal is kept out of their disks (not the
         worker's: the formation's standoff places the goal round him)."""
         reach = 0.0  # the largest radius pushed from: how far ahead a detour looks
+        approaching = False
         for m, R, teammate in near:
             age_s = t_s - m.t_s
             if age_s > STALE_S:  # silent: standing where it was last heard
@@ -200,6 +203,8 @@ class Avoidance:
                 ax, ay, az = _sideways((rx, ry, rz), (wx, wy, wz))
             sx, sy, sz = sx + ax * (R - d), sy + ay * (R - d), sz + az * (R - d)
             reach = max(reach, R)
+            # this UAV's own flight closes in on it (not only the other coming up behind)
+            approaching = approaching or vx * rx + vy * ry + vz * rz > CLOSING_MPS * dist_now
         pushed = sx != 0.0 or sy != 0.0 or sz != 0.0
         if not pushed and not inside:
             return goal_m
@@ -224,6 +229,11 @@ class Avoidance:
             return goal_m
         detour[2] = max(detour[2], self.min_altitude_m)
         steered = self._clear_of_geometry(p, np.asarray(goal_m, dtype=float), detour, goal_m)
+        if steered is goal_m and approaching:
+            # flying at it with no way round clear of the geometry (single file in a corridor):
+            # stop here rather than fly on into the teammate (or the worker); one that comes up
+            # from behind does not stop this UAV, which would only make it the one flown into
+            steered = p
         if steered is not goal_m:
             self.detours += 1
         return steered

@@ -21,6 +21,7 @@ the mean estimate without optimising. The desired yaw faces the mean estimate.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from collections.abc import Set as AbstractSet
@@ -113,6 +114,16 @@ def _minimize_dvnfc(
     return w, f, i
 
 
+def _resting_cost(problem: FormationProblem, r: FloatArray) -> float:
+    """The cost at `r` without its smoothness term: what staying at `r` costs once the previous
+    desired position is `r` itself (the pseudo-Huber term is 0 there)."""
+    r0, r1, r2 = (float(c) for c in r)
+    J = problem._pre.evaluate(r0, r1, r2, False)[0]
+    e0, e1, e2 = (float(a - b) for a, b in zip(r, problem.r_prev_world_m, strict=True))
+    s = float(problem.cfg.smoothness_scale_m)
+    return J - float(problem.cfg.lambda1) * (math.sqrt(e0 * e0 + e1 * e1 + e2 * e2 + s * s) - s)
+
+
 def facing_yaw_rad(p_from_m: FloatArray, p_to_m: FloatArray) -> float:
     """Yaw (ENU, from +x) that points the body x axis from one point to another in the xy plane."""
     return float(math.atan2(float(p_to_m[1] - p_from_m[1]), float(p_to_m[0] - p_from_m[0])))
@@ -154,6 +165,38 @@ class FormationController:
         estimates, so teammates update one after another (best responses in turn converge where
         simultaneous ones chase each other round the worker)."""
         self._fired = False
+        self.restarts = 0
+        """Second runs from the standoff sphere (`controller.restart_error_m`), and how many won."""
+        self.restarts_taken = 0
+
+    def _restarted(
+        self, problem: FormationProblem, result: OptimResult, x_h: FloatArray, imax: int, error_m: float
+    ) -> OptimResult:
+        """`result`, or the answer of a second run from the standoff sphere when the first ended
+        more than `error_m` off it and staying at the second costs less by lambda1 * error_m
+        (module docstring: `controller.restart_error_m`)."""
+        if not all_finite(result.x):
+            return result
+        v = result.x - x_h
+        d = float(np.linalg.norm(v))
+        standoff = float(self.cfg.standoff_m)
+        if d <= 0.0 or abs(d - standoff) <= error_m:
+            return result
+        anchor = x_h + v * (standoff / d)
+        again = dataclasses.replace(problem, r_prev_world_m=anchor)
+        second = solve(again, anchor, imax)
+        self.restarts += 1
+        if not all_finite(second.x) or _resting_cost(again, second.x) > (
+            _resting_cost(problem, result.x) - float(self.cfg.lambda1) * error_m
+        ):
+            return result
+        self.restarts_taken += 1
+        return OptimResult(
+            x=second.x,
+            cost=second.cost,
+            iterations=result.iterations + second.iterations,
+            converged=second.converged,
+        )
 
     @property
     def previous_desired_m(self) -> FloatArray | None:
@@ -244,6 +287,8 @@ class FormationController:
         )
         imax = cfg.imax_moving if moving else cfg.imax_stopped
         result = solve(problem, start, imax)
+        if cfg.variant == config.Variant.DVNFC and cfg.restart_error_m is not None:
+            result = self._restarted(problem, result, x_h, imax, float(cfg.restart_error_m))
         desired = result.x if all_finite(result.x) else start.copy()
         self._prev_desired = desired
         self.last_result = result

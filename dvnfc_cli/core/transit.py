@@ -13,9 +13,10 @@ gives the next waypoint, which the tracker flies to instead: an A* search over a
 graph whose nodes are the world's `Roadmap` (corners and edge points, shared by every UAV) and
 the points on the boxes' vertical edges at the UAV's and its goal's heights, and whose edges are
 tested a row at a time as the search expands a node. A plan's waypoints are no lower than
-`FLOOR_M` or the UAV itself. A UAV (or a goal) already nearer a box than `clearance_m` is tested
-with that nearness instead, so it can always leave; inside a box, or with no way round, the goal
-stands.
+`min_altitude_m`, or the UAV or its goal where that is lower (a UAV before a slab across its
+way goes over it or round it, not under it skimming the ground). A UAV (or a goal) already
+nearer a box than `clearance_m` is tested with that nearness instead, so it can always leave;
+inside a box, or with no way round, the goal stands.
 
 `takeoff_point` caps a take-off climb under a walkway or an obstacle `clearance_m` below it.
 
@@ -37,9 +38,6 @@ from dvnfc_cli.records import FloatArray
 CORNER_SLACK_M = 0.3
 """Waypoints sit on the edges of the boxes grown by the clearance plus this (the tracker cuts
 a corner a little)."""
-FLOOR_M = 0.5
-"""A plan's waypoints are no lower than this, `min_altitude_m`, the UAV or its goal, whichever
-is lowest (a UAV that took off under a low roof leaves at its own height)."""
 REPLAN_S = 0.5
 """Longest time between two tests of the way to an unchanged goal."""
 GOAL_MOVED_M = 0.25
@@ -210,7 +208,9 @@ class Transit:
             return None
         self.plans += 1
         rm = self.roadmap
-        floor_m = min(self.min_altitude_m, FLOOR_M, float(p[2]), float(g[2]))
+        # no lower than the minimum altitude, or the UAV or its goal where lower (a UAV that took
+        # off under a low roof leaves at its own height)
+        floor_m = min(self.min_altitude_m, float(p[2]), float(g[2]))
         # waypoints under the UAV's floor or about reached are left out: the way goes on from here
         static = rm.waypoints_m
         use = (static[:, 2] >= floor_m) & (np.linalg.norm(static - p[None, :], axis=1) >= REACHED_M)

@@ -443,6 +443,10 @@ class Simulation:
             out[f"{uid}/kalman"] = st.kf.counters()
             out[f"{uid}/fusion"] = st.fusion.counters()
             out[f"{uid}/association"] = st.counters()
+            out[f"{uid}/formation"] = {
+                "restarts": st.formation.restarts,
+                "restarts_taken": st.formation.restarts_taken,
+            }
             transit = self.transit.get(uid)
             out[f"{uid}/flight"] = {
                 "detour_ticks": self.avoid[uid].detours,

@@ -110,6 +110,7 @@ controller:
   los_margin_m: 0.2
   los_trim_m: 1.0
   lead_s: 0.5
+  restart_error_m: 1.0
   viewer_timeout_s: null
   link_loss_s: 1.0
   search_yaw_rate_dps: 30.0
