@@ -285,7 +285,10 @@ class ControllerConfig:
     searching UAV visits, one full turn at each, in order and round again: turning alone misses
     a worker on a walkway above the view, or beyond the ground a steep camera sees. A height
     whose climb or descent would pass within controller.min_clearance_m of the tower, a walkway
-    or an obstacle is skipped. Empty or one height: turn in place only. Each 0..100."""
+    or an obstacle is skipped. A UAV facing where he should be (its default yaw faces his first
+    keyframe; a UAV that lost him faces its last estimate) first climbs through the heights in
+    order without turning, then turns from the last. Empty or one height: turn in place only.
+    Each 0..100."""
     avoid_radius_m: float = 2.0
     """Reactive separation in transit (core.avoidance): a UAV whose predicted closest approach to
     a teammate (from its odometry and the positions the teammate broadcast) within

@@ -1,5 +1,6 @@
 """A UAV with no estimate of the worker turns in place to look for him (controller.search_yaw_rate_dps),
-one full turn at each of controller.search_heights_m (core.search)."""
+one full turn at each of controller.search_heights_m, after climbing through them facing ahead
+(core.search)."""
 
 from __future__ import annotations
 
@@ -144,12 +145,52 @@ def test_uavs_climb_to_find_a_worker_above_their_view(tmp_path: Path) -> None:
     runs = _geometric_runs(tmp_path, ON_THE_WALKWAY, "controller.search_heights_m", ["[0]", "[0, 3, 6]"])
     (turned_only, _), (climbed, _) = runs
     assert turned_only["detections"] == 0  # turning at 3.2 m never brings him into view
-    # one whole turn (12 s from approach_s = 6 s), a 3 m climb, then up to one more turn: in view
-    assert climbed["detections"] > 300 and climbed["false_detections"] == 0
-    assert climbed["visibility_any"] > 0.15 and climbed["human_rmse_m"] < 0.35
+    # the UAVs face him (the default yaw): from approach_s = 6 s they climb before turning and
+    # see him on the way up, at about 8 s (turning first, a whole turn at 3.2 m came before the
+    # climb: in view after about 29 s, visibility 0.27)
+    assert climbed["detections"] > 2000 and climbed["false_detections"] == 0
+    assert climbed["visibility_any"] > 0.7 and climbed["human_rmse_m"] < 0.35
     assert climbed["collisions"] == 0 and climbed["min_obstacle_clearance_m"] > 0.5
 
 
 def test_height_changes_are_counted() -> None:
     search = HeightSearch((0.0, 3.0), 3.0, WorldGeometry(()), 1.5)
     assert _turns(search, np.array([0.0, 0.0, 3.0]), 2) == [6.0, 3.0] and search.moves == 2
+
+
+def test_looking_ahead_climbs_through_the_heights_before_turning() -> None:
+    """A UAV facing where the worker should be goes through the heights without turning, each as
+    soon as it is within AHEAD_REACHED_M of the last (or AHEAD_TIMEOUT_S later), then turns from
+    the last one; an estimate re-arms it (the UAV then faces the estimate)."""
+    from dvnfc_cli.core.search import AHEAD_TIMEOUT_S
+
+    search = HeightSearch((0.0, 3.0, 6.0), 3.2, WorldGeometry(()), 1.5, look_ahead=True)
+    goal = np.array([1.0, 2.0, 3.2])
+    assert search.looking_ahead
+    assert search.ahead(0.0, goal, 3.2) is None  # the first height is the hold point itself
+    up = search.ahead(0.01, goal, 3.2)
+    assert up is not None and np.array_equal(up, [1.0, 2.0, 6.2])
+    assert search.ahead(0.5, up, 4.0) is None  # on the way
+    top = search.ahead(1.5, up, 6.0)  # 0.2 m short of 6.2: reached
+    assert top is not None and top[2] == pytest.approx(9.2)
+    assert search.ahead(1.6 + AHEAD_TIMEOUT_S, top, 7.0) is None  # waited long enough: done
+    assert not search.looking_ahead and search.moves == 2
+    assert _turns(search, top, 2) == [3.2, 6.2]  # then a whole turn at each, from the top
+    search.reset()
+    assert search.looking_ahead
+    # without look_ahead (a yaw set by hand), or with one height, it turns at once
+    assert not HeightSearch((0.0, 3.0), 3.2, WorldGeometry(()), 1.5).looking_ahead
+    assert not HeightSearch((0.0,), 3.2, WorldGeometry(()), 1.5, look_ahead=True).looking_ahead
+
+
+def test_looking_ahead_skips_a_height_whose_climb_passes_a_walkway() -> None:
+    tower = TowerConfig(
+        position_m=(0.0, 0.0, 0.0), height_m=12.0, platform_heights_m=(6.0,), platform_overhang_m=4.0
+    )
+    under = np.array([4.0, 0.0, 3.2])
+    search = HeightSearch(
+        (0.0, 3.0, 6.0), 3.2, world_geometry(WorldConfig(tower=tower)), 1.5, look_ahead=True
+    )
+    assert search.ahead(0.0, under, 3.2) is None
+    assert search.ahead(0.1, under, 3.2) is None  # 6.2 and 9.2 are both over the walkway
+    assert not search.looking_ahead and search.moves == 0

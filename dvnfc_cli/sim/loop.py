@@ -156,7 +156,12 @@ class Simulation:
                 takeoff = st.p_world_m + np.array([0.0, 0.0, climb_m])
             self.hold_goal[spec.id] = (takeoff, yaw0)
             self.search[spec.id] = HeightSearch(
-                ctrl.search_heights_m, float(takeoff[2]), geometry, ctrl.min_clearance_m
+                ctrl.search_heights_m,
+                float(takeoff[2]),
+                geometry,
+                ctrl.min_clearance_m,
+                # the default yaw faces the worker's first keyframe: look ahead before turning
+                look_ahead=spec.yaw_deg is None,
             )
             self.flight[spec.id].set_goal(takeoff, yaw0)
             sigma = self.faults.odom_sigma_m(spec.id, scenario.sim.odom_sigma_m)
@@ -247,11 +252,15 @@ class Simulation:
             s.on_camera(tick)
         self.stats["sinks_s"] += time.perf_counter() - t0
 
-    def _search_step(self, uid: str) -> None:
+    def _search_step(self, uid: str, t_s: float, z_now_m: float) -> None:
         """One control tick of the search of a UAV without an estimate (core.search)."""
         flight = self.flight[uid]
-        flight.turn(self.search_step_rad)
-        goal = self.search[uid].turned(self.search_step_rad, self._goal_m(uid))
+        search = self.search[uid]
+        if search.looking_ahead:
+            goal = search.ahead(t_s, self._goal_m(uid), z_now_m)
+        else:
+            flight.turn(self.search_step_rad)
+            goal = search.turned(self.search_step_rad, self._goal_m(uid))
         if goal is not None:
             self._set_goal(uid, goal, flight.tracker.goal_yaw_rad)
 
@@ -413,7 +422,7 @@ class Simulation:
                         self.flight[uid].look_at(odom.p_world_m, est.x[:3])
                         self.search[uid].reset()
                     elif self.search_step_rad:
-                        self._search_step(uid)
+                        self._search_step(uid, t_s, float(odom.p_world_m[2]))
                     self._way_step(uid, t_s, odom.p_world_m, odom.v_world_mps)
                 cmds[uid] = self.flight[uid].step(
                     t_ns, odom.p_world_m, odom.v_world_mps, R_odom[uid], row[10:13]
