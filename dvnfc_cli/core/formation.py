@@ -17,6 +17,15 @@ from (and smoothed towards) the previous desired position, or the UAV's current 
 first time, with Imax = `imax_moving` when the speed of the mean estimated velocity exceeds
 `moving_speed_mps`, else `imax_stopped` (Table I). RIGID places the UAV at a fixed offset from
 the mean estimate without optimising. The desired yaw faces the mean estimate.
+
+DVNFC restarts a run that ends more than `restart_error_m` off the standoff sphere: the descent
+from the previous desired position stops against the clearance penalty of a box between the UAV
+and the worker (a bridge, a beam, a wall he walked past), and every later run starts from there.
+A second run starts from the sphere's point on the same bearing from him, with the previous
+desired position taken to be there, and its answer wins when staying at it (the cost without
+the smoothness term) costs less by lambda1 * restart_error_m, a standoff error that much
+smaller. The transit (core.transit) flies the way round to it. A formation on its sphere never
+runs twice.
 """
 
 from __future__ import annotations
@@ -174,7 +183,7 @@ class FormationController:
     ) -> OptimResult:
         """`result`, or the answer of a second run from the standoff sphere when the first ended
         more than `error_m` off it and staying at the second costs less by lambda1 * error_m
-        (module docstring: `controller.restart_error_m`)."""
+        (module docstring)."""
         if not all_finite(result.x):
             return result
         v = result.x - x_h
