@@ -148,6 +148,7 @@ class _Crash:
         return (os._exit, (3,))
 
 
+@pytest.mark.slow  # a process pool and a re-run
 def test_a_compare_worker_that_dies_is_recorded_and_the_others_go_on(tmp_path: Path) -> None:
     ok = compare_jobs(
         CompareRequest(scenarios=("blue_uniform",), duration_s=1.0), parse_variants("dvnfc"), (0,), tmp_path

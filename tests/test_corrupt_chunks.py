@@ -289,6 +289,7 @@ def test_mcap_bad_chunk_with_intact_summary(tmp_path: Path, compression: str) ->
     one_error_line(result.stderr, bad)
 
 
+@pytest.mark.slow  # a real CLI process
 def test_cli_exactly_one_line_for_a_bad_lz4_bag(tmp_path: Path) -> None:
     """The reported crash (RuntimeError: LZ4F_decompress failed, exit 1), in a real process."""
     good = write_ros1(tmp_path / "good.bag", "lz4")

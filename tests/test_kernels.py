@@ -87,6 +87,7 @@ def test_compiled_kernels_equal_their_python_source() -> None:
     assert t.min() == 0.0 and t.max() == pytest.approx(12.0)
 
 
+@pytest.mark.slow  # every kernel run twice
 def test_compiled_kernels_are_deterministic() -> None:
     assert _run(disable_jit=False) == _run(disable_jit=False)
 
@@ -173,6 +174,7 @@ json.dump({"before": before, "after": signatures()}, sys.stdout)
 """
 
 
+@pytest.mark.slow  # a fresh interpreter that loads every kernel
 def test_load_kernels_leaves_nothing_to_compile_in_a_run() -> None:
     """What a closed-loop run calls is compiled (or loaded) by load_kernels, before the timed
     loop: the run adds no signature to any kernel (a new one would be compiled inside it, and a

@@ -25,6 +25,7 @@ class _StopsAfterOne(LocalExecutor):
         raise KeyboardInterrupt
 
 
+@pytest.mark.slow  # a sweep's closed-loop runs
 def test_an_interrupted_sweep_says_partial_in_sweep_json(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

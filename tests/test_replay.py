@@ -118,6 +118,7 @@ def test_open_loop_replay_is_judged_by_the_logs_expect_like_score(
     )
 
 
+@pytest.mark.slow  # two replays of a log
 def test_a_whole_log_replayed_under_a_longer_scenario_is_not_partial(
     geometric_log: Path, tmp_path: Path
 ) -> None:

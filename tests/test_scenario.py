@@ -1198,6 +1198,7 @@ def test_expectations_at_the_edge_of_a_metric_are_fine() -> None:
     assert scn.scenario_from_dict(doc, source="x.yaml").expect["collisions_max"] == 0
 
 
+@pytest.mark.slow  # 3000-deep documents through the loader and two CLI commands
 def test_yaml_nested_too_deeply_is_one_line_everywhere(tmp_path: Path) -> None:
     """PyYAML recurses once per level: a RecursionError (thousands of traceback lines) before."""
     deep = "[" * 3000 + "]" * 3000

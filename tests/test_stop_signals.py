@@ -135,6 +135,7 @@ main()
 """
 
 
+@pytest.mark.slow  # a replay in a subprocess per signal
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_while_a_replay_starts_stops_it_at_its_first_step(tmp_path: Path, signum: int) -> None:
     out = tmp_path / "rp"
