@@ -7,7 +7,7 @@ camera farther away than its view reaches the ground. So after each full turn wi
 goal moves to the next of `controller.search_heights_m` (metres above the UAV's take-off hold
 point), in order and round again. A height whose climb or descent from the goal would pass
 within `clearance_m` of the tower, a walkway or an obstacle is skipped. Any estimate ends the
-search; the next one starts with a whole turn where the UAV then is.
+search; the next one starts where the UAV then is, looking ahead first (below).
 
 A UAV that faces where the worker should be (the default yaw faces his first keyframe; a UAV
 that lost him faces its last estimate) first looks ahead: it climbs (or descends) through the
@@ -38,7 +38,8 @@ AHEAD_TIMEOUT_S = 6.0
 
 
 class HeightSearch:
-    """One UAV's search heights: `turned(...)` after each search step, `reset()` once it has an estimate."""
+    """One UAV's search heights: `ahead(...)` after each search step while `looking_ahead`, then
+    `turned(...)`; `reset()` once it has an estimate."""
 
     def __init__(
         self,
