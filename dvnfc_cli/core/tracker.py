@@ -70,10 +70,10 @@ SOFT_PENALTY = 1000.0
 multipliers seen in feasible plans (~220 at the defaults, bounded by the capped position error),
 so the penalty is exact for them."""
 _MARGIN = 1.0 - 1.0e-9
+"""The safety filter keeps the state a relative 1e-9 inside the limits (floating-point slack)."""
 BRAKE_GAIN = 2.0
 """An axis moving away from its goal gets this many times the budget its motion needs (see the
 module docstring), as far as the other axis leaves."""
-"""The safety filter keeps the state a relative 1e-9 inside the limits (floating-point slack)."""
 
 PlanInputs = tuple[
     FloatArray,
