@@ -126,8 +126,9 @@ class OnboardStack:
         """Association counts: detections gated out, and gate openings after a run of them."""
         return {"gated": self.gated, "reacquired": self.reacquired}
 
-    def _gate_reference(self, t_ns: int) -> association.GateReference | None:
-        """The fused estimate predicted to `t_ns`; None (gate open) before it exists and once
+    def _gate_reference(self, t_ns: int, odom_cov: FloatArray | None) -> association.GateReference | None:
+        """The fused estimate predicted to `t_ns`, its covariance plus `odom_cov` (`_odometry_cov`,
+        computed once per detection by the caller); None (gate open) before it exists and once
         detections have been gated out for `kalman.gate_timeout_s` in a row, unless a teammate
         sees him (`team_sees_him`): then what this UAV sees is something else (a cone he walked
         past while he left its view), and re-acquiring it would pull the team's estimate off him."""
@@ -139,7 +140,6 @@ class OnboardStack:
         ):
             return None
         ref = association.gate_reference(self.last_fused, t_ns, self.cfg.kalman)
-        odom_cov = self._odometry_cov()
         if ref is None or odom_cov is None:
             return ref
         return association.GateReference(ref.p_world_m, ref.cov_world_m2 + odom_cov)
@@ -179,7 +179,8 @@ class OnboardStack:
         candidates = self.detector.detect_candidates(
             frame, self.odom, self.cfg.camera, self.cfg.detector.max_candidates
         )
-        ref = self._gate_reference(frame.t_ns)
+        odom_cov = self._odometry_cov()
+        ref = self._gate_reference(frame.t_ns, odom_cov)
         K = frame.intrinsics
         chosen = association.choose(
             candidates,
@@ -187,14 +188,20 @@ class OnboardStack:
             self.cfg.detector.same_object_m,
             self.cfg.detector.max_area_m2 * K.fx_px * K.fy_px,
         )
-        return self._after_detector(chosen, ref)
+        return self._after_detector(chosen, ref, odom_cov)
 
     def on_detection(self, det: Detection) -> StackStep:
         """Everything after the detector: innovation gate, local KF, fusion, formation controller."""
-        return self._after_detector(det, self._gate_reference(det.t_ns) if det.found else None)
+        if not det.found:
+            return self._after_detector(det, None, None)
+        odom_cov = self._odometry_cov()
+        return self._after_detector(det, self._gate_reference(det.t_ns, odom_cov), odom_cov)
 
-    def _after_detector(self, det: Detection, ref: association.GateReference | None) -> StackStep:
-        """`on_detection` with the gate's reference at `det.t_ns` already computed."""
+    def _after_detector(
+        self, det: Detection, ref: association.GateReference | None, odom_cov: FloatArray | None
+    ) -> StackStep:
+        """`on_detection` with the gate's reference at `det.t_ns` and the odometry's share of the
+        detection's covariance (`_odometry_cov`) already computed."""
         z, R = det.p_world_m, det.cov_world_m2
         gated = False
         if det.found:
@@ -208,7 +215,7 @@ class OnboardStack:
                 if self._gated_since_ns is None:
                     self._gated_since_ns = det.t_ns
                 z = R = None
-        if R is not None and (odom_cov := self._odometry_cov()) is not None:
+        if R is not None and odom_cov is not None:
             R = R + odom_cov
         local = self.kf.step(det.t_ns, z, R)
         # the fusion corrects only with a fresh detection; with fusion off the local filter's

@@ -241,7 +241,8 @@ def test_a_lost_estimate_is_dropped_not_kept_stale() -> None:
         frame, odom = _frame(k * dt_ns, cone=False)
         stack.on_odometry(odom)
         stack.on_frame(frame)
-    assert stack.outgoing() is not None and stack._gate_reference(31 * dt_ns) is not None
+    assert stack.outgoing() is not None
+    assert stack._gate_reference(31 * dt_ns, stack._odometry_cov()) is not None
     k, lost_at = 31, None
     while k < 31 + 30 * 60 and lost_at is None:  # then nothing: the prediction's sigma grows
         stack.on_detection(Detection(k * dt_ns, "uav1", None, None, None))
@@ -252,7 +253,8 @@ def test_a_lost_estimate_is_dropped_not_kept_stale() -> None:
         k += 1
     assert lost_at is not None, "the estimate was never lost"
     assert stack.last_fused is None and stack.outgoing() is None
-    assert stack._gate_reference(lost_at * dt_ns) is None  # the next worker seen is taken
+    # the next worker seen is taken
+    assert stack._gate_reference(lost_at * dt_ns, stack._odometry_cov()) is None
     frame, odom = _frame((lost_at + 1) * dt_ns, cone=False)
     stack.on_odometry(odom)
     step = stack.on_frame(frame)
