@@ -38,8 +38,8 @@ Documented rules:
   differ by more than that fraction of the nearer one are an edge, and the far pixel of each
   leaves the blob. Of the 4-connected pieces that stay, those with at least min_area_px pixels
   of the profile's colour are the blobs in its place, each by the rules above (external contour
-  filled, its own depth median), if there are two or more of them and two of their depths lie
-  more than the ratio apart; otherwise the blob is kept whole, unchanged.
+  filled, its own depth median), if there are two or more of them and two of their depths next
+  in order lie more than the ratio apart; otherwise the blob is kept whole, unchanged.
 - Pixel sizes (open_px, close_px, min_area_px) are stated for frames whose short side is
   `reference_short_side_px` (240); a larger frame is searched with them scaled by its short side
   over that, s (`scaled_config`: the closing by s, to the nearest odd size, the area by s; the
@@ -769,7 +769,8 @@ def _filled(contour: _Mat) -> _Mat:
 
 
 def _apart(depths_m: Sequence[float], ratio: float) -> bool:
-    """Do two of the depths differ by more than `ratio` times the nearer one?"""
+    """Do two depths next in order differ by more than `ratio` times the nearer one? (A jump:
+    pieces whose depths rise in steps each under the ratio, ground receding, are not apart.)"""
     d = sorted(depths_m)
     return any(far - near > ratio * near for near, far in itertools.pairwise(d))
 
