@@ -289,6 +289,17 @@ class ControllerConfig:
     keyframe; a UAV that lost him faces its last estimate) first climbs through the heights in
     order without turning, then turns from the last. Empty or one height: turn in place only.
     Each 0..100."""
+    search_approach_m: float | None = 12.0
+    """A searching UAV farther than this (horizontally) from where the worker should be, his last
+    estimate or before any his first keyframe (the briefed place of the mission), or with the
+    world geometry in the way, first flies toward it, facing it, then searches there as
+    search_heights_m says. It stops on the bearing nearest its own with a clear view of him,
+    at standoff_m from him plus, for the i-th of n UAVs (from 0), i/n of the way out to this
+    distance, setting off 3 s after the (i-1)-th: searching UAVs broadcast nothing to steer
+    round each other by, and those going one way follow one another and stop before the one
+    ahead. Transit as ever. From afar he is
+    beyond the camera's range or behind a wall. Off with search_yaw_rate_dps 0 (the paper's
+    UAVs hold still). None: search where it is. Twice standoff_m if that is more."""
     avoid_radius_m: float = 2.0
     """Reactive separation in transit (core.avoidance): a UAV whose predicted closest approach to
     a teammate (from its odometry and the positions the teammate broadcast) within

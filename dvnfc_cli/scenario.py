@@ -361,6 +361,7 @@ _BOUNDS: tuple[tuple[str, str], ...] = (
     ("camera.depth_step_b_per_m", "nonneg"),
     ("controller.search_yaw_rate_dps", "nonneg"),
     ("controller.search_heights_m", "nonneg"),
+    ("controller.search_approach_m", "pos"),
     ("controller.avoid_radius_m", "nonneg"),
     ("controller.avoid_horizon_s", "nonneg"),
     ("controller.avoid_worker_radius_m", "nonneg"),

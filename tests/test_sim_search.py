@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 from dvnfc_cli.cli import app
 from dvnfc_cli.config import TowerConfig, TrackerConfig, UavModelConfig, WorldConfig
 from dvnfc_cli.core.flight import FlightController
-from dvnfc_cli.core.obstacles import WorldGeometry, world_geometry
+from dvnfc_cli.core.obstacles import Box, WorldGeometry, world_geometry
 from dvnfc_cli.core.search import FULL_TURN_RAD, HeightSearch
 
 runner = CliRunner()
@@ -43,9 +43,9 @@ def test_turn_rotates_the_goal_in_place() -> None:
 
 def _estimates(run: Path) -> dict[str, int]:
     out = {}
-    for k in ("uav1", "uav2", "uav3"):
-        lines = (run / "trajectories" / f"{k}_human_est.tum").read_text().splitlines()
-        out[k] = len([ln for ln in lines if not ln.startswith("#")])
+    for path in sorted((run / "trajectories").glob("*_human_est.tum")):
+        lines = path.read_text().splitlines()
+        out[path.name.removesuffix("_human_est.tum")] = len([ln for ln in lines if not ln.startswith("#")])
     return out
 
 
@@ -194,3 +194,103 @@ def test_looking_ahead_skips_a_height_whose_climb_passes_a_walkway() -> None:
     assert search.ahead(0.0, under, 3.2) is None
     assert search.ahead(0.1, under, 3.2) is None  # 6.2 and 9.2 are both over the walkway
     assert not search.looking_ahead and search.moves == 0
+
+
+# -- approaching where he should be (controller.search_approach_m) ------------------------------
+
+
+def _approach(geometry: WorldGeometry | None = None, **kw: Any) -> HeightSearch:
+    geometry = WorldGeometry(()) if geometry is None else geometry
+    args: dict[str, Any] = {"approach_m": 12.0, "approach_radius_m": 5.0}
+    args.update(kw)
+    return HeightSearch((0.0, 3.0), 3.0, geometry, 1.5, look_ahead=True, **args)
+
+
+def test_a_far_uav_approaches_to_its_radius_on_its_own_bearing() -> None:
+    search = _approach()
+    hint = np.array([0.0, 0.0, 1.0])
+    target = search.approach(6.0, np.array([30.0, 40.0, 3.2]), hint)
+    assert target is not None
+    # 5 m from the hint toward the UAV (bearing 3-4-5), at the take-off hold height
+    np.testing.assert_allclose(target, [3.0, 4.0, 3.0], atol=1e-12)
+    assert search.approaches == 1
+    # held while the hint stays put, though the UAV has moved (a detour bends its bearing)
+    assert search.approach(7.0, np.array([20.0, 45.0, 3.2]), hint + 0.5) is target
+    # the hint moved: a new goal, on the new bearing
+    moved = search.approach(8.0, np.array([20.0, 45.0, 3.2]), np.array([20.0, 0.0, 1.0]))
+    assert moved is not None and np.allclose(moved, [20.0, 5.0, 3.0]) and search.approaches == 2
+    # within approach_m with a clear view: search there (the goal is the caller's to keep)
+    assert search.approach(9.0, np.array([20.0, 11.0, 3.2]), np.array([20.0, 0.0, 1.0])) is None
+
+
+def test_approach_off_near_or_before_its_delay() -> None:
+    hint = np.array([0.0, 0.0, 1.0])
+    far = np.array([40.0, 0.0, 3.0])
+    assert _approach(approach_m=None).approach(6.0, far, hint) is None
+    assert _approach().approach(6.0, np.array([11.9, 0.0, 3.0]), hint) is None
+    late = _approach(approach_delay_s=3.0)
+    assert late.approach(6.0, far, hint) is None  # the delay counts from its first call
+    assert late.approach(8.9, far, hint) is None
+    assert late.approach(9.0, far, hint) is not None
+    late.reset()  # found and lost: a new search waits again
+    assert late.approach(20.0, far, hint) is None
+
+
+def test_a_uav_behind_a_wall_goes_round_to_a_clear_view() -> None:
+    """A wall 8 m tall and 20 m long between the UAV (9 m away) and him: near enough, but with
+    no view; it goes to the nearest bearing from which nothing blocks the view of him."""
+    wall = WorldGeometry((Box((-1.0, 0.0, 4.0), (0.3, 10.0, 4.0)),))
+    search = _approach(wall)
+    hint = np.array([3.0, 0.0, 1.0])
+    target = search.approach(6.0, np.array([-6.0, 0.0, 3.2]), hint)
+    assert target is not None
+    assert not wall.segments_blocked(target, hint)[0] and wall.distance_m(target) >= 1.5
+    assert abs(float(np.hypot(*(target[:2] - hint[:2]))) - 5.0) < 1e-9
+    # the nearest such bearing to the UAV's own (180 deg): 67.5 deg off it, on either side
+    bearing = np.degrees(np.arctan2(target[1] - hint[1], target[0] - hint[0]))
+    assert abs(abs(bearing) - 112.5) < 1e-9
+    # under a roof reaching 12 m round him no place within approach_m has a view: search in place
+    roof = WorldGeometry((Box((3.0, 0.0, 4.0), (12.0, 12.0, 0.1)),))
+    search = _approach(roof)
+    assert search.approach(6.0, np.array([3.0, 0.0, 8.0]), np.array([3.0, 0.0, 1.0])) is None
+    assert search.approaches == 0
+
+
+# two UAVs 40 m from the worker, far beyond the camera's range
+FAR_AWAY = """\
+name: far_away
+duration_s: 30.0
+human:
+  path:
+    - {t_s: 0.0, position_m: [0.0, 0.0, 0.0]}
+uavs:
+  - {id: uav1, start_m: [40.0, 0.0, 0.2]}
+  - {id: uav2, start_m: [40.0, 3.0, 0.2]}
+"""
+
+
+@pytest.mark.slow  # two 30 s closed-loop runs
+def test_uavs_far_away_approach_and_find_the_worker(tmp_path: Path) -> None:
+    runs = _geometric_runs(tmp_path, FAR_AWAY, "controller.search_approach_m", ["null", "12"])
+    (in_place, _), (approached, est) = runs
+    assert in_place["detections"] == 0  # turning and climbing 40 m away never sees him
+    # from approach_s = 6 s they fly at him (the second 3 s later) and see him from about 20 m
+    assert approached["visibility_any"] > 0.5 and approached["human_rmse_m"] < 0.35
+    assert all(n > 300 for n in est.values()), est
+    assert approached["collisions"] == 0 and approached["min_uav_separation_m"] > 2.0
+
+
+def test_approach_radii_spread_the_team_between_standoff_and_the_approach_distance() -> None:
+    from dvnfc_cli.config import ControllerConfig
+    from dvnfc_cli.sim.loop import _approach_m, _approach_radius_m
+
+    ctrl = ControllerConfig(standoff_m=5.0, search_approach_m=12.0)
+    assert _approach_m(ctrl) == 12.0
+    assert [_approach_radius_m(ctrl, i, 3) for i in range(3)] == pytest.approx(
+        [5.0, 7.0 + 1 / 3, 9.0 + 2 / 3]
+    )
+    # a standoff of 10 m: from at least 20 m, so that the radii still spread out
+    wide = ControllerConfig(standoff_m=10.0, search_approach_m=12.0)
+    assert _approach_m(wide) == 20.0 and _approach_radius_m(wide, 1, 2) == 15.0
+    off = ControllerConfig(search_approach_m=None)
+    assert _approach_m(off) is None and _approach_radius_m(off, 2, 3) == off.standoff_m

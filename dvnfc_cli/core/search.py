@@ -15,6 +15,15 @@ heights in order without turning, on to the next one as soon as it is within `AH
 of a height (or after `AHEAD_TIMEOUT_S`), and turns only from the last of them on. Turning first
 found a worker on a walkway above the view only after a whole turn, 12 s, at the first height.
 
+A UAV far from where the worker should be first approaches (`approach`): farther than
+`controller.search_approach_m` (horizontally) from his last estimate, or before any from his
+first keyframe (the briefed place of the mission), it flies toward it, facing it, to
+`approach_radius_m` from it on the nearest bearing with a clear view of him, and searches there.
+Searching UAVs broadcast nothing, so they cannot steer round each other: the loop gives each its
+own radius and a delay (`approach_delay_s`), the nearest first, so that UAVs on one way there
+follow one another and stop before the one ahead.
+Searching in place from afar found nobody beyond the camera's range or behind a wall.
+
 A flight behaviour of the closed loop, like the yaw toward the estimate in transit: the stack's
 outputs do not depend on it.
 """
@@ -35,6 +44,12 @@ AHEAD_REACHED_M = 0.3
 """Looking ahead, a height counts as reached within this."""
 AHEAD_TIMEOUT_S = 6.0
 """Looking ahead, the longest wait for a height before the next (a climb the tracker cannot finish)."""
+HINT_MOVED_M = 1.0
+"""Approaching, a new target is chosen once the place it approaches has moved this far."""
+APPROACH_STEP_M = 0.5
+"""Approaching, a target within clearance of the geometry moves out along its bearing in these steps."""
+APPROACH_BEARINGS = 16
+"""Approaching, the bearings round the hint tried for a clear view, nearest the UAV's first."""
 
 
 class HeightSearch:
@@ -48,6 +63,9 @@ class HeightSearch:
         geometry: WorldGeometry,
         clearance_m: float,
         look_ahead: bool = False,
+        approach_m: float | None = None,
+        approach_radius_m: float = 0.0,
+        approach_delay_s: float = 0.0,
     ) -> None:
         self.heights_m = tuple(float(h) for h in heights_m)
         self.hold_z_m = float(hold_z_m)
@@ -66,6 +84,16 @@ class HeightSearch:
         """Looking ahead: index of the next height to go to."""
         self._ahead_since_s: float | None = None
         """Looking ahead: when the UAV set off to the height it is going to (None: not yet)."""
+        self.approach_m = None if approach_m is None else float(approach_m)
+        self.approach_radius_m = float(approach_radius_m)
+        self.approach_delay_s = float(approach_delay_s)
+        self._since_s: float | None = None
+        """When the search (the first `approach` call since a reset) began."""
+        self._target: tuple[FloatArray, FloatArray | None] | None = None
+        """Approaching: (the place approached, the goal flown to or None if there is none), None
+        before the first approach since a reset."""
+        self.approaches = 0
+        """Approaches so far (targets chosen)."""
 
     def reset(self) -> None:
         """The UAV has an estimate: a later search begins by looking ahead (it faces the estimate),
@@ -74,6 +102,56 @@ class HeightSearch:
         self._ahead = len(self.heights_m) > 1
         self._ahead_next = 0
         self._ahead_since_s = None
+        self._target = None
+        self._since_s = None
+
+    def approach(self, t_s: float, p_now_m: FloatArray, hint_m: FloatArray) -> FloatArray | None:
+        """The goal of a UAV at `p_now_m` that cannot see `hint_m`, where the worker should be,
+        from where it is: farther than `approach_m` from it (horizontally) or with the world
+        geometry in the way. None: search here (or approaching is off, or no place found).
+
+        Not before `approach_delay_s` into the search. The goal is at the take-off hold point's
+        height, `approach_radius_m` from the hint (moved out while within
+        `clearance_m` of the geometry, to at most `approach_m`), on the bearing nearest the UAV's
+        own (in steps of APPROACH_BEARINGS) from which nothing blocks the view of the hint. The
+        same goal while the hint stays within HINT_MOVED_M of the one it was chosen for."""
+        if self.approach_m is None:
+            return None
+        if self._since_s is None:
+            self._since_s = t_s
+        if t_s - self._since_s < self.approach_delay_s:
+            return None
+        p = np.asarray(p_now_m, dtype=float).reshape(3)
+        hint = np.asarray(hint_m, dtype=float).reshape(3)
+        away = p[:2] - hint[:2]
+        dist = float(np.hypot(away[0], away[1]))
+        blocked = len(self.geometry) > 0 and bool(self.geometry.segments_blocked(p, hint)[0])
+        if dist <= self.approach_m and not blocked:
+            return None
+        if self._target is None or float(np.linalg.norm(self._target[0] - hint)) >= HINT_MOVED_M:
+            place = self._place(hint, math.atan2(away[1], away[0]), self.approach_m)
+            self._target = (hint.copy(), place)
+            self.approaches += place is not None
+        return self._target[1]
+
+    def _place(self, hint: FloatArray, bearing_rad: float, out_to_m: float) -> FloatArray | None:
+        """Where `approach` flies (see there), at most `out_to_m` from the hint. None if no
+        bearing gives a clear view."""
+        step_rad = FULL_TURN_RAD / APPROACH_BEARINGS
+        for i in range(APPROACH_BEARINGS):  # offsets 0, +1, -1, +2, -2, ... steps
+            angle = bearing_rad + step_rad * ((i + 1) // 2) * (1 if i % 2 else -1)
+            unit = np.array([math.cos(angle), math.sin(angle)])
+            r = self.approach_radius_m
+            while r <= out_to_m:
+                target = np.array([hint[0] + r * unit[0], hint[1] + r * unit[1], self.hold_z_m])
+                if len(self.geometry) == 0:
+                    return target
+                if self.geometry.distance_m(target) >= self.clearance_m:
+                    if not self.geometry.segments_blocked(target, hint)[0]:
+                        return target
+                    break  # farther out, the view passes the same geometry: the next bearing
+                r += APPROACH_STEP_M
+        return None
 
     @property
     def looking_ahead(self) -> bool:

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from dvnfc_cli.config import Scenario
+from dvnfc_cli.config import ControllerConfig, Scenario
 from dvnfc_cli.core.avoidance import Avoidance
 from dvnfc_cli.core.flight import FlightController
 from dvnfc_cli.core.obstacles import world_geometry
@@ -44,6 +44,8 @@ if TYPE_CHECKING:  # render.py imports MuJoCo's GL bindings: only the rendered c
 
 ODOM_TAU_S = 2.0
 """Correlation time of the odometry error (GPS/VIO-like drift)."""
+APPROACH_STAGGER_S = 3.0
+"""Searching UAVs set off toward the worker this long one after the other (core.search)."""
 PARTIAL_VIEW_MAX = 0.99
 """The blob fraction of a partial view (`World.body_in_view`) at most: its area is checked
 against the detector's min_area_px even with every body point seen (the torso centre hidden)."""
@@ -70,6 +72,24 @@ class SimProgress:
 
 def _seeds(seed: int, n: int) -> list[np.random.Generator]:
     return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n)]
+
+
+def _approach_m(ctrl: ControllerConfig) -> float | None:
+    """From how far off a searching UAV approaches where the worker should be (core.search):
+    controller.search_approach_m, at least twice the standoff."""
+    if ctrl.search_approach_m is None:
+        return None
+    return max(ctrl.search_approach_m, 2.0 * ctrl.standoff_m)
+
+
+def _approach_radius_m(ctrl: ControllerConfig, index: int, n_uavs: int) -> float:
+    """How near the place where the worker should be the `index`-th of `n_uavs` searching UAVs
+    approaches (core.search): standoff_m, plus index / n_uavs of the way out to `_approach_m`,
+    so that UAVs coming from one side stop apart."""
+    approach_m = _approach_m(ctrl)
+    if approach_m is None:
+        return ctrl.standoff_m
+    return ctrl.standoff_m + (approach_m - ctrl.standoff_m) * index / n_uavs
 
 
 class Simulation:
@@ -142,6 +162,13 @@ class Simulation:
             for u in scenario.uavs
             if roadmap is not None
         }
+        briefed_m = np.asarray(scenario.human.path[0].position_m, dtype=float) + np.array(
+            [0.0, 0.0, scenario.human.torso_height_m]
+        )
+        self.search_hint_m = {u.id: briefed_m for u in scenario.uavs}
+        """Where each UAV's search looks for the worker (core.search): his torso at his first
+        keyframe, the briefed place of the mission, until the UAV has an estimate; then its last
+        estimate."""
         self.detour_from: dict[str, FloatArray] = {}
         """The goal a UAV flying by a waypoint round the geometry (core.transit) or steering
         around a teammate (core.avoidance) returns to."""
@@ -162,6 +189,9 @@ class Simulation:
                 ctrl.min_clearance_m,
                 # the default yaw faces the worker's first keyframe: look ahead before turning
                 look_ahead=spec.yaw_deg is None,
+                approach_m=_approach_m(ctrl),
+                approach_radius_m=_approach_radius_m(ctrl, i, len(scenario.uavs)),
+                approach_delay_s=i * APPROACH_STAGGER_S,
             )
             self.flight[spec.id].set_goal(takeoff, yaw0)
             sigma = self.faults.odom_sigma_m(spec.id, scenario.sim.odom_sigma_m)
@@ -252,10 +282,18 @@ class Simulation:
             s.on_camera(tick)
         self.stats["sinks_s"] += time.perf_counter() - t0
 
-    def _search_step(self, uid: str, t_s: float, z_now_m: float) -> None:
+    def _search_step(self, uid: str, t_s: float, p_now_m: FloatArray) -> None:
         """One control tick of the search of a UAV without an estimate (core.search)."""
         flight = self.flight[uid]
         search = self.search[uid]
+        hint = self.search_hint_m[uid]
+        z_now_m = float(p_now_m[2])
+        target = search.approach(t_s, p_now_m, hint)
+        if target is not None:
+            flight.look_at(p_now_m, hint)
+            if not np.array_equal(target, self._goal_m(uid)):
+                self._set_goal(uid, target, flight.tracker.goal_yaw_rad)
+            return
         if search.looking_ahead:
             goal = search.ahead(t_s, self._goal_m(uid), z_now_m)
         else:
@@ -421,8 +459,9 @@ class Simulation:
                     if est is not None:
                         self.flight[uid].look_at(odom.p_world_m, est.x[:3])
                         self.search[uid].reset()
+                        self.search_hint_m[uid] = est.x[:3].copy()
                     elif self.search_step_rad:
-                        self._search_step(uid, t_s, float(odom.p_world_m[2]))
+                        self._search_step(uid, t_s, odom.p_world_m)
                     self._way_step(uid, t_s, odom.p_world_m, odom.v_world_mps)
                 cmds[uid] = self.flight[uid].step(
                     t_ns, odom.p_world_m, odom.v_world_mps, R_odom[uid], row[10:13]
@@ -459,6 +498,7 @@ class Simulation:
             transit = self.transit.get(uid)
             out[f"{uid}/flight"] = {
                 "detour_ticks": self.avoid[uid].detours,
+                "search_approaches": self.search[uid].approaches,
                 "search_height_changes": self.search[uid].moves,
                 "transit_plans": 0 if transit is None else transit.plans,
                 "transit_ticks": 0 if transit is None else transit.ticks,
