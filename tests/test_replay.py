@@ -50,7 +50,15 @@ def geometric_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     )
 
 
-@pytest.mark.parametrize("which", ["rendered_log", "jpeg_log", "geometric_log"])
+@pytest.mark.parametrize(
+    "which",
+    [
+        "rendered_log",
+        # its own 4 s rendered run: the fast subset stays under 3 min
+        pytest.param("jpeg_log", marks=pytest.mark.slow),
+        "geometric_log",
+    ],
+)
 def test_open_loop_replay_reproduces_the_recorded_stack_outputs_exactly(
     which: str, request: pytest.FixtureRequest, tmp_path: Path
 ) -> None:
