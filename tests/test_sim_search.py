@@ -256,6 +256,22 @@ def test_a_uav_behind_a_wall_goes_round_to_a_clear_view() -> None:
     assert search.approaches == 0
 
 
+def test_an_approach_ends_at_its_target_though_the_view_from_there_is_cut() -> None:
+    """A wall 1.9 m high 2.5 m short of him: from the target (3 m up) the view clears it; from
+    0.8 m lower it does not. Once there the search goes on from there, not back to approaching."""
+    low_wall = WorldGeometry((Box((2.5, 0.0, 0.95), (0.1, 5.0, 0.95)),))
+    search = _approach(low_wall)
+    hint = np.array([0.0, 0.0, 1.0])
+    target = search.approach(6.0, np.array([20.0, 0.0, 3.0]), hint)
+    assert target is not None and np.allclose(target, [5.0, 0.0, 3.0])
+    below = np.array([5.0, 0.0, 2.2])
+    assert low_wall.segments_blocked(below, hint)[0]
+    assert search.approach(7.0, below, hint) is None
+    assert search.approach(8.0, below, hint) is None
+    # he is somewhere else now, far off: a new approach
+    assert search.approach(9.0, below, np.array([0.0, 30.0, 1.0])) is not None and search.approaches == 2
+
+
 # two UAVs 40 m from the worker, far beyond the camera's range
 FAR_AWAY = """\
 name: far_away

@@ -21,8 +21,8 @@ first keyframe (the briefed place of the mission), it flies toward it, facing it
 `approach_radius_m` from it on the nearest bearing with a clear view of him, and searches there.
 Searching UAVs broadcast nothing, so they cannot steer round each other: the loop gives each its
 own radius and a delay (`approach_delay_s`), the nearest first, so that UAVs on one way there
-follow one another and stop before the one ahead.
-Searching in place from afar found nobody beyond the camera's range or behind a wall.
+follow one another and stop before the one ahead. Searching in place from afar found nobody
+beyond the camera's range or behind a wall.
 
 A flight behaviour of the closed loop, like the yaw toward the estimate in transit: the stack's
 outputs do not depend on it.
@@ -48,6 +48,8 @@ HINT_MOVED_M = 1.0
 """Approaching, a new target is chosen once the place it approaches has moved this far."""
 APPROACH_STEP_M = 0.5
 """Approaching, a target within clearance of the geometry moves out along its bearing in these steps."""
+APPROACH_REACHED_M = 1.0
+"""Approaching, the target counts as reached within this: the search goes on from there."""
 APPROACH_BEARINGS = 16
 """Approaching, the bearings round the hint tried for a clear view, nearest the UAV's first."""
 
@@ -114,7 +116,9 @@ class HeightSearch:
         height, `approach_radius_m` from the hint (moved out while within
         `clearance_m` of the geometry, to at most `approach_m`), on the bearing nearest the UAV's
         own (in steps of APPROACH_BEARINGS) from which nothing blocks the view of the hint. The
-        same goal while the hint stays within HINT_MOVED_M of the one it was chosen for."""
+        same goal while the hint stays within HINT_MOVED_M of the one it was chosen for, and
+        none once the UAV has come within APPROACH_REACHED_M of it (a view grazing an edge does
+        not send it back and forth between approaching and searching)."""
         if self.approach_m is None:
             return None
         if self._since_s is None:
@@ -132,7 +136,11 @@ class HeightSearch:
             place = self._place(hint, math.atan2(away[1], away[0]), self.approach_m)
             self._target = (hint.copy(), place)
             self.approaches += place is not None
-        return self._target[1]
+        target = self._target[1]
+        if target is not None and float(np.linalg.norm(p - target)) < APPROACH_REACHED_M:
+            self._target = (self._target[0], None)  # there: search from here on
+            return None
+        return target
 
     def _place(self, hint: FloatArray, bearing_rad: float, out_to_m: float) -> FloatArray | None:
         """Where `approach` flies (see there), at most `out_to_m` from the hint. None if no
