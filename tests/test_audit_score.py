@@ -185,6 +185,7 @@ def golden(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return record_golden(synthetic_run(), tmp_path_factory.mktemp("g") / "tower_inspection", command="test")
 
 
+@pytest.mark.slow  # a golden check with its plots refused (~2 s): the fast subset stays under 3 min
 def test_golden_regression_stands_when_its_plots_cannot_be_written(golden: Path, tmp_path: Path) -> None:
     run = synthetic_run()
     moved = copy.deepcopy(run)

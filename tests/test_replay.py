@@ -248,6 +248,7 @@ def test_truncated_log_keeps_what_was_written_and_exits_2(geometric_log: Path, t
     assert len(payloads(tmp_path / "c" / "run.mcap")["/uav1/human_estimate"]) > 10
 
 
+@pytest.mark.slow  # two replays of the 10 s log (~2.6 s): the fast subset stays under 3 min
 def test_topic_map_chooses_the_streams_of_a_replay(geometric_log: Path, tmp_path: Path) -> None:
     """--topics drives the replay itself (not only --list): a map naming only uav1's streams
     replays uav1 alone."""
@@ -454,6 +455,7 @@ def test_replay_rerun_recording_shows_the_logs_camera_images(tmp_path: Path) -> 
         assert bytes(blobs[0][0])[:2] == b"\xff\xd8"  # JPEG
 
 
+@pytest.mark.slow  # a replay writing a rerun recording (~2.5 s): the fast subset stays under 3 min
 def test_replay_rerun_recording_has_the_3d_scene(geometric_log: Path, tmp_path: Path) -> None:
     """A replay's recording draws the worker and the UAVs (positions, paths, camera frusta) from
     the log, not only the camera ticks' overlays."""

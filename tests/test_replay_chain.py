@@ -14,6 +14,9 @@ from typer.testing import CliRunner
 
 from dvnfc_cli.cli import app
 
+# a simulated run and two replays in a row (~3.5 s): the fast subset stays under 3 min
+pytestmark = pytest.mark.slow
+
 runner = CliRunner()
 UAVS = ("uav1", "uav2", "uav3")
 INPUTS = ("odom", "received", "camera/camera_info", "ground_truth/pose")
