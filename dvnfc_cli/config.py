@@ -303,9 +303,10 @@ class ControllerConfig:
     avoid_radius_m: float = 2.0
     """Reactive separation in transit (core.avoidance): a UAV whose predicted closest approach to
     a teammate (from its odometry and the positions the teammate broadcast) within
-    avoid_horizon_s is under this steers its goal away; 0 turns it off. The formation keeps the
-    goals min_separation_m apart; this keeps the paths to them apart where they cross. A flight
-    behaviour of the closed loop: the stack's outputs do not change."""
+    avoid_horizon_s is under this steers its goal away, as does one whose straight way to its
+    goal runs within this of a teammate already this near (never toward the worker); 0 turns it
+    off. The formation keeps the goals min_separation_m apart; this keeps the paths to them apart
+    where they cross. A flight behaviour of the closed loop: the stack's outputs do not change."""
     avoid_horizon_s: float = 2.0
     """How far ahead the closest approach to a teammate (or the worker) is predicted."""
     avoid_worker_radius_m: float = 2.5

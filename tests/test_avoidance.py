@@ -205,6 +205,53 @@ def test_a_slow_drift_toward_a_teammate_is_left_to_the_formation() -> None:
     assert fast.goal(1.0, p, np.zeros(3), goal) is not goal
 
 
+def test_a_way_through_a_teammate_this_near_is_steered_round_before_setting_off() -> None:
+    """At rest 1.8 m from a hovering teammate (inside the 2 m radius), with the goal 8 m beyond
+    it, 0.3 m off the line: no one closes in yet, but the way runs into it, so the goal moves off
+    that way, to the side away from it. A teammate beside the way or behind it, one outside the
+    radius, or a goal held (nearer than PATH_MIN_M) changes nothing."""
+    p = np.array([0.0, 0.0, 3.0])
+    goal = np.array([10.0, 0.0, 3.0])
+    a = Avoidance(2.0, 2.0, 1.5)
+    _heard_moving(a, "uav2", [1.8, 0.3, 3.0], [0.0, 0.0, 0.0], 1.0)
+    d = a.goal(1.0, p, np.zeros(3), goal)
+    assert d is not goal and a.detours == 1
+    # 2 m ahead toward the goal, pushed 4 x (2.0 - 0.3) = 6.8 m to the right: at most 2 radii
+    np.testing.assert_allclose(
+        d, np.array([2.0, -6.8, 0.0]) * 4.0 / np.hypot(2.0, 6.8) + [0, 0, 3.0], atol=1e-9
+    )
+    for where in ([0.2, 1.8, 3.0], [-1.8, 0.3, 3.0], [2.5, 0.3, 3.0]):  # beside, behind, outside
+        b = Avoidance(2.0, 2.0, 1.5)
+        _heard_moving(b, "uav2", where, [0.0, 0.0, 0.0], 1.0)
+        assert b.goal(1.0, p, np.zeros(3), goal) is goal, where
+    held = Avoidance(2.0, 2.0, 1.5)
+    _heard_moving(held, "uav2", [0.0, 1.9, 3.0], [0.0, 0.0, 0.0], 1.0)
+    near_goal = p + np.array([0.0, -0.3, 0.0])  # held, and out of the teammate's disk
+    assert held.goal(1.0, p, np.zeros(3), near_goal) is near_goal
+
+
+def test_a_way_round_a_teammate_never_turns_toward_the_worker() -> None:
+    """The same teammate in the way, the worker off to the right (-y) where the push would go:
+    the push keeps only its part that does not close on him, here none, and the goal stays (the
+    closing-in rule takes over once the UAV moves); with him to the left the push is whole."""
+    p = np.array([0.0, 0.0, 3.0])
+    goal = np.array([10.0, 0.0, 3.0])
+    right = Avoidance(2.0, 2.0, 1.5)
+    _heard_moving(right, "uav2", [1.8, 0.3, 3.0], [0.0, 0.0, 0.0], 1.0)
+    assert right.goal(1.0, p, np.zeros(3), goal, np.array([0.0, -6.0, 3.0, 0.0, 0.0, 0.0])) is goal
+    slanted = Avoidance(2.0, 2.0, 1.5)  # him ahead and to the right: the push's part across
+    _heard_moving(slanted, "uav2", [1.8, 0.3, 3.0], [0.0, 0.0, 0.0], 1.0)
+    to_him = np.array([6.0, -6.0, 0.0])
+    d = slanted.goal(1.0, p, np.zeros(3), goal, np.array([*(p + to_him), 0.0, 0.0, 0.0]))
+    ahead = p + np.array([2.0, 0.0, 0.0])  # where the detour starts from, 2 m toward the goal
+    assert d is not goal and not np.allclose(d, ahead)
+    assert abs(float(np.dot(d - ahead, to_him))) < 1e-9  # pushed across his direction, not at him
+    left = Avoidance(2.0, 2.0, 1.5)
+    _heard_moving(left, "uav2", [1.8, 0.3, 3.0], [0.0, 0.0, 0.0], 1.0)
+    d = left.goal(1.0, p, np.zeros(3), goal, np.array([0.0, 6.0, 3.0, 0.0, 0.0, 0.0]))
+    assert d[1] < -3.0
+
+
 def _circling_worker(duration_s: float) -> str:
     """The worker walking a 5 m circle round the UAVs' take-off spot at 1 m/s from t = 0."""
     keys = "\n".join(

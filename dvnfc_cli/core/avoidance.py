@@ -13,12 +13,17 @@ teammates, at most `MAX_DETOUR_RADII` radii from the UAV). Only a teammate closi
 than `CLOSING_MPS` is steered around, and one that holds its goal (its broadcast intent within
 `SETTLED_M` of its recent positions) stands still at its intent: hovering near and odometry
 noise detour nobody. A teammate already nearer than `radius_m` keeps the goal out of the disk
-of that radius around it. The goal stays at least `min_altitude_m` up, and a detour that would
-end nearer the world geometry than `clearance_m` is shortened; where no shortening is clear
-either (single file in a corridor), a UAV whose own flight closes in on the other stops where it
-is until the way ahead clears (the one ahead flies on). Both UAVs of a pair see the conflict and
-push apart: reciprocal, without any agreement. A silent teammate stays
-where it last announced itself (standing still once it has been silent for `STALE_S`).
+of that radius around it, and if nobody closes in yet but it stands in the straight way to the
+goal (at least `PATH_AHEAD_M` along it, nearer to it than `radius_m`), pushes the goal off that
+way by the shortfall, less any part of the push toward the worker: two UAVs 1.8 m apart whose
+new goals lay across each other set off straight at each other and closed in too fast to be
+steered apart (0.96 m; pushed toward the worker, crowded teams came within 1.5 m of him).
+The goal stays at least `min_altitude_m` up, and a detour that would end nearer the world
+geometry than `clearance_m` is shortened; where no shortening is clear either (single file in a
+corridor), a UAV whose own flight closes in on the other stops where it is until the way ahead
+clears (the one ahead flies on). Both UAVs of a pair see the conflict and push apart:
+reciprocal, without any agreement. A silent teammate stays where it last announced itself
+(standing still once it has been silent for `STALE_S`).
 
 The worker is kept out of the way the same: from this UAV's estimate of his torso centre and
 velocity, a closest approach under `worker_radius_m` pushes the goal away from him (a UAV whose
@@ -60,6 +65,10 @@ _WAY_STEP_M = 0.2
 """Spacing of the points at which the way to a detour is tested against the geometry."""
 _WAY_EPS_M = 0.05
 """How much nearer than the UAV's own distance to the geometry the way to a detour may come."""
+PATH_MIN_M = 0.5
+"""A goal nearer than this is held, not flown to: its way is no one's concern (hovering near)."""
+PATH_AHEAD_M = 0.5
+"""A teammate counts as in the way to the goal at least this far along it (not beside it)."""
 STALE_S = 1.0
 """A teammate silent for longer counts as standing still where it was last heard."""
 
@@ -176,6 +185,8 @@ class Avoidance:
         worker's: the formation's standoff places the goal round him)."""
         reach = 0.0  # the largest radius pushed from: how far ahead a detour looks
         approaching = False
+        gx, gy, gz = float(goal_m[0]) - px, float(goal_m[1]) - py, float(goal_m[2]) - pz
+        g_len = math.sqrt(gx * gx + gy * gy + gz * gz)
         for m, R, teammate in near:
             age_s = t_s - m.t_s
             if age_s > STALE_S:  # silent: standing where it was last heard
@@ -190,6 +201,17 @@ class Avoidance:
                 inside.append(np.array([rx + px, ry + py, rz + pz]))
             rw = rx * wx + ry * wy + rz * wz
             if -rw < CLOSING_MPS * dist_now:  # not closing in (hovering near, drifting)
+                if teammate and dist_now < R and g_len > PATH_MIN_M:
+                    # the way to the goal runs into a teammate this near: round it before setting off
+                    u = (gx / g_len, gy / g_len, gz / g_len)
+                    a = _off_path((rx, ry, rz), u, min(g_len, 2.0 * R), R)
+                    if a is not None:
+                        if worker is not None:  # never round it toward the worker
+                            a = _not_toward(
+                                a, (float(worker[0]) - px, float(worker[1]) - py, float(worker[2]) - pz)
+                            )
+                        sx, sy, sz = sx + a[0], sy + a[1], sz + a[2]
+                        reach = max(reach, R)
                 continue
             ww = wx * wx + wy * wy + wz * wz
             tau = 0.0 if ww < 1e-12 else min(max(-rw / ww, 0.0), self.horizon_s)
@@ -273,6 +295,38 @@ def _outside(g: FloatArray, center: FloatArray, p: FloatArray, radius_m: float) 
             off, n = np.array([0.0, 0.0, 1.0]), 1.0
     out: FloatArray = center + off * (radius_m / n)
     return out
+
+
+def _off_path(
+    r: tuple[float, float, float], u: tuple[float, float, float], length_m: float, radius_m: float
+) -> tuple[float, float, float] | None:
+    """The push off a straight way (unit direction `u`, `length_m` long, from this UAV) that
+    passes a teammate at `r` (relative to this UAV) nearer than `radius_m`, at least PATH_AHEAD_M
+    ahead: away from the way's nearest point to it, by the shortfall. None: the way is clear."""
+    along = r[0] * u[0] + r[1] * u[1] + r[2] * u[2]
+    if along < PATH_AHEAD_M:  # beside or behind: not in the way
+        return None
+    t = min(along, length_m)
+    cx, cy, cz = r[0] - u[0] * t, r[1] - u[1] * t, r[2] - u[2] * t  # the teammate from that point
+    d = math.sqrt(cx * cx + cy * cy + cz * cz)
+    if d >= radius_m:
+        return None
+    if d > 1e-6:
+        ax, ay, az = -cx / d, -cy / d, -cz / d
+    else:
+        ax, ay, az = _sideways(r, (-u[0], -u[1], -u[2]))
+    k = radius_m - d
+    return ax * k, ay * k, az * k
+
+
+def _not_toward(a: tuple[float, float, float], to: tuple[float, float, float]) -> tuple[float, float, float]:
+    """`a` without its component along `to` if it has one toward it."""
+    n2 = to[0] * to[0] + to[1] * to[1] + to[2] * to[2]
+    dot = a[0] * to[0] + a[1] * to[1] + a[2] * to[2]
+    if n2 < 1e-12 or dot <= 0.0:
+        return a
+    k = dot / n2
+    return a[0] - k * to[0], a[1] - k * to[1], a[2] - k * to[2]
 
 
 def _sideways(r: tuple[float, float, float], w: tuple[float, float, float]) -> tuple[float, float, float]:
