@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from dvnfc_cli import config, records
-from dvnfc_cli.core.cost import FormationProblem, eval_dvnfc, rigid_offset_m
+from dvnfc_cli.core.cost import FormationProblem, cost, eval_dvnfc, rigid_offset_m
 from dvnfc_cli.core.finite import all_finite
 from dvnfc_cli.core.irprop import OptimResult, minimize_from_config, rprop_step, rule_flags, step_parameters
 from dvnfc_cli.core.jit import kernel
@@ -126,8 +126,7 @@ def _minimize_dvnfc(
 def _resting_cost(problem: FormationProblem, r: FloatArray) -> float:
     """The cost at `r` without its smoothness term: what staying at `r` costs once the previous
     desired position is `r` itself (the pseudo-Huber term is 0 there)."""
-    r0, r1, r2 = (float(c) for c in r)
-    J = problem._pre.evaluate(r0, r1, r2, False)[0]
+    J = cost(r, problem)
     e0, e1, e2 = (float(a - b) for a, b in zip(r, problem.r_prev_world_m, strict=True))
     s = float(problem.cfg.smoothness_scale_m)
     return J - float(problem.cfg.lambda1) * (math.sqrt(e0 * e0 + e1 * e1 + e2 * e2 + s * s) - s)

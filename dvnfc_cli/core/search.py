@@ -129,9 +129,10 @@ class HeightSearch:
         hint = np.asarray(hint_m, dtype=float).reshape(3)
         away = p[:2] - hint[:2]
         dist = float(np.hypot(away[0], away[1]))
-        blocked = len(self.geometry) > 0 and bool(self.geometry.segments_blocked(p, hint)[0])
-        if dist <= self.approach_m and not blocked:
-            return None
+        if dist <= self.approach_m and not (
+            len(self.geometry) and self.geometry.segments_blocked(p, hint)[0]
+        ):
+            return None  # near, with a clear view
         if self._target is None or float(np.linalg.norm(self._target[0] - hint)) >= HINT_MOVED_M:
             place = self._place(hint, math.atan2(away[1], away[0]), self.approach_m)
             self._target = (hint.copy(), place)
