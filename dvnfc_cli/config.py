@@ -285,10 +285,10 @@ class ControllerConfig:
     searching UAV visits, one full turn at each, in order and round again: turning alone misses
     a worker on a walkway above the view, or beyond the ground a steep camera sees. A height
     whose climb or descent would pass within controller.min_clearance_m of the tower, a walkway
-    or an obstacle is skipped. A UAV facing where he should be (its default yaw faces his first
-    keyframe; a UAV that lost him faces its last estimate) first climbs through the heights in
-    order without turning, then turns from the last. Empty or one height: turn in place only.
-    Each 0..100."""
+    or an obstacle is skipped. Every search first turns the UAV to face where he should be (his
+    last estimate, or his first keyframe), the short way at tracker.max_yaw_rate_radps (its
+    default yaw already faces it), then climbs through the heights in order without turning,
+    then turns from the last. Empty or one height: turn in place only. Each 0..100."""
     search_approach_m: float | None = 12.0
     """A searching UAV farther than this (horizontally) from where the worker should be, his last
     estimate or before any his first keyframe (the briefed place of the mission), or with the

@@ -5,6 +5,7 @@ one full turn at each of controller.search_heights_m, after climbing through the
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -181,6 +182,53 @@ def test_looking_ahead_climbs_through_the_heights_before_turning() -> None:
     # without look_ahead (a yaw set by hand), or with one height, it turns at once
     assert not HeightSearch((0.0, 3.0), 3.2, WorldGeometry(()), 1.5).looking_ahead
     assert not HeightSearch((0.0,), 3.2, WorldGeometry(()), 1.5, look_ahead=True).looking_ahead
+
+
+def test_every_search_first_turns_to_face_where_he_should_be() -> None:
+    """`facing` is the first phase after the approach: True while the UAV's yaw is more than
+    FACING_TOL_RAD off the bearing to him (it is turned toward it), False from the moment it is
+    within (or FACING_TIMEOUT_S has passed) until `reset`."""
+    from dvnfc_cli.core.search import FACING_TIMEOUT_S, FACING_TOL_RAD
+
+    search = HeightSearch((0.0, 3.0), 3.0, WorldGeometry(()), 1.5, look_ahead=True)
+    assert search.facing(10.0, math.pi) and search.facing(10.5, -1.0)
+    assert search.facing(11.0, FACING_TOL_RAD * 1.01)
+    assert not search.facing(11.1, -FACING_TOL_RAD * 0.99)  # faces him: the search goes on
+    assert not search.facing(11.2, math.pi)  # and never turns back to face him again
+    search.reset()  # found and lost again: the next search faces his last estimate first
+    assert search.facing(20.0, 1.0)
+    assert search.facing(20.0 + FACING_TIMEOUT_S * 0.99, 1.0)
+    assert not search.facing(20.0 + FACING_TIMEOUT_S, 1.0)  # waited long enough
+    already = HeightSearch((0.0, 3.0), 3.0, WorldGeometry(()), 1.5, look_ahead=True)
+    assert not already.facing(0.0, 0.0)  # the default yaw faces his first keyframe
+
+
+ONE_FACING_AWAY = """\
+name: one_facing_away
+duration_s: 12.0
+human:
+  path:
+    - {t_s: 0.0, position_m: [0.0, 0.0, 0.0]}
+uavs:
+  - {id: uav1, start_m: [-6.0, 0.0, 0.2], yaw_deg: 150.0}
+"""
+
+
+@pytest.mark.slow  # a 12 s closed-loop run
+def test_a_lone_uav_facing_away_turns_the_short_way_to_where_he_should_be(tmp_path: Path) -> None:
+    """It faces 150 deg off him: a blind turn at search_yaw_rate_dps (30 deg/s, counter-clockwise)
+    took 210 deg, 7 s, before he came into view; turning to face him, the short way at the
+    tracker's yaw rate (1.5 rad/s), takes under 2 s."""
+    scn = tmp_path / "scenario.yaml"
+    scn.write_text(ONE_FACING_AWAY)
+    out = tmp_path / "run"
+    args = ["simulate", str(scn), "--camera", "geometric", "--images", "none", "--out", str(out), "--json"]
+    result = runner.invoke(app, args)
+    assert result.exit_code in (0, 1), result.stderr
+    est = (out / "trajectories" / "uav1_human_est.tum").read_text().splitlines()
+    first_s = float(next(ln for ln in est if not ln.startswith("#")).split()[0])
+    assert 6.0 < first_s < 6.0 + 3.0  # sim.approach_s is 6 s: he is seen within 3 s of it
+    assert json.loads(result.stdout)["metrics"]["visibility_any"] > 0.25  # in view from 9 s on at worst
 
 
 def test_looking_ahead_skips_a_height_whose_climb_passes_a_walkway() -> None:

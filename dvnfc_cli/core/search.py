@@ -9,8 +9,10 @@ point), in order and round again. A height whose climb or descent from the goal 
 within `clearance_m` of the tower, a walkway or an obstacle is skipped. Any estimate ends the
 search; the next one starts where the UAV then is, looking ahead first (below).
 
-A UAV that faces where the worker should be (the default yaw faces his first keyframe; a UAV
-that lost him faces its last estimate) first looks ahead: it climbs (or descends) through the
+Every search first turns the UAV to face where the worker should be (`facing`), the short way
+and at the tracker's yaw rate (a UAV that lost him, or one with the default yaw, already faces
+it): a yaw set by hand that faces away from him made a lone UAV turn blind, up to a whole turn,
+before it saw him. Facing him, it looks ahead: it climbs (or descends) through the
 heights in order without turning, on to the next one as soon as it is within `AHEAD_REACHED_M`
 of a height (or after `AHEAD_TIMEOUT_S`), and turns only from the last of them on. Turning first
 found a worker on a walkway above the view only after a whole turn, 12 s, at the first height.
@@ -52,6 +54,10 @@ APPROACH_REACHED_M = 1.0
 """Approaching, the target counts as reached within this: the search goes on from there."""
 APPROACH_BEARINGS = 16
 """Approaching, the bearings round the hint tried for a clear view, nearest the UAV's first."""
+FACING_TOL_RAD = math.radians(10.0)
+"""Turning to face where the worker should be, the UAV faces it within this yaw error."""
+FACING_TIMEOUT_S = 6.0
+"""Turning to face where the worker should be, the longest wait before the search goes on."""
 
 
 class HeightSearch:
@@ -96,6 +102,10 @@ class HeightSearch:
         before the first approach since a reset."""
         self.approaches = 0
         """Approaches so far (targets chosen)."""
+        self._facing_since_s: float | None = None
+        """When the search began turning to face where the worker should be (None: not yet)."""
+        self._faced = False
+        """This search has turned to face him (or waited FACING_TIMEOUT_S for it)."""
 
     def reset(self) -> None:
         """The UAV has an estimate: a later search begins by looking ahead (it faces the estimate),
@@ -106,6 +116,21 @@ class HeightSearch:
         self._ahead_since_s = None
         self._target = None
         self._since_s = None
+        self._facing_since_s = None
+        self._faced = False
+
+    def facing(self, t_s: float, yaw_error_rad: float) -> bool:
+        """Is the UAV still to turn toward where the worker should be, `yaw_error_rad` off it?
+        The first phase of every search after `approach`: True until the error is within
+        FACING_TOL_RAD (or FACING_TIMEOUT_S has passed), False from then on until `reset`."""
+        if self._faced:
+            return False
+        if self._facing_since_s is None:
+            self._facing_since_s = t_s
+        if abs(yaw_error_rad) <= FACING_TOL_RAD or t_s - self._facing_since_s >= FACING_TIMEOUT_S:
+            self._faced = True
+            return False
+        return True
 
     def approach(self, t_s: float, p_now_m: FloatArray, hint_m: FloatArray) -> FloatArray | None:
         """The goal of a UAV at `p_now_m` that cannot see `hint_m`, where the worker should be,

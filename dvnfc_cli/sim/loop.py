@@ -23,6 +23,7 @@ import numpy as np
 from dvnfc_cli.config import ControllerConfig, Scenario
 from dvnfc_cli.core.avoidance import Avoidance
 from dvnfc_cli.core.flight import FlightController
+from dvnfc_cli.core.geometry import wrap_angle
 from dvnfc_cli.core.obstacles import world_geometry
 from dvnfc_cli.core.search import HeightSearch
 from dvnfc_cli.core.transit import Roadmap, Transit, takeoff_point
@@ -187,8 +188,8 @@ class Simulation:
                 float(takeoff[2]),
                 geometry,
                 ctrl.min_clearance_m,
-                # the default yaw faces the worker's first keyframe: look ahead before turning
-                look_ahead=spec.yaw_deg is None,
+                # every search turns to face him first (HeightSearch.facing): then it looks ahead
+                look_ahead=True,
                 approach_m=_approach_m(ctrl),
                 approach_radius_m=_approach_radius_m(ctrl, i, len(scenario.uavs)),
                 approach_delay_s=i * APPROACH_STAGGER_S,
@@ -282,7 +283,7 @@ class Simulation:
             s.on_camera(tick)
         self.stats["sinks_s"] += time.perf_counter() - t0
 
-    def _search_step(self, uid: str, t_s: float, p_now_m: FloatArray) -> None:
+    def _search_step(self, uid: str, t_s: float, p_now_m: FloatArray, yaw_now_rad: float) -> None:
         """One control tick of the search of a UAV without an estimate (core.search)."""
         flight = self.flight[uid]
         search = self.search[uid]
@@ -293,6 +294,11 @@ class Simulation:
             flight.look_at(p_now_m, hint)
             if not np.array_equal(target, self._goal_m(uid)):
                 self._set_goal(uid, target, flight.tracker.goal_yaw_rad)
+            return
+        dx, dy = float(hint[0] - p_now_m[0]), float(hint[1] - p_now_m[1])
+        off_rad = wrap_angle(math.atan2(dy, dx) - yaw_now_rad) if math.hypot(dx, dy) > 0.5 else 0.0
+        if search.facing(t_s, off_rad):
+            flight.look_at(p_now_m, hint)
             return
         if search.looking_ahead:
             goal = search.ahead(t_s, self._goal_m(uid), z_now_m)
@@ -461,7 +467,8 @@ class Simulation:
                         self.search[uid].reset()
                         self.search_hint_m[uid] = est.x[:3].copy()
                     elif self.search_step_rad:
-                        self._search_step(uid, t_s, odom.p_world_m)
+                        R = R_odom[uid]
+                        self._search_step(uid, t_s, odom.p_world_m, math.atan2(R[1, 0], R[0, 0]))
                     self._way_step(uid, t_s, odom.p_world_m, odom.v_world_mps)
                 cmds[uid] = self.flight[uid].step(
                     t_ns, odom.p_world_m, odom.v_world_mps, R_odom[uid], row[10:13]
