@@ -315,7 +315,9 @@ class ControllerConfig:
     within avoid_horizon_s is under this, or under standoff_m if that is smaller, steers its
     goal away as from a teammate; 0 turns it off. The formation's goals keep standoff_m from him;
     this keeps the way to them off him (a UAV crossing to his far side flew over his head,
-    1.6 m from his torso). A flight behaviour of the closed loop: the stack's outputs do not
+    1.6 m from his torso). Before sim.approach_s a UAV holding at its take-off point keeps its
+    goal this far from where he is and where he will be within avoid_horizon_s (one he walked up
+    to held 0.5 m from him). A flight behaviour of the closed loop: the stack's outputs do not
     change."""
     plan_transit: bool = True
     """Transit round the world geometry (core.transit): a UAV whose straight way to its goal

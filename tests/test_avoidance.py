@@ -284,3 +284,58 @@ def test_a_uav_crossing_to_the_far_side_of_the_worker_goes_round_him(tmp_path: P
     assert metrics["2.5"]["min_human_distance_m"] >= 2.0
     assert metrics["2.5"]["collisions"] == 0
     assert metrics["2.5"]["visibility_any"] >= metrics["0"]["visibility_any"] - 0.01, metrics
+
+
+def test_a_holding_uav_is_kept_out_of_the_way_of_the_worker_walking_up_to_it() -> None:
+    """`holding` (before the formation starts): the goal is kept out of the worker's disk round
+    where he is and where he will be nearest it within the horizon, whatever the UAV's own
+    motion; teammates are not steered around."""
+    a = Avoidance(2.0, 2.0, 1.5, worker_radius_m=2.5)
+    p = goal = np.array([6.5, 0.0, 2.0])
+    # walking +x at 1 m/s, 3.5 m off: in 2 s (the horizon) he is 1.5 m from the goal, so it goes
+    # 2.5 m beyond that, straight back along his way (and so the UAV backs off ahead of him)
+    walking = np.array([3.0, 0.0, 2.0, 1.0, 0.0, 0.0])
+    d = a.held_goal(p, goal, walking)
+    np.testing.assert_allclose(d, [5.0 + 2.5, 0.0, 2.0], atol=1e-9)
+    # the UAV backing off at his speed changes nothing (`goal` sees no one closing in there)
+    np.testing.assert_allclose(a.goal(1.0, p, np.array([1.0, 0, 0]), goal, walking, holding=True), d)
+    # stopped 1 m from the goal: the goal at the radius from him, no lower than min_altitude_m
+    stopped = np.array([5.5, 0.0, 1.0, 0.0, 0.0, 0.0])
+    d = a.held_goal(p, goal, stopped)
+    assert float(np.linalg.norm(d - stopped[:3])) == pytest.approx(2.5) and d[2] >= 1.5
+    # far, walking away, without an estimate, or with the keep-out off: the goal itself
+    assert a.held_goal(p, goal, np.array([0.0, 0.0, 1.0, -1.0, 0.0, 0.0])) is goal
+    assert a.held_goal(p, goal, None) is goal
+    assert Avoidance(2.0, 2.0, 1.5, worker_radius_m=0.0).held_goal(p, goal, stopped) is goal
+    # a teammate hovering on the hold goal: holding, it is not steered round (it holds too)
+    _heard_moving(a, "uav2", [6.5, 0.5, 2.0], [0.0, 0.0, 0.0], 1.0)
+    assert a.goal(1.0, p, np.zeros(3), goal, None, holding=True) is goal
+    assert a.goal(1.0, p, np.zeros(3), goal, None) is not goal
+
+
+WALK_UP = """\
+name: walk_up_to_a_holding_uav
+duration_s: 12.0
+sim: {approach_s: 10.0, takeoff_altitude_m: 1.0}
+human:
+  path:
+    - {t_s: 0.0, position_m: [0.0, 0.0, 0.0]}
+    - {t_s: 1.0, position_m: [0.0, 0.0, 0.0]}
+    - {t_s: 6.0, position_m: [6.0, 0.0, 0.0]}
+uavs:
+  - {id: uav1, start_m: [6.5, 0.0, 0.2], yaw_deg: 180.0}
+"""
+
+
+@pytest.mark.slow  # two 12 s closed-loop runs
+def test_a_uav_holding_after_take_off_backs_off_from_a_worker_walking_up_to_it(tmp_path: Path) -> None:
+    """Before sim.approach_s the UAVs hold at their take-off points; the worker walks up to
+    within 0.5 m of one (it held there: 0.52 m from his torso). Now it backs off ahead of him."""
+    scn = tmp_path / "walk_up.yaml"
+    scn.write_text(WALK_UP)
+    metrics = {
+        r: geometric_metrics(scn, tmp_path / r, f"controller.avoid_worker_radius_m={r}") for r in ("0", "2.5")
+    }
+    assert metrics["0"]["min_human_distance_m"] < 1.0  # the case
+    assert metrics["2.5"]["min_human_distance_m"] >= 2.0
+    assert metrics["2.5"]["collisions"] == 0 and metrics["2.5"]["visibility_any"] > 0.95

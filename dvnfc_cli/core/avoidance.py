@@ -28,7 +28,9 @@ reciprocal, without any agreement. A silent teammate stays where it last announc
 The worker is kept out of the way the same: from this UAV's estimate of his torso centre and
 velocity, a closest approach under `worker_radius_m` pushes the goal away from him (a UAV whose
 place in the formation is across him flew over his head, 1.6 m from his torso). His disk does
-not bound the goal itself: the formation's standoff places it round him.
+not bound the goal itself: the formation's standoff places it round him; only a UAV still
+holding at its take-off point (`holding`, before the formation starts) is kept out of his disk,
+and it ignores its teammates, which hold where they were placed.
 
 A flight behaviour of the closed loop, like the search and the yaw toward the estimate: the
 stack's outputs do not depend on it.
@@ -163,11 +165,15 @@ class Avoidance:
         v_world_mps: FloatArray,
         goal_m: FloatArray,
         worker: FloatArray | None = None,
+        *,
+        holding: bool = False,
     ) -> FloatArray:
         """The goal to fly to now: `goal_m` itself unless a teammate's closest approach within the
         horizon is under the radius, or the worker's (`worker`: this UAV's estimate of his torso
-        centre and velocity, x[:6], now) under `worker_radius_m`. (Plain floats: it runs for
-        every UAV at every control tick.)"""
+        centre and velocity, x[:6], now) under `worker_radius_m`. `holding`: `held_goal` instead.
+        (Plain floats: it runs for every UAV at every control tick.)"""
+        if holding:
+            return self.held_goal(p_world_m, goal_m, worker)
         near: list[tuple[_Motion, float, bool]] = []
         """(motion, radius, a teammate?) of everyone to keep apart from."""
         if self.radius_m > 0.0:
@@ -256,6 +262,37 @@ class Avoidance:
             # stop here rather than fly on into the teammate (or the worker); one that comes up
             # from behind does not stop this UAV, which would only make it the one flown into
             steered = p
+        if steered is not goal_m:
+            self.detours += 1
+        return steered
+
+    def held_goal(self, p_world_m: FloatArray, goal_m: FloatArray, worker: FloatArray | None) -> FloatArray:
+        """The goal of a UAV holding at its take-off point (before the formation starts) at
+        `p_world_m`: `goal_m` kept out of the worker's disk (`worker_radius_m`) round where he is
+        and round where he will be nearest it within the horizon (his estimate's velocity), so a
+        worker who walks up to it pushes it back ahead of him and, stopped, keeps it at the
+        radius. Its teammates hold where they were placed: not steered around. (The relative
+        motion `goal` steers by lets a UAV backing off at his speed see nobody closing in, fly
+        back, and be pushed again: it came within 1.6 m of him.)"""
+        R = self.worker_radius_m
+        if worker is None or R <= 0.0:
+            return goal_m
+        w = np.asarray(worker[:6], dtype=float)
+        g = np.asarray(goal_m, dtype=float)
+        v = w[3:6]
+        vv = float(v @ v)
+        tau = 0.0 if vv < 1e-12 else min(max(float((g - w[:3]) @ v) / vv, 0.0), self.horizon_s)
+        detour = g.copy()
+        moved = False
+        for _ in range(2):  # out of one disk may be into the other: twice round
+            for centre in (w[:3], w[:3] + v * tau):
+                kept_out = _outside(detour, centre, np.asarray(p_world_m, dtype=float), R)
+                moved = moved or kept_out is not detour
+                detour = kept_out
+        if not moved:
+            return goal_m
+        detour[2] = max(detour[2], self.min_altitude_m)
+        steered = self._clear_of_geometry(np.asarray(p_world_m, dtype=float), g, detour, goal_m)
         if steered is not goal_m:
             self.detours += 1
         return steered

@@ -317,15 +317,22 @@ class Simulation:
         self.detour_from.pop(uid, None)
         self.flight[uid].set_goal(p_world_m, yaw_rad)
 
-    def _way_step(self, uid: str, t_s: float, p_world_m: FloatArray, v_world_mps: FloatArray) -> None:
+    def _way_step(
+        self, uid: str, t_s: float, p_world_m: FloatArray, v_world_mps: FloatArray, *, holding: bool = False
+    ) -> None:
         """Fly by a waypoint round the geometry where the straight way to the goal is cut
         (core.transit), steered around a teammate or the worker the UAV is about to pass too
-        close (core.avoidance); straight at the goal again once the way is clear."""
+        close (core.avoidance); straight at the goal again once the way is clear. `holding`
+        (before sim.approach_s, at the take-off hold point): out of the worker's way only, and
+        out of his disk, the teammates holding where they were placed (a worker who walked up to
+        a holding UAV came within 1.8 m of it before it was free to move)."""
         goal = self._goal_m(uid)
-        transit = self.transit.get(uid)
+        transit = None if holding else self.transit.get(uid)
         via = goal if transit is None else transit.waypoint(t_s, p_world_m, goal)
         est = self.stacks[uid].last_fused
-        steered = self.avoid[uid].goal(t_s, p_world_m, v_world_mps, via, None if est is None else est.x)
+        steered = self.avoid[uid].goal(
+            t_s, p_world_m, v_world_mps, via, None if est is None else est.x, holding=holding
+        )
         tracker = self.flight[uid].tracker
         if steered is goal:
             if uid in self.detour_from:
@@ -470,6 +477,8 @@ class Simulation:
                         R = R_odom[uid]
                         self._search_step(uid, t_s, odom.p_world_m, math.atan2(R[1, 0], R[0, 0]))
                     self._way_step(uid, t_s, odom.p_world_m, odom.v_world_mps)
+                elif uid not in self.failed and est is not None:  # holding after take-off
+                    self._way_step(uid, t_s, odom.p_world_m, odom.v_world_mps, holding=True)
                 cmds[uid] = self.flight[uid].step(
                     t_ns, odom.p_world_m, odom.v_world_mps, R_odom[uid], row[10:13]
                 )
