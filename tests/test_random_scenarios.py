@@ -1,0 +1,35 @@
+"""The closed loop on scenarios nobody chose (tests/random_scenarios.py): whatever the worker's
+way, the world and the team, a run completes, reports every metric, and keeps the safety
+bounds of the paper's claims (no contact, UAVs 1 m apart, 0.5 m clear of structures, 2 m from
+the worker) and an estimate within 0.35 m RMS."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+from cli_run import dvnfc
+from random_scenarios import random_scenario_yaml
+from spec_contract import SPEC_METRICS
+
+N_SCENARIOS = 6
+
+
+@pytest.mark.slow  # six closed-loop runs of up to 25 s
+@pytest.mark.parametrize("index", range(N_SCENARIOS))
+def test_a_random_scenario_runs_and_keeps_the_safety_bounds(index: int, tmp_path: Path) -> None:
+    scn = tmp_path / "scenario.yaml"
+    scn.write_text(random_scenario_yaml(index))
+    args = ["simulate", str(scn), "--camera", "geometric", "--images", "none", "--out", str(tmp_path / "run")]
+    code, stdout, stderr = dvnfc(*args, "--json")
+    assert code == 0, stderr  # no expect in the file: a complete run passes
+    m = json.loads(stdout)["metrics"]
+    assert set(SPEC_METRICS) <= set(m)
+    assert all(v is None or math.isfinite(v) for v in m.values()), m
+    assert m["collisions"] == 0, m
+    assert m["min_uav_separation_m"] is None or m["min_uav_separation_m"] >= 1.0, m
+    assert m["min_obstacle_clearance_m"] is None or m["min_obstacle_clearance_m"] >= 0.5, m
+    assert m["min_human_distance_m"] >= 2.0, m
+    assert m["detections"] > 0 and m["human_rmse_m"] <= 0.35, m
