@@ -97,6 +97,11 @@ class DvnfcGroup(TyperGroup):
             ctx.exit(128 + signum)
 
 
+def _warn(line: str) -> None:
+    """A warning on stderr, in the form of the errors (`dvnfc: error: ...`)."""
+    typer.echo(f"dvnfc: warning: {line}", err=True)
+
+
 def _version_callback(value: bool) -> None:
     if value:
         typer.echo(f"dvnfc {__version__}")
@@ -166,6 +171,7 @@ def simulate(
                 overrides=tuple(set_ or ()),
                 force=force,
                 progress=is_tty() and not json_out,
+                warn=_warn,
             )
         )
     if json_out:
@@ -263,12 +269,14 @@ def scenarios_validate(
     from dvnfc_cli.commands.scenarios import validate_files
 
     bad = 0
-    for path, error in validate_files(files):
-        if error is None:
-            typer.echo(f"ok   {path}")
+    for check in validate_files(files):
+        if check.error is None:
+            typer.echo(f"ok   {check.path}")
+            for line in check.warnings():
+                _warn(line)
         else:
             bad += 1
-            typer.echo(f"dvnfc: error: {error}", err=True)
+            typer.echo(f"dvnfc: error: {check.error}", err=True)
     if bad:
         raise typer.Exit(2)
 

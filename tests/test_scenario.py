@@ -835,8 +835,8 @@ def test_list_and_validate(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> N
     assert listing.index("b.yaml") < listing.index("give this one") < listing.index("c.yml")
     assert "seed: must be >= 0" in str(rows[1]["error"])
     results = validate_files([a, b, "tower_inspection"])
-    assert [err is None for _, err in results] == [True, False, True]
-    assert results[1][1] is not None and results[1][1].field == "seed"
+    assert [r.error is None for r in results] == [True, False, True]
+    assert results[1].error is not None and results[1].error.field == "seed"
     assert format_validation(results).splitlines()[0] == f"ok {a}"
     assert validation_to_json(results)[1]["field"] == "seed"
     # the command marks the invalid file (it listed it like the others)

@@ -1,16 +1,19 @@
 """`dvnfc scenarios list | validate FILE...`: library functions behind the thin CLI.
 
-`list_corpus()` and `validate_files()` return plain data (the `--json` documents); the
-`format_*` functions render them for a terminal. `validate` should exit 2 when any file fails.
+`list_corpus()` returns plain data (its `--json` document), `validate_files()` a `FileCheck`
+per file (`validation_to_json` makes its document); the `format_*` functions render them for a
+terminal. `validate` should exit 2 when any file fails.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from dvnfc_cli.errors import ScenarioError
 from dvnfc_cli.scenario import list_scenarios, load_scenario, resolve_scenario
+from dvnfc_cli.scenario_advice import Advice, advise
 
 
 def list_corpus(dirs: Sequence[Path | str] | None = None) -> list[dict[str, object]]:
@@ -45,36 +48,48 @@ def list_corpus(dirs: Sequence[Path | str] | None = None) -> list[dict[str, obje
     return rows
 
 
-def validate_files(
-    paths: Sequence[Path | str], *, overrides: Sequence[str] = ()
-) -> list[tuple[Path, ScenarioError | None]]:
-    """Validate each file (or bare corpus name); `(path, None)` when it is valid, else its error."""
-    results: list[tuple[Path, ScenarioError | None]] = []
+@dataclass(frozen=True)
+class FileCheck:
+    """One file's validation: its error, or the advice on the valid scenario (`scenario_advice`)."""
+
+    path: Path
+    error: ScenarioError | None
+    advice: tuple[Advice, ...] = ()
+
+    def warnings(self) -> list[str]:
+        """The advice as lines naming the file and field."""
+        return [a.line(str(self.path)) for a in self.advice]
+
+
+def validate_files(paths: Sequence[Path | str], *, overrides: Sequence[str] = ()) -> list[FileCheck]:
+    """Validate each file (or bare corpus name)."""
+    results: list[FileCheck] = []
     for arg in paths:
         try:
             path = resolve_scenario(str(arg))
         except ScenarioError as err:
-            results.append((Path(arg), err))
+            results.append(FileCheck(Path(arg), err))
             continue
         try:
-            load_scenario(path, overrides)
+            sc = load_scenario(path, overrides)
         except ScenarioError as err:
-            results.append((path, err))
+            results.append(FileCheck(path, err))
         else:
-            results.append((path, None))
+            results.append(FileCheck(path, None, advise(sc)))
     return results
 
 
-def validation_to_json(results: Sequence[tuple[Path, ScenarioError | None]]) -> list[dict[str, object]]:
-    """`[{"path", "valid", "field", "error"}]` for `--json`."""
+def validation_to_json(results: Sequence[FileCheck]) -> list[dict[str, object]]:
+    """`[{"path", "valid", "field", "error", "warnings"}]` for `--json`."""
     return [
         {
-            "path": str(path),
-            "valid": err is None,
-            "field": None if err is None else err.field or None,
-            "error": None if err is None else str(err),
+            "path": str(r.path),
+            "valid": r.error is None,
+            "field": None if r.error is None else r.error.field or None,
+            "error": None if r.error is None else str(r.error),
+            "warnings": r.warnings(),
         }
-        for path, err in results
+        for r in results
     ]
 
 
@@ -99,6 +114,14 @@ def format_corpus(rows: Sequence[dict[str, object]]) -> str:
     return "\n".join(lines)
 
 
-def format_validation(results: Sequence[tuple[Path, ScenarioError | None]]) -> str:
-    """`ok PATH` per valid file and the one-line error per invalid one."""
-    return "\n".join(f"ok {path}" if err is None else str(err) for path, err in results)
+def format_validation(results: Sequence[FileCheck]) -> str:
+    """`ok PATH` per valid file (and a `warning:` line per piece of advice), the one-line error
+    per invalid one."""
+    lines: list[str] = []
+    for r in results:
+        if r.error is not None:
+            lines.append(str(r.error))
+            continue
+        lines.append(f"ok {r.path}")
+        lines.extend(f"warning: {w}" for w in r.warnings())
+    return "\n".join(lines)

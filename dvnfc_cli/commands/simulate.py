@@ -32,6 +32,7 @@ from dvnfc_cli.scenario import (
     resolve_scenario,
     with_override_origins,
 )
+from dvnfc_cli.scenario_advice import advise
 from dvnfc_cli.score.run_data import RunData, RunRecorder, stamp_s
 from dvnfc_cli.score.run_metrics import check_expectations, compute_metrics, incomplete_run_failure
 from dvnfc_cli.signals import StopSignals, finalising
@@ -52,6 +53,9 @@ class SimulateRequest:
     overrides: tuple[str, ...] = ()
     force: bool = False
     progress: bool = False
+    warn: Callable[[str], None] | None = None
+    """Called with one line per piece of advice on the resolved scenario (`scenario_advice`)
+    once the run has started (a start-up that fails says its error alone)."""
 
 
 class TumSink:
@@ -419,6 +423,9 @@ def _simulate(
             data.wall_s = time.perf_counter() - wall0
             summary = _write_run_summary(out_dir, sc, req, data, partial=True)
         raise RunInterrupted(summary, stops.signum) from None
+    if req.warn is not None:
+        for advice in advise(sc):
+            req.warn(advice.line(source))
     data.first_motion_s = sim.human.first_motion_s()
     tum = TumSink(uav_ids)
     sinks: list[SimSink] = [RunRecorder(data), mcap, tum]
