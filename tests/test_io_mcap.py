@@ -13,6 +13,8 @@ from typing import Any
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap.records import Chunk, Message
+from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.highlevel import AnyReader
 
@@ -204,6 +206,32 @@ def test_hard_killed_writer_leaves_every_flushed_chunk_readable(tmp_path: Path) 
     assert xs == [float(i) for i in range(21)]
     with fixed.open("rb") as f:
         assert {m.name for m in make_reader(f).iter_metadata()} == {"dvnfc"}
+
+
+def test_a_chunk_whose_bytes_changed_ends_the_scan_at_its_crc(tmp_path: Path) -> None:
+    """Uncompressed chunks decode whatever their bytes are: only the chunk CRC tells a flipped
+    byte. The scan of a log without its footer (the path damage takes) stops there, keeping the
+    chunks before it, instead of handing on a message with changed bytes."""
+    path = tmp_path / "run.mcap"
+    _write(path, _messages(6), compression="none", chunk_size=2048)
+    data = bytearray(path.read_bytes())
+    with path.open("rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes  # type: ignore[union-attr]
+    assert len(chunks) >= 3
+    second = chunks[1]
+    cut = chunks[-1].chunk_start_offset  # drop the last chunk and the footer: no index to seek by
+    inside = second.chunk_start_offset + second.chunk_length - 40  # within its last message
+    data[inside] ^= 0xFF
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(data[:cut]))
+    status = ScanStatus()
+    recs = list(iter_records_tolerant(damaged, status))
+    assert not status.complete and status.reason is not None and "crc validation failed" in status.reason
+    kept = [bytes(r.data) for r in recs if isinstance(r, Message)]
+    with path.open("rb") as f:
+        (first, *_rest) = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    in_first = [bytes(r.data) for r in breakup_chunk(first) if isinstance(r, Message)]
+    assert kept == in_first and kept  # the first chunk whole, nothing of the second
 
 
 def test_salvage_of_a_complete_log_keeps_everything(tmp_path: Path) -> None:

@@ -18,8 +18,9 @@ open are scanned record by record instead, which is how damage is survived:
 - MCAP: a file without footer or summary, or with another profile, is streamed with the
   `mcap` package (`mcap_log.iter_records_tolerant`) up to the first damaged record.
 
-A chunk that does not decompress (lz4, bz2 or zstd data with flipped or zeroed bytes) is damage
-like a cut: reading stops at it, in both readers.
+A chunk that does not decompress (lz4, bz2 or zstd data with flipped or zeroed bytes), or an
+MCAP chunk whose bytes do not match its CRC, is damage like a cut: reading stops at it, in both
+readers.
 
 `messages()` yields everything that could be read in log-time order (connections of one topic
 merged), then raises `BagError("<path>: truncated/corrupt at ...")` if the file was damaged,

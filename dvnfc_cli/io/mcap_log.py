@@ -523,7 +523,9 @@ def _make_reader(f: IO[bytes]) -> McapReader:
 def _stream_reader(f: IO[bytes]) -> Iterator[McapRecord]:
     from mcap.stream_reader import StreamReader
 
-    return StreamReader(f, skip_magic=False).records
+    # the chunk CRCs too (rosbags checks them on intact files): an uncompressed or lz4 chunk
+    # with changed bytes decodes, and only its CRC tells
+    return StreamReader(f, skip_magic=False, validate_crcs=True).records
 
 
 def iter_records_tolerant(path: Path, status: ScanStatus | None = None) -> Iterator[McapRecord]:
