@@ -307,6 +307,39 @@ def test_pose_with_covariance_odometry_and_repeated_image_stamps(tmp_path: Path)
     assert lines[0]["detection_p_world_m"] is not None
 
 
+def _mocap(t: int, x: float) -> Any:
+    """A vicon_bridge-style pose: geometry_msgs/TransformStamped, world -> the body."""
+    return rm.TransformStamped(
+        header=rm.header(t, "world"),
+        child_frame_id="uav1",
+        transform=rm.Transform(
+            translation=rm.Vector3(x=x, y=0.0, z=2.0), rotation=rm.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+        ),
+    )
+
+
+@pytest.mark.parametrize("topic", ["/uav1/vicon_pose", "/vicon/uav1/uav1"])
+def test_a_motion_capture_transform_stream_is_the_pose(tmp_path: Path, topic: str) -> None:
+    """A TransformStamped stream (vicon_bridge: one topic per body) is a pose stream like
+    PoseStamped: found under the UAV's namespace, or named in --topics from the mocap's own; its
+    poses place the detections as odometry would."""
+    content = [x for x in _camera() if x[0] != "/uav1/odom"]
+    content += [(topic, T0 + k * DT, _mocap(T0 + k * DT, 0.1 * k)) for k in range(N)]
+    bag = write_ros2(tmp_path / "bag", content)
+    args: list[str] = []
+    if not topic.startswith("/uav1/"):
+        topics = tmp_path / "MAP.yaml"
+        streams = {"image": "image_raw", "depth": "depth", "camera_info": "camera_info"}
+        named = "".join(f"    {k}: /uav1/camera/{v}\n" for k, v in streams.items())
+        topics.write_text(f"uavs:\n  uav1:\n{named}    odom: {topic}\n")
+        args = ["--topics", str(topics)]
+    _result, summary, lines = replay_traced(bag, tmp_path / "o", *args)
+    assert summary["streams"]["uavs"]["uav1"]["odom"]["type"] == rm.TRANSFORM_STAMPED
+    assert summary["counters"]["odometry"] == N and summary["metrics"]["frames"] == N
+    np.testing.assert_allclose(lines[3]["odom_p_world_m"], [0.3, 0.0, 2.0], atol=1e-6)
+    assert all(line["detection_p_world_m"] is not None for line in lines)
+
+
 def test_a_foreign_camera_tick_is_a_warning_not_a_traceback(tmp_path: Path) -> None:
     string = rm.TYPESTORE.types["std_msgs/msg/String"]
     content = _camera() + [("/dvnfc/camera_tick", T0 + k * DT + 3, string(data='{"x": 1}')) for k in range(3)]

@@ -954,31 +954,30 @@ class PoseSample:
     child_frame_id: str = ""
 
 
-POSE_TYPES: Final = frozenset({rosmsg.ODOMETRY, rosmsg.POSE_STAMPED, rosmsg.POSE_COV_STAMPED})
+POSE_TYPES: Final = frozenset(
+    {rosmsg.ODOMETRY, rosmsg.POSE_STAMPED, rosmsg.POSE_COV_STAMPED, rosmsg.TRANSFORM_STAMPED}
+)
 
 
 def pose_sample_from_msg(msgtype: str, msg: Any, log_time_ns: int) -> PoseSample:
-    """Odometry, PoseStamped or PoseWithCovarianceStamped (ROS 1 or 2) -> PoseSample.
+    """Odometry, PoseStamped, PoseWithCovarianceStamped or TransformStamped (the pose of its
+    child frame in its header's frame; ROS 1 or 2) -> PoseSample.
 
     ValueError for another type or a non-finite / zero-norm pose (the quaternion is normalised).
     """
     if msgtype == rosmsg.ODOMETRY or msgtype == rosmsg.POSE_COV_STAMPED:
-        pose = msg.pose.pose
+        position, orientation = msg.pose.pose.position, msg.pose.pose.orientation
     elif msgtype == rosmsg.POSE_STAMPED:
-        pose = msg.pose
+        position, orientation = msg.pose.position, msg.pose.orientation
+    elif msgtype == rosmsg.TRANSFORM_STAMPED:
+        position, orientation = msg.transform.translation, msg.transform.rotation
     else:
         raise ValueError(
-            f"{msgtype} is not a pose message (Odometry, PoseStamped, PoseWithCovarianceStamped)"
+            f"{msgtype} is not a pose message "
+            "(Odometry, PoseStamped, PoseWithCovarianceStamped, TransformStamped)"
         )
-    p = np.array([float(pose.position.x), float(pose.position.y), float(pose.position.z)])
-    q = np.array(
-        [
-            float(pose.orientation.x),
-            float(pose.orientation.y),
-            float(pose.orientation.z),
-            float(pose.orientation.w),
-        ]
-    )
+    p = np.array([float(position.x), float(position.y), float(position.z)])
+    q = np.array([float(orientation.x), float(orientation.y), float(orientation.z), float(orientation.w)])
     norm = float(np.linalg.norm(q))
     if not (np.all(np.isfinite(p)) and np.isfinite(norm) and norm > 1e-9):
         raise ValueError(f"pose is not finite or has a zero quaternion: p={p.tolist()} q={q.tolist()}")

@@ -26,8 +26,8 @@ instant on any log. Rules, in order (`StreamMap.describe()` says which one picke
      preferring aligned/registered depth, then raw, then the most messages;
    - camera_info: sensor_msgs/CameraInfo sharing the longest name prefix with the image (not a
      depth camera's unless it is the only one);
-   - odom: nav_msgs/Odometry, else PoseWithCovarianceStamped, else PoseStamped (a "pose
-     stream": no velocity), never dvnfc's ground truth, estimates, detections or set points;
+   - odom: nav_msgs/Odometry, else PoseWithCovarianceStamped, else PoseStamped, else a
+     motion-capture TransformStamped (a "pose stream": no velocity), never dvnfc's ground truth, estimates, detections or set points;
      preferring a name ending in `odom`, then the most messages;
    - a topic without messages only when no candidate has any;
    - dvnfc's streams by their exact names (`/K/received`, `/K/detection`, ...).
@@ -108,8 +108,13 @@ class GlobalKind(StrEnum):
 SENSOR_KINDS: Final = (StreamKind.IMAGE, StreamKind.DEPTH, StreamKind.CAMERA_INFO, StreamKind.ODOM)
 
 IMAGE_TYPES: Final = frozenset({rosmsg.IMAGE, rosmsg.COMPRESSED_IMAGE})
-POSE_STREAM_TYPES: Final = (rosmsg.ODOMETRY, rosmsg.POSE_COV_STAMPED, rosmsg.POSE_STAMPED)
-"""Accepted for `odom`, best first."""
+POSE_STREAM_TYPES: Final = (
+    rosmsg.ODOMETRY,
+    rosmsg.POSE_COV_STAMPED,
+    rosmsg.POSE_STAMPED,
+    rosmsg.TRANSFORM_STAMPED,
+)
+"""Accepted for `odom`, best first (a motion-capture TransformStamped stream last)."""
 TF_TYPES: Final = frozenset({"tf2_msgs/msg/TFMessage", "tf/msg/tfMessage"})
 TF_WORLD_FRAMES: Final = frozenset({"world", "map", "odom", "earth"})
 """Last name segments of the frames a tf pose is taken in (`map`, `uav1/odom`)."""
@@ -503,7 +508,6 @@ def _namespaces(topics: list[TopicInfo]) -> dict[tuple[str, ...], str]:
     return out
 
 
-_RIG_POSE_TYPES: Final = (rosmsg.ODOMETRY, rosmsg.POSE_COV_STAMPED, rosmsg.POSE_STAMPED)
 _RIG_MAX_DEPTH: Final = 3
 
 
@@ -524,7 +528,7 @@ def _rigs(topics: list[TopicInfo], under: tuple[str, ...]) -> dict[tuple[str, ..
         if any(_is_rgb(t) for t in ts)
         # a camera, not an image alone (a tracker's debug image and its target's pose)
         and any(t.msgtype == rosmsg.CAMERA_INFO or _is_depth(t) for t in ts)
-        and any(t.msgtype in _RIG_POSE_TYPES for t in ts)
+        and any(t.msgtype in POSE_STREAM_TYPES for t in ts)
     ]
     if len(rigs) >= 2:
         return {

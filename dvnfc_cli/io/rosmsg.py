@@ -53,6 +53,8 @@ Pose = _h.geometry_msgs__msg__Pose
 PoseStamped = _h.geometry_msgs__msg__PoseStamped
 PoseWithCovariance = _h.geometry_msgs__msg__PoseWithCovariance
 PoseWithCovarianceStamped = _h.geometry_msgs__msg__PoseWithCovarianceStamped
+TransformStamped = _h.geometry_msgs__msg__TransformStamped
+Transform = _h.geometry_msgs__msg__Transform
 Quaternion = _h.geometry_msgs__msg__Quaternion
 Twist = _h.geometry_msgs__msg__Twist
 TwistWithCovariance = _h.geometry_msgs__msg__TwistWithCovariance
@@ -82,6 +84,8 @@ ODOMETRY: Final = OdometryMsg.__msgtype__
 POSE_STAMPED: Final = PoseStamped.__msgtype__
 POINT_STAMPED: Final = PointStamped.__msgtype__
 POSE_COV_STAMPED: Final = PoseWithCovarianceStamped.__msgtype__
+TRANSFORM_STAMPED: Final = TransformStamped.__msgtype__
+"""A motion-capture pose stream's type (vicon_bridge publishes one topic of these per body)."""
 FLOAT64_MULTI_ARRAY: Final = Float64MultiArray.__msgtype__
 CAMERA_INFO: Final = CameraInfo.__msgtype__
 IMAGE: Final = Image.__msgtype__
