@@ -18,6 +18,7 @@ from dvnfc_cli.config import TowerConfig, TrackerConfig, UavModelConfig, WorldCo
 from dvnfc_cli.core.flight import FlightController
 from dvnfc_cli.core.obstacles import Box, WorldGeometry, world_geometry
 from dvnfc_cli.core.search import FULL_TURN_RAD, HeightSearch
+from dvnfc_cli.sim.loop import HOLD_FACING_DELAY_S
 
 runner = CliRunner()
 
@@ -214,21 +215,49 @@ uavs:
 """
 
 
-@pytest.mark.slow  # a 12 s closed-loop run
-def test_a_lone_uav_facing_away_turns_the_short_way_to_where_he_should_be(tmp_path: Path) -> None:
-    """It faces 150 deg off him: a blind turn at search_yaw_rate_dps (30 deg/s, counter-clockwise)
-    took 210 deg, 7 s, before he came into view; turning to face him, the short way at the
-    tracker's yaw rate (1.5 rad/s), takes under 2 s."""
+def _lone_run(tmp_path: Path, *sets: str) -> tuple[float | None, dict[str, Any], list[list[float]]]:
+    """ONE_FACING_AWAY in closed loop: (the first estimate's time or None, the metrics, uav1's
+    TUM rows [t, x, y, z, ...])."""
+    tmp_path.mkdir(exist_ok=True)
     scn = tmp_path / "scenario.yaml"
     scn.write_text(ONE_FACING_AWAY)
     out = tmp_path / "run"
     args = ["simulate", str(scn), "--camera", "geometric", "--images", "none", "--out", str(out), "--json"]
+    for item in sets:
+        args += ["--set", item]
     result = runner.invoke(app, args)
     assert result.exit_code in (0, 1), result.stderr
     est = (out / "trajectories" / "uav1_human_est.tum").read_text().splitlines()
-    first_s = float(next(ln for ln in est if not ln.startswith("#")).split()[0])
-    assert 6.0 < first_s < 6.0 + 3.0  # sim.approach_s is 6 s: he is seen within 3 s of it
-    assert json.loads(result.stdout)["metrics"]["visibility_any"] > 0.25  # in view from 9 s on at worst
+    rows = [ln for ln in est if not ln.startswith("#")]
+    first_s = float(rows[0].split()[0]) if rows else None
+    tum = (out / "trajectories" / "uav1.tum").read_text().splitlines()
+    poses = [[float(v) for v in ln.split()] for ln in tum if not ln.startswith("#")]
+    return first_s, json.loads(result.stdout)["metrics"], poses
+
+
+@pytest.mark.slow  # a 12 s closed-loop run
+def test_a_lone_uav_facing_away_turns_the_short_way_to_where_he_should_be(tmp_path: Path) -> None:
+    """It faces 150 deg off him: a blind turn at search_yaw_rate_dps (30 deg/s, counter-clockwise)
+    took 210 deg, 7 s, before he came into view; turning to face him, the short way at the
+    tracker's yaw rate (1.5 rad/s), takes under 2 s. (No take-off hold: the search from t = 0.)"""
+    first_s, metrics, _ = _lone_run(tmp_path, "sim.approach_s=0")
+    assert first_s is not None and first_s < 3.0
+    assert metrics["visibility_any"] > 0.75
+
+
+@pytest.mark.slow  # two 12 s closed-loop runs
+def test_a_lone_uav_holding_blind_turns_in_place_to_face_him(tmp_path: Path) -> None:
+    """Before sim.approach_s (6 s) it holds at its take-off point: having had no estimate for
+    HOLD_FACING_DELAY_S (1 s) it turns there to face where he should be, so it sees him before
+    the hold ends, without leaving its hold point; the paper's UAVs, which do not turn to search
+    (search_yaw_rate_dps 0), hold still and never see him."""
+    first_s, metrics, poses = _lone_run(tmp_path / "a")
+    assert first_s is not None and HOLD_FACING_DELAY_S < first_s < HOLD_FACING_DELAY_S + 3.0
+    assert metrics["visibility_any"] > 0.75
+    held = [row[1:4] for row in poses if 4.0 <= row[0] < 6.0]  # climbed by 4 s: holding
+    assert held and max(math.dist(p, held[0]) for p in held) < 0.3
+    still_s, still, _ = _lone_run(tmp_path / "b", "controller.search_yaw_rate_dps=0")
+    assert still_s is None and still["visibility_any"] == 0.0
 
 
 def test_looking_ahead_skips_a_height_whose_climb_passes_a_walkway() -> None:

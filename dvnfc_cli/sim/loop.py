@@ -25,7 +25,7 @@ from dvnfc_cli.core.avoidance import Avoidance
 from dvnfc_cli.core.flight import FlightController
 from dvnfc_cli.core.geometry import wrap_angle
 from dvnfc_cli.core.obstacles import world_geometry
-from dvnfc_cli.core.search import HeightSearch
+from dvnfc_cli.core.search import FACING_TOL_RAD, HeightSearch
 from dvnfc_cli.core.transit import Roadmap, Transit, takeoff_point
 from dvnfc_cli.core.warmup import load_kernels
 from dvnfc_cli.gil import short_switch_interval
@@ -47,6 +47,12 @@ ODOM_TAU_S = 2.0
 """Correlation time of the odometry error (GPS/VIO-like drift)."""
 APPROACH_STAGGER_S = 3.0
 """Searching UAVs set off toward the worker this long one after the other (core.search)."""
+HOLD_FACING_DELAY_S = 1.0
+"""A UAV holding at its take-off point (before sim.approach_s) that has had no estimate of the
+worker for this long, neither from its camera nor from a teammate, turns in place to face where
+he should be (its search's hint, core.search), if it is more than FACING_TOL_RAD off. A
+teammate's estimate comes well before (0.04 s in the default scenario, where only uav1 faces
+him at first and the others hold still as they were set)."""
 PARTIAL_VIEW_MAX = 0.99
 """The blob fraction of a partial view (`World.body_in_view`) at most: its area is checked
 against the detector's min_area_px even with every body point seen (the torso centre hidden)."""
@@ -295,9 +301,7 @@ class Simulation:
             if not np.array_equal(target, self._goal_m(uid)):
                 self._set_goal(uid, target, flight.tracker.goal_yaw_rad)
             return
-        dx, dy = float(hint[0] - p_now_m[0]), float(hint[1] - p_now_m[1])
-        off_rad = wrap_angle(math.atan2(dy, dx) - yaw_now_rad) if math.hypot(dx, dy) > 0.5 else 0.0
-        if search.facing(t_s, off_rad):
+        if search.facing(t_s, self._off_hint_rad(uid, p_now_m, yaw_now_rad)):
             flight.look_at(p_now_m, hint)
             return
         if search.looking_ahead:
@@ -307,6 +311,13 @@ class Simulation:
             goal = search.turned(self.search_step_rad, self._goal_m(uid))
         if goal is not None:
             self._set_goal(uid, goal, flight.tracker.goal_yaw_rad)
+
+    def _off_hint_rad(self, uid: str, p_now_m: FloatArray, yaw_now_rad: float) -> float:
+        """How far the UAV's yaw is off the bearing to where its search looks for the worker
+        (0 within 0.5 m of it horizontally)."""
+        hint = self.search_hint_m[uid]
+        dx, dy = float(hint[0] - p_now_m[0]), float(hint[1] - p_now_m[1])
+        return wrap_angle(math.atan2(dy, dx) - yaw_now_rad) if math.hypot(dx, dy) > 0.5 else 0.0
 
     def _goal_m(self, uid: str) -> FloatArray:
         """Where the UAV is meant to go: its tracker's goal, or the one a detour returns to."""
@@ -479,6 +490,13 @@ class Simulation:
                     self._way_step(uid, t_s, odom.p_world_m, odom.v_world_mps)
                 elif uid not in self.failed and est is not None:  # holding after take-off
                     self._way_step(uid, t_s, odom.p_world_m, odom.v_world_mps, holding=True)
+                elif uid not in self.failed and self.search_step_rad and t_s >= HOLD_FACING_DELAY_S:
+                    # holding, and neither it nor a teammate has seen him: turn in place to face
+                    # where he should be
+                    R = R_odom[uid]
+                    off_rad = self._off_hint_rad(uid, odom.p_world_m, math.atan2(R[1, 0], R[0, 0]))
+                    if abs(off_rad) > FACING_TOL_RAD:
+                        self.flight[uid].look_at(odom.p_world_m, self.search_hint_m[uid])
                 cmds[uid] = self.flight[uid].step(
                     t_ns, odom.p_world_m, odom.v_world_mps, R_odom[uid], row[10:13]
                 )
