@@ -27,7 +27,8 @@ instant on any log. Rules, in order (`StreamMap.describe()` says which one picke
    - camera_info: sensor_msgs/CameraInfo sharing the longest name prefix with the image (not a
      depth camera's unless it is the only one);
    - odom: nav_msgs/Odometry, else PoseWithCovarianceStamped, else PoseStamped, else a
-     motion-capture TransformStamped (a "pose stream": no velocity), never dvnfc's ground truth, estimates, detections or set points;
+     motion-capture TransformStamped (a "pose stream": no velocity), never dvnfc's ground
+     truth, estimates, detections or set points;
      preferring a name ending in `odom`, then the most messages;
    - a topic without messages only when no candidate has any;
    - dvnfc's streams by their exact names (`/K/received`, `/K/detection`, ...).
