@@ -297,9 +297,10 @@ class ControllerConfig:
     world geometry in the way, first flies toward it, facing it, then searches there as
     search_heights_m says. It stops on the bearing nearest its own with a clear view of him,
     at standoff_m from him plus, for the i-th of n UAVs (from 0), i/n of the way out to this
-    distance, setting off 3 s after the (i-1)-th: searching UAVs broadcast nothing to steer
-    round each other by, and those going one way follow one another and stop before the one
-    ahead. Transit as ever. From afar he is
+    distance, setting off 3 s after the (i-1)-th, so that those going one way follow one
+    another and stop before the one ahead. A UAV still looking has no estimate to broadcast but
+    says where it is, so a teammate passing it steers round it (avoid_radius_m). Transit as
+    ever. From afar he is
     beyond the camera's range or behind a wall. Off with search_yaw_rate_dps 0 (the paper's
     UAVs hold still). None: search where it is. Twice standoff_m if that is more."""
     avoid_radius_m: float = 2.0

@@ -4,11 +4,12 @@ whose straight paths cross."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
-from cli_run import geometric_metrics
+from cli_run import dvnfc, geometric_metrics
 
 from dvnfc_cli.core.avoidance import STALE_S, Avoidance
 
@@ -339,3 +340,35 @@ def test_a_uav_holding_after_take_off_backs_off_from_a_worker_walking_up_to_it(t
     assert metrics["0"]["min_human_distance_m"] < 1.0  # the case
     assert metrics["2.5"]["min_human_distance_m"] >= 2.0
     assert metrics["2.5"]["collisions"] == 0 and metrics["2.5"]["visibility_any"] > 0.95
+
+
+IN_LINE = """\
+name: in_line
+duration_s: 14.0
+human:
+  path:
+    - {t_s: 0.0, position_m: [30.0, 0.0, 0.0]}
+uavs:
+  - {id: uav1, start_m: [0.0, 0.0, 0.2]}
+  - {id: uav2, start_m: [3.0, 0.0, 0.2]}
+"""
+
+
+@pytest.mark.slow  # a 14 s closed-loop run
+def test_a_searching_uav_steers_round_a_teammate_that_is_still_looking_too(tmp_path: Path) -> None:
+    """Neither sees the worker 30 m off (beyond the depth range): both approach where he should
+    be, uav1 first, and its way runs through uav2's hold point 3 m ahead. With no estimate to
+    broadcast, uav2 said nothing, and uav1 passed it at 1.25 m; now it says where it is
+    (sim.comms.Presence) and uav1 steers round it at the avoidance radius."""
+    scn = tmp_path / "in_line.yaml"
+    scn.write_text(IN_LINE)
+    code, stdout, stderr = dvnfc(
+        "simulate", str(scn), "--camera", "geometric", "--out", str(tmp_path / "run"), "--json"
+    )
+    assert code in (0, 1), stderr
+    summary = json.loads(stdout)
+    m = summary["metrics"]
+    assert m["collisions"] == 0 and m["min_uav_separation_m"] >= 1.9
+    assert summary["counters"]["comms/presence"]["delivered"] > 0
+    assert summary["counters"]["uav1/flight"]["search_approaches"] == 1
+    assert summary["counters"]["uav1/flight"]["detour_ticks"] > 0

@@ -115,7 +115,7 @@ class Simulation:
         cfg = scenario.stack_config()
         self.cfg = cfg
         rngs = _seeds(scenario.seed, 3 + 2 * len(self.uav_ids))
-        self.comms = CommsModel(scenario.fusion, self.faults, rngs[0])
+        self.comms = CommsModel(scenario.fusion, self.faults, rngs[0], presence_rng=rngs[2])
         self.geo_cam = GeometricCamera(scenario.camera, scenario.detector, rngs[1])
         self.world = World(scenario)
         self.world.reset()
@@ -436,6 +436,9 @@ class Simulation:
                     )
                     for s in self.sinks:
                         s.on_received(rid, msg)
+                for rid, presence in self.comms.deliver_presence(t_ns):
+                    if rid not in self.failed:
+                        self.avoid[rid].heard(presence.uav_id, presence.t_ns * 1e-9, presence.p_world_m)
                 cams = [u for u in self.uav_ids if u not in self.failed]
                 # every frame of this tick is queued on the render thread first, so one UAV's
                 # stack runs while the next camera renders (the world does not move meanwhile)
@@ -461,15 +464,17 @@ class Simulation:
                 active_ids = [u for u in self.uav_ids if u not in self.failed]
                 for uid in active_ids:
                     est = self.stacks[uid].outgoing()
-                    if est is not None:
-                        des = self.stacks[uid].last_desired
-                        self.comms.broadcast(
-                            t_ns,
-                            est,
-                            ticks[uid].odom.p_world_m,
-                            active_ids,
-                            None if des is None else des.p_world_m,
-                        )
+                    if est is None:  # still looking for him: it says where it is, for avoidance
+                        self.comms.broadcast_presence(t_ns, uid, ticks[uid].odom.p_world_m, active_ids)
+                        continue
+                    des = self.stacks[uid].last_desired
+                    self.comms.broadcast(
+                        t_ns,
+                        est,
+                        ticks[uid].odom.p_world_m,
+                        active_ids,
+                        None if des is None else des.p_world_m,
+                    )
 
             if k == n_ctrl:
                 break
@@ -520,7 +525,10 @@ class Simulation:
         return t_ns / 1e9  # exact for whole milliseconds (t_ns * 1e-9 gives 15.000000000000002)
 
     def counters(self) -> dict[str, dict[str, int]]:
-        out: dict[str, dict[str, int]] = {"comms": self.comms.counters()}
+        out: dict[str, dict[str, int]] = {
+            "comms": self.comms.counters(),
+            "comms/presence": self.comms.presence_counters(),
+        }
         for uid, st in self.stacks.items():
             out[f"{uid}/kalman"] = st.kf.counters()
             out[f"{uid}/fusion"] = st.fusion.counters()
