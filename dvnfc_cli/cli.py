@@ -22,7 +22,14 @@ except ImportError:  # pragma: no cover - older typer on the click package
     from click import exceptions as click_exceptions  # type: ignore[no-redef]
 
 from dvnfc_cli import __version__
-from dvnfc_cli.cli_options import CameraMode, ImageFormat, is_tty, partial_json_on_error, print_json
+from dvnfc_cli.cli_options import (
+    CameraMode,
+    ImageFormat,
+    is_tty,
+    partial_json_on_error,
+    print_json,
+    warn,
+)
 from dvnfc_cli.errors import DvnfcError, RunInterrupted, stop_signal, stop_word
 from dvnfc_cli.signals import sigterm_stops_the_process
 
@@ -97,11 +104,6 @@ class DvnfcGroup(TyperGroup):
             ctx.exit(128 + signum)
 
 
-def _warn(line: str) -> None:
-    """A warning on stderr, in the form of the errors (`dvnfc: error: ...`)."""
-    typer.echo(f"dvnfc: warning: {line}", err=True)
-
-
 def _version_callback(value: bool) -> None:
     if value:
         typer.echo(f"dvnfc {__version__}")
@@ -171,7 +173,7 @@ def simulate(
                 overrides=tuple(set_ or ()),
                 force=force,
                 progress=is_tty() and not json_out,
-                warn=_warn,
+                warn=warn,
             )
         )
     if json_out:
@@ -273,7 +275,7 @@ def scenarios_validate(
         if check.error is None:
             typer.echo(f"ok   {check.path}")
             for line in check.warnings():
-                _warn(line)
+                warn(line)
         else:
             bad += 1
             typer.echo(f"dvnfc: error: {check.error}", err=True)

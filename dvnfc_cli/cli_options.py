@@ -29,6 +29,11 @@ def print_json(obj: object) -> None:
     typer.echo(json.dumps(obj, indent=2, sort_keys=True, allow_nan=False, default=str))
 
 
+def warn(line: str) -> None:
+    """A warning on stderr, in the form of the errors (`dvnfc: error: ...`)."""
+    typer.echo(f"dvnfc: warning: {line}", err=True)
+
+
 def is_tty() -> bool:
     """Progress bars only on a terminal (stderr), quiet in CI and pipes."""
     return sys.stderr.isatty()

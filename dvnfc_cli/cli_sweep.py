@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from dvnfc_cli.cli_options import CameraMode, ImageFormat, is_tty, partial_json_on_error
+from dvnfc_cli.cli_options import CameraMode, ImageFormat, is_tty, partial_json_on_error, warn
 
 __all__ = ["register"]
 
@@ -111,6 +111,7 @@ def sweep(
                 timeout_s=timeout_s,
                 top=top,
                 progress=is_tty() and not json_out,
+                warn=warn,
             )
         )
     if json_out:

@@ -76,3 +76,14 @@ def test_simulate_warns_once_it_has_started(tmp_path: Path) -> None:
     again = CliRunner().invoke(app, [*argv, "--set", "camera.max_depth_m=4"])
     assert again.exit_code == 2 and len(again.stderr.splitlines()) == 1, again.stderr
     assert again.stderr.startswith(f"dvnfc: error: {out}")
+
+
+def test_a_sweep_warns_once_per_configuration_that_needs_it(tmp_path: Path) -> None:
+    argv = ["sweep", "tower_inspection", "--camera", "geometric", "--duration", "0.5", "--seeds", "0:2"]
+    argv += ["--grid", "controller.standoff_m=5,21", "--out", str(tmp_path / "sweep"), "--json"]
+    result = CliRunner().invoke(app, argv)
+    assert result.exit_code in (0, 1), result.output  # 0.5 s runs miss their expectations
+    warnings = [ln for ln in result.stderr.splitlines() if ln.startswith("dvnfc: warning: ")]
+    assert len(warnings) == 1, result.stderr  # the 21 m configuration, not per seed
+    assert ": controller.standoff_m: 21 m is not inside camera.max_depth_m (20 m)" in warnings[0]
+    assert warnings[0].endswith("(--grid controller.standoff_m=21.0)")

@@ -15,6 +15,7 @@ import datetime as _dt
 import json
 import math
 import sys
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,8 @@ from dvnfc_cli import __version__
 from dvnfc_cli.errors import InputError, Interrupted, stop_signal
 from dvnfc_cli.io import atomic
 from dvnfc_cli.io.output_dir import claimed_output_dir
-from dvnfc_cli.scenario import check_duration_option
+from dvnfc_cli.scenario import check_duration_option, scenario_from_yaml
+from dvnfc_cli.scenario_advice import advise
 from dvnfc_cli.signals import sigterm_as_interrupt
 from dvnfc_cli.sweep.executors import Executor, make_executor
 from dvnfc_cli.sweep.plan import GridAxis, SweepJob, build_jobs, parse_grid, parse_seeds
@@ -66,6 +68,9 @@ class SweepRequest:
     timeout_s: float | None = None
     top: int = 5
     progress: bool = False
+    warn: Callable[[str], None] | None = None
+    """Called with one line per piece of advice (`scenario_advice`) on each configuration's
+    resolved scenario, before any job runs."""
 
 
 def default_sweep_dir() -> Path:
@@ -133,6 +138,9 @@ def run_sweep(req: SweepRequest) -> dict[str, Any]:
         timeout_s=req.timeout_s,
         out_dir=out_dir,
     )
+    if req.warn is not None:
+        for line in advice_lines(jobs):
+            req.warn(line)
     with claimed_output_dir(out_dir, owned=tuple(name for name, _ in _OUTPUTS)):
         from dvnfc_cli.commands.simulate import check_output_file
 
@@ -141,6 +149,22 @@ def run_sweep(req: SweepRequest) -> dict[str, Any]:
         manifest = _manifest(req, seeds, len(jobs))
         _write_manifest(out_dir, manifest, None)
         return _run_jobs(req, jobs, out_dir, executor, grid, metric, higher, manifest)
+
+
+def advice_lines(jobs: Sequence[SweepJob]) -> list[str]:
+    """The advice on each configuration's resolved scenario (once per configuration, the seeds
+    aside), naming its file and, where the grid made it, the grid values."""
+    lines: list[str] = []
+    seen: set[tuple[str, str]] = set()
+    for job in jobs:
+        if (job.scenario, job.config) in seen:
+            continue
+        seen.add((job.scenario, job.config))
+        source = str(job.spec.meta.get("source", job.scenario))
+        where = " ".join(f"{k}={v}" for k, v in job.grid)
+        for advice in advise(scenario_from_yaml(job.spec.scenario_yaml, source=source)):
+            lines.append(advice.line(source) + (f" (--grid {where})" if where else ""))
+    return lines
 
 
 def _run_jobs(
