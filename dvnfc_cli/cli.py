@@ -266,20 +266,26 @@ def scenarios_list(
 @scenarios_app.command("validate")
 def scenarios_validate(
     files: Annotated[list[Path], typer.Argument(help="Scenario YAML files.")],
+    json_out: Annotated[
+        bool,
+        typer.Option("--json", help='One JSON document: [{"path", "valid", "field", "error", "warnings"}].'),
+    ] = False,
 ) -> None:
     """Validate scenario files; exit 2 naming the first bad field of each bad file."""
-    from dvnfc_cli.commands.scenarios import validate_files
+    from dvnfc_cli.commands.scenarios import validate_files, validation_to_json
 
-    bad = 0
-    for check in validate_files(files):
-        if check.error is None:
-            typer.echo(f"ok   {check.path}")
-            for line in check.warnings():
-                warn(line)
-        else:
-            bad += 1
+    checks = validate_files(files)
+    if json_out:
+        print_json(validation_to_json(checks))
+    for check in checks:  # errors and warnings on stderr, with --json too
+        if check.error is not None:
             typer.echo(f"dvnfc: error: {check.error}", err=True)
-    if bad:
+            continue
+        if not json_out:
+            typer.echo(f"ok   {check.path}")
+        for line in check.warnings():
+            warn(line)
+    if any(check.error is not None for check in checks):
         raise typer.Exit(2)
 
 

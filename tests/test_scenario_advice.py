@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -87,3 +88,22 @@ def test_a_sweep_warns_once_per_configuration_that_needs_it(tmp_path: Path) -> N
     assert len(warnings) == 1, result.stderr  # the 21 m configuration, not per seed
     assert ": controller.standoff_m: 21 m is not inside camera.max_depth_m (20 m)" in warnings[0]
     assert warnings[0].endswith("(--grid controller.standoff_m=21.0)")
+
+
+def test_validate_json_is_one_document_with_errors_and_warnings(tmp_path: Path) -> None:
+    far = tmp_path / "far.yaml"
+    far.write_text(DEFAULT.read_text() + "\ncamera: {max_depth_m: 4.0}\n")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(DEFAULT.read_text().replace("seed: 0", "seed: -1"))
+    result = CliRunner().invoke(app, ["scenarios", "validate", str(far), str(bad), "--json"])
+    assert result.exit_code == 2
+    doc = json.loads(result.stdout)
+    assert [(d["valid"], d["field"], len(d["warnings"])) for d in doc] == [
+        (True, None, 1),
+        (False, "seed", 0),
+    ]
+    assert doc[0]["warnings"][0].startswith(f"{far}: controller.standoff_m: ")
+    assert result.stderr.splitlines() == [  # in file order
+        f"dvnfc: warning: {doc[0]['warnings'][0]}",
+        f"dvnfc: error: {doc[1]['error']}",
+    ]
