@@ -277,10 +277,9 @@ class ControllerConfig:
     search_yaw_rate_dps: float = 30.0
     """While a UAV has no estimate of the worker at all (none of its own, none from a teammate),
     from `sim.approach_s` on it turns in place at this rate to look for him (a turn in 12 s);
-    before that, holding at its take-off point, it turns there to face where he should be once
-    it has had none for 1 s. 0 holds still, as the paper's UAVs do (one of them starts with him
-    in view). A flight
-    behaviour of the closed loop, like the yaw toward the estimate in transit: the stack's
+    before that, holding at its take-off point, it turns there to face where he should be from
+    1 s into the run on. 0 holds still, as the paper's UAVs do (one of them starts with him in
+    view). A flight behaviour of the closed loop, like the yaw toward the estimate in transit: the stack's
     outputs, and so a replay, do not change. At most 180."""
     search_heights_m: tuple[float, ...] = (0.0, 3.0, 6.0)
     """Heights above the take-off hold point (sim.takeoff_altitude_m over the start) that a

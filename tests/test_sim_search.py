@@ -247,8 +247,8 @@ def test_a_lone_uav_facing_away_turns_the_short_way_to_where_he_should_be(tmp_pa
 
 @pytest.mark.slow  # two 12 s closed-loop runs
 def test_a_lone_uav_holding_blind_turns_in_place_to_face_him(tmp_path: Path) -> None:
-    """Before sim.approach_s (6 s) it holds at its take-off point: having had no estimate for
-    HOLD_FACING_DELAY_S (1 s) it turns there to face where he should be, so it sees him before
+    """Before sim.approach_s (6 s) it holds at its take-off point: still without an estimate
+    HOLD_FACING_DELAY_S (1 s) into the run, it turns there to face where he should be, so it sees him before
     the hold ends, without leaving its hold point; the paper's UAVs, which do not turn to search
     (search_yaw_rate_dps 0), hold still and never see him."""
     first_s, metrics, poses = _lone_run(tmp_path / "a")

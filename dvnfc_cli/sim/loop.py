@@ -48,8 +48,8 @@ ODOM_TAU_S = 2.0
 APPROACH_STAGGER_S = 3.0
 """Searching UAVs set off toward the worker this long one after the other (core.search)."""
 HOLD_FACING_DELAY_S = 1.0
-"""A UAV holding at its take-off point (before sim.approach_s) that has had no estimate of the
-worker for this long, neither from its camera nor from a teammate, turns in place to face where
+"""From this time into the run on, a UAV holding at its take-off point (before sim.approach_s)
+without an estimate of the worker, neither its own nor a teammate's, turns in place to face where
 he should be (its search's hint, core.search), if it is more than FACING_TOL_RAD off. A
 teammate's estimate comes well before (0.04 s in the default scenario, where only uav1 faces
 him at first and the others hold still as they were set)."""
