@@ -70,7 +70,7 @@ class SweepRequest:
     progress: bool = False
     warn: Callable[[str], None] | None = None
     """Called with one line per piece of advice (`scenario_advice`) on each configuration's
-    resolved scenario, before any job runs."""
+    resolved scenario, once the sweep has started (its outputs checked), before any job runs."""
 
 
 def default_sweep_dir() -> Path:
@@ -138,9 +138,6 @@ def run_sweep(req: SweepRequest) -> dict[str, Any]:
         timeout_s=req.timeout_s,
         out_dir=out_dir,
     )
-    if req.warn is not None:
-        for line in advice_lines(jobs):
-            req.warn(line)
     with claimed_output_dir(out_dir, owned=tuple(name for name, _ in _OUTPUTS)):
         from dvnfc_cli.commands.simulate import check_output_file
 
@@ -148,6 +145,9 @@ def run_sweep(req: SweepRequest) -> dict[str, Any]:
             check_output_file(out_dir / name, f"sweep {what}")  # before any job runs
         manifest = _manifest(req, seeds, len(jobs))
         _write_manifest(out_dir, manifest, None)
+        if req.warn is not None:  # once the sweep has started: a start-up error stays one line
+            for line in advice_lines(jobs):
+                req.warn(line)
         return _run_jobs(req, jobs, out_dir, executor, grid, metric, higher, manifest)
 
 
