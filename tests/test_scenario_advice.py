@@ -79,6 +79,7 @@ def test_simulate_warns_once_it_has_started(tmp_path: Path) -> None:
     assert again.stderr.startswith(f"dvnfc: error: {out}")
 
 
+@pytest.mark.slow  # a sweep of four short runs
 def test_a_sweep_warns_once_per_configuration_that_needs_it(tmp_path: Path) -> None:
     argv = ["sweep", "tower_inspection", "--camera", "geometric", "--duration", "0.5", "--seeds", "0:2"]
     argv += ["--grid", "controller.standoff_m=5,21", "--out", str(tmp_path / "sweep"), "--json"]
