@@ -21,9 +21,10 @@ A UAV far from where the worker should be first approaches (`approach`): farther
 `controller.search_approach_m` (horizontally) from his last estimate, or before any from his
 first keyframe (the briefed place of the mission), it flies toward it, facing it, to
 `approach_radius_m` from it on the nearest bearing with a clear view of him, and searches there.
-Searching UAVs broadcast nothing, so they cannot steer round each other: the loop gives each its
-own radius and a delay (`approach_delay_s`), the nearest first, so that UAVs on one way there
-follow one another and stop before the one ahead. Searching in place from afar found nobody
+Searching UAVs have no estimate to broadcast, only where they are (`sim.comms.Presence`), which
+the teammates' avoidance steers round; the loop also gives each its own radius and a delay
+(`approach_delay_s`), so that UAVs on one way there follow one another and stop before the one
+ahead. Searching in place from afar found nobody
 beyond the camera's range or behind a wall.
 
 A flight behaviour of the closed loop, like the yaw toward the estimate in transit: the stack's
