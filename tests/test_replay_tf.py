@@ -466,3 +466,34 @@ def test_discovery_says_when_tf_has_no_chain_for_a_uav(tmp_path: Path) -> None:
     assert without.warnings == () and StreamKind.ODOM not in without.uavs["uav1"].streams
     assert StreamKind.ODOM not in smap.uavs["uav1"].streams
     assert any("uav1: no odometry, and tf has no chain" in w for w in smap.warnings)
+
+
+def test_tf_is_preferred_over_a_discovered_transform_stamped_topic(tmp_path: Path) -> None:
+    """A TransformStamped topic under the UAV's namespace may be a motion-capture pose or any
+    other transform (an extrinsic, say): with a tf chain of the UAV's body at hand, discovery
+    takes tf and says which topic it passed over; a map that names the topic as odom gets it."""
+    content = tf_content("uav1", "/uav1/camera/image_raw")
+    for k in range(N):
+        t = T0 + k * DT
+        extrinsic = rm.TransformStamped(
+            header=rm.header(t, "uav1/base_link"),
+            child_frame_id="uav1/gimbal",
+            transform=rm.Transform(
+                translation=rm.Vector3(x=0.0, y=0.0, z=-0.1),
+                rotation=rm.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0),
+            ),
+        )
+        content.append(("/uav1/gimbal_transform", t, extrinsic))
+    bag = write_ros2_mcap(tmp_path / "tf", content)
+    _result, summary, lines = replay_traced(bag, tmp_path / "o")
+    odom = summary["streams"]["uavs"]["uav1"]["odom"]
+    assert (
+        odom["topic"] == "/tf"
+        and "preferred over the TransformStamped stream /uav1/gimbal_transform" in odom["reason"]
+    )
+    np.testing.assert_allclose(lines[-1]["odom_p_world_m"], expected_pose(N - 1)[0], atol=1e-9)
+    topics = tmp_path / "map.yaml"
+    topics.write_text("uavs:\n  uav1:\n    image: /uav1/camera/image_raw\n    odom: /uav1/gimbal_transform\n")
+    _r, mapped, lines = replay_traced(bag, tmp_path / "o2", "--topics", str(topics))
+    assert mapped["streams"]["uavs"]["uav1"]["odom"]["topic"] == "/uav1/gimbal_transform"
+    np.testing.assert_allclose(lines[-1]["odom_p_world_m"], [0.0, 0.0, -0.1], atol=1e-12)

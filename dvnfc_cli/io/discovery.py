@@ -35,7 +35,8 @@ instant on any log. Rules, in order (`StreamMap.describe()` says which one picke
 3. Global streams by exact name: `/human/ground_truth/pose`, `/dvnfc/camera_tick`,
    `/dvnfc/events`, `/dvnfc/status`; tf topics by type (tf2_msgs/TFMessage, ROS 1 tf/tfMessage).
 4. Odometry from tf (only with `reader=`: it reads `/tf_static` and the first
-   `max_tf_messages` of `/tf`). A UAV without an odom stream gets its pose from tf when a chain
+   `max_tf_messages` of `/tf`). A UAV without an odom stream, or whose only one is a
+   TransformStamped topic (discovered, not named in a map), gets its pose from tf when a chain
    of transforms leads from a world, map or odom frame (last name segment `world`, `map`,
    `odom` or `earth`; the farthest such ancestor) down to its body frame: `K/base_link`, `K`,
    `K/base_footprint`, and for a log of one UAV also `base_link`, `base_footprint`. A log
@@ -109,6 +110,9 @@ class GlobalKind(StrEnum):
 SENSOR_KINDS: Final = (StreamKind.IMAGE, StreamKind.DEPTH, StreamKind.CAMERA_INFO, StreamKind.ODOM)
 
 IMAGE_TYPES: Final = frozenset({rosmsg.IMAGE, rosmsg.COMPRESSED_IMAGE})
+BELOW_TF_TYPES: Final = frozenset({rosmsg.TRANSFORM_STAMPED})
+"""Discovered pose streams that a tf chain of the UAV's body frame replaces: a TransformStamped
+topic is a motion-capture pose (vicon_bridge) as often as some other transform."""
 POSE_STREAM_TYPES: Final = (
     rosmsg.ODOMETRY,
     rosmsg.POSE_COV_STAMPED,
@@ -593,13 +597,13 @@ def discover_streams(
             return None
         return scan_tf(reader, tf, tf_static, max_tf_messages=max_tf_messages)
 
-    def lacks_odometry(uavs: Mapping[str, UavStreams]) -> bool:
+    def lacks_odometry(uavs: Mapping[str, UavStreams], weak: frozenset[str] = frozenset()) -> bool:
         # a dvnfc log's poses are its /K/odom; its /tf is the ground truth a viewer draws, which
         # must never stand in for the odometry the stack saw
         return (
             reader is not None
             and bool(tf or tf_static)
-            and (not uavs or any(StreamKind.ODOM not in u.streams for u in uavs.values()))
+            and (not uavs or any(_odom_type(u) in (None, *weak) for u in uavs.values()))
             and "dvnfc" not in reader.metadata()
         )
 
@@ -658,10 +662,12 @@ def discover_streams(
             else:
                 uid, why = "uav1", "one UAV (no UAV namespace in the log)"
             uavs[uid] = UavStreams(uid, streams, why)
-    if lacks_odometry(uavs):
+    if lacks_odometry(uavs, BELOW_TF_TYPES):
         frames = tree()
         if frames is not None:
-            warnings += _add_tf_odometry(uavs, frames, tlist, tf, tf_static, single_uav_id)
+            warnings += _add_tf_odometry(
+                uavs, frames, tlist, tf, tf_static, single_uav_id, replaces=BELOW_TF_TYPES
+            )
     return StreamMap(uavs, glob, tf, tf_static, tuple(warnings), "discovered", log)
 
 
@@ -987,6 +993,12 @@ def _tf_stream(tlist: Sequence[TopicInfo], src: TfOdometry, why: str) -> Stream:
     return Stream(StreamKind.ODOM.value, first.name, first.msgtype, count, reason)
 
 
+def _odom_type(u: UavStreams) -> str | None:
+    """The message type of a UAV's pose stream, None without one."""
+    odom = u.streams.get(StreamKind.ODOM)
+    return None if odom is None else odom.msgtype
+
+
 def _add_tf_odometry(
     uavs: dict[str, UavStreams],
     tree: TfBuffer,
@@ -994,14 +1006,26 @@ def _add_tf_odometry(
     tf: tuple[str, ...],
     tf_static: tuple[str, ...],
     single_uav_id: str | None,
+    *,
+    replaces: frozenset[str] = frozenset(),
 ) -> list[str]:
-    """Rule 4 of the module docstring, in place; returns notes for the map's warnings."""
+    """Rule 4 of the module docstring, in place; returns notes for the map's warnings. A
+    discovered pose stream of a type in `replaces` gives way to a tf chain of the UAV's body."""
     notes: list[str] = []
     if uavs:
         for uid, u in list(uavs.items()):
-            if StreamKind.ODOM in u.streams:
+            weak = _odom_type(u) in replaces
+            if StreamKind.ODOM in u.streams and not weak:
                 continue
             src = _tf_odometry(uid, tree, single=len(uavs) == 1, tf=tf, tf_static=tf_static)
+            if src is not None and weak:
+                topic = u.streams[StreamKind.ODOM].topic
+                why = f"preferred over the TransformStamped stream {topic}, which may be any transform"
+                streams = {**u.streams, StreamKind.ODOM: _tf_stream(tlist, src, why)}
+                uavs[uid] = UavStreams(uid, streams, u.why, src)
+                continue
+            if weak:
+                continue
             if src is None:
                 bodies = f"{uid}/base_link, {uid}, {uid}/base_footprint" + (
                     ", base_link, base_footprint" if len(uavs) == 1 else ""
