@@ -3,7 +3,9 @@ length, speed and bearing with stops, a tower (sometimes) and boxes off his way,
 UAVs started round him at random yaws, random standoff, camera pitch, comms and odometry
 noise, and now and then a fault. Each is a scenario file as a user writes one; a given index
 always gives the same scenario, so a test over indices 0..n is a fixed, reviewable corpus
-that nobody chose."""
+that nobody chose. `crowded_scenario` is the other kind: four to six UAVs within 3 m of each
+other, the worker 8-35 m off (beyond the camera's range as often as not, now and then behind a
+wall), walking fast: every UAV searches and approaches at once."""
 
 from __future__ import annotations
 
@@ -108,6 +110,47 @@ def _clear_of_way(c: list[float], half: list[float], path: list[dict[str, Any]],
         if math.hypot(c[0] - ax - f * dx, c[1] - ay - f * dy) <= reach:
             return False
     return True
+
+
+def crowded_scenario(index: int) -> dict[str, Any]:
+    """A crowded search (see the module's docstring) of one index, 35 s."""
+    r = random.Random(50_000 + index)
+    n = r.randint(4, 6)
+    cx, cy = r.uniform(-5.0, 5.0), r.uniform(-5.0, 5.0)
+    uavs: list[dict[str, Any]] = []
+    while len(uavs) < n:
+        s = [round(cx + r.uniform(-3.0, 3.0), 2), round(cy + r.uniform(-3.0, 3.0), 2), 0.2]
+        if any(math.hypot(s[0] - u["start_m"][0], s[1] - u["start_m"][1]) < 2.0 for u in uavs):
+            continue
+        uav: dict[str, Any] = {"id": f"uav{len(uavs) + 1}", "start_m": s}
+        if r.random() < 0.5:
+            uav["yaw_deg"] = round(r.uniform(-180.0, 180.0), 1)
+        uavs.append(uav)
+    dist, bearing = r.uniform(8.0, 35.0), r.uniform(-math.pi, math.pi)
+    hx, hy = round(cx + dist * math.cos(bearing), 2), round(cy + dist * math.sin(bearing), 2)
+    t, p = r.uniform(1.0, 4.0), [hx, hy, 0.0]
+    path = [{"t_s": 0.0, "position_m": list(p)}, {"t_s": round(t, 2), "position_m": list(p)}]
+    while t < 30.0:
+        leg_rad, leg_m, speed = r.uniform(-math.pi, math.pi), r.uniform(2.0, 8.0), r.uniform(0.5, 1.8)
+        q = [round(p[0] + leg_m * math.cos(leg_rad), 2), round(p[1] + leg_m * math.sin(leg_rad), 2), 0.0]
+        t += leg_m / speed
+        path.append({"t_s": round(t, 2), "position_m": q})
+        p = q
+    sc: dict[str, Any] = {
+        "name": f"crowd_{index:03d}",
+        "seed": index,
+        "duration_s": 35.0,
+        "human": {"path": path},
+        "uavs": uavs,
+    }
+    if r.random() < 0.4 and dist > 12.0:  # a wall across the way, half way to him
+        along_x = abs(math.cos(bearing)) > abs(math.sin(bearing))
+        half = [0.3, 4.0, 4.0] if along_x else [4.0, 0.3, 4.0]
+        centre = [round((cx + hx) / 2.0, 2), round((cy + hy) / 2.0, 2), 4.0]
+        sc["world"] = {"obstacles": [{"center_m": centre, "half_size_m": half}]}
+    if r.random() < 0.3:
+        sc["controller"] = {"standoff_m": round(r.uniform(3.0, 7.0), 1)}
+    return sc
 
 
 def random_scenario_yaml(index: int, **kw: Any) -> str:

@@ -1,7 +1,8 @@
 """The closed loop on scenarios nobody chose (tests/random_scenarios.py): whatever the worker's
 way, the world and the team, a run completes, reports every metric, and keeps the safety
 bounds of the paper's claims (no contact, UAVs 1 m apart, 0.5 m clear of structures, 2 m from
-the worker) and an estimate within 0.35 m RMS."""
+the worker) and an estimate within 0.35 m RMS; and crowded searches (`crowded_scenario`) keep
+their UAVs apart."""
 
 from __future__ import annotations
 
@@ -10,8 +11,9 @@ import math
 from pathlib import Path
 
 import pytest
+import yaml
 from cli_run import dvnfc
-from random_scenarios import random_scenario_yaml
+from random_scenarios import crowded_scenario, random_scenario_yaml
 from spec_contract import SPEC_METRICS
 
 N_SCENARIOS = 6
@@ -33,3 +35,21 @@ def test_a_random_scenario_runs_and_keeps_the_safety_bounds(index: int, tmp_path
     assert m["min_obstacle_clearance_m"] is None or m["min_obstacle_clearance_m"] >= 0.5, m
     assert m["min_human_distance_m"] >= 2.0, m
     assert m["detections"] > 0 and m["human_rmse_m"] <= 0.35, m
+
+
+@pytest.mark.slow  # three closed-loop runs of 35 s, four to six UAVs each
+@pytest.mark.parametrize("index", [8, 11, 17])
+def test_a_crowded_search_keeps_the_uavs_apart(index: int, tmp_path: Path) -> None:
+    """Indices of `crowded_scenario` in which UAVs pass teammates still looking too, at their
+    hold points or on the way: 1.19, 1.34 and 1.31 m apart when those said nothing, 1.75, 1.89
+    and 1.66 m since they say where they are (sim.comms.Presence; avoid_radius_m is 2 m)."""
+    scn = tmp_path / "scenario.yaml"
+    scn.write_text(yaml.safe_dump(crowded_scenario(index), sort_keys=False))
+    args = ["simulate", str(scn), "--camera", "geometric", "--images", "none", "--out", str(tmp_path / "run")]
+    code, stdout, stderr = dvnfc(*args, "--json")
+    assert code == 0, stderr
+    m = json.loads(stdout)["metrics"]
+    assert all(v is None or math.isfinite(v) for v in m.values()), m
+    assert m["collisions"] == 0 and m["min_uav_separation_m"] >= 1.5, m
+    assert m["min_obstacle_clearance_m"] is None or m["min_obstacle_clearance_m"] >= 0.5, m
+    assert m["min_human_distance_m"] >= 2.0 and m["detections"] > 0, m
