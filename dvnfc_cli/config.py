@@ -294,7 +294,9 @@ class ControllerConfig:
     """A searching UAV farther than this (horizontally) from where the worker should be, his last
     estimate or before any his first keyframe (the briefed place of the mission), or with the
     world geometry in the way, first flies toward it, facing it, then searches there as
-    search_heights_m says. It stops on the bearing nearest its own with a clear view of him,
+    search_heights_m says; so does one near but so high over that place that it lies below the
+    camera's lowest ray (camera.pitch_deg + camera.vfov_deg / 2, less 5 deg), coming down to
+    where the camera takes him in. It stops on the bearing nearest its own with a clear view of him,
     at standoff_m from him plus, for the i-th of n UAVs (from 0), i/n of the way out to this
     distance, setting off 3 s after the (i-1)-th, so that those going one way follow one
     another and stop before the one ahead. A UAV still looking has no estimate to broadcast but

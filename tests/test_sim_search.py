@@ -17,7 +17,7 @@ from dvnfc_cli.cli import app
 from dvnfc_cli.config import TowerConfig, TrackerConfig, UavModelConfig, WorldConfig
 from dvnfc_cli.core.flight import FlightController
 from dvnfc_cli.core.obstacles import Box, WorldGeometry, world_geometry
-from dvnfc_cli.core.search import FULL_TURN_RAD, HeightSearch
+from dvnfc_cli.core.search import FULL_TURN_RAD, STEEP_MARGIN_RAD, HeightSearch
 from dvnfc_cli.sim.loop import HOLD_FACING_DELAY_S
 
 runner = CliRunner()
@@ -280,7 +280,32 @@ def _approach(geometry: WorldGeometry | None = None, **kw: Any) -> HeightSearch:
     geometry = WorldGeometry(()) if geometry is None else geometry
     args: dict[str, Any] = {"approach_m": 12.0, "approach_radius_m": 5.0}
     args.update(kw)
-    return HeightSearch((0.0, 3.0), 3.0, geometry, 1.5, look_ahead=True, **args)
+    hold_z_m = args.pop("hold_z_m", 3.0)
+    return HeightSearch((0.0, 3.0), hold_z_m, geometry, 1.5, look_ahead=True, **args)
+
+
+def test_a_uav_above_the_cameras_view_of_him_comes_down_to_see_him() -> None:
+    """The default camera (pitched 20 deg, 60 deg vfov) looks at most 50 deg down: a UAV 50 m up,
+    5 m off the hint, cannot take him in at any yaw or search height. It approaches although
+    near: to the approach radius on its bearing, low enough that he lies 45 deg below it (the
+    lowest ray less STEEP_MARGIN_RAD); one at the usual hold height near him searches where it is."""
+    down = math.radians(20.0 + 30.0)
+    hint = np.array([0.0, 0.0, 1.1])
+    high = _approach(view_down_rad=down, hold_z_m=53.0)
+    target = high.approach(6.0, np.array([-5.0, 0.0, 53.0]), hint)
+    assert target is not None
+    slope = math.tan(down - STEEP_MARGIN_RAD)
+    np.testing.assert_allclose(target, [-5.0, 0.0, 1.1 + 5.0 * slope], atol=1e-12)
+    assert high.approaches == 1
+    # far off, an approach keeps the hold height where he is in view from it
+    far = _approach(view_down_rad=down).approach(6.0, np.array([30.0, 40.0, 3.2]), hint)
+    assert far is not None and far[2] == 3.0
+    # near at the usual height: in view, no approach
+    assert _approach(view_down_rad=down).approach(6.0, np.array([-4.0, 0.0, 3.2]), hint) is None
+    # without the camera's reach (or with a camera that looks straight down): as before
+    assert _approach(hold_z_m=53.0).approach(6.0, np.array([-5.0, 0.0, 53.0]), hint) is None
+    straight_down = _approach(view_down_rad=math.radians(120.0), hold_z_m=53.0)
+    assert straight_down.approach(6.0, np.array([-5.0, 0.0, 53.0]), hint) is None
 
 
 def test_a_far_uav_approaches_to_its_radius_on_its_own_bearing() -> None:
@@ -387,3 +412,31 @@ def test_approach_radii_spread_the_team_between_standoff_and_the_approach_distan
     assert _approach_m(wide) == 20.0 and _approach_radius_m(wide, 1, 2) == 15.0
     off = ControllerConfig(search_approach_m=None)
     assert _approach_m(off) is None and _approach_radius_m(off, 2, 3) == off.standoff_m
+
+
+HIGH_START = """\
+name: high_start
+duration_s: 40.0
+human:
+  path:
+    - {t_s: 0.0, position_m: [0.0, 0.0, 0.0]}
+uavs:
+  - {id: uav1, start_m: [-5.0, 0.0, 50.0]}
+"""
+
+
+@pytest.mark.slow  # a 40 s closed-loop run
+def test_a_uav_started_high_over_him_comes_down_and_finds_him(tmp_path: Path) -> None:
+    """It starts 50 m up, 5 m off him: its search climbed from its hold point, and it never
+    approached (he is near, horizontally), so it never saw him. Now it comes down to where its
+    camera takes him in (2 m/s: 47 m in about 24 s) and sees him."""
+    scn = tmp_path / "scenario.yaml"
+    scn.write_text(HIGH_START)
+    out = tmp_path / "run"
+    args = ["simulate", str(scn), "--camera", "geometric", "--images", "none", "--out", str(out), "--json"]
+    result = runner.invoke(app, args)
+    assert result.exit_code in (0, 1), result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["counters"]["uav1/flight"]["search_approaches"] == 1
+    assert summary["metrics"]["visibility_any"] > 0.15 and summary["metrics"]["collisions"] == 0
+    assert summary["metrics"]["human_rmse_m"] < 0.35

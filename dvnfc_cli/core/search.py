@@ -21,6 +21,9 @@ A UAV far from where the worker should be first approaches (`approach`): farther
 `controller.search_approach_m` (horizontally) from his last estimate, or before any from his
 first keyframe (the briefed place of the mission), it flies toward it, facing it, to
 `approach_radius_m` from it on the nearest bearing with a clear view of him, and searches there.
+So does one that is near but so high over that place that it lies below the camera's lowest ray
+(`view_down_rad`: a UAV started 50 m up, 5 m off him, climbed through its heights and never saw
+him); it comes down to where the camera takes him in.
 Searching UAVs have no estimate to broadcast, only where they are (`sim.comms.Presence`), which
 the teammates' avoidance steers round; the loop also gives each its own radius and a delay
 (`approach_delay_s`), so that UAVs on one way there follow one another and stop before the one
@@ -55,6 +58,9 @@ APPROACH_REACHED_M = 1.0
 """Approaching, the target counts as reached within this: the search goes on from there."""
 APPROACH_BEARINGS = 16
 """Approaching, the bearings round the hint tried for a clear view, nearest the UAV's first."""
+STEEP_MARGIN_RAD = math.radians(5.0)
+"""A hint counts as under the camera's view when it lies more steeply below the UAV than the
+camera's lowest ray less this (`view_down_rad`)."""
 FACING_TOL_RAD = math.radians(10.0)
 """Turning to face where the worker should be, the UAV faces it within this yaw error."""
 FACING_TIMEOUT_S = 6.0
@@ -75,6 +81,7 @@ class HeightSearch:
         approach_m: float | None = None,
         approach_radius_m: float = 0.0,
         approach_delay_s: float = 0.0,
+        view_down_rad: float | None = None,
     ) -> None:
         self.heights_m = tuple(float(h) for h in heights_m)
         self.hold_z_m = float(hold_z_m)
@@ -96,6 +103,13 @@ class HeightSearch:
         self.approach_m = None if approach_m is None else float(approach_m)
         self.approach_radius_m = float(approach_radius_m)
         self.approach_delay_s = float(approach_delay_s)
+        steepest = None if view_down_rad is None else float(view_down_rad) - STEEP_MARGIN_RAD
+        self._steep_slope = (
+            math.tan(steepest) if steepest is not None and 0.0 < steepest < math.pi / 2 else None
+        )
+        """Height over horizontal distance of the camera's lowest ray (`view_down_rad`, the
+        camera's pitch plus half its vertical field of view, less STEEP_MARGIN_RAD); None when
+        not given or when the camera sees straight down or only up."""
         self._since_s: float | None = None
         """When the search (the first `approach` call since a reset) began."""
         self._target: tuple[FloatArray, FloatArray | None] | None = None
@@ -135,11 +149,13 @@ class HeightSearch:
 
     def approach(self, t_s: float, p_now_m: FloatArray, hint_m: FloatArray) -> FloatArray | None:
         """The goal of a UAV at `p_now_m` that cannot see `hint_m`, where the worker should be,
-        from where it is: farther than `approach_m` from it (horizontally) or with the world
-        geometry in the way. None: search here (or approaching is off, or no place found).
+        from where it is: farther than `approach_m` from it (horizontally), with the world
+        geometry in the way, or with it below the camera's lowest ray. None: search here (or
+        approaching is off, or no place found).
 
         Not before `approach_delay_s` into the search. The goal is at the take-off hold point's
-        height, `approach_radius_m` from the hint (moved out while within
+        height (lower if the hint would lie below the camera's lowest ray from there),
+        `approach_radius_m` from the hint (moved out while within
         `clearance_m` of the geometry, to at most `approach_m`), on the bearing nearest the UAV's
         own (in steps of APPROACH_BEARINGS) from which nothing blocks the view of the hint. The
         same goal while the hint stays within HINT_MOVED_M of the one it was chosen for, and
@@ -155,10 +171,13 @@ class HeightSearch:
         hint = np.asarray(hint_m, dtype=float).reshape(3)
         away = p[:2] - hint[:2]
         dist = float(np.hypot(away[0], away[1]))
-        if dist <= self.approach_m and not (
-            len(self.geometry) and self.geometry.segments_blocked(p, hint)[0]
+        steep = self._steep_slope is not None and float(p[2] - hint[2]) > dist * self._steep_slope
+        if (
+            dist <= self.approach_m
+            and not steep
+            and not (len(self.geometry) and self.geometry.segments_blocked(p, hint)[0])
         ):
-            return None  # near, with a clear view
+            return None  # near, with a clear view that the camera can take in
         if self._target is None or float(np.linalg.norm(self._target[0] - hint)) >= HINT_MOVED_M:
             place = self._place(hint, math.atan2(away[1], away[0]), self.approach_m)
             self._target = (hint.copy(), place)
@@ -178,7 +197,7 @@ class HeightSearch:
             unit = np.array([math.cos(angle), math.sin(angle)])
             r = self.approach_radius_m
             while r <= out_to_m:
-                target = np.array([hint[0] + r * unit[0], hint[1] + r * unit[1], self.hold_z_m])
+                target = np.array([hint[0] + r * unit[0], hint[1] + r * unit[1], self._place_z_m(hint, r)])
                 if len(self.geometry) == 0:
                     return target
                 if self.geometry.distance_m(target) >= self.clearance_m:
@@ -187,6 +206,13 @@ class HeightSearch:
                     break  # farther out, the view passes the same geometry: the next bearing
                 r += APPROACH_STEP_M
         return None
+
+    def _place_z_m(self, hint: FloatArray, r_m: float) -> float:
+        """The height of an approach's goal `r_m` from the hint: the take-off hold point's, or
+        lower where the hint would lie under the camera's view from there."""
+        if self._steep_slope is None:
+            return self.hold_z_m
+        return min(self.hold_z_m, float(hint[2]) + r_m * self._steep_slope)
 
     @property
     def looking_ahead(self) -> bool:

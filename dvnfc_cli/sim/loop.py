@@ -199,6 +199,7 @@ class Simulation:
                 approach_m=_approach_m(ctrl),
                 approach_radius_m=_approach_radius_m(ctrl, i, len(scenario.uavs)),
                 approach_delay_s=i * APPROACH_STAGGER_S,
+                view_down_rad=math.radians(scenario.camera.pitch_deg + scenario.camera.vfov_deg / 2.0),
             )
             self.flight[spec.id].set_goal(takeoff, yaw0)
             sigma = self.faults.odom_sigma_m(spec.id, scenario.sim.odom_sigma_m)
