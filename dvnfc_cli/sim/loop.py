@@ -290,7 +290,7 @@ class Simulation:
             s.on_camera(tick)
         self.stats["sinks_s"] += time.perf_counter() - t0
 
-    def _search_step(self, uid: str, t_s: float, p_now_m: FloatArray, yaw_now_rad: float) -> None:
+    def _search_step(self, uid: str, t_s: float, p_now_m: FloatArray, R_world_body: FloatArray) -> None:
         """One control tick of the search of a UAV without an estimate (core.search)."""
         flight = self.flight[uid]
         search = self.search[uid]
@@ -302,7 +302,7 @@ class Simulation:
             if not np.array_equal(target, self._goal_m(uid)):
                 self._set_goal(uid, target, flight.tracker.goal_yaw_rad)
             return
-        if search.facing(t_s, self._off_hint_rad(uid, p_now_m, yaw_now_rad)):
+        if search.facing(t_s, self._off_hint_rad(uid, p_now_m, R_world_body)):
             flight.look_at(p_now_m, hint)
             return
         if search.looking_ahead:
@@ -313,12 +313,14 @@ class Simulation:
         if goal is not None:
             self._set_goal(uid, goal, flight.tracker.goal_yaw_rad)
 
-    def _off_hint_rad(self, uid: str, p_now_m: FloatArray, yaw_now_rad: float) -> float:
-        """How far the UAV's yaw is off the bearing to where its search looks for the worker
-        (0 within 0.5 m of it horizontally)."""
+    def _off_hint_rad(self, uid: str, p_now_m: FloatArray, R_world_body: FloatArray) -> float:
+        """How far the UAV's yaw (of its attitude `R_world_body`) is off the bearing to where its
+        search looks for the worker (0 within 0.5 m of it horizontally)."""
         hint = self.search_hint_m[uid]
         dx, dy = float(hint[0] - p_now_m[0]), float(hint[1] - p_now_m[1])
-        return wrap_angle(math.atan2(dy, dx) - yaw_now_rad) if math.hypot(dx, dy) > 0.5 else 0.0
+        if math.hypot(dx, dy) <= 0.5:
+            return 0.0
+        return wrap_angle(math.atan2(dy, dx) - math.atan2(R_world_body[1, 0], R_world_body[0, 0]))
 
     def _goal_m(self, uid: str) -> FloatArray:
         """Where the UAV is meant to go: its tracker's goal, or the one a detour returns to."""
@@ -491,16 +493,14 @@ class Simulation:
                         self.search[uid].reset()
                         self.search_hint_m[uid] = est.x[:3].copy()
                     elif self.search_step_rad:
-                        R = R_odom[uid]
-                        self._search_step(uid, t_s, odom.p_world_m, math.atan2(R[1, 0], R[0, 0]))
+                        self._search_step(uid, t_s, odom.p_world_m, R_odom[uid])
                     self._way_step(uid, t_s, odom.p_world_m, odom.v_world_mps)
                 elif uid not in self.failed and est is not None:  # holding after take-off
                     self._way_step(uid, t_s, odom.p_world_m, odom.v_world_mps, holding=True)
                 elif uid not in self.failed and self.search_step_rad and t_s >= HOLD_FACING_DELAY_S:
                     # holding, and neither it nor a teammate has seen him: turn in place to face
                     # where he should be
-                    R = R_odom[uid]
-                    off_rad = self._off_hint_rad(uid, odom.p_world_m, math.atan2(R[1, 0], R[0, 0]))
+                    off_rad = self._off_hint_rad(uid, odom.p_world_m, R_odom[uid])
                     if abs(off_rad) > FACING_TOL_RAD:
                         self.flight[uid].look_at(odom.p_world_m, self.search_hint_m[uid])
                 cmds[uid] = self.flight[uid].step(
