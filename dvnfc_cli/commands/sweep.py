@@ -24,8 +24,7 @@ from dvnfc_cli import __version__
 from dvnfc_cli.errors import InputError, Interrupted, stop_signal
 from dvnfc_cli.io import atomic
 from dvnfc_cli.io.output_dir import claimed_output_dir
-from dvnfc_cli.scenario import check_duration_option, scenario_from_yaml
-from dvnfc_cli.scenario_advice import advise
+from dvnfc_cli.scenario import check_duration_option
 from dvnfc_cli.signals import sigterm_as_interrupt
 from dvnfc_cli.sweep.executors import Executor, make_executor
 from dvnfc_cli.sweep.plan import GridAxis, SweepJob, build_jobs, parse_grid, parse_seeds
@@ -162,7 +161,7 @@ def advice_lines(jobs: Sequence[SweepJob]) -> list[str]:
         seen.add((job.scenario, job.config))
         source = str(job.spec.meta.get("source", job.scenario))
         where = " ".join(f"{k}={v}" for k, v in job.grid)
-        for advice in advise(scenario_from_yaml(job.spec.scenario_yaml, source=source)):
+        for advice in job.advice:
             lines.append(advice.line(source) + (f" (--grid {where})" if where else ""))
     return lines
 

@@ -32,6 +32,7 @@ from dvnfc_cli.scenario import (
     scenario_to_dict,
     with_override_origins,
 )
+from dvnfc_cli.scenario_advice import Advice, advise
 
 __all__ = [
     "GridAxis",
@@ -90,6 +91,9 @@ class SweepJob:
     rel_dir: str
     """The run directory relative to the sweep's --out (`runs/<scenario>/<config>/seed-<n>`)."""
     spec: JobSpec
+    advice: tuple[Advice, ...] = ()
+    """What `scenario_advice` says of the configuration's resolved scenario (the same for
+    every seed)."""
 
     @property
     def key(self) -> str:
@@ -314,6 +318,7 @@ def build_jobs(
             config = config_hash(base, camera)
             base_yaml = dump_scenario_yaml(base)
             label = " ".join(f"{a.key}={v}" for a, v in zip(grid, combo, strict=True))
+            advice = advise(base)
             for seed in seeds or (base.seed,):
                 # The seed is a top-level integer (validated >= 0 by parse_seeds): setting it in the
                 # resolved data is what load_scenario(..., ["seed=N"]) gives, which the worker checks.
@@ -347,5 +352,5 @@ def build_jobs(
                     timeout_s=timeout_s,
                     meta=meta,
                 )
-                jobs.append(SweepJob(base.name, config, index, seed, grid_values, rel, spec))
+                jobs.append(SweepJob(base.name, config, index, seed, grid_values, rel, spec, advice))
     return jobs
