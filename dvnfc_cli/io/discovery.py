@@ -1018,24 +1018,23 @@ def _add_tf_odometry(
             if StreamKind.ODOM in u.streams and not weak:
                 continue
             src = _tf_odometry(uid, tree, single=len(uavs) == 1, tf=tf, tf_static=tf_static)
-            if src is not None and weak:
-                topic = u.streams[StreamKind.ODOM].topic
-                why = f"preferred over the TransformStamped stream {topic}, which may be any transform"
-                streams = {**u.streams, StreamKind.ODOM: _tf_stream(tlist, src, why)}
-                uavs[uid] = UavStreams(uid, streams, u.why, src)
-                continue
-            if weak:
-                continue
             if src is None:
-                bodies = f"{uid}/base_link, {uid}, {uid}/base_footprint" + (
-                    ", base_link, base_footprint" if len(uavs) == 1 else ""
-                )
-                notes.append(
-                    f"{uid}: no odometry, and tf has no chain from a world, map or odom frame "
-                    f"down to {bodies} (`odom: tf:PARENT->CHILD` in --topics names one)"
-                )
+                if not weak:  # a weak stream stays what the UAV has
+                    bodies = f"{uid}/base_link, {uid}, {uid}/base_footprint" + (
+                        ", base_link, base_footprint" if len(uavs) == 1 else ""
+                    )
+                    notes.append(
+                        f"{uid}: no odometry, and tf has no chain from a world, map or odom frame "
+                        f"down to {bodies} (`odom: tf:PARENT->CHILD` in --topics names one)"
+                    )
                 continue
-            streams = {**u.streams, StreamKind.ODOM: _tf_stream(tlist, src, "no odometry or pose stream")}
+            why = (
+                f"preferred over the TransformStamped stream {u.streams[StreamKind.ODOM].topic}, "
+                "which may be any transform"
+                if weak
+                else "no odometry or pose stream"
+            )
+            streams = {**u.streams, StreamKind.ODOM: _tf_stream(tlist, src, why)}
             uavs[uid] = UavStreams(uid, streams, u.why, src)
         return notes
     frames = tree.frames()
