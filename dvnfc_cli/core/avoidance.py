@@ -279,20 +279,22 @@ class Avoidance:
             return goal_m
         w = np.asarray(worker[:6], dtype=float)
         g = np.asarray(goal_m, dtype=float)
+        p = np.asarray(p_world_m, dtype=float)
         v = w[3:6]
         vv = float(v @ v)
         tau = 0.0 if vv < 1e-12 else min(max(float((g - w[:3]) @ v) / vv, 0.0), self.horizon_s)
         detour = g.copy()
         moved = False
+        centres = (w[:3], w[:3] + v * tau)  # where he is, where he will be nearest the goal
         for _ in range(2):  # out of one disk may be into the other: twice round
-            for centre in (w[:3], w[:3] + v * tau):
-                kept_out = _outside(detour, centre, np.asarray(p_world_m, dtype=float), R)
+            for centre in centres:
+                kept_out = _outside(detour, centre, p, R)
                 moved = moved or kept_out is not detour
                 detour = kept_out
         if not moved:
             return goal_m
         detour[2] = max(detour[2], self.min_altitude_m)
-        steered = self._clear_of_geometry(np.asarray(p_world_m, dtype=float), g, detour, goal_m)
+        steered = self._clear_of_geometry(p, g, detour, goal_m)
         if steered is not goal_m:
             self.detours += 1
         return steered
