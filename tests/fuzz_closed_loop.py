@@ -24,7 +24,14 @@ from typing import Any
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from random_scenarios import crowded_scenario, random_scenario
+from random_scenarios import (
+    MAX_RMSE_M,
+    MIN_CLEARANCE_M,
+    MIN_SEPARATION_M,
+    MIN_WORKER_DISTANCE_M,
+    crowded_scenario,
+    random_scenario,
+)
 
 DVNFC = Path(sys.executable).with_name("dvnfc")
 """The dvnfc of this interpreter's environment (the venv's)."""
@@ -34,13 +41,13 @@ def _out_of_bounds(m: dict[str, Any], *, rmse_bound: bool) -> list[str]:
     bad = []
     if m["collisions"]:
         bad.append(f"collisions {m['collisions']}")
-    if m["min_uav_separation_m"] is not None and m["min_uav_separation_m"] < 1.0:
+    if m["min_uav_separation_m"] is not None and m["min_uav_separation_m"] < MIN_SEPARATION_M:
         bad.append("separation")
-    if m["min_obstacle_clearance_m"] is not None and m["min_obstacle_clearance_m"] < 0.5:
+    if m["min_obstacle_clearance_m"] is not None and m["min_obstacle_clearance_m"] < MIN_CLEARANCE_M:
         bad.append("clearance")
-    if m["min_human_distance_m"] is not None and m["min_human_distance_m"] < 2.0:
+    if m["min_human_distance_m"] is not None and m["min_human_distance_m"] < MIN_WORKER_DISTANCE_M:
         bad.append("worker distance")
-    if rmse_bound and (not m["detections"] or m["human_rmse_m"] is None or m["human_rmse_m"] > 0.35):
+    if rmse_bound and (not m["detections"] or m["human_rmse_m"] is None or m["human_rmse_m"] > MAX_RMSE_M):
         bad.append("rmse")
     return bad
 

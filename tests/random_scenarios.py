@@ -19,6 +19,18 @@ import yaml
 WORLD_HALF_M = 12.0
 """Boxes and UAV starts lie within this of the worker's start (m)."""
 
+# The safety bounds a run of these scenarios keeps (the paper's claims), for the suite's tests
+# (tests/test_random_scenarios.py) and the fuzz script (tests/fuzz_closed_loop.py) alike.
+MIN_SEPARATION_M = 1.0
+"""UAVs at least this far apart."""
+MIN_CLEARANCE_M = 0.5
+"""UAVs at least this clear of the tower, walkways and boxes."""
+MIN_WORKER_DISTANCE_M = 2.0
+"""UAVs at least this far from the worker."""
+MAX_RMSE_M = 0.35
+"""The fused estimate's RMSE at most (random scenarios: a crowded search starts too far off,
+where the depth noise alone is metres)."""
+
 
 def random_scenario(index: int, *, max_duration_s: float = 25.0) -> dict[str, Any]:
     """The scenario (a dict of the scenario file's keys) of one index."""

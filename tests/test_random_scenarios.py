@@ -13,7 +13,14 @@ from pathlib import Path
 import pytest
 import yaml
 from cli_run import dvnfc
-from random_scenarios import crowded_scenario, random_scenario_yaml
+from random_scenarios import (
+    MAX_RMSE_M,
+    MIN_CLEARANCE_M,
+    MIN_SEPARATION_M,
+    MIN_WORKER_DISTANCE_M,
+    crowded_scenario,
+    random_scenario_yaml,
+)
 from spec_contract import SPEC_METRICS
 
 N_SCENARIOS = 6
@@ -31,10 +38,10 @@ def test_a_random_scenario_runs_and_keeps_the_safety_bounds(index: int, tmp_path
     assert set(SPEC_METRICS) <= set(m)
     assert all(v is None or math.isfinite(v) for v in m.values()), m
     assert m["collisions"] == 0, m
-    assert m["min_uav_separation_m"] is None or m["min_uav_separation_m"] >= 1.0, m
-    assert m["min_obstacle_clearance_m"] is None or m["min_obstacle_clearance_m"] >= 0.5, m
-    assert m["min_human_distance_m"] >= 2.0, m
-    assert m["detections"] > 0 and m["human_rmse_m"] <= 0.35, m
+    assert m["min_uav_separation_m"] is None or m["min_uav_separation_m"] >= MIN_SEPARATION_M, m
+    assert m["min_obstacle_clearance_m"] is None or m["min_obstacle_clearance_m"] >= MIN_CLEARANCE_M, m
+    assert m["min_human_distance_m"] >= MIN_WORKER_DISTANCE_M, m
+    assert m["detections"] > 0 and m["human_rmse_m"] <= MAX_RMSE_M, m
 
 
 @pytest.mark.slow  # three closed-loop runs of 35 s, four to six UAVs each
@@ -51,5 +58,5 @@ def test_a_crowded_search_keeps_the_uavs_apart(index: int, tmp_path: Path) -> No
     m = json.loads(stdout)["metrics"]
     assert all(v is None or math.isfinite(v) for v in m.values()), m
     assert m["collisions"] == 0 and m["min_uav_separation_m"] >= 1.5, m
-    assert m["min_obstacle_clearance_m"] is None or m["min_obstacle_clearance_m"] >= 0.5, m
-    assert m["min_human_distance_m"] >= 2.0 and m["detections"] > 0, m
+    assert m["min_obstacle_clearance_m"] is None or m["min_obstacle_clearance_m"] >= MIN_CLEARANCE_M, m
+    assert m["min_human_distance_m"] >= MIN_WORKER_DISTANCE_M and m["detections"] > 0, m
