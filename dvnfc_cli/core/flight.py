@@ -10,6 +10,10 @@ from dvnfc_cli.core.so3 import So3Controller, allocate_into, allocation_inverse,
 from dvnfc_cli.core.tracker import MpcTracker, PlanInputs, PlanResult, plan_and_advance
 from dvnfc_cli.records import FloatArray, TrackerReference
 
+LOOK_AT_MIN_M = 0.5
+"""A target nearer than this horizontally has no bearing worth turning to: `look_at` keeps the
+yaw, and the search's facing check (sim.loop) counts the UAV as facing it."""
+
 
 class FlightController:
     """Turns piecewise-constant desired poses into rotor thrusts at the control rate."""
@@ -32,7 +36,7 @@ class FlightController:
         # scalars, with numpy's hypot and arctan2 (math's differ in the last bit now and then)
         dx = np.float64(p_target_m[0]) - np.float64(p_current_m[0])
         dy = np.float64(p_target_m[1]) - np.float64(p_current_m[1])
-        if float(np.hypot(dx, dy)) > 0.5:
+        if float(np.hypot(dx, dy)) > LOOK_AT_MIN_M:
             self.tracker.set_goal_yaw(float(np.arctan2(dy, dx)))
 
     def turn(self, yaw_step_rad: float) -> None:

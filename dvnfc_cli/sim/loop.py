@@ -22,7 +22,7 @@ import numpy as np
 
 from dvnfc_cli.config import ControllerConfig, Scenario
 from dvnfc_cli.core.avoidance import Avoidance
-from dvnfc_cli.core.flight import FlightController
+from dvnfc_cli.core.flight import LOOK_AT_MIN_M, FlightController
 from dvnfc_cli.core.geometry import wrap_angle
 from dvnfc_cli.core.obstacles import world_geometry
 from dvnfc_cli.core.search import FACING_TOL_RAD, HeightSearch
@@ -315,10 +315,11 @@ class Simulation:
 
     def _off_hint_rad(self, uid: str, p_now_m: FloatArray, R_world_body: FloatArray) -> float:
         """How far the UAV's yaw (of its attitude `R_world_body`) is off the bearing to where its
-        search looks for the worker (0 within 0.5 m of it horizontally)."""
+        search looks for the worker (0 within LOOK_AT_MIN_M of it horizontally, where `look_at`
+        would not turn either)."""
         hint = self.search_hint_m[uid]
         dx, dy = float(hint[0] - p_now_m[0]), float(hint[1] - p_now_m[1])
-        if math.hypot(dx, dy) <= 0.5:
+        if math.hypot(dx, dy) <= LOOK_AT_MIN_M:
             return 0.0
         return wrap_angle(math.atan2(dy, dx) - math.atan2(R_world_body[1, 0], R_world_body[0, 0]))
 
