@@ -19,7 +19,6 @@ from dvnfc_cli import scenario as scn
 from dvnfc_cli.cli import app
 from dvnfc_cli.commands.scenarios import (
     format_corpus,
-    format_validation,
     list_corpus,
     validate_files,
     validation_to_json,
@@ -837,7 +836,10 @@ def test_list_and_validate(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> N
     results = validate_files([a, b, "tower_inspection"])
     assert [r.error is None for r in results] == [True, False, True]
     assert results[1].error is not None and results[1].error.field == "seed"
-    assert format_validation(results).splitlines()[0] == f"ok {a}"
+    checked = CliRunner().invoke(app, ["scenarios", "validate", str(a), str(b), "tower_inspection"])
+    assert checked.exit_code == 2  # ok on stdout, the bad file's one line on stderr, in order
+    assert checked.stdout.splitlines() == [f"ok   {a}", f"ok   {results[2].path}"]
+    assert checked.stderr.splitlines() == [f"dvnfc: error: {results[1].error}"]
     assert validation_to_json(results)[1]["field"] == "seed"
     # the command marks the invalid file (it listed it like the others)
     (tmp_path / "scenarios").mkdir()

@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from dvnfc_cli.cli import app
-from dvnfc_cli.commands.scenarios import format_validation, validate_files, validation_to_json
+from dvnfc_cli.commands.scenarios import validate_files, validation_to_json
 from dvnfc_cli.scenario import default_scenario_path, list_scenarios, load_scenario
 from dvnfc_cli.scenario_advice import advise
 
@@ -54,7 +54,6 @@ def test_validate_says_ok_and_warns_on_stderr(tmp_path: Path) -> None:
     checks = validate_files([path, DEFAULT])
     assert [c.error for c in checks] == [None, None]
     assert len(checks[0].warnings()) == 1 and checks[1].warnings() == []
-    assert format_validation(checks).splitlines()[1] == f"warning: {checks[0].warnings()[0]}"
     assert validation_to_json(checks)[0]["warnings"] == checks[0].warnings()
     result = CliRunner().invoke(app, ["scenarios", "validate", str(path)])
     assert result.exit_code == 0, result.output

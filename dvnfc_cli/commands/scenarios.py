@@ -1,8 +1,9 @@
 """`dvnfc scenarios list | validate FILE...`: library functions behind the thin CLI.
 
-`list_corpus()` returns plain data (its `--json` document), `validate_files()` a `FileCheck`
-per file (`validation_to_json` makes its document); the `format_*` functions render them for a
-terminal. `validate` should exit 2 when any file fails.
+`list_corpus()` returns plain data (its `--json` document; `format_corpus` renders it for a
+terminal), `validate_files()` a `FileCheck` per file (`validation_to_json` makes its document; the
+CLI writes `ok PATH` on stdout, errors and `FileCheck.warnings()` on stderr, and exits 2 when any
+file fails).
 """
 
 from __future__ import annotations
@@ -111,17 +112,4 @@ def format_corpus(rows: Sequence[dict[str, object]]) -> str:
                 f"{'':<{width}}  note: another file declares this name too and runs as `{r['name']}`; "
                 "give this one by its path"
             )
-    return "\n".join(lines)
-
-
-def format_validation(results: Sequence[FileCheck]) -> str:
-    """`ok PATH` per valid file (and a `warning:` line per piece of advice), the one-line error
-    per invalid one."""
-    lines: list[str] = []
-    for r in results:
-        if r.error is not None:
-            lines.append(str(r.error))
-            continue
-        lines.append(f"ok {r.path}")
-        lines.extend(f"warning: {w}" for w in r.warnings())
     return "\n".join(lines)
