@@ -74,6 +74,20 @@ def test_damaged_log_metadata_is_one_error_line(
         assert scored.exit_code == 2 and scored.stderr.count("\n") == 1 and message in scored.stderr
 
 
+@pytest.mark.parametrize("size", [60, 3000])
+def test_a_log_cut_before_its_scenario_scores_as_damaged(tmp_path: Path, size: int) -> None:
+    """Cut after its header (60 bytes) or its first metadata record (3000): the scenario that
+    scoring needs never made it into the file, and the line says the log is cut short rather
+    than that it is not dvnfc's."""
+    log = tmp_path / "cut.mcap"
+    log.write_bytes(DATASET.read_bytes()[:size])
+    scored = runner.invoke(app, ["score", str(log)])
+    assert scored.exit_code == 2, scored.output
+    assert scored.stderr.startswith(f"dvnfc: error: {log}: the log is truncated/corrupt after record ")
+    tail = ": unexpected end of file, before any 'scenario' metadata: nothing to score\n"
+    assert scored.stderr.endswith(tail) and scored.stderr.count("\n") == 1
+
+
 def test_the_undamaged_copy_replays(tmp_path: Path, metadata_names: list[str]) -> None:
     """The rewriting itself keeps the log usable (the errors above are the record's)."""
     log = rewrite_metadata(DATASET, tmp_path / "copy.mcap", "scenario", _scenario_record())

@@ -255,6 +255,23 @@ def test_not_an_mcap_is_a_bag_error(tmp_path: Path) -> None:
         list(iter_records_tolerant(bad))
 
 
+@pytest.mark.parametrize("size", [8, 13, 30])
+def test_an_mcap_cut_inside_its_first_record_says_so(tmp_path: Path, size: int) -> None:
+    """The magic and part of the header record: an MCAP file cut short, not "not an MCAP file",
+    and a fixed-size field cut off reads as the end of the file (not struct's wording)."""
+    w = McapLogWriter(tmp_path / "a.mcap")
+    w.write_msg("/a", 0, rm.point_stamped_msg(0, [0, 0, 0]))
+    w.close()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes((tmp_path / "a.mcap").read_bytes()[:size])
+    with pytest.raises(BagError) as info:
+        list(iter_records_tolerant(cut))
+    assert str(info.value) == (
+        f"{cut}: an MCAP file truncated or damaged before the end of its first record "
+        f"(unexpected end of file; {size} bytes)"
+    )
+
+
 def test_topic_type_conflict_and_use_after_close(tmp_path: Path) -> None:
     w = McapLogWriter(tmp_path / "run.mcap")
     w.write_msg("/a", 0, rm.pose_stamped_msg(0, [0, 0, 0], [0, 0, 0, 1.0]))

@@ -18,7 +18,8 @@ import numpy as np
 
 from dvnfc_cli.core.metrics import DEFAULT_MAX_DIFF_S, AlignMode
 from dvnfc_cli.errors import InputError, TrajectoryError
-from dvnfc_cli.io.bag_reader import MCAP_MAGIC, ROS1_MAGIC, SQLITE_MAGIC
+from dvnfc_cli.io.bag_reader import ROS1_MAGIC, SQLITE_MAGIC
+from dvnfc_cli.io.mcap_log import MCAP_MAGIC
 from dvnfc_cli.records import FloatArray
 from dvnfc_cli.score.ape import ape_arrays, read_tum_fast
 from dvnfc_cli.score.log_reader import LoadedRun, estimate_track, load_run, per_uav_human_error

@@ -62,10 +62,10 @@ from rosbags.typesys.store import Typestore
 
 from dvnfc_cli.errors import BagError, DvnfcError
 from dvnfc_cli.io import mcap_log, rosmsg
+from dvnfc_cli.io.mcap_log import MCAP_MAGIC
 from dvnfc_cli.io.yaml_text import yaml_error_text
 
 ROS1_MAGIC: Final = b"#ROSBAG V2.0\n"
-MCAP_MAGIC: Final = b"\x89MCAP0\r\n"
 SQLITE_MAGIC: Final = b"SQLite format 3\x00"
 
 FloatArray = NDArray[np.float64]

@@ -31,6 +31,7 @@ statistics update and one buffer write per field) cost ~4 us each, most of the l
 from __future__ import annotations
 
 import math
+import os
 import struct
 import zlib
 from collections.abc import Callable, Iterator, Mapping
@@ -123,6 +124,9 @@ def _compressor(compression: str) -> tuple[str, Callable[[bytes], bytes] | None]
         return "lz4", lz4.frame.compress
     return "", None
 
+
+MCAP_MAGIC: Final = b"\x89MCAP0\r\n"
+"""The 8 bytes an MCAP file starts (and ends) with."""
 
 READ_ERRORS: Final = (McapError, ValueError, EOFError, struct_error, ZstdError, RuntimeError)
 """What the `mcap` readers raise on damaged bytes: their own errors, a record that does not parse
@@ -508,6 +512,8 @@ def _describe(err: BaseException) -> str:
     """One line for a reading error: a bad chunk says so, an empty message gives the class name."""
     if isinstance(err, EndOfFile | EOFError) and not str(err):
         return "unexpected end of file"
+    if isinstance(err, struct_error) and str(err).startswith("unpack requires a buffer"):
+        return "unexpected end of file"  # a record's fixed-size field cut off
     text = str(err).splitlines()[0] if str(err) else type(err).__name__
     if isinstance(err, ZstdError | RuntimeError):
         return f"a compressed chunk does not decompress: {text}"
@@ -552,6 +558,14 @@ def iter_records_tolerant(path: Path, status: ScanStatus | None = None) -> Itera
             st.reason = _describe(err)
             st.error = f"damaged or truncated after {st.records} records ({st.reason})"
             if st.records == 0:
+                f.seek(0)
+                if f.read(len(MCAP_MAGIC)) == MCAP_MAGIC:
+                    size = f.seek(0, os.SEEK_END)
+                    raise BagError(
+                        f"an MCAP file truncated or damaged before the end of its first record "
+                        f"({st.reason}; {size} bytes)",
+                        path=path,
+                    ) from err
                 raise BagError(f"not an MCAP file ({st.reason})", path=path) from err
         else:
             st.complete = True

@@ -102,13 +102,15 @@ REPLAY_DEFAULTS_KEY = "defaults_scenario_yaml"
 bag ran with (read for scoring; never a `scenario` a closed loop would re-run)."""
 
 
-def _scenario_from_metadata(meta: dict[str, dict[str, str]], path: Path) -> Scenario:
+def _scenario_from_metadata(meta: dict[str, dict[str, str]], path: Path, damage: str | None) -> Scenario:
     entry = meta.get("scenario")
     if entry and "yaml" in entry:
         return scenario_from_yaml(entry["yaml"], source=f"{path} (metadata 'scenario')")
     defaults = meta.get("replay", {}).get(REPLAY_DEFAULTS_KEY)
     if defaults is not None:  # a replay of another project's bag: the defaults its stacks ran with
         return scenario_from_yaml(defaults, source=f"{path} (metadata 'replay.{REPLAY_DEFAULTS_KEY}')")
+    if damage is not None:  # a dvnfc log cut off early, or a damaged foreign one: no telling which
+        raise BagError(f"the log is {damage}, before any 'scenario' metadata: nothing to score", path=path)
     raise BagError("not a dvnfc run log: no 'scenario' metadata with the resolved scenario", path=path)
 
 
@@ -151,7 +153,7 @@ def load_run(path: Path, *, require_worker_truth: bool = True) -> LoadedRun:
     summary = _read_summary(run_dir)
     with open_log(log) as reader:
         meta = reader.metadata()
-        sc = _scenario_from_metadata(meta, log)
+        sc = _scenario_from_metadata(meta, log, reader.damage)
         uav_ids = [u.id for u in sc.uavs]
         index = {u: i for i, u in enumerate(uav_ids)}
         gt_topics = {f"/{u}/ground_truth/pose": u for u in uav_ids}
