@@ -272,6 +272,18 @@ def test_an_mcap_cut_inside_its_first_record_says_so(tmp_path: Path, size: int) 
     )
 
 
+def test_a_field_that_does_not_unpack_is_the_end_only_at_the_end() -> None:
+    from struct import error
+
+    from dvnfc_cli.io.mcap_log import _describe
+
+    err = error("unpack requires a buffer of 8 bytes")
+    assert _describe(err, at_end=True) == "unexpected end of file"
+    assert _describe(err, at_end=False) == (
+        "a record shorter than its fields (unpack requires a buffer of 8 bytes)"
+    )
+
+
 def test_topic_type_conflict_and_use_after_close(tmp_path: Path) -> None:
     w = McapLogWriter(tmp_path / "run.mcap")
     w.write_msg("/a", 0, rm.pose_stamped_msg(0, [0, 0, 0], [0, 0, 0, 1.0]))

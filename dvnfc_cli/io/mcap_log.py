@@ -508,12 +508,15 @@ class ScanStatus:
     is before it, so damage after it (in the summary section) loses none of them."""
 
 
-def _describe(err: BaseException) -> str:
-    """One line for a reading error: a bad chunk says so, an empty message gives the class name."""
+def _describe(err: BaseException, *, at_end: bool) -> str:
+    """One line for a reading error: a bad chunk says so, an empty message gives the class name.
+    A record's fixed-size field that does not unpack is the end of the file where the reader
+    got there (`at_end`: a file cut off), else a record shorter than its fields (a damaged
+    length)."""
     if isinstance(err, EndOfFile | EOFError) and not str(err):
         return "unexpected end of file"
     if isinstance(err, struct_error) and str(err).startswith("unpack requires a buffer"):
-        return "unexpected end of file"  # a record's fixed-size field cut off
+        return "unexpected end of file" if at_end else f"a record shorter than its fields ({err})"
     text = str(err).splitlines()[0] if str(err) else type(err).__name__
     if isinstance(err, ZstdError | RuntimeError):
         return f"a compressed chunk does not decompress: {text}"
@@ -555,7 +558,7 @@ def iter_records_tolerant(path: Path, status: ScanStatus | None = None) -> Itera
                     st.data_end = True
                 yield record
         except READ_ERRORS as err:
-            st.reason = _describe(err)
+            st.reason = _describe(err, at_end=f.tell() >= os.fstat(f.fileno()).st_size)
             st.error = f"damaged or truncated after {st.records} records ({st.reason})"
             if st.records == 0:
                 f.seek(0)
