@@ -458,8 +458,13 @@ def test_not_a_log_is_a_bag_error_naming_it(tmp_path: Path) -> None:
         open_log(d)
     header_only = tmp_path / "header_only.bag"
     header_only.write_bytes(b"#ROSBAG V2.0\n\x05\x00")
-    with pytest.raises(BagError, match=rf"^{header_only}: bag header is unreadable"):
+    cut = rf"^{header_only}: the file ends inside the bag header record \(15 bytes\)$"
+    with pytest.raises(BagError, match=cut):
         open_log(header_only)
+    garbled = tmp_path / "garbled.bag"  # a header of 5 bytes that are no field, and more after it
+    garbled.write_bytes(b"#ROSBAG V2.0\n\x05\x00\x00\x00abcde" + bytes(100))
+    with pytest.raises(BagError, match=rf"^{garbled}: bag header is unreadable: "):
+        open_log(garbled)
 
 
 def test_list_log_reports_topics_and_mapping(tmp_path: Path) -> None:

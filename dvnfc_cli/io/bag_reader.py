@@ -346,6 +346,9 @@ class _Ros1ScanBackend:
             index_pos = hdr.get_uint64("index_pos")
             f.seek(read_uint32(f), os.SEEK_CUR)
         except Ros1ReaderError as err:
+            if f.tell() >= size:  # cut off, or a length that runs past the end
+                what = f"the file ends inside the bag header record ({size} bytes)"
+                raise BagError(what, path=self.path) from err
             raise BagError(f"bag header is unreadable: {err}", path=self.path) from err
         n_before = 0
         while True:
