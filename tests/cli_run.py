@@ -1,5 +1,6 @@
 """The dvnfc CLI in-process, for the command tests: `dvnfc(*args)` -> (exit code, stdout, stderr);
-`geometric_metrics(...)`: the metrics of a geometric-camera run of a scenario file."""
+`geometric_summary(...)`: the --json document of a geometric-camera run of a scenario file,
+`geometric_metrics(...)` its metrics."""
 
 from __future__ import annotations
 
@@ -20,13 +21,19 @@ def dvnfc(*args: str) -> tuple[int, str, str]:
     return result.exit_code, result.stdout, result.stderr
 
 
-def geometric_metrics(scenario: Path, out: Path, *sets: str) -> dict[str, Any]:
-    """`dvnfc simulate SCENARIO --camera geometric --images none --set ...` -> its metrics (a run
-    that misses its expectations, exit 1, counts: the caller asserts on the numbers)."""
+def geometric_summary(scenario: Path, out: Path, *sets: str) -> dict[str, Any]:
+    """`dvnfc simulate SCENARIO --camera geometric --images none --set ... --json` -> its document
+    (a run that misses its expectations, exit 1, counts: the caller asserts on the numbers)."""
     args = ["simulate", str(scenario), "--camera", "geometric", "--images", "none", "--out", str(out)]
     for s in sets:
         args += ["--set", s]
     code, stdout, stderr = dvnfc(*args, "--json")
     assert code in (0, 1), stderr
-    metrics: dict[str, Any] = json.loads(stdout)["metrics"]
+    summary: dict[str, Any] = json.loads(stdout)
+    return summary
+
+
+def geometric_metrics(scenario: Path, out: Path, *sets: str) -> dict[str, Any]:
+    """The metrics of `geometric_summary`."""
+    metrics: dict[str, Any] = geometric_summary(scenario, out, *sets)["metrics"]
     return metrics

@@ -4,23 +4,19 @@ one full turn at each of controller.search_heights_m, after climbing through the
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
+from cli_run import geometric_metrics, geometric_summary
 
-from dvnfc_cli.cli import app
 from dvnfc_cli.config import TowerConfig, TrackerConfig, UavModelConfig, WorldConfig
 from dvnfc_cli.core.flight import FlightController
 from dvnfc_cli.core.obstacles import Box, WorldGeometry, world_geometry
 from dvnfc_cli.core.search import FULL_TURN_RAD, STEEP_MARGIN_RAD, HeightSearch
 from dvnfc_cli.sim.loop import HOLD_FACING_DELAY_S
-
-runner = CliRunner()
 
 # every camera faces away from the worker at the start: nobody sees him
 AWAY = """\
@@ -60,10 +56,7 @@ def _geometric_runs(
     runs = []
     for i, value in enumerate(values):
         out = tmp_path / f"r{i}"
-        args = ["simulate", str(scn), "--camera", "geometric", "--images", "none", "--out", str(out)]
-        result = runner.invoke(app, [*args, "--set", f"{key}={value}", "--json"])
-        assert result.exit_code in (0, 1), result.stderr
-        runs.append((json.loads(result.stdout)["metrics"], _estimates(out)))
+        runs.append((geometric_metrics(scn, out, f"{key}={value}"), _estimates(out)))
     return runs
 
 
@@ -222,17 +215,13 @@ def _lone_run(tmp_path: Path, *sets: str) -> tuple[float | None, dict[str, Any],
     scn = tmp_path / "scenario.yaml"
     scn.write_text(ONE_FACING_AWAY)
     out = tmp_path / "run"
-    args = ["simulate", str(scn), "--camera", "geometric", "--images", "none", "--out", str(out), "--json"]
-    for item in sets:
-        args += ["--set", item]
-    result = runner.invoke(app, args)
-    assert result.exit_code in (0, 1), result.stderr
+    metrics = geometric_metrics(scn, out, *sets)
     est = (out / "trajectories" / "uav1_human_est.tum").read_text().splitlines()
     rows = [ln for ln in est if not ln.startswith("#")]
     first_s = float(rows[0].split()[0]) if rows else None
     tum = (out / "trajectories" / "uav1.tum").read_text().splitlines()
     poses = [[float(v) for v in ln.split()] for ln in tum if not ln.startswith("#")]
-    return first_s, json.loads(result.stdout)["metrics"], poses
+    return first_s, metrics, poses
 
 
 @pytest.mark.slow  # a 12 s closed-loop run
@@ -432,11 +421,7 @@ def test_a_uav_started_high_over_him_comes_down_and_finds_him(tmp_path: Path) ->
     camera takes him in (2 m/s: 47 m in about 24 s) and sees him."""
     scn = tmp_path / "scenario.yaml"
     scn.write_text(HIGH_START)
-    out = tmp_path / "run"
-    args = ["simulate", str(scn), "--camera", "geometric", "--images", "none", "--out", str(out), "--json"]
-    result = runner.invoke(app, args)
-    assert result.exit_code in (0, 1), result.stderr
-    summary = json.loads(result.stdout)
+    summary = geometric_summary(scn, tmp_path / "run")
     assert summary["counters"]["uav1/flight"]["search_approaches"] == 1
     assert summary["metrics"]["visibility_any"] > 0.15 and summary["metrics"]["collisions"] == 0
     assert summary["metrics"]["human_rmse_m"] < 0.35
