@@ -88,7 +88,10 @@ def score(
 def golden_check(
     scenarios: Annotated[
         list[str] | None,
-        typer.Argument(help="Scenarios to check (default: every golden under --golden-dir)."),
+        typer.Argument(
+            help="Goldens to check, by scenario name or scenario file (a file runs against the golden "
+            "of its name; default: every golden under --golden-dir)."
+        ),
     ] = None,
     golden_dir: Annotated[Path, typer.Option(help="The golden root.")] = Path("golden"),
     out: Annotated[

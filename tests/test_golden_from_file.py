@@ -89,3 +89,42 @@ def test_golden_recorded_from_a_file_is_checked_from_anywhere(
     (line,) = gone.stderr.strip().splitlines()
     assert "provenance.json" in line and "scenario_source: '../../elsewhere/gone.yaml'" in line
     assert not (tmp_path / "other" / "c2").exists()  # refused before any run
+
+
+@pytest.mark.slow  # two short runs
+def test_golden_check_of_a_file_runs_it_against_the_golden_of_its_name(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    doc = yaml.safe_load(resolve_scenario("team_of_two").read_text())
+    doc["name"] = "my_pair"
+    (tmp_path / "mine.yaml").write_text(yaml.safe_dump(doc))
+    monkeypatch.chdir(tmp_path)
+    rec = runner.invoke(
+        app, ["golden", "update", "mine.yaml", "--camera", "geometric", "--duration", "2", "--out", "u"]
+    )
+    assert rec.exit_code == 0, rec.output
+    assert (tmp_path / "golden" / "my_pair" / "provenance.json").is_file()
+    # the file as it was given to update (not only the scenario's name) finds that golden
+    same = runner.invoke(app, ["golden", "check", "mine.yaml", "--out", "c1", "--json"])
+    assert same.exit_code == 0, same.output
+    out = json.loads(same.stdout)
+    assert out["checked"] == ["my_pair"] and out["failed"] == [] and out["scenario_changed"] == []
+    # the file named is what runs: an edit of it shows against the golden
+    doc["world"]["tower"]["height_m"] = 9.0
+    (tmp_path / "mine.yaml").write_text(yaml.safe_dump(doc))
+    edited = runner.invoke(app, ["golden", "check", "./mine.yaml", "--out", "c2", "--json"])
+    ran = yaml.safe_load((tmp_path / "c2" / "my_pair" / "scenario.yaml").read_text())
+    assert ran["world"]["tower"]["height_m"] == 9.0
+    assert json.loads(edited.stdout)["scenario_changed"] == ["my_pair"]
+    # a file whose scenario has no golden, a file that is not there: one line each, exit 2
+    doc["name"] = "unrecorded"
+    (tmp_path / "other.yaml").write_text(yaml.safe_dump(doc))
+    none = runner.invoke(app, ["golden", "check", "other.yaml"])
+    assert none.exit_code == 2
+    assert none.stderr.strip().splitlines() == [
+        "dvnfc: error: no golden for 'unrecorded' (the scenario of other.yaml) under golden "
+        "(record one: dvnfc golden update other.yaml)"
+    ]
+    missing = runner.invoke(app, ["golden", "check", "gone.yaml"])
+    assert missing.exit_code == 2 and "gone.yaml: no such file" in missing.stderr
+    assert not (tmp_path / "runs").exists()  # nothing ran

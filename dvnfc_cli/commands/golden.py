@@ -4,7 +4,8 @@
 (camera mode, seed, duration, `--set` overrides; options given on the command line win, and a
 new golden defaults to the scenario's seed and duration and the rendered camera), then writes
 `golden/<scenario>/` (keeping its tolerance.yaml). `check` never writes a golden: it re-runs
-every scenario that has one (or those named) with the recorded settings, compares the run with
+every scenario that has one (or those named: a scenario file runs against the golden of its
+name) with the recorded settings, compares the run with
 the golden (dvnfc_cli.score.golden) and, on failure, writes expected / actual / difference plots
 and `golden_check.json` into that scenario's run directory.
 
@@ -251,25 +252,36 @@ def update_warnings(done: Sequence[dict[str, Any]]) -> list[str]:
     return out
 
 
-def _goldens_to_check(scenarios: Sequence[str], golden_root: Path) -> list[Path]:
+def _looks_like_file(arg: str) -> bool:
+    return "/" in arg or Path(arg).suffix in (".yaml", ".yml") or Path(arg).is_file()
+
+
+def _goldens_to_check(scenarios: Sequence[str], golden_root: Path) -> list[tuple[Path, str | None]]:
+    """(golden directory, the scenario file to run or None) of each SCENARIO: a golden's name
+    (its recorded source runs), or a scenario file, which runs against the golden of its name
+    (as `golden update FILE` wrote it); with none, every golden under `golden_root`."""
     where = "" if golden_root == DEFAULT_GOLDEN_ROOT else f" --golden-dir {shlex.quote(str(golden_root))}"
     if scenarios:
-        dirs = []
+        planned: list[tuple[Path, str | None]] = []
         for s in scenarios:
-            d = golden_root / s
+            d, source = golden_root / s, None
+            if not g.is_golden_dir(d) and _looks_like_file(s):
+                name, source = _scenario_name(s)  # a file that does not load is its own error
+                d = golden_root / name
             if not g.is_golden_dir(d):
+                what = repr(s) if source is None else f"{d.name!r} (the scenario of {s})"
                 raise InputError(
-                    f"no golden for {s!r} under {golden_root} (record one: "
+                    f"no golden for {what} under {golden_root} (record one: "
                     f"dvnfc golden update {shlex.quote(s)}{where})"
                 )
-            dirs.append(d)
-        return dirs
+            planned.append((d, source))
+        return planned
     dirs = g.list_goldens(golden_root)
     if not dirs:
         raise InputError(
             f"no golden directories under {golden_root} (record one: dvnfc golden update SCENARIO{where})"
         )
-    return dirs
+    return [(d, None) for d in dirs]
 
 
 def _validate_run_settings(st: GoldenSettings, extra: Sequence[str]) -> None:
@@ -287,12 +299,16 @@ def _validate_run_settings(st: GoldenSettings, extra: Sequence[str]) -> None:
     )
 
 
-def _check_plan(gdir: Path, extra: Sequence[str]) -> tuple[Path, str, GoldenSettings, g.Golden]:
-    """(golden dir, scenario name, run settings, the golden read and validated) of one check."""
+def _check_plan(
+    gdir: Path, source: str | None, extra: Sequence[str]
+) -> tuple[Path, str, GoldenSettings, g.Golden]:
+    """(golden dir, scenario name, run settings, the golden read and validated) of one check;
+    `source` is the scenario file the user named, None for the golden's own."""
     name = g.scenario_of_golden(gdir)
-    # the file it was recorded from if there is one (a corpus scenario of the same name may
-    # differ), else the corpus scenario of its name
-    source = _recorded_source(_recorded(gdir), gdir, name)
+    if source is None:
+        # the file it was recorded from if there is one (a corpus scenario of the same name may
+        # differ), else the corpus scenario of its name
+        source = _recorded_source(_recorded(gdir), gdir, name)
     st = settings_for(source, gdir)
     _validate_run_settings(st, extra)
     return gdir, name, st, g.load_golden(gdir)
@@ -312,8 +328,8 @@ def check_goldens(
     `extra_overrides` (`--set`) are applied on top of the recorded ones: a way to ask "would this
     change pass the goldens?" without editing a scenario.
     """
-    dirs = _goldens_to_check(scenarios, golden_root)
-    planned = [_check_plan(gdir, extra_overrides) for gdir in dirs]  # every input before the first run
+    # every input before the first run
+    planned = [_check_plan(d, src, extra_overrides) for d, src in _goldens_to_check(scenarios, golden_root)]
     out_root = out_root if out_root is not None else Path("runs") / f"golden-check-{_stamp()}"
     checked: list[str] = []
     failed: list[dict[str, Any]] = []
