@@ -116,6 +116,12 @@ def test_golden_check_of_a_file_runs_it_against_the_golden_of_its_name(
     ran = yaml.safe_load((tmp_path / "c2" / "my_pair" / "scenario.yaml").read_text())
     assert ran["world"]["tower"]["height_m"] == 9.0
     assert json.loads(edited.stdout)["scenario_changed"] == ["my_pair"]
+    # a corpus file (./scenarios) by its stem, its scenario named otherwise: the golden of its name
+    (tmp_path / "scenarios").mkdir()
+    (tmp_path / "scenarios" / "pair_file.yaml").write_text((tmp_path / "mine.yaml").read_text())
+    by_stem = runner.invoke(app, ["golden", "check", "pair_file", "--out", "c3", "--json"])
+    assert by_stem.exit_code == 0, by_stem.output
+    assert json.loads(by_stem.stdout)["checked"] == ["my_pair"]
     # a file whose scenario has no golden, a file that is not there: one line each, exit 2
     doc["name"] = "unrecorded"
     (tmp_path / "other.yaml").write_text(yaml.safe_dump(doc))

@@ -18,6 +18,7 @@ gives one error line.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import math
@@ -268,6 +269,9 @@ def _goldens_to_check(scenarios: Sequence[str], golden_root: Path) -> list[tuple
             if not g.is_golden_dir(d) and _looks_like_file(s):
                 name, source = _scenario_name(s)  # a file that does not load is its own error
                 d = golden_root / name
+            elif not g.is_golden_dir(d):  # a corpus file's stem, its scenario named otherwise
+                with contextlib.suppress(InputError):
+                    d = golden_root / _scenario_name(s)[0]
             if not g.is_golden_dir(d):
                 what = repr(s) if source is None else f"{d.name!r} (the scenario of {s})"
                 raise InputError(
