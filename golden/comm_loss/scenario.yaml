@@ -40,6 +40,8 @@ detector:
   body_half_depth_m: 0.12
   max_candidates: 3
   same_object_m: 1.0
+  max_area_m2: 1.2
+  depth_jump_ratio: 0.15
 kalman:
   accel_sigma_mps2: 1.5
   init_vel_sigma_mps: 1.0
@@ -47,6 +49,7 @@ kalman:
   gate_nis: 16.27
   gate_floor_sigma_m: 0.3
   gate_timeout_s: 1.0
+  odometry_in_measurement: true
 fusion:
   enabled: true
   comm_rate_hz: 30.0
@@ -94,12 +97,15 @@ controller:
   los_margin_m: 0.2
   los_trim_m: 1.0
   lead_s: 0.5
+  restart_error_m: 1.0
   viewer_timeout_s: null
   link_loss_s: 1.0
   search_yaw_rate_dps: 30.0
   search_heights_m: [0.0, 3.0, 6.0]
+  search_approach_m: 12.0
   avoid_radius_m: 2.0
   avoid_horizon_s: 2.0
+  avoid_worker_radius_m: 2.5
   plan_transit: true
 tracker:
   rate_hz: 100.0
