@@ -1376,6 +1376,13 @@ def list_scenarios(dirs: Sequence[Path | str] | None = None) -> list[ScenarioInf
     return [_peek_info(p) for p in _scenario_files(dirs)]
 
 
+def names_a_file(arg: str | Path) -> bool:
+    """Whether a scenario argument is a file path (a separator, a .yaml/.yml suffix, or something
+    there), not a corpus name: `resolve_scenario` takes it as the file, never a corpus scenario."""
+    text, path = str(arg), Path(arg)
+    return "/" in text or "\\" in text or path.suffix in (".yaml", ".yml") or path.exists()
+
+
 def resolve_scenario(arg: str | Path | None, *, dirs: Sequence[Path | str] | None = None) -> Path:
     """None -> the default scenario; an existing path -> itself; a bare name -> that file of the corpus."""
     if arg is None:
@@ -1384,8 +1391,7 @@ def resolve_scenario(arg: str | Path | None, *, dirs: Sequence[Path | str] | Non
     if path.is_file():
         return path
     text = str(arg)
-    looks_like_path = "/" in text or "\\" in text or path.suffix in (".yaml", ".yml") or path.exists()
-    if looks_like_path:
+    if names_a_file(arg):
         if path.is_dir():
             raise ScenarioError("is a directory, not a scenario file", file=text)
         if path.exists():  # a FIFO, a device such as /dev/null

@@ -113,6 +113,7 @@ def test_golden_check_of_a_file_runs_it_against_the_golden_of_its_name(
     doc["world"]["tower"]["height_m"] = 9.0
     (tmp_path / "mine.yaml").write_text(yaml.safe_dump(doc))
     edited = runner.invoke(app, ["golden", "check", "./mine.yaml", "--out", "c2", "--json"])
+    assert edited.exit_code in (0, 1), edited.output  # ran: within the tolerances or not
     ran = yaml.safe_load((tmp_path / "c2" / "my_pair" / "scenario.yaml").read_text())
     assert ran["world"]["tower"]["height_m"] == 9.0
     assert json.loads(edited.stdout)["scenario_changed"] == ["my_pair"]
@@ -122,6 +123,10 @@ def test_golden_check_of_a_file_runs_it_against_the_golden_of_its_name(
     by_stem = runner.invoke(app, ["golden", "check", "pair_file", "--out", "c3", "--json"])
     assert by_stem.exit_code == 0, by_stem.output
     assert json.loads(by_stem.stdout)["checked"] == ["my_pair"]
+    # the golden's directory itself
+    by_dir = runner.invoke(app, ["golden", "check", "golden/my_pair", "--out", "c4", "--json"])
+    assert by_dir.exit_code == 0, by_dir.output
+    assert json.loads(by_dir.stdout)["checked"] == ["my_pair"]
     # a file whose scenario has no golden, a file that is not there: one line each, exit 2
     doc["name"] = "unrecorded"
     (tmp_path / "other.yaml").write_text(yaml.safe_dump(doc))

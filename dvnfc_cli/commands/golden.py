@@ -32,7 +32,7 @@ from typing import Any
 
 from dvnfc_cli.errors import InputError, Interrupted, Stopped, stop_word
 from dvnfc_cli.io import atomic
-from dvnfc_cli.scenario import load_scenario, resolve_scenario
+from dvnfc_cli.scenario import load_scenario, names_a_file, resolve_scenario
 from dvnfc_cli.score import golden as g
 from dvnfc_cli.signals import runs_in_sequence
 
@@ -253,20 +253,18 @@ def update_warnings(done: Sequence[dict[str, Any]]) -> list[str]:
     return out
 
 
-def _looks_like_file(arg: str) -> bool:
-    return "/" in arg or Path(arg).suffix in (".yaml", ".yml") or Path(arg).is_file()
-
-
 def _goldens_to_check(scenarios: Sequence[str], golden_root: Path) -> list[tuple[Path, str | None]]:
-    """(golden directory, the scenario file to run or None) of each SCENARIO: a golden's name
-    (its recorded source runs), or a scenario file, which runs against the golden of its name
-    (as `golden update FILE` wrote it); with none, every golden under `golden_root`."""
+    """(golden directory, the scenario file to run or None) of each SCENARIO: a golden's name or
+    its directory (its recorded source runs), or a scenario file, which runs against the golden
+    of its name (as `golden update FILE` wrote it); with none, every golden under `golden_root`."""
     where = "" if golden_root == DEFAULT_GOLDEN_ROOT else f" --golden-dir {shlex.quote(str(golden_root))}"
     if scenarios:
         planned: list[tuple[Path, str | None]] = []
         for s in scenarios:
             d, source = golden_root / s, None
-            if not g.is_golden_dir(d) and _looks_like_file(s):
+            if not g.is_golden_dir(d) and g.is_golden_dir(Path(s)):  # the golden directory itself
+                d = Path(s)
+            elif not g.is_golden_dir(d) and names_a_file(s):
                 name, source = _scenario_name(s)  # a file that does not load is its own error
                 d = golden_root / name
             elif not g.is_golden_dir(d):  # a corpus file's stem, its scenario named otherwise
