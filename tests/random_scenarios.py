@@ -124,6 +124,21 @@ def _clear_of_way(c: list[float], half: list[float], path: list[dict[str, Any]],
     return True
 
 
+def _worker_clear_of_walls(sc: dict[str, Any]) -> bool:
+    """Does the worker's way keep out of the scenario's boxes, as a scenario file must (the
+    scenario loader's rule, human.path through world.obstacles, is asked)?"""
+    from dvnfc_cli.errors import InputError
+    from dvnfc_cli.scenario import scenario_from_dict
+
+    try:
+        scenario_from_dict(sc)
+    except InputError as err:
+        if "runs through world.obstacles" in str(err) or "start is in world.obstacles" in str(err):
+            return False
+        raise
+    return True
+
+
 def crowded_scenario(index: int) -> dict[str, Any]:
     """A crowded search (see the module's docstring) of one index, 35 s."""
     r = random.Random(50_000 + index)
@@ -160,6 +175,8 @@ def crowded_scenario(index: int) -> dict[str, Any]:
         half = [0.3, 4.0, 4.0] if along_x else [4.0, 0.3, 4.0]
         centre = [round((cx + hx) / 2.0, 2), round((cy + hy) / 2.0, 2), 4.0]
         sc["world"] = {"obstacles": [{"center_m": centre, "half_size_m": half}]}
+        if not _worker_clear_of_walls(sc):  # his way runs through it: no wall (index 69 did)
+            del sc["world"]
     if r.random() < 0.3:
         sc["controller"] = {"standoff_m": round(r.uniform(3.0, 7.0), 1)}
     return sc
