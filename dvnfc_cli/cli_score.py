@@ -89,8 +89,8 @@ def golden_check(
     scenarios: Annotated[
         list[str] | None,
         typer.Argument(
-            help="Goldens to check, by scenario name or scenario file (a file runs against the golden "
-            "of its name; default: every golden under --golden-dir)."
+            help="Goldens to check: a golden's name or directory, or a scenario file (it runs against "
+            "the golden of its name); default: every golden under --golden-dir."
         ),
     ] = None,
     golden_dir: Annotated[Path, typer.Option(help="The golden root.")] = Path("golden"),

@@ -253,23 +253,32 @@ def update_warnings(done: Sequence[dict[str, Any]]) -> list[str]:
     return out
 
 
+def _golden_named(s: str, golden_root: Path) -> tuple[Path, str | None]:
+    """(golden directory it may be, the scenario file to run or None) of one SCENARIO: a golden's
+    name or its directory (its recorded source runs), a scenario file (it runs, against the golden
+    of its scenario's name, as `golden update FILE` wrote it) or a corpus file's stem (the golden
+    of its scenario's name). The directory is not checked here."""
+    d = golden_root / s
+    if g.is_golden_dir(d):
+        return d, None
+    if g.is_golden_dir(Path(s)):  # the golden directory itself
+        return Path(s), None
+    if names_a_file(s):
+        name, source = _scenario_name(s)  # a file that does not load is its own error
+        return golden_root / name, source
+    with contextlib.suppress(InputError):  # a corpus file's stem, its scenario named otherwise
+        return golden_root / _scenario_name(s)[0], None
+    return d, None
+
+
 def _goldens_to_check(scenarios: Sequence[str], golden_root: Path) -> list[tuple[Path, str | None]]:
-    """(golden directory, the scenario file to run or None) of each SCENARIO: a golden's name or
-    its directory (its recorded source runs), or a scenario file, which runs against the golden
-    of its name (as `golden update FILE` wrote it); with none, every golden under `golden_root`."""
+    """(golden directory, the scenario file to run or None) of each SCENARIO (`_golden_named`);
+    with none, every golden under `golden_root`."""
     where = "" if golden_root == DEFAULT_GOLDEN_ROOT else f" --golden-dir {shlex.quote(str(golden_root))}"
     if scenarios:
         planned: list[tuple[Path, str | None]] = []
         for s in scenarios:
-            d, source = golden_root / s, None
-            if not g.is_golden_dir(d) and g.is_golden_dir(Path(s)):  # the golden directory itself
-                d = Path(s)
-            elif not g.is_golden_dir(d) and names_a_file(s):
-                name, source = _scenario_name(s)  # a file that does not load is its own error
-                d = golden_root / name
-            elif not g.is_golden_dir(d):  # a corpus file's stem, its scenario named otherwise
-                with contextlib.suppress(InputError):
-                    d = golden_root / _scenario_name(s)[0]
+            d, source = _golden_named(s, golden_root)
             if not g.is_golden_dir(d):
                 what = repr(s) if source is None else f"{d.name!r} (the scenario of {s})"
                 raise InputError(
