@@ -182,3 +182,72 @@ def test_real_camera_frames_cardboard_is_not_the_worker(tmp_path: Path) -> None:
     r = only(detect_images([tmp_path / "pasted.png"]).results)
     assert r["bbox_px"] == [500, 300, 100, 300]
     assert r["centroid_px"] == pytest.approx([549.5, 449.5], abs=0.05)
+
+
+def test_annotate_never_overwrites_another_input(tmp_path: Path) -> None:
+    """`detect other/a.png mine --annotate mine`: other's copy would be named mine/a.png, an input
+    of the same call; it was written over it, and mine/a.png was then read back as other's."""
+    (tmp_path / "other").mkdir()
+    (tmp_path / "mine").mkdir()
+    small = np.full((120, 160, 3), SKY_BGR, np.uint8)
+    small[10:50, 10:50] = ORANGE_BGR
+    assert cv2.imwrite(str(tmp_path / "other" / "a.png"), small)
+    assert cv2.imwrite(str(tmp_path / "mine" / "a.png"), scene())
+    before = (tmp_path / "mine" / "a.png").read_bytes()
+    report = detect_images([tmp_path / "other" / "a.png", tmp_path / "mine"], annotate_dir=tmp_path / "mine")
+    assert (tmp_path / "mine" / "a.png").read_bytes() == before
+    assert [r["bbox_px"] for r in report.results] == [[10, 10, 40, 40], [100, 60, 40, 120]]
+    written = [Path(str(r["annotated"])) for r in report.results]
+    assert all(p.parent == tmp_path / "mine" and p.name != "a.png" and p.is_file() for p in written)
+
+
+@pytest.mark.parametrize("suffix", [".pgm", ".pbm"])
+def test_annotate_of_a_grey_format_is_a_colour_png(tmp_path: Path, suffix: str) -> None:
+    """OpenCV writes no colour image as PGM or PBM: the copy was refused (exit 2)."""
+    grey = np.full((120, 160), 255 if suffix == ".pbm" else 90, np.uint8)
+    assert cv2.imwrite(str(tmp_path / f"frame{suffix}"), grey)
+    report = detect_images([tmp_path / f"frame{suffix}"], profile="gray", annotate_dir=tmp_path / "ann")
+    assert report.errors == []
+    annotated = Path(str(only(report.results)["annotated"]))
+    assert annotated.name == f"frame{suffix}.png"
+    assert cv2.imread(str(annotated), cv2.IMREAD_UNCHANGED).shape == (120, 160, 3)
+
+
+def test_gif_transparency_is_blended_out(tmp_path: Path) -> None:
+    """A GIF whose transparent palette entry is orange (entry 0, which OpenCV's colour decode
+    shows there): the invisible block is not the worker."""
+    pil = pytest.importorskip("PIL.Image")
+    index = np.ones((240, 320), np.uint8)  # entry 1: sky
+    index[60:180, 100:140] = 2  # entry 2: the worker's orange
+    index[20:200, 200:300] = 0  # entry 0: orange too, transparent
+    gif = pil.fromarray(index, "P")
+    gif.putpalette([255, 111, 0, *SKY_BGR[::-1], *ORANGE_BGR[::-1]])
+    gif.save(tmp_path / "w.gif", transparency=0)
+    assert tuple(cv2.imread(str(tmp_path / "w.gif"))[100, 250]) == (0, 111, 255)  # orange, decoded
+    assert only(detect_images([tmp_path / "w.gif"]).results)["bbox_px"] == [100, 60, 40, 120]
+
+
+def test_alpha_of_a_symmetric_picture_follows_the_exif_orientation(tmp_path: Path) -> None:
+    """Flat orange whose shape is only in its alpha: every turn of the colour matches the colour
+    decode, so the turn came out as none; EXIF says which (6: shown turned 90 degrees clockwise)."""
+    pil = pytest.importorskip("PIL.Image")
+    stored = np.zeros((200, 200, 4), np.uint8)
+    stored[:, :, :3] = (255, 110, 0)
+    stored[20:180, 30:70, 3] = 255  # a vertical bar as stored, horizontal as shown
+    exif = pil.Exif()
+    exif[0x0112] = 6
+    pil.fromarray(stored, "RGBA").save(tmp_path / "bar.png", exif=exif.tobytes())
+    shown = np.rot90(stored[:, :, 3], -1)
+    ys, xs = np.nonzero(shown)
+    r = only(detect_images([tmp_path / "bar.png"]).results)
+    assert r["bbox_px"] == [int(xs.min()), int(ys.min()), 160, 40]
+
+
+def test_a_pipe_in_a_directory_is_an_error_line(tmp_path: Path) -> None:
+    import os
+
+    assert cv2.imwrite(str(tmp_path / "a.png"), scene())
+    os.mkfifo(tmp_path / "b.png")
+    report = detect_images([tmp_path])
+    assert report.errors == [f"{tmp_path / 'b.png'}: not a regular file (a device, pipe or socket)"]
+    assert [r["found"] for r in report.results] == [True, False]

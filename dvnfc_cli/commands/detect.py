@@ -5,13 +5,16 @@ pgm, ppm, pnm, gif; not recursive, sorted by name; hidden files such as macOS's 
 are skipped; a broken symbolic link with such a name is an error). A file that cannot be read
 or decoded is reported in `errors` (one line naming it) and the others are still processed:
 the JSON list holds every image, a bad one as `found: false` with an `error` field holding its
-line, and the command exits 2 when any input was bad. Pixels that an alpha channel (PNG, WebP, TIFF) makes
-transparent are blended onto black first, so what is invisible in the picture is not detected.
+line, and the command exits 2 when any input was bad. Pixels that an alpha channel (PNG, WebP,
+TIFF, GIF) makes transparent are blended onto black first, so what is invisible in the picture
+is not detected; the alpha is turned by the image's EXIF orientation as its colour is.
 With `annotate_dir`, each image is written there under its own file name with the blob's
 contour (green), bounding box (blue) and centroid (red) drawn; two inputs with the same name
-get `name-2.ext`, `name-3.ext`, ... instead of overwriting, a name OpenCV cannot encode
-(no or an unknown suffix) gets `.png` appended, and an input is never overwritten by its own
-annotated copy (`--annotate` naming the input's directory: an error line for that image).
+get `name-2.ext`, `name-3.ext`, ... instead of overwriting, and so does a copy whose name is
+another input of the same call (`detect other/a.png mine --annotate mine` leaves `mine/a.png`
+alone). A name OpenCV cannot encode in colour (no or an unknown suffix, .pgm, .pbm) gets `.png`
+appended, and an input is never overwritten by its own annotated copy (`--annotate` naming the
+input's directory: an error line for that image).
 
 Options are checked before anything else (`--open-px` / `--close-px` in [0, MAX_MORPH_PX] =
 255 px, `--min-area-px` >= 0), then the inputs; the detector is built only when there is an
@@ -22,9 +25,11 @@ of that file's one error line, or, when the image still decodes (a damaged JPEG 
 
 from __future__ import annotations
 
+import io
 import os
 import sys
-from collections.abc import Callable, Sequence
+import warnings
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -61,6 +66,9 @@ IMAGE_SUFFIXES = frozenset(
 )
 _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 _TIFF_MAGICS = (b"II*\x00", b"MM\x00*")
+_GIF_MAGICS = (b"GIF87a", b"GIF89a")
+_GRAY_ONLY_SUFFIXES = frozenset({".pbm", ".pgm"})
+"""Suffixes whose formats hold no colour: an annotated copy of such an input gets `.png` appended."""
 
 
 @dataclass(frozen=True)
@@ -114,6 +122,8 @@ def _expand_one(path: Path) -> list[tuple[Path | None, str | None]]:
                 out.append((c, None))
             elif _broken_link(c):
                 out.append((c, f"{c}: broken symbolic link"))
+            elif not c.is_dir():  # a pipe, device or socket with an image's name
+                out.append((c, f"{c}: not a regular file (a device, pipe or socket)"))
         except OSError as err:
             out.append((c, f"{c}: cannot read: {err.strerror or err}"))
     if not out:
@@ -127,7 +137,7 @@ def _broken_link(path: Path) -> bool:
 
 def _may_have_alpha(data: NDArray[np.uint8]) -> bool:
     """Whether the encoded image can carry transparency: a PNG with an alpha colour type (4, 6)
-    or a tRNS chunk, any WebP or TIFF. Other formats (JPEG, BMP, ...) are decoded once."""
+    or a tRNS chunk, any WebP, TIFF or GIF. Other formats (JPEG, BMP, ...) are decoded once."""
     head = data[:16].tobytes()
     if head.startswith(_PNG_MAGIC):
         if data.size > 25 and int(data[25]) in (4, 6):
@@ -135,13 +145,18 @@ def _may_have_alpha(data: NDArray[np.uint8]) -> bool:
         raw = data.tobytes()
         idat = raw.find(b"IDAT")
         return raw.find(b"tRNS", 0, idat if idat >= 0 else len(raw)) >= 0
-    return (head[:4] == b"RIFF" and head[8:12] == b"WEBP") or head[:4] in _TIFF_MAGICS
+    return (
+        (head[:4] == b"RIFF" and head[8:12] == b"WEBP") or head[:4] in _TIFF_MAGICS or head[:6] in _GIF_MAGICS
+    )
 
 
-def _oriented_alpha(raw: NDArray[Any], image: NDArray[np.uint8]) -> NDArray[np.float32] | None:
-    """The alpha channel of the unchanged decode `raw` (H x W x 4) as 0..1, turned the way the
-    colour decode `image` was (IMREAD_COLOR applies the EXIF orientation, IMREAD_UNCHANGED does
-    not); None when it is fully opaque or no turn of the colour channels matches `image`."""
+def _oriented_alpha(
+    raw: NDArray[Any], image: NDArray[np.uint8], data: NDArray[np.uint8]
+) -> NDArray[np.float32] | None:
+    """The alpha channel of the unchanged decode `raw` (H x W x 4) of the file's bytes `data` as
+    0..1, turned the way the colour decode `image` was (IMREAD_COLOR applies the EXIF
+    orientation, IMREAD_UNCHANGED does not); None when it is fully opaque or no turn of the
+    colour channels matches `image`."""
     if raw.dtype == np.uint8:
         full, colour = 255.0, raw[:, :, :3]
     elif raw.dtype == np.uint16:
@@ -151,21 +166,45 @@ def _oriented_alpha(raw: NDArray[Any], image: NDArray[np.uint8]) -> NDArray[np.f
     alpha = raw[:, :, 3]
     if int(alpha.min()) == int(full):
         return None
-    turns: tuple[Callable[[NDArray[Any]], NDArray[Any]], ...] = (
-        lambda a: a,
-        lambda a: np.rot90(a, -1),
-        lambda a: np.rot90(a, 2),
-        lambda a: np.rot90(a, 1),
-        lambda a: a[:, ::-1],
-        lambda a: a[::-1],
-        lambda a: np.swapaxes(a, 0, 1),
-        lambda a: np.rot90(a, 2).swapaxes(0, 1),
-    )
-    for turn in turns:
-        c = turn(colour)
+    # EXIF's turn first: a picture that looks the same turned (a symmetric one) matches every
+    # turn, and only its alpha tells them apart
+    first = _EXIF_TURN.get(_exif_orientation(data), 0)
+    for i in (first, *(j for j in range(len(_TURNS)) if j != first)):
+        c = _TURNS[i](colour)
         if c.shape == image.shape and int(np.abs(c.astype(np.int16) - image).max(initial=0)) <= 1:
-            return (turn(alpha).astype(np.float32) / np.float32(full)).astype(np.float32)
+            return (_TURNS[i](alpha).astype(np.float32) / np.float32(full)).astype(np.float32)
     return None
+
+
+_TURNS: tuple[Callable[[NDArray[Any]], NDArray[Any]], ...] = (
+    lambda a: a,
+    lambda a: np.rot90(a, -1),
+    lambda a: np.rot90(a, 2),
+    lambda a: np.rot90(a, 1),
+    lambda a: a[:, ::-1],
+    lambda a: a[::-1],
+    lambda a: np.swapaxes(a, 0, 1),
+    lambda a: np.rot90(a, 2).swapaxes(0, 1),
+)
+"""The eight ways a decoder may have turned the stored pixels to show them (EXIF orientations)."""
+_EXIF_TURN = {1: 0, 6: 1, 3: 2, 8: 3, 2: 4, 4: 5, 5: 6, 7: 7}
+"""EXIF orientation tag value -> index into _TURNS of the turn it asks for."""
+
+
+def _exif_orientation(data: NDArray[np.uint8]) -> int:
+    """The EXIF orientation (1..8) the encoded image states, 1 when it states none or cannot be
+    read. Pillow (matplotlib's dependency) reads EXIF from PNG, WebP, TIFF and JPEG alike,
+    without decoding the pixels."""
+    from PIL import Image
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a decompression-bomb warning: the pixels are not read
+            with Image.open(io.BytesIO(data.tobytes())) as im:
+                value = im.getexif().get(0x0112)
+    except Exception:  # Pillow raises many kinds on a file OpenCV reads; then no orientation is known
+        return 1
+    return value if isinstance(value, int) and 1 <= value <= 8 else 1
 
 
 def _max_image_pixels() -> int:
@@ -227,7 +266,7 @@ def read_image_bgr(path: Path, on_warning: Callable[[str], None] | None = None) 
         except cv2.error:
             raw = None
         if raw is not None and raw.ndim == 3 and raw.shape[2] == 4:
-            alpha = _oriented_alpha(raw, out)
+            alpha = _oriented_alpha(raw, out, data)
             if alpha is not None:  # blend onto black: transparent pixels are not the worker
                 out = np.rint(out.astype(np.float32) * alpha[:, :, None]).astype(np.uint8)
     return out
@@ -343,6 +382,8 @@ def detect_images(
         if path is not None:  # an image (not a directory without any): listed, with its error
             results.append(failed_result(str(path), line))
 
+    inputs_seen = _file_ids(path for path, failed in items if failed is None and path is not None)
+    """The input files, as (device, inode): no annotated copy is written over one of them."""
     detector: Detector | None = None  # built for the first image there is
     used_names: set[str] = set()
     stopped: KeyboardInterrupt | None = None
@@ -374,8 +415,10 @@ def detect_images(
             if len(warnings) > complaints:  # decoded, though damaged: the blob may be the damage's
                 result["warning"] = warnings[-1]
             if annotate_dir is not None:
-                name = path.name if _has_image_writer(path.suffix) else f"{path.name}.png"
+                name = path.name if _has_colour_writer(path.suffix) else f"{path.name}.png"
                 target = _unique_target(annotate_dir, name, used_names)
+                while target != path and _is_one_of(target, inputs_seen):  # another input of this call
+                    target = _unique_target(annotate_dir, name, used_names)
                 error = _write_annotated(target, path, annotate(image, blob))
                 if error is not None:
                     errors.append(error)
@@ -415,10 +458,37 @@ def _write_annotated(target: Path, source: Path, image: NDArray[np.uint8]) -> st
     return None
 
 
-def _has_image_writer(suffix: str) -> bool:
-    """Can OpenCV encode an image by this file suffix? Only the suffix goes to OpenCV, and only
-    an ASCII one: a file name that is not valid UTF-8 (held as surrogate escapes) crashed it."""
-    return suffix.isascii() and len(suffix) > 1 and bool(cv2.haveImageWriter(f"x{suffix}"))
+def _has_colour_writer(suffix: str) -> bool:
+    """Can OpenCV encode a colour image by this file suffix (not PGM or PBM, which are grey or
+    black and white)? Only the suffix goes to OpenCV, and only an ASCII one: a file name that is
+    not valid UTF-8 (held as surrogate escapes) crashed it."""
+    return (
+        suffix.isascii()
+        and len(suffix) > 1
+        and suffix.lower() not in _GRAY_ONLY_SUFFIXES
+        and bool(cv2.haveImageWriter(f"x{suffix}"))
+    )
+
+
+def _file_ids(paths: Iterable[Path]) -> set[tuple[int, int]]:
+    """(device, inode) of each file that can be looked at."""
+    ids = set()
+    for p in paths:
+        try:
+            st = p.stat()
+        except OSError:
+            continue
+        ids.add((st.st_dev, st.st_ino))
+    return ids
+
+
+def _is_one_of(path: Path, ids: set[tuple[int, int]]) -> bool:
+    """Is `path` an existing file among `ids` (a hard or symbolic link to one counts)?"""
+    try:
+        st = path.stat()
+    except OSError:
+        return False
+    return (st.st_dev, st.st_ino) in ids
 
 
 def _unique_target(directory: Path, name: str, used: set[str]) -> Path:
