@@ -318,6 +318,8 @@ class Replayer:
         }
         load_kernels()  # compiled kernels now (a first run compiles them), not in the first step
         self.counters = ReplayCounters()
+        self.consumed_ns: tuple[int, int] | None = None
+        """Log times of the first and the latest message read so far (None before any)."""
         self._pending = {u: _Pending() for u in self.uav_ids}
         self._heard: dict[str, deque[TeammateMessage]] = {u: deque(maxlen=HEARD_KEPT) for u in self.uav_ids}
         """Each UAV's teammates' messages since its last step (the step's `teammates`)."""
@@ -347,8 +349,8 @@ class Replayer:
         rng = self.reader.time_range_ns()
         t0 = rng[0] if rng is not None else 0
         # --from/--to are seconds from the start of the log (dvnfc logs start at 0)
-        self.start_ns = None if from_s is None else t0 + round(from_s * 1e9)
-        self.stop_ns = None if to_s is None else t0 + round(to_s * 1e9)
+        self.start_ns = None if from_s is None else t0 + _ns(from_s)
+        self.stop_ns = None if to_s is None else t0 + _ns(to_s)
         if self.start_ns is not None and rng is not None and self.start_ns > rng[1]:
             raise InputError(
                 f"--from {from_s:g} s is past the end of the log ({(rng[1] - t0) * 1e-9:.3f} s long)",
@@ -434,6 +436,14 @@ class Replayer:
                 "frames go through the detector only (blobs, nothing placed in the world); name one "
                 f"in --topics MAP.yaml as uavs.{uid}.odom (a topic, or tf:PARENT->CHILD)"
             )
+        for uid in self.uav_ids:
+            u = self.streams.uavs[uid]
+            if u.topic("image") is not None and u.get("depth") is None:
+                self.stream_warnings.append(
+                    f"{self.path}: {uid}: no depth stream for its camera ({u.topic('image')}): its "
+                    "blobs are found but not placed in the world (no detections, estimates or "
+                    f"desired poses); name one in --topics MAP.yaml as uavs.{uid}.depth"
+                )
         if ticks:  # a log of camera ticks: a UAV's inputs are its images, or its recorded detections
             for uid in self.uav_ids:
                 u = self.streams.uavs[uid]
@@ -658,6 +668,8 @@ class Replayer:
                 self._warn(item.topic, item.t_ns, item.text)
                 continue
             topic, _msgtype, t_ns, msg = item
+            first = self.consumed_ns[0] if self.consumed_ns is not None else t_ns
+            self.consumed_ns = (min(first, t_ns), t_ns)
             for text in complaints:  # the image decoded: it is used, and what was wrong is said
                 self._warn(topic, t_ns, f"{topic} at t={t_ns} ns: {text}")
             if self.comms is not None:  # teammates' messages due by now, before this input
@@ -1175,3 +1187,14 @@ def replay_topics_for_copy(reader: LogReader) -> Sequence[str]:
         kept.add(rosmsg.TF_TOPIC)  # not /tf_static: the replay writes its own (the mounts it used)
     keep = [n for n in names if n.endswith("/ground_truth/pose") or n in kept]
     return sorted(keep)
+
+
+_MAX_OFFSET_S = 1e9
+"""--from/--to beyond this (31 years) mean "past the end of any log": held there, so that their
+nanoseconds fit the readers' 64-bit integers (1e12 s made a healthy sqlite3 bag look corrupt,
+1e308 s overflowed)."""
+
+
+def _ns(offset_s: float) -> int:
+    """Nanoseconds of a --from/--to offset (seconds from the log's start), at most _MAX_OFFSET_S."""
+    return round(min(offset_s, _MAX_OFFSET_S) * 1e9)

@@ -203,6 +203,36 @@ def test_poses_without_a_camera_are_said_and_replayed(tmp_path: Path) -> None:
     assert "the replay feeds the stacks odometry only" in result.stderr
     assert summary["counters"]["odometry"] == N and summary["metrics"]["steps"] == 0 and lines == []
     assert np.loadtxt(tmp_path / "o" / "trajectories" / "uav1.tum").shape == (N, 8)
+    # what was replayed is the odometry's span (it said 0.0 s with no stack step)
+    assert summary["duration_s"] == pytest.approx((N - 1) * DT / 1e9, abs=1e-9)
+
+
+def test_a_camera_without_depth_is_said(tmp_path: Path) -> None:
+    """Its blobs are found, none is placed: the summary's frames_without_depth was the only trace."""
+    bag = write_ros2(tmp_path / "bag", _camera(depth=None))
+    result, summary, _lines = replay_traced(bag, tmp_path / "o")
+    assert (
+        f"dvnfc: warning: {bag}: uav1: no depth stream for its camera (/uav1/camera/image_raw)"
+        in result.stderr
+    )
+    assert "name one in --topics MAP.yaml as uavs.uav1.depth" in result.stderr
+    assert summary["metrics"]["blobs"] == N and summary["metrics"]["detections"] == 0
+
+
+@pytest.mark.parametrize("option", ["--to", "--from"])
+def test_a_huge_time_window_is_the_whole_log_or_past_its_end(tmp_path: Path, option: str) -> None:
+    """--to 1e308 overflowed (a traceback); --to 1e12 made a healthy sqlite3 bag look corrupt."""
+    bag = write_ros2(tmp_path / "bag", _camera())
+    for i, value in enumerate(("1e12", "1e308")):
+        out = tmp_path / f"o{i}"
+        r = CliRunner().invoke(app, ["replay", "bag", str(bag), "--out", str(out), option, value])
+        if option == "--to":
+            assert r.exit_code == 0, r.output
+            summary = json.loads((out / "summary.json").read_text())
+            assert summary["metrics"]["detections"] == N
+        else:
+            assert r.exit_code == 2 and r.stderr.strip().count("\n") == 0
+            assert "is past the end of the log" in r.stderr
 
 
 @pytest.mark.parametrize(

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from rosbags.highlevel import AnyReader
 from rosbags.rosbag1 import Writer as Writer1
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
@@ -202,7 +203,34 @@ def write_mcap_ros1(path: Path, content: list[tuple[str, int, Any]]) -> Path:
     return path
 
 
-FORMATS = ["ros1-none", "ros1-bz2", "ros1-lz4", "ros2-sqlite3", "ros2-mcap", "mcap", "mcap-ros1"]
+FORMATS = [
+    "ros1-none",
+    "ros1-bz2",
+    "ros1-lz4",
+    "ros2-sqlite3",
+    "ros2-sqlite3-unknown-definition",
+    "ros2-mcap",
+    "mcap",
+    "mcap-ros1",
+]
+
+
+def _unknown_definition(bag: Path, msgtype: str) -> Path:
+    """The bag's definition of `msgtype` as rosbag2 writes one it could not find: encoding
+    "unknown", no text. rosbags refuses the whole bag (KeyError), dvnfc reads it with sqlite3."""
+    import sqlite3
+
+    (db3,) = bag.glob("*.db3")
+    with sqlite3.connect(db3) as db:
+        n = db.execute(
+            "UPDATE message_definitions SET encoding = 'unknown', encoded_message_definition = '' "
+            "WHERE topic_type = ?",
+            (msgtype,),
+        ).rowcount
+    assert n == 1
+    with pytest.raises(KeyError):
+        AnyReader([bag]).open()
+    return bag
 
 
 def make_log(tmp_path: Path, fmt: str, content: list[tuple[str, int, Any]] | None = None) -> Path:
@@ -211,6 +239,9 @@ def make_log(tmp_path: Path, fmt: str, content: list[tuple[str, int, Any]] | Non
         return write_ros1(tmp_path / "log.bag", content, fmt.split("-")[1])
     if fmt == "ros2-sqlite3":
         return write_ros2(tmp_path / "bag_sqlite", content, StoragePlugin.SQLITE3)
+    if fmt == "ros2-sqlite3-unknown-definition":
+        bag = write_ros2(tmp_path / "bag_u", content, StoragePlugin.SQLITE3)
+        return _unknown_definition(bag, rm.ODOMETRY)
     if fmt == "ros2-mcap":
         return write_ros2(tmp_path / "bag_mcap", content, StoragePlugin.MCAP)
     if fmt == "mcap-ros1":
@@ -223,6 +254,7 @@ EXPECTED_FORMAT = {
     "ros1-bz2": LogFormat.ROS1,
     "ros1-lz4": LogFormat.ROS1,
     "ros2-sqlite3": LogFormat.ROS2_SQLITE3,
+    "ros2-sqlite3-unknown-definition": LogFormat.ROS2_SQLITE3,
     "ros2-mcap": LogFormat.ROS2_MCAP,
     "mcap": LogFormat.MCAP,
     "mcap-ros1": LogFormat.MCAP,
@@ -301,7 +333,7 @@ def test_ros1_messages_use_ros1_types(tmp_path: Path) -> None:
     assert rm.odometry_from_msg(odom.msg).t_ns == T0
 
 
-@pytest.mark.parametrize("fmt", ["ros1-lz4", "ros2-mcap", "mcap"])
+@pytest.mark.parametrize("fmt", ["ros1-lz4", "ros2-mcap", "mcap", "ros2-sqlite3-unknown-definition"])
 def test_filters_topics_and_time(tmp_path: Path, fmt: str) -> None:
     path = make_log(tmp_path, fmt)
     with open_log(path) as r:

@@ -41,6 +41,14 @@ NOETIC.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms"
 Content = list[tuple[str, int, Any]]
 
 
+def warnings_but_no_depth(stderr: str) -> list[str]:
+    """The replay's warning lines, but the one that these bags' cameras have no depth (said once
+    per camera; only their poses are under test)."""
+    warned = [x for x in stderr.splitlines() if "warning" in x]
+    assert sum("no depth stream for its camera" in x for x in warned) == 1
+    return [x for x in warned if "no depth stream for its camera" not in x]
+
+
 def _rgb() -> np.ndarray:
     img = np.full((H, W, 3), 60, np.uint8)
     img[100:160, 140:180] = (255, 100, 0)  # the orange profile's colour
@@ -178,7 +186,7 @@ def test_pose_from_a_tf_chain_through_a_static_transform(
     assert got["odom_tf"]["chain"] == chain and got["odom"]["topic"] == "/tf"
     picked = [x for x in result.stderr.splitlines() if "streams (discovered)" in x]
     assert len(picked) == 1 and f"odom from tf {' -> '.join(chain)} [/tf, /tf_static]" in picked[0]
-    assert "warning" not in result.stderr
+    assert warnings_but_no_depth(result.stderr) == []
     # one pose per /tf message once the chain is complete: every odom -> base_footprint, and
     # every map -> odom after the first odom -> base_footprint
     n_map_after = len([k for k in range(1, N) if k % MAP_EVERY == 0])
@@ -221,7 +229,7 @@ def test_an_image_goes_with_the_tf_pose_at_its_stamp(tmp_path: Path) -> None:
     pose of the transform before it (5 cm and 0.05 rad off)."""
     bag = write_ros2_mcap(tmp_path / "mid", tf_content(image_after_ns=DT // 2))
     result, summary, lines = replay_traced(bag, tmp_path / "o")
-    assert "warning" not in result.stderr and summary["metrics"]["frames"] == N
+    assert warnings_but_no_depth(result.stderr) == [] and summary["metrics"]["frames"] == N
     for k, line in enumerate(lines):
         assert line["t_ns"] == T0 + k * DT + DT // 2
         np.testing.assert_allclose(line["odom_p_world_m"], expected_pose_at(line["t_ns"]), atol=1e-9)

@@ -408,9 +408,9 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
                     rr.close()
                 wall = time.perf_counter() - wall0
                 # / 1e9, not * 1e-9: 33.87, not 33.870000000000005, for a whole number of milliseconds
-                replayed_s = (
-                    0.0 if t_first_ns is None or t_last_ns is None else (t_last_ns - t_first_ns) / 1e9
-                )
+                if t_first_ns is None or t_last_ns is None:  # no stack step: the messages read
+                    t_first_ns, t_last_ns = replayer.consumed_ns or (0, 0)
+                replayed_s = (t_last_ns - t_first_ns) / 1e9
                 tracks.to(tum)
                 tum.write(out_dir / "trajectories")
                 metrics: dict[str, Any] = {

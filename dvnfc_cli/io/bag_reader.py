@@ -17,6 +17,8 @@ open are scanned record by record instead, which is how damage is survived:
   record; the messages of an uncompressed chunk cut in the middle are kept.
 - MCAP: a file without footer or summary, or with another profile, is streamed with the
   `mcap` package (`mcap_log.iter_records_tolerant`) up to the first damaged record.
+- ROS 2 sqlite3: a bag whose tables rosbags refuses (a message definition of the encoding
+  "unknown", as rosbag2 writes one it could not find) is read with Python's sqlite3 module.
 
 A chunk that does not decompress (lz4, bz2 or zstd data with flipped or zeroed bytes), or an
 MCAP chunk whose bytes do not match its CRC, is damage like a cut: reading stops at it, in both
@@ -192,6 +194,18 @@ def _register_definition(store: Typestore, msgtype: str, fmt: str, text: str) ->
     except Exception as err:
         return f"definition of {msgtype} is unusable: {err}"
     return None
+
+
+def _deserialize(store: Typestore, bad_types: dict[str, str], raw: RawMessage) -> Any:
+    """A message of a scanning backend with its own store; BagError when its type has no
+    usable definition (`bad_types` says why) or its encoding is neither CDR nor ROS 1."""
+    if raw.msgtype not in store.fielddefs:
+        raise BagError(bad_types.get(raw.msgtype, f"no definition of {raw.msgtype}"))
+    if raw.encoding == "cdr":
+        return store.deserialize_cdr(raw.data, raw.msgtype)
+    if raw.encoding == "ros1":
+        return store.deserialize_ros1(raw.data, raw.msgtype)
+    raise BagError(f"message encoding {raw.encoding!r} is not supported")
 
 
 # ------------------------------------------------------------------ intact files: rosbags AnyReader
@@ -489,9 +503,7 @@ class _Ros1ScanBackend:
             yield RawMessage(conn.topic, conn.msgtype, t, data, "ros1")
 
     def deserialize(self, raw: RawMessage) -> Any:
-        if raw.msgtype not in self._store.fielddefs:
-            raise BagError(self._bad_types.get(raw.msgtype, f"no definition of {raw.msgtype}"))
-        return self._store.deserialize_ros1(raw.data, raw.msgtype)
+        return _deserialize(self._store, self._bad_types, raw)
 
     def metadata(self) -> dict[str, dict[str, str]]:
         return {}
@@ -616,19 +628,115 @@ class _McapStreamBackend:
             yield from sorted(self._stream(topics, start, stop), key=lambda m: m.log_time_ns)
 
     def deserialize(self, raw: RawMessage) -> Any:
-        if raw.msgtype not in self._store.fielddefs:
-            raise BagError(self._bad_types.get(raw.msgtype, f"no definition of {raw.msgtype}"))
-        if raw.encoding == "cdr":
-            return self._store.deserialize_cdr(raw.data, raw.msgtype)
-        if raw.encoding == "ros1":
-            return self._store.deserialize_ros1(raw.data, raw.msgtype)
-        raise BagError(f"message encoding {raw.encoding!r} is not supported")
+        return _deserialize(self._store, self._bad_types, raw)
 
     def metadata(self) -> dict[str, dict[str, str]]:
         return dict(self._meta)
 
     def close(self) -> None:
         return None
+
+
+# ------------------------------------------------------------------ sqlite3 bags rosbags refuses
+
+
+class _Sqlite3Backend:
+    """ROS 2 sqlite3 storage files read with Python's sqlite3 module, for a bag rosbags refuses
+    to open although its tables are intact: rosbags raises KeyError on a message_definitions row
+    whose encoding is not ros2msg or ros2idl (rosbag2 writes "unknown" with no text for a type
+    whose definition it could not find), which made one unrelated topic lose the whole bag.
+    Those types use the ROS 2 Humble definitions where there are any (others: per-message
+    warnings); messages come in timestamp order across the files."""
+
+    def __init__(self, files: Sequence[Path], reason: str) -> None:
+        import sqlite3
+
+        self.format = LogFormat.ROS2_SQLITE3
+        self.damage: str | None = None
+        self.notes = [f"read with Python's sqlite3 module (rosbags could not open it: {reason})"]
+        self._store = get_typestore(Stores.EMPTY)
+        self._bad_types: dict[str, str] = {}
+        self._dbs: list[Any] = []
+        self._topics: list[dict[int, tuple[str, str]]] = []
+        """Per file: topic id -> (name, type)."""
+        counts: Counter[tuple[str, str]] = Counter()
+        self._range: tuple[int, int] | None = None
+        for path in files:
+            # read-only, and read on the replay's reader thread (one thread at a time)
+            db = sqlite3.connect(
+                f"{path.resolve().as_uri()}?mode=ro&immutable=1", uri=True, check_same_thread=False
+            )
+            self._dbs.append(db)
+            tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+            topics = {int(i): (str(n), str(t)) for i, n, t in db.execute("SELECT id, name, type FROM topics")}
+            self._topics.append(topics)
+            if "message_definitions" in tables:
+                for msgtype, enc, text in db.execute(
+                    "SELECT topic_type, encoding, encoded_message_definition FROM message_definitions"
+                ):
+                    if enc in ("ros2msg", "ros2idl") and text and msgtype not in self._store.fielddefs:
+                        why = _register_definition(self._store, str(msgtype), str(enc), str(text))
+                        if why is not None:
+                            self._bad_types[str(msgtype)] = why
+            for tid, n in db.execute("SELECT topic_id, COUNT(*) FROM messages GROUP BY topic_id"):
+                if int(tid) in topics:
+                    counts[topics[int(tid)]] += int(n)
+            lo, hi = db.execute("SELECT MIN(timestamp), MAX(timestamp) FROM messages").fetchone()
+            if lo is not None:
+                r: tuple[int, int] | None = self._range
+                self._range = (int(lo), int(hi)) if r is None else (min(r[0], int(lo)), max(r[1], int(hi)))
+        self._counts = counts
+        needed = {t for topics in self._topics for _n, t in topics.values()}
+        _add_missing_defaults(self._store, _default_store(LogFormat.ROS2_SQLITE3), needed)
+
+    def topics(self) -> list[TopicInfo]:
+        by_topic: dict[str, set[str]] = {}
+        for topics in self._topics:
+            for name, msgtype in topics.values():
+                by_topic.setdefault(name, set()).add(msgtype)
+        return [
+            TopicInfo(name, _join_types(types), sum(self._counts[(name, t)] for t in types), len(types))
+            for name, types in sorted(by_topic.items())
+        ]
+
+    def time_range(self) -> tuple[int, int] | None:
+        return self._range
+
+    def _file_messages(
+        self, fi: int, topics: set[str] | None, start: int | None, stop: int | None
+    ) -> Iterator[RawMessage]:
+        ids = {i: nt for i, nt in self._topics[fi].items() if topics is None or nt[0] in topics}
+        if not ids:
+            return
+        lo = -(2**63) if start is None else start
+        hi = 2**63 - 1 if stop is None else stop
+        rows = self._dbs[fi].execute(
+            "SELECT topic_id, timestamp, data FROM messages WHERE timestamp >= ? AND timestamp < ? "
+            f"AND topic_id IN ({','.join('?' * len(ids))}) ORDER BY timestamp, id",
+            (lo, hi, *ids),
+        )
+        for tid, t, data in rows:
+            name, msgtype = ids[int(tid)]
+            yield RawMessage(name, msgtype, int(t), bytes(data), "cdr")
+
+    def iter_raw(self, topics: set[str] | None, start: int | None, stop: int | None) -> Iterator[RawMessage]:
+        import heapq
+
+        parts = [self._file_messages(fi, topics, start, stop) for fi in range(len(self._dbs))]
+        try:
+            yield from heapq.merge(*parts, key=lambda m: m.log_time_ns)
+        except Exception as err:  # sqlite3.DatabaseError: a page the file's damage made unreadable
+            raise _Damage(f"corrupt: {_err_text(err)}") from err
+
+    def deserialize(self, raw: RawMessage) -> Any:
+        return _deserialize(self._store, self._bad_types, raw)
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        return {}
+
+    def close(self) -> None:
+        for db in self._dbs:
+            db.close()
 
 
 # ------------------------------------------------------------------ the reader
@@ -903,6 +1011,16 @@ def detect_format(path: str | Path) -> tuple[LogFormat, Path]:
     raise BagError("not a ROS 1 bag, ROS 2 bag directory or MCAP file", path=p)
 
 
+def _sqlite3_fallback(target: Path, given: Path, err: Exception) -> _Sqlite3Backend:
+    """The sqlite3 bag rosbags refused (`err`) read directly; BagError with rosbags' reason if
+    its tables cannot be read either."""
+    files = _ros2_dir_info(target)[1] if target.is_dir() else [target]
+    try:
+        return _Sqlite3Backend(files, _reason(err))
+    except Exception:  # not intact tables either (corrupt, another schema): rosbags' reason
+        raise BagError(f"cannot read the ROS 2 sqlite3 bag: {_reason(err)}", path=given) from err
+
+
 def _reason(err: BaseException) -> str:
     return f"{type(err).__name__}: {err}".rstrip(": ")
 
@@ -923,7 +1041,7 @@ def open_log(path: str | Path) -> LogReader:
         try:
             backend = _AnyBackend(target, fmt, [])
         except Exception as err:
-            raise BagError(f"cannot read the ROS 2 sqlite3 bag: {_reason(err)}", path=given) from err
+            backend = _sqlite3_fallback(target, given, err)
     else:
         files = _ros2_dir_info(target)[1] if target.is_dir() else [target]
         try:
