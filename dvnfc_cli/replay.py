@@ -84,6 +84,9 @@ PREFETCH_DEPTH = 64
 """Log items decoded ahead of the stack by the reader thread."""
 DEPTH_TOL_NS = 20_000_000
 """Image and depth of another bag belong together when their stamps are this close."""
+CLOCK_GAP_NS = 60_000_000_000
+"""A header stamp this far from its message's log time is on another clock (a recorder's
+latency is milliseconds, a second at worst; sim time against wall time is years)."""
 MAX_WAITING = 16
 """Images of another bag kept waiting for their depth (and depths kept to pair with images)."""
 POSE_COV_M2 = 1e-4
@@ -795,6 +798,21 @@ class Replayer:
         if self.on_odometry is not None:
             self.on_odometry(uid, t_ns, odom, v_body)
 
+    def _check_clock(self, topic: str, t_ns: int, msg: Any) -> None:
+        """Say once (for the first such topic) that header stamps are on another clock than the
+        log's times (sim time in the headers of a bag recorded on wall time, say): the stack's
+        steps are stamped with log times, its poses with header stamps, so the outputs mix them."""
+        gap_ns = stamp_ns(msg, t_ns) - t_ns
+        if abs(gap_ns) > CLOCK_GAP_NS and not any(what == "clock" for _t, what in self._warned):
+            self._warn_once(
+                topic,
+                "clock",
+                f"header stamps {gap_ns / 1e9:+.6g} s from the log's times (another clock: sim "
+                "time recorded on wall time?): images and poses are paired by header stamp, but "
+                "the estimates, detections and desired poses are stamped with log times and the "
+                "odometry with its header stamps, so they do not line up in the run's outputs",
+            )
+
     def _consume(self, topic: str, t_ns: int, msg: Any, decoded_image: Any = None) -> list[ReplayStep]:
         if topic in self._tf_topics:
             self._tf_message(topic, t_ns, msg)
@@ -814,6 +832,8 @@ class Replayer:
         uid, kind = self._route[topic]
         stack = self.stacks[uid]
         pend = self._pending[uid]
+        if kind in ("odom", "image", "depth"):
+            self._check_clock(topic, t_ns, msg)
         if kind == "odom":
             stream = self.streams.uavs[uid].get(kind)
             if hasattr(msg, "twist"):

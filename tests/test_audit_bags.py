@@ -732,3 +732,16 @@ def test_a_bag_without_camera_info_or_a_camera_tf_says_what_camera_it_assumed(tm
     with_info = write_ros2(tmp_path / "bag2", _camera())
     result, _summary, _lines = replay_traced(with_info, tmp_path / "o2")
     assert "no camera_info" not in result.stderr
+
+
+def test_header_stamps_on_another_clock_are_said_once(tmp_path: Path) -> None:
+    """Recorded 100 s after the stamps (sim time headers in a bag on wall time, say): the
+    estimates come out on the log's clock, the odometry on the headers', with nothing said."""
+    bag = write_ros2(tmp_path / "bag", [(topic, t + 100 * 10**9, msg) for topic, t, msg in _camera()])
+    result, summary, _lines = replay_traced(bag, tmp_path / "o")
+    clock = [x for x in result.stderr.splitlines() if "from the log's times (another clock" in x]
+    assert len(clock) == 1 and "header stamps -100 s from the log's times" in clock[0]
+    assert summary["metrics"]["detections"] == N
+    same_clock = write_ros2(tmp_path / "same", _camera())
+    result, _summary, _lines = replay_traced(same_clock, tmp_path / "o2")
+    assert "another clock" not in result.stderr
