@@ -252,6 +252,13 @@ class Replayer:
                     path=self.path,
                 )
             raise BagError("no UAV streams found (images or odometry per UAV)", path=self.path)
+        if self.reader.message_count == 0:  # its topics are declared, never published
+            n = len(self.reader.topics())
+            raise BagError(
+                f"the log holds no messages (its {n} topic{'s' if n != 1 else ''}: "
+                "declared, never published)",
+                path=self.path,
+            )
         if embedded is not None and scenario is not None:
             given = sorted(u.id for u in scenario.uavs)
             recorded = sorted(u.id for u in embedded.uavs)
@@ -406,6 +413,13 @@ class Replayer:
         own = "dvnfc" in self.reader.metadata()
         damage = f" (the log is {self.reader.damage})" if self.reader.damage else ""
         ticks = self._has_ticks
+        for uid in self.uav_ids:  # picked only for want of another: it gives the stack nothing
+            for st in self.streams.uavs[uid].streams.values():
+                if st.count == 0:
+                    self.stream_warnings.append(
+                        f"{self.path}: {uid}: its {st.kind} stream {st.topic} has no messages "
+                        "(declared, never published)"
+                    )
         if not ticks and not any(u.topic("image") for u in self.streams.uavs.values()):
             text = "no camera: no UAV has an image stream (sensor_msgs/Image or CompressedImage)" + (
                 " and the log has no /dvnfc/camera_tick" if own else ""

@@ -745,3 +745,21 @@ def test_header_stamps_on_another_clock_are_said_once(tmp_path: Path) -> None:
     same_clock = write_ros2(tmp_path / "same", _camera())
     result, _summary, _lines = replay_traced(same_clock, tmp_path / "o2")
     assert "another clock" not in result.stderr
+
+
+def test_declared_streams_without_messages(tmp_path: Path) -> None:
+    """A log of declared topics only replayed to a passing run of nothing (exit 0); a picked
+    stream that is declared only was not said."""
+    empty = write_ros2(
+        tmp_path / "empty", [], empty=(("/uav1/odom", rm.ODOMETRY), ("/uav1/camera/image_raw", rm.IMAGE))
+    )
+    r = CliRunner().invoke(app, ["replay", "bag", str(empty), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and r.stderr.strip().count("\n") == 0
+    assert f"{empty}: the log holds no messages (its 2 topics: declared, never published)" in r.stderr
+    bag = write_ros2(tmp_path / "bag", _camera(), empty=(("/uav2/odom", rm.ODOMETRY),))
+    result, summary, _lines = replay_traced(bag, tmp_path / "o2")
+    assert (
+        f"{bag}: uav2: its odom stream /uav2/odom has no messages (declared, never published)"
+        in result.stderr
+    )
+    assert summary["metrics"]["detections"] == N
