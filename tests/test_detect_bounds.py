@@ -208,6 +208,16 @@ def test_fd2_is_restored_and_other_output_passes_through(
     assert _fd2_identity() == before
     assert capfd.readouterr().err == "some other thread's line\n"
 
+    def line_end_only(_data: object, _flags: int) -> None:  # another thread's print() ends its line
+        os.write(2, b"\n")
+        return None
+
+    os.write(2, b"a line whose end comes during the decode")
+    monkeypatch.setattr(images.cv2, "imdecode", line_end_only)
+    images.imdecode_quiet(np.zeros(4, np.uint8))
+    os.write(2, b"the next line\n")
+    assert capfd.readouterr().err == "a line whose end comes during the decode\nthe next line\n"
+
     def failing(_data: object, _flags: int) -> None:
         os.write(2, b"libpng error: before the exception\n")
         raise cv2.error("boom")

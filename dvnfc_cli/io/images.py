@@ -375,8 +375,8 @@ def _split_captured(raw: bytes) -> str:
         text = line.strip()
         if _DECODER_LINE.match(text):
             ours.append(text)
-        elif text:
-            other.append(line)
+        else:  # a bare "\n" too: print() writes a line's end apart from its text, and another
+            other.append(line)  # thread's line cut there lost it (two lines ran together)
     if other:
         with contextlib.suppress(OSError):
             os.write(2, "".join(other).encode("utf-8", "replace"))
