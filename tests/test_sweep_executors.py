@@ -148,3 +148,30 @@ def test_a_ctrl_c_during_a_worker_spawn_is_not_lost() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.stdout.split("\n")[:2] == ["inside survived", "delivered True False"], out
+
+
+def test_signals_during_a_pool_abort_wait_until_it_is_done() -> None:
+    """`_abort_pool` runs with SIGINT and SIGTERM deferred: a second one raised in the middle of
+    it (`timeout -s INT` signals the driver, then its process group) left a worker alive, and the
+    interpreter's exit hook waited for it forever. With another thread running, as the pool's
+    manager thread is (blocking the signal in the main thread's mask alone let the kernel hand it
+    to that thread, and Python raised it in the main thread all the same)."""
+    code = textwrap.dedent(
+        """
+        import os, signal, threading, time
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        from dvnfc_cli.sweep.executors import _signals_deferred
+        threading.Thread(target=time.sleep, args=(2.0,), daemon=True).start()
+        try:
+            with _signals_deferred(signal.SIGINT, signal.SIGTERM):
+                for _ in range(3):
+                    os.kill(os.getpid(), signal.SIGINT)
+                    time.sleep(0.05)
+                print("inside survived", flush=True)
+            print("lost")
+        except KeyboardInterrupt:
+            print("delivered", signal.getsignal(signal.SIGINT) is signal.default_int_handler)
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.stdout.split("\n")[:2] == ["inside survived", "delivered True"], out

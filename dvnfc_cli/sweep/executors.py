@@ -82,8 +82,38 @@ def _sigint_ignored() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
+@contextlib.contextmanager
+def _signals_deferred(*signals: signal.Signals) -> Iterator[None]:
+    """Inside the block (on the main thread; elsewhere nothing is done) `signals` are only
+    noted; once it ends, the first one noted is raised again for its own handler. (Blocking
+    them in this thread's mask does not do: the kernel hands a process's signal to another
+    thread, and Python still runs the handler in this one.)"""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    noted: list[int] = []
+    previous = {s: signal.signal(s, lambda signum, _frame: noted.append(signum)) for s in signals}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        if noted:
+            signal.raise_signal(noted[0])
+
+
 def _abort_pool(pool: ProcessPoolExecutor) -> None:
-    """Terminate a pool's processes now (ProcessPoolExecutor has no public way before Python 3.14)."""
+    """Terminate a pool's processes now (ProcessPoolExecutor has no public way before Python 3.14).
+
+    A second Ctrl-C or SIGTERM waits until they are gone: raised in the middle (`timeout -s INT`
+    signals the driver, then its process group), it left a worker alive, stuck on the call
+    queue's lock its terminated sibling held, and the interpreter's exit hook waited for it
+    forever (3 of 8 interrupted compares)."""
+    with _signals_deferred(signal.SIGINT, signal.SIGTERM):
+        _terminate_pool(pool)
+
+
+def _terminate_pool(pool: ProcessPoolExecutor) -> None:
     by_pid = getattr(pool, "_processes", None)
     procs = list(by_pid.values()) if isinstance(by_pid, dict) else []
     for p in procs:
