@@ -43,8 +43,8 @@ class GeometricCamera:
         """The detection of the torso centre at `p_cam_m` (true, in the optical frame) if it is
         `visible`; the world side goes through the noisy odometry `odom`. With `seen_fraction`
         under 1 (part of him is out of view or hidden), the blob is that fraction of the whole
-        body's: none when that is under the detector's `min_area_px`, as the rendered camera's
-        detector would find."""
+        body's. None when the blob is under the detector's `min_area_px` (scaled to the frame),
+        as the rendered camera's detector would find."""
         # draw the noise whatever happens, so visibility does not shift the random stream
         noise = self.rng.normal(0.0, 1.0, 3)
         if not visible:
@@ -62,15 +62,13 @@ class GeometricCamera:
         # apparent size of a 0.45 m x 0.7 m torso: the blob's record, and a partial view's area
         w_px = max(1, round(0.45 * K.fx_px / d))
         h_px = max(1, round(0.7 * K.fy_px / d))
-        area_px = float(w_px * h_px)
-        if seen_fraction < 1.0:
-            area_px *= seen_fraction
-            size = (int(K.height_px), int(K.width_px))
-            min_area = self._min_area_px.get(size)
-            if min_area is None:
-                min_area = self._min_area_px[size] = scaled_config(self.det, *size).min_area_px
-            if area_px < min_area:
-                return Detection(t_ns, uav_id, None, None, None)
+        area_px = float(w_px * h_px) * min(seen_fraction, 1.0)
+        size = (int(K.height_px), int(K.width_px))
+        min_area = self._min_area_px.get(size)
+        if min_area is None:
+            min_area = self._min_area_px[size] = scaled_config(self.det, *size).min_area_px
+        if area_px < min_area:  # too small or too far away to be a blob (was tested for a partial view only)
+            return Detection(t_ns, uav_id, None, None, None)
         blob = Blob(
             centroid_px=(u, v),
             bbox_px=(round(u - w_px / 2), round(v - h_px / 2), w_px, h_px),
