@@ -1063,21 +1063,26 @@ class Replayer:
         return out
 
     def _awaits_pose(self, uid: str, stamp: int) -> bool:
-        """Whether odometry after `stamp` can still be expected soon (the latest sample is older
-        than the image, by at most MAX_INTERP_GAP_NS)."""
+        """Whether odometry after `stamp` can still be expected soon: the latest sample is older
+        than the image, by at most MAX_INTERP_GAP_NS, or none has come yet from a pose stream
+        the UAV has (the first images of a bag whose odometry is logged later than the camera's
+        went without a pose; MAX_WAITING bounds the wait of one that never comes)."""
         src = self._tf_uavs.get(uid)
         if src is not None:
             newest = self._tf.newest_stamp(src.chain)
         else:
             hist = self._pending[uid].odoms
             newest = hist[-1].t_ns if hist else None
+            if newest is None:
+                return self.streams.uavs[uid].get("odom") is not None
         return newest is not None and newest < stamp <= newest + MAX_INTERP_GAP_NS
 
     def _pose_at(self, uid: str, stamp: int, held: Odometry | None) -> Odometry | None:
         """The pose at an image's stamp: interpolated between the odometry samples around it
         (position, velocity linearly, orientation by slerp, the covariance of the nearer) when
-        they are at most MAX_INTERP_GAP_NS apart, the sample itself at an exact match, else
-        `held` (the odometry the stack had when the image came). A pose from tf is looked up
+        they are at most MAX_INTERP_GAP_NS apart, the sample itself at an exact match, the
+        latest sample when none came after the stamp (within MAX_INTERP_GAP_NS, and newer than
+        `held`), else `held` (the odometry the stack had when the image came). A pose from tf is looked up
         at the stamp (`TfBuffer.compose_at`), else it is `held` too."""
         src = self._tf_uavs.get(uid)
         if src is not None:
@@ -1092,7 +1097,10 @@ class Replayer:
         a = hist[i - 1]
         if a.t_ns == stamp:
             return a
-        if i == len(hist) or hist[i].t_ns - a.t_ns > MAX_INTERP_GAP_NS:
+        if i == len(hist):  # none after it (the log ended): the latest, if newer than `held`
+            newer = held is None or held.t_ns < a.t_ns
+            return a if newer and stamp - a.t_ns <= MAX_INTERP_GAP_NS else held
+        if hist[i].t_ns - a.t_ns > MAX_INTERP_GAP_NS:
             return held
         b = hist[i]
         p, q = pose_between(stamp, a.t_ns, a.p_world_m, a.q_xyzw, b.t_ns, b.p_world_m, b.q_xyzw)

@@ -763,3 +763,17 @@ def test_declared_streams_without_messages(tmp_path: Path) -> None:
         in result.stderr
     )
     assert summary["metrics"]["detections"] == N
+
+
+def test_images_before_the_first_odometry_wait_for_it(tmp_path: Path) -> None:
+    """Odometry logged 150 ms after its stamps (transport delay), the camera's on time: the first
+    images came before any odometry and went without a pose (3 of 10 not placed), and the last,
+    with no odometry after its stamp when the log ended, took the pose of 150 ms before it."""
+    lag = 150_000_000
+    content = [(topic, t + lag if topic.endswith("/odom") else t, msg) for topic, t, msg in _camera()]
+    bag = write_ros2(tmp_path / "bag", content)
+    _result, summary, lines = replay_traced(bag, tmp_path / "o")
+    assert summary["counters"]["frames_without_odometry"] == 0
+    assert summary["metrics"]["detections"] == N
+    xs = [line["odom_p_world_m"][0] for line in lines]
+    assert xs == pytest.approx([0.1 * k for k in range(N)], abs=1e-6)
