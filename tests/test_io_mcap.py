@@ -25,6 +25,7 @@ from dvnfc_cli.io.mcap_log import (
     McapLogWriter,
     ScanStatus,
     iter_records_tolerant,
+    offered_qos,
     read_attachment,
     read_metadata,
     salvage_mcap,
@@ -334,7 +335,10 @@ def _reference_log(path: Path, ops: list[tuple[Any, ...]], *, chunk_size: int, c
                     text = rm.msgdef(msgtype).encode()
                     schemas[msgtype] = w.register_schema(name=msgtype, encoding="ros2msg", data=text)
                 channels[topic] = w.register_channel(
-                    topic=topic, message_encoding="cdr", schema_id=schemas[msgtype]
+                    topic=topic,
+                    message_encoding="cdr",
+                    schema_id=schemas[msgtype],
+                    metadata={"offered_qos_profiles": offered_qos(topic)},
                 )
                 seq[channels[topic]] = 0
             return channels[topic]
@@ -447,3 +451,22 @@ def test_header_names_mcaps_library_identifier() -> None:
     got = mcap_log.LIBRARY
     assert got == want
     assert mcap_log.MCAP0_MAGIC == MCAP0_MAGIC
+
+
+def test_channels_offer_qos_and_tf_static_is_latched(tmp_path: Path) -> None:
+    """The ros2 MCAP profile requires `offered_qos_profiles` (the channels had none, so `ros2 bag
+    play` published /tf_static volatile, which RViz and tf2 listeners never receive)."""
+    from rosbags.interfaces import QosDurability, QosReliability
+
+    path = tmp_path / "run.mcap"
+    t0 = 1_000_000_000
+    mount = rm.tf_msg(
+        [("uav1/base_link", "uav1/camera_optical", t0, np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]))]
+    )
+    _write(path, [*_messages(), (rm.TF_STATIC_TOPIC, t0, mount)])
+    with AnyReader([path]) as reader:
+        qos = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+    assert all(len(q) == 1 and q[0].reliability is QosReliability.RELIABLE for q in qos.values())
+    durability = {topic: q[0].durability for topic, q in qos.items()}
+    assert durability.pop(rm.TF_STATIC_TOPIC) is QosDurability.TRANSIENT_LOCAL
+    assert set(durability.values()) == {QosDurability.VOLATILE}

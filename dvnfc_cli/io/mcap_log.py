@@ -36,6 +36,7 @@ import struct
 import zlib
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
 from struct import error as struct_error
 from types import TracebackType
@@ -158,6 +159,31 @@ class _Topic:
         self.entries: list[int] = []
 
 
+@cache
+def offered_qos(topic: str) -> str:
+    """The `offered_qos_profiles` of a channel (the ros2 MCAP profile requires it; rosbag2 writes
+    YAML of one profile per publisher): reliable and keep-last, and /tf_static transient-local
+    as tf2's static broadcaster offers it, so `ros2 bag play` latches the camera mounts (a
+    volatile /tf_static is one that RViz and tf2 listeners never receive)."""
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+    from rosbags.rosbag2.metadata import dump_qos_v8
+
+    latched = topic == rosmsg.TF_STATIC_TOPIC
+    forever = QosTime(2147483647, 4294967295)  # rmw's "infinite" duration
+    qos = Qos(
+        QosHistory.KEEP_LAST,
+        1 if latched else 10,
+        QosReliability.RELIABLE,
+        QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE,
+        forever,
+        forever,
+        QosLiveliness.AUTOMATIC,
+        forever,
+        False,
+    )
+    return dump_qos_v8([qos])
+
+
 class McapLogWriter:
     """Context manager writing a ROS 2 MCAP log.
 
@@ -268,7 +294,7 @@ class McapLogWriter:
             topic=topic,
             message_encoding=MESSAGE_ENCODING,
             schema_id=self._schema_id(msgtype),
-            metadata={},
+            metadata={"offered_qos_profiles": offered_qos(topic)},
         )
         self._channel_records.append(channel)
         self._add_to_chunk(_record(channel))
