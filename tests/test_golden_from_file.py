@@ -139,3 +139,38 @@ def test_golden_check_of_a_file_runs_it_against_the_golden_of_its_name(
     missing = runner.invoke(app, ["golden", "check", "gone.yaml"])
     assert missing.exit_code == 2 and "gone.yaml: no such file" in missing.stderr
     assert not (tmp_path / "runs").exists()  # nothing ran
+
+
+@pytest.mark.slow  # a few short geometric runs
+def test_a_golden_recorded_from_a_file_through_a_link_and_by_its_name(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`golden check --golden-dir LINK` joined the recorded ../../mine.yaml to the link's path as
+    text (a file that is not there, exit 2), and `golden update NAME` of a golden recorded from a
+    file said it was neither a file nor a corpus scenario."""
+    doc = yaml.safe_load(resolve_scenario("team_of_two").read_text())
+    doc["name"] = "linked_pair"
+    (tmp_path / "scen").mkdir()
+    (tmp_path / "scen" / "mine.yaml").write_text(yaml.safe_dump(doc))
+    (tmp_path / "deep" / "y").mkdir(parents=True)
+    (tmp_path / "deep" / "y" / "glink").symlink_to(tmp_path / "gold")
+    monkeypatch.chdir(tmp_path / "scen")
+    opts = ["--camera", "geometric", "--duration", "2"]
+    rec = runner.invoke(
+        app, ["golden", "update", "mine.yaml", "--golden-dir", "../gold", *opts, "--out", "u"]
+    )
+    assert rec.exit_code == 0, rec.output
+    (tmp_path / "wd").mkdir()
+    monkeypatch.chdir(tmp_path / "wd")
+    check = runner.invoke(app, ["golden", "check", "--golden-dir", "../deep/y/glink", "--out", "c", "--json"])
+    assert check.exit_code == 0, check.output
+    assert json.loads(check.stdout)["checked"] == ["linked_pair"]
+    monkeypatch.chdir(tmp_path)
+    again = runner.invoke(app, ["golden", "update", "linked_pair", "--golden-dir", "gold", "--out", "u2"])
+    assert again.exit_code == 0, again.output
+    ran = yaml.safe_load((tmp_path / "u2" / "linked_pair" / "scenario.yaml").read_text())
+    assert ran["name"] == "linked_pair" and ran["duration_s"] == 2.0  # the golden's settings
+    prov = json.loads((tmp_path / "gold" / "linked_pair" / "provenance.json").read_text())
+    assert prov["scenario_source"] == "../../scen/mine.yaml"
+    unknown = runner.invoke(app, ["golden", "update", "nobody", "--golden-dir", "gold"])
+    assert unknown.exit_code == 2 and "not a file and not a scenario of the corpus" in unknown.stderr

@@ -149,6 +149,22 @@ def _scenario_name(arg: str) -> tuple[str, str]:
     return sc.name, arg
 
 
+def _update_source(s: str, golden_root: Path) -> tuple[str, str]:
+    """(scenario name, what to simulate) of a SCENARIO of `golden update`: a corpus name or a
+    scenario file; else a golden's name or its directory under `golden_root`, re-recorded from
+    the scenario it was recorded from (`golden update mine` of a golden recorded from
+    ../mine.yaml said "not a file and not a scenario of the corpus")."""
+    try:
+        return _scenario_name(s)
+    except InputError:
+        d = golden_root / s
+        if not g.is_golden_dir(d):
+            d = Path(s)
+            if not (g.is_golden_dir(d) and d.resolve().parent == golden_root.resolve()):
+                raise
+    return _scenario_name(_recorded_source(_recorded(d), d, d.name))
+
+
 def _source_to_record(arg: str, golden_dir: Path) -> str:
     """provenance.json's `scenario_source`: a corpus name as it is; a file relative to the
     golden directory, so that a check finds it from any working directory and in any clone."""
@@ -165,9 +181,13 @@ def _recorded_source(rec: dict[str, Any], golden_dir: Path, name: str) -> str:
     if not isinstance(src, str) or not src or ("/" not in src and not src.endswith((".yaml", ".yml"))):
         resolve_scenario(name)
         return name
-    for candidate in (golden_dir / src, Path(src)):
-        if candidate.is_file():  # said as the user knows it (not golden/x/../../x.yaml)
-            return os.path.normpath(candidate)
+    # relative to the golden directory as the OS finds it: through a symbolic link to it,
+    # golden_dir/../x is the link's parent's x, not the one the file was recorded from
+    real = Path(os.path.normpath(golden_dir.resolve() / src))
+    said = Path(os.path.normpath(golden_dir / src))  # as the user knows it (not golden/x/../../x.yaml)
+    for candidate in (said if said.is_file() and said.samefile(real) else real, Path(src)):
+        if candidate.is_file():
+            return str(candidate)
     raise InputError(
         f"scenario_source: {src!r}, the scenario file it was recorded from, is not found "
         "(relative to the golden directory); re-record the golden from where the file is now",
@@ -196,7 +216,7 @@ def update_goldens(
             "golden update needs at least one SCENARIO (goldens are never re-recorded implicitly)"
         )
     out_root = out_root if out_root is not None else Path("runs") / f"golden-update-{_stamp()}"
-    named = [_scenario_name(s) for s in scenarios]  # validate every input before the first long run
+    named = [_update_source(s, golden_root) for s in scenarios]  # every input before the first run
     if golden_root.exists() and not golden_root.is_dir():
         raise InputError("not a directory (--golden-dir)", path=golden_root)
     planned: list[tuple[str, str, Path, GoldenSettings]] = []
