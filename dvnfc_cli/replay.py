@@ -1074,7 +1074,8 @@ class Replayer:
             hist = self._pending[uid].odoms
             newest = hist[-1].t_ns if hist else None
             if newest is None:
-                return self.streams.uavs[uid].get("odom") is not None
+                stream = self.streams.uavs[uid].get("odom")
+                return stream is not None and stream.count > 0
         return newest is not None and newest < stamp <= newest + MAX_INTERP_GAP_NS
 
     def _pose_at(self, uid: str, stamp: int, held: Odometry | None) -> Odometry | None:

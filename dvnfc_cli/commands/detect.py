@@ -193,8 +193,7 @@ _EXIF_TURN = {1: 0, 6: 1, 3: 2, 8: 3, 2: 4, 4: 5, 5: 6, 7: 7}
 
 def _exif_orientation(data: NDArray[np.uint8]) -> int:
     """The EXIF orientation (1..8) the encoded image states, 1 when it states none or cannot be
-    read. Pillow (matplotlib's dependency) reads EXIF from PNG, WebP, TIFF and JPEG alike,
-    without decoding the pixels."""
+    read. Pillow reads EXIF from PNG, WebP, TIFF and JPEG alike, without decoding the pixels."""
     from PIL import Image
 
     try:

@@ -97,7 +97,8 @@ def _signals_deferred(*signals: signal.Signals) -> Iterator[None]:
         yield
     finally:
         for s, handler in previous.items():
-            signal.signal(s, handler)
+            if handler is not None:  # None: not set from Python, nothing to put back
+                signal.signal(s, handler)
         if noted:
             signal.raise_signal(noted[0])
 
