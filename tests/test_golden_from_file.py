@@ -172,5 +172,12 @@ def test_a_golden_recorded_from_a_file_through_a_link_and_by_its_name(
     assert ran["name"] == "linked_pair" and ran["duration_s"] == 2.0  # the golden's settings
     prov = json.loads((tmp_path / "gold" / "linked_pair" / "provenance.json").read_text())
     assert prov["scenario_source"] == "../../scen/mine.yaml"
+    # `--set seed=` asks whether another seed passes: it was dropped for the recorded seed
+    seed = int(prov["seed"]) + 3
+    asked = ["golden", "check", "linked_pair", "--golden-dir", "gold", "--set", f"seed={seed}"]
+    other = runner.invoke(app, [*asked, "--out", "c3", "--json"])
+    assert other.exit_code in (0, 1), other.output
+    assert json.loads(other.stdout)["scenario_diff"]["linked_pair"] == [f"seed: {prov['seed']} -> {seed}"]
+    assert yaml.safe_load((tmp_path / "c3" / "linked_pair" / "scenario.yaml").read_text())["seed"] == seed
     unknown = runner.invoke(app, ["golden", "update", "nobody", "--golden-dir", "gold"])
     assert unknown.exit_code == 2 and "not a file and not a scenario of the corpus" in unknown.stderr

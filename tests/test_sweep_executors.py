@@ -76,7 +76,7 @@ def test_killed_sweep_reruns_only_the_missing_jobs(tmp_path: Path, how: str) -> 
     out = tmp_path / "sw"
     args = ["tower_inspection", "--seeds", "0:8", *FAST, "--out", str(out)]
     proc = subprocess.Popen(
-        [sys.executable, "-c", CLI, *args],
+        [sys.executable, "-c", CLI, *args, "--json"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -92,7 +92,7 @@ def test_killed_sweep_reruns_only_the_missing_jobs(tmp_path: Path, how: str) -> 
             os.killpg(proc.pid, signal.SIGINT)
         else:
             os.kill(proc.pid, signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)
+        stopped, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -102,6 +102,8 @@ def test_killed_sweep_reruns_only_the_missing_jobs(tmp_path: Path, how: str) -> 
     assert f"sweep {word}" in err and "Traceback" not in err
     finished = _done(out)
     assert 2 <= len(finished) < 8
+    partial = json.loads(stopped)  # `ran` counts the jobs run, not those scheduled (it said 8)
+    assert (partial["ran"], partial["finished"], partial["partial"]) == (len(finished), len(finished), True)
     time.sleep(2.0)
     assert _done(out) == finished  # the workers are gone: nothing finished after the driver stopped
     _, rows = read_csv(out / "results.csv")  # what finished is readable

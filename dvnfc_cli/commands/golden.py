@@ -32,7 +32,7 @@ from typing import Any
 
 from dvnfc_cli.errors import InputError, Interrupted, Stopped, stop_word
 from dvnfc_cli.io import atomic
-from dvnfc_cli.scenario import load_scenario, names_a_file, resolve_scenario
+from dvnfc_cli.scenario import load_scenario, names_a_file, override_key, resolve_scenario
 from dvnfc_cli.score import golden as g
 from dvnfc_cli.signals import runs_in_sequence
 
@@ -120,15 +120,19 @@ def _stamp() -> str:
 def _run(settings: GoldenSettings, run_dir: Path, extra: Sequence[str], progress: bool) -> dict[str, Any]:
     from dvnfc_cli.commands.simulate import SimulateRequest, run_simulation
 
+    overrides = (*settings.overrides, *extra)
+    # a `--set seed=...` or `--set duration_s=...` wins over the recorded seed and duration
+    # (they were passed as --seed / --duration, which override the scenario: the --set was lost)
+    keys = {override_key(o) for o in overrides}
     return run_simulation(
         SimulateRequest(
             scenario=settings.scenario,
             out_dir=run_dir,
-            seed=settings.seed,
-            duration_s=settings.duration_s,
+            seed=None if "seed" in keys else settings.seed,
+            duration_s=None if "duration_s" in keys else settings.duration_s,
             camera=settings.camera,
             images="none",
-            overrides=(*settings.overrides, *extra),
+            overrides=overrides,
             force=True,
             progress=progress,
         )

@@ -228,7 +228,7 @@ def _run_jobs(
         "executor": executor.describe(),
         "jobs": len(jobs),
         "skipped": skipped,
-        "ran": len(todo),
+        "ran": len(ordered) - skipped,  # run by this call (not those an interruption left unrun)
         "failed": failed,
         "passed": sum(r.passed for r in ordered),
         "rank_by": metric,
