@@ -7,6 +7,7 @@ commands so that `dvnfc --help` stays fast.
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 from collections.abc import Sequence
@@ -28,6 +29,7 @@ from dvnfc_cli.cli_options import (
     is_tty,
     partial_json_on_error,
     print_json,
+    rerun_option,
     warn,
 )
 from dvnfc_cli.errors import DvnfcError, RunInterrupted, stop_signal, stop_word
@@ -145,7 +147,7 @@ def simulate(
     ] = CameraMode.rendered,
     images: Annotated[ImageFormat, typer.Option(help="How camera images are logged.")] = ImageFormat.png,
     rerun: Annotated[
-        Path | None,
+        str | None,
         typer.Option(
             "--rerun",
             help="Also write a rerun recording (.rrd); a bare file name goes into the run directory.",
@@ -169,7 +171,7 @@ def simulate(
                 duration_s=duration,
                 camera=camera.value,
                 images=images.value,
-                rerun_path=rerun,
+                rerun_path=rerun_option(rerun),
                 overrides=tuple(set_ or ()),
                 force=force,
                 progress=is_tty() and not json_out,
@@ -310,7 +312,7 @@ def replay_bag(
     to: Annotated[float | None, typer.Option("--to", help="End, seconds from the log's start.")] = None,
     trace: Annotated[Path | None, typer.Option(help="Write one JSON line per stack step.")] = None,
     rerun: Annotated[
-        Path | None,
+        str | None,
         typer.Option(
             "--rerun",
             help="Also write a rerun recording (.rrd) of the replay; a bare file name goes into "
@@ -348,7 +350,7 @@ def replay_bag(
         from_s=from_,
         to_s=to,
         trace=trace,
-        rerun_path=rerun,
+        rerun_path=rerun_option(rerun),
         force=force,
     )
     if closed_loop:
@@ -395,6 +397,13 @@ def main() -> None:
     the exit (interpreter shutdown joins helper processes and threads) into a death by signal
     or an "interrupted" that contradicts a complete summary.json."""
     sigterm_stops_the_process()  # already so under the console script (entry.py); `python -m` too
+    try:
+        os.getcwd()
+    except OSError as err:  # relative paths, numba's compiler and Path.resolve all need it
+        sys.stderr.write(
+            f"dvnfc: error: the current directory cannot be used ({err.strerror}): cd to another\n"
+        )
+        sys.exit(2)
     try:
         sys.exit(app(standalone_mode=True))
     except SystemExit:

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import sys
 from collections.abc import Iterator
 from enum import StrEnum
+from pathlib import Path
 
 import typer
 
-from dvnfc_cli.errors import DvnfcError, RunInterrupted
+from dvnfc_cli.errors import DvnfcError, InputError, RunInterrupted
 
 
 class CameraMode(StrEnum):
@@ -50,3 +52,17 @@ def partial_json_on_error(json_out: bool) -> Iterator[None]:
         if json_out and err.partial_summary is not None:
             print_json(err.partial_summary)
         raise
+
+
+def rerun_option(text: str | None) -> Path | None:
+    """`--rerun` as typed: a bare file name (`run.rrd`) is kept bare, so it goes into the run
+    directory; a name with a directory part is used as it is, `./mine.rrd` too (pathlib would
+    drop its `./` and make it bare). A name ending in `/` is a directory, not a recording."""
+    if text is None:
+        return None
+    if text.endswith(("/", os.sep)) or text in (".", ".."):
+        raise InputError(f"--rerun {text}: names a directory; give the recording a file name (e.g. run.rrd)")
+    path = Path(text)
+    if path.parent == Path(".") and (os.sep in text or "/" in text):  # ./mine.rrd: here, not the run dir
+        return path.absolute()
+    return path

@@ -22,6 +22,11 @@ class InputError(DvnfcError):
         super().__init__(message if self.path is None else f"{self.path}: {message}")
 
 
+class OutputError(InputError):
+    """An output that cannot be written (a full disk, a file size limit): exit 2 like bad input,
+    and never taken for a fault of the input being read (a replay does not warn and go on)."""
+
+
 class ScenarioError(InputError):
     """A scenario that does not validate. Formats as `scenario FILE: FIELD.PATH: message`."""
 

@@ -37,6 +37,7 @@ import math
 import queue
 import threading
 import time
+import weakref
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -49,7 +50,7 @@ from dvnfc_cli.config import Scenario, StackConfig
 from dvnfc_cli.core.geometry import R_body_cam, all_finite
 from dvnfc_cli.core.obstacles import world_geometry
 from dvnfc_cli.core.warmup import load_kernels
-from dvnfc_cli.errors import BagError, DvnfcError, ImageError, InputError
+from dvnfc_cli.errors import BagError, DvnfcError, ImageError, InputError, OutputError
 from dvnfc_cli.gil import short_switch_interval
 from dvnfc_cli.io import rosmsg
 from dvnfc_cli.io.align import pose_between
@@ -220,10 +221,14 @@ class Replayer:
         _check_window(from_s, to_s)
         mapping = load_topic_map(topics_map) if topics_map is not None else None
         self.reader = open_log(self.path)
+        self._release = _Release(self.reader)
+        # a Replayer dropped without close() (a notebook's `rp = Replayer(p); rp.step()`) still
+        # stops its reader thread and closes its log when it is collected
+        self._finalizer = weakref.finalize(self, self._release)
         try:
             self._open(scenario, mapping, topics_map, from_s, to_s)
         except BaseException:
-            self.reader.close()
+            self._finalizer()
             raise
 
     def _open(
@@ -591,9 +596,11 @@ class Replayer:
         from dvnfc_cli.io.bag_reader import Warn
 
         q: queue.Queue[tuple[Any, Any, list[str]]] = queue.Queue(maxsize=PREFETCH_DEPTH)
-        stop = threading.Event()
+        stop = self._release.stop
         done = object()
         image_topics = {t for t, (_u, k) in self._route.items() if k in ("image", "depth")}
+        # the thread holds the log, never the Replayer: one dropped without close() is collected
+        reader, topics, start_ns, stop_ns = self.reader, self._topics(), self.start_ns, self.stop_ns
 
         def put(entry: tuple[Any, Any, list[str]]) -> bool:
             while not stop.is_set():
@@ -606,7 +613,7 @@ class Replayer:
 
         def produce() -> None:
             try:
-                for item in self.reader.decoded(self._topics(), start_ns=self.start_ns, stop_ns=self.stop_ns):
+                for item in reader.decoded(topics, start_ns=start_ns, stop_ns=stop_ns):
                     dec: Any = None
                     complaints: list[str] = []
                     if not isinstance(item, Warn) and item.topic in image_topics:
@@ -622,6 +629,7 @@ class Replayer:
             put((done, None, []))
 
         thread = threading.Thread(target=produce, name="dvnfc-replay-reader", daemon=True)
+        self._release.thread = thread
         thread.start()
         try:
             with short_switch_interval():  # the reader hands decoded images back promptly
@@ -655,6 +663,8 @@ class Replayer:
         for topic, (t_ns, msg) in sorted(last.items(), key=lambda kv: kv[1][0]):
             try:
                 self._consume(topic, t_ns, msg)
+            except OutputError:  # the replay's own files: not the log's fault
+                raise
             except DvnfcError as err:
                 self._warn(topic, t_ns, f"{topic} at t={t_ns} ns: {err}")
 
@@ -695,6 +705,8 @@ class Replayer:
                 if isinstance(decoded_image, DvnfcError):
                     raise decoded_image
                 out = self._consume(topic, t_ns, msg, decoded_image)
+            except OutputError:  # the replay's own files: not the log's fault
+                raise
             except DvnfcError as err:
                 self._warn(topic, t_ns, f"{topic} at t={t_ns} ns: {err}")
                 continue
@@ -1057,6 +1069,8 @@ class Replayer:
                 depth = None
             try:
                 out.append(self._generic_step(uid, t_log, image, encoding, depth, odom))
+            except OutputError:  # the replay's own files: not the log's fault
+                raise
             except DvnfcError as err:  # about the colour image, whichever message let it go
                 topic = self.streams.uavs[uid].topic("image") or uid
                 self._warn(topic, t_log, f"{topic} at t={t_log} ns: {err}")
@@ -1166,13 +1180,30 @@ class Replayer:
                 if close is not None:
                     close()  # the generator's finally stops and joins the reader thread
         finally:
-            self.reader.close()
+            self._finalizer()
 
     def __enter__(self) -> Replayer:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class _Release:
+    """What a Replayer holds outside Python's reach: the prefetching reader thread (its stop flag
+    and the thread, once started) and the open log. Called once, by `close()` or when the
+    Replayer is collected unclosed; it holds no reference to the Replayer."""
+
+    def __init__(self, reader: LogReader) -> None:
+        self.reader = reader
+        self.stop = threading.Event()
+        self.thread: threading.Thread | None = None
+
+    def __call__(self) -> None:
+        self.stop.set()
+        if self.thread is not None and self.thread is not threading.current_thread():
+            self.thread.join(timeout=5.0)
+        self.reader.close()
 
 
 def world_geometry_empty() -> Any:

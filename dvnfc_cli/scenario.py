@@ -1209,7 +1209,7 @@ def load_scenario(path: Path | str, overrides: Sequence[str] = ()) -> Scenario:
     except IsADirectoryError:
         raise ScenarioError("is a directory, not a scenario file", file=file) from None
     except UnicodeDecodeError as err:
-        raise ScenarioError(f"not UTF-8 text ({err.reason} at byte {err.start})", file=file) from err
+        raise ScenarioError(text_files.not_text(err), file=file) from err
     except OSError as err:
         raise ScenarioError(f"cannot read: {err.strerror or err}", file=file) from err
     return scenario_from_yaml(text, source=file, overrides=overrides, base_dir=Path(path).parent)

@@ -115,6 +115,44 @@ def test_edited_tolerances_apply(golden: Path, tmp_path: Path) -> None:
     assert compare_to_golden(_shifted(0.2), g).failures == []
 
 
+def test_a_metrics_default_applies_to_every_metric_the_file_does_not_name(tmp_path: Path) -> None:
+    """`metrics: default:` is for names not listed, the built-in table's included (it was only
+    used for metrics outside that table, i.e. never for SPEC's); `default: skip` skips them."""
+    tol = tmp_path / "tolerance.yaml"
+    tol.write_text("metrics:\n  default: {abs: 100000}\n  detections: {abs: 1}\n")
+    t = load_tolerance(tol)
+    assert t.for_metric("min_uav_separation_m") == {"abs": 100000.0}
+    assert t.for_metric("visibility_any") == {"abs": 100000.0}
+    assert t.for_metric("detections") == {"abs": 1.0}
+    tol.write_text("metrics:\n  default: skip\n")
+    t = load_tolerance(tol)
+    assert t.for_metric("human_rmse_m") is None and not t.empty
+    tol.write_text("trajectories: {}\n")
+    assert load_tolerance(tol).for_metric("visibility_all") == {"abs": 0.05}  # the built-in bound
+
+
+def test_a_golden_path_that_is_not_there_or_a_file_says_so(tmp_path: Path) -> None:
+    from dvnfc_cli.score.golden import find_golden_dir
+
+    with pytest.raises(InputError, match="no such golden directory"):
+        find_golden_dir(tmp_path / "nope", "tower_inspection")
+    (tmp_path / "ref.tum").write_text("0 0 0 0 0 0 0 1\n")
+    with pytest.raises(InputError, match="is a file, not a golden directory"):
+        find_golden_dir(tmp_path / "ref.tum", "tower_inspection")
+
+
+def test_a_metrics_default_loosens_a_whole_check(golden: Path, tmp_path: Path) -> None:
+    g = tmp_path / "tower_inspection"
+    shutil.copytree(golden, g)
+    shifted = _shifted(0.2)
+    assert any(not f["metric"].startswith("trajectory.") for f in compare_to_golden(shifted, g).failures)
+    (g / "tolerance.yaml").write_text(
+        "trajectories:\n  default: {rmse_m: 1, max_m: 1}\nmetrics:\n  default: skip\n"
+    )
+    check = compare_to_golden(shifted, g)
+    assert not [f for f in check.failures if not f["metric"].startswith("trajectory.")]
+
+
 def test_a_golden_trajectory_file_that_is_gone_fails_the_check_not_skips_it(
     golden: Path, tmp_path: Path
 ) -> None:

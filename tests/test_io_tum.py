@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gzip
 from pathlib import Path
 
 import numpy as np
@@ -123,7 +124,13 @@ def test_exact_message_format(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(
     ("content", "part"),
-    [("", "no poses"), ("# only a comment\n\n", "no poses"), (b"\xff\xfe\x00garbage", "not a text file")],
+    [
+        ("", "no poses"),
+        ("# only a comment\n\n", "no poses"),
+        (b"\xff\xfe\x00garbage", r"not a text file \(UTF-16 text: save it as UTF-8\)"),
+        (gzip.compress(b"1.0 0 0 0 0 0 0 1\n"), r"not a text file \(gzip-compressed: decompress it first\)"),
+        (b"1.0 0 0 0 0 0 0 1\n\x80", r"not UTF-8 text \(invalid start byte at byte 18\)"),
+    ],
 )
 def test_empty_or_binary_files(tmp_path: Path, content: str | bytes, part: str) -> None:
     path = tmp_path / "e.tum"

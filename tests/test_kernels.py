@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -235,3 +236,27 @@ def test_an_error_while_loading_the_kernels_is_raised_in_the_caller(monkeypatch:
     monkeypatch.setattr(warmup, "load_kernels", broken)
     with pytest.raises(OSError, match="not writable"):
         kernels_cmd.prepare_kernels(notice=False)
+
+
+def test_an_unwritable_cache_falls_back_to_a_private_temporary_directory(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """HOME or XDG_CACHE_HOME that cannot hold the cache (a container's HOME=/, a read-only
+    install): the kernels are cached in the temporary directory, per user, not refused with
+    numba's "no locator available" traceback; with no place at all they are not cached."""
+    import tempfile
+
+    from dvnfc_cli.core import jit
+
+    root = tmp_path
+    blocker = root / "a-file"
+    blocker.write_text("")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(blocker))  # nothing can be made under a file
+    monkeypatch.setattr(tempfile, "tempdir", str(root / "tmp"))
+    (root / "tmp").mkdir()
+    got = jit._cache_dir()
+    assert got is not None and Path(got).parent == root / "tmp" / f"dvnfc-{os.getuid()}"
+    os.chmod(root / "tmp" / f"dvnfc-{os.getuid()}", 0o777)  # as if someone else had made it open
+    assert jit._cache_dir() is None
+    monkeypatch.setattr(tempfile, "tempdir", str(blocker))
+    assert jit._cache_dir() is None

@@ -476,6 +476,24 @@ def test_replay_rerun_recording_has_the_3d_scene(geometric_log: Path, tmp_path: 
     for u in ("uav1", "uav2", "uav3"):
         assert timed_rows(f"/world/{u}/position", "Points3D:positions") > 50
         assert timed_rows(f"/world/{u}/camera", "Transform3D:translation") > 50  # the frustum moves
+    # each UAV is drawn where the log's true pose has it at that stamp (it was drawn at the
+    # previous control tick's, 10 ms late: the odometry of a tick comes before its true pose)
+    truth = {t: p for t, p in _tum_rows(tmp_path / "rp" / "trajectories" / "uav1.tum")}
+    times, values = _column(rrd, "/world/uav1/position", "Points3D:positions")
+    drawn = [(t, v[0]) for t, v in zip(times, values, strict=True) if t is not None]
+    assert len(drawn) > 50
+    for t_ns, p in drawn:
+        assert np.allclose(p, truth[round(t_ns / 1e6)], atol=1e-5), t_ns
+
+
+def _tum_rows(path: Path) -> list[tuple[int, list[float]]]:
+    """(stamp in ms, position) of each row of a TUM file."""
+    rows = []
+    for line in path.read_text().splitlines():
+        if line and not line.startswith("#"):
+            v = [float(x) for x in line.split()]
+            rows.append((round(v[0] * 1e3), v[1:4]))
+    return rows
 
 
 @pytest.mark.slow  # a 24 s closed-loop run with a failure, and two replays

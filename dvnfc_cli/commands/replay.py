@@ -17,7 +17,7 @@ import math
 import re
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import IO, Any
@@ -32,13 +32,22 @@ from dvnfc_cli.commands.simulate import (
     default_run_dir,
     prepare_run_dir,
     progress_printer,
+    refuse_replacing,
     rerun_path_in,
     write_run_file,
     write_summary,
 )
 from dvnfc_cli.config import Scenario
 from dvnfc_cli.core.metrics import error_stats
-from dvnfc_cli.errors import BagError, DvnfcError, InputError, RunInterrupted, ScenarioError
+from dvnfc_cli.errors import (
+    BagError,
+    DvnfcError,
+    InputError,
+    OutputError,
+    RunInterrupted,
+    ScenarioError,
+    stop_signal,
+)
 from dvnfc_cli.io import rosmsg
 from dvnfc_cli.io.images import as_rgb8
 from dvnfc_cli.records import CameraFrame, FloatArray, Odometry, TeammateMessage
@@ -73,11 +82,47 @@ def _interp(t_q: np.ndarray, t: np.ndarray, p: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(t_q, t, p[:, k]) for k in range(3)], axis=1)
 
 
-def _open_trace(path: Path) -> IO[str]:
+@contextlib.contextmanager
+def _trace_io(path: Path | None) -> Iterator[None]:
+    """A write, close or open of `--trace` that fails (a full disk, no permission) is one error
+    line naming the file."""
     try:
-        return path.open("w")
+        yield
     except OSError as err:
-        raise InputError(f"cannot write the trace: {err.strerror or err}", path=path) from err
+        raise OutputError(f"cannot write the trace: {err.strerror or err}", path=path) from err
+
+
+def _write_trace_line(f: IO[str], path: Path | None, rs: Any) -> None:
+    with _trace_io(path):
+        f.write(json.dumps(trace_record(rs), allow_nan=False) + "\n")
+
+
+def _close_trace(f: IO[str], path: Path | None) -> None:
+    with _trace_io(path):
+        f.close()
+
+
+def _open_trace(path: Path) -> IO[str]:
+    with _trace_io(path):
+        return path.open("w")
+
+
+def _inputs(req: ReplayRequest) -> tuple[Path, ...]:
+    """The files a replay reads, which none of its outputs may replace."""
+    given = (req.bag, req.scenario, req.topics_map)
+    return tuple(Path(p) for p in given if p is not None)
+
+
+def _check_trace(req: ReplayRequest, out_dir: Path) -> None:
+    """Refuse a `--trace` file that would replace an input, one of the run's files or the rerun
+    recording, or that cannot be written, before anything is written."""
+    if req.trace is None:
+        return
+    refuse_replacing(req.trace, "--trace", run_dir=out_dir, inputs=_inputs(req))
+    rerun = rerun_path_in(out_dir, req.rerun_path)
+    if rerun is not None and rerun.resolve() == req.trace.resolve():
+        raise InputError("is also the --rerun recording: give the trace another file", path=req.trace)
+    check_output_file(req.trace, "trace")
 
 
 def _same_log(bag: Path, out_dir: Path) -> bool:
@@ -246,11 +291,10 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
         replayer.close()
         raise InputError("is the run directory of the log being replayed; choose another --out", path=out_dir)
     try:  # every output is checked before an existing run in out_dir is replaced
-        req = replace(req, rerun_path=rerun_path_in(out_dir, req.rerun_path))
+        req = replace(req, rerun_path=rerun_path_in(out_dir, req.rerun_path, _inputs(req)))
         if req.rerun_path is not None:
             check_output_file(req.rerun_path, "rerun recording")
-        if req.trace is not None:
-            check_output_file(req.trace, "trace")
+        _check_trace(req, out_dir)
         held.enter_context(claim_run_dir(out_dir))
         prepare_run_dir(out_dir, force=req.force)
     except BaseException:
@@ -260,7 +304,10 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
     own_log = "dvnfc" in replayer.reader.metadata()
     ran_yaml = dump_scenario_yaml(ran)
     write_run_file(out_dir / "scenario.yaml", ran_yaml)
-    meta: dict[str, dict[str, str]] = {"replay": {"source": str(req.bag), "mode": "open-loop"}}
+    meta: dict[str, dict[str, str]] = {
+        # with the source simulation's camera, so a closed loop of this log re-simulates it alike
+        "replay": {"source": str(req.bag), "mode": "open-loop", **_recorded_run(replayer.reader.metadata())}
+    }
     if not defaults_only:
         meta["scenario"] = {"yaml": ran_yaml, "name": name}
     else:  # what `score` reads its expectations from (not a scenario a closed loop could re-run:
@@ -291,8 +338,11 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
         tracks = _UavTracks(replayer.uav_ids)
         truth_topics = {rosmsg.UavTopics(u).ground_truth_pose: u for u in replayer.uav_ids}
 
-        truth_now: dict[str, tuple[FloatArray, FloatArray]] = {}
-        """Each UAV's latest true pose from the log (the rerun recording draws it; else odometry)."""
+        logged = {t.name for t in replayer.reader.topics() if t.count}
+        logged_truth = {u for topic, u in truth_topics.items() if topic in logged}
+        """UAVs whose true pose the log holds: the rerun recording draws them there."""
+        odom_now: dict[str, tuple[Odometry, FloatArray]] = {}
+        """Each such UAV's latest odometry, drawn with the true pose that follows it."""
 
         def passthrough(topic: str, t_ns: int, msg: object) -> None:
             sink.copy_msg(topic, t_ns, msg)
@@ -304,16 +354,23 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
                 if rr is not None:
                     rr.on_human(t_ns, p, _q)
             elif topic in truth_topics:
+                uid = truth_topics[topic]
                 _t, p, q = rosmsg.pose_from_msg(msg)
-                tracks.on_truth(truth_topics[topic], t_ns, p, q)
-                truth_now[truth_topics[topic]] = (p, q)
+                tracks.on_truth(uid, t_ns, p, q)
+                if rr is not None and uid in odom_now:  # a dvnfc log: the true pose follows the
+                    # odometry of its tick, and the recording draws the UAV where it truly is then
+                    odom, v_body = odom_now[uid]
+                    rr.on_uav(UavTick(t_ns, uid, odom, p, q, True, v_body))
 
         def consumed_odometry(uid: str, t_ns: int, odom: Odometry, v_body: FloatArray) -> None:
             sink.on_odometry(uid, t_ns, odom, v_body)
             tracks.on_odometry(uid, odom)
-            if rr is not None:  # positions, paths and camera frusta of the UAVs in the recording
-                p, q = truth_now.get(uid, (odom.p_world_m, odom.q_xyzw))
-                rr.on_uav(UavTick(t_ns, uid, odom, p, q, True, v_body))
+            if rr is None:
+                return
+            if uid in logged_truth:  # drawn with its true pose, which comes next (above)
+                odom_now[uid] = (odom, v_body)
+            else:  # positions, paths and camera frusta of the UAVs: where their odometry says
+                rr.on_uav(UavTick(t_ns, uid, odom, odom.p_world_m, odom.q_xyzw, True, v_body))
 
         def consumed_received(uid: str, t_ns: int, msg: TeammateMessage) -> None:
             sink.on_received(uid, msg)
@@ -337,6 +394,8 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
         whole_s, short_of_whole = _whole_run(replayer, req, span_ns)
         wall0 = time.perf_counter()
         error: BagError | None = None
+        write_error: DvnfcError | None = None
+        """Why the replay's own log could not be written (a full disk), raised once all is closed."""
         partial = interrupted = False
         t_first_ns: int | None = None
         t_last_ns: int | None = None
@@ -376,7 +435,7 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
                     est_t.append(s.fused.t_ns * 1e-9)
                     est_p.append(s.fused.x[:3].copy())
                 if trace_f is not None:
-                    trace_f.write(json.dumps(trace_record(rs), allow_nan=False) + "\n")
+                    _write_trace_line(trace_f, req.trace, rs)
                 if s.controller_ms is not None:
                     controller_ms.append(s.controller_ms)
                 if show is not None and span_ns is not None and steps % 10 == 0:
@@ -392,6 +451,8 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
         except BagError as err:
             error = err
             partial = True
+        except OutputError as err:  # the replay's log or trace could not be written: raised below
+            write_error, partial = err, True
         except KeyboardInterrupt:  # the summary says the run is incomplete; raised once it is written
             partial = interrupted = True
         except BaseException:  # a bug: the summary says the run is incomplete
@@ -400,9 +461,14 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
         finally:
             with finalising():  # a second Ctrl-C must not leave the run without its summary
                 close_bar(not partial)
-                if trace_f is not None:
-                    trace_f.close()
-                sink.close()
+                try:  # a full disk: the run's files are closed and its summary written all the same
+                    if trace_f is not None:
+                        _close_trace(trace_f, req.trace)
+                finally:
+                    try:
+                        sink.close()
+                    except DvnfcError as err:  # the log could not be written to its end
+                        write_error, partial = write_error or err, True
                 replayer.close()
                 if rr is not None:
                     rr.close()
@@ -429,7 +495,9 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
                     metrics["human_rmse_m"] = float(st.rmse)
                     metrics["human_error_max_m"] = float(st.max)
                 why = None
-                if partial:
+                if write_error is not None:
+                    why = f"an output could not be written ({write_error})"
+                elif partial:
                     why = "interrupted" if interrupted else "the log could not be read to its end"
                 elif short_of_whole is not None:
                     why = short_of_whole
@@ -461,22 +529,18 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
                 }
                 incomplete = [] if why is None else [incomplete_run_failure(replayed_s, whole_s, why)]
                 summary["failures"] = incomplete
-                write_summary(out_dir / "summary.json", summary)
+                # a whole replay's summary is complete once its SPEC metrics are in (below): until
+                # then the file on disk says it is not, so a stop in between leaves no "pass"
+                write_summary(out_dir / "summary.json", summary if partial else _provisional(summary))
+    if write_error is not None:
+        write_error.partial_summary = {**summary, "run_dir": str(out_dir)}
+        raise write_error
     void: list[tuple[str, int, str]] = []
     if error is None:
-        summary["metrics"] = _with_spec_metrics(out_dir, metrics)
-        summary["metrics"]["realtime_factor"] = summary["realtime_factor"]  # the replay's own
-        if controller_ms:  # the replayed formation controller's own step times
-            summary["metrics"].update(controller_step_percentiles(controller_ms))
-        if replayer.scenario is not None and not partial:  # judged like a run: the scenario's expect
-            summary["failures"] = (
-                check_expectations(summary["metrics"], replayer.scenario.expect) + incomplete
+        with finalising():  # Ctrl-C waits for the summary (a third press stops: it stays provisional)
+            void = _complete_summary(
+                out_dir, summary, metrics, controller_ms, replayer, partial=partial, incomplete=incomplete
             )
-            summary["pass"] = not summary["failures"]
-        void = [] if partial else replayer.void_image_streams()
-        if void:  # warned per message and replayed the rest (realdata's README); said once more
-            summary["counters"]["unusable_image_streams"] = [topic for topic, _n, _first in void]
-        write_summary(out_dir / "summary.json", summary)
     summary["run_dir"] = str(out_dir)
     if interrupted:
         raise RunInterrupted(summary, stops.signum)
@@ -492,6 +556,41 @@ def _run_replay(req: ReplayRequest, progress: bool, held: contextlib.ExitStack) 
             file=sys.stderr,
         )
     return summary
+
+
+STOPPED_WHILE_SUMMING_UP = "stopped while its summary was completed"
+
+
+def _provisional(summary: dict[str, Any]) -> dict[str, Any]:
+    """The summary of a whole replay before its SPEC metrics are computed: on disk it says the
+    run is not complete, so a stop before the complete one replaces it leaves no false pass."""
+    return {**summary, "partial": True, "partial_reason": STOPPED_WHILE_SUMMING_UP, "pass": False}
+
+
+def _complete_summary(
+    out_dir: Path,
+    summary: dict[str, Any],
+    metrics: dict[str, Any],
+    controller_ms: list[float],
+    replayer: Replayer,
+    *,
+    partial: bool,
+    incomplete: list[dict[str, object]],
+) -> list[tuple[str, int, str]]:
+    """The summary with SPEC's metrics and the scenario's expectations, written; returns the
+    image streams none of whose images could be used."""
+    summary["metrics"] = _with_spec_metrics(out_dir, metrics)
+    summary["metrics"]["realtime_factor"] = summary["realtime_factor"]  # the replay's own
+    if controller_ms:  # the replayed formation controller's own step times
+        summary["metrics"].update(controller_step_percentiles(controller_ms))
+    if replayer.scenario is not None and not partial:  # judged like a run: the scenario's expect
+        summary["failures"] = check_expectations(summary["metrics"], replayer.scenario.expect) + incomplete
+        summary["pass"] = not summary["failures"]
+    void = [] if partial else replayer.void_image_streams()
+    if void:  # warned per message and replayed the rest (realdata's README); said once more
+        summary["counters"]["unusable_image_streams"] = [topic for topic, _n, _first in void]
+    write_summary(out_dir / "summary.json", summary)
+    return void
 
 
 def _whole_run(
@@ -513,14 +612,36 @@ def _whole_run(
     return (None if span_ns is None else (span_ns[1] - span_ns[0]) / 1e9), None
 
 
+RUN_KEYS = ("camera", "images")
+"""What a closed loop takes from the simulation that made the log (the scenario aside)."""
+
+
+def _recorded_run(metadata: dict[str, dict[str, str]]) -> dict[str, str]:
+    """The camera and images of the simulation a dvnfc log comes from: its `run` metadata, or
+    for an open-loop replay's log the ones it carried over from its source (empty if none)."""
+    run = metadata.get("run") or {k: v for k, v in metadata.get("replay", {}).items() if k in RUN_KEYS}
+    return {k: v for k, v in run.items() if k in RUN_KEYS and isinstance(v, str) and v}
+
+
 def _source_camera(replayer: Replayer) -> str:
-    """The camera of the simulation that made the log (its `run` metadata), `log` otherwise."""
-    camera = replayer.reader.metadata().get("run", {}).get("camera")
-    return camera if isinstance(camera, str) and camera else "log"
+    """The camera of the simulation that made the log (see `_recorded_run`), `log` otherwise."""
+    return _recorded_run(replayer.reader.metadata()).get("camera", "log")
 
 
-def _closed_loop_scenario(req: ReplayRequest) -> tuple[Any, dict[str, str]]:
-    """The scenario a closed-loop replay simulates, and the log's `run` metadata.
+@dataclass(frozen=True)
+class _ClosedLoopSource:
+    scenario: Scenario
+    """What the closed loop simulates."""
+    run_meta: dict[str, str]
+    """The log's camera and images (`_recorded_run`)."""
+    damage: str | None
+    """Where a cut or corrupt log ends, None for a whole one."""
+    recorded_s: float
+    """The recorded scenario's whole duration."""
+
+
+def _closed_loop_scenario(req: ReplayRequest) -> _ClosedLoopSource:
+    """The scenario a closed-loop replay simulates, and what else it takes from the log.
 
     A dvnfc log's own scenario, or `--scenario FILE` for its world, UAVs and stack; the file must
     have the log's UAV ids. The worker moves as the log recorded him (its scenario's `human`,
@@ -539,8 +660,9 @@ def _closed_loop_scenario(req: ReplayRequest) -> tuple[Any, dict[str, str]]:
         raise InputError(f"--to must be a finite number of seconds > 0, got {req.to_s}")
     with open_log(req.bag) as reader:
         embedded = _scenario_from_log(reader)
-        run_meta = dict(reader.metadata().get("run", {}))
+        run_meta = _recorded_run(reader.metadata())
         span = reader.time_range_ns()
+        damage = reader.damage
     if embedded is None:  # another project's bag: no run of a scenario to re-simulate
         hint = f"dvnfc simulate {req.scenario}" if req.scenario is not None else "dvnfc simulate SCENARIO"
         raise BagError(
@@ -554,9 +676,10 @@ def _closed_loop_scenario(req: ReplayRequest) -> tuple[Any, dict[str, str]]:
     reached_s = embedded.duration_s if span is None else min(embedded.duration_s, span[1] / 1e9)
     if reached_s < embedded.duration_s - 1e-6:
         set_duration = any(override_key(o) == "duration_s" for o in req.overrides)
+        why = f"the log is {damage}" if damage is not None else "an interrupted run"
         print(
-            f"dvnfc: note: {req.bag} ends at {reached_s:g} s of its {embedded.duration_s:g} s (an "
-            "interrupted run): the closed loop runs "
+            f"dvnfc: note: {req.bag} ends at {reached_s:g} s of its {embedded.duration_s:g} s ({why}): "
+            "the closed loop runs "
             + (
                 "as long as --set duration_s says"
                 if set_duration
@@ -596,28 +719,47 @@ def _closed_loop_scenario(req: ReplayRequest) -> tuple[Any, dict[str, str]]:
             "human block says (--set human.* changes him)",
             file=sys.stderr,
         )
-    return sc, run_meta
+    return _ClosedLoopSource(sc, run_meta, damage, embedded.duration_s)
 
 
-def _mark_closed_loop(out_dir: Path, req: ReplayRequest) -> None:
-    """summary.json of a closed-loop run says what it is (also when it was interrupted)."""
+def _mark_closed_loop(
+    out_dir: Path, req: ReplayRequest, damaged: _ClosedLoopSource | None = None
+) -> dict[str, Any] | None:
+    """summary.json of a closed-loop run says what it is (also when it was interrupted), and for
+    a `damaged` source log that the run is partial: the log could not be read to its end, so the
+    re-simulation stops where it does (as an open-loop replay of it does). Returns the summary
+    as written, None if there is none."""
     path = out_dir / "summary.json"
     try:
-        summary = json.loads(path.read_text())
+        summary: dict[str, Any] = json.loads(path.read_text())
     except (OSError, ValueError):
-        return
+        return None
     summary["mode"] = "closed-loop"
     summary["source"] = str(req.bag)
+    if damaged is not None:
+        why = "the log could not be read to its end"
+        summary["partial"] = True
+        summary["partial_reason"] = why
+        summary["failures"] = [
+            *summary.get("failures", []),
+            incomplete_run_failure(damaged.scenario.duration_s, damaged.recorded_s, why),
+        ]
+        summary["pass"] = False
     write_summary(path, summary)
+    return summary
 
 
 def _trace_closed_loop(run_log: Path, trace: Path) -> None:
     """`--trace` of a closed-loop run: its stack steps, read back from the run's own log (an
     open-loop replay of a dvnfc log reproduces them exactly). The trace is emptied first: a log
     that cannot be replayed (a run interrupted before its first tick) leaves no stale lines."""
-    with _open_trace(trace) as f, Replayer(run_log) as rp:
-        for rs in rp:
-            f.write(json.dumps(trace_record(rs), allow_nan=False) + "\n")
+    f = _open_trace(trace)
+    try:
+        with Replayer(run_log) as rp:
+            for rs in rp:
+                _write_trace_line(f, trace, rs)
+    finally:
+        _close_trace(f, trace)
 
 
 def run_closed_loop(req: ReplayRequest, *, progress: bool = False) -> dict[str, Any]:
@@ -633,7 +775,8 @@ def run_closed_loop(req: ReplayRequest, *, progress: bool = False) -> dict[str, 
     """
     from dvnfc_cli.commands.simulate import SimulateRequest, simulate_scenario
 
-    sc, run_meta = _closed_loop_scenario(req)
+    source = _closed_loop_scenario(req)
+    sc, run_meta = source.scenario, source.run_meta
     out_dir = (
         req.out_dir
         if req.out_dir is not None
@@ -641,13 +784,13 @@ def run_closed_loop(req: ReplayRequest, *, progress: bool = False) -> dict[str, 
     )
     if _same_log(Path(req.bag), out_dir):
         raise InputError("is the run directory of the log being replayed; choose another --out", path=out_dir)
-    if req.trace is not None:
-        check_output_file(req.trace, "trace")
+    _check_trace(req, out_dir)
     sim_req = SimulateRequest(
         out_dir=out_dir,
         camera=run_meta.get("camera", "rendered"),
         images=run_meta.get("images", "png"),
         rerun_path=req.rerun_path,
+        inputs=_inputs(req),
         force=req.force,
         progress=progress,
     )
@@ -673,9 +816,28 @@ def run_closed_loop(req: ReplayRequest, *, progress: bool = False) -> dict[str, 
             with contextlib.suppress(DvnfcError, KeyboardInterrupt):
                 _trace_closed_loop(out_dir / "run.mcap", req.trace)
         raise
-    _mark_closed_loop(out_dir, req)
+    written = _mark_closed_loop(out_dir, req, source if source.damage is not None else None)
     if req.trace is not None:
-        _trace_closed_loop(out_dir / "run.mcap", req.trace)
+        try:
+            _trace_closed_loop(out_dir / "run.mcap", req.trace)
+        except KeyboardInterrupt as stop:  # the run is whole, its trace is not: the summary says so
+            with finalising():
+                cut = {
+                    **(written or summary),
+                    "partial": True,
+                    "partial_reason": f"stopped while the trace was written ({req.trace}: its first steps)",
+                    "pass": False,
+                }
+                write_summary(out_dir / "summary.json", {k: v for k, v in cut.items() if k != "run_dir"})
+            raise RunInterrupted({**cut, "run_dir": str(out_dir)}, stop_signal(stop)) from None
+    if source.damage is not None and written is not None:  # as an open-loop replay: exit 2, run kept
+        err = BagError(
+            f"{source.damage}; the closed loop re-simulated the {sc.duration_s:g} s before it "
+            f"(the partial run is in {out_dir})",
+            path=req.bag,
+        )
+        err.partial_summary = {**written, "run_dir": summary.get("run_dir", str(out_dir))}
+        raise err
     summary["mode"] = "closed-loop"
     summary["source"] = str(req.bag)
     world = f"the scenario of {req.scenario}" if req.scenario is not None else "the log's scenario"

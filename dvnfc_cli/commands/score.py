@@ -215,9 +215,22 @@ def score_tum(req: ScoreRequest) -> dict[str, Any]:
     return result
 
 
+def _refuse_replacing_inputs(req: ScoreRequest) -> None:
+    """`--plot` / `--report` must not write over what is scored or compared (`score RUN --report
+    RUN/run.mcap` replaced the log with the report): one error line before anything is written."""
+    from dvnfc_cli.commands.simulate import RUN_FILES, refuse_replacing
+
+    run_files = [req.run / name for name in RUN_FILES] if req.run.is_dir() else [req.run]
+    inputs = [*run_files, *(p for p in (req.against, req.golden) if p is not None)]
+    for path, option in ((req.plot, "--plot"), (req.report, "--report")):
+        if path is not None:
+            refuse_replacing(path, option, run_dir=None, inputs=inputs)
+
+
 def score_run(req: ScoreRequest) -> dict[str, Any]:
     """Score a run directory or run.mcap (see the module docstring); returns the result document."""
     _check_options(req)
+    _refuse_replacing_inputs(req)
     if input_kind(req.run) == "tum":
         return score_tum(req)
     # a log without the worker's truth (a replay of another project's bag) has nothing to score

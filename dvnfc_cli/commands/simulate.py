@@ -53,6 +53,8 @@ class SimulateRequest:
     overrides: tuple[str, ...] = ()
     force: bool = False
     progress: bool = False
+    inputs: tuple[Path, ...] = ()
+    """Files the run reads besides its scenario (a replayed log): no output may replace them."""
     warn: Callable[[str], None] | None = None
     """Called with one line per piece of advice on the resolved scenario (`scenario_advice`)
     once the run has started (a start-up that fails says its error alone)."""
@@ -162,31 +164,50 @@ def check_output_file(path: Path, what: str) -> None:
         raise InputError(f"cannot write the {what}: {why_unwritable(path, err)}", path=path) from err
 
 
-def rerun_path_in(run_dir: Path, rerun_path: Path | None) -> Path | None:
+def rerun_path_in(run_dir: Path, rerun_path: Path | None, inputs: Sequence[Path] = ()) -> Path | None:
     """Where `--rerun` writes: a bare file name (`--rerun run.rrd`) goes into the run directory,
-    where SPEC's run layout has `run.rrd`; a path with a directory part is used as it is."""
+    where SPEC's run layout has `run.rrd`; a path with a directory part is used as it is. Refused
+    (InputError) where it would replace one of the run's own files or one of `inputs`."""
     if rerun_path is None or rerun_path.is_absolute() or rerun_path.parent != Path("."):
         path = rerun_path
     else:
         path = run_dir / rerun_path
     if path is not None:
-        _refuse_a_run_file(run_dir, path)
+        refuse_replacing(path, "--rerun", run_dir=run_dir, inputs=inputs)
     return path
 
 
-def _refuse_a_run_file(run_dir: Path, rerun_path: Path) -> None:
-    """InputError if the recording would be one of the run's own files (`--rerun run.mcap` wrote
-    the recording over the log, `--rerun summary.json` was overwritten by the summary)."""
-    target = rerun_path.resolve()
-    run = run_dir.resolve()
-    for name in RUN_FILES:
-        own = run / name
-        if name != "run.rrd" and (target == own or own in target.parents):
+def refuse_replacing(path: Path, option: str, *, run_dir: Path | None, inputs: Sequence[Path] = ()) -> None:
+    """InputError if the output file of `option` would be one of the run's own files (`--rerun
+    run.mcap` wrote the recording over the log, `--rerun summary.json` was overwritten by the
+    summary) or would replace a file the command reads (`replay bag a.mcap --trace a.mcap`
+    emptied the log before reading it): checked before anything is written."""
+    target = path.resolve()
+    owns = [run_dir.resolve() / name for name in RUN_FILES] if run_dir is not None else []
+    for name, own in zip(RUN_FILES, owns, strict=False):
+        if (name != "run.rrd" or option != "--rerun") and (target == own or own in target.parents):
             raise InputError(
-                f"is the run's own {name}: the recording would replace it or be replaced (--rerun); "
-                "choose another file, e.g. --rerun run.rrd",
-                path=rerun_path,
+                f"is the run's own {name}: the {option} output would replace it or be replaced; "
+                f"choose another file",
+                path=path,
             )
+    for given in inputs:
+        source = given.resolve()
+        same = target == source or _same_file(target, source)
+        if same or source in target.parents:  # a bag directory's files too
+            where = "an input" if same else f"inside {given}, an input"
+            raise InputError(
+                f"is {where} of this command: the {option} output would replace it; choose another file",
+                path=path,
+            )
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """Whether two existing paths are one file (a hard link)."""
+    try:
+        return a.is_file() and b.is_file() and a.samefile(b)
+    except OSError:
+        return False
 
 
 def default_run_dir(name: str) -> Path:
@@ -343,7 +364,8 @@ def _simulate(
 ) -> dict[str, Any]:
     """The run; `held` keeps the run directory claimed until the caller's block ends."""
     out_dir = req.out_dir if req.out_dir is not None else default_run_dir(sc.name)
-    req = replace(req, rerun_path=rerun_path_in(out_dir, req.rerun_path))
+    inputs = (*req.inputs, *((Path(req.scenario),) if req.scenario is not None else ()))
+    req = replace(req, rerun_path=rerun_path_in(out_dir, req.rerun_path, inputs))
     dir_existed = out_dir.exists()
     rerun_existed = req.rerun_path is not None and req.rerun_path.exists()
     held.enter_context(claim_run_dir(out_dir))
@@ -460,6 +482,9 @@ def _simulate(
         data.wall_s = wall
         try:
             tum.write(out_dir / "trajectories")
+        except Stopped:  # pressed again and again while they were written: they are not whole
+            partial = True
+            raise
         finally:  # the summary is written even when a trajectory file cannot be
             summary = _write_run_summary(
                 out_dir,

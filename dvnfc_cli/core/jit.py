@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import tempfile
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -37,17 +38,31 @@ def _cache_dir() -> str | None:
         if b"@kernel" in text or path.name == "jit.py":
             digest.update(path.relative_to(package).as_posix().encode())
             digest.update(text)
-    root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    cache = os.path.join(root, "dvnfc", "numba-" + digest.hexdigest()[:16])
-    try:
-        os.makedirs(cache, exist_ok=True)
-    except OSError:
-        return None
-    return cache if os.access(cache, os.W_OK) else None
+    name = "numba-" + digest.hexdigest()[:16]
+    user_cache = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    # a home that cannot be written (a container's HOME=/, a read-only install): the machine's
+    # temporary directory, one per user, so a run still compiles once, not every time
+    shared_tmp = os.path.join(tempfile.gettempdir(), f"dvnfc-{os.getuid()}")
+    for root in (os.path.join(user_cache, "dvnfc"), shared_tmp):
+        cache = os.path.join(root, name)
+        try:
+            os.makedirs(cache, mode=0o700, exist_ok=True)
+            st = os.stat(root)
+        except OSError:
+            continue
+        if root == shared_tmp and (st.st_uid != os.getuid() or st.st_mode & 0o022):
+            continue  # made by someone else in a shared /tmp: its cached code is not to be loaded
+        if os.access(cache, os.W_OK):
+            return cache
+    return None
 
 
-if "NUMBA_CACHE_DIR" not in os.environ and (_dir := _cache_dir()) is not None:
-    os.environ["NUMBA_CACHE_DIR"] = _dir  # read by numba when it is imported, just below
+_DIR = os.environ.get("NUMBA_CACHE_DIR") or _cache_dir()
+if "NUMBA_CACHE_DIR" not in os.environ and _DIR is not None:
+    os.environ["NUMBA_CACHE_DIR"] = _DIR  # read by numba when it is imported, just below
+CACHE = _DIR is not None
+"""Whether compiled kernels are cached on disk: with nowhere to write them, numba's cache=True
+fails at the first kernel ("no locator available"), so they are compiled in every run instead."""
 
 import numba  # noqa: E402
 from numba.core.errors import NumbaPerformanceWarning  # noqa: E402
@@ -61,4 +76,4 @@ F = TypeVar("F", bound=Callable[..., object])
 
 def kernel(fn: F) -> F:
     """Compile `fn` with numba (nopython, cached, releases the GIL)."""
-    return cast(F, numba.njit(cache=True, nogil=True)(fn))
+    return cast(F, numba.njit(cache=CACHE, nogil=True)(fn))

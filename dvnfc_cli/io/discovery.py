@@ -682,7 +682,7 @@ def load_topic_map(path: str | Path) -> dict[str, Any]:
     except OSError as err:
         raise InputError(f"cannot read the topic map: {err.strerror}", path=p) from err
     except UnicodeDecodeError as err:
-        raise InputError(f"not a text file: {err.reason} at byte {err.start}", path=p) from err
+        raise InputError(text_files.not_text(err), path=p) from err
     except yaml.YAMLError as err:
         raise InputError(yaml_error_text(err, "not valid YAML"), path=p) from err
     if not isinstance(doc, dict):

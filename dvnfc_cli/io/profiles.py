@@ -58,7 +58,7 @@ def load_profile(name_or_path: str | Path) -> tuple[HsvRange, ...]:
     except OSError as err:
         raise InputError(f"profile {text}: cannot read: {err.strerror or err}") from err
     except UnicodeDecodeError as err:
-        raise InputError(f"profile {text}: cannot read: {err}") from err
+        raise InputError(f"profile {text}: {text_files.not_text(err)}") from err
     try:
         doc = load_yaml(raw)
     except yaml.YAMLError as err:

@@ -15,6 +15,7 @@ the encoder sees the same calls in the same order, so the file is the same.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import queue
@@ -27,7 +28,7 @@ import numpy as np
 
 from dvnfc_cli import __version__, records
 from dvnfc_cli.core.geometry import all_finite, rot_to_quat
-from dvnfc_cli.errors import BagError
+from dvnfc_cli.errors import BagError, OutputError
 from dvnfc_cli.io import cdr, rosmsg
 from dvnfc_cli.io.mcap_log import McapLogWriter
 from dvnfc_cli.io.rosmsg import HUMAN_GT_TOPIC, UavTopics
@@ -250,6 +251,7 @@ class RunLogEncoder:
 
     def __init__(self, path: Path, *, uav_ids: list[str], metadata: dict[str, dict[str, str]], images: str):
         meta = {"dvnfc": {"version": __version__}, **metadata}
+        self.path = Path(path)
         self.writer = McapLogWriter(path, metadata=meta)
         self.images = images
         self.topics = {u: UavTopics(u) for u in uav_ids}
@@ -494,16 +496,28 @@ class _WriterThread:
 
     def submit(self, batch: list[tuple[str, tuple[Any, ...]]]) -> None:
         if self._error is not None:
-            raise self._error
+            raise self._failure()
         self._q.put(batch)
+
+    def _failure(self) -> BaseException:
+        """A batch's error as the user should see it: a write that failed (a full disk, a file
+        size limit) is one line naming the log (exit 2), as the writer process says it."""
+        err = self._error
+        assert err is not None
+        if isinstance(err, OSError):
+            return OutputError(f"writing the log failed: {err.strerror or err}", path=self._encoder.path)
+        return err
 
     def finish(self) -> None:
         """Drain every queued batch, stop the thread, close the log, re-raise a batch's error."""
         self._q.put(None)
         self._thread.join()
-        self._encoder.close()
-        if self._error is not None:
-            raise self._error
+        if self._error is None:
+            self._encoder.close()
+            return
+        with contextlib.suppress(Exception):  # what it holds is finalised as far as it can be
+            self._encoder.close()
+        raise self._failure()
 
 
 class McapRunSink:

@@ -38,4 +38,30 @@ def read_text(path: Path, *, max_bytes: int) -> str:
         data = f.read(max_bytes + 1)
     if len(data) > max_bytes:
         raise FileTooLarge(Path(path), max_bytes)
-    return data.decode("utf-8")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        kind = next((k for magic, k in _BINARY_KINDS if data.startswith(magic)), None)
+        if kind is None:
+            raise
+        raise UnicodeDecodeError("utf-8", data, 0, 1, kind) from err
+
+
+_BINARY_KINDS: tuple[tuple[bytes, str], ...] = (
+    (b"\x1f\x8b", "gzip-compressed: decompress it first"),
+    (b"BZh", "bzip2-compressed: decompress it first"),
+    (b"\xfd7zXZ\x00", "xz-compressed: decompress it first"),
+    (b"\x28\xb5\x2f\xfd", "zstd-compressed: decompress it first"),
+    (b"PK\x03\x04", "a zip archive: extract it first"),
+    (b"\xff\xfe", "UTF-16 text: save it as UTF-8"),
+    (b"\xfe\xff", "UTF-16 text: save it as UTF-8"),
+)
+"""Files people name by mistake for a text file, by their first bytes, and what to do."""
+
+
+def not_text(err: UnicodeDecodeError) -> str:
+    """Why `read_text` found no UTF-8 text, for an error line: what the file is, if it is one of
+    the known kinds (`gzip-compressed: decompress it first`), else where the decoding failed."""
+    if err.reason in {kind for _magic, kind in _BINARY_KINDS}:
+        return f"not a text file ({err.reason})"
+    return f"not UTF-8 text ({err.reason} at byte {err.start})"

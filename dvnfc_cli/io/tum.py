@@ -162,7 +162,7 @@ def read_tum(path: Path) -> Trajectory:
     try:
         text = text_files.read_text(Path(path), max_bytes=text_files.MAX_TRAJECTORY_BYTES)
     except UnicodeDecodeError as err:
-        raise _error(path, f"not a text file ({err.reason} at byte {err.start})") from err
+        raise _error(path, text_files.not_text(err)) from err
     except OSError as err:
         raise _error(path, f"cannot read: {err.strerror}") from err
     return tum_from_text(path, text)

@@ -189,7 +189,7 @@ def read_csv(path: Path, *, min_samples: int = MIN_TRAJECTORY_SAMPLES) -> tuple[
     except OSError as err:
         raise InputError(f"cannot read golden trajectory: {err.strerror or err}", path=path) from err
     except UnicodeDecodeError as err:
-        raise InputError(f"cannot read golden trajectory: {err}", path=path) from err
+        raise InputError(f"cannot read golden trajectory: {text_files.not_text(err)}", path=path) from err
     lines = text.splitlines()
     if not lines or lines[0].strip() != CSV_HEADER:
         raise InputError(f"line 1: expected the header {CSV_HEADER!r}", path=path)
@@ -231,11 +231,13 @@ class Tolerance:
     metrics: dict[str, dict[str, float] | None] = field(default_factory=dict)
     trajectory_default: dict[str, float] | None = None
     metric_default: dict[str, float] | None = None
+    """`metrics: default:` (None with `metric_default_given`: `default: skip`)."""
+    metric_default_given: bool = False
 
     @property
     def empty(self) -> bool:
         """No bound of its own: every check uses the built-in defaults."""
-        return not (self.trajectories or self.metrics or self.trajectory_default or self.metric_default)
+        return not (self.trajectories or self.metrics or self.trajectory_default or self.metric_default_given)
 
     def for_trajectory(self, name: str) -> dict[str, float]:
         base = dict(TRAJECTORY_TOLERANCE[trajectory_kind(name)])
@@ -245,11 +247,14 @@ class Tolerance:
         return base
 
     def for_metric(self, name: str) -> dict[str, float] | None:
+        """The file's own bound, else its `default:`, else the built-in one (None: not compared)."""
         if name in self.metrics:
             return self.metrics[name]
+        if self.metric_default_given:
+            return self.metric_default
         if name in METRIC_TOLERANCE:
             return METRIC_TOLERANCE[name]
-        return self.metric_default if self.metric_default is not None else dict(DEFAULT_METRIC_TOLERANCE)
+        return dict(DEFAULT_METRIC_TOLERANCE)
 
 
 def default_tolerance_yaml(trajectory_names: Sequence[str], metric_names: Sequence[str]) -> str:
@@ -340,6 +345,7 @@ def load_tolerance(path: Path) -> Tolerance:
             trajs[str(name)] = b
     mets: dict[str, dict[str, float] | None] = {}
     met_default: dict[str, float] | None = None
+    met_default_given = False
     for name, value in (raw.get("metrics") or {}).items():
         b2: dict[str, float] | None
         if value == "skip" or value is None:
@@ -347,10 +353,10 @@ def load_tolerance(path: Path) -> Tolerance:
         else:
             b2 = _bounds(value, _METRIC_KEYS, f"metrics.{name}", path)
         if name == "default":
-            met_default = b2
+            met_default, met_default_given = b2, True
         else:
             mets[str(name)] = b2
-    return Tolerance(trajs, mets, traj_default, met_default)
+    return Tolerance(trajs, mets, traj_default, met_default, met_default_given)
 
 
 # -- provenance ------------------------------------------------------------------------------------
@@ -724,6 +730,10 @@ def find_golden_dir(path: Path, scenario: str) -> Path:
         return p
     if is_golden_dir(p / scenario):
         return p / scenario
+    if not p.exists():
+        raise InputError("no such golden directory", path=p)
+    if not p.is_dir():
+        raise InputError("is a file, not a golden directory (golden/<scenario>/ or the golden root)", path=p)
     raise InputError(f"not a golden directory, and no golden for {scenario!r} in it", path=p)
 
 
