@@ -496,7 +496,7 @@ class Replayer:
             return None
         seed = self.scenario.seed if self.scenario is not None else 0
         faults = FaultSchedule(self.scenario.faults if self.scenario is not None else ())
-        return CommsModel(self.cfg.fusion, faults, np.random.default_rng(seed))
+        return CommsModel(self.cfg.fusion, faults, np.random.SeedSequence(seed))
 
     def _deliver_teammates(self, t_ns: int) -> None:
         """Before an input at log time t_ns: the broadcasts of earlier instants go out (in UAV

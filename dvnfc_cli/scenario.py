@@ -1493,8 +1493,12 @@ _KEY_DOCS: dict[str, str] = {
     "paper: the paper's three terms only; rigid: fixed offsets around the estimate.",
     "controller.standoff_m": "Desired distance from each UAV to the worker.",
     "controller.lambda1": "Weight of the distance and smoothness terms (paper Table I).",
-    "controller.lambda2": "Weight of the UAV's own state covariance term det(R_h) (paper Table I).",
-    "controller.lambda3": "Weight of the team's observation covariance term det(O_h) (paper Table I).",
+    "controller.lambda2": "Weight of the UAV's own state covariance term det(R_h) (paper Table I). "
+    "A constant of the cost (R_h does not depend on the position chosen): it changes the cost's "
+    "value, never the position.",
+    "controller.lambda3": "Weight of the team's observation covariance term det(O_h) (paper Table I). "
+    "paper variant only: the dvnfc variant weights its log-det observation term by "
+    "`controller.observation_weight`.",
     "controller.imax_moving": "iRPROP+ iterations per control step while the worker moves "
     f"(at most {MAX_IRPROP_ITERATIONS}).",
     "controller.imax_stopped": "iRPROP+ iterations per control step while the worker stands "

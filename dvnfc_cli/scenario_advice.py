@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from dvnfc_cli.config import Scenario
+from dvnfc_cli.config import Scenario, Variant
 
 
 @dataclass(frozen=True)
@@ -32,6 +32,23 @@ def advise(sc: Scenario) -> tuple[Advice, ...]:
                 "controller.standoff_m",
                 f"{standoff_m:g} m is not inside camera.max_depth_m ({max_depth_m:g} m): from the "
                 "formation the worker reads no depth, so his detections cannot be placed",
+            )
+        )
+    c, defaults = sc.controller, type(sc.controller)()
+    if c.variant == Variant.DVNFC and c.lambda3 != defaults.lambda3:
+        out.append(
+            Advice(
+                "controller.lambda3",
+                f"{c.lambda3:g} changes nothing in the dvnfc variant (it weights the paper variant's "
+                "observation term; dvnfc's is weighted by controller.observation_weight)",
+            )
+        )
+    if c.lambda2 != defaults.lambda2:
+        out.append(
+            Advice(
+                "controller.lambda2",
+                f"{c.lambda2:g} changes no position: det(R_h), the UAV's own covariance, does not depend "
+                "on where it goes, so its term is a constant of the cost",
             )
         )
     return tuple(out)

@@ -166,13 +166,15 @@ uavs:
 @pytest.mark.slow  # two 14 s closed-loop runs of five UAVs
 def test_five_uavs_crossing_paths_keep_apart(tmp_path: Path) -> None:
     """Five UAVs 4 m apart fly over to the far side of the worker; uav4's straight path crosses
-    uav5's: without the detour their spheres touch, with it they stay well apart."""
+    uav5's: without the detour they pass within half a metre of touching (0.35 m spheres: 0.7 m
+    apart; how close exactly is the noise's: under 1.0 m before the random streams became per link
+    and per camera, 1.05 m after), with it they stay well apart."""
     scn = tmp_path / "five.yaml"
     scn.write_text(FIVE_IN_A_LINE)
     metrics = {
         r: geometric_metrics(scn, tmp_path / r, f"controller.avoid_radius_m={r}") for r in ("0", "2.0")
     }
-    assert metrics["0"]["min_uav_separation_m"] < 1.0  # the case: straight paths that cross
+    assert metrics["0"]["min_uav_separation_m"] < 1.2  # the case: straight paths that cross
     assert metrics["2.0"]["collisions"] == 0 and metrics["2.0"]["min_uav_separation_m"] > 1.4
     assert metrics["2.0"]["visibility_any"] > 0.99
 

@@ -16,7 +16,7 @@ STEP_NS = 100_000_000
 
 def _model(*, drop: float = 0.0, latency_s: float = 0.0, faults: tuple[FaultConfig, ...] = ()) -> CommsModel:
     cfg = FusionConfig(comm_drop_prob=drop, comm_latency_s=latency_s)
-    return CommsModel(cfg, FaultSchedule(faults), np.random.default_rng(7), np.random.default_rng(8))
+    return CommsModel(cfg, FaultSchedule(faults), np.random.SeedSequence(7))
 
 
 def _estimate(t_ns: int, uav: str) -> Estimate:
@@ -51,7 +51,13 @@ def test_presence_arrives_after_the_latency_to_every_teammate_but_the_sender() -
     assert [rid for rid, _ in got] == ["uav1", "uav3"]
     assert all(p.uav_id == "uav2" and p.t_ns == 0 and p.p_world_m.tolist() == [1.0, 2.0, 3.0] for _, p in got)
     assert m.deliver(10**10) == []  # nothing for the stacks
-    assert m.presence_counters() == {"sent": 2, "delivered": 2, "dropped_random": 0, "dropped_link": 0}
+    assert m.presence_counters() == {
+        "sent": 2,
+        "delivered": 2,
+        "dropped_random": 0,
+        "dropped_link": 0,
+        "lost_to_failed": 0,
+    }
     assert m.counters()["sent"] == 0
 
 

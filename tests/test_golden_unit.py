@@ -4,6 +4,7 @@ arithmetic on a synthetic run whose deviations are known in closed form."""
 from __future__ import annotations
 
 import copy
+import json
 import os
 import shutil
 import signal
@@ -404,3 +405,43 @@ def test_a_directory_that_is_not_a_golden_is_told_what_it_lacks(golden: Path, tm
     shutil.rmtree(g / "trajectories")
     with pytest.raises(InputError, match=r"it has no metrics\.json and no trajectories/ \("):
         load_golden(g)
+
+
+def test_an_interrupted_update_says_which_goldens_it_rewrote(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Ctrl-C during the second of two re-recordings: the error line (and --json's list) name the
+    golden already rewritten, and the one left as it was; a stop while a golden is being written
+    (it is swapped in whole, then the update stops) counts it as rewritten."""
+    from dvnfc_cli.commands import golden as golden_cmd
+    from dvnfc_cli.errors import Interrupted, RunInterrupted
+
+    def fake_run(st: object, run_dir: Path, extra: object, progress: bool) -> dict[str, object]:
+        if run_dir.name == "team_of_two":
+            raise RunInterrupted({"partial": True})
+        return {"seed": 0, "failures": []}
+
+    def fake_record(run_dir: Path, gdir: Path, **kw: object) -> Path:
+        gdir.mkdir(parents=True, exist_ok=True)
+        (gdir / "provenance.json").write_text(json.dumps({"command": kw["command"]}))
+        return gdir
+
+    monkeypatch.setattr(golden_cmd, "_run", fake_run)
+    monkeypatch.setattr(golden_cmd.g, "record_golden", fake_record)
+    root = tmp_path / "golden"
+    with pytest.raises(Interrupted) as info:
+        golden_cmd.update_goldens(["climb_only", "team_of_two"], golden_root=root, out_root=tmp_path / "o")
+    assert str(info.value) == (
+        f"golden update interrupted: 1 of 2 goldens rewritten ({root / 'climb_only'}); "
+        f"{root / 'team_of_two'} was left as it was"
+    )
+    assert [d["scenario"] for d in info.value.partial_summary] == ["climb_only"]  # type: ignore[union-attr]
+
+    def record_then_stop(run_dir: Path, gdir: Path, **kw: object) -> Path:
+        fake_record(run_dir, gdir, command="new")
+        raise Stopped()
+
+    monkeypatch.setattr(golden_cmd, "_run", lambda *a: {"seed": 0, "failures": []})
+    monkeypatch.setattr(golden_cmd.g, "record_golden", record_then_stop)
+    with pytest.raises(Interrupted, match=r"1 of 2 goldens rewritten \(.*climb_only\)"):
+        golden_cmd.update_goldens(["climb_only", "team_of_two"], golden_root=root, out_root=tmp_path / "o")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 from typing import Any
@@ -256,6 +257,30 @@ def test_rrd_detection_overlay_is_hidden_once_when_lost(
     np.testing.assert_allclose(shown[0][1], [[10.0, 10.0]])  # bbox (10, 10, 20, 20) as centre / half size
     np.testing.assert_allclose(shown[0][2], [[20.0, 20.0]])
     assert len(hidden) == 1 and hidden[0][0] is not None and hidden[0][0] >= 1_000_000_000
+
+
+def test_a_failed_uavs_detected_series_ends_at_zero(tmp_path: Path) -> None:
+    """uav1 sees the worker until it fails at 1.5 s: its detected and gt_visible series drop to
+    0 there (its camera stops counting, SPEC), instead of staying at its last view to the end."""
+    path = tmp_path / "f.rrd"
+    sink = RerunSink(path, SCENARIO, UAVS)
+    failed_ns = 1_500_000_000
+    ticks = [
+        rec
+        for rec in _ticks()
+        if not (rec[0] == "camera" and rec[1].uav_id == "uav1" and rec[1].t_ns > failed_ns)
+    ]
+    for kind, rec in ticks:
+        if kind == "uav" and rec.uav_id == "uav1" and rec.t_ns > failed_ns:
+            rec = dataclasses.replace(rec, active=False)
+        _feed(sink, [(kind, rec)])
+    sink.close()
+    for series in ("detected", "gt_visible"):
+        times, values = _column(path, f"/plots/{series}/uav1", "Scalars:scalars")
+        timed = [(t, v) for t, v in zip(times, values, strict=True) if t is not None]
+        assert timed[0][1] == [1.0]
+        assert timed[-1][1] == [0.0]
+        assert min(t for t, v in timed if v == [0.0]) <= failed_ns + 200_000_000  # at the failure
 
 
 def test_rrd_estimate_ellipsoid_is_three_sigma(recording: tuple[Path, list[tuple[str, Any]]]) -> None:

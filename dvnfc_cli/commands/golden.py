@@ -25,6 +25,7 @@ import math
 import os
 import shlex
 import signal
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -232,34 +233,66 @@ def update_goldens(
         planned.append((name, arg, gdir, st))
     done: list[dict[str, Any]] = []
     for name, arg, gdir, st in planned:
-        run_dir = out_root / name
-        if echo is not None:
-            echo(f"recording {name} (camera {st.camera}) into {run_dir}")
-        summary = _run(st, run_dir, (), progress)
-        # the command as it can be re-typed: the seed and duration that actually ran
-        st = replace(st, seed=int(summary["seed"]), duration_s=_duration_of(run_dir, st.duration_s))
-        cmd = st.command(arg, golden_root)  # the file as it was given, or the corpus name
-        kept = str(_recorded(gdir).get("note", ""))
+        try:
+            _update_one(name, arg, gdir, st, out_root, golden_root, note, progress, echo, done)
+        except KeyboardInterrupt as stop:  # say which goldens were rewritten (--json prints them)
+            signum = stop.signum if isinstance(stop, Stopped) else signal.SIGINT
+            rewritten = ", ".join(d["golden"] for d in done) or "none"
+            cut = Interrupted(
+                f"golden update {stop_word(signum)}: {len(done)} of {len(planned)} goldens rewritten "
+                f"({rewritten}); {gdir} was left as it was",
+                signum=signum,
+            )
+            cut.partial_summary = done  # type: ignore[assignment]  # the list a whole update prints
+            raise cut from None
+    return done
+
+
+def _update_one(
+    name: str,
+    arg: str,
+    gdir: Path,
+    st: GoldenSettings,
+    out_root: Path,
+    golden_root: Path,
+    note: str | None,
+    progress: bool,
+    echo: Callable[[str], None] | None,
+    done: list[dict[str, Any]],
+) -> None:
+    """Record one golden (see `update_goldens`); appends its entry to `done` once it is written."""
+    run_dir = out_root / name
+    if echo is not None:
+        echo(f"recording {name} (camera {st.camera}) into {run_dir}")
+    summary = _run(st, run_dir, (), progress)
+    # the command as it can be re-typed: the seed and duration that actually ran
+    st = replace(st, seed=int(summary["seed"]), duration_s=_duration_of(run_dir, st.duration_s))
+    cmd = st.command(arg, golden_root)  # the file as it was given, or the corpus name
+    before = _recorded(gdir)
+    try:
         g.record_golden(
             run_dir,
             gdir,
             command=cmd,
             overrides=st.overrides,
             scenario_source=_source_to_record(arg, gdir),
-            note=note if note is not None else kept,
+            note=note if note is not None else str(before.get("note", "")),
         )
-        omitted = [str(n) for n in _recorded(gdir).get(g.OMITTED_KEY, [])]
-        done.append(
-            {
-                "scenario": name,
-                "golden": str(gdir),
-                "run_dir": str(run_dir),
-                "command": cmd,
-                "omitted_trajectories": omitted,
-                "expect_failures": list(summary.get("failures", [])),
-            }
-        )
-    return done
+    finally:  # a stop while it was written: whole (then the update stops) or not at all
+        if _recorded(gdir) != before or not sys.exc_info()[0]:
+            omitted = [str(n) for n in _recorded(gdir).get(g.OMITTED_KEY, [])]
+            done.append(
+                {
+                    "scenario": name,
+                    "golden": str(gdir),
+                    "run_dir": str(run_dir),
+                    "command": cmd,
+                    "omitted_trajectories": omitted,
+                    "expect_failures": list(summary.get("failures", [])),
+                }
+            )
+            if echo is not None:
+                echo(f"wrote {gdir}")
 
 
 def update_warnings(done: Sequence[dict[str, Any]]) -> list[str]:

@@ -4,11 +4,17 @@ Every send and drop is recorded so the log says what each UAV received and when.
 an estimate of the worker has nothing for the stacks to fuse, but it still says where it is
 (`Presence`), over the same link with its own random draws: the flight controllers' avoidance
 hears it (the stacks and the log do not).
+
+Each directed link (sender to recipient) draws its drops from a random stream of its own,
+derived from the run's seed and the two UAV ids: a UAV that fails (and stops sending and
+receiving) or a window of lost links leaves every other link's drops as they were, so a run
+with a fault differs from one without by the fault alone.
 """
 
 from __future__ import annotations
 
 import heapq
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -39,15 +45,28 @@ class _InFlight:
 
 @dataclass
 class _Link:
-    """One kind of message over the link: what is on its way, and what happened to what was sent."""
+    """One kind of message over the links: what is on its way, and what happened to what was sent."""
 
-    rng: np.random.Generator
+    seed: np.random.SeedSequence
+    """The kind's seed; each directed link's stream is derived from it and the two ids."""
+    rngs: dict[tuple[str, str], np.random.Generator] = field(default_factory=dict)
     queue: list[_InFlight] = field(default_factory=list)
     seq: int = 0
     sent: int = 0
     dropped_random: int = 0
     dropped_link: int = 0
     delivered: int = 0
+    lost_failed: int = 0
+    """In flight to a UAV that failed before it arrived: it reached no stack."""
+
+    def rng(self, sender: str, recipient: str) -> np.random.Generator:
+        key = (sender, recipient)
+        rng = self.rngs.get(key)
+        if rng is None:  # a stream of its own, the same whichever links are used before it
+            ids = (zlib.crc32(sender.encode()), zlib.crc32(recipient.encode()))
+            child = np.random.SeedSequence(self.seed.entropy, spawn_key=(*self.seed.spawn_key, *ids))
+            rng = self.rngs[key] = np.random.default_rng(child)
+        return rng
 
     def counters(self) -> dict[str, int]:
         return {
@@ -55,6 +74,7 @@ class _Link:
             "delivered": self.delivered,
             "dropped_random": self.dropped_random,
             "dropped_link": self.dropped_link,
+            "lost_to_failed": self.lost_failed,
         }
 
 
@@ -65,23 +85,30 @@ class CommsModel:
         self,
         cfg: FusionConfig,
         faults: FaultSchedule,
-        rng: np.random.Generator,
-        presence_rng: np.random.Generator | None = None,
+        seed: np.random.SeedSequence,
     ) -> None:
+        """`seed`: the run's seed for the comms; estimates and presence draw from children of it."""
         self.cfg = cfg
         self.faults = faults
         self.latency_ns = round(cfg.comm_latency_s * 1e9)
-        self._estimates = _Link(rng)
-        self._presence = _Link(presence_rng if presence_rng is not None else np.random.default_rng(0))
+        estimates, presence = seed.spawn(2)
+        self._estimates = _Link(estimates)
+        self._presence = _Link(presence)
+        self.failed: set[str] = set()
+        """UAVs that failed: they send nothing, and what was on its way to them reaches no one."""
+
+    def fail(self, uav_id: str) -> None:
+        """From now on `uav_id` neither sends nor receives (see `failed`)."""
+        self.failed.add(uav_id)
 
     def _send(self, link: _Link, t_ns: int, sender: str, recipients: list[str], make: _Make) -> None:
         t_s = t_ns * 1e-9
         for rid in recipients:
-            if rid == sender:
+            if rid == sender or rid in self.failed:
                 continue
             link.sent += 1
             # one draw per link and message, whatever happens, so drops do not shift the stream
-            u = float(link.rng.random())
+            u = float(link.rng(sender, rid).random())
             if self.faults.comm_lost(sender, t_s) or self.faults.comm_lost(rid, t_s):
                 link.dropped_link += 1
                 continue
@@ -115,11 +142,14 @@ class CommsModel:
         presence = Presence(int(t_ns), uav_id, np.array(p_world_m, dtype=float))
         self._send(self._presence, t_ns, uav_id, recipients, lambda _deliver: presence)
 
-    @staticmethod
-    def _due(link: _Link, t_ns: int, strict: bool) -> list[_InFlight]:
+    def _due(self, link: _Link, t_ns: int, strict: bool) -> list[_InFlight]:
         out: list[_InFlight] = []
         while link.queue and link.queue[0].deliver_ns <= t_ns - (1 if strict else 0):
-            out.append(heapq.heappop(link.queue))
+            item = heapq.heappop(link.queue)
+            if item.recipient in self.failed:
+                link.lost_failed += 1
+            else:
+                out.append(item)
         link.delivered += len(out)
         return out
 

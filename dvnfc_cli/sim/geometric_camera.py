@@ -27,6 +27,10 @@ class GeometricCamera:
         self._min_area_px: dict[tuple[int, int], float] = {}
         """The detector's min_area_px scaled to a frame size (a partial view's blob test)."""
 
+    def skip(self) -> None:
+        """A tick with the camera dark: the draws of an observation, so the stream stays in step."""
+        self.rng.normal(0.0, 1.0, 3)
+
     def observe(
         self,
         *,

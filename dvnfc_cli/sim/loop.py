@@ -77,10 +77,6 @@ class SimProgress:
     visible_now: bool
 
 
-def _seeds(seed: int, n: int) -> list[np.random.Generator]:
-    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n)]
-
-
 def _approach_m(ctrl: ControllerConfig) -> float | None:
     """From how far off a searching UAV approaches where the worker should be (core.search):
     controller.search_approach_m, at least twice the standoff."""
@@ -99,6 +95,23 @@ def _approach_radius_m(ctrl: ControllerConfig, index: int, n_uavs: int) -> float
     return ctrl.standoff_m + (approach_m - ctrl.standoff_m) * index / n_uavs
 
 
+class Ticks:
+    """A rate's ticks on the control clock: due on the first control tick at or after each
+    multiple k / rate_hz (k = 0, 1, ...). k is counted, not a float period summed: at 30 Hz the
+    sum passed 0.8 s and 1.0 s by a hair, so the camera fired a control tick late there (543 of
+    a 130 s run's 3901 ticks) and missed the tick at the end of a run."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.rate_hz = rate_hz
+        self.k = 0
+
+    def due(self, t_ns: int) -> bool:
+        if t_ns < self.k * 1e9 / self.rate_hz:
+            return False
+        self.k += 1
+        return True
+
+
 class Simulation:
     """One closed-loop run of a scenario. `run()` drives it; sinks receive everything."""
 
@@ -114,9 +127,15 @@ class Simulation:
         self.faults = FaultSchedule(scenario.faults)
         cfg = scenario.stack_config()
         self.cfg = cfg
-        rngs = _seeds(scenario.seed, 3 + 2 * len(self.uav_ids))
-        self.comms = CommsModel(scenario.fusion, self.faults, rngs[0], presence_rng=rngs[2])
-        self.geo_cam = GeometricCamera(scenario.camera, scenario.detector, rngs[1])
+        n = len(self.uav_ids)
+        seeds = np.random.SeedSequence(scenario.seed).spawn(4 + 2 * n)
+        rngs = [np.random.default_rng(s) for s in seeds]
+        self.comms = CommsModel(scenario.fusion, self.faults, seeds[0])
+        # one noise stream per camera: a dark or failed camera does not shift its teammates'
+        self.geo_cams = {
+            uid: GeometricCamera(scenario.camera, scenario.detector, np.random.default_rng(child))
+            for uid, child in zip(self.uav_ids, seeds[1].spawn(n), strict=True)
+        }
         self.world = World(scenario)
         self.world.reset()
         self.human = HumanMotion(scenario.human, scenario.world.tower)
@@ -214,9 +233,6 @@ class Simulation:
         self.failed: set[str] = set()
         self.ctrl_dt_ns = round(1e9 / scenario.tracker.rate_hz)
         self.phys_per_ctrl = max(1, round(scenario.sim.physics_hz / scenario.tracker.rate_hz))
-        self.cam_dt_ns = 1e9 / scenario.camera.rate_hz
-        self.comm_dt_ns = 1e9 / scenario.fusion.comm_rate_hz
-        self.clear_dt_ns = 1e9 / scenario.sim.clearance_rate_hz
         self.search_step_rad = math.radians(scenario.controller.search_yaw_rate_dps) * self.ctrl_dt_ns * 1e-9
         """Yaw turned per control tick by a UAV that has no estimate of the worker yet."""
         self.stats = {"render_s": 0.0, "physics_s": 0.0, "stack_s": 0.0, "control_s": 0.0, "sinks_s": 0.0}
@@ -239,6 +255,8 @@ class Simulation:
         rgb_compressed: tuple[str, bytes] | None = None
         t0 = time.perf_counter()
         if dropped:
+            if self.renderer is None:  # its noise stream stays in step with a camera that was not dark
+                self.geo_cams[uid].skip()
             step = stack.on_detection(Detection(t_ns, uid, None, None, None))
         elif frame_future is not None:
             rgb, depth_m = frame_future.result()
@@ -267,7 +285,7 @@ class Simulation:
             if placed is not None:  # he is partly out of view or hidden
                 p_seen, seen = placed, True
                 seen_fraction = min(fraction, PARTIAL_VIEW_MAX)
-            det = self.geo_cam.observe(
+            det = self.geo_cams[uid].observe(
                 t_ns=t_ns,
                 uav_id=uid,
                 K=self.K,
@@ -364,6 +382,7 @@ class Simulation:
         if mode == "land":
             goal[2] = 0.0
         self.failed.add(uid)
+        self.comms.fail(uid)
         self._set_goal(uid, goal, yaw_rad)
         for s in self.sinks:
             s.on_event(t_ns, "uav_failure", {"uav": uid, "mode": mode, "p_world_m": goal.tolist()})
@@ -378,9 +397,9 @@ class Simulation:
     def _run(self, progress: Callable[[SimProgress], None] | None) -> float:
         rate_hz = self.scenario.tracker.rate_hz
         n_ctrl = round(self.duration_s * rate_hz)
-        next_cam = 0.0
-        next_comm = 0.0
-        next_clear = 0.0
+        cam_ticks = Ticks(self.scenario.camera.rate_hz)
+        comm_ticks = Ticks(self.scenario.fusion.comm_rate_hz)
+        clear_ticks = Ticks(self.scenario.sim.clearance_rate_hz)
         wall0 = time.perf_counter()
         visible_now = False
         t_ns = 0
@@ -426,11 +445,8 @@ class Simulation:
                     s.on_uav(tick)
             self.stats["sinks_s"] += time.perf_counter() - t0
 
-            if t_ns >= next_cam:
-                next_cam += self.cam_dt_ns
-                for rid, msg in self.comms.deliver(t_ns):
-                    if rid in self.failed:
-                        continue
+            if cam_ticks.due(t_ns):
+                for rid, msg in self.comms.deliver(t_ns):  # none to a failed UAV (comms.fail)
                     self.stacks[rid].on_teammate(msg)
                     self.avoid[rid].heard(
                         msg.estimate.uav_id,
@@ -441,8 +457,7 @@ class Simulation:
                     for s in self.sinks:
                         s.on_received(rid, msg)
                 for rid, presence in self.comms.deliver_presence(t_ns):
-                    if rid not in self.failed:
-                        self.avoid[rid].heard(presence.uav_id, presence.t_ns * 1e-9, presence.p_world_m)
+                    self.avoid[rid].heard(presence.uav_id, presence.t_ns * 1e-9, presence.p_world_m)
                 cams = [u for u in self.uav_ids if u not in self.failed]
                 # every frame of this tick is queued on the render thread first, so one UAV's
                 # stack runs while the next camera renders (the world does not move meanwhile)
@@ -463,8 +478,7 @@ class Simulation:
                     for u in self.uav_ids
                     if u not in self.failed
                 )
-            if t_ns >= next_comm:
-                next_comm += self.comm_dt_ns
+            if comm_ticks.due(t_ns):
                 active_ids = [u for u in self.uav_ids if u not in self.failed]
                 for uid in active_ids:
                     est = self.stacks[uid].outgoing()
@@ -514,8 +528,7 @@ class Simulation:
             self.stats["physics_s"] += time.perf_counter() - t0
             collisions = self.world.collisions()
             clearance: dict[str, float] = {}
-            if t_ns >= next_clear:
-                next_clear += self.clear_dt_ns
+            if clear_ticks.due(t_ns):
                 # a world with nothing to hit has no clearance to log (inf is not JSON)
                 clearance = {
                     u: c for u in self.uav_ids if math.isfinite(c := float(self.world.min_clearance_m(u)))

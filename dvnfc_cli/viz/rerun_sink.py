@@ -343,6 +343,9 @@ class RerunSink:
             rec.log(f"world/{u}/position", rr.Points3D.from_fields(positions=p[None], labels=[label]))
             if not tick.active:
                 self._hide_camera_outputs(f"world/{u}")
+                # its camera stops counting (SPEC's visibility): its series end at 0, not at its last view
+                self._step_scalar(f"plots/detected/{u}", 0.0)
+                self._step_scalar(f"plots/gt_visible/{u}", 0.0)
         else:
             rec.log(f"world/{u}/position", rr.Points3D.from_fields(positions=p[None]))
         mount = self._mount.get(u)

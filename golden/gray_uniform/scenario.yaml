@@ -97,10 +97,12 @@ controller:
   los_margin_m: 0.2
   los_trim_m: 1.0
   lead_s: 0.5
+  restart_error_m: 1.0
   viewer_timeout_s: null
   link_loss_s: 1.0
   search_yaw_rate_dps: 30.0
   search_heights_m: [0.0, 3.0, 6.0]
+  search_approach_m: 12.0
   avoid_radius_m: 2.0
   avoid_horizon_s: 2.0
   avoid_worker_radius_m: 2.5

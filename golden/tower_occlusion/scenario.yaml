@@ -115,6 +115,7 @@ controller:
   link_loss_s: 1.0
   search_yaw_rate_dps: 30.0
   search_heights_m: [0.0, 3.0, 6.0]
+  search_approach_m: 12.0
   avoid_radius_m: 2.0
   avoid_horizon_s: 2.0
   avoid_worker_radius_m: 2.5
