@@ -79,11 +79,12 @@ class DvnfcGroup(TyperGroup):
         try:
             rv = super().main(**kw, standalone_mode=False, **extra)
         except getattr(click_exceptions, "NoArgsIsHelpError", ()) as err:  # `dvnfc replay`: the help
-            err.show()
+            if err.format_message():  # rich's help is printed as it is made (the message is empty)
+                err.show()
             sys.exit(err.exit_code)
         except click_exceptions.ClickException as err:
             ctx = getattr(err, "ctx", None)
-            where = ctx.command_path if ctx is not None else "dvnfc"
+            where = ctx.command_path if ctx is not None else self._command_path(args)
             sub = f"{where.removeprefix('dvnfc').strip()}: " if where != "dvnfc" else ""
             typer.echo(f"dvnfc: error: {sub}{err.format_message()} (see {where} --help)", err=True)
             sys.exit(err.exit_code)
@@ -91,6 +92,20 @@ class DvnfcGroup(TyperGroup):
             typer.echo("dvnfc: aborted", err=True)
             sys.exit(1)
         sys.exit(rv if type(rv) is int else 0)  # an Exit(code) comes back as its code
+
+    def _command_path(self, args: Sequence[str] | None) -> str:
+        """`dvnfc simulate` (`dvnfc replay bag`) from the command line, for an error click raised
+        without its context (`simulate --seed` with no value)."""
+        words = list(sys.argv[1:] if args is None else args)
+        path: list[str] = ["dvnfc"]
+        group: Any = self
+        for word in words:
+            sub = (getattr(group, "commands", None) or {}).get(word)
+            if sub is None:
+                break
+            path.append(word)
+            group = sub
+        return " ".join(path)
 
     def invoke(self, ctx: typer.Context) -> Any:  # type: ignore[override]
         try:
@@ -405,7 +420,7 @@ def main() -> None:
         )
         sys.exit(2)
     try:
-        sys.exit(app(standalone_mode=True))
+        sys.exit(app(standalone_mode=True, prog_name="dvnfc"))
     except SystemExit:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
