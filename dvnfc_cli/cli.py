@@ -346,13 +346,15 @@ def replay_bag(
 ) -> None:
     """Replay a recorded log through the onboard stack, step by step (open loop)."""
     if list_:
-        from dvnfc_cli.commands.replay_list import format_listing, list_log
+        from dvnfc_cli.commands.replay_list import format_listing, list_log, listing_warnings
 
         listing = list_log(bag, topics)
         if json_out:
             print_json(listing)
         else:
             typer.echo(format_listing(listing))
+            for line in listing_warnings(listing):  # on stderr, as every warning
+                warn(f"{bag}: {line}")
         return
     from dvnfc_cli.commands.replay import ReplayRequest, run_closed_loop, run_replay
 

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from cli_run import dvnfc
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag1 import Writer as Writer1
 from rosbags.rosbag2 import StoragePlugin
@@ -21,7 +22,7 @@ from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_typestore
 
 from dvnfc_cli import records
-from dvnfc_cli.commands.replay_list import format_listing, list_log
+from dvnfc_cli.commands.replay_list import format_listing, list_log, listing_warnings
 from dvnfc_cli.errors import BagError
 from dvnfc_cli.io import rosmsg as rm
 from dvnfc_cli.io.bag_reader import (
@@ -406,7 +407,11 @@ def test_truncated_log_yields_prefix_then_bag_error(tmp_path: Path, fmt: str) ->
     listing = list_log(cut)
     assert listing["damaged"] is True
     assert any("truncated/corrupt" in w for w in listing["warnings"])
-    assert "truncated/corrupt" in format_listing(listing)
+    assert any("truncated/corrupt" in w for w in listing_warnings(listing))
+    assert "truncated/corrupt" not in format_listing(listing)  # the listing (stdout): the content
+    code, out, err = dvnfc("replay", "bag", str(cut), "--list")
+    assert code == 0 and "truncated/corrupt" not in out
+    assert f"dvnfc: warning: {cut}: damaged: truncated/corrupt" in err
 
 
 def test_ros1_without_index_is_read_by_scanning(tmp_path: Path) -> None:

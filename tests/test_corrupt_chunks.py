@@ -178,7 +178,7 @@ def test_ros1_bad_chunk_without_index_is_damage_after_the_good_chunks(
     assert f"{before} messages were read before it" in text
     listing = runner.invoke(app, ["replay", "bag", str(bad), "--list"])
     assert listing.exit_code == 0, listing.output
-    assert "does not decompress" in listing.stdout and "Traceback" not in listing.output
+    assert "does not decompress" in listing.stderr and "Traceback" not in listing.output
 
 
 @pytest.mark.parametrize("compression", ["lz4", "bz2"])
@@ -192,7 +192,7 @@ def test_ros1_bad_first_chunk_without_index_lists_nothing_but_the_damage(
         assert r.damage is not None and "chunk 1: " in r.damage
     listing = runner.invoke(app, ["replay", "bag", str(bad), "--list"])
     assert listing.exit_code == 0, listing.output
-    assert "does not decompress" in listing.stdout
+    assert "does not decompress" in listing.stderr  # a warning: on stderr
     # a replay names the damage as the cause, not the missing streams it leaves
     replay = runner.invoke(app, ["replay", "bag", str(bad), "--out", str(tmp_path / "o")])
     assert replay.exit_code == 2

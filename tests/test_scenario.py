@@ -831,6 +831,12 @@ def test_list_and_validate(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> N
     assert [r.get("runs_as_name") for r in rows] == [True, False, None]
     listing = format_corpus(rows)
     assert listing.count("give this one by its path") == 1
+    assert f"`base` runs {a}" in listing  # which file the name runs, not "runs as `base`"
+    # a third file named like the name but declaring another: the bare name runs it (by its stem)
+    _write(tmp_path, _edit(_set("name", "other")), "base.yaml")
+    rows = list_corpus([tmp_path])
+    assert [r.get("name_runs") for r in rows if r["name"] == "base"] == [str(tmp_path / "base.yaml")] * 2
+    assert format_corpus(rows).count(f"`base` runs {tmp_path / 'base.yaml'}") == 2
     assert listing.index("b.yaml") < listing.index("give this one") < listing.index("c.yml")
     assert "seed: must be >= 0" in str(rows[1]["error"])
     results = validate_files([a, b, "tower_inspection"])

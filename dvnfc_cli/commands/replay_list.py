@@ -113,10 +113,14 @@ def format_listing(d: Mapping[str, Any]) -> str:
             else f"tf {m['base_frame']} -> {m['camera_frame']}"
         )
         lines.append(f"  {uid} camera mount ({where}): p [{p}] m, q [{q}]")
-    for w in d.get("warnings", []):
-        if w not in d.get("mapping", {}).get("warnings", []):
-            lines.append(f"warning: {w}")
     return "\n".join(lines)
 
 
-__all__ = ["format_listing", "list_log"]
+def listing_warnings(d: Mapping[str, Any]) -> list[str]:
+    """`list_log`'s warnings that the listing's text does not already hold (the stream mapping's
+    are in its description), for stderr: a damaged log, notes on how it was read."""
+    described = d.get("mapping", {}).get("warnings", [])
+    return [w for w in d.get("warnings", []) if w not in described]
+
+
+__all__ = ["format_listing", "list_log", "listing_warnings"]

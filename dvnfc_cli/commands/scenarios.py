@@ -46,6 +46,7 @@ def list_corpus(dirs: Sequence[Path | str] | None = None) -> list[dict[str, obje
     for row in rows:
         if row["name"] in runs:
             row["runs_as_name"] = runs[str(row["name"])] == row["path"]
+            row["name_runs"] = runs[str(row["name"])]  # the file `dvnfc simulate NAME` runs
     return rows
 
 
@@ -108,8 +109,10 @@ def format_corpus(rows: Sequence[dict[str, object]]) -> str:
         if r["error"]:
             lines.append(f"{'':<{width}}  {r['error']}")
         if r.get("runs_as_name") is False:
+            runs = r.get("name_runs")
+            which = f"runs {runs}" if runs else "names no one file"
             lines.append(
-                f"{'':<{width}}  note: another file declares this name too and runs as `{r['name']}`; "
+                f"{'':<{width}}  note: several files declare this name and `{r['name']}` {which}; "
                 "give this one by its path"
             )
     return "\n".join(lines)
