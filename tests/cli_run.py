@@ -1,4 +1,5 @@
 """The dvnfc CLI in-process, for the command tests: `dvnfc(*args)` -> (exit code, stdout, stderr);
+`short_default_run(out, s)`: a short geometric run of the default scenario;
 `geometric_summary(...)`: the --json document of a geometric-camera run of a scenario file,
 `geometric_metrics(...)` its metrics."""
 
@@ -19,6 +20,16 @@ def dvnfc(*args: str) -> tuple[int, str, str]:
     """`dvnfc ARGS` as a user types it (every command is registered by dvnfc_cli.cli)."""
     result = runner.invoke(app, list(args))
     return result.exit_code, result.stdout, result.stderr
+
+
+def short_default_run(out: Path, duration_s: float) -> Path:
+    """`dvnfc simulate --camera geometric --duration S --out OUT` of the default scenario: OUT (a
+    run that short misses its expectations, exit 1, which the callers do not test)."""
+    code, _out, err = dvnfc(
+        "simulate", "--camera", "geometric", "--duration", f"{duration_s:g}", "--out", str(out)
+    )
+    assert code in (0, 1), err
+    return out
 
 
 def geometric_summary(scenario: Path, out: Path, *sets: str) -> dict[str, Any]:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 from bag_builders import write_ros2
-from cli_run import dvnfc
+from cli_run import dvnfc, short_default_run
 
 from dvnfc_cli.errors import BagError
 from dvnfc_cli.replay import Replayer
@@ -17,10 +17,7 @@ SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 
 @pytest.fixture(scope="module")
 def geo_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    run = tmp_path_factory.mktemp("cl") / "run"
-    code, _out, err = dvnfc("simulate", "--camera", "geometric", "--duration", "1.5", "--out", str(run))
-    assert code in (0, 1), err
-    return run / "run.mcap"
+    return short_default_run(tmp_path_factory.mktemp("cl") / "run", 1.5) / "run.mcap"
 
 
 def _one_error_line(code: int, err: str, *words: str) -> None:

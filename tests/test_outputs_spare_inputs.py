@@ -16,7 +16,7 @@ import threading
 from pathlib import Path
 
 import pytest
-from cli_run import dvnfc
+from cli_run import dvnfc, short_default_run
 
 from dvnfc_cli.replay import Replayer
 
@@ -28,10 +28,7 @@ def _digest(path: Path) -> str:
 @pytest.fixture(scope="module")
 def short_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 3 s geometric run (~2 s)."""
-    out = tmp_path_factory.mktemp("spare") / "sim"
-    code, _o, err = dvnfc("simulate", "--camera", "geometric", "--duration", "3", "--out", str(out))
-    assert code in (0, 1), err
-    return out
+    return short_default_run(tmp_path_factory.mktemp("spare") / "sim", 3)
 
 
 @pytest.mark.parametrize("closed", [False, True], ids=["open-loop", "closed-loop"])

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from cli_run import dvnfc
+from cli_run import dvnfc, short_default_run
 
 from dvnfc_cli.commands import replay as replay_command
 from dvnfc_cli.errors import Stopped
@@ -21,10 +21,7 @@ from dvnfc_cli.errors import Stopped
 @pytest.fixture(scope="module")
 def log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 6 s geometric run (~2 s)."""
-    out = tmp_path_factory.mktemp("wf") / "sim"
-    code, _o, err = dvnfc("simulate", "--camera", "geometric", "--duration", "6", "--out", str(out))
-    assert code in (0, 1), err
-    return out / "run.mcap"
+    return short_default_run(tmp_path_factory.mktemp("wf") / "sim", 6) / "run.mcap"
 
 
 @pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full")

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from cli_run import dvnfc
+from cli_run import dvnfc, short_default_run
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
@@ -98,10 +98,7 @@ def _assert_pairs_as_evo(run: Path, uav: str, ref: Path) -> int:
 
 @pytest.fixture(scope="module")
 def sim_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    run = tmp_path_factory.mktemp("sim") / "run"
-    code, _, err = dvnfc("simulate", "--camera", "geometric", "--duration", "4", "--out", str(run))
-    assert code in (0, 1), err
-    return run
+    return short_default_run(tmp_path_factory.mktemp("sim") / "run", 4)
 
 
 def test_ns_stamps_become_the_seconds_a_tum_file_reads_back() -> None:

@@ -25,7 +25,6 @@ import math
 import os
 import shlex
 import signal
-import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -269,6 +268,22 @@ def _update_one(
     st = replace(st, seed=int(summary["seed"]), duration_s=_duration_of(run_dir, st.duration_s))
     cmd = st.command(arg, golden_root)  # the file as it was given, or the corpus name
     before = _recorded(gdir)
+
+    def written() -> None:
+        omitted = [str(n) for n in _recorded(gdir).get(g.OMITTED_KEY, [])]
+        done.append(
+            {
+                "scenario": name,
+                "golden": str(gdir),
+                "run_dir": str(run_dir),
+                "command": cmd,
+                "omitted_trajectories": omitted,
+                "expect_failures": list(summary.get("failures", [])),
+            }
+        )
+        if echo is not None:
+            echo(f"wrote {gdir}")
+
     try:
         g.record_golden(
             run_dir,
@@ -278,21 +293,11 @@ def _update_one(
             scenario_source=_source_to_record(arg, gdir),
             note=note if note is not None else str(before.get("note", "")),
         )
-    finally:  # a stop while it was written: whole (then the update stops) or not at all
-        if _recorded(gdir) != before or not sys.exc_info()[0]:
-            omitted = [str(n) for n in _recorded(gdir).get(g.OMITTED_KEY, [])]
-            done.append(
-                {
-                    "scenario": name,
-                    "golden": str(gdir),
-                    "run_dir": str(run_dir),
-                    "command": cmd,
-                    "omitted_trajectories": omitted,
-                    "expect_failures": list(summary.get("failures", [])),
-                }
-            )
-            if echo is not None:
-                echo(f"wrote {gdir}")
+    except KeyboardInterrupt:  # a stop while it was written: swapped in whole (then the update
+        if _recorded(gdir) != before:  # stops), or not at all
+            written()
+        raise
+    written()
 
 
 def update_warnings(done: Sequence[dict[str, Any]]) -> list[str]:

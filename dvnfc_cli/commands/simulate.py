@@ -183,9 +183,12 @@ def refuse_replacing(path: Path, option: str, *, run_dir: Path | None, inputs: S
     summary) or would replace a file the command reads (`replay bag a.mcap --trace a.mcap`
     emptied the log before reading it): checked before anything is written."""
     target = path.resolve()
-    owns = [run_dir.resolve() / name for name in RUN_FILES] if run_dir is not None else []
-    for name, own in zip(RUN_FILES, owns, strict=False):
-        if (name != "run.rrd" or option != "--rerun") and (target == own or own in target.parents):
+    run = run_dir.resolve() if run_dir is not None else None
+    for name in RUN_FILES:
+        own = None if run is None else run / name
+        if own is None or (name == "run.rrd" and option == "--rerun"):
+            continue
+        if target == own or own in target.parents:
             raise InputError(
                 f"is the run's own {name}: the {option} output would replace it or be replaced; "
                 f"choose another file",

@@ -102,6 +102,8 @@ class CommsModel:
         self.failed.add(uav_id)
 
     def _send(self, link: _Link, t_ns: int, sender: str, recipients: list[str], make: _Make) -> None:
+        if sender in self.failed:
+            return
         t_s = t_ns * 1e-9
         for rid in recipients:
             if rid == sender or rid in self.failed:
